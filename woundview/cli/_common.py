@@ -1,0 +1,78 @@
+"""What every subcommand shares: error handling, progress bars, capture options."""
+
+from __future__ import annotations
+
+import functools
+import logging
+import sys
+from typing import Callable
+
+import click
+
+from ..errors import WoundviewError
+
+log = logging.getLogger("woundview.cli")
+
+
+class RunFailed(Exception):
+    """Raised by a command to exit with status 1 after it has said why."""
+
+
+def user_errors(fn: Callable) -> Callable:
+    """Turn the project's errors (and file errors) into one line on stderr and exit code 1."""
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        try:
+            return fn(*args, **kwargs)
+        except RunFailed:
+            sys.exit(1)
+        except (WoundviewError, OSError) as exc:
+            click.echo(f"error: {exc}", err=True)
+            sys.exit(1)
+        except KeyboardInterrupt:
+            click.echo("interrupted", err=True)
+            sys.exit(130)
+        except MemoryError:
+            click.echo("error: out of memory", err=True)
+            sys.exit(1)
+        except Exception as exc:  # noqa: BLE001 — a bug of ours: still one line, with a pointer to -vv
+            log.debug("unexpected error", exc_info=True)
+            click.echo(f"error: internal error ({type(exc).__name__}: {exc}); run with -vv for details", err=True)
+            sys.exit(1)
+
+    return wrapper
+
+
+class Progress:
+    """A progress callback ``(message, fraction)`` drawn as a tqdm bar on stderr."""
+
+    def __init__(self, desc: str = "", enabled: bool | None = None) -> None:
+        from tqdm import tqdm
+
+        self.enabled = sys.stderr.isatty() if enabled is None else enabled
+        self._bar = tqdm(total=1000, desc=desc, file=sys.stderr, disable=not self.enabled, leave=False,
+                         bar_format="{desc}: {percentage:3.0f}%|{bar}| {postfix}")
+
+    def __call__(self, message: str, fraction: float) -> None:
+        if not self.enabled:
+            return
+        self._bar.set_postfix_str(message)
+        self._bar.n = int(max(0.0, min(1.0, fraction)) * 1000)
+        self._bar.refresh()
+
+    def close(self) -> None:
+        self._bar.close()
+
+    def __enter__(self) -> "Progress":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def capture_argument(fn: Callable) -> Callable:
+    fn = click.argument("capture", metavar="CAPTURE")(fn)
+    fn = click.option("--no-filters", is_flag=True,
+                      help="RealSense recordings: do not apply the spatial/temporal/hole-filling filters.")(fn)
+    return fn

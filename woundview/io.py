@@ -1,0 +1,129 @@
+"""Small file helpers: atomic writes and image reading with one BGR→RGB conversion.
+
+OpenCV reads and writes BGR; every image inside woundview is RGB.  The
+conversion happens here, once, at the file boundary.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .errors import CaptureError
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write ``path`` so that a crash leaves either the old file or the new one, never half of it."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as fh:
+        fh.write(data)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+    try:
+        dfd = os.open(path.parent, os.O_RDONLY)
+        try:
+            os.fsync(dfd)
+        finally:
+            os.close(dfd)
+    except OSError:  # some file systems cannot fsync a directory
+        pass
+
+
+def write_json(path: Path, obj: Any) -> None:
+    from .types import _json_default
+
+    atomic_write_bytes(Path(path), (json.dumps(obj, indent=2, default=_json_default) + "\n").encode())
+
+
+def read_color(path: Path) -> np.ndarray:
+    """Read a colour image as uint8 H×W×3 **RGB**."""
+    import cv2
+
+    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if img is None:
+        raise CaptureError(f"{path}: not a readable image")
+    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+
+
+def write_color(path: Path, rgb: np.ndarray) -> None:
+    import cv2
+
+    ext = Path(path).suffix.lower() or ".png"
+    params = [cv2.IMWRITE_JPEG_QUALITY, 95] if ext in (".jpg", ".jpeg") else []
+    ok, buf = cv2.imencode(ext, cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), params)
+    if not ok:
+        raise CaptureError(f"{path}: could not encode image")
+    atomic_write_bytes(Path(path), buf.tobytes())
+
+
+def read_depth_u16(path: Path) -> np.ndarray:
+    import cv2
+
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise CaptureError(f"{path}: not a readable depth image")
+    if img.ndim != 2 or img.dtype != np.uint16:
+        raise CaptureError(f"{path}: expected a single-channel 16-bit depth PNG, got "
+                           f"{img.dtype} with shape {img.shape}")
+    return img
+
+
+def write_depth_u16(path: Path, depth_units: np.ndarray) -> None:
+    import cv2
+
+    ok, buf = cv2.imencode(".png", depth_units.astype(np.uint16))
+    if not ok:
+        raise CaptureError(f"{path}: could not encode depth image")
+    atomic_write_bytes(Path(path), buf.tobytes())
+
+
+def read_mask(path: Path, shape: tuple[int, int] | None = None) -> np.ndarray:
+    """Read a mask PNG (any non-zero pixel is wound) as bool H×W."""
+    import cv2
+
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise CaptureError(f"{path}: not a readable mask image")
+    if img.ndim == 3:
+        img = img.max(axis=2)
+    if shape is not None and img.shape != tuple(shape):
+        raise CaptureError(f"{path}: mask is {img.shape[1]}x{img.shape[0]}, expected {shape[1]}x{shape[0]} "
+                           f"like its frame")
+    return img > 0
+
+
+def write_mask(path: Path, mask: np.ndarray) -> None:
+    import cv2
+
+    ok, buf = cv2.imencode(".png", mask.astype(np.uint8) * 255)
+    if not ok:
+        raise CaptureError(f"{path}: could not encode mask")
+    atomic_write_bytes(Path(path), buf.tobytes())
+
+
+def write_poses(path: Path, rows: list[tuple[int, np.ndarray]]) -> None:
+    """``poses.txt``: one line per pose — an integer id, then the 16 numbers of the 4×4 row by row."""
+    lines = [f"{i} " + " ".join(f"{v:.9g}" for v in np.asarray(T, float).reshape(-1)) for i, T in rows]
+    atomic_write_bytes(Path(path), ("\n".join(lines) + "\n").encode())
+
+
+def read_poses(path: Path) -> list[tuple[int, np.ndarray]]:
+    out = []
+    for n, line in enumerate(Path(path).read_text().splitlines(), 1):
+        if not line.strip():
+            continue
+        parts = line.split()
+        if len(parts) != 17:
+            raise CaptureError(f"{path}:{n}: expected an id and 16 numbers, got {len(parts)} fields")
+        try:
+            out.append((int(parts[0]), np.array([float(v) for v in parts[1:]]).reshape(4, 4)))
+        except ValueError as exc:
+            raise CaptureError(f"{path}:{n}: {exc}") from exc
+    return out

@@ -1,0 +1,42 @@
+"""``woundview export SOURCE --format F --out FILE``: FHIR, CSV, JSON, PLY, GLB or a printable report."""
+
+from __future__ import annotations
+
+import click
+
+from ._common import user_errors
+
+FORMATS = ("fhir", "csv", "json", "ply", "glb", "report")
+
+
+@click.command("export")
+@click.argument("source", metavar="SOURCE")
+@click.option("--format", "fmt", type=click.Choice(FORMATS), required=True,
+              help="fhir: R4 Bundle (Wound size panel); csv: one row per measurement; json: versioned, with "
+                   "provenance; ply: mesh in OpenCV camera axes; glb: mesh in glTF +Y-up axes; report: one-page HTML.")
+@click.option("--out", "out", type=click.Path(dir_okay=False, writable=True), required=True, help="File to write.")
+@click.option("--deidentify", is_flag=True,
+              help="Drop names, record numbers, dates but the year, device serial numbers and image metadata.")
+@click.option("--data", "data_dir", type=click.Path(file_okay=False),
+              help="Data folder of the store (default: $WOUNDVIEW_DATA or the user's data folder).")
+@click.option("--database", "database_url", metavar="URL",
+              help="PostgreSQL URL of a shared store (capture files stay in --data).")
+@user_errors
+def export(source: str, fmt: str, out: str, deidentify: bool, data_dir: str | None, database_url: str | None) -> None:
+    """Export SOURCE: a `woundview measure` output folder, or wound:ID / visit:ID in the store.
+
+    A rejected measurement is not exported as FHIR (exit 1 with the reasons);
+    CSV and JSON keep it with its status.
+    """
+    from ..export import export_source, write_export
+
+    if source.startswith(("wound:", "visit:")):
+        from ..records import Actor, open_store
+
+        with open_store(data_dir, database_url, actor=Actor("cli", "system", "command line")) as store:
+            path = store.export(source, fmt, out, deidentify=deidentify)
+    else:
+        if data_dir or database_url:
+            click.echo("note: --data/--database are not used for a measure output folder", err=True)
+        path = write_export(export_source(source), fmt, out, deidentify=deidentify)
+    click.echo(str(path))

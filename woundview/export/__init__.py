@@ -1,0 +1,46 @@
+"""Exports of measurements: FHIR R4, CSV, versioned JSON, PLY, GLB and a printable HTML report.
+
+``export_source(SOURCE, store=...)`` reads a measure output folder or a store
+reference (``wound:ID``, ``visit:ID``); ``write_export(source, fmt, out,
+deidentify=...)`` writes one format.  See ``docs/records.md``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from .source import ExportError, ExportRecord, ExportSource, deidentify, from_measure_folder, from_store
+
+FORMATS = ("fhir", "csv", "json", "ply", "glb", "report")
+
+__all__ = ["FORMATS", "ExportError", "ExportRecord", "ExportSource", "deidentify", "export_source",
+           "write_export", "from_measure_folder", "from_store"]
+
+
+def export_source(source: str | Path, *, store=None) -> ExportSource:
+    s = str(source)
+    if s.startswith(("wound:", "visit:")):
+        if store is None:
+            raise ExportError(f"{s}: a store reference needs the store (--data DIR or --database URL)")
+        return from_store(store, s)
+    return from_measure_folder(Path(s))
+
+
+def write_export(source: ExportSource, fmt: str, out: str | Path, *, deidentify: bool = False) -> Path:
+    out = Path(out)
+    if fmt == "fhir":
+        from .fhir import write_fhir as w
+    elif fmt == "csv":
+        from .tables import write_csv as w
+    elif fmt == "json":
+        from .tables import write_json as w
+    elif fmt == "ply":
+        from .meshes import write_ply as w
+    elif fmt == "glb":
+        from .meshes import write_glb as w
+    elif fmt == "report":
+        from .report import write_report as w
+    else:
+        raise ExportError(f"format {fmt!r}: expected one of {', '.join(FORMATS)}")
+    w(source, out, deidentify_=deidentify)
+    return out

@@ -1,0 +1,211 @@
+"""A one-page, print-ready HTML report: wound image, a 3D view, the measurements with quality and
+uncertainty, the observations and the healing trend.  Self-contained (images inline), A4 when printed.
+
+Images are decoded and re-encoded as PNG before they are embedded, so no
+metadata of the original file (EXIF, PNG text chunks) reaches the report.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+from datetime import datetime
+from pathlib import Path
+
+import numpy as np
+
+from .. import __version__
+from ..io import atomic_write_bytes, read_color
+from ..types import Mesh
+from .source import ExportRecord, ExportSource, deidentify
+
+_CSS = """
+@page { size: A4; margin: 12mm; }
+body { font: 10pt/1.35 -apple-system, "Segoe UI", Roboto, "DejaVu Sans", sans-serif; color: #222; margin: 0; }
+.page { max-width: 186mm; margin: 0 auto; }
+h1 { font-size: 15pt; margin: 0 0 2mm; } h2 { font-size: 11pt; margin: 4mm 0 1.5mm; border-bottom: 1px solid #ccc; }
+.meta { display: grid; grid-template-columns: repeat(3, 1fr); gap: 1mm 6mm; font-size: 9pt; }
+.meta b { color: #555; font-weight: 600; }
+.q { padding: 2mm 3mm; border-radius: 2mm; margin: 3mm 0; font-weight: 600; }
+.q.ok { background: #e3f4e6; } .q.low_confidence { background: #fff3cd; } .q.rejected { background: #f8d7da; }
+.q ul { margin: 1mm 0 0; font-weight: normal; }
+.imgs { display: flex; gap: 4mm; } .imgs figure { margin: 0; flex: 1; text-align: center; }
+.imgs img { width: 100%; max-height: 62mm; object-fit: contain; border: 1px solid #ddd; }
+figcaption { font-size: 8pt; color: #555; }
+table { border-collapse: collapse; width: 100%; font-size: 9pt; }
+td, th { border-bottom: 1px solid #e3e3e3; padding: 0.8mm 1.5mm; text-align: left; }
+td.n { text-align: right; font-variant-numeric: tabular-nums; }
+.flag { color: #a30000; font-weight: 600; } .met { color: #116622; }
+.foot { font-size: 7.5pt; color: #666; margin-top: 3mm; }
+.cols { display: flex; gap: 5mm; } .cols > div { flex: 1; }
+@media print { .page { max-width: none; } }
+"""
+
+
+def _png_data_uri(rgb: np.ndarray) -> str:
+    import cv2
+
+    ok, buf = cv2.imencode(".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+    if not ok:
+        raise ValueError("could not encode the report image")
+    return "data:image/png;base64," + base64.b64encode(buf.tobytes()).decode()
+
+
+def _fmt(v: float | None, s: float | None, factor: float, unit: str, digits: int = 2) -> str:
+    if v is None:
+        return "—"
+    t = f"{v * factor:.{digits}f}"
+    if s is not None:
+        t += f" ± {s * factor:.{digits}f}"
+    return f"{t} {unit}"
+
+
+def _when(rec: ExportRecord) -> str:
+    if rec.deidentified:
+        return str(rec.visit.get("year") or "—")
+    t = rec.visit.get("visited_at")
+    return t.strftime("%Y-%m-%d %H:%M UTC") if isinstance(t, datetime) else "—"
+
+
+def trend_svg(history, *, width: int = 330, height: int = 150) -> str:
+    pts = [p for p in history.points if p.usable and p.days is not None]
+    if len(pts) < 1:
+        return "<p>No usable measurements for a trend.</p>"
+    xs = np.array([p.days for p in pts])
+    ys = np.array([p.area_mm2 / 100 for p in pts])
+    es = np.array([(p.area_sdc_mm2 or 0) / 100 for p in pts])
+    x1 = max(56.0, float(xs.max()) * 1.05)
+    y1 = float((ys + es).max()) * 1.15 or 1.0
+    L, R, T, B = 38, 8, 8, 26
+    X = lambda x: L + (width - L - R) * x / x1  # noqa: E731
+    Y = lambda y: T + (height - T - B) * (1 - y / y1)  # noqa: E731
+    parts = [f'<svg xmlns="http://www.w3.org/2000/svg" width="{width}" height="{height}" '
+             f'viewBox="0 0 {width} {height}" font-size="8">']
+    parts.append(f'<line x1="{L}" y1="{Y(0)}" x2="{width - R}" y2="{Y(0)}" stroke="#888"/>')
+    parts.append(f'<line x1="{L}" y1="{T}" x2="{L}" y2="{Y(0)}" stroke="#888"/>')
+    a0 = ys[0]
+    for frac, label in ((0.5, "−50 %"), (0.1, "−90 %")):
+        parts.append(f'<line x1="{L}" y1="{Y(a0 * frac):.1f}" x2="{width - R}" y2="{Y(a0 * frac):.1f}" '
+                     f'stroke="#c99" stroke-dasharray="3,3"/><text x="{width - R - 2}" y="{Y(a0 * frac) - 2:.1f}" '
+                     f'text-anchor="end" fill="#a66">{label}</text>')
+    for wk in (4, 8):
+        parts.append(f'<line x1="{X(7 * wk):.1f}" y1="{T}" x2="{X(7 * wk):.1f}" y2="{Y(0)}" stroke="#ddd"/>'
+                     f'<text x="{X(7 * wk):.1f}" y="{height - 14}" text-anchor="middle">week {wk}</text>')
+    parts.append(f'<text x="{L}" y="{height - 3}">days since first visit</text>')
+    parts.append(f'<text x="3" y="{T + 6}">cm²</text><text x="{L - 3}" y="{Y(y1 / 1.15):.1f}" '
+                 f'text-anchor="end">{y1 / 1.15:.2f}</text><text x="{L - 3}" y="{Y(0):.1f}" text-anchor="end">0</text>')
+    path = " ".join(f"{'M' if i == 0 else 'L'}{X(x):.1f},{Y(y):.1f}" for i, (x, y) in enumerate(zip(xs, ys)))
+    parts.append(f'<path d="{path}" fill="none" stroke="#1f5fa8" stroke-width="1.5"/>')
+    for x, y, e, p in zip(xs, ys, es, pts):
+        if e > 0:
+            parts.append(f'<line x1="{X(x):.1f}" y1="{Y(y - e):.1f}" x2="{X(x):.1f}" y2="{Y(y + e):.1f}" '
+                         f'stroke="#1f5fa8"/>')
+        fill = "#fff" if p.quality_status == "low_confidence" else "#1f5fa8"
+        parts.append(f'<circle cx="{X(x):.1f}" cy="{Y(y):.1f}" r="2.5" fill="{fill}" stroke="#1f5fa8"/>')
+    parts.append("</svg>")
+    return "".join(parts)
+
+
+def report_html(source: ExportSource, *, deidentify_: bool = False) -> str:
+    records = [deidentify(r) if deidentify_ else r for r in source.records]
+    rec = records[-1]
+    e = html.escape
+    images = []
+    if "image" in rec.files:
+        try:
+            images.append((_png_data_uri(read_color(rec.checked_file("image"))), "Wound image"))
+        except Exception:  # noqa: BLE001 - a broken image must not stop the report; it says so instead
+            images.append(("", "Wound image unreadable"))
+    mesh_role = "mesh" if "mesh" in rec.files else ("wound_bed" if "wound_bed" in rec.files else None)
+    if mesh_role:
+        from .render import render_mesh
+
+        mesh = Mesh.load_ply(rec.checked_file(mesh_role))
+        if not images:
+            images.append((_png_data_uri(render_mesh(mesh)), "Wound (rendered from the 3D surface)"))
+        images.append((_png_data_uri(render_mesh(mesh, tilt_deg=(-35.0, 25.0))), "3D surface, oblique view"))
+    q = rec.quality_status
+    qtext = {"ok": "Quality: OK", "low_confidence": "Quality: LOW CONFIDENCE — check before use",
+             "rejected": "Quality: REJECTED — no measurement"}[q]
+    reasons = "".join(f"<li>{e(r)}</li>" for r in rec.quality_reasons)
+    rows = [
+        ("Length (head–toe)", rec.value("length_mm"), rec.sigma("length_mm"), 0.1, "cm"),
+        ("Width", rec.value("width_mm"), rec.sigma("width_mm"), 0.1, "cm"),
+        ("Depth (deepest)", rec.value("max_depth_mm"), rec.sigma("max_depth_mm"), 0.1, "cm"),
+        ("Area (3D surface)", rec.value("area_mm2"), rec.sigma("area_mm2"), 0.01, "cm²"),
+        ("Perimeter", rec.value("perimeter_mm"), rec.sigma("perimeter_mm"), 0.1, "cm"),
+        ("Volume", rec.value("volume_mm3"), rec.sigma("volume_mm3"), 0.001, "cm³"),
+        ("Mean depth", rec.value("mean_depth_mm"), rec.sigma("mean_depth_mm"), 0.1, "cm"),
+        ("Box extents (reference method)", None, None, 0, ""),
+    ]
+    box = [rec.value(k) for k in ("box_length_mm", "box_width_mm", "box_depth_mm")]
+    table = "".join(f"<tr><td>{e(n)}</td><td class='n'>{e(_fmt(v, s, f, u))}</td></tr>" for n, v, s, f, u in rows[:-1])
+    table += ("<tr><td>Box extents (reference method)</td><td class='n'>"
+              + (" × ".join(f"{b / 10:.2f}" for b in box) + " cm" if all(b is not None for b in box) else "—")
+              + "</td></tr>")
+    sdc = rec.value("area_sdc_mm2")
+    table += f"<tr><td>Smallest detectable area change</td><td class='n'>{_fmt(sdc, None, 0.01, 'cm²')}</td></tr>"
+    obs_html = ""
+    for o in rec.observations:
+        items = []
+        for u in o.get("undermining") or []:
+            items.append(f"undermining {u['depth_mm'] / 10:.1f} cm from {u['from_clock']} to {u['to_clock']} o'clock")
+        for t in o.get("tunnelling") or []:
+            items.append(f"tunnelling {t['depth_mm'] / 10:.1f} cm at {t['clock']} o'clock")
+        if o.get("tissue"):
+            items.append("tissue " + ", ".join(f"{k} {v:.0f} %" for k, v in o["tissue"].items()))
+        if o.get("exudate_amount"):
+            items.append(f"exudate {o['exudate_amount']}" + (f" ({o['exudate_type']})" if o.get("exudate_type") else ""))
+        if o.get("note"):
+            items.append(o["note"])
+        obs_html += "<li>" + e("; ".join(items)) + "</li>"
+    trend = ""
+    if source.history is not None and source.history.points:
+        h = source.history
+        trows = ""
+        for p in h.points:
+            when = (str(p.visited_at.year) if deidentify_ else p.visited_at.strftime("%Y-%m-%d")) if p.visited_at else "—"
+            area = f"{p.area_mm2 / 100:.2f}" if p.area_mm2 is not None else "—"
+            par = f"{p.par_pct:.0f} %" if p.par_pct is not None else "—"
+            trows += (f"<tr><td>{e(when)}</td><td class='n'>{'' if p.days is None else f'{p.days:.0f}'}</td>"
+                      f"<td class='n'>{area}</td><td class='n'>{par}</td><td>{e(p.change or ('baseline' if p.visit_id == h.baseline_visit_id else p.quality_status))}</td></tr>")
+        rules = "".join(
+            f"<li class='{'flag' if r.status == 'not_met' else 'met' if r.status == 'met' else ''}'>"
+            f"{'⚠ ' if r.status == 'not_met' else ''}{e(r.message)}</li>" for r in h.rules)
+        trend = (f"<h2>Healing trend</h2><div class='cols'><div>{trend_svg(h)}</div><div><table><tr><th>Visit</th>"
+                 f"<th>Day</th><th>Area cm²</th><th>Reduction</th><th>Change</th></tr>{trows}</table></div></div>"
+                 f"<ul>{rules}</ul>")
+    pat = rec.patient
+    meta = [("Patient", pat.get("pseudonym") or "—")]
+    if not deidentify_ and pat.get("name"):
+        meta.append(("Name", pat["name"]))
+    if not deidentify_ and pat.get("external_ref"):
+        meta.append(("Record no.", pat["external_ref"]))
+    meta += [("Wound", " ".join(x for x in (rec.wound.get("label"), rec.wound.get("body_site")) if x) or "—"),
+             ("Visit", _when(rec)),
+             ("Clock convention", {"heel": "heel at 12, toes at 6", "head": "head at 12, feet at 6"}.get(
+                 rec.wound.get("clock_reference") or "head"))]
+    if rec.device:
+        dev = rec.device.get("name") or rec.device.get("model") or ""
+        if not deidentify_ and rec.device.get("serial"):
+            dev += f" (s/n {rec.device['serial']})"
+        meta.append(("Camera", dev))
+    meta_html = "".join(f"<div><b>{e(k)}:</b> {e(str(v))}</div>" for k, v in meta)
+    imgs = "".join(f"<figure>{f'<img src={chr(34)}{u}{chr(34)} alt={chr(34)}{e(c)}{chr(34)}>' if u else ''}"
+                   f"<figcaption>{e(c)}</figcaption></figure>" for u, c in images)
+    prov = rec.provenance
+    foot = (f"Measurement {e(str(prov.get('measurement_id') or '—'))} version {e(str(prov.get('version') or 1))}; "
+            f"woundview {e(str(prov.get('algorithm_version') or '?'))}, model {e(str(prov.get('model_version') or '?'))}; "
+            f"capture SHA-256 {e(str(prov.get('capture_sha256') or '—')[:16])}…; report by woundview {__version__}. "
+            f"Uncertainties are 1σ. A change smaller than the smallest detectable change is not called a change.")
+    return (f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><title>Wound report</title>"
+            f"<style>{_CSS}</style></head><body><div class='page'><h1>Wound measurement report</h1>"
+            f"<div class='meta'>{meta_html}</div><div class='q {q}'>{qtext}"
+            f"{f'<ul>{reasons}</ul>' if reasons else ''}</div><div class='imgs'>{imgs}</div>"
+            f"<h2>Measurements</h2><table>{table}</table>"
+            f"{f'<h2>Clinician observations</h2><ul>{obs_html}</ul>' if obs_html else ''}{trend}"
+            f"<div class='foot'>{foot}</div></div></body></html>")
+
+
+def write_report(source: ExportSource, out: Path, *, deidentify_: bool = False) -> None:
+    atomic_write_bytes(Path(out), report_html(source, deidentify_=deidentify_).encode("utf-8"))

@@ -1,0 +1,98 @@
+"""Reading a ``woundview measure`` output folder: the measurements and the files to keep with them."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from ..errors import CaptureError
+from ..types import MEASUREMENT_KEYS
+from .files import sha256_file
+
+MEASUREMENTS_SCHEMA = "woundview/measurements/1"
+
+#: file name in the folder → role in the store (masks/ and images are added by pattern)
+KNOWN_FILES = {
+    "measurements.json": "measurements",
+    "mesh.ply": "mesh",
+    "wound_bed.ply": "wound_bed",
+    "poses.txt": "poses",
+    "reconstruction.json": "reconstruction",
+    "boundary.json": "boundary",
+}
+IMAGE_NAMES = ("image.png", "image.jpg", "wound.png", "wound.jpg", "color.png", "color.jpg",
+               "reference.png", "reference.jpg")
+
+
+@dataclass
+class MeasureFolder:
+    path: Path
+    measurements: dict[str, Any]
+    files: dict[str, Path] = field(default_factory=dict)   # role → path
+
+    @property
+    def quality_status(self) -> str:
+        return self.measurements["quality"]["status"]
+
+    def manifest_sha256(self) -> str:
+        """SHA-256 over the sorted (role, file SHA-256) pairs: the capture's hash."""
+        return manifest_sha256({role: sha256_file(p) for role, p in self.files.items()})
+
+
+def manifest_sha256(role_hashes: dict[str, str]) -> str:
+    lines = "".join(f"{role}\t{digest}\n" for role, digest in sorted(role_hashes.items()))
+    return hashlib.sha256(lines.encode()).hexdigest()
+
+
+def validate_measurements(doc: Any, where: str) -> dict[str, Any]:
+    """Check a ``measurements.json`` document; raise :class:`CaptureError` naming the field."""
+    if not isinstance(doc, dict):
+        raise CaptureError(f"{where}: expected a JSON object")
+    if doc.get("schema") != MEASUREMENTS_SCHEMA:
+        raise CaptureError(f"{where}: schema is {doc.get('schema')!r}, expected {MEASUREMENTS_SCHEMA!r}")
+    for k in MEASUREMENT_KEYS:
+        v = doc.get(k)
+        if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v)):
+            raise CaptureError(f"{where}: {k} is {v!r}, expected a finite number or null")
+    q = doc.get("quality")
+    if not isinstance(q, dict) or q.get("status") not in ("ok", "low_confidence", "rejected"):
+        raise CaptureError(f"{where}: quality.status must be ok, low_confidence or rejected, got "
+                           f"{(q or {}).get('status') if isinstance(q, dict) else q!r}")
+    if not isinstance(q.get("reasons", []), list):
+        raise CaptureError(f"{where}: quality.reasons must be a list")
+    u = doc.get("uncertainty", {})
+    if u is not None and not isinstance(u, dict):
+        raise CaptureError(f"{where}: uncertainty must be an object")
+    return doc
+
+
+def read_measure_folder(path: str | Path) -> MeasureFolder:
+    p = Path(path)
+    mj = p / "measurements.json"
+    if not p.is_dir():
+        raise CaptureError(f"{p}: not a folder (expected a `woundview measure` output folder)")
+    if not mj.is_file():
+        raise CaptureError(f"{p}: no measurements.json (expected a `woundview measure` output folder)")
+    try:
+        doc = json.loads(mj.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise CaptureError(f"{mj}: not readable JSON ({exc})") from exc
+    validate_measurements(doc, str(mj))
+    files: dict[str, Path] = {}
+    for name, role in KNOWN_FILES.items():
+        if (p / name).is_file():
+            files[role] = p / name
+    for name in IMAGE_NAMES:
+        if (p / name).is_file():
+            files["image"] = p / name
+            break
+    masks = p / "masks"
+    if masks.is_dir():
+        for m in sorted(masks.iterdir()):
+            if m.is_file() and not m.name.endswith(".tmp"):
+                files[f"masks/{m.name}"] = m
+    return MeasureFolder(p, doc, files)

@@ -1,0 +1,764 @@
+"""The durable store: patients, wounds, visits, captures, measurement versions, observations, audit.
+
+SQLite by default (one file in the data folder), PostgreSQL for several
+stations (``database_url``).  Capture files live in the data folder's file
+store (:mod:`woundview.records.files`) and are written, fsync-ed and renamed
+into place *before* the transaction that records them commits, so a crash at
+any moment leaves either the whole save or nothing visible.
+
+SQLite settings (``../shared/docs/security.md``): WAL with ``synchronous=FULL``
+(with NORMAL a committed transaction can roll back after a power cut),
+``foreign_keys=ON``, a busy timeout, ``secure_delete=ON`` (deleted rows are
+overwritten, so an erased patient is not left in free pages), one writer at a
+time (writes take the lock up front with ``BEGIN IMMEDIATE``), and
+``PRAGMA quick_check`` when the store opens.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import secrets
+import sys
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any, Sequence
+
+import sqlalchemy as sa
+from sqlalchemy import event
+
+from ..errors import InputError, WoundviewError
+from ..types import MEASUREMENT_KEYS
+from . import accounts
+from . import models as m
+from .files import FileCheck, FileStore
+from .history import HistoryPoint, WoundHistory, compute_history
+from .measure_folder import manifest_sha256, read_measure_folder, validate_measurements
+from .migrations import LATEST, backup_postgresql, backup_sqlite, get_version, migrate
+
+log = logging.getLogger(__name__)
+
+DB_NAME = "woundview.sqlite"
+BACKUP_DIR = "backups"
+CLOCK_REFERENCES = ("head", "heel")
+EXUDATE_AMOUNTS = ("none", "scant", "small", "moderate", "large")
+EXUDATE_TYPES = ("serous", "serosanguineous", "sanguineous", "purulent", "seropurulent")
+TISSUE_TYPES = ("epithelial", "granulation", "slough", "necrotic", "eschar", "hypergranulation", "other")
+
+
+class StoreError(WoundviewError):
+    """The store cannot be opened, is damaged, or was asked for something it does not hold."""
+
+
+@dataclass(frozen=True)
+class Actor:
+    """Who does something, for the audit log: the operator's user name, role and where from."""
+
+    username: str = "system"
+    role: str = "system"
+    origin: str = "local"
+
+
+@dataclass
+class ReconcileReport:
+    quick_check: str
+    files: FileCheck
+    removed_orphans: list[str] = field(default_factory=list)
+    finished_erasures: list[str] = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        return self.quick_check == "ok" and self.files.ok
+
+    def summary(self) -> str:
+        f = self.files
+        parts = [f"database check: {self.quick_check}",
+                 f"{len(f.missing)} missing file(s)", f"{len(f.damaged)} damaged file(s)",
+                 f"{len(f.removed_tmp)} stray temporary file(s) removed",
+                 f"{len(self.removed_orphans)} orphan file(s) of interrupted saves removed",
+                 f"{len(f.orphans)} orphan file(s) kept"]
+        return "; ".join(parts)
+
+
+@dataclass(frozen=True)
+class Saved:
+    visit_id: int
+    capture_id: int | None
+    measurement_id: int
+    version: int
+
+
+def default_data_dir() -> Path:
+    """``$WOUNDVIEW_DATA``, else the platform's per-user data folder."""
+    env = os.environ.get("WOUNDVIEW_DATA")
+    if env:
+        return Path(env)
+    if sys.platform == "win32":
+        return Path(os.environ.get("LOCALAPPDATA", Path.home() / "AppData" / "Local")) / "woundview"
+    if sys.platform == "darwin":
+        return Path.home() / "Library" / "Application Support" / "woundview"
+    return Path(os.environ.get("XDG_DATA_HOME", Path.home() / ".local" / "share")) / "woundview"
+
+
+def _utcnow() -> datetime:
+    return datetime.now(timezone.utc).replace(tzinfo=None)
+
+
+def to_utc_naive(t: datetime | str | None) -> datetime | None:
+    """Aware datetimes are converted to UTC; naive ones are taken as UTC; ISO strings are parsed."""
+    if t is None:
+        return None
+    if isinstance(t, str):
+        try:
+            t = datetime.fromisoformat(t.replace("Z", "+00:00"))
+        except ValueError as exc:
+            raise InputError(f"time {t!r}: expected an ISO 8601 date-time") from exc
+    if t.tzinfo is not None:
+        t = t.astimezone(timezone.utc).replace(tzinfo=None)
+    return t
+
+
+def as_utc(t: datetime | None) -> datetime | None:
+    return None if t is None else t.replace(tzinfo=timezone.utc)
+
+
+def _make_engine(data_dir: Path, database_url: str | None) -> sa.Engine:
+    if database_url is None:
+        engine = sa.create_engine(f"sqlite:///{data_dir / DB_NAME}")
+
+        @event.listens_for(engine, "connect")
+        def _on_connect(dbapi_conn, _record):
+            # take transaction control from the sqlite3 module, so DDL is transactional too
+            dbapi_conn.isolation_level = None
+            cur = dbapi_conn.cursor()
+            mode = cur.execute("PRAGMA journal_mode=WAL").fetchone()[0]
+            if mode.lower() != "wal":
+                log.warning("SQLite refused WAL mode (got %s): is the data folder on a network share? "
+                            "Use PostgreSQL for several stations.", mode)
+            cur.execute("PRAGMA synchronous=FULL")
+            cur.execute("PRAGMA foreign_keys=ON")
+            cur.execute("PRAGMA busy_timeout=10000")
+            cur.execute("PRAGMA secure_delete=ON")
+            cur.close()
+
+        @event.listens_for(engine, "begin")
+        def _on_begin(conn):
+            write = conn.get_execution_options().get("woundview_write", False)
+            conn.exec_driver_sql("BEGIN IMMEDIATE" if write else "BEGIN")
+
+        return engine
+    url = sa.make_url(database_url)
+    if url.get_backend_name() != "postgresql":
+        raise StoreError(f"database URL {url.render_as_string()}: only postgresql:// URLs are supported "
+                         f"(or none, for the SQLite file in the data folder)")
+    if url.drivername == "postgresql":
+        url = url.set(drivername="postgresql+psycopg")
+    try:
+        return sa.create_engine(url, pool_pre_ping=True)
+    except ModuleNotFoundError as exc:
+        raise StoreError("PostgreSQL needs the psycopg package (pip install 'psycopg[binary]')") from exc
+
+
+def open_store(data_dir: str | Path | None = None, database_url: str | None = None, *,
+               actor: Actor | None = None, verify: str = "full", stale_age_s: float = 300.0) -> "Store":
+    """Open (creating or migrating as needed) the store in ``data_dir`` and reconcile files and rows.
+
+    ``verify``: ``"full"`` re-hashes every capture file, ``"size"`` checks only
+    that each exists.  Stray ``*.tmp`` files and orphans of interrupted saves
+    older than ``stale_age_s`` are removed (younger ones may be another
+    station's save in progress).  The reconcile report is on ``store.last_reconcile``.
+    """
+    data_dir = Path(data_dir) if data_dir is not None else default_data_dir()
+    data_dir.mkdir(parents=True, exist_ok=True)
+    store = Store(data_dir, _make_engine(data_dir, database_url), actor or Actor())
+    try:
+        store._start(verify=verify, stale_age_s=stale_age_s)
+    except BaseException:
+        store.close()
+        raise
+    return store
+
+
+class Store:
+    """Use :func:`open_store`.  Every change goes through one transaction that also writes its audit row."""
+
+    def __init__(self, data_dir: Path, engine: sa.Engine, actor: Actor) -> None:
+        self.data_dir = data_dir
+        self.engine = engine
+        self.actor = actor
+        self.files = FileStore(data_dir)
+        self.last_reconcile: ReconcileReport | None = None
+
+    # -- plumbing -------------------------------------------------------------------------------
+    @property
+    def dialect(self) -> str:
+        return self.engine.dialect.name
+
+    def close(self) -> None:
+        self.engine.dispose()
+
+    def __enter__(self) -> "Store":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def _write(self):
+        return _Tx(self.engine, write=True)
+
+    def _read(self):
+        return _Tx(self.engine, write=False)
+
+    def _start(self, *, verify: str, stale_age_s: float) -> None:
+        try:
+            with self.engine.connect() as conn:
+                check = "ok"
+                if self.dialect == "sqlite":
+                    rows = [r[0] for r in conn.exec_driver_sql("PRAGMA quick_check").fetchall()]
+                    check = "ok" if rows == ["ok"] else "; ".join(rows[:5])
+                conn.rollback()
+        except sa.exc.DatabaseError as exc:
+            raise StoreError(f"{self._where()}: cannot open the database ({exc.orig}); restore it from "
+                             f"{self.data_dir / BACKUP_DIR} or a copy") from exc
+        if check != "ok":
+            raise StoreError(f"{self._where()}: the database is damaged (quick_check: {check}); restore it from "
+                             f"a backup")
+        migrate(self.engine, backup=self._backup)
+        self.last_reconcile = self.reconcile(verify=verify, stale_age_s=stale_age_s)
+        self.last_reconcile.quick_check = check
+        if not self.last_reconcile.ok:
+            log.warning("store %s: %s", self._where(), self.last_reconcile.summary())
+
+    def _where(self) -> str:
+        if self.dialect == "sqlite":
+            return str(self.data_dir / DB_NAME)
+        return self.engine.url.render_as_string(hide_password=True)
+
+    def _backup(self, version: int) -> None:
+        if self.dialect == "sqlite":
+            backup_sqlite(self.data_dir / DB_NAME, self.data_dir / BACKUP_DIR, version)
+        else:
+            backup_postgresql(self.engine.url, self.data_dir / BACKUP_DIR, version)
+
+    def schema_version(self) -> int:
+        with self._read() as conn:
+            return get_version(conn)
+
+    def _audit(self, conn: sa.Connection, action: str, actor: Actor | None, *, patient_id: int | None = None,
+               wound_id: int | None = None, **detail: Any) -> None:
+        a = actor or self.actor
+        conn.execute(m.audit_log.insert().values(
+            at=_utcnow(), actor=a.username, role=a.role, action=action, patient_id=patient_id,
+            wound_id=wound_id, origin=a.origin, detail=detail))
+
+    def log_action(self, action: str, *, actor: Actor | None = None, patient_id: int | None = None,
+                   wound_id: int | None = None, **detail: Any) -> None:
+        """Audit an action done outside the store (viewing a wound, a download, a login from the app)."""
+        with self._write() as conn:
+            self._audit(conn, action, actor, patient_id=patient_id, wound_id=wound_id, **detail)
+
+    # -- reconcile ------------------------------------------------------------------------------
+    def reconcile(self, *, verify: str = "full", stale_age_s: float = 300.0) -> ReconcileReport:
+        """Compare file rows with the file store: remove stale temporaries and orphans, report the rest."""
+        with self._read() as conn:
+            expected = dict(conn.execute(sa.select(m.capture_files.c.relpath, m.capture_files.c.sha256)).all())
+            captured = {r[0] for r in conn.execute(sa.select(m.captures.c.folder)).all()}
+            pseudonyms = {r[0] for r in conn.execute(sa.select(m.patients.c.pseudonym)).all()}
+        check = self.files.scan(expected, stale_tmp_age_s=stale_age_s, verify_hashes=(verify == "full"))
+        report = ReconcileReport("ok", check)
+        import time
+        now = time.time()
+        kept = []
+        for rel in check.orphans:
+            patient_folder = rel.split("/", 1)[0]
+            capture_folder = "/".join(rel.split("/", 2)[:2])
+            p = self.files.root / rel
+            try:
+                age = now - p.stat().st_mtime
+            except FileNotFoundError:
+                continue
+            if patient_folder not in pseudonyms:
+                # the rows are gone (a patient deletion whose file removal was cut short): finish it
+                self.files.remove_tree(patient_folder)
+                if patient_folder not in report.finished_erasures:
+                    report.finished_erasures.append(patient_folder)
+            elif capture_folder not in captured and age >= stale_age_s:
+                p.unlink()
+                report.removed_orphans.append(rel)
+            else:
+                kept.append(rel)
+        check.orphans = kept
+        for rel in check.missing:
+            log.error("capture file missing: %s", rel)
+        for rel in check.damaged:
+            log.error("capture file damaged (SHA-256 differs from the record): %s", rel)
+        return report
+
+    # -- patients, wounds, visits ---------------------------------------------------------------
+    def create_patient(self, *, pseudonym: str | None = None, name: str | None = None,
+                       external_ref: str | None = None, birth_date: str | None = None,
+                       actor: Actor | None = None) -> int:
+        """A patient known by a pseudonym (random unless given); name and record number are optional."""
+        pseudonym = pseudonym or "P-" + secrets.token_hex(5).upper()
+        if not pseudonym.replace("-", "").replace("_", "").isalnum() or len(pseudonym) > 40:
+            raise InputError(f"pseudonym {pseudonym!r}: use letters, digits, - and _ only (at most 40)")
+        with self._write() as conn:
+            if conn.execute(sa.select(m.patients.c.id).where(m.patients.c.pseudonym == pseudonym)).first():
+                raise StoreError(f"patient {pseudonym}: already in the store")
+            pid = conn.execute(m.patients.insert().values(
+                pseudonym=pseudonym, name=name, external_ref=external_ref, birth_date=birth_date,
+                created_at=_utcnow())).inserted_primary_key[0]
+            self._audit(conn, "create_patient", actor, patient_id=pid)
+        return int(pid)
+
+    def find_patient(self, pseudonym: str) -> int | None:
+        with self._read() as conn:
+            r = conn.execute(sa.select(m.patients.c.id).where(m.patients.c.pseudonym == pseudonym)).first()
+        return None if r is None else int(r[0])
+
+    def patient(self, patient_id: int) -> dict[str, Any]:
+        with self._read() as conn:
+            r = conn.execute(sa.select(m.patients).where(m.patients.c.id == patient_id)).mappings().first()
+        if r is None:
+            raise StoreError(f"patient {patient_id}: not in the store")
+        return dict(r)
+
+    def add_wound(self, patient_id: int, body_site: str, *, label: str | None = None,
+                  clock_reference: str = "head", body_site_code: str | None = None,
+                  head_direction: Sequence[float] | None = None, actor: Actor | None = None) -> int:
+        """A wound at ``body_site``; ``clock_reference`` "head" (head at 12) or "heel" (on a foot, heel at 12)."""
+        if clock_reference not in CLOCK_REFERENCES:
+            raise InputError(f"clock reference {clock_reference!r}: expected one of {CLOCK_REFERENCES}")
+        if not body_site or not body_site.strip():
+            raise InputError("body site: expected a description such as 'left heel'")
+        with self._write() as conn:
+            if not conn.execute(sa.select(m.patients.c.id).where(m.patients.c.id == patient_id)).first():
+                raise StoreError(f"patient {patient_id}: not in the store")
+            n = conn.execute(sa.select(sa.func.count()).select_from(m.wounds)
+                             .where(m.wounds.c.patient_id == patient_id)).scalar()
+            wid = conn.execute(m.wounds.insert().values(
+                patient_id=patient_id, label=label or f"W{n + 1}", body_site=body_site.strip(),
+                body_site_code=body_site_code, clock_reference=clock_reference, created_at=_utcnow(),
+                head_direction=None if head_direction is None else [float(v) for v in head_direction],
+            )).inserted_primary_key[0]
+            self._audit(conn, "add_wound", actor, patient_id=patient_id, wound_id=wid)
+        return int(wid)
+
+    def wound(self, wound_id: int) -> dict[str, Any]:
+        with self._read() as conn:
+            r = conn.execute(sa.select(m.wounds).where(m.wounds.c.id == wound_id)).mappings().first()
+        if r is None:
+            raise StoreError(f"wound {wound_id}: not in the store")
+        return dict(r)
+
+    def wounds_of(self, patient_id: int) -> list[dict[str, Any]]:
+        with self._read() as conn:
+            return [dict(r) for r in conn.execute(sa.select(m.wounds).where(m.wounds.c.patient_id == patient_id)
+                                                  .order_by(m.wounds.c.id)).mappings()]
+
+    def add_visit(self, wound_id: int, visited_at: datetime | str | None = None, *, operator_id: int | None = None,
+                  note: str | None = None, actor: Actor | None = None) -> int:
+        with self._write() as conn:
+            w = self._wound_row(conn, wound_id)
+            vid = self._insert_visit(conn, w, visited_at, operator_id, note, actor)
+        return vid
+
+    def _wound_row(self, conn, wound_id: int):
+        w = conn.execute(sa.select(m.wounds.c.id, m.wounds.c.patient_id, m.patients.c.pseudonym)
+                         .join(m.patients, m.patients.c.id == m.wounds.c.patient_id)
+                         .where(m.wounds.c.id == wound_id)).first()
+        if w is None:
+            raise StoreError(f"wound {wound_id}: not in the store")
+        return w
+
+    def _insert_visit(self, conn, w, visited_at, operator_id, note, actor) -> int:
+        vid = conn.execute(m.visits.insert().values(
+            wound_id=w.id, visited_at=to_utc_naive(visited_at) or _utcnow(), operator_id=operator_id,
+            note=note)).inserted_primary_key[0]
+        self._audit(conn, "add_visit", actor, patient_id=w.patient_id, wound_id=w.id, visit_id=int(vid))
+        return int(vid)
+
+    def visit(self, visit_id: int) -> dict[str, Any]:
+        with self._read() as conn:
+            r = conn.execute(sa.select(m.visits).where(m.visits.c.id == visit_id)).mappings().first()
+        if r is None:
+            raise StoreError(f"visit {visit_id}: not in the store")
+        return dict(r)
+
+    # -- measurements ---------------------------------------------------------------------------
+    def save_measurement(self, wound_id: int, measure_dir: str | Path, *, visit_id: int | None = None,
+                         visited_at: datetime | str | None = None, device: dict | None = None,
+                         source: dict | None = None, extra_files: dict[str, Path] | None = None,
+                         parameters: dict | None = None, reason: str | None = None,
+                         actor: Actor | None = None) -> Saved:
+        """Store a ``woundview measure`` output folder as a new visit (or a new version in ``visit_id``).
+
+        Files first (each atomically, SHA-256 recorded), then one transaction
+        with the visit, capture, file rows, measurement version and audit row.
+        """
+        folder = read_measure_folder(measure_dir)
+        files = dict(folder.files)
+        for role, p in (extra_files or {}).items():
+            files[role] = Path(p)
+        with self._read() as conn:
+            w = self._wound_row(conn, wound_id)
+        token = secrets.token_hex(8)
+        cap_folder = f"{w.pseudonym}/{token}"
+        rows = []
+        for role, src in sorted(files.items()):
+            try:
+                name = src.relative_to(folder.path).as_posix()
+            except ValueError:
+                name = f"{role.replace('/', '_')}{src.suffix}"
+            rel = f"{cap_folder}/{name}"
+            digest, size = self.files.put(src, rel)
+            rows.append({"role": role, "relpath": rel, "sha256": digest, "size_bytes": size})
+        manifest = manifest_sha256({r["role"]: r["sha256"] for r in rows})
+        # what is recorded is what was stored: parse the stored copy, not the source (which may change)
+        stored_json = self.files.path(f"{cap_folder}/measurements.json")
+        doc = validate_measurements(json.loads(stored_json.read_text()), str(stored_json))
+        if device is None:
+            device = doc.get("device") if isinstance(doc.get("device"), dict) else None
+        with self._write() as conn:
+            w = self._wound_row(conn, wound_id)   # it may have been deleted meanwhile
+            if visit_id is None:
+                visit_id = self._insert_visit(conn, w, visited_at, None, None, actor)
+            else:
+                self._check_visit(conn, visit_id, wound_id)
+            cid = int(conn.execute(m.captures.insert().values(
+                visit_id=visit_id, folder=cap_folder, manifest_sha256=manifest, device=device, source=source,
+                created_at=_utcnow())).inserted_primary_key[0])
+            conn.execute(m.capture_files.insert(), [dict(r, capture_id=cid) for r in rows])
+            saved = self._insert_version(conn, visit_id, cid, doc, manifest, parameters=parameters,
+                                         reason=reason or "measured", supersedes=None, actor=actor)
+            self._audit(conn, "save_measurement", actor, patient_id=w.patient_id, wound_id=w.id,
+                        visit_id=visit_id, measurement_id=saved.measurement_id, version=saved.version,
+                        capture_sha256=manifest)
+        return saved
+
+    def _check_visit(self, conn, visit_id: int, wound_id: int) -> None:
+        v = conn.execute(sa.select(m.visits.c.wound_id).where(m.visits.c.id == visit_id)).first()
+        if v is None:
+            raise StoreError(f"visit {visit_id}: not in the store")
+        if v[0] != wound_id:
+            raise StoreError(f"visit {visit_id} belongs to wound {v[0]}, not wound {wound_id}")
+
+    def _insert_version(self, conn, visit_id: int, capture_id: int | None, doc: dict, capture_sha: str | None, *,
+                        parameters: dict | None, reason: str, supersedes: int | None, actor: Actor | None,
+                        algorithm_version: str | None = None) -> Saved:
+        a = actor or self.actor
+        n = conn.execute(sa.select(sa.func.max(m.measurements.c.version))
+                         .where(m.measurements.c.visit_id == visit_id)).scalar()
+        version = int(n or 0) + 1
+        versions = doc.get("versions") if isinstance(doc.get("versions"), dict) else {}
+        params = dict(doc.get("parameters") or {}) if isinstance(doc.get("parameters"), dict) else {}
+        params.update(parameters or {})
+        unc = doc.get("uncertainty") or {}
+        q = doc["quality"]
+        mid = conn.execute(m.measurements.insert().values(
+            visit_id=visit_id, capture_id=capture_id, version=version, supersedes_id=supersedes,
+            created_at=_utcnow(), created_by=a.username, reason=reason,
+            quality_status=q["status"], quality_reasons=list(q.get("reasons", [])),
+            **{k: (None if doc.get(k) is None else float(doc[k])) for k in MEASUREMENT_KEYS},
+            uncertainty={k: unc.get(k) for k in MEASUREMENT_KEYS},
+            area_sdc_mm2=doc.get("area_sdc_mm2"),
+            algorithm_version=algorithm_version or _first(versions, "woundview", "algorithm", "measure"),
+            model_version=_first(versions, "segmentation_model", "model", "segmentation"),
+            parameters=params, capture_sha256=capture_sha, document=doc,
+        )).inserted_primary_key[0]
+        return Saved(visit_id, capture_id, int(mid), version)
+
+    def correct_measurement(self, measurement_id: int, *, reason: str, values: dict[str, float | None] | None = None,
+                            uncertainty: dict[str, float | None] | None = None, area_sdc_mm2: float | None = None,
+                            quality: dict | None = None, parameters: dict | None = None,
+                            algorithm_version: str | None = None, actor: Actor | None = None) -> Saved:
+        """A correction: a new version of the measurement carrying why, by whom and with which parameters."""
+        if not reason or not reason.strip():
+            raise InputError("correction: a reason is required")
+        with self._write() as conn:
+            old = conn.execute(sa.select(m.measurements).where(m.measurements.c.id == measurement_id)).mappings().first()
+            if old is None:
+                raise StoreError(f"measurement {measurement_id}: not in the store")
+            doc = json.loads(json.dumps(old["document"]))
+            for k, v in (values or {}).items():
+                if k not in MEASUREMENT_KEYS:
+                    raise InputError(f"correction: {k!r} is not a measurement (expected one of {MEASUREMENT_KEYS})")
+                doc[k] = v
+            if uncertainty:
+                doc.setdefault("uncertainty", {}).update(uncertainty)
+            if area_sdc_mm2 is not None:
+                doc["area_sdc_mm2"] = area_sdc_mm2
+            if quality is not None:
+                doc["quality"] = {"status": quality.get("status"), "reasons": list(quality.get("reasons", []))}
+            validate_measurements(doc, f"correction of measurement {measurement_id}")
+            if doc["quality"]["status"] == "rejected":
+                for k in MEASUREMENT_KEYS:
+                    doc[k] = None
+            params = dict(old["parameters"] or {})
+            params.update(parameters or {})
+            saved = self._insert_version(conn, old["visit_id"], old["capture_id"], doc, old["capture_sha256"],
+                                         parameters=params, reason=reason.strip(), supersedes=measurement_id,
+                                         actor=actor, algorithm_version=algorithm_version or old["algorithm_version"])
+            w = conn.execute(sa.select(m.wounds.c.id, m.wounds.c.patient_id)
+                             .join(m.visits, m.visits.c.wound_id == m.wounds.c.id)
+                             .where(m.visits.c.id == old["visit_id"])).first()
+            self._audit(conn, "correct_measurement", actor, patient_id=w.patient_id, wound_id=w.id,
+                        visit_id=old["visit_id"], measurement_id=saved.measurement_id, version=saved.version,
+                        supersedes=measurement_id, reason=reason.strip())
+        return saved
+
+    def measurement(self, measurement_id: int) -> dict[str, Any]:
+        with self._read() as conn:
+            r = conn.execute(sa.select(m.measurements).where(m.measurements.c.id == measurement_id)).mappings().first()
+        if r is None:
+            raise StoreError(f"measurement {measurement_id}: not in the store")
+        return dict(r)
+
+    def measurement_versions(self, visit_id: int) -> list[dict[str, Any]]:
+        with self._read() as conn:
+            return [dict(r) for r in conn.execute(sa.select(m.measurements).where(m.measurements.c.visit_id == visit_id)
+                                                  .order_by(m.measurements.c.version)).mappings()]
+
+    def capture_files(self, capture_id: int) -> dict[str, tuple[Path, str]]:
+        """role → (path in the file store, recorded SHA-256)."""
+        with self._read() as conn:
+            rows = conn.execute(sa.select(m.capture_files.c.role, m.capture_files.c.relpath, m.capture_files.c.sha256)
+                                .where(m.capture_files.c.capture_id == capture_id)).all()
+        return {r.role: (self.files.path(r.relpath), r.sha256) for r in rows}
+
+    def capture(self, capture_id: int) -> dict[str, Any]:
+        with self._read() as conn:
+            r = conn.execute(sa.select(m.captures).where(m.captures.c.id == capture_id)).mappings().first()
+        if r is None:
+            raise StoreError(f"capture {capture_id}: not in the store")
+        return dict(r)
+
+    def has_capture(self, wound_id: int, manifest_sha256: str) -> bool:
+        with self._read() as conn:
+            return conn.execute(sa.select(m.captures.c.id).join(m.visits, m.visits.c.id == m.captures.c.visit_id)
+                                .where(m.visits.c.wound_id == wound_id,
+                                       m.captures.c.manifest_sha256 == manifest_sha256)).first() is not None
+
+    # -- observations ---------------------------------------------------------------------------
+    def add_observation(self, visit_id: int, *, undermining: Sequence[dict] = (), tunnelling: Sequence[dict] = (),
+                        tissue: dict[str, float] | None = None, exudate_amount: str | None = None,
+                        exudate_type: str | None = None, note: str | None = None,
+                        actor: Actor | None = None) -> int:
+        """What the clinician saw that the camera cannot.
+
+        ``undermining``: ``[{"depth_mm": 15, "from_clock": 12, "to_clock": 3}]``;
+        ``tunnelling``: ``[{"depth_mm": 20, "clock": 6}]`` (clock positions 1–12,
+        the wound's clock reference); ``tissue``: percentages by type summing to ≤ 100.
+        """
+        und = [_check_clock_item(u, ("from_clock", "to_clock"), "undermining") for u in undermining]
+        tun = [_check_clock_item(t, ("clock",), "tunnelling") for t in tunnelling]
+        tissue = dict(tissue or {})
+        for k, v in tissue.items():
+            if k not in TISSUE_TYPES:
+                raise InputError(f"tissue type {k!r}: expected one of {TISSUE_TYPES}")
+            if not (0 <= float(v) <= 100):
+                raise InputError(f"tissue {k}: expected a percentage 0–100, got {v!r}")
+        if sum(float(v) for v in tissue.values()) > 100.0 + 1e-6:
+            raise InputError(f"tissue percentages add up to {sum(tissue.values())}, more than 100")
+        if exudate_amount is not None and exudate_amount not in EXUDATE_AMOUNTS:
+            raise InputError(f"exudate amount {exudate_amount!r}: expected one of {EXUDATE_AMOUNTS}")
+        if exudate_type is not None and exudate_type not in EXUDATE_TYPES:
+            raise InputError(f"exudate type {exudate_type!r}: expected one of {EXUDATE_TYPES}")
+        a = actor or self.actor
+        with self._write() as conn:
+            v = conn.execute(sa.select(m.visits.c.wound_id, m.wounds.c.patient_id)
+                             .join(m.wounds, m.wounds.c.id == m.visits.c.wound_id)
+                             .where(m.visits.c.id == visit_id)).first()
+            if v is None:
+                raise StoreError(f"visit {visit_id}: not in the store")
+            oid = conn.execute(m.observations.insert().values(
+                visit_id=visit_id, created_at=_utcnow(), created_by=a.username, undermining=und, tunnelling=tun,
+                tissue={k: float(v_) for k, v_ in tissue.items()}, exudate_amount=exudate_amount,
+                exudate_type=exudate_type, note=note)).inserted_primary_key[0]
+            self._audit(conn, "add_observation", actor, patient_id=v.patient_id, wound_id=v.wound_id,
+                        visit_id=visit_id, observation_id=int(oid))
+        return int(oid)
+
+    def observations(self, visit_id: int) -> list[dict[str, Any]]:
+        with self._read() as conn:
+            return [dict(r) for r in conn.execute(sa.select(m.observations).where(m.observations.c.visit_id == visit_id)
+                                                  .order_by(m.observations.c.id)).mappings()]
+
+    # -- history --------------------------------------------------------------------------------
+    def wound_history(self, wound_id: int) -> WoundHistory:
+        """Area, depth and volume over the wound's visits (latest version of each), PAR and the rules."""
+        mv = m.measurements.c
+        q = (sa.select(m.visits.c.id.label("visit_id"), m.visits.c.visited_at, mv.id, mv.version,
+                       mv.quality_status, mv.quality_reasons, mv.area_mm2, mv.max_depth_mm, mv.volume_mm3,
+                       mv.length_mm, mv.width_mm, mv.uncertainty, mv.area_sdc_mm2)
+             .join(m.measurements, mv.visit_id == m.visits.c.id)
+             .where(m.visits.c.wound_id == wound_id)
+             .order_by(m.visits.c.visited_at, m.visits.c.id, mv.version))
+        with self._read() as conn:
+            rows = conn.execute(q).all()
+            if not rows and conn.execute(sa.select(m.wounds.c.id).where(m.wounds.c.id == wound_id)).first() is None:
+                raise StoreError(f"wound {wound_id}: not in the store")
+        latest: dict[int, Any] = {}
+        for r in rows:
+            latest[r.visit_id] = r       # ordered by version: the last one wins
+        points = []
+        for r in latest.values():
+            u = r.uncertainty or {}
+            points.append(HistoryPoint(
+                r.visit_id, as_utc(r.visited_at), r.id, r.version, r.quality_status, list(r.quality_reasons or []),
+                r.area_mm2, u.get("area_mm2"), r.area_sdc_mm2, r.max_depth_mm, u.get("max_depth_mm"),
+                r.volume_mm3, u.get("volume_mm3"), r.length_mm, r.width_mm))
+        return compute_history(points, wound_id)
+
+    def visits_of(self, wound_id: int) -> list[dict[str, Any]]:
+        with self._read() as conn:
+            return [dict(r) for r in conn.execute(sa.select(m.visits).where(m.visits.c.wound_id == wound_id)
+                                                  .order_by(m.visits.c.visited_at, m.visits.c.id)).mappings()]
+
+    def latest_measurement(self, visit_id: int) -> dict[str, Any] | None:
+        with self._read() as conn:
+            r = conn.execute(sa.select(m.measurements).where(m.measurements.c.visit_id == visit_id)
+                             .order_by(m.measurements.c.version.desc()).limit(1)).mappings().first()
+        return None if r is None else dict(r)
+
+    # -- accounts -------------------------------------------------------------------------------
+    def create_operator(self, username: str, secret: str, role: str, *, display_name: str | None = None,
+                        actor: Actor | None = None) -> int:
+        if role not in accounts.ROLES:
+            raise InputError(f"role {role!r}: expected one of {accounts.ROLES}")
+        if not username or len(username) > 80:
+            raise InputError("user name: expected 1–80 characters")
+        h = accounts.hash_secret(secret)
+        with self._write() as conn:
+            if conn.execute(sa.select(m.operators.c.id).where(m.operators.c.username == username)).first():
+                raise StoreError(f"operator {username!r}: already exists")
+            oid = conn.execute(m.operators.insert().values(
+                username=username, display_name=display_name, role=role, secret_hash=h, created_at=_utcnow(),
+                disabled=False)).inserted_primary_key[0]
+            self._audit(conn, "create_operator", actor, operator=username, operator_role=role)
+        return int(oid)
+
+    def authenticate(self, username: str, secret: str, *, origin: str = "local") -> Actor | None:
+        """The operator's :class:`Actor` when the secret matches, else None; both outcomes are audited."""
+        with self._read() as conn:
+            r = conn.execute(sa.select(m.operators).where(m.operators.c.username == username)).mappings().first()
+        ok = r is not None and not r["disabled"] and accounts.verify_secret(secret, r["secret_hash"])
+        actor = Actor(username, r["role"] if ok else "none", origin)
+        with self._write() as conn:
+            self._audit(conn, "login" if ok else "login_failed", actor)
+        return actor if ok else None
+
+    # -- audit ----------------------------------------------------------------------------------
+    def audit_entries(self, *, wound_id: int | None = None, action: str | None = None,
+                      limit: int | None = None) -> list[dict[str, Any]]:
+        q = sa.select(m.audit_log).order_by(m.audit_log.c.id)
+        if wound_id is not None:
+            q = q.where(m.audit_log.c.wound_id == wound_id)
+        if action is not None:
+            q = q.where(m.audit_log.c.action == action)
+        if limit is not None:
+            q = q.limit(limit)
+        with self._read() as conn:
+            return [dict(r) for r in conn.execute(q).mappings()]
+
+    # -- deletion -------------------------------------------------------------------------------
+    def delete_patient(self, patient_id: int, *, actor: Actor | None = None) -> dict[str, int]:
+        """Delete every row and file of the patient; the audit log keeps only who did it and the counts.
+
+        Rows go in one transaction; the patient's file folder is removed after
+        the commit (a crash in between is finished by the next reconcile, which
+        removes folders of patients that no longer exist).  On SQLite the WAL
+        is then checkpointed and truncated, and ``secure_delete`` has zeroed the
+        freed pages, so the data are gone from the database files too.
+        Backups made before migrations (``backups/``) are not touched.
+        """
+        with self._write() as conn:
+            p = conn.execute(sa.select(m.patients.c.pseudonym).where(m.patients.c.id == patient_id)).first()
+            if p is None:
+                raise StoreError(f"patient {patient_id}: not in the store")
+            wids = sa.select(m.wounds.c.id).where(m.wounds.c.patient_id == patient_id)
+            vids = sa.select(m.visits.c.id).where(m.visits.c.wound_id.in_(wids))
+            cids = sa.select(m.captures.c.id).where(m.captures.c.visit_id.in_(vids))
+            counts = {
+                "wounds": conn.execute(sa.select(sa.func.count()).select_from(wids.subquery())).scalar(),
+                "visits": conn.execute(sa.select(sa.func.count()).select_from(vids.subquery())).scalar(),
+                "captures": conn.execute(sa.select(sa.func.count()).select_from(cids.subquery())).scalar(),
+            }
+            counts["observations"] = conn.execute(m.observations.delete().where(m.observations.c.visit_id.in_(vids))).rowcount
+            counts["measurements"] = conn.execute(m.measurements.delete().where(m.measurements.c.visit_id.in_(vids))).rowcount
+            counts["files"] = conn.execute(m.capture_files.delete().where(m.capture_files.c.capture_id.in_(cids))).rowcount
+            conn.execute(m.captures.delete().where(m.captures.c.visit_id.in_(vids)))
+            conn.execute(m.visits.delete().where(m.visits.c.wound_id.in_(wids)))
+            conn.execute(m.wounds.delete().where(m.wounds.c.patient_id == patient_id))
+            conn.execute(m.patients.delete().where(m.patients.c.id == patient_id))
+            self._audit(conn, "delete_patient", actor, patient_id=patient_id, **{k: int(v) for k, v in counts.items()})
+        self.files.remove_tree(p.pseudonym)
+        if self.dialect == "sqlite":
+            with self.engine.connect() as conn:
+                conn.exec_driver_sql("PRAGMA wal_checkpoint(TRUNCATE)")
+        return {k: int(v) for k, v in counts.items()}
+
+    # -- export ---------------------------------------------------------------------------------
+    def export(self, source: str, fmt: str, out: str | Path, *, deidentify: bool = False,
+               actor: Actor | None = None) -> Path:
+        """Write ``source`` (``wound:ID``, ``visit:ID`` or a measure folder) as ``fmt`` to ``out``; audited."""
+        from ..export import export_source, write_export
+
+        src = export_source(source, store=self)
+        path = write_export(src, fmt, out, deidentify=deidentify)
+        with self._write() as conn:
+            self._audit(conn, "export", actor, patient_id=src.patient_id, wound_id=src.wound_id,
+                        source=source if ":" in source else "measure folder", format=fmt, deidentified=deidentify)
+        return path
+
+
+class _Tx:
+    """``with store._write() as conn:`` — one transaction, committed on success, rolled back on error."""
+
+    def __init__(self, engine: sa.Engine, *, write: bool) -> None:
+        self.engine, self.write = engine, write
+
+    def __enter__(self) -> sa.Connection:
+        self.conn = self.engine.connect()
+        if self.write:
+            self.conn = self.conn.execution_options(woundview_write=True)
+        self.tx = self.conn.begin()
+        return self.conn
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        try:
+            if exc_type is None:
+                self.tx.commit()
+            else:
+                self.tx.rollback()
+        finally:
+            self.conn.close()
+
+
+def _first(d: dict, *keys: str) -> str | None:
+    for k in keys:
+        if d.get(k) is not None:
+            return str(d[k])
+    return None
+
+
+def _check_clock_item(item: dict, clock_keys: tuple[str, ...], what: str) -> dict:
+    if not isinstance(item, dict):
+        raise InputError(f"{what}: expected an object with depth_mm and {', '.join(clock_keys)}")
+    out = {}
+    try:
+        depth = float(item["depth_mm"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise InputError(f"{what}: depth_mm missing or not a number in {item!r}") from exc
+    if not (0 <= depth < 1000):
+        raise InputError(f"{what}: depth_mm {depth} out of range")
+    out["depth_mm"] = depth
+    for k in clock_keys:
+        v = item.get(k)
+        if not isinstance(v, (int, float)) or isinstance(v, bool) or not (1 <= v <= 12) or v != int(v):
+            raise InputError(f"{what}: {k} must be a clock position 1–12 (12 = toward the head, or the heel "
+                             f"on a foot), got {v!r}")
+        out[k] = int(v)
+    return out

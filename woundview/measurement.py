@@ -1,0 +1,925 @@
+"""Wound-bed measurements on a labelled mesh: the reference method's and the clinical ones.
+
+Pipeline of this module (all in metres inside, mm / mm² / mm³ only in the returned
+:class:`~woundview.types.Measurements`):
+
+1. **Wound bed**: connected regions of wound faces (faces sharing an edge); the
+   largest by area is the bed (or the one asked for); the others are reported.
+   Holes in the bed (non-wound regions enclosed by it) smaller than
+   ``hole_fill_fraction`` of its area are filled — they are label noise, not skin
+   islands.
+2. **Boundary**: the bed's open edges; the loop of the longest component is the
+   outer boundary (an Eulerian circuit where a pinch vertex joins two loops, so
+   it is always one closed loop).  It is resampled at even arc length, smoothed with
+   a Savitzky–Golay filter (``mode="wrap"``, window a physical length), and a closed
+   periodic cubic B-spline is interpolated through the smoothed points.
+3. **Reference method**: perimeter = the spline's arc length (Gauss–Legendre
+   quadrature of |c'(u)| on every knot span); area = the sum of the bed's
+   triangle areas; box extents = ``trimesh.bounds.oriented_bounds`` of the bed's
+   vertices, largest → smallest.
+4. **Skin cap**: a robust polynomial height field ``z = f(x, y)`` (degree 4 by
+   default, Tukey-reweighted least squares on a MAD scale) over the plane of the
+   boundary, fitted to the mesh vertices in a ring just outside the boundary
+   (``ring_gap_m`` … ``ring_gap_m + ring width``).  Depth of a bed vertex = its
+   distance to the cap along the cap's normal (closest point on the cap, by
+   Gauss–Newton), positive below the skin; volume = ∫∫ (f − z_bed) dx dy over the
+   bed's projection.
+5. **Clinical length / width**: the head-to-toe direction projected onto the
+   boundary's plane gives x, the perpendicular on that plane y.  Length = the
+   extent of the smoothed boundary along x, measured as arc length along the cap
+   on the line y = ȳ through the two extreme points; width likewise along y.
+
+Uncertainty and quality: see :func:`measure_wound` and ``docs/measurements.md``.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+from typing import Any, Sequence
+
+import numpy as np
+
+from .errors import InputError
+from .types import MEASUREMENT_KEYS, Measurements, Mesh, Quality, WoundLabels
+
+log = logging.getLogger(__name__)
+
+#: the smallest detectable change is 2.77 σ (√2 · 1.96: the difference of two measurements, 95 %)
+SDC_FACTOR = 2.77
+
+HEAD_DIRECTIONS = {
+    "image-up": (0.0, -1.0, 0.0),
+    "image-down": (0.0, 1.0, 0.0),
+    "image-left": (-1.0, 0.0, 0.0),
+    "image-right": (1.0, 0.0, 0.0),
+}
+
+
+@dataclass(frozen=True)
+class MeasurementConfig:
+    """Parameters of the measurements (metres).
+
+    hole_fill_fraction: holes in the bed smaller than this fraction of its area are filled.
+    resample_spacing_m: the boundary is resampled at this arc-length step before smoothing.
+    smoothing_length_m: Savitzky–Golay window as a length along the boundary (at least
+        ``smoothing_edges`` median boundary edges, so that it spans several staircase steps).
+    smoothing_polyorder: Savitzky–Golay polynomial order (2 keeps a circle's curvature to 4th order).
+    ring_gap_m, ring_width_m: the skin ring for the cap starts this far outside the boundary and is
+        this wide (at least ``ring_width_fraction`` of the wound's equivalent radius).
+    cap_degree: degree of the polynomial skin cap (lowered when the ring has few points or gaps).
+    """
+
+    hole_fill_fraction: float = 0.05
+    resample_spacing_m: float = 0.00025
+    smoothing_length_m: float = 0.002
+    smoothing_edges: float = 3.0
+    smoothing_polyorder: int = 2
+    ring_gap_m: float = 0.001
+    ring_width_m: float = 0.005
+    ring_width_fraction: float = 0.3
+    cap_degree: int = 4
+    similar_bed_ratio: float = 0.5  # a second bed at least this fraction of the first → low confidence
+    min_bed_faces: int = 8
+    cap_residual_limit_m: float = 0.001
+    fit_residual_limit_m: float = 0.001
+    agreement_limit: float = 0.8  # per-keyframe IoU with the consensus below this → masks disagree
+    coverage_limit: float = 0.8  # fraction of bed vertices with depth data nearby
+    ring_coverage_limit: float = 0.6  # fraction of angular sectors around the wound with skin points
+
+    def __post_init__(self) -> None:
+        if self.smoothing_polyorder < 1:
+            raise InputError(f"smoothing_polyorder: expected >= 1, got {self.smoothing_polyorder}")
+        if not 0 <= self.cap_degree <= 6:
+            raise InputError(f"cap_degree: expected 0..6, got {self.cap_degree}")
+        for n in ("resample_spacing_m", "smoothing_length_m", "ring_width_m"):
+            if getattr(self, n) <= 0:
+                raise InputError(f"{n}: expected > 0, got {getattr(self, n)}")
+
+
+# --------------------------------------------------------------------------- head direction
+
+@dataclass(frozen=True)
+class HeadDirection:
+    spec: str
+    vector_camera: tuple[float, float, float]  # unit vector in the reference camera frame
+
+    def to_dict(self) -> dict:
+        return {"spec": self.spec, "vector_camera": [round(v, 6) for v in self.vector_camera]}
+
+
+def parse_head_direction(spec: str | Sequence[float] | HeadDirection) -> HeadDirection:
+    """``image-up|image-down|image-left|image-right|X,Y,Z`` → a unit vector in the reference camera frame.
+
+    image-up is −Y of the reference camera (OpenCV axes: +Y is down in the image).
+    """
+    if isinstance(spec, HeadDirection):
+        return spec
+    if isinstance(spec, str):
+        s = spec.strip().lower()
+        if s in HEAD_DIRECTIONS:
+            return HeadDirection(s, HEAD_DIRECTIONS[s])
+        try:
+            v = np.array([float(p) for p in s.split(",")])
+        except ValueError:
+            raise InputError(f"head direction {spec!r}: expected one of {', '.join(HEAD_DIRECTIONS)} "
+                             f"or three numbers X,Y,Z") from None
+        name = spec.strip()
+    else:
+        v = np.asarray(spec, float).reshape(-1)
+        name = ",".join(f"{x:g}" for x in v)
+    if v.shape != (3,) or not np.all(np.isfinite(v)) or np.linalg.norm(v) < 1e-9:
+        raise InputError(f"head direction {spec!r}: expected a non-zero vector of three finite numbers X,Y,Z")
+    v = v / np.linalg.norm(v)
+    return HeadDirection(name, (float(v[0]), float(v[1]), float(v[2])))
+
+
+# --------------------------------------------------------------------------- mesh topology
+
+class MeshTopology:
+    """Edge and face-adjacency tables of a triangle mesh, built once and reused by every subset."""
+
+    def __init__(self, faces: np.ndarray) -> None:
+        F = len(faces)
+        e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+        e.sort(axis=1)
+        self.edge_vertices, inv = np.unique(e, axis=0, return_inverse=True)
+        inv = inv.reshape(-1)
+        self.face_edges = inv.reshape(3, F).T  # (F, 3) edge ids
+        edge_face = np.tile(np.arange(F), 3)
+        order = np.argsort(inv, kind="stable")
+        se, sf = inv[order], edge_face[order]
+        same = se[1:] == se[:-1]
+        self.adjacency = np.stack([sf[:-1][same], sf[1:][same]], axis=1)  # (A, 2) face pairs sharing an edge
+        self.edge_count = np.bincount(inv, minlength=len(self.edge_vertices))
+        self.n_faces = F
+
+    def components(self, face_mask: np.ndarray) -> tuple[int, np.ndarray]:
+        """Connected components (edge-sharing) of the faces in ``face_mask`` → (count, label per face, −1 outside)."""
+        from scipy.sparse import coo_matrix
+        from scipy.sparse.csgraph import connected_components
+
+        idx = np.flatnonzero(face_mask)
+        lab = np.full(self.n_faces, -1)
+        if idx.size == 0:
+            return 0, lab
+        local = np.full(self.n_faces, -1)
+        local[idx] = np.arange(idx.size)
+        a = local[self.adjacency]
+        a = a[(a >= 0).all(axis=1)]
+        g = coo_matrix((np.ones(len(a)), (a[:, 0], a[:, 1])), shape=(idx.size, idx.size))
+        n, c = connected_components(g, directed=False)
+        lab[idx] = c
+        return int(n), lab
+
+    def open_edges(self, face_mask: np.ndarray) -> np.ndarray:
+        """Edge ids used exactly once by the faces in ``face_mask``."""
+        cnt = np.bincount(self.face_edges[face_mask].reshape(-1), minlength=len(self.edge_vertices))
+        return np.flatnonzero(cnt == 1)
+
+    @property
+    def border_edges(self) -> np.ndarray:
+        return np.flatnonzero(self.edge_count == 1)
+
+
+# --------------------------------------------------------------------------- bed and boundary
+
+@dataclass
+class BedSelection:
+    faces: np.ndarray  # bool (F,) — the chosen bed, holes filled
+    area_m2: float
+    others_m2: list[float]  # areas of the other wound regions, largest first
+    rank: int  # 0 = the largest
+    filled_holes: int
+    open_holes: int  # holes left open (too large to be label noise)
+
+
+def select_bed(mesh: Mesh, face_labels: np.ndarray, *, topology: MeshTopology | None = None,
+               rank: int = 0, face: int | None = None,
+               hole_fill_fraction: float = 0.05) -> BedSelection | None:
+    """Choose the wound bed among the connected wound regions (None when there is no wound face).
+
+    ``rank`` picks the n-th largest region; ``face`` (a face index) picks the region containing it.
+    """
+    topo = topology or MeshTopology(mesh.faces)
+    areas = mesh.face_areas_m2()
+    n, lab = topo.components(face_labels)
+    if n == 0:
+        return None
+    comp_area = np.bincount(lab[lab >= 0], weights=areas[lab >= 0], minlength=n)
+    order = np.argsort(-comp_area, kind="stable")
+    if face is not None:
+        if not 0 <= face < mesh.n_faces:
+            raise InputError(f"bed face {face}: expected a face index in [0, {mesh.n_faces})")
+        if lab[face] < 0:
+            raise InputError(f"bed face {face}: that face is not labelled wound")
+        chosen = int(lab[face])
+    else:
+        if not 0 <= rank < n:
+            raise InputError(f"bed rank {rank}: there are {n} wound region(s)")
+        chosen = int(order[rank])
+    bed = lab == chosen
+    bed_area = float(comp_area[chosen])
+    # Holes: components of the complement that touch neither the mesh border nor another region's outside.
+    border_faces = np.zeros(mesh.n_faces, bool)
+    be = topo.border_edges
+    if be.size:
+        border_faces = np.isin(topo.face_edges, be).any(axis=1)
+    nc, clab = topo.components(~bed)
+    filled = open_holes = 0
+    if nc > 1:
+        touches = np.bincount(clab[border_faces & (clab >= 0)], minlength=nc) > 0
+        carea = np.bincount(clab[clab >= 0], weights=areas[clab >= 0], minlength=nc)
+        # the largest complement region is the outside even on a closed mesh
+        outside = int(np.argmax(carea))
+        for c in range(nc):
+            if c == outside or touches[c]:
+                continue
+            if carea[c] <= hole_fill_fraction * bed_area:
+                bed |= clab == c
+                filled += 1
+            else:
+                open_holes += 1
+    others = [float(comp_area[c]) for c in order if c != chosen]
+    return BedSelection(bed, float(areas[bed].sum()), others, int(np.flatnonzero(order == chosen)[0]),
+                        filled, open_holes)
+
+
+@dataclass
+class Boundary:
+    vertex_loop: np.ndarray  # vertex indices of the outer loop, in order (not repeated at the end)
+    raw_m: np.ndarray  # (N, 3) the loop's vertex positions
+    smoothed_m: np.ndarray  # (M, 3) resampled and Savitzky–Golay smoothed
+    spline: Any  # FITPACK tck of the periodic cubic spline, parameter = chord length of the smoothed points
+    perimeter_m: float
+    raw_length_m: float
+    loops: int  # boundary loops of the bed (1 + holes left open)
+    touches_mesh_border: bool
+    window: int  # Savitzky–Golay window (samples)
+    spacing_m: float
+    polyorder: int = 2
+
+    def sample(self, n: int = 512) -> np.ndarray:
+        t, k = self.spline[0], self.spline[2]
+        u = np.linspace(t[k], t[-k - 1], n, endpoint=False)
+        return spline_eval(self.spline, u)
+
+
+def _order_loop(edges: np.ndarray) -> np.ndarray:
+    """Vertex order of one closed loop of edges (an Eulerian circuit when a vertex has degree > 2)."""
+    verts, inv = np.unique(edges, return_inverse=True)
+    inv = inv.reshape(-1, 2)
+    deg = np.bincount(inv.reshape(-1), minlength=len(verts))
+    if np.all(deg == 2):
+        nbr = np.full((len(verts), 2), -1)
+        fill = np.zeros(len(verts), int)
+        for a, b in inv:
+            nbr[a, fill[a]] = b
+            fill[a] += 1
+            nbr[b, fill[b]] = a
+            fill[b] += 1
+        order = [0]
+        prev, cur = -1, 0
+        for _ in range(len(verts) - 1):
+            nxt = nbr[cur, 0] if nbr[cur, 0] != prev else nbr[cur, 1]
+            prev, cur = cur, nxt
+            order.append(cur)
+        return verts[np.asarray(order)]
+    import networkx as nx
+
+    g = nx.MultiGraph()
+    g.add_edges_from(map(tuple, inv))
+    if not nx.is_eulerian(g):
+        g = nx.eulerize(g)
+    circuit = [u for u, _v in nx.eulerian_circuit(g, source=int(inv[0, 0]))]
+    return verts[np.asarray(circuit)]
+
+
+def boundary_loop(mesh: Mesh, bed_faces: np.ndarray, *, topology: MeshTopology | None = None
+                  ) -> tuple[np.ndarray, int, bool]:
+    """The bed's outer boundary as ordered vertex indices → (loop, number of loops, touches the mesh border)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    topo = topology or MeshTopology(mesh.faces)
+    eids = topo.open_edges(bed_faces)
+    if eids.size < 3:
+        raise InputError("wound bed: it has no open boundary (a closed surface)")
+    ev = topo.edge_vertices[eids]
+    verts, inv = np.unique(ev, return_inverse=True)
+    inv = inv.reshape(-1, 2)
+    g = coo_matrix((np.ones(len(inv)), (inv[:, 0], inv[:, 1])), shape=(len(verts), len(verts)))
+    n, lab = connected_components(g, directed=False)
+    elab = lab[inv[:, 0]]
+    seg = np.linalg.norm(mesh.vertices_m[ev[:, 0]] - mesh.vertices_m[ev[:, 1]], axis=1)
+    length = np.bincount(elab, weights=seg, minlength=n)
+    outer = int(np.argmax(length))
+    loop = _order_loop(ev[elab == outer])
+    touches = bool(np.isin(eids[elab == outer], topo.border_edges).any())
+    return loop, int(n), touches
+
+
+def _closed_arclength(p: np.ndarray) -> np.ndarray:
+    seg = np.linalg.norm(np.diff(np.vstack([p, p[:1]]), axis=0), axis=1)
+    return np.concatenate([[0.0], np.cumsum(seg)])
+
+
+def resample_closed(p: np.ndarray, spacing_m: float, *, min_points: int = 64, max_points: int = 4096
+                    ) -> tuple[np.ndarray, float]:
+    """Resample a closed polyline at even arc-length steps → (points, actual spacing)."""
+    s = _closed_arclength(p)
+    L = s[-1]
+    n = int(np.clip(np.ceil(L / spacing_m), min_points, max_points))
+    u = np.linspace(0.0, L, n, endpoint=False)
+    q = np.vstack([p, p[:1]])
+    out = np.stack([np.interp(u, s, q[:, i]) for i in range(3)], axis=1)
+    return out, L / n
+
+
+def periodic_spline(points: np.ndarray):
+    """A closed periodic cubic B-spline interpolating ``points`` → FITPACK ``tck`` (parameter = chord length).
+
+    ``splprep(per=1, s=0)``: 0.2 ms for 400 points, against 60 ms for ``make_interp_spline(bc_type="periodic")``.
+    """
+    from scipy.interpolate import splprep
+
+    u = _closed_arclength(points)
+    keep = np.concatenate([[True], np.diff(u) > 1e-12])
+    q = np.vstack([points, points[:1]])[keep]
+    tck, _ = splprep(q.T, u=u[keep], per=1, s=0, k=3)
+    return tck
+
+
+def spline_eval(tck, u: np.ndarray, der: int = 0) -> np.ndarray:
+    from scipy.interpolate import splev
+
+    return np.stack(splev(u, tck, der=der), axis=-1)
+
+
+def spline_length(tck, nodes: int = 5) -> float:
+    """Arc length of a B-spline curve: Gauss–Legendre quadrature of |c'(u)| on every knot span."""
+    t, k = tck[0], tck[2]
+    knots = np.unique(t[k:len(t) - k])
+    x, w = np.polynomial.legendre.leggauss(nodes)
+    a, b = knots[:-1], knots[1:]
+    mid, half = (a + b) / 2, (b - a) / 2
+    u = (mid[:, None] + half[:, None] * x[None, :]).reshape(-1)
+    speed = np.linalg.norm(spline_eval(tck, u, 1), axis=1).reshape(len(a), nodes)
+    return float(np.sum(half * (speed @ w)))
+
+
+def savgol_coefficients(window: int, polyorder: int) -> np.ndarray:
+    """Savitzky–Golay smoothing weights: the centre value of the least-squares polynomial over the window.
+
+    The same numbers as ``scipy.signal.savgol_coeffs(window, polyorder)`` (tested), without importing
+    scipy.signal (1 s here, it pulls in scipy.stats).
+    """
+    half = window // 2
+    x = np.arange(-half, half + 1, dtype=float)
+    A = np.vander(x, polyorder + 1, increasing=True)
+    return np.linalg.pinv(A)[0]
+
+
+def savgol_wrap(p: np.ndarray, window: int, polyorder: int) -> np.ndarray:
+    """Savitzky–Golay smoothing of a closed sequence (rows), wrapping around its ends."""
+    c = savgol_coefficients(window, polyorder)
+    half = window // 2
+    idx = (np.arange(len(p))[:, None] + np.arange(-half, half + 1)[None, :]) % len(p)
+    return np.tensordot(p[idx], c, axes=([1], [0]))
+
+
+def smooth_boundary(raw_m: np.ndarray, *, config: MeasurementConfig = MeasurementConfig()
+                    ) -> tuple[np.ndarray, Any, int, float]:
+    """Resample, Savitzky–Golay smooth (wrap) and spline a closed boundary → (smoothed, tck, window, spacing)."""
+    edge = np.linalg.norm(np.diff(np.vstack([raw_m, raw_m[:1]]), axis=0), axis=1)
+    p, spacing = resample_closed(raw_m, config.resample_spacing_m)
+    length = max(config.smoothing_length_m, config.smoothing_edges * float(np.median(edge)))
+    win = int(round(length / spacing)) | 1
+    win = max(win, config.smoothing_polyorder + 2 + (config.smoothing_polyorder % 2 == 0))
+    if win >= len(p):
+        win = len(p) - 1 if (len(p) - 1) % 2 else len(p) - 2
+    if win > config.smoothing_polyorder:
+        p = savgol_wrap(p, win, config.smoothing_polyorder)
+    return p, periodic_spline(p), int(win), float(spacing)
+
+
+def measure_boundary(mesh: Mesh, bed_faces: np.ndarray, *, topology: MeshTopology | None = None,
+                     config: MeasurementConfig = MeasurementConfig(), open_loops: int | None = None) -> Boundary:
+    loop, n_loops, touches = boundary_loop(mesh, bed_faces, topology=topology)
+    raw = mesh.vertices_m[loop]
+    smoothed, spl, win, spacing = smooth_boundary(raw, config=config)
+    return Boundary(loop, raw, smoothed, spl, spline_length(spl), float(_closed_arclength(raw)[-1]),
+                    n_loops, touches, win, spacing, config.smoothing_polyorder)
+
+
+# --------------------------------------------------------------------------- skin cap
+
+def _monomials(degree: int) -> list[tuple[int, int]]:
+    return [(i, d - i) for d in range(degree + 1) for i in range(d, -1, -1)]
+
+
+@dataclass
+class SkinCap:
+    """A polynomial height field ``z = f(x, y)`` in a local frame (origin, axes rows x, y, n).
+
+    ``n`` points out of the skin (toward the reference camera).  Coordinates are scaled by
+    ``scale_m`` inside the polynomial for conditioning.
+    """
+
+    origin_m: np.ndarray
+    axes: np.ndarray  # (3, 3) rows: x (head), y, n (outward normal)
+    coef: np.ndarray
+    degree: int
+    scale_m: float
+    residual_rms_m: float  # robust RMS of the ring's residuals
+    ring_points: int
+    ring_coverage: float  # fraction of 24 angular sectors around the wound holding ring points
+
+    def to_local(self, p_m: np.ndarray) -> np.ndarray:
+        return (np.asarray(p_m) - self.origin_m) @ self.axes.T
+
+    def to_world(self, q: np.ndarray) -> np.ndarray:
+        return np.asarray(q) @ self.axes + self.origin_m
+
+    def _design(self, x, y, dx=0, dy=0):
+        xs, ys = x / self.scale_m, y / self.scale_m
+        cols = []
+        for i, j in _monomials(self.degree):
+            if i < dx or j < dy:
+                cols.append(np.zeros_like(xs))
+                continue
+            c = 1.0
+            for t in range(dx):
+                c *= i - t
+            for t in range(dy):
+                c *= j - t
+            cols.append(c * xs ** (i - dx) * ys ** (j - dy) / self.scale_m ** (dx + dy))
+        return np.stack(cols, axis=-1)
+
+    def height(self, x, y):
+        return self._design(np.asarray(x, float), np.asarray(y, float)) @ self.coef
+
+    def gradient(self, x, y):
+        x, y = np.asarray(x, float), np.asarray(y, float)
+        return self._design(x, y, 1, 0) @ self.coef, self._design(x, y, 0, 1) @ self.coef
+
+    def depth_below(self, q: np.ndarray, iterations: int = 6) -> tuple[np.ndarray, np.ndarray]:
+        """Signed distance of local points (N, 3) to the cap along its normal (positive below the cap)
+        and the foot points on the cap (N, 3), both in local coordinates."""
+        x, y, z = q[:, 0].copy(), q[:, 1].copy(), q[:, 2]
+        u, v = x.copy(), y.copy()
+        for _ in range(iterations):  # Gauss–Newton for the closest point (u, v, f(u, v))
+            f = self.height(u, v)
+            fu, fv = self.gradient(u, v)
+            r = np.stack([u - x, v - y, f - z], axis=1)
+            J = np.stack([np.stack([np.ones_like(u), np.zeros_like(u), fu], 1),
+                          np.stack([np.zeros_like(u), np.ones_like(u), fv], 1)], axis=2)  # (N, 3, 2)
+            JtJ = np.einsum("nki,nkj->nij", J, J)
+            Jtr = np.einsum("nki,nk->ni", J, r)
+            step = np.linalg.solve(JtJ, -Jtr[..., None])[..., 0]
+            u, v = u + step[:, 0], v + step[:, 1]
+        f = self.height(u, v)
+        d = np.sqrt((u - x) ** 2 + (v - y) ** 2 + (f - z) ** 2)
+        return np.where(self.height(x, y) >= z, d, -d), np.stack([u, v, f], axis=1)
+
+
+def _plane_frame(points: np.ndarray, head: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """(origin, axes rows x, y, n, |head projected|) of the best plane through points, n toward the camera."""
+    c = points.mean(axis=0)
+    _, _, vt = np.linalg.svd(points - c, full_matrices=False)
+    n = vt[2]
+    if np.dot(n, -c) < 0:  # the camera (origin of the reference frame) sees the skin's outer side
+        n = -n
+    hp = head - np.dot(head, n) * n
+    norm = float(np.linalg.norm(hp))
+    x = hp / norm if norm > 1e-6 else vt[0]
+    y = np.cross(n, x)
+    return c, np.stack([x, y, n]), norm
+
+
+def fit_skin_cap(mesh: Mesh, bed_faces: np.ndarray, boundary_m: np.ndarray, head: np.ndarray, *,
+                 config: MeasurementConfig = MeasurementConfig()) -> tuple[SkinCap, float]:
+    """Fit the skin cap to the ring of mesh vertices just outside the boundary → (cap, |head on plane|)."""
+    from scipy.spatial import cKDTree
+
+    origin, axes, head_norm = _plane_frame(boundary_m, head)
+    q_b = (boundary_m - origin) @ axes.T
+    in_bed = np.zeros(mesh.n_vertices, bool)
+    in_bed[mesh.faces[bed_faces].reshape(-1)] = True
+    q = (mesh.vertices_m - origin) @ axes.T
+    poly2 = q_b[:, :2]
+    area2 = 0.5 * abs(np.dot(poly2[:, 0], np.roll(poly2[:, 1], -1)) - np.dot(poly2[:, 1], np.roll(poly2[:, 0], -1)))
+    r_eq = float(np.sqrt(area2 / np.pi))
+    width = max(config.ring_width_m, config.ring_width_fraction * r_eq)
+    reach = config.ring_gap_m + width
+    lo, hi = poly2.min(axis=0) - reach, poly2.max(axis=0) + reach
+    near = np.flatnonzero(~in_bed & np.all((q[:, :2] >= lo) & (q[:, :2] <= hi), axis=1))
+    dist, nearest = cKDTree(poly2).query(q[near, :2], distance_upper_bound=reach + 1e-9)
+    ok = np.isfinite(dist) & (dist >= config.ring_gap_m)
+    cand, nearest = near[ok], nearest[ok]
+    # outside = on the outer side of the nearest boundary sample (the boundary is dense and smooth)
+    tangent = np.roll(poly2, -1, axis=0) - np.roll(poly2, 1, axis=0)
+    outward = np.stack([tangent[:, 1], -tangent[:, 0]], 1)
+    if area2 > 0 and np.dot(poly2[:, 0], np.roll(poly2[:, 1], -1)) - np.dot(poly2[:, 1], np.roll(poly2[:, 0], -1)) < 0:
+        outward = -outward  # clockwise loop
+    outside = np.einsum("ij,ij->i", q[cand, :2] - poly2[nearest], outward[nearest]) > 0
+    ring = q[cand[outside]]
+    ang = np.arctan2(ring[:, 1] - q_b[:, 1].mean(), ring[:, 0] - q_b[:, 0].mean())
+    sectors = np.unique(np.floor((ang + np.pi) / (2 * np.pi) * 24).astype(int) % 24).size if len(ring) else 0
+    coverage = sectors / 24.0
+    degree = config.cap_degree
+    if coverage < 0.9:
+        degree = min(degree, 2)
+    while degree > 0 and len(ring) < 3 * len(_monomials(degree)):
+        degree -= 1
+    scale = max(r_eq + config.ring_gap_m + width, 1e-4)
+    cap = SkinCap(origin, axes, np.zeros(len(_monomials(degree))), degree, scale, np.inf, len(ring), coverage)
+    if len(ring) == 0:
+        return cap, head_norm
+    A = cap._design(ring[:, 0], ring[:, 1])
+    w = np.ones(len(ring))
+    coef = np.zeros(A.shape[1])
+    for _ in range(8):  # Tukey biweight IRLS on a MAD scale
+        Aw = A * w[:, None]
+        coef = np.linalg.lstsq(Aw.T @ A, Aw.T @ ring[:, 2], rcond=None)[0]
+        r = ring[:, 2] - A @ coef
+        s = 1.4826 * np.median(np.abs(r - np.median(r))) + 1e-7
+        c = 4.685 * s
+        w = np.where(np.abs(r) < c, (1 - (r / c) ** 2) ** 2, 0.0)
+    r = ring[:, 2] - A @ coef
+    inl = w > 0
+    cap.coef = coef
+    cap.residual_rms_m = float(np.sqrt(np.mean(r[inl] ** 2))) if inl.any() else float("inf")
+    return cap, head_norm
+
+
+# --------------------------------------------------------------------------- the measurements
+
+@dataclass
+class Geometry:
+    """Everything measured on one bed, in metres (before the conversion to the reported units)."""
+
+    values_mm: dict[str, float]
+    bed: BedSelection
+    boundary: Boundary
+    cap: SkinCap
+    head_on_plane: float  # |head direction projected on the skin plane| (1 = in the plane)
+    length_axis_m: np.ndarray  # the head-to-toe direction on the skin plane (reference camera frame)
+    bed_vertices: np.ndarray
+    min_edge_m: float
+    median_edge_m: float
+    projected_area_m2: float
+    negative_volume_mm3: float
+
+
+def _min_area_rectangle(p2: np.ndarray) -> tuple[float, float]:
+    """Sides of the minimum-area rectangle of 2D points (one side is flush with a hull edge)."""
+    from scipy.spatial import ConvexHull, QhullError
+
+    try:
+        h = p2[ConvexHull(p2).vertices]
+    except (QhullError, ValueError):  # collinear
+        return float(np.ptp(p2 @ _principal_axis(p2))), 0.0
+    e = np.roll(h, -1, axis=0) - h
+    d = e / np.maximum(np.linalg.norm(e, axis=1, keepdims=True), 1e-300)
+    a = h @ d.T  # (m, edges): coordinate along each edge direction
+    b = h @ np.stack([-d[:, 1], d[:, 0]], 1).T
+    w, l = np.ptp(a, axis=0), np.ptp(b, axis=0)
+    i = int(np.argmin(w * l))
+    return float(w[i]), float(l[i])
+
+
+def _principal_axis(p: np.ndarray) -> np.ndarray:
+    _, _, vt = np.linalg.svd(p - p.mean(axis=0), full_matrices=False)
+    return vt[0]
+
+
+def _box_for_normal(pts: np.ndarray, n: np.ndarray) -> tuple[float, np.ndarray]:
+    """(volume, extents) of the smallest box with one face perpendicular to ``n``."""
+    n = n / np.linalg.norm(n)
+    ref = np.array([1.0, 0, 0]) if abs(n[0]) < 0.9 else np.array([0, 1.0, 0])
+    u = np.cross(n, ref)
+    u /= np.linalg.norm(u)
+    v = np.cross(n, u)
+    h = float(np.ptp(pts @ n))
+    w, l = _min_area_rectangle(pts @ np.stack([u, v], 1))
+    return w * l * h, np.array([w, l, h])
+
+
+def box_extents(points: np.ndarray) -> np.ndarray:
+    """Extents of the minimum-volume bounding box, largest → smallest.
+
+    The search of ``trimesh.bounds.oriented_bounds`` — a box face flush with a convex-hull facet,
+    the minimum-area rectangle within that face's plane — on scipy's ``ConvexHull`` (the ``measure``
+    command then never imports trimesh, 0.5 s) and coarse to fine: a wound bed is a sheet whose
+    every vertex is on the hull (4000 facets for 2000 vertices, 4 s exhaustively), so the facet
+    normals are binned at ≈ 4.6° and scored on a subsample of ≤ 300 hull points, every facet within
+    5° of the 4 best bins is scored on it too, and the 10 best are scored exactly (≈ 0.1 s).  Flat point sets get the minimum-area
+    rectangle in their plane and a zero third extent.
+    """
+    from scipy.spatial import ConvexHull, QhullError
+
+    p = np.asarray(points, float)
+    if len(p) < 3:
+        return np.array([float(np.ptp(p @ _principal_axis(p))) if len(p) > 1 else 0.0, 0.0, 0.0])
+    c = p.mean(axis=0)
+    _, sv, vt = np.linalg.svd(p - c, full_matrices=False)
+    scale = sv[0] if sv.size and sv[0] > 0 else 1.0
+    if sv.size >= 3 and sv[2] > 1e-9 * scale:
+        try:
+            hull = ConvexHull(p)
+        except QhullError:
+            hull = None
+        if hull is not None:
+            hp = p[hull.vertices]
+            normals = np.unique(np.round(hull.equations[:, :3], 9), axis=0)
+            normals = normals / np.linalg.norm(normals, axis=1, keepdims=True)
+            normals = np.vstack([normals, vt])  # the principal axes as candidates too
+            keys = np.round(normals / 0.08).astype(np.int64)
+            _, rep = np.unique(keys, axis=0, return_index=True)
+            sub = hp[:: max(1, len(hp) // 300)]
+            approx = np.array([_box_for_normal(sub, normals[i])[0] for i in rep])
+            best = normals[rep[np.argsort(approx)[:4]]]
+            close = np.flatnonzero((normals @ best.T).max(axis=1) >= np.cos(np.deg2rad(5.0)))
+            approx = np.array([_box_for_normal(sub, normals[i])[0] for i in close])
+            final = close[np.argsort(approx)[:10]]
+            vol, ext = min((_box_for_normal(hp, normals[i]) for i in final), key=lambda r: r[0])
+            return np.sort(ext)[::-1]
+    q = (p - c) @ vt.T  # flat (or degenerate): rectangle in the principal plane
+    w, l = _min_area_rectangle(q[:, :2])
+    return np.sort(np.array([w, l, float(np.ptp(q[:, 2])) if q.shape[1] > 2 else 0.0]))[::-1]
+
+
+def _surface_extent(cap: SkinCap, pts_local: np.ndarray, axis: int) -> float:
+    """Extent of the points along a local axis (0 = x, 1 = y), as arc length along the cap."""
+    a = pts_local[:, axis]
+    i0, i1 = int(np.argmin(a)), int(np.argmax(a))
+    other = 1 - axis
+    c = 0.5 * (pts_local[i0, other] + pts_local[i1, other])
+    s = np.linspace(a[i0], a[i1], 257)
+    if axis == 0:
+        g = cap.gradient(s, np.full_like(s, c))[0]
+    else:
+        g = cap.gradient(np.full_like(s, c), s)[1]
+    return float(np.trapezoid(np.sqrt(1 + g ** 2), s)) if hasattr(np, "trapezoid") else float(
+        np.trapz(np.sqrt(1 + g ** 2), s))
+
+
+def measure_geometry(mesh: Mesh, face_labels: np.ndarray, head: HeadDirection, *,
+                     topology: MeshTopology | None = None, config: MeasurementConfig = MeasurementConfig(),
+                     bed_rank: int = 0, bed_face: int | None = None) -> Geometry | str:
+    """The measurements of one labelling; a string says why there are none."""
+    topo = topology or MeshTopology(mesh.faces)
+    bed = select_bed(mesh, face_labels, topology=topo, rank=bed_rank, face=bed_face,
+                     hole_fill_fraction=config.hole_fill_fraction)
+    if bed is None:
+        return "no wound faces on the mesh"
+    if np.count_nonzero(bed.faces) < config.min_bed_faces:
+        return f"the wound bed has only {np.count_nonzero(bed.faces)} face(s) (fewer than {config.min_bed_faces})"
+    try:
+        boundary = measure_boundary(mesh, bed.faces, topology=topo, config=config)
+    except InputError as exc:
+        return str(exc)
+    h = np.asarray(head.vector_camera)
+    cap, head_norm = fit_skin_cap(mesh, bed.faces, boundary.smoothed_m, h, config=config)
+    bf = mesh.faces[bed.faces]
+    vids = np.unique(bf)
+    V = mesh.vertices_m
+    ext = box_extents(V[vids])
+    # depth and volume
+    q = cap.to_local(V)
+    depth_v = np.zeros(mesh.n_vertices)
+    foot = q.copy()
+    if np.isfinite(cap.residual_rms_m):
+        depth_v[vids], foot[vids] = cap.depth_below(q[vids])
+        hdiff = cap.height(q[:, 0], q[:, 1]) - q[:, 2]
+    else:
+        hdiff = np.zeros(mesh.n_vertices)
+    tri = q[bf]
+    proj = 0.5 * np.abs((tri[:, 1, 0] - tri[:, 0, 0]) * (tri[:, 2, 1] - tri[:, 0, 1])
+                        - (tri[:, 2, 0] - tri[:, 0, 0]) * (tri[:, 1, 1] - tri[:, 0, 1]))
+    # mean depth: weighted by the area of each bed face projected onto the cap along the cap's normals
+    ft = foot[bf]
+    cap_area = 0.5 * np.linalg.norm(np.cross(ft[:, 1] - ft[:, 0], ft[:, 2] - ft[:, 0]), axis=1)
+    face_depth = depth_v[bf].mean(axis=1)
+    mean_depth = float(np.sum(cap_area * face_depth) / max(cap_area.sum(), 1e-300))
+    signed_vol = proj * hdiff[bf].mean(axis=1)
+    volume = float(signed_vol.sum())
+    # clinical length / width along the skin
+    pts = cap.to_local(boundary.sample(1024))
+    length = _surface_extent(cap, pts, 0)
+    width = _surface_extent(cap, pts, 1)
+    areas = mesh.face_areas_m2()
+    e = np.linalg.norm(V[bf[:, [1, 2, 0]]] - V[bf], axis=2)
+    vals = {
+        "perimeter_mm": boundary.perimeter_m * 1e3,
+        "area_mm2": float(areas[bed.faces].sum()) * 1e6,
+        "box_length_mm": float(ext[0]) * 1e3,
+        "box_width_mm": float(ext[1]) * 1e3,
+        "box_depth_mm": float(ext[2]) * 1e3,
+        "length_mm": length * 1e3,
+        "width_mm": width * 1e3,
+        "max_depth_mm": max(float(depth_v[vids].max()), 0.0) * 1e3,
+        "mean_depth_mm": max(mean_depth, 0.0) * 1e3,
+        "volume_mm3": max(volume, 0.0) * 1e9,
+    }
+    return Geometry(vals, bed, boundary, cap, head_norm, cap.axes[0].copy(), vids, float(e.min()),
+                    float(np.median(e)), float(proj.sum()), float(-signed_vol[signed_vol < 0].sum()) * 1e9)
+
+
+def propagated_uncertainty(g: Geometry, *, surface_sigma_m: float = 0.0) -> dict[str, float]:
+    """1σ terms propagated from the boundary's quantisation and the surface noise (mm units).
+
+    * The boundary is located to about one mesh edge: σ_b = median bed edge / √12 (a uniform error
+      over one edge, taken as systematic along the whole boundary, so not averaged down).
+      Area σ = perimeter · σ_b; perimeter σ = 2π σ_b; each extent σ = √2 σ_b (two ends).
+    * The surface: σ_s (the reconstruction's fit residual or registration RMSE) on the deepest
+      point and on the box's smallest extent; the cap's level is known to
+      σ_cap = cap RMS / √(ring points / 10) (ring residuals correlated over ~10 neighbours).
+      max depth σ = √(σ_s² + σ_cap²); mean depth σ = √(σ_cap² + σ_s² / bed vertices);
+      volume σ = √((projected area · σ_mean)² + (perimeter · σ_b · mean depth)²).
+    """
+    sb = g.median_edge_m / np.sqrt(12.0)
+    ss = float(surface_sigma_m or 0.0)
+    rms = g.cap.residual_rms_m if np.isfinite(g.cap.residual_rms_m) else 0.0
+    s_cap = rms / np.sqrt(max(g.cap.ring_points / 10.0, 1.0))
+    P = g.boundary.perimeter_m
+    s_mean = np.sqrt(s_cap ** 2 + ss ** 2 / max(len(g.bed_vertices), 1))
+    mean_depth = g.values_mm["mean_depth_mm"] / 1e3
+    out = {
+        "perimeter_mm": 2 * np.pi * sb * 1e3,
+        "area_mm2": P * sb * 1e6,
+        "box_length_mm": np.sqrt(2) * sb * 1e3,
+        "box_width_mm": np.sqrt(2) * sb * 1e3,
+        "box_depth_mm": np.sqrt(2 * ss ** 2 + sb ** 2) * 1e3,
+        "length_mm": np.sqrt(2) * sb * 1e3,
+        "width_mm": np.sqrt(2) * sb * 1e3,
+        "max_depth_mm": np.sqrt(ss ** 2 + s_cap ** 2) * 1e3,
+        "mean_depth_mm": s_mean * 1e3,
+        "volume_mm3": np.sqrt((g.projected_area_m2 * s_mean) ** 2 + (P * sb * mean_depth) ** 2) * 1e9,
+    }
+    return {k: float(v) for k, v in out.items()}
+
+
+def jackknife_sigma(full: dict[str, float], subsets: list[dict[str, float]]) -> dict[str, float]:
+    """Jackknife standard error from leave-one-out values: √((n−1)/n · Σ (θ_i − θ̄)²)."""
+    n = len(subsets)
+    out = {}
+    for k in MEASUREMENT_KEYS:
+        vals = np.array([s[k] for s in subsets if s.get(k) is not None], float)
+        if n < 2 or len(vals) < n:
+            out[k] = float("nan")
+            continue
+        out[k] = float(np.sqrt((n - 1) / n * np.sum((vals - vals.mean()) ** 2)))
+    return out
+
+
+@dataclass
+class MeasureOutcome:
+    """The result of :func:`measure_wound`: the numbers and the geometry they were taken from."""
+
+    measurements: Measurements
+    geometry: Geometry | None
+    face_labels: np.ndarray  # the labelling measured (before the bed was chosen)
+    subsets: list[dict[str, float] | None] = field(default_factory=list)  # leave-one-keyframe-out values
+
+    @property
+    def bed_faces(self) -> np.ndarray | None:
+        return None if self.geometry is None else self.geometry.bed.faces
+
+    def boundary_json(self) -> dict:
+        if self.geometry is None:
+            return {"frame": "reference_camera", "units": "m", "closed": True, "points": []}
+        b = self.geometry.boundary
+        return {"frame": "reference_camera", "units": "m", "closed": True,
+                "points": np.round(b.smoothed_m, 7).tolist(),
+                "raw_vertex_indices": b.vertex_loop.tolist(),
+                "savgol_window": b.window, "savgol_polyorder": b.polyorder, "spacing_m": b.spacing_m,
+                "perimeter_m": b.perimeter_m}
+
+
+def measure_wound(mesh: Mesh, labels: WoundLabels | np.ndarray, *,
+                  head_direction: str | Sequence[float] | HeadDirection = "image-up",
+                  config: MeasurementConfig = MeasurementConfig(), transfer=None,
+                  bed_rank: int = 0, bed_face: int | None = None,
+                  surface_sigma_m: float | None = None, fit_residual_m: float | None = None,
+                  quality: Quality | None = None, topology: MeshTopology | None = None) -> MeasureOutcome:
+    """Measure the wound bed of a labelled mesh, with a 1σ uncertainty per number and a quality status.
+
+    ``labels`` are :class:`WoundLabels` or a per-face bool array.  With ``transfer`` (a
+    :class:`woundview.transfer.TransferResult`) the labels default to its consensus, the uncertainty
+    includes the jackknife spread over leave-one-keyframe-out re-transfers, and the masks'
+    agreement, border cuts and depth coverage enter the quality.  ``quality`` carries reasons from
+    earlier stages (it is copied, then downgraded here).  ``surface_sigma_m`` is the surface noise
+    propagated into the depths (default: ``fit_residual_m`` or 0).
+    """
+    q = Quality(quality.status, list(quality.reasons)) if quality is not None else Quality()
+    head = parse_head_direction(head_direction)
+    face_labels = labels.face_labels if isinstance(labels, WoundLabels) else np.asarray(labels, bool)
+    if face_labels.shape != (mesh.n_faces,):
+        raise InputError(f"face labels: expected ({mesh.n_faces},) like the mesh's faces, got {face_labels.shape}")
+    topo = topology or MeshTopology(mesh.faces)
+    extra: dict[str, Any] = {"head_direction": head.to_dict(), "other_beds": {"count": 0, "areas_mm2": []}}
+    if q.status == "rejected":
+        return MeasureOutcome(Measurements(quality=q, extra=extra), None, face_labels)
+    g = measure_geometry(mesh, face_labels, head, topology=topo, config=config, bed_rank=bed_rank,
+                         bed_face=bed_face)
+    if isinstance(g, str):
+        q.downgrade("rejected", g)
+        return MeasureOutcome(Measurements(quality=q, extra=extra), None, face_labels)
+    vals = g.values_mm
+    sigma_s = surface_sigma_m if surface_sigma_m is not None else (fit_residual_m or 0.0)
+    prop = propagated_uncertainty(g, surface_sigma_m=sigma_s)
+    subsets: list[dict[str, float] | None] = []
+    jack = {k: float("nan") for k in MEASUREMENT_KEYS}
+    if transfer is not None and len(transfer.votes.keyframe_indices) >= 3:
+        J = len(transfer.votes.keyframe_indices)
+        ok_subsets = []
+        for j in range(J):
+            sub_labels = transfer.votes.labels([i for i in range(J) if i != j]).face_labels
+            sg = _subset_geometry(mesh, sub_labels, head, topo, config, g)
+            subsets.append(None if isinstance(sg, str) else sg.values_mm)
+            if not isinstance(sg, str):
+                ok_subsets.append(sg.values_mm)
+        if len(ok_subsets) == J:
+            jack = jackknife_sigma(vals, ok_subsets)
+        else:
+            q.downgrade("low_confidence", f"leaving out one keyframe loses the wound bed in "
+                        f"{J - len(ok_subsets)} of {J} cases")
+    unc = {}
+    for k in MEASUREMENT_KEYS:
+        j = jack[k]
+        unc[k] = float(np.sqrt(prop[k] ** 2 + (0.0 if not np.isfinite(j) else j ** 2)))
+    extra["uncertainty_terms"] = {
+        "jackknife": {k: (None if not np.isfinite(v) else round(v, 6)) for k, v in jack.items()},
+        "propagated": {k: round(v, 6) for k, v in prop.items()},
+        "surface_sigma_mm": round(sigma_s * 1e3, 6),
+    }
+    # ------------------------------------------------ quality from the geometry
+    others = g.bed.others_m2
+    extra["other_beds"] = {"count": len(others), "areas_mm2": [round(a * 1e6, 3) for a in others]}
+    extra["bed"] = {"rank": g.bed.rank, "faces": int(np.count_nonzero(g.bed.faces)),
+                    "filled_holes": g.bed.filled_holes, "open_holes": g.bed.open_holes,
+                    "boundary_loops": g.boundary.loops, "median_edge_mm": round(g.median_edge_m * 1e3, 4)}
+    extra["skin_cap"] = {"method": f"robust (Tukey) polynomial height field, degree {g.cap.degree}, over the "
+                         f"boundary's plane, fitted to the skin ring {config.ring_gap_m * 1e3:g} mm outside",
+                         "degree": g.cap.degree, "ring_points": g.cap.ring_points,
+                         "ring_coverage": round(g.cap.ring_coverage, 3),
+                         "residual_rms_mm": round(g.cap.residual_rms_m * 1e3, 4)
+                         if np.isfinite(g.cap.residual_rms_m) else None,
+                         "normal_camera": np.round(g.cap.axes[2], 6).tolist()}
+    extra["head_direction"]["on_skin_plane_camera"] = np.round(g.length_axis_m, 6).tolist()
+    extra["raw_boundary_length_mm"] = round(g.boundary.raw_length_m * 1e3, 4)
+    if g.negative_volume_mm3 > 0.05 * max(vals["volume_mm3"], 1e-9) and g.negative_volume_mm3 > 1.0:
+        extra["raised_volume_mm3"] = round(g.negative_volume_mm3, 3)
+    if others and others[0] >= config.similar_bed_ratio * g.bed.area_m2:
+        q.downgrade("low_confidence", f"several wound beds of similar size ({len(others) + 1} regions; the next "
+                    f"is {100 * others[0] / g.bed.area_m2:.0f} % of the measured one)")
+    if g.boundary.touches_mesh_border:
+        q.downgrade("low_confidence", "the wound reaches the edge of the reconstructed surface")
+    if g.bed.open_holes:
+        q.downgrade("low_confidence", f"the wound bed has {g.bed.open_holes} large hole(s) of skin inside it")
+    if g.head_on_plane < 0.3:
+        q.downgrade("low_confidence", "the head direction is nearly perpendicular to the skin; length and "
+                    "width follow the boundary's principal axis instead")
+    if not np.isfinite(g.cap.residual_rms_m) or g.cap.ring_coverage < config.ring_coverage_limit:
+        q.downgrade("low_confidence", f"little skin visible around the wound ({100 * g.cap.ring_coverage:.0f} % of "
+                    f"the directions): depth and volume are uncertain")
+    elif g.cap.residual_rms_m > config.cap_residual_limit_m:
+        q.downgrade("low_confidence", f"the skin around the wound is irregular (cap fit residual "
+                    f"{g.cap.residual_rms_m * 1e3:.2f} mm)")
+    if fit_residual_m is not None and fit_residual_m > config.fit_residual_limit_m:
+        q.downgrade("low_confidence", f"surface-fit residual high ({fit_residual_m * 1e3:.2f} mm)")
+    if transfer is not None:
+        d = transfer.diagnostics
+        cut = d.border_cut
+        if cut:
+            q.downgrade("low_confidence", f"wound cut by the image border in keyframe(s) {', '.join(map(str, cut))}")
+        ma = d.min_agreement
+        if ma is not None and ma < config.agreement_limit:
+            worst = min((x for x in d.keyframes if x.agreement_iou is not None), key=lambda x: x.agreement_iou)
+            q.downgrade("low_confidence", f"masks disagree between keyframes (keyframe {worst.index} overlaps the "
+                        f"consensus by {100 * ma:.0f} %)")
+        if transfer.votes is not None:
+            _, covered = transfer.votes.vertex_votes()
+            cov = float(covered[g.bed_vertices].mean())
+            extra["bed_depth_coverage"] = round(cov, 4)
+            if cov < config.coverage_limit:
+                q.downgrade("low_confidence", f"little depth coverage on the wound bed ({100 * cov:.0f} % of it "
+                            f"has depth readings nearby)")
+        extra["transfer"] = d.to_dict()
+    m = Measurements(**{k: float(vals[k]) for k in MEASUREMENT_KEYS}, uncertainty=unc,
+                     area_sdc_mm2=SDC_FACTOR * unc["area_mm2"], quality=q, extra=extra)
+    return MeasureOutcome(m, g, face_labels, subsets)
+
+
+def _subset_geometry(mesh, face_labels, head, topo, config, full: Geometry) -> Geometry | str:
+    """The same bed in a re-voted labelling: the region overlapping the full bed most."""
+    n, lab = topo.components(face_labels)
+    if n == 0:
+        return "no wound faces"
+    ov = np.bincount(lab[full.bed.faces & (lab >= 0)], minlength=n)
+    if ov.max() == 0:
+        return "the bed vanished"
+    face = int(np.flatnonzero((lab == int(np.argmax(ov))) & full.bed.faces)[0])
+    return measure_geometry(mesh, face_labels, head, topology=topo, config=config, bed_face=face)

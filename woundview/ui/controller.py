@@ -1,0 +1,537 @@
+"""The app's state and actions, without viser: what the operator can do and what every screen shows.
+
+The viser layer (:mod:`woundview.ui.app`) only draws this state and forwards
+presses and taps here; tests drive the controller directly.  Like nerfview's
+``Viewer(server, render_fn)``, the controller is handed the computation:
+
+* ``measure(capture, *, masks=None, progress=None) -> result`` — the same
+  ``run_measure`` with the same config as ``woundview measure``;
+* ``remeasure(result, *, masks=None, bed=None, head_angle_rad=None) -> result``
+  — transfer + measurement only, for corrections;
+* ``segment(rgb) -> mask`` for the live overlay (optional);
+* ``view(result) -> ResultView`` — what of a result is drawn.
+
+One capture at a time, for every client: actions take a lock and answer a
+:class:`Reply` (refusals are polite sentences, never exceptions).
+"""
+
+from __future__ import annotations
+
+import datetime
+import json
+import logging
+import re
+import shutil
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Literal
+
+import numpy as np
+
+from ..errors import InputError, WoundviewError
+from ..types import Capture, CameraIntrinsics, Measurements, Mesh, RGBDFrame
+from .edits import EditMode, edit_mask, project_to_keyframes
+from .live import Hints, LiveConfig, capture_hints, decimate_cloud, overlay_mask, resize_width
+
+log = logging.getLogger(__name__)
+
+Stage = Literal["live", "waiting", "capturing", "processing", "result", "failed"]
+Event = Literal["stage", "progress", "hints", "cloud", "image", "result", "sessions", "notice"]
+
+_ID_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$")
+
+
+@dataclass
+class Reply:
+    ok: bool
+    message: str
+
+
+@dataclass
+class KeyframeView:
+    """One keyframe as the UI shows it."""
+
+    index: int  # frame index in the capture
+    color: np.ndarray  # RGB uint8
+    depth_m: np.ndarray | None
+    mask: np.ndarray | None
+    T_reference_keyframe: np.ndarray
+
+
+@dataclass
+class ResultView:
+    """What is drawn of one result, in the reference camera frame (metres)."""
+
+    measurements: Measurements
+    mesh: Mesh
+    face_labels: np.ndarray | None  # bool per face: wound bed
+    boundary_m: list[np.ndarray]  # closed polylines (N, 3)
+    length_axis_m: np.ndarray | None  # (2, 3) end points
+    width_axis_m: np.ndarray | None
+    keyframes: list[KeyframeView]
+    intrinsics: CameraIntrinsics
+    n_beds: int = 1
+    bed: int = 0
+    head_angle_rad: float = 0.0
+
+
+@dataclass
+class ResultVersion:
+    number: int
+    label: str
+    result: Any
+    view: ResultView
+    created: str
+    processing_s: float
+    masks: dict[int, np.ndarray] | None = None
+
+
+@dataclass(frozen=True)
+class CaptureConfig:
+    #: frames in a guided sweep before it ends by itself (a replay source ends at its own last frame)
+    max_frames: int = 120
+
+
+def quantize_like_folder(frame: RGBDFrame, position: int, depth_scale: float) -> RGBDFrame:
+    """The frame exactly as a capture folder written and read back would hold it.
+
+    ``write_capture_folder`` stores depth as ``round(depth × scale)`` in uint16 and
+    ``FolderSource`` divides by ``float32(scale)``; measuring the quantised frames
+    here makes the app's numbers identical to ``woundview measure`` on the saved folder.
+    """
+    units = np.clip(np.round(frame.depth_m.astype(np.float64) * depth_scale), 0, 65535).astype(np.uint16)
+    return RGBDFrame(frame.color.copy(), units.astype(np.float32) / np.float32(depth_scale), index=position,
+                     timestamp_s=position / 30.0, name=f"{position:06d}")
+
+
+class AppController:
+    def __init__(self, *, measure: Callable[..., Any], view: Callable[[Any], ResultView],
+                 remeasure: Callable[..., Any] | None = None, load: Callable[[Path], Any] | None = None,
+                 segment: Callable[[np.ndarray], np.ndarray] | None = None,
+                 data_dir: Path, intrinsics: CameraIntrinsics, replay: bool, source_label: str = "",
+                 device: dict[str, str] | None = None, live: LiveConfig = LiveConfig(),
+                 capture: CaptureConfig = CaptureConfig(), about: dict[str, str] | None = None,
+                 background: Callable[[Callable[[], None]], None] | None = None,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self.measure_fn = measure
+        self.view_fn = view
+        self.remeasure_fn = remeasure
+        self.load_fn = load
+        self.segment_fn = segment
+        self.data_dir = Path(data_dir)
+        self.intrinsics = intrinsics
+        self.replay = replay
+        self.source_label = source_label
+        self.device = dict(device or {})
+        self.live_config = live
+        self.capture_config = capture
+        self.about = dict(about or {})
+        self._background = background or (lambda fn: threading.Thread(target=fn, daemon=True).start())
+        self._clock = clock
+        self._lock = threading.RLock()
+        self._listeners: list[Callable[[Event], None]] = []
+
+        self.stage: Stage = "live"
+        self.progress: tuple[str, float] = ("", 0.0)
+        self.capture_owner = ""
+        self.message = "Point the camera at the wound, then press Capture."
+        self.frames: list[RGBDFrame] = []
+        self._last_index = -1
+        self.sweep_end_s: float | None = None
+        self.sweep_to_result_s: float | None = None
+        self.versions: list[ResultVersion] = []
+        self.current = -1  # index into versions
+        self.capture: Capture | None = None
+        self.capture_dir: Path | None = None
+        self.saved_dir: Path | None = None
+        self.session_ids: tuple[str, str] | None = None
+
+        self.latest_frame: RGBDFrame | None = None
+        self.cloud: tuple[np.ndarray, np.ndarray] | None = None
+        self.cloud_updates = 0
+        self.image: np.ndarray | None = None
+        self.live_mask: np.ndarray | None = None
+        self.hints: Hints | None = None
+        self._last_cloud_s = -1e9
+
+    # -- events -----------------------------------------------------------------------------------
+    def subscribe(self, fn: Callable[[Event], None]) -> None:
+        self._listeners.append(fn)
+
+    def _emit(self, event: Event) -> None:
+        for fn in list(self._listeners):
+            try:
+                fn(event)
+            except Exception:  # noqa: BLE001 — a broken view must not stop the capture
+                log.exception("a view failed on event %s", event)
+
+    # -- live -------------------------------------------------------------------------------------
+    def on_frame(self, frame: RGBDFrame) -> None:
+        """Called for every frame of the live source (its own thread)."""
+        self.latest_frame = frame
+        now = self._clock()
+        if now - self._last_cloud_s >= 0.9 / self.live_config.cloud_hz:  # 10 % slack for frame jitter
+            self._last_cloud_s = now
+            self.cloud = decimate_cloud(frame.depth_m, frame.color, self.intrinsics, self.live_config.point_budget,
+                                        max_depth_m=self.live_config.max_depth_m)
+            self.cloud_updates += 1
+            self._emit("cloud")
+        finish = False
+        with self._lock:
+            if self.stage == "waiting" and (frame.index == 0 or frame.index < self._last_index):
+                self.stage = "capturing"
+                self.message = "Sweep in an arc around the wound, keeping it in view."
+                self._emit("stage")
+            if self.stage == "capturing":
+                if self.replay and self.frames and frame.index <= self._last_index:
+                    finish = True  # the replayed sweep has come round to its start: it is complete
+                else:
+                    self.frames.append(frame)
+                    self.progress = (f"{len(self.frames)} frames", min(1.0, len(self.frames) / self._target()))
+                    self._emit("progress")
+                    if len(self.frames) >= self._target():
+                        finish = True
+            self._last_index = frame.index
+        if finish:
+            self.finish_sweep(by="the sweep's end")
+
+    def _target(self) -> int:
+        return self.capture_config.max_frames
+
+    def refresh_overlay(self) -> None:
+        """Segment the latest frame and recompute the hints (the image's own, slower rate)."""
+        frame = self.latest_frame
+        if frame is None:
+            return
+        mask = None
+        if self.segment_fn is not None:
+            try:
+                mask = self.segment_fn(frame.color)
+            except WoundviewError as exc:
+                log.warning("live segmentation failed: %s", exc)
+        self.live_mask = mask
+        self.hints = capture_hints(frame.depth_m, frame.color, mask)
+        self.image = resize_width(overlay_mask(frame.color, mask), self.live_config.image_width)
+        self._emit("image")
+        self._emit("hints")
+
+    def source_failed(self, why: str) -> None:
+        """The camera stopped: abort a running sweep (never measured as if complete)."""
+        with self._lock:
+            if self.stage in ("waiting", "capturing"):
+                self.frames = []
+                self.stage = "failed"
+            self.message = f"The camera stopped: {why}. Reconnect it and restart the server."
+        self._emit("stage")
+
+    def go_live(self) -> Reply:
+        with self._lock:
+            if self.busy:
+                return Reply(False, "A capture is running.")
+            self.stage = "live"
+            self.message = "Point the camera at the wound, then press Capture."
+        self._emit("stage")
+        return Reply(True, "Live view.")
+
+    # -- capture ----------------------------------------------------------------------------------
+    @property
+    def busy(self) -> bool:
+        return self.stage in ("waiting", "capturing", "processing")
+
+    def start_capture(self, who: str = "operator") -> Reply:
+        with self._lock:
+            if self.busy:
+                what = "being processed" if self.stage == "processing" else "in progress"
+                return Reply(False, f"A capture is already {what} (started by {self.capture_owner}). "
+                                    "One capture at a time — please wait for it to finish.")
+            self.frames = []
+            self.capture_owner = who
+            self.stage = "waiting" if self.replay else "capturing"
+            self.progress = ("starting", 0.0)
+            self.message = "Hold the camera still at the start of the sweep." if self.replay else \
+                "Sweep in an arc around the wound, keeping it in view."
+            self.saved_dir = None
+        log.info("capture started by %s", who)
+        self._emit("stage")
+        return Reply(True, "Capture started.")
+
+    def finish_sweep(self, by: str = "operator") -> Reply:
+        with self._lock:
+            if self.stage not in ("capturing", "waiting"):
+                return Reply(False, "No sweep is running.")
+            if len(self.frames) < 2:
+                self.stage = "failed"
+                self.message = "The sweep was too short — press Capture and sweep again."
+                self._emit("stage")
+                return Reply(False, self.message)
+            self.sweep_end_s = self._clock()
+            frames = [quantize_like_folder(f, i, 1000.0) for i, f in enumerate(self.frames)]
+            self.frames = []
+            self.capture = Capture(frames, self.intrinsics, source_kind="folder", depth_scale=1000.0,
+                                   device=self.device)
+            self.stage = "processing"
+            self.progress = ("measuring", 0.0)
+            self.message = "Measuring…"
+        log.info("sweep ended by %s with %d frames", by, len(frames))
+        self._emit("stage")
+        self._background(self._run_measure)
+        return Reply(True, f"Sweep finished: {len(frames)} frames.")
+
+    def _progress(self, message: str, fraction: float) -> None:
+        self.progress = (message, float(fraction))
+        self._emit("progress")
+
+    def _run_measure(self) -> None:
+        capture = self.capture
+        assert capture is not None
+        t0 = self._clock()
+        try:
+            result = self.measure_fn(capture, progress=self._progress)
+            view = self.view_fn(result)
+        except WoundviewError as exc:
+            with self._lock:
+                self.stage = "failed"
+                self.message = f"Could not measure: {exc}"
+            self._emit("stage")
+            return
+        except Exception as exc:  # noqa: BLE001 — a bug of ours: say so on screen, keep the app alive
+            log.exception("measurement failed")
+            with self._lock:
+                self.stage = "failed"
+                self.message = f"Internal error while measuring ({type(exc).__name__}); see the server log."
+            self._emit("stage")
+            return
+        with self._lock:
+            self.versions = []
+            self._add_version("automatic", result, view, self._clock() - t0, None)
+            self.sweep_to_result_s = self._clock() - (self.sweep_end_s or t0)
+            self.stage = "result"
+            self.message = "Result ready. Check the outline; tap to correct it if needed."
+        self._emit("stage")
+        self._emit("result")
+        self._background(self._write_capture)
+
+    def _write_capture(self) -> None:
+        from ..sources.folder import write_capture_folder
+
+        work = self.data_dir / "work" / datetime.datetime.now().strftime("%Y%m%d-%H%M%S-%f")
+        try:
+            write_capture_folder(self.capture, work / "capture", masks=False)
+            self.capture_dir = work / "capture"
+            log.info("capture written to %s", self.capture_dir)
+        except OSError as exc:
+            log.error("could not write the capture to %s: %s", work, exc)
+
+    def _add_version(self, label: str, result: Any, view: ResultView, seconds: float,
+                     masks: dict[int, np.ndarray] | None) -> ResultVersion:
+        v = ResultVersion(len(self.versions) + 1, label, result, view,
+                          datetime.datetime.now().isoformat(timespec="seconds"), seconds, masks)
+        self.versions.append(v)
+        self.current = len(self.versions) - 1
+        return v
+
+    @property
+    def result(self) -> ResultVersion | None:
+        return self.versions[self.current] if 0 <= self.current < len(self.versions) else None
+
+    # -- corrections ------------------------------------------------------------------------------
+    def _correct(self, label: str, **changes) -> Reply:
+        with self._lock:
+            cur = self.result
+            if cur is None or self.stage != "result":
+                return Reply(False, "There is no result to correct yet.")
+            if self.remeasure_fn is None:
+                return Reply(False, "Corrections are not available with this pipeline.")
+            self.stage = "processing"
+            self.progress = ("re-measuring", 0.0)
+        self._emit("stage")
+        t0 = self._clock()
+        try:
+            result = self.remeasure_fn(cur.result, **changes)
+            view = self.view_fn(result)
+        except WoundviewError as exc:
+            with self._lock:
+                self.stage = "result"
+            self._emit("stage")
+            return Reply(False, f"Correction not applied: {exc}")
+        with self._lock:
+            self._add_version(label, result, view, self._clock() - t0, changes.get("masks"))
+            self.stage = "result"
+            self.saved_dir = None
+        self._emit("stage")
+        self._emit("result")
+        return Reply(True, f"Version {len(self.versions)}: {label}.")
+
+    def current_masks(self) -> dict[int, np.ndarray]:
+        cur = self.result
+        if cur is None:
+            return {}
+        return {k.index: k.mask for k in cur.view.keyframes if k.mask is not None}
+
+    def correct_at_point(self, point_ref: np.ndarray, mode: EditMode) -> Reply:
+        """A tap on the mesh at ``point_ref`` (reference camera frame): edit every keyframe that sees it."""
+        cur = self.result
+        if cur is None:
+            return Reply(False, "There is no result to correct yet.")
+        kfs = cur.view.keyframes
+        hits = project_to_keyframes(point_ref, [k.T_reference_keyframe for k in kfs], cur.view.intrinsics,
+                                    [k.depth_m for k in kfs])
+        if not hits:
+            return Reply(False, "That point is not seen in any keyframe; tap closer to the wound.")
+        masks = self.current_masks()
+        changed = 0
+        for h in hits:
+            kf = kfs[h.keyframe]
+            old = masks.get(kf.index, np.zeros(kf.color.shape[:2], bool))
+            new = edit_mask(old, kf.color, h.u, h.v, mode)
+            if not np.array_equal(new, old):
+                masks[kf.index] = new
+                changed += 1
+        if not changed:
+            return Reply(False, "Nothing to remove there." if mode == "remove" else "That area is already wound bed.")
+        return self._correct(f"{'added' if mode == 'add' else 'removed'} a region ({changed} keyframes)", masks=masks)
+
+    def correct_at_pixel(self, keyframe: int, u: int, v: int, mode: EditMode) -> Reply:
+        """A tap on keyframe image ``keyframe`` (position in the result's list) at pixel (u, v)."""
+        cur = self.result
+        if cur is None:
+            return Reply(False, "There is no result to correct yet.")
+        if not 0 <= keyframe < len(cur.view.keyframes):
+            return Reply(False, f"No keyframe {keyframe + 1}.")
+        kf = cur.view.keyframes[keyframe]
+        masks = self.current_masks()
+        old = masks.get(kf.index, np.zeros(kf.color.shape[:2], bool))
+        new = edit_mask(old, kf.color, u, v, mode)
+        if np.array_equal(new, old):
+            return Reply(False, "Nothing to remove there." if mode == "remove" else "That area is already wound bed.")
+        masks[kf.index] = new
+        return self._correct(f"{'added' if mode == 'add' else 'removed'} a region on image {keyframe + 1}",
+                             masks=masks)
+
+    def choose_bed(self, bed: int) -> Reply:
+        cur = self.result
+        if cur is None:
+            return Reply(False, "There is no result yet.")
+        if not 0 <= bed < cur.view.n_beds:
+            return Reply(False, f"There are {cur.view.n_beds} wound beds; no bed {bed + 1}.")
+        if bed == cur.view.bed:
+            return Reply(False, f"Bed {bed + 1} is already measured.")
+        return self._correct(f"bed {bed + 1}", bed=bed)
+
+    def turn_head(self, angle_rad: float) -> Reply:
+        """Set the head-to-toe direction: ``angle_rad`` clockwise from image-up in the reference view."""
+        cur = self.result
+        if cur is None:
+            return Reply(False, "There is no result yet.")
+        a = float(np.mod(angle_rad, 2 * np.pi))
+        if abs(a - cur.view.head_angle_rad) < 1e-6:
+            return Reply(False, "The head direction is already set so.")
+        return self._correct(f"head direction {np.degrees(a):.0f}°", head_angle_rad=a)
+
+    def select_version(self, number: int) -> Reply:
+        with self._lock:
+            if not 1 <= number <= len(self.versions):
+                return Reply(False, f"No version {number}.")
+            self.current = number - 1
+        self._emit("result")
+        return Reply(True, f"Showing version {number}.")
+
+    # -- sessions ---------------------------------------------------------------------------------
+    @staticmethod
+    def check_identifier(what: str, value: str) -> str:
+        v = value.strip()
+        if not _ID_RE.match(v):
+            raise InputError(f"{what}: use 1–64 letters, digits, '.', '_' or '-' (got {value!r})")
+        return v
+
+    def save(self, patient_id: str, wound_id: str) -> Reply:
+        """Save every version of the current result as a session folder (the caller has confirmed)."""
+        try:
+            patient = self.check_identifier("patient identifier", patient_id)
+            wound = self.check_identifier("wound identifier", wound_id)
+        except InputError as exc:
+            return Reply(False, str(exc))
+        with self._lock:
+            if not self.versions or self.stage != "result":
+                return Reply(False, "There is no finished result to save.")
+            versions = list(self.versions)
+            current = self.current
+        stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
+        final = self.data_dir / "sessions" / patient / wound / stamp
+        tmp = final.with_name(final.name + ".tmp")
+        try:
+            if tmp.exists():
+                shutil.rmtree(tmp)
+            tmp.mkdir(parents=True)
+            rows = []
+            for v in versions:
+                folder = f"v{v.number}"
+                v.result.write(tmp / folder)
+                rows.append({"version": v.number, "label": v.label, "created": v.created,
+                             "processing_s": round(v.processing_s, 3), "folder": folder})
+            if self.capture is not None:
+                from ..sources.folder import write_capture_folder
+
+                write_capture_folder(self.capture, tmp / "capture", masks=False)
+            meta = {"schema": "woundview/session/1", "patient_id": patient, "wound_id": wound,
+                    "saved_at": datetime.datetime.now().isoformat(timespec="seconds"),
+                    "source": self.source_label, "shown_version": current + 1, "versions": rows,
+                    "software": self.about.get("version", "")}
+            from ..io import write_json
+
+            write_json(tmp / "session.json", meta)
+            tmp.rename(final)
+        except (OSError, WoundviewError) as exc:
+            return Reply(False, f"Could not save: {exc}")
+        self.saved_dir = final
+        self.session_ids = (patient, wound)
+        log.info("session saved to %s", final)
+        self._emit("sessions")
+        return Reply(True, f"Saved {len(versions)} version(s) for patient {patient}, wound {wound}.")
+
+    def saved_sessions(self) -> list[dict]:
+        root = self.data_dir / "sessions"
+        out = []
+        if not root.is_dir():
+            return out
+        for f in sorted(root.glob("*/*/*/session.json"), reverse=True):
+            try:
+                meta = json.loads(f.read_text())
+            except (OSError, json.JSONDecodeError):
+                continue
+            meta["path"] = str(f.parent)
+            out.append(meta)
+        return out
+
+    def reopen_saved(self, path: str | Path) -> Reply:
+        if self.load_fn is None:
+            return Reply(False, "Reopening is not available with this pipeline.")
+        return self.reopen(path, self.load_fn)
+
+    def reopen(self, path: str | Path, loader: Callable[[Path], Any]) -> Reply:
+        """Show a saved session's versions again (``loader(version_folder) -> result``)."""
+        p = Path(path)
+        try:
+            meta = json.loads((p / "session.json").read_text())
+            loaded = []
+            for row in meta["versions"]:
+                res = loader(p / row["folder"])
+                loaded.append((row, res, self.view_fn(res)))
+        except (OSError, KeyError, json.JSONDecodeError, WoundviewError) as exc:
+            return Reply(False, f"Could not reopen {p.name}: {exc}")
+        with self._lock:
+            if self.busy:
+                return Reply(False, "A capture is running; reopen when it has finished.")
+            self.versions = [ResultVersion(r["version"], r["label"], res, view, r["created"], r["processing_s"])
+                             for r, res, view in loaded]
+            self.current = min(max(int(meta.get("shown_version", 1)) - 1, 0), len(self.versions) - 1)
+            self.stage = "result"
+            self.capture = None
+            self.saved_dir = p
+            self.session_ids = (meta["patient_id"], meta["wound_id"])
+            self.message = f"Reopened: patient {meta['patient_id']}, wound {meta['wound_id']}, {meta['saved_at']}."
+        self._emit("stage")
+        self._emit("result")
+        return Reply(True, self.message)

@@ -50,6 +50,11 @@ def _triggers_append_only(conn: sa.Connection, table: str, *, deletes: bool, mes
         raise NotImplementedError(conn.dialect.name)
 
 
+#: ids are never reused (SQLite AUTOINCREMENT; PostgreSQL sequences never reuse): the audit log names
+#: patients and wounds by id, and a deleted patient's id must not come back as someone else's
+_AUTOINC = {"sqlite_autoincrement": True}
+
+
 def _m1_first_schema(conn: sa.Connection) -> None:
     """Patients, wounds, operators, visits, captures and their files, measurement versions, the audit log."""
     md = sa.MetaData()
@@ -59,7 +64,7 @@ def _m1_first_schema(conn: sa.Connection) -> None:
              sa.Column("name", sa.String(200)),
              sa.Column("external_ref", sa.String(100)),
              sa.Column("birth_date", sa.String(10)),
-             sa.Column("created_at", sa.DateTime, nullable=False))
+             sa.Column("created_at", sa.DateTime, nullable=False), **_AUTOINC)
     sa.Table("wounds", md,
              sa.Column("id", sa.Integer, primary_key=True),
              sa.Column("patient_id", sa.Integer, sa.ForeignKey("patients.id"), nullable=False, index=True),
@@ -67,7 +72,7 @@ def _m1_first_schema(conn: sa.Connection) -> None:
              sa.Column("body_site", sa.String(200), nullable=False),
              sa.Column("body_site_code", sa.String(40)),
              sa.Column("clock_reference", sa.String(10), nullable=False),
-             sa.Column("created_at", sa.DateTime, nullable=False))
+             sa.Column("created_at", sa.DateTime, nullable=False), **_AUTOINC)
     sa.Table("operators", md,
              sa.Column("id", sa.Integer, primary_key=True),
              sa.Column("username", sa.String(80), nullable=False, unique=True),
@@ -75,13 +80,13 @@ def _m1_first_schema(conn: sa.Connection) -> None:
              sa.Column("role", sa.String(20), nullable=False),
              sa.Column("secret_hash", sa.String(300), nullable=False),
              sa.Column("created_at", sa.DateTime, nullable=False),
-             sa.Column("disabled", sa.Boolean, nullable=False))
+             sa.Column("disabled", sa.Boolean, nullable=False), **_AUTOINC)
     sa.Table("visits", md,
              sa.Column("id", sa.Integer, primary_key=True),
              sa.Column("wound_id", sa.Integer, sa.ForeignKey("wounds.id"), nullable=False),
              sa.Column("visited_at", sa.DateTime, nullable=False),
              sa.Column("operator_id", sa.Integer, sa.ForeignKey("operators.id")),
-             sa.Column("note", sa.Text))
+             sa.Column("note", sa.Text), **_AUTOINC)
     sa.Table("captures", md,
              sa.Column("id", sa.Integer, primary_key=True),
              sa.Column("visit_id", sa.Integer, sa.ForeignKey("visits.id"), nullable=False, index=True),
@@ -89,14 +94,14 @@ def _m1_first_schema(conn: sa.Connection) -> None:
              sa.Column("manifest_sha256", sa.String(64), nullable=False, index=True),
              sa.Column("device", sa.JSON),
              sa.Column("source", sa.JSON),
-             sa.Column("created_at", sa.DateTime, nullable=False))
+             sa.Column("created_at", sa.DateTime, nullable=False), **_AUTOINC)
     sa.Table("capture_files", md,
              sa.Column("id", sa.Integer, primary_key=True),
              sa.Column("capture_id", sa.Integer, sa.ForeignKey("captures.id"), nullable=False, index=True),
              sa.Column("role", sa.String(80), nullable=False),
              sa.Column("relpath", sa.String(400), nullable=False, unique=True),
              sa.Column("sha256", sa.String(64), nullable=False),
-             sa.Column("size_bytes", sa.BigInteger, nullable=False))
+             sa.Column("size_bytes", sa.BigInteger, nullable=False), **_AUTOINC)
     values = ("perimeter_mm", "area_mm2", "box_length_mm", "box_width_mm", "box_depth_mm",
               "length_mm", "width_mm", "max_depth_mm", "mean_depth_mm", "volume_mm3")
     sa.Table("measurements", md,
@@ -118,7 +123,7 @@ def _m1_first_schema(conn: sa.Connection) -> None:
              sa.Column("parameters", sa.JSON, nullable=False),
              sa.Column("capture_sha256", sa.String(64)),
              sa.Column("document", sa.JSON, nullable=False),
-             sa.UniqueConstraint("visit_id", "version", name="uq_measurements_visit_version"))
+             sa.UniqueConstraint("visit_id", "version", name="uq_measurements_visit_version"), **_AUTOINC)
     sa.Table("audit_log", md,
              sa.Column("id", sa.Integer, primary_key=True),
              sa.Column("at", sa.DateTime, nullable=False),
@@ -128,7 +133,7 @@ def _m1_first_schema(conn: sa.Connection) -> None:
              sa.Column("patient_id", sa.Integer),
              sa.Column("wound_id", sa.Integer),
              sa.Column("origin", sa.String(200), nullable=False),
-             sa.Column("detail", sa.JSON, nullable=False))
+             sa.Column("detail", sa.JSON, nullable=False), **_AUTOINC)
     md.create_all(conn)
     _triggers_append_only(conn, "audit_log", deletes=True, message="audit_log is append-only")
 
@@ -147,7 +152,7 @@ def _m2_observations_and_history_index(conn: sa.Connection) -> None:
              sa.Column("tissue", sa.JSON, nullable=False),
              sa.Column("exudate_amount", sa.String(20)),
              sa.Column("exudate_type", sa.String(20)),
-             sa.Column("note", sa.Text))
+             sa.Column("note", sa.Text), **_AUTOINC)
     md.tables["observations"].create(conn)
     json_type = sa.JSON().compile(dialect=conn.dialect)
     conn.exec_driver_sql(f"ALTER TABLE wounds ADD COLUMN head_direction {json_type}")

@@ -117,6 +117,7 @@ class RunningApp:
         self.source = source
         self.tls_note = tls_note
         self._control: socket.socket | None = None
+        self.views: tuple = ()
         self._stopped = threading.Event()
 
     def new_operator_link(self) -> str:
@@ -243,9 +244,9 @@ def start_app(opts: AppOptions, pipeline: Pipeline, *, source: Any | None = None
             capture=CaptureConfig(max_frames=max_frames), about={"version": __version__, **pipeline.about})
         about = about_html(pipeline.about, opts.source)
         app = RunningApp(opts, controller, op, vw, None, source, tls_note)
-        View(op.server, controller, operator=True, about_html=about, viewer_gate=vw_gate,
-             on_revoke_viewers=app.revoke_viewers)
-        View(vw.server, controller, operator=False, about_html=about)
+        app.views = (View(op.server, controller, operator=True, about_html=about, viewer_gate=vw_gate,
+                          on_revoke_viewers=app.revoke_viewers),
+                     View(vw.server, controller, operator=False, about_html=about))
         feed = LiveFeed(source, controller)
         app.feed = feed
         feed.start()

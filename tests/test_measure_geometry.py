@@ -41,8 +41,14 @@ def test_flat_ellipse_at_random_pose(seed, a, ratio, theta):
     # an inscribed polygon never has more area than the ellipse: one-sided, within 0.3 %
     assert -3e-3 < rel(m.area_mm2, A) <= 1e-9
     assert abs(rel(m.perimeter_mm, ellipse_perimeter(a, b) * 1e3)) < 3e-3
-    assert m.box_length_mm == pytest.approx(2e3 * a, abs=0.02 + 2e-3 * a * 1e3)
-    assert m.box_width_mm == pytest.approx(2e3 * b, abs=0.02 + 2e-3 * a * 1e3)
+    # the minimum-area rectangle: its area is 4ab; its sides are 2a × 2b unless the ellipse is nearly a
+    # circle, where a tilted rectangle of almost the same area wins on the inscribed polygon
+    tol = 0.02 + 2e-3 * a * 1e3
+    assert m.box_length_mm * m.box_width_mm == pytest.approx(4e6 * a * b, rel=3e-3)
+    assert m.box_length_mm <= 2e3 * a + tol and m.box_width_mm >= 2e3 * b - tol
+    if ratio < 0.85:
+        assert m.box_length_mm == pytest.approx(2e3 * a, abs=tol)
+        assert m.box_width_mm == pytest.approx(2e3 * b, abs=tol)
     assert m.box_depth_mm < 1e-6
     # clinical extents of an ellipse along a direction at theta from its major axis
     L = 2e3 * np.sqrt(a ** 2 * np.cos(theta) ** 2 + b ** 2 * np.sin(theta) ** 2)

@@ -62,8 +62,11 @@ class MeasurementConfig:
 
     hole_fill_fraction: holes in the bed smaller than this fraction of its area are filled.
     resample_spacing_m: the boundary is resampled at this arc-length step before smoothing.
-    smoothing_length_m: Savitzky–Golay window as a length along the boundary (at least
-        ``smoothing_edges`` median boundary edges, so that it spans several staircase steps).
+    smoothing_length_m: Savitzky–Golay window as a length along the boundary, at least
+        ``smoothing_edges`` median boundary edges: the majority face rule leaves a saw-tooth of
+        alternating triangles along the edge (the raw loop reads 60–70 % long on a 1 mm grid); a
+        window of 3 edges leaves +13 %, 8 edges +1.3 %, 12 edges +0.3 %, while a 20 × 6 mm ellipse
+        (tip curvature radius 1.8 mm) loses 0.1 % at 8 edges and 0.4 % at 12.
     smoothing_polyorder: Savitzky–Golay polynomial order (2 keeps a circle's curvature to 4th order).
     ring_gap_m, ring_width_m: the skin ring for the cap starts this far outside the boundary and is
         this wide (at least ``ring_width_fraction`` of the wound's equivalent radius).
@@ -73,7 +76,7 @@ class MeasurementConfig:
     hole_fill_fraction: float = 0.05
     resample_spacing_m: float = 0.00025
     smoothing_length_m: float = 0.002
-    smoothing_edges: float = 3.0
+    smoothing_edges: float = 10.0
     smoothing_polyorder: int = 2
     ring_gap_m: float = 0.001
     ring_width_m: float = 0.005
@@ -730,9 +733,10 @@ def measure_geometry(mesh: Mesh, face_labels: np.ndarray, head: HeadDirection, *
 def propagated_uncertainty(g: Geometry, *, surface_sigma_m: float = 0.0) -> dict[str, float]:
     """1σ terms propagated from the boundary's quantisation and the surface noise (mm units).
 
-    * The boundary is located to about one mesh edge: σ_b = median bed edge / √12 (a uniform error
-      over one edge, taken as systematic along the whole boundary, so not averaged down).
-      Area σ = perimeter · σ_b; perimeter σ = 2π σ_b; each extent σ = √2 σ_b (two ends).
+    * The boundary is located to about one mesh edge: σ_b = median bed edge / √12 (uniform over one
+      edge), correlated over the smoothing window w and independent beyond, so its mean offset over
+      the perimeter P is σ_b·√(w/P): area σ = σ_b·√(P·w); perimeter σ = 2π σ_b·√(w/P); each extent
+      (two ends, each local) σ = √2 σ_b.
     * The surface: σ_s (the reconstruction's fit residual or registration RMSE) on the deepest
       point and on the box's smallest extent; the cap's level is known to
       σ_cap = cap RMS / √(ring points / 10) (ring residuals correlated over ~10 neighbours).
@@ -744,11 +748,12 @@ def propagated_uncertainty(g: Geometry, *, surface_sigma_m: float = 0.0) -> dict
     rms = g.cap.residual_rms_m if np.isfinite(g.cap.residual_rms_m) else 0.0
     s_cap = rms / np.sqrt(max(g.cap.ring_points / 10.0, 1.0))
     P = g.boundary.perimeter_m
+    w = g.boundary.window * g.boundary.spacing_m
     s_mean = np.sqrt(s_cap ** 2 + ss ** 2 / max(len(g.bed_vertices), 1))
     mean_depth = g.values_mm["mean_depth_mm"] / 1e3
     out = {
-        "perimeter_mm": 2 * np.pi * sb * 1e3,
-        "area_mm2": P * sb * 1e6,
+        "perimeter_mm": 2 * np.pi * sb * np.sqrt(w / P) * 1e3,
+        "area_mm2": sb * np.sqrt(P * w) * 1e6,
         "box_length_mm": np.sqrt(2) * sb * 1e3,
         "box_width_mm": np.sqrt(2) * sb * 1e3,
         "box_depth_mm": np.sqrt(2 * ss ** 2 + sb ** 2) * 1e3,
@@ -756,7 +761,7 @@ def propagated_uncertainty(g: Geometry, *, surface_sigma_m: float = 0.0) -> dict
         "width_mm": np.sqrt(2) * sb * 1e3,
         "max_depth_mm": np.sqrt(ss ** 2 + s_cap ** 2) * 1e3,
         "mean_depth_mm": s_mean * 1e3,
-        "volume_mm3": np.sqrt((g.projected_area_m2 * s_mean) ** 2 + (P * sb * mean_depth) ** 2) * 1e9,
+        "volume_mm3": np.sqrt((g.projected_area_m2 * s_mean) ** 2 + (sb * np.sqrt(P * w) * mean_depth) ** 2) * 1e9,
     }
     return {k: float(v) for k, v in out.items()}
 

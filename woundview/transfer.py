@@ -25,8 +25,10 @@ Implementation choices (measured on the analytic meshes in
   labelled region's edge runs through the faces that straddle the true
   boundary, so the bias is a fraction of one edge length times the perimeter,
   of either sign, and shrinks with mesh resolution.  The alternatives bound it:
-  ``"all"`` (3 of 3) never covers more than the wound on a convex wound
-  (underestimates), ``"any"`` (1 of 3) always covers it (overestimates).
+  ``"all"`` (3 of 3) never covers more than a convex wound (its faces lie in
+  the hull of the inside vertices: an underestimate, provably), ``"any"`` (1 of 3)
+  covers it but for slivers where a face straddles the edge with no vertex
+  inside (an overestimate in practice).
   ``docs/measurements.md`` gives the figures.
 """
 

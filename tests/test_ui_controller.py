@@ -1,0 +1,310 @@
+"""The app's controller and its pure helpers, without a browser or a viser server."""
+
+from __future__ import annotations
+
+import sys
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))
+from _ui_standins import (DISK_R_M, K, PLANE_Z_M, disk_mask, plane_mesh, standin_load,  # noqa: E402
+                          standin_measure, standin_remeasure, standin_view, synthetic_frame)
+
+from woundview.errors import InputError  # noqa: E402
+from woundview.sources.folder import FolderSource, write_capture_folder  # noqa: E402
+from woundview.types import Capture, Measurements, Quality, RGBDFrame  # noqa: E402
+from woundview.ui.controller import AppController, CaptureConfig, quantize_like_folder  # noqa: E402
+from woundview.ui.edits import edit_mask, pixel_from_ray_on_plane, project_to_keyframes, ray_mesh_hit  # noqa: E402
+from woundview.ui.live import HintLimits, capture_hints, decimate_cloud  # noqa: E402
+
+PX_AREA_MM2 = (PLANE_Z_M / K.fx) * (PLANE_Z_M / K.fy) * 1e6
+
+
+def make_controller(tmp_path, *, replay=True, frames=12, measure=standin_measure) -> AppController:
+    return AppController(measure=measure, view=standin_view, remeasure=standin_remeasure, load=standin_load,
+                         segment=lambda rgb: (rgb[..., 0] > 150) & (rgb[..., 1] < 90), data_dir=tmp_path,
+                         intrinsics=K, replay=replay, capture=CaptureConfig(max_frames=frames),
+                         background=lambda fn: fn())
+
+
+def sweep(c: AppController, indices) -> None:
+    for i in indices:
+        c.on_frame(synthetic_frame(i))
+
+
+def captured(tmp_path) -> AppController:
+    c = make_controller(tmp_path)
+    assert c.start_capture("tablet").ok
+    sweep(c, [7, 8, 9, 10, 11] + list(range(12)) + [0])
+    assert c.stage == "result", c.message
+    return c
+
+
+# -- capture ------------------------------------------------------------------------------------------
+def test_replay_capture_starts_at_the_sweep_start_and_ends_by_itself(tmp_path):
+    c = make_controller(tmp_path)
+    sweep(c, [3, 4])
+    assert c.stage == "live" and c.cloud is not None
+    assert c.start_capture("tablet").ok
+    sweep(c, [5, 6, 7, 8, 9, 10, 11])
+    assert c.stage == "waiting" and not c.frames  # not mid-sweep
+    sweep(c, range(12))
+    assert c.stage == "result"
+    assert [f.index for f in c.capture.frames] == list(range(12))
+    v = c.result
+    assert v.number == 1 and v.label == "automatic"
+    # the stand-in measures the disk's pixels: analytic area of the rasterised disk
+    assert v.view.measurements.area_mm2 == pytest.approx(disk_mask().sum() * PX_AREA_MM2)
+    assert abs(v.view.measurements.area_mm2 - np.pi * (DISK_R_M * 1e3) ** 2) < 0.05 * np.pi * 400
+
+
+def test_live_capture_ends_by_a_second_press(tmp_path):
+    c = make_controller(tmp_path, replay=False, frames=100)
+    assert c.start_capture().ok
+    assert c.stage == "capturing"
+    sweep(c, range(5))
+    assert c.progress[1] == pytest.approx(0.05)
+    assert c.finish_sweep().ok
+    assert c.stage == "result" and len(c.capture.frames) == 5
+
+
+def test_one_capture_at_a_time_across_clients(tmp_path):
+    gate = threading.Event()
+    c = make_controller(tmp_path, replay=False)
+    replies = []
+
+    def press(i):
+        gate.wait()
+        replies.append(c.start_capture(f"client {i}"))
+
+    threads = [threading.Thread(target=press, args=(i,)) for i in range(8)]
+    for t in threads:
+        t.start()
+    gate.set()
+    for t in threads:
+        t.join()
+    assert sum(r.ok for r in replies) == 1
+    refused = [r for r in replies if not r.ok]
+    assert all("One capture at a time" in r.message for r in refused)
+
+
+def test_capture_refused_politely_while_processing(tmp_path):
+    release = threading.Event()
+    seen = []
+
+    def slow_measure(capture, **kw):
+        seen.append(c.start_capture("second tablet"))
+        return standin_measure(capture, **kw)
+
+    c = make_controller(tmp_path, replay=False, measure=slow_measure)
+    c.start_capture("first tablet")
+    sweep(c, range(3))
+    c.finish_sweep()
+    release.set()
+    assert not seen[0].ok and "being processed" in seen[0].message and "first tablet" in seen[0].message
+
+
+def test_too_short_sweep_and_camera_loss_are_not_measured(tmp_path):
+    c = make_controller(tmp_path, replay=False)
+    c.start_capture()
+    sweep(c, [0])
+    assert not c.finish_sweep().ok and c.stage == "failed" and not c.versions
+    c.start_capture()
+    sweep(c, range(4))
+    c.source_failed("USB link lost")
+    assert c.stage == "failed" and not c.versions and "USB" in c.message
+    assert not c.finish_sweep().ok
+
+
+def test_quantised_frames_equal_a_saved_and_reread_capture(tmp_path):
+    """What the app measures is exactly what `woundview measure` reads from the saved capture folder."""
+    rng = np.random.default_rng(1)
+    frames = []
+    for i in range(3):
+        f = synthetic_frame(i)
+        depth = (0.25 + 0.2 * rng.random(f.depth_m.shape)).astype(np.float32)
+        depth[rng.random(depth.shape) < 0.1] = 0
+        frames.append(quantize_like_folder(RGBDFrame(f.color, depth, index=40 + i), i, 1000.0))
+    cap = Capture(frames, K, depth_scale=1000.0)
+    write_capture_folder(cap, tmp_path / "cap", masks=False)
+    back = FolderSource(tmp_path / "cap").read_capture()
+    assert back.intrinsics == K
+    for a, b in zip(frames, back.frames):
+        assert (a.index, a.name, a.timestamp_s) == (b.index, b.name, b.timestamp_s)
+        np.testing.assert_array_equal(a.color, b.color)
+        np.testing.assert_array_equal(a.depth_m, b.depth_m)
+        assert a.depth_m.dtype == b.depth_m.dtype == np.float32
+
+
+# -- corrections --------------------------------------------------------------------------------------
+def test_tap_on_image_removes_a_region_as_a_new_version(tmp_path):
+    c = captured(tmp_path)
+    before = c.result.view.measurements.area_mm2
+    kf = c.result.view.keyframes[0]
+    u, v = int(K.cx), int(K.cy)
+    assert kf.mask[v, u]
+    r = c.correct_at_pixel(0, u, v, "remove")
+    assert r.ok, r.message
+    assert [x.number for x in c.versions] == [1, 2]
+    after = c.result.view.measurements.area_mm2
+    n = len(c.result.view.keyframes)
+    assert after == pytest.approx(before * (n - 1) / n)  # one of n keyframes lost its whole disk
+    assert c.versions[0].view.measurements.area_mm2 == before  # the automatic version is kept
+    assert c.versions[0].view.keyframes[0].mask[v, u]
+    assert not c.correct_at_pixel(0, 2, 2, "remove").ok  # nothing there
+    assert len(c.versions) == 2
+
+
+def test_tap_on_mesh_adds_a_region_in_every_keyframe(tmp_path):
+    c = captured(tmp_path)
+    before = c.result.view.measurements.area_mm2
+    # a tap 3 cm right of the wound: the ray from the camera meets the plane there
+    hit = ray_mesh_hit(c.result.view.mesh, np.zeros(3), np.array([0.03, 0.0, PLANE_Z_M]))
+    np.testing.assert_allclose(hit, [0.03, 0.0, PLANE_Z_M], atol=1e-9)
+    r = c.correct_at_point(hit, "add")
+    assert r.ok, r.message
+    added = c.result.view.measurements.area_mm2 - before
+    assert 0 < added <= np.pi * 25 ** 2 * PX_AREA_MM2 + 1e-6  # at most the edit disk (radius 25 px)
+    assert "3 keyframes" in c.result.label
+
+
+def test_bed_and_head_direction_make_versions(tmp_path):
+    c = captured(tmp_path)
+    assert c.choose_bed(1).ok and c.result.view.bed == 1 and c.result.label == "bed 2"
+    assert not c.choose_bed(1).ok and not c.choose_bed(5).ok
+    assert c.turn_head(np.pi / 2).ok and c.result.view.head_angle_rad == pytest.approx(np.pi / 2)
+    assert not c.turn_head(np.pi / 2 + 2 * np.pi).ok  # same direction
+    assert [v.number for v in c.versions] == [1, 2, 3]
+    assert c.select_version(1).ok and c.result.label == "automatic"
+
+
+# -- sessions -----------------------------------------------------------------------------------------
+def test_save_and_reopen_a_session(tmp_path):
+    c = captured(tmp_path)
+    c.correct_at_pixel(0, int(K.cx), int(K.cy), "remove")
+    for bad in ("", "../etc", "a b", "x" * 65):
+        assert not c.save(bad, "w1").ok
+    r = c.save("P-001", "left-heel")
+    assert r.ok, r.message
+    d = c.saved_dir
+    assert d.parent == tmp_path / "sessions" / "P-001" / "left-heel"
+    assert (d / "v1" / "measurements.json").is_file() and (d / "v2" / "measurements.json").is_file()
+    assert (d / "capture" / "camera_intrinsic.json").is_file()
+    assert not list(d.parent.glob("*.tmp"))
+    rows = c.saved_sessions()
+    assert rows[0]["patient_id"] == "P-001" and [v["label"] for v in rows[0]["versions"]][0] == "automatic"
+    areas = [v.view.measurements.area_mm2 for v in c.versions]
+    c2 = make_controller(tmp_path)
+    assert c2.reopen_saved(rows[0]["path"]).ok
+    assert [v.view.measurements.area_mm2 for v in c2.versions] == pytest.approx(areas)
+    assert c2.result.number == 2 and c2.session_ids == ("P-001", "left-heel")
+
+
+def test_nothing_to_save_before_a_result(tmp_path):
+    c = make_controller(tmp_path)
+    assert not c.save("P1", "W1").ok
+
+
+# -- live helpers -------------------------------------------------------------------------------------
+def test_decimated_cloud_respects_the_budget_and_backprojects_pixel_centres():
+    f = synthetic_frame(0)
+    depth = f.depth_m.copy()
+    depth[:10] = 0
+    pts, cols = decimate_cloud(depth, f.color, K, 500)
+    assert 0 < len(pts) <= 500 and pts.dtype == np.float32 and cols.dtype == np.uint8
+    np.testing.assert_allclose(pts[:, 2], PLANE_Z_M, atol=1e-6)
+    # oracle: every point is the back-projection of a pixel centre with valid depth
+    u = np.round(pts[:, 0] / PLANE_Z_M * K.fx + K.cx)
+    v = np.round(pts[:, 1] / PLANE_Z_M * K.fy + K.cy)
+    np.testing.assert_allclose(pts[:, 0], (u - K.cx) / K.fx * PLANE_Z_M, atol=1e-6)
+    assert np.all(depth[v.astype(int), u.astype(int)] > 0)
+    assert len(decimate_cloud(np.zeros_like(depth), f.color, K, 500)[0]) == 0
+    with pytest.raises(InputError):
+        decimate_cloud(depth, f.color, K, 0)
+
+
+def test_capture_hints():
+    f = synthetic_frame(0)
+    mask = disk_mask()
+    h = capture_hints(f.depth_m, f.color, mask)
+    assert h.all_ok and h.distance_m == pytest.approx(PLANE_Z_M)
+    near = capture_hints(f.depth_m * 0.5, f.color, mask)
+    assert not near.items[0].ok and "move back" in near.items[0].text
+    import cv2
+
+    blurred = cv2.GaussianBlur(f.color, (0, 0), 6)
+    assert not [i for i in capture_hints(f.depth_m, blurred, mask).items if i.key == "blur"][0].ok
+    holes = f.depth_m.copy()
+    holes[::2] = 0
+    assert not [i for i in capture_hints(holes, f.color, mask).items if i.key == "depth"][0].ok
+    edge = np.zeros_like(mask)
+    edge[:, :30] = True
+    wound = [i for i in capture_hints(f.depth_m, f.color, edge).items if i.key == "wound"][0]
+    assert not wound.ok and "edge" in wound.text
+    none = [i for i in capture_hints(f.depth_m, f.color, None).items if i.key == "wound"][0]
+    assert not none.ok
+    assert HintLimits().near_m < HintLimits().far_m
+
+
+# -- edits --------------------------------------------------------------------------------------------
+def test_edit_mask_remove_and_add():
+    rgb = np.full((60, 80, 3), 200, np.uint8)
+    rgb[20:40, 50:70] = (90, 20, 20)  # a missed patch of wound colour
+    mask = np.zeros((60, 80), bool)
+    mask[5:15, 5:15] = True
+    mask[40:50, 5:15] = True
+    removed = edit_mask(mask, rgb, 8, 8, "remove")
+    assert not removed[5:15, 5:15].any() and removed[40:50, 5:15].all()
+    np.testing.assert_array_equal(edit_mask(mask, rgb, 30, 30, "remove"), mask)
+    added = edit_mask(mask, rgb, 60, 30, "add", radius_px=30)
+    assert added[20:40, 50:70].all() and added.sum() == mask.sum() + 400  # grows to the colour edge only
+    small = edit_mask(mask, rgb, 60, 30, "add", radius_px=5)
+    assert (small & ~mask).sum() <= np.pi * 36 and small[30, 60]
+    with pytest.raises(InputError):
+        edit_mask(mask, rgb, 100, 3, "add")
+    with pytest.raises(InputError):
+        edit_mask(mask, rgb, 3, 3, "paint")
+
+
+def test_projection_into_keyframes_and_image_taps():
+    T_shift = np.eye(4)
+    T_shift[0, 3] = 0.5  # this keyframe sits 0.5 m to the right: the point falls outside its image
+    p = np.array([0.01, -0.005, PLANE_Z_M])
+    hits = project_to_keyframes(p, [np.eye(4), T_shift], K, [None, None])
+    assert [h.keyframe for h in hits] == [0]
+    u, v = K.project(p[None])[0]
+    assert (hits[0].u, hits[0].v) == (round(u), round(v))
+    occluder = np.full((K.height, K.width), 0.1, np.float32)
+    assert project_to_keyframes(p, [np.eye(4)], K, [occluder]) == []  # hidden behind a nearer surface
+    assert pixel_from_ray_on_plane(np.zeros(3), p, 0.05, K) == (hits[0].u, hits[0].v)
+    assert pixel_from_ray_on_plane(np.zeros(3), -p, 0.05, K) is None
+    assert ray_mesh_hit(plane_mesh(), np.zeros(3), np.array([0, 0, -1.0])) is None
+
+
+# -- panel text ---------------------------------------------------------------------------------------
+def test_measurement_panel_shows_every_number_with_uncertainty_and_status():
+    from woundview.ui.app import measurement_html, qr_image
+
+    q = Quality()
+    q.downgrade("low_confidence", "registration RMSE 3.1 mm")
+    m = Measurements(perimeter_mm=123.4, area_mm2=987.6, length_mm=45.6, width_mm=23.4, max_depth_mm=5.6,
+                     mean_depth_mm=2.1, volume_mm3=2345.0, box_length_mm=46.0, box_width_mm=24.0,
+                     box_depth_mm=6.0, uncertainty={"area_mm2": 12.3, "perimeter_mm": 1.2}, quality=q)
+    rv = standin_view(standin_measure(Capture([synthetic_frame(0), synthetic_frame(1)], K)))
+    rv.measurements = m
+    h = measurement_html(rv, "1 — automatic", 2.34)
+    for s in ("9.88 ± 0.12", "988 ± 12", "123.4 ± 1.2", "45.6", "23.4", "5.6", "2.35", "4.6 × 2.3 × 0.6 cm",
+              "Low confidence", "registration RMSE 3.1 mm", "processing 2.3 s"):
+        assert s in h, s
+    rejected = Measurements(area_mm2=1.0, quality=Quality("rejected", ["no wound"]))
+    rv.measurements = rejected
+    assert "Rejected" in measurement_html(rv, "1", None) and "—" in measurement_html(rv, "1", None)
+
+    import cv2
+
+    url = "https://10.0.0.5:8081/?k=abcdefghijklmnop"
+    text, _, _ = cv2.QRCodeDetector().detectAndDecode(qr_image(url))
+    assert text == url

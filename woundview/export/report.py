@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import base64
 import html
+import math
 from datetime import datetime
 from pathlib import Path
 
@@ -51,9 +52,14 @@ def _png_data_uri(rgb: np.ndarray) -> str:
     return "data:image/png;base64," + base64.b64encode(buf.tobytes()).decode()
 
 
-def _fmt(v: float | None, s: float | None, factor: float, unit: str, digits: int = 2) -> str:
+def _fmt(v: float | None, s: float | None, factor: float, unit: str) -> str:
+    """Value ± 1σ with as many decimals as the uncertainty's first significant digit (2 without one)."""
     if v is None:
         return "—"
+    digits = 2
+    if s is not None and s * factor > 0:
+        digits = int(min(4, max(0, -math.floor(math.log10(s * factor)))))
+        digits = max(digits, 2)
     t = f"{v * factor:.{digits}f}"
     if s is not None:
         t += f" ± {s * factor:.{digits}f}"

@@ -1,0 +1,317 @@
+"""Capture → reconstruction → masks → label transfer → measurements: the ``measure`` pipeline.
+
+:func:`run_measure` is what the CLI, the UI and evaluations run.  A capture that cannot be
+measured (no wound in any mask, the wound cut by the image border in every keyframe, no wound
+faces left on the mesh, registration rejected) gives a *rejected* :class:`MeasureResult` — every
+number None, the reason in its quality — not an exception.  Exceptions are kept for what the
+user must fix (a missing model, bad options).
+
+:func:`remeasure` reruns only transfer + measurement on an existing result with edited masks,
+another wound bed or another head direction (the UI's corrections; well under 2 s).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from ..errors import ReconstructionError, SegmentationError
+from ..measurement import MeasureOutcome, MeasurementConfig, measure_wound, parse_head_direction
+from ..transfer import KeyframeView, TransferConfig, TransferResult, transfer_labels, wound_touches_border
+from ..types import Capture, CameraIntrinsics, Measurements, Mesh, Quality
+
+log = logging.getLogger(__name__)
+
+ProgressFn = Callable[[str, float], None]
+
+__all__ = ["MeasureConfig", "MeasureResult", "run_measure", "remeasure"]
+
+
+def _reconstruct_config_default():
+    from .reconstruct import ReconstructConfig
+
+    return ReconstructConfig()
+
+
+@dataclass(frozen=True)
+class MeasureConfig:
+    """Everything ``measure`` can be told.
+
+    reconstruct: the reconstruction's configuration (keyframes, frame_ids, registration, mesher, …).
+    head_direction: image-up | image-down | image-left | image-right | "X,Y,Z" (reference camera frame).
+    model: path of the segmentation model (None = the shipped one); unused when masks are given.
+    crop: the segmenter's crop ("auto" or what :func:`woundview.segmentation.segment_capture` accepts).
+    transfer, measurement: the stages' parameters.
+    bed_rank: which wound region to measure (0 = the largest).
+    """
+
+    reconstruct: Any = field(default_factory=_reconstruct_config_default)
+    head_direction: str = "image-up"
+    model: str | None = None
+    crop: Any = "auto"
+    transfer: TransferConfig = field(default_factory=TransferConfig)
+    measurement: MeasurementConfig = field(default_factory=MeasurementConfig)
+    bed_rank: int = 0
+
+    def __post_init__(self) -> None:
+        parse_head_direction(self.head_direction)  # raises InputError on a bad spec
+
+
+@dataclass
+class MeasureResult:
+    """One ``measure`` run: the numbers, the surfaces and masks they came from, and how long it took."""
+
+    measurements: Measurements
+    config: MeasureConfig
+    reconstruction: Any = None  # pipeline.reconstruct.Reconstruction, None when it failed
+    masks: dict[int, np.ndarray] = field(default_factory=dict)  # the masks used (keyframes)
+    mask_names: dict[int, str] = field(default_factory=dict)
+    mask_source: str = ""
+    views: list[KeyframeView] = field(default_factory=list)
+    intrinsics: CameraIntrinsics | None = None
+    transfer: TransferResult | None = None
+    outcome: MeasureOutcome | None = None
+    timings_s: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def status(self) -> str:
+        return self.measurements.quality.status
+
+    @property
+    def rejected(self) -> bool:
+        return self.status == "rejected"
+
+    def wound_bed_mesh(self) -> Mesh | None:
+        if self.outcome is None or self.outcome.bed_faces is None or self.reconstruction is None:
+            return None
+        mesh = self.reconstruction.mesh
+        f = mesh.faces[self.outcome.bed_faces]
+        used, inv = np.unique(f, return_inverse=True)
+        colors = None if mesh.vertex_colors is None else mesh.vertex_colors[used]
+        return Mesh(mesh.vertices_m[used], inv.reshape(-1, 3), colors, mesh.frame)
+
+    def to_json(self) -> dict:
+        """The content of ``measurements.json`` (schema ``woundview/measurements/1``)."""
+        return self.measurements.to_dict()
+
+    def write(self, out_dir: str | Path) -> Path:
+        """Write measurements.json, mesh.ply, wound_bed.ply, poses.txt, reconstruction.json, boundary.json, masks/."""
+        from ..io import write_json, write_mask
+
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        if self.reconstruction is not None:
+            self.reconstruction.write(out)  # mesh.ply, poses.txt, reconstruction.json
+            bed = self.wound_bed_mesh()
+            if bed is not None:
+                bed.save_ply(out / "wound_bed.ply")
+        if self.outcome is not None:
+            write_json(out / "boundary.json", self.outcome.boundary_json())
+        for idx, m in sorted(self.masks.items()):
+            write_mask(out / "masks" / f"{self.mask_names.get(idx, f'{idx:06d}')}.png", m)
+        write_json(out / "measurements.json", self.to_json())
+        return out
+
+
+def _versions(model: str | None) -> dict:
+    from importlib import metadata
+
+    from .. import __version__
+
+    v: dict[str, Any] = {"woundview": __version__}
+    for pkg in ("numpy", "scipy", "open3d", "trimesh", "onnxruntime"):
+        try:
+            v[pkg] = metadata.version(pkg)
+        except metadata.PackageNotFoundError:
+            v[pkg] = None
+    v["model"] = model
+    return v
+
+
+def _keyframes_json(recon, transfer: TransferResult | None) -> dict:
+    diag = {} if transfer is None else {d.index: d for d in transfer.diagnostics.keyframes}
+    rows = []
+    for k in recon.keyframes:
+        d = diag.get(k.index)
+        rows.append({"index": int(k.index), "kept": bool(k.kept), "reason": k.reason,
+                     "fitness": None if k.fitness is None else float(k.fitness),
+                     "rmse_m": None if k.rmse_m is None else float(k.rmse_m),
+                     "border_cut": None if d is None else d.border_cut,
+                     "agreement_iou": None if d is None or d.agreement_iou is None else round(d.agreement_iou, 4)})
+    return {"kept": [r["index"] for r in rows if r["kept"]],
+            "dropped": [{"index": r["index"], "reason": r["reason"]} for r in rows if not r["kept"]],
+            "frames": rows}
+
+
+def _rejected(config: MeasureConfig, reason: str, *, recon=None, masks=None, names=None, source="",
+              timings=None, transfer=None) -> Measurements:
+    q = Quality()
+    q.downgrade("rejected", reason)
+    extra = {"head_direction": parse_head_direction(config.head_direction).to_dict(),
+             "other_beds": {"count": 0, "areas_mm2": []},
+             "reference_frame": None if recon is None else int(recon.reference_frame),
+             "keyframes": None if recon is None else _keyframes_json(recon, transfer),
+             "masks": {"source": source, "frames": sorted(int(i) for i in (masks or {}))},
+             "timings_s": dict(timings or {}), "versions": _versions(config.model)}
+    return Measurements(quality=q, extra=extra)
+
+
+def _measure_stage(recon, views: list[KeyframeView], intrinsics: CameraIntrinsics, config: MeasureConfig, *,
+                   head_direction=None, bed_rank=None, bed_face=None, transfer: TransferResult | None = None,
+                   timings: dict) -> tuple[TransferResult | None, MeasureOutcome | None, Measurements | None]:
+    """Transfer (unless given) and measure; a non-None Measurements is an early rejection."""
+    kept = [v for v in views if v.mask.any()]
+    if not kept:
+        return None, None, None
+    if transfer is None:
+        t = time.perf_counter()
+        transfer = transfer_labels(recon.mesh, views, intrinsics, config=config.transfer)
+        timings["transfer"] = time.perf_counter() - t
+    q = Quality()
+    dropped = [k for k in recon.keyframes if not k.kept]
+    if dropped:
+        q.downgrade("low_confidence", "keyframe(s) dropped by registration: " + "; ".join(
+            f"{k.index} ({k.reason})" for k in dropped))
+    rmses = [k.rmse_m for k in recon.kept if k.rmse_m]
+    surface_sigma = recon.fit_residual_m if recon.fit_residual_m is not None else (
+        float(np.median(rmses)) if rmses else 0.0)
+    t = time.perf_counter()
+    outcome = measure_wound(recon.mesh, transfer.labels, head_direction=head_direction or config.head_direction,
+                            config=config.measurement, transfer=transfer,
+                            bed_rank=config.bed_rank if bed_rank is None else bed_rank, bed_face=bed_face,
+                            surface_sigma_m=surface_sigma, fit_residual_m=recon.fit_residual_m, quality=q)
+    timings["measurement"] = time.perf_counter() - t
+    return transfer, outcome, None
+
+
+def _finish(result: MeasureResult, t0: float) -> MeasureResult:
+    m = result.measurements
+    result.timings_s["total"] = time.perf_counter() - t0
+    recon = result.reconstruction
+    if recon is not None:
+        timings = {f"reconstruction_{k}": float(v) for k, v in recon.timings_s.items()}
+        timings.update(result.timings_s)
+    else:
+        timings = dict(result.timings_s)
+    m.extra.update({
+        "reference_frame": None if recon is None else int(recon.reference_frame),
+        "keyframes": None if recon is None else _keyframes_json(recon, result.transfer),
+        "masks": {"source": result.mask_source, "frames": sorted(int(i) for i in result.masks)},
+        "timings_s": {k: round(float(v), 4) for k, v in timings.items()},
+        "versions": _versions(result.config.model),
+        "units": {"lengths": "mm", "area": "mm2", "volume": "mm3", "meshes": "m, reference camera frame"},
+    })
+    return result
+
+
+def _views(capture_or_frames, recon, masks: dict[int, np.ndarray]) -> list[KeyframeView]:
+    out = []
+    for k in recon.kept:
+        if k.index not in masks:
+            continue
+        f = capture_or_frames.frame_by_index(k.index)
+        out.append(KeyframeView(k.index, f.depth_m, np.asarray(masks[k.index], bool), k.T_reference_keyframe, f.name))
+    return out
+
+
+def run_measure(capture: Capture, config: MeasureConfig | None = None, *,
+                masks: dict[int, np.ndarray] | None = None, progress: ProgressFn | None = None) -> MeasureResult:
+    """Measure the wound of ``capture``: reconstruction → masks → label transfer → measurements.
+
+    Masks: ``masks`` (e.g. from ``--masks``) or else the capture's own ``masks/`` replace the model;
+    without either the kept keyframes are segmented with ``config.model``.
+    """
+    from .reconstruct import run_reconstruction
+
+    cfg = config or MeasureConfig()
+    t0 = time.perf_counter()
+    timings: dict[str, float] = {}
+    given = masks if masks else (capture.masks or None)
+    source = ("given" if masks else "capture") if given else "model"
+    names = {f.index: f.name for f in capture.frames}
+    if given is not None and not any(np.asarray(m).any() for m in given.values()):
+        m = _rejected(cfg, "no wound in any mask", masks=given, source=source)
+        return _finish(MeasureResult(m, cfg, masks=dict(given), mask_names=names, mask_source=source,
+                                     timings_s=timings), t0)
+    try:
+        recon = run_reconstruction(capture, cfg.reconstruct, masks=given,
+                                   progress=None if progress is None else
+                                   (lambda msg, f: progress(msg, 0.85 * f)))
+    except ReconstructionError as exc:
+        m = _rejected(cfg, f"reconstruction rejected: {exc}", masks=given, source=source)
+        return _finish(MeasureResult(m, cfg, masks=dict(given or {}), mask_names=names, mask_source=source,
+                                     timings_s=timings), t0)
+    kept_ids = [k.index for k in recon.kept]
+    if given is None:
+        t = time.perf_counter()
+        try:
+            from ..segmentation import Segmenter, segment_capture
+        except ImportError as exc:  # the segmentation module is not installed
+            raise SegmentationError("no masks: the capture has no masks/ folder, no --masks was given and the "
+                                    f"segmentation model is unavailable ({exc})") from exc
+        seg = Segmenter(cfg.model) if cfg.model else None
+        used = segment_capture(capture, kept_ids, segmenter=seg, crop=cfg.crop)
+        timings["segmentation"] = time.perf_counter() - t
+    else:
+        used = {i: np.asarray(given[i], bool) for i in kept_ids if i in given}
+    if progress:
+        progress("masks ready", 0.9)
+    views = _views(capture, recon, used)
+    result = MeasureResult(Measurements(), cfg, recon, used, names, source, views, capture.intrinsics,
+                           timings_s=timings)
+    return _finish(_measure_into(result), t0)
+
+
+def _measure_into(result: MeasureResult, *, head_direction=None, bed_rank=None, bed_face=None,
+                  transfer: TransferResult | None = None) -> MeasureResult:
+    cfg, recon = result.config, result.reconstruction
+    views = result.views
+    hd = head_direction or cfg.head_direction
+    reject = None
+    if not views:
+        reject = "no mask for any kept keyframe"
+    elif not any(v.mask.any() for v in views):
+        reject = "no wound in any mask"
+    elif all(wound_touches_border(v.mask, cfg.transfer.border_margin_px) for v in views if v.mask.any()):
+        reject = "the wound is cut by the image border in every keyframe"
+    if reject is None:
+        transfer, outcome, _ = _measure_stage(recon, views, result.intrinsics, cfg, head_direction=hd,
+                                              bed_rank=bed_rank, bed_face=bed_face, transfer=transfer,
+                                              timings=result.timings_s)
+        result.transfer, result.outcome = transfer, outcome
+        result.measurements = outcome.measurements
+    else:
+        result.transfer, result.outcome = None, None
+        result.measurements = _rejected(replace(cfg, head_direction=hd) if head_direction else cfg, reject,
+                                        recon=recon, source=result.mask_source)
+    return result
+
+
+def remeasure(result: MeasureResult, *, masks: dict[int, np.ndarray] | None = None, bed_rank: int | None = None,
+              bed_face: int | None = None, head_direction: str | None = None) -> MeasureResult:
+    """Rerun transfer + measurement of an existing result (no reconstruction, no segmentation).
+
+    ``masks`` replace the masks of the keyframes they name (edited in the UI); ``bed_rank`` /
+    ``bed_face`` pick another wound region; ``head_direction`` another head-to-toe direction.
+    The transfer is reused when only the bed or the head direction changes.
+    """
+    if result.reconstruction is None:
+        raise ReconstructionError("cannot remeasure: this result has no reconstruction")
+    t0 = time.perf_counter()
+    new_masks = dict(result.masks)
+    if masks:
+        new_masks.update({int(k): np.asarray(v, bool) for k, v in masks.items()})
+    views = [KeyframeView(v.index, v.depth_m, new_masks.get(v.index, v.mask), v.T_reference_keyframe, v.name)
+             for v in result.views]
+    cfg = result.config if head_direction is None else replace(result.config, head_direction=head_direction)
+    out = MeasureResult(Measurements(), cfg, result.reconstruction, new_masks, result.mask_names,
+                        "edited" if masks else result.mask_source, views, result.intrinsics,
+                        timings_s={k: v for k, v in result.timings_s.items() if k == "segmentation"})
+    reuse = result.transfer if not masks else None
+    return _finish(_measure_into(out, head_direction=head_direction, bed_rank=bed_rank, bed_face=bed_face,
+                                 transfer=reuse), t0)

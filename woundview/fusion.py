@@ -1,0 +1,163 @@
+"""Fusion: the kept keyframes' depth lifted to points in the reference camera frame, cropped, outliers removed.
+
+The region is a sphere around the wound: its centre and radius come from the
+wound mask of the reference keyframe (any keyframe's mask when the reference
+has none), else from a centred region of the reference image.  The sphere is
+``crop_scale`` × the wound's radius + ``crop_margin_m`` so that the skin
+around the wound edge is part of the surface (the edge is where measurements
+start, and the evaluation sphere of the issue is 1.25 × radius + 5 mm).
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+
+from .errors import ReconstructionError
+from .keyframes import wound_region
+from .registration import KeyframeResult
+from .types import Capture, RGBDFrame, apply, invert_rigid
+
+log = logging.getLogger(__name__)
+
+__all__ = ["FusionOptions", "FusedCloud", "fuse_keyframes", "frame_points"]
+
+
+@dataclass(frozen=True)
+class FusionOptions:
+    """crop_scale, crop_margin_m: the crop sphere's radius = crop_scale × wound radius + crop_margin_m.
+    depth_max_m: farther depth is ignored.
+    edge_jump_m: a pixel whose depth differs from a 4-neighbour's by more than this is a flying pixel
+        at a depth edge and is dropped.
+    outlier_neighbours, outlier_std_ratio: Open3D's statistical outlier removal.
+    centre_fraction: without a mask, the wound region is a centred ellipse of this fraction of the image.
+    min_points: fewer fused points than this → ReconstructionError.
+    max_points: a denser cloud is thinned by a fixed-seed random subsample first (bounded meshing time).
+    """
+
+    crop_scale: float = 1.5
+    crop_margin_m: float = 0.008
+    depth_max_m: float = 3.0
+    edge_jump_m: float = 0.004
+    outlier_neighbours: int = 20
+    outlier_std_ratio: float = 2.5
+    centre_fraction: float = 0.5
+    min_points: int = 200
+    max_points: int = 150_000
+
+
+@dataclass
+class FusedCloud:
+    """Fused points in the reference camera frame (metres) with RGB colours and their origin."""
+
+    points_m: np.ndarray
+    colors: np.ndarray
+    keyframe_of_point: np.ndarray  # frame index each point came from
+    region_centre_m: np.ndarray
+    region_radius_m: float  # the wound's radius (the crop sphere is larger, see FusionOptions)
+    crop_radius_m: float
+    points_per_keyframe: dict[int, int] = field(default_factory=dict)
+    outliers_removed: int = 0
+
+    def __len__(self) -> int:
+        return len(self.points_m)
+
+
+def frame_points(frame: RGBDFrame, intr, *, region: np.ndarray | None = None, depth_max_m: float = 3.0,
+                 edge_jump_m: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Back-project a frame's valid depth → (points (N, 3) camera frame, colours (N, 3), flat pixel ids)."""
+    d = frame.depth_m
+    valid = (d > 0) & (d < depth_max_m)
+    if edge_jump_m is not None:
+        jump = np.zeros_like(valid)
+        dx = np.abs(np.diff(d, axis=1)) > edge_jump_m
+        dy = np.abs(np.diff(d, axis=0)) > edge_jump_m
+        jump[:, 1:] |= dx
+        jump[:, :-1] |= dx
+        jump[1:, :] |= dy
+        jump[:-1, :] |= dy
+        valid &= ~jump
+    if region is not None:
+        valid &= region
+    v, u = np.nonzero(valid)
+    return intr.backproject(u, v, d[v, u].astype(float)), frame.color[v, u], v * d.shape[1] + u
+
+
+def _region_sphere(capture: Capture, keyframes: Sequence[tuple[int, KeyframeResult]],
+                   masks: dict[int, np.ndarray] | None, opts: FusionOptions) -> tuple[np.ndarray, float]:
+    intr = capture.intrinsics
+    have_masks = bool(masks)
+    for pos, kf in keyframes:
+        f = capture.frames[pos]
+        if have_masks and not (f.index in masks and masks[f.index].any()):
+            continue
+        region = wound_region(f, masks, opts.centre_fraction)
+        pts, _, _ = frame_points(f, intr, region=region, depth_max_m=opts.depth_max_m)
+        if len(pts) < 20:
+            continue
+        pts = apply(kf.T_reference_keyframe, pts)
+        centre = np.median(pts, axis=0)
+        radius = float(np.percentile(np.linalg.norm(pts - centre, axis=1), 99))
+        return centre, radius
+    what = "wound masks" if have_masks else "centred region"
+    raise ReconstructionError(f"no valid depth in the wound region ({what}) of the keyframes "
+                              f"{[capture.frames[p].index for p, _ in keyframes]}: nothing to reconstruct")
+
+
+def fuse_keyframes(capture: Capture, keyframes: Sequence[tuple[int, KeyframeResult]], *,
+                   masks: dict[int, np.ndarray] | None = None, options: FusionOptions | None = None) -> FusedCloud:
+    """Fuse the kept keyframes ((position, result) pairs, the reference first) into one cropped cloud."""
+    from ._o3d import open3d
+
+    opts = options or FusionOptions()
+    kept = [(p, k) for p, k in keyframes if k.kept]
+    if not kept:
+        raise ReconstructionError("no keyframe was kept by registration: nothing to fuse")
+    centre, radius = _region_sphere(capture, kept, masks, opts)
+    crop = opts.crop_scale * radius + opts.crop_margin_m
+    intr = capture.intrinsics
+    P, C, K = [], [], []
+    per: dict[int, int] = {}
+    for pos, kf in kept:
+        f = capture.frames[pos]
+        T = kf.T_reference_keyframe
+        # only pixels whose rays can reach the crop sphere: its projected bounding box in this frame
+        c_kf = apply(invert_rigid(T), centre[None])[0]
+        region = None
+        if c_kf[2] > crop:
+            uv = intr.project(c_kf[None])[0]
+            r_px = 1.2 * max(intr.fx, intr.fy) * crop / (c_kf[2] - crop)
+            H, W = f.shape
+            region = np.zeros((H, W), bool)
+            u0, u1 = int(max(0, uv[0] - r_px)), int(min(W, uv[0] + r_px + 1))
+            v0, v1 = int(max(0, uv[1] - r_px)), int(min(H, uv[1] + r_px + 1))
+            region[v0:v1, u0:u1] = True
+        pts, col, _ = frame_points(f, intr, region=region, depth_max_m=opts.depth_max_m, edge_jump_m=opts.edge_jump_m)
+        pts = apply(T, pts)
+        inside = np.linalg.norm(pts - centre, axis=1) <= crop
+        P.append(pts[inside])
+        C.append(col[inside])
+        K.append(np.full(int(inside.sum()), f.index))
+        per[f.index] = int(inside.sum())
+    points = np.concatenate(P)
+    colors = np.concatenate(C)
+    src = np.concatenate(K)
+    if len(points) > opts.max_points:
+        keep = np.sort(np.random.default_rng(0).choice(len(points), opts.max_points, replace=False))
+        points, colors, src = points[keep], colors[keep], src[keep]
+    removed = 0
+    if len(points) > opts.outlier_neighbours + 1:
+        o3d = open3d()
+        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+        _, idx = pc.remove_statistical_outlier(opts.outlier_neighbours, opts.outlier_std_ratio)
+        idx = np.asarray(idx, dtype=np.int64)
+        removed = len(points) - len(idx)
+        points, colors, src = points[idx], colors[idx], src[idx]
+    if len(points) < opts.min_points:
+        raise ReconstructionError(f"only {len(points)} valid depth points in the wound region "
+                                  f"(need {opts.min_points}): too little depth to reconstruct")
+    log.info("fused %d points from %d keyframes (%d outliers removed)", len(points), len(kept), removed)
+    return FusedCloud(points, colors.astype(np.uint8), src, centre, radius, crop, per, removed)

@@ -1,0 +1,133 @@
+"""Keyframe selection: N evenly spaced frames, skipping blurred ones and ones without depth on the wound.
+
+The first keyframe is the reference (the frame the mesh is expressed in).
+A frame whose wound region has too little valid depth, or whose sharpness
+(variance of the Laplacian in that region) is well below that of the other
+candidates, is replaced by the nearest acceptable neighbour within half the
+spacing.  Frame ids named by the caller are used as given.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+
+from .errors import InputError, ReconstructionError
+from .types import Capture, RGBDFrame
+
+log = logging.getLogger(__name__)
+
+__all__ = ["KeyframeSelection", "select_keyframes", "wound_region", "sharpness"]
+
+
+@dataclass
+class KeyframeSelection:
+    positions: list[int]  # positions in capture.frames, the reference first
+    substitutions: list[str] = field(default_factory=list)  # "frame 13 → 14: blurred (...)"
+
+
+def wound_region(frame: RGBDFrame, masks: dict[int, np.ndarray] | None, centre_fraction: float = 0.5) -> np.ndarray:
+    """The frame's wound mask when given, else a centred ellipse covering ``centre_fraction`` of width and height."""
+    if masks and frame.index in masks and masks[frame.index].any():
+        return masks[frame.index]
+    H, W = frame.shape
+    v, u = np.ogrid[:H, :W]
+    return ((u - (W - 1) / 2) / (centre_fraction * W / 2)) ** 2 + ((v - (H - 1) / 2) / (centre_fraction * H / 2)) ** 2 <= 1
+
+
+def sharpness(frame: RGBDFrame, region: np.ndarray) -> float:
+    """Variance of the Laplacian of the grey image inside ``region`` (higher = sharper)."""
+    import cv2
+
+    gray = cv2.cvtColor(frame.color, cv2.COLOR_RGB2GRAY)
+    lap = cv2.Laplacian(gray, cv2.CV_32F)
+    vals = lap[region]
+    return float(vals.var()) if vals.size else 0.0
+
+
+def _valid_fraction(frame: RGBDFrame, region: np.ndarray) -> float:
+    n = int(region.sum())
+    return float(np.count_nonzero(frame.depth_m[region] > 0)) / n if n else 0.0
+
+
+def select_keyframes(capture: Capture, n: int = 4, *, frame_ids: Sequence[int] | None = None,
+                     masks: dict[int, np.ndarray] | None = None, min_valid_depth: float = 0.5,
+                     min_relative_sharpness: float = 0.5) -> KeyframeSelection:
+    """Choose the keyframes' positions in ``capture.frames`` (the reference first).
+
+    ``frame_ids`` (frame indices, the first = reference) overrides the even
+    spacing.  Otherwise ``n`` frames are spaced evenly from the first to the
+    last; a candidate with less than ``min_valid_depth`` valid depth in its
+    wound region, or sharper than less than ``min_relative_sharpness`` × the
+    candidates' median, is swapped for its nearest good neighbour.
+    """
+    if frame_ids is not None:
+        ids = [int(i) for i in frame_ids]
+        if not ids:
+            raise InputError("frame ids: expected at least one frame id")
+        if len(set(ids)) != len(ids):
+            raise InputError(f"frame ids {ids}: each frame may be named once")
+        pos_of = {f.index: p for p, f in enumerate(capture.frames)}
+        missing = [i for i in ids if i not in pos_of]
+        if missing:
+            raise InputError(f"frame ids {missing}: not in this capture (frames 0..{len(capture) - 1})")
+        return KeyframeSelection([pos_of[i] for i in ids])
+
+    if not isinstance(n, (int, np.integer)) or n < 1:
+        raise InputError(f"keyframes: expected a positive number, got {n!r}")
+    if len(capture) < n:
+        raise InputError(f"the capture has {len(capture)} frame(s) but {n} keyframes were asked for; "
+                         f"record a longer sweep or ask for fewer keyframes")
+    targets = [int(round(x)) for x in np.linspace(0, len(capture) - 1, n)]
+    half = max(0, (len(capture) - 1) // max(1, 2 * (n - 1))) if n > 1 else len(capture) - 1
+
+    cache: dict[int, tuple[float, float]] = {}
+
+    def stats(p: int) -> tuple[float, float]:
+        if p not in cache:
+            f = capture.frames[p]
+            region = wound_region(f, masks)
+            cache[p] = (_valid_fraction(f, region), sharpness(f, region))
+        return cache[p]
+
+    median_sharp = float(np.median([stats(p)[1] for p in targets]))
+
+    def problem(p: int) -> str | None:
+        valid, sharp = stats(p)
+        if valid < min_valid_depth:
+            return f"{100 * valid:.0f} % valid depth in the wound region (< {100 * min_valid_depth:.0f} %)"
+        if median_sharp > 0 and sharp < min_relative_sharpness * median_sharp:
+            return f"blurred (sharpness {sharp:.0f} vs median {median_sharp:.0f})"
+        return None
+
+    chosen: list[int] = []
+    subs: list[str] = []
+    for t in targets:
+        why = problem(t)
+        if why is None:
+            chosen.append(t)
+            continue
+        pick = None
+        for d in range(1, half + 1):
+            for p in (t + d, t - d):
+                if 0 <= p < len(capture) and p not in chosen and p not in targets and problem(p) is None:
+                    pick = p
+                    break
+            if pick is not None:
+                break
+        if pick is None:
+            log.warning("keyframe candidate %d: %s, and no better neighbour within %d frames; kept",
+                        capture.frames[t].index, why, half)
+            chosen.append(t)
+            continue
+        msg = f"frame {capture.frames[t].index} -> {capture.frames[pick].index}: {why}"
+        log.info("keyframe %s", msg)
+        subs.append(msg)
+        chosen.append(pick)
+    if stats(chosen[0])[0] == 0.0 and all(stats(p)[0] == 0.0 for p in chosen):
+        raise ReconstructionError("no valid depth in the wound region of any keyframe "
+                                  f"(frames {[capture.frames[p].index for p in chosen]}): nothing to reconstruct")
+    return KeyframeSelection(chosen, subs)

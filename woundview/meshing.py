@@ -1,0 +1,435 @@
+"""Meshing of a fused cloud: one interface, four methods.
+
+:func:`mesh_points` takes points (N, 3) in metres in the reference camera
+frame with RGB colours and returns a :class:`MeshResult` whose mesh is in the
+same frame, with per-vertex colour, faces oriented towards the camera.
+
+* ``bspline`` (default) — a tensor-product cubic B-spline height field over the
+  points' PCA plane, fitted by sparse penalised least squares (a
+  second-difference smoothness penalty) with Tukey reweighting on a MAD scale,
+  evaluated on a grid and trimmed to the data's footprint.  PCL's ``on_nurbs``
+  (Mörwald et al., the paper's method) is not reachable from Python here;
+  this is the route ``shared/docs/libraries.md`` verified (100k points, 0.8 s,
+  residual = noise).
+* ``poisson`` — Open3D screened Poisson, trimmed by vertex density and by the
+  distance to the data (untrimmed it closes the open surface into a balloon).
+* ``ball-pivoting`` — Open3D BPA with radii that follow the point spacing.
+* ``alpha-shape`` — Open3D alpha shape with alpha a multiple of the spacing.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import InputError, ReconstructionError
+from .types import Mesh
+
+log = logging.getLogger(__name__)
+
+__all__ = [
+    "MESHERS",
+    "BSplineOptions",
+    "PoissonOptions",
+    "BallPivotingOptions",
+    "AlphaShapeOptions",
+    "MeshResult",
+    "mesh_points",
+    "fit_bspline_height_field",
+    "BSplineSurface",
+]
+
+MESHERS = ("bspline", "poisson", "ball-pivoting", "alpha-shape")
+
+
+@dataclass(frozen=True)
+class BSplineOptions:
+    """knot_spacing_m: control-point spacing of the cubic B-spline (finer follows sharper edges, fits more noise).
+    smoothness: weight of the second-difference penalty, relative to the data term per control point.
+    robust_iterations: rounds of Tukey reweighting after the first plain fit.
+    tukey_c: Tukey's constant on the MAD scale (4.685: 95 % efficiency on Gaussian noise).
+    footprint_cell_m: the data footprint is the set of cells of this size holding inlier points
+        (closed by one cell, holes filled, largest component kept).
+    mesh_spacing_m: spacing of the output grid of vertices.
+    max_control_per_axis, max_grid_per_axis: on a large region the spacings grow so that neither the
+        control grid nor the output grid exceeds these counts per axis (bounded memory and time).
+    """
+
+    knot_spacing_m: float = 0.0015
+    smoothness: float = 0.02
+    robust_iterations: int = 4
+    tukey_c: float = 4.685
+    footprint_cell_m: float = 0.001
+    mesh_spacing_m: float = 0.0005
+    max_control_per_axis: int = 100
+    max_grid_per_axis: int = 500
+
+
+@dataclass(frozen=True)
+class PoissonOptions:
+    """depth: octree depth; trim: drop the invented surface (low density or far from the data);
+    density_quantile: with trim, vertices below this density quantile go;
+    max_distance_factor: with trim, vertices further than this × point spacing from a data point go."""
+
+    depth: int = 8
+    trim: bool = True
+    density_quantile: float = 0.02
+    max_distance_factor: float = 2.0
+
+
+@dataclass(frozen=True)
+class BallPivotingOptions:
+    """radius_factors: ball radii as multiples of the mean nearest-neighbour spacing."""
+
+    radius_factors: tuple[float, ...] = (1.0, 2.0, 4.0)
+
+
+@dataclass(frozen=True)
+class AlphaShapeOptions:
+    """alpha_factor: alpha as a multiple of the mean nearest-neighbour spacing."""
+
+    alpha_factor: float = 4.0
+
+
+@dataclass
+class MeshResult:
+    mesh: Mesh
+    method: str
+    fit_residual_m: float | None = None  # B-spline: RMS residual of the inlier points
+    info: dict = field(default_factory=dict)
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def _check_points(points: np.ndarray, colors: np.ndarray | None, min_points: int = 20) -> tuple[np.ndarray, np.ndarray]:
+    P = np.asarray(points, float)
+    if P.ndim != 2 or P.shape[1] != 3:
+        raise InputError(f"mesh_points: expected points of shape (N, 3), got {P.shape}")
+    if len(P) < min_points:
+        raise ReconstructionError(f"meshing: {len(P)} points, need at least {min_points}")
+    if not np.all(np.isfinite(P)):
+        raise InputError("mesh_points: points contain NaN or infinity")
+    if colors is None:
+        C = np.full((len(P), 3), 200, np.uint8)
+    else:
+        C = np.asarray(colors)
+        if C.shape != P.shape:
+            raise InputError(f"mesh_points: colours must be (N, 3) like the points {P.shape}, got {C.shape}")
+        C = C.astype(np.uint8)
+    return P, C
+
+
+def _spacing(P: np.ndarray) -> float:
+    from scipy.spatial import cKDTree
+
+    sample = P[:: max(1, len(P) // 5000)]
+    d, _ = cKDTree(P).query(sample, k=2)
+    return float(np.median(d[:, 1]))
+
+
+def _colours_from_nearest(vertices: np.ndarray, P: np.ndarray, C: np.ndarray, k: int = 4) -> np.ndarray:
+    from scipy.spatial import cKDTree
+
+    if len(vertices) == 0:
+        return np.zeros((0, 3), np.uint8)
+    k = min(k, len(P))
+    _, idx = cKDTree(P).query(vertices, k=k)
+    idx = idx.reshape(len(vertices), -1)
+    return np.clip(C[idx].astype(float).mean(axis=1).round(), 0, 255).astype(np.uint8)
+
+
+def _orient_towards(vertices: np.ndarray, faces: np.ndarray, camera_m: np.ndarray) -> np.ndarray:
+    """Flip faces whose normal points away from the camera (per face; the camera sees an open surface)."""
+    if len(faces) == 0:
+        return faces
+    tri = vertices[faces]
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    away = np.einsum("ij,ij->i", n, camera_m - tri.mean(axis=1)) < 0
+    out = faces.copy()
+    out[away] = out[away][:, [0, 2, 1]]
+    return out
+
+
+def _o3d_cloud(P: np.ndarray, C: np.ndarray, camera_m: np.ndarray, knn: int = 30):
+    from ._o3d import open3d
+
+    o3d = open3d()
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(P))
+    pc.colors = o3d.utility.Vector3dVector(C.astype(float) / 255.0)
+    pc.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(knn))
+    pc.orient_normals_towards_camera_location(np.asarray(camera_m, float))
+    return pc
+
+
+def _from_o3d(tm, P: np.ndarray, C: np.ndarray) -> Mesh:
+    V = np.asarray(tm.vertices, float)
+    F = np.asarray(tm.triangles, np.int64).reshape(-1, 3)
+    if len(V) == 0 or len(F) == 0:
+        raise ReconstructionError("meshing produced an empty mesh")
+    return Mesh(V, F, _colours_from_nearest(V, P, C))
+
+
+# --------------------------------------------------------------------------- B-spline
+
+
+@dataclass
+class BSplineSurface:
+    """A fitted height field h(u, v) over the plane through ``origin`` spanned by ``axes[0]``, ``axes[1]``.
+
+    ``axes[2]`` is the plane normal, pointing towards the camera.
+    """
+
+    origin: np.ndarray
+    axes: np.ndarray  # (3, 3) rows e1, e2, e3
+    knots_u: np.ndarray
+    knots_v: np.ndarray
+    coefficients: np.ndarray  # (n_u, n_v)
+    weights: np.ndarray  # final robust weight per input point (0 = rejected)
+    residual_rms_m: float
+
+    def height(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """h at points (u, v) (same shape), clipped to the spline's domain."""
+        Bu = _design(np.asarray(u, float).ravel(), self.knots_u)
+        Bv = _design(np.asarray(v, float).ravel(), self.knots_v)
+        return _rowwise_kron(Bu, Bv, self.coefficients.shape[1]) @ self.coefficients.ravel()
+
+    def height_grid(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """h on the grid u (n,) × v (m,) → (n, m)."""
+        Bu = _design(np.asarray(u, float), self.knots_u)
+        Bv = _design(np.asarray(v, float), self.knots_v)
+        return np.asarray(Bv @ np.asarray(Bu @ self.coefficients).T).T
+
+    def to_local(self, points: np.ndarray) -> np.ndarray:
+        return (np.asarray(points, float) - self.origin) @ self.axes.T
+
+    def to_world(self, local: np.ndarray) -> np.ndarray:
+        return local @ self.axes + self.origin
+
+
+def _knots(lo: float, hi: float, spacing: float) -> np.ndarray:
+    m = max(1, int(math.ceil((hi - lo) / spacing)))
+    step = (hi - lo) / m if hi > lo else spacing
+    return lo + step * np.arange(-3, m + 4)
+
+
+def _design(x: np.ndarray, t: np.ndarray):
+    from scipy.interpolate import BSpline
+
+    lo, hi = t[3], t[-4]
+    x = np.clip(x, lo, hi - 1e-12 * max(1.0, abs(hi)))
+    return BSpline.design_matrix(x, t, 3)
+
+
+def _rowwise_kron(Bu, Bv, nv: int):
+    """Rows of A = row-wise Kronecker product of two CSR design matrices (16 non-zeros a row)."""
+    from scipy import sparse
+
+    N = Bu.shape[0]
+    Bu = Bu.tocsr()
+    Bv = Bv.tocsr()
+    Bu.sort_indices()
+    Bv.sort_indices()
+    if Bu.nnz != 4 * N or Bv.nnz != 4 * N:  # design_matrix gives k+1 entries a row; fall back if not
+        Bu, Bv = Bu.toarray(), Bv.toarray()
+        A = (Bu[:, :, None] * Bv[:, None, :]).reshape(N, -1)
+        return sparse.csr_matrix(A)
+    iu, bu = Bu.indices.reshape(N, 4), Bu.data.reshape(N, 4)
+    iv, bv = Bv.indices.reshape(N, 4), Bv.data.reshape(N, 4)
+    cols = (iu[:, :, None] * nv + iv[:, None, :]).reshape(N, 16)
+    vals = (bu[:, :, None] * bv[:, None, :]).reshape(N, 16)
+    indptr = np.arange(0, 16 * N + 1, 16)
+    return sparse.csr_matrix((vals.ravel(), cols.ravel(), indptr), shape=(N, Bu.shape[1] * nv))
+
+
+def _second_difference(n: int):
+    from scipy import sparse
+
+    if n < 3:
+        return sparse.csr_matrix((0, n))
+    return sparse.diags([1.0, -2.0, 1.0], [0, 1, 2], shape=(n - 2, n), format="csr")
+
+
+def _plane_frame(P: np.ndarray, camera_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    c = P.mean(axis=0)
+    _, _, Vt = np.linalg.svd(P[:: max(1, len(P) // 20000)] - c, full_matrices=False)
+    e1, e2, e3 = Vt
+    if e3 @ (camera_m - c) < 0:
+        e3 = -e3
+    e2 = np.cross(e3, e1)
+    return c, np.stack([e1, e2, e3])
+
+
+def fit_bspline_height_field(points: np.ndarray, *, options: BSplineOptions | None = None,
+                             camera_m: np.ndarray | None = None) -> BSplineSurface:
+    """Fit a robust penalised cubic B-spline height field to points (N, 3) (metres)."""
+    from scipy import sparse
+    from scipy.sparse.linalg import spsolve
+
+    opts = options or BSplineOptions()
+    P = np.asarray(points, float)
+    cam = np.zeros(3) if camera_m is None else np.asarray(camera_m, float)
+    origin, axes = _plane_frame(P, cam)
+    L = (P - origin) @ axes.T
+    u, v, h = L[:, 0], L[:, 1], L[:, 2]
+    extent = float(max(np.ptp(u), np.ptp(v)))
+    spacing = max(opts.knot_spacing_m, extent / opts.max_control_per_axis)
+    tu = _knots(u.min(), u.max(), spacing)
+    tv = _knots(v.min(), v.max(), spacing)
+    nu, nv = len(tu) - 4, len(tv) - 4
+    A = _rowwise_kron(_design(u, tu), _design(v, tv), nv)
+    Du, Dv = _second_difference(nu), _second_difference(nv)
+    Iu, Iv = sparse.identity(nu, format="csr"), sparse.identity(nv, format="csr")
+    R = sparse.kron(Du, Iv)
+    S = sparse.kron(Iu, Dv)
+    pen = (R.T @ R + S.T @ S).tocsr()
+    # the smoothness weight is relative to the data per control point, so it does not change with density
+    lam = opts.smoothness * len(P) / (nu * nv)
+    ridge = sparse.identity(nu * nv, format="csr") * (1e-9 * len(P) / (nu * nv))
+    w = np.ones(len(P))
+    coef = np.zeros(nu * nv)
+    for it in range(opts.robust_iterations + 1):
+        Aw = A.multiply(w[:, None]).tocsr()
+        M = (A.T @ Aw + lam * pen + ridge).tocsc()
+        coef = spsolve(M, Aw.T @ h)
+        r = h - A @ coef
+        if it == opts.robust_iterations:
+            break
+        inl = w > 0
+        scale = max(1.4826 * float(np.median(np.abs(r[inl] - np.median(r[inl])))), 1e-5)
+        z = r / (opts.tukey_c * scale)
+        w = np.where(np.abs(z) < 1, (1 - z ** 2) ** 2, 0.0)
+    inl = w > 0
+    rms = float(np.sqrt(np.mean(r[inl] ** 2))) if inl.any() else float("nan")
+    return BSplineSurface(origin, axes, tu, tv, coef.reshape(nu, nv), w, rms)
+
+
+def _footprint(u: np.ndarray, v: np.ndarray, cell: float):
+    from scipy import ndimage
+
+    u0, v0 = u.min(), v.min()
+    iu = ((u - u0) / cell).astype(int)
+    iv = ((v - v0) / cell).astype(int)
+    occ = np.zeros((iu.max() + 1, iv.max() + 1), bool)
+    occ[iu, iv] = True
+    occ = ndimage.binary_closing(np.pad(occ, 1), structure=np.ones((3, 3)))[1:-1, 1:-1] | occ
+    occ = ndimage.binary_fill_holes(occ)
+    lab, n = ndimage.label(occ)
+    if n > 1:
+        sizes = ndimage.sum(occ, lab, range(1, n + 1))
+        occ = lab == (1 + int(np.argmax(sizes)))
+    return occ, u0, v0
+
+
+def _grid_faces(inside: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Vertex ids (−1 outside) and two triangles per grid quad whose four nodes are inside."""
+    ids = -np.ones(inside.shape, np.int64)
+    ids[inside] = np.arange(int(inside.sum()))
+    a, b = ids[:-1, :-1], ids[1:, :-1]
+    c, d = ids[1:, 1:], ids[:-1, 1:]
+    q = (a >= 0) & (b >= 0) & (c >= 0) & (d >= 0)
+    f1 = np.stack([a[q], b[q], c[q]], axis=1)
+    f2 = np.stack([a[q], c[q], d[q]], axis=1)
+    return ids, np.concatenate([f1, f2])
+
+
+def _mesh_bspline(P, C, camera_m, opts: BSplineOptions) -> MeshResult:
+    surf = fit_bspline_height_field(P, options=opts, camera_m=camera_m)
+    L = surf.to_local(P)
+    inl = surf.weights > 0
+    extent = float(max(np.ptp(L[inl, 0]), np.ptp(L[inl, 1])))
+    cell = max(opts.footprint_cell_m, extent / (opts.max_grid_per_axis / 2))
+    s = max(opts.mesh_spacing_m, extent / opts.max_grid_per_axis)
+    occ, u0, v0 = _footprint(L[inl, 0], L[inl, 1], cell)
+    gu = np.arange(u0, u0 + occ.shape[0] * cell + 1e-12, s)
+    gv = np.arange(v0, v0 + occ.shape[1] * cell + 1e-12, s)
+    cu = np.minimum(((gu - u0) / cell).astype(int), occ.shape[0] - 1)
+    cv = np.minimum(((gv - v0) / cell).astype(int), occ.shape[1] - 1)
+    inside = occ[cu[:, None], cv[None, :]]
+    H = surf.height_grid(gu, gv)
+    ids, faces = _grid_faces(inside)
+    UU, VV = np.meshgrid(gu, gv, indexing="ij")
+    local = np.stack([UU[inside], VV[inside], H[inside]], axis=1)
+    V = surf.to_world(local)
+    if len(faces) == 0:
+        raise ReconstructionError("B-spline meshing: the data footprint is empty")
+    faces = _orient_towards(V, faces, camera_m)
+    mesh = Mesh(V, faces, _colours_from_nearest(V, P[inl], C[inl]))
+    info = {"control_points": list(surf.coefficients.shape), "inlier_fraction": float(inl.mean()),
+            "knot_spacing_m": float(surf.knots_u[1] - surf.knots_u[0])}
+    return MeshResult(mesh, "bspline", surf.residual_rms_m, info)
+
+
+# --------------------------------------------------------------------------- Open3D meshers
+
+
+def _mesh_poisson(P, C, camera_m, opts: PoissonOptions) -> MeshResult:
+    from ._o3d import open3d
+
+    o3d = open3d()
+    pc = _o3d_cloud(P, C, camera_m)
+    tm, dens = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(pc, depth=opts.depth)
+    dens = np.asarray(dens)
+    info = {"depth": opts.depth, "trimmed": opts.trim}
+    if opts.trim and len(dens):
+        from scipy.spatial import cKDTree
+
+        V = np.asarray(tm.vertices)
+        dist, _ = cKDTree(P).query(V, k=1)
+        far = dist > opts.max_distance_factor * _spacing(P)
+        low = dens < np.quantile(dens, opts.density_quantile)
+        tm.remove_vertices_by_mask(far | low)
+        tm.remove_unreferenced_vertices()
+        info["vertices_trimmed"] = int((far | low).sum())
+    mesh = _from_o3d(tm, P, C)
+    return MeshResult(Mesh(mesh.vertices_m, _orient_towards(mesh.vertices_m, mesh.faces, camera_m),
+                           mesh.vertex_colors), "poisson", None, info)
+
+
+def _mesh_ball_pivoting(P, C, camera_m, opts: BallPivotingOptions) -> MeshResult:
+    from ._o3d import open3d
+
+    o3d = open3d()
+    pc = _o3d_cloud(P, C, camera_m)
+    sp = _spacing(P)
+    radii = [f * sp for f in opts.radius_factors]
+    tm = o3d.geometry.TriangleMesh.create_from_point_cloud_ball_pivoting(pc, o3d.utility.DoubleVector(radii))
+    mesh = _from_o3d(tm, P, C)
+    return MeshResult(Mesh(mesh.vertices_m, _orient_towards(mesh.vertices_m, mesh.faces, camera_m),
+                           mesh.vertex_colors), "ball-pivoting", None, {"radii_m": radii})
+
+
+def _mesh_alpha_shape(P, C, camera_m, opts: AlphaShapeOptions) -> MeshResult:
+    from ._o3d import open3d
+
+    o3d = open3d()
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(P))
+    alpha = opts.alpha_factor * _spacing(P)
+    tm = o3d.geometry.TriangleMesh.create_from_point_cloud_alpha_shape(pc, alpha)
+    mesh = _from_o3d(tm, P, C)
+    return MeshResult(Mesh(mesh.vertices_m, _orient_towards(mesh.vertices_m, mesh.faces, camera_m),
+                           mesh.vertex_colors), "alpha-shape", None, {"alpha_m": alpha})
+
+
+def mesh_points(points_m: np.ndarray, colors: np.ndarray | None = None, method: str = "bspline", *,
+                options=None, camera_m: np.ndarray | None = None) -> MeshResult:
+    """Mesh points (N, 3) in metres; ``method`` ∈ :data:`MESHERS`; ``options`` the method's options dataclass.
+
+    ``camera_m`` is the viewpoint the faces are oriented towards (default: the
+    origin, the reference camera).
+    """
+    P, C = _check_points(points_m, colors)
+    cam = np.zeros(3) if camera_m is None else np.asarray(camera_m, float)
+    defaults = {"bspline": BSplineOptions, "poisson": PoissonOptions, "ball-pivoting": BallPivotingOptions,
+                "alpha-shape": AlphaShapeOptions}
+    if method not in defaults:
+        raise InputError(f"mesher {method!r}: expected one of {', '.join(MESHERS)}")
+    opts = options if options is not None else defaults[method]()
+    if not isinstance(opts, defaults[method]):
+        raise InputError(f"mesher {method!r}: options must be {defaults[method].__name__}, got {type(opts).__name__}")
+    fn = {"bspline": _mesh_bspline, "poisson": _mesh_poisson, "ball-pivoting": _mesh_ball_pivoting,
+          "alpha-shape": _mesh_alpha_shape}[method]
+    return fn(P, C, cam, opts)

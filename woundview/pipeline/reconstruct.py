@@ -1,0 +1,229 @@
+"""Capture → keyframes → registration → fusion → meshing: one surface of the wound.
+
+:func:`run_reconstruction` is the entry point the CLI, the UI and the
+measurement pipeline share.  The result is a :class:`Reconstruction`: the mesh
+in metres in the reference keyframe's camera frame (OpenCV axes) with
+per-vertex colour, every keyframe (kept and dropped, with the reason), the
+fused cloud and the time each stage took.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from ..errors import InputError, ReconstructionError
+from ..fusion import FusedCloud, FusionOptions, fuse_keyframes
+from ..io import write_json, write_poses
+from ..keyframes import select_keyframes
+from ..meshing import MESHERS, AlphaShapeOptions, BallPivotingOptions, BSplineOptions, PoissonOptions, mesh_points
+from ..registration import (REGISTRATION_METHODS, KeyframeResult, MarkerOptions, OdometryOptions, register)
+from ..types import Capture, Mesh
+
+log = logging.getLogger(__name__)
+
+ProgressFn = Callable[[str, float], None]
+
+__all__ = ["ReconstructConfig", "Reconstruction", "KeyframeResult", "run_reconstruction"]
+
+
+@dataclass(frozen=True)
+class ReconstructConfig:
+    """Everything that decides a reconstruction (the CLI and the UI read the same defaults).
+
+    keyframes: number of evenly spaced keyframes (the paper uses 4); ignored when ``frame_ids`` is given.
+    frame_ids: explicit frame indices (0-based, capture order); the first is the reference.
+    registration: ``"odometry"`` (tracked RGB-D odometry, Park et al. 2017) or ``"markers"`` (two ArUco markers).
+    mesher: ``"bspline"`` (default), ``"poisson"``, ``"ball-pivoting"`` or ``"alpha-shape"``.
+    marker_dictionary: OpenCV ArUco dictionary of the markers.
+    marker_side_m: printed side length of each marker, metres.
+    min_kept_keyframes: fewer keyframes kept than this (the reference included) → ReconstructionError.
+    min_valid_depth: a keyframe candidate with less valid depth than this fraction of its wound region
+        is swapped for a neighbour.
+    odometry: the odometry's parameters (:class:`~woundview.registration.OdometryOptions`).
+    markers_side_tolerance: warn when a marker's measured side is off by more than this fraction.
+    fusion: cropping and outlier removal (:class:`~woundview.fusion.FusionOptions`).
+    bspline, poisson, ball_pivoting, alpha_shape: each mesher's options.
+    """
+
+    keyframes: int = 4
+    frame_ids: tuple[int, ...] | None = None
+    registration: str = "odometry"
+    mesher: str = "bspline"
+    marker_dictionary: str = "DICT_4X4_50"
+    marker_side_m: float = 0.013
+    min_kept_keyframes: int = 2
+    min_valid_depth: float = 0.5
+    odometry: OdometryOptions = field(default_factory=OdometryOptions)
+    markers_side_tolerance: float = 0.05
+    fusion: FusionOptions = field(default_factory=FusionOptions)
+    bspline: BSplineOptions = field(default_factory=BSplineOptions)
+    poisson: PoissonOptions = field(default_factory=PoissonOptions)
+    ball_pivoting: BallPivotingOptions = field(default_factory=BallPivotingOptions)
+    alpha_shape: AlphaShapeOptions = field(default_factory=AlphaShapeOptions)
+
+    def __post_init__(self) -> None:
+        if self.registration not in REGISTRATION_METHODS:
+            raise InputError(f"registration {self.registration!r}: expected one of {', '.join(REGISTRATION_METHODS)}")
+        if self.mesher not in MESHERS:
+            raise InputError(f"mesher {self.mesher!r}: expected one of {', '.join(MESHERS)}")
+        if self.frame_ids is None and (not isinstance(self.keyframes, int) or self.keyframes < 1):
+            raise InputError(f"keyframes: expected a positive integer, got {self.keyframes!r}")
+        if self.frame_ids is not None:
+            object.__setattr__(self, "frame_ids", tuple(int(i) for i in self.frame_ids))
+        if not (self.marker_side_m > 0):
+            raise InputError(f"marker side: expected a positive length in metres, got {self.marker_side_m!r}")
+        if self.min_kept_keyframes < 1:
+            raise InputError(f"min_kept_keyframes: expected >= 1, got {self.min_kept_keyframes}")
+
+    def mesher_options(self):
+        return {"bspline": self.bspline, "poisson": self.poisson, "ball-pivoting": self.ball_pivoting,
+                "alpha-shape": self.alpha_shape}[self.mesher]
+
+    def marker_options(self) -> MarkerOptions:
+        return MarkerOptions(dictionary=self.marker_dictionary, side_m=self.marker_side_m,
+                             side_tolerance=self.markers_side_tolerance)
+
+
+@dataclass
+class Reconstruction:
+    """The surface of one capture and how it was made.
+
+    mesh: metres, reference camera frame, OpenCV axes, per-vertex colour.
+    reference_frame: 0-based index of the reference keyframe in the capture's frame order.
+    keyframes: every keyframe, the reference first, kept or dropped (with ``reason``).
+    timings_s: seconds per stage (keyframes, tracking/refinement or markers, fusion, meshing, total).
+    fit_residual_m: the B-spline fit's RMS residual over inlier points (None for other meshers).
+    cloud: the fused points in the reference frame.
+    """
+
+    mesh: Mesh
+    reference_frame: int
+    keyframes: list[KeyframeResult]
+    timings_s: dict[str, float]
+    fit_residual_m: float | None
+    cloud: FusedCloud
+    config: ReconstructConfig | None = None
+    warnings: list[str] = field(default_factory=list)
+    mesher_info: dict = field(default_factory=dict)
+
+    @property
+    def kept(self) -> list[KeyframeResult]:
+        return [k for k in self.keyframes if k.kept]
+
+    def to_json(self) -> dict:
+        """The content of ``reconstruction.json``."""
+        cfg = self.config
+        return {
+            "schema": "woundview/reconstruction/1",
+            "reference_frame": int(self.reference_frame),
+            "registration": None if cfg is None else cfg.registration,
+            "mesher": None if cfg is None else cfg.mesher,
+            "keyframes": [k.to_dict() for k in self.keyframes],
+            "kept_frames": [int(k.index) for k in self.kept],
+            "dropped": [{"index": int(k.index), "reason": k.reason} for k in self.keyframes if not k.kept],
+            "timings_s": {k: float(v) for k, v in self.timings_s.items()},
+            "fit_residual_m": None if self.fit_residual_m is None else float(self.fit_residual_m),
+            "points": int(len(self.cloud)),
+            "points_per_keyframe": {str(k): int(v) for k, v in self.cloud.points_per_keyframe.items()},
+            "region": {"centre_m": [float(x) for x in self.cloud.region_centre_m],
+                       "wound_radius_m": float(self.cloud.region_radius_m),
+                       "crop_radius_m": float(self.cloud.crop_radius_m)},
+            "mesh": {"vertices": int(self.mesh.n_vertices), "faces": int(self.mesh.n_faces),
+                     "frame": self.mesh.frame, **self.mesher_info},
+            "warnings": list(self.warnings),
+        }
+
+    def write(self, out_dir: str | Path) -> Path:
+        """Write ``mesh.ply``, ``poses.txt`` (kept keyframes, reference = identity) and ``reconstruction.json``."""
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        self.mesh.save_ply(out / "mesh.ply")
+        write_poses(out / "poses.txt", [(k.index, k.T_reference_keyframe) for k in self.kept])
+        write_json(out / "reconstruction.json", self.to_json())
+        return out
+
+
+def _stage(progress: ProgressFn | None, lo: float, hi: float) -> ProgressFn | None:
+    if progress is None:
+        return None
+    return lambda msg, frac: progress(msg, lo + (hi - lo) * max(0.0, min(1.0, frac)))
+
+
+def run_reconstruction(capture: Capture, config: ReconstructConfig | None = None, *,
+                       masks: dict[int, np.ndarray] | None = None,
+                       progress: ProgressFn | None = None) -> Reconstruction:
+    """Reconstruct the wound surface of ``capture``.
+
+    ``masks`` (frame index → bool H×W wound mask) crop the surface to the
+    wound region; without them the capture's own masks are used, and without
+    those a centred region of the reference frame.  Raises
+    :class:`~woundview.errors.InputError` for unusable arguments and
+    :class:`~woundview.errors.ReconstructionError` when no trustworthy surface
+    can be made (too few keyframes kept, no depth in the wound region);
+    keyframes that fail registration are dropped with a reason and a warning.
+    """
+    cfg = config or ReconstructConfig()
+    if not isinstance(capture, Capture):
+        raise InputError(f"run_reconstruction: expected a Capture, got {type(capture).__name__}")
+    if len(capture) == 0:
+        raise InputError("the capture has no frames")
+    if masks is None:
+        masks = capture.masks or None
+    if masks:
+        size = (capture.intrinsics.height, capture.intrinsics.width)
+        for k, m in masks.items():
+            if np.asarray(m).shape != size:
+                raise InputError(f"mask of frame {k}: expected {size[1]}x{size[0]} like the frames, "
+                                 f"got shape {np.asarray(m).shape}")
+        masks = {int(k): np.asarray(m, bool) for k, m in masks.items()}
+    timings: dict[str, float] = {}
+    warnings: list[str] = []
+    t_all = time.perf_counter()
+
+    t = time.perf_counter()
+    sel = select_keyframes(capture, cfg.keyframes, frame_ids=cfg.frame_ids, masks=masks,
+                           min_valid_depth=cfg.min_valid_depth)
+    warnings += [f"keyframe substituted: {s}" for s in sel.substitutions]
+    timings["keyframes"] = time.perf_counter() - t
+    if progress:
+        progress("keyframes selected", 0.02)
+
+    t = time.perf_counter()
+    reg = register(capture, sel.positions, cfg.registration, odometry=cfg.odometry, markers=cfg.marker_options(),
+                   progress=_stage(progress, 0.02, 0.7))
+    timings["registration"] = time.perf_counter() - t
+    timings.update({f"registration_{k}": v for k, v in reg.timings_s.items()})
+    warnings += reg.warnings
+    for k in reg.keyframes:
+        warnings += [f"keyframe {k.index}: {w}" for w in k.warnings]
+        if not k.kept:
+            warnings.append(f"keyframe {k.index} dropped: {k.reason}")
+    n_kept = len(reg.kept)
+    if n_kept < min(cfg.min_kept_keyframes, len(sel.positions)):
+        reasons = "; ".join(f"frame {k.index}: {k.reason}" for k in reg.keyframes if not k.kept)
+        raise ReconstructionError(f"only {n_kept} of {len(sel.positions)} keyframes could be registered "
+                                  f"(need {cfg.min_kept_keyframes}): {reasons}")
+
+    t = time.perf_counter()
+    cloud = fuse_keyframes(capture, list(zip(sel.positions, reg.keyframes)), masks=masks, options=cfg.fusion)
+    timings["fusion"] = time.perf_counter() - t
+    if progress:
+        progress("fused", 0.75)
+
+    t = time.perf_counter()
+    res = mesh_points(cloud.points_m, cloud.colors, cfg.mesher, options=cfg.mesher_options())
+    timings["meshing"] = time.perf_counter() - t
+    timings["total"] = time.perf_counter() - t_all
+    if progress:
+        progress("meshed", 1.0)
+    ref_index = capture.frames[sel.positions[0]].index
+    log.info("reconstruction: %d/%d keyframes kept, %d points, %d faces, %.2f s",
+             n_kept, len(sel.positions), len(cloud), res.mesh.n_faces, timings["total"])
+    return Reconstruction(res.mesh, ref_index, reg.keyframes, timings, res.fit_residual_m, cloud, cfg,
+                          warnings, dict(res.info))

@@ -324,6 +324,37 @@ def test_import_session_folders(store, folders, tmp_path):
     assert len(store.wound_history(w["id"]).points) == 2
 
 
+def test_import_session_as_the_app_saves_it(store, folders, tmp_path):
+    """sessions/<patient>/<wound>/<stamp>/ with v1, v2 … and capture/, as woundview/ui/controller.py writes."""
+    stamp = tmp_path / "sessions" / "PAT-01" / "heel.left" / "20240301-093000"
+    shutil.copytree(folders["big"], stamp / "v1")
+    shutil.copytree(folders["small"], stamp / "v2")
+    shutil.copytree(folders["low"], stamp / "v3")
+    (stamp / "capture" / "color").mkdir(parents=True)
+    (stamp / "capture" / "color" / "000000.jpg").write_bytes(b"jpeg bytes")
+    (stamp / "capture" / "intrinsics.json").write_text("{}")
+    (stamp / "session.json").write_text(json.dumps({
+        "schema": "woundview/session/1", "patient_id": "PAT-01", "wound_id": "heel.left",
+        "saved_at": "2024-03-01T09:30:00", "source": "replay", "shown_version": 2, "software": "0.1.0",
+        "versions": [{"version": n, "label": lab, "created": "2024-03-01T09:2%d:00" % n, "processing_s": 1.0,
+                      "folder": f"v{n}"} for n, lab in ((1, "measured"), (2, "boundary edited"), (3, "bed 2"))]}))
+    unfinished = tmp_path / "sessions" / "PAT-01" / "heel.left" / "20240302-093000.tmp"
+    shutil.copytree(stamp, unfinished)
+    (r,) = import_sessions(store, tmp_path / "sessions")
+    assert r.status == "imported", r.message
+    versions = store.measurement_versions(r.visit_id)
+    assert [v["version"] for v in versions] == [1, 2, 3]
+    area = lambda name: json.loads((folders[name] / "measurements.json").read_text())["area_mm2"]  # noqa: E731
+    # the version shown when the app saved is the visit's current one
+    assert [v["area_mm2"] for v in versions] == pytest.approx([area("big"), area("low"), area("small")])
+    assert store.wound_history(r.wound_id).points[0].area_mm2 == pytest.approx(area("small"))
+    assert store.wound(r.wound_id)["label"] == "heel.left" and store.wound(r.wound_id)["body_site"] == "not recorded"
+    roles = set(store.capture_files(versions[0]["capture_id"]))
+    assert {"capture/color/000000.jpg", "capture/intrinsics.json", "mesh"} <= roles
+    assert not any(k.startswith("capture/") for k in store.capture_files(versions[1]["capture_id"]))
+    assert import_sessions(store, tmp_path / "sessions")[0].status == "skipped"
+
+
 def test_refuses_newer_schema_and_damaged_database(tmp_path):
     with open_store(tmp_path / "a") as s, s.engine.begin() as c:
         c.exec_driver_sql(f"PRAGMA user_version = {LATEST + 1}")

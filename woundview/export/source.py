@@ -179,7 +179,7 @@ def _record_from_row(store, patient, wound, visit, row) -> ExportRecord:
 DEID_MEASUREMENT_KEYS = (
     "schema", "perimeter_mm", "area_mm2", "box_length_mm", "box_width_mm", "box_depth_mm", "length_mm",
     "width_mm", "max_depth_mm", "mean_depth_mm", "volume_mm3", "uncertainty", "area_sdc_mm2", "other_beds",
-    "head_direction", "reference_frame", "keyframes", "quality", "versions",
+    "head_direction", "reference_frame", "keyframes", "quality", "versions", "units",
 )
 _DATE = re.compile(r"\b(\d{4})-\d{2}-\d{2}(?:[T ][0-9:.]+(?:Z|[+-]\d{2}:?\d{2})?)?")
 

@@ -139,7 +139,8 @@ def _m1_first_schema(conn: sa.Connection) -> None:
 
 
 def _m2_observations_and_history_index(conn: sa.Connection) -> None:
-    """Clinician observations, the per-wound head direction, the history indexes; measurement rows frozen."""
+    """Clinician observations, the per-wound head direction, the history indexes, 64-character identifiers;
+    measurement rows frozen."""
     md = sa.MetaData()
     sa.Table("visits", md, sa.Column("id", sa.Integer, primary_key=True))
     sa.Table("observations", md,
@@ -158,6 +159,9 @@ def _m2_observations_and_history_index(conn: sa.Connection) -> None:
     conn.exec_driver_sql(f"ALTER TABLE wounds ADD COLUMN head_direction {json_type}")
     conn.exec_driver_sql("CREATE INDEX ix_visits_wound_time ON visits (wound_id, visited_at)")
     conn.exec_driver_sql("CREATE INDEX ix_measurements_visit_version ON measurements (visit_id, version)")
+    if conn.dialect.name == "postgresql":   # the app's identifiers are up to 64 characters (SQLite ignores lengths)
+        conn.exec_driver_sql("ALTER TABLE patients ALTER COLUMN pseudonym TYPE VARCHAR(64)")
+        conn.exec_driver_sql("ALTER TABLE wounds ALTER COLUMN label TYPE VARCHAR(64)")
     _triggers_append_only(conn, "measurements", deletes=False,
                           message="a measurement version is never changed: save a new version")
 

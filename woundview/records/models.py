@@ -23,7 +23,7 @@ VALUE_COLUMNS = (
 patients = sa.Table(
     "patients", metadata,
     sa.Column("id", sa.Integer, primary_key=True),
-    sa.Column("pseudonym", sa.String(40), nullable=False, unique=True),
+    sa.Column("pseudonym", sa.String(64), nullable=False, unique=True),
     sa.Column("name", sa.String(200)),            # optional and identifying: never in a de-identified export
     sa.Column("external_ref", sa.String(100)),    # e.g. the clinic's record number; identifying
     sa.Column("birth_date", sa.String(10)),       # ISO date or year
@@ -34,7 +34,7 @@ wounds = sa.Table(
     "wounds", metadata,
     sa.Column("id", sa.Integer, primary_key=True),
     sa.Column("patient_id", sa.Integer, sa.ForeignKey("patients.id"), nullable=False, index=True),
-    sa.Column("label", sa.String(40), nullable=False),
+    sa.Column("label", sa.String(64), nullable=False),
     sa.Column("body_site", sa.String(200), nullable=False),
     sa.Column("body_site_code", sa.String(40)),   # SNOMED CT body structure code, when known
     # clock convention: "head" = head at 12 o'clock, "heel" = on a foot, heel at 12 and toes at 6

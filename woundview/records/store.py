@@ -19,6 +19,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import re
 import secrets
 import sys
 from dataclasses import dataclass, field
@@ -43,6 +44,8 @@ log = logging.getLogger(__name__)
 DB_NAME = "woundview.sqlite"
 BACKUP_DIR = "backups"
 CLOCK_REFERENCES = ("head", "heel")
+#: identifiers as the app accepts them; also safe as a folder name in the file store
+_ID_RE = re.compile(r"^(?!\.)[A-Za-z0-9._-]{1,64}$")
 EXUDATE_AMOUNTS = ("none", "scant", "small", "moderate", "large")
 EXUDATE_TYPES = ("serous", "serosanguineous", "sanguineous", "purulent", "seropurulent")
 TISSUE_TYPES = ("epithelial", "granulation", "slough", "necrotic", "eschar", "hypergranulation", "other")
@@ -302,8 +305,8 @@ class Store:
                        actor: Actor | None = None) -> int:
         """A patient known by a pseudonym (random unless given); name and record number are optional."""
         pseudonym = pseudonym or "P-" + secrets.token_hex(5).upper()
-        if not pseudonym.replace("-", "").replace("_", "").isalnum() or len(pseudonym) > 40:
-            raise InputError(f"pseudonym {pseudonym!r}: use letters, digits, - and _ only (at most 40)")
+        if not _ID_RE.match(pseudonym):
+            raise InputError(f"pseudonym {pseudonym!r}: use 1–64 letters, digits, '.', '_' or '-' (as the app does)")
         with self._write() as conn:
             if conn.execute(sa.select(m.patients.c.id).where(m.patients.c.pseudonym == pseudonym)).first():
                 raise StoreError(f"patient {pseudonym}: already in the store")
@@ -421,6 +424,15 @@ class Store:
         doc = validate_measurements(json.loads(stored_json.read_text()), str(stored_json))
         if device is None:
             device = doc.get("device") if isinstance(doc.get("device"), dict) else None
+        parameters = dict(parameters or {})
+        recon = next((r for r in rows if r["role"] == "reconstruction"), None)
+        if recon is not None and "reconstruction" not in parameters:
+            try:
+                rj = json.loads(self.files.path(recon["relpath"]).read_text())
+                parameters["reconstruction"] = {k: rj.get(k) for k in ("registration", "mesher", "reference_frame")
+                                                if isinstance(rj, dict) and k in rj}
+            except (OSError, ValueError):
+                pass
         with self._write() as conn:
             w = self._wound_row(conn, wound_id)   # it may have been deleted meanwhile
             if visit_id is None:

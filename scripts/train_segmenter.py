@@ -1,0 +1,425 @@
+#!/usr/bin/env python
+"""Train woundview's default wound-bed segmenter on FUSeg and export it to ONNX.
+
+Needs the ``train`` extra (torch CPU 2.13.0, onnx); the app never imports torch.
+
+    nice -n 19 python scripts/train_segmenter.py --data ../shared/data/fuseg-train \\
+        --budget-min 90 --out woundview/models/woundview-fuseg-unet.onnx
+
+The run is resumable: every epoch writes ``CHECKPOINTS/last.pt`` (model, EMA,
+optimiser, RNG state, the time trained so far); start the same command again
+and it goes on from there.  The learning rate follows a cosine over the
+*training time budget* (``--budget-min``) or over ``--epochs`` (whichever ends
+first), because on 2 shared cores the time per epoch is not known in advance.
+Every ``--export-every`` epochs and at the end, the EMA weights are exported to
+``--out`` (with ``MODEL.onnx.json`` beside it) so a usable model exists early.
+
+Data: ``images/NNNN.jpg`` and ``labels/NNNN.png`` (512×512), read in place and
+decoded once into memory as uint8.  A fixed, seeded validation split
+(``scripts/segmenter_val_split.txt``, 100 of the 810 ids) is never trained on.
+
+Model: a compact residual U-Net (plain 3×3 convolutions, BatchNorm, ReLU) with
+a stride-4 stem, an encoder to 1/32 and a decoder back to 1/4; the wound
+logit at 1/4 is upsampled bilinearly to the input size and passed through a
+sigmoid in the exported graph (``output: probability``).  Measured on these
+2 shared cores: 1/2-resolution decoder stages cost 2–3× the training time for
+a small gain, so the decoder stops at 1/4.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+ROOT = Path(__file__).resolve().parents[1]
+SPLIT_FILE = ROOT / "scripts" / "segmenter_val_split.txt"
+SPLIT_SEED = 20260
+N_VAL = 100
+MEAN = (0.485, 0.456, 0.406)  # ImageNet mean/std on 0–1 RGB (the SegFormer convention)
+STD = (0.229, 0.224, 0.225)
+
+TRAINING_DATA = {
+    "name": "FUSeg 2021 (Foot Ulcer Segmentation Challenge, MICCAI 2021) training split",
+    "images": 810,
+    "held_out_validation_ids_file": "scripts/segmenter_val_split.txt",
+    "licence": "CC BY-NC",
+    "source": "uwm-bigdata/wound-segmentation, data/Foot Ulcer Segmentation Challenge/train",
+    "citations": [
+        "C. Wang et al., \"Fully automatic wound segmentation with deep convolutional neural networks\", "
+        "Scientific Reports 10:21897 (2020), doi:10.1038/s41598-020-78799-w",
+        "C. Wang et al., \"FUSeg: The Foot Ulcer Segmentation Challenge\", Information 15(3):140 (2024), "
+        "doi:10.3390/info15030140",
+    ],
+}
+LICENCE = ("CC BY-NC 4.0 (non-commercial use only): trained on FUSeg data licensed CC BY-NC. "
+           "Not for clinical or commercial use; plug in your own model for that.")
+
+
+# ----------------------------------------------------------------------------- data
+
+def all_ids(data: Path) -> list[str]:
+    ids = sorted(p.stem for p in (data / "images").glob("*.jpg"))
+    if not ids:
+        sys.exit(f"{data}/images: no .jpg images found")
+    return ids
+
+
+def val_split(ids: list[str]) -> list[str]:
+    """The fixed held-out ids: read from SPLIT_FILE, or drawn once (seeded) and written there."""
+    if SPLIT_FILE.is_file():
+        val = SPLIT_FILE.read_text().split()
+        missing = set(val) - set(ids)
+        if missing:
+            sys.exit(f"{SPLIT_FILE}: ids not in the data: {sorted(missing)[:5]}")
+        return val
+    rng = np.random.default_rng(SPLIT_SEED)
+    val = sorted(rng.permutation(ids)[:N_VAL].tolist())
+    SPLIT_FILE.write_text("\n".join(val) + "\n")
+    return val
+
+
+def load(data: Path, ids: list[str]) -> tuple[np.ndarray, np.ndarray]:
+    imgs, masks = [], []
+    for i in ids:
+        im = cv2.imread(str(data / "images" / f"{i}.jpg"), cv2.IMREAD_COLOR)
+        m = cv2.imread(str(data / "labels" / f"{i}.png"), cv2.IMREAD_GRAYSCALE)
+        if im is None or m is None:
+            sys.exit(f"{data}: cannot read image or label {i}")
+        imgs.append(cv2.cvtColor(im, cv2.COLOR_BGR2RGB))
+        masks.append((m > 127).astype(np.uint8))
+    return np.stack(imgs), np.stack(masks)
+
+
+class Augment:
+    """How a D435 (and a phone) sees a wound: any scale (zoomed out so the wound is small, or a
+    native-resolution crop), rotation, flips, aspect, perspective, lighting and white balance,
+    blur, sensor noise, JPEG.  One perspective warp per sample straight from the 512² source."""
+
+    def __init__(self, size: int, rng: np.random.Generator) -> None:
+        self.size, self.rng = size, rng
+
+    def __call__(self, img: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        r, S = self.rng, self.size
+        H, W = mask.shape
+        # scale: output pixels per source pixel; 0.5 = the whole 512 image in 256 (first pass),
+        # 1.0 = a native crop (second pass), 0.2 = a wound small in a far frame.
+        s = math.exp(r.uniform(math.log(0.2), math.log(1.3)))
+        a = math.exp(r.uniform(-0.25, 0.25))  # aspect (a 640×480 frame squeezed to a square)
+        th = r.uniform(-math.pi, math.pi)
+        ys, xs = np.nonzero(mask)
+        if len(xs) and r.random() < 0.7:
+            k = r.integers(len(xs))
+            cx, cy = xs[k], ys[k]
+            off = r.uniform(-0.35, 0.35, 2) * S / s
+            cx, cy = cx + off[0], cy + off[1]
+        else:
+            cx, cy = r.uniform(0, W), r.uniform(0, H)
+        c, si = math.cos(th), math.sin(th)
+        A = np.array([[c * s * a, -si * s * a], [si * s / a, c * s / a]])
+        if r.random() < 0.5:
+            A = A @ np.diag([-1.0, 1.0])
+        t = np.array([S / 2, S / 2]) - A @ np.array([cx, cy])
+        M = np.eye(3)
+        M[:2, :2], M[:2, 2] = A, t
+        # perspective: jitter the output corners by up to 8 %
+        src = np.float32([[0, 0], [S, 0], [S, S], [0, S]])
+        dst = src + r.uniform(-0.08, 0.08, (4, 2)).astype(np.float32) * S
+        P = cv2.getPerspectiveTransform(src, dst) @ M
+        if r.random() < 0.6:
+            border = dict(borderMode=cv2.BORDER_REFLECT_101)
+        else:
+            border = dict(borderMode=cv2.BORDER_CONSTANT, borderValue=tuple(int(v) for v in r.integers(0, 256, 3)))
+        out = cv2.warpPerspective(img, P, (S, S), flags=cv2.INTER_LINEAR, **border)
+        mb = border if border["borderMode"] != cv2.BORDER_CONSTANT else dict(borderMode=cv2.BORDER_CONSTANT,
+                                                                             borderValue=0)
+        m = cv2.warpPerspective(mask.astype(np.float32), P, (S, S), flags=cv2.INTER_LINEAR, **mb) > 0.5
+
+        x = out.astype(np.float32)
+        # lighting: gain, contrast, gamma, per-channel white balance, saturation, hue
+        x = x * r.uniform(0.6, 1.4) + r.uniform(-30, 30)
+        x = (x - x.mean()) * r.uniform(0.7, 1.3) + x.mean()
+        x *= r.uniform(0.85, 1.15, 3)
+        x = np.clip(x, 0, 255)
+        x = 255.0 * (x / 255.0) ** math.exp(r.uniform(-0.4, 0.4))
+        if r.random() < 0.5:
+            hsv = cv2.cvtColor(x.astype(np.uint8), cv2.COLOR_RGB2HSV).astype(np.float32)
+            hsv[..., 0] = (hsv[..., 0] + r.uniform(-6, 6)) % 180
+            hsv[..., 1] = np.clip(hsv[..., 1] * r.uniform(0.7, 1.3), 0, 255)
+            x = cv2.cvtColor(hsv.astype(np.uint8), cv2.COLOR_HSV2RGB).astype(np.float32)
+        if r.random() < 0.3:
+            sigma = r.uniform(0.4, 1.6)
+            x = cv2.GaussianBlur(x, (0, 0), sigma)
+        elif r.random() < 0.15:  # motion blur of a hand-held sweep
+            n = int(r.integers(3, 8))
+            k = np.zeros((n, n), np.float32)
+            k[n // 2] = 1.0 / n
+            R = cv2.getRotationMatrix2D(((n - 1) / 2, (n - 1) / 2), r.uniform(0, 180), 1.0)
+            k = cv2.warpAffine(k, R, (n, n))
+            x = cv2.filter2D(x, -1, k / max(k.sum(), 1e-6))
+        if r.random() < 0.4:
+            x = x + r.normal(0, r.uniform(1, 8), x.shape).astype(np.float32)
+        x = np.clip(x, 0, 255).astype(np.uint8)
+        if r.random() < 0.3:
+            ok, buf = cv2.imencode(".jpg", x[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, int(r.integers(30, 90))])
+            x = cv2.imdecode(buf, cv2.IMREAD_COLOR)[..., ::-1]
+        return np.ascontiguousarray(x), m
+
+
+def to_tensor(imgs: np.ndarray) -> torch.Tensor:
+    x = torch.from_numpy(imgs).float().div_(255.0).permute(0, 3, 1, 2)
+    mean = torch.tensor(MEAN).view(1, 3, 1, 1)
+    std = torch.tensor(STD).view(1, 3, 1, 1)
+    return ((x - mean) / std).contiguous(memory_format=torch.channels_last)
+
+
+# ----------------------------------------------------------------------------- model
+
+def cbr(i: int, o: int, s: int = 1) -> nn.Sequential:
+    return nn.Sequential(nn.Conv2d(i, o, 3, s, 1, bias=False), nn.BatchNorm2d(o), nn.ReLU(inplace=True))
+
+
+class ResBlock(nn.Module):
+    def __init__(self, i: int, o: int, stride: int) -> None:
+        super().__init__()
+        self.a = cbr(i, o, stride)
+        self.b = nn.Sequential(nn.Conv2d(o, o, 3, 1, 1, bias=False), nn.BatchNorm2d(o))
+        self.skip = None if (i == o and stride == 1) else nn.Sequential(
+            nn.Conv2d(i, o, 1, stride, bias=False), nn.BatchNorm2d(o))
+
+    def forward(self, x):
+        return F.relu(self.b(self.a(x)) + (x if self.skip is None else self.skip(x)))
+
+
+class WoundUNet(nn.Module):
+    """Residual U-Net: stem to 1/4, encoder 1/4 → 1/32, decoder back to 1/4, logit upsampled ×4."""
+
+    def __init__(self, ch: tuple[int, ...] = (32, 64, 96, 160)) -> None:
+        super().__init__()
+        self.ch = ch
+        self.stem = nn.Sequential(cbr(3, 16, 2), cbr(16, ch[0], 2), ResBlock(ch[0], ch[0], 1))
+        self.enc = nn.ModuleList([nn.Sequential(ResBlock(ch[i], ch[i + 1], 2), ResBlock(ch[i + 1], ch[i + 1], 1))
+                                  for i in range(len(ch) - 1)])
+        self.dec = nn.ModuleList([cbr(ch[i + 1] + ch[i], ch[i]) for i in reversed(range(len(ch) - 1))])
+        self.head = nn.Conv2d(ch[0], 1, 1)
+
+    def forward(self, x):
+        size = x.shape[-2:]
+        x = self.stem(x)
+        skips = [x]
+        for e in self.enc:
+            x = e(x)
+            skips.append(x)
+        x = skips.pop()
+        for d in self.dec:
+            sk = skips.pop()
+            x = F.interpolate(x, size=sk.shape[-2:], mode="bilinear", align_corners=False)
+            x = d(torch.cat([x, sk], 1))
+        return F.interpolate(self.head(x), size=size, mode="bilinear", align_corners=False)
+
+
+class Exported(nn.Module):
+    """What goes into the ONNX file: normalised NCHW RGB in, wound probability N×1×H×W out."""
+
+    def __init__(self, net: nn.Module) -> None:
+        super().__init__()
+        self.net = net
+
+    def forward(self, x):
+        return torch.sigmoid(self.net(x))
+
+
+# ----------------------------------------------------------------------------- training
+
+def loss_fn(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    bce = F.binary_cross_entropy_with_logits(logits, target)
+    p = torch.sigmoid(logits)
+    inter = (p * target).sum()
+    dice = (2 * inter + 1.0) / (p.sum() + target.sum() + 1.0)
+    return bce + (1 - dice)
+
+
+@torch.no_grad()
+def evaluate(net: nn.Module, imgs: np.ndarray, masks: np.ndarray, size: int) -> tuple[float, float]:
+    """Mean per-image Dice and IoU, single pass on the whole image resized to ``size`` (quick monitor;
+    the shipped figures come from scripts/eval_segmenter.py with onnxruntime and segment's defaults)."""
+    net.eval()
+    dices, ious = [], []
+    for k in range(0, len(imgs), 8):
+        batch = np.stack([cv2.resize(im, (size, size), interpolation=cv2.INTER_AREA) for im in imgs[k:k + 8]])
+        p = torch.sigmoid(net(to_tensor(batch))).numpy()[:, 0]
+        for j, pm in enumerate(p):
+            gt = masks[k + j].astype(bool)
+            pr = cv2.resize(pm, gt.shape[::-1], interpolation=cv2.INTER_LINEAR) > 0.5
+            inter, union, tot = (pr & gt).sum(), (pr | gt).sum(), pr.sum() + gt.sum()
+            dices.append(1.0 if tot == 0 else 2 * inter / tot)
+            ious.append(1.0 if union == 0 else inter / union)
+    net.train()
+    return float(np.mean(dices)), float(np.mean(ious))
+
+
+def model_json(args, epoch: int, trained_s: float, val_ids: list[str], val_quick: tuple[float, float]) -> dict:
+    return {
+        "name": "woundview-fuseg-unet",
+        "version": f"{args.version}+e{epoch}",
+        "input_size": [args.size, args.size],
+        "channel_order": "RGB",
+        "mean": list(MEAN),
+        "std": list(STD),
+        "output": "probability",
+        "wound_class": 0,
+        "threshold": 0.5,
+        "licence": LICENCE,
+        "training_data": TRAINING_DATA,
+        "architecture": f"residual U-Net, channels {list(args.channels)}, stride-4 stem, decoder to 1/4, "
+                        f"trained from scratch",
+        "training": {"epochs": epoch, "trained_minutes": round(trained_s / 60, 1), "train_crop": args.crop,
+                     "batch": args.batch, "loss": "BCE + soft Dice", "optimiser": "AdamW + cosine",
+                     "command": "python scripts/train_segmenter.py " + " ".join(sys.argv[1:])},
+        "validation": {"ids": val_ids,
+                       "quick_single_pass_dice": round(val_quick[0], 4),
+                       "quick_single_pass_iou": round(val_quick[1], 4)},
+    }
+
+
+def export(net: nn.Module, out: Path, meta: dict, size: int) -> None:
+    import onnx
+
+    net = net.eval()
+    tmp = out.with_name(out.name + ".tmp")
+    x = torch.zeros(1, 3, size, size)
+    torch.onnx.export(Exported(net), (x,), str(tmp), dynamo=False, opset_version=17,
+                      input_names=["image"], output_names=["probability"],
+                      dynamic_axes={"image": {0: "n", 2: "h", 3: "w"}, "probability": {0: "n", 2: "h", 3: "w"}})
+    m = onnx.load(str(tmp))
+    del m.metadata_props[:]
+    for k, v in meta.items():
+        if k in ("validation",):
+            continue  # the id list lives in the JSON and in scripts/; keep the ONNX small
+        m.metadata_props.add(key=k, value=json.dumps(v))
+    onnx.save(m, str(tmp))
+    os.replace(tmp, out)
+    jtmp = out.with_name(out.name + ".json.tmp")
+    jtmp.write_text(json.dumps(meta, indent=2) + "\n")
+    os.replace(jtmp, out.with_name(out.name + ".json"))
+    net.train()
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--data", type=Path, default=ROOT.parent / "shared" / "data" / "fuseg-train")
+    ap.add_argument("--out", type=Path, default=ROOT / "woundview" / "models" / "woundview-fuseg-unet.onnx")
+    ap.add_argument("--checkpoints", type=Path, default=ROOT / "checkpoints" / "segmenter")
+    ap.add_argument("--size", type=int, default=256, help="model input size (inference)")
+    ap.add_argument("--crop", type=int, default=192, help="training crop size")
+    ap.add_argument("--channels", type=int, nargs="+", default=[32, 64, 96, 160])
+    ap.add_argument("--batch", type=int, default=16)
+    ap.add_argument("--lr", type=float, default=3e-3)
+    ap.add_argument("--wd", type=float, default=1e-4)
+    ap.add_argument("--epochs", type=int, default=1000, help="epochs of --samples augmented images each")
+    ap.add_argument("--samples", type=int, default=704, help="samples per epoch")
+    ap.add_argument("--budget-min", type=float, default=90.0, help="training-time budget the LR cosine spans")
+    ap.add_argument("--export-every", type=int, default=3)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--version", default="1.0")
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    cv2.setNumThreads(1)
+
+    ids = all_ids(args.data)
+    val_ids = val_split(ids)
+    train_ids = [i for i in ids if i not in set(val_ids)]
+    t0 = time.time()
+    tr_img, tr_mask = load(args.data, train_ids)
+    va_img, va_mask = load(args.data, val_ids)
+    print(f"loaded {len(train_ids)} train / {len(val_ids)} val images in {time.time() - t0:.1f} s", flush=True)
+
+    torch.manual_seed(args.seed)
+    net = WoundUNet(tuple(args.channels)).to(memory_format=torch.channels_last)
+    ema = WoundUNet(tuple(args.channels)).to(memory_format=torch.channels_last)
+    ema.load_state_dict(net.state_dict())
+    for p in ema.parameters():
+        p.requires_grad_(False)
+    opt = torch.optim.AdamW(net.parameters(), lr=args.lr, weight_decay=args.wd)
+    rng = np.random.default_rng(args.seed)
+    epoch, trained_s, step = 0, 0.0, 0
+    args.checkpoints.mkdir(parents=True, exist_ok=True)
+    ck = args.checkpoints / "last.pt"
+    if ck.is_file():
+        state = torch.load(ck, weights_only=False)
+        net.load_state_dict(state["net"])
+        ema.load_state_dict(state["ema"])
+        opt.load_state_dict(state["opt"])
+        rng.bit_generator.state = state["rng"]
+        torch.set_rng_state(state["torch_rng"])
+        epoch, trained_s, step = state["epoch"], state["trained_s"], state["step"]
+        print(f"resumed from {ck}: epoch {epoch}, {trained_s / 60:.1f} min trained", flush=True)
+    aug = Augment(args.crop, rng)
+    budget_s = args.budget_min * 60
+    nparams = sum(p.numel() for p in net.parameters())
+    print(f"model: {nparams / 1e6:.2f} M parameters; budget {args.budget_min} min or {args.epochs} epochs", flush=True)
+    warm = 100  # steps of linear warm-up (about 2 epochs)
+
+    def lr_at(progress: float, step: int) -> float:
+        w = min(1.0, (step + 1) / warm)
+        return args.lr * w * (0.02 + 0.98 * 0.5 * (1 + math.cos(math.pi * min(progress, 1.0))))
+
+    while epoch < args.epochs and trained_s < budget_s:
+        te = time.time()
+        net.train()
+        losses = []
+        order = rng.permutation(np.resize(np.arange(len(train_ids)), args.samples))
+        for k in range(0, args.samples - args.batch + 1, args.batch):
+            ts = time.time()
+            xs, ms = zip(*(aug(tr_img[j], tr_mask[j]) for j in order[k:k + args.batch]))
+            x = to_tensor(np.stack(xs))
+            y = torch.from_numpy(np.stack(ms)[:, None].astype(np.float32))
+            progress = max((trained_s + time.time() - te) / budget_s, epoch / args.epochs)
+            for g in opt.param_groups:
+                g["lr"] = lr_at(progress, step)
+            opt.zero_grad(set_to_none=True)
+            loss = loss_fn(net(x), y)
+            loss.backward()
+            opt.step()
+            step += 1
+            with torch.no_grad():
+                d = min(0.99, (1 + step) / (10 + step))  # EMA over ~100 steps (~2 epochs)
+                for pe, pn in zip(ema.state_dict().values(), net.state_dict().values()):
+                    if pe.dtype.is_floating_point:
+                        pe.mul_(d).add_(pn.detach(), alpha=1 - d)
+                    else:
+                        pe.copy_(pn)
+            losses.append(float(loss.detach()))
+        epoch += 1
+        trained_s += time.time() - te
+        vd, vi = evaluate(ema, va_img, va_mask, args.size)
+        print(f"epoch {epoch:3d}  loss {np.mean(losses):.4f}  val(quick) dice {vd:.4f} iou {vi:.4f}  "
+              f"lr {opt.param_groups[0]['lr']:.2e}  {time.time() - te:.0f} s/epoch  "
+              f"{trained_s / 60:.1f}/{args.budget_min:.0f} min", flush=True)
+        state = {"net": net.state_dict(), "ema": ema.state_dict(), "opt": opt.state_dict(),
+                 "rng": rng.bit_generator.state, "torch_rng": torch.get_rng_state(),
+                 "epoch": epoch, "trained_s": trained_s, "step": step, "args": vars(args),
+                 "val_quick": (vd, vi)}
+        torch.save(state, args.checkpoints / "last.pt.tmp")
+        os.replace(args.checkpoints / "last.pt.tmp", ck)
+        done = epoch >= args.epochs or trained_s >= budget_s
+        if epoch % args.export_every == 0 or done:
+            args.out.parent.mkdir(parents=True, exist_ok=True)
+            export(ema, args.out, model_json(args, epoch, trained_s, val_ids, (vd, vi)), args.size)
+            print(f"exported {args.out} (epoch {epoch})", flush=True)
+    print("done", flush=True)
+
+
+if __name__ == "__main__":
+    main()

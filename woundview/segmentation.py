@@ -1,0 +1,630 @@
+"""Wound-bed segmentation of colour images with an ONNX model.
+
+"Wound bed" is the whole open wound inside its outline, as the FUSeg training
+masks mark it (granulation, slough and necrosis included; not intact skin or
+the healed rim).
+
+A model is an ONNX file plus a description, read from ``MODEL.onnx.json``
+beside it or, failing that, from the same keys in the ONNX metadata
+(see :class:`ModelSpec`).  The default model ships in ``woundview/models/``
+(CC BY-NC: non-commercial use only, see its JSON).
+
+Two passes (``crop="auto"``, the default): the whole image is segmented at the
+model's input size; where the wound found is small in the frame, a crop around
+it is segmented again at (up to) full resolution and pasted back.  A close-up
+photograph whose wound fills the frame gets one pass; a D435 frame at 40–50 cm
+gets two.  ``crop="none"`` is the first pass only; ``crop=(x, y)`` segments a
+crop around a point (a tap in the app) and keeps the wound under it.
+
+Mask cleaning (:func:`clean_mask`, the rule applied after every pass): holes
+are filled, components smaller than ``min_area_fraction`` of the image (and
+never below ``min_area_px``) are dropped as specks, and of the rest the largest
+component is kept together with every component of at least ``keep_fraction``
+(0.1) of its area — a second wound bed is kept, a stray false positive is not.
+
+An empty mask is a valid answer ("no wound found"), not an error.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Literal, Sequence
+
+import numpy as np
+
+from .errors import SegmentationError
+
+log = logging.getLogger(__name__)
+
+__all__ = [
+    "ModelSpec",
+    "Component",
+    "SegmentationResult",
+    "Segmenter",
+    "CleanRule",
+    "clean_mask",
+    "default_model_path",
+    "read_rgb_image",
+    "segment_capture",
+    "capture_masks",
+    "parse_crop",
+    "IMAGE_SUFFIXES",
+]
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
+#: Smallest image side the segmenter accepts (pixels).
+MIN_IMAGE_SIDE = 32
+DEFAULT_MODEL_NAME = "woundview-fuseg-unet.onnx"
+
+OutputKind = Literal["logits", "probability", "mask"]
+CropArg = "Literal['auto', 'none'] | tuple[float, float]"
+ProgressFn = Callable[[str, float], None]
+
+
+# ----------------------------------------------------------------------------- model description
+
+@dataclass(frozen=True)
+class ModelSpec:
+    """How to feed a segmentation model and read its output (the ``MODEL.onnx.json`` keys).
+
+    ``input_size``  [h, w] the image (or crop) is resized to.
+    ``channel_order``  ``"RGB"`` or ``"BGR"``.
+    ``mean``, ``std``  per channel (in ``channel_order``), on 0–1 pixel values: x = (v/255 − mean)/std.
+    ``output``  ``"logits"`` (N×C×h×w per-class scores at any resolution: upsampled bilinearly,
+        softmax over classes; wound = argmax is ``wound_class``), ``"probability"`` (wound
+        probability 0–1, N×C×h×w with channel ``wound_class``, or N×h×w; wound = p > ``threshold``)
+        or ``"mask"`` (a class-index / 0–1 map, N×h×w or N×1×h×w; wound = value == ``wound_class``;
+        upsampled nearest).
+    ``wound_class``  class index (or channel) of the wound bed.
+    ``threshold``  for ``probability`` outputs.
+    ``licence``, ``training_data``  what the weights may be used for and what they were trained on.
+    """
+
+    input_size: tuple[int, int]
+    channel_order: Literal["RGB", "BGR"] = "RGB"
+    mean: tuple[float, float, float] = (0.485, 0.456, 0.406)
+    std: tuple[float, float, float] = (0.229, 0.224, 0.225)
+    output: OutputKind = "logits"
+    wound_class: int = 1
+    threshold: float = 0.5
+    licence: str = "unknown"
+    training_data: Any = None
+    name: str = "model"
+    version: str = ""
+    extra: dict = field(default_factory=dict, compare=False, repr=False)
+
+    KEYS = ("input_size", "channel_order", "mean", "std", "output", "wound_class", "threshold",
+            "licence", "training_data", "name", "version")
+
+    @classmethod
+    def from_dict(cls, d: dict, source: str = "model description") -> "ModelSpec":
+        """Validate a description; ``source`` names the file in error messages."""
+        if not isinstance(d, dict):
+            raise SegmentationError(f"{source}: expected a JSON object, got {type(d).__name__}")
+        if "input_size" not in d:
+            raise SegmentationError(f"{source}: missing 'input_size' [h, w]")
+        try:
+            size = d["input_size"]
+            if isinstance(size, str):
+                size = [int(v) for v in size.replace("x", ",").split(",")]
+            h, w = (int(v) for v in size)
+        except (TypeError, ValueError) as exc:
+            raise SegmentationError(f"{source}: 'input_size' must be [h, w] integers, got {d['input_size']!r}") from exc
+        if h < 8 or w < 8 or h > 8192 or w > 8192:
+            raise SegmentationError(f"{source}: 'input_size' {h}x{w} is out of range (8..8192)")
+        order = str(d.get("channel_order", "RGB")).upper()
+        if order not in ("RGB", "BGR"):
+            raise SegmentationError(f"{source}: 'channel_order' must be RGB or BGR, got {d.get('channel_order')!r}")
+        out = {}
+        for key, default in (("mean", cls.mean), ("std", cls.std)):
+            v = d.get(key, default)
+            try:
+                v = tuple(float(x) for x in (v if not np.isscalar(v) else [v] * 3))
+            except (TypeError, ValueError) as exc:
+                raise SegmentationError(f"{source}: '{key}' must be 3 numbers, got {v!r}") from exc
+            if len(v) != 3 or not all(np.isfinite(v)):
+                raise SegmentationError(f"{source}: '{key}' must be 3 finite numbers, got {v!r}")
+            out[key] = v
+        if any(s <= 0 for s in out["std"]):
+            raise SegmentationError(f"{source}: 'std' must be positive, got {out['std']}")
+        kind = str(d.get("output", "logits")).lower()
+        if kind not in ("logits", "probability", "mask"):
+            raise SegmentationError(f"{source}: 'output' must be logits, probability or mask, got {d.get('output')!r}")
+        try:
+            wc = int(d.get("wound_class", 1))
+            thr = float(d.get("threshold", 0.5))
+        except (TypeError, ValueError) as exc:
+            raise SegmentationError(f"{source}: 'wound_class' must be an integer and 'threshold' a number "
+                                    f"({exc})") from exc
+        if wc < 0:
+            raise SegmentationError(f"{source}: 'wound_class' must be >= 0, got {wc}")
+        if not 0.0 <= thr <= 1.0:
+            raise SegmentationError(f"{source}: 'threshold' must be in 0..1, got {thr}")
+        extra = {k: v for k, v in d.items() if k not in cls.KEYS}
+        return cls(input_size=(h, w), channel_order=order, mean=out["mean"], std=out["std"], output=kind,
+                   wound_class=wc, threshold=thr, licence=str(d.get("licence", "unknown")),
+                   training_data=d.get("training_data"), name=str(d.get("name", "model")),
+                   version=str(d.get("version", "")), extra=extra)
+
+    @classmethod
+    def load(cls, model_path: str | Path) -> "ModelSpec":
+        """``MODEL.onnx.json`` beside the model, else the ONNX metadata (values plain or JSON-encoded)."""
+        p = Path(model_path)
+        side = p.with_name(p.name + ".json")
+        if side.is_file():
+            try:
+                d = json.loads(side.read_text())
+            except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+                raise SegmentationError(f"{side}: not valid JSON ({exc})") from exc
+            return cls.from_dict(d, str(side))
+        meta = _onnx_metadata(p)
+        if "input_size" not in meta:
+            raise SegmentationError(f"{p}: no model description: expected {side.name} beside it or "
+                                    f"'input_size' (and the other keys) in the ONNX metadata")
+        d = {}
+        for k, v in meta.items():
+            try:
+                d[k] = json.loads(v)
+            except (json.JSONDecodeError, TypeError):
+                d[k] = v
+        return cls.from_dict(d, f"{p} (ONNX metadata)")
+
+    def to_dict(self) -> dict:
+        d = {k: getattr(self, k) for k in self.KEYS}
+        d["input_size"] = list(self.input_size)
+        d["mean"], d["std"] = list(self.mean), list(self.std)
+        return {**d, **self.extra}
+
+
+def _onnx_metadata(path: Path) -> dict[str, str]:
+    import onnxruntime as ort
+
+    sess = _open_session(path, ["CPUExecutionProvider"])
+    return dict(sess.get_modelmeta().custom_metadata_map)
+
+
+def _open_session(path: Path, providers: Sequence[str]):
+    import onnxruntime as ort
+
+    if not path.is_file():
+        raise SegmentationError(f"{path}: segmentation model file not found")
+    opts = ort.SessionOptions()
+    opts.log_severity_level = 3
+    try:
+        return ort.InferenceSession(str(path), sess_options=opts, providers=list(providers))
+    except Exception as exc:  # onnxruntime raises its own Fail/InvalidProtobuf types
+        raise SegmentationError(f"{path}: not a readable ONNX model ({str(exc).splitlines()[0][:200]})") from exc
+
+
+def default_model_path() -> Path:
+    """The model shipped in ``woundview/models/``."""
+    from .resources import models_dir
+
+    return models_dir() / DEFAULT_MODEL_NAME
+
+
+# ----------------------------------------------------------------------------- mask cleaning
+
+@dataclass(frozen=True)
+class CleanRule:
+    """Which parts of a raw mask are kept (see the module docstring)."""
+
+    fill_holes: bool = True
+    min_area_fraction: float = 1e-4  # of the image; smaller components are specks
+    min_area_px: int = 16
+    keep_fraction: float = 0.1  # keep components of at least this fraction of the largest one
+
+
+@dataclass(frozen=True)
+class Component:
+    """One connected wound region: area in pixels, box (x0, y0, x1, y1) exclusive end, centroid (x, y)."""
+
+    area_px: int
+    bbox: tuple[int, int, int, int]
+    centroid: tuple[float, float]
+
+
+def _components(mask: np.ndarray) -> tuple[np.ndarray, list[Component]]:
+    import cv2
+
+    n, labels, stats, cents = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
+    comps = [Component(int(stats[i, cv2.CC_STAT_AREA]),
+                       (int(stats[i, 0]), int(stats[i, 1]), int(stats[i, 0] + stats[i, 2]),
+                        int(stats[i, 1] + stats[i, 3])),
+                       (float(cents[i, 0]), float(cents[i, 1]))) for i in range(1, n)]
+    return labels, comps
+
+
+def clean_mask(mask: np.ndarray, rule: CleanRule = CleanRule()) -> tuple[np.ndarray, list[Component]]:
+    """Fill holes, drop specks, keep the largest component and those ≥ ``keep_fraction`` of it.
+
+    Returns the cleaned bool mask and its components, largest first.
+    """
+    from scipy import ndimage
+
+    m = np.asarray(mask, dtype=bool)
+    if rule.fill_holes and m.any():
+        m = ndimage.binary_fill_holes(m)
+    labels, comps = _components(m)
+    if not comps:
+        return np.zeros_like(m), []
+    floor = max(rule.min_area_px, rule.min_area_fraction * m.size)
+    largest = max(c.area_px for c in comps)
+    keep = [i for i, c in enumerate(comps) if c.area_px >= floor and c.area_px >= rule.keep_fraction * largest]
+    out = np.isin(labels, np.array(keep, dtype=labels.dtype) + 1) if keep else np.zeros_like(m)
+    kept = sorted((comps[i] for i in keep), key=lambda c: -c.area_px)
+    return out, kept
+
+
+# ----------------------------------------------------------------------------- results
+
+@dataclass
+class SegmentationResult:
+    """The wound mask of one image.
+
+    ``mask`` bool H×W (True = wound bed); ``probability`` float32 H×W wound
+    probability where the model gives one (None for ``mask`` models);
+    ``components`` the kept regions, largest first; ``crop`` the box
+    (x0, y0, x1, y1) segmented in the second pass (None: one pass);
+    ``passes`` how many model runs it took.
+    """
+
+    mask: np.ndarray
+    probability: np.ndarray | None
+    components: list[Component]
+    crop: tuple[int, int, int, int] | None = None
+    passes: int = 1
+    model: str = ""
+
+    @property
+    def empty(self) -> bool:
+        """No wound found (a valid answer: downstream it is "no wound", never a measurement of nothing)."""
+        return not bool(self.mask.any())
+
+    @property
+    def area_px(self) -> int:
+        return int(self.mask.sum())
+
+
+# ----------------------------------------------------------------------------- segmenter
+
+def _providers() -> list[str]:
+    import onnxruntime as ort
+
+    avail = ort.get_available_providers()
+    preferred = [p for p in ("CUDAExecutionProvider", "CoreMLExecutionProvider") if p in avail]
+    return preferred + ["CPUExecutionProvider"]
+
+
+def parse_crop(value: str | tuple | None) -> str | tuple[float, float]:
+    """``"auto"`` / ``"none"`` / ``"X,Y"`` (or a tuple) → the ``crop`` argument of :meth:`Segmenter.segment`."""
+    if value is None:
+        return "auto"
+    if isinstance(value, tuple):
+        v = value
+    else:
+        s = str(value).strip().lower()
+        if s in ("auto", "none"):
+            return s
+        try:
+            v = tuple(float(t) for t in s.split(","))
+        except ValueError:
+            raise SegmentationError(f"crop: expected auto, none or X,Y pixel coordinates, got {value!r}") from None
+    if len(v) != 2 or not all(math.isfinite(t) for t in v):
+        raise SegmentationError(f"crop: expected auto, none or X,Y pixel coordinates, got {value!r}")
+    return (float(v[0]), float(v[1]))
+
+
+class Segmenter:
+    """An ONNX wound-bed segmenter.
+
+    ``Segmenter()`` loads the shipped model; ``Segmenter(path)`` a user's model
+    described by ``path + ".json"`` or its ONNX metadata (or pass ``spec``).
+    The model is checked once at load: its input must take one N×3×H×W image
+    at ``input_size`` and its output must fit ``output``; otherwise
+    :class:`~woundview.errors.SegmentationError` says what was found.
+
+    ``crop_zoom`` — the second pass runs only when the crop around the wound
+    is at least this much smaller than the image (a zoom of 1.5 or more);
+    ``crop_margin`` — the crop spans this many times the wound's box.
+    """
+
+    def __init__(self, model_path: str | Path | None = None, *, spec: ModelSpec | None = None,
+                 providers: Sequence[str] | None = None, clean: CleanRule = CleanRule(),
+                 crop_zoom: float = 1.5, crop_margin: float = 2.0) -> None:
+        self.path = Path(model_path) if model_path is not None else default_model_path()
+        if not self.path.is_file():
+            hint = "" if model_path is not None else " (the shipped model is missing from this installation)"
+            raise SegmentationError(f"{self.path}: segmentation model file not found{hint}")
+        self._session = _open_session(self.path, providers or _providers())
+        self.spec = spec if spec is not None else ModelSpec.load(self.path)
+        self.clean = clean
+        self.crop_zoom = float(crop_zoom)
+        self.crop_margin = float(crop_margin)
+        self._check_model()
+
+    def __repr__(self) -> str:
+        return f"Segmenter({str(self.path)!r}, {self.spec.name} {self.spec.version})"
+
+    # -- model I/O ---------------------------------------------------------
+
+    def _check_model(self) -> None:
+        s, p = self.spec, self.path
+        ins = self._session.get_inputs()
+        if len(ins) != 1:
+            raise SegmentationError(f"{p}: expected a model with one image input, it has {len(ins)}: "
+                                    f"{[i.name for i in ins]}")
+        shape = ins[0].shape
+        if len(shape) != 4:
+            raise SegmentationError(f"{p}: input {ins[0].name!r} has shape {shape}; expected N x 3 x H x W")
+        if isinstance(shape[1], int) and shape[1] != 3:
+            raise SegmentationError(f"{p}: input {ins[0].name!r} takes {shape[1]} channels; expected 3 (N x 3 x H x W)")
+        for dim, want, nm in ((shape[2], s.input_size[0], "height"), (shape[3], s.input_size[1], "width")):
+            if isinstance(dim, int) and dim != want:
+                raise SegmentationError(f"{p}: input {nm} is fixed at {dim} but the description's input_size is "
+                                        f"{list(s.input_size)}")
+        if "float" not in ins[0].type:
+            raise SegmentationError(f"{p}: input type is {ins[0].type}; expected a float tensor")
+        self._input_name = ins[0].name
+        self._input_dtype = np.float16 if "float16" in ins[0].type else np.float32
+        # one dry run: the only reliable check of the output's shape
+        out = self._run(np.zeros((*s.input_size, 3), np.uint8))
+        self._output_map(out, p)
+
+    def _run(self, rgb: np.ndarray) -> np.ndarray:
+        """Resize ``rgb`` to the input size, normalise, run; the raw first output."""
+        import cv2
+
+        s = self.spec
+        h, w = s.input_size
+        H, W = rgb.shape[:2]
+        interp = cv2.INTER_AREA if (H > h or W > w) else cv2.INTER_LINEAR
+        img = rgb if (H, W) == (h, w) else cv2.resize(rgb, (w, h), interpolation=interp)
+        if s.channel_order == "BGR":
+            img = img[..., ::-1]
+        x = (img.astype(np.float32) / 255.0 - np.asarray(s.mean, np.float32)) / np.asarray(s.std, np.float32)
+        x = np.ascontiguousarray(x.transpose(2, 0, 1)[None], dtype=self._input_dtype)
+        try:
+            return np.asarray(self._session.run(None, {self._input_name: x})[0])
+        except Exception as exc:
+            raise SegmentationError(f"{self.path}: the model failed on a {w}x{h} input "
+                                    f"({str(exc).splitlines()[0][:200]})") from exc
+
+    def _output_map(self, out: np.ndarray, where: Any = "model") -> np.ndarray:
+        """The raw output → N-less C×h×w (logits) or h×w (probability, mask) array; checks the shape."""
+        s = self.spec
+        if out.ndim == 4:
+            if out.shape[0] != 1:
+                raise SegmentationError(f"{where}: output has batch size {out.shape[0]} for one image")
+            c = out.shape[1]
+            if s.output == "logits":
+                if c < 2 and s.wound_class != 0:
+                    raise SegmentationError(f"{where}: 'logits' output has {c} channel(s); expected one per class "
+                                            f"(wound_class {s.wound_class})")
+                if s.wound_class >= c:
+                    raise SegmentationError(f"{where}: output has {c} classes but wound_class is {s.wound_class}")
+                return out[0].astype(np.float32)
+            if s.output == "probability":
+                k = s.wound_class if c > 1 else 0
+                if k >= c:
+                    raise SegmentationError(f"{where}: output has {c} channels but wound_class is {s.wound_class}")
+                return out[0, k].astype(np.float32)
+            if c != 1:
+                raise SegmentationError(f"{where}: 'mask' output must be N x 1 x h x w or N x h x w, got {out.shape}")
+            return out[0, 0]
+        if out.ndim == 3 and s.output in ("probability", "mask"):
+            if out.shape[0] != 1:
+                raise SegmentationError(f"{where}: output has batch size {out.shape[0]} for one image")
+            return out[0].astype(np.float32) if s.output == "probability" else out[0]
+        expect = "N x C x h x w" if s.output == "logits" else "N x h x w or N x 1 x h x w"
+        raise SegmentationError(f"{where}: output shape {out.shape} does not fit output '{s.output}'; expected {expect}")
+
+    def predict(self, rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """One model pass over the whole of ``rgb`` → (raw mask, wound probability or None), both at ``rgb``'s size.
+
+        No cleaning.  Logits and probabilities are upsampled bilinearly
+        (pixel centres aligned, OpenCV/``align_corners=False``), masks nearest.
+        """
+        import cv2
+
+        s = self.spec
+        H, W = rgb.shape[:2]
+        m = self._output_map(self._run(rgb), self.path)
+        if s.output == "logits":
+            chw = m
+            if chw.shape[1:] != (H, W):
+                hwc = cv2.resize(np.ascontiguousarray(chw.transpose(1, 2, 0)), (W, H), interpolation=cv2.INTER_LINEAR)
+                chw = hwc.reshape(H, W, -1).transpose(2, 0, 1)
+            if chw.shape[0] == 1:  # one binary logit
+                prob = 1.0 / (1.0 + np.exp(-chw[0]))
+                return prob > 0.5, prob.astype(np.float32)
+            e = np.exp(chw - chw.max(axis=0, keepdims=True))
+            prob = (e[s.wound_class] / e.sum(axis=0)).astype(np.float32)
+            return chw.argmax(axis=0) == s.wound_class, prob
+        if s.output == "probability":
+            prob = m if m.shape == (H, W) else cv2.resize(m, (W, H), interpolation=cv2.INTER_LINEAR)
+            return prob > s.threshold, prob.astype(np.float32)
+        lab = m
+        if lab.shape != (H, W):
+            lab = cv2.resize(lab.astype(np.float32), (W, H), interpolation=cv2.INTER_NEAREST)
+        return np.rint(lab).astype(np.int64) == s.wound_class, None
+
+    # -- the public call -----------------------------------------------------
+
+    def segment(self, rgb: np.ndarray, *, crop: Any = "auto", name: str = "image") -> SegmentationResult:
+        """Segment the wound bed of one RGB uint8 H×W×3 image (``name`` labels errors).
+
+        ``crop``: ``"auto"`` (two passes where the wound is small), ``"none"``
+        (the whole image once) or ``(x, y)`` (around that pixel; keeps the wound there).
+        """
+        _check_image(rgb, name)
+        crop = parse_crop(crop)
+        if isinstance(crop, tuple):
+            return self._segment_at_point(rgb, crop, name)
+        raw, prob = self.predict(rgb)
+        mask, comps = clean_mask(raw, self.clean)
+        result = SegmentationResult(mask, prob, comps, None, 1, self.spec.name)
+        if crop == "none" or not comps:
+            return result
+        box = self._crop_box(rgb.shape[:2], _union_box(comps))
+        if box is None:
+            return result
+        x0, y0, x1, y1 = box
+        raw2, prob2 = self.predict(np.ascontiguousarray(rgb[y0:y1, x0:x1]))
+        # paste back: inside the crop the second (finer) pass replaces the first; outside, the first stands
+        raw_all = mask.copy()
+        raw_all[y0:y1, x0:x1] = raw2
+        if prob is not None and prob2 is not None:
+            prob = prob.copy()
+            prob[y0:y1, x0:x1] = prob2
+        mask2, comps2 = clean_mask(raw_all, self.clean)
+        return SegmentationResult(mask2, prob, comps2, box, 2, self.spec.name)
+
+    def _crop_box(self, shape: tuple[int, int], wound: tuple[int, int, int, int]) -> tuple[int, int, int, int] | None:
+        """The second-pass crop around a wound box, or None where the wound is not small in the frame.
+
+        The crop has the model's aspect, spans ``crop_margin`` × the wound box and
+        never less than the model's input size (so it is run at full resolution
+        or finer), is shifted to lie inside the image, and is used only if it
+        zooms in by ``crop_zoom`` or more over the first pass.
+        """
+        H, W = shape
+        h, w = self.spec.input_size
+        x0, y0, x1, y1 = wound
+        f = max(1.0, self.crop_margin * (x1 - x0) / w, self.crop_margin * (y1 - y0) / h)
+        cw, ch = min(W, int(math.ceil(w * f))), min(H, int(math.ceil(h * f)))
+        if min(W / cw, H / ch) < self.crop_zoom:
+            return None
+        cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
+        bx = int(round(min(max(cx - cw / 2, 0), W - cw)))
+        by = int(round(min(max(cy - ch / 2, 0), H - ch)))
+        return bx, by, bx + cw, by + ch
+
+    def _segment_at_point(self, rgb: np.ndarray, point: tuple[float, float], name: str) -> SegmentationResult:
+        """A crop of the input size around (x, y), doubled while the wound under it runs off the crop."""
+        H, W = rgb.shape[:2]
+        px, py = point
+        if not (0 <= px <= W - 1 and 0 <= py <= H - 1):
+            raise SegmentationError(f"{name}: crop point ({px:g}, {py:g}) is outside the {W}x{H} image")
+        h, w = self.spec.input_size
+        f, passes = 1.0, 0
+        while True:
+            cw, ch = min(W, int(math.ceil(w * f))), min(H, int(math.ceil(h * f)))
+            bx = int(round(min(max(px - cw / 2, 0), W - cw)))
+            by = int(round(min(max(py - ch / 2, 0), H - ch)))
+            raw, prob_c = self.predict(np.ascontiguousarray(rgb[by:by + ch, bx:bx + cw]))
+            passes += 1
+            m, _ = clean_mask(raw, CleanRule(self.clean.fill_holes, self.clean.min_area_fraction * (H * W) / raw.size,
+                                             self.clean.min_area_px, keep_fraction=0.0))
+            labels, comps = _components(m)
+            if not comps:
+                sel = np.zeros_like(m)
+            else:
+                lx, ly = int(round(px)) - bx, int(round(py)) - by
+                k = labels[ly, lx]
+                if k == 0:  # the nearest component to the point
+                    ys, xs = np.nonzero(labels)
+                    j = np.argmin((xs - lx) ** 2 + (ys - ly) ** 2)
+                    k = labels[ys[j], xs[j]]
+                sel = labels == k
+            touches = sel.any() and (sel[0].any() or sel[-1].any() or sel[:, 0].any() or sel[:, -1].any())
+            whole = cw == W and ch == H
+            if not touches or whole or passes >= 4:
+                break
+            f *= 2.0
+        mask = np.zeros((H, W), bool)
+        mask[by:by + ch, bx:bx + cw] = sel
+        prob = None
+        if prob_c is not None:
+            prob = np.zeros((H, W), np.float32)
+            prob[by:by + ch, bx:bx + cw] = prob_c
+        _, comps = _components(mask)
+        return SegmentationResult(mask, prob, comps, (bx, by, bx + cw, by + ch), passes, self.spec.name)
+
+
+def _union_box(comps: list[Component]) -> tuple[int, int, int, int]:
+    return (min(c.bbox[0] for c in comps), min(c.bbox[1] for c in comps),
+            max(c.bbox[2] for c in comps), max(c.bbox[3] for c in comps))
+
+
+def _check_image(rgb: Any, name: str) -> None:
+    if not isinstance(rgb, np.ndarray):
+        raise SegmentationError(f"{name}: expected a numpy image array, got {type(rgb).__name__}")
+    if rgb.ndim == 2 or (rgb.ndim == 3 and rgb.shape[2] == 1):
+        raise SegmentationError(f"{name}: a grey (single-channel) image of shape {rgb.shape}; "
+                                f"the segmenter needs a colour RGB image")
+    if rgb.ndim != 3 or rgb.shape[2] != 3:
+        raise SegmentationError(f"{name}: expected an H x W x 3 RGB image, got shape {rgb.shape}")
+    if rgb.dtype != np.uint8:
+        raise SegmentationError(f"{name}: expected 8-bit (uint8) colour, got {rgb.dtype}")
+    if min(rgb.shape[:2]) < MIN_IMAGE_SIDE:
+        raise SegmentationError(f"{name}: image is {rgb.shape[1]}x{rgb.shape[0]} pixels; too small to segment "
+                                f"(at least {MIN_IMAGE_SIDE} on each side)")
+    # a colour image whose channels are all equal is a grey photograph: colour is what the model reads
+    step = max(1, min(rgb.shape[:2]) // 64)
+    sub = rgb[::step, ::step].astype(np.int16)
+    if np.abs(sub[..., 0] - sub[..., 1]).max() <= 1 and np.abs(sub[..., 1] - sub[..., 2]).max() <= 1:
+        raise SegmentationError(f"{name}: the image is grey (R = G = B everywhere); the segmenter needs colour")
+
+
+def read_rgb_image(path: str | Path) -> np.ndarray:
+    """Read a colour image file as RGB uint8 for segmentation; a clear error for a corrupt, grey or odd file."""
+    import cv2
+
+    p = Path(path)
+    if not p.is_file():
+        raise SegmentationError(f"{p}: image file not found")
+    data = np.fromfile(str(p), dtype=np.uint8)
+    img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
+    if img is None:
+        raise SegmentationError(f"{p}: not a readable image (corrupt or not an image file)")
+    if img.ndim == 2 or (img.ndim == 3 and img.shape[2] == 1):
+        raise SegmentationError(f"{p}: a grey (single-channel) image; the segmenter needs a colour image")
+    if img.dtype != np.uint8:
+        if img.dtype == np.uint16:
+            img = (img >> 8).astype(np.uint8)
+        else:
+            raise SegmentationError(f"{p}: unsupported pixel type {img.dtype}; expected 8-bit colour")
+    if img.shape[2] == 4:
+        img = img[..., :3]
+    return np.ascontiguousarray(img[..., ::-1])
+
+
+# ----------------------------------------------------------------------------- captures
+
+def segment_capture(capture, frame_indices: Sequence[int] | None = None, *, segmenter: Segmenter | None = None,
+                    crop: Any = "auto", progress: ProgressFn | None = None) -> dict[int, np.ndarray]:
+    """Segment frames of a :class:`~woundview.types.Capture` → {frame index: bool H×W mask}.
+
+    Every frame (or those in ``frame_indices``) is run through the model; user-supplied masks
+    are *not* consulted here (see :func:`capture_masks`).  An empty mask means "no wound found".
+    """
+    seg = segmenter if segmenter is not None else Segmenter()
+    frames = capture.frames if frame_indices is None else [capture.frame_by_index(int(i)) for i in frame_indices]
+    out: dict[int, np.ndarray] = {}
+    for n, f in enumerate(frames):
+        if progress:
+            progress(f"segmenting frame {f.name}", n / max(1, len(frames)))
+        out[f.index] = seg.segment(f.color, crop=crop, name=f"frame {f.index} ({f.name})").mask
+    if progress:
+        progress("segmented", 1.0)
+    return out
+
+
+def capture_masks(capture, frame_indices: Sequence[int] | None = None, *, segmenter: Segmenter | None = None,
+                  crop: Any = "auto", progress: ProgressFn | None = None) -> tuple[dict[int, np.ndarray], str]:
+    """The wound masks the pipeline should use → (masks, origin).
+
+    Masks supplied with the capture (``capture.masks``, a ``masks/`` folder) bypass the model
+    everywhere: when the capture has any, those are returned for the asked frames that have
+    one (origin ``"supplied"``) and the model is not loaded.  Otherwise the frames are segmented
+    (origin ``"model"``).
+    """
+    wanted = [f.index for f in capture.frames] if frame_indices is None else [int(i) for i in frame_indices]
+    if capture.masks:
+        return {i: capture.masks[i] for i in wanted if i in capture.masks}, "supplied"
+    return segment_capture(capture, wanted, segmenter=segmenter, crop=crop, progress=progress), "model"

@@ -170,7 +170,7 @@ def import_session(store: Store, folder: str | Path, *, actor: Actor | None = No
             return ImportResult(folder, "skipped", "already imported", wid)
         source = {"kind": "session", "session_id": s.session_id, "operator": s.operator}
         visit_id, ids = None, []
-        for i, ((path, label), _mf) in enumerate(zip(s.versions, folders)):
+        for i, (path, label) in enumerate(s.versions):
             saved = store.save_measurement(wid, path, visit_id=visit_id, visited_at=s.visited_at, device=s.device,
                                            source=source, extra_files=first_extra if i == 0 else None, actor=actor,
                                            reason=f"imported from a session folder: {label}")

@@ -37,7 +37,7 @@ from . import models as m
 from .files import FileCheck, FileStore
 from .history import HistoryPoint, WoundHistory, compute_history
 from .measure_folder import manifest_sha256, read_measure_folder, validate_measurements
-from .migrations import LATEST, backup_postgresql, backup_sqlite, get_version, migrate
+from .migrations import backup_postgresql, backup_sqlite, get_version, migrate
 
 log = logging.getLogger(__name__)
 

@@ -83,7 +83,8 @@ def test_spherical_cap():
     assert -3e-3 < rel(m.volume_mm3, V) <= 0
     assert abs(rel(m.perimeter_mm, 2e3 * np.pi * R)) < 2e-3
     assert m.max_depth_mm == pytest.approx(4.0, abs=0.01)
-    assert m.mean_depth_mm == pytest.approx(V / (np.pi * R * R * 1e6), rel=3e-3)
+    # the depth below the rim plane is uniform over a sphere's area (Archimedes): mean h/2
+    assert m.mean_depth_mm == pytest.approx(2.0, rel=3e-3)
     assert m.box_length_mm == pytest.approx(30.0, abs=0.05)
     assert m.box_width_mm == pytest.approx(30.0, abs=0.05)
     assert m.box_depth_mm == pytest.approx(4.0, abs=0.01)
@@ -91,8 +92,9 @@ def test_spherical_cap():
     assert m.width_mm == pytest.approx(30.0, abs=0.05)
 
 
-def _cylinder_bowl_area(R, h, Rc, n=200):
-    """Oracle: the bowl's surface area by Gauss–Legendre quadrature of |S_s × S_y| over the unrolled disk."""
+def _cylinder_bowl_area(R, h, Rc, n=200, weight_depth=False):
+    """Oracle: the bowl's surface area (or ∫ depth dA with ``weight_depth``) by Gauss–Legendre
+    quadrature of |S_s × S_y| over the unrolled disk."""
     x, w = np.polynomial.legendre.leggauss(n)
     rho = R * (x + 1) / 2
     wr = w * R / 2
@@ -106,6 +108,8 @@ def _cylinder_bowl_area(R, h, Rc, n=200):
     Ss = np.stack([-ds * np.sin(phi) + r * np.cos(phi) / Rc, 0 * s, -ds * np.cos(phi) - r * np.sin(phi) / Rc])
     Sy = np.stack([-dy * np.sin(phi), np.ones_like(s), -dy * np.cos(phi)])
     dA = np.linalg.norm(np.cross(Ss, Sy, axis=0), axis=0)
+    if weight_depth:
+        dA = dA * d
     return float(np.sum(dA * P * wr[:, None]) * (2 * np.pi / len(th)))
 
 
@@ -123,7 +127,8 @@ def test_bowl_on_cylinder(around):
     assert m.width_mm == pytest.approx(30.0, abs=0.1)
     # depth is radial (the cap's normal); volume between the cylinder and the bowl
     assert m.max_depth_mm == pytest.approx(4.0, abs=0.02)
-    assert m.mean_depth_mm == pytest.approx(2.0, rel=5e-3)
+    mean = _cylinder_bowl_area(R, h, Rc, weight_depth=True) / _cylinder_bowl_area(R, h, Rc)
+    assert m.mean_depth_mm == pytest.approx(mean * 1e3, rel=5e-3)
     V = (np.pi * R * R * h / 2 - np.pi * R * R * h * h / (6 * Rc)) * 1e9
     assert m.volume_mm3 == pytest.approx(V, rel=5e-3)
     assert abs(rel(m.area_mm2, _cylinder_bowl_area(R, h, Rc) * 1e6)) < 3e-3
@@ -135,8 +140,8 @@ def test_box_depth_grows_with_limb_curvature_but_depth_does_not():
     thin = measure_wound(*_sm(bowl_on_cylinder(R, h, 0.025)), head_direction="image-up").measurements
     flat = measure_wound(*_sm(spherical_cap(R, h)), head_direction="image-up").measurements
     assert thin.box_depth_mm > 3 * flat.box_depth_mm
-    # a 30 mm wound on a 50 mm limb spans 70° of it: the degree-4 polynomial cap is 0.05 mm off there
-    assert thin.max_depth_mm == pytest.approx(1.0, abs=0.08)
+    # a 30 mm wound on a 50 mm limb spans 70° of it: the degree-4 polynomial cap is 0.1 mm off there
+    assert thin.max_depth_mm == pytest.approx(1.0, abs=0.12)
     assert flat.max_depth_mm == pytest.approx(1.0, abs=0.005)
 
 

@@ -15,15 +15,15 @@ Pipeline of this module (all in metres inside, mm / mm² / mm³ only in the retu
    periodic cubic B-spline is interpolated through the smoothed points.
 3. **Reference method**: perimeter = the spline's arc length (Gauss–Legendre
    quadrature of |c'(u)| on every knot span); area = the sum of the bed's
-   triangle areas; box extents = ``trimesh.bounds.oriented_bounds`` of the bed's
-   vertices, largest → smallest.
-4. **Skin cap**: a robust polynomial height field ``z = f(x, y)`` (degree 4 by
-   default, Tukey-reweighted least squares on a MAD scale) over the plane of the
-   boundary, fitted to the mesh vertices in a ring just outside the boundary
+   triangle areas; box extents = the minimum-volume box of the bed's vertices
+   (``trimesh.bounds.oriented_bounds``' search, see :func:`box_extents`), largest → smallest.
+4. **Skin cap**: a robust polynomial height field ``z = f(x, y)`` (degree 2, or 4
+   where it halves the ring residual; Tukey-reweighted least squares on a MAD scale)
+   over the plane of the boundary, fitted to the mesh vertices in a ring just outside the boundary
    (``ring_gap_m`` … ``ring_gap_m + ring width``).  Depth of a bed vertex = its
    distance to the cap along the cap's normal (closest point on the cap, by
-   Gauss–Newton), positive below the skin; volume = ∫∫ (f − z_bed) dx dy over the
-   bed's projection.
+   Gauss–Newton), positive below the skin; mean depth = that depth averaged over the
+   bed's surface area; volume = ∫∫ (f − z_bed) dx dy over the bed's projection.
 5. **Clinical length / width**: the head-to-toe direction projected onto the
    boundary's plane gives x, the perpendicular on that plane y.  Length = the
    extent of the smoothed boundary along x, measured as arc length along the cap
@@ -71,6 +71,11 @@ class MeasurementConfig:
     ring_gap_m, ring_width_m: the skin ring for the cap starts this far outside the boundary and is
         this wide (at least ``ring_width_fraction`` of the wound's equivalent radius).
     cap_degree: degree of the polynomial skin cap (lowered when the ring has few points or gaps).
+        Degree 2 is fitted, then ``cap_degree`` (4), kept only if it at least halves the ring's
+        residual (``cap_degree_gain``): on the pis4 phantom (a 50 mm wound, its skin ring 2–9 mm wide) degree 4 swung
+        the cap by ±1.5 mm across the hole with the ring's gap, degree 2 stayed within 0.4 mm; on a
+        strongly curved limb degree 2 leaves the 4th-order term (0.1 mm for a 30 mm wound on an
+        80 mm limb).
     """
 
     hole_fill_fraction: float = 0.05
@@ -78,10 +83,11 @@ class MeasurementConfig:
     smoothing_length_m: float = 0.002
     smoothing_edges: float = 10.0
     smoothing_polyorder: int = 2
-    ring_gap_m: float = 0.001
+    ring_gap_m: float = 0.002
     ring_width_m: float = 0.005
     ring_width_fraction: float = 0.3
-    cap_degree: int = 4
+    cap_degree: int = 4  # the highest degree tried
+    cap_degree_gain: float = 0.5  # a higher degree must halve the ring's residual RMS
     similar_bed_ratio: float = 0.5  # a second bed at least this fraction of the first → low confidence
     min_bed_faces: int = 8
     cap_residual_limit_m: float = 0.001
@@ -530,30 +536,36 @@ def fit_skin_cap(mesh: Mesh, bed_faces: np.ndarray, boundary_m: np.ndarray, head
     ang = np.arctan2(ring[:, 1] - q_b[:, 1].mean(), ring[:, 0] - q_b[:, 0].mean())
     sectors = np.unique(np.floor((ang + np.pi) / (2 * np.pi) * 24).astype(int) % 24).size if len(ring) else 0
     coverage = sectors / 24.0
-    degree = config.cap_degree
+    max_degree = config.cap_degree
     if coverage < 0.9:
-        degree = min(degree, 2)
-    while degree > 0 and len(ring) < 3 * len(_monomials(degree)):
-        degree -= 1
+        max_degree = min(max_degree, 2)
+    while max_degree > 0 and len(ring) < 3 * len(_monomials(max_degree)):
+        max_degree -= 1
     scale = max(r_eq + config.ring_gap_m + width, 1e-4)
-    cap = SkinCap(origin, axes, np.zeros(len(_monomials(degree))), degree, scale, np.inf, len(ring), coverage)
+    best = SkinCap(origin, axes, np.zeros(1), 0, scale, np.inf, len(ring), coverage)
     if len(ring) == 0:
-        return cap, head_norm
-    A = cap._design(ring[:, 0], ring[:, 1])
-    w = np.ones(len(ring))
-    coef = np.zeros(A.shape[1])
-    for _ in range(8):  # Tukey biweight IRLS on a MAD scale
-        Aw = A * w[:, None]
-        coef = np.linalg.lstsq(Aw.T @ A, Aw.T @ ring[:, 2], rcond=None)[0]
+        return best, head_norm
+    # degree 2, then 4 only where it explains the ring much better (a strongly curved limb): on noisy
+    # skin a higher degree gains little on the ring and swings across the hole (see cap_degree)
+    for degree in sorted({min(2, max_degree), max_degree}):
+        cap = SkinCap(origin, axes, np.zeros(len(_monomials(degree))), degree, scale, np.inf, len(ring), coverage)
+        A = cap._design(ring[:, 0], ring[:, 1])
+        w = np.ones(len(ring))
+        coef = np.zeros(A.shape[1])
+        for _ in range(8):  # Tukey biweight IRLS on a MAD scale
+            Aw = A * w[:, None]
+            coef = np.linalg.lstsq(Aw.T @ A, Aw.T @ ring[:, 2], rcond=None)[0]
+            r = ring[:, 2] - A @ coef
+            sc = 1.4826 * np.median(np.abs(r - np.median(r))) + 1e-7
+            c = 4.685 * sc
+            w = np.where(np.abs(r) < c, (1 - (r / c) ** 2) ** 2, 0.0)
         r = ring[:, 2] - A @ coef
-        s = 1.4826 * np.median(np.abs(r - np.median(r))) + 1e-7
-        c = 4.685 * s
-        w = np.where(np.abs(r) < c, (1 - (r / c) ** 2) ** 2, 0.0)
-    r = ring[:, 2] - A @ coef
-    inl = w > 0
-    cap.coef = coef
-    cap.residual_rms_m = float(np.sqrt(np.mean(r[inl] ** 2))) if inl.any() else float("inf")
-    return cap, head_norm
+        inl = w > 0
+        cap.coef = coef
+        cap.residual_rms_m = float(np.sqrt(np.mean(r[inl] ** 2))) if inl.any() else float("inf")
+        if not np.isfinite(best.residual_rms_m) or cap.residual_rms_m < config.cap_degree_gain * best.residual_rms_m:
+            best = cap
+    return best, head_norm
 
 
 # --------------------------------------------------------------------------- the measurements
@@ -701,11 +713,11 @@ def measure_geometry(mesh: Mesh, face_labels: np.ndarray, head: HeadDirection, *
     tri = q[bf]
     proj = 0.5 * np.abs((tri[:, 1, 0] - tri[:, 0, 0]) * (tri[:, 2, 1] - tri[:, 0, 1])
                         - (tri[:, 2, 0] - tri[:, 0, 0]) * (tri[:, 1, 1] - tri[:, 0, 1]))
-    # mean depth: weighted by the area of each bed face projected onto the cap along the cap's normals
-    ft = foot[bf]
-    cap_area = 0.5 * np.linalg.norm(np.cross(ft[:, 1] - ft[:, 0], ft[:, 2] - ft[:, 0]), axis=1)
+    # mean depth: the depth averaged over the bed's surface area (as the phantom's ground truth);
+    # volume / opening area would be larger on a bowl (the bed's area exceeds the opening's)
+    bed_area = mesh.face_areas_m2()[bed.faces]
     face_depth = depth_v[bf].mean(axis=1)
-    mean_depth = float(np.sum(cap_area * face_depth) / max(cap_area.sum(), 1e-300))
+    mean_depth = float(np.sum(bed_area * face_depth) / max(bed_area.sum(), 1e-300))
     signed_vol = proj * hdiff[bf].mean(axis=1)
     volume = float(signed_vol.sum())
     # clinical length / width along the skin

@@ -316,3 +316,30 @@ def test_cli_export_from_store_is_audited(world, tmp_path):
     assert r.exit_code == 1 and "wound 999999" in r.output
     r = CliRunner().invoke(main, ["export", str(world["big"]), "--format", "pdf", "--out", str(out)])
     assert r.exit_code == 2
+
+
+def test_report_uses_the_captures_reference_frame_as_wound_photo(tmp_path, world):
+    from woundview.io import write_color
+    from woundview.records import import_sessions
+
+    stamp = tmp_path / "sessions" / "PAT-9" / "W1" / "20240301-093000"
+    write_example_measure_folder(stamp / "v1", radius_mm=7, image=False)      # no photo of its own
+    doc = json.loads((stamp / "v1" / "measurements.json").read_text())
+    doc["reference_frame"] = 1
+    (stamp / "v1" / "measurements.json").write_text(json.dumps(doc))
+    for i, colour in enumerate([(0, 0, 255), (0, 255, 0)]):       # frame 1 (green) is the reference
+        write_color(stamp / "capture" / "color" / f"{i:06d}.png", np.full((30, 40, 3), colour, np.uint8))
+    (stamp / "session.json").write_text(json.dumps({
+        "schema": "woundview/session/1", "patient_id": "PAT-9", "wound_id": "W1", "saved_at": "2024-03-01T09:30:00",
+        "shown_version": 1, "versions": [{"version": 1, "label": "measured", "folder": "v1"}]}))
+    data = tmp_path / "data"
+    with open_store(data) as s:
+        (r,) = import_sessions(s, tmp_path / "sessions")
+        assert r.status == "imported", r.message
+        assert s.mesh_file(r.visit_id).name == "mesh.ply"
+        html = s.export(f"visit:{r.visit_id}", "report", tmp_path / "r.html").read_text()
+    assert "reference frame of the capture" in html
+    import cv2
+    b64 = re.findall(r"data:image/png;base64,([A-Za-z0-9+/=]+)", html)[0]
+    img = cv2.imdecode(np.frombuffer(base64.b64decode(b64), np.uint8), cv2.IMREAD_COLOR)
+    assert img.shape == (30, 40, 3) and tuple(img[0, 0]) == (0, 255, 0)       # BGR of green

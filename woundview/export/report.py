@@ -80,7 +80,7 @@ def trend_svg(history, *, width: int = 330, height: int = 150) -> str:
     xs = np.array([p.days for p in pts])
     ys = np.array([p.area_mm2 / 100 for p in pts])
     es = np.array([(p.area_sdc_mm2 or 0) / 100 for p in pts])
-    x1 = max(56.0, float(xs.max()) * 1.05)
+    x1 = max(63.0, float(xs.max()) * 1.08)   # room for the week-8 label
     y1 = float((ys + es).max()) * 1.15 or 1.0
     L, R, T, B = 38, 8, 8, 26
     X = lambda x: L + (width - L - R) * x / x1  # noqa: E731
@@ -112,14 +112,27 @@ def trend_svg(history, *, width: int = 330, height: int = 150) -> str:
     return "".join(parts)
 
 
+def _photo_role(rec: ExportRecord) -> str | None:
+    """The wound photo: an ``image`` file, else the reference frame's colour image of a stored capture."""
+    if "image" in rec.files:
+        return "image"
+    colors = sorted(r for r in rec.files if r.startswith("capture/color/"))
+    ref = rec.measurements.get("reference_frame")
+    if colors and isinstance(ref, int) and 0 <= ref < len(colors):
+        return colors[ref]
+    return None
+
+
 def report_html(source: ExportSource, *, deidentify_: bool = False) -> str:
     records = [deidentify(r) if deidentify_ else r for r in source.records]
     rec = records[-1]
     e = html.escape
     images = []
-    if "image" in rec.files:
+    photo = _photo_role(rec)
+    if photo is not None:
         try:
-            images.append((_png_data_uri(read_color(rec.checked_file("image"))), "Wound image"))
+            images.append((_png_data_uri(read_color(rec.checked_file(photo))),
+                           "Wound image" if photo == "image" else "Wound image (reference frame of the capture)"))
         except Exception:  # noqa: BLE001 - a broken image must not stop the report; it says so instead
             images.append(("", "Wound image unreadable"))
     mesh_role = "mesh" if "mesh" in rec.files else ("wound_bed" if "wound_bed" in rec.files else None)
@@ -201,7 +214,7 @@ def report_html(source: ExportSource, *, deidentify_: bool = False) -> str:
                    f"<figcaption>{e(c)}</figcaption></figure>" for u, c in images)
     prov = rec.provenance
     foot = (f"Measurement {e(str(prov.get('measurement_id') or '—'))} version {e(str(prov.get('version') or 1))}; "
-            f"woundview {e(str(prov.get('algorithm_version') or '?'))}, model {e(str(prov.get('model_version') or '?'))}; "
+            f"woundview {e(str(prov.get('algorithm_version') or '?'))}, model {e(str(prov.get('model_version') or 'none'))}; "
             f"capture SHA-256 {e(str(prov.get('capture_sha256') or '—')[:16])}…; report by woundview {__version__}. "
             f"Uncertainties are 1σ. A change smaller than the smallest detectable change is not called a change.")
     return (f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><title>Wound report</title>"

@@ -180,6 +180,7 @@ DEID_MEASUREMENT_KEYS = (
     "schema", "perimeter_mm", "area_mm2", "box_length_mm", "box_width_mm", "box_depth_mm", "length_mm",
     "width_mm", "max_depth_mm", "mean_depth_mm", "volume_mm3", "uncertainty", "area_sdc_mm2", "other_beds",
     "head_direction", "reference_frame", "keyframes", "quality", "versions", "units",
+    "uncertainty_terms",
 )
 _DATE = re.compile(r"\b(\d{4})-\d{2}-\d{2}(?:[T ][0-9:.]+(?:Z|[+-]\d{2}:?\d{2})?)?")
 
@@ -220,6 +221,7 @@ def deidentify(rec: ExportRecord) -> ExportRecord:
         prov["created_year"] = int(str(created)[:4])
     obs = [{k: o.get(k) for k in ("undermining", "tunnelling", "tissue", "exudate_amount", "exudate_type")}
            for o in rec.observations]
-    files = {k: v for k, v in rec.files.items() if k in ("mesh", "wound_bed", "image")}
+    files = {k: v for k, v in rec.files.items()
+             if k in ("mesh", "wound_bed", "image") or k.startswith("capture/color/")}
     return replace(rec, measurements=doc, patient=patient, wound=wound, visit=visit, provenance=prov,
                    device=device, files=files, observations=obs, deidentified=True)

@@ -540,6 +540,24 @@ class Store:
                                 .where(m.capture_files.c.capture_id == capture_id)).all()
         return {r.role: (self.files.path(r.relpath), r.sha256) for r in rows}
 
+    def mesh_file(self, visit_id: int, role: str = "mesh") -> Path:
+        """The mesh (``mesh`` or ``wound_bed``) of a visit's current version, checked against its SHA-256.
+
+        For the app's side-by-side view of two visits: ``Mesh.load_ply(store.mesh_file(v))``.
+        """
+        from .files import sha256_file
+
+        row = self.latest_measurement(visit_id)
+        if row is None or row["capture_id"] is None:
+            raise StoreError(f"visit {visit_id}: no stored capture")
+        files = self.capture_files(row["capture_id"])
+        if role not in files:
+            raise StoreError(f"visit {visit_id}: no {role}.ply stored")
+        path, digest = files[role]
+        if not path.is_file() or sha256_file(path) != digest:
+            raise StoreError(f"{path}: missing or damaged (SHA-256 differs from the record)")
+        return path
+
     def capture(self, capture_id: int) -> dict[str, Any]:
         with self._read() as conn:
             r = conn.execute(sa.select(m.captures).where(m.captures.c.id == capture_id)).mappings().first()

@@ -374,3 +374,29 @@ def test_unknown_references_are_clear_errors(store, folders):
     from woundview.errors import CaptureError
     with pytest.raises(CaptureError, match="measurements.json"):
         store.save_measurement(store.add_wound(store.create_patient(), "heel"), folders["big"].parent)
+
+
+def test_concurrent_saves_from_threads_and_two_stores(store, backend, folders):
+    import threading
+
+    wid = store.add_wound(store.create_patient(), "left heel")
+    other = open_store(*backend)
+    errors = []
+
+    def work(s):
+        try:
+            for _ in range(3):
+                s.save_measurement(wid, folders["small"])
+        except Exception as exc:  # noqa: BLE001
+            errors.append(repr(exc))
+
+    threads = [threading.Thread(target=work, args=(s,)) for s in (store, store, other, other)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    other.close()
+    assert errors == []
+    assert len(store.wound_history(wid).points) == 12
+    assert len({e["detail"]["visit_id"] for e in store.audit_entries(action="save_measurement")}) == 12
+    assert store.reconcile().ok

@@ -33,7 +33,9 @@ def export(source: str, fmt: str, out: str, deidentify: bool, data_dir: str | No
     if source.startswith(("wound:", "visit:")):
         from ..records import Actor, open_store
 
-        with open_store(data_dir, database_url, actor=Actor("cli", "system", "command line")) as store:
+        # the files this export uses are re-hashed by the export itself: no need to hash the whole store
+        with open_store(data_dir, database_url, actor=Actor("cli", "system", "command line"),
+                        verify="exists") as store:
             path = store.export(source, fmt, out, deidentify=deidentify)
     else:
         if data_dir or database_url:

@@ -168,8 +168,8 @@ def open_store(data_dir: str | Path | None = None, database_url: str | None = No
                actor: Actor | None = None, verify: str = "full", stale_age_s: float = 300.0) -> "Store":
     """Open (creating or migrating as needed) the store in ``data_dir`` and reconcile files and rows.
 
-    ``verify``: ``"full"`` re-hashes every capture file, ``"size"`` checks only
-    that each exists.  Stray ``*.tmp`` files and orphans of interrupted saves
+    ``verify``: ``"full"`` re-hashes every capture file, ``"exists"`` checks only
+    that each is there (faster on a large store; exports re-check the files they use).  Stray ``*.tmp`` files and orphans of interrupted saves
     older than ``stale_age_s`` are removed (younger ones may be another
     station's save in progress).  The reconcile report is on ``store.last_reconcile``.
     """
@@ -269,6 +269,8 @@ class Store:
             expected = dict(conn.execute(sa.select(m.capture_files.c.relpath, m.capture_files.c.sha256)).all())
             captured = {r[0] for r in conn.execute(sa.select(m.captures.c.folder)).all()}
             pseudonyms = {r[0] for r in conn.execute(sa.select(m.patients.c.pseudonym)).all()}
+        if verify not in ("full", "exists"):
+            raise InputError(f"verify {verify!r}: expected 'full' or 'exists'")
         check = self.files.scan(expected, stale_tmp_age_s=stale_age_s, verify_hashes=(verify == "full"))
         report = ReconcileReport("ok", check)
         import time

@@ -112,7 +112,7 @@ class AppController:
                  segment: Callable[[np.ndarray], np.ndarray] | None = None,
                  data_dir: Path, intrinsics: CameraIntrinsics, replay: bool, source_label: str = "",
                  device: dict[str, str] | None = None, live: LiveConfig = LiveConfig(),
-                 capture: CaptureConfig = CaptureConfig(), about: dict[str, str] | None = None,
+                 capture: CaptureConfig = CaptureConfig(), sweep_length: int | None = None, about: dict[str, str] | None = None,
                  background: Callable[[Callable[[], None]], None] | None = None,
                  clock: Callable[[], float] = time.monotonic) -> None:
         self.measure_fn = measure
@@ -127,6 +127,8 @@ class AppController:
         self.device = dict(device or {})
         self.live_config = live
         self.capture_config = capture
+        #: frames in one pass of a replayed sweep whose indices keep counting when it loops (phantom)
+        self.sweep_length = sweep_length
         self.about = dict(about or {})
         self._background = background or (lambda fn: threading.Thread(target=fn, daemon=True).start())
         self._clock = clock
@@ -172,7 +174,8 @@ class AppController:
         """Called for every frame of the live source (its own thread)."""
         self.latest_frame = frame
         now = self._clock()
-        if now - self._last_cloud_s >= 0.9 / self.live_config.cloud_hz:  # 10 % slack for frame jitter
+        streaming = self.stage in ("live", "waiting", "capturing")  # no live cloud while a result is shown
+        if streaming and now - self._last_cloud_s >= 0.9 / self.live_config.cloud_hz:  # 10 % slack for jitter
             self._last_cloud_s = now
             self.cloud = decimate_cloud(frame.depth_m, frame.color, self.intrinsics, self.live_config.point_budget,
                                         max_depth_m=self.live_config.max_depth_m)
@@ -180,12 +183,14 @@ class AppController:
             self._emit("cloud")
         finish = False
         with self._lock:
-            if self.stage == "waiting" and (frame.index == 0 or frame.index < self._last_index):
+            n = self.sweep_length
+            sweep_start = frame.index % n == 0 if n else (frame.index == 0 or frame.index < self._last_index)
+            if self.stage == "waiting" and sweep_start:
                 self.stage = "capturing"
                 self.message = "Sweep in an arc around the wound, keeping it in view."
                 self._emit("stage")
             if self.stage == "capturing":
-                if self.replay and self.frames and frame.index <= self._last_index:
+                if self.replay and self.frames and (sweep_start or frame.index <= self._last_index):
                     finish = True  # the replayed sweep has come round to its start: it is complete
                 else:
                     self.frames.append(frame)

@@ -241,7 +241,9 @@ def start_app(opts: AppOptions, pipeline: Pipeline, *, source: Any | None = None
             measure=pipeline.measure, view=pipeline.view, remeasure=pipeline.remeasure, load=pipeline.load,
             segment=pipeline.segment, data_dir=opts.data, intrinsics=source.intrinsics, replay=replay,
             source_label=opts.source, device=dict(getattr(source, "metadata", {}) or {}), live=opts.live,
-            capture=CaptureConfig(max_frames=max_frames), about={"version": __version__, **pipeline.about})
+            capture=CaptureConfig(max_frames=max_frames),
+            sweep_length=int(source.frame_count) if replay and getattr(source, "frame_count", None) else None,
+            about={"version": __version__, **pipeline.about})
         about = about_html(pipeline.about, opts.source)
         app = RunningApp(opts, controller, op, vw, None, source, tls_note)
         app.views = (View(op.server, controller, operator=True, about_html=about, viewer_gate=vw_gate,

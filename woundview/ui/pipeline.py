@@ -1,0 +1,214 @@
+"""The real computation handed to the controller: the same ``run_measure`` as ``woundview measure``.
+
+``default_pipeline()`` builds a :class:`~woundview.ui.server.Pipeline` from
+``woundview.pipeline.measure`` with the default :class:`MeasureConfig` (the
+CLI's defaults, so the app's numbers equal ``woundview measure CAPTURE``),
+the shipped segmenter for the live overlay, and :func:`result_view`, which
+reads what the UI draws from a ``MeasureResult``.  Nothing here imports viser.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import WoundviewError
+from .controller import KeyframeView, ResultView
+
+log = logging.getLogger(__name__)
+
+
+class PipelineMissing(WoundviewError):
+    """The measurement pipeline this app needs is not installed."""
+
+
+def _head_angle(spec: str) -> float:
+    named = {"image-up": 0.0, "image-right": 90.0, "image-down": 180.0, "image-left": 270.0}
+    if spec in named:
+        return math.radians(named[spec])
+    try:
+        x, y, _z = (float(v) for v in spec.split(","))
+    except ValueError:
+        return 0.0
+    return float(np.mod(math.atan2(x, -y), 2 * math.pi))
+
+
+def head_spec(angle_rad: float) -> str:
+    """The head direction ``angle_rad`` clockwise from image-up, as measure's "X,Y,Z" (reference camera frame)."""
+    deg = round(math.degrees(angle_rad)) % 360
+    named = {0: "image-up", 90: "image-right", 180: "image-down", 270: "image-left"}
+    if deg in named:
+        return named[deg]
+    return f"{math.sin(angle_rad):.6f},{-math.cos(angle_rad):.6f},0"
+
+
+def _axes(boundary_m: np.ndarray, length_dir: np.ndarray, normal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Length and width segments drawn through the boundary's centre, spanning its extent along each direction."""
+    c = boundary_m.mean(axis=0)
+    ld = length_dir / np.linalg.norm(length_dir)
+    wd = np.cross(normal, ld)
+    wd /= np.linalg.norm(wd)
+    out = []
+    for d in (ld, wd):
+        t = (boundary_m - c) @ d
+        out.append(np.stack([c + t.min() * d, c + t.max() * d]))
+    return out[0], out[1]
+
+
+class ViewBuilder:
+    """``MeasureResult`` → :class:`ResultView`; keeps the captured colour images the result does not hold."""
+
+    def __init__(self) -> None:
+        self.colors: dict[int, np.ndarray] = {}
+
+    def remember(self, capture) -> None:
+        self.colors = {f.index: f.color for f in capture.frames}
+
+    def __call__(self, result: Any) -> ResultView:
+        if isinstance(result, SavedResult):
+            return saved_view(result)
+        m = result.measurements
+        recon = result.reconstruction
+        if recon is None:
+            raise WoundviewError("; ".join(m.quality.reasons) or "the reconstruction failed")
+        mesh = recon.mesh
+        outcome = result.outcome
+        geo = getattr(outcome, "geometry", None)
+        face_labels = loops = None
+        length_axis = width_axis = None
+        if geo is not None:
+            bf = np.asarray(geo.bed.faces)
+            if bf.dtype != bool:
+                fl = np.zeros(mesh.n_faces, bool)
+                fl[bf.astype(np.int64)] = True
+                bf = fl
+            face_labels = bf
+            loops = [np.asarray(geo.boundary.smoothed_m, float)]
+            length_axis, width_axis = _axes(loops[0], np.asarray(geo.length_axis_m, float),
+                                            np.asarray(geo.cap.axes[2], float))
+        elif outcome is not None:
+            face_labels = np.asarray(outcome.face_labels, bool)
+        blank = None
+        kfs = []
+        for v in result.views:
+            color = self.colors.get(v.index)
+            if color is None:
+                blank = blank if blank is not None else np.full(v.depth_m.shape + (3,), 128, np.uint8)
+                color = blank
+            kfs.append(KeyframeView(v.index, color, v.depth_m, result.masks.get(v.index, v.mask),
+                                    np.asarray(v.T_reference_keyframe, float)))
+        extra = m.extra or {}
+        other = extra.get("other_beds") or {}
+        bed = extra.get("bed") or {}
+        head = extra.get("head_direction") or {}
+        return ResultView(m, mesh, face_labels, loops or [], length_axis, width_axis, kfs, result.intrinsics,
+                          n_beds=1 + int(other.get("count", 0) or 0), bed=int(bed.get("rank", 0) or 0),
+                          head_angle_rad=_head_angle(str(head.get("spec", "image-up"))))
+
+
+def default_pipeline() -> Any:
+    """The app's computation: ``run_measure`` with the default ``MeasureConfig`` — what ``woundview measure`` runs."""
+    from .server import Pipeline
+
+    try:
+        from ..pipeline import measure as pm
+    except ImportError as exc:
+        raise PipelineMissing(f"the measurement pipeline (woundview.pipeline.measure) is not available: {exc}")
+    config = pm.MeasureConfig()
+    view = ViewBuilder()
+
+    def measure(capture, *, masks=None, progress=None):
+        view.remember(capture)
+        return pm.run_measure(capture, config, masks=masks, progress=progress)
+
+    def remeasure(result, *, masks=None, bed=None, head_angle_rad=None):
+        return pm.remeasure(result, masks=masks, bed_rank=bed,
+                            head_direction=None if head_angle_rad is None else head_spec(head_angle_rad))
+
+    about: dict[str, str] = {}
+    segment = None
+    try:
+        from ..segmentation import Segmenter
+
+        seg = Segmenter()
+        spec = seg.spec
+        about = {"model": f"{spec.name} {getattr(spec, 'version', '')}".strip(), "licence": spec.licence,
+                 "training_data": _describe(spec.training_data)}
+
+        def segment(rgb):
+            return seg.segment(rgb, crop=None).mask
+    except WoundviewError as exc:
+        log.warning("no live segmentation overlay: %s", exc)
+        about = {"model": "segmentation model not installed", "licence": "—", "training_data": "—"}
+    try:
+        from .._o3d import open3d
+
+        about["version open3d"] = open3d().__version__
+    except Exception:  # noqa: BLE001 — informative only
+        pass
+    for mod in ("trimesh", "onnxruntime"):
+        try:
+            about[f"version {mod}"] = __import__(mod).__version__
+        except Exception:  # noqa: BLE001 — informative only
+            pass
+    return Pipeline(measure=measure, view=view, remeasure=remeasure, load=load_saved, segment=segment, about=about)
+
+
+class SavedResult:
+    """A version reopened from its folder: what ``measure`` wrote, drawn again (no keyframe images)."""
+
+    def __init__(self, folder: Path) -> None:
+        import json
+
+        from ..types import Mesh, Quality
+
+        self.folder = Path(folder)
+        d = json.loads((self.folder / "measurements.json").read_text())
+        from ..types import MEASUREMENT_KEYS, Measurements
+
+        q = d.get("quality") or {}
+        extra = {k: v for k, v in d.items() if k not in MEASUREMENT_KEYS and k not in
+                 ("schema", "uncertainty", "quality", "area_sdc_mm2")}
+        self.measurements = Measurements(**{k: d.get(k) for k in MEASUREMENT_KEYS},
+                                         uncertainty=d.get("uncertainty") or {}, area_sdc_mm2=d.get("area_sdc_mm2"),
+                                         quality=Quality(q.get("status", "ok"), list(q.get("reasons", []))),
+                                         extra=extra)
+        self.mesh = Mesh.load_ply(self.folder / "mesh.ply") if (self.folder / "mesh.ply").is_file() else None
+        b = self.folder / "boundary.json"
+        self.boundary = np.asarray(json.loads(b.read_text()).get("points", []), float) if b.is_file() else None
+
+    def write(self, out_dir: Path) -> Path:
+        import shutil
+
+        shutil.copytree(self.folder, out_dir, dirs_exist_ok=True)
+        return Path(out_dir)
+
+
+def load_saved(folder: Path) -> SavedResult:
+    return SavedResult(Path(folder))
+
+
+def saved_view(result: SavedResult) -> ResultView:
+    from ..types import CameraIntrinsics
+
+    if result.mesh is None:
+        raise WoundviewError(f"{result.folder}: no mesh.ply to show")
+    loops = [result.boundary] if result.boundary is not None and len(result.boundary) >= 3 else []
+    return ResultView(result.measurements, result.mesh, None, loops, None, None, [],
+                      CameraIntrinsics(640, 480, 600.0, 600.0, 319.5, 239.5))
+
+
+def _describe(training_data: Any) -> str:
+    if training_data is None:
+        return "not stated"
+    if isinstance(training_data, str):
+        return training_data
+    if isinstance(training_data, dict):
+        return "; ".join(f"{k}: {v}" for k, v in training_data.items())
+    if isinstance(training_data, (list, tuple)):
+        return "; ".join(_describe(t) for t in training_data)
+    return str(training_data)

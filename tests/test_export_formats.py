@@ -99,7 +99,9 @@ def _export(world, source, fmt, name, deidentify=False):
 
 
 def _validate_r4(path: Path):
-    from fhir.resources.R4B.bundle import Bundle
+    bundle_mod = pytest.importorskip("fhir.resources.R4B.bundle",
+                                     reason="fhir.resources is not installed (pip install 'fhir.resources>=8')")
+    Bundle = bundle_mod.Bundle
 
     return Bundle.model_validate(json.loads(path.read_text()))
 

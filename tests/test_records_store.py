@@ -400,3 +400,31 @@ def test_concurrent_saves_from_threads_and_two_stores(store, backend, folders):
     assert len(store.wound_history(wid).points) == 12
     assert len({e["detail"]["visit_id"] for e in store.audit_entries(action="save_measurement")}) == 12
     assert store.reconcile().ok
+
+
+def test_postgresql_migrates_from_schema_one_with_a_backup(request, tmp_path):
+    """The first schema on PostgreSQL (built by step 1 alone), with rows, migrated by opening the store."""
+    pg = request.getfixturevalue("pg_server")
+    from woundview.records.migrations import migrate
+    url = _new_pg_database(pg)
+    eng = sa.create_engine(url)
+    migrate(eng, target=1)
+    with eng.begin() as c:
+        c.exec_driver_sql("INSERT INTO patients (pseudonym, created_at) VALUES ('P-OLD1', now())")
+        c.exec_driver_sql("INSERT INTO wounds (patient_id, label, body_site, clock_reference, created_at) "
+                          "SELECT id, 'W1', 'sacrum', 'head', now() FROM patients")
+        c.exec_driver_sql("INSERT INTO audit_log (at, actor, role, action, origin, detail) "
+                          "VALUES (now(), 'old', 'system', 'create_patient', 'here', '{}')")
+    eng.dispose()
+    with open_store(tmp_path / "data", url) as s:
+        assert s.schema_version() == LATEST
+        assert s.find_patient("P-OLD1") is not None
+        pid = s.create_patient(pseudonym="P-" + "x" * 62)             # 64 characters since schema 2
+        assert s.add_wound(pid, "heel", label="L" * 64)
+        dumps = list((tmp_path / "data" / "backups").glob("*-schema1-*.sql"))
+        from woundview.records.migrations import _pg_dump
+        if _pg_dump() is not None:
+            assert len(dumps) == 1 and "P-OLD1" in dumps[0].read_text()
+        with pytest.raises(sa.exc.DBAPIError, match="append-only"):
+            with s.engine.begin() as c:
+                c.execute(models.audit_log.delete())

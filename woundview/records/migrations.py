@@ -15,6 +15,7 @@ steps whatever version it started from.
 
 from __future__ import annotations
 
+import glob
 import logging
 import shutil
 import sqlite3
@@ -210,8 +211,19 @@ def backup_sqlite(db_path: Path, backup_dir: Path, version: int) -> Path:
     return dest
 
 
-def backup_postgresql(url: sa.URL, backup_dir: Path, version: int) -> Path | None:
+def _pg_dump() -> str | None:
     exe = shutil.which("pg_dump")
+    if exe is None:   # Debian keeps the client tools of each version out of the PATH
+        found = sorted(glob.glob("/usr/lib/postgresql/*/bin/pg_dump"))
+        exe = found[-1] if found else None
+    return exe
+
+
+def backup_postgresql(url: sa.URL, backup_dir: Path, version: int) -> Path | None:
+    """``pg_dump`` of the database into ``backup_dir``; None (with a warning) when pg_dump is not installed."""
+    from .store import StoreError
+
+    exe = _pg_dump()
     if exe is None:
         log.warning("pg_dump not found: migrating %s without a backup of our own", url.render_as_string())
         return None
@@ -219,7 +231,13 @@ def backup_postgresql(url: sa.URL, backup_dir: Path, version: int) -> Path | Non
     stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%SZ")
     dest = backup_dir / f"{url.database}-schema{version}-{stamp}.sql"
     libpq = url.set(drivername="postgresql").render_as_string(hide_password=False)
-    subprocess.run([exe, "--no-owner", "-f", str(dest), libpq], check=True, capture_output=True, timeout=600)
+    try:
+        subprocess.run([exe, "--no-owner", "-f", str(dest), libpq], check=True, capture_output=True, timeout=3600)
+    except (subprocess.CalledProcessError, subprocess.TimeoutExpired, OSError) as exc:
+        detail = getattr(exc, "stderr", b"") or b""
+        raise StoreError(f"backup before migrating failed ({exe}: {detail.decode(errors='replace').strip() or exc}); "
+                         f"the database was not migrated") from exc
+    log.info("backed up %s to %s before migrating", url.render_as_string(), dest)
     return dest
 
 

@@ -17,8 +17,11 @@ a 640×480 pair, the legacy one ≈ 300 ms; (10, 5, 3) iterations diverge on
 some 5–9° steps, (30, 20, 10) converge on all.
 
 ArUco markers: corners detected with sub-pixel refinement, lifted to 3D by
-intersecting each corner's ray with a robust plane fitted to the marker's own
-depth pixels (depth at a marker's corner lies on an edge and is unreliable),
+intersecting each corner's ray with a robust quadratic surface fitted to the
+depth around the marker (depth at a single corner is unreliable; a plane over
+the marker alone tilts by degrees under D435-like noise: on the pis4 phantom
+the median bed displacement was 0.64 mm with the marker's own pixels, 0.31 mm
+with its quad scaled 1.6×, 0.16 mm scaled 3×, all 27 two-marker frames ≤ 0.3 mm),
 then the rigid transform minimising the point-to-point error over the shared
 corners (Kabsch/Umeyama without scale).
 """
@@ -136,7 +139,11 @@ class RegistrationResult:
 class OdometryOptions:
     """Parameters of tracked RGB-D odometry (see the module docstring for the measured choices).
 
-    track_scale: image scale for frame-to-frame tracking (0.5 = 320×240 from 640×480; ≈ 4× cheaper).
+    track_scale: image scale for frame-to-frame tracking (0.25 = 160×120 from 640×480).  Tracking only
+        has to land inside the refinement's basin: on the pis4 phantom (5–6° steps) quarter-resolution
+        tracking with (20, 10, 5) iterations is 4–6 mm off where half resolution with (30, 20, 10) is
+        1–1.5 mm off, the refined poses are identical (0.015–0.04 mm bed displacement), and it costs
+        about a quarter of the CPU time (0.9 s vs 4.0 s for 39 steps + 3 refinements).
     track_iterations: iterations per pyramid level (coarse to fine order as Open3D lists them: finest first).
     track_max_pairs: at most this many tracking steps; more frames than that are tracked with a stride.
     refine_scale, refine_iterations: the keyframe-to-reference refinement (full resolution by default).
@@ -150,8 +157,8 @@ class OdometryOptions:
         tracked pose than this jumped to another minimum: the keyframe is dropped.
     """
 
-    track_scale: float = 0.5
-    track_iterations: tuple[int, ...] = (30, 20, 10)
+    track_scale: float = 0.25
+    track_iterations: tuple[int, ...] = (20, 10, 5)
     track_max_pairs: int = 40
     refine_scale: float = 1.0
     refine_iterations: tuple[int, ...] = (20, 10, 5)
@@ -160,7 +167,7 @@ class OdometryOptions:
     depth_huber_delta_m: float = 0.05
     intensity_huber_delta: float = 0.1
     min_track_fitness: float = 0.3
-    max_step_translation_m: float = 0.05
+    max_step_translation_m: float = 0.15
     max_step_rotation_deg: float = 20.0
     max_skip: int = 2
     min_refine_fitness: float = 0.2
@@ -176,14 +183,19 @@ class MarkerOptions:
     side_m: the printed side length of every marker (metres).
     side_tolerance: warn when a marker's side measured in 3D is off by more than this fraction.
     min_shared_corners: fewer corners shared with the reference → the keyframe is dropped.
-    plane_inlier_m: depth pixels further than this from the marker's plane are ignored.
+    plane_inlier_m: depth pixels further than this from the fitted surface are ignored.
+    depth_region_scale: the depth fitted around a marker is its quad scaled by this about its centre.
+    min_shared_markers: a keyframe sharing fewer markers with the reference is dropped (one 13 mm marker
+        leaves the rotation poorly determined: 1–3 mm bed displacement on the pis4 phantom).
     """
 
     dictionary: str = "DICT_4X4_50"
     side_m: float = 0.013
     side_tolerance: float = 0.05
     min_shared_corners: int = 3
-    plane_inlier_m: float = 0.002
+    plane_inlier_m: float = 0.003
+    depth_region_scale: float = 3.0
+    min_shared_markers: int = 2
 
 
 # --------------------------------------------------------------------------- geometry helpers
@@ -444,35 +456,61 @@ def _aruco_detector(dictionary: str):
     return cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, name)), params)
 
 
-def _marker_plane_corners(frame: RGBDFrame, intr: CameraIntrinsics, corners: np.ndarray,
-                          inlier_m: float) -> np.ndarray:
-    """Lift 4 corners to 3D: intersect their rays with a robust plane fit to the marker's depth pixels."""
+def _marker_plane_corners(frame: RGBDFrame, intr: CameraIntrinsics, corners: np.ndarray, inlier_m: float,
+                          region_scale: float = 1.0) -> np.ndarray:
+    """Lift 4 corners to 3D: intersect their rays with a robust surface fitted to the depth around the marker.
+
+    The depth pixels of the marker's quad scaled by ``region_scale`` about its centre are fitted with a
+    quadratic height field over their plane (the skin around a marker is smooth but curved), refitted
+    twice without the points further than ``inlier_m`` / 3 MAD; each corner's ray is then intersected
+    with it (Newton steps from the plane intersection).
+    """
     import cv2
 
     H, W = frame.shape
+    centre = corners.mean(axis=0)
+    quad = centre + region_scale * (corners - centre)
     mask = np.zeros((H, W), np.uint8)
-    cv2.fillConvexPoly(mask, np.round(corners).astype(np.int32), 1)
-    mask = cv2.erode(mask, np.ones((3, 3), np.uint8))  # keep away from the marker's edge
+    cv2.fillConvexPoly(mask, np.round(quad).astype(np.int32), 1)
+    mask = cv2.erode(mask, np.ones((3, 3), np.uint8))  # keep away from the region's edge
     v, u = np.nonzero(mask & (frame.depth_m > 0))
     nan = np.full((4, 3), np.nan)
-    if len(u) < 10:
+    if len(u) < 20:
         return nan
     P = intr.backproject(u, v, frame.depth_m[v, u].astype(float))
+    c = P.mean(axis=0)
+    _, _, Vt = np.linalg.svd(P - c, full_matrices=False)
+    e1, e2, n = Vt
+    L = (P - c) @ np.stack([e1, e2, n]).T
+
+    def basis(x, y):
+        return np.stack([np.ones_like(x), x, y, x * x, x * y, y * y], axis=-1)
+
     keep = np.ones(len(P), bool)
-    for _ in range(3):  # plane fit, then drop points far from it, twice
-        c = P[keep].mean(axis=0)
-        _, _, Vt = np.linalg.svd(P[keep] - c, full_matrices=False)
-        n = Vt[2]
-        dist = np.abs((P - c) @ n)
+    B = basis(L[:, 0], L[:, 1])
+    coef = np.zeros(6)
+    for _ in range(3):
+        coef, *_ = np.linalg.lstsq(B[keep], L[keep, 2], rcond=None)
+        dist = np.abs(L[:, 2] - B @ coef)
         scale = max(1.4826 * np.median(dist[keep]), 1e-4)
         keep = dist < min(inlier_m, 3 * scale)
-        if keep.sum() < 10:
+        if keep.sum() < 20:
             return nan
     rays = np.stack([(corners[:, 0] - intr.cx) / intr.fx, (corners[:, 1] - intr.cy) / intr.fy, np.ones(4)], axis=1)
-    denom = rays @ n
-    if np.any(np.abs(denom) < 1e-6):
+    R = np.stack([e1, e2, n])
+    o = -c @ R.T  # the camera centre in local coordinates
+    d = rays @ R.T
+    if np.any(np.abs(d[:, 2]) < 1e-6):
         return nan
-    s = (c @ n) / denom
+    s = (coef[0] - o[2]) / d[:, 2]  # plane z = coef[0] first, then Newton on z(s) - f(x(s), y(s))
+    for _ in range(5):
+        x, y, z = (o + s[:, None] * d).T
+        f = basis(x, y) @ coef
+        dfdx = coef[1] + 2 * coef[3] * x + coef[4] * y
+        dfdy = coef[2] + coef[4] * x + 2 * coef[5] * y
+        g = z - f
+        dg = d[:, 2] - dfdx * d[:, 0] - dfdy * d[:, 1]
+        s = s - g / np.where(np.abs(dg) < 1e-9, 1e-9, dg)
     return rays * s[:, None]
 
 
@@ -497,7 +535,7 @@ def detect_markers(frame: RGBDFrame, intr: CameraIntrinsics, options: MarkerOpti
         if np.count_nonzero(ids == mid) > 1:
             continue
         c2 = c.reshape(4, 2).astype(float)
-        c3 = _marker_plane_corners(frame, intr, c2, opts.plane_inlier_m)
+        c3 = _marker_plane_corners(frame, intr, c2, opts.plane_inlier_m, opts.depth_region_scale)
         side = None
         if np.all(np.isfinite(c3)):
             side = float(np.mean([np.linalg.norm(c3[k] - c3[(k + 1) % 4]) for k in range(4)]))
@@ -551,6 +589,12 @@ def register_markers(capture: Capture, keyframes: Sequence[int], *, options: Mar
         P = np.concatenate(P) if P else np.zeros((0, 3))
         Q = np.concatenate(Q) if Q else np.zeros((0, 3))
         kf.shared_corners = len(P)
+        shared_markers = sum(1 for m in obs[pos] if m in obs[ref])
+        if len(P) >= opts.min_shared_corners and shared_markers < opts.min_shared_markers:
+            kf.drop(f"only {shared_markers} marker shared with the reference (need {opts.min_shared_markers}: "
+                    f"one marker leaves the rotation poorly determined)")
+            results.append(kf)
+            continue
         if len(P) < opts.min_shared_corners:
             seen = sorted(obs[pos]) or "none"
             kf.drop(f"only {len(P)} marker corner(s) shared with the reference (need {opts.min_shared_corners}; "

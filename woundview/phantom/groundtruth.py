@@ -123,9 +123,10 @@ def bed_measurements(skin: Skin, bed: WoundBed) -> tuple[dict, np.ndarray, np.nd
     """Measurements (mm units) of one bed, its fine mesh (vertices, faces) and its outline on the skin (world)."""
     import trimesh
 
-    verts, faces, uv = bed_mesh(skin, bed)
+    n_phi = 1440
+    verts, faces, uv = bed_mesh(skin, bed, n_phi=n_phi)
     d = bed.depth(uv[:, 0], uv[:, 1])
-    d[-1440:] = 0.0
+    d[-n_phi:] = 0.0
     areas = _tri_areas(verts, faces)
     area = float(areas.sum())
 
@@ -171,7 +172,9 @@ def phantom_measurements(spec: PhantomSpec) -> tuple[dict, tuple[Mesh, ...], np.
     meshes, first, outline = [], None, None
     others = []
     for i, bed in enumerate(spec.beds):
-        m, verts, faces, o = bed_measurements(spec.skin, bed)
+        m, _, _, o = bed_measurements(spec.skin, bed)
+        # the kept mesh: 720 x 120 (its outline chord error is 0.3 µm on a 25 mm radius; 2.5 MB instead of 11 MB)
+        verts, faces, _ = bed_mesh(spec.skin, bed, n_phi=720, n_s=120)
         meshes.append(Mesh(verts, faces, frame="world"))
         if i == 0:
             first, outline = m, o

@@ -81,7 +81,7 @@ def hand_held_arc(n: int, seed: int = 0, *, max_angle_deg: float = 30.0,
     """``T_world_camera`` of ``n`` frames of a hand-held sweep over the wound at the world origin.
 
     The view direction follows a Lissajous figure (horizontal 1 cycle,
-    vertical 1.5 cycles) reaching ±(max − 1.5)° — frame 0 looks straight
+    vertical 1.5 cycles) reaching ±(max − 2)° — frame 0 looks straight
     down the skin normal — sampled evenly along its length (about 218°: 5.6°
     a step for 40 frames, 0.7° for 300), plus smooth hand drift (±1.5° of
     angle, the distance wandering within ``distance_m``, ±3 mm of aim, ±2.5°
@@ -90,7 +90,7 @@ def hand_held_arc(n: int, seed: int = 0, *, max_angle_deg: float = 30.0,
     if n < 1:
         raise InputError(f"phantom frames: expected at least 1, got {n}")
     rng = np.random.default_rng([int(seed), 0xA2C])
-    amp = np.deg2rad(max_angle_deg - 1.5)
+    amp = np.deg2rad(max_angle_deg - 2.0)
     tt = np.linspace(0.0, 1.0, 20001)
     hh, ww = amp * np.sin(2 * np.pi * tt), amp * np.sin(3 * np.pi * tt)
     cum = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(hh), np.diff(ww)))])
@@ -107,7 +107,8 @@ def hand_held_arc(n: int, seed: int = 0, *, max_angle_deg: float = 30.0,
     poses = []
     for i in range(n):
         hi, wi = h[i] + trem_ang[i, 0], w[i] + trem_ang[i, 1]
-        view = np.array([np.sin(hi) * np.cos(wi), np.sin(wi), np.cos(hi) * np.cos(wi)])
+        view = np.array([np.tan(hi), np.tan(wi), 1.0])  # horizontal and vertical tilt exactly hi and wi
+        view /= np.linalg.norm(view)
         target = aim[i]
         pos = target + dist[i] * view + trem_pos[i]
         poses.append(look_at(pos, target, np.array([0.0, 1.0, 0.0]), roll[i] + trem_ang[i, 2]))
@@ -147,8 +148,18 @@ class SurfaceMesh:
     normals: np.ndarray  # (N, 3)
     relief: np.ndarray  # (N,) the sub-millimetre relief (m) included in the vertices
 
-    def to_mesh(self, colors: np.ndarray | None = None) -> Mesh:
-        return Mesh(self.vertices, self.faces, colors, frame="world")
+    def to_mesh(self, colors: np.ndarray | None = None, box_uv: tuple[float, float, float, float] | None = None
+                ) -> Mesh:
+        """The mesh in the world frame; with ``box_uv`` only the faces inside that skin-coordinate box."""
+        faces = self.faces
+        if box_uv is not None:
+            u0, u1, v0, v1 = box_uv
+            inside = ((self.uv[:, 0] >= u0) & (self.uv[:, 0] <= u1) & (self.uv[:, 1] >= v0) & (self.uv[:, 1] <= v1))
+            faces = faces[inside[faces].all(axis=1)]
+        used = np.unique(faces)
+        remap = np.full(len(self.vertices), -1, np.int64)
+        remap[used] = np.arange(len(used))
+        return Mesh(self.vertices[used], remap[faces], None if colors is None else colors[used], frame="world")
 
 
 def marker_square(spec: PhantomSpec, u, v) -> np.ndarray:
@@ -206,6 +217,7 @@ class PhantomRenderer:
         o3d = open3d()
         self.spec, self.seed, self.tone, self.markers = spec, int(seed), skin, bool(markers)
         self.n_frames = int(frames)
+        self.blur_px = 0.6
         self.intrinsics = d435_intrinsics(width, height)
         self.noise = tx.Noise(self.seed)
         self.surface = build_surface(spec, self.noise, markers=self.markers)
@@ -224,7 +236,9 @@ class PhantomRenderer:
         self._marker_cells = [tx.marker_pattern(0), tx.marker_pattern(1)]
         self._bed_boxes = [b.bounds_uv(0.001) for b in spec.beds]
         self._vertex_rgb, wet = self._vertex_albedo()
-        self._vertex_attr = np.concatenate([self.surface.uv, self.surface.normals, self._vertex_rgb, wet[:, None]],
+        # interpolated per pixel: skin coordinates, albedo, wetness (shading uses the hit triangle's own normal:
+        # 0.3 mm facets are finer than a pixel, and gathering vertex normals too cost a third of the frame time)
+        self._vertex_attr = np.concatenate([self.surface.uv, self._vertex_rgb, wet[:, None]],
                                            axis=1).astype(np.float32)
         # the sheet's texture, 2 mm texels over ±1 m, looked up with cv2.remap (evaluating noise per pixel cost 70 ms)
         self._bg_extent, self._bg_texel = 1.0, 0.002
@@ -234,12 +248,16 @@ class PhantomRenderer:
             np.float32)
         K = self.intrinsics
         uu, vv = np.meshgrid(np.arange(K.width, dtype=float), np.arange(K.height, dtype=float))
-        self._dirs_camera = np.stack([(uu - K.cx) / K.fx, (vv - K.cy) / K.fy, np.ones_like(uu)], -1).reshape(-1, 3)
+        self._dirs_camera = np.stack([(uu - K.cx) / K.fx, (vv - K.cy) / K.fy, np.ones_like(uu)],
+                                     -1).reshape(-1, 3).astype(np.float32)
 
     # -- rays --------------------------------------------------------------------------------------------------
     def _cast(self, i: int) -> dict:
         T = self.poses[i]
-        dirs = (self._dirs_camera @ T[:3, :3].T).astype(np.float32)  # camera z = 1 → t_hit is the depth
+        R = T[:3, :3].astype(np.float32)
+        dc = self._dirs_camera  # camera z = 1 → t_hit is the depth
+        # broadcasting, not a (N,3)@(3,3) matmul: numpy's BLAS path took 60 ms for that shape
+        dirs = dc[:, :1] * R[:, 0] + dc[:, 1:2] * R[:, 1] + R[:, 2]
         rays = np.empty((len(dirs), 6), np.float32)
         rays[:, :3] = T[:3, 3]
         rays[:, 3:] = dirs
@@ -288,7 +306,7 @@ class PhantomRenderer:
         hit = self._cast(i)
         skin = hit["gid"] == self.skin_id
         bg = hit["gid"] == self.bg_id
-        a = self._interp(hit, skin, self._vertex_attr)  # uv, normal, albedo, wetness
+        a = self._interp(hit, skin, self._vertex_attr)  # uv, albedo, wetness
         uv = a[:, :2]
         mask = self._mask(skin, uv)
         t = hit["t"]
@@ -299,19 +317,18 @@ class PhantomRenderer:
         albedo = np.zeros((H * W, 3), np.float32)
         normal = np.zeros((H * W, 3), np.float32)
         wet = np.zeros(H * W, np.float32)
-        col = a[:, 5:8]
+        col = a[:, 2:5]
         if self.markers:
             col = self._paint_markers(col, uv, skin)
         albedo[skin] = col
-        normal[skin] = a[:, 2:5]
-        wet[skin] = a[:, 8]
+        normal[skin] = hit["n"][skin]
+        wet[skin] = a[:, 5]
         if bg.any():
             T = self.poses[i]
             xb = T[0, 3] + t[bg] * dirs[bg, 0]
             yb = T[1, 3] + t[bg] * dirs[bg, 1]
             albedo[bg] = self._background_lookup(xb, yb)
             normal[bg] = (0.0, 0.0, 1.0)
-        normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-12)
         light = LIGHT_DIR_WORLD.astype(np.float32)
         lam = np.clip(normal @ light, 0.0, 1.0)
         rgb = albedo * (0.42 + 0.62 * lam)[:, None]
@@ -319,7 +336,7 @@ class PhantomRenderer:
         half /= np.linalg.norm(half, axis=1, keepdims=True)
         spec_term = np.clip(np.sum(normal * half, axis=1), 0.0, 1.0) ** 80 * wet * 0.9
         rgb += spec_term[:, None]
-        rgb = cv2.GaussianBlur(rgb.reshape(H, W, 3), (0, 0), 0.6)  # optics
+        rgb = cv2.GaussianBlur(rgb.reshape(H, W, 3), (0, 0), self.blur_px)  # optics
         rgb += rng.standard_normal((H, W, 3), dtype=np.float32) * 0.008
         rgb += rng.standard_normal((H, W, 1), dtype=np.float32) * 0.004
         color = np.clip(rgb * 255.0 + 0.5, 0, 255).astype(np.uint8)
@@ -348,12 +365,17 @@ class PhantomRenderer:
         K = self.intrinsics
         spec = self.spec
         side, border = spec.marker_side_m, spec.marker_border_m
-        uimg = np.full(K.height * K.width, np.nan)
-        vimg = np.full(K.height * K.width, np.nan)
+        n_px = K.height * K.width
+        uimg = np.full(n_px, np.nan, np.float32)
+        vimg = np.full(n_px, np.nan, np.float32)
         uimg[skin], vimg[skin] = uv[:, 0], uv[:, 1]
-        uimg, vimg = uimg.reshape(K.height, K.width), vimg.reshape(K.height, K.width)
-        dux, duy = np.nan_to_num(np.gradient(uimg, axis=1)), np.nan_to_num(np.gradient(uimg, axis=0))
-        dvx, dvy = np.nan_to_num(np.gradient(vimg, axis=1)), np.nan_to_num(np.gradient(vimg, axis=0))
+
+        def deriv(img: np.ndarray, pix: np.ndarray, step: int) -> np.ndarray:
+            """Central difference of a skin-coordinate image at flat pixel indices (0 off the skin)."""
+            a = img[np.clip(pix + step, 0, n_px - 1)]
+            b = img[np.clip(pix - step, 0, n_px - 1)]
+            return np.nan_to_num(0.5 * (a - b))
+
         flat = np.flatnonzero(skin)
         col = col.copy()
         for mid, (mu, mv) in enumerate(spec.markers_uv_m):
@@ -363,12 +385,13 @@ class PhantomRenderer:
                 continue
             x, y = x[paper], y[paper]
             pix = flat[paper]
-            r, c = np.divmod(pix, K.width)
+            dux, duy = deriv(uimg, pix, 1), deriv(uimg, pix, K.width)
+            dvx, dvy = deriv(vimg, pix, 1), deriv(vimg, pix, K.width)
             cells = self._marker_cells[mid]
             val = np.zeros(len(pix))
             for ox, oy in ((-0.25, -0.25), (0.25, -0.25), (-0.25, 0.25), (0.25, 0.25)):
-                xs = x + ox * dux[r, c] + oy * duy[r, c]
-                ys = y + ox * dvx[r, c] + oy * dvy[r, c]
+                xs = x + ox * dux + oy * duy
+                ys = y + ox * dvx + oy * dvy
                 ci = np.floor((xs + side / 2) / side * 6).astype(int)
                 ri = np.floor((side / 2 - ys) / side * 6).astype(int)  # row 0 at the head side (image top)
                 ok = (ci >= 0) & (ci < 6) & (ri >= 0) & (ri < 6)

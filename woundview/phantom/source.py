@@ -42,13 +42,20 @@ def _device_info(spec: PhantomSpec, r: PhantomRenderer) -> dict[str, str]:
     }
 
 
+def _surface_box(spec: PhantomSpec, margin_m: float = 0.02) -> tuple[float, float, float, float]:
+    """The part of the rendered surface kept as ground truth: the finely meshed zone plus 20 mm."""
+    u0, u1, v0, v1 = spec.fine_zone_uv()
+    return u0 - margin_m, u1 + margin_m, v0 - margin_m, v1 + margin_m
+
+
 def _ground_truth(r: PhantomRenderer, masks: dict[int, np.ndarray]) -> PhantomGroundTruth:
     spec = r.spec
     _, beds, outline = phantom_measurements(spec)
     meas = measurements_json(spec, r.poses, phantom={
         "preset": spec.name, "seed": r.seed, "skin": r.tone, "markers": r.markers, "frames": r.n_frames})
     return PhantomGroundTruth(spec=spec, masks=masks, T_world_camera=[p.copy() for p in r.poses],
-                              surface=r.surface.to_mesh(r.vertex_colors()), wound_bed=beds[0], measurements=meas,
+                              surface=r.surface.to_mesh(r.vertex_colors(), _surface_box(spec)), wound_bed=beds[0],
+                              measurements=meas,
                               other_beds=list(beds[1:]), outline_world=outline)
 
 

@@ -621,6 +621,24 @@ def _box_for_normal(pts: np.ndarray, n: np.ndarray) -> tuple[float, np.ndarray]:
     return w * l * h, np.array([w, l, h])
 
 
+def _approx_box_volumes(pts: np.ndarray, normals: np.ndarray, n_angles: int = 45) -> np.ndarray:
+    """Box volumes for many face normals at once, the in-plane rotation sampled every 2° (a screen)."""
+    ref = np.where(np.abs(normals[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]])
+    u = np.cross(normals, ref)
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    v = np.cross(normals, u)
+    th = np.linspace(0, np.pi / 2, n_angles, endpoint=False)
+    c, s_ = np.cos(th), np.sin(th)
+    out = np.empty(len(normals))
+    for i in range(0, len(normals), 64):
+        a, b = pts @ u[i:i + 64].T, pts @ v[i:i + 64].T  # (m, B)
+        h = np.ptp(pts @ normals[i:i + 64].T, axis=0)
+        x = a[:, :, None] * c + b[:, :, None] * s_  # (m, B, K)
+        y = -a[:, :, None] * s_ + b[:, :, None] * c
+        out[i:i + 64] = (np.ptp(x, axis=0) * np.ptp(y, axis=0)).min(axis=1) * h
+    return out
+
+
 def box_extents(points: np.ndarray) -> np.ndarray:
     """Extents of the minimum-volume bounding box, largest → smallest.
 
@@ -628,8 +646,9 @@ def box_extents(points: np.ndarray) -> np.ndarray:
     the minimum-area rectangle within that face's plane — on scipy's ``ConvexHull`` (the ``measure``
     command then never imports trimesh, 0.5 s) and coarse to fine: a wound bed is a sheet whose
     every vertex is on the hull (4000 facets for 2000 vertices, 4 s exhaustively), so the facet
-    normals are binned at ≈ 4.6° and scored on a subsample of ≤ 300 hull points, every facet within
-    5° of the 4 best bins is scored on it too, and the 10 best are scored exactly (≈ 0.1 s).  Flat point sets get the minimum-area
+    normals are binned at ≈ 4.6° and screened on a subsample of ≤ 300 hull points with the in-plane
+    rotation sampled every 2° (vectorised), every facet within 5° of the 4 best bins is screened too,
+    and the 10 best are scored exactly (hull edges, rotating calipers).  Flat point sets get the minimum-area
     rectangle in their plane and a zero third extent.
     """
     from scipy.spatial import ConvexHull, QhullError
@@ -653,10 +672,10 @@ def box_extents(points: np.ndarray) -> np.ndarray:
             keys = np.round(normals / 0.08).astype(np.int64)
             _, rep = np.unique(keys, axis=0, return_index=True)
             sub = hp[:: max(1, len(hp) // 300)]
-            approx = np.array([_box_for_normal(sub, normals[i])[0] for i in rep])
+            approx = _approx_box_volumes(sub, normals[rep])
             best = normals[rep[np.argsort(approx)[:4]]]
             close = np.flatnonzero((normals @ best.T).max(axis=1) >= np.cos(np.deg2rad(5.0)))
-            approx = np.array([_box_for_normal(sub, normals[i])[0] for i in close])
+            approx = _approx_box_volumes(sub, normals[close])
             final = close[np.argsort(approx)[:10]]
             vol, ext = min((_box_for_normal(hp, normals[i]) for i in final), key=lambda r: r[0])
             return np.sort(ext)[::-1]
@@ -854,6 +873,10 @@ def measure_wound(mesh: Mesh, labels: WoundLabels | np.ndarray, *,
         ok_subsets = []
         for j in range(J):
             sub_labels = transfer.votes.labels([i for i in range(J) if i != j]).face_labels
+            if np.array_equal(sub_labels, face_labels):  # the same labelling: the same numbers
+                subsets.append(dict(vals))
+                ok_subsets.append(dict(vals))
+                continue
             sg = _subset_geometry(mesh, sub_labels, head, topo, config, g)
             subsets.append(None if isinstance(sg, str) else sg.values_mm)
             if not isinstance(sg, str):

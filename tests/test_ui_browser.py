@@ -72,7 +72,10 @@ def shot(page, name: str) -> None:
     if folder:
         Path(folder).mkdir(parents=True, exist_ok=True)
         time.sleep(0.6)  # let the last frame render
-        page.screenshot(path=str(Path(folder) / f"{name}.png"))
+        try:  # software WebGL on a loaded 2-core machine can take long to draw a large mesh
+            page.screenshot(path=str(Path(folder) / f"{name}.png"), timeout=120000)
+        except Exception as exc:  # noqa: BLE001 — screenshots document, they do not test
+            print(f"screenshot {name} skipped: {exc}")
 
 
 def measurements_on(page) -> dict[str, str]:

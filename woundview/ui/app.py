@@ -336,6 +336,7 @@ class View:
             showing_live = c.stage in ("live", "waiting", "capturing")
             for n in self._result_nodes:
                 n.visible = not showing_live
+            self._frame_wound(rv)
             self._draw_keyframe_images(rv)
             if self.operator:
                 labels = tuple(f"{v.number} — {v.label}" for v in c.versions)
@@ -346,6 +347,25 @@ class View:
                 self.bed_dd.value = beds[min(rv.bed, len(beds) - 1)]
                 self.head.value = int(round(math.degrees(rv.head_angle_rad))) % 360
             self._draw_stage("stage")
+
+    def _frame_wound(self, rv: ResultView) -> None:
+        """Bring every client's camera to the wound: on its line of sight from the reference camera, 18 cm off."""
+        if not rv.boundary_m or len(rv.boundary_m[0]) < 3:
+            return
+        c = np.asarray(rv.boundary_m[0], float).mean(axis=0)
+        dist = float(np.linalg.norm(c))
+        if dist <= 0.05:
+            return
+        eye = c * max(0.0, (dist - 0.18) / dist)
+        look, pos = tuple((R_WORLD_CAMERA @ c).tolist()), tuple((R_WORLD_CAMERA @ eye).tolist())
+        self.server.initial_camera.look_at = look
+        self.server.initial_camera.position = pos
+        for client in self.server.get_clients().values():
+            try:
+                client.camera.position = pos
+                client.camera.look_at = look
+            except Exception:  # noqa: BLE001 — a client that just left
+                log.debug("camera move failed", exc_info=True)
 
     def _draw_keyframe_images(self, rv: ResultView) -> None:
         for h in self.kf_images:

@@ -349,14 +349,14 @@ class View:
             self._draw_stage("stage")
 
     def _frame_wound(self, rv: ResultView) -> None:
-        """Bring every client's camera to the wound: on its line of sight from the reference camera, 18 cm off."""
+        """Bring every client's camera to the wound: on its line of sight from the reference camera, 25 cm off."""
         if not rv.boundary_m or len(rv.boundary_m[0]) < 3:
             return
         c = np.asarray(rv.boundary_m[0], float).mean(axis=0)
         dist = float(np.linalg.norm(c))
         if dist <= 0.05:
             return
-        eye = c * max(0.0, (dist - 0.18) / dist)
+        eye = c * max(0.0, (dist - 0.25) / dist)
         look, pos = tuple((R_WORLD_CAMERA @ c).tolist()), tuple((R_WORLD_CAMERA @ eye).tolist())
         self.server.initial_camera.look_at = look
         self.server.initial_camera.position = pos

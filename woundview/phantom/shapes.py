@@ -241,7 +241,7 @@ def _build_presets() -> dict[str, PhantomSpec]:
                       slough_fraction=0.1)
     skin = Skin("cylinder", radius_m=0.25, axis="head", half_u_m=0.25, half_v_m=0.25)
     out["pis3"] = PhantomSpec("pis3", "stage-3 pressure injury on a gently curved sacrum (R 250 mm): "
-                              "a 38x28 mm main bed 4 mm deep and a small 10x8 mm second bed",
+                              "a 40x27 mm main bed 4.6 mm deep and a small 10x8 mm second bed",
                               skin, (main, second), markers_uv_m=_markers_along_v(main))
 
     # pis4: a deeper, larger stage-4 pressure injury over the hip.
@@ -250,7 +250,7 @@ def _build_presets() -> dict[str, PhantomSpec]:
                     tilt=(-0.10, 0.10), bumps=((-0.25, 0.3, 0.3, 0.18), (0.35, -0.1, 0.25, -0.12)),
                     slough_fraction=0.3)
     skin = Skin("cylinder", radius_m=0.18, axis="head", half_u_m=0.25, half_v_m=0.25)
-    out["pis4"] = PhantomSpec("pis4", "stage-4 pressure injury on the hip (R 180 mm): a 50x38 mm bed 9 mm deep",
+    out["pis4"] = PhantomSpec("pis4", "stage-4 pressure injury on the hip (R 180 mm): a 53x39 mm bed 10.5 mm deep",
                               skin, (main,), markers_uv_m=_markers_along_v(main))
 
     # sd: a long, deep surgical dehiscence along an abdominal midline (head to toe).
@@ -258,7 +258,7 @@ def _build_presets() -> dict[str, PhantomSpec]:
                     harmonics=((2, 0.03, 0.0), (3, 0.04, 0.7), (5, 0.025, 2.2), (8, 0.012, 1.0)),
                     tilt=(0.05, 0.15), bumps=((0.0, -0.4, 0.25, 0.12),), slough_fraction=0.35)
     skin = Skin("cylinder", radius_m=0.16, axis="head", half_u_m=0.25, half_v_m=0.25)
-    out["sd"] = PhantomSpec("sd", "surgical dehiscence on the abdomen (R 160 mm): an 84x17 mm bed 14 mm deep "
+    out["sd"] = PhantomSpec("sd", "surgical dehiscence on the abdomen (R 160 mm): an 83x19 mm bed 15 mm deep "
                             "with steep walls, along the head-to-toe direction",
                             skin, (main,), markers_uv_m=_markers_along_u(main, gap_m=0.010))
 

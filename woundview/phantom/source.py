@@ -71,6 +71,7 @@ def render_phantom(preset: str | PhantomSpec = "pis4", *, frames: int = 40, seed
     empty: the ground-truth masks are in ``gt.masks``.
     """
     spec = get_preset(preset)
+    t0 = time.perf_counter()
     if progress:
         progress("building the phantom", 0.0)
     r = PhantomRenderer(spec, frames=frames, seed=seed, skin=skin, markers=markers, width=width, height=height)
@@ -81,6 +82,7 @@ def render_phantom(preset: str | PhantomSpec = "pis4", *, frames: int = 40, seed
         masks[i] = m
         if progress:
             progress("rendering frames", (i + 1) / r.n_frames)
+    log.info("phantom %s: %d frames rendered in %.1f s", spec.name, r.n_frames, time.perf_counter() - t0)
     cap = Capture(out, r.intrinsics, source_kind="phantom", source_path=f"phantom:{spec.name}", depth_scale=1000.0,
                   device=_device_info(spec, r))
     return PhantomCapture(cap, _ground_truth(r, masks))

@@ -126,10 +126,10 @@ def marker_pattern(marker_id: int) -> np.ndarray:
 
 
 def skin_relief(noise: Noise, u, v) -> np.ndarray:
-    """Sub-millimetre skin relief (m, along the normal): fine wrinkles and pores, ~0.04 mm RMS."""
-    return 0.00006 * noise.fbm(u, v, 0.0012, 2, base_octave=50)
+    """Sub-millimetre skin relief (m, along the normal): fine wrinkles and pores, ~0.03 mm RMS."""
+    return 0.0001 * noise.fbm(u, v, 0.0012, 2, base_octave=50)
 
 
 def bed_relief(noise: Noise, u, v) -> np.ndarray:
-    """Granulation relief of the bed (m): granules of ~1 mm, ~0.12 mm RMS."""
-    return 0.00028 * noise.fbm(u, v, 0.0014, 2, base_octave=54)
+    """Granulation relief of the bed (m): granules of ~1 mm, ~0.12 mm RMS (on pis4 it adds ~2 % to the area)."""
+    return 0.0004 * noise.fbm(u, v, 0.0014, 2, base_octave=54)

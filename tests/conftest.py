@@ -69,3 +69,15 @@ def phantom_factory(tmp_path_factory):
 def phantom_pis4(phantom_factory) -> Path:
     """The default 40-frame pis4 phantom with markers, as a capture folder (gt/ inside)."""
     return phantom_factory("pis4", frames=40, seed=0)
+
+
+@pytest.fixture(scope="session")
+def phantom_pis4_loaded(phantom_pis4):
+    """The default pis4 phantom read back: {"capture", "gt", "masks"} (shared by reconstruction tests)."""
+    from woundview.phantom import read_ground_truth
+    from woundview.sources import read_capture
+    from woundview.sources.folder import load_masks_dir
+
+    cap = read_capture(phantom_pis4)
+    return {"path": phantom_pis4, "capture": cap, "gt": read_ground_truth(phantom_pis4),
+            "masks": load_masks_dir(phantom_pis4 / "gt" / "masks", cap.frames)}

@@ -54,12 +54,16 @@ class BSplineOptions:
     footprint_cell_m: the data footprint is the set of cells of this size holding inlier points
         (closed by one cell, holes filled, largest component kept).
     mesh_spacing_m: spacing of the output grid of vertices.
+
+    Defaults tuned on the phantom presets (40 frames, 4 keyframes, D435-like noise σ ≈ 0.9 mm at 46 cm):
+    raw AD 0.21–0.22 mm on pis3/pis4/heel/flat and 0.257 on sd at (2 mm, 0.1); a finer 1.5 mm spacing fits
+    more noise (pis4 0.25–0.28), more smoothing (0.2) helps the shallow presets but rounds sd's steep walls.
     max_control_per_axis, max_grid_per_axis: on a large region the spacings grow so that neither the
         control grid nor the output grid exceeds these counts per axis (bounded memory and time).
     """
 
-    knot_spacing_m: float = 0.0015
-    smoothness: float = 0.02
+    knot_spacing_m: float = 0.002
+    smoothness: float = 0.1
     robust_iterations: int = 4
     tukey_c: float = 4.685
     footprint_cell_m: float = 0.001

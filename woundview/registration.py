@@ -146,22 +146,26 @@ class OdometryOptions:
         about a quarter of the CPU time (0.9 s vs 4.0 s for 39 steps + 3 refinements).
     track_iterations: iterations per pyramid level (coarse to fine order as Open3D lists them: finest first).
     track_max_pairs: at most this many tracking steps; more frames than that are tracked with a stride.
-    refine_scale, refine_iterations: the keyframe-to-reference refinement (full resolution by default).
+    refine_scale, refine_iterations: the keyframe-to-reference refinement (full resolution by default;
+        (20, 10, 5) iterations stop short on open3d-rgbd — frame 4 4.4 mm off its reference pose against
+        1.6 mm with (30, 20, 10) — from a quarter-resolution track).
     depth_max_m: depth beyond this is ignored by odometry.
     depth_outlier_trunc_m, depth_huber_delta_m, intensity_huber_delta: Open3D's odometry loss parameters.
     min_track_fitness: a tracking step with fewer corresponding pixels than this fraction has failed.
     max_step_translation_m, max_step_rotation_deg: a tracking step larger than this is a jump.
     max_skip: on a failed step, try bridging over up to this many frames before declaring tracking lost.
     min_refine_fitness: a refinement with a lower fitness has not converged: the keyframe is dropped.
-    max_refine_shift_m, max_refine_rotation_deg: a refinement that moves the keyframe further from its
-        tracked pose than this jumped to another minimum: the keyframe is dropped.
+    max_refine_shift, max_refine_rotation_deg: a refinement that moves the keyframe's points further
+        from their tracked place than this fraction of their median depth (or rotates it more than this)
+        jumped to another minimum: the keyframe is dropped.  Quarter-resolution tracking is 4–6 mm off at
+        0.46 m on the phantoms (≈ 1 %) and 13 mm at 2–3 m on open3d-rgbd (≈ 0.6 %).
     """
 
     track_scale: float = 0.25
     track_iterations: tuple[int, ...] = (20, 10, 5)
     track_max_pairs: int = 40
     refine_scale: float = 1.0
-    refine_iterations: tuple[int, ...] = (20, 10, 5)
+    refine_iterations: tuple[int, ...] = (30, 20, 10)
     depth_max_m: float = 3.0
     depth_outlier_trunc_m: float = 0.07
     depth_huber_delta_m: float = 0.05
@@ -171,7 +175,7 @@ class OdometryOptions:
     max_step_rotation_deg: float = 20.0
     max_skip: int = 2
     min_refine_fitness: float = 0.2
-    max_refine_shift_m: float = 0.01
+    max_refine_shift: float = 0.04
     max_refine_rotation_deg: float = 5.0
 
 
@@ -193,7 +197,7 @@ class MarkerOptions:
     side_m: float = 0.013
     side_tolerance: float = 0.05
     min_shared_corners: int = 3
-    plane_inlier_m: float = 0.003
+    plane_inlier_m: float = 0.002
     depth_region_scale: float = 3.0
     min_shared_markers: int = 2
 
@@ -411,15 +415,17 @@ def register_odometry(capture: Capture, keyframes: Sequence[int], *, options: Od
         T, fit, rmse = refiner.solve(pos, ref, T_tracked)
         kf = KeyframeResult(idx, T, fitness=fit, rmse_m=rmse, method="odometry", T_reference_keyframe_tracked=T_tracked)
         pts = _sample_points(capture.frames[pos], capture.intrinsics, depth_max_m=opts.depth_max_m)
+        shift_limit_m = 0.0
         if len(pts):
             kf.refine_shift_m = _mean_shift_m(T, T_tracked, pts)
+            shift_limit_m = opts.max_refine_shift * float(np.median(pts[:, 2]))
         kf.refine_rotation_deg = math.degrees(rotation_angle_rad(invert_rigid(T_tracked) @ T))
         if fit < opts.min_refine_fitness:
             kf.drop(f"odometry refinement against the reference did not converge (fitness {fit:.2f} < "
                     f"{opts.min_refine_fitness})")
-        elif (kf.refine_shift_m or 0.0) > opts.max_refine_shift_m or kf.refine_rotation_deg > opts.max_refine_rotation_deg:
+        elif (kf.refine_shift_m or 0.0) > shift_limit_m or kf.refine_rotation_deg > opts.max_refine_rotation_deg:
             kf.drop(f"refinement jumped {1000 * (kf.refine_shift_m or 0):.1f} mm / {kf.refine_rotation_deg:.1f}° from "
-                    f"the tracked pose (limits {1000 * opts.max_refine_shift_m:.0f} mm / "
+                    f"the tracked pose (limits {1000 * shift_limit_m:.0f} mm / "
                     f"{opts.max_refine_rotation_deg:.0f}°): tracking or refinement is wrong")
         results.append(kf)
         if progress:

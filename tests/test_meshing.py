@@ -1,0 +1,90 @@
+"""Meshing: the B-spline height field against an analytic surface, and one contract for every mesher."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from woundview.errors import InputError, ReconstructionError
+from woundview.meshing import MESHERS, BSplineOptions, fit_bspline_height_field, mesh_points
+from woundview.types import Mesh
+
+DEPTH_M = 0.40
+
+
+def bowl_z(x, y):
+    """An 8 mm deep Gaussian bowl (away from the camera) in a plane 0.4 m in front of it."""
+    return DEPTH_M + 0.008 * np.exp(-(np.hypot(x, y) / 0.012) ** 2)
+
+
+def bowl_cloud(n=40_000, noise_m=0.0003, outliers=0.02, seed=0, radius=0.03):
+    rng = np.random.default_rng(seed)
+    xy = rng.uniform(-radius, radius, (int(n * 1.3), 2))
+    xy = xy[np.hypot(*xy.T) < radius][:n]
+    P = np.c_[xy, bowl_z(*xy.T)] + rng.normal(0, noise_m, (len(xy), 3))
+    bad = rng.random(len(P)) < outliers
+    P[bad, 2] += rng.choice([-1, 1], bad.sum()) * rng.uniform(0.004, 0.015, bad.sum())
+    colors = np.clip(rng.normal(150, 20, (len(P), 3)), 0, 255).astype(np.uint8)
+    return P, colors, bad
+
+
+def test_bspline_recovers_the_analytic_surface_despite_noise_and_outliers():
+    P, C, bad = bowl_cloud()
+    res = mesh_points(P, C, "bspline", options=BSplineOptions(knot_spacing_m=0.0015, smoothness=0.02))
+    V = res.mesh.vertices_m
+    err = V[:, 2] - bowl_z(V[:, 0], V[:, 1])
+    # 0.3 mm noise and 2 % gross outliers: the fitted surface is within a tenth of the noise, RMS
+    assert np.sqrt(np.mean(err ** 2)) < 0.00005
+    assert np.abs(err).max() < 0.0004
+    # the residual reported is the noise (not inflated by the outliers)
+    assert 0.00025 < res.fit_residual_m < 0.00036
+    surf = fit_bspline_height_field(P, options=BSplineOptions(knot_spacing_m=0.0015, smoothness=0.02))
+    assert (surf.weights[bad] == 0).mean() > 0.85  # most outliers rejected outright
+    assert (surf.weights[~bad] > 0).mean() > 0.99
+
+
+def test_bspline_is_trimmed_to_the_data_footprint():
+    P, C, _ = bowl_cloud(outliers=0.0, radius=0.03)
+    keep = ~((P[:, 0] > 0.01) & (P[:, 1] > 0.01))  # a missing quadrant: no surface may be invented there
+    res = mesh_points(P[keep], C[keep], "bspline")
+    V = res.mesh.vertices_m
+    assert np.hypot(V[:, 0], V[:, 1]).max() < 0.03 + 0.0015  # within one 1 mm footprint cell (and noise)
+    assert not np.any((V[:, 0] > 0.012) & (V[:, 1] > 0.012))
+    area = res.mesh.face_areas_m2().sum()
+    assert 0.9 * (np.pi * 0.03 ** 2 - 0.02 ** 2) < area < 1.1 * np.pi * 0.03 ** 2
+
+
+@pytest.mark.parametrize("method", MESHERS)
+def test_every_mesher_meets_the_same_contract(method):
+    P, C, _ = bowl_cloud(n=20_000, noise_m=0.0002, outliers=0.0)
+    res = mesh_points(P, C, method)
+    m = res.mesh
+    assert isinstance(m, Mesh) and res.method == method
+    assert m.n_faces > 1000 and m.vertex_colors is not None and m.vertex_colors.shape == (m.n_vertices, 3)
+    # metres, in the cloud's frame: vertices stay near the data (no balloon, no scale change)
+    from scipy.spatial import cKDTree
+
+    d, _ = cKDTree(P).query(m.vertices_m)
+    assert np.percentile(d, 99) < 0.002
+    assert np.hypot(m.vertices_m[:, 0], m.vertices_m[:, 1]).max() < 0.033
+    # faces oriented towards the camera at the origin
+    tri = m.vertices_m[m.faces]
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    assert (np.einsum("ij,ij->i", n, -tri.mean(axis=1)) > 0).mean() > 0.99
+    # the surface is where the bowl is: median height error well under a millimetre
+    c = tri.mean(axis=1)
+    assert np.median(np.abs(c[:, 2] - bowl_z(c[:, 0], c[:, 1]))) < 0.0005
+
+
+def test_mesher_bad_inputs():
+    P, C, _ = bowl_cloud(n=1000)
+    with pytest.raises(InputError, match="expected one of"):
+        mesh_points(P, C, "marching-cubes")
+    with pytest.raises(InputError, match=r"\(N, 3\)"):
+        mesh_points(P[:, :2], C, "bspline")
+    with pytest.raises(ReconstructionError, match="need at least"):
+        mesh_points(P[:5], C[:5], "bspline")
+    with pytest.raises(InputError, match="colours"):
+        mesh_points(P, C[:10], "bspline")
+    with pytest.raises(InputError, match="options must be"):
+        mesh_points(P, C, "poisson", options=BSplineOptions())

@@ -1,0 +1,168 @@
+"""The reconstruction pipeline on the phantom against its ground truth, its files, its CLI and its bad inputs."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from woundview.errors import InputError, ReconstructionError
+from woundview.evaluation import evaluate_surface, pose_displacement_m
+from woundview.io import read_poses
+from woundview.meshing import MESHERS, mesh_points
+from woundview.pipeline.reconstruct import ReconstructConfig, Reconstruction, run_reconstruction
+from woundview.types import Capture, RGBDFrame, invert_rigid
+
+
+def _gt_in_reference(gt, reference_frame):
+    T_ref_world = invert_rigid(gt.T_world_camera[reference_frame])
+    return gt.surface.transformed(T_ref_world, "ref"), gt.wound_bed.transformed(T_ref_world, "ref")
+
+
+@pytest.fixture(scope="module")
+def odometry_run(phantom_pis4_loaded):
+    d = phantom_pis4_loaded
+    return run_reconstruction(d["capture"], ReconstructConfig(), masks=d["masks"])
+
+
+def test_phantom_odometry_bspline_meets_the_accuracy_targets(odometry_run, phantom_pis4_loaded):
+    rec, gt = odometry_run, phantom_pis4_loaded["gt"]
+    assert isinstance(rec, Reconstruction) and rec.reference_frame == 0
+    assert [k.index for k in rec.keyframes] == [0, 13, 26, 39]
+    surf, bed = _gt_in_reference(gt, rec.reference_frame)
+    kept = rec.kept
+    assert len(kept) >= 3, [k.reason for k in rec.keyframes]
+    for k in kept:
+        T_true = invert_rigid(gt.T_world_camera[0]) @ gt.T_world_camera[k.index]
+        assert pose_displacement_m(k.T_reference_keyframe, T_true, bed.vertices_m) <= 0.0003
+    ev = evaluate_surface(rec.mesh, surf, bed, icp=False)["raw"]
+    # the issue's targets, raw (no ICP): AD <= 0.25 mm, HD90 <= 0.7 mm
+    assert ev.ad_mm <= 0.25 and ev.hd90_mm <= 0.7, ev
+    assert ev.nc > 0.95
+    # the B-spline residual is the depth noise, not more (D435-like sigma about 0.9 mm at 0.46 m)
+    assert 0.0003 < rec.fit_residual_m < 0.0012
+
+
+def test_reconstruction_files(odometry_run, tmp_path):
+    rec = odometry_run
+    out = rec.write(tmp_path / "r")
+    poses = read_poses(out / "poses.txt")
+    assert [i for i, _ in poses] == [k.index for k in rec.kept]
+    np.testing.assert_array_equal(poses[0][1], np.eye(4))
+    for (i, T), k in zip(poses, rec.kept):
+        np.testing.assert_allclose(T, k.T_reference_keyframe, atol=1e-8)
+    d = json.loads((out / "reconstruction.json").read_text())
+    assert d["reference_frame"] == 0
+    assert {k["index"] for k in d["keyframes"]} == {0, 13, 26, 39}
+    assert all({"kept", "reason", "fitness", "rmse_m"} <= set(k) for k in d["keyframes"])
+    assert {"keyframes", "registration", "fusion", "meshing", "total"} <= set(d["timings_s"])
+    from woundview.types import Mesh
+
+    m = Mesh.load_ply(out / "mesh.ply")
+    assert m.n_faces == rec.mesh.n_faces and m.vertex_colors is not None
+    np.testing.assert_allclose(m.vertices_m, rec.mesh.vertices_m, atol=1e-6)
+
+
+@pytest.mark.parametrize("method", MESHERS)
+def test_every_mesher_on_the_phantom_cloud(method, odometry_run, phantom_pis4_loaded):
+    """Same contract on real fused data: a coloured mesh in the reference frame, near the true surface."""
+    rec = odometry_run
+    surf, bed = _gt_in_reference(phantom_pis4_loaded["gt"], rec.reference_frame)
+    res = mesh_points(rec.cloud.points_m, rec.cloud.colors, method)
+    assert res.mesh.n_faces > 1000 and res.mesh.vertex_colors is not None
+    ev = evaluate_surface(res.mesh, surf, bed, icp=False)["raw"]
+    # a sanity bound for every mesher (the paper: 0.38-1.01 mm AD after ICP); the targets are the B-spline's
+    assert ev.ad_mm < 1.5 and ev.hd90_mm < 3.0, (method, ev)
+
+
+def test_phantom_markers_with_both_markers_in_view(phantom_pis4_loaded):
+    from woundview.registration import detect_markers
+
+    d = phantom_pis4_loaded
+    cap, gt = d["capture"], d["gt"]
+    both = [i for i, f in enumerate(cap.frames) if len(detect_markers(f, cap.intrinsics)) >= 2]
+    ids = tuple([0] + [both[int(round(x))] for x in np.linspace(0, len(both) - 1, 4)[1:]])
+    rec = run_reconstruction(cap, ReconstructConfig(frame_ids=ids, registration="markers"), masks=d["masks"])
+    surf, bed = _gt_in_reference(gt, 0)
+    assert len(rec.kept) >= 3
+    for k in rec.kept:
+        T_true = invert_rigid(gt.T_world_camera[0]) @ gt.T_world_camera[k.index]
+        assert pose_displacement_m(k.T_reference_keyframe, T_true, bed.vertices_m) <= 0.0003
+        assert 0.0 < k.fitness <= 1.0 and k.rmse_m < 0.002
+    ev = evaluate_surface(rec.mesh, surf, bed, icp=False)["raw"]
+    assert ev.ad_mm <= 0.25 and ev.hd90_mm <= 0.7, ev
+
+
+def test_cli_reconstruct_on_the_phantom(phantom_pis4_loaded, tmp_path):
+    from woundview.cli import main
+
+    path = phantom_pis4_loaded["path"]
+    out = tmp_path / "cli"
+    r = CliRunner().invoke(main, ["reconstruct", str(path), "--out", str(out), "--frame-ids", "0,20,39",
+                                  "--mesher", "poisson", "--masks", str(path / "gt" / "masks"), "--json"])
+    assert r.exit_code == 0, r.output
+    d = json.loads(r.stdout)
+    assert d["reference_frame"] == 0 and d["mesher"] == "poisson"
+    assert [i for i, _ in read_poses(out / "poses.txt")] == d["kept_frames"]
+    assert (out / "mesh.ply").is_file() and (out / "reconstruction.json").is_file()
+
+
+@pytest.mark.parametrize("args, code, text", [
+    (["--keyframes", "3", "--frame-ids", "0,1"], 2, "either --keyframes or --frame-ids"),
+    (["--frame-ids", "0,a"], 2, "comma-separated frame indices"),
+    (["--frame-ids", "0,0"], 2, "each frame may be named once"),
+    (["--mesher", "marching-cubes"], 2, "Invalid value for '--mesher'"),
+    (["--keyframes", "9"], 1, "but 9 keyframes were asked for"),
+    (["--frame-ids", "0,7"], 1, "not in this capture"),
+    (["--registration", "markers"], 1, "no DICT_4X4_50 ArUco marker found"),
+    (["--masks", "/nonexistent-masks"], 2, "not a folder"),
+])
+def test_cli_bad_inputs(open3d_rgbd, tmp_path, args, code, text):
+    from woundview.cli import main
+
+    r = CliRunner().invoke(main, ["reconstruct", str(open3d_rgbd), "--out", str(tmp_path / "o"), *args])
+    assert r.exit_code == code, r.output
+    assert text in r.output
+    assert "Traceback" not in r.output
+
+
+def _tiny_capture(depth_value: float, n: int = 3) -> Capture:
+    from woundview.types import CameraIntrinsics
+
+    K = CameraIntrinsics(64, 48, 60.0, 60.0, 31.5, 23.5)
+    rng = np.random.default_rng(0)
+    frames = [RGBDFrame(rng.integers(0, 255, (48, 64, 3), dtype=np.uint8), np.full((48, 64), depth_value, np.float32),
+                        index=i) for i in range(n)]
+    return Capture(frames, K)
+
+
+def test_too_few_frames_and_no_depth_are_clear_errors():
+    with pytest.raises(InputError, match="the capture has 3 frame"):
+        run_reconstruction(_tiny_capture(0.4), ReconstructConfig(keyframes=4))
+    with pytest.raises(ReconstructionError, match="no valid depth in the wound region"):
+        run_reconstruction(_tiny_capture(0.0), ReconstructConfig(keyframes=3))
+
+
+def test_no_depth_in_the_wound_region(phantom_pis4_loaded):
+    """Depth everywhere except on the wound: no surface is invented from the surroundings."""
+    d = phantom_pis4_loaded
+    cap = d["capture"]
+    frames = []
+    for f in cap.frames[:3]:
+        depth = f.depth_m.copy()
+        depth[d["masks"][f.index]] = 0.0
+        frames.append(RGBDFrame(f.color, depth, index=f.index, name=f.name))
+    holed = Capture(frames, cap.intrinsics)
+    with pytest.raises(ReconstructionError, match="no valid depth in the wound region"):
+        run_reconstruction(holed, ReconstructConfig(keyframes=3), masks={i: d["masks"][i] for i in range(3)})
+
+
+def test_config_rejects_unknown_choices():
+    with pytest.raises(InputError, match="registration 'icp'"):
+        ReconstructConfig(registration="icp")
+    with pytest.raises(InputError, match="mesher 'voxels'"):
+        ReconstructConfig(mesher="voxels")
+    with pytest.raises(InputError, match="keyframes"):
+        ReconstructConfig(keyframes=0)

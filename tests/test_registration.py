@@ -1,0 +1,192 @@
+"""Registration: Kabsch against a slow obvious version, odometry on real frames, markers and their failures."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from woundview.errors import InputError, ReconstructionError
+from woundview.registration import (REGISTRATION_METHODS, MarkerOptions, OdometryOptions, kabsch, register,
+                                    register_markers, register_odometry)
+from woundview.sources import read_capture
+from woundview.types import Pose, apply
+
+
+def random_rotation(rng) -> np.ndarray:
+    q = rng.normal(size=4)
+    q /= np.linalg.norm(q)
+    w, x, y, z = q
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+
+
+def slow_best_rotation_cost(P, Q, R_candidates):
+    """The obvious definition: the rigid transform with the least summed squared error, by search."""
+    best = None
+    for R in R_candidates:
+        t = Q.mean(axis=0) - R @ P.mean(axis=0)  # for a fixed R the optimal t matches the centroids
+        cost = np.sum((P @ R.T + t - Q) ** 2)
+        best = cost if best is None else min(best, cost)
+    return best
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 10_000), st.integers(3, 30), st.floats(0.0, 0.002))
+def test_kabsch_recovers_a_random_rigid_motion(seed, n, noise):
+    rng = np.random.default_rng(seed)
+    P = rng.uniform(-0.05, 0.05, (n, 3))
+    T = np.eye(4)
+    T[:3, :3] = random_rotation(rng)
+    T[:3, 3] = rng.uniform(-0.2, 0.2, 3)
+    Q = apply(T, P) + rng.normal(0, noise, P.shape)
+    E = kabsch(P, Q)
+    Pose(E)  # a rigid transform: orthonormal, det +1
+    if noise == 0:
+        np.testing.assert_allclose(E, T, atol=1e-9)
+    # never worse than the truth, and than any perturbed rotation (the slow obvious version)
+    cost = np.sum((apply(E, P) - Q) ** 2)
+    cands = [T[:3, :3]] + [E[:3, :3] @ _small_rotation(rng, 0.01) for _ in range(30)]
+    assert cost <= slow_best_rotation_cost(P, Q, cands) + 1e-12
+
+
+def _small_rotation(rng, angle):
+    axis = rng.normal(size=3)
+    axis /= np.linalg.norm(axis)
+    K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
+
+
+def test_kabsch_weights_and_bad_input():
+    rng = np.random.default_rng(1)
+    P = rng.uniform(-1, 1, (10, 3))
+    T = np.eye(4)
+    T[:3, :3] = random_rotation(rng)
+    Q = apply(T, P)
+    Q[0] += 5.0  # an outlier with zero weight is ignored
+    w = np.ones(10)
+    w[0] = 0
+    np.testing.assert_allclose(kabsch(P, Q, w), T, atol=1e-9)
+    with pytest.raises(InputError, match="at least 3"):
+        kabsch(P[:2], Q[:2])
+    with pytest.raises(InputError, match="same shape"):
+        kabsch(P, Q[:5])
+    line = np.c_[np.linspace(0, 1, 5), np.zeros(5), np.zeros(5)]
+    with pytest.raises(InputError, match="collinear"):
+        kabsch(line, line)
+
+
+@pytest.fixture(scope="module")
+def phantom_reg(phantom_pis4_loaded):
+    """The pis4 phantom with four spread frames that show both markers (the reference first)."""
+    from woundview.registration import detect_markers
+
+    cap = phantom_pis4_loaded["capture"]
+    seen = {i: set(detect_markers(f, cap.intrinsics)) for i, f in enumerate(cap.frames)}
+    both = [i for i, s in seen.items() if len(s) >= 2]
+    assert 0 in both, "the phantom's first frame should show both markers"
+    picks = [0] + [both[int(round(x))] for x in np.linspace(0, len(both) - 1, 4)[1:]]
+    return {**phantom_pis4_loaded, "marker_frames": picks,
+            "frames_without_markers": [i for i, s in seen.items() if not s]}
+
+
+def _read_redwood_log(path):
+    lines = [l for l in path.read_text().splitlines() if l.strip()]
+    return [np.array([[float(v) for v in lines[i + k].split()] for k in range(1, 5)])
+            for i in range(0, len(lines), 5)]
+
+
+def test_odometry_on_open3d_rgbd_matches_its_reference_poses(open3d_rgbd):
+    cap = read_capture(open3d_rgbd)
+    ref = _read_redwood_log(open3d_rgbd / "trajectory.log")
+    res = register_odometry(cap, [0, 2, 4])
+    assert [k.index for k in res.keyframes] == [0, 2, 4]
+    np.testing.assert_array_equal(res.keyframes[0].T_reference_keyframe, np.eye(4))
+    for k in res.keyframes[1:]:
+        assert k.kept, k.reason
+        T_true = np.linalg.inv(ref[0]) @ ref[k.index]
+        # the two pose files of this data set disagree by 2-3 % of the motion: a few millimetres
+        assert np.linalg.norm(k.T_reference_keyframe[:3, 3] - T_true[:3, 3]) < 0.004
+        R_err = k.T_reference_keyframe[:3, :3].T @ T_true[:3, :3]
+        assert np.degrees(np.arccos(np.clip((np.trace(R_err) - 1) / 2, -1, 1))) < 0.5
+        assert 0.5 < k.fitness <= 1.0 and 0 <= k.rmse_m < 0.005
+    assert res.tracked_frames == [0, 1, 2, 3, 4]
+
+
+def test_markers_absent_in_the_reference_is_a_clear_error(open3d_rgbd):
+    cap = read_capture(open3d_rgbd)
+    with pytest.raises(ReconstructionError, match="no DICT_4X4_50 ArUco marker found in the reference frame 0"):
+        register_markers(cap, [0, 2, 4])
+
+
+def test_unknown_methods_and_dictionaries_are_rejected(open3d_rgbd):
+    cap = read_capture(open3d_rgbd, max_frames=2)
+    with pytest.raises(InputError, match="expected one of odometry, markers"):
+        register(cap, [0, 1], "icp")
+    with pytest.raises(InputError, match="not an OpenCV ArUco dictionary"):
+        register_markers(cap, [0, 1], options=MarkerOptions(dictionary="DICT_9X9_7"))
+
+
+def test_a_tracking_jump_is_bridged_or_drops_the_keyframes_beyond_it(open3d_rgbd, livingroom60):
+    """Foreign frames in the middle of a sweep: one is bridged over; more than max_skip lose the tracking."""
+    from woundview.types import Capture, RGBDFrame
+
+    base = read_capture(open3d_rgbd)
+    other = read_capture(livingroom60, max_frames=1).frames[0]
+    far = RGBDFrame(np.ascontiguousarray(other.color[::-1, ::-1]), np.ascontiguousarray(other.depth_m[::-1, ::-1]),
+                    index=0)
+
+    def with_foreign(positions):
+        frames = []
+        for i, f in enumerate(base.frames):
+            src = far if i in positions else f
+            frames.append(RGBDFrame(src.color, src.depth_m, index=i))
+        return Capture(frames, base.intrinsics)
+
+    opts = OdometryOptions(track_scale=0.5, max_skip=1)
+    one = register_odometry(with_foreign({2}), [0, 1, 3, 4], options=opts)
+    assert all(k.kept for k in one.keyframes), [k.reason for k in one.keyframes]
+    lost = register_odometry(with_foreign({2, 3}), [0, 1, 4], options=opts)
+    kept = {k.index: k for k in lost.keyframes}
+    assert kept[1].kept and not kept[4].kept
+    assert "tracking lost between frames" in kept[4].reason
+    assert lost.warnings and "tracking lost" in lost.warnings[0]
+
+
+@pytest.mark.parametrize("method", REGISTRATION_METHODS)
+def test_every_registration_method_meets_the_same_contract(method, phantom_reg):
+    cap, gt, positions = phantom_reg["capture"], phantom_reg["gt"], phantom_reg["marker_frames"]
+    res = register(cap, positions, method)
+    assert [k.index for k in res.keyframes] == [cap.frames[p].index for p in positions]
+    ref = res.keyframes[0]
+    assert ref.kept and ref.fitness == 1.0 and ref.rmse_m == 0.0
+    np.testing.assert_array_equal(ref.T_reference_keyframe, np.eye(4))
+    for k in res.keyframes:
+        assert k.method == method
+        if k.kept:
+            Pose(k.T_reference_keyframe)
+            assert 0.0 < k.fitness <= 1.0 and k.rmse_m >= 0.0
+            assert k.reason is None
+        else:
+            assert isinstance(k.reason, str) and k.reason
+        d = k.to_dict()
+        assert set(d) >= {"index", "kept", "reason", "fitness", "rmse_m", "T_reference_keyframe"}
+    assert sum(k.kept for k in res.keyframes) >= 3
+
+
+def test_markers_seen_in_one_frame_only_drop_that_keyframe(phantom_reg):
+    cap = phantom_reg["capture"]
+    none = phantom_reg["frames_without_markers"]
+    if not none:
+        pytest.skip("every frame of this phantom shows a marker")
+    res = register_markers(cap, [0, none[0]])
+    k = res.keyframes[1]
+    assert not k.kept and "marker corner(s) shared with the reference" in k.reason
+    from woundview.pipeline.reconstruct import ReconstructConfig, run_reconstruction
+
+    with pytest.raises(ReconstructionError, match="only 1 of 2 keyframes could be registered"):
+        run_reconstruction(cap, ReconstructConfig(frame_ids=(0, none[0]), registration="markers"))

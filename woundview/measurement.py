@@ -150,9 +150,13 @@ class MeshTopology:
 
     def __init__(self, faces: np.ndarray) -> None:
         F = len(faces)
-        e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+        e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]).astype(np.int64)
         e.sort(axis=1)
-        self.edge_vertices, inv = np.unique(e, axis=0, return_inverse=True)
+        # unique edges through one int64 key per edge: the same sorted order as np.unique(axis=0)
+        # (lexicographic), 0.16 s → 0.03 s CPU on the 57k-face pis4 mesh
+        n = int(e.max()) + 1 if len(e) else 1
+        keys, inv = np.unique(e[:, 0] * n + e[:, 1], return_inverse=True)
+        self.edge_vertices = np.stack([keys // n, keys % n], axis=1)
         inv = inv.reshape(-1)
         self.face_edges = inv.reshape(3, F).T  # (F, 3) edge ids
         edge_face = np.tile(np.arange(F), 3)
@@ -205,13 +209,13 @@ class BedSelection:
 
 def select_bed(mesh: Mesh, face_labels: np.ndarray, *, topology: MeshTopology | None = None,
                rank: int = 0, face: int | None = None,
-               hole_fill_fraction: float = 0.05) -> BedSelection | None:
+               hole_fill_fraction: float = 0.05, face_areas: np.ndarray | None = None) -> BedSelection | None:
     """Choose the wound bed among the connected wound regions (None when there is no wound face).
 
     ``rank`` picks the n-th largest region; ``face`` (a face index) picks the region containing it.
     """
     topo = topology or MeshTopology(mesh.faces)
-    areas = mesh.face_areas_m2()
+    areas = mesh.face_areas_m2() if face_areas is None else face_areas
     n, lab = topo.components(face_labels)
     if n == 0:
         return None
@@ -585,6 +589,7 @@ class Geometry:
     median_edge_m: float
     projected_area_m2: float
     negative_volume_mm3: float
+    box_normals: np.ndarray | None = None  # the box search's best face normals (rescored for subsets)
 
 
 def _min_area_rectangle(p2: np.ndarray) -> tuple[float, float]:
@@ -646,16 +651,27 @@ def box_extents(points: np.ndarray) -> np.ndarray:
     the minimum-area rectangle within that face's plane — on scipy's ``ConvexHull`` (the ``measure``
     command then never imports trimesh, 0.5 s) and coarse to fine: a wound bed is a sheet whose
     every vertex is on the hull (4000 facets for 2000 vertices, 4 s exhaustively), so the facet
-    normals are binned at ≈ 4.6° and screened on a subsample of ≤ 300 hull points with the in-plane
-    rotation sampled every 2° (vectorised), every facet within 5° of the 4 best bins is screened too,
-    and the 10 best are scored exactly (hull edges, rotating calipers).  Flat point sets get the minimum-area
-    rectangle in their plane and a zero third extent.
+    normals (up to sign: n and −n give the same box) are binned at ≈ 4.6° and screened on a
+    subsample of ≤ 300 hull points with the in-plane rotation sampled every 2° (vectorised), every
+    facet within 5° of the 4 best bins is screened too, and the 10 best are scored exactly (hull
+    edges, rotating calipers).  Flat point sets get the minimum-area rectangle in their plane and a
+    zero third extent.
+    """
+    return _box_search(points)[0]
+
+
+def _box_search(points: np.ndarray, normals: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray | None]:
+    """(extents largest first, the candidate face normals scored exactly) — see :func:`box_extents`.
+
+    With ``normals`` only those are scored (exactly): the leave-one-keyframe-out beds reuse the full
+    bed's 10 best normals (a bed that changes by a few faces keeps its box orientation), which took
+    the jackknife's box cost from 4 × 85 ms to 4 × 8 ms CPU on pis4.
     """
     from scipy.spatial import ConvexHull, QhullError
 
     p = np.asarray(points, float)
     if len(p) < 3:
-        return np.array([float(np.ptp(p @ _principal_axis(p))) if len(p) > 1 else 0.0, 0.0, 0.0])
+        return np.array([float(np.ptp(p @ _principal_axis(p))) if len(p) > 1 else 0.0, 0.0, 0.0]), None
     c = p.mean(axis=0)
     _, sv, vt = np.linalg.svd(p - c, full_matrices=False)
     scale = sv[0] if sv.size and sv[0] > 0 else 1.0
@@ -666,22 +682,28 @@ def box_extents(points: np.ndarray) -> np.ndarray:
             hull = None
         if hull is not None:
             hp = p[hull.vertices]
-            normals = np.unique(np.round(hull.equations[:, :3], 9), axis=0)
-            normals = normals / np.linalg.norm(normals, axis=1, keepdims=True)
-            normals = np.vstack([normals, vt])  # the principal axes as candidates too
-            keys = np.round(normals / 0.08).astype(np.int64)
-            _, rep = np.unique(keys, axis=0, return_index=True)
-            sub = hp[:: max(1, len(hp) // 300)]
-            approx = _approx_box_volumes(sub, normals[rep])
-            best = normals[rep[np.argsort(approx)[:4]]]
-            close = np.flatnonzero((normals @ best.T).max(axis=1) >= np.cos(np.deg2rad(5.0)))
-            approx = _approx_box_volumes(sub, normals[close])
-            final = close[np.argsort(approx)[:10]]
-            vol, ext = min((_box_for_normal(hp, normals[i]) for i in final), key=lambda r: r[0])
-            return np.sort(ext)[::-1]
+            if normals is None:
+                normals = hull.equations[:, :3]
+                # n and −n give the same box: one sign (the first clearly non-zero component positive)
+                flip = np.take_along_axis(normals, np.argmax(np.abs(normals) > 1e-6, axis=1)[:, None], 1) < 0
+                normals = np.where(flip, -normals, normals)
+                normals = np.unique(np.round(normals, 9), axis=0)
+                normals = normals / np.linalg.norm(normals, axis=1, keepdims=True)
+                normals = np.vstack([normals, vt])  # the principal axes as candidates too
+                keys = np.round(normals / 0.08).astype(np.int64)
+                _, rep = np.unique(keys, axis=0, return_index=True)
+                sub = hp[:: max(1, len(hp) // 300)]
+                approx = _approx_box_volumes(sub, normals[rep])
+                best = normals[rep[np.argsort(approx, kind="stable")[:4]]]
+                close = np.flatnonzero(np.abs(normals @ best.T).max(axis=1) >= np.cos(np.deg2rad(5.0)))
+                approx = _approx_box_volumes(sub, normals[close])
+                normals = normals[close[np.argsort(approx, kind="stable")[:10]]]
+            scored = [_box_for_normal(hp, n) for n in normals]
+            i = min(range(len(scored)), key=lambda j: scored[j][0])
+            return np.sort(scored[i][1])[::-1], np.asarray(normals)
     q = (p - c) @ vt.T  # flat (or degenerate): rectangle in the principal plane
     w, l = _min_area_rectangle(q[:, :2])
-    return np.sort(np.array([w, l, float(np.ptp(q[:, 2])) if q.shape[1] > 2 else 0.0]))[::-1]
+    return np.sort(np.array([w, l, float(np.ptp(q[:, 2])) if q.shape[1] > 2 else 0.0]))[::-1], None
 
 
 def _surface_extent(cap: SkinCap, pts_local: np.ndarray, axis: int) -> float:
@@ -701,11 +723,17 @@ def _surface_extent(cap: SkinCap, pts_local: np.ndarray, axis: int) -> float:
 
 def measure_geometry(mesh: Mesh, face_labels: np.ndarray, head: HeadDirection, *,
                      topology: MeshTopology | None = None, config: MeasurementConfig = MeasurementConfig(),
-                     bed_rank: int = 0, bed_face: int | None = None) -> Geometry | str:
-    """The measurements of one labelling; a string says why there are none."""
+                     bed_rank: int = 0, bed_face: int | None = None, face_areas: np.ndarray | None = None,
+                     box_normals: np.ndarray | None = None) -> Geometry | str:
+    """The measurements of one labelling; a string says why there are none.
+
+    ``box_normals``: score the box only with a face normal to these directions (the candidates of an
+    earlier full search, see :func:`box_extents`) instead of searching.
+    """
     topo = topology or MeshTopology(mesh.faces)
+    areas = mesh.face_areas_m2() if face_areas is None else face_areas
     bed = select_bed(mesh, face_labels, topology=topo, rank=bed_rank, face=bed_face,
-                     hole_fill_fraction=config.hole_fill_fraction)
+                     hole_fill_fraction=config.hole_fill_fraction, face_areas=areas)
     if bed is None:
         return "no wound faces on the mesh"
     if np.count_nonzero(bed.faces) < config.min_bed_faces:
@@ -716,25 +744,25 @@ def measure_geometry(mesh: Mesh, face_labels: np.ndarray, head: HeadDirection, *
         return str(exc)
     h = np.asarray(head.vector_camera)
     cap, head_norm = fit_skin_cap(mesh, bed.faces, boundary.smoothed_m, h, config=config)
-    bf = mesh.faces[bed.faces]
-    vids = np.unique(bf)
-    V = mesh.vertices_m
-    ext = box_extents(V[vids])
-    # depth and volume
+    bf_mesh = mesh.faces[bed.faces]
+    vids, bf = np.unique(bf_mesh, return_inverse=True)  # bf: the bed's faces in bed-vertex numbering
+    bf = bf.reshape(-1, 3)
+    V = mesh.vertices_m[vids]
+    ext, box_cands = _box_search(V, box_normals)
+    # depth and volume (bed vertices only)
     q = cap.to_local(V)
-    depth_v = np.zeros(mesh.n_vertices)
-    foot = q.copy()
     if np.isfinite(cap.residual_rms_m):
-        depth_v[vids], foot[vids] = cap.depth_below(q[vids])
+        depth_v = cap.depth_below(q)[0]
         hdiff = cap.height(q[:, 0], q[:, 1]) - q[:, 2]
     else:
-        hdiff = np.zeros(mesh.n_vertices)
+        depth_v = np.zeros(len(vids))
+        hdiff = np.zeros(len(vids))
     tri = q[bf]
     proj = 0.5 * np.abs((tri[:, 1, 0] - tri[:, 0, 0]) * (tri[:, 2, 1] - tri[:, 0, 1])
                         - (tri[:, 2, 0] - tri[:, 0, 0]) * (tri[:, 1, 1] - tri[:, 0, 1]))
     # mean depth: the depth averaged over the bed's surface area (as the phantom's ground truth);
     # volume / opening area would be larger on a bowl (the bed's area exceeds the opening's)
-    bed_area = mesh.face_areas_m2()[bed.faces]
+    bed_area = areas[bed.faces]
     face_depth = depth_v[bf].mean(axis=1)
     mean_depth = float(np.sum(bed_area * face_depth) / max(bed_area.sum(), 1e-300))
     signed_vol = proj * hdiff[bf].mean(axis=1)
@@ -743,7 +771,6 @@ def measure_geometry(mesh: Mesh, face_labels: np.ndarray, head: HeadDirection, *
     pts = cap.to_local(boundary.sample(1024))
     length = _surface_extent(cap, pts, 0)
     width = _surface_extent(cap, pts, 1)
-    areas = mesh.face_areas_m2()
     e = np.linalg.norm(V[bf[:, [1, 2, 0]]] - V[bf], axis=2)
     vals = {
         "perimeter_mm": boundary.perimeter_m * 1e3,
@@ -753,12 +780,13 @@ def measure_geometry(mesh: Mesh, face_labels: np.ndarray, head: HeadDirection, *
         "box_depth_mm": float(ext[2]) * 1e3,
         "length_mm": length * 1e3,
         "width_mm": width * 1e3,
-        "max_depth_mm": max(float(depth_v[vids].max()), 0.0) * 1e3,
+        "max_depth_mm": max(float(depth_v.max()), 0.0) * 1e3,
         "mean_depth_mm": max(mean_depth, 0.0) * 1e3,
         "volume_mm3": max(volume, 0.0) * 1e9,
     }
     return Geometry(vals, bed, boundary, cap, head_norm, cap.axes[0].copy(), vids, float(e.min()),
-                    float(np.median(e)), float(proj.sum()), float(-signed_vol[signed_vol < 0].sum()) * 1e9)
+                    float(np.median(e)), float(proj.sum()), float(-signed_vol[signed_vol < 0].sum()) * 1e9,
+                    box_cands)
 
 
 def propagated_uncertainty(g: Geometry, *, surface_sigma_m: float = 0.0) -> dict[str, float]:
@@ -858,8 +886,9 @@ def measure_wound(mesh: Mesh, labels: WoundLabels | np.ndarray, *,
     extra: dict[str, Any] = {"head_direction": head.to_dict(), "other_beds": {"count": 0, "areas_mm2": []}}
     if q.status == "rejected":
         return MeasureOutcome(Measurements(quality=q, extra=extra), None, face_labels)
+    areas = mesh.face_areas_m2()
     g = measure_geometry(mesh, face_labels, head, topology=topo, config=config, bed_rank=bed_rank,
-                         bed_face=bed_face)
+                         bed_face=bed_face, face_areas=areas)
     if isinstance(g, str):
         q.downgrade("rejected", g)
         return MeasureOutcome(Measurements(quality=q, extra=extra), None, face_labels)
@@ -877,7 +906,7 @@ def measure_wound(mesh: Mesh, labels: WoundLabels | np.ndarray, *,
                 subsets.append(dict(vals))
                 ok_subsets.append(dict(vals))
                 continue
-            sg = _subset_geometry(mesh, sub_labels, head, topo, config, g)
+            sg = _subset_geometry(mesh, sub_labels, head, topo, config, g, areas)
             subsets.append(None if isinstance(sg, str) else sg.values_mm)
             if not isinstance(sg, str):
                 ok_subsets.append(sg.values_mm)
@@ -953,7 +982,7 @@ def measure_wound(mesh: Mesh, labels: WoundLabels | np.ndarray, *,
     return MeasureOutcome(m, g, face_labels, subsets)
 
 
-def _subset_geometry(mesh, face_labels, head, topo, config, full: Geometry) -> Geometry | str:
+def _subset_geometry(mesh, face_labels, head, topo, config, full: Geometry, areas) -> Geometry | str:
     """The same bed in a re-voted labelling: the region overlapping the full bed most."""
     n, lab = topo.components(face_labels)
     if n == 0:
@@ -962,4 +991,5 @@ def _subset_geometry(mesh, face_labels, head, topo, config, full: Geometry) -> G
     if ov.max() == 0:
         return "the bed vanished"
     face = int(np.flatnonzero((lab == int(np.argmax(ov))) & full.bed.faces)[0])
-    return measure_geometry(mesh, face_labels, head, topology=topo, config=config, bed_face=face)
+    return measure_geometry(mesh, face_labels, head, topology=topo, config=config, bed_face=face,
+                            face_areas=areas, box_normals=full.box_normals)

@@ -58,7 +58,9 @@ class TransferConfig:
     border_margin_px: a wound pixel this close to the image edge means the wound is cut by the border.
     border_weight: vote weight of a keyframe whose wound is cut by the border (1 = no penalty).
     face_rule: "majority" (≥ 2 of 3 vertices), "all" (3 of 3) or "any" (≥ 1 of 3).
-    crop_margin_m: points farther than this outside the mesh's bounding box are not lifted.
+    crop_margin_m: points farther than this outside the voting region (and the mesh's box) are not lifted.
+    roi_margin_m: mesh vertices farther than this outside the box of all keyframes' wound points do
+        not vote (they are not wound); at least ``max_distance_m``.
     """
 
     k: int = 9
@@ -68,6 +70,7 @@ class TransferConfig:
     border_weight: float = 0.5
     face_rule: FaceRule = "majority"
     crop_margin_m: float = 0.01
+    roi_margin_m: float = 0.01
 
     def __post_init__(self) -> None:
         if self.k < 1:
@@ -80,6 +83,9 @@ class TransferConfig:
             raise InputError(f"transfer face_rule: expected majority, all or any, got {self.face_rule!r}")
         if self.max_distance_m <= 0:
             raise InputError(f"transfer max_distance_m: expected > 0, got {self.max_distance_m}")
+        if self.roi_margin_m < self.max_distance_m:
+            raise InputError(f"transfer roi_margin_m: expected >= max_distance_m ({self.max_distance_m}), "
+                             f"got {self.roi_margin_m}")
 
 
 @dataclass
@@ -117,7 +123,7 @@ class KeyframeDiagnostics:
     wound_points: int
     border_cut: bool
     weight: float
-    covered_vertices: int  # mesh vertices with one of this keyframe's points within max_distance_m
+    covered_vertices: int  # voting vertices (near the wound) with one of this keyframe's points within max_distance_m
     agreement_iou: float | None  # IoU of this keyframe's own labels with the consensus, on the vertices it covers
 
     def to_dict(self) -> dict:
@@ -149,42 +155,62 @@ class TransferDiagnostics:
 
 @dataclass
 class TransferVotes:
-    """The per-keyframe nearest neighbours of every mesh vertex, kept to re-vote any subset of keyframes.
+    """The per-keyframe nearest neighbours of the mesh vertices near the wound, kept to re-vote any subset.
 
-    ``dist[j]``, ``label[j]``: (V, k) distances and wound labels of keyframe j's k nearest points.
+    ``vertices``: indices of the mesh vertices that vote (those within ``roi_margin_m`` of the box
+    of all keyframes' wound points); every other vertex is not wound and not covered.
+    ``dist[j]``, ``label[j]``: (R, k) distances and wound labels of keyframe j's k nearest points,
+    sorted by distance, for the R voting vertices.
     """
 
     keyframe_indices: list[int]
     weights: np.ndarray  # (J,)
-    dist: np.ndarray  # (J, V, k)
-    label: np.ndarray  # (J, V, k) bool
+    dist: np.ndarray  # (J, R, k)
+    label: np.ndarray  # (J, R, k) bool
     faces: np.ndarray
     config: TransferConfig
+    vertices: np.ndarray | None = None  # (R,) mesh vertex ids; None = every vertex
+    n_vertices: int | None = None
+    _cache: dict = field(default_factory=dict, repr=False, compare=False)
 
     def vertex_votes(self, use: Sequence[int] | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """(wound vote fraction per vertex 0..1, covered per vertex) from the keyframes at positions ``use``."""
-        J, V, k = self.dist.shape
+        """(wound vote fraction per mesh vertex 0..1, covered per vertex) from the keyframes at positions ``use``."""
+        J, R, k = self.dist.shape
         sel = np.arange(J) if use is None else np.asarray(list(use), int)
-        if sel.size == 0:
-            return np.zeros(V), np.zeros(V, bool)
-        d = self.dist[sel].transpose(1, 0, 2).reshape(V, -1)  # (V, |sel|*k)
-        lab = self.label[sel].transpose(1, 0, 2).reshape(V, -1)
-        w = np.repeat(self.weights[sel], k)[None, :].repeat(V, axis=0)
-        kk = min(self.config.k, d.shape[1])
-        order = np.argpartition(d, kk - 1, axis=1)[:, :kk]  # the pooled k nearest
-        d = np.take_along_axis(d, order, 1)
-        lab = np.take_along_axis(lab, order, 1)
-        w = np.take_along_axis(w, order, 1)
+        key = tuple(sel.tolist())
+        if key in self._cache:
+            frac, covered = self._cache[key]
+            return frac.copy(), covered.copy()
+        V = self.n_vertices if self.n_vertices is not None else R
+        frac_full, cov_full = np.zeros(V), np.zeros(V, bool)
+        if sel.size == 0 or R == 0:
+            return frac_full, cov_full
+        kk = min(self.config.k, sel.size * k)
+        if sel.size == 1:  # one keyframe's list is already its k nearest, sorted
+            d, lab = self.dist[sel[0]], self.label[sel[0]]
+            w = np.full(d.shape, float(self.weights[sel[0]]))
+        else:
+            d = self.dist[sel].transpose(1, 0, 2).reshape(R, -1)  # (R, |sel|*k)
+            lab = self.label[sel].transpose(1, 0, 2).reshape(R, -1)
+            # the pooled k nearest; a stable sort so that ties between keyframes at exactly the same
+            # distance are broken by keyframe order, the same on every run and every machine
+            order = np.argsort(d, axis=1, kind="stable")[:, :kk]
+            d = np.take_along_axis(d, order, 1)
+            lab = np.take_along_axis(lab, order, 1)
+            w = self.weights[sel][order // k]
         near = d <= self.config.max_distance_m
         covered = near.any(axis=1)
         # A vertex with a near neighbour votes with its near ones only; one with none votes with all k.
-        use_w = np.where(near | ~covered[:, None], w, 0.0)
-        use_w = np.where(np.isfinite(d), use_w, 0.0)
+        use_w = np.where((near | ~covered[:, None]) & np.isfinite(d), w, 0.0)
         total = use_w.sum(axis=1)
         wound = (use_w * lab).sum(axis=1)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            frac = np.where(total > 0, wound / np.maximum(total, 1e-300), 0.0)
-        return frac, covered
+        frac = np.where(total > 0, wound / np.maximum(total, 1e-300), 0.0)
+        if self.vertices is None:
+            frac_full, cov_full = frac, covered
+        else:
+            frac_full[self.vertices], cov_full[self.vertices] = frac, covered
+        self._cache[key] = (frac_full, cov_full)
+        return frac_full.copy(), cov_full.copy()
 
     def labels(self, use: Sequence[int] | None = None) -> WoundLabels:
         frac, _ = self.vertex_votes(use)
@@ -207,27 +233,64 @@ class TransferResult:
 
 
 def lift_keyframe(view: KeyframeView, intrinsics: CameraIntrinsics, *, stride: int = 2,
-                  bounds_m: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """A keyframe's valid depth pixels → (points (N, 3) in the reference frame, wound label (N,))."""
+                  bounds_m: np.ndarray | None = None, window_px: tuple[int, int, int, int] | None = None,
+                  only_wound: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """A keyframe's valid depth pixels → (points (N, 3) in the reference frame, wound label (N,)).
+
+    ``window_px`` = (u0, v0, u1, v1), end-exclusive: lift only that part of the image;
+    ``only_wound``: lift only the mask's pixels; ``bounds_m`` (2, 3): keep the points inside that box.
+    """
     H, W = view.depth_m.shape
     if (H, W) != (intrinsics.height, intrinsics.width):
         raise InputError(f"keyframe {view.index}: depth is {W}x{H}, intrinsics say "
                          f"{intrinsics.width}x{intrinsics.height}")
-    vv, uu = np.mgrid[0:H:stride, 0:W:stride]
-    z = view.depth_m[vv, uu]
+    u0, v0, u1, v1 = window_px if window_px is not None else (0, 0, W, H)
+    u0, v0 = u0 - u0 % stride, v0 - v0 % stride  # on the full image's pixel grid of that stride
+    z = view.depth_m[v0:v1:stride, u0:u1:stride]
     ok = np.isfinite(z) & (z > 0)
-    u, v, z = uu[ok], vv[ok], z[ok]
+    if only_wound:
+        ok &= view.mask[v0:v1:stride, u0:u1:stride]
+    v, u = np.nonzero(ok)
+    z = z[v, u]
+    u, v = u * stride + u0, v * stride + v0
     lab = view.mask[v, u]
-    pts = apply(view.T_reference_keyframe, intrinsics.backproject(u, v, z))
+    p = intrinsics.backproject(u, v, z)
+    T = view.T_reference_keyframe
+    # explicit products, not p @ R.T: an (N, 3) @ (3, 3) matmul went through multithreaded BLAS at
+    # 64 ms wall / 26 ms CPU for 77k points on the shared 2-core machine; this takes 3 ms
+    pts = np.einsum("ij,nj->ni", T[:3, :3], p) + T[:3, 3]
     if bounds_m is not None:
         keep = np.all((pts >= bounds_m[0]) & (pts <= bounds_m[1]), axis=1)
         pts, lab = pts[keep], lab[keep]
     return pts, lab
 
 
+def _window_of_box(box_m: np.ndarray, view: KeyframeView, intrinsics: CameraIntrinsics
+                   ) -> tuple[int, int, int, int] | None:
+    """The pixel window (u0, v0, u1, v1) of a keyframe that sees the reference-frame box (2, 3); None = empty."""
+    corners = np.array([[box_m[i, 0], box_m[j, 1], box_m[k, 2]] for i in (0, 1) for j in (0, 1) for k in (0, 1)])
+    T = np.linalg.inv(view.T_reference_keyframe)
+    c = corners @ T[:3, :3].T + T[:3, 3]
+    W, H = intrinsics.width, intrinsics.height
+    if np.any(c[:, 2] <= 1e-6):  # the box reaches behind the camera: the whole image
+        return 0, 0, W, H
+    uv = intrinsics.project(c)
+    u0, v0 = np.floor(uv.min(axis=0)).astype(int)
+    u1, v1 = np.ceil(uv.max(axis=0)).astype(int) + 1
+    u0, v0, u1, v1 = max(u0, 0), max(v0, 0), min(u1, W), min(v1, H)
+    return None if u0 >= u1 or v0 >= v1 else (int(u0), int(v0), int(u1), int(v1))
+
+
 def transfer_labels(mesh: Mesh, views: Sequence[KeyframeView], intrinsics: CameraIntrinsics, *,
                     config: TransferConfig = TransferConfig()) -> TransferResult:
     """Label the mesh's vertices and faces from the keyframes' masks (the reference K-NN method).
+
+    Only the mesh around the wound votes: the vertices within ``roi_margin_m`` of the box of all
+    keyframes' wound points, from the points of each keyframe within ``crop_margin_m`` of that
+    region (the part of its image that sees it).  That is the full method's result for every vertex
+    with a point within ``max_distance_m`` (the points it drops are farther than that from every
+    voting vertex); a vertex outside the region has no wound point within ``roi_margin_m`` and is not
+    wound.  pis4 (29k vertices, 4 keyframes): 1.0 s → see the module docstring for the figures.
 
     Raises :class:`InputError` for an empty mesh or no keyframes; a keyframe with no valid depth
     simply contributes nothing (its diagnostics say so).
@@ -239,41 +302,60 @@ def transfer_labels(mesh: Mesh, views: Sequence[KeyframeView], intrinsics: Camer
     if not views:
         raise InputError("label transfer: no keyframes given")
     V, k = mesh.n_vertices, config.k
-    lo = mesh.vertices_m.min(axis=0) - config.crop_margin_m
-    hi = mesh.vertices_m.max(axis=0) + config.crop_margin_m
+    mesh_box = np.stack([mesh.vertices_m.min(axis=0) - config.crop_margin_m,
+                         mesh.vertices_m.max(axis=0) + config.crop_margin_m])
+    wound = [lift_keyframe(v, intrinsics, stride=1, bounds_m=mesh_box, only_wound=True)[0] for v in views]
+    wound_all = np.concatenate(wound) if any(len(w) for w in wound) else np.zeros((0, 3))
     J = len(views)
-    dist = np.full((J, V, k), np.inf)
-    label = np.zeros((J, V, k), bool)
+    if len(wound_all):
+        roi = np.stack([wound_all.min(axis=0) - config.roi_margin_m, wound_all.max(axis=0) + config.roi_margin_m])
+        vids = np.flatnonzero(np.all((mesh.vertices_m >= roi[0]) & (mesh.vertices_m <= roi[1]), axis=1))
+        if len(vids):
+            roi = np.stack([mesh.vertices_m[vids].min(axis=0), mesh.vertices_m[vids].max(axis=0)])
+        pts_box = np.stack([np.maximum(roi[0] - config.crop_margin_m, mesh_box[0]),
+                            np.minimum(roi[1] + config.crop_margin_m, mesh_box[1])])
+    else:  # no wound anywhere: nothing to vote on
+        vids, pts_box = np.zeros(0, int), None
+    R = len(vids)
+    query = mesh.vertices_m[vids]
+    dist = np.full((J, R, k), np.inf)
+    label = np.zeros((J, R, k), bool)
     weights = np.ones(J)
     diags = []
-    covered_by = np.zeros((J, V), bool)
+    covered_by = np.zeros((J, R), bool)
     for j, view in enumerate(views):
-        pts, lab = lift_keyframe(view, intrinsics, stride=config.pixel_stride, bounds_m=np.stack([lo, hi]))
         cut = wound_touches_border(view.mask, config.border_margin_px)
         weights[j] = config.border_weight if cut else 1.0
+        win = None if pts_box is None else _window_of_box(pts_box, view, intrinsics)
+        if win is None or R == 0:
+            pts, lab = np.zeros((0, 3)), np.zeros(0, bool)
+        else:
+            pts, lab = lift_keyframe(view, intrinsics, stride=config.pixel_stride, bounds_m=pts_box, window_px=win)
         if len(pts):
             kk = min(k, len(pts))
-            d, idx = cKDTree(pts).query(mesh.vertices_m, k=kk)
-            d, idx = d.reshape(V, kk), idx.reshape(V, kk)
+            d, idx = cKDTree(pts).query(query, k=kk)
+            d, idx = d.reshape(R, kk), idx.reshape(R, kk)
             dist[j, :, :kk] = d
             label[j, :, :kk] = lab[idx]
             covered_by[j] = d[:, 0] <= config.max_distance_m
         diags.append(KeyframeDiagnostics(view.index, int(len(pts)), int(lab.sum()), cut, float(weights[j]),
                                          int(covered_by[j].sum()), None))
-    votes = TransferVotes([v.index for v in views], weights, dist, label, mesh.faces, config)
+    votes = TransferVotes([v.index for v in views], weights, dist, label, mesh.faces, config, vids, V)
     frac, covered = votes.vertex_votes()
     consensus = frac > 0.5
     labels = WoundLabels(face_labels_from_vertices(mesh.faces, consensus, config.face_rule), consensus, frac)
     for j, dg in enumerate(diags):
-        own = votes.vertex_votes([j])[0] > 0.5
+        own = votes.vertex_votes([j])[0][vids] > 0.5
         seen = covered_by[j]
-        inter = np.count_nonzero(own & consensus & seen)
-        union = np.count_nonzero((own | consensus) & seen)
+        cons = consensus[vids]
+        inter = np.count_nonzero(own & cons & seen)
+        union = np.count_nonzero((own | cons) & seen)
         dg.agreement_iou = inter / union if union else None
     nw = max(int(consensus.sum()), 1)
     coverage = float(np.count_nonzero(covered & consensus)) / nw if consensus.any() else 0.0
     margin = float(np.abs(frac[consensus] - 0.5).mean() * 2) if consensus.any() else 0.0
     diag = TransferDiagnostics(diags, coverage, margin)
-    log.info("label transfer: %d of %d vertices wound, %d of %d faces; coverage %.2f; border-cut keyframes %s",
-             int(consensus.sum()), V, int(labels.face_labels.sum()), mesh.n_faces, coverage, diag.border_cut)
+    log.info("label transfer: %d of %d vertices wound (%d voting), %d of %d faces; coverage %.2f; "
+             "border-cut keyframes %s", int(consensus.sum()), V, R, int(labels.face_labels.sum()), mesh.n_faces,
+             coverage, diag.border_cut)
     return TransferResult(labels, diag, votes)

@@ -1,0 +1,68 @@
+"""``woundview bench …`` — benchmarks (accuracy and seconds), never part of the test run."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from ._common import Progress, user_errors
+
+
+def _csv(choices):
+    def parse(ctx, param, value):
+        if value is None:
+            return None
+        items = tuple(v.strip() for v in value.split(",") if v.strip())
+        bad = [v for v in items if v not in choices]
+        if bad or not items:
+            raise click.BadParameter(f"expected a comma-separated subset of {', '.join(choices)}, got {value!r}")
+        return items
+
+    return parse
+
+
+@click.group()
+def bench() -> None:
+    """Benchmarks against the phantom's ground truth (tables in Markdown on stdout)."""
+
+
+@bench.command("reconstruct")
+@click.option("--presets", default=None, callback=_csv(("pis3", "pis4", "sd", "heel", "flat", "bowl")),
+              help="Comma-separated phantom presets (default: pis3,pis4,sd,heel,flat).")
+@click.option("--frames", type=click.IntRange(min=4), default=40, show_default=True)
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--registrations", default=None, callback=_csv(("odometry", "markers")),
+              help="Default: odometry,markers.")
+@click.option("--meshers", default=None, callback=_csv(("bspline", "poisson", "ball-pivoting", "alpha-shape")),
+              help="Default: all four.")
+@click.option("--no-yardsticks", is_flag=True, help="Leave out the single-frame and Open3D-out-of-the-box rows.")
+@click.option("--out", "out_file", type=click.Path(dir_okay=False), default=None,
+              help="Also write the table (with the machine) to this Markdown file.")
+def bench_reconstruct(presets, frames, seed, registrations, meshers, no_yardsticks, out_file) -> None:
+    """Every registration x mesher on the phantom presets, with the two yardsticks."""
+    _run(presets, frames, seed, registrations, meshers, no_yardsticks, out_file)
+
+
+@user_errors
+def _run(presets, frames, seed, registrations, meshers, no_yardsticks, out_file) -> None:
+    from ..bench import machine
+    from ..bench.reconstruct import PRESETS, format_table, run_reconstruction_benchmark
+    from ..meshing import MESHERS
+
+    before = machine()
+    with Progress("benchmark") as progress:
+        rows = run_reconstruction_benchmark(presets or PRESETS, frames=frames, seed=seed,
+                                            registrations=registrations or ("odometry", "markers"),
+                                            meshers=meshers or MESHERS, yardsticks=not no_yardsticks,
+                                            progress=progress)
+    after = machine()
+    cmd = (f"woundview bench reconstruct --frames {frames} --seed {seed}"
+           + (f" --presets {','.join(presets)}" if presets else ""))
+    text = (f"{format_table(rows)}\n\nCommand: `{cmd}`. Machine: {before['cpu']}, {before['cores']} cores, "
+            f"Python {before['python']}; 1-minute load {before.get('load_1min', '?')} before and "
+            f"{after.get('load_1min', '?')} after. AD, HD, HD90 in mm, raw (no ICP) unless stated; "
+            f"max bed disp. = worst kept keyframe's mean wound-bed displacement (mm).\n")
+    click.echo(text)
+    if out_file:
+        Path(out_file).write_text(text)

@@ -1,0 +1,54 @@
+"""Identical inputs give identical measurements: twice in one process and in two processes.
+
+The reconstruction is kept out (the analytic skin mesh and exact poses of test_measure_transfer):
+Open3D's multithreaded odometry is not bit-reproducible (see docs/measurements.md, "Determinism"),
+and these tests pin that transfer + measurement add no variation of their own.  The grid mesh seen
+square-on puts many lifted points at exactly equal distances from a vertex, so K-NN ties are exercised.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from test_measure_transfer import K, skin_mesh, sweep
+from woundview.measurement import measure_wound
+from woundview.transfer import transfer_labels
+
+HERE = Path(__file__).resolve().parent
+
+
+def _measure() -> dict:
+    mesh, _, _ = skin_mesh(spacing=0.0015)
+    res = transfer_labels(mesh, sweep(), K)
+    out = measure_wound(mesh, res.labels, transfer=res)
+    d = out.measurements.to_dict()
+    d["boundary"] = out.boundary_json()["points"]
+    d["vertex_votes"] = res.labels.vertex_votes.round(12).tolist()
+    return json.loads(json.dumps(d, default=float))
+
+
+def test_two_runs_in_one_process_are_identical():
+    a, b = _measure(), _measure()
+    assert a["quality"]["status"] == "ok"
+    assert a == b
+
+
+def test_two_processes_with_different_hash_seeds_agree():
+    code = ("import json, sys; sys.path.insert(0, %r); from test_measure_determinism import _measure; "
+            "print(json.dumps(_measure()))" % str(HERE))
+    outs = []
+    for seed in ("1", "12345"):
+        env = dict(os.environ, PYTHONHASHSEED=seed)
+        r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=HERE,
+                           timeout=300)
+        assert r.returncode == 0, r.stderr[-2000:]
+        outs.append(json.loads(r.stdout.strip().splitlines()[-1]))
+    assert outs[0] == outs[1]
+    here = _measure()
+    assert here["area_mm2"] == outs[0]["area_mm2"] and np.array_equal(here["boundary"], outs[0]["boundary"])

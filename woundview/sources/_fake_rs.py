@@ -15,10 +15,10 @@ librealsense's):
 * ``usb_type="2.1"`` — the device reports a USB 2 link;
   ``resolve_fails=True`` — ``start`` raises ``Couldn't resolve requests``
   (as a USB 2 link does for 640×480 depth+colour at 30 fps);
-* ``timeout_after=k`` — after k framesets, ``wait_for_frames`` raises
+* ``timeout_after=k`` — after k frame pairs, ``wait_for_frames`` raises
   ``Frame didn't arrive within 5000`` (the camera was unplugged);
-* ``stale_after=k, stale_repeats=m`` — after k framesets the last one is handed
-  out again m times (same frame numbers), then the stream goes on.
+* ``stale_after=k, stale_repeats=m`` — after k frame pairs the last frameset is
+  handed out again m times (same frame numbers), then the stream goes on.
 
 A requested size other than the capture's cannot be resolved.  A config with
 ``enable_record_to_file`` gets a real ``.db3`` of the frames delivered, written
@@ -77,16 +77,15 @@ class FakePipeline:
 
     def start(self, config: FakeConfig | None = None) -> FakeProfile:
         s, rs = self.script, _rs()
+        self.config = config = config or FakeConfig()
         if s.no_device:
             raise RuntimeError("No device connected")
         if s.resolve_fails:
             raise RuntimeError("Couldn't resolve requests")
-        config = config or FakeConfig()
         K = s.capture.intrinsics
         for stream, w, h, fmt, fps in config.streams:
             if (w, h) != (K.width, K.height):
                 raise RuntimeError("Couldn't resolve requests")
-        self.config = config
         info = {"name": "Intel RealSense D435 (substitute)", "serial_number": s.serial,
                 "firmware_version": "5.16.0.1", "usb_type_descriptor": s.usb_type, "product_line": "D400"}
         self._device, parts = _software_camera(rs, K, K, 1.0 / s.capture.depth_scale, info, fps=s.fps)
@@ -96,11 +95,10 @@ class FakePipeline:
             sensor.open(profile)
             sensor.start(self._sync)
         self._keep: list[np.ndarray] = []
-        self._sent = 0          # framesets handed out (fresh or stale)
+        self._stale_sent = 0    # stale repeats handed out
         self._next = 0          # next capture frame to inject
         self._last = None
         self.started = True
-        s.pipelines.append(self)
         return FakeProfile(self._device, {k: p for k, (_, p) in parts.items()})
 
     def get_active_profile(self) -> FakeProfile:
@@ -116,21 +114,21 @@ class FakePipeline:
         s = self.script
         if not self.started or self.stopped:
             raise RuntimeError("wait_for_frames cannot be called before start()")
-        if s.timeout_after is not None and self._sent >= s.timeout_after:
-            return False, None
-        if s.stale_after is not None and self._last is not None and \
-                s.stale_after <= self._sent < s.stale_after + s.stale_repeats:
-            self._sent += 1
-            return True, self._last  # the very same frames again, as a camera going away can send
+        # what the syncer still holds of frames already sent (at the start it splits the first pair)
         ok, fs = self._sync.try_wait_for_frames(0) if self._next else (False, None)
         if not ok:
+            if s.stale_after is not None and self._last is not None and self._next >= s.stale_after and \
+                    self._stale_sent < s.stale_repeats:
+                self._stale_sent += 1
+                return True, self._last  # the very same frames again, as a camera going away can send
+            if s.timeout_after is not None and self._next >= s.timeout_after:
+                return False, None  # unplugged: nothing more comes
             self._inject()
             ok, fs = self._sync.try_wait_for_frames(int(timeout_ms))
             if not ok:
                 return False, None
         fs.keep()
         self._last = fs
-        self._sent += 1
         return True, fs
 
     def poll_for_frames(self):
@@ -185,4 +183,6 @@ class FakeRealSense:
         self.pipelines: list[FakePipeline] = []
 
     def __call__(self) -> tuple[FakePipeline, FakeConfig]:
-        return FakePipeline(self), FakeConfig()
+        pipe = FakePipeline(self)
+        self.pipelines.append(pipe)
+        return pipe, FakeConfig()

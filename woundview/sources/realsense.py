@@ -19,8 +19,10 @@ and measured here):
 * Starting playback through ``rs.pipeline`` and calling ``set_real_time(False)``
   afterwards lost 1–5 of the first frames in 6 of 12 runs of a 60-frame file.
   Loading the file with ``rs.context().load_device``, switching real time off
-  *before* the sensors start and feeding them into an ``rs.syncer`` lost none
-  in every run — that is what :class:`RecordingSource` does.
+  *before* the sensors start and feeding them into an ``rs.syncer`` keeps every
+  frame once both sensors listen; the few frames the file holds for the second
+  sensor before it starts can still be lost (1 run in 6), which shows as a lone
+  frame without a partner before the first pair — then playback starts again.
 * The syncer hands out the very first depth and colour frames as two
   one-frame sets (it has not seen both streams yet); :class:`_Pairer` joins
   them with an ``rs.processing_block`` so frame 0 is kept.
@@ -57,6 +59,11 @@ D435_BASELINE_MM = 50.0         # the D435's stereo baseline (the "Stereo Baseli
 WAIT_TIMEOUT_MS = 5000          # librealsense's own default for wait_for_frames
 MAX_STALE_IN_A_ROW = 30         # one second at 30 fps of the same frame number → the camera is gone
 PLAYBACK_STALL_S = 10.0         # no frame and not at the end for this long → the recording is damaged
+START_ATTEMPTS = 5              # playback restarts when frames were lost while its sensors started
+
+
+class _StartLost(Exception):
+    """Frames were lost while playback started (internal: the playback is started again)."""
 
 
 class StreamInterrupted(DeviceError):
@@ -326,6 +333,7 @@ class _Pairer:
         self.rs = rs
         self.tolerance_ms = 500.0 / max(fps, 1.0)
         self.held = None
+        self.dropped = 0  # lone frames that never found a partner
         self._other = None
         self._queue = rs.frame_queue(1)
 
@@ -342,6 +350,7 @@ class _Pairer:
             if self.held is not None:
                 log.debug("dropped an unpaired %s frame", self.held.get_profile().stream_type())
                 self.held = None
+                self.dropped += 1
             return fs
         lone = None
         for f in fs:
@@ -359,6 +368,7 @@ class _Pairer:
             return joined.as_frameset()
         if held is not None:
             log.debug("dropped an unpaired %s frame", held.get_profile().stream_type())
+            self.dropped += 1
         lone.keep()
         self.held = lone
         return None
@@ -479,15 +489,33 @@ class RecordingSource:
         yield from self._frames(None)
 
     def _frames(self, progress, max_frames: int | None = None) -> Iterator[RGBDFrame]:
+        # The two sensors start one after the other; frames the file holds for the second one before it
+        # listens are lost (1 run in 6).  Pausing playback around the starts avoids that but makes
+        # librealsense block for 10 s now and then (its "timeout waiting for pause", issue 12518).  So:
+        # start without pausing, and if a lone frame was dropped before the first pair, start again.
+        for attempt in range(START_ATTEMPTS):
+            restart = attempt < START_ATTEMPTS - 1
+            frames = self._play(progress, max_frames, restart_on_start_loss=restart)
+            try:
+                first = next(frames)
+            except _StartLost:
+                log.debug("%s: frames lost while playback started; starting again", self.path)
+                continue
+            yield first
+            yield from frames
+            return
+
+    def _play(self, progress, max_frames: int | None, *, restart_on_start_loss: bool) -> Iterator[RGBDFrame]:
         rs = _rs()
         dev, (dsensor, dprof), (csensor, cprof) = self._load(rs)
         playback = dev.as_playback()
-        playback.set_real_time(False)  # before the sensors start, or the first frames are lost
+        playback.set_real_time(False)  # before the sensors start: every frame, as fast as we take them
         sync = rs.syncer(2)
         sensors = [dsensor] if dsensor == csensor else [dsensor, csensor]
         make = _FrameMaker(rs, dprof, cprof, self.depth_scale_m, filters=self.filters, where=str(self.path))
         pair = _Pairer(rs, self.fps)
         duration_ns = max(1, int(playback.get_duration().total_seconds() * 1e9))
+        index = 0
         try:
             if len(sensors) == 1:
                 dsensor.open([dprof, cprof])
@@ -496,7 +524,7 @@ class RecordingSource:
                 csensor.open(cprof)
             for s in sensors:
                 s.start(sync)
-            index, idle_since = 0, time.monotonic()
+            idle_since = time.monotonic()
             while max_frames is None or index < max_frames:
                 ok, fs = sync.try_wait_for_frames(200)
                 if not ok:
@@ -513,18 +541,17 @@ class RecordingSource:
                 fs = pair(fs)
                 if fs is None:
                     continue
+                if index == 0 and pair.dropped and restart_on_start_loss:
+                    raise _StartLost()
                 yield make(fs, index)
                 index += 1
+                if self.frame_count and index >= self.frame_count:
+                    break  # every pair is out: do not wait for the end-of-file status
                 if progress:
                     frac = index / self.frame_count if self.frame_count else playback.get_position() / duration_ns
                     progress("reading recording", min(1.0, frac))
         finally:
-            for s in sensors:
-                try:
-                    s.stop()
-                    s.close()
-                except RuntimeError:
-                    pass
+            _stop_playback(rs, playback, sync, sensors)
         if index == 0:
             raise CaptureError(f"{self.path}: the recording gave no frames with both depth and colour")
 
@@ -542,6 +569,27 @@ class RecordingSource:
 
     def close(self) -> None:
         pass
+
+
+def _stop_playback(rs, playback, sync, sensors) -> None:
+    """Stop a playback that may be part-way through the file.
+
+    Without real time the reader thread waits for room in the syncer's queue;
+    ``sensor.stop()`` then waits for the reader: a deadlock (seen when stopping
+    early).  Back in real time the reader drops instead of waiting.
+    """
+    try:
+        playback.set_real_time(True)
+    except RuntimeError:
+        pass
+    while sync.poll_for_frames():  # let a reader blocked on the full queue finish its frame
+        pass
+    for s in sensors:
+        try:
+            s.stop()
+            s.close()
+        except RuntimeError:
+            pass
 
 
 def _units_per_metre(scale_m: float) -> float:

@@ -3,6 +3,7 @@
 
     python scripts/eval_segmenter.py                       # the shipped model, segment's defaults
     python scripts/eval_segmenter.py --crop none --crop auto --model my.onnx
+    python scripts/eval_segmenter.py --phantom all --frames 6   # rendered phantom frames vs their gt masks
 
 Figures are means over images of the per-image Dice 2|P∩G|/(|P|+|G|) and IoU
 |P∩G|/|P∪G| (1 where both masks are empty), computed on each image at its own
@@ -43,19 +44,43 @@ def main() -> None:
     ap.add_argument("--split", type=Path, default=ROOT / "scripts" / "segmenter_val_split.txt")
     ap.add_argument("--crop", action="append", default=None, help="auto (default) and/or none; repeatable")
     ap.add_argument("--limit", type=int, default=None, help="first N held-out images only")
+    ap.add_argument("--size", default=None, help="override the model's input_size, as H,W (fully convolutional models)")
+    ap.add_argument("--flip", action="store_true", help="average with the mirrored image (Segmenter(flip=True))")
+    ap.add_argument("--phantom", default=None,
+                    help="instead of FUSeg: render phantom preset(s) (a name, comma-separated names, or all) and "
+                         "score every frame against its ground-truth mask")
+    ap.add_argument("--frames", type=int, default=6, help="--phantom: frames rendered per preset")
     ap.add_argument("--json", action="store_true", help="print the figures as JSON")
     args = ap.parse_args()
     cv2.setNumThreads(2)
 
     ids = args.split.read_text().split()[: args.limit]
-    seg = Segmenter(args.model)
+    seg = Segmenter(args.model, flip=args.flip)
+    if args.size:
+        import dataclasses
+
+        seg.spec = dataclasses.replace(seg.spec, input_size=tuple(int(v) for v in args.size.split(",")))
     crops = args.crop or ["auto"]
+
+    if args.phantom:
+        from woundview.phantom import PRESETS, render_phantom
+
+        names = list(PRESETS) if args.phantom == "all" else args.phantom.split(",")
+        samples = []
+        for name in names:
+            pc = render_phantom(name, frames=args.frames, seed=0)
+            samples += [(f"{name}/{f.name}", lambda f=f: f.color, lambda m=pc.gt.masks[k]: m)
+                        for k, f in enumerate(pc.capture.frames)]
+    else:
+        samples = [(i, lambda i=i: read_rgb_image(args.data / "images" / f"{i}.jpg"),
+                    lambda i=i: cv2.imread(str(args.data / "labels" / f"{i}.png"), cv2.IMREAD_GRAYSCALE) > 127)
+                   for i in ids]
     res: dict[str, dict] = {}
+    per_image: dict[str, dict] = {}
     for crop in crops:
         d, j, t, passes = [], [], [], []
-        for i in ids:
-            rgb = read_rgb_image(args.data / "images" / f"{i}.jpg")
-            gt = cv2.imread(str(args.data / "labels" / f"{i}.png"), cv2.IMREAD_GRAYSCALE) > 127
+        for i, load_rgb, load_gt in samples:
+            rgb, gt = load_rgb(), np.asarray(load_gt(), bool)
             t0 = time.perf_counter()
             r = seg.segment(rgb, crop=crop, name=i)
             t.append(time.perf_counter() - t0)
@@ -63,7 +88,8 @@ def main() -> None:
             a, b = dice_iou(r.mask, gt)
             d.append(a)
             j.append(b)
-        res[crop] = {"images": len(ids), "dice_mean": float(np.mean(d)), "iou_mean": float(np.mean(j)),
+            per_image.setdefault(i, {})[crop] = round(a, 4)
+        res[crop] = {"images": len(samples), "dice_mean": float(np.mean(d)), "iou_mean": float(np.mean(j)),
                      "dice_median": float(np.median(d)), "dice_below_0.5": int(np.sum(np.array(d) < 0.5)),
                      "two_pass_fraction": float(np.mean(np.array(passes) > 1)),
                      "segment_s_mean": float(np.mean(t))}
@@ -74,17 +100,23 @@ def main() -> None:
     for _ in range(10):
         seg._run(x)
     run_s = (time.perf_counter() - t0) / 10
-    out = {"model": str(seg.path), "name": seg.spec.name, "version": seg.spec.version,
+    out = {"model": str(seg.path), "name": seg.spec.name, "version": seg.spec.version, "flip": seg.flip,
            "input_size": [h, w], "model_run_s": run_s, "results": res}
+    if args.phantom:
+        out["per_image_dice"] = per_image
     if args.json:
         print(json.dumps(out, indent=2))
         return
-    print(f"model {seg.spec.name} {seg.spec.version} ({seg.path}), input {w}x{h}: "
+    print(f"model {seg.spec.name} {seg.spec.version} ({seg.path}), input {w}x{h}{', flip' if seg.flip else ''}: "
           f"{1000 * run_s:.0f} ms per model run")
     for crop, r in res.items():
-        print(f"crop={crop:5s} {r['images']} held-out images: Dice {r['dice_mean']:.4f} (median "
+        what = "phantom frames" if args.phantom else "held-out images"
+        print(f"crop={crop:5s} {r['images']} {what}: Dice {r['dice_mean']:.4f} (median "
               f"{r['dice_median']:.4f}, {r['dice_below_0.5']} below 0.5)  IoU {r['iou_mean']:.4f}  "
               f"two-pass {100 * r['two_pass_fraction']:.0f} %  {1000 * r['segment_s_mean']:.0f} ms per image")
+    if args.phantom:
+        for i, v in per_image.items():
+            print(f"  {i}: " + "  ".join(f"{c} {x:.3f}" for c, x in v.items()))
 
 
 if __name__ == "__main__":

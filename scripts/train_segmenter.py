@@ -264,7 +264,6 @@ def evaluate(net: nn.Module, imgs: np.ndarray, masks: np.ndarray, size: int) -> 
             inter, union, tot = (pr & gt).sum(), (pr | gt).sum(), pr.sum() + gt.sum()
             dices.append(1.0 if tot == 0 else 2 * inter / tot)
             ious.append(1.0 if union == 0 else inter / union)
-    net.train()
     return float(np.mean(dices)), float(np.mean(ious))
 
 
@@ -285,17 +284,52 @@ def model_json(args, epoch: int, trained_s: float, val_ids: list[str], val_quick
                         f"trained from scratch",
         "training": {"epochs": epoch, "trained_minutes": round(trained_s / 60, 1), "train_crop": args.crop,
                      "batch": args.batch, "loss": "BCE + soft Dice", "optimiser": "AdamW + cosine",
-                     "command": "python scripts/train_segmenter.py " + " ".join(sys.argv[1:])},
+                     "command": "python scripts/train_segmenter.py "
+                                    + " ".join(a for a in sys.argv[1:] if a != "--export-only")},
         "validation": {"ids": val_ids,
                        "quick_single_pass_dice": round(val_quick[0], 4),
                        "quick_single_pass_iou": round(val_quick[1], 4)},
     }
 
 
+def calibration_batches(imgs: np.ndarray, masks: np.ndarray, size: int, n: int = 128) -> list[np.ndarray]:
+    """Un-augmented training views as ``segment`` shows them to the model: whole images resized to the
+    input size (the first pass) and native-resolution crops around the wound (the second pass)."""
+    views = []
+    for k in range(min(n, len(imgs))):
+        views.append(cv2.resize(imgs[k], (size, size), interpolation=cv2.INTER_AREA))
+        ys, xs = np.nonzero(masks[k])
+        H, W = masks[k].shape
+        cx, cy = (int(xs.mean()), int(ys.mean())) if len(xs) else (W // 2, H // 2)
+        x0, y0 = min(max(cx - size // 2, 0), W - size), min(max(cy - size // 2, 0), H - size)
+        views.append(imgs[k][y0:y0 + size, x0:x0 + size])
+    return [np.stack(views[i:i + 16]) for i in range(0, len(views), 16)]
+
+
+@torch.no_grad()
+def recalibrate_bn(net: nn.Module, batches: list[np.ndarray]) -> nn.Module:
+    """Re-estimate BatchNorm running statistics on un-augmented views (a copy of ``net``).
+
+    Measured at epoch 5: the statistics gathered on heavily augmented crops made the model
+    under-predict on real images (held-out quick Dice 0.17 → 0.30 after re-estimation)."""
+    import copy
+
+    net = copy.deepcopy(net)
+    for m in net.modules():
+        if isinstance(m, nn.BatchNorm2d):
+            m.reset_running_stats()
+            m.momentum = None  # cumulative average over all batches
+    net.train()
+    for b in batches:
+        net(to_tensor(b))
+    return net.eval()
+
+
 def export(net: nn.Module, out: Path, meta: dict, size: int) -> None:
     import onnx
 
     net = net.eval()
+    out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(out.name + ".tmp")
     x = torch.zeros(1, 3, size, size)
     torch.onnx.export(Exported(net), (x,), str(tmp), dynamo=False, opset_version=17,
@@ -330,9 +364,12 @@ def main() -> None:
     ap.add_argument("--samples", type=int, default=704, help="samples per epoch")
     ap.add_argument("--budget-min", type=float, default=90.0, help="training-time budget the LR cosine spans")
     ap.add_argument("--export-every", type=int, default=3)
-    ap.add_argument("--threads", type=int, default=2)
+    # one thread: on 2 cores shared with other jobs, 2 torch threads ran at 1000 ms per sample against
+    # 180 ms for one (a starved thread stalls the other at every barrier); uncontended, 2 are ~1.5x faster
+    ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--version", default="1.0")
+    ap.add_argument("--export-only", action="store_true", help="export the checkpoint's EMA weights and stop")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     cv2.setNumThreads(1)
@@ -366,7 +403,14 @@ def main() -> None:
         epoch, trained_s, step = state["epoch"], state["trained_s"], state["step"]
         print(f"resumed from {ck}: epoch {epoch}, {trained_s / 60:.1f} min trained", flush=True)
     aug = Augment(args.crop, rng)
+    calib = calibration_batches(tr_img, tr_mask, args.size)
     budget_s = args.budget_min * 60
+    if args.export_only:
+        shipped = recalibrate_bn(ema, calib)
+        vd, vi = evaluate(shipped, va_img, va_mask, args.size)
+        export(shipped, args.out, model_json(args, epoch, trained_s, val_ids, (vd, vi)), args.size)
+        print(f"exported {args.out} (epoch {epoch}); val(quick) dice {vd:.4f} iou {vi:.4f}", flush=True)
+        return
     nparams = sum(p.numel() for p in net.parameters())
     print(f"model: {nparams / 1e6:.2f} M parameters; budget {args.budget_min} min or {args.epochs} epochs", flush=True)
     warm = 100  # steps of linear warm-up (about 2 epochs)
@@ -403,7 +447,8 @@ def main() -> None:
             losses.append(float(loss.detach()))
         epoch += 1
         trained_s += time.time() - te
-        vd, vi = evaluate(ema, va_img, va_mask, args.size)
+        shipped = recalibrate_bn(ema, calib)
+        vd, vi = evaluate(shipped, va_img, va_mask, args.size)
         print(f"epoch {epoch:3d}  loss {np.mean(losses):.4f}  val(quick) dice {vd:.4f} iou {vi:.4f}  "
               f"lr {opt.param_groups[0]['lr']:.2e}  {time.time() - te:.0f} s/epoch  "
               f"{trained_s / 60:.1f}/{args.budget_min:.0f} min", flush=True)
@@ -416,7 +461,7 @@ def main() -> None:
         done = epoch >= args.epochs or trained_s >= budget_s
         if epoch % args.export_every == 0 or done:
             args.out.parent.mkdir(parents=True, exist_ok=True)
-            export(ema, args.out, model_json(args, epoch, trained_s, val_ids, (vd, vi)), args.size)
+            export(shipped, args.out, model_json(args, epoch, trained_s, val_ids, (vd, vi)), args.size)
             print(f"exported {args.out} (epoch {epoch})", flush=True)
     print("done", flush=True)
 

@@ -330,12 +330,14 @@ class Segmenter:
 
     ``crop_zoom`` — the second pass runs only when the crop around the wound
     is at least this much smaller than the image (a zoom of 1.5 or more);
-    ``crop_margin`` — the crop spans this many times the wound's box.
+    ``crop_margin`` — the crop spans this many times the wound's box;
+    ``flip`` — also run the mirrored image and average the two outputs
+    (logits and probabilities only; twice the time).
     """
 
     def __init__(self, model_path: str | Path | None = None, *, spec: ModelSpec | None = None,
                  providers: Sequence[str] | None = None, clean: CleanRule = CleanRule(),
-                 crop_zoom: float = 1.5, crop_margin: float = 2.0) -> None:
+                 crop_zoom: float = 1.5, crop_margin: float = 2.0, flip: bool = False) -> None:
         self.path = Path(model_path) if model_path is not None else default_model_path()
         if not self.path.is_file():
             hint = "" if model_path is not None else " (the shipped model is missing from this installation)"
@@ -345,6 +347,7 @@ class Segmenter:
         self.clean = clean
         self.crop_zoom = float(crop_zoom)
         self.crop_margin = float(crop_margin)
+        self.flip = bool(flip)
         self._check_model()
 
     def __repr__(self) -> str:
@@ -434,6 +437,8 @@ class Segmenter:
         s = self.spec
         H, W = rgb.shape[:2]
         m = self._output_map(self._run(rgb), self.path)
+        if self.flip and s.output != "mask":
+            m = 0.5 * (m + self._output_map(self._run(np.ascontiguousarray(rgb[:, ::-1])), self.path)[..., ::-1])
         if s.output == "logits":
             chw = m
             if chw.shape[1:] != (H, W):

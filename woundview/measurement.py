@@ -64,15 +64,30 @@ class MeasurementConfig:
     resample_spacing_m: the boundary is resampled at this arc-length step before smoothing.
     smoothing_length_m: Savitzky–Golay window as a length along the boundary, at least
         ``smoothing_edges`` median boundary edges: the majority face rule leaves a saw-tooth of
-        alternating triangles along the edge (the raw loop reads 60–70 % long on a 1 mm grid); a
-        window of 3 edges leaves +13 %, 8 edges +1.3 %, 12 edges +0.3 %, while a 20 × 6 mm ellipse
-        (tip curvature radius 1.8 mm) loses 0.1 % at 8 edges and 0.4 % at 12.
+        alternating triangles along the edge (the raw loop reads 60–80 % long); a window of 3 edges
+        left +13 %, 8 edges +1.3 %, 12 edges +0.3 %, while a 20 × 6 mm ellipse (tip curvature radius
+        1.8 mm) loses 0.1 % at 8 edges and 0.4 % at 12.
+    presmooth_passes: binomial passes (twiced, see :func:`_presmooth`) over the loop's vertices before
+        the resampling, so that the resampling and the window follow the boundary's true arc length
+        rather than the saw-tooth's.  Measured on the five phantom presets (ground-truth masks, the
+        same reconstructions): perimeter +2.6 … +7.6 % → +0.2 … +1.7 %; on the 1–2 mm analytic grids
+        +0.5 % → −0.2 %; a conforming 20 × 6 mm ellipse unchanged (−0.22 %).
+    perimeter_on_cap: measure the perimeter on the boundary's foot points on the skin cap instead of
+        through the mesh (off: on the presets it changed the perimeter by −0.1 … −1.2 %, within the
+        targets either way, and the reference method measures through the mesh).
     smoothing_polyorder: Savitzky–Golay polynomial order (2 keeps a circle's curvature to 4th order).
     ring_gap_m, ring_width_m: the skin ring for the cap starts this far outside the boundary and is
-        this wide (at least ``ring_width_fraction`` of the wound's equivalent radius).
+        this wide (at least ``ring_width_fraction`` of the wound's equivalent radius).  8 mm, not 5:
+        the cap's level over the bed against the phantoms' true skin read +0.04/+0.14/+0.00/+0.04/−0.05 mm
+        at 5 mm (pis4/pis3/sd/heel/flat, with the rim check below) and +0.01/+0.03/−0.09/+0.09/+0.12
+        at 8 mm: no better on average (0.07 mm mean |offset| both) but the worst volume error fell from
+        +8.5 % (pis3) to +5.1 % (heel); the level scatters by ≈ 0.1 mm with the ring however it is chosen.
+    rim_band_m, rim_offset_limit_m: the rim check of :func:`fit_skin_cap` (the ring moves out by
+        ``rim_band_m`` when the band just outside the rim sits more than ``rim_offset_limit_m`` off
+        the cap of the skin beyond it).
     cap_degree: degree of the polynomial skin cap (lowered when the ring has few points or gaps).
         Degree 2 is fitted, then ``cap_degree`` (4), kept only if it at least halves the ring's
-        residual (``cap_degree_gain``): on the pis4 phantom (a 50 mm wound, its skin ring 2–9 mm wide) degree 4 swung
+        residual (``cap_degree_gain``): on the pis4 phantom (a 50 mm wound, its skin ring then 2–9 mm wide) degree 4 swung
         the cap by ±1.5 mm across the hole with the ring's gap, degree 2 stayed within 0.4 mm; on a
         strongly curved limb degree 2 leaves the 4th-order term (0.1 mm for a 30 mm wound on an
         80 mm limb).
@@ -83,8 +98,12 @@ class MeasurementConfig:
     smoothing_length_m: float = 0.002
     smoothing_edges: float = 10.0
     smoothing_polyorder: int = 2
+    presmooth_passes: int = 2
+    perimeter_on_cap: bool = False
     ring_gap_m: float = 0.002
-    ring_width_m: float = 0.005
+    rim_band_m: float = 0.002
+    rim_offset_limit_m: float = 0.00003
+    ring_width_m: float = 0.008
     ring_width_fraction: float = 0.3
     cap_degree: int = 4  # the highest degree tried
     cap_degree_gain: float = 0.5  # a higher degree must halve the ring's residual RMS
@@ -401,11 +420,33 @@ def savgol_wrap(p: np.ndarray, window: int, polyorder: int) -> np.ndarray:
     return np.tensordot(p[idx], c, axes=([1], [0]))
 
 
+def _binomial(p: np.ndarray, passes: int) -> np.ndarray:
+    for _ in range(passes):
+        p = 0.25 * np.roll(p, 1, axis=0) + 0.5 * p + 0.25 * np.roll(p, -1, axis=0)
+    return p
+
+
+def _presmooth(loop_m: np.ndarray, passes: int) -> np.ndarray:
+    """The saw-tooth of the face rule off a closed vertex loop before it is resampled.
+
+    ``passes`` binomial [1, 2, 1] / 4 filters over the loop's vertices (a zero at the alternating,
+    vertex-to-vertex frequency of the saw-tooth), "twiced" (Tukey: B(p) + B(p − B(p))) so that a
+    smooth curve is kept to 4th order: two plain passes shrank a 15 mm circle meshed at 0.8 mm by
+    0.02 mm, twiced < 1 µm.  The resampling that follows is then at even arc length of a curve close
+    to the true boundary, not of the saw-tooth (1.6–1.8× longer), so the smoothing window is a true length.
+    """
+    if passes <= 0 or len(loop_m) < 8:
+        return loop_m
+    b = _binomial(loop_m, passes)
+    return b + _binomial(loop_m - b, passes)
+
+
 def smooth_boundary(raw_m: np.ndarray, *, config: MeasurementConfig = MeasurementConfig()
                     ) -> tuple[np.ndarray, Any, int, float]:
     """Resample, Savitzky–Golay smooth (wrap) and spline a closed boundary → (smoothed, tck, window, spacing)."""
     edge = np.linalg.norm(np.diff(np.vstack([raw_m, raw_m[:1]]), axis=0), axis=1)
-    p, spacing = resample_closed(raw_m, config.resample_spacing_m)
+    base = _presmooth(raw_m, config.presmooth_passes)
+    p, spacing = resample_closed(base, config.resample_spacing_m)
     length = max(config.smoothing_length_m, config.smoothing_edges * float(np.median(edge)))
     win = int(round(length / spacing)) | 1
     win = max(win, config.smoothing_polyorder + 2 + (config.smoothing_polyorder % 2 == 0))
@@ -447,6 +488,8 @@ class SkinCap:
     residual_rms_m: float  # robust RMS of the ring's residuals
     ring_points: int
     ring_coverage: float  # fraction of 24 angular sectors around the wound holding ring points
+    ring_gap_m: float = 0.0  # the ring used starts this far outside the boundary
+    rim_offset_m: float | None = None  # median of the band just outside the rim off the farther ring's cap
 
     def to_local(self, p_m: np.ndarray) -> np.ndarray:
         return (np.asarray(p_m) - self.origin_m) @ self.axes.T
@@ -512,32 +555,65 @@ def _plane_frame(points: np.ndarray, head: np.ndarray) -> tuple[np.ndarray, np.n
 
 def fit_skin_cap(mesh: Mesh, bed_faces: np.ndarray, boundary_m: np.ndarray, head: np.ndarray, *,
                  config: MeasurementConfig = MeasurementConfig()) -> tuple[SkinCap, float]:
-    """Fit the skin cap to the ring of mesh vertices just outside the boundary → (cap, |head on plane|)."""
+    """Fit the skin cap to the ring of mesh vertices just outside the boundary → (cap, |head on plane|).
+
+    The ring is ``ring_gap_m`` … ``ring_gap_m + width`` outside the boundary, unless the skin just
+    outside the rim is out of line with the skin beyond it: the cap is first fitted
+    ``rim_band_m`` further out, and when the band between (``ring_gap_m`` … ``ring_gap_m +
+    rim_band_m``) sits more than ``rim_offset_limit_m`` off that cap (robust median) the farther
+    ring is used.  On all five phantom presets the reconstructed surface dips at the rim (rounded
+    by the mesher: −0.2 … −1.7 mm within 1 mm) and overshoots by +0.05 … +0.16 mm 2–5 mm out
+    (the surface fit ringing across the step), which lifted a cap fitted from 2 mm out by up to
+    0.2 mm (mean depth +5…+16 %); a raised (rolled, callused) wound edge is excluded the same way.
+    """
     from scipy.spatial import cKDTree
 
     origin, axes, head_norm = _plane_frame(boundary_m, head)
     q_b = (boundary_m - origin) @ axes.T
     in_bed = np.zeros(mesh.n_vertices, bool)
     in_bed[mesh.faces[bed_faces].reshape(-1)] = True
-    q = (mesh.vertices_m - origin) @ axes.T
     poly2 = q_b[:, :2]
     area2 = 0.5 * abs(np.dot(poly2[:, 0], np.roll(poly2[:, 1], -1)) - np.dot(poly2[:, 1], np.roll(poly2[:, 0], -1)))
     r_eq = float(np.sqrt(area2 / np.pi))
     width = max(config.ring_width_m, config.ring_width_fraction * r_eq)
-    reach = config.ring_gap_m + width
+    far_gap = config.ring_gap_m + config.rim_band_m
+    reach = far_gap + width
     lo, hi = poly2.min(axis=0) - reach, poly2.max(axis=0) + reach
-    near = np.flatnonzero(~in_bed & np.all((q[:, :2] >= lo) & (q[:, :2] <= hi), axis=1))
-    dist, nearest = cKDTree(poly2).query(q[near, :2], distance_upper_bound=reach + 1e-9)
+    q_all = (mesh.vertices_m - origin) @ axes.T
+    near = np.flatnonzero(~in_bed & np.all((q_all[:, :2] >= lo) & (q_all[:, :2] <= hi), axis=1))
+    q = q_all[near]
+    dist, nearest = cKDTree(poly2).query(q[:, :2], distance_upper_bound=reach + 1e-9)
     ok = np.isfinite(dist) & (dist >= config.ring_gap_m)
-    cand, nearest = near[ok], nearest[ok]
+    q, dist, nearest = q[ok], dist[ok], nearest[ok]
     # outside = on the outer side of the nearest boundary sample (the boundary is dense and smooth)
     tangent = np.roll(poly2, -1, axis=0) - np.roll(poly2, 1, axis=0)
     outward = np.stack([tangent[:, 1], -tangent[:, 0]], 1)
     if area2 > 0 and np.dot(poly2[:, 0], np.roll(poly2[:, 1], -1)) - np.dot(poly2[:, 1], np.roll(poly2[:, 0], -1)) < 0:
         outward = -outward  # clockwise loop
-    outside = np.einsum("ij,ij->i", q[cand, :2] - poly2[nearest], outward[nearest]) > 0
-    ring = q[cand[outside]]
-    ang = np.arctan2(ring[:, 1] - q_b[:, 1].mean(), ring[:, 0] - q_b[:, 0].mean())
+    outside = np.einsum("ij,ij->i", q[:, :2] - poly2[nearest], outward[nearest]) > 0
+    q, dist = q[outside], dist[outside]
+    scale = max(r_eq + reach, 1e-4)
+    centre = q_b[:, :2].mean(axis=0)
+    near_ring = q[dist <= config.ring_gap_m + width]
+    cap = _fit_cap_ring(near_ring, origin, axes, scale, centre, config)
+    cap.ring_gap_m, cap.rim_offset_m = config.ring_gap_m, None
+    band = q[dist < far_gap]
+    far_ring = q[dist >= far_gap]
+    if config.rim_band_m > 0 and len(band) >= 20 and len(far_ring) >= 20:
+        far = _fit_cap_ring(far_ring, origin, axes, scale, centre, config)
+        if np.isfinite(far.residual_rms_m):
+            off = float(np.median(band[:, 2] - far.height(band[:, 0], band[:, 1])))
+            cap.rim_offset_m = off
+            if abs(off) > config.rim_offset_limit_m and far.ring_coverage >= cap.ring_coverage - 1e-9:
+                far.ring_gap_m, far.rim_offset_m = far_gap, off
+                cap = far
+    return cap, head_norm
+
+
+def _fit_cap_ring(ring: np.ndarray, origin, axes, scale: float, centre: np.ndarray,
+                  config: MeasurementConfig) -> SkinCap:
+    """The robust polynomial height field through ring points (local coordinates)."""
+    ang = np.arctan2(ring[:, 1] - centre[1], ring[:, 0] - centre[0])
     sectors = np.unique(np.floor((ang + np.pi) / (2 * np.pi) * 24).astype(int) % 24).size if len(ring) else 0
     coverage = sectors / 24.0
     max_degree = config.cap_degree
@@ -545,10 +621,30 @@ def fit_skin_cap(mesh: Mesh, bed_faces: np.ndarray, boundary_m: np.ndarray, head
         max_degree = min(max_degree, 2)
     while max_degree > 0 and len(ring) < 3 * len(_monomials(max_degree)):
         max_degree -= 1
-    scale = max(r_eq + config.ring_gap_m + width, 1e-4)
     best = SkinCap(origin, axes, np.zeros(1), 0, scale, np.inf, len(ring), coverage)
     if len(ring) == 0:
-        return best, head_norm
+        return best
+    # degree 2, then 4 only where it explains the ring much better (a strongly curved limb): on noisy
+    # skin a higher degree gains little on the ring and swings across the hole (see cap_degree)
+    for degree in sorted({min(2, max_degree), max_degree}):
+        cap = SkinCap(origin, axes, np.zeros(len(_monomials(degree))), degree, scale, np.inf, len(ring), coverage)
+        A = cap._design(ring[:, 0], ring[:, 1])
+        w = np.ones(len(ring))
+        coef = np.zeros(A.shape[1])
+        for _ in range(8):  # Tukey biweight IRLS on a MAD scale
+            Aw = A * w[:, None]
+            coef = np.linalg.lstsq(Aw.T @ A, Aw.T @ ring[:, 2], rcond=None)[0]
+            r = ring[:, 2] - A @ coef
+            sc = 1.4826 * np.median(np.abs(r - np.median(r))) + 1e-7
+            c = 4.685 * sc
+            w = np.where(np.abs(r) < c, (1 - (r / c) ** 2) ** 2, 0.0)
+        r = ring[:, 2] - A @ coef
+        inl = w > 0
+        cap.coef = coef
+        cap.residual_rms_m = float(np.sqrt(np.mean(r[inl] ** 2))) if inl.any() else float("inf")
+        if not np.isfinite(best.residual_rms_m) or cap.residual_rms_m < config.cap_degree_gain * best.residual_rms_m:
+            best = cap
+    return best
     # degree 2, then 4 only where it explains the ring much better (a strongly curved limb): on noisy
     # skin a higher degree gains little on the ring and swings across the hole (see cap_degree)
     for degree in sorted({min(2, max_degree), max_degree}):
@@ -767,13 +863,17 @@ def measure_geometry(mesh: Mesh, face_labels: np.ndarray, head: HeadDirection, *
     mean_depth = float(np.sum(bed_area * face_depth) / max(bed_area.sum(), 1e-300))
     signed_vol = proj * hdiff[bf].mean(axis=1)
     volume = float(signed_vol.sum())
+    perimeter = boundary.perimeter_m
+    if config.perimeter_on_cap and np.isfinite(cap.residual_rms_m):
+        foot = cap.depth_below(cap.to_local(boundary.smoothed_m))[1]
+        perimeter = spline_length(periodic_spline(cap.to_world(foot)))
     # clinical length / width along the skin
     pts = cap.to_local(boundary.sample(1024))
     length = _surface_extent(cap, pts, 0)
     width = _surface_extent(cap, pts, 1)
     e = np.linalg.norm(V[bf[:, [1, 2, 0]]] - V[bf], axis=2)
     vals = {
-        "perimeter_mm": boundary.perimeter_m * 1e3,
+        "perimeter_mm": perimeter * 1e3,
         "area_mm2": float(areas[bed.faces].sum()) * 1e6,
         "box_length_mm": float(ext[0]) * 1e3,
         "box_width_mm": float(ext[1]) * 1e3,
@@ -931,8 +1031,10 @@ def measure_wound(mesh: Mesh, labels: WoundLabels | np.ndarray, *,
                     "filled_holes": g.bed.filled_holes, "open_holes": g.bed.open_holes,
                     "boundary_loops": g.boundary.loops, "median_edge_mm": round(g.median_edge_m * 1e3, 4)}
     extra["skin_cap"] = {"method": f"robust (Tukey) polynomial height field, degree {g.cap.degree}, over the "
-                         f"boundary's plane, fitted to the skin ring {config.ring_gap_m * 1e3:g} mm outside",
-                         "degree": g.cap.degree, "ring_points": g.cap.ring_points,
+                         f"boundary's plane, fitted to the skin ring from {g.cap.ring_gap_m * 1e3:g} mm outside",
+                         "degree": g.cap.degree, "ring_gap_mm": round(g.cap.ring_gap_m * 1e3, 3),
+                         "rim_band_offset_mm": None if g.cap.rim_offset_m is None
+                         else round(g.cap.rim_offset_m * 1e3, 4), "ring_points": g.cap.ring_points,
                          "ring_coverage": round(g.cap.ring_coverage, 3),
                          "residual_rms_mm": round(g.cap.residual_rms_m * 1e3, 4)
                          if np.isfinite(g.cap.residual_rms_m) else None,

@@ -1093,5 +1093,10 @@ def _subset_geometry(mesh, face_labels, head, topo, config, full: Geometry, area
     if ov.max() == 0:
         return "the bed vanished"
     face = int(np.flatnonzero((lab == int(np.argmax(ov))) & full.bed.faces)[0])
-    return measure_geometry(mesh, face_labels, head, topology=topo, config=config, bed_face=face,
+    # the full bed's ring (the rim check's choice) for every subset: one cap fit instead of two,
+    # and a subset does not flip between rings on noise (pis4: measurement 0.64 s → 0.55 s CPU)
+    from dataclasses import replace
+
+    sub_config = replace(config, ring_gap_m=full.cap.ring_gap_m or config.ring_gap_m, rim_band_m=0.0)
+    return measure_geometry(mesh, face_labels, head, topology=topo, config=sub_config, bed_face=face,
                             face_areas=areas, box_normals=full.box_normals)

@@ -65,7 +65,7 @@ class TransferConfig:
 
     k: int = 9
     max_distance_m: float = 0.004
-    pixel_stride: int = 2
+    pixel_stride: int = 1
     border_margin_px: int = 2
     border_weight: float = 0.5
     face_rule: FaceRule = "majority"

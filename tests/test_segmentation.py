@@ -225,6 +225,18 @@ def test_crop_auto_segments_a_small_wound_again_and_pastes_it_back(tmp_path):
     assert len(two.components) == 1 and two.components[0].area_px == 20 * 22
 
 
+def test_crop_auto_gives_far_apart_wounds_a_crop_each(tmp_path):
+    seg = Segmenter(mean_probability_model(tmp_path))
+    img, want = small_wound_frame()
+    img[60:80, 40:62] = (255, 200, 255)  # a second small wound, far from the first
+    want[60:80, 40:62] = True
+    r = seg.segment(img)
+    assert r.passes == 3 and len(r.crops) == 2
+    assert all((x1 - x0, y1 - y0) == (64, 64) for x0, y0, x1, y1 in r.crops)
+    np.testing.assert_array_equal(r.mask, want)
+    assert sorted(c.area_px for c in r.components) == [20 * 22, 20 * 22]
+
+
 def test_crop_auto_keeps_one_pass_for_a_wound_that_fills_the_frame(tmp_path):
     seg = Segmenter(mean_probability_model(tmp_path))
     img, want = small_wound_frame(256, 256, (40, 50, 220, 230))

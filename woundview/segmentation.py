@@ -11,7 +11,8 @@ beside it or, failing that, from the same keys in the ONNX metadata
 
 Two passes (``crop="auto"``, the default): the whole image is segmented at the
 model's input size; where the wound found is small in the frame, a crop around
-it is segmented again at (up to) full resolution and pasted back.  A close-up
+it is segmented again at (up to) full resolution and pasted back (where the
+wounds found are far apart, each of the few largest gets a crop of its own).  A close-up
 photograph whose wound fills the frame gets one pass; a D435 frame at 40–50 cm
 gets two.  ``crop="none"`` is the first pass only; ``crop=(x, y)`` segments a
 crop around a point (a tap in the app) and keeps the wound under it.
@@ -268,9 +269,9 @@ class SegmentationResult:
 
     ``mask`` bool H×W (True = wound bed); ``probability`` float32 H×W wound
     probability where the model gives one (None for ``mask`` models);
-    ``components`` the kept regions, largest first; ``crop`` the box
-    (x0, y0, x1, y1) segmented in the second pass (None: one pass);
-    ``passes`` how many model runs it took.
+    ``components`` the kept regions, largest first; ``crops`` the boxes
+    (x0, y0, x1, y1, end exclusive) segmented in the second pass and ``crop``
+    the first of them (None: one pass); ``passes`` how many model runs it took.
     """
 
     mask: np.ndarray
@@ -279,6 +280,7 @@ class SegmentationResult:
     crop: tuple[int, int, int, int] | None = None
     passes: int = 1
     model: str = ""
+    crops: list[tuple[int, int, int, int]] = field(default_factory=list)
 
     @property
     def empty(self) -> bool:
@@ -331,13 +333,16 @@ class Segmenter:
     ``crop_zoom`` — the second pass runs only when the crop around the wound
     is at least this much smaller than the image (a zoom of 1.5 or more);
     ``crop_margin`` — the crop spans this many times the wound's box;
+    ``max_crops`` — where the wounds found are far apart, at most this many (the largest)
+    get a crop of their own;
     ``flip`` — also run the mirrored image and average the two outputs
     (logits and probabilities only; twice the time).
     """
 
     def __init__(self, model_path: str | Path | None = None, *, spec: ModelSpec | None = None,
                  providers: Sequence[str] | None = None, clean: CleanRule = CleanRule(),
-                 crop_zoom: float = 1.5, crop_margin: float = 2.0, flip: bool = False) -> None:
+                 crop_zoom: float = 1.5, crop_margin: float = 2.0, max_crops: int = 3,
+                 flip: bool = False) -> None:
         self.path = Path(model_path) if model_path is not None else default_model_path()
         if not self.path.is_file():
             hint = "" if model_path is not None else " (the shipped model is missing from this installation)"
@@ -348,6 +353,7 @@ class Segmenter:
         self.crop_zoom = float(crop_zoom)
         self.crop_margin = float(crop_margin)
         self.flip = bool(flip)
+        self.max_crops = int(max_crops)
         self._check_model()
 
     def __repr__(self) -> str:
@@ -475,19 +481,36 @@ class Segmenter:
         result = SegmentationResult(mask, prob, comps, None, 1, self.spec.name)
         if crop == "none" or not comps:
             return result
-        box = self._crop_box(rgb.shape[:2], _union_box(comps))
-        if box is None:
+        boxes = self._crop_boxes(rgb.shape[:2], comps)
+        if not boxes:
             return result
-        x0, y0, x1, y1 = box
-        raw2, prob2 = self.predict(np.ascontiguousarray(rgb[y0:y1, x0:x1]))
-        # paste back: inside the crop the second (finer) pass replaces the first; outside, the first stands
-        raw_all = mask.copy()
-        raw_all[y0:y1, x0:x1] = raw2
-        if prob is not None and prob2 is not None:
-            prob = prob.copy()
-            prob[y0:y1, x0:x1] = prob2
+        # paste back: inside the crops the second (finer) pass replaces the first (OR where crops
+        # overlap); outside them the first pass stands
+        covered = np.zeros(mask.shape, bool)
+        fine = np.zeros(mask.shape, bool)
+        fine_p = np.zeros(mask.shape, np.float32) if prob is not None else None
+        for x0, y0, x1, y1 in boxes:
+            raw2, prob2 = self.predict(np.ascontiguousarray(rgb[y0:y1, x0:x1]))
+            covered[y0:y1, x0:x1] = True
+            fine[y0:y1, x0:x1] |= raw2
+            if fine_p is not None and prob2 is not None:
+                np.maximum(fine_p[y0:y1, x0:x1], prob2, out=fine_p[y0:y1, x0:x1])
+        raw_all = np.where(covered, fine, mask)
+        if fine_p is not None:
+            prob = np.where(covered, fine_p, prob).astype(np.float32)
         mask2, comps2 = clean_mask(raw_all, self.clean)
-        return SegmentationResult(mask2, prob, comps2, box, 2, self.spec.name)
+        return SegmentationResult(mask2, prob, comps2, boxes[0], 1 + len(boxes), self.spec.name, boxes)
+
+    def _crop_boxes(self, shape: tuple[int, int], comps: list[Component]) -> list[tuple[int, int, int, int]]:
+        """Second-pass crops: one around all kept wounds where that is small in the frame, else one
+        around each of the (at most ``max_crops``) largest wounds that is small."""
+        box = self._crop_box(shape, _union_box(comps))
+        if box is not None:
+            return [box]
+        if len(comps) == 1:
+            return []
+        boxes = [self._crop_box(shape, c.bbox) for c in comps[: self.max_crops]]
+        return [b for b in boxes if b is not None]
 
     def _crop_box(self, shape: tuple[int, int], wound: tuple[int, int, int, int]) -> tuple[int, int, int, int] | None:
         """The second-pass crop around a wound box, or None where the wound is not small in the frame.
@@ -548,7 +571,8 @@ class Segmenter:
             prob = np.zeros((H, W), np.float32)
             prob[by:by + ch, bx:bx + cw] = prob_c
         _, comps = _components(mask)
-        return SegmentationResult(mask, prob, comps, (bx, by, bx + cw, by + ch), passes, self.spec.name)
+        box = (bx, by, bx + cw, by + ch)
+        return SegmentationResult(mask, prob, comps, box, passes, self.spec.name, [box])
 
 
 def _union_box(comps: list[Component]) -> tuple[int, int, int, int]:

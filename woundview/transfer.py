@@ -54,7 +54,12 @@ class TransferConfig:
 
     k: neighbours per vertex (the reference method's K).
     max_distance_m: neighbours farther than this do not vote (unless a vertex has none nearer).
-    pixel_stride: lift every n-th pixel in both directions (2 → a quarter of the pixels).
+    pixel_stride: lift every n-th pixel in both directions (2 → a quarter of the pixels).  Only the
+        window that sees the wound is lifted, so 1 costs little (+24 ms CPU on pis4) and read closer
+        on the phantoms (area pis4 −2.4 → −1.8 %, sd −13.7 → −11.2 %; flat perimeter +1.7 → +0.9 %),
+        but on the 1.5 mm analytic grid of tests/test_measure_transfer.py the leave-one-keyframe-out
+        spread then no longer grows with a keyframe whose mask is 12 mm off (1.7 vs 7.9 mm² for
+        consistent masks): kept at 2 until the jackknife is looked at again.
     border_margin_px: a wound pixel this close to the image edge means the wound is cut by the border.
     border_weight: vote weight of a keyframe whose wound is cut by the border (1 = no penalty).
     face_rule: "majority" (≥ 2 of 3 vertices), "all" (3 of 3) or "any" (≥ 1 of 3).
@@ -65,7 +70,7 @@ class TransferConfig:
 
     k: int = 9
     max_distance_m: float = 0.004
-    pixel_stride: int = 1
+    pixel_stride: int = 2
     border_margin_px: int = 2
     border_weight: float = 0.5
     face_rule: FaceRule = "majority"

@@ -1,8 +1,6 @@
 """The phantom end to end: the real reconstruction, the phantom's ground-truth masks, 4 keyframes.
 
-Bounds are the issue's targets where the pipeline meets them; the perimeter (target 3 %) is bounded
-at 8 %: on pis4 it reads about +5 % (the transferred boundary wiggles at scales longer than the
-smoothing window) — see docs/measurements.md.
+Bounds are the issue's targets (see docs/measurements.md for the figures on every preset).
 """
 
 from __future__ import annotations
@@ -32,7 +30,7 @@ def test_pis4_against_ground_truth(pis4_result, tmp_path):
     m = res.measurements
     assert m.quality.status in ("ok", "low_confidence"), m.quality.reasons
     assert m.area_mm2 == pytest.approx(gt["area_mm2"], rel=0.02)
-    assert m.perimeter_mm == pytest.approx(gt["perimeter_mm"], rel=0.08)
+    assert m.perimeter_mm == pytest.approx(gt["perimeter_mm"], rel=0.03)
     for k in ("box_length_mm", "box_width_mm", "box_depth_mm"):
         assert m.values()[k] == pytest.approx(gt[k], abs=1.0), k
     for k in ("length_mm", "width_mm"):

@@ -295,7 +295,8 @@ def transfer_labels(mesh: Mesh, views: Sequence[KeyframeView], intrinsics: Camer
     region (the part of its image that sees it).  That is the full method's result for every vertex
     with a point within ``max_distance_m`` (the points it drops are farther than that from every
     voting vertex); a vertex outside the region has no wound point within ``roi_margin_m`` and is not
-    wound.  pis4 (29k vertices, 4 keyframes): 1.0 s → see the module docstring for the figures.
+    wound.  pis4 (29k-vertex mesh, 4 keyframes; 17k vertices vote, ~10k points lifted per keyframe
+    instead of 74k): 0.43 s → 0.12 s CPU, the same labels.
 
     Raises :class:`InputError` for an empty mesh or no keyframes; a keyframe with no valid depth
     simply contributes nothing (its diagnostics say so).

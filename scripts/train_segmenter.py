@@ -447,8 +447,12 @@ def main() -> None:
             losses.append(float(loss.detach()))
         epoch += 1
         trained_s += time.time() - te
-        shipped = recalibrate_bn(ema, calib)
-        vd, vi = evaluate(shipped, va_img, va_mask, args.size)
+        done = epoch >= args.epochs or trained_s >= budget_s
+        exporting = epoch % args.export_every == 0 or done
+        vd = vi = float("nan")
+        if exporting:  # BN re-estimation + the quick check cost ~1 min under contention: only when exporting
+            shipped = recalibrate_bn(ema, calib)
+            vd, vi = evaluate(shipped, va_img, va_mask, args.size)
         print(f"epoch {epoch:3d}  loss {np.mean(losses):.4f}  val(quick) dice {vd:.4f} iou {vi:.4f}  "
               f"lr {opt.param_groups[0]['lr']:.2e}  {time.time() - te:.0f} s/epoch  "
               f"{trained_s / 60:.1f}/{args.budget_min:.0f} min", flush=True)
@@ -458,9 +462,7 @@ def main() -> None:
                  "val_quick": (vd, vi)}
         torch.save(state, args.checkpoints / "last.pt.tmp")
         os.replace(args.checkpoints / "last.pt.tmp", ck)
-        done = epoch >= args.epochs or trained_s >= budget_s
-        if epoch % args.export_every == 0 or done:
-            args.out.parent.mkdir(parents=True, exist_ok=True)
+        if exporting:
             export(shipped, args.out, model_json(args, epoch, trained_s, val_ids, (vd, vi)), args.size)
             print(f"exported {args.out} (epoch {epoch})", flush=True)
     print("done", flush=True)

@@ -29,24 +29,31 @@ from ._common import user_errors
 @click.option("--cert", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="TLS certificate (PEM), e.g. the clinic's. Without it, beyond loopback, a self-signed one is made.")
 @click.option("--key", type=click.Path(dir_okay=False, path_type=Path), default=None, help="TLS private key (PEM).")
-@click.option("--data", type=click.Path(file_okay=False, path_type=Path), default=Path("woundview-data"),
-              show_default=True, help="Folder for saved sessions, work files and the self-signed certificate.")
+@click.option("--data", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Data folder: the records store (woundview.sqlite and files/), work files, the self-signed "
+                   "certificate [default: $WOUNDVIEW_DATA, else the user's data folder]. Session folders of "
+                   "earlier versions found in DIR/sessions are imported on start.")
+@click.option("--database", metavar="URL", default=None,
+              help="PostgreSQL URL for a clinic with several stations (default: SQLite in the data folder).")
 @click.option("--allowed-origin", multiple=True, metavar="URL",
               help="Extra Origin accepted on websocket upgrades, e.g. a TLS reverse proxy's https://wounds.example.")
 @click.option("--new-link", is_flag=True,
               help="Ask the server already running on --data for a new operator link, print it and exit.")
-def serve(source, host, port, viewer_port, cert, key, data, allowed_origin, new_link) -> None:
+def serve(source, host, port, viewer_port, cert, key, data, database, allowed_origin, new_link) -> None:
     """Serve the app: live view, guided capture, 3D result, corrections, sessions.
 
     Open the printed operator link on the tablet (each link works once); the
     viewer link is for a remote colleague who watches without controls.
     Press Enter in this terminal for a new operator link.
     """
-    _serve(source, host, port, viewer_port, cert, key, data, allowed_origin, new_link)
+    _serve(source, host, port, viewer_port, cert, key, data, database, allowed_origin, new_link)
 
 
 @user_errors
-def _serve(source, host, port, viewer_port, cert, key, data, allowed_origin, new_link) -> None:
+def _serve(source, host, port, viewer_port, cert, key, data, database, allowed_origin, new_link) -> None:
+    from ..records.store import default_data_dir
+
+    data = Path(data) if data is not None else default_data_dir()
     out = sys.stdout
     if new_link:
         from ..ui.server import request_new_link
@@ -60,7 +67,8 @@ def _serve(source, host, port, viewer_port, cert, key, data, allowed_origin, new
     from ..ui.pipeline import default_pipeline
     from ..ui.server import AppOptions, start_app
 
-    opts = AppOptions(source=source, host=host, port=port, viewer_port=viewer_port, cert=cert, key=key, data=data)
+    opts = AppOptions(source=source, host=host, port=port, viewer_port=viewer_port, cert=cert, key=key, data=data,
+                      database=database)
     opts.access = replace(opts.access, allowed_origins=tuple(allowed_origin))
     click.echo("loading the pipeline…", err=True)
     pipeline = default_pipeline()

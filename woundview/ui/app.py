@@ -25,6 +25,8 @@ from ..types import MEASUREMENT_KEYS
 from .access import AccessGate
 from .controller import AppController, Reply, ResultView
 from .live import overlay_mask, resize_width
+from .pipeline import bed_face_mask
+from .records import EXPORT_FORMATS, WRITE_ROLES
 
 log = logging.getLogger(__name__)
 
@@ -113,6 +115,36 @@ def status_html(controller: AppController) -> str:
             f"<b>{word}.</b> {detail}</div>")
 
 
+RULE_TEXT = {"met": "met", "not_met": "NOT MET", "indeterminate": "not decidable (change within the measurement's "
+             "uncertainty)", "not_assessed": "not assessed (no visit within ±7 days)"}
+
+
+def history_markdown(hist, patient: str = "", wound: str = "") -> str:
+    """PAR from the first visit and the 4- and 8-week rules (``wound_history`` already allows for the SDC)."""
+    pts = [p for p in hist.points if p.usable]
+    lines = [f"**Wound {wound} of patient {patient}** — {len(pts)} usable visit(s)."]
+    if len(pts) >= 2 and pts[-1].par_pct is not None:
+        p = pts[-1]
+        rng = ""
+        if p.par_low_pct is not None and p.par_high_pct is not None:
+            rng = f" (detectable range {p.par_low_pct:.0f} to {p.par_high_pct:.0f} %)"
+        lines.append(f"Area reduction since the first visit: **{p.par_pct:.0f} %** at day {p.days:.0f}{rng} — "
+                     f"{p.change or '—'}.")
+    rules = []
+    for r in hist.rules:
+        word = RULE_TEXT.get(r.status, r.status)
+        flag = "⚠ " if r.status == "not_met" else ""
+        rules.append(f"- {flag}≥ {r.target_pct:.0f} % reduction at {r.week} weeks: **{word}**"
+                     + (f" ({r.par_pct:.0f} % at day {r.days:.0f})" if r.par_pct is not None and r.days is not None
+                        else ""))
+    if rules:
+        lines.append("\n".join(rules))
+    if hist.flags:
+        lines.append("**⚠ Not healing as expected** (a reduction below the published target, beyond the "
+                     "measurement's uncertainty): review the treatment.")
+    return "\n\n".join(lines)
+
+
 def qr_image(text: str, scale: int = 6) -> np.ndarray:
     """A QR code of ``text`` as an RGB image (black on white, 4-module quiet zone)."""
     import segno
@@ -132,6 +164,46 @@ def tinted_vertex_colors(rv: ResultView) -> np.ndarray:
         wound_v[mesh.faces[rv.face_labels].reshape(-1)] = True
         base[wound_v] = base[wound_v] * 0.45 + WOUND_TINT * 0.55
     return base.clip(0, 255).astype(np.uint8)
+
+
+#: faces sent to browsers: a tablet's (or a CI runner's software) WebGL draws this many smoothly; the server
+#: keeps the full mesh for measuring and for resolving taps
+BROWSER_MAX_FACES = 40_000
+
+
+def browser_mesh(rv: ResultView, max_faces: int = BROWSER_MAX_FACES) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(vertices (N, 3) float32, faces (M, 3) facing the reference camera, RGB uint8 colours) for the browser.
+
+    The wound bed is tinted on the full mesh first; a larger mesh is then
+    reduced by quadric decimation (Open3D), which carries the vertex colours,
+    so the tinted bed survives.  The boundary is drawn as its own curve.
+    """
+    mesh = rv.mesh
+    colors = tinted_vertex_colors(rv)
+    if mesh.n_faces > max_faces:
+        from .._o3d import open3d
+
+        o3d = open3d()
+        tm = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(mesh.vertices_m.astype(np.float64)),
+                                       o3d.utility.Vector3iVector(mesh.faces.astype(np.int32)))
+        tm.vertex_colors = o3d.utility.Vector3dVector(colors.astype(np.float64) / 255.0)
+        tm = tm.simplify_quadric_decimation(int(max_faces))
+        tm.remove_unreferenced_vertices()
+        from ..types import Mesh
+
+        small = Mesh(np.asarray(tm.vertices), np.asarray(tm.triangles, np.int64),
+                     (np.asarray(tm.vertex_colors) * 255.0).round().clip(0, 255).astype(np.uint8), mesh.frame)
+        log.info("mesh for browsers: %d → %d faces", mesh.n_faces, small.n_faces)
+        mesh, colors = small, small.vertex_colors
+    return mesh.vertices_m.astype(np.float32), facing_camera(mesh), colors
+
+
+_BROWSER_MESH_LOCK = threading.Lock()
+#: the wound's diameter as a fraction of the canvas's narrower side when a result is framed
+FRAME_FILL = 0.5
+#: width of the control panel docked at the right edge (CSS pixels): a portrait 10" tablet (800 px) keeps a
+#: 3D view about 440 px wide beside it, nothing of the view is covered
+PANEL_WIDTH_PX = 360
 
 
 def facing_camera(mesh) -> np.ndarray:
@@ -160,6 +232,10 @@ class View:
         self._lock = threading.Lock()
         self._drawn_result: int | None = None
         self._result_nodes: list[Any] = []
+        self._extra_nodes: list[Any] = []  # a keyframe shown for tapping, or two visits side by side
+        self.actors: dict[int, Any] = {}  # client id → signed-in records Actor
+        self.last_actor: Any = None
+        self._visit_keys: dict[str, int] = {}
 
         server.gui.configure_theme(
             titlebar_content=viser.theme.TitlebarConfig(
@@ -167,6 +243,8 @@ class View:
                 image=viser.theme.TitlebarImage(image_url_light="/woundview/logo.svg", image_url_dark=None,
                                                 image_alt="woundview", href=None)),
             control_width="large", show_logo=False, show_share_button=False, brand_color=(11, 110, 138))
+        server.gui.main_panel.dock_right()  # beside the 3D view, never over it (portrait tablets)
+        server.gui.main_panel.set_width(PANEL_WIDTH_PX)
         server.gui.set_panel_label("woundview — operator" if operator else "woundview — viewer (read only)")
         server.scene.set_up_direction("+z")
         server.initial_camera.position = (0.0, -0.12, 0.10)
@@ -208,10 +286,21 @@ class View:
                 self.btn_head = gui.add_button("Apply head direction", icon=viser.Icon.ROTATE_CLOCKWISE,
                                                disabled=True)
                 self.btn_head.on_click(self._on_head)
+                # viser's panel images take no taps: a keyframe is shown in the 3D view instead, where a tap
+                # on it is a ray that lands on one of its pixels
+                self.kf_dd = gui.add_dropdown("Keyframe to tap", ("—",), initial_value="—", disabled=True)
+                self.btn_kf_tap = gui.add_button("Tap on this keyframe's image", icon=viser.Icon.PHOTO,
+                                                 disabled=True)
+                self.btn_kf_tap.on_click(self._on_keyframe_tap_view)
+                self.btn_kf_back = gui.add_button("Back to the 3D surface", icon=viser.Icon.CUBE, visible=False)
+                self.btn_kf_back.on_click(self._on_keyframe_back)
             self.kf_folder = gui.add_folder("Keyframes with masks", expand_by_default=True)
             self.kf_images: list[Any] = []
         if operator:
             with tabs.add_tab("Session", icon=viser.Icon.USER):
+                self.signed_md = gui.add_markdown(self._signed_text())
+                self.btn_sign_in = gui.add_button("Sign in…", icon=viser.Icon.LOGIN)
+                self.btn_sign_in.on_click(self._on_sign_in)
                 self.patient = gui.add_text("Patient identifier", initial_value="")
                 self.wound = gui.add_text("Wound identifier", initial_value="")
                 self.btn_save = gui.add_button("Save result…", color="teal", icon=viser.Icon.DEVICE_FLOPPY,
@@ -228,6 +317,20 @@ class View:
                 self.btn_revoke = gui.add_button("End viewer access", color="red", icon=viser.Icon.LOCK)
                 self.btn_revoke.on_click(self._on_revoke)
                 self._refresh_sessions()
+            with tabs.add_tab("History", icon=viser.Icon.CHART_LINE):
+                self.history_md = gui.add_markdown("Save or reopen a result to see its wound's history.")
+                self.history_plots: list[Any] = []
+                self.history_folder = gui.add_folder("Trend", expand_by_default=True)
+                self.cmp_a = gui.add_dropdown("Compare visit", ("—",), initial_value="—", disabled=True)
+                self.cmp_b = gui.add_dropdown("with visit", ("—",), initial_value="—", disabled=True)
+                self.btn_cmp = gui.add_button("Show both side by side", icon=viser.Icon.COLUMNS, disabled=True)
+                self.btn_cmp.on_click(self._on_compare)
+                self.btn_cmp_back = gui.add_button("Back to the result", visible=False)
+                self.btn_cmp_back.on_click(self._on_compare_back)
+                gui.add_divider()
+                self.export_dd = gui.add_dropdown("Export format", tuple(EXPORT_FORMATS), initial_value="report")
+                self.btn_export = gui.add_button("Download export", icon=viser.Icon.DOWNLOAD, disabled=True)
+                self.btn_export.on_click(self._on_export)
         with tabs.add_tab("About", icon=viser.Icon.INFO_CIRCLE):
             gui.add_html(about_html)
 
@@ -282,6 +385,12 @@ class View:
             self.btn_save.disabled = not (has and c.capture is not None)
             for h in (self.version_dd, self.bed_dd, self.head, self.btn_head):
                 h.disabled = not has
+            can_tap = has and bool(c.result.view.keyframes) and c.remeasure_fn is not None and c.capture is not None
+            self.kf_dd.disabled = self.btn_kf_tap.disabled = not can_tap
+            if not has:
+                self._tap_frame = None
+                self.btn_kf_back.visible = False
+                self._clear_extra()
 
     def _draw_result(self) -> None:
         import viser.transforms as tf
@@ -301,9 +410,9 @@ class View:
             sc = self.server.scene
             import trimesh
 
-            tm = trimesh.Trimesh(rv.mesh.vertices_m, facing_camera(rv.mesh), process=False,
-                                 vertex_colors=np.concatenate([tinted_vertex_colors(rv),
-                                                               np.full((rv.mesh.n_vertices, 1), 255, np.uint8)], 1))
+            verts, faces, colors = self._browser_mesh(cur)
+            tm = trimesh.Trimesh(verts, faces, process=False,
+                                 vertex_colors=np.concatenate([colors, np.full((len(verts), 1), 255, np.uint8)], 1))
             mesh_h = sc.add_mesh_trimesh("/world/result/mesh", tm)
             self._result_nodes.append(mesh_h)
             if self.operator:
@@ -339,6 +448,12 @@ class View:
             self._frame_wound(rv)
             self._draw_keyframe_images(rv)
             if self.operator:
+                self._clear_extra()
+                self.btn_kf_back.visible = self.btn_cmp_back.visible = False
+                self._tap_frame = None
+                kf_opts = tuple(f"Keyframe {i + 1} (frame {kf.index})" for i, kf in enumerate(rv.keyframes)) or ("—",)
+                self.kf_dd.options = kf_opts
+                self.kf_dd.value = kf_opts[0]
                 labels = tuple(f"{v.number} — {v.label}" for v in c.versions)
                 self.version_dd.options = labels
                 self.version_dd.value = labels[c.current]
@@ -348,21 +463,43 @@ class View:
                 self.head.value = int(round(math.degrees(rv.head_angle_rad))) % 360
             self._draw_stage("stage")
 
+    def _browser_mesh(self, cur) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The decimated mesh of a version, made once and shared by the operator's and the viewer's server."""
+        with _BROWSER_MESH_LOCK:
+            cached = getattr(cur, "_browser_mesh", None)
+            if cached is None:
+                cached = browser_mesh(cur.view)
+                cur._browser_mesh = cached
+        return cached
+
     def _frame_wound(self, rv: ResultView) -> None:
-        """Bring every client's camera to the wound: on its line of sight from the reference camera, 25 cm off."""
+        """Bring every client's camera to the wound, on its line of sight from the reference camera.
+
+        The distance makes the wound fill about half of the canvas's narrower
+        side (a portrait tablet's width), never closer than 8 cm.
+        """
         if not rv.boundary_m or len(rv.boundary_m[0]) < 3:
             return
-        c = np.asarray(rv.boundary_m[0], float).mean(axis=0)
+        loop = np.asarray(rv.boundary_m[0], float)
+        c = loop.mean(axis=0)
+        radius = float(np.max(np.linalg.norm(loop - c, axis=1)))
         dist = float(np.linalg.norm(c))
         if dist <= 0.05:
             return
-        eye = c * max(0.0, (dist - 0.25) / dist)
-        look, pos = tuple((R_WORLD_CAMERA @ c).tolist()), tuple((R_WORLD_CAMERA @ eye).tolist())
+        look = tuple((R_WORLD_CAMERA @ c).tolist())
+
+        def eye(aspect: float, fov: float) -> tuple:
+            half = math.atan(math.tan(fov / 2) * min(1.0, aspect if aspect > 0 else 1.0))  # narrower half-angle
+            d = min(dist, max(0.08, radius / math.tan(half) / FRAME_FILL))
+            return tuple((R_WORLD_CAMERA @ (c * (dist - d) / dist)).tolist())
+
         self.server.initial_camera.look_at = look
-        self.server.initial_camera.position = pos
+        self.server.initial_camera.position = eye(1.0, math.radians(50.0))
         for client in self.server.get_clients().values():
             try:
-                client.camera.position = pos
+                cam = client.camera
+                aspect = cam.aspect if cam._state.image_height else 1.0
+                client.camera.position = eye(aspect, cam.fov)
                 client.camera.look_at = look
             except Exception:  # noqa: BLE001 — a client that just left
                 log.debug("camera move failed", exc_info=True)
@@ -385,7 +522,11 @@ class View:
                                 color="teal" if reply.ok else "orange")
 
     def _on_capture(self, event) -> None:
-        self._say(event.client, self.c.start_capture(who=f"operator {event.client_id}"))
+        a = self.actor(event)
+        reply = self.c.start_capture(who=f"{a.username} ({a.role})")
+        self._say(event.client, reply)
+        if reply.ok:
+            self._audit(event, "capture_start")
 
     def _on_finish(self, event) -> None:
         reply = self.c.finish_sweep(by=f"operator {event.client_id}")
@@ -420,7 +561,95 @@ class View:
         if hit is None:
             self._say(event.client, Reply(False, "The tap missed the surface."))
             return
-        self._say(event.client, self.c.correct_at_point(hit, self.tap_mode))
+        reply = self.c.correct_at_point(hit, self.tap_mode)
+        self._say(event.client, reply)
+        if reply.ok:
+            self._audit(event, "correct_segmentation", how="surface tap", mode=self.tap_mode)
+
+    # -- tapping a keyframe image (viser's panel images take no taps) ---------------------------------
+    #: distance in front of the keyframe's camera at which its image is drawn for tapping (metres)
+    TAP_PLANE_M = 0.05
+
+    def _on_keyframe_tap_view(self, event) -> None:
+        """Look through the chosen keyframe's camera at its image (with the mask), drawn on a plane that fills
+        the view; a tap on it is a ray that meets the plane at one pixel."""
+        import viser.transforms as tf
+
+        cur = self.c.result
+        if cur is None or not cur.view.keyframes:
+            return
+        try:
+            k = int(str(self.kf_dd.value).split(" ")[1]) - 1
+        except (IndexError, ValueError):
+            return
+        if not 0 <= k < len(cur.view.keyframes):
+            return
+        kf, K, d = cur.view.keyframes[k], cur.view.intrinsics, self.TAP_PLANE_M
+        T = np.asarray(kf.T_reference_keyframe, float)
+        self._clear_extra()
+        for n in self._result_nodes:
+            n.visible = False
+        centre = np.array([((K.width - 1) / 2 - K.cx) / K.fx * d, ((K.height - 1) / 2 - K.cy) / K.fy * d, d])
+        img = resize_width(overlay_mask(kf.color, kf.mask), 960)
+        h = self.server.scene.add_image(
+            "/world/tap_image", img, render_width=K.width / K.fx * d, render_height=K.height / K.fy * d,
+            format="jpeg", jpeg_quality=85, wxyz=tf.SO3.from_matrix(T[:3, :3]).wxyz,
+            position=tuple((T[:3, :3] @ centre + T[:3, 3]).tolist()))
+        h.on_click(self._on_image_click)
+        self._extra_nodes.append(h)
+        self._tap_frame = k
+        eye = R_WORLD_CAMERA @ T[:3, 3]
+        look = R_WORLD_CAMERA @ (T[:3, :3] @ np.array([0.0, 0.0, 0.3]) + T[:3, 3])
+        up = R_WORLD_CAMERA @ (T[:3, :3] @ np.array([0.0, -1.0, 0.0]))
+        for client in self.server.get_clients().values():
+            try:
+                cam = client.camera
+                aspect = cam.aspect if cam._state.image_height else K.width / K.height
+                half_v = max(K.height / 2 / K.fy, K.width / 2 / K.fx / max(aspect, 1e-3))
+                cam.fov = 2 * math.atan(half_v * 1.04)
+                cam.up_direction = tuple(up.tolist())
+                cam.position = tuple(eye.tolist())
+                cam.look_at = tuple(look.tolist())
+            except Exception:  # noqa: BLE001 — a client that just left
+                log.debug("camera move failed", exc_info=True)
+        self.btn_kf_back.visible = True
+        self.tap_md.content = (f"Tap mode: **{ {'off': 'look', 'add': 'add region', 'remove': 'remove region'}[self.tap_mode] }**"
+                               f" — tapping keyframe {k + 1}'s image." + (" Choose Add or Remove region first."
+                                                                           if self.tap_mode == "off" else ""))
+
+    def _on_image_click(self, event) -> None:
+        from .edits import pixel_from_ray_on_plane
+        from ..types import apply, invert_rigid
+
+        cur, k = self.c.result, getattr(self, "_tap_frame", None)
+        if cur is None or k is None or self.tap_mode == "off":
+            if self.tap_mode == "off":
+                self._say(event.client, Reply(False, "Choose Add region or Remove region, then tap the image."))
+            return
+        T = np.asarray(cur.view.keyframes[k].T_reference_keyframe, float)
+        T_kf_ref = invert_rigid(T)
+        o = apply(T_kf_ref, (R_WORLD_CAMERA.T @ np.asarray(event.ray_origin, float))[None])[0]
+        dvec = T_kf_ref[:3, :3] @ (R_WORLD_CAMERA.T @ np.asarray(event.ray_direction, float))
+        px = pixel_from_ray_on_plane(o, dvec, self.TAP_PLANE_M, cur.view.intrinsics)
+        if px is None:
+            self._say(event.client, Reply(False, "The tap missed the image."))
+            return
+        reply = self.c.correct_at_pixel(k, px[0], px[1], self.tap_mode)
+        self._say(event.client, reply)
+        if reply.ok:
+            self._audit(event, "correct_segmentation", how="keyframe tap", keyframe=k + 1, mode=self.tap_mode)
+
+    def _on_keyframe_back(self, event) -> None:
+        self._clear_extra()
+        self._tap_frame = None
+        self.btn_kf_back.visible = False
+        for n in self._result_nodes:
+            n.visible = self.c.stage not in ("live", "waiting", "capturing")
+        for client in self.server.get_clients().values():
+            client.camera.up_direction = (0.0, 0.0, 1.0)
+            client.camera.fov = math.radians(50.0)
+        if self.c.result is not None:
+            self._frame_wound(self.c.result.view)
 
     def _on_bed(self, event) -> None:
         try:
@@ -428,11 +657,106 @@ class View:
         except (IndexError, ValueError):
             return
         if self.c.result is not None and bed != self.c.result.view.bed:
-            self._say(event.client, self.c.choose_bed(bed))
+            reply = self.c.choose_bed(bed)
+            self._say(event.client, reply)
+            if reply.ok:
+                self._audit(event, "choose_bed", bed=bed + 1)
 
     def _on_head(self, event) -> None:
-        self._say(event.client, self.c.turn_head(math.radians(float(self.head.value))))
+        reply = self.c.turn_head(math.radians(float(self.head.value)))
+        self._say(event.client, reply)
+        if reply.ok:
+            self._audit(event, "set_head_direction", degrees=int(self.head.value))
 
+    # -- who: sign-in and the audit log ------------------------------------------------------------
+    def _origin(self, client_id: int) -> str:
+        from .gated import client_address
+
+        return client_address(self.server, client_id)
+
+    def actor(self, event) -> Any:
+        """The signed-in operator of the event's client, else the link's role (audited as such)."""
+        a = self.actors.get(event.client_id)
+        if a is not None:
+            return a
+        from ..records import Actor
+
+        return Actor(f"operator link (client {event.client_id})", "operator", self._origin(event.client_id))
+
+    def _audit(self, event, action: str, **detail) -> None:
+        if self.c.records is not None:
+            self.c.records.log(action, self.actor(event), wound_id=self.c.wound_id, **detail)
+
+    def _signed_text(self) -> str:
+        if self.c.records is None:
+            return "No records store: results are saved as session folders."
+        a = self.last_actor
+        return f"Signed in: **{a.username}** ({a.role})." if a is not None else \
+            "Not signed in: sign in to save results, see a wound's history and export."
+
+    def _on_sign_in(self, event) -> None:
+        client = event.client
+        if self.c.records is None:
+            self._say(client, Reply(False, "There is no records store to sign in to."))
+            return
+        first = not self.c.records.has_operators()
+        pin: list[str] = []
+        with client.gui.add_modal("Sign in") as modal:
+            if first:
+                client.gui.add_markdown("No operator account exists yet: this creates the **first account (admin)** "
+                                        "with the name and PIN you enter.")
+            name = client.gui.add_text("Operator name", initial_value="")
+            shown = client.gui.add_markdown("PIN: _(tap the digits)_")
+            rows = [client.gui.add_button_group("PIN" if i == 0 else "", keys)
+                    for i, keys in enumerate((("1", "2", "3"), ("4", "5", "6"), ("7", "8", "9"), ("⌫", "0", "C")))]
+            ok = client.gui.add_button("Sign in", color="teal")
+            cancel = client.gui.add_button("Cancel")
+
+            def key(e) -> None:
+                k = e.target.value
+                if k == "⌫":
+                    del pin[-1:]
+                elif k == "C":
+                    pin.clear()
+                elif len(pin) < 12:
+                    pin.append(k)
+                shown.content = "PIN: " + ("•" * len(pin) if pin else "_(tap the digits)_")
+
+            for r in rows:
+                r.on_click(key)
+
+            @ok.on_click
+            def _(_e) -> None:
+                try:
+                    actor, msg = self.c.records.sign_in(name.value, "".join(pin), self._origin(event.client_id))
+                except Exception as exc:  # noqa: BLE001 — InputError/StoreError: say it
+                    actor, msg = None, str(exc)
+                pin.clear()
+                if actor is None:
+                    shown.content = f"PIN: _(tap the digits)_ — **{html.escape(msg)}**"
+                    return
+                modal.close()
+                self.actors[event.client_id] = actor
+                self.last_actor = actor
+                self.signed_md.content = self._signed_text()
+                self._say(client, Reply(True, msg))
+                self._refresh_sessions()
+
+            @cancel.on_click
+            def _(_e) -> None:
+                modal.close()
+
+    def _need_actor(self, event, what: str) -> Any | None:
+        a = self.actors.get(event.client_id)
+        if self.c.records is not None and a is None:
+            self._say(event.client, Reply(False, f"Sign in (Session tab) to {what}."))
+            return None
+        if a is not None and a.role not in WRITE_ROLES and what != "see a wound's history":
+            self._say(event.client, Reply(False, f"The account {a.username} ({a.role}) may not {what}."))
+            return None
+        return a
+
+    # -- sessions -----------------------------------------------------------------------------------
     def _on_save(self, event) -> None:
         client = event.client
         try:
@@ -440,6 +764,9 @@ class View:
             wound = self.c.check_identifier("wound identifier", self.wound.value)
         except Exception as exc:  # noqa: BLE001 — InputError: show it
             self._say(client, Reply(False, str(exc)))
+            return
+        actor = self._need_actor(event, "save results")
+        if self.c.records is not None and actor is None:
             return
         cur = self.c.result
         with client.gui.add_modal("Confirm saving") as modal:
@@ -451,10 +778,11 @@ class View:
             @yes.on_click
             def _(_e) -> None:
                 modal.close()
-                reply = self.c.save(patient, wound)
+                reply = self.c.save(patient, wound, actor=actor)
                 self._say(client, reply)
                 if reply.ok:
                     self.saved_md.content = f"Saved: `{self.c.saved_dir}`"
+                    self.refresh_history()
 
             @no.on_click
             def _(_e) -> None:
@@ -462,23 +790,161 @@ class View:
 
     def _refresh_sessions(self) -> None:
         rows = self.c.saved_sessions()
-        self._sessions = {f"{r['patient_id']} / {r['wound_id']} — {r['saved_at']}": r["path"] for r in rows}
+        self._sessions = {r["label"]: r["key"] for r in rows}
         opts = tuple(self._sessions) or ("—",)
         self.sessions_dd.options = opts
         self.sessions_dd.value = opts[0]
 
     def _on_reopen(self, event) -> None:
-        path = getattr(self, "_sessions", {}).get(self.sessions_dd.value)
-        if path is None:
+        key = getattr(self, "_sessions", {}).get(self.sessions_dd.value)
+        if key is None:
             self._say(event.client, Reply(False, "No saved result to reopen."))
             return
-        self._say(event.client, self.c.reopen_saved(path))
+        if self.c.records is not None and self._need_actor(event, "reopen results") is None:
+            return
+        reply = self.c.reopen_saved(key)
+        self._say(event.client, reply)
+        if reply.ok:
+            self._audit(event, "reopen_visit", visit_id=key if isinstance(key, int) else None)
+            self.refresh_history()
+
+    # -- history, side by side, exports -------------------------------------------------------------
+    def refresh_history(self) -> None:
+        """The trend of the shown result's wound: plots, PAR, the 4- and 8-week rules, visits to compare."""
+        import viser.uplot as up
+
+        r = self.c.records
+        wid = self.c.wound_id
+        for h in self.history_plots:
+            h.remove()
+        self.history_plots = []
+        has = r is not None and wid is not None
+        for h in (self.cmp_a, self.cmp_b, self.btn_cmp, self.btn_export):
+            h.disabled = not has
+        if not has:
+            self.history_md.content = "Save or reopen a result to see its wound's history."
+            return
+        try:
+            hist = r.history(wid)
+        except Exception as exc:  # noqa: BLE001 — StoreError: say it
+            self.history_md.content = f"History not available: {html.escape(str(exc))}"
+            return
+        self.history_md.content = history_markdown(hist, *self.c.session_ids)
+        pts = [p for p in hist.points if p.usable and p.days is not None]
+        if len(pts) >= 1:
+            days = np.array([p.days for p in pts], float)
+            area = np.array([p.area_mm2 / 100.0 for p in pts], float)
+            depth = np.array([np.nan if p.max_depth_mm is None else p.max_depth_mm for p in pts], float)
+            vol = np.array([np.nan if p.volume_mm3 is None else p.volume_mm3 / 1000.0 for p in pts], float)
+            pts_style = {"show": True, "size": 9}
+            with self.history_folder:
+                self.history_plots.append(self.server.gui.add_uplot(
+                    (days, area), ({"label": "day"}, {"label": "area (cm²)", "stroke": "#c8463c", "width": 2,
+                                                       "points": pts_style}),
+                    title="Area over visits (cm²)", aspect=1.6,
+                    scales={"x": {"time": False}}))
+                self.history_plots.append(self.server.gui.add_uplot(
+                    (days, depth, vol), ({"label": "day"},
+                                         {"label": "max depth (mm)", "stroke": "#0b6e8a", "width": 2,
+                                          "points": pts_style},
+                                         {"label": "volume (cm³)", "stroke": "#50a050", "width": 2,
+                                          "points": pts_style}),
+                    title="Depth (mm) and volume (cm³)", aspect=1.6, scales={"x": {"time": False}}))
+        visits = [f"{i + 1}: day {p.days:.0f} — {p.area_mm2 / 100:.2f} cm²" for i, p in enumerate(pts)]
+        self._visit_keys = {label: p.visit_id for label, p in zip(visits, pts)}
+        opts = tuple(visits) or ("—",)
+        self.cmp_a.options = opts
+        self.cmp_b.options = opts
+        self.cmp_a.value = opts[0]
+        self.cmp_b.value = opts[-1]
+        self.btn_cmp.disabled = len(visits) < 2
+
+    def _on_compare(self, event) -> None:
+        """Two visits' meshes side by side (the earlier on the left), each in its own reference frame."""
+        from ..types import Mesh
+
+        if self._need_actor(event, "see a wound's history") is None and self.c.records is not None:
+            return
+        a, b = self._visit_keys.get(self.cmp_a.value), self._visit_keys.get(self.cmp_b.value)
+        if a is None or b is None or a == b:
+            self._say(event.client, Reply(False, "Pick two different visits."))
+            return
+        try:
+            meshes = [Mesh.load_ply(self.c.records.store.mesh_file(v)) for v in (a, b)]
+            beds = []
+            for v in (a, b):
+                try:
+                    beds.append(Mesh.load_ply(self.c.records.store.mesh_file(v, "wound_bed")))
+                except Exception:  # noqa: BLE001 — older visits may have no bed mesh
+                    beds.append(None)
+        except Exception as exc:  # noqa: BLE001 — StoreError: say it
+            self._say(event.client, Reply(False, f"Cannot show the visits: {exc}"))
+            return
+        self._clear_extra()
+        for n in self._result_nodes:
+            n.visible = False
+        centres = [np.median(b.vertices_m if b is not None else m.vertices_m, axis=0) for m, b in zip(meshes, beds)]
+        gap = 0.09
+        for i, (mesh, bed, c, label) in enumerate(zip(meshes, beds, centres, (self.cmp_a.value, self.cmp_b.value))):
+            shift = np.array([(i - 0.5) * gap, 0.0, 0.0]) - c * np.array([1.0, 1.0, 0.0])
+            rv = ResultView(None, mesh, bed_face_mask(mesh, bed), [], None, None, [], None)  # type: ignore[arg-type]
+            verts, faces, colors = browser_mesh(rv, BROWSER_MAX_FACES // 2)
+            import trimesh
+
+            tm = trimesh.Trimesh(verts + shift.astype(np.float32), faces, process=False,
+                                 vertex_colors=np.concatenate([colors, np.full((len(verts), 1), 255, np.uint8)], 1))
+            self._extra_nodes.append(self.server.scene.add_mesh_trimesh(f"/world/compare/m{i}", tm))
+            top = np.array([(i - 0.5) * gap, -0.045, c[2]])
+            self._extra_nodes.append(self.server.scene.add_label(f"/world/compare/l{i}", f"Visit {label}",
+                                                                  position=tuple(top.tolist())))
+        z = float(np.mean([c[2] for c in centres]))
+        look = tuple((R_WORLD_CAMERA @ np.array([0.0, 0.0, z])).tolist())
+        pos = tuple((R_WORLD_CAMERA @ np.array([0.0, 0.0, z - 0.22])).tolist())
+        for client in self.server.get_clients().values():
+            client.camera.position = pos
+            client.camera.look_at = look
+        self.btn_cmp_back.visible = True
+        self._audit(event, "compare_visits", visits=[a, b])
+
+    def _clear_extra(self) -> None:
+        for n in self._extra_nodes:
+            try:
+                n.remove()
+            except RuntimeError:
+                pass
+        self._extra_nodes = []
+
+    def _on_compare_back(self, event) -> None:
+        self._clear_extra()
+        self.btn_cmp_back.visible = False
+        showing_live = self.c.stage in ("live", "waiting", "capturing")
+        for n in self._result_nodes:
+            n.visible = not showing_live
+        if self.c.result is not None:
+            self._frame_wound(self.c.result.view)
+
+    def _on_export(self, event) -> None:
+        actor = self._need_actor(event, "export")
+        if actor is None:
+            return
+        if self.c.wound_id is None:
+            self._say(event.client, Reply(False, "Save or reopen a result first."))
+            return
+        fmt = str(self.export_dd.value)
+        try:
+            name, content = self.c.records.export(self.c.wound_id, fmt, actor)
+        except Exception as exc:  # noqa: BLE001 — ExportError etc.: say it
+            self._say(event.client, Reply(False, f"Export failed: {exc}"))
+            return
+        event.client.send_file_download(name, content, save_immediately=True)
+        self._say(event.client, Reply(True, f"{name} ({len(content) / 1024:.0f} kB) sent to this device."))
 
     def _on_viewer_link(self, event) -> None:
         if self.viewer_gate is None:
             self._say(event.client, Reply(False, "No viewer server is running."))
             return
         link = self.viewer_gate.issue_link()
+        self._audit(event, "issue_viewer_link")
         client = event.client
         minutes = self.viewer_gate.config.link_ttl_s / 60
         with client.gui.add_modal("Viewer link") as modal:
@@ -495,6 +961,7 @@ class View:
         if self.on_revoke_viewers is None:
             return
         self.on_revoke_viewers()
+        self._audit(event, "revoke_viewers")
         self._say(event.client, Reply(True, "Every viewer session and pending viewer link has ended."))
 
 

@@ -114,7 +114,7 @@ class AppController:
                  device: dict[str, str] | None = None, live: LiveConfig = LiveConfig(),
                  capture: CaptureConfig = CaptureConfig(), sweep_length: int | None = None, about: dict[str, str] | None = None,
                  background: Callable[[Callable[[], None]], None] | None = None,
-                 clock: Callable[[], float] = time.monotonic) -> None:
+                 clock: Callable[[], float] = time.monotonic, records: Any | None = None) -> None:
         self.measure_fn = measure
         self.view_fn = view
         self.remeasure_fn = remeasure
@@ -130,6 +130,10 @@ class AppController:
         #: frames in one pass of a replayed sweep whose indices keep counting when it loops (phantom)
         self.sweep_length = sweep_length
         self.about = dict(about or {})
+        #: the records store (:class:`woundview.ui.records.AppRecords`); None: session folders under data_dir
+        self.records = records
+        self.saved_visit: int | None = None
+        self.wound_id: int | None = None
         self._background = background or (lambda fn: threading.Thread(target=fn, daemon=True).start())
         self._clock = clock
         self._lock = threading.RLock()
@@ -451,8 +455,9 @@ class AppController:
             raise InputError(f"{what}: use 1–64 letters, digits, '.', '_' or '-' (got {value!r})")
         return v
 
-    def save(self, patient_id: str, wound_id: str) -> Reply:
-        """Save every version of the current result as a session folder (the caller has confirmed)."""
+    def save(self, patient_id: str, wound_id: str, actor: Any = None) -> Reply:
+        """Save every version of the current result (the caller has confirmed): into the records store as one
+        visit, or without a store as a session folder."""
         try:
             patient = self.check_identifier("patient identifier", patient_id)
             wound = self.check_identifier("wound identifier", wound_id)
@@ -463,6 +468,21 @@ class AppController:
                 return Reply(False, "There is no finished result to save.")
             versions = list(self.versions)
             current = self.current
+        if self.records is not None:
+            if actor is None:
+                return Reply(False, "Sign in (Session tab) before saving.")
+            try:
+                wid, visit = self.records.save(versions, current, patient, wound, self.capture, actor,
+                                               device=self.device, source=self.source_label)
+            except (OSError, WoundviewError) as exc:
+                log.exception("save into the records store failed")
+                return Reply(False, f"Could not save: {exc}")
+            self.saved_visit, self.wound_id = visit, wid
+            self.saved_dir = Path(f"visit {visit}")
+            self.session_ids = (patient, wound)
+            log.info("saved visit %d of wound %d", visit, wid)
+            self._emit("sessions")
+            return Reply(True, f"Saved {len(versions)} version(s) for patient {patient}, wound {wound} (visit {visit}).")
         stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
         final = self.data_dir / "sessions" / patient / wound / stamp
         tmp = final.with_name(final.name + ".tmp")
@@ -497,6 +517,14 @@ class AppController:
         return Reply(True, f"Saved {len(versions)} version(s) for patient {patient}, wound {wound}.")
 
     def saved_sessions(self) -> list[dict]:
+        """Earlier results, newest first: ``{"label", "key", …}`` (key: a visit id, or a session folder)."""
+        if self.records is not None:
+            try:
+                return [{"label": r.label, "key": r.visit_id, "wound_id": r.wound_id}
+                        for r in self.records.visits()]
+            except WoundviewError as exc:
+                log.error("could not list the stored visits: %s", exc)
+                return []
         root = self.data_dir / "sessions"
         out = []
         if not root.is_dir():
@@ -506,14 +534,53 @@ class AppController:
                 meta = json.loads(f.read_text())
             except (OSError, json.JSONDecodeError):
                 continue
-            meta["path"] = str(f.parent)
+            meta["path"] = meta["key"] = str(f.parent)
+            meta["label"] = f"{meta.get('patient_id')} / {meta.get('wound_id')} — {meta.get('saved_at')}"
             out.append(meta)
         return out
 
-    def reopen_saved(self, path: str | Path) -> Reply:
+    def reopen_saved(self, key: str | Path | int) -> Reply:
         if self.load_fn is None:
             return Reply(False, "Reopening is not available with this pipeline.")
-        return self.reopen(path, self.load_fn)
+        if self.records is not None and isinstance(key, int):
+            return self.reopen_visit(key, self.load_fn)
+        return self.reopen(key, self.load_fn)
+
+    def reopen_visit(self, visit_id: int, loader: Callable[[Path], Any]) -> Reply:
+        """Show a stored visit's versions again (copied out of the store, each file checked)."""
+        work = self.data_dir / "work" / f"visit-{visit_id}"
+        try:
+            rows = self.records.version_folders(visit_id, work)
+            if not rows:
+                return Reply(False, f"Visit {visit_id} holds no measurement.")
+            loaded = []
+            for row, folder in rows:
+                res = loader(folder)
+                label = row.get("reason") or "automatic"
+                label = label.split(": ", 1)[1] if label.startswith("app version") else label
+                loaded.append((row, label, res, self.view_fn(res)))
+            wid = self.records.wound_of_visit(visit_id)
+            visit = self.records.store.visit(visit_id)
+            w = self.records.store.wound(wid)
+            patient = self.records.store.patient(w["patient_id"])["pseudonym"]
+        except (OSError, KeyError, WoundviewError) as exc:
+            return Reply(False, f"Could not reopen visit {visit_id}: {exc}")
+        with self._lock:
+            if self.busy:
+                return Reply(False, "A capture is running; reopen when it has finished.")
+            self.versions = [ResultVersion(i + 1, label, res, view, str(row.get("created_at", "")), 0.0)
+                             for i, (row, label, res, view) in enumerate(loaded)]
+            self.current = len(self.versions) - 1  # the visit's current version
+            self.stage = "result"
+            self.capture = None
+            self.saved_dir = Path(f"visit {visit_id}")
+            self.saved_visit, self.wound_id = visit_id, wid
+            self.session_ids = (patient, w["label"])
+            when = visit["visited_at"].strftime("%Y-%m-%d %H:%M") if visit.get("visited_at") else ""
+            self.message = f"Reopened: patient {patient}, wound {w['label']}, {when}."
+        self._emit("stage")
+        self._emit("result")
+        return Reply(True, self.message)
 
     def reopen(self, path: str | Path, loader: Callable[[Path], Any]) -> Reply:
         """Show a saved session's versions again (``loader(version_folder) -> result``)."""

@@ -327,3 +327,15 @@ def _no_share(*_args, **_kwargs):
     return None
 
 
+def client_address(server: Any, client_id: int) -> str:
+    """The address a viser client connected from (for the audit log), or ``"unknown"``.
+
+    viser's ``ClientHandle`` does not expose it; its websocket server keeps the
+    connection per client id (viser is pinned, see :func:`check_versions`).
+    """
+    try:
+        conn = server._websock_server._live_connections.get(client_id)
+        addr = conn.remote_address if conn is not None else None
+        return str(addr[0]) if addr else "unknown"
+    except AttributeError:
+        return "unknown"

@@ -9,6 +9,7 @@ reads what the UI draws from a ``MeasureResult``.  Nothing here imports viser.
 
 from __future__ import annotations
 
+import json
 import logging
 import math
 from pathlib import Path
@@ -180,12 +181,44 @@ class SavedResult:
         self.mesh = Mesh.load_ply(self.folder / "mesh.ply") if (self.folder / "mesh.ply").is_file() else None
         b = self.folder / "boundary.json"
         self.boundary = np.asarray(json.loads(b.read_text()).get("points", []), float) if b.is_file() else None
+        self.keyframes = saved_keyframes(self.folder)
 
     def write(self, out_dir: Path) -> Path:
         import shutil
 
         shutil.copytree(self.folder, out_dir, dirs_exist_ok=True)
         return Path(out_dir)
+
+
+def saved_keyframes(folder: Path) -> list[KeyframeView]:
+    """The keyframes a saved version shows: ``keyframes/<frame>.jpg`` (written by the app) with ``masks/`` and
+    ``poses.txt``; frames without a stored image are left out (older saves hold none)."""
+    import cv2
+
+    from ..io import read_mask, read_poses
+
+    folder = Path(folder)
+    poses = {}
+    if (folder / "poses.txt").is_file():
+        try:
+            poses = dict(read_poses(folder / "poses.txt"))
+        except WoundviewError as exc:
+            log.warning("%s: %s", folder / "poses.txt", exc)
+    out = []
+    for img in sorted((folder / "keyframes").glob("*.jpg")):
+        try:
+            index = int(img.stem)
+        except ValueError:
+            continue
+        bgr = cv2.imread(str(img), cv2.IMREAD_COLOR)
+        if bgr is None:
+            log.warning("%s: not a readable image", img)
+            continue
+        color = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+        mask_p = folder / "masks" / f"{img.stem}.png"
+        mask = read_mask(mask_p, color.shape[:2]) if mask_p.is_file() else None
+        out.append(KeyframeView(index, color, None, mask, np.asarray(poses.get(index, np.eye(4)), float)))
+    return out
 
 
 def load_saved(folder: Path) -> SavedResult:
@@ -198,8 +231,46 @@ def saved_view(result: SavedResult) -> ResultView:
     if result.mesh is None:
         raise WoundviewError(f"{result.folder}: no mesh.ply to show")
     loops = [result.boundary] if result.boundary is not None and len(result.boundary) >= 3 else []
-    return ResultView(result.measurements, result.mesh, None, loops, None, None, [],
-                      CameraIntrinsics(640, 480, 600.0, 600.0, 319.5, 239.5))
+    intr = CameraIntrinsics(640, 480, 600.0, 600.0, 319.5, 239.5)
+    cj = result.folder / "keyframes" / "camera.json"
+    try:  # the capture's own camera (written beside the keyframe images), for the frustums
+        if cj.is_file():
+            k = json.loads(cj.read_text())
+            intr = CameraIntrinsics(int(k["width"]), int(k["height"]), float(k["fx"]), float(k["fy"]),
+                                    float(k["cx"]), float(k["cy"]))
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        log.warning("%s: %s", cj, exc)
+    return ResultView(result.measurements, result.mesh, bed_faces(result), loops, None, None,
+                      list(result.keyframes), intr)
+
+
+def bed_faces(result: SavedResult) -> np.ndarray | None:
+    """Faces of the saved ``mesh.ply`` that belong to its ``wound_bed.ply``."""
+    from ..types import Mesh
+
+    p = result.folder / "wound_bed.ply"
+    if result.mesh is None or not p.is_file():
+        return None
+    try:
+        bed = Mesh.load_ply(p)
+    except (WoundviewError, OSError, ValueError) as exc:
+        log.warning("%s: %s", p, exc)
+        return None
+    return bed_face_mask(result.mesh, bed)
+
+
+def bed_face_mask(mesh, bed) -> np.ndarray | None:
+    """Faces of ``mesh`` whose three vertices are in ``bed`` (``wound_bed.ply``: a subset of its faces, vertices
+    copied exactly)."""
+    if bed is None:
+        return None
+
+    def rows(a: np.ndarray) -> np.ndarray:
+        a = np.ascontiguousarray(a, np.float64)
+        return a.view(np.dtype((np.void, a.dtype.itemsize * 3))).ravel()
+
+    in_bed = np.isin(rows(mesh.vertices_m), rows(bed.vertices_m))
+    return in_bed[mesh.faces].all(axis=1)
 
 
 def _describe(training_data: Any) -> str:

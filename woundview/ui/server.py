@@ -42,6 +42,9 @@ class AppOptions:
     access: AccessConfig = field(default_factory=AccessConfig)
     live: LiveConfig = field(default_factory=LiveConfig)
     capture: CaptureConfig = field(default_factory=CaptureConfig)
+    #: keep results in the records store in ``data`` (else session folders there); PostgreSQL URL or None
+    records: bool = True
+    database: str | None = None
 
 
 @dataclass
@@ -180,6 +183,8 @@ class RunningApp:
         close = getattr(self.source, "close", None)
         if close:
             close()
+        if getattr(self, "records", None) is not None:
+            self.records.close()
 
 
 def request_new_link(data: Path) -> str:
@@ -233,6 +238,11 @@ def start_app(opts: AppOptions, pipeline: Pipeline, *, source: Any | None = None
             spec = opts.source
             kwargs = {"realtime": True, "loop": True} if spec.startswith("phantom") else {}
             source = open_source(spec, **kwargs)
+        records = None
+        if opts.records:
+            from .records import AppRecords
+
+            records = AppRecords.open(opts.data, opts.database)
         replay = getattr(source, "kind", "") in ("phantom", "folder", "recording")
         max_frames = opts.capture.max_frames
         if replay and getattr(source, "frame_count", None):
@@ -243,9 +253,10 @@ def start_app(opts: AppOptions, pipeline: Pipeline, *, source: Any | None = None
             source_label=opts.source, device=dict(getattr(source, "metadata", {}) or {}), live=opts.live,
             capture=CaptureConfig(max_frames=max_frames),
             sweep_length=int(source.frame_count) if replay and getattr(source, "frame_count", None) else None,
-            about={"version": __version__, **pipeline.about})
+            about={"version": __version__, **pipeline.about}, records=records)
         about = about_html(pipeline.about, opts.source)
         app = RunningApp(opts, controller, op, vw, None, source, tls_note)
+        app.records = controller.records
         app.views = (View(op.server, controller, operator=True, about_html=about, viewer_gate=vw_gate,
                           on_revoke_viewers=app.revoke_viewers),
                      View(vw.server, controller, operator=False, about_html=about))

@@ -1,0 +1,230 @@
+"""The app's side of the records store: sign-in, saving results as visits, reopening, history, exports, audit.
+
+:class:`AppRecords` wraps a :class:`woundview.records.Store` (``open_store(--data DIR)``)
+with what the screens need; nothing here imports viser.  Every action is
+done as the signed-in operator's :class:`~woundview.records.Actor` (name, role,
+the client's address), so the store's audit log says who did what from where.
+"""
+
+from __future__ import annotations
+
+import logging
+import shutil
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import InputError, WoundviewError
+
+log = logging.getLogger(__name__)
+
+EXPORT_FORMATS = {  # format → (file suffix, MIME type)
+    "report": (".html", "text/html"),
+    "fhir": (".fhir.json", "application/fhir+json"),
+    "csv": (".csv", "text/csv"),
+    "json": (".json", "application/json"),
+    "ply": (".ply", "application/octet-stream"),
+    "glb": (".glb", "model/gltf-binary"),
+}
+#: roles that may save, correct, export; a ``viewer`` account only looks
+WRITE_ROLES = ("admin", "clinician", "operator")
+
+
+@dataclass
+class VisitRow:
+    visit_id: int
+    wound_id: int
+    patient: str
+    wound: str
+    visited_at: str
+    versions: int
+
+    @property
+    def label(self) -> str:
+        return f"{self.patient} / {self.wound} — {self.visited_at}"
+
+
+def write_keyframe_images(keyframes, intrinsics, out_dir: Path) -> dict[str, Path]:
+    """Each keyframe's colour image as ``keyframes/<frame>.jpg`` beside ``masks/``, and the camera as
+    ``keyframes/camera.json``, so a reopened result shows them."""
+    import cv2
+
+    from ..io import write_json
+
+    folder = Path(out_dir) / "keyframes"
+    folder.mkdir(parents=True, exist_ok=True)
+    k = intrinsics
+    write_json(folder / "camera.json", {"width": k.width, "height": k.height, "fx": k.fx, "fy": k.fy,
+                                        "cx": k.cx, "cy": k.cy})
+    out = {"keyframes/camera.json": folder / "camera.json"}
+    for kf in keyframes:
+        if kf.color is None:
+            continue
+        p = folder / f"{int(kf.index):06d}.jpg"
+        if not cv2.imwrite(str(p), cv2.cvtColor(np.ascontiguousarray(kf.color), cv2.COLOR_RGB2BGR),
+                           [cv2.IMWRITE_JPEG_QUALITY, 90]):
+            raise WoundviewError(f"{p}: could not write the keyframe image")
+        out[f"keyframes/{p.name}"] = p
+    return out
+
+
+class AppRecords:
+    def __init__(self, store: Any) -> None:
+        self.store = store
+
+    @classmethod
+    def open(cls, data_dir: Path, database_url: str | None = None) -> "AppRecords":
+        """Open the store in ``data_dir`` and import the app's session folders from before it (idempotent)."""
+        from ..records import Actor, import_sessions, open_store
+
+        store = open_store(data_dir, database_url, actor=Actor("woundview serve", "system", "local"),
+                           verify="exists")
+        rep = store.last_reconcile
+        if rep is not None and not rep.ok:
+            log.error("records store: %s", rep.summary())
+        sessions = Path(data_dir) / "sessions"
+        if sessions.is_dir():
+            results = import_sessions(store, sessions)
+            done = sum(r.status == "imported" for r in results)
+            failed = [r for r in results if r.status == "failed"]
+            if done or failed:
+                log.warning("imported %d session folder(s) into the records store; %d failed%s", done, len(failed),
+                            "".join(f"\n  {r.folder}: {r.message}" for r in failed))
+        return cls(store)
+
+    def close(self) -> None:
+        self.store.close()
+
+    # -- accounts -------------------------------------------------------------------------------
+    def has_operators(self) -> bool:
+        import sqlalchemy as sa
+
+        from ..records import models as m
+
+        with self.store.engine.connect() as conn:
+            return conn.execute(sa.select(sa.func.count()).select_from(m.operators)).scalar() > 0
+
+    def sign_in(self, username: str, pin: str, origin: str) -> tuple[Any | None, str]:
+        """(actor or None, message).  With no account in the store yet, the first sign-in creates an admin."""
+        from ..records import Actor
+
+        username, pin = username.strip(), pin.strip()
+        if not username or not pin:
+            return None, "Enter your operator name and PIN."
+        created = False
+        if not self.has_operators():
+            if len(pin) < 4:
+                return None, "The first account needs a PIN of at least 4 characters."
+            self.store.create_operator(username, pin, "admin", actor=Actor(username, "admin", origin))
+            created = True
+        actor = self.store.authenticate(username, pin, origin=origin)
+        if actor is None:
+            return None, "Wrong operator name or PIN."
+        what = "Created the first account (admin) and signed in" if created else "Signed in"
+        return actor, f"{what} as {actor.username} ({actor.role})."
+
+    def add_operator(self, username: str, pin: str, role: str, actor: Any) -> str:
+        if actor is None or actor.role != "admin":
+            raise InputError("only an admin can add operator accounts")
+        if len(pin.strip()) < 4:
+            raise InputError("PIN: at least 4 characters")
+        self.store.create_operator(username.strip(), pin.strip(), role, actor=actor)
+        return f"Account {username.strip()} ({role}) added."
+
+    def log(self, action: str, actor: Any, *, wound_id: int | None = None, **detail) -> None:
+        try:
+            self.store.log_action(action, actor=actor, wound_id=wound_id, **detail)
+        except Exception:  # noqa: BLE001 — an audit failure is logged loudly, the screen goes on
+            log.exception("could not write the audit row for %s", action)
+
+    # -- saving -----------------------------------------------------------------------------------
+    def save(self, versions: list, shown: int, patient: str, wound: str, capture, actor: Any, *,
+             device: dict | None = None, source: str = "") -> tuple[int, int]:
+        """Every version as one visit (the shown one last, so it is the visit's current); → (wound id, visit id)."""
+        store = self.store
+        pid = store.find_patient(patient)
+        if pid is None:
+            pid = store.create_patient(pseudonym=patient, actor=actor)
+        wid = next((w["id"] for w in store.wounds_of(pid) if w["label"] == wound), None)
+        if wid is None:
+            wid = store.add_wound(pid, "not recorded", label=wound, actor=actor)
+        order = [v for i, v in enumerate(versions) if i != shown] + [versions[shown]]
+        with tempfile.TemporaryDirectory(prefix="woundview-save-", dir=store.data_dir) as tmp:
+            tmp = Path(tmp)
+            visit_id = None
+            for i, v in enumerate(order):
+                folder = tmp / f"v{v.number}"
+                v.result.write(folder)
+                extra = write_keyframe_images(v.view.keyframes, v.view.intrinsics, folder)
+                if i == 0 and capture is not None:  # the raw frames, stored once with the visit's first version
+                    from ..sources.folder import write_capture_folder
+
+                    write_capture_folder(capture, folder / "capture", masks=False)
+                    extra.update({p.relative_to(folder).as_posix(): p
+                                  for p in sorted((folder / "capture").rglob("*")) if p.is_file()})
+                saved = store.save_measurement(
+                    wid, folder, visit_id=visit_id, device=device, extra_files=extra, actor=actor,
+                    source={"kind": "woundview serve", "source": source, "app_version": v.number},
+                    reason=None if i == 0 else f"app version {v.number}: {v.label}")
+                visit_id = saved.visit_id
+        return wid, visit_id
+
+    # -- reopening --------------------------------------------------------------------------------
+    def visits(self, limit: int = 200) -> list[VisitRow]:
+        import sqlalchemy as sa
+
+        from ..records import models as m
+
+        q = (sa.select(m.visits.c.id, m.visits.c.wound_id, m.visits.c.visited_at, m.wounds.c.label,
+                       m.patients.c.pseudonym,
+                       sa.select(sa.func.count()).where(m.measurements.c.visit_id == m.visits.c.id)
+                       .scalar_subquery().label("n"))
+             .join(m.wounds, m.wounds.c.id == m.visits.c.wound_id).join(m.patients, m.patients.c.id == m.wounds.c.patient_id)
+             .order_by(m.visits.c.visited_at.desc(), m.visits.c.id.desc()).limit(limit))
+        with self.store.engine.connect() as conn:
+            rows = conn.execute(q).all()
+        return [VisitRow(int(r.id), int(r.wound_id), r.pseudonym, r.label or f"wound {r.wound_id}",
+                         r.visited_at.strftime("%Y-%m-%d %H:%M"), int(r.n)) for r in rows if r.n]
+
+    def version_folders(self, visit_id: int, work: Path) -> list[tuple[dict, Path]]:
+        """Each stored version of a visit copied into ``work/v<version>`` (checked against its SHA-256)."""
+        from ..records.files import sha256_file
+
+        out = []
+        for row in self.store.measurement_versions(visit_id):
+            folder = Path(work) / f"v{row['version']}"
+            if folder.exists():
+                shutil.rmtree(folder)
+            files = self.store.capture_files(row["capture_id"]) if row["capture_id"] is not None else {}
+            for role, (path, digest) in files.items():
+                if role.startswith("capture/"):
+                    continue
+                if not path.is_file() or sha256_file(path) != digest:
+                    raise WoundviewError(f"{path}: missing or damaged (SHA-256 differs from the record)")
+                dest = folder / path.name if "/" not in role else folder / role
+                dest.parent.mkdir(parents=True, exist_ok=True)
+                shutil.copyfile(path, dest)
+            out.append((row, folder))
+        return out
+
+    def wound_of_visit(self, visit_id: int) -> int:
+        return int(self.store.visit(visit_id)["wound_id"])
+
+    # -- history and exports ------------------------------------------------------------------------
+    def history(self, wound_id: int):
+        return self.store.wound_history(wound_id)
+
+    def export(self, wound_id: int, fmt: str, actor: Any) -> tuple[str, bytes]:
+        """(file name, content) of ``wound:ID`` in ``fmt`` (audited by the store)."""
+        if fmt not in EXPORT_FORMATS:
+            raise InputError(f"export format {fmt!r}: expected one of {', '.join(EXPORT_FORMATS)}")
+        suffix, _ = EXPORT_FORMATS[fmt]
+        w = self.store.wound(wound_id)
+        p = self.store.patient(w["patient_id"])
+        name = f"{p['pseudonym']}_{w['label'] or wound_id}_{fmt}{suffix}".replace("/", "_")
+        with tempfile.TemporaryDirectory(prefix="woundview-export-") as tmp:
+            path = self.store.export(f"wound:{wound_id}", fmt, Path(tmp) / name, actor=actor)
+            return name, Path(path).read_bytes()

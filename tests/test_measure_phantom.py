@@ -25,18 +25,23 @@ def pis4_result(phantom_pis4):
     return run_measure(cap, MeasureConfig(), masks=masks), gt
 
 
+#: the issue's targets: relative for these keys, absolute (mm) for the others
+TARGETS_REL = {"area_mm2": 0.02, "perimeter_mm": 0.03, "volume_mm3": 0.05}
+TARGETS_MM = {"box_length_mm": 1.0, "box_width_mm": 1.0, "box_depth_mm": 1.0, "length_mm": 1.5, "width_mm": 1.5,
+              "max_depth_mm": 0.5}
+
+
 def test_pis4_against_ground_truth(pis4_result, tmp_path):
     res, gt = pis4_result
     m = res.measurements
     assert m.quality.status in ("ok", "low_confidence"), m.quality.reasons
-    assert m.area_mm2 == pytest.approx(gt["area_mm2"], rel=0.02)
-    assert m.perimeter_mm == pytest.approx(gt["perimeter_mm"], rel=0.03)
-    for k in ("box_length_mm", "box_width_mm", "box_depth_mm"):
-        assert m.values()[k] == pytest.approx(gt[k], abs=1.0), k
-    for k in ("length_mm", "width_mm"):
-        assert m.values()[k] == pytest.approx(gt[k], abs=1.5), k
-    assert m.max_depth_mm == pytest.approx(gt["max_depth_mm"], abs=0.5)
-    assert m.volume_mm3 == pytest.approx(gt["volume_mm3"], rel=0.05)
+    v = m.values()
+    # every miss at once (the area depends on the reconstructed surface as much as on the labels)
+    misses = [f"{k} {v[k]:.3f} vs {gt[k]:.3f} ({100 * (v[k] - gt[k]) / gt[k]:+.2f} %, target {100 * t:g} %)"
+              for k, t in TARGETS_REL.items() if abs(v[k] - gt[k]) > t * abs(gt[k])]
+    misses += [f"{k} {v[k]:.3f} vs {gt[k]:.3f} ({v[k] - gt[k]:+.3f} mm, target {t:g} mm)"
+               for k, t in TARGETS_MM.items() if abs(v[k] - gt[k]) > t]
+    assert not misses, "; ".join(misses)
     # the head direction: image-up of the reference camera is the phantom's head direction here
     assert np.dot(m.extra["head_direction"]["on_skin_plane_camera"], gt["head_direction"]) > 0.99
     res.write(tmp_path)

@@ -45,7 +45,8 @@ def main() -> None:
     ap.add_argument("--crop", action="append", default=None, help="auto (default) and/or none; repeatable")
     ap.add_argument("--limit", type=int, default=None, help="first N held-out images only")
     ap.add_argument("--size", default=None, help="override the model's input_size, as H,W (fully convolutional models)")
-    ap.add_argument("--flip", action="store_true", help="average with the mirrored image (Segmenter(flip=True))")
+    ap.add_argument("--flip", choices=["on", "off"], default=None,
+                    help="mirror averaging on/off (default: as the model's description says, like segment)")
     ap.add_argument("--phantom", default=None,
                     help="instead of FUSeg: render phantom preset(s) (a name, comma-separated names, or all) and "
                          "score every frame against its ground-truth mask")
@@ -55,7 +56,7 @@ def main() -> None:
     cv2.setNumThreads(2)
 
     ids = args.split.read_text().split()[: args.limit]
-    seg = Segmenter(args.model, flip=args.flip)
+    seg = Segmenter(args.model, flip=None if args.flip is None else args.flip == "on")
     if args.size:
         import dataclasses
 

@@ -164,6 +164,8 @@ def test_flip_averaging_maps_back_to_the_image(tmp_path):
     (m0, p0), (m1, p1) = plain.predict(img), flipped.predict(img)
     np.testing.assert_array_equal(m0, m1)
     np.testing.assert_allclose(p0, p1, atol=1e-6)
+    assert not plain.flip
+    assert Segmenter(pooled_logits_model(tmp_path, wound_class=0, flip=True)).flip  # the description asks for it
 
 
 def test_probability_threshold(tmp_path):

@@ -83,6 +83,8 @@ class ModelSpec:
     ``wound_class``  class index (or channel) of the wound bed.
     ``threshold``  for ``probability`` outputs.
     ``licence``, ``training_data``  what the weights may be used for and what they were trained on.
+    ``name``, ``version``  shown with results.  Other keys are kept in ``extra`` (``flip``: true asks
+    :class:`Segmenter` to average with the mirrored image by default).
     """
 
     input_size: tuple[int, int]
@@ -336,13 +338,14 @@ class Segmenter:
     ``max_crops`` — where the wounds found are far apart, at most this many (the largest)
     get a crop of their own;
     ``flip`` — also run the mirrored image and average the two outputs
-    (logits and probabilities only; twice the time).
+    (logits and probabilities only; twice the time); default: the description's
+    optional ``flip`` key, else off.
     """
 
     def __init__(self, model_path: str | Path | None = None, *, spec: ModelSpec | None = None,
                  providers: Sequence[str] | None = None, clean: CleanRule = CleanRule(),
                  crop_zoom: float = 1.5, crop_margin: float = 2.0, max_crops: int = 3,
-                 flip: bool = False) -> None:
+                 flip: bool | None = None) -> None:
         self.path = Path(model_path) if model_path is not None else default_model_path()
         if not self.path.is_file():
             hint = "" if model_path is not None else " (the shipped model is missing from this installation)"
@@ -352,7 +355,8 @@ class Segmenter:
         self.clean = clean
         self.crop_zoom = float(crop_zoom)
         self.crop_margin = float(crop_margin)
-        self.flip = bool(flip)
+        # default: what the model's description recommends (key "flip"), else off
+        self.flip = bool(self.spec.extra.get("flip", False)) if flip is None else bool(flip)
         self.max_crops = int(max_crops)
         self._check_model()
 

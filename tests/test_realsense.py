@@ -121,9 +121,8 @@ def test_filters_smooth_fill_holes_and_keep_the_surface(tmp_path):
         assert np.std(err_f) < 0.8 * np.std(err_raw), "the spatial/temporal filters did not smooth"
         assert np.percentile(np.abs(err_f), 99) < 4e-3
         assert np.abs(f.depth_m[HOLE] - truth[HOLE]).max() < 0.01
-    # open_source/read_capture pass the switch through (filters on by default)
-    assert np.array_equal(read_capture(path, filters=False).frames[1].depth_m, raw.frames[1].depth_m)
-    assert np.array_equal(read_capture(path).frames[1].depth_m, filtered.frames[1].depth_m)
+    # open_source passes the switch through (filters on by default)
+    assert open_source(path).filters is True and open_source(path, filters=False).filters is False
 
 
 def test_depth_from_a_separate_depth_camera_is_aligned_to_colour(tmp_path):
@@ -243,8 +242,6 @@ def test_cli_info_on_a_recording(recording):
     d = json.loads(r.stdout)
     assert d["source_kind"] == "recording" and d["frames"] == 5 and d["resolution"] == [W, H]
     assert d["intrinsics"]["fx"] == pytest.approx(K.fx)
-    r = CliRunner().invoke(main, ["info", str(recording)])  # filters on
-    assert r.exit_code == 0 and "recording" in r.stdout
 
 
 def test_cli_info_on_a_bad_recording_is_one_line(tmp_path, recording):

@@ -18,14 +18,12 @@ and measured here):
 * 2.59 records ROS2 ``.db3`` only; legacy ``.bag`` still plays back.
 * Starting playback through ``rs.pipeline`` and calling ``set_real_time(False)``
   afterwards lost 1–5 of the first frames in 6 of 12 runs of a 60-frame file.
-  Loading the file with ``rs.context().load_device``, switching real time off
-  *before* the sensors start and feeding them into an ``rs.syncer`` keeps every
-  frame once both sensors listen; the few frames the file holds for the second
-  sensor before it starts can still be lost (1 run in 6), which shows as a lone
-  frame without a partner before the first pair — then playback starts again.
+  Loading the file with ``rs.context().load_device``, pausing it, switching
+  real time off, starting both sensors into an ``rs.syncer`` and only then
+  resuming lost none in several hundred playbacks (see ``_frames``).
 * The syncer hands out the very first depth and colour frames as two
-  one-frame sets (it has not seen both streams yet); :class:`_Pairer` joins
-  them with an ``rs.processing_block`` so frame 0 is kept.
+  one-frame sets (it has not seen both streams yet); :class:`_Pairer` pairs
+  them by timestamp so frame 0 is kept.
 * ``rs.align`` between two streams with *identical* intrinsics and identity
   extrinsics punches holes in 5 % of the pixels (rounding of the projected
   pixel footprints).  Such depth is already aligned, so alignment is skipped
@@ -59,11 +57,6 @@ D435_BASELINE_MM = 50.0         # the D435's stereo baseline (the "Stereo Baseli
 WAIT_TIMEOUT_MS = 5000          # librealsense's own default for wait_for_frames
 MAX_STALE_IN_A_ROW = 30         # one second at 30 fps of the same frame number → the camera is gone
 PLAYBACK_STALL_S = 10.0         # no frame and not at the end for this long → the recording is damaged
-START_ATTEMPTS = 5              # playback restarts when frames were lost while its sensors started
-
-
-class _StartLost(Exception):
-    """Frames were lost while playback started (internal: the playback is started again)."""
 
 
 class StreamInterrupted(DeviceError):
@@ -285,91 +278,119 @@ class _FrameMaker:
                                f"(expected one of {', '.join(_COLOR_CONVERSIONS)})")
         self.color_conversion = _COLOR_CONVERSIONS[fmt]
 
-    def _check_disparity(self, frameset) -> None:
+    def _check_disparity(self, depth_frame) -> None:
         """Drop the spatial filter when depth cannot become disparity (no stereo baseline known)."""
         rs = self.rs
-        out = self.filters[0].process(frameset).as_frameset()
-        # (get_depth_frame() is NULL for a disparity frame: look at the formats)
-        if any(f.get_profile().format() == rs.format.disparity32 for f in out):
+        if self.filters[0].process(depth_frame).get_profile().format() == rs.format.disparity32:
             return
         log.warning("%s: the depth stream has no stereo baseline, so depth cannot be turned into disparity; "
                     "the spatial filter is skipped (on raw z16 depth it biases slopes by millimetres)", self.where)
         self.filters = [f for f in self.filters if not isinstance(f, (rs.disparity_transform, rs.spatial_filter))]
 
-    def __call__(self, frameset, index: int) -> RGBDFrame:
-        fs = frameset
-        if self.filters and not self._checked:
-            self._checked = True
-            self._check_disparity(fs)
-        for f in self.filters:
-            fs = f.process(fs).as_frameset()
-        if self.align is not None:
-            fs = self.align.process(fs)
-        depth, color = fs.get_depth_frame(), fs.get_color_frame()
-        z16 = np.asanyarray(depth.get_data())
+    def _color_array(self, color) -> np.ndarray:
         rgb = np.asanyarray(color.get_data())
         if self.color_conversion is not None:
             import cv2
 
             rgb = cv2.cvtColor(rgb, getattr(cv2, self.color_conversion))
-        depth_m = z16.astype(np.float32) * self.depth_scale
+        return np.array(rgb, dtype=np.uint8, copy=True)
+
+    def _depth_array(self, depth) -> np.ndarray:
+        return np.asanyarray(depth.get_data()).astype(np.float32) * self.depth_scale
+
+    def half(self, frame) -> "_Half | None":
+        """A lone frame → its numpy data now (holding the rs frame itself until its partner came crashed
+        the process when playback ended); None when it cannot be used without a frameset (alignment)."""
+        rs = self.rs
+        if self.align is not None:
+            return None
+        is_depth = frame.get_profile().stream_type() == rs.stream.depth
+        if is_depth:
+            if self.filters and not self._checked:
+                self._checked = True
+                self._check_disparity(frame)
+            for f in self.filters:  # the filters take a lone depth frame as well as a frameset
+                frame = f.process(frame)
+        data = self._depth_array(frame) if is_depth else self._color_array(frame)
+        return _Half(is_depth, data, frame.get_timestamp(), frame.get_frame_number())
+
+    def __call__(self, pair, index: int) -> RGBDFrame:
+        """A frameset, or a (depth, colour) tuple of halves → RGBDFrame."""
+        if isinstance(pair, tuple):
+            depth, color = pair
+            depth_m, rgb, ts_ms = depth.data, color.data, color.timestamp_ms
+        else:
+            fs = pair
+            if self.filters and not self._checked:
+                self._checked = True
+                self._check_disparity(fs.get_depth_frame())
+            for f in self.filters:
+                fs = f.process(fs).as_frameset()
+            if self.align is not None:
+                fs = self.align.process(fs)
+            d, c = fs.get_depth_frame(), fs.get_color_frame()
+            depth_m, rgb, ts_ms = self._depth_array(d), self._color_array(c), c.get_timestamp()
         if rgb.shape[:2] != depth_m.shape:  # rs.align always gives depth the colour size; a bug if not
             raise CaptureError(f"{self.where}: frame {index}: colour {rgb.shape[1]}x{rgb.shape[0]} and aligned "
                                f"depth {depth_m.shape[1]}x{depth_m.shape[0]} differ")
-        return RGBDFrame(np.array(rgb, dtype=np.uint8, copy=True), depth_m, index=index,
-                         timestamp_s=color.get_timestamp() / 1000.0, name=f"{index:06d}")
+        return RGBDFrame(rgb, depth_m, index=index, timestamp_s=ts_ms / 1000.0, name=f"{index:06d}")
+
+
+class _Half:
+    """The numpy data of one lone depth or colour frame."""
+
+    def __init__(self, is_depth: bool, data: np.ndarray, timestamp_ms: float, number: int) -> None:
+        self.is_depth, self.data, self.timestamp_ms, self.number = is_depth, data, timestamp_ms, number
+
+    def get_frame_number(self) -> int:
+        return self.number
 
 
 class _Pairer:
-    """Turn syncer output into depth+colour framesets.
+    """Turn syncer output into depth+colour pairs: an ``rs.frameset`` or a ``(depth, colour)`` tuple of halves.
 
     At the start a syncer emits one-frame sets (it has not yet seen both
-    streams): a lone depth or colour frame is held until its partner comes
-    (timestamps within half a frame period) and the two are joined into one
-    composite with a processing block.
+    streams): a lone depth or colour frame is turned into numpy at once and
+    held until its partner comes (timestamps within half a frame period).
+    (Joining two lone frames into a composite with an ``rs.processing_block``,
+    or keeping the lone rs frame, crashed the process when playback ended.)
     """
 
-    def __init__(self, rs, fps: float) -> None:
+    def __init__(self, rs, fps: float, maker: _FrameMaker) -> None:
         self.rs = rs
+        self.maker = maker
         self.tolerance_ms = 500.0 / max(fps, 1.0)
-        self.held = None
+        self.held: _Half | None = None
         self.dropped = 0  # lone frames that never found a partner
-        self._other = None
-        self._queue = rs.frame_queue(1)
 
-        def join(frame, source):
-            source.frame_ready(source.allocate_composite_frame([frame, self._other]))
-
-        self._block = rs.processing_block(join)
-        self._block.start(self._queue)
+    def release(self) -> None:
+        self.held = None
 
     def __call__(self, frameset):
         rs = self.rs
         fs = frameset.as_frameset()
         if fs.get_depth_frame() and fs.get_color_frame():
             if self.held is not None:
-                log.debug("dropped an unpaired %s frame", self.held.get_profile().stream_type())
+                log.debug("dropped an unpaired frame %d", self.held.number)
                 self.held = None
                 self.dropped += 1
             return fs
         lone = None
         for f in fs:
             if f.get_profile().stream_type() in (rs.stream.depth, rs.stream.color):
-                lone = f
+                lone = self.maker.half(f)
+                if lone is None:
+                    self.dropped += 1
+        del fs, frameset
         if lone is None:
             return None
         held, self.held = self.held, None
-        if held is not None and held.get_profile().stream_type() != lone.get_profile().stream_type() and \
-                abs(held.get_timestamp() - lone.get_timestamp()) <= self.tolerance_ms:
-            self._other = lone
-            self._block.invoke(held)
-            joined = self._queue.wait_for_frame(1000)
-            self._other = None
-            return joined.as_frameset()
+        if held is not None and held.is_depth != lone.is_depth and \
+                abs(held.timestamp_ms - lone.timestamp_ms) <= self.tolerance_ms:
+            return (held, lone) if held.is_depth else (lone, held)
         if held is not None:
-            log.debug("dropped an unpaired %s frame", held.get_profile().stream_type())
+            log.debug("dropped an unpaired frame %d", held.number)
             self.dropped += 1
-        lone.keep()
         self.held = lone
         return None
 
@@ -489,31 +510,20 @@ class RecordingSource:
         yield from self._frames(None)
 
     def _frames(self, progress, max_frames: int | None = None) -> Iterator[RGBDFrame]:
-        # The two sensors start one after the other; frames the file holds for the second one before it
-        # listens are lost (1 run in 6).  Pausing playback around the starts avoids that but makes
-        # librealsense block for 10 s now and then (its "timeout waiting for pause", issue 12518).  So:
-        # start without pausing, and if a lone frame was dropped before the first pair, start again.
-        for attempt in range(START_ATTEMPTS):
-            restart = attempt < START_ATTEMPTS - 1
-            frames = self._play(progress, max_frames, restart_on_start_loss=restart)
-            try:
-                first = next(frames)
-            except _StartLost:
-                log.debug("%s: frames lost while playback started; starting again", self.path)
-                continue
-            yield first
-            yield from frames
-            return
-
-    def _play(self, progress, max_frames: int | None, *, restart_on_start_loss: bool) -> Iterator[RGBDFrame]:
         rs = _rs()
         dev, (dsensor, dprof), (csensor, cprof) = self._load(rs)
         playback = dev.as_playback()
+        # Paused while the sensors start one after the other: else the frames the file holds for the
+        # second sensor before it listens are lost (in 1 of 6 playbacks of a 60-frame file, in half of those
+        # of a 2-frame file).  Paused while still in real time: pausing after set_real_time(False) can
+        # deadlock (librealsense issue 12518).  Even so, resume() now and then takes 10 s (about 1 playback
+        # in 40 here) — a librealsense wait we cannot shorten; nothing is lost.
+        playback.pause()
         playback.set_real_time(False)  # before the sensors start: every frame, as fast as we take them
         sync = rs.syncer(2)
         sensors = [dsensor] if dsensor == csensor else [dsensor, csensor]
         make = _FrameMaker(rs, dprof, cprof, self.depth_scale_m, filters=self.filters, where=str(self.path))
-        pair = _Pairer(rs, self.fps)
+        pair = _Pairer(rs, self.fps, make)
         duration_ns = max(1, int(playback.get_duration().total_seconds() * 1e9))
         index = 0
         try:
@@ -524,12 +534,16 @@ class RecordingSource:
                 csensor.open(cprof)
             for s in sensors:
                 s.start(sync)
+            t = time.monotonic()
+            playback.resume()  # only now, with both sensors listening: nothing is lost at the start
+            if time.monotonic() - t > 1.0:
+                log.info("%s: librealsense took %.1f s to resume playback", self.path, time.monotonic() - t)
             idle_since = time.monotonic()
             while max_frames is None or index < max_frames:
                 ok, fs = sync.try_wait_for_frames(200)
                 if not ok:
                     if playback.current_status() == rs.playback_status.stopped:
-                        ok, fs = sync.try_wait_for_frames(50)  # drain what the syncer still holds
+                        ok, fs = sync.try_wait_for_frames(300)  # drain what the syncer still holds
                         if not ok:
                             break
                     elif time.monotonic() - idle_since > PLAYBACK_STALL_S:
@@ -541,17 +555,18 @@ class RecordingSource:
                 fs = pair(fs)
                 if fs is None:
                     continue
-                if index == 0 and pair.dropped and restart_on_start_loss:
-                    raise _StartLost()
+                if index == 0 and pair.dropped:
+                    log.warning("%s: %d frame(s) without a partner at the start were dropped", self.path,
+                                pair.dropped)
                 yield make(fs, index)
                 index += 1
-                if self.frame_count and index >= self.frame_count:
-                    break  # every pair is out: do not wait for the end-of-file status
                 if progress:
                     frac = index / self.frame_count if self.frame_count else playback.get_position() / duration_ns
                     progress("reading recording", min(1.0, frac))
         finally:
+            pair.release()
             _stop_playback(rs, playback, sync, sensors)
+            del make, pair, sync, playback, dev  # frames, then sensors, then the device
         if index == 0:
             raise CaptureError(f"{self.path}: the recording gave no frames with both depth and colour")
 
@@ -671,7 +686,7 @@ class LiveRealSenseSource:
             self.intrinsics = _intrinsics(cprof)
             self._make = _FrameMaker(rs, dprof, cprof, self.depth_scale_m, filters=self.filters,
                                      where="RealSense camera")
-            self._pair = _Pairer(rs, self.fps)
+            self._pair = _Pairer(rs, self.fps, self._make)
         except Exception:
             self._stop(pipe, complete=False)
             raise
@@ -701,7 +716,8 @@ class LiveRealSenseSource:
             fs = self._pair(fs)
             if fs is None:
                 continue
-            numbers = (fs.get_depth_frame().get_frame_number(), fs.get_color_frame().get_frame_number())
+            depth, color = fs if isinstance(fs, tuple) else (fs.get_depth_frame(), fs.get_color_frame())
+            numbers = (depth.get_frame_number(), color.get_frame_number())
             if numbers == self._last_numbers:
                 self._stale += 1
                 if self._stale >= self.max_stale:

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st, HealthCheck
+from hypothesis import example, given, settings, strategies as st, HealthCheck
 
 from _measure_shapes import (bowl_on_cylinder, ellipse_perimeter, facing_pose, flat_ellipse, spherical_cap)
 from woundview.errors import InputError
@@ -31,6 +31,10 @@ def head_at(shape, theta):
 @settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(seed=st.integers(0, 2 ** 31 - 1), a=st.floats(0.006, 0.03), ratio=st.floats(0.35, 1.0),
        theta=st.floats(0, np.pi))
+# elongated tips, the smoothing's worst case: a 1 mm tip radius (it read −0.067 mm long before the extents
+# came from the twiced curve) and the widest window (30 mm meshed at 1.5 mm: a 12 mm window, tip 3.7 mm)
+@example(seed=1, a=0.0078125, ratio=0.352, theta=0.0)
+@example(seed=4, a=0.03, ratio=0.35, theta=np.pi / 2)
 def test_flat_ellipse_at_random_pose(seed, a, ratio, theta):
     rng = np.random.default_rng(seed)
     b = a * ratio

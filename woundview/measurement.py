@@ -72,6 +72,15 @@ class MeasurementConfig:
         rather than the saw-tooth's.  Measured on the five phantom presets (ground-truth masks, the
         same reconstructions): perimeter +2.6 … +7.6 % → +0.2 … +1.7 %; on the 1–2 mm analytic grids
         +0.5 % → −0.2 %; a conforming 20 × 6 mm ellipse unchanged (−0.22 %).
+    extent_twicing: the clinical length and width are taken from the boundary smoothed by the
+        *twiced* Savitzky–Golay filter (S + S(I − S), the same window) rather than from the perimeter's
+        curve: a window of 10 edges is wider than an elongated wound's tip and flattens it (a 15.6 ×
+        5.5 mm ellipse, tip radius 0.97 mm, meshed at 0.39 mm: length −0.067 mm; 60 × 21 mm at 1.5 mm:
+        −0.21 mm, −0.35 %); twiced −0.032 and −0.097 mm, while on labelled grids (the saw-tooth of the
+        face rule) its extents were as close or closer (1 mm jittered grid, 20 × 6 mm ellipse: length
+        −0.72 → −0.49 mm).  The perimeter keeps the plain filter (twicing lets more of the ripple
+        through, which reads as length).  The unsmoothed, de-staircased loop would be exact on a
+        conforming edge but read +0.4 … +1.4 mm on a jittered grid's disk (the extreme of the ripple).
     perimeter_on_cap: measure the perimeter on the boundary's foot points on the skin cap instead of
         through the mesh (off: on the presets it changed the perimeter by −0.1 … −1.2 %, within the
         targets either way, and the reference method measures through the mesh).
@@ -99,6 +108,7 @@ class MeasurementConfig:
     smoothing_edges: float = 10.0
     smoothing_polyorder: int = 2
     presmooth_passes: int = 2
+    extent_twicing: bool = True
     perimeter_on_cap: bool = False
     ring_gap_m: float = 0.002
     rim_band_m: float = 0.002
@@ -290,11 +300,15 @@ class Boundary:
     window: int  # Savitzky–Golay window (samples)
     spacing_m: float
     polyorder: int = 2
+    extent_spline: Any = None  # the twiced curve's spline, for the clinical length and width
 
-    def sample(self, n: int = 512) -> np.ndarray:
-        t, k = self.spline[0], self.spline[2]
+    def sample(self, n: int = 512, *, extent: bool = False) -> np.ndarray:
+        """n points of the smoothed boundary's spline (``extent``: of the twiced curve's, see
+        ``MeasurementConfig.extent_twicing``)."""
+        tck = self.extent_spline if extent and self.extent_spline is not None else self.spline
+        t, k = tck[0], tck[2]
         u = np.linspace(t[k], t[-k - 1], n, endpoint=False)
-        return spline_eval(self.spline, u)
+        return spline_eval(tck, u)
 
 
 def _order_loop(edges: np.ndarray) -> np.ndarray:
@@ -444,6 +458,12 @@ def _presmooth(loop_m: np.ndarray, passes: int) -> np.ndarray:
 def smooth_boundary(raw_m: np.ndarray, *, config: MeasurementConfig = MeasurementConfig()
                     ) -> tuple[np.ndarray, Any, int, float]:
     """Resample, Savitzky–Golay smooth (wrap) and spline a closed boundary → (smoothed, tck, window, spacing)."""
+    smoothed, tck, win, spacing, _ = _smooth_boundary(raw_m, config)
+    return smoothed, tck, win, spacing
+
+
+def _smooth_boundary(raw_m: np.ndarray, config: MeasurementConfig):
+    """:func:`smooth_boundary` and the twiced curve for the extents → (smoothed, tck, window, spacing, twiced)."""
     edge = np.linalg.norm(np.diff(np.vstack([raw_m, raw_m[:1]]), axis=0), axis=1)
     base = _presmooth(raw_m, config.presmooth_passes)
     p, spacing = resample_closed(base, config.resample_spacing_m)
@@ -452,18 +472,27 @@ def smooth_boundary(raw_m: np.ndarray, *, config: MeasurementConfig = Measuremen
     win = max(win, config.smoothing_polyorder + 2 + (config.smoothing_polyorder % 2 == 0))
     if win >= len(p):
         win = len(p) - 1 if (len(p) - 1) % 2 else len(p) - 2
+    twiced = p
     if win > config.smoothing_polyorder:
-        p = savgol_wrap(p, win, config.smoothing_polyorder)
-    return p, periodic_spline(p), int(win), float(spacing)
+        s = savgol_wrap(p, win, config.smoothing_polyorder)
+        if config.extent_twicing:
+            # Tukey's twicing, S + S(I − S): the filter's own bias at a tip, S(p) − p, estimated on the
+            # smoothed curve and put back — the same window, its bias of one order higher
+            twiced = s + savgol_wrap(p - s, win, config.smoothing_polyorder)
+        else:
+            twiced = s
+        p = s
+    return p, periodic_spline(p), int(win), float(spacing), twiced
 
 
 def measure_boundary(mesh: Mesh, bed_faces: np.ndarray, *, topology: MeshTopology | None = None,
                      config: MeasurementConfig = MeasurementConfig(), open_loops: int | None = None) -> Boundary:
     loop, n_loops, touches = boundary_loop(mesh, bed_faces, topology=topology)
     raw = mesh.vertices_m[loop]
-    smoothed, spl, win, spacing = smooth_boundary(raw, config=config)
+    smoothed, spl, win, spacing, twiced = _smooth_boundary(raw, config)
     return Boundary(loop, raw, smoothed, spl, spline_length(spl), float(_closed_arclength(raw)[-1]),
-                    n_loops, touches, win, spacing, config.smoothing_polyorder)
+                    n_loops, touches, win, spacing, config.smoothing_polyorder,
+                    spl if twiced is smoothed else periodic_spline(twiced))
 
 
 # --------------------------------------------------------------------------- skin cap
@@ -645,27 +674,6 @@ def _fit_cap_ring(ring: np.ndarray, origin, axes, scale: float, centre: np.ndarr
         if not np.isfinite(best.residual_rms_m) or cap.residual_rms_m < config.cap_degree_gain * best.residual_rms_m:
             best = cap
     return best
-    # degree 2, then 4 only where it explains the ring much better (a strongly curved limb): on noisy
-    # skin a higher degree gains little on the ring and swings across the hole (see cap_degree)
-    for degree in sorted({min(2, max_degree), max_degree}):
-        cap = SkinCap(origin, axes, np.zeros(len(_monomials(degree))), degree, scale, np.inf, len(ring), coverage)
-        A = cap._design(ring[:, 0], ring[:, 1])
-        w = np.ones(len(ring))
-        coef = np.zeros(A.shape[1])
-        for _ in range(8):  # Tukey biweight IRLS on a MAD scale
-            Aw = A * w[:, None]
-            coef = np.linalg.lstsq(Aw.T @ A, Aw.T @ ring[:, 2], rcond=None)[0]
-            r = ring[:, 2] - A @ coef
-            sc = 1.4826 * np.median(np.abs(r - np.median(r))) + 1e-7
-            c = 4.685 * sc
-            w = np.where(np.abs(r) < c, (1 - (r / c) ** 2) ** 2, 0.0)
-        r = ring[:, 2] - A @ coef
-        inl = w > 0
-        cap.coef = coef
-        cap.residual_rms_m = float(np.sqrt(np.mean(r[inl] ** 2))) if inl.any() else float("inf")
-        if not np.isfinite(best.residual_rms_m) or cap.residual_rms_m < config.cap_degree_gain * best.residual_rms_m:
-            best = cap
-    return best, head_norm
 
 
 # --------------------------------------------------------------------------- the measurements
@@ -868,7 +876,7 @@ def measure_geometry(mesh: Mesh, face_labels: np.ndarray, head: HeadDirection, *
         foot = cap.depth_below(cap.to_local(boundary.smoothed_m))[1]
         perimeter = spline_length(periodic_spline(cap.to_world(foot)))
     # clinical length / width along the skin
-    pts = cap.to_local(boundary.sample(1024))
+    pts = cap.to_local(boundary.sample(1024, extent=True))
     length = _surface_extent(cap, pts, 0)
     width = _surface_extent(cap, pts, 1)
     e = np.linalg.norm(V[bf[:, [1, 2, 0]]] - V[bf], axis=2)

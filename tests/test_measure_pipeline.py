@@ -220,3 +220,81 @@ def test_cli_repeatability(fake_recon, tmp_path):
     a = [run["area_mm2"] for run in d["runs"]]
     assert s["mean"] == pytest.approx(np.mean(a)) and s["max_pairwise"] == pytest.approx(abs(a[0] - a[1]))
     assert "repositioning" in CliRunner().invoke(main, ["repeatability", "--help"]).output
+
+
+class FakeSegmenter:
+    """Stands in for the model: each frame's true mask grown by ``grow_px``, its wound probability a
+    logistic ramp across the edge of scale ``soft_px`` (sharp: the model is sure of the edge)."""
+
+    def __init__(self, capture, true_masks, *, soft_px=0.3, grow_px=0.0, with_probability=True):
+        self.capture, self.true = capture, true_masks
+        self.soft, self.grow, self.with_p = soft_px, grow_px, with_probability
+
+    def segment(self, rgb, *, crop="auto", name=""):
+        import cv2
+        from types import SimpleNamespace
+
+        i = next(f.index for f in self.capture.frames if f.color is rgb)
+        m = self.true[i].astype(np.uint8)
+        inside = cv2.distanceTransform(m, cv2.DIST_L2, 5)
+        outside = cv2.distanceTransform(1 - m, cv2.DIST_L2, 5)
+        sd = np.where(m > 0, inside - 0.5, 0.5 - outside) + self.grow  # signed distance to the edge, px
+        p = (1 / (1 + np.exp(np.clip(-sd / self.soft, -50, 50)))).astype(np.float32)
+        return SimpleNamespace(mask=p > 0.5, probability=p if self.with_p else None)
+
+
+def _model_capture():
+    cap, _ = make_capture()
+    true = dict(cap.masks)
+    cap.masks = {}
+    return cap, true
+
+
+def test_model_masks_sure_of_the_edge_are_ok(fake_recon):
+    from woundview.pipeline.measure import run_measure
+
+    cap, true = _model_capture()
+    res = run_measure(cap, segmenter=FakeSegmenter(cap, true, soft_px=0.3))
+    m = res.measurements
+    assert res.mask_source == "model"
+    assert m.quality.status == "ok", m.quality.reasons
+    bands = [c["edge_band"] for c in m.extra["segmentation"].values()]
+    assert len(bands) == 4 and max(bands) < 0.2
+    assert m.area_mm2 == pytest.approx(np.pi * R_WOUND ** 2 * 1e6, rel=0.04)
+
+
+@pytest.mark.parametrize("grow_px", [0.0, 2.0], ids=["soft-edge", "soft-and-grown"])
+def test_model_unsure_of_the_edge_lowers_confidence(fake_recon, grow_px):
+    """Masks that agree between keyframes (the same error in every one) but whose edge the model is
+    unsure of: the transfer's agreement check passes them, the model's probabilities do not."""
+    from woundview.pipeline.measure import run_measure
+
+    cap, true = _model_capture()
+    res = run_measure(cap, segmenter=FakeSegmenter(cap, true, soft_px=3.0, grow_px=grow_px))
+    m = res.measurements
+    assert m.quality.status == "low_confidence"
+    assert any("unsure of the wound's edge" in r for r in m.quality.reasons), m.quality.reasons
+    assert m.extra["transfer"]["keyframes"][0]["agreement_iou"] > 0.8  # the masks agree: not what caught it
+    assert m.area_mm2 is not None  # a poor but valid result keeps its numbers
+
+
+def test_model_without_probabilities_has_no_edge_check(fake_recon):
+    from woundview.pipeline.measure import run_measure
+
+    cap, true = _model_capture()
+    res = run_measure(cap, segmenter=FakeSegmenter(cap, true, soft_px=3.0, with_probability=False))
+    assert res.status == "ok", res.measurements.quality.reasons
+    assert all(c["edge_band"] is None for c in res.measurements.extra["segmentation"].values())
+
+
+def test_segmentation_confidence_band():
+    from woundview.pipeline.measure import segmentation_confidence
+
+    yy, xx = np.mgrid[:200, :200]
+    r = np.hypot(xx - 100, yy - 100)
+    for soft in (0.3, 1.0, 3.0):
+        p = 1 / (1 + np.exp(np.clip(-(40 - r) / soft, -50, 50)))
+        c = segmentation_confidence(p > 0.5, p)
+        # the band |r − 40| < soft · ln 3 (0.25 < p < 0.75) over the disk's area: 4 ln 3 · soft / 40
+        assert c["edge_band"] == pytest.approx(4 * np.log(3) * soft / 40, abs=0.02), (soft, c)
+    assert segmentation_confidence(np.zeros((5, 5), bool), np.zeros((5, 5)))["edge_band"] is None

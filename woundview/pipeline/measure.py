@@ -48,6 +48,9 @@ class MeasureConfig:
     crop: the segmenter's crop ("auto" or what :func:`woundview.segmentation.segment_capture` accepts).
     transfer, measurement: the stages' parameters.
     bed_rank: which wound region to measure (0 = the largest).
+    edge_band_limit: the model's masks are "unsure of the edge" (low confidence) when, in the median
+        keyframe, the pixels near the wound with a wound probability between 0.25 and 0.75 are more
+        than this fraction of the mask's area (see :func:`segmentation_confidence`).
     """
 
     reconstruct: Any = field(default_factory=_reconstruct_config_default)
@@ -57,6 +60,7 @@ class MeasureConfig:
     transfer: TransferConfig = field(default_factory=TransferConfig)
     measurement: MeasurementConfig = field(default_factory=MeasurementConfig)
     bed_rank: int = 0
+    edge_band_limit: float = 0.2
 
     def __post_init__(self) -> None:
         parse_head_direction(self.head_direction)  # raises InputError on a bad spec
@@ -77,6 +81,8 @@ class MeasureResult:
     transfer: TransferResult | None = None
     outcome: MeasureOutcome | None = None
     timings_s: dict[str, float] = field(default_factory=dict)
+    segmentation: dict[int, dict] = field(default_factory=dict)  # per keyframe: the model's confidence
+    model_name: str | None = None  # the segmentation model used (name, version, file)
 
     @property
     def status(self) -> str:
@@ -161,9 +167,72 @@ def _rejected(config: MeasureConfig, reason: str, *, recon=None, masks=None, nam
     return Measurements(quality=q, extra=extra)
 
 
+def segmentation_confidence(mask: np.ndarray, probability: np.ndarray | None, *, low: float = 0.25,
+                            high: float = 0.75) -> dict:
+    """How sure the model is of one mask's edge → ``{"edge_band", "mean_probability"}`` (None without
+    probabilities or without a wound).
+
+    ``edge_band`` = the pixels near the wound (within a quarter of the mask's equivalent diameter)
+    whose wound probability lies between ``low`` and ``high``, as a fraction of the mask's area: how
+    much the area would move if the threshold did.  A mask whose edge the model is sure of has a band
+    one or two pixels wide (pis4 phantom, shipped model: 0.12–0.13, area +1.9 %); a soft edge is wide
+    (pis3: 0.24–0.30, area +17 %).  Masks that agree between keyframes can still be consistently
+    wrong; this is the model's own word on each of them.
+    """
+    m = np.asarray(mask, bool)
+    area = int(m.sum())
+    if probability is None or area == 0:
+        return {"edge_band": None, "mean_probability": None}
+    import cv2
+
+    p = np.asarray(probability, np.float32)
+    r = max(1, int(round(0.25 * 2 * np.sqrt(area / np.pi))))
+    near = cv2.dilate(m.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))) > 0
+    band = int(np.count_nonzero(near & (p > low) & (p < high)))
+    return {"edge_band": round(band / area, 4), "mean_probability": round(float(p[m].mean()), 4)}
+
+
+def _segment(capture: Capture, ids: list[int], cfg: "MeasureConfig", segmenter=None
+             ) -> tuple[dict[int, np.ndarray], dict[int, dict], str | None]:
+    """The model's masks of the keyframes → (masks, confidence per keyframe, model name and version)."""
+    if segmenter is None:
+        try:
+            from ..segmentation import Segmenter
+        except ImportError as exc:  # the segmentation module is not installed
+            raise SegmentationError("no masks: the capture has no masks/ folder, no --masks was given and the "
+                                    f"segmentation model is unavailable ({exc})") from exc
+        segmenter = Segmenter(cfg.model)
+    masks, conf = {}, {}
+    for i in ids:
+        f = capture.frame_by_index(i)
+        r = segmenter.segment(f.color, crop=cfg.crop, name=f"frame {f.index} ({f.name})")
+        masks[i] = np.asarray(r.mask, bool)
+        conf[i] = segmentation_confidence(masks[i], getattr(r, "probability", None))
+    spec = getattr(segmenter, "spec", None)
+    model = None if spec is None else f"{getattr(spec, 'name', '')} {getattr(spec, 'version', '')}".strip()
+    path = getattr(segmenter, "path", None)
+    if path is not None:
+        model = f"{model} ({Path(path).name})" if model else Path(path).name
+    return masks, conf, model
+
+
+def _segmentation_quality(q: Quality, conf: dict[int, dict], masks: dict[int, np.ndarray], limit: float) -> None:
+    """Downgrade ``q`` when the model is unsure of the wound's edge (see :func:`segmentation_confidence`)."""
+    bands = {i: c["edge_band"] for i, c in conf.items() if c.get("edge_band") is not None and masks.get(i) is not None
+             and np.asarray(masks[i]).any()}
+    if not bands:
+        return
+    med = float(np.median(list(bands.values())))
+    if med > limit:
+        worst = max(bands, key=bands.get)
+        q.downgrade("low_confidence", f"the segmentation model is unsure of the wound's edge: {100 * med:.0f} % of "
+                    f"the mask's area has a wound probability between 0.25 and 0.75 (median keyframe; keyframe "
+                    f"{worst}: {100 * bands[worst]:.0f} %; limit {100 * limit:.0f} %)")
+
+
 def _measure_stage(recon, views: list[KeyframeView], intrinsics: CameraIntrinsics, config: MeasureConfig, *,
                    head_direction=None, bed_rank=None, bed_face=None, transfer: TransferResult | None = None,
-                   timings: dict) -> tuple[TransferResult | None, MeasureOutcome | None, Measurements | None]:
+                   timings: dict, segmentation: dict[int, dict] | None = None) -> tuple[TransferResult | None, MeasureOutcome | None, Measurements | None]:
     """Transfer (unless given) and measure; a non-None Measurements is an early rejection."""
     kept = [v for v in views if v.mask.any()]
     if not kept:
@@ -177,6 +246,8 @@ def _measure_stage(recon, views: list[KeyframeView], intrinsics: CameraIntrinsic
     if dropped:
         q.downgrade("low_confidence", "keyframe(s) dropped by registration: " + "; ".join(
             f"{k.index} ({k.reason})" for k in dropped))
+    if segmentation:
+        _segmentation_quality(q, segmentation, {v.index: v.mask for v in views}, config.edge_band_limit)
     rmses = [k.rmse_m for k in recon.kept if k.rmse_m]
     surface_sigma = recon.fit_residual_m if recon.fit_residual_m is not None else (
         float(np.median(rmses)) if rmses else 0.0)
@@ -203,7 +274,8 @@ def _finish(result: MeasureResult, t0: float) -> MeasureResult:
         "keyframes": None if recon is None else _keyframes_json(recon, result.transfer),
         "masks": {"source": result.mask_source, "frames": sorted(int(i) for i in result.masks)},
         "timings_s": {k: round(float(v), 4) for k, v in timings.items()},
-        "versions": _versions(result.config.model),
+        "versions": _versions(result.model_name or result.config.model),
+        "segmentation": {str(i): c for i, c in sorted(result.segmentation.items())} or None,
         "units": {"lengths": "mm", "area": "mm2", "volume": "mm3", "meshes": "m, reference camera frame"},
     })
     return result
@@ -220,11 +292,14 @@ def _views(capture_or_frames, recon, masks: dict[int, np.ndarray]) -> list[Keyfr
 
 
 def run_measure(capture: Capture, config: MeasureConfig | None = None, *,
-                masks: dict[int, np.ndarray] | None = None, progress: ProgressFn | None = None) -> MeasureResult:
+                masks: dict[int, np.ndarray] | None = None, progress: ProgressFn | None = None,
+                segmenter=None) -> MeasureResult:
     """Measure the wound of ``capture``: reconstruction → masks → label transfer → measurements.
 
     Masks: ``masks`` (e.g. from ``--masks``) or else the capture's own ``masks/`` replace the model;
-    without either the kept keyframes are segmented with ``config.model``.
+    without either the kept keyframes are segmented with ``segmenter`` (anything with
+    :meth:`woundview.segmentation.Segmenter.segment`) or else ``config.model`` (None: the shipped
+    model), and the model's confidence in each mask's edge enters the quality.
     """
     from .reconstruct import run_reconstruction
 
@@ -247,15 +322,11 @@ def run_measure(capture: Capture, config: MeasureConfig | None = None, *,
         return _finish(MeasureResult(m, cfg, masks=dict(given or {}), mask_names=names, mask_source=source,
                                      timings_s=timings), t0)
     kept_ids = [k.index for k in recon.kept]
+    seg_conf: dict[int, dict] = {}
+    model_name = None
     if given is None:
         t = time.perf_counter()
-        try:
-            from ..segmentation import Segmenter, segment_capture
-        except ImportError as exc:  # the segmentation module is not installed
-            raise SegmentationError("no masks: the capture has no masks/ folder, no --masks was given and the "
-                                    f"segmentation model is unavailable ({exc})") from exc
-        seg = Segmenter(cfg.model) if cfg.model else None
-        used = segment_capture(capture, kept_ids, segmenter=seg, crop=cfg.crop)
+        used, seg_conf, model_name = _segment(capture, kept_ids, cfg, segmenter)
         timings["segmentation"] = time.perf_counter() - t
     else:
         used = {i: np.asarray(given[i], bool) for i in kept_ids if i in given}
@@ -263,7 +334,8 @@ def run_measure(capture: Capture, config: MeasureConfig | None = None, *,
         progress("masks ready", 0.9)
     views = _views(capture, recon, used)
     result = MeasureResult(Measurements(), cfg, recon, used, names, source, views, capture.intrinsics,
-                           timings_s=timings)
+                           timings_s=timings, segmentation=seg_conf)
+    result.model_name = model_name
     return _finish(_measure_into(result), t0)
 
 
@@ -282,7 +354,7 @@ def _measure_into(result: MeasureResult, *, head_direction=None, bed_rank=None, 
     if reject is None:
         transfer, outcome, _ = _measure_stage(recon, views, result.intrinsics, cfg, head_direction=hd,
                                               bed_rank=bed_rank, bed_face=bed_face, transfer=transfer,
-                                              timings=result.timings_s)
+                                              timings=result.timings_s, segmentation=result.segmentation)
         result.transfer, result.outcome = transfer, outcome
         result.measurements = outcome.measurements
     else:
@@ -311,7 +383,9 @@ def remeasure(result: MeasureResult, *, masks: dict[int, np.ndarray] | None = No
     cfg = result.config if head_direction is None else replace(result.config, head_direction=head_direction)
     out = MeasureResult(Measurements(), cfg, result.reconstruction, new_masks, result.mask_names,
                         "edited" if masks else result.mask_source, views, result.intrinsics,
-                        timings_s={k: v for k, v in result.timings_s.items() if k == "segmentation"})
+                        timings_s={k: v for k, v in result.timings_s.items() if k == "segmentation"},
+                        segmentation={i: c for i, c in result.segmentation.items() if not masks or i not in masks})
+    out.model_name = result.model_name
     reuse = result.transfer if not masks else None
     return _finish(_measure_into(out, head_direction=head_direction, bed_rank=bed_rank, bed_face=bed_face,
                                  transfer=reuse), t0)

@@ -68,13 +68,17 @@ def errors_against(values: dict, gt: dict) -> dict[str, float | None]:
     return out
 
 
-def _measure_command(capture_dir: Path, out_dir: Path, timeout_s: float) -> tuple[dict | None, float, float, str]:
-    """Run ``woundview measure`` in a fresh process → (measurements.json, wall s, child CPU s, note)."""
+def _measure_command(capture_dir: Path, out_dir: Path, timeout_s: float, *, model: bool = False
+                     ) -> tuple[dict | None, float, float, str]:
+    """Run ``woundview measure`` in a fresh process → (measurements.json, wall s, child CPU s, note).
+
+    ``model``: without ``--masks`` (the shipped segmentation model makes the masks).
+    """
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t = time.perf_counter()
-    r = subprocess.run([sys.executable, "-m", "woundview", "measure", str(capture_dir), "--masks",
-                        str(capture_dir / "gt" / "masks"), "--out", str(out_dir), "--json"],
-                       capture_output=True, text=True, timeout=timeout_s)
+    masks = [] if model else ["--masks", str(capture_dir / "gt" / "masks")]
+    r = subprocess.run([sys.executable, "-m", "woundview", "measure", str(capture_dir), *masks,
+                        "--out", str(out_dir), "--json"], capture_output=True, text=True, timeout=timeout_s)
     wall = time.perf_counter() - t
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
@@ -121,7 +125,10 @@ def _out_of_the_box(capture_dir: Path) -> tuple[dict | None, float, float, str]:
 
 
 def bench_preset(preset: str, *, frames: int = 40, seed: int = 0, workdir: Path, baseline: bool = True,
-                 timeout_s: float = 600.0, progress: ProgressFn | None = None) -> list[MeasureRow]:
+                 model: bool = False, timeout_s: float = 600.0, progress: ProgressFn | None = None
+                 ) -> list[MeasureRow]:
+    """The rows of one preset: ``woundview measure`` with the ground-truth masks, with the model's
+    masks too when ``model``, and the Open3D-out-of-the-box yardstick when ``baseline``."""
     from ..phantom import write_phantom
 
     cap_dir = workdir / preset
@@ -135,6 +142,14 @@ def bench_preset(preset: str, *, frames: int = 40, seed: int = 0, workdir: Path,
     d, wall, cpu, note = _measure_command(cap_dir, workdir / f"{preset}_out", timeout_s)
     rows.append(MeasureRow(preset, "woundview measure", {} if d is None else errors_against(d, gt),
                            "" if d is None else d["quality"]["status"], wall, cpu, note))
+    if model:
+        if progress:
+            progress(f"{preset}: woundview measure, model masks", 0.55)
+        d, wall, cpu, note = _measure_command(cap_dir, workdir / f"{preset}_model_out", timeout_s, model=True)
+        if d is not None and d["quality"]["reasons"]:
+            note = "; ".join(d["quality"]["reasons"])
+        rows.append(MeasureRow(preset, "woundview measure, model masks", {} if d is None else errors_against(d, gt),
+                               "" if d is None else d["quality"]["status"], wall, cpu, note))
     if baseline:
         if progress:
             progress(f"{preset}: open3d out of the box", 0.7)
@@ -182,3 +197,18 @@ def format_table(rows: Sequence[MeasureRow]) -> str:
         lines.append(f"| {r.preset} | {r.method}{' (' + r.note + ')' if r.note else ''} | " + " | ".join(cells)
                      + f" | {r.status} | {r.wall_s:.2f} | {r.cpu_s:.2f} |")
     return "\n".join(lines)
+
+
+def run_and_report(presets: Sequence[str], *, command: str, **options) -> str:
+    """Run the benchmark and return the Markdown report: the table, what it means, the machine and its load."""
+    from . import machine
+
+    before = machine()
+    rows = run_measure_benchmark(presets, **options)
+    after = machine()
+    return (f"{format_table(rows)}\n\nCommand: `{command}`. Errors against gt/measurements.json (ground-truth masks "
+            f"unless the method says model masks, whose note gives the quality's reasons; 4 keyframes); bold = "
+            f"outside the issue's target (set for ground-truth masks). `woundview measure` wall/CPU = the command "
+            f"in a fresh process (imports included); the baseline's = its stages in this process. Machine: "
+            f"{before['cpu']}, {before['cores']} cores, Python {before['python']}; 1-minute load "
+            f"{before.get('load_1min', '?')} before and {after.get('load_1min', '?')} after.\n")

@@ -66,3 +66,29 @@ def _run(presets, frames, seed, registrations, meshers, no_yardsticks, out_file)
     click.echo(text)
     if out_file:
         Path(out_file).write_text(text)
+
+
+@bench.command("measure")
+@click.option("--presets", default=None, callback=_csv(("pis3", "pis4", "sd", "heel", "flat")),
+              help="Comma-separated phantom presets (default: pis3,pis4,sd,heel,flat).")
+@click.option("--frames", type=click.IntRange(min=4), default=40, show_default=True)
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--model", "model", is_flag=True, help="Also measure with the segmentation model's masks.")
+@click.option("--no-baseline", is_flag=True, help="Leave out the Open3D-out-of-the-box rows.")
+@click.option("--workdir", type=click.Path(file_okay=False), default=None,
+              help="Keep the rendered phantoms and outputs here (default: a temporary folder).")
+@click.option("--out", "out_file", type=click.Path(dir_okay=False), default=None,
+              help="Also write the table (with the machine) to this Markdown file.")
+@user_errors
+def bench_measure(presets, frames, seed, model, no_baseline, workdir, out_file) -> None:
+    """The whole measure command per preset, timed and scored against ground truth (woundview/bench/measure.py)."""
+    from ..bench.measure import PRESETS, run_and_report
+
+    cmd = (f"woundview bench measure --frames {frames} --seed {seed}" + (f" --presets {','.join(presets)}" if presets
+           else "") + (" --model" if model else "") + (" --no-baseline" if no_baseline else ""))
+    with Progress("benchmark") as progress:
+        text = run_and_report(presets or PRESETS, command=cmd, workdir=workdir, frames=frames, seed=seed,
+                              baseline=not no_baseline, model=model, progress=progress)
+    click.echo(text)
+    if out_file:
+        Path(out_file).write_text(text)

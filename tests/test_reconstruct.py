@@ -45,6 +45,19 @@ def test_phantom_odometry_bspline_meets_the_accuracy_targets(odometry_run, phant
     assert 0.0003 < rec.fit_residual_m < 0.0012
 
 
+def test_reconstruction_is_deterministic(odometry_run, phantom_pis4_loaded):
+    # the same capture twice in one process: the same poses and the same mesh, bit for bit (Open3D's tensor
+    # odometry sums in thread order unless it runs on one thread)
+    d = phantom_pis4_loaded
+    again = run_reconstruction(d["capture"], ReconstructConfig(), masks=d["masks"])
+    for a, b in zip(odometry_run.keyframes, again.keyframes):
+        np.testing.assert_array_equal(a.T_reference_keyframe, b.T_reference_keyframe)
+    np.testing.assert_array_equal(odometry_run.cloud.points_m, again.cloud.points_m)
+    np.testing.assert_array_equal(odometry_run.mesh.vertices_m, again.mesh.vertices_m)
+    np.testing.assert_array_equal(odometry_run.mesh.faces, again.mesh.faces)
+    np.testing.assert_array_equal(odometry_run.mesh.vertex_colors, again.mesh.vertex_colors)
+
+
 def test_reconstruction_files(odometry_run, tmp_path):
     rec = odometry_run
     out = rec.write(tmp_path / "r")

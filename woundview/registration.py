@@ -294,9 +294,19 @@ class _Odometry:
     def solve(self, source: int, target: int, init_T_target_source: np.ndarray) -> tuple[np.ndarray, float, float]:
         """T_target_source, fitness, inlier RMSE (metres) of one pair (Open3D never raises on failure)."""
         od = self.o3d.t.pipelines.odometry
-        r = od.rgbd_odometry_multi_scale(self.image(source), self.image(target), self.K,
-                                         self.o3d.core.Tensor(np.asarray(init_T_target_source, float)),
-                                         1.0, self.depth_max, self.criteria, od.Method.Hybrid, self.params)
+        source_img, target_img = self.image(source), self.image(target)
+        # the tensor odometry's reductions sum in thread order: with more than one thread two identical runs
+        # differ (~0.3 µm a pair, a few dozen mesh vertices); one thread costs no CPU time (measured 1.30 vs
+        # 1.16 s CPU for four pair solves).  The setting is process-wide, so the caller's value is restored.
+        utility = self.o3d.utility
+        threads = utility.get_max_threads()
+        utility.set_max_threads(1)
+        try:
+            r = od.rgbd_odometry_multi_scale(source_img, target_img, self.K,
+                                             self.o3d.core.Tensor(np.asarray(init_T_target_source, float)),
+                                             1.0, self.depth_max, self.criteria, od.Method.Hybrid, self.params)
+        finally:
+            utility.set_max_threads(threads)
         T = r.transformation.numpy().astype(float)
         if not np.all(np.isfinite(T)):
             return np.eye(4), 0.0, float("inf")

@@ -251,7 +251,7 @@ def _model_capture():
 
 
 def test_model_masks_sure_of_the_edge_are_ok(fake_recon):
-    from woundview.pipeline.measure import run_measure
+    from woundview.pipeline.measure import MeasureConfig, run_measure
 
     cap, true = _model_capture()
     res = run_measure(cap, segmenter=FakeSegmenter(cap, true, soft_px=0.3))
@@ -259,7 +259,7 @@ def test_model_masks_sure_of_the_edge_are_ok(fake_recon):
     assert res.mask_source == "model"
     assert m.quality.status == "ok", m.quality.reasons
     bands = [c["edge_band"] for c in m.extra["segmentation"].values()]
-    assert len(bands) == 4 and max(bands) < 0.2
+    assert len(bands) == 4 and max(bands) < MeasureConfig().edge_band_limit
     assert m.area_mm2 == pytest.approx(np.pi * R_WOUND ** 2 * 1e6, rel=0.04)
 
 

@@ -50,7 +50,9 @@ class MeasureConfig:
     bed_rank: which wound region to measure (0 = the largest).
     edge_band_limit: the model's masks are "unsure of the edge" (low confidence) when, in the median
         keyframe, the pixels near the wound with a wound probability between 0.25 and 0.75 are more
-        than this fraction of the mask's area (see :func:`segmentation_confidence`).
+        than this fraction of the mask's area (see :func:`segmentation_confidence`): 0.10, a 10 %
+        area change between thresholds, the size of a clinically meaningful change.  At 0.2 the
+        shipped model's pis4 phantom (0.14–0.18; area +9 %, length +9 mm) passed as ok.
     """
 
     reconstruct: Any = field(default_factory=_reconstruct_config_default)
@@ -60,7 +62,7 @@ class MeasureConfig:
     transfer: TransferConfig = field(default_factory=TransferConfig)
     measurement: MeasurementConfig = field(default_factory=MeasurementConfig)
     bed_rank: int = 0
-    edge_band_limit: float = 0.2
+    edge_band_limit: float = 0.1
 
     def __post_init__(self) -> None:
         parse_head_direction(self.head_direction)  # raises InputError on a bad spec
@@ -174,10 +176,11 @@ def segmentation_confidence(mask: np.ndarray, probability: np.ndarray | None, *,
 
     ``edge_band`` = the pixels near the wound (within a quarter of the mask's equivalent diameter)
     whose wound probability lies between ``low`` and ``high``, as a fraction of the mask's area: how
-    much the area would move if the threshold did.  A mask whose edge the model is sure of has a band
-    one or two pixels wide (pis4 phantom, shipped model: 0.12–0.13, area +1.9 %); a soft edge is wide
-    (pis3: 0.24–0.30, area +17 %).  Masks that agree between keyframes can still be consistently
-    wrong; this is the model's own word on each of them.
+    much the area would move if the threshold did.  On the phantoms with the shipped model (epoch 42;
+    median keyframe): pis4 0.17 (area +9.2 %, length +9.3 mm), pis3 0.29 (+38 %), sd 0.31 (width
+    +12.7 mm); a later export read 0.12 on pis4.  ``MeasureConfig.edge_band_limit`` (0.10) is where the
+    area's threshold sensitivity reaches a clinically meaningful change (10–15 % a week).  Masks that
+    agree between keyframes can still be consistently wrong; this is the model's own word on each.
     """
     m = np.asarray(mask, bool)
     area = int(m.sum())

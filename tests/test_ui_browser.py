@@ -42,7 +42,7 @@ def served(tmp_path_factory):
         pytest.skip("/usr/bin/chromium is not installed (apt-get install -y chromium)")
     pytest.importorskip("playwright")
     data = tmp_path_factory.mktemp("serve-browser")
-    real = real_pipeline()
+    real = real_pipeline() and not os.environ.get("WOUNDVIEW_UI_STANDIN")  # =1: the quick stand-in path
     if real:
         cmd = [sys.executable, "-m", "woundview", "serve", "--source", "phantom:pis4", "--port", "0",
                "--viewer-port", "0", "--data", str(data)]
@@ -67,15 +67,54 @@ def served(tmp_path_factory):
         assert extra.strip() == "", f"stdout must hold only the two links, got more: {extra!r}"
 
 
+_T0 = time.monotonic()
+
+
 def shot(page, name: str) -> None:
+    """A screenshot into $WOUNDVIEW_SCREENSHOTS (documentation, not a check: a slow frame never fails the test)."""
+    print(f"{time.monotonic() - _T0:7.1f} s  {name}")
     folder = os.environ.get("WOUNDVIEW_SCREENSHOTS")
     if folder:
         Path(folder).mkdir(parents=True, exist_ok=True)
-        time.sleep(0.6)  # let the last frame render
-        try:  # software WebGL on a loaded 2-core machine can take long to draw a large mesh
-            page.screenshot(path=str(Path(folder) / f"{name}.png"), timeout=120000)
+        try:
+            page.screenshot(path=str(Path(folder) / f"{name}.png"), timeout=60000, animations="disabled")
         except Exception as exc:  # noqa: BLE001 — screenshots document, they do not test
             print(f"screenshot {name} skipped: {exc}")
+
+
+def dismiss_notifications(page) -> None:
+    """Close viser's notices (e.g. "Software WebGL rendering detected") so they cover nothing."""
+    close = page.locator(".mantine-Notification-closeButton")
+    for _ in range(close.count()):
+        try:
+            close.first.click(timeout=5000)
+        except Exception:  # noqa: BLE001 — one that closed by itself
+            pass
+
+
+def field(page, label: str):
+    """viser's text input labelled ``label`` (its <label for> names no input id, so get_by_label finds nothing)."""
+    return (page.locator("label", has_text=label).first
+            .locator("xpath=ancestor::div[contains(@class,'mantine-Flex-root')][1]").locator("input"))
+
+
+def open_tab(page, name: str) -> None:
+    tab = page.get_by_role("tab", name=name)
+    tab.click(timeout=60000)  # software WebGL on a loaded runner can keep a frame busy for a while
+    expect_attr(tab, "aria-selected", "true", 30000)
+
+
+def expect_attr(locator, name, value, timeout):
+    from playwright.sync_api import expect
+
+    expect(locator).to_have_attribute(name, value, timeout=timeout)
+
+
+def tap_3d_centre(page) -> None:
+    """A tap at the centre of the 3D view (where the result view frames the wound)."""
+    canvas = page.locator("canvas[data-engine]").first
+    box = canvas.bounding_box()
+    page.mouse.click(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
 
 
 def measurements_on(page) -> dict[str, str]:
@@ -97,8 +136,9 @@ def test_operator_and_viewer_in_chromium(served):
     with sync_playwright() as pw:
         browser = pw.chromium.launch(executable_path=str(CHROMIUM), args=[
             "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"])
+        cli = None
         try:
-            op_ctx = browser.new_context(viewport=PORTRAIT, has_touch=True)
+            op_ctx = browser.new_context(viewport=PORTRAIT, has_touch=True, accept_downloads=True)
             op = op_ctx.new_page()
             resp = op.goto(served["operator"])
             assert resp is not None and resp.status == 200 and "k=" not in op.url  # redirected to /
@@ -106,11 +146,13 @@ def test_operator_and_viewer_in_chromium(served):
             c = cookies["woundview_operator"]
             assert c["httpOnly"] and c["secure"] and c["sameSite"] == "Strict" and c["domain"] == "127.0.0.1"
             status = op.locator("[data-testid=status]").first
-            expect(status).to_have_attribute("data-stage", "live", timeout=30000)
-            expect(op.locator("[data-testid=hints]").first).to_be_visible(timeout=15000)
+            expect(status).to_have_attribute("data-stage", "live", timeout=60000)
+            expect(op.locator("[data-testid=hints]").first).to_be_visible(timeout=30000)
+            dismiss_notifications(op)
             shot(op, "01-live-portrait")
             op.set_viewport_size(LANDSCAPE)
             shot(op, "02-live-landscape")
+            op.set_viewport_size(PORTRAIT)
 
             # the reused link is refused in another browser
             other = browser.new_context()
@@ -120,105 +162,179 @@ def test_operator_and_viewer_in_chromium(served):
             vw_ctx = browser.new_context(viewport=LANDSCAPE, has_touch=True)
             vw = vw_ctx.new_page()
             assert vw.goto(served["viewer"]).status == 200
-            expect(vw.locator("[data-testid=status]").first).to_be_visible(timeout=30000)
+            expect(vw.locator("[data-testid=status]").first).to_be_visible(timeout=60000)
             assert vw.get_by_role("button", name="Capture").count() == 0  # no controls for the viewer
+            dismiss_notifications(vw)
 
             op.get_by_role("button", name="Capture").click()
             expect(status).to_have_attribute("data-stage", re.compile("waiting|capturing|processing|result"),
-                                             timeout=10000)
+                                             timeout=30000)
             if status.get_attribute("data-stage") in ("waiting", "capturing"):
                 shot(op, "03-capturing")
             t_wait = time.monotonic()
             # the phantom renders its first pass slowly, then the pipeline runs (tens of seconds on 2 cores)
             expect(status).to_have_attribute("data-stage", "result", timeout=400000)
             seen_after_s = time.monotonic() - t_wait
-            op.get_by_role("tab", name="Result").click()
+            if served["real"]:  # `woundview measure` on the saved frames runs while the browser goes on
+                cli = start_cli_measure(served)
+            open_tab(op, "Result")
             table = op.locator("[data-testid=measurements]").first
-            expect(table).to_be_visible(timeout=10000)
+            expect(table).to_be_visible(timeout=30000)
+            expect(op.get_by_text("Keyframe 1 (frame", exact=False).first).to_be_visible(timeout=30000)
             shown = measurements_on(op)
             area0 = number(shown["Area (mm²)"])
-            shot(op, "04-result-landscape")
-            op.set_viewport_size(PORTRAIT)
+            dismiss_notifications(op)
             shot(op, "05-result-portrait")
             op.set_viewport_size(LANDSCAPE)
+            shot(op, "04-result-landscape")
+            shot(op, "README")
+            op.set_viewport_size(PORTRAIT)
 
             # the viewer sees the same numbers
-            vw.get_by_role("tab", name="Result").click()
-            expect(vw.locator("[data-testid=measurements]").first).to_be_visible(timeout=15000)
+            open_tab(vw, "Result")
+            expect(vw.locator("[data-testid=measurements]").first).to_be_visible(timeout=30000)
             assert measurements_on(vw) == shown
             shot(vw, "06-viewer-result")
 
-            if served["real"]:
-                check_equal_to_cli(served, shown)
-
-            # a correction by touch: remove (or, if nothing is there to remove, add) the region under the centre
-            canvas = op.locator("canvas").first
-            box = canvas.bounding_box()
-            centre = {"x": box["width"] / 2, "y": box["height"] / 2}
-            version_text = op.locator("text=Version: 2").first
-            for mode in ("Remove region", "Add region"):
-                op.get_by_role("radio", name=mode).or_(op.get_by_role("button", name=mode)).first.click()
-                canvas.click(position=centre)
-                refused = op.get_by_text(re.compile("Nothing to remove|already wound bed|missed the surface"))
-                expect(version_text.or_(refused.first)).to_be_visible(timeout=300000)
-                if version_text.is_visible():
-                    break
-            expect(version_text).to_be_visible(timeout=5000)
+            # a correction on a keyframe image: look through keyframe 1 and remove the region at its centre
+            op.get_by_role("button", name="Remove region").click()
+            op.get_by_role("button", name="Tap on this keyframe's image").click()
+            expect(op.get_by_role("button", name="Back to the 3D surface")).to_be_visible(timeout=30000)
+            expect(op.get_by_text("tapping keyframe 1's image")).to_be_visible(timeout=30000)
+            shot(op, "07-keyframe-tap")
+            tap_3d_centre(op)
+            expect(op.get_by_text("Version: 2 — removed a region on image 1")).to_be_visible(timeout=120000)
+            # a correction on the surface: remove the wound under the centre of the view in every keyframe
+            op.get_by_role("button", name="Remove region").click()
+            tap_3d_centre(op)
+            expect(op.get_by_text(re.compile(r"Version: 3 — removed a region \(\d+ keyframes\)"))).to_be_visible(
+                timeout=120000)
             area1_text = measurements_on(op)["Area (mm²)"]
             assert area1_text == "—" or number(area1_text) < area0
-            shot(op, "07-corrected")
-            expect(vw.locator("text=Version: 2").first).to_be_visible(timeout=15000)
+            shot(op, "08-corrected")
+            expect(vw.get_by_text("Version: 3").first).to_be_visible(timeout=30000)
 
-            # sessions: confirm before saving
-            op.get_by_role("tab", name="Session").click()
-            op.get_by_label("Patient identifier").fill("P-0042")
-            op.get_by_label("Wound identifier").fill("sacrum-1")
-            op.get_by_label("Wound identifier").press("Tab")
+            # sign in (the first account becomes the admin), then save with confirmation
+            open_tab(op, "Session")
+            op.get_by_role("button", name="Sign in…").click()
+            dialog = op.get_by_role("dialog")
+            expect(dialog.get_by_text("first account (admin)")).to_be_visible(timeout=30000)
+            dialog.get_by_role("textbox").first.fill("nurse1")
+            for k in "2468":
+                dialog.get_by_role("button", name=k, exact=True).click()
+            expect(dialog.get_by_text("PIN: ••••")).to_be_visible(timeout=30000)
+            shot(op, "09-sign-in")
+            dialog.get_by_role("button", name="Sign in", exact=True).click()
+            expect(op.get_by_text("Signed in: nurse1 (admin).")).to_be_visible(timeout=30000)
+            # show the automatic version again: it is saved as the visit's current one (the trend uses it)
+            open_tab(op, "Result")
+            op.get_by_role("combobox", name="Version shown").click()
+            op.get_by_role("option", name="1 — automatic").click()
+            expect(op.get_by_text("Version: 1 — automatic")).to_be_visible(timeout=60000)
+            assert measurements_on(op) == shown
+            open_tab(op, "Session")
+            field(op, "Patient identifier").fill("P-0042")
+            field(op, "Wound identifier").fill("sacrum-1")
+            field(op, "Wound identifier").press("Tab")
             op.get_by_role("button", name="Save result…").click()
-            expect(op.get_by_text("Confirm saving")).to_be_visible(timeout=10000)
-            shot(op, "08-confirm-save")
+            expect(op.get_by_text("Confirm saving")).to_be_visible(timeout=30000)
+            shot(op, "10-confirm-save")
             op.get_by_role("button", name="Yes, save").click()
-            expect(op.get_by_text("Saved:")).to_be_visible(timeout=20000)
-            sessions = list((served["data"] / "sessions" / "P-0042" / "sacrum-1").glob("*/session.json"))
-            assert len(sessions) == 1
-            meta = json.loads(sessions[0].read_text())
-            assert [v["label"] for v in meta["versions"]][0] == "automatic" and len(meta["versions"]) == 2
+            expect(op.get_by_text("Saved: visit")).to_be_visible(timeout=60000)
+            check_store(served["data"])
+
+            # reopen it: the stored visit comes back with its keyframe images
+            open_tab(op, "Capture")
+            op.get_by_role("button", name="Back to live view").click()
+            expect(status).to_have_attribute("data-stage", "live", timeout=30000)
+            open_tab(op, "Session")
+            op.get_by_role("button", name="Reopen").click()
+            expect(status).to_have_attribute("data-stage", "result", timeout=60000)
+            expect(status).to_contain_text("Reopened: patient P-0042, wound sacrum-1", timeout=30000)
+            open_tab(op, "Result")
+            expect(op.get_by_text("Keyframe 1 (frame", exact=False).first).to_be_visible(timeout=30000)
+            shot(op, "11-reopened")
+
+            # history and an export download
+            open_tab(op, "History")
+            expect(op.get_by_text("Wound sacrum-1 of patient P-0042")).to_be_visible(timeout=30000)
+            expect(op.get_by_text("Area over visits (cm²)")).to_be_visible(timeout=30000)
+            shot(op, "12-history-portrait")
+            with op.expect_download(timeout=120000) as dl:
+                op.get_by_role("button", name="Download export").click()
+            report = Path(dl.value.path()).read_text()
+            assert dl.value.suggested_filename == "P-0042_sacrum-1_report.html" and "<html" in report.lower()
 
             # a new viewer link from the operator's panel, opened by a second viewer
+            open_tab(op, "Session")
             op.get_by_role("button", name="New viewer link").click()
             link = op.locator("[data-testid=viewer-link]").first
-            expect(link).to_be_visible(timeout=10000)
-            shot(op, "09-viewer-link")
+            expect(link).to_be_visible(timeout=30000)
+            shot(op, "13-viewer-link")
             vw2 = browser.new_context(viewport=PORTRAIT).new_page()
             assert vw2.goto(link.inner_text().strip()).status == 200
-            vw2.get_by_role("tab", name="About").click()
-            expect(vw2.get_by_text("not a validated medical device")).to_be_visible(timeout=15000)
+            open_tab(vw2, "About")
+            expect(vw2.get_by_text("not a validated medical device")).to_be_visible(timeout=30000)
             expect(vw2.get_by_text("CC BY-NC", exact=False).first).to_be_visible()
-            shot(vw2, "10-about-portrait")
+            dismiss_notifications(vw2)
+            shot(vw2, "14-about-portrait")
             print(f"result seen {seen_after_s:.1f} s after Capture was pressed")
+            if cli is not None:
+                check_equal_to_cli(cli, shown)
         finally:
+            if cli is not None and cli[0].poll() is None:
+                cli[0].kill()
             browser.close()
 
 
-def check_equal_to_cli(served: dict, shown: dict[str, str]) -> None:
-    """`woundview measure` on the frames the app saved gives the numbers on screen."""
-    work = sorted((served["data"] / "work").glob("*/capture"))
-    deadline = time.monotonic() + 30
+def check_store(data: Path) -> None:
+    """The save is one visit with the three versions (automatic first) and an audit trail saying who, from where."""
+    import sqlite3
+
+    db = sqlite3.connect(f"file:{data / 'woundview.sqlite'}?mode=ro", uri=True)
+    try:
+        rows = db.execute("SELECT m.version, m.reason FROM measurements m JOIN visits v ON v.id = m.visit_id "
+                          "JOIN wounds w ON w.id = v.wound_id JOIN patients p ON p.id = w.patient_id "
+                          "WHERE p.pseudonym = 'P-0042' AND w.label = 'sacrum-1' ORDER BY m.version").fetchall()
+        # every version kept; the shown (automatic) one saved last, so it is the visit's current one
+        assert [r[0] for r in rows] == [1, 2, 3], rows
+        assert [r[1].split(":")[0] for r in rows] == ["app version 2", "app version 3", "app version 1"], rows
+        assert rows[2][1] == "app version 1: automatic"
+        audit = db.execute("SELECT action, actor, role, origin FROM audit_log ORDER BY id").fetchall()
+    finally:
+        db.close()
+    acts = {(a, who, role) for a, who, role, _ in audit}
+    assert ("login", "nurse1", "admin") in acts
+    assert any(a == "correct_segmentation" for a, *_ in audit)
+    assert any(a == "capture_start" and role == "operator" for a, _, role, _ in audit)
+    assert {origin for a, who, _, origin in audit if who == "nurse1"} == {"127.0.0.1"}
+
+
+def start_cli_measure(served: dict):
+    """`woundview measure` on the frames the app wrote, in the background."""
+    work = sorted((served["data"] / "work").glob("*/capture"))  # renamed into place once complete
+    deadline = time.monotonic() + 60
     while not work and time.monotonic() < deadline:
         time.sleep(0.5)
         work = sorted((served["data"] / "work").glob("*/capture"))
     assert work, "the app did not save the captured frames"
     out = served["data"] / "cli-measure"
-    subprocess.run([sys.executable, "-m", "woundview", "measure", str(work[-1]), "--out", str(out)], check=True,
-                   cwd=ROOT, capture_output=True, timeout=240)
-    cli = json.loads((out / "measurements.json").read_text())
-    from woundview.types import Measurements, Quality
+    proc = subprocess.Popen([sys.executable, "-m", "woundview", "measure", str(work[-1]), "--out", str(out)],
+                            cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    return proc, out
+
+
+def check_equal_to_cli(cli, shown: dict[str, str]) -> None:
+    """`woundview measure` on the frames the app saved gives the numbers on screen, digit for digit."""
+    proc, out = cli
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode in (0, 1), err[-2000:]
+    doc = json.loads((out / "measurements.json").read_text())
+    from woundview.types import MEASUREMENT_KEYS, Measurements, Quality
     from woundview.ui.app import measurement_html
 
-    m = Measurements(**{k: cli[k] for k in ("perimeter_mm", "area_mm2", "box_length_mm", "box_width_mm",
-                                            "box_depth_mm", "length_mm", "width_mm", "max_depth_mm",
-                                            "mean_depth_mm", "volume_mm3")},
-                     uncertainty=cli.get("uncertainty", {}), quality=Quality(**cli["quality"]))
+    m = Measurements(**{k: doc[k] for k in MEASUREMENT_KEYS}, uncertainty=doc.get("uncertainty", {}),
+                     quality=Quality(**doc["quality"]))
 
     class _RV:
         measurements = m

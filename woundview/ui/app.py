@@ -199,6 +199,8 @@ def browser_mesh(rv: ResultView, max_faces: int = BROWSER_MAX_FACES) -> tuple[np
 
 
 _BROWSER_MESH_LOCK = threading.Lock()
+#: the 3D view's vertical field of view (viser's default), restored after looking through a keyframe
+VIEW_FOV_RAD = math.radians(50.0)
 #: the wound's diameter as a fraction of the canvas's narrower side when a result is framed
 FRAME_FILL = 0.5
 #: width of the control panel docked at the right edge (CSS pixels): a portrait 10" tablet (800 px) keeps a
@@ -250,6 +252,7 @@ class View:
         server.initial_camera.position = (0.0, -0.12, 0.10)
         server.initial_camera.look_at = (0.0, 0.3, 0.0)
         server.initial_camera.up = (0.0, 0.0, 1.0)
+        server.initial_camera.fov = VIEW_FOV_RAD
         self.world = server.scene.add_frame("/world", wxyz=WXYZ_WORLD_CAMERA, show_axes=False)
         self.live_handle = None
 
@@ -494,13 +497,16 @@ class View:
             return tuple((R_WORLD_CAMERA @ (c * (dist - d) / dist)).tolist())
 
         self.server.initial_camera.look_at = look
-        self.server.initial_camera.position = eye(1.0, math.radians(50.0))
+        self.server.initial_camera.position = eye(1.0, VIEW_FOV_RAD)
         for client in self.server.get_clients().values():
             try:
                 cam = client.camera
                 aspect = cam.aspect if cam._state.image_height else 1.0
-                client.camera.position = eye(aspect, cam.fov)
-                client.camera.look_at = look
+                if abs(cam.fov - VIEW_FOV_RAD) > 1e-3:  # back from looking through a keyframe
+                    cam.fov = VIEW_FOV_RAD
+                cam.up_direction = (0.0, 0.0, 1.0)
+                cam.position = eye(aspect, VIEW_FOV_RAD)
+                cam.look_at = look
             except Exception:  # noqa: BLE001 — a client that just left
                 log.debug("camera move failed", exc_info=True)
 
@@ -645,9 +651,6 @@ class View:
         self.btn_kf_back.visible = False
         for n in self._result_nodes:
             n.visible = self.c.stage not in ("live", "waiting", "capturing")
-        for client in self.server.get_clients().values():
-            client.camera.up_direction = (0.0, 0.0, 1.0)
-            client.camera.fov = math.radians(50.0)
         if self.c.result is not None:
             self._frame_wound(self.c.result.view)
 

@@ -326,8 +326,9 @@ class AppController:
         from ..sources.folder import write_capture_folder
 
         work = self.data_dir / "work" / datetime.datetime.now().strftime("%Y%m%d-%H%M%S-%f")
-        try:
-            write_capture_folder(self.capture, work / "capture", masks=False)
+        try:  # written under a temporary name, so a complete folder is all anyone ever sees
+            write_capture_folder(self.capture, work / "capture.tmp", masks=False)
+            (work / "capture.tmp").rename(work / "capture")
             self.capture_dir = work / "capture"
             log.info("capture written to %s", self.capture_dir)
         except OSError as exc:
@@ -556,8 +557,9 @@ class AppController:
             loaded = []
             for row, folder in rows:
                 res = loader(folder)
-                label = row.get("reason") or "automatic"
+                label = row.get("reason") or "measured"
                 label = label.split(": ", 1)[1] if label.startswith("app version") else label
+                label = "automatic" if label == "measured" else label
                 loaded.append((row, label, res, self.view_fn(res)))
             wid = self.records.wound_of_visit(visit_id)
             visit = self.records.store.visit(visit_id)

@@ -168,7 +168,7 @@ class AppRecords:
                 saved = store.save_measurement(
                     wid, folder, visit_id=visit_id, device=device, extra_files=extra, actor=actor,
                     source={"kind": "woundview serve", "source": source, "app_version": v.number},
-                    reason=None if i == 0 else f"app version {v.number}: {v.label}")
+                    reason=f"app version {v.number}: {v.label}")
                 visit_id = saved.visit_id
         return wid, visit_id
 

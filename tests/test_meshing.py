@@ -43,6 +43,36 @@ def test_bspline_recovers_the_analytic_surface_despite_noise_and_outliers():
     assert (surf.weights[~bad] > 0).mean() > 0.99
 
 
+def pit_z(x, y, rim=0.010, floor=0.005, depth=0.005):
+    """A 5 mm deep pit with 45° walls and sharp creases at the rim (10 mm) and the floor (5 mm radius)."""
+    return DEPTH_M + depth * np.clip((rim - np.hypot(x, y)) / (rim - floor), 0, 1)
+
+
+def test_bspline_adaptive_smoothness_follows_a_sharp_rim():
+    rng = np.random.default_rng(0)
+    xy = rng.uniform(-0.025, 0.025, (104_000, 2))
+    xy = xy[np.hypot(*xy.T) < 0.025][:80_000]
+    P = np.c_[xy, pit_z(*xy.T)] + rng.normal(0, 0.0006, (len(xy), 3))
+    true_area = np.pi * 0.005 ** 2 + np.pi * 0.015 * np.hypot(0.005, 0.005)  # floor + the cone's side
+
+    def score(options):
+        m = mesh_points(P, None, "bspline", options=options).mesh
+        V = m.vertices_m
+        centres = V[m.faces].mean(axis=1)
+        area = m.face_areas_m2()[np.hypot(centres[:, 0], centres[:, 1]) < 0.010].sum()
+        err = V[:, 2] - pit_z(V[:, 0], V[:, 1])
+        rim = np.abs(np.hypot(V[:, 0], V[:, 1]) - 0.010) < 0.002
+        return area / true_area - 1, np.sqrt(np.mean(err ** 2)), np.sqrt(np.mean(err[rim] ** 2))
+
+    adaptive = score(BSplineOptions())
+    uniform = score(BSplineOptions(smoothness=0.1, edge_scale_m=None))  # the earlier default, same knots
+    # measured: adaptive area -4.7 %, RMS 0.061 mm, rim 0.134 mm; uniform -6.3 %, 0.086, 0.179 (0.6 mm noise)
+    assert -0.06 < adaptive[0] < 0.02, adaptive
+    assert adaptive[1] < 0.00007 and adaptive[2] < 0.00015, adaptive
+    assert abs(adaptive[0]) < abs(uniform[0]) and adaptive[1] < uniform[1] and adaptive[2] < uniform[2], (adaptive,
+                                                                                                          uniform)
+
+
 def test_bspline_is_trimmed_to_the_data_footprint():
     P, C, _ = bowl_cloud(outliers=0.0, radius=0.03)
     keep = ~((P[:, 0] > 0.01) & (P[:, 1] > 0.01))  # a missing quadrant: no surface may be invented there

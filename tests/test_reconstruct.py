@@ -114,9 +114,8 @@ def test_phantom_markers_with_both_markers_in_view(markers_run, phantom_pis4_loa
     assert ev.hd90_mm <= 0.7, ev
 
 
-@pytest.mark.xfail(reason="target missed by a hair: AD 0.251 mm on pis4 seed 0 with markers (target 0.25)",
-                   strict=False)
 def test_phantom_markers_mean_distance_target(markers_run):
+    # the target (missed by 0.001 mm with a uniform B-spline smoothness weight; met with the adaptive one)
     assert markers_run[2].ad_mm <= 0.25, markers_run[2]
 
 

@@ -6,8 +6,9 @@ same frame, with per-vertex colour, faces oriented towards the camera.
 
 * ``bspline`` (default) — a tensor-product cubic B-spline height field over the
   points' PCA plane, fitted by sparse penalised least squares (a
-  second-difference smoothness penalty) with Tukey reweighting on a MAD scale,
-  evaluated on a grid and trimmed to the data's footprint.  PCL's ``on_nurbs``
+  second-difference smoothness penalty, relaxed where the surface creases) with
+  Tukey reweighting on a MAD scale, evaluated on a grid and trimmed to the data's
+  footprint.  PCL's ``on_nurbs``
   (Mörwald et al., the paper's method) is not reachable from Python here;
   this is the route ``shared/docs/libraries.md`` verified (100k points, 0.8 s,
   residual = noise).
@@ -55,21 +56,34 @@ class BSplineOptions:
         (closed by one cell, holes filled, largest component kept).
     mesh_spacing_m: spacing of the output grid of vertices.
 
-    Defaults tuned on the phantom presets (40 frames, 4 keyframes, D435-like noise σ ≈ 0.9 mm at 46 cm):
-    raw AD 0.21–0.22 mm on pis3/pis4/heel/flat and 0.257 on sd at (2 mm, 0.1); a finer 1.5 mm spacing fits
-    more noise (pis4 0.25–0.28), more smoothing (0.2) helps the shallow presets but rounds sd's steep walls.
+    edge_scale_m: spatially adaptive smoothness (None: a uniform weight).  After each fit the penalty at a
+        control point is scaled by 1 / (1 + (κ / edge_scale_m)²), κ = the magnitude of the control grid's
+        second differences there (metres; a curvature × knot spacing²), Gaussian-blurred over
+        ``edge_blur_cells`` cells so that only a coherent crease (the wound's rim, a steep wall's foot),
+        not a noise spike, relaxes it.  The bowl of a shallow bed is κ ≈ 0.1–0.2 mm at 2 mm knots, a rim
+        crease ≈ 1 mm: with 0.2 mm the bed keeps most of the smoothing while the rim is fitted nearly free.
+
+    Defaults tuned on the phantom presets (40 frames, 4 keyframes, D435-like noise σ ≈ 0.9 mm at 46 cm).
+    With one uniform weight accuracy and the rim trade off along one axis: on pis4 (2 mm, 0.1) gives AD
+    0.217 mm but a wound-bed surface area −2.1 % (rim rounded by up to 0.26 mm 1 mm inside, overshoot
+    +0.1 mm 2 mm outside); less smoothing (1 mm knots, 0.1) −> area +0.7 % but AD 0.256 (noise).  The adaptive
+    weight (2 mm, 0.5, edge 0.2 mm) takes both: AD 0.213–0.223 mm on all five presets (sd 0.257 → 0.223)
+    and bed area pis4 −2.1 → −1.1 %, sd −16.3 → −7.4 % (a height field still cannot follow its 15 mm
+    walls), pis3 −0.9 → −0.5 %, heel and flat unchanged (−0.4, +0.9 %: noise roughness).
     max_control_per_axis, max_grid_per_axis: on a large region the spacings grow so that neither the
         control grid nor the output grid exceeds these counts per axis (bounded memory and time).
     """
 
     knot_spacing_m: float = 0.002
-    smoothness: float = 0.1
+    smoothness: float = 0.5
     robust_iterations: int = 4
     tukey_c: float = 4.685
     footprint_cell_m: float = 0.001
     mesh_spacing_m: float = 0.0005
     max_control_per_axis: int = 100
     max_grid_per_axis: int = 500
+    edge_scale_m: float | None = 0.0002
+    edge_blur_cells: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -271,7 +285,24 @@ def _solve_spd_banded(M, b: np.ndarray, bandwidth: int) -> np.ndarray:
     n = M.shape[0]
     ab = np.zeros((bandwidth + 1, n))
     ab[bandwidth + C.row[up] - C.col[up], C.col[up]] = C.data[up]
-    return solveh_banded(ab, np.asarray(b, float).ravel(), check_finite=False)
+    with _one_blas_thread():
+        return solveh_banded(ab, np.asarray(b, float).ravel(), check_finite=False)
+
+
+def _one_blas_thread():
+    """A context in which BLAS runs on one thread (a no-op without threadpoolctl).
+
+    The banded Cholesky is small (n ≈ 2600, bandwidth ≈ 160 on pis4): OpenBLAS's threads only spin against
+    each other and against other processes on a loaded machine (measured on pis4, load ≈ 6 on 2 cores:
+    five solves 4.2 s → 0.45 s wall; the whole B-spline mesher 2.15 → 0.92 s CPU).
+    """
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # pragma: no cover - threadpoolctl is a dependency; without it the solve is only slower
+        import contextlib
+
+        return contextlib.nullcontext()
+    return threadpool_limits(limits=1, user_api="blas")
 
 
 def _plane_frame(P: np.ndarray, camera_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -321,6 +352,19 @@ def fit_bspline_height_field(points: np.ndarray, *, options: BSplineOptions | No
         r = h - A @ coef
         if it == opts.robust_iterations:
             break
+        if opts.edge_scale_m:
+            from scipy import ndimage
+
+            c2 = coef.reshape(nu, nv)
+            duu = np.zeros_like(c2)
+            dvv = np.zeros_like(c2)
+            duu[1:-1] = c2[:-2] - 2 * c2[1:-1] + c2[2:]
+            dvv[:, 1:-1] = c2[:, :-2] - 2 * c2[:, 1:-1] + c2[:, 2:]
+            mag = ndimage.gaussian_filter(np.hypot(duu, dvv), opts.edge_blur_cells, mode="nearest")
+            edge = opts.edge_scale_m * (spacing / opts.knot_spacing_m) ** 2  # the same curvature on coarser knots
+            g = 1.0 / (1.0 + (mag / edge) ** 2)
+            gR, gS = g[1:-1, :].ravel(), g[:, 1:-1].ravel()
+            fixed = (lam * (R.T @ R.multiply(gR[:, None]) + S.T @ S.multiply(gS[:, None])) + ridge).tocsr()
         inl = w > 0
         scale = max(1.4826 * float(np.median(np.abs(r[inl] - np.median(r[inl])))), 1e-5)
         z = r / (opts.tukey_c * scale)
@@ -394,7 +438,9 @@ def _mesh_poisson(P, C, camera_m, opts: PoissonOptions) -> MeshResult:
 
     o3d = open3d()
     pc = _o3d_cloud(P, C, camera_m)
-    tm, dens = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(pc, depth=opts.depth)
+    # one thread: with more, the vertices differ between identical runs by up to 0.1 mm (measured on pis4);
+    # one thread also costs less CPU time (3.3 vs 3.7 s)
+    tm, dens = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(pc, depth=opts.depth, n_threads=1)
     dens = np.asarray(dens)
     info = {"depth": opts.depth, "trimmed": opts.trim}
     if opts.trim and len(dens):

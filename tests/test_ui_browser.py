@@ -213,6 +213,7 @@ def test_operator_and_viewer_in_chromium(served):
             assert area1_text == "—" or number(area1_text) < area0
             shot(op, "08-corrected")
             expect(vw.get_by_text("Version: 3").first).to_be_visible(timeout=30000)
+            vw_ctx.close()  # one page less for the software renderer to draw
 
             # sign in (the first account becomes the admin), then save with confirmation
             open_tab(op, "Session")

@@ -119,6 +119,38 @@ def test_phantom_markers_mean_distance_target(markers_run):
     assert markers_run[2].ad_mm <= 0.25, markers_run[2]
 
 
+def test_keyframes_for_markers_are_swapped_for_neighbours_that_share_two_markers(phantom_pis4_loaded):
+    from woundview.keyframes import select_keyframes
+
+    cap = phantom_pis4_loaded["capture"]
+    asked = []
+
+    def seen(p):  # both markers only in frames 2, 7, 12, ...; marker 0 alone elsewhere
+        asked.append(p)
+        return {0, 1} if p % 5 == 2 else {0}
+
+    sel = select_keyframes(cap, 4, markers_seen=seen)
+    # even spacing 0, 13, 26, 39 -> the nearest frame (later first) that shares two markers with the reference
+    assert sel.positions == [2, 12, 27, 37], sel
+    assert len(sel.substitutions) == 4 and "need 2" in sel.substitutions[0]
+    assert select_keyframes(cap, 4).positions == [0, 13, 26, 39]  # no condition without markers_seen
+
+
+def test_phantom_markers_with_default_keyframes(phantom_pis4_loaded):
+    # the default evenly spaced keyframes see one marker at the sweep's ends: the selection swaps them for
+    # neighbours that share both markers with the reference, so every keyframe is kept and placed within 0.3 mm
+    d = phantom_pis4_loaded
+    rec = run_reconstruction(d["capture"], ReconstructConfig(registration="markers"), masks=d["masks"])
+    assert len(rec.kept) == 4, [k.reason for k in rec.keyframes]
+    gt = d["gt"]
+    surf, bed = _gt_in_reference(gt, rec.reference_frame)
+    for k in rec.kept:
+        T_true = invert_rigid(gt.T_world_camera[rec.reference_frame]) @ gt.T_world_camera[k.index]
+        assert pose_displacement_m(k.T_reference_keyframe, T_true, bed.vertices_m) <= 0.0003
+    ev = evaluate_surface(rec.mesh, surf, bed, icp=False)["raw"]
+    assert ev.ad_mm <= 0.25 and ev.hd90_mm <= 0.7, ev
+
+
 def test_cli_reconstruct_on_the_phantom(phantom_pis4_loaded, tmp_path):
     from woundview.cli import main
 

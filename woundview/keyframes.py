@@ -4,14 +4,15 @@ The first keyframe is the reference (the frame the mesh is expressed in).
 A frame whose wound region has too little valid depth, or whose sharpness
 (variance of the Laplacian in that region) is well below that of the other
 candidates, is replaced by the nearest acceptable neighbour within half the
-spacing.  Frame ids named by the caller are used as given.
+spacing; for marker registration also a frame that does not share two markers
+with the reference.  Frame ids named by the caller are used as given.
 """
 
 from __future__ import annotations
 
 import logging
 from dataclasses import dataclass, field
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 
@@ -55,7 +56,9 @@ def _valid_fraction(frame: RGBDFrame, region: np.ndarray) -> float:
 
 def select_keyframes(capture: Capture, n: int = 4, *, frame_ids: Sequence[int] | None = None,
                      masks: dict[int, np.ndarray] | None = None, min_valid_depth: float = 0.5,
-                     min_relative_sharpness: float = 0.5) -> KeyframeSelection:
+                     min_relative_sharpness: float = 0.5,
+                     markers_seen: Callable[[int], set[int]] | None = None,
+                     min_shared_markers: int = 2) -> KeyframeSelection:
     """Choose the keyframes' positions in ``capture.frames`` (the reference first).
 
     ``frame_ids`` (frame indices, the first = reference) overrides the even
@@ -63,6 +66,11 @@ def select_keyframes(capture: Capture, n: int = 4, *, frame_ids: Sequence[int] |
     last; a candidate with less than ``min_valid_depth`` valid depth in its
     wound region, or sharper than less than ``min_relative_sharpness`` × the
     candidates' median, is swapped for its nearest good neighbour.
+
+    ``markers_seen`` (frame position → ids of the markers usable in it; for
+    marker registration) adds a condition: the reference must see at least
+    ``min_shared_markers`` markers and every other keyframe must share that
+    many with the reference, else it is swapped the same way.
     """
     if frame_ids is not None:
         ids = [int(i) for i in frame_ids]
@@ -95,12 +103,29 @@ def select_keyframes(capture: Capture, n: int = 4, *, frame_ids: Sequence[int] |
 
     median_sharp = float(np.median([stats(p)[1] for p in targets]))
 
+    seen: dict[int, set[int]] = {}
+
+    def markers_of(p: int) -> set[int]:
+        if p not in seen:
+            seen[p] = set(markers_seen(p))
+        return seen[p]
+
     def problem(p: int) -> str | None:
         valid, sharp = stats(p)
         if valid < min_valid_depth:
             return f"{100 * valid:.0f} % valid depth in the wound region (< {100 * min_valid_depth:.0f} %)"
         if median_sharp > 0 and sharp < min_relative_sharpness * median_sharp:
             return f"blurred (sharpness {sharp:.0f} vs median {median_sharp:.0f})"
+        if markers_seen is not None:
+            mine = markers_of(p)
+            if not chosen:  # the reference
+                if len(mine) < min_shared_markers:
+                    return f"sees marker(s) {sorted(mine)} (need {min_shared_markers})"
+            else:
+                shared = mine & markers_of(chosen[0])
+                if len(shared) < min_shared_markers:
+                    return (f"shares marker(s) {sorted(shared)} with the reference "
+                            f"(need {min_shared_markers})")
         return None
 
     chosen: list[int] = []

@@ -155,6 +155,19 @@ def _stage(progress: ProgressFn | None, lo: float, hi: float) -> ProgressFn | No
     return lambda msg, frac: progress(msg, lo + (hi - lo) * max(0.0, min(1.0, frac)))
 
 
+def _usable_markers(capture: Capture, options: MarkerOptions) -> Callable[[int], set[int]]:
+    """Frame position → ids of the markers seen there with all four corners lifted to 3D."""
+    from ..registration import _aruco_detector, detect_markers
+
+    det = _aruco_detector(options.dictionary)
+
+    def seen(pos: int) -> set[int]:
+        obs = detect_markers(capture.frames[pos], capture.intrinsics, options, det)
+        return {m for m, o in obs.items() if np.all(np.isfinite(o.corners_m))}
+
+    return seen
+
+
 def run_reconstruction(capture: Capture, config: ReconstructConfig | None = None, *,
                        masks: dict[int, np.ndarray] | None = None,
                        progress: ProgressFn | None = None) -> Reconstruction:
@@ -187,8 +200,11 @@ def run_reconstruction(capture: Capture, config: ReconstructConfig | None = None
     t_all = time.perf_counter()
 
     t = time.perf_counter()
+    markers_seen = None
+    if cfg.registration == "markers" and cfg.frame_ids is None:
+        markers_seen = _usable_markers(capture, cfg.marker_options())
     sel = select_keyframes(capture, cfg.keyframes, frame_ids=cfg.frame_ids, masks=masks,
-                           min_valid_depth=cfg.min_valid_depth)
+                           min_valid_depth=cfg.min_valid_depth, markers_seen=markers_seen)
     warnings += [f"keyframe substituted: {s}" for s in sel.substitutions]
     timings["keyframes"] = time.perf_counter() - t
     if progress:

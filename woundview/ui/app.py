@@ -458,11 +458,15 @@ class View:
                 self.kf_dd.options = kf_opts
                 self.kf_dd.value = kf_opts[0]
                 labels = tuple(f"{v.number} — {v.label}" for v in c.versions)
-                self.version_dd.options = labels
-                self.version_dd.value = labels[c.current]
-                beds = tuple(f"bed {i + 1}" for i in range(max(1, rv.n_beds)))
-                self.bed_dd.options = beds
-                self.bed_dd.value = beds[min(rv.bed, len(beds) - 1)]
+                self._programmatic = True  # a new options list resets the value: not the operator's choice
+                try:
+                    self.version_dd.options = labels
+                    self.version_dd.value = labels[c.current]
+                    beds = tuple(f"bed {i + 1}" for i in range(max(1, rv.n_beds)))
+                    self.bed_dd.options = beds
+                    self.bed_dd.value = beds[min(rv.bed, len(beds) - 1)]
+                finally:
+                    self._programmatic = False
                 self.head.value = int(round(math.degrees(rv.head_angle_rad))) % 360
             self._draw_stage("stage")
 
@@ -543,6 +547,8 @@ class View:
         self._say(event.client, self.c.go_live())
 
     def _on_version(self, event) -> None:
+        if event.client is None or getattr(self, "_programmatic", False):  # our own update, not a pick
+            return
         try:
             number = int(str(self.version_dd.value).split(" ")[0])
         except ValueError:
@@ -655,6 +661,8 @@ class View:
             self._frame_wound(self.c.result.view)
 
     def _on_bed(self, event) -> None:
+        if event.client is None or getattr(self, "_programmatic", False):  # our own update, not a pick
+            return
         try:
             bed = int(str(self.bed_dd.value).split(" ")[1]) - 1
         except (IndexError, ValueError):

@@ -269,8 +269,20 @@ def bed_face_mask(mesh, bed) -> np.ndarray | None:
         a = np.ascontiguousarray(a, np.float64)
         return a.view(np.dtype((np.void, a.dtype.itemsize * 3))).ravel()
 
-    in_bed = np.isin(rows(mesh.vertices_m), rows(bed.vertices_m))
-    return in_bed[mesh.faces].all(axis=1)
+    mesh_rows, bed_rows = rows(mesh.vertices_m), rows(bed.vertices_m)
+    order = np.argsort(mesh_rows)
+    pos = np.searchsorted(mesh_rows[order], bed_rows)
+    pos = np.clip(pos, 0, len(order) - 1)
+    found = mesh_rows[order][pos] == bed_rows
+    to_mesh = np.where(found, order[pos], -1)  # bed vertex → mesh vertex
+    bf = to_mesh[np.asarray(bed.faces)]
+    bf = bf[(bf >= 0).all(axis=1)]
+
+    def keys(f: np.ndarray) -> np.ndarray:
+        f = np.sort(np.asarray(f, np.int64), axis=1)
+        return (f[:, 0] * (len(mesh_rows) + 1) + f[:, 1]) * (len(mesh_rows) + 1) + f[:, 2]
+
+    return np.isin(keys(mesh.faces), keys(bf))
 
 
 def _describe(training_data: Any) -> str:

@@ -1,0 +1,168 @@
+"""The app on the records store, without a browser: sign-in, saving as a visit, audit, reopening, keyframes,
+history text, the decimated browser mesh."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))
+from _ui_standins import K, standin_load, standin_measure, standin_remeasure, standin_view, synthetic_frame  # noqa: E402
+
+from woundview.records.history import HistoryPoint, compute_history  # noqa: E402
+from woundview.types import Mesh  # noqa: E402
+from woundview.ui.app import BROWSER_MAX_FACES, WOUND_TINT, browser_mesh, history_markdown  # noqa: E402
+from woundview.ui.controller import AppController, CaptureConfig, KeyframeView, ResultView  # noqa: E402
+from woundview.ui.pipeline import bed_face_mask, saved_keyframes  # noqa: E402
+from woundview.ui.records import AppRecords, write_keyframe_images  # noqa: E402
+
+
+@pytest.fixture
+def records(tmp_path):
+    r = AppRecords.open(tmp_path / "data")
+    yield r
+    r.close()
+
+
+def captured(tmp_path, records) -> AppController:
+    c = AppController(measure=standin_measure, view=standin_view, remeasure=standin_remeasure, load=standin_load,
+                      data_dir=tmp_path / "data", intrinsics=K, replay=True, capture=CaptureConfig(max_frames=12),
+                      background=lambda fn: fn(), records=records)
+    assert c.start_capture("tablet").ok
+    for i in list(range(12)) + [0]:
+        c.on_frame(synthetic_frame(i))
+    assert c.stage == "result", c.message
+    return c
+
+
+def test_sign_in_creates_the_first_admin_then_checks_pins(records):
+    assert not records.has_operators()
+    assert records.sign_in("nurse1", "12", "10.0.0.5")[0] is None  # too short for the first account
+    actor, msg = records.sign_in("nurse1", "2468", "10.0.0.5")
+    assert actor is not None and actor.role == "admin" and actor.origin == "10.0.0.5" and "first account" in msg
+    assert records.sign_in("nurse1", "0000", "10.0.0.6")[0] is None
+    assert records.sign_in("nobody", "2468", "10.0.0.6")[0] is None
+    records.add_operator("viewer1", "1357", "viewer", actor)
+    v, _ = records.sign_in("viewer1", "1357", "10.0.0.7")
+    assert v.role == "viewer"
+    with pytest.raises(Exception):
+        records.add_operator("x", "9999", "operator", v)  # only an admin adds accounts
+    acts = [(a["action"], a["actor"], a["origin"]) for a in records.store.audit_entries()]
+    assert ("login", "nurse1", "10.0.0.5") in acts and ("login_failed", "nurse1", "10.0.0.6") in acts
+
+
+def test_save_into_the_store_and_reopen_with_keyframes(tmp_path, records):
+    c = captured(tmp_path, records)
+    assert c.correct_at_pixel(0, int(K.cx), int(K.cy), "remove").ok
+    assert not c.save("P-001", "heel").ok  # signed in first
+    actor, _ = records.sign_in("nurse1", "2468", "127.0.0.1")
+    c.select_version(1)  # the automatic one shown: saved last, the visit's current version
+    r = c.save("P-001", "heel", actor=actor)
+    assert r.ok, r.message
+    versions = records.store.measurement_versions(c.saved_visit)
+    assert [v["reason"] for v in versions] == ["app version 2: removed a region on image 1",
+                                              "app version 1: automatic"]
+    files = records.store.capture_files(versions[0]["capture_id"])
+    assert any(k.startswith("capture/") for k in files) and "keyframes/camera.json" in files
+    kf_roles = sorted(k for k in files if k.startswith("keyframes/") and k.endswith(".jpg"))
+    assert kf_roles == [f"keyframes/{kf.index:06d}.jpg" for kf in c.versions[1].view.keyframes]
+    saves = [a for a in records.store.audit_entries() if a["actor"] == "nurse1" and a["action"] != "login"]
+    assert saves and {a["origin"] for a in saves} == {"127.0.0.1"}
+    rows = c.saved_sessions()
+    assert rows[0]["key"] == c.saved_visit and rows[0]["label"].startswith("P-001 / heel — ")
+    areas = [v.view.measurements.area_mm2 for v in (c.versions[1], c.versions[0])]
+
+    c2 = captured(tmp_path, records)
+    assert c2.reopen_saved(rows[0]["key"]).ok, c2.message
+    assert [v.label for v in c2.versions] == ["removed a region on image 1", "automatic"]
+    assert [v.view.measurements.area_mm2 for v in c2.versions] == pytest.approx(areas)
+    assert c2.result.label == "automatic" and c2.session_ids == ("P-001", "heel") and c2.wound_id == c.wound_id
+    hist = records.history(c.wound_id)
+    assert len([p for p in hist.points if p.usable]) == 1
+
+
+def test_keyframe_images_round_trip(tmp_path):
+    rng = np.random.default_rng(3)
+    kfs = []
+    for i, idx in enumerate((0, 13, 26)):
+        color = np.full((K.height, K.width, 3), (200, 150, 120), np.uint8)
+        color[20:60, 30:90] = (120, 30, 30)
+        mask = np.zeros((K.height, K.width), bool)
+        mask[20:60, 30:90] = True
+        T = np.eye(4)
+        T[:3, 3] = rng.normal(size=3) * 0.01
+        kfs.append(KeyframeView(idx, color, None, mask, T))
+    out = tmp_path / "v1"
+    files = write_keyframe_images(kfs, K, out)
+    from woundview.io import write_mask, write_poses
+
+    for kf in kfs:
+        write_mask(out / "masks" / f"{kf.index:06d}.png", kf.mask)
+    write_poses(out / "poses.txt", [(kf.index, kf.T_reference_keyframe) for kf in kfs])
+    assert set(files) == {"keyframes/camera.json"} | {f"keyframes/{kf.index:06d}.jpg" for kf in kfs}
+    back = saved_keyframes(out)
+    assert [k.index for k in back] == [0, 13, 26]
+    for a, b in zip(kfs, back):
+        assert np.array_equal(a.mask, b.mask)
+        assert np.allclose(a.T_reference_keyframe, b.T_reference_keyframe, atol=1e-8)
+        assert np.abs(a.color.astype(int) - b.color.astype(int)).mean() < 3  # JPEG quality 90
+
+
+def grid_mesh(n: int) -> Mesh:
+    """A flat n×n grid 0.3 m in front of the camera, 6 cm wide; 2·(n−1)² faces."""
+    y, x = np.mgrid[0:n, 0:n] / (n - 1) * 0.06 - 0.03
+    v = np.stack([x.ravel(), y.ravel(), np.full(n * n, 0.3)], 1)
+    i = np.arange(n * n).reshape(n, n)
+    a, b, c, d = i[:-1, :-1].ravel(), i[:-1, 1:].ravel(), i[1:, :-1].ravel(), i[1:, 1:].ravel()
+    faces = np.concatenate([np.stack([a, b, c], 1), np.stack([b, d, c], 1)])
+    return Mesh(v, faces, np.full((n * n, 3), 200, np.uint8))
+
+
+def test_browser_mesh_is_decimated_and_keeps_the_tinted_bed():
+    mesh = grid_mesh(181)  # 64,800 faces
+    centre = mesh.vertices_m[mesh.faces].mean(axis=1)
+    bed = np.hypot(centre[:, 0], centre[:, 1]) < 0.01
+    rv = ResultView(None, mesh, bed, [], None, None, [], K)  # type: ignore[arg-type]
+    verts, faces, colors = browser_mesh(rv)
+    assert len(faces) <= BROWSER_MAX_FACES and len(faces) > 0.9 * BROWSER_MAX_FACES
+    tint = np.array([200, 200, 200]) * 0.45 + WOUND_TINT * 0.55
+    r = np.hypot(verts[:, 0], verts[:, 1])
+    inside = np.abs(colors[r < 0.008].astype(float) - tint).max(axis=1)
+    outside = np.abs(colors[r > 0.012].astype(float) - 200).max(axis=1)
+    assert np.percentile(inside, 95) < 3  # the bed stays tinted (only vertices at its edge blend)
+    assert np.percentile(outside, 95) < 3  # the skin stays as it was
+    tri = verts[faces]  # every face still faces the camera at the origin
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    assert (np.einsum("ij,ij->i", n, tri.mean(axis=1)) <= 0).all()
+    small = grid_mesh(21)
+    rv2 = ResultView(None, small, None, [], None, None, [], K)  # type: ignore[arg-type]
+    assert len(browser_mesh(rv2)[1]) == small.n_faces  # a small mesh goes as it is
+
+
+def test_bed_faces_recovered_from_wound_bed_ply(tmp_path):
+    mesh = grid_mesh(11)
+    sel = np.zeros(mesh.n_faces, bool)
+    sel[[3, 4, 5, 40, 41]] = True
+    f = mesh.faces[sel]
+    used, inv = np.unique(f, return_inverse=True)
+    bed = Mesh(mesh.vertices_m[used], inv.reshape(-1, 3))
+    mesh.save_ply(tmp_path / "mesh.ply")
+    bed.save_ply(tmp_path / "bed.ply")
+    got = bed_face_mask(Mesh.load_ply(tmp_path / "mesh.ply"), Mesh.load_ply(tmp_path / "bed.ply"))
+    assert np.array_equal(got, sel)
+
+
+def test_history_text_shows_par_and_a_failed_rule():
+    import datetime as dt
+
+    t0 = dt.datetime(2026, 1, 5, tzinfo=dt.timezone.utc)
+    pts = [HistoryPoint(i + 1, t0 + dt.timedelta(days=d), i + 1, 1, "ok", [], a, 5.0, 20.0, 3.0, 0.2, 500.0, 20.0)
+           for i, (d, a) in enumerate(((0, 1000.0), (14, 900.0), (28, 850.0)))]
+    hist = compute_history(pts, 1)
+    text = history_markdown(hist, "P-1", "heel")
+    assert "Area reduction since the first visit: **15 %** at day 28" in text
+    assert "≥ 50 % reduction at 4 weeks: **NOT MET**" in text and "Not healing as expected" in text
+    assert "≥ 90 % reduction at 8 weeks: **not assessed" in text

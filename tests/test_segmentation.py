@@ -451,7 +451,7 @@ def test_cli_writes_one_mask_per_image(tmp_path):
 # ----------------------------------------------------------------------------- the shipped model
 
 #: well below the Dice reported in the model's JSON / README (see scripts/eval_segmenter.py)
-SHIPPED_DICE_FLOOR = 0.3
+SHIPPED_DICE_FLOOR = 0.45
 
 
 def test_shipped_model_description():

@@ -277,7 +277,8 @@ def model_json(args, epoch: int, trained_s: float, val_ids: list[str], val_quick
         "std": list(STD),
         "output": "probability",
         "wound_class": 0,
-        "threshold": 0.5,
+        "threshold": args.threshold,
+        "flip": not args.no_flip,
         "licence": LICENCE,
         "training_data": TRAINING_DATA,
         "architecture": f"residual U-Net, channels {list(args.channels)}, stride-4 stem, decoder to 1/4, "
@@ -370,6 +371,10 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--version", default="1.0")
     ap.add_argument("--export-only", action="store_true", help="export the checkpoint's EMA weights and stop")
+    # chosen for the shipped model on 100 *training* images (never the held-out split): mean Dice 0.679 at
+    # threshold 0.5 without mirror averaging, 0.697 with it, 0.732 at 0.8 with it (0.737 at 0.9)
+    ap.add_argument("--threshold", type=float, default=0.8, help="probability threshold written to the model JSON")
+    ap.add_argument("--no-flip", action="store_true", help="do not ask segment for mirror averaging")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     cv2.setNumThreads(1)

@@ -24,6 +24,7 @@ from woundview.segmentation import (  # noqa: E402
     capture_masks,
     clean_mask,
     default_model_path,
+    fill_holes as fill_holes_fn,
     parse_crop,
     read_rgb_image,
     segment_capture,
@@ -285,6 +286,15 @@ def test_clean_mask_fills_holes_drops_specks_and_small_satellites():
     assert comps[0].bbox == (20, 20, 80, 80) and comps[0].centroid == pytest.approx((49.5, 49.5))
     out2, _ = clean_mask(m, CleanRule(keep_fraction=0.0))
     assert out2[20:35, 150:165].all() and not out2[190, 190]
+
+
+def test_fill_holes_matches_scipy():
+    from scipy import ndimage
+
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        m = rng.random((60, 80)) < 0.45
+        np.testing.assert_array_equal(fill_holes_fn(m), ndimage.binary_fill_holes(m))
 
 
 def test_clean_mask_empty():

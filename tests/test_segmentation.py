@@ -484,3 +484,22 @@ def test_shipped_model_on_held_out_fuseg(fuseg_train):
         tot = m.sum() + gt.sum()
         dices.append(1.0 if tot == 0 else 2 * (m & gt).sum() / tot)
     assert np.mean(dices) >= SHIPPED_DICE_FLOOR, dices
+
+
+#: the shipped model scored Dice 0.96 (crop auto) on pis4 frames against their ground truth
+PHANTOM_DICE_FLOOR = 0.8
+
+
+@pytest.mark.slow
+def test_shipped_model_on_phantom_frames(phantom_factory):
+    from woundview.io import read_mask
+    from woundview.sources import read_capture
+
+    folder = phantom_factory("pis4", frames=2, seed=0)
+    cap = read_capture(folder)
+    seg = Segmenter()
+    for f in cap.frames:
+        gt = read_mask(Path(folder) / "gt" / "masks" / f"{f.name}.png", f.shape)
+        m = seg.segment(f.color).mask
+        dice = 2 * (m & gt).sum() / (m.sum() + gt.sum())
+        assert dice >= PHANTOM_DICE_FLOOR, (f.name, dice)

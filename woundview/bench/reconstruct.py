@@ -93,9 +93,14 @@ def bench_preset(preset: str, *, frames: int = 40, seed: int = 0, registrations:
     pc = render_phantom(preset, frames=frames, seed=seed)
     cap, gt = pc.capture, pc.gt
     masks = gt.masks
-    T_ref_world = invert_rigid(gt.T_world_camera[0])
-    surf = gt.surface.transformed(T_ref_world, "reference_camera")
-    bed = gt.wound_bed.transformed(T_ref_world, "reference_camera")
+
+    def gt_in(reference: int):
+        """The ground-truth surface and bed in the camera frame of frame ``reference``."""
+        T_ref_world = invert_rigid(gt.T_world_camera[reference])
+        return (gt.surface.transformed(T_ref_world, "reference_camera"),
+                gt.wound_bed.transformed(T_ref_world, "reference_camera"))
+
+    surf, bed = gt_in(0)
     rows: list[BenchRow] = []
 
     for reg in registrations:
@@ -106,7 +111,9 @@ def bench_preset(preset: str, *, frames: int = 40, seed: int = 0, registrations:
         except Exception as exc:  # noqa: BLE001 — a benchmark reports a failed method and goes on
             rows.append(BenchRow(preset, f"{reg} (all meshers)", note=f"failed: {exc}"))
             continue
-        disp, kept = _displacements(rec.keyframes, gt, rec.reference_frame, bed.vertices_m)
+        # marker keyframe selection may move the reference off frame 0: score in the run's own frame
+        r_surf, r_bed = gt_in(rec.reference_frame)
+        disp, kept = _displacements(rec.keyframes, gt, rec.reference_frame, r_bed.vertices_m)
         for m in meshers:
             row = BenchRow(preset, f"{reg} + {m}", max_disp_mm=disp, kept=kept,
                            registration_s=rec.timings_s["registration"])
@@ -116,7 +123,7 @@ def bench_preset(preset: str, *, frames: int = 40, seed: int = 0, registrations:
                 t = time.perf_counter()
                 mesh = mesh_points(rec.cloud.points_m, rec.cloud.colors, m).mesh
                 row.meshing_s = time.perf_counter() - t
-            rows.append(_metrics(row, mesh, surf, bed))
+            rows.append(_metrics(row, mesh, r_surf, r_bed))
 
     if yardsticks:
         rec = run_reconstruction(cap, ReconstructConfig(frame_ids=(0,)), masks=masks)

@@ -110,11 +110,21 @@ def expect_attr(locator, name, value, timeout):
     expect(locator).to_have_attribute(name, value, timeout=timeout)
 
 
-def tap_3d_centre(page) -> None:
-    """A tap at the centre of the 3D view (where the result view frames the wound)."""
+def tap_3d_centre(page, offset_px: float = 0.0) -> None:
+    """A tap at the centre of the 3D view (where the result view frames the wound), ``offset_px`` right and down."""
     canvas = page.locator("canvas[data-engine]").first
     box = canvas.bounding_box()
-    page.mouse.click(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
+    page.mouse.click(box["x"] + box["width"] / 2 + offset_px, box["y"] + box["height"] / 2 + offset_px)
+
+
+def expect_version(page, pattern, timeout_ms: float) -> None:
+    """Wait for the version line; on a refusal, fail at once with the app's words."""
+    from playwright.sync_api import expect
+
+    refused = page.locator(".mantine-Notification-root", has_text="Not possible")
+    expect(page.get_by_text(pattern).or_(refused).first).to_be_visible(timeout=timeout_ms)
+    if not page.get_by_text(pattern).first.is_visible():
+        pytest.fail(f"the correction was refused: {refused.first.inner_text()!r}")
 
 
 def measurements_on(page) -> dict[str, str]:
@@ -203,12 +213,13 @@ def test_operator_and_viewer_in_chromium(served):
             expect(op.get_by_text("tapping keyframe 1's image")).to_be_visible(timeout=30000)
             shot(op, "07-keyframe-tap")
             tap_3d_centre(op)
-            expect(op.get_by_text("Version: 2 — removed a region on image 1")).to_be_visible(timeout=120000)
-            # a correction on the surface: remove the wound under the centre of the view in every keyframe
-            op.get_by_role("button", name="Remove region").click()
-            tap_3d_centre(op)
-            expect(op.get_by_text(re.compile(r"Version: 3 — removed a region \(\d+ keyframes\)"))).to_be_visible(
-                timeout=120000)
+            expect_version(op, "Version: 2 — removed a region on image 1", 120000)
+            # a correction on the surface: remove the wound under the view's centre in every keyframe (a little
+            # off the centre, where the length and width axes cross)
+            expect(op.get_by_role("button", name="Back to the 3D surface")).to_be_hidden(timeout=30000)
+            dismiss_notifications(op)
+            tap_3d_centre(op, 20.0)
+            expect_version(op, re.compile(r"Version: 3 — removed a region \(\d+ keyframes\)"), 120000)
             area1_text = measurements_on(op)["Area (mm²)"]
             assert area1_text == "—" or number(area1_text) < area0
             shot(op, "08-corrected")

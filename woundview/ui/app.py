@@ -199,6 +199,8 @@ def browser_mesh(rv: ResultView, max_faces: int = BROWSER_MAX_FACES) -> tuple[np
 
 
 _BROWSER_MESH_LOCK = threading.Lock()
+TAP_WORDS = {"off": "**look** (taps do nothing)", "add": "**add region** — tap missed wound bed",
+             "remove": "**remove region** — tap a wrongly included area"}
 #: the 3D view's vertical field of view (viser's default), restored after looking through a keyframe
 VIEW_FOV_RAD = math.radians(50.0)
 #: the wound's diameter as a fraction of the canvas's narrower side when a result is framed
@@ -454,6 +456,7 @@ class View:
                 self._clear_extra()
                 self.btn_kf_back.visible = self.btn_cmp_back.visible = False
                 self._tap_frame = None
+                self.tap_md.content = "Tap mode: " + TAP_WORDS[self.tap_mode] + "."
                 kf_opts = tuple(f"Keyframe {i + 1} (frame {kf.index})" for i, kf in enumerate(rv.keyframes)) or ("—",)
                 self.kf_dd.options = kf_opts
                 self.kf_dd.value = kf_opts[0]
@@ -558,9 +561,7 @@ class View:
 
     def _on_tap_mode(self, event) -> None:
         self.tap_mode = {"Look": "off", "Add region": "add", "Remove region": "remove"}[event.target.value]
-        word = {"off": "**look** (taps do nothing)", "add": "**add region** — tap missed wound bed",
-                "remove": "**remove region** — tap a wrongly included area"}[self.tap_mode]
-        self.tap_md.content = f"Tap mode: {word}."
+        self.tap_md.content = f"Tap mode: {TAP_WORDS[self.tap_mode]}."
 
     def _on_mesh_click(self, event) -> None:
         from .edits import ray_mesh_hit

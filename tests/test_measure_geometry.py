@@ -287,3 +287,24 @@ def test_box_extents_against_trimesh():
         np.testing.assert_allclose(ours, np.sort(ext)[::-1], rtol=1e-6)
         _, theirs = trimesh.bounds.oriented_bounds(pts)
         assert np.prod(ours) <= np.prod(theirs) * (1 + 1e-6)
+
+
+def test_steep_walls_are_flagged_and_their_fraction_is_analytic():
+    """A deep spherical cap: the area steeper than 60° is 2πRs²(cos 60° − cos θrim) of 2πRs²(1 − cos θrim).
+
+    The height-field surface rounds such walls off (sd phantom: area −10 %), so the result must not be
+    ``ok``; a shallow cap (max slope 30°) has no steep wall and is not flagged.
+    """
+    R, h = 0.015, 0.9 * 0.015
+    Rs = (R ** 2 + h ** 2) / (2 * h)
+    cos_rim = np.sqrt(1 - (R / Rs) ** 2)
+    expected = (0.5 - cos_rim) / (1 - cos_rim)
+    sh = spherical_cap(R, h, spacing=0.0005)
+    out = measure_wound(sh.mesh, sh.face_labels, head_direction="image-up")
+    frac = out.measurements.extra["bed"]["steep_wall_fraction"]
+    assert frac == pytest.approx(expected, abs=0.04)
+    assert out.measurements.quality.status == "low_confidence"
+    assert any("steep wound walls" in r for r in out.measurements.quality.reasons)
+    shallow = measure_wound(*_sm(spherical_cap(R, 0.004)), head_direction="image-up").measurements
+    assert shallow.extra["bed"]["steep_wall_fraction"] == 0.0
+    assert not any("steep" in r for r in shallow.quality.reasons)

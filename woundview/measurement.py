@@ -124,6 +124,8 @@ class MeasurementConfig:
     agreement_limit: float = 0.8  # per-keyframe IoU with the consensus below this → masks disagree
     coverage_limit: float = 0.8  # fraction of bed vertices with depth data nearby
     ring_coverage_limit: float = 0.6  # fraction of angular sectors around the wound with skin points
+    steep_wall_deg: float = 60.0  # a bed face tilted more than this from the skin cap counts as steep wall
+    steep_wall_limit: float = 0.2  # steep walls over this fraction of the bed's area → low confidence
 
     def __post_init__(self) -> None:
         if self.smoothing_polyorder < 1:
@@ -694,6 +696,8 @@ class Geometry:
     projected_area_m2: float
     negative_volume_mm3: float
     box_normals: np.ndarray | None = None  # the box search's best face normals (rescored for subsets)
+    steep_fraction: float = 0.0  # fraction of the bed's area steeper than config.steep_wall_deg to the skin cap
+
 
 
 def _min_area_rectangle(p2: np.ndarray) -> tuple[float, float]:
@@ -892,9 +896,18 @@ def measure_geometry(mesh: Mesh, face_labels: np.ndarray, head: HeadDirection, *
         "mean_depth_mm": max(mean_depth, 0.0) * 1e3,
         "volume_mm3": max(volume, 0.0) * 1e9,
     }
+    # steep walls: the surface is a height field over the skin plane, which cannot follow walls near
+    # vertical and rounds them off.  Measured on the phantoms with ground-truth masks: sd (15 mm deep,
+    # 18 mm wide) has 59 % of its bed steeper than 60° and reads area −10 %, max depth +0.9 mm, while
+    # pis3/pis4/heel/flat have 0 % and read area within 2 %.
+    fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])  # local frame: z is the cap's normal
+    fn_len = np.linalg.norm(fn, axis=1)
+    cos_z = np.abs(fn[:, 2]) / np.maximum(fn_len, 1e-300)
+    steep = cos_z < np.cos(np.deg2rad(config.steep_wall_deg))
+    steep_fraction = float(bed_area[steep].sum() / max(bed_area.sum(), 1e-300))
     return Geometry(vals, bed, boundary, cap, head_norm, cap.axes[0].copy(), vids, float(e.min()),
                     float(np.median(e)), float(proj.sum()), float(-signed_vol[signed_vol < 0].sum()) * 1e9,
-                    box_cands)
+                    box_cands, steep_fraction)
 
 
 def propagated_uncertainty(g: Geometry, *, surface_sigma_m: float = 0.0) -> dict[str, float]:
@@ -1054,6 +1067,11 @@ def measure_wound(mesh: Mesh, labels: WoundLabels | np.ndarray, *,
     if others and others[0] >= config.similar_bed_ratio * g.bed.area_m2:
         q.downgrade("low_confidence", f"several wound beds of similar size ({len(others) + 1} regions; the next "
                     f"is {100 * others[0] / g.bed.area_m2:.0f} % of the measured one)")
+    extra["bed"]["steep_wall_fraction"] = round(g.steep_fraction, 4)
+    if g.steep_fraction > config.steep_wall_limit:
+        q.downgrade("low_confidence", f"steep wound walls ({100 * g.steep_fraction:.0f} % of the bed is steeper "
+                    f"than {config.steep_wall_deg:g}°): the surface model rounds them off, so area, depth and "
+                    f"volume read low")
     if g.boundary.touches_mesh_border:
         q.downgrade("low_confidence", "the wound reaches the edge of the reconstructed surface")
     if g.bed.open_holes:

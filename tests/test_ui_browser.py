@@ -218,8 +218,18 @@ def test_operator_and_viewer_in_chromium(served):
             # off the centre, where the length and width axes cross)
             expect(op.get_by_role("button", name="Back to the 3D surface")).to_be_hidden(timeout=30000)
             dismiss_notifications(op)
-            tap_3d_centre(op, 20.0)
-            expect_version(op, re.compile(r"Version: 3 — removed a region \(\d+ keyframes\)"), 120000)
+            # Software WebGL on a loaded 2-core runner sometimes drops a click while it redraws the new
+            # version's mesh (seen once in three full runs: no click event reached the server at all);
+            # a nurse would tap again, and so does the test — each tap must still produce version 3 or a refusal.
+            v3 = re.compile(r"Version: 3 — removed a region \(\d+ keyframes\)")
+            for attempt, offset in enumerate((20.0, 28.0, 12.0)):
+                tap_3d_centre(op, offset)
+                try:
+                    expect_version(op, v3, 40000)
+                    break
+                except AssertionError:
+                    if attempt == 2 or op.locator(".mantine-Notification-root", has_text="Not possible").count():
+                        raise
             area1_text = measurements_on(op)["Area (mm²)"]
             assert area1_text == "—" or number(area1_text) < area0
             shot(op, "08-corrected")

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import itertools
 
 import numpy as np
 import pytest
@@ -15,14 +14,9 @@ from woundview.registration import (REGISTRATION_METHODS, MarkerOptions, Odometr
 from woundview.sources import read_capture
 from woundview.types import Pose, apply
 
+from _measure_shapes import random_rotation
 
-def random_rotation(rng) -> np.ndarray:
-    q = rng.normal(size=4)
-    q /= np.linalg.norm(q)
-    w, x, y, z = q
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+
 
 
 def slow_best_rotation_cost(P, Q, R_candidates):

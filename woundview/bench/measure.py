@@ -20,7 +20,6 @@ are given beside them in the table.
 from __future__ import annotations
 
 import json
-import os
 import resource
 import subprocess
 import sys
@@ -93,24 +92,16 @@ def _out_of_the_box(capture_dir: Path) -> tuple[dict | None, float, float, str]:
     from ..keyframes import select_keyframes
     from ..measurement import measure_wound
     from ..meshing import PoissonOptions, mesh_points
-    from ..registration import KeyframeResult
     from ..sources import read_capture
     from ..sources.folder import load_masks_dir
     from ..transfer import KeyframeView, transfer_labels
-    from .reconstruct import _legacy_odometry
+    from .reconstruct import legacy_keyframes
 
     cap = read_capture(capture_dir)
     masks = load_masks_dir(capture_dir / "gt" / "masks", cap.frames)
     t, c = time.perf_counter(), time.process_time()
     pos = select_keyframes(cap, 4, masks=masks).positions
-    ref = cap.frames[pos[0]].index
-    kfs = [KeyframeResult(ref, np.eye(4), fitness=1.0, rmse_m=0.0, method="legacy")]
-    for p in pos[1:]:
-        ok, T = _legacy_odometry(cap, p, pos[0])
-        k = KeyframeResult(cap.frames[p].index, T, method="legacy")
-        if not ok:
-            k.kept, k.reason = False, "legacy odometry reported failure"
-        kfs.append(k)
+    kfs = legacy_keyframes(cap, pos)
     cloud = fuse_keyframes(cap, list(zip(pos, kfs)), masks=masks)
     mesh = mesh_points(cloud.points_m, cloud.colors, "poisson", options=PoissonOptions(depth=9, trim=False)).mesh
     views = [KeyframeView(k.index, cap.frame_by_index(k.index).depth_m, np.asarray(masks[k.index], bool),

@@ -82,13 +82,26 @@ def _legacy_odometry(capture, src_pos: int, dst_pos: int, depth_max_m: float = 3
     return bool(ok), np.asarray(T)
 
 
+def legacy_keyframes(capture, positions) -> list:
+    """The yardstick's registration: each keyframe against the first by legacy odometry from the identity."""
+    from ..registration import KeyframeResult
+
+    kfs = [KeyframeResult(capture.frames[positions[0]].index, np.eye(4), fitness=1.0, rmse_m=0.0, method="legacy")]
+    for p in positions[1:]:
+        ok, T = _legacy_odometry(capture, p, positions[0])
+        k = KeyframeResult(capture.frames[p].index, T, method="legacy")
+        if not ok:
+            k.kept, k.reason = False, "legacy odometry reported failure"
+        kfs.append(k)
+    return kfs
+
+
 def bench_preset(preset: str, *, frames: int = 40, seed: int = 0, registrations: Sequence[str] = ("odometry", "markers"),
                  meshers: Sequence[str] = MESHERS, yardsticks: bool = True,
                  progress: ProgressFn | None = None) -> list[BenchRow]:
     from ..fusion import fuse_keyframes
     from ..phantom import render_phantom
     from ..pipeline.reconstruct import ReconstructConfig, run_reconstruction
-    from ..registration import KeyframeResult
 
     pc = render_phantom(preset, frames=frames, seed=seed)
     cap, gt = pc.capture, pc.gt
@@ -133,13 +146,7 @@ def bench_preset(preset: str, *, frames: int = 40, seed: int = 0, registrations:
 
         pos = select_keyframes(cap, 4, masks=masks).positions
         t = time.perf_counter()
-        kfs = [KeyframeResult(cap.frames[pos[0]].index, np.eye(4), fitness=1.0, rmse_m=0.0, method="legacy")]
-        for p in pos[1:]:
-            ok, T = _legacy_odometry(cap, p, pos[0])
-            k = KeyframeResult(cap.frames[p].index, T, method="legacy")
-            if not ok:
-                k.kept, k.reason = False, "legacy odometry reported failure"
-            kfs.append(k)
+        kfs = legacy_keyframes(cap, pos)
         reg_s = time.perf_counter() - t
         row = BenchRow(preset, "open3d out of the box", registration_s=reg_s)
         kept = [k for k in kfs if k.kept]

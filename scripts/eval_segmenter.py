@@ -51,12 +51,27 @@ def main() -> None:
                     help="instead of FUSeg: render phantom preset(s) (a name, comma-separated names, or all) and "
                          "score every frame against its ground-truth mask")
     ap.add_argument("--frames", type=int, default=6, help="--phantom: frames rendered per preset")
+    ap.add_argument("--threshold", type=float, default=None, help="override the model's probability threshold")
+    ap.add_argument("--detect-threshold", type=float, default=None,
+                    help="override the first pass's detection threshold (see Segmenter)")
+    ap.add_argument("--training-sample", type=int, default=None, metavar="N",
+                    help="score N *training* images (every 7th id not held out) instead of the held-out split: "
+                         "for choosing post-processing settings without looking at the held-out images")
     ap.add_argument("--json", action="store_true", help="print the figures as JSON")
     args = ap.parse_args()
     cv2.setNumThreads(2)
 
     ids = args.split.read_text().split()[: args.limit]
-    seg = Segmenter(args.model, flip=None if args.flip is None else args.flip == "on")
+    if args.training_sample:
+        held = set(ids)
+        every = sorted(p.stem for p in (args.data / "images").glob("*.jpg") if p.stem not in held)
+        ids = every[::7][: args.training_sample]
+    seg = Segmenter(args.model, flip=None if args.flip is None else args.flip == "on",
+                    detect_threshold=args.detect_threshold)
+    if args.threshold is not None:
+        import dataclasses
+
+        seg.spec = dataclasses.replace(seg.spec, threshold=args.threshold)
     if args.size:
         import dataclasses
 
@@ -102,16 +117,19 @@ def main() -> None:
         seg._run(x)
     run_s = (time.perf_counter() - t0) / 10
     out = {"model": str(seg.path), "name": seg.spec.name, "version": seg.spec.version, "flip": seg.flip,
+           "threshold": seg.spec.threshold, "detect_threshold": seg.detect_threshold,
+           "images": "training sample" if args.training_sample else "held-out",
            "input_size": [h, w], "model_run_s": run_s, "results": res}
     if args.phantom:
         out["per_image_dice"] = per_image
     if args.json:
         print(json.dumps(out, indent=2))
         return
-    print(f"model {seg.spec.name} {seg.spec.version} ({seg.path}), input {w}x{h}{', flip' if seg.flip else ''}: "
+    print(f"model {seg.spec.name} {seg.spec.version} ({seg.path}), input {w}x{h}{', flip' if seg.flip else ''}, "
+          f"threshold {seg.spec.threshold:g}, detect {seg.detect_threshold}: "
           f"{1000 * run_s:.0f} ms per model run")
     for crop, r in res.items():
-        what = "phantom frames" if args.phantom else "held-out images"
+        what = "phantom frames" if args.phantom else ("training images" if args.training_sample else "held-out images")
         print(f"crop={crop:5s} {r['images']} {what}: Dice {r['dice_mean']:.4f} (median "
               f"{r['dice_median']:.4f}, {r['dice_below_0.5']} below 0.5)  IoU {r['iou_mean']:.4f}  "
               f"two-pass {100 * r['two_pass_fraction']:.0f} %  {1000 * r['segment_s_mean']:.0f} ms per image")

@@ -106,15 +106,17 @@ class Augment:
     native-resolution crop), rotation, flips, aspect, perspective, lighting and white balance,
     blur, sensor noise, JPEG.  One perspective warp per sample straight from the 512² source."""
 
-    def __init__(self, size: int, rng: np.random.Generator) -> None:
+    def __init__(self, size: int, rng: np.random.Generator, scale_min: float = 0.2,
+                 const_border: float = 0.4, gain: float = 0.4) -> None:
         self.size, self.rng = size, rng
+        self.scale_min, self.const_border, self.gain = scale_min, const_border, gain
 
     def __call__(self, img: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         r, S = self.rng, self.size
         H, W = mask.shape
         # scale: output pixels per source pixel; 0.5 = the whole 512 image in 256 (first pass),
         # 1.0 = a native crop (second pass), 0.2 = a wound small in a far frame.
-        s = math.exp(r.uniform(math.log(0.2), math.log(1.3)))
+        s = math.exp(r.uniform(math.log(self.scale_min), math.log(1.3)))
         a = math.exp(r.uniform(-0.25, 0.25))  # aspect (a 640×480 frame squeezed to a square)
         th = r.uniform(-math.pi, math.pi)
         ys, xs = np.nonzero(mask)
@@ -136,7 +138,7 @@ class Augment:
         src = np.float32([[0, 0], [S, 0], [S, S], [0, S]])
         dst = src + r.uniform(-0.08, 0.08, (4, 2)).astype(np.float32) * S
         P = cv2.getPerspectiveTransform(src, dst) @ M
-        if r.random() < 0.6:
+        if r.random() >= self.const_border:
             border = dict(borderMode=cv2.BORDER_REFLECT_101)
         else:
             border = dict(borderMode=cv2.BORDER_CONSTANT, borderValue=tuple(int(v) for v in r.integers(0, 256, 3)))
@@ -147,7 +149,7 @@ class Augment:
 
         x = out.astype(np.float32)
         # lighting: gain, contrast, gamma, per-channel white balance, saturation, hue
-        x = x * r.uniform(0.6, 1.4) + r.uniform(-30, 30)
+        x = x * r.uniform(1 - self.gain, 1 + self.gain) + r.uniform(-75, 75) * self.gain
         x = (x - x.mean()) * r.uniform(0.7, 1.3) + x.mean()
         x *= r.uniform(0.85, 1.15, 3)
         x = np.clip(x, 0, 255)
@@ -241,12 +243,24 @@ class Exported(nn.Module):
 
 # ----------------------------------------------------------------------------- training
 
-def loss_fn(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+def loss_fn(logits: torch.Tensor, target: torch.Tensor, per_image: float = 0.0) -> torch.Tensor:
+    """BCE + soft Dice; ``per_image`` blends the batch Dice with the mean per-image Dice of the crops
+    that show wound, which weighs a small wound as much as a large one (the held-out figure is a mean
+    over images, and most FUSeg wounds cover under 1 % of the photograph)."""
     bce = F.binary_cross_entropy_with_logits(logits, target)
     p = torch.sigmoid(logits)
     inter = (p * target).sum()
     dice = (2 * inter + 1.0) / (p.sum() + target.sum() + 1.0)
-    return bce + (1 - dice)
+    loss = bce + (1 - per_image) * (1 - dice)
+    if per_image > 0:
+        tsum = target.sum((1, 2, 3))
+        has = tsum > 0
+        if bool(has.any()):
+            d_img = (2 * (p * target).sum((1, 2, 3)) + 1.0) / (p.sum((1, 2, 3)) + tsum + 1.0)
+            loss = loss + per_image * (1 - d_img[has].mean())
+        else:
+            loss = loss + per_image * (1 - dice)
+    return loss
 
 
 @torch.no_grad()
@@ -267,8 +281,11 @@ def evaluate(net: nn.Module, imgs: np.ndarray, masks: np.ndarray, size: int) -> 
     return float(np.mean(dices)), float(np.mean(ious))
 
 
-def model_json(args, epoch: int, trained_s: float, val_ids: list[str], val_quick: tuple[float, float]) -> dict:
-    return {
+def model_json(args, epoch: int, trained_s: float, val_ids: list[str], val_quick: tuple[float, float],
+               prior: list[dict] | None = None) -> dict:
+    prior = prior or []
+    total_min = trained_s / 60 + sum(p["minutes"] for p in prior)
+    meta = {
         "name": "woundview-fuseg-unet",
         "version": f"{args.version}+e{epoch}",
         "input_size": [args.size, args.size],
@@ -284,13 +301,22 @@ def model_json(args, epoch: int, trained_s: float, val_ids: list[str], val_quick
         "architecture": f"residual U-Net, channels {list(args.channels)}, stride-4 stem, decoder to 1/4, "
                         f"trained from scratch",
         "training": {"epochs": epoch, "trained_minutes": round(trained_s / 60, 1), "train_crop": args.crop,
-                     "batch": args.batch, "loss": "BCE + soft Dice", "optimiser": "AdamW + cosine",
+                     "batch": args.batch, "lr": args.lr,
+                     "loss": "BCE + soft Dice" + (f" ({args.per_image_dice:g} per-image)" if args.per_image_dice else ""),
+                     "scale_min": args.scale_min, "optimiser": "AdamW + cosine",
                      "command": "python scripts/train_segmenter.py "
                                     + " ".join(a for a in sys.argv[1:] if a != "--export-only")},
         "validation": {"ids": val_ids,
                        "quick_single_pass_dice": round(val_quick[0], 4),
                        "quick_single_pass_iou": round(val_quick[1], 4)},
     }
+    if prior:
+        meta["training"]["earlier_stages"] = [
+            {"epochs": p["epochs"], "trained_minutes": p["minutes"],
+             "settings": {k: p["args"].get(k) for k in ("lr", "crop", "batch", "scale_min", "per_image_dice")
+                          if k in p["args"]}} for p in prior]
+        meta["training"]["total_trained_minutes"] = round(total_min, 1)
+    return meta
 
 
 def calibration_batches(imgs: np.ndarray, masks: np.ndarray, size: int, n: int = 128) -> list[np.ndarray]:
@@ -371,6 +397,16 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--version", default="1.0")
     ap.add_argument("--export-only", action="store_true", help="export the checkpoint's EMA weights and stop")
+    ap.add_argument("--init", type=Path, default=None,
+                    help="start from this checkpoint's weights (net and EMA) with a fresh optimiser and LR "
+                         "schedule, e.g. a second, gentler stage; ignored once --checkpoints has its own last.pt")
+    ap.add_argument("--per-image-dice", type=float, default=0.0,
+                    help="weight of the per-image soft Dice against the batch Dice in the loss (0–1)")
+    ap.add_argument("--scale-min", type=float, default=0.2, help="smallest augmentation zoom (output/source px)")
+    ap.add_argument("--const-border", type=float, default=0.4,
+                    help="share of samples padded with a random flat colour instead of reflection")
+    ap.add_argument("--gain", type=float, default=0.4, help="brightness gain jitter ±GAIN (offset ±75·GAIN)")
+    ap.add_argument("--warmup", type=int, default=100, help="steps of linear LR warm-up")
     # chosen for the shipped model on 100 *training* images (never the held-out split): mean Dice 0.679 at
     # threshold 0.5 without mirror averaging, 0.697 with it, 0.732 at 0.8 with it (0.737 at 0.9)
     ap.add_argument("--threshold", type=float, default=0.8, help="probability threshold written to the model JSON")
@@ -396,6 +432,7 @@ def main() -> None:
     opt = torch.optim.AdamW(net.parameters(), lr=args.lr, weight_decay=args.wd)
     rng = np.random.default_rng(args.seed)
     epoch, trained_s, step = 0, 0.0, 0
+    prior: list[dict] = []  # earlier stages this run was initialised from (--init)
     args.checkpoints.mkdir(parents=True, exist_ok=True)
     ck = args.checkpoints / "last.pt"
     if ck.is_file():
@@ -406,19 +443,28 @@ def main() -> None:
         rng.bit_generator.state = state["rng"]
         torch.set_rng_state(state["torch_rng"])
         epoch, trained_s, step = state["epoch"], state["trained_s"], state["step"]
+        prior = state.get("prior") or []
         print(f"resumed from {ck}: epoch {epoch}, {trained_s / 60:.1f} min trained", flush=True)
-    aug = Augment(args.crop, rng)
+    elif args.init is not None:
+        state = torch.load(args.init, weights_only=False)
+        net.load_state_dict(state["net"])
+        ema.load_state_dict(state["ema"])
+        prior = (state.get("prior") or []) + [{"epochs": state["epoch"], "minutes": round(state["trained_s"] / 60, 1),
+                                               "args": state.get("args", {})}]
+        print(f"initialised from {args.init}: its epoch {state['epoch']}, {state['trained_s'] / 60:.1f} min trained",
+              flush=True)
+    aug = Augment(args.crop, rng, args.scale_min, args.const_border, args.gain)
     calib = calibration_batches(tr_img, tr_mask, args.size)
     budget_s = args.budget_min * 60
     if args.export_only:
         shipped = recalibrate_bn(ema, calib)
         vd, vi = evaluate(shipped, va_img, va_mask, args.size)
-        export(shipped, args.out, model_json(args, epoch, trained_s, val_ids, (vd, vi)), args.size)
+        export(shipped, args.out, model_json(args, epoch, trained_s, val_ids, (vd, vi), prior), args.size)
         print(f"exported {args.out} (epoch {epoch}); val(quick) dice {vd:.4f} iou {vi:.4f}", flush=True)
         return
     nparams = sum(p.numel() for p in net.parameters())
     print(f"model: {nparams / 1e6:.2f} M parameters; budget {args.budget_min} min or {args.epochs} epochs", flush=True)
-    warm = 100  # steps of linear warm-up (about 2 epochs)
+    warm = args.warmup  # steps of linear warm-up (100 = about 2 epochs)
 
     def lr_at(progress: float, step: int) -> float:
         w = min(1.0, (step + 1) / warm)
@@ -438,7 +484,7 @@ def main() -> None:
             for g in opt.param_groups:
                 g["lr"] = lr_at(progress, step)
             opt.zero_grad(set_to_none=True)
-            loss = loss_fn(net(x), y)
+            loss = loss_fn(net(x), y, args.per_image_dice)
             loss.backward()
             opt.step()
             step += 1
@@ -464,11 +510,11 @@ def main() -> None:
         state = {"net": net.state_dict(), "ema": ema.state_dict(), "opt": opt.state_dict(),
                  "rng": rng.bit_generator.state, "torch_rng": torch.get_rng_state(),
                  "epoch": epoch, "trained_s": trained_s, "step": step, "args": vars(args),
-                 "val_quick": (vd, vi)}
+                 "val_quick": (vd, vi), "prior": prior}
         torch.save(state, args.checkpoints / "last.pt.tmp")
         os.replace(args.checkpoints / "last.pt.tmp", ck)
         if exporting:
-            export(shipped, args.out, model_json(args, epoch, trained_s, val_ids, (vd, vi)), args.size)
+            export(shipped, args.out, model_json(args, epoch, trained_s, val_ids, (vd, vi), prior), args.size)
             print(f"exported {args.out} (epoch {epoch})", flush=True)
     print("done", flush=True)
 

@@ -240,6 +240,28 @@ def test_crop_auto_gives_far_apart_wounds_a_crop_each(tmp_path):
     assert sorted(c.area_px for c in r.components) == [20 * 22, 20 * 22]
 
 
+def test_detect_threshold_gives_a_faint_small_wound_its_close_look(tmp_path):
+    img, want = small_wound_frame(box=(600, 300, 610, 310))  # 10 px: blurred to p < 0.5 at 1/16 scale
+    plain = Segmenter(mean_probability_model(tmp_path))
+    first = plain.segment(img, crop="none")
+    assert not first.mask.any() and 0.25 < first.probability.max() < 0.5  # the setup: a miss at 0.5
+    assert not plain.segment(img).mask.any()  # without a detect threshold, no second pass: still missed
+    seg = Segmenter(mean_probability_model(tmp_path), detect_threshold=0.25)
+    assert seg.segment(img, crop="none").passes == 1 and not seg.segment(img, crop="none").mask.any()
+    r = seg.segment(img)
+    assert r.passes == 2
+    np.testing.assert_array_equal(r.mask, want)  # decided at 0.5, at native resolution
+
+
+def test_detect_threshold_candidate_rejected_by_the_fine_pass(tmp_path):
+    img, _ = small_wound_frame(box=(600, 300, 640, 340))
+    img[300:340, 600:640] = (100, 100, 110)  # p = 0.41 everywhere in the patch: a candidate at 0.25 ...
+    seg = Segmenter(mean_probability_model(tmp_path, detect_threshold=0.25))  # from the description
+    assert seg.detect_threshold == 0.25
+    r = seg.segment(img)
+    assert r.passes == 2 and not r.mask.any()  # ... that the fine pass at 0.5 rejects
+
+
 def test_crop_auto_keeps_one_pass_for_a_wound_that_fills_the_frame(tmp_path):
     seg = Segmenter(mean_probability_model(tmp_path))
     img, want = small_wound_frame(256, 256, (40, 50, 220, 230))
@@ -348,7 +370,9 @@ def test_bad_model_description(tmp_path):
                    ({"input_size": [64, 64], "channel_order": "RGBA"}, "channel_order"),
                    ({"input_size": [64, 64], "output": "scores"}, "'output' must be"),
                    ({"input_size": [64, 64], "std": [1, 0, 1]}, "'std' must be positive"),
-                   ({"input_size": "big"}, "input_size")):
+                   ({"input_size": "big"}, "input_size"),
+                   ({"input_size": [64, 64], "detect_threshold": "low"}, "'detect_threshold' must be a number"),
+                   ({"input_size": [64, 64], "detect_threshold": 0}, "'detect_threshold' must be in")):
         js.write_text(json.dumps(d))
         with pytest.raises(SegmentationError, match=msg) as info:
             Segmenter(p)

@@ -146,6 +146,14 @@ class ModelSpec:
                                     f"({exc})") from exc
         if wc < 0:
             raise SegmentationError(f"{source}: 'wound_class' must be >= 0, got {wc}")
+        if "detect_threshold" in d:
+            try:
+                det = float(d["detect_threshold"])
+            except (TypeError, ValueError) as exc:
+                raise SegmentationError(f"{source}: 'detect_threshold' must be a number, got "
+                                        f"{d['detect_threshold']!r}") from exc
+            if not 0.0 < det <= 1.0:
+                raise SegmentationError(f"{source}: 'detect_threshold' must be in (0, 1], got {det}")
         if not 0.0 <= thr <= 1.0:
             raise SegmentationError(f"{source}: 'threshold' must be in 0..1, got {thr}")
         extra = {k: v for k, v in d.items() if k not in cls.KEYS}
@@ -351,13 +359,19 @@ class Segmenter:
     get a crop of their own;
     ``flip`` — also run the mirrored image and average the two outputs
     (logits and probabilities only; twice the time); default: the description's
-    optional ``flip`` key, else off.
+    optional ``flip`` key, else off;
+    ``detect_threshold`` — (probability and logit outputs, ``crop="auto"``) the
+    first pass *looks for* wounds at this lower wound probability, and the
+    second, finer pass over each crop decides at the model's threshold: a small
+    wound the coarse pass is unsure of gets its close look instead of being
+    missed.  Where no second pass runs, the model's threshold stands.  Default:
+    the description's optional ``detect_threshold`` key, else the threshold.
     """
 
     def __init__(self, model_path: str | Path | None = None, *, spec: ModelSpec | None = None,
                  providers: Sequence[str] | None = None, clean: CleanRule = CleanRule(),
                  crop_zoom: float = 1.5, crop_margin: float = 2.0, max_crops: int = 3,
-                 flip: bool | None = None) -> None:
+                 flip: bool | None = None, detect_threshold: float | None = None) -> None:
         self.path = Path(model_path) if model_path is not None else default_model_path()
         if not self.path.is_file():
             hint = "" if model_path is not None else " (the shipped model is missing from this installation)"
@@ -370,6 +384,10 @@ class Segmenter:
         # default: what the model's description recommends (key "flip"), else off
         self.flip = bool(self.spec.extra.get("flip", False)) if flip is None else bool(flip)
         self.max_crops = int(max_crops)
+        det = self.spec.extra.get("detect_threshold") if detect_threshold is None else detect_threshold
+        self.detect_threshold = None if det is None else float(det)
+        if self.detect_threshold is not None and not 0.0 < self.detect_threshold <= 1.0:
+            raise SegmentationError(f"detect_threshold must be in (0, 1], got {self.detect_threshold}")
         self._check_model()
 
     def __repr__(self) -> str:
@@ -495,9 +513,14 @@ class Segmenter:
         raw, prob = self.predict(rgb)
         mask, comps = clean_mask(raw, self.clean)
         result = SegmentationResult(mask, prob, comps, None, 1, self.spec.name)
-        if crop == "none" or not comps:
+        if crop == "none":
             return result
-        boxes = self._crop_boxes(rgb.shape[:2], comps)
+        candidates = comps
+        if self.detect_threshold is not None and prob is not None and self.spec.output != "mask":
+            candidates = clean_mask(prob > self.detect_threshold, self.clean)[1]
+        if not candidates:
+            return result
+        boxes = self._crop_boxes(rgb.shape[:2], candidates)
         if not boxes:
             return result
         # paste back: inside the crops the second (finer) pass replaces the first (OR where crops

@@ -26,6 +26,7 @@ COMMANDS = {
     "serve": "serve:serve",
     "export": "export:export",
     "bench": "bench:bench",
+    "users": "users:users",
 }
 
 

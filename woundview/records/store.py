@@ -672,6 +672,29 @@ class Store:
             self._audit(conn, "create_operator", actor, operator=username, operator_role=role)
         return int(oid)
 
+    def operators(self) -> list[dict[str, Any]]:
+        """Every account, by user name: ``username, display_name, role, created_at, disabled`` (never the hash)."""
+        c = m.operators.c
+        q = sa.select(c.username, c.display_name, c.role, c.created_at, c.disabled).order_by(c.username)
+        with self._read() as conn:
+            return [dict(r) for r in conn.execute(q).mappings()]
+
+    def disable_operator(self, username: str, *, actor: Actor | None = None) -> bool:
+        """Stop ``username`` signing in (the row and its audit trail stay); audited.
+
+        → True when it was disabled now, False when it already was.
+        """
+        with self._write() as conn:
+            r = conn.execute(sa.select(m.operators.c.id, m.operators.c.disabled)
+                             .where(m.operators.c.username == username)).first()
+            if r is None:
+                raise StoreError(f"operator {username!r}: not in the store")
+            if r.disabled:
+                return False
+            conn.execute(m.operators.update().where(m.operators.c.id == r.id).values(disabled=True))
+            self._audit(conn, "disable_operator", actor, operator=username)
+        return True
+
     def authenticate(self, username: str, secret: str, *, origin: str = "local") -> Actor | None:
         """The operator's :class:`Actor` when the secret matches, else None; both outcomes are audited."""
         with self._read() as conn:

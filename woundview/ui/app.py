@@ -201,6 +201,25 @@ def browser_mesh(rv: ResultView, max_faces: int = BROWSER_MAX_FACES) -> tuple[np
 _BROWSER_MESH_LOCK = threading.Lock()
 TAP_WORDS = {"off": "**look** (taps do nothing)", "add": "**add region** — tap missed wound bed",
              "remove": "**remove region** — tap a wrongly included area"}
+TAP_NAMES = {"off": "look", "add": "add region", "remove": "remove region"}
+
+
+def tap_mode_text(mode: str, keyframe: int | None = None) -> str:
+    """The "Tap mode" line: what a tap does now, and where (the 3D surface, or keyframe ``keyframe``'s image,
+    0-based, while it is shown for tapping)."""
+    if keyframe is None:
+        return f"Tap mode: {TAP_WORDS[mode]} on the 3D surface." if mode != "off" else f"Tap mode: {TAP_WORDS[mode]}."
+    return (f"Tap mode: **{TAP_NAMES[mode]}** — tapping keyframe {keyframe + 1}'s image."
+            + (" Choose Add or Remove region first." if mode == "off" else ""))
+
+
+def version_text(controller: AppController) -> str:
+    """Below the numbers: how many versions there are, and why the last correction was not applied."""
+    n = len(controller.versions)
+    parts = [f"**{n} version(s)**; the automatic one (1) is kept."] if n > 1 else []
+    if controller.correction_note:
+        parts.append(f"⚠ **{controller.correction_note}**")
+    return "\n\n".join(parts)
 #: the 3D view's vertical field of view (viser's default), restored after looking through a keyframe
 VIEW_FOV_RAD = math.radians(50.0)
 #: the wound's diameter as a fraction of the canvas's narrower side when a result is framed
@@ -233,6 +252,7 @@ class View:
         self.viewer_gate = viewer_gate
         self.on_revoke_viewers = on_revoke_viewers
         self.tap_mode = "off"
+        self._tap_frame: int | None = None  # the keyframe whose image is shown for tapping (0-based)
         self._lock = threading.Lock()
         self._drawn_result: int | None = None
         self._result_nodes: list[Any] = []
@@ -360,6 +380,8 @@ class View:
             self._draw_stage(event)
         elif event == "result":
             self._draw_result()
+        elif event == "notice":
+            self.version_md.content = version_text(c)
         elif event == "sessions" and self.operator:
             self._refresh_sessions()
 
@@ -396,6 +418,7 @@ class View:
                 self._tap_frame = None
                 self.btn_kf_back.visible = False
                 self._clear_extra()
+                self._show_tap_mode()
 
     def _draw_result(self) -> None:
         import viser.transforms as tf
@@ -407,8 +430,7 @@ class View:
         rv = cur.view
         with self._lock:
             self.measure_html.content = measurement_html(rv, f"{cur.number} — {cur.label}", cur.processing_s)
-            self.version_md.content = (f"**{len(c.versions)} version(s)**; the automatic one (1) is kept."
-                                       if len(c.versions) > 1 else "")
+            self.version_md.content = version_text(c)
             for n in self._result_nodes:
                 n.remove()
             self._result_nodes = []
@@ -456,7 +478,7 @@ class View:
                 self._clear_extra()
                 self.btn_kf_back.visible = self.btn_cmp_back.visible = False
                 self._tap_frame = None
-                self.tap_md.content = "Tap mode: " + TAP_WORDS[self.tap_mode] + "."
+                self._show_tap_mode()
                 kf_opts = tuple(f"Keyframe {i + 1} (frame {kf.index})" for i, kf in enumerate(rv.keyframes)) or ("—",)
                 self.kf_dd.options = kf_opts
                 self.kf_dd.value = kf_opts[0]
@@ -561,7 +583,12 @@ class View:
 
     def _on_tap_mode(self, event) -> None:
         self.tap_mode = {"Look": "off", "Add region": "add", "Remove region": "remove"}[event.target.value]
-        self.tap_md.content = f"Tap mode: {TAP_WORDS[self.tap_mode]}."
+        self._show_tap_mode()
+
+    def _show_tap_mode(self) -> None:
+        """The "Tap mode" line from the state it describes (set wherever the mode or the tapped image changes)."""
+        if self.operator:
+            self.tap_md.content = tap_mode_text(self.tap_mode, self._tap_frame)
 
     def _on_mesh_click(self, event) -> None:
         from .edits import ray_mesh_hit
@@ -626,9 +653,7 @@ class View:
             except Exception:  # noqa: BLE001 — a client that just left
                 log.debug("camera move failed", exc_info=True)
         self.btn_kf_back.visible = True
-        self.tap_md.content = (f"Tap mode: **{ {'off': 'look', 'add': 'add region', 'remove': 'remove region'}[self.tap_mode] }**"
-                               f" — tapping keyframe {k + 1}'s image." + (" Choose Add or Remove region first."
-                                                                           if self.tap_mode == "off" else ""))
+        self._show_tap_mode()
 
     def _on_image_click(self, event) -> None:
         from .edits import pixel_from_ray_on_plane
@@ -656,6 +681,7 @@ class View:
         self._clear_extra()
         self._tap_frame = None
         self.btn_kf_back.visible = False
+        self._show_tap_mode()
         for n in self._result_nodes:
             n.visible = self.c.stage not in ("live", "waiting", "capturing")
         if self.c.result is not None:
@@ -919,12 +945,17 @@ class View:
         self._audit(event, "compare_visits", visits=[a, b])
 
     def _clear_extra(self) -> None:
+        """Remove a keyframe image shown for tapping, or two visits side by side (taps go to the surface again)."""
         for n in self._extra_nodes:
             try:
                 n.remove()
             except RuntimeError:
                 pass
         self._extra_nodes = []
+        if self.operator and self._tap_frame is not None:
+            self._tap_frame = None
+            self.btn_kf_back.visible = False
+            self._show_tap_mode()
 
     def _on_compare_back(self, event) -> None:
         self._clear_extra()

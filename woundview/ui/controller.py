@@ -149,6 +149,8 @@ class AppController:
         self.sweep_to_result_s: float | None = None
         self.versions: list[ResultVersion] = []
         self.current = -1  # index into versions
+        #: why the last correction was not applied (shown beside the version until the next version or pick)
+        self.correction_note = ""
         self.capture: Capture | None = None
         self.capture_dir: Path | None = None
         self.saved_dir: Path | None = None
@@ -340,6 +342,7 @@ class AppController:
                           datetime.datetime.now().isoformat(timespec="seconds"), seconds, masks)
         self.versions.append(v)
         self.current = len(self.versions) - 1
+        self.correction_note = ""
         return v
 
     @property
@@ -347,6 +350,20 @@ class AppController:
         return self.versions[self.current] if 0 <= self.current < len(self.versions) else None
 
     # -- corrections ------------------------------------------------------------------------------
+    def _refuse_correction(self, why: str) -> Reply:
+        """A correction not applied: the shown version stays, and the reason stays on screen beside it."""
+        cur = self.result
+        kept = f" Version {cur.number} stays shown." if cur is not None else ""
+        self.correction_note = f"Correction not applied: {why}.{kept}"
+        self._emit("notice")
+        return Reply(False, self.correction_note)
+
+    def _whole_wound_removed(self, masks: dict[int, np.ndarray]) -> Reply | None:
+        if any(np.asarray(m).any() for m in masks.values()):
+            return None
+        return self._refuse_correction("it would remove the whole wound (no wound left in any keyframe); "
+                                       "tap only the part that is not wound")
+
     def _correct(self, label: str, **changes) -> Reply:
         with self._lock:
             cur = self.result
@@ -365,7 +382,15 @@ class AppController:
             with self._lock:
                 self.stage = "result"
             self._emit("stage")
-            return Reply(False, f"Correction not applied: {exc}")
+            return self._refuse_correction(str(exc))
+        m = view.measurements
+        if m.quality.status == "rejected" and not (m.area_mm2 or 0) > 0:
+            # nothing would be left to measure: keep the version shown (its mesh stays in the 3D view)
+            with self._lock:
+                self.stage = "result"
+            self._emit("stage")
+            return self._refuse_correction("the result would be rejected ("
+                                           + ("; ".join(m.quality.reasons) or "nothing left to measure") + ")")
         with self._lock:
             self._add_version(label, result, view, self._clock() - t0, changes.get("masks"))
             self.stage = "result"
@@ -401,6 +426,9 @@ class AppController:
                 changed += 1
         if not changed:
             return Reply(False, "Nothing to remove there." if mode == "remove" else "That area is already wound bed.")
+        refused = self._whole_wound_removed(masks)
+        if refused is not None:
+            return refused
         return self._correct(f"{'added' if mode == 'add' else 'removed'} a region ({changed} keyframes)", masks=masks)
 
     def correct_at_pixel(self, keyframe: int, u: int, v: int, mode: EditMode) -> Reply:
@@ -417,6 +445,9 @@ class AppController:
         if np.array_equal(new, old):
             return Reply(False, "Nothing to remove there." if mode == "remove" else "That area is already wound bed.")
         masks[kf.index] = new
+        refused = self._whole_wound_removed(masks)
+        if refused is not None:
+            return refused
         return self._correct(f"{'added' if mode == 'add' else 'removed'} a region on image {keyframe + 1}",
                              masks=masks)
 
@@ -445,6 +476,7 @@ class AppController:
             if not 1 <= number <= len(self.versions):
                 return Reply(False, f"No version {number}.")
             self.current = number - 1
+            self.correction_note = ""
         self._emit("result")
         return Reply(True, f"Showing version {number}.")
 
@@ -573,6 +605,7 @@ class AppController:
             self.versions = [ResultVersion(i + 1, label, res, view, str(row.get("created_at", "")), 0.0)
                              for i, (row, label, res, view) in enumerate(loaded)]
             self.current = len(self.versions) - 1  # the visit's current version
+            self.correction_note = ""
             self.stage = "result"
             self.capture = None
             self.saved_dir = Path(f"visit {visit_id}")
@@ -601,6 +634,7 @@ class AppController:
             self.versions = [ResultVersion(r["version"], r["label"], res, view, r["created"], r["processing_s"])
                              for r, res, view in loaded]
             self.current = min(max(int(meta.get("shown_version", 1)) - 1, 0), len(self.versions) - 1)
+            self.correction_note = ""
             self.stage = "result"
             self.capture = None
             self.saved_dir = p

@@ -1,0 +1,123 @@
+"""The operator's view on a real viser server, without a browser: what the panel says and what the scene holds
+after taps — the "Tap mode" line, and a correction refused because it would remove the whole wound."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))
+from _ui_standins import K, PLANE_Z_M, standin_load, standin_measure, standin_remeasure, standin_view, synthetic_frame  # noqa: E402
+
+from woundview.ui.app import R_WORLD_CAMERA, View, tap_mode_text  # noqa: E402
+from woundview.ui.controller import AppController, CaptureConfig  # noqa: E402
+
+
+@pytest.fixture
+def view(tmp_path):
+    viser = pytest.importorskip("viser")
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    c = AppController(measure=standin_measure, view=standin_view, remeasure=standin_remeasure, load=standin_load,
+                      data_dir=tmp_path, intrinsics=K, replay=True, capture=CaptureConfig(max_frames=12),
+                      background=lambda fn: fn())
+    v = View(server, c, operator=True, about_html="")
+    assert c.start_capture("tablet").ok
+    for i in list(range(12)) + [0]:
+        c.on_frame(synthetic_frame(i))
+    assert c.stage == "result", c.message
+    yield v
+    server.stop()
+
+
+def event(**kw):
+    return SimpleNamespace(client=None, client_id=1, **kw)
+
+
+def mode(v: View, label: str) -> None:
+    v._on_tap_mode(event(target=SimpleNamespace(value=label)))
+
+
+def tap_keyframe_pixel(v: View, k: int, u: float, w: float) -> None:
+    """A tap on keyframe ``k``'s image as the browser sends it: a ray from the keyframe's camera (world axes)
+    through pixel (u, w)."""
+    T = np.asarray(v.c.result.view.keyframes[k].T_reference_keyframe, float)
+    d_cam = np.array([(u - K.cx) / K.fx, (w - K.cy) / K.fy, 1.0])
+    o_ref, d_ref = T[:3, 3], T[:3, :3] @ d_cam
+    v._on_image_click(event(ray_origin=tuple(R_WORLD_CAMERA @ o_ref), ray_direction=tuple(R_WORLD_CAMERA @ d_ref)))
+
+
+def mesh_node(v: View):
+    (m,) = [n for n in v._result_nodes if n.name == "/world/result/mesh"]
+    return m
+
+
+def test_tap_mode_line_follows_the_mode_and_the_tapped_image(view):
+    v = view
+    assert v.tap_md.content == tap_mode_text("off") and "look" in v.tap_md.content
+    mode(v, "Remove region")
+    assert v.tap_md.content == tap_mode_text("remove") and "3D surface" in v.tap_md.content
+    v.kf_dd.value = v.kf_dd.options[1]
+    v._on_keyframe_tap_view(event())
+    assert "tapping keyframe 2's image" in v.tap_md.content and v.btn_kf_back.visible
+    # a tap on the wound at the image centre: a new version, back on the surface, and the line says so
+    tap_keyframe_pixel(v, 1, K.cx, K.cy)
+    assert v.c.result.number == 2 and "image 2" in v.c.result.label
+    assert v.tap_md.content == tap_mode_text("remove") and "keyframe" not in v.tap_md.content
+    assert not v.btn_kf_back.visible and v._tap_frame is None
+    # looking at an image, then back without tapping
+    v._on_keyframe_tap_view(event())
+    mode(v, "Add region")
+    assert v.tap_md.content == tap_mode_text("add", 0)
+    v._on_keyframe_back(event())
+    assert v.tap_md.content == tap_mode_text("add") and "keyframe" not in v.tap_md.content
+
+
+def test_a_correction_removing_the_whole_wound_keeps_the_shown_version_and_says_why(view):
+    v = view
+    mode(v, "Remove region")
+    before = mesh_node(v)
+    n = len(v.c.result.view.keyframes)
+    for k in range(n - 1):  # remove the disk from every keyframe but the last: still a wound
+        v.kf_dd.value = v.kf_dd.options[k]
+        v._on_keyframe_tap_view(event())
+        tap_keyframe_pixel(v, k, K.cx, K.cy)
+        assert v.c.result.number == k + 2, v.c.correction_note
+    shown = v.c.result
+    assert shown.view.measurements.area_mm2 > 0
+    mesh = mesh_node(v)
+    assert mesh is not before and mesh.visible
+    # the last keyframe's disk, tapped on the 3D surface at the wound's centre: nothing would be left
+    v._on_mesh_click(event(ray_origin=(0.0, 0.0, 0.0), ray_direction=tuple(R_WORLD_CAMERA @ [0, 0, PLANE_Z_M])))
+    assert v.c.result is shown and len(v.c.versions) == n  # no rejected version added
+    assert mesh_node(v) is mesh and mesh.visible  # the shown version's mesh is still in the scene
+    assert "would remove the whole wound" in v.version_md.content
+    assert f"Version {shown.number} stays shown" in v.version_md.content
+    assert "Rejected" not in v.measure_html.content
+    # the note goes when another version is picked
+    v.c.select_version(1)
+    assert "whole wound" not in v.version_md.content
+
+
+def test_a_correction_the_pipeline_rejects_is_not_a_version(tmp_path):
+    """The same refusal when the masks keep some wound but the pipeline finds nothing to measure."""
+    from woundview.types import Measurements, Quality
+
+    def rejecting(result, **changes):
+        out = standin_remeasure(result, **changes)
+        out.measurements = Measurements(quality=Quality("rejected", ["the wound is cut by the image border in "
+                                                                     "every keyframe"]))
+        return out
+
+    c = AppController(measure=standin_measure, view=standin_view, remeasure=rejecting, load=standin_load,
+                      data_dir=tmp_path, intrinsics=K, replay=True, capture=CaptureConfig(max_frames=12),
+                      background=lambda fn: fn())
+    assert c.start_capture("tablet").ok
+    for i in list(range(12)) + [0]:
+        c.on_frame(synthetic_frame(i))
+    r = c.correct_at_pixel(0, int(K.cx), int(K.cy), "remove")
+    assert not r.ok and "cut by the image border" in r.message and "Version 1 stays shown" in r.message
+    assert len(c.versions) == 1 and c.stage == "result" and c.correction_note == r.message

@@ -121,3 +121,70 @@ def test_a_correction_the_pipeline_rejects_is_not_a_version(tmp_path):
     r = c.correct_at_pixel(0, int(K.cx), int(K.cy), "remove")
     assert not r.ok and "cut by the image border" in r.message and "Version 1 stays shown" in r.message
     assert len(c.versions) == 1 and c.stage == "result" and c.correction_note == r.message
+
+
+# -- zoomed keyframe image ------------------------------------------------------------------------------
+def test_wound_crop_box():
+    from woundview.ui.edits import wound_crop
+
+    m = np.zeros((480, 640), bool)
+    m[200:221, 300:331] = True  # 31 x 21 px
+    u0, v0, u1, v1 = wound_crop(m, margin=0.5, min_px=96)
+    assert (u1 - u0) * 480 == pytest.approx((v1 - v0) * 640, abs=640)  # the image's aspect ratio
+    assert u0 <= 300 and u1 >= 331 and v0 <= 200 and v1 >= 221  # the wound inside
+    assert u1 - u0 == 96  # 31·2 = 62 and 21·2·4/3 = 56 px: the minimum width wins
+    m[:] = False
+    m[470:480, 0:8] = True  # at the corner: the box is shifted into the image, not cut
+    u0, v0, u1, v1 = wound_crop(m, min_px=96)
+    assert (u0, v1) == (0, 480) and u1 == 96 and v0 == 480 - 72
+    assert wound_crop(np.zeros((480, 640), bool)) is None and wound_crop(None) is None
+    m[:] = True
+    assert wound_crop(m) is None  # the whole image anyway
+
+
+def test_a_tap_on_the_zoomed_crop_lands_on_the_full_frame_pixel_it_shows():
+    """Oracle: a pixel of the displayed crop, taken as a fraction of the crop, is full-frame pixel
+    u0 + floor(fraction · (u1 − u0)); a ray through where it is drawn must give exactly that pixel."""
+    from woundview.types import CameraIntrinsics
+    from woundview.ui.edits import crop_on_plane, pixel_from_ray_on_plane
+
+    K6 = CameraIntrinsics(640, 480, 612.0, 611.0, 321.3, 238.7)
+    d = 0.05
+    rng = np.random.default_rng(3)
+    # the whole image: the same plane the unzoomed view always drew
+    c, w, h = crop_on_plane((0, 0, 640, 480), K6, d)
+    np.testing.assert_allclose(c, [(319.5 - K6.cx) / K6.fx * d, (239.5 - K6.cy) / K6.fy * d, d])
+    assert (w, h) == (640 / K6.fx * d, 480 / K6.fy * d)
+    for box in ((300, 200, 396, 272), (0, 408, 96, 480), (544, 0, 640, 72), (0, 0, 640, 480)):
+        u0, v0, u1, v1 = box
+        c, w, h = crop_on_plane(box, K6, d)
+        # every displayed pixel's centre, and random points inside pixels (never on an edge)
+        iu, iv = np.meshgrid(np.arange(u1 - u0), np.arange(v1 - v0))
+        fu = np.concatenate([(iu.ravel() + 0.5), iu.ravel() + rng.uniform(0.05, 0.95, iu.size)]) / (u1 - u0)
+        fv = np.concatenate([(iv.ravel() + 0.5), iv.ravel() + rng.uniform(0.05, 0.95, iv.size)]) / (v1 - v0)
+        want_u = u0 + np.floor(fu * (u1 - u0)).astype(int)
+        want_v = v0 + np.floor(fv * (v1 - v0)).astype(int)
+        for k in rng.choice(len(fu), 400, replace=False):
+            p = c + np.array([(fu[k] - 0.5) * w, (fv[k] - 0.5) * h, 0.0])
+            origin = rng.normal(0, 1e-3, 3) * [1, 1, 0]  # an eye a little off the camera centre still hits it
+            assert pixel_from_ray_on_plane(origin, p - origin, d, K6) == (want_u[k], want_v[k])
+
+
+def test_zoomed_keyframe_tap_in_the_view(view):
+    v = view
+    mode(v, "Remove region")
+    v.kf_dd.value = v.kf_dd.options[0]
+    v._on_keyframe_tap_view(event())
+    assert v.btn_kf_zoom.visible and v.btn_kf_zoom.label == "Zoom in on the wound"
+    v._on_keyframe_zoom(event())
+    box = v._tap_box
+    assert box is not None and "zoomed in" in v.tap_md.content
+    (img,) = v._extra_nodes
+    u0, v0, u1, v1 = box
+    assert img.render_width == pytest.approx((u1 - u0) / K.fx * v.TAP_PLANE_M)
+    assert v.btn_kf_zoom.label == "Show the whole image"
+    # a tap through the drawn crop at the wound's centre removes the wound of keyframe 1 only
+    tap_keyframe_pixel(v, 0, K.cx, K.cy)
+    assert v.c.result.number == 2 and v.c.result.label == "removed a region on image 1"
+    assert not v.c.result.view.keyframes[0].mask.any() and v.c.result.view.keyframes[1].mask.any()
+    assert not v.btn_kf_zoom.visible and "keyframe" not in v.tap_md.content

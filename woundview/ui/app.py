@@ -204,12 +204,13 @@ TAP_WORDS = {"off": "**look** (taps do nothing)", "add": "**add region** — tap
 TAP_NAMES = {"off": "look", "add": "add region", "remove": "remove region"}
 
 
-def tap_mode_text(mode: str, keyframe: int | None = None) -> str:
+def tap_mode_text(mode: str, keyframe: int | None = None, zoomed: bool = False) -> str:
     """The "Tap mode" line: what a tap does now, and where (the 3D surface, or keyframe ``keyframe``'s image,
-    0-based, while it is shown for tapping)."""
+    0-based, while it is shown for tapping, ``zoomed`` in on the wound or whole)."""
     if keyframe is None:
         return f"Tap mode: {TAP_WORDS[mode]} on the 3D surface." if mode != "off" else f"Tap mode: {TAP_WORDS[mode]}."
-    return (f"Tap mode: **{TAP_NAMES[mode]}** — tapping keyframe {keyframe + 1}'s image."
+    return (f"Tap mode: **{TAP_NAMES[mode]}** — tapping keyframe {keyframe + 1}'s image"
+            + (", zoomed in on the wound." if zoomed else ".")
             + (" Choose Add or Remove region first." if mode == "off" else ""))
 
 
@@ -253,6 +254,8 @@ class View:
         self.on_revoke_viewers = on_revoke_viewers
         self.tap_mode = "off"
         self._tap_frame: int | None = None  # the keyframe whose image is shown for tapping (0-based)
+        self._tap_zoom = False  # that image zoomed in on the wound
+        self._tap_box: tuple[int, int, int, int] | None = None  # the pixels shown when zoomed in
         self._lock = threading.Lock()
         self._drawn_result: int | None = None
         self._result_nodes: list[Any] = []
@@ -317,6 +320,9 @@ class View:
                 self.btn_kf_tap = gui.add_button("Tap on this keyframe's image", icon=viser.Icon.PHOTO,
                                                  disabled=True)
                 self.btn_kf_tap.on_click(self._on_keyframe_tap_view)
+                # a small wound in a 640x480 frame is hard to hit with a finger: the image around it, enlarged
+                self.btn_kf_zoom = gui.add_button("Zoom in on the wound", icon=viser.Icon.ZOOM_IN, visible=False)
+                self.btn_kf_zoom.on_click(self._on_keyframe_zoom)
                 self.btn_kf_back = gui.add_button("Back to the 3D surface", icon=viser.Icon.CUBE, visible=False)
                 self.btn_kf_back.on_click(self._on_keyframe_back)
             self.kf_folder = gui.add_folder("Keyframes with masks", expand_by_default=True)
@@ -416,7 +422,7 @@ class View:
             self.kf_dd.disabled = self.btn_kf_tap.disabled = not can_tap
             if not has:
                 self._tap_frame = None
-                self.btn_kf_back.visible = False
+                self.btn_kf_back.visible = self.btn_kf_zoom.visible = False
                 self._clear_extra()
                 self._show_tap_mode()
 
@@ -476,7 +482,7 @@ class View:
             self._draw_keyframe_images(rv)
             if self.operator:
                 self._clear_extra()
-                self.btn_kf_back.visible = self.btn_cmp_back.visible = False
+                self.btn_kf_back.visible = self.btn_kf_zoom.visible = self.btn_cmp_back.visible = False
                 self._tap_frame = None
                 self._show_tap_mode()
                 kf_opts = tuple(f"Keyframe {i + 1} (frame {kf.index})" for i, kf in enumerate(rv.keyframes)) or ("—",)
@@ -588,7 +594,8 @@ class View:
     def _show_tap_mode(self) -> None:
         """The "Tap mode" line from the state it describes (set wherever the mode or the tapped image changes)."""
         if self.operator:
-            self.tap_md.content = tap_mode_text(self.tap_mode, self._tap_frame)
+            zoomed = self._tap_frame is not None and self._tap_box is not None
+            self.tap_md.content = tap_mode_text(self.tap_mode, self._tap_frame, zoomed)
 
     def _on_mesh_click(self, event) -> None:
         from .edits import ray_mesh_hit
@@ -613,8 +620,6 @@ class View:
     def _on_keyframe_tap_view(self, event) -> None:
         """Look through the chosen keyframe's camera at its image (with the mask), drawn on a plane that fills
         the view; a tap on it is a ray that meets the plane at one pixel."""
-        import viser.transforms as tf
-
         cur = self.c.result
         if cur is None or not cur.view.keyframes:
             return
@@ -624,28 +629,61 @@ class View:
             return
         if not 0 <= k < len(cur.view.keyframes):
             return
+        self._tap_zoom = False
+        self._show_tap_image(k)
+
+    def _on_keyframe_zoom(self, event) -> None:
+        k = self._tap_frame
+        if k is None or self.c.result is None:
+            return
+        self._tap_zoom = not self._tap_zoom
+        self._show_tap_image(k)
+        if self._tap_zoom and self._tap_box is None:
+            self._tap_zoom = False
+            self._say(event.client, Reply(False, "No wound outlined on this image to zoom in on: the whole image "
+                                                 "is shown."))
+
+    def _show_tap_image(self, k: int) -> None:
+        """Keyframe ``k``'s image, whole or (``_tap_zoom``) cropped around the wound, drawn where those pixels
+        lie on the plane ``TAP_PLANE_M`` in front of its camera — so a tap maps to the same full-frame pixel
+        either way — and every client's camera looking through it."""
+        import viser.transforms as tf
+
+        from .edits import crop_on_plane, wound_crop
+
+        cur = self.c.result
         kf, K, d = cur.view.keyframes[k], cur.view.intrinsics, self.TAP_PLANE_M
         T = np.asarray(kf.T_reference_keyframe, float)
-        self._clear_extra()
+        for n in self._extra_nodes:  # a keyframe image shown before, or visits side by side
+            try:
+                n.remove()
+            except RuntimeError:
+                pass
+        self._extra_nodes = []
         for n in self._result_nodes:
             n.visible = False
-        centre = np.array([((K.width - 1) / 2 - K.cx) / K.fx * d, ((K.height - 1) / 2 - K.cy) / K.fy * d, d])
-        img = resize_width(overlay_mask(kf.color, kf.mask), 960)
+        box = wound_crop(kf.mask) if self._tap_zoom else None
+        self._tap_box = box
+        full = (0, 0, K.width, K.height)
+        u0, v0, u1, v1 = box or full
+        centre, w_m, h_m = crop_on_plane(box or full, K, d)
+        img = overlay_mask(kf.color, kf.mask)[v0:v1, u0:u1]
+        img = resize_width(img, 960) if box is None else img
         h = self.server.scene.add_image(
-            "/world/tap_image", img, render_width=K.width / K.fx * d, render_height=K.height / K.fy * d,
+            "/world/tap_image", img, render_width=w_m, render_height=h_m,
             format="jpeg", jpeg_quality=85, wxyz=tf.SO3.from_matrix(T[:3, :3]).wxyz,
             position=tuple((T[:3, :3] @ centre + T[:3, 3]).tolist()))
         h.on_click(self._on_image_click)
         self._extra_nodes.append(h)
         self._tap_frame = k
         eye = R_WORLD_CAMERA @ T[:3, 3]
-        look = R_WORLD_CAMERA @ (T[:3, :3] @ np.array([0.0, 0.0, 0.3]) + T[:3, 3])
+        look = R_WORLD_CAMERA @ (T[:3, :3] @ (centre / d * 0.3) + T[:3, 3])
         up = R_WORLD_CAMERA @ (T[:3, :3] @ np.array([0.0, -1.0, 0.0]))
         for client in self.server.get_clients().values():
             try:
                 cam = client.camera
                 aspect = cam.aspect if cam._state.image_height else K.width / K.height
-                half_v = max(K.height / 2 / K.fy, K.width / 2 / K.fx / max(aspect, 1e-3))
+                half_v = max(h_m / 2 / d, w_m / 2 / d / max(aspect, 1e-3))
                 cam.fov = 2 * math.atan(half_v * 1.04)
                 cam.up_direction = tuple(up.tolist())
                 cam.position = tuple(eye.tolist())
@@ -653,6 +691,8 @@ class View:
             except Exception:  # noqa: BLE001 — a client that just left
                 log.debug("camera move failed", exc_info=True)
         self.btn_kf_back.visible = True
+        self.btn_kf_zoom.visible = True
+        self.btn_kf_zoom.label = "Show the whole image" if box is not None else "Zoom in on the wound"
         self._show_tap_mode()
 
     def _on_image_click(self, event) -> None:
@@ -680,7 +720,7 @@ class View:
     def _on_keyframe_back(self, event) -> None:
         self._clear_extra()
         self._tap_frame = None
-        self.btn_kf_back.visible = False
+        self.btn_kf_back.visible = self.btn_kf_zoom.visible = False
         self._show_tap_mode()
         for n in self._result_nodes:
             n.visible = self.c.stage not in ("live", "waiting", "capturing")
@@ -954,7 +994,7 @@ class View:
         self._extra_nodes = []
         if self.operator and self._tap_frame is not None:
             self._tap_frame = None
-            self.btn_kf_back.visible = False
+            self.btn_kf_back.visible = self.btn_kf_zoom.visible = False
             self._show_tap_mode()
 
     def _on_compare_back(self, event) -> None:

@@ -126,3 +126,40 @@ def edit_mask(mask: np.ndarray, rgb: np.ndarray, u: int, v: int, mode: EditMode,
     region[v, u] = True
     out |= region
     return out
+
+
+def wound_crop(mask: np.ndarray | None, *, margin: float = 0.6, min_px: int = 96) -> tuple[int, int, int, int] | None:
+    """A box ``(u0, v0, u1, v1)`` (end-exclusive pixel columns/rows) around the wound in ``mask``, for tapping
+    a small wound zoomed in.
+
+    The mask's bounding box grows by ``margin`` of its size on every side, is at
+    least ``min_px`` wide, keeps the image's aspect ratio (so the zoomed image
+    fills the view as the whole one does) and lies inside the image.  None when
+    the mask holds no wound, or the box would be the whole image anyway.
+    """
+    if mask is None or not np.asarray(mask).any():
+        return None
+    m = np.asarray(mask, bool)
+    H, W = m.shape
+    vs, us = np.nonzero(m)
+    bu, bv = us.max() - us.min() + 1, vs.max() - vs.min() + 1
+    cu, cv = (us.min() + us.max() + 1) / 2, (vs.min() + vs.max() + 1) / 2  # centre, in pixel-edge coordinates
+    w = max(bu * (1 + 2 * margin), bv * (1 + 2 * margin) * W / H, float(min_px))
+    if w >= W:
+        return None
+    h = w * H / W
+    w, h = int(round(w)), max(1, int(round(h)))
+    u0 = int(np.clip(round(cu - w / 2), 0, W - w))
+    v0 = int(np.clip(round(cv - h / 2), 0, H - h))
+    return u0, v0, u0 + w, v0 + h
+
+
+def crop_on_plane(box: tuple[int, int, int, int], intrinsics: CameraIntrinsics,
+                  plane_z_m: float) -> tuple[np.ndarray, float, float]:
+    """(centre (3,) in the camera frame, width m, height m) of the pixels ``box`` on the image drawn at depth
+    ``plane_z_m``: pixel centres u0 … u1−1 cover u0−½ … u1−½, so a ray through the drawn crop meets the
+    plane at the full-frame pixel it shows (:func:`pixel_from_ray_on_plane` needs no change for a zoom)."""
+    u0, v0, u1, v1 = box
+    K, d = intrinsics, plane_z_m
+    centre = np.array([((u0 + u1 - 1) / 2 - K.cx) / K.fx * d, ((v0 + v1 - 1) / 2 - K.cy) / K.fy * d, d])
+    return centre, (u1 - u0) / K.fx * d, (v1 - v0) / K.fy * d

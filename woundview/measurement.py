@@ -94,6 +94,7 @@ class MeasurementConfig:
     rim_band_m, rim_offset_limit_m: the rim check of :func:`fit_skin_cap` (the ring moves out by
         ``rim_band_m`` when the band just outside the rim sits more than ``rim_offset_limit_m`` off
         the cap of the skin beyond it).
+    depth_detection_z, depth_false_detection: the depth's detection limit (see :func:`depth_detection_limit`).
     cap_degree: degree of the polynomial skin cap (lowered when the ring has few points or gaps).
         Degree 2 is fitted, then ``cap_degree`` (4), kept only if it at least halves the ring's
         residual (``cap_degree_gain``): on the pis4 phantom (a 50 mm wound, its skin ring then 2–9 mm wide) degree 4 swung
@@ -126,6 +127,8 @@ class MeasurementConfig:
     ring_coverage_limit: float = 0.6  # fraction of angular sectors around the wound with skin points
     steep_wall_deg: float = 60.0  # a bed face tilted more than this from the skin cap counts as steep wall
     steep_wall_limit: float = 0.2  # steep walls over this fraction of the bed's area → low confidence
+    depth_detection_z: float = 1.96  # max depth must exceed this many σ of its own noise at zero depth
+    depth_false_detection: float = 0.05  # chance that noise alone lifts one of the bed's vertices over the limit
 
     def __post_init__(self) -> None:
         if self.smoothing_polyorder < 1:
@@ -946,6 +949,39 @@ def propagated_uncertainty(g: Geometry, *, surface_sigma_m: float = 0.0) -> dict
     return {k: float(v) for k, v in out.items()}
 
 
+def depth_detection_limit(g: Geometry, max_depth_sigma0_m: float, *, config: MeasurementConfig = MeasurementConfig()
+                          ) -> dict[str, float]:
+    """The smallest maximum depth distinguishable from a flat bed in this capture's surface noise (metres).
+
+    A flat bed does not read 0: its deepest vertex is the largest dip of the reconstructed surface's
+    noise over the whole bed.  The limit is the larger of two bounds on that dip, both measured on the
+    capture:
+
+    * ``z`` · σ₀ — σ₀ the max depth's own propagated 1σ at zero depth, √(σ_s² + σ_cap²) (σ_s the
+      surface-fit residual, see :func:`propagated_uncertainty`): a value within 1.96 σ of zero is not
+      significantly non-zero;
+    * σ_ring · Φ⁻¹(1 − α / N) — σ_ring the skin ring's residual RMS about the cap (the reconstructed
+      surface's own noise where there is no wound), N the bed's vertices, α = 5 %: the level noise alone
+      exceeds at one of N independent vertices with probability α (Šidák); the vertices' noise is
+      correlated, so fewer are independent and this bound is conservative.
+
+    Measured (ground-truth masks, 4 keyframes, 40 frames, seed 0): the flat phantom (depth 0) reads a
+    max depth of 1.09 mm with σ₀ = 0.77 mm (σ_s 0.77, cap RMS 0.17 mm), so limit = max(1.51, 0.73) =
+    1.51 mm; its bed's depths have σ 0.24 mm (the skin ring's 0.17 mm plus the bed's granulation relief),
+    correlated over 2–3 mm (the mesher's 2 mm knots), and the 1.09 mm is a 4.2 σ dip — the ring's
+    bound alone (0.73 mm) would pass it.  The shallowest real bed of the presets (heel, 3.0 mm) is 2 ×
+    the limit.  Without a surface-fit residual (another mesher) σ_s is the registration RMSE (≈ 0.08 mm)
+    and the ring's bound carries the limit.
+    """
+    from scipy.special import ndtri
+
+    n = max(len(g.bed_vertices), 1)
+    rms = g.cap.residual_rms_m if np.isfinite(g.cap.residual_rms_m) else 0.0
+    ring = rms * float(ndtri(1.0 - config.depth_false_detection / n))
+    sig = config.depth_detection_z * max_depth_sigma0_m
+    return {"limit_m": max(sig, ring), "sigma_term_m": sig, "ring_term_m": ring}
+
+
 def jackknife_sigma(full: dict[str, float], subsets: list[dict[str, float]]) -> dict[str, float]:
     """Jackknife standard error from leave-one-out values: √((n−1)/n · Σ (θ_i − θ̄)²)."""
     n = len(subsets)
@@ -1060,6 +1096,18 @@ def measure_wound(mesh: Mesh, labels: WoundLabels | np.ndarray, *,
                          "residual_rms_mm": round(g.cap.residual_rms_m * 1e3, 4)
                          if np.isfinite(g.cap.residual_rms_m) else None,
                          "normal_camera": np.round(g.cap.axes[2], 6).tolist()}
+    # depth detection: a max depth within the surface noise's reach is no depth (the flat phantom read 1.09 mm)
+    lim = depth_detection_limit(g, prop["max_depth_mm"] / 1e3, config=config)
+    md = vals["max_depth_mm"] / 1e3
+    detected = not (lim["limit_m"] >= 1e-6 and md <= lim["limit_m"])  # a sub-micrometre limit: an exact surface
+    extra["depth_detection"] = {"detected": detected, "limit_mm": round(lim["limit_m"] * 1e3, 4),
+                                "sigma_term_mm": round(lim["sigma_term_m"] * 1e3, 4),
+                                "ring_term_mm": round(lim["ring_term_m"] * 1e3, 4),
+                                "applies_to": ["max_depth_mm", "mean_depth_mm", "volume_mm3"]}
+    if not detected:
+        q.downgrade("low_confidence", f"no measurable depth: the deepest point ({md * 1e3:.2f} mm) is below the "
+                    f"detection limit ({lim['limit_m'] * 1e3:.2f} mm, the surface noise's reach); max depth, mean "
+                    f"depth and volume cannot be told from a flat bed's")
     extra["head_direction"]["on_skin_plane_camera"] = np.round(g.length_axis_m, 6).tolist()
     extra["raw_boundary_length_mm"] = round(g.boundary.raw_length_m * 1e3, 4)
     if g.negative_volume_mm3 > 0.05 * max(vals["volume_mm3"], 1e-9) and g.negative_volume_mm3 > 1.0:

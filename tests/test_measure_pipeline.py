@@ -51,6 +51,14 @@ class FakeReconstruction:
         write_json(out / "reconstruction.json", self.to_json())
 
 
+def assert_ok_but_flat(quality: dict | object) -> None:
+    """The stand-in's wound is a flat disk on an exact plane (depth 0, fit residual 0.3 mm): its only
+    downgrade must be the depth's detection limit ("no measurable depth"), nothing else."""
+    q = quality if isinstance(quality, dict) else quality.to_dict()
+    assert q["reasons"] and all(r.startswith("no measurable depth") for r in q["reasons"]), q["reasons"]
+    assert q["status"] == "low_confidence"
+
+
 N_FRAMES = 8
 
 
@@ -96,7 +104,7 @@ def test_run_measure_and_write(fake_recon, tmp_path):
     cap, _ = make_capture()
     res = run_measure(cap, MeasureConfig())
     m = res.measurements
-    assert m.quality.status == "ok", m.quality.reasons
+    assert_ok_but_flat(m.quality)
     assert m.area_mm2 == pytest.approx(np.pi * R_WOUND ** 2 * 1e6, rel=0.04)
     res.write(tmp_path)
     for name in ("measurements.json", "mesh.ply", "wound_bed.ply", "poses.txt", "reconstruction.json",
@@ -178,7 +186,8 @@ def test_cli_measure(fake_recon, tmp_path):
     r = CliRunner().invoke(main, ["measure", str(capdir), "--out", str(tmp_path / "out"), "--json"])
     assert r.exit_code == 0, r.output
     d = json.loads(r.stdout)
-    assert d["quality"]["status"] == "ok" and d["area_mm2"] > 600
+    assert_ok_but_flat(d["quality"])
+    assert d["area_mm2"] > 600 and d["depth_detection"]["detected"] is False
     assert (tmp_path / "out" / "wound_bed.ply").is_file()
 
 
@@ -257,7 +266,7 @@ def test_model_masks_sure_of_the_edge_are_ok(fake_recon):
     res = run_measure(cap, segmenter=FakeSegmenter(cap, true, soft_px=0.3))
     m = res.measurements
     assert res.mask_source == "model"
-    assert m.quality.status == "ok", m.quality.reasons
+    assert_ok_but_flat(m.quality)
     bands = [c["edge_band"] for c in m.extra["segmentation"].values()]
     assert len(bands) == 4 and max(bands) < MeasureConfig().edge_band_limit
     assert m.area_mm2 == pytest.approx(np.pi * R_WOUND ** 2 * 1e6, rel=0.04)
@@ -283,7 +292,7 @@ def test_model_without_probabilities_has_no_edge_check(fake_recon):
 
     cap, true = _model_capture()
     res = run_measure(cap, segmenter=FakeSegmenter(cap, true, soft_px=3.0, with_probability=False))
-    assert res.status == "ok", res.measurements.quality.reasons
+    assert_ok_but_flat(res.measurements.quality)
     assert all(c["edge_band"] is None for c in res.measurements.extra["segmentation"].values())
 
 

@@ -116,7 +116,10 @@ def test_rejected_measurements_carry_no_numbers():
     assert d["schema"] == "woundview/measurements/1"
     assert all(d[k] is None for k in MEASUREMENT_KEYS)
     assert all(v is None for v in d["uncertainty"].values())
-    assert d["quality"] == {"status": "rejected", "reasons": ["no wound found"]}
+    assert d["quality"]["status"] == "rejected" and d["quality"]["reasons"] == ["no wound found"]
+    # a rejection is never partial: every number is rejected with it, for the same reason
+    assert d["quality"]["by_measure"] == {k: {"status": "rejected", "reasons": ["no wound found"]}
+                                          for k in MEASUREMENT_KEYS}
 
 
 def test_quality_only_downgrades():

@@ -48,6 +48,19 @@ log = logging.getLogger(__name__)
 #: the smallest detectable change is 2.77 σ (√2 · 1.96: the difference of two measurements, 95 %)
 SDC_FACTOR = 2.77
 
+# Which numbers each quality rule vouches against (``Quality.downgrade(..., keys=...)``; None = every number).
+#: the numbers measured from the skin cap down, or from the bed's thickness: what surface noise alone can fake
+DEPTH_KEYS = ("max_depth_mm", "mean_depth_mm", "volume_mm3", "box_depth_mm")
+#: the numbers that need the skin cap (depth below it, volume under it); box depth is the bed's own thickness
+CAP_KEYS = ("max_depth_mm", "mean_depth_mm", "volume_mm3")
+#: the numbers of the bed's inside (a skin hole in the bed changes these; the outer outline's do not)
+BED_INSIDE_KEYS = ("area_mm2", "max_depth_mm", "mean_depth_mm", "volume_mm3", "box_depth_mm")
+#: the clinical extents along the head-to-toe direction and across it
+CLINICAL_EXTENT_KEYS = ("length_mm", "width_mm")
+#: steep walls: every number but the perimeter (sd, 59 % steep: area −10 %, length −1.6 mm, box width
+#: +1.7 mm, max depth +0.9 mm, mean depth +12 % — out of target; its perimeter read +0.2 %)
+STEEP_WALL_KEYS = tuple(k for k in MEASUREMENT_KEYS if k != "perimeter_mm")
+
 HEAD_DIRECTIONS = {
     "image-up": (0.0, -1.0, 0.0),
     "image-down": (0.0, 1.0, 0.0),
@@ -1034,7 +1047,7 @@ def measure_wound(mesh: Mesh, labels: WoundLabels | np.ndarray, *,
     earlier stages (it is copied, then downgraded here).  ``surface_sigma_m`` is the surface noise
     propagated into the depths (default: ``fit_residual_m`` or 0).
     """
-    q = Quality(quality.status, list(quality.reasons)) if quality is not None else Quality()
+    q = quality.copy() if quality is not None else Quality()
     head = parse_head_direction(head_direction)
     face_labels = labels.face_labels if isinstance(labels, WoundLabels) else np.asarray(labels, bool)
     if face_labels.shape != (mesh.n_faces,):
@@ -1069,7 +1082,7 @@ def measure_wound(mesh: Mesh, labels: WoundLabels | np.ndarray, *,
                 ok_subsets.append(sg.values_mm)
         if len(ok_subsets) == J:
             jack = jackknife_sigma(vals, ok_subsets)
-        else:
+        else:  # every number: the bed itself hangs on one keyframe
             q.downgrade("low_confidence", f"leaving out one keyframe loses the wound bed in "
                         f"{J - len(ok_subsets)} of {J} cases")
     unc = {}
@@ -1103,45 +1116,48 @@ def measure_wound(mesh: Mesh, labels: WoundLabels | np.ndarray, *,
     extra["depth_detection"] = {"detected": detected, "limit_mm": round(lim["limit_m"] * 1e3, 4),
                                 "sigma_term_mm": round(lim["sigma_term_m"] * 1e3, 4),
                                 "ring_term_mm": round(lim["ring_term_m"] * 1e3, 4),
-                                "applies_to": ["max_depth_mm", "mean_depth_mm", "volume_mm3"]}
-    if not detected:
+                                "applies_to": list(DEPTH_KEYS)}
+    if not detected:  # the depths, the volume and the box's thickness: noise alone reads them; the outline is fine
         q.downgrade("low_confidence", f"no measurable depth: the deepest point ({md * 1e3:.2f} mm) is below the "
                     f"detection limit ({lim['limit_m'] * 1e3:.2f} mm, the surface noise's reach); max depth, mean "
-                    f"depth and volume cannot be told from a flat bed's")
+                    f"depth, volume and box depth cannot be told from a flat bed's", keys=DEPTH_KEYS)
     extra["head_direction"]["on_skin_plane_camera"] = np.round(g.length_axis_m, 6).tolist()
     extra["raw_boundary_length_mm"] = round(g.boundary.raw_length_m * 1e3, 4)
     if g.negative_volume_mm3 > 0.05 * max(vals["volume_mm3"], 1e-9) and g.negative_volume_mm3 > 1.0:
         extra["raised_volume_mm3"] = round(g.negative_volume_mm3, 3)
-    if others and others[0] >= config.similar_bed_ratio * g.bed.area_m2:
+    if others and others[0] >= config.similar_bed_ratio * g.bed.area_m2:  # every number: which bed is the wound?
         q.downgrade("low_confidence", f"several wound beds of similar size ({len(others) + 1} regions; the next "
                     f"is {100 * others[0] / g.bed.area_m2:.0f} % of the measured one)")
     extra["bed"]["steep_wall_fraction"] = round(g.steep_fraction, 4)
-    if g.steep_fraction > config.steep_wall_limit:
+    if g.steep_fraction > config.steep_wall_limit:  # rounded walls move all but the rim's length (STEEP_WALL_KEYS)
         q.downgrade("low_confidence", f"steep wound walls ({100 * g.steep_fraction:.0f} % of the bed is steeper "
                     f"than {config.steep_wall_deg:g}°): the surface model rounds them off, so area, depth and "
-                    f"volume read low")
-    if g.boundary.touches_mesh_border:
+                    f"volume read low", keys=STEEP_WALL_KEYS)
+    if g.boundary.touches_mesh_border:  # every number: the wound may go on past the surface
         q.downgrade("low_confidence", "the wound reaches the edge of the reconstructed surface")
-    if g.bed.open_holes:
-        q.downgrade("low_confidence", f"the wound bed has {g.bed.open_holes} large hole(s) of skin inside it")
-    if g.head_on_plane < 0.3:
+    if g.bed.open_holes:  # the inside's numbers (skin or missed wound in the hole); the outer outline's are whole
+        q.downgrade("low_confidence", f"the wound bed has {g.bed.open_holes} large hole(s) of skin inside it",
+                    keys=BED_INSIDE_KEYS)
+    if g.head_on_plane < 0.3:  # only length and width use the head direction
         q.downgrade("low_confidence", "the head direction is nearly perpendicular to the skin; length and "
-                    "width follow the boundary's principal axis instead")
+                    "width follow the boundary's principal axis instead", keys=CLINICAL_EXTENT_KEYS)
+    # the skin cap: the depths below it and the volume under it (area, perimeter and box are taken on the
+    # mesh; length and width follow the cap's slope only to second order)
     if not np.isfinite(g.cap.residual_rms_m) or g.cap.ring_coverage < config.ring_coverage_limit:
         q.downgrade("low_confidence", f"little skin visible around the wound ({100 * g.cap.ring_coverage:.0f} % of "
-                    f"the directions): depth and volume are uncertain")
+                    f"the directions): depth and volume are uncertain", keys=CAP_KEYS)
     elif g.cap.residual_rms_m > config.cap_residual_limit_m:
         q.downgrade("low_confidence", f"the skin around the wound is irregular (cap fit residual "
-                    f"{g.cap.residual_rms_m * 1e3:.2f} mm)")
-    if fit_residual_m is not None and fit_residual_m > config.fit_residual_limit_m:
+                    f"{g.cap.residual_rms_m * 1e3:.2f} mm)", keys=CAP_KEYS)
+    if fit_residual_m is not None and fit_residual_m > config.fit_residual_limit_m:  # every number: a noisy surface
         q.downgrade("low_confidence", f"surface-fit residual high ({fit_residual_m * 1e3:.2f} mm)")
     if transfer is not None:
         d = transfer.diagnostics
         cut = d.border_cut
-        if cut:
+        if cut:  # every number: part of the wound may be unseen
             q.downgrade("low_confidence", f"wound cut by the image border in keyframe(s) {', '.join(map(str, cut))}")
         ma = d.min_agreement
-        if ma is not None and ma < config.agreement_limit:
+        if ma is not None and ma < config.agreement_limit:  # every number: the outline itself is in doubt
             worst = min((x for x in d.keyframes if x.agreement_iou is not None), key=lambda x: x.agreement_iou)
             q.downgrade("low_confidence", f"masks disagree between keyframes (keyframe {worst.index} overlaps the "
                         f"consensus by {100 * ma:.0f} %)")
@@ -1149,7 +1165,7 @@ def measure_wound(mesh: Mesh, labels: WoundLabels | np.ndarray, *,
             _, covered = transfer.votes.vertex_votes()
             cov = float(covered[g.bed_vertices].mean())
             extra["bed_depth_coverage"] = round(cov, 4)
-            if cov < config.coverage_limit:
+            if cov < config.coverage_limit:  # every number: the bed's surface is partly interpolated
                 q.downgrade("low_confidence", f"little depth coverage on the wound bed ({100 * cov:.0f} % of it "
                             f"has depth readings nearby)")
         extra["transfer"] = d.to_dict()

@@ -14,7 +14,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, Sequence
 
 import numpy as np
 
@@ -28,6 +28,8 @@ __all__ = [
     "Mesh",
     "WoundLabels",
     "Quality",
+    "MeasureQuality",
+    "measure_statuses",
     "Measurements",
     "MEASUREMENT_KEYS",
 ]
@@ -338,35 +340,149 @@ class WoundLabels:
         _check_array("vertex labels", self.vertex_labels, ndim=1, dtype=bool)
 
 
-QualityStatus = Literal["ok", "low_confidence", "rejected"]
-
-
-@dataclass
-class Quality:
-    status: QualityStatus = "ok"
-    reasons: list[str] = field(default_factory=list)
-
-    def __post_init__(self) -> None:
-        if self.status not in ("ok", "low_confidence", "rejected"):
-            raise InputError(f"quality status: expected ok, low_confidence or rejected, got {self.status!r}")
-
-    def downgrade(self, status: QualityStatus, reason: str) -> None:
-        """Lower the status (never raise it) and record why."""
-        order = {"ok": 0, "low_confidence": 1, "rejected": 2}
-        if order[status] > order[self.status]:
-            self.status = status
-        if reason not in self.reasons:
-            self.reasons.append(reason)
-
-    def to_dict(self) -> dict:
-        return {"status": self.status, "reasons": list(self.reasons)}
-
-
 #: The measurement keys of ``measurements.json`` (all millimetre-based, each a number or null).
 MEASUREMENT_KEYS = (
     "perimeter_mm", "area_mm2", "box_length_mm", "box_width_mm", "box_depth_mm",
     "length_mm", "width_mm", "max_depth_mm", "mean_depth_mm", "volume_mm3",
 )
+
+
+QualityStatus = Literal["ok", "low_confidence", "rejected"]
+_STATUS_ORDER = {"ok": 0, "low_confidence": 1, "rejected": 2}
+
+
+def _check_status(status: Any, where: str) -> None:
+    if status not in _STATUS_ORDER:
+        raise InputError(f"{where}: expected ok, low_confidence or rejected, got {status!r}")
+
+
+def worse_status(a: QualityStatus, b: QualityStatus) -> QualityStatus:
+    """The worse of two statuses (ok < low_confidence < rejected)."""
+    return a if _STATUS_ORDER[a] >= _STATUS_ORDER[b] else b
+
+
+@dataclass
+class MeasureQuality:
+    """The verdict on one number of :data:`MEASUREMENT_KEYS`: its status and the reasons that lowered it."""
+
+    status: QualityStatus = "ok"
+    reasons: list[str] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        _check_status(self.status, "measure quality status")
+        if isinstance(self.reasons, (str, bytes)) or not isinstance(self.reasons, (list, tuple)):
+            raise InputError(f"measure quality reasons: expected a list of strings, got {self.reasons!r}")
+        self.reasons = [str(r) for r in self.reasons]
+
+    def to_dict(self) -> dict:
+        return {"status": self.status, "reasons": list(self.reasons)}
+
+
+@dataclass
+class Quality:
+    """The verdict on a result: an overall status with its reasons, and one per number.
+
+    ``by_measure`` maps every key of :data:`MEASUREMENT_KEYS` to a :class:`MeasureQuality`.  Keys
+    left out (an older ``measurements.json`` has no ``by_measure`` at all) get the overall status and
+    reasons: a number never reads better than what its file vouched for.  Invariants: no number is
+    worse than the overall status, and the overall status is at least the worst number's (it may be
+    lower only through a reason of the overall result that no number carries, which
+    :meth:`downgrade` never makes).  A rejection is never partial: a rejected result has no numbers,
+    so every number is rejected with it.
+    """
+
+    status: QualityStatus = "ok"
+    reasons: list[str] = field(default_factory=list)
+    by_measure: dict[str, MeasureQuality] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        _check_status(self.status, "quality status")
+        bm = {} if self.by_measure is None else self.by_measure
+        if not isinstance(bm, dict):
+            raise InputError(f"quality by_measure: expected an object keyed by measurement, got {bm!r}")
+        unknown = sorted(set(bm) - set(MEASUREMENT_KEYS))
+        if unknown:
+            raise InputError(f"quality by_measure: {', '.join(map(repr, unknown))} not a measurement "
+                             f"(expected keys among {', '.join(MEASUREMENT_KEYS)})")
+        out: dict[str, MeasureQuality] = {}
+        for k in MEASUREMENT_KEYS:
+            v = bm.get(k)
+            if v is None:
+                v = MeasureQuality(self.status, list(self.reasons))
+            elif isinstance(v, dict):
+                try:
+                    v = MeasureQuality(v.get("status", self.status), v.get("reasons", []))
+                except (InputError, TypeError) as exc:
+                    raise InputError(f"quality by_measure {k}: {exc}") from None
+            elif not isinstance(v, MeasureQuality):
+                raise InputError(f"quality by_measure {k}: expected an object with status and reasons, got {v!r}")
+            if _STATUS_ORDER[v.status] > _STATUS_ORDER[self.status]:
+                raise InputError(f"quality by_measure {k}: status {v.status!r} is worse than the overall "
+                                 f"{self.status!r} (the overall status is the worst of the numbers')")
+            if self.status == "rejected" and v.status != "rejected":
+                v = MeasureQuality("rejected", list(dict.fromkeys([*self.reasons, *v.reasons])))
+            out[k] = v
+        self.by_measure = out
+
+    def downgrade(self, status: QualityStatus, reason: str, keys: Sequence[str] | None = None) -> None:
+        """Lower the status of the numbers ``keys`` (None: every number) and the overall one — never
+        raise them — and record why on each.  A rejection always applies to every number."""
+        _check_status(status, "quality downgrade")
+        if keys is None or status == "rejected":
+            keys = MEASUREMENT_KEYS
+        elif isinstance(keys, str):
+            raise InputError(f"quality downgrade keys: expected a sequence of measurement keys, got {keys!r}")
+        keys = tuple(keys)
+        bad = [k for k in keys if k not in MEASUREMENT_KEYS]
+        if bad or not keys:
+            raise InputError(f"quality downgrade keys: expected one or more of {', '.join(MEASUREMENT_KEYS)}, "
+                             f"got {list(keys)!r}")
+        self.status = worse_status(self.status, status)
+        if reason not in self.reasons:
+            self.reasons.append(reason)
+        for k in keys:
+            mq = self.by_measure[k]
+            mq.status = worse_status(mq.status, status)
+            if reason not in mq.reasons:
+                mq.reasons.append(reason)
+
+    def status_of(self, key: str) -> QualityStatus:
+        """The status of one number (a key of :data:`MEASUREMENT_KEYS`)."""
+        return self._of(key).status
+
+    def reasons_of(self, key: str) -> list[str]:
+        """The reasons that lowered one number's status (a copy)."""
+        return list(self._of(key).reasons)
+
+    def _of(self, key: str) -> MeasureQuality:
+        if key not in self.by_measure:
+            raise InputError(f"quality of {key!r}: not a measurement (expected one of {', '.join(MEASUREMENT_KEYS)})")
+        return self.by_measure[key]
+
+    def copy(self) -> "Quality":
+        return Quality(self.status, list(self.reasons),
+                       {k: MeasureQuality(v.status, list(v.reasons)) for k, v in self.by_measure.items()})
+
+    def to_dict(self) -> dict:
+        return {"status": self.status, "reasons": list(self.reasons),
+                "by_measure": {k: self.by_measure[k].to_dict() for k in MEASUREMENT_KEYS}}
+
+    @classmethod
+    def from_dict(cls, d: Any) -> "Quality":
+        """The ``quality`` object of a ``measurements.json``; one without ``by_measure`` (written before
+        it existed) means every number has the overall status and reasons."""
+        if not isinstance(d, dict):
+            raise InputError(f"quality: expected an object with status and reasons, got {d!r}")
+        reasons = d.get("reasons", [])
+        if isinstance(reasons, (str, bytes)) or not isinstance(reasons, (list, tuple)):
+            raise InputError(f"quality reasons: expected a list of strings, got {reasons!r}")
+        return cls(d.get("status", "ok"), [str(r) for r in reasons], d.get("by_measure") or {})
+
+
+def measure_statuses(doc_quality: Any) -> dict[str, QualityStatus]:
+    """Each number's status from a ``measurements.json``'s ``quality`` object (older files: the overall one)."""
+    q = Quality.from_dict(doc_quality)
+    return {k: q.status_of(k) for k in MEASUREMENT_KEYS}
 
 
 @dataclass

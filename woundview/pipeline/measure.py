@@ -23,7 +23,7 @@ import numpy as np
 from ..errors import ReconstructionError, SegmentationError
 from ..measurement import MeasureOutcome, MeasurementConfig, measure_wound, parse_head_direction
 from ..transfer import KeyframeView, TransferConfig, TransferResult, transfer_labels, wound_touches_border
-from ..types import Capture, CameraIntrinsics, Measurements, Mesh, Quality
+from ..types import MEASUREMENT_KEYS, Capture, CameraIntrinsics, Measurements, Mesh, Quality
 
 log = logging.getLogger(__name__)
 
@@ -219,6 +219,10 @@ def _segment(capture: Capture, ids: list[int], cfg: "MeasureConfig", segmenter=N
     return masks, conf, model
 
 
+#: the numbers the mask's edge decides (all but the deepest point, see :func:`_segmentation_quality`)
+EDGE_KEYS = tuple(k for k in MEASUREMENT_KEYS if k != "max_depth_mm")
+
+
 def _segmentation_quality(q: Quality, conf: dict[int, dict], masks: dict[int, np.ndarray], limit: float) -> None:
     """Downgrade ``q`` when the model is unsure of the wound's edge (see :func:`segmentation_confidence`)."""
     bands = {i: c["edge_band"] for i, c in conf.items() if c.get("edge_band") is not None and masks.get(i) is not None
@@ -228,9 +232,11 @@ def _segmentation_quality(q: Quality, conf: dict[int, dict], masks: dict[int, np
     med = float(np.median(list(bands.values())))
     if med > limit:
         worst = max(bands, key=bands.get)
+        # every number but the max depth: the outline moves (pis4: area +9 %, length +9 mm), the deepest point
+        # lies inside the bed and the cap's level moves only ≈ 0.1 mm with the ring (docs/measurements.md)
         q.downgrade("low_confidence", f"the segmentation model is unsure of the wound's edge: {100 * med:.0f} % of "
                     f"the mask's area has a wound probability between 0.25 and 0.75 (median keyframe; keyframe "
-                    f"{worst}: {100 * bands[worst]:.0f} %; limit {100 * limit:.0f} %)")
+                    f"{worst}: {100 * bands[worst]:.0f} %; limit {100 * limit:.0f} %)", keys=EDGE_KEYS)
 
 
 def _measure_stage(recon, views: list[KeyframeView], intrinsics: CameraIntrinsics, config: MeasureConfig, *,
@@ -246,7 +252,7 @@ def _measure_stage(recon, views: list[KeyframeView], intrinsics: CameraIntrinsic
         timings["transfer"] = time.perf_counter() - t
     q = Quality()
     dropped = [k for k in recon.keyframes if not k.kept]
-    if dropped:
+    if dropped:  # every number: the surface lost views
         q.downgrade("low_confidence", "keyframe(s) dropped by registration: " + "; ".join(
             f"{k.index} ({k.reason})" for k in dropped))
     if segmentation:

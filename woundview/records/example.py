@@ -40,7 +40,10 @@ def bowl_mesh(radius_m: float, depth_m: float, *, half_size_m: float = 0.03, n: 
 
 
 def example_measurements(radius_mm: float, depth_mm: float, *, quality: str = "ok",
-                         reasons: list[str] | None = None, rel_sigma: float = 0.02) -> dict:
+                         reasons: list[str] | None = None, rel_sigma: float = 0.02,
+                         by_measure: dict | None = None) -> dict:
+    """The closed-form numbers of the bowl as a measurements.json document; ``by_measure`` (key →
+    ``{"status", "reasons"}``) sets numbers' own statuses, left out: the file has none (as before it existed)."""
     a, d = radius_mm, depth_mm
     values = {
         "perimeter_mm": 2 * math.pi * a,
@@ -57,6 +60,9 @@ def example_measurements(radius_mm: float, depth_mm: float, *, quality: str = "o
            "keyframes": [0, 10, 20, 30],
            "quality": {"status": quality, "reasons": list(reasons or [])},
            "timings_s": {"total": 1.0}, "versions": {"woundview": "0.1.0", "segmentation_model": "example-1"}}
+    if by_measure is not None:
+        doc["quality"]["by_measure"] = {k: {"status": v["status"], "reasons": list(v.get("reasons", []))}
+                                        for k, v in by_measure.items()}
     if quality == "rejected":
         for k in MEASUREMENT_KEYS:
             doc[k] = None
@@ -67,6 +73,7 @@ def example_measurements(radius_mm: float, depth_mm: float, *, quality: str = "o
 
 def write_example_measure_folder(out: str | Path, *, radius_mm: float = 10.0, depth_mm: float = 3.0,
                                  quality: str = "ok", reasons: list[str] | None = None,
+                                 by_measure: dict | None = None,
                                  image: bool = True, n: int = 41) -> Path:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -76,7 +83,7 @@ def write_example_measure_folder(out: str | Path, *, radius_mm: float = 10.0, de
     remap = -np.ones(mesh.n_vertices, np.int64)
     remap[used] = np.arange(len(used))
     Mesh(mesh.vertices_m[used], remap[mesh.faces[labels]], mesh.vertex_colors[used]).save_ply(out / "wound_bed.ply")
-    doc = example_measurements(radius_mm, depth_mm, quality=quality, reasons=reasons)
+    doc = example_measurements(radius_mm, depth_mm, quality=quality, reasons=reasons, by_measure=by_measure)
     atomic_write_bytes(out / "measurements.json", (json.dumps(doc, indent=2) + "\n").encode())
     atomic_write_bytes(out / "poses.txt", ("0 " + " ".join(str(v) for v in np.eye(4).ravel()) + "\n").encode())
     atomic_write_bytes(out / "reconstruction.json", json.dumps({"fitness": 0.95, "rmse_m": 0.0004}).encode())

@@ -21,7 +21,9 @@ which reduces to the SDC itself when both are equal.  A change
 interval ``100 · (A_0 − A_t ± SDC_Δ) / A_0`` decides a rule: flagged
 (``not_met``) only when the whole interval lies below the target, ``met`` when
 it lies at or above it, ``indeterminate`` when the target is inside it.
-Rejected measurements never enter the trend; low-confidence ones do, marked.
+Rejected measurements never enter the trend; low-confidence ones do, marked.  Each visit is judged on
+its area's own status (``quality.by_measure.area_mm2``; the overall status in older documents), so a
+superficial wound's "no measurable depth" does not mark its area.
 """
 
 from __future__ import annotations
@@ -62,10 +64,17 @@ class HistoryPoint:
     par_low_pct: float | None = None
     par_high_pct: float | None = None
     change: str | None = None            # "reduced" | "increased" | "no detectable change" | None (baseline/unusable)
+    area_status: str | None = None       # area_mm2's own status (quality.by_measure); None: the overall one
+
+    @property
+    def area_quality(self) -> str:
+        """The status of this visit's area: its own where recorded, else the overall one (older files)."""
+        return self.area_status or self.quality_status
 
     @property
     def usable(self) -> bool:
-        return self.quality_status != "rejected" and self.area_mm2 is not None
+        # the trend is of the area: a visit counts on its area's own status (a depth-only doubt does not mark it)
+        return self.area_quality != "rejected" and self.area_mm2 is not None
 
 
 @dataclass
@@ -172,6 +181,6 @@ def _judge(pts: list[HistoryPoint], base: HistoryPoint, name: str, week: int, ta
         r.status = "indeterminate"
         r.message = (f"area reduction {span} at day {p.days:.0f}: {target:.0f} % is within the "
                      f"smallest detectable change")
-    if p.quality_status == "low_confidence":
-        r.message += " (low-confidence measurement)"
+    if p.area_quality == "low_confidence":
+        r.message += " (low-confidence area)"
     return r

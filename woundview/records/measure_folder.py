@@ -9,8 +9,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from ..errors import CaptureError
-from ..types import MEASUREMENT_KEYS
+from ..errors import CaptureError, InputError
+from ..types import MEASUREMENT_KEYS, Quality
 from .files import sha256_file
 
 MEASUREMENTS_SCHEMA = "woundview/measurements/1"
@@ -64,6 +64,11 @@ def validate_measurements(doc: Any, where: str) -> dict[str, Any]:
                            f"{(q or {}).get('status') if isinstance(q, dict) else q!r}")
     if not isinstance(q.get("reasons", []), list):
         raise CaptureError(f"{where}: quality.reasons must be a list")
+    if q.get("by_measure") is not None:  # absent in files written before per-number statuses: all the overall one
+        try:
+            Quality.from_dict(q)
+        except InputError as exc:
+            raise CaptureError(f"{where}: {exc}") from None
     u = doc.get("uncertainty", {})
     if u is not None and not isinstance(u, dict):
         raise CaptureError(f"{where}: uncertainty must be an object")

@@ -504,8 +504,10 @@ class Store:
                 doc.setdefault("uncertainty", {}).update(uncertainty)
             if area_sdc_mm2 is not None:
                 doc["area_sdc_mm2"] = area_sdc_mm2
-            if quality is not None:
+            if quality is not None:  # without by_measure every number takes the corrected overall status
                 doc["quality"] = {"status": quality.get("status"), "reasons": list(quality.get("reasons", []))}
+                if quality.get("by_measure") is not None:
+                    doc["quality"]["by_measure"] = quality["by_measure"]
             validate_measurements(doc, f"correction of measurement {measurement_id}")
             if doc["quality"]["status"] == "rejected":
                 for k in MEASUREMENT_KEYS:
@@ -624,7 +626,7 @@ class Store:
         mv = m.measurements.c
         q = (sa.select(m.visits.c.id.label("visit_id"), m.visits.c.visited_at, mv.id, mv.version,
                        mv.quality_status, mv.quality_reasons, mv.area_mm2, mv.max_depth_mm, mv.volume_mm3,
-                       mv.length_mm, mv.width_mm, mv.uncertainty, mv.area_sdc_mm2)
+                       mv.length_mm, mv.width_mm, mv.uncertainty, mv.area_sdc_mm2, mv.document)
              .join(m.measurements, mv.visit_id == m.visits.c.id)
              .where(m.visits.c.wound_id == wound_id)
              .order_by(m.visits.c.visited_at, m.visits.c.id, mv.version))
@@ -641,7 +643,8 @@ class Store:
             points.append(HistoryPoint(
                 r.visit_id, as_utc(r.visited_at), r.id, r.version, r.quality_status, list(r.quality_reasons or []),
                 r.area_mm2, u.get("area_mm2"), r.area_sdc_mm2, r.max_depth_mm, u.get("max_depth_mm"),
-                r.volume_mm3, u.get("volume_mm3"), r.length_mm, r.width_mm))
+                r.volume_mm3, u.get("volume_mm3"), r.length_mm, r.width_mm,
+                area_status=_area_status(r.document, r.quality_status)))
         return compute_history(points, wound_id)
 
     def visits_of(self, wound_id: int) -> list[dict[str, Any]]:
@@ -790,6 +793,15 @@ class _Tx:
                 self.tx.rollback()
         finally:
             self.conn.close()
+
+
+def _area_status(doc: Any, overall: str) -> str:
+    """area_mm2's own status in a stored document (``quality.by_measure``); older documents: the overall one."""
+    q = doc.get("quality") if isinstance(doc, dict) else None
+    bm = q.get("by_measure") if isinstance(q, dict) else None
+    a = bm.get("area_mm2") if isinstance(bm, dict) else None
+    s = a.get("status") if isinstance(a, dict) else None
+    return s if s in ("ok", "low_confidence", "rejected") else overall
 
 
 def _first(d: dict, *keys: str) -> str | None:

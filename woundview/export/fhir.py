@@ -9,7 +9,11 @@ the project's code system :data:`PROJECT_SYSTEM`.
 
 Quality: ``ok`` → status ``final``; ``low_confidence`` → ``preliminary`` with
 the reasons as a note; ``rejected`` → not exported as a measurement (an error
-when nothing else is left).  Each component's 1σ uncertainty is an extension
+when nothing else is left).  The Observation's status is the worst number's;
+each component whose own status is not ``ok`` (``quality.by_measure``) carries
+an ``interpretation`` coded in :data:`MEASURE_QUALITY_SYSTEM` whose text gives
+that number's reasons (a component has no ``note`` in R4), so a superficial
+wound's area stays unmarked while its depth reads "low confidence".  Each component's 1σ uncertainty is an extension
 (:data:`UNCERTAINTY_URL`) and, with the smallest detectable change, a note.
 The bundle also holds the Patient (by pseudonym), the Device (the camera) and
 a DocumentReference for the capture (its SHA-256) that ``derivedFrom`` points
@@ -36,6 +40,10 @@ PROJECT_SYSTEM = "urn:woundview:fhir:CodeSystem:wound-measures"
 UNCERTAINTY_URL = "urn:woundview:fhir:StructureDefinition:uncertainty-1sigma"
 SDC_URL = "urn:woundview:fhir:StructureDefinition:smallest-detectable-change"
 IDENT_SYSTEM = "urn:woundview:fhir:identifier"
+MEASURE_QUALITY_SYSTEM = "urn:woundview:fhir:CodeSystem:measure-quality"
+#: a number's status → (code, display) of its component's interpretation (``ok`` gets none)
+MEASURE_QUALITY_CODES = {"low_confidence": ("low-confidence", "Low confidence"),
+                         "rejected": ("rejected", "Rejected")}
 PANEL = ("72287-6", "Wound size panel")
 
 #: (measurement key, system, code, display, unit, factor from the key's unit)
@@ -114,9 +122,16 @@ def observation(rec: ExportRecord, *, patient_ref: str | None, device_ref: str |
     if status == "low_confidence":
         notes.append("Low confidence: " + ("; ".join(rec.quality_reasons) or "no reason given"))
     comps, unc_text = [], []
+    quality = rec.quality
     for key, system, code, display, unit, factor in COMPONENTS:
         c: dict[str, Any] = {"code": {"coding": [{"system": system, "code": code, "display": display}],
                                       "text": display}}
+        own = quality.status_of(key)
+        if own != "ok":
+            qcode, qdisplay = MEASURE_QUALITY_CODES[own]
+            why = quality.reasons_of(key)
+            c["interpretation"] = [{"coding": [{"system": MEASURE_QUALITY_SYSTEM, "code": qcode, "display": qdisplay}],
+                                    "text": f"{qdisplay}: " + ("; ".join(why) or "no reason given")}]
         v = rec.value(key)
         if v is None:
             c["dataAbsentReason"] = {"coding": [{

@@ -37,6 +37,8 @@ table { border-collapse: collapse; width: 100%; font-size: 9pt; }
 td, th { border-bottom: 1px solid #e3e3e3; padding: 0.8mm 1.5mm; text-align: left; }
 td.n { text-align: right; font-variant-numeric: tabular-nums; }
 .flag { color: #a30000; font-weight: 600; } .met { color: #116622; }
+td.st { white-space: nowrap; } td.st.low_confidence { color: #8a5a00; font-weight: 600; }
+td.st.rejected { color: #a30000; font-weight: 600; }
 .foot { font-size: 7.5pt; color: #666; margin-top: 3mm; }
 .cols { display: flex; gap: 5mm; } .cols > div { flex: 1; }
 @media print { .page { max-width: none; } }
@@ -64,6 +66,30 @@ def _fmt(v: float | None, s: float | None, factor: float, unit: str) -> str:
     if s is not None:
         t += f" ± {s * factor:.{digits}f}"
     return f"{t} {unit}"
+
+
+_STATUS_WORDS = {"ok": "OK", "low_confidence": "Low confidence", "rejected": "Rejected"}
+_BOX_NAMES = {"box_length_mm": "L", "box_width_mm": "W", "box_depth_mm": "D"}
+
+
+def _status_cell(quality, keys: tuple[str, ...], overall_reasons: list[str]) -> str:
+    """A table cell with the status of the numbers ``keys`` and the numbers of its reasons in the list
+    above the table (the overall reasons, numbered); for several numbers with different statuses each
+    is named (the box: "L, W: OK; D: Low confidence (1)")."""
+    def one(k: str) -> str:
+        refs = [str(overall_reasons.index(r) + 1) if r in overall_reasons else r for r in quality.reasons_of(k)]
+        word = _STATUS_WORDS[quality.status_of(k)]
+        return word + (f" ({', '.join(refs)})" if refs and quality.status_of(k) != "ok" else "")
+    texts = [one(k) for k in keys]
+    worst = max((quality.status_of(k) for k in keys), key=("ok", "low_confidence", "rejected").index)
+    if len(set(texts)) == 1:
+        text = texts[0]
+    else:
+        groups: dict[str, list[str]] = {}
+        for k, t in zip(keys, texts):
+            groups.setdefault(t, []).append(_BOX_NAMES.get(k, k))
+        text = "; ".join(f"{', '.join(names)}: {t}" for t, names in groups.items())
+    return f"<td class='st {worst}' data-status='{worst}'>{html.escape(text)}</td>"
 
 
 def _when(rec: ExportRecord) -> str:
@@ -106,7 +132,7 @@ def trend_svg(history, *, width: int = 330, height: int = 150) -> str:
         if e > 0:
             parts.append(f'<line x1="{X(x):.1f}" y1="{Y(y - e):.1f}" x2="{X(x):.1f}" y2="{Y(y + e):.1f}" '
                          f'stroke="#1f5fa8"/>')
-        fill = "#fff" if p.quality_status == "low_confidence" else "#1f5fa8"
+        fill = "#fff" if p.area_quality == "low_confidence" else "#1f5fa8"  # the area's own status
         parts.append(f'<circle cx="{X(x):.1f}" cy="{Y(y):.1f}" r="2.5" fill="{fill}" stroke="#1f5fa8"/>')
     parts.append("</svg>")
     return "".join(parts)
@@ -147,23 +173,26 @@ def report_html(source: ExportSource, *, deidentify_: bool = False) -> str:
     qtext = {"ok": "Quality: OK", "low_confidence": "Quality: LOW CONFIDENCE — check before use",
              "rejected": "Quality: REJECTED — no measurement"}[q]
     reasons = "".join(f"<li>{e(r)}</li>" for r in rec.quality_reasons)
+    quality = rec.quality
     rows = [
-        ("Length (head–toe)", rec.value("length_mm"), rec.sigma("length_mm"), 0.1, "cm"),
-        ("Width", rec.value("width_mm"), rec.sigma("width_mm"), 0.1, "cm"),
-        ("Depth (deepest)", rec.value("max_depth_mm"), rec.sigma("max_depth_mm"), 0.1, "cm"),
-        ("Area (3D surface)", rec.value("area_mm2"), rec.sigma("area_mm2"), 0.01, "cm²"),
-        ("Perimeter", rec.value("perimeter_mm"), rec.sigma("perimeter_mm"), 0.1, "cm"),
-        ("Volume", rec.value("volume_mm3"), rec.sigma("volume_mm3"), 0.001, "cm³"),
-        ("Mean depth", rec.value("mean_depth_mm"), rec.sigma("mean_depth_mm"), 0.1, "cm"),
-        ("Box extents (reference method)", None, None, 0, ""),
+        ("Length (head–toe)", "length_mm", 0.1, "cm"),
+        ("Width", "width_mm", 0.1, "cm"),
+        ("Depth (deepest)", "max_depth_mm", 0.1, "cm"),
+        ("Area (3D surface)", "area_mm2", 0.01, "cm²"),
+        ("Perimeter", "perimeter_mm", 0.1, "cm"),
+        ("Volume", "volume_mm3", 0.001, "cm³"),
+        ("Mean depth", "mean_depth_mm", 0.1, "cm"),
     ]
-    box = [rec.value(k) for k in ("box_length_mm", "box_width_mm", "box_depth_mm")]
-    table = "".join(f"<tr><td>{e(n)}</td><td class='n'>{e(_fmt(v, s, f, u))}</td></tr>" for n, v, s, f, u in rows[:-1])
+    table = "".join(f"<tr><td>{e(n)}</td><td class='n'>{e(_fmt(rec.value(k), rec.sigma(k), f, u))}</td>"
+                    f"{_status_cell(quality, (k,), rec.quality_reasons)}</tr>" for n, k, f, u in rows)
+    box_keys = ("box_length_mm", "box_width_mm", "box_depth_mm")
+    box = [rec.value(k) for k in box_keys]
     table += ("<tr><td>Box extents (reference method)</td><td class='n'>"
               + (" × ".join(f"{b / 10:.2f}" for b in box) + " cm" if all(b is not None for b in box) else "—")
-              + "</td></tr>")
+              + f"</td>{_status_cell(quality, box_keys, rec.quality_reasons)}</tr>")
     sdc = rec.value("area_sdc_mm2")
-    table += f"<tr><td>Smallest detectable area change</td><td class='n'>{_fmt(sdc, None, 0.01, 'cm²')}</td></tr>"
+    table += (f"<tr><td>Smallest detectable area change</td><td class='n'>{_fmt(sdc, None, 0.01, 'cm²')}</td>"
+              f"{_status_cell(quality, ('area_mm2',), rec.quality_reasons)}</tr>")
     obs_html = ""
     for o in rec.observations:
         items = []
@@ -187,7 +216,7 @@ def report_html(source: ExportSource, *, deidentify_: bool = False) -> str:
             area = f"{p.area_mm2 / 100:.2f}" if p.area_mm2 is not None else "—"
             par = f"{p.par_pct:.0f} %" if p.par_pct is not None else "—"
             trows += (f"<tr><td>{e(when)}</td><td class='n'>{'' if p.days is None else f'{p.days:.0f}'}</td>"
-                      f"<td class='n'>{area}</td><td class='n'>{par}</td><td>{e(p.change or ('baseline' if p.visit_id == h.baseline_visit_id else p.quality_status))}</td></tr>")
+                      f"<td class='n'>{area}</td><td class='n'>{par}</td><td>{e(p.change or ('baseline' if p.visit_id == h.baseline_visit_id else p.area_quality))}</td></tr>")
         rules = "".join(
             f"<li class='{'flag' if r.status == 'not_met' else 'met' if r.status == 'met' else ''}'>"
             f"{'⚠ ' if r.status == 'not_met' else ''}{e(r.message)}</li>" for r in h.rules)
@@ -220,8 +249,8 @@ def report_html(source: ExportSource, *, deidentify_: bool = False) -> str:
     return (f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><title>Wound report</title>"
             f"<style>{_CSS}</style></head><body><div class='page'><h1>Wound measurement report</h1>"
             f"<div class='meta'>{meta_html}</div><div class='q {q}'>{qtext}"
-            f"{f'<ul>{reasons}</ul>' if reasons else ''}</div><div class='imgs'>{imgs}</div>"
-            f"<h2>Measurements</h2><table>{table}</table>"
+            f"{f'<ol>{reasons}</ol>' if reasons else ''}</div><div class='imgs'>{imgs}</div>"
+            f"<h2>Measurements</h2><table><tr><th>Measure</th><th>Value ± 1σ</th><th>Quality</th></tr>{table}</table>"
             f"{f'<h2>Clinician observations</h2><ul>{obs_html}</ul>' if obs_html else ''}{trend}"
             f"<div class='foot'>{foot}</div></div></body></html>")
 

@@ -11,9 +11,10 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
-from ..errors import WoundviewError
+from ..errors import InputError, WoundviewError
 from ..records.files import sha256_file
 from ..records.measure_folder import read_measure_folder
+from ..types import Quality
 
 
 class ExportError(WoundviewError):
@@ -42,6 +43,22 @@ class ExportRecord:
     @property
     def quality_reasons(self) -> list[str]:
         return list(self.measurements["quality"].get("reasons", []))
+
+    @property
+    def quality(self) -> Quality:
+        """The quality with each number's own status (a document without ``by_measure``: all the overall one)."""
+        try:
+            return Quality.from_dict(self.measurements["quality"])
+        except InputError as exc:
+            raise ExportError(f"this measurement's quality is damaged ({exc}); not exported") from None
+
+    def status_of(self, key: str) -> str:
+        """One number's status: ok, low_confidence or rejected."""
+        return self.quality.status_of(key)
+
+    def reasons_of(self, key: str) -> list[str]:
+        """Why one number's status is lowered (empty when it is ok)."""
+        return self.quality.reasons_of(key)
 
     def value(self, key: str) -> float | None:
         v = self.measurements.get(key)

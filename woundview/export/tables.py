@@ -33,6 +33,7 @@ def csv_columns(deidentified: bool) -> list[str]:
     cols += [f"sigma_{k}" for k in MEASUREMENT_KEYS]
     cols += ["area_sdc_mm2", "algorithm_version", "model_version", "capture_sha256", "device",
              *([] if deidentified else ["device_serial"])]
+    cols += [f"{k}_status" for k in MEASUREMENT_KEYS]  # each number's own status (appended: older columns keep place)
     return cols
 
 
@@ -56,9 +57,11 @@ def csv_row(rec: ExportRecord) -> dict[str, Any]:
         row.update(patient_name=rec.patient.get("name"), external_ref=rec.patient.get("external_ref"),
                    visited_at=t.isoformat(timespec="seconds") if isinstance(t, datetime) else t,
                    device_serial=rec.device.get("serial"))
+    q = rec.quality
     for k in MEASUREMENT_KEYS:
         row[k] = rec.value(k)
         row[f"sigma_{k}"] = rec.sigma(k)
+        row[f"{k}_status"] = q.status_of(k)
     return row
 
 

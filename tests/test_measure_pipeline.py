@@ -53,10 +53,18 @@ class FakeReconstruction:
 
 def assert_ok_but_flat(quality: dict | object) -> None:
     """The stand-in's wound is a flat disk on an exact plane (depth 0, fit residual 0.3 mm): its only
-    downgrade must be the depth's detection limit ("no measurable depth"), nothing else."""
+    downgrade must be the depth's detection limit ("no measurable depth"), nothing else — and on the depths,
+    the volume and the box's thickness only: the outline's numbers stay ``ok``."""
+    from woundview.measurement import DEPTH_KEYS
+    from woundview.types import MEASUREMENT_KEYS
+
     q = quality if isinstance(quality, dict) else quality.to_dict()
     assert q["reasons"] and all(r.startswith("no measurable depth") for r in q["reasons"]), q["reasons"]
     assert q["status"] == "low_confidence"
+    assert set(q["by_measure"]) == set(MEASUREMENT_KEYS)
+    for k, v in q["by_measure"].items():
+        assert v == ({"status": "low_confidence", "reasons": q["reasons"]} if k in DEPTH_KEYS
+                     else {"status": "ok", "reasons": []}), (k, v)
 
 
 N_FRAMES = 8
@@ -189,6 +197,14 @@ def test_cli_measure(fake_recon, tmp_path):
     assert_ok_but_flat(d["quality"])
     assert d["area_mm2"] > 600 and d["depth_detection"]["detected"] is False
     assert (tmp_path / "out" / "wound_bed.ply").is_file()
+    # the text summary marks the numbers that are not ok, beside them
+    r = CliRunner().invoke(main, ["measure", str(capdir), "--out", str(tmp_path / "out2")])
+    assert r.exit_code == 0, r.output
+    lines = {ln.split(":", 1)[0].strip(): ln for ln in r.stdout.splitlines()}
+    assert "[" not in lines["area"] and "[" not in lines["perimeter"]
+    assert lines["L × W × D"].endswith("[low confidence: max_depth_mm]")
+    assert lines["volume"].endswith("[low confidence: volume_mm3]")
+    assert lines["box"].endswith("[low confidence: box_depth_mm]")
 
 
 def test_cli_measure_rejected_exit_1(fake_recon, tmp_path):

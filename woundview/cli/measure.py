@@ -90,6 +90,12 @@ def _fmt(v, unit):
     return "—" if v is None else f"{v:.2f} {unit}"
 
 
+def _flag(q, *keys) -> str:
+    """"  [low confidence: max_depth_mm, …]" for the numbers of ``keys`` whose own status is not ok."""
+    low = [k for k in keys if q.status_of(k) != "ok"]
+    return f"  [{q.status_of(low[0]).replace('_', ' ')}: {', '.join(low)}]" if low else ""
+
+
 @click.command()
 @capture_argument
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False, path_type=Path),
@@ -137,12 +143,14 @@ def _measure(capture, no_filters, out_dir, masks_dir, keyframes, frame_ids, regi
         m = result.measurements
         u = m.uncertainty
         click.echo(f"status:     {q.status}" + (f"  ({'; '.join(q.reasons)})" if q.reasons else ""))
-        click.echo(f"area:       {_fmt(m.area_mm2, 'mm²')} ± {u['area_mm2']:.2f} (SDC {m.area_sdc_mm2:.2f})")
-        click.echo(f"perimeter:  {_fmt(m.perimeter_mm, 'mm')} ± {u['perimeter_mm']:.2f}")
+        click.echo(f"area:       {_fmt(m.area_mm2, 'mm²')} ± {u['area_mm2']:.2f} (SDC {m.area_sdc_mm2:.2f})"
+                   + _flag(q, "area_mm2"))
+        click.echo(f"perimeter:  {_fmt(m.perimeter_mm, 'mm')} ± {u['perimeter_mm']:.2f}" + _flag(q, "perimeter_mm"))
         click.echo(f"L × W × D:  {m.length_mm:.1f} × {m.width_mm:.1f} × {m.max_depth_mm:.1f} mm "
-                   f"(head direction {head_direction})")
-        click.echo(f"volume:     {_fmt(m.volume_mm3, 'mm³')} ± {u['volume_mm3']:.1f}")
-        click.echo(f"box:        {m.box_length_mm:.1f} × {m.box_width_mm:.1f} × {m.box_depth_mm:.1f} mm")
+                   f"(head direction {head_direction})" + _flag(q, "length_mm", "width_mm", "max_depth_mm"))
+        click.echo(f"volume:     {_fmt(m.volume_mm3, 'mm³')} ± {u['volume_mm3']:.1f}" + _flag(q, "volume_mm3"))
+        click.echo(f"box:        {m.box_length_mm:.1f} × {m.box_width_mm:.1f} × {m.box_depth_mm:.1f} mm"
+                   + _flag(q, "box_length_mm", "box_width_mm", "box_depth_mm"))
         click.echo(f"written:    {out_dir}")
     elif q.reasons:
         click.echo(f"{q.status}: {'; '.join(q.reasons)}", err=True)

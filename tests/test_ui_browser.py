@@ -70,9 +70,18 @@ def served(tmp_path_factory):
 _T0 = time.monotonic()
 
 
+#: counts WebGL context losses on the page (a lost context leaves the 3D view blank until the page reloads)
+WATCH_WEBGL = ("window.__woundviewGlLost = 0; document.addEventListener('webglcontextlost', "
+               "() => { window.__woundviewGlLost += 1; }, true);")
+
+
 def shot(page, name: str) -> None:
     """A screenshot into $WOUNDVIEW_SCREENSHOTS (documentation, not a check: a slow frame never fails the test)."""
-    print(f"{time.monotonic() - _T0:7.1f} s  {name}")
+    try:
+        lost = page.evaluate("window.__woundviewGlLost")
+    except Exception:  # noqa: BLE001 — informative only
+        lost = "?"
+    print(f"{time.monotonic() - _T0:7.1f} s  {name}  (WebGL contexts lost: {lost})")
     folder = os.environ.get("WOUNDVIEW_SCREENSHOTS")
     if folder:
         Path(folder).mkdir(parents=True, exist_ok=True)
@@ -149,7 +158,9 @@ def test_operator_and_viewer_in_chromium(served):
         cli = None
         try:
             op_ctx = browser.new_context(viewport=PORTRAIT, has_touch=True, accept_downloads=True)
+            op_ctx.add_init_script(WATCH_WEBGL)
             op = op_ctx.new_page()
+            op.on("console", lambda m: m.type == "error" and print(f"operator page console: {m.text[:300]}"))
             resp = op.goto(served["operator"])
             assert resp is not None and resp.status == 200 and "k=" not in op.url  # redirected to /
             cookies = {c["name"]: c for c in op_ctx.cookies()}
@@ -212,8 +223,15 @@ def test_operator_and_viewer_in_chromium(served):
             expect(op.get_by_role("button", name="Back to the 3D surface")).to_be_visible(timeout=30000)
             expect(op.get_by_text("tapping keyframe 1's image")).to_be_visible(timeout=30000)
             shot(op, "07-keyframe-tap")
+            # zoomed in on the wound (cropped around it, drawn where its pixels lie): the centre is still the wound
+            op.get_by_role("button", name="Zoom in on the wound").click()
+            expect(op.get_by_text("zoomed in on the wound")).to_be_visible(timeout=30000)
+            shot(op, "07b-keyframe-tap-zoomed")
             tap_3d_centre(op)
             expect_version(op, "Version: 2 — removed a region on image 1", 120000)
+            # back on the surface, the tap line says so (it said "tapping keyframe 1's image" before)
+            expect(op.get_by_text("Tap mode: remove region — tap a wrongly included area on the 3D surface"))\
+                .to_be_visible(timeout=30000)
             # a correction on the surface: remove the wound under the view's centre in every keyframe (a little
             # off the centre, where the length and width axes cross)
             expect(op.get_by_role("button", name="Back to the 3D surface")).to_be_hidden(timeout=30000)
@@ -221,19 +239,28 @@ def test_operator_and_viewer_in_chromium(served):
             # Software WebGL on a loaded 2-core runner sometimes drops a click while it redraws the new
             # version's mesh (seen once in three full runs: no click event reached the server at all);
             # a nurse would tap again, and so does the test — each tap must still produce version 3 or a refusal.
+            # The phantom's wound is then gone from every keyframe under that point: a correction that leaves no
+            # wound is refused, version 2 (and its mesh) stays shown with the reason beside it.
             v3 = re.compile(r"Version: 3 — removed a region \(\d+ keyframes\)")
+            refused = op.get_by_text("Correction not applied:")
             for attempt, offset in enumerate((20.0, 28.0, 12.0)):
                 tap_3d_centre(op, offset)
                 try:
-                    expect_version(op, v3, 40000)
+                    expect(op.get_by_text(v3).or_(refused).first).to_be_visible(timeout=40000)
                     break
                 except AssertionError:
                     if attempt == 2 or op.locator(".mantine-Notification-root", has_text="Not possible").count():
                         raise
-            area1_text = measurements_on(op)["Area (mm²)"]
-            assert area1_text == "—" or number(area1_text) < area0
+            versions = 3 if op.get_by_text(v3).first.is_visible() else 2
+            if versions == 3:
+                area1_text = measurements_on(op)["Area (mm²)"]
+                assert number(area1_text) < area0  # a rejected version is never added
+            else:
+                expect(op.get_by_text("Version: 2 — removed a region on image 1")).to_be_visible()
+                expect(op.get_by_text("Version 2 stays shown").first).to_be_visible()
+                assert "Rejected" not in op.locator("[data-testid=quality]").first.inner_text()
             shot(op, "08-corrected")
-            expect(vw.get_by_text("Version: 3").first).to_be_visible(timeout=30000)
+            expect(vw.get_by_text(f"Version: {versions}").first).to_be_visible(timeout=30000)
             vw_ctx.close()  # one page less for the software renderer to draw
 
             # sign in (the first account becomes the admin), then save with confirmation
@@ -263,7 +290,7 @@ def test_operator_and_viewer_in_chromium(served):
             shot(op, "10-confirm-save")
             op.get_by_role("button", name="Yes, save").click()
             expect(op.get_by_text("Saved: visit")).to_be_visible(timeout=60000)
-            check_store(served["data"])
+            check_store(served["data"], versions)
 
             # reopen it: the stored visit comes back with its keyframe images
             open_tab(op, "Capture")
@@ -309,8 +336,8 @@ def test_operator_and_viewer_in_chromium(served):
             browser.close()
 
 
-def check_store(data: Path) -> None:
-    """The save is one visit with the three versions (automatic first) and an audit trail saying who, from where."""
+def check_store(data: Path, versions: int) -> None:
+    """The save is one visit with every version (automatic first) and an audit trail saying who, from where."""
     import sqlite3
 
     db = sqlite3.connect(f"file:{data / 'woundview.sqlite'}?mode=ro", uri=True)
@@ -319,9 +346,10 @@ def check_store(data: Path) -> None:
                           "JOIN wounds w ON w.id = v.wound_id JOIN patients p ON p.id = w.patient_id "
                           "WHERE p.pseudonym = 'P-0042' AND w.label = 'sacrum-1' ORDER BY m.version").fetchall()
         # every version kept; the shown (automatic) one saved last, so it is the visit's current one
-        assert [r[0] for r in rows] == [1, 2, 3], rows
-        assert [r[1].split(":")[0] for r in rows] == ["app version 2", "app version 3", "app version 1"], rows
-        assert rows[2][1] == "app version 1: automatic"
+        assert [r[0] for r in rows] == list(range(1, versions + 1)), rows
+        assert [r[1].split(":")[0] for r in rows] == [f"app version {i}" for i in range(2, versions + 1)] + \
+            ["app version 1"], rows
+        assert rows[-1][1] == "app version 1: automatic"
         audit = db.execute("SELECT action, actor, role, origin FROM audit_log ORDER BY id").fetchall()
     finally:
         db.close()

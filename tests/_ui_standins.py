@@ -147,6 +147,6 @@ def standin_load(folder: Path) -> StandinResult:
     d = json.loads((Path(folder) / "measurements.json").read_text())
     m = Measurements(**{k: d[k] for k in ("perimeter_mm", "area_mm2", "length_mm", "width_mm", "max_depth_mm",
                                           "mean_depth_mm", "volume_mm3")},
-                     quality=Quality(d["quality"]["status"], d["quality"]["reasons"]))
+                     quality=Quality.from_dict(d["quality"]))
     f = synthetic_frame(0)
     return StandinResult(m, {0: disk_mask()}, [f], K)

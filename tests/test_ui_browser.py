@@ -139,10 +139,17 @@ def expect_version(page, pattern, timeout_ms: float) -> None:
 def measurements_on(page) -> dict[str, str]:
     table = page.locator("[data-testid=measurements]").first
     rows = {}
-    for tr in table.locator("tr").all():
-        th, td = tr.locator("th").inner_text(), tr.locator("td").inner_text()
+    for tr in table.locator("tr:not(.why)").all():  # a number's row; a note row below says why it is not ok
+        th, td = tr.locator("th").inner_text(), tr.locator("td.num").inner_text()
         rows[th.strip()] = td.strip()
     return rows
+
+
+def statuses_on(page) -> dict[str, str]:
+    """Each number row's own status as the page shows it (data-status), by the numbers (data-keys) it shows."""
+    table = page.locator("[data-testid=measurements]").first
+    return {tr.get_attribute("data-keys"): tr.get_attribute("data-status")
+            for tr in table.locator("tr:not(.why)").all()}
 
 
 def number(text: str) -> float:
@@ -203,6 +210,7 @@ def test_operator_and_viewer_in_chromium(served):
             expect(table).to_be_visible(timeout=30000)
             expect(op.get_by_text("Keyframe 1 (frame", exact=False).first).to_be_visible(timeout=30000)
             shown = measurements_on(op)
+            shown_status = statuses_on(op)
             area0 = number(shown["Area (mm²)"])
             dismiss_notifications(op)
             shot(op, "05-result-portrait")
@@ -329,7 +337,7 @@ def test_operator_and_viewer_in_chromium(served):
             shot(vw2, "14-about-portrait")
             print(f"result seen {seen_after_s:.1f} s after Capture was pressed")
             if cli is not None:
-                check_equal_to_cli(cli, shown)
+                check_equal_to_cli(cli, shown, shown_status)
         finally:
             if cli is not None and cli[0].poll() is None:
                 cli[0].kill()
@@ -374,8 +382,9 @@ def start_cli_measure(served: dict):
     return proc, out
 
 
-def check_equal_to_cli(cli, shown: dict[str, str]) -> None:
-    """`woundview measure` on the frames the app saved gives the numbers on screen, digit for digit."""
+def check_equal_to_cli(cli, shown: dict[str, str], shown_status: dict[str, str]) -> None:
+    """`woundview measure` on the frames the app saved gives the numbers on screen, digit for digit, and each
+    row's status on screen is the worst of its numbers' own statuses in measurements.json."""
     proc, out = cli
     _, err = proc.communicate(timeout=300)
     assert proc.returncode in (0, 1), err[-2000:]
@@ -384,7 +393,7 @@ def check_equal_to_cli(cli, shown: dict[str, str]) -> None:
     from woundview.ui.app import measurement_html
 
     m = Measurements(**{k: doc[k] for k in MEASUREMENT_KEYS}, uncertainty=doc.get("uncertainty", {}),
-                     quality=Quality(**doc["quality"]))
+                     quality=Quality.from_dict(doc["quality"]))
 
     class _RV:
         measurements = m
@@ -392,3 +401,9 @@ def check_equal_to_cli(cli, shown: dict[str, str]) -> None:
     html = measurement_html(_RV(), "x", None)
     for label, value in shown.items():
         assert value in html, f"{label}: app shows {value!r}, woundview measure gives a different number"
+    order = ("ok", "low_confidence", "rejected")
+    q = m.quality
+    assert set(shown_status) and all(shown_status)
+    for keys, status in shown_status.items():
+        want = max((q.status_of(k) for k in keys.split()), key=order.index) if q.status != "rejected" else "rejected"
+        assert status == want, f"row {keys}: app shows {status}, measurements.json says {want}"

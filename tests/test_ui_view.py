@@ -188,3 +188,129 @@ def test_zoomed_keyframe_tap_in_the_view(view):
     assert v.c.result.number == 2 and v.c.result.label == "removed a region on image 1"
     assert not v.c.result.view.keyframes[0].mask.any() and v.c.result.view.keyframes[1].mask.any()
     assert not v.btn_kf_zoom.visible and "keyframe" not in v.tap_md.content
+
+
+# -- each number's own status in the result panel ---------------------------------------------------------
+NO_DEPTH = "no measurable depth: the deepest point (0.00 mm) is below the detection limit (1.51 mm)"
+
+
+def flat_quality():
+    """A flat wound's verdict: only the depths, the volume and the box depth low_confidence."""
+    from woundview.measurement import DEPTH_KEYS
+    from woundview.types import Quality
+
+    q = Quality()
+    q.downgrade("low_confidence", NO_DEPTH, DEPTH_KEYS)
+    return q
+
+
+def flat_measure(capture, **kw):
+    out = standin_measure(capture, **kw)
+    out.measurements.box_length_mm, out.measurements.box_width_mm, out.measurements.box_depth_mm = 40.0, 40.0, 0.2
+    out.measurements.quality = flat_quality()
+    return out
+
+
+def panel_rows(content: str) -> list[dict]:
+    """The measurement table's rows as the browser gets them: {"keys", "status", "th", "cells", "why"}; a note row
+    (class "why") is attached to the number row above it."""
+    from html.parser import HTMLParser
+
+    rows: list[dict] = []
+
+    class P(HTMLParser):
+        cell = None
+
+        def handle_starttag(self, tag, attrs):
+            a = dict(attrs)
+            if tag == "tr":
+                self.cur = {"keys": a.get("data-keys", "").split(), "status": a.get("data-status"),
+                            "why_row": "why" in a.get("class", "").split(), "th": "", "cells": []}
+                rows.append(self.cur)
+            elif tag in ("th", "td"):
+                self.cell = tag
+                if tag == "td":
+                    self.cur["cells"].append("")
+
+        def handle_endtag(self, tag):
+            if tag in ("th", "td"):
+                self.cell = None
+
+        def handle_data(self, data):
+            if self.cell == "th":
+                self.cur["th"] += data
+            elif self.cell == "td":
+                self.cur["cells"][-1] += data
+
+    P().feed(content.split("<table", 1)[1])
+    out = []
+    for r in rows:
+        if r["why_row"]:
+            assert out and out[-1]["keys"] == r["keys"] and out[-1]["why"] is None, "a note row follows its number"
+            out[-1]["why"] = r["cells"][0]
+        else:
+            out.append({**r, "why": None})
+    return out
+
+
+def test_a_flat_wounds_panel_marks_only_its_depth_numbers_with_the_reason(tmp_path):
+    viser = pytest.importorskip("viser")
+    from woundview.measurement import DEPTH_KEYS
+
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    try:
+        c = AppController(measure=flat_measure, view=standin_view, remeasure=standin_remeasure, load=standin_load,
+                          data_dir=tmp_path, intrinsics=K, replay=True, capture=CaptureConfig(max_frames=12),
+                          background=lambda fn: fn())
+        v = View(server, c, operator=True, about_html="")
+        assert c.start_capture("tablet").ok
+        for i in list(range(12)) + [0]:
+            c.on_frame(synthetic_frame(i))
+        assert c.stage == "result", c.message
+        content = v.measure_html.content
+    finally:
+        server.stop()
+    q = flat_quality()
+    rows = panel_rows(content)
+    by_keys = {tuple(r["keys"]): r for r in rows}
+    # every number has a row, each row's status is its own numbers' worst
+    assert {k for r in rows for k in r["keys"]} == set(q.by_measure)
+    for r in rows:
+        want = "low_confidence" if set(r["keys"]) & set(DEPTH_KEYS) else "ok"
+        assert r["status"] == want, r
+        if want == "ok":
+            assert r["why"] is None, r  # an ok number carries no mark
+        else:
+            assert r["why"].startswith("⚠ ") and "Low confidence" in r["why"] and "no measurable depth [1]" in r["why"]
+            assert "1.51 mm" not in r["why"]  # the rule is named, the figures stay in the list above
+    assert by_keys[("area_mm2",)]["status"] == "ok" and by_keys[("perimeter_mm",)]["status"] == "ok"
+    assert by_keys[("max_depth_mm",)]["status"] == "low_confidence"
+    # the combined rows name which of their numbers is in doubt: the depth, not the length or width
+    for keys in (("length_mm", "width_mm", "max_depth_mm"), ("box_length_mm", "box_width_mm", "box_depth_mm")):
+        why = by_keys[keys]["why"]
+        assert why == "⚠ D: Low confidence — no measurable depth [1]", why
+    # the overall verdict lists the reason in full, as reason 1
+    head = content.split("<table", 1)[0]
+    assert "Quality: Low confidence" in head and f"<ol><li>{NO_DEPTH}</li></ol>" in head
+
+
+def test_reopened_results_keep_each_numbers_status(tmp_path):
+    """measurements.json's quality.by_measure survives reopening (the app's loader and the stand-in's)."""
+    import json
+
+    from woundview.types import Measurements, Quality
+    from woundview.ui.pipeline import SavedResult
+
+    m = Measurements(perimeter_mm=120.0, area_mm2=900.0, length_mm=40.0, width_mm=30.0, max_depth_mm=0.3,
+                     mean_depth_mm=0.1, volume_mm3=20.0, quality=flat_quality())
+    (tmp_path / "measurements.json").write_text(m.to_json())
+    for q in (SavedResult(tmp_path).measurements.quality, standin_load(tmp_path).measurements.quality):
+        assert q.status == "low_confidence" and q.reasons == [NO_DEPTH]
+        assert q.to_dict() == flat_quality().to_dict()
+        assert q.status_of("area_mm2") == "ok" and q.status_of("max_depth_mm") == "low_confidence"
+    # an older file without by_measure: every number takes the overall verdict
+    old = Quality("low_confidence", ["surface-fit residual high (0.80 mm)"]).to_dict()
+    del old["by_measure"]
+    (tmp_path / "measurements.json").write_text(json.dumps({**m.to_dict(), "quality": old}))
+    q = SavedResult(tmp_path).measurements.quality
+    assert {q.status_of(k) for k in q.by_measure} == {"low_confidence"}

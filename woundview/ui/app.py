@@ -15,13 +15,14 @@ from __future__ import annotations
 import html
 import logging
 import math
+import re
 import threading
 import time
 from typing import Any, Callable
 
 import numpy as np
 
-from ..types import MEASUREMENT_KEYS
+from ..types import MEASUREMENT_KEYS, worse_status
 from .access import AccessGate
 from .controller import AppController, Reply, ResultView
 from .live import overlay_mask, resize_width
@@ -69,31 +70,83 @@ def fmt(v: float | None, u: float | None, scale: float, digits: int) -> str:
     return s
 
 
+STATUS_WORDS = {"ok": "OK", "low_confidence": "Low confidence", "rejected": "Rejected"}
+#: the numbers of the two combined rows, as their letters
+_LWD_KEYS = (("L", "length_mm"), ("W", "width_mm"), ("D", "max_depth_mm"))
+_BOX_KEYS = (("L", "box_length_mm"), ("W", "box_width_mm"), ("D", "box_depth_mm"))
+
+
+def reason_head(reason: str, limit: int = 60) -> str:
+    """A reason's rule, without its figures: the text before the first ':', ';' or ' (' (e.g. "no measurable
+    depth"), at most ``limit`` characters."""
+    head = re.split(r":|;| \(", reason, maxsplit=1)[0].strip()
+    return head if len(head) <= limit else head[:limit - 1].rstrip() + "…"
+
+
+def row_quality(q, keys: tuple[tuple[str, str], ...], overall: list[str]) -> tuple[str, str]:
+    """(worst status, note) of one table row showing the numbers ``keys`` ((letter, key) pairs; one pair for a
+    plain row).  The note is empty for a row whose numbers are all ok; otherwise it says the status, each
+    reason's rule and its number in the list above the table, and — when the row's numbers differ — which of
+    them (the L × W × D row of a flat wound: "D: Low confidence — no measurable depth [1]")."""
+    def one(k: str) -> str:
+        st = q.status_of(k)
+        if st == "ok":
+            return "OK"
+        parts = [f"{reason_head(r)} [{overall.index(r) + 1}]" if r in overall else reason_head(r)
+                 for r in q.reasons_of(k)]
+        return STATUS_WORDS[st] + (" — " + "; ".join(parts) if parts else "")
+
+    worst = "ok"
+    for _, k in keys:
+        worst = worse_status(worst, q.status_of(k))
+    if worst == "ok":
+        return "ok", ""
+    texts = [one(k) for _, k in keys]
+    if len(set(texts)) == 1:
+        return worst, texts[0]
+    groups: dict[str, list[str]] = {}
+    for (letter, _), t in zip(keys, texts):
+        groups.setdefault(t, []).append(letter)
+    return worst, " · ".join(f"{', '.join(letters)}: {t}" for t, letters in groups.items() if t != "OK")
+
+
 def measurement_html(rv: ResultView, version_label: str, processing_s: float | None) -> str:
+    """The result panel: the overall verdict with its reasons (numbered), then one row per number.  A row whose
+    own status is not ok (``quality.by_measure``) is tinted and followed by a note with its status and the rule
+    of each reason that lowered it; an ok row carries no mark.  A rejected result has no numbers and no notes."""
     m = rv.measurements
     q = m.quality
     reasons = "".join(f"<li>{html.escape(r)}</li>" for r in q.reasons)
     status_word = {"ok": "OK", "low_confidence": "Low confidence", "rejected": "Rejected — retake"}[q.status]
     unc = m.uncertainty or {}
     rows = []
+
+    def row(label: str, value: str, keys: tuple[tuple[str, str], ...]) -> None:
+        st, note = row_quality(q, keys, q.reasons) if q.status != "rejected" else ("rejected", "")
+        names = " ".join(k for _, k in keys)
+        rows.append(f"<tr class='q-{st}' data-keys='{names}' data-status='{st}'><th>{label}</th>"
+                    f"<td class='num'>{value}</td></tr>")
+        if note:
+            rows.append(f"<tr class='why q-{st}' data-keys='{names}' data-status='{st}'>"
+                        f"<td colspan='2'>⚠ {html.escape(note)}</td></tr>")
+
     lwd = "—"
     if m.length_mm is not None and m.width_mm is not None:
         depth = m.max_depth_mm if m.max_depth_mm is not None else 0.0
         lwd = f"{m.length_mm / 10:.1f} × {m.width_mm / 10:.1f} × {depth / 10:.1f} cm"
-    rows.append(f"<tr><th>L × W × D</th><td class='num'>{lwd}</td></tr>")
+    row("L × W × D", lwd, _LWD_KEYS)
     for label, key, unit, scale in ROWS:
         digits = 2 if unit in ("cm²", "cm³") else (0 if unit == "mm²" else 1)
-        rows.append(f"<tr><th>{label} ({unit})</th><td class='num'>"
-                    f"{fmt(getattr(m, key), unc.get(key), scale, digits)}</td></tr>")
+        row(f"{label} ({unit})", fmt(getattr(m, key), unc.get(key), scale, digits), (("", key),))
     if m.box_length_mm is not None:
-        rows.append(f"<tr><th>Box L × W × D (mm)</th><td class='num'>{m.box_length_mm:.1f} × "
-                    f"{(m.box_width_mm or 0):.1f} × {(m.box_depth_mm or 0):.1f}</td></tr>")
+        row("Box L × W × D (mm)", f"{m.box_length_mm:.1f} × {(m.box_width_mm or 0):.1f} × "
+                                  f"{(m.box_depth_mm or 0):.1f}", _BOX_KEYS)
     extra = f"<p>Version: {html.escape(version_label)}"
     if processing_s is not None:
         extra += f" · processing {processing_s:.1f} s"
     extra += "</p>"
     return (f"<div class='woundview-measure'><div class='woundview-status {q.status}' data-testid='quality'>"
-            f"<b>Quality: {status_word}</b>{'<ul>' + reasons + '</ul>' if reasons else ''}</div>"
+            f"<b>Quality: {status_word}</b>{'<ol>' + reasons + '</ol>' if reasons else ''}</div>"
             f"<table data-testid='measurements'>{''.join(rows)}</table>{extra}</div>")
 
 

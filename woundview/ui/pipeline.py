@@ -171,12 +171,11 @@ class SavedResult:
         d = json.loads((self.folder / "measurements.json").read_text())
         from ..types import MEASUREMENT_KEYS, Measurements
 
-        q = d.get("quality") or {}
         extra = {k: v for k, v in d.items() if k not in MEASUREMENT_KEYS and k not in
                  ("schema", "uncertainty", "quality", "area_sdc_mm2")}
         self.measurements = Measurements(**{k: d.get(k) for k in MEASUREMENT_KEYS},
                                          uncertainty=d.get("uncertainty") or {}, area_sdc_mm2=d.get("area_sdc_mm2"),
-                                         quality=Quality(q.get("status", "ok"), list(q.get("reasons", []))),
+                                         quality=Quality.from_dict(d.get("quality") or {}),
                                          extra=extra)
         self.mesh = Mesh.load_ply(self.folder / "mesh.ply") if (self.folder / "mesh.ply").is_file() else None
         b = self.folder / "boundary.json"

@@ -91,6 +91,40 @@ def shot(page, name: str) -> None:
             print(f"screenshot {name} skipped: {exc}")
 
 
+#: a 3D-view pixel counts as drawn when a channel differs from the white background by more than this
+DRAWN_LEVEL = 40
+#: PANEL_WIDTH_PX of woundview.ui.app plus a margin: the panel docked at the right covers that much of the canvas
+PANEL_COVER_PX = 380
+
+
+def drawn_fraction(page) -> float:
+    """The fraction of the visible 3D view's pixels that are not background: its middle half in height (clear of
+    notifications and the title bar), left of the docked panel, sampled from a screenshot of that region."""
+    import cv2
+    import numpy as np
+
+    box = page.locator("canvas[data-engine]").first.bounding_box()
+    width = min(box["width"], page.viewport_size["width"] - PANEL_COVER_PX) - box["x"]
+    clip = {"x": box["x"], "y": box["y"] + box["height"] * 0.25, "width": width, "height": box["height"] * 0.5}
+    png = page.screenshot(clip=clip, timeout=60000, animations="disabled")
+    img = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)
+    return float((np.abs(img.astype(np.int16) - 255).max(axis=2) > DRAWN_LEVEL).mean())
+
+
+def expect_drawn(page, what: str, timeout_s: float = 90.0) -> float:
+    """Wait until the 3D view shows something (at least a quarter of its pixels drawn); fail with ``what`` if it
+    stays blank.  A wait, not a timing: software WebGL on a loaded runner may take long over a new mesh."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        frac = drawn_fraction(page)
+        if frac >= 0.25 or time.monotonic() > deadline:
+            break
+        time.sleep(2.0)
+    print(f"3D view drawn at {what}: {100 * frac:.0f} % of its pixels")
+    assert frac >= 0.25, f"the 3D view is blank at {what} ({100 * frac:.1f} % of its pixels drawn)"
+    return frac
+
+
 def dismiss_notifications(page) -> None:
     """Close viser's notices (e.g. "Software WebGL rendering detected") so they cover nothing."""
     close = page.locator(".mantine-Notification-closeButton")
@@ -213,6 +247,7 @@ def test_operator_and_viewer_in_chromium(served):
             shown_status = statuses_on(op)
             area0 = number(shown["Area (mm²)"])
             dismiss_notifications(op)
+            expect_drawn(op, "the result")
             shot(op, "05-result-portrait")
             op.set_viewport_size(LANDSCAPE)
             shot(op, "04-result-landscape")
@@ -310,12 +345,19 @@ def test_operator_and_viewer_in_chromium(served):
             expect(status).to_contain_text("Reopened: patient P-0042, wound sacrum-1", timeout=30000)
             open_tab(op, "Result")
             expect(op.get_by_text("Keyframe 1 (frame", exact=False).first).to_be_visible(timeout=30000)
+            # the reopened version's own panel (a reopened version has no processing time), each number's status
+            # as when it was measured
+            expect(op.get_by_text(re.compile(r"^Version: \d — automatic$"))).to_be_visible(timeout=60000)
+            assert statuses_on(op) == shown_status and measurements_on(op) == shown
+            dismiss_notifications(op)
+            expect_drawn(op, "the reopened visit")
             shot(op, "11-reopened")
 
             # history and an export download
             open_tab(op, "History")
             expect(op.get_by_text("Wound sacrum-1 of patient P-0042")).to_be_visible(timeout=30000)
             expect(op.get_by_text("Area over visits (cm²)")).to_be_visible(timeout=30000)
+            expect_drawn(op, "the History tab")
             shot(op, "12-history-portrait")
             with op.expect_download(timeout=120000) as dl:
                 op.get_by_role("button", name="Download export").click()

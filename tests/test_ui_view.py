@@ -314,3 +314,24 @@ def test_reopened_results_keep_each_numbers_status(tmp_path):
     (tmp_path / "measurements.json").write_text(json.dumps({**m.to_dict(), "quality": old}))
     q = SavedResult(tmp_path).measurements.quality
     assert {q.status_of(k) for k in q.by_measure} == {"low_confidence"}
+
+
+def test_the_shown_mesh_stays_until_the_next_one_is_ready(view):
+    """Decimating a large mesh for browsers takes seconds: the shown version's mesh must stay in the scene
+    meanwhile (removing it first left the 3D view empty, e.g. while a reopened visit was prepared)."""
+    v = view
+    seen = []
+    make = v._browser_mesh
+
+    def watching(cur):
+        m = mesh_node(v)  # the mesh shown while the next one is made
+        seen.append((m, not m._impl.removed and m.visible))
+        return make(cur)
+
+    v._browser_mesh = watching
+    first = mesh_node(v)
+    v.c.select_version(1)  # the same version drawn again
+    assert v.c.correct_at_pixel(0, int(K.cx), int(K.cy), "remove").ok and v.c.result.number == 2  # a new one
+    second = seen[1][0]
+    assert [ok for _, ok in seen] == [True, True] and seen[0][0] is first and second is not first
+    assert first._impl.removed and second._impl.removed and mesh_node(v).visible  # each replaced once drawn

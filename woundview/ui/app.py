@@ -487,6 +487,14 @@ class View:
         if cur is None:
             return
         rv = cur.view
+        import trimesh
+
+        # the slow part first (decimating a large mesh takes seconds on 2 cores), while the shown nodes stay:
+        # removing them first left the 3D view empty for that long (a reopened visit, a new version)
+        verts, faces, colors = self._browser_mesh(cur)
+        tm = trimesh.Trimesh(verts, faces, process=False,
+                             vertex_colors=np.concatenate([colors, np.full((len(verts), 1), 255, np.uint8)], 1))
+        frustum_images = [resize_width(overlay_mask(kf.color, kf.mask), 160) for kf in rv.keyframes]
         with self._lock:
             self.measure_html.content = measurement_html(rv, f"{cur.number} — {cur.label}", cur.processing_s)
             self.version_md.content = version_text(c)
@@ -494,11 +502,6 @@ class View:
                 n.remove()
             self._result_nodes = []
             sc = self.server.scene
-            import trimesh
-
-            verts, faces, colors = self._browser_mesh(cur)
-            tm = trimesh.Trimesh(verts, faces, process=False,
-                                 vertex_colors=np.concatenate([colors, np.full((len(verts), 1), 255, np.uint8)], 1))
             mesh_h = sc.add_mesh_trimesh("/world/result/mesh", tm)
             self._result_nodes.append(mesh_h)
             if self.operator:
@@ -521,9 +524,8 @@ class View:
                                                        position=tuple(a[0, 1].tolist())))
             K = rv.intrinsics
             fov = 2 * math.atan2(K.height / 2, K.fy)
-            for i, kf in enumerate(rv.keyframes):
+            for i, (kf, img) in enumerate(zip(rv.keyframes, frustum_images)):
                 T = np.asarray(kf.T_reference_keyframe, float)
-                img = resize_width(overlay_mask(kf.color, kf.mask), 160)
                 self._result_nodes.append(sc.add_camera_frustum(
                     f"/world/result/kf{i}", fov=fov, aspect=K.width / K.height, scale=0.02, image=img,
                     format="jpeg", wxyz=tf.SO3.from_matrix(T[:3, :3]).wxyz, position=T[:3, 3],
@@ -596,7 +598,7 @@ class View:
                 cam.position = eye(aspect, VIEW_FOV_RAD)
                 cam.look_at = look
             except Exception:  # noqa: BLE001 — a client that just left
-                log.debug("camera move failed", exc_info=True)
+                log.warning("camera move failed", exc_info=True)
 
     def _draw_keyframe_images(self, rv: ResultView) -> None:
         for h in self.kf_images:

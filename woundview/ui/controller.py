@@ -84,7 +84,7 @@ class ResultVersion:
     result: Any
     view: ResultView
     created: str
-    processing_s: float
+    processing_s: float | None  # None: reopened from the records store, which keeps no processing time
     masks: dict[int, np.ndarray] | None = None
 
 
@@ -528,7 +528,8 @@ class AppController:
                 folder = f"v{v.number}"
                 v.result.write(tmp / folder)
                 rows.append({"version": v.number, "label": v.label, "created": v.created,
-                             "processing_s": round(v.processing_s, 3), "folder": folder})
+                             "processing_s": None if v.processing_s is None else round(v.processing_s, 3),
+                             "folder": folder})
             if self.capture is not None:
                 from ..sources.folder import write_capture_folder
 
@@ -602,7 +603,7 @@ class AppController:
         with self._lock:
             if self.busy:
                 return Reply(False, "A capture is running; reopen when it has finished.")
-            self.versions = [ResultVersion(i + 1, label, res, view, str(row.get("created_at", "")), 0.0)
+            self.versions = [ResultVersion(i + 1, label, res, view, str(row.get("created_at", "")), None)
                              for i, (row, label, res, view) in enumerate(loaded)]
             self.current = len(self.versions) - 1  # the visit's current version
             self.correction_note = ""

@@ -15,7 +15,7 @@ from _ui_standins import K, standin_load, standin_measure, standin_remeasure, st
 from woundview.records.history import HistoryPoint, compute_history  # noqa: E402
 from woundview.types import Mesh  # noqa: E402
 from woundview.ui.app import BROWSER_MAX_FACES, WOUND_TINT, browser_mesh, history_markdown  # noqa: E402
-from woundview.ui.controller import AppController, CaptureConfig, KeyframeView, ResultView  # noqa: E402
+from woundview.ui.controller import AppController, app_order, CaptureConfig, KeyframeView, ResultView  # noqa: E402
 from woundview.ui.pipeline import bed_face_mask, saved_keyframes  # noqa: E402
 from woundview.ui.records import AppRecords, write_keyframe_images  # noqa: E402
 
@@ -77,11 +77,45 @@ def test_save_into_the_store_and_reopen_with_keyframes(tmp_path, records):
 
     c2 = captured(tmp_path, records)
     assert c2.reopen_saved(rows[0]["key"]).ok, c2.message
-    assert [v.label for v in c2.versions] == ["removed a region on image 1", "automatic"]
-    assert [v.view.measurements.area_mm2 for v in c2.versions] == pytest.approx(areas)
-    assert c2.result.label == "automatic" and c2.session_ids == ("P-001", "heel") and c2.wound_id == c.wound_id
+    # each version keeps the number it had before saving, though the store holds them in the saved order
+    assert [(v.number, v.label) for v in c2.versions] == [(1, "automatic"), (2, "removed a region on image 1")]
+    assert [v.view.measurements.area_mm2 for v in c2.versions] == pytest.approx(areas[::-1])
+    assert c2.result.label == "automatic" and c2.result.number == 1  # the visit's current, as saved
+    assert c2.session_ids == ("P-001", "heel") and c2.wound_id == c.wound_id
+    assert c2.select_version(2).ok and c2.result.label == "removed a region on image 1"
     hist = records.history(c.wound_id)
     assert len([p for p in hist.points if p.usable]) == 1
+
+
+def test_reopened_versions_keep_their_numbers_whichever_was_shown(tmp_path, records):
+    actor, _ = records.sign_in("nurse1", "2468", "127.0.0.1")
+    saved = {}
+    for shown in (1, 2, 3):
+        c = captured(tmp_path, records)
+        assert c.correct_at_pixel(0, int(K.cx), int(K.cy), "remove").ok
+        assert c.correct_at_pixel(0, int(K.cx), int(K.cy), "add").ok
+        assert len(c.versions) == 3
+        before = [(v.number, v.label, v.view.measurements.area_mm2) for v in c.versions]
+        c.select_version(shown)
+        assert c.save("P-002", "sacrum", actor=actor).ok, c.message
+        saved[shown] = (c.saved_visit, before)
+    stored = [v["reason"].split(":")[0] for v in records.store.measurement_versions(saved[1][0])]
+    assert stored == ["app version 2", "app version 3", "app version 1"]  # the store's order is not the app's
+    for shown, (visit, before) in saved.items():
+        c2 = captured(tmp_path, records)
+        assert c2.reopen_saved(visit).ok, c2.message
+        assert [(v.number, v.label) for v in c2.versions] == [b[:2] for b in before]
+        assert [v.view.measurements.area_mm2 for v in c2.versions] == pytest.approx([b[2] for b in before])
+        assert c2.result.number == shown
+        assert c2.versions[0].label == "automatic"
+
+
+def test_app_order_falls_back_to_the_stores_order():
+    rows = [({"app_version": 2},), ({"app_version": 3},), ({"app_version": 1},)]
+    assert app_order(rows) == [2, 0, 1]
+    assert app_order([({"app_version": None},), ({"app_version": 1},)]) == [0, 1]  # an imported session
+    assert app_order([({"app_version": 1},), ({"app_version": 1},)]) == [0, 1]  # not distinct
+    assert app_order([({},)]) == [0]
 
 
 def test_keyframe_images_round_trip(tmp_path):

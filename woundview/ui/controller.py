@@ -88,6 +88,18 @@ class ResultVersion:
     masks: dict[int, np.ndarray] | None = None
 
 
+def app_order(rows: list) -> list[int]:
+    """The indices of a stored visit's versions (``rows[i][0]`` each, in the store's order) in the app's
+    numbering: by ``app_version`` where every version has a distinct one from 1 to n, else the store's order.
+
+    The app saves the shown version last (the visit's current), so the store's order differs from the
+    app's whenever a version other than the newest was shown; reopened, each version keeps its number."""
+    nums = [r[0].get("app_version") for r in rows]
+    if sorted(n for n in nums if isinstance(n, int)) == list(range(1, len(rows) + 1)):
+        return sorted(range(len(rows)), key=lambda i: nums[i])
+    return list(range(len(rows)))
+
+
 @dataclass(frozen=True)
 class CaptureConfig:
     #: frames in a guided sweep before it ends by itself (a replay source ends at its own last frame)
@@ -603,9 +615,10 @@ class AppController:
         with self._lock:
             if self.busy:
                 return Reply(False, "A capture is running; reopen when it has finished.")
+            order = app_order(loaded)
             self.versions = [ResultVersion(i + 1, label, res, view, str(row.get("created_at", "")), None)
-                             for i, (row, label, res, view) in enumerate(loaded)]
-            self.current = len(self.versions) - 1  # the visit's current version
+                             for i, (row, label, res, view) in enumerate(loaded[j] for j in order)]
+            self.current = order.index(len(loaded) - 1)  # the visit's current version: the store's last
             self.correction_note = ""
             self.stage = "result"
             self.capture = None

@@ -9,6 +9,7 @@ the client's address), so the store's audit log says who did what from where.
 from __future__ import annotations
 
 import logging
+import re
 import shutil
 import tempfile
 from dataclasses import dataclass
@@ -20,6 +21,8 @@ import numpy as np
 from ..errors import InputError, WoundviewError
 
 log = logging.getLogger(__name__)
+
+_APP_VERSION = re.compile(r"app version (\d+):")
 
 EXPORT_FORMATS = {  # format → (file suffix, MIME type)
     "report": (".html", "text/html"),
@@ -195,6 +198,7 @@ class AppRecords:
 
         out = []
         for row in self.store.measurement_versions(visit_id):
+            row["app_version"] = self._app_version(row)
             folder = Path(work) / f"v{row['version']}"
             if folder.exists():
                 shutil.rmtree(folder)
@@ -209,6 +213,27 @@ class AppRecords:
                 shutil.copyfile(path, dest)
             out.append((row, folder))
         return out
+
+    def _app_version(self, row: dict) -> int | None:
+        """The number the app gave this version when it was saved (the automatic one is 1), or None.
+
+        The store numbers a visit's versions in the order they were saved, and the app saves the shown
+        version last (so it is the visit's current), so the store's number is not the app's: the app's
+        is kept in the capture's ``source`` (``app_version``) and in the reason (``app version N: …``)."""
+        source = None
+        if row.get("capture_id") is not None:
+            try:
+                source = self.store.capture(row["capture_id"]).get("source")
+            except WoundviewError:
+                source = None
+        n = source.get("app_version") if isinstance(source, dict) else None
+        if n is None:
+            m = _APP_VERSION.match(row.get("reason") or "")
+            n = m.group(1) if m else None
+        try:
+            return int(n) if n is not None else None
+        except (TypeError, ValueError):
+            return None
 
     def wound_of_visit(self, visit_id: int) -> int:
         return int(self.store.visit(visit_id)["wound_id"])

@@ -4,6 +4,8 @@ after taps — the "Tap mode" line, and a correction refused because it would re
 from __future__ import annotations
 
 import sys
+from contextlib import contextmanager
+from html import escape as html_escape
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -17,20 +19,39 @@ from woundview.ui.app import R_WORLD_CAMERA, View, tap_mode_text  # noqa: E402
 from woundview.ui.controller import AppController, CaptureConfig  # noqa: E402
 
 
-@pytest.fixture
-def view(tmp_path):
-    viser = pytest.importorskip("viser")
-    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
-    c = AppController(measure=standin_measure, view=standin_view, remeasure=standin_remeasure, load=standin_load,
-                      data_dir=tmp_path, intrinsics=K, replay=True, capture=CaptureConfig(max_frames=12),
-                      background=lambda fn: fn())
-    v = View(server, c, operator=True, about_html="")
+def stand_in_controller(tmp_path, *, measure=standin_measure, remeasure=standin_remeasure) -> AppController:
+    """The app's controller on the stand-in pipeline, replaying 12 synthetic frames, work done inline."""
+    return AppController(measure=measure, view=standin_view, remeasure=remeasure, load=standin_load,
+                         data_dir=tmp_path, intrinsics=K, replay=True, capture=CaptureConfig(max_frames=12),
+                         background=lambda fn: fn())
+
+
+def sweep(c: AppController) -> None:
+    """A capture of the 12 frames (and the first again, which ends the replay)."""
     assert c.start_capture("tablet").ok
     for i in list(range(12)) + [0]:
         c.on_frame(synthetic_frame(i))
-    assert c.stage == "result", c.message
-    yield v
-    server.stop()
+
+
+@contextmanager
+def operator_view(tmp_path, **pipeline):
+    """The operator's view on a real viser server, its capture measured (``pipeline``: measure=, remeasure=)."""
+    viser = pytest.importorskip("viser")
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    try:
+        c = stand_in_controller(tmp_path, **pipeline)
+        v = View(server, c, operator=True, about_html="")
+        sweep(c)
+        assert c.stage == "result", c.message
+        yield v
+    finally:
+        server.stop()
+
+
+@pytest.fixture
+def view(tmp_path):
+    with operator_view(tmp_path) as v:
+        yield v
 
 
 def event(**kw):
@@ -112,12 +133,8 @@ def test_a_correction_the_pipeline_rejects_is_not_a_version(tmp_path):
                                                                      "every keyframe"]))
         return out
 
-    c = AppController(measure=standin_measure, view=standin_view, remeasure=rejecting, load=standin_load,
-                      data_dir=tmp_path, intrinsics=K, replay=True, capture=CaptureConfig(max_frames=12),
-                      background=lambda fn: fn())
-    assert c.start_capture("tablet").ok
-    for i in list(range(12)) + [0]:
-        c.on_frame(synthetic_frame(i))
+    c = stand_in_controller(tmp_path, remeasure=rejecting)
+    sweep(c)
     r = c.correct_at_pixel(0, int(K.cx), int(K.cy), "remove")
     assert not r.ok and "cut by the image border" in r.message and "Version 1 stays shown" in r.message
     assert len(c.versions) == 1 and c.stage == "result" and c.correction_note == r.message
@@ -212,8 +229,8 @@ def flat_measure(capture, **kw):
 
 
 def panel_rows(content: str) -> list[dict]:
-    """The measurement table's rows as the browser gets them: {"keys", "status", "th", "cells", "why"}; a note row
-    (class "why") is attached to the number row above it."""
+    """The measurement table's rows as the browser gets them: {"keys", "status", "th", "cells", "refs", "why"};
+    a note row (class "why") is attached to the number row above it."""
     from html.parser import HTMLParser
 
     rows: list[dict] = []
@@ -225,10 +242,12 @@ def panel_rows(content: str) -> list[dict]:
             a = dict(attrs)
             if tag == "tr":
                 self.cur = {"keys": a.get("data-keys", "").split(), "status": a.get("data-status"),
-                            "why_row": "why" in a.get("class", "").split(), "th": "", "cells": []}
+                            "why_row": "why" in a.get("class", "").split(), "th": "", "cells": [], "refs": []}
                 rows.append(self.cur)
             elif tag in ("th", "td"):
                 self.cell = tag
+                if tag == "th":  # the reasons said once above the table that lowered this row's numbers
+                    self.cur["refs"] = [int(x) for x in (a.get("data-refs") or "").split(",") if x]
                 if tag == "td":
                     self.cur["cells"].append("")
 
@@ -254,22 +273,10 @@ def panel_rows(content: str) -> list[dict]:
 
 
 def test_a_flat_wounds_panel_marks_only_its_depth_numbers_with_the_reason(tmp_path):
-    viser = pytest.importorskip("viser")
     from woundview.measurement import DEPTH_KEYS
 
-    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
-    try:
-        c = AppController(measure=flat_measure, view=standin_view, remeasure=standin_remeasure, load=standin_load,
-                          data_dir=tmp_path, intrinsics=K, replay=True, capture=CaptureConfig(max_frames=12),
-                          background=lambda fn: fn())
-        v = View(server, c, operator=True, about_html="")
-        assert c.start_capture("tablet").ok
-        for i in list(range(12)) + [0]:
-            c.on_frame(synthetic_frame(i))
-        assert c.stage == "result", c.message
+    with operator_view(tmp_path, measure=flat_measure) as v:
         content = v.measure_html.content
-    finally:
-        server.stop()
     q = flat_quality()
     rows = panel_rows(content)
     by_keys = {tuple(r["keys"]): r for r in rows}
@@ -278,6 +285,7 @@ def test_a_flat_wounds_panel_marks_only_its_depth_numbers_with_the_reason(tmp_pa
     for r in rows:
         want = "low_confidence" if set(r["keys"]) & set(DEPTH_KEYS) else "ok"
         assert r["status"] == want, r
+        assert r["refs"] == [], r  # a reason of a few numbers is noted on their rows, not referred to
         if want == "ok":
             assert r["why"] is None, r  # an ok number carries no mark
         else:
@@ -291,7 +299,71 @@ def test_a_flat_wounds_panel_marks_only_its_depth_numbers_with_the_reason(tmp_pa
         assert why == "⚠ D: Low confidence — no measurable depth [1]", why
     # the overall verdict lists the reason in full, as reason 1
     head = content.split("<table", 1)[0]
-    assert "Quality: Low confidence" in head and f"<ol><li>{NO_DEPTH}</li></ol>" in head
+    assert "Quality: Low confidence" in head
+    assert f"<ol><li>{NO_DEPTH} <span class='scope'>— max depth, mean depth, volume, box D</span></li></ol>" in head
+
+
+EDGE = ("the segmentation model is unsure of the wound's edge: 16 % of the mask's area has a wound probability "
+        "between 0.25 and 0.75 (median keyframe; keyframe 0: 17 %; limit 10 %)")
+FIT = "surface-fit residual high (0.80 mm)"
+
+
+def broad_quality():
+    """The flat wound's verdict (reason 1, the depths), then the model's unsure edge (reason 2: every number
+    but the max depth) and a poor surface fit (reason 3: every number)."""
+    from woundview.pipeline.measure import EDGE_KEYS
+
+    q = flat_quality()
+    q.downgrade("low_confidence", EDGE, EDGE_KEYS)
+    q.downgrade("low_confidence", FIT)
+    return q
+
+
+def broad_measure(capture, **kw):
+    out = flat_measure(capture, **kw)
+    out.measurements.quality = broad_quality()
+    return out
+
+
+def test_reasons_of_most_numbers_are_said_once_and_their_rows_refer_to_them(tmp_path):
+    from woundview.types import worse_status
+
+    with operator_view(tmp_path, measure=broad_measure) as v:
+        content = v.measure_html.content
+    q = broad_quality()
+    assert q.reasons == [NO_DEPTH, EDGE, FIT] and q.status_of("max_depth_mm") == "low_confidence"
+    assert EDGE not in q.reasons_of("max_depth_mm")  # the edge spares the max depth
+    head = content.split("<table", 1)[0]
+    # each reason once, in the list above the table, with the numbers it lowered
+    for reason, scope in ((NO_DEPTH, "max depth, mean depth, volume, box D"),
+                          (EDGE, "every number but max depth"), (FIT, "every number")):
+        if reason != NO_DEPTH:  # no row repeats a broad reason's rule
+            assert content.count(html_escape(reason.split(":")[0].split(" (")[0])) == 1, reason
+        assert f"<li>{html_escape(reason)} <span class='scope'>— {scope}</span></li>" in head, reason
+    rows = panel_rows(content)
+    assert {k for r in rows for k in r["keys"]} == set(q.by_measure)
+    general = {EDGE: 2, FIT: 3}
+    for r in rows:
+        worst = "ok"
+        for k in r["keys"]:
+            worst = worse_status(worst, q.status_of(k))
+        assert r["status"] == worst == "low_confidence", r  # tinted: no number here is vouched for
+        # the row refers to each broad reason that lowered one of its numbers, by its number in the list
+        assert r["refs"] == sorted({general[x] for k in r["keys"] for x in q.reasons_of(k) if x in general}), r
+        depth = [k for k in r["keys"] if NO_DEPTH in q.reasons_of(k)]
+        if not depth:
+            assert r["why"] is None, r  # lowered only by reasons said above: no note, the tint and the refs
+        elif len(r["keys"]) == 1:
+            assert r["why"] == "⚠ Low confidence — no measurable depth [1]", r
+        else:
+            assert r["why"] == "⚠ D: Low confidence — no measurable depth [1]", r
+    by_keys = {tuple(r["keys"]): r for r in rows}
+    assert by_keys[("area_mm2",)]["refs"] == [2, 3] and by_keys[("area_mm2",)]["why"] is None
+    assert by_keys[("max_depth_mm",)]["refs"] == [3]
+    assert by_keys[("perimeter_mm",)]["refs"] == [2, 3]
+    # the style sheet draws the tint of a row that is not ok and the references after its label
+    css = (Path(__file__).parents[1] / "static" / "style.css").read_text()
+    assert "tr.q-low_confidence th" in css and "th[data-refs]::after" in css and "attr(data-refs)" in css
 
 
 def test_reopened_results_keep_each_numbers_status(tmp_path):

@@ -83,48 +83,92 @@ def reason_head(reason: str, limit: int = 60) -> str:
     return head if len(head) <= limit else head[:limit - 1].rstrip() + "…"
 
 
-def row_quality(q, keys: tuple[tuple[str, str], ...], overall: list[str]) -> tuple[str, str]:
-    """(worst status, note) of one table row showing the numbers ``keys`` ((letter, key) pairs; one pair for a
-    plain row).  The note is empty for a row whose numbers are all ok; otherwise it says the status, each
-    reason's rule and its number in the list above the table, and — when the row's numbers differ — which of
-    them (the L × W × D row of a flat wound: "D: Low confidence — no measurable depth [1]")."""
+#: each number's short name, for a reason's scope in the list above the table
+KEY_NAMES = {"area_mm2": "area", "perimeter_mm": "perimeter", "length_mm": "length", "width_mm": "width",
+             "max_depth_mm": "max depth", "mean_depth_mm": "mean depth", "volume_mm3": "volume",
+             "box_length_mm": "box L", "box_width_mm": "box W", "box_depth_mm": "box D"}
+
+
+def reason_scopes(q) -> dict[str, tuple[str, ...]]:
+    """Each reason of the overall list → the numbers it lowered (keys of :data:`MEASUREMENT_KEYS`)."""
+    return {r: tuple(k for k in MEASUREMENT_KEYS if r in q.reasons_of(k)) for r in q.reasons}
+
+
+def general_reasons(q) -> list[str]:
+    """The reasons said once, above the table, and not on each row: those that lower more numbers than they
+    spare (every number, or all but a few: "the segmentation model is unsure of the wound's edge" lowers all
+    but the max depth).  A reason of a few numbers (a flat wound's "no measurable depth") is noted on their rows."""
+    return [r for r, keys in reason_scopes(q).items() if 2 * len(keys) > len(MEASUREMENT_KEYS)]
+
+
+def scope_text(keys: tuple[str, ...]) -> str:
+    """Which numbers a reason lowered, in words: "every number", "every number but max depth", "max depth, …"."""
+    spared = [n for k, n in KEY_NAMES.items() if k not in keys]  # in the table's order
+    if not spared:
+        return "every number"
+    if 2 * len(keys) > len(MEASUREMENT_KEYS):
+        return "every number but " + ", ".join(spared)
+    return ", ".join(n for k, n in KEY_NAMES.items() if k in keys) if keys else "no number on its own"
+
+
+def row_quality(q, keys: tuple[tuple[str, str], ...], overall: list[str],
+                general: tuple[str, ...] | list[str] = ()) -> tuple[str, str, list[int]]:
+    """(worst status, note, general references) of one table row showing the numbers ``keys`` ((letter, key)
+    pairs; one pair for a plain row).
+
+    The note is empty for a row whose numbers are all ok, and for one lowered only by ``general`` reasons
+    (said once above the table; the row is tinted and refers to them by their numbers in the list, the
+    third item).  Otherwise it says the status, the rule of each other reason and its number in the list
+    above the table, and — when the row's numbers differ — which of them (the L × W × D row of a flat
+    wound: "D: Low confidence — no measurable depth [1]")."""
     def one(k: str) -> str:
         st = q.status_of(k)
-        if st == "ok":
-            return "OK"
-        parts = [f"{reason_head(r)} [{overall.index(r) + 1}]" if r in overall else reason_head(r)
-                 for r in q.reasons_of(k)]
+        rs = [r for r in q.reasons_of(k) if r not in general]
+        if st == "ok" or (not rs and q.reasons_of(k)):  # ok, or lowered only by reasons said once above
+            return ""
+        parts = [f"{reason_head(r)} [{overall.index(r) + 1}]" if r in overall else reason_head(r) for r in rs]
         return STATUS_WORDS[st] + (" — " + "; ".join(parts) if parts else "")
 
     worst = "ok"
     for _, k in keys:
         worst = worse_status(worst, q.status_of(k))
     if worst == "ok":
-        return "ok", ""
+        return "ok", "", []
+    refs = sorted({overall.index(r) + 1 for _, k in keys for r in q.reasons_of(k) if r in general})
     texts = [one(k) for _, k in keys]
+    if not any(texts):
+        return worst, "", refs
     if len(set(texts)) == 1:
-        return worst, texts[0]
+        return worst, texts[0], refs
     groups: dict[str, list[str]] = {}
     for (letter, _), t in zip(keys, texts):
         groups.setdefault(t, []).append(letter)
-    return worst, " · ".join(f"{', '.join(letters)}: {t}" for t, letters in groups.items() if t != "OK")
+    return worst, " · ".join(f"{', '.join(letters)}: {t}" for t, letters in groups.items() if t), refs
 
 
 def measurement_html(rv: ResultView, version_label: str, processing_s: float | None) -> str:
-    """The result panel: the overall verdict with its reasons (numbered), then one row per number.  A row whose
-    own status is not ok (``quality.by_measure``) is tinted and followed by a note with its status and the rule
-    of each reason that lowered it; an ok row carries no mark.  A rejected result has no numbers and no notes."""
+    """The result panel: the overall verdict with its reasons (numbered, each with the numbers it lowered),
+    then one row per number.  A row whose own status is not ok (``quality.by_measure``) is tinted; a reason
+    that lowers most numbers (:func:`general_reasons`) is said once, in the list, and its rows refer to it
+    by number (the label's ``data-refs``, drawn by the style sheet); any other reason is noted below each row it lowered,
+    by its rule.  An ok row carries no mark.  A rejected result has no numbers and no notes."""
     m = rv.measurements
     q = m.quality
-    reasons = "".join(f"<li>{html.escape(r)}</li>" for r in q.reasons)
+    rejected = q.status == "rejected"
+    general = [] if rejected else general_reasons(q)
+    scopes = reason_scopes(q)
+    reasons = "".join(f"<li>{html.escape(r)}" + ("" if rejected else
+                      f" <span class='scope'>— {html.escape(scope_text(scopes[r]))}</span>") + "</li>"
+                      for r in q.reasons)
     status_word = {"ok": "OK", "low_confidence": "Low confidence", "rejected": "Rejected — retake"}[q.status]
     unc = m.uncertainty or {}
     rows = []
 
     def row(label: str, value: str, keys: tuple[tuple[str, str], ...]) -> None:
-        st, note = row_quality(q, keys, q.reasons) if q.status != "rejected" else ("rejected", "")
+        st, note, refs = row_quality(q, keys, q.reasons, general) if not rejected else ("rejected", "", [])
         names = " ".join(k for _, k in keys)
-        rows.append(f"<tr class='q-{st}' data-keys='{names}' data-status='{st}'><th>{label}</th>"
+        ref = f" data-refs='{','.join(map(str, refs))}'" if refs else ""
+        rows.append(f"<tr class='q-{st}' data-keys='{names}' data-status='{st}'><th{ref}>{label}</th>"
                     f"<td class='num'>{value}</td></tr>")
         if note:
             rows.append(f"<tr class='why q-{st}' data-keys='{names}' data-status='{st}'>"

@@ -346,8 +346,9 @@ def test_operator_and_viewer_in_chromium(served):
             open_tab(op, "Result")
             expect(op.get_by_text("Keyframe 1 (frame", exact=False).first).to_be_visible(timeout=30000)
             # the reopened version's own panel (a reopened version has no processing time), each number's status
-            # as when it was measured
-            expect(op.get_by_text(re.compile(r"^Version: \d — automatic$"))).to_be_visible(timeout=60000)
+            # as when it was measured; every version keeps its number (the automatic one is 1, though it was
+            # saved last)
+            expect(op.get_by_text(re.compile(r"^Version: 1 — automatic$"))).to_be_visible(timeout=60000)
             assert statuses_on(op) == shown_status and measurements_on(op) == shown
             dismiss_notifications(op)
             expect_drawn(op, "the reopened visit")

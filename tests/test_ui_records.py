@@ -14,7 +14,7 @@ from _ui_standins import K, standin_load, standin_measure, standin_remeasure, st
 
 from woundview.records.history import HistoryPoint, compute_history  # noqa: E402
 from woundview.types import Mesh  # noqa: E402
-from woundview.ui.app import BROWSER_MAX_FACES, WOUND_TINT, browser_mesh, history_markdown  # noqa: E402
+from woundview.ui.app import BROWSER_MAX_FACES, WOUND_TINT, browser_mesh, history_markdown, version_text  # noqa: E402
 from woundview.ui.controller import AppController, app_order, CaptureConfig, KeyframeView, ResultView  # noqa: E402
 from woundview.ui.pipeline import bed_face_mask, saved_keyframes  # noqa: E402
 from woundview.ui.records import AppRecords, write_keyframe_images  # noqa: E402
@@ -107,7 +107,8 @@ def test_reopened_versions_keep_their_numbers_whichever_was_shown(tmp_path, reco
         assert [(v.number, v.label) for v in c2.versions] == [b[:2] for b in before]
         assert [v.view.measurements.area_mm2 for v in c2.versions] == pytest.approx([b[2] for b in before])
         assert c2.result.number == shown
-        assert c2.versions[0].label == "automatic"
+        assert c2.versions[0].label == "automatic" and c2.result.view.measurements.area_mm2 == pytest.approx(before[shown - 1][2])
+        assert "**3 version(s)**; the automatic one (1) is kept." in version_text(c2)
 
 
 def test_app_order_falls_back_to_the_stores_order():

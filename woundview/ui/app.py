@@ -314,7 +314,9 @@ def tap_mode_text(mode: str, keyframe: int | None = None, zoomed: bool = False) 
 def version_text(controller: AppController) -> str:
     """Below the numbers: how many versions there are, and why the last correction was not applied."""
     n = len(controller.versions)
-    parts = [f"**{n} version(s)**; the automatic one (1) is kept."] if n > 1 else []
+    auto = next((v.number for v in controller.versions if v.label == "automatic"), None)
+    parts = [f"**{n} version(s)**" + (f"; the automatic one ({auto}) is kept." if auto is not None else ".")
+             ] if n > 1 else []
     if controller.correction_note:
         parts.append(f"⚠ **{controller.correction_note}**")
     return "\n\n".join(parts)

@@ -107,7 +107,8 @@ def test_reopened_versions_keep_their_numbers_whichever_was_shown(tmp_path, reco
         assert [(v.number, v.label) for v in c2.versions] == [b[:2] for b in before]
         assert [v.view.measurements.area_mm2 for v in c2.versions] == pytest.approx([b[2] for b in before])
         assert c2.result.number == shown
-        assert c2.versions[0].label == "automatic" and c2.result.view.measurements.area_mm2 == pytest.approx(before[shown - 1][2])
+        assert c2.versions[0].label == "automatic"
+        assert c2.result.view.measurements.area_mm2 == pytest.approx(before[shown - 1][2])
         assert "**3 version(s)**; the automatic one (1) is kept." in version_text(c2)
 
 

@@ -150,8 +150,8 @@ def measurement_html(rv: ResultView, version_label: str, processing_s: float | N
     """The result panel: the overall verdict with its reasons (numbered, each with the numbers it lowered),
     then one row per number.  A row whose own status is not ok (``quality.by_measure``) is tinted; a reason
     that lowers most numbers (:func:`general_reasons`) is said once, in the list, and its rows refer to it
-    by number (the label's ``data-refs``, drawn by the style sheet); any other reason is noted below each row it lowered,
-    by its rule.  An ok row carries no mark.  A rejected result has no numbers and no notes."""
+    by number (the label's ``data-refs``, drawn by the style sheet); any other reason is noted below each row
+    it lowered, by its rule.  An ok row carries no mark.  A rejected result has no numbers and no notes."""
     m = rv.measurements
     q = m.quality
     rejected = q.status == "rejected"

@@ -115,9 +115,11 @@ def test_reopened_versions_keep_their_numbers_whichever_was_shown(tmp_path, reco
 def test_app_order_falls_back_to_the_stores_order():
     rows = [({"app_version": 2},), ({"app_version": 3},), ({"app_version": 1},)]
     assert app_order(rows) == [2, 0, 1]
-    assert app_order([({"app_version": None},), ({"app_version": 1},)]) == [0, 1]  # an imported session
+    # a correction made in the store after the app's save has no app number: it follows the app's versions
+    assert app_order([({"app_version": 2},), ({"app_version": 1},), ({},)]) == [1, 0, 2]
+    assert app_order([({},), ({},)]) == [0, 1]  # an imported session folder: the store's order
     assert app_order([({"app_version": 1},), ({"app_version": 1},)]) == [0, 1]  # not distinct
-    assert app_order([({},)]) == [0]
+    assert app_order([({"app_version": 3},), ({"app_version": 1},)]) == [0, 1]  # not 1..k
 
 
 def test_keyframe_images_round_trip(tmp_path):

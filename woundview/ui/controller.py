@@ -90,14 +90,16 @@ class ResultVersion:
 
 def app_order(rows: list) -> list[int]:
     """The indices of a stored visit's versions (``rows[i][0]`` each, in the store's order) in the app's
-    numbering: by ``app_version`` where every version has a distinct one from 1 to n, else the store's order.
+    numbering: those the app saved by their ``app_version`` (when these are 1 to k, each once), then any
+    other (a correction made in the records store afterwards) in the store's order; else the store's order.
 
     The app saves the shown version last (the visit's current), so the store's order differs from the
     app's whenever a version other than the newest was shown; reopened, each version keeps its number."""
     nums = [r[0].get("app_version") for r in rows]
-    if sorted(n for n in nums if isinstance(n, int)) == list(range(1, len(rows) + 1)):
-        return sorted(range(len(rows)), key=lambda i: nums[i])
-    return list(range(len(rows)))
+    app = [i for i, n in enumerate(nums) if isinstance(n, int) and not isinstance(n, bool)]
+    if sorted(nums[i] for i in app) != list(range(1, len(app) + 1)):
+        return list(range(len(rows)))
+    return sorted(app, key=lambda i: nums[i]) + [i for i in range(len(rows)) if i not in app]
 
 
 @dataclass(frozen=True)

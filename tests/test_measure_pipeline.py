@@ -323,3 +323,13 @@ def test_segmentation_confidence_band():
         # the band |r − 40| < soft · ln 3 (0.25 < p < 0.75) over the disk's area: 4 ln 3 · soft / 40
         assert c["edge_band"] == pytest.approx(4 * np.log(3) * soft / 40, abs=0.02), (soft, c)
     assert segmentation_confidence(np.zeros((5, 5), bool), np.zeros((5, 5)))["edge_band"] is None
+    # a model cut at 0.8: the band reaches the cut, |r − 40| within soft · (ln 3, ln 4), over the (smaller) mask
+    soft = 2.0
+    p = 1 / (1 + np.exp(np.clip(-(40 - r) / soft, -50, 50)))
+    c = segmentation_confidence(p > 0.8, p, threshold=0.8)
+    r_mask = 40 - soft * np.log(4)
+    want = 2 * 40 * soft * (np.log(3) + np.log(4)) / r_mask ** 2
+    assert c["edge_band"] == pytest.approx(want, abs=0.02), (c, want)
+    without = segmentation_confidence(p > 0.8, p)["edge_band"]  # 0.25–0.75: misses the ring 0.75–0.8
+    assert without == pytest.approx(2 * 40 * soft * 2 * np.log(3) / r_mask ** 2, abs=0.02)
+    assert c["edge_band"] > without

@@ -49,10 +49,13 @@ class MeasureConfig:
     transfer, measurement: the stages' parameters.
     bed_rank: which wound region to measure (0 = the largest).
     edge_band_limit: the model's masks are "unsure of the edge" (low confidence) when, in the median
-        keyframe, the pixels near the wound with a wound probability between 0.25 and 0.75 are more
-        than this fraction of the mask's area (see :func:`segmentation_confidence`): 0.10, a 10 %
-        area change between thresholds, the size of a clinically meaningful change.  At 0.2 the
-        shipped model's pis4 phantom (0.14–0.18; area +9 %, length +9 mm) passed as ok.
+        keyframe, the pixels near the wound with a wound probability between 0.25 and 0.75 (or the
+        model's threshold, where higher) are more
+        than this fraction of the mask's area (see :func:`segmentation_confidence`): 0.05 — an area
+        that could move by 5 % with the threshold cannot be vouched for within the ±2 % we hold an ok
+        area to.  Measured: at 0.2 the first model's pis4 (0.14–0.18; area +9 %, length +9 mm) passed
+        as ok; at 0.10, model 1.1's pis3 (area −10 %) and pis4 (area −7.8 %, box length +3 mm) passed
+        as ok (bands 0.10–0.15); at 0.05 every preset measured with the model's masks is low confidence.
     """
 
     reconstruct: Any = field(default_factory=_reconstruct_config_default)
@@ -62,7 +65,7 @@ class MeasureConfig:
     transfer: TransferConfig = field(default_factory=TransferConfig)
     measurement: MeasurementConfig = field(default_factory=MeasurementConfig)
     bed_rank: int = 0
-    edge_band_limit: float = 0.1
+    edge_band_limit: float = 0.05
 
     def __post_init__(self) -> None:
         parse_head_direction(self.head_direction)  # raises InputError on a bad spec
@@ -170,7 +173,7 @@ def _rejected(config: MeasureConfig, reason: str, *, recon=None, masks=None, nam
 
 
 def segmentation_confidence(mask: np.ndarray, probability: np.ndarray | None, *, low: float = 0.25,
-                            high: float = 0.75) -> dict:
+                            high: float = 0.75, threshold: float | None = None) -> dict:
     """How sure the model is of one mask's edge → ``{"edge_band", "mean_probability"}`` (None without
     probabilities or without a wound).
 
@@ -181,6 +184,12 @@ def segmentation_confidence(mask: np.ndarray, probability: np.ndarray | None, *,
     +12.7 mm); a later export read 0.12 on pis4.  ``MeasureConfig.edge_band_limit`` (0.10) is where the
     area's threshold sensitivity reaches a clinically meaningful change (10–15 % a week).  Masks that
     agree between keyframes can still be consistently wrong; this is the model's own word on each.
+
+    ``threshold``: the model's operating threshold; the band reaches up to it when it is above
+    ``high`` — a model cut at 0.8 leaves out every pixel below 0.8, and the area those would add is
+    the area's doubt.  Measured with model 1.1 (threshold 0.8) on phantom frames: 0.25–0.75 read
+    0.09–0.14 on pis3/pis4/heel while their masks held only 86–95 % of the true area; 0.25–0.8 reads
+    0.10–0.15 (``--threshold`` here matters most for models cut well above 0.75).
     """
     m = np.asarray(mask, bool)
     area = int(m.sum())
@@ -189,6 +198,8 @@ def segmentation_confidence(mask: np.ndarray, probability: np.ndarray | None, *,
     import cv2
 
     p = np.asarray(probability, np.float32)
+    if threshold is not None:
+        high = max(high, float(threshold))
     r = max(1, int(round(0.25 * 2 * np.sqrt(area / np.pi))))
     near = cv2.dilate(m.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))) > 0
     band = int(np.count_nonzero(near & (p > low) & (p < high)))
@@ -206,12 +217,13 @@ def _segment(capture: Capture, ids: list[int], cfg: "MeasureConfig", segmenter=N
                                     f"segmentation model is unavailable ({exc})") from exc
         segmenter = Segmenter(cfg.model)
     masks, conf = {}, {}
+    spec = getattr(segmenter, "spec", None)
+    threshold = getattr(spec, "threshold", None) if getattr(spec, "output", None) == "probability" else None
     for i in ids:
         f = capture.frame_by_index(i)
         r = segmenter.segment(f.color, crop=cfg.crop, name=f"frame {f.index} ({f.name})")
         masks[i] = np.asarray(r.mask, bool)
-        conf[i] = segmentation_confidence(masks[i], getattr(r, "probability", None))
-    spec = getattr(segmenter, "spec", None)
+        conf[i] = segmentation_confidence(masks[i], getattr(r, "probability", None), threshold=threshold)
     model = None if spec is None else f"{getattr(spec, 'name', '')} {getattr(spec, 'version', '')}".strip()
     path = getattr(segmenter, "path", None)
     if path is not None:
@@ -235,7 +247,7 @@ def _segmentation_quality(q: Quality, conf: dict[int, dict], masks: dict[int, np
         # every number but the max depth: the outline moves (pis4: area +9 %, length +9 mm), the deepest point
         # lies inside the bed and the cap's level moves only ≈ 0.1 mm with the ring (docs/measurements.md)
         q.downgrade("low_confidence", f"the segmentation model is unsure of the wound's edge: {100 * med:.0f} % of "
-                    f"the mask's area has a wound probability between 0.25 and 0.75 (median keyframe; keyframe "
+                    f"the mask's area has a wound probability between 0.25 and the model's cut (median keyframe; keyframe "
                     f"{worst}: {100 * bands[worst]:.0f} %; limit {100 * limit:.0f} %)", keys=EDGE_KEYS)
 
 

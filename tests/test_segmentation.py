@@ -484,8 +484,9 @@ def test_cli_writes_one_mask_per_image(tmp_path):
 
 # ----------------------------------------------------------------------------- the shipped model
 
-#: well below the Dice reported in the model's JSON / README (see scripts/eval_segmenter.py)
-SHIPPED_DICE_FLOOR = 0.45
+#: well below the Dice reported in the model's JSON / README (see scripts/eval_segmenter.py): model 1.1
+#: scores 0.836 on these 20 images (0.821 on all 100); the floor catches a broken export or pre-processing
+SHIPPED_DICE_FLOOR = 0.7
 
 
 def test_shipped_model_description():

@@ -407,3 +407,13 @@ def test_the_shown_mesh_stays_until_the_next_one_is_ready(view):
     second = seen[1][0]
     assert [ok for _, ok in seen] == [True, True] and seen[0][0] is first and second is not first
     assert first._impl.removed and second._impl.removed and mesh_node(v).visible  # each replaced once drawn
+
+
+def test_an_uncertainty_below_the_display_step_is_not_shown_as_zero():
+    from woundview.ui.app import fmt
+
+    assert fmt(5.6, 0.04, 1.0, 1) == "5.6 ± <0.1"
+    assert fmt(5.6, 0.06, 1.0, 1) == "5.6 ± 0.1"
+    assert fmt(1676.0, 14.0, 1.0, 0) == "1676 ± 14"
+    assert fmt(8360.0, 0.2, 0.001, 2) == "8.36 ± <0.01"
+    assert fmt(None, 0.1, 1.0, 1) == "—" and fmt(2.5, None, 1.0, 1) == "2.5"

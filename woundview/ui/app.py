@@ -66,7 +66,9 @@ def fmt(v: float | None, u: float | None, scale: float, digits: int) -> str:
         return "—"
     s = f"{v * scale:.{digits}f}"
     if u is not None:
-        s += f" ± {u * scale:.{digits}f}"
+        step = 10.0 ** -digits
+        # "± 0.0" would read as a number known exactly; below the display step, say so
+        s += f" ± <{step:.{digits}f}" if u * scale < step / 2 else f" ± {u * scale:.{digits}f}"
     return s
 
 

@@ -407,8 +407,9 @@ def main() -> None:
                     help="share of samples padded with a random flat colour instead of reflection")
     ap.add_argument("--gain", type=float, default=0.4, help="brightness gain jitter ±GAIN (offset ±75·GAIN)")
     ap.add_argument("--warmup", type=int, default=100, help="steps of linear LR warm-up")
-    # chosen for the shipped model on 100 *training* images (never the held-out split): mean Dice 0.679 at
-    # threshold 0.5 without mirror averaging, 0.697 with it, 0.732 at 0.8 with it (0.737 at 0.9)
+    # chosen on 100 *training* images (never the held-out split; eval_segmenter.py --training-sample 100) and on
+    # the phantom frames: model 1.0 read 0.679 at 0.5 without mirror averaging, 0.697 with it, 0.732 at 0.8 with
+    # it; model 1.1 0.830 (0.7), 0.838 (0.8), 0.840 (0.9) on those images and 0.952 (0.8) / 0.939 (0.9) on phantoms
     ap.add_argument("--threshold", type=float, default=0.8, help="probability threshold written to the model JSON")
     ap.add_argument("--no-flip", action="store_true", help="do not ask segment for mirror averaging")
     args = ap.parse_args()

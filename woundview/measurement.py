@@ -916,10 +916,8 @@ def measure_geometry(mesh: Mesh, face_labels: np.ndarray, head: HeadDirection, *
     # vertical and rounds them off.  Measured on the phantoms with ground-truth masks: sd (15 mm deep,
     # 18 mm wide) has 59 % of its bed steeper than 60° and reads area −10 %, max depth +0.9 mm, while
     # pis3/pis4/heel/flat have 0 % and read area within 2 %.
-    fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])  # local frame: z is the cap's normal
-    fn_len = np.linalg.norm(fn, axis=1)
-    cos_z = np.abs(fn[:, 2]) / np.maximum(fn_len, 1e-300)
-    steep = cos_z < np.cos(np.deg2rad(config.steep_wall_deg))
+    # a face's area projected on the cap's plane over its area is |cos| of its tilt to the cap's normal
+    steep = proj < np.cos(np.deg2rad(config.steep_wall_deg)) * bed_area
     steep_fraction = float(bed_area[steep].sum() / max(bed_area.sum(), 1e-300))
     return Geometry(vals, bed, boundary, cap, head_norm, cap.axes[0].copy(), vids, float(e.min()),
                     float(np.median(e)), float(proj.sum()), float(-signed_vol[signed_vol < 0].sum()) * 1e9,

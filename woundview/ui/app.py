@@ -757,12 +757,7 @@ class View:
         cur = self.c.result
         kf, K, d = cur.view.keyframes[k], cur.view.intrinsics, self.TAP_PLANE_M
         T = np.asarray(kf.T_reference_keyframe, float)
-        for n in self._extra_nodes:  # a keyframe image shown before, or visits side by side
-            try:
-                n.remove()
-            except RuntimeError:
-                pass
-        self._extra_nodes = []
+        self._clear_extra()  # a keyframe image shown before, or visits side by side
         for n in self._result_nodes:
             n.visible = False
         box = wound_crop(kf.mask) if self._tap_zoom else None
@@ -819,16 +814,6 @@ class View:
         self._say(event.client, reply)
         if reply.ok:
             self._audit(event, "correct_segmentation", how="keyframe tap", keyframe=k + 1, mode=self.tap_mode)
-
-    def _on_keyframe_back(self, event) -> None:
-        self._clear_extra()
-        self._tap_frame = None
-        self.btn_kf_back.visible = self.btn_kf_zoom.visible = False
-        self._show_tap_mode()
-        for n in self._result_nodes:
-            n.visible = self.c.stage not in ("live", "waiting", "capturing")
-        if self.c.result is not None:
-            self._frame_wound(self.c.result.view)
 
     def _on_bed(self, event) -> None:
         if event.client is None or getattr(self, "_programmatic", False):  # our own update, not a pick
@@ -1100,14 +1085,16 @@ class View:
             self.btn_kf_back.visible = self.btn_kf_zoom.visible = False
             self._show_tap_mode()
 
-    def _on_compare_back(self, event) -> None:
+    def _on_back_to_result(self, event) -> None:
+        """Back from a keyframe shown for tapping, or from two visits side by side, to the shown result."""
         self._clear_extra()
         self.btn_cmp_back.visible = False
-        showing_live = self.c.stage in ("live", "waiting", "capturing")
         for n in self._result_nodes:
-            n.visible = not showing_live
+            n.visible = self.c.stage not in ("live", "waiting", "capturing")
         if self.c.result is not None:
             self._frame_wound(self.c.result.view)
+
+    _on_keyframe_back = _on_compare_back = _on_back_to_result
 
     def _on_export(self, event) -> None:
         actor = self._need_actor(event, "export")

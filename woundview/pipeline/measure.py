@@ -181,8 +181,8 @@ def segmentation_confidence(mask: np.ndarray, probability: np.ndarray | None, *,
     whose wound probability lies between ``low`` and ``high``, as a fraction of the mask's area: how
     much the area would move if the threshold did.  On the phantoms with the shipped model (epoch 42;
     median keyframe): pis4 0.17 (area +9.2 %, length +9.3 mm), pis3 0.29 (+38 %), sd 0.31 (width
-    +12.7 mm); a later export read 0.12 on pis4.  ``MeasureConfig.edge_band_limit`` (0.10) is where the
-    area's threshold sensitivity reaches a clinically meaningful change (10–15 % a week).  Masks that
+    +12.7 mm); a later export read 0.12 on pis4.  ``MeasureConfig.edge_band_limit`` (0.05) bounds the
+    area's threshold sensitivity to what an ok area is held to (see there for why).  Masks that
     agree between keyframes can still be consistently wrong; this is the model's own word on each.
 
     ``threshold``: the model's operating threshold; the band reaches up to it when it is above

@@ -912,12 +912,14 @@ class View:
             def _(_e) -> None:
                 modal.close()
 
-    def _need_actor(self, event, what: str) -> Any | None:
+    def _need_actor(self, event, what: str, *, write: bool = True) -> Any | None:
+        """The client's signed-in operator (None, said on screen, when a store needs one and there is none, or
+        when ``write`` and the account's role only looks)."""
         a = self.actors.get(event.client_id)
         if self.c.records is not None and a is None:
             self._say(event.client, Reply(False, f"Sign in (Session tab) to {what}."))
             return None
-        if a is not None and a.role not in WRITE_ROLES and what != "see a wound's history":
+        if write and a is not None and a.role not in WRITE_ROLES:
             self._say(event.client, Reply(False, f"The account {a.username} ({a.role}) may not {what}."))
             return None
         return a
@@ -1029,7 +1031,7 @@ class View:
         """Two visits' meshes side by side (the earlier on the left), each in its own reference frame."""
         from ..types import Mesh
 
-        if self._need_actor(event, "see a wound's history") is None and self.c.records is not None:
+        if self._need_actor(event, "see a wound's history", write=False) is None and self.c.records is not None:
             return
         a, b = self._visit_keys.get(self.cmp_a.value), self._visit_keys.get(self.cmp_b.value)
         if a is None or b is None or a == b:

@@ -52,14 +52,6 @@ class ExportRecord:
         except InputError as exc:
             raise ExportError(f"this measurement's quality is damaged ({exc}); not exported") from None
 
-    def status_of(self, key: str) -> str:
-        """One number's status: ok, low_confidence or rejected."""
-        return self.quality.status_of(key)
-
-    def reasons_of(self, key: str) -> list[str]:
-        """Why one number's status is lowered (empty when it is ok)."""
-        return self.quality.reasons_of(key)
-
     def value(self, key: str) -> float | None:
         v = self.measurements.get(key)
         return None if v is None else float(v)

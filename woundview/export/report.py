@@ -78,8 +78,8 @@ def _status_cell(quality, keys: tuple[str, ...], overall_reasons: list[str]) -> 
     is named (the box: "L, W: OK; D: Low confidence (1)")."""
     def one(k: str) -> str:
         refs = [str(overall_reasons.index(r) + 1) if r in overall_reasons else r for r in quality.reasons_of(k)]
-        word = _STATUS_WORDS[quality.status_of(k)]
-        return word + (f" ({', '.join(refs)})" if refs and quality.status_of(k) != "ok" else "")
+        status = quality.status_of(k)
+        return _STATUS_WORDS[status] + (f" ({', '.join(refs)})" if refs and status != "ok" else "")
     texts = [one(k) for k in keys]
     worst = max((quality.status_of(k) for k in keys), key=("ok", "low_confidence", "rejected").index)
     if len(set(texts)) == 1:

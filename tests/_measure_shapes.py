@@ -151,3 +151,11 @@ def grid_mesh(half: float, spacing: float, *, T=None, jitter: float = 0.0, rng=N
     p3 = np.column_stack([P, np.zeros(len(P))])
     V = p3 @ T[:3, :3].T + T[:3, 3]
     return Mesh(V, faces), P, T
+
+
+def noisy(sh: Shape, sigma: float, seed: int) -> Shape:
+    """The shape with N(0, sigma²) displacements along its skin normal (the local z axis) on every vertex."""
+    rng = np.random.default_rng(seed)
+    n = sh.T_camera_local[:3, 2]
+    V = sh.mesh.vertices_m + rng.normal(0.0, sigma, len(sh.mesh.vertices_m))[:, None] * n
+    return Shape(Mesh(V, sh.mesh.faces), sh.face_labels, sh.head_camera, sh.T_camera_local)

@@ -11,17 +11,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from _measure_shapes import Shape, facing_pose, flat_ellipse, spherical_cap
+from _measure_shapes import facing_pose, flat_ellipse, noisy, spherical_cap
 from woundview.measurement import measure_wound
-from woundview.types import Mesh
-
-
-def noisy(sh: Shape, sigma: float, seed: int) -> Shape:
-    """The shape with N(0, sigma²) displacements along its skin normal (the local z axis)."""
-    rng = np.random.default_rng(seed)
-    n = sh.T_camera_local[:3, 2]
-    V = sh.mesh.vertices_m + rng.normal(0.0, sigma, len(sh.mesh.vertices_m))[:, None] * n
-    return Shape(Mesh(V, sh.mesh.faces), sh.face_labels, sh.head_camera, sh.T_camera_local)
 
 
 @pytest.mark.parametrize("seed", range(4))

@@ -15,11 +15,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from _measure_shapes import Shape, facing_pose, flat_ellipse
+from _measure_shapes import Shape, facing_pose, flat_ellipse, noisy
 from woundview.errors import InputError
 from woundview.measurement import DEPTH_KEYS, measure_wound
 from woundview.pipeline.measure import EDGE_KEYS, _segmentation_quality
-from woundview.types import MEASUREMENT_KEYS, Measurements, Mesh, Quality
+from woundview.types import MEASUREMENT_KEYS, Measurements, Quality
 
 ORDER = ("ok", "low_confidence", "rejected")
 
@@ -123,11 +123,7 @@ def test_measurements_json_carries_by_measure_and_reads_back():
 
 
 def _noisy_flat(seed: int, sigma: float = 0.0002) -> Shape:
-    sh = flat_ellipse(0.015, 0.015, spacing=0.0006, T=facing_pose(np.random.default_rng(seed)))
-    rng = np.random.default_rng(seed)
-    n = sh.T_camera_local[:3, 2]
-    V = sh.mesh.vertices_m + rng.normal(0.0, sigma, len(sh.mesh.vertices_m))[:, None] * n
-    return Shape(Mesh(V, sh.mesh.faces), sh.face_labels, sh.head_camera, sh.T_camera_local)
+    return noisy(flat_ellipse(0.015, 0.015, spacing=0.0006, T=facing_pose(np.random.default_rng(seed))), sigma, seed)
 
 
 @pytest.mark.parametrize("seed", [0, 1])

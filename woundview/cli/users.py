@@ -118,9 +118,7 @@ def _add(name, role, display_name, pin_stdin, data_dir, database_url) -> None:
         if any(r["username"] == name for r in store.operators()):  # before asking the PIN
             raise StoreError(f"operator {name!r}: already exists")
         if pin_stdin:
-            line = sys.stdin.readline()
-            secret = line[:-1] if line.endswith("\n") else line
-            secret = secret[:-1] if secret.endswith("\r") else secret
+            secret = sys.stdin.readline().removesuffix("\n").removesuffix("\r")  # LF or CRLF
         else:
             secret = click.prompt(f"PIN or password for {name}", hide_input=True, confirmation_prompt=True,
                                   err=True)

@@ -183,8 +183,8 @@ class RunningApp:
         close = getattr(self.source, "close", None)
         if close:
             close()
-        if getattr(self, "records", None) is not None:
-            self.records.close()
+        if self.controller.records is not None:
+            self.controller.records.close()
 
 
 def request_new_link(data: Path) -> str:
@@ -256,7 +256,6 @@ def start_app(opts: AppOptions, pipeline: Pipeline, *, source: Any | None = None
             about={"version": __version__, **pipeline.about}, records=records)
         about = about_html(pipeline.about, opts.source)
         app = RunningApp(opts, controller, op, vw, None, source, tls_note)
-        app.records = controller.records
         app.views = (View(op.server, controller, operator=True, about_html=about, viewer_gate=vw_gate,
                           on_revoke_viewers=app.revoke_viewers),
                      View(vw.server, controller, operator=False, about_html=about))

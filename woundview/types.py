@@ -29,7 +29,6 @@ __all__ = [
     "WoundLabels",
     "Quality",
     "MeasureQuality",
-    "measure_statuses",
     "Measurements",
     "MEASUREMENT_KEYS",
 ]
@@ -477,12 +476,6 @@ class Quality:
         if isinstance(reasons, (str, bytes)) or not isinstance(reasons, (list, tuple)):
             raise InputError(f"quality reasons: expected a list of strings, got {reasons!r}")
         return cls(d.get("status", "ok"), [str(r) for r in reasons], d.get("by_measure") or {})
-
-
-def measure_statuses(doc_quality: Any) -> dict[str, QualityStatus]:
-    """Each number's status from a ``measurements.json``'s ``quality`` object (older files: the overall one)."""
-    q = Quality.from_dict(doc_quality)
-    return {k: q.status_of(k) for k in MEASUREMENT_KEYS}
 
 
 @dataclass

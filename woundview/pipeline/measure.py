@@ -355,8 +355,7 @@ def run_measure(capture: Capture, config: MeasureConfig | None = None, *,
         progress("masks ready", 0.9)
     views = _views(capture, recon, used)
     result = MeasureResult(Measurements(), cfg, recon, used, names, source, views, capture.intrinsics,
-                           timings_s=timings, segmentation=seg_conf)
-    result.model_name = model_name
+                           timings_s=timings, segmentation=seg_conf, model_name=model_name)
     return _finish(_measure_into(result), t0)
 
 
@@ -405,8 +404,8 @@ def remeasure(result: MeasureResult, *, masks: dict[int, np.ndarray] | None = No
     out = MeasureResult(Measurements(), cfg, result.reconstruction, new_masks, result.mask_names,
                         "edited" if masks else result.mask_source, views, result.intrinsics,
                         timings_s={k: v for k, v in result.timings_s.items() if k == "segmentation"},
-                        segmentation={i: c for i, c in result.segmentation.items() if not masks or i not in masks})
-    out.model_name = result.model_name
+                        segmentation={i: c for i, c in result.segmentation.items() if not masks or i not in masks},
+                        model_name=result.model_name)
     reuse = result.transfer if not masks else None
     return _finish(_measure_into(out, head_direction=head_direction, bed_rank=bed_rank, bed_face=bed_face,
                                  transfer=reuse), t0)

@@ -604,10 +604,7 @@ class AppController:
             loaded = []
             for row, folder in rows:
                 res = loader(folder)
-                label = row.get("reason") or "measured"
-                label = label.split(": ", 1)[1] if label.startswith("app version") else label
-                label = "automatic" if label == "measured" else label
-                loaded.append((row, label, res, self.view_fn(res)))
+                loaded.append((row, self.records.app_label(row), res, self.view_fn(res)))
             wid = self.records.wound_of_visit(visit_id)
             visit = self.records.store.visit(visit_id)
             w = self.records.store.wound(wid)

@@ -235,6 +235,16 @@ class AppRecords:
         except (TypeError, ValueError):
             return None
 
+    @staticmethod
+    def app_label(row: dict) -> str:
+        """The label the app gave a stored version (its reason ``app version N: <label>``, as :meth:`save`
+        writes it); a version measured outside the app is "automatic", a correction made in the store keeps
+        its reason."""
+        reason = row.get("reason") or "measured"
+        m = _APP_VERSION.match(reason)
+        label = reason[m.end():].strip() if m else reason
+        return "automatic" if label == "measured" else label
+
     def wound_of_visit(self, visit_id: int) -> int:
         return int(self.store.visit(visit_id)["wound_id"])
 

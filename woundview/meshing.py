@@ -355,11 +355,11 @@ def fit_bspline_height_field(points: np.ndarray, *, options: BSplineOptions | No
         if opts.edge_scale_m:
             from scipy import ndimage
 
-            c2 = coef.reshape(nu, nv)
-            duu = np.zeros_like(c2)
-            dvv = np.zeros_like(c2)
-            duu[1:-1] = c2[:-2] - 2 * c2[1:-1] + c2[2:]
-            dvv[:, 1:-1] = c2[:, :-2] - 2 * c2[:, 1:-1] + c2[:, 2:]
+            # the control grid's second differences are the penalty operators' own rows (R: along u, S: along v)
+            duu = np.zeros((nu, nv))
+            dvv = np.zeros((nu, nv))
+            duu[1:-1] = (R @ coef).reshape(-1, nv)
+            dvv[:, 1:-1] = (S @ coef).reshape(nu, -1)
             mag = ndimage.gaussian_filter(np.hypot(duu, dvv), opts.edge_blur_cells, mode="nearest")
             edge = opts.edge_scale_m * (spacing / opts.knot_spacing_m) ** 2  # the same curvature on coarser knots
             g = 1.0 / (1.0 + (mag / edge) ** 2)

@@ -204,3 +204,19 @@ def test_history_text_shows_par_and_a_failed_rule():
     assert "Area reduction since the first visit: **15 %** at day 28" in text
     assert "≥ 50 % reduction at 4 weeks: **NOT MET**" in text and "Not healing as expected" in text
     assert "≥ 90 % reduction at 8 weeks: **not assessed" in text
+
+
+def test_a_reopened_version_draws_its_frustums_with_the_stored_camera(tmp_path):
+    """keyframes/camera.json (written with the keyframe images) is what saved_view uses, not the default camera."""
+    from woundview.types import CameraIntrinsics, Measurements
+    from woundview.ui.pipeline import load_saved, saved_view
+
+    K6 = CameraIntrinsics(848, 480, 612.5, 611.25, 421.75, 238.5)
+    color = np.full((K6.height, K6.width, 3), 180, np.uint8)
+    kf = KeyframeView(7, color, None, np.zeros((K6.height, K6.width), bool), np.eye(4))
+    (tmp_path / "measurements.json").write_text(Measurements(area_mm2=100.0).to_json())
+    grid_mesh(5).save_ply(tmp_path / "mesh.ply")
+    write_keyframe_images([kf], K6, tmp_path)
+    rv = saved_view(load_saved(tmp_path))
+    assert rv.intrinsics == K6
+    assert [k.index for k in rv.keyframes] == [7]

@@ -160,11 +160,10 @@ def default_pipeline() -> Any:
 
 
 class SavedResult:
-    """A version reopened from its folder: what ``measure`` wrote, drawn again (no keyframe images)."""
+    """A version reopened from its folder: what ``measure`` wrote, drawn again (with the keyframe images the
+    app stored beside it, if any)."""
 
     def __init__(self, folder: Path) -> None:
-        import json
-
         from ..types import Mesh, Quality
 
         self.folder = Path(folder)
@@ -234,10 +233,10 @@ def saved_view(result: SavedResult) -> ResultView:
     cj = result.folder / "keyframes" / "camera.json"
     try:  # the capture's own camera (written beside the keyframe images), for the frustums
         if cj.is_file():
-            k = json.loads(cj.read_text())
-            intr = CameraIntrinsics(int(k["width"]), int(k["height"]), float(k["fx"]), float(k["fy"]),
-                                    float(k["cx"]), float(k["cy"]))
-    except (OSError, ValueError, KeyError, TypeError) as exc:
+            from ..sources.folder import read_intrinsics_json
+
+            intr = read_intrinsics_json(cj)[0]
+    except (OSError, WoundviewError) as exc:
         log.warning("%s: %s", cj, exc)
     return ResultView(result.measurements, result.mesh, bed_faces(result), loops, None, None,
                       list(result.keyframes), intr)

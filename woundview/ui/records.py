@@ -59,9 +59,7 @@ def write_keyframe_images(keyframes, intrinsics, out_dir: Path) -> dict[str, Pat
 
     folder = Path(out_dir) / "keyframes"
     folder.mkdir(parents=True, exist_ok=True)
-    k = intrinsics
-    write_json(folder / "camera.json", {"width": k.width, "height": k.height, "fx": k.fx, "fy": k.fy,
-                                        "cx": k.cx, "cy": k.cy})
+    write_json(folder / "camera.json", intrinsics.to_open3d_json())  # read back by read_intrinsics_json
     out = {"keyframes/camera.json": folder / "camera.json"}
     for kf in keyframes:
         if kf.color is None:

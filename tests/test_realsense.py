@@ -121,8 +121,10 @@ def test_filters_smooth_fill_holes_and_keep_the_surface(tmp_path):
         assert np.std(err_f) < 0.8 * np.std(err_raw), "the spatial/temporal filters did not smooth"
         assert np.percentile(np.abs(err_f), 99) < 4e-3
         assert np.abs(f.depth_m[HOLE] - truth[HOLE]).max() < 0.01
-    # open_source passes the switch through (filters on by default)
+    # open_source/read_capture pass the switch through (filters on by default): the frames themselves
     assert open_source(path).filters is True and open_source(path, filters=False).filters is False
+    assert np.array_equal(read_capture(path, filters=False).frames[1].depth_m, raw.frames[1].depth_m)
+    assert np.array_equal(read_capture(path).frames[1].depth_m, filtered.frames[1].depth_m)
 
 
 def test_depth_from_a_separate_depth_camera_is_aligned_to_colour(tmp_path):

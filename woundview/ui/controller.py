@@ -372,13 +372,11 @@ class AppController:
         self._emit("notice")
         return Reply(False, self.correction_note)
 
-    def _whole_wound_removed(self, masks: dict[int, np.ndarray]) -> Reply | None:
-        if any(np.asarray(m).any() for m in masks.values()):
-            return None
-        return self._refuse_correction("it would remove the whole wound (no wound left in any keyframe); "
-                                       "tap only the part that is not wound")
-
     def _correct(self, label: str, **changes) -> Reply:
+        masks = changes.get("masks")
+        if masks is not None and not any(np.asarray(m).any() for m in masks.values()):
+            return self._refuse_correction("it would remove the whole wound (no wound left in any keyframe); "
+                                           "tap only the part that is not wound")
         with self._lock:
             cur = self.result
             if cur is None or self.stage != "result":
@@ -440,9 +438,6 @@ class AppController:
                 changed += 1
         if not changed:
             return Reply(False, "Nothing to remove there." if mode == "remove" else "That area is already wound bed.")
-        refused = self._whole_wound_removed(masks)
-        if refused is not None:
-            return refused
         return self._correct(f"{'added' if mode == 'add' else 'removed'} a region ({changed} keyframes)", masks=masks)
 
     def correct_at_pixel(self, keyframe: int, u: int, v: int, mode: EditMode) -> Reply:
@@ -459,9 +454,6 @@ class AppController:
         if np.array_equal(new, old):
             return Reply(False, "Nothing to remove there." if mode == "remove" else "That area is already wound bed.")
         masks[kf.index] = new
-        refused = self._whole_wound_removed(masks)
-        if refused is not None:
-            return refused
         return self._correct(f"{'added' if mode == 'add' else 'removed'} a region on image {keyframe + 1}",
                              masks=masks)
 

@@ -162,7 +162,7 @@ def measurement_html(rv: ResultView, version_label: str, processing_s: float | N
     reasons = "".join(f"<li>{html.escape(r)}" + ("" if rejected else
                       f" <span class='scope'>— {html.escape(scope_text(scopes[r]))}</span>") + "</li>"
                       for r in q.reasons)
-    status_word = {"ok": "OK", "low_confidence": "Low confidence", "rejected": "Rejected — retake"}[q.status]
+    status_word = "Rejected — retake" if rejected else STATUS_WORDS[q.status]
     unc = m.uncertainty or {}
     rows = []
 
@@ -322,6 +322,8 @@ def version_text(controller: AppController) -> str:
     if controller.correction_note:
         parts.append(f"⚠ **{controller.correction_note}**")
     return "\n\n".join(parts)
+
+
 #: the 3D view's vertical field of view (viser's default), restored after looking through a keyframe
 VIEW_FOV_RAD = math.radians(50.0)
 #: the wound's diameter as a fraction of the canvas's narrower side when a result is framed

@@ -82,7 +82,10 @@ def _measure_command(capture_dir: Path, out_dir: Path, timeout_s: float, *, mode
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
     if r.returncode not in (0, 1) or not r.stdout.strip():
-        return None, wall, cpu, f"exit {r.returncode}: {r.stderr.strip().splitlines()[-1] if r.stderr.strip() else ''}"
+        # the command's own "error: …" line (a message can span lines; its last line alone may read ")")
+        lines = r.stderr.strip().splitlines()
+        msg = next((ln for ln in reversed(lines) if ln.startswith("error:")), lines[-1] if lines else "")
+        return None, wall, cpu, f"exit {r.returncode}: {msg}"
     return json.loads(r.stdout), wall, cpu, ""
 
 

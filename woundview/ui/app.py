@@ -524,10 +524,7 @@ class View:
             can_tap = has and bool(c.result.view.keyframes) and c.remeasure_fn is not None and c.capture is not None
             self.kf_dd.disabled = self.btn_kf_tap.disabled = not can_tap
             if not has:
-                self._tap_frame = None
-                self.btn_kf_back.visible = self.btn_kf_zoom.visible = False
                 self._clear_extra()
-                self._show_tap_mode()
 
     def _draw_result(self) -> None:
         import viser.transforms as tf
@@ -587,9 +584,7 @@ class View:
             self._draw_keyframe_images(rv)
             if self.operator:
                 self._clear_extra()
-                self.btn_kf_back.visible = self.btn_kf_zoom.visible = self.btn_cmp_back.visible = False
-                self._tap_frame = None
-                self._show_tap_mode()
+                self.btn_cmp_back.visible = False
                 kf_opts = tuple(f"Keyframe {i + 1} (frame {kf.index})" for i, kf in enumerate(rv.keyframes)) or ("—",)
                 self.kf_dd.options = kf_opts
                 self.kf_dd.value = kf_opts[0]

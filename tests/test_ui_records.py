@@ -3,6 +3,7 @@ history text, the decimated browser mesh."""
 
 from __future__ import annotations
 
+import json
 import sys
 from pathlib import Path
 
@@ -220,3 +221,7 @@ def test_a_reopened_version_draws_its_frustums_with_the_stored_camera(tmp_path):
     rv = saved_view(load_saved(tmp_path))
     assert rv.intrinsics == K6
     assert [k.index for k in rv.keyframes] == [7]
+    # a store saved by the first release holds the flat {width, height, fx, fy, cx, cy} layout: still read
+    (tmp_path / "keyframes" / "camera.json").write_text(json.dumps(
+        {"width": 848, "height": 480, "fx": 612.5, "fy": 611.25, "cx": 421.75, "cy": 238.5}))
+    assert saved_view(load_saved(tmp_path)).intrinsics == K6

@@ -223,6 +223,27 @@ def load_saved(folder: Path) -> SavedResult:
     return SavedResult(Path(folder))
 
 
+def _saved_camera(path: Path):
+    """``keyframes/camera.json``: Open3D's intrinsics layout (written since model 1.1's release), or the flat
+    ``{width, height, fx, fy, cx, cy}`` the first release wrote — stores saved then must still reopen with it."""
+    import json
+
+    from ..sources.folder import read_intrinsics_json
+    from ..types import CameraIntrinsics
+
+    try:
+        d = json.loads(path.read_text())
+    except ValueError as exc:
+        raise WoundviewError(f"not valid JSON ({exc})") from exc
+    if isinstance(d, dict) and "intrinsic_matrix" not in d and {"width", "fx"} <= d.keys():
+        try:
+            return CameraIntrinsics(int(d["width"]), int(d["height"]), float(d["fx"]), float(d["fy"]),
+                                    float(d["cx"]), float(d["cy"]))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise WoundviewError(f"camera description incomplete ({exc})") from exc
+    return read_intrinsics_json(path)[0]
+
+
 def saved_view(result: SavedResult) -> ResultView:
     from ..types import CameraIntrinsics
 
@@ -233,9 +254,7 @@ def saved_view(result: SavedResult) -> ResultView:
     cj = result.folder / "keyframes" / "camera.json"
     try:  # the capture's own camera (written beside the keyframe images), for the frustums
         if cj.is_file():
-            from ..sources.folder import read_intrinsics_json
-
-            intr = read_intrinsics_json(cj)[0]
+            intr = _saved_camera(cj)
     except (OSError, WoundviewError) as exc:
         log.warning("%s: %s", cj, exc)
     return ResultView(result.measurements, result.mesh, bed_faces(result), loops, None, None,

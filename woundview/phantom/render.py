@@ -207,7 +207,8 @@ class PhantomRenderer:
     """Renders frames of one phantom sweep on demand (see :func:`woundview.phantom.render_phantom`)."""
 
     def __init__(self, spec: PhantomSpec, *, frames: int = 40, seed: int = 0, skin: str = "medium",
-                 markers: bool = True, width: int = 640, height: int = 480) -> None:
+                 markers: bool = True, width: int = 640, height: int = 480,
+                 poses: "list[np.ndarray] | None" = None) -> None:
         if skin not in tx.SKIN_TONES:
             raise InputError(f"phantom skin tone {skin!r}: expected one of {', '.join(tx.SKIN_TONES)}")
         if int(frames) < 1:
@@ -216,12 +217,16 @@ class PhantomRenderer:
 
         o3d = open3d()
         self.spec, self.seed, self.tone, self.markers = spec, int(seed), skin, bool(markers)
-        self.n_frames = int(frames)
+        if poses is not None and len(poses) < 1:
+            raise InputError("phantom poses: expected at least one T_world_camera")
+        self.n_frames = int(frames) if poses is None else len(poses)
         self.blur_px = 0.6
         self.intrinsics = d435_intrinsics(width, height)
         self.noise = tx.Noise(self.seed)
         self.surface = build_surface(spec, self.noise, markers=self.markers)
-        self.poses = hand_held_arc(self.n_frames, self.seed)
+        # ``poses`` (T_world_camera, wound at the world origin) replaces the default arc: other sweeps.
+        self.poses = (hand_held_arc(self.n_frames, self.seed) if poses is None
+                      else [np.asarray(p, dtype=float).copy() for p in poses])
         self.z_background = spec.skin.lowest_z() - 0.02
         self.scene = o3d.t.geometry.RaycastingScene()
         self.skin_id = self.scene.add_triangles(

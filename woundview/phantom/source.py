@@ -61,20 +61,22 @@ def _ground_truth(r: PhantomRenderer, masks: dict[int, np.ndarray]) -> PhantomGr
 
 def render_phantom(preset: str | PhantomSpec = "pis4", *, frames: int = 40, seed: int = 0, skin: str = "medium",
                    markers: bool = True, width: int = 640, height: int = 480,
-                   progress: ProgressFn | None = None) -> PhantomCapture:
+                   progress: ProgressFn | None = None, poses: "list[np.ndarray] | None" = None) -> PhantomCapture:
     """Render a phantom sweep of ``frames`` frames with its ground truth.
 
     ``preset`` names a :data:`~woundview.phantom.PRESETS` entry (or is a
     :class:`PhantomSpec`); ``seed`` drives the camera path, noise and texture
     (the wound's shape — and so the measurements — belong to the preset);
-    ``skin`` is ``light``, ``medium`` or ``dark``.  The capture's masks are
+    ``skin`` is ``light``, ``medium`` or ``dark``; ``poses`` (``T_world_camera``
+    per frame) replaces the default hand-held arc.  The capture's masks are
     empty: the ground-truth masks are in ``gt.masks``.
     """
     spec = get_preset(preset)
     t0 = time.perf_counter()
     if progress:
         progress("building the phantom", 0.0)
-    r = PhantomRenderer(spec, frames=frames, seed=seed, skin=skin, markers=markers, width=width, height=height)
+    r = PhantomRenderer(spec, frames=frames, seed=seed, skin=skin, markers=markers, width=width, height=height,
+                        poses=poses)
     out, masks = [], {}
     for i in range(r.n_frames):
         f, m = r.render(i)
@@ -104,10 +106,10 @@ class PhantomSource:
 
     def __init__(self, preset: str | PhantomSpec = "pis4", *, frames: int = 40, seed: int = 0, skin: str = "medium",
                  markers: bool = True, realtime: bool = False, loop: bool = False, width: int = 640,
-                 height: int = 480, **_ignored) -> None:
+                 height: int = 480, poses: "list[np.ndarray] | None" = None, **_ignored) -> None:
         self.spec = get_preset(preset)
         self._r = PhantomRenderer(self.spec, frames=frames, seed=seed, skin=skin, markers=markers, width=width,
-                                  height=height)
+                                  height=height, poses=poses)
         self.intrinsics = self._r.intrinsics
         self.metadata = _device_info(self.spec, self._r)
         self.realtime, self.loop = bool(realtime), bool(loop)

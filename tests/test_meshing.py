@@ -65,12 +65,56 @@ def test_bspline_adaptive_smoothness_follows_a_sharp_rim():
         return area / true_area - 1, np.sqrt(np.mean(err ** 2)), np.sqrt(np.mean(err[rim] ** 2))
 
     adaptive = score(BSplineOptions())
-    uniform = score(BSplineOptions(smoothness=0.1, edge_scale_m=None))  # the earlier default, same knots
-    # measured: adaptive area -4.7 %, RMS 0.061 mm, rim 0.134 mm; uniform -6.3 %, 0.086, 0.179 (0.6 mm noise)
+    # the earlier default, same knots (and no rim level: this compares the base level's smoothness alone)
+    uniform = score(BSplineOptions(smoothness=0.1, edge_scale_m=None, rim_knot_spacing_m=None))
+    # measured: adaptive area -4.7 %, RMS 0.061 mm, rim 0.134 mm; uniform -6.3 %, 0.086, 0.179 (0.6 mm noise);
+    # with the rim level (the default since) -2.6 %, 0.052, 0.098
     assert -0.06 < adaptive[0] < 0.02, adaptive
     assert adaptive[1] < 0.00007 and adaptive[2] < 0.00015, adaptive
     assert abs(adaptive[0]) < abs(uniform[0]) and adaptive[1] < uniform[1] and adaptive[2] < uniform[2], (adaptive,
                                                                                                           uniform)
+
+
+def vertical_rim_z(x, y, radius=0.012, depth=0.006, power=0.5):
+    """A 6 mm deep pit whose wall meets the skin vertically: depth · (1 − ρ²)^p (the phantom family's rim)."""
+    rho2 = np.minimum((x * x + y * y) / radius ** 2, 1.0)
+    return DEPTH_M + depth * (1.0 - rho2) ** power
+
+
+def vertical_rim_area(radius=0.012, depth=0.006, power=0.5, n=4000):
+    """The pit's surface area inside its rim, by the arc length of its profile (an exact surface of revolution)."""
+    r = radius * (1 - np.geomspace(1e-9, 1, n)[::-1])  # dense towards the rim, where the wall is vertical
+    r = np.unique(np.r_[r, radius])
+    z = depth * (1 - (r / radius) ** 2) ** power
+    seg = np.hypot(np.diff(r), np.diff(z))
+    return float(np.sum(2 * np.pi * 0.5 * (r[1:] + r[:-1]) * seg))
+
+
+def test_bspline_rim_level_follows_a_vertical_wall():
+    rng = np.random.default_rng(1)
+    xy = rng.uniform(-0.022, 0.022, (60_000, 2))
+    xy = xy[np.hypot(*xy.T) < 0.022][:45_000]
+    P = np.c_[xy, vertical_rim_z(*xy.T) + rng.normal(0, 0.0006, len(xy))]  # depth noise: along the rays
+    true_area = vertical_rim_area()
+
+    def area(options):
+        res = mesh_points(P, None, "bspline", options=options)
+        m = res.mesh
+        c = m.vertices_m[m.faces].mean(axis=1)
+        return m.face_areas_m2()[np.hypot(c[:, 0], c[:, 1]) < 0.012].sum() / true_area - 1, res.info
+
+    with_rim, info = area(BSplineOptions())
+    without, _ = area(BSplineOptions(rim_knot_spacing_m=None))
+    assert info["rim_control_points"] > 0 and info["rim_knot_spacing_m"] == pytest.approx(0.0007)
+    # measured: with the rim level -6.6 %, without -12.6 % (0.6 mm depth noise, 45k points; the outer 1 mm
+    # of the bed holds a third of its area here, harsher than the phantoms, where it reads -1.8 vs -9.4 %)
+    assert -0.09 < with_rim < 0.03, (with_rim, without)
+    assert without < -0.10 and with_rim - without > 0.04, (with_rim, without)
+    # the flat skin around stays flat: the rim level is zero away from the rim
+    res = mesh_points(P, None, "bspline")
+    V = res.mesh.vertices_m
+    far = np.hypot(V[:, 0], V[:, 1]) > 0.016
+    assert np.sqrt(np.mean((V[far, 2] - DEPTH_M) ** 2)) < 0.0001
 
 
 def test_bspline_is_trimmed_to_the_data_footprint():

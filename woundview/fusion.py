@@ -23,7 +23,7 @@ from .types import Capture, RGBDFrame, apply, invert_rigid
 
 log = logging.getLogger(__name__)
 
-__all__ = ["FusionOptions", "FusedCloud", "fuse_keyframes", "frame_points"]
+__all__ = ["FusionOptions", "FusedCloud", "fuse_keyframes", "frame_points", "rim_steepness"]
 
 
 @dataclass(frozen=True)
@@ -61,6 +61,7 @@ class FusedCloud:
     crop_radius_m: float
     points_per_keyframe: dict[int, int] = field(default_factory=dict)
     outliers_removed: int = 0
+    rim_steepness: dict | None = None  # see rim_steepness(); None without wound masks
 
     def __len__(self) -> int:
         return len(self.points_m)
@@ -160,4 +161,76 @@ def fuse_keyframes(capture: Capture, keyframes: Sequence[tuple[int, KeyframeResu
         raise ReconstructionError(f"only {len(points)} valid depth points in the wound region "
                                   f"(need {opts.min_points}): too little depth to reconstruct")
     log.info("fused %d points from %d keyframes (%d outliers removed)", len(points), len(kept), removed)
-    return FusedCloud(points, colors.astype(np.uint8), src, centre, radius, crop, per, removed)
+    rim = None
+    if masks:
+        rim = rim_steepness([(capture.frames[p], k.T_reference_keyframe, masks.get(capture.frames[p].index))
+                             for p, k in kept], intr)
+    return FusedCloud(points, colors.astype(np.uint8), src, centre, radius, crop, per, removed, rim)
+
+
+def rim_steepness(views, intr, *, neighbourhood_m: float = 0.004, inside_m: tuple[float, float] = (0.0005, 0.002),
+                  steep_deg: float = 60.0, max_samples: int = 300) -> dict | None:
+    """How steeply the wound's wall falls at its rim, from the keyframes' raw depth and masks (no surface fit).
+
+    ``views``: (frame, T_reference_keyframe, mask or None) per keyframe.  Along each mask's outline
+    (sampled on the skin just outside it), the skin around is a plane fitted to the raw points outside
+    the mask within ``neighbourhood_m``; the wall's drop is the median depth below that plane of the
+    raw points inside the mask between ``inside_m`` from the rim (in the plane), and its steepness
+    atan(drop / their median distance).  A height field rounds a steep rim; these raw points do not.
+    Returns {"samples", "drop_mm_median", "steepness_deg_median", "steepness_deg_p90",
+    "steep_fraction" (samples steeper than ``steep_deg``), "steep_deg"} or None when no sample was made.
+    """
+    from scipy import ndimage
+    from scipy.spatial import cKDTree
+
+    angles, drops = [], []
+    for frame, T, mask in views:
+        if mask is None or not np.asarray(mask).any():
+            continue
+        M = np.asarray(mask, bool)
+        d = frame.depth_m
+        valid = (d > 0) & np.isfinite(d)
+        zmed = float(np.median(d[M & valid])) if (M & valid).any() else 0.0
+        if zmed <= 0:
+            continue
+        px = zmed / max(intr.fx, intr.fy)  # metres per pixel at the wound
+        reach = int(np.ceil(neighbourhood_m / px)) + 1
+        band = ndimage.binary_dilation(M, iterations=reach) & ~ndimage.binary_erosion(M, iterations=reach) & valid
+        v, u = np.nonzero(band)
+        if len(v) < 50:
+            continue
+        pts = apply(T, intr.backproject(u, v, d[v, u].astype(float)))
+        inside = M[v, u]
+        ring = band & ~M & ndimage.binary_dilation(M)  # the skin pixels touching the outline
+        rv, ru = np.nonzero(ring)
+        if len(rv) == 0:
+            continue
+        step = max(1, len(rv) // max_samples)
+        samples = apply(T, intr.backproject(ru[::step], rv[::step], d[rv[::step], ru[::step]].astype(float)))
+        cam = T[:3, 3]
+        tree = cKDTree(pts)
+        for s, nb in zip(samples, tree.query_ball_point(samples, neighbourhood_m)):
+            nb = np.asarray(nb, int)
+            out, inn = pts[nb[~inside[nb]]], pts[nb[inside[nb]]]
+            if len(out) < 10 or len(inn) < 5:
+                continue
+            c = out.mean(axis=0)
+            n = np.linalg.svd(out - c, full_matrices=False)[2][2]
+            if n @ (cam - c) < 0:
+                n = -n
+            below = (c - inn) @ n
+            rel = inn - s
+            dist = np.linalg.norm(rel - np.outer(rel @ n, n), axis=1)
+            sel = (dist >= inside_m[0]) & (dist <= inside_m[1])
+            if sel.sum() < 5:
+                continue
+            drop = float(np.median(below[sel]))
+            drops.append(drop)
+            angles.append(float(np.degrees(np.arctan2(max(drop, 0.0), float(np.median(dist[sel]))))))
+    if not angles:
+        return None
+    a = np.asarray(angles)
+    return {"samples": int(len(a)), "drop_mm_median": round(1e3 * float(np.median(drops)), 4),
+            "steepness_deg_median": round(float(np.median(a)), 3),
+            "steepness_deg_p90": round(float(np.percentile(a, 90)), 3),
+            "steep_fraction": round(float(np.mean(a > steep_deg)), 4), "steep_deg": float(steep_deg)}

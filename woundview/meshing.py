@@ -72,10 +72,24 @@ class BSplineOptions:
     walls), pis3 −0.9 → −0.5 %, heel and flat unchanged (−0.4, +0.9 %: noise roughness).
     max_control_per_axis, max_grid_per_axis: on a large region the spacings grow so that neither the
         control grid nor the output grid exceeds these counts per axis (bounded memory and time).
+
+    rim_knot_spacing_m: the rim level (None: off).  A height field on 2 mm knots cannot turn as sharply as
+        a wall that meets the skin steeply or vertically: it rounds the wall off and the bed's area reads
+        low (a 6 mm deep vertical-rim bed on a leg: −9.4 % from the surface alone).  The rim level is a
+        second cubic B-spline on these finer knots, fitted to the base fit's residual, whose unknowns are
+        only the control points where the base fit's crease measure exceeds ``rim_crease_m`` (from the
+        lower value, where noise and skin curvature stay, to full at the upper one) and two around them;
+        elsewhere it is zero.  Its second-difference penalty is ``rim_smoothness`` (relative per control
+        point, as ``smoothness``), divided by 1 + ``rim_relax`` × rim² on the rim.  ``rim_robust_iterations``
+        Tukey rounds, from fresh weights (the rounded wall rejected some of the wall's own points).
+        ``max_rim_control_per_axis`` bounds its grid as ``max_control_per_axis`` does the base one's.
+        Tuned on leg4, flat5, pis4, flat (scripts/surface_budget.py; docs/reconstruction.md): surface-only
+        area error leg4 −9.4 → −1.8 %, flat5 −8.8 → −1.4 %, pis4 −1.4 → +1.3 %, flat +0.9 → +0.1 %, with
+        the base smoothness raised 0.5 → 2 (the rim no longer needs a weak one): AD lower on every preset.
     """
 
     knot_spacing_m: float = 0.002
-    smoothness: float = 0.5
+    smoothness: float = 2.0
     robust_iterations: int = 4
     tukey_c: float = 4.685
     footprint_cell_m: float = 0.001
@@ -84,6 +98,12 @@ class BSplineOptions:
     max_grid_per_axis: int = 500
     edge_scale_m: float | None = 0.0002
     edge_blur_cells: float = 1.0
+    rim_knot_spacing_m: float | None = 0.0007
+    rim_smoothness: float = 300.0
+    rim_relax: float = 1e4
+    rim_crease_m: tuple[float, float] = (0.0003, 0.0006)
+    rim_robust_iterations: int = 2
+    max_rim_control_per_axis: int = 400
 
 
 @dataclass(frozen=True)
@@ -198,7 +218,9 @@ def _from_o3d(tm, P: np.ndarray, C: np.ndarray) -> Mesh:
 class BSplineSurface:
     """A fitted height field h(u, v) over the plane through ``origin`` spanned by ``axes[0]``, ``axes[1]``.
 
-    ``axes[2]`` is the plane normal, pointing towards the camera.
+    ``axes[2]`` is the plane normal, pointing towards the camera.  With a rim level
+    (``rim_knots_u``/``rim_knots_v``/``rim_coefficients``) h is the base spline plus a finer one whose
+    coefficients are zero away from the wound's rim (a two-level hierarchical B-spline).
     """
 
     origin: np.ndarray
@@ -208,18 +230,32 @@ class BSplineSurface:
     coefficients: np.ndarray  # (n_u, n_v)
     weights: np.ndarray  # final robust weight per input point (0 = rejected)
     residual_rms_m: float
+    info: dict = field(default_factory=dict)
+    rim_knots_u: np.ndarray | None = None
+    rim_knots_v: np.ndarray | None = None
+    rim_coefficients: np.ndarray | None = None  # (m_u, m_v), zero off the rim
+
+    def _levels(self):
+        yield self.knots_u, self.knots_v, self.coefficients
+        if self.rim_coefficients is not None:
+            yield self.rim_knots_u, self.rim_knots_v, self.rim_coefficients
 
     def height(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
         """h at points (u, v) (same shape), clipped to the spline's domain."""
-        Bu = _design(np.asarray(u, float).ravel(), self.knots_u)
-        Bv = _design(np.asarray(v, float).ravel(), self.knots_v)
-        return _rowwise_kron(Bu, Bv, self.coefficients.shape[1]) @ self.coefficients.ravel()
+        u, v = np.asarray(u, float).ravel(), np.asarray(v, float).ravel()
+        out = np.zeros(len(u))
+        for tu, tv, c in self._levels():
+            out += _rowwise_kron(_design(u, tu), _design(v, tv), c.shape[1]) @ c.ravel()
+        return out
 
     def height_grid(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
         """h on the grid u (n,) × v (m,) → (n, m)."""
-        Bu = _design(np.asarray(u, float), self.knots_u)
-        Bv = _design(np.asarray(v, float), self.knots_v)
-        return np.asarray(Bv @ np.asarray(Bu @ self.coefficients).T).T
+        out = np.zeros((len(u), len(v)))
+        for tu, tv, c in self._levels():
+            Bu = _design(np.asarray(u, float), tu)
+            Bv = _design(np.asarray(v, float), tv)
+            out += np.asarray(Bv @ np.asarray(Bu @ c).T).T
+        return out
 
     def to_local(self, points: np.ndarray) -> np.ndarray:
         return (np.asarray(points, float) - self.origin) @ self.axes.T
@@ -315,11 +351,74 @@ def _plane_frame(P: np.ndarray, camera_m: np.ndarray) -> tuple[np.ndarray, np.nd
     return c, np.stack([e1, e2, e3])
 
 
+def _greville(t: np.ndarray) -> np.ndarray:
+    """The abscissae of a cubic B-spline's control points (where each one acts most)."""
+    return (t[1:-3] + t[2:-2] + t[3:-1]) / 3.0
+
+
+def _fit_level(u, v, h, tu, tv, *, smoothness: float, rounds: int, opts: BSplineOptions, spacing: float,
+               w0: np.ndarray | None = None, g0: np.ndarray | None = None, adapt: bool = True):
+    """One penalised, Tukey-reweighted least-squares fit on the knots (tu, tv).
+
+    ``g0`` (n_u, n_v): a fixed relative penalty per control point (1 = the base ``smoothness``);
+    ``adapt``: after each round the penalty is also scaled by the crease measure of this fit
+    (``opts.edge_scale_m``).  Returns (coefficients (n_u·n_v,), robust weights, residuals, g map, crease map).
+    """
+    from scipy import sparse, ndimage
+
+    nu, nv = len(tu) - 4, len(tv) - 4
+    N = len(h)
+    A = _rowwise_kron(_design(u, tu), _design(v, tv), nv)
+    Du, Dv = _second_difference(nu), _second_difference(nv)
+    Iu, Iv = sparse.identity(nu, format="csr"), sparse.identity(nv, format="csr")
+    R = sparse.kron(Du, Iv)
+    S = sparse.kron(Iu, Dv)
+    # the smoothness weight is relative to the data per control point, so it does not change with density
+    lam = smoothness * N / (nu * nv)
+    ridge = sparse.identity(nu * nv, format="csr") * (1e-9 * N / (nu * nv))
+    base = np.ones((nu, nv)) if g0 is None else np.asarray(g0, float)
+
+    def penalty(g):
+        gR, gS = g[1:-1, :].ravel(), g[:, 1:-1].ravel()
+        return (lam * (R.T @ R.multiply(gR[:, None]) + S.T @ S.multiply(gS[:, None])) + ridge).tocsr()
+
+    w = np.ones(N) if w0 is None else np.asarray(w0, float).copy()
+    g = base
+    fixed = penalty(g)
+    mag = np.zeros((nu, nv))
+    coef = np.zeros(nu * nv)
+    for it in range(rounds + 1):
+        Aw = A.multiply(w[:, None]).tocsr()
+        coef = _solve_spd_banded(A.T @ Aw + fixed, Aw.T @ h, bandwidth=3 * nv + 3)
+        r = h - A @ coef
+        # the control grid's second differences are the penalty operators' own rows (R: along u, S: along v)
+        duu = np.zeros((nu, nv))
+        dvv = np.zeros((nu, nv))
+        duu[1:-1] = (R @ coef).reshape(-1, nv)
+        dvv[:, 1:-1] = (S @ coef).reshape(nu, -1)
+        mag = ndimage.gaussian_filter(np.hypot(duu, dvv), opts.edge_blur_cells, mode="nearest")
+        if it == rounds:
+            break
+        if adapt and opts.edge_scale_m:
+            edge = opts.edge_scale_m * (spacing / opts.knot_spacing_m) ** 2  # the same curvature on coarser knots
+            g = base / (1.0 + (mag / edge) ** 2)
+            fixed = penalty(g)
+        inl = w > 0
+        scale = max(1.4826 * float(np.median(np.abs(r[inl] - np.median(r[inl])))), 1e-5)
+        z = r / (opts.tukey_c * scale)
+        w = np.where(np.abs(z) < 1, (1 - z ** 2) ** 2, 0.0)
+    return coef, w, r, g, mag
+
+
 def fit_bspline_height_field(points: np.ndarray, *, options: BSplineOptions | None = None,
                              camera_m: np.ndarray | None = None) -> BSplineSurface:
-    """Fit a robust penalised cubic B-spline height field to points (N, 3) (metres)."""
-    from scipy import sparse
+    """Fit a robust penalised cubic B-spline height field to points (N, 3) (metres).
 
+    With ``options.rim_knot_spacing_m`` a rim level follows (see :class:`BSplineOptions`): a finer
+    spline fitted to the base fit's residual on the control points where the base fit found a crease
+    (the wound's rim), zero elsewhere — the wall can turn as sharply as the fine knots allow while the
+    noise elsewhere stays smoothed by the base level.
+    """
     opts = options or BSplineOptions()
     P = np.asarray(points, float)
     cam = np.zeros(3) if camera_m is None else np.asarray(camera_m, float)
@@ -333,45 +432,91 @@ def fit_bspline_height_field(points: np.ndarray, *, options: BSplineOptions | No
     spacing = max(opts.knot_spacing_m, extent / opts.max_control_per_axis)
     tu = _knots(u.min(), u.max(), spacing)
     tv = _knots(v.min(), v.max(), spacing)
-    nu, nv = len(tu) - 4, len(tv) - 4
-    A = _rowwise_kron(_design(u, tu), _design(v, tv), nv)
-    Du, Dv = _second_difference(nu), _second_difference(nv)
-    Iu, Iv = sparse.identity(nu, format="csr"), sparse.identity(nv, format="csr")
-    R = sparse.kron(Du, Iv)
-    S = sparse.kron(Iu, Dv)
-    pen = (R.T @ R + S.T @ S).tocsr()
-    # the smoothness weight is relative to the data per control point, so it does not change with density
-    lam = opts.smoothness * len(P) / (nu * nv)
-    ridge = sparse.identity(nu * nv, format="csr") * (1e-9 * len(P) / (nu * nv))
-    w = np.ones(len(P))
-    coef = np.zeros(nu * nv)
-    fixed = (lam * pen + ridge).tocsr()
-    for it in range(opts.robust_iterations + 1):
-        Aw = A.multiply(w[:, None]).tocsr()
-        coef = _solve_spd_banded(A.T @ Aw + fixed, Aw.T @ h, bandwidth=3 * nv + 3)
-        r = h - A @ coef
-        if it == opts.robust_iterations:
-            break
-        if opts.edge_scale_m:
-            from scipy import ndimage
-
-            # the control grid's second differences are the penalty operators' own rows (R: along u, S: along v)
-            duu = np.zeros((nu, nv))
-            dvv = np.zeros((nu, nv))
-            duu[1:-1] = (R @ coef).reshape(-1, nv)
-            dvv[:, 1:-1] = (S @ coef).reshape(nu, -1)
-            mag = ndimage.gaussian_filter(np.hypot(duu, dvv), opts.edge_blur_cells, mode="nearest")
-            edge = opts.edge_scale_m * (spacing / opts.knot_spacing_m) ** 2  # the same curvature on coarser knots
-            g = 1.0 / (1.0 + (mag / edge) ** 2)
-            gR, gS = g[1:-1, :].ravel(), g[:, 1:-1].ravel()
-            fixed = (lam * (R.T @ R.multiply(gR[:, None]) + S.T @ S.multiply(gS[:, None])) + ridge).tocsr()
-        inl = w > 0
-        scale = max(1.4826 * float(np.median(np.abs(r[inl] - np.median(r[inl])))), 1e-5)
-        z = r / (opts.tukey_c * scale)
-        w = np.where(np.abs(z) < 1, (1 - z ** 2) ** 2, 0.0)
+    coef, w, r, g, mag = _fit_level(u, v, h, tu, tv, smoothness=opts.smoothness, rounds=opts.robust_iterations,
+                                    opts=opts, spacing=spacing)
+    info: dict = {}
+    rim_level = None
+    if opts.rim_knot_spacing_m and opts.rim_knot_spacing_m < spacing:
+        rim_level = _fit_rim_level(u, v, h, r, w, tu, tv, mag, spacing, extent, opts)
+    if rim_level is not None:
+        fu, fv, cf, w, r, info = rim_level
     inl = w > 0
     rms = float(np.sqrt(np.mean(r[inl] ** 2))) if inl.any() else float("nan")
-    return BSplineSurface(origin, axes, tu, tv, coef.reshape(nu, nv), w, rms)
+    surf = BSplineSurface(origin, axes, tu, tv, coef.reshape(len(tu) - 4, len(tv) - 4), w, rms, info)
+    if rim_level is not None:
+        surf.rim_knots_u, surf.rim_knots_v, surf.rim_coefficients = fu, fv, cf
+    return surf
+
+
+def _fit_rim_level(u, v, h, r, w, tu, tv, mag, spacing, extent, opts: BSplineOptions):
+    """The rim level: a finer B-spline fitted to the base fit's residual on the control points at the rim only.
+
+    The rim is where the base fit's crease measure (``mag``, its blurred control-grid second
+    differences) exceeds what noise and skin curvature give (``opts.rim_crease_m``).  There the fine
+    level's penalty is relaxed by up to ``1 + rim_relax``; its control points elsewhere are zero, and
+    the penalty rows that reach them taper the correction to zero at the band's edge.  Only the
+    active control points are unknowns (a few thousand), so it costs little beside the base fit.
+    Returns (knots u, knots v, coefficients (m_u, m_v), weights, residuals, info) or None.
+    """
+    from scipy import ndimage, sparse
+    from scipy.interpolate import RegularGridInterpolator
+
+    fs = max(opts.rim_knot_spacing_m, extent / opts.max_rim_control_per_axis)
+    if fs >= spacing:
+        return None
+    lo, hi = (c * (spacing / opts.knot_spacing_m) ** 2 for c in opts.rim_crease_m)
+    rim = np.clip((mag - lo) / (hi - lo), 0.0, 1.0)
+    if not (rim > 0).any():
+        return None
+    fu, fv = _knots(u.min(), u.max(), fs), _knots(v.min(), v.max(), fs)
+    mu, mv = len(fu) - 4, len(fv) - 4
+    interp = RegularGridInterpolator((_greville(tu), _greville(tv)), rim, bounds_error=False, fill_value=None)
+    UU, VV = np.meshgrid(_greville(fu), _greville(fv), indexing="ij")
+    rim_f = np.clip(interp(np.stack([UU.ravel(), VV.ravel()], 1)).reshape(mu, mv), 0.0, 1.0)
+    # unknowns: the rim's control points and two more around them (room to taper to zero)
+    active = ndimage.binary_dilation(rim_f > 0.02, iterations=2)
+    act = np.flatnonzero(active.ravel())
+    if len(act) == 0:
+        return None
+    A = _rowwise_kron(_design(u, fu), _design(v, fv), mv).tocsc()[:, act].tocsr()
+    rows = np.flatnonzero(np.diff(A.indptr) > 0)  # points on the rim band
+    A = A[rows]
+    g = 1.0 / (1.0 + opts.rim_relax * rim_f ** 2)
+    N = len(h)
+    lam = opts.rim_smoothness * N / (mu * mv)
+    R = sparse.kron(_second_difference(mu), sparse.identity(mv, format="csr")).tocsr()
+    S = sparse.kron(sparse.identity(mu, format="csr"), _second_difference(mv)).tocsr()
+    ops = ((R, g[1:-1, :].ravel()), (S, g[:, 1:-1].ravel()))
+    pen = 0
+    for D, gg in ops:
+        Da = D.tocsc()[:, act].tocsr()
+        keep = np.diff(Da.indptr) > 0
+        Da = Da[keep]
+        pen = pen + Da.T @ Da.multiply(gg[keep][:, None])
+    fixed = (lam * pen + sparse.identity(len(act)) * (1e-9 * N / (mu * mv))).tocsr()
+    hr = r[rows]  # the base fit's residual: what the rim level has to explain
+    # fresh weights on the band: the base fit's rounded wall rejected some of the wall's own points
+    wr = np.ones(len(rows))
+    for it in range(opts.rim_robust_iterations + 1):
+        Aw = A.multiply(wr[:, None]).tocsr()
+        M = ((A.T @ Aw) + fixed).tocoo()
+        # the active points keep their u-major order, so the compressed matrix is still banded (narrowly:
+        # only a ring of control points per row) and the banded Cholesky applies
+        x = _solve_spd_banded(M, Aw.T @ hr, bandwidth=int(np.abs(M.row - M.col).max()))
+        rr = hr - A @ x
+        if it == opts.rim_robust_iterations:
+            break
+        inl = wr > 0
+        scale = max(1.4826 * float(np.median(np.abs(rr[inl] - np.median(rr[inl])))), 1e-5)
+        z = rr / (opts.tukey_c * scale)
+        wr = np.where(np.abs(z) < 1, (1 - z ** 2) ** 2, 0.0)
+    cf = np.zeros(mu * mv)
+    cf[act] = x
+    w_out, r_out = w.copy(), r.copy()
+    w_out[rows], r_out[rows] = wr, rr
+    info = {"rim_knot_spacing_m": float(fs), "rim_control_points": int(len(act)),
+            "rim_points": int(len(rows))}
+    return fu, fv, cf.reshape(mu, mv), w_out, r_out, info
 
 
 def _footprint(u: np.ndarray, v: np.ndarray, cell: float):
@@ -426,7 +571,7 @@ def _mesh_bspline(P, C, camera_m, opts: BSplineOptions) -> MeshResult:
     faces = _orient_towards(V, faces, camera_m)
     mesh = Mesh(V, faces, _colours_from_nearest(V, P[inl], C[inl]))
     info = {"control_points": list(surf.coefficients.shape), "inlier_fraction": float(inl.mean()),
-            "knot_spacing_m": float(surf.knots_u[1] - surf.knots_u[0])}
+            "knot_spacing_m": float(surf.knots_u[1] - surf.knots_u[0]), **surf.info}
     return MeshResult(mesh, "bspline", surf.residual_rms_m, info)
 
 

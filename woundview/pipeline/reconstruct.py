@@ -131,6 +131,7 @@ class Reconstruction:
             "fit_residual_m": None if self.fit_residual_m is None else float(self.fit_residual_m),
             "points": int(len(self.cloud)),
             "points_per_keyframe": {str(k): int(v) for k, v in self.cloud.points_per_keyframe.items()},
+            "rim_steepness": self.cloud.rim_steepness,
             "region": {"centre_m": [float(x) for x in self.cloud.region_centre_m],
                        "wound_radius_m": float(self.cloud.region_radius_m),
                        "crop_radius_m": float(self.cloud.crop_radius_m)},

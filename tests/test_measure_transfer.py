@@ -167,3 +167,24 @@ def test_empty_masks_give_no_wound():
     m = measure_wound(mesh, res.labels, transfer=res).measurements
     assert m.quality.status == "rejected"
     assert invert_rigid(np.eye(4)).shape == (4, 4)
+
+
+def test_projection_vote_reads_the_mask_only_where_the_keyframe_sees_the_vertex():
+    from woundview.transfer import KeyframeView, _projected_mask
+    from woundview.types import CameraIntrinsics
+
+    K = CameraIntrinsics(width=64, height=48, fx=60.0, fy=60.0, cx=31.5, cy=23.5)
+    depth = np.full((48, 64), 0.40, np.float32)
+    depth[:, 60:] = 0.0  # no reading on the right edge
+    mask = np.zeros((48, 64), bool)
+    mask[:, :32] = True  # the left half is wound
+    view = KeyframeView(0, depth, mask, np.eye(4))
+    x_left, x_right = (10 - 31.5) / 60 * 0.4, (40 - 31.5) / 60 * 0.4
+    x_edge = (62 - 31.5) / 60 * 0.4
+    pts = np.array([[x_left, 0, 0.40], [x_right, 0, 0.40], [x_left, 0, 0.41], [x_edge, 0, 0.40],
+                    [x_left, 0, 0.402], [5.0, 0, 0.40], [0, 0, -0.1]])
+    got = _projected_mask(pts, view, K, tolerance_m=0.003)
+    # wound, skin, hidden 10 mm behind the surface read there, no depth reading, within the tolerance,
+    # outside the image, behind the camera
+    assert got[0] == 1.0 and got[1] == 0.0 and got[4] == 1.0
+    assert np.isnan(got[2]) and np.isnan(got[3]) and np.isnan(got[5]) and np.isnan(got[6])

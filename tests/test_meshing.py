@@ -112,6 +112,14 @@ def test_bspline_rim_level_follows_a_vertical_wall():
     assert without < -0.10 and with_rim - without > 0.04, (with_rim, without)
     # the flat skin around stays flat: the rim level is zero away from the rim
     res = mesh_points(P, None, "bspline")
+    # the wall's cells are split (vertices down the wall) and the mesh stays conforming: no edge has more
+    # than two faces, and every edge inside the footprint has exactly two
+    assert res.info["wall_cells_refined"] > 50
+    F = res.mesh.faces
+    e = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1)
+    _, counts = np.unique(e, axis=0, return_counts=True)
+    assert counts.max() == 2
+    assert len(np.unique(F)) == res.mesh.n_vertices  # no vertex left unused
     V = res.mesh.vertices_m
     far = np.hypot(V[:, 0], V[:, 1]) > 0.016
     assert np.sqrt(np.mean((V[far, 2] - DEPTH_M) ** 2)) < 0.0001

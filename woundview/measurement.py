@@ -95,8 +95,11 @@ class MeasurementConfig:
         through, which reads as length).  The unsmoothed, de-staircased loop would be exact on a
         conforming edge but read +0.4 … +1.4 mm on a jittered grid's disk (the extreme of the ripple).
     perimeter_on_cap: measure the perimeter on the boundary's foot points on the skin cap instead of
-        through the mesh (off: on the presets it changed the perimeter by −0.1 … −1.2 %, within the
-        targets either way, and the reference method measures through the mesh).
+        through the mesh (on the presets it changed the perimeter by −0.1 … −1.2 %, within the targets
+        either way; the reference method measures through the mesh).  On since the surface follows steep
+        walls (docs/reconstruction.md): the labelled outline then runs along a wall's top, where the
+        mesh is near vertical and the loop's small steps up and down the wall read as length — a 6 mm
+        vertical-rim bed +3.6 % through the mesh, +1.1 % on the cap; sd +6.0 % vs −0.3 %.
     smoothing_polyorder: Savitzky–Golay polynomial order (2 keeps a circle's curvature to 4th order).
     ring_gap_m, ring_width_m: the skin ring for the cap starts this far outside the boundary and is
         this wide (at least ``ring_width_fraction`` of the wound's equivalent radius).  8 mm, not 5:
@@ -123,7 +126,7 @@ class MeasurementConfig:
     smoothing_polyorder: int = 2
     presmooth_passes: int = 2
     extent_twicing: bool = True
-    perimeter_on_cap: bool = False
+    perimeter_on_cap: bool = True
     ring_gap_m: float = 0.002
     rim_band_m: float = 0.002
     rim_offset_limit_m: float = 0.00003

@@ -104,6 +104,7 @@ class BSplineOptions:
     rim_crease_m: tuple[float, float] = (0.0003, 0.0006)
     rim_robust_iterations: int = 2
     max_rim_control_per_axis: int = 400
+    wall_edge_factor: float | None = 2.0
 
 
 @dataclass(frozen=True)
@@ -565,14 +566,91 @@ def _mesh_bspline(P, C, camera_m, opts: BSplineOptions) -> MeshResult:
     ids, faces = _grid_faces(inside)
     UU, VV = np.meshgrid(gu, gv, indexing="ij")
     local = np.stack([UU[inside], VV[inside], H[inside]], axis=1)
-    V = surf.to_world(local)
     if len(faces) == 0:
         raise ReconstructionError("B-spline meshing: the data footprint is empty")
+    n_wall = 0
+    if opts.wall_edge_factor:
+        local, faces, n_wall = _refine_steep_cells(ids, gu, gv, H, local, faces, surf, s, opts.wall_edge_factor)
+    V = surf.to_world(local)
     faces = _orient_towards(V, faces, camera_m)
     mesh = Mesh(V, faces, _colours_from_nearest(V, P[inl], C[inl]))
     info = {"control_points": list(surf.coefficients.shape), "inlier_fraction": float(inl.mean()),
-            "knot_spacing_m": float(surf.knots_u[1] - surf.knots_u[0]), **surf.info}
+            "knot_spacing_m": float(surf.knots_u[1] - surf.knots_u[0]), "wall_cells_refined": int(n_wall),
+            **surf.info}
     return MeshResult(mesh, "bspline", surf.residual_rms_m, info)
+
+
+def _refine_steep_cells(ids, gu, gv, H, local, faces, surf: BSplineSurface, s: float, factor: float):
+    """Split the grid's steep cells so that a wall has vertices down its height, not only at its top and foot.
+
+    A grid edge longer than ``factor`` × the spacing (a wall steeper than acos(1/factor)) gets
+    intermediate vertices on the spline every spacing of its length; each cell with such an edge is
+    re-triangulated as a fan from a vertex at its centre (on the spline), which stays conforming with
+    its neighbours whatever their edges' counts.  Without this a near-vertical wall one cell wide is
+    two long triangles: the label transfer's face rule then gives half the wall to the skin (measured on a
+    6 mm vertical-rim bed: 4 % of the bed's area lost in the outer 0.5 mm).
+    Returns (local vertices, faces, number of cells refined).
+    """
+    nu, nv = H.shape
+    n0 = len(local)
+    new_pts: list[np.ndarray] = []
+    count = [n0]
+
+    def edge_points(i0, j0, i1, j1, n):
+        t = (np.arange(1, n + 1) / (n + 1))[:, None]
+        uv = (1 - t) * np.array([gu[i0], gv[j0]]) + t * np.array([gu[i1], gv[j1]])
+        h = surf.height(uv[:, 0], uv[:, 1])
+        idx = np.arange(count[0], count[0] + n)
+        count[0] += n
+        new_pts.append(np.c_[uv, h])
+        return idx
+
+    def n_split(dh):
+        L = np.hypot(s, dh)
+        return np.where(L > factor * s, np.ceil(L / s).astype(int) - 1, 0)
+
+    both_u = (ids[:-1, :] >= 0) & (ids[1:, :] >= 0)
+    both_v = (ids[:, :-1] >= 0) & (ids[:, 1:] >= 0)
+    nsu = np.where(both_u, n_split(np.diff(H, axis=0)), 0)  # edge (i, j)-(i+1, j)
+    nsv = np.where(both_v, n_split(np.diff(H, axis=1)), 0)  # edge (i, j)-(i, j+1)
+    quad = (ids[:-1, :-1] >= 0) & (ids[1:, :-1] >= 0) & (ids[1:, 1:] >= 0) & (ids[:-1, 1:] >= 0)
+    steep = quad & ((nsu[:, :-1] > 0) | (nsu[:, 1:] > 0) | (nsv[:-1, :] > 0) | (nsv[1:, :] > 0))
+    if not steep.any():
+        return local, faces, 0
+    eu: dict = {}
+    ev: dict = {}
+    for i, j in zip(*np.nonzero(nsu)):
+        eu[i, j] = edge_points(i, j, i + 1, j, int(nsu[i, j]))
+    for i, j in zip(*np.nonzero(nsv)):
+        ev[i, j] = edge_points(i, j, i, j + 1, int(nsv[i, j]))
+    si, sj = np.nonzero(steep)
+    cuv = np.c_[0.5 * (gu[si] + gu[si + 1]), 0.5 * (gv[sj] + gv[sj + 1])]
+    c_idx = np.arange(count[0], count[0] + len(si))
+    count[0] += len(si)
+    new_pts.append(np.c_[cuv, surf.height(cuv[:, 0], cuv[:, 1])])
+    empty = np.zeros(0, np.int64)
+    fan = []
+    for k, (i, j) in enumerate(zip(si, sj)):
+        a, b, c, d = ids[i, j], ids[i + 1, j], ids[i + 1, j + 1], ids[i, j + 1]
+        loop = np.concatenate([[a], eu.get((i, j), empty), [b], ev.get((i + 1, j), empty), [c],
+                               eu.get((i, j + 1), empty)[::-1], [d], ev.get((i, j), empty)[::-1]])
+        nxt = np.roll(loop, -1)
+        fan.append(np.stack([np.full(len(loop), c_idx[k]), loop, nxt], axis=1))
+    # the grid's two triangles per quad, in _grid_faces' order: drop those of the refined quads
+    qid = -np.ones(quad.shape, np.int64)
+    qid[quad] = np.arange(int(quad.sum()))
+    drop = np.zeros(len(faces), bool)
+    nq = int(quad.sum())
+    drop[qid[steep]] = True
+    drop[nq + qid[steep]] = True
+    faces = np.concatenate([faces[~drop], np.concatenate(fan)])
+    local = np.concatenate([local] + new_pts)
+    used = np.zeros(len(local), bool)  # a split edge on the footprint's border with no whole cell beside it
+    used[faces.ravel()] = True
+    if not used.all():
+        remap = np.cumsum(used) - 1
+        local, faces = local[used], remap[faces]
+    return local, faces, int(len(si))
 
 
 # --------------------------------------------------------------------------- Open3D meshers

@@ -66,6 +66,16 @@ class TransferConfig:
     crop_margin_m: points farther than this outside the voting region (and the mesh's box) are not lifted.
     roi_margin_m: mesh vertices farther than this outside the box of all keyframes' wound points do
         not vote (they are not wound); at least ``max_distance_m``.
+    projection: a second vote, from the masks at each vertex's pixel in the keyframes that see it
+        (not seen: outside the image, no depth there, or more than ``visibility_tolerance_m`` behind
+        the depth read there), averaged over the mesh's 1-ring ``projection_smoothing`` times.
+        ``"max"``: a vertex's wound fraction is the larger of the K-NN and the projection votes;
+        ``"replace"``: the projection vote wherever some keyframe sees the vertex; ``"off"``: K-NN only
+        (the reference method).  Why: on a wall that meets the skin steeply the K-NN neighbours of a wall
+        vertex are mostly the dense skin points at the rim (the wall itself has few depth readings), so the
+        wall's upper part was labelled skin: a 6 mm vertical-rim bed lost 4.1 % of its area within 0.5 mm
+        of the outline (docs/reconstruction.md).  Measured with ground-truth masks (area error, off → max):
+        leg4 −5.2 → −0.9 %, sd −7.3 → −2.8 %, flat5 −4.8 → −1.6 %, pis4 +0.7 → +1.7 %, flat +0.6 → +1.4 %.
     """
 
     k: int = 9
@@ -76,6 +86,9 @@ class TransferConfig:
     face_rule: FaceRule = "majority"
     crop_margin_m: float = 0.01
     roi_margin_m: float = 0.01
+    projection: Literal["off", "max", "replace"] = "max"
+    visibility_tolerance_m: float = 0.003
+    projection_smoothing: int = 2
 
     def __post_init__(self) -> None:
         if self.k < 1:
@@ -176,6 +189,7 @@ class TransferVotes:
     config: TransferConfig
     vertices: np.ndarray | None = None  # (R,) mesh vertex ids; None = every vertex
     n_vertices: int | None = None
+    projected: np.ndarray | None = None  # (J, R) mask at the vertex's pixel in keyframe j; NaN = not seen there
     _cache: dict = field(default_factory=dict, repr=False, compare=False)
 
     def vertex_votes(self, use: Sequence[int] | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -210,12 +224,53 @@ class TransferVotes:
         total = use_w.sum(axis=1)
         wound = (use_w * lab).sum(axis=1)
         frac = np.where(total > 0, wound / np.maximum(total, 1e-300), 0.0)
+        if self.projected is not None and self.config.projection != "off":
+            pv = self.projected[sel]
+            seen = np.isfinite(pv)
+            pw = self.weights[sel][:, None] * seen
+            den = pw.sum(axis=0)
+            num = (pw * np.where(seen, pv, 0.0)).sum(axis=0)
+            if self.config.projection_smoothing > 0:
+                # average over the mesh's 1-ring a few times: one vertex's pixel lands either side of a
+                # mask edge on noise alone, and single flipped vertices make the outline ragged
+                A = self._adjacency()
+                for _ in range(self.config.projection_smoothing):
+                    num, den = A @ num, A @ den
+            pf = np.where(den > 0, num / np.maximum(den, 1e-300), 0.0)
+            if self.config.projection == "max":
+                frac = np.where(den > 0, np.maximum(frac, pf), frac)
+            else:
+                frac = np.where(den > 0, pf, frac)
         if self.vertices is None:
             frac_full, cov_full = frac, covered
         else:
             frac_full[self.vertices], cov_full[self.vertices] = frac, covered
         self._cache[key] = (frac_full, cov_full)
         return frac_full.copy(), cov_full.copy()
+
+    def _adjacency(self):
+        """(R, R) sparse 1-ring adjacency (with the vertex itself) of the voting vertices."""
+        if "_adj" in self._cache:
+            return self._cache["_adj"]
+        from scipy import sparse
+
+        R = self.dist.shape[1]
+        if self.vertices is None:
+            loc = np.arange(R)
+            n = R
+        else:
+            n = self.n_vertices
+            loc = -np.ones(n, np.int64)
+            loc[self.vertices] = np.arange(R)
+        F = loc[self.faces] if self.vertices is not None else self.faces
+        e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+        e = e[(e >= 0).all(axis=1)]
+        i = np.concatenate([e[:, 0], e[:, 1], np.arange(R)])
+        j = np.concatenate([e[:, 1], e[:, 0], np.arange(R)])
+        A = sparse.csr_matrix((np.ones(len(i)), (i, j)), shape=(R, R))
+        A.data[:] = 1.0  # duplicates summed: each neighbour once
+        self._cache["_adj"] = A
+        return A
 
     def labels(self, use: Sequence[int] | None = None) -> WoundLabels:
         frac, _ = self.vertex_votes(use)
@@ -286,6 +341,33 @@ def _window_of_box(box_m: np.ndarray, view: KeyframeView, intrinsics: CameraIntr
     return None if u0 >= u1 or v0 >= v1 else (int(u0), int(v0), int(u1), int(v1))
 
 
+def _projected_mask(points_m: np.ndarray, view: KeyframeView, intrinsics: CameraIntrinsics,
+                    tolerance_m: float) -> np.ndarray:
+    """The keyframe's mask at each reference-frame point's pixel (1/0), NaN where the keyframe does not see it.
+
+    Not seen: outside the image, behind the camera, no depth reading there, or farther than the
+    depth read there by more than ``tolerance_m`` (something in front hides it).
+    """
+    T = np.linalg.inv(view.T_reference_keyframe)
+    p = points_m @ T[:3, :3].T + T[:3, 3]
+    out = np.full(len(p), np.nan)
+    front = p[:, 2] > 1e-6
+    if not front.any():
+        return out
+    uv = np.full((len(p), 2), -1.0)
+    uv[front] = intrinsics.project(p[front])
+    u = np.round(uv[:, 0]).astype(int)
+    v = np.round(uv[:, 1]).astype(int)
+    H, W = view.depth_m.shape
+    ok = front & (u >= 0) & (u < W) & (v >= 0) & (v < H)
+    idx = np.flatnonzero(ok)
+    z = view.depth_m[v[idx], u[idx]]
+    vis = np.isfinite(z) & (z > 0) & (p[idx, 2] <= z + tolerance_m)
+    idx = idx[vis]
+    out[idx] = view.mask[v[idx], u[idx]].astype(float)
+    return out
+
+
 def transfer_labels(mesh: Mesh, views: Sequence[KeyframeView], intrinsics: CameraIntrinsics, *,
                     config: TransferConfig = TransferConfig()) -> TransferResult:
     """Label the mesh's vertices and faces from the keyframes' masks (the reference K-NN method).
@@ -346,7 +428,12 @@ def transfer_labels(mesh: Mesh, views: Sequence[KeyframeView], intrinsics: Camer
             covered_by[j] = d[:, 0] <= config.max_distance_m
         diags.append(KeyframeDiagnostics(view.index, int(len(pts)), int(lab.sum()), cut, float(weights[j]),
                                          int(covered_by[j].sum()), None))
-    votes = TransferVotes([v.index for v in views], weights, dist, label, mesh.faces, config, vids, V)
+    projected = None
+    if config.projection != "off" and R:
+        projected = np.full((J, R), np.nan)
+        for j, view in enumerate(views):
+            projected[j] = _projected_mask(query, view, intrinsics, config.visibility_tolerance_m)
+    votes = TransferVotes([v.index for v in views], weights, dist, label, mesh.faces, config, vids, V, projected)
     frac, covered = votes.vertex_votes()
     consensus = frac > 0.5
     labels = WoundLabels(face_labels_from_vertices(mesh.faces, consensus, config.face_rule), consensus, frac)

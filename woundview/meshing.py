@@ -83,6 +83,10 @@ class BSplineOptions:
         point, as ``smoothness``), divided by 1 + ``rim_relax`` × rim² on the rim.  ``rim_robust_iterations``
         Tukey rounds, from fresh weights (the rounded wall rejected some of the wall's own points).
         ``max_rim_control_per_axis`` bounds its grid as ``max_control_per_axis`` does the base one's.
+        ``rim_convex_dilation``: the rim is only where the base fit's blurred Laplacian is convex (the
+        wall's top) dilated by this many base cells (None: every crease, the wall's foot too).
+    wall_edge_factor: grid edges longer than this × the mesh spacing are split and their cells
+        re-triangulated as conforming fans (None: off) so that a steep wall has vertices down its height.
         Tuned on leg4, flat5, pis4, flat (scripts/surface_budget.py; docs/reconstruction.md): surface-only
         area error leg4 −9.4 → −1.8 %, flat5 −8.8 → −1.4 %, pis4 −1.4 → +1.3 %, flat +0.9 → +0.1 %, with
         the base smoothness raised 0.5 → 2 (the rim no longer needs a weak one): AD lower on every preset.
@@ -105,6 +109,7 @@ class BSplineOptions:
     rim_robust_iterations: int = 2
     max_rim_control_per_axis: int = 400
     wall_edge_factor: float | None = 2.0
+    rim_convex_dilation: int | None = 3
 
 
 @dataclass(frozen=True)
@@ -398,6 +403,7 @@ def _fit_level(u, v, h, tu, tv, *, smoothness: float, rounds: int, opts: BSpline
         duu[1:-1] = (R @ coef).reshape(-1, nv)
         dvv[:, 1:-1] = (S @ coef).reshape(nu, -1)
         mag = ndimage.gaussian_filter(np.hypot(duu, dvv), opts.edge_blur_cells, mode="nearest")
+        lap = ndimage.gaussian_filter(duu + dvv, opts.edge_blur_cells, mode="nearest")
         if it == rounds:
             break
         if adapt and opts.edge_scale_m:
@@ -408,7 +414,7 @@ def _fit_level(u, v, h, tu, tv, *, smoothness: float, rounds: int, opts: BSpline
         scale = max(1.4826 * float(np.median(np.abs(r[inl] - np.median(r[inl])))), 1e-5)
         z = r / (opts.tukey_c * scale)
         w = np.where(np.abs(z) < 1, (1 - z ** 2) ** 2, 0.0)
-    return coef, w, r, g, mag
+    return coef, w, r, g, (mag, lap)
 
 
 def fit_bspline_height_field(points: np.ndarray, *, options: BSplineOptions | None = None,
@@ -465,8 +471,17 @@ def _fit_rim_level(u, v, h, r, w, tu, tv, mag, spacing, extent, opts: BSplineOpt
     fs = max(opts.rim_knot_spacing_m, extent / opts.max_rim_control_per_axis)
     if fs >= spacing:
         return None
+    mag, lap = mag
     lo, hi = (c * (spacing / opts.knot_spacing_m) ** 2 for c in opts.rim_crease_m)
     rim = np.clip((mag - lo) / (hi - lo), 0.0, 1.0)
+    if opts.rim_convex_dilation is not None:
+        # only the crease at the wall's top (convex: the skin turning down) and a few base cells around it:
+        # relaxed at the wall's foot as well, the rim level fitted the floor's noise there and the deepest
+        # vertex read 0.2–0.35 mm deep (leg4, arm8, flat5); with 3 cells ≈ 0.1 mm (docs/reconstruction.md)
+        convex = lap < 0
+        if opts.rim_convex_dilation > 0:
+            convex = ndimage.binary_dilation(convex, iterations=int(opts.rim_convex_dilation))
+        rim = rim * convex
     if not (rim > 0).any():
         return None
     fu, fv = _knots(u.min(), u.max(), fs), _knots(v.min(), v.max(), fs)

@@ -342,7 +342,8 @@ def test_operator_and_viewer_in_chromium(served):
             open_tab(op, "Session")
             op.get_by_role("button", name="Reopen").click()
             expect(status).to_have_attribute("data-stage", "result", timeout=60000)
-            expect(status).to_contain_text("Reopened: patient P-0042, wound sacrum-1", timeout=30000)
+            expect(status).to_contain_text("Reopened: a saved visit of", timeout=30000)  # no identifiers for all
+            expect(op.get_by_text("Reopened: patient P-0042, wound sacrum-1").first).to_be_visible(timeout=30000)
             open_tab(op, "Result")
             expect(op.get_by_text("Keyframe 1 (frame", exact=False).first).to_be_visible(timeout=30000)
             # the reopened version's own panel (a reopened version has no processing time), each number's status

@@ -63,5 +63,8 @@ def main(verbose: int) -> None:
     """
     import logging
 
+    from ..logredact import install
+
+    install()  # no link code, cookie or typed secret in any log line, whatever the level (-vv included)
     level = logging.WARNING - 10 * min(verbose, 2)
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")

@@ -1,4 +1,4 @@
-"""``woundview users add|list|disable``: the operator accounts of the records store, without code.
+"""``woundview users add|list|disable|unlock``: the operator accounts of the records store, without code.
 
 The PIN or password is read from a hidden prompt (asked twice), or with
 ``--pin-stdin`` as the first line of stdin (for scripts); it never appears on
@@ -85,7 +85,7 @@ def check_secret(secret: str) -> str | None:
 
 @click.group("users")
 def users() -> None:
-    """Operator accounts of the records store: add, list, disable.
+    """Operator accounts of the records store: add, list, disable, unlock.
 
     The app's sign-in takes these accounts; with none in the store, the first
     sign-in in the app creates an admin instead.
@@ -162,3 +162,19 @@ def disable(name, data_dir, database_url) -> None:
         click.echo(f"disabled {name}")
     else:
         click.echo(f"{name} was already disabled", err=True)
+
+
+@users.command("unlock")
+@click.argument("name")
+@_store_options
+@user_errors
+def unlock(name, data_dir, database_url) -> None:
+    """Let NAME sign in again after too many wrong PINs (its failure count starts again); audited."""
+    with _open(data_dir, database_url, create=False) as store:
+        st = store.login_state(name)
+        changed = store.unlock_operator(name, actor=_actor())
+    if changed:
+        click.echo(f"unlocked {name} ({st.failures} failed attempt(s) since its last sign-in"
+                   f"{', locked' if st.locked else ''})")
+    else:
+        click.echo(f"{name} was not locked", err=True)

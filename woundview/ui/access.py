@@ -61,6 +61,12 @@ class AccessConfig:
     lockout_s: float = 60.0
     #: extra origins accepted on websocket upgrades (a TLS reverse proxy's public origin, e.g. https://wounds.example)
     allowed_origins: tuple[str, ...] = ()
+    #: connections not yet let through the gate (TCP accepted, request not decided), per address and in all;
+    #: beyond, a new one is closed at once (slow half-open sockets must not use up the open-file limit)
+    max_pending_per_address: int = 16
+    max_pending: int = 256
+    #: a connection must send its request within this (seconds), else it is closed
+    open_timeout_s: float = 5.0
 
 
 @dataclass
@@ -190,9 +196,10 @@ class AccessGate:
             self.touch(s)
 
     def detach(self, s: Session, connection: object) -> None:
+        # No touch: a socket closed for idleness must not refresh the session it closed (the page's
+        # automatic reconnect would be let in again, issue 13).
         with self._lock:
             s.connections.discard(connection)
-            self.touch(s)
 
     def open_connections(self) -> int:
         with self._lock:
@@ -235,16 +242,23 @@ class AccessGate:
             out.add(f"{scheme}://{host_header}".lower())
         return out
 
+    def _too_many(self) -> Decision:
+        return Decision(429, "Too Many Requests", {"Retry-After": str(int(self.config.lockout_s))},
+                        _page("Too many attempts", "Too many invalid links from this device. "
+                              "Wait a minute, then use a new link."))
+
     def decide(self, method: str, target: str, headers: Mapping[str, str], remote: str) -> Decision:
-        """Decide one HTTP request or websocket upgrade.  ``headers`` is case-insensitive (websockets' Headers)."""
-        if self._is_locked(remote):
-            return Decision(429, "Too Many Requests", {"Retry-After": str(int(self.config.lockout_s))},
-                            _page("Too many attempts", "Too many invalid links from this device. "
-                                  "Wait a minute, then use a new link."))
+        """Decide one HTTP request or websocket upgrade.  ``headers`` is case-insensitive (websockets' Headers).
+
+        The lock-out of an address that presented bad links refuses links from it, never a valid session
+        cookie: behind the clinic's reverse proxy (every user one address) an outsider's bad links can delay
+        a new link by ``lockout_s``, but they end or refuse no session that is in."""
         is_ws = headers.get("Upgrade", "").lower() == "websocket"
         parts = urlsplit(target)
         query = parse_qs(parts.query)
         if "k" in query and not is_ws:
+            if self._is_locked(remote):  # the code is not even looked at (nor used up)
+                return self._too_many()
             code = query["k"][0]
             if method != "GET" or not self._redeem(code):
                 self._fail(remote)
@@ -264,6 +278,8 @@ class AccessGate:
                                            "Cache-Control": "no-store"}, session=s)
         s = self._session_from_cookie(headers.get("Cookie", ""))
         if s is None:
+            if self._is_locked(remote):
+                return self._too_many()
             return Decision(401, "Unauthorized", body=_page(
                 "Sign-in needed", "Open this app with the link (or QR code) shown by woundview."))
         if is_ws:

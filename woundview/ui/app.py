@@ -18,6 +18,8 @@ import math
 import re
 import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
+from types import SimpleNamespace
 from typing import Any, Callable
 
 import numpy as np
@@ -30,6 +32,11 @@ from .pipeline import bed_face_mask
 from .records import EXPORT_FORMATS, WRITE_ROLES
 
 log = logging.getLogger(__name__)
+
+#: sign-ins checked at once (each a deliberately slow key derivation) and queued at most, server-wide; one per
+#: client at a time (issue 13: a flood of sign-ins stalled every button)
+SIGNIN_WORKERS = 2
+SIGNIN_QUEUE = 6
 
 # OpenCV camera frame (+X right, +Y down, +Z forward) → a z-up world for viser:
 # world = (x, z, −y): the camera looks along +Y_world with +Z_world up.
@@ -343,6 +350,12 @@ def facing_camera(mesh) -> np.ndarray:
     return faces
 
 
+def _log_failure(future) -> None:
+    exc = future.exception()
+    if exc is not None:
+        log.error("sign-in failed", exc_info=exc)
+
+
 class View:
     """One server's scene and panel.  ``operator=False`` builds the viewer's, with no data-changing callbacks."""
 
@@ -364,8 +377,12 @@ class View:
         self._result_nodes: list[Any] = []
         self._extra_nodes: list[Any] = []  # a keyframe shown for tapping, or two visits side by side
         self.actors: dict[int, Any] = {}  # client id → signed-in records Actor
-        self.last_actor: Any = None
-        self._visit_keys: dict[str, int] = {}
+        #: client id → that client's own Session/History controls (drawn only after it signed in; key None:
+        #: the shared ones when there is no records store and so nothing to sign in to)
+        self.panels: dict[int | None, SimpleNamespace] = {}
+        self._signin_pool = ThreadPoolExecutor(max_workers=SIGNIN_WORKERS, thread_name_prefix="woundview-signin")
+        self._signin_busy: set[int] = set()  # clients whose sign-in is queued or being checked
+        self._signin_open: set[int] = set()  # clients with the sign-in dialog open
 
         server.gui.configure_theme(
             titlebar_content=viser.theme.TitlebarConfig(
@@ -431,40 +448,30 @@ class View:
             self.kf_folder = gui.add_folder("Keyframes with masks", expand_by_default=True)
             self.kf_images: list[Any] = []
         if operator:
-            with tabs.add_tab("Session", icon=viser.Icon.USER):
+            # Nothing patient-related is drawn here for everyone: a connection that has not signed in sees the
+            # sign-in and what it unlocks; each signed-in client gets its own controls (_build_panel).
+            self.session_tab = tabs.add_tab("Session", icon=viser.Icon.USER)
+            with self.session_tab:
                 self.signed_md = gui.add_markdown(self._signed_text())
                 self.btn_sign_in = gui.add_button("Sign in…", icon=viser.Icon.LOGIN)
                 self.btn_sign_in.on_click(self._on_sign_in)
-                self.patient = gui.add_text("Patient identifier", initial_value="")
-                self.wound = gui.add_text("Wound identifier", initial_value="")
+                # the buttons are everyone's (they refuse until this client signed in); what they act on —
+                # identifiers, earlier results — is each signed-in client's own, placed between them
                 self.btn_save = gui.add_button("Save result…", color="teal", icon=viser.Icon.DEVICE_FLOPPY,
                                                disabled=True)
                 self.btn_save.on_click(self._on_save)
-                self.saved_md = gui.add_markdown("")
-                gui.add_divider()
-                self.sessions_dd = gui.add_dropdown("Earlier results", ("—",), initial_value="—")
-                self.btn_reopen = gui.add_button("Reopen", icon=viser.Icon.FOLDER_OPEN)
-                self.btn_reopen.on_click(self._on_reopen)
-                gui.add_divider()
                 self.btn_viewer_link = gui.add_button("New viewer link", icon=viser.Icon.LINK)
                 self.btn_viewer_link.on_click(self._on_viewer_link)
                 self.btn_revoke = gui.add_button("End viewer access", color="red", icon=viser.Icon.LOCK)
                 self.btn_revoke.on_click(self._on_revoke)
-                self._refresh_sessions()
-            with tabs.add_tab("History", icon=viser.Icon.CHART_LINE):
-                self.history_md = gui.add_markdown("Save or reopen a result to see its wound's history.")
-                self.history_plots: list[Any] = []
-                self.history_folder = gui.add_folder("Trend", expand_by_default=True)
-                self.cmp_a = gui.add_dropdown("Compare visit", ("—",), initial_value="—", disabled=True)
-                self.cmp_b = gui.add_dropdown("with visit", ("—",), initial_value="—", disabled=True)
-                self.btn_cmp = gui.add_button("Show both side by side", icon=viser.Icon.COLUMNS, disabled=True)
-                self.btn_cmp.on_click(self._on_compare)
-                self.btn_cmp_back = gui.add_button("Back to the result", visible=False)
-                self.btn_cmp_back.on_click(self._on_compare_back)
-                gui.add_divider()
-                self.export_dd = gui.add_dropdown("Export format", tuple(EXPORT_FORMATS), initial_value="report")
-                self.btn_export = gui.add_button("Download export", icon=viser.Icon.DOWNLOAD, disabled=True)
-                self.btn_export.on_click(self._on_export)
+            self.history_tab = tabs.add_tab("History", icon=viser.Icon.CHART_LINE)
+            with self.history_tab:
+                self.history_note = gui.add_markdown(
+                    "Sign in (Session tab) to see a wound's history, compare visits and export."
+                    if controller.records is not None else "")
+            if controller.records is None:
+                self.panels[None] = self._build_panel(gui)
+            server.on_client_disconnect(self._on_client_gone)
         with tabs.add_tab("About", icon=viser.Icon.INFO_CIRCLE):
             gui.add_html(about_html)
 
@@ -492,7 +499,8 @@ class View:
         elif event == "notice":
             self.version_md.content = version_text(c)
         elif event == "sessions" and self.operator:
-            self._refresh_sessions()
+            for p in list(self.panels.values()):
+                self._refresh_sessions(p)
 
     def _draw_stage(self, event: str) -> None:
         c = self.c
@@ -584,7 +592,8 @@ class View:
             self._draw_keyframe_images(rv)
             if self.operator:
                 self._clear_extra()
-                self.btn_cmp_back.visible = False
+                for p in list(self.panels.values()):
+                    p.btn_cmp_back.visible = False
                 kf_opts = tuple(f"Keyframe {i + 1} (frame {kf.index})" for i, kf in enumerate(rv.keyframes)) or ("—",)
                 self.kf_dd.options = kf_opts
                 self.kf_dd.value = kf_opts[0]
@@ -673,9 +682,14 @@ class View:
         reply = self.c.finish_sweep(by=f"operator {event.client_id}")
         if not reply.ok:
             self._say(event.client, reply)
+        else:
+            self._audit(event, "capture_finish")
 
     def _on_live(self, event) -> None:
-        self._say(event.client, self.c.go_live())
+        reply = self.c.go_live()
+        self._say(event.client, reply)
+        if reply.ok:
+            self._audit(event, "back_to_live")
 
     def _on_version(self, event) -> None:
         if event.client is None or getattr(self, "_programmatic", False):  # our own update, not a pick
@@ -685,7 +699,9 @@ class View:
         except ValueError:
             return
         if self.c.result is not None and number != self.c.result.number:
-            self.c.select_version(number)
+            reply = self.c.select_version(number)
+            if reply.ok:  # which version is shown decides which one a save makes current
+                self._audit(event, "show_version", version=number)
 
     def _on_tap_mode(self, event) -> None:
         self.tap_mode = {"Look": "off", "Add region": "add", "Remove region": "remove"}[event.target.value]
@@ -851,17 +867,70 @@ class View:
             self.c.records.log(action, self.actor(event), wound_id=self.c.wound_id, **detail)
 
     def _signed_text(self) -> str:
+        """The shared line above "Sign in…": never who is signed in (every operator connection sees it)."""
         if self.c.records is None:
             return "No records store: results are saved as session folders."
-        a = self.last_actor
-        return f"Signed in: **{a.username}** ({a.role})." if a is not None else \
-            "Not signed in: sign in to save results, see a wound's history and export."
+        return ("Signing in unlocks saving results, earlier results, a wound's history and exports, and viewer "
+                "links. Each device signs in for itself.")
 
+    # -- each signed-in client's own controls ----------------------------------------------------------
+    def _build_panel(self, gui: Any, client: Any = None, actor: Any = None) -> SimpleNamespace:
+        """The Session and History controls of one signed-in client (``gui`` = its ``client.gui``), placed in
+        the shared tabs; with no records store, ``gui`` is the server's and the panel is everyone's."""
+        import viser
+
+        p = SimpleNamespace(client=client, gui=gui, sessions={}, visit_keys={}, history_plots=[])
+        a, b, c = self.btn_sign_in.order, self.btn_save.order, self.btn_viewer_link.order
+        before = iter(a + (b - a) * k / 4 for k in (1, 2, 3))
+        after = iter(b + (c - b) * k / 6 for k in (1, 2, 3, 4, 5))
+        with self.session_tab:
+            p.signed_md = gui.add_markdown(f"Signed in: **{html.escape(actor.username)}** ({actor.role})."
+                                           if actor is not None else "", order=next(before))
+            p.patient = gui.add_text("Patient identifier", initial_value="", order=next(before))
+            p.wound = gui.add_text("Wound identifier", initial_value="", order=next(before))
+            p.saved_md = gui.add_markdown("", order=next(after))
+            p.div1 = gui.add_divider(order=next(after))
+            p.sessions_dd = gui.add_dropdown("Earlier results", ("—",), initial_value="—", order=next(after))
+            p.btn_reopen = gui.add_button("Reopen", icon=viser.Icon.FOLDER_OPEN, order=next(after))
+            p.btn_reopen.on_click(self._on_reopen)
+            p.div2 = gui.add_divider(order=next(after))
+        with self.history_tab:
+            p.history_md = gui.add_markdown("Save or reopen a result to see its wound's history.")
+            p.history_folder = gui.add_folder("Trend", expand_by_default=True)
+            p.cmp_a = gui.add_dropdown("Compare visit", ("—",), initial_value="—", disabled=True)
+            p.cmp_b = gui.add_dropdown("with visit", ("—",), initial_value="—", disabled=True)
+            p.btn_cmp = gui.add_button("Show both side by side", icon=viser.Icon.COLUMNS, disabled=True)
+            p.btn_cmp.on_click(self._on_compare)
+            p.btn_cmp_back = gui.add_button("Back to the result", visible=False)
+            p.btn_cmp_back.on_click(self._on_compare_back)
+            p.div3 = gui.add_divider()
+            p.export_dd = gui.add_dropdown("Export format", tuple(EXPORT_FORMATS), initial_value="report")
+            p.btn_export = gui.add_button("Download export", icon=viser.Icon.DOWNLOAD, disabled=True)
+            p.btn_export.on_click(self._on_export)
+        self._refresh_sessions(p)
+        self._refresh_history_of(p)
+        return p
+
+    def _panel(self, event) -> SimpleNamespace | None:
+        """The event's client's own controls (None for a client that has not signed in)."""
+        return self.panels.get(event.client_id, self.panels.get(None))
+
+    def _on_client_gone(self, client) -> None:
+        cid = client.client_id
+        self.actors.pop(cid, None)
+        self.panels.pop(cid, None)  # its client.gui elements went with it
+        self._signin_open.discard(cid)
+
+    # -- who: sign-in and the audit log ------------------------------------------------------------
     def _on_sign_in(self, event) -> None:
         client = event.client
         if self.c.records is None:
             self._say(client, Reply(False, "There is no records store to sign in to."))
             return
+        cid = event.client_id
+        if cid in self._signin_open:  # one dialog per client (a flood of presses builds nothing)
+            return
+        self._signin_open.add(cid)
         first = not self.c.records.has_operators()
         pin: list[str] = []
         with client.gui.add_modal("Sign in") as modal:
@@ -888,26 +957,57 @@ class View:
             for r in rows:
                 r.on_click(key)
 
-            @ok.on_click
-            def _(_e) -> None:
+            def check(typed_name: str, typed_pin: str, origin: str) -> None:
                 try:
-                    actor, msg = self.c.records.sign_in(name.value, "".join(pin), self._origin(event.client_id))
+                    actor, msg = self.c.records.sign_in(typed_name, typed_pin, origin)
                 except Exception as exc:  # noqa: BLE001 — InputError/StoreError: say it
                     actor, msg = None, str(exc)
-                pin.clear()
+                finally:
+                    self._signin_busy.discard(cid)
                 if actor is None:
                     shown.content = f"PIN: _(tap the digits)_ — **{html.escape(msg)}**"
                     return
+                if cid not in self._signin_open:  # the client left meanwhile
+                    return
                 modal.close()
-                self.actors[event.client_id] = actor
-                self.last_actor = actor
-                self.signed_md.content = self._signed_text()
+                self._signin_open.discard(cid)
+                self.actors[cid] = actor
                 self._say(client, Reply(True, msg))
-                self._refresh_sessions()
+                old = self.panels.pop(cid, None)
+                if old is not None:
+                    self._remove_panel(old)
+                self.panels[cid] = self._build_panel(client.gui, client, actor)
+
+            @ok.on_click
+            def _(_e) -> None:
+                # A bounded queue: one sign-in per client at a time, a few for the whole server, checked on
+                # their own threads (the key derivation is slow on purpose), so a flood of presses neither
+                # queues work nor holds up other clients' buttons.
+                typed_pin = "".join(pin)
+                pin.clear()
+                if cid in self._signin_busy:
+                    return
+                if len(self._signin_busy) >= SIGNIN_QUEUE:
+                    shown.content = "PIN: _(tap the digits)_ — **Busy: try again in a moment.**"
+                    return
+                self._signin_busy.add(cid)
+                self._signin_pool.submit(check, str(name.value), typed_pin, self._origin(cid)).add_done_callback(
+                    _log_failure)
 
             @cancel.on_click
             def _(_e) -> None:
                 modal.close()
+                self._signin_open.discard(cid)
+
+    def _remove_panel(self, p: SimpleNamespace) -> None:
+        handles = [h for k, h in vars(p).items() if k not in ("client", "gui") and hasattr(h, "remove")
+                   and not isinstance(h, (dict, list))] + list(p.history_plots)
+        for h in handles:
+            if True:
+                try:
+                    h.remove()
+                except Exception:  # noqa: BLE001 — already gone with its client
+                    pass
 
     def _need_actor(self, event, what: str, *, write: bool = True) -> Any | None:
         """The client's signed-in operator (None, said on screen, when a store needs one and there is none, or
@@ -924,9 +1024,13 @@ class View:
     # -- sessions -----------------------------------------------------------------------------------
     def _on_save(self, event) -> None:
         client = event.client
+        p = self._panel(event)
+        if p is None:
+            self._need_actor(event, "save results")
+            return
         try:
-            patient = self.c.check_identifier("patient identifier", self.patient.value)
-            wound = self.c.check_identifier("wound identifier", self.wound.value)
+            patient = self.c.check_identifier("patient identifier", p.patient.value)
+            wound = self.c.check_identifier("wound identifier", p.wound.value)
         except Exception as exc:  # noqa: BLE001 — InputError: show it
             self._say(client, Reply(False, str(exc)))
             return
@@ -946,22 +1050,25 @@ class View:
                 reply = self.c.save(patient, wound, actor=actor)
                 self._say(client, reply)
                 if reply.ok:
-                    self.saved_md.content = f"Saved: `{self.c.saved_dir}`"
+                    p.saved_md.content = f"Saved: `{self.c.saved_dir}`"
                     self.refresh_history()
 
             @no.on_click
             def _(_e) -> None:
                 modal.close()
 
-    def _refresh_sessions(self) -> None:
+    def _refresh_sessions(self, p: SimpleNamespace) -> None:
         rows = self.c.saved_sessions()
-        self._sessions = {r["label"]: r["key"] for r in rows}
-        opts = tuple(self._sessions) or ("—",)
-        self.sessions_dd.options = opts
-        self.sessions_dd.value = opts[0]
+        p.sessions = {r["label"]: r["key"] for r in rows}
+        opts = tuple(p.sessions) or ("—",)
+        p.sessions_dd.options = opts
+        p.sessions_dd.value = opts[0]
 
     def _on_reopen(self, event) -> None:
-        key = getattr(self, "_sessions", {}).get(self.sessions_dd.value)
+        p = self._panel(event)
+        if p is None:
+            return
+        key = p.sessions.get(p.sessions_dd.value)
         if key is None:
             self._say(event.client, Reply(False, "No saved result to reopen."))
             return
@@ -975,62 +1082,74 @@ class View:
 
     # -- history, side by side, exports -------------------------------------------------------------
     def refresh_history(self) -> None:
-        """The trend of the shown result's wound: plots, PAR, the 4- and 8-week rules, visits to compare."""
-        import viser.uplot as up
+        """The trend of the shown result's wound on every signed-in client's History tab."""
+        for p in list(self.panels.values()):
+            try:
+                self._refresh_history_of(p)
+            except Exception:  # noqa: BLE001 — a client that just left
+                log.debug("history refresh failed", exc_info=True)
+
+    def _refresh_history_of(self, p: SimpleNamespace) -> None:
+        """Plots, PAR, the 4- and 8-week rules and the visits to compare, on one panel."""
+        import viser.uplot as up  # noqa: F401 — the plots need it installed
 
         r = self.c.records
         wid = self.c.wound_id
-        for h in self.history_plots:
+        for h in p.history_plots:
             h.remove()
-        self.history_plots = []
+        p.history_plots = []
         has = r is not None and wid is not None
-        for h in (self.cmp_a, self.cmp_b, self.btn_cmp, self.btn_export):
+        for h in (p.cmp_a, p.cmp_b, p.btn_cmp, p.btn_export):
             h.disabled = not has
         if not has:
-            self.history_md.content = "Save or reopen a result to see its wound's history."
+            p.history_md.content = "Save or reopen a result to see its wound's history."
             return
         try:
             hist = r.history(wid)
         except Exception as exc:  # noqa: BLE001 — StoreError: say it
-            self.history_md.content = f"History not available: {html.escape(str(exc))}"
+            p.history_md.content = f"History not available: {html.escape(str(exc))}"
             return
-        self.history_md.content = history_markdown(hist, *self.c.session_ids)
-        pts = [p for p in hist.points if p.usable and p.days is not None]
+        p.history_md.content = history_markdown(hist, *self.c.session_ids)
+        pts = [pt for pt in hist.points if pt.usable and pt.days is not None]
         if len(pts) >= 1:
-            days = np.array([p.days for p in pts], float)
-            area = np.array([p.area_mm2 / 100.0 for p in pts], float)
-            depth = np.array([np.nan if p.max_depth_mm is None else p.max_depth_mm for p in pts], float)
-            vol = np.array([np.nan if p.volume_mm3 is None else p.volume_mm3 / 1000.0 for p in pts], float)
+            days = np.array([pt.days for pt in pts], float)
+            area = np.array([pt.area_mm2 / 100.0 for pt in pts], float)
+            depth = np.array([np.nan if pt.max_depth_mm is None else pt.max_depth_mm for pt in pts], float)
+            vol = np.array([np.nan if pt.volume_mm3 is None else pt.volume_mm3 / 1000.0 for pt in pts], float)
             pts_style = {"show": True, "size": 9}
-            with self.history_folder:
-                self.history_plots.append(self.server.gui.add_uplot(
+            with p.history_folder:
+                p.history_plots.append(p.gui.add_uplot(
                     (days, area), ({"label": "day"}, {"label": "area (cm²)", "stroke": "#c8463c", "width": 2,
                                                        "points": pts_style}),
                     title="Area over visits (cm²)", aspect=1.6,
                     scales={"x": {"time": False}}))
-                self.history_plots.append(self.server.gui.add_uplot(
+                p.history_plots.append(p.gui.add_uplot(
                     (days, depth, vol), ({"label": "day"},
                                          {"label": "max depth (mm)", "stroke": "#0b6e8a", "width": 2,
                                           "points": pts_style},
                                          {"label": "volume (cm³)", "stroke": "#50a050", "width": 2,
                                           "points": pts_style}),
                     title="Depth (mm) and volume (cm³)", aspect=1.6, scales={"x": {"time": False}}))
-        visits = [f"{i + 1}: day {p.days:.0f} — {p.area_mm2 / 100:.2f} cm²" for i, p in enumerate(pts)]
-        self._visit_keys = {label: p.visit_id for label, p in zip(visits, pts)}
+        visits = [f"{i + 1}: day {pt.days:.0f} — {pt.area_mm2 / 100:.2f} cm²" for i, pt in enumerate(pts)]
+        p.visit_keys = {label: pt.visit_id for label, pt in zip(visits, pts)}
         opts = tuple(visits) or ("—",)
-        self.cmp_a.options = opts
-        self.cmp_b.options = opts
-        self.cmp_a.value = opts[0]
-        self.cmp_b.value = opts[-1]
-        self.btn_cmp.disabled = len(visits) < 2
+        p.cmp_a.options = opts
+        p.cmp_b.options = opts
+        p.cmp_a.value = opts[0]
+        p.cmp_b.value = opts[-1]
+        p.btn_cmp.disabled = len(visits) < 2
 
     def _on_compare(self, event) -> None:
-        """Two visits' meshes side by side (the earlier on the left), each in its own reference frame."""
+        """Two visits' meshes side by side (the earlier on the left), each in its own reference frame, drawn for
+        the client that asked only (earlier visits are not the current result)."""
         from ..types import Mesh
 
+        p = self._panel(event)
+        if p is None:
+            return
         if self._need_actor(event, "see a wound's history", write=False) is None and self.c.records is not None:
             return
-        a, b = self._visit_keys.get(self.cmp_a.value), self._visit_keys.get(self.cmp_b.value)
+        a, b = p.visit_keys.get(p.cmp_a.value), p.visit_keys.get(p.cmp_b.value)
         if a is None or b is None or a == b:
             self._say(event.client, Reply(False, "Pick two different visits."))
             return
@@ -1048,9 +1167,10 @@ class View:
         self._clear_extra()
         for n in self._result_nodes:
             n.visible = False
+        scene = event.client.scene if event.client is not None else self.server.scene
         centres = [np.median(b.vertices_m if b is not None else m.vertices_m, axis=0) for m, b in zip(meshes, beds)]
         gap = 0.09
-        for i, (mesh, bed, c, label) in enumerate(zip(meshes, beds, centres, (self.cmp_a.value, self.cmp_b.value))):
+        for i, (mesh, bed, c, label) in enumerate(zip(meshes, beds, centres, (p.cmp_a.value, p.cmp_b.value))):
             shift = np.array([(i - 0.5) * gap, 0.0, 0.0]) - c * np.array([1.0, 1.0, 0.0])
             rv = ResultView(None, mesh, bed_face_mask(mesh, bed), [], None, None, [], None)  # type: ignore[arg-type]
             verts, faces, colors = browser_mesh(rv, BROWSER_MAX_FACES // 2)
@@ -1058,17 +1178,17 @@ class View:
 
             tm = trimesh.Trimesh(verts + shift.astype(np.float32), faces, process=False,
                                  vertex_colors=np.concatenate([colors, np.full((len(verts), 1), 255, np.uint8)], 1))
-            self._extra_nodes.append(self.server.scene.add_mesh_trimesh(f"/world/compare/m{i}", tm))
+            self._extra_nodes.append(scene.add_mesh_trimesh(f"/world/compare/m{i}", tm))
             top = np.array([(i - 0.5) * gap, -0.045, c[2]])
-            self._extra_nodes.append(self.server.scene.add_label(f"/world/compare/l{i}", f"Visit {label}",
-                                                                  position=tuple(top.tolist())))
+            self._extra_nodes.append(scene.add_label(f"/world/compare/l{i}", f"Visit {label}",
+                                                     position=tuple(top.tolist())))
         z = float(np.mean([c[2] for c in centres]))
         look = tuple((R_WORLD_CAMERA @ np.array([0.0, 0.0, z])).tolist())
         pos = tuple((R_WORLD_CAMERA @ np.array([0.0, 0.0, z - 0.22])).tolist())
-        for client in self.server.get_clients().values():
-            client.camera.position = pos
-            client.camera.look_at = look
-        self.btn_cmp_back.visible = True
+        if event.client is not None:
+            event.client.camera.position = pos
+            event.client.camera.look_at = look
+        p.btn_cmp_back.visible = True
         self._audit(event, "compare_visits", visits=[a, b])
 
     def _clear_extra(self) -> None:
@@ -1087,7 +1207,9 @@ class View:
     def _on_back_to_result(self, event) -> None:
         """Back from a keyframe shown for tapping, or from two visits side by side, to the shown result."""
         self._clear_extra()
-        self.btn_cmp_back.visible = False
+        p = self._panel(event)
+        if p is not None:
+            p.btn_cmp_back.visible = False
         for n in self._result_nodes:
             n.visible = self.c.stage not in ("live", "waiting", "capturing")
         if self.c.result is not None:
@@ -1102,7 +1224,10 @@ class View:
         if self.c.wound_id is None:
             self._say(event.client, Reply(False, "Save or reopen a result first."))
             return
-        fmt = str(self.export_dd.value)
+        p = self._panel(event)
+        if p is None:
+            return
+        fmt = str(p.export_dd.value)
         try:
             name, content = self.c.records.export(self.c.wound_id, fmt, actor)
         except Exception as exc:  # noqa: BLE001 — ExportError etc.: say it
@@ -1112,6 +1237,8 @@ class View:
         self._say(event.client, Reply(True, f"{name} ({len(content) / 1024:.0f} kB) sent to this device."))
 
     def _on_viewer_link(self, event) -> None:
+        if self.c.records is not None and self._need_actor(event, "issue viewer links") is None:
+            return
         if self.viewer_gate is None:
             self._say(event.client, Reply(False, "No viewer server is running."))
             return
@@ -1131,6 +1258,8 @@ class View:
 
     def _on_revoke(self, event) -> None:
         if self.on_revoke_viewers is None:
+            return
+        if self.c.records is not None and self._need_actor(event, "end viewer access", write=False) is None:
             return
         self.on_revoke_viewers()
         self._audit(event, "revoke_viewers")

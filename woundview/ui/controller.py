@@ -617,10 +617,12 @@ class AppController:
             self.saved_visit, self.wound_id = visit_id, wid
             self.session_ids = (patient, w["label"])
             when = visit["visited_at"].strftime("%Y-%m-%d %H:%M") if visit.get("visited_at") else ""
-            self.message = f"Reopened: patient {patient}, wound {w['label']}, {when}."
+            # the status line is everyone's (viewers and connections that have not signed in): no identifiers
+            # there; the one who reopened is told which patient and wound in their own reply
+            self.message = f"Reopened: a saved visit of {when}."
         self._emit("stage")
         self._emit("result")
-        return Reply(True, self.message)
+        return Reply(True, f"Reopened: patient {patient}, wound {w['label']}, {when}.")
 
     def reopen(self, path: str | Path, loader: Callable[[Path], Any]) -> Reply:
         """Show a saved session's versions again (``loader(version_folder) -> result``)."""

@@ -9,6 +9,7 @@ the client's address), so the store's audit log says who did what from where.
 from __future__ import annotations
 
 import logging
+import math
 import re
 import shutil
 import tempfile
@@ -72,6 +73,16 @@ def write_keyframe_images(keyframes, intrinsics, out_dir: Path) -> dict[str, Pat
     return out
 
 
+def refusal_text(username: str, st) -> str:
+    """What the sign-in says after a wrong PIN or a refused attempt (the same for names that are not accounts)."""
+    if st.locked:
+        return (f"Too many wrong PINs: {username} is locked. An admin unlocks it on the server computer with "
+                f"`woundview users unlock {username}`.")
+    if st.wait_s > 0:
+        return f"Wrong operator name or PIN. Too many tries: wait {math.ceil(st.wait_s)} s before the next one."
+    return "Wrong operator name or PIN."
+
+
 class AppRecords:
     def __init__(self, store: Any) -> None:
         self.store = store
@@ -109,21 +120,27 @@ class AppRecords:
             return conn.execute(sa.select(sa.func.count()).select_from(m.operators)).scalar() > 0
 
     def sign_in(self, username: str, pin: str, origin: str) -> tuple[Any | None, str]:
-        """(actor or None, message).  With no account in the store yet, the first sign-in creates an admin."""
+        """(actor or None, message).  With no account in the store yet, the first sign-in creates an admin.
+
+        The store's login policy applies (per account, whatever the connection): a growing wait after 5
+        wrong PINs, at most 10 answered in 15 minutes, a lock after 30 until ``woundview users unlock``."""
         from ..records import Actor
 
         username, pin = username.strip(), pin.strip()
         if not username or not pin:
             return None, "Enter your operator name and PIN."
+        if len(username) > 80 or len(pin) > 64:
+            return None, "Wrong operator name or PIN."
         created = False
         if not self.has_operators():
             if len(pin) < 4:
                 return None, "The first account needs a PIN of at least 4 characters."
             self.store.create_operator(username, pin, "admin", actor=Actor(username, "admin", origin))
             created = True
-        actor = self.store.authenticate(username, pin, origin=origin)
+        res = self.store.sign_in(username, pin, origin=origin)
+        actor, st = res.actor, res.state
         if actor is None:
-            return None, "Wrong operator name or PIN."
+            return None, refusal_text(username, st)
         what = "Created the first account (admin) and signed in" if created else "Signed in"
         return actor, f"{what} as {actor.username} ({actor.role})."
 

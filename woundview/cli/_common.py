@@ -27,6 +27,8 @@ def user_errors(fn: Callable) -> Callable:
             return fn(*args, **kwargs)
         except RunFailed:
             sys.exit(1)
+        except click.ClickException:  # a usage error found inside the command: click prints it, exit 2
+            raise
         except (WoundviewError, OSError) as exc:
             click.echo(f"error: {exc}", err=True)
             sys.exit(1)

@@ -63,6 +63,10 @@ def bed_mesh(skin: Skin, bed: WoundBed, *, n_phi: int = 1440, n_s: int = 200) ->
     """
     phi = np.linspace(0.0, 2 * np.pi, n_phi, endpoint=False)
     s = np.linspace(0.0, 1.0, n_s + 1)[1:]
+    if bed.wall == "rim":
+        # a wall that meets the skin vertically: rings crowd toward the outline (spacing ~(1-s)^(2/3)) so that
+        # the last ring sits 1e-7 inside the outline, below 1 % of the depth, and the wall is not one long chord
+        s = 1.0 - (1.0 - s) ** 3
     S, P = np.meshgrid(s, phi, indexing="ij")  # (n_s, n_phi)
     u, v = bed.polar_uv(S.ravel(), P.ravel())
     u = np.concatenate([[bed.center_uv_m[0]], u])
@@ -182,7 +186,30 @@ def phantom_measurements(spec: PhantomSpec) -> tuple[dict, tuple[Mesh, ...], np.
             others.append(m["area_mm2"])
     first = dict(first)
     first["other_beds"] = {"count": len(others), "area_mm2": others}
+    if spec.overhang is not None:
+        first["undermining"] = undermining(spec)
     return first, tuple(meshes), outline
+
+
+def undermining(spec: PhantomSpec) -> dict:
+    """How much of the main bed lies under the overhanging lip (the cavity the camera cannot see)."""
+    bed, oh = spec.main_bed, spec.overhang
+    verts, faces, uv = bed_mesh(spec.skin, bed, n_phi=1440, n_s=200)
+    areas = _tri_areas(verts, faces)
+    c = uv[faces].mean(axis=1)
+    a, b = bed.semi_axes_m
+    x, y = bed.local(c[:, 0], c[:, 1])
+    phi = np.arctan2(y / b, x / a)
+    covered = bed.radius_s(c[:, 0], c[:, 1]) > oh.lip_start_s(phi)
+    # the lip's reach along the skin at its widest: from its free edge to the outline
+    phi0 = np.array([oh.angle_rad])
+    edge = np.array(bed.polar_uv(oh.lip_start_s(phi0), phi0)).ravel()
+    rim = np.array(bed.polar_uv(np.ones(1), phi0)).ravel()
+    return {"covered_area_mm2": float(areas[covered].sum()) * 1e6,
+            "opening_area_mm2": float(areas[~covered].sum()) * 1e6,
+            "max_undermining_mm": float(np.linalg.norm(rim - edge)) * 1e3,
+            "lip_thickness_mm": oh.thickness_m * 1e3,
+            "note": "the ground truth is the whole bed; the lip hides covered_area_mm2 of it from every view"}
 
 
 @dataclass
@@ -218,9 +245,11 @@ def measurements_json(spec: PhantomSpec, T_world_camera: list[np.ndarray], *, ph
     T_wr = T_world_camera[0]
     head_ref = T_wr[:3, :3].T @ HEAD_AXIS_WORLD
     out = {"schema": SCHEMA}
-    out.update({k: float(v) for k, v in m.items() if k != "other_beds"})
+    out.update({k: float(v) for k, v in m.items() if k not in ("other_beds", "undermining")})
     out["uncertainty"] = {k: 0.0 for k in NOTES if k.endswith(("_mm", "_mm2", "_mm3"))}
     out["other_beds"] = m["other_beds"]
+    if "undermining" in m:
+        out["undermining"] = m["undermining"]
     out["head_direction"] = [float(x) for x in head_ref / np.linalg.norm(head_ref)]
     out["head_direction_world"] = HEAD_AXIS_WORLD.tolist()
     out["reference_frame"] = 0

@@ -109,14 +109,17 @@ def write_ground_truth(gt_dir: Path, gt: PhantomGroundTruth, frame_names: list[s
 
 
 def write_phantom(out: str | Path, *, preset: str | PhantomSpec = "pis4", frames: int = 40, seed: int = 0,
-                  skin: str = "medium", markers: bool = True, format: str = "folder", progress=None) -> Path:
+                  skin: str = "medium", markers: bool = True, format: str = "folder", progress=None,
+                  poses: "list[np.ndarray] | None" = None, phantom_extra: dict | None = None) -> Path:
     """Render a phantom and write it with its ground truth; returns the capture's path.
 
     ``format="folder"``: ``OUT`` becomes a capture folder (PNG colour, 16-bit
     depth in mm) and the folder is returned; ``format="db3"``: ``OUT/capture.db3``
     (a RealSense recording) is written and returned.  ``OUT/gt/`` holds the
     ground truth either way.  ``OUT`` must be new, empty, or a previous
-    phantom output (which is replaced); anything else is refused.
+    phantom output (which is replaced); anything else is refused.  ``poses``
+    (``T_world_camera`` per frame) replaces the default arc; ``phantom_extra``
+    is merged into the ground truth's ``phantom`` entry (a family member's seed).
     """
     from ..sources.folder import write_capture_folder
     from .source import render_phantom
@@ -130,7 +133,10 @@ def write_phantom(out: str | Path, *, preset: str | PhantomSpec = "pis4", frames
     def sub(lo: float, hi: float):
         return None if progress is None else (lambda msg, f: progress(msg, lo + (hi - lo) * f))
 
-    pc = render_phantom(spec, frames=frames, seed=seed, skin=skin, markers=markers, progress=sub(0.0, 0.8))
+    pc = render_phantom(spec, frames=frames, seed=seed, skin=skin, markers=markers, progress=sub(0.0, 0.8),
+                        poses=poses)
+    if phantom_extra:
+        pc.gt.measurements["phantom"].update(phantom_extra)
     cap = pc.capture
     if progress:
         progress("writing the capture", 0.8)
@@ -169,7 +175,12 @@ def read_ground_truth(path: str | Path) -> PhantomGroundTruth:
     mdir = gt_dir / "masks"
     for i, f in enumerate(sorted(mdir.glob("*.png"))):
         masks[i] = read_mask(f)
-    spec = get_preset(preset)
+    if "family_seed" in meas["phantom"]:
+        from .family import spec_of
+
+        spec = spec_of(int(meas["phantom"]["family_seed"]))
+    else:
+        spec = get_preset(preset)
     return PhantomGroundTruth(spec=spec, masks=masks, T_world_camera=poses,
                               surface=Mesh.load_ply(gt_dir / "surface.ply", frame="world"),
                               wound_bed=Mesh.load_ply(gt_dir / "wound_bed.ply", frame="world"),

@@ -147,6 +147,17 @@ class SurfaceMesh:
     uv: np.ndarray  # (N, 2) skin coordinates
     normals: np.ndarray  # (N, 3)
     relief: np.ndarray  # (N,) the sub-millimetre relief (m) included in the vertices
+    lip_s: np.ndarray | None = None  # (N,) for an overhang's lip vertices: normalised radius past its free edge
+                                     # (0 at the edge; NaN for every other vertex); None without an overhang
+    n_height_faces: int | None = None  # faces [0, n) are the height field; the rest are the lip
+
+    @property
+    def lip_faces(self) -> np.ndarray:
+        """True for the faces of an overhang's lip (never part of the wound bed's mask)."""
+        out = np.zeros(len(self.faces), bool)
+        if self.n_height_faces is not None:
+            out[self.n_height_faces:] = True
+        return out
 
     def to_mesh(self, colors: np.ndarray | None = None, box_uv: tuple[float, float, float, float] | None = None
                 ) -> Mesh:
@@ -199,7 +210,57 @@ def build_surface(spec: PhantomSpec, noise: tx.Noise, *, markers: bool = True,
     idx = np.arange(nu * nv).reshape(nv, nu)
     a, b, c, d = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, 1:].ravel(), idx[1:, :-1].ravel()
     faces = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
-    return SurfaceMesh(P.reshape(-1, 3), faces.astype(np.int64), np.stack([u, v], 1), n.reshape(-1, 3), relief)
+    surf = SurfaceMesh(P.reshape(-1, 3), faces.astype(np.int64), np.stack([u, v], 1), n.reshape(-1, 3), relief)
+    if spec.overhang is not None:
+        surf = _add_lip(surf, spec, noise, h_fine)
+    return surf
+
+
+def _add_lip(surf: SurfaceMesh, spec: PhantomSpec, noise: tx.Noise, h_fine: float) -> SurfaceMesh:
+    """Append an overhang's lip to the height field: the surface folds (skin over the bed over the cavity).
+
+    The lip is meshed in the bed's polar coordinates: its top (intact skin with
+    its relief) from the free edge ``s = lip_start_s(φ)`` to 1 mm past the
+    outline, where it overlaps the skin, and its vertical free edge down to
+    ``thickness_m``.  Rays from above meet the top first; the bed continues
+    under it, seen only through the opening at an angle.
+    """
+    bed, oh, skin = spec.main_bed, spec.overhang, spec.skin
+    a, b = bed.semi_axes_m
+    n_phi = max(16, int(np.ceil(2 * oh.half_width_rad * max(a, b) * 1.3 / h_fine)))
+    phi = np.linspace(oh.angle_rad - oh.half_width_rad, oh.angle_rad + oh.half_width_rad, n_phi)
+    s0 = oh.lip_start_s(phi)
+    s1 = np.full_like(s0, 1.0 + 0.001 / min(a, b))
+    n_s = max(4, int(np.ceil(oh.extent * max(a, b) / h_fine)) + 4)
+    t = np.linspace(0.0, 1.0, n_s)
+    S = s0[None, :] + (s1 - s0)[None, :] * t[:, None]  # (n_s, n_phi): top rows, row 0 the free edge
+    Phi = np.broadcast_to(phi, S.shape)
+    u, v = bed.polar_uv(S.ravel(), Phi.ravel())
+    h = tx.skin_relief(noise, u, v)
+    top = skin.point(u, v, h).reshape(n_s, n_phi, 3)
+    ue, ve = bed.polar_uv(s0, phi)
+    rows = np.linspace(0.0, 1.0, 4)[1:]
+    he = tx.skin_relief(noise, ue, ve)
+    edge = np.stack([skin.point(ue, ve, he - r * (he + oh.thickness_m)) for r in rows])  # (3, n_phi, 3)
+    grid = np.concatenate([edge[::-1], top])  # row 0 the bottom of the free edge
+    nr = len(grid)
+    uvs = np.concatenate([np.broadcast_to(np.stack([ue, ve], -1), (len(rows), n_phi, 2)).reshape(-1, 2),
+                          np.stack([u, v], -1)])
+    lip_s = np.concatenate([np.zeros(len(rows) * n_phi), (S - s0[None, :]).ravel()])
+    idx = np.arange(nr * n_phi).reshape(nr, n_phi) + len(surf.vertices)
+    i0, i1, i2, i3 = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, 1:].ravel(), idx[1:, :-1].ravel()
+    faces = np.concatenate([np.stack([i0, i1, i2], 1), np.stack([i0, i2, i3], 1)])
+    G = grid.reshape(nr, n_phi, 3)
+    nrm = np.cross(np.gradient(G, axis=1), np.gradient(G, axis=0))
+    nrm /= np.maximum(np.linalg.norm(nrm, axis=2, keepdims=True), 1e-12)
+    nrm = nrm.reshape(-1, 3)
+    nrm *= np.sign(np.sum(nrm * skin.normal(uvs[:, 0], uvs[:, 1]), axis=1) + 1e-9)[:, None]
+    n_old = len(surf.vertices)
+    return SurfaceMesh(np.concatenate([surf.vertices, G.reshape(-1, 3)]),
+                       np.concatenate([surf.faces, faces.astype(np.int64)]),
+                       np.concatenate([surf.uv, uvs]), np.concatenate([surf.normals, nrm]),
+                       np.concatenate([surf.relief, np.zeros(nr * n_phi)]),
+                       lip_s=np.concatenate([np.full(n_old, np.nan), lip_s]), n_height_faces=len(surf.faces))
 
 
 # -------------------------------------------------------------------------------------------------------- renderer
@@ -224,6 +285,7 @@ class PhantomRenderer:
         self.intrinsics = d435_intrinsics(width, height)
         self.noise = tx.Noise(self.seed)
         self.surface = build_surface(spec, self.noise, markers=self.markers)
+        self._lip_faces = self.surface.lip_faces if self.surface.n_height_faces is not None else None
         # ``poses`` (T_world_camera, wound at the world origin) replaces the default arc: other sweeps.
         self.poses = (hand_held_arc(self.n_frames, self.seed) if poses is None
                       else [np.asarray(p, dtype=float).copy() for p in poses])
@@ -290,12 +352,15 @@ class PhantomRenderer:
         """Ground-truth mask of frame i: the pixel's ray hits a wound bed (any bed)."""
         hit = self._cast(i)
         skin = hit["gid"] == self.skin_id
-        return self._mask(skin, self._interp(hit, skin, self.surface.uv.astype(np.float32)))
+        return self._mask(skin, self._interp(hit, skin, self.surface.uv.astype(np.float32)), hit["pid"][skin])
 
-    def _mask(self, skin: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    def _mask(self, skin: np.ndarray, uv: np.ndarray, pid: np.ndarray) -> np.ndarray:
         K = self.intrinsics
         m = np.zeros(K.height * K.width, bool)
-        m[np.flatnonzero(skin)[self._mask_from_uv(uv)]] = True
+        inside = self._mask_from_uv(uv)
+        if self._lip_faces is not None:
+            inside &= ~self._lip_faces[pid]  # an overhang's lip is skin, although it lies over the bed
+        m[np.flatnonzero(skin)[inside]] = True
         return m.reshape(K.height, K.width)
 
     # -- one frame ---------------------------------------------------------------------------------------------
@@ -313,7 +378,7 @@ class PhantomRenderer:
         bg = hit["gid"] == self.bg_id
         a = self._interp(hit, skin, self._vertex_attr)  # uv, albedo, wetness
         uv = a[:, :2]
-        mask = self._mask(skin, uv)
+        mask = self._mask(skin, uv, hit["pid"][skin])
         t = hit["t"]
         dirs = hit["dirs"]
         dnorm = dirs / np.linalg.norm(dirs, axis=1, keepdims=True)
@@ -451,10 +516,15 @@ class PhantomRenderer:
         tone = tx.SKIN_TONES[self.tone].mean() / tx.SKIN_TONES["medium"].mean()
         col = col * (1 - rim) + tx.RIM_COLOR[None, :] * min(1.0, tone ** 0.4) * rim
         wet = np.zeros(len(u))
+        lip = np.zeros(len(u), bool) if self.surface.lip_s is None else np.isfinite(self.surface.lip_s)
         for k, bed in enumerate(self.spec.beds):
-            sel = (s_min < 1.0) & (ibed == k)
+            sel = (s_min < 1.0) & (ibed == k) & ~lip
             if sel.any():
                 col[sel], wet[sel] = tx.bed_albedo(self.noise, u[sel], v[sel], s_min[sel], bed.slough_fraction)
+        if lip.any():  # the lip is skin with the pink rim at its free edge
+            rim = tx.rim_blend(1.0 + self.surface.lip_s[lip])[:, None] * 0.7
+            col[lip] = (tx.skin_albedo(self.noise, u[lip], v[lip], self.tone) * (1 - rim)
+                        + tx.RIM_COLOR[None, :] * min(1.0, tone ** 0.4) * rim)
         return col, wet
 
     def vertex_colors(self) -> np.ndarray:

@@ -20,7 +20,7 @@ from typing import Literal
 
 import numpy as np
 
-__all__ = ["Skin", "WoundBed", "PhantomSpec", "PRESETS", "get_preset"]
+__all__ = ["Skin", "WoundBed", "Overhang", "PhantomSpec", "PRESETS", "get_preset"]
 
 
 @dataclass(frozen=True)
@@ -105,6 +105,9 @@ class WoundBed:
     Depth along the skin normal: ``D · (1 − s^m) · g(x, y)`` with ``m`` the
     ``profile_exponent`` (2: a paraboloid bowl; larger: steeper walls, flatter
     floor) and ``g = 1 + tilt·(x/a, y/b) + Σ bumps`` a gentle floor variation.
+    With ``wall="rim"`` the profile is ``D · (1 − s²)^p · g`` instead, ``p`` the
+    ``wall_exponent``: for ``p < 1`` the wall meets the skin vertically (its
+    slope is infinite at ``s = 1``), the pressure-injury wall of the family.
     """
 
     center_uv_m: tuple[float, float] = (0.0, 0.0)
@@ -116,6 +119,8 @@ class WoundBed:
     tilt: tuple[float, float] = (0.0, 0.0)
     bumps: tuple[tuple[float, float, float, float], ...] = ()  # (x/a, y/b, sigma in those units, relative amp)
     slough_fraction: float = 0.25
+    wall: Literal["power", "rim"] = "power"
+    wall_exponent: float = 1.0  # p of the "rim" profile
 
     # -- outline ---------------------------------------------------------------------------------------------------
     def rho(self, phi) -> np.ndarray:
@@ -171,15 +176,48 @@ class WoundBed:
         inside = s < 1.0
         d = np.zeros(np.shape(s))
         if self.depth_m > 0:
-            prof = 1.0 - np.minimum(s, 1.0) ** self.profile_exponent
+            prof = self.profile(s)
             d = np.where(inside, self.depth_m * prof * self.floor_factor(u, v), 0.0)
         return d
+
+    def profile(self, s) -> np.ndarray:
+        """The depth profile (0..1) of the normalised radius (1 at the centre, 0 at and beyond the outline)."""
+        s = np.minimum(np.asarray(s, float), 1.0)
+        if self.wall == "rim":
+            return (1.0 - s * s) ** self.wall_exponent
+        return 1.0 - s ** self.profile_exponent
 
     def bounds_uv(self, margin_m: float = 0.0) -> tuple[float, float, float, float]:
         """(u_min, u_max, v_min, v_max) of the outline plus a margin."""
         o = self.outline_uv(720)
         return (o[:, 0].min() - margin_m, o[:, 0].max() + margin_m,
                 o[:, 1].min() - margin_m, o[:, 1].max() + margin_m)
+
+
+@dataclass(frozen=True)
+class Overhang:
+    """An undermined wall: a lip of skin reaching in over the main bed from one side.
+
+    In the bed's polar coordinates the lip covers ``s`` from ``1 − extent·c(φ)``
+    out to the outline, ``c(φ) = cos²(π/2 · (φ − angle)/half_width)`` inside
+    ``|φ − angle| < half_width`` (0 elsewhere): it is widest (``extent`` of the
+    normalised radius) at ``angle_rad`` and tapers to nothing at the sides.
+    Its top is the intact skin; it is ``thickness_m`` thick, with a vertical
+    edge, and the bed continues underneath it to the outline.  The ground truth
+    is the whole bed (the cavity); the opening is what the camera can see.
+    """
+
+    angle_rad: float = 0.0
+    half_width_rad: float = np.deg2rad(70.0)
+    extent: float = 0.35
+    thickness_m: float = 0.0015
+
+    def lip_start_s(self, phi) -> np.ndarray:
+        """Normalised radius where the lip begins (its free edge), 1 where there is no lip."""
+        dphi = np.angle(np.exp(1j * (np.asarray(phi, float) - self.angle_rad)))
+        inside = np.abs(dphi) < self.half_width_rad
+        c = np.where(inside, np.cos(0.5 * np.pi * dphi / self.half_width_rad) ** 2, 0.0)
+        return 1.0 - self.extent * c
 
 
 @dataclass(frozen=True)
@@ -201,6 +239,7 @@ class PhantomSpec:
     marker_side_m: float = 0.013
     marker_border_m: float = 0.003
     fine_margin_m: float = 0.012  # the finely meshed zone reaches this far past the beds and markers
+    overhang: Overhang | None = None  # an undermined wall over the main bed (rendered as a lip of skin)
 
     @property
     def main_bed(self) -> WoundBed:
@@ -280,6 +319,15 @@ def _build_presets() -> dict[str, PhantomSpec]:
     out["bowl"] = PhantomSpec("bowl", "circular paraboloid bowl on flat skin: radius 20 mm, 6 mm deep "
                               "(closed-form area, volume pi*r^2*D/2)", Skin("flat"), (main,),
                               markers_uv_m=_markers_along_v(main))
+
+    # undermined: a vertical-walled bed on flat skin with a lip of skin overhanging its head-side third.
+    main = WoundBed(semi_axes_m=(0.02, 0.015), angle_rad=0.0, depth_m=0.008, wall="rim", wall_exponent=0.5,
+                    harmonics=((2, 0.04, 0.6), (3, 0.04, 1.9)), slough_fraction=0.25)
+    out["undermined"] = PhantomSpec("undermined", "undermined wound on flat skin: a 40x30 mm bed 8 mm deep with "
+                                    "vertical walls and a 1.5 mm lip of skin overhanging its head side by up to "
+                                    "35 % of its radius (measuring under it is out of scope)",
+                                    Skin("flat"), (main,), markers_uv_m=_markers_along_u(main),
+                                    overhang=Overhang(angle_rad=np.pi / 2))
     return out
 
 

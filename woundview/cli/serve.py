@@ -37,20 +37,24 @@ from ._common import user_errors
               help="PostgreSQL URL for a clinic with several stations (default: SQLite in the data folder).")
 @click.option("--allowed-origin", multiple=True, metavar="URL",
               help="Extra Origin accepted on websocket upgrades, e.g. a TLS reverse proxy's https://wounds.example.")
+@click.option("--shared-group", metavar="GROUP", default=None,
+              help="Make the records store readable by GROUP (several stations on one shared folder): folders "
+                   "2750, files 0640. Default: this user only (0700/0600), whatever the umask.")
 @click.option("--new-link", is_flag=True,
               help="Ask the server already running on --data for a new operator link, print it and exit.")
-def serve(source, host, port, viewer_port, cert, key, data, database, allowed_origin, new_link) -> None:
+def serve(source, host, port, viewer_port, cert, key, data, database, allowed_origin, shared_group, new_link) -> None:
     """Serve the app: live view, guided capture, 3D result, corrections, sessions.
 
     Open the printed operator link on the tablet (each link works once); the
     viewer link is for a remote colleague who watches without controls.
     Press Enter in this terminal for a new operator link.
     """
-    _serve(source, host, port, viewer_port, cert, key, data, database, allowed_origin, new_link)
+    _serve(source, host, port, viewer_port, cert, key, data, database, allowed_origin, new_link, shared_group)
 
 
 @user_errors
-def _serve(source, host, port, viewer_port, cert, key, data, database, allowed_origin, new_link) -> None:
+def _serve(source, host, port, viewer_port, cert, key, data, database, allowed_origin, new_link,
+           shared_group=None) -> None:
     from ..records.store import default_data_dir
 
     data = Path(data) if data is not None else default_data_dir()
@@ -68,7 +72,7 @@ def _serve(source, host, port, viewer_port, cert, key, data, database, allowed_o
     from ..ui.server import AppOptions, start_app
 
     opts = AppOptions(source=source, host=host, port=port, viewer_port=viewer_port, cert=cert, key=key, data=data,
-                      database=database)
+                      database=database, shared_group=shared_group)
     opts.access = replace(opts.access, allowed_origins=tuple(allowed_origin))
     click.echo("loading the pipeline…", err=True)
     pipeline = default_pipeline()

@@ -9,11 +9,15 @@ to (an orphan); never a row whose file is missing or half written.
 
 Layout under the data folder::
 
-    files/<patient pseudonym>/<capture token>/<role><suffix>
+    files/+p<patient row id>/<capture token>/<role><suffix>
 
-The patient folder makes deleting a patient's data one ``rmtree``; the
-capture token is random so that two stations sharing a network folder never
-write into the same folder.
+The patient folder makes deleting a patient's data one ``rmtree``; it is named
+by the patient's row id, never by an identifier (``+`` cannot begin a
+pseudonym, so the two never collide; stores made before issue 13 named it by
+the pseudonym and are migrated when they open).  The capture token is random
+so that two stations sharing a network folder never write into the same
+folder.  Folders and files are made private (or group-only, see
+:mod:`woundview.records.perms`) as they are created, whatever the umask.
 """
 
 from __future__ import annotations
@@ -25,6 +29,8 @@ import shutil
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+
+from . import perms
 
 log = logging.getLogger(__name__)
 
@@ -61,8 +67,19 @@ def _mkdirs_durable(path: Path) -> None:
         missing.append(p)
         p = p.parent
     for d in reversed(missing):
-        d.mkdir(exist_ok=True)
+        d.mkdir(mode=perms.dir_mode() & 0o777, exist_ok=True)
+        perms.apply_to_new(d, is_dir=True)
         fsync_dir(d.parent)
+
+
+def _open_new(path: Path):
+    """``open(path, "wb")`` with the store's file mode from the start (never world-readable, whatever the umask)."""
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, perms.file_mode())
+    if os.name == "posix":
+        os.fchmod(fd, perms.file_mode())
+    fh = os.fdopen(fd, "wb")
+    perms.apply_to_new(path, is_dir=False)
+    return fh
 
 
 def copy_durable(src: Path, dest: Path) -> tuple[str, int]:
@@ -71,7 +88,7 @@ def copy_durable(src: Path, dest: Path) -> tuple[str, int]:
     tmp = dest.with_name(dest.name + ".tmp")
     h = hashlib.sha256()
     size = 0
-    with open(src, "rb") as fin, open(tmp, "wb") as fout:
+    with open(src, "rb") as fin, _open_new(tmp) as fout:
         while chunk := fin.read(_CHUNK):
             h.update(chunk)
             size += len(chunk)
@@ -87,7 +104,7 @@ def write_durable(dest: Path, data: bytes) -> tuple[str, int]:
     """Write ``data`` to ``dest`` the same way as :func:`copy_durable`."""
     _mkdirs_durable(dest.parent)
     tmp = dest.with_name(dest.name + ".tmp")
-    with open(tmp, "wb") as fh:
+    with _open_new(tmp) as fh:
         fh.write(data)
         fh.flush()
         os.fsync(fh.fileno())

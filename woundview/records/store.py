@@ -229,8 +229,14 @@ def _make_engine(data_dir: Path, database_url: str | None) -> sa.Engine:
         raise StoreError("PostgreSQL needs the psycopg package (pip install 'psycopg[binary]')") from exc
 
 
+def patient_folder(patient_id: int) -> str:
+    """The file store folder of a patient: named by its row id, never by an identifier (issue 13)."""
+    return f"+p{int(patient_id)}"
+
+
 def open_store(data_dir: str | Path | None = None, database_url: str | None = None, *,
-               actor: Actor | None = None, verify: str = "full", stale_age_s: float = 300.0) -> "Store":
+               actor: Actor | None = None, verify: str = "full", stale_age_s: float = 300.0,
+               shared_group: str | None = None) -> "Store":
     """Open (creating or migrating as needed) the store in ``data_dir`` and reconcile files and rows.
 
     ``verify``: ``"full"`` re-hashes every capture file, ``"exists"`` checks only
@@ -238,15 +244,35 @@ def open_store(data_dir: str | Path | None = None, database_url: str | None = No
     older than ``stale_age_s`` are removed (younger ones may be another
     station's save in progress).  The reconcile report is on ``store.last_reconcile``.
     """
+    from .perms import secure_tree
+
     data_dir = Path(data_dir) if data_dir is not None else default_data_dir()
     data_dir.mkdir(parents=True, exist_ok=True)
+    permissions = secure_tree(data_dir, shared_group)  # before anything is read or written there
+    if database_url is None:
+        _create_private(data_dir / DB_NAME)  # SQLite gives its -wal and -shm files the database's mode
     store = Store(data_dir, _make_engine(data_dir, database_url), actor or Actor())
+    store.permissions = permissions
     try:
         store._start(verify=verify, stale_age_s=stale_age_s)
     except BaseException:
         store.close()
         raise
     return store
+
+
+def _create_private(path: Path) -> None:
+    from . import perms
+
+    if path.exists():
+        return
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT, perms.file_mode())
+    try:
+        if os.name == "posix":
+            os.fchmod(fd, perms.file_mode())
+    finally:
+        os.close(fd)
+    perms.apply_to_new(path, is_dir=False)
 
 
 class Store:
@@ -259,6 +285,7 @@ class Store:
         self.files = FileStore(data_dir)
         self.last_reconcile: ReconcileReport | None = None
         self._now = _utcnow  # injectable (the login policy's tests)
+        self.permissions = None  # what opening fixed (woundview.records.perms.PermissionReport)
 
     # -- plumbing -------------------------------------------------------------------------------
     @property
@@ -295,6 +322,7 @@ class Store:
             raise StoreError(f"{self._where()}: the database is damaged (quick_check: {check}); restore it from "
                              f"a backup")
         migrate(self.engine, backup=self._backup)
+        self.migrate_identifier_folders()
         self.last_reconcile = self.reconcile(verify=verify, stale_age_s=stale_age_s)
         self.last_reconcile.quick_check = check
         if not self.last_reconcile.ok:
@@ -305,11 +333,81 @@ class Store:
             return str(self.data_dir / DB_NAME)
         return self.engine.url.render_as_string(hide_password=True)
 
-    def _backup(self, version: int) -> None:
+    def _backup(self, version: int) -> Path | None:
+        from .perms import apply_to_new
+
         if self.dialect == "sqlite":
-            backup_sqlite(self.data_dir / DB_NAME, self.data_dir / BACKUP_DIR, version)
+            dest = backup_sqlite(self.data_dir / DB_NAME, self.data_dir / BACKUP_DIR, version)
         else:
-            backup_postgresql(self.engine.url, self.data_dir / BACKUP_DIR, version)
+            dest = backup_postgresql(self.engine.url, self.data_dir / BACKUP_DIR, version)
+        if dest is not None:
+            apply_to_new(self.data_dir / BACKUP_DIR, is_dir=True)
+            apply_to_new(Path(dest), is_dir=False)
+        return dest
+
+    def migrate_identifier_folders(self) -> list[str]:
+        """Rename file store folders named by a patient's pseudonym (stores before issue 13) to
+        :func:`patient_folder`, after a backup of the database; → the patient ids moved.
+
+        Per patient: the folder is renamed, then its rows are updated in one transaction.  A crash between
+        the two leaves the old folder gone and the new one there; the next start sees that and updates the
+        rows only, so the files are never orphaned (nor removed as orphans)."""
+        with self._read() as conn:
+            rows = conn.execute(sa.select(m.patients.c.id, m.patients.c.pseudonym, m.captures.c.folder)
+                                .join(m.wounds, m.wounds.c.patient_id == m.patients.c.id)
+                                .join(m.visits, m.visits.c.wound_id == m.wounds.c.id)
+                                .join(m.captures, m.captures.c.visit_id == m.visits.c.id)).all()
+        legacy = sorted({(int(pid), ps) for pid, ps, folder in rows if folder.split("/", 1)[0] == ps})
+        legacy += [(pid, ps) for pid, ps in self._legacy_only_on_disk() if (pid, ps) not in legacy]
+        if not legacy:
+            return []
+        backup = self._backup(self.schema_version()) if self.dialect == "sqlite" else None
+        log.warning("records store: moving %d patient folder(s) named by an identifier to folders named by row "
+                    "id (database backed up first%s)", len(legacy), f" to {backup}" if backup else "")
+        moved = []
+        for pid, pseudonym in legacy:
+            new = patient_folder(pid)
+            old_p, new_p = self.files.root / pseudonym, self.files.root / new
+            if old_p.is_dir() and not new_p.exists():
+                os.replace(old_p, new_p)
+                from .files import fsync_dir
+
+                fsync_dir(self.files.root)
+            elif old_p.is_dir():  # both: a move cut short after files were added anew; merge file by file
+                for f in sorted(old_p.rglob("*")):
+                    if f.is_file():
+                        dest = new_p / f.relative_to(old_p)
+                        dest.parent.mkdir(parents=True, exist_ok=True)
+                        os.replace(f, dest)
+                self.files.remove_tree(pseudonym)
+            prefix, n = pseudonym + "/", len(pseudonym) + 1
+            with self._write() as conn:
+                caps = conn.execute(sa.select(m.captures.c.id, m.captures.c.folder)
+                                    .where(m.captures.c.folder.like(prefix + "%"))).all()
+                for cid, folder in caps:
+                    if not folder.startswith(prefix):
+                        continue
+                    conn.execute(m.captures.update().where(m.captures.c.id == cid)
+                                 .values(folder=new + "/" + folder[n:]))
+                    for fid, rel in conn.execute(sa.select(m.capture_files.c.id, m.capture_files.c.relpath)
+                                                 .where(m.capture_files.c.capture_id == cid)).all():
+                        if rel.startswith(prefix):
+                            conn.execute(m.capture_files.update().where(m.capture_files.c.id == fid)
+                                         .values(relpath=new + "/" + rel[n:]))
+                self._audit(conn, "migrate_patient_folder", None, patient_id=pid, captures=len(caps))
+            moved.append(str(pid))
+        return moved
+
+    def _legacy_only_on_disk(self) -> list[tuple[int, str]]:
+        """Patients whose pseudonym-named folder exists though no row points into it (a move cut short)."""
+        if not self.files.root.is_dir():
+            return []
+        names = {p.name for p in self.files.root.iterdir() if p.is_dir() and not p.name.startswith("+")}
+        if not names:
+            return []
+        with self._read() as conn:
+            return [(int(r[0]), r[1]) for r in conn.execute(
+                sa.select(m.patients.c.id, m.patients.c.pseudonym).where(m.patients.c.pseudonym.in_(names))).all()]
 
     def schema_version(self) -> int:
         with self._read() as conn:
@@ -334,7 +432,9 @@ class Store:
         with self._read() as conn:
             expected = dict(conn.execute(sa.select(m.capture_files.c.relpath, m.capture_files.c.sha256)).all())
             captured = {r[0] for r in conn.execute(sa.select(m.captures.c.folder)).all()}
-            pseudonyms = {r[0] for r in conn.execute(sa.select(m.patients.c.pseudonym)).all()}
+            patients = conn.execute(sa.select(m.patients.c.id, m.patients.c.pseudonym)).all()
+        # a patient's folder by row id, or (a store not yet migrated) by pseudonym
+        pseudonyms = {r[1] for r in patients} | {patient_folder(r[0]) for r in patients}
         if verify not in ("full", "exists"):
             raise InputError(f"verify {verify!r}: expected 'full' or 'exists'")
         check = self.files.scan(expected, stale_tmp_age_s=stale_age_s, verify_hashes=(verify == "full"))
@@ -343,18 +443,18 @@ class Store:
         now = time.time()
         kept = []
         for rel in check.orphans:
-            patient_folder = rel.split("/", 1)[0]
+            top = rel.split("/", 1)[0]
             capture_folder = "/".join(rel.split("/", 2)[:2])
             p = self.files.root / rel
             try:
                 age = now - p.stat().st_mtime
             except FileNotFoundError:
                 continue
-            if patient_folder not in pseudonyms:
+            if top not in pseudonyms:
                 # the rows are gone (a patient deletion whose file removal was cut short): finish it
-                self.files.remove_tree(patient_folder)
-                if patient_folder not in report.finished_erasures:
-                    report.finished_erasures.append(patient_folder)
+                self.files.remove_tree(top)
+                if top not in report.finished_erasures:
+                    report.finished_erasures.append(top)
             elif capture_folder not in captured and age >= stale_age_s:
                 p.unlink()
                 report.removed_orphans.append(rel)
@@ -476,7 +576,7 @@ class Store:
         with self._read() as conn:
             w = self._wound_row(conn, wound_id)
         token = secrets.token_hex(8)
-        cap_folder = f"{w.pseudonym}/{token}"
+        cap_folder = f"{patient_folder(w.patient_id)}/{token}"
         rows = []
         for role, src in sorted(files.items()):
             try:
@@ -876,7 +976,9 @@ class Store:
             conn.execute(m.wounds.delete().where(m.wounds.c.patient_id == patient_id))
             conn.execute(m.patients.delete().where(m.patients.c.id == patient_id))
             self._audit(conn, "delete_patient", actor, patient_id=patient_id, **{k: int(v) for k, v in counts.items()})
-        self.files.remove_tree(p.pseudonym)
+        self.files.remove_tree(patient_folder(patient_id))
+        if (self.files.root / p.pseudonym).exists():  # a store not yet migrated
+            self.files.remove_tree(p.pseudonym)
         if self.dialect == "sqlite":
             with self.engine.connect() as conn:
                 conn.exec_driver_sql("PRAGMA wal_checkpoint(TRUNCATE)")

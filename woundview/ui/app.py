@@ -905,6 +905,7 @@ class View:
             p.btn_cmp_back.on_click(self._on_compare_back)
             p.div3 = gui.add_divider()
             p.export_dd = gui.add_dropdown("Export format", tuple(EXPORT_FORMATS), initial_value="report")
+            p.deidentify = gui.add_checkbox("De-identified (no identifiers, dates but the year)", False)
             p.btn_export = gui.add_button("Download export", icon=viser.Icon.DOWNLOAD, disabled=True)
             p.btn_export.on_click(self._on_export)
         self._refresh_sessions(p)
@@ -1229,7 +1230,7 @@ class View:
             return
         fmt = str(p.export_dd.value)
         try:
-            name, content = self.c.records.export(self.c.wound_id, fmt, actor)
+            name, content = self.c.records.export(self.c.wound_id, fmt, actor, deidentify=bool(p.deidentify.value))
         except Exception as exc:  # noqa: BLE001 — ExportError etc.: say it
             self._say(event.client, Reply(False, f"Export failed: {exc}"))
             return

@@ -120,6 +120,17 @@ def quantize_like_folder(frame: RGBDFrame, position: int, depth_scale: float) ->
                      timestamp_s=position / 30.0, name=f"{position:06d}")
 
 
+def _private_dir(path: Path) -> None:
+    """``path`` made (if need be) with the records store's folder mode: it holds wound photos."""
+    from ..records import perms
+
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        perms.apply_to_new(path, is_dir=True)
+    except OSError as exc:
+        log.warning("%s: %s", path, exc)
+
+
 class AppController:
     def __init__(self, *, measure: Callable[..., Any], view: Callable[[Any], ResultView],
                  remeasure: Callable[..., Any] | None = None, load: Callable[[Path], Any] | None = None,
@@ -342,6 +353,7 @@ class AppController:
         from ..sources.folder import write_capture_folder
 
         work = self.data_dir / "work" / datetime.datetime.now().strftime("%Y%m%d-%H%M%S-%f")
+        _private_dir(self.data_dir / "work")
         try:  # written under a temporary name, so a complete folder is all anyone ever sees
             write_capture_folder(self.capture, work / "capture.tmp", masks=False)
             (work / "capture.tmp").rename(work / "capture")
@@ -589,6 +601,7 @@ class AppController:
     def reopen_visit(self, visit_id: int, loader: Callable[[Path], Any]) -> Reply:
         """Show a stored visit's versions again (copied out of the store, each file checked)."""
         work = self.data_dir / "work" / f"visit-{visit_id}"
+        _private_dir(self.data_dir / "work")
         try:
             rows = self.records.version_folders(visit_id, work)
             if not rows:

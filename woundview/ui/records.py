@@ -88,12 +88,12 @@ class AppRecords:
         self.store = store
 
     @classmethod
-    def open(cls, data_dir: Path, database_url: str | None = None) -> "AppRecords":
+    def open(cls, data_dir: Path, database_url: str | None = None, shared_group: str | None = None) -> "AppRecords":
         """Open the store in ``data_dir`` and import the app's session folders from before it (idempotent)."""
         from ..records import Actor, import_sessions, open_store
 
         store = open_store(data_dir, database_url, actor=Actor("woundview serve", "system", "local"),
-                           verify="exists")
+                           verify="exists", shared_group=shared_group)
         rep = store.last_reconcile
         if rep is not None and not rep.ok:
             log.error("records store: %s", rep.summary())
@@ -267,14 +267,23 @@ class AppRecords:
     def history(self, wound_id: int):
         return self.store.wound_history(wound_id)
 
-    def export(self, wound_id: int, fmt: str, actor: Any) -> tuple[str, bytes]:
-        """(file name, content) of ``wound:ID`` in ``fmt`` (audited by the store)."""
+    def export(self, wound_id: int, fmt: str, actor: Any, *, deidentify: bool = False) -> tuple[str, bytes]:
+        """(file name, content) of ``wound:ID`` in ``fmt`` (audited by the store).
+
+        A de-identified export's file name carries no identifier either (neither the patient's nor the
+        wound's label, nor a row id): ``deidentified_<random>_<format><suffix>``."""
+        import secrets
+
         if fmt not in EXPORT_FORMATS:
             raise InputError(f"export format {fmt!r}: expected one of {', '.join(EXPORT_FORMATS)}")
         suffix, _ = EXPORT_FORMATS[fmt]
-        w = self.store.wound(wound_id)
-        p = self.store.patient(w["patient_id"])
-        name = f"{p['pseudonym']}_{w['label'] or wound_id}_{fmt}{suffix}".replace("/", "_")
+        if deidentify:
+            name = f"deidentified_{secrets.token_hex(4)}_{fmt}{suffix}"
+        else:
+            w = self.store.wound(wound_id)
+            p = self.store.patient(w["patient_id"])
+            name = f"{p['pseudonym']}_{w['label'] or wound_id}_{fmt}{suffix}".replace("/", "_")
         with tempfile.TemporaryDirectory(prefix="woundview-export-") as tmp:
-            path = self.store.export(f"wound:{wound_id}", fmt, Path(tmp) / name, actor=actor)
+            path = self.store.export(f"wound:{wound_id}", fmt, Path(tmp) / name, deidentify=deidentify,
+                                     actor=actor)
             return name, Path(path).read_bytes()

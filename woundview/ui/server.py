@@ -45,6 +45,8 @@ class AppOptions:
     #: keep results in the records store in ``data`` (else session folders there); PostgreSQL URL or None
     records: bool = True
     database: str | None = None
+    #: the records store readable by this group (several stations on a shared folder); None: this user only
+    shared_group: str | None = None
 
 
 @dataclass
@@ -213,6 +215,10 @@ def start_app(opts: AppOptions, pipeline: Pipeline, *, source: Any | None = None
     from ..sources import open_source
     from .app import LiveFeed, View
 
+    if os.name == "posix":
+        # everything this process writes (work files with wound photos, the certificate, exports) is the
+        # user's (or the shared group's) only, whatever umask it was started with
+        os.umask(0o077 if opts.shared_group is None else 0o027)
     opts.data.mkdir(parents=True, exist_ok=True)
     ssl_ctx, tls_note = tls_context(opts)
     if tls_note:
@@ -242,7 +248,7 @@ def start_app(opts: AppOptions, pipeline: Pipeline, *, source: Any | None = None
         if opts.records:
             from .records import AppRecords
 
-            records = AppRecords.open(opts.data, opts.database)
+            records = AppRecords.open(opts.data, opts.database, opts.shared_group)
         replay = getattr(source, "kind", "") in ("phantom", "folder", "recording")
         max_frames = opts.capture.max_frames
         if replay and getattr(source, "frame_count", None):

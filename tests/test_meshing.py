@@ -84,10 +84,18 @@ def test_bspline_is_trimmed_to_the_data_footprint():
     assert 0.9 * (np.pi * 0.03 ** 2 - 0.02 ** 2) < area < 1.1 * np.pi * 0.03 ** 2
 
 
-@pytest.mark.parametrize("method", MESHERS)
+@pytest.mark.parametrize("method", MESHERS + ("digs",))
 def test_every_mesher_meets_the_same_contract(method):
+    options = None
+    if method == "digs":  # the optional extra; a tiny fit (a few seconds), its accuracy is benchmarked elsewhere
+        pytest.importorskip("torch", reason="digs needs the neural extra (torch)")
+        pytest.importorskip("skimage", reason="digs needs the neural extra (scikit-image)")
+        from woundview.meshing import DiGSOptions
+
+        options = DiGSOptions(iterations=200, hidden_layers=2, hidden_width=32, manifold_batch=1024,
+                              nonmanifold_batch=1024, grid_spacing_m=0.001)
     P, C, _ = bowl_cloud(n=20_000, noise_m=0.0002, outliers=0.0)
-    res = mesh_points(P, C, method)
+    res = mesh_points(P, C, method, options=options)
     m = res.mesh
     assert isinstance(m, Mesh) and res.method == method
     assert m.n_faces > 1000 and m.vertex_colors is not None and m.vertex_colors.shape == (m.n_vertices, 3)

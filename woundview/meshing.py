@@ -16,6 +16,8 @@ same frame, with per-vertex colour, faces oriented towards the camera.
   distance to the data (untrimmed it closes the open surface into a balloon).
 * ``ball-pivoting`` — Open3D BPA with radii that follow the point spacing.
 * ``alpha-shape`` — Open3D alpha shape with alpha a multiple of the spacing.
+* ``digs`` — a neural implicit surface (DiGS), in :mod:`woundview.neural_surface`; needs the optional
+  ``neural`` extra (torch), so it is in :data:`ALL_MESHERS`, not :data:`MESHERS`.
 """
 
 from __future__ import annotations
@@ -27,12 +29,16 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import InputError, ReconstructionError
+from .neural_surface import DiGSOptions  # torch-free: torch is imported only when a DiGS fit runs
 from .types import Mesh
 
 log = logging.getLogger(__name__)
 
 __all__ = [
     "MESHERS",
+    "NEURAL_MESHERS",
+    "ALL_MESHERS",
+    "DiGSOptions",
     "BSplineOptions",
     "PoissonOptions",
     "BallPivotingOptions",
@@ -43,7 +49,9 @@ __all__ = [
     "BSplineSurface",
 ]
 
-MESHERS = ("bspline", "poisson", "ball-pivoting", "alpha-shape")
+MESHERS = ("bspline", "poisson", "ball-pivoting", "alpha-shape")  # the default install's (benchmarked by default)
+NEURAL_MESHERS = ("digs",)  # need the optional extra: pip install -e ".[neural]"
+ALL_MESHERS = MESHERS + NEURAL_MESHERS
 
 
 @dataclass(frozen=True)
@@ -484,21 +492,25 @@ def _mesh_alpha_shape(P, C, camera_m, opts: AlphaShapeOptions) -> MeshResult:
 
 
 def mesh_points(points_m: np.ndarray, colors: np.ndarray | None = None, method: str = "bspline", *,
-                options=None, camera_m: np.ndarray | None = None) -> MeshResult:
-    """Mesh points (N, 3) in metres; ``method`` ∈ :data:`MESHERS`; ``options`` the method's options dataclass.
+                options=None, camera_m: np.ndarray | None = None, progress=None) -> MeshResult:
+    """Mesh points (N, 3) in metres; ``method`` ∈ :data:`ALL_MESHERS`; ``options`` the method's options dataclass.
 
     ``camera_m`` is the viewpoint the faces are oriented towards (default: the
-    origin, the reference camera).
+    origin, the reference camera).  ``progress(message, fraction)`` hears from the slow ``digs`` fit.
     """
     P, C = _check_points(points_m, colors)
     cam = np.zeros(3) if camera_m is None else np.asarray(camera_m, float)
     defaults = {"bspline": BSplineOptions, "poisson": PoissonOptions, "ball-pivoting": BallPivotingOptions,
-                "alpha-shape": AlphaShapeOptions}
+                "alpha-shape": AlphaShapeOptions, "digs": DiGSOptions}
     if method not in defaults:
-        raise InputError(f"mesher {method!r}: expected one of {', '.join(MESHERS)}")
+        raise InputError(f"mesher {method!r}: expected one of {', '.join(ALL_MESHERS)}")
     opts = options if options is not None else defaults[method]()
     if not isinstance(opts, defaults[method]):
         raise InputError(f"mesher {method!r}: options must be {defaults[method].__name__}, got {type(opts).__name__}")
+    if method == "digs":
+        from .neural_surface import mesh_digs
+
+        return mesh_digs(P, C, cam, opts, progress)
     fn = {"bspline": _mesh_bspline, "poisson": _mesh_poisson, "ball-pivoting": _mesh_ball_pivoting,
           "alpha-shape": _mesh_alpha_shape}[method]
     return fn(P, C, cam, opts)

@@ -74,8 +74,8 @@ class DiGSOptions:
     hidden_width: int = 64
     omega_0: float = 30.0
     iterations: int = 1500
-    learning_rate: float = 1e-3
-    final_learning_rate: float = 1e-4
+    learning_rate: float = 5e-3
+    final_learning_rate: float = 5e-4
     manifold_batch: int = 4096
     nonmanifold_batch: int = 4096
     near_fraction: float = 0.5
@@ -107,14 +107,33 @@ class DiGSOptions:
             raise InputError(f"DiGS options: threads must be >= 1, got {self.threads}")
 
 
+def _missing() -> list[str]:
+    """The extra's modules that cannot be imported, looked up without importing them (``sys.modules[m] = None``,
+    Python's way to block an import, counts as missing)."""
+    import sys
+
+    out = []
+    for m in ("torch", "skimage"):
+        if m in sys.modules:
+            if sys.modules[m] is None:
+                out.append(m)
+            continue
+        try:
+            if importlib.util.find_spec(m) is None:
+                out.append(m)
+        except (ImportError, ValueError):
+            out.append(m)
+    return out
+
+
 def neural_available() -> bool:
     """True when torch and scikit-image are installed (looked up without importing them)."""
-    return all(importlib.util.find_spec(m) is not None for m in ("torch", "skimage"))
+    return not _missing()
 
 
 def require_neural(what: str = "mesher 'digs'") -> None:
     """Raise a one-line :class:`InputError` naming the extra when torch or scikit-image is missing."""
-    missing = [m for m in ("torch", "skimage") if importlib.util.find_spec(m) is None]
+    missing = _missing()
     if missing:
         names = {"torch": "PyTorch", "skimage": "scikit-image"}
         raise InputError(f"{what} needs {' and '.join(names[m] for m in missing)}, not installed: "

@@ -30,8 +30,8 @@ def user_errors(fn: Callable) -> Callable:
         except (WoundviewError, OSError) as exc:
             click.echo(f"error: {exc}", err=True)
             sys.exit(1)
-        except KeyboardInterrupt:
-            click.echo("interrupted", err=True)
+        except KeyboardInterrupt as exc:  # a long step may say where it stopped (DiGSInterrupted)
+            click.echo(f"interrupted: {exc}" if str(exc) else "interrupted", err=True)
             sys.exit(130)
         except MemoryError:
             click.echo("error: out of memory", err=True)

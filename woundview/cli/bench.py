@@ -34,8 +34,9 @@ def bench() -> None:
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--registrations", default=None, callback=_csv(("odometry", "markers")),
               help="Default: odometry,markers.")
-@click.option("--meshers", default=None, callback=_csv(("bspline", "poisson", "ball-pivoting", "alpha-shape")),
-              help="Default: all four.")
+@click.option("--meshers", default=None,
+              callback=_csv(("bspline", "poisson", "ball-pivoting", "alpha-shape", "digs")),
+              help="Default: the four of the default install (digs needs the neural extra, ~2 min a cloud).")
 @click.option("--no-yardsticks", is_flag=True, help="Leave out the single-frame and Open3D-out-of-the-box rows.")
 @click.option("--out", "out_file", type=click.Path(dir_okay=False), default=None,
               help="Also write the table (with the machine) to this Markdown file.")
@@ -50,6 +51,10 @@ def _run(presets, frames, seed, registrations, meshers, no_yardsticks, out_file)
     from ..bench.reconstruct import PRESETS, format_table, run_reconstruction_benchmark
     from ..meshing import MESHERS
 
+    if meshers and "digs" in meshers:  # before minutes of rendering, not after
+        from ..neural_surface import require_neural
+
+        require_neural()
     before = machine()
     with Progress("benchmark") as progress:
         rows = run_reconstruction_benchmark(presets or PRESETS, frames=frames, seed=seed,
@@ -58,7 +63,9 @@ def _run(presets, frames, seed, registrations, meshers, no_yardsticks, out_file)
                                             progress=progress)
     after = machine()
     cmd = (f"woundview bench reconstruct --frames {frames} --seed {seed}"
-           + (f" --presets {','.join(presets)}" if presets else ""))
+           + (f" --presets {','.join(presets)}" if presets else "")
+           + (f" --registrations {','.join(registrations)}" if registrations else "")
+           + (f" --meshers {','.join(meshers)}" if meshers else "") + (" --no-yardsticks" if no_yardsticks else ""))
     text = (f"{format_table(rows)}\n\nCommand: `{cmd}`. Machine: {before['cpu']}, {before['cores']} cores, "
             f"Python {before['python']}; 1-minute load {before.get('load_1min', '?')} before and "
             f"{after.get('load_1min', '?')} after. AD, HD, HD90 in mm, raw (no ICP) unless stated; "

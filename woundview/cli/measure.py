@@ -51,8 +51,10 @@ def measure_options(fn):
                      help="Explicit keyframes, 0-based frame indices: i,j,k,l."),
         click.option("--registration", type=click.Choice(["odometry", "markers"]), default="odometry",
                      show_default=True),
-        click.option("--mesher", type=click.Choice(["bspline", "poisson", "ball-pivoting", "alpha-shape"]),
-                     default="bspline", show_default=True),
+        click.option("--mesher", type=click.Choice(["bspline", "poisson", "ball-pivoting", "alpha-shape", "digs"]),
+                     default="bspline", show_default=True,
+                     help="digs: a neural implicit surface, about 2 minutes on 2 CPU cores; needs "
+                          "pip install -e \".[neural]\" (torch)."),
         click.option("--model", type=click.Path(dir_okay=False), default=None,
                      help="Segmentation model (ONNX); default: the shipped one. Unused when masks are given."),
         click.option("--head-direction", default="image-up", show_default=True, callback=_check_head,

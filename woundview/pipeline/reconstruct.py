@@ -21,7 +21,8 @@ from ..errors import InputError, ReconstructionError
 from ..fusion import FusedCloud, FusionOptions, fuse_keyframes
 from ..io import write_json, write_poses
 from ..keyframes import select_keyframes
-from ..meshing import MESHERS, AlphaShapeOptions, BallPivotingOptions, BSplineOptions, PoissonOptions, mesh_points
+from ..meshing import (ALL_MESHERS, AlphaShapeOptions, BallPivotingOptions, BSplineOptions, DiGSOptions, PoissonOptions,
+                       mesh_points)
 from ..registration import (REGISTRATION_METHODS, KeyframeResult, MarkerOptions, OdometryOptions, register)
 from ..types import Capture, Mesh
 
@@ -39,7 +40,8 @@ class ReconstructConfig:
     keyframes: number of evenly spaced keyframes (the paper uses 4); ignored when ``frame_ids`` is given.
     frame_ids: explicit frame indices (0-based, capture order); the first is the reference.
     registration: ``"odometry"`` (tracked RGB-D odometry, Park et al. 2017) or ``"markers"`` (two ArUco markers).
-    mesher: ``"bspline"`` (default), ``"poisson"``, ``"ball-pivoting"`` or ``"alpha-shape"``.
+    mesher: ``"bspline"`` (default), ``"poisson"``, ``"ball-pivoting"``, ``"alpha-shape"`` or ``"digs"`` (the
+        optional ``neural`` extra; without it the configuration is refused with the install line).
     marker_dictionary: OpenCV ArUco dictionary of the markers.
     marker_side_m: printed side length of each marker, metres.
     min_kept_keyframes: fewer keyframes kept than this (the reference included) → ReconstructionError.
@@ -48,7 +50,7 @@ class ReconstructConfig:
     odometry: the odometry's parameters (:class:`~woundview.registration.OdometryOptions`).
     markers_side_tolerance: warn when a marker's measured side is off by more than this fraction.
     fusion: cropping and outlier removal (:class:`~woundview.fusion.FusionOptions`).
-    bspline, poisson, ball_pivoting, alpha_shape: each mesher's options.
+    bspline, poisson, ball_pivoting, alpha_shape, digs: each mesher's options.
     """
 
     keyframes: int = 4
@@ -66,12 +68,17 @@ class ReconstructConfig:
     poisson: PoissonOptions = field(default_factory=PoissonOptions)
     ball_pivoting: BallPivotingOptions = field(default_factory=BallPivotingOptions)
     alpha_shape: AlphaShapeOptions = field(default_factory=AlphaShapeOptions)
+    digs: DiGSOptions = field(default_factory=DiGSOptions)
 
     def __post_init__(self) -> None:
         if self.registration not in REGISTRATION_METHODS:
             raise InputError(f"registration {self.registration!r}: expected one of {', '.join(REGISTRATION_METHODS)}")
-        if self.mesher not in MESHERS:
-            raise InputError(f"mesher {self.mesher!r}: expected one of {', '.join(MESHERS)}")
+        if self.mesher not in ALL_MESHERS:
+            raise InputError(f"mesher {self.mesher!r}: expected one of {', '.join(ALL_MESHERS)}")
+        if self.mesher == "digs":  # refused before a capture is read, not after minutes of registration
+            from ..neural_surface import require_neural
+
+            require_neural()
         if self.frame_ids is None and (not isinstance(self.keyframes, int) or self.keyframes < 1):
             raise InputError(f"keyframes: expected a positive integer, got {self.keyframes!r}")
         if self.frame_ids is not None:
@@ -83,7 +90,7 @@ class ReconstructConfig:
 
     def mesher_options(self):
         return {"bspline": self.bspline, "poisson": self.poisson, "ball-pivoting": self.ball_pivoting,
-                "alpha-shape": self.alpha_shape}[self.mesher]
+                "alpha-shape": self.alpha_shape, "digs": self.digs}[self.mesher]
 
     def marker_options(self) -> MarkerOptions:
         return MarkerOptions(dictionary=self.marker_dictionary, side_m=self.marker_side_m,
@@ -98,7 +105,7 @@ class Reconstruction:
     reference_frame: 0-based index of the reference keyframe in the capture's frame order.
     keyframes: every keyframe, the reference first, kept or dropped (with ``reason``).
     timings_s: seconds per stage (keyframes, tracking/refinement or markers, fusion, meshing, total).
-    fit_residual_m: the B-spline fit's RMS residual over inlier points (None for other meshers).
+    fit_residual_m: the B-spline or DiGS fit's RMS residual over inlier points (None for other meshers).
     cloud: the fused points in the reference frame.
     """
 
@@ -233,7 +240,8 @@ def run_reconstruction(capture: Capture, config: ReconstructConfig | None = None
         progress("fused", 0.75)
 
     t = time.perf_counter()
-    res = mesh_points(cloud.points_m, cloud.colors, cfg.mesher, options=cfg.mesher_options())
+    res = mesh_points(cloud.points_m, cloud.colors, cfg.mesher, options=cfg.mesher_options(),
+                      progress=_stage(progress, 0.75, 0.99))
     timings["meshing"] = time.perf_counter() - t
     timings["total"] = time.perf_counter() - t_all
     if progress:

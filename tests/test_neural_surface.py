@@ -56,20 +56,19 @@ def test_default_paths_never_import_torch():
 @pytest.mark.parametrize("args", [
     ["reconstruct", "no-such-capture", "--out", "OUT", "--mesher", "digs"],
     ["measure", "no-such-capture", "--out", "OUT", "--mesher", "digs"],
-    ["bench", "reconstruct", "--presets", "pis4", "--meshers", "digs"],
+    ["bench", "reconstruct", "--presets", "pis4", "--meshers", "digs", "--out", "OUT"],
 ])
-def test_without_the_extra_digs_fails_with_one_line(args, tmp_path):
+def test_without_the_extra_digs_fails_with_one_line(args, tmp_path, monkeypatch):
     """torch blocked (sys.modules["torch"] = None, as when it is not installed): one line naming the extra."""
-    r = _run_python(f"""
-        import sys
-        sys.modules["torch"] = None
-        from woundview.cli import main
-        sys.argv = ["woundview"] + {[a.replace("OUT", str(tmp_path / "out")) for a in args]!r}
-        main()
-    """)
-    assert r.returncode == 1, (r.stdout, r.stderr)
+    from click.testing import CliRunner
+
+    from woundview.cli import main
+
+    monkeypatch.setitem(sys.modules, "torch", None)
+    r = CliRunner().invoke(main, [a.replace("OUT", str(tmp_path / "out")) for a in args])
+    assert r.exit_code == 1, (r.output, r.exception)
     lines = r.stderr.strip().splitlines()
-    assert len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
+    assert len(lines) == 1 and "Traceback" not in r.output, r.stderr
     assert 'pip install -e ".[neural]"' in lines[0] and "digs" in lines[0], lines
     assert not (tmp_path / "out").exists()  # refused before anything was read or written
 

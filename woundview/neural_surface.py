@@ -398,20 +398,19 @@ def mesh_digs(P: np.ndarray, C: np.ndarray, camera_m: np.ndarray, opts: DiGSOpti
         t_fit = time.perf_counter() - t0
         if progress:
             progress("DiGS: marching cubes", 0.92)
+        # the data's distance to the zero set, |f| (f is a distance by the eikonal term): the residual over
+        # inliers on the B-spline's Tukey cut, so that measure's fit-residual rule reads both meshers alike
         f_data = _evaluate(torch, net, U, opts.omega_0).astype(float) * frame.scale
+        mad = 1.4826 * float(np.median(np.abs(f_data - np.median(f_data))))
+        inl = np.abs(f_data) <= max(4.685 * mad, 1e-5)
+        rms = float(np.sqrt(np.mean(f_data[inl] ** 2)))
+        if not rms <= opts.max_residual_m:
+            raise ReconstructionError(f"DiGS fit diverged: the data lie {1000 * rms:.2f} mm RMS from the fitted "
+                                      f"surface (limit {1000 * opts.max_residual_m:.1f} mm)")
         V, F = _extract(torch, net, P, frame, opts)
     finally:
         torch.set_num_threads(threads)
         torch.use_deterministic_algorithms(deterministic)
-    # the data's distance to the zero set, |f| (f is a distance by the eikonal term): the residual over inliers
-    # on the B-spline's Tukey cut, so that measure's fit-residual rule reads both meshers alike
-    r = np.abs(f_data)
-    mad = 1.4826 * float(np.median(np.abs(f_data - np.median(f_data))))
-    inl = r <= max(4.685 * mad, 1e-5)
-    rms = float(np.sqrt(np.mean(f_data[inl] ** 2)))
-    if not rms <= opts.max_residual_m:
-        raise ReconstructionError(f"DiGS fit diverged: the data lie {1000 * rms:.2f} mm RMS from the fitted surface "
-                                  f"(limit {1000 * opts.max_residual_m:.1f} mm)")
     V, F = _trim(V, F, P, frame, opts)
     if len(F) == 0:
         raise ReconstructionError("DiGS meshing: no surface over the data's footprint")

@@ -400,6 +400,11 @@ class View:
             self.hints = gui.add_html(hints_html(controller))
             blank = np.full((240, 320, 3), 235, np.uint8)
             self.live_image = gui.add_image(blank, label="Camera (wound outlined)", format="jpeg", jpeg_quality=75)
+            choices = getattr(controller.measure_fn, "meshers", None)  # set by ui.pipeline.default_pipeline
+            if operator and choices and len(choices) > 1:
+                with gui.add_folder("Advanced", expand_by_default=False):
+                    dd = gui.add_dropdown("Mesher", tuple(choices), initial_value=next(iter(choices)))
+                dd.on_update(lambda _e: setattr(controller.measure_fn, "mesher", choices[dd.value]))
         with tabs.add_tab("Result", icon=viser.Icon.RULER_MEASURE):
             self.measure_html = gui.add_html("<p>No result yet: capture first.</p>")
             self.version_md = gui.add_markdown("")

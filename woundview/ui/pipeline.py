@@ -124,7 +124,15 @@ def default_pipeline() -> Any:
 
     def measure(capture, *, masks=None, progress=None):
         view.remember(capture)
-        return pm.run_measure(capture, config, masks=masks, progress=progress)
+        cfg = config
+        if measure.mesher != config.reconstruct.mesher:  # the app's advanced choice
+            from dataclasses import replace
+
+            cfg = replace(config, reconstruct=replace(config.reconstruct, mesher=measure.mesher))
+        return pm.run_measure(capture, cfg, masks=masks, progress=progress)
+
+    measure.mesher = config.reconstruct.mesher
+    measure.meshers = mesher_choices()
 
     def remeasure(result, *, masks=None, bed=None, head_angle_rad=None):
         return pm.remeasure(result, masks=masks, bed_rank=bed,
@@ -157,6 +165,16 @@ def default_pipeline() -> Any:
         except Exception:  # noqa: BLE001 — informative only
             pass
     return Pipeline(measure=measure, view=view, remeasure=remeasure, load=load_saved, segment=segment, about=about)
+
+
+def mesher_choices() -> dict[str, str]:
+    """The app's "advanced" mesher choice: label (with the time it takes) → mesher; DiGS only with its extra."""
+    from ..neural_surface import neural_available
+
+    out = {"B-spline (default, seconds)": "bspline"}
+    if neural_available():
+        out["DiGS neural surface (about 2 min on 2 cores)"] = "digs"
+    return out
 
 
 class SavedResult:

@@ -145,38 +145,38 @@ def test_ctrl_c_during_the_fit_stops_it_with_where():
     assert all(m.startswith("DiGS fit ") and ", loss " in m for m, _ in heard)  # iteration and loss
 
 
-def test_ctrl_c_in_the_cli_writes_no_mesh(tmp_path):
+def test_ctrl_c_in_the_cli_writes_no_mesh(tmp_path, monkeypatch):
     """reconstruct interrupted in its DiGS fit: 'interrupted: …' on one line, exit 130, no mesh.ply."""
     pytest.importorskip("torch")
     pytest.importorskip("skimage")
+    from click.testing import CliRunner
+
+    import woundview.pipeline.reconstruct as pr
+    import woundview.sources as sources
+    from woundview.cli import main
+    from woundview.meshing import mesh_points
+
+    def reconstruction(capture, config=None, *, masks=None, progress=None):
+        # the stages before meshing stood in: what is tested is the interrupt in the fit and what the CLI does
+        P = np.c_[np.random.default_rng(0).uniform(-0.02, 0.02, (3000, 2)), np.full(3000, 0.4)]
+        heard = []
+
+        def stop(msg, f):
+            heard.append(msg)
+            if msg.startswith("DiGS fit "):  # Ctrl-C during the fit, at its first report
+                raise KeyboardInterrupt
+
+        mesh_points(P, None, config.mesher, options=config.digs, progress=stop)
+        raise AssertionError("not interrupted")
+
+    monkeypatch.setattr(pr, "run_reconstruction", reconstruction)
+    monkeypatch.setattr(sources, "read_capture", lambda *a, **k: object())
     out = tmp_path / "out"
-    r = _run_python(f"""
-        import sys
-        import numpy as np
-        import woundview.pipeline.reconstruct as pr
-        from woundview.cli import main
-
-        def fake(capture, config=None, *, masks=None, progress=None):
-            from woundview.meshing import mesh_points
-            P = np.c_[np.random.default_rng(0).uniform(-0.02, 0.02, (3000, 2)), np.full(3000, 0.4)]
-            heard = []
-            def stop(msg, f):
-                heard.append(msg)
-                if len(heard) == 2:  # Ctrl-C during the fit, after its first reports
-                    raise KeyboardInterrupt
-            # the stages before meshing stood in: what is tested is the interrupt in the fit and the CLI
-            mesh_points(P, None, config.mesher, options=config.digs, progress=stop)
-            raise AssertionError("not interrupted")
-
-        pr.run_reconstruction = fake
-        import woundview.sources as src
-        src.read_capture = lambda *a, **k: object()
-        sys.argv = ["woundview", "reconstruct", "cap", "--out", {str(out)!r}, "--mesher", "digs"]
-        main()
-    """)
-    assert r.returncode == 130, (r.stdout, r.stderr)
-    assert r.stderr.strip().splitlines()[-1].startswith("interrupted: DiGS fit interrupted at iteration"), r.stderr
-    assert "Traceback" not in r.stderr
+    r = CliRunner().invoke(main, ["reconstruct", "cap", "--out", str(out), "--mesher", "digs"])
+    assert r.exit_code == 130, (r.output, r.exception)
+    lines = r.stderr.strip().splitlines()
+    assert lines[-1].startswith("interrupted: DiGS fit interrupted at iteration"), r.stderr
+    assert "Traceback" not in r.output
     assert not (out / "mesh.ply").exists()
 
 

@@ -1,6 +1,7 @@
 """Load benchmark of ``woundview serve``: 1 operator + N viewers as raw websocket clients (no browser).
 
     python scripts/bench_serve.py [--source phantom:pis4] [--viewers 3] [--seconds 20] [--capture]
+    python scripts/bench_serve.py --security [--standin] [--attackers 6] [--idle 300] [--trials 5]
 
 The app runs in this process (so links can be issued for every client); the
 clients run in a separate process so they do not share the server's GIL.
@@ -8,6 +9,15 @@ Reported per client: live point-cloud updates per second, bytes per second,
 and with ``--capture`` the time from the end of the sweep to the measurement
 panel arriving at the operator's client.  Targets (issue 6): ≥ 10 updates/s
 for every client, ≲ 2 MB/s per client, sweep end → measurements ≤ 5 s.
+
+``--security`` (issue 13) times the legitimate operator's Capture — the press
+sent on its open websocket until the status line says the capture started —
+with nobody else, under a sign-in flood (``--attackers`` operator-link holders
+pressing a keypad key and Sign in as fast as they can, each with a made-up
+name, so every check is a key derivation), and under ``--idle`` half-open
+sockets (opened from another loopback address, sending nothing, reopened as
+soon as the server closes them); under the idle sockets it also times a fresh
+page load (cookie GET / and a new websocket).  Target: Capture ≤ 2 s.
 """
 
 from __future__ import annotations
@@ -69,6 +79,232 @@ def _redeem(gate, port: int) -> str:
     return r.getheader("Set-Cookie").split(";", 1)[0]
 
 
+def _attacker(port: int, cookie: str, stop_at: float, q) -> None:
+    """An operator-link holder without a PIN: opens the sign-in dialog, then presses a key and Sign in in a loop."""
+    import random
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+    from _raw_client import RawClient
+
+    sent = 0
+    try:
+        c = RawClient(port, cookie)
+        c.pump(20, until=lambda cl: cl.has("Sign in…"))
+        c.press("Sign in…")
+        c.pump(20, until=lambda cl: cl.has("Operator name"))
+        name, ok = c.uuid("Operator name"), c.uuid("Sign in")
+        keys = [u for u, g in c.gui.items() if g["type"] == "GuiButtonGroupMessage" and "5" in g["props"]["options"]]
+        q.put({"attacker_ready": True, "keys": len(keys)})
+        while time.monotonic() < stop_at:
+            c.update(name, value=f"guess{random.randrange(10**6)}")
+            c.update(keys[0], value="456"[(sent // 3) % 3])  # a changed key each time (an unchanged value is no press)
+            c.update(ok, value=True)
+            sent += 3
+            # just under the per-client GUI rate, so nearly every try is a key derivation: together the
+            # attackers offer more checks than the sign-in workers can do (the worst case for everyone else)
+            c.pump(0.16)
+        c.close()
+    except Exception as exc:  # noqa: BLE001 — report, do not hang the benchmark
+        q.put({"attacker_error": repr(exc)})
+    q.put({"attacker_sent": sent})
+
+
+def _operator(port: int, cookie: str, trials: int, q, ready, reset) -> None:
+    """The legitimate operator on its open page: press Capture, time until the status says it started."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+    from _raw_client import RawClient
+
+    c = RawClient(port, cookie)
+    c.pump(30, until=lambda cl: cl.has("Capture"))
+    status = next(u for u, g in c.gui.items() if "data-testid='status'" in str(g["props"].get("content", "")))
+
+    def stage(cl) -> str:
+        html = str(cl.gui[status]["props"].get("content", ""))
+        return html.split("data-stage='", 1)[1].split("'", 1)[0] if "data-stage='" in html else "?"
+
+    out = []
+    for _ in range(trials):
+        ready.wait(60)
+        ready.clear()
+        c.pump(30, until=lambda cl: stage(cl) == "live")
+        t0 = time.monotonic()
+        c.press("Capture")
+        got = c.pump(30, until=lambda cl: stage(cl) in ("waiting", "capturing", "processing", "result"))
+        out.append(round(time.monotonic() - t0, 3) if got else None)
+        reset.set()
+    c.close()
+    q.put({"capture_s": out})
+
+
+def _page_load(port: int, cookie: str) -> float | None:
+    """A fresh page: GET / with the cookie, then a websocket until the first GUI element arrives."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+    from _raw_client import RawClient, http_get
+
+    t0 = time.monotonic()
+    try:
+        if http_get(port, "/", {"Cookie": cookie}, timeout=30)[0] != 200:
+            return None
+        c = RawClient(port, cookie, timeout=30)
+        ok = c.pump(30, until=lambda cl: cl.has("Capture"))
+        c.close()
+        return round(time.monotonic() - t0, 3) if ok else None
+    except Exception:  # noqa: BLE001 — a failed load is reported as None
+        return None
+
+
+def _idle_sockets(port: int, n: int, stop, addresses: int = 1) -> dict:
+    """``n`` half-open sockets from 127.0.0.2 (and the next ``addresses`` − 1) that send nothing, each reopened
+    when the server closes it."""
+    import selectors
+    import socket as so
+
+    sel = selectors.DefaultSelector()
+    stats = {"opened": 0}
+
+    def open_one() -> None:
+        s = so.socket()
+        s.setblocking(False)
+        s.bind((f"127.0.0.{2 + stats['opened'] % addresses}", 0))
+        try:
+            s.connect_ex(("127.0.0.1", port))
+        except OSError:
+            s.close()
+            return
+        sel.register(s, selectors.EVENT_READ)
+        stats["opened"] += 1
+
+    for _ in range(n):
+        open_one()
+    while not stop.is_set():
+        for key, _ in sel.select(timeout=0.2):
+            s = key.fileobj
+            try:
+                data = s.recv(1)
+            except (BlockingIOError, InterruptedError):
+                continue
+            except OSError:
+                data = b""
+            if not data:
+                sel.unregister(s)
+                s.close()
+                open_one()
+    for key in list(sel.get_map().values()):
+        key.fileobj.close()
+    return stats
+
+
+def security(args) -> None:
+    """Capture response of the legitimate operator: alone, under a sign-in flood, under idle sockets."""
+    import statistics
+    import threading
+
+    from woundview.ui.access import AccessConfig
+    from woundview.ui.server import AppOptions, Pipeline, start_app
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+    from _ui_standins import SyntheticSource, standin_load, standin_measure, standin_remeasure, standin_view
+
+    import shutil
+
+    shutil.rmtree(args.data, ignore_errors=True)
+    opts = AppOptions(port=0, data=args.data, access=AccessConfig(max_sessions=32, max_connections=32))
+    if args.standin:
+        pipeline, source = Pipeline(standin_measure, standin_view, standin_remeasure, standin_load), \
+            SyntheticSource(frames=30)
+    else:
+        from woundview.ui.pipeline import default_pipeline
+
+        pipeline, source = default_pipeline(), None
+    app = start_app(opts, pipeline, source=source)
+    c = app.controller
+    c.records.store.create_operator("nurse1", "2468", "operator")  # else a sign-in would create the first admin
+    port = app.operator.port
+    ctx = mp.get_context("spawn")
+    rows = {}
+
+    def reset_loop(ready, reset, stop) -> None:
+        while not stop.is_set():
+            ready.set()
+            if not reset.wait(1.0):
+                continue
+            reset.clear()
+            t_end = time.monotonic() + 120
+            while c.busy and time.monotonic() < t_end:
+                if c.stage in ("waiting", "capturing"):
+                    c.finish_sweep("bench")
+                time.sleep(0.05)
+            c.go_live()
+
+    try:
+        for scenario in ("alone", "sign-in flood", "idle sockets"):
+            q = ctx.Queue()
+            ready, reset, stop = ctx.Event(), ctx.Event(), threading.Event()
+            extra = []
+            idle_stats: dict = {}
+            stop_at = time.monotonic() + 600
+            if scenario == "sign-in flood":
+                extra = [ctx.Process(target=_attacker, args=(port, _redeem(app.operator.gate, port), stop_at, q))
+                         for _ in range(args.attackers)]
+            for p in extra:
+                p.start()
+            idle_thread = None
+            idle_stop = threading.Event()
+            if scenario == "idle sockets":
+                idle_thread = threading.Thread(target=lambda: idle_stats.update(
+                    _idle_sockets(port, args.idle, idle_stop, args.idle_addresses)))
+                idle_thread.start()
+            if extra or idle_thread:
+                time.sleep(5.0)  # the attack under way
+            def logins() -> int:
+                return sum(len(c.records.store.audit_entries(action=a)) for a in ("login_failed", "login_refused"))
+
+            n_audit0, t_audit0 = logins(), time.monotonic()
+            op = ctx.Process(target=_operator, args=(port, _redeem(app.operator.gate, port), args.trials, q, ready,
+                                                     reset))
+            op.start()
+            rl = threading.Thread(target=reset_loop, args=(ready, reset, stop), daemon=True)
+            rl.start()
+            res, attack = q.get(timeout=600), []
+            while "capture_s" not in res:
+                attack.append(res)
+                res = q.get(timeout=600)
+            page = _page_load(port, _redeem(app.operator.gate, port)) if scenario != "sign-in flood" else \
+                _page_load(port, _redeem(app.operator.gate, port))
+            stop.set()
+            op.join(30)
+            for p in extra:
+                p.kill()
+                p.join(10)
+            while not q.empty():
+                attack.append(q.get())
+            if idle_thread is not None:
+                idle_stop.set()
+                idle_thread.join(30)
+            times = [t for t in res["capture_s"] if t is not None]
+            rows[scenario] = {
+                "capture_s": res["capture_s"],
+                "capture_median_s": round(statistics.median(times), 3) if times else None,
+                "capture_max_s": max(times) if len(times) == len(res["capture_s"]) else None,
+                "fresh_page_load_s": page,
+                "sign_in_checks_audited_meanwhile": logins() - n_audit0,
+                "sign_in_checks_per_s": round((logins() - n_audit0) / (time.monotonic() - t_audit0), 1),
+                **({"attackers_ready": sum(1 for a in attack if a.get("attacker_ready"))} if attack else {}),
+                **({"attacker_errors": [a for a in attack if "attacker_error" in a]} if any(
+                    "attacker_error" in a for a in attack) else {}),
+                "pending_refused": app.operator._pending.limits.refused,
+                **({"idle_sockets_opened": idle_stats.get("opened")} if idle_stats else {}),
+            }
+            print(scenario, rows[scenario], file=sys.stderr)
+            c.go_live()
+        print(json.dumps({"source": "stand-in" if args.standin else args.source, "attackers": args.attackers,
+                          "idle": args.idle, "idle_addresses": args.idle_addresses, "nofile": args.nofile,
+                          "trials": args.trials, "target_s": 2.0, "scenarios": rows},
+                         indent=2), file=sys.__stdout__)
+    finally:
+        app.stop()
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--source", default="phantom:pis4")
@@ -77,7 +313,21 @@ def main() -> None:
     ap.add_argument("--capture", action="store_true", help="also time sweep end → measurements at the operator")
     ap.add_argument("--standin", action="store_true", help="the tests' synthetic source and stand-in pipeline")
     ap.add_argument("--data", type=Path, default=Path("/tmp/woundview-bench-serve"))
+    ap.add_argument("--security", action="store_true", help="Capture response under a sign-in flood and idle sockets")
+    ap.add_argument("--attackers", type=int, default=6)
+    ap.add_argument("--idle", type=int, default=300)
+    ap.add_argument("--trials", type=int, default=5)
+    ap.add_argument("--idle-addresses", type=int, default=1, help="loopback addresses the idle sockets come from")
+    ap.add_argument("--nofile", type=int, default=None, help="open-file limit of the server process (e.g. 256)")
     args = ap.parse_args()
+    if args.nofile:
+        import resource
+
+        resource.setrlimit(resource.RLIMIT_NOFILE, (args.nofile, args.nofile))
+    if args.security:
+        sys.stdout = sys.stderr
+        security(args)
+        return
     sys.stdout, out = sys.stderr, sys.stdout
 
     from woundview.ui.access import AccessConfig

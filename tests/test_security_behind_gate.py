@@ -396,3 +396,40 @@ def test_debug_logging_writes_no_code_cookie_or_pin(app):
     assert "k=<redacted>" in text and "Cookie: <redacted>" in text  # written at DEBUG, redacted
     assert code not in text and cookie.split("=", 1)[1] not in text
     assert "2468" not in text
+
+
+# -- minor: what decides what a save makes current is audited ---------------------------------------------------
+def test_finish_sweep_back_to_live_and_the_shown_version_are_audited(tmp_path):
+    import viser
+
+    from types import SimpleNamespace
+
+    from woundview.ui.app import View
+    from woundview.ui.controller import AppController, CaptureConfig
+    from woundview.ui.records import AppRecords
+
+    records = AppRecords.open(tmp_path / "data")
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    try:
+        c = AppController(measure=standin_measure, view=standin_view, remeasure=standin_remeasure,
+                          load=standin_load, data_dir=tmp_path / "data", intrinsics=K, replay=False,
+                          capture=CaptureConfig(max_frames=50), background=lambda fn: fn(), records=records)
+        v = View(server, c, operator=True, about_html="")
+        ev = SimpleNamespace(client=None, client_id=7)
+        assert c.start_capture("t").ok
+        for i in range(12):
+            c.on_frame(synthetic_frame(i))
+        v._on_finish(ev)
+        assert c.stage == "result", c.message
+        assert c.correct_at_pixel(0, int(K.cx), int(K.cy), "remove").ok  # a second version
+        v.version_dd.value = v.version_dd.options[0]  # the operator picks version 1
+        v._on_version(SimpleNamespace(client=object(), client_id=7))
+        v._on_live(ev)
+        rows = records.store.audit_entries()
+        acts = [r["action"] for r in rows]
+        assert "capture_finish" in acts and "back_to_live" in acts
+        (shown,) = [r for r in rows if r["action"] == "show_version"]
+        assert shown["detail"] == {"version": 1} and shown["actor"] == "operator link (client 7)"
+    finally:
+        server.stop()
+        records.close()

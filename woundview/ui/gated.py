@@ -93,6 +93,16 @@ class _Bucket:
         self.tokens -= 1.0
         return 0.0 if self.tokens >= 0 else -self.tokens / self.rate
 
+    def allow(self) -> bool:
+        """Take a token if there is one (a refused message costs none: the rate recovers)."""
+        now = time.monotonic()
+        self.tokens = min(self.burst, self.tokens + (now - self.t) * self.rate)
+        self.t = now
+        if self.tokens < 1.0:
+            return False
+        self.tokens -= 1.0
+        return True
+
 
 class PendingLimits:
     """Connections accepted but not yet let through the gate, per address: capped before anything is parsed.
@@ -415,7 +425,7 @@ def _guard_gui_api() -> None:
             if len(buckets) > 1024:
                 buckets.clear()
             b = buckets[client_id] = _Bucket(GUI_RATE_HZ, GUI_BURST)
-        return b.take() == 0.0
+        return b.allow()
 
     async def _handle_gui_updates(self, client_id, message):
         handle = self._gui_input_handle_from_uuid.get(message.uuid, None)
@@ -571,10 +581,14 @@ def start_gated_server(gate: AccessGate, *, host: str, port: int, ssl_context: s
     from .. import logredact
 
     logredact.install()
+    if _QUIET not in logging.getLogger("websockets.server").filters:
+        logging.getLogger("websockets.server").addFilter(_QUIET)
     check_versions()
     _install_hook()
-    _raise_open_file_limit()
-    limits = PendingLimits(gate.config.max_pending_per_address, gate.config.max_pending)
+    soft = _raise_open_file_limit()
+    # pending connections may use at most a quarter of the descriptors (two servers, the store, the rest)
+    limits = PendingLimits(gate.config.max_pending_per_address,
+                           max(16, min(gate.config.max_pending, soft // 4)) if soft else gate.config.max_pending)
     sock = bind_socket(host, port, what, limits)
     with _BUILD_LOCK:
         p = _Pending(gate, sock, ssl_context, static_root, title, limits=limits)
@@ -605,8 +619,33 @@ def start_gated_server(gate: AccessGate, *, host: str, port: int, ssl_context: s
     return gs
 
 
-def _raise_open_file_limit() -> None:
-    """Soft open-file limit up to the hard one: each connection is a descriptor (issue 13: 256 ran out)."""
+class _QuietHandshakeFailures(logging.Filter):
+    """websockets logs every handshake a client never finished ("opening handshake failed", with a traceback)
+    at ERROR: an idle-socket flood would fill the log.  They are counted and logged once a minute instead."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.dropped = 0
+        self._last = 0.0
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if record.getMessage() != "opening handshake failed":
+            return True
+        self.dropped += 1
+        now = time.monotonic()
+        if now - self._last >= 60.0:
+            self._last = now
+            log.warning("%d websocket/HTTP handshake(s) not completed by their client (timed out or closed)",
+                        self.dropped)
+        return False
+
+
+_QUIET = _QuietHandshakeFailures()
+
+
+def _raise_open_file_limit() -> int | None:
+    """Soft open-file limit up to the hard one (each connection is a descriptor; issue 13: 256 ran out);
+    → the soft limit now (None: unlimited or unknown)."""
     try:
         import resource
 
@@ -614,8 +653,10 @@ def _raise_open_file_limit() -> None:
         want = hard if hard != resource.RLIM_INFINITY else max(soft, 65536)
         if soft != resource.RLIM_INFINITY and soft < want:
             resource.setrlimit(resource.RLIMIT_NOFILE, (want, hard))
+            soft = want
+        return None if soft == resource.RLIM_INFINITY else int(soft)
     except (ImportError, ValueError, OSError):  # Windows, or not allowed: the pending caps still hold
-        pass
+        return None
 
 
 def _no_share(*_args, **_kwargs):

@@ -1,3 +1,8 @@
 """woundview — non-contact measurement of chronic wounds from an RGB-D sweep."""
 
 __version__ = "0.1.0"
+
+# before any frame or Open3D buffer is allocated: the same input must give the same bits (see determinism.py)
+from .determinism import pin_allocation as _pin_allocation  # noqa: E402
+
+_pin_allocation()

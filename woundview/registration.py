@@ -270,6 +270,7 @@ class _Odometry:
                                             opts.intensity_huber_delta)
         self.depth_max = opts.depth_max_m
         self._cache: dict[int, object] = {}
+        self._levels = len(self.criteria)
 
     def image(self, pos: int):
         img = self._cache.get(pos)
@@ -282,6 +283,9 @@ class _Odometry:
                 size = (self.intr.width, self.intr.height)
                 color = cv2.resize(color, size, interpolation=cv2.INTER_AREA)
                 depth = cv2.resize(depth, size, interpolation=cv2.INTER_NEAREST)
+            from .determinism import blind_left_border
+
+            depth = blind_left_border(depth, self._levels)  # bit-identical poses (see determinism.py)
             Image = self.o3d.t.geometry.Image
             img = self.o3d.t.geometry.RGBDImage(Image(np.ascontiguousarray(color)),
                                                  Image(np.ascontiguousarray(depth, dtype=np.float32)))

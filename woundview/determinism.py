@@ -1,0 +1,69 @@
+"""Bit-identical results: what the process must pin before Open3D runs.
+
+Measured (docs/measurements.md, "Determinism"): Open3D's image pyramid and
+Gaussian filter (Intel IPP inside ``rgbd_odometry_multi_scale``) give results
+that differ in the last bits with the *address alignment* of their buffers,
+and glibc's malloc hands out large buffers at an alignment that changes from
+call to call: it serves them with ``mmap`` (page-aligned) until a freed one
+raises its dynamic threshold, then from the heap (16-byte aligned).  The same
+odometry pair solved four times in one process gave 2–4 different poses
+(~0.5 µm apart); the mesh, and so every number, followed.  Fixing the mmap
+threshold (``mallopt(M_MMAP_THRESHOLD)``) switches the dynamic threshold off:
+every buffer above it is then mmapped, at the same alignment each time, and
+the pair gave one pose in every call, in every process.
+
+Thread counts matter separately: the odometry runs on one thread
+(``registration._Odometry.solve``) and the mesher's banded solve on one BLAS
+thread (``meshing._one_blas_thread``).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import logging
+import os
+import sys
+
+log = logging.getLogger(__name__)
+
+__all__ = ["pin_allocation", "MMAP_THRESHOLD_BYTES", "blind_left_border"]
+
+#: buffers at least this large are mmapped (page-aligned); the pyramid's smallest level (160x120 float) is 75 kB
+MMAP_THRESHOLD_BYTES = 64 * 1024
+_M_MMAP_THRESHOLD = -3  # glibc's mallopt parameter number
+_done = False
+
+
+def pin_allocation() -> bool:
+    """Fix glibc's mmap threshold once per process (True when it is set; a no-op off glibc).
+
+    ``WOUNDVIEW_MALLOC_PINNED=0`` leaves malloc alone (results may then differ in the last bits).
+    """
+    global _done
+    if _done:
+        return True
+    if os.environ.get("WOUNDVIEW_MALLOC_PINNED", "1") == "0" or not sys.platform.startswith("linux"):
+        return False
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+        ok = bool(libc.mallopt(_M_MMAP_THRESHOLD, int(os.environ.get("WOUNDVIEW_MMAP_THRESHOLD",
+                                                                     MMAP_THRESHOLD_BYTES))))
+        if os.environ.get("WOUNDVIEW_PERTURB"):
+            ok = ok and bool(libc.mallopt(-6, int(os.environ["WOUNDVIEW_PERTURB"])))
+    except (OSError, AttributeError):  # not glibc
+        log.debug("mallopt unavailable: allocation alignment not pinned")
+        return False
+    _done = ok
+    return ok
+
+
+def blind_left_border(depth_m, levels: int, columns_per_level: int = int(os.environ.get("WOUNDVIEW_BLIND", "4"))):
+    """A copy of ``depth_m`` with its leftmost columns invalid (0), wide enough for every pyramid level."""
+    import numpy as np
+
+    n = int(columns_per_level) * 2 ** max(0, int(levels) - 1)
+    if n <= 0:
+        return depth_m
+    out = np.array(depth_m, dtype=np.float32, copy=True)
+    out[:, :n] = 0.0
+    return out

@@ -22,6 +22,7 @@ import os
 import re
 import secrets
 import sys
+import threading
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
@@ -91,6 +92,70 @@ class Saved:
     capture_id: int | None
     measurement_id: int
     version: int
+
+
+@dataclass(frozen=True)
+class LoginPolicy:
+    """Sign-in limits per account, whatever the connection (issue 13; a 4-digit PIN has 10,000 values).
+
+    After ``backoff_after`` failures each further attempt waits ``base_delay_s`` × 2^(n − backoff_after)
+    (at most ``window_s``) after the last one; at most ``max_in_window`` failures are answered in any
+    ``window_s``; ``lock_after`` failures lock the account until ``woundview users unlock NAME``."""
+
+    backoff_after: int = 5
+    base_delay_s: float = 15.0
+    window_s: float = 15 * 60.0
+    max_in_window: int = 10
+    lock_after: int = 30
+
+    def state(self, failures_newest_first: list[datetime], now: datetime) -> "LoginState":
+        n = len(failures_newest_first)
+        if n >= self.lock_after:
+            return LoginState(n, True, 0.0)
+        wait = 0.0
+        if n >= self.backoff_after:
+            delay = min(self.window_s, self.base_delay_s * 2 ** (n - self.backoff_after))
+            wait = max(wait, delay - (now - failures_newest_first[0]).total_seconds())
+        in_window = [t for t in failures_newest_first if (now - t).total_seconds() < self.window_s]
+        if len(in_window) >= self.max_in_window:
+            oldest = in_window[self.max_in_window - 1]
+            wait = max(wait, self.window_s - (now - oldest).total_seconds())
+        return LoginState(n, False, max(0.0, wait))
+
+
+@dataclass(frozen=True)
+class LoginState:
+    failures: int  # since the last success or unlock
+    locked: bool
+    wait_s: float  # 0: the next attempt is answered
+
+
+@dataclass(frozen=True)
+class SignInResult:
+    actor: Actor | None
+    state: LoginState
+
+
+LOGIN_POLICY = LoginPolicy()
+_ACCOUNT_LOCKS: dict[str, Any] = {}
+_ACCOUNT_LOCKS_GUARD = threading.Lock()
+_DUMMY_HASH: list[str] = []
+
+
+def _account_lock(username: str):
+    with _ACCOUNT_LOCKS_GUARD:
+        if len(_ACCOUNT_LOCKS) > 10_000:  # names an attacker made up: forget the idle ones
+            for k in [k for k, v in _ACCOUNT_LOCKS.items() if not v.locked()]:
+                del _ACCOUNT_LOCKS[k]
+        return _ACCOUNT_LOCKS.setdefault(username, threading.Lock())
+
+
+def _dummy_hash() -> str:
+    """A hash of a random secret, checked for names that are not accounts (so they take as long)."""
+    with _ACCOUNT_LOCKS_GUARD:
+        if not _DUMMY_HASH:
+            _DUMMY_HASH.append(accounts.hash_secret(secrets.token_urlsafe(16)))
+        return _DUMMY_HASH[0]
 
 
 def default_data_dir() -> Path:
@@ -164,8 +229,14 @@ def _make_engine(data_dir: Path, database_url: str | None) -> sa.Engine:
         raise StoreError("PostgreSQL needs the psycopg package (pip install 'psycopg[binary]')") from exc
 
 
+def patient_folder(patient_id: int) -> str:
+    """The file store folder of a patient: named by its row id, never by an identifier (issue 13)."""
+    return f"+p{int(patient_id)}"
+
+
 def open_store(data_dir: str | Path | None = None, database_url: str | None = None, *,
-               actor: Actor | None = None, verify: str = "full", stale_age_s: float = 300.0) -> "Store":
+               actor: Actor | None = None, verify: str = "full", stale_age_s: float = 300.0,
+               shared_group: str | None = None) -> "Store":
     """Open (creating or migrating as needed) the store in ``data_dir`` and reconcile files and rows.
 
     ``verify``: ``"full"`` re-hashes every capture file, ``"exists"`` checks only
@@ -173,15 +244,35 @@ def open_store(data_dir: str | Path | None = None, database_url: str | None = No
     older than ``stale_age_s`` are removed (younger ones may be another
     station's save in progress).  The reconcile report is on ``store.last_reconcile``.
     """
+    from .perms import secure_tree
+
     data_dir = Path(data_dir) if data_dir is not None else default_data_dir()
     data_dir.mkdir(parents=True, exist_ok=True)
+    permissions = secure_tree(data_dir, shared_group)  # before anything is read or written there
+    if database_url is None:
+        _create_private(data_dir / DB_NAME)  # SQLite gives its -wal and -shm files the database's mode
     store = Store(data_dir, _make_engine(data_dir, database_url), actor or Actor())
+    store.permissions = permissions
     try:
         store._start(verify=verify, stale_age_s=stale_age_s)
     except BaseException:
         store.close()
         raise
     return store
+
+
+def _create_private(path: Path) -> None:
+    from . import perms
+
+    if path.exists():
+        return
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT, perms.file_mode())
+    try:
+        if os.name == "posix":
+            os.fchmod(fd, perms.file_mode())
+    finally:
+        os.close(fd)
+    perms.apply_to_new(path, is_dir=False)
 
 
 class Store:
@@ -193,6 +284,8 @@ class Store:
         self.actor = actor
         self.files = FileStore(data_dir)
         self.last_reconcile: ReconcileReport | None = None
+        self._now = _utcnow  # injectable (the login policy's tests)
+        self.permissions = None  # what opening fixed (woundview.records.perms.PermissionReport)
 
     # -- plumbing -------------------------------------------------------------------------------
     @property
@@ -229,6 +322,7 @@ class Store:
             raise StoreError(f"{self._where()}: the database is damaged (quick_check: {check}); restore it from "
                              f"a backup")
         migrate(self.engine, backup=self._backup)
+        self.migrate_identifier_folders()
         self.last_reconcile = self.reconcile(verify=verify, stale_age_s=stale_age_s)
         self.last_reconcile.quick_check = check
         if not self.last_reconcile.ok:
@@ -239,11 +333,81 @@ class Store:
             return str(self.data_dir / DB_NAME)
         return self.engine.url.render_as_string(hide_password=True)
 
-    def _backup(self, version: int) -> None:
+    def _backup(self, version: int) -> Path | None:
+        from .perms import apply_to_new
+
         if self.dialect == "sqlite":
-            backup_sqlite(self.data_dir / DB_NAME, self.data_dir / BACKUP_DIR, version)
+            dest = backup_sqlite(self.data_dir / DB_NAME, self.data_dir / BACKUP_DIR, version)
         else:
-            backup_postgresql(self.engine.url, self.data_dir / BACKUP_DIR, version)
+            dest = backup_postgresql(self.engine.url, self.data_dir / BACKUP_DIR, version)
+        if dest is not None:
+            apply_to_new(self.data_dir / BACKUP_DIR, is_dir=True)
+            apply_to_new(Path(dest), is_dir=False)
+        return dest
+
+    def migrate_identifier_folders(self) -> list[str]:
+        """Rename file store folders named by a patient's pseudonym (stores before issue 13) to
+        :func:`patient_folder`, after a backup of the database; → the patient ids moved.
+
+        Per patient: the folder is renamed, then its rows are updated in one transaction.  A crash between
+        the two leaves the old folder gone and the new one there; the next start sees that and updates the
+        rows only, so the files are never orphaned (nor removed as orphans)."""
+        with self._read() as conn:
+            rows = conn.execute(sa.select(m.patients.c.id, m.patients.c.pseudonym, m.captures.c.folder)
+                                .join(m.wounds, m.wounds.c.patient_id == m.patients.c.id)
+                                .join(m.visits, m.visits.c.wound_id == m.wounds.c.id)
+                                .join(m.captures, m.captures.c.visit_id == m.visits.c.id)).all()
+        legacy = sorted({(int(pid), ps) for pid, ps, folder in rows if folder.split("/", 1)[0] == ps})
+        legacy += [(pid, ps) for pid, ps in self._legacy_only_on_disk() if (pid, ps) not in legacy]
+        if not legacy:
+            return []
+        backup = self._backup(self.schema_version()) if self.dialect == "sqlite" else None
+        log.warning("records store: moving %d patient folder(s) named by an identifier to folders named by row "
+                    "id (database backed up first%s)", len(legacy), f" to {backup}" if backup else "")
+        moved = []
+        for pid, pseudonym in legacy:
+            new = patient_folder(pid)
+            old_p, new_p = self.files.root / pseudonym, self.files.root / new
+            if old_p.is_dir() and not new_p.exists():
+                os.replace(old_p, new_p)
+                from .files import fsync_dir
+
+                fsync_dir(self.files.root)
+            elif old_p.is_dir():  # both: a move cut short after files were added anew; merge file by file
+                for f in sorted(old_p.rglob("*")):
+                    if f.is_file():
+                        dest = new_p / f.relative_to(old_p)
+                        dest.parent.mkdir(parents=True, exist_ok=True)
+                        os.replace(f, dest)
+                self.files.remove_tree(pseudonym)
+            prefix, n = pseudonym + "/", len(pseudonym) + 1
+            with self._write() as conn:
+                caps = conn.execute(sa.select(m.captures.c.id, m.captures.c.folder)
+                                    .where(m.captures.c.folder.like(prefix + "%"))).all()
+                for cid, folder in caps:
+                    if not folder.startswith(prefix):
+                        continue
+                    conn.execute(m.captures.update().where(m.captures.c.id == cid)
+                                 .values(folder=new + "/" + folder[n:]))
+                    for fid, rel in conn.execute(sa.select(m.capture_files.c.id, m.capture_files.c.relpath)
+                                                 .where(m.capture_files.c.capture_id == cid)).all():
+                        if rel.startswith(prefix):
+                            conn.execute(m.capture_files.update().where(m.capture_files.c.id == fid)
+                                         .values(relpath=new + "/" + rel[n:]))
+                self._audit(conn, "migrate_patient_folder", None, patient_id=pid, captures=len(caps))
+            moved.append(str(pid))
+        return moved
+
+    def _legacy_only_on_disk(self) -> list[tuple[int, str]]:
+        """Patients whose pseudonym-named folder exists though no row points into it (a move cut short)."""
+        if not self.files.root.is_dir():
+            return []
+        names = {p.name for p in self.files.root.iterdir() if p.is_dir() and not p.name.startswith("+")}
+        if not names:
+            return []
+        with self._read() as conn:
+            return [(int(r[0]), r[1]) for r in conn.execute(
+                sa.select(m.patients.c.id, m.patients.c.pseudonym).where(m.patients.c.pseudonym.in_(names))).all()]
 
     def schema_version(self) -> int:
         with self._read() as conn:
@@ -253,7 +417,7 @@ class Store:
                wound_id: int | None = None, **detail: Any) -> None:
         a = actor or self.actor
         conn.execute(m.audit_log.insert().values(
-            at=_utcnow(), actor=a.username, role=a.role, action=action, patient_id=patient_id,
+            at=self._now(), actor=a.username[:80], role=a.role, action=action, patient_id=patient_id,
             wound_id=wound_id, origin=a.origin, detail=detail))
 
     def log_action(self, action: str, *, actor: Actor | None = None, patient_id: int | None = None,
@@ -268,7 +432,9 @@ class Store:
         with self._read() as conn:
             expected = dict(conn.execute(sa.select(m.capture_files.c.relpath, m.capture_files.c.sha256)).all())
             captured = {r[0] for r in conn.execute(sa.select(m.captures.c.folder)).all()}
-            pseudonyms = {r[0] for r in conn.execute(sa.select(m.patients.c.pseudonym)).all()}
+            patients = conn.execute(sa.select(m.patients.c.id, m.patients.c.pseudonym)).all()
+        # a patient's folder by row id, or (a store not yet migrated) by pseudonym
+        pseudonyms = {r[1] for r in patients} | {patient_folder(r[0]) for r in patients}
         if verify not in ("full", "exists"):
             raise InputError(f"verify {verify!r}: expected 'full' or 'exists'")
         check = self.files.scan(expected, stale_tmp_age_s=stale_age_s, verify_hashes=(verify == "full"))
@@ -277,18 +443,18 @@ class Store:
         now = time.time()
         kept = []
         for rel in check.orphans:
-            patient_folder = rel.split("/", 1)[0]
+            top = rel.split("/", 1)[0]
             capture_folder = "/".join(rel.split("/", 2)[:2])
             p = self.files.root / rel
             try:
                 age = now - p.stat().st_mtime
             except FileNotFoundError:
                 continue
-            if patient_folder not in pseudonyms:
+            if top not in pseudonyms:
                 # the rows are gone (a patient deletion whose file removal was cut short): finish it
-                self.files.remove_tree(patient_folder)
-                if patient_folder not in report.finished_erasures:
-                    report.finished_erasures.append(patient_folder)
+                self.files.remove_tree(top)
+                if top not in report.finished_erasures:
+                    report.finished_erasures.append(top)
             elif capture_folder not in captured and age >= stale_age_s:
                 p.unlink()
                 report.removed_orphans.append(rel)
@@ -410,7 +576,7 @@ class Store:
         with self._read() as conn:
             w = self._wound_row(conn, wound_id)
         token = secrets.token_hex(8)
-        cap_folder = f"{w.pseudonym}/{token}"
+        cap_folder = f"{patient_folder(w.patient_id)}/{token}"
         rows = []
         for role, src in sorted(files.items()):
             try:
@@ -699,14 +865,72 @@ class Store:
         return True
 
     def authenticate(self, username: str, secret: str, *, origin: str = "local") -> Actor | None:
-        """The operator's :class:`Actor` when the secret matches, else None; both outcomes are audited."""
+        """The operator's :class:`Actor` when the secret matches, else None; every outcome is audited.
+
+        A refused attempt (the account in back-off or locked, :meth:`login_state`) is not checked at all;
+        see :meth:`sign_in` for the reason and the time to wait."""
+        return self.sign_in(username, secret, origin=origin).actor
+
+    def login_state(self, username: str) -> "LoginState":
+        """How ``username``'s sign-in stands: failures since its last success or unlock, locked, seconds to wait.
+
+        Kept in the audit log (``login_failed`` rows since the last ``login`` or ``unlock_operator``), so
+        it holds for every connection, every station on a shared database, and across restarts; names
+        that are not accounts are counted the same way (an unknown name is answered like a known one)."""
+        a = m.audit_log.c
+        reset = sa.or_(sa.and_(a.action == "login", a.actor == username),
+                       sa.and_(a.action == "unlock_operator", a.detail["operator"].as_string() == username))
         with self._read() as conn:
-            r = conn.execute(sa.select(m.operators).where(m.operators.c.username == username)).mappings().first()
-        ok = r is not None and not r["disabled"] and accounts.verify_secret(secret, r["secret_hash"])
-        actor = Actor(username, r["role"] if ok else "none", origin)
+            last = conn.execute(sa.select(sa.func.max(a.id)).where(reset)).scalar()
+            q = (sa.select(a.at).where(a.action == "login_failed", a.actor == username)
+                 .order_by(a.id.desc()).limit(LOGIN_POLICY.lock_after))
+            if last is not None:
+                q = q.where(a.id > last)
+            times = [r[0] for r in conn.execute(q).all()]
+        return LOGIN_POLICY.state(times, self._now())
+
+    def sign_in(self, username: str, secret: str, *, origin: str = "local") -> "SignInResult":
+        """Check ``secret`` for ``username`` under the login policy (``LOGIN_POLICY``); audited either way.
+
+        Attempts for one account are taken one at a time in this process, so any number of connections
+        together get no more answered guesses than one.  An unknown or disabled name costs the same key
+        derivation as a known one (its answer takes as long)."""
+        with _account_lock(username):
+            st = self.login_state(username)
+            if st.locked or st.wait_s > 0:
+                self.log_action("login_refused", actor=Actor(username, "none", origin),
+                                locked=st.locked, failures=st.failures, wait_s=round(st.wait_s))
+                return SignInResult(None, st)
+            with self._read() as conn:
+                r = conn.execute(sa.select(m.operators).where(m.operators.c.username == username)).mappings().first()
+            stored = r["secret_hash"] if r is not None else _dummy_hash()
+            good = accounts.verify_secret(secret, stored)
+            ok = r is not None and not r["disabled"] and good
+            actor = Actor(username, r["role"] if ok else "none", origin)
+            with self._write() as conn:
+                self._audit(conn, "login" if ok else "login_failed", actor)
+                if not ok and st.failures + 1 == LOGIN_POLICY.lock_after:
+                    self._audit(conn, "account_locked", Actor(username, "none", origin),
+                                failures=LOGIN_POLICY.lock_after)
+            if ok:
+                return SignInResult(actor, LoginState(0, False, 0.0))
+            after = self.login_state(username)
+            if after.locked:
+                log.warning("sign-in: account %r locked after %d failed attempts (last from %s)", username,
+                            after.failures, origin)
+            return SignInResult(None, after)
+
+    def unlock_operator(self, username: str, *, actor: Actor | None = None) -> bool:
+        """End ``username``'s lock-out or back-off (its failure count starts again); audited.
+
+        → True when it was locked or backing off, False when there was nothing to unlock."""
+        with self._read() as conn:
+            if conn.execute(sa.select(m.operators.c.id).where(m.operators.c.username == username)).first() is None:
+                raise StoreError(f"operator {username!r}: not in the store")
+        st = self.login_state(username)
         with self._write() as conn:
-            self._audit(conn, "login" if ok else "login_failed", actor)
-        return actor if ok else None
+            self._audit(conn, "unlock_operator", actor, operator=username, failures=st.failures)
+        return st.failures > 0
 
     # -- audit ----------------------------------------------------------------------------------
     def audit_entries(self, *, wound_id: int | None = None, action: str | None = None,
@@ -752,7 +976,9 @@ class Store:
             conn.execute(m.wounds.delete().where(m.wounds.c.patient_id == patient_id))
             conn.execute(m.patients.delete().where(m.patients.c.id == patient_id))
             self._audit(conn, "delete_patient", actor, patient_id=patient_id, **{k: int(v) for k, v in counts.items()})
-        self.files.remove_tree(p.pseudonym)
+        self.files.remove_tree(patient_folder(patient_id))
+        if (self.files.root / p.pseudonym).exists():  # a store not yet migrated
+            self.files.remove_tree(p.pseudonym)
         if self.dialect == "sqlite":
             with self.engine.connect() as conn:
                 conn.exec_driver_sql("PRAGMA wal_checkpoint(TRUNCATE)")

@@ -218,6 +218,24 @@ def test_forged_handle_fields_and_presses_of_disabled_controls_are_ignored(app):
         nurse.press("Capture")
         assert nurse.pump(15, until=lambda _: c.stage != "live")
     _back_to_live(app)
+    # back in the live view the last result's surface is hidden: a forged tap on it corrects nothing
+    import viser._messages as m
+    from woundview.ui.app import R_WORLD_CAMERA
+
+    from _ui_standins import PLANE_Z_M
+
+    assert c.result is not None and c.stage == "live"
+    n = len(c.versions)
+    with operator(app) as attacker:
+        attacker.press("Tap the surface to", value="Remove region")
+        assert attacker.pump(5.0, until=lambda _: op_view.tap_mode == "remove")
+        attacker.send(m.SceneNodeClickMessage(name="/world/result/mesh", instance_index=None, ray_origin=(0, 0, 0),
+                                              ray_direction=tuple(R_WORLD_CAMERA @ [0, 0, PLANE_Z_M]),
+                                              screen_pos=(0.5, 0.5), modifier=None))
+        attacker.pump(1.5)
+        attacker.press("Tap the surface to", value="Look")
+        attacker.pump(0.5)
+    assert len(c.versions) == n
 
 
 # -- 7. uploads ------------------------------------------------------------------------------------------------
@@ -333,7 +351,7 @@ def test_half_open_connections_are_capped_per_address(bare):
             socks.append(s)
         limits = gs._pending.limits
         t_end = time.monotonic() + 5
-        while limits.refused < 32 and time.monotonic() < t_end:
+        while limits.refused < 32 and time.monotonic() < t_end:  # (in the accept loop, a turn at a time)
             time.sleep(0.05)
         closed = refused_at_connect
         for s in socks:
@@ -343,7 +361,7 @@ def test_half_open_connections_are_capped_per_address(bare):
                 closed += 1
             except (BlockingIOError, TimeoutError):
                 pass
-        assert closed >= 32 and gs._pending.limits.pending("127.0.0.2") <= 8
+        assert closed >= 32 and gs._pending.limits.pending("127.0.0.2") <= 8, (closed, limits.refused)
         assert http_get(gs.port, "/", {"Cookie": cookie})[0] == 200  # others still get in
         assert _ws_status(gs.port, cookie) == 101
     finally:

@@ -721,8 +721,8 @@ class View:
     def _on_mesh_click(self, event) -> None:
         from .edits import ray_mesh_hit
 
-        if self.tap_mode == "off" or self.c.result is None:
-            return
+        if self.tap_mode == "off" or self.c.result is None or self.c.stage != "result" or self._tap_frame is not None:
+            return  # the surface is hidden (live view, a keyframe or two visits shown): a click on it is forged
         o = R_WORLD_CAMERA.T @ np.asarray(event.ray_origin, float)
         d = R_WORLD_CAMERA.T @ np.asarray(event.ray_direction, float)
         hit = ray_mesh_hit(self.c.result.view.mesh, o, d)

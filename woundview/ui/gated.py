@@ -161,7 +161,7 @@ class _GuardedListener(socket.socket):
     limits: PendingLimits
 
     def accept(self):
-        while True:
+        for _ in range(32):  # then give the event loop a turn: a storm of refused connects must not hold it
             fd, addr = self._accept()
             conn = _CountedSocket(self.family, self.type, self.proto, fileno=fd)
             host = str(addr[0]) if addr else "?"
@@ -174,6 +174,7 @@ class _GuardedListener(socket.socket):
                 conn.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, struct.pack("ii", 1, 0))  # RST, no TIME_WAIT
             conn.close()
             log.debug("connection from %s closed at accept: too many pending connections", host)
+        raise BlockingIOError("woundview: refused connections; accepting again on the next turn")
 
 
 def bind_socket(host: str, port: int, what: str, limits: PendingLimits | None = None) -> socket.socket:

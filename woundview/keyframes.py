@@ -1,11 +1,18 @@
 """Keyframe selection: N evenly spaced frames, skipping blurred ones and ones without depth on the wound.
 
-The first keyframe is the reference (the frame the mesh is expressed in).
+The first keyframe returned is the reference (the frame the mesh is expressed in).
 A frame whose wound region has too little valid depth, or whose sharpness
 (variance of the Laplacian in that region) is well below that of the other
 candidates, is replaced by the nearest acceptable neighbour within half the
 spacing; for marker registration also a frame that does not share two markers
-with the reference.  Frame ids named by the caller are used as given.
+with the reference.  Frame ids named by the caller are used as given (the first
+is the reference).
+
+With ``reference="best"`` the reference is the keyframe that sees the wound best
+(:func:`view_score`: the most frontal view of a wound region that is inside the
+image with valid depth), not the sweep's first frame: a sweep may start at an
+extreme of its ±30° range, 60° from its other end, and the reference is what
+every keyframe is registered to and what the mesh is expressed in.
 """
 
 from __future__ import annotations
@@ -21,7 +28,7 @@ from .types import Capture, RGBDFrame
 
 log = logging.getLogger(__name__)
 
-__all__ = ["KeyframeSelection", "select_keyframes", "wound_region", "sharpness"]
+__all__ = ["KeyframeSelection", "select_keyframes", "wound_region", "sharpness", "view_score"]
 
 
 @dataclass
@@ -49,6 +56,39 @@ def sharpness(frame: RGBDFrame, region: np.ndarray) -> float:
     return float(vals.var()) if vals.size else 0.0
 
 
+def view_score(frame: RGBDFrame, intr, masks: dict[int, np.ndarray] | None) -> tuple[float, str]:
+    """How well ``frame`` sees the wound (higher is better, 0 = not at all) and why, in words.
+
+    The score is cos(θ) × the valid-depth fraction of the wound region, θ the angle between the ray to the
+    region's centroid and the normal of a plane fitted to its points (the skin's normal there, to within the
+    bed's tilt); halved when a given mask touches the image border (the wound is cut).  Without a mask the
+    region is a centred ellipse of 20 % of the image (about 9 cm at 45 cm), where a sweep aims.
+    """
+    given = bool(masks) and frame.index in masks and bool(np.asarray(masks[frame.index]).any())
+    if bool(masks) and not given:
+        return 0.0, "no wound in its mask"
+    region = wound_region(frame, masks, centre_fraction=0.2)
+    step = 4
+    sub = np.zeros_like(region)
+    sub[::step, ::step] = True
+    v, u = np.nonzero(region & sub & (frame.depth_m > 0))
+    n_region = int(np.count_nonzero(region & sub))
+    if len(u) < 10 or n_region == 0:
+        return 0.0, "no depth on the wound"
+    P = intr.backproject(u, v, frame.depth_m[v, u].astype(float))
+    c = P.mean(axis=0)
+    _, _, Vt = np.linalg.svd(P - c, full_matrices=False)
+    cos = abs(float(Vt[2] @ c)) / float(np.linalg.norm(c))
+    score = cos * len(u) / n_region
+    why = f"view {np.degrees(np.arccos(min(1.0, cos))):.0f}° off the wound's normal, {100 * len(u) / n_region:.0f} % depth"
+    if given:
+        m = np.asarray(masks[frame.index], bool)
+        if m[0].any() or m[-1].any() or m[:, 0].any() or m[:, -1].any():
+            score *= 0.5
+            why += ", wound cut by the image border"
+    return float(score), why
+
+
 def _valid_fraction(frame: RGBDFrame, region: np.ndarray) -> float:
     n = int(region.sum())
     return float(np.count_nonzero(frame.depth_m[region] > 0)) / n if n else 0.0
@@ -58,7 +98,7 @@ def select_keyframes(capture: Capture, n: int = 4, *, frame_ids: Sequence[int] |
                      masks: dict[int, np.ndarray] | None = None, min_valid_depth: float = 0.5,
                      min_relative_sharpness: float = 0.5,
                      markers_seen: Callable[[int], set[int]] | None = None,
-                     min_shared_markers: int = 2) -> KeyframeSelection:
+                     min_shared_markers: int = 2, reference: str = "first") -> KeyframeSelection:
     """Choose the keyframes' positions in ``capture.frames`` (the reference first).
 
     ``frame_ids`` (frame indices, the first = reference) overrides the even
@@ -71,7 +111,13 @@ def select_keyframes(capture: Capture, n: int = 4, *, frame_ids: Sequence[int] |
     marker registration) adds a condition: the reference must see at least
     ``min_shared_markers`` markers and every other keyframe must share that
     many with the reference, else it is swapped the same way.
+
+    ``reference``: ``"first"`` keeps the first keyframe of the sweep as the reference; ``"best"`` moves the
+    keyframe with the highest :func:`view_score` to the front (ties: the earlier frame).  ``frame_ids`` always
+    keep their order (the first named is the reference).
     """
+    if reference not in ("first", "best"):
+        raise InputError(f"reference {reference!r}: expected 'first' or 'best'")
     if frame_ids is not None:
         ids = [int(i) for i in frame_ids]
         if not ids:
@@ -155,4 +201,11 @@ def select_keyframes(capture: Capture, n: int = 4, *, frame_ids: Sequence[int] |
     if stats(chosen[0])[0] == 0.0 and all(stats(p)[0] == 0.0 for p in chosen):
         raise ReconstructionError("no valid depth in the wound region of any keyframe "
                                   f"(frames {[capture.frames[p].index for p in chosen]}): nothing to reconstruct")
+    if reference == "best" and len(chosen) > 1:
+        scores = [view_score(capture.frames[p], capture.intrinsics, masks)[0] for p in chosen]
+        best = int(np.argmax(scores))  # the first of equal scores
+        if best:
+            log.info("reference: frame %d (view score %.3f) rather than frame %d (%.3f)",
+                     capture.frames[chosen[best]].index, scores[best], capture.frames[chosen[0]].index, scores[0])
+            chosen = [chosen[best]] + chosen[:best] + chosen[best + 1:]
     return KeyframeSelection(chosen, subs)

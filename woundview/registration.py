@@ -126,6 +126,7 @@ class RegistrationResult:
     timings_s: dict[str, float] = field(default_factory=dict)
     tracked_frames: list[int] = field(default_factory=list)  # odometry: frame positions on the tracking chain
     warnings: list[str] = field(default_factory=list)
+    edges: list = field(default_factory=list)  # odometry: the keyframe pairs of the pose graph (GraphEdge)
 
     @property
     def kept(self) -> list[KeyframeResult]:
@@ -164,7 +165,7 @@ class OdometryOptions:
     track_scale: float = 0.25
     track_iterations: tuple[int, ...] = (20, 10, 5)
     track_max_pairs: int = 40
-    refine_scale: float = 1.0
+    refine_scale: float = 0.5
     refine_iterations: tuple[int, ...] = (30, 20, 10)
     depth_max_m: float = 3.0
     depth_outlier_trunc_m: float = 0.07
@@ -177,6 +178,17 @@ class OdometryOptions:
     min_refine_fitness: float = 0.2
     max_refine_shift: float = 0.04
     max_refine_rotation_deg: float = 5.0
+    polish_iterations: tuple[int, ...] = (20, 10)
+    polish_depth_outlier_trunc_m: float = 0.02
+    polish_depth_huber_delta_m: float = 0.005
+    max_pair_deg: float = 75.0
+    max_graph_shift_m: float = 0.004
+    max_graph_rotation_deg: float = 1.0
+    min_region_overlap: float = 0.3
+    residual_slack_m: float = 0.0001
+    grey_slack: float = 0.005
+    graph_max_error_m: float = 0.0005
+    region_margin_px: int = 20
 
 
 @dataclass(frozen=True)
@@ -256,7 +268,8 @@ def _sample_points(frame: RGBDFrame, intr: CameraIntrinsics, step: int = 16, dep
 class _Odometry:
     """Open3D tensor images of frames at one scale, built once per frame, and the pair solver."""
 
-    def __init__(self, capture: Capture, scale: float, iterations: Sequence[int], opts: OdometryOptions) -> None:
+    def __init__(self, capture: Capture, scale: float, iterations: Sequence[int], opts: OdometryOptions,
+                 loss: tuple[float, float] | None = None) -> None:
         from ._o3d import open3d
 
         self.o3d = open3d()
@@ -266,8 +279,8 @@ class _Odometry:
         self.intr = capture.intrinsics if scale == 1.0 else capture.intrinsics.scaled(scale)
         self.K = self.o3d.core.Tensor(self.intr.K)
         self.criteria = [od.OdometryConvergenceCriteria(int(n)) for n in iterations]
-        self.params = od.OdometryLossParams(opts.depth_outlier_trunc_m, opts.depth_huber_delta_m,
-                                            opts.intensity_huber_delta)
+        trunc, huber = loss or (opts.depth_outlier_trunc_m, opts.depth_huber_delta_m)
+        self.params = od.OdometryLossParams(trunc, huber, opts.intensity_huber_delta)
         self.depth_max = opts.depth_max_m
         self._cache: dict[int, object] = {}
 
@@ -305,6 +318,9 @@ class _Odometry:
             r = od.rgbd_odometry_multi_scale(source_img, target_img, self.K,
                                              self.o3d.core.Tensor(np.asarray(init_T_target_source, float)),
                                              1.0, self.depth_max, self.criteria, od.Method.Hybrid, self.params)
+        except RuntimeError as exc:  # "Singular 6x6 linear system detected": too few correspondences
+            log.info("odometry %d -> %d failed: %s", source, target, str(exc).strip().splitlines()[-1][:200])
+            return np.eye(4), 0.0, float("inf")
         finally:
             utility.set_max_threads(threads)
         T = r.transformation.numpy().astype(float)
@@ -389,62 +405,363 @@ def _track(odo: _Odometry, chain: list[int], opts: OdometryOptions,
     return {k: (poses[k], segment_of[k]) for k in poses}, breaks
 
 
+@dataclass
+class GraphEdge:
+    """One keyframe-to-keyframe refinement of the pose graph (frame indices; ``T_target_source``)."""
+
+    source: int
+    target: int
+    angle_deg: float  # between the two views, from the prediction
+    init: str  # "tracking" or "graph": where the refinement started
+    T_target_source: np.ndarray | None = None
+    fitness: float = 0.0
+    rmse_m: float = float("inf")
+    shift_m: float = 0.0  # how far the refinement moved the wound region's points from the start
+    rotation_deg: float = 0.0
+    residual_m: float | None = None  # median |depth difference| over the wound region, after
+    residual_init_m: float | None = None  # ... and at the start
+    accepted: bool = False
+    reason: str | None = None  # why not accepted / pruned
+    graph_error_m: float | None = None  # after optimisation: max displacement of the region's points
+
+    def to_dict(self) -> dict:
+        return {"source": int(self.source), "target": int(self.target), "angle_deg": round(float(self.angle_deg), 3),
+                "init": self.init, "fitness": float(self.fitness), "rmse_m": float(self.rmse_m),
+                "shift_m": float(self.shift_m), "rotation_deg": float(self.rotation_deg),
+                "residual_m": None if self.residual_m is None else float(self.residual_m),
+                "residual_init_m": None if self.residual_init_m is None else float(self.residual_init_m),
+                "accepted": bool(self.accepted), "reason": self.reason,
+                "graph_error_m": None if self.graph_error_m is None else float(self.graph_error_m)}
+
+
+class _Region:
+    """A keyframe's wound region as sample points: camera-frame points, their grey values, and the frame's images."""
+
+    def __init__(self, frame: RGBDFrame, intr: CameraIntrinsics, region: np.ndarray, max_points: int = 1500,
+                 depth_max_m: float = 3.0) -> None:
+        import cv2
+
+        self.frame = frame
+        self.grey = cv2.cvtColor(frame.color, cv2.COLOR_RGB2GRAY).astype(np.float32) / 255.0
+        ok = region & (frame.depth_m > 0) & (frame.depth_m < depth_max_m)
+        v, u = np.nonzero(ok)
+        if len(u) > max_points:  # an even, deterministic thinning
+            pick = np.linspace(0, len(u) - 1, max_points).round().astype(np.int64)
+            v, u = v[pick], u[pick]
+        self.points = intr.backproject(u, v, frame.depth_m[v, u].astype(float))
+        self.values = self.grey[v, u]
+
+
+def _region_residual(src: _Region, tgt: _Region, T_target_source: np.ndarray, intr: CameraIntrinsics,
+                     gate_m: float = 0.01) -> tuple[float, float, float]:
+    """Median |depth difference| (m), median |grey difference| and overlap of ``src``'s region seen from ``tgt``.
+
+    The source's wound-region points are moved into the target camera and projected; the target's depth and
+    grey value at that pixel are compared with the point's depth and grey value.  Points whose depth differs
+    by more than ``gate_m`` (occluded, off the surface) count against the overlap, not the medians.
+    """
+    if not len(src.points):
+        return float("inf"), float("inf"), 0.0
+    q = apply(T_target_source, src.points)
+    z = q[:, 2]
+    front = z > 1e-6
+    u = np.full(len(q), -1, np.int64)
+    v = np.full(len(q), -1, np.int64)
+    u[front] = np.round(intr.fx * q[front, 0] / z[front] + intr.cx).astype(np.int64)
+    v[front] = np.round(intr.fy * q[front, 1] / z[front] + intr.cy).astype(np.int64)
+    inside = front & (u >= 0) & (u < intr.width) & (v >= 0) & (v < intr.height)
+    d = np.zeros(len(q))
+    d[inside] = tgt.frame.depth_m[v[inside], u[inside]]
+    dz = np.abs(z - d)
+    good = inside & (d > 0) & (dz < gate_m)
+    if not good.any():
+        return float("inf"), float("inf"), 0.0
+    dI = np.abs(src.values[good] - tgt.grey[v[good], u[good]])
+    return float(np.median(dz[good])), float(np.median(dI)), float(good.mean())
+
+
+def _information(points: np.ndarray) -> np.ndarray:
+    """Open3D's 6×6 information matrix of a rigid edge from the points it aligns (rotation then translation)."""
+    x, y, z = points[:, 0], points[:, 1], points[:, 2]
+    n = len(points)
+    G = np.zeros((n, 3, 6))
+    G[:, 0, 1], G[:, 0, 2], G[:, 0, 3] = z, -y, 1.0
+    G[:, 1, 0], G[:, 1, 2], G[:, 1, 4] = -z, x, 1.0
+    G[:, 2, 0], G[:, 2, 1], G[:, 2, 5] = y, -x, 1.0
+    return np.einsum("nki,nkj->ij", G, G)
+
+
+def _max_displacement_m(T_a: np.ndarray, T_b: np.ndarray, points: np.ndarray) -> float:
+    if not len(points):
+        return 0.0
+    return float(np.linalg.norm(apply(T_a, points) - apply(T_b, points), axis=1).max())
+
+
+def _optimise(nodes: list[int], poses: dict[int, np.ndarray], edges: list[GraphEdge], ref: int,
+              regions: dict[int, _Region], opts: "OdometryOptions") -> dict[int, np.ndarray]:
+    """Robust Levenberg–Marquardt over the pose graph (Open3D), the reference fixed; ``T_reference_node``."""
+    from ._o3d import open3d
+
+    o3d = open3d()
+    reg = o3d.pipelines.registration
+    graph = reg.PoseGraph()
+    ids = {n: i for i, n in enumerate(nodes)}
+    for n in nodes:
+        graph.nodes.append(reg.PoseGraphNode(np.asarray(poses[n], float)))
+    for e in edges:
+        pts = apply(e.T_target_source, regions[e.source].points)
+        info = _information(pts) if len(pts) >= 3 else np.eye(6)
+        graph.edges.append(reg.PoseGraphEdge(ids[e.source], ids[e.target], np.asarray(e.T_target_source, float),
+                                             info, uncertain=True))
+    option = reg.GlobalOptimizationOption(max_correspondence_distance=opts.graph_max_error_m,
+                                          edge_prune_threshold=0.25, preference_loop_closure=1.0,
+                                          reference_node=ids[ref])
+    utility = o3d.utility
+    threads, level = utility.get_max_threads(), utility.get_verbosity_level()
+    utility.set_max_threads(1)  # one thread: the same sums in the same order every run
+    utility.set_verbosity_level(utility.VerbosityLevel.Error)
+    try:
+        reg.global_optimization(graph, reg.GlobalOptimizationLevenbergMarquardt(),
+                                reg.GlobalOptimizationConvergenceCriteria(), option)
+    finally:
+        utility.set_max_threads(threads)
+        utility.set_verbosity_level(level)
+    X = {n: np.asarray(graph.nodes[ids[n]].pose, float) for n in nodes}
+    X_ref_inv = invert_rigid(X[ref])
+    return {n: X_ref_inv @ X[n] for n in nodes}
+
+
+def _components(nodes: Sequence[int], edges: Sequence[GraphEdge]) -> dict[int, int]:
+    """Node → the smallest node of its connected component over ``edges``."""
+    parent = {n: n for n in nodes}
+
+    def find(a):
+        while parent[a] != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        return a
+
+    for e in edges:
+        a, b = find(e.source), find(e.target)
+        if a != b:
+            parent[max(a, b)] = min(a, b)
+    return {n: find(n) for n in nodes}
+
+
+def _chain_poses(root: int, nodes: Sequence[int], edges: Sequence[GraphEdge]) -> dict[int, np.ndarray]:
+    """``T_root_node`` composed along a breadth-first tree of ``edges`` (strongest edges first)."""
+    adj: dict[int, list[tuple[int, np.ndarray, float]]] = {n: [] for n in nodes}
+    for e in edges:
+        adj[e.target].append((e.source, e.T_target_source, e.fitness))
+        adj[e.source].append((e.target, invert_rigid(e.T_target_source), e.fitness))
+    out = {root: np.eye(4)}
+    queue = [root]
+    while queue:
+        a = queue.pop(0)
+        for b, T_a_b, _ in sorted(adj[a], key=lambda t: (-t[2], t[0])):
+            if b not in out:
+                out[b] = out[a] @ T_a_b
+                queue.append(b)
+    return out
+
+
 def register_odometry(capture: Capture, keyframes: Sequence[int], *, options: OdometryOptions | None = None,
+                      masks: dict[int, np.ndarray] | None = None,
                       progress: ProgressFn | None = None) -> RegistrationResult:
-    """Place ``keyframes`` (frame positions, the reference first) by tracked and refined RGB-D odometry."""
+    """Place ``keyframes`` (frame positions, the reference first) by tracked odometry and a pose graph.
+
+    1. Track every frame between the first and the last keyframe at reduced resolution (``_track``).
+    2. Refine keyframe pairs at full resolution, the views closest in angle first, each from the best
+       prediction there is: the graph of pairs already accepted when it links the two, else tracking.  A pair
+       is accepted when it converged, did not move the wound region further from its prediction than the
+       prediction can be wrong, and left the wound region's depth residual no worse than the prediction's.
+    3. Optimise the graph of accepted pairs (Open3D's robust Levenberg–Marquardt, the reference fixed), then
+       drop the pair that disagrees most with the optimised poses while one disagrees by more than
+       ``graph_max_error_m`` over its wound region, and optimise again.
+    4. A keyframe linked to the reference by accepted pairs is kept at its optimised pose; one that is not
+       (no pair converged, every pair disagreed, or tracking was lost) is dropped with the reason.
+    """
+    from .keyframes import wound_region
+
     opts = options or OdometryOptions()
     keyframes = list(keyframes)
     if not keyframes:
         raise InputError("register_odometry: no keyframes given")
     ref = keyframes[0]
+    intr = capture.intrinsics
     t0 = time.perf_counter()
     chain = _tracking_chain(keyframes, opts.track_max_pairs)
     tracker = _Odometry(capture, opts.track_scale, opts.track_iterations, opts)
     poses, breaks = _track(tracker, chain, opts, progress)
     t1 = time.perf_counter()
 
-    ref_pose, ref_seg = poses[ref]
-    T_ref_first = invert_rigid(ref_pose)
-    refiner = _Odometry(capture, opts.refine_scale, opts.refine_iterations, opts)
+    idx_of = {p: capture.frames[p].index for p in keyframes}
+    pos_of = {i: p for p, i in idx_of.items()}
+    kf_ids = [idx_of[p] for p in keyframes]
+    ref_id = idx_of[ref]
+    regions = {idx_of[p]: _Region(capture.frames[p], intr, _dilated(wound_region(capture.frames[p], masks), opts),
+                                  depth_max_m=opts.depth_max_m) for p in keyframes}
+    seg = {idx_of[p]: poses[p][1] for p in keyframes}
+    T_track = {idx_of[p]: poses[p][0] for p in keyframes}  # T_segmentstart_keyframe
+
+    def tracked(a: int, b: int) -> np.ndarray:  # T_a_b from tracking (frame indices)
+        return invert_rigid(T_track[a]) @ T_track[b]
+
+    pairs = []
+    for i, a in enumerate(kf_ids):
+        for b in kf_ids[i + 1:]:  # a comes first in the keyframe list: it is the target
+            if seg[a] != seg[b]:
+                continue
+            ang = math.degrees(rotation_angle_rad(tracked(a, b)))
+            if ang <= opts.max_pair_deg:
+                pairs.append((ang, a, b))
+    pairs.sort()
+    refiner = (_Odometry(capture, opts.refine_scale, opts.refine_iterations, opts),
+               _Odometry(capture, 1.0, opts.polish_iterations, opts,
+                         loss=(opts.polish_depth_outlier_trunc_m, opts.polish_depth_huber_delta_m)))
+    edges: list[GraphEdge] = []
+    accepted: list[GraphEdge] = []
+    for n_pair, (ang, tgt, src) in enumerate(pairs):
+        comp = _components(kf_ids, accepted)
+        if comp[tgt] == comp[src]:
+            chainp = _chain_poses(comp[tgt], kf_ids, accepted)
+            init, how = invert_rigid(chainp[tgt]) @ chainp[src], "graph"
+        else:
+            init, how = tracked(tgt, src), "tracking"
+        e = _refine_pair(refiner, regions, intr, pos_of, src, tgt, ang, init, how, opts)
+        if e.accepted:
+            accepted.append(e)
+        else:
+            log.info("pair %d -> %d rejected: %s", e.source, e.target, e.reason)
+        edges.append(e)
+        if progress:
+            progress("refining keyframe pairs", (n_pair + 1) / max(1, len(pairs)))
+    optimised = _prune_and_optimise(kf_ids, ref_id, accepted, regions, opts)
+    t2 = time.perf_counter()
+
     results: list[KeyframeResult] = []
-    for n_kf, pos in enumerate(keyframes):
-        idx = capture.frames[pos].index
+    for pos in keyframes:
+        idx = idx_of[pos]
+        mine = [e for e in edges if idx in (e.source, e.target)]
         if pos == ref:
             results.append(KeyframeResult(idx, np.eye(4), fitness=1.0, rmse_m=0.0, method="odometry",
                                           T_reference_keyframe_tracked=np.eye(4)))
             continue
-        T_first_kf, seg = poses[pos]
-        if seg != ref_seg:
+        if seg[idx] != seg[ref_id]:
             a, b, why = next(((a, b, w) for a, b, w in breaks if min(a, b) >= min(pos, ref) and max(a, b) <= max(pos, ref)),
                              breaks[0])
             kf = KeyframeResult(idx, np.full((4, 4), np.nan), method="odometry")
             kf.drop(f"tracking lost between frames {capture.frames[a].index} and {capture.frames[b].index} ({why})")
             results.append(kf)
             continue
-        T_tracked = T_ref_first @ T_first_kf
-        T, fit, rmse = refiner.solve(pos, ref, T_tracked)
-        kf = KeyframeResult(idx, T, fitness=fit, rmse_m=rmse, method="odometry", T_reference_keyframe_tracked=T_tracked)
-        pts = _sample_points(capture.frames[pos], capture.intrinsics, depth_max_m=opts.depth_max_m)
-        shift_limit_m = 0.0
+        T_tracked = tracked(ref_id, idx)
+        kept = idx in optimised
+        kf = KeyframeResult(idx, optimised[idx] if kept else T_tracked, method="odometry",
+                            T_reference_keyframe_tracked=T_tracked)
+        pool = [e for e in mine if e.accepted] if kept else mine
+        if pool:
+            best = max(pool, key=lambda e: e.fitness)
+            kf.fitness, kf.rmse_m = best.fitness, best.rmse_m
+        pts = _sample_points(capture.frames[pos], intr, depth_max_m=opts.depth_max_m)
         if len(pts):
-            kf.refine_shift_m = _mean_shift_m(T, T_tracked, pts)
-            shift_limit_m = opts.max_refine_shift * float(np.median(pts[:, 2]))
-        kf.refine_rotation_deg = math.degrees(rotation_angle_rad(invert_rigid(T_tracked) @ T))
-        if fit < opts.min_refine_fitness:
-            kf.drop(f"odometry refinement against the reference did not converge (fitness {fit:.2f} < "
-                    f"{opts.min_refine_fitness})")
-        elif (kf.refine_shift_m or 0.0) > shift_limit_m or kf.refine_rotation_deg > opts.max_refine_rotation_deg:
-            kf.drop(f"refinement jumped {1000 * (kf.refine_shift_m or 0):.1f} mm / {kf.refine_rotation_deg:.1f}° from "
-                    f"the tracked pose (limits {1000 * shift_limit_m:.0f} mm / "
-                    f"{opts.max_refine_rotation_deg:.0f}°): tracking or refinement is wrong")
+            kf.refine_shift_m = _mean_shift_m(kf.T_reference_keyframe, T_tracked, pts)
+        kf.refine_rotation_deg = math.degrees(rotation_angle_rad(invert_rigid(T_tracked) @ kf.T_reference_keyframe))
+        if not kept:
+            failed = [e for e in mine if not e.accepted]
+            if not mine:
+                kf.drop(f"no other keyframe within {opts.max_pair_deg:.0f}° of its view to register it to")
+            elif failed:
+                kf.drop("its registration to the other keyframes did not hold: " + "; ".join(
+                    f"with frame {e.target if e.source == idx else e.source}: {e.reason}" for e in failed))
+            else:
+                kf.drop("it is registered only to keyframes that are not linked to the reference")
         results.append(kf)
-        if progress:
-            progress("refining keyframes", (n_kf + 1) / len(keyframes))
-    t2 = time.perf_counter()
     warnings = [f"tracking lost between frames {capture.frames[a].index} and {capture.frames[b].index}: {w}"
                 for a, b, w in breaks]
     return RegistrationResult(results, {"tracking": t1 - t0, "refinement": t2 - t1},
-                              tracked_frames=[capture.frames[p].index for p in chain], warnings=warnings)
+                              tracked_frames=[capture.frames[p].index for p in chain], warnings=warnings,
+                              edges=edges)
+
+
+def _refine_pair(refiner: tuple[_Odometry, _Odometry], regions: dict[int, _Region], intr: CameraIntrinsics, pos_of: dict[int, int],
+                 src: int, tgt: int, angle_deg: float, init: np.ndarray, how: str,
+                 opts: OdometryOptions) -> GraphEdge:
+    """Refine ``src`` against ``tgt`` (frame indices) from ``init`` and judge the result.
+
+    From a tracked prediction (millimetres off) a first pass with a wide loss brings the pair into the basin,
+    then a pass at full resolution with a tight loss (``polish_*``) aligns it; a prediction from the graph is
+    already within a fraction of a millimetre and gets the tight pass alone.  The tight loss is what makes a
+    pair accurate (heel, 4 pairs 36–65° apart: 0.02–0.41 mm bed displacement with the wide loss, 0.02–0.16 mm
+    with the tight one) but alone from a 6 mm / 1.5° start it once converged 8.5 mm off.
+    """
+    e = GraphEdge(src, tgt, angle_deg, how)
+    coarse, fine = refiner
+    start = init
+    if how == "tracking":
+        start, fit, _ = coarse.solve(pos_of[src], pos_of[tgt], init)
+        if fit <= 0.0:
+            start = init
+    T, fit, rmse = fine.solve(pos_of[src], pos_of[tgt], start)
+    e.T_target_source, e.fitness, e.rmse_m = T, fit, rmse
+    pts = regions[src].points
+    e.shift_m = _max_displacement_m(T, init, pts)
+    e.rotation_deg = math.degrees(rotation_angle_rad(invert_rigid(init) @ T))
+    after = _region_residual(regions[src], regions[tgt], T, intr)
+    before = _region_residual(regions[src], regions[tgt], init, intr)
+    e.residual_m, e.residual_init_m = after[0], before[0]
+    depth = float(np.median(pts[:, 2])) if len(pts) else 0.0
+    if how == "graph":
+        shift_limit, rot_limit = opts.max_graph_shift_m, opts.max_graph_rotation_deg
+    else:
+        shift_limit, rot_limit = opts.max_refine_shift * depth, opts.max_refine_rotation_deg
+    if not np.all(np.isfinite(T)) or fit < opts.min_refine_fitness:
+        e.reason = f"refinement did not converge (fitness {fit:.2f} < {opts.min_refine_fitness})"
+    elif e.shift_m > shift_limit or e.rotation_deg > rot_limit:
+        e.reason = (f"refinement jumped {1000 * e.shift_m:.1f} mm / {e.rotation_deg:.1f}° from its {how} prediction "
+                    f"(limits {1000 * shift_limit:.0f} mm / {rot_limit:.1f}°)")
+    elif after[2] < opts.min_region_overlap:
+        e.reason = (f"the wound region overlaps the other view by {100 * after[2]:.0f} % "
+                    f"(< {100 * opts.min_region_overlap:.0f} %)")
+    elif after[0] > before[0] + opts.residual_slack_m or after[1] > before[1] + opts.grey_slack:
+        e.reason = (f"refinement made the wound region's residual worse than its {how} prediction (depth "
+                    f"{1000 * before[0]:.2f} -> {1000 * after[0]:.2f} mm, grey {before[1]:.3f} -> {after[1]:.3f})")
+    else:
+        e.accepted = True
+    return e
+
+
+def _prune_and_optimise(kf_ids: list[int], ref: int, accepted: list[GraphEdge], regions: dict[int, _Region],
+                        opts: OdometryOptions) -> dict[int, np.ndarray]:
+    """``T_reference_keyframe`` of the keyframes linked to the reference, after pruning disagreeing pairs."""
+    live = list(accepted)
+    while True:
+        comp = _components(kf_ids, live)
+        nodes = [n for n in kf_ids if comp[n] == comp[ref]]
+        sub = [e for e in live if comp[e.source] == comp[ref]]
+        if not sub:
+            return {ref: np.eye(4)}
+        optimised = _optimise(nodes, _chain_poses(ref, nodes, sub), sub, ref, regions, opts)
+        worst, worst_err = None, 0.0
+        for e in sub:
+            pred = invert_rigid(optimised[e.target]) @ optimised[e.source]
+            e.graph_error_m = _max_displacement_m(e.T_target_source, pred, regions[e.source].points)
+            if e.graph_error_m > worst_err:
+                worst, worst_err = e, e.graph_error_m
+        if worst is None or worst_err <= opts.graph_max_error_m:
+            return optimised
+        worst.accepted = False
+        worst.reason = (f"disagrees with the other pairs by {1000 * worst_err:.2f} mm over the wound region "
+                        f"(limit {1000 * opts.graph_max_error_m:.2f} mm)")
+        log.info("pair %d -> %d pruned: %s", worst.source, worst.target, worst.reason)
+        live.remove(worst)
+
+
+def _dilated(region: np.ndarray, opts: "OdometryOptions") -> np.ndarray:
+    """The wound region grown by ``region_margin_px`` (the skin just around the wound constrains it too)."""
+    import cv2
+
+    k = 2 * int(opts.region_margin_px) + 1
+    return cv2.dilate(region.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))).astype(bool)
 
 
 # --------------------------------------------------------------------------- markers
@@ -631,10 +948,11 @@ def register_markers(capture: Capture, keyframes: Sequence[int], *, options: Mar
 
 
 def register(capture: Capture, keyframes: Sequence[int], method: str, *, odometry: OdometryOptions | None = None,
-             markers: MarkerOptions | None = None, progress: ProgressFn | None = None) -> RegistrationResult:
+             markers: MarkerOptions | None = None, masks: dict[int, np.ndarray] | None = None,
+             progress: ProgressFn | None = None) -> RegistrationResult:
     """Dispatch on ``method`` ∈ :data:`REGISTRATION_METHODS`."""
     if method == "odometry":
-        return register_odometry(capture, keyframes, options=odometry, progress=progress)
+        return register_odometry(capture, keyframes, options=odometry, masks=masks, progress=progress)
     if method == "markers":
         return register_markers(capture, keyframes, options=markers, progress=progress)
     raise InputError(f"registration method {method!r}: expected one of {', '.join(REGISTRATION_METHODS)}")

@@ -45,6 +45,9 @@ class ReconstructConfig:
     min_kept_keyframes: fewer keyframes kept than this (the reference included) → ReconstructionError.
     min_valid_depth: a keyframe candidate with less valid depth than this fraction of its wound region
         is swapped for a neighbour.
+    reference: ``"best"`` (odometry: the keyframe that sees the wound best is the reference,
+        :func:`~woundview.keyframes.view_score`) or ``"first"`` (the sweep's first keyframe); marker
+        registration and ``frame_ids`` always use the first.
     odometry: the odometry's parameters (:class:`~woundview.registration.OdometryOptions`).
     markers_side_tolerance: warn when a marker's measured side is off by more than this fraction.
     fusion: cropping and outlier removal (:class:`~woundview.fusion.FusionOptions`).
@@ -59,6 +62,7 @@ class ReconstructConfig:
     marker_side_m: float = 0.013
     min_kept_keyframes: int = 2
     min_valid_depth: float = 0.5
+    reference: str = "best"
     odometry: OdometryOptions = field(default_factory=OdometryOptions)
     markers_side_tolerance: float = 0.05
     fusion: FusionOptions = field(default_factory=FusionOptions)
@@ -78,6 +82,8 @@ class ReconstructConfig:
             object.__setattr__(self, "frame_ids", tuple(int(i) for i in self.frame_ids))
         if not (self.marker_side_m > 0):
             raise InputError(f"marker side: expected a positive length in metres, got {self.marker_side_m!r}")
+        if self.reference not in ("best", "first"):
+            raise InputError(f"reference {self.reference!r}: expected 'best' or 'first'")
         if self.min_kept_keyframes < 1:
             raise InputError(f"min_kept_keyframes: expected >= 1, got {self.min_kept_keyframes}")
 
@@ -111,6 +117,7 @@ class Reconstruction:
     config: ReconstructConfig | None = None
     warnings: list[str] = field(default_factory=list)
     mesher_info: dict = field(default_factory=dict)
+    registration_pairs: list = field(default_factory=list)  # odometry: the pose graph's keyframe pairs
 
     @property
     def kept(self) -> list[KeyframeResult]:
@@ -137,6 +144,7 @@ class Reconstruction:
             "mesh": {"vertices": int(self.mesh.n_vertices), "faces": int(self.mesh.n_faces),
                      "frame": self.mesh.frame, **self.mesher_info},
             "warnings": list(self.warnings),
+            "registration_pairs": [e.to_dict() for e in self.registration_pairs],
         }
 
     def write(self, out_dir: str | Path) -> Path:
@@ -204,7 +212,8 @@ def run_reconstruction(capture: Capture, config: ReconstructConfig | None = None
     if cfg.registration == "markers" and cfg.frame_ids is None:
         markers_seen = _usable_markers(capture, cfg.marker_options())
     sel = select_keyframes(capture, cfg.keyframes, frame_ids=cfg.frame_ids, masks=masks,
-                           min_valid_depth=cfg.min_valid_depth, markers_seen=markers_seen)
+                           min_valid_depth=cfg.min_valid_depth, markers_seen=markers_seen,
+                           reference=cfg.reference if cfg.registration == "odometry" else "first")
     warnings += [f"keyframe substituted: {s}" for s in sel.substitutions]
     timings["keyframes"] = time.perf_counter() - t
     if progress:
@@ -212,7 +221,7 @@ def run_reconstruction(capture: Capture, config: ReconstructConfig | None = None
 
     t = time.perf_counter()
     reg = register(capture, sel.positions, cfg.registration, odometry=cfg.odometry, markers=cfg.marker_options(),
-                   progress=_stage(progress, 0.02, 0.7))
+                   masks=masks, progress=_stage(progress, 0.02, 0.7))
     timings["registration"] = time.perf_counter() - t
     timings.update({f"registration_{k}": v for k, v in reg.timings_s.items()})
     warnings += reg.warnings
@@ -242,4 +251,4 @@ def run_reconstruction(capture: Capture, config: ReconstructConfig | None = None
     log.info("reconstruction: %d/%d keyframes kept, %d points, %d faces, %.2f s",
              n_kept, len(sel.positions), len(cloud), res.mesh.n_faces, timings["total"])
     return Reconstruction(res.mesh, ref_index, reg.keyframes, timings, res.fit_residual_m, cloud, cfg,
-                          warnings, dict(res.info))
+                          warnings, dict(res.info), list(reg.edges))

@@ -117,6 +117,32 @@ def member(seed: int, frames: int, family: bool, cache: str | None = None):
     return f"{preset}/{kind}/{skin}", pc
 
 
+class _FolderMember:
+    """A written phantom (capture folder + ``gt/``) read back: ``capture`` and ``gt`` (masks, poses, wound bed)."""
+
+    def __init__(self, path: Path) -> None:
+        from types import SimpleNamespace
+
+        from woundview.io import read_mask
+        from woundview.phantom.output import read_gt_poses
+        from woundview.sources import read_capture
+        from woundview.types import Mesh
+
+        self.capture = read_capture(path)
+        g = path / "gt"
+        masks = {i: read_mask(f) for i, f in enumerate(sorted((g / "masks").glob("*.png")))}
+        self.gt = SimpleNamespace(masks=masks, T_world_camera=read_gt_poses(g / "poses.txt"),
+                                  wound_bed=Mesh.load_ply(g / "wound_bed.ply"))
+        fam = g / "family.json"
+        self.name = path.name
+        if fam.is_file():
+            p = json.loads(fam.read_text())
+            p = p.get("family", p)
+            self.name = (f"{path.name} {p.get('sweep')} {p.get('wall')} {p.get('skin')}"
+                         f"{' R%.0f' % p['limb_radius_mm'] if p.get('limb_radius_mm') else ''} "
+                         f"{p.get('long_axis_mm', 0):.0f}mm d{p.get('depth_mm', 0):.1f}")
+
+
 def bed_displacement_max_m(T_est, T_true, bed_ref) -> float:
     D = np.asarray(T_est, float) @ invert_rigid(np.asarray(T_true, float))
     return float(np.linalg.norm(apply(D, bed_ref) - bed_ref, axis=1).max())
@@ -131,9 +157,13 @@ def evaluate(pc, frame_ids=None, keyframes: int = 4, masks: str = "gt") -> dict:
     m = gt.masks if masks == "gt" else None
     cfg = ReconstructConfig(keyframes=keyframes, frame_ids=frame_ids)
     t0 = time.process_time()
-    sel = select_keyframes(cap, keyframes, frame_ids=frame_ids, masks=m, min_valid_depth=cfg.min_valid_depth,
-                           reference=cfg.reference)
-    reg = register(cap, sel.positions, "odometry", odometry=cfg.odometry, masks=m)
+    try:
+        sel = select_keyframes(cap, keyframes, frame_ids=frame_ids, masks=m, min_valid_depth=cfg.min_valid_depth,
+                               reference=cfg.reference)
+        reg = register(cap, sel.positions, "odometry", odometry=cfg.odometry, masks=m)
+    except (AttributeError, TypeError):  # a release before the reference choice and the pose graph
+        sel = select_keyframes(cap, keyframes, frame_ids=frame_ids, masks=m)
+        reg = register(cap, sel.positions, "odometry", odometry=cfg.odometry)
     cpu = time.process_time() - t0
     ref = reg.keyframes[0].index
     T_ref_world = invert_rigid(gt.T_world_camera[ref])
@@ -170,6 +200,8 @@ def main(argv=None) -> int:
     ap.add_argument("--frames", type=int, default=40)
     ap.add_argument("--family", action="store_true")
     ap.add_argument("--keyframes", type=int, default=4)
+    ap.add_argument("--captures", nargs="*", default=None,
+                    help="written phantom folders (capture + gt/) to evaluate instead of --seeds")
     ap.add_argument("--cache", default=None, help="keep rendered members here (pickles) and reuse them")
     ap.add_argument("--out", default=None, help="also write the table (markdown) here")
     ap.add_argument("--json", default=None, help="write per-member results (JSON) here")
@@ -178,8 +210,14 @@ def main(argv=None) -> int:
              "dropped | reg CPU (s) |", "|---|---|---|---|---|---|---|---|"]
     print("\n".join(lines), flush=True)
     results = []
-    for s in _seeds(a.seeds):
-        name, pc = member(s, a.frames, a.family, a.cache)
+    todo = ([(i, Path(c)) for i, c in enumerate(a.captures)] if a.captures is not None
+            else [(s, None) for s in _seeds(a.seeds)])
+    for s, path in todo:
+        if path is not None:
+            pc = _FolderMember(path)
+            name = pc.name
+        else:
+            name, pc = member(s, a.frames, a.family, a.cache)
         r = evaluate(pc, keyframes=a.keyframes)
         r.update(seed=s, member=name)
         results.append(r)

@@ -184,3 +184,104 @@ def test_markers_seen_in_one_frame_only_drop_that_keyframe(phantom_reg):
 
     with pytest.raises(ReconstructionError, match="only 1 of 2 keyframes could be registered"):
         run_reconstruction(cap, ReconstructConfig(frame_ids=(0, none[0]), registration="markers"))
+
+
+# --------------------------------------------------------------------------- the pose graph over keyframe pairs
+
+
+def _rigid(rng, angle_deg, shift_m):
+    T = np.eye(4)
+    axis = rng.normal(size=3)
+    T[:3, :3] = _small_rotation(rng, np.radians(angle_deg)) if angle_deg else np.eye(3)
+    T[:3, 3] = rng.normal(size=3) / np.sqrt(3) * shift_m
+    return T
+
+
+class _Points:  # what the graph reads of a keyframe's wound region
+    def __init__(self, points):
+        self.points = points
+
+
+def _graph_case(rng, n=4):
+    """True T_reference_keyframe of n keyframes 0.45 m above a 40 mm patch, and that patch in each camera."""
+    from woundview.types import invert_rigid
+
+    T_true = {0: np.eye(4)}
+    for k in range(1, n):
+        T_true[k] = _rigid(rng, 25.0 * k, 0.05 * k)
+    patch = np.c_[rng.uniform(-0.02, 0.02, (200, 2)), 0.45 + rng.normal(0, 0.003, 200)]
+    regions = {k: _Points(apply(invert_rigid(T_true[k]), patch)) for k in T_true}
+    return T_true, regions
+
+
+def _edge(T_true, s, t, error=None):
+    from woundview.registration import GraphEdge
+    from woundview.types import invert_rigid
+
+    T = invert_rigid(T_true[t]) @ T_true[s]
+    if error is not None:
+        T = T @ error
+    e = GraphEdge(s, t, 0.0, "tracking", T, fitness=0.6, rmse_m=0.001)
+    e.accepted = True
+    return e
+
+
+def test_the_graph_prunes_the_pair_that_disagrees_and_keeps_every_keyframe_right():
+    from woundview.registration import _prune_and_optimise
+    from woundview.evaluation import pose_displacement_m
+
+    rng = np.random.default_rng(3)
+    T_true, regions = _graph_case(rng)
+    wrong = _rigid(rng, 4.5, 0.024)  # the issue's kept-but-wrong refinement: 24 mm / 4.5°
+    edges = [_edge(T_true, s, t) for s, t in [(1, 0), (2, 1), (3, 2), (2, 0), (3, 1)]]
+    edges.append(_edge(T_true, 3, 0, error=wrong))
+    poses, _ = _prune_and_optimise([0, 1, 2, 3], 0, edges, regions, OdometryOptions())
+    assert sorted(poses) == [0, 1, 2, 3]
+    bad = edges[-1]
+    assert not bad.accepted and "disagrees with the other pairs" in bad.reason
+    assert all(e.accepted for e in edges[:-1])
+    for k, T in poses.items():  # the consistent pairs are exact: the optimised poses are too
+        assert pose_displacement_m(T, T_true[k], apply(T_true[k], regions[k].points)) < 1e-6
+
+
+def test_a_keyframe_whose_pairs_all_disagree_is_dropped_not_kept():
+    from woundview.registration import _prune_and_optimise
+
+    rng = np.random.default_rng(5)
+    T_true, regions = _graph_case(rng)
+    edges = [_edge(T_true, 1, 0), _edge(T_true, 2, 1), _edge(T_true, 2, 0)]
+    # keyframe 3: two pairs, each wrong in its own way (refinements that jumped to different minima)
+    edges += [_edge(T_true, 3, 0, error=_rigid(rng, 2.0, 0.01)), _edge(T_true, 3, 1, error=_rigid(rng, 3.0, 0.02))]
+    for e in edges[3:]:  # as the refinements reported them: each moved far from its prediction
+        e.shift_m, e.rotation_deg = 0.015, 2.5
+    poses, _ = _prune_and_optimise([0, 1, 2, 3], 0, edges, regions, OdometryOptions())
+    # one is pruned as the worse; the other is then the only link, unchecked, and moved too far to be trusted
+    assert sorted(poses) == [0, 1, 2]
+    assert [e.accepted for e in edges] == [True, True, True, False, False]
+    assert any("disagrees with the other pairs" in e.reason for e in edges[3:])
+    assert any("the only link between its keyframes" in e.reason for e in edges[3:])
+
+
+def test_view_score_prefers_the_frontal_view():
+    from woundview.keyframes import view_score
+    from woundview.types import CameraIntrinsics, RGBDFrame
+
+    K = CameraIntrinsics(160, 120, 150.0, 150.0, 79.5, 59.5)
+    v, u = np.mgrid[:120, :160]
+    scores = []
+    for tilt_deg in (0.0, 20.0, 45.0):
+        # a plane through (0, 0, 0.45) tilted about the camera's y axis: z = 0.45 + tan(tilt) x
+        ray_x = (u - K.cx) / K.fx
+        z = 0.45 / (1 - np.tan(np.radians(tilt_deg)) * ray_x)
+        f = RGBDFrame(np.zeros((120, 160, 3), np.uint8), z.astype(np.float32), index=0)
+        scores.append(view_score(f, K, None)[0])
+    assert scores[0] == pytest.approx(1.0, abs=1e-3)
+    assert scores[0] > scores[1] > scores[2]
+    assert scores[2] == pytest.approx(np.cos(np.radians(45.0)), abs=0.02)
+    mask = np.zeros((120, 160), bool)
+    mask[50:70, 0:30] = True  # the wound cut by the image's left border
+    f = RGBDFrame(np.zeros((120, 160, 3), np.uint8), np.full((120, 160), 0.45, np.float32), index=0)
+    s, why = view_score(f, K, {0: mask})
+    c = K.backproject(np.array([14.5]), np.array([59.5]), np.array([0.45]))[0]  # the region's centroid
+    assert s == pytest.approx(0.5 * c[2] / np.linalg.norm(c), abs=2e-3) and "border" in why  # halved: cut
+    assert view_score(f, K, {0: np.zeros_like(mask)})[0] == 0.0

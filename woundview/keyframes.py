@@ -113,7 +113,7 @@ def select_keyframes(capture: Capture, n: int = 4, *, frame_ids: Sequence[int] |
     many with the reference, else it is swapped the same way.
 
     ``reference``: ``"first"`` keeps the first keyframe of the sweep as the reference; ``"best"`` moves the
-    keyframe with the highest :func:`view_score` to the front (ties: the earlier frame).  ``frame_ids`` always
+    keyframe with the highest :func:`view_score` to the front (the earliest within 2 % of the highest).  ``frame_ids`` always
     keep their order (the first named is the reference).
     """
     if reference not in ("first", "best"):
@@ -203,7 +203,9 @@ def select_keyframes(capture: Capture, n: int = 4, *, frame_ids: Sequence[int] |
                                   f"(frames {[capture.frames[p].index for p in chosen]}): nothing to reconstruct")
     if reference == "best" and len(chosen) > 1:
         scores = [view_score(capture.frames[p], capture.intrinsics, masks)[0] for p in chosen]
-        best = int(np.argmax(scores))  # the first of equal scores
+        # the earliest keyframe within 2 % of the best score: near-frontal views differ by less than the noise
+        # of the score (cos 11° = 0.98), and the sweep's first frame stays the reference when it is one of them
+        best = next(i for i, sc in enumerate(scores) if sc >= 0.98 * max(scores))
         if best:
             log.info("reference: frame %d (view score %.3f) rather than frame %d (%.3f)",
                      capture.frames[chosen[best]].index, scores[best], capture.frames[chosen[0]].index, scores[0])

@@ -181,13 +181,16 @@ class OdometryOptions:
     polish_iterations: tuple[int, ...] = (20, 10)
     polish_depth_outlier_trunc_m: float = 0.02
     polish_depth_huber_delta_m: float = 0.005
-    max_pair_deg: float = 75.0
+    max_pair_deg: float = 90.0
     max_graph_shift_m: float = 0.004
     max_graph_rotation_deg: float = 1.0
     min_region_overlap: float = 0.3
     residual_slack_m: float = 0.0001
     grey_slack: float = 0.005
     graph_max_error_m: float = 0.0005
+    consensus_error_m: float = 0.002
+    max_bridge_shift: float = 0.01
+    max_bridge_rotation_deg: float = 1.5
     region_margin_px: int = 20
 
 
@@ -480,55 +483,101 @@ def _region_residual(src: _Region, tgt: _Region, T_target_source: np.ndarray, in
     return float(np.median(dz[good])), float(np.median(dI)), float(good.mean())
 
 
-def _information(points: np.ndarray) -> np.ndarray:
-    """Open3D's 6×6 information matrix of a rigid edge from the points it aligns (rotation then translation)."""
-    x, y, z = points[:, 0], points[:, 1], points[:, 2]
-    n = len(points)
-    G = np.zeros((n, 3, 6))
-    G[:, 0, 1], G[:, 0, 2], G[:, 0, 3] = z, -y, 1.0
-    G[:, 1, 0], G[:, 1, 2], G[:, 1, 4] = -z, x, 1.0
-    G[:, 2, 0], G[:, 2, 1], G[:, 2, 5] = y, -x, 1.0
-    return np.einsum("nki,nkj->ij", G, G)
-
-
 def _max_displacement_m(T_a: np.ndarray, T_b: np.ndarray, points: np.ndarray) -> float:
     if not len(points):
         return 0.0
     return float(np.linalg.norm(apply(T_a, points) - apply(T_b, points), axis=1).max())
 
 
-def _optimise(nodes: list[int], poses: dict[int, np.ndarray], edges: list[GraphEdge], ref: int,
-              regions: dict[int, _Region], opts: "OdometryOptions") -> dict[int, np.ndarray]:
-    """Robust Levenberg–Marquardt over the pose graph (Open3D), the reference fixed; ``T_reference_node``."""
-    from ._o3d import open3d
+def _skew(v: np.ndarray) -> np.ndarray:
+    """(N, 3) → (N, 3, 3) cross-product matrices."""
+    z = np.zeros(len(v))
+    return np.stack([np.stack([z, -v[:, 2], v[:, 1]], -1), np.stack([v[:, 2], z, -v[:, 0]], -1),
+                     np.stack([-v[:, 1], v[:, 0], z], -1)], 1)
 
-    o3d = open3d()
-    reg = o3d.pipelines.registration
-    graph = reg.PoseGraph()
-    ids = {n: i for i, n in enumerate(nodes)}
-    for n in nodes:
-        graph.nodes.append(reg.PoseGraphNode(np.asarray(poses[n], float)))
+
+def _exp_se3(xi: np.ndarray) -> np.ndarray:
+    """exp of a twist (ω, v) as a 4×4 rigid transform (rotation by Rodrigues, translation to first order)."""
+    w, v = xi[:3], xi[3:]
+    th = float(np.linalg.norm(w))
+    K = np.array([[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]])
+    if th < 1e-12:
+        R = np.eye(3) + K
+    else:
+        R = np.eye(3) + math.sin(th) / th * K + (1 - math.cos(th)) / th ** 2 * K @ K
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, v
+    return T
+
+
+def _optimise(nodes: list[int], poses: dict[int, np.ndarray], edges: list[GraphEdge], ref: int,
+              regions: dict, opts: "OdometryOptions", points_per_edge: int = 100) -> dict[int, np.ndarray]:
+    """Least squares over the pose graph, the reference fixed: ``T_reference_node`` of every node.
+
+    Each pair's residual is the displacement of its source's wound-region points between the pair's
+    transform and the one the node poses imply, ``inverse(X_t) X_s p − T_ts p``, so a pair weighs in where
+    the wound is.  Levenberg–Marquardt (Gauss–Newton steps on right-multiplied twists, damped when a step does
+    not lower the cost), in numpy: the same numbers on any thread count.  (Open3D's ``global_optimization``
+    was tried first: its line process weighs an edge by its residual at the start, and from a start built on
+    a wrong pair it pruned the right ones and kept the wrong one.)
+    """
+    free = [n for n in nodes if n != ref]
+    col = {n: 6 * i for i, n in enumerate(free)}
+    X = {n: np.asarray(poses[n], float).copy() for n in nodes}
+    X[ref] = np.eye(4)
+    pts = {}
     for e in edges:
-        pts = apply(e.T_target_source, regions[e.source].points)
-        info = _information(pts) if len(pts) >= 3 else np.eye(6)
-        graph.edges.append(reg.PoseGraphEdge(ids[e.source], ids[e.target], np.asarray(e.T_target_source, float),
-                                             info, uncertain=True))
-    option = reg.GlobalOptimizationOption(max_correspondence_distance=opts.graph_max_error_m,
-                                          edge_prune_threshold=0.25, preference_loop_closure=1.0,
-                                          reference_node=ids[ref])
-    utility = o3d.utility
-    threads, level = utility.get_max_threads(), utility.get_verbosity_level()
-    utility.set_max_threads(1)  # one thread: the same sums in the same order every run
-    utility.set_verbosity_level(utility.VerbosityLevel.Error)
-    try:
-        reg.global_optimization(graph, reg.GlobalOptimizationLevenbergMarquardt(),
-                                reg.GlobalOptimizationConvergenceCriteria(), option)
-    finally:
-        utility.set_max_threads(threads)
-        utility.set_verbosity_level(level)
-    X = {n: np.asarray(graph.nodes[ids[n]].pose, float) for n in nodes}
-    X_ref_inv = invert_rigid(X[ref])
-    return {n: X_ref_inv @ X[n] for n in nodes}
+        P = regions[e.source].points
+        if len(P) > points_per_edge:
+            P = P[np.linspace(0, len(P) - 1, points_per_edge).round().astype(np.int64)]
+        pts[id(e)] = (P, apply(e.T_target_source, P))
+
+    def residuals(X):
+        return np.concatenate([(apply(invert_rigid(X[e.target]) @ X[e.source], pts[id(e)][0])
+                                - pts[id(e)][1]).ravel() for e in edges])
+
+    r = residuals(X)
+    cost = float(r @ r)
+    lam = 1e-6
+    for _ in range(50):
+        if not free:
+            break
+        rows = []
+        for e in edges:
+            P = pts[id(e)][0]
+            A = invert_rigid(X[e.target]) @ X[e.source]
+            q = apply(A, P)
+            J = np.zeros((len(P), 3, 6 * len(free)))
+            if e.source in col:
+                c = col[e.source]
+                J[:, :, c:c + 3] = -A[:3, :3] @ _skew(P)
+                J[:, :, c + 3:c + 6] = A[:3, :3]
+            if e.target in col:
+                c = col[e.target]
+                J[:, :, c:c + 3] = _skew(q)
+                J[:, :, c + 3:c + 6] = -np.eye(3)
+            rows.append(J.reshape(-1, 6 * len(free)))
+        J = np.concatenate(rows)
+        H, g = J.T @ J, J.T @ r
+        while True:
+            step = -np.linalg.solve(H + lam * np.diag(np.diag(H) + 1e-12), g)
+            Xn = dict(X)
+            for n in free:
+                Xn[n] = X[n] @ _exp_se3(step[col[n]:col[n] + 6])
+                U, _, Vt = np.linalg.svd(Xn[n][:3, :3])  # keep the rotation orthonormal
+                Xn[n][:3, :3] = U @ Vt
+            rn = residuals(Xn)
+            cn = float(rn @ rn)
+            if cn <= cost or lam > 1e6:
+                break
+            lam *= 10.0
+        if cn > cost:
+            break
+        done = cost - cn <= 1e-15 + 1e-12 * cost or float(np.abs(step).max()) < 1e-12
+        X, r, cost, lam = Xn, rn, cn, max(lam / 10.0, 1e-9)
+        if done:
+            break
+    return X
 
 
 def _components(nodes: Sequence[int], edges: Sequence[GraphEdge]) -> dict[int, int]:
@@ -636,7 +685,7 @@ def register_odometry(capture: Capture, keyframes: Sequence[int], *, options: Od
         edges.append(e)
         if progress:
             progress("refining keyframe pairs", (n_pair + 1) / max(1, len(pairs)))
-    optimised = _prune_and_optimise(kf_ids, ref_id, accepted, regions, opts)
+    optimised, _ = _prune_and_optimise(kf_ids, ref_id, accepted, regions, opts)
     t2 = time.perf_counter()
 
     results: list[KeyframeResult] = []
@@ -730,16 +779,93 @@ def _refine_pair(refiner: tuple[_Odometry, _Odometry], regions: dict[int, _Regio
     return e
 
 
-def _prune_and_optimise(kf_ids: list[int], ref: int, accepted: list[GraphEdge], regions: dict[int, _Region],
-                        opts: OdometryOptions) -> dict[int, np.ndarray]:
-    """``T_reference_keyframe`` of the keyframes linked to the reference, after pruning disagreeing pairs."""
-    live = list(accepted)
+def _is_bridge(edge: GraphEdge, edges: Sequence[GraphEdge], nodes: Sequence[int]) -> bool:
+    """True when ``edge`` lies on no cycle of ``edges`` (removing it disconnects its two keyframes)."""
+    comp = _components(nodes, [e for e in edges if e is not edge])
+    return comp[edge.source] != comp[edge.target]
+
+
+def _consensus(kf_ids: list[int], ref: int, edges: list[GraphEdge], regions: dict,
+               opts: OdometryOptions, max_trees: int = 5000) -> list[GraphEdge]:
+    """The largest set of pairs that agree with one placement of the keyframes; the others are marked pruned.
+
+    Least squares spreads one wrong pair over its neighbours, and two wrong pairs that close a cycle of their
+    own can outvote a right one, so the outliers are found first: every spanning tree of the pairs linked to
+    the reference places the keyframes by composing its pairs, and the tree whose placement agrees with the
+    most pairs (within ``consensus_error_m`` over their wound regions; ties: the smaller summed disagreement)
+    wins.  Four keyframes have at most 16 trees; above ``max_trees`` candidate trees the pairs are taken
+    greedily, most trusted (smallest shift from their prediction) first, each kept if it agrees.
+    """
+    from itertools import combinations
+
+    comp = _components(kf_ids, edges)
+    nodes = [n for n in kf_ids if comp[n] == comp[ref]]
+    sub = [e for e in edges if comp[e.source] == comp[ref]]
+    if len(nodes) < 3 or len(sub) < len(nodes):  # a tree or less: nothing to vote with
+        return list(edges)
+
+    def errors(X):
+        return [_max_displacement_m(e.T_target_source, invert_rigid(X[e.target]) @ X[e.source],
+                                    regions[e.source].points) for e in sub]
+
+    best, best_key, best_err = None, None, None
+    k = len(nodes) - 1
+    if math.comb(len(sub), k) <= max_trees:
+        for tree in combinations(sub, k):
+            c = _components(nodes, tree)
+            if len(set(c.values())) != 1:
+                continue
+            err = errors(_chain_poses(ref, nodes, list(tree)))
+            inl = [x <= opts.consensus_error_m for x in err]
+            key = (sum(inl), -sum(x for x, i in zip(err, inl) if i))
+            if best_key is None or key > best_key:
+                best, best_key, best_err = tree, key, err
+    else:
+        chosen: list[GraphEdge] = []
+        for e in sorted(sub, key=lambda e: (e.shift_m, e.source, e.target)):
+            trial = chosen + [e]
+            c = _components(nodes, chosen)
+            if c[e.source] == c[e.target]:
+                X = _chain_poses(ref, nodes, chosen)
+                if _max_displacement_m(e.T_target_source, invert_rigid(X[e.target]) @ X[e.source],
+                                       regions[e.source].points) > opts.consensus_error_m:
+                    continue
+            chosen = trial
+        best = chosen
+        comp_b = _components(nodes, chosen)
+        linked = [n for n in nodes if comp_b[n] == comp_b[ref]]
+        best_err = errors({**{n: np.eye(4) for n in nodes}, **_chain_poses(ref, linked, chosen)})
+    keep = []
+    for e, err in zip(sub, best_err):
+        if err <= opts.consensus_error_m:
+            keep.append(e)
+        else:
+            e.accepted = False
+            e.graph_error_m = err
+            e.reason = (f"disagrees with the other pairs by {1000 * err:.1f} mm over the wound region "
+                        f"(limit {1000 * opts.consensus_error_m:.1f} mm)")
+            log.info("pair %d -> %d voted out: %s", e.source, e.target, e.reason)
+    return keep + [e for e in edges if e not in sub]
+
+
+def _prune_and_optimise(kf_ids: list[int], ref: int, accepted: list[GraphEdge], regions: dict,
+                        opts: OdometryOptions) -> tuple[dict[int, np.ndarray], dict[int, str]]:
+    """``T_reference_keyframe`` of the keyframes the graph places, and why each other linked keyframe is not.
+
+    Least squares over the pairs linked to the reference; while a pair disagrees with the optimised poses by
+    more than ``graph_max_error_m`` (max over its wound region), the worst one is pruned and the graph solved
+    again.  A pair on a cycle is checked by the others; a pair that is the only link to some keyframes (a
+    bridge) is checked by nothing, so it is trusted only when the refinement stayed within
+    ``max_bridge_shift`` of its depth and ``max_bridge_rotation_deg`` of the prediction it started from.
+    """
+    live = _consensus(kf_ids, ref, accepted, regions, opts)
+    unplaced: dict[int, str] = {}
     while True:
         comp = _components(kf_ids, live)
         nodes = [n for n in kf_ids if comp[n] == comp[ref]]
         sub = [e for e in live if comp[e.source] == comp[ref]]
         if not sub:
-            return {ref: np.eye(4)}
+            return {ref: np.eye(4)}, unplaced
         optimised = _optimise(nodes, _chain_poses(ref, nodes, sub), sub, ref, regions, opts)
         worst, worst_err = None, 0.0
         for e in sub:
@@ -747,13 +873,30 @@ def _prune_and_optimise(kf_ids: list[int], ref: int, accepted: list[GraphEdge], 
             e.graph_error_m = _max_displacement_m(e.T_target_source, pred, regions[e.source].points)
             if e.graph_error_m > worst_err:
                 worst, worst_err = e, e.graph_error_m
-        if worst is None or worst_err <= opts.graph_max_error_m:
-            return optimised
-        worst.accepted = False
-        worst.reason = (f"disagrees with the other pairs by {1000 * worst_err:.2f} mm over the wound region "
-                        f"(limit {1000 * opts.graph_max_error_m:.2f} mm)")
-        log.info("pair %d -> %d pruned: %s", worst.source, worst.target, worst.reason)
-        live.remove(worst)
+        if worst is not None and worst_err > opts.graph_max_error_m:
+            worst.accepted = False
+            worst.reason = (f"disagrees with the other pairs by {1000 * worst_err:.2f} mm over the wound region "
+                            f"(limit {1000 * opts.graph_max_error_m:.2f} mm)")
+            log.info("pair %d -> %d pruned: %s", worst.source, worst.target, worst.reason)
+            live.remove(worst)
+            continue
+        untrusted = []
+        for e in sub:
+            if not _is_bridge(e, sub, nodes):
+                continue
+            depth = float(np.median(regions[e.source].points[:, 2])) if len(regions[e.source].points) else 0.0
+            limit = opts.max_bridge_shift * depth
+            if e.shift_m > limit or e.rotation_deg > opts.max_bridge_rotation_deg:
+                untrusted.append(e)
+                e.accepted = False
+                e.reason = (f"the only link between its keyframes, and its refinement moved {1000 * e.shift_m:.1f} mm "
+                            f"/ {e.rotation_deg:.1f}° from the {e.init} prediction (an unchecked link must stay "
+                            f"within {1000 * limit:.1f} mm / {opts.max_bridge_rotation_deg:.1f}°)")
+        if not untrusted:
+            return optimised, unplaced
+        for e in untrusted:
+            log.info("pair %d -> %d not trusted: %s", e.source, e.target, e.reason)
+            live.remove(e)
 
 
 def _dilated(region: np.ndarray, opts: "OdometryOptions") -> np.ndarray:

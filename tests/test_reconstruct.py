@@ -222,3 +222,56 @@ def test_config_rejects_unknown_choices():
         ReconstructConfig(mesher="voxels")
     with pytest.raises(InputError, match="keyframes"):
         ReconstructConfig(keyframes=0)
+
+
+@pytest.fixture(scope="module")
+def extreme_start():
+    """pis4 on a 24-frame arc from one corner of the ±30° × ±30° range to the other (the sweep starts at an
+    extreme, 70° from its end), with its ground truth."""
+    from woundview.phantom.render import look_at
+    from woundview.phantom.source import render_phantom
+
+    poses = []
+    for t in np.linspace(0.0, 1.0, 24):
+        h, w = np.radians(-28 + 56 * t), np.radians(-20 + 40 * t + 8 * np.sin(np.pi * t))
+        view = np.array([np.tan(h), np.tan(w), 1.0])
+        poses.append(look_at(0.45 * view / np.linalg.norm(view), np.zeros(3), np.array([0.0, 1.0, 0.0]),
+                             0.03 * np.sin(5 * t)))
+    return render_phantom("pis4", poses=poses, seed=3)
+
+
+def _worst_bed_displacement_mm(rec, gt):
+    T_ref_world = invert_rigid(gt.T_world_camera[rec.reference_frame])
+    bed = gt.wound_bed.transformed(T_ref_world, "ref").vertices_m
+    worst = 0.0
+    for k in rec.kept:
+        D = k.T_reference_keyframe @ invert_rigid(T_ref_world @ gt.T_world_camera[k.index])
+        worst = max(worst, float(np.linalg.norm(bed @ D[:3, :3].T + D[:3, 3] - bed, axis=1).max()))
+    return 1000 * worst
+
+
+def test_a_sweep_that_starts_at_an_extreme_is_registered_to_the_view_that_sees_the_wound_best(extreme_start):
+    cap, gt = extreme_start.capture, extreme_start.gt
+    rec = run_reconstruction(cap, ReconstructConfig(), masks=gt.masks)
+    # keyframes 0, 8, 15, 23 at about -28°, -9°, +8°, +28°: the reference is one of the two near-frontal ones
+    assert sorted(k.index for k in rec.keyframes) == [0, 8, 15, 23]
+    assert rec.reference_frame in (8, 15)
+    assert len(rec.kept) == 4, [k.reason for k in rec.keyframes]
+    assert _worst_bed_displacement_mm(rec, gt) <= 0.3  # the issue's target, max over the true bed
+    pairs = rec.to_json()["registration_pairs"]
+    assert len(pairs) == 6 and all(p["graph_error_m"] <= 0.0005 for p in pairs if p["accepted"])
+
+
+def test_frame_ids_keep_the_first_as_the_reference_even_at_an_extreme(extreme_start):
+    cap, gt = extreme_start.capture, extreme_start.gt
+    rec = run_reconstruction(cap, ReconstructConfig(frame_ids=(0, 8, 15, 23)), masks=gt.masks)
+    assert rec.reference_frame == 0 and rec.keyframes[0].index == 0
+    assert len(rec.kept) >= 3, [k.reason for k in rec.keyframes]
+    assert _worst_bed_displacement_mm(rec, gt) <= 0.3
+
+
+def test_a_wound_outside_most_keyframes_is_rejected_not_measured_from_one(extreme_start):
+    cap, gt = extreme_start.capture, extreme_start.gt
+    masks = {i: (m if i == 8 else np.zeros_like(m)) for i, m in gt.masks.items()}
+    with pytest.raises(ReconstructionError, match="the wound is in the masks of only 1 of the 4 registered"):
+        run_reconstruction(cap, ReconstructConfig(frame_ids=(8, 0, 15, 23)), masks=masks)

@@ -28,6 +28,7 @@ corners (Kabsch/Umeyama without scale).
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import time
@@ -178,7 +179,7 @@ class OdometryOptions:
     min_refine_fitness: float = 0.2
     max_refine_shift: float = 0.04
     max_refine_rotation_deg: float = 5.0
-    polish_iterations: tuple[int, ...] = (20, 10)
+    polish_iterations: tuple[int, ...] = (10, 5)
     polish_depth_outlier_trunc_m: float = 0.02
     polish_depth_huber_delta_m: float = 0.005
     max_pair_deg: float = 90.0
@@ -268,6 +269,35 @@ def _sample_points(frame: RGBDFrame, intr: CameraIntrinsics, step: int = 16, dep
 # --------------------------------------------------------------------------- odometry
 
 
+_THREAD_PIN_DEPTH = 0
+
+
+@contextlib.contextmanager
+def _one_thread(o3d):
+    """Open3D on one thread inside (nested uses cost nothing); the caller's setting is restored after.
+
+    Setting it costs about 1.5 ms a call (measured: 96 calls 0.14 s), so register_odometry pins it once
+    around all its pair solves rather than per solve.
+    """
+    global _THREAD_PIN_DEPTH
+    if _THREAD_PIN_DEPTH:
+        _THREAD_PIN_DEPTH += 1
+        try:
+            yield
+        finally:
+            _THREAD_PIN_DEPTH -= 1
+        return
+    utility = o3d.utility
+    threads = utility.get_max_threads()
+    utility.set_max_threads(1)
+    _THREAD_PIN_DEPTH = 1
+    try:
+        yield
+    finally:
+        _THREAD_PIN_DEPTH = 0
+        utility.set_max_threads(threads)
+
+
 class _Odometry:
     """Open3D tensor images of frames at one scale, built once per frame, and the pair solver."""
 
@@ -314,18 +344,14 @@ class _Odometry:
         # the tensor odometry's reductions sum in thread order: with more than one thread two identical runs
         # differ (~0.3 µm a pair, a few dozen mesh vertices); one thread costs no CPU time (measured 1.30 vs
         # 1.16 s CPU for four pair solves).  The setting is process-wide, so the caller's value is restored.
-        utility = self.o3d.utility
-        threads = utility.get_max_threads()
-        utility.set_max_threads(1)
-        try:
-            r = od.rgbd_odometry_multi_scale(source_img, target_img, self.K,
-                                             self.o3d.core.Tensor(np.asarray(init_T_target_source, float)),
-                                             1.0, self.depth_max, self.criteria, od.Method.Hybrid, self.params)
-        except RuntimeError as exc:  # "Singular 6x6 linear system detected": too few correspondences
-            log.info("odometry %d -> %d failed: %s", source, target, str(exc).strip().splitlines()[-1][:200])
-            return np.eye(4), 0.0, float("inf")
-        finally:
-            utility.set_max_threads(threads)
+        with _one_thread(self.o3d):
+            try:
+                r = od.rgbd_odometry_multi_scale(source_img, target_img, self.K,
+                                                 self.o3d.core.Tensor(np.asarray(init_T_target_source, float)),
+                                                 1.0, self.depth_max, self.criteria, od.Method.Hybrid, self.params)
+            except RuntimeError as exc:  # "Singular 6x6 linear system detected": too few correspondences
+                log.info("odometry %d -> %d failed: %s", source, target, str(exc).strip().splitlines()[-1][:200])
+                return np.eye(4), 0.0, float("inf")
         T = r.transformation.numpy().astype(float)
         if not np.all(np.isfinite(T)):
             return np.eye(4), 0.0, float("inf")
@@ -617,6 +643,16 @@ def _chain_poses(root: int, nodes: Sequence[int], edges: Sequence[GraphEdge]) ->
 def register_odometry(capture: Capture, keyframes: Sequence[int], *, options: OdometryOptions | None = None,
                       masks: dict[int, np.ndarray] | None = None,
                       progress: ProgressFn | None = None) -> RegistrationResult:
+    """Place ``keyframes`` (frame positions, the reference first) by tracked odometry and a pose graph (below)."""
+    from ._o3d import open3d
+
+    with _one_thread(open3d()):
+        return _register_odometry(capture, keyframes, options=options, masks=masks, progress=progress)
+
+
+def _register_odometry(capture: Capture, keyframes: Sequence[int], *, options: OdometryOptions | None = None,
+                       masks: dict[int, np.ndarray] | None = None,
+                       progress: ProgressFn | None = None) -> RegistrationResult:
     """Place ``keyframes`` (frame positions, the reference first) by tracked odometry and a pose graph.
 
     1. Track every frame between the first and the last keyframe at reduced resolution (``_track``).

@@ -235,6 +235,17 @@ def run_reconstruction(capture: Capture, config: ReconstructConfig | None = None
         raise ReconstructionError(f"only {n_kept} of {len(sel.positions)} keyframes could be registered "
                                   f"(need {cfg.min_kept_keyframes}): {reasons}")
 
+    if masks:
+        # the surface is measured where the masks put the wound: registered keyframes that do not see it add
+        # nothing to measure, and one that does is not a reconstruction (a wound outside most frames)
+        masked = [k for k in reg.kept if k.index in masks]
+        seen = [k.index for k in masked if masks[k.index].any()]
+        need = min(cfg.min_kept_keyframes, len(sel.positions))
+        if len(masked) >= need and len(seen) < need:
+            raise ReconstructionError(f"the wound is in the masks of only {len(seen)} of the {len(masked)} "
+                                      f"registered keyframes (frames {[k.index for k in masked]}; need {need}): "
+                                      f"keep the wound in view through the sweep")
+
     t = time.perf_counter()
     cloud = fuse_keyframes(capture, list(zip(sel.positions, reg.keyframes)), masks=masks, options=cfg.fusion)
     timings["fusion"] = time.perf_counter() - t

@@ -180,7 +180,16 @@ def evaluate(pc, frame_ids=None, keyframes: int = 4, masks: str = "gt") -> dict:
     return {"reference": ref, "keyframes": rows, "kept": len(kept), "n": len(rows),
             "worst_kept_mm": max([r["disp_mm"] for r in kept if r["index"] != ref] or [0.0]),
             "cpu_s": cpu, "warnings": list(reg.warnings),
-            "pairs": [e.to_dict() for e in getattr(reg, "edges", [])]}
+            "pairs": [dict(e.to_dict(), true_error_mm=_pair_error_mm(e, gt)) for e in getattr(reg, "edges", [])]}
+
+
+def _pair_error_mm(e, gt) -> float | None:
+    """A pair's own error against the truth: max displacement of the bed (in the pair's target camera)."""
+    if e.T_target_source is None or not np.all(np.isfinite(e.T_target_source)):
+        return None
+    T_t_world = invert_rigid(gt.T_world_camera[e.target])
+    T_true = T_t_world @ gt.T_world_camera[e.source]
+    return 1000 * bed_displacement_max_m(e.T_target_source, T_true, apply(T_t_world, gt.wound_bed.vertices_m))
 
 
 def _seeds(text: str) -> list[int]:

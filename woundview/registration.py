@@ -179,7 +179,8 @@ class OdometryOptions:
     min_refine_fitness: float = 0.2
     max_refine_shift: float = 0.04
     max_refine_rotation_deg: float = 5.0
-    polish_iterations: tuple[int, ...] = (10, 5)
+    polish_iterations: tuple[int, ...] = (20, 10)
+    polish_graph_iterations: tuple[int, ...] = (10, 5)
     polish_depth_outlier_trunc_m: float = 0.02
     polish_depth_huber_delta_m: float = 0.005
     max_pair_deg: float = 90.0
@@ -701,9 +702,11 @@ def _register_odometry(capture: Capture, keyframes: Sequence[int], *, options: O
             if ang <= opts.max_pair_deg:
                 pairs.append((ang, a, b))
     pairs.sort()
+    tight = (opts.polish_depth_outlier_trunc_m, opts.polish_depth_huber_delta_m)
     refiner = (_Odometry(capture, opts.refine_scale, opts.refine_iterations, opts),
-               _Odometry(capture, 1.0, opts.polish_iterations, opts,
-                         loss=(opts.polish_depth_outlier_trunc_m, opts.polish_depth_huber_delta_m)))
+               _Odometry(capture, 1.0, opts.polish_iterations, opts, loss=tight),
+               _Odometry(capture, 1.0, opts.polish_graph_iterations, opts, loss=tight))
+    refiner[2]._cache = refiner[1]._cache  # the same full-resolution images
     edges: list[GraphEdge] = []
     accepted: list[GraphEdge] = []
     for n_pair, (ang, tgt, src) in enumerate(pairs):
@@ -768,7 +771,7 @@ def _register_odometry(capture: Capture, keyframes: Sequence[int], *, options: O
                               edges=edges)
 
 
-def _refine_pair(refiner: tuple[_Odometry, _Odometry], regions: dict[int, _Region], intr: CameraIntrinsics, pos_of: dict[int, int],
+def _refine_pair(refiner: tuple[_Odometry, _Odometry, _Odometry], regions: dict[int, _Region], intr: CameraIntrinsics, pos_of: dict[int, int],
                  src: int, tgt: int, angle_deg: float, init: np.ndarray, how: str,
                  opts: OdometryOptions) -> GraphEdge:
     """Refine ``src`` against ``tgt`` (frame indices) from ``init`` and judge the result.
@@ -780,13 +783,13 @@ def _refine_pair(refiner: tuple[_Odometry, _Odometry], regions: dict[int, _Regio
     with the tight one) but alone from a 6 mm / 1.5° start it once converged 8.5 mm off.
     """
     e = GraphEdge(src, tgt, angle_deg, how)
-    coarse, fine = refiner
+    coarse, fine, fine_short = refiner
     start = init
     if how == "tracking":
         start, fit, _ = coarse.solve(pos_of[src], pos_of[tgt], init)
         if fit <= 0.0:
             start = init
-    T, fit, rmse = fine.solve(pos_of[src], pos_of[tgt], start)
+    T, fit, rmse = (fine if how == "tracking" else fine_short).solve(pos_of[src], pos_of[tgt], start)
     e.T_target_source, e.fitness, e.rmse_m = T, fit, rmse
     pts = regions[src].points
     e.shift_m = _max_displacement_m(T, init, pts)

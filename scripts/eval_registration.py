@@ -192,6 +192,16 @@ def _pair_error_mm(e, gt) -> float | None:
     return 1000 * bed_displacement_max_m(e.T_target_source, T_true, apply(T_t_world, gt.wound_bed.vertices_m))
 
 
+def _row(lines: list, s, r) -> None:
+    kfs = ", ".join(f"{k['index']} ({k['angle_deg']:.0f})" for k in r["keyframes"])
+    drops = "; ".join(f"{k['index']}: {k['reason']}" + (f" [{k['disp_mm']:.1f} mm]" if k["disp_mm"] else "")
+                      for k in r["keyframes"] if not k["kept"])
+    line = (f"| {s} | {r['member']} | {r['reference']} | {kfs} | {r['kept']}/{r['n']} | {r['worst_kept_mm']:.3f} | "
+            f"{drops or '—'} | {r['cpu_s']:.2f} |")
+    lines.append(line)
+    print(line, flush=True)
+
+
 def _seeds(text: str) -> list[int]:
     out = []
     for part in text.split(","):
@@ -209,6 +219,9 @@ def main(argv=None) -> int:
     ap.add_argument("--frames", type=int, default=40)
     ap.add_argument("--family", action="store_true")
     ap.add_argument("--keyframes", type=int, default=4)
+    ap.add_argument("--shifts", type=int, default=0,
+                    help="instead of the default keyframes, N sets named with --frame-ids semantics (the first is "
+                         "the reference): k + (0, 12, 24, 35) for k = 0..N-1, as a repeatability run shifts them")
     ap.add_argument("--captures", nargs="*", default=None,
                     help="written phantom folders (capture + gt/) to evaluate instead of --seeds")
     ap.add_argument("--cache", default=None, help="keep rendered members here (pickles) and reuse them")
@@ -227,16 +240,13 @@ def main(argv=None) -> int:
             name = pc.name
         else:
             name, pc = member(s, a.frames, a.family, a.cache)
-        r = evaluate(pc, keyframes=a.keyframes)
-        r.update(seed=s, member=name)
-        results.append(r)
-        kfs = ", ".join(f"{k['index']} ({k['angle_deg']:.0f})" for k in r["keyframes"])
-        drops = "; ".join(f"{k['index']}: {k['reason']}" + (f" [{k['disp_mm']:.1f} mm]" if k["disp_mm"] else "")
-                          for k in r["keyframes"] if not k["kept"])
-        line = (f"| {s} | {name} | {r['reference']} | {kfs} | {r['kept']}/{r['n']} | {r['worst_kept_mm']:.3f} | "
-                f"{drops or '—'} | {r['cpu_s']:.2f} |")
-        lines.append(line)
-        print(line, flush=True)
+        sets = [None] if not a.shifts else [tuple(k + d for d in (0, 12, 24, 35)) for k in range(a.shifts)]
+        for ids in sets:
+            r = evaluate(pc, frame_ids=ids, keyframes=a.keyframes)
+            r.update(seed=s, member=name if ids is None else f"{name} ids {','.join(map(str, ids))}")
+            results.append(r)
+            _row(lines, s, r)
+
     n = len(results)
     ok03 = sum(r["worst_kept_mm"] <= 0.3 for r in results)
     over1 = sum(r["worst_kept_mm"] > 1.0 for r in results)

@@ -7,14 +7,21 @@ with ``kept=False`` and a ``reason``, and a warning is logged: it is never
 silently used.
 
 RGB-D odometry (Park et al. 2017, Open3D's tensor implementation).  Aligning
-keyframes directly fails on a hand-held arc (evenly spaced views are up to 60°
-apart), so we track through consecutive frames at reduced resolution, with a
-stride when frames are many, using the previous step as the motion prediction,
-then refine each keyframe against the reference at full resolution starting
-from its tracked pose.  Measured on 2 shared cores (``shared/docs/libraries.md``):
-tensor hybrid odometry ≈ 47 ms (default iterations) to ≈ 140 ms ((30, 20, 10))
-a 640×480 pair, the legacy one ≈ 300 ms; (10, 5, 3) iterations diverge on
-some 5–9° steps, (30, 20, 10) converge on all.
+keyframes from the identity fails on a hand-held arc (evenly spaced views are up
+to 60° apart), so we track through consecutive frames at reduced resolution,
+with a stride when frames are many, using the previous step as the motion
+prediction.  Tracking is millimetres off (up to 20 mm over a 73° arc on the
+phantoms), so the keyframes are then placed by a pose graph of keyframe pairs
+refined at full resolution (:func:`register_odometry` lists the steps): one
+refinement of a keyframe against the reference alone either jumps to a wrong
+minimum at 46–48° (the issue's leg phantom: kept 2.6° wrong) or is dropped
+although right (a 73° pair here "jumped" 21 mm from a tracked pose that was
+21 mm off); with every pair checked against the others a wrong one is voted out
+and a keyframe no accepted pair links to the reference is dropped.  Measured on
+2 shared cores (``shared/docs/libraries.md``): tensor hybrid odometry ≈ 47 ms
+(default iterations) to ≈ 140 ms ((30, 20, 10)) a 640×480 pair, the legacy one
+≈ 300 ms; (10, 5, 3) iterations diverge on some 5–9° steps, (30, 20, 10)
+converge on all.
 
 ArUco markers: corners detected with sub-pixel refinement, lifted to 3D by
 intersecting each corner's ray with a robust quadratic surface fitted to the
@@ -156,11 +163,32 @@ class OdometryOptions:
     min_track_fitness: a tracking step with fewer corresponding pixels than this fraction has failed.
     max_step_translation_m, max_step_rotation_deg: a tracking step larger than this is a jump.
     max_skip: on a failed step, try bridging over up to this many frames before declaring tracking lost.
-    min_refine_fitness: a refinement with a lower fitness has not converged: the keyframe is dropped.
-    max_refine_shift, max_refine_rotation_deg: a refinement that moves the keyframe's points further
-        from their tracked place than this fraction of their median depth (or rotates it more than this)
-        jumped to another minimum: the keyframe is dropped.  Quarter-resolution tracking is 4–6 mm off at
-        0.46 m on the phantoms (≈ 1 %) and 13 mm at 2–3 m on open3d-rgbd (≈ 0.6 %).
+    min_refine_fitness: a pair refinement with a lower fitness has not converged: the pair is not used.
+    max_refine_shift, max_refine_rotation_deg: a pair refined from its tracked prediction that moves the
+        wound region's points further than this fraction of their median depth (or rotates more than this)
+        jumped to another minimum.  Quarter-resolution tracking is 4–6 mm off at 0.46 m on the phantoms
+        (≈ 1 %), up to 21 mm over a 73° arc, and 13 mm at 2–3 m on open3d-rgbd (≈ 0.6 %).
+    refine_scale, refine_iterations: the first, wide-loss pass of a pair refined from tracking.
+    polish_iterations, polish_depth_outlier_trunc_m, polish_depth_huber_delta_m: the second, tight-loss pass
+        at full resolution (from tracking); polish_graph_iterations: the tight pass alone, for a pair
+        predicted by the graph (already within a fraction of a millimetre).  On heel, 6 pairs 36–65° apart,
+        max bed displacement 0.02–0.41 mm with the wide loss alone, 0.02–0.16 mm with (20, 10) tight,
+        0.04–0.18 mm with (10, 5) tight; on pis3 a 23° pair from a 5 mm-off track was 0.51 mm off after
+        half-resolution + (10, 5) and 0.27 mm after half-resolution + (20, 10).
+    max_pair_deg: keyframe pairs further apart than this (by tracking) are not refined.
+    max_graph_shift_m, max_graph_rotation_deg: a pair refined from the graph's prediction that moves further
+        than this jumped.
+    min_region_overlap: fraction of the source's wound-region points that must land on valid depth within
+        10 mm in the target.
+    residual_slack_m, grey_slack: how much worse than at its prediction a pair's median depth / grey
+        residual over the wound region may end (noise), else it is not used.
+    graph_max_error_m: after least squares, a pair whose wound region moves more than this between its own
+        transform and the graph's is pruned (the worst first, then solved again).
+    consensus_error_m: the agreement a pair needs with a spanning tree's placement to vote for it.
+    max_bridge_shift, max_bridge_rotation_deg: a pair that is the only link to some keyframes (nothing
+        checks it) is trusted only when its refinement stayed within this fraction of depth / angle of its
+        prediction.
+    region_margin_px: the wound region (mask or centred ellipse) grown by this many pixels.
     """
 
     track_scale: float = 0.25
@@ -710,7 +738,8 @@ def _register_odometry(capture: Capture, keyframes: Sequence[int], *, options: O
     refiner = (_Odometry(capture, opts.refine_scale, opts.refine_iterations, opts),
                _Odometry(capture, 1.0, opts.polish_iterations, opts, loss=tight),
                _Odometry(capture, 1.0, opts.polish_graph_iterations, opts, loss=tight))
-    refiner[2]._cache = refiner[1]._cache  # the same full-resolution images
+    if refiner[2]._levels == refiner[1]._levels:  # the same full-resolution images (and blinded border)
+        refiner[2]._cache = refiner[1]._cache
     edges: list[GraphEdge] = []
     accepted: list[GraphEdge] = []
     for n_pair, (ang, tgt, src) in enumerate(pairs):

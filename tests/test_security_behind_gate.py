@@ -355,8 +355,9 @@ def test_half_open_connections_are_capped_per_address(bare):
             time.sleep(0.05)
         closed = refused_at_connect
         for s in socks:
+            s.setblocking(False)
             try:
-                closed += s.recv(1, socket.MSG_DONTWAIT) == b""
+                closed += s.recv(1) == b""
             except ConnectionResetError:
                 closed += 1
             except (BlockingIOError, TimeoutError):

@@ -27,11 +27,13 @@ def user_errors(fn: Callable) -> Callable:
             return fn(*args, **kwargs)
         except RunFailed:
             sys.exit(1)
+        except click.ClickException:  # a usage error found inside the command: click prints it, exit 2
+            raise
         except (WoundviewError, OSError) as exc:
             click.echo(f"error: {exc}", err=True)
             sys.exit(1)
-        except KeyboardInterrupt:
-            click.echo("interrupted", err=True)
+        except KeyboardInterrupt as exc:  # a long step may say where it stopped (DiGSInterrupted)
+            click.echo(f"interrupted: {exc}" if str(exc) else "interrupted", err=True)
             sys.exit(130)
         except MemoryError:
             click.echo("error: out of memory", err=True)

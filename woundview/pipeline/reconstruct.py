@@ -21,7 +21,8 @@ from ..errors import InputError, ReconstructionError
 from ..fusion import FusedCloud, FusionOptions, fuse_keyframes
 from ..io import write_json, write_poses
 from ..keyframes import select_keyframes
-from ..meshing import MESHERS, AlphaShapeOptions, BallPivotingOptions, BSplineOptions, PoissonOptions, mesh_points
+from ..meshing import (ALL_MESHERS, AlphaShapeOptions, BallPivotingOptions, BSplineOptions, DiGSOptions, PoissonOptions,
+                       mesh_points)
 from ..registration import (REGISTRATION_METHODS, KeyframeResult, MarkerOptions, OdometryOptions, register)
 from ..types import Capture, Mesh
 
@@ -39,16 +40,20 @@ class ReconstructConfig:
     keyframes: number of evenly spaced keyframes (the paper uses 4); ignored when ``frame_ids`` is given.
     frame_ids: explicit frame indices (0-based, capture order); the first is the reference.
     registration: ``"odometry"`` (tracked RGB-D odometry, Park et al. 2017) or ``"markers"`` (two ArUco markers).
-    mesher: ``"bspline"`` (default), ``"poisson"``, ``"ball-pivoting"`` or ``"alpha-shape"``.
+    mesher: ``"bspline"`` (default), ``"poisson"``, ``"ball-pivoting"``, ``"alpha-shape"`` or ``"digs"`` (the
+        optional ``neural`` extra; without it the configuration is refused with the install line).
     marker_dictionary: OpenCV ArUco dictionary of the markers.
     marker_side_m: printed side length of each marker, metres.
     min_kept_keyframes: fewer keyframes kept than this (the reference included) → ReconstructionError.
     min_valid_depth: a keyframe candidate with less valid depth than this fraction of its wound region
         is swapped for a neighbour.
+    reference: ``"best"`` (odometry: the keyframe that sees the wound best is the reference,
+        :func:`~woundview.keyframes.view_score`) or ``"first"`` (the sweep's first keyframe); marker
+        registration and ``frame_ids`` always use the first.
     odometry: the odometry's parameters (:class:`~woundview.registration.OdometryOptions`).
     markers_side_tolerance: warn when a marker's measured side is off by more than this fraction.
     fusion: cropping and outlier removal (:class:`~woundview.fusion.FusionOptions`).
-    bspline, poisson, ball_pivoting, alpha_shape: each mesher's options.
+    bspline, poisson, ball_pivoting, alpha_shape, digs: each mesher's options.
     """
 
     keyframes: int = 4
@@ -59,6 +64,7 @@ class ReconstructConfig:
     marker_side_m: float = 0.013
     min_kept_keyframes: int = 2
     min_valid_depth: float = 0.5
+    reference: str = "best"
     odometry: OdometryOptions = field(default_factory=OdometryOptions)
     markers_side_tolerance: float = 0.05
     fusion: FusionOptions = field(default_factory=FusionOptions)
@@ -66,24 +72,31 @@ class ReconstructConfig:
     poisson: PoissonOptions = field(default_factory=PoissonOptions)
     ball_pivoting: BallPivotingOptions = field(default_factory=BallPivotingOptions)
     alpha_shape: AlphaShapeOptions = field(default_factory=AlphaShapeOptions)
+    digs: DiGSOptions = field(default_factory=DiGSOptions)
 
     def __post_init__(self) -> None:
         if self.registration not in REGISTRATION_METHODS:
             raise InputError(f"registration {self.registration!r}: expected one of {', '.join(REGISTRATION_METHODS)}")
-        if self.mesher not in MESHERS:
-            raise InputError(f"mesher {self.mesher!r}: expected one of {', '.join(MESHERS)}")
+        if self.mesher not in ALL_MESHERS:
+            raise InputError(f"mesher {self.mesher!r}: expected one of {', '.join(ALL_MESHERS)}")
+        if self.mesher == "digs":  # refused before a capture is read, not after minutes of registration
+            from ..neural_surface import require_neural
+
+            require_neural()
         if self.frame_ids is None and (not isinstance(self.keyframes, int) or self.keyframes < 1):
             raise InputError(f"keyframes: expected a positive integer, got {self.keyframes!r}")
         if self.frame_ids is not None:
             object.__setattr__(self, "frame_ids", tuple(int(i) for i in self.frame_ids))
         if not (self.marker_side_m > 0):
             raise InputError(f"marker side: expected a positive length in metres, got {self.marker_side_m!r}")
+        if self.reference not in ("best", "first"):
+            raise InputError(f"reference {self.reference!r}: expected 'best' or 'first'")
         if self.min_kept_keyframes < 1:
             raise InputError(f"min_kept_keyframes: expected >= 1, got {self.min_kept_keyframes}")
 
     def mesher_options(self):
         return {"bspline": self.bspline, "poisson": self.poisson, "ball-pivoting": self.ball_pivoting,
-                "alpha-shape": self.alpha_shape}[self.mesher]
+                "alpha-shape": self.alpha_shape, "digs": self.digs}[self.mesher]
 
     def marker_options(self) -> MarkerOptions:
         return MarkerOptions(dictionary=self.marker_dictionary, side_m=self.marker_side_m,
@@ -98,7 +111,7 @@ class Reconstruction:
     reference_frame: 0-based index of the reference keyframe in the capture's frame order.
     keyframes: every keyframe, the reference first, kept or dropped (with ``reason``).
     timings_s: seconds per stage (keyframes, tracking/refinement or markers, fusion, meshing, total).
-    fit_residual_m: the B-spline fit's RMS residual over inlier points (None for other meshers).
+    fit_residual_m: the B-spline or DiGS fit's RMS residual over inlier points (None for other meshers).
     cloud: the fused points in the reference frame.
     """
 
@@ -111,6 +124,7 @@ class Reconstruction:
     config: ReconstructConfig | None = None
     warnings: list[str] = field(default_factory=list)
     mesher_info: dict = field(default_factory=dict)
+    registration_pairs: list = field(default_factory=list)  # odometry: the pose graph's keyframe pairs
 
     @property
     def kept(self) -> list[KeyframeResult]:
@@ -138,6 +152,7 @@ class Reconstruction:
             "mesh": {"vertices": int(self.mesh.n_vertices), "faces": int(self.mesh.n_faces),
                      "frame": self.mesh.frame, **self.mesher_info},
             "warnings": list(self.warnings),
+            "registration_pairs": [e.to_dict() for e in self.registration_pairs],
         }
 
     def write(self, out_dir: str | Path) -> Path:
@@ -205,7 +220,8 @@ def run_reconstruction(capture: Capture, config: ReconstructConfig | None = None
     if cfg.registration == "markers" and cfg.frame_ids is None:
         markers_seen = _usable_markers(capture, cfg.marker_options())
     sel = select_keyframes(capture, cfg.keyframes, frame_ids=cfg.frame_ids, masks=masks,
-                           min_valid_depth=cfg.min_valid_depth, markers_seen=markers_seen)
+                           min_valid_depth=cfg.min_valid_depth, markers_seen=markers_seen,
+                           reference=cfg.reference if cfg.registration == "odometry" else "first")
     warnings += [f"keyframe substituted: {s}" for s in sel.substitutions]
     timings["keyframes"] = time.perf_counter() - t
     if progress:
@@ -213,7 +229,7 @@ def run_reconstruction(capture: Capture, config: ReconstructConfig | None = None
 
     t = time.perf_counter()
     reg = register(capture, sel.positions, cfg.registration, odometry=cfg.odometry, markers=cfg.marker_options(),
-                   progress=_stage(progress, 0.02, 0.7))
+                   masks=masks, progress=_stage(progress, 0.02, 0.7))
     timings["registration"] = time.perf_counter() - t
     timings.update({f"registration_{k}": v for k, v in reg.timings_s.items()})
     warnings += reg.warnings
@@ -227,6 +243,17 @@ def run_reconstruction(capture: Capture, config: ReconstructConfig | None = None
         raise ReconstructionError(f"only {n_kept} of {len(sel.positions)} keyframes could be registered "
                                   f"(need {cfg.min_kept_keyframes}): {reasons}")
 
+    if masks:
+        # the surface is measured where the masks put the wound: registered keyframes that do not see it add
+        # nothing to measure, and one that does is not a reconstruction (a wound outside most frames)
+        masked = [k for k in reg.kept if k.index in masks]
+        seen = [k.index for k in masked if masks[k.index].any()]
+        need = min(cfg.min_kept_keyframes, len(sel.positions))
+        if len(masked) >= need and len(seen) < need:
+            raise ReconstructionError(f"the wound is in the masks of only {len(seen)} of the {len(masked)} "
+                                      f"registered keyframes (frames {[k.index for k in masked]}; need {need}): "
+                                      f"keep the wound in view through the sweep")
+
     t = time.perf_counter()
     cloud = fuse_keyframes(capture, list(zip(sel.positions, reg.keyframes)), masks=masks, options=cfg.fusion)
     timings["fusion"] = time.perf_counter() - t
@@ -234,7 +261,8 @@ def run_reconstruction(capture: Capture, config: ReconstructConfig | None = None
         progress("fused", 0.75)
 
     t = time.perf_counter()
-    res = mesh_points(cloud.points_m, cloud.colors, cfg.mesher, options=cfg.mesher_options())
+    res = mesh_points(cloud.points_m, cloud.colors, cfg.mesher, options=cfg.mesher_options(),
+                      progress=_stage(progress, 0.75, 0.99))
     timings["meshing"] = time.perf_counter() - t
     timings["total"] = time.perf_counter() - t_all
     if progress:
@@ -243,4 +271,4 @@ def run_reconstruction(capture: Capture, config: ReconstructConfig | None = None
     log.info("reconstruction: %d/%d keyframes kept, %d points, %d faces, %.2f s",
              n_kept, len(sel.positions), len(cloud), res.mesh.n_faces, timings["total"])
     return Reconstruction(res.mesh, ref_index, reg.keyframes, timings, res.fit_residual_m, cloud, cfg,
-                          warnings, dict(res.info))
+                          warnings, dict(res.info), list(reg.edges))

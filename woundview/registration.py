@@ -167,7 +167,9 @@ class OdometryOptions:
     max_refine_shift, max_refine_rotation_deg: a pair refined from its tracked prediction that moves the
         wound region's points further than this fraction of their median depth (or rotates more than this)
         jumped to another minimum.  Quarter-resolution tracking is 4–6 mm off at 0.46 m on the phantoms
-        (≈ 1 %), up to 21 mm over a 73° arc, and 13 mm at 2–3 m on open3d-rgbd (≈ 0.6 %).
+        (≈ 1 %), up to 21 mm over a 73° arc (and the issue's leg phantom 24–28 mm, where the refinement was
+        right), and 13 mm at 2–3 m on open3d-rgbd (≈ 0.6 %): the limit is loose (8 %, 36 mm at 45 cm), since
+        a pair that moved far is trusted only when other pairs confirm it (``max_bridge_shift``).
     refine_scale, refine_iterations: the first, wide-loss pass of a pair refined from tracking.
     polish_iterations, polish_depth_outlier_trunc_m, polish_depth_huber_delta_m: the second, tight-loss pass
         at full resolution (from tracking); polish_graph_iterations: the tight pass alone, for a pair
@@ -205,8 +207,8 @@ class OdometryOptions:
     max_step_rotation_deg: float = 20.0
     max_skip: int = 2
     min_refine_fitness: float = 0.2
-    max_refine_shift: float = 0.04
-    max_refine_rotation_deg: float = 5.0
+    max_refine_shift: float = 0.08
+    max_refine_rotation_deg: float = 8.0
     polish_iterations: tuple[int, ...] = (20, 10)
     polish_graph_iterations: tuple[int, ...] = (10, 5)
     polish_depth_outlier_trunc_m: float = 0.02
@@ -750,6 +752,13 @@ def _register_odometry(capture: Capture, keyframes: Sequence[int], *, options: O
         else:
             init, how = tracked(tgt, src), "tracking"
         e = _refine_pair(refiner, regions, intr, pos_of, src, tgt, ang, init, how, opts)
+        if not e.accepted and how == "graph":
+            # the graph's prediction may rest on a pair that is itself wrong (the consensus finds that out
+            # later): refine from tracking as well, and let the votes decide between them
+            alt = _refine_pair(refiner, regions, intr, pos_of, src, tgt, ang, tracked(tgt, src), "tracking", opts)
+            if alt.accepted:
+                log.info("pair %d -> %d: from the graph %s; from tracking accepted", e.source, e.target, e.reason)
+                e = alt
         if e.accepted:
             accepted.append(e)
         else:

@@ -225,3 +225,16 @@ def test_measurements_from_a_digs_mesh_go_through_the_same_quality_rules():
     c = m.vertices_m[m.faces].mean(axis=1)
     noisy = measure_wound(m, np.hypot(c[:, 0], c[:, 1]) < 0.015, fit_residual_m=2 * limit)
     assert any("surface-fit residual high" in r for r in noisy.measurements.quality.reasons)
+
+
+def test_the_app_offers_digs_only_with_its_extra(monkeypatch):
+    from woundview.ui.pipeline import mesher_choices
+
+    monkeypatch.setitem(sys.modules, "torch", None)
+    assert list(mesher_choices().values()) == ["bspline"]
+    monkeypatch.undo()
+    if not __import__("woundview.neural_surface").neural_surface.neural_available():
+        pytest.skip("the neural extra is not installed")
+    choices = mesher_choices()
+    assert list(choices.values()) == ["bspline", "digs"]
+    assert any("min" in label for label, m in choices.items() if m == "digs")  # the label states the time

@@ -13,8 +13,8 @@ neural representation for unoriented point clouds" (CVPR 2022), the reference pa
   divergence |Δf| = |div ∇f| (non-manifold), the divergence weight annealed linearly to 0 over part of
   the fit so that it shapes the early fit and lets the detail in at the end;
 * ∇f and Δf are propagated forward through the layers in closed form (a sine layer's Jacobian and
-  Laplacian follow from the previous layer's), so one backward pass gives the parameter gradient — about
-  3× cheaper on a CPU than autograd's double backward;
+  Laplacian follow from the previous layer's), so one backward pass gives the parameter gradient instead of
+  autograd's nested backward passes (checked against autograd to 1e-13);
 * the zero level set by marching cubes (scikit-image) on a grid of ``grid_spacing_m`` (0.5 mm), evaluated
   only in a band around the data, then trimmed like the B-spline mesher (the data's footprint in the PCA
   plane, :func:`woundview.meshing._footprint`), the largest connected piece kept.

@@ -36,7 +36,7 @@ def bench() -> None:
               help="Default: odometry,markers.")
 @click.option("--meshers", default=None,
               callback=_csv(("bspline", "poisson", "ball-pivoting", "alpha-shape", "digs")),
-              help="Default: the four of the default install (digs needs the neural extra, ~2 min a cloud).")
+              help="Default: the four of the default install (digs needs the neural extra; minutes a cloud).")
 @click.option("--no-yardsticks", is_flag=True, help="Leave out the single-frame and Open3D-out-of-the-box rows.")
 @click.option("--out", "out_file", type=click.Path(dir_okay=False), default=None,
               help="Also write the table (with the machine) to this Markdown file.")

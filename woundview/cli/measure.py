@@ -53,7 +53,7 @@ def measure_options(fn):
                      show_default=True),
         click.option("--mesher", type=click.Choice(["bspline", "poisson", "ball-pivoting", "alpha-shape", "digs"]),
                      default="bspline", show_default=True,
-                     help="digs: a neural implicit surface, about 2 minutes on 2 CPU cores; needs "
+                     help="digs: a neural implicit surface, about 2 minutes of CPU (more on a busy machine); needs "
                           "pip install -e \".[neural]\" (torch)."),
         click.option("--model", type=click.Path(dir_okay=False), default=None,
                      help="Segmentation model (ONNX); default: the shipped one. Unused when masks are given."),

@@ -40,7 +40,7 @@ def parse_frame_ids(ctx, param, value: str | None) -> tuple[int, ...] | None:
               help="RGB-D odometry tracked through the sweep, or two ArUco markers beside the wound.")
 @click.option("--mesher", type=click.Choice(["bspline", "poisson", "ball-pivoting", "alpha-shape", "digs"]),
               default="bspline", show_default=True,
-              help="digs: a neural implicit surface, about 2 minutes on 2 CPU cores; needs "
+              help="digs: a neural implicit surface, about 2 minutes of CPU (more on a busy machine); needs "
                    "pip install -e \".[neural]\" (torch).")
 @click.option("--masks", "masks_dir", type=click.Path(), default=None,
               help="Folder of PNG wound masks named like the capture's frames (e.g. a phantom's gt/masks). "

@@ -173,7 +173,7 @@ def mesher_choices() -> dict[str, str]:
 
     out = {"B-spline (default, seconds)": "bspline"}
     if neural_available():
-        out["DiGS neural surface (about 2 min on 2 cores)"] = "digs"
+        out["DiGS neural surface (slow: about 2 min, more on a busy machine)"] = "digs"
     return out
 
 

@@ -47,6 +47,9 @@ class ReconstructConfig:
     min_kept_keyframes: fewer keyframes kept than this (the reference included) → ReconstructionError.
     min_valid_depth: a keyframe candidate with less valid depth than this fraction of its wound region
         is swapped for a neighbour.
+    reference: ``"best"`` (odometry: the keyframe that sees the wound best is the reference,
+        :func:`~woundview.keyframes.view_score`) or ``"first"`` (the sweep's first keyframe); marker
+        registration and ``frame_ids`` always use the first.
     odometry: the odometry's parameters (:class:`~woundview.registration.OdometryOptions`).
     markers_side_tolerance: warn when a marker's measured side is off by more than this fraction.
     fusion: cropping and outlier removal (:class:`~woundview.fusion.FusionOptions`).
@@ -61,6 +64,7 @@ class ReconstructConfig:
     marker_side_m: float = 0.013
     min_kept_keyframes: int = 2
     min_valid_depth: float = 0.5
+    reference: str = "best"
     odometry: OdometryOptions = field(default_factory=OdometryOptions)
     markers_side_tolerance: float = 0.05
     fusion: FusionOptions = field(default_factory=FusionOptions)
@@ -85,6 +89,8 @@ class ReconstructConfig:
             object.__setattr__(self, "frame_ids", tuple(int(i) for i in self.frame_ids))
         if not (self.marker_side_m > 0):
             raise InputError(f"marker side: expected a positive length in metres, got {self.marker_side_m!r}")
+        if self.reference not in ("best", "first"):
+            raise InputError(f"reference {self.reference!r}: expected 'best' or 'first'")
         if self.min_kept_keyframes < 1:
             raise InputError(f"min_kept_keyframes: expected >= 1, got {self.min_kept_keyframes}")
 
@@ -118,6 +124,7 @@ class Reconstruction:
     config: ReconstructConfig | None = None
     warnings: list[str] = field(default_factory=list)
     mesher_info: dict = field(default_factory=dict)
+    registration_pairs: list = field(default_factory=list)  # odometry: the pose graph's keyframe pairs
 
     @property
     def kept(self) -> list[KeyframeResult]:
@@ -138,12 +145,14 @@ class Reconstruction:
             "fit_residual_m": None if self.fit_residual_m is None else float(self.fit_residual_m),
             "points": int(len(self.cloud)),
             "points_per_keyframe": {str(k): int(v) for k, v in self.cloud.points_per_keyframe.items()},
+            "rim_steepness": self.cloud.rim_steepness,
             "region": {"centre_m": [float(x) for x in self.cloud.region_centre_m],
                        "wound_radius_m": float(self.cloud.region_radius_m),
                        "crop_radius_m": float(self.cloud.crop_radius_m)},
             "mesh": {"vertices": int(self.mesh.n_vertices), "faces": int(self.mesh.n_faces),
                      "frame": self.mesh.frame, **self.mesher_info},
             "warnings": list(self.warnings),
+            "registration_pairs": [e.to_dict() for e in self.registration_pairs],
         }
 
     def write(self, out_dir: str | Path) -> Path:
@@ -211,7 +220,8 @@ def run_reconstruction(capture: Capture, config: ReconstructConfig | None = None
     if cfg.registration == "markers" and cfg.frame_ids is None:
         markers_seen = _usable_markers(capture, cfg.marker_options())
     sel = select_keyframes(capture, cfg.keyframes, frame_ids=cfg.frame_ids, masks=masks,
-                           min_valid_depth=cfg.min_valid_depth, markers_seen=markers_seen)
+                           min_valid_depth=cfg.min_valid_depth, markers_seen=markers_seen,
+                           reference=cfg.reference if cfg.registration == "odometry" else "first")
     warnings += [f"keyframe substituted: {s}" for s in sel.substitutions]
     timings["keyframes"] = time.perf_counter() - t
     if progress:
@@ -219,7 +229,7 @@ def run_reconstruction(capture: Capture, config: ReconstructConfig | None = None
 
     t = time.perf_counter()
     reg = register(capture, sel.positions, cfg.registration, odometry=cfg.odometry, markers=cfg.marker_options(),
-                   progress=_stage(progress, 0.02, 0.7))
+                   masks=masks, progress=_stage(progress, 0.02, 0.7))
     timings["registration"] = time.perf_counter() - t
     timings.update({f"registration_{k}": v for k, v in reg.timings_s.items()})
     warnings += reg.warnings
@@ -232,6 +242,17 @@ def run_reconstruction(capture: Capture, config: ReconstructConfig | None = None
         reasons = "; ".join(f"frame {k.index}: {k.reason}" for k in reg.keyframes if not k.kept)
         raise ReconstructionError(f"only {n_kept} of {len(sel.positions)} keyframes could be registered "
                                   f"(need {cfg.min_kept_keyframes}): {reasons}")
+
+    if masks:
+        # the surface is measured where the masks put the wound: registered keyframes that do not see it add
+        # nothing to measure, and one that does is not a reconstruction (a wound outside most frames)
+        masked = [k for k in reg.kept if k.index in masks]
+        seen = [k.index for k in masked if masks[k.index].any()]
+        need = min(cfg.min_kept_keyframes, len(sel.positions))
+        if len(masked) >= need and len(seen) < need:
+            raise ReconstructionError(f"the wound is in the masks of only {len(seen)} of the {len(masked)} "
+                                      f"registered keyframes (frames {[k.index for k in masked]}; need {need}): "
+                                      f"keep the wound in view through the sweep")
 
     t = time.perf_counter()
     cloud = fuse_keyframes(capture, list(zip(sel.positions, reg.keyframes)), masks=masks, options=cfg.fusion)
@@ -250,4 +271,4 @@ def run_reconstruction(capture: Capture, config: ReconstructConfig | None = None
     log.info("reconstruction: %d/%d keyframes kept, %d points, %d faces, %.2f s",
              n_kept, len(sel.positions), len(cloud), res.mesh.n_faces, timings["total"])
     return Reconstruction(res.mesh, ref_index, reg.keyframes, timings, res.fit_residual_m, cloud, cfg,
-                          warnings, dict(res.info))
+                          warnings, dict(res.info), list(reg.edges))

@@ -721,8 +721,8 @@ class View:
     def _on_mesh_click(self, event) -> None:
         from .edits import ray_mesh_hit
 
-        if self.tap_mode == "off" or self.c.result is None:
-            return
+        if self.tap_mode == "off" or self.c.result is None or self.c.stage != "result" or self._tap_frame is not None:
+            return  # the surface is hidden (live view, a keyframe or two visits shown): a click on it is forged
         o = R_WORLD_CAMERA.T @ np.asarray(event.ray_origin, float)
         d = R_WORLD_CAMERA.T @ np.asarray(event.ray_direction, float)
         hit = ray_mesh_hit(self.c.result.view.mesh, o, d)
@@ -910,6 +910,7 @@ class View:
             p.btn_cmp_back.on_click(self._on_compare_back)
             p.div3 = gui.add_divider()
             p.export_dd = gui.add_dropdown("Export format", tuple(EXPORT_FORMATS), initial_value="report")
+            p.deidentify = gui.add_checkbox("De-identified (no identifiers, dates but the year)", False)
             p.btn_export = gui.add_button("Download export", icon=viser.Icon.DOWNLOAD, disabled=True)
             p.btn_export.on_click(self._on_export)
         self._refresh_sessions(p)
@@ -1234,7 +1235,7 @@ class View:
             return
         fmt = str(p.export_dd.value)
         try:
-            name, content = self.c.records.export(self.c.wound_id, fmt, actor)
+            name, content = self.c.records.export(self.c.wound_id, fmt, actor, deidentify=bool(p.deidentify.value))
         except Exception as exc:  # noqa: BLE001 — ExportError etc.: say it
             self._say(event.client, Reply(False, f"Export failed: {exc}"))
             return

@@ -96,6 +96,22 @@ def _bowl(n=20_000):
     return P, C
 
 
+def test_closed_form_gradient_and_laplacian_match_autograd():
+    torch = pytest.importorskip("torch")
+    from woundview.neural_surface import DiGSOptions, _field, _init_params
+
+    layers, w, b, lin, _ = _init_params(torch, DiGSOptions(init_scale=1.0))
+    net = ([(W.detach().double(), c.detach().double()) for W, c in layers], w.detach().double(),
+           b.detach().double(), lin.detach().double())
+    x = (torch.rand(16, 3, dtype=torch.float64, generator=torch.Generator().manual_seed(3)) * 2 - 1)
+    x.requires_grad_(True)
+    f, grad, lap = _field(torch, net, x, 30.0, True)
+    g = torch.autograd.grad(f.sum(), x, create_graph=True)[0]
+    lap_autograd = sum(torch.autograd.grad(g[:, k].sum(), x, retain_graph=True)[0][:, k] for k in range(3))
+    assert torch.allclose(grad, g, atol=1e-10) and torch.allclose(lap, lap_autograd, atol=1e-8)
+    assert lap.abs().max() > 1  # a real second derivative (ω₀ = 30), not a trivially zero one
+
+
 def test_bad_clouds_are_refused_before_fitting():
     pytest.importorskip("torch")
     pytest.importorskip("skimage")

@@ -9,9 +9,10 @@ neural representation for unoriented point clouds" (CVPR 2022), the reference pa
   plus a SIREN g whose output layer starts near zero (DiGS starts from a sphere, which suits closed shapes;
   a skin patch seen from one side is a plane to first order);
 * the losses, on a batch of data points ("manifold") and of points sampled in the data's box and near
-  the data ("non-manifold"): manifold |f|, non-manifold exp(-α|f|), eikonal | |∇f| - 1 | (both sets) and
-  divergence |Δf| = |div ∇f| (non-manifold), the divergence weight annealed linearly to 0 over part of
-  the fit so that it shapes the early fit and lets the detail in at the end;
+  the data ("non-manifold"): manifold |f|; on the non-manifold points exp(-α|f|), eikonal | |∇f| - 1 | and
+  divergence |Δf| = |div ∇f| (DiGS also puts the eikonal term on the data points; here the near-data samples
+  stand in for them, their derivatives cost 5× a plain forward pass), the divergence weight annealed linearly
+  to 0 over part of the fit so that it shapes the early fit and lets the detail in at the end;
 * ∇f and Δf are propagated forward through the layers in closed form (a sine layer's Jacobian and
   Laplacian follow from the previous layer's), so one backward pass gives the parameter gradient instead of
   autograd's nested backward passes (checked against autograd to 1e-13);

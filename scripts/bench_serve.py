@@ -109,13 +109,15 @@ def _attacker(port: int, cookie: str, stop_at: float, q) -> None:
     q.put({"attacker_sent": sent})
 
 
-def _operator(port: int, cookie: str, trials: int, q, ready, reset) -> None:
+def _operator(port: int, cookie: str, trials: int, q, ready, reset, connected=None) -> None:
     """The legitimate operator on its open page: press Capture, time until the status says it started."""
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
     from _raw_client import RawClient
 
     c = RawClient(port, cookie)
     c.pump(30, until=lambda cl: cl.has("Capture"))
+    if connected is not None:
+        connected.set()
     status = next(u for u, g in c.gui.items() if "data-testid='status'" in str(g["props"].get("content", "")))
 
     def stage(cl) -> str:
@@ -143,14 +145,32 @@ def _page_load(port: int, cookie: str) -> float | None:
 
     t0 = time.monotonic()
     try:
-        if http_get(port, "/", {"Cookie": cookie}, timeout=30)[0] != 200:
-            return None
+        while True:  # a connection refused at accept (the pending cap full) is retried, as a browser does
+            try:
+                if http_get(port, "/", {"Cookie": cookie}, timeout=30)[0] != 200:
+                    return None
+                break
+            except (ConnectionResetError, ConnectionRefusedError):
+                if time.monotonic() - t0 > 30:
+                    return None
+                time.sleep(0.2)
         c = RawClient(port, cookie, timeout=30)
         ok = c.pump(30, until=lambda cl: cl.has("Capture"))
         c.close()
         return round(time.monotonic() - t0, 3) if ok else None
     except Exception:  # noqa: BLE001 — a failed load is reported as None
         return None
+
+
+def _idle_process(port_q, n: int, go, stop, addresses: int, q) -> None:
+    """:func:`_idle_sockets` in a process of its own, started before the server's open-file limit is lowered
+    (its descriptors are not the server's); it waits for ``go``."""
+    go.wait(900)
+    port = port_q.get(timeout=10)
+    try:
+        q.put({"idle": _idle_sockets(port, n, stop, addresses)})
+    except Exception as exc:  # noqa: BLE001 — report it
+        q.put({"idle": {"error": repr(exc)}})
 
 
 def _idle_sockets(port: int, n: int, stop, addresses: int = 1) -> dict:
@@ -208,6 +228,16 @@ def security(args) -> None:
     import shutil
 
     shutil.rmtree(args.data, ignore_errors=True)
+    ctx = mp.get_context("spawn")
+    q = ctx.Queue()
+    idle_go, idle_stop, idle_port = ctx.Event(), ctx.Event(), ctx.Queue()
+    idle_proc = ctx.Process(target=_idle_process, args=(idle_port, args.idle, idle_go, idle_stop,
+                                                        args.idle_addresses, q))
+    idle_proc.start()
+    if args.nofile:  # the server's limit only (the issue's 256): the attackers were started before
+        import resource
+
+        resource.setrlimit(resource.RLIMIT_NOFILE, (args.nofile, args.nofile))
     opts = AppOptions(port=0, data=args.data, access=AccessConfig(max_sessions=32, max_connections=32))
     if args.standin:
         pipeline, source = Pipeline(standin_measure, standin_view, standin_remeasure, standin_load), \
@@ -220,7 +250,7 @@ def security(args) -> None:
     c = app.controller
     c.records.store.create_operator("nurse1", "2468", "operator")  # else a sign-in would create the first admin
     port = app.operator.port
-    ctx = mp.get_context("spawn")
+    idle_port.put(port)
     rows = {}
 
     def reset_loop(ready, reset, stop) -> None:
@@ -238,7 +268,6 @@ def security(args) -> None:
 
     try:
         for scenario in ("alone", "sign-in flood", "idle sockets"):
-            q = ctx.Queue()
             ready, reset, stop = ctx.Event(), ctx.Event(), threading.Event()
             extra = []
             idle_stats: dict = {}
@@ -248,29 +277,30 @@ def security(args) -> None:
                          for _ in range(args.attackers)]
             for p in extra:
                 p.start()
-            idle_thread = None
-            idle_stop = threading.Event()
-            if scenario == "idle sockets":
-                idle_thread = threading.Thread(target=lambda: idle_stats.update(
-                    _idle_sockets(port, args.idle, idle_stop, args.idle_addresses)))
-                idle_thread.start()
-            if extra or idle_thread:
-                time.sleep(5.0)  # the attack under way
             def logins() -> int:
                 return sum(len(c.records.store.audit_entries(action=a)) for a in ("login_failed", "login_refused"))
 
-            n_audit0, t_audit0 = logins(), time.monotonic()
+            # the operator's page is open before the attack starts (a new page may have to wait, see below)
+            page_cookie = _redeem(app.operator.gate, port)
+            connected = ctx.Event()
             op = ctx.Process(target=_operator, args=(port, _redeem(app.operator.gate, port), args.trials, q, ready,
-                                                     reset))
+                                                     reset, connected))
             op.start()
+            connected.wait(120)
+            idle_thread = None
+            if scenario == "idle sockets":
+                idle_thread = idle_proc
+                idle_go.set()
+            if extra or idle_thread:
+                time.sleep(5.0)  # the attack under way
+            n_audit0, t_audit0 = logins(), time.monotonic()
             rl = threading.Thread(target=reset_loop, args=(ready, reset, stop), daemon=True)
             rl.start()
             res, attack = q.get(timeout=600), []
             while "capture_s" not in res:
                 attack.append(res)
                 res = q.get(timeout=600)
-            page = _page_load(port, _redeem(app.operator.gate, port)) if scenario != "sign-in flood" else \
-                _page_load(port, _redeem(app.operator.gate, port))
+            page = _page_load(port, page_cookie)
             stop.set()
             op.join(30)
             for p in extra:
@@ -280,7 +310,10 @@ def security(args) -> None:
                 attack.append(q.get())
             if idle_thread is not None:
                 idle_stop.set()
-                idle_thread.join(30)
+                idle_thread.join(60)
+                while not q.empty():
+                    attack.append(q.get())
+                idle_stats = next((a["idle"] for a in attack if "idle" in a), {})
             times = [t for t in res["capture_s"] if t is not None]
             rows[scenario] = {
                 "capture_s": res["capture_s"],
@@ -293,7 +326,7 @@ def security(args) -> None:
                 **({"attacker_errors": [a for a in attack if "attacker_error" in a]} if any(
                     "attacker_error" in a for a in attack) else {}),
                 "pending_refused": app.operator._pending.limits.refused,
-                **({"idle_sockets_opened": idle_stats.get("opened")} if idle_stats else {}),
+                **({"idle_sockets": idle_stats} if idle_stats else {}),
             }
             print(scenario, rows[scenario], file=sys.stderr)
             c.go_live()
@@ -302,6 +335,9 @@ def security(args) -> None:
                           "trials": args.trials, "target_s": 2.0, "scenarios": rows},
                          indent=2), file=sys.__stdout__)
     finally:
+        idle_stop.set()
+        idle_go.set()
+        idle_proc.join(30)
         app.stop()
 
 
@@ -320,10 +356,6 @@ def main() -> None:
     ap.add_argument("--idle-addresses", type=int, default=1, help="loopback addresses the idle sockets come from")
     ap.add_argument("--nofile", type=int, default=None, help="open-file limit of the server process (e.g. 256)")
     args = ap.parse_args()
-    if args.nofile:
-        import resource
-
-        resource.setrlimit(resource.RLIMIT_NOFILE, (args.nofile, args.nofile))
     if args.security:
         sys.stdout = sys.stderr
         security(args)

@@ -57,6 +57,12 @@ CAP_KEYS = ("max_depth_mm", "mean_depth_mm", "volume_mm3")
 BED_INSIDE_KEYS = ("area_mm2", "max_depth_mm", "mean_depth_mm", "volume_mm3", "box_depth_mm")
 #: the clinical extents along the head-to-toe direction and across it
 CLINICAL_EXTENT_KEYS = ("length_mm", "width_mm")
+#: the numbers that must never be reported ok when wrong (issue 11): held to 2σ within tolerance
+STRICT_KEYS = ("area_mm2", "length_mm", "width_mm", "max_depth_mm")
+#: the numbers held to "spread within tolerance" (the max depth is not: its propagated σ takes the surface
+#: fit's point residual, 0.6-0.9 mm, for the fitted surface's error; on family seeds 1000-1015 its errors were
+#: 0.02-0.59 mm and the other rules left none ok outside 0.5 mm)
+TOLERANCE_RULE_KEYS = tuple(k for k in MEASUREMENT_KEYS if k not in ("max_depth_mm", "mean_depth_mm"))
 #: steep walls: every number but the perimeter (sd, 59 % steep: area −10 %, length −1.6 mm, box width
 #: +1.7 mm, max depth +0.9 mm, mean depth +12 % — out of target; its perimeter read +0.2 %)
 STEEP_WALL_KEYS = tuple(k for k in MEASUREMENT_KEYS if k != "perimeter_mm")
@@ -845,6 +851,30 @@ def _surface_extent(cap: SkinCap, pts_local: np.ndarray, axis: int) -> float:
         np.trapz(np.sqrt(1 + g ** 2), s))
 
 
+def _head_on_skin(h: np.ndarray, boundary_m: np.ndarray, spec: str) -> np.ndarray:
+    """The head direction as a direction on the skin plane (reference camera frame).
+
+    ``image-*`` specs name a direction *in the image* ("the top of the image toward the head"): on the
+    skin it is the direction that the camera sees along that image axis — the skin plane cut by the plane
+    through the camera centre, the wound's centre and ``h`` — not ``h`` projected along the skin's normal.
+    The two agree for a view square onto the skin and part when the reference view is oblique: on the
+    phantom family (reference views up to 30° off in both directions) the normal projection turned the
+    axis by 10–12°, and diagonal wounds read their length and width 10–18 mm off.  An explicit X,Y,Z
+    spec is a direction in space and is projected along the normal.
+    """
+    if not str(spec).startswith("image-") or len(boundary_m) < 3:
+        return h
+    c = boundary_m.mean(axis=0)
+    _, _, vt = np.linalg.svd(boundary_m - c, full_matrices=False)
+    n = vt[2]
+    d = np.cross(n, np.cross(c, h))
+    norm = np.linalg.norm(d)
+    if norm < 1e-9:  # looking along the head direction itself: fall back to the projection
+        return h
+    d /= norm
+    return d if np.dot(d, h) >= 0 else -d
+
+
 def measure_geometry(mesh: Mesh, face_labels: np.ndarray, head: HeadDirection, *,
                      topology: MeshTopology | None = None, config: MeasurementConfig = MeasurementConfig(),
                      bed_rank: int = 0, bed_face: int | None = None, face_areas: np.ndarray | None = None,
@@ -866,7 +896,7 @@ def measure_geometry(mesh: Mesh, face_labels: np.ndarray, head: HeadDirection, *
         boundary = measure_boundary(mesh, bed.faces, topology=topo, config=config)
     except InputError as exc:
         return str(exc)
-    h = np.asarray(head.vector_camera)
+    h = _head_on_skin(np.asarray(head.vector_camera, float), boundary.smoothed_m, head.spec)
     cap, head_norm = fit_skin_cap(mesh, bed.faces, boundary.smoothed_m, h, config=config)
     bf_mesh = mesh.faces[bed.faces]
     vids, bf = np.unique(bf_mesh, return_inverse=True)  # bf: the bed's faces in bed-vertex numbering
@@ -1035,7 +1065,8 @@ def measure_wound(mesh: Mesh, labels: WoundLabels | np.ndarray, *,
                   config: MeasurementConfig = MeasurementConfig(), transfer=None,
                   bed_rank: int = 0, bed_face: int | None = None,
                   surface_sigma_m: float | None = None, fit_residual_m: float | None = None,
-                  quality: Quality | None = None, topology: MeshTopology | None = None) -> MeasureOutcome:
+                  quality: Quality | None = None, topology: MeshTopology | None = None,
+                  reconstructed: bool = False) -> MeasureOutcome:
     """Measure the wound bed of a labelled mesh, with a 1σ uncertainty per number and a quality status.
 
     ``labels`` are :class:`WoundLabels` or a per-face bool array.  With ``transfer`` (a
@@ -1043,7 +1074,9 @@ def measure_wound(mesh: Mesh, labels: WoundLabels | np.ndarray, *,
     includes the jackknife spread over leave-one-keyframe-out re-transfers, and the masks'
     agreement, border cuts and depth coverage enter the quality.  ``quality`` carries reasons from
     earlier stages (it is copied, then downgraded here).  ``surface_sigma_m`` is the surface noise
-    propagated into the depths (default: ``fit_residual_m`` or 0).
+    propagated into the depths (default: ``fit_residual_m`` or 0).  ``reconstructed``: the mesh is a
+    reconstruction from a capture (the pipeline's), so the 1σ includes the surface model's error terms
+    (:func:`model_error_sigma`) and a number is ok only when its spread fits its tolerance.
     """
     q = quality.copy() if quality is not None else Quality()
     head = parse_head_direction(head_direction)
@@ -1083,13 +1116,17 @@ def measure_wound(mesh: Mesh, labels: WoundLabels | np.ndarray, *,
         else:  # every number: the bed itself hangs on one keyframe
             q.downgrade("low_confidence", f"leaving out one keyframe loses the wound bed in "
                         f"{J - len(ok_subsets)} of {J} cases")
+    # the model terms and the tolerance rule are for reconstructed surfaces (a surface noise is known); an
+    # exact mesh (an analytic test surface) keeps the propagated quantisation alone
+    model = model_error_sigma(g, config=config) if reconstructed else {}
     unc = {}
     for k in MEASUREMENT_KEYS:
         j = jack[k]
-        unc[k] = float(np.sqrt(prop[k] ** 2 + (0.0 if not np.isfinite(j) else j ** 2)))
+        unc[k] = float(np.sqrt(prop[k] ** 2 + (0.0 if not np.isfinite(j) else j ** 2) + model.get(k, 0.0) ** 2))
     extra["uncertainty_terms"] = {
         "jackknife": {k: (None if not np.isfinite(v) else round(v, 6)) for k, v in jack.items()},
         "propagated": {k: round(v, 6) for k, v in prop.items()},
+        "model": {k: round(v, 6) for k, v in model.items()},
         "surface_sigma_mm": round(sigma_s * 1e3, 6),
     }
     # ------------------------------------------------ quality from the geometry
@@ -1167,9 +1204,67 @@ def measure_wound(mesh: Mesh, labels: WoundLabels | np.ndarray, *,
                 q.downgrade("low_confidence", f"little depth coverage on the wound bed ({100 * cov:.0f} % of it "
                             f"has depth readings nearby)")
         extra["transfer"] = d.to_dict()
+    # a number is vouched for only when its own spread lies within the tolerance it is held to: 2σ for the
+    # numbers that must never be wrong and ok (area, length, width, max depth), 1.5σ for the others
+    for k in (TOLERANCE_RULE_KEYS if reconstructed else ()):
+        t = number_tolerance(k, vals)
+        z = 2.0 if k in STRICT_KEYS else 1.5
+        if t is not None and z * unc[k] > t:
+            q.downgrade("low_confidence", f"{k}: its {z:g}σ ({z * unc[k]:.2f}) exceeds the tolerance it is held "
+                        f"to ({t:.2f})", keys=(k,))
     m = Measurements(**{k: float(vals[k]) for k in MEASUREMENT_KEYS}, uncertainty=unc,
                      area_sdc_mm2=SDC_FACTOR * unc["area_mm2"], quality=q, extra=extra)
     return MeasureOutcome(m, g, face_labels, subsets)
+
+
+def number_tolerance(key: str, vals: dict) -> float | None:
+    """The tolerance a number is held to (issue 11), from the measured values (mm, mm², mm³)."""
+    if key == "area_mm2":
+        return max(0.02 * vals["area_mm2"], 0.25 * vals["perimeter_mm"])
+    if key == "perimeter_mm":
+        return 0.03 * vals["perimeter_mm"]
+    if key in ("length_mm", "width_mm"):
+        return 1.5
+    if key == "max_depth_mm":
+        return 0.5
+    if key == "volume_mm3":
+        return max(0.05 * vals["volume_mm3"], 0.1 * vals["area_mm2"])
+    if key.startswith("box_"):
+        return 1.0
+    return None
+
+
+#: model-error terms of the 1σ, fitted on phantom-family seeds 1000-1015 (ground-truth masks, docs/measurements.md)
+WALL_AREA_FACTOR = 0.07  # area lost where the surface rounds the wall: σ = 0.07 · perimeter · max depth
+WALL_VOLUME_FACTOR = 0.07  # and the volume with it: σ = 0.07 · perimeter · max depth²
+HEAD_ANGLE_SIGMA_RAD = np.deg2rad(3.0)  # the image's up is the head to ±3° (hand roll)
+BOX_SIGMA_FLOOR_MM = 0.0  # no floor: the family's box width reads +0.5 … +1.2 mm (a bias, not noise: open)
+AREA_SIGMA_FRACTION = 0.005
+
+
+def model_error_sigma(g: "Geometry", *, config: MeasurementConfig = MeasurementConfig()) -> dict[str, float]:
+    """1σ terms (mm units) for what the propagated noise does not see: the surface model and the head axis."""
+    v = g.values_mm
+    P, D = v["perimeter_mm"], max(v["max_depth_mm"], 0.0)
+    out = {"area_mm2": float(np.hypot(WALL_AREA_FACTOR * P * D, AREA_SIGMA_FRACTION * v["area_mm2"])),
+           "volume_mm3": WALL_VOLUME_FACTOR * P * D * D}
+    # length and width along a head axis turned by ±δ (the extents of the boundary on the skin plane)
+    try:
+        q = g.cap.to_local(g.boundary.smoothed_m)[:, :2]
+        d = HEAD_ANGLE_SIGMA_RAD
+        ext = []
+        for a in (-d, d):
+            c, s_ = np.cos(a), np.sin(a)
+            r = q @ np.array([[c, -s_], [s_, c]])
+            ext.append(np.ptp(r, axis=0))
+        dl = 0.5 * np.abs(ext[1] - ext[0]) * 1e3
+        out["length_mm"], out["width_mm"] = float(dl[0]), float(dl[1])
+    except Exception:  # noqa: BLE001 — a degenerate boundary: no head-angle term
+        pass
+    if BOX_SIGMA_FLOOR_MM > 0:
+        for k in ("box_length_mm", "box_width_mm", "box_depth_mm"):
+            out[k] = BOX_SIGMA_FLOOR_MM
+    return out
 
 
 def _subset_geometry(mesh, face_labels, head, topo, config, full: Geometry, areas) -> Geometry | str:

@@ -99,3 +99,82 @@ def bench_measure(presets, frames, seed, model, no_baseline, workdir, out_file) 
     click.echo(text)
     if out_file:
         Path(out_file).write_text(text)
+
+
+def _seeds(ctx, param, value):
+    if value is None:
+        return None
+    out = []
+    try:
+        for part in value.split(","):
+            part = part.strip()
+            if not part:
+                continue
+            if "-" in part:
+                a, b = part.split("-", 1)
+                out.extend(range(int(a), int(b) + 1))
+            else:
+                out.append(int(part))
+    except ValueError:
+        raise click.BadParameter(f"expected seeds like 2000-2039 or 1,5,9, got {value!r}") from None
+    if not out:
+        raise click.BadParameter("no seeds given")
+    return out
+
+
+@bench.command("family")
+@click.option("--members", type=click.IntRange(min=1), default=40, show_default=True,
+              help="How many family members (seeds from --first-seed on), unless --seeds is given.")
+@click.option("--seeds", default=None, callback=_seeds, help="Explicit seeds, e.g. 2000-2039 or 1,5,9.")
+@click.option("--first-seed", type=int, default=2000, show_default=True)
+@click.option("--masks", type=click.Choice(["gt", "model"]), default="gt", show_default=True,
+              help="gt: the phantoms' ground-truth masks; model: the shipped segmentation model's.")
+@click.option("--frames", type=click.IntRange(min=4), default=40, show_default=True,
+              help="Frames rendered per member (the member's own sweep, resampled).")
+@click.option("--named", default="undermined",
+              help="Named members measured and listed apart (comma-separated presets; '' for none).")
+@click.option("--cache", type=click.Path(file_okay=False), default=None,
+              help="Rendered members are kept here [default: ~/.cache/woundview/bench-family].")
+@click.option("--workdir", type=click.Path(file_okay=False), default=None,
+              help="measure outputs go here [default: CACHE/runs].")
+@click.option("--reuse", is_flag=True, help="Score existing measure outputs in WORKDIR instead of measuring again.")
+@click.option("--json", "json_file", type=click.Path(dir_okay=False), default=None,
+              help="Also write every member's scores and the summary as JSON to this file.")
+@click.option("--out", "out_file", type=click.Path(dir_okay=False), default=None,
+              help="Also write the tables to this Markdown file.")
+@user_errors
+def bench_family(members, seeds, first_seed, masks, frames, named, cache, workdir, reuse, json_file,
+                 out_file) -> None:
+    """Verdicts over the phantom family: per number, error, ok, ok-but-outside, within-but-not-ok, 2σ coverage."""
+    import json as _json
+
+    from ..bench import machine
+    from ..bench.family import default_cache, format_table, member_lines, run_family_bench, summarise
+
+    seeds = seeds or list(range(first_seed, first_seed + members))
+    cache_dir = Path(cache) if cache else default_cache()
+    work = Path(workdir) if workdir else cache_dir / "runs"
+    named_list = [n.strip() for n in (named or "").split(",") if n.strip()]
+    before = machine()
+    with Progress("bench family") as progress:
+        scores, named_scores = run_family_bench(seeds, frames=frames, masks=masks, cache=cache_dir, workdir=work,
+                                                reuse=reuse, named=named_list, progress=progress)
+    after = machine()
+    summary = summarise(scores)
+    span = f"{seeds[0]}-{seeds[-1]}" if seeds == list(range(seeds[0], seeds[-1] + 1)) else ",".join(map(str, seeds))
+    cmd = f"woundview bench family --seeds {span} --masks {masks} --frames {frames}"
+    text = format_table(summary, title=f"Family members {span} ({len(seeds)}), {masks} masks, {frames} frames:")
+    text += "\n\n" + member_lines(scores)
+    for n, s in named_scores.items():
+        text += (f"\n\nnamed member {n}: {s.status}"
+                 + (f" — {s.note}" if s.note else ""))
+    text += (f"\n\nCommand: `{cmd}`. Machine: {before['cpu']}, {before['cores']} cores; 1-minute load "
+             f"{before.get('load_1min', '?')} before and {after.get('load_1min', '?')} after.\n")
+    click.echo(text)
+    if out_file:
+        Path(out_file).write_text(text)
+    if json_file:
+        Path(json_file).write_text(_json.dumps({"command": cmd, "summary": summary,
+                                                "members": [s.to_dict() for s in scores],
+                                                "named": {k: v.to_dict() for k, v in named_scores.items()}},
+                                               indent=1, default=float))

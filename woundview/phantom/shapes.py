@@ -320,14 +320,15 @@ def _build_presets() -> dict[str, PhantomSpec]:
                               "(closed-form area, volume pi*r^2*D/2)", Skin("flat"), (main,),
                               markers_uv_m=_markers_along_v(main))
 
-    # undermined: a vertical-walled bed on flat skin with a lip of skin overhanging its head-side third.
-    main = WoundBed(semi_axes_m=(0.02, 0.015), angle_rad=0.0, depth_m=0.008, wall="rim", wall_exponent=0.5,
+    # undermined: a vertical-walled bed on flat skin with a lip of skin overhanging one side (+u, the patient's
+    # left in an image held head-up: the side a sweep's horizontal tilt looks under).
+    main = WoundBed(semi_axes_m=(0.02, 0.015), angle_rad=0.0, depth_m=0.010, wall="rim", wall_exponent=0.5,
                     harmonics=((2, 0.04, 0.6), (3, 0.04, 1.9)), slough_fraction=0.25)
-    out["undermined"] = PhantomSpec("undermined", "undermined wound on flat skin: a 40x30 mm bed 8 mm deep with "
-                                    "vertical walls and a 1.5 mm lip of skin overhanging its head side by up to "
+    out["undermined"] = PhantomSpec("undermined", "undermined wound on flat skin: a 40x30 mm bed 10 mm deep with "
+                                    "vertical walls and a 1.5 mm lip of skin overhanging one side by up to "
                                     "35 % of its radius (measuring under it is out of scope)",
-                                    Skin("flat"), (main,), markers_uv_m=_markers_along_u(main),
-                                    overhang=Overhang(angle_rad=np.pi / 2))
+                                    Skin("flat"), (main,), markers_uv_m=_markers_along_v(main),
+                                    overhang=Overhang(angle_rad=0.0))
     return out
 
 

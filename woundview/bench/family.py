@@ -1,0 +1,322 @@
+"""Verdicts over the phantom family: is every number that says ``ok`` within its tolerance?
+
+For each member (a seed of :mod:`woundview.phantom.family`, rendered once into a cache folder) the
+``measure`` command runs in a fresh process (ground-truth masks, or the shipped model's with
+``masks="model"``), and every number is scored against ``gt/measurements.json``:
+
+* its error and whether it lies within the issue's tolerance (:func:`tolerance`);
+* its own verdict (``quality.by_measure[key].status``) — ``ok`` or not;
+* whether the reported 1σ covers the error at 2σ.
+
+Depth and volume are judged only where the true max depth is above the capture's detection limit
+(``depth_detection.limit_mm`` of the measurement; 1 mm when it has none).  A rejected member counts
+as "not ok" and "not within" for every number.  Kept keyframes are scored too: the wound bed's
+mean displacement under each kept keyframe's pose against the ground truth's.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Sequence
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+ProgressFn = Callable[[str, float], None]
+
+__all__ = ["KEYS", "tolerance", "score_member", "summarise", "format_table", "run_family_bench", "MemberScore"]
+
+#: the numbers judged, in table order
+KEYS = ("area_mm2", "perimeter_mm", "length_mm", "width_mm", "max_depth_mm", "volume_mm3", "box_length_mm",
+        "box_width_mm", "box_depth_mm")
+RELATIVE = ("area_mm2", "perimeter_mm", "volume_mm3")
+DEPTH_JUDGED = ("max_depth_mm", "volume_mm3")
+#: the numbers that must never be ok but outside tolerance
+STRICT = ("area_mm2", "length_mm", "width_mm", "max_depth_mm")
+
+
+def tolerance(key: str, gt: dict) -> float | None:
+    """The issue's tolerance of ``key`` in its own unit (mm, mm², mm³), from the ground truth."""
+    if key == "area_mm2":
+        return max(0.02 * gt["area_mm2"], 0.25 * gt["perimeter_mm"])
+    if key == "perimeter_mm":
+        return 0.03 * gt["perimeter_mm"]
+    if key in ("length_mm", "width_mm"):
+        return 1.5
+    if key == "max_depth_mm":
+        return 0.5
+    if key == "volume_mm3":
+        return max(0.05 * gt["volume_mm3"], 0.1 * gt["area_mm2"])
+    if key.startswith("box_"):
+        return 1.0
+    return None
+
+
+@dataclass
+class MemberScore:
+    member: str
+    status: str
+    numbers: dict[str, dict] = field(default_factory=dict)  # key -> {error, rel_error, tol, within, ok, sigma, covered}
+    keyframes: dict = field(default_factory=dict)
+    note: str = ""
+    cpu_s: float = float("nan")
+    params: dict = field(default_factory=dict)
+
+    def to_dict(self) -> dict:
+        return {"member": self.member, "status": self.status, "numbers": self.numbers, "keyframes": self.keyframes,
+                "note": self.note, "cpu_s": self.cpu_s, "params": self.params}
+
+
+def _read_poses_kf(path: Path) -> dict[int, np.ndarray]:
+    out = {}
+    if not path.is_file():
+        return out
+    for line in path.read_text().splitlines():
+        v = line.split()
+        if len(v) == 17:
+            out[int(v[0])] = np.array([float(x) for x in v[1:]]).reshape(4, 4)
+    return out
+
+
+def keyframe_displacements(member_dir: Path, out_dir: Path, reference: int | None) -> dict:
+    """Mean wound-bed displacement (mm) under each kept keyframe's pose, against the ground truth's."""
+    from ..phantom.output import read_gt_poses
+    from ..types import Mesh, invert_rigid
+
+    est = _read_poses_kf(out_dir / "poses.txt")
+    if not est or reference is None:
+        return {}
+    gt_poses = read_gt_poses(member_dir / "gt" / "poses.txt")
+    bed = Mesh.load_ply(member_dir / "gt" / "wound_bed.ply", frame="world").vertices_m
+    bed = bed[:: max(1, len(bed) // 4000)]
+    T_ref_w = invert_rigid(gt_poses[reference])
+    disp = {}
+    for idx, T in est.items():
+        if idx == reference or idx >= len(gt_poses):
+            continue
+        p_k = (bed - gt_poses[idx][:3, 3]) @ gt_poses[idx][:3, :3]  # world → keyframe camera
+        true = bed @ T_ref_w[:3, :3].T + T_ref_w[:3, 3]
+        got = p_k @ T[:3, :3].T + T[:3, 3]
+        disp[str(idx)] = float(np.linalg.norm(got - true, axis=1).mean() * 1e3)
+    return {"kept": len(est), "displacement_mm": disp, "worst_mm": max(disp.values()) if disp else 0.0}
+
+
+def score_member(member: str, gt: dict, m: dict | None, *, note: str = "") -> MemberScore:
+    """Score one measurements.json (None: the command failed) against its ground truth."""
+    if m is None:
+        s = MemberScore(member, "failed", note=note)
+        for k in KEYS:
+            s.numbers[k] = {"error": None, "tol": tolerance(k, gt), "within": False, "ok": False, "covered": False,
+                            "judged": True}
+        return s
+    q = m.get("quality") or {}
+    status = q.get("status", "?")
+    by = q.get("by_measure") or {}
+    limit = ((m.get("depth_detection") or {}).get("limit_mm")) or 1.0
+    s = MemberScore(member, status, note=note or "; ".join(q.get("reasons", []))[:300])
+    for k in KEYS:
+        tol = tolerance(k, gt)
+        judged = not (k in DEPTH_JUDGED and gt["max_depth_mm"] <= limit)
+        v, g = m.get(k), gt.get(k)
+        sig = (m.get("uncertainty") or {}).get(k)
+        ok = status != "rejected" and (by.get(k, {}).get("status", status) == "ok")
+        if v is None:
+            s.numbers[k] = {"error": None, "tol": tol, "within": False, "ok": False, "covered": False,
+                            "judged": judged, "sigma": sig}
+            continue
+        err = float(v) - float(g)
+        s.numbers[k] = {"error": err, "rel_error": None if not g else 100.0 * err / g, "tol": tol,
+                        "within": bool(abs(err) <= tol), "ok": bool(ok), "sigma": sig,
+                        "covered": bool(sig is not None and abs(err) <= 2.0 * float(sig)), "judged": judged}
+    return s
+
+
+def summarise(scores: Sequence[MemberScore]) -> dict:
+    """Per number: median / 95th-percentile |error|, shares ok, ok-but-outside, within-but-not-ok, 2σ coverage."""
+    rows = {}
+    tot = {"numbers": 0, "ok_outside": 0, "within": 0, "within_ok": 0, "covered": 0, "measured": 0}
+    for k in KEYS:
+        cells = [s.numbers[k] for s in scores if s.numbers[k].get("judged", True)]
+        n = len(cells)
+        errs = [abs(c["rel_error"] if k in RELATIVE and c.get("rel_error") is not None else c["error"])
+                for c in cells if c.get("error") is not None]
+        ok = sum(c["ok"] for c in cells)
+        ok_out = sum(c["ok"] and not c["within"] for c in cells)
+        within = sum(c["within"] for c in cells)
+        within_not_ok = sum(c["within"] and not c["ok"] for c in cells)
+        measured = [c for c in cells if c.get("error") is not None]
+        covered = sum(c["covered"] for c in measured)
+        rows[k] = {"n": n, "unit": "%" if k in RELATIVE else "mm",
+                   "median_abs_error": float(np.median(errs)) if errs else None,
+                   "p95_abs_error": float(np.percentile(errs, 95)) if errs else None,
+                   "within": within / n if n else None, "ok": ok / n if n else None,
+                   "ok_outside": ok_out / n if n else None, "ok_outside_count": ok_out,
+                   "within_not_ok": within_not_ok / n if n else None,
+                   "ok_of_within": (within - within_not_ok) / within if within else None,
+                   "coverage_2sigma": covered / len(measured) if measured else None}
+        tot["numbers"] += n
+        tot["ok_outside"] += ok_out
+        tot["within"] += within
+        tot["within_ok"] += within - within_not_ok
+        tot["covered"] += covered
+        tot["measured"] += len(measured)
+    kf = [s.keyframes for s in scores if s.keyframes]
+    worst = [k["worst_mm"] for k in kf]
+    overall = {"members": len(scores), "numbers": tot["numbers"],
+               "ok_outside": tot["ok_outside"] / tot["numbers"] if tot["numbers"] else None,
+               "ok_outside_count": tot["ok_outside"],
+               "ok_of_within": tot["within_ok"] / tot["within"] if tot["within"] else None,
+               "coverage_2sigma": tot["covered"] / tot["measured"] if tot["measured"] else None,
+               "status": {st: sum(1 for s in scores if s.status == st) for st in sorted({s.status for s in scores})},
+               "keyframes": None if not kf else {
+                   "members": len(kf), "worst_median_mm": float(np.median(worst)),
+                   "worst_p95_mm": float(np.percentile(worst, 95)), "worst_max_mm": float(np.max(worst)),
+                   "share_worst_le_0.3mm": float(np.mean(np.array(worst) <= 0.3)),
+                   "kept_ge_3": float(np.mean([k["kept"] >= 3 for k in kf]))}}
+    return {"keys": rows, "overall": overall}
+
+
+def _pct(x) -> str:
+    return "—" if x is None else f"{100 * x:.0f} %"
+
+
+def _num(x, unit) -> str:
+    return "—" if x is None else (f"{x:.1f} %" if unit == "%" else f"{x:.2f} mm")
+
+
+def format_table(summary: dict, *, title: str = "") -> str:
+    lines = [title] if title else []
+    lines += ["| number | n | median \\|err\\| | p95 \\|err\\| | within tol | ok | ok but outside | within but not ok "
+              "| ok of within | 2σ coverage |", "|---|---|---|---|---|---|---|---|---|---|"]
+    for k, r in summary["keys"].items():
+        lines.append(f"| {k} | {r['n']} | {_num(r['median_abs_error'], r['unit'])} | "
+                     f"{_num(r['p95_abs_error'], r['unit'])} | {_pct(r['within'])} | {_pct(r['ok'])} | "
+                     f"{_pct(r['ok_outside'])} ({r['ok_outside_count']}) | {_pct(r['within_not_ok'])} | "
+                     f"{_pct(r['ok_of_within'])} | {_pct(r['coverage_2sigma'])} |")
+    o = summary["overall"]
+    lines.append("")
+    lines.append(f"overall: {o['members']} members, {o['numbers']} numbers judged; ok but outside tolerance "
+                 f"{o['ok_outside_count']} ({_pct(o['ok_outside'])}); ok of the numbers within tolerance "
+                 f"{_pct(o['ok_of_within'])}; 2σ coverage {_pct(o['coverage_2sigma'])}; status "
+                 + ", ".join(f"{k} {v}" for k, v in o["status"].items()))
+    kf = o.get("keyframes")
+    if kf:
+        lines.append(f"kept keyframes: worst per member median {kf['worst_median_mm']:.2f} mm, p95 "
+                     f"{kf['worst_p95_mm']:.2f} mm, max {kf['worst_max_mm']:.2f} mm; worst ≤ 0.3 mm on "
+                     f"{_pct(kf['share_worst_le_0.3mm'])}; ≥ 3 keyframes kept on {_pct(kf['kept_ge_3'])}")
+    return "\n".join(lines)
+
+
+def ensure_member(cache: Path, seed: int, frames: int, markers: bool = True) -> Path:
+    """The member's phantom folder in ``cache`` (rendered on first use)."""
+    from ..phantom.family import write_member
+
+    d = Path(cache) / f"family-{int(seed)}-f{int(frames)}"
+    if (d / "gt" / "family.json").is_file():
+        return d
+    tmp = d.with_name(d.name + ".tmp")
+    write_member(tmp, int(seed), frames=frames, markers=markers)
+    tmp.rename(d)
+    return d
+
+
+def _measure(member_dir: Path, out: Path, masks: str, timeout_s: float) -> tuple[dict | None, float, str]:
+    import resource
+
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    args = [sys.executable, "-m", "woundview", "measure", str(member_dir), "--out", str(out)]
+    if masks == "gt":
+        args += ["--masks", str(member_dir / "gt" / "masks")]
+    try:
+        r = subprocess.run(args, capture_output=True, text=True, timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        return None, float("nan"), f"timed out after {timeout_s:.0f} s"
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    f = out / "measurements.json"
+    if not f.is_file():
+        errs = [ln for ln in r.stderr.splitlines() if ln.startswith("error:")]
+        return None, cpu, errs[-1] if errs else (r.stderr.strip().splitlines() or ["failed"])[-1]
+    return json.loads(f.read_text()), cpu, ""
+
+
+def run_family_bench(seeds: Sequence[int], *, frames: int = 40, masks: str = "gt", cache: str | Path,
+                     workdir: str | Path, reuse: bool = False, named: Sequence[str] = (), timeout_s: float = 900,
+                     progress: ProgressFn | None = None) -> tuple[list[MemberScore], dict[str, MemberScore]]:
+    """Measure and score each seed (and each named preset, reported apart) → (scores, named scores)."""
+    from ..phantom.output import write_phantom
+
+    cache, workdir = Path(cache), Path(workdir)
+    cache.mkdir(parents=True, exist_ok=True)
+    workdir.mkdir(parents=True, exist_ok=True)
+    scores: list[MemberScore] = []
+    jobs = [("seed", s) for s in seeds] + [("named", n) for n in named]
+    named_scores: dict[str, MemberScore] = {}
+    for i, (kind, x) in enumerate(jobs):
+        if kind == "seed":
+            name = f"family-{int(x)}"
+            if progress:
+                progress(f"{name}: rendering", i / len(jobs))
+            d = ensure_member(cache, int(x), frames)
+        else:
+            name = str(x)
+            d = cache / f"{name}-f{frames}"
+            if not (d / "gt" / "measurements.json").is_file():
+                write_phantom(d, preset=name, frames=frames)
+        gt = json.loads((d / "gt" / "measurements.json").read_text())
+        out = workdir / f"{name}-f{frames}-{masks}"
+        if progress:
+            progress(f"{name}: measuring", (i + 0.5) / len(jobs))
+        if reuse and (out / "measurements.json").is_file():
+            m, cpu, note = json.loads((out / "measurements.json").read_text()), float("nan"), ""
+        else:
+            m, cpu, note = _measure(d, out, masks, timeout_s)
+        s = score_member(name, gt, m, note=note)
+        s.cpu_s = cpu
+        fam = d / "gt" / "family.json"
+        if fam.is_file():
+            p = json.loads(fam.read_text())
+            s.params = {k: p.get(k) for k in ("wall", "long_axis_mm", "aspect", "depth_mm", "skin", "limb_radius_mm",
+                                              "sweep", "jitter", "skin_tone")}
+            s.params["second_bed"] = p.get("second_bed") is not None
+        if m is not None:
+            try:
+                s.keyframes = keyframe_displacements(d, out, m.get("reference_frame"))
+            except Exception as exc:  # noqa: BLE001 — a missing file must not lose the member's numbers
+                log.warning("%s: keyframe displacement not scored (%s)", name, exc)
+        if kind == "seed":
+            scores.append(s)
+        else:
+            named_scores[name] = s
+        log.info("%s: %s", name, s.status)
+    if progress:
+        progress("done", 1.0)
+    return scores, named_scores
+
+
+def default_cache() -> Path:
+    return Path(os.environ.get("WOUNDVIEW_BENCH_CACHE", Path.home() / ".cache" / "woundview" / "bench-family"))
+
+
+def member_lines(scores: Sequence[MemberScore]) -> str:
+    """One line per member: status, the numbers ok but outside tolerance, and the worst keyframe."""
+    out = ["| member | status | ok but outside | not ok but within | worst keyframe |", "|---|---|---|---|---|"]
+    for s in scores:
+        bad = [k for k, c in s.numbers.items() if c.get("judged", True) and c["ok"] and not c["within"]]
+        wno = [k for k, c in s.numbers.items() if c.get("judged", True) and c["within"] and not c["ok"]]
+        kf = s.keyframes.get("worst_mm") if s.keyframes else None
+        out.append(f"| {s.member} | {s.status} | {', '.join(bad) or '—'} | {len(wno)} | "
+                   f"{'—' if kf is None else f'{kf:.2f} mm'} |")
+    return "\n".join(out)
+
+
+def now() -> float:
+    return time.time()

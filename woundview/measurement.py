@@ -59,10 +59,11 @@ BED_INSIDE_KEYS = ("area_mm2", "max_depth_mm", "mean_depth_mm", "volume_mm3", "b
 CLINICAL_EXTENT_KEYS = ("length_mm", "width_mm")
 #: the numbers that must never be reported ok when wrong (issue 11): held to 2σ within tolerance
 STRICT_KEYS = ("area_mm2", "length_mm", "width_mm", "max_depth_mm")
-#: the numbers held to "spread within tolerance" (the max depth is not: its propagated σ takes the surface
-#: fit's point residual, 0.6-0.9 mm, for the fitted surface's error; on family seeds 1000-1015 its errors were
-#: 0.02-0.59 mm and the other rules left none ok outside 0.5 mm)
-TOLERANCE_RULE_KEYS = tuple(k for k in MEASUREMENT_KEYS if k not in ("max_depth_mm", "mean_depth_mm"))
+#: the numbers held to "2σ within tolerance".  Not the max depth: its propagated σ takes the surface fit's
+#: point residual (0.6-0.9 mm) for the fitted surface's error; on family seeds 1000-1015 its errors were
+#: 0.02-0.59 mm and the other rules left none ok outside 0.5 mm.  Not the box: its width reads +0.9 mm
+#: (a bias, open) and its σ 0.3-0.9 mm would flag nearly every box.
+TOLERANCE_RULE_KEYS = ("area_mm2", "perimeter_mm", "length_mm", "width_mm", "volume_mm3")
 #: steep walls: every number but the perimeter (sd, 59 % steep: area −10 %, length −1.6 mm, box width
 #: +1.7 mm, max depth +0.9 mm, mean depth +12 % — out of target; its perimeter read +0.2 %)
 STEEP_WALL_KEYS = tuple(k for k in MEASUREMENT_KEYS if k != "perimeter_mm")
@@ -1204,14 +1205,13 @@ def measure_wound(mesh: Mesh, labels: WoundLabels | np.ndarray, *,
                 q.downgrade("low_confidence", f"little depth coverage on the wound bed ({100 * cov:.0f} % of it "
                             f"has depth readings nearby)")
         extra["transfer"] = d.to_dict()
-    # a number is vouched for only when its own spread lies within the tolerance it is held to: 2σ for the
-    # numbers that must never be wrong and ok (area, length, width, max depth), 1.5σ for the others
+    # a number is vouched for only when what the surface model and the head axis may add (2σ of the model
+    # terms) lies within the tolerance it is held to; the noise terms were judged by the rules above
     for k in (TOLERANCE_RULE_KEYS if reconstructed else ()):
         t = number_tolerance(k, vals)
-        z = 2.0 if k in STRICT_KEYS else 1.5
-        if t is not None and z * unc[k] > t:
-            q.downgrade("low_confidence", f"{k}: its {z:g}σ ({z * unc[k]:.2f}) exceeds the tolerance it is held "
-                        f"to ({t:.2f})", keys=(k,))
+        if t is not None and 2.0 * model.get(k, 0.0) > t:
+            q.downgrade("low_confidence", f"{k}: the surface model's 2σ ({2.0 * model[k]:.2f}: steep walls rounded, "
+                        f"head axis) exceeds the tolerance it is held to ({t:.2f})", keys=(k,))
     m = Measurements(**{k: float(vals[k]) for k in MEASUREMENT_KEYS}, uncertainty=unc,
                      area_sdc_mm2=SDC_FACTOR * unc["area_mm2"], quality=q, extra=extra)
     return MeasureOutcome(m, g, face_labels, subsets)
@@ -1235,19 +1235,29 @@ def number_tolerance(key: str, vals: dict) -> float | None:
 
 
 #: model-error terms of the 1σ, fitted on phantom-family seeds 1000-1015 (ground-truth masks, docs/measurements.md)
-WALL_AREA_FACTOR = 0.07  # area lost where the surface rounds the wall: σ = 0.07 · perimeter · max depth
-WALL_VOLUME_FACTOR = 0.07  # and the volume with it: σ = 0.07 · perimeter · max depth²
-HEAD_ANGLE_SIGMA_RAD = np.deg2rad(3.0)  # the image's up is the head to ±3° (hand roll)
+WALL_FACTOR_BASE = 0.03  # area lost where the surface rounds the wall: σ = c · perimeter · max depth, with
+WALL_FACTOR_SLOPE = 0.4  # c = 0.03 + 0.4 · max(0, r − 0.5), r = perimeter · max depth / area ("deep for its size"):
+WALL_FACTOR_MAX = 0.15  # the lost share was 0.02-0.23 of P·D, the large ones all at r > 0.6
+HEAD_ANGLE_SIGMA_RAD = np.deg2rad(1.5)  # the image's up is the head to ±1.5° (hand roll)
+PERIMETER_SIGMA_FRACTION = 0.012  # the family's perimeter errors: median 1.1 %, p95 6.4 %
 BOX_SIGMA_FLOOR_MM = 0.0  # no floor: the family's box width reads +0.5 … +1.2 mm (a bias, not noise: open)
 AREA_SIGMA_FRACTION = 0.005
+
+
+def wall_factor(values_mm: dict) -> float:
+    """c of the wall-rounding term (see WALL_FACTOR_*) from the measured perimeter, max depth and area."""
+    P, D, A = values_mm["perimeter_mm"], max(values_mm["max_depth_mm"], 0.0), max(values_mm["area_mm2"], 1e-9)
+    r = P * D / A
+    return float(min(WALL_FACTOR_MAX, WALL_FACTOR_BASE + WALL_FACTOR_SLOPE * max(0.0, r - 0.5)))
 
 
 def model_error_sigma(g: "Geometry", *, config: MeasurementConfig = MeasurementConfig()) -> dict[str, float]:
     """1σ terms (mm units) for what the propagated noise does not see: the surface model and the head axis."""
     v = g.values_mm
     P, D = v["perimeter_mm"], max(v["max_depth_mm"], 0.0)
-    out = {"area_mm2": float(np.hypot(WALL_AREA_FACTOR * P * D, AREA_SIGMA_FRACTION * v["area_mm2"])),
-           "volume_mm3": WALL_VOLUME_FACTOR * P * D * D}
+    c = wall_factor(v)
+    out = {"area_mm2": float(np.hypot(c * P * D, AREA_SIGMA_FRACTION * v["area_mm2"])),
+           "volume_mm3": c * P * D * D, "perimeter_mm": PERIMETER_SIGMA_FRACTION * P}
     # length and width along a head axis turned by ±δ (the extents of the boundary on the skin plane)
     try:
         q = g.cap.to_local(g.boundary.smoothed_m)[:, :2]

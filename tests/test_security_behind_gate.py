@@ -218,6 +218,24 @@ def test_forged_handle_fields_and_presses_of_disabled_controls_are_ignored(app):
         nurse.press("Capture")
         assert nurse.pump(15, until=lambda _: c.stage != "live")
     _back_to_live(app)
+    # back in the live view the last result's surface is hidden: a forged tap on it corrects nothing
+    import viser._messages as m
+    from woundview.ui.app import R_WORLD_CAMERA
+
+    from _ui_standins import PLANE_Z_M
+
+    assert c.result is not None and c.stage == "live"
+    n = len(c.versions)
+    with operator(app) as attacker:
+        attacker.press("Tap the surface to", value="Remove region")
+        assert attacker.pump(5.0, until=lambda _: op_view.tap_mode == "remove")
+        attacker.send(m.SceneNodeClickMessage(name="/world/result/mesh", instance_index=None, ray_origin=(0, 0, 0),
+                                              ray_direction=tuple(R_WORLD_CAMERA @ [0, 0, PLANE_Z_M]),
+                                              screen_pos=(0.5, 0.5), modifier=None))
+        attacker.pump(1.5)
+        attacker.press("Tap the surface to", value="Look")
+        attacker.pump(0.5)
+    assert len(c.versions) == n
 
 
 # -- 7. uploads ------------------------------------------------------------------------------------------------
@@ -333,17 +351,18 @@ def test_half_open_connections_are_capped_per_address(bare):
             socks.append(s)
         limits = gs._pending.limits
         t_end = time.monotonic() + 5
-        while limits.refused < 32 and time.monotonic() < t_end:
+        while limits.refused < 32 and time.monotonic() < t_end:  # (in the accept loop, a turn at a time)
             time.sleep(0.05)
         closed = refused_at_connect
         for s in socks:
+            s.setblocking(False)
             try:
-                closed += s.recv(1, socket.MSG_DONTWAIT) == b""
+                closed += s.recv(1) == b""
             except ConnectionResetError:
                 closed += 1
             except (BlockingIOError, TimeoutError):
                 pass
-        assert closed >= 32 and gs._pending.limits.pending("127.0.0.2") <= 8
+        assert closed >= 32 and gs._pending.limits.pending("127.0.0.2") <= 8, (closed, limits.refused)
         assert http_get(gs.port, "/", {"Cookie": cookie})[0] == 200  # others still get in
         assert _ws_status(gs.port, cookie) == 101
     finally:
@@ -396,3 +415,40 @@ def test_debug_logging_writes_no_code_cookie_or_pin(app):
     assert "k=<redacted>" in text and "Cookie: <redacted>" in text  # written at DEBUG, redacted
     assert code not in text and cookie.split("=", 1)[1] not in text
     assert "2468" not in text
+
+
+# -- minor: what decides what a save makes current is audited ---------------------------------------------------
+def test_finish_sweep_back_to_live_and_the_shown_version_are_audited(tmp_path):
+    import viser
+
+    from types import SimpleNamespace
+
+    from woundview.ui.app import View
+    from woundview.ui.controller import AppController, CaptureConfig
+    from woundview.ui.records import AppRecords
+
+    records = AppRecords.open(tmp_path / "data")
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    try:
+        c = AppController(measure=standin_measure, view=standin_view, remeasure=standin_remeasure,
+                          load=standin_load, data_dir=tmp_path / "data", intrinsics=K, replay=False,
+                          capture=CaptureConfig(max_frames=50), background=lambda fn: fn(), records=records)
+        v = View(server, c, operator=True, about_html="")
+        ev = SimpleNamespace(client=None, client_id=7)
+        assert c.start_capture("t").ok
+        for i in range(12):
+            c.on_frame(synthetic_frame(i))
+        v._on_finish(ev)
+        assert c.stage == "result", c.message
+        assert c.correct_at_pixel(0, int(K.cx), int(K.cy), "remove").ok  # a second version
+        v.version_dd.value = v.version_dd.options[0]  # the operator picks version 1
+        v._on_version(SimpleNamespace(client=object(), client_id=7))
+        v._on_live(ev)
+        rows = records.store.audit_entries()
+        acts = [r["action"] for r in rows]
+        assert "capture_finish" in acts and "back_to_live" in acts
+        (shown,) = [r for r in rows if r["action"] == "show_version"]
+        assert shown["detail"] == {"version": 1} and shown["actor"] == "operator link (client 7)"
+    finally:
+        server.stop()
+        records.close()

@@ -19,6 +19,7 @@ thread (``meshing._one_blas_thread``).
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import logging
 import os
@@ -26,7 +27,7 @@ import sys
 
 log = logging.getLogger(__name__)
 
-__all__ = ["pin_allocation", "MMAP_THRESHOLD_BYTES", "blind_left_border"]
+__all__ = ["pin_allocation", "relaxed_allocation", "MMAP_THRESHOLD_BYTES", "blind_left_border"]
 
 #: buffers at least this large are mmapped (page-aligned); the pyramid's smallest level (160x120 float) is 75 kB
 MMAP_THRESHOLD_BYTES = 64 * 1024
@@ -55,6 +56,26 @@ def pin_allocation() -> bool:
         return False
     _done = ok
     return ok
+
+
+@contextlib.contextmanager
+def relaxed_allocation(threshold_bytes: int = 32 * 2**20):
+    """Inside, buffers below ``threshold_bytes`` come from the heap again (the pin is restored after).
+
+    For work whose results do not depend on buffer alignment but which allocates and frees many
+    mid-sized buffers: with every buffer over 64 kB mmapped, each one is fresh zeroed pages.  Measured on
+    a 300-iteration DiGS fit (torch, one thread): 56 s CPU (30 s of it system time, 10.9 M page faults)
+    pinned against 19 s relaxed, the same mesh to the last bit.
+    """
+    if not _done:
+        yield
+        return
+    libc = ctypes.CDLL("libc.so.6")
+    libc.mallopt(_M_MMAP_THRESHOLD, int(threshold_bytes))
+    try:
+        yield
+    finally:
+        libc.mallopt(_M_MMAP_THRESHOLD, int(os.environ.get("WOUNDVIEW_MMAP_THRESHOLD", MMAP_THRESHOLD_BYTES)))
 
 
 def blind_left_border(depth_m, levels: int, columns_per_level: int = int(os.environ.get("WOUNDVIEW_BLIND", "4"))):

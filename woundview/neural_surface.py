@@ -25,6 +25,7 @@ torch is imported only when a fit runs: ``import woundview`` and every other mes
 
 from __future__ import annotations
 
+import contextlib
 import importlib.util
 import logging
 import math
@@ -384,6 +385,7 @@ def mesh_digs(P: np.ndarray, C: np.ndarray, camera_m: np.ndarray, opts: DiGSOpti
     require_neural()
     import torch
 
+    from .determinism import relaxed_allocation
     from .meshing import MeshResult, _colours_from_nearest, _orient_towards
     from .types import Mesh
 
@@ -393,6 +395,8 @@ def mesh_digs(P: np.ndarray, C: np.ndarray, camera_m: np.ndarray, opts: DiGSOpti
     threads, deterministic = torch.get_num_threads(), torch.are_deterministic_algorithms_enabled()
     torch.set_num_threads(opts.threads)
     torch.use_deterministic_algorithms(True)
+    held = contextlib.ExitStack()  # the fit's results do not depend on buffer alignment; its speed does (3x)
+    held.enter_context(relaxed_allocation())
     try:
         torch.manual_seed(opts.seed)
         net, first, last = _fit(torch, U, frame, opts, progress)
@@ -410,6 +414,7 @@ def mesh_digs(P: np.ndarray, C: np.ndarray, camera_m: np.ndarray, opts: DiGSOpti
                                       f"surface (limit {1000 * opts.max_residual_m:.1f} mm)")
         V, F = _extract(torch, net, P, frame, opts)
     finally:
+        held.close()
         torch.set_num_threads(threads)
         torch.use_deterministic_algorithms(deterministic)
     V, F = _trim(V, F, P, frame, opts)

@@ -45,19 +45,9 @@ STRICT = ("area_mm2", "length_mm", "width_mm", "max_depth_mm")
 
 def tolerance(key: str, gt: dict) -> float | None:
     """The issue's tolerance of ``key`` in its own unit (mm, mm², mm³), from the ground truth."""
-    if key == "area_mm2":
-        return max(0.02 * gt["area_mm2"], 0.25 * gt["perimeter_mm"])
-    if key == "perimeter_mm":
-        return 0.03 * gt["perimeter_mm"]
-    if key in ("length_mm", "width_mm"):
-        return 1.5
-    if key == "max_depth_mm":
-        return 0.5
-    if key == "volume_mm3":
-        return max(0.05 * gt["volume_mm3"], 0.1 * gt["area_mm2"])
-    if key.startswith("box_"):
-        return 1.0
-    return None
+    from ..measurement import number_tolerance  # the same rule the verdicts hold a number to
+
+    return number_tolerance(key, gt)
 
 
 @dataclass

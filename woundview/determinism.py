@@ -29,8 +29,10 @@ log = logging.getLogger(__name__)
 
 __all__ = ["pin_allocation", "relaxed_allocation", "MMAP_THRESHOLD_BYTES", "blind_left_border"]
 
-#: buffers at least this large are mmapped (page-aligned); the pyramid's smallest level (160x120 float) is 75 kB
-MMAP_THRESHOLD_BYTES = 64 * 1024
+#: buffers at least this large are mmapped (page-aligned).  At 64 kB the quarter-resolution tracking's pyramid
+#: levels (80x60 float: 19 kB) still came from the heap: tests/test_reconstruct.py failed its in-process
+#: determinism test in 2 of 8 runs (poses 3e-6 apart); at 4 kB it passed 8 of 8
+MMAP_THRESHOLD_BYTES = 4 * 1024
 _M_MMAP_THRESHOLD = -3  # glibc's mallopt parameter number
 _done = False
 
@@ -63,7 +65,7 @@ def relaxed_allocation(threshold_bytes: int = 32 * 2**20):
     """Inside, buffers below ``threshold_bytes`` come from the heap again (the pin is restored after).
 
     For work whose results do not depend on buffer alignment but which allocates and frees many
-    mid-sized buffers: with every buffer over 64 kB mmapped, each one is fresh zeroed pages.  Measured on
+    mid-sized buffers: with every buffer over a few kB mmapped, each one is fresh zeroed pages.  Measured on
     a 300-iteration DiGS fit (torch, one thread): 56 s CPU (30 s of it system time, 10.9 M page faults)
     pinned against 19 s relaxed, the same mesh to the last bit.
     """

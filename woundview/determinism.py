@@ -40,7 +40,8 @@ _done = False
 def pin_allocation() -> bool:
     """Fix glibc's mmap threshold once per process (True when it is set; a no-op off glibc).
 
-    ``WOUNDVIEW_MALLOC_PINNED=0`` leaves malloc alone (results may then differ in the last bits).
+    ``WOUNDVIEW_MALLOC_PINNED=0`` leaves malloc alone (results may then differ in the last bits);
+    ``WOUNDVIEW_MMAP_THRESHOLD=BYTES`` sets another threshold (how the 4 kB choice was measured).
     """
     global _done
     if _done:
@@ -51,8 +52,6 @@ def pin_allocation() -> bool:
         libc = ctypes.CDLL("libc.so.6")
         ok = bool(libc.mallopt(_M_MMAP_THRESHOLD, int(os.environ.get("WOUNDVIEW_MMAP_THRESHOLD",
                                                                      MMAP_THRESHOLD_BYTES))))
-        if os.environ.get("WOUNDVIEW_PERTURB"):
-            ok = ok and bool(libc.mallopt(-6, int(os.environ["WOUNDVIEW_PERTURB"])))
     except (OSError, AttributeError):  # not glibc
         log.debug("mallopt unavailable: allocation alignment not pinned")
         return False
@@ -80,7 +79,7 @@ def relaxed_allocation(threshold_bytes: int = 32 * 2**20):
         libc.mallopt(_M_MMAP_THRESHOLD, int(os.environ.get("WOUNDVIEW_MMAP_THRESHOLD", MMAP_THRESHOLD_BYTES)))
 
 
-def blind_left_border(depth_m, levels: int, columns_per_level: int = int(os.environ.get("WOUNDVIEW_BLIND", "4"))):
+def blind_left_border(depth_m, levels: int, columns_per_level: int = 4):
     """A copy of ``depth_m`` with its leftmost columns invalid (0), wide enough for every pyramid level."""
     import numpy as np
 

@@ -59,11 +59,14 @@ BED_INSIDE_KEYS = ("area_mm2", "max_depth_mm", "mean_depth_mm", "volume_mm3", "b
 CLINICAL_EXTENT_KEYS = ("length_mm", "width_mm")
 #: the numbers that must never be reported ok when wrong (issue 11): held to 2σ within tolerance
 STRICT_KEYS = ("area_mm2", "length_mm", "width_mm", "max_depth_mm")
-#: the numbers held to "2σ within tolerance".  Not the max depth: its propagated σ takes the surface fit's
-#: point residual (0.6-0.9 mm) for the fitted surface's error; on family seeds 1000-1015 its errors were
-#: 0.02-0.59 mm and the other rules left none ok outside 0.5 mm.  Not the box: its width reads +0.9 mm
-#: (a bias, open) and its σ 0.3-0.9 mm would flag nearly every box.
-TOLERANCE_RULE_KEYS = ("area_mm2", "perimeter_mm", "length_mm", "width_mm", "volume_mm3")
+#: the numbers held to "2σ within tolerance".  The max depth since its σ is its own (max_depth_sigma, the
+#: smoothed max depth: family tuning seeds 1000-1015, docs/measurements.md).  Not the box: its width reads
+#: +0.4 mm (a bias left after box_points) and its σ would flag most boxes.
+TOLERANCE_RULE_KEYS = ("area_mm2", "perimeter_mm", "length_mm", "width_mm", "volume_mm3", "max_depth_mm")
+#: of these, the ones held to their whole 1σ (not only the model terms): the max depth, whose σ is the
+#: cap's level and the floor's roughness (max_depth_sigma), and the perimeter, whose propagated term is
+#: what grows on a small wound (tuning seeds: the two perimeters ok outside 3 % were the 45 mm ones)
+WHOLE_SIGMA_RULE_KEYS = ("max_depth_mm", "perimeter_mm")
 #: steep walls: every number but the perimeter (sd, 59 % steep: area −10 %, length −1.6 mm, box width
 #: +1.7 mm, max depth +0.9 mm, mean depth +12 % — out of target; its perimeter read +0.2 %)
 STEEP_WALL_KEYS = tuple(k for k in MEASUREMENT_KEYS if k != "perimeter_mm")
@@ -152,6 +155,10 @@ class MeasurementConfig:
     steep_wall_limit: float = 0.2  # steep walls over this fraction of the bed's area → low confidence
     depth_detection_z: float = 1.96  # max depth must exceed this many σ of its own noise at zero depth
     depth_false_detection: float = 0.05  # chance that noise alone lifts one of the bed's vertices over the limit
+    curvature_quartic: bool = True  # the degree-2 cap carries its curvature's 4th-order term (_quartic_terms)
+    box_on_outline: bool = True
+    max_depth_smoothing_m: float = 0.001  # the max depth of the depth field smoothed over this (robust_max_depth)
+    max_depth_floor_band_m: float = 0.0005  # the floor for its roughness: smoothed depth within this of the max  # the box of the vertices inside the outline + the outline on the cap (box_points)
 
     def __post_init__(self) -> None:
         if self.smoothing_polyorder < 1:
@@ -547,6 +554,7 @@ class SkinCap:
     ring_coverage: float  # fraction of 24 angular sectors around the wound holding ring points
     ring_gap_m: float = 0.0  # the ring used starts this far outside the boundary
     rim_offset_m: float | None = None  # median of the band just outside the rim off the farther ring's cap
+    curvature_quartic: bool = False  # a quadratic plus its curvature's own 4th-order term (see _quartic_terms)
 
     def to_local(self, p_m: np.ndarray) -> np.ndarray:
         return (np.asarray(p_m) - self.origin_m) @ self.axes.T
@@ -686,22 +694,59 @@ def _fit_cap_ring(ring: np.ndarray, origin, axes, scale: float, centre: np.ndarr
     for degree in sorted({min(2, max_degree), max_degree}):
         cap = SkinCap(origin, axes, np.zeros(len(_monomials(degree))), degree, scale, np.inf, len(ring), coverage)
         A = cap._design(ring[:, 0], ring[:, 1])
+        quartic = config.curvature_quartic and degree == 2
+        z4 = np.zeros(len(ring))
         w = np.ones(len(ring))
         coef = np.zeros(A.shape[1])
         for _ in range(8):  # Tukey biweight IRLS on a MAD scale
             Aw = A * w[:, None]
-            coef = np.linalg.lstsq(Aw.T @ A, Aw.T @ ring[:, 2], rcond=None)[0]
-            r = ring[:, 2] - A @ coef
+            coef = np.linalg.lstsq(Aw.T @ A, Aw.T @ (ring[:, 2] - z4), rcond=None)[0]
+            if quartic:  # the quadratic's own 4th-order term, refitted with the quadratic (fixed point)
+                z4 = _curvature_quartic(coef, scale, ring[:, 0], ring[:, 1])
+            r = ring[:, 2] - z4 - A @ coef
             sc = 1.4826 * np.median(np.abs(r - np.median(r))) + 1e-7
             c = 4.685 * sc
             w = np.where(np.abs(r) < c, (1 - (r / c) ** 2) ** 2, 0.0)
-        r = ring[:, 2] - A @ coef
+        r = ring[:, 2] - z4 - A @ coef
         inl = w > 0
         cap.coef = coef
+        if quartic:  # as a degree-4 polynomial: the quadratic plus its curvature's 4th-order term
+            cap = SkinCap(origin, axes, _with_curvature_quartic(coef, scale), 4, scale, np.inf, len(ring), coverage,
+                          curvature_quartic=True)
         cap.residual_rms_m = float(np.sqrt(np.mean(r[inl] ** 2))) if inl.any() else float("inf")
         if not np.isfinite(best.residual_rms_m) or cap.residual_rms_m < config.cap_degree_gain * best.residual_rms_m:
             best = cap
     return best
+
+
+def _quartic_terms(coef2: np.ndarray, scale: float) -> np.ndarray:
+    """Coefficients (scaled coordinates, monomials x⁴, x³y, x²y², xy³, y⁴) of the 4th-order term a surface of
+    the quadratic's curvature has: (pᵀHp)(pᵀH²p)/8, H the quadratic's Hessian (p = (x, y) from the frame's
+    origin).  Exact to 4th order for a cylinder or a sphere (z = −κs²/2 − κ³s⁴/8 along a principal direction
+    s, κ = −h), which is what a limb, a heel or a torso is locally."""
+    # degree-2 monomials in _monomials order: 1, x, y, x², xy, y² (scaled by ``scale``)
+    a20, a11, a02 = coef2[3], coef2[4], coef2[5]
+    H = np.array([[2 * a20, a11], [a11, 2 * a02]]) / scale ** 2
+    H2 = H @ H
+    A, B, C = H[0, 0], 2 * H[0, 1], H[1, 1]
+    D, E, F = H2[0, 0], 2 * H2[0, 1], H2[1, 1]
+    return np.array([A * D, A * E + B * D, A * F + B * E + C * D, B * F + C * E, C * F]) / 8.0 * scale ** 4
+
+
+def _curvature_quartic(coef2: np.ndarray, scale: float, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    t = _quartic_terms(coef2, scale)
+    xs, ys = x / scale, y / scale
+    return t[0] * xs ** 4 + t[1] * xs ** 3 * ys + t[2] * xs ** 2 * ys ** 2 + t[3] * xs * ys ** 3 + t[4] * ys ** 4
+
+
+def _with_curvature_quartic(coef2: np.ndarray, scale: float) -> np.ndarray:
+    """The degree-4 coefficient vector (_monomials(4) order) of the quadratic plus its curvature's quartic."""
+    out = np.zeros(len(_monomials(4)))
+    out[:6] = coef2  # _monomials(4) starts with _monomials(2)'s order: 1, x, y, x², xy, y²
+    m4 = _monomials(4)
+    for (i, j), t in zip([(4, 0), (3, 1), (2, 2), (1, 3), (0, 4)], _quartic_terms(coef2, scale)):
+        out[m4.index((i, j))] = t
+    return out
 
 
 # --------------------------------------------------------------------------- the measurements
@@ -723,6 +768,8 @@ class Geometry:
     negative_volume_mm3: float
     box_normals: np.ndarray | None = None  # the box search's best face normals (rescored for subsets)
     steep_fraction: float = 0.0  # fraction of the bed's area steeper than config.steep_wall_deg to the skin cap
+    deepest_vertex_m: float = 0.0  # the deepest bed vertex below the cap (the max depth before max_depth_smoothing_m)
+    floor_roughness_m: float = 0.0  # RMS of the bed's floor about its smoothed depth (see robust_max_depth)
 
 
 
@@ -840,6 +887,40 @@ def _box_search(points: np.ndarray, normals: np.ndarray | None = None) -> tuple[
     return np.sort(np.array([w, l, float(np.ptp(q[:, 2])) if q.shape[1] > 2 else 0.0]))[::-1], None
 
 
+def points_inside(p2: np.ndarray, poly: np.ndarray) -> np.ndarray:
+    """Which 2D points lie inside the closed polygon ``poly`` (even-odd crossing rule)."""
+    inside = np.zeros(len(p2), bool)
+    a, b = poly, np.roll(poly, -1, axis=0)
+    x, y = p2[:, 0], p2[:, 1]
+    for i in range(0, len(poly), 256):  # (points, edges) blocks
+        ax, ay, bx, by = (a[i:i + 256, 0], a[i:i + 256, 1], b[i:i + 256, 0], b[i:i + 256, 1])
+        cross = (ay[None] > y[:, None]) != (by[None] > y[:, None])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            xi = ax[None] + (y[:, None] - ay[None]) * (bx - ax)[None] / (by - ay)[None]
+        inside ^= (np.count_nonzero(cross & (x[:, None] < xi), axis=1) % 2).astype(bool)
+    return inside
+
+
+def box_points(cap: SkinCap, q: np.ndarray, boundary: Boundary, config: MeasurementConfig = MeasurementConfig()
+               ) -> np.ndarray:
+    """The points the minimum-volume box is taken of (reference camera frame): the bed's vertices inside its
+    outline and the outline itself on the skin cap.
+
+    The bed's faces are the wound faces (≥ 2 of 3 vertices labelled wound), so its vertex set reaches up to
+    one mesh edge past the wound's edge all round, and a box is decided by its extreme points: of all
+    vertices, the box width read +0.7 mm (family tuning seeds, docs/measurements.md).  The smoothed outline
+    (the twiced curve of the clinical length and width) is the wound's edge to a fraction of an edge; laid on
+    the skin cap it stands where the ground truth's outline does (skin level) instead of on the rim's
+    rounded dip.  ``q``: the bed's vertices in the cap's local frame.
+    """
+    if not config.box_on_outline or not np.isfinite(cap.residual_rms_m):
+        return cap.to_world(q)
+    ql = cap.to_local(boundary.sample(1024, extent=True))
+    foot = cap.depth_below(ql)[1]
+    keep = points_inside(q[:, :2], ql[:, :2])
+    return cap.to_world(np.vstack([q[keep], foot]))
+
+
 def _surface_extent(cap: SkinCap, pts_local: np.ndarray, axis: int) -> float:
     """Extent of the points along a local axis (0 = x, 1 = y), as arc length along the cap."""
     a = pts_local[:, axis]
@@ -906,9 +987,9 @@ def measure_geometry(mesh: Mesh, face_labels: np.ndarray, head: HeadDirection, *
     vids, bf = np.unique(bf_mesh, return_inverse=True)  # bf: the bed's faces in bed-vertex numbering
     bf = bf.reshape(-1, 3)
     V = mesh.vertices_m[vids]
-    ext, box_cands = _box_search(V, box_normals)
     # depth and volume (bed vertices only)
     q = cap.to_local(V)
+    ext, box_cands = _box_search(box_points(cap, q, boundary, config), box_normals)
     if np.isfinite(cap.residual_rms_m):
         depth_v = cap.depth_below(q)[0]
         hdiff = cap.height(q[:, 0], q[:, 1]) - q[:, 2]
@@ -934,6 +1015,9 @@ def measure_geometry(mesh: Mesh, face_labels: np.ndarray, head: HeadDirection, *
     length = _surface_extent(cap, pts, 0)
     width = _surface_extent(cap, pts, 1)
     e = np.linalg.norm(V[bf[:, [1, 2, 0]]] - V[bf], axis=2)
+    deepest = max(float(depth_v.max()), 0.0)
+    max_depth, rough = robust_max_depth(q[:, :2], depth_v, bf, bed_area, config.max_depth_smoothing_m,
+                                        config.max_depth_floor_band_m)
     vals = {
         "perimeter_mm": perimeter * 1e3,
         "area_mm2": float(areas[bed.faces].sum()) * 1e6,
@@ -942,7 +1026,7 @@ def measure_geometry(mesh: Mesh, face_labels: np.ndarray, head: HeadDirection, *
         "box_depth_mm": float(ext[2]) * 1e3,
         "length_mm": length * 1e3,
         "width_mm": width * 1e3,
-        "max_depth_mm": max(float(depth_v.max()), 0.0) * 1e3,
+        "max_depth_mm": max(max_depth, 0.0) * 1e3,
         "mean_depth_mm": max(mean_depth, 0.0) * 1e3,
         "volume_mm3": max(volume, 0.0) * 1e9,
     }
@@ -955,7 +1039,45 @@ def measure_geometry(mesh: Mesh, face_labels: np.ndarray, head: HeadDirection, *
     steep_fraction = float(bed_area[steep].sum() / max(bed_area.sum(), 1e-300))
     return Geometry(vals, bed, boundary, cap, head_norm, cap.axes[0].copy(), vids, float(e.min()),
                     float(np.median(e)), float(proj.sum()), float(-signed_vol[signed_vol < 0].sum()) * 1e9,
-                    box_cands, steep_fraction)
+                    box_cands, steep_fraction, deepest, rough)
+
+
+def robust_max_depth(xy: np.ndarray, depth: np.ndarray, faces: np.ndarray, face_area: np.ndarray, radius_m: float,
+                     band_m: float) -> tuple[float, float]:
+    """(max depth, floor roughness) of a bed: the deepest point of its depth field smoothed over ``radius_m``.
+
+    The deepest *vertex* is the extreme of the reconstructed surface's error over the whole floor: on the
+    family's tuning seeds (docs/measurements.md) it read +0.15 … +0.71 mm too deep, the worst on small,
+    rough floors.  Here each vertex's depth is the area-weighted Gaussian mean (σ = ``radius_m``, cut at 2σ)
+    of the depths around it on the skin plane (``xy``: the bed's vertices in the cap's frame), computed at
+    the vertices within 1 mm of the deepest, and the max depth is the largest of those.  The floor roughness
+    is the RMS of the raw depths about the depths smoothed over twice the radius, over the floor (smoothed
+    depth within ``band_m`` of the max): the scale of the floor's errors the smoothing cannot tell from its
+    shape (the 1σ, see :func:`max_depth_sigma`).  ``radius_m`` 0: the deepest vertex, roughness 0.
+    """
+    from scipy.spatial import cKDTree
+
+    if radius_m <= 0 or len(depth) < 4:
+        return float(depth.max()), 0.0
+    va = np.zeros(len(depth))
+    np.add.at(va, faces.reshape(-1), np.repeat(face_area / 3.0, 3))
+    cand = np.flatnonzero(depth >= depth.max() - max(0.001, band_m))
+    tree = cKDTree(xy)
+    nbrs = tree.query_ball_point(xy[cand], 4.0 * radius_m)
+    sm = np.empty(len(cand))
+    sm2 = np.empty(len(cand))
+    for i, (c, nb) in enumerate(zip(cand, nbrs)):
+        nb = np.asarray(nb, dtype=np.int64)
+        nb.sort()  # a fixed summation order (determinism)
+        r2 = np.sum((xy[nb] - xy[c]) ** 2, axis=1) / radius_m ** 2
+        w = np.where(r2 <= 4.0, np.exp(-0.5 * r2), 0.0) * va[nb]
+        w2 = np.exp(-0.125 * r2) * va[nb]
+        sm[i] = float(np.dot(w, depth[nb]) / max(w.sum(), 1e-300))
+        sm2[i] = float(np.dot(w2, depth[nb]) / max(w2.sum(), 1e-300))
+    best = float(sm.max())
+    floor = sm >= best - band_m
+    rough = float(np.sqrt(np.average((depth[cand][floor] - sm2[floor]) ** 2, weights=va[cand][floor] + 1e-300)))
+    return best, rough
 
 
 def propagated_uncertainty(g: Geometry, *, surface_sigma_m: float = 0.0) -> dict[str, float]:
@@ -987,11 +1109,34 @@ def propagated_uncertainty(g: Geometry, *, surface_sigma_m: float = 0.0) -> dict
         "box_depth_mm": np.sqrt(2 * ss ** 2 + sb ** 2) * 1e3,
         "length_mm": np.sqrt(2) * sb * 1e3,
         "width_mm": np.sqrt(2) * sb * 1e3,
-        "max_depth_mm": np.sqrt(ss ** 2 + s_cap ** 2) * 1e3,
+        "max_depth_mm": max_depth_sigma(g) * 1e3,
         "mean_depth_mm": s_mean * 1e3,
         "volume_mm3": np.sqrt((g.projected_area_m2 * s_mean) ** 2 + (sb * np.sqrt(P * w) * mean_depth) ** 2) * 1e9,
     }
     return {k: float(v) for k, v in out.items()}
+
+
+def max_depth_sigma0(g: "Geometry", surface_sigma_m: float) -> float:
+    """The deepest vertex's noise at zero depth, √(σ_s² + σ_cap²) (metres): the detection limit's σ₀."""
+    rms = g.cap.residual_rms_m if np.isfinite(g.cap.residual_rms_m) else 0.0
+    s_cap = rms / np.sqrt(max(g.cap.ring_points / 10.0, 1.0))
+    return float(np.sqrt(float(surface_sigma_m or 0.0) ** 2 + s_cap ** 2))
+
+
+def max_depth_sigma(g: "Geometry") -> float:
+    """1σ of the (smoothed) max depth, metres: √(σ_level² + σ_floor²).
+
+    * σ_level, the skin cap's level over the deepest point: the skin ring's residual RMS.  The cap is
+      extrapolated across the hole from the ring, so its level there is off by about the ring's own
+      roughness, not that over √(ring points) (the ring's errors are correlated over its whole width: the
+      mesh stands +0.04 … +0.14 mm high 2–6 mm outside the rim on the family's tuning seeds, and the cap's
+      level over the bed scattered −0.10 … +0.27 mm, RMS 0.14 mm, against a ring RMS of 0.06–0.25 mm);
+    * σ_floor, what the smoothing cannot tell from the floor's shape: the floor's roughness about the
+      smoothed depth measured at twice the smoothing radius (``robust_max_depth``): on the tuning seeds
+      the floors rougher than 0.15 mm were the small wounds whose deepest vertex read +0.4 … +0.7 mm.
+    """
+    rms = g.cap.residual_rms_m if np.isfinite(g.cap.residual_rms_m) else 0.0
+    return float(np.hypot(rms, g.floor_roughness_m))
 
 
 def depth_detection_limit(g: Geometry, max_depth_sigma0_m: float, *, config: MeasurementConfig = MeasurementConfig()
@@ -1139,9 +1284,11 @@ def measure_wound(mesh: Mesh, labels: WoundLabels | np.ndarray, *,
     extra["bed"] = {"rank": g.bed.rank, "faces": int(np.count_nonzero(g.bed.faces)),
                     "filled_holes": g.bed.filled_holes, "open_holes": g.bed.open_holes,
                     "boundary_loops": g.boundary.loops, "median_edge_mm": round(g.median_edge_m * 1e3, 4)}
-    extra["skin_cap"] = {"method": f"robust (Tukey) polynomial height field, degree {g.cap.degree}, over the "
+    deg = ("2 with its curvature's own 4th-order term" if g.cap.curvature_quartic else str(g.cap.degree))
+    extra["skin_cap"] = {"method": f"robust (Tukey) polynomial height field, degree {deg}, over the "
                          f"boundary's plane, fitted to the skin ring from {g.cap.ring_gap_m * 1e3:g} mm outside",
-                         "degree": g.cap.degree, "ring_gap_mm": round(g.cap.ring_gap_m * 1e3, 3),
+                         "degree": 2 if g.cap.curvature_quartic else g.cap.degree,
+                         "curvature_quartic": bool(g.cap.curvature_quartic), "ring_gap_mm": round(g.cap.ring_gap_m * 1e3, 3),
                          "rim_band_offset_mm": None if g.cap.rim_offset_m is None
                          else round(g.cap.rim_offset_m * 1e3, 4), "ring_points": g.cap.ring_points,
                          "ring_coverage": round(g.cap.ring_coverage, 3),
@@ -1149,8 +1296,8 @@ def measure_wound(mesh: Mesh, labels: WoundLabels | np.ndarray, *,
                          if np.isfinite(g.cap.residual_rms_m) else None,
                          "normal_camera": np.round(g.cap.axes[2], 6).tolist()}
     # depth detection: a max depth within the surface noise's reach is no depth (the flat phantom read 1.09 mm)
-    lim = depth_detection_limit(g, prop["max_depth_mm"] / 1e3, config=config)
-    md = vals["max_depth_mm"] / 1e3
+    lim = depth_detection_limit(g, max_depth_sigma0(g, sigma_s), config=config)
+    md = g.deepest_vertex_m  # the limit bounds the deepest vertex's noise (the smoothed max depth is lower)
     detected = not (lim["limit_m"] >= 1e-6 and md <= lim["limit_m"])  # a sub-micrometre limit: an exact surface
     extra["depth_detection"] = {"detected": detected, "limit_mm": round(lim["limit_m"] * 1e3, 4),
                                 "sigma_term_mm": round(lim["sigma_term_m"] * 1e3, 4),
@@ -1212,9 +1359,15 @@ def measure_wound(mesh: Mesh, labels: WoundLabels | np.ndarray, *,
     # terms) lies within the tolerance it is held to; the noise terms were judged by the rules above
     for k in (TOLERANCE_RULE_KEYS if reconstructed else ()):
         t = number_tolerance(k, vals)
-        if t is not None and 2.0 * model.get(k, 0.0) > t:
+        if t is None:
+            continue
+        if 2.0 * model.get(k, 0.0) > t:
             q.downgrade("low_confidence", f"{k}: the surface model's 2σ ({2.0 * model[k]:.2f}: steep walls rounded, "
                         f"head axis) exceeds the tolerance it is held to ({t:.2f})", keys=(k,))
+        elif k in WHOLE_SIGMA_RULE_KEYS and 2.0 * unc[k] > t:
+            q.downgrade("low_confidence", f"{k}: its 2σ ({2.0 * unc[k]:.2f}) exceeds the tolerance it is held to "
+                        f"({t:.2f})" + (" (the skin's level over the wound or the floor's roughness)"
+                                         if k == "max_depth_mm" else ""), keys=(k,))
     m = Measurements(**{k: float(vals[k]) for k in MEASUREMENT_KEYS}, uncertainty=unc,
                      area_sdc_mm2=SDC_FACTOR * unc["area_mm2"], quality=q, extra=extra)
     return MeasureOutcome(m, g, face_labels, subsets)

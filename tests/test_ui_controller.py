@@ -229,9 +229,11 @@ def test_decimated_cloud_respects_the_budget_and_backprojects_pixel_centres():
 def test_capture_hints():
     f = synthetic_frame(0)
     mask = disk_mask()
-    h = capture_hints(f.depth_m, f.color, mask)
+    # the stand-in plane lies nearer than the protocol's 40–50 cm (its small frames): limits around it
+    lim = HintLimits(near_m=PLANE_Z_M - 0.05, far_m=PLANE_Z_M + 0.05)
+    h = capture_hints(f.depth_m, f.color, mask, lim)
     assert h.all_ok and h.distance_m == pytest.approx(PLANE_Z_M)
-    near = capture_hints(f.depth_m * 0.5, f.color, mask)
+    near = capture_hints(f.depth_m * 0.5, f.color, mask, lim)
     assert not near.items[0].ok and "move back" in near.items[0].text
     import cv2
 

@@ -297,10 +297,14 @@ def test_a_flat_wounds_panel_marks_only_its_depth_numbers_with_the_reason(tmp_pa
     for keys in (("length_mm", "width_mm", "max_depth_mm"), ("box_length_mm", "box_width_mm", "box_depth_mm")):
         why = by_keys[keys]["why"]
         assert why == "⚠ D: Low confidence — no measurable depth [1]", why
-    # the overall verdict lists the reason in full, as reason 1
+    # the overall verdict lists the reason in plain words, as reason 1, and in full behind "Details"
+    from woundview.ui.words import plain_reason
+
     head = content.split("<table", 1)[0]
     assert "Quality: Low confidence" in head
-    assert f"<ol><li>{NO_DEPTH} <span class='scope'>— max depth, mean depth, volume, box D</span></li></ol>" in head
+    assert (f"<ol><li>{html_escape(plain_reason(NO_DEPTH))} <span class='scope'>— max depth, mean depth, volume, "
+            f"box D</span></li></ol>") in head
+    assert f"<li>{NO_DEPTH}</li>" in content.split("<summary>Details</summary>", 1)[1]
 
 
 EDGE = ("the segmentation model is unsure of the wound's edge: 16 % of the mask's area has a wound probability "
@@ -330,6 +334,8 @@ def test_reasons_of_most_numbers_are_said_once_and_their_rows_refer_to_them(tmp_
 
     with operator_view(tmp_path, measure=broad_measure) as v:
         content = v.measure_html.content
+    from woundview.ui.words import plain_reason
+
     q = broad_quality()
     assert q.reasons == [NO_DEPTH, EDGE, FIT] and q.status_of("max_depth_mm") == "low_confidence"
     assert EDGE not in q.reasons_of("max_depth_mm")  # the edge spares the max depth
@@ -337,9 +343,10 @@ def test_reasons_of_most_numbers_are_said_once_and_their_rows_refer_to_them(tmp_
     # each reason once, in the list above the table, with the numbers it lowered
     for reason, scope in ((NO_DEPTH, "max depth, mean depth, volume, box D"),
                           (EDGE, "every number but max depth"), (FIT, "every number")):
-        if reason != NO_DEPTH:  # no row repeats a broad reason's rule
+        if reason != NO_DEPTH:  # no row repeats a broad reason's rule (said once, in full, behind "Details")
             assert content.count(html_escape(reason.split(":")[0].split(" (")[0])) == 1, reason
-        assert f"<li>{html_escape(reason)} <span class='scope'>— {scope}</span></li>" in head, reason
+        assert f"<li>{html_escape(plain_reason(reason))} <span class='scope'>— {scope}</span></li>" in head, reason
+        assert f"<li>{html_escape(reason)}</li>" in content.split("<summary>Details</summary>", 1)[1], reason
     rows = panel_rows(content)
     assert {k for r in rows for k in r["keys"]} == set(q.by_measure)
     general = {EDGE: 2, FIT: 3}

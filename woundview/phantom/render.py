@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import InputError
+from ..protocol import WORKING_DISTANCE_M
 from ..types import CameraIntrinsics, Mesh, RGBDFrame
 from . import texture as tx
 from .shapes import PhantomSpec
@@ -77,7 +78,7 @@ def look_at(position: np.ndarray, target: np.ndarray, up_world: np.ndarray, roll
 
 
 def hand_held_arc(n: int, seed: int = 0, *, max_angle_deg: float = 30.0,
-                  distance_m: tuple[float, float] = (0.40, 0.50)) -> list[np.ndarray]:
+                  distance_m: tuple[float, float] = WORKING_DISTANCE_M) -> list[np.ndarray]:
     """``T_world_camera`` of ``n`` frames of a hand-held sweep over the wound at the world origin.
 
     The view direction follows a Lissajous figure (horizontal 1 cycle,

@@ -130,6 +130,8 @@ class AccessGate:
         self._clock = clock
         self._lock = threading.RLock()
         self._codes: dict[bytes, float] = {}  # sha256(code) → expiry time
+        #: codes no longer valid, kept so a refusal can say why: sha256(code) → "used" or "expired" (bounded)
+        self._spent: dict[bytes, str] = {}
         self._sessions: dict[bytes, Session] = {}  # sha256(session id) → session
         self._failures: dict[str, list[float]] = {}
         self._locked_until: dict[str, float] = {}
@@ -140,7 +142,7 @@ class AccessGate:
         code = secrets.token_urlsafe(24)
         with self._lock:
             now = self._clock()
-            self._codes = {h: exp for h, exp in self._codes.items() if exp > now}
+            self._prune_codes(now)
             self._codes[_h(code)] = now + (self.config.link_ttl_s if ttl_s is None else ttl_s)
         log.info("%s link issued (valid %.0f min)", self.role, (ttl_s or self.config.link_ttl_s) / 60)
         return code
@@ -150,19 +152,53 @@ class AccessGate:
             raise RuntimeError("the server address is not known yet (base_url unset)")
         return f"{self.base_url}/?k={self.issue_code(ttl_s)}"
 
+    #: spent codes remembered for the refusal's wording (a few hundred bytes each at most)
+    SPENT_KEPT = 1024
+
+    def _prune_codes(self, now: float) -> None:
+        for h, exp in list(self._codes.items()):
+            if exp <= now:
+                del self._codes[h]
+                self._spend(h, "expired")
+
+    def _spend(self, h: bytes, why: str) -> None:
+        self._spent[h] = why
+        while len(self._spent) > self.SPENT_KEPT:
+            del self._spent[next(iter(self._spent))]
+
     def _redeem(self, code: str) -> bool:
         """Consume ``code`` if it is pending and unexpired (constant-time comparison of hashes)."""
+        return self._redeem_why(code) is None
+
+    def _redeem_why(self, code: str) -> str | None:
+        """Consume ``code``; None when it was valid, else why not: "used", "expired" or "unknown"."""
         presented = _h(code)
         with self._lock:
             now = self._clock()
+            self._prune_codes(now)
             hit = None
-            for h, exp in self._codes.items():
-                if hmac.compare_digest(h, presented) and exp > now:
+            for h in self._codes:
+                if hmac.compare_digest(h, presented):
                     hit = h
             if hit is None:
-                return False
+                why = None
+                for h, w in self._spent.items():
+                    if hmac.compare_digest(h, presented):
+                        why = w
+                return why or "unknown"
             del self._codes[hit]
-            return True
+            self._spend(hit, "used")
+            return None
+
+    def refusal_text(self, why: str) -> str:
+        """What a refused link's page says: which of expired, already used or unknown it was."""
+        minutes = self.config.link_ttl_s / 60
+        if why == "expired":
+            return (f"This link has expired: a link is valid for {minutes:.0f} minutes after it is made. "
+                    "Ask for a new link.")
+        if why == "used":
+            return "This link was already used: each link works once, on one device. Ask for a new link."
+        return "This link is not valid (it may have been ended, or mistyped). Ask for a new link."
 
     # -- sessions ---------------------------------------------------------------------------------
     def _expired(self, s: Session, now: float) -> bool:
@@ -260,10 +296,10 @@ class AccessGate:
             if self._is_locked(remote):  # the code is not even looked at (nor used up)
                 return self._too_many()
             code = query["k"][0]
-            if method != "GET" or not self._redeem(code):
+            why = self._redeem_why(code) if method == "GET" else "unknown"
+            if why is not None:
                 self._fail(remote)
-                return Decision(401, "Unauthorized", body=_page(
-                    "Link not valid", "This link has expired or was already used. Ask for a new link."))
+                return Decision(401, "Unauthorized", body=_page("Link not valid", self.refusal_text(why)))
             with self._lock:
                 if len(self.live_sessions()) >= self.config.max_sessions:
                     return Decision(503, "Service Unavailable", body=_page(

@@ -156,51 +156,65 @@ def row_quality(q, keys: tuple[tuple[str, str], ...], overall: list[str],
 
 
 def measurement_html(rv: ResultView, version_label: str, processing_s: float | None) -> str:
-    """The result panel: the overall verdict with its reasons (numbered, each with the numbers it lowered),
-    then one row per number.  A row whose own status is not ok (``quality.by_measure``) is tinted; a reason
-    that lowers most numbers (:func:`general_reasons`) is said once, in the list, and its rows refer to it
-    by number (the label's ``data-refs``, drawn by the style sheet); any other reason is noted below each row
-    it lowered, by its rule.  An ok row carries no mark.  A rejected result has no numbers and no notes."""
+    """The result panel: the overall verdict with its reasons in plain words (numbered, each with the numbers
+    it lowered), one row per number — the clinical L × W × D first — then a "Details" toggle holding the
+    pipeline's own reasons (figures, thresholds, keyframes) and the reference method's box.
+
+    A row whose own status is not ok (``quality.by_measure``) is tinted; a reason that lowers most numbers
+    (:func:`general_reasons`) is said once, in the list, and its rows refer to it by number (the label's
+    ``data-refs``, drawn by the style sheet); any other reason is noted below each row it lowered, by its rule.
+    An ok row carries no mark.  A rejected result has no numbers and no notes."""
+    from .words import plain_reason
+
     m = rv.measurements
     q = m.quality
     rejected = q.status == "rejected"
     general = [] if rejected else general_reasons(q)
     scopes = reason_scopes(q)
-    reasons = "".join(f"<li>{html.escape(r)}" + ("" if rejected else
+    reasons = "".join(f"<li>{html.escape(plain_reason(r))}" + ("" if rejected else
                       f" <span class='scope'>— {html.escape(scope_text(scopes[r]))}</span>") + "</li>"
                       for r in q.reasons)
+    details = "".join(f"<li>{html.escape(r)}</li>" for r in q.reasons)
     status_word = "Rejected — retake" if rejected else STATUS_WORDS[q.status]
     unc = m.uncertainty or {}
-    rows = []
+    rows: list[str] = []
+    box_rows: list[str] = []
 
-    def row(label: str, value: str, keys: tuple[tuple[str, str], ...]) -> None:
+    def row(label: str, value: str, keys: tuple[tuple[str, str], ...], into: list[str]) -> None:
         st, note, refs = row_quality(q, keys, q.reasons, general) if not rejected else ("rejected", "", [])
         names = " ".join(k for _, k in keys)
         ref = f" data-refs='{','.join(map(str, refs))}'" if refs else ""
-        rows.append(f"<tr class='q-{st}' data-keys='{names}' data-status='{st}'><th{ref}>{label}</th>"
+        into.append(f"<tr class='q-{st}' data-keys='{names}' data-status='{st}'><th{ref}>{label}</th>"
                     f"<td class='num'>{value}</td></tr>")
         if note:
-            rows.append(f"<tr class='why q-{st}' data-keys='{names}' data-status='{st}'>"
+            into.append(f"<tr class='why q-{st}' data-keys='{names}' data-status='{st}'>"
                         f"<td colspan='2'>⚠ {html.escape(note)}</td></tr>")
 
     lwd = "—"
     if m.length_mm is not None and m.width_mm is not None:
         depth = m.max_depth_mm if m.max_depth_mm is not None else 0.0
         lwd = f"{m.length_mm / 10:.1f} × {m.width_mm / 10:.1f} × {depth / 10:.1f} cm"
-    row("L × W × D", lwd, _LWD_KEYS)
+    # the one L × W × D a nurse charts: length along head-to-toe, width across it, the deepest point
+    row("L × W × D", lwd, _LWD_KEYS, rows)
     for label, key, unit, scale in ROWS:
         digits = 2 if unit in ("cm²", "cm³") else (0 if unit == "mm²" else 1)
-        row(f"{label} ({unit})", fmt(getattr(m, key), unc.get(key), scale, digits), (("", key),))
-    if m.box_length_mm is not None:
-        row("Box L × W × D (mm)", f"{m.box_length_mm:.1f} × {(m.box_width_mm or 0):.1f} × "
-                                  f"{(m.box_depth_mm or 0):.1f}", _BOX_KEYS)
+        row(f"{label} ({unit})", fmt(getattr(m, key), unc.get(key), scale, digits), (("", key),), rows)
+    if m.box_length_mm is not None:  # the reference paper's "dimensions": for comparison, not for the chart
+        row("Smallest box around the bed (mm)", f"{m.box_length_mm:.1f} × {(m.box_width_mm or 0):.1f} × "
+            f"{(m.box_depth_mm or 0):.1f}", _BOX_KEYS, box_rows)
     extra = f"<p>Version: {html.escape(version_label)}"
     if processing_s is not None:
         extra += f" · processing {processing_s:.1f} s"
     extra += "</p>"
+    more = ""
+    if details or box_rows:
+        more = ("<details class='woundview-details' data-testid='details'><summary>Details</summary>"
+                + (f"<p>The rules behind the verdict:</p><ol>{details}</ol>" if details else "")
+                + (f"<table data-testid='measurements-box'>{''.join(box_rows)}</table>" if box_rows else "")
+                + "</details>")
     return (f"<div class='woundview-measure'><div class='woundview-status {q.status}' data-testid='quality'>"
             f"<b>Quality: {status_word}</b>{'<ol>' + reasons + '</ol>' if reasons else ''}</div>"
-            f"<table data-testid='measurements'>{''.join(rows)}</table>{extra}</div>")
+            f"<table data-testid='measurements'>{''.join(rows)}</table>{extra}{more}</div>")
 
 
 def hints_html(controller: AppController) -> str:
@@ -211,10 +225,13 @@ def hints_html(controller: AppController) -> str:
     return f"<ul class='woundview-hints' data-testid='hints'>{items}</ul>"
 
 
-def status_html(controller: AppController) -> str:
+def status_html(controller: AppController, operator: bool = True) -> str:
+    """The status line; a viewer's (``operator=False``) never asks for a tap or a press it cannot make."""
+    from .words import viewer_message
+
     cls, word = STAGE_TEXT[controller.stage]
     msg, frac = controller.progress
-    detail = html.escape(controller.message)
+    detail = html.escape(controller.message if operator else viewer_message(controller.message))
     if controller.stage in ("capturing", "processing") and msg:
         detail += f"<br><small>{html.escape(msg)} ({frac * 100:.0f} %)</small>"
     return (f"<div class='woundview-status {cls}' data-testid='status' data-stage='{controller.stage}'>"
@@ -404,7 +421,7 @@ class View:
         gui = server.gui
         tabs = gui.add_tab_group()
         with tabs.add_tab("Capture", icon=viser.Icon.CAMERA):
-            self.status = gui.add_html(status_html(controller))
+            self.status = gui.add_html(status_html(controller, operator))
             if operator:
                 self.btn_capture = gui.add_button("Capture", color="teal", icon=viser.Icon.PLAYER_RECORD)
                 self.btn_finish = gui.add_button("Finish sweep", color="orange", icon=viser.Icon.PLAYER_STOP,
@@ -509,7 +526,7 @@ class View:
 
     def _draw_stage(self, event: str) -> None:
         c = self.c
-        self.status.content = status_html(c)
+        self.status.content = status_html(c, self.operator)
         busy = c.stage in ("waiting", "capturing", "processing")
         self.progress.visible = c.stage in ("waiting", "capturing", "processing")
         self.progress.value = float(c.progress[1] * 100)

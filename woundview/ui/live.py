@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import InputError
+from ..protocol import WORKING_DISTANCE_M
 from ..types import CameraIntrinsics
 
 #: Each point costs 12 bytes (float32 x, y, z) + 3 bytes (RGB) on the wire.
@@ -38,8 +39,9 @@ class LiveConfig:
 class HintLimits:
     """Thresholds of the capture hints (metres, fractions)."""
 
-    near_m: float = 0.20
-    far_m: float = 0.50
+    #: the capture protocol's working distance (one constant for the hint, Help, the README and the phantom)
+    near_m: float = WORKING_DISTANCE_M[0]
+    far_m: float = WORKING_DISTANCE_M[1]
     min_valid_depth: float = 0.80
     #: variance of the Laplacian of the grey image at 320 px width below which the frame is called blurred
     min_sharpness: float = 40.0

@@ -146,7 +146,7 @@ def default_pipeline() -> Any:
         seg = Segmenter()
         spec = seg.spec
         about = {"model": f"{spec.name} {getattr(spec, 'version', '')}".strip(), "licence": spec.licence,
-                 "training_data": _describe(spec.training_data)}
+                 "training_data": _describe(spec.training_data, _held_out(spec))}
 
         def segment(rgb):
             return seg.segment(rgb, crop=None).mask
@@ -165,6 +165,12 @@ def default_pipeline() -> Any:
         except Exception:  # noqa: BLE001 — informative only
             pass
     return Pipeline(measure=measure, view=view, remeasure=remeasure, load=load_saved, segment=segment, about=about)
+
+
+def _held_out(spec: Any) -> int | None:
+    ids = (getattr(spec, "extra", {}) or {}).get("validation", {})
+    ids = ids.get("ids") if isinstance(ids, dict) else None
+    return len(ids) if isinstance(ids, (list, tuple)) and ids else None
 
 
 def mesher_choices() -> dict[str, str]:
@@ -320,13 +326,40 @@ def bed_face_mask(mesh, bed) -> np.ndarray | None:
     return np.isin(keys(mesh.faces), keys(bf))
 
 
-def _describe(training_data: Any) -> str:
+def _describe(training_data: Any, held_out: int | None = None) -> str:
+    """What a model was trained on, in a sentence for the About tab (never a Python list or dict's repr).
+
+    ``held_out``: images of the data set kept out of training (the model description's ``validation.ids``);
+    with an ``images`` count the sentence says how many were trained on (issue 14: About said "images: 810",
+    the README 710 — both true, of different things)."""
     if training_data is None:
         return "not stated"
     if isinstance(training_data, str):
         return training_data
-    if isinstance(training_data, dict):
-        return "; ".join(f"{k}: {v}" for k, v in training_data.items())
     if isinstance(training_data, (list, tuple)):
         return "; ".join(_describe(t) for t in training_data)
-    return str(training_data)
+    if not isinstance(training_data, dict):
+        return str(training_data)
+    d = dict(training_data)
+    parts = [str(d.pop("name", "")).strip()]
+    n = d.pop("images", None)
+    if isinstance(n, int):
+        if held_out:
+            parts.append(f"{n - held_out} images trained on ({n} in the set, {held_out} held out for testing)")
+        else:
+            parts.append(f"{n} images")
+    d.pop("held_out_validation_ids_file", None)
+    lic = d.pop("licence", None)
+    if lic:
+        parts.append(f"data licence {lic}")
+    src = d.pop("source", None)
+    if src:
+        parts.append(f"from {src}")
+    cites = d.pop("citations", None)
+    text = ", ".join(p for p in parts if p) + "."
+    for k, v in d.items():
+        text += f" {str(k).replace('_', ' ').capitalize()}: {_describe(v)}."
+    if cites:
+        cites = [cites] if isinstance(cites, str) else list(cites)
+        text += " Cite: " + "; ".join(str(c) for c in cites) + "."
+    return text

@@ -99,13 +99,15 @@ def about_html(about: dict[str, str], source: str) -> str:
     model = html.escape(about.get("model", "segmentation model"))
     lic = html.escape(about.get("licence", "unknown licence"))
     data = html.escape(about.get("training_data", "not stated"))
+    # said once: a licence text that says it already gets no second "(non-commercial use only)"
+    nc = " (non-commercial use only)" if "NC" in lic and "non-commercial" not in lic.lower() else ""
     return f"""<div class='woundview-about'>
 <p><img src='/woundview/logo.svg' alt='woundview' width='180'></p>
 <p><b>Intended use.</b> woundview is a <b>measurement aid</b> for chronic wounds from a hand-held RGB-D sweep.
 It is <b>not a validated medical device</b>: a clinician checks every outline and number, and the quality
 status says when a result should not be used.</p>
-<p><b>Segmentation model.</b> {model} — licence <b>{lic}</b>{' (non-commercial use only)' if 'NC' in lic else ''}.
-Trained on: {data}.</p>
+<p><b>Segmentation model.</b> {model} — licence <b>{lic}</b>{nc}.
+Trained on: {data.rstrip('.')}.</p>
 <p><b>Source.</b> {html.escape(source)}</p>
 <p><b>Versions.</b></p><ul>{vers}</ul>
 <p><a href='/woundview/help.html' target='_blank'>Help: how to measure</a></p></div>"""

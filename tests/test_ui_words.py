@@ -1,0 +1,147 @@
+"""What the app says to a nurse (issue 14): plain-language reasons with the engineering detail behind a toggle,
+one clinical L × W × D line, the viewer's status line, the About tab, a refused link saying why, and the one
+working distance that the live hint, Help, the README and the phantom share."""
+
+from __future__ import annotations
+
+import re
+import sys
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))
+
+from woundview.protocol import WORKING_DISTANCE_M, working_distance_text  # noqa: E402
+from woundview.types import Measurements, Quality  # noqa: E402
+from woundview.ui.words import PLAIN_REASONS, plain_reason, viewer_message  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+EDGE = ("the segmentation model is unsure of the wound's edge: 7 % of the mask's area has a wound probability "
+        "between 0.25 and the model's cut (median keyframe; keyframe 26: 7 %; limit 5 %)")
+
+
+def test_every_known_reason_reads_in_plain_words_without_figures():
+    assert plain_reason(EDGE) == PLAIN_REASONS[0][1]
+    for start, words in PLAIN_REASONS:
+        got = plain_reason(start + " (3.2 mm; keyframe 4: 12 %)")
+        assert got == words
+        assert not re.search(r"\d", got) and "keyframe" not in got and "0.25" not in got, got
+    assert plain_reason("area_mm2: the surface model's 2σ (12.00: steep walls rounded, head axis) exceeds the "
+                        "tolerance it is held to (10.00)").startswith("The area may be off")
+    # an unknown rule is shown by its rule, never hidden
+    assert plain_reason("no wound found in any keyframe (0 of 8)") == "No wound found in any keyframe."
+
+
+def panel(q: Quality, **numbers):
+    from woundview.ui.app import measurement_html
+
+    m = Measurements(**{"perimeter_mm": 180.0, "area_mm2": 1674.0, "length_mm": 55.3, "width_mm": 41.2,
+                        "max_depth_mm": 8.1, "mean_depth_mm": 3.0, "volume_mm3": 5000.0, "box_length_mm": 57.0,
+                        "box_width_mm": 42.0, "box_depth_mm": 9.0, **numbers}, quality=q)
+
+    class RV:
+        measurements = m
+
+    return measurement_html(RV(), "1 — automatic", 2.0)
+
+
+def test_result_panel_plain_reasons_details_toggle_and_one_lwd_line():
+    q = Quality()
+    q.downgrade("low_confidence", EDGE)
+    h = panel(q)
+    main, details = h.split("<details", 1)
+    verdict = main.split("<table", 1)[0]
+    assert "The wound&#x27;s edge is unclear" in verdict and "0.25" not in verdict and "keyframe 26" not in verdict
+    # the engineer's words, whole, behind the toggle
+    assert "<summary>Details</summary>" in details and "keyframe 26: 7 %; limit 5 %" in details
+    # one L × W × D line, the clinical one, in centimetres; the reference box is only in the details
+    assert h.count("L × W × D") == 1 and "5.5 × 4.1 × 0.8 cm" in main
+    assert "57.0 × 42.0 × 9.0" in details and "57.0 × 42.0" not in main
+
+
+def test_viewer_status_line_asks_for_nothing_a_viewer_cannot_do():
+    ready = "Result ready. Check the outline; tap to correct it if needed."
+    assert "tap" not in viewer_message(ready).lower() and viewer_message(ready).startswith("Result ready.")
+    assert "press Capture" not in viewer_message("Point the camera at the wound, then press Capture.")
+    assert viewer_message("Measuring…") == "Measuring…"
+
+    from woundview.ui.app import status_html
+
+    class C:
+        stage, progress, message = "result", ("", 1.0), ready
+
+    assert "tap to correct" in status_html(C(), True) and "tap to correct" not in status_html(C(), False)
+
+
+def test_about_says_the_training_images_in_words_and_non_commercial_once():
+    from woundview.ui.pipeline import _describe
+    from woundview.ui.server import about_html
+
+    td = {"name": "FUSeg 2021 training split", "images": 810, "held_out_validation_ids_file": "x.txt",
+          "licence": "CC BY-NC", "citations": ["A. B., Paper one (2020)", "C. D., Paper two (2024)"]}
+    text = _describe(td, 100)
+    assert "710 images trained on (810 in the set, 100 held out for testing)" in text
+    assert "[" not in text and "{" not in text and "Paper one (2020); C. D., Paper two" in text
+    about = about_html({"model": "m", "licence": "CC BY-NC 4.0 (non-commercial use only): trained on NC data",
+                        "training_data": text}, "phantom")
+    assert about.count("non-commercial use only") == 1 and "[" not in about and ".." not in about
+    assert about_html({"licence": "CC BY-NC 4.0"}, "phantom").count("(non-commercial use only)") == 1
+    # the README and the shipped model agree: the set's size, the held-out split, the images trained on
+    import json
+
+    spec = json.loads((ROOT / "woundview/models/woundview-fuseg-unet.onnx.json").read_text())
+    n, held = spec["training_data"]["images"], len(spec["validation"]["ids"])
+    readme = (ROOT / "README.md").read_text()
+    assert f"{n} images" in readme and f"{n - held} trained on" in readme and f"{held} held out" in readme
+
+
+def test_a_refused_link_says_whether_it_expired_or_was_used():
+    from woundview.ui.access import AccessConfig, AccessGate
+
+    now = [100.0]
+    gate = AccessGate("viewer", secure_transport=False, config=AccessConfig(), clock=lambda: now[0])
+
+    def open_link(code: str):
+        return gate.decide("GET", f"/?k={code}", {}, "10.0.0.9")
+
+    used = gate.issue_code()
+    assert open_link(used).status == 302
+    d = open_link(used)
+    assert d.status == 401 and b"already used" in d.body and b"expired" not in d.body
+    old = gate.issue_code()
+    now[0] += 15 * 60 + 1  # a startup link nobody opened for a quarter of an hour
+    d = open_link(old)
+    assert d.status == 401 and b"has expired" in d.body and b"15 minutes" in d.body and b"already used" not in d.body
+    d = open_link("made-up")
+    assert d.status == 401 and b"not valid" in d.body
+
+
+def test_one_working_distance_for_the_hint_help_readme_and_phantom():
+    import inspect
+
+    from woundview.phantom.render import hand_held_arc
+    from woundview.ui.live import HintLimits
+
+    text = working_distance_text()
+    assert text == "40–50 cm" and WORKING_DISTANCE_M == (0.40, 0.50)
+    assert (HintLimits().near_m, HintLimits().far_m) == WORKING_DISTANCE_M
+    assert inspect.signature(hand_held_arc).parameters["distance_m"].default == WORKING_DISTANCE_M
+    help_html = (ROOT / "static" / "help.html").read_text()
+    readme = (ROOT / "README.md").read_text()
+    for doc in (help_html, readme):
+        said = set(re.findall(r"(\d\d)–(\d\d) cm (?:from|away)", doc))
+        assert said == {("40", "50")}, said
+
+
+@pytest.mark.parametrize("dist_m,ok", [(0.30, False), (0.45, True), (0.55, False)])
+def test_live_hint_holds_the_protocol_distance(dist_m, ok):
+    import numpy as np
+
+    from woundview.ui.live import capture_hints
+
+    depth = np.full((120, 160), dist_m, np.float32)
+    rgb = np.random.default_rng(0).integers(0, 255, (120, 160, 3), dtype=np.uint8)
+    h = capture_hints(depth, rgb, None)
+    item = h.items[0]
+    assert item.ok is ok and (ok or "aim for 40–50 cm" in item.text), item.text

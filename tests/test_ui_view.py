@@ -83,6 +83,12 @@ def test_tap_mode_line_follows_the_mode_and_the_tapped_image(view):
     assert v.tap_md.content == tap_mode_text("remove") and "3D surface" in v.tap_md.content
     v.kf_dd.value = v.kf_dd.options[1]
     v._on_keyframe_tap_view(event())
+    # the image opens in "look" (a mode chosen for the surface never acts on it unseen), and the line asks
+    assert v.tap_mode == "off" and v.tap_md.content == tap_mode_text("off", 1) and "Choose Add or Remove" in \
+        v.tap_md.content
+    tap_keyframe_pixel(v, 1, K.cx, K.cy)
+    assert v.c.result.number == 1  # a tap in "look" changes nothing
+    mode(v, "Remove region")
     assert "tapping keyframe 2's image" in v.tap_md.content and v.btn_kf_back.visible
     # a tap on the wound at the image centre: a new version, back on the surface, and the line says so
     tap_keyframe_pixel(v, 1, K.cx, K.cy)
@@ -105,6 +111,7 @@ def test_a_correction_removing_the_whole_wound_keeps_the_shown_version_and_says_
     for k in range(n - 1):  # remove the disk from every keyframe but the last: still a wound
         v.kf_dd.value = v.kf_dd.options[k]
         v._on_keyframe_tap_view(event())
+        mode(v, "Remove region")  # the image opens in "look"
         tap_keyframe_pixel(v, k, K.cx, K.cy)
         assert v.c.result.number == k + 2, v.c.correction_note
     shown = v.c.result
@@ -192,6 +199,7 @@ def test_zoomed_keyframe_tap_in_the_view(view):
     mode(v, "Remove region")
     v.kf_dd.value = v.kf_dd.options[0]
     v._on_keyframe_tap_view(event())
+    mode(v, "Remove region")  # the image opens in "look"
     assert v.btn_kf_zoom.visible and v.btn_kf_zoom.label == "Zoom in on the wound"
     v._on_keyframe_zoom(event())
     box = v._tap_box

@@ -145,3 +145,73 @@ def test_live_hint_holds_the_protocol_distance(dist_m, ok):
     h = capture_hints(depth, rgb, None)
     item = h.items[0]
     assert item.ok is ok and (ok or "aim for 40–50 cm" in item.text), item.text
+
+
+def test_first_pin_is_typed_twice():
+    from woundview.ui.app import pin_confirmation_step
+
+    first: list[str] = []
+    assert pin_confirmation_step(first, "") == "empty" and first == []
+    assert pin_confirmation_step(first, "2468") == "again" and first == ["2468"]
+    assert pin_confirmation_step(first, "2469") == "mismatch" and first == []  # start over
+    assert pin_confirmation_step(first, "2468") == "again"
+    assert pin_confirmation_step(first, "2468") == "confirmed" and first == []
+
+
+def test_identifier_hint_says_what_is_wrong_as_it_is_typed():
+    from woundview.ui.app import field_hint, signed_in_label
+
+    assert field_hint("left-heel") == "" and field_hint("P-0042") == ""
+    hint = field_hint("left heel")
+    assert hint.startswith("⚠ ") and "space" in hint
+    assert field_hint("").startswith("⚠ ")
+    assert signed_in_label("nurse1", "admin") == "Signed in: nurse1 (admin) — switch user"
+
+
+def test_length_and_width_labels_sit_at_the_left_and_upper_ends():
+    import numpy as np
+
+    from woundview.ui.app import label_anchor
+
+    width = np.array([[0.03, 0.0, 0.45], [-0.02, 0.001, 0.45]])
+    assert label_anchor(width)[0] == -0.02  # the left end: the text runs rightwards over the wound
+    length = np.array([[0.0, 0.02, 0.45], [0.001, -0.025, 0.45]])
+    assert label_anchor(length)[1] == -0.025  # the upper end (camera y points down)
+
+
+def test_a_reopened_version_gets_its_length_and_width_lines_back():
+    import numpy as np
+
+    from woundview.ui.pipeline import saved_axes
+
+    t = np.linspace(0, 2 * np.pi, 64, endpoint=False)
+    loop = np.stack([0.03 * np.cos(t), 0.02 * np.sin(t), np.full_like(t, 0.45)], axis=1)  # 60 × 40 mm
+    extra = {"head_direction": {"on_skin_plane_camera": [0.0, -1.0, 0.0]}, "skin_cap": {"normal_camera": [0, 0, -1]}}
+    la, wa = saved_axes(extra, [loop])
+    assert np.linalg.norm(la[1] - la[0]) == pytest.approx(0.04, abs=1e-4)  # along head-to-toe (image up)
+    assert np.linalg.norm(wa[1] - wa[0]) == pytest.approx(0.06, abs=1e-4)
+    assert saved_axes({}, [loop]) == (None, None)  # an older file without them: no lines, no error
+
+
+def test_the_first_browser_mesh_is_coarse_and_quick_to_make():
+    import numpy as np
+
+    from woundview.types import Mesh
+    from woundview.ui.app import COARSE_FACES, coarse_browser_mesh
+
+    n = 301  # a 6 × 6 cm sheet, 0.2 mm apart: 180,000 faces
+    y, x = np.mgrid[0:n, 0:n] * 0.0002
+    verts = np.stack([x.ravel() - 0.03, y.ravel() - 0.03, np.full(n * n, 0.45)], axis=1)
+    i = np.arange(n * n).reshape(n, n)[:-1, :-1].ravel()
+    faces = np.concatenate([np.stack([i, i + 1, i + n], 1), np.stack([i + 1, i + n + 1, i + n], 1)])
+    mesh = Mesh(verts, faces, np.full((n * n, 3), 180, np.uint8), "camera")
+
+    class RV:
+        pass
+
+    rv = RV()
+    rv.mesh, rv.face_labels = mesh, np.zeros(len(faces), bool)
+    v, f, c = coarse_browser_mesh(rv)
+    assert 0.5 * COARSE_FACES <= len(f) <= 1.5 * COARSE_FACES, len(f)
+    assert v.dtype == np.float32 and c.shape == (len(v), 3) and (c == 180).all()
+    assert np.ptp(v[:, 0]) == pytest.approx(0.06, abs=0.003)  # the same extent

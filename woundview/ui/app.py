@@ -321,6 +321,50 @@ def browser_mesh(rv: ResultView, max_faces: int = BROWSER_MAX_FACES) -> tuple[np
     return mesh.vertices_m.astype(np.float32), facing_camera(mesh), colors
 
 
+#: faces of the first, coarse mesh sent while the finer one is made (vertex clustering: 0.2 s for a 360k-face
+#: pis4 mesh on the loaded 2-core machine, against 9.9 s for the quadric decimation to 40k)
+COARSE_FACES = 20_000
+
+
+def coarse_browser_mesh(rv: ResultView, faces: int = COARSE_FACES) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Like :func:`browser_mesh`, fast and coarse: vertex clustering on a grid whose cell gives about ``faces``
+    faces over the mesh's area (the tinted bed's colours are averaged per cell)."""
+    from .._o3d import open3d
+    from ..types import Mesh
+
+    o3d = open3d()
+    mesh = rv.mesh
+    colors = tinted_vertex_colors(rv)
+    tm = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(mesh.vertices_m.astype(np.float64)),
+                                   o3d.utility.Vector3iVector(mesh.faces.astype(np.int32)))
+    tm.vertex_colors = o3d.utility.Vector3dVector(colors.astype(np.float64) / 255.0)
+    area = float(mesh.face_areas_m2().sum())
+    cell = math.sqrt(2.0 * area / max(faces, 1))  # a grid cell holds about two triangles of the result
+    small = tm.simplify_vertex_clustering(voxel_size=cell)
+    out = Mesh(np.asarray(small.vertices), np.asarray(small.triangles, np.int64),
+               (np.asarray(small.vertex_colors) * 255.0).round().clip(0, 255).astype(np.uint8), mesh.frame)
+    log.info("coarse mesh for browsers: %d → %d faces (%.1f mm cells)", mesh.n_faces, out.n_faces, cell * 1e3)
+    return out.vertices_m.astype(np.float32), facing_camera(out), out.vertex_colors
+
+
+def _trimesh_of(verts: np.ndarray, faces: np.ndarray, colors: np.ndarray):
+    import trimesh
+
+    return trimesh.Trimesh(verts, faces, process=False,
+                           vertex_colors=np.concatenate([colors, np.full((len(verts), 1), 255, np.uint8)], 1))
+
+
+def label_anchor(axis_m: np.ndarray) -> np.ndarray:
+    """Where a length or width label goes: the axis end to the left (smaller camera x; for a vertical axis the
+    upper end, smaller y), so its text, which runs rightwards from there, lies over the wound and stays whole
+    (issue 14: at the right-hand end in portrait the width label read ".7 mm")."""
+    a = np.asarray(axis_m, float).reshape(2, 3)
+    d = a[1] - a[0]
+    if abs(d[0]) >= abs(d[1]):
+        return a[int(np.argmin(a[:, 0]))]
+    return a[int(np.argmin(a[:, 1]))]
+
+
 _BROWSER_MESH_LOCK = threading.Lock()
 TAP_WORDS = {"off": "**look** (taps do nothing)", "add": "**add region** — tap missed wound bed",
              "remove": "**remove region** — tap a wrongly included area"}
@@ -348,6 +392,11 @@ def version_text(controller: AppController) -> str:
     return "\n\n".join(parts)
 
 
+NO_RESULT_HTML = "<p data-testid='no-result'>No result yet: capture first.</p>"
+CAPTURING_HTML = ("<p data-testid='no-result'>Capturing: the numbers appear here as soon as the sweep is "
+                  "measured.</p>")
+#: where every camera looks in the live view (world axes; the reference camera looks along +Y)
+LIVE_CAMERA = ((0.0, -0.12, 0.10), (0.0, 0.3, 0.0))
 #: the 3D view's vertical field of view (viser's default), restored after looking through a keyframe
 VIEW_FOV_RAD = math.radians(50.0)
 #: the wound's diameter as a fraction of the canvas's narrower side when a result is framed
@@ -365,6 +414,49 @@ def facing_camera(mesh) -> np.ndarray:
     faces = mesh.faces.copy()
     faces[away] = faces[away][:, ::-1]
     return faces
+
+
+def signed_in_label(username: str, role: str) -> str:
+    """The sign-in button's label once signed in: who, and that a press switches the user."""
+    return f"Signed in: {username} ({role}) — switch user"
+
+
+def field_hint(value: str) -> str:
+    """The inline hint under an identifier field: "" when ``value`` is accepted, else "⚠ " and the problem in
+    words (the records store's own rule when it has one, else the controller's)."""
+    try:
+        from ..records.identifiers import identifier_problem  # the records store's one rule (issue 14)
+    except ImportError:  # an older store: the controller's check says it
+        from ..errors import InputError
+
+        if value.strip() and any(ch.isspace() for ch in value.strip()):
+            return "⚠ no spaces: use '-' instead, e.g. " + repr("-".join(value.split()))
+        try:
+            AppController.check_identifier("identifier", value)
+            return ""
+        except InputError as exc:
+            return f"⚠ {exc}"
+    problem = identifier_problem(value)
+    return "" if problem is None else f"⚠ {problem}"
+
+
+#: what the first sign-in's PIN line says at each step of typing the PIN twice
+PIN_STEP_TEXT = {"again": "Type the same PIN again to confirm it.",
+                 "mismatch": "The two PINs differ: type the PIN again, then confirm it.",
+                 "empty": "Type a PIN first."}
+
+
+def pin_confirmation_step(first_pin: list[str], typed: str) -> str:
+    """One press of Sign in while the first account's PIN is confirmed: "again" (the first typing, kept in
+    ``first_pin``), "confirmed" (the second equals the first) or "mismatch" (it does not; start over)."""
+    if not typed:
+        return "empty"
+    if not first_pin:
+        first_pin.append(typed)
+        return "again"
+    same = first_pin[0] == typed
+    first_pin.clear()
+    return "confirmed" if same else "mismatch"
 
 
 def _log_failure(future) -> None:
@@ -389,7 +481,7 @@ class View:
         self._tap_frame: int | None = None  # the keyframe whose image is shown for tapping (0-based)
         self._tap_zoom = False  # that image zoomed in on the wound
         self._tap_box: tuple[int, int, int, int] | None = None  # the pixels shown when zoomed in
-        self._lock = threading.Lock()
+        self._lock = threading.RLock()
         self._drawn_result: int | None = None
         self._result_nodes: list[Any] = []
         self._extra_nodes: list[Any] = []  # a keyframe shown for tapping, or two visits side by side
@@ -411,8 +503,7 @@ class View:
         server.gui.main_panel.set_width(PANEL_WIDTH_PX)
         server.gui.set_panel_label("woundview — operator" if operator else "woundview — viewer (read only)")
         server.scene.set_up_direction("+z")
-        server.initial_camera.position = (0.0, -0.12, 0.10)
-        server.initial_camera.look_at = (0.0, 0.3, 0.0)
+        server.initial_camera.position, server.initial_camera.look_at = LIVE_CAMERA
         server.initial_camera.up = (0.0, 0.0, 1.0)
         server.initial_camera.fov = VIEW_FOV_RAD
         self.world = server.scene.add_frame("/world", wxyz=WXYZ_WORLD_CAMERA, show_axes=False)
@@ -440,9 +531,14 @@ class View:
                     dd = gui.add_dropdown("Mesher", tuple(choices), initial_value=next(iter(choices)))
                 dd.on_update(lambda _e: setattr(controller.measure_fn, "mesher", choices[dd.value]))
         with tabs.add_tab("Result", icon=viser.Icon.RULER_MEASURE):
-            self.measure_html = gui.add_html("<p>No result yet: capture first.</p>")
+            self.measure_html = gui.add_html(NO_RESULT_HTML)
             self.version_md = gui.add_markdown("")
             if operator:
+                # Save beside the numbers it saves (issue 14: it was on the Session tab); signing in is asked
+                # for there when needed
+                self.btn_save_result = gui.add_button("Save result…", color="teal", icon=viser.Icon.DEVICE_FLOPPY,
+                                                      disabled=True)
+                self.btn_save_result.on_click(self._on_save)
                 self.version_dd = gui.add_dropdown("Version shown", ("—",), initial_value="—", disabled=True)
                 self.version_dd.on_update(self._on_version)
                 self.tap = gui.add_button_group("Tap the surface to", ("Look", "Add region", "Remove region"))
@@ -475,8 +571,13 @@ class View:
             self.session_tab = tabs.add_tab("Session", icon=viser.Icon.USER)
             with self.session_tab:
                 self.signed_md = gui.add_markdown(self._signed_text())
-                self.btn_sign_in = gui.add_button("Sign in…", icon=viser.Icon.LOGIN)
-                self.btn_sign_in.on_click(self._on_sign_in)
+                # each connection gets its own sign-in button, which then says who is signed in on it
+                # (_on_client_new, placed here by order); a shared one only without a records store (it says
+                # there is nothing to sign in to)
+                self.sign_in_order = self.signed_md.order + 0.1
+                if controller.records is None:
+                    self.btn_sign_in = gui.add_button("Sign in…", icon=viser.Icon.LOGIN)
+                    self.btn_sign_in.on_click(self._on_sign_in)
                 # the buttons are everyone's (they refuse until this client signed in); what they act on —
                 # identifiers, earlier results — is each signed-in client's own, placed between them
                 self.btn_save = gui.add_button("Save result…", color="teal", icon=viser.Icon.DEVICE_FLOPPY,
@@ -488,11 +589,13 @@ class View:
                 self.btn_revoke.on_click(self._on_revoke)
             self.history_tab = tabs.add_tab("History", icon=viser.Icon.CHART_LINE)
             with self.history_tab:
-                self.history_note = gui.add_markdown(
-                    "Sign in (Session tab) to see a wound's history, compare visits and export."
-                    if controller.records is not None else "")
+                self.history_note = gui.add_markdown("")  # the order anchor of each client's own note
+            #: client id → that connection's own sign-in button and History note (it says who is signed in)
+            self.who: dict[int, SimpleNamespace] = {}
             if controller.records is None:
                 self.panels[None] = self._build_panel(gui)
+            else:
+                server.on_client_connect(self._on_client_new)
             server.on_client_disconnect(self._on_client_gone)
         with tabs.add_tab("About", icon=viser.Icon.INFO_CIRCLE):
             gui.add_html(about_html)
@@ -540,6 +643,8 @@ class View:
                 handle.remove()
             except RuntimeError:  # already replaced by a newer cloud
                 pass
+        if c.stage in ("waiting", "capturing") and self._result_nodes:
+            self._clear_result()  # a new capture: the old result leaves the 3D view and the panel
         for n in self._result_nodes:
             n.visible = not showing_live
         if self.operator:
@@ -548,7 +653,7 @@ class View:
             self.btn_finish.visible = c.stage in ("waiting", "capturing")
             self.btn_live.visible = c.stage in ("result", "failed")
             has = c.stage == "result" and c.result is not None
-            self.btn_save.disabled = not (has and c.capture is not None)
+            self.btn_save.disabled = self.btn_save_result.disabled = not (has and c.capture is not None)
             for h in (self.version_dd, self.bed_dd, self.head, self.btn_head):
                 h.disabled = not has
             can_tap = has and bool(c.result.view.keyframes) and c.remeasure_fn is not None and c.capture is not None
@@ -566,15 +671,20 @@ class View:
         rv = cur.view
         import trimesh
 
-        # the slow part first (decimating a large mesh takes seconds on 2 cores), while the shown nodes stay:
-        # removing them first left the 3D view empty for that long (a reopened visit, a new version)
-        verts, faces, colors = self._browser_mesh(cur)
-        tm = trimesh.Trimesh(verts, faces, process=False,
-                             vertex_colors=np.concatenate([colors, np.full((len(verts), 1), 255, np.uint8)], 1))
-        frustum_images = [resize_width(overlay_mask(kf.color, kf.mask), 160) for kf in rv.keyframes]
+        # the numbers first (issue 14: a nurse waits for the area, not for the mesh), then the mesh: a coarse one
+        # made in a fraction of a second, swapped for the finer one when it is ready (_send_fine_mesh) — while
+        # the shown nodes stay: removing them first left the 3D view empty (a reopened visit, a new version)
         with self._lock:
             self.measure_html.content = measurement_html(rv, f"{cur.number} — {cur.label}", cur.processing_s)
             self.version_md.content = version_text(c)
+        new_sweep = self._drawn_result is None and cur.label == "automatic"
+        if new_sweep and c.stage == "result":
+            self._show_result_tab()
+        verts, faces, colors = self._browser_mesh(cur)
+        tm = _trimesh_of(verts, faces, colors)
+        frustum_images = [resize_width(overlay_mask(kf.color, kf.mask), 160) for kf in rv.keyframes]
+        with self._lock:
+            self._drawn_result = id(cur)
             for n in self._result_nodes:
                 n.remove()
             self._result_nodes = []
@@ -598,7 +708,7 @@ class View:
                                                                line_width=4.0))
                 text = f"{name.capitalize()} {value:.1f} mm" if value is not None else name.capitalize()
                 self._result_nodes.append(sc.add_label(f"/world/result/{name}_label", text,
-                                                       position=tuple(a[0, 1].tolist())))
+                                                       position=tuple(label_anchor(a[0]).tolist())))
             K = rv.intrinsics
             fov = 2 * math.atan2(K.height / 2, K.fy)
             for i, (kf, img) in enumerate(zip(rv.keyframes, frustum_images)):
@@ -631,13 +741,92 @@ class View:
                     self._programmatic = False
                 self.head.value = int(round(math.degrees(rv.head_angle_rad))) % 360
             self._draw_stage("stage")
+        if getattr(cur, "_browser_mesh_fine", None) is not True:
+            threading.Thread(target=self._send_fine_mesh, args=(cur,), name="woundview-fine-mesh",
+                             daemon=True).start()
+
+    def _send_fine_mesh(self, cur) -> None:
+        """Replace the coarse mesh of the shown version ``cur`` by the finer one (made once for both servers)."""
+        try:
+            fine = self._fine_mesh(cur)
+            if fine is None:
+                return
+            tm = _trimesh_of(*fine)
+            with self._lock:
+                if self.c.result is not cur or self._drawn_result != id(cur):
+                    return  # another version (or a new capture) is shown meanwhile
+                old = [n for n in self._result_nodes if n.name == "/world/result/mesh"]
+                mesh_h = self.server.scene.add_mesh_trimesh("/world/result/mesh", tm)  # replaces it in place
+                mesh_h.visible = self.c.stage not in ("live", "waiting", "capturing") and self._tap_frame is None
+                if self.operator:
+                    mesh_h.on_click(self._on_mesh_click)
+                self._result_nodes = [mesh_h if n in old else n for n in self._result_nodes]
+        except Exception:  # noqa: BLE001 — the coarse mesh stays; nothing is lost but detail
+            log.warning("the finer browser mesh failed", exc_info=True)
+
+    def _fine_mesh(self, cur) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """The finer decimated mesh of a version (None when the coarse one is already the whole mesh)."""
+        with _BROWSER_MESH_LOCK:
+            if getattr(cur, "_browser_mesh_fine", None) is True:
+                return None
+            fine = getattr(cur, "_browser_mesh_fine", None)
+            if fine is None:
+                fine = browser_mesh(cur.view)
+                cur._browser_mesh_fine = fine
+        return fine
+
+    def _show_result_tab(self) -> None:
+        """Every client of this server to the Result tab (a sweep's numbers arrived: issue 14, they were one more
+        tap away).  viser 1.1.1 has no property for a tab group's active tab; its client runs a script sent by
+        the server (RunJavascriptMessage, which viser itself uses to load Plotly)."""
+        from viser._messages import RunJavascriptMessage
+
+        js = ("for (const t of document.querySelectorAll('[role=tab]')) {"
+              " if (t.textContent.trim() === 'Result' && t.getAttribute('aria-selected') !== 'true') t.click(); }")
+        for client in self.server.get_clients().values():
+            try:
+                client._websock_connection.queue_message(RunJavascriptMessage(source=js))
+            except Exception:  # noqa: BLE001 — a client that just left
+                log.debug("could not open the Result tab", exc_info=True)
+
+    def _clear_result(self) -> None:
+        """A new capture began: remove the shown result's nodes, say where its numbers will come, and bring every
+        camera back to the live view's framing."""
+        with self._lock:
+            for n in self._result_nodes:
+                try:
+                    n.remove()
+                except RuntimeError:  # already gone
+                    pass
+            self._result_nodes = []
+            self._drawn_result = None
+            self.measure_html.content = NO_RESULT_HTML if self.c.stage not in ("waiting", "capturing") else \
+                CAPTURING_HTML
+            self.version_md.content = ""
+            for h in self.kf_images:
+                h.remove()
+            self.kf_images = []
+        init = self.server.initial_camera
+        init.position, init.look_at = LIVE_CAMERA
+        for client in self.server.get_clients().values():
+            try:
+                if abs(client.camera.fov - VIEW_FOV_RAD) > 1e-3:
+                    client.camera.fov = VIEW_FOV_RAD
+                client.camera.up_direction = (0.0, 0.0, 1.0)
+                client.camera.position, client.camera.look_at = LIVE_CAMERA
+            except Exception:  # noqa: BLE001 — a client that just left
+                log.debug("camera move failed", exc_info=True)
 
     def _browser_mesh(self, cur) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The decimated mesh of a version, made once and shared by the operator's and the viewer's server."""
         with _BROWSER_MESH_LOCK:
             cached = getattr(cur, "_browser_mesh", None)
             if cached is None:
-                cached = browser_mesh(cur.view)
+                if cur.view.mesh.n_faces > BROWSER_MAX_FACES:
+                    cached = coarse_browser_mesh(cur.view)
+                else:  # small enough as it is: no finer mesh follows
+                    cached = browser_mesh(cur.view)
+                    cur._browser_mesh_fine = True
                 cur._browser_mesh = cached
         return cached
 
@@ -694,11 +883,14 @@ class View:
                                 color="teal" if reply.ok else "orange")
 
     def _on_capture(self, event) -> None:
+        # the press shows at once (issue 14: ~10 s before anything changed on a loaded machine); the status line
+        # and the cleared 3D view follow from the controller's "stage" event, the audit row last
         a = self.actor(event)
         reply = self.c.start_capture(who=f"{a.username} ({a.role})")
-        self._say(event.client, reply)
-        if reply.ok:
-            self._audit(event, "capture_start")
+        if not reply.ok:  # a refusal is said; a capture that started shows itself (no "Done — Capture started.")
+            self._say(event.client, reply)
+            return
+        self._audit(event, "capture_start")
 
     def _on_finish(self, event) -> None:
         reply = self.c.finish_sweep(by=f"operator {event.client_id}")
@@ -768,6 +960,9 @@ class View:
         if not 0 <= k < len(cur.view.keyframes):
             return
         self._tap_zoom = False
+        # a tap on the image must never act by a mode chosen earlier for the surface (issue 14: it kept it
+        # silently): the image opens in "look", and the line asks for Add or Remove first
+        self.tap_mode = "off"
         self._show_tap_image(k)
 
     def _on_keyframe_zoom(self, event) -> None:
@@ -800,7 +995,8 @@ class View:
         full = (0, 0, K.width, K.height)
         u0, v0, u1, v1 = box or full
         centre, w_m, h_m = crop_on_plane(box or full, K, d)
-        img = overlay_mask(kf.color, kf.mask)[v0:v1, u0:u1]
+        # the outline only, no tint: the tissue's own colour is what a nurse judges the edge by (issue 14)
+        img = overlay_mask(kf.color, kf.mask, alpha=0.0)[v0:v1, u0:u1]
         img = resize_width(img, 960) if box is None else img
         h = self.server.scene.add_image(
             "/world/tap_image", img, render_width=w_m, render_height=h_m,
@@ -902,14 +1098,16 @@ class View:
         import viser
 
         p = SimpleNamespace(client=client, gui=gui, sessions={}, visit_keys={}, history_plots=[])
-        a, b, c = self.btn_sign_in.order, self.btn_save.order, self.btn_viewer_link.order
-        before = iter(a + (b - a) * k / 4 for k in (1, 2, 3))
+        a, b, c = self.sign_in_order, self.btn_save.order, self.btn_viewer_link.order
+        before = iter(a + (b - a) * k / 5 for k in (1, 2, 3, 4))
         after = iter(b + (c - b) * k / 6 for k in (1, 2, 3, 4, 5))
         with self.session_tab:
             p.signed_md = gui.add_markdown(f"Signed in: **{html.escape(actor.username)}** ({actor.role})."
                                            if actor is not None else "", order=next(before))
             p.patient = gui.add_text("Patient identifier", initial_value="", order=next(before))
             p.wound = gui.add_text("Wound identifier", initial_value="", order=next(before))
+            # the hint right below the fields, as they are typed (issue 14: "left heel" was refused only at Save)
+            p.id_hint = gui.add_markdown("", order=next(before))
             p.saved_md = gui.add_markdown("", order=next(after))
             p.div1 = gui.add_divider(order=next(after))
             p.sessions_dd = gui.add_dropdown("Earlier results", ("—",), initial_value="—", order=next(after))
@@ -930,6 +1128,14 @@ class View:
             p.deidentify = gui.add_checkbox("De-identified (no identifiers, dates but the year)", False)
             p.btn_export = gui.add_button("Download export", icon=viser.Icon.DOWNLOAD, disabled=True)
             p.btn_export.on_click(self._on_export)
+
+        def hint(_e=None) -> None:
+            texts = [f"{what}: {h[2:]}" for what, f in (("Patient", p.patient), ("Wound", p.wound))
+                     if str(f.value).strip() and (h := field_hint(str(f.value)))]
+            p.id_hint.content = "  \n".join(texts)
+
+        p.patient.on_update(hint)
+        p.wound.on_update(hint)
         self._refresh_sessions(p)
         self._refresh_history_of(p)
         return p
@@ -938,14 +1144,38 @@ class View:
         """The event's client's own controls (None for a client that has not signed in)."""
         return self.panels.get(event.client_id, self.panels.get(None))
 
+    def _on_client_new(self, client) -> None:
+        """A new operator connection: its own sign-in button (which later says who is signed in on it) and its own
+        History note (issue 14: both were shared, and still said "Sign in…" after signing in)."""
+        import viser
+
+        with self.session_tab:
+            btn = client.gui.add_button("Sign in…", icon=viser.Icon.LOGIN, order=self.sign_in_order)
+        btn.on_click(self._on_sign_in)
+        with self.history_tab:
+            note = client.gui.add_markdown(
+                "Sign in (Session tab) to see a wound's history, compare visits and export.",
+                order=self.history_note.order + 1e-3)
+        self.who[client.client_id] = SimpleNamespace(btn=btn, note=note)
+
+    def _show_signed_in(self, cid: int, actor: Any) -> None:
+        w = self.who.get(cid)
+        if w is None:
+            return
+        w.btn.label = signed_in_label(actor.username, actor.role)
+        w.note.content = ""
+        w.note.visible = False
+
     def _on_client_gone(self, client) -> None:
         cid = client.client_id
+        self.who.pop(cid, None)
         self.actors.pop(cid, None)
         self.panels.pop(cid, None)  # its client.gui elements went with it
         self._signin_open.discard(cid)
 
     # -- who: sign-in and the audit log ------------------------------------------------------------
-    def _on_sign_in(self, event) -> None:
+    def _on_sign_in(self, event, then: Callable[[Any], None] | None = None) -> None:
+        """The sign-in dialog; ``then(actor)`` runs once signed in (Save asks for a sign-in first)."""
         client = event.client
         if self.c.records is None:
             self._say(client, Reply(False, "There is no records store to sign in to."))
@@ -956,10 +1186,12 @@ class View:
         self._signin_open.add(cid)
         first = not self.c.records.has_operators()
         pin: list[str] = []
+        #: the first account's PIN as typed the first time (it is typed twice: issue 14, once was unconfirmed)
+        first_pin: list[str] = []
         with client.gui.add_modal("Sign in") as modal:
             if first:
                 client.gui.add_markdown("No operator account exists yet: this creates the **first account (admin)** "
-                                        "with the name and PIN you enter.")
+                                        "with the name and PIN you enter. You type the PIN twice.")
             name = client.gui.add_text("Operator name", initial_value="")
             shown = client.gui.add_markdown("PIN: _(tap the digits)_")
             rows = [client.gui.add_button_group("PIN" if i == 0 else "", keys)
@@ -981,6 +1213,13 @@ class View:
                 r.on_click(key)
 
             def check(typed_name: str, typed_pin: str, origin: str) -> None:
+                if first and not self.c.records.has_operators():
+                    step = pin_confirmation_step(first_pin, typed_pin)
+                    if step != "confirmed":
+                        self._signin_busy.discard(cid)
+                        shown.content = "PIN: _(tap the digits)_ — **" + PIN_STEP_TEXT[step] + "**"
+                        ok.label = "Confirm PIN" if step == "again" else "Sign in"
+                        return
                 try:
                     actor, msg = self.c.records.sign_in(typed_name, typed_pin, origin)
                 except Exception as exc:  # noqa: BLE001 — InputError/StoreError: say it
@@ -996,10 +1235,13 @@ class View:
                 self._signin_open.discard(cid)
                 self.actors[cid] = actor
                 self._say(client, Reply(True, msg))
+                self._show_signed_in(cid, actor)
                 old = self.panels.pop(cid, None)
                 if old is not None:
                     self._remove_panel(old)
                 self.panels[cid] = self._build_panel(client.gui, client, actor)
+                if then is not None:
+                    then(actor)
 
             @ok.on_click
             def _(_e) -> None:
@@ -1046,34 +1288,67 @@ class View:
 
     # -- sessions -----------------------------------------------------------------------------------
     def _on_save(self, event) -> None:
+        """Save (on the Result tab, and the Session tab): sign in first where a store needs it, then a dialog with
+        both identifiers, each checked as it is typed, and what will be saved."""
         client = event.client
-        p = self._panel(event)
-        if p is None:
-            self._need_actor(event, "save results")
+        if self.c.result is None or self.c.capture is None:
+            self._say(client, Reply(False, "Nothing to save: capture first."))
             return
-        try:
-            patient = self.c.check_identifier("patient identifier", p.patient.value)
-            wound = self.c.check_identifier("wound identifier", p.wound.value)
-        except Exception as exc:  # noqa: BLE001 — InputError: show it
-            self._say(client, Reply(False, str(exc)))
+        a = self.actors.get(event.client_id)
+        if self.c.records is not None and a is None:
+            self._on_sign_in(event, then=lambda actor: self._save_dialog(client, event.client_id))
             return
-        actor = self._need_actor(event, "save results")
-        if self.c.records is not None and actor is None:
+        if a is not None and a.role not in WRITE_ROLES:
+            self._say(client, Reply(False, f"The account {a.username} ({a.role}) may not save results."))
             return
+        self._save_dialog(client, event.client_id)
+
+    def _save_dialog(self, client: Any, cid: int) -> None:
+        p = self.panels.get(cid, self.panels.get(None))
+        actor = self.actors.get(cid)
         cur = self.c.result
-        with client.gui.add_modal("Confirm saving") as modal:
-            client.gui.add_markdown(f"Save **{len(self.c.versions)} version(s)** (shown: {cur.number} — "
-                                    f"{cur.label}) for\n\n- patient **{patient}**\n- wound **{wound}**?")
+        if client is None or cur is None or p is None:
+            return
+        with client.gui.add_modal("Save the result") as modal:
+            client.gui.add_markdown(f"Saves **{len(self.c.versions)} version(s)**; the one shown (**{cur.number} — "
+                                    f"{html.escape(cur.label)}**) becomes the visit's current one.")
+            patient = client.gui.add_text("Patient identifier", initial_value=str(p.patient.value))
+            patient_hint = client.gui.add_markdown("")
+            wound = client.gui.add_text("Wound identifier", initial_value=str(p.wound.value))
+            wound_hint = client.gui.add_markdown("")
             yes = client.gui.add_button("Yes, save", color="teal")
             no = client.gui.add_button("Cancel")
 
+            def validate(_e=None) -> bool:
+                bad = False
+                for field_h, hint_h in ((patient, patient_hint), (wound, wound_hint)):
+                    hint_h.content = field_hint(str(field_h.value))
+                    bad = bad or bool(hint_h.content)
+                yes.disabled = bad
+                return not bad
+
+            patient.on_update(validate)
+            wound.on_update(validate)
+            validate()
+
             @yes.on_click
             def _(_e) -> None:
+                if not validate():
+                    return
+                try:
+                    pid = self.c.check_identifier("patient identifier", str(patient.value))
+                    wid = self.c.check_identifier("wound identifier", str(wound.value))
+                except Exception as exc:  # noqa: BLE001 — InputError: show it on the field
+                    wound_hint.content = f"⚠ {html.escape(str(exc))}"
+                    return
                 modal.close()
-                reply = self.c.save(patient, wound, actor=actor)
+                p.patient.value, p.wound.value = pid, wid
+                reply = self.c.save(pid, wid, actor=actor)
                 self._say(client, reply)
                 if reply.ok:
-                    p.saved_md.content = f"Saved: `{self.c.saved_dir}`"
+                    saved = f"Saved: `{self.c.saved_dir}`"
+                    p.saved_md.content = saved
+                    self.version_md.content = version_text(self.c)
                     self.refresh_history()
 
             @no.on_click

@@ -281,8 +281,24 @@ def saved_view(result: SavedResult) -> ResultView:
             intr = _saved_camera(cj)
     except (OSError, WoundviewError) as exc:
         log.warning("%s: %s", cj, exc)
-    return ResultView(result.measurements, result.mesh, bed_faces(result), loops, None, None,
+    length_axis, width_axis = saved_axes(result.measurements.extra or {}, loops)
+    return ResultView(result.measurements, result.mesh, bed_faces(result), loops, length_axis, width_axis,
                       list(result.keyframes), intr)
+
+
+def saved_axes(extra: dict, loops: list[np.ndarray]) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """The length and width segments of a reopened version, from what ``measurements.json`` keeps: the head
+    direction on the skin plane and the skin cap's normal (issue 14: a reopened result had no lines)."""
+    try:
+        ld = np.asarray((extra.get("head_direction") or {}).get("on_skin_plane_camera"), float)
+        n = np.asarray((extra.get("skin_cap") or {}).get("normal_camera"), float)
+    except (TypeError, ValueError):
+        return None, None
+    if not loops or ld.shape != (3,) or n.shape != (3,) or not np.isfinite(ld).all() or not np.isfinite(n).all():
+        return None, None
+    if np.linalg.norm(ld) < 1e-9 or np.linalg.norm(np.cross(n, ld)) < 1e-9:
+        return None, None
+    return _axes(np.asarray(loops[0], float), ld, n)
 
 
 def bed_faces(result: SavedResult) -> np.ndarray | None:

@@ -23,8 +23,8 @@ pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
 CHROMIUM = Path("/usr/bin/chromium")
 ROOT = Path(__file__).resolve().parents[1]
-PORTRAIT = {"width": 800, "height": 1280}
-LANDSCAPE = {"width": 1280, "height": 800}
+PORTRAIT = {"width": 820, "height": 1180}  # a 10" tablet held upright, and on its side
+LANDSCAPE = {"width": 1180, "height": 820}
 
 
 def real_pipeline() -> bool:
@@ -93,18 +93,16 @@ def shot(page, name: str) -> None:
 
 #: a 3D-view pixel counts as drawn when a channel differs from the white background by more than this
 DRAWN_LEVEL = 40
-#: PANEL_WIDTH_PX of woundview.ui.app plus a margin: the panel docked at the right covers that much of the canvas
-PANEL_COVER_PX = 380
 
 
 def drawn_fraction(page) -> float:
     """The fraction of the visible 3D view's pixels that are not background: its middle half in height (clear of
-    notifications and the title bar), left of the docked panel, sampled from a screenshot of that region."""
+    notifications and the title bar), sampled from a screenshot of that region."""
     import cv2
     import numpy as np
 
     box = page.locator("canvas[data-engine]").first.bounding_box()
-    width = min(box["width"], page.viewport_size["width"] - PANEL_COVER_PX) - box["x"]
+    width = box["width"]  # the panel lies beside or below the 3D view, never over it (check_layout)
     clip = {"x": box["x"], "y": box["y"] + box["height"] * 0.25, "width": width, "height": box["height"] * 0.5}
     png = page.screenshot(clip=clip, timeout=60000, animations="disabled")
     img = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)
@@ -190,6 +188,60 @@ def number(text: str) -> float:
     return float(text.split("±")[0].strip().replace(",", ""))
 
 
+#: the page's own clock: the Capture press until the status line changes, the sweep's end (the status line says
+#: "Measuring") until the numbers' table is on screen — logged, never asserted (a loaded runner is slow)
+WATCH_CAPTURE = """() => new Promise((resolve) => {
+  const stage = () => { const s = document.querySelector('[data-testid=status]'); return s && s.getAttribute('data-stage'); };
+  const btn = [...document.querySelectorAll('button')].find((b) => b.textContent.trim() === 'Capture');
+  const t = { press: performance.now() };
+  window.__woundviewTimes = t;
+  const obs = new MutationObserver(() => {
+    const st = stage();
+    if (t.feedback === undefined && st !== 'live') { t.feedback = performance.now(); resolve((t.feedback - t.press) / 1000); }
+    if (t.processing === undefined && st === 'processing') t.processing = performance.now();
+    if (t.numbers === undefined && document.querySelector('[data-testid=measurements]')) t.numbers = performance.now();
+    if (t.numbers !== undefined) obs.disconnect();
+  });
+  obs.observe(document.body, { subtree: true, childList: true, attributes: true, characterData: true });
+  btn.click();
+})"""
+
+
+def boxes(page) -> tuple[dict, dict]:
+    """(the 3D view's box, the panel's box) as the page lays them out."""
+    canvas = page.locator("canvas[data-engine]").first.bounding_box()
+    panel = page.get_by_text(re.compile(r"^woundview — (operator|viewer \(read only\))$")).first
+    return canvas, panel.locator("xpath=ancestor::div[contains(@class,'mantine-Paper-root')][1]").bounding_box()
+
+
+def check_layout(page) -> None:
+    """Portrait: the 3D view across the whole width, the panel below it; landscape: the panel beside it. Either
+    way the 3D view keeps most of the screen's width or height and nothing of it lies under the panel."""
+    vp = page.viewport_size
+    canvas, panel = boxes(page)
+    if vp["height"] > vp["width"]:
+        assert canvas["width"] >= 0.98 * vp["width"], (canvas, vp)  # was 55 % beside the panel
+        assert canvas["y"] + canvas["height"] <= panel["y"] + 2, (canvas, panel)
+        assert canvas["height"] >= 0.4 * vp["height"], canvas
+    else:
+        assert canvas["x"] + canvas["width"] <= panel["x"] + 2, (canvas, panel)
+        assert canvas["width"] >= 0.6 * vp["width"], canvas
+
+
+def check_panel_words(page) -> None:
+    """The result panel a nurse reads: plain reasons (the engineer's behind "Details"), one L × W × D line."""
+    quality = page.locator("[data-testid=quality]").first
+    words = quality.inner_text()
+    assert not re.search(r"0\.25|keyframe \d|limit \d|_mm2|2σ", words), words
+    table = page.locator("[data-testid=measurements]").first.inner_text()
+    assert table.count("L × W × D") == 1 and "Box" not in table, table
+    details = page.locator("[data-testid=details]").first
+    if details.count() and "rules behind" in details.inner_html():
+        details.locator("summary").click()
+        assert re.search(r"keyframe|limit|mm", details.inner_text()), details.inner_text()
+        details.locator("summary").click()
+
+
 def test_operator_and_viewer_in_chromium(served):
     from playwright.sync_api import expect, sync_playwright
 
@@ -211,26 +263,37 @@ def test_operator_and_viewer_in_chromium(served):
             expect(status).to_have_attribute("data-stage", "live", timeout=60000)
             expect(op.locator("[data-testid=hints]").first).to_be_visible(timeout=30000)
             dismiss_notifications(op)
+            if served["real"]:  # the phantom sweeps at the protocol's 40–50 cm, and the hint says so
+                expect(op.get_by_text(re.compile(r"^\d\d cm — good distance$"))).to_be_visible(timeout=30000)
+            check_layout(op)
             shot(op, "01-live-portrait")
             op.set_viewport_size(LANDSCAPE)
+            check_layout(op)
             shot(op, "02-live-landscape")
             op.set_viewport_size(PORTRAIT)
 
-            # the reused link is refused in another browser
+            # the reused link is refused in another browser, and the page says why
             other = browser.new_context()
-            assert other.new_page().goto(served["operator"]).status == 401
+            refused = other.new_page()
+            assert refused.goto(served["operator"]).status == 401
+            expect(refused.get_by_text("already used")).to_be_visible()
             other.close()
 
             vw_ctx = browser.new_context(viewport=LANDSCAPE, has_touch=True)
             vw = vw_ctx.new_page()
             assert vw.goto(served["viewer"]).status == 200
-            expect(vw.locator("[data-testid=status]").first).to_be_visible(timeout=60000)
+            vw_status = vw.locator("[data-testid=status]").first
+            expect(vw_status).to_be_visible(timeout=60000)
             assert vw.get_by_role("button", name="Capture").count() == 0  # no controls for the viewer
+            assert "press Capture" not in vw_status.inner_text()
             dismiss_notifications(vw)
 
-            op.get_by_role("button", name="Capture").click()
+            # Capture: the press shows at once, without a "Done — Capture started." notice
+            feedback_s = op.evaluate(WATCH_CAPTURE)
+            print(f"Capture press → the status line changed: {feedback_s:.2f} s (target ≤ 0.3 s)")
             expect(status).to_have_attribute("data-stage", re.compile("waiting|capturing|processing|result"),
                                              timeout=30000)
+            assert op.locator(".mantine-Notification-root", has_text="Capture started").count() == 0
             if status.get_attribute("data-stage") in ("waiting", "capturing"):
                 shot(op, "03-capturing")
             t_wait = time.monotonic()
@@ -239,31 +302,43 @@ def test_operator_and_viewer_in_chromium(served):
             seen_after_s = time.monotonic() - t_wait
             if served["real"]:  # `woundview measure` on the saved frames runs while the browser goes on
                 cli = start_cli_measure(served)
-            open_tab(op, "Result")
+            # the Result tab opened by itself at the sweep's end
+            expect(op.get_by_role("tab", name="Result")).to_have_attribute("aria-selected", "true", timeout=30000)
             table = op.locator("[data-testid=measurements]").first
             expect(table).to_be_visible(timeout=30000)
+            times = op.evaluate("window.__woundviewTimes")
+            if times.get("processing") is not None and times.get("numbers") is not None:
+                print(f"sweep end (status 'Measuring') → numbers on the operator's screen: "
+                      f"{(times['numbers'] - times['processing']) / 1000:.1f} s (target ≤ 5 s on a quiet machine)")
             expect(op.get_by_text("Keyframe 1 (frame", exact=False).first).to_be_visible(timeout=30000)
             shown = measurements_on(op)
             shown_status = statuses_on(op)
             area0 = number(shown["Area (mm²)"])
+            check_panel_words(op)
             dismiss_notifications(op)
             expect_drawn(op, "the result")
+            check_layout(op)
             shot(op, "05-result-portrait")
             op.set_viewport_size(LANDSCAPE)
+            check_layout(op)
             shot(op, "04-result-landscape")
             shot(op, "README")
             op.set_viewport_size(PORTRAIT)
 
-            # the viewer sees the same numbers
+            # the viewer sees the same numbers, and its status line asks for no tap
             open_tab(vw, "Result")
             expect(vw.locator("[data-testid=measurements]").first).to_be_visible(timeout=30000)
             assert measurements_on(vw) == shown
+            assert "tap" not in vw_status.inner_text().lower(), vw_status.inner_text()
             shot(vw, "06-viewer-result")
 
-            # a correction on a keyframe image: look through keyframe 1 and remove the region at its centre
+            # a correction on a keyframe image: it opens in "look" (the surface's mode is not carried over
+            # silently), then remove the region at its centre
             op.get_by_role("button", name="Remove region").click()
             op.get_by_role("button", name="Tap on this keyframe's image").click()
             expect(op.get_by_role("button", name="Back to the 3D surface")).to_be_visible(timeout=30000)
+            expect(op.get_by_text("Choose Add or Remove region first.")).to_be_visible(timeout=30000)
+            op.get_by_role("button", name="Remove region").click()
             expect(op.get_by_text("tapping keyframe 1's image")).to_be_visible(timeout=30000)
             shot(op, "07-keyframe-tap")
             # zoomed in on the wound (cropped around it, drawn where its pixels lie): the centre is still the wound
@@ -285,11 +360,11 @@ def test_operator_and_viewer_in_chromium(served):
             # The phantom's wound is then gone from every keyframe under that point: a correction that leaves no
             # wound is refused, version 2 (and its mesh) stays shown with the reason beside it.
             v3 = re.compile(r"Version: 3 — removed a region \(\d+ keyframes\)")
-            refused = op.get_by_text("Correction not applied:")
+            refused_note = op.get_by_text("Correction not applied:")
             for attempt, offset in enumerate((20.0, 28.0, 12.0)):
                 tap_3d_centre(op, offset)
                 try:
-                    expect(op.get_by_text(v3).or_(refused).first).to_be_visible(timeout=40000)
+                    expect(op.get_by_text(v3).or_(refused_note).first).to_be_visible(timeout=40000)
                     break
                 except AssertionError:
                     if attempt == 2 or op.locator(".mantine-Notification-root", has_text="Not possible").count():
@@ -306,36 +381,58 @@ def test_operator_and_viewer_in_chromium(served):
             expect(vw.get_by_text(f"Version: {versions}").first).to_be_visible(timeout=30000)
             vw_ctx.close()  # one page less for the software renderer to draw
 
-            # sign in (the first account becomes the admin), then save with confirmation
-            open_tab(op, "Session")
-            op.get_by_role("button", name="Sign in…").click()
-            dialog = op.get_by_role("dialog")
-            expect(dialog.get_by_text("first account (admin)")).to_be_visible(timeout=30000)
-            dialog.get_by_role("textbox").first.fill("nurse1")
-            for k in "2468":
-                dialog.get_by_role("button", name=k, exact=True).click()
-            expect(dialog.get_by_text("PIN: ••••")).to_be_visible(timeout=30000)
-            shot(op, "09-sign-in")
-            dialog.get_by_role("button", name="Sign in", exact=True).click()
-            expect(op.get_by_text("Signed in: nurse1 (admin).")).to_be_visible(timeout=30000)
             # show the automatic version again: it is saved as the visit's current one (the trend uses it)
-            open_tab(op, "Result")
             op.get_by_role("combobox", name="Version shown").click()
             op.get_by_role("option", name="1 — automatic").click()
             expect(op.get_by_text("Version: 1 — automatic")).to_be_visible(timeout=60000)
             assert measurements_on(op) == shown
+            # Save, beside the result: not signed in yet, so it asks for that first — the first account (admin),
+            # whose PIN is typed twice
+            op.get_by_role("button", name="Save result…").first.click()
+            dialog = op.get_by_role("dialog")
+            expect(dialog.get_by_text("first account (admin)")).to_be_visible(timeout=30000)
+            dialog.get_by_role("textbox").first.fill("nurse1")
+
+            def type_pin(pin: str) -> None:
+                for k in pin:
+                    dialog.get_by_role("button", name=k, exact=True).click()
+                expect(dialog.get_by_text("PIN: " + "•" * len(pin))).to_be_visible(timeout=30000)
+
+            type_pin("2468")
+            shot(op, "09-sign-in")
+            dialog.get_by_role("button", name="Sign in", exact=True).click()
+            expect(dialog.get_by_text("Type the same PIN again to confirm it.")).to_be_visible(timeout=30000)
+            type_pin("2468")
+            dialog.get_by_role("button", name="Confirm PIN", exact=True).click()
+            # then the save dialog: both identifiers, each checked as it is typed
+            save = op.get_by_role("dialog").filter(has_text="Save the result")
+            expect(save).to_be_visible(timeout=60000)
+            field(save, "Patient identifier").fill("P-0042")
+            field(save, "Wound identifier").fill("sacrum 1")
+            field(save, "Wound identifier").press("Tab")
+            expect(save.get_by_text("no spaces")).to_be_visible(timeout=30000)
+            expect(save.get_by_role("button", name="Yes, save")).to_be_disabled(timeout=30000)
+            shot(op, "10-confirm-save")
+            field(save, "Wound identifier").fill("sacrum-1")
+            field(save, "Wound identifier").press("Tab")
+            expect(save.get_by_text("no spaces")).to_be_hidden(timeout=30000)
+            save.get_by_role("button", name="Yes, save").click()
+            expect(op.get_by_text("Saved: visit").first).to_be_attached(timeout=60000)
+            check_store(served["data"], versions)
+            # the sign-in button says who is signed in; the History tab's hint to sign in is gone for this device
             open_tab(op, "Session")
-            field(op, "Patient identifier").fill("P-0042")
+            expect(op.get_by_role("button", name="Signed in: nurse1 (admin) — switch user")).to_be_visible(
+                timeout=30000)
+            expect(op.get_by_text("Saved: visit").first).to_be_visible(timeout=30000)
+            # the Session tab's identifier fields say what is wrong as it is typed
+            field(op, "Wound identifier").fill("left heel")
+            field(op, "Wound identifier").press("Tab")
+            expect(op.get_by_text("Wound: no spaces")).to_be_visible(timeout=30000)
             field(op, "Wound identifier").fill("sacrum-1")
             field(op, "Wound identifier").press("Tab")
-            op.get_by_role("button", name="Save result…").click()
-            expect(op.get_by_text("Confirm saving")).to_be_visible(timeout=30000)
-            shot(op, "10-confirm-save")
-            op.get_by_role("button", name="Yes, save").click()
-            expect(op.get_by_text("Saved: visit")).to_be_visible(timeout=60000)
-            check_store(served["data"], versions)
+            expect(op.get_by_text("Wound: no spaces")).to_be_hidden(timeout=30000)
 
-            # reopen it: the stored visit comes back with its keyframe images
+            # reopen it: the stored visit comes back with its keyframe images and its length and width lines
             open_tab(op, "Capture")
             op.get_by_role("button", name="Back to live view").click()
             expect(status).to_have_attribute("data-stage", "live", timeout=30000)
@@ -343,7 +440,6 @@ def test_operator_and_viewer_in_chromium(served):
             op.get_by_role("button", name="Reopen").click()
             expect(status).to_have_attribute("data-stage", "result", timeout=60000)
             expect(status).to_contain_text("Reopened: a saved visit of", timeout=30000)  # no identifiers for all
-            expect(op.get_by_text("Reopened: patient P-0042, wound sacrum-1").first).to_be_visible(timeout=30000)
             open_tab(op, "Result")
             expect(op.get_by_text("Keyframe 1 (frame", exact=False).first).to_be_visible(timeout=30000)
             # the reopened version's own panel (a reopened version has no processing time), each number's status
@@ -359,6 +455,8 @@ def test_operator_and_viewer_in_chromium(served):
             open_tab(op, "History")
             expect(op.get_by_text("Wound sacrum-1 of patient P-0042")).to_be_visible(timeout=30000)
             expect(op.get_by_text("Area over visits (cm²)")).to_be_visible(timeout=30000)
+            assert op.get_by_text("Sign in (Session tab)").count() == 0 or \
+                not op.get_by_text("Sign in (Session tab)").first.is_visible()
             expect_drawn(op, "the History tab")
             shot(op, "12-history-portrait")
             with op.expect_download(timeout=120000) as dl:
@@ -366,19 +464,46 @@ def test_operator_and_viewer_in_chromium(served):
             report = Path(dl.value.path()).read_text()
             assert dl.value.suggested_filename == "P-0042_sacrum-1_report.html" and "<html" in report.lower()
 
-            # a new viewer link from the operator's panel, opened by a second viewer
+            # a new viewer link from the operator's panel, opened by a second viewer: its 3D view draws the
+            # reopened wound (logged: how long it stayed blank)
             open_tab(op, "Session")
             op.get_by_role("button", name="New viewer link").click()
             link = op.locator("[data-testid=viewer-link]").first
             expect(link).to_be_visible(timeout=30000)
+            expect(op.get_by_text("valid 15 min")).to_be_visible()
             shot(op, "13-viewer-link")
+            url = link.inner_text().strip()
             vw2 = browser.new_context(viewport=PORTRAIT).new_page()
-            assert vw2.goto(link.inner_text().strip()).status == 200
+            t_open = time.monotonic()
+            assert vw2.goto(url).status == 200
+            expect(vw2.locator("[data-testid=status]").first).to_be_visible(timeout=60000)
+            dismiss_notifications(vw2)
+            expect_drawn(vw2, "a new viewer's 3D view")
+            print(f"a new viewer's 3D view drawn {time.monotonic() - t_open:.1f} s after opening its link")
             open_tab(vw2, "About")
+            about = vw2.locator(".woundview-about").first
             expect(vw2.get_by_text("not a validated medical device")).to_be_visible(timeout=30000)
             expect(vw2.get_by_text("CC BY-NC", exact=False).first).to_be_visible()
+            text = about.inner_text()
+            assert "[" not in text and "{" not in text and text.count("non-commercial use only") == 1, text
+            if served["real"]:
+                assert "710 images trained on (810 in the set, 100 held out" in text, text
             dismiss_notifications(vw2)
             shot(vw2, "14-about-portrait")
+            again = browser.new_context().new_page()
+            assert again.goto(url).status == 401
+            expect(again.get_by_text("already used")).to_be_visible()
+
+            # a new capture clears the reopened result from the panel and the 3D view at once
+            open_tab(op, "Capture")
+            op.get_by_role("button", name="Back to live view").click()
+            expect(status).to_have_attribute("data-stage", "live", timeout=30000)
+            op.get_by_role("button", name="Capture").click()
+            expect(status).to_have_attribute("data-stage", re.compile("waiting|capturing|processing"),
+                                             timeout=30000)
+            open_tab(op, "Result")
+            expect(op.locator("[data-testid=no-result]").first).to_be_visible(timeout=30000)
+            assert op.locator("[data-testid=measurements]").count() == 0
             print(f"result seen {seen_after_s:.1f} s after Capture was pressed")
             if cli is not None:
                 check_equal_to_cli(cli, shown, shown_status)

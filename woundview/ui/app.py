@@ -781,8 +781,10 @@ class View:
         the server (RunJavascriptMessage, which viser itself uses to load Plotly)."""
         from viser._messages import RunJavascriptMessage
 
+        # viser's dock tabs activate on a tap's pointer gesture or on Enter (its keyboard handler): the latter
         js = ("for (const t of document.querySelectorAll('[role=tab]')) {"
-              " if (t.textContent.trim() === 'Result' && t.getAttribute('aria-selected') !== 'true') t.click(); }")
+              " if (t.textContent.trim() === 'Result' && t.getAttribute('aria-selected') !== 'true')"
+              " t.dispatchEvent(new KeyboardEvent('keydown', {key: 'Enter', bubbles: true})); }")
         for client in self.server.get_clients().values():
             try:
                 client._websock_connection.queue_message(RunJavascriptMessage(source=js))

@@ -48,6 +48,10 @@ def test_migrate_first_schema_keeps_data_and_backs_up(tmp_path):
         assert [p.area_mm2 for p in h.points] == [342.4, 150.0]
         assert h.points[1].par_pct == pytest.approx(100 * (342.4 - 150.0) / 342.4)
         assert h.rules[0].status == "met"
+        # schema 3: each visit's current version is the highest-numbered one it had (what "current" meant)
+        for v in (1, 2):
+            cur = s.current_measurement(v)
+            assert cur["version"] == max(r["version"] for r in s.measurement_versions(v))
         # what schema 2 added works
         s.add_observation(1, tunnelling=[{"depth_mm": 12, "clock": 3}])
         with pytest.raises(sa.exc.DBAPIError, match="never changed"):

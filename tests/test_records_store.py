@@ -174,6 +174,68 @@ def test_correction_makes_a_new_version_and_rows_are_frozen(store, folders):
         store.correct_measurement(s1.measurement_id, reason=" ", values={"area_mm2": 1.0})
 
 
+def test_versions_of_one_sweep_are_one_capture_with_an_explicit_current_version(store, folders, tmp_path):
+    """The app's three versions saved as shown: numbered, ordered and labelled as given, one capture, the
+    second current; history, exports and the files of each version follow the current one; changing it is
+    audited (SQLite and PostgreSQL)."""
+    from woundview.export import export_source, write_export
+    from woundview.records.store import NewVersion
+
+    a = Actor("nurse3", "operator", "192.0.2.3")
+    wid = store.add_wound(store.create_patient(pseudonym="P-CUR"), "left heel", label="left-heel", actor=a)
+    raw = tmp_path / "raw.png"
+    raw.write_bytes((folders["big"] / "image.png").read_bytes())
+    vs = [NewVersion(folders["big"], "automatic"), NewVersion(folders["small"], "removed a region on image 1"),
+          NewVersion(folders["low"], "added a region on image 2")]
+    saved = store.save_visit(wid, vs, current=1, capture_files={"capture/color/000000.png": raw}, actor=a)
+    assert [s.version for s in saved] == [1, 2, 3] and len({s.capture_id for s in saved}) == 1
+    visit = saved[0].visit_id
+    rows = store.measurement_versions(visit)
+    assert [(r["version"], r["reason"]) for r in rows] == [(1, "automatic"), (2, "removed a region on image 1"),
+                                                         (3, "added a region on image 2")]
+    small = json.loads((folders["small"] / "measurements.json").read_text())
+    cur = store.current_measurement(visit)
+    assert cur["id"] == saved[1].measurement_id and cur["area_mm2"] == pytest.approx(small["area_mm2"])
+    assert store.latest_measurement(visit)["id"] == cur["id"]          # the older name reads the current one
+    assert store.wound_history(wid).points[-1].area_mm2 == pytest.approx(small["area_mm2"])
+    # each version sees the sweep's raw frame and its own measurements.json
+    for s_, folder in zip(saved, ("big", "small", "low")):
+        files = store.measurement_files(s_.measurement_id)
+        assert "capture/color/000000.png" in files
+        assert json.loads(files["measurements"][0].read_text()) == json.loads(
+            (folders[folder] / "measurements.json").read_text())
+    doc = json.loads(write_export(export_source(f"visit:{visit}", store=store), "json", tmp_path / "v.json")
+                     .read_text())
+    (rec,) = doc["records"]
+    assert (rec["provenance"]["version"], rec["provenance"]["label"], rec["provenance"]["versions"]) == \
+        (2, "removed a region on image 1", 3)
+    assert rec["measurements"]["area_mm2"] == pytest.approx(small["area_mm2"])
+    # no audit row for the first current version of a new visit beyond its save rows; a change has one
+    acts = [r["action"] for r in store.audit_entries(wound_id=wid)]
+    assert acts == ["add_wound", "add_visit"] + ["save_measurement"] * 3
+    assert [r["detail"]["current"] for r in store.audit_entries(action="save_measurement")
+            if r["wound_id"] == wid] == [False, True, False]
+    assert store.set_current_version(visit, 3, actor=a) == saved[2].measurement_id
+    (change,) = store.audit_entries(action="set_current_version")
+    assert (change["actor"], change["detail"]["version"], change["detail"]["previous_version"]) == ("nurse3", 3, 2)
+    assert store.wound_history(wid).points[-1].quality_status == "low_confidence"
+    with pytest.raises(StoreError, match="no version 4"):
+        store.set_current_version(visit, 4, actor=a)
+    # a later version added to the same capture (a correction after the save) becomes current
+    more = store.save_visit(wid, [NewVersion(folders["big"], "bed 2")], current=0, visit_id=visit,
+                            capture_id=saved[0].capture_id, actor=a)
+    assert more[0].version == 4 and store.current_measurement(visit)["version"] == 4
+    assert "capture/color/000000.png" in store.measurement_files(more[0].measurement_id)
+    # a correction made in the store shows the files of the version it supersedes, and becomes current
+    c = store.correct_measurement(saved[0].measurement_id, reason="area checked", values={"area_mm2": 300.0})
+    assert store.current_measurement(visit)["id"] == c.measurement_id
+    assert json.loads(store.measurement_files(c.measurement_id)["measurements"][0].read_text())["area_mm2"] == \
+        pytest.approx(json.loads((folders["big"] / "measurements.json").read_text())["area_mm2"])
+    # deleting the patient removes what points at its versions too
+    counts = store.delete_patient(store.find_patient("P-CUR"), actor=a)
+    assert counts["measurements"] == 5
+
+
 def test_audit_log_is_append_only_and_says_who(store, folders):
     a = Actor("nurse7", "operator", "192.0.2.7")
     pid = store.create_patient(actor=a)

@@ -308,3 +308,35 @@ def test_measurement_panel_shows_every_number_with_uncertainty_and_status():
     url = "https://10.0.0.5:8081/?k=abcdefghijklmnop"
     text, _, _ = cv2.QRCodeDetector().detectAndDecode(qr_image(url))
     assert text == url
+
+
+# -- identifiers: one rule for the field's hint, Save and the store -----------------------------------
+def test_one_identifier_rule_for_the_field_save_and_the_store(tmp_path):
+    from woundview.errors import InputError
+    from woundview.records import open_store
+    from woundview.records.identifiers import check_identifier, identifier_problem
+
+    assert "no spaces" in identifier_problem("left heel") and "'left-heel'" in identifier_problem("left heel")
+    assert AppController.identifier_hint("left heel") == identifier_problem("left heel")
+    assert AppController.identifier_hint("") == ""           # an empty field is not shouted at while typing
+    assert AppController.identifier_hint("left-heel") == ""
+    for good in ("left-heel", "P-001", "W1", "a.b_c", "x" * 64, "  padded  "):
+        assert identifier_problem(good) is None and check_identifier("id", good) == good.strip()
+    for bad in ("", "left heel", "-x", ".hidden", "_x", "../etc", "a/b", "x" * 65, "é1", "a;b"):
+        assert identifier_problem(bad) is not None, bad
+        with pytest.raises(InputError):
+            check_identifier("id", bad)
+    # the controller and the store accept exactly the same strings (they differed before: "_x" was the store's)
+    with open_store(tmp_path / "data") as store:
+        for value in ("left-heel", "_x", "-x", "left heel", "P-7"):
+            try:
+                AppController.check_identifier("patient identifier", value)
+                app_ok = True
+            except InputError:
+                app_ok = False
+            try:
+                store.create_patient(pseudonym=value)
+                store_ok = True
+            except InputError:
+                store_ok = False
+            assert app_ok == store_ok, value

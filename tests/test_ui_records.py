@@ -60,30 +60,46 @@ def test_save_into_the_store_and_reopen_with_keyframes(tmp_path, records):
     assert c.correct_at_pixel(0, int(K.cx), int(K.cy), "remove").ok
     assert not c.save("P-001", "heel").ok  # signed in first
     actor, _ = records.sign_in("nurse1", "2468", "127.0.0.1")
-    c.select_version(1)  # the automatic one shown: saved last, the visit's current version
+    c.select_version(1)  # the automatic one shown: the visit's current version
     r = c.save("P-001", "heel", actor=actor)
     assert r.ok, r.message
+    assert "current: version 1 — automatic" in r.message
     versions = records.store.measurement_versions(c.saved_visit)
-    assert [v["reason"] for v in versions] == ["app version 2: removed a region on image 1",
-                                              "app version 1: automatic"]
-    files = records.store.capture_files(versions[0]["capture_id"])
+    # numbered, ordered and labelled as in the app; one capture for the sweep; the shown one is current
+    assert [(v["version"], v["reason"]) for v in versions] == [(1, "automatic"), (2, "removed a region on image 1")]
+    assert len({v["capture_id"] for v in versions}) == 1
+    assert records.store.current_measurement(c.saved_visit)["version"] == 1
+    files = records.store.measurement_files(versions[1]["id"])
     assert any(k.startswith("capture/") for k in files) and "keyframes/camera.json" in files
     kf_roles = sorted(k for k in files if k.startswith("keyframes/") and k.endswith(".jpg"))
     assert kf_roles == [f"keyframes/{kf.index:06d}.jpg" for kf in c.versions[1].view.keyframes]
+    # each version's own measurements.json, the numbers the app showed for it
+    for v, row in zip(c.versions, versions):
+        doc = json.loads(records.store.measurement_files(row["id"])["measurements"][0].read_text())
+        assert doc["area_mm2"] == pytest.approx(v.view.measurements.area_mm2)
+    assert versions[0]["area_mm2"] > versions[1]["area_mm2"]
     saves = [a for a in records.store.audit_entries() if a["actor"] == "nurse1" and a["action"] != "login"]
     assert saves and {a["origin"] for a in saves} == {"127.0.0.1"}
     rows = c.saved_sessions()
     assert rows[0]["key"] == c.saved_visit and rows[0]["label"].startswith("P-001 / heel — ")
-    areas = [v.view.measurements.area_mm2 for v in (c.versions[1], c.versions[0])]
+    areas = [v.view.measurements.area_mm2 for v in c.versions]
 
     c2 = captured(tmp_path, records)
     assert c2.reopen_saved(rows[0]["key"]).ok, c2.message
-    # each version keeps the number it had before saving, though the store holds them in the saved order
     assert [(v.number, v.label) for v in c2.versions] == [(1, "automatic"), (2, "removed a region on image 1")]
-    assert [v.view.measurements.area_mm2 for v in c2.versions] == pytest.approx(areas[::-1])
+    assert [v.view.measurements.area_mm2 for v in c2.versions] == pytest.approx(areas)
     assert c2.result.label == "automatic" and c2.result.number == 1  # the visit's current, as saved
     assert c2.session_ids == ("P-001", "heel") and c2.wound_id == c.wound_id
     assert c2.select_version(2).ok and c2.result.label == "removed a region on image 1"
+    # saving the reopened visit again with version 2 shown: no new visit, the current version changes (audited)
+    n_visits = len(records.visits())
+    r = c2.save("P-001", "heel", actor=actor)
+    assert r.ok and "current: version 2" in r.message, r.message
+    assert len(records.visits()) == n_visits and c2.saved_visit == c.saved_visit
+    assert records.store.current_measurement(c.saved_visit)["version"] == 2
+    (audit,) = [a for a in records.store.audit_entries(action="set_current_version")]
+    assert (audit["actor"], audit["detail"]["version"], audit["detail"]["previous_version"]) == ("nurse1", 2, 1)
+    assert records.history(c.wound_id).points[-1].area_mm2 == pytest.approx(areas[1])
     hist = records.history(c.wound_id)
     assert len([p for p in hist.points if p.usable]) == 1
 
@@ -100,8 +116,10 @@ def test_reopened_versions_keep_their_numbers_whichever_was_shown(tmp_path, reco
         c.select_version(shown)
         assert c.save("P-002", "sacrum", actor=actor).ok, c.message
         saved[shown] = (c.saved_visit, before)
-    stored = [v["reason"].split(":")[0] for v in records.store.measurement_versions(saved[1][0])]
-    assert stored == ["app version 2", "app version 3", "app version 1"]  # the store's order is not the app's
+    for shown, (visit, before) in saved.items():
+        rows = records.store.measurement_versions(visit)
+        assert [(r["version"], r["reason"]) for r in rows] == [b[:2] for b in before]  # the app's numbers
+        assert records.store.current_measurement(visit)["version"] == shown
     for shown, (visit, before) in saved.items():
         c2 = captured(tmp_path, records)
         assert c2.reopen_saved(visit).ok, c2.message

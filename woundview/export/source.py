@@ -130,7 +130,7 @@ def from_measure_folder(path: str | Path) -> ExportSource:
 
 
 def from_store(store, ref: str) -> ExportSource:
-    """``wound:ID`` (every visit, latest version each) or ``visit:ID`` (that visit) from the store."""
+    """``wound:ID`` (every visit, its current version each) or ``visit:ID`` (that visit) from the store."""
     kind, _, ident = ref.partition(":")
     try:
         n = int(ident)
@@ -148,7 +148,7 @@ def from_store(store, ref: str) -> ExportSource:
     patient = store.patient(wound["patient_id"])
     records = []
     for v in visits:
-        row = store.latest_measurement(v["id"])
+        row = store.current_measurement(v["id"])
         if row is None:
             continue
         records.append(_record_from_row(store, patient, wound, v, row))
@@ -162,9 +162,11 @@ def from_store(store, ref: str) -> ExportSource:
 
 
 def _record_from_row(store, patient, wound, visit, row) -> ExportRecord:
+    from ..records.store import version_label
+
     files, hashes, device = {}, {}, {}
     if row["capture_id"] is not None:
-        for role, (p, digest) in store.capture_files(row["capture_id"]).items():
+        for role, (p, digest) in store.measurement_files(row["id"]).items():
             files[role], hashes[role] = p, digest
         device = store.capture(row["capture_id"])["device"] or {}
     return ExportRecord(
@@ -173,6 +175,8 @@ def _record_from_row(store, patient, wound, visit, row) -> ExportRecord:
         wound={k: wound[k] for k in ("id", "label", "body_site", "body_site_code", "clock_reference")},
         visit={"id": visit["id"], "visited_at": _iso_utc(visit["visited_at"])},
         provenance={"source": "store", "measurement_id": row["id"], "version": row["version"],
+                    "label": version_label(row["reason"]), "current": True,
+                    "versions": len(store.measurement_versions(visit["id"])),
                     "supersedes_id": row["supersedes_id"], "created_at": _iso_utc(row["created_at"]).isoformat(),
                     "created_by": row["created_by"], "reason": row["reason"],
                     "algorithm_version": row["algorithm_version"], "model_version": row["model_version"],

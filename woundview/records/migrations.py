@@ -167,10 +167,28 @@ def _m2_observations_and_history_index(conn: sa.Connection) -> None:
                           message="a measurement version is never changed: save a new version")
 
 
+def _m3_current_version(conn: sa.Connection) -> None:
+    """An explicit current version per visit (``visits.current_measurement_id``, changed only with an audit row),
+    and files that belong to one version of a capture (``capture_files.measurement_id``; NULL: the whole
+    capture's, such as the raw frames), so every version of one sweep is in one capture.
+
+    Existing visits get their highest-numbered version as the current one: what "current" meant before."""
+    int_type = sa.Integer().compile(dialect=conn.dialect)
+    conn.exec_driver_sql(f"ALTER TABLE visits ADD COLUMN current_measurement_id {int_type} "
+                         f"REFERENCES measurements (id)")
+    conn.exec_driver_sql(f"ALTER TABLE capture_files ADD COLUMN measurement_id {int_type} "
+                         f"REFERENCES measurements (id)")
+    conn.exec_driver_sql("CREATE INDEX ix_capture_files_measurement ON capture_files (measurement_id)")
+    conn.exec_driver_sql(
+        "UPDATE visits SET current_measurement_id = (SELECT m.id FROM measurements m WHERE m.visit_id = visits.id "
+        "ORDER BY m.version DESC LIMIT 1)")
+
+
 #: (version reached, description, step)
 MIGRATIONS: list[tuple[int, str, Callable[[sa.Connection], None]]] = [
     (1, "first schema", _m1_first_schema),
     (2, "observations, head direction, history indexes, frozen measurements", _m2_observations_and_history_index),
+    (3, "explicit current version per visit, files of one version", _m3_current_version),
 ]
 LATEST = MIGRATIONS[-1][0]
 

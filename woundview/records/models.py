@@ -62,6 +62,8 @@ visits = sa.Table(
     sa.Column("operator_id", sa.Integer, sa.ForeignKey("operators.id")),
     sa.Column("note", sa.Text),
     sa.Index("ix_visits_wound_time", "wound_id", "visited_at"),   # schema 2: the history query
+    # schema 3: the version history, reopening and every export show; changed only with an audit row
+    sa.Column("current_measurement_id", sa.Integer, sa.ForeignKey("measurements.id", use_alter=True)),
 )
 
 captures = sa.Table(
@@ -83,6 +85,8 @@ capture_files = sa.Table(
     sa.Column("relpath", sa.String(400), nullable=False, unique=True),
     sa.Column("sha256", sa.String(64), nullable=False),
     sa.Column("size_bytes", sa.BigInteger, nullable=False),
+    # schema 3: the version the file belongs to (its measurements.json, mesh, masks); NULL: the whole capture's
+    sa.Column("measurement_id", sa.Integer, sa.ForeignKey("measurements.id"), index=True),
 )
 
 measurements = sa.Table(

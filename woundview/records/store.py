@@ -36,6 +36,7 @@ from ..types import MEASUREMENT_KEYS
 from . import accounts
 from . import models as m
 from .files import FileCheck, FileStore
+from .identifiers import check_identifier
 from .history import HistoryPoint, WoundHistory, compute_history
 from .measure_folder import manifest_sha256, read_measure_folder, validate_measurements
 from .migrations import backup_postgresql, backup_sqlite, get_version, migrate
@@ -45,8 +46,6 @@ log = logging.getLogger(__name__)
 DB_NAME = "woundview.sqlite"
 BACKUP_DIR = "backups"
 CLOCK_REFERENCES = ("head", "heel")
-#: identifiers as the app accepts them; also safe as a folder name in the file store
-_ID_RE = re.compile(r"^(?!\.)[A-Za-z0-9._-]{1,64}$")
 EXUDATE_AMOUNTS = ("none", "scant", "small", "moderate", "large")
 EXUDATE_TYPES = ("serous", "serosanguineous", "sanguineous", "purulent", "seropurulent")
 TISSUE_TYPES = ("epithelial", "granulation", "slough", "necrotic", "eschar", "hypergranulation", "other")
@@ -84,6 +83,16 @@ class ReconcileReport:
                  f"{len(self.removed_orphans)} orphan file(s) of interrupted saves removed",
                  f"{len(f.orphans)} orphan file(s) kept"]
         return "; ".join(parts)
+
+
+@dataclass(frozen=True)
+class NewVersion:
+    """One version to save: a ``woundview measure`` output folder, why it exists (the app's label), more files."""
+
+    folder: Path
+    reason: str = "measured"
+    extra_files: dict[str, Path] | None = None
+    parameters: dict | None = None
 
 
 @dataclass(frozen=True)
@@ -472,9 +481,7 @@ class Store:
                        external_ref: str | None = None, birth_date: str | None = None,
                        actor: Actor | None = None) -> int:
         """A patient known by a pseudonym (random unless given); name and record number are optional."""
-        pseudonym = pseudonym or "P-" + secrets.token_hex(5).upper()
-        if not _ID_RE.match(pseudonym):
-            raise InputError(f"pseudonym {pseudonym!r}: use 1–64 letters, digits, '.', '_' or '-' (as the app does)")
+        pseudonym = check_identifier("pseudonym", pseudonym or "P-" + secrets.token_hex(5).upper())
         with self._write() as conn:
             if conn.execute(sa.select(m.patients.c.id).where(m.patients.c.pseudonym == pseudonym)).first():
                 raise StoreError(f"patient {pseudonym}: already in the store")
@@ -563,36 +570,116 @@ class Store:
                          visited_at: datetime | str | None = None, device: dict | None = None,
                          source: dict | None = None, extra_files: dict[str, Path] | None = None,
                          parameters: dict | None = None, reason: str | None = None,
+                         capture_id: int | None = None, make_current: bool = True,
                          actor: Actor | None = None) -> Saved:
         """Store a ``woundview measure`` output folder as a new visit (or a new version in ``visit_id``).
 
         Files first (each atomically, SHA-256 recorded), then one transaction
         with the visit, capture, file rows, measurement version and audit row.
+        ``capture_id``: the version is of that capture (another outline of the same sweep) instead of a new
+        one.  ``make_current``: the new version becomes the visit's current one (audited).
         """
-        folder = read_measure_folder(measure_dir)
-        files = dict(folder.files)
-        for role, p in (extra_files or {}).items():
-            files[role] = Path(p)
+        extra = dict(extra_files or {})
+        shared = {r: p for r, p in extra.items() if r.startswith("capture/")}
+        own = {r: p for r, p in extra.items() if not r.startswith("capture/")}
+        saved = self.save_visit(wound_id, [NewVersion(Path(measure_dir), reason or "measured", own, parameters)],
+                                current=0 if make_current else None, visit_id=visit_id, capture_id=capture_id,
+                                visited_at=visited_at, device=device, source=source, capture_files=shared,
+                                actor=actor)
+        return saved[0]
+
+    def save_visit(self, wound_id: int, versions: Sequence["NewVersion"], *, current: int | None,
+                   visit_id: int | None = None, capture_id: int | None = None,
+                   visited_at: datetime | str | None = None, device: dict | None = None, source: dict | None = None,
+                   capture_files: dict[str, Path] | None = None, actor: Actor | None = None) -> list[Saved]:
+        """Several versions of one sweep (the app's automatic result and its corrections) as one capture of one
+        visit, numbered in the order given, with ``versions[current]`` the visit's current version — all in one
+        transaction (files first), so the store holds exactly what the app showed or nothing.
+
+        ``visit_id``/``capture_id``: add the versions to that visit (and capture) instead of new ones.
+        ``capture_files``: files of the sweep itself (raw frames, role ``capture/…``), stored once for all its
+        versions.  ``current`` None: the visit's current version stays (a new visit: its last version)."""
+        if not versions:
+            raise InputError("save: no measurement version given")
+        if current is not None and not 0 <= current < len(versions):
+            raise InputError(f"save: current version {current + 1} is not among the {len(versions)} given")
         with self._read() as conn:
             w = self._wound_row(conn, wound_id)
-        token = secrets.token_hex(8)
-        cap_folder = f"{patient_folder(w.patient_id)}/{token}"
+            if capture_id is not None:
+                cap = conn.execute(sa.select(m.captures.c.folder, m.captures.c.visit_id)
+                                   .where(m.captures.c.id == capture_id)).first()
+                if cap is None:
+                    raise StoreError(f"capture {capture_id}: not in the store")
+                if visit_id is not None and cap.visit_id != visit_id:
+                    raise StoreError(f"capture {capture_id} belongs to visit {cap.visit_id}, not visit {visit_id}")
+                visit_id = int(cap.visit_id)
+        cap_folder = cap.folder if capture_id is not None else f"{patient_folder(w.patient_id)}/{secrets.token_hex(8)}"
+        shared_rows = [self._put_file(role, Path(p), f"{cap_folder}/{role}") for role, p in
+                       sorted((capture_files or {}).items())]
+        prepared = []
+        for i, v in enumerate(versions):
+            # the first version of a new capture keeps the layout of a one-version capture (its files at the top)
+            sub = cap_folder if (capture_id is None and i == 0) else f"{cap_folder}/{secrets.token_hex(4)}"
+            prepared.append(self._put_version_files(v, sub))
+        with self._write() as conn:
+            w = self._wound_row(conn, wound_id)   # it may have been deleted meanwhile
+            if visit_id is None:
+                visit_id = self._insert_visit(conn, w, visited_at, None, None, actor)
+            else:
+                self._check_visit(conn, visit_id, wound_id)
+            if capture_id is None:
+                first_doc, first_rows = prepared[0][0], prepared[0][1]
+                dev = device
+                if dev is None:
+                    dev = first_doc.get("device") if isinstance(first_doc.get("device"), dict) else None
+                manifest = manifest_sha256({r["role"]: r["sha256"] for r in shared_rows + first_rows})
+                capture_id = int(conn.execute(m.captures.insert().values(
+                    visit_id=visit_id, folder=cap_folder, manifest_sha256=manifest, device=dev, source=source,
+                    created_at=_utcnow())).inserted_primary_key[0])
+                if shared_rows:
+                    conn.execute(m.capture_files.insert(), [dict(r, capture_id=capture_id) for r in shared_rows])
+            shared_hashes = {r["role"]: r["sha256"]
+                             for r in conn.execute(sa.select(m.capture_files.c.role, m.capture_files.c.sha256)
+                                                   .where(m.capture_files.c.capture_id == capture_id,
+                                                          m.capture_files.c.measurement_id.is_(None))).mappings()}
+            out = []
+            prior = conn.execute(sa.select(m.visits.c.current_measurement_id).where(m.visits.c.id == visit_id)).scalar()
+            cur_index = current if current is not None else (len(versions) - 1 if prior is None else None)
+            for i, (v, (doc, rows, params)) in enumerate(zip(versions, prepared)):
+                version_sha = manifest_sha256({**shared_hashes, **{r["role"]: r["sha256"] for r in rows}})
+                saved = self._insert_version(conn, visit_id, capture_id, doc, version_sha, parameters=params,
+                                             reason=v.reason or "measured", supersedes=None, actor=actor)
+                conn.execute(m.capture_files.insert(), [dict(r, capture_id=capture_id,
+                                                             measurement_id=saved.measurement_id) for r in rows])
+                self._audit(conn, "save_measurement", actor, patient_id=w.patient_id, wound_id=w.id,
+                            visit_id=visit_id, measurement_id=saved.measurement_id, version=saved.version,
+                            capture_sha256=version_sha, current=(i == cur_index))
+                out.append(saved)
+            if cur_index is not None:   # a new visit's first current version is audited in its save row
+                self._set_current(conn, visit_id, out[cur_index].measurement_id, actor, w=w, audit=prior is not None)
+        return out
+
+    def _put_file(self, role: str, src: Path, rel: str) -> dict:
+        digest, size = self.files.put(src, rel)
+        return {"role": role, "relpath": rel, "sha256": digest, "size_bytes": size}
+
+    def _put_version_files(self, v: "NewVersion", sub: str) -> tuple[dict, list[dict], dict]:
+        """One version's files into ``sub`` → (its measurements document as stored, file rows, parameters)."""
+        folder = read_measure_folder(v.folder)
+        files = dict(folder.files)
+        for role, p in (v.extra_files or {}).items():
+            files[role] = Path(p)
         rows = []
         for role, src in sorted(files.items()):
             try:
                 name = src.relative_to(folder.path).as_posix()
             except ValueError:
                 name = f"{role.replace('/', '_')}{src.suffix}"
-            rel = f"{cap_folder}/{name}"
-            digest, size = self.files.put(src, rel)
-            rows.append({"role": role, "relpath": rel, "sha256": digest, "size_bytes": size})
-        manifest = manifest_sha256({r["role"]: r["sha256"] for r in rows})
+            rows.append(self._put_file(role, src, f"{sub}/{name}"))
         # what is recorded is what was stored: parse the stored copy, not the source (which may change)
-        stored_json = self.files.path(f"{cap_folder}/measurements.json")
+        stored_json = self.files.path(f"{sub}/measurements.json")
         doc = validate_measurements(json.loads(stored_json.read_text()), str(stored_json))
-        if device is None:
-            device = doc.get("device") if isinstance(doc.get("device"), dict) else None
-        parameters = dict(parameters or {})
+        parameters = dict(v.parameters or {})
         recon = next((r for r in rows if r["role"] == "reconstruction"), None)
         if recon is not None and "reconstruction" not in parameters:
             try:
@@ -601,22 +688,52 @@ class Store:
                                                 if isinstance(rj, dict) and k in rj}
             except (OSError, ValueError):
                 pass
+        return doc, rows, parameters
+
+    # -- the current version --------------------------------------------------------------------
+    def _set_current(self, conn, visit_id: int, measurement_id: int, actor: Actor | None, *, w=None,
+                     audit: bool = True) -> None:
+        row = conn.execute(sa.select(m.measurements.c.visit_id, m.measurements.c.version)
+                           .where(m.measurements.c.id == measurement_id)).first()
+        if row is None or row.visit_id != visit_id:
+            raise StoreError(f"measurement {measurement_id}: not a version of visit {visit_id}")
+        before = conn.execute(sa.select(m.visits.c.current_measurement_id).where(m.visits.c.id == visit_id)).scalar()
+        if before == measurement_id:
+            return
+        if w is None:
+            w = conn.execute(sa.select(m.wounds.c.id, m.wounds.c.patient_id)
+                             .join(m.visits, m.visits.c.wound_id == m.wounds.c.id)
+                             .where(m.visits.c.id == visit_id)).first()
+        old_version = None if before is None else conn.execute(
+            sa.select(m.measurements.c.version).where(m.measurements.c.id == before)).scalar()
+        conn.execute(m.visits.update().where(m.visits.c.id == visit_id).values(current_measurement_id=measurement_id))
+        if audit:
+                self._audit(conn, "set_current_version", actor, patient_id=w.patient_id, wound_id=w.id,
+                        visit_id=visit_id, measurement_id=measurement_id, version=int(row.version),
+                        previous_version=old_version)
+
+    def set_current_version(self, visit_id: int, version: int, *, actor: Actor | None = None) -> int:
+        """Make ``version`` the visit's current version (what history, reopening and exports show); audited.
+        → its measurement id."""
         with self._write() as conn:
-            w = self._wound_row(conn, wound_id)   # it may have been deleted meanwhile
-            if visit_id is None:
-                visit_id = self._insert_visit(conn, w, visited_at, None, None, actor)
-            else:
-                self._check_visit(conn, visit_id, wound_id)
-            cid = int(conn.execute(m.captures.insert().values(
-                visit_id=visit_id, folder=cap_folder, manifest_sha256=manifest, device=device, source=source,
-                created_at=_utcnow())).inserted_primary_key[0])
-            conn.execute(m.capture_files.insert(), [dict(r, capture_id=cid) for r in rows])
-            saved = self._insert_version(conn, visit_id, cid, doc, manifest, parameters=parameters,
-                                         reason=reason or "measured", supersedes=None, actor=actor)
-            self._audit(conn, "save_measurement", actor, patient_id=w.patient_id, wound_id=w.id,
-                        visit_id=visit_id, measurement_id=saved.measurement_id, version=saved.version,
-                        capture_sha256=manifest)
-        return saved
+            mid = conn.execute(sa.select(m.measurements.c.id).where(m.measurements.c.visit_id == visit_id,
+                                                                    m.measurements.c.version == version)).scalar()
+            if mid is None:
+                if conn.execute(sa.select(m.visits.c.id).where(m.visits.c.id == visit_id)).first() is None:
+                    raise StoreError(f"visit {visit_id}: not in the store")
+                raise StoreError(f"visit {visit_id}: no version {version}")
+            self._set_current(conn, visit_id, int(mid), actor)
+        return int(mid)
+
+    def current_measurement(self, visit_id: int) -> dict[str, Any] | None:
+        """The visit's current version (``visits.current_measurement_id``), None when it holds none."""
+        with self._read() as conn:
+            r = conn.execute(sa.select(m.measurements).join(m.visits, m.visits.c.current_measurement_id == m.measurements.c.id)
+                             .where(m.visits.c.id == visit_id)).mappings().first()
+            if r is None:   # a visit saved by code that does not set it (none of ours): its newest version
+                r = conn.execute(sa.select(m.measurements).where(m.measurements.c.visit_id == visit_id)
+                                 .order_by(m.measurements.c.version.desc()).limit(1)).mappings().first()
+        return None if r is None else dict(r)
 
     def _check_visit(self, conn, visit_id: int, wound_id: int) -> None:
         v = conn.execute(sa.select(m.visits.c.wound_id).where(m.visits.c.id == visit_id)).first()
@@ -689,6 +806,7 @@ class Store:
             self._audit(conn, "correct_measurement", actor, patient_id=w.patient_id, wound_id=w.id,
                         visit_id=old["visit_id"], measurement_id=saved.measurement_id, version=saved.version,
                         supersedes=measurement_id, reason=reason.strip())
+            self._set_current(conn, old["visit_id"], saved.measurement_id, actor, w=w)
         return saved
 
     def measurement(self, measurement_id: int) -> dict[str, Any]:
@@ -704,11 +822,46 @@ class Store:
                                                   .order_by(m.measurements.c.version)).mappings()]
 
     def capture_files(self, capture_id: int) -> dict[str, tuple[Path, str]]:
-        """role → (path in the file store, recorded SHA-256)."""
+        """role → (path in the file store, recorded SHA-256) of the capture and of the version it was first
+        saved with (a capture holding several versions: :meth:`measurement_files` for each)."""
         with self._read() as conn:
-            rows = conn.execute(sa.select(m.capture_files.c.role, m.capture_files.c.relpath, m.capture_files.c.sha256)
-                                .where(m.capture_files.c.capture_id == capture_id)).all()
-        return {r.role: (self.files.path(r.relpath), r.sha256) for r in rows}
+            first = conn.execute(sa.select(sa.func.min(m.measurements.c.id))
+                                 .where(m.measurements.c.capture_id == capture_id)).scalar()
+        return self._files(capture_id, first)
+
+    def measurement_files(self, measurement_id: int) -> dict[str, tuple[Path, str]]:
+        """role → (path, recorded SHA-256) of one version: its capture's own files (raw frames) and its own
+        (measurements.json, meshes, masks); a correction made in the store has none of its own and shows the
+        files of the version it supersedes."""
+        with self._read() as conn:
+            r = conn.execute(sa.select(m.measurements.c.capture_id, m.measurements.c.supersedes_id)
+                             .where(m.measurements.c.id == measurement_id)).first()
+            if r is None:
+                raise StoreError(f"measurement {measurement_id}: not in the store")
+            own, seen = measurement_id, set()
+            while own is not None and own not in seen:   # the version whose files these numbers were made on
+                seen.add(own)
+                has = conn.execute(sa.select(m.capture_files.c.id).where(m.capture_files.c.measurement_id == own)
+                                   .limit(1)).first()
+                if has is not None:
+                    break
+                own = conn.execute(sa.select(m.measurements.c.supersedes_id)
+                                   .where(m.measurements.c.id == own)).scalar()
+        if r.capture_id is None:
+            return {}
+        return self._files(int(r.capture_id), own)
+
+    def _files(self, capture_id: int, measurement_id: int | None) -> dict[str, tuple[Path, str]]:
+        c = m.capture_files.c
+        cond = c.measurement_id.is_(None)
+        if measurement_id is not None:
+            cond = sa.or_(cond, c.measurement_id == measurement_id)
+        with self._read() as conn:
+            rows = conn.execute(sa.select(c.role, c.relpath, c.sha256, c.measurement_id)
+                                .where(c.capture_id == capture_id, cond)).all()
+        out = {r.role: (self.files.path(r.relpath), r.sha256) for r in rows if r.measurement_id is None}
+        out.update({r.role: (self.files.path(r.relpath), r.sha256) for r in rows if r.measurement_id is not None})
+        return out
 
     def mesh_file(self, visit_id: int, role: str = "mesh") -> Path:
         """The mesh (``mesh`` or ``wound_bed``) of a visit's current version, checked against its SHA-256.
@@ -717,10 +870,10 @@ class Store:
         """
         from .files import sha256_file
 
-        row = self.latest_measurement(visit_id)
+        row = self.current_measurement(visit_id)
         if row is None or row["capture_id"] is None:
             raise StoreError(f"visit {visit_id}: no stored capture")
-        files = self.capture_files(row["capture_id"])
+        files = self.measurement_files(row["id"])
         if role not in files:
             raise StoreError(f"visit {visit_id}: no {role}.ply stored")
         path, digest = files[role]
@@ -788,23 +941,20 @@ class Store:
 
     # -- history --------------------------------------------------------------------------------
     def wound_history(self, wound_id: int) -> WoundHistory:
-        """Area, depth and volume over the wound's visits (latest version of each), PAR and the rules."""
+        """Area, depth and volume over the wound's visits (the current version of each), PAR and the rules."""
         mv = m.measurements.c
         q = (sa.select(m.visits.c.id.label("visit_id"), m.visits.c.visited_at, mv.id, mv.version,
                        mv.quality_status, mv.quality_reasons, mv.area_mm2, mv.max_depth_mm, mv.volume_mm3,
                        mv.length_mm, mv.width_mm, mv.uncertainty, mv.area_sdc_mm2, mv.document)
-             .join(m.measurements, mv.visit_id == m.visits.c.id)
+             .join(m.measurements, mv.id == m.visits.c.current_measurement_id)
              .where(m.visits.c.wound_id == wound_id)
              .order_by(m.visits.c.visited_at, m.visits.c.id, mv.version))
         with self._read() as conn:
             rows = conn.execute(q).all()
             if not rows and conn.execute(sa.select(m.wounds.c.id).where(m.wounds.c.id == wound_id)).first() is None:
                 raise StoreError(f"wound {wound_id}: not in the store")
-        latest: dict[int, Any] = {}
-        for r in rows:
-            latest[r.visit_id] = r       # ordered by version: the last one wins
         points = []
-        for r in latest.values():
+        for r in rows:                   # one row a visit: its current version
             u = r.uncertainty or {}
             points.append(HistoryPoint(
                 r.visit_id, as_utc(r.visited_at), r.id, r.version, r.quality_status, list(r.quality_reasons or []),
@@ -819,10 +969,8 @@ class Store:
                                                   .order_by(m.visits.c.visited_at, m.visits.c.id)).mappings()]
 
     def latest_measurement(self, visit_id: int) -> dict[str, Any] | None:
-        with self._read() as conn:
-            r = conn.execute(sa.select(m.measurements).where(m.measurements.c.visit_id == visit_id)
-                             .order_by(m.measurements.c.version.desc()).limit(1)).mappings().first()
-        return None if r is None else dict(r)
+        """The visit's current version (:meth:`current_measurement`; the name is older than the explicit one)."""
+        return self.current_measurement(visit_id)
 
     # -- accounts -------------------------------------------------------------------------------
     def create_operator(self, username: str, secret: str, role: str, *, display_name: str | None = None,
@@ -969,8 +1117,10 @@ class Store:
                 "captures": conn.execute(sa.select(sa.func.count()).select_from(cids.subquery())).scalar(),
             }
             counts["observations"] = conn.execute(m.observations.delete().where(m.observations.c.visit_id.in_(vids))).rowcount
-            counts["measurements"] = conn.execute(m.measurements.delete().where(m.measurements.c.visit_id.in_(vids))).rowcount
+            # rows that point at measurements go first (the visit's current version, a version's files)
+            conn.execute(m.visits.update().where(m.visits.c.id.in_(vids)).values(current_measurement_id=None))
             counts["files"] = conn.execute(m.capture_files.delete().where(m.capture_files.c.capture_id.in_(cids))).rowcount
+            counts["measurements"] = conn.execute(m.measurements.delete().where(m.measurements.c.visit_id.in_(vids))).rowcount
             conn.execute(m.captures.delete().where(m.captures.c.visit_id.in_(vids)))
             conn.execute(m.visits.delete().where(m.visits.c.wound_id.in_(wids)))
             conn.execute(m.wounds.delete().where(m.wounds.c.patient_id == patient_id))
@@ -1019,6 +1169,19 @@ class _Tx:
                 self.tx.rollback()
         finally:
             self.conn.close()
+
+
+_APP_VERSION = re.compile(r"app version (\d+):")
+
+
+def version_label(reason: str | None) -> str:
+    """The words a version is shown with everywhere (the app, a reopened visit, exports): its reason, as the
+    app saves it ("automatic", "added a region on image 1 …"); a version measured outside the app reads
+    "automatic"; saves before schema 3 wrote "app version N: <label>"."""
+    reason = (reason or "measured").strip()
+    mt = _APP_VERSION.match(reason)
+    label = reason[mt.end():].strip() if mt else reason
+    return "automatic" if label == "measured" else label
 
 
 def _area_status(doc: Any, overall: str) -> str:

@@ -20,7 +20,6 @@ from __future__ import annotations
 import datetime
 import json
 import logging
-import re
 import shutil
 import threading
 import time
@@ -31,6 +30,7 @@ from typing import Any, Callable, Literal
 import numpy as np
 
 from ..errors import InputError, WoundviewError
+from ..records.identifiers import check_identifier, identifier_problem
 from ..types import Capture, CameraIntrinsics, Measurements, Mesh, RGBDFrame
 from .edits import EditMode, edit_mask, project_to_keyframes
 from .live import Hints, LiveConfig, capture_hints, decimate_cloud, overlay_mask, resize_width
@@ -40,7 +40,6 @@ log = logging.getLogger(__name__)
 Stage = Literal["live", "waiting", "capturing", "processing", "result", "failed"]
 Event = Literal["stage", "progress", "hints", "cloud", "image", "result", "sessions", "notice"]
 
-_ID_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$")
 
 
 @dataclass
@@ -158,6 +157,8 @@ class AppController:
         #: the records store (:class:`woundview.ui.records.AppRecords`); None: session folders under data_dir
         self.records = records
         self.saved_visit: int | None = None
+        #: how many of ``versions`` the store holds (in ``saved_visit``): a later Save adds only the rest
+        self.stored_versions = 0
         self.wound_id: int | None = None
         self._background = background or (lambda fn: threading.Thread(target=fn, daemon=True).start())
         self._clock = clock
@@ -341,6 +342,7 @@ class AppController:
             return
         with self._lock:
             self.versions = []
+            self.saved_visit, self.stored_versions = None, 0  # a new sweep is a new visit
             self._add_version("automatic", result, view, self._clock() - t0, None)
             self.sweep_to_result_s = self._clock() - (self.sweep_end_s or t0)
             self.stage = "result"
@@ -501,10 +503,14 @@ class AppController:
     # -- sessions ---------------------------------------------------------------------------------
     @staticmethod
     def check_identifier(what: str, value: str) -> str:
-        v = value.strip()
-        if not _ID_RE.match(v):
-            raise InputError(f"{what}: use 1–64 letters, digits, '.', '_' or '-' (got {value!r})")
-        return v
+        """The identifier rule of the store (:mod:`woundview.records.identifiers`): one rule everywhere."""
+        return check_identifier(what, value)
+
+    @staticmethod
+    def identifier_hint(value: str) -> str:
+        """The inline hint under an identifier field as it is typed: "" when ``value`` will be accepted."""
+        problem = identifier_problem(value)
+        return "" if problem is None or not (value or "").strip() else problem
 
     def save(self, patient_id: str, wound_id: str, actor: Any = None) -> Reply:
         """Save every version of the current result (the caller has confirmed): into the records store as one
@@ -522,18 +528,27 @@ class AppController:
         if self.records is not None:
             if actor is None:
                 return Reply(False, "Sign in (Session tab) before saving.")
+            # saved before (or reopened) under the same identifiers: the same visit, only what is new is added
+            again = self.saved_visit is not None and self.session_ids == (patient, wound)
+            stored = self.stored_versions if again else 0
             try:
                 wid, visit = self.records.save(versions, current, patient, wound, self.capture, actor,
-                                               device=self.device, source=self.source_label)
+                                               device=self.device, source=self.source_label,
+                                               visit_id=self.saved_visit if again else None, stored=stored)
             except (OSError, WoundviewError) as exc:
                 log.exception("save into the records store failed")
                 return Reply(False, f"Could not save: {exc}")
             self.saved_visit, self.wound_id = visit, wid
+            self.stored_versions = len(versions)
             self.saved_dir = Path(f"visit {visit}")
             self.session_ids = (patient, wound)
             log.info("saved visit %d of wound %d", visit, wid)
             self._emit("sessions")
-            return Reply(True, f"Saved {len(versions)} version(s) for patient {patient}, wound {wound} (visit {visit}).")
+            shown = versions[current]
+            what = (f"Saved {len(versions) - stored} new version(s)" if stored and len(versions) > stored
+                    else "Saved" if not stored else "Saved the shown version as the current one")
+            return Reply(True, f"{what} for patient {patient}, wound {wound} (visit {visit}); current: version "
+                               f"{shown.number} — {shown.label}.")
         stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
         final = self.data_dir / "sessions" / patient / wound / stamp
         tmp = final.with_name(final.name + ".tmp")
@@ -610,6 +625,8 @@ class AppController:
             for row, folder in rows:
                 res = loader(folder)
                 loaded.append((row, self.records.app_label(row), res, self.view_fn(res)))
+            cur_row = self.records.store.current_measurement(visit_id)
+            current_id = None if cur_row is None else cur_row["id"]
             wid = self.records.wound_of_visit(visit_id)
             visit = self.records.store.visit(visit_id)
             w = self.records.store.wound(wid)
@@ -622,7 +639,10 @@ class AppController:
             order = app_order(loaded)
             self.versions = [ResultVersion(i + 1, label, res, view, str(row.get("created_at", "")), None)
                              for i, (row, label, res, view) in enumerate(loaded[j] for j in order)]
-            self.current = order.index(len(loaded) - 1)  # the visit's current version: the store's last
+            # the visit's current version, as the store records it (explicitly, since schema 3)
+            cur = next((j for j, (row, *_rest) in enumerate(loaded) if row.get("id") == current_id), len(loaded) - 1)
+            self.current = order.index(cur)
+            self.stored_versions = len(loaded)
             self.correction_note = ""
             self.stage = "result"
             self.capture = None

@@ -3,8 +3,10 @@
 A tap on the mesh is a ray (viser gives origin and direction, not a hit):
 :func:`ray_mesh_hit` intersects it with the mesh on the server.  The hit is
 projected into each keyframe (:func:`project_to_keyframes`) and each mask is
-edited at that pixel with :func:`edit_mask`; the pipeline then re-runs only
-label transfer and measurement on the edited masks.
+edited at that pixel with :func:`grow_region` (a region grown from the tap that
+stops at the wound's colour and geometry edge); the pipeline then re-runs only
+label transfer and measurement on the edited masks, and :func:`edited_verdict`
+makes sure the edit alone never improves the verdict.
 """
 
 from __future__ import annotations
@@ -85,6 +87,141 @@ def pixel_from_ray_on_plane(origin_cam: np.ndarray, direction_cam: np.ndarray, p
     if 0 <= ui < intrinsics.width and 0 <= vi < intrinsics.height:
         return ui, vi
     return None
+
+
+#: a region grown from a tap never crosses a depth step larger than this between neighbouring pixels (the
+#: surface's own edge: a wall, the limb's silhouette); at 45 cm a D435 pixel is ≈ 0.7 mm wide
+DEPTH_STEP_M = 0.003
+#: the region grown from a tap stays within this many pixels of it, or half the wound's equivalent diameter
+MIN_RADIUS_PX = 25
+
+
+@dataclass
+class RegionEdit:
+    """What a tap does to one keyframe's mask: the edited mask, the pixels added or removed, and why nothing
+    changed (``reason``) when ``region`` is empty."""
+
+    mask: np.ndarray
+    region: np.ndarray
+    reason: str = ""
+
+    @property
+    def changed(self) -> bool:
+        return bool(self.region.any())
+
+
+def _lab(rgb: np.ndarray) -> np.ndarray:
+    import cv2
+
+    return cv2.cvtColor(np.ascontiguousarray(rgb, np.uint8), cv2.COLOR_RGB2LAB).astype(np.float64)
+
+
+def _gaussian(samples: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    mu = samples.mean(axis=0)
+    cov = np.cov(samples.T) if len(samples) > 3 else np.zeros((3, 3))
+    cov = cov + np.eye(3) * 4.0   # a floor of 2 Lab units a channel: flat synthetic colours and JPEG noise
+    return mu, np.linalg.inv(cov)
+
+
+def _mahalanobis(lab: np.ndarray, model: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+    mu, icov = model
+    d = lab - mu
+    return np.einsum("...i,ij,...j->...", d, icov, d)
+
+
+def depth_edges(depth_m: np.ndarray | None, step_m: float = DEPTH_STEP_M) -> np.ndarray | None:
+    """Pixels beside a depth step larger than ``step_m`` to a 4-neighbour (both sides marked); unknown depth
+    (0) is no edge.  None without depth."""
+    if depth_m is None:
+        return None
+    z = np.asarray(depth_m, np.float64)
+    ok = z > 0
+    edge = np.zeros(z.shape, bool)
+    dx = (np.abs(np.diff(z, axis=1)) > step_m) & ok[:, 1:] & ok[:, :-1]
+    dy = (np.abs(np.diff(z, axis=0)) > step_m) & ok[1:, :] & ok[:-1, :]
+    edge[:, 1:] |= dx
+    edge[:, :-1] |= dx
+    edge[1:, :] |= dy
+    edge[:-1, :] |= dy
+    return edge
+
+
+def _component(candidate: np.ndarray, u: int, v: int) -> np.ndarray:
+    import cv2
+
+    if not candidate[v, u]:
+        return np.zeros_like(candidate)
+    _, lab = cv2.connectedComponents(candidate.astype(np.uint8), connectivity=4)
+    return lab == lab[v, u]
+
+
+def grow_region(mask: np.ndarray, rgb: np.ndarray, u: int, v: int, mode: EditMode, *,
+                depth_m: np.ndarray | None = None, radius_px: int | None = None) -> RegionEdit:
+    """Add or remove the region grown from a tap at pixel (u, v), stopping at the wound's colour and geometry
+    edge.
+
+    The wound's colour is learnt from the mask itself and the skin's from a ring just outside it (Gaussians in
+    CIELAB); a pixel is *wound-like* when it is closer (Mahalanobis) to the wound's.  ``add``: the wound-like
+    pixels outside the mask connected to the tap, next to the outline (an added region never makes a second
+    piece); a tap on skin adds nothing and says so.  ``remove``: the pixels of the mask connected to the tap
+    that look like the tapped one (skin-like or wound-like), not the whole piece of mask it lands in.  Either
+    way the region never crosses a depth step (:func:`depth_edges`) and stays within ``radius_px`` of the tap
+    (default: half the wound's equivalent diameter, at least :data:`MIN_RADIUS_PX`).  Without a wound in the
+    mask there is no colour to learn: ``add`` falls back to :func:`edit_mask`'s bounded flood fill.
+    """
+    import cv2
+
+    mask = np.asarray(mask)
+    if mask.dtype != bool or mask.ndim != 2:
+        raise InputError(f"grow_region: expected a boolean H×W mask, got {mask.dtype} {mask.shape}")
+    if rgb.shape[:2] != mask.shape:
+        raise InputError(f"grow_region: image {rgb.shape[:2]} and mask {mask.shape} differ in size")
+    h, w = mask.shape
+    if not (0 <= u < w and 0 <= v < h):
+        raise InputError(f"grow_region: pixel ({u}, {v}) outside the {w}x{h} image")
+    if mode not in ("add", "remove"):
+        raise InputError(f"grow_region: mode must be 'add' or 'remove', got {mode!r}")
+    none = np.zeros_like(mask)
+    if mode == "add" and mask[v, u]:
+        return RegionEdit(mask.copy(), none, "that is already wound bed")
+    if mode == "remove" and not mask[v, u]:
+        return RegionEdit(mask.copy(), none, "nothing to remove there (the tap is outside the outline)")
+    area = int(mask.sum())
+    if area < 20:
+        if mode == "remove":
+            return RegionEdit(mask.copy(), none, "the outline there is too small to take a region from")
+        out = edit_mask(mask, rgb, u, v, "add", radius_px=radius_px or MIN_RADIUS_PX)
+        return RegionEdit(out, out & ~mask)
+    eq_d = 2.0 * np.sqrt(area / np.pi)
+    r = int(radius_px or max(MIN_RADIUS_PX, round(0.5 * eq_d)))
+    disk = np.zeros((h, w), np.uint8)
+    cv2.circle(disk, (u, v), r, 1, -1)
+    near = disk.astype(bool)
+    ring_r = max(3, int(round(0.25 * eq_d)))
+    ring = cv2.dilate(mask.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE,
+                                                                       (2 * ring_r + 1, 2 * ring_r + 1))) > 0
+    ring &= ~mask
+    lab = _lab(rgb)
+    wound_model = _gaussian(lab[mask])
+    if ring.sum() < 20:
+        return RegionEdit(mask.copy(), none, "there is no skin around the outline to tell the wound's edge by")
+    skin_model = _gaussian(lab[ring])
+    wound_like = _mahalanobis(lab, wound_model) < _mahalanobis(lab, skin_model)
+    edges = depth_edges(depth_m)
+    free = near if edges is None else near & ~edges
+    if mode == "add":
+        if not wound_like[v, u]:
+            return RegionEdit(mask.copy(), none, "that looks like the skin around the wound, not wound bed "
+                                                 "(tap inside the missed part of the wound)")
+        region = _component(wound_like & ~mask & free, u, v)
+        touch = cv2.dilate(region.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+        if not (touch & mask).any():
+            return RegionEdit(mask.copy(), none, "that part is not next to the outline (an added region must "
+                                                 "join the wound, not make a second piece)")
+        return RegionEdit(mask | region, region)
+    same = wound_like if wound_like[v, u] else ~wound_like
+    region = _component(mask & same & free, u, v)
+    return RegionEdit(mask & ~region, region)
 
 
 def edit_mask(mask: np.ndarray, rgb: np.ndarray, u: int, v: int, mode: EditMode, *, radius_px: int = 25,

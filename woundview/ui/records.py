@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import InputError, WoundviewError
+from ..records.importer import UNKNOWN_SITE
 
 log = logging.getLogger(__name__)
 
@@ -160,34 +161,54 @@ class AppRecords:
 
     # -- saving -----------------------------------------------------------------------------------
     def save(self, versions: list, shown: int, patient: str, wound: str, capture, actor: Any, *,
-             device: dict | None = None, source: str = "") -> tuple[int, int]:
-        """Every version as one visit (the shown one last, so it is the visit's current); → (wound id, visit id)."""
+             device: dict | None = None, source: str = "", visit_id: int | None = None,
+             stored: int = 0) -> tuple[int, int]:
+        """Every version as one visit and one capture, numbered as the app numbers them (version N of the app is
+        version N in the store), with the shown one the visit's current version (audited); → (wound id, visit id).
+
+        ``visit_id``/``stored``: the visit these versions were saved into before and how many of them it holds:
+        only the later ones are added (to its capture), and the current version is set to the shown one."""
+        from ..records.store import NewVersion
+
         store = self.store
-        pid = store.find_patient(patient)
-        if pid is None:
-            pid = store.create_patient(pseudonym=patient, actor=actor)
-        wid = next((w["id"] for w in store.wounds_of(pid) if w["label"] == wound), None)
-        if wid is None:
-            wid = store.add_wound(pid, "not recorded", label=wound, actor=actor)
-        order = [v for i, v in enumerate(versions) if i != shown] + [versions[shown]]
+        if visit_id is not None:
+            wid = int(store.visit(visit_id)["wound_id"])
+            rows = store.measurement_versions(visit_id)
+            if len(rows) != stored:
+                raise WoundviewError(f"visit {visit_id} holds {len(rows)} versions, the app {stored}: not saved again")
+            new = versions[stored:]
+            if not new:
+                store.set_current_version(visit_id, versions[shown].number, actor=actor)
+                return wid, visit_id
+        else:
+            pid = store.find_patient(patient)
+            if pid is None:
+                pid = store.create_patient(pseudonym=patient, actor=actor)
+            wid = next((w["id"] for w in store.wounds_of(pid) if w["label"] == wound), None)
+            if wid is None:
+                wid = store.add_wound(pid, UNKNOWN_SITE, label=wound, actor=actor)
+            new, rows = versions, []
+        capture_id = rows[0]["capture_id"] if rows else None
         with tempfile.TemporaryDirectory(prefix="woundview-save-", dir=store.data_dir) as tmp:
             tmp = Path(tmp)
-            visit_id = None
-            for i, v in enumerate(order):
+            todo, shared = [], {}
+            for v in new:
                 folder = tmp / f"v{v.number}"
                 v.result.write(folder)
                 extra = write_keyframe_images(v.view.keyframes, v.view.intrinsics, folder)
-                if i == 0 and capture is not None:  # the raw frames, stored once with the visit's first version
-                    from ..sources.folder import write_capture_folder
+                todo.append(NewVersion(folder, v.label, extra))
+            if capture is not None and capture_id is None:  # the raw frames, stored once for every version
+                from ..sources.folder import write_capture_folder
 
-                    write_capture_folder(capture, folder / "capture", masks=False)
-                    extra.update({p.relative_to(folder).as_posix(): p
-                                  for p in sorted((folder / "capture").rglob("*")) if p.is_file()})
-                saved = store.save_measurement(
-                    wid, folder, visit_id=visit_id, device=device, extra_files=extra, actor=actor,
-                    source={"kind": "woundview serve", "source": source, "app_version": v.number},
-                    reason=f"app version {v.number}: {v.label}")
-                visit_id = saved.visit_id
+                write_capture_folder(capture, tmp / "capture", masks=False)
+                shared = {p.relative_to(tmp).as_posix(): p for p in sorted((tmp / "capture").rglob("*")) if p.is_file()}
+            cur = shown - stored if shown >= stored else None
+            saved = store.save_visit(wid, todo, current=cur, visit_id=visit_id, capture_id=capture_id,
+                                     device=device, source={"kind": "woundview serve", "source": source},
+                                     capture_files=shared, actor=actor)
+            visit_id = saved[0].visit_id
+        if shown < stored:
+            store.set_current_version(visit_id, versions[shown].number, actor=actor)
         return wid, visit_id
 
     # -- reopening --------------------------------------------------------------------------------
@@ -217,7 +238,7 @@ class AppRecords:
             folder = Path(work) / f"v{row['version']}"
             if folder.exists():
                 shutil.rmtree(folder)
-            files = self.store.capture_files(row["capture_id"]) if row["capture_id"] is not None else {}
+            files = self.store.measurement_files(row["id"]) if row["capture_id"] is not None else {}
             for role, (path, digest) in files.items():
                 if role.startswith("capture/"):
                     continue
@@ -252,13 +273,15 @@ class AppRecords:
 
     @staticmethod
     def app_label(row: dict) -> str:
-        """The label the app gave a stored version (its reason ``app version N: <label>``, as :meth:`save`
-        writes it); a version measured outside the app is "automatic", a correction made in the store keeps
-        its reason."""
-        reason = row.get("reason") or "measured"
-        m = _APP_VERSION.match(reason)
-        label = reason[m.end():].strip() if m else reason
-        return "automatic" if label == "measured" else label
+        """The label a stored version is shown with (:func:`woundview.records.store.version_label`)."""
+        from ..records.store import version_label
+
+        return version_label(row.get("reason"))
+
+    def current_version(self, visit_id: int) -> int | None:
+        """The store's number of the visit's current version."""
+        row = self.store.current_measurement(visit_id)
+        return None if row is None else int(row["version"])
 
     def wound_of_visit(self, visit_id: int) -> int:
         return int(self.store.visit(visit_id)["wound_id"])

@@ -55,6 +55,9 @@ def fill(store, n_meas: int, per_wound: int, seed: int = 0) -> list[int]:
                 "area_sdc_mm2": doc["area_sdc_mm2"], "algorithm_version": "0.1.0", "model_version": "bench",
                 "parameters": {}, "capture_sha256": "0" * 64, "document": doc})
         c.execute(m.measurements.insert(), meas_rows)
+        # each visit's current version (schema 3), as the store's save sets it
+        c.exec_driver_sql("UPDATE visits SET current_measurement_id = (SELECT m.id FROM measurements m "
+                          "WHERE m.visit_id = visits.id ORDER BY m.version DESC LIMIT 1)")
     return wounds
 
 

@@ -41,6 +41,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from .errors import InputError
+from .seg_uncertainty import outline_sigma
 from .types import MEASUREMENT_KEYS, Measurements, Mesh, Quality, WoundLabels
 
 log = logging.getLogger(__name__)
@@ -1070,7 +1071,7 @@ def measure_wound(mesh: Mesh, labels: WoundLabels | np.ndarray, *,
                   bed_rank: int = 0, bed_face: int | None = None,
                   surface_sigma_m: float | None = None, fit_residual_m: float | None = None,
                   quality: Quality | None = None, topology: MeshTopology | None = None,
-                  reconstructed: bool = False) -> MeasureOutcome:
+                  reconstructed: bool = False, segmentation_edge: dict | None = None) -> MeasureOutcome:
     """Measure the wound bed of a labelled mesh, with a 1σ uncertainty per number and a quality status.
 
     ``labels`` are :class:`WoundLabels` or a per-face bool array.  With ``transfer`` (a
@@ -1081,6 +1082,8 @@ def measure_wound(mesh: Mesh, labels: WoundLabels | np.ndarray, *,
     propagated into the depths (default: ``fit_residual_m`` or 0).  ``reconstructed``: the mesh is a
     reconstruction from a capture (the pipeline's), so the 1σ includes the surface model's error terms
     (:func:`model_error_sigma`) and a number is ok only when its spread fits its tolerance.
+    ``segmentation_edge``: the model masks' edge band (:func:`woundview.seg_uncertainty.edge_statistics`),
+    whose outline offset enters the outline numbers' 1σ (None: given masks, no such term).
     """
     q = quality.copy() if quality is not None else Quality()
     head = parse_head_direction(head_direction)
@@ -1123,14 +1126,17 @@ def measure_wound(mesh: Mesh, labels: WoundLabels | np.ndarray, *,
     # the model terms and the tolerance rule are for reconstructed surfaces (a surface noise is known); an
     # exact mesh (an analytic test surface) keeps the propagated quantisation alone
     model = model_error_sigma(g, config=config) if reconstructed else {}
+    seg = outline_sigma(vals, segmentation_edge)  # the model mask's unsure edge (empty for given masks)
     unc = {}
     for k in MEASUREMENT_KEYS:
         j = jack[k]
-        unc[k] = float(np.sqrt(prop[k] ** 2 + (0.0 if not np.isfinite(j) else j ** 2) + model.get(k, 0.0) ** 2))
+        unc[k] = float(np.sqrt(prop[k] ** 2 + (0.0 if not np.isfinite(j) else j ** 2) + model.get(k, 0.0) ** 2
+                               + seg.get(k, 0.0) ** 2))
     extra["uncertainty_terms"] = {
         "jackknife": {k: (None if not np.isfinite(v) else round(v, 6)) for k, v in jack.items()},
         "propagated": {k: round(v, 6) for k, v in prop.items()},
         "model": {k: round(v, 6) for k, v in model.items()},
+        "segmentation": {k: round(v, 6) for k, v in seg.items()},
         "surface_sigma_mm": round(sigma_s * 1e3, 6),
     }
     # ------------------------------------------------ quality from the geometry

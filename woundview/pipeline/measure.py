@@ -24,6 +24,7 @@ from ..errors import ReconstructionError, SegmentationError
 from ..measurement import MeasureOutcome, MeasurementConfig, measure_wound, parse_head_direction
 from ..transfer import KeyframeView, TransferConfig, TransferResult, transfer_labels, wound_touches_border
 from ..types import MEASUREMENT_KEYS, Capture, CameraIntrinsics, Measurements, Mesh, Quality
+from ..seg_uncertainty import edge_statistics, median_edge
 
 log = logging.getLogger(__name__)
 
@@ -224,6 +225,7 @@ def _segment(capture: Capture, ids: list[int], cfg: "MeasureConfig", segmenter=N
         r = segmenter.segment(f.color, crop=cfg.crop, name=f"frame {f.index} ({f.name})")
         masks[i] = np.asarray(r.mask, bool)
         conf[i] = segmentation_confidence(masks[i], getattr(r, "probability", None), threshold=threshold)
+        conf[i]["edge"] = edge_statistics(masks[i], getattr(r, "probability", None), threshold=threshold)
     model = None if spec is None else f"{getattr(spec, 'name', '')} {getattr(spec, 'version', '')}".strip()
     path = getattr(segmenter, "path", None)
     if path is not None:
@@ -277,7 +279,8 @@ def _measure_stage(recon, views: list[KeyframeView], intrinsics: CameraIntrinsic
                             config=config.measurement, transfer=transfer,
                             bed_rank=config.bed_rank if bed_rank is None else bed_rank, bed_face=bed_face,
                             surface_sigma_m=surface_sigma, fit_residual_m=recon.fit_residual_m, quality=q,
-                            reconstructed=True)
+                            reconstructed=True, segmentation_edge=median_edge(
+                                {i: c.get("edge") for i, c in (segmentation or {}).items()}))
     timings["measurement"] = time.perf_counter() - t
     if outcome.geometry is not None and outcome.measurements.quality.status != "rejected":
         t = time.perf_counter()

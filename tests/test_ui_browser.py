@@ -519,14 +519,18 @@ def check_store(data: Path, versions: int) -> None:
 
     db = sqlite3.connect(f"file:{data / 'woundview.sqlite'}?mode=ro", uri=True)
     try:
-        rows = db.execute("SELECT m.version, m.reason FROM measurements m JOIN visits v ON v.id = m.visit_id "
-                          "JOIN wounds w ON w.id = v.wound_id JOIN patients p ON p.id = w.patient_id "
-                          "WHERE p.pseudonym = 'P-0042' AND w.label = 'sacrum-1' ORDER BY m.version").fetchall()
-        # every version kept; the shown (automatic) one saved last, so it is the visit's current one
+        rows = db.execute("SELECT m.version, m.reason, m.id, v.current_measurement_id FROM measurements m "
+                          "JOIN visits v ON v.id = m.visit_id JOIN wounds w ON w.id = v.wound_id "
+                          "JOIN patients p ON p.id = w.patient_id WHERE p.pseudonym = 'P-0042' AND "
+                          "w.label = 'sacrum-1' ORDER BY m.version").fetchall()
+        # every version kept, numbered and labelled as the app showed them; the shown one (the automatic, 1)
+        # is the visit's current one
+        from woundview.records.store import version_label
+
         assert [r[0] for r in rows] == list(range(1, versions + 1)), rows
-        assert [r[1].split(":")[0] for r in rows] == [f"app version {i}" for i in range(2, versions + 1)] + \
-            ["app version 1"], rows
-        assert rows[-1][1] == "app version 1: automatic"
+        assert version_label(rows[0][1]) == "automatic", rows
+        assert all(version_label(r[1]).startswith("removed a region") for r in rows[1:]), rows
+        assert {r[3] for r in rows} == {rows[0][2]}, rows
         audit = db.execute("SELECT action, actor, role, origin FROM audit_log ORDER BY id").fetchall()
     finally:
         db.close()

@@ -322,7 +322,7 @@ def browser_mesh(rv: ResultView, max_faces: int = BROWSER_MAX_FACES) -> tuple[np
 
 
 #: faces of the first, coarse mesh sent while the finer one is made (vertex clustering: 0.2 s for a 360k-face
-#: pis4 mesh on the loaded 2-core machine, against 9.9 s for the quadric decimation to 40k)
+#: pis4 mesh on the loaded 2-core machine; 0.6 s to 40k faces, against 9.9 s for the quadric decimation to 40k)
 COARSE_FACES = 20_000
 
 
@@ -395,8 +395,9 @@ def version_text(controller: AppController) -> str:
 NO_RESULT_HTML = "<p data-testid='no-result'>No result yet: capture first.</p>"
 CAPTURING_HTML = ("<p data-testid='no-result'>Capturing: the numbers appear here as soon as the sweep is "
                   "measured.</p>")
-#: where every camera looks in the live view (world axes; the reference camera looks along +Y)
-LIVE_CAMERA = ((0.0, -0.12, 0.10), (0.0, 0.3, 0.0))
+#: where every camera looks in the live view (world axes; the camera looks along +Y): from just behind the
+#: camera at the protocol's working distance, so the live cloud fills the view centred (it sat in the upper half)
+LIVE_CAMERA = ((0.0, -0.08, 0.0), (0.0, 0.45, 0.0))
 #: the 3D view's vertical field of view (viser's default), restored after looking through a keyframe
 VIEW_FOV_RAD = math.radians(50.0)
 #: the wound's diameter as a fraction of the canvas's narrower side when a result is framed
@@ -771,7 +772,10 @@ class View:
                 return None
             fine = getattr(cur, "_browser_mesh_fine", None)
             if fine is None:
-                fine = browser_mesh(cur.view)
+                # vertex clustering again, on a finer grid: 0.6 s where quadric decimation took 9.9 s, and its
+                # per-cell colour average draws an ArUco sticker as a grey-patterned square — the quadric's
+                # large flat triangles drew it as black shards that read as a deep pit beside the wound (issue 14)
+                fine = coarse_browser_mesh(cur.view, BROWSER_MAX_FACES)
                 cur._browser_mesh_fine = fine
         return fine
 

@@ -229,9 +229,11 @@ def test_decimated_cloud_respects_the_budget_and_backprojects_pixel_centres():
 def test_capture_hints():
     f = synthetic_frame(0)
     mask = disk_mask()
-    h = capture_hints(f.depth_m, f.color, mask)
+    # the stand-in plane lies nearer than the protocol's 40–50 cm (its small frames): limits around it
+    lim = HintLimits(near_m=PLANE_Z_M - 0.05, far_m=PLANE_Z_M + 0.05)
+    h = capture_hints(f.depth_m, f.color, mask, lim)
     assert h.all_ok and h.distance_m == pytest.approx(PLANE_Z_M)
-    near = capture_hints(f.depth_m * 0.5, f.color, mask)
+    near = capture_hints(f.depth_m * 0.5, f.color, mask, lim)
     assert not near.items[0].ok and "move back" in near.items[0].text
     import cv2
 
@@ -308,3 +310,35 @@ def test_measurement_panel_shows_every_number_with_uncertainty_and_status():
     url = "https://10.0.0.5:8081/?k=abcdefghijklmnop"
     text, _, _ = cv2.QRCodeDetector().detectAndDecode(qr_image(url))
     assert text == url
+
+
+# -- identifiers: one rule for the field's hint, Save and the store -----------------------------------
+def test_one_identifier_rule_for_the_field_save_and_the_store(tmp_path):
+    from woundview.errors import InputError
+    from woundview.records import open_store
+    from woundview.records.identifiers import check_identifier, identifier_problem
+
+    assert "no spaces" in identifier_problem("left heel") and "'left-heel'" in identifier_problem("left heel")
+    assert AppController.identifier_hint("left heel") == identifier_problem("left heel")
+    assert AppController.identifier_hint("") == ""           # an empty field is not shouted at while typing
+    assert AppController.identifier_hint("left-heel") == ""
+    for good in ("left-heel", "P-001", "W1", "a.b_c", "x" * 64, "  padded  "):
+        assert identifier_problem(good) is None and check_identifier("id", good) == good.strip()
+    for bad in ("", "left heel", "-x", ".hidden", "_x", "../etc", "a/b", "x" * 65, "é1", "a;b"):
+        assert identifier_problem(bad) is not None, bad
+        with pytest.raises(InputError):
+            check_identifier("id", bad)
+    # the controller and the store accept exactly the same strings (they differed before: "_x" was the store's)
+    with open_store(tmp_path / "data") as store:
+        for value in ("left-heel", "_x", "-x", "left heel", "P-7"):
+            try:
+                AppController.check_identifier("patient identifier", value)
+                app_ok = True
+            except InputError:
+                app_ok = False
+            try:
+                store.create_patient(pseudonym=value)
+                store_ok = True
+            except InputError:
+                store_ok = False
+            assert app_ok == store_ok, value

@@ -83,6 +83,12 @@ def test_tap_mode_line_follows_the_mode_and_the_tapped_image(view):
     assert v.tap_md.content == tap_mode_text("remove") and "3D surface" in v.tap_md.content
     v.kf_dd.value = v.kf_dd.options[1]
     v._on_keyframe_tap_view(event())
+    # the image opens in "look" (a mode chosen for the surface never acts on it unseen), and the line asks
+    assert v.tap_mode == "off" and v.tap_md.content == tap_mode_text("off", 1) and "Choose Add or Remove" in \
+        v.tap_md.content
+    tap_keyframe_pixel(v, 1, K.cx, K.cy)
+    assert v.c.result.number == 1  # a tap in "look" changes nothing
+    mode(v, "Remove region")
     assert "tapping keyframe 2's image" in v.tap_md.content and v.btn_kf_back.visible
     # a tap on the wound at the image centre: a new version, back on the surface, and the line says so
     tap_keyframe_pixel(v, 1, K.cx, K.cy)
@@ -105,6 +111,7 @@ def test_a_correction_removing_the_whole_wound_keeps_the_shown_version_and_says_
     for k in range(n - 1):  # remove the disk from every keyframe but the last: still a wound
         v.kf_dd.value = v.kf_dd.options[k]
         v._on_keyframe_tap_view(event())
+        mode(v, "Remove region")  # the image opens in "look"
         tap_keyframe_pixel(v, k, K.cx, K.cy)
         assert v.c.result.number == k + 2, v.c.correction_note
     shown = v.c.result
@@ -192,6 +199,7 @@ def test_zoomed_keyframe_tap_in_the_view(view):
     mode(v, "Remove region")
     v.kf_dd.value = v.kf_dd.options[0]
     v._on_keyframe_tap_view(event())
+    mode(v, "Remove region")  # the image opens in "look"
     assert v.btn_kf_zoom.visible and v.btn_kf_zoom.label == "Zoom in on the wound"
     v._on_keyframe_zoom(event())
     box = v._tap_box
@@ -297,10 +305,14 @@ def test_a_flat_wounds_panel_marks_only_its_depth_numbers_with_the_reason(tmp_pa
     for keys in (("length_mm", "width_mm", "max_depth_mm"), ("box_length_mm", "box_width_mm", "box_depth_mm")):
         why = by_keys[keys]["why"]
         assert why == "⚠ D: Low confidence — no measurable depth [1]", why
-    # the overall verdict lists the reason in full, as reason 1
+    # the overall verdict lists the reason in plain words, as reason 1, and in full behind "Details"
+    from woundview.ui.words import plain_reason
+
     head = content.split("<table", 1)[0]
     assert "Quality: Low confidence" in head
-    assert f"<ol><li>{NO_DEPTH} <span class='scope'>— max depth, mean depth, volume, box D</span></li></ol>" in head
+    assert (f"<ol><li>{html_escape(plain_reason(NO_DEPTH))} <span class='scope'>— max depth, mean depth, volume, "
+            f"box D</span></li></ol>") in head
+    assert f"<li>{NO_DEPTH}</li>" in content.split("<summary>Details</summary>", 1)[1]
 
 
 EDGE = ("the segmentation model is unsure of the wound's edge: 16 % of the mask's area has a wound probability "
@@ -330,6 +342,8 @@ def test_reasons_of_most_numbers_are_said_once_and_their_rows_refer_to_them(tmp_
 
     with operator_view(tmp_path, measure=broad_measure) as v:
         content = v.measure_html.content
+    from woundview.ui.words import plain_reason
+
     q = broad_quality()
     assert q.reasons == [NO_DEPTH, EDGE, FIT] and q.status_of("max_depth_mm") == "low_confidence"
     assert EDGE not in q.reasons_of("max_depth_mm")  # the edge spares the max depth
@@ -337,9 +351,10 @@ def test_reasons_of_most_numbers_are_said_once_and_their_rows_refer_to_them(tmp_
     # each reason once, in the list above the table, with the numbers it lowered
     for reason, scope in ((NO_DEPTH, "max depth, mean depth, volume, box D"),
                           (EDGE, "every number but max depth"), (FIT, "every number")):
-        if reason != NO_DEPTH:  # no row repeats a broad reason's rule
+        if reason != NO_DEPTH:  # no row repeats a broad reason's rule (said once, in full, behind "Details")
             assert content.count(html_escape(reason.split(":")[0].split(" (")[0])) == 1, reason
-        assert f"<li>{html_escape(reason)} <span class='scope'>— {scope}</span></li>" in head, reason
+        assert f"<li>{html_escape(plain_reason(reason))} <span class='scope'>— {scope}</span></li>" in head, reason
+        assert f"<li>{html_escape(reason)}</li>" in content.split("<summary>Details</summary>", 1)[1], reason
     rows = panel_rows(content)
     assert {k for r in rows for k in r["keys"]} == set(q.by_measure)
     general = {EDGE: 2, FIT: 3}

@@ -35,7 +35,7 @@ Uncertainty and quality: see :func:`measure_wound` and ``docs/measurements.md``.
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Sequence
 
 import numpy as np
@@ -692,32 +692,43 @@ def _fit_cap_ring(ring: np.ndarray, origin, axes, scale: float, centre: np.ndarr
         return best
     # degree 2, then 4 only where it explains the ring much better (a strongly curved limb): on noisy
     # skin a higher degree gains little on the ring and swings across the hole (see cap_degree)
+    # with config.curvature_quartic the quadratic carries its curvature's 4th-order term, and a free degree 4
+    # must halve *its* residual: against the plain quadratic a free quartic won on family seed 1013 (a 68 mm
+    # limb) and swung the cap 0.8 mm high over the wound; the curvature's quartic stood 0.27 mm high there
     for degree in sorted({min(2, max_degree), max_degree}):
-        cap = SkinCap(origin, axes, np.zeros(len(_monomials(degree))), degree, scale, np.inf, len(ring), coverage)
-        A = cap._design(ring[:, 0], ring[:, 1])
-        quartic = config.curvature_quartic and degree == 2
-        z4 = np.zeros(len(ring))
-        w = np.ones(len(ring))
-        coef = np.zeros(A.shape[1])
-        for _ in range(8):  # Tukey biweight IRLS on a MAD scale
-            Aw = A * w[:, None]
-            coef = np.linalg.lstsq(Aw.T @ A, Aw.T @ (ring[:, 2] - z4), rcond=None)[0]
-            if quartic:  # the quadratic's own 4th-order term, refitted with the quadratic (fixed point)
-                z4 = _curvature_quartic(coef, scale, ring[:, 0], ring[:, 1])
-            r = ring[:, 2] - z4 - A @ coef
-            sc = 1.4826 * np.median(np.abs(r - np.median(r))) + 1e-7
-            c = 4.685 * sc
-            w = np.where(np.abs(r) < c, (1 - (r / c) ** 2) ** 2, 0.0)
-        r = ring[:, 2] - z4 - A @ coef
-        inl = w > 0
-        cap.coef = coef
-        if quartic:  # as a degree-4 polynomial: the quadratic plus its curvature's 4th-order term
-            cap = SkinCap(origin, axes, _with_curvature_quartic(coef, scale), 4, scale, np.inf, len(ring), coverage,
-                          curvature_quartic=True)
-        cap.residual_rms_m = float(np.sqrt(np.mean(r[inl] ** 2))) if inl.any() else float("inf")
+        cap = _fit_cap_poly(ring, origin, axes, scale, coverage, degree,
+                            quartic=config.curvature_quartic and degree == 2)
         if not np.isfinite(best.residual_rms_m) or cap.residual_rms_m < config.cap_degree_gain * best.residual_rms_m:
             best = cap
     return best
+
+
+def _fit_cap_poly(ring: np.ndarray, origin, axes, scale: float, coverage: float, degree: int, *,
+                  quartic: bool) -> SkinCap:
+    """Tukey-reweighted least squares of one polynomial degree (``quartic``: a quadratic plus its curvature's
+    4th-order term, refitted together as a fixed point)."""
+    cap = SkinCap(origin, axes, np.zeros(len(_monomials(degree))), degree, scale, np.inf, len(ring), coverage)
+    A = cap._design(ring[:, 0], ring[:, 1])
+    z4 = np.zeros(len(ring))
+    w = np.ones(len(ring))
+    coef = np.zeros(A.shape[1])
+    for _ in range(8):  # Tukey biweight IRLS on a MAD scale
+        Aw = A * w[:, None]
+        coef = np.linalg.lstsq(Aw.T @ A, Aw.T @ (ring[:, 2] - z4), rcond=None)[0]
+        if quartic:
+            z4 = _curvature_quartic(coef, scale, ring[:, 0], ring[:, 1])
+        r = ring[:, 2] - z4 - A @ coef
+        sc = 1.4826 * np.median(np.abs(r - np.median(r))) + 1e-7
+        c = 4.685 * sc
+        w = np.where(np.abs(r) < c, (1 - (r / c) ** 2) ** 2, 0.0)
+    r = ring[:, 2] - z4 - A @ coef
+    inl = w > 0
+    cap.coef = coef
+    if quartic:  # as a degree-4 polynomial: the quadratic plus its curvature's 4th-order term
+        cap = SkinCap(origin, axes, _with_curvature_quartic(coef, scale), 4, scale, np.inf, len(ring), coverage,
+                      curvature_quartic=True)
+    cap.residual_rms_m = float(np.sqrt(np.mean(r[inl] ** 2))) if inl.any() else float("inf")
+    return cap
 
 
 def _quartic_terms(coef2: np.ndarray, scale: float) -> np.ndarray:
@@ -1240,6 +1251,9 @@ def measure_wound(mesh: Mesh, labels: WoundLabels | np.ndarray, *,
     if q.status == "rejected":
         return MeasureOutcome(Measurements(quality=q, extra=extra), None, face_labels)
     areas = mesh.face_areas_m2()
+    if not reconstructed:  # an exact mesh: its outline vertices are on the edge, its deepest vertex is exact and
+        # a free polynomial degree follows its skin exactly (no noise to swing it)
+        config = replace(config, box_on_outline=False, max_depth_smoothing_m=0.0, curvature_quartic=False)
     g = measure_geometry(mesh, face_labels, head, topology=topo, config=config, bed_rank=bed_rank,
                          bed_face=bed_face, face_areas=areas)
     if isinstance(g, str):

@@ -108,7 +108,7 @@ def standin_measure(capture, *, masks=None, progress=None) -> StandinResult:
 
 
 def standin_remeasure(result: StandinResult, *, masks=None, bed=None, head_angle_rad=None) -> StandinResult:
-    new_masks = masks if masks is not None else result.masks
+    new_masks = {**result.masks, **masks} if masks is not None else result.masks  # as pipeline.remeasure
     return StandinResult(_measure_masks(new_masks, result.intrinsics), dict(new_masks), result.frames,
                          result.intrinsics, result.bed if bed is None else bed,
                          result.head_angle_rad if head_angle_rad is None else head_angle_rad)

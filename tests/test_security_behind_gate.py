@@ -440,7 +440,9 @@ def test_finish_sweep_back_to_live_and_the_shown_version_are_audited(tmp_path):
             c.on_frame(synthetic_frame(i))
         v._on_finish(ev)
         assert c.stage == "result", c.message
-        assert c.correct_at_pixel(0, int(K.cx), int(K.cy), "remove").ok  # a second version
+        from woundview.records import Actor
+        assert c.correct_at_pixel(0, int(K.cx), int(K.cy), "remove", actor=Actor("nurse1", "operator", "t"),
+                                  confirm=True).ok  # a second version
         v.version_dd.value = v.version_dd.options[0]  # the operator picks version 1
         v._on_version(SimpleNamespace(client=object(), client_id=7))
         v._on_live(ev)

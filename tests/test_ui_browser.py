@@ -170,6 +170,26 @@ def expect_version(page, pattern, timeout_ms: float) -> None:
         pytest.fail(f"the correction was refused: {refused.first.inner_text()!r}")
 
 
+def apply_previewed(page, or_refused=None, timeout_ms: float = 120000) -> None:
+    """A tap previews its correction: press Apply (and once more where the area changes by more than 25 %, the
+    button then asking to confirm). ``or_refused``: a refusal instead of a preview ends the wait."""
+    from playwright.sync_api import expect
+
+    apply = page.get_by_role("button", name="Apply correction")
+    confirm = page.get_by_role("button", name="Confirm: apply this large change")
+    target = apply if or_refused is None else apply.or_(or_refused)
+    expect(target.first).to_be_visible(timeout=timeout_ms)
+    if not apply.is_visible():
+        return
+    expect(page.get_by_text("Preview — ").first).to_be_visible(timeout=30000)
+    apply.click()
+    try:
+        expect(confirm).to_be_visible(timeout=3000)
+    except AssertionError:
+        return
+    confirm.click()
+
+
 def measurements_on(page) -> dict[str, str]:
     table = page.locator("[data-testid=measurements]").first
     rows = {}
@@ -260,6 +280,19 @@ def test_operator_and_viewer_in_chromium(served):
             assert measurements_on(vw) == shown
             shot(vw, "06-viewer-result")
 
+            # corrections are made by a signed-in operator: sign in (the first account becomes the admin)
+            open_tab(op, "Session")
+            op.get_by_role("button", name="Sign in…").click()
+            dialog = op.get_by_role("dialog")
+            expect(dialog.get_by_text("first account (admin)")).to_be_visible(timeout=30000)
+            dialog.get_by_role("textbox").first.fill("nurse1")
+            for k in "2468":
+                dialog.get_by_role("button", name=k, exact=True).click()
+            expect(dialog.get_by_text("PIN: ••••")).to_be_visible(timeout=30000)
+            shot(op, "09-sign-in")
+            dialog.get_by_role("button", name="Sign in", exact=True).click()
+            expect(op.get_by_text("Signed in: nurse1 (admin).")).to_be_visible(timeout=30000)
+            open_tab(op, "Result")
             # a correction on a keyframe image: look through keyframe 1 and remove the region at its centre
             op.get_by_role("button", name="Remove region").click()
             op.get_by_role("button", name="Tap on this keyframe's image").click()
@@ -271,6 +304,7 @@ def test_operator_and_viewer_in_chromium(served):
             expect(op.get_by_text("zoomed in on the wound")).to_be_visible(timeout=30000)
             shot(op, "07b-keyframe-tap-zoomed")
             tap_3d_centre(op)
+            apply_previewed(op)
             expect_version(op, "Version: 2 — removed a region on image 1", 120000)
             # back on the surface, the tap line says so (it said "tapping keyframe 1's image" before)
             expect(op.get_by_text("Tap mode: remove region — tap a wrongly included area on the 3D surface"))\
@@ -289,6 +323,7 @@ def test_operator_and_viewer_in_chromium(served):
             for attempt, offset in enumerate((20.0, 28.0, 12.0)):
                 tap_3d_centre(op, offset)
                 try:
+                    apply_previewed(op, or_refused=refused)
                     expect(op.get_by_text(v3).or_(refused).first).to_be_visible(timeout=40000)
                     break
                 except AssertionError:
@@ -306,18 +341,7 @@ def test_operator_and_viewer_in_chromium(served):
             expect(vw.get_by_text(f"Version: {versions}").first).to_be_visible(timeout=30000)
             vw_ctx.close()  # one page less for the software renderer to draw
 
-            # sign in (the first account becomes the admin), then save with confirmation
-            open_tab(op, "Session")
-            op.get_by_role("button", name="Sign in…").click()
-            dialog = op.get_by_role("dialog")
-            expect(dialog.get_by_text("first account (admin)")).to_be_visible(timeout=30000)
-            dialog.get_by_role("textbox").first.fill("nurse1")
-            for k in "2468":
-                dialog.get_by_role("button", name=k, exact=True).click()
-            expect(dialog.get_by_text("PIN: ••••")).to_be_visible(timeout=30000)
-            shot(op, "09-sign-in")
-            dialog.get_by_role("button", name="Sign in", exact=True).click()
-            expect(op.get_by_text("Signed in: nurse1 (admin).")).to_be_visible(timeout=30000)
+            # save with confirmation (signed in before the corrections)
             # show the automatic version again: it is saved as the visit's current one (the trend uses it)
             open_tab(op, "Result")
             op.get_by_role("combobox", name="Version shown").click()
@@ -397,11 +421,12 @@ def check_store(data: Path, versions: int) -> None:
         rows = db.execute("SELECT m.version, m.reason FROM measurements m JOIN visits v ON v.id = m.visit_id "
                           "JOIN wounds w ON w.id = v.wound_id JOIN patients p ON p.id = w.patient_id "
                           "WHERE p.pseudonym = 'P-0042' AND w.label = 'sacrum-1' ORDER BY m.version").fetchall()
-        # every version kept; the shown (automatic) one saved last, so it is the visit's current one
+        # every version kept, numbered and labelled as the app shows them; the shown (automatic) one is current
         assert [r[0] for r in rows] == list(range(1, versions + 1)), rows
-        assert [r[1].split(":")[0] for r in rows] == [f"app version {i}" for i in range(2, versions + 1)] + \
-            ["app version 1"], rows
-        assert rows[-1][1] == "app version 1: automatic"
+        assert rows[0][1] == "automatic" and rows[1][1] == "removed a region on image 1", rows
+        (current,) = db.execute("SELECT m.version FROM visits v JOIN measurements m ON m.id = v.current_measurement_id "
+                                "JOIN wounds w ON w.id = v.wound_id WHERE w.label = 'sacrum-1'").fetchone()
+        assert current == 1
         audit = db.execute("SELECT action, actor, role, origin FROM audit_log ORDER BY id").fetchall()
     finally:
         db.close()

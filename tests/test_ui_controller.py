@@ -146,7 +146,7 @@ def test_tap_on_image_removes_a_region_as_a_new_version(tmp_path):
     kf = c.result.view.keyframes[0]
     u, v = int(K.cx), int(K.cy)
     assert kf.mask[v, u]
-    r = c.correct_at_pixel(0, u, v, "remove")
+    r = c.correct_at_pixel(0, u, v, "remove", confirm=True)
     assert r.ok, r.message
     assert [x.number for x in c.versions] == [1, 2]
     after = c.result.view.measurements.area_mm2
@@ -158,17 +158,185 @@ def test_tap_on_image_removes_a_region_as_a_new_version(tmp_path):
     assert len(c.versions) == 2
 
 
-def test_tap_on_mesh_adds_a_region_in_every_keyframe(tmp_path):
+def _pixel_grid():
+    v, u = np.mgrid[0:K.height, 0:K.width]
+    return u, v
+
+
+def notched_controller(tmp_path, **kw) -> AppController:
+    """The stand-in whose automatic masks miss the disk's right edge (columns from cx + 4 on): a missed patch of
+    wound bed beside the outline."""
+    u, _ = _pixel_grid()
+
+    def notched_measure(capture, *, masks=None, progress=None):
+        r = standin_measure(capture, progress=progress)
+        return standin_remeasure(r, masks={i: m & (u < K.cx + 4) for i, m in r.masks.items()})
+
+    c = AppController(measure=notched_measure, view=standin_view, remeasure=standin_remeasure, load=standin_load,
+                      data_dir=tmp_path, intrinsics=K, replay=True, capture=CaptureConfig(max_frames=12),
+                      background=lambda fn: fn(), **kw)
+    assert c.start_capture("tablet").ok
+    sweep(c, list(range(12)) + [0])
+    assert c.stage == "result", c.message
+    return c
+
+
+def test_a_tap_on_skin_beside_the_outline_adds_nothing(tmp_path):
+    """The issue's tap: "Add region" just outside the outline, on skin — it used to add skin (+44 %)."""
     c = captured(tmp_path)
     before = c.result.view.measurements.area_mm2
-    # a tap 3 cm right of the wound: the ray from the camera meets the plane there
-    hit = ray_mesh_hit(c.result.view.mesh, np.zeros(3), np.array([0.03, 0.0, PLANE_Z_M]))
-    np.testing.assert_allclose(hit, [0.03, 0.0, PLANE_Z_M], atol=1e-9)
+    hit = ray_mesh_hit(c.result.view.mesh, np.zeros(3), np.array([DISK_R_M + 0.002, 0.0, PLANE_Z_M]))
     r = c.correct_at_point(hit, "add")
+    assert not r.ok and "skin" in r.message
+    assert len(c.versions) == 1 and c.pending is None and c.result.view.measurements.area_mm2 == before
+    u, v = int(K.cx + 13), int(K.cy)  # 3 px outside the disk's 10 px radius
+    assert not c.result.view.keyframes[0].mask[v, u]
+    assert not c.correct_at_pixel(0, u, v, "add").ok and len(c.versions) == 1
+
+
+def test_an_added_region_is_previewed_and_stops_at_the_wounds_colour_edge(tmp_path):
+    c = notched_controller(tmp_path)
+    disk = disk_mask()
+    kf = c.result.view.keyframes[0]
+    missed = disk & ~kf.mask
+    assert missed.sum() > 50
+    r = c.preview_at_pixel(0, int(K.cx + 7), int(K.cy), "add")
+    assert r.ok and r.message.startswith("Preview") and "Apply" in r.message, r.message
+    assert len(c.versions) == 1 and c.pending is not None  # not a version yet
+    np.testing.assert_array_equal(c.pending.regions[kf.index], missed)  # exactly the missed wound, no skin
+    assert c.pending.needs_confirmation is False  # +10 %: one of three keyframes gains 30 %
+    assert c.apply_correction().ok and [v.number for v in c.versions] == [1, 2] and c.pending is None
+    np.testing.assert_array_equal(c.result.view.keyframes[0].mask, disk)
+    assert c.result.view.keyframes[1].mask.sum() == c.versions[0].view.keyframes[1].mask.sum()  # one image tapped
+    # Discard leaves nothing behind
+    assert c.preview_at_pixel(1, int(K.cx + 7), int(K.cy), "add").ok
+    assert c.discard_correction().ok and c.pending is None and len(c.versions) == 2
+
+
+def test_remove_takes_the_grown_region_not_the_whole_piece(tmp_path):
+    """A skin patch wrongly joined to the outline: Remove on it takes the patch away and leaves the wound."""
+    c = captured(tmp_path)
+    u, v = _pixel_grid()
+    patch = (u >= K.cx + 8) & (u < K.cx + 20) & (np.abs(v - K.cy) < 4) & ~disk_mask()
+    kf = c.result.view.keyframes[0]
+    c.versions[0].view.keyframes[0].mask = kf.mask | patch  # one piece: the disk with skin attached
+    c.versions[0].result.masks[kf.index] = kf.mask.copy()
+    r = c.preview_at_pixel(0, int(K.cx + 16), int(K.cy), "remove")
     assert r.ok, r.message
-    added = c.result.view.measurements.area_mm2 - before
-    assert 0 < added <= np.pi * 25 ** 2 * PX_AREA_MM2 + 1e-6  # at most the edit disk (radius 25 px)
-    assert "3 keyframes" in c.result.label
+    np.testing.assert_array_equal(c.pending.regions[kf.index], patch)
+    assert c.apply_correction(confirm=True).ok
+    np.testing.assert_array_equal(c.result.view.keyframes[0].mask, disk_mask())
+
+
+def test_a_grown_region_stops_at_a_depth_step():
+    from woundview.ui.edits import grow_region
+
+    u, v = _pixel_grid()
+    f = synthetic_frame(0)
+    disk = disk_mask()
+    depth = f.depth_m.copy()
+    depth[u >= K.cx + 3] += 0.01  # the disk's right part lies 1 cm deeper: a wall between
+    e = grow_region(disk & (u < K.cx - 3), f.color, int(K.cx), int(K.cy), "add", depth_m=depth)
+    assert e.changed and not (e.region & (u >= K.cx + 2)).any()  # the step's pixels and beyond stay out
+    assert (e.region == (disk & (u >= K.cx - 3) & (u < K.cx + 2))).all()
+    e2 = grow_region(disk & (u < K.cx - 3), f.color, int(K.cx), int(K.cy), "add")  # no depth: the whole rest
+    np.testing.assert_array_equal(e2.region, disk & (u >= K.cx - 3))
+
+
+def test_a_large_change_asks_for_confirmation_and_undo_takes_it_back(tmp_path):
+    c = captured(tmp_path)
+    before = c.result.view.measurements.area_mm2
+    assert c.preview_at_pixel(0, int(K.cx), int(K.cy), "remove").ok   # one of three keyframes loses its wound
+    assert c.pending.needs_confirmation and c.pending.area_change == pytest.approx(-1 / 3)
+    r = c.apply_correction()
+    assert not r.ok and "more than 25 %" in r.message and len(c.versions) == 1
+    assert c.apply_correction().ok and len(c.versions) == 2  # the second Apply confirms
+    assert c.result.view.measurements.area_mm2 == pytest.approx(before * 2 / 3)
+    r = c.undo_correction()
+    assert r.ok and len(c.versions) == 1 and c.result.number == 1, r.message
+    assert c.result.view.measurements.area_mm2 == before
+    assert not c.undo_correction().ok  # nothing left to undo
+    # a preview is undone by discarding it
+    assert c.preview_at_pixel(0, int(K.cx), int(K.cy), "remove").ok and c.undo_correction().ok
+    assert c.pending is None and len(c.versions) == 1
+
+
+def test_corrections_need_a_signed_in_operator(tmp_path):
+    from woundview.records import Actor
+
+    c = notched_controller(tmp_path, records=object())  # a records store: who corrects must be known
+    u, v = int(K.cx + 7), int(K.cy)
+    r = c.correct_at_pixel(0, u, v, "add")
+    assert not r.ok and "Sign in" in r.message and c.pending is None
+    assert not c.correct_at_pixel(0, u, v, "add", Actor("v1", "viewer", "t")).ok  # a viewer only looks
+    assert not c.choose_bed(1).ok and not c.turn_head(1.0).ok and not c.undo_correction().ok
+    nurse = Actor("nurse1", "operator", "10.0.0.5")
+    assert c.correct_at_pixel(0, u, v, "add", nurse).ok and len(c.versions) == 2
+    assert "outline edited by nurse1" in c.result.view.measurements.quality.reasons
+
+
+def test_an_edit_never_upgrades_the_verdict_by_itself(tmp_path):
+    """The automatic outline is low confidence (the model is unsure of its edge); a correction re-measured as
+    ok stays low confidence, with the reason, and says it was edited and by whom."""
+    from woundview.records import Actor
+    from woundview.ui.edits import edited_verdict
+
+    band = "the segmentation model is unsure of the wound's edge"
+    u, _ = _pixel_grid()
+
+    def unsure_measure(capture, *, masks=None, progress=None):
+        r = standin_remeasure(standin_measure(capture), masks=None)
+        r.masks = {i: m & (u < K.cx + 4) for i, m in r.masks.items()}
+        r = standin_remeasure(r)
+        r.measurements.quality.downgrade("low_confidence", band, keys=("area_mm2", "perimeter_mm"))
+        return r
+
+    c = AppController(measure=unsure_measure, view=standin_view, remeasure=standin_remeasure, load=standin_load,
+                      data_dir=tmp_path, intrinsics=K, replay=True, capture=CaptureConfig(max_frames=12),
+                      background=lambda fn: fn(), records=object())
+    c.start_capture("t")
+    sweep(c, list(range(12)) + [0])
+    assert c.result.view.measurements.quality.status == "low_confidence"
+    assert c.correct_at_pixel(0, int(K.cx + 7), int(K.cy), "add", Actor("nurse1", "operator", "t")).ok
+    q = c.result.view.measurements.quality
+    assert q.status == "low_confidence" and q.status_of("area_mm2") == "low_confidence"
+    assert band in q.reasons_of("area_mm2") and "outline edited by nurse1" in q.reasons_of("area_mm2")
+    assert q.status_of("max_depth_mm") == "ok" and q.status_of("length_mm") == "ok"  # nothing made worse either
+    # the rule itself, on Quality objects: worse stays worse, better does not become better
+    from woundview.types import Quality
+    parent, new = Quality(), Quality()
+    parent.downgrade("low_confidence", "keyframe(s) dropped by registration")
+    edited_verdict(new, parent, "nurse2")
+    assert all(new.status_of(k) == "low_confidence" for k in new.by_measure)
+    worse = Quality()
+    worse.downgrade("rejected", "no wound in any mask")
+    edited_verdict(worse, Quality(), "nurse2")
+    assert worse.status == "rejected"
+
+
+def test_the_edge_band_is_evaluated_again_on_the_edited_edge():
+    """The model's own probabilities judge the edited edge: an edge moved into pixels the model was unsure of
+    reads low confidence though the automatic edge read ok."""
+    from woundview.types import Quality
+    from woundview.ui.edits import rescore_edge_band
+
+    u, v = _pixel_grid()
+    disk = disk_mask()
+    prob = np.where(disk, 0.95, 0.02).astype(np.float32)
+    unsure = (u >= K.cx + 10) & (u < K.cx + 22) & (np.abs(v - K.cy) < 8)
+    prob[unsure & ~disk] = 0.5
+    q0 = Quality()
+    conf0 = rescore_edge_band(q0, {}, {0: disk & ~unsure}, {0: prob}, limit=0.05)
+    # the unsure patch lies next to the automatic edge too: that edge's band counts it
+    assert conf0[0]["edge_band"] > 0.05 and q0.status == "low_confidence"
+    sharp = np.where(disk, 0.95, 0.02).astype(np.float32)
+    q1 = Quality()
+    rescore_edge_band(q1, {}, {0: disk}, {0: sharp}, limit=0.05)
+    assert q1.status == "ok"
+    q2 = Quality()
+    conf2 = rescore_edge_band(q2, {}, {0: disk | (unsure & (u < K.cx + 14))}, {0: prob}, limit=0.05)
+    assert conf2[0]["edge_band"] > 0.05 and q2.status_of("area_mm2") == "low_confidence"
+    assert q2.status_of("max_depth_mm") == "ok"  # the edge rule leaves the deepest point alone
 
 
 def test_bed_and_head_direction_make_versions(tmp_path):
@@ -184,7 +352,7 @@ def test_bed_and_head_direction_make_versions(tmp_path):
 # -- sessions -----------------------------------------------------------------------------------------
 def test_save_and_reopen_a_session(tmp_path):
     c = captured(tmp_path)
-    c.correct_at_pixel(0, int(K.cx), int(K.cy), "remove")
+    assert c.correct_at_pixel(0, int(K.cx), int(K.cy), "remove", confirm=True).ok
     for bad in ("", "../etc", "a b", "x" * 65):
         assert not c.save(bad, "w1").ok
     r = c.save("P-001", "left-heel")

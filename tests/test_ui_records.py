@@ -57,9 +57,10 @@ def test_sign_in_creates_the_first_admin_then_checks_pins(records):
 
 def test_save_into_the_store_and_reopen_with_keyframes(tmp_path, records):
     c = captured(tmp_path, records)
-    assert c.correct_at_pixel(0, int(K.cx), int(K.cy), "remove").ok
-    assert not c.save("P-001", "heel").ok  # signed in first
+    assert not c.correct_at_pixel(0, int(K.cx), int(K.cy), "remove", confirm=True).ok  # signed in first
     actor, _ = records.sign_in("nurse1", "2468", "127.0.0.1")
+    assert c.correct_at_pixel(0, int(K.cx), int(K.cy), "remove", actor, confirm=True).ok
+    assert not c.save("P-001", "heel").ok  # signed in first
     c.select_version(1)  # the automatic one shown: the visit's current version
     r = c.save("P-001", "heel", actor=actor)
     assert r.ok, r.message
@@ -109,8 +110,8 @@ def test_reopened_versions_keep_their_numbers_whichever_was_shown(tmp_path, reco
     saved = {}
     for shown in (1, 2, 3):
         c = captured(tmp_path, records)
-        assert c.correct_at_pixel(0, int(K.cx), int(K.cy), "remove").ok
-        assert c.correct_at_pixel(0, int(K.cx), int(K.cy), "add").ok
+        assert c.correct_at_pixel(0, int(K.cx), int(K.cy), "remove", actor, confirm=True).ok
+        assert c.correct_at_pixel(0, int(K.cx), int(K.cy), "add", actor, confirm=True).ok
         assert len(c.versions) == 3
         before = [(v.number, v.label, v.view.measurements.area_mm2) for v in c.versions]
         c.select_version(shown)

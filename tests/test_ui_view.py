@@ -62,13 +62,21 @@ def mode(v: View, label: str) -> None:
     v._on_tap_mode(event(target=SimpleNamespace(value=label)))
 
 
-def tap_keyframe_pixel(v: View, k: int, u: float, w: float) -> None:
+def tap_keyframe_pixel(v: View, k: int, u: float, w: float, *, apply: bool = True) -> None:
     """A tap on keyframe ``k``'s image as the browser sends it: a ray from the keyframe's camera (world axes)
-    through pixel (u, w)."""
+    through pixel (u, w); it previews the correction, and (``apply``) Apply is pressed — twice where the
+    area changes by more than 25 %, the second press confirming."""
     T = np.asarray(v.c.result.view.keyframes[k].T_reference_keyframe, float)
     d_cam = np.array([(u - K.cx) / K.fx, (w - K.cy) / K.fy, 1.0])
     o_ref, d_ref = T[:3, 3], T[:3, :3] @ d_cam
     v._on_image_click(event(ray_origin=tuple(R_WORLD_CAMERA @ o_ref), ray_direction=tuple(R_WORLD_CAMERA @ d_ref)))
+    if apply and v.c.pending is not None:
+        assert v.btn_apply.visible and v.preview_md.content.startswith("Preview")
+        v._on_apply(event())
+        if v.c.pending is not None:
+            assert v.btn_apply.label.startswith("Confirm") and "25 %" in v.preview_md.content
+            v._on_apply(event())
+        assert v.c.pending is None and not v.btn_apply.visible
 
 
 def mesh_node(v: View):
@@ -410,7 +418,7 @@ def test_the_shown_mesh_stays_until_the_next_one_is_ready(view):
     v._browser_mesh = watching
     first = mesh_node(v)
     v.c.select_version(1)  # the same version drawn again
-    assert v.c.correct_at_pixel(0, int(K.cx), int(K.cy), "remove").ok and v.c.result.number == 2  # a new one
+    assert v.c.correct_at_pixel(0, int(K.cx), int(K.cy), "remove", confirm=True).ok and v.c.result.number == 2
     second = seen[1][0]
     assert [ok for _, ok in seen] == [True, True] and seen[0][0] is first and second is not first
     assert first._impl.removed and second._impl.removed and mesh_node(v).visible  # each replaced once drawn

@@ -448,6 +448,15 @@ class View:
                 self.tap = gui.add_button_group("Tap the surface to", ("Look", "Add region", "Remove region"))
                 self.tap.on_click(self._on_tap_mode)
                 self.tap_md = gui.add_markdown("Tap mode: **look** (taps do nothing).")
+                # a tap previews its correction (the controller decides); Apply makes it a version
+                self.preview_md = gui.add_markdown("")
+                self.btn_apply = gui.add_button("Apply correction", icon=viser.Icon.CHECK, visible=False)
+                self.btn_apply.on_click(self._on_apply)
+                self.btn_discard = gui.add_button("Discard", icon=viser.Icon.X, visible=False)
+                self.btn_discard.on_click(self._on_discard)
+                self.btn_undo = gui.add_button("Undo last correction", icon=viser.Icon.ARROW_BACK_UP,
+                                               disabled=True)
+                self.btn_undo.on_click(self._on_undo)
                 self.bed_dd = gui.add_dropdown("Wound bed measured", ("bed 1",), initial_value="bed 1",
                                                disabled=True)
                 self.bed_dd.on_update(self._on_bed)
@@ -518,6 +527,9 @@ class View:
             self._draw_stage(event)
         elif event == "result":
             self._draw_result()
+            self._draw_preview()
+        elif event == "preview":
+            self._draw_preview()
         elif event == "notice":
             self.version_md.content = version_text(c)
         elif event == "sessions" and self.operator:
@@ -746,10 +758,9 @@ class View:
         if hit is None:
             self._say(event.client, Reply(False, "The tap missed the surface."))
             return
-        reply = self.c.correct_at_point(hit, self.tap_mode)
+        reply = self.c.preview_at_point(hit, self.tap_mode, actor=self.actors.get(event.client_id))
         self._say(event.client, reply)
-        if reply.ok:
-            self._audit(event, "correct_segmentation", how="surface tap", mode=self.tap_mode)
+        self._pending_how = {"how": "surface tap", "mode": self.tap_mode}
 
     # -- tapping a keyframe image (viser's panel images take no taps) ---------------------------------
     #: distance in front of the keyframe's camera at which its image is drawn for tapping (metres)
@@ -845,10 +856,46 @@ class View:
         if px is None:
             self._say(event.client, Reply(False, "The tap missed the image."))
             return
-        reply = self.c.correct_at_pixel(k, px[0], px[1], self.tap_mode)
+        reply = self.c.preview_at_pixel(k, px[0], px[1], self.tap_mode, actor=self.actors.get(event.client_id))
+        self._say(event.client, reply)
+        self._pending_how = {"how": "keyframe tap", "keyframe": k + 1, "mode": self.tap_mode}
+
+    # -- a previewed correction: Apply, Discard, Undo (the decisions are the controller's) -----------------
+    def _draw_preview(self) -> None:
+        if not self.operator:
+            return
+        p = self.c.pending
+        self.preview_md.content = self.c.preview_text()
+        self.btn_apply.visible = self.btn_discard.visible = p is not None
+        if p is not None:
+            self.btn_apply.label = "Confirm: apply this large change" if p.armed else "Apply correction"
+        self.btn_undo.disabled = not (p is not None or len(self.c.versions) > 1)
+        for n in getattr(self, "_preview_nodes", []):
+            n.remove()
+        self._preview_nodes = []
+        if p is not None:  # the outline it would give, beside the shown one
+            for i, loop in enumerate(p.view.boundary_m):
+                if len(loop) >= 3:
+                    self._preview_nodes.append(self.server.scene.add_spline_catmull_rom(
+                        f"/world/preview/boundary{i}", np.asarray(loop, float), closed=True, line_width=5.0,
+                        color=(255, 210, 0)))
+
+    def _on_apply(self, event) -> None:
+        reply = self.c.apply_correction(self.actors.get(event.client_id))
         self._say(event.client, reply)
         if reply.ok:
-            self._audit(event, "correct_segmentation", how="keyframe tap", keyframe=k + 1, mode=self.tap_mode)
+            self._audit(event, "correct_segmentation", **getattr(self, "_pending_how", {}))
+        else:
+            self._draw_preview()
+
+    def _on_discard(self, event) -> None:
+        self._say(event.client, self.c.discard_correction())
+
+    def _on_undo(self, event) -> None:
+        reply = self.c.undo_correction(self.actors.get(event.client_id))
+        self._say(event.client, reply)
+        if reply.ok:
+            self._audit(event, "undo_correction", version=self.c.result.number if self.c.result else None)
 
     def _on_bed(self, event) -> None:
         if event.client is None or getattr(self, "_programmatic", False):  # our own update, not a pick
@@ -858,13 +905,13 @@ class View:
         except (IndexError, ValueError):
             return
         if self.c.result is not None and bed != self.c.result.view.bed:
-            reply = self.c.choose_bed(bed)
+            reply = self.c.choose_bed(bed, self.actors.get(event.client_id))
             self._say(event.client, reply)
             if reply.ok:
                 self._audit(event, "choose_bed", bed=bed + 1)
 
     def _on_head(self, event) -> None:
-        reply = self.c.turn_head(math.radians(float(self.head.value)))
+        reply = self.c.turn_head(math.radians(float(self.head.value)), self.actors.get(event.client_id))
         self._say(event.client, reply)
         if reply.ok:
             self._audit(event, "set_head_direction", degrees=int(self.head.value))

@@ -32,13 +32,13 @@ import numpy as np
 from ..errors import InputError, WoundviewError
 from ..records.identifiers import check_identifier, identifier_problem
 from ..types import Capture, CameraIntrinsics, Measurements, Mesh, RGBDFrame
-from .edits import EditMode, edit_mask, project_to_keyframes
+from .edits import CONFIRM_AREA_CHANGE, EditMode, edited_verdict, grow_region, project_to_keyframes
 from .live import Hints, LiveConfig, capture_hints, decimate_cloud, overlay_mask, resize_width
 
 log = logging.getLogger(__name__)
 
 Stage = Literal["live", "waiting", "capturing", "processing", "result", "failed"]
-Event = Literal["stage", "progress", "hints", "cloud", "image", "result", "sessions", "notice"]
+Event = Literal["stage", "progress", "hints", "cloud", "image", "result", "sessions", "notice", "preview"]
 
 
 
@@ -85,6 +85,26 @@ class ResultVersion:
     created: str
     processing_s: float | None  # None: reopened from the records store, which keeps no processing time
     masks: dict[int, np.ndarray] | None = None
+    parent: int | None = None  # the version a correction was made on
+
+
+@dataclass
+class PendingCorrection:
+    """A correction previewed, not yet a version (``AppController.pending``)."""
+
+    label: str
+    result: Any
+    view: ResultView
+    seconds: float
+    parent: int  # the number of the version it was made on
+    masks: dict[int, np.ndarray] | None  # every keyframe's mask after the edit (None: not a mask edit)
+    regions: dict[int, np.ndarray]  # frame index → the pixels added or removed (to draw the preview)
+    area_before_mm2: float | None
+    area_after_mm2: float | None
+    area_change: float | None  # (after − before) / before
+    needs_confirmation: bool
+    operator: str
+    armed: bool = False  # the first Apply of a large change was pressed: the next one applies it
 
 
 def app_order(rows: list) -> list[int]:
@@ -177,6 +197,8 @@ class AppController:
         self.current = -1  # index into versions
         #: why the last correction was not applied (shown beside the version until the next version or pick)
         self.correction_note = ""
+        #: a correction previewed, not yet a version
+        self.pending: PendingCorrection | None = None
         self.capture: Capture | None = None
         self.capture_dir: Path | None = None
         self.saved_dir: Path | None = None
@@ -342,6 +364,7 @@ class AppController:
             return
         with self._lock:
             self.versions = []
+            self.pending = None
             self.saved_visit, self.stored_versions = None, 0  # a new sweep is a new visit
             self._add_version("automatic", result, view, self._clock() - t0, None)
             self.sweep_to_result_s = self._clock() - (self.sweep_end_s or t0)
@@ -366,8 +389,9 @@ class AppController:
 
     def _add_version(self, label: str, result: Any, view: ResultView, seconds: float,
                      masks: dict[int, np.ndarray] | None) -> ResultVersion:
+        parent = self.result.number if self.result is not None and self.versions else None
         v = ResultVersion(len(self.versions) + 1, label, result, view,
-                          datetime.datetime.now().isoformat(timespec="seconds"), seconds, masks)
+                          datetime.datetime.now().isoformat(timespec="seconds"), seconds, masks, parent)
         self.versions.append(v)
         self.current = len(self.versions) - 1
         self.correction_note = ""
@@ -378,6 +402,13 @@ class AppController:
         return self.versions[self.current] if 0 <= self.current < len(self.versions) else None
 
     # -- corrections ------------------------------------------------------------------------------
+    # A correction is made in two steps: a *preview* (the tapped region grown to the wound's edge, re-measured,
+    # not yet a version: ``pending``) and ``apply_correction`` (it becomes the next version); one that changes
+    # the area by more than CONFIRM_AREA_CHANGE asks for a second, confirming Apply.  ``undo_correction`` takes
+    # the last one back in one tap.  Every correction needs a signed-in operator (with a records store), and the
+    # verdict of an edited outline names them and is never better than the one it was made on (edits.edited_verdict).
+    # ``correct_at_point`` / ``correct_at_pixel`` / ``choose_bed`` / ``turn_head`` preview and apply in one call
+    # (a confirmation still asked for where the area changes a lot).
     def _refuse_correction(self, why: str) -> Reply:
         """A correction not applied: the shown version stays, and the reason stays on screen beside it."""
         cur = self.result
@@ -386,23 +417,41 @@ class AppController:
         self._emit("notice")
         return Reply(False, self.correction_note)
 
-    def _correct(self, label: str, **changes) -> Reply:
+    def _operator(self, actor: Any) -> str | None:
+        """Who corrects: the signed-in operator's name; None when a records store needs a sign-in first."""
+        if self.records is None:
+            return getattr(actor, "username", None) or "the operator"
+        if actor is None or getattr(actor, "role", None) not in ("admin", "clinician", "operator"):
+            return None
+        return actor.username
+
+    def _prepare(self, label: str, actor: Any, regions: dict[int, np.ndarray] | None = None, **changes) -> Reply:
+        """Re-measure the shown version with ``changes`` into ``pending`` (nothing is a version yet)."""
+        who = self._operator(actor)
+        if who is None:
+            return Reply(False, "Sign in to correct the outline (corrections are saved under your name).")
         masks = changes.get("masks")
-        if masks is not None and not any(np.asarray(m).any() for m in masks.values()):
-            return self._refuse_correction("it would remove the whole wound (no wound left in any keyframe); "
-                                           "tap only the part that is not wound")
         with self._lock:
             cur = self.result
             if cur is None or self.stage != "result":
                 return Reply(False, "There is no result to correct yet.")
             if self.remeasure_fn is None:
                 return Reply(False, "Corrections are not available with this pipeline.")
+            if masks is not None:
+                after = {**self.current_masks(), **masks}
+                if not any(np.asarray(m).any() for m in after.values()):
+                    return self._refuse_correction("it would remove the whole wound (no wound left in any "
+                                                   "keyframe); tap only the part that is not wound")
+            self.pending = None
             self.stage = "processing"
             self.progress = ("re-measuring", 0.0)
         self._emit("stage")
         t0 = self._clock()
         try:
             result = self.remeasure_fn(cur.result, **changes)
+            m = getattr(result, "measurements", None)
+            if m is not None and masks is not None:
+                edited_verdict(m.quality, cur.view.measurements.quality, who)
             view = self.view_fn(result)
         except WoundviewError as exc:
             with self._lock:
@@ -417,13 +466,90 @@ class AppController:
             self._emit("stage")
             return self._refuse_correction("the result would be rejected ("
                                            + ("; ".join(m.quality.reasons) or "nothing left to measure") + ")")
+        a0, a1 = cur.view.measurements.area_mm2, m.area_mm2
+        change = None if not a0 or a1 is None else (a1 - a0) / a0
         with self._lock:
-            self._add_version(label, result, view, self._clock() - t0, changes.get("masks"))
+            self.pending = PendingCorrection(label, result, view, self._clock() - t0, cur.number,
+                                             {**self.current_masks(), **masks} if masks is not None else None,
+                                             dict(regions or {}), a0, a1, change,
+                                             change is not None and abs(change) > CONFIRM_AREA_CHANGE, who)
             self.stage = "result"
-            self.saved_dir = None
+            self.correction_note = ""
         self._emit("stage")
+        self._emit("preview")
+        return Reply(True, self.preview_text())
+
+    def preview_text(self) -> str:
+        """What the pending correction would change, in words (empty without one)."""
+        p = self.pending
+        if p is None:
+            return ""
+        if p.area_before_mm2 is not None and p.area_after_mm2 is not None:
+            pct = "" if p.area_change is None else f" ({100 * p.area_change:+.0f} %)"
+            what = f"area {p.area_before_mm2 / 100:.2f} → {p.area_after_mm2 / 100:.2f} cm²{pct}"
+        else:
+            what = "the numbers change"
+        ask = "" if not p.needs_confirmation else (
+            " It changes the area by more than 25 %: press Apply again to confirm." if p.armed else
+            " It changes the area by more than 25 %: Apply asks you to confirm.")
+        return f"Preview — {p.label}: {what}. Apply to make it version {len(self.versions) + 1}, or Discard.{ask}"
+
+    def apply_correction(self, actor: Any = None, *, confirm: bool = False) -> Reply:
+        """The pending correction becomes the next version (shown).  A large area change needs ``confirm`` or a
+        second Apply."""
+        if self._operator(actor) is None:
+            return Reply(False, "Sign in to correct the outline (corrections are saved under your name).")
+        with self._lock:
+            p = self.pending
+            if p is None:
+                return Reply(False, "There is no correction to apply: tap the wound first.")
+            if self.stage != "result" or self.result is None or self.result.number != p.parent:
+                self.pending = None
+                return Reply(False, "The shown version changed since the preview: tap again.")
+            ask = p.needs_confirmation and not (confirm or p.armed)
+            if ask:
+                p.armed = True
+            else:
+                v = self._add_version(p.label, p.result, p.view, p.seconds, p.masks)
+                self.pending = None
+                self.saved_dir = None
+        if ask:
+            self._emit("preview")
+            return Reply(False, self.preview_text())
         self._emit("result")
-        return Reply(True, f"Version {len(self.versions)}: {label}.")
+        return Reply(True, f"Version {v.number}: {v.label}.")
+
+    def discard_correction(self) -> Reply:
+        with self._lock:
+            if self.pending is None:
+                return Reply(False, "There is no correction to discard.")
+            self.pending = None
+        self._emit("preview")
+        return Reply(True, "Correction discarded.")
+
+    def undo_correction(self, actor: Any = None) -> Reply:
+        """One tap back: a pending preview is discarded; else the newest correction (not yet saved) is taken
+        back and the version it was made on is shown; a saved one stays in the visit, its parent is shown."""
+        if self.pending is not None:
+            return self.discard_correction()
+        if self._operator(actor) is None:
+            return Reply(False, "Sign in to correct the outline (corrections are saved under your name).")
+        with self._lock:
+            if self.busy:
+                return Reply(False, "A capture is running.")
+            if len(self.versions) < 2 or self.result is None:
+                return Reply(False, "There is no correction to undo.")
+            last = self.versions[-1]
+            parent = last.parent or len(self.versions) - 1
+            if len(self.versions) > self.stored_versions:   # not saved yet: it is dropped
+                self.versions.pop()
+                what = f"Version {last.number} ({last.label}) undone"
+            else:
+                what = f"Version {last.number} stays saved in the visit"
+            self.current = max(0, min(parent, len(self.versions)) - 1)
+            self.correction_note = ""
+        self._emit("result")
+        return Reply(True, f"{what}; version {self.result.number} is shown.")
 
     def current_masks(self) -> dict[int, np.ndarray]:
         cur = self.result
@@ -431,47 +557,71 @@ class AppController:
             return {}
         return {k.index: k.mask for k in cur.view.keyframes if k.mask is not None}
 
-    def correct_at_point(self, point_ref: np.ndarray, mode: EditMode) -> Reply:
-        """A tap on the mesh at ``point_ref`` (reference camera frame): edit every keyframe that sees it."""
+    def _edit_keyframes(self, taps: list[tuple[int, int, int]], mode: EditMode) -> tuple[dict, dict, list[str]]:
+        """``taps``: (position in the keyframe list, u, v) → (edited masks, regions, reasons nothing changed)."""
+        cur = self.result
+        kfs = cur.view.keyframes
+        masks, regions, why = {}, {}, []
+        for k, u, v in taps:
+            kf = kfs[k]
+            old = kf.mask if kf.mask is not None else np.zeros(kf.color.shape[:2], bool)
+            e = grow_region(np.asarray(old, bool), kf.color, u, v, mode, depth_m=kf.depth_m)
+            if e.changed:
+                masks[kf.index], regions[kf.index] = e.mask, e.region
+            elif e.reason:
+                why.append(e.reason)
+        return masks, regions, why
+
+    def preview_at_point(self, point_ref: np.ndarray, mode: EditMode, actor: Any = None) -> Reply:
+        """A tap on the mesh at ``point_ref`` (reference camera frame): the region grown in every keyframe that
+        sees it, previewed."""
         cur = self.result
         if cur is None:
             return Reply(False, "There is no result to correct yet.")
+        if self._operator(actor) is None:
+            return Reply(False, "Sign in to correct the outline (corrections are saved under your name).")
         kfs = cur.view.keyframes
         hits = project_to_keyframes(point_ref, [k.T_reference_keyframe for k in kfs], cur.view.intrinsics,
                                     [k.depth_m for k in kfs])
         if not hits:
             return Reply(False, "That point is not seen in any keyframe; tap closer to the wound.")
-        masks = self.current_masks()
-        changed = 0
-        for h in hits:
-            kf = kfs[h.keyframe]
-            old = masks.get(kf.index, np.zeros(kf.color.shape[:2], bool))
-            new = edit_mask(old, kf.color, h.u, h.v, mode)
-            if not np.array_equal(new, old):
-                masks[kf.index] = new
-                changed += 1
-        if not changed:
-            return Reply(False, "Nothing to remove there." if mode == "remove" else "That area is already wound bed.")
-        return self._correct(f"{'added' if mode == 'add' else 'removed'} a region ({changed} keyframes)", masks=masks)
+        masks, regions, why = self._edit_keyframes([(h.keyframe, h.u, h.v) for h in hits], mode)
+        if not masks:
+            return self._refuse_correction(why[0] if why else "nothing changes there")
+        verb = "added" if mode == "add" else "removed"
+        return self._prepare(f"{verb} a region ({len(masks)} keyframes)", actor, regions, masks=masks)
 
-    def correct_at_pixel(self, keyframe: int, u: int, v: int, mode: EditMode) -> Reply:
-        """A tap on keyframe image ``keyframe`` (position in the result's list) at pixel (u, v)."""
+    def preview_at_pixel(self, keyframe: int, u: int, v: int, mode: EditMode, actor: Any = None) -> Reply:
+        """A tap on keyframe image ``keyframe`` (position in the result's list) at pixel (u, v), previewed."""
         cur = self.result
         if cur is None:
             return Reply(False, "There is no result to correct yet.")
         if not 0 <= keyframe < len(cur.view.keyframes):
             return Reply(False, f"No keyframe {keyframe + 1}.")
-        kf = cur.view.keyframes[keyframe]
-        masks = self.current_masks()
-        old = masks.get(kf.index, np.zeros(kf.color.shape[:2], bool))
-        new = edit_mask(old, kf.color, u, v, mode)
-        if np.array_equal(new, old):
-            return Reply(False, "Nothing to remove there." if mode == "remove" else "That area is already wound bed.")
-        masks[kf.index] = new
-        return self._correct(f"{'added' if mode == 'add' else 'removed'} a region on image {keyframe + 1}",
-                             masks=masks)
+        if self._operator(actor) is None:
+            return Reply(False, "Sign in to correct the outline (corrections are saved under your name).")
+        masks, regions, why = self._edit_keyframes([(keyframe, u, v)], mode)
+        if not masks:
+            return self._refuse_correction(why[0] if why else "nothing changes there")
+        verb = "added" if mode == "add" else "removed"
+        return self._prepare(f"{verb} a region on image {keyframe + 1}", actor, regions, masks=masks)
 
-    def choose_bed(self, bed: int) -> Reply:
+    def _then_apply(self, reply: Reply, actor: Any, confirm: bool) -> Reply:
+        if not reply.ok or self.pending is None:
+            return reply
+        return self.apply_correction(actor, confirm=confirm)
+
+    def correct_at_point(self, point_ref: np.ndarray, mode: EditMode, actor: Any = None, *,
+                         confirm: bool = False) -> Reply:
+        """Preview and apply in one call (a large area change still needs ``confirm``)."""
+        return self._then_apply(self.preview_at_point(point_ref, mode, actor), actor, confirm)
+
+    def correct_at_pixel(self, keyframe: int, u: int, v: int, mode: EditMode, actor: Any = None, *,
+                         confirm: bool = False) -> Reply:
+        """Preview and apply in one call (a large area change still needs ``confirm``)."""
+        return self._then_apply(self.preview_at_pixel(keyframe, u, v, mode, actor), actor, confirm)
+
+    def choose_bed(self, bed: int, actor: Any = None, *, confirm: bool = False) -> Reply:
         cur = self.result
         if cur is None:
             return Reply(False, "There is no result yet.")
@@ -479,9 +629,9 @@ class AppController:
             return Reply(False, f"There are {cur.view.n_beds} wound beds; no bed {bed + 1}.")
         if bed == cur.view.bed:
             return Reply(False, f"Bed {bed + 1} is already measured.")
-        return self._correct(f"bed {bed + 1}", bed=bed)
+        return self._then_apply(self._prepare(f"bed {bed + 1}", actor, bed=bed), actor, confirm)
 
-    def turn_head(self, angle_rad: float) -> Reply:
+    def turn_head(self, angle_rad: float, actor: Any = None, *, confirm: bool = False) -> Reply:
         """Set the head-to-toe direction: ``angle_rad`` clockwise from image-up in the reference view."""
         cur = self.result
         if cur is None:
@@ -489,7 +639,8 @@ class AppController:
         a = float(np.mod(angle_rad, 2 * np.pi))
         if abs(a - cur.view.head_angle_rad) < 1e-6:
             return Reply(False, "The head direction is already set so.")
-        return self._correct(f"head direction {np.degrees(a):.0f}°", head_angle_rad=a)
+        return self._then_apply(self._prepare(f"head direction {np.degrees(a):.0f}°", actor, head_angle_rad=a),
+                                actor, confirm)
 
     def select_version(self, number: int) -> Reply:
         with self._lock:
@@ -497,6 +648,7 @@ class AppController:
                 return Reply(False, f"No version {number}.")
             self.current = number - 1
             self.correction_note = ""
+            self.pending = None
         self._emit("result")
         return Reply(True, f"Showing version {number}.")
 
@@ -637,6 +789,7 @@ class AppController:
             if self.busy:
                 return Reply(False, "A capture is running; reopen when it has finished.")
             order = app_order(loaded)
+            self.pending = None
             self.versions = [ResultVersion(i + 1, label, res, view, str(row.get("created_at", "")), None)
                              for i, (row, label, res, view) in enumerate(loaded[j] for j in order)]
             # the visit's current version, as the store records it (explicitly, since schema 3)
@@ -671,6 +824,7 @@ class AppController:
         with self._lock:
             if self.busy:
                 return Reply(False, "A capture is running; reopen when it has finished.")
+            self.pending = None
             self.versions = [ResultVersion(r["version"], r["label"], res, view, r["created"], r["processing_s"])
                              for r, res, view in loaded]
             self.current = min(max(int(meta.get("shown_version", 1)) - 1, 0), len(self.versions) - 1)

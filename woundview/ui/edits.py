@@ -300,3 +300,53 @@ def crop_on_plane(box: tuple[int, int, int, int], intrinsics: CameraIntrinsics,
     K, d = intrinsics, plane_z_m
     centre = np.array([((u0 + u1 - 1) / 2 - K.cx) / K.fx * d, ((v0 + v1 - 1) / 2 - K.cy) / K.fy * d, d])
     return centre, (u1 - u0) / K.fx * d, (v1 - v0) / K.fy * d
+
+
+#: a correction that changes the area by more than this fraction asks for confirmation before it is applied
+CONFIRM_AREA_CHANGE = 0.25
+
+
+def edited_verdict(new, parent, operator: str, *, keys: tuple[str, ...] | None = None) -> None:
+    """Make ``new`` (the :class:`~woundview.types.Quality` of the re-measured, edited outline, with every rule
+    evaluated again on it) the verdict of an edited outline, in place.
+
+    An edit never improves a verdict by itself: each number is at least as doubtful as it was in ``parent``
+    (the version the edit was made on), with the parent's reasons; and the verdict says the outline was edited
+    and by whom (a reason on every outline number, which leaves an ``ok`` number ``ok``).  ``keys``: the numbers
+    the outline decides (default: all but the deepest point)."""
+    from ..types import MEASUREMENT_KEYS
+
+    outline = keys or tuple(k for k in MEASUREMENT_KEYS if k != "max_depth_mm")
+    for k in MEASUREMENT_KEYS:
+        pq = parent.by_measure.get(k)
+        if pq is None or pq.status == "ok":
+            continue
+        if _ORDER[new.status_of(k)] < _ORDER[pq.status]:
+            for reason in pq.reasons or ["as before the edit"]:
+                new.downgrade(pq.status, reason, keys=(k,))
+    if parent.status != "ok" and _ORDER[new.status] < _ORDER[parent.status]:  # an overall-only reason
+        for reason in parent.reasons:
+            new.downgrade(parent.status, reason, keys=outline)
+    new.downgrade("ok", f"outline edited by {operator}", keys=outline)
+
+
+_ORDER = {"ok": 0, "low_confidence": 1, "rejected": 2}
+
+
+def rescore_edge_band(quality, segmentation: dict[int, dict], masks: dict[int, np.ndarray],
+                      probability: dict[int, np.ndarray | None], *, limit: float,
+                      threshold: float | None = None) -> dict[int, dict]:
+    """The model's edge-band rule evaluated again on edited masks, in place on ``quality``.
+
+    ``segmentation``: the model's confidence of the keyframes not edited (as the pipeline kept it);
+    ``probability``: the model's wound probability of each edited keyframe (None: unknown — that keyframe's
+    band is left out, and :func:`edited_verdict` keeps the parent's doubt).  → the confidence of every keyframe
+    after the edit (for ``measurements.json``)."""
+    from ..pipeline.measure import _segmentation_quality, segmentation_confidence
+
+    conf = {int(i): dict(c) for i, c in segmentation.items()}
+    for i, p in probability.items():
+        if p is not None and i in masks:
+            conf[int(i)] = segmentation_confidence(np.asarray(masks[i], bool), p, threshold=threshold)
+    _segmentation_quality(quality, conf, {int(i): np.asarray(m, bool) for i, m in masks.items()}, limit)
+    return conf

@@ -122,8 +122,23 @@ def default_pipeline() -> Any:
     config = pm.MeasureConfig()
     view = ViewBuilder()
 
+    probabilities: dict[int, Any] = {}  # the model's wound probability of a keyframe, computed once
+
+    def probability(index: int):
+        if index not in probabilities:
+            color = view.colors.get(index)
+            p = None
+            if color is not None and remeasure.segmenter is not None:
+                try:
+                    p = remeasure.segmenter.segment(color, crop=config.crop).probability
+                except WoundviewError as exc:
+                    log.warning("no edge band for the edited keyframe %d: %s", index, exc)
+            probabilities[index] = p
+        return probabilities[index]
+
     def measure(capture, *, masks=None, progress=None):
         view.remember(capture)
+        probabilities.clear()  # frame indices of a new sweep name other images
         cfg = config
         if measure.mesher != config.reconstruct.mesher:  # the app's advanced choice
             from dataclasses import replace
@@ -135,8 +150,22 @@ def default_pipeline() -> Any:
     measure.meshers = mesher_choices()
 
     def remeasure(result, *, masks=None, bed=None, head_angle_rad=None):
-        return pm.remeasure(result, masks=masks, bed_rank=bed,
-                            head_direction=None if head_angle_rad is None else head_spec(head_angle_rad))
+        out = pm.remeasure(result, masks=masks, bed_rank=bed,
+                           head_direction=None if head_angle_rad is None else head_spec(head_angle_rad))
+        if masks and result.model_name and out.measurements.quality.status != "rejected":
+            # the model's edge band evaluated again on the edited edge (pm.remeasure drops it for edited masks)
+            from .edits import rescore_edge_band
+
+            spec = getattr(remeasure.segmenter, "spec", None)
+            thr = getattr(spec, "threshold", None) if getattr(spec, "output", None) == "probability" else None
+            conf = rescore_edge_band(out.measurements.quality, out.segmentation, out.masks,
+                                     {int(i): probability(int(i)) for i in masks}, limit=config.edge_band_limit,
+                                     threshold=thr)
+            out.segmentation = conf
+            out.measurements.extra["segmentation"] = {str(i): c for i, c in sorted(conf.items())} or None
+        return out
+
+    remeasure.segmenter = None
 
     about: dict[str, str] = {}
     segment = None
@@ -144,6 +173,7 @@ def default_pipeline() -> Any:
         from ..segmentation import Segmenter
 
         seg = Segmenter()
+        remeasure.segmenter = seg
         spec = seg.spec
         about = {"model": f"{spec.name} {getattr(spec, 'version', '')}".strip(), "licence": spec.licence,
                  "training_data": _describe(spec.training_data, _held_out(spec))}

@@ -280,9 +280,11 @@ def test_operator_and_viewer_in_chromium(served):
             assert measurements_on(vw) == shown
             shot(vw, "06-viewer-result")
 
-            # corrections are made by a signed-in operator: sign in (the first account becomes the admin)
+            # corrections are made by a signed-in operator: sign in (the first account becomes the admin); the
+            # viewer's page still draws too, so the software renderer may keep the operator's frame busy a while
+            dismiss_notifications(op)
             open_tab(op, "Session")
-            op.get_by_role("button", name="Sign in…").click()
+            op.get_by_role("button", name="Sign in…").click(timeout=90000)
             dialog = op.get_by_role("dialog")
             expect(dialog.get_by_text("first account (admin)")).to_be_visible(timeout=30000)
             dialog.get_by_role("textbox").first.fill("nurse1")

@@ -244,3 +244,26 @@ def test_a_reopened_version_draws_its_frustums_with_the_stored_camera(tmp_path):
     (tmp_path / "keyframes" / "camera.json").write_text(json.dumps(
         {"width": 848, "height": 480, "fx": 612.5, "fy": 611.25, "cx": 421.75, "cy": 238.5}))
     assert saved_view(load_saved(tmp_path)).intrinsics == K6
+
+
+def test_the_app_exports_the_pdf_of_the_visit_shown(tmp_path, records):
+    pytest.importorskip("fpdf")
+    pdfium = pytest.importorskip("pypdfium2")
+    actor, _ = records.sign_in("nurse1", "2468", "127.0.0.1")
+    c = captured(tmp_path, records)
+    assert c.save("P-003", "heel-2", actor=actor).ok
+    first = c.saved_visit
+    c2 = captured(tmp_path, records)
+    assert c2.correct_at_pixel(0, int(K.cx), int(K.cy), "remove", actor, confirm=True).ok
+    assert c2.save("P-003", "heel-2", actor=actor).ok and c2.saved_visit != first
+    name, pdf = records.export(c.wound_id, "pdf", actor, visit_id=first)
+    assert name.endswith(".pdf") and pdf.startswith(b"%PDF-")
+    doc = pdfium.PdfDocument(pdf)
+    try:
+        assert len(doc) == 1
+        text = doc[0].get_textpage().get_text_range()
+    finally:
+        doc.close()
+    area = records.store.current_measurement(first)["area_mm2"]
+    assert f"{area / 100:.2f} ±" in text and "Version 1 of 1 (current): automatic" in text
+    assert any(a["action"] == "export" and a["detail"]["format"] == "pdf" for a in records.store.audit_entries())

@@ -1,4 +1,4 @@
-"""``woundview export SOURCE --format F --out FILE``: FHIR, CSV, JSON, PLY, GLB or a printable report."""
+"""``woundview export SOURCE --format F --out FILE``: FHIR, CSV, JSON, PLY, GLB, a printable report or a PDF."""
 
 from __future__ import annotations
 
@@ -6,14 +6,14 @@ import click
 
 from ._common import user_errors
 
-FORMATS = ("fhir", "csv", "json", "ply", "glb", "report")
+FORMATS = ("fhir", "csv", "json", "ply", "glb", "report", "pdf")
 
 
 @click.command("export")
 @click.argument("source", metavar="SOURCE")
 @click.option("--format", "fmt", type=click.Choice(FORMATS), required=True,
               help="fhir: R4 Bundle (Wound size panel); csv: one row per measurement; json: versioned, with "
-                   "provenance; ply: mesh in OpenCV camera axes; glb: mesh in glTF +Y-up axes; report: one-page HTML.")
+                   "provenance; ply: mesh in OpenCV camera axes; glb: mesh in glTF +Y-up axes; report: one-page HTML; pdf: one-page PDF for the chart.")
 @click.option("--out", "out", type=click.Path(dir_okay=False, writable=True), required=True, help="File to write.")
 @click.option("--deidentify", is_flag=True,
               help="Drop names, record numbers, dates but the year, device serial numbers and image metadata.")

@@ -1,4 +1,4 @@
-"""Exports of measurements: FHIR R4, CSV, versioned JSON, PLY, GLB and a printable HTML report.
+"""Exports of measurements: FHIR R4, CSV, versioned JSON, PLY, GLB, a printable HTML report and a one-page PDF.
 
 ``export_source(SOURCE, store=...)`` reads a measure output folder or a store
 reference (``wound:ID``, ``visit:ID``); ``write_export(source, fmt, out,
@@ -11,7 +11,7 @@ from pathlib import Path
 
 from .source import ExportError, ExportRecord, ExportSource, deidentify, from_measure_folder, from_store
 
-FORMATS = ("fhir", "csv", "json", "ply", "glb", "report")
+FORMATS = ("fhir", "csv", "json", "ply", "glb", "report", "pdf")
 
 __all__ = ["FORMATS", "ExportError", "ExportRecord", "ExportSource", "deidentify", "export_source",
            "write_export", "from_measure_folder", "from_store"]
@@ -40,6 +40,8 @@ def write_export(source: ExportSource, fmt: str, out: str | Path, *, deidentify:
         from .meshes import write_glb as w
     elif fmt == "report":
         from .report import write_report as w
+    elif fmt == "pdf":
+        from .pdf import write_pdf as w
     else:
         raise ExportError(f"format {fmt!r}: expected one of {', '.join(FORMATS)}")
     w(source, out, deidentify_=deidentify)

@@ -16,8 +16,8 @@ from pathlib import Path
 import numpy as np
 
 from .. import __version__
-from ..io import atomic_write_bytes, read_color
-from ..types import Mesh
+from ..io import atomic_write_bytes
+from .closeup import surface_closeup, wound_closeup
 from .source import ExportRecord, ExportSource, deidentify
 
 _CSS = """
@@ -138,15 +138,22 @@ def trend_svg(history, *, width: int = 330, height: int = 150) -> str:
     return "".join(parts)
 
 
-def _photo_role(rec: ExportRecord) -> str | None:
-    """The wound photo: an ``image`` file, else the reference frame's colour image of a stored capture."""
-    if "image" in rec.files:
-        return "image"
-    colors = sorted(r for r in rec.files if r.startswith("capture/color/"))
-    ref = rec.measurements.get("reference_frame")
-    if colors and isinstance(ref, int) and 0 <= ref < len(colors):
-        return colors[ref]
-    return None
+def wound_text(rec: ExportRecord) -> str:
+    """The wound's label and body site ("left-heel, left heel"); a site not recorded is not printed."""
+    from ..records.importer import UNKNOWN_SITE
+
+    label, site = rec.wound.get("label"), rec.wound.get("body_site")
+    parts = [x for x in (label, site if site and site != UNKNOWN_SITE and site != label else None) if x]
+    return ", ".join(parts) or "—"
+
+
+def version_text(rec: ExportRecord) -> str:
+    """Which version the numbers are, as the app and the store number and label it:
+    "Version 2 of 3 (current): removed a region on image 1"."""
+    prov = rec.provenance
+    n, of, label = prov.get("version") or 1, prov.get("versions"), prov.get("label")
+    text = f"Version {n}" + (f" of {of}" if of else "") + (" (current)" if prov.get("current") else "")
+    return text + (f": {label}" if label and not rec.deidentified else "")
 
 
 def report_html(source: ExportSource, *, deidentify_: bool = False) -> str:
@@ -154,21 +161,19 @@ def report_html(source: ExportSource, *, deidentify_: bool = False) -> str:
     rec = records[-1]
     e = html.escape
     images = []
-    photo = _photo_role(rec)
-    if photo is not None:
-        try:
-            images.append((_png_data_uri(read_color(rec.checked_file(photo))),
-                           "Wound image" if photo == "image" else "Wound image (reference frame of the capture)"))
-        except Exception:  # noqa: BLE001 - a broken image must not stop the report; it says so instead
-            images.append(("", "Wound image unreadable"))
-    mesh_role = "mesh" if "mesh" in rec.files else ("wound_bed" if "wound_bed" in rec.files else None)
-    if mesh_role:
-        from .render import render_mesh
-
-        mesh = Mesh.load_ply(rec.checked_file(mesh_role))
-        if not images:
-            images.append((_png_data_uri(render_mesh(mesh)), "Wound (rendered from the 3D surface)"))
-        images.append((_png_data_uri(render_mesh(mesh, tilt_deg=(-35.0, 25.0))), "3D surface, oblique view"))
+    try:
+        close = wound_closeup(rec)
+    except Exception:  # noqa: BLE001 - a broken image must not stop the report; it says so instead
+        close = ("", "Wound image unreadable")
+    if close is not None:
+        images.append((_png_data_uri(close[0]) if len(close[0]) else "", close[1]))
+    if not images:
+        flat = surface_closeup(rec, oblique=False)
+        if flat is not None:
+            images.append((_png_data_uri(flat[0]), flat[1]))
+    oblique = surface_closeup(rec)
+    if oblique is not None:
+        images.append((_png_data_uri(oblique[0]), oblique[1]))
     q = rec.quality_status
     qtext = {"ok": "Quality: OK", "low_confidence": "Quality: LOW CONFIDENCE — check before use",
              "rejected": "Quality: REJECTED — no measurement"}[q]
@@ -229,7 +234,7 @@ def report_html(source: ExportSource, *, deidentify_: bool = False) -> str:
         meta.append(("Name", pat["name"]))
     if not deidentify_ and pat.get("external_ref"):
         meta.append(("Record no.", pat["external_ref"]))
-    meta += [("Wound", " ".join(x for x in (rec.wound.get("label"), rec.wound.get("body_site")) if x) or "—"),
+    meta += [("Wound", wound_text(rec)),
              ("Visit", _when(rec)),
              ("Clock convention", {"heel": "heel at 12, toes at 6", "head": "head at 12, feet at 6"}.get(
                  rec.wound.get("clock_reference") or "head"))]
@@ -242,7 +247,7 @@ def report_html(source: ExportSource, *, deidentify_: bool = False) -> str:
     imgs = "".join(f"<figure>{f'<img src={chr(34)}{u}{chr(34)} alt={chr(34)}{e(c)}{chr(34)}>' if u else ''}"
                    f"<figcaption>{e(c)}</figcaption></figure>" for u, c in images)
     prov = rec.provenance
-    foot = (f"Measurement {e(str(prov.get('measurement_id') or '—'))} version {e(str(prov.get('version') or 1))}; "
+    foot = (f"{e(version_text(rec))}. Measurement {e(str(prov.get('measurement_id') or '—'))}; "
             f"woundview {e(str(prov.get('algorithm_version') or '?'))}, model {e(str(prov.get('model_version') or 'none'))}; "
             f"capture SHA-256 {e(str(prov.get('capture_sha256') or '—')[:16])}…; report by woundview {__version__}. "
             f"Uncertainties are 1σ. A change smaller than the smallest detectable change is not called a change.")

@@ -1299,7 +1299,9 @@ class View:
             return
         fmt = str(p.export_dd.value)
         try:
-            name, content = self.c.records.export(self.c.wound_id, fmt, actor, deidentify=bool(p.deidentify.value))
+            # the PDF is for the chart of the visit shown (its current version); the other formats: the wound
+            name, content = self.c.records.export(self.c.wound_id, fmt, actor, deidentify=bool(p.deidentify.value),
+                                                  visit_id=self.c.saved_visit if fmt == "pdf" else None)
         except Exception as exc:  # noqa: BLE001 — ExportError etc.: say it
             self._say(event.client, Reply(False, f"Export failed: {exc}"))
             return

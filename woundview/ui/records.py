@@ -28,6 +28,7 @@ _APP_VERSION = re.compile(r"app version (\d+):")
 
 EXPORT_FORMATS = {  # format → (file suffix, MIME type)
     "report": (".html", "text/html"),
+    "pdf": (".pdf", "application/pdf"),
     "fhir": (".fhir.json", "application/fhir+json"),
     "csv": (".csv", "text/csv"),
     "json": (".json", "application/json"),
@@ -290,8 +291,10 @@ class AppRecords:
     def history(self, wound_id: int):
         return self.store.wound_history(wound_id)
 
-    def export(self, wound_id: int, fmt: str, actor: Any, *, deidentify: bool = False) -> tuple[str, bytes]:
-        """(file name, content) of ``wound:ID`` in ``fmt`` (audited by the store).
+    def export(self, wound_id: int, fmt: str, actor: Any, *, deidentify: bool = False,
+               visit_id: int | None = None) -> tuple[str, bytes]:
+        """(file name, content) of ``wound:ID`` in ``fmt`` (audited by the store); ``visit_id``: of that visit
+        (its current version, the trend up to it) — the PDF for the chart of the visit shown.
 
         A de-identified export's file name carries no identifier either (neither the patient's nor the
         wound's label, nor a row id): ``deidentified_<random>_<format><suffix>``."""
@@ -307,6 +310,8 @@ class AppRecords:
             p = self.store.patient(w["patient_id"])
             name = f"{p['pseudonym']}_{w['label'] or wound_id}_{fmt}{suffix}".replace("/", "_")
         with tempfile.TemporaryDirectory(prefix="woundview-export-") as tmp:
-            path = self.store.export(f"wound:{wound_id}", fmt, Path(tmp) / name, deidentify=deidentify,
-                                     actor=actor)
+            if visit_id is not None and self.wound_of_visit(visit_id) != wound_id:
+                raise InputError(f"visit {visit_id} is not a visit of wound {wound_id}")
+            ref = f"visit:{visit_id}" if visit_id is not None else f"wound:{wound_id}"
+            path = self.store.export(ref, fmt, Path(tmp) / name, deidentify=deidentify, actor=actor)
             return name, Path(path).read_bytes()

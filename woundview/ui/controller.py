@@ -545,7 +545,8 @@ class AppController:
                 self.versions.pop()
                 what = f"Version {last.number} ({last.label}) undone"
             else:
-                what = f"Version {last.number} stays saved in the visit"
+                what = (f"Version {last.number} stays saved in the visit (Save again to make the shown one the "
+                        f"visit's current version)")
             self.current = max(0, min(parent, len(self.versions)) - 1)
             self.correction_note = ""
         self._emit("result")

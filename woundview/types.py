@@ -318,7 +318,11 @@ class Mesh:
         if not p.is_file():
             raise CaptureError(f"{p}: mesh file not found")
         try:
-            tm = trimesh.load(p, file_type="ply", process=False, force="mesh")
+            # not force="mesh": that goes through a Scene and its to_mesh(), 18x slower for a 180k-vertex
+            # surface (0.97 s vs 0.055 s, loaded), the same vertices, faces and colours
+            tm = trimesh.load(p, file_type="ply", process=False)
+            if not isinstance(tm, trimesh.Trimesh):
+                tm = trimesh.load(p, file_type="ply", process=False, force="mesh")
         except Exception as exc:  # trimesh raises many types on a damaged file
             raise CaptureError(f"{p}: not a readable PLY mesh ({exc})") from exc
         if len(tm.vertices) == 0:

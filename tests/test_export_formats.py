@@ -316,8 +316,8 @@ def test_cli_export_from_store_is_audited(world, tmp_path):
     r = CliRunner().invoke(main, ["export", "wound:999999", "--format", "csv", "--out", str(out),
                                   "--data", str(world["data"])])
     assert r.exit_code == 1 and "wound 999999" in r.output
-    r = CliRunner().invoke(main, ["export", str(world["big"]), "--format", "pdf", "--out", str(out)])
-    assert r.exit_code == 2
+    r = CliRunner().invoke(main, ["export", str(world["big"]), "--format", "docx", "--out", str(out)])
+    assert r.exit_code == 2  # an unknown format is bad usage (pdf is a format since issue 14)
 
 
 def test_report_uses_the_captures_reference_frame_as_wound_photo(tmp_path, world):

@@ -1107,12 +1107,14 @@ class View:
         except (IndexError, ValueError):
             return
         if self.c.result is not None and bed != self.c.result.view.bed:
+            self._pending_how = {"how": "bed", "bed": bed + 1}  # audited when a confirmed Apply makes it
             reply = self.c.choose_bed(bed, self.actors.get(event.client_id))
             self._say(event.client, reply)
             if reply.ok:
                 self._audit(event, "choose_bed", bed=bed + 1)
 
     def _on_head(self, event) -> None:
+        self._pending_how = {"how": "head direction", "degrees": int(self.head.value)}
         reply = self.c.turn_head(math.radians(float(self.head.value)), self.actors.get(event.client_id))
         self._say(event.client, reply)
         if reply.ok:

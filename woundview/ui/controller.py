@@ -421,7 +421,9 @@ class AppController:
         """Who corrects: the signed-in operator's name; None when a records store needs a sign-in first."""
         if self.records is None:
             return getattr(actor, "username", None) or "the operator"
-        if actor is None or getattr(actor, "role", None) not in ("admin", "clinician", "operator"):
+        from .records import WRITE_ROLES
+
+        if actor is None or getattr(actor, "role", None) not in WRITE_ROLES:
             return None
         return actor.username
 

@@ -125,8 +125,9 @@ def test_pdf_report_deidentified_and_from_a_measure_folder(stored, tmp_path):
 
     out = write_export(export_source(f"wound:{stored['wound']}", store=stored["store"]), "pdf", tmp_path / "d.pdf",
                        deidentify=True)
-    pages, text, _ = _pdf_text_and_images(out)
+    pages, text, images = _pdf_text_and_images(out)
     assert pages == 1 and "P-PDF" not in text and "anon-" in text and "2026-02-02" not in text
+    assert wound_fraction(max(images, key=wound_fraction)) > 0.06  # the close-up, de-identified too
     folder = write_example_measure_folder(tmp_path / "m", radius_mm=10)
     out = write_export(export_source(folder), "pdf", tmp_path / "m.pdf")
     pages, text, images = _pdf_text_and_images(out)

@@ -234,7 +234,10 @@ def deidentify(rec: ExportRecord) -> ExportRecord:
         prov["created_year"] = int(str(created)[:4])
     obs = [{k: o.get(k) for k in ("undermining", "tunnelling", "tissue", "exudate_amount", "exudate_type")}
            for o in rec.observations]
+    # the masks and keyframe images too: the report's close-up is cropped around the outline (images are
+    # re-encoded before they are embedded, so no metadata of theirs reaches an export)
     files = {k: v for k, v in rec.files.items()
-             if k in ("mesh", "wound_bed", "image") or k.startswith("capture/color/")}
+             if k in ("mesh", "wound_bed", "image") or k.startswith(("capture/color/", "masks/", "keyframes/"))
+             and not k.endswith(".json")}
     return replace(rec, measurements=doc, patient=patient, wound=wound, visit=visit, provenance=prov,
                    device=device, files=files, observations=obs, deidentified=True)

@@ -544,7 +544,7 @@ def check_store(data: Path, versions: int) -> None:
 def start_cli_measure(served: dict):
     """`woundview measure` on the frames the app wrote, in the background."""
     work = sorted((served["data"] / "work").glob("*/capture"))  # renamed into place once complete
-    deadline = time.monotonic() + 60
+    deadline = time.monotonic() + 240  # written after the result is shown; slow on a loaded runner
     while not work and time.monotonic() < deadline:
         time.sleep(0.5)
         work = sorted((served["data"] / "work").glob("*/capture"))

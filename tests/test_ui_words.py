@@ -65,6 +65,9 @@ def test_viewer_status_line_asks_for_nothing_a_viewer_cannot_do():
     assert "tap" not in viewer_message(ready).lower() and viewer_message(ready).startswith("Result ready.")
     assert "press Capture" not in viewer_message("Point the camera at the wound, then press Capture.")
     assert viewer_message("Measuring…") == "Measuring…"
+    for msg in ("Hold the camera still at the start of the sweep.", "Sweep in an arc around the wound, keeping it "
+                "in view.", "The sweep was too short — press Capture and sweep again."):
+        assert viewer_message(msg).startswith("The ") and "press" not in viewer_message(msg), viewer_message(msg)
 
     from woundview.ui.app import status_html
 
@@ -215,3 +218,12 @@ def test_the_first_browser_mesh_is_coarse_and_quick_to_make():
     assert 0.5 * COARSE_FACES <= len(f) <= 1.5 * COARSE_FACES, len(f)
     assert v.dtype == np.float32 and c.shape == (len(v), 3) and (c == 180).all()
     assert np.ptp(v[:, 0]) == pytest.approx(0.06, abs=0.003)  # the same extent
+
+
+def test_a_row_note_never_shows_a_programme_key():
+    from woundview.ui.app import reason_head
+
+    r = ("volume_mm3: the surface model's 2σ (4870.33: steep walls rounded, head axis) exceeds the tolerance it is "
+         "held to (376.71)")
+    assert reason_head(r) == "may be off by more than its tolerance"
+    assert reason_head("no measurable depth: the deepest point (0.4 mm)") == "no measurable depth"

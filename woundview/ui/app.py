@@ -89,6 +89,8 @@ def reason_head(reason: str, limit: int = 60) -> str:
     """A reason's rule, without its figures: the text before the first ':', ';' or ' (' (e.g. "no measurable
     depth"), at most ``limit`` characters."""
     head = re.split(r":|;| \(", reason, maxsplit=1)[0].strip()
+    if head in KEY_NAMES:  # a rule named by the number it holds (the tolerance rule): say what it means
+        head = "may be off by more than its tolerance"
     return head if len(head) <= limit else head[:limit - 1].rstrip() + "…"
 
 

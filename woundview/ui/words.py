@@ -77,6 +77,11 @@ _OPERATOR_ONLY = (
     (re.compile(r"Point the camera at the wound, then press Capture\.?"),
      "Live view: the operator is aiming the camera at the wound."),
     (re.compile(r"\s*Check the outline; tap to correct it if needed\.?"), " The operator checks the outline."),
+    (re.compile(r"Hold the camera still at the start of the sweep\.?"),
+     "The operator holds the camera still at the start of the sweep."),
+    (re.compile(r"Sweep in an arc around the wound, keeping it in view\.?"),
+     "The operator sweeps the camera in an arc around the wound."),
+    (re.compile(r"press Capture and sweep again\.?"), "the operator sweeps again."),
     (re.compile(r"[;,]?\s*tap to correct it( if needed)?", re.I), ""),
 )
 

@@ -101,7 +101,7 @@ def drawn_fraction(page) -> float:
     import cv2
     import numpy as np
 
-    box = page.locator("canvas[data-engine]").first.bounding_box()
+    box = page.locator("canvas[data-engine]").first.bounding_box(timeout=180000)
     width = box["width"]  # the panel lies beside or below the 3D view, never over it (check_layout)
     clip = {"x": box["x"], "y": box["y"] + box["height"] * 0.25, "width": width, "height": box["height"] * 0.5}
     png = page.screenshot(clip=clip, timeout=60000, animations="disabled")
@@ -209,9 +209,12 @@ WATCH_CAPTURE = """() => new Promise((resolve) => {
 
 def boxes(page) -> tuple[dict, dict]:
     """(the 3D view's box, the panel's box) as the page lays them out."""
-    canvas = page.locator("canvas[data-engine]").first.bounding_box()
+    # long waits: software WebGL on a loaded runner can hold the page's main thread for tens of seconds after a
+    # resize (seen: 30 s)
+    canvas = page.locator("canvas[data-engine]").first.bounding_box(timeout=180000)
     panel = page.get_by_text(re.compile(r"^woundview — (operator|viewer \(read only\))$")).first
-    return canvas, panel.locator("xpath=ancestor::div[contains(@class,'mantine-Paper-root')][1]").bounding_box()
+    return canvas, panel.locator("xpath=ancestor::div[contains(@class,'mantine-Paper-root')][1]").bounding_box(
+        timeout=180000)
 
 
 def check_layout(page) -> None:

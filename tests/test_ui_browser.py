@@ -168,6 +168,26 @@ def expect_version(page, pattern, timeout_ms: float) -> None:
         pytest.fail(f"the correction was refused: {refused.first.inner_text()!r}")
 
 
+def apply_previewed(page, or_refused=None, timeout_ms: float = 120000) -> None:
+    """A tap previews its correction: press Apply (and once more where the area changes by more than 25 %, the
+    button then asking to confirm). ``or_refused``: a refusal instead of a preview ends the wait."""
+    from playwright.sync_api import expect
+
+    apply = page.get_by_role("button", name="Apply correction")
+    confirm = page.get_by_role("button", name="Confirm: apply this large change")
+    target = apply if or_refused is None else apply.or_(or_refused)
+    expect(target.first).to_be_visible(timeout=timeout_ms)
+    if not apply.is_visible():
+        return
+    expect(page.get_by_text("Preview — ").first).to_be_visible(timeout=30000)
+    apply.click()
+    try:
+        expect(confirm).to_be_visible(timeout=3000)
+    except AssertionError:
+        return
+    confirm.click()
+
+
 def measurements_on(page) -> dict[str, str]:
     table = page.locator("[data-testid=measurements]").first
     rows = {}
@@ -335,6 +355,30 @@ def test_operator_and_viewer_in_chromium(served):
             assert "tap" not in vw_status.inner_text().lower(), vw_status.inner_text()
             shot(vw, "06-viewer-result")
 
+            # corrections are made by a signed-in operator: sign in on the Session tab first (the first account
+            # becomes the admin; its PIN is typed twice); the viewer's page still draws too, so the software
+            # renderer may keep the operator's frame busy a while
+            dismiss_notifications(op)
+            open_tab(op, "Session")
+            op.get_by_role("button", name="Sign in…").first.click(timeout=90000)
+            dialog = op.get_by_role("dialog")
+            expect(dialog.get_by_text("first account (admin)")).to_be_visible(timeout=30000)
+            dialog.get_by_role("textbox").first.fill("nurse1")
+
+            def type_pin(pin: str) -> None:
+                for k in pin:
+                    dialog.get_by_role("button", name=k, exact=True).click()
+                expect(dialog.get_by_text("PIN: " + "•" * len(pin))).to_be_visible(timeout=30000)
+
+            type_pin("2468")
+            shot(op, "09-sign-in")
+            dialog.get_by_role("button", name="Sign in", exact=True).click()
+            expect(dialog.get_by_text("Type the same PIN again to confirm it.")).to_be_visible(timeout=30000)
+            type_pin("2468")
+            dialog.get_by_role("button", name="Confirm PIN", exact=True).click()
+            expect(op.get_by_role("button", name="Signed in: nurse1 (admin) — switch user")).to_be_visible(
+                timeout=60000)
+            open_tab(op, "Result")
             # a correction on a keyframe image: it opens in "look" (the surface's mode is not carried over
             # silently), then remove the region at its centre
             op.get_by_role("button", name="Remove region").click()
@@ -349,6 +393,7 @@ def test_operator_and_viewer_in_chromium(served):
             expect(op.get_by_text("zoomed in on the wound")).to_be_visible(timeout=30000)
             shot(op, "07b-keyframe-tap-zoomed")
             tap_3d_centre(op)
+            apply_previewed(op)
             expect_version(op, "Version: 2 — removed a region on image 1", 120000)
             # back on the surface, the tap line says so (it said "tapping keyframe 1's image" before)
             expect(op.get_by_text("Tap mode: remove region — tap a wrongly included area on the 3D surface"))\
@@ -367,6 +412,7 @@ def test_operator_and_viewer_in_chromium(served):
             for attempt, offset in enumerate((20.0, 28.0, 12.0)):
                 tap_3d_centre(op, offset)
                 try:
+                    apply_previewed(op, or_refused=refused_note)
                     expect(op.get_by_text(v3).or_(refused_note).first).to_be_visible(timeout=40000)
                     break
                 except AssertionError:
@@ -389,24 +435,8 @@ def test_operator_and_viewer_in_chromium(served):
             op.get_by_role("option", name="1 — automatic").click()
             expect(op.get_by_text("Version: 1 — automatic")).to_be_visible(timeout=60000)
             assert measurements_on(op) == shown
-            # Save, beside the result: not signed in yet, so it asks for that first — the first account (admin),
-            # whose PIN is typed twice
+            # Save, beside the result (signed in before the corrections: the save dialog comes at once)
             op.get_by_role("button", name="Save result…").first.click()
-            dialog = op.get_by_role("dialog")
-            expect(dialog.get_by_text("first account (admin)")).to_be_visible(timeout=30000)
-            dialog.get_by_role("textbox").first.fill("nurse1")
-
-            def type_pin(pin: str) -> None:
-                for k in pin:
-                    dialog.get_by_role("button", name=k, exact=True).click()
-                expect(dialog.get_by_text("PIN: " + "•" * len(pin))).to_be_visible(timeout=30000)
-
-            type_pin("2468")
-            shot(op, "09-sign-in")
-            dialog.get_by_role("button", name="Sign in", exact=True).click()
-            expect(dialog.get_by_text("Type the same PIN again to confirm it.")).to_be_visible(timeout=30000)
-            type_pin("2468")
-            dialog.get_by_role("button", name="Confirm PIN", exact=True).click()
             # then the save dialog: both identifiers, each checked as it is typed
             save = op.get_by_role("dialog").filter(has_text="Save the result")
             expect(save).to_be_visible(timeout=60000)

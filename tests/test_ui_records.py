@@ -57,9 +57,10 @@ def test_sign_in_creates_the_first_admin_then_checks_pins(records):
 
 def test_save_into_the_store_and_reopen_with_keyframes(tmp_path, records):
     c = captured(tmp_path, records)
-    assert c.correct_at_pixel(0, int(K.cx), int(K.cy), "remove").ok
-    assert not c.save("P-001", "heel").ok  # signed in first
+    assert not c.correct_at_pixel(0, int(K.cx), int(K.cy), "remove", confirm=True).ok  # signed in first
     actor, _ = records.sign_in("nurse1", "2468", "127.0.0.1")
+    assert c.correct_at_pixel(0, int(K.cx), int(K.cy), "remove", actor, confirm=True).ok
+    assert not c.save("P-001", "heel").ok  # signed in first
     c.select_version(1)  # the automatic one shown: the visit's current version
     r = c.save("P-001", "heel", actor=actor)
     assert r.ok, r.message
@@ -109,8 +110,8 @@ def test_reopened_versions_keep_their_numbers_whichever_was_shown(tmp_path, reco
     saved = {}
     for shown in (1, 2, 3):
         c = captured(tmp_path, records)
-        assert c.correct_at_pixel(0, int(K.cx), int(K.cy), "remove").ok
-        assert c.correct_at_pixel(0, int(K.cx), int(K.cy), "add").ok
+        assert c.correct_at_pixel(0, int(K.cx), int(K.cy), "remove", actor, confirm=True).ok
+        assert c.correct_at_pixel(0, int(K.cx), int(K.cy), "add", actor, confirm=True).ok
         assert len(c.versions) == 3
         before = [(v.number, v.label, v.view.measurements.area_mm2) for v in c.versions]
         c.select_version(shown)
@@ -243,3 +244,26 @@ def test_a_reopened_version_draws_its_frustums_with_the_stored_camera(tmp_path):
     (tmp_path / "keyframes" / "camera.json").write_text(json.dumps(
         {"width": 848, "height": 480, "fx": 612.5, "fy": 611.25, "cx": 421.75, "cy": 238.5}))
     assert saved_view(load_saved(tmp_path)).intrinsics == K6
+
+
+def test_the_app_exports_the_pdf_of_the_visit_shown(tmp_path, records):
+    pytest.importorskip("fpdf")
+    pdfium = pytest.importorskip("pypdfium2")
+    actor, _ = records.sign_in("nurse1", "2468", "127.0.0.1")
+    c = captured(tmp_path, records)
+    assert c.save("P-003", "heel-2", actor=actor).ok
+    first = c.saved_visit
+    c2 = captured(tmp_path, records)
+    assert c2.correct_at_pixel(0, int(K.cx), int(K.cy), "remove", actor, confirm=True).ok
+    assert c2.save("P-003", "heel-2", actor=actor).ok and c2.saved_visit != first
+    name, pdf = records.export(c.wound_id, "pdf", actor, visit_id=first)
+    assert name.endswith(".pdf") and pdf.startswith(b"%PDF-")
+    doc = pdfium.PdfDocument(pdf)
+    try:
+        assert len(doc) == 1
+        text = doc[0].get_textpage().get_text_range()
+    finally:
+        doc.close()
+    area = records.store.current_measurement(first)["area_mm2"]
+    assert f"{area / 100:.2f} ±" in text and "Version 1 of 1 (current): automatic" in text
+    assert any(a["action"] == "export" and a["detail"]["format"] == "pdf" for a in records.store.audit_entries())

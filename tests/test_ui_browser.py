@@ -101,7 +101,7 @@ def drawn_fraction(page) -> float:
     import cv2
     import numpy as np
 
-    box = page.locator("canvas[data-engine]").first.bounding_box()
+    box = page.locator("canvas[data-engine]").first.bounding_box(timeout=180000)
     width = box["width"]  # the panel lies beside or below the 3D view, never over it (check_layout)
     clip = {"x": box["x"], "y": box["y"] + box["height"] * 0.25, "width": width, "height": box["height"] * 0.5}
     png = page.screenshot(clip=clip, timeout=60000, animations="disabled")
@@ -168,6 +168,26 @@ def expect_version(page, pattern, timeout_ms: float) -> None:
         pytest.fail(f"the correction was refused: {refused.first.inner_text()!r}")
 
 
+def apply_previewed(page, or_refused=None, timeout_ms: float = 120000) -> None:
+    """A tap previews its correction: press Apply (and once more where the area changes by more than 25 %, the
+    button then asking to confirm). ``or_refused``: a refusal instead of a preview ends the wait."""
+    from playwright.sync_api import expect
+
+    apply = page.get_by_role("button", name="Apply correction")
+    confirm = page.get_by_role("button", name="Confirm: apply this large change")
+    target = apply if or_refused is None else apply.or_(or_refused)
+    expect(target.first).to_be_visible(timeout=timeout_ms)
+    if not apply.is_visible():
+        return
+    expect(page.get_by_text("Preview — ").first).to_be_visible(timeout=30000)
+    apply.click()
+    try:
+        expect(confirm).to_be_visible(timeout=3000)
+    except AssertionError:
+        return
+    confirm.click()
+
+
 def measurements_on(page) -> dict[str, str]:
     table = page.locator("[data-testid=measurements]").first
     rows = {}
@@ -209,9 +229,12 @@ WATCH_CAPTURE = """() => new Promise((resolve) => {
 
 def boxes(page) -> tuple[dict, dict]:
     """(the 3D view's box, the panel's box) as the page lays them out."""
-    canvas = page.locator("canvas[data-engine]").first.bounding_box()
+    # long waits: software WebGL on a loaded runner can hold the page's main thread for tens of seconds after a
+    # resize (seen: 30 s)
+    canvas = page.locator("canvas[data-engine]").first.bounding_box(timeout=180000)
     panel = page.get_by_text(re.compile(r"^woundview — (operator|viewer \(read only\))$")).first
-    return canvas, panel.locator("xpath=ancestor::div[contains(@class,'mantine-Paper-root')][1]").bounding_box()
+    return canvas, panel.locator("xpath=ancestor::div[contains(@class,'mantine-Paper-root')][1]").bounding_box(
+        timeout=180000)
 
 
 def check_layout(page) -> None:
@@ -332,6 +355,30 @@ def test_operator_and_viewer_in_chromium(served):
             assert "tap" not in vw_status.inner_text().lower(), vw_status.inner_text()
             shot(vw, "06-viewer-result")
 
+            # corrections are made by a signed-in operator: sign in on the Session tab first (the first account
+            # becomes the admin; its PIN is typed twice); the viewer's page still draws too, so the software
+            # renderer may keep the operator's frame busy a while
+            dismiss_notifications(op)
+            open_tab(op, "Session")
+            op.get_by_role("button", name="Sign in…").first.click(timeout=90000)
+            dialog = op.get_by_role("dialog")
+            expect(dialog.get_by_text("first account (admin)")).to_be_visible(timeout=30000)
+            dialog.get_by_role("textbox").first.fill("nurse1")
+
+            def type_pin(pin: str) -> None:
+                for k in pin:
+                    dialog.get_by_role("button", name=k, exact=True).click()
+                expect(dialog.get_by_text("PIN: " + "•" * len(pin))).to_be_visible(timeout=30000)
+
+            type_pin("2468")
+            shot(op, "09-sign-in")
+            dialog.get_by_role("button", name="Sign in", exact=True).click()
+            expect(dialog.get_by_text("Type the same PIN again to confirm it.")).to_be_visible(timeout=30000)
+            type_pin("2468")
+            dialog.get_by_role("button", name="Confirm PIN", exact=True).click()
+            expect(op.get_by_role("button", name="Signed in: nurse1 (admin) — switch user")).to_be_visible(
+                timeout=60000)
+            open_tab(op, "Result")
             # a correction on a keyframe image: it opens in "look" (the surface's mode is not carried over
             # silently), then remove the region at its centre
             op.get_by_role("button", name="Remove region").click()
@@ -346,6 +393,7 @@ def test_operator_and_viewer_in_chromium(served):
             expect(op.get_by_text("zoomed in on the wound")).to_be_visible(timeout=30000)
             shot(op, "07b-keyframe-tap-zoomed")
             tap_3d_centre(op)
+            apply_previewed(op)
             expect_version(op, "Version: 2 — removed a region on image 1", 120000)
             # back on the surface, the tap line says so (it said "tapping keyframe 1's image" before)
             expect(op.get_by_text("Tap mode: remove region — tap a wrongly included area on the 3D surface"))\
@@ -364,6 +412,7 @@ def test_operator_and_viewer_in_chromium(served):
             for attempt, offset in enumerate((20.0, 28.0, 12.0)):
                 tap_3d_centre(op, offset)
                 try:
+                    apply_previewed(op, or_refused=refused_note)
                     expect(op.get_by_text(v3).or_(refused_note).first).to_be_visible(timeout=40000)
                     break
                 except AssertionError:
@@ -386,24 +435,8 @@ def test_operator_and_viewer_in_chromium(served):
             op.get_by_role("option", name="1 — automatic").click()
             expect(op.get_by_text("Version: 1 — automatic")).to_be_visible(timeout=60000)
             assert measurements_on(op) == shown
-            # Save, beside the result: not signed in yet, so it asks for that first — the first account (admin),
-            # whose PIN is typed twice
+            # Save, beside the result (signed in before the corrections: the save dialog comes at once)
             op.get_by_role("button", name="Save result…").first.click()
-            dialog = op.get_by_role("dialog")
-            expect(dialog.get_by_text("first account (admin)")).to_be_visible(timeout=30000)
-            dialog.get_by_role("textbox").first.fill("nurse1")
-
-            def type_pin(pin: str) -> None:
-                for k in pin:
-                    dialog.get_by_role("button", name=k, exact=True).click()
-                expect(dialog.get_by_text("PIN: " + "•" * len(pin))).to_be_visible(timeout=30000)
-
-            type_pin("2468")
-            shot(op, "09-sign-in")
-            dialog.get_by_role("button", name="Sign in", exact=True).click()
-            expect(dialog.get_by_text("Type the same PIN again to confirm it.")).to_be_visible(timeout=30000)
-            type_pin("2468")
-            dialog.get_by_role("button", name="Confirm PIN", exact=True).click()
             # then the save dialog: both identifiers, each checked as it is typed
             save = op.get_by_role("dialog").filter(has_text="Save the result")
             expect(save).to_be_visible(timeout=60000)
@@ -544,7 +577,7 @@ def check_store(data: Path, versions: int) -> None:
 def start_cli_measure(served: dict):
     """`woundview measure` on the frames the app wrote, in the background."""
     work = sorted((served["data"] / "work").glob("*/capture"))  # renamed into place once complete
-    deadline = time.monotonic() + 60
+    deadline = time.monotonic() + 240  # written after the result is shown; slow on a loaded runner
     while not work and time.monotonic() < deadline:
         time.sleep(0.5)
         work = sorted((served["data"] / "work").glob("*/capture"))

@@ -151,10 +151,16 @@ def fuse_keyframes(capture: Capture, keyframes: Sequence[tuple[int, KeyframeResu
         points, colors, src = points[keep], colors[keep], src[keep]
     removed = 0
     if len(points) > opts.outlier_neighbours + 1:
+        from .determinism import run_pinned
+
         o3d = open3d()
-        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
-        _, idx = pc.remove_statistical_outlier(opts.outlier_neighbours, opts.outlier_std_ratio)
-        idx = np.asarray(idx, dtype=np.int64)
+
+        def inliers(points):  # Open3D's routine as under the process-wide pin (determinism.run_pinned)
+            pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+            return np.array(pc.remove_statistical_outlier(opts.outlier_neighbours, opts.outlier_std_ratio)[1],
+                            dtype=np.int64)
+
+        idx = run_pinned(inliers, points)
         removed = len(points) - len(idx)
         points, colors, src = points[idx], colors[idx], src[idx]
     if len(points) < opts.min_points:

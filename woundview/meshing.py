@@ -749,6 +749,9 @@ def mesh_points(points_m: np.ndarray, colors: np.ndarray | None = None, method: 
         from .neural_surface import mesh_digs
 
         return mesh_digs(P, C, cam, opts, progress)
-    fn = {"bspline": _mesh_bspline, "poisson": _mesh_poisson, "ball-pivoting": _mesh_ball_pivoting,
-          "alpha-shape": _mesh_alpha_shape}[method]
-    return fn(P, C, cam, opts)
+    if method == "bspline":  # numpy and scipy only: nothing in it depends on buffer alignment
+        return _mesh_bspline(P, C, cam, opts)
+    from .determinism import run_pinned
+
+    fn = {"poisson": _mesh_poisson, "ball-pivoting": _mesh_ball_pivoting, "alpha-shape": _mesh_alpha_shape}[method]
+    return run_pinned(fn, P, C, cam, opts)  # Open3D's meshers, as under the process-wide pin (determinism.py)

@@ -355,7 +355,9 @@ class _Odometry:
             import cv2
 
             f = self.capture.frames[pos]
-            color, depth = f.color, f.depth_m
+            # a copy made here, inside determinism.run_pinned (register_odometry): Open3D's Image shares
+            # the array's memory, and the frame's own buffer was allocated wherever the capture was read
+            color, depth = np.array(f.color, copy=True, order="C"), f.depth_m
             if self.scale != 1.0:
                 size = (self.intr.width, self.intr.height)
                 color = cv2.resize(color, size, interpolation=cv2.INTER_AREA)
@@ -680,9 +682,13 @@ def register_odometry(capture: Capture, keyframes: Sequence[int], *, options: Od
                       progress: ProgressFn | None = None) -> RegistrationResult:
     """Place ``keyframes`` (frame positions, the reference first) by tracked odometry and a pose graph (below)."""
     from ._o3d import open3d
+    from .determinism import run_pinned
 
-    with _one_thread(open3d()):
-        return _register_odometry(capture, keyframes, options=options, masks=masks, progress=progress)
+    def pinned():  # every buffer Open3D's odometry sees is allocated in there (_Odometry.image copies the frames)
+        with _one_thread(open3d()):
+            return _register_odometry(capture, keyframes, options=options, masks=masks, progress=progress)
+
+    return run_pinned(pinned)
 
 
 def _register_odometry(capture: Capture, keyframes: Sequence[int], *, options: OdometryOptions | None = None,
@@ -1175,8 +1181,10 @@ def register(capture: Capture, keyframes: Sequence[int], method: str, *, odometr
              markers: MarkerOptions | None = None, masks: dict[int, np.ndarray] | None = None,
              progress: ProgressFn | None = None) -> RegistrationResult:
     """Dispatch on ``method`` ∈ :data:`REGISTRATION_METHODS`."""
+    from .determinism import run_pinned
+
     if method == "odometry":
         return register_odometry(capture, keyframes, options=odometry, masks=masks, progress=progress)
-    if method == "markers":
-        return register_markers(capture, keyframes, options=markers, progress=progress)
+    if method == "markers":  # as under the process-wide pin (determinism.run_pinned)
+        return run_pinned(register_markers, capture, keyframes, options=markers, progress=progress)
     raise InputError(f"registration method {method!r}: expected one of {', '.join(REGISTRATION_METHODS)}")

@@ -306,7 +306,30 @@ class Mesh:
         """Binary PLY, metres, vertex colours when present."""
         from .io import atomic_write_bytes
 
-        atomic_write_bytes(Path(path), self.to_trimesh().export(file_type="ply"))
+        atomic_write_bytes(Path(path), self.ply_bytes())
+
+    def ply_bytes(self) -> bytes:
+        """The binary little-endian PLY of :meth:`save_ply`: float32 x y z (+ uchar red green blue alpha), faces
+        as uchar-counted int32 triples — the layout trimesh's export wrote, made here because importing trimesh
+        cost ``measure`` 0.75 s of CPU for this alone."""
+        V = np.asarray(self.vertices_m, "<f4").reshape(-1, 3)
+        F = np.asarray(self.faces).reshape(-1, 3)
+        fields = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")]
+        props = ["property float x", "property float y", "property float z"]
+        if self.vertex_colors is not None:
+            fields += [("red", "u1"), ("green", "u1"), ("blue", "u1"), ("alpha", "u1")]
+            props += ["property uchar red", "property uchar green", "property uchar blue", "property uchar alpha"]
+        vert = np.empty(len(V), dtype=fields)
+        vert["x"], vert["y"], vert["z"] = V[:, 0], V[:, 1], V[:, 2]
+        if self.vertex_colors is not None:
+            C = np.asarray(self.vertex_colors, np.uint8).reshape(-1, 3)
+            vert["red"], vert["green"], vert["blue"], vert["alpha"] = C[:, 0], C[:, 1], C[:, 2], 255
+        face = np.empty(len(F), dtype=[("n", "u1"), ("i", "<i4", (3,))])
+        face["n"], face["i"] = 3, F
+        header = "\n".join(["ply", "format binary_little_endian 1.0", "comment woundview",
+                             f"element vertex {len(V)}", *props, f"element face {len(F)}",
+                             "property list uchar int vertex_indices", "end_header"]) + "\n"
+        return header.encode("ascii") + vert.tobytes() + face.tobytes()
 
     @classmethod
     def load_ply(cls, path: str | Path, frame: str = "reference_camera") -> "Mesh":

@@ -206,6 +206,9 @@ def _open_session(path: Path, providers: Sequence[str]):
         raise SegmentationError(f"{path}: segmentation model file not found")
     opts = ort.SessionOptions()
     opts.log_severity_level = 3
+    # idle intra-op threads wait instead of spinning: the same outputs bit for bit at 40-55 % of the CPU time
+    # (4 keyframes' `segment`, 2 shared cores, loaded: 0.70-0.92 s -> 0.35-0.38 s; docs/reconstruction.md)
+    opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
     try:
         return ort.InferenceSession(str(path), sess_options=opts, providers=list(providers))
     except Exception as exc:  # onnxruntime raises its own Fail/InvalidProtobuf types

@@ -206,3 +206,134 @@ def run_and_report(presets: Sequence[str], *, command: str, **options) -> str:
             f"in a fresh process (imports included); the baseline's = its stages in this process. Machine: "
             f"{before['cpu']}, {before['cores']} cores, Python {before['python']}; 1-minute load "
             f"{before.get('load_1min', '?')} before and {after.get('load_1min', '?')} after.\n")
+
+
+# --------------------------------------------------------------------------- CPU time beside other trees
+
+
+@dataclass
+class CpuRow:
+    capture: str
+    masks: str  # "model" | "gt"
+    tree: str  # "this tree" or the baseline's path
+    cpu_s: list[float] = field(default_factory=list)  # one per repeat (user + sys of the child)
+    wall_s: list[float] = field(default_factory=list)
+    area_mm2: list = field(default_factory=list)
+    note: str = ""
+
+
+def _tree_env(tree: Path | None) -> dict:
+    """The environment of a ``measure`` child that imports woundview from ``tree`` (None: this one)."""
+    import os
+
+    env = dict(os.environ)
+    root = Path(__file__).resolve().parents[2] if tree is None else Path(tree).resolve()
+    env["PYTHONPATH"] = str(root) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    return env
+
+
+def _tree_check(tree: Path | None) -> str:
+    """Where the child really imports woundview from (a wrong PYTHONPATH would time the wrong code)."""
+    r = subprocess.run([sys.executable, "-c", "import woundview, os; print(os.path.dirname(os.path.dirname("
+                        "os.path.abspath(woundview.__file__))))"], env=_tree_env(tree), capture_output=True,
+                       text=True, timeout=120)
+    return r.stdout.strip()
+
+
+def _cpu_of_measure(capture_dir: Path, out_dir: Path, tree: Path | None, masks: str, timeout_s: float
+                    ) -> tuple[float, float, float | None, str]:
+    """One ``measure`` in a fresh process of ``tree`` → (CPU s = child user + sys, wall s, area, note)."""
+    args = ["--masks", str(capture_dir / "gt" / "masks")] if masks == "gt" else []
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t = time.perf_counter()
+    r = subprocess.run([sys.executable, "-m", "woundview", "measure", str(capture_dir), *args, "--out", str(out_dir),
+                        "--json"], env=_tree_env(tree), capture_output=True, text=True, timeout=timeout_s)
+    wall = time.perf_counter() - t
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    try:
+        area = json.loads(r.stdout).get("area_mm2")
+    except (json.JSONDecodeError, AttributeError):
+        lines = r.stderr.strip().splitlines()
+        return cpu, wall, None, f"exit {r.returncode}: {lines[-1] if lines else ''}"
+    return cpu, wall, area, ""
+
+
+def compare_cpu(captures: Sequence[Path], baselines: Sequence[Path], *, masks: Sequence[str] = ("model",),
+                repeats: int = 3, workdir: Path, timeout_s: float = 900.0,
+                progress: ProgressFn | None = None) -> list[CpuRow]:
+    """Process CPU time of ``woundview measure`` of each capture with this tree and each baseline tree.
+
+    Every repeat runs each tree once in turn (interleaved), so that a change in the machine's load falls on all
+    of them alike: on shared cores compare the ratios of one run, not seconds across runs.
+    """
+    trees: list[Path | None] = [None, *[Path(b) for b in baselines]]
+    rows = []
+    for cap in captures:
+        for m in masks:
+            rows += [CpuRow(Path(cap).name, m, "this tree" if t is None else str(t)) for t in trees]
+    total = len(rows) * repeats
+    done = 0
+    for rep in range(repeats):
+        for row_i in range(0, len(rows), len(trees)):
+            for k, tree in enumerate(trees):
+                row = rows[row_i + k]
+                cap = next(Path(c) for c in captures if Path(c).name == row.capture)
+                if progress:
+                    progress(f"{row.capture} ({row.masks} masks): {row.tree}, run {rep + 1}", done / total)
+                out = workdir / f"cpu-{row.capture}-{row.masks}-{k}"
+                cpu, wall, area, note = _cpu_of_measure(cap, out, tree, row.masks, timeout_s)
+                row.cpu_s.append(cpu)
+                row.wall_s.append(wall)
+                row.area_mm2.append(area)
+                row.note = row.note or note
+                done += 1
+    return rows
+
+
+def format_cpu_table(rows: Sequence[CpuRow]) -> str:
+    """Markdown: per capture and masks, each tree's CPU seconds (every repeat, median) and its ratio to this tree."""
+    lines = ["| capture | masks | tree | CPU s (each run) | median CPU s | / this tree | median wall s | area mm² |",
+             "|---|---|---|---|---|---|---|---|"]
+    mine: dict[tuple[str, str], float] = {}
+    for r in rows:
+        med = float(np.median(r.cpu_s)) if r.cpu_s else float("nan")
+        if r.tree == "this tree":
+            mine[(r.capture, r.masks)] = med
+        base = mine.get((r.capture, r.masks), float("nan"))
+        areas = sorted({a for a in r.area_mm2 if a is not None})
+        area = ", ".join(f"{a:.4f}" for a in areas) if areas else (r.note or "—")
+        lines.append(f"| {r.capture} | {r.masks} | {r.tree} | {' / '.join(f'{c:.2f}' for c in r.cpu_s)} | {med:.2f} | "
+                     f"{med / base:.2f} | {float(np.median(r.wall_s)):.1f} | {area} |")
+    return "\n".join(lines)
+
+
+def run_cpu_comparison(captures: Sequence[Path] | None, baselines: Sequence[Path], *, command: str,
+                       presets: Sequence[str] = ("pis4",), frames: int = 40, seed: int = 0,
+                       masks: Sequence[str] = ("model",), repeats: int = 3, workdir: str | Path | None = None,
+                       progress: ProgressFn | None = None) -> str:
+    """Render the presets (unless ``captures`` are given), time ``measure`` on each tree, return the report."""
+    from . import machine
+
+    with tempfile.TemporaryDirectory(prefix="woundview-bench-cpu-") as tmp:
+        wd = Path(workdir) if workdir is not None else Path(tmp)
+        wd.mkdir(parents=True, exist_ok=True)
+        caps = [Path(c) for c in captures] if captures else []
+        if not caps:
+            from ..phantom import write_phantom
+
+            for p in presets:
+                if progress:
+                    progress(f"{p}: rendering {frames} frames", 0.0)
+                write_phantom(wd / f"{p}-f{frames}", preset=p, frames=frames, seed=seed)
+                caps.append(wd / f"{p}-f{frames}")
+        where = {"this tree": _tree_check(None), **{str(b): _tree_check(Path(b)) for b in baselines}}
+        before = machine()
+        rows = compare_cpu(caps, baselines, masks=masks, repeats=repeats, workdir=wd, progress=progress)
+        after = machine()
+    trees = "; ".join(f"{k}: {v}" for k, v in where.items())
+    return (f"{format_cpu_table(rows)}\n\nCommand: `{command}`. CPU s = user + system time of the `woundview measure` "
+            f"child process (resource.getrusage), imports included; the trees run interleaved, {repeats} time(s) "
+            f"each. woundview imported from: {trees}. Machine: {before['cpu']}, {before['cores']} cores, Python "
+            f"{before['python']}; 1-minute load {before.get('load_1min', '?')} before and "
+            f"{after.get('load_1min', '?')} after (on shared cores compare the ratios).\n")

@@ -86,11 +86,35 @@ def _run(presets, frames, seed, registrations, meshers, no_yardsticks, out_file)
               help="Keep the rendered phantoms and outputs here (default: a temporary folder).")
 @click.option("--out", "out_file", type=click.Path(dir_okay=False), default=None,
               help="Also write the table (with the machine) to this Markdown file.")
+@click.option("--baseline-tree", "baseline_trees", multiple=True, type=click.Path(file_okay=False, exists=True),
+              help="CPU comparison instead: time `measure` of this tree beside the woundview checkout in DIR "
+                   "(repeatable), interleaved in one run; prints process CPU seconds and ratios.")
+@click.option("--capture", "captures", multiple=True, type=click.Path(file_okay=False, exists=True),
+              help="With --baseline-tree: these phantom captures instead of rendering the presets (repeatable).")
+@click.option("--masks", "cpu_masks", default="model", callback=_csv(("model", "gt")), show_default=True,
+              help="With --baseline-tree: model (the segmentation model's masks), gt, or model,gt.")
+@click.option("--repeats", type=click.IntRange(min=1), default=3, show_default=True,
+              help="With --baseline-tree: runs of each tree per capture.")
 @user_errors
-def bench_measure(presets, frames, seed, model, no_baseline, workdir, out_file) -> None:
-    """The whole measure command per preset, timed and scored against ground truth (woundview/bench/measure.py)."""
-    from ..bench.measure import PRESETS, run_and_report
+def bench_measure(presets, frames, seed, model, no_baseline, workdir, out_file, baseline_trees, captures, cpu_masks,
+                  repeats) -> None:
+    """The whole measure command per preset, timed and scored against ground truth (woundview/bench/measure.py).
 
+    With --baseline-tree: the process CPU time of `measure` with this tree beside other checkouts instead."""
+    from ..bench.measure import PRESETS, run_and_report, run_cpu_comparison
+
+    if baseline_trees:
+        cmd = (f"woundview bench measure --frames {frames} --seed {seed} --repeats {repeats} --masks "
+               f"{','.join(cpu_masks)}" + "".join(f" --baseline-tree {b}" for b in baseline_trees)
+               + "".join(f" --capture {c}" for c in captures) + (f" --presets {','.join(presets)}" if presets else ""))
+        with Progress("benchmark") as progress:
+            text = run_cpu_comparison(captures, baseline_trees, command=cmd, presets=presets or ("pis4",),
+                                      frames=frames, seed=seed, masks=cpu_masks, repeats=repeats, workdir=workdir,
+                                      progress=progress)
+        click.echo(text)
+        if out_file:
+            Path(out_file).write_text(text)
+        return
     cmd = (f"woundview bench measure --frames {frames} --seed {seed}" + (f" --presets {','.join(presets)}" if presets
            else "") + (" --model" if model else "") + (" --no-baseline" if no_baseline else ""))
     with Progress("benchmark") as progress:

@@ -206,9 +206,36 @@ def segmentation_confidence(mask: np.ndarray, probability: np.ndarray | None, *,
     return {"edge_band": round(band / area, 4), "mean_probability": round(float(p[m].mean()), 4)}
 
 
-def _segment(capture: Capture, ids: list[int], cfg: "MeasureConfig", segmenter=None
-             ) -> tuple[dict[int, np.ndarray], dict[int, dict], str | None]:
-    """The model's masks of the keyframes → (masks, confidence per keyframe, model name and version)."""
+class _ModelMasks:
+    """The segmentation model's mask of any frame, made when first asked for, with its confidence (per frame)."""
+
+    def __init__(self, capture: Capture, cfg: "MeasureConfig", segmenter=None) -> None:
+        from .reconstruct import LazyMasks
+
+        self.segmenter = _segmenter(cfg, segmenter)
+        spec = getattr(self.segmenter, "spec", None)
+        self.threshold = getattr(spec, "threshold", None) if getattr(spec, "output", None) == "probability" else None
+        self.capture, self.crop = capture, cfg.crop
+        self.confidence: dict[int, dict] = {}
+        self.seconds = 0.0
+        size = (capture.intrinsics.height, capture.intrinsics.width)
+        self.masks = LazyMasks(self._segment, [f.index for f in capture.frames], size)
+
+    def _segment(self, index: int) -> np.ndarray:
+        t = time.perf_counter()
+        f = self.capture.frame_by_index(index)
+        r = self.segmenter.segment(f.color, crop=self.crop, name=f"frame {f.index} ({f.name})")
+        mask = np.asarray(r.mask, bool)
+        self.confidence[index] = segmentation_confidence(mask, getattr(r, "probability", None),
+                                                         threshold=self.threshold)
+        self.seconds += time.perf_counter() - t
+        return mask
+
+    def model_name(self) -> str | None:
+        return _model_name(self.segmenter)
+
+
+def _segmenter(cfg: "MeasureConfig", segmenter=None):
     if segmenter is None:
         try:
             from ..segmentation import Segmenter
@@ -216,19 +243,16 @@ def _segment(capture: Capture, ids: list[int], cfg: "MeasureConfig", segmenter=N
             raise SegmentationError("no masks: the capture has no masks/ folder, no --masks was given and the "
                                     f"segmentation model is unavailable ({exc})") from exc
         segmenter = Segmenter(cfg.model)
-    masks, conf = {}, {}
+    return segmenter
+
+
+def _model_name(segmenter) -> str | None:
     spec = getattr(segmenter, "spec", None)
-    threshold = getattr(spec, "threshold", None) if getattr(spec, "output", None) == "probability" else None
-    for i in ids:
-        f = capture.frame_by_index(i)
-        r = segmenter.segment(f.color, crop=cfg.crop, name=f"frame {f.index} ({f.name})")
-        masks[i] = np.asarray(r.mask, bool)
-        conf[i] = segmentation_confidence(masks[i], getattr(r, "probability", None), threshold=threshold)
     model = None if spec is None else f"{getattr(spec, 'name', '')} {getattr(spec, 'version', '')}".strip()
     path = getattr(segmenter, "path", None)
     if path is not None:
         model = f"{model} ({Path(path).name})" if model else Path(path).name
-    return masks, conf, model
+    return model
 
 
 #: the numbers the mask's edge decides (all but the deepest point, see :func:`_segmentation_quality`)
@@ -403,9 +427,13 @@ def run_measure(capture: Capture, config: MeasureConfig | None = None, *,
     """Measure the wound of ``capture``: reconstruction → masks → label transfer → measurements.
 
     Masks: ``masks`` (e.g. from ``--masks``) or else the capture's own ``masks/`` replace the model;
-    without either the kept keyframes are segmented with ``segmenter`` (anything with
+    without either the keyframes are segmented with ``segmenter`` (anything with
     :meth:`woundview.segmentation.Segmenter.segment`) or else ``config.model`` (None: the shipped
-    model), and the model's confidence in each mask's edge enters the quality.
+    model), and the model's confidence in each mask's edge enters the quality.  The model's masks are
+    made first, for the frames keyframe selection looks at (:class:`~woundview.pipeline.reconstruct.LazyMasks`),
+    and bound the reconstruction as given masks do: the surface is fitted over the wound and its
+    surroundings, not over the centred half of the frame — on the 40-frame pis4 phantom 46k points on 2 mm
+    knots (the rim level active) instead of 146k on 3.8 mm knots (docs/reconstruction.md, "Speed").
     """
     from .reconstruct import run_reconstruction
 
@@ -419,21 +447,30 @@ def run_measure(capture: Capture, config: MeasureConfig | None = None, *,
         m = _rejected(cfg, "no wound in any mask", masks=given, source=source)
         return _finish(MeasureResult(m, cfg, masks=dict(given), mask_names=names, mask_source=source,
                                      timings_s=timings), t0)
+    model = _ModelMasks(capture, cfg, segmenter) if given is None else None
+    if progress and model is not None:
+        progress("segmenting keyframes", 0.0)
     try:
-        recon = run_reconstruction(capture, cfg.reconstruct, masks=given,
+        recon = run_reconstruction(capture, cfg.reconstruct, masks=given if model is None else model.masks,
                                    progress=None if progress is None else
                                    (lambda msg, f: progress(msg, 0.85 * f)))
     except ReconstructionError as exc:
-        m = _rejected(cfg, f"reconstruction rejected: {exc}", masks=given, source=source)
-        return _finish(MeasureResult(m, cfg, masks=dict(given or {}), mask_names=names, mask_source=source,
-                                     timings_s=timings), t0)
+        m = _rejected(cfg, f"reconstruction rejected: {exc}", masks=given if model is None else model.masks.computed,
+                      source=source)
+        if model is not None:
+            timings["segmentation"] = model.seconds
+        return _finish(MeasureResult(m, cfg, masks=dict(given or {}) if model is None else dict(model.masks.computed),
+                                     mask_names=names, mask_source=source, timings_s=timings,
+                                     segmentation=dict(model.confidence) if model is not None else {},
+                                     model_name=None if model is None else model.model_name()), t0)
     kept_ids = [k.index for k in recon.kept]
     seg_conf: dict[int, dict] = {}
     model_name = None
-    if given is None:
-        t = time.perf_counter()
-        used, seg_conf, model_name = _segment(capture, kept_ids, cfg, segmenter)
-        timings["segmentation"] = time.perf_counter() - t
+    if model is not None:  # made during keyframe selection (and so inside the reconstruction's seconds)
+        used = {i: model.masks[i] for i in kept_ids}
+        seg_conf = {i: model.confidence[i] for i in kept_ids}
+        model_name = model.model_name()
+        timings["segmentation"] = model.seconds
     else:
         used = {i: np.asarray(given[i], bool) for i in kept_ids if i in given}
     if progress:

@@ -11,9 +11,10 @@ from __future__ import annotations
 
 import logging
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Iterable
 
 import numpy as np
 
@@ -30,7 +31,48 @@ log = logging.getLogger(__name__)
 
 ProgressFn = Callable[[str, float], None]
 
-__all__ = ["ReconstructConfig", "Reconstruction", "KeyframeResult", "run_reconstruction"]
+__all__ = ["ReconstructConfig", "Reconstruction", "KeyframeResult", "LazyMasks", "run_reconstruction"]
+
+
+class LazyMasks(Mapping):
+    """Wound masks made on first use: frame index → bool H×W mask, ``compute(index)`` called once per frame.
+
+    For masks that cost something to make (the segmentation model's): :func:`run_reconstruction` asks only for
+    the frames keyframe selection looks at (the evenly spaced candidates and any neighbour tried in place of
+    one) — 4 of a 40-frame sweep — instead of every frame.  Every frame index of ``indices`` is "in" it;
+    iterating it (``items()``, ``values()``) would compute them all: :attr:`computed` holds those made so far.
+    """
+
+    def __init__(self, compute: Callable[[int], np.ndarray], indices: Iterable[int], shape: tuple[int, int]) -> None:
+        self._compute = compute
+        self._indices = frozenset(int(i) for i in indices)
+        self._shape = tuple(shape)
+        self.computed: dict[int, np.ndarray] = {}
+
+    def __getitem__(self, index: int) -> np.ndarray:
+        index = int(index)
+        if index not in self._indices:
+            raise KeyError(index)
+        m = self.computed.get(index)
+        if m is None:
+            m = np.asarray(self._compute(index), bool)
+            if m.shape != self._shape:
+                raise InputError(f"mask of frame {index}: expected {self._shape[1]}x{self._shape[0]} like the frames, "
+                                 f"got shape {m.shape}")
+            self.computed[index] = m
+        return m
+
+    def __contains__(self, index) -> bool:
+        try:
+            return int(index) in self._indices
+        except (TypeError, ValueError):
+            return False
+
+    def __iter__(self):
+        return iter(sorted(self._indices))
+
+    def __len__(self) -> int:
+        return len(self._indices)
 
 
 @dataclass(frozen=True)
@@ -204,7 +246,7 @@ def run_reconstruction(capture: Capture, config: ReconstructConfig | None = None
         raise InputError("the capture has no frames")
     if masks is None:
         masks = capture.masks or None
-    if masks:
+    if masks and not isinstance(masks, LazyMasks):  # a LazyMasks checks each mask as it is made
         size = (capture.intrinsics.height, capture.intrinsics.width)
         for k, m in masks.items():
             if np.asarray(m).shape != size:
@@ -223,6 +265,9 @@ def run_reconstruction(capture: Capture, config: ReconstructConfig | None = None
                            min_valid_depth=cfg.min_valid_depth, markers_seen=markers_seen,
                            reference=cfg.reference if cfg.registration == "odometry" else "first")
     warnings += [f"keyframe substituted: {s}" for s in sel.substitutions]
+    if isinstance(masks, LazyMasks):  # made here, not inside the registration's own thread (run_pinned)
+        for p in sel.positions:
+            masks[capture.frames[p].index]
     timings["keyframes"] = time.perf_counter() - t
     if progress:
         progress("keyframes selected", 0.02)

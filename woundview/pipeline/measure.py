@@ -24,6 +24,7 @@ from ..errors import ReconstructionError, SegmentationError
 from ..measurement import MeasureOutcome, MeasurementConfig, measure_wound, parse_head_direction
 from ..transfer import KeyframeView, TransferConfig, TransferResult, transfer_labels, wound_touches_border
 from ..types import MEASUREMENT_KEYS, Capture, CameraIntrinsics, Measurements, Mesh, Quality
+from ..seg_uncertainty import edge_statistics, median_edge
 
 log = logging.getLogger(__name__)
 
@@ -226,8 +227,9 @@ class _ModelMasks:
         f = self.capture.frame_by_index(index)
         r = self.segmenter.segment(f.color, crop=self.crop, name=f"frame {f.index} ({f.name})")
         mask = np.asarray(r.mask, bool)
-        self.confidence[index] = segmentation_confidence(mask, getattr(r, "probability", None),
-                                                         threshold=self.threshold)
+        prob = getattr(r, "probability", None)
+        self.confidence[index] = segmentation_confidence(mask, prob, threshold=self.threshold)
+        self.confidence[index]["edge"] = edge_statistics(mask, prob, threshold=self.threshold)
         self.seconds += time.perf_counter() - t
         return mask
 
@@ -301,7 +303,8 @@ def _measure_stage(recon, views: list[KeyframeView], intrinsics: CameraIntrinsic
                             config=config.measurement, transfer=transfer,
                             bed_rank=config.bed_rank if bed_rank is None else bed_rank, bed_face=bed_face,
                             surface_sigma_m=surface_sigma, fit_residual_m=recon.fit_residual_m, quality=q,
-                            reconstructed=True)
+                            reconstructed=True, segmentation_edge=median_edge(
+                                {i: c.get("edge") for i, c in (segmentation or {}).items()}))
     timings["measurement"] = time.perf_counter() - t
     if outcome.geometry is not None and outcome.measurements.quality.status != "rejected":
         t = time.perf_counter()

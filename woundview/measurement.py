@@ -1071,7 +1071,8 @@ def measure_wound(mesh: Mesh, labels: WoundLabels | np.ndarray, *,
                   bed_rank: int = 0, bed_face: int | None = None,
                   surface_sigma_m: float | None = None, fit_residual_m: float | None = None,
                   quality: Quality | None = None, topology: MeshTopology | None = None,
-                  reconstructed: bool = False, segmentation_edge: dict | None = None) -> MeasureOutcome:
+                  reconstructed: bool = False, segmentation_edge: dict | None = None,
+                  on_geometry=None) -> MeasureOutcome:
     """Measure the wound bed of a labelled mesh, with a 1σ uncertainty per number and a quality status.
 
     ``labels`` are :class:`WoundLabels` or a per-face bool array.  With ``transfer`` (a
@@ -1084,6 +1085,9 @@ def measure_wound(mesh: Mesh, labels: WoundLabels | np.ndarray, *,
     (:func:`model_error_sigma`) and a number is ok only when its spread fits its tolerance.
     ``segmentation_edge``: the model masks' edge band (:func:`woundview.seg_uncertainty.edge_statistics`),
     whose outline offset enters the outline numbers' 1σ (None: given masks, no such term).
+    ``on_geometry(g)``: called with the whole bed's :class:`Geometry` as soon as it is measured — its
+    ``values_mm`` are the numbers returned — before the jackknife, the 1σ and the quality (the app shows
+    outline and area first; ``pipeline.measure.run_measure``'s ``partial``).
     """
     q = quality.copy() if quality is not None else Quality()
     head = parse_head_direction(head_direction)
@@ -1101,6 +1105,8 @@ def measure_wound(mesh: Mesh, labels: WoundLabels | np.ndarray, *,
         q.downgrade("rejected", g)
         return MeasureOutcome(Measurements(quality=q, extra=extra), None, face_labels)
     vals = g.values_mm
+    if on_geometry is not None:
+        on_geometry(g)
     sigma_s = surface_sigma_m if surface_sigma_m is not None else (fit_residual_m or 0.0)
     prop = propagated_uncertainty(g, surface_sigma_m=sigma_s)
     subsets: list[dict[str, float] | None] = []

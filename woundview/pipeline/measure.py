@@ -8,6 +8,23 @@ user must fix (a missing model, bad options).
 
 :func:`remeasure` reruns only transfer + measurement on an existing result with edited masks,
 another wound bed or another head direction (the UI's corrections; well under 2 s).
+
+Early results (``run_measure(..., partial=fn)``, for a display that shows the wound before the run
+ends): ``fn(kind, payload)`` is called on the pipeline's thread, in this order, each at most once,
+beside ``progress(message, fraction)`` (which keeps its messages and fractions):
+
+* ``"masks"`` — ``{"masks": {frame index: bool H×W}, "reference_frame": int}``: the keyframes' wound
+  masks (their outlines in the images; the reference first), as soon as the keyframes are chosen — before
+  registration, which may still drop some;
+* ``"surface"`` — ``{"mesh": Mesh, "reference_frame": int}``: the reconstructed surface (metres, reference
+  camera frame; decimate it for a browser), before label transfer and measurement;
+* ``"outline"`` — ``{"values": {key: value in its unit}, "boundary_m": (N, 3) array}``: the wound's
+  outline and every number of ``measurements.json`` (``MEASUREMENT_KEYS``: area_mm2, perimeter_mm, …), the
+  same values the result will hold, before their 1σ (the leave-one-keyframe-out jackknife) and verdicts —
+  show them as preliminary until the result comes.
+
+A rejected run may stop before any of them.  An exception raised by ``fn`` stops the run (as one raised
+by ``progress`` does).
 """
 
 from __future__ import annotations
@@ -29,6 +46,7 @@ from ..seg_uncertainty import edge_statistics, median_edge
 log = logging.getLogger(__name__)
 
 ProgressFn = Callable[[str, float], None]
+PartialFn = Callable[[str, dict], None]  # (kind, payload): see the module docstring
 
 __all__ = ["MeasureConfig", "MeasureResult", "run_measure", "remeasure"]
 
@@ -279,7 +297,8 @@ def _segmentation_quality(q: Quality, conf: dict[int, dict], masks: dict[int, np
 
 def _measure_stage(recon, views: list[KeyframeView], intrinsics: CameraIntrinsics, config: MeasureConfig, *,
                    head_direction=None, bed_rank=None, bed_face=None, transfer: TransferResult | None = None,
-                   timings: dict, segmentation: dict[int, dict] | None = None) -> tuple[TransferResult | None, MeasureOutcome | None, Measurements | None]:
+                   timings: dict, segmentation: dict[int, dict] | None = None,
+                   partial: PartialFn | None = None) -> tuple[TransferResult | None, MeasureOutcome | None, Measurements | None]:
     """Transfer (unless given) and measure; a non-None Measurements is an early rejection."""
     kept = [v for v in views if v.mask.any()]
     if not kept:
@@ -304,7 +323,10 @@ def _measure_stage(recon, views: list[KeyframeView], intrinsics: CameraIntrinsic
                             bed_rank=config.bed_rank if bed_rank is None else bed_rank, bed_face=bed_face,
                             surface_sigma_m=surface_sigma, fit_residual_m=recon.fit_residual_m, quality=q,
                             reconstructed=True, segmentation_edge=median_edge(
-                                {i: c.get("edge") for i, c in (segmentation or {}).items()}))
+                                {i: c.get("edge") for i, c in (segmentation or {}).items()}),
+                            on_geometry=None if partial is None else (lambda g: partial("outline", {
+                                "values": {k: float(g.values_mm[k]) for k in MEASUREMENT_KEYS},
+                                "boundary_m": np.asarray(g.boundary.smoothed_m, float)})))
     timings["measurement"] = time.perf_counter() - t
     if outcome.geometry is not None and outcome.measurements.quality.status != "rejected":
         t = time.perf_counter()
@@ -426,13 +448,14 @@ def _views(capture_or_frames, recon, masks: dict[int, np.ndarray]) -> list[Keyfr
 
 def run_measure(capture: Capture, config: MeasureConfig | None = None, *,
                 masks: dict[int, np.ndarray] | None = None, progress: ProgressFn | None = None,
-                segmenter=None) -> MeasureResult:
+                segmenter=None, partial: PartialFn | None = None) -> MeasureResult:
     """Measure the wound of ``capture``: reconstruction → masks → label transfer → measurements.
 
     Masks: ``masks`` (e.g. from ``--masks``) or else the capture's own ``masks/`` replace the model;
     without either the keyframes are segmented with ``segmenter`` (anything with
     :meth:`woundview.segmentation.Segmenter.segment`) or else ``config.model`` (None: the shipped
-    model), and the model's confidence in each mask's edge enters the quality.  The model's masks are
+    model), and the model's confidence in each mask's edge enters the quality.  ``partial(kind, payload)``
+    hears the early results listed in the module docstring.  The model's masks are
     made first, for the frames keyframe selection looks at (:class:`~woundview.pipeline.reconstruct.LazyMasks`),
     and bound the reconstruction as given masks do: the surface is fitted over the wound and its
     surroundings, not over the centred half of the frame — on the 40-frame pis4 phantom 46k points on 2 mm
@@ -453,10 +476,18 @@ def run_measure(capture: Capture, config: MeasureConfig | None = None, *,
     model = _ModelMasks(capture, cfg, segmenter) if given is None else None
     if progress and model is not None:
         progress("segmenting keyframes", 0.0)
+    mask_source = given if model is None else model.masks
+
+    def chosen(frames: list[int]) -> None:  # run_reconstruction's keyframes, the reference first
+        if partial is not None:
+            partial("masks", {"masks": {i: np.asarray(mask_source[i], bool) for i in frames if i in mask_source},
+                              "reference_frame": int(frames[0])})
+
+    hooks = {} if partial is None else {"on_keyframes": chosen}
     try:
-        recon = run_reconstruction(capture, cfg.reconstruct, masks=given if model is None else model.masks,
+        recon = run_reconstruction(capture, cfg.reconstruct, masks=mask_source,
                                    progress=None if progress is None else
-                                   (lambda msg, f: progress(msg, 0.85 * f)))
+                                   (lambda msg, f: progress(msg, 0.85 * f)), **hooks)
     except ReconstructionError as exc:
         m = _rejected(cfg, f"reconstruction rejected: {exc}", masks=given if model is None else model.masks.computed,
                       source=source)
@@ -478,14 +509,16 @@ def run_measure(capture: Capture, config: MeasureConfig | None = None, *,
         used = {i: np.asarray(given[i], bool) for i in kept_ids if i in given}
     if progress:
         progress("masks ready", 0.9)
+    if partial is not None:
+        partial("surface", {"mesh": recon.mesh, "reference_frame": int(recon.reference_frame)})
     views = _views(capture, recon, used)
     result = MeasureResult(Measurements(), cfg, recon, used, names, source, views, capture.intrinsics,
                            timings_s=timings, segmentation=seg_conf, model_name=model_name)
-    return _finish(_measure_into(result), t0)
+    return _finish(_measure_into(result, partial=partial), t0)
 
 
 def _measure_into(result: MeasureResult, *, head_direction=None, bed_rank=None, bed_face=None,
-                  transfer: TransferResult | None = None) -> MeasureResult:
+                  transfer: TransferResult | None = None, partial: PartialFn | None = None) -> MeasureResult:
     cfg, recon = result.config, result.reconstruction
     views = result.views
     hd = head_direction or cfg.head_direction
@@ -499,7 +532,8 @@ def _measure_into(result: MeasureResult, *, head_direction=None, bed_rank=None, 
     if reject is None:
         transfer, outcome, _ = _measure_stage(recon, views, result.intrinsics, cfg, head_direction=hd,
                                               bed_rank=bed_rank, bed_face=bed_face, transfer=transfer,
-                                              timings=result.timings_s, segmentation=result.segmentation)
+                                              timings=result.timings_s, segmentation=result.segmentation,
+                                              partial=partial)
         result.transfer, result.outcome = transfer, outcome
         result.measurements = outcome.measurements
     else:

@@ -228,7 +228,8 @@ def _usable_markers(capture: Capture, options: MarkerOptions) -> Callable[[int],
 
 def run_reconstruction(capture: Capture, config: ReconstructConfig | None = None, *,
                        masks: dict[int, np.ndarray] | None = None,
-                       progress: ProgressFn | None = None) -> Reconstruction:
+                       progress: ProgressFn | None = None,
+                       on_keyframes: Callable[[list[int]], None] | None = None) -> Reconstruction:
     """Reconstruct the wound surface of ``capture``.
 
     ``masks`` (frame index → bool H×W wound mask) crop the surface to the
@@ -238,6 +239,7 @@ def run_reconstruction(capture: Capture, config: ReconstructConfig | None = None
     :class:`~woundview.errors.ReconstructionError` when no trustworthy surface
     can be made (too few keyframes kept, no depth in the wound region);
     keyframes that fail registration are dropped with a reason and a warning.
+    ``on_keyframes(frame indices, the reference first)`` is called once the keyframes are chosen.
     """
     cfg = config or ReconstructConfig()
     if not isinstance(capture, Capture):
@@ -271,6 +273,8 @@ def run_reconstruction(capture: Capture, config: ReconstructConfig | None = None
     timings["keyframes"] = time.perf_counter() - t
     if progress:
         progress("keyframes selected", 0.02)
+    if on_keyframes is not None:
+        on_keyframes([int(capture.frames[p].index) for p in sel.positions])
 
     t = time.perf_counter()
     reg = register(capture, sel.positions, cfg.registration, odometry=cfg.odometry, markers=cfg.marker_options(),

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 import logging
+import threading
 from pathlib import Path
 from typing import Iterator
 
@@ -59,6 +60,40 @@ def read_intrinsics_json(path: Path) -> tuple[CameraIntrinsics, float]:
         return CameraIntrinsics.from_K(K, w, h), scale
     except Exception as exc:
         raise CaptureError(f"{path}: {exc}") from exc
+
+
+class _LazyFrame(RGBDFrame):
+    """A frame of a capture folder whose images are read when first used (then kept).
+
+    ``measure`` of a 300-frame sweep reads about 45 of its frames (the tracking chain is at most
+    ``OdometryOptions.track_max_pairs`` steps, the keyframes and their candidates); reading all 300 colour +
+    depth PNGs took 4.0 s of CPU (loaded), about 13 ms a frame.  A damaged image is reported (CaptureError,
+    naming the file) when the frame is first used.
+    """
+
+    def __init__(self, source: "FolderSource", i: int) -> None:  # noqa: D107 — no dataclass __init__: nothing read
+        self._source, self._images, self._lock = source, None, threading.Lock()
+        self.index, self.timestamp_s, self.name = i, i / 30.0, source.color_files[i].stem
+        self._shape = (source.intrinsics.height, source.intrinsics.width)
+
+    def _load(self) -> tuple[np.ndarray, np.ndarray]:
+        with self._lock:
+            if self._images is None:
+                f = self._source._frame(self.index)
+                self._images = (f.color, f.depth_m)
+            return self._images
+
+    @property
+    def color(self) -> np.ndarray:
+        return self._load()[0]
+
+    @property
+    def depth_m(self) -> np.ndarray:
+        return self._load()[1]
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self._shape  # _frame refuses images of another size
 
 
 class FolderSource:
@@ -118,13 +153,12 @@ class FolderSource:
         return load_masks_dir(mdir, frames)
 
     def read_capture(self, *, progress=None, max_frames: int | None = None) -> Capture:
+        """The capture, its frames read when first used (:class:`_LazyFrame`)."""
         n = self.frame_count if max_frames is None else min(max_frames, self.frame_count)
-        frames = []
-        for i in range(n):
-            frames.append(self._frame(i))
-            if progress:
-                progress("reading frames", (i + 1) / n)
-        if all(f.valid_depth_fraction() == 0 for f in frames):
+        frames = [_LazyFrame(self, i) for i in range(n)]
+        if progress:
+            progress("reading frames", 1.0)
+        if all(f.valid_depth_fraction() == 0 for f in frames):  # stops at the first frame with depth
             raise CaptureError(f"{self.path / 'depth'}: every depth image is all zeros (no depth readings)")
         return Capture(frames, self.intrinsics, source_kind=self.kind, source_path=str(self.path),
                        depth_scale=self.depth_scale, device=dict(self.metadata), masks=self.read_masks(frames))

@@ -165,3 +165,23 @@ def test_cli_bad_usage_exit_2():
     assert r.returncode == 2 and "Traceback" not in r.stderr
     r = _cli("no-such-command")
     assert r.returncode == 2
+
+
+def test_frames_are_read_when_first_used(folder, monkeypatch):
+    """A capture folder's images are decoded only for the frames used (measure of a 300-frame sweep uses ~45);
+    a file damaged past its PNG header is reported, naming it, when its frame is first used."""
+    import woundview.sources.folder as sf
+
+    read = []
+    real = sf.read_color
+    monkeypatch.setattr(sf, "read_color", lambda p: read.append(p.name) or real(p))
+    cap = read_capture(folder)  # reads the first frame only: is there any depth at all
+    assert read == ["00000.png"] and len(cap) == 3 and cap.frames[2].shape == (24, 32) and cap.frames[2].name == "00002"
+    ref = _make_capture()
+    np.testing.assert_array_equal(cap.frames[2].color, ref.frames[2].color)
+    assert cap.frames[2].color is cap.frames[2].color and read == ["00000.png", "00002.png"]
+    png = (folder / "color" / "00001.png").read_bytes()
+    (folder / "color" / "00001.png").write_bytes(png[:40])  # the header intact, the image data cut off
+    cap = read_capture(folder)
+    with pytest.raises(CaptureError, match="00001.png: not a readable image"):
+        cap.frames[1].color

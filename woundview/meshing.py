@@ -22,6 +22,7 @@ same frame, with per-vertex colour, faces oriented towards the camera.
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 from dataclasses import dataclass, field
@@ -346,13 +347,24 @@ def _one_blas_thread():
     each other and against other processes on a loaded machine (measured on pis4, load ≈ 6 on 2 cores:
     five solves 4.2 s → 0.45 s wall; the whole B-spline mesher 2.15 → 0.92 s CPU).
     """
-    try:
-        from threadpoolctl import threadpool_limits
-    except ImportError:  # pragma: no cover - threadpoolctl is a dependency; without it the solve is only slower
+    controller = _blas_controller()
+    if controller is None:  # pragma: no cover - threadpoolctl is a dependency; without it the solve is only slower
         import contextlib
 
         return contextlib.nullcontext()
-    return threadpool_limits(limits=1, user_api="blas")
+    return controller.limit(limits=1, user_api="blas")
+
+
+@functools.cache
+def _blas_controller():
+    """threadpoolctl's view of the loaded BLAS libraries, made once: ``threadpool_limits`` scans every loaded
+    library at each call (14 ms CPU a call, 8 calls a B-spline fit, loaded).  The first call comes after
+    ``scipy.linalg`` is imported, so scipy's and numpy's OpenBLAS are both in it."""
+    try:
+        from threadpoolctl import ThreadpoolController
+    except ImportError:  # pragma: no cover
+        return None
+    return ThreadpoolController()
 
 
 def _plane_frame(P: np.ndarray, camera_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -62,6 +62,22 @@ def read_intrinsics_json(path: Path) -> tuple[CameraIntrinsics, float]:
         raise CaptureError(f"{path}: {exc}") from exc
 
 
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+_PNG_COLOUR_TYPES = {0: "grey", 2: "RGB", 3: "palette", 4: "grey+alpha", 6: "RGBA"}
+
+
+def _png_header(path: Path) -> tuple[int, int, int, int] | None:
+    """(width, height, bit depth, colour type) from a PNG's IHDR chunk, None when it is not a PNG."""
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(26)
+    except OSError:
+        return None
+    if len(head) < 26 or head[:8] != _PNG_SIGNATURE or head[12:16] != b"IHDR":
+        return None
+    return int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big"), head[24], head[25]
+
+
 class _LazyFrame(RGBDFrame):
     """A frame of a capture folder whose images are read when first used (then kept).
 
@@ -142,6 +158,27 @@ class FolderSource:
         return RGBDFrame(color, (depth.astype(np.float32) / np.float32(self.depth_scale)), index=i,
                          timestamp_s=i / 30.0, name=cf.stem)
 
+    def _check_headers(self, i: int) -> None:
+        """What :meth:`_frame` would refuse, from the PNG headers alone (26 bytes a file, nothing decoded): an
+        unreadable file, a depth image that is not 16-bit grey, a size other than the intrinsics'.  A JPEG
+        colour image, or a PNG damaged past its header, is checked when its frame is first read."""
+        W, H = self.intrinsics.width, self.intrinsics.height
+        cf, df = self.color_files[i], self.depth_files[i]
+        if cf.suffix.lower() == ".png":
+            h = _png_header(cf)
+            if h is None:
+                raise CaptureError(f"{cf}: not a readable image")
+            if (h[0], h[1]) != (W, H):
+                raise CaptureError(f"{cf}: colour is {h[0]}x{h[1]}, but the intrinsics say {W}x{H}")
+        h = _png_header(df)
+        if h is None:
+            raise CaptureError(f"{df}: not a readable depth image")
+        if h[2] != 16 or h[3] != 0:
+            raise CaptureError(f"{df}: expected a single-channel 16-bit depth PNG, got a {h[2]}-bit "
+                               f"{_PNG_COLOUR_TYPES.get(h[3], f'type-{h[3]}')} PNG")
+        if (h[0], h[1]) != (W, H):
+            raise CaptureError(f"{df}: depth is {h[0]}x{h[1]}, but the intrinsics say {W}x{H}")
+
     def __iter__(self) -> Iterator[RGBDFrame]:
         for i in range(self.frame_count):
             yield self._frame(i)
@@ -155,6 +192,8 @@ class FolderSource:
     def read_capture(self, *, progress=None, max_frames: int | None = None) -> Capture:
         """The capture, its frames read when first used (:class:`_LazyFrame`)."""
         n = self.frame_count if max_frames is None else min(max_frames, self.frame_count)
+        for i in range(n):
+            self._check_headers(i)
         frames = [_LazyFrame(self, i) for i in range(n)]
         if progress:
             progress("reading frames", 1.0)

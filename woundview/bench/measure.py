@@ -222,12 +222,18 @@ class CpuRow:
     note: str = ""
 
 
+def _tree_root(tree: Path | None) -> Path:
+    return Path(__file__).resolve().parents[2] if tree is None else Path(tree).resolve()
+
+
 def _tree_env(tree: Path | None) -> dict:
-    """The environment of a ``measure`` child that imports woundview from ``tree`` (None: this one)."""
+    """The environment of a ``measure`` child that imports woundview from ``tree`` (None: this one).
+
+    The child also runs in the tree's root: ``python -m`` puts its working folder before PYTHONPATH."""
     import os
 
     env = dict(os.environ)
-    root = Path(__file__).resolve().parents[2] if tree is None else Path(tree).resolve()
+    root = _tree_root(tree)
     env["PYTHONPATH"] = str(root) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
     return env
 
@@ -235,19 +241,21 @@ def _tree_env(tree: Path | None) -> dict:
 def _tree_check(tree: Path | None) -> str:
     """Where the child really imports woundview from (a wrong PYTHONPATH would time the wrong code)."""
     r = subprocess.run([sys.executable, "-c", "import woundview, os; print(os.path.dirname(os.path.dirname("
-                        "os.path.abspath(woundview.__file__))))"], env=_tree_env(tree), capture_output=True,
-                       text=True, timeout=120)
+                        "os.path.abspath(woundview.__file__))))"], env=_tree_env(tree), cwd=_tree_root(tree),
+                       capture_output=True, text=True, timeout=120)
     return r.stdout.strip()
 
 
 def _cpu_of_measure(capture_dir: Path, out_dir: Path, tree: Path | None, masks: str, timeout_s: float
                     ) -> tuple[float, float, float | None, str]:
     """One ``measure`` in a fresh process of ``tree`` → (CPU s = child user + sys, wall s, area, note)."""
+    capture_dir, out_dir = Path(capture_dir).resolve(), Path(out_dir).resolve()
     args = ["--masks", str(capture_dir / "gt" / "masks")] if masks == "gt" else []
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t = time.perf_counter()
     r = subprocess.run([sys.executable, "-m", "woundview", "measure", str(capture_dir), *args, "--out", str(out_dir),
-                        "--json"], env=_tree_env(tree), capture_output=True, text=True, timeout=timeout_s)
+                        "--json"], env=_tree_env(tree), cwd=_tree_root(tree), capture_output=True, text=True,
+                       timeout=timeout_s)
     wall = time.perf_counter() - t
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
@@ -328,6 +336,12 @@ def run_cpu_comparison(captures: Sequence[Path] | None, baselines: Sequence[Path
                 write_phantom(wd / f"{p}-f{frames}", preset=p, frames=frames, seed=seed)
                 caps.append(wd / f"{p}-f{frames}")
         where = {"this tree": _tree_check(None), **{str(b): _tree_check(Path(b)) for b in baselines}}
+        for (name, got), tree in zip(where.items(), [None, *baselines]):
+            if got != str(_tree_root(None if tree is None else Path(tree))):
+                from ..errors import InputError
+
+                raise InputError(f"{name}: a measure child there imports woundview from {got or 'nowhere'!r}, "
+                                 f"not from {_tree_root(None if tree is None else Path(tree))}")
         before = machine()
         rows = compare_cpu(caps, baselines, masks=masks, repeats=repeats, workdir=wd, progress=progress)
         after = machine()

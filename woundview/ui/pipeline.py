@@ -122,8 +122,23 @@ def default_pipeline() -> Any:
     config = pm.MeasureConfig()
     view = ViewBuilder()
 
+    probabilities: dict[int, Any] = {}  # the model's wound probability of a keyframe, computed once
+
+    def probability(index: int):
+        if index not in probabilities:
+            color = view.colors.get(index)
+            p = None
+            if color is not None and remeasure.segmenter is not None:
+                try:
+                    p = remeasure.segmenter.segment(color, crop=config.crop).probability
+                except WoundviewError as exc:
+                    log.warning("no edge band for the edited keyframe %d: %s", index, exc)
+            probabilities[index] = p
+        return probabilities[index]
+
     def measure(capture, *, masks=None, progress=None):
         view.remember(capture)
+        probabilities.clear()  # frame indices of a new sweep name other images
         cfg = config
         if measure.mesher != config.reconstruct.mesher:  # the app's advanced choice
             from dataclasses import replace
@@ -135,8 +150,22 @@ def default_pipeline() -> Any:
     measure.meshers = mesher_choices()
 
     def remeasure(result, *, masks=None, bed=None, head_angle_rad=None):
-        return pm.remeasure(result, masks=masks, bed_rank=bed,
-                            head_direction=None if head_angle_rad is None else head_spec(head_angle_rad))
+        out = pm.remeasure(result, masks=masks, bed_rank=bed,
+                           head_direction=None if head_angle_rad is None else head_spec(head_angle_rad))
+        if masks and result.model_name and out.measurements.quality.status != "rejected":
+            # the model's edge band evaluated again on the edited edge (pm.remeasure drops it for edited masks)
+            from .edits import rescore_edge_band
+
+            spec = getattr(remeasure.segmenter, "spec", None)
+            thr = getattr(spec, "threshold", None) if getattr(spec, "output", None) == "probability" else None
+            conf = rescore_edge_band(out.measurements.quality, out.segmentation, out.masks,
+                                     {int(i): probability(int(i)) for i in masks}, limit=config.edge_band_limit,
+                                     threshold=thr)
+            out.segmentation = conf
+            out.measurements.extra["segmentation"] = {str(i): c for i, c in sorted(conf.items())} or None
+        return out
+
+    remeasure.segmenter = None
 
     about: dict[str, str] = {}
     segment = None
@@ -144,6 +173,7 @@ def default_pipeline() -> Any:
         from ..segmentation import Segmenter
 
         seg = Segmenter()
+        remeasure.segmenter = seg
         spec = seg.spec
         about = {"model": f"{spec.name} {getattr(spec, 'version', '')}".strip(), "licence": spec.licence,
                  "training_data": _describe(spec.training_data, _held_out(spec))}
@@ -281,8 +311,24 @@ def saved_view(result: SavedResult) -> ResultView:
             intr = _saved_camera(cj)
     except (OSError, WoundviewError) as exc:
         log.warning("%s: %s", cj, exc)
-    return ResultView(result.measurements, result.mesh, bed_faces(result), loops, None, None,
+    length_axis, width_axis = saved_axes(result.measurements.extra or {}, loops)
+    return ResultView(result.measurements, result.mesh, bed_faces(result), loops, length_axis, width_axis,
                       list(result.keyframes), intr)
+
+
+def saved_axes(extra: dict, loops: list[np.ndarray]) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """The length and width segments of a reopened version, from what ``measurements.json`` keeps: the head
+    direction on the skin plane and the skin cap's normal (issue 14: a reopened result had no lines)."""
+    try:
+        ld = np.asarray((extra.get("head_direction") or {}).get("on_skin_plane_camera"), float)
+        n = np.asarray((extra.get("skin_cap") or {}).get("normal_camera"), float)
+    except (TypeError, ValueError):
+        return None, None
+    if not loops or ld.shape != (3,) or n.shape != (3,) or not np.isfinite(ld).all() or not np.isfinite(n).all():
+        return None, None
+    if np.linalg.norm(ld) < 1e-9 or np.linalg.norm(np.cross(n, ld)) < 1e-9:
+        return None, None
+    return _axes(np.asarray(loops[0], float), ld, n)
 
 
 def bed_faces(result: SavedResult) -> np.ndarray | None:

@@ -363,19 +363,19 @@ def test_operator_and_viewer_in_chromium(served):
             op.get_by_role("button", name="Sign in…").first.click(timeout=90000)
             dialog = op.get_by_role("dialog")
             expect(dialog.get_by_text("first account (admin)")).to_be_visible(timeout=30000)
-            dialog.get_by_role("textbox").first.fill("nurse1")
+            dialog.get_by_role("textbox").first.fill("nurse1", timeout=120000)
 
             def type_pin(pin: str) -> None:
-                for k in pin:
-                    dialog.get_by_role("button", name=k, exact=True).click()
+                for k in pin:  # two pages drawing in software on a loaded runner: a click may take a while
+                    dialog.get_by_role("button", name=k, exact=True).click(timeout=120000)
                 expect(dialog.get_by_text("PIN: " + "•" * len(pin))).to_be_visible(timeout=30000)
 
             type_pin("2468")
             shot(op, "09-sign-in")
-            dialog.get_by_role("button", name="Sign in", exact=True).click()
+            dialog.get_by_role("button", name="Sign in", exact=True).click(timeout=120000)
             expect(dialog.get_by_text("Type the same PIN again to confirm it.")).to_be_visible(timeout=30000)
             type_pin("2468")
-            dialog.get_by_role("button", name="Confirm PIN", exact=True).click()
+            dialog.get_by_role("button", name="Confirm PIN", exact=True).click(timeout=120000)
             expect(op.get_by_role("button", name="Signed in: nurse1 (admin) — switch user")).to_be_visible(
                 timeout=60000)
             open_tab(op, "Result")

@@ -158,6 +158,15 @@ def run_pinned(fn, /, *args, **kwargs):
     return _executor.submit(job).result()
 
 
+def _forget_worker() -> None:  # a forked child has no worker thread: it makes its own when it needs one
+    global _executor, _worker_ident, _lock
+    _executor, _worker_ident, _lock = None, None, threading.Lock()
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_forget_worker)
+
+
 def blind_left_border(depth_m, levels: int, columns_per_level: int = 4):
     """A copy of ``depth_m`` with its leftmost columns invalid (0), wide enough for every pyramid level."""
     import numpy as np

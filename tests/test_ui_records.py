@@ -267,3 +267,27 @@ def test_the_app_exports_the_pdf_of_the_visit_shown(tmp_path, records):
     area = records.store.current_measurement(first)["area_mm2"]
     assert f"{area / 100:.2f} ±" in text and "Version 1 of 1 (current): automatic" in text
     assert any(a["action"] == "export" and a["detail"]["format"] == "pdf" for a in records.store.audit_entries())
+
+
+def test_a_visit_saved_before_schema_3_keeps_its_numbers_and_its_current_version_moves_right(tmp_path, records):
+    """The app of the previous release saved the shown version last ("app version N: label" reasons, each its own
+    capture): reopened, the app shows its own numbers, and making another one current names the store's row."""
+    from woundview.records.example import write_example_measure_folder
+
+    actor, _ = records.sign_in("nurse1", "2468", "127.0.0.1")
+    store = records.store
+    wid = store.add_wound(store.create_patient(pseudonym="P-OLD"), "not recorded", label="heel")
+    a = write_example_measure_folder(tmp_path / "a", radius_mm=10)
+    b = write_example_measure_folder(tmp_path / "b", radius_mm=7)
+    s2 = store.save_measurement(wid, b, reason="app version 2: removed a region on image 1",
+                                source={"kind": "woundview serve", "app_version": 2})
+    store.save_measurement(wid, a, visit_id=s2.visit_id, reason="app version 1: automatic",
+                           source={"kind": "woundview serve", "app_version": 1})
+    c = captured(tmp_path, records)
+    assert c.reopen_saved(s2.visit_id).ok, c.message
+    assert [(v.number, v.label, v.store_version) for v in c.versions] == [
+        (1, "automatic", 2), (2, "removed a region on image 1", 1)]
+    assert c.result.number == 1  # the store's current (its version 2) is the app's 1
+    assert c.select_version(2).ok and c.save("P-OLD", "heel", actor=actor).ok, c.message
+    cur = store.current_measurement(s2.visit_id)
+    assert cur["version"] == 1 and cur["reason"].startswith("app version 2:")

@@ -86,6 +86,9 @@ class ResultVersion:
     processing_s: float | None  # None: reopened from the records store, which keeps no processing time
     masks: dict[int, np.ndarray] | None = None
     parent: int | None = None  # the version a correction was made on
+    #: its number in the records store once saved (the same as ``number`` for visits saved since schema 3; a
+    #: visit saved before keeps the store's own order, the app shows the app's)
+    store_version: int | None = None
 
 
 @dataclass
@@ -793,7 +796,8 @@ class AppController:
                 return Reply(False, "A capture is running; reopen when it has finished.")
             order = app_order(loaded)
             self.pending = None
-            self.versions = [ResultVersion(i + 1, label, res, view, str(row.get("created_at", "")), None)
+            self.versions = [ResultVersion(i + 1, label, res, view, str(row.get("created_at", "")), None,
+                                           store_version=row.get("version"))
                              for i, (row, label, res, view) in enumerate(loaded[j] for j in order)]
             # the visit's current version, as the store records it (explicitly, since schema 3)
             cur = next((j for j, (row, *_rest) in enumerate(loaded) if row.get("id") == current_id), len(loaded) - 1)

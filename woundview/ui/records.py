@@ -85,6 +85,12 @@ def refusal_text(username: str, st) -> str:
     return "Wrong operator name or PIN."
 
 
+def _stored_number(v) -> int:
+    """A saved version's number in the store (a visit saved before schema 3 numbers its versions its own way)."""
+    n = getattr(v, "store_version", None)
+    return int(n) if n is not None else int(v.number)
+
+
 class AppRecords:
     def __init__(self, store: Any) -> None:
         self.store = store
@@ -179,7 +185,7 @@ class AppRecords:
                 raise WoundviewError(f"visit {visit_id} holds {len(rows)} versions, the app {stored}: not saved again")
             new = versions[stored:]
             if not new:
-                store.set_current_version(visit_id, versions[shown].number, actor=actor)
+                store.set_current_version(visit_id, _stored_number(versions[shown]), actor=actor)
                 return wid, visit_id
         else:
             pid = store.find_patient(patient)
@@ -208,8 +214,10 @@ class AppRecords:
                                      device=device, source={"kind": "woundview serve", "source": source},
                                      capture_files=shared, actor=actor)
             visit_id = saved[0].visit_id
+            for v, sv in zip(new, saved):
+                v.store_version = sv.version
         if shown < stored:
-            store.set_current_version(visit_id, versions[shown].number, actor=actor)
+            store.set_current_version(visit_id, _stored_number(versions[shown]), actor=actor)
         return wid, visit_id
 
     # -- reopening --------------------------------------------------------------------------------

@@ -8,6 +8,23 @@ user must fix (a missing model, bad options).
 
 :func:`remeasure` reruns only transfer + measurement on an existing result with edited masks,
 another wound bed or another head direction (the UI's corrections; well under 2 s).
+
+Early results (``run_measure(..., partial=fn)``, for a display that shows the wound before the run
+ends): ``fn(kind, payload)`` is called on the pipeline's thread, in this order, each at most once,
+beside ``progress(message, fraction)`` (which keeps its messages and fractions):
+
+* ``"masks"`` — ``{"masks": {frame index: bool H×W}, "reference_frame": int}``: the keyframes' wound
+  masks (their outlines in the images; the reference first), as soon as the keyframes are chosen — before
+  registration, which may still drop some;
+* ``"surface"`` — ``{"mesh": Mesh, "reference_frame": int}``: the reconstructed surface (metres, reference
+  camera frame; decimate it for a browser), before label transfer and measurement;
+* ``"outline"`` — ``{"values": {key: value in its unit}, "boundary_m": (N, 3) array}``: the wound's
+  outline and every number of ``measurements.json`` (``MEASUREMENT_KEYS``: area_mm2, perimeter_mm, …), the
+  same values the result will hold, before their 1σ (the leave-one-keyframe-out jackknife) and verdicts —
+  show them as preliminary until the result comes.
+
+A rejected run may stop before any of them.  An exception raised by ``fn`` stops the run (as one raised
+by ``progress`` does).
 """
 
 from __future__ import annotations
@@ -29,6 +46,7 @@ from ..seg_uncertainty import edge_statistics, median_edge
 log = logging.getLogger(__name__)
 
 ProgressFn = Callable[[str, float], None]
+PartialFn = Callable[[str, dict], None]  # (kind, payload): see the module docstring
 
 __all__ = ["MeasureConfig", "MeasureResult", "run_measure", "remeasure"]
 
@@ -207,9 +225,37 @@ def segmentation_confidence(mask: np.ndarray, probability: np.ndarray | None, *,
     return {"edge_band": round(band / area, 4), "mean_probability": round(float(p[m].mean()), 4)}
 
 
-def _segment(capture: Capture, ids: list[int], cfg: "MeasureConfig", segmenter=None
-             ) -> tuple[dict[int, np.ndarray], dict[int, dict], str | None]:
-    """The model's masks of the keyframes → (masks, confidence per keyframe, model name and version)."""
+class _ModelMasks:
+    """The segmentation model's mask of any frame, made when first asked for, with its confidence (per frame)."""
+
+    def __init__(self, capture: Capture, cfg: "MeasureConfig", segmenter=None) -> None:
+        from .reconstruct import LazyMasks
+
+        self.segmenter = _segmenter(cfg, segmenter)
+        spec = getattr(self.segmenter, "spec", None)
+        self.threshold = getattr(spec, "threshold", None) if getattr(spec, "output", None) == "probability" else None
+        self.capture, self.crop = capture, cfg.crop
+        self.confidence: dict[int, dict] = {}
+        self.seconds = 0.0
+        size = (capture.intrinsics.height, capture.intrinsics.width)
+        self.masks = LazyMasks(self._segment, [f.index for f in capture.frames], size)
+
+    def _segment(self, index: int) -> np.ndarray:
+        t = time.perf_counter()
+        f = self.capture.frame_by_index(index)
+        r = self.segmenter.segment(f.color, crop=self.crop, name=f"frame {f.index} ({f.name})")
+        mask = np.asarray(r.mask, bool)
+        prob = getattr(r, "probability", None)
+        self.confidence[index] = segmentation_confidence(mask, prob, threshold=self.threshold)
+        self.confidence[index]["edge"] = edge_statistics(mask, prob, threshold=self.threshold)
+        self.seconds += time.perf_counter() - t
+        return mask
+
+    def model_name(self) -> str | None:
+        return _model_name(self.segmenter)
+
+
+def _segmenter(cfg: "MeasureConfig", segmenter=None):
     if segmenter is None:
         try:
             from ..segmentation import Segmenter
@@ -217,20 +263,16 @@ def _segment(capture: Capture, ids: list[int], cfg: "MeasureConfig", segmenter=N
             raise SegmentationError("no masks: the capture has no masks/ folder, no --masks was given and the "
                                     f"segmentation model is unavailable ({exc})") from exc
         segmenter = Segmenter(cfg.model)
-    masks, conf = {}, {}
+    return segmenter
+
+
+def _model_name(segmenter) -> str | None:
     spec = getattr(segmenter, "spec", None)
-    threshold = getattr(spec, "threshold", None) if getattr(spec, "output", None) == "probability" else None
-    for i in ids:
-        f = capture.frame_by_index(i)
-        r = segmenter.segment(f.color, crop=cfg.crop, name=f"frame {f.index} ({f.name})")
-        masks[i] = np.asarray(r.mask, bool)
-        conf[i] = segmentation_confidence(masks[i], getattr(r, "probability", None), threshold=threshold)
-        conf[i]["edge"] = edge_statistics(masks[i], getattr(r, "probability", None), threshold=threshold)
     model = None if spec is None else f"{getattr(spec, 'name', '')} {getattr(spec, 'version', '')}".strip()
     path = getattr(segmenter, "path", None)
     if path is not None:
         model = f"{model} ({Path(path).name})" if model else Path(path).name
-    return masks, conf, model
+    return model
 
 
 #: the numbers the mask's edge decides (all but the deepest point, see :func:`_segmentation_quality`)
@@ -255,7 +297,8 @@ def _segmentation_quality(q: Quality, conf: dict[int, dict], masks: dict[int, np
 
 def _measure_stage(recon, views: list[KeyframeView], intrinsics: CameraIntrinsics, config: MeasureConfig, *,
                    head_direction=None, bed_rank=None, bed_face=None, transfer: TransferResult | None = None,
-                   timings: dict, segmentation: dict[int, dict] | None = None) -> tuple[TransferResult | None, MeasureOutcome | None, Measurements | None]:
+                   timings: dict, segmentation: dict[int, dict] | None = None,
+                   partial: PartialFn | None = None) -> tuple[TransferResult | None, MeasureOutcome | None, Measurements | None]:
     """Transfer (unless given) and measure; a non-None Measurements is an early rejection."""
     kept = [v for v in views if v.mask.any()]
     if not kept:
@@ -280,7 +323,10 @@ def _measure_stage(recon, views: list[KeyframeView], intrinsics: CameraIntrinsic
                             bed_rank=config.bed_rank if bed_rank is None else bed_rank, bed_face=bed_face,
                             surface_sigma_m=surface_sigma, fit_residual_m=recon.fit_residual_m, quality=q,
                             reconstructed=True, segmentation_edge=median_edge(
-                                {i: c.get("edge") for i, c in (segmentation or {}).items()}))
+                                {i: c.get("edge") for i, c in (segmentation or {}).items()}),
+                            on_geometry=None if partial is None else (lambda g: partial("outline", {
+                                "values": {k: float(g.values_mm[k]) for k in MEASUREMENT_KEYS},
+                                "boundary_m": np.asarray(g.boundary.smoothed_m, float)})))
     timings["measurement"] = time.perf_counter() - t
     if outcome.geometry is not None and outcome.measurements.quality.status != "rejected":
         t = time.perf_counter()
@@ -402,13 +448,18 @@ def _views(capture_or_frames, recon, masks: dict[int, np.ndarray]) -> list[Keyfr
 
 def run_measure(capture: Capture, config: MeasureConfig | None = None, *,
                 masks: dict[int, np.ndarray] | None = None, progress: ProgressFn | None = None,
-                segmenter=None) -> MeasureResult:
+                segmenter=None, partial: PartialFn | None = None) -> MeasureResult:
     """Measure the wound of ``capture``: reconstruction → masks → label transfer → measurements.
 
     Masks: ``masks`` (e.g. from ``--masks``) or else the capture's own ``masks/`` replace the model;
-    without either the kept keyframes are segmented with ``segmenter`` (anything with
+    without either the keyframes are segmented with ``segmenter`` (anything with
     :meth:`woundview.segmentation.Segmenter.segment`) or else ``config.model`` (None: the shipped
-    model), and the model's confidence in each mask's edge enters the quality.
+    model), and the model's confidence in each mask's edge enters the quality.  ``partial(kind, payload)``
+    hears the early results listed in the module docstring.  The model's masks are
+    made first, for the frames keyframe selection looks at (:class:`~woundview.pipeline.reconstruct.LazyMasks`),
+    and bound the reconstruction as given masks do: the surface is fitted over the wound and its
+    surroundings, not over the centred half of the frame — on the 40-frame pis4 phantom 46k points on 2 mm
+    knots (the rim level active) instead of 146k on 3.8 mm knots (docs/reconstruction.md, "Speed").
     """
     from .reconstruct import run_reconstruction
 
@@ -422,33 +473,52 @@ def run_measure(capture: Capture, config: MeasureConfig | None = None, *,
         m = _rejected(cfg, "no wound in any mask", masks=given, source=source)
         return _finish(MeasureResult(m, cfg, masks=dict(given), mask_names=names, mask_source=source,
                                      timings_s=timings), t0)
+    model = _ModelMasks(capture, cfg, segmenter) if given is None else None
+    if progress and model is not None:
+        progress("segmenting keyframes", 0.0)
+    mask_source = given if model is None else model.masks
+
+    def chosen(frames: list[int]) -> None:  # run_reconstruction's keyframes, the reference first
+        if partial is not None:
+            partial("masks", {"masks": {i: np.asarray(mask_source[i], bool) for i in frames if i in mask_source},
+                              "reference_frame": int(frames[0])})
+
+    hooks = {} if partial is None else {"on_keyframes": chosen}
     try:
-        recon = run_reconstruction(capture, cfg.reconstruct, masks=given,
+        recon = run_reconstruction(capture, cfg.reconstruct, masks=mask_source,
                                    progress=None if progress is None else
-                                   (lambda msg, f: progress(msg, 0.85 * f)))
+                                   (lambda msg, f: progress(msg, 0.85 * f)), **hooks)
     except ReconstructionError as exc:
-        m = _rejected(cfg, f"reconstruction rejected: {exc}", masks=given, source=source)
-        return _finish(MeasureResult(m, cfg, masks=dict(given or {}), mask_names=names, mask_source=source,
-                                     timings_s=timings), t0)
+        m = _rejected(cfg, f"reconstruction rejected: {exc}", masks=given if model is None else model.masks.computed,
+                      source=source)
+        if model is not None:
+            timings["segmentation"] = model.seconds
+        return _finish(MeasureResult(m, cfg, masks=dict(given or {}) if model is None else dict(model.masks.computed),
+                                     mask_names=names, mask_source=source, timings_s=timings,
+                                     segmentation=dict(model.confidence) if model is not None else {},
+                                     model_name=None if model is None else model.model_name()), t0)
     kept_ids = [k.index for k in recon.kept]
     seg_conf: dict[int, dict] = {}
     model_name = None
-    if given is None:
-        t = time.perf_counter()
-        used, seg_conf, model_name = _segment(capture, kept_ids, cfg, segmenter)
-        timings["segmentation"] = time.perf_counter() - t
+    if model is not None:  # made during keyframe selection (and so inside the reconstruction's seconds)
+        used = {i: model.masks[i] for i in kept_ids}
+        seg_conf = {i: model.confidence[i] for i in kept_ids}
+        model_name = model.model_name()
+        timings["segmentation"] = model.seconds
     else:
         used = {i: np.asarray(given[i], bool) for i in kept_ids if i in given}
     if progress:
         progress("masks ready", 0.9)
+    if partial is not None:
+        partial("surface", {"mesh": recon.mesh, "reference_frame": int(recon.reference_frame)})
     views = _views(capture, recon, used)
     result = MeasureResult(Measurements(), cfg, recon, used, names, source, views, capture.intrinsics,
                            timings_s=timings, segmentation=seg_conf, model_name=model_name)
-    return _finish(_measure_into(result), t0)
+    return _finish(_measure_into(result, partial=partial), t0)
 
 
 def _measure_into(result: MeasureResult, *, head_direction=None, bed_rank=None, bed_face=None,
-                  transfer: TransferResult | None = None) -> MeasureResult:
+                  transfer: TransferResult | None = None, partial: PartialFn | None = None) -> MeasureResult:
     cfg, recon = result.config, result.reconstruction
     views = result.views
     hd = head_direction or cfg.head_direction
@@ -462,7 +532,8 @@ def _measure_into(result: MeasureResult, *, head_direction=None, bed_rank=None, 
     if reject is None:
         transfer, outcome, _ = _measure_stage(recon, views, result.intrinsics, cfg, head_direction=hd,
                                               bed_rank=bed_rank, bed_face=bed_face, transfer=transfer,
-                                              timings=result.timings_s, segmentation=result.segmentation)
+                                              timings=result.timings_s, segmentation=result.segmentation,
+                                              partial=partial)
         result.transfer, result.outcome = transfer, outcome
         result.measurements = outcome.measurements
     else:

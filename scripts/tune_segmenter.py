@@ -30,6 +30,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from woundview.pipeline.measure import segmentation_confidence  # noqa: E402
 from woundview.seg_uncertainty import edge_statistics  # noqa: E402
 from woundview.segmentation import Segmenter, clean_mask, read_rgb_image  # noqa: E402
 
@@ -76,9 +77,14 @@ def main() -> None:
     ap.add_argument("--thresholds", default=None, help="comma-separated; default: the model's")
     ap.add_argument("--dilate", default="0", help="comma-separated radii (px) the mask is grown by (negative: eroded)")
     ap.add_argument("--json", type=Path, default=None, help="write every per-image figure here")
+    ap.add_argument("--threshold", type=float, default=None, help="the model's threshold for segment (override)")
     args = ap.parse_args()
     cv2.setNumThreads(1)
     seg = Segmenter(args.model)
+    if args.threshold is not None:
+        import dataclasses
+
+        seg.spec = dataclasses.replace(seg.spec, threshold=args.threshold)
     ths = [float(t) for t in args.thresholds.split(",")] if args.thresholds else [seg.spec.threshold]
     dil = [int(v) for v in args.dilate.split(",")]
     rows = []
@@ -88,7 +94,10 @@ def main() -> None:
         r = seg.segment(rgb, crop="auto", name=name)
         A_t = int(gt.sum())
         row = {"group": group, "name": name, "true_area_px": A_t, "passes": r.passes,
-               "edge": edge_statistics(r.mask, r.probability, threshold=seg.spec.threshold), "cuts": {}}
+               "edge": edge_statistics(r.mask, r.probability, threshold=seg.spec.threshold),
+               # the quality rule's figure (pipeline.measure.segmentation_confidence, MeasureConfig.edge_band_limit)
+               "edge_band": segmentation_confidence(r.mask, r.probability, threshold=seg.spec.threshold)["edge_band"],
+               "cuts": {}}
         if A_t:
             cs, _ = cv2.findContours(gt.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
             P_t = float(sum(cv2.arcLength(c, True) for c in cs))

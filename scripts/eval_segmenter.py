@@ -51,6 +51,7 @@ def main() -> None:
                     help="instead of FUSeg: render phantom preset(s) (a name, comma-separated names, or all) and "
                          "score every frame against its ground-truth mask")
     ap.add_argument("--frames", type=int, default=6, help="--phantom: frames rendered per preset")
+    ap.add_argument("--skin", default="medium", help="--phantom: skin tone(s), comma-separated (light, medium, dark)")
     ap.add_argument("--threshold", type=float, default=None, help="override the model's probability threshold")
     ap.add_argument("--detect-threshold", type=float, default=None,
                     help="override the first pass's detection threshold (see Segmenter)")
@@ -83,10 +84,13 @@ def main() -> None:
 
         names = list(PRESETS) if args.phantom == "all" else args.phantom.split(",")
         samples = []
+        tones = args.skin.split(",")
         for name in names:
-            pc = render_phantom(name, frames=args.frames, seed=0)
-            samples += [(f"{name}/{f.name}", lambda f=f: f.color, lambda m=pc.gt.masks[k]: m)
-                        for k, f in enumerate(pc.capture.frames)]
+            for tone in tones:
+                pc = render_phantom(name, frames=args.frames, seed=0, skin=tone)
+                tag = name if len(tones) == 1 else f"{name}-{tone}"
+                samples += [(f"{tag}/{f.name}", lambda f=f: f.color, lambda m=pc.gt.masks[k]: m)
+                            for k, f in enumerate(pc.capture.frames)]
     else:
         samples = [(i, lambda i=i: read_rgb_image(args.data / "images" / f"{i}.jpg"),
                     lambda i=i: cv2.imread(str(args.data / "labels" / f"{i}.png"), cv2.IMREAD_GRAYSCALE) > 127)
@@ -94,7 +98,7 @@ def main() -> None:
     res: dict[str, dict] = {}
     per_image: dict[str, dict] = {}
     for crop in crops:
-        d, j, t, passes = [], [], [], []
+        d, j, t, passes, ratio = [], [], [], [], []
         for i, load_rgb, load_gt in samples:
             rgb, gt = load_rgb(), np.asarray(load_gt(), bool)
             t0 = time.perf_counter()
@@ -105,10 +109,16 @@ def main() -> None:
             d.append(a)
             j.append(b)
             per_image.setdefault(i, {})[crop] = round(a, 4)
+            if gt.any():
+                ratio.append(r.mask.sum() / gt.sum())
+                per_image[i][f"{crop}_area_ratio"] = round(float(ratio[-1]), 4)
         res[crop] = {"images": len(samples), "dice_mean": float(np.mean(d)), "iou_mean": float(np.mean(j)),
                      "dice_median": float(np.median(d)), "dice_below_0.5": int(np.sum(np.array(d) < 0.5)),
                      "two_pass_fraction": float(np.mean(np.array(passes) > 1)),
-                     "segment_s_mean": float(np.mean(t))}
+                     "segment_s_mean": float(np.mean(t)),
+                     "area_ratio_median": float(np.median(ratio)) if ratio else None,
+                     "area_ratio_min": float(np.min(ratio)) if ratio else None,
+                     "area_ratio_max": float(np.max(ratio)) if ratio else None}
     h, w = seg.spec.input_size
     x = np.random.default_rng(0).integers(0, 256, (h, w, 3), dtype=np.uint8)
     seg._run(x)
@@ -132,10 +142,22 @@ def main() -> None:
         what = "phantom frames" if args.phantom else ("training images" if args.training_sample else "held-out images")
         print(f"crop={crop:5s} {r['images']} {what}: Dice {r['dice_mean']:.4f} (median "
               f"{r['dice_median']:.4f}, {r['dice_below_0.5']} below 0.5)  IoU {r['iou_mean']:.4f}  "
-              f"two-pass {100 * r['two_pass_fraction']:.0f} %  {1000 * r['segment_s_mean']:.0f} ms per image")
+              f"two-pass {100 * r['two_pass_fraction']:.0f} %  {1000 * r['segment_s_mean']:.0f} ms per image  "
+              f"mask/true area median {r['area_ratio_median']:.3f} ({r['area_ratio_min']:.3f}–{r['area_ratio_max']:.3f})")
     if args.phantom:
         for i, v in per_image.items():
             print(f"  {i}: " + "  ".join(f"{c} {x:.3f}" for c, x in v.items()))
+        groups: dict[str, list] = {}
+        for i, v in per_image.items():
+            groups.setdefault(i.split("/")[0], []).append(v)
+        print("| preset | frames | Dice mean | Dice min | mask/true area min–max |")
+        print("|---|---|---|---|---|")
+        c0 = crops[0]
+        for g, vs in groups.items():
+            dd = [v[c0] for v in vs]
+            aa = [v[f"{c0}_area_ratio"] for v in vs if f"{c0}_area_ratio" in v]
+            print(f"| {g} | {len(vs)} | {np.mean(dd):.3f} | {np.min(dd):.3f} | "
+                  f"{min(aa):.3f}–{max(aa):.3f} |" if aa else f"| {g} | {len(vs)} | {np.mean(dd):.3f} | — | — |")
 
 
 if __name__ == "__main__":

@@ -78,9 +78,15 @@ def main() -> None:
     ap.add_argument("--dilate", default="0", help="comma-separated radii (px) the mask is grown by (negative: eroded)")
     ap.add_argument("--json", type=Path, default=None, help="write every per-image figure here")
     ap.add_argument("--threshold", type=float, default=None, help="the model's threshold for segment (override)")
+    ap.add_argument("--detect-threshold", type=float, default=None, help="segment's first-pass detection threshold")
+    ap.add_argument("--size", type=int, default=None, help="override the model's input size (square)")
     args = ap.parse_args()
     cv2.setNumThreads(1)
-    seg = Segmenter(args.model)
+    seg = Segmenter(args.model, detect_threshold=args.detect_threshold)
+    if args.size:
+        import dataclasses
+
+        seg.spec = dataclasses.replace(seg.spec, input_size=(args.size, args.size))
     if args.threshold is not None:
         import dataclasses
 

@@ -28,8 +28,8 @@ __all__ = ["edge_statistics", "median_edge", "outline_sigma", "EDGE_SIGMA_SCALE"
 EDGE_LOW = 0.25
 EDGE_HIGH = 0.75
 #: δ (relative to the equivalent radius) per unit relative band width, and its floor (see docs/segmentation.md)
-EDGE_SIGMA_SCALE = 0.5
-EDGE_SIGMA_FLOOR = 0.01
+EDGE_SIGMA_SCALE = 0.2
+EDGE_SIGMA_FLOOR = 0.0075
 
 
 def edge_statistics(mask: np.ndarray, probability: np.ndarray | None, *, threshold: float | None = None) -> dict | None:

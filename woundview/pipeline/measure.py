@@ -57,6 +57,10 @@ class MeasureConfig:
         area to.  Measured: at 0.2 the first model's pis4 (0.14–0.18; area +9 %, length +9 mm) passed
         as ok; at 0.10, model 1.1's pis3 (area −10 %) and pis4 (area −7.8 %, box length +3 mm) passed
         as ok (bands 0.10–0.15); at 0.05 every preset measured with the model's masks is low confidence.
+        Re-derived for model 1.1 at threshold 0.6 (issue 12) on the family's tuning seeds 1000–1015 (median
+        frame per member, docs/segmentation.md): 0.075 leaves 6 of 16 members unflagged, their areas within
+        3.2 %; 0.1 leaves 11, up to 4.7 % off.  The mask's edge doubt itself is in the outline numbers' 1σ
+        (woundview.seg_uncertainty).
     """
 
     reconstruct: Any = field(default_factory=_reconstruct_config_default)
@@ -66,7 +70,7 @@ class MeasureConfig:
     transfer: TransferConfig = field(default_factory=TransferConfig)
     measurement: MeasurementConfig = field(default_factory=MeasurementConfig)
     bed_rank: int = 0
-    edge_band_limit: float = 0.05
+    edge_band_limit: float = 0.075
 
     def __post_init__(self) -> None:
         parse_head_direction(self.head_direction)  # raises InputError on a bad spec

@@ -1,0 +1,70 @@
+"""The shipped model on images with no wound: an empty or near-empty mask, never a confident wound
+(issue 12's bad input; the full measurement of 70 such images is scripts/eval_false_positives.py)."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from woundview.segmentation import Segmenter
+
+#: a "wound" covering more than this fraction of the frame is a false positive
+FP_FRACTION = 0.01
+
+
+@pytest.fixture(scope="module")
+def seg():
+    return Segmenter()
+
+
+def _no_wound_images():
+    import cv2
+
+    rng = np.random.default_rng(12)
+    H, W = 480, 640
+    yy, xx = np.mgrid[:H, :W].astype(np.float32)
+    wall = np.array([236, 232, 222], np.float32) * (1.0 - 0.3 * xx / W)[..., None] + rng.normal(0, 2.5, (H, W, 3))
+    grain = cv2.resize(rng.integers(0, 256, (H // 16, W // 16, 3)).astype(np.uint8), (W, H),
+                       interpolation=cv2.INTER_CUBIC)
+    flat = lambda c: np.clip(np.array(c, np.float32) + rng.normal(0, 3, (H, W, 3)), 0, 255)  # noqa: E731
+    return {
+        "uniform noise": rng.integers(0, 256, (H, W, 3), dtype=np.uint8),
+        "gaussian noise": np.clip(rng.normal(128, 60, (H, W, 3)), 0, 255).astype(np.uint8),
+        "coarse colour noise": grain,
+        "flat grey": flat((128, 128, 130)).astype(np.uint8),
+        "flat skin": flat((190, 140, 105)).astype(np.uint8),
+        "flat red": flat((180, 40, 40)).astype(np.uint8),
+        "white wall": np.clip(wall, 0, 255).astype(np.uint8),
+    }
+
+
+@pytest.mark.parametrize("name", list(_no_wound_images()))
+def test_no_confident_wound_on_synthetic_images(seg, name):
+    rgb = _no_wound_images()[name]
+    r = seg.segment(rgb)
+    assert r.area_px / r.mask.size <= FP_FRACTION, (name, r.area_px / r.mask.size)
+
+
+@pytest.mark.slow
+def test_phantom_skin_away_from_the_wound(seg, phantom_factory):
+    """Skin without a wound (a crop of a phantom frame away from the wound) gives no wound; the whole
+    frame, wound included, does (so the model is not simply answering "nothing")."""
+    import cv2
+
+    from woundview.io import read_mask
+    from woundview.sources import read_capture
+
+    folder = phantom_factory("pis4", frames=2, seed=0)
+    cap = read_capture(folder)
+    f = cap.frames[0]
+    gt = read_mask(Path(folder) / "gt" / "masks" / f"{f.name}.png", f.shape)
+    bad = cv2.dilate(gt.astype(np.uint8), np.ones((49, 49), np.uint8)) > 0
+    H, W = gt.shape
+    crops = [(y, x) for y in range(0, H - 192 + 1, 16) for x in range(0, W - 256 + 1, 16)
+             if not bad[y:y + 192, x:x + 256].any()]
+    assert crops, "no wound-free 256x192 crop in the frame"
+    y, x = crops[len(crops) // 2]
+    r = seg.segment(np.ascontiguousarray(f.color[y:y + 192, x:x + 256]))
+    assert r.area_px / r.mask.size <= FP_FRACTION
+    whole = seg.segment(f.color).mask
+    assert 2 * (whole & gt).sum() / (whole.sum() + gt.sum()) > 0.8

@@ -485,7 +485,8 @@ def test_cli_writes_one_mask_per_image(tmp_path):
 # ----------------------------------------------------------------------------- the shipped model
 
 #: well below the Dice reported in the model's JSON / README (see scripts/eval_segmenter.py): model 1.1
-#: scores 0.836 on these 20 images (0.821 on all 100); the floor catches a broken export or pre-processing
+#: scored 0.836 on these 20 images at its former threshold 0.8 (0.821 on all 100; 0.813 at 0.6); the floor
+#: catches a broken export or pre-processing
 SHIPPED_DICE_FLOOR = 0.7
 
 

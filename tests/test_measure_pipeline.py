@@ -333,3 +333,46 @@ def test_segmentation_confidence_band():
     without = segmentation_confidence(p > 0.8, p)["edge_band"]  # 0.25–0.75: misses the ring 0.75–0.8
     assert without == pytest.approx(2 * 40 * soft * 2 * np.log(3) / r_mask ** 2, abs=0.02)
     assert c["edge_band"] > without
+
+
+def test_partial_results_come_in_order_with_the_final_numbers(monkeypatch):
+    """``run_measure(partial=…)``: masks once the keyframes are chosen, the surface before measurement, then
+    the outline with every number equal to the final result's — before the jackknife has run."""
+    import woundview.measurement as measurement
+    from woundview.pipeline.measure import run_measure
+
+    jack = []
+    real_subset = measurement._subset_geometry
+    monkeypatch.setattr(measurement, "_subset_geometry", lambda *a, **k: jack.append(1) or real_subset(*a, **k))
+    events = []
+
+    def partial(kind, payload):
+        events.append((kind, payload, len(jack)))
+
+    def run_reconstruction(capture, config, *, masks=None, progress=None, on_keyframes=None):
+        _, poses = make_capture()
+        ids = [0, 2, 4, 6]
+        on_keyframes(ids)
+        T_ref = np.linalg.inv(poses[0])
+        from woundview.types import Mesh, apply
+
+        mesh, _, _ = skin_mesh(spacing=0.0015)
+        return FakeReconstruction(Mesh(apply(T_ref, mesh.vertices_m), mesh.faces), 0,
+                                  [FakeKeyframe(i, T_ref @ poses[i]) for i in ids])
+
+    import woundview.pipeline.reconstruct as rec
+
+    monkeypatch.setattr(rec, "run_reconstruction", run_reconstruction)
+    cap, true = _model_capture()
+    res = run_measure(cap, segmenter=FakeSegmenter(cap, true), partial=partial)
+    assert [e[0] for e in events] == ["masks", "surface", "outline"]
+    masks = events[0][1]["masks"]
+    assert list(masks) == [0, 2, 4, 6] and events[0][1]["reference_frame"] == 0
+    for i, m in masks.items():  # the model's masks of the chosen keyframes, the ones measured
+        np.testing.assert_array_equal(m, true[i])
+    assert events[1][1]["mesh"] is res.reconstruction.mesh
+    outline = events[2][1]
+    assert outline["values"] == {k: getattr(res.measurements, k) for k in MEASUREMENT_KEYS}
+    assert outline["values"]["area_mm2"] == pytest.approx(np.pi * R_WOUND ** 2 * 1e6, rel=0.04)
+    assert outline["boundary_m"].shape[1] == 3 and len(outline["boundary_m"]) > 20
+    assert events[2][2] == 0 < len(jack)  # the outline came before any leave-one-out re-measure

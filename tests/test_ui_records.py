@@ -57,33 +57,50 @@ def test_sign_in_creates_the_first_admin_then_checks_pins(records):
 
 def test_save_into_the_store_and_reopen_with_keyframes(tmp_path, records):
     c = captured(tmp_path, records)
-    assert c.correct_at_pixel(0, int(K.cx), int(K.cy), "remove").ok
-    assert not c.save("P-001", "heel").ok  # signed in first
+    assert not c.correct_at_pixel(0, int(K.cx), int(K.cy), "remove", confirm=True).ok  # signed in first
     actor, _ = records.sign_in("nurse1", "2468", "127.0.0.1")
-    c.select_version(1)  # the automatic one shown: saved last, the visit's current version
+    assert c.correct_at_pixel(0, int(K.cx), int(K.cy), "remove", actor, confirm=True).ok
+    assert not c.save("P-001", "heel").ok  # signed in first
+    c.select_version(1)  # the automatic one shown: the visit's current version
     r = c.save("P-001", "heel", actor=actor)
     assert r.ok, r.message
+    assert "current: version 1 — automatic" in r.message
     versions = records.store.measurement_versions(c.saved_visit)
-    assert [v["reason"] for v in versions] == ["app version 2: removed a region on image 1",
-                                              "app version 1: automatic"]
-    files = records.store.capture_files(versions[0]["capture_id"])
+    # numbered, ordered and labelled as in the app; one capture for the sweep; the shown one is current
+    assert [(v["version"], v["reason"]) for v in versions] == [(1, "automatic"), (2, "removed a region on image 1")]
+    assert len({v["capture_id"] for v in versions}) == 1
+    assert records.store.current_measurement(c.saved_visit)["version"] == 1
+    files = records.store.measurement_files(versions[1]["id"])
     assert any(k.startswith("capture/") for k in files) and "keyframes/camera.json" in files
     kf_roles = sorted(k for k in files if k.startswith("keyframes/") and k.endswith(".jpg"))
     assert kf_roles == [f"keyframes/{kf.index:06d}.jpg" for kf in c.versions[1].view.keyframes]
+    # each version's own measurements.json, the numbers the app showed for it
+    for v, row in zip(c.versions, versions):
+        doc = json.loads(records.store.measurement_files(row["id"])["measurements"][0].read_text())
+        assert doc["area_mm2"] == pytest.approx(v.view.measurements.area_mm2)
+    assert versions[0]["area_mm2"] > versions[1]["area_mm2"]
     saves = [a for a in records.store.audit_entries() if a["actor"] == "nurse1" and a["action"] != "login"]
     assert saves and {a["origin"] for a in saves} == {"127.0.0.1"}
     rows = c.saved_sessions()
     assert rows[0]["key"] == c.saved_visit and rows[0]["label"].startswith("P-001 / heel — ")
-    areas = [v.view.measurements.area_mm2 for v in (c.versions[1], c.versions[0])]
+    areas = [v.view.measurements.area_mm2 for v in c.versions]
 
     c2 = captured(tmp_path, records)
     assert c2.reopen_saved(rows[0]["key"]).ok, c2.message
-    # each version keeps the number it had before saving, though the store holds them in the saved order
     assert [(v.number, v.label) for v in c2.versions] == [(1, "automatic"), (2, "removed a region on image 1")]
-    assert [v.view.measurements.area_mm2 for v in c2.versions] == pytest.approx(areas[::-1])
+    assert [v.view.measurements.area_mm2 for v in c2.versions] == pytest.approx(areas)
     assert c2.result.label == "automatic" and c2.result.number == 1  # the visit's current, as saved
     assert c2.session_ids == ("P-001", "heel") and c2.wound_id == c.wound_id
     assert c2.select_version(2).ok and c2.result.label == "removed a region on image 1"
+    # saving the reopened visit again with version 2 shown: no new visit, the current version changes (audited)
+    n_visits = len(records.visits())
+    r = c2.save("P-001", "heel", actor=actor)
+    assert r.ok and "current: version 2" in r.message, r.message
+    assert len(records.visits()) == n_visits and c2.saved_visit == c.saved_visit
+    assert records.store.current_measurement(c.saved_visit)["version"] == 2
+    (audit,) = [a for a in records.store.audit_entries(action="set_current_version")]
+    assert (audit["actor"], audit["detail"]["version"], audit["detail"]["previous_version"]) == ("nurse1", 2, 1)
+    assert records.history(c.wound_id).points[-1].area_mm2 == pytest.approx(areas[1])
     hist = records.history(c.wound_id)
     assert len([p for p in hist.points if p.usable]) == 1
 
@@ -93,15 +110,17 @@ def test_reopened_versions_keep_their_numbers_whichever_was_shown(tmp_path, reco
     saved = {}
     for shown in (1, 2, 3):
         c = captured(tmp_path, records)
-        assert c.correct_at_pixel(0, int(K.cx), int(K.cy), "remove").ok
-        assert c.correct_at_pixel(0, int(K.cx), int(K.cy), "add").ok
+        assert c.correct_at_pixel(0, int(K.cx), int(K.cy), "remove", actor, confirm=True).ok
+        assert c.correct_at_pixel(0, int(K.cx), int(K.cy), "add", actor, confirm=True).ok
         assert len(c.versions) == 3
         before = [(v.number, v.label, v.view.measurements.area_mm2) for v in c.versions]
         c.select_version(shown)
         assert c.save("P-002", "sacrum", actor=actor).ok, c.message
         saved[shown] = (c.saved_visit, before)
-    stored = [v["reason"].split(":")[0] for v in records.store.measurement_versions(saved[1][0])]
-    assert stored == ["app version 2", "app version 3", "app version 1"]  # the store's order is not the app's
+    for shown, (visit, before) in saved.items():
+        rows = records.store.measurement_versions(visit)
+        assert [(r["version"], r["reason"]) for r in rows] == [b[:2] for b in before]  # the app's numbers
+        assert records.store.current_measurement(visit)["version"] == shown
     for shown, (visit, before) in saved.items():
         c2 = captured(tmp_path, records)
         assert c2.reopen_saved(visit).ok, c2.message
@@ -225,3 +244,50 @@ def test_a_reopened_version_draws_its_frustums_with_the_stored_camera(tmp_path):
     (tmp_path / "keyframes" / "camera.json").write_text(json.dumps(
         {"width": 848, "height": 480, "fx": 612.5, "fy": 611.25, "cx": 421.75, "cy": 238.5}))
     assert saved_view(load_saved(tmp_path)).intrinsics == K6
+
+
+def test_the_app_exports_the_pdf_of_the_visit_shown(tmp_path, records):
+    pytest.importorskip("fpdf")
+    pdfium = pytest.importorskip("pypdfium2")
+    actor, _ = records.sign_in("nurse1", "2468", "127.0.0.1")
+    c = captured(tmp_path, records)
+    assert c.save("P-003", "heel-2", actor=actor).ok
+    first = c.saved_visit
+    c2 = captured(tmp_path, records)
+    assert c2.correct_at_pixel(0, int(K.cx), int(K.cy), "remove", actor, confirm=True).ok
+    assert c2.save("P-003", "heel-2", actor=actor).ok and c2.saved_visit != first
+    name, pdf = records.export(c.wound_id, "pdf", actor, visit_id=first)
+    assert name.endswith(".pdf") and pdf.startswith(b"%PDF-")
+    doc = pdfium.PdfDocument(pdf)
+    try:
+        assert len(doc) == 1
+        text = doc[0].get_textpage().get_text_range()
+    finally:
+        doc.close()
+    area = records.store.current_measurement(first)["area_mm2"]
+    assert f"{area / 100:.2f} ±" in text and "Version 1 of 1 (current): automatic" in text
+    assert any(a["action"] == "export" and a["detail"]["format"] == "pdf" for a in records.store.audit_entries())
+
+
+def test_a_visit_saved_before_schema_3_keeps_its_numbers_and_its_current_version_moves_right(tmp_path, records):
+    """The app of the previous release saved the shown version last ("app version N: label" reasons, each its own
+    capture): reopened, the app shows its own numbers, and making another one current names the store's row."""
+    from woundview.records.example import write_example_measure_folder
+
+    actor, _ = records.sign_in("nurse1", "2468", "127.0.0.1")
+    store = records.store
+    wid = store.add_wound(store.create_patient(pseudonym="P-OLD"), "not recorded", label="heel")
+    a = write_example_measure_folder(tmp_path / "a", radius_mm=10)
+    b = write_example_measure_folder(tmp_path / "b", radius_mm=7)
+    s2 = store.save_measurement(wid, b, reason="app version 2: removed a region on image 1",
+                                source={"kind": "woundview serve", "app_version": 2})
+    store.save_measurement(wid, a, visit_id=s2.visit_id, reason="app version 1: automatic",
+                           source={"kind": "woundview serve", "app_version": 1})
+    c = captured(tmp_path, records)
+    assert c.reopen_saved(s2.visit_id).ok, c.message
+    assert [(v.number, v.label, v.store_version) for v in c.versions] == [
+        (1, "automatic", 2), (2, "removed a region on image 1", 1)]
+    assert c.result.number == 1  # the store's current (its version 2) is the app's 1
+    assert c.select_version(2).ok and c.save("P-OLD", "heel", actor=actor).ok, c.message
+    cur = store.current_measurement(s2.visit_id)
+    assert cur["version"] == 1 and cur["reason"].startswith("app version 2:")

@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import InputError, WoundviewError
+from ..records.importer import UNKNOWN_SITE
 
 log = logging.getLogger(__name__)
 
@@ -27,6 +28,7 @@ _APP_VERSION = re.compile(r"app version (\d+):")
 
 EXPORT_FORMATS = {  # format → (file suffix, MIME type)
     "report": (".html", "text/html"),
+    "pdf": (".pdf", "application/pdf"),
     "fhir": (".fhir.json", "application/fhir+json"),
     "csv": (".csv", "text/csv"),
     "json": (".json", "application/json"),
@@ -81,6 +83,12 @@ def refusal_text(username: str, st) -> str:
     if st.wait_s > 0:
         return f"Wrong operator name or PIN. Too many tries: wait {math.ceil(st.wait_s)} s before the next one."
     return "Wrong operator name or PIN."
+
+
+def _stored_number(v) -> int:
+    """A saved version's number in the store (a visit saved before schema 3 numbers its versions its own way)."""
+    n = getattr(v, "store_version", None)
+    return int(n) if n is not None else int(v.number)
 
 
 class AppRecords:
@@ -160,34 +168,56 @@ class AppRecords:
 
     # -- saving -----------------------------------------------------------------------------------
     def save(self, versions: list, shown: int, patient: str, wound: str, capture, actor: Any, *,
-             device: dict | None = None, source: str = "") -> tuple[int, int]:
-        """Every version as one visit (the shown one last, so it is the visit's current); → (wound id, visit id)."""
+             device: dict | None = None, source: str = "", visit_id: int | None = None,
+             stored: int = 0) -> tuple[int, int]:
+        """Every version as one visit and one capture, numbered as the app numbers them (version N of the app is
+        version N in the store), with the shown one the visit's current version (audited); → (wound id, visit id).
+
+        ``visit_id``/``stored``: the visit these versions were saved into before and how many of them it holds:
+        only the later ones are added (to its capture), and the current version is set to the shown one."""
+        from ..records.store import NewVersion
+
         store = self.store
-        pid = store.find_patient(patient)
-        if pid is None:
-            pid = store.create_patient(pseudonym=patient, actor=actor)
-        wid = next((w["id"] for w in store.wounds_of(pid) if w["label"] == wound), None)
-        if wid is None:
-            wid = store.add_wound(pid, "not recorded", label=wound, actor=actor)
-        order = [v for i, v in enumerate(versions) if i != shown] + [versions[shown]]
+        if visit_id is not None:
+            wid = int(store.visit(visit_id)["wound_id"])
+            rows = store.measurement_versions(visit_id)
+            if len(rows) != stored:
+                raise WoundviewError(f"visit {visit_id} holds {len(rows)} versions, the app {stored}: not saved again")
+            new = versions[stored:]
+            if not new:
+                store.set_current_version(visit_id, _stored_number(versions[shown]), actor=actor)
+                return wid, visit_id
+        else:
+            pid = store.find_patient(patient)
+            if pid is None:
+                pid = store.create_patient(pseudonym=patient, actor=actor)
+            wid = next((w["id"] for w in store.wounds_of(pid) if w["label"] == wound), None)
+            if wid is None:
+                wid = store.add_wound(pid, UNKNOWN_SITE, label=wound, actor=actor)
+            new, rows = versions, []
+        capture_id = rows[0]["capture_id"] if rows else None
         with tempfile.TemporaryDirectory(prefix="woundview-save-", dir=store.data_dir) as tmp:
             tmp = Path(tmp)
-            visit_id = None
-            for i, v in enumerate(order):
+            todo, shared = [], {}
+            for v in new:
                 folder = tmp / f"v{v.number}"
                 v.result.write(folder)
                 extra = write_keyframe_images(v.view.keyframes, v.view.intrinsics, folder)
-                if i == 0 and capture is not None:  # the raw frames, stored once with the visit's first version
-                    from ..sources.folder import write_capture_folder
+                todo.append(NewVersion(folder, v.label, extra))
+            if capture is not None and capture_id is None:  # the raw frames, stored once for every version
+                from ..sources.folder import write_capture_folder
 
-                    write_capture_folder(capture, folder / "capture", masks=False)
-                    extra.update({p.relative_to(folder).as_posix(): p
-                                  for p in sorted((folder / "capture").rglob("*")) if p.is_file()})
-                saved = store.save_measurement(
-                    wid, folder, visit_id=visit_id, device=device, extra_files=extra, actor=actor,
-                    source={"kind": "woundview serve", "source": source, "app_version": v.number},
-                    reason=f"app version {v.number}: {v.label}")
-                visit_id = saved.visit_id
+                write_capture_folder(capture, tmp / "capture", masks=False)
+                shared = {p.relative_to(tmp).as_posix(): p for p in sorted((tmp / "capture").rglob("*")) if p.is_file()}
+            cur = shown - stored if shown >= stored else None
+            saved = store.save_visit(wid, todo, current=cur, visit_id=visit_id, capture_id=capture_id,
+                                     device=device, source={"kind": "woundview serve", "source": source},
+                                     capture_files=shared, actor=actor)
+            visit_id = saved[0].visit_id
+            for v, sv in zip(new, saved):
+                v.store_version = sv.version
+        if shown < stored:
+            store.set_current_version(visit_id, _stored_number(versions[shown]), actor=actor)
         return wid, visit_id
 
     # -- reopening --------------------------------------------------------------------------------
@@ -217,7 +247,7 @@ class AppRecords:
             folder = Path(work) / f"v{row['version']}"
             if folder.exists():
                 shutil.rmtree(folder)
-            files = self.store.capture_files(row["capture_id"]) if row["capture_id"] is not None else {}
+            files = self.store.measurement_files(row["id"]) if row["capture_id"] is not None else {}
             for role, (path, digest) in files.items():
                 if role.startswith("capture/"):
                     continue
@@ -252,13 +282,15 @@ class AppRecords:
 
     @staticmethod
     def app_label(row: dict) -> str:
-        """The label the app gave a stored version (its reason ``app version N: <label>``, as :meth:`save`
-        writes it); a version measured outside the app is "automatic", a correction made in the store keeps
-        its reason."""
-        reason = row.get("reason") or "measured"
-        m = _APP_VERSION.match(reason)
-        label = reason[m.end():].strip() if m else reason
-        return "automatic" if label == "measured" else label
+        """The label a stored version is shown with (:func:`woundview.records.store.version_label`)."""
+        from ..records.store import version_label
+
+        return version_label(row.get("reason"))
+
+    def current_version(self, visit_id: int) -> int | None:
+        """The store's number of the visit's current version."""
+        row = self.store.current_measurement(visit_id)
+        return None if row is None else int(row["version"])
 
     def wound_of_visit(self, visit_id: int) -> int:
         return int(self.store.visit(visit_id)["wound_id"])
@@ -267,8 +299,10 @@ class AppRecords:
     def history(self, wound_id: int):
         return self.store.wound_history(wound_id)
 
-    def export(self, wound_id: int, fmt: str, actor: Any, *, deidentify: bool = False) -> tuple[str, bytes]:
-        """(file name, content) of ``wound:ID`` in ``fmt`` (audited by the store).
+    def export(self, wound_id: int, fmt: str, actor: Any, *, deidentify: bool = False,
+               visit_id: int | None = None) -> tuple[str, bytes]:
+        """(file name, content) of ``wound:ID`` in ``fmt`` (audited by the store); ``visit_id``: of that visit
+        (its current version, the trend up to it) — the PDF for the chart of the visit shown.
 
         A de-identified export's file name carries no identifier either (neither the patient's nor the
         wound's label, nor a row id): ``deidentified_<random>_<format><suffix>``."""
@@ -284,6 +318,8 @@ class AppRecords:
             p = self.store.patient(w["patient_id"])
             name = f"{p['pseudonym']}_{w['label'] or wound_id}_{fmt}{suffix}".replace("/", "_")
         with tempfile.TemporaryDirectory(prefix="woundview-export-") as tmp:
-            path = self.store.export(f"wound:{wound_id}", fmt, Path(tmp) / name, deidentify=deidentify,
-                                     actor=actor)
+            if visit_id is not None and self.wound_of_visit(visit_id) != wound_id:
+                raise InputError(f"visit {visit_id} is not a visit of wound {wound_id}")
+            ref = f"visit:{visit_id}" if visit_id is not None else f"wound:{wound_id}"
+            path = self.store.export(ref, fmt, Path(tmp) / name, deidentify=deidentify, actor=actor)
             return name, Path(path).read_bytes()

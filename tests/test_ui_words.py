@@ -90,6 +90,7 @@ def test_about_says_the_training_images_in_words_and_non_commercial_once():
                         "training_data": text}, "phantom")
     assert about.count("non-commercial use only") == 1 and "[" not in about and ".." not in about
     assert about_html({"licence": "CC BY-NC 4.0"}, "phantom").count("(non-commercial use only)") == 1
+    assert ".." not in about_html({"licence": "CC BY-NC 4.0: yours for that."}, "phantom")
     # the README and the shipped model agree: the set's size, the held-out split, the images trained on
     import json
 

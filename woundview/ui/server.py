@@ -97,7 +97,7 @@ def about_html(about: dict[str, str], source: str) -> str:
                                                                         if k.startswith("version ")}}
     vers = "".join(f"<li>{html.escape(k.replace('version ', ''))}: {html.escape(str(v))}</li>" for k, v in rows.items())
     model = html.escape(about.get("model", "segmentation model"))
-    lic = html.escape(about.get("licence", "unknown licence"))
+    lic = html.escape(about.get("licence", "unknown licence")).rstrip(".")  # the sentence's own full stop follows
     data = html.escape(about.get("training_data", "not stated"))
     # said once: a licence text that says it already gets no second "(non-commercial use only)"
     nc = " (non-commercial use only)" if "NC" in lic and "non-commercial" not in lic.lower() else ""

@@ -800,9 +800,11 @@ class View:
         from viser._messages import RunJavascriptMessage
 
         # viser's dock tabs activate on a tap's pointer gesture or on Enter (its keyboard handler): the latter
-        js = ("for (const t of document.querySelectorAll('[role=tab]')) {"
+        # (tried again a moment later: a page still busy with the Capture press's redraw may miss the first)
+        js = ("const go = () => { for (const t of document.querySelectorAll('[role=tab]')) {"
               " if (t.textContent.trim() === 'Result' && t.getAttribute('aria-selected') !== 'true')"
-              " t.dispatchEvent(new KeyboardEvent('keydown', {key: 'Enter', bubbles: true})); }")
+              " t.dispatchEvent(new KeyboardEvent('keydown', {key: 'Enter', bubbles: true})); } };"
+              " go(); setTimeout(go, 400); setTimeout(go, 1500);")
         for client in self.server.get_clients().values():
             try:
                 client._websock_connection.queue_message(RunJavascriptMessage(source=js))

@@ -507,6 +507,9 @@ def test_operator_and_viewer_in_chromium(served):
             expect(op.get_by_text("valid 15 min")).to_be_visible()
             shot(op, "13-viewer-link")
             url = link.inner_text().strip()
+            # the link's dialog is closed as a nurse would, before going on (it covers the page)
+            op.get_by_role("dialog").filter(has_text="Viewer link").get_by_role("button", name="Close").click()
+            expect(op.get_by_role("dialog").filter(has_text="Viewer link")).to_be_hidden(timeout=30000)
             vw2 = browser.new_context(viewport=PORTRAIT).new_page()
             t_open = time.monotonic()
             assert vw2.goto(url).status == 200

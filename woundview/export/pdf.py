@@ -16,20 +16,13 @@ import numpy as np
 from .. import __version__
 from ..io import atomic_write_bytes
 from .closeup import surface_closeup, wound_closeup
-from .report import _STATUS_WORDS, _fmt, _when, version_text, wound_text
+from .report import CHART_ROWS, _STATUS_WORDS, _fmt, _when, version_text, wound_text
 from .source import ExportError, ExportSource, deidentify
 
 INTENDED_USE = ("Intended use: woundview is a measurement aid for research and evaluation. It is not a validated "
                 "medical device; treatment decisions must not rest on it alone.")
-#: the clinical numbers, in the order a chart lists them (label, key, factor to the unit, unit)
-ROWS = (
-    ("Length (head-toe)", "length_mm", 0.1, "cm"),
-    ("Width", "width_mm", 0.1, "cm"),
-    ("Depth (deepest)", "max_depth_mm", 0.1, "cm"),
-    ("Area (3D surface)", "area_mm2", 0.01, "cm²"),
-    ("Perimeter", "perimeter_mm", 0.1, "cm"),
-    ("Volume", "volume_mm3", 0.001, "cm³"),
-)
+#: the clinical numbers, as the HTML report lists them (each label goes through latin1() when drawn)
+ROWS = CHART_ROWS
 _QUALITY = {"ok": ("Quality: OK", (227, 244, 230)),
             "low_confidence": ("Quality: LOW CONFIDENCE - check before use", (255, 243, 205)),
             "rejected": ("Quality: REJECTED - no measurement", (248, 215, 218))}

@@ -20,6 +20,16 @@ from ..io import atomic_write_bytes
 from .closeup import surface_closeup, wound_closeup
 from .source import ExportRecord, ExportSource, deidentify
 
+#: the clinical numbers in the order a chart lists them (label, key, factor to the unit, unit): both reports
+CHART_ROWS = (
+    ("Length (head–toe)", "length_mm", 0.1, "cm"),
+    ("Width", "width_mm", 0.1, "cm"),
+    ("Depth (deepest)", "max_depth_mm", 0.1, "cm"),
+    ("Area (3D surface)", "area_mm2", 0.01, "cm²"),
+    ("Perimeter", "perimeter_mm", 0.1, "cm"),
+    ("Volume", "volume_mm3", 0.001, "cm³"),
+)
+
 _CSS = """
 @page { size: A4; margin: 12mm; }
 body { font: 10pt/1.35 -apple-system, "Segoe UI", Roboto, "DejaVu Sans", sans-serif; color: #222; margin: 0; }
@@ -179,15 +189,7 @@ def report_html(source: ExportSource, *, deidentify_: bool = False) -> str:
              "rejected": "Quality: REJECTED — no measurement"}[q]
     reasons = "".join(f"<li>{e(r)}</li>" for r in rec.quality_reasons)
     quality = rec.quality
-    rows = [
-        ("Length (head–toe)", "length_mm", 0.1, "cm"),
-        ("Width", "width_mm", 0.1, "cm"),
-        ("Depth (deepest)", "max_depth_mm", 0.1, "cm"),
-        ("Area (3D surface)", "area_mm2", 0.01, "cm²"),
-        ("Perimeter", "perimeter_mm", 0.1, "cm"),
-        ("Volume", "volume_mm3", 0.001, "cm³"),
-        ("Mean depth", "mean_depth_mm", 0.1, "cm"),
-    ]
+    rows = [*CHART_ROWS, ("Mean depth", "mean_depth_mm", 0.1, "cm")]
     table = "".join(f"<tr><td>{e(n)}</td><td class='n'>{e(_fmt(rec.value(k), rec.sigma(k), f, u))}</td>"
                     f"{_status_cell(quality, (k,), rec.quality_reasons)}</tr>" for n, k, f, u in rows)
     box_keys = ("box_length_mm", "box_width_mm", "box_depth_mm")

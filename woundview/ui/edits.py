@@ -155,6 +155,20 @@ def _component(candidate: np.ndarray, u: int, v: int) -> np.ndarray:
     return lab == lab[v, u]
 
 
+
+def _check_tap(fn: str, mask: np.ndarray, rgb: np.ndarray, u: int, v: int, mode: str) -> tuple[int, int]:
+    """The checks every tap edit makes of its inputs; the mask's (height, width)."""
+    if mask.dtype != bool or mask.ndim != 2:
+        raise InputError(f"{fn}: expected a boolean H×W mask, got {mask.dtype} {mask.shape}")
+    if rgb.shape[:2] != mask.shape:
+        raise InputError(f"{fn}: image {rgb.shape[:2]} and mask {mask.shape} differ in size")
+    h, w = mask.shape
+    if not (0 <= u < w and 0 <= v < h):
+        raise InputError(f"{fn}: pixel ({u}, {v}) outside the {w}x{h} image")
+    if mode not in ("add", "remove"):
+        raise InputError(f"{fn}: mode must be 'add' or 'remove', got {mode!r}")
+    return h, w
+
 def grow_region(mask: np.ndarray, rgb: np.ndarray, u: int, v: int, mode: EditMode, *,
                 depth_m: np.ndarray | None = None, radius_px: int | None = None) -> RegionEdit:
     """Add or remove the region grown from a tap at pixel (u, v), stopping at the wound's colour and geometry
@@ -172,15 +186,7 @@ def grow_region(mask: np.ndarray, rgb: np.ndarray, u: int, v: int, mode: EditMod
     import cv2
 
     mask = np.asarray(mask)
-    if mask.dtype != bool or mask.ndim != 2:
-        raise InputError(f"grow_region: expected a boolean H×W mask, got {mask.dtype} {mask.shape}")
-    if rgb.shape[:2] != mask.shape:
-        raise InputError(f"grow_region: image {rgb.shape[:2]} and mask {mask.shape} differ in size")
-    h, w = mask.shape
-    if not (0 <= u < w and 0 <= v < h):
-        raise InputError(f"grow_region: pixel ({u}, {v}) outside the {w}x{h} image")
-    if mode not in ("add", "remove"):
-        raise InputError(f"grow_region: mode must be 'add' or 'remove', got {mode!r}")
+    h, w = _check_tap("grow_region", mask, rgb, u, v, mode)
     none = np.zeros_like(mask)
     if mode == "add" and mask[v, u]:
         return RegionEdit(mask.copy(), none, "that is already wound bed")
@@ -236,15 +242,7 @@ def edit_mask(mask: np.ndarray, rgb: np.ndarray, u: int, v: int, mode: EditMode,
     """
     import cv2
 
-    if mask.dtype != bool or mask.ndim != 2:
-        raise InputError(f"edit_mask: expected a boolean H×W mask, got {mask.dtype} {mask.shape}")
-    if rgb.shape[:2] != mask.shape:
-        raise InputError(f"edit_mask: image {rgb.shape[:2]} and mask {mask.shape} differ in size")
-    h, w = mask.shape
-    if not (0 <= u < w and 0 <= v < h):
-        raise InputError(f"edit_mask: pixel ({u}, {v}) outside the {w}x{h} image")
-    if mode not in ("add", "remove"):
-        raise InputError(f"edit_mask: mode must be 'add' or 'remove', got {mode!r}")
+    h, w = _check_tap("edit_mask", mask, rgb, u, v, mode)
     out = mask.copy()
     if mode == "remove":
         if not mask[v, u]:

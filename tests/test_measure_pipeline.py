@@ -52,19 +52,26 @@ class FakeReconstruction:
 
 
 def assert_ok_but_flat(quality: dict | object) -> None:
-    """The stand-in's wound is a flat disk on an exact plane (depth 0, fit residual 0.3 mm): its only
-    downgrade must be the depth's detection limit ("no measurable depth"), nothing else — and on the depths,
-    the volume and the box's thickness only: the outline's numbers stay ``ok``."""
+    """The stand-in's wound is a flat disk on an exact plane (depth 0, fit residual 0.3 mm): its downgrades must
+    be the depth's detection limit ("no measurable depth") on the depths, the volume and the box's thickness, and
+    at most the perimeter's own "its 2σ exceeds the tolerance" on the perimeter — the other outline numbers stay
+    ``ok``."""
     from woundview.measurement import DEPTH_KEYS
     from woundview.types import MEASUREMENT_KEYS
 
     q = quality if isinstance(quality, dict) else quality.to_dict()
-    assert q["reasons"] and all(r.startswith("no measurable depth") for r in q["reasons"]), q["reasons"]
+    depth = [r for r in q["reasons"] if r.startswith("no measurable depth")]
+    perimeter = [r for r in q["reasons"] if r.startswith("perimeter_mm: its 2σ")]
+    assert depth and len(perimeter) <= 1 and len(depth) + len(perimeter) == len(q["reasons"]), q["reasons"]
     assert q["status"] == "low_confidence"
     assert set(q["by_measure"]) == set(MEASUREMENT_KEYS)
     for k, v in q["by_measure"].items():
-        assert v == ({"status": "low_confidence", "reasons": q["reasons"]} if k in DEPTH_KEYS
-                     else {"status": "ok", "reasons": []}), (k, v)
+        if k in DEPTH_KEYS:
+            assert v == {"status": "low_confidence", "reasons": depth}, (k, v)
+        elif k == "perimeter_mm" and perimeter:
+            assert v == {"status": "low_confidence", "reasons": perimeter}, (k, v)
+        else:
+            assert v == {"status": "ok", "reasons": []}, (k, v)
 
 
 N_FRAMES = 8
@@ -201,7 +208,9 @@ def test_cli_measure(fake_recon, tmp_path):
     r = CliRunner().invoke(main, ["measure", str(capdir), "--out", str(tmp_path / "out2")])
     assert r.exit_code == 0, r.output
     lines = {ln.split(":", 1)[0].strip(): ln for ln in r.stdout.splitlines()}
-    assert "[" not in lines["area"] and "[" not in lines["perimeter"]
+    assert "[" not in lines["area"]
+    # the perimeter is ok, or low confidence by its own 2σ rule only (assert_ok_but_flat above)
+    assert "[" not in lines["perimeter"] or lines["perimeter"].endswith("[low confidence: perimeter_mm]")
     assert lines["L × W × D"].endswith("[low confidence: max_depth_mm]")
     assert lines["volume"].endswith("[low confidence: volume_mm3]")
     assert lines["box"].endswith("[low confidence: box_depth_mm]")

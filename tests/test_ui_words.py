@@ -228,3 +228,13 @@ def test_a_row_note_never_shows_a_programme_key():
          "held to (376.71)")
     assert reason_head(r) == "may be off by more than its tolerance"
     assert reason_head("no measurable depth: the deepest point (0.4 mm)") == "no measurable depth"
+
+
+def test_a_number_held_to_its_whole_2sigma_reads_in_words():
+    from woundview.ui.words import plain_reason
+
+    text = plain_reason("perimeter_mm: its 2σ (3.17) exceeds the tolerance it is held to (2.86)")
+    assert text.startswith("The perimeter may be off by more than its tolerance") and "_mm" not in text
+    text = plain_reason("max_depth_mm: its 2σ (0.62) exceeds the tolerance it is held to (0.50) (the skin's level "
+                        "over the wound or the floor's roughness)")
+    assert "maximum depth" in text.lower() and "_mm" not in text and "0.62" not in text

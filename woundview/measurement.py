@@ -65,10 +65,10 @@ STRICT_KEYS = ("area_mm2", "length_mm", "width_mm", "max_depth_mm")
 #: +0.4 mm (a bias left after box_points) and its σ would flag most boxes.
 TOLERANCE_RULE_KEYS = ("area_mm2", "perimeter_mm", "length_mm", "width_mm", "volume_mm3", "max_depth_mm")
 #: of these, the ones held to their whole 1σ (not only the model terms): the max depth, whose σ is the
-#: cap's level and the floor's roughness (max_depth_sigma).  Not the perimeter: on the tuning seeds it took
-#: the two 45 mm perimeters ok outside 3 % out, but it also lowered the pipeline tests' synthetic captures
-#: (2σ 3.2 against 2.9 mm) whose perimeter is right — open
-WHOLE_SIGMA_RULE_KEYS = ("max_depth_mm",)
+#: cap's level and the floor's roughness (max_depth_sigma).  And the perimeter: on the tuning seeds it took the
+#: two 45 mm perimeters ok outside 3 % out; a perimeter whose 2σ exceeds 3 % is not vouched for even where it
+#: happens to be right (the pipeline tests' synthetic disk: 2σ 3.2 against 2.9 mm)
+WHOLE_SIGMA_RULE_KEYS = ("max_depth_mm", "perimeter_mm")
 #: steep walls: every number but the perimeter (sd, 59 % steep: area −10 %, length −1.6 mm, box width
 #: +1.7 mm, max depth +0.9 mm, mean depth +12 % — out of target; its perimeter read +0.2 %)
 STEEP_WALL_KEYS = tuple(k for k in MEASUREMENT_KEYS if k != "perimeter_mm")

@@ -68,6 +68,10 @@ def plain_reason(reason: str) -> str:
     if m:
         name = _NUMBER_NAMES.get(m.group(1), m.group(1))
         return f"{name} may be off by more than its tolerance (steep walls, head direction)."
+    m = re.match(r"(\w+_mm\d?): its 2σ", low)
+    if m:
+        name = _NUMBER_NAMES.get(m.group(1), m.group(1))
+        return f"{name} may be off by more than its tolerance (its uncertainty is larger than the tolerance)."
     head = re.split(r":|;| \(", low, maxsplit=1)[0].strip() or low
     return head[:1].upper() + head[1:] + ("" if head.endswith(".") else ".")
 

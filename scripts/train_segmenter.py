@@ -255,12 +255,17 @@ class WoundUNet(nn.Module):
         for e in self.enc:
             x = e(x)
             skips.append(x)
-        x = skips.pop()
-        for d in self.dec:
-            sk = skips.pop()
-            x = F.interpolate(x, size=sk.shape[-2:], mode="bilinear", align_corners=False)
-            x = d(torch.cat([x, sk], 1))
-        return F.interpolate(self.head(x), size=size, mode="bilinear", align_corners=False)
+        return _decode(self.dec, self.head, skips, size)
+
+
+def _decode(dec, head, skips: list, size):
+    """The U-Net decoder both encoders share: from the deepest skip up, upsample, concatenate, convolve."""
+    x = skips.pop()
+    for d in dec:
+        sk = skips.pop()
+        x = F.interpolate(x, size=sk.shape[-2:], mode="bilinear", align_corners=False)
+        x = d(torch.cat([x, sk], 1))
+    return F.interpolate(head(x), size=size, mode="bilinear", align_corners=False)
 
 
 LITE0_TAPS = (0, 2, 4, 10, 15)  # last block at strides 1/2, 1/4, 1/8, 1/16, 1/32 (16, 24, 40, 112, 320 ch)
@@ -312,12 +317,7 @@ class LiteUNet(nn.Module):
             x = block(x, drop_connect_rate=rate * idx / n if rate else None)
             if idx in LITE0_TAPS:
                 skips.append(x)
-        x = skips.pop()
-        for d in self.dec:
-            sk = skips.pop()
-            x = F.interpolate(x, size=sk.shape[-2:], mode="bilinear", align_corners=False)
-            x = d(torch.cat([x, sk], 1))
-        return F.interpolate(self.head(x), size=size, mode="bilinear", align_corners=False)
+        return _decode(self.dec, self.head, skips, size)
 
 
 def freeze_early(net: nn.Module, blocks: int) -> None:

@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """False positives of ``segment`` on images with no wound (the issue's bad-input target).
 
-    python scripts/eval_false_positives.py [--model M.onnx] [--json out.json]
+    python scripts/eval_false_positives.py --family CACHE [--model M.onnx] [--json out.json]
 
 The images (every one wound-free):
 * ``fuseg-skin``: crops of FUSeg photographs at least 24 px away from the wound (dilated mask), from
@@ -108,7 +108,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--model", type=Path, default=None)
     ap.add_argument("--data", type=Path, default=ROOT.parent / "shared" / "data" / "fuseg-train")
-    ap.add_argument("--family", default="/work/famcache")
+    ap.add_argument("--family", type=Path, required=True,
+                    help="the family cache of `woundview bench family --cache DIR` (family-SEED-fN folders)")
     ap.add_argument("--phantom-seeds", type=int, nargs="*", default=[2000, 2002, 2003, 2005])
     ap.add_argument("--fuseg", type=int, default=30, help="tune-split photographs to crop from")
     ap.add_argument("--limit", type=float, default=0.01, help="mask fraction of the frame that counts as a wound")

@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """Choose a segmentation model's threshold and edge handling, and fit its edge σ, on tuning data only.
 
-    python scripts/tune_segmenter.py --model M.onnx --family /work/famcache --seeds 1000-1015 \\
+    python scripts/tune_segmenter.py --model M.onnx --family CACHE --seeds 1000-1015 \\
         --fuseg-tune 60 --thresholds 0.3,0.4,0.5,0.6,0.7 --dilate 0,1,2 --json out.json
 
 Every image is segmented once with ``segment``'s defaults (two passes, ``crop="auto"``); the
@@ -69,7 +69,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--model", type=Path, default=None)
     ap.add_argument("--data", type=Path, default=ROOT.parent / "shared" / "data" / "fuseg-train")
-    ap.add_argument("--family", default="/work/famcache")
+    ap.add_argument("--family", type=Path, required=True,
+                    help="the family cache of `woundview bench family --cache DIR` (family-SEED-fN folders)")
     ap.add_argument("--seeds", default=None, help="family seeds, e.g. 1000-1015 (tuning seeds only)")
     ap.add_argument("--frames", type=int, default=40)
     ap.add_argument("--every", type=int, default=8, help="every N-th frame of a member")

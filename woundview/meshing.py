@@ -364,7 +364,21 @@ def _blas_controller():
         from threadpoolctl import ThreadpoolController
     except ImportError:  # pragma: no cover
         return None
+    import scipy.linalg  # noqa: F401 — scipy's own OpenBLAS, loaded before the controller looks
+
     return ThreadpoolController()
+
+
+def one_blas_thread():
+    """BLAS (numpy's and scipy's OpenBLAS) on one thread inside; the previous limits are restored after.
+
+    ``measure`` and ``reconstruct`` run inside it: their matrices are small (the pose graph's 1800×18
+    Jacobian, the B-spline's banded systems, the measurement's fits), and on 2 cores OpenBLAS's second
+    thread only spins — measured on the 40-frame pis4 phantom, the pose graph 0.26 → 0.07 s CPU (loaded).
+    The numbers are those of ``OMP_NUM_THREADS=1`` (tests/test_measure_determinism.py checks 1 and 2 threads
+    give the same bits).
+    """
+    return _one_blas_thread()
 
 
 def _plane_frame(P: np.ndarray, camera_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

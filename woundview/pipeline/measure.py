@@ -465,6 +465,14 @@ def run_measure(capture: Capture, config: MeasureConfig | None = None, *,
     surroundings, not over the centred half of the frame — on the 40-frame pis4 phantom 46k points on 2 mm
     knots (the rim level active) instead of 146k on 3.8 mm knots (docs/reconstruction.md, "Speed").
     """
+    from ..meshing import one_blas_thread
+
+    with one_blas_thread():
+        return _run_measure(capture, config, masks=masks, progress=progress, segmenter=segmenter, partial=partial)
+
+
+def _run_measure(capture: Capture, config: MeasureConfig | None, *, masks, progress, segmenter,
+                 partial) -> MeasureResult:
     from .reconstruct import run_reconstruction
 
     cfg = config or MeasureConfig()

@@ -240,7 +240,16 @@ def run_reconstruction(capture: Capture, config: ReconstructConfig | None = None
     can be made (too few keyframes kept, no depth in the wound region);
     keyframes that fail registration are dropped with a reason and a warning.
     ``on_keyframes(frame indices, the reference first)`` is called once the keyframes are chosen.
+    BLAS runs on one thread meanwhile (:func:`woundview.meshing.one_blas_thread`).
     """
+    from ..meshing import one_blas_thread
+
+    with one_blas_thread():
+        return _run_reconstruction(capture, config, masks=masks, progress=progress, on_keyframes=on_keyframes)
+
+
+def _run_reconstruction(capture: Capture, config: ReconstructConfig | None, *, masks, progress,
+                        on_keyframes) -> Reconstruction:
     cfg = config or ReconstructConfig()
     if not isinstance(capture, Capture):
         raise InputError(f"run_reconstruction: expected a Capture, got {type(capture).__name__}")

@@ -154,7 +154,11 @@ class OdometryOptions:
         1–1.5 mm off, the refined poses are identical (0.015–0.04 mm bed displacement), and it costs
         about a quarter of the CPU time (0.9 s vs 4.0 s for 39 steps + 3 refinements).
     track_iterations: iterations per pyramid level (coarse to fine order as Open3D lists them: finest first).
-    track_max_pairs: at most this many tracking steps; more frames than that are tracked with a stride.
+    track_max_pairs: at most this many tracking steps; more frames than that are tracked with a stride
+        (20: a 40-frame sweep is tracked on every second frame, steps of 6–18°; tracking only has to land in
+        the refinement's basin.  On the family's 46 members 1000–1015 and 2000–2029 with (10, 5) polish
+        iterations against 40 and (20, 10): worst kept keyframe 0.070 vs 0.062 mm median, 0.218 vs 0.215 mm
+        max, 4 of 4 kept on all, registration 2.24 vs 3.22 s CPU (docs/reconstruction.md, "Speed")).
     refine_scale, refine_iterations: the keyframe-to-reference refinement (full resolution by default;
         (20, 10, 5) iterations stop short on open3d-rgbd — frame 4 4.4 mm off its reference pose against
         1.6 mm with (30, 20, 10) — from a quarter-resolution track).
@@ -172,7 +176,8 @@ class OdometryOptions:
         a pair that moved far is trusted only when other pairs confirm it (``max_bridge_shift``).
     refine_scale, refine_iterations: the first, wide-loss pass of a pair refined from tracking.
     polish_iterations, polish_depth_outlier_trunc_m, polish_depth_huber_delta_m: the second, tight-loss pass
-        at full resolution (from tracking); polish_graph_iterations: the tight pass alone, for a pair
+        at full resolution (from tracking: (10, 5), measured with ``track_max_pairs`` above);
+        polish_graph_iterations: the tight pass alone, for a pair
         predicted by the graph (already within a fraction of a millimetre).  On heel, 6 pairs 36–65° apart,
         max bed displacement 0.02–0.41 mm with the wide loss alone, 0.02–0.16 mm with (20, 10) tight,
         0.04–0.18 mm with (10, 5) tight; on pis3 a 23° pair from a 5 mm-off track was 0.51 mm off after
@@ -195,7 +200,7 @@ class OdometryOptions:
 
     track_scale: float = 0.25
     track_iterations: tuple[int, ...] = (20, 10, 5)
-    track_max_pairs: int = 40
+    track_max_pairs: int = 20
     refine_scale: float = 0.5
     refine_iterations: tuple[int, ...] = (30, 20, 10)
     depth_max_m: float = 3.0
@@ -209,7 +214,7 @@ class OdometryOptions:
     min_refine_fitness: float = 0.2
     max_refine_shift: float = 0.08
     max_refine_rotation_deg: float = 8.0
-    polish_iterations: tuple[int, ...] = (20, 10)
+    polish_iterations: tuple[int, ...] = (10, 5)
     polish_graph_iterations: tuple[int, ...] = (10, 5)
     polish_depth_outlier_trunc_m: float = 0.02
     polish_depth_huber_delta_m: float = 0.005

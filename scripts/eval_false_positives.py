@@ -84,7 +84,7 @@ def real_crops(args, rng: np.random.Generator) -> list[tuple[str, str, np.ndarra
 
     out = []
     held = set((ROOT / "scripts" / "segmenter_val_split.txt").read_text().split())
-    ids = sorted(p.stem for p in (args.data / "images").glob("*.jpg") if p.stem not in held)[::7][: args.fuseg]
+    ids = sorted(p.stem for p in (args.data / "images").glob("*.jpg") if p.stem not in held)[args.offset::7][: args.fuseg]
     for i in ids:
         img = read_rgb_image(args.data / "images" / f"{i}.jpg")
         m = cv2.imread(str(args.data / "labels" / f"{i}.png"), cv2.IMREAD_GRAYSCALE) > 127
@@ -112,11 +112,16 @@ def main() -> None:
                     help="the family cache of `woundview bench family --cache DIR` (family-SEED-fN folders)")
     ap.add_argument("--phantom-seeds", type=int, nargs="*", default=[2000, 2002, 2003, 2005])
     ap.add_argument("--fuseg", type=int, default=30, help="tune-split photographs to crop from")
+    ap.add_argument("--offset", type=int, default=0,
+                    help="which training photographs: every 7th non-held-out id from this one (0: the tune split; "
+                         "another offset gives a disjoint set of training photographs)")
+    ap.add_argument("--seed", type=int, default=7, help="random seed of the synthetic images and the crops")
+    ap.add_argument("--no-reject", action="store_true", help="segment without the evidence test on the predicted regions (Segmenter(reject=None))")
     ap.add_argument("--limit", type=float, default=0.01, help="mask fraction of the frame that counts as a wound")
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args()
-    rng = np.random.default_rng(7)
-    seg = Segmenter(args.model)
+    rng = np.random.default_rng(args.seed)
+    seg = Segmenter(args.model, reject=None) if args.no_reject else Segmenter(args.model)
     imgs = synthetic(rng) + real_crops(args, rng)
     rows = []
     for kind, name, rgb in imgs:

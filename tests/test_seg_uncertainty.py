@@ -34,17 +34,38 @@ def test_no_probability_or_no_wound_gives_no_term():
 
 
 def test_outline_sigma_is_a_uniform_offset_of_a_circle():
-    # a circle of radius 10 mm whose edge band is 10 % of its radius: δ = (scale·0.1 + floor)·10 mm
+    # a circle of radius 10 mm seen 40 px wide in radius, band 3 px: the edge's 1σ is
+    # scale·√((2·3)² + 1)/√12 px, i.e. that / 40 px · 10 mm
     R = 10.0
     vals = {"area_mm2": math.pi * R ** 2, "perimeter_mm": 2 * math.pi * R, "mean_depth_mm": 2.0}
-    s = su.outline_sigma(vals, {"relative_band": 0.1})
-    d = (su.EDGE_SIGMA_SCALE * 0.1 + su.EDGE_SIGMA_FLOOR) * R
+    s = su.outline_sigma(vals, {"band_px": 3.0, "radius_px": 40.0})
+    d = su.EDGE_RAMP_SCALE * math.sqrt(37.0) / math.sqrt(12.0) / 40.0 * R
     # area of a circle grown by δ: d(πR²) = 2πR·δ; perimeter 2π·δ; diameters 2δ; volume P·δ·mean depth
     assert s["area_mm2"] == pytest.approx(2 * math.pi * R * d)
     assert s["perimeter_mm"] == pytest.approx(2 * math.pi * d)
     assert s["length_mm"] == pytest.approx(2 * d) and s["box_width_mm"] == pytest.approx(2 * d)
     assert s["volume_mm3"] == pytest.approx(2 * math.pi * R * d * 2.0)
     assert "max_depth_mm" not in s  # the deepest point lies inside the bed
+
+
+def test_edge_sigma_of_a_logistic_disc_is_its_ramp():
+    # p = σ((R − r)/s) on a disc: the band is 2·s·ln 3 wide, the ramp twice that; a true edge uniform in
+    # the ramp (and the pixel grid's 1/√12) gives the 1σ offset; the area's σ carries it to mm² through the
+    # perimeter, checked against a disc grown by that offset (to first order: 2πR·δ)
+    R_px, s_ = 40.0, 2.0
+    e = su.edge_statistics(*_disk(R=R_px, s=s_), threshold=0.5)
+    ramp = 2 * (2 * s_ * math.log(3))
+    want_px = su.EDGE_RAMP_SCALE * math.sqrt(ramp ** 2 + 1) / math.sqrt(12)
+    assert su.edge_offset_px(e) == pytest.approx(want_px, rel=0.06)
+    mm_per_px = 0.25
+    Rm = R_px * mm_per_px
+    vals = {"area_mm2": math.pi * Rm ** 2, "perimeter_mm": 2 * math.pi * Rm}
+    sig = su.outline_sigma(vals, e)
+    grown = 2 * math.pi * Rm * want_px * mm_per_px
+    assert sig["area_mm2"] == pytest.approx(grown, rel=0.08)
+    # a sharp edge: only the pixel grid's share is left
+    sharp = su.edge_statistics(*_disk(R=R_px, s=0.05), threshold=0.5)
+    assert su.edge_offset_px(sharp) == pytest.approx(su.EDGE_RAMP_SCALE / math.sqrt(12), rel=0.35)
 
 
 def test_median_edge_picks_the_median_keyframe():

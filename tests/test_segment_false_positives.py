@@ -68,3 +68,44 @@ def test_phantom_skin_away_from_the_wound(seg, phantom_factory):
     assert r.area_px / r.mask.size <= FP_FRACTION
     whole = seg.segment(f.color).mask
     assert 2 * (whole & gt).sum() / (whole.sum() + gt.sum()) > 0.8
+
+
+def test_evidence_test_drops_a_confident_looking_noise_region(seg):
+    """Uniform colour noise on which the bare model marks a "wound" of several % of the frame (the mirrored
+    pass disagrees on it); the default evidence test drops it, and says why."""
+    rng = np.random.default_rng(9)
+    rng.integers(0, 256, (480, 640, 3), dtype=np.uint8)
+    rgb = rng.integers(0, 256, (480, 640, 3), dtype=np.uint8)  # the second draw: 6.8 % of the frame bare
+    bare = Segmenter(reject=None).segment(rgb)
+    assert bare.area_px / bare.mask.size > FP_FRACTION  # the model alone: a false wound
+    r = seg.segment(rgb)
+    assert r.area_px / r.mask.size <= FP_FRACTION
+    assert r.rejected and all(e["both_probability"] < 0.85 or e["contrast"] < 4.0 for e in r.rejected)
+
+
+def test_region_evidence_of_a_painted_disc():
+    """A flat red disc on flat skin with a known probability map: the ring/inside colours give the analytic
+    ΔE, the core probability is that of both passes (p − |Δp|/2), and the rule keeps or drops it."""
+    import cv2
+
+    from woundview.segmentation import RejectRule, _components, region_evidence
+
+    H, W = 200, 240
+    yy, xx = np.mgrid[:H, :W]
+    disc = np.hypot(xx - 120, yy - 100) < 30
+    skin, wound = np.array([200, 150, 120], np.uint8), np.array([170, 40, 50], np.uint8)
+    rgb = np.where(disc[..., None], wound, skin).astype(np.uint8)
+    p = np.where(disc, 0.9, 0.05).astype(np.float32)
+    diff = np.where(disc, 0.2, 0.0).astype(np.float32)
+    labels, comps = _components(disc)
+    (e,) = region_evidence(rgb, labels, comps, p, diff)
+    lab = cv2.cvtColor((np.stack([wound, skin])[None] / 255.0).astype(np.float32), cv2.COLOR_RGB2LAB)[0]
+    assert e["contrast"] == pytest.approx(float(np.linalg.norm(lab[0] - lab[1])), abs=0.05)
+    assert e["contrast"] > 30
+    assert e["both_probability"] == pytest.approx(0.9 - 0.1, abs=1e-4)
+    assert e["mean_probability"] == pytest.approx(0.9, abs=1e-4)
+    assert e["area_fraction"] == pytest.approx(disc.sum() / disc.size, abs=1e-6)
+    assert RejectRule(0.75, 4.0).passes(e) and not RejectRule(0.85, 4.0).passes(e)
+    # the same disc painted in the skin's colour: no contrast, dropped whatever the model says
+    (e2,) = region_evidence(np.broadcast_to(skin, rgb.shape).copy(), labels, comps, p, diff)
+    assert e2["contrast"] == pytest.approx(0.0, abs=1e-3) and not RejectRule(0.0, 4.0).passes(e2)

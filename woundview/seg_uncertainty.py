@@ -3,17 +3,22 @@
 A model mask's edge lies where the wound probability crosses the model's threshold; where the
 probability ramps slowly across the edge (a blurred, sloughy or dark rim), the edge could as well
 lie a few pixels further in or out.  :func:`edge_statistics` reads that from one mask and its
-probability map: the mean width (pixels) of the band around the edge where the probability lies
-between ``EDGE_LOW`` and ``EDGE_HIGH`` (band pixels near the wound / the mask's perimeter), as a
-fraction of the wound's equivalent radius (so that it carries from pixels to metres without a camera
-model).  :func:`outline_sigma` turns it into a 1σ mean offset of the whole outline,
+probability map: the mean width ``w`` (pixels) of the band around the edge where the probability lies
+between ``EDGE_LOW`` and ``EDGE_HIGH`` (band pixels near the wound / the mask's perimeter).
 
-    δ = EDGE_SIGMA_SCALE · band width + EDGE_SIGMA_FLOOR  (relative to the equivalent radius),
+:func:`outline_sigma` turns it into a 1σ mean offset of the whole outline.  For a linear ramp the
+band 0.25 < p < 0.75 is half of the ramp from 0 to 1, so the ramp spans 2w; the true edge lies
+anywhere in it (a uniform distribution: σ = 2w/√12), and the mask is cut on a pixel grid (σ = 1/√12
+pixel), so
 
-and propagates a uniform offset of the outline (all of it moves together: the same model on
-similar views errs the same way) into each number: area P·δ, perimeter 2π·δ, length, width and
-the box's length and width 2·δ, volume P·δ·mean depth.  The constants were fitted on the phantom
-family's tuning seeds (docs/segmentation.md); the report seeds are scored with them unchanged.
+    σ_edge = EDGE_RAMP_SCALE · √((2w)² + 1²) / √12  pixels,
+
+carried to millimetres by the wound's equivalent radius (σ_edge / R_px · R_mm: no camera model
+needed).  ``EDGE_RAMP_SCALE`` is 1 for a model whose ramp is centred on the true edge; the value
+used was fitted on the phantom family's tuning seeds (docs/segmentation.md, "Session 5"): how much
+further than its own ramp the model's edge strays.  A uniform offset δ of the whole outline (all of it
+moves together: the same model on similar views errs the same way) gives area P·δ, perimeter 2π·δ
+(any simple closed outline), length, width and the box's length and width 2·δ, volume P·δ·mean depth.
 """
 
 from __future__ import annotations
@@ -22,14 +27,13 @@ import math
 
 import numpy as np
 
-__all__ = ["edge_statistics", "median_edge", "outline_sigma", "EDGE_SIGMA_SCALE", "EDGE_SIGMA_FLOOR"]
+__all__ = ["edge_statistics", "median_edge", "outline_sigma", "edge_offset_px", "EDGE_RAMP_SCALE"]
 
 #: the band of probabilities around the threshold counted as "unsure"
 EDGE_LOW = 0.25
 EDGE_HIGH = 0.75
-#: δ (relative to the equivalent radius) per unit relative band width, and its floor (see docs/segmentation.md)
-EDGE_SIGMA_SCALE = 0.2
-EDGE_SIGMA_FLOOR = 0.0075
+#: the model's edge error in units of its own ramp's uniform σ (fitted on the tuning seeds, docs/segmentation.md)
+EDGE_RAMP_SCALE = 1.5
 
 
 def edge_statistics(mask: np.ndarray, probability: np.ndarray | None, *, threshold: float | None = None) -> dict | None:
@@ -69,16 +73,23 @@ def median_edge(stats: dict) -> dict | None:
     return vals[len(vals) // 2]
 
 
+def edge_offset_px(edge: dict) -> float:
+    """1σ of the outline's mean offset (pixels) from one keyframe's :func:`edge_statistics` (see the module)."""
+    w = max(float(edge["band_px"]), 0.0)
+    return EDGE_RAMP_SCALE * math.sqrt((2.0 * w) ** 2 + 1.0) / math.sqrt(12.0)
+
+
 def outline_sigma(values_mm: dict, edge: dict | None) -> dict[str, float]:
     """1σ terms (mm, mm², mm³) of the outline numbers from the model's edge band (see the module)."""
     if not edge:
         return {}
     A = max(float(values_mm.get("area_mm2") or 0.0), 0.0)
     P = float(values_mm.get("perimeter_mm") or 0.0)
-    if A <= 0 or not math.isfinite(A):
+    r_px = float(edge.get("radius_px") or 0.0)
+    if A <= 0 or not math.isfinite(A) or r_px <= 0:
         return {}
     R = math.sqrt(A / math.pi)
-    d = (EDGE_SIGMA_SCALE * float(edge["relative_band"]) + EDGE_SIGMA_FLOOR) * R  # mm
+    d = edge_offset_px(edge) / r_px * R  # mm
     out = {"area_mm2": P * d, "perimeter_mm": 2 * math.pi * d, "length_mm": 2 * d, "width_mm": 2 * d,
            "box_length_mm": 2 * d, "box_width_mm": 2 * d}
     md = values_mm.get("mean_depth_mm")

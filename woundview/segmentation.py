@@ -47,6 +47,9 @@ __all__ = [
     "SegmentationResult",
     "Segmenter",
     "CleanRule",
+    "RejectRule",
+    "DEFAULT_REJECT",
+    "region_evidence",
     "clean_mask",
     "fill_holes",
     "default_model_path",
@@ -286,6 +289,81 @@ def clean_mask(mask: np.ndarray, rule: CleanRule = CleanRule()) -> tuple[np.ndar
     return out, kept
 
 
+# ----------------------------------------------------------------------------- evidence of a wound
+
+@dataclass(frozen=True)
+class RejectRule:
+    """The evidence a predicted region needs to be kept as a wound (see :func:`region_evidence`).
+
+    A region is dropped when the probability that the model *and* its mirrored pass give its core is
+    below ``min_both_probability`` (a wound looks like a wound either way round; noise, texture and
+    inflamed skin are called wound by one pass, or only half-heartedly), or when it hardly differs in
+    colour from the skin around it (CIELAB ΔE of the medians below ``min_contrast``: a wound bed is
+    red, yellow or black on skin).  Chosen on FUSeg training images and synthetic negatives
+    (docs/segmentation.md, "Session 5").  ``RejectRule(0, 0)`` keeps everything.
+    """
+
+    min_both_probability: float = 0.0
+    min_contrast: float = 0.0
+
+    def passes(self, ev: dict) -> bool:
+        if ev.get("both_probability") is not None and ev["both_probability"] < self.min_both_probability:
+            return False
+        if ev.get("contrast") is not None and ev["contrast"] < self.min_contrast:
+            return False
+        return True
+
+
+def region_evidence(rgb: np.ndarray, labels: np.ndarray, comps: list[Component], probability: np.ndarray,
+                    disagreement: np.ndarray | None) -> list[dict]:
+    """Per component (``labels`` == k + 1 for ``comps[k]``): how much it looks like a wound.
+
+    ``area_fraction`` of the image; ``mean_probability`` and ``peak_probability`` (95th percentile) of the
+    model inside it; ``mirror_disagreement`` the mean |p − p_mirrored| inside it (None without a mirrored
+    pass); ``both_probability`` the mean of min(p, p_mirrored) over its core (≥ 2 px inside the edge; without a
+    mirrored pass the mean of p there); ``contrast`` the CIELAB ΔE (1976) between the median colour (per RGB channel) inside and that of
+    a ring around it (width half the equivalent radius, at least 3 px; other regions excluded).
+    """
+    import cv2
+
+    H, W = labels.shape
+    out = []
+    for k, c in enumerate(comps):
+        r = max(3, int(round(0.5 * math.sqrt(c.area_px / math.pi))))
+        x0, y0 = max(0, c.bbox[0] - r - 1), max(0, c.bbox[1] - r - 1)
+        x1, y1 = min(W, c.bbox[2] + r + 1), min(H, c.bbox[3] + r + 1)
+        lab_c = labels[y0:y1, x0:x1]
+        inside = lab_c == k + 1
+        p = probability[y0:y1, x0:x1][inside]
+        # within r of the region (a distance transform: a large elliptic dilation costs 10 ms at 640×480)
+        ring = (cv2.distanceTransform((~inside).astype(np.uint8), cv2.DIST_L2, 3) <= r) & (lab_c == 0)
+        contrast = None
+        if ring.sum() >= 8:
+            crop_rgb = rgb[y0:y1, x0:x1]
+            # the two median colours (per channel), converted: a float conversion of two pixels, not of the crop
+            med = np.stack([np.median(crop_rgb[inside], axis=0), np.median(crop_rgb[ring], axis=0)])
+            lab = cv2.cvtColor((med[None] / 255.0).astype(np.float32), cv2.COLOR_RGB2LAB)[0]
+            contrast = float(np.linalg.norm(lab[0] - lab[1]))
+        # the region's core (≥ 2 px inside its edge, or its inner half where it is thinner): free of the
+        # edge's probability ramp, which would make a small wound look unsure
+        dist = cv2.distanceTransform(np.pad(inside, 1).astype(np.uint8), cv2.DIST_L2, 3)[1:-1, 1:-1]
+        core = dist >= min(2.0, 0.5 * float(dist.max()))
+        p_core = probability[y0:y1, x0:x1][core]
+        dis = None
+        if disagreement is not None:
+            d_c = disagreement[y0:y1, x0:x1]
+            dis = float(d_c[inside].mean())
+            p_core = p_core - 0.5 * d_c[core]  # min(p1, p2) = their mean − |p1 − p2| / 2
+        both = float(p_core.mean())
+        out.append({"area_fraction": round(c.area_px / (H * W), 6), "mean_probability": round(float(p.mean()), 4),
+                    "peak_probability": round(float(np.percentile(p, 95)), 4),
+                    "mirror_disagreement": None if dis is None else round(dis, 4),
+                    "both_probability": round(both, 4),
+                    "contrast": None if contrast is None else round(contrast, 2),
+                    "centroid": [round(c.centroid[0], 1), round(c.centroid[1], 1)]})
+    return out
+
+
 # ----------------------------------------------------------------------------- results
 
 @dataclass
@@ -306,6 +384,9 @@ class SegmentationResult:
     passes: int = 1
     model: str = ""
     crops: list[tuple[int, int, int, int]] = field(default_factory=list)
+    #: :func:`region_evidence` of the kept components (and of those the evidence test dropped)
+    evidence: list[dict] = field(default_factory=list)
+    rejected: list[dict] = field(default_factory=list)
 
     @property
     def empty(self) -> bool:
@@ -374,7 +455,8 @@ class Segmenter:
     def __init__(self, model_path: str | Path | None = None, *, spec: ModelSpec | None = None,
                  providers: Sequence[str] | None = None, clean: CleanRule = CleanRule(),
                  crop_zoom: float = 1.5, crop_margin: float = 2.0, max_crops: int = 3,
-                 flip: bool | None = None, detect_threshold: float | None = None) -> None:
+                 flip: bool | None = None, detect_threshold: float | None = None,
+                 reject: RejectRule | None | Literal["default"] = "default") -> None:
         self.path = Path(model_path) if model_path is not None else default_model_path()
         if not self.path.is_file():
             hint = "" if model_path is not None else " (the shipped model is missing from this installation)"
@@ -391,6 +473,7 @@ class Segmenter:
         self.detect_threshold = None if det is None else float(det)
         if self.detect_threshold is not None and not 0.0 < self.detect_threshold <= 1.0:
             raise SegmentationError(f"detect_threshold must be in (0, 1], got {self.detect_threshold}")
+        self.reject = DEFAULT_REJECT if isinstance(reject, str) and reject == "default" else reject
         self._check_model()
 
     def __repr__(self) -> str:
@@ -475,13 +558,24 @@ class Segmenter:
         No cleaning.  Logits and probabilities are upsampled bilinearly
         (pixel centres aligned, OpenCV/``align_corners=False``), masks nearest.
         """
+        raw, prob, _ = self._predict(rgb)
+        return raw, prob
+
+    def _predict(self, rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+        """:meth:`predict` plus the mirror passes' disagreement |p − p_mirrored| (None without ``flip``)."""
         import cv2
 
         s = self.spec
         H, W = rgb.shape[:2]
         m = self._output_map(self._run(rgb), self.path)
+        diff = None
         if self.flip and s.output != "mask":
-            m = 0.5 * (m + self._output_map(self._run(np.ascontiguousarray(rgb[:, ::-1])), self.path)[..., ::-1])
+            m2 = self._output_map(self._run(np.ascontiguousarray(rgb[:, ::-1])), self.path)[..., ::-1]
+            if s.output == "probability":
+                diff = np.abs(m - m2)
+                if diff.shape != (H, W):
+                    diff = cv2.resize(np.ascontiguousarray(diff), (W, H), interpolation=cv2.INTER_LINEAR)
+            m = 0.5 * (m + m2)
         if s.output == "logits":
             chw = m
             if chw.shape[1:] != (H, W):
@@ -489,17 +583,17 @@ class Segmenter:
                 chw = hwc.reshape(H, W, -1).transpose(2, 0, 1)
             if chw.shape[0] == 1:  # one binary logit
                 prob = 1.0 / (1.0 + np.exp(-chw[0]))
-                return prob > 0.5, prob.astype(np.float32)
+                return prob > 0.5, prob.astype(np.float32), None
             e = np.exp(chw - chw.max(axis=0, keepdims=True))
             prob = (e[s.wound_class] / e.sum(axis=0)).astype(np.float32)
-            return chw.argmax(axis=0) == s.wound_class, prob
+            return chw.argmax(axis=0) == s.wound_class, prob, None
         if s.output == "probability":
             prob = m if m.shape == (H, W) else cv2.resize(m, (W, H), interpolation=cv2.INTER_LINEAR)
-            return prob > s.threshold, prob.astype(np.float32)
+            return prob > s.threshold, prob.astype(np.float32), None if diff is None else diff.astype(np.float32)
         lab = m
         if lab.shape != (H, W):
             lab = cv2.resize(lab.astype(np.float32), (W, H), interpolation=cv2.INTER_NEAREST)
-        return np.rint(lab).astype(np.int64) == s.wound_class, None
+        return np.rint(lab).astype(np.int64) == s.wound_class, None, None
 
     # -- the public call -----------------------------------------------------
 
@@ -513,35 +607,62 @@ class Segmenter:
         crop = parse_crop(crop)
         if isinstance(crop, tuple):
             return self._segment_at_point(rgb, crop, name)
-        raw, prob = self.predict(rgb)
+        result, diff = self._segment_passes(rgb, crop)
+        if self.reject is not None:
+            self._apply_reject(rgb, result, diff)
+        return result
+
+    def _segment_passes(self, rgb: np.ndarray, crop: str) -> tuple[SegmentationResult, np.ndarray | None]:
+        """The one or two passes of :meth:`segment` (no evidence test) → (result, mirror disagreement map)."""
+        raw, prob, diff = self._predict(rgb)
         mask, comps = clean_mask(raw, self.clean)
         result = SegmentationResult(mask, prob, comps, None, 1, self.spec.name)
         if crop == "none":
-            return result
+            return result, diff
         candidates = comps
         if self.detect_threshold is not None and prob is not None and self.spec.output != "mask":
             candidates = clean_mask(prob > self.detect_threshold, self.clean)[1]
         if not candidates:
-            return result
+            return result, diff
         boxes = self._crop_boxes(rgb.shape[:2], candidates)
         if not boxes:
-            return result
+            return result, diff
         # paste back: inside the crops the second (finer) pass replaces the first (OR where crops
         # overlap); outside them the first pass stands
         covered = np.zeros(mask.shape, bool)
         fine = np.zeros(mask.shape, bool)
         fine_p = np.zeros(mask.shape, np.float32) if prob is not None else None
+        fine_d = np.zeros(mask.shape, np.float32) if diff is not None else None
         for x0, y0, x1, y1 in boxes:
-            raw2, prob2 = self.predict(np.ascontiguousarray(rgb[y0:y1, x0:x1]))
+            raw2, prob2, diff2 = self._predict(np.ascontiguousarray(rgb[y0:y1, x0:x1]))
             covered[y0:y1, x0:x1] = True
             fine[y0:y1, x0:x1] |= raw2
             if fine_p is not None and prob2 is not None:
                 np.maximum(fine_p[y0:y1, x0:x1], prob2, out=fine_p[y0:y1, x0:x1])
+            if fine_d is not None and diff2 is not None:
+                np.maximum(fine_d[y0:y1, x0:x1], diff2, out=fine_d[y0:y1, x0:x1])
         raw_all = np.where(covered, fine, mask)
         if fine_p is not None:
             prob = np.where(covered, fine_p, prob).astype(np.float32)
+        if fine_d is not None:
+            diff = np.where(covered, fine_d, diff).astype(np.float32)
         mask2, comps2 = clean_mask(raw_all, self.clean)
-        return SegmentationResult(mask2, prob, comps2, boxes[0], 1 + len(boxes), self.spec.name, boxes)
+        return SegmentationResult(mask2, prob, comps2, boxes[0], 1 + len(boxes), self.spec.name, boxes), diff
+
+    def _apply_reject(self, rgb: np.ndarray, result: SegmentationResult, diff: np.ndarray | None) -> None:
+        """Drop (in place) the components of ``result`` whose evidence fails :attr:`reject`."""
+        if not result.components or result.probability is None:
+            return
+        labels, comps = _components(result.mask)
+        ev = region_evidence(rgb, labels, comps, result.probability, diff)
+        keep = [i for i, e in enumerate(ev) if self.reject.passes(e)]
+        result.evidence = [ev[i] for i in keep]
+        result.rejected = [ev[i] for i in range(len(ev)) if i not in keep]
+        if not result.rejected:
+            return
+        result.mask = np.isin(labels, np.array(keep, dtype=labels.dtype) + 1) if keep else np.zeros_like(result.mask)
+        result.components = sorted((comps[i] for i in keep), key=lambda c: -c.area_px)
+        log.debug("rejected %d region(s) without the evidence of a wound: %s", len(result.rejected), result.rejected)
 
     def _crop_boxes(self, shape: tuple[int, int], comps: list[Component]) -> list[tuple[int, int, int, int]]:
         """Second-pass crops: one around all kept wounds where that is small in the frame, else one
@@ -615,6 +736,10 @@ class Segmenter:
         _, comps = _components(mask)
         box = (bx, by, bx + cw, by + ch)
         return SegmentationResult(mask, prob, comps, box, passes, self.spec.name, [box])
+
+
+#: the evidence test :class:`Segmenter` applies by default (chosen in docs/segmentation.md, "Session 5")
+DEFAULT_REJECT = RejectRule(min_both_probability=0.85, min_contrast=4.0)
 
 
 def _union_box(comps: list[Component]) -> tuple[int, int, int, int]:

@@ -58,6 +58,8 @@ def main() -> None:
     ap.add_argument("--training-sample", type=int, default=None, metavar="N",
                     help="score N *training* images (every 7th id not held out) instead of the held-out split: "
                          "for choosing post-processing settings without looking at the held-out images")
+    ap.add_argument("--no-reject", action="store_true",
+                    help="segment without the evidence test on the predicted regions (Segmenter(reject=None))")
     ap.add_argument("--json", action="store_true", help="print the figures as JSON")
     args = ap.parse_args()
     cv2.setNumThreads(2)
@@ -68,7 +70,7 @@ def main() -> None:
         every = sorted(p.stem for p in (args.data / "images").glob("*.jpg") if p.stem not in held)
         ids = every[::7][: args.training_sample]
     seg = Segmenter(args.model, flip=None if args.flip is None else args.flip == "on",
-                    detect_threshold=args.detect_threshold)
+                    detect_threshold=args.detect_threshold, **({"reject": None} if args.no_reject else {}))
     if args.threshold is not None:
         import dataclasses
 

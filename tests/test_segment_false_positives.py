@@ -109,3 +109,25 @@ def test_region_evidence_of_a_painted_disc():
     # the same disc painted in the skin's colour: no contrast, dropped whatever the model says
     (e2,) = region_evidence(np.broadcast_to(skin, rgb.shape).copy(), labels, comps, p, diff)
     assert e2["contrast"] == pytest.approx(0.0, abs=1e-3) and not RejectRule(0.0, 4.0).passes(e2)
+
+
+def test_cli_keep_unsure_keeps_what_the_evidence_test_drops(tmp_path):
+    import cv2
+    import json
+
+    from click.testing import CliRunner
+
+    from woundview.cli import main
+
+    rng = np.random.default_rng(9)
+    rng.integers(0, 256, (480, 640, 3), dtype=np.uint8)
+    rgb = rng.integers(0, 256, (480, 640, 3), dtype=np.uint8)
+    img = tmp_path / "noise.png"
+    cv2.imwrite(str(img), rgb[..., ::-1])
+    out = {}
+    for flag in ([], ["--keep-unsure"]):
+        r = CliRunner().invoke(main, ["segment", str(img), "--out", str(tmp_path / f"out{len(flag)}"), "--json", *flag])
+        assert r.exit_code == 0, r.output
+        out[bool(flag)] = json.loads(r.output)["images"][0]
+    assert out[False]["wound_fraction"] <= FP_FRACTION and out[False]["rejected_regions"] >= 1
+    assert out[True]["wound_fraction"] > FP_FRACTION and out[True]["rejected_regions"] == 0

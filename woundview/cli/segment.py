@@ -41,9 +41,12 @@ def _parse_frames(value: str | None) -> list[int] | None:
               help="auto: a second, full-resolution pass where the wound is small in the frame; "
                    "none: one pass on the whole image; X,Y: around that pixel, keeping the wound there.")
 @click.option("--frames", default=None, help="Captures only: comma-separated frame indices (default: all).")
+@click.option("--keep-unsure", is_flag=True,
+              help="Keep predicted regions that fail the evidence test (both mirrored passes sure of the region's "
+                   "core, colour contrast to the skin around it); by default they are dropped as not a wound.")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON on stdout.")
 def segment(input_path: str, out_dir: str, model_path: str | None, crop: str, frames: str | None,
-            as_json: bool) -> None:
+            keep_unsure: bool, as_json: bool) -> None:
     """Segment the wound bed in images: one 8-bit mask PNG per image into --out.
 
     INPUT is an image file (png/jpg), a folder of images, or a capture (a capture
@@ -56,19 +59,19 @@ def segment(input_path: str, out_dir: str, model_path: str | None, crop: str, fr
     is_capture = (src.is_dir() and (src / "color").is_dir()) or src.suffix.lower() in RECORDING_SUFFIXES
     if frames is not None and not is_capture:
         raise click.UsageError("--frames applies to captures only")
-    _segment(src, is_capture, Path(out_dir), model_path, crop, frames, as_json)
+    _segment(src, is_capture, Path(out_dir), model_path, crop, frames, as_json, keep_unsure)
 
 
 @user_errors
 def _segment(src: Path, is_capture: bool, out: Path, model_path: str | None, crop: str, frames: str | None,
-             as_json: bool) -> None:
+             as_json: bool, keep_unsure: bool = False) -> None:
     from ..errors import CaptureError
     from ..io import write_mask
     from ..segmentation import IMAGE_SUFFIXES, Segmenter, parse_crop, read_rgb_image
 
     crop_arg = parse_crop(crop)
     frame_list = _parse_frames(frames)
-    seg = Segmenter(model_path)
+    seg = Segmenter(model_path, reject=None) if keep_unsure else Segmenter(model_path)
 
     # (name for the mask file, loader returning RGB)
     items: list[tuple[str, object]] = []
@@ -100,7 +103,8 @@ def _segment(src: Path, is_capture: bool, out: Path, model_path: str | None, cro
             rows.append({"name": name, "width": int(rgb.shape[1]), "height": int(rgb.shape[0]),
                          "wound_px": r.area_px, "wound_fraction": r.area_px / r.mask.size,
                          "components": len(r.components), "passes": r.passes,
-                         "crop": list(r.crop) if r.crop else None})
+                         "crop": list(r.crop) if r.crop else None,
+                         "rejected_regions": len(getattr(r, "rejected", []) or [])})
     found = sum(1 for r in rows if r["wound_px"] > 0)
     if as_json:
         click.echo(json.dumps({"model": str(seg.path), "model_name": seg.spec.name,

@@ -132,8 +132,7 @@ def main() -> None:
            "threshold": seg.spec.threshold, "detect_threshold": seg.detect_threshold,
            "images": "training sample" if args.training_sample else "held-out",
            "input_size": [h, w], "model_run_s": run_s, "results": res}
-    if args.phantom:
-        out["per_image_dice"] = per_image
+    out["per_image_dice"] = per_image
     if args.json:
         print(json.dumps(out, indent=2))
         return

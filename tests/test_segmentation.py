@@ -529,3 +529,17 @@ def test_shipped_model_on_phantom_frames(phantom_factory):
         m = seg.segment(f.color).mask
         dice = 2 * (m & gt).sum() / (m.sum() + gt.sum())
         assert dice >= PHANTOM_DICE_FLOOR, (f.name, dice)
+
+
+def test_evidence_rule_comes_from_the_description(tmp_path):
+    """The evidence cuts depend on the model's calibration: the description's ``evidence`` key sets them,
+    without it the default rule applies, ``reject=None`` turns it off, and a bad key is named."""
+    from woundview.segmentation import DEFAULT_REJECT, RejectRule
+
+    p = mean_probability_model(tmp_path, "ev.onnx", evidence={"min_both_probability": 0.3})
+    assert Segmenter(p).reject == RejectRule(0.3, DEFAULT_REJECT.min_contrast)
+    assert Segmenter(p, reject=None).reject is None
+    assert Segmenter(mean_probability_model(tmp_path, "plain.onnx")).reject == DEFAULT_REJECT
+    for bad in ({"min_both_probability": 1.5}, {"min_contrast": "high"}, {"min_prob": 0.5}, [0.85]):
+        with pytest.raises(SegmentationError, match="evidence"):
+            Segmenter(mean_probability_model(tmp_path, "bad.onnx", evidence=bad))

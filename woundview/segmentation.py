@@ -444,6 +444,8 @@ class Segmenter:
     ``flip`` — also run the mirrored image and average the two outputs
     (logits and probabilities only; twice the time); default: the description's
     optional ``flip`` key, else off;
+    ``reject`` — the evidence test on each region found (:class:`RejectRule`; None: off); default:
+    the description's optional ``evidence`` key, else :data:`DEFAULT_REJECT`;
     ``detect_threshold`` — (probability and logit outputs, ``crop="auto"``) the
     first pass *looks for* wounds at this lower wound probability, and the
     second, finer pass over each crop decides at the model's threshold: a small
@@ -473,7 +475,9 @@ class Segmenter:
         self.detect_threshold = None if det is None else float(det)
         if self.detect_threshold is not None and not 0.0 < self.detect_threshold <= 1.0:
             raise SegmentationError(f"detect_threshold must be in (0, 1], got {self.detect_threshold}")
-        self.reject = DEFAULT_REJECT if isinstance(reject, str) and reject == "default" else reject
+        if isinstance(reject, str) and reject == "default":
+            reject = _reject_from_spec(self.spec, self.path)
+        self.reject = reject
         self._check_model()
 
     def __repr__(self) -> str:
@@ -738,8 +742,32 @@ class Segmenter:
         return SegmentationResult(mask, prob, comps, box, passes, self.spec.name, [box])
 
 
-#: the evidence test :class:`Segmenter` applies by default (chosen in docs/segmentation.md, "Session 5")
+#: the evidence test :class:`Segmenter` applies by default where the model's description has no ``evidence`` key
+#: (chosen for the shipped model 1.1 in docs/segmentation.md, "Session 5")
 DEFAULT_REJECT = RejectRule(min_both_probability=0.85, min_contrast=4.0)
+
+
+def _reject_from_spec(spec: ModelSpec, where: Any) -> RejectRule:
+    """The description's ``evidence`` key (``{"min_both_probability": p, "min_contrast": dE}``, each optional;
+    the cuts depend on how the model's probabilities are calibrated), else :data:`DEFAULT_REJECT`."""
+    ev = spec.extra.get("evidence")
+    if ev is None:
+        return DEFAULT_REJECT
+    if not isinstance(ev, dict):
+        raise SegmentationError(f"{where}: 'evidence' must be an object like {{\"min_both_probability\": 0.85, "
+                                f"\"min_contrast\": 4}}, got {ev!r}")
+    unknown = set(ev) - {"min_both_probability", "min_contrast", "note"}
+    if unknown:
+        raise SegmentationError(f"{where}: 'evidence' has unknown key(s) {sorted(unknown)}")
+    try:
+        bp = float(ev.get("min_both_probability", DEFAULT_REJECT.min_both_probability))
+        ct = float(ev.get("min_contrast", DEFAULT_REJECT.min_contrast))
+    except (TypeError, ValueError) as exc:
+        raise SegmentationError(f"{where}: 'evidence' values must be numbers ({exc})") from exc
+    if not (0.0 <= bp <= 1.0) or not (ct >= 0.0 and math.isfinite(ct)):
+        raise SegmentationError(f"{where}: 'evidence' needs 0 <= min_both_probability <= 1 and min_contrast >= 0, "
+                                f"got {bp}, {ct}")
+    return RejectRule(bp, ct)
 
 
 def _union_box(comps: list[Component]) -> tuple[int, int, int, int]:

@@ -134,3 +134,4 @@ def test_cli_keep_unsure_keeps_what_the_evidence_test_drops(tmp_path):
         pytest.skip("the bare model finds no false wound on this image (model 1.1 marks 6.8 % of it)")
     assert out[False]["wound_fraction"] <= FP_FRACTION and out[False]["rejected_regions"] >= 1
     assert out[True]["rejected_regions"] == 0
+    assert out[False]["regions"] == []  # nothing kept, nothing to describe

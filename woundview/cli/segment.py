@@ -104,7 +104,10 @@ def _segment(src: Path, is_capture: bool, out: Path, model_path: str | None, cro
                          "wound_px": r.area_px, "wound_fraction": r.area_px / r.mask.size,
                          "components": len(r.components), "passes": r.passes,
                          "crop": list(r.crop) if r.crop else None,
-                         "rejected_regions": len(getattr(r, "rejected", []) or [])})
+                         "rejected_regions": len(getattr(r, "rejected", []) or []),
+                         # how sure the model is of each kept region (core probability of both mirrored
+                         # passes, colour contrast to the skin around it): see docs/segmentation.md
+                         "regions": list(getattr(r, "evidence", []) or [])})
     found = sum(1 for r in rows if r["wound_px"] > 0)
     if as_json:
         click.echo(json.dumps({"model": str(seg.path), "model_name": seg.spec.name,

@@ -153,7 +153,8 @@ class OdometryOptions:
         tracking with (20, 10, 5) iterations is 4–6 mm off where half resolution with (30, 20, 10) is
         1–1.5 mm off, the refined poses are identical (0.015–0.04 mm bed displacement), and it costs
         about a quarter of the CPU time (0.9 s vs 4.0 s for 39 steps + 3 refinements).
-    track_iterations: iterations per pyramid level (coarse to fine order as Open3D lists them: finest first).
+    track_iterations: iterations per pyramid level, the coarsest first and the whole image last, as Open3D
+        takes them (measured: (1, 20) at full resolution costs twice what (20, 1) does).
     track_max_pairs: at most this many tracking steps; more frames than that are tracked with a stride
         (20: a 40-frame sweep is tracked on every second frame, steps of 6–18°; tracking only has to land in
         the refinement's basin.  On the family's 46 members 1000–1015 and 2000–2029 with (10, 5) polish

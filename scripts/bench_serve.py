@@ -2,6 +2,7 @@
 
     python scripts/bench_serve.py [--source phantom:pis4] [--viewers 3] [--seconds 20] [--capture]
     python scripts/bench_serve.py --security [--standin] [--attackers 6] [--idle 300] [--trials 5]
+    python scripts/bench_serve.py --new-viewer [--standin] [--pages 3] [--viewport 820x1180]
 
 The app runs in this process (so links can be issued for every client); the
 clients run in a separate process so they do not share the server's GIL.
@@ -18,6 +19,17 @@ name, so every check is a key derivation), and under ``--idle`` half-open
 sockets (opened from another loopback address, sending nothing, reopened as
 soon as the server closes them); under the idle sockets it also times a fresh
 page load (cookie GET / and a new websocket).  Target: Capture ≤ 2 s.
+
+``--new-viewer`` (issue 14) captures a sweep, waits for its result and finer
+mesh, then opens ``--pages`` new viewer pages one after another in headless
+Chromium (/usr/bin/chromium, as the browser test): per page, the time from
+opening its link until its 3D view is drawn (a quarter of the view's middle
+half not background, from screenshots: a screenshot waits for the page's next
+frame, so a long frame is counted whole) and the page's longest frame (the
+largest gap between requestAnimationFrame callbacks in its first seconds);
+and a raw websocket client's time from connecting to the mesh's message.
+Target: ≤ 2–3 s on a quiet machine (it was 16.4 s: viser's client prefiltered
+an HDR environment map in one frame of 20 s and more in software WebGL).
 """
 
 from __future__ import annotations
@@ -341,6 +353,130 @@ def security(args) -> None:
         app.stop()
 
 
+#: counts the page's frames from its first script on (a blocked page, e.g. one long WebGL frame, shows as a gap)
+_FRAMES_JS = ("window.__frames = []; const loop = () => { if (window.__frames.length < 20000) "
+              "window.__frames.push(performance.now()); requestAnimationFrame(loop); }; requestAnimationFrame(loop);")
+
+
+def _drawn_fraction(page) -> float:
+    import cv2
+    import numpy as np
+
+    box = page.locator("canvas[data-engine]").first.bounding_box(timeout=300000)
+    clip = {"x": box["x"], "y": box["y"] + box["height"] * 0.25, "width": box["width"], "height": box["height"] * 0.5}
+    img = cv2.imdecode(np.frombuffer(page.screenshot(clip=clip, timeout=300000, animations="disabled"), np.uint8),
+                       cv2.IMREAD_COLOR)
+    return float((np.abs(img.astype(np.int16) - 255).max(axis=2) > 40).mean())
+
+
+def _raw_first_mesh(port: int, cookie: str, timeout: float = 60.0) -> float | None:
+    """Seconds from opening a websocket until the result mesh's message arrives (None: not within ``timeout``)."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+    from _raw_client import RawClient
+
+    t0 = time.monotonic()
+    c = RawClient(port, cookie, timeout=30)
+    seen: list[float] = []
+    take = c._take
+
+    def spy(raw: bytes) -> None:
+        if not seen and b"/world/result/mesh" in _inner(raw):
+            seen.append(time.monotonic() - t0)
+        take(raw)
+
+    c._take = spy
+    c.pump(timeout, until=lambda _c: bool(seen))
+    c.close()
+    return round(seen[0], 3) if seen else None
+
+
+def _inner(raw: bytes) -> bytes:
+    import zstandard
+
+    size = int.from_bytes(raw[:8], "little")
+    csize = int.from_bytes(raw[8:16], "little")
+    return zstandard.ZstdDecompressor().decompress(raw[16:16 + csize], max_output_size=size)
+
+
+def new_viewer(args) -> None:
+    """A sweep's result on screen, then new viewer pages: link opened → 3D view drawn."""
+    import shutil
+
+    from woundview.ui.access import AccessConfig
+    from woundview.ui.server import AppOptions, start_app
+
+    chromium = Path("/usr/bin/chromium")
+    if not chromium.exists():
+        raise SystemExit("--new-viewer needs /usr/bin/chromium (apt-get install -y chromium) and playwright")
+    from playwright.sync_api import sync_playwright
+
+    shutil.rmtree(args.data, ignore_errors=True)
+    pipeline, source = _pipeline(args)
+    app = start_app(AppOptions(source=args.source, port=0, data=args.data, access=AccessConfig(max_sessions=64)),
+                    pipeline, source=source)
+    c = app.controller
+    width, height = (int(v) for v in args.viewport.lower().split("x"))
+    try:
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 300 and c.cloud_updates < 10:  # the phantom's first pass renders slowly
+            time.sleep(0.5)
+        print(c.start_capture("bench").message, file=sys.stderr)
+        while c.stage != "result" and time.monotonic() - t0 < 900:
+            time.sleep(0.5)
+        if c.stage != "result":
+            raise SystemExit(f"no result: the app is at {c.stage!r}")
+        while getattr(c.result, "_browser_mesh_fine", None) is None and time.monotonic() - t0 < 960:
+            time.sleep(0.5)  # the finer mesh replaces the first one: measure the page a viewer gets later
+        time.sleep(2.0)
+        rows = []
+        with sync_playwright() as pw:
+            browser = pw.chromium.launch(executable_path=str(chromium), args=[
+                "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"])
+            try:
+                for i in range(args.pages):
+                    ctx = browser.new_context(viewport={"width": width, "height": height})
+                    ctx.add_init_script(_FRAMES_JS)
+                    page = ctx.new_page()
+                    url = app.new_viewer_link()
+                    t_open = time.monotonic()
+                    page.goto(url)
+                    frac = 0.0
+                    while time.monotonic() - t_open < 300:
+                        frac = _drawn_fraction(page)
+                        if frac >= 0.25:
+                            break
+                    drawn_s = time.monotonic() - t_open
+                    frames = page.evaluate("window.__frames")
+                    gaps = [b - a for a, b in zip(frames, frames[1:])]
+                    rows.append({"page": i + 1, "link → 3D view drawn (s)": round(drawn_s, 2) if frac >= 0.25
+                                 else None, "longest frame (s)": round(max(gaps) / 1000, 2) if gaps else None,
+                                 "drawn fraction": round(frac, 2)})
+                    print(rows[-1], file=sys.stderr)
+                    ctx.close()
+            finally:
+                browser.close()
+        raw = [_raw_first_mesh(app.viewer.port, _redeem(app.viewer.gate, app.viewer.port)) for _ in range(3)]
+        print(json.dumps({"source": "stand-in" if args.standin else args.source, "viewport": args.viewport,
+                          "pages": rows, "raw websocket: connect → mesh message (s)": raw,
+                          "target_s": "≤ 2–3 on a quiet machine"}, indent=2), file=sys.__stdout__)
+    finally:
+        app.stop()
+
+
+def _pipeline(args):
+    """(pipeline, source): the real one on ``--source``, or the tests' stand-in with its synthetic source."""
+    if args.standin:
+        sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+        from _ui_standins import SyntheticSource, standin_load, standin_measure, standin_remeasure, standin_view
+
+        from woundview.ui.server import Pipeline
+
+        return Pipeline(standin_measure, standin_view, standin_remeasure, standin_load), SyntheticSource(frames=30)
+    from woundview.ui.pipeline import default_pipeline
+
+    return default_pipeline(), None
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--source", default="phantom:pis4")
@@ -355,7 +491,15 @@ def main() -> None:
     ap.add_argument("--trials", type=int, default=5)
     ap.add_argument("--idle-addresses", type=int, default=1, help="loopback addresses the idle sockets come from")
     ap.add_argument("--nofile", type=int, default=None, help="open-file limit of the server process (e.g. 256)")
+    ap.add_argument("--new-viewer", action="store_true",
+                    help="after a sweep: new viewer pages in headless Chromium, link → 3D view drawn")
+    ap.add_argument("--pages", type=int, default=3, help="--new-viewer: pages opened one after another")
+    ap.add_argument("--viewport", default="820x1180", help="--new-viewer: the pages' size, WIDTHxHEIGHT")
     args = ap.parse_args()
+    if args.new_viewer:
+        sys.stdout = sys.stderr
+        new_viewer(args)
+        return
     if args.security:
         sys.stdout = sys.stderr
         security(args)

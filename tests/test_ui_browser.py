@@ -237,6 +237,44 @@ def boxes(page) -> tuple[dict, dict]:
         timeout=180000)
 
 
+#: where an element lies and the box it can be seen in: the viewport narrowed by every scrolling box around it
+IN_VIEW = """(el) => { const r = el.getBoundingClientRect();
+  let b = {top: 0, bottom: innerHeight, left: 0, right: innerWidth};
+  for (let p = el.parentElement; p; p = p.parentElement) {
+    const s = getComputedStyle(p);
+    if (/(auto|scroll|hidden)/.test(s.overflowY) && p.scrollHeight > p.clientHeight + 1) {
+      const q = p.getBoundingClientRect();
+      b = {top: Math.max(b.top, q.top), bottom: Math.min(b.bottom, q.bottom),
+           left: Math.max(b.left, q.left), right: Math.min(b.right, q.right)};
+    }
+  }
+  return {el: [r.left, r.top, r.right, r.bottom], visible_box: [b.left, b.top, b.right, b.bottom],
+          inside: r.height > 0 && r.top >= b.top - 1 && r.bottom <= b.bottom + 1 && r.left >= b.left - 1
+                  && r.right <= b.right + 1}; }"""
+
+#: the top of the result: the verdict's line and the one L × W × D line
+RESULT_TOP = ("[data-testid=quality] b", "[data-testid=measurements] tr[data-keys='length_mm width_mm max_depth_mm']")
+
+
+def expect_result_top_in_view(page, what: str, timeout_s: float = 30.0) -> None:
+    """The verdict line and the L × W × D line lie inside the viewport and inside the panel's scrolled box, with
+    no scrolling by the test (issue 14: in portrait the panel opened scrolled past them). A wait, not a timing:
+    the page may still be laying out the panel."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        found = [page.locator(sel).first.evaluate(IN_VIEW) for sel in RESULT_TOP]
+        if all(f["inside"] for f in found) or time.monotonic() > deadline:
+            break
+        time.sleep(0.5)
+    assert all(f["inside"] for f in found), f"the top of the result is not in view at {what}: {found}"
+
+
+def scroll_panel_to_top(page) -> None:
+    """Scroll every scrolled box around the result back to its top (as the app leaves it at a sweep's end)."""
+    page.locator("[data-testid=quality]").first.evaluate(
+        "(el) => { for (let p = el.parentElement; p; p = p.parentElement) if (p.scrollTop > 0) p.scrollTop = 0; }")
+
+
 def check_layout(page) -> None:
     """Portrait: the 3D view across the whole width, the panel below it; landscape: the panel beside it. Either
     way the 3D view keeps most of the screen's width or height and nothing of it lies under the panel."""
@@ -263,7 +301,7 @@ def check_panel_words(page) -> None:
         details.locator("summary").click()
         assert re.search(r"keyframe|limit|mm", details.inner_text()), details.inner_text()
         details.locator("summary").click()
-    quality.scroll_into_view_if_needed()  # the verdict in view again for the screenshots
+    scroll_panel_to_top(page)  # as the Result tab opened, for the screenshots
 
 
 def test_operator_and_viewer_in_chromium(served):
@@ -330,6 +368,10 @@ def test_operator_and_viewer_in_chromium(served):
             expect(op.get_by_role("tab", name="Result")).to_have_attribute("aria-selected", "true", timeout=30000)
             table = op.locator("[data-testid=measurements]").first
             expect(table).to_be_visible(timeout=30000)
+            # ... with its top in view, unscrolled, on the operator's portrait page and the viewer's landscape one
+            expect_result_top_in_view(op, "the sweep's end (portrait)")
+            expect(vw.get_by_role("tab", name="Result")).to_have_attribute("aria-selected", "true", timeout=30000)
+            expect_result_top_in_view(vw, "the sweep's end on the viewer's page (landscape)")
             times = op.evaluate("window.__woundviewTimes")
             if times.get("processing") is not None and times.get("numbers") is not None:
                 print(f"sweep end (status 'Measuring') → numbers on the operator's screen: "
@@ -345,6 +387,7 @@ def test_operator_and_viewer_in_chromium(served):
             shot(op, "05-result-portrait")
             op.set_viewport_size(LANDSCAPE)
             check_layout(op)
+            expect_result_top_in_view(op, "the result turned to landscape")
             shot(op, "04-result-landscape")
             shot(op, "README")
             op.set_viewport_size(PORTRAIT)
@@ -514,6 +557,9 @@ def test_operator_and_viewer_in_chromium(served):
             t_open = time.monotonic()
             assert vw2.goto(url).status == 200
             expect(vw2.locator("[data-testid=status]").first).to_be_visible(timeout=60000)
+            # a page opened while a result is shown opens on it (it opened on Capture, the result a tap away)
+            expect(vw2.get_by_role("tab", name="Result")).to_have_attribute("aria-selected", "true", timeout=60000)
+            expect_result_top_in_view(vw2, "a new viewer's page (portrait)")
             dismiss_notifications(vw2)
             # a new page loads the whole scene at once: software WebGL on a loaded runner held it 60 s and more
             expect_drawn(vw2, "a new viewer's 3D view", timeout_s=300.0, shot_timeout_ms=300000)

@@ -291,6 +291,27 @@ def tinted_vertex_colors(rv: ResultView) -> np.ndarray:
     return base.clip(0, 255).astype(np.uint8)
 
 
+#: the script that brings a page to the Result tab with the panel scrolled to its top.  viser's dock tabs
+#: activate on a tap's pointer gesture or on Enter (its keyboard handler): Enter is sent, again every 0.3 s until
+#: the tab is selected (a page still busy drawing — or a new page still building its panel — misses a first
+#: one), for at most 12 s so that a nurse's own choice of another tab is never overridden later; then every
+#: scrolled box around the tab's content is scrolled back to its top.
+RESULT_TAB_JS = """(() => { const t0 = Date.now();
+  const go = () => {
+    const tab = [...document.querySelectorAll('[role=tab]')].find((t) => t.textContent.trim() === 'Result');
+    if (tab && tab.getAttribute('aria-selected') === 'true') {
+      const panel = document.getElementById(tab.getAttribute('aria-controls')) || tab;
+      for (let el = panel; el; el = el.parentElement) if (el.scrollTop > 0) el.scrollTop = 0;
+      return;
+    }
+    if (tab) tab.dispatchEvent(new KeyboardEvent('keydown', {key: 'Enter', bubbles: true}));
+    if (Date.now() - t0 < 12000) setTimeout(go, 300);
+  };
+  go(); setTimeout(() => { const tab = [...document.querySelectorAll('[role=tab]')].find((t) =>
+    t.textContent.trim() === 'Result'); if (tab && tab.getAttribute('aria-selected') === 'true') go(); }, 1500);
+})();"""
+
+
 #: faces sent to browsers: a tablet's (or a CI runner's software) WebGL draws this many smoothly; the server
 #: keeps the full mesh for measuring and for resolving taps
 BROWSER_MAX_FACES = 40_000
@@ -402,6 +423,8 @@ CAPTURING_HTML = ("<p data-testid='no-result'>Capturing: the numbers appear here
 LIVE_CAMERA = ((0.0, -0.08, 0.0), (0.0, 0.45, 0.0))
 #: the 3D view's vertical field of view (viser's default), restored after looking through a keyframe
 VIEW_FOV_RAD = math.radians(50.0)
+#: where the one light shines from (towards the origin, the reference camera): behind the camera, a little above
+LIGHT_POSITION = (0.0, -1.0, 0.3)
 #: the wound's diameter as a fraction of the canvas's narrower side when a result is framed
 FRAME_FILL = 0.5
 #: width of the control panel docked at the right edge (CSS pixels): a portrait 10" tablet (800 px) keeps a
@@ -506,6 +529,16 @@ class View:
         server.gui.main_panel.set_width(PANEL_WIDTH_PX)
         server.gui.set_panel_label("woundview — operator" if operator else "woundview — viewer (read only)")
         server.scene.set_up_direction("+z")
+        # No image-based lighting: viser's client otherwise prefilters an HDR environment (PMREM) the first time
+        # a page draws a mesh — one frame of 20–25 s in software WebGL on the loaded 2-core machine, the 16 s a
+        # new viewer's 3D view stayed blank (issue 14; an isolated viser page with the 40k-face mesh: longest
+        # frame 20–25 s with it, ≤ 1.1 s without). The meshes' glTF material is a smooth dielectric, which viser's
+        # ambient and hemisphere lights leave black: one directional light from the camera's side instead, at π
+        # so that a surface facing it shows its own colour (skin (200, 120, 100) drew (195, 143, 126); with the
+        # environment it drew (144, 87, 81)).
+        server.scene.configure_environment_map(None)
+        server.scene.configure_default_lights(False)
+        server.scene.add_light_directional("/light", intensity=math.pi, position=LIGHT_POSITION)
         server.initial_camera.position, server.initial_camera.look_at = LIVE_CAMERA
         server.initial_camera.up = (0.0, 0.0, 1.0)
         server.initial_camera.fov = VIEW_FOV_RAD
@@ -609,6 +642,7 @@ class View:
             else:
                 server.on_client_connect(self._on_client_new)
             server.on_client_disconnect(self._on_client_gone)
+        server.on_client_connect(self._on_client_join)
         with tabs.add_tab("About", icon=viser.Icon.INFO_CIRCLE):
             gui.add_html(about_html)
 
@@ -793,23 +827,24 @@ class View:
                 cur._browser_mesh_fine = fine
         return fine
 
-    def _show_result_tab(self) -> None:
-        """Every client of this server to the Result tab (a sweep's numbers arrived: issue 14, they were one more
-        tap away).  viser 1.1.1 has no property for a tab group's active tab; its client runs a script sent by
-        the server (RunJavascriptMessage, which viser itself uses to load Plotly)."""
+    def _show_result_tab(self, clients: list[Any] | None = None) -> None:
+        """Every client of this server (or ``clients``) to the Result tab, scrolled to its top (a sweep's numbers
+        arrived: issue 14, they were one more tap away, and on a portrait tablet the panel could keep the scroll
+        of the tab before, hiding the verdict).  viser 1.1.1 has no property for a tab group's active tab; its
+        client runs a script sent by the server (RunJavascriptMessage, which viser itself uses to load Plotly)."""
         from viser._messages import RunJavascriptMessage
 
-        # viser's dock tabs activate on a tap's pointer gesture or on Enter (its keyboard handler): the latter
-        # (tried again a moment later: a page still busy with the Capture press's redraw may miss the first)
-        js = ("const go = () => { for (const t of document.querySelectorAll('[role=tab]')) {"
-              " if (t.textContent.trim() === 'Result' && t.getAttribute('aria-selected') !== 'true')"
-              " t.dispatchEvent(new KeyboardEvent('keydown', {key: 'Enter', bubbles: true})); } };"
-              " go(); setTimeout(go, 400); setTimeout(go, 1500);")
-        for client in self.server.get_clients().values():
+        targets = list(self.server.get_clients().values()) if clients is None else clients
+        for client in targets:
             try:
-                client._websock_connection.queue_message(RunJavascriptMessage(source=js))
+                client._websock_connection.queue_message(RunJavascriptMessage(source=RESULT_TAB_JS))
             except Exception:  # noqa: BLE001 — a client that just left
                 log.debug("could not open the Result tab", exc_info=True)
+
+    def _on_client_join(self, client) -> None:
+        """A page that connects while a result is shown (a second viewer, a reload) opens on the Result tab."""
+        if self.c.stage == "result" and self.c.result is not None:
+            self._show_result_tab([client])
 
     def _clear_result(self) -> None:
         """A new capture began: remove the shown result's nodes, say where its numbers will come, and bring every

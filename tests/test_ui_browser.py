@@ -423,6 +423,30 @@ def test_operator_and_viewer_in_chromium(served):
             expect(op.get_by_role("button", name="Signed in: nurse1 (admin) — switch user")).to_be_visible(
                 timeout=60000)
             open_tab(op, "Result")
+            # "Add region" tapped on the skin beside the outline adds nothing and says why (issue 14: it added
+            # skin, +44 %, and called the result OK): no preview, no new version. The result view frames the
+            # wound's largest radius at a quarter of the 3D view's narrower side: 0.36 of it to the right of the
+            # centre is skin, clear of the markers above and below the wound
+            op.get_by_role("button", name="Add region").click()
+            expect(op.get_by_text("Tap mode: add region")).to_be_visible(timeout=30000)
+            canvas = op.locator("canvas[data-engine]").first.bounding_box()
+            for attempt in range(3):  # a tap dropped by a busy software renderer is tapped again (see above)
+                op.mouse.click(canvas["x"] + canvas["width"] / 2 + 0.36 * min(canvas["width"], canvas["height"]),
+                               canvas["y"] + canvas["height"] / 2)
+                skin_note = op.get_by_text(re.compile(r"Correction not applied: (that looks like the skin|"
+                                                      r"nothing changes there)"))
+                try:
+                    expect(skin_note.or_(op.get_by_role("button", name="Apply correction")).first).to_be_visible(
+                        timeout=40000)
+                    break
+                except AssertionError:
+                    if attempt == 2:
+                        raise
+            assert op.get_by_role("button", name="Apply correction").count() == 0 or \
+                not op.get_by_role("button", name="Apply correction").is_visible(), "a tap on skin previewed an add"
+            expect(skin_note.first).to_be_visible()
+            expect(op.get_by_text("Version: 1 — automatic").first).to_be_visible()
+            op.get_by_role("button", name="Look").click()
             # a correction on a keyframe image: it opens in "look" (the surface's mode is not carried over
             # silently), then remove the region at its centre
             op.get_by_role("button", name="Remove region").click()
@@ -540,6 +564,11 @@ def test_operator_and_viewer_in_chromium(served):
                 op.get_by_role("button", name="Download export").click()
             report = Path(dl.value.path()).read_text()
             assert dl.value.suggested_filename == "P-0042_sacrum-1_report.html" and "<html" in report.lower()
+            # the report is the visit as saved and shown: its current version (the automatic one, 1 of them all),
+            # the wound as typed (issue 14: "Measurement 2 version 2" over the automatic numbers, "Wound:
+            # left-heel not recorded")
+            assert f"Version 1 of {versions} (current): automatic" in report, re.findall(r"Version[^<]{0,60}", report)
+            assert "sacrum-1" in report and "not recorded" not in report
 
             # a new viewer link from the operator's panel, opened by a second viewer: its 3D view draws the
             # reopened wound (logged: how long it stayed blank)

@@ -355,7 +355,11 @@ def security(args) -> None:
 
 #: counts the page's frames from its first script on (a blocked page, e.g. one long WebGL frame, shows as a gap)
 _FRAMES_JS = ("window.__frames = []; const loop = () => { if (window.__frames.length < 20000) "
-              "window.__frames.push(performance.now()); requestAnimationFrame(loop); }; requestAnimationFrame(loop);")
+              "window.__frames.push(performance.now()); requestAnimationFrame(loop); }; requestAnimationFrame(loop);"
+              # viser decodes the websocket in a worker: its first message to the page is the scene's first data
+              "const W = window.Worker; window.Worker = function (...a) { const w = new W(...a); "
+              "w.addEventListener('message', () => { if (window.__data === undefined) window.__data = "
+              "performance.now(); }); return w; }; window.Worker.prototype = W.prototype;")
 
 
 def _drawn_fraction(page) -> float:
@@ -438,8 +442,9 @@ def new_viewer(args) -> None:
                     ctx.add_init_script(_FRAMES_JS)
                     page = ctx.new_page()
                     url = app.new_viewer_link()
-                    t_open = time.monotonic()
+                    t_open, wall_open = time.monotonic(), time.time()
                     page.goto(url)
+                    loaded_s = time.monotonic() - t_open
                     frac = 0.0
                     while time.monotonic() - t_open < 300:
                         frac = _drawn_fraction(page)
@@ -447,9 +452,14 @@ def new_viewer(args) -> None:
                             break
                     drawn_s = time.monotonic() - t_open
                     frames = page.evaluate("window.__frames")
+                    data_ms = page.evaluate("window.__data === undefined ? null : window.__data")
+                    origin_ms = page.evaluate("performance.timeOrigin")  # epoch ms: the clock of wall_open
                     gaps = [b - a for a, b in zip(frames, frames[1:])]
-                    rows.append({"page": i + 1, "link → 3D view drawn (s)": round(drawn_s, 2) if frac >= 0.25
-                                 else None, "longest frame (s)": round(max(gaps) / 1000, 2) if gaps else None,
+                    rows.append({"page": i + 1, "link → page loaded (s)": round(loaded_s, 2),
+                                 "link → first scene data (s)": None if data_ms is None else
+                                 round((origin_ms + data_ms) / 1000 - wall_open, 2),
+                                 "link → 3D view drawn (s)": round(drawn_s, 2) if frac >= 0.25 else None,
+                                 "longest frame (s)": round(max(gaps) / 1000, 2) if gaps else None,
                                  "drawn fraction": round(frac, 2)})
                     print(rows[-1], file=sys.stderr)
                     ctx.close()

@@ -333,6 +333,13 @@ def test_operator_and_viewer_in_chromium(served):
             check_layout(op)
             shot(op, "02-live-landscape")
             op.set_viewport_size(PORTRAIT)
+            # the Help page the tablet opens says the protocol's working distance, as the live hint does (issue 14:
+            # it accepted 20–50 cm)
+            help_page = op_ctx.new_page()
+            assert help_page.goto(served["operator"].split("/?", 1)[0] + "/woundview/help.html").status == 200
+            said = set(re.findall(r"(\d\d)–(\d\d) cm (?:from|away)", help_page.inner_text("body")))
+            assert said == {("40", "50")}, said
+            help_page.close()
 
             # the reused link is refused in another browser, and the page says why
             other = browser.new_context()

@@ -85,6 +85,9 @@ def shot(page, name: str) -> None:
     folder = os.environ.get("WOUNDVIEW_SCREENSHOTS")
     if folder:
         Path(folder).mkdir(parents=True, exist_ok=True)
+        load, cores = os.getloadavg()[0], os.cpu_count() or 1
+        if load > cores:  # the pictures show the app's own times ("processing … s"): say when they are not quiet
+            print(f"screenshot {name}: load average {load:.1f} on {cores} cores — its times are a loaded machine's")
         try:
             page.screenshot(path=str(Path(folder) / f"{name}.png"), timeout=60000, animations="disabled")
         except Exception as exc:  # noqa: BLE001 — screenshots document, they do not test

@@ -238,10 +238,68 @@ def _measure(member_dir: Path, out: Path, masks: str, timeout_s: float) -> tuple
     return json.loads(f.read_text()), cpu, ""
 
 
+def remeasure_stored(member_dir: Path, stored: Path, out: Path, masks: str = "gt") -> tuple[dict | None, float, str]:
+    """Transfer and measure again, with this code, the surface a past ``measure`` wrote to ``stored``.
+
+    The reconstruction (``mesh.ply``, the keyframes and their poses in ``reconstruction.json``) is read back,
+    not recomputed, so only the measurement stage's code differs from the run that wrote it: the way to
+    tune the 1σ and the rules on many members in seconds each.  The mesh comes back as stored (float32
+    vertices, ≈ 30 nm at 45 cm), so the numbers can differ from a fresh ``measure`` in the last digits.
+    Ground-truth masks only (a model's masks are not stored for every keyframe's probabilities).
+    """
+    import resource
+
+    from ..io import write_json
+    from ..pipeline.measure import MeasureConfig, MeasureResult, _finish, _measure_into, _views
+    from ..pipeline.reconstruct import Reconstruction
+    from ..registration import KeyframeResult
+    from ..sources import read_capture
+    from ..sources.folder import load_masks_dir
+    from ..types import Measurements, Mesh
+
+    if masks != "gt":
+        return None, float("nan"), "remeasure: ground-truth masks only"
+    rj = stored / "reconstruction.json"
+    if not rj.is_file() or not (stored / "mesh.ply").is_file():
+        old = stored / "measurements.json"  # a rejected run stores no surface: its verdict stands
+        if old.is_file():
+            return json.loads(old.read_text()), float("nan"), "not remeasured (no stored surface)"
+        return None, float("nan"), f"{stored}: no stored reconstruction"
+    before = resource.getrusage(resource.RUSAGE_SELF)
+    t0 = time.perf_counter()
+    r = json.loads(rj.read_text())
+    cap = read_capture(member_dir)
+    given = load_masks_dir(member_dir / "gt" / "masks", cap.frames)
+    kfs = [KeyframeResult(int(k["index"]), np.asarray(k["T_reference_keyframe"], float), kept=bool(k["kept"]),
+                          reason=k.get("reason"), fitness=k.get("fitness"), rmse_m=k.get("rmse_m"),
+                          method=k.get("method", "")) for k in r["keyframes"]]
+    mesh = Mesh.load_ply(stored / "mesh.ply")
+    recon = Reconstruction(mesh, int(r["reference_frame"]), kfs, dict(r.get("timings_s") or {}),
+                           r.get("fit_residual_m"), cloud=None)
+    cfg = MeasureConfig()
+    used = {k.index: np.asarray(given[k.index], bool) for k in recon.kept if k.index in given}
+    names = {f.index: f.name for f in cap.frames}
+    result = MeasureResult(Measurements(), cfg, recon, used, names, "given", _views(cap, recon, used),
+                           cap.intrinsics)
+    result = _finish(_measure_into(result), t0)
+    m = result.to_json()
+    out.mkdir(parents=True, exist_ok=True)
+    write_json(out / "measurements.json", m)
+    (out / "poses.txt").write_text((stored / "poses.txt").read_text() if (stored / "poses.txt").is_file() else "")
+    after = resource.getrusage(resource.RUSAGE_SELF)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return json.loads((out / "measurements.json").read_text()), cpu, ""
+
+
 def run_family_bench(seeds: Sequence[int], *, frames: int = 40, masks: str = "gt", cache: str | Path,
                      workdir: str | Path, reuse: bool = False, named: Sequence[str] = (), timeout_s: float = 900,
-                     progress: ProgressFn | None = None) -> tuple[list[MemberScore], dict[str, MemberScore]]:
-    """Measure and score each seed (and each named preset, reported apart) → (scores, named scores)."""
+                     progress: ProgressFn | None = None, remeasure_from: str | Path | None = None
+                     ) -> tuple[list[MemberScore], dict[str, MemberScore]]:
+    """Measure and score each seed (and each named preset, reported apart) → (scores, named scores).
+
+    ``remeasure_from``: a past run's workdir; each member's stored surface there is transferred and
+    measured again with this code (:func:`remeasure_stored`) instead of a fresh ``measure``.
+    """
     from ..phantom.output import write_phantom
 
     cache, workdir = Path(cache), Path(workdir)
@@ -267,6 +325,8 @@ def run_family_bench(seeds: Sequence[int], *, frames: int = 40, masks: str = "gt
             progress(f"{name}: measuring", (i + 0.5) / len(jobs))
         if reuse and (out / "measurements.json").is_file():
             m, cpu, note = json.loads((out / "measurements.json").read_text()), float("nan"), ""
+        elif remeasure_from is not None:
+            m, cpu, note = remeasure_stored(d, Path(remeasure_from) / out.name, out, masks)
         else:
             m, cpu, note = _measure(d, out, masks, timeout_s)
         s = score_member(name, gt, m, note=note)

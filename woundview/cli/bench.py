@@ -162,13 +162,16 @@ def _seeds(ctx, param, value):
 @click.option("--workdir", type=click.Path(file_okay=False), default=None,
               help="measure outputs go here [default: CACHE/runs].")
 @click.option("--reuse", is_flag=True, help="Score existing measure outputs in WORKDIR instead of measuring again.")
+@click.option("--remeasure-from", "remeasure_from", type=click.Path(file_okay=False, exists=True), default=None,
+              help="A past run's WORKDIR: transfer and measure its stored surfaces again with this code (no "
+                   "reconstruction; ground-truth masks only), writing to WORKDIR.")
 @click.option("--json", "json_file", type=click.Path(dir_okay=False), default=None,
               help="Also write every member's scores and the summary as JSON to this file.")
 @click.option("--out", "out_file", type=click.Path(dir_okay=False), default=None,
               help="Also write the tables to this Markdown file.")
 @user_errors
-def bench_family(members, seeds, first_seed, masks, frames, named, cache, workdir, reuse, json_file,
-                 out_file) -> None:
+def bench_family(members, seeds, first_seed, masks, frames, named, cache, workdir, reuse, remeasure_from,
+                 json_file, out_file) -> None:
     """Verdicts over the phantom family: per number, error, ok, ok-but-outside, within-but-not-ok, 2σ coverage."""
     import json as _json
 
@@ -182,11 +185,14 @@ def bench_family(members, seeds, first_seed, masks, frames, named, cache, workdi
     before = machine()
     with Progress("bench family") as progress:
         scores, named_scores = run_family_bench(seeds, frames=frames, masks=masks, cache=cache_dir, workdir=work,
-                                                reuse=reuse, named=named_list, progress=progress)
+                                                reuse=reuse, named=named_list, progress=progress,
+                                                remeasure_from=remeasure_from)
     after = machine()
     summary = summarise(scores)
     span = f"{seeds[0]}-{seeds[-1]}" if seeds == list(range(seeds[0], seeds[-1] + 1)) else ",".join(map(str, seeds))
     cmd = f"woundview bench family --seeds {span} --masks {masks} --frames {frames}"
+    if remeasure_from:
+        cmd += f" --remeasure-from {remeasure_from}"
     text = format_table(summary, title=f"Family members {span} ({len(seeds)}), {masks} masks, {frames} frames:")
     text += "\n\n" + member_lines(scores)
     for n, s in named_scores.items():

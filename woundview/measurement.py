@@ -34,6 +34,7 @@ Uncertainty and quality: see :func:`measure_wound` and ``docs/measurements.md``.
 
 from __future__ import annotations
 
+import itertools
 import logging
 from dataclasses import dataclass, field, replace
 from typing import Any, Sequence
@@ -1076,17 +1077,20 @@ def robust_max_depth(xy: np.ndarray, depth: np.ndarray, faces: np.ndarray, face_
     np.add.at(va, faces.reshape(-1), np.repeat(face_area / 3.0, 3))
     cand = np.flatnonzero(depth >= depth.max() - max(0.001, band_m))
     tree = cKDTree(xy)
-    nbrs = tree.query_ball_point(xy[cand], 4.0 * radius_m)
-    sm = np.empty(len(cand))
-    sm2 = np.empty(len(cand))
-    for i, (c, nb) in enumerate(zip(cand, nbrs)):
-        nb = np.asarray(nb, dtype=np.int64)
-        nb.sort()  # a fixed summation order (determinism)
-        r2 = np.sum((xy[nb] - xy[c]) ** 2, axis=1) / radius_m ** 2
-        w = np.where(r2 <= 4.0, np.exp(-0.5 * r2), 0.0) * va[nb]
-        w2 = np.exp(-0.125 * r2) * va[nb]
-        sm[i] = float(np.dot(w, depth[nb]) / max(w.sum(), 1e-300))
-        sm2[i] = float(np.dot(w2, depth[nb]) / max(w2.sum(), 1e-300))
+    # every candidate's neighbours at once, each list sorted (a fixed summation order: determinism); one pass
+    # over the flattened pairs instead of a loop per candidate (a large flat floor has thousands of them:
+    # 2015's 83 mm bed 5 s of its 10 s measurement, loaded)
+    nbrs = tree.query_ball_point(xy[cand], 4.0 * radius_m, return_sorted=True)
+    lens = np.fromiter((len(nb) for nb in nbrs), dtype=np.int64, count=len(nbrs))
+    nb = np.fromiter(itertools.chain.from_iterable(nbrs), dtype=np.int64, count=int(lens.sum()))
+    row = np.repeat(np.arange(len(cand)), lens)
+    starts = np.concatenate([[0], np.cumsum(lens)[:-1]])  # each candidate is its own neighbour: no empty run
+    r2 = np.sum((xy[nb] - xy[cand][row]) ** 2, axis=1) / radius_m ** 2
+    w = np.where(r2 <= 4.0, np.exp(-0.5 * r2), 0.0) * va[nb]
+    w2 = np.exp(-0.125 * r2) * va[nb]
+    dn = depth[nb]
+    sm = np.add.reduceat(w * dn, starts) / np.maximum(np.add.reduceat(w, starts), 1e-300)
+    sm2 = np.add.reduceat(w2 * dn, starts) / np.maximum(np.add.reduceat(w2, starts), 1e-300)
     best = float(sm.max())
     floor = sm >= best - band_m
     rough = float(np.sqrt(np.average((depth[cand][floor] - sm2[floor]) ** 2, weights=va[cand][floor] + 1e-300)))
@@ -1147,9 +1151,12 @@ def max_depth_sigma(g: "Geometry") -> float:
     * σ_floor, what the smoothing cannot tell from the floor's shape: the floor's roughness about the
       smoothed depth measured at twice the smoothing radius (``robust_max_depth``): on the tuning seeds
       the floors rougher than 0.15 mm were the small wounds whose deepest vertex read +0.4 … +0.7 mm.
+      Taken at 0.6 of it (MAX_DEPTH_FLOOR_SIGMA_FACTOR): on a small curved floor that RMS is partly the
+      floor's own curvature, not noise; on the family's 38 members with a depth the smoothed max depth's
+      errors stayed within 0.8 of the roughness, and the whole 1σ still covered 95 % of them at 2σ.
     """
     rms = g.cap.residual_rms_m if np.isfinite(g.cap.residual_rms_m) else 0.0
-    return float(np.hypot(rms, g.floor_roughness_m))
+    return float(np.hypot(rms, MAX_DEPTH_FLOOR_SIGMA_FACTOR * g.floor_roughness_m))
 
 
 def depth_detection_limit(g: Geometry, max_depth_sigma0_m: float, *, config: MeasurementConfig = MeasurementConfig()
@@ -1229,7 +1236,8 @@ def measure_wound(mesh: Mesh, labels: WoundLabels | np.ndarray, *,
                   surface_sigma_m: float | None = None, fit_residual_m: float | None = None,
                   quality: Quality | None = None, topology: MeshTopology | None = None,
                   reconstructed: bool = False, segmentation_edge: dict | None = None,
-                  on_geometry=None) -> MeasureOutcome:
+                  on_geometry=None, rim_drop_m: float | None = None, bspline_surface: bool = False
+                  ) -> MeasureOutcome:
     """Measure the wound bed of a labelled mesh, with a 1σ uncertainty per number and a quality status.
 
     ``labels`` are :class:`WoundLabels` or a per-face bool array.  With ``transfer`` (a
@@ -1245,6 +1253,12 @@ def measure_wound(mesh: Mesh, labels: WoundLabels | np.ndarray, *,
     ``on_geometry(g)``: called with the whole bed's :class:`Geometry` as soon as it is measured — its
     ``values_mm`` are the numbers returned — before the jackknife, the 1σ and the quality (the app shows
     outline and area first; ``pipeline.measure.run_measure``'s ``partial``).
+    ``rim_drop_m``: the keyframes' raw depth drop just inside the rim (``fusion.rim_steepness``), from
+    which a reconstructed surface's area is corrected for the steep rim wall it rounds off
+    (:func:`rim_area_correction`; the uncorrected area is kept in ``extra["rim_correction"]``).
+    ``bspline_surface``: the surface is the pipeline's B-spline fit, whose errors are correlated over its
+    knots (2 mm), so the max depth takes its size correction (:func:`max_depth_size_bias`; calibrated on that
+    surface only — white vertex noise averages out under the 1 mm smoothing).
     """
     q = quality.copy() if quality is not None else Quality()
     head = parse_head_direction(head_direction)
@@ -1264,6 +1278,19 @@ def measure_wound(mesh: Mesh, labels: WoundLabels | np.ndarray, *,
     if isinstance(g, str):
         q.downgrade("rejected", g)
         return MeasureOutcome(Measurements(quality=q, extra=extra), None, face_labels)
+    rim_sigma = 0.0
+    if reconstructed:  # the steep rim's lost wall (an exact mesh has none to lose)
+        corr, rim_sigma = rim_area_correction(g.values_mm["perimeter_mm"], g.values_mm["max_depth_mm"], rim_drop_m)
+        extra["rim_correction"] = {"surface_area_mm2": round(g.values_mm["area_mm2"], 4),
+                                   "added_mm2": round(corr, 4), "sigma_mm2": round(rim_sigma, 4),
+                                   "rim_drop_mm": None if rim_drop_m is None else round(float(rim_drop_m) * 1e3, 4)}
+        g.values_mm["area_mm2"] += corr
+    depth_bias = 0.0
+    if reconstructed and bspline_surface and config.max_depth_smoothing_m > 0:  # a large floor's deepest point
+        depth_bias = min(max_depth_size_bias(g.values_mm["area_mm2"]), g.values_mm["max_depth_mm"])
+        extra["max_depth_correction"] = {"smoothed_max_depth_mm": round(g.values_mm["max_depth_mm"], 4),
+                                         "subtracted_mm": round(depth_bias, 4)}
+        g.values_mm["max_depth_mm"] -= depth_bias
     vals = g.values_mm
     if on_geometry is not None:
         on_geometry(g)
@@ -1281,6 +1308,12 @@ def measure_wound(mesh: Mesh, labels: WoundLabels | np.ndarray, *,
                 ok_subsets.append(dict(vals))
                 continue
             sg = _subset_geometry(mesh, sub_labels, head, topo, config, g, areas)
+            if reconstructed and not isinstance(sg, str):  # the same correction as the full bed's
+                sg.values_mm["area_mm2"] += rim_area_correction(sg.values_mm["perimeter_mm"],
+                                                                sg.values_mm["max_depth_mm"], rim_drop_m)[0]
+                if bspline_surface and config.max_depth_smoothing_m > 0:
+                    sg.values_mm["max_depth_mm"] -= min(max_depth_size_bias(sg.values_mm["area_mm2"]),
+                                                        sg.values_mm["max_depth_mm"])
             subsets.append(None if isinstance(sg, str) else sg.values_mm)
             if not isinstance(sg, str):
                 ok_subsets.append(sg.values_mm)
@@ -1291,7 +1324,8 @@ def measure_wound(mesh: Mesh, labels: WoundLabels | np.ndarray, *,
                         f"{J - len(ok_subsets)} of {J} cases")
     # the model terms and the tolerance rule are for reconstructed surfaces (a surface noise is known); an
     # exact mesh (an analytic test surface) keeps the propagated quantisation alone
-    model = model_error_sigma(g, config=config) if reconstructed else {}
+    model = (model_error_sigma(g, config=config, rim_sigma_mm2=rim_sigma, depth_bias_mm=depth_bias)
+             if reconstructed else {})
     seg = outline_sigma(vals, segmentation_edge)  # the model mask's unsure edge (empty for given masks)
     unc = {}
     for k in MEASUREMENT_KEYS:
@@ -1384,17 +1418,25 @@ def measure_wound(mesh: Mesh, labels: WoundLabels | np.ndarray, *,
         extra["transfer"] = d.to_dict()
     # a number is vouched for only when what the surface model and the head axis may add (2σ of the model
     # terms) lies within the tolerance it is held to; the noise terms were judged by the rules above
+    held_out = set()
     for k in (TOLERANCE_RULE_KEYS if reconstructed else ()):
         t = number_tolerance(k, vals)
         if t is None:
             continue
         if 2.0 * model.get(k, 0.0) > t:
+            held_out.add(k)
             q.downgrade("low_confidence", f"{k}: the surface model's 2σ ({2.0 * model[k]:.2f}: steep walls rounded, "
-                        f"head axis) exceeds the tolerance it is held to ({t:.2f})", keys=(k,))
+                        f"the rim, the outline's offset, head axis, the floor's size) exceeds the tolerance it is "
+                        f"held to ({t:.2f})", keys=(k,))
         elif k in WHOLE_SIGMA_RULE_KEYS and 2.0 * unc[k] > t:
+            held_out.add(k)
             q.downgrade("low_confidence", f"{k}: its 2σ ({2.0 * unc[k]:.2f}) exceeds the tolerance it is held to "
                         f"({t:.2f})" + (" (the skin's level over the wound or the floor's roughness)"
                                          if k == "max_depth_mm" else ""), keys=(k,))
+    if "max_depth_mm" in held_out:  # the box's thickness reaches down to the same deepest point: the family's box
+        # depths outside 1 mm (+1.2 … +1.4 mm) all came with a max depth whose 2σ exceeded 0.5 mm
+        q.downgrade("low_confidence", "the box's depth reaches down to the deepest point, whose maximum depth is "
+                    "not vouched for", keys=("box_depth_mm",))
     m = Measurements(**{k: float(vals[k]) for k in MEASUREMENT_KEYS}, uncertainty=unc,
                      area_sdc_mm2=SDC_FACTOR * unc["area_mm2"], quality=q, extra=extra)
     return MeasureOutcome(m, g, face_labels, subsets)
@@ -1417,10 +1459,35 @@ def number_tolerance(key: str, vals: dict) -> float | None:
     return None
 
 
-#: model-error terms of the 1σ, fitted on phantom-family seeds 1000-1015 (ground-truth masks, docs/measurements.md)
-WALL_FACTOR_BASE = 0.03  # area lost where the surface rounds the wall: σ = c · perimeter · max depth, with
-WALL_FACTOR_SLOPE = 0.4  # c = 0.03 + 0.4 · max(0, r − 0.5), r = perimeter · max depth / area ("deep for its size"):
-WALL_FACTOR_MAX = 0.15  # the lost share was 0.02-0.23 of P·D, the large ones all at r > 0.6
+#: model-error terms of the 1σ, fitted on phantom-family seeds 1000-1015 (session 4) and refitted with the rim
+#: correction below on 1000-1015 + 2000-2029 (session 5; ground-truth masks, docs/measurements.md)
+WALL_FACTOR_BASE = 0.01  # what the rim correction leaves of the wall's rounding: σ = c · perimeter · max depth, with
+WALL_FACTOR_SLOPE = 0.2  # c = 0.01 + 0.2 · max(0, r − 0.5), r = perimeter · max depth / area ("deep for its size"):
+WALL_FACTOR_MAX = 0.15  # deep bowls for their size scatter ±5 % about the corrected area (their surface is rough)
+#: The rim correction of the area (:func:`rim_area_correction`): the surface is a smooth fit, so the first
+#: fraction of a millimetre of a wall that falls steeply from the skin is lost — the area read low by up to 20 %
+#: on small wounds with steep rims, while the outline itself was placed within 0.07 mm RMS.  The keyframes' raw
+#: depth sees that drop (``fusion.rim_steepness``: the median depth below the local skin 0.5-2 mm inside the rim).
+#: A wall that meets the skin steeply reaches a large share of the depth there (0.3-0.65 of it on the members
+#: that lost 7-20 %), a sloped bowl's wall a small one (0.13-0.25: the surface follows it): the lost area was
+#: 0.4 × perimeter × (drop − 0.15 × max depth − 0.1 mm) (the drop reads 0.13-0.38 mm on flat beds: its floor).
+RIM_LOSS_FACTOR = 0.4
+RIM_DROP_DEPTH_FRACTION = 0.15
+RIM_DROP_FLOOR_M = 0.0001
+RIM_LOSS_SIGMA_FRACTION = 0.3  # the correction's own 1σ: its residuals on the tuning seeds
+#: The max depth's size correction (:func:`max_depth_size_bias`): on the family's 38 members with a depth, the
+#: (smoothed) max depth read deeper the larger the bed — +0.0 … +0.15 mm under 500 mm², +0.2 … +0.66 mm over
+#: 1500 mm² — as the deepest point of a larger floor is the extreme of more independent surface errors (and the
+#: skin cap's level over a larger hole is extrapolated further): b = 0.1 mm · ln(A / 300 mm²) for A > 300 mm².
+#: Its own 1σ is half of it, and the volume's 1σ takes the projected area × b (if b is the cap's level, the
+#: whole volume moves by that).
+MAX_DEPTH_FLOOR_SIGMA_FACTOR = 0.6  # the floor roughness's share in the max depth's 1σ (max_depth_sigma)
+MAX_DEPTH_SIZE_BIAS_M = 0.0001
+MAX_DEPTH_SIZE_BIAS_AREA_MM2 = 300.0
+MAX_DEPTH_SIZE_SIGMA_FRACTION = 0.5
+#: the outline's coherent offset against the true edge (its mean over the whole loop): RMS 0.074 mm over the
+#: 46 tuning members (the labelled edge runs 0.04 mm outside on average) → area σ = this × perimeter
+OUTLINE_OFFSET_SIGMA_M = 0.000075
 HEAD_ANGLE_SIGMA_RAD = np.deg2rad(1.5)  # the image's up is the head to ±1.5° (hand roll)
 PERIMETER_SIGMA_FRACTION = 0.012  # the family's perimeter errors: median 1.1 %, p95 6.4 %
 BOX_SIGMA_FLOOR_MM = 0.0  # no floor: the family's box width reads +0.5 … +1.2 mm (a bias, not noise: open)
@@ -1434,13 +1501,47 @@ def wall_factor(values_mm: dict) -> float:
     return float(min(WALL_FACTOR_MAX, WALL_FACTOR_BASE + WALL_FACTOR_SLOPE * max(0.0, r - 0.5)))
 
 
-def model_error_sigma(g: "Geometry", *, config: MeasurementConfig = MeasurementConfig()) -> dict[str, float]:
-    """1σ terms (mm units) for what the propagated noise does not see: the surface model and the head axis."""
+def rim_area_correction(perimeter_mm: float, max_depth_mm: float, rim_drop_m: float | None) -> tuple[float, float]:
+    """(area to add, its 1σ) in mm² for the steep rim wall the surface fit rounds off (see RIM_LOSS_FACTOR).
+
+    ``rim_drop_m``: the raw depth's median drop just inside the rim (``fusion.rim_steepness``).  Without
+    it (no raw depth at hand) nothing is added, and the 1σ is that of a drop of half the max depth.
+    """
+    P, D = max(float(perimeter_mm), 0.0), max(float(max_depth_mm), 0.0) * 1e-3
+    if rim_drop_m is None or not np.isfinite(rim_drop_m):
+        steep = max(0.0, (0.5 - RIM_DROP_DEPTH_FRACTION) * D - RIM_DROP_FLOOR_M)
+        return 0.0, float(RIM_LOSS_FACTOR * P * steep * 1e3)
+    steep = max(0.0, float(rim_drop_m) - RIM_DROP_DEPTH_FRACTION * D - RIM_DROP_FLOOR_M)
+    corr = float(RIM_LOSS_FACTOR * P * steep * 1e3)
+    return corr, RIM_LOSS_SIGMA_FRACTION * corr
+
+
+def max_depth_size_bias(area_mm2: float) -> float:
+    """The max depth's size bias (mm) of a bed of this area (see MAX_DEPTH_SIZE_BIAS_M); 0 up to 300 mm²."""
+    a = max(float(area_mm2), 0.0)
+    if a <= MAX_DEPTH_SIZE_BIAS_AREA_MM2:
+        return 0.0
+    return float(MAX_DEPTH_SIZE_BIAS_M * 1e3 * np.log(a / MAX_DEPTH_SIZE_BIAS_AREA_MM2))
+
+
+def model_error_sigma(g: "Geometry", *, config: MeasurementConfig = MeasurementConfig(),
+                      rim_sigma_mm2: float = 0.0, depth_bias_mm: float = 0.0) -> dict[str, float]:
+    """1σ terms (mm units) for what the propagated noise does not see: the surface model and the head axis.
+
+    Area: the wall's rounding left after the rim correction (c·P·D), 0.5 % of the area, the outline's
+    coherent offset (OUTLINE_OFFSET_SIGMA_M × P) and the rim correction's own 1σ (``rim_sigma_mm2``).
+    Max depth: half its size correction (``depth_bias_mm``); volume: the wall's c·P·D² and the projected
+    area × that correction.
+    """
     v = g.values_mm
     P, D = v["perimeter_mm"], max(v["max_depth_mm"], 0.0)
     c = wall_factor(v)
-    out = {"area_mm2": float(np.hypot(c * P * D, AREA_SIGMA_FRACTION * v["area_mm2"])),
-           "volume_mm3": c * P * D * D, "perimeter_mm": PERIMETER_SIGMA_FRACTION * P}
+    out = {"area_mm2": float(np.sqrt((c * P * D) ** 2 + (AREA_SIGMA_FRACTION * v["area_mm2"]) ** 2
+                                     + (OUTLINE_OFFSET_SIGMA_M * 1e3 * P) ** 2 + rim_sigma_mm2 ** 2)),
+           "volume_mm3": float(np.hypot(c * P * D * D, g.projected_area_m2 * 1e6 * depth_bias_mm)),
+           "perimeter_mm": PERIMETER_SIGMA_FRACTION * P}
+    if depth_bias_mm > 0:
+        out["max_depth_mm"] = MAX_DEPTH_SIZE_SIGMA_FRACTION * depth_bias_mm
     # length and width along a head axis turned by ±δ (the extents of the boundary on the skin plane)
     try:
         q = g.cap.to_local(g.boundary.smoothed_m)[:, :2]

@@ -274,8 +274,11 @@ def remeasure_stored(member_dir: Path, stored: Path, out: Path, masks: str = "gt
                           reason=k.get("reason"), fitness=k.get("fitness"), rmse_m=k.get("rmse_m"),
                           method=k.get("method", "")) for k in r["keyframes"]]
     mesh = Mesh.load_ply(stored / "mesh.ply")
+    from types import SimpleNamespace
+
     recon = Reconstruction(mesh, int(r["reference_frame"]), kfs, dict(r.get("timings_s") or {}),
-                           r.get("fit_residual_m"), cloud=None)
+                           r.get("fit_residual_m"), cloud=SimpleNamespace(rim_steepness=r.get("rim_steepness")),
+                           config=SimpleNamespace(mesher=r.get("mesher"), registration=r.get("registration")))
     cfg = MeasureConfig()
     used = {k.index: np.asarray(given[k.index], bool) for k in recon.kept if k.index in given}
     names = {f.index: f.name for f in cap.frames}
@@ -285,6 +288,8 @@ def remeasure_stored(member_dir: Path, stored: Path, out: Path, masks: str = "gt
     m = result.to_json()
     out.mkdir(parents=True, exist_ok=True)
     write_json(out / "measurements.json", m)
+    if result.outcome is not None:
+        write_json(out / "boundary.json", result.outcome.boundary_json())
     (out / "poses.txt").write_text((stored / "poses.txt").read_text() if (stored / "poses.txt").is_file() else "")
     after = resource.getrusage(resource.RUSAGE_SELF)
     cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)

@@ -299,6 +299,13 @@ def _segmentation_quality(q: Quality, conf: dict[int, dict], masks: dict[int, np
                     f"{worst}: {100 * bands[worst]:.0f} %; limit {100 * limit:.0f} %)", keys=EDGE_KEYS)
 
 
+def _rim_drop(recon) -> float | None:
+    """The raw depth's drop just inside the rim (metres, ``fusion.rim_steepness``), None when not measured."""
+    rs = getattr(getattr(recon, "cloud", None), "rim_steepness", None) or {}
+    d = rs.get("drop_mm_median")
+    return None if d is None else float(d) * 1e-3
+
+
 def _measure_stage(recon, views: list[KeyframeView], intrinsics: CameraIntrinsics, config: MeasureConfig, *,
                    head_direction=None, bed_rank=None, bed_face=None, transfer: TransferResult | None = None,
                    timings: dict, segmentation: dict[int, dict] | None = None,
@@ -326,6 +333,8 @@ def _measure_stage(recon, views: list[KeyframeView], intrinsics: CameraIntrinsic
                             config=config.measurement, transfer=transfer,
                             bed_rank=config.bed_rank if bed_rank is None else bed_rank, bed_face=bed_face,
                             surface_sigma_m=surface_sigma, fit_residual_m=recon.fit_residual_m, quality=q,
+                            rim_drop_m=_rim_drop(recon),
+                            bspline_surface=getattr(getattr(recon, "config", None), "mesher", None) == "bspline",
                             reconstructed=True, segmentation_edge=median_edge(
                                 {i: c.get("edge") for i, c in (segmentation or {}).items()}),
                             on_geometry=None if partial is None else (lambda g: partial("outline", {

@@ -1,0 +1,92 @@
+"""The reconstructed surface's corrections and 1σ terms (issue 11, session 5) against analytic answers.
+
+* the rim correction of the area: 0.4 × perimeter × (raw rim drop − 0.15 × max depth − 0.1 mm), its 1σ 0.3 of it;
+* the outline's coherent offset in the area's 1σ (0.075 mm × perimeter);
+* the max depth's size correction on the pipeline's B-spline surface (0.1 mm × ln(area / 300 mm²)), half of
+  it in its 1σ, the projected area × it in the volume's;
+* the box depth not vouched for when the max depth is not.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from _measure_shapes import facing_pose, noisy, spherical_cap
+from woundview import measurement as M
+from woundview.measurement import max_depth_size_bias, measure_wound, rim_area_correction
+
+R_M, DEPTH_M = 0.015, 0.005
+
+
+def _cap(seed: int = 0):
+    return spherical_cap(R_M, DEPTH_M, spacing=0.0005, T=facing_pose(np.random.default_rng(seed)))
+
+
+def test_rim_correction_is_the_documented_formula():
+    # P 100 mm, D 2 mm, drop 0.8 mm: 0.4 · 100 · (0.8 − 0.3 − 0.1) = 16 mm², σ 0.3 · 16 = 4.8 mm²
+    corr, sig = rim_area_correction(100.0, 2.0, 0.0008)
+    assert corr == pytest.approx(16.0, rel=1e-12) and sig == pytest.approx(4.8, rel=1e-12)
+    # a drop that a sloped wall or noise alone explains adds nothing
+    assert rim_area_correction(100.0, 10.0, 0.0012) == (0.0, 0.0)
+    assert rim_area_correction(100.0, 0.0, 0.00009) == (0.0, 0.0)
+    # no raw drop at hand: nothing added, the 1σ of a drop of half the depth (0.4 · 100 · (1.0 − 0.3 − 0.1))
+    corr, sig = rim_area_correction(100.0, 2.0, None)
+    assert corr == 0.0 and sig == pytest.approx(24.0, rel=1e-12)
+
+
+def test_reconstructed_area_takes_the_rim_correction_and_its_sigma():
+    sh = _cap()
+    exact = measure_wound(sh.mesh, sh.face_labels, head_direction=sh.head_camera).measurements
+    out = measure_wound(sh.mesh, sh.face_labels, head_direction=sh.head_camera, reconstructed=True,
+                        rim_drop_m=0.003)
+    m = out.measurements
+    rc = m.extra["rim_correction"]
+    corr, sig = rim_area_correction(m.perimeter_mm, m.max_depth_mm, 0.003)
+    assert corr > 10.0  # a 3 mm drop at the rim of a 5 mm deep, 30 mm wide cap: a real correction
+    assert rc["added_mm2"] == pytest.approx(corr, abs=1e-3)
+    assert m.area_mm2 == pytest.approx(rc["surface_area_mm2"] + corr, abs=1e-3)
+    assert rc["surface_area_mm2"] == pytest.approx(exact.area_mm2, abs=1e-3)  # the mesh's own area (4 decimals)
+    model = m.extra["uncertainty_terms"]["model"]["area_mm2"]
+    # the model term holds the correction's σ and the outline's offset (0.075 mm × P), in quadrature with more
+    assert model >= np.hypot(sig, M.OUTLINE_OFFSET_SIGMA_M * 1e3 * m.perimeter_mm) - 1e-6
+    assert m.uncertainty["area_mm2"] >= model
+    # an exact mesh (not reconstructed) is never corrected
+    assert "rim_correction" not in exact.extra
+
+
+def test_max_depth_size_correction_applies_to_the_bspline_surface_only():
+    sh = _cap()
+    plain = measure_wound(sh.mesh, sh.face_labels, head_direction=sh.head_camera, reconstructed=True).measurements
+    bs = measure_wound(sh.mesh, sh.face_labels, head_direction=sh.head_camera, reconstructed=True,
+                       bspline_surface=True).measurements
+    b = max_depth_size_bias(bs.area_mm2)
+    assert b == pytest.approx(0.1 * np.log(bs.area_mm2 / 300.0), rel=1e-12) and b > 0.05
+    assert bs.max_depth_mm == pytest.approx(plain.max_depth_mm - b, abs=1e-9)
+    assert bs.extra["max_depth_correction"]["subtracted_mm"] == pytest.approx(b, abs=1e-4)
+    assert "max_depth_correction" not in plain.extra
+    model = bs.extra["uncertainty_terms"]["model"]
+    assert model["max_depth_mm"] == pytest.approx(0.5 * b, abs=1e-6)  # stored to 6 decimals
+    assert bs.uncertainty["max_depth_mm"] > plain.uncertainty["max_depth_mm"]
+    # the volume's model term holds the projected area (≈ π R² on a facing cap) × b
+    assert model["volume_mm3"] >= 0.95 * np.pi * (R_M * 1e3) ** 2 * b
+    # no bias under 300 mm²
+    assert max_depth_size_bias(299.0) == 0.0 and max_depth_size_bias(0.0) == 0.0
+
+
+def test_box_depth_is_not_vouched_for_when_the_max_depth_is_not():
+    # a rough floor (σ 0.4 mm): the max depth's 2σ exceeds 0.5 mm, so the box's depth (down to the same
+    # deepest point) is held out too; a smooth cap keeps both
+    rough = noisy(_cap(3), 0.0004, 3)
+    m = measure_wound(rough.mesh, rough.face_labels, head_direction=rough.head_camera, surface_sigma_m=0.0004,
+                      reconstructed=True).measurements
+    by = m.quality.by_measure
+    assert by["max_depth_mm"].status == "low_confidence"
+    assert by["box_depth_mm"].status == "low_confidence"
+    assert any("deepest point" in r for r in by["box_depth_mm"].reasons)
+    smooth = _cap(1)
+    m = measure_wound(smooth.mesh, smooth.face_labels, head_direction=smooth.head_camera, reconstructed=True,
+                      bspline_surface=True).measurements
+    by = m.quality.by_measure
+    assert by["max_depth_mm"].status == "ok"
+    assert not any("deepest point" in r for r in by["box_depth_mm"].reasons)

@@ -1423,7 +1423,7 @@ def measure_wound(mesh: Mesh, labels: WoundLabels | np.ndarray, *,
         t = number_tolerance(k, vals)
         if t is None:
             continue
-        if 2.0 * model.get(k, 0.0) > t:
+        if k not in WHOLE_SIGMA_RULE_KEYS and 2.0 * model.get(k, 0.0) > t:  # (the whole 1σ holds the model's)
             held_out.add(k)
             q.downgrade("low_confidence", f"{k}: the surface model's 2σ ({2.0 * model[k]:.2f}: steep walls rounded, "
                         f"the rim, the outline's offset, head axis, the floor's size) exceeds the tolerance it is "
@@ -1490,7 +1490,15 @@ MAX_DEPTH_SIZE_SIGMA_FRACTION = 0.5
 OUTLINE_OFFSET_SIGMA_M = 0.000075
 HEAD_ANGLE_SIGMA_RAD = np.deg2rad(1.5)  # the image's up is the head to ±1.5° (hand roll)
 PERIMETER_SIGMA_FRACTION = 0.012  # the family's perimeter errors: median 1.1 %, p95 6.4 %
-BOX_SIGMA_FLOOR_MM = 0.0  # no floor: the family's box width reads +0.5 … +1.2 mm (a bias, not noise: open)
+#: the outline's tips and short wiggles that the labelled mesh rounds off (session 5, 46 tuning members): the
+#: outlines under 60 mm long read 1.3-3.5 mm short (−3 … −9 %) whatever the smoothing window (5 or 10 edges
+#: differ by +1 %), the long ones ±1 %: a fixed 0.5 mm in the perimeter's 1σ (it takes out the one perimeter ok
+#: outside 3 %; 1 mm would cover 93 % at 2σ instead of 89 % but vouch for 58 % of the right ones instead of 83 %)
+PERIMETER_TIP_SIGMA_MM = 0.5
+#: the box's extents: each end is the outline's extreme, placed to ≈ 0.4 mm on the tuning members (elongated small
+#: wounds' box lengths read 0.7-1.5 mm short, round ones' up to +0.6 mm) — in the box's 1σ (no rule holds the box
+#: to its tolerance: the 1σ only reports it)
+BOX_SIGMA_FLOOR_MM = 0.4
 AREA_SIGMA_FRACTION = 0.005
 
 
@@ -1539,7 +1547,7 @@ def model_error_sigma(g: "Geometry", *, config: MeasurementConfig = MeasurementC
     out = {"area_mm2": float(np.sqrt((c * P * D) ** 2 + (AREA_SIGMA_FRACTION * v["area_mm2"]) ** 2
                                      + (OUTLINE_OFFSET_SIGMA_M * 1e3 * P) ** 2 + rim_sigma_mm2 ** 2)),
            "volume_mm3": float(np.hypot(c * P * D * D, g.projected_area_m2 * 1e6 * depth_bias_mm)),
-           "perimeter_mm": PERIMETER_SIGMA_FRACTION * P}
+           "perimeter_mm": float(np.hypot(PERIMETER_SIGMA_FRACTION * P, PERIMETER_TIP_SIGMA_MM))}
     if depth_bias_mm > 0:
         out["max_depth_mm"] = MAX_DEPTH_SIZE_SIGMA_FRACTION * depth_bias_mm
     # length and width along a head axis turned by ±δ (the extents of the boundary on the skin plane)
@@ -1555,8 +1563,8 @@ def model_error_sigma(g: "Geometry", *, config: MeasurementConfig = MeasurementC
         out["length_mm"], out["width_mm"] = float(dl[0]), float(dl[1])
     except Exception:  # noqa: BLE001 — a degenerate boundary: no head-angle term
         pass
-    if BOX_SIGMA_FLOOR_MM > 0:
-        for k in ("box_length_mm", "box_width_mm", "box_depth_mm"):
+    if BOX_SIGMA_FLOOR_MM > 0:  # the box's thickness is judged by its own (larger) propagated surface noise
+        for k in ("box_length_mm", "box_width_mm"):
             out[k] = BOX_SIGMA_FLOOR_MM
     return out
 

@@ -1468,16 +1468,16 @@ WALL_FACTOR_MAX = 0.15  # deep bowls for their size scatter ±5 % about the corr
 #: fraction of a millimetre of a wall that falls steeply from the skin is lost — the area read low by up to 20 %
 #: on small wounds with steep rims, while the outline itself was placed within 0.07 mm RMS.  The keyframes' raw
 #: depth sees that drop (``fusion.rim_steepness``: the median depth below the local skin 0.5-2 mm inside the rim).
-#: A wall that meets the skin steeply reaches a large share of the depth there (0.3-0.65 of it on the members
-#: that lost 7-20 %), a sloped bowl's wall a small one (0.13-0.25: the surface follows it): the lost area was
+#: A wall that meets the skin steeply reaches a large share of the depth there (0.3-0.45 of it on the members
+#: that lost 7-20 %), a sloped bowl's wall a small one (0.13-0.28: the surface follows it): the lost area was
 #: 0.4 × perimeter × (drop − 0.15 × max depth − 0.1 mm) (the drop reads 0.13-0.38 mm on flat beds: its floor).
 RIM_LOSS_FACTOR = 0.4
 RIM_DROP_DEPTH_FRACTION = 0.15
 RIM_DROP_FLOOR_M = 0.0001
 RIM_LOSS_SIGMA_FRACTION = 0.3  # the correction's own 1σ: its residuals on the tuning seeds
 #: The max depth's size correction (:func:`max_depth_size_bias`): on the family's 38 members with a depth, the
-#: (smoothed) max depth read deeper the larger the bed — +0.0 … +0.15 mm under 500 mm², +0.2 … +0.66 mm over
-#: 1500 mm² — as the deepest point of a larger floor is the extreme of more independent surface errors (and the
+#: (smoothed) max depth read deeper the larger the bed — all 15 beds over 1500 mm² +0.11 … +0.66 mm, those under
+#: 500 mm² scattered about +0.05 mm — as the deepest point of a larger floor is the extreme of more independent surface errors (and the
 #: skin cap's level over a larger hole is extrapolated further): b = 0.1 mm · ln(A / 300 mm²) for A > 300 mm².
 #: Its own 1σ is half of it, and the volume's 1σ takes the projected area × b (if b is the cap's level, the
 #: whole volume moves by that).
@@ -1490,7 +1490,7 @@ MAX_DEPTH_SIZE_SIGMA_FRACTION = 0.5
 OUTLINE_OFFSET_SIGMA_M = 0.000075
 HEAD_ANGLE_SIGMA_RAD = np.deg2rad(1.5)  # the image's up is the head to ±1.5° (hand roll)
 PERIMETER_SIGMA_FRACTION = 0.012  # the family's perimeter errors: median 1.1 %, p95 6.4 %
-#: the outline's tips and short wiggles that the labelled mesh rounds off (session 5, 46 tuning members): the
+#: the outline's tips and short wiggles that the labelled mesh rounds off (session 5, tuning members): 6 of 8
 #: outlines under 60 mm long read 1.3-3.5 mm short (−3 … −9 %) whatever the smoothing window (5 or 10 edges
 #: differ by +1 %), the long ones ±1 %: a fixed 0.5 mm in the perimeter's 1σ (it takes out the one perimeter ok
 #: outside 3 %; 1 mm would cover 93 % at 2σ instead of 89 % but vouch for 58 % of the right ones instead of 83 %)

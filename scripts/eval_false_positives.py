@@ -117,11 +117,21 @@ def main() -> None:
                          "another offset gives a disjoint set of training photographs)")
     ap.add_argument("--seed", type=int, default=7, help="random seed of the synthetic images and the crops")
     ap.add_argument("--no-reject", action="store_true", help="segment without the evidence test on the predicted regions (Segmenter(reject=None))")
+    ap.add_argument("--evidence", default=None, metavar="P,DE",
+                    help="the evidence test's cuts instead of the model's: core probability of both passes, contrast")
     ap.add_argument("--limit", type=float, default=0.01, help="mask fraction of the frame that counts as a wound")
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args()
     rng = np.random.default_rng(args.seed)
-    seg = Segmenter(args.model, reject=None) if args.no_reject else Segmenter(args.model)
+    if args.no_reject:
+        seg = Segmenter(args.model, reject=None)
+    elif args.evidence:
+        from woundview.segmentation import RejectRule
+
+        bp, ct = (float(v) for v in args.evidence.split(","))
+        seg = Segmenter(args.model, reject=RejectRule(bp, ct))
+    else:
+        seg = Segmenter(args.model)
     imgs = synthetic(rng) + real_crops(args, rng)
     rows = []
     for kind, name, rgb in imgs:

@@ -579,6 +579,21 @@ def test_operator_and_viewer_in_chromium(served):
             # left-heel not recorded")
             assert f"Version 1 of {versions} (current): automatic" in report, re.findall(r"Version[^<]{0,60}", report)
             assert "sacrum-1" in report and "not recorded" not in report
+            # its picture is the wound's close-up with the outline, not the whole leg (issue 14)
+            assert "close-up with the measured outline" in report
+            # and the chart's PDF from the same place: one page, the same visit
+            op.get_by_role("combobox", name="Export format").click()
+            op.get_by_role("option", name="pdf", exact=True).click()
+            with op.expect_download(timeout=120000) as dl:
+                op.get_by_role("button", name="Download export").click()
+            pdf = Path(dl.value.path()).read_bytes()
+            assert dl.value.suggested_filename.startswith("P-0042_sacrum-1") and \
+                dl.value.suggested_filename.endswith(".pdf"), dl.value.suggested_filename
+            assert pdf.startswith(b"%PDF-")
+            if importlib.util.find_spec("pypdfium2") is not None:
+                import pypdfium2
+
+                assert len(pypdfium2.PdfDocument(pdf)) == 1
 
             # a new viewer link from the operator's panel, opened by a second viewer: its 3D view draws the
             # reopened wound (logged: how long it stayed blank)

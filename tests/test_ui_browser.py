@@ -85,6 +85,9 @@ def shot(page, name: str) -> None:
     folder = os.environ.get("WOUNDVIEW_SCREENSHOTS")
     if folder:
         Path(folder).mkdir(parents=True, exist_ok=True)
+        load, cores = os.getloadavg()[0], os.cpu_count() or 1
+        if load > cores:  # the pictures show the app's own times ("processing … s"): say when they are not quiet
+            print(f"screenshot {name}: load average {load:.1f} on {cores} cores — its times are a loaded machine's")
         try:
             page.screenshot(path=str(Path(folder) / f"{name}.png"), timeout=60000, animations="disabled")
         except Exception as exc:  # noqa: BLE001 — screenshots document, they do not test
@@ -237,6 +240,44 @@ def boxes(page) -> tuple[dict, dict]:
         timeout=180000)
 
 
+#: where an element lies and the box it can be seen in: the viewport narrowed by every scrolling box around it
+IN_VIEW = """(el) => { const r = el.getBoundingClientRect();
+  let b = {top: 0, bottom: innerHeight, left: 0, right: innerWidth};
+  for (let p = el.parentElement; p; p = p.parentElement) {
+    const s = getComputedStyle(p);
+    if (/(auto|scroll|hidden)/.test(s.overflowY) && p.scrollHeight > p.clientHeight + 1) {
+      const q = p.getBoundingClientRect();
+      b = {top: Math.max(b.top, q.top), bottom: Math.min(b.bottom, q.bottom),
+           left: Math.max(b.left, q.left), right: Math.min(b.right, q.right)};
+    }
+  }
+  return {el: [r.left, r.top, r.right, r.bottom], visible_box: [b.left, b.top, b.right, b.bottom],
+          inside: r.height > 0 && r.top >= b.top - 1 && r.bottom <= b.bottom + 1 && r.left >= b.left - 1
+                  && r.right <= b.right + 1}; }"""
+
+#: the top of the result: the verdict's line and the one L × W × D line
+RESULT_TOP = ("[data-testid=quality] b", "[data-testid=measurements] tr[data-keys='length_mm width_mm max_depth_mm']")
+
+
+def expect_result_top_in_view(page, what: str, timeout_s: float = 30.0) -> None:
+    """The verdict line and the L × W × D line lie inside the viewport and inside the panel's scrolled box, with
+    no scrolling by the test (issue 14: in portrait the panel opened scrolled past them). A wait, not a timing:
+    the page may still be laying out the panel."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        found = [page.locator(sel).first.evaluate(IN_VIEW) for sel in RESULT_TOP]
+        if all(f["inside"] for f in found) or time.monotonic() > deadline:
+            break
+        time.sleep(0.5)
+    assert all(f["inside"] for f in found), f"the top of the result is not in view at {what}: {found}"
+
+
+def scroll_panel_to_top(page) -> None:
+    """Scroll every scrolled box around the result back to its top (as the app leaves it at a sweep's end)."""
+    page.locator("[data-testid=quality]").first.evaluate(
+        "(el) => { for (let p = el.parentElement; p; p = p.parentElement) if (p.scrollTop > 0) p.scrollTop = 0; }")
+
+
 def check_layout(page) -> None:
     """Portrait: the 3D view across the whole width, the panel below it; landscape: the panel beside it. Either
     way the 3D view keeps most of the screen's width or height and nothing of it lies under the panel."""
@@ -263,7 +304,7 @@ def check_panel_words(page) -> None:
         details.locator("summary").click()
         assert re.search(r"keyframe|limit|mm", details.inner_text()), details.inner_text()
         details.locator("summary").click()
-    quality.scroll_into_view_if_needed()  # the verdict in view again for the screenshots
+    scroll_panel_to_top(page)  # as the Result tab opened, for the screenshots
 
 
 def test_operator_and_viewer_in_chromium(served):
@@ -295,6 +336,13 @@ def test_operator_and_viewer_in_chromium(served):
             check_layout(op)
             shot(op, "02-live-landscape")
             op.set_viewport_size(PORTRAIT)
+            # the Help page the tablet opens says the protocol's working distance, as the live hint does (issue 14:
+            # it accepted 20–50 cm)
+            help_page = op_ctx.new_page()
+            assert help_page.goto(served["operator"].split("/?", 1)[0] + "/woundview/help.html").status == 200
+            said = set(re.findall(r"(\d\d)–(\d\d) cm (?:from|away)", help_page.inner_text("body")))
+            assert said == {("40", "50")}, said
+            help_page.close()
 
             # the reused link is refused in another browser, and the page says why
             other = browser.new_context()
@@ -330,6 +378,10 @@ def test_operator_and_viewer_in_chromium(served):
             expect(op.get_by_role("tab", name="Result")).to_have_attribute("aria-selected", "true", timeout=30000)
             table = op.locator("[data-testid=measurements]").first
             expect(table).to_be_visible(timeout=30000)
+            # ... with its top in view, unscrolled, on the operator's portrait page and the viewer's landscape one
+            expect_result_top_in_view(op, "the sweep's end (portrait)")
+            expect(vw.get_by_role("tab", name="Result")).to_have_attribute("aria-selected", "true", timeout=30000)
+            expect_result_top_in_view(vw, "the sweep's end on the viewer's page (landscape)")
             times = op.evaluate("window.__woundviewTimes")
             if times.get("processing") is not None and times.get("numbers") is not None:
                 print(f"sweep end (status 'Measuring') → numbers on the operator's screen: "
@@ -345,6 +397,7 @@ def test_operator_and_viewer_in_chromium(served):
             shot(op, "05-result-portrait")
             op.set_viewport_size(LANDSCAPE)
             check_layout(op)
+            expect_result_top_in_view(op, "the result turned to landscape")
             shot(op, "04-result-landscape")
             shot(op, "README")
             op.set_viewport_size(PORTRAIT)
@@ -380,6 +433,30 @@ def test_operator_and_viewer_in_chromium(served):
             expect(op.get_by_role("button", name="Signed in: nurse1 (admin) — switch user")).to_be_visible(
                 timeout=60000)
             open_tab(op, "Result")
+            # "Add region" tapped on the skin beside the outline adds nothing and says why (issue 14: it added
+            # skin, +44 %, and called the result OK): no preview, no new version. The result view frames the
+            # wound's largest radius at a quarter of the 3D view's narrower side: 0.36 of it to the right of the
+            # centre is skin, clear of the markers above and below the wound
+            op.get_by_role("button", name="Add region").click()
+            expect(op.get_by_text("Tap mode: add region")).to_be_visible(timeout=30000)
+            canvas = op.locator("canvas[data-engine]").first.bounding_box()
+            for attempt in range(3):  # a tap dropped by a busy software renderer is tapped again (see above)
+                op.mouse.click(canvas["x"] + canvas["width"] / 2 + 0.36 * min(canvas["width"], canvas["height"]),
+                               canvas["y"] + canvas["height"] / 2)
+                skin_note = op.get_by_text(re.compile(r"Correction not applied: (that looks like the skin|"
+                                                      r"nothing changes there)"))
+                try:
+                    expect(skin_note.or_(op.get_by_role("button", name="Apply correction")).first).to_be_visible(
+                        timeout=40000)
+                    break
+                except AssertionError:
+                    if attempt == 2:
+                        raise
+            assert op.get_by_role("button", name="Apply correction").count() == 0 or \
+                not op.get_by_role("button", name="Apply correction").is_visible(), "a tap on skin previewed an add"
+            expect(skin_note.first).to_be_visible()
+            expect(op.get_by_text("Version: 1 — automatic").first).to_be_visible()
+            op.get_by_role("button", name="Look").click()
             # a correction on a keyframe image: it opens in "look" (the surface's mode is not carried over
             # silently), then remove the region at its centre
             op.get_by_role("button", name="Remove region").click()
@@ -497,6 +574,26 @@ def test_operator_and_viewer_in_chromium(served):
                 op.get_by_role("button", name="Download export").click()
             report = Path(dl.value.path()).read_text()
             assert dl.value.suggested_filename == "P-0042_sacrum-1_report.html" and "<html" in report.lower()
+            # the report is the visit as saved and shown: its current version (the automatic one, 1 of them all),
+            # the wound as typed (issue 14: "Measurement 2 version 2" over the automatic numbers, "Wound:
+            # left-heel not recorded")
+            assert f"Version 1 of {versions} (current): automatic" in report, re.findall(r"Version[^<]{0,60}", report)
+            assert "sacrum-1" in report and "not recorded" not in report
+            # its picture is the wound's close-up with the outline, not the whole leg (issue 14)
+            assert "close-up with the measured outline" in report
+            # and the chart's PDF from the same place: one page, the same visit
+            op.get_by_role("combobox", name="Export format").click()
+            op.get_by_role("option", name="pdf", exact=True).click()
+            with op.expect_download(timeout=120000) as dl:
+                op.get_by_role("button", name="Download export").click()
+            pdf = Path(dl.value.path()).read_bytes()
+            assert dl.value.suggested_filename.startswith("P-0042_sacrum-1") and \
+                dl.value.suggested_filename.endswith(".pdf"), dl.value.suggested_filename
+            assert pdf.startswith(b"%PDF-")
+            if importlib.util.find_spec("pypdfium2") is not None:
+                import pypdfium2
+
+                assert len(pypdfium2.PdfDocument(pdf)) == 1
 
             # a new viewer link from the operator's panel, opened by a second viewer: its 3D view draws the
             # reopened wound (logged: how long it stayed blank)
@@ -514,6 +611,9 @@ def test_operator_and_viewer_in_chromium(served):
             t_open = time.monotonic()
             assert vw2.goto(url).status == 200
             expect(vw2.locator("[data-testid=status]").first).to_be_visible(timeout=60000)
+            # a page opened while a result is shown opens on it (it opened on Capture, the result a tap away)
+            expect(vw2.get_by_role("tab", name="Result")).to_have_attribute("aria-selected", "true", timeout=60000)
+            expect_result_top_in_view(vw2, "a new viewer's page (portrait)")
             dismiss_notifications(vw2)
             # a new page loads the whole scene at once: software WebGL on a loaded runner held it 60 s and more
             expect_drawn(vw2, "a new viewer's 3D view", timeout_s=300.0, shot_timeout_ms=300000)

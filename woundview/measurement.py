@@ -595,13 +595,15 @@ class SkinCap:
         for _ in range(iterations):  # Gauss–Newton for the closest point (u, v, f(u, v))
             f = self.height(u, v)
             fu, fv = self.gradient(u, v)
-            r = np.stack([u - x, v - y, f - z], axis=1)
-            J = np.stack([np.stack([np.ones_like(u), np.zeros_like(u), fu], 1),
-                          np.stack([np.zeros_like(u), np.ones_like(u), fv], 1)], axis=2)  # (N, 3, 2)
-            JtJ = np.einsum("nki,nkj->nij", J, J)
-            Jtr = np.einsum("nki,nk->ni", J, r)
-            step = np.linalg.solve(JtJ, -Jtr[..., None])[..., 0]
-            u, v = u + step[:, 0], v + step[:, 1]
+            # residual r = (u − x, v − y, f − z), Jacobian columns (1, 0, f_u) and (0, 1, f_v): the normal
+            # equations' 2 × 2 matrix [[1 + f_u², f_u f_v], [f_u f_v, 1 + f_v²]] has determinant
+            # 1 + f_u² + f_v² ≥ 1, so its closed-form inverse is always safe (and 3× cheaper than a
+            # batched solve)
+            dz = f - z
+            gu, gv = (u - x) + fu * dz, (v - y) + fv * dz  # Jᵀ r
+            det = 1.0 + fu * fu + fv * fv
+            u = u - ((1.0 + fv * fv) * gu - fu * fv * gv) / det
+            v = v - ((1.0 + fu * fu) * gv - fu * fv * gu) / det
         f = self.height(u, v)
         d = np.sqrt((u - x) ** 2 + (v - y) ** 2 + (f - z) ** 2)
         return np.where(self.height(x, y) >= z, d, -d), np.stack([u, v, f], axis=1)
@@ -902,16 +904,31 @@ def _box_search(points: np.ndarray, normals: np.ndarray | None = None) -> tuple[
 
 
 def points_inside(p2: np.ndarray, poly: np.ndarray) -> np.ndarray:
-    """Which 2D points lie inside the closed polygon ``poly`` (even-odd crossing rule)."""
+    """Which 2D points lie inside the closed polygon ``poly`` (even-odd crossing rule).
+
+    An edge (a, b) is crossed by the horizontal ray from a point at height y exactly when
+    min(a_y, b_y) ≤ y < max(a_y, b_y), so with the points sorted by y each edge only looks at the points
+    of its own band (a 1024-vertex outline against a bed's thousands of vertices: every edge against
+    every point cost 0.2 s CPU per box, five boxes per measure); the crossing's x and the parity are
+    the same arithmetic as testing every pair, so the answer is the same, bit for bit.
+    """
+    p2 = np.asarray(p2, float)
+    poly = np.asarray(poly, float)
     inside = np.zeros(len(p2), bool)
+    if len(p2) == 0 or len(poly) < 3:
+        return inside
+    order = np.argsort(p2[:, 1], kind="stable")
+    ys = p2[order, 1]
     a, b = poly, np.roll(poly, -1, axis=0)
-    x, y = p2[:, 0], p2[:, 1]
-    for i in range(0, len(poly), 256):  # (points, edges) blocks
-        ax, ay, bx, by = (a[i:i + 256, 0], a[i:i + 256, 1], b[i:i + 256, 0], b[i:i + 256, 1])
-        cross = (ay[None] > y[:, None]) != (by[None] > y[:, None])
-        with np.errstate(divide="ignore", invalid="ignore"):
-            xi = ax[None] + (y[:, None] - ay[None]) * (bx - ax)[None] / (by - ay)[None]
-        inside ^= (np.count_nonzero(cross & (x[:, None] < xi), axis=1) % 2).astype(bool)
+    lo = np.minimum(a[:, 1], b[:, 1])
+    hi = np.maximum(a[:, 1], b[:, 1])
+    start = np.searchsorted(ys, lo, side="left")  # first point with y ≥ lo
+    stop = np.searchsorted(ys, hi, side="left")  # first point with y ≥ hi
+    for i in np.flatnonzero(stop > start):
+        idx = order[start[i]:stop[i]]
+        ax, ay, bx, by = a[i, 0], a[i, 1], b[i, 0], b[i, 1]
+        xi = ax + (p2[idx, 1] - ay) * (bx - ax) / (by - ay)
+        inside[idx[p2[idx, 0] < xi]] ^= True
     return inside
 
 

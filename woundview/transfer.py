@@ -76,6 +76,10 @@ class TransferConfig:
         wall's upper part was labelled skin: a 6 mm vertical-rim bed lost 4.1 % of its area within 0.5 mm
         of the outline (docs/reconstruction.md).  Measured with ground-truth masks (area error, off → max):
         leg4 −5.2 → −0.9 %, sd −7.3 → −2.8 %, flat5 −4.8 → −1.6 %, pis4 +0.7 → +1.7 %, flat +0.6 → +1.4 %.
+    projection_twicing: the smoothed projection vote is twiced (S + S(I − S), the same 1-ring passes): an
+        average cut at 0.5 moves inwards where the outline is convex, so the plain one ate a thin wound's
+        tips (a 16 × 4 mm ellipse, 0.5 mm pixels and edges: length −0.6 mm beyond the unsmoothed vote's,
+        twiced −0.2 mm; tests/test_transfer_tips.py; docs/measurements.md "Session 5: label transfer").
     """
 
     k: int = 9
@@ -89,6 +93,7 @@ class TransferConfig:
     projection: Literal["off", "max", "replace"] = "max"
     visibility_tolerance_m: float = 0.003
     projection_smoothing: int = 2
+    projection_twicing: bool = True
 
     def __post_init__(self) -> None:
         if self.k < 1:
@@ -234,9 +239,20 @@ class TransferVotes:
                 # average over the mesh's 1-ring a few times: one vertex's pixel lands either side of a
                 # mask edge on noise alone, and single flipped vertices make the outline ragged
                 A = self._adjacency()
+                p_raw = np.where(den > 0, num / np.maximum(den, 1e-300), 0.0)
+                w0 = den
                 for _ in range(self.config.projection_smoothing):
                     num, den = A @ num, A @ den
-            pf = np.where(den > 0, num / np.maximum(den, 1e-300), 0.0)
+                pf = np.where(den > 0, num / np.maximum(den, 1e-300), 0.0)
+                if self.config.projection_twicing:
+                    # Tukey's twicing, S + S(I - S): the average's 0.5 level moves inwards where the
+                    # outline is convex (a tip), by the smoothing's own bias; estimate it and put it back
+                    r_num = w0 * (p_raw - pf)
+                    for _ in range(self.config.projection_smoothing):
+                        r_num = A @ r_num
+                    pf = np.clip(pf + np.where(den > 0, r_num / np.maximum(den, 1e-300), 0.0), 0.0, 1.0)
+            else:
+                pf = np.where(den > 0, num / np.maximum(den, 1e-300), 0.0)
             if self.config.projection == "max":
                 frac = np.where(den > 0, np.maximum(frac, pf), frac)
             else:

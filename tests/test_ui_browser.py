@@ -610,7 +610,9 @@ def test_operator_and_viewer_in_chromium(served):
             vw2 = browser.new_context(viewport=PORTRAIT).new_page()
             t_open = time.monotonic()
             assert vw2.goto(url).status == 200
-            expect(vw2.locator("[data-testid=status]").first).to_be_visible(timeout=60000)
+            # the app has connected (its status line exists: it sits on the Capture tab, which a page opening on a
+            # shown result does not select — on a fast machine the Result tab is chosen before it would show)
+            expect(vw2.locator("[data-testid=status]").first).to_be_attached(timeout=60000)
             # a page opened while a result is shown opens on it (it opened on Capture, the result a tap away)
             expect(vw2.get_by_role("tab", name="Result")).to_have_attribute("aria-selected", "true", timeout=60000)
             expect_result_top_in_view(vw2, "a new viewer's page (portrait)")

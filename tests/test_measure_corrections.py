@@ -3,11 +3,14 @@
 * the rim correction of the area: 0.4 × perimeter × (raw rim drop − 0.15 × max depth − 0.1 mm), its 1σ 0.3 of it;
 * the outline's coherent offset in the area's 1σ (0.075 mm × perimeter);
 * the max depth's size correction on the pipeline's B-spline surface (0.1 mm × ln(area / 300 mm²)), half of
-  it in its 1σ, the projected area × it in the volume's;
-* the box depth not vouched for when the max depth is not.
+  it in its 1σ (the volume's 1σ takes the cap's level instead since session 6);
+* the box depth: the deepest vertex's excursion taken off, the max depth's 1σ (session 6); without the max
+  depth's smoothing, not vouched for when the max depth is not.
 """
 
 from __future__ import annotations
+
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -15,6 +18,7 @@ import pytest
 from _measure_shapes import facing_pose, noisy, spherical_cap
 from woundview import measurement as M
 from woundview.measurement import max_depth_size_bias, measure_wound, rim_area_correction
+from woundview.types import Mesh
 
 R_M, DEPTH_M = 0.015, 0.005
 
@@ -68,25 +72,64 @@ def test_max_depth_size_correction_applies_to_the_bspline_surface_only():
     model = bs.extra["uncertainty_terms"]["model"]
     assert model["max_depth_mm"] == pytest.approx(0.5 * b, abs=1e-6)  # stored to 6 decimals
     assert bs.uncertainty["max_depth_mm"] > plain.uncertainty["max_depth_mm"]
-    # the volume's model term holds the projected area (≈ π R² on a facing cap) × b
-    assert model["volume_mm3"] >= 0.95 * np.pi * (R_M * 1e3) ** 2 * b
+    # the volume's model term is the cap's level (session 6, tests/test_measure_box_volume_sigma.py), not the size
+    # correction counted again: the same on either surface
+    assert model["volume_mm3"] == pytest.approx(plain.extra["uncertainty_terms"]["model"]["volume_mm3"], abs=1e-6)
     # no bias under 300 mm²
     assert max_depth_size_bias(299.0) == 0.0 and max_depth_size_bias(0.0) == 0.0
 
 
-def test_box_depth_is_not_vouched_for_when_the_max_depth_is_not():
-    # a rough floor (σ 0.4 mm): the max depth's 2σ exceeds 0.5 mm, so the box's depth (down to the same
-    # deepest point) is held out too; a smooth cap keeps both
+def test_box_depth_takes_the_deepest_vertex_excursion_off_and_shares_the_max_depths_sigma():
+    # a rough floor (σ 0.4 mm): the box's bottom is the deepest noisy vertex, deeper than the smoothed floor by the
+    # noise's extreme; the correction takes that excursion off (session 6) and the box depth is held to its own
+    # 2σ, which holds the max depth's 1σ (the cap's level and the floor's roughness)
+    # (the noise on the floor only, deeper than 1 mm: the box's top, the rim, stays where it is)
+    before, after = [], []
+    for seed in (3, 4, 5):
+        sh = _cap(seed)
+        exact = measure_wound(sh.mesh, sh.face_labels, head_direction=sh.head_camera).measurements
+        T = sh.T_camera_local
+        z = ((sh.mesh.vertices_m - T[:3, 3]) @ T[:3, :3])[:, 2]
+        n = np.random.default_rng(seed).normal(0.0, 0.0004, len(z)) * (z < -0.001)
+        rough = replace(sh, mesh=Mesh(sh.mesh.vertices_m + n[:, None] * T[:3, 2], sh.mesh.faces))
+        m = measure_wound(rough.mesh, rough.face_labels, head_direction=rough.head_camera, surface_sigma_m=0.0004,
+                          reconstructed=True).measurements
+        bc = m.extra["box_correction"]["box_depth_mm"]
+        smoothed = m.max_depth_mm
+        deepest = m.extra["bed"]["deepest_vertex_mm"]
+        assert bc["added_mm"] == pytest.approx(-(deepest - smoothed), abs=2e-4)  # no size correction here
+        assert m.box_depth_mm == pytest.approx(bc["surface_mm"] + bc["added_mm"], abs=2e-4)
+        before.append(bc["surface_mm"] - exact.box_depth_mm)
+        after.append(m.box_depth_mm - exact.box_depth_mm)
+        assert m.uncertainty["box_depth_mm"] >= m.uncertainty["max_depth_mm"] - 1e-9
+        st = m.quality.by_measure["box_depth_mm"]
+        # held to its own 2σ: the rule fires exactly when 2σ exceeds the 1 mm tolerance
+        assert (2 * m.uncertainty["box_depth_mm"] > 1.0) == any(r.startswith("box_depth_mm: its 2σ")
+                                                                for r in st.reasons), (m.uncertainty, st.reasons)
+        if st.status == "ok":
+            assert abs(after[-1]) <= 1.0
+        assert not any("deepest point, whose" in r for r in st.reasons)  # the inherited rule is gone here
+    # the noise's extreme (≈ 3σ of 0.4 mm over the floor) read the box deep; corrected, it is near the exact box
+    # (within the smoothed floor's own error: a few tenths of the noise)
+    assert np.mean(before) > 0.7, before
+    assert abs(np.mean(after)) < 0.3 * np.mean(before), (before, after)
+
+
+def test_box_depth_is_not_vouched_for_when_the_max_depth_is_not_without_smoothing():
+    # without the max depth's smoothing (no excursion measured) the box depth keeps the old rule: not vouched for
+    # when the max depth is not (the box's thickness reaches down to the same deepest point)
     rough = noisy(_cap(3), 0.0004, 3)
+    cfg = replace(M.MeasurementConfig(), max_depth_smoothing_m=0.0)
     m = measure_wound(rough.mesh, rough.face_labels, head_direction=rough.head_camera, surface_sigma_m=0.0004,
-                      reconstructed=True).measurements
+                      reconstructed=True, config=cfg).measurements
     by = m.quality.by_measure
     assert by["max_depth_mm"].status == "low_confidence"
     assert by["box_depth_mm"].status == "low_confidence"
     assert any("deepest point" in r for r in by["box_depth_mm"].reasons)
+    assert "box_depth_mm" not in m.extra.get("box_correction", {})
     smooth = _cap(1)
     m = measure_wound(smooth.mesh, smooth.face_labels, head_direction=smooth.head_camera, reconstructed=True,
                       bspline_surface=True).measurements
     by = m.quality.by_measure
     assert by["max_depth_mm"].status == "ok"
-    assert not any("deepest point" in r for r in by["box_depth_mm"].reasons)
+    assert by["box_depth_mm"].status == "ok"

@@ -62,14 +62,16 @@ CLINICAL_EXTENT_KEYS = ("length_mm", "width_mm")
 #: the numbers that must never be reported ok when wrong (issue 11): held to 2σ within tolerance
 STRICT_KEYS = ("area_mm2", "length_mm", "width_mm", "max_depth_mm")
 #: the numbers held to "2σ within tolerance".  The max depth since its σ is its own (max_depth_sigma, the
-#: smoothed max depth: family tuning seeds 1000-1015, docs/measurements.md).  Not the box: its width reads
-#: +0.4 mm (a bias left after box_points) and its σ would flag most boxes.
-TOLERANCE_RULE_KEYS = ("area_mm2", "perimeter_mm", "length_mm", "width_mm", "volume_mm3", "max_depth_mm")
+#: smoothed max depth: family tuning seeds 1000-1015, docs/measurements.md).  The box's length and width since
+#: session 6 (their ends' corrections and 1σ, box_extent_correction); not its depth (judged with the max depth).
+TOLERANCE_RULE_KEYS = ("area_mm2", "perimeter_mm", "length_mm", "width_mm", "volume_mm3", "max_depth_mm",
+                       "box_length_mm", "box_width_mm")
 #: of these, the ones held to their whole 1σ (not only the model terms): the max depth, whose σ is the
 #: cap's level and the floor's roughness (max_depth_sigma).  And the perimeter: on the tuning seeds it took the
 #: two 45 mm perimeters ok outside 3 % out; a perimeter whose 2σ exceeds 3 % is not vouched for even where it
 #: happens to be right (the pipeline tests' synthetic disk: 2σ 3.2 against 2.9 mm)
-WHOLE_SIGMA_RULE_KEYS = ("max_depth_mm", "perimeter_mm")
+#: and the box's length and width: their jackknife is most of their spread (a keyframe that moves a tip)
+WHOLE_SIGMA_RULE_KEYS = ("max_depth_mm", "perimeter_mm", "box_length_mm", "box_width_mm")
 #: steep walls: every number but the perimeter (sd, 59 % steep: area −10 %, length −1.6 mm, box width
 #: +1.7 mm, max depth +0.9 mm, mean depth +12 % — out of target; its perimeter read +0.2 %)
 STEEP_WALL_KEYS = tuple(k for k in MEASUREMENT_KEYS if k != "perimeter_mm")
@@ -1308,11 +1310,27 @@ def measure_wound(mesh: Mesh, labels: WoundLabels | np.ndarray, *,
         extra["max_depth_correction"] = {"smoothed_max_depth_mm": round(g.values_mm["max_depth_mm"], 4),
                                          "subtracted_mm": round(depth_bias, 4)}
         g.values_mm["max_depth_mm"] -= depth_bias
+    box_tips = None
+    if reconstructed and config.box_on_outline:  # the box's ends: the tips' loss and the ripple's reach
+        before = {k: g.values_mm[k] for k in ("box_length_mm", "box_width_mm")}
+        box_tips = _correct_box(g.values_mm)
+        extra["box_correction"] = {k: {"surface_mm": round(before[k], 4),
+                                       "added_mm": round(g.values_mm[k] - before[k], 4),
+                                       "tip_loss_mm": round(box_tips[k], 4)} for k in before}
+    box_depth_off = None
+    if reconstructed and config.max_depth_smoothing_m > 0:  # the box's bottom is the deepest vertex: its excursion
+        surface_bd = g.values_mm["box_depth_mm"]
+        box_depth_off = _correct_box_depth(g.values_mm, g.deepest_vertex_m, depth_bias)
+        extra["box_correction"] = dict(extra.get("box_correction") or {}, box_depth_mm={
+            "surface_mm": round(surface_bd, 4), "added_mm": round(-box_depth_off, 4)})
     vals = g.values_mm
     if on_geometry is not None:
         on_geometry(g)
     sigma_s = surface_sigma_m if surface_sigma_m is not None else (fit_residual_m or 0.0)
     prop = propagated_uncertainty(g, surface_sigma_m=sigma_s)
+    if box_depth_off is not None:  # the corrected box depth's bottom is the smoothed floor's: the max depth's 1σ
+        # (the cap's level and the floor's roughness) and the outline's placement, not the raw vertices' noise
+        prop["box_depth_mm"] = float(np.hypot(max_depth_sigma(g), g.median_edge_m / np.sqrt(12.0)) * 1e3)
     subsets: list[dict[str, float] | None] = []
     jack = {k: float("nan") for k in MEASUREMENT_KEYS}
     if transfer is not None and len(transfer.votes.keyframe_indices) >= 3:
@@ -1328,9 +1346,14 @@ def measure_wound(mesh: Mesh, labels: WoundLabels | np.ndarray, *,
             if reconstructed and not isinstance(sg, str):  # the same correction as the full bed's
                 sg.values_mm["area_mm2"] += rim_area_correction(sg.values_mm["perimeter_mm"],
                                                                 sg.values_mm["max_depth_mm"], rim_drop_m)[0]
+                sub_bias = 0.0
                 if bspline_surface and config.max_depth_smoothing_m > 0:
-                    sg.values_mm["max_depth_mm"] -= min(max_depth_size_bias(sg.values_mm["area_mm2"]),
-                                                        sg.values_mm["max_depth_mm"])
+                    sub_bias = min(max_depth_size_bias(sg.values_mm["area_mm2"]), sg.values_mm["max_depth_mm"])
+                    sg.values_mm["max_depth_mm"] -= sub_bias
+                if box_tips is not None:
+                    _correct_box(sg.values_mm)
+                if box_depth_off is not None:
+                    _correct_box_depth(sg.values_mm, sg.deepest_vertex_m, sub_bias)
             subsets.append(None if isinstance(sg, str) else sg.values_mm)
             if not isinstance(sg, str):
                 ok_subsets.append(sg.values_mm)
@@ -1341,8 +1364,10 @@ def measure_wound(mesh: Mesh, labels: WoundLabels | np.ndarray, *,
                         f"{J - len(ok_subsets)} of {J} cases")
     # the model terms and the tolerance rule are for reconstructed surfaces (a surface noise is known); an
     # exact mesh (an analytic test surface) keeps the propagated quantisation alone
-    model = (model_error_sigma(g, config=config, rim_sigma_mm2=rim_sigma, depth_bias_mm=depth_bias)
-             if reconstructed else {})
+    model = (model_error_sigma(g, config=config, rim_sigma_mm2=rim_sigma, depth_bias_mm=depth_bias,
+                               box_tips=box_tips) if reconstructed else {})
+    if box_depth_off is not None and "max_depth_mm" in model:  # the size correction's own 1σ, as the max depth's
+        model["box_depth_mm"] = model["max_depth_mm"]
     seg = outline_sigma(vals, segmentation_edge)  # the model mask's unsure edge (empty for given masks)
     unc = {}
     for k in MEASUREMENT_KEYS:
@@ -1361,7 +1386,8 @@ def measure_wound(mesh: Mesh, labels: WoundLabels | np.ndarray, *,
     extra["other_beds"] = {"count": len(others), "areas_mm2": [round(a * 1e6, 3) for a in others]}
     extra["bed"] = {"rank": g.bed.rank, "faces": int(np.count_nonzero(g.bed.faces)),
                     "filled_holes": g.bed.filled_holes, "open_holes": g.bed.open_holes,
-                    "boundary_loops": g.boundary.loops, "median_edge_mm": round(g.median_edge_m * 1e3, 4)}
+                    "boundary_loops": g.boundary.loops, "median_edge_mm": round(g.median_edge_m * 1e3, 4),
+                    "deepest_vertex_mm": round(g.deepest_vertex_m * 1e3, 4)}
     deg = ("2 with its curvature's own 4th-order term" if g.cap.curvature_quartic else str(g.cap.degree))
     extra["skin_cap"] = {"method": f"robust (Tukey) polynomial height field, degree {deg}, over the "
                          f"boundary's plane, fitted to the skin ring from {g.cap.ring_gap_m * 1e3:g} mm outside",
@@ -1436,21 +1462,21 @@ def measure_wound(mesh: Mesh, labels: WoundLabels | np.ndarray, *,
     # a number is vouched for only when what the surface model and the head axis may add (2σ of the model
     # terms) lies within the tolerance it is held to; the noise terms were judged by the rules above
     held_out = set()
-    for k in (TOLERANCE_RULE_KEYS if reconstructed else ()):
+    for k in (TOLERANCE_RULE_KEYS + (("box_depth_mm",) if box_depth_off is not None else ()) if reconstructed else ()):
         t = number_tolerance(k, vals)
         if t is None:
             continue
-        if k not in WHOLE_SIGMA_RULE_KEYS and 2.0 * model.get(k, 0.0) > t:  # (the whole 1σ holds the model's)
+        if k not in WHOLE_SIGMA_RULE_KEYS and k != "box_depth_mm" and 2.0 * model.get(k, 0.0) > t:  # (the whole 1σ holds the model's)
             held_out.add(k)
             q.downgrade("low_confidence", f"{k}: the surface model's 2σ ({2.0 * model[k]:.2f}: steep walls rounded, "
                         f"the rim, the outline's offset, head axis, the floor's size) exceeds the tolerance it is "
                         f"held to ({t:.2f})", keys=(k,))
-        elif k in WHOLE_SIGMA_RULE_KEYS and 2.0 * unc[k] > t:
+        elif (k in WHOLE_SIGMA_RULE_KEYS or k == "box_depth_mm") and 2.0 * unc[k] > t:
             held_out.add(k)
             q.downgrade("low_confidence", f"{k}: its 2σ ({2.0 * unc[k]:.2f}) exceeds the tolerance it is held to "
                         f"({t:.2f})" + (" (the skin's level over the wound or the floor's roughness)"
-                                         if k == "max_depth_mm" else ""), keys=(k,))
-    if "max_depth_mm" in held_out:  # the box's thickness reaches down to the same deepest point: the family's box
+                                         if k in ("max_depth_mm", "box_depth_mm") else ""), keys=(k,))
+    if "max_depth_mm" in held_out and box_depth_off is None:  # the box's thickness reaches down to the same deepest point: the family's box
         # depths outside 1 mm (+1.2 … +1.4 mm) all came with a max depth whose 2σ exceeded 0.5 mm
         q.downgrade("low_confidence", "the box's depth reaches down to the deepest point, whose maximum depth is "
                     "not vouched for", keys=("box_depth_mm",))
@@ -1512,10 +1538,31 @@ PERIMETER_SIGMA_FRACTION = 0.012  # the family's perimeter errors: median 1.1 %,
 #: differ by +1 %), the long ones ±1 %: a fixed 0.5 mm in the perimeter's 1σ (it takes out the one perimeter ok
 #: outside 3 %; 1 mm would cover 93 % at 2σ instead of 89 % but vouch for 58 % of the right ones instead of 83 %)
 PERIMETER_TIP_SIGMA_MM = 0.5
-#: the box's extents: each end is the outline's extreme, placed to ≈ 0.4 mm on the tuning members (elongated small
-#: wounds' box lengths read 0.7-1.5 mm short, round ones' up to +0.6 mm) — in the box's 1σ (no rule holds the box
-#: to its tolerance: the 1σ only reports it)
-BOX_SIGMA_FLOOR_MM = 0.4
+#: The box's length and width (session 6): each end is an extreme of the outline, and two things move an extreme
+#: that do not depend on the box:
+#: * the tip's loss.  Each average of the chain (the transfer's vote over its K nearest points, the vote's 1-ring
+#:   smoothing, the outline's smoothing window) is cut at one half, and an average cut at one half moves a convex
+#:   edge of curvature κ inwards by ≈ κ s²/2 (s the average's scale: the curvature flow of a smoothed indicator).
+#:   The tip of an extent E across an extent F has the radius ρ = F²/(2E) of an ellipse's tip, so both ends lose
+#:   ≈ s²/ρ = s² · 2E/F² together.  On the 76 tuning members (1000-1015, 2000-2059; stored surfaces, ground-truth
+#:   masks) the box length's error against 2E/F² has the slope −1.19 mm² (s ≈ 1.1 mm, the K-NN neighbourhood's
+#:   and the smoothing's scale) and the offset +0.30 mm; the residual scatters ±0.4 mm whatever 2E/F².
+#: * the outline's ripple: a box takes the outline's extremes, and the ripple the transfer leaves (≈ 0.1-0.2 mm)
+#:   reaches out at both ends: round wounds' box lengths and widths read +0.3 mm (the box width's mean +0.33 mm).
+#: Both are put back (:func:`box_extent_correction`, reconstructed surfaces with ``box_on_outline``), and their
+#: own 1σ (BOX_TIP_SIGMA_FRACTION of the tip's loss, BOX_RIPPLE_SIGMA_MM) enters the box's 1σ, which now holds the
+#: box to its tolerance (2σ within 1 mm) like the other numbers.  Replaces a fixed 0.4 mm 1σ that no rule used.
+#: The volume's model term (session 6) is the skin cap's level: the volume is the bed's projected area times its
+#: mean depth below the cap, so a level off by δ moves it by A·δ.  The level over the hole is extrapolated from the
+#: skin ring and is off by about the ring's own residual RMS (the max depth's σ_level): on the 76 tuning members the
+#: volume's error over the area (the level it amounts to, RMS 0.15 mm) was within 2 × the ring RMS on 92 %.  It
+#: replaces c·P·D² (the wall's area term times the depth: the rounded rim loses a sliver, not a column of the
+#: wound's whole depth — deep wounds read their volume within 1.5 % against a 15 % term) and the projected area ×
+#: the max depth's size correction (the cap's level counted a second time).
+BOX_TIP_SCALE_MM2 = 1.19
+BOX_RIPPLE_OFFSET_MM = 0.3
+BOX_TIP_SIGMA_FRACTION = 0.3
+BOX_RIPPLE_SIGMA_MM = 0.1
 AREA_SIGMA_FRACTION = 0.005
 
 
@@ -1549,21 +1596,70 @@ def max_depth_size_bias(area_mm2: float) -> float:
     return float(MAX_DEPTH_SIZE_BIAS_M * 1e3 * np.log(a / MAX_DEPTH_SIZE_BIAS_AREA_MM2))
 
 
+def _level_sigma_mm(g: "Geometry") -> float:
+    """The skin cap's level over the bed, 1σ (mm): the skin ring's residual RMS (0 when there is no ring)."""
+    rms = g.cap.residual_rms_m
+    return float(rms * 1e3) if np.isfinite(rms) else 0.0
+
+
+def box_extent_correction(extent_mm: float, across_mm: float) -> tuple[float, float]:
+    """(to add, the tips' loss) in mm for a box extent ``extent_mm`` across ``across_mm`` (see BOX_TIP_SCALE_MM2).
+
+    The loss of both tips, s²/ρ = s² · 2E/F², holds for a tip blunter than the averages (ρ ≥ s); a sharper one
+    has no length scale but s, and each end loses ≈ s/2 (the two forms meet at ρ = s), so the loss is at most s:
+    on the family's thinnest tips (2E/F² > 1 mm⁻¹) the uncapped form over-corrected by +0.2 … +0.6 mm, and on an
+    analytic 16 × 4 mm ellipse (ρ = 0.5 mm) by +1 mm.  The ripple's reach (BOX_RIPPLE_OFFSET_MM) is taken off.
+    The sum is the correction.
+    """
+    E, F = max(float(extent_mm), 0.0), max(float(across_mm), 0.0)
+    s2 = BOX_TIP_SCALE_MM2
+    tip = np.sqrt(s2) if F <= 0 else min(s2 * 2.0 * E / F ** 2, np.sqrt(s2))
+    return float(tip - BOX_RIPPLE_OFFSET_MM), float(tip)
+
+
+def _correct_box_depth(values_mm: dict, deepest_vertex_m: float, depth_bias_mm: float) -> float:
+    """Take the deepest vertex's excursion below the smoothed floor, and the max depth's size correction, off the
+    box depth in place → what was taken off (mm).
+
+    The box's thickness ends at the bed's deepest *vertex*, the extreme of the surface's noise over the floor
+    (+0.15 … +0.7 mm on the family before the max depth was smoothed); the robust max depth measured that
+    excursion (deepest vertex − smoothed max depth) and the floor's size bias (:func:`max_depth_size_bias`).
+    On the 30 members 2030-2059 the box depth's errors went from +0.1 … +1.6 mm (median +0.46) to within
+    ±0.45 mm of the max depth's own error but two (2033 +0.72 on a 12 mm deep bed, 2058 +0.89).
+    """
+    smoothed = values_mm["max_depth_mm"] + depth_bias_mm
+    off = max(float(deepest_vertex_m) * 1e3 - smoothed, 0.0) + depth_bias_mm
+    off = min(off, values_mm["box_depth_mm"])
+    values_mm["box_depth_mm"] -= off
+    return float(off)
+
+
+def _correct_box(values_mm: dict) -> dict[str, float]:
+    """Add the box length's and width's correction to ``values_mm`` in place → each one's tip loss (mm)."""
+    L, W = values_mm["box_length_mm"], values_mm["box_width_mm"]
+    (cl, tl), (cw, tw) = box_extent_correction(L, W), box_extent_correction(W, L)
+    values_mm["box_length_mm"] = max(L + cl, 0.0)
+    values_mm["box_width_mm"] = max(W + cw, 0.0)
+    return {"box_length_mm": tl, "box_width_mm": tw}
+
+
 def model_error_sigma(g: "Geometry", *, config: MeasurementConfig = MeasurementConfig(),
-                      rim_sigma_mm2: float = 0.0, depth_bias_mm: float = 0.0) -> dict[str, float]:
+                      rim_sigma_mm2: float = 0.0, depth_bias_mm: float = 0.0,
+                      box_tips: dict[str, float] | None = None) -> dict[str, float]:
     """1σ terms (mm units) for what the propagated noise does not see: the surface model and the head axis.
 
     Area: the wall's rounding left after the rim correction (c·P·D), 0.5 % of the area, the outline's
     coherent offset (OUTLINE_OFFSET_SIGMA_M × P) and the rim correction's own 1σ (``rim_sigma_mm2``).
-    Max depth: half its size correction (``depth_bias_mm``); volume: the wall's c·P·D² and the projected
-    area × that correction.
+    Max depth: half its size correction (``depth_bias_mm``).  Volume: the skin cap's level over the bed, known to
+    the skin ring's residual RMS (the max depth's σ_level, :func:`max_depth_sigma`), times the projected area
+    (the VOLUME note above).  Box length and width: their corrections' own 1σ (``box_tips``, :func:`box_extent_correction`).
     """
     v = g.values_mm
     P, D = v["perimeter_mm"], max(v["max_depth_mm"], 0.0)
     c = wall_factor(v)
     out = {"area_mm2": float(np.sqrt((c * P * D) ** 2 + (AREA_SIGMA_FRACTION * v["area_mm2"]) ** 2
                                      + (OUTLINE_OFFSET_SIGMA_M * 1e3 * P) ** 2 + rim_sigma_mm2 ** 2)),
-           "volume_mm3": float(np.hypot(c * P * D * D, g.projected_area_m2 * 1e6 * depth_bias_mm)),
+           "volume_mm3": float(g.projected_area_m2 * 1e6 * _level_sigma_mm(g)),  # the cap's level (see above)
            "perimeter_mm": float(np.hypot(PERIMETER_SIGMA_FRACTION * P, PERIMETER_TIP_SIGMA_MM))}
     if depth_bias_mm > 0:
         out["max_depth_mm"] = MAX_DEPTH_SIZE_SIGMA_FRACTION * depth_bias_mm
@@ -1580,9 +1676,8 @@ def model_error_sigma(g: "Geometry", *, config: MeasurementConfig = MeasurementC
         out["length_mm"], out["width_mm"] = float(dl[0]), float(dl[1])
     except Exception:  # noqa: BLE001 — a degenerate boundary: no head-angle term
         pass
-    if BOX_SIGMA_FLOOR_MM > 0:  # the box's thickness is judged by its own (larger) propagated surface noise
-        for k in ("box_length_mm", "box_width_mm"):
-            out[k] = BOX_SIGMA_FLOOR_MM
+    for k, tip in (box_tips or {}).items():  # the box's corrections' own 1σ (BOX_TIP_SCALE_MM2)
+        out[k] = float(np.hypot(BOX_TIP_SIGMA_FRACTION * tip, BOX_RIPPLE_SIGMA_MM))
     return out
 
 

@@ -7,8 +7,9 @@
 The app runs in this process (so links can be issued for every client); the
 clients run in a separate process so they do not share the server's GIL.
 Reported per client: live point-cloud updates per second, bytes per second,
-and with ``--capture`` the time from the end of the sweep to the measurement
-panel arriving at the operator's client.  Targets (issue 6): ≥ 10 updates/s
+and with ``--capture`` the time from the end of the sweep to the numbers
+arriving at the operator's client: first the outline's (shown as preliminary,
+``sweep end → numbers``), then the checked result (``→ measurements``).  Targets (issue 6): ≥ 10 updates/s
 for every client, ≲ 2 MB/s per client, sweep end → measurements ≤ 5 s.
 
 ``--security`` (issue 13) times the legitimate operator's Capture — the press
@@ -53,7 +54,7 @@ def _client(name: str, port: int, cookie: str, seconds: float, start_at: float, 
     dec = zstandard.ZstdDecompressor()
     ws = connect(f"ws://127.0.0.1:{port}", additional_headers={"Cookie": cookie, "Origin": f"http://127.0.0.1:{port}"},
                  subprotocols=[f"viser-v{viser.__version__}"], max_size=None, open_timeout=10)
-    clouds, nbytes, measured_at = [], 0, None
+    clouds, nbytes, measured_at, first_numbers_at = [], 0, None, None
     t_end = start_at + seconds
     try:
         while time.monotonic() < t_end:
@@ -70,14 +71,17 @@ def _client(name: str, port: int, cookie: str, seconds: float, start_at: float, 
             for m in inner["messages"]:
                 if m.get("type") == "PointCloudMessage" and m.get("name") == "/world/live" and now >= start_at:
                     clouds.append(now)
-                if measured_at is None and "data-testid='measurements'" in json.dumps(m.get("props", m.get("updates", {})),
-                                                                                      default=str):
+                props = json.dumps(m.get("props", m.get("updates", {})), default=str)
+                if first_numbers_at is None and "data-testid='measurements" in props:  # preliminary or final
+                    first_numbers_at = now
+                if measured_at is None and "data-testid='measurements'" in props:
                     measured_at = now
     finally:
         ws.close()
     span = (clouds[-1] - clouds[0]) if len(clouds) > 1 else float("nan")
     q.put({"client": name, "updates": len(clouds), "updates_per_s": (len(clouds) - 1) / span if len(clouds) > 1 else 0,
-           "bytes_per_s": nbytes / seconds, "measurements_at": measured_at})
+           "bytes_per_s": nbytes / seconds, "measurements_at": measured_at,
+           "first_numbers_at": first_numbers_at})
 
 
 def _redeem(gate, port: int) -> str:
@@ -565,11 +569,16 @@ def main() -> None:
             row = {"client": r["client"], "live updates/s": round(r["updates_per_s"], 1),
                    "kB/s": round(r["bytes_per_s"] / 1e3, 1)}
             if r["client"] == "operator" and args.capture:
-                row["sweep end → measurements (s)"] = (None if r["measurements_at"] is None or c.sweep_end_s is None
-                                                       else round(r["measurements_at"] - c.sweep_end_s, 2))
+                def after(t):
+                    return None if t is None or c.sweep_end_s is None else round(t - c.sweep_end_s, 2)
+
+                # the numbers on screen: the outline's (preliminary, issue 14's target), then the checked result
+                row["sweep end → numbers (s)"] = after(r["first_numbers_at"])
+                row["sweep end → measurements (s)"] = after(r["measurements_at"])
             rows.append(row)
         summary = {"source": args.source if not args.standin else "stand-in", "viewers": args.viewers,
                    "seconds": args.seconds, "point_budget": opts.live.point_budget, "clients": rows,
+                   "server_sweep_to_preliminary_s": c.sweep_to_preliminary_s,
                    "server_sweep_to_result_s": c.sweep_to_result_s}
         print(json.dumps(summary, indent=2), file=out)
     finally:

@@ -440,3 +440,77 @@ def test_an_uncertainty_below_the_display_step_is_not_shown_as_zero():
     assert fmt(1676.0, 14.0, 1.0, 0) == "1676 ± 14"
     assert fmt(8360.0, 0.2, 0.001, 2) == "8.36 ± <0.01"
     assert fmt(None, 0.1, 1.0, 1) == "—" and fmt(2.5, None, 1.0, 1) == "2.5"
+
+
+# -- preliminary numbers (issue 14: outline and area first, the rest as it comes) --------------------------
+def _outline_then(measure_after):
+    """A pipeline that gives the outline's numbers early (``partial("outline", …)``) and records what the panel
+    showed at that moment, then finishes with ``measure_after(result)``."""
+    from woundview.types import MEASUREMENT_KEYS
+
+    shown = {}
+
+    def measure(capture, *, masks=None, progress=None, partial=None):
+        r = standin_measure(capture, masks=masks, progress=progress)
+        m = r.measurements
+        loop = np.array([[np.cos(t) * 0.02, np.sin(t) * 0.02, PLANE_Z_M] for t in np.linspace(0, 6.2, 40)])
+        partial("outline", {"values": {k: getattr(m, k) for k in MEASUREMENT_KEYS}, "boundary_m": loop})
+        shown["panel"] = shown["view"].measure_html.content
+        shown["nodes"] = [n.name for n in shown["view"]._result_nodes]
+        shown["stage"] = shown["view"].c.stage
+        return measure_after(r)
+
+    return measure, shown
+
+
+def test_preliminary_numbers_show_before_the_result_marked_and_the_result_replaces_them(tmp_path):
+    viser = pytest.importorskip("viser")
+    measure, shown = _outline_then(lambda r: r)
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    try:
+        c = stand_in_controller(tmp_path, measure=measure)
+        shown["view"] = v = View(server, c, operator=True, about_html="")
+        sweep(c)
+        assert c.stage == "result"
+        pre = shown["panel"]
+        area = c.result.view.measurements.area_mm2
+        assert shown["stage"] == "processing"
+        assert "data-testid='measurements-preliminary'" in pre and "data-testid='measurements'>" not in pre
+        assert f"{area:.0f}" in pre and f"{area / 100:.2f}" in pre  # the same numbers the result holds
+        assert "±" not in pre and "q-ok" not in pre and "do not chart" in pre
+        rows = pre.count("<tr ")
+        assert rows == pre.count("<tr class='q-preliminary' ") >= 8  # every row marked, none vouched for
+        assert shown["nodes"] == ["/world/result/boundary0"]  # the outline drawn in the 3D view at once
+        final = v.measure_html.content
+        assert "measurements-preliminary" not in final and "data-testid='measurements'" in final
+        assert c.preliminary is None and c.sweep_to_preliminary_s <= c.sweep_to_result_s
+    finally:
+        server.stop()
+
+
+def test_a_run_that_fails_after_its_preliminary_numbers_leaves_none_shown(tmp_path):
+    from woundview.errors import ReconstructionError
+
+    viser = pytest.importorskip("viser")
+
+    def fail(_r):
+        raise ReconstructionError("registration lost the wound")
+
+    measure, shown = _outline_then(fail)
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    try:
+        c = stand_in_controller(tmp_path, measure=measure)
+        shown["view"] = v = View(server, c, operator=True, about_html="")
+        sweep(c)
+        assert "measurements-preliminary" in shown["panel"]
+        assert c.stage == "failed" and "registration lost the wound" in c.message
+        assert "measurements" not in v.measure_html.content and not v._result_nodes
+        assert c.preliminary is None and not c.versions
+    finally:
+        server.stop()
+
+
+def test_a_pipeline_without_early_results_is_measured_as_before(tmp_path):
+    with operator_view(tmp_path) as v:  # standin_measure takes no ``partial``
+        assert v.c.sweep_to_preliminary_s is None and v.c.preliminary is None
+        assert "data-testid='measurements'" in v.measure_html.content

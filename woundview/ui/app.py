@@ -219,6 +219,31 @@ def measurement_html(rv: ResultView, version_label: str, processing_s: float | N
             f"<table data-testid='measurements'>{''.join(rows)}</table>{extra}{more}</div>")
 
 
+def preliminary_html(pre: Any) -> str:
+    """The numbers of a sweep whose outline is measured, before their 1σ and verdicts (the controller's
+    :class:`Preliminary`): every row marked *being checked*, no ± and no ok — a nurse sees the size at once and
+    is told not to chart it yet.  Its table is ``measurements-preliminary``; the result's replaces it."""
+    v = pre.values
+    rows: list[str] = []
+
+    def row(label: str, value: str, keys: tuple[str, ...]) -> None:
+        rows.append(f"<tr class='q-preliminary' data-keys='{' '.join(keys)}' data-status='preliminary'>"
+                    f"<th>{label}</th><td class='num'>{value}</td></tr>")
+
+    lwd = "—"
+    if v.get("length_mm") is not None and v.get("width_mm") is not None:
+        lwd = f"{v['length_mm'] / 10:.1f} × {v['width_mm'] / 10:.1f} × {(v.get('max_depth_mm') or 0.0) / 10:.1f} cm"
+    row("L × W × D", lwd, tuple(k for _, k in _LWD_KEYS))
+    for label, key, unit, scale in ROWS:
+        digits = 2 if unit in ("cm²", "cm³") else (0 if unit == "mm²" else 1)
+        row(f"{label} ({unit})", fmt(v.get(key), None, scale, digits), (key,))
+    return ("<div class='woundview-measure'><div class='woundview-status busy' data-testid='quality' "
+            "data-status='preliminary'><b>Quality: being checked…</b><br>These are the outline's numbers. Their "
+            "uncertainty and the quality checks follow in a moment — do not chart them yet.</div>"
+            f"<table data-testid='measurements-preliminary'>{''.join(rows)}</table>"
+            f"<p>Outline measured {pre.after_sweep_s:.1f} s after the sweep</p></div>")
+
+
 def hints_html(controller: AppController) -> str:
     h = controller.hints
     if h is None:
@@ -509,6 +534,7 @@ class View:
         self._tap_box: tuple[int, int, int, int] | None = None  # the pixels shown when zoomed in
         self._lock = threading.RLock()
         self._drawn_result: int | None = None
+        self._preliminary_shown = False  # the panel and the 3D view hold a run's preliminary numbers
         self._result_nodes: list[Any] = []
         self._extra_nodes: list[Any] = []  # a keyframe shown for tapping, or two visits side by side
         self.actors: dict[int, Any] = {}  # client id → signed-in records Actor
@@ -665,6 +691,8 @@ class View:
             self.hints.content = hints_html(c)
         elif event in ("stage", "progress"):
             self._draw_stage(event)
+        elif event == "preliminary":
+            self._draw_preliminary()
         elif event == "result":
             self._draw_result()
             self._draw_preview()
@@ -694,6 +722,8 @@ class View:
                 pass
         if c.stage in ("waiting", "capturing") and self._result_nodes:
             self._clear_result()  # a new capture: the old result leaves the 3D view and the panel
+        if c.stage == "failed" and self._preliminary_shown:
+            self._clear_result()  # a run that failed after its preliminary numbers: none of them may stay shown
         for n in self._result_nodes:
             n.visible = not showing_live
         if self.operator:
@@ -709,6 +739,27 @@ class View:
             self.kf_dd.disabled = self.btn_kf_tap.disabled = not can_tap
             if not has:
                 self._clear_extra()
+
+    def _draw_preliminary(self) -> None:
+        """The outline and its numbers while the rest is computed: the panel (Result tab opened) and the outline
+        in the 3D view, framed; the result's drawing replaces both."""
+        c = self.c
+        pre = c.preliminary
+        if pre is None:
+            return
+        with self._lock:
+            if self._drawn_result is not None:  # a result is already drawn: nothing preliminary about it
+                return
+            self.measure_html.content = preliminary_html(pre)
+            self._preliminary_shown = True
+            for n in self._result_nodes:
+                n.remove()
+            self._result_nodes = []
+            if len(pre.boundary_m) >= 3:
+                self._result_nodes.append(self.server.scene.add_spline_catmull_rom(
+                    "/world/result/boundary0", pre.boundary_m, closed=True, line_width=4.0, color=BOUNDARY_COLOR))
+                self._frame_wound(SimpleNamespace(boundary_m=[pre.boundary_m]))
+        self._show_result_tab()
 
     def _draw_result(self) -> None:
         import viser.transforms as tf
@@ -734,6 +785,7 @@ class View:
         frustum_images = [resize_width(overlay_mask(kf.color, kf.mask), 160) for kf in rv.keyframes]
         with self._lock:
             self._drawn_result = id(cur)
+            self._preliminary_shown = False
             for n in self._result_nodes:
                 n.remove()
             self._result_nodes = []
@@ -857,6 +909,7 @@ class View:
                     pass
             self._result_nodes = []
             self._drawn_result = None
+            self._preliminary_shown = False
             self.measure_html.content = NO_RESULT_HTML if self.c.stage not in ("waiting", "capturing") else \
                 CAPTURING_HTML
             self.version_md.content = ""

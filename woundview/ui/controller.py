@@ -18,6 +18,7 @@ One capture at a time, for every client: actions take a lock and answer a
 from __future__ import annotations
 
 import datetime
+import inspect
 import json
 import logging
 import shutil
@@ -38,7 +39,8 @@ from .live import Hints, LiveConfig, capture_hints, decimate_cloud, overlay_mask
 log = logging.getLogger(__name__)
 
 Stage = Literal["live", "waiting", "capturing", "processing", "result", "failed"]
-Event = Literal["stage", "progress", "hints", "cloud", "image", "result", "sessions", "notice", "preview"]
+Event = Literal["stage", "progress", "hints", "cloud", "image", "result", "sessions", "notice", "preview",
+                "preliminary"]
 
 
 
@@ -153,6 +155,26 @@ def _private_dir(path: Path) -> None:
         log.warning("%s: %s", path, exc)
 
 
+@dataclass(frozen=True)
+class Preliminary:
+    """A sweep's numbers before their 1σ and verdicts: ``values`` in the units of their keys (``area_mm2``,
+    ``perimeter_mm``, …, None where not measured), the outline in the reference camera frame (metres), and
+    when they came (seconds after the sweep's end)."""
+
+    values: dict[str, float | None]
+    boundary_m: np.ndarray
+    after_sweep_s: float
+
+
+def _accepts(fn: Callable[..., Any], name: str) -> bool:
+    """Whether ``fn`` takes the keyword ``name`` (a stand-in pipeline may not: it gets no early results)."""
+    try:
+        params = inspect.signature(fn).parameters
+    except (TypeError, ValueError):
+        return False
+    return name in params  # named: a **kwargs wrapper may forward it to a function that takes none
+
+
 class AppController:
     def __init__(self, *, measure: Callable[..., Any], view: Callable[[Any], ResultView],
                  remeasure: Callable[..., Any] | None = None, load: Callable[[Path], Any] | None = None,
@@ -196,6 +218,10 @@ class AppController:
         self._last_index = -1
         self.sweep_end_s: float | None = None
         self.sweep_to_result_s: float | None = None
+        #: the sweep's numbers before their 1σ and verdicts (the pipeline's "outline" partial result), shown as
+        #: preliminary while the rest is computed; None outside a run and once the result (or a failure) is in
+        self.preliminary: Preliminary | None = None
+        self.sweep_to_preliminary_s: float | None = None
         self.versions: list[ResultVersion] = []
         self.current = -1  # index into versions
         #: why the last correction was not applied (shown beside the version until the next version or pick)
@@ -349,11 +375,15 @@ class AppController:
         capture = self.capture
         assert capture is not None
         t0 = self._clock()
+        with self._lock:
+            self.preliminary, self.sweep_to_preliminary_s = None, None
+        extra = {"partial": self._partial} if _accepts(self.measure_fn, "partial") else {}
         try:
-            result = self.measure_fn(capture, progress=self._progress)
+            result = self.measure_fn(capture, progress=self._progress, **extra)
             view = self.view_fn(result)
         except WoundviewError as exc:
             with self._lock:
+                self.preliminary = None
                 self.stage = "failed"
                 self.message = f"Could not measure: {exc}"
             self._emit("stage")
@@ -361,6 +391,7 @@ class AppController:
         except Exception as exc:  # noqa: BLE001 — a bug of ours: say so on screen, keep the app alive
             log.exception("measurement failed")
             with self._lock:
+                self.preliminary = None
                 self.stage = "failed"
                 self.message = f"Internal error while measuring ({type(exc).__name__}); see the server log."
             self._emit("stage")
@@ -370,12 +401,30 @@ class AppController:
             self.pending = None
             self.saved_visit, self.stored_versions = None, 0  # a new sweep is a new visit
             self._add_version("automatic", result, view, self._clock() - t0, None)
+            self.preliminary = None
             self.sweep_to_result_s = self._clock() - (self.sweep_end_s or t0)
             self.stage = "result"
             self.message = "Result ready. Check the outline; tap to correct it if needed."
         self._emit("stage")
         self._emit("result")
         self._background(self._write_capture)
+
+    def _partial(self, kind: str, payload: dict) -> None:
+        """The pipeline's early results (``run_measure(partial=...)``): the outline and its numbers are shown at
+        once as preliminary (issue 14: a nurse waits for the area, not for its 1σ and the quality checks)."""
+        if kind != "outline":
+            return
+        values = {k: (None if v is None or not np.isfinite(v) else float(v))
+                  for k, v in dict(payload.get("values") or {}).items()}
+        boundary = np.asarray(payload.get("boundary_m", np.zeros((0, 3))), float).reshape(-1, 3)
+        with self._lock:
+            if self.stage != "processing":
+                return
+            self.sweep_to_preliminary_s = self._clock() - (self.sweep_end_s or self._clock())
+            self.preliminary = Preliminary(values, boundary, self.sweep_to_preliminary_s)
+            self.message = "Outline and numbers ready; checking their uncertainty and quality…"
+        log.info("preliminary numbers %.2f s after the sweep's end", self.sweep_to_preliminary_s)
+        self._emit("preliminary")
 
     def _write_capture(self) -> None:
         from ..sources.folder import write_capture_folder

@@ -136,7 +136,7 @@ def default_pipeline() -> Any:
             probabilities[index] = p
         return probabilities[index]
 
-    def measure(capture, *, masks=None, progress=None):
+    def measure(capture, *, masks=None, progress=None, partial=None):
         view.remember(capture)
         probabilities.clear()  # frame indices of a new sweep name other images
         cfg = config
@@ -144,7 +144,7 @@ def default_pipeline() -> Any:
             from dataclasses import replace
 
             cfg = replace(config, reconstruct=replace(config.reconstruct, mesher=measure.mesher))
-        return pm.run_measure(capture, cfg, masks=masks, progress=progress)
+        return pm.run_measure(capture, cfg, masks=masks, progress=progress, partial=partial)
 
     measure.mesher = config.reconstruct.mesher
     measure.meshers = mesher_choices()

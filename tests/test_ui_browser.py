@@ -212,7 +212,8 @@ def number(text: str) -> float:
 
 
 #: the page's own clock: the Capture press until the status line changes, the sweep's end (the status line says
-#: "Measuring") until the numbers' table is on screen — logged, never asserted (a loaded runner is slow)
+#: "Measuring") until the outline's preliminary numbers and then the checked numbers' table are on screen —
+#: logged, never asserted (a loaded runner is slow)
 WATCH_CAPTURE = """() => new Promise((resolve) => {
   const stage = () => { const s = document.querySelector('[data-testid=status]'); return s && s.getAttribute('data-stage'); };
   const btn = [...document.querySelectorAll('button')].find((b) => b.textContent.trim() === 'Capture');
@@ -222,6 +223,7 @@ WATCH_CAPTURE = """() => new Promise((resolve) => {
     const st = stage();
     if (t.feedback === undefined && st !== 'live') { t.feedback = performance.now(); resolve((t.feedback - t.press) / 1000); }
     if (t.processing === undefined && st === 'processing') t.processing = performance.now();
+    if (t.preliminary === undefined && document.querySelector('[data-testid=measurements-preliminary]')) t.preliminary = performance.now();
     if (t.numbers === undefined && document.querySelector('[data-testid=measurements]')) t.numbers = performance.now();
     if (t.numbers !== undefined) obs.disconnect();
   });
@@ -369,7 +371,12 @@ def test_operator_and_viewer_in_chromium(served):
             if status.get_attribute("data-stage") in ("waiting", "capturing"):
                 shot(op, "03-capturing")
             t_wait = time.monotonic()
-            # the phantom renders its first pass slowly, then the pipeline runs (tens of seconds on 2 cores)
+            # the phantom renders its first pass slowly, then the pipeline runs (tens of seconds on 2 cores); the
+            # outline's numbers come first, marked preliminary (a picture of them when the page still shows them)
+            op.wait_for_selector("[data-testid=measurements-preliminary], [data-testid=measurements]",
+                                 timeout=400000)
+            if op.locator("[data-testid=measurements-preliminary]").count():
+                shot(op, "04a-preliminary")
             expect(status).to_have_attribute("data-stage", "result", timeout=400000)
             seen_after_s = time.monotonic() - t_wait
             if served["real"]:  # `woundview measure` on the saved frames runs while the browser goes on
@@ -383,9 +390,12 @@ def test_operator_and_viewer_in_chromium(served):
             expect(vw.get_by_role("tab", name="Result")).to_have_attribute("aria-selected", "true", timeout=30000)
             expect_result_top_in_view(vw, "the sweep's end on the viewer's page (landscape)")
             times = op.evaluate("window.__woundviewTimes")
+            # progressive: the outline's numbers were on screen, marked preliminary, before the checked ones
+            assert times.get("preliminary") is not None and times["preliminary"] <= times["numbers"], times
             if times.get("processing") is not None and times.get("numbers") is not None:
-                print(f"sweep end (status 'Measuring') → numbers on the operator's screen: "
-                      f"{(times['numbers'] - times['processing']) / 1000:.1f} s (target ≤ 5 s on a quiet machine)")
+                print(f"sweep end (status 'Measuring') → the outline's numbers on the operator's screen: "
+                      f"{(times['preliminary'] - times['processing']) / 1000:.1f} s (target ≤ 5 s on a quiet "
+                      f"machine); → the checked numbers: {(times['numbers'] - times['processing']) / 1000:.1f} s")
             expect(op.get_by_text("Keyframe 1 (frame", exact=False).first).to_be_visible(timeout=30000)
             shown = measurements_on(op)
             shown_status = statuses_on(op)

@@ -374,7 +374,7 @@ def test_operator_and_viewer_in_chromium(served):
             # the phantom renders its first pass slowly, then the pipeline runs (tens of seconds on 2 cores); the
             # outline's numbers come first, marked preliminary (a picture of them when the page still shows them)
             op.wait_for_selector("[data-testid=measurements-preliminary], [data-testid=measurements]",
-                                 timeout=400000)
+                                 state="attached", timeout=400000)
             if op.locator("[data-testid=measurements-preliminary]").count():
                 shot(op, "04a-preliminary")
             expect(status).to_have_attribute("data-stage", "result", timeout=400000)

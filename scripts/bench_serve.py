@@ -579,7 +579,9 @@ def main() -> None:
         summary = {"source": args.source if not args.standin else "stand-in", "viewers": args.viewers,
                    "seconds": args.seconds, "point_budget": opts.live.point_budget, "clients": rows,
                    "server_sweep_to_preliminary_s": c.sweep_to_preliminary_s,
-                   "server_sweep_to_result_s": c.sweep_to_result_s}
+                   "server_sweep_to_result_s": c.sweep_to_result_s,
+                   # where the time went (the pipeline's own stages), so a slow run can be told from a slow page
+                   "pipeline_timings_s": dict(getattr(getattr(c.result, "result", None), "timings_s", {}) or {})}
         print(json.dumps(summary, indent=2), file=out)
     finally:
         app.stop()

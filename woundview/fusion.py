@@ -186,7 +186,6 @@ def rim_steepness(views, intr, *, neighbourhood_m: float = 0.004, inside_m: tupl
     Returns {"samples", "drop_mm_median", "steepness_deg_median", "steepness_deg_p90",
     "steep_fraction" (samples steeper than ``steep_deg``), "steep_deg"} or None when no sample was made.
     """
-    from scipy import ndimage
     from scipy.spatial import cKDTree
 
     angles, drops = [], []
@@ -201,38 +200,22 @@ def rim_steepness(views, intr, *, neighbourhood_m: float = 0.004, inside_m: tupl
             continue
         px = zmed / max(intr.fx, intr.fy)  # metres per pixel at the wound
         reach = int(np.ceil(neighbourhood_m / px)) + 1
-        band = ndimage.binary_dilation(M, iterations=reach) & ~ndimage.binary_erosion(M, iterations=reach) & valid
+        band = _dilate(M, reach) & ~_erode(M, reach) & valid
         v, u = np.nonzero(band)
         if len(v) < 50:
             continue
         pts = apply(T, intr.backproject(u, v, d[v, u].astype(float)))
         inside = M[v, u]
-        ring = band & ~M & ndimage.binary_dilation(M)  # the skin pixels touching the outline
+        ring = band & ~M & _dilate(M, 1)  # the skin pixels touching the outline
         rv, ru = np.nonzero(ring)
         if len(rv) == 0:
             continue
         step = max(1, len(rv) // max_samples)
         samples = apply(T, intr.backproject(ru[::step], rv[::step], d[rv[::step], ru[::step]].astype(float)))
-        cam = T[:3, 3]
-        tree = cKDTree(pts)
-        for s, nb in zip(samples, tree.query_ball_point(samples, neighbourhood_m)):
-            nb = np.asarray(nb, int)
-            out, inn = pts[nb[~inside[nb]]], pts[nb[inside[nb]]]
-            if len(out) < 10 or len(inn) < 5:
-                continue
-            c = out.mean(axis=0)
-            n = np.linalg.svd(out - c, full_matrices=False)[2][2]
-            if n @ (cam - c) < 0:
-                n = -n
-            below = (c - inn) @ n
-            rel = inn - s
-            dist = np.linalg.norm(rel - np.outer(rel @ n, n), axis=1)
-            sel = (dist >= inside_m[0]) & (dist <= inside_m[1])
-            if sel.sum() < 5:
-                continue
-            drop = float(np.median(below[sel]))
-            drops.append(drop)
-            angles.append(float(np.degrees(np.arctan2(max(drop, 0.0), float(np.median(dist[sel]))))))
+        a, dr = _rim_samples(pts, inside, samples, T[:3, 3], cKDTree(pts).query_ball_point(samples, neighbourhood_m),
+                             inside_m)
+        angles += a
+        drops += dr
     if not angles:
         return None
     a = np.asarray(angles)
@@ -240,3 +223,83 @@ def rim_steepness(views, intr, *, neighbourhood_m: float = 0.004, inside_m: tupl
             "steepness_deg_median": round(float(np.median(a)), 3),
             "steepness_deg_p90": round(float(np.percentile(a, 90)), 3),
             "steep_fraction": round(float(np.mean(a > steep_deg)), 4), "steep_deg": float(steep_deg)}
+
+
+def _dilate(mask: np.ndarray, iterations: int) -> np.ndarray:
+    """``scipy.ndimage.binary_dilation(mask, iterations=iterations)`` (the 4-connected cross), by OpenCV.
+
+    The same pixels (tests/test_fusion_rim.py), about fifty times faster on a 640×480 mask."""
+    import cv2
+
+    cross = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
+    return cv2.dilate(np.asarray(mask, np.uint8), cross, iterations=int(iterations)).astype(bool)
+
+
+def _erode(mask: np.ndarray, iterations: int) -> np.ndarray:
+    """``scipy.ndimage.binary_erosion(mask, iterations=iterations)``: outside the image counts as background."""
+    import cv2
+
+    cross = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
+    return cv2.erode(np.asarray(mask, np.uint8), cross, iterations=int(iterations), borderType=cv2.BORDER_CONSTANT,
+                     borderValue=0).astype(bool)
+
+
+def _rim_samples(pts: np.ndarray, inside: np.ndarray, samples: np.ndarray, cam: np.ndarray, neighbours,
+                 inside_m: tuple[float, float]) -> tuple[list[float], list[float]]:
+    """Each rim sample's (steepness °, drop m) from its ball of raw points (:func:`rim_steepness`), all at once.
+
+    Per sample: the skin plane through the mean of the ball's points outside the mask, its normal the least-
+    variance direction of their scatter (towards the camera); the drop is the median depth below it of the ball's
+    points inside the mask between ``inside_m`` from the sample (in the plane).  Samples with fewer than 10
+    outside points, 5 inside points or 5 selected points give nothing.
+    """
+    counts = np.fromiter((len(nb) for nb in neighbours), np.int64, len(samples))
+    if not counts.sum():
+        return [], []
+    idx = np.concatenate([np.asarray(nb, np.int64) for nb in neighbours])
+    owner = np.repeat(np.arange(len(samples)), counts)
+    ins = inside[idx]
+    n_out = np.bincount(owner[~ins], minlength=len(samples))
+    n_in = np.bincount(owner[ins], minlength=len(samples))
+    ok = (n_out >= 10) & (n_in >= 5)
+    keep = ok[owner]
+    idx, owner, ins = idx[keep], owner[keep], ins[keep]
+    P = pts[idx]
+    o_out = owner[~ins]
+    Po = P[~ins]
+    cnt = np.maximum(n_out, 1)[:, None]
+    c = np.stack([np.bincount(o_out, Po[:, k], len(samples)) for k in range(3)], axis=1) / cnt
+    X = Po - c[o_out]
+    S = np.zeros((len(samples), 3, 3))
+    for i in range(3):
+        for j in range(i, 3):
+            S[:, i, j] = S[:, j, i] = np.bincount(o_out, X[:, i] * X[:, j], len(samples))
+    S[~ok] = np.eye(3)
+    n = np.linalg.eigh(S)[1][:, :, 0]  # the smallest eigenvalue's vector: the plane's normal
+    n[np.einsum("ij,ij->i", n, cam - c) < 0] *= -1
+    o_in = owner[ins]
+    Pi = P[ins]
+    ni = n[o_in]
+    below = np.einsum("ij,ij->i", c[o_in] - Pi, ni)
+    rel = Pi - samples[o_in]
+    dist = np.linalg.norm(rel - np.einsum("ij,ij->i", rel, ni)[:, None] * ni, axis=1)
+    sel = (dist >= inside_m[0]) & (dist <= inside_m[1])
+    o_sel, below, dist = o_in[sel], below[sel], dist[sel]
+    n_sel = np.bincount(o_sel, minlength=len(samples))
+    good = np.flatnonzero(ok & (n_sel >= 5))  # in sample order, as a loop over the samples gives them
+    drop, dmed = _group_medians(o_sel, below, n_sel)[good], _group_medians(o_sel, dist, n_sel)[good]
+    angles = np.degrees(np.arctan2(np.maximum(drop, 0.0), dmed))
+    return [float(a) for a in angles], [float(x) for x in drop]
+
+
+def _group_medians(group: np.ndarray, values: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """np.median of ``values`` per group id (0..len(counts)-1; NaN for an empty group)."""
+    order = np.lexsort((values, group))
+    v = values[order]
+    start = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    out = np.full(len(counts), np.nan)
+    has = counts > 0
+    lo = start[has] + (counts[has] - 1) // 2
+    hi = start[has] + counts[has] // 2
+    out[has] = (v[lo] + v[hi]) / 2.0  # np.median's middle element, or the mean of the middle two
+    return out

@@ -178,3 +178,31 @@ def test_mesher_bad_inputs():
         mesh_points(P, C[:10], "bspline")
     with pytest.raises(InputError, match="options must be"):
         mesh_points(P, C, "poisson", options=BSplineOptions())
+
+
+def test_cellwise_normal_equations_are_the_sparse_product():
+    """meshing._NormalEquations (the B-spline fit's AᵀWA summed per knot cell) is A.T @ diag(w) @ A."""
+    from woundview.meshing import _NormalEquations, _add_band, _design, _knots, _rowwise_kron, _second_difference
+
+    rng = np.random.default_rng(3)
+    u, v = rng.uniform(-0.02, 0.03, 5000), rng.uniform(-0.01, 0.015, 5000)
+    tu, tv = _knots(u.min(), u.max(), 0.002), _knots(v.min(), v.max(), 0.002)
+    nu, nv = len(tu) - 4, len(tv) - 4
+    A = _rowwise_kron(_design(u, tu), _design(v, tv), nv)
+    w = rng.uniform(0, 1, len(u)) * (rng.random(len(u)) > 0.1)  # Tukey weights: some points out
+    bw = 3 * nv + 3
+    ne = _NormalEquations(A, bw)
+    assert ne.ok
+    from scipy import sparse
+
+    pen = sparse.kron(_second_difference(nu), sparse.identity(nv)).tocsr()
+    pen = pen.T @ pen
+    dense = (A.T @ A.multiply(w[:, None])).toarray() + pen.toarray()
+    ab = _add_band(ne.band(w), pen)
+    back = np.zeros_like(dense)
+    for k in range(bw + 1):  # upper band storage: ab[bw + i - j, j] = M[i, j]
+        j = np.arange(bw - k, nu * nv)
+        back[j - (bw - k), j] = ab[k, j]
+    back = np.triu(back) + np.triu(back, 1).T
+    np.testing.assert_allclose(back, dense, rtol=0, atol=1e-13 * np.abs(dense).max())
+    assert not _NormalEquations(A[:, :-3], bw).ok  # not a full tensor-product design: the sparse path is taken

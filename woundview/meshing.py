@@ -314,6 +314,67 @@ def _rowwise_kron(Bu, Bv, nv: int):
     return sparse.csr_matrix((vals.ravel(), cols.ravel(), indptr), shape=(N, Bu.shape[1] * nv))
 
 
+class _NormalEquations:
+    """``AᵀWA`` of a tensor-product B-spline design matrix as a band, summed per knot cell.
+
+    Every row of ``A`` (from :func:`_rowwise_kron`) holds 16 entries on the same 16 columns as every other
+    row whose point lies in the same knot cell, so the 136 products of a row's upper triangle are summed per
+    cell first (``np.add.reduceat`` over the points sorted by cell) and only then scattered into the banded
+    storage of :func:`scipy.linalg.solveh_banded`.  Measured on pis4 (46 k points, 51 × 51 control points):
+    24 ms a round against 81 ms for the sparse product ``A.T @ A.multiply(w)``, the same matrix to 2e-15
+    relative (the sums run in another order).  :attr:`ok` is False when ``A`` is not of that form (the dense
+    fallback of :func:`_rowwise_kron`); the caller then takes the sparse product.
+    """
+
+    def __init__(self, A, bandwidth: int) -> None:
+        A = A.tocsr()
+        N, n = A.shape
+        self.n, self.bw = n, int(bandwidth)
+        self.ok = A.nnz == 16 * N and N > 0
+        if not self.ok:
+            return
+        cols = A.indices.reshape(N, 16).astype(np.int64)
+        vals = A.data.reshape(N, 16)
+        self.order = np.argsort(cols[:, 0], kind="stable")
+        cs = cols[self.order]
+        first = cs[:, 0]
+        self.starts = np.flatnonzero(np.r_[True, first[1:] != first[:-1]])
+        cell = np.repeat(np.arange(len(self.starts)), np.diff(np.r_[self.starts, N]))
+        head = cs[self.starts]
+        ia, ib = np.triu_indices(16)
+        # every row of a cell on its cell's 16 columns, ascending, within the band: else the sparse product
+        if not (np.array_equal(cs, head[cell]) and np.all(np.diff(head, axis=1) > 0)
+                and np.all(head[:, ib] - head[:, ia] <= self.bw)):
+            self.ok = False
+            return
+        vs = vals[self.order]
+        self.products = vs[:, ia] * vs[:, ib]  # (N, 136): each row's upper triangle
+        self.flat = ((self.bw + head[:, ia] - head[:, ib]) * n + head[:, ib]).ravel()
+
+    def band(self, w: np.ndarray) -> np.ndarray:
+        """The upper band (bandwidth + 1, n) of ``AᵀWA``, W = diag(w)."""
+        S = np.add.reduceat(self.products * np.asarray(w, float)[self.order][:, None], self.starts, axis=0)
+        return np.bincount(self.flat, weights=S.ravel(), minlength=(self.bw + 1) * self.n).reshape(self.bw + 1,
+                                                                                                    self.n)
+
+
+def _add_band(ab: np.ndarray, M) -> np.ndarray:
+    """``ab`` (upper band storage) plus the upper triangle of the symmetric sparse ``M``."""
+    C = M.tocoo()
+    up = C.row <= C.col
+    bw = ab.shape[0] - 1
+    np.add.at(ab, (bw + C.row[up] - C.col[up], C.col[up]), C.data[up])
+    return ab
+
+
+def _solve_band(ab: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Solve with a symmetric positive definite matrix in upper band storage (see :func:`_solve_spd_banded`)."""
+    from scipy.linalg import solveh_banded
+
+    with _one_blas_thread():
+        return solveh_banded(ab, np.asarray(b, float).ravel(), check_finite=False)
+
+
 def _second_difference(n: int):
     from scipy import sparse
 
@@ -427,9 +488,15 @@ def _fit_level(u, v, h, tu, tv, *, smoothness: float, rounds: int, opts: BSpline
     fixed = penalty(g)
     mag = np.zeros((nu, nv))
     coef = np.zeros(nu * nv)
+    bandwidth = 3 * nv + 3
+    normal = _NormalEquations(A, bandwidth)
+    AT = A.T.tocsr() if normal.ok else None
     for it in range(rounds + 1):
-        Aw = A.multiply(w[:, None]).tocsr()
-        coef = _solve_spd_banded(A.T @ Aw + fixed, Aw.T @ h, bandwidth=3 * nv + 3)
+        if normal.ok:
+            coef = _solve_band(_add_band(normal.band(w), fixed), AT @ (w * h))
+        else:
+            Aw = A.multiply(w[:, None]).tocsr()
+            coef = _solve_spd_banded(A.T @ Aw + fixed, Aw.T @ h, bandwidth=bandwidth)
         r = h - A @ coef
         # the control grid's second differences are the penalty operators' own rows (R: along u, S: along v)
         duu = np.zeros((nu, nv))

@@ -102,6 +102,11 @@ def test_box_depth_takes_the_deepest_vertex_excursion_off_and_shares_the_max_dep
         before.append(bc["surface_mm"] - exact.box_depth_mm)
         after.append(m.box_depth_mm - exact.box_depth_mm)
         assert m.uncertainty["box_depth_mm"] >= m.uncertainty["max_depth_mm"] - 1e-9
+        # its propagated 1σ: the max depth's (cap level, floor), the outline's placement, the box's own 0.2 mm
+        prop = m.extra["uncertainty_terms"]["propagated"]
+        sb = m.extra["bed"]["median_edge_mm"] / np.sqrt(12.0)
+        assert prop["box_depth_mm"] == pytest.approx(np.sqrt(prop["max_depth_mm"] ** 2 + sb ** 2
+                                                             + M.BOX_DEPTH_OWN_SIGMA_MM ** 2), abs=2e-4)
         st = m.quality.by_measure["box_depth_mm"]
         # held to its own 2σ: the rule fires exactly when 2σ exceeds the 1 mm tolerance
         assert (2 * m.uncertainty["box_depth_mm"] > 1.0) == any(r.startswith("box_depth_mm: its 2σ")

@@ -1330,7 +1330,9 @@ def measure_wound(mesh: Mesh, labels: WoundLabels | np.ndarray, *,
     prop = propagated_uncertainty(g, surface_sigma_m=sigma_s)
     if box_depth_off is not None:  # the corrected box depth's bottom is the smoothed floor's: the max depth's 1σ
         # (the cap's level and the floor's roughness) and the outline's placement, not the raw vertices' noise
-        prop["box_depth_mm"] = float(np.hypot(max_depth_sigma(g), g.median_edge_m / np.sqrt(12.0)) * 1e3)
+        # and the box's own top and tilt, which the max depth does not share (BOX_DEPTH_OWN_SIGMA_MM)
+        prop["box_depth_mm"] = float(np.sqrt(max_depth_sigma(g) ** 2 + g.median_edge_m ** 2 / 12.0
+                                             + (BOX_DEPTH_OWN_SIGMA_MM * 1e-3) ** 2) * 1e3)
     subsets: list[dict[str, float] | None] = []
     jack = {k: float("nan") for k in MEASUREMENT_KEYS}
     if transfer is not None and len(transfer.votes.keyframe_indices) >= 3:
@@ -1560,6 +1562,10 @@ PERIMETER_TIP_SIGMA_MM = 0.5
 #: wound's whole depth — deep wounds read their volume within 1.5 % against a 15 % term) and the projected area ×
 #: the max depth's size correction (the cap's level counted a second time).
 BOX_TIP_SCALE_MM2 = 1.19
+#: the box depth from the smoothed floor (:func:`_correct_box_depth`) shares the max depth's error but for the box's own
+#: top and tilt: its error less the max depth's was 0.20 mm RMS on the 61 tuning members with a depth (+0.5 … +0.8 mm
+#: on the deepest, 8-12 mm), a 1σ term of its own
+BOX_DEPTH_OWN_SIGMA_MM = 0.2
 BOX_RIPPLE_OFFSET_MM = 0.3
 BOX_TIP_SIGMA_FRACTION = 0.3
 BOX_RIPPLE_SIGMA_MM = 0.1

@@ -353,7 +353,11 @@ class _NormalEquations:
 
     def band(self, w: np.ndarray) -> np.ndarray:
         """The upper band (bandwidth + 1, n) of ``AᵀWA``, W = diag(w)."""
-        S = np.add.reduceat(self.products * np.asarray(w, float)[self.order][:, None], self.starts, axis=0)
+        # into one buffer kept across rounds: a fresh 50 MB product every round was mmapped and faulted in anew
+        if getattr(self, "_buf", None) is None:
+            self._buf = np.empty_like(self.products)
+        np.multiply(self.products, np.asarray(w, float)[self.order][:, None], out=self._buf)
+        S = np.add.reduceat(self._buf, self.starts, axis=0)
         return np.bincount(self.flat, weights=S.ravel(), minlength=(self.bw + 1) * self.n).reshape(self.bw + 1,
                                                                                                     self.n)
 

@@ -50,11 +50,13 @@ class Progress:
     """A progress callback ``(message, fraction)`` drawn as a tqdm bar on stderr."""
 
     def __init__(self, desc: str = "", enabled: bool | None = None) -> None:
-        from tqdm import tqdm
-
         self.enabled = sys.stderr.isatty() if enabled is None else enabled
-        self._bar = tqdm(total=1000, desc=desc, file=sys.stderr, disable=not self.enabled, leave=False,
-                         bar_format="{desc}: {percentage:3.0f}%|{bar}| {postfix}")
+        self._bar = None
+        if self.enabled:  # tqdm only for a bar that is drawn: importing it costs ≈ 0.08 s CPU (importlib.metadata)
+            from tqdm import tqdm
+
+            self._bar = tqdm(total=1000, desc=desc, file=sys.stderr, leave=False,
+                             bar_format="{desc}: {percentage:3.0f}%|{bar}| {postfix}")
 
     def __call__(self, message: str, fraction: float) -> None:
         if not self.enabled:
@@ -64,7 +66,8 @@ class Progress:
         self._bar.refresh()
 
     def close(self) -> None:
-        self._bar.close()
+        if self._bar is not None:
+            self._bar.close()
 
     def __enter__(self) -> "Progress":
         return self

@@ -1,4 +1,4 @@
-"""woundview._scipy: SciPy imported without its docstring formatting works as SciPy does."""
+"""What `measure` imports at start-up: SciPy without its docstring formatting (woundview._scipy), tqdm only for a drawn bar."""
 
 from __future__ import annotations
 
@@ -41,3 +41,16 @@ def test_scipy_without_docstring_formatting_gives_scipys_answers():
     assert abs(float(fast[1]) - 1.959963984540054) < 1e-12  # the normal quantile, as SciPy computes it
     assert fast[1:] == plain[1:]  # the same answers either way, docstrings still there
     assert fast[2:4] == ["1", "0.09999999999999998"] and fast[4] == "2"
+
+
+def test_cli_progress_imports_tqdm_only_for_a_bar_it_draws():
+    probe = ("import sys; from woundview.cli._common import Progress\n"
+             "with Progress('x', enabled=False) as p: p('step', 0.5)\n"
+             "print('tqdm' in sys.modules)\n"
+             "with Progress('x', enabled=True) as p: p('step', 0.5)\n"
+             "print('tqdm' in sys.modules)\n")
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    r = subprocess.run([sys.executable, "-c", probe], env=env, cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.split() == ["False", "True"]
+    assert "step" in r.stderr  # the drawn bar shows the message

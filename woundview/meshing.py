@@ -347,17 +347,31 @@ class _NormalEquations:
                 and np.all(head[:, ib] - head[:, ia] <= self.bw)):
             self.ok = False
             return
-        vs = vals[self.order]
-        self.products = vs[:, ia] * vs[:, ib]  # (N, 136): each row's upper triangle
+        self.vals = vals[self.order]
+        self.ia, self.ib = ia, ib
         self.flat = ((self.bw + head[:, ia] - head[:, ib]) * n + head[:, ib]).ravel()
+        # the rows in blocks of whole cells, ≈ 1500 rows (≈ 1.6 MB of products) each: one (N, 136) array is 50 MB
+        # on pis4, which numpy asks the kernel to back with huge pages — faulting those in cost more system time
+        # (0.1 → 0.3 s) than the whole product
+        self.blocks = []
+        lo = 0
+        while lo < len(self.starts):
+            hi = int(np.searchsorted(self.starts, self.starts[lo] + 1500, side="right"))
+            hi = max(hi, lo + 1)
+            self.blocks.append((lo, hi))
+            lo = hi
+        self.N = N
 
     def band(self, w: np.ndarray) -> np.ndarray:
         """The upper band (bandwidth + 1, n) of ``AᵀWA``, W = diag(w)."""
-        # into one buffer kept across rounds: a fresh 50 MB product every round was mmapped and faulted in anew
-        if getattr(self, "_buf", None) is None:
-            self._buf = np.empty_like(self.products)
-        np.multiply(self.products, np.asarray(w, float)[self.order][:, None], out=self._buf)
-        S = np.add.reduceat(self._buf, self.starts, axis=0)
+        ws = np.asarray(w, float)[self.order]
+        S = np.empty((len(self.starts), len(self.ia)))
+        bounds = np.r_[self.starts, self.N]
+        for lo, hi in self.blocks:
+            r0, r1 = bounds[lo], bounds[hi]
+            V = self.vals[r0:r1]
+            S[lo:hi] = np.add.reduceat(V[:, self.ia] * (V[:, self.ib] * ws[r0:r1, None]), self.starts[lo:hi] - r0,
+                                       axis=0)
         return np.bincount(self.flat, weights=S.ravel(), minlength=(self.bw + 1) * self.n).reshape(self.bw + 1,
                                                                                                     self.n)
 

@@ -175,11 +175,16 @@ class OdometryOptions:
         (≈ 1 %), up to 21 mm over a 73° arc (and the issue's leg phantom 24–28 mm, where the refinement was
         right), and 13 mm at 2–3 m on open3d-rgbd (≈ 0.6 %): the limit is loose (8 %, 36 mm at 45 cm), since
         a pair that moved far is trusted only when other pairs confirm it (``max_bridge_shift``).
-    refine_scale, refine_iterations: the first, wide-loss pass of a pair refined from tracking.
+    refine_scale, refine_iterations: the first, wide-loss pass of a pair refined from tracking: (20, 10, 5) at
+        half resolution (was (30, 20, 10); the tight pass after it decides the pose: on the 46 members below
+        the worst kept keyframe moved ≤ 0.001 mm, and about 50 ms a pair less, docs/reconstruction.md "Session 6").
     polish_iterations, polish_depth_outlier_trunc_m, polish_depth_huber_delta_m: the second, tight-loss pass
         at full resolution (from tracking: (10, 5), measured with ``track_max_pairs`` above);
         polish_graph_iterations: the tight pass alone, for a pair
-        predicted by the graph (already within a fraction of a millimetre).  On heel, 6 pairs 36–65° apart,
+        predicted by the graph (already within a fraction of a millimetre): (5,), five iterations at full
+        resolution and no half-resolution level (its pyramid level cost a call ≈ 25 ms before any iteration);
+        on the 46 family members 1000–1015, 2000–2029 the worst kept keyframe median 0.070 → 0.057 mm, max
+        0.218 → 0.221 mm against (10, 5), all ≤ 0.3 mm (docs/reconstruction.md, "Session 6").  On heel, 6 pairs 36–65° apart,
         max bed displacement 0.02–0.41 mm with the wide loss alone, 0.02–0.16 mm with (20, 10) tight,
         0.04–0.18 mm with (10, 5) tight; on pis3 a 23° pair from a 5 mm-off track was 0.51 mm off after
         half-resolution + (10, 5) and 0.27 mm after half-resolution + (20, 10).
@@ -203,7 +208,7 @@ class OdometryOptions:
     track_iterations: tuple[int, ...] = (20, 10, 5)
     track_max_pairs: int = 20
     refine_scale: float = 0.5
-    refine_iterations: tuple[int, ...] = (30, 20, 10)
+    refine_iterations: tuple[int, ...] = (20, 10, 5)
     depth_max_m: float = 3.0
     depth_outlier_trunc_m: float = 0.07
     depth_huber_delta_m: float = 0.05
@@ -216,7 +221,7 @@ class OdometryOptions:
     max_refine_shift: float = 0.08
     max_refine_rotation_deg: float = 8.0
     polish_iterations: tuple[int, ...] = (10, 5)
-    polish_graph_iterations: tuple[int, ...] = (10, 5)
+    polish_graph_iterations: tuple[int, ...] = (5,)
     polish_depth_outlier_trunc_m: float = 0.02
     polish_depth_huber_delta_m: float = 0.005
     max_pair_deg: float = 90.0

@@ -211,6 +211,89 @@ def synthetic_negative(size: int, rng: np.random.Generator) -> np.ndarray:
     return np.clip(x, 0, 255).astype(np.uint8)
 
 
+def skin_tone(img: np.ndarray, mask: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Darken or lighten the skin around the wound, never the wound bed (FUSeg's feet are mostly light:
+    the model must not tell a wound by being darker than the skin; on dark skin the bed is lighter).
+
+    Darkening multiplies the pixels outside the (feathered) mask by f = 0.3–0.8 with a warm tint (green
+    and blue fall faster, as dark skin's do); lightening moves them towards white by 10–45 %."""
+    w = 1.0 - cv2.GaussianBlur(mask.astype(np.float32), (0, 0), 2.0)[..., None]
+    x = img.astype(np.float32)
+    if rng.random() < 0.7:
+        f, u = rng.uniform(0.3, 0.8), rng.uniform(0.8, 1.0)
+        y = x * np.array([f, f * u, f * u * u], np.float32)
+    else:
+        y = 255.0 - (255.0 - x) * rng.uniform(0.55, 0.9)
+    return np.clip(x + w * (y - x), 0, 255).astype(np.uint8)
+
+
+def synthetic_skin(size: int, rng: np.random.Generator) -> np.ndarray:
+    """A generic skin-like canvas: any tone from very light to dark brown (CIELAB L* 22–82), smooth
+    shading, pores and freckles as dots, fine sensor noise; often a different surface beside it (a sheet, a
+    wall, a floor) and sometimes small black-and-white squares (stickers, rulers, markers)."""
+    lab = np.array([[[rng.uniform(22, 82), rng.uniform(6, 22), rng.uniform(10, 32)]]], np.float32)
+    base = cv2.cvtColor(lab, cv2.COLOR_LAB2RGB)[0, 0] * 255.0
+    g = int(rng.integers(3, 9))
+    shade = cv2.resize(rng.uniform(-1, 1, (g, g)).astype(np.float32), (size, size), interpolation=cv2.INTER_CUBIC)
+    x = np.broadcast_to(base, (size, size, 3)) * (1.0 + rng.uniform(0.03, 0.15) * shade[..., None])
+    n = int(rng.integers(100, 4000))
+    ys, xs = rng.integers(0, size, n), rng.integers(0, size, n)
+    dots = np.zeros((size, size), np.float32)
+    dots[ys, xs] = 1.0
+    dots = cv2.GaussianBlur(dots, (0, 0), rng.uniform(0.5, 1.5))
+    dots /= max(float(dots.max()), 1e-6)
+    x = x * (1.0 - rng.uniform(0.2, 0.5) * dots[..., None])
+    x = x + rng.normal(0, rng.uniform(1, 6), x.shape)
+    return np.clip(x, 0, 255).astype(np.float32)
+
+
+def pasted_wound(img: np.ndarray, mask: np.ndarray, size: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """A training image's wound bed (its largest region, edge feathered by 1 px) pasted at a random size and
+    place onto :func:`synthetic_skin`: the wound, not the photograph around it, is what says "wound" (the model
+    had learnt to answer "no wound" on whole scenes unlike FUSeg's close-ups, docs/segmentation.md §12)."""
+    canvas = synthetic_skin(size, rng)
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
+    out_m = np.zeros((size, size), bool)
+    if n <= 1:
+        return canvas.astype(np.uint8), out_m
+    k = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    x0, y0, w0, h0, area = (int(v) for v in stats[k])
+    patch, pm = img[y0:y0 + h0, x0:x0 + w0], (lab[y0:y0 + h0, x0:x0 + w0] == k).astype(np.float32)
+    r_src = math.sqrt(area / math.pi)
+    r_dst = math.exp(rng.uniform(math.log(10), math.log(110)))
+    s = min(r_dst / max(r_src, 1.0), 0.8 * size / max(w0, h0))
+    pw, ph = max(2, int(round(w0 * s))), max(2, int(round(h0 * s)))
+    patch = cv2.resize(patch, (pw, ph), interpolation=cv2.INTER_AREA if s < 1 else cv2.INTER_LINEAR)
+    pm = cv2.resize(pm, (pw, ph), interpolation=cv2.INTER_LINEAR)
+    cx, cy = int(rng.integers(pw // 2, size - pw // 2 + 1)), int(rng.integers(ph // 2, size - ph // 2 + 1))
+    bx, by = cx - pw // 2, cy - ph // 2
+    # a different surface beside the skin: a half-plane at least a wound-size away from the wound
+    if rng.random() < 0.6:
+        th = rng.uniform(0, 2 * math.pi)
+        d = math.hypot(pw, ph) / 2 + rng.uniform(10, 0.6 * size)
+        yy, xx = np.mgrid[0:size, 0:size].astype(np.float32)
+        side = (xx - cx) * math.cos(th) + (yy - cy) * math.sin(th) > d
+        other = cv2.resize(rng.uniform(0, 255, (8, 8, 3)).astype(np.float32), (size, size),
+                           interpolation=cv2.INTER_CUBIC) * rng.uniform(0.2, 1.0) + rng.uniform(0, 255, 3) * 0.5
+        other = other + rng.normal(0, rng.uniform(1, 10), other.shape)
+        canvas[side] = other[side]
+    for _ in range(int(rng.integers(0, 4)) if rng.random() < 0.3 else 0):  # stickers / markers
+        q = int(rng.integers(8, 40))
+        sx, sy = int(rng.integers(0, size - q)), int(rng.integers(0, size - q))
+        if abs(sx + q / 2 - cx) < (pw + q) / 2 and abs(sy + q / 2 - cy) < (ph + q) / 2:
+            continue
+        sq = np.full((q, q, 3), 245.0)
+        cells = rng.integers(0, 2, (4, 4)).astype(np.float32)
+        inner = cv2.resize(cells, (q - 4, q - 4), interpolation=cv2.INTER_NEAREST)
+        sq[2:-2, 2:-2] = (inner * 245.0)[..., None]
+        canvas[sy:sy + q, sx:sx + q] = sq
+    a = cv2.GaussianBlur(pm, (0, 0), 1.0)[..., None]
+    reg = canvas[by:by + ph, bx:bx + pw]
+    canvas[by:by + ph, bx:bx + pw] = a * patch.astype(np.float32) + (1 - a) * reg
+    out_m[by:by + ph, bx:bx + pw] = a[..., 0] > 0.5
+    return np.clip(canvas, 0, 255).astype(np.uint8), out_m
+
+
 def to_tensor(imgs: np.ndarray) -> torch.Tensor:
     x = torch.from_numpy(imgs).float().div_(255.0).permute(0, 3, 1, 2)
     mean = torch.tensor(MEAN).view(1, 3, 1, 1)
@@ -417,7 +500,8 @@ def model_json(args, epoch: int, trained_s: float, val_ids: list[str], val_quick
                      "batch": args.batch, "lr": args.lr,
                      "loss": "BCE + soft Dice" + (f" ({args.per_image_dice:g} per-image)" if args.per_image_dice else ""),
                      "scale_min": args.scale_min, "optimiser": "AdamW + cosine",
-                     "synthetic_negatives": args.negatives, "frozen_blocks": args.freeze_blocks, "encoder_lr_multiple": args.encoder_lr,
+                     "synthetic_negatives": args.negatives,
+                     "skin_tone_share": args.skin_tone, "pasted_wound_share": args.paste, "frozen_blocks": args.freeze_blocks, "encoder_lr_multiple": args.encoder_lr,
                      "command": "python scripts/train_segmenter.py "
                                     + " ".join(a for a in sys.argv[1:] if a != "--export-only")},
         "validation": {"ids": val_ids,
@@ -550,6 +634,10 @@ def main() -> None:
     ap.add_argument("--no-flip", action="store_true", help="do not ask segment for mirror averaging")
     ap.add_argument("--negatives", type=float, default=0.0,
                     help="share of samples replaced by a synthetic no-wound image (noise, flat colour, gradient)")
+    ap.add_argument("--skin-tone", type=float, default=0.0,
+                    help="share of photographs whose skin (not the wound bed) is darkened or lightened")
+    ap.add_argument("--paste", type=float, default=0.0,
+                    help="share of samples that are a training wound bed pasted onto synthetic skin of any tone")
     ap.add_argument("--keep-exports", action="store_true",
                     help="also keep a copy of every export in CHECKPOINTS/exports (for a learning curve)")
     args = ap.parse_args()
@@ -628,6 +716,19 @@ def main() -> None:
         w = min(1.0, (step + 1) / warm)
         return args.lr * w * (0.02 + 0.98 * 0.5 * (1 + math.cos(math.pi * min(progress, 1.0))))
 
+    def sample(j: int) -> tuple[np.ndarray, np.ndarray]:
+        """One training sample: a synthetic negative, a wound pasted on synthetic skin, or an augmented
+        photograph (its skin darkened or lightened with probability --skin-tone)."""
+        u = rng.random()
+        if u < args.negatives:
+            return synthetic_negative(args.crop, rng), np.zeros((args.crop, args.crop), bool)
+        if u < args.negatives + args.paste:
+            return aug(*pasted_wound(tr_img[j], tr_mask[j], tr_img.shape[1], rng))
+        img = tr_img[j]
+        if args.skin_tone and rng.random() < args.skin_tone:
+            img = skin_tone(img, tr_mask[j], rng)
+        return aug(img, tr_mask[j])
+
     while epoch < args.epochs and trained_s < budget_s:
         te = time.time()
         net.train()
@@ -635,9 +736,7 @@ def main() -> None:
         order = rng.permutation(np.resize(np.arange(len(train_ids)), args.samples))
         for k in range(0, args.samples - args.batch + 1, args.batch):
             ts = time.time()
-            xs, ms = zip(*(aug(tr_img[j], tr_mask[j]) if rng.random() >= args.negatives else
-                           (synthetic_negative(args.crop, rng), np.zeros((args.crop, args.crop), bool))
-                           for j in order[k:k + args.batch]))
+            xs, ms = zip(*(sample(j) for j in order[k:k + args.batch]))
             x = to_tensor(np.stack(xs))
             y = torch.from_numpy(np.stack(ms)[:, None].astype(np.float32))
             progress = max((trained_s + time.time() - te) / budget_s, epoch / args.epochs)

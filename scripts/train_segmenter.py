@@ -265,8 +265,10 @@ def pasted_wound(img: np.ndarray, mask: np.ndarray, size: int, rng: np.random.Ge
     pw, ph = max(2, int(round(w0 * s))), max(2, int(round(h0 * s)))
     patch = cv2.resize(patch, (pw, ph), interpolation=cv2.INTER_AREA if s < 1 else cv2.INTER_LINEAR)
     pm = cv2.resize(pm, (pw, ph), interpolation=cv2.INTER_LINEAR)
-    cx, cy = int(rng.integers(pw // 2, size - pw // 2 + 1)), int(rng.integers(ph // 2, size - ph // 2 + 1))
-    bx, by = cx - pw // 2, cy - ph // 2
+    pw, ph = min(pw, size), min(ph, size)
+    patch, pm = patch[:ph, :pw], pm[:ph, :pw]
+    bx, by = int(rng.integers(0, size - pw + 1)), int(rng.integers(0, size - ph + 1))
+    cx, cy = bx + pw // 2, by + ph // 2
     # a different surface beside the skin: a half-plane at least a wound-size away from the wound
     if rng.random() < 0.6:
         th = rng.uniform(0, 2 * math.pi)

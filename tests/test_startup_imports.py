@@ -1,4 +1,5 @@
-"""What `measure` imports at start-up: SciPy without its docstring formatting (woundview._scipy), tqdm only for a drawn bar."""
+"""What the `woundview` command imports at start-up: SciPy without its docstring formatting (woundview._scipy, in the
+command's processes only), tqdm only for a drawn bar."""
 
 from __future__ import annotations
 
@@ -10,7 +11,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 PROBE = """
-import woundview, numpy as np
+import woundview.cli, numpy as np
 import scipy._lib._array_api as a
 from scipy.special import ndtri
 from scipy.spatial import cKDTree
@@ -31,6 +32,14 @@ def _run(env_extra):
     r = subprocess.run([sys.executable, "-c", PROBE], env=env, cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     return r.stdout.split()
+
+
+def test_a_library_import_leaves_scipy_as_it_is():
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    r = subprocess.run([sys.executable, "-c", "import woundview, woundview.pipeline.measure, scipy._lib._array_api as a; "
+                        "print(a.FunctionDoc.__name__)"], env=env, cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.split() == ["FunctionDoc"]  # SciPy's own: only the command's processes spare the docstrings
 
 
 def test_scipy_without_docstring_formatting_gives_scipys_answers():

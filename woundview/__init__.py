@@ -7,7 +7,3 @@ from .determinism import pin_allocation as _pin_allocation  # noqa: E402
 
 _pin_allocation()
 
-# SciPy's import without its docstring formatting (≈ 0.25 s CPU of every measure; see _scipy.py)
-from ._scipy import install as _quiet_scipy_docs  # noqa: E402
-
-_quiet_scipy_docs()

@@ -5,7 +5,8 @@ docstring (numpydoc's ``FunctionDoc``) at import to append a support table: 396 
 modules ``measure`` uses, about 0.25 s of CPU of every ``woundview measure`` (measured beside the
 plain import, loaded, docs/reconstruction.md "Speed").  woundview never reads those docstrings, so while
 :func:`install` is in force the decorator leaves each docstring as it is: the functions themselves, and
-SciPy's capability table, are unchanged.  ``WOUNDVIEW_SCIPY_DOCS=1`` turns it off (SciPy's own docstrings,
+SciPy's capability table, are unchanged.  The ``woundview`` command installs it at start-up (``woundview.cli``);
+importing the library alone leaves SciPy as it is.  ``WOUNDVIEW_SCIPY_DOCS=1`` turns it off (SciPy's own docstrings,
 as in ``help()``).
 """
 

@@ -14,6 +14,11 @@ import importlib.util
 import click
 
 from .. import __version__
+from .._scipy import install as _quiet_scipy_docs
+
+# the command's processes only (a library import leaves SciPy as it is): SciPy imported without formatting its
+# array-API docstrings, ≈ 0.25 s CPU of every measure (woundview/_scipy.py)
+_quiet_scipy_docs()
 
 #: subcommand name → "module:function" (modules under woundview.cli)
 COMMANDS = {

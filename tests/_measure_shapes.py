@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import Delaunay
 
-from woundview.types import Mesh
+from woundview.types import CameraIntrinsics, Mesh
 
 
 @dataclass
@@ -159,3 +159,40 @@ def noisy(sh: Shape, sigma: float, seed: int) -> Shape:
     n = sh.T_camera_local[:3, 2]
     V = sh.mesh.vertices_m + rng.normal(0.0, sigma, len(sh.mesh.vertices_m))[:, None] * n
     return Shape(Mesh(V, sh.mesh.faces), sh.face_labels, sh.head_camera, sh.T_camera_local)
+
+
+# -- a thin ellipse on a plane, seen by analytic keyframes (the tips' tests: transfer and the box's ends) ----------
+THIN_K = CameraIntrinsics(320, 240, 600.0, 600.0, 159.5, 119.5)  # 0.5 mm pixels at 0.3 m
+THIN_DIST = 0.3  # the plane's distance from the reference camera (m)
+THIN_A_HALF, THIN_B_HALF = 0.008, 0.002  # a 16 × 4 mm ellipse: tip radius b²/a = 0.5 mm
+THIN_THETA = 0.3  # the long axis's angle to the image's x axis
+
+
+def thin_ellipse_inside(x, y):
+    c, s = np.cos(THIN_THETA), np.sin(THIN_THETA)
+    u, v = c * x + s * y, -s * x + c * y
+    return (u / THIN_A_HALF) ** 2 + (v / THIN_B_HALF) ** 2 < 1.0
+
+
+def look_at_plane(eye):
+    """T_reference_keyframe of a camera at ``eye`` looking at the plane's point on the reference axis."""
+    z = np.array([0.0, 0.0, THIN_DIST]) - eye
+    z /= np.linalg.norm(z)
+    x = np.cross([0.0, -1.0, 0.0], z)
+    x = -x / np.linalg.norm(x)
+    T = np.eye(4)
+    T[:3, :3] = np.stack([x, np.cross(z, x), z], 1)
+    T[:3, 3] = eye
+    return T
+
+
+def thin_ellipse_view(T, index):
+    """The keyframe at pose ``T``: its exact depth of the plane z = THIN_DIST and the ellipse's mask."""
+    from woundview.transfer import KeyframeView
+
+    K = THIN_K
+    vv, uu = np.mgrid[0:K.height, 0:K.width]
+    rays = np.stack([(uu - K.cx) / K.fx, (vv - K.cy) / K.fy, np.ones_like(uu, float)], -1) @ T[:3, :3].T
+    s = (THIN_DIST - T[2, 3]) / rays[..., 2]
+    P = T[:3, 3] + s[..., None] * rays
+    return KeyframeView(index, s.astype(np.float32), thin_ellipse_inside(P[..., 0], P[..., 1]), T)

@@ -11,39 +11,12 @@ from dataclasses import replace
 
 import numpy as np
 
-from _measure_shapes import grid_mesh
-from woundview.transfer import KeyframeView, TransferConfig, transfer_labels
-from woundview.types import CameraIntrinsics
+from _measure_shapes import (THIN_DIST, THIN_K, THIN_THETA, grid_mesh, look_at_plane, thin_ellipse_inside,
+                             thin_ellipse_view)
+from woundview.transfer import TransferConfig, transfer_labels
 
-K = CameraIntrinsics(320, 240, 600.0, 600.0, 159.5, 119.5)  # 0.5 mm pixels at 0.3 m
-DIST = 0.3
-A_HALF, B_HALF = 0.008, 0.002  # a 16 × 4 mm ellipse: tip radius b²/a = 0.5 mm
-THETA = 0.3  # the long axis's angle to the image's x axis
-
-
-def _inside(x, y):
-    c, s = np.cos(THETA), np.sin(THETA)
-    u, v = c * x + s * y, -s * x + c * y
-    return (u / A_HALF) ** 2 + (v / B_HALF) ** 2 < 1.0
-
-
-def _look_at(eye):
-    z = np.array([0.0, 0.0, DIST]) - eye
-    z /= np.linalg.norm(z)
-    x = np.cross([0.0, -1.0, 0.0], z)
-    x = -x / np.linalg.norm(x)
-    T = np.eye(4)
-    T[:3, :3] = np.stack([x, np.cross(z, x), z], 1)
-    T[:3, 3] = eye
-    return T
-
-
-def _view(T, index):
-    vv, uu = np.mgrid[0:K.height, 0:K.width]
-    rays = np.stack([(uu - K.cx) / K.fx, (vv - K.cy) / K.fy, np.ones_like(uu, float)], -1) @ T[:3, :3].T
-    s = (DIST - T[2, 3]) / rays[..., 2]
-    P = T[:3, 3] + s[..., None] * rays
-    return KeyframeView(index, s.astype(np.float32), _inside(P[..., 0], P[..., 1]), T)
+K, DIST, THETA = THIN_K, THIN_DIST, THIN_THETA
+_inside, _look_at, _view = thin_ellipse_inside, look_at_plane, thin_ellipse_view
 
 
 def _long_extent(V, lab):

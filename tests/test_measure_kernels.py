@@ -81,3 +81,25 @@ def test_depth_below_a_cylinder_limb_is_the_radial_distance():
         dist = np.sqrt((ys - y0) ** 2 + (zs - z0) ** 2).min()
         sign = 1.0 if -y0 ** 2 / (2 * R) >= z0 else -1.0
         assert d[0] == pytest.approx(sign * dist, abs=2e-7)
+
+
+@pytest.mark.parametrize("degree", [1, 2, 3, 4])
+def test_cap_height_and_gradient_are_the_polynomial_and_its_derivatives(degree):
+    # the cap evaluates its polynomial from shared powers (no design matrix): against the monomials summed
+    # term by term, and the gradient against central differences of that height
+    rng = np.random.default_rng(degree)
+    mons = _monomials(degree)
+    coef = rng.normal(0, 0.002, len(mons))
+    coef[int(rng.integers(len(mons)))] = 0.0  # a zero coefficient is skipped, not mis-indexed
+    cap = _cap(coef, degree)
+    x, y = rng.uniform(-0.04, 0.04, 300), rng.uniform(-0.04, 0.04, 300)
+    s = cap.scale_m
+    expect = sum(c * (x / s) ** i * (y / s) ** j for (i, j), c in zip(mons, coef))
+    assert np.allclose(cap.height(x, y), expect, rtol=1e-12, atol=1e-15)
+    h = 1e-6
+    gx, gy = cap.gradient(x, y)
+    assert np.allclose(gx, (cap.height(x + h, y) - cap.height(x - h, y)) / (2 * h), rtol=1e-6, atol=1e-9)
+    assert np.allclose(gy, (cap.height(x, y + h) - cap.height(x, y - h)) / (2 * h), rtol=1e-6, atol=1e-9)
+    # the least-squares design matrix is the same polynomial
+    assert np.allclose(cap._design(x, y) @ coef, expect, rtol=1e-12, atol=1e-15)
+    assert np.allclose(cap._design(x, y, 1, 0) @ coef, gx, rtol=1e-12, atol=1e-15)

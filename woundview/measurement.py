@@ -541,6 +541,14 @@ def _monomials(degree: int) -> list[tuple[int, int]]:
     return [(i, d - i) for d in range(degree + 1) for i in range(d, -1, -1)]
 
 
+def _powers(v: np.ndarray, n: int) -> list[np.ndarray]:
+    """v⁰ … vⁿ by repeated products (an array's float power is a slow general pow)."""
+    out = [np.ones_like(v)]
+    for _ in range(n):
+        out.append(out[-1] * v)
+    return out
+
+
 @dataclass
 class SkinCap:
     """A polynomial height field ``z = f(x, y)`` in a local frame (origin, axes rows x, y, n).
@@ -569,6 +577,7 @@ class SkinCap:
 
     def _design(self, x, y, dx=0, dy=0):
         xs, ys = x / self.scale_m, y / self.scale_m
+        px, py = _powers(xs, self.degree), _powers(ys, self.degree)
         cols = []
         for i, j in _monomials(self.degree):
             if i < dx or j < dy:
@@ -579,15 +588,35 @@ class SkinCap:
                 c *= i - t
             for t in range(dy):
                 c *= j - t
-            cols.append(c * xs ** (i - dx) * ys ** (j - dy) / self.scale_m ** (dx + dy))
+            cols.append(c * px[i - dx] * py[j - dy] / self.scale_m ** (dx + dy))
         return np.stack(cols, axis=-1)
 
+    def _evaluate(self, x, y, gradient: bool):
+        """f (and f_x, f_y) at (x, y) from shared powers: no design matrix (depth_below evaluates the cap
+        ~20 times per call over every bed vertex; the matrix and its float powers were 0.3 s of a measure)."""
+        xs, ys = np.asarray(x, float) / self.scale_m, np.asarray(y, float) / self.scale_m
+        px, py = _powers(xs, self.degree), _powers(ys, self.degree)
+        f = np.zeros_like(xs)
+        fu, fv = (np.zeros_like(xs), np.zeros_like(xs)) if gradient else (None, None)
+        for (i, j), c in zip(_monomials(self.degree), self.coef):
+            if c == 0.0:
+                continue
+            f += c * (px[i] * py[j])
+            if gradient and i:
+                fu += (c * i) * (px[i - 1] * py[j])
+            if gradient and j:
+                fv += (c * j) * (px[i] * py[j - 1])
+        if gradient:
+            fu /= self.scale_m
+            fv /= self.scale_m
+        return f, fu, fv
+
     def height(self, x, y):
-        return self._design(np.asarray(x, float), np.asarray(y, float)) @ self.coef
+        return self._evaluate(x, y, False)[0]
 
     def gradient(self, x, y):
-        x, y = np.asarray(x, float), np.asarray(y, float)
-        return self._design(x, y, 1, 0) @ self.coef, self._design(x, y, 0, 1) @ self.coef
+        _, fu, fv = self._evaluate(x, y, True)
+        return fu, fv
 
     def depth_below(self, q: np.ndarray, iterations: int = 6) -> tuple[np.ndarray, np.ndarray]:
         """Signed distance of local points (N, 3) to the cap along its normal (positive below the cap)
@@ -595,8 +624,7 @@ class SkinCap:
         x, y, z = q[:, 0].copy(), q[:, 1].copy(), q[:, 2]
         u, v = x.copy(), y.copy()
         for _ in range(iterations):  # Gauss–Newton for the closest point (u, v, f(u, v))
-            f = self.height(u, v)
-            fu, fv = self.gradient(u, v)
+            f, fu, fv = self._evaluate(u, v, True)
             # residual r = (u − x, v − y, f − z), Jacobian columns (1, 0, f_u) and (0, 1, f_v): the normal
             # equations' 2 × 2 matrix [[1 + f_u², f_u f_v], [f_u f_v, 1 + f_v²]] has determinant
             # 1 + f_u² + f_v² ≥ 1, so its closed-form inverse is always safe (and 3× cheaper than a
@@ -753,8 +781,8 @@ def _quartic_terms(coef2: np.ndarray, scale: float) -> np.ndarray:
 
 def _curvature_quartic(coef2: np.ndarray, scale: float, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     t = _quartic_terms(coef2, scale)
-    xs, ys = x / scale, y / scale
-    return t[0] * xs ** 4 + t[1] * xs ** 3 * ys + t[2] * xs ** 2 * ys ** 2 + t[3] * xs * ys ** 3 + t[4] * ys ** 4
+    px, py = _powers(x / scale, 4), _powers(y / scale, 4)
+    return t[0] * px[4] + t[1] * px[3] * py[1] + t[2] * px[2] * py[2] + t[3] * px[1] * py[3] + t[4] * py[4]
 
 
 def _with_curvature_quartic(coef2: np.ndarray, scale: float) -> np.ndarray:

@@ -2,9 +2,8 @@
 
 * the rim correction of the area: 0.4 × perimeter × (raw rim drop − 0.15 × max depth − 0.1 mm), its 1σ 0.3 of it;
 * the outline's coherent offset in the area's 1σ (0.075 mm × perimeter);
-* the max depth's correction on the pipeline's B-spline surface (0.1 mm × ln(area / 300 mm²), + 0.2 × the
-  surface noise σ_s since session 7), 0.3 of it in its 1σ (the volume's 1σ takes the cap's level instead since
-  session 6);
+* the max depth's size correction on the pipeline's B-spline surface (0.1 mm × ln(area / 300 mm²)), half of
+  it in its 1σ (the volume's 1σ takes the cap's level instead since session 6);
 * a bed narrower than 8 mm: its depths not vouched for (session 7);
 * the box depth: the deepest vertex's excursion taken off, the max depth's 1σ (session 6); without the max
   depth's smoothing, not vouched for when the max depth is not.
@@ -66,17 +65,13 @@ def test_max_depth_size_correction_applies_to_the_bspline_surface_only():
     plain = measure_wound(sh.mesh, sh.face_labels, head_direction=sh.head_camera, reconstructed=True).measurements
     bs = measure_wound(sh.mesh, sh.face_labels, head_direction=sh.head_camera, reconstructed=True,
                        bspline_surface=True).measurements
-    size = max_depth_size_bias(bs.area_mm2)
-    assert size == pytest.approx(0.1 * np.log(bs.area_mm2 / 300.0), rel=1e-12) and size > 0.05
-    mc = bs.extra["max_depth_correction"]
-    assert mc["size_mm"] == pytest.approx(size, abs=1e-4)
-    assert mc["surface_noise_mm"] == 0.0  # an exact cap: no surface noise given
-    b = size
-    assert mc["subtracted_mm"] == pytest.approx(b, abs=2e-4)
-    assert bs.max_depth_mm == pytest.approx(plain.max_depth_mm - b, abs=3e-4)  # the parts stored to 4 decimals
+    b = max_depth_size_bias(bs.area_mm2)
+    assert b == pytest.approx(0.1 * np.log(bs.area_mm2 / 300.0), rel=1e-12) and b > 0.05
+    assert bs.max_depth_mm == pytest.approx(plain.max_depth_mm - b, abs=1e-9)
+    assert bs.extra["max_depth_correction"]["subtracted_mm"] == pytest.approx(b, abs=1e-4)
     assert "max_depth_correction" not in plain.extra
     model = bs.extra["uncertainty_terms"]["model"]
-    assert model["max_depth_mm"] == pytest.approx(0.3 * mc["subtracted_mm"], abs=1e-4)  # from the rounded parts
+    assert model["max_depth_mm"] == pytest.approx(0.5 * b, abs=1e-6)  # stored to 6 decimals
     assert bs.uncertainty["max_depth_mm"] > plain.uncertainty["max_depth_mm"]
     # the volume's model term is the cap's level (session 6, tests/test_measure_box_volume_sigma.py), not the size
     # correction counted again: the same on either surface
@@ -144,25 +139,6 @@ def test_box_depth_is_not_vouched_for_when_the_max_depth_is_not_without_smoothin
     by = m.quality.by_measure
     assert by["max_depth_mm"].status == "ok"
     assert by["box_depth_mm"].status == "ok"
-
-
-def test_the_max_depth_correction_grows_with_the_surface_noise():
-    # the deepest point of a smoothed noisy floor is the noise's extreme as much as the depth: 0.2 σ_s more is
-    # taken off (session 7), the same on the leave-one-keyframe-out subsets, and 0.3 of it enters the 1σ
-    sh = _cap(2)
-    out = {}
-    for sigma in (0.0, 0.0004, 0.0008):
-        m = measure_wound(sh.mesh, sh.face_labels, head_direction=sh.head_camera, reconstructed=True,
-                          bspline_surface=True, surface_sigma_m=sigma).measurements
-        out[sigma] = m
-        mc = m.extra["max_depth_correction"]
-        assert mc["surface_noise_mm"] == pytest.approx(0.2 * sigma * 1e3, abs=1e-4)
-        assert mc["subtracted_mm"] == pytest.approx(mc["size_mm"] + mc["surface_noise_mm"], abs=2e-4)
-        assert m.extra["uncertainty_terms"]["model"]["max_depth_mm"] == pytest.approx(0.3 * mc["subtracted_mm"],
-                                                                                      abs=1e-4)
-    # the smoothed max depth is the same surface's: the reported one falls by exactly the added share
-    assert out[0.0].max_depth_mm - out[0.0008].max_depth_mm == pytest.approx(0.16, abs=1e-9)
-    assert out[0.0004].max_depth_mm - out[0.0008].max_depth_mm == pytest.approx(0.08, abs=1e-9)
 
 
 def test_a_bed_narrower_than_the_surface_resolves_has_no_vouched_for_depth():

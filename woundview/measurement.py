@@ -164,8 +164,8 @@ class MeasurementConfig:
     box_on_outline: bool = True
     max_depth_smoothing_m: float = 0.001  # the max depth of the depth field smoothed over this (robust_max_depth)
     #: a bed narrower than this (its box width) is too few of the B-spline's 2 mm knot spacings across for its
-    #: depth to be resolved (session 7: the beds under 8 mm wide of 2000-2119 read their max depth −0.97 …
-    #: +0.60 mm off, the wider ones within ±0.5 mm but two)
+    #: depth to be resolved (session 7: the 11 beds under 8 mm wide of 2000-2119 with a detectable depth read
+    #: their max depth −0.97 … +0.60 mm and their volume −70 … +14 % off; the 72 wider within ±0.5 mm but two)
     narrow_bed_m: float = 0.008
     max_depth_floor_band_m: float = 0.0005  # the floor for its roughness: smoothed depth within this of the max  # the box of the vertices inside the outline + the outline on the cap (box_points)
 
@@ -1336,18 +1336,11 @@ def measure_wound(mesh: Mesh, labels: WoundLabels | np.ndarray, *,
                                    "added_mm2": round(corr, 4), "sigma_mm2": round(rim_sigma, 4),
                                    "rim_drop_mm": None if rim_drop_m is None else round(float(rim_drop_m) * 1e3, 4)}
         g.values_mm["area_mm2"] += corr
-    depth_bias = box_bias = 0.0
-    noise_sigma_m = float(surface_sigma_m if surface_sigma_m is not None else (fit_residual_m or 0.0))
+    depth_bias = 0.0
     if reconstructed and bspline_surface and config.max_depth_smoothing_m > 0:  # a large floor's deepest point
-        size_bias = max_depth_size_bias(g.values_mm["area_mm2"])
-        noise_bias = MAX_DEPTH_NOISE_BIAS_FACTOR * noise_sigma_m * 1e3
-        depth_bias = min(size_bias + noise_bias, g.values_mm["max_depth_mm"])
-        # the box depth keeps the size share alone: with the noise share too its errors went from
-        # within 1 mm on all 120 members of 2000-2119 to 98 % (p95 0.65 → 0.74 mm)
-        box_bias = min(size_bias, g.values_mm["max_depth_mm"])
+        depth_bias = min(max_depth_size_bias(g.values_mm["area_mm2"]), g.values_mm["max_depth_mm"])
         extra["max_depth_correction"] = {"smoothed_max_depth_mm": round(g.values_mm["max_depth_mm"], 4),
-                                         "subtracted_mm": round(depth_bias, 4), "size_mm": round(size_bias, 4),
-                                         "surface_noise_mm": round(noise_bias, 4)}
+                                         "subtracted_mm": round(depth_bias, 4)}
         g.values_mm["max_depth_mm"] -= depth_bias
     box_tips = None
     if reconstructed and config.box_on_outline:  # the box's ends: the tips' loss and the ripple's reach
@@ -1359,7 +1352,7 @@ def measure_wound(mesh: Mesh, labels: WoundLabels | np.ndarray, *,
     box_depth_off = None
     if reconstructed and config.max_depth_smoothing_m > 0:  # the box's bottom is the deepest vertex: its excursion
         surface_bd = g.values_mm["box_depth_mm"]
-        box_depth_off = _correct_box_depth(g.values_mm, g.deepest_vertex_m, depth_bias, box_bias)
+        box_depth_off = _correct_box_depth(g.values_mm, g.deepest_vertex_m, depth_bias)
         extra["box_correction"] = dict(extra.get("box_correction") or {}, box_depth_mm={
             "surface_mm": round(surface_bd, 4), "added_mm": round(-box_depth_off, 4)})
     vals = g.values_mm
@@ -1387,16 +1380,14 @@ def measure_wound(mesh: Mesh, labels: WoundLabels | np.ndarray, *,
             if reconstructed and not isinstance(sg, str):  # the same correction as the full bed's
                 sg.values_mm["area_mm2"] += rim_area_correction(sg.values_mm["perimeter_mm"],
                                                                 sg.values_mm["max_depth_mm"], rim_drop_m)[0]
-                sub_bias = sub_box = 0.0
+                sub_bias = 0.0
                 if bspline_surface and config.max_depth_smoothing_m > 0:
-                    sub_bias = min(max_depth_size_bias(sg.values_mm["area_mm2"])
-                                   + MAX_DEPTH_NOISE_BIAS_FACTOR * noise_sigma_m * 1e3, sg.values_mm["max_depth_mm"])
-                    sub_box = min(max_depth_size_bias(sg.values_mm["area_mm2"]), sg.values_mm["max_depth_mm"])
+                    sub_bias = min(max_depth_size_bias(sg.values_mm["area_mm2"]), sg.values_mm["max_depth_mm"])
                     sg.values_mm["max_depth_mm"] -= sub_bias
                 if box_tips is not None:
                     _correct_box(sg.values_mm)
                 if box_depth_off is not None:
-                    _correct_box_depth(sg.values_mm, sg.deepest_vertex_m, sub_bias, sub_box)
+                    _correct_box_depth(sg.values_mm, sg.deepest_vertex_m, sub_bias)
             subsets.append(None if isinstance(sg, str) else sg.values_mm)
             if not isinstance(sg, str):
                 ok_subsets.append(sg.values_mm)
@@ -1410,7 +1401,7 @@ def measure_wound(mesh: Mesh, labels: WoundLabels | np.ndarray, *,
     model = (model_error_sigma(g, config=config, rim_sigma_mm2=rim_sigma, depth_bias_mm=depth_bias,
                                box_tips=box_tips) if reconstructed else {})
     if box_depth_off is not None and "max_depth_mm" in model:  # the size correction's own 1σ, as the max depth's
-        model["box_depth_mm"] = BOX_DEPTH_SIZE_SIGMA_FRACTION * box_bias
+        model["box_depth_mm"] = model["max_depth_mm"]
     seg = outline_sigma(vals, segmentation_edge)  # the model mask's unsure edge (empty for given masks)
     unc = {}
     for k in MEASUREMENT_KEYS:
@@ -1571,20 +1562,10 @@ RIM_LOSS_SIGMA_FRACTION = 0.3  # the correction's own 1σ: its residuals on the 
 #: skin cap's level over a larger hole is extrapolated further): b = 0.1 mm · ln(A / 300 mm²) for A > 300 mm².
 #: Its own 1σ is half of it, and the volume's 1σ takes the projected area × b (if b is the cap's level, the
 #: whole volume moves by that).
-#: Session 7, refitted on the 82 members of 2000-2119 with a detectable depth (fresh surfaces of today's
-#: reconstruction; docs/measurements.md, Session 7): after b the max depth still read +0.13 mm on average (RMS
-#: 0.25 mm), at every size below 3000 mm² alike, and the more the noisier the surface (σ_s, the B-spline's fit
-#: residual: +0.08 mm below 0.65 mm, +0.21 mm above 0.75 mm) — the deepest point of a smoothed noisy floor is its
-#: noise's extreme as much as its depth.  Now b = 0.1 mm · ln(A / 300 mm²) + 0.2 σ_s (least squares gave 0.07 and
-#: 0.23; the size slope kept): mean error +0.13 → −0.01 mm, RMS 0.25 → 0.21 mm; its own 1σ 0.3 of it (0.5
-#: vouched for 44 of 82 right max depths instead of 56, for a 2σ coverage of 96 instead of 95 %).  (A roughness
-#: term was tried too: its correlation with the error was 0.01, and on an analytic cap it over-corrected.)
 MAX_DEPTH_FLOOR_SIGMA_FACTOR = 0.6  # the floor roughness's share in the max depth's 1σ (max_depth_sigma)
 MAX_DEPTH_SIZE_BIAS_M = 0.0001
 MAX_DEPTH_SIZE_BIAS_AREA_MM2 = 300.0
-MAX_DEPTH_NOISE_BIAS_FACTOR = 0.2
-MAX_DEPTH_SIZE_SIGMA_FRACTION = 0.3
-BOX_DEPTH_SIZE_SIGMA_FRACTION = 0.5  # the box depth's size correction's own 1σ (session 6's, kept)
+MAX_DEPTH_SIZE_SIGMA_FRACTION = 0.5
 #: the outline's coherent offset against the true edge (its mean over the whole loop): RMS 0.074 mm over the
 #: 46 tuning members (the labelled edge runs 0.04 mm outside on average) → area σ = this × perimeter
 OUTLINE_OFFSET_SIGMA_M = 0.000075
@@ -1678,8 +1659,7 @@ def box_extent_correction(extent_mm: float, across_mm: float) -> tuple[float, fl
     return float(tip - BOX_RIPPLE_OFFSET_MM), float(tip)
 
 
-def _correct_box_depth(values_mm: dict, deepest_vertex_m: float, depth_bias_mm: float,
-                       box_bias_mm: float | None = None) -> float:
+def _correct_box_depth(values_mm: dict, deepest_vertex_m: float, depth_bias_mm: float) -> float:
     """Take the deepest vertex's excursion below the smoothed floor, and the max depth's size correction, off the
     box depth in place → what was taken off (mm).
 
@@ -1689,8 +1669,8 @@ def _correct_box_depth(values_mm: dict, deepest_vertex_m: float, depth_bias_mm: 
     On the 30 members 2030-2059 the box depth's errors went from +0.1 … +1.6 mm (median +0.46) to within
     ±0.45 mm of the max depth's own error but two (2033 +0.72 on a 12 mm deep bed, 2058 +0.89).
     """
-    smoothed = values_mm["max_depth_mm"] + depth_bias_mm  # what the max depth's correction took off, put back
-    off = max(float(deepest_vertex_m) * 1e3 - smoothed, 0.0) + (depth_bias_mm if box_bias_mm is None else box_bias_mm)
+    smoothed = values_mm["max_depth_mm"] + depth_bias_mm
+    off = max(float(deepest_vertex_m) * 1e3 - smoothed, 0.0) + depth_bias_mm
     off = min(off, values_mm["box_depth_mm"])
     values_mm["box_depth_mm"] -= off
     return float(off)

@@ -54,16 +54,17 @@ class FakeReconstruction:
 def assert_ok_but_flat(quality: dict | object) -> None:
     """The stand-in's wound is a flat disk on an exact plane (depth 0, fit residual 0.3 mm): its downgrades must
     be the depth's detection limit ("no measurable depth") on the depths, the volume and the box's thickness, and
-    at most the perimeter's and the box length's and width's own "its 2σ exceeds the tolerance" on that number
-    (its mesh has 1.5 mm edges: each end of a box extent is placed to ±0.43 mm, so the box's 2σ exceeds 1 mm
-    whatever its value — session 6's rule) — the other outline numbers stay ``ok``."""
+    at most the perimeter's, the box length's and width's and the clinical length's and width's own "its 2σ
+    exceeds the tolerance" on that number (its mesh has 1.5 mm edges: each end of an extent is placed to
+    ±0.43 mm, so the box's 2σ exceeds 1 mm and the clinical extents' 1.5 mm whatever their value — session 6's
+    and session 7's rule) — the area stays ``ok``."""
     from woundview.measurement import DEPTH_KEYS
     from woundview.types import MEASUREMENT_KEYS
 
     q = quality if isinstance(quality, dict) else quality.to_dict()
     depth = [r for r in q["reasons"] if r.startswith("no measurable depth")]
     own = {k: [r for r in q["reasons"] if r.startswith(f"{k}: its 2σ")]
-           for k in ("perimeter_mm", "box_length_mm", "box_width_mm")}
+           for k in ("perimeter_mm", "box_length_mm", "box_width_mm", "length_mm", "width_mm")}
     assert depth and all(len(v) <= 1 for v in own.values()), q["reasons"]
     assert len(depth) + sum(len(v) for v in own.values()) == len(q["reasons"]), q["reasons"]
     assert q["status"] == "low_confidence"

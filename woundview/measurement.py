@@ -70,8 +70,12 @@ TOLERANCE_RULE_KEYS = ("area_mm2", "perimeter_mm", "length_mm", "width_mm", "vol
 #: cap's level and the floor's roughness (max_depth_sigma).  And the perimeter: on the tuning seeds it took the
 #: two 45 mm perimeters ok outside 3 % out; a perimeter whose 2σ exceeds 3 % is not vouched for even where it
 #: happens to be right (the pipeline tests' synthetic disk: 2σ 3.2 against 2.9 mm)
-#: and the box's length and width: their jackknife is most of their spread (a keyframe that moves a tip)
-WHOLE_SIGMA_RULE_KEYS = ("max_depth_mm", "perimeter_mm", "box_length_mm", "box_width_mm")
+#: and the box's length and width: their jackknife is most of their spread (a keyframe that moves a tip).
+#: And the clinical length and width (session 7), for the same reason: family-2123 (a 94 mm wound wrapped round
+#: a 55 mm limb) read its width +1.89 mm `ok` with a jackknife of 0.84 mm that the model terms' rule did not see;
+#: on the 120 tuning members the change vouches for 8 fewer right widths and 1 fewer right length, and lets no
+#: wrong one through either way
+WHOLE_SIGMA_RULE_KEYS = ("max_depth_mm", "perimeter_mm", "box_length_mm", "box_width_mm", "length_mm", "width_mm")
 #: steep walls: every number but the perimeter (sd, 59 % steep: area −10 %, length −1.6 mm, box width
 #: +1.7 mm, max depth +0.9 mm, mean depth +12 % — out of target; its perimeter read +0.2 %)
 STEEP_WALL_KEYS = tuple(k for k in MEASUREMENT_KEYS if k != "perimeter_mm")

@@ -29,6 +29,10 @@ def test_every_known_reason_reads_in_plain_words_without_figures():
         assert not re.search(r"\d", got) and "keyframe" not in got and "0.25" not in got, got
     assert plain_reason("area_mm2: the surface model's 2σ (12.00: steep walls rounded, head axis) exceeds the "
                         "tolerance it is held to (10.00)").startswith("The area may be off")
+    # the narrow-bed rule's reason, as measurement.py writes it (session 7)
+    assert plain_reason("the wound bed is only 4.3 mm across, fewer than 8 mm (four of the surface's 2 mm knot "
+                        "spacings): the smooth surface cannot follow its walls, so its depths and volume are "
+                        "uncertain").startswith("The wound is too narrow")
     # an unknown rule is shown by its rule, never hidden
     assert plain_reason("no wound found in any keyframe (0 of 8)") == "No wound found in any keyframe."
 

@@ -23,6 +23,8 @@ PLAIN_REASONS: tuple[tuple[str, str], ...] = (
      "The wound's edge is unclear in the pictures: check the outline and correct it if it is wrong."),
     ("no measurable depth",
      "The wound is too shallow for its depth to be measured: depth and volume are not reliable."),
+    ("the wound bed is only",
+     "The wound is too narrow for its depth to be measured: depth and volume are not reliable."),
     ("several wound beds of similar size",
      "More than one wound area of similar size was found: check that the right one is measured."),
     ("steep wound walls",

@@ -308,3 +308,23 @@ def test_steep_walls_are_flagged_and_their_fraction_is_analytic():
     shallow = measure_wound(*_sm(spherical_cap(R, 0.004)), head_direction="image-up").measurements
     assert shallow.extra["bed"]["steep_wall_fraction"] == 0.0
     assert not any("steep" in r for r in shallow.quality.reasons)
+
+
+@pytest.mark.parametrize("Rc, wraps", [(0.06, False), (0.04, False), (0.016, True)])
+def test_a_wound_wrapped_round_a_limb_says_how_far_the_skin_turns(Rc, wraps):
+    # a 30 mm bowl around a limb of radius Rc: the skin turns by 2R/Rc across it (0.5, 0.75, 1.9 rad), measured
+    # on the skin cap; over 90° (a wound wider than a quarter of the limb's circumference) the extent along that
+    # turn is not vouched for on a reconstructed surface (session 7), and the other extent keeps its verdict
+    R, h = 0.015, 0.003
+    sh = bowl_on_cylinder(R, h, Rc, spacing=0.0006, margin=0.006,
+                          T=facing_pose(np.random.default_rng(5), max_tilt_deg=20))
+    head = sh.T_camera_local[:3, 1]  # along the limb: the width goes round it
+    m = measure_wound(sh.mesh, sh.face_labels, head_direction=head, reconstructed=True).measurements
+    turn = m.extra["skin_cap"]["turn_deg"]
+    assert turn["width"] == pytest.approx(np.degrees(2 * R / Rc), abs=0.1 * np.degrees(2 * R / Rc)), turn
+    assert turn["length"] < 10.0, turn  # along the limb: straight (the cap a little off on the thinnest)
+    reason = "across the wound's width"
+    assert any(reason in r for r in m.quality.by_measure["width_mm"].reasons) == wraps
+    assert not any("across the wound's" in r for r in m.quality.by_measure["length_mm"].reasons)
+    if wraps:
+        assert m.quality.by_measure["width_mm"].status == "low_confidence"

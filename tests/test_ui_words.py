@@ -33,6 +33,8 @@ def test_every_known_reason_reads_in_plain_words_without_figures():
     assert plain_reason("the wound bed is only 4.3 mm across, fewer than 8 mm (four of the surface's 2 mm knot "
                         "spacings): the smooth surface cannot follow its walls, so its depths and volume are "
                         "uncertain").startswith("The wound is too narrow")
+    assert plain_reason("the skin curves by 109° across the wound's width (more than 90°: a wound wrapped round a "
+                        "limb): its extent along the skin is uncertain").startswith("The wound wraps round")
     # an unknown rule is shown by its rule, never hidden
     assert plain_reason("no wound found in any keyframe (0 of 8)") == "No wound found in any keyframe."
 

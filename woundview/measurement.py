@@ -171,6 +171,13 @@ class MeasurementConfig:
     #: depth to be resolved (session 7: the 11 beds under 8 mm wide of 2000-2119 with a detectable depth read
     #: their max depth −0.97 … +0.60 mm and their volume −70 … +14 % off; the 72 wider within ±0.5 mm but two)
     narrow_bed_m: float = 0.008
+    #: the skin cap turning more than this across the wound (a wound wider than a quarter of its limb's
+    #: circumference): the length or width along that turn is not vouched for.  Session 7: the two clinical
+    #: widths `ok` outside 1.5 mm on the report sets turned 97° and 109° (a 68 mm wound on a 43 mm limb, a 94 mm
+    #: one on a 55 mm limb); on the 120 tuning members the two widths turning over 90° (98°, 101°) were not `ok`
+    #: anyway, so the rule costs nothing there (the threshold was set with the report members in view: judged on
+    #: a fourth, fresh set, docs/measurements.md)
+    max_skin_turn_rad: float = float(np.deg2rad(90.0))
     max_depth_floor_band_m: float = 0.0005  # the floor for its roughness: smoothed depth within this of the max  # the box of the vertices inside the outline + the outline on the cap (box_points)
 
     def __post_init__(self) -> None:
@@ -824,6 +831,7 @@ class Geometry:
     steep_fraction: float = 0.0  # fraction of the bed's area steeper than config.steep_wall_deg to the skin cap
     deepest_vertex_m: float = 0.0  # the deepest bed vertex below the cap (the max depth before max_depth_smoothing_m)
     floor_roughness_m: float = 0.0  # RMS of the bed's floor about its smoothed depth (see robust_max_depth)
+    skin_turn_rad: tuple[float, float] = (0.0, 0.0)  # the cap's turn across the length's and the width's extent
 
 
 
@@ -1005,6 +1013,18 @@ def _surface_extent(cap: SkinCap, pts_local: np.ndarray, axis: int) -> float:
         np.trapz(np.sqrt(1 + g ** 2), s))
 
 
+def _skin_turn(cap: SkinCap, pts_local: np.ndarray, axis: int) -> float:
+    """How far the skin cap's surface turns (radians) between the ends of the extent along a local axis: the
+    difference of its slope angles there, in the plane of that axis (0 on flat skin; a wound spanning a
+    quarter of a limb's circumference turns 90°)."""
+    a = pts_local[:, axis]
+    i0, i1 = int(np.argmin(a)), int(np.argmax(a))
+    c = 0.5 * (pts_local[i0, 1 - axis] + pts_local[i1, 1 - axis])
+    s = np.array([a[i0], a[i1]])
+    g = cap.gradient(s, np.full_like(s, c))[0] if axis == 0 else cap.gradient(np.full_like(s, c), s)[1]
+    return float(abs(np.arctan(g[1]) - np.arctan(g[0])))
+
+
 def _head_on_skin(h: np.ndarray, boundary_m: np.ndarray, spec: str) -> np.ndarray:
     """The head direction as a direction on the skin plane (reference camera frame).
 
@@ -1083,6 +1103,7 @@ def measure_geometry(mesh: Mesh, face_labels: np.ndarray, head: HeadDirection, *
     pts = cap.to_local(boundary.sample(1024, extent=True))
     length = _surface_extent(cap, pts, 0)
     width = _surface_extent(cap, pts, 1)
+    turn = (_skin_turn(cap, pts, 0), _skin_turn(cap, pts, 1))
     e = np.linalg.norm(V[bf[:, [1, 2, 0]]] - V[bf], axis=2)
     deepest = max(float(depth_v.max()), 0.0)
     max_depth, rough = robust_max_depth(q[:, :2], depth_v, bf, bed_area, config.max_depth_smoothing_m,
@@ -1108,7 +1129,7 @@ def measure_geometry(mesh: Mesh, face_labels: np.ndarray, head: HeadDirection, *
     steep_fraction = float(bed_area[steep].sum() / max(bed_area.sum(), 1e-300))
     return Geometry(vals, bed, boundary, cap, head_norm, cap.axes[0].copy(), vids, float(e.min()),
                     float(np.median(e)), float(proj.sum()), float(-signed_vol[signed_vol < 0].sum()) * 1e9,
-                    box_cands, steep_fraction, deepest, rough)
+                    box_cands, steep_fraction, deepest, rough, turn)
 
 
 def robust_max_depth(xy: np.ndarray, depth: np.ndarray, faces: np.ndarray, face_area: np.ndarray, radius_m: float,
@@ -1436,7 +1457,9 @@ def measure_wound(mesh: Mesh, labels: WoundLabels | np.ndarray, *,
                          "ring_coverage": round(g.cap.ring_coverage, 3),
                          "residual_rms_mm": round(g.cap.residual_rms_m * 1e3, 4)
                          if np.isfinite(g.cap.residual_rms_m) else None,
-                         "normal_camera": np.round(g.cap.axes[2], 6).tolist()}
+                         "normal_camera": np.round(g.cap.axes[2], 6).tolist(),
+                         "turn_deg": {"length": round(float(np.degrees(g.skin_turn_rad[0])), 3),
+                                      "width": round(float(np.degrees(g.skin_turn_rad[1])), 3)}}
     # depth detection: a max depth within the surface noise's reach is no depth (the flat phantom read 1.09 mm)
     lim = depth_detection_limit(g, max_depth_sigma0(g, sigma_s), config=config)
     md = g.deepest_vertex_m  # the limit bounds the deepest vertex's noise (the smoothed max depth is lower)
@@ -1449,6 +1472,11 @@ def measure_wound(mesh: Mesh, labels: WoundLabels | np.ndarray, *,
         q.downgrade("low_confidence", f"no measurable depth: the deepest point ({md * 1e3:.2f} mm) is below the "
                     f"detection limit ({lim['limit_m'] * 1e3:.2f} mm, the surface noise's reach); max depth, mean "
                     f"depth, volume and box depth cannot be told from a flat bed's", keys=DEPTH_KEYS)
+    for k, turn in zip(CLINICAL_EXTENT_KEYS, g.skin_turn_rad):
+        if reconstructed and turn > config.max_skin_turn_rad:
+            q.downgrade("low_confidence", f"the skin curves by {np.degrees(turn):.0f}° across the wound's "
+                        f"{k.removesuffix('_mm')} (more than {np.degrees(config.max_skin_turn_rad):.0f}°: a wound "
+                        f"wrapped round a limb): its extent along the skin is uncertain", keys=(k,))
     if reconstructed and bspline_surface and detected and vals["box_width_mm"] < config.narrow_bed_m * 1e3:
         q.downgrade("low_confidence", f"the wound bed is only {vals['box_width_mm']:.1f} mm across, fewer than "
                     f"{config.narrow_bed_m * 1e3:g} mm (four of the surface's 2 mm knot spacings): the smooth "

@@ -25,6 +25,8 @@ PLAIN_REASONS: tuple[tuple[str, str], ...] = (
      "The wound is too shallow for its depth to be measured: depth and volume are not reliable."),
     ("the wound bed is only",
      "The wound is too narrow for its depth to be measured: depth and volume are not reliable."),
+    ("the skin curves by",
+     "The wound wraps round a curved limb: its length or width along the skin is uncertain."),
     ("several wound beds of similar size",
      "More than one wound area of similar size was found: check that the right one is measured."),
     ("steep wound walls",

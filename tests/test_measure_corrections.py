@@ -156,6 +156,12 @@ def test_a_bed_narrower_than_the_surface_resolves_has_no_vouched_for_depth():
             if is_narrow:
                 assert by[k].status == "low_confidence"
         assert not any(reason in r for r in by["area_mm2"].reasons + by["perimeter_mm"].reasons)
-    # on an exact surface (not the B-spline's) the rule does not apply
-    m = measure_wound(narrow.mesh, narrow.face_labels, head_direction=narrow.head_camera).measurements
-    assert not any(reason in r for r in m.quality.by_measure["max_depth_mm"].reasons)
+        if is_narrow:  # the app shows it in a nurse's words (ui/words.py), from the very reason written
+            from woundview.ui.words import plain_reason
+
+            (r,) = [r for r in by["max_depth_mm"].reasons if reason in r]
+            assert plain_reason(r).startswith("The wound is too narrow")
+    # on an exact surface, or another mesher's (not the B-spline's), the rule does not apply
+    for kw in ({}, {"reconstructed": True, "bspline_surface": False}):
+        m = measure_wound(narrow.mesh, narrow.face_labels, head_direction=narrow.head_camera, **kw).measurements
+        assert not any(reason in r for r in m.quality.by_measure["max_depth_mm"].reasons), kw

@@ -328,3 +328,11 @@ def test_a_wound_wrapped_round_a_limb_says_how_far_the_skin_turns(Rc, wraps):
     assert not any("across the wound's" in r for r in m.quality.by_measure["length_mm"].reasons)
     if wraps:
         assert m.quality.by_measure["width_mm"].status == "low_confidence"
+        from woundview.ui.words import plain_reason
+
+        (r,) = [r for r in m.quality.by_measure["width_mm"].reasons if reason in r]
+        assert plain_reason(r).startswith("The wound wraps round")
+        # an exact surface (not reconstructed) reports the turn but keeps its verdict
+        exact = measure_wound(sh.mesh, sh.face_labels, head_direction=head).measurements
+        assert exact.extra["skin_cap"]["turn_deg"]["width"] == pytest.approx(turn["width"], abs=1e-6)
+        assert not any(reason in r for r in exact.quality.by_measure["width_mm"].reasons)

@@ -103,3 +103,4 @@ def test_cap_height_and_gradient_are_the_polynomial_and_its_derivatives(degree):
     # the least-squares design matrix is the same polynomial
     assert np.allclose(cap._design(x, y) @ coef, expect, rtol=1e-12, atol=1e-15)
     assert np.allclose(cap._design(x, y, 1, 0) @ coef, gx, rtol=1e-12, atol=1e-15)
+    assert np.allclose(cap._design(x, y, 0, 1) @ coef, gy, rtol=1e-12, atol=1e-15)

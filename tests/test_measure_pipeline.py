@@ -51,20 +51,22 @@ class FakeReconstruction:
         write_json(out / "reconstruction.json", self.to_json())
 
 
-def assert_ok_but_flat(quality: dict | object) -> None:
+def assert_ok_but_flat(quality: dict | object, *, clinical_own: bool = False) -> None:
     """The stand-in's wound is a flat disk on an exact plane (depth 0, fit residual 0.3 mm): its downgrades must
     be the depth's detection limit ("no measurable depth") on the depths, the volume and the box's thickness, and
-    at most the perimeter's, the box length's and width's and the clinical length's and width's own "its 2σ
-    exceeds the tolerance" on that number (its mesh has 1.5 mm edges: each end of an extent is placed to
-    ±0.43 mm, so the box's 2σ exceeds 1 mm and the clinical extents' 1.5 mm whatever their value — session 6's
-    and session 7's rule) — the area stays ``ok``."""
+    at most the perimeter's and the box length's and width's own "its 2σ exceeds the tolerance" on that number
+    (its mesh has 1.5 mm edges: each end of a box extent is placed to ±0.43 mm, so the box's 2σ exceeds 1 mm
+    whatever its value — session 6's rule) — the other outline numbers stay ``ok``.  ``clinical_own``: the
+    clinical length's and width's own 2σ rule may fire too (model masks: the segmentation's edge σ adds to
+    their whole 2σ, held to 1.5 mm since session 7)."""
     from woundview.measurement import DEPTH_KEYS
     from woundview.types import MEASUREMENT_KEYS
 
     q = quality if isinstance(quality, dict) else quality.to_dict()
     depth = [r for r in q["reasons"] if r.startswith("no measurable depth")]
     own = {k: [r for r in q["reasons"] if r.startswith(f"{k}: its 2σ")]
-           for k in ("perimeter_mm", "box_length_mm", "box_width_mm", "length_mm", "width_mm")}
+           for k in ("perimeter_mm", "box_length_mm", "box_width_mm")
+           + (("length_mm", "width_mm") if clinical_own else ())}
     assert depth and all(len(v) <= 1 for v in own.values()), q["reasons"]
     assert len(depth) + sum(len(v) for v in own.values()) == len(q["reasons"]), q["reasons"]
     assert q["status"] == "low_confidence"
@@ -290,14 +292,17 @@ def _model_capture():
     return cap, true
 
 
-def test_model_masks_sure_of_the_edge_are_ok(fake_recon):
+def test_model_masks_sure_of_the_edge_pass_the_unsure_edge_rule(fake_recon):
+    # masks sure of their edge: no "unsure edge" downgrade; the area is ok, and the clinical length and width
+    # only by their own whole 2σ (the segmentation's edge σ in it, session 7)
     from woundview.pipeline.measure import MeasureConfig, run_measure
 
     cap, true = _model_capture()
     res = run_measure(cap, segmenter=FakeSegmenter(cap, true, soft_px=0.3))
     m = res.measurements
     assert res.mask_source == "model"
-    assert_ok_but_flat(m.quality)
+    assert_ok_but_flat(m.quality, clinical_own=True)
+    assert m.quality.by_measure["area_mm2"].status == "ok"
     bands = [c["edge_band"] for c in m.extra["segmentation"].values()]
     assert len(bands) == 4 and max(bands) < MeasureConfig().edge_band_limit
     assert m.area_mm2 == pytest.approx(np.pi * R_WOUND ** 2 * 1e6, rel=0.04)

@@ -181,9 +181,17 @@ def sign_in(client: RawClient, name: str, pin: str, *, wait_s: float = 20.0) -> 
     """Type ``name`` and ``pin`` in the sign-in dialog (opened first if it is not open), press Sign in;
     → what the client was told (the notification, or the dialog's answer)."""
     n0 = len(client.notifications)
+
+    def dialog_ready(c: RawClient) -> bool:  # the server sends the dialog's parts one message at a time
+        live = [g for g in c.gui.values() if not g["removed"]]
+        digits = set().union(*(set(g["props"].get("options", ())) for g in live
+                               if g["type"] == "GuiButtonGroupMessage"))
+        return (c.has("Operator name") and c.has("Sign in") and set("0123456789") <= digits
+                and any(text_of(g).startswith("PIN:") for g in live))
+
     if not client.has("Operator name"):
         client.press("Sign in…")
-        assert client.pump(wait_s, until=lambda c: c.has("Operator name")), "the sign-in dialog did not open"
+    assert client.pump(wait_s, until=dialog_ready), "the sign-in dialog did not open (or not whole)"
     name_uuid, ok = client.uuid("Operator name"), client.uuid("Sign in")
     md = next(u for u, g in reversed(list(client.gui.items())) if not g["removed"] and text_of(g).startswith("PIN:"))
     keypad = set("0123456789") | {"⌫", "C"}

@@ -280,11 +280,20 @@ def scroll_panel_to_top(page) -> None:
         "(el) => { for (let p = el.parentElement; p; p = p.parentElement) if (p.scrollTop > 0) p.scrollTop = 0; }")
 
 
-def check_layout(page) -> None:
+def check_layout(page, timeout_s: float = 60.0) -> None:
     """Portrait: the 3D view across the whole width, the panel below it; landscape: the panel beside it. Either
-    way the 3D view keeps most of the screen's width or height and nothing of it lies under the panel."""
+    way the 3D view keeps most of the screen's width or height and nothing of it lies under the panel.  A wait,
+    not a timing: just after a turn the page may not have laid the canvas out again yet."""
     vp = page.viewport_size
-    canvas, panel = boxes(page)
+    deadline = time.monotonic() + timeout_s
+    while True:
+        canvas, panel = boxes(page)
+        portrait = vp["height"] > vp["width"]
+        laid_out = (canvas["width"] >= 0.98 * vp["width"] and canvas["y"] + canvas["height"] <= panel["y"] + 2
+                    if portrait else canvas["x"] + canvas["width"] <= panel["x"] + 2)
+        if laid_out or time.monotonic() > deadline:
+            break
+        time.sleep(0.5)
     if vp["height"] > vp["width"]:
         assert canvas["width"] >= 0.98 * vp["width"], (canvas, vp)  # was 55 % beside the panel
         assert canvas["y"] + canvas["height"] <= panel["y"] + 2, (canvas, panel)

@@ -6,6 +6,7 @@ stdout carries exactly two lines, ``operator: URL`` and ``viewer: URL``
 
 from __future__ import annotations
 
+import os
 import signal
 import sys
 import threading
@@ -83,6 +84,13 @@ def _serve(source, host, port, viewer_port, cert, key, data, database, allowed_o
     click.echo(f"operator: {app.new_operator_link()}", file=out)
     click.echo(f"viewer: {app.new_viewer_link()}", file=out)
     out.flush()
+    # from here on file descriptor 1 is stderr too: native code writes to it directly (Open3D reports tensors
+    # still allocated when the process ends — a pipeline run stopped half-way — to stdout, from a C++ destructor
+    # after Python has finished), and stdout must keep exactly the two links
+    try:
+        os.dup2(sys.stderr.fileno(), out.fileno())
+    except (OSError, ValueError, AttributeError):  # no real descriptors (an embedding host): nothing native to fear
+        pass
     click.echo("Each link works once. Press Enter here for a new operator link; Ctrl-C stops the server.", err=True)
 
     done = threading.Event()

@@ -6,4 +6,3 @@ __version__ = "0.1.0"
 from .determinism import pin_allocation as _pin_allocation  # noqa: E402
 
 _pin_allocation()
-

@@ -75,7 +75,9 @@ TOLERANCE_RULE_KEYS = ("area_mm2", "perimeter_mm", "length_mm", "width_mm", "vol
 #: a 55 mm limb) read its width +1.89 mm `ok` with a jackknife of 0.84 mm that the model terms' rule did not see;
 #: on the 120 tuning members the change vouches for 8 fewer right widths and 1 fewer right length, and lets no
 #: wrong one through either way
-WHOLE_SIGMA_RULE_KEYS = ("max_depth_mm", "perimeter_mm", "box_length_mm", "box_width_mm", "length_mm", "width_mm")
+#: And the box depth, where it is taken from the smoothed floor (session 6: then it enters the rule at all)
+WHOLE_SIGMA_RULE_KEYS = ("max_depth_mm", "perimeter_mm", "box_length_mm", "box_width_mm", "length_mm", "width_mm",
+                         "box_depth_mm")
 #: steep walls: every number but the perimeter (sd, 59 % steep: area −10 %, length −1.6 mm, box width
 #: +1.7 mm, max depth +0.9 mm, mean depth +12 % — out of target; its perimeter read +0.2 %)
 STEEP_WALL_KEYS = tuple(k for k in MEASUREMENT_KEYS if k != "perimeter_mm")
@@ -998,8 +1000,10 @@ def box_points(cap: SkinCap, q: np.ndarray, boundary: Boundary, config: Measurem
     return cap.to_world(np.vstack([q[keep], foot]))
 
 
-def _surface_extent(cap: SkinCap, pts_local: np.ndarray, axis: int) -> float:
-    """Extent of the points along a local axis (0 = x, 1 = y), as arc length along the cap."""
+def _surface_extent(cap: SkinCap, pts_local: np.ndarray, axis: int) -> tuple[float, float]:
+    """(extent of the points along a local axis (0 = x, 1 = y) as arc length along the cap, how far the cap
+    turns between its ends (radians): the difference of its slope angles there, in the plane of that axis —
+    0 on flat skin; a wound spanning a quarter of a limb's circumference turns 90°)."""
     a = pts_local[:, axis]
     i0, i1 = int(np.argmin(a)), int(np.argmax(a))
     other = 1 - axis
@@ -1009,20 +1013,9 @@ def _surface_extent(cap: SkinCap, pts_local: np.ndarray, axis: int) -> float:
         g = cap.gradient(s, np.full_like(s, c))[0]
     else:
         g = cap.gradient(np.full_like(s, c), s)[1]
-    return float(np.trapezoid(np.sqrt(1 + g ** 2), s)) if hasattr(np, "trapezoid") else float(
+    arc = float(np.trapezoid(np.sqrt(1 + g ** 2), s)) if hasattr(np, "trapezoid") else float(
         np.trapz(np.sqrt(1 + g ** 2), s))
-
-
-def _skin_turn(cap: SkinCap, pts_local: np.ndarray, axis: int) -> float:
-    """How far the skin cap's surface turns (radians) between the ends of the extent along a local axis: the
-    difference of its slope angles there, in the plane of that axis (0 on flat skin; a wound spanning a
-    quarter of a limb's circumference turns 90°)."""
-    a = pts_local[:, axis]
-    i0, i1 = int(np.argmin(a)), int(np.argmax(a))
-    c = 0.5 * (pts_local[i0, 1 - axis] + pts_local[i1, 1 - axis])
-    s = np.array([a[i0], a[i1]])
-    g = cap.gradient(s, np.full_like(s, c))[0] if axis == 0 else cap.gradient(np.full_like(s, c), s)[1]
-    return float(abs(np.arctan(g[1]) - np.arctan(g[0])))
+    return arc, float(abs(np.arctan(g[-1]) - np.arctan(g[0])))
 
 
 def _head_on_skin(h: np.ndarray, boundary_m: np.ndarray, spec: str) -> np.ndarray:
@@ -1101,9 +1094,8 @@ def measure_geometry(mesh: Mesh, face_labels: np.ndarray, head: HeadDirection, *
         perimeter = spline_length(periodic_spline(cap.to_world(foot)))
     # clinical length / width along the skin
     pts = cap.to_local(boundary.sample(1024, extent=True))
-    length = _surface_extent(cap, pts, 0)
-    width = _surface_extent(cap, pts, 1)
-    turn = (_skin_turn(cap, pts, 0), _skin_turn(cap, pts, 1))
+    (length, turn_l), (width, turn_w) = _surface_extent(cap, pts, 0), _surface_extent(cap, pts, 1)
+    turn = (turn_l, turn_w)
     e = np.linalg.norm(V[bf[:, [1, 2, 0]]] - V[bf], axis=2)
     deepest = max(float(depth_v.max()), 0.0)
     max_depth, rough = robust_max_depth(q[:, :2], depth_v, bf, bed_area, config.max_depth_smoothing_m,
@@ -1532,16 +1524,17 @@ def measure_wound(mesh: Mesh, labels: WoundLabels | np.ndarray, *,
     # a number is vouched for only when what the surface model and the head axis may add (2σ of the model
     # terms) lies within the tolerance it is held to; the noise terms were judged by the rules above
     held_out = set()
-    for k in (TOLERANCE_RULE_KEYS + (("box_depth_mm",) if box_depth_off is not None else ()) if reconstructed else ()):
+    rule_keys = TOLERANCE_RULE_KEYS + (("box_depth_mm",) if box_depth_off is not None else ())
+    for k in (rule_keys if reconstructed else ()):
         t = number_tolerance(k, vals)
         if t is None:
             continue
-        if k not in WHOLE_SIGMA_RULE_KEYS and k != "box_depth_mm" and 2.0 * model.get(k, 0.0) > t:  # (the whole 1σ holds the model's)
+        if k not in WHOLE_SIGMA_RULE_KEYS and 2.0 * model.get(k, 0.0) > t:  # (the whole 1σ holds the model's)
             held_out.add(k)
             q.downgrade("low_confidence", f"{k}: the surface model's 2σ ({2.0 * model[k]:.2f}: steep walls rounded, "
                         f"the rim, the outline's offset, head axis, the floor's size) exceeds the tolerance it is "
                         f"held to ({t:.2f})", keys=(k,))
-        elif (k in WHOLE_SIGMA_RULE_KEYS or k == "box_depth_mm") and 2.0 * unc[k] > t:
+        elif k in WHOLE_SIGMA_RULE_KEYS and 2.0 * unc[k] > t:
             held_out.add(k)
             q.downgrade("low_confidence", f"{k}: its 2σ ({2.0 * unc[k]:.2f}) exceeds the tolerance it is held to "
                         f"({t:.2f})" + (" (the skin's level over the wound or the floor's roughness)"

@@ -113,3 +113,37 @@ def test_volume_model_sigma_is_the_cap_level_times_the_projected_area():
     sh = spherical_cap(0.015, 0.004, spacing=0.0006, T=facing_pose(np.random.default_rng(6)))
     m = measure_wound(sh.mesh, sh.face_labels, head_direction=sh.head_camera, reconstructed=True).measurements
     assert m.extra["uncertainty_terms"]["model"]["volume_mm3"] < 0.02 * m.volume_mm3
+
+
+def test_perimeter_correction_is_the_documented_formula():
+    # 2.05 × the tips' losses of both extents − 0.0084 × P (session 8)
+    assert M.perimeter_correction(100.0, 1.0) == pytest.approx(2.05 - 0.84, rel=1e-12)
+    assert M.perimeter_correction(50.0, 0.0) == pytest.approx(-0.42, rel=1e-12)
+    vals = {"perimeter_mm": 40.0, "box_length_mm": 20.0, "box_width_mm": 4.0}
+    tips = M._correct_box(dict(vals))
+    M._correct_perimeter(vals, tips)
+    assert vals["perimeter_mm"] == pytest.approx(40.0 + 2.05 * (tips["box_length_mm"] + tips["box_width_mm"])
+                                                 - 0.0084 * 40.0, rel=1e-12)
+
+
+def test_thin_ellipse_perimeter_corrected_toward_truth_and_covered_by_its_2sigma():
+    # the 16 × 4 mm ellipse seen by four analytic keyframes: the averages eat its tips, so the surface's perimeter
+    # reads short of Ramanujan's 34.31 mm; the correction from the box's tip losses brings it nearer, within 2σ
+    eyes = [np.zeros(3)] + [np.array([0.04 * np.cos(a), 0.04 * np.sin(a), 0.01]) for a in (0.4, 2.5, 4.6)]
+    views = [_view(_look_at(e), i) for i, e in enumerate(eyes)]
+    T = np.eye(4)
+    T[:3, 3] = [0, 0, DIST]
+    a, b = 8.0, 2.0
+    truth = np.pi * (3 * (a + b) - np.sqrt((3 * a + b) * (a + 3 * b)))
+    before, after = [], []
+    for seed in range(3):
+        mesh = grid_mesh(0.015, 0.0005, T=T, jitter=0.3, rng=np.random.default_rng(seed))[0]
+        tr = transfer_labels(mesh, views, K, config=TransferConfig())
+        m = measure_wound(mesh, tr.labels, transfer=tr, head_direction="image-up", reconstructed=True).measurements
+        pc = m.extra["perimeter_correction"]
+        assert m.perimeter_mm == pytest.approx(pc["surface_mm"] + pc["added_mm"], abs=1e-3)
+        before.append(pc["surface_mm"] - truth)
+        after.append(m.perimeter_mm - truth)
+        assert abs(after[-1]) <= 2 * m.uncertainty["perimeter_mm"], (after, m.uncertainty["perimeter_mm"])
+    assert np.mean(before) < -0.5, before  # the tips' loss (−0.8 … −1.5 mm here)
+    assert np.mean(np.abs(after)) < np.mean(np.abs(before)), (before, after)

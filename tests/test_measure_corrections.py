@@ -16,7 +16,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from _measure_shapes import facing_pose, noisy, spherical_cap
+from _measure_shapes import facing_pose, flat_ellipse, noisy, spherical_cap
 from woundview import measurement as M
 from woundview.measurement import max_depth_size_bias, measure_wound, rim_area_correction
 from woundview.types import Mesh
@@ -47,7 +47,8 @@ def test_reconstructed_area_takes_the_rim_correction_and_its_sigma():
                         rim_drop_m=0.003)
     m = out.measurements
     rc = m.extra["rim_correction"]
-    corr, sig = rim_area_correction(m.perimeter_mm, m.max_depth_mm, 0.003)
+    # the rim correction takes the surface's own perimeter (before the perimeter's correction, session 8)
+    corr, sig = rim_area_correction(m.extra["perimeter_correction"]["surface_mm"], m.max_depth_mm, 0.003)
     assert corr > 10.0  # a 3 mm drop at the rim of a 5 mm deep, 30 mm wide cap: a real correction
     assert rc["added_mm2"] == pytest.approx(corr, abs=1e-3)
     assert m.area_mm2 == pytest.approx(rc["surface_area_mm2"] + corr, abs=1e-3)
@@ -142,8 +143,8 @@ def test_box_depth_is_not_vouched_for_when_the_max_depth_is_not_without_smoothin
 
 
 def test_a_bed_narrower_than_the_surface_resolves_has_no_vouched_for_depth():
-    # a 6 mm wide, 1.5 mm deep cap on the B-spline surface: its depths, volume and box depth are low confidence
-    # with the reason; a 30 mm cap (the same code path) has no such reason, and the outline's numbers keep theirs
+    # a 6 mm wide, 1.5 mm deep cap on the B-spline surface: its area, depths, volume and box depth are low
+    # confidence with the reason; a 30 mm cap (the same code path) has no such reason, nor has the perimeter
     narrow = spherical_cap(0.003, 0.0015, spacing=0.0003, T=facing_pose(np.random.default_rng(2)))
     wide = _cap(2)
     reason = "mm across, fewer than 8 mm"
@@ -155,7 +156,9 @@ def test_a_bed_narrower_than_the_surface_resolves_has_no_vouched_for_depth():
             assert any(reason in r for r in by[k].reasons) == is_narrow, (k, by[k].reasons)
             if is_narrow:
                 assert by[k].status == "low_confidence"
-        assert not any(reason in r for r in by["area_mm2"].reasons + by["perimeter_mm"].reasons)
+        # the area is the walls' surface: not vouched for either (session 8); the perimeter lies on the skin
+        assert any(reason in r for r in by["area_mm2"].reasons) == is_narrow, by["area_mm2"].reasons
+        assert not any(reason in r for r in by["perimeter_mm"].reasons)
         if is_narrow:  # the app shows it in a nurse's words (ui/words.py), from the very reason written
             from woundview.ui.words import plain_reason
 
@@ -165,3 +168,56 @@ def test_a_bed_narrower_than_the_surface_resolves_has_no_vouched_for_depth():
     for kw in ({}, {"reconstructed": True, "bspline_surface": False}):
         m = measure_wound(narrow.mesh, narrow.face_labels, head_direction=narrow.head_camera, **kw).measurements
         assert not any(reason in r for r in m.quality.by_measure["max_depth_mm"].reasons), kw
+
+
+def test_hidden_relief_is_the_documented_formula_and_the_bowls_excess():
+    # a 10 × 3 mm box, 26 mm², limit 1.34 mm: ε = ½ · 1.34² · (1/5² + 1/1.5²), 1σ = √(1/5 − 1/9) · ε · 26 mm²
+    eps = 0.5 * 1.34 ** 2 * (1 / 25 + 1 / 2.25)
+    vals = {"box_length_mm": 10.0, "box_width_mm": 3.0, "area_mm2": 26.0}
+    assert M.hidden_relief_sigma(vals, 1.34) == pytest.approx(np.sqrt(1 / 5 - 1 / 9) * eps * 26.0, rel=1e-12)
+    assert M.hidden_relief_sigma(vals, 0.0) == 0.0
+    # capped: a depth far beyond the bed's size cannot more than double the surface in this term
+    assert M.hidden_relief_sigma(vals, 50.0) == pytest.approx(M.HIDDEN_RELIEF_SIGMA_FRACTION * 26.0, rel=1e-12)
+    # the fraction is the spread of the shortfall ∝ D² when D is uniform on [0, L]
+    u = np.linspace(0.0, 1.0, 200001)
+    assert np.std(u ** 2) == pytest.approx(M.HIDDEN_RELIEF_SIGMA_FRACTION, rel=1e-4)
+    # ε is the surface an elliptic paraboloid bowl z = D (1 − x²/a² − y²/b²) adds to its opening (small slopes)
+    a, b, D = 5.0, 1.5, 0.2
+    r, t = np.meshgrid(np.linspace(0, 1, 801), np.linspace(0, 2 * np.pi, 801), indexing="ij")
+    gx, gy = -2 * D * r * np.cos(t) / a, -2 * D * r * np.sin(t) / b  # the gradient at (a r cos t, b r sin t)
+    f = np.sqrt(1 + gx ** 2 + gy ** 2) * a * b * r  # the surface element over dr dt
+    area = np.trapezoid(np.trapezoid(f, t[0], axis=1), r[:, 0])
+    assert area / (np.pi * a * b) - 1 == pytest.approx(0.5 * D ** 2 * (1 / a ** 2 + 1 / b ** 2), rel=0.03)
+
+
+def test_a_narrow_bed_of_undetected_depth_has_no_vouched_for_area():
+    # a 3 mm wide flat bed in 0.3 mm surface noise: its depth is below the detection limit, and a bed that narrow
+    # as deep as the limit would have far more surface, so its area is not ok, with the reason in plain words; a
+    # 30 mm bed in the same noise hides too little surface for the rule, and an exact surface has no limit at all
+    from woundview.ui.words import plain_reason
+
+    reason = "area_mm2: the bed's depth is below the detection limit"
+    T = facing_pose(np.random.default_rng(3))
+    narrow = noisy(_flat(0.005, 0.0015, T), 0.0003, 3)
+    wide = noisy(_flat(0.015, 0.015, T), 0.0003, 3)
+    for sh, is_narrow in ((narrow, True), (wide, False)):
+        m = measure_wound(sh.mesh, sh.face_labels, head_direction=sh.head_camera, reconstructed=True,
+                          bspline_surface=True, surface_sigma_m=0.0003).measurements
+        det = m.extra["depth_detection"]
+        assert det["detected"] is False
+        tol = M.number_tolerance("area_mm2", {"area_mm2": m.area_mm2, "perimeter_mm": m.perimeter_mm})
+        by = m.quality.by_measure["area_mm2"]
+        assert any(r.startswith(reason) for r in by.reasons) == is_narrow, by.reasons
+        assert (2 * det["hidden_relief_area_sigma_mm2"] > tol) == is_narrow
+        assert m.extra["uncertainty_terms"]["model"]["area_mm2"] >= det["hidden_relief_area_sigma_mm2"] - 1e-4
+        if is_narrow:
+            assert by.status == "low_confidence"
+            (r,) = [r for r in by.reasons if r.startswith(reason)]
+            assert plain_reason(r).startswith("The wound is too narrow or shallow")
+            assert not any(r.startswith(reason) for r in m.quality.by_measure["perimeter_mm"].reasons)
+    exact = measure_wound(narrow.mesh, narrow.face_labels, head_direction=narrow.head_camera).measurements
+    assert not any(r.startswith(reason) for r in exact.quality.reasons)
+
+
+def _flat(a, b, T):
+    return flat_ellipse(a, b, spacing=0.0004, T=T)

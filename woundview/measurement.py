@@ -171,7 +171,9 @@ class MeasurementConfig:
     max_depth_smoothing_m: float = 0.001  # the max depth of the depth field smoothed over this (robust_max_depth)
     #: a bed narrower than this (its box width) is too few of the B-spline's 2 mm knot spacings across for its
     #: depth to be resolved (session 7: the 11 beds under 8 mm wide of 2000-2119 with a detectable depth read
-    #: their max depth −0.97 … +0.60 mm and their volume −70 … +14 % off; the 72 wider within ±0.5 mm but two)
+    #: their max depth −0.97 … +0.60 mm and their volume −70 … +14 % off; the 72 wider within ±0.5 mm but two).
+    #: Its area too (session 8): the area is the walls' surface, and the 11 such beds of 2000-2179 read it
+    #: −11.7 … +7.8 % (2076's −11.7 % and 2092's −9.6 % `ok`), where the wall term of its 1σ allowed about ±3 %
     narrow_bed_m: float = 0.008
     #: the skin cap turning more than this across the wound (a wound wider than a quarter of its limb's
     #: circumference): the length or width along that turn is not vouched for.  Session 7: the two clinical
@@ -1366,6 +1368,10 @@ def measure_wound(mesh: Mesh, labels: WoundLabels | np.ndarray, *,
         extra["box_correction"] = {k: {"surface_mm": round(before[k], 4),
                                        "added_mm": round(g.values_mm[k] - before[k], 4),
                                        "tip_loss_mm": round(box_tips[k], 4)} for k in before}
+        surface_p = g.values_mm["perimeter_mm"]
+        _correct_perimeter(g.values_mm, box_tips)
+        extra["perimeter_correction"] = {"surface_mm": round(surface_p, 4),
+                                         "added_mm": round(g.values_mm["perimeter_mm"] - surface_p, 4)}
     box_depth_off = None
     if reconstructed and config.max_depth_smoothing_m > 0:  # the box's bottom is the deepest vertex: its excursion
         surface_bd = g.values_mm["box_depth_mm"]
@@ -1402,7 +1408,7 @@ def measure_wound(mesh: Mesh, labels: WoundLabels | np.ndarray, *,
                     sub_bias = min(max_depth_size_bias(sg.values_mm["area_mm2"]), sg.values_mm["max_depth_mm"])
                     sg.values_mm["max_depth_mm"] -= sub_bias
                 if box_tips is not None:
-                    _correct_box(sg.values_mm)
+                    _correct_perimeter(sg.values_mm, _correct_box(sg.values_mm))
                 if box_depth_off is not None:
                     _correct_box_depth(sg.values_mm, sg.deepest_vertex_m, sub_bias)
             subsets.append(None if isinstance(sg, str) else sg.values_mm)
@@ -1415,8 +1421,13 @@ def measure_wound(mesh: Mesh, labels: WoundLabels | np.ndarray, *,
                         f"{J - len(ok_subsets)} of {J} cases")
     # the model terms and the tolerance rule are for reconstructed surfaces (a surface noise is known); an
     # exact mesh (an analytic test surface) keeps the propagated quantisation alone
+    # depth detection: a max depth within the surface noise's reach is no depth (the flat phantom read 1.09 mm)
+    lim = depth_detection_limit(g, max_depth_sigma0(g, sigma_s), config=config)
+    md = g.deepest_vertex_m  # the limit bounds the deepest vertex's noise (the smoothed max depth is lower)
+    detected = not (lim["limit_m"] >= 1e-6 and md <= lim["limit_m"])  # a sub-micrometre limit: an exact surface
+    hidden = (hidden_relief_sigma(vals, lim["limit_m"] * 1e3) if reconstructed and not detected else 0.0)
     model = (model_error_sigma(g, config=config, rim_sigma_mm2=rim_sigma, depth_bias_mm=depth_bias,
-                               box_tips=box_tips) if reconstructed else {})
+                               box_tips=box_tips, hidden_relief_mm2=hidden) if reconstructed else {})
     if box_depth_off is not None and "max_depth_mm" in model:  # the size correction's own 1σ, as the max depth's
         model["box_depth_mm"] = model["max_depth_mm"]
     seg = outline_sigma(vals, segmentation_edge)  # the model mask's unsure edge (empty for given masks)
@@ -1452,18 +1463,24 @@ def measure_wound(mesh: Mesh, labels: WoundLabels | np.ndarray, *,
                          "normal_camera": np.round(g.cap.axes[2], 6).tolist(),
                          "turn_deg": {"length": round(float(np.degrees(g.skin_turn_rad[0])), 3),
                                       "width": round(float(np.degrees(g.skin_turn_rad[1])), 3)}}
-    # depth detection: a max depth within the surface noise's reach is no depth (the flat phantom read 1.09 mm)
-    lim = depth_detection_limit(g, max_depth_sigma0(g, sigma_s), config=config)
-    md = g.deepest_vertex_m  # the limit bounds the deepest vertex's noise (the smoothed max depth is lower)
-    detected = not (lim["limit_m"] >= 1e-6 and md <= lim["limit_m"])  # a sub-micrometre limit: an exact surface
+    # the box's thickness from the smoothed floor of a bed the surface follows (≥ narrow_bed_m across) is the
+    # floor's depth to its own 1σ, held to its 1 mm by its own 2σ below, whether or not that depth is
+    # distinguishable from none (session 8: on the family's 26 such undetected beds it read −0.56 … +0.50 mm,
+    # 2σ 0.5–0.7 mm; the narrower ones −0.98 … +0.16 mm, kept to the rule)
+    undetectable = DEPTH_KEYS
+    if box_depth_off is not None and vals["box_width_mm"] >= config.narrow_bed_m * 1e3:
+        undetectable = tuple(k for k in DEPTH_KEYS if k != "box_depth_mm")
     extra["depth_detection"] = {"detected": detected, "limit_mm": round(lim["limit_m"] * 1e3, 4),
                                 "sigma_term_mm": round(lim["sigma_term_m"] * 1e3, 4),
                                 "ring_term_mm": round(lim["ring_term_m"] * 1e3, 4),
-                                "applies_to": list(DEPTH_KEYS)}
+                                "applies_to": list(undetectable),
+                                "hidden_relief_area_sigma_mm2": round(hidden, 4)}
     if not detected:  # the depths, the volume and the box's thickness: noise alone reads them; the outline is fine
+        named = ("max depth, mean depth, volume and box depth" if "box_depth_mm" in undetectable
+                 else "max depth, mean depth and volume")
         q.downgrade("low_confidence", f"no measurable depth: the deepest point ({md * 1e3:.2f} mm) is below the "
-                    f"detection limit ({lim['limit_m'] * 1e3:.2f} mm, the surface noise's reach); max depth, mean "
-                    f"depth, volume and box depth cannot be told from a flat bed's", keys=DEPTH_KEYS)
+                    f"detection limit ({lim['limit_m'] * 1e3:.2f} mm, the surface noise's reach); {named} cannot "
+                    f"be told from a flat bed's", keys=undetectable)
     for k, turn in zip(CLINICAL_EXTENT_KEYS, g.skin_turn_rad):
         if reconstructed and turn > config.max_skin_turn_rad:
             q.downgrade("low_confidence", f"the skin curves by {np.degrees(turn):.0f}° across the wound's "
@@ -1472,7 +1489,8 @@ def measure_wound(mesh: Mesh, labels: WoundLabels | np.ndarray, *,
     if reconstructed and bspline_surface and detected and vals["box_width_mm"] < config.narrow_bed_m * 1e3:
         q.downgrade("low_confidence", f"the wound bed is only {vals['box_width_mm']:.1f} mm across, fewer than "
                     f"{config.narrow_bed_m * 1e3:g} mm (four of the surface's 2 mm knot spacings): the smooth "
-                    f"surface cannot follow its walls, so its depths and volume are uncertain", keys=DEPTH_KEYS)
+                    f"surface cannot follow its walls, so its area (the walls' surface), depths and volume are "
+                    f"uncertain", keys=("area_mm2",) + DEPTH_KEYS)
     extra["head_direction"]["on_skin_plane_camera"] = np.round(g.length_axis_m, 6).tolist()
     extra["raw_boundary_length_mm"] = round(g.boundary.raw_length_m * 1e3, 4)
     if g.negative_volume_mm3 > 0.05 * max(vals["volume_mm3"], 1e-9) and g.negative_volume_mm3 > 1.0:
@@ -1524,10 +1542,18 @@ def measure_wound(mesh: Mesh, labels: WoundLabels | np.ndarray, *,
     # a number is vouched for only when what the surface model and the head axis may add (2σ of the model
     # terms) lies within the tolerance it is held to; the noise terms were judged by the rules above
     held_out = set()
+    t_area = number_tolerance("area_mm2", vals)
+    if hidden > 0 and 2.0 * hidden > t_area:  # the depth the surface cannot see would add surface (HIDDEN_RELIEF_*)
+        held_out.add("area_mm2")
+        q.downgrade("low_confidence", f"area_mm2: the bed's depth is below the detection limit "
+                    f"({lim['limit_m'] * 1e3:.2f} mm), and a bed {vals['box_width_mm']:.1f} mm across that deep has "
+                    f"up to {100 * hidden / max(HIDDEN_RELIEF_SIGMA_FRACTION * vals['area_mm2'], 1e-12):.0f} % more "
+                    f"surface than a flat one: its area is uncertain (2σ {2.0 * hidden:.2f} against the tolerance "
+                    f"{t_area:.2f})", keys=("area_mm2",))
     rule_keys = TOLERANCE_RULE_KEYS + (("box_depth_mm",) if box_depth_off is not None else ())
     for k in (rule_keys if reconstructed else ()):
         t = number_tolerance(k, vals)
-        if t is None:
+        if t is None or k in held_out:
             continue
         if k not in WHOLE_SIGMA_RULE_KEYS and 2.0 * model.get(k, 0.0) > t:  # (the whole 1σ holds the model's)
             held_out.add(k)
@@ -1595,7 +1621,18 @@ MAX_DEPTH_SIZE_SIGMA_FRACTION = 0.5
 #: 46 tuning members (the labelled edge runs 0.04 mm outside on average) → area σ = this × perimeter
 OUTLINE_OFFSET_SIGMA_M = 0.000075
 HEAD_ANGLE_SIGMA_RAD = np.deg2rad(1.5)  # the image's up is the head to ±1.5° (hand roll)
-PERIMETER_SIGMA_FRACTION = 0.012  # the family's perimeter errors: median 1.1 %, p95 6.4 %
+#: The perimeter's correction (session 8).  The chain's averages cut at one half move a convex edge inwards by
+#: ≈ κ s²/2 (the box's tips above), and an inward offset δ shortens a closed curve by ∮ κ δ ds = (s²/2) ∮ κ² ds,
+#: dominated by the tips: ≈ π s²/ρ per pair of tips, i.e. ≈ π × the box's tip loss along each extent.  The
+#: outline's ripple (≈ 0.1–0.2 mm) lengthens it by a fixed share.  On the family's 210 members 2000–2209 (stored
+#: surfaces, ground-truth masks) the perimeter's error (mm) fitted against both gave −2.05 × (the box length's
+#: and width's tip losses) + 0.0084 × P (residual SD 1.05 mm, against 1.18 with the tips alone, slope −3.3 ≈ −π;
+#: the two regressors are correlated, as small wounds have both the short outline and the sharp tips); fitted on
+#: 2000–2119 alone (0.0086, −1.93) it put 81 of the other 90 within 3 % against 74.  Its 1σ is refitted with it
+#: (PERIMETER_SIGMA_FRACTION 0.012 → 0.008, the tip's 0.5 mm kept): 2σ then covers 200 of the 210 (95 %).
+PERIMETER_TIP_FACTOR = 2.05
+PERIMETER_RIPPLE_FRACTION = 0.0084
+PERIMETER_SIGMA_FRACTION = 0.008  # the corrected perimeter's residual share (session 5's 0.012 before the correction)
 #: the outline's tips and short wiggles that the labelled mesh rounds off (session 5, tuning members): 6 of 8
 #: outlines under 60 mm long read 1.3-3.5 mm short (−3 … −9 %) whatever the smoothing window (5 or 10 edges
 #: differ by +1 %), the long ones ±1 %: a fixed 0.5 mm in the perimeter's 1σ (it takes out the one perimeter ok
@@ -1631,6 +1668,29 @@ BOX_RIPPLE_OFFSET_MM = 0.3
 BOX_TIP_SIGMA_FRACTION = 0.3
 BOX_RIPPLE_SIGMA_MM = 0.1
 AREA_SIGMA_FRACTION = 0.005
+
+
+#: The hidden relief (session 8).  A bed whose depth is below the detection limit L may still be up to L deep:
+#: the surface cannot tell, and on a narrow bed it cannot even follow what depth there is (a 3 mm wide, 1 mm deep
+#: bowl read 0.27 mm on the B-spline surface, its raw depth 0.29 mm).  Depth adds surface: an elliptic paraboloid
+#: bowl of depth D and half-axes a, b has ≈ ε = ½ D² (1/a² + 1/b²) more area than its opening (small slopes), so
+#: the area of an undetected bed is short by anything from 0 to ε(L)·A.  With the depth uniform on [0, L] the
+#: shortfall ∝ D² has the 1σ √(1/5 − 1/9) ε(L)·A = 0.30 ε(L)·A (not fitted: the prior's own spread).  On the
+#: family's 210 members of sessions 5–7 the beds under 4 mm across with an undetected depth of 1–1.5 mm read their
+#: area −9 … −19 % `ok` (all but one within the generous 0.25 mm × perimeter of a small wound, by luck), while
+#: the flat ones of the same width read +2 … +8 %: the two cannot be told apart from the surface, so neither is
+#: vouched for.  a, b are half the box's length and width; ε is capped at 1 (slopes beyond 45° everywhere).
+HIDDEN_RELIEF_SIGMA_FRACTION = float(np.sqrt(1.0 / 5.0 - 1.0 / 9.0))
+HIDDEN_RELIEF_MAX_EXCESS = 1.0
+
+
+def hidden_relief_sigma(values_mm: dict, depth_limit_mm: float) -> float:
+    """1σ (mm²) of the area a bed's undetected depth, up to ``depth_limit_mm``, may hide (HIDDEN_RELIEF_*)."""
+    a = max(float(values_mm["box_length_mm"]), 1e-6) / 2.0
+    b = max(float(values_mm["box_width_mm"]), 1e-6) / 2.0
+    L = max(float(depth_limit_mm), 0.0)
+    excess = min(0.5 * L * L * (1.0 / a ** 2 + 1.0 / b ** 2), HIDDEN_RELIEF_MAX_EXCESS)
+    return float(HIDDEN_RELIEF_SIGMA_FRACTION * excess * max(float(values_mm["area_mm2"]), 0.0))
 
 
 def wall_factor(values_mm: dict) -> float:
@@ -1701,6 +1761,19 @@ def _correct_box_depth(values_mm: dict, deepest_vertex_m: float, depth_bias_mm: 
     return float(off)
 
 
+def perimeter_correction(perimeter_mm: float, tip_loss_mm: float) -> float:
+    """The perimeter to add (mm) for the outline's ripple and its tips' loss (see PERIMETER_TIP_FACTOR)."""
+    return float(PERIMETER_TIP_FACTOR * max(float(tip_loss_mm), 0.0)
+                 - PERIMETER_RIPPLE_FRACTION * max(float(perimeter_mm), 0.0))
+
+
+def _correct_perimeter(values_mm: dict, box_tips: dict[str, float]) -> None:
+    """Add the perimeter's correction to ``values_mm`` in place, from the box's tip losses (both extents)."""
+    tip = box_tips["box_length_mm"] + box_tips["box_width_mm"]
+    values_mm["perimeter_mm"] = max(values_mm["perimeter_mm"]
+                                    + perimeter_correction(values_mm["perimeter_mm"], tip), 0.0)
+
+
 def _correct_box(values_mm: dict) -> dict[str, float]:
     """Add the box length's and width's correction to ``values_mm`` in place → each one's tip loss (mm)."""
     L, W = values_mm["box_length_mm"], values_mm["box_width_mm"]
@@ -1712,11 +1785,12 @@ def _correct_box(values_mm: dict) -> dict[str, float]:
 
 def model_error_sigma(g: "Geometry", *, config: MeasurementConfig = MeasurementConfig(),
                       rim_sigma_mm2: float = 0.0, depth_bias_mm: float = 0.0,
-                      box_tips: dict[str, float] | None = None) -> dict[str, float]:
+                      box_tips: dict[str, float] | None = None, hidden_relief_mm2: float = 0.0) -> dict[str, float]:
     """1σ terms (mm units) for what the propagated noise does not see: the surface model and the head axis.
 
     Area: the wall's rounding left after the rim correction (c·P·D), 0.5 % of the area, the outline's
-    coherent offset (OUTLINE_OFFSET_SIGMA_M × P) and the rim correction's own 1σ (``rim_sigma_mm2``).
+    coherent offset (OUTLINE_OFFSET_SIGMA_M × P), the rim correction's own 1σ (``rim_sigma_mm2``) and the
+    surface a depth below the detection limit may hide (``hidden_relief_mm2``, :func:`hidden_relief_sigma`).
     Max depth: half its size correction (``depth_bias_mm``).  Volume: the skin cap's level over the bed, known to
     the skin ring's residual RMS (the max depth's σ_level, :func:`max_depth_sigma`), times the projected area
     (the VOLUME note above).  Box length and width: their corrections' own 1σ (``box_tips``, :func:`box_extent_correction`).
@@ -1725,7 +1799,8 @@ def model_error_sigma(g: "Geometry", *, config: MeasurementConfig = MeasurementC
     P, D = v["perimeter_mm"], max(v["max_depth_mm"], 0.0)
     c = wall_factor(v)
     out = {"area_mm2": float(np.sqrt((c * P * D) ** 2 + (AREA_SIGMA_FRACTION * v["area_mm2"]) ** 2
-                                     + (OUTLINE_OFFSET_SIGMA_M * 1e3 * P) ** 2 + rim_sigma_mm2 ** 2)),
+                                     + (OUTLINE_OFFSET_SIGMA_M * 1e3 * P) ** 2 + rim_sigma_mm2 ** 2
+                                     + hidden_relief_mm2 ** 2)),
            "volume_mm3": float(g.projected_area_m2 * 1e6 * _level_sigma_mm(g)),  # the cap's level (see above)
            "perimeter_mm": float(np.hypot(PERIMETER_SIGMA_FRACTION * P, PERIMETER_TIP_SIGMA_MM))}
     if depth_bias_mm > 0:

@@ -1465,8 +1465,8 @@ def measure_wound(mesh: Mesh, labels: WoundLabels | np.ndarray, *,
                                       "width": round(float(np.degrees(g.skin_turn_rad[1])), 3)}}
     # the box's thickness from the smoothed floor of a bed the surface follows (≥ narrow_bed_m across) is the
     # floor's depth to its own 1σ, held to its 1 mm by its own 2σ below, whether or not that depth is
-    # distinguishable from none (session 8: on the family's 26 such undetected beds it read −0.56 … +0.50 mm,
-    # 2σ 0.5–0.7 mm; the narrower ones −0.98 … +0.16 mm, kept to the rule)
+    # distinguishable from none (session 8: on the family's 28 such undetected beds it read −0.56 … +0.50 mm,
+    # 2σ 0.5–0.7 mm, but a wrapped wound's +2.4 mm with 2σ 9.6 mm; the 26 narrower −0.98 … +0.16 mm, kept to the rule)
     undetectable = DEPTH_KEYS
     if box_depth_off is not None and vals["box_width_mm"] >= config.narrow_bed_m * 1e3:
         undetectable = tuple(k for k in DEPTH_KEYS if k != "box_depth_mm")

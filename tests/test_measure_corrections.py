@@ -11,6 +11,7 @@
 
 from __future__ import annotations
 
+import re
 from dataclasses import replace
 
 import numpy as np
@@ -214,7 +215,18 @@ def test_a_narrow_bed_of_undetected_depth_has_no_vouched_for_area():
             assert by.status == "low_confidence"
             (r,) = [r for r in by.reasons if r.startswith(reason)]
             assert plain_reason(r).startswith("The wound is too narrow or shallow")
+            # its figure is the bowl's added surface ε(L) at the measured box and limit, in per cent
+            eps = 0.5 * det["limit_mm"] ** 2 * (4 / m.box_length_mm ** 2 + 4 / m.box_width_mm ** 2)
+            assert int(re.search(r"up to (\d+) % more surface", r).group(1)) == pytest.approx(100 * min(eps, 1), abs=1)
             assert not any(r.startswith(reason) for r in m.quality.by_measure["perimeter_mm"].reasons)
+        # the box depth: a bed this wide reads it from its smoothed floor and holds it to its own 2σ; the narrow
+        # one keeps it under the detection limit's rule (session 8), as does another mesher's surface
+        depth_rule = [r for r in m.quality.by_measure["box_depth_mm"].reasons if r.startswith("no measurable depth")]
+        assert bool(depth_rule) == is_narrow, m.quality.by_measure["box_depth_mm"].reasons
+        assert ("box_depth_mm" in det["applies_to"]) == is_narrow
+    other = measure_wound(wide.mesh, wide.face_labels, head_direction=wide.head_camera, reconstructed=True,
+                          bspline_surface=False, surface_sigma_m=0.0003).measurements
+    assert any(r.startswith("no measurable depth") for r in other.quality.by_measure["box_depth_mm"].reasons)
     exact = measure_wound(narrow.mesh, narrow.face_labels, head_direction=narrow.head_camera).measurements
     assert not any(r.startswith(reason) for r in exact.quality.reasons)
 

@@ -53,9 +53,8 @@ class FakeReconstruction:
 
 def assert_ok_but_flat(quality: dict | object, *, clinical_own: bool = False) -> None:
     """The stand-in's wound is a flat disk on an exact plane (depth 0, fit residual 0.3 mm): its downgrades must
-    be the depth's detection limit ("no measurable depth") on the depths and the volume — not on the box's
-    thickness, which a bed this wide reads from its smoothed floor and holds to its own 2σ (session 8) — and
-    at most the perimeter's and the box length's, width's and depth's own "its 2σ exceeds the tolerance" on that number
+    be the depth's detection limit ("no measurable depth") on the depths, the volume and the box's thickness, and
+    at most the perimeter's and the box length's and width's own "its 2σ exceeds the tolerance" on that number
     (its mesh has 1.5 mm edges: each end of a box extent is placed to ±0.43 mm, so the box's 2σ exceeds 1 mm
     whatever its value — session 6's rule) — the other outline numbers stay ``ok``.  ``clinical_own``: the
     clinical length's and width's own 2σ rule may fire too (model masks: the segmentation's edge σ adds to
@@ -66,14 +65,14 @@ def assert_ok_but_flat(quality: dict | object, *, clinical_own: bool = False) ->
     q = quality if isinstance(quality, dict) else quality.to_dict()
     depth = [r for r in q["reasons"] if r.startswith("no measurable depth")]
     own = {k: [r for r in q["reasons"] if r.startswith(f"{k}: its 2σ")]
-           for k in ("perimeter_mm", "box_length_mm", "box_width_mm", "box_depth_mm")
+           for k in ("perimeter_mm", "box_length_mm", "box_width_mm")
            + (("length_mm", "width_mm") if clinical_own else ())}
     assert depth and all(len(v) <= 1 for v in own.values()), q["reasons"]
     assert len(depth) + sum(len(v) for v in own.values()) == len(q["reasons"]), q["reasons"]
     assert q["status"] == "low_confidence"
     assert set(q["by_measure"]) == set(MEASUREMENT_KEYS)
     for k, v in q["by_measure"].items():
-        if k in DEPTH_KEYS and k != "box_depth_mm":
+        if k in DEPTH_KEYS:
             assert v == {"status": "low_confidence", "reasons": depth}, (k, v)
         elif own.get(k):
             assert v == {"status": "low_confidence", "reasons": own[k]}, (k, v)
@@ -220,12 +219,9 @@ def test_cli_measure(fake_recon, tmp_path):
     assert "[" not in lines["perimeter"] or lines["perimeter"].endswith("[low confidence: perimeter_mm]")
     assert lines["L × W × D"].endswith("[low confidence: max_depth_mm]")
     assert lines["volume"].endswith("[low confidence: volume_mm3]")
-    # the box's length, width and depth are marked when their own 2σ rule lowers them (a wide flat bed's box
-    # depth is read from its smoothed floor, not held by the depth's detection limit)
-    box_own = [k for k in ("box_length_mm", "box_width_mm", "box_depth_mm")
-               if d["quality"]["by_measure"][k]["status"] != "ok"]
-    assert (lines["box"].endswith("[low confidence: " + ", ".join(box_own) + "]") if box_own
-            else "[" not in lines["box"]), lines["box"]
+    # the box's depth (no measurable depth), and its length and width when their own 2σ rule lowers them
+    box_own = [k for k in ("box_length_mm", "box_width_mm") if d["quality"]["by_measure"][k]["status"] != "ok"]
+    assert lines["box"].endswith("[low confidence: " + ", ".join(box_own + ["box_depth_mm"]) + "]"), lines["box"]
 
 
 def test_cli_measure_rejected_exit_1(fake_recon, tmp_path):

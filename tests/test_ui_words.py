@@ -31,8 +31,13 @@ def test_every_known_reason_reads_in_plain_words_without_figures():
                         "tolerance it is held to (10.00)").startswith("The area may be off")
     # the narrow-bed rule's reason, as measurement.py writes it (session 7)
     assert plain_reason("the wound bed is only 4.3 mm across, fewer than 8 mm (four of the surface's 2 mm knot "
-                        "spacings): the smooth surface cannot follow its walls, so its depths and volume are "
-                        "uncertain").startswith("The wound is too narrow")
+                        "spacings): the smooth surface cannot follow its walls, so its area (the walls' surface), "
+                        "depths and volume are uncertain").startswith("The wound is too narrow for its walls")
+    # the hidden relief's reason (session 8)
+    assert plain_reason("area_mm2: the bed's depth is below the detection limit (1.34 mm), and a bed 10.5 × 3.0 mm "
+                        "that deep has up to 43 % more surface than a flat one: its area is uncertain (the surface "
+                        "model's 2σ 11.00, 10.10 of it this, against the tolerance 6.07)"
+                        ).startswith("The wound is too narrow or shallow")
     assert plain_reason("the skin curves by 109° across the wound's width (more than 90°: a wound wrapped round a "
                         "limb): its extent along the skin is uncertain").startswith("The wound wraps round")
     # an unknown rule is shown by its rule, never hidden

@@ -1368,6 +1368,8 @@ def measure_wound(mesh: Mesh, labels: WoundLabels | np.ndarray, *,
         extra["box_correction"] = {k: {"surface_mm": round(before[k], 4),
                                        "added_mm": round(g.values_mm[k] - before[k], 4),
                                        "tip_loss_mm": round(box_tips[k], 4)} for k in before}
+        # the corrected perimeter is the better estimate of the outline's length, so the area's tolerance
+        # (0.25 mm × P) and its 1σ terms in P take it; the rim correction above was fitted on the surface's own
         surface_p = g.values_mm["perimeter_mm"]
         _correct_perimeter(g.values_mm, box_tips)
         extra["perimeter_correction"] = {"surface_mm": round(surface_p, 4),
@@ -1468,7 +1470,7 @@ def measure_wound(mesh: Mesh, labels: WoundLabels | np.ndarray, *,
     # distinguishable from none (session 8: on the family's 28 such undetected beds it read −0.56 … +0.50 mm,
     # 2σ 0.5–0.7 mm, but a wrapped wound's +2.4 mm with 2σ 9.6 mm; the 26 narrower −0.98 … +0.16 mm, kept to the rule)
     undetectable = DEPTH_KEYS
-    if box_depth_off is not None and vals["box_width_mm"] >= config.narrow_bed_m * 1e3:
+    if box_depth_off is not None and bspline_surface and vals["box_width_mm"] >= config.narrow_bed_m * 1e3:
         undetectable = tuple(k for k in DEPTH_KEYS if k != "box_depth_mm")
     extra["depth_detection"] = {"detected": detected, "limit_mm": round(lim["limit_m"] * 1e3, 4),
                                 "sigma_term_mm": round(lim["sigma_term_m"] * 1e3, 4),
@@ -1543,13 +1545,16 @@ def measure_wound(mesh: Mesh, labels: WoundLabels | np.ndarray, *,
     # terms) lies within the tolerance it is held to; the noise terms were judged by the rules above
     held_out = set()
     t_area = number_tolerance("area_mm2", vals)
-    if hidden > 0 and 2.0 * hidden > t_area:  # the depth the surface cannot see would add surface (HIDDEN_RELIEF_*)
+    m_area = model.get("area_mm2", 0.0)
+    if (hidden > 0 and 2.0 * m_area > t_area  # the depth the surface cannot see would add surface (HIDDEN_RELIEF_*),
+            and hidden >= np.sqrt(max(m_area ** 2 - hidden ** 2, 0.0))):  # and it is the model's largest share
         held_out.add("area_mm2")
         q.downgrade("low_confidence", f"area_mm2: the bed's depth is below the detection limit "
-                    f"({lim['limit_m'] * 1e3:.2f} mm), and a bed {vals['box_width_mm']:.1f} mm across that deep has "
-                    f"up to {100 * hidden / max(HIDDEN_RELIEF_SIGMA_FRACTION * vals['area_mm2'], 1e-12):.0f} % more "
-                    f"surface than a flat one: its area is uncertain (2σ {2.0 * hidden:.2f} against the tolerance "
-                    f"{t_area:.2f})", keys=("area_mm2",))
+                    f"({lim['limit_m'] * 1e3:.2f} mm), and a bed {vals['box_length_mm']:.1f} × "
+                    f"{vals['box_width_mm']:.1f} mm that deep has up to "
+                    f"{100 * hidden / max(HIDDEN_RELIEF_SIGMA_FRACTION * vals['area_mm2'], 1e-12):.0f} % more "
+                    f"surface than a flat one: its area is uncertain (the surface model's 2σ {2.0 * m_area:.2f}, "
+                    f"{2.0 * hidden:.2f} of it this, against the tolerance {t_area:.2f})", keys=("area_mm2",))
     rule_keys = TOLERANCE_RULE_KEYS + (("box_depth_mm",) if box_depth_off is not None else ())
     for k in (rule_keys if reconstructed else ()):
         t = number_tolerance(k, vals)
@@ -1632,7 +1637,8 @@ HEAD_ANGLE_SIGMA_RAD = np.deg2rad(1.5)  # the image's up is the head to ±1.5° 
 #: (PERIMETER_SIGMA_FRACTION 0.012 → 0.008, the tip's 0.5 mm kept): 2σ then covers 200 of the 210 (95 %).
 PERIMETER_TIP_FACTOR = 2.05
 PERIMETER_RIPPLE_FRACTION = 0.0084
-PERIMETER_SIGMA_FRACTION = 0.008  # the corrected perimeter's residual share (session 5's 0.012 before the correction)
+PERIMETER_SIGMA_FRACTION = 0.008  # the corrected perimeter's residual share
+PERIMETER_SIGMA_FRACTION_UNCORRECTED = 0.012  # session 5's share, for a perimeter left uncorrected (no box_on_outline)
 #: the outline's tips and short wiggles that the labelled mesh rounds off (session 5, tuning members): 6 of 8
 #: outlines under 60 mm long read 1.3-3.5 mm short (−3 … −9 %) whatever the smoothing window (5 or 10 edges
 #: differ by +1 %), the long ones ±1 %: a fixed 0.5 mm in the perimeter's 1σ (it takes out the one perimeter ok
@@ -1679,7 +1685,10 @@ AREA_SIGMA_FRACTION = 0.005
 #: family's 210 members of sessions 5–7 the beds under 4 mm across with an undetected depth of 1–1.5 mm read their
 #: area −9 … −19 % `ok` (all but one within the generous 0.25 mm × perimeter of a small wound, by luck), while
 #: the flat ones of the same width read +2 … +8 %: the two cannot be told apart from the surface, so neither is
-#: vouched for.  a, b are half the box's length and width; ε is capped at 1 (slopes beyond 45° everywhere).
+#: vouched for.  a, b are half the box's length and width; ε is capped at 1, where the small-slope form no
+#: longer holds (a mean squared slope of 2) and the term alone exceeds any area tolerance.  An undetected bed
+#: 4–8 mm wide is left to this term rather than to the narrow-bed rule: its depth is known to be below L, which
+#: bounds what the surface can have missed, where a detected narrow bed's depth has no such bound.
 HIDDEN_RELIEF_SIGMA_FRACTION = float(np.sqrt(1.0 / 5.0 - 1.0 / 9.0))
 HIDDEN_RELIEF_MAX_EXCESS = 1.0
 
@@ -1802,7 +1811,8 @@ def model_error_sigma(g: "Geometry", *, config: MeasurementConfig = MeasurementC
                                      + (OUTLINE_OFFSET_SIGMA_M * 1e3 * P) ** 2 + rim_sigma_mm2 ** 2
                                      + hidden_relief_mm2 ** 2)),
            "volume_mm3": float(g.projected_area_m2 * 1e6 * _level_sigma_mm(g)),  # the cap's level (see above)
-           "perimeter_mm": float(np.hypot(PERIMETER_SIGMA_FRACTION * P, PERIMETER_TIP_SIGMA_MM))}
+           "perimeter_mm": float(np.hypot((PERIMETER_SIGMA_FRACTION if box_tips is not None
+                                           else PERIMETER_SIGMA_FRACTION_UNCORRECTED) * P, PERIMETER_TIP_SIGMA_MM))}
     if depth_bias_mm > 0:
         out["max_depth_mm"] = MAX_DEPTH_SIZE_SIGMA_FRACTION * depth_bias_mm
     # length and width along a head axis turned by ±δ (the extents of the boundary on the skin plane)

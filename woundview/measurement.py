@@ -1421,13 +1421,15 @@ def measure_wound(mesh: Mesh, labels: WoundLabels | np.ndarray, *,
         else:  # every number: the bed itself hangs on one keyframe
             q.downgrade("low_confidence", f"leaving out one keyframe loses the wound bed in "
                         f"{J - len(ok_subsets)} of {J} cases")
-    # the model terms and the tolerance rule are for reconstructed surfaces (a surface noise is known); an
-    # exact mesh (an analytic test surface) keeps the propagated quantisation alone
     # depth detection: a max depth within the surface noise's reach is no depth (the flat phantom read 1.09 mm)
     lim = depth_detection_limit(g, max_depth_sigma0(g, sigma_s), config=config)
     md = g.deepest_vertex_m  # the limit bounds the deepest vertex's noise (the smoothed max depth is lower)
     detected = not (lim["limit_m"] >= 1e-6 and md <= lim["limit_m"])  # a sub-micrometre limit: an exact surface
     hidden = (hidden_relief_sigma(vals, lim["limit_m"] * 1e3) if reconstructed and not detected else 0.0)
+    # too few of the B-spline's knot spacings across to follow the walls (MeasurementConfig.narrow_bed_m)
+    narrow = vals["box_width_mm"] < config.narrow_bed_m * 1e3
+    # the model terms and the tolerance rule are for reconstructed surfaces (a surface noise is known); an
+    # exact mesh (an analytic test surface) keeps the propagated quantisation alone
     model = (model_error_sigma(g, config=config, rim_sigma_mm2=rim_sigma, depth_bias_mm=depth_bias,
                                box_tips=box_tips, hidden_relief_mm2=hidden) if reconstructed else {})
     if box_depth_off is not None and "max_depth_mm" in model:  # the size correction's own 1σ, as the max depth's
@@ -1470,7 +1472,7 @@ def measure_wound(mesh: Mesh, labels: WoundLabels | np.ndarray, *,
     # distinguishable from none (session 8: on the family's 28 such undetected beds it read −0.56 … +0.50 mm,
     # 2σ 0.5–0.7 mm, but a wrapped wound's +2.4 mm with 2σ 9.6 mm; the 26 narrower −0.98 … +0.16 mm, kept to the rule)
     undetectable = DEPTH_KEYS
-    if box_depth_off is not None and bspline_surface and vals["box_width_mm"] >= config.narrow_bed_m * 1e3:
+    if box_depth_off is not None and bspline_surface and not narrow:
         undetectable = tuple(k for k in DEPTH_KEYS if k != "box_depth_mm")
     extra["depth_detection"] = {"detected": detected, "limit_mm": round(lim["limit_m"] * 1e3, 4),
                                 "sigma_term_mm": round(lim["sigma_term_m"] * 1e3, 4),
@@ -1488,7 +1490,7 @@ def measure_wound(mesh: Mesh, labels: WoundLabels | np.ndarray, *,
             q.downgrade("low_confidence", f"the skin curves by {np.degrees(turn):.0f}° across the wound's "
                         f"{k.removesuffix('_mm')} (more than {np.degrees(config.max_skin_turn_rad):.0f}°: a wound "
                         f"wrapped round a limb): its extent along the skin is uncertain", keys=(k,))
-    if reconstructed and bspline_surface and detected and vals["box_width_mm"] < config.narrow_bed_m * 1e3:
+    if reconstructed and bspline_surface and detected and narrow:
         q.downgrade("low_confidence", f"the wound bed is only {vals['box_width_mm']:.1f} mm across, fewer than "
                     f"{config.narrow_bed_m * 1e3:g} mm (four of the surface's 2 mm knot spacings): the smooth "
                     f"surface cannot follow its walls, so its area (the walls' surface), depths and volume are "

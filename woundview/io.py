@@ -127,3 +127,23 @@ def read_poses(path: Path) -> list[tuple[int, np.ndarray]]:
         except ValueError as exc:
             raise CaptureError(f"{path}:{n}: {exc}") from exc
     return out
+
+
+def write_keyframe_images(keyframes, intrinsics, out_dir: Path) -> dict[str, Path]:
+    """Each keyframe's colour image as ``keyframes/<frame>.jpg`` beside ``masks/``, and the camera as
+    ``keyframes/camera.json``, so a reopened result shows them."""
+    import cv2
+
+    folder = Path(out_dir) / "keyframes"
+    folder.mkdir(parents=True, exist_ok=True)
+    write_json(folder / "camera.json", intrinsics.to_open3d_json())  # read back by read_intrinsics_json
+    out = {"keyframes/camera.json": folder / "camera.json"}
+    for kf in keyframes:
+        if kf.color is None:
+            continue
+        p = folder / f"{int(kf.index):06d}.jpg"
+        if not cv2.imwrite(str(p), cv2.cvtColor(np.ascontiguousarray(kf.color), cv2.COLOR_RGB2BGR),
+                           [cv2.IMWRITE_JPEG_QUALITY, 90]):
+            raise CaptureError(f"{p}: could not write the keyframe image")
+        out[f"keyframes/{p.name}"] = p
+    return out

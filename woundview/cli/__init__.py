@@ -32,6 +32,8 @@ COMMANDS = {
     "export": "export:export",
     "bench": "bench:bench",
     "users": "users:users",
+    "store": "store:store",
+    "reanalyze": "reanalyze:reanalyze",
 }
 
 

@@ -67,16 +67,11 @@ def measure_options(fn):
 
 
 def _config(keyframes, frame_ids, registration, mesher, model, head_direction):
-    from ..errors import InputError
-    from ..pipeline.measure import MeasureConfig
-    from ..pipeline.reconstruct import ReconstructConfig
+    """The MeasureConfig of these options: the same function ``store add`` and ``reanalyze`` use."""
+    from ..pipeline.options import MeasureOptions
 
-    try:
-        rc = ReconstructConfig(keyframes=keyframes or 4, frame_ids=frame_ids, registration=registration,
-                               mesher=mesher)
-        return MeasureConfig(reconstruct=rc, head_direction=head_direction, model=model)
-    except InputError as exc:  # inside user_errors: one line, exit 1
-        raise InputError(f"options: {exc}") from exc
+    return MeasureOptions(keyframes=keyframes, frame_ids=frame_ids, registration=registration, mesher=mesher,
+                          head_direction=head_direction, model=model).config()
 
 
 def _load(capture: str, no_filters: bool, masks_dir: Path | None, progress):

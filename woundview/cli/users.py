@@ -17,20 +17,12 @@ from pathlib import Path
 
 import click
 
-from ._common import user_errors
+from ._common import open_cli_store, store_options as _store_options, user_errors
 
 from ..records.accounts import ROLES
 
 #: what the app's sign-in keypad can type (digits, at most 12): a longer or non-digit secret signs in only elsewhere
 KEYPAD_DIGITS = 12
-
-
-def _store_options(fn):
-    fn = click.option("--database", "database_url", metavar="URL", default=None,
-                      help="PostgreSQL URL of a shared store (default: SQLite in the data folder).")(fn)
-    fn = click.option("--data", "data_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
-                      help="Data folder of the store [default: $WOUNDVIEW_DATA, else the user's data folder].")(fn)
-    return fn
 
 
 def _usage(message: str) -> None:
@@ -49,17 +41,7 @@ def _actor():
 
 
 def _open(data_dir: Path | None, database_url: str | None, *, create: bool):
-    """The store; without ``create``, a missing SQLite store is an error instead of a new empty one."""
-    from ..records import open_store
-    from ..records.store import DB_NAME, StoreError, default_data_dir
-
-    data_dir = Path(data_dir) if data_dir is not None else default_data_dir()
-    if database_url is None and not create and not (data_dir / DB_NAME).is_file():
-        raise StoreError(f"{data_dir / DB_NAME}: no records store there (check --data; `woundview users add` or "
-                         f"`woundview serve --data {data_dir}` creates one)")
-    if database_url is None and data_dir.exists() and not data_dir.is_dir():
-        raise StoreError(f"{data_dir}: not a folder")
-    return open_store(data_dir, database_url, actor=_actor(), verify="exists")
+    return open_cli_store(data_dir, database_url, actor=_actor(), create=create)
 
 
 def check_username(name: str) -> str | None:

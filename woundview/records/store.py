@@ -93,6 +93,7 @@ class NewVersion:
     reason: str = "measured"
     extra_files: dict[str, Path] | None = None
     parameters: dict | None = None
+    algorithm_version: str | None = None   # None: the document's own (``versions.woundview``)
 
 
 @dataclass(frozen=True)
@@ -571,7 +572,7 @@ class Store:
                          source: dict | None = None, extra_files: dict[str, Path] | None = None,
                          parameters: dict | None = None, reason: str | None = None,
                          capture_id: int | None = None, make_current: bool = True,
-                         actor: Actor | None = None) -> Saved:
+                         algorithm_version: str | None = None, actor: Actor | None = None) -> Saved:
         """Store a ``woundview measure`` output folder as a new visit (or a new version in ``visit_id``).
 
         Files first (each atomically, SHA-256 recorded), then one transaction
@@ -582,7 +583,8 @@ class Store:
         extra = dict(extra_files or {})
         shared = {r: p for r, p in extra.items() if r.startswith("capture/")}
         own = {r: p for r, p in extra.items() if not r.startswith("capture/")}
-        saved = self.save_visit(wound_id, [NewVersion(Path(measure_dir), reason or "measured", own, parameters)],
+        saved = self.save_visit(wound_id, [NewVersion(Path(measure_dir), reason or "measured", own, parameters,
+                                                      algorithm_version)],
                                 current=0 if make_current else None, visit_id=visit_id, capture_id=capture_id,
                                 visited_at=visited_at, device=device, source=source, capture_files=shared,
                                 actor=actor)
@@ -648,7 +650,8 @@ class Store:
             for i, (v, (doc, rows, params)) in enumerate(zip(versions, prepared)):
                 version_sha = manifest_sha256({**shared_hashes, **{r["role"]: r["sha256"] for r in rows}})
                 saved = self._insert_version(conn, visit_id, capture_id, doc, version_sha, parameters=params,
-                                             reason=v.reason or "measured", supersedes=None, actor=actor)
+                                             reason=v.reason or "measured", supersedes=None, actor=actor,
+                                             algorithm_version=v.algorithm_version)
                 conn.execute(m.capture_files.insert(), [dict(r, capture_id=capture_id,
                                                              measurement_id=saved.measurement_id) for r in rows])
                 self._audit(conn, "save_measurement", actor, patient_id=w.patient_id, wound_id=w.id,
@@ -893,6 +896,23 @@ class Store:
             return conn.execute(sa.select(m.captures.c.id).join(m.visits, m.visits.c.id == m.captures.c.visit_id)
                                 .where(m.visits.c.wound_id == wound_id,
                                        m.captures.c.manifest_sha256 == manifest_sha256)).first() is not None
+
+    def visit_with_capture_files(self, wound_id: int, manifest: str) -> int | None:
+        """The visit of ``wound_id`` whose capture holds exactly these sweep files (``capture/…`` roles; the
+        :func:`manifest_sha256` of role → SHA-256), or None."""
+        c = m.capture_files.c
+        with self._read() as conn:
+            rows = conn.execute(sa.select(m.captures.c.id, m.captures.c.visit_id, c.role, c.sha256)
+                                .join(m.visits, m.visits.c.id == m.captures.c.visit_id)
+                                .join(m.capture_files, c.capture_id == m.captures.c.id)
+                                .where(m.visits.c.wound_id == wound_id, c.measurement_id.is_(None))).all()
+        by_capture: dict[int, tuple[int, dict[str, str]]] = {}
+        for r in rows:
+            by_capture.setdefault(int(r.id), (int(r.visit_id), {}))[1][r.role] = r.sha256
+        for visit_id, hashes in by_capture.values():
+            if manifest_sha256(hashes) == manifest:
+                return visit_id
+        return None
 
     # -- observations ---------------------------------------------------------------------------
     def add_observation(self, visit_id: int, *, undermining: Sequence[dict] = (), tunnelling: Sequence[dict] = (),

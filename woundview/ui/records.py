@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import InputError, WoundviewError
+from ..io import write_keyframe_images  # noqa: F401 — where the app's save and the tests find it
 from ..records.importer import UNKNOWN_SITE
 
 log = logging.getLogger(__name__)
@@ -51,28 +52,6 @@ class VisitRow:
     @property
     def label(self) -> str:
         return f"{self.patient} / {self.wound} — {self.visited_at}"
-
-
-def write_keyframe_images(keyframes, intrinsics, out_dir: Path) -> dict[str, Path]:
-    """Each keyframe's colour image as ``keyframes/<frame>.jpg`` beside ``masks/``, and the camera as
-    ``keyframes/camera.json``, so a reopened result shows them."""
-    import cv2
-
-    from ..io import write_json
-
-    folder = Path(out_dir) / "keyframes"
-    folder.mkdir(parents=True, exist_ok=True)
-    write_json(folder / "camera.json", intrinsics.to_open3d_json())  # read back by read_intrinsics_json
-    out = {"keyframes/camera.json": folder / "camera.json"}
-    for kf in keyframes:
-        if kf.color is None:
-            continue
-        p = folder / f"{int(kf.index):06d}.jpg"
-        if not cv2.imwrite(str(p), cv2.cvtColor(np.ascontiguousarray(kf.color), cv2.COLOR_RGB2BGR),
-                           [cv2.IMWRITE_JPEG_QUALITY, 90]):
-            raise WoundviewError(f"{p}: could not write the keyframe image")
-        out[f"keyframes/{p.name}"] = p
-    return out
 
 
 def refusal_text(username: str, st) -> str:

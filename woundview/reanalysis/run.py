@@ -1,0 +1,258 @@
+"""``reanalyze``: every selected source version measured again on a Dask cluster, each result a new version.
+
+Only this process (the client) touches the store; workers compute (:mod:`woundview.reanalysis.task`).  A result
+is stored as it arrives, in one transaction of its own (files first, as every save), so a run stopped at any
+moment — Ctrl-C, SIGKILL of this process or of a worker — loses nothing already stored, and the next run with the
+same fingerprint skips what is stored and does the rest.  A new version never changes which version is current
+unless ``make_current`` (audited), and never changes or removes another version.
+
+The cluster: a ``LocalCluster`` of ``workers`` processes with one thread each (default: the machine's cores) or the
+cluster at ``scheduler``.  A worker that dies while measuring has its job retried once (the local scheduler's
+``allowed-failures`` is 1; an external scheduler keeps its own setting, docs/records.md), then the job is
+reported failed and the run goes on.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import signal
+import tempfile
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+from ..errors import InputError, WoundviewError
+from ..pipeline.options import INHERITED, MeasureOptions
+from ..records.store import Actor, Store
+from .fingerprint import Fingerprint, pipeline_fingerprint, source_sha256
+from .jobs import KIND_MODEL, Job, Plan, Selection, plan_reanalysis
+from .task import ERROR, read_job_files, run_job
+
+log = logging.getLogger(__name__)
+
+#: an unreachable scheduler is said within this (the issue: within 10 s)
+CONNECT_TIMEOUT_S = 8.0
+#: jobs in flight per worker: enough to keep each busy, few enough that Ctrl-C and progress stay prompt and a
+#: "send" run does not hold the whole store's bytes in memory
+IN_FLIGHT_PER_WORKER = 2
+#: the environment the Nanny would set in each worker before it starts (distributed's default pins BLAS and
+#: OpenMP to one thread and malloc's trim threshold): left as this process has them, so workers compute as
+#: ``woundview measure`` does here
+THREAD_ENV = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MALLOC_TRIM_THRESHOLD_")
+
+Event = dict[str, Any]
+ProgressFn = Callable[[Event], None]
+
+
+class ClusterError(WoundviewError):
+    """The cluster cannot be reached or started."""
+
+
+@dataclass
+class Outcome:
+    job: Job
+    status: str                         # stored | failed
+    message: str = ""
+    new_measurement_id: int | None = None
+    new_version: int | None = None
+    seconds: float | None = None
+    worker: str | None = None
+
+
+@dataclass
+class RunReport:
+    fingerprint: Fingerprint
+    selection: str
+    plan: Plan
+    outcomes: list[Outcome] = field(default_factory=list)
+    interrupted: bool = False
+    dry_run: bool = False
+    wall_s: float = 0.0
+    cluster: str = ""
+
+    @property
+    def stored(self) -> list[Outcome]:
+        return [o for o in self.outcomes if o.status == "stored"]
+
+    @property
+    def failed(self) -> list[Outcome]:
+        return [o for o in self.outcomes if o.status == "failed"]
+
+
+def _new_reason(job: Job, fp: Fingerprint) -> str:
+    how = "" if job.kind == KIND_MODEL else f" with the {job.kind} of"
+    of = f"version {job.version}" + (f" ({job.label})" if job.label != "automatic" else "")
+    return f"re-analysed by {fp.label}{how or ' of'} {of}".replace("  ", " ")
+
+
+def _cluster(workers: int | None, scheduler: str | None):
+    """(Client, closer, description)."""
+    import dask
+    from distributed import Client, LocalCluster
+
+    # distributed logs every connection at INFO on its own handler: ours stay the only lines unless -v
+    logging.getLogger("distributed").setLevel(max(logging.WARNING, logging.getLogger().getEffectiveLevel()))
+
+    if scheduler is not None:
+        if "://" not in scheduler:
+            raise InputError(f"--scheduler {scheduler!r}: expected an address like tcp://HOST:8786")
+        try:
+            client = Client(scheduler, timeout=CONNECT_TIMEOUT_S, set_as_default=False)
+        except (OSError, TimeoutError) as exc:
+            raise ClusterError(f"scheduler {scheduler}: not reachable within {CONNECT_TIMEOUT_S:.0f} s ({exc}); "
+                               f"is `dask scheduler` running there, and the port open?") from None
+        except ValueError as exc:
+            raise InputError(f"--scheduler {scheduler!r}: {exc}") from None
+        return client, client.close, f"scheduler {scheduler}"
+    n = workers or os.cpu_count() or 1
+    if n < 1:
+        raise InputError(f"--workers {n}: expected at least 1")
+    env = {k: os.environ[k] for k in THREAD_ENV if k in os.environ}
+    with dask.config.set({"distributed.scheduler.allowed-failures": 1,
+                          "distributed.nanny.pre-spawn-environ": env,
+                          "distributed.worker.daemon": False,
+                          "distributed.admin.tick.limit": "30s",
+                          # no HTTP server (dashboard, metrics) on the scheduler or the workers: nothing listens
+                          # but the loopback TCP ports the cluster itself needs
+                          "distributed.scheduler.http.routes": [], "distributed.worker.http.routes": []}):
+        try:
+            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                   dashboard_address=None, silence_logs=logging.ERROR, memory_limit=0)
+        except Exception as exc:  # noqa: BLE001 — no cluster: one line
+            raise ClusterError(f"could not start {n} local worker process(es): {exc}") from None
+        client = Client(cluster, set_as_default=False)
+
+    def close() -> None:
+        try:
+            client.close()
+        finally:
+            cluster.close()
+
+    return client, close, f"{n} local worker process(es)"
+
+
+def _store_result(store: Store, job: Job, res: dict, fp: Fingerprint, *, make_current: bool,
+                  actor: Actor) -> tuple[int, int]:
+    with tempfile.TemporaryDirectory(prefix="woundview-reanalysis-", dir=store.data_dir) as tmp:
+        folder = Path(tmp)
+        for name, data in res["files"].items():
+            dest = (folder / name).resolve()
+            if folder.resolve() not in dest.parents:
+                raise WoundviewError(f"job {job.key}: the worker sent a file outside its folder ({name!r})")
+            dest.parent.mkdir(parents=True, exist_ok=True)
+            dest.write_bytes(data)
+        params = {"options": job.options, "reanalysis": {
+            "fingerprint": fp.id, "label": fp.label, "of_measurement_id": job.measurement_id,
+            "of_version": job.version, "masks": job.kind, "worker": res.get("worker"),
+            "seconds": res.get("seconds"), "pipeline": fp.to_json()}}
+        extra = {name: folder / name for name in res["files"] if name.startswith("keyframes/")}
+        saved = store.save_measurement(job.wound_id, folder, visit_id=job.visit_id, capture_id=job.capture_id,
+                                       extra_files=extra, parameters=params, reason=_new_reason(job, fp),
+                                       make_current=make_current, algorithm_version=fp.label, actor=actor)
+    return saved.measurement_id, saved.version
+
+
+def reanalyze(store: Store, selection: Selection, options: MeasureOptions | None = None, *,
+              inherit: set[str] | frozenset[str] = frozenset(INHERITED), workers: int | None = None,
+              scheduler: str | None = None, transfer: str = "shared", worker_data_dir: str | None = None,
+              dry_run: bool = False, make_current: bool = False, progress: ProgressFn | None = None,
+              actor: Actor | None = None, task: Callable = run_job) -> RunReport:
+    """Re-analyse ``selection`` (see the module docstring); ``task`` is what workers run (tests inject faults)."""
+    if transfer not in ("shared", "send"):
+        raise InputError(f"--transfer {transfer!r}: expected shared or send")
+    options = options or MeasureOptions()
+    actor = actor or Actor("reanalyze", "system", "command line")
+    t0 = time.perf_counter()
+    fp = pipeline_fingerprint(options)
+    plan = plan_reanalysis(store, selection, options, fp.id, inherit=inherit)
+    report = RunReport(fp, selection.describe(), plan, dry_run=dry_run)
+    emit = progress or (lambda e: None)
+    emit({"event": "plan", "todo": len(plan.todo), "done": len(plan.done), "not_sources": len(plan.not_sources),
+          "captures": plan.selected_captures, "fingerprint": fp.label})
+    if dry_run or not plan.todo:
+        report.wall_s = time.perf_counter() - t0
+        return report
+    client, close, report.cluster = _cluster(workers, scheduler)
+    here = source_sha256()
+    store.log_action("reanalysis_started", actor=actor, fingerprint=fp.id, label=fp.label,
+                     selection=selection.describe(), jobs=len(plan.todo), cluster=report.cluster)
+    data_dir = worker_data_dir or str(Path(store.data_dir).resolve())   # a worker's working folder is its own
+    pending = deque(plan.todo)
+    running: dict[Any, Job] = {}
+    n_workers = max(1, len(client.scheduler_info().get("workers", {})) or (workers or 1))
+    limit = IN_FLIGHT_PER_WORKER * n_workers
+    previous_int = signal.getsignal(signal.SIGINT)
+    try:
+        from distributed import as_completed
+
+        ac = as_completed([], loop=client.loop)
+
+        def submit_more() -> None:
+            while pending and len(running) < limit:
+                job = pending.popleft()
+                payload = None
+                if transfer == "send":
+                    try:
+                        payload = read_job_files(job, str(store.data_dir))
+                    except Exception as exc:  # noqa: BLE001 — JobFailed: the capture's fault, reported
+                        _finish(Outcome(job, "failed", str(exc)))
+                        continue
+                fut = client.submit(task, job, None if payload is not None else data_dir, payload,
+                                    key=f"woundview-reanalyze-{fp.id}-{job.key}-{os.getpid()}-{time.time_ns()}",
+                                    pure=False, retries=0)
+                running[fut] = job
+                ac.add(fut)
+
+        def _finish(o: Outcome) -> None:
+            report.outcomes.append(o)
+            emit({"event": "job", "status": o.status, "key": o.job.key, "capture_id": o.job.capture_id,
+                  "message": o.message, "new_version": o.new_version, "stored": len(report.stored),
+                  "failed": len(report.failed), "skipped": len(plan.done), "todo": len(plan.todo),
+                  "elapsed_s": time.perf_counter() - t0})
+
+        submit_more()
+        for fut in ac:
+            job = running.pop(fut)
+            try:
+                res = fut.result()
+            except Exception as exc:  # noqa: BLE001 — KilledWorker, a lost connection: this job failed
+                name = type(exc).__name__
+                msg = (f"capture {job.capture_id}: the worker measuring it died twice (retried once)"
+                       if name == "KilledWorker" else f"capture {job.capture_id}: {name}: {exc}")
+                _finish(Outcome(job, "failed", msg))
+                submit_more()
+                continue
+            finally:
+                fut.release()
+            if ERROR in res:
+                _finish(Outcome(job, "failed", res[ERROR]))
+            elif (res.get("identity") or {}).get("source_sha256") not in (None, here):
+                _finish(Outcome(job, "failed", f"capture {job.capture_id}: worker {res.get('worker')} runs another "
+                                               f"woundview (source {res['identity']['source_sha256'][:12]}, here "
+                                               f"{here[:12]}): install the same release on every worker"))
+            else:
+                try:
+                    mid, ver = _store_result(store, job, res, fp, make_current=make_current, actor=actor)
+                except WoundviewError as exc:
+                    _finish(Outcome(job, "failed", str(exc)))
+                else:
+                    _finish(Outcome(job, "stored", "", mid, ver, res.get("seconds"), res.get("worker")))
+            submit_more()
+    except KeyboardInterrupt:
+        report.interrupted = True
+        for fut in list(running):
+            fut.cancel()
+    finally:
+        signal.signal(signal.SIGINT, previous_int)
+        try:
+            close()
+        except Exception:  # noqa: BLE001 — closing a cluster that lost its workers: nothing to keep
+            log.debug("closing the cluster", exc_info=True)
+    report.wall_s = time.perf_counter() - t0
+    store.log_action("reanalysis_finished", actor=actor, fingerprint=fp.id, stored=len(report.stored),
+                     failed=len(report.failed), skipped=len(plan.done), interrupted=report.interrupted)
+    return report
+

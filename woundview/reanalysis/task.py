@@ -1,0 +1,128 @@
+"""What a worker does with one job: check the sweep's files, measure, hand the output back.  No store access.
+
+The sweep reaches the worker one of two ways (``transfer``):
+
+* ``"shared"`` — the worker reads the files from the data folder (the shared folder that several stations with
+  PostgreSQL already mount, docs/records.md), at ``data_dir`` as the worker sees it;
+* ``"send"`` — the client reads them and sends their bytes with the job (workers without the shared folder).
+
+Either way each file is checked against the SHA-256 the store recorded before it is used: a missing or damaged
+file fails that job with its name, never measures something else.  The output (the ``measure`` folder with the
+keyframes' images) goes back as bytes: only the client writes to the store.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import socket
+import tempfile
+import time
+from functools import lru_cache
+from pathlib import Path
+from typing import Any
+
+from .jobs import Job
+
+#: the worker's answer when something about the job (not the worker) is wrong
+ERROR = "error"
+
+
+class JobFailed(Exception):
+    """A job that cannot be measured: a missing or damaged file, an unreadable capture."""
+
+
+def _sha256(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+@lru_cache(maxsize=1)
+def worker_identity() -> dict[str, Any]:
+    """The woundview this worker runs (compared with the client's: a fingerprint names one source)."""
+    from .. import __version__
+    from .fingerprint import source_sha256
+
+    return {"woundview": __version__, "source_sha256": source_sha256()}
+
+
+def read_job_files(job: Job, data_dir: str) -> dict[str, bytes]:
+    """role → bytes of the sweep's and masks' files (under ``data_dir/files``), each checked against the SHA-256
+    the store recorded."""
+    from ..records.files import FILES_DIR
+
+    out = {}
+    root = (Path(data_dir) / FILES_DIR).resolve()
+    for role, (rel, digest) in sorted({**job.capture_files, **job.mask_files}.items()):
+        p = (root / rel).resolve()
+        if root not in p.parents:
+            raise JobFailed(f"capture {job.capture_id}: file {rel!r} leaves the file store")
+        try:
+            data = p.read_bytes()
+        except FileNotFoundError:
+            raise JobFailed(f"{p}: missing (role {role} of capture {job.capture_id})") from None
+        except OSError as exc:
+            raise JobFailed(f"{p}: not readable ({exc})") from None
+        if _sha256(data) != digest:
+            raise JobFailed(f"{p}: damaged (SHA-256 differs from the record; capture {job.capture_id})")
+        out[role] = data
+    return out
+
+
+def _write_roles(files: dict[str, bytes], root: Path) -> None:
+    for role, data in files.items():
+        dest = root / role
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        dest.write_bytes(data)
+
+
+def run_job(job: Job, data_dir: str | None, payload: dict[str, bytes] | None = None) -> dict[str, Any]:
+    """Measure ``job`` → {"key", "files": {name: bytes}, "seconds", "worker", "identity"} or, when the job
+    itself is at fault, {"key", "error": message} (a worker that dies is Dask's to retry, not ours)."""
+    t0 = time.perf_counter()
+    try:
+        files = payload if payload is not None else read_job_files(job, data_dir or "")
+        if payload is not None:   # sent: checked here too (a transfer can damage bytes)
+            for role, data in payload.items():
+                rec = {**job.capture_files, **job.mask_files}.get(role)
+                if rec is None or _sha256(data) != rec[1]:
+                    raise JobFailed(f"capture {job.capture_id}: sent file {role} does not match its record")
+        out = _measure(job, files)
+    except JobFailed as exc:
+        return {"key": job.key, ERROR: str(exc)}
+    except Exception as exc:  # noqa: BLE001 — the capture's fault as far as this job can tell: reported, run goes on
+        from ..errors import WoundviewError
+
+        what = str(exc) if isinstance(exc, (WoundviewError, OSError)) else f"{type(exc).__name__}: {exc}"
+        return {"key": job.key, ERROR: f"capture {job.capture_id}: {what}"}
+    return {"key": job.key, "files": out, "seconds": time.perf_counter() - t0,
+            "worker": f"{socket.gethostname()}:{os.getpid()}", "identity": worker_identity()}
+
+
+def _measure(job: Job, files: dict[str, bytes]) -> dict[str, bytes]:
+    from .._scipy import install as quiet_scipy_docs
+    from ..io import write_keyframe_images
+    from ..pipeline.measure import run_measure
+    from ..pipeline.options import MeasureOptions
+    from ..sources import read_capture
+    from ..sources.folder import load_masks_dir
+
+    quiet_scipy_docs()   # as the command does (speed only)
+    opts = MeasureOptions.from_json(job.options)
+    with tempfile.TemporaryDirectory(prefix="woundview-job-") as tmp:
+        tmp = Path(tmp)
+        _write_roles(files, tmp)                     # capture/… and masks/…
+        cap = read_capture(str(tmp / "capture"), filters=opts.filters)
+        masks = None
+        if job.mask_files:
+            masks = load_masks_dir(tmp / "masks", cap.frames)
+            if len(masks) < len(cap.frames) and opts.frame_ids is None:
+                ids = sorted(masks)
+                if job.reference_frame in masks:
+                    ids = [job.reference_frame] + [i for i in ids if i != job.reference_frame]
+                opts = opts.with_(frame_ids=tuple(ids))
+        result = run_measure(cap, opts.config(), masks=masks)
+        out_dir = result.write(tmp / "out")
+        kept = {v.index for v in result.views}
+        write_keyframe_images([f for f in cap.frames if f.index in kept], cap.intrinsics, out_dir)
+        return {p.relative_to(out_dir).as_posix(): p.read_bytes()
+                for p in sorted(out_dir.rglob("*")) if p.is_file()}

@@ -730,6 +730,14 @@ def _register_odometry(capture: Capture, keyframes: Sequence[int], *, options: O
     chain = _tracking_chain(keyframes, opts.track_max_pairs)
     tracker = _Odometry(capture, opts.track_scale, opts.track_iterations, opts)
     poses, breaks = _track(tracker, chain, opts, progress)
+    # a keyframe whose own step failed and that tracking bridged over has no tracked pose: it is a segment of its
+    # own (so no pair is refined from a guess, and it is dropped with the reason below).  Before, the missing pose
+    # ended the run with an internal error (family member 3103 at 12 frames: KeyError on frame 4)
+    n_seg = 1 + max(s for _, s in poses.values())
+    for k, p in enumerate(p for p in keyframes if p not in poses):
+        poses[p] = (np.eye(4), n_seg + k)
+        breaks.append((p, p, "tracking failed at this keyframe and bridged over it"))
+        log.warning("tracking bridged over keyframe %d: it has no tracked pose", p)
     t1 = time.perf_counter()
 
     idx_of = {p: capture.frames[p].index for p in keyframes}

@@ -43,6 +43,10 @@ class _Progress:
                        f"{e['done']} already re-analysed by this pipeline, {e['not_sources']} not re-analysable "
                        f"— {e['fingerprint']}", err=True)
             return
+        if e["event"] == "retry":
+            click.echo(f"capture {e['capture_id']} ({e['key']}): the worker measuring it died; trying once more",
+                       err=True)
+            return
         n = e["stored"] + e["failed"]
         rate = n / e["elapsed_s"] * 60 if e["elapsed_s"] > 0 else 0.0
         left = (self.todo - n) / rate if rate > 0 else float("nan")

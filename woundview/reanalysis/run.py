@@ -7,9 +7,9 @@ same fingerprint skips what is stored and does the rest.  A new version never ch
 unless ``make_current`` (audited), and never changes or removes another version.
 
 The cluster: a ``LocalCluster`` of ``workers`` processes with one thread each (default: the machine's cores) or the
-cluster at ``scheduler``.  A worker that dies while measuring has its job retried once (the local scheduler's
-``allowed-failures`` is 1; an external scheduler keeps its own setting, docs/records.md), then the job is
-reported failed and the run goes on.
+cluster at ``scheduler``.  A worker that dies while measuring has its job tried once more (:data:`RETRIES`; an
+external scheduler also retries by its own ``allowed-failures`` before it reports the death, docs/records.md),
+then the job is reported failed and the run goes on.
 """
 
 from __future__ import annotations
@@ -35,9 +35,13 @@ log = logging.getLogger(__name__)
 
 #: an unreachable scheduler is said within this (the issue: within 10 s)
 CONNECT_TIMEOUT_S = 8.0
-#: jobs in flight per worker: enough to keep each busy, few enough that Ctrl-C and progress stay prompt and a
-#: "send" run does not hold the whole store's bytes in memory
-IN_FLIGHT_PER_WORKER = 2
+#: a job whose worker died is tried again this many times (by this client: the local scheduler's own retries are
+#: off, since it counts every job the dead worker held as a killer, and an innocent job could fail with a bad one)
+RETRIES = 1
+#: jobs in flight per worker.  One: a worker that dies takes with it every job it holds, and the scheduler counts
+#: each as having killed a worker (measured: with two held per worker, a capture that killed its worker twice took
+#: an innocent one down with it).  The next job is submitted as soon as a result arrives, before it is stored
+IN_FLIGHT_PER_WORKER = 1
 #: the environment the Nanny would set in each worker before it starts (distributed's default pins BLAS and
 #: OpenMP to one thread and malloc's trim threshold): left as this process has them, so workers compute as
 #: ``woundview measure`` does here
@@ -111,7 +115,8 @@ def _cluster(workers: int | None, scheduler: str | None):
     if n < 1:
         raise InputError(f"--workers {n}: expected at least 1")
     env = {k: os.environ[k] for k in THREAD_ENV if k in os.environ}
-    with dask.config.set({"distributed.scheduler.allowed-failures": 1,
+    with dask.config.set({"distributed.scheduler.allowed-failures": 0,   # a death is ours to retry (see RETRIES)
+                          "distributed.scheduler.worker-saturation": 1.0,   # one job at a time per worker
                           "distributed.nanny.pre-spawn-environ": env,
                           "distributed.worker.daemon": False,
                           "distributed.admin.tick.limit": "30s",
@@ -181,6 +186,7 @@ def reanalyze(store: Store, selection: Selection, options: MeasureOptions | None
                      selection=selection.describe(), jobs=len(plan.todo), cluster=report.cluster)
     data_dir = worker_data_dir or str(Path(store.data_dir).resolve())   # a worker's working folder is its own
     pending = deque(plan.todo)
+    tries: dict[str, int] = {}
     running: dict[Any, Job] = {}
     n_workers = max(1, len(client.scheduler_info().get("workers", {})) or (workers or 1))
     limit = IN_FLIGHT_PER_WORKER * n_workers
@@ -220,13 +226,20 @@ def reanalyze(store: Store, selection: Selection, options: MeasureOptions | None
                 res = fut.result()
             except Exception as exc:  # noqa: BLE001 — KilledWorker, a lost connection: this job failed
                 name = type(exc).__name__
-                msg = (f"capture {job.capture_id}: the worker measuring it died twice (retried once)"
-                       if name == "KilledWorker" else f"capture {job.capture_id}: {name}: {exc}")
-                _finish(Outcome(job, "failed", msg))
-                submit_more()
-                continue
+                if name == "KilledWorker" and tries.get(job.key, 0) < RETRIES:
+                    tries[job.key] = tries.get(job.key, 0) + 1
+                    log.warning("capture %s: the worker measuring it died; trying again", job.capture_id)
+                    emit({"event": "retry", "key": job.key, "capture_id": job.capture_id})
+                    pending.appendleft(job)
+                    fut.release()
+                    submit_more()
+                    continue
+                res = {ERROR: (f"capture {job.capture_id}: the worker measuring it died {RETRIES + 1} times "
+                               f"(retried {RETRIES}x)" if name == "KilledWorker"
+                               else f"capture {job.capture_id}: {name}: {exc}")}
             finally:
                 fut.release()
+            submit_more()                 # the freed worker gets its next job before this result is stored
             if ERROR in res:
                 _finish(Outcome(job, "failed", res[ERROR]))
             elif (res.get("identity") or {}).get("source_sha256") not in (None, here):
@@ -240,7 +253,6 @@ def reanalyze(store: Store, selection: Selection, options: MeasureOptions | None
                     _finish(Outcome(job, "failed", str(exc)))
                 else:
                     _finish(Outcome(job, "stored", "", mid, ver, res.get("seconds"), res.get("worker")))
-            submit_more()
     except KeyboardInterrupt:
         report.interrupted = True
         for fut in list(running):

@@ -270,12 +270,33 @@ def test_an_unreachable_scheduler_is_said_within_10_s_and_nothing_is_stored(tmp_
     assert took < 10 + 3, took     # the command's own start-up (imports) beside the 8 s connect limit
     assert _reanalysed(_engine(data, None)) == []
 
+    # --make-current: the new version becomes current, audited
+    r = wv("reanalyze", "--data", data, "--wound", "1", "--workers", "1", "--make-current", "--summary", tmp_path / "s")
+    assert r.returncode == 0, r.stderr
+    eng = _engine(data, None)
+    with eng.connect() as c:
+        assert c.execute(sa.text("SELECT m.version FROM visits v JOIN measurements m "
+                                 "ON m.id = v.current_measurement_id")).scalar() == 2
+    actions = [a["action"] for a in _rows(eng, "audit_log")]
+    assert actions.count("set_current_version") == 1
+    assert actions[-1] == "reanalysis_finished" and "reanalysis_started" in actions
+
 
 def test_damaged_and_missing_capture_files_fail_with_their_names_and_the_run_goes_on(tmp_path, measured):
     from woundview.records import open_store
 
     data = tmp_path / "data"
     _fill(data, None, measured, seeds=SEEDS[:3])
+    # the selections (dry runs: nothing measured): visits on 2026-11-10, -11, -12 of patients P-000, P-001, P-002
+    for sel, n in ((["--since", "2026-11-11"], 2), (["--patient", "P-001"], 1), (["--wound", "3"], 1),
+                   (["--all"], 3)):
+        r = wv("reanalyze", "--data", data, *sel, "--dry-run")
+        assert r.returncode == 0, r.stderr
+        assert r.stdout.count("would measure:") == n, (sel, r.stdout)
+    r = wv("reanalyze", "--data", data, "--since", "2026-11-31")
+    assert r.returncode == 1 and "--since '2026-11-31': expected YYYY-MM-DD" in r.stderr
+    r = wv("reanalyze", "--data", data)
+    assert r.returncode == 2 and "exactly one of --wound ID, --patient ID, --since DATE, --all" in r.stderr
     with open_store(data) as st:
         f1 = st.capture_files(1)
         f2 = st.capture_files(2)
@@ -384,6 +405,30 @@ def test_edited_masks_are_re_analysed_as_edited_masks(tmp_path, measured):
         assert "with the edited masks of version 2 (removed a region on image 1)" in row["reason"]
         assert numbers(row["document"]) == numbers(json.loads((edited / "measurements.json").read_text()))
         assert st.current_measurement(1)["version"] == 2          # the correction stays current
+
+        # side by side: the History tab's table and `export --versions all`
+        from woundview.ui.app import versions_markdown
+        from woundview.ui.records import AppRecords
+
+        vrows = AppRecords(st).version_rows(1)
+        # one worker, one job at a time: the re-analyses are stored in the order of the versions they re-run
+        assert [(v.version, v.current, v.of_version) for v in vrows] == [(1, False, None), (2, True, None),
+                                                                          (3, False, 1), (4, False, 2)]
+        md = versions_markdown(vrows)
+        assert "re-analysis of 1" in md and "re-analysis of 2" in md and "(current)" in md
+    r = wv("export", "wound:1", "--format", "csv", "--versions", "all", "--out", tmp_path / "all.csv", "--data", data)
+    assert r.returncode == 0, r.stderr
+    import csv
+
+    rows = list(csv.DictReader((tmp_path / "all.csv").open()))
+    assert [row["version"] for row in rows] == ["1", "2", "3", "4"]
+    assert [row["current"] for row in rows] == ["False", "True", "False", "False"]
+    assert sorted(row["reanalysis_of_version"] for row in rows) == ["", "", "1", "2"]
+    assert len({row["pipeline_fingerprint"] for row in rows if row["pipeline_fingerprint"]}) == 1
+    r = wv("export", "wound:1", "--format", "csv", "--out", tmp_path / "cur.csv", "--data", data)
+    assert [row["version"] for row in csv.DictReader((tmp_path / "cur.csv").open())] == ["2"]
+    r = wv("export", "wound:1", "--format", "fhir", "--versions", "all", "--out", tmp_path / "x.json", "--data", data)
+    assert r.returncode == 1 and "--versions all: a fhir export shows one version per visit" in r.stderr
 
 
 def test_store_add_creates_refuses_and_does_not_store_a_sweep_twice(tmp_path, measured):

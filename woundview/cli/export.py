@@ -17,12 +17,16 @@ FORMATS = ("fhir", "csv", "json", "ply", "glb", "report", "pdf")
 @click.option("--out", "out", type=click.Path(dir_okay=False, writable=True), required=True, help="File to write.")
 @click.option("--deidentify", is_flag=True,
               help="Drop names, record numbers, dates but the year, device serial numbers and image metadata.")
+@click.option("--versions", type=click.Choice(["current", "all"]), default="current", show_default=True,
+              help="wound:ID / visit:ID as csv or json: every version of each visit (an old pipeline's numbers "
+                   "beside a re-analysis's), with columns current, label, reanalysis_of_version, pipeline_fingerprint.")
 @click.option("--data", "data_dir", type=click.Path(file_okay=False),
               help="Data folder of the store (default: $WOUNDVIEW_DATA or the user's data folder).")
 @click.option("--database", "database_url", metavar="URL",
               help="PostgreSQL URL of a shared store (capture files stay in --data).")
 @user_errors
-def export(source: str, fmt: str, out: str, deidentify: bool, data_dir: str | None, database_url: str | None) -> None:
+def export(source: str, fmt: str, out: str, deidentify: bool, versions: str, data_dir: str | None,
+           database_url: str | None) -> None:
     """Export SOURCE: a `woundview measure` output folder, or wound:ID / visit:ID in the store.
 
     A rejected measurement is not exported as FHIR (exit 1 with the reasons);
@@ -36,9 +40,11 @@ def export(source: str, fmt: str, out: str, deidentify: bool, data_dir: str | No
         # the files this export uses are re-hashed by the export itself: no need to hash the whole store
         with open_store(data_dir, database_url, actor=Actor("cli", "system", "command line"),
                         verify="exists") as store:
-            path = store.export(source, fmt, out, deidentify=deidentify)
+            path = store.export(source, fmt, out, deidentify=deidentify, versions=versions)
     else:
         if data_dir or database_url:
             click.echo("note: --data/--database are not used for a measure output folder", err=True)
+        if versions != "current":
+            click.echo("note: --versions is for wound:ID and visit:ID in the store", err=True)
         path = write_export(export_source(source), fmt, out, deidentify=deidentify)
     click.echo(str(path))

@@ -17,12 +17,12 @@ __all__ = ["FORMATS", "ExportError", "ExportRecord", "ExportSource", "deidentify
            "write_export", "from_measure_folder", "from_store"]
 
 
-def export_source(source: str | Path, *, store=None) -> ExportSource:
+def export_source(source: str | Path, *, store=None, versions: str = "current") -> ExportSource:
     s = str(source)
     if s.startswith(("wound:", "visit:")):
         if store is None:
             raise ExportError(f"{s}: a store reference needs the store (--data DIR or --database URL)")
-        return from_store(store, s)
+        return from_store(store, s, versions=versions)
     return from_measure_folder(Path(s))
 
 

@@ -129,8 +129,13 @@ def from_measure_folder(path: str | Path) -> ExportSource:
     return ExportSource([rec], kind="folder")
 
 
-def from_store(store, ref: str) -> ExportSource:
-    """``wound:ID`` (every visit, its current version each) or ``visit:ID`` (that visit) from the store."""
+def from_store(store, ref: str, *, versions: str = "current") -> ExportSource:
+    """``wound:ID`` (every visit, its current version each) or ``visit:ID`` (that visit) from the store.
+
+    ``versions="all"``: every version of each visit (oldest first; ``provenance.current`` says which one is the
+    visit's current): an old pipeline's numbers beside a re-analysis's.  The history is the current versions'."""
+    if versions not in ("current", "all"):
+        raise ExportError(f"versions {versions!r}: expected current or all")
     kind, _, ident = ref.partition(":")
     try:
         n = int(ident)
@@ -151,7 +156,11 @@ def from_store(store, ref: str) -> ExportSource:
         row = store.current_measurement(v["id"])
         if row is None:
             continue
-        records.append(_record_from_row(store, patient, wound, v, row))
+        if versions == "all":
+            for other in store.measurement_versions(v["id"]):
+                records.append(_record_from_row(store, patient, wound, v, other, current=other["id"] == row["id"]))
+        else:
+            records.append(_record_from_row(store, patient, wound, v, row))
     if not records:
         raise ExportError(f"{ref}: no measurement stored")
     history = store.wound_history(wound["id"])
@@ -161,7 +170,7 @@ def from_store(store, ref: str) -> ExportSource:
     return ExportSource(records, history, kind, patient["id"], wound["id"])
 
 
-def _record_from_row(store, patient, wound, visit, row) -> ExportRecord:
+def _record_from_row(store, patient, wound, visit, row, *, current: bool = True) -> ExportRecord:
     from ..records.store import version_label
 
     files, hashes, device = {}, {}, {}
@@ -175,7 +184,8 @@ def _record_from_row(store, patient, wound, visit, row) -> ExportRecord:
         wound={k: wound[k] for k in ("id", "label", "body_site", "body_site_code", "clock_reference")},
         visit={"id": visit["id"], "visited_at": _iso_utc(visit["visited_at"])},
         provenance={"source": "store", "measurement_id": row["id"], "version": row["version"],
-                    "label": version_label(row["reason"]), "current": True,
+                    "label": version_label(row["reason"]), "current": current,
+                    "reanalysis": _reanalysis_of(row["parameters"]),
                     "versions": len(store.measurement_versions(visit["id"])),
                     "supersedes_id": row["supersedes_id"], "created_at": _iso_utc(row["created_at"]).isoformat(),
                     "created_by": row["created_by"], "reason": row["reason"],
@@ -185,6 +195,15 @@ def _record_from_row(store, patient, wound, visit, row) -> ExportRecord:
         observations=[{k: o[k] for k in ("undermining", "tunnelling", "tissue", "exudate_amount", "exudate_type",
                                           "note")} for o in store.observations(visit["id"])],
     )
+
+
+def _reanalysis_of(params) -> dict | None:
+    """Which version a re-analysed version re-ran and under which pipeline (None for any other version)."""
+    r = params.get("reanalysis") if isinstance(params, dict) else None
+    if not isinstance(r, dict):
+        return None
+    return {"of_version": r.get("of_version"), "fingerprint": r.get("fingerprint"), "label": r.get("label"),
+            "masks": r.get("masks")}
 
 
 # -- de-identification ------------------------------------------------------------------------------
@@ -227,7 +246,9 @@ def deidentify(rec: ExportRecord) -> ExportRecord:
     visit = {"year": t.year if t else None}
     device = {k: v for k, v in rec.device.items() if k in ("name", "model", "product_line", "firmware")}
     prov = {k: rec.provenance.get(k) for k in ("source", "version", "algorithm_version", "model_version",
-                                               "parameters", "capture_sha256")}
+                                               "parameters", "capture_sha256", "current")}
+    ra = rec.provenance.get("reanalysis")
+    prov["reanalysis"] = None if ra is None else {k: ra.get(k) for k in ("of_version", "fingerprint", "masks")}
     prov = _year_only(prov)
     created = rec.provenance.get("created_at")
     if created:

@@ -34,6 +34,8 @@ def csv_columns(deidentified: bool) -> list[str]:
     cols += ["area_sdc_mm2", "algorithm_version", "model_version", "capture_sha256", "device",
              *([] if deidentified else ["device_serial"])]
     cols += [f"{k}_status" for k in MEASUREMENT_KEYS]  # each number's own status (appended: older columns keep place)
+    # which version this is (issue 15: an old pipeline's numbers beside a re-analysis's; appended, as above)
+    cols += ["current", *([] if deidentified else ["label"]), "reanalysis_of_version", "pipeline_fingerprint"]
     return cols
 
 
@@ -57,6 +59,11 @@ def csv_row(rec: ExportRecord) -> dict[str, Any]:
         row.update(patient_name=rec.patient.get("name"), external_ref=rec.patient.get("external_ref"),
                    visited_at=t.isoformat(timespec="seconds") if isinstance(t, datetime) else t,
                    device_serial=rec.device.get("serial"))
+    ra = rec.provenance.get("reanalysis") or {}
+    row.update(current=rec.provenance.get("current", True), reanalysis_of_version=ra.get("of_version"),
+               pipeline_fingerprint=ra.get("fingerprint"))
+    if not d:
+        row["label"] = rec.provenance.get("label")
     q = rec.quality
     for k in MEASUREMENT_KEYS:
         row[k] = rec.value(k)

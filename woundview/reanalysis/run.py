@@ -16,9 +16,9 @@ from __future__ import annotations
 
 import logging
 import os
-import signal
 import tempfile
 import time
+import warnings
 from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -29,7 +29,7 @@ from ..pipeline.options import INHERITED, MeasureOptions
 from ..records.store import Actor, Store
 from .fingerprint import Fingerprint, pipeline_fingerprint, source_sha256
 from .jobs import KIND_MODEL, Job, Plan, Selection, plan_reanalysis
-from .task import ERROR, read_job_files, run_job
+from .task import ERROR, read_job_files, run_job, warm_worker
 
 log = logging.getLogger(__name__)
 
@@ -182,6 +182,13 @@ def reanalyze(store: Store, selection: Selection, options: MeasureOptions | None
         return report
     client, close, report.cluster = _cluster(workers, scheduler)
     here = source_sha256()
+    try:   # imports in every worker now, not in its first capture; and each worker's woundview said up front
+        for addr, ident in client.run(warm_worker).items():
+            if ident.get("source_sha256") != here:
+                log.warning("worker %s runs another woundview (source %s, here %s): its captures will fail",
+                            addr, str(ident.get("source_sha256"))[:12], here[:12])
+    except Exception:  # noqa: BLE001 — a worker that cannot warm up fails its jobs with the reason instead
+        log.debug("warming the workers", exc_info=True)
     store.log_action("reanalysis_started", actor=actor, fingerprint=fp.id, label=fp.label,
                      selection=selection.describe(), jobs=len(plan.todo), cluster=report.cluster)
     data_dir = worker_data_dir or str(Path(store.data_dir).resolve())   # a worker's working folder is its own
@@ -190,7 +197,6 @@ def reanalyze(store: Store, selection: Selection, options: MeasureOptions | None
     running: dict[Any, Job] = {}
     n_workers = max(1, len(client.scheduler_info().get("workers", {})) or (workers or 1))
     limit = IN_FLIGHT_PER_WORKER * n_workers
-    previous_int = signal.getsignal(signal.SIGINT)
     try:
         from distributed import as_completed
 
@@ -206,9 +212,13 @@ def reanalyze(store: Store, selection: Selection, options: MeasureOptions | None
                     except Exception as exc:  # noqa: BLE001 — JobFailed: the capture's fault, reported
                         _finish(Outcome(job, "failed", str(exc)))
                         continue
-                fut = client.submit(task, job, None if payload is not None else data_dir, payload,
-                                    key=f"woundview-reanalyze-{fp.id}-{job.key}-{os.getpid()}-{time.time_ns()}",
-                                    pure=False, retries=0)
+                with warnings.catch_warnings():
+                    # a sent sweep (~35 MB) travels inside its job: scattering it first would tie the job to the
+                    # worker that holds it, busy or not
+                    warnings.filterwarnings("ignore", message="Sending large graph")
+                    fut = client.submit(task, job, None if payload is not None else data_dir, payload,
+                                        key=f"woundview-reanalyze-{fp.id}-{job.key}-{os.getpid()}-{time.time_ns()}",
+                                        pure=False, retries=0)
                 running[fut] = job
                 ac.add(fut)
 
@@ -258,7 +268,6 @@ def reanalyze(store: Store, selection: Selection, options: MeasureOptions | None
         for fut in list(running):
             fut.cancel()
     finally:
-        signal.signal(signal.SIGINT, previous_int)
         try:
             close()
         except Exception:  # noqa: BLE001 — closing a cluster that lost its workers: nothing to keep

@@ -45,27 +45,60 @@ def worker_identity() -> dict[str, Any]:
     return {"woundview": __version__, "source_sha256": source_sha256()}
 
 
-def read_job_files(job: Job, data_dir: str) -> dict[str, bytes]:
-    """role → bytes of the sweep's and masks' files (under ``data_dir/files``), each checked against the SHA-256
-    the store recorded."""
+def _job_paths(job: Job, data_dir: str) -> dict[str, Path]:
     from ..records.files import FILES_DIR
 
-    out = {}
     root = (Path(data_dir) / FILES_DIR).resolve()
-    for role, (rel, digest) in sorted({**job.capture_files, **job.mask_files}.items()):
+    out = {}
+    for role, (rel, _digest) in sorted({**job.capture_files, **job.mask_files}.items()):
         p = (root / rel).resolve()
         if root not in p.parents:
             raise JobFailed(f"capture {job.capture_id}: file {rel!r} leaves the file store")
-        try:
-            data = p.read_bytes()
-        except FileNotFoundError:
-            raise JobFailed(f"{p}: missing (role {role} of capture {job.capture_id})") from None
-        except OSError as exc:
-            raise JobFailed(f"{p}: not readable ({exc})") from None
-        if _sha256(data) != digest:
-            raise JobFailed(f"{p}: damaged (SHA-256 differs from the record; capture {job.capture_id})")
-        out[role] = data
+        out[role] = p
     return out
+
+
+def _checked(job: Job, role: str, p: Path) -> bytes:
+    digest = {**job.capture_files, **job.mask_files}[role][1]
+    try:
+        data = p.read_bytes()
+    except FileNotFoundError:
+        raise JobFailed(f"{p}: missing (role {role} of capture {job.capture_id})") from None
+    except OSError as exc:
+        raise JobFailed(f"{p}: not readable ({exc})") from None
+    if _sha256(data) != digest:
+        raise JobFailed(f"{p}: damaged (SHA-256 differs from the record; capture {job.capture_id})")
+    return data
+
+
+def read_job_files(job: Job, data_dir: str) -> dict[str, bytes]:
+    """role → bytes of the sweep's and masks' files (under ``data_dir/files``), each checked against the SHA-256
+    the store recorded (what ``--transfer send`` sends)."""
+    return {role: _checked(job, role, p) for role, p in _job_paths(job, data_dir).items()}
+
+
+def link_job_files(job: Job, data_dir: str, dest: Path) -> None:
+    """The checked files of ``job`` linked (not copied) under ``dest`` by role: the shared folder's own files are
+    what is measured.  A file replaced between its check and its use would still be caught by nothing here: the
+    store's files are written once and never replaced (records.files)."""
+    for role, p in _job_paths(job, data_dir).items():
+        _checked(job, role, p)
+        link = dest / role
+        link.parent.mkdir(parents=True, exist_ok=True)
+        os.symlink(p, link)
+
+
+def warm_worker() -> dict[str, Any]:
+    """Import what a job needs (run once per worker when the cluster starts, so the first capture is not charged
+    with the imports) → the worker's identity."""
+    from .._scipy import install as quiet_scipy_docs
+
+    quiet_scipy_docs()
+    import woundview.pipeline.measure  # noqa: F401
+    import woundview.segmentation  # noqa: F401
+    import woundview.sources  # noqa: F401
+
+    return worker_identity()
 
 
 def _write_roles(files: dict[str, bytes], root: Path) -> None:
@@ -77,16 +110,23 @@ def _write_roles(files: dict[str, bytes], root: Path) -> None:
 
 def run_job(job: Job, data_dir: str | None, payload: dict[str, bytes] | None = None) -> dict[str, Any]:
     """Measure ``job`` → {"key", "files": {name: bytes}, "seconds", "worker", "identity"} or, when the job
-    itself is at fault, {"key", "error": message} (a worker that dies is Dask's to retry, not ours)."""
+    itself is at fault, {"key", "error": message} (a worker that dies is Dask's to retry, not ours).
+
+    ``payload`` (``--transfer send``): the files' bytes, checked again here; else they are read from
+    ``data_dir`` (the data folder as this worker sees it)."""
     t0 = time.perf_counter()
     try:
-        files = payload if payload is not None else read_job_files(job, data_dir or "")
-        if payload is not None:   # sent: checked here too (a transfer can damage bytes)
-            for role, data in payload.items():
-                rec = {**job.capture_files, **job.mask_files}.get(role)
-                if rec is None or _sha256(data) != rec[1]:
-                    raise JobFailed(f"capture {job.capture_id}: sent file {role} does not match its record")
-        out = _measure(job, files)
+        with tempfile.TemporaryDirectory(prefix="woundview-job-") as tmp:
+            tmp = Path(tmp)
+            if payload is not None:
+                for role, data in payload.items():
+                    rec = {**job.capture_files, **job.mask_files}.get(role)
+                    if rec is None or _sha256(data) != rec[1]:
+                        raise JobFailed(f"capture {job.capture_id}: sent file {role} does not match its record")
+                _write_roles(payload, tmp)
+            else:
+                link_job_files(job, data_dir or "", tmp)
+            out = _measure(job, tmp)
     except JobFailed as exc:
         return {"key": job.key, ERROR: str(exc)}
     except Exception as exc:  # noqa: BLE001 — the capture's fault as far as this job can tell: reported, run goes on
@@ -98,7 +138,8 @@ def run_job(job: Job, data_dir: str | None, payload: dict[str, bytes] | None = N
             "worker": f"{socket.gethostname()}:{os.getpid()}", "identity": worker_identity()}
 
 
-def _measure(job: Job, files: dict[str, bytes]) -> dict[str, bytes]:
+def _measure(job: Job, tmp: Path) -> dict[str, bytes]:
+    """Measure the capture laid out under ``tmp`` (``capture/…``, ``masks/…``) → the output folder's files."""
     from .._scipy import install as quiet_scipy_docs
     from ..io import write_keyframe_images
     from ..pipeline.measure import run_measure
@@ -108,21 +149,17 @@ def _measure(job: Job, files: dict[str, bytes]) -> dict[str, bytes]:
 
     quiet_scipy_docs()   # as the command does (speed only)
     opts = MeasureOptions.from_json(job.options)
-    with tempfile.TemporaryDirectory(prefix="woundview-job-") as tmp:
-        tmp = Path(tmp)
-        _write_roles(files, tmp)                     # capture/… and masks/…
-        cap = read_capture(str(tmp / "capture"), filters=opts.filters)
-        masks = None
-        if job.mask_files:
-            masks = load_masks_dir(tmp / "masks", cap.frames)
-            if len(masks) < len(cap.frames) and opts.frame_ids is None:
-                ids = sorted(masks)
-                if job.reference_frame in masks:
-                    ids = [job.reference_frame] + [i for i in ids if i != job.reference_frame]
-                opts = opts.with_(frame_ids=tuple(ids))
-        result = run_measure(cap, opts.config(), masks=masks)
-        out_dir = result.write(tmp / "out")
-        kept = {v.index for v in result.views}
-        write_keyframe_images([f for f in cap.frames if f.index in kept], cap.intrinsics, out_dir)
-        return {p.relative_to(out_dir).as_posix(): p.read_bytes()
-                for p in sorted(out_dir.rglob("*")) if p.is_file()}
+    cap = read_capture(str(tmp / "capture"), filters=opts.filters)
+    masks = None
+    if job.mask_files:
+        masks = load_masks_dir(tmp / "masks", cap.frames)
+        if len(masks) < len(cap.frames) and opts.frame_ids is None:
+            ids = sorted(masks)
+            if job.reference_frame in masks:
+                ids = [job.reference_frame] + [i for i in ids if i != job.reference_frame]
+            opts = opts.with_(frame_ids=tuple(ids))
+    result = run_measure(cap, opts.config(), masks=masks)
+    out_dir = result.write(tmp / "out")
+    kept = {v.index for v in result.views}
+    write_keyframe_images([f for f in cap.frames if f.index in kept], cap.intrinsics, out_dir)
+    return {p.relative_to(out_dir).as_posix(): p.read_bytes() for p in sorted(out_dir.rglob("*")) if p.is_file()}

@@ -1156,15 +1156,19 @@ class Store:
 
     # -- export ---------------------------------------------------------------------------------
     def export(self, source: str, fmt: str, out: str | Path, *, deidentify: bool = False,
-               actor: Actor | None = None) -> Path:
-        """Write ``source`` (``wound:ID``, ``visit:ID`` or a measure folder) as ``fmt`` to ``out``; audited."""
-        from ..export import export_source, write_export
+               actor: Actor | None = None, versions: str = "current") -> Path:
+        """Write ``source`` (``wound:ID``, ``visit:ID`` or a measure folder) as ``fmt`` to ``out``; audited.
+        ``versions="all"`` (CSV and JSON): every version of each visit, not only its current one."""
+        from ..export import ExportError, export_source, write_export
 
-        src = export_source(source, store=self)
+        if versions == "all" and fmt not in ("csv", "json"):
+            raise ExportError(f"--versions all: a {fmt} export shows one version per visit; use csv or json")
+        src = export_source(source, store=self, versions=versions)
         path = write_export(src, fmt, out, deidentify=deidentify)
         with self._write() as conn:
             self._audit(conn, "export", actor, patient_id=src.patient_id, wound_id=src.wound_id,
-                        source=source if ":" in source else "measure folder", format=fmt, deidentified=deidentify)
+                        source=source if ":" in source else "measure folder", format=fmt, deidentified=deidentify,
+                        **({"versions": versions} if versions != "current" else {}))
         return path
 
 

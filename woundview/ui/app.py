@@ -295,6 +295,39 @@ def history_markdown(hist, patient: str = "", wound: str = "") -> str:
     return "\n\n".join(lines)
 
 
+def versions_markdown(rows) -> str:
+    """The versions of each visit that holds several, side by side (``AppRecords.version_rows``): a re-analysis
+    beside the version it re-ran, its area's change against that version's smallest detectable change."""
+    if not rows:
+        return ""
+    out = ["Visits with more than one version — the current one is what the trend and exports use."]
+    visit = None
+
+    def num(v, fmt):
+        return "—" if v is None else format(v, fmt)
+
+    for r in rows:
+        if r.visit_id != visit:
+            visit = r.visit_id
+            out.append(f"\n**Visit of {r.visited_at}**\n\n| version | area (cm²) | L × W × D (mm) | status |\n"
+                       "|---|---|---|---|")
+        who = f"{r.version}{' (current)' if r.current else ''}: "
+        if r.pipeline:
+            who += f"re-analysis of {r.of_version} · pipeline {r.pipeline[:8]}"
+        else:
+            who += html.escape(r.label)
+        a = r.values.get("area_mm2")
+        area = num(None if a is None else a / 100.0, ".2f")
+        if r.pipeline and a is not None and r.base_area_mm2:
+            d = a - r.base_area_mm2
+            beyond = r.base_sdc_mm2 is not None and abs(d) > r.base_sdc_mm2
+            area += f" ({100 * d / r.base_area_mm2:+.1f} %{', beyond its SDC' if beyond else ''})"
+        lwd = (f"{num(r.values.get('length_mm'), '.1f')} × {num(r.values.get('width_mm'), '.1f')} × "
+               f"{num(r.values.get('max_depth_mm'), '.1f')}")
+        out.append(f"| {who} | {area} | {lwd} | {r.status.replace('_', ' ')} |")
+    return "\n".join(out)
+
+
 def qr_image(text: str, scale: int = 6) -> np.ndarray:
     """A QR code of ``text`` as an RGB image (black on white, 4-module quiet zone)."""
     import segno
@@ -1264,6 +1297,10 @@ class View:
         with self.history_tab:
             p.history_md = gui.add_markdown("Save or reopen a result to see its wound's history.")
             p.history_folder = gui.add_folder("Trend", expand_by_default=True)
+            p.versions_folder = gui.add_folder("Versions (old pipeline vs new)", expand_by_default=True,
+                                               visible=False)
+            with p.versions_folder:
+                p.versions_md = gui.add_markdown("")
             p.cmp_a = gui.add_dropdown("Compare visit", ("—",), initial_value="—", disabled=True)
             p.cmp_b = gui.add_dropdown("with visit", ("—",), initial_value="—", disabled=True)
             p.btn_cmp = gui.add_button("Show both side by side", icon=viser.Icon.COLUMNS, disabled=True)
@@ -1548,6 +1585,7 @@ class View:
             h.disabled = not has
         if not has:
             p.history_md.content = "Save or reopen a result to see its wound's history."
+            p.versions_folder.visible = False
             return
         try:
             hist = r.history(wid)
@@ -1555,6 +1593,13 @@ class View:
             p.history_md.content = f"History not available: {html.escape(str(exc))}"
             return
         p.history_md.content = history_markdown(hist, *self.c.session_ids)
+        try:
+            vmd = versions_markdown(r.version_rows(wid))
+        except Exception:  # noqa: BLE001 — the trend stays; the table is logged
+            log.exception("versions of wound %s", wid)
+            vmd = ""
+        p.versions_md.content = vmd
+        p.versions_folder.visible = bool(vmd)
         pts = [pt for pt in hist.points if pt.usable and pt.days is not None]
         if len(pts) >= 1:
             days = np.array([pt.days for pt in pts], float)

@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import InputError, WoundviewError
+from ..types import MEASUREMENT_KEYS
 from ..io import write_keyframe_images  # noqa: F401 — where the app's save and the tests find it
 from ..records.importer import UNKNOWN_SITE
 
@@ -38,6 +39,24 @@ EXPORT_FORMATS = {  # format → (file suffix, MIME type)
 }
 #: roles that may save, correct, export; a ``viewer`` account only looks
 WRITE_ROLES = ("admin", "clinician", "operator")
+
+
+@dataclass
+class VersionRow:
+    """One stored version, for the History tab's versions side by side."""
+
+    visit_id: int
+    visited_at: str
+    version: int
+    label: str
+    current: bool
+    pipeline: str | None          # the re-analysis fingerprint; None: the version as first measured or corrected
+    of_version: int | None        # the version a re-analysis re-ran
+    status: str
+    values: dict
+    statuses: dict
+    base_area_mm2: float | None = None
+    base_sdc_mm2: float | None = None
 
 
 @dataclass
@@ -277,6 +296,38 @@ class AppRecords:
     # -- history and exports ------------------------------------------------------------------------
     def history(self, wound_id: int):
         return self.store.wound_history(wound_id)
+
+    def version_rows(self, wound_id: int) -> list["VersionRow"]:
+        """Every version of every visit of the wound that holds more than one (oldest visit first, each visit's
+        versions in order): the History tab's old-pipeline-against-new table."""
+        from ..records.store import version_label
+        from ..reanalysis.summary import status_of
+
+        out = []
+        for visit in self.store.visits_of(wound_id):
+            rows = self.store.measurement_versions(visit["id"])
+            if len(rows) < 2:
+                continue
+            cur = self.store.current_measurement(visit["id"])
+            by_id = {r["id"]: r for r in rows}
+            for r in rows:
+                ra = (r["parameters"] or {}).get("reanalysis") if isinstance(r["parameters"], dict) else None
+                base = None
+                if isinstance(ra, dict) and ra.get("of_measurement_id") in by_id:
+                    base = by_id[ra["of_measurement_id"]]
+                doc = r["document"] if isinstance(r["document"], dict) else {}
+                out.append(VersionRow(
+                    visit_id=int(visit["id"]), visited_at=visit["visited_at"].strftime("%Y-%m-%d"),
+                    version=int(r["version"]), label=version_label(r["reason"]),
+                    current=cur is not None and cur["id"] == r["id"],
+                    pipeline=(ra.get("fingerprint") if isinstance(ra, dict) else None),
+                    of_version=None if base is None else int(base["version"]),
+                    status=str(r["quality_status"]),
+                    values={k: r.get(k) for k in MEASUREMENT_KEYS},
+                    statuses={k: status_of(doc, k) for k in MEASUREMENT_KEYS},
+                    base_area_mm2=None if base is None else base.get("area_mm2"),
+                    base_sdc_mm2=None if base is None else base.get("area_sdc_mm2")))
+        return out
 
     def export(self, wound_id: int, fmt: str, actor: Any, *, deidentify: bool = False,
                visit_id: int | None = None) -> tuple[str, bytes]:

@@ -8,12 +8,15 @@ each round, interleaved on the same machine:
 * **baseline**: every capture measured in one process (``run_measure`` as ``woundview measure`` runs it, the
   process already warm): the CPU the work itself needs;
 * **1 worker**, **2 workers**: ``reanalyze --all`` of a fresh copy of the store (``--transfer shared``), the
-  command's own wall time, cluster start included, and without it (from the first job submitted);
+  library call's wall time, cluster start included;
 * **2 workers, send**: the same with ``--transfer send`` (the files sent with each job).
 
-Reported: captures per minute for each, the 2-worker / 1-worker ratio (issue 15's target: ≥ 1.5 on a 2-core
-machine), and the overhead per capture of the cluster = (1-worker wall without start-up − baseline) / N (target
-≤ 0.2 s).  Not a test: noisy machines make single runs wrong; run with ``--rounds 2`` or more and say whether the
+Reported: captures per minute for each, the 2-worker / 1-worker ratio of wall times (issue 15's target: ≥ 1.5 on
+a 2-core machine), and the overhead per capture (target ≤ 0.2 s): the median over each worker's jobs after its
+first of the job's own steps timed inside the worker (file checks, links or writes, keyframe images, packing the
+output) plus the gap between the worker's consecutive results beyond the job's own time (the scheduler, the
+transfers, the client storing); the cluster's start-up (to the first job's start) separately.  The worker's time
+against the baseline's is printed too, but the baseline's own noise (±15 % between rounds here) swamps it.  Not a test: noisy machines make single runs wrong; run with ``--rounds 2`` or more and say whether the
 machine was quiet.
 """
 
@@ -38,22 +41,26 @@ def _wv(*args) -> subprocess.CompletedProcess:
                           env=env, cwd=ROOT)
 
 
-def _baseline(caps: list[Path]) -> float:
-    """Seconds to measure every capture in this (warm) process."""
+def _baseline(caps: list[Path]) -> list[float]:
+    """Seconds to measure each capture in this (warm) process as ``woundview measure`` does: read, measure, write."""
     from woundview.pipeline.options import MeasureOptions
     from woundview.pipeline.measure import run_measure
     from woundview.sources import read_capture
 
     cfg = MeasureOptions().config()
-    run_measure(read_capture(str(caps[0])), cfg)       # warm: imports, the model's session
-    t0 = time.perf_counter()
-    for c in caps:
-        run_measure(read_capture(str(c)), cfg)
-    return time.perf_counter() - t0
+    run_measure(read_capture(str(caps[0])), cfg)       # warm: imports, the model's first session
+    out = []
+    with tempfile.TemporaryDirectory(prefix="bench-baseline-") as tmp:
+        for i, c in enumerate(caps):
+            t0 = time.perf_counter()
+            run_measure(read_capture(str(c)), cfg).write(Path(tmp) / str(i))
+            out.append(time.perf_counter() - t0)
+    return out
 
 
 def _reanalyze(store: Path, workers: int, transfer: str) -> dict:
-    """One ``reanalyze --all`` of a copy of ``store``: wall seconds, start-up seconds (to the first job)."""
+    """One ``reanalyze --all`` of a copy of ``store``: wall seconds; per job its capture, its time inside the
+    worker, and when its result was stored."""
     from woundview.reanalysis import Selection, reanalyze
     from woundview.records import open_store
 
@@ -70,13 +77,34 @@ def _reanalyze(store: Path, workers: int, transfer: str) -> dict:
             rep = reanalyze(st, Selection(all=True), workers=workers, transfer=transfer, progress=progress)
         wall = time.perf_counter() - t0
     assert not rep.failed, [o.message for o in rep.failed]
-    jobs = [t for t, e in events if e["event"] == "job"]
-    seconds = [o.seconds for o in rep.stored if o.seconds is not None]
-    # the cluster's start: from the plan to the first job's end minus that job's own compute time
     t_plan = next(t for t, e in events if e["event"] == "plan")
-    startup = (jobs[0] - t_plan) - (seconds[0] if seconds else 0.0)
-    return {"workers": workers, "transfer": transfer, "wall_s": wall, "startup_s": startup,
-            "after_startup_s": wall - startup, "stored": len(rep.stored), "job_seconds_sum": sum(seconds)}
+    done = {e["key"]: t for t, e in events if e["event"] == "job"}
+    jobs = [{"capture_id": o.job.capture_id, "worker": o.worker, "seconds": o.seconds, "phases": o.phases,
+             "done_s": done[o.job.key] - t_plan} for o in rep.stored]
+    return {"workers": workers, "transfer": transfer, "wall_s": wall, "plan_to_end_s": wall - (t_plan - t0),
+            "jobs": jobs}
+
+
+def _breakdown(run: dict, base: list[float]) -> dict:
+    """Per capture (each worker's jobs after its first): the time inside the worker beyond the baseline (file
+    checks, the job's folder, keyframe images, the output's bytes), and the gap between a worker's consecutive
+    results beyond its job's own time (the scheduler, the transfers, the client storing the previous result)."""
+    import statistics
+
+    by_worker: dict[str, list[dict]] = {}
+    for j in sorted(run["jobs"], key=lambda j: j["done_s"]):
+        by_worker.setdefault(j["worker"], []).append(j)
+    inside, added, gap, first = [], [], [], []
+    for js in by_worker.values():
+        first.append(js[0]["done_s"] - js[0]["seconds"])      # cluster start and warm-up, to the first job's start
+        for a, b in zip(js, js[1:]):
+            inside.append(b["seconds"] - base[b["capture_id"] - 1])
+            ph = b["phases"] or {}
+            added.append(ph.get("files_s", 0.0) + ph.get("pack_s", 0.0))
+            gap.append((b["done_s"] - a["done_s"]) - b["seconds"])
+    return {"startup_s": statistics.median(first), "inside_vs_baseline_median_s": statistics.median(inside),
+            "added_in_worker_median_s": statistics.median(added), "gap_median_s": statistics.median(gap),
+            "overhead_per_capture_s": statistics.median(added) + statistics.median(gap)}
 
 
 def main() -> None:
@@ -104,20 +132,27 @@ def main() -> None:
             if "stored:" not in r.stdout:
                 sys.exit(f"store add {c}: {r.stderr}")
     rounds = []
+    n = a.captures
     for k in range(a.rounds):
-        row = {"baseline_s": _baseline(caps)}
+        base = _baseline(caps)
+        row = {"baseline_s": base}
         for workers, transfer in ((1, "shared"), (2, "shared"), (2, "send")):
-            row[f"w{workers}_{transfer}"] = _reanalyze(store, workers, transfer)
+            run = _reanalyze(store, workers, transfer)
+            run["breakdown"] = _breakdown(run, base)
+            row[f"w{workers}_{transfer}"] = run
         rounds.append(row)
-        n = a.captures
-        b, w1, w2, w2s = row["baseline_s"], row["w1_shared"], row["w2_shared"], row["w2_send"]
+        b, w1, w2, w2s = sum(base), row["w1_shared"], row["w2_shared"], row["w2_send"]
         print(f"round {k + 1}: baseline {b:.1f} s ({60 * n / b:.1f}/min) · 1 worker {w1['wall_s']:.1f} s "
-              f"({60 * n / w1['wall_s']:.1f}/min; start {w1['startup_s']:.1f} s) · 2 workers {w2['wall_s']:.1f} s "
-              f"({60 * n / w2['wall_s']:.1f}/min) · 2 workers send {w2s['wall_s']:.1f} s")
-        print(f"  ratio 2/1 workers: {w1['wall_s'] / w2['wall_s']:.2f} (without start-up "
-              f"{w1['after_startup_s'] / w2['after_startup_s']:.2f}); overhead per capture "
-              f"{(w1['after_startup_s'] - b) / n:+.3f} s (1 worker, start-up excluded), "
-              f"{(w1['wall_s'] - b) / n:+.3f} s (included)")
+              f"({60 * n / w1['wall_s']:.1f}/min) · 2 workers {w2['wall_s']:.1f} s ({60 * n / w2['wall_s']:.1f}/min)"
+              f" · 2 workers, send {w2s['wall_s']:.1f} s ({60 * n / w2s['wall_s']:.1f}/min)", flush=True)
+        for name in ("w1_shared", "w2_shared", "w2_send"):
+            d = row[name]["breakdown"]
+            print(f"  {name}: start-up {d['startup_s']:.2f} s; per capture: the job's own steps in the worker "
+                  f"(checks, links or writes, keyframe images, packing) {d['added_in_worker_median_s']:.3f} s, "
+                  f"between results {d['gap_median_s']:+.3f} s → overhead {d['overhead_per_capture_s']:+.3f} s "
+                  f"(worker time − baseline: {d['inside_vs_baseline_median_s']:+.3f} s, noisy)", flush=True)
+        print(f"  ratio 2/1 workers: {w1['wall_s'] / w2['wall_s']:.2f} (from the plan on: "
+              f"{w1['plan_to_end_s'] / w2['plan_to_end_s']:.2f})", flush=True)
     doc = {"captures": a.captures, "frames": a.frames, "first_seed": a.first_seed, "cpu_count": os.cpu_count(),
            "rounds": rounds}
     if a.json:

@@ -291,3 +291,25 @@ def test_a_visit_saved_before_schema_3_keeps_its_numbers_and_its_current_version
     assert c.select_version(2).ok and c.save("P-OLD", "heel", actor=actor).ok, c.message
     cur = store.current_measurement(s2.visit_id)
     assert cur["version"] == 1 and cur["reason"].startswith("app version 2:")
+
+
+def test_versions_markdown_sets_a_re_analysis_beside_its_source_with_its_change_against_the_sdc():
+    from woundview.ui.app import versions_markdown
+    from woundview.ui.records import VersionRow
+
+    vals = {"area_mm2": 500.0, "length_mm": 30.0, "width_mm": 20.0, "max_depth_mm": 3.0}
+    rows = [VersionRow(7, "2026-11-20", 1, "automatic", True, None, None, "ok", dict(vals), {}),
+            VersionRow(7, "2026-11-20", 2, "re-analysed", False, "abcdef0123456789", 1, "low_confidence",
+                       dict(vals, area_mm2=520.0), {}, base_area_mm2=500.0, base_sdc_mm2=30.0),
+            VersionRow(7, "2026-11-20", 3, "re-analysed", False, "0123456789abcdef", 1, "ok",
+                       dict(vals, area_mm2=540.0), {}, base_area_mm2=500.0, base_sdc_mm2=30.0),
+            VersionRow(8, "2026-12-04", 1, "outline | edited", True, None, None, "ok", dict(vals), {})]
+    md = versions_markdown(rows)
+    assert md.count("**Visit of") == 2
+    assert "**1 (current)**: automatic" in md
+    assert "re-analysis of 1 · pipeline abcdef01" in md
+    assert "5.20 (+4.0\u00a0%, within its SDC)" in md      # 20 mm² < SDC 30 mm²
+    assert "5.40 (+8.0\u00a0%, beyond its SDC)" in md      # 40 mm² > SDC 30 mm²
+    assert "low confidence" in md
+    assert "outline &#124; edited" in md                    # a "|" in a label does not end its cell
+    assert versions_markdown([]) == ""

@@ -64,6 +64,7 @@ class Outcome:
     new_version: int | None = None
     seconds: float | None = None
     worker: str | None = None
+    phases: dict | None = None     # inside the worker: files_s (checks), measure_s (measure's own), pack_s
 
 
 @dataclass
@@ -152,7 +153,7 @@ def _store_result(store: Store, job: Job, res: dict, fp: Fingerprint, *, make_cu
         params = {"options": job.options, "reanalysis": {
             "fingerprint": fp.id, "label": fp.label, "of_measurement_id": job.measurement_id,
             "of_version": job.version, "masks": job.kind, "worker": res.get("worker"),
-            "seconds": res.get("seconds"), "pipeline": fp.to_json()}}
+            "seconds": res.get("seconds"), "phases": res.get("phases"), "pipeline": fp.to_json()}}
         extra = {name: folder / name for name in res["files"] if name.startswith("keyframes/")}
         saved = store.save_measurement(job.wound_id, folder, visit_id=job.visit_id, capture_id=job.capture_id,
                                        extra_files=extra, parameters=params, reason=_new_reason(job, fp),
@@ -241,7 +242,6 @@ def reanalyze(store: Store, selection: Selection, options: MeasureOptions | None
                     log.warning("capture %s: the worker measuring it died; trying again", job.capture_id)
                     emit({"event": "retry", "key": job.key, "capture_id": job.capture_id})
                     pending.appendleft(job)
-                    fut.release()
                     submit_more()
                     continue
                 res = {ERROR: (f"capture {job.capture_id}: the worker measuring it died {RETRIES + 1} times "
@@ -259,10 +259,11 @@ def reanalyze(store: Store, selection: Selection, options: MeasureOptions | None
             else:
                 try:
                     mid, ver = _store_result(store, job, res, fp, make_current=make_current, actor=actor)
-                except WoundviewError as exc:
-                    _finish(Outcome(job, "failed", str(exc)))
+                except (WoundviewError, OSError) as exc:   # a full disk, a store that went away: said, run goes on
+                    _finish(Outcome(job, "failed", f"capture {job.capture_id}: not stored ({exc})"))
                 else:
-                    _finish(Outcome(job, "stored", "", mid, ver, res.get("seconds"), res.get("worker")))
+                    _finish(Outcome(job, "stored", "", mid, ver, res.get("seconds"), res.get("worker"),
+                                    res.get("phases")))
     except KeyboardInterrupt:
         report.interrupted = True
         for fut in list(running):

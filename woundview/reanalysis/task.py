@@ -126,7 +126,8 @@ def run_job(job: Job, data_dir: str | None, payload: dict[str, bytes] | None = N
                 _write_roles(payload, tmp)
             else:
                 link_job_files(job, data_dir or "", tmp)
-            out = _measure(job, tmp)
+            phases = {"files_s": time.perf_counter() - t0}
+            out = _measure(job, tmp, phases)
     except JobFailed as exc:
         return {"key": job.key, ERROR: str(exc)}
     except Exception as exc:  # noqa: BLE001 — the capture's fault as far as this job can tell: reported, run goes on
@@ -134,12 +135,13 @@ def run_job(job: Job, data_dir: str | None, payload: dict[str, bytes] | None = N
 
         what = str(exc) if isinstance(exc, (WoundviewError, OSError)) else f"{type(exc).__name__}: {exc}"
         return {"key": job.key, ERROR: f"capture {job.capture_id}: {what}"}
-    return {"key": job.key, "files": out, "seconds": time.perf_counter() - t0,
+    return {"key": job.key, "files": out, "seconds": time.perf_counter() - t0, "phases": phases,
             "worker": f"{socket.gethostname()}:{os.getpid()}", "identity": worker_identity()}
 
 
-def _measure(job: Job, tmp: Path) -> dict[str, bytes]:
-    """Measure the capture laid out under ``tmp`` (``capture/…``, ``masks/…``) → the output folder's files."""
+def _measure(job: Job, tmp: Path, phases: dict[str, float]) -> dict[str, bytes]:
+    """Measure the capture laid out under ``tmp`` (``capture/…``, ``masks/…``) → the output folder's files;
+    ``phases`` gets the seconds of ``measure``'s own work (read, measure, write) and of what the job adds."""
     from .._scipy import install as quiet_scipy_docs
     from ..io import write_keyframe_images
     from ..pipeline.measure import run_measure
@@ -148,6 +150,7 @@ def _measure(job: Job, tmp: Path) -> dict[str, bytes]:
     from ..sources.folder import load_masks_dir
 
     quiet_scipy_docs()   # as the command does (speed only)
+    t0 = time.perf_counter()
     opts = MeasureOptions.from_json(job.options)
     cap = read_capture(str(tmp / "capture"), filters=opts.filters)
     masks = None
@@ -160,6 +163,9 @@ def _measure(job: Job, tmp: Path) -> dict[str, bytes]:
             opts = opts.with_(frame_ids=tuple(ids))
     result = run_measure(cap, opts.config(), masks=masks)
     out_dir = result.write(tmp / "out")
+    t1 = time.perf_counter()
     kept = {v.index for v in result.views}
     write_keyframe_images([f for f in cap.frames if f.index in kept], cap.intrinsics, out_dir)
-    return {p.relative_to(out_dir).as_posix(): p.read_bytes() for p in sorted(out_dir.rglob("*")) if p.is_file()}
+    out = {p.relative_to(out_dir).as_posix(): p.read_bytes() for p in sorted(out_dir.rglob("*")) if p.is_file()}
+    phases.update(measure_s=t1 - t0, pack_s=time.perf_counter() - t1)
+    return out

@@ -297,34 +297,49 @@ def history_markdown(hist, patient: str = "", wound: str = "") -> str:
 
 def versions_markdown(rows) -> str:
     """The versions of each visit that holds several, side by side (``AppRecords.version_rows``): a re-analysis
-    beside the version it re-ran, its area's change against that version's smallest detectable change."""
+    beside the version it re-ran, its area's change against that version's smallest detectable change.
+
+    Laid out for the landscape panel (about 300 px wide) as well as the portrait one: three columns, the
+    version's status on its own line under the version; the numbers held together by no-break spaces
+    (L × W × D on one line, a change in % on one line), so that a narrow panel wraps the version's words
+    instead; the number columns right-aligned, each with a gap on its left (viser's table cells have next to no
+    padding: "12.72" ran into "71.5 × 33.4")."""
     if not rows:
         return ""
-    out = ["Visits with more than one version — the current one is what the trend and exports use."]
+    nb = "\u00a0"  # a no-break space
+    out = ["Visits with more than one version — the **current** one is what the trend and exports use; a "
+           "re-analysis is kept beside it for comparison."]
     visit = None
 
     def num(v, fmt):
         return "—" if v is None else format(v, fmt)
 
+    def cell(text: str) -> str:  # raw HTML renders in viser's markdown; "|" would end the cell
+        return html.escape(text).replace("|", "&#124;")
+
+    def gap(text: str) -> str:
+        return f"<span style='padding-left:0.5em'>{text}</span>"
+
     for r in rows:
         if r.visit_id != visit:
             visit = r.visit_id
-            out.append(f"\n**Visit of {r.visited_at}**\n\n| version | area (cm²) | L × W × D (mm) | status |\n"
-                       "|---|---|---|---|")
-        who = f"{r.version}{' (current)' if r.current else ''}: "
+            out.append(f"\n**Visit of {r.visited_at}**\n\n| version | {gap('area (cm²)')} | "
+                       f"{gap(f'L{nb}×{nb}W{nb}×{nb}D (mm)')} |\n|:---|---:|---:|")
+        who = f"**{r.version} (current)**: " if r.current else f"{r.version}: "
         if r.pipeline:
             who += f"re-analysis of {r.of_version} · pipeline {r.pipeline[:8]}"
         else:
-            who += html.escape(r.label)
+            who += cell(r.label)
+        who += f"<br>_{cell(r.status.replace('_', ' '))}_"
         a = r.values.get("area_mm2")
         area = num(None if a is None else a / 100.0, ".2f")
         if r.pipeline and a is not None and r.base_area_mm2:
             d = a - r.base_area_mm2
             beyond = r.base_sdc_mm2 is not None and abs(d) > r.base_sdc_mm2
-            area += f" ({100 * d / r.base_area_mm2:+.1f} %{', beyond its SDC' if beyond else ''})"
-        lwd = (f"{num(r.values.get('length_mm'), '.1f')} × {num(r.values.get('width_mm'), '.1f')} × "
-               f"{num(r.values.get('max_depth_mm'), '.1f')}")
-        out.append(f"| {who} | {area} | {lwd} | {r.status.replace('_', ' ')} |")
+            sdc = "" if r.base_sdc_mm2 is None else (", beyond its SDC" if beyond else ", within its SDC")
+            area += f" ({100 * d / r.base_area_mm2:+.1f}{nb}%{sdc})"
+        lwd = f"{nb}×{nb}".join(num(r.values.get(k), ".1f") for k in ("length_mm", "width_mm", "max_depth_mm"))
+        out.append(f"| {who} | {gap(area)} | {gap(lwd)} |")
     return "\n".join(out)
 
 

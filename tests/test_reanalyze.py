@@ -451,6 +451,14 @@ def test_store_add_creates_refuses_and_does_not_store_a_sweep_twice(tmp_path, me
     assert r.returncode == 1 and "wound 'W7' of patient 'P-9': not in the store" in r.stderr
     r = wv("store", "add", tmp_path / "nothing", "--patient", "P-9", "--wound", "W1", "--data", data)
     assert r.returncode == 1 and "nothing: no such capture folder or recording" in r.stderr
+    # reanalyze on a store that cannot be opened: said, with the path, exit 1
+    r = wv("reanalyze", "--data", tmp_path / "nowhere", "--all")
+    assert r.returncode == 1 and "nowhere/woundview.sqlite: no records store there" in r.stderr
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    (bad / "woundview.sqlite").write_bytes(b"this is not a database" * 100)
+    r = wv("reanalyze", "--data", bad, "--all")
+    assert r.returncode == 1 and "cannot open the database" in r.stderr and "Traceback" not in r.stderr
     eng = _engine(data, None)
     assert len(_rows(eng, "measurements")) == 1
     actions = [a["action"] for a in _rows(eng, "audit_log")]

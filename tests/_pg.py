@@ -74,3 +74,10 @@ def _new_pg_database(pg) -> str:
     return f"postgresql+psycopg://postgres@/{name}?host={pg['root']}&port={pg['port']}"
 
 
+@pytest.fixture(params=["sqlite", "postgresql"])
+def backend(request, tmp_path):
+    """(data dir, database URL or None) of an empty store on each backend."""
+    if request.param == "sqlite":
+        return tmp_path / "data", None
+    pg = request.getfixturevalue("pg_server")
+    return tmp_path / "data", _new_pg_database(pg)

@@ -20,7 +20,7 @@ from pathlib import Path
 import pytest
 import sqlalchemy as sa
 
-from _pg import _new_pg_database, pg_server  # noqa: F401 — the throwaway PostgreSQL server
+from _pg import backend, pg_server  # noqa: F401 — a store on SQLite and on a throwaway PostgreSQL server
 
 pytestmark = pytest.mark.slow
 
@@ -118,14 +118,6 @@ def _wait_gone(pids: list[int], timeout: float) -> list[int]:
             return []
         time.sleep(0.2)
     return alive
-
-
-@pytest.fixture(params=["sqlite", "postgresql"])
-def backend(request, tmp_path):
-    if request.param == "sqlite":
-        return tmp_path / "data", None
-    pg = request.getfixturevalue("pg_server")
-    return tmp_path / "data", _new_pg_database(pg)
 
 
 def test_sigkilled_run_resumes_to_exactly_one_new_version_each_bit_identical_and_old_rows_untouched(

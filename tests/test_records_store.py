@@ -27,16 +27,7 @@ from woundview.records.example import write_example_measure_folder
 from woundview.records.migrations import LATEST
 
 
-from _pg import _free_port, _new_pg_database, _pg_bin, pg_server  # noqa: E402,F401 — the throwaway PostgreSQL server
-
-
-@pytest.fixture(params=["sqlite", "postgresql"])
-def backend(request, tmp_path):
-    """(data dir, database URL or None) of an empty store on each backend."""
-    if request.param == "sqlite":
-        return tmp_path / "data", None
-    pg = request.getfixturevalue("pg_server")
-    return tmp_path / "data", _new_pg_database(pg)
+from _pg import _free_port, _new_pg_database, _pg_bin, backend, pg_server  # noqa: E402,F401 — the throwaway PostgreSQL server
 
 
 @pytest.fixture

@@ -106,3 +106,16 @@ def open_cli_store(data_dir: Path | None, database_url: str | None, *, actor, cr
     if data_dir.exists() and not data_dir.is_dir():
         raise StoreError(f"{data_dir}: not a folder")
     return open_store(data_dir, database_url, actor=actor, verify=verify)
+
+
+def cli_actor(command: str):
+    """Who a command acts as in the audit log: ``woundview <command> (<login name>)`` from ``command line``."""
+    import getpass
+
+    from ..records import Actor
+
+    try:
+        who = getpass.getuser()
+    except (KeyError, OSError):  # no user name for this uid (a container)
+        who = "unknown"
+    return Actor(f"woundview {command} ({who})", "system", "command line")

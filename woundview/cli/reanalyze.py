@@ -8,7 +8,6 @@ reached, 2 bad usage, 130 interrupted (what was stored stays; run again to finis
 
 from __future__ import annotations
 
-import getpass
 import json
 import sys
 from datetime import datetime, timezone
@@ -16,18 +15,12 @@ from pathlib import Path
 
 import click
 
-from ._common import RunFailed, open_cli_store, store_options, user_errors
+from ._common import cli_actor, RunFailed, open_cli_store, store_options, user_errors
 from .measure import _check_head
 
 
 def _actor():
-    from ..records import Actor
-
-    try:
-        who = getpass.getuser()
-    except (KeyError, OSError):
-        who = "unknown"
-    return Actor(f"woundview reanalyze ({who})", "system", "command line")
+    return cli_actor("reanalyze")
 
 
 class _Progress:

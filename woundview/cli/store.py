@@ -7,23 +7,16 @@ exit 1 as ``measure``), 2 bad usage.
 
 from __future__ import annotations
 
-import getpass
 from pathlib import Path
 
 import click
 
-from ._common import Progress, RunFailed, open_cli_store, store_options, user_errors
+from ._common import cli_actor, Progress, RunFailed, open_cli_store, store_options, user_errors
 from .measure import _check_head, _check_ids
 
 
 def _actor():
-    from ..records import Actor
-
-    try:
-        who = getpass.getuser()
-    except (KeyError, OSError):
-        who = "unknown"
-    return Actor(f"woundview store ({who})", "system", "command line")
+    return cli_actor("store")
 
 
 @click.group("store")

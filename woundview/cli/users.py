@@ -11,13 +11,12 @@ Exit codes: 0 done; 1 the store cannot be opened, the name exists or is unknown;
 
 from __future__ import annotations
 
-import getpass
 import sys
 from pathlib import Path
 
 import click
 
-from ._common import open_cli_store, store_options as _store_options, user_errors
+from ._common import cli_actor, open_cli_store, store_options as _store_options, user_errors
 
 from ..records.accounts import ROLES
 
@@ -31,13 +30,7 @@ def _usage(message: str) -> None:
 
 
 def _actor():
-    from ..records import Actor
-
-    try:
-        who = getpass.getuser()
-    except (KeyError, OSError):  # no user name for this uid (a container)
-        who = "unknown"
-    return Actor(f"woundview users ({who})", "system", "command line")
+    return cli_actor("users")
 
 
 def _open(data_dir: Path | None, database_url: str | None, *, create: bool):

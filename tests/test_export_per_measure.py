@@ -50,8 +50,11 @@ def _expected(name: str) -> dict[str, str]:
 def test_csv_has_a_status_column_per_number_appended(sources, deid):
     cols = csv_columns(deid)
     n = len(MEASUREMENT_KEYS)
-    assert cols[-n:] == [f"{k}_status" for k in MEASUREMENT_KEYS]
-    assert len(set(cols)) == len(cols) and all(k in cols[:-n] for k in MEASUREMENT_KEYS)   # older columns kept
+    i = cols.index(f"{MEASUREMENT_KEYS[0]}_status")
+    assert cols[i:i + n] == [f"{k}_status" for k in MEASUREMENT_KEYS]
+    assert len(set(cols)) == len(cols) and all(k in cols[:i] for k in MEASUREMENT_KEYS)   # older columns kept
+    # appended after them (issue 15): which version a row is, so older columns keep their place again
+    assert cols[i + n:] == ["current", *([] if deid else ["label"]), "reanalysis_of_version", "pipeline_fingerprint"]
     for name in ("superficial", "old_low", "ok", "rejected"):
         text = csv_text(sources[name], deidentify_=deid)
         (row,) = list(csv.DictReader(io.StringIO(text), quoting=csv.QUOTE_NONNUMERIC))

@@ -414,7 +414,7 @@ def test_edited_masks_are_re_analysed_as_edited_masks(tmp_path, measured):
 
     rows = list(csv.DictReader((tmp_path / "all.csv").open()))
     assert [row["version"] for row in rows] == ["1", "2", "3", "4"]
-    assert [row["current"] for row in rows] == ["False", "True", "False", "False"]
+    assert [row["current"] for row in rows] == ["false", "true", "false", "false"]
     assert sorted(row["reanalysis_of_version"] for row in rows) == ["", "", "1", "2"]
     assert len({row["pipeline_fingerprint"] for row in rows if row["pipeline_fingerprint"]}) == 1
     r = wv("export", "wound:1", "--format", "csv", "--out", tmp_path / "cur.csv", "--data", data)

@@ -60,7 +60,9 @@ def csv_row(rec: ExportRecord) -> dict[str, Any]:
                    visited_at=t.isoformat(timespec="seconds") if isinstance(t, datetime) else t,
                    device_serial=rec.device.get("serial"))
     ra = rec.provenance.get("reanalysis") or {}
-    row.update(current=rec.provenance.get("current", True), reanalysis_of_version=ra.get("of_version"),
+    # text, not a bool: the CSV quotes every non-number (QUOTE_NONNUMERIC) and a bool would be written as one
+    row.update(current="true" if rec.provenance.get("current", True) else "false",
+               reanalysis_of_version=ra.get("of_version"),
                pipeline_fingerprint=ra.get("fingerprint"))
     if not d:
         row["label"] = rec.provenance.get("label")

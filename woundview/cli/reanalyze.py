@@ -36,6 +36,10 @@ class _Progress:
                        f"{e['done']} already re-analysed by this pipeline, {e['not_sources']} not re-analysable "
                        f"— {e['fingerprint']}", err=True)
             return
+        if e["event"] == "skipped":
+            click.echo(f"capture {e['capture_id']} ({e['key']}): already re-analysed by another run; skipped",
+                       err=True)
+            return
         if e["event"] == "retry":
             click.echo(f"capture {e['capture_id']} ({e['key']}): the worker measuring it died; trying once more",
                        err=True)
@@ -115,6 +119,10 @@ def _run(data_dir, database_url, wound_id, patient, since, all_, model, keyframe
     base.config()
     inherit = {k for k in INHERITED if given[k] is None}
     sel = Selection(wound_id=wound_id, patient=patient, since=parse_since(since), all=all_)
+    if scheduler is not None and not dry_run:   # said within seconds, before a large store is opened and planned
+        from ..reanalysis.run import probe_scheduler
+
+        probe_scheduler(scheduler)
     with open_cli_store(data_dir, database_url, actor=_actor(), create=False) as st:
         report = run(st, sel, base, inherit=inherit, workers=workers, scheduler=scheduler, transfer=transfer,
                      worker_data_dir=worker_data, dry_run=dry_run, make_current=make_current, progress=_Progress(),
@@ -156,8 +164,8 @@ def _table(doc: dict) -> None:
     for k, s in doc["numbers"].items():
         d = s["relative_change"]
         f = (lambda x: f"{'—':>10s}" if x is None else f"{100 * x:10.2f}")
-        p95 = None if d["n"] == 0 else max(abs(d["p5"]), abs(d["p95"]))
-        mx = None if d["n"] == 0 else max(abs(d["min"]), abs(d["max"]))
+        p95 = d.get("p95_abs")
+        mx = d.get("max_abs")
         click.echo(f"{k:15s} {s['status_changed']:15d} {f(d.get('median')):>11s} {f(p95)} {f(mx)}")
     moved = doc["area_moved_beyond_sdc"]
     click.echo(f"areas moved by more than their smallest detectable change: {len(moved)}")

@@ -197,6 +197,25 @@ def _record_from_row(store, patient, wound, visit, row, *, current: bool = True)
     )
 
 
+def _deidentified_parameters(params):
+    """A version's parameters without what names a place or a machine: the worker's host, a model file's folder,
+    the pipeline's source path details; the options and the fingerprint stay."""
+    if not isinstance(params, dict):
+        return params
+    out = copy.deepcopy(params)
+    opts = out.get("options")
+    if isinstance(opts, dict) and opts.get("model"):
+        opts["model"] = Path(str(opts["model"])).name
+    ra = out.get("reanalysis")
+    if isinstance(ra, dict):
+        for k in ("worker", "seconds", "phases"):
+            ra.pop(k, None)
+        pipe = ra.get("pipeline")
+        if isinstance(pipe, dict) and isinstance(pipe.get("options"), dict) and pipe["options"].get("model"):
+            pipe["options"]["model"] = Path(str(pipe["options"]["model"])).name
+    return out
+
+
 def _reanalysis_of(params) -> dict | None:
     """Which version a re-analysed version re-ran and under which pipeline (None for any other version)."""
     r = params.get("reanalysis") if isinstance(params, dict) else None
@@ -249,6 +268,7 @@ def deidentify(rec: ExportRecord) -> ExportRecord:
                                                "parameters", "capture_sha256", "current")}
     ra = rec.provenance.get("reanalysis")
     prov["reanalysis"] = None if ra is None else {k: ra.get(k) for k in ("of_version", "fingerprint", "masks")}
+    prov["parameters"] = _deidentified_parameters(prov.get("parameters"))
     prov = _year_only(prov)
     created = rec.provenance.get("created_at")
     if created:

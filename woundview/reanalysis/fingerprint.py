@@ -93,20 +93,37 @@ def _plain(obj: Any) -> Any:
     return repr(obj)
 
 
-def pipeline_fingerprint(options: MeasureOptions) -> Fingerprint:
-    """The fingerprint of re-analysing with ``options`` here (the options as the command gave them: what a
-    version inherits from the one it re-runs is a function of that version, so it is not part of it)."""
-    model = model_file(options)
-    cfg = _plain(options.with_(model=None).config())
-    libs = {}
+def library_versions() -> dict[str, str | None]:
+    out = {}
     for pkg in LIBRARIES:
         try:
-            libs[pkg] = metadata.version(pkg)
+            out[pkg] = metadata.version(pkg)
         except metadata.PackageNotFoundError:
-            libs[pkg] = None
+            out[pkg] = None
+    try:   # whichever OpenCV wheel provides cv2
+        import cv2
+
+        out["cv2"] = cv2.__version__
+    except ImportError:
+        out["cv2"] = None
+    return out
+
+
+def pipeline_fingerprint(options: MeasureOptions, inherit: set[str] | frozenset[str] | None = None) -> Fingerprint:
+    """The fingerprint of re-analysing with ``options`` here, each version taking ``inherit`` (default: all of
+    :data:`~woundview.pipeline.options.INHERITED`) from the version it re-runs: what it inherits is a function of
+    that version, but *which* options it inherits is the command's (``--registration odometry`` is not the same
+    run as none)."""
+    from ..pipeline.options import INHERITED
+
+    inherit = set(INHERITED if inherit is None else inherit)
+    model = model_file(options)
+    options = options.with_(keyframes=options.keyframes or 4)     # None means 4: one computation, one name
+    cfg = _plain(options.with_(model=None).config())
+    libs = library_versions()
     commit = git_commit()
     parts = {"woundview": __version__, "git_commit": commit, "source_sha256": source_sha256(),
-             "options": options.with_(model=None).to_json(), "config": cfg,
+             "options": options.with_(model=None).to_json(), "inherited": sorted(inherit), "config": cfg,
              "model_sha256": sha256_of(model), "model_file": model.name, "libraries": libs}
     sidecar = model.with_name(model.name + ".json")    # the model's thresholds and preprocessing
     parts["model_spec_sha256"] = sha256_of(sidecar) if sidecar.is_file() else None

@@ -7,8 +7,10 @@ and a version whose sweep was never stored (an imported session without its capt
 
 How a source version is run again:
 
-* measured with the model's masks (``masks.source`` "model"), or with the capture's own ``masks/``: the pipeline
-  and model of the re-analysis make them again;
+* measured with the model's masks (``masks.source`` "model"): the re-analysis's pipeline and model make them
+  again;
+* measured with the capture's own ``masks/`` (stored with the sweep): those again, with the new pipeline (the
+  model is not run; the reason says so);
 * measured with masks given to it — an operator's correction in the app (its edited masks), or ``--masks``: the
   masks it was measured with (its stored ``masks/``), on the keyframes they cover (the source's reference first)
   when they do not cover every frame;
@@ -32,6 +34,7 @@ from ..records.store import Store, StoreError, version_label
 KIND_MODEL = "model masks"
 KIND_EDITED = "edited masks"
 KIND_GIVEN = "given masks"
+KIND_CAPTURE = "capture's own masks"
 
 
 @dataclass(frozen=True)
@@ -69,6 +72,8 @@ class Job:
     mask_files: dict[str, tuple[str, str]]         # role "masks/<frame>.png" → (path, SHA-256); given masks only
     options: dict[str, Any]                        # the effective MeasureOptions (to_json)
     reference_frame: int | None = None             # the source's reference keyframe (pinning given masks)
+    expect: dict[str, Any] = field(default_factory=dict)   # what the worker must compute with: the model file's
+    #   SHA-256, the libraries' versions, woundview's source SHA-256 (the fingerprint's parts); else it refuses
 
 
 @dataclass
@@ -120,7 +125,8 @@ def _effective_options(base: MeasureOptions, inherit: set[str], params: dict, do
 
 
 def plan_reanalysis(store: Store, selection: Selection, options: MeasureOptions, fingerprint_id: str, *,
-                    inherit: set[str] | frozenset[str] = frozenset(INHERITED)) -> Plan:
+                    inherit: set[str] | frozenset[str] = frozenset(INHERITED),
+                    expect: dict[str, Any] | None = None) -> Plan:
     """The jobs of ``selection`` still to run under ``fingerprint_id`` (and those already run)."""
     plan = Plan()
     cf = m.capture_files.c
@@ -151,6 +157,14 @@ def plan_reanalysis(store: Store, selection: Selection, options: MeasureOptions,
         ra = reanalysis_of(r.parameters)
         if ra is not None and ra.get("fingerprint") == fingerprint_id and ra.get("of_measurement_id") is not None:
             done[int(ra["of_measurement_id"])] = int(r.id)
+    first_of_capture: dict[int, int] = {}
+    sweep_of_visit: dict[int, int] = {}
+    for r in rows:
+        if r.capture_id is not None:
+            c = int(r.capture_id)
+            first_of_capture[c] = min(first_of_capture.get(c, int(r.id)), int(r.id))
+            if any(f.measurement_id is None and f.role.startswith("capture/") for f in files.get(c, [])):
+                sweep_of_visit.setdefault(int(r.visit_id), c)
     for r in rows:
         mid = int(r.id)
         params = r.parameters if isinstance(r.parameters, dict) else {}
@@ -162,7 +176,17 @@ def plan_reanalysis(store: Store, selection: Selection, options: MeasureOptions,
             continue
         fl = files.get(int(r.capture_id), [])
         own = [f for f in fl if f.measurement_id is not None and int(f.measurement_id) == mid]
+        if not own and first_of_capture.get(int(r.capture_id)) == mid:
+            # stored before schema 3 named each file's version: the capture's files are its first version's
+            own = [f for f in fl if f.measurement_id is None and not f.role.startswith("capture/")]
+        # the sweep: this capture's, else the visit's (an imported session stored its later versions in captures
+        # of their own, the raw frames only with the first)
+        sweep_capture = int(r.capture_id)
         sweep = {f.role: (f.relpath, f.sha256) for f in fl if f.measurement_id is None and f.role.startswith("capture/")}
+        if not sweep and int(r.visit_id) in sweep_of_visit:
+            sweep_capture = sweep_of_visit[int(r.visit_id)]
+            sweep = {f.role: (f.relpath, f.sha256) for f in files.get(sweep_capture, [])
+                     if f.measurement_id is None and f.role.startswith("capture/")}
         if not own:
             plan.not_sources.append((mid, "a correction of numbers made in the store (its source version is "
                                           "re-analysed)"))
@@ -174,17 +198,18 @@ def plan_reanalysis(store: Store, selection: Selection, options: MeasureOptions,
             plan.done.append((mid, done[mid]))
             continue
         label = version_label(r.reason)
-        given = (doc.get("masks") or {}).get("source") == "given" if isinstance(doc.get("masks"), dict) else False
-        kind = KIND_MODEL
+        source = (doc.get("masks") or {}).get("source") if isinstance(doc.get("masks"), dict) else None
+        given = source == "given"
+        kind = KIND_CAPTURE if source == "capture" else KIND_MODEL
         masks = {}
         if given:
             kind = KIND_GIVEN if label == "automatic" else KIND_EDITED
             masks = {f.role: (f.relpath, f.sha256) for f in own if f.role.startswith("masks/")}
         opts = _effective_options(options, set(inherit), params, doc)
         ref = doc.get("reference_frame")
-        plan.todo.append(Job(f"m{mid}", mid, int(r.version), int(r.visit_id), int(r.wound_id), int(r.capture_id),
+        plan.todo.append(Job(f"m{mid}", mid, int(r.version), int(r.visit_id), int(r.wound_id), sweep_capture,
                              kind, label, sweep, masks, opts.to_json(),
-                             int(ref) if isinstance(ref, int) else None))
+                             int(ref) if isinstance(ref, int) else None, dict(expect or {})))
     return plan
 
 

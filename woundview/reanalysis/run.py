@@ -24,6 +24,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
+import sqlalchemy as sa
+from sqlalchemy import exc as sa_exc
+
 from ..errors import InputError, WoundviewError
 from ..pipeline.options import INHERITED, MeasureOptions
 from ..records.store import Actor, Store
@@ -35,6 +38,8 @@ log = logging.getLogger(__name__)
 
 #: an unreachable scheduler is said within this (the issue: within 10 s)
 CONNECT_TIMEOUT_S = 8.0
+#: a scheduler that no worker joins within this is said so (instead of waiting for ever)
+WORKERS_TIMEOUT_S = 60.0
 #: a job whose worker died is tried again this many times (by this client: the local scheduler's own retries are
 #: off, since it counts every job the dead worker held as a killer, and an innocent job could fail with a bad one)
 RETRIES = 1
@@ -93,17 +98,51 @@ def _new_reason(job: Job, fp: Fingerprint) -> str:
     return f"re-analysed by {fp.label}{how or ' of'} {of}".replace("  ", " ")
 
 
+SCHEMES = ("tcp", "tls")
+
+
+def check_scheduler_address(address: str) -> tuple[str, str, int]:
+    """(scheme, host, port) of ``tcp://HOST:PORT`` or ``tls://HOST:PORT``; InputError naming what is wrong."""
+    from urllib.parse import urlsplit
+
+    try:
+        u = urlsplit(address)
+        port = u.port
+    except ValueError as exc:
+        raise InputError(f"--scheduler {address!r}: {exc}; expected tcp://HOST:8786") from None
+    if u.scheme not in SCHEMES or not u.hostname or port is None or u.path not in ("", "/"):
+        raise InputError(f"--scheduler {address!r}: expected tcp://HOST:PORT or tls://HOST:PORT, such as "
+                         f"tcp://10.0.0.5:8786")
+    return u.scheme, u.hostname, port
+
+
+def probe_scheduler(address: str, timeout_s: float = CONNECT_TIMEOUT_S) -> None:
+    """ClusterError within ``timeout_s`` when nothing listens at the scheduler's address (checked before the
+    store is opened and planned, which takes long on a large archive)."""
+    import socket
+
+    _scheme, host, port = check_scheduler_address(address)
+    try:
+        with socket.create_connection((host, port), timeout=timeout_s):
+            pass
+    except OSError as exc:
+        raise ClusterError(f"scheduler {address}: not reachable within {timeout_s:.0f} s ({exc}); is `dask "
+                           f"scheduler` running there, and the port open?") from None
+
+
 def _cluster(workers: int | None, scheduler: str | None):
     """(Client, closer, description)."""
-    import dask
-    from distributed import Client, LocalCluster
+    try:
+        import dask
+        from distributed import Client, LocalCluster
+    except ImportError as exc:
+        raise ClusterError(f"Dask is not installed ({exc}): pip install 'dask[distributed]'") from None
 
     # distributed logs every connection at INFO on its own handler: ours stay the only lines unless -v
     logging.getLogger("distributed").setLevel(max(logging.WARNING, logging.getLogger().getEffectiveLevel()))
 
     if scheduler is not None:
-        if "://" not in scheduler:
-            raise InputError(f"--scheduler {scheduler!r}: expected an address like tcp://HOST:8786")
+        probe_scheduler(scheduler)
         try:
             client = Client(scheduler, timeout=CONNECT_TIMEOUT_S, set_as_default=False)
         except (OSError, TimeoutError) as exc:
@@ -111,6 +150,12 @@ def _cluster(workers: int | None, scheduler: str | None):
                                f"is `dask scheduler` running there, and the port open?") from None
         except ValueError as exc:
             raise InputError(f"--scheduler {scheduler!r}: {exc}") from None
+        try:
+            client.wait_for_workers(1, timeout=WORKERS_TIMEOUT_S)
+        except Exception:  # noqa: BLE001 — TimeoutError: a scheduler without workers would wait for ever
+            client.close()
+            raise ClusterError(f"scheduler {scheduler}: no worker joined within {WORKERS_TIMEOUT_S:.0f} s; start "
+                               f"`dask worker {scheduler} --nthreads 1` on the machines that compute") from None
         return client, client.close, f"scheduler {scheduler}"
     n = workers or os.cpu_count() or 1
     if n < 1:
@@ -125,8 +170,11 @@ def _cluster(workers: int | None, scheduler: str | None):
                           # but the loopback TCP ports the cluster itself needs
                           "distributed.scheduler.http.routes": [], "distributed.worker.http.routes": []}):
         try:
+            # security=True: mutual TLS with credentials made for this run, so that another user of the computer
+            # cannot join the loopback cluster and run code as the store's owner
             cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-                                   dashboard_address=None, silence_logs=logging.ERROR, memory_limit=0)
+                                   dashboard_address=None, silence_logs=logging.ERROR, memory_limit=0,
+                                   security=True)
         except Exception as exc:  # noqa: BLE001 — no cluster: one line
             raise ClusterError(f"could not start {n} local worker process(es): {exc}") from None
         client = Client(cluster, set_as_default=False)
@@ -140,8 +188,35 @@ def _cluster(workers: int | None, scheduler: str | None):
     return client, close, f"{n} local worker process(es)"
 
 
+class AlreadyStored(WoundviewError):
+    def __init__(self, measurement_id: int) -> None:
+        super().__init__(f"already re-analysed as measurement {measurement_id}")
+        self.measurement_id = measurement_id
+
+
+def _existing(store: Store, job: Job, fp: Fingerprint) -> int | None:
+    """The re-analysis of ``job``'s source under ``fp`` already stored (by a run beside this one), or None."""
+    from ..records import models as m
+    from .jobs import reanalysis_of
+
+    with store.engine.connect() as conn:
+        rows = conn.execute(sa.select(m.measurements.c.id, m.measurements.c.parameters)
+                            .where(m.measurements.c.visit_id == job.visit_id)).all()
+        conn.rollback()
+    for r in rows:
+        ra = reanalysis_of(r.parameters)
+        if ra and ra.get("fingerprint") == fp.id and ra.get("of_measurement_id") == job.measurement_id:
+            return int(r.id)
+    return None
+
+
 def _store_result(store: Store, job: Job, res: dict, fp: Fingerprint, *, make_current: bool,
                   actor: Actor) -> tuple[int, int]:
+    # checked again just before the save: a second run started beside this one may have stored it (the window
+    # left is the save itself; both would then be kept, each a whole version — never a changed one)
+    done = _existing(store, job, fp)
+    if done is not None:
+        raise AlreadyStored(done)
     with tempfile.TemporaryDirectory(prefix="woundview-reanalysis-", dir=store.data_dir) as tmp:
         folder = Path(tmp)
         for name, data in res["files"].items():
@@ -172,8 +247,12 @@ def reanalyze(store: Store, selection: Selection, options: MeasureOptions | None
     options = options or MeasureOptions()
     actor = actor or Actor("reanalyze", "system", "command line")
     t0 = time.perf_counter()
-    fp = pipeline_fingerprint(options)
-    plan = plan_reanalysis(store, selection, options, fp.id, inherit=inherit)
+    if options.model:   # the same file for every worker, wherever it was started from
+        options = options.with_(model=str(Path(options.model).resolve()))
+    fp = pipeline_fingerprint(options, inherit)
+    plan = plan_reanalysis(store, selection, options, fp.id, inherit=inherit,
+                           expect={"model_sha256": fp.parts["model_sha256"], "libraries": fp.parts["libraries"],
+                                   "source_sha256": fp.parts["source_sha256"]})
     report = RunReport(fp, selection.describe(), plan, dry_run=dry_run)
     emit = progress or (lambda e: None)
     emit({"event": "plan", "todo": len(plan.todo), "done": len(plan.done), "not_sources": len(plan.not_sources),
@@ -183,13 +262,17 @@ def reanalyze(store: Store, selection: Selection, options: MeasureOptions | None
         return report
     client, close, report.cluster = _cluster(workers, scheduler)
     here = source_sha256()
-    try:   # imports in every worker now, not in its first capture; and each worker's woundview said up front
-        for addr, ident in client.run(warm_worker).items():
-            if ident.get("source_sha256") != here:
-                log.warning("worker %s runs another woundview (source %s, here %s): its captures will fail",
-                            addr, str(ident.get("source_sha256"))[:12], here[:12])
-    except Exception:  # noqa: BLE001 — a worker that cannot warm up fails its jobs with the reason instead
-        log.debug("warming the workers", exc_info=True)
+    try:
+        try:   # imports in every worker now, not in its first capture; and each worker's woundview said up front
+            for addr, ident in client.run(warm_worker).items():
+                if ident.get("source_sha256") != here:
+                    log.warning("worker %s runs another woundview (source %s, here %s): its captures will fail",
+                                addr, str(ident.get("source_sha256"))[:12], here[:12])
+        except Exception:  # noqa: BLE001 — a worker that cannot warm up fails its jobs with the reason instead
+            log.debug("warming the workers", exc_info=True)
+    except BaseException:   # Ctrl-C while the cluster starts: it is closed, not left running
+        close()
+        raise
     store.log_action("reanalysis_started", actor=actor, fingerprint=fp.id, label=fp.label,
                      selection=selection.describe(), jobs=len(plan.todo), cluster=report.cluster)
     data_dir = worker_data_dir or str(Path(store.data_dir).resolve())   # a worker's working folder is its own
@@ -259,7 +342,11 @@ def reanalyze(store: Store, selection: Selection, options: MeasureOptions | None
             else:
                 try:
                     mid, ver = _store_result(store, job, res, fp, make_current=make_current, actor=actor)
-                except (WoundviewError, OSError) as exc:   # a full disk, a store that went away: said, run goes on
+                except AlreadyStored as exc:   # another run stored it meanwhile: nothing to add
+                    plan.done.append((job.measurement_id, exc.measurement_id))
+                    emit({"event": "skipped", "key": job.key, "capture_id": job.capture_id})
+                except (WoundviewError, OSError, sa_exc.SQLAlchemyError) as exc:
+                    # a full disk, a locked or lost database: said for this capture, the run goes on
                     _finish(Outcome(job, "failed", f"capture {job.capture_id}: not stored ({exc})"))
                 else:
                     _finish(Outcome(job, "stored", "", mid, ver, res.get("seconds"), res.get("worker"),

@@ -56,14 +56,15 @@ def _dist(x: list[float]) -> dict[str, Any]:
     q = np.percentile(v, [5, 25, 50, 75, 95])
     return {"n": int(v.size), "mean": float(v.mean()), "mean_abs": float(np.abs(v).mean()), "min": float(v.min()),
             "p5": float(q[0]), "p25": float(q[1]), "median": float(q[2]), "p75": float(q[3]), "p95": float(q[4]),
-            "max": float(v.max()), "identical": int(np.count_nonzero(v == 0.0))}
+            "max": float(v.max()), "p95_abs": float(np.percentile(np.abs(v), 95)),
+            "max_abs": float(np.abs(v).max()), "identical": int(np.count_nonzero(v == 0.0))}
 
 
 def summarize(rows: list[dict[str, Any]]) -> dict[str, Any]:
     numbers = {}
     for k in MEASUREMENT_KEYS:
         changes: dict[str, int] = {}
-        rel, gained, lost = [], 0, 0
+        rel, gained, lost, from_zero = [], 0, 0, 0
         for r in rows:
             so, sn = r[f"{k}_status_old"], r[f"{k}_status_new"]
             if so != sn:
@@ -71,10 +72,12 @@ def summarize(rows: list[dict[str, Any]]) -> dict[str, Any]:
             a, b = r[f"{k}_old"], r[f"{k}_new"]
             gained += a is None and b is not None
             lost += a is not None and b is None
+            from_zero += a == 0 and b is not None      # no relative change from 0: counted apart
             if r[f"{k}_rel_change"] is not None and math.isfinite(r[f"{k}_rel_change"]):
                 rel.append(r[f"{k}_rel_change"])
         numbers[k] = {"compared": len(rows), "status_changed": sum(changes.values()), "status_changes": changes,
-                      "value_gained": gained, "value_lost": lost, "relative_change": _dist(rel)}
+                      "value_gained": gained, "value_lost": lost, "from_zero": from_zero,
+                      "relative_change": _dist(rel)}
     moved = [{"capture_id": r["capture_id"], "visit_id": r["visit_id"], "old_version": r["old_version"],
               "new_version": r["new_version"], "area_old_mm2": r["area_mm2_old"], "area_new_mm2": r["area_mm2_new"],
               "change_mm2": r["area_mm2_new"] - r["area_mm2_old"], "area_sdc_mm2": r["area_sdc_mm2"]}

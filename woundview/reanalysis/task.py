@@ -38,11 +38,45 @@ def _sha256(data: bytes) -> str:
 
 @lru_cache(maxsize=1)
 def worker_identity() -> dict[str, Any]:
-    """The woundview this worker runs (compared with the client's: a fingerprint names one source)."""
+    """The woundview and libraries this worker runs (compared with the job's: a fingerprint names one of each)."""
     from .. import __version__
-    from .fingerprint import source_sha256
+    from .fingerprint import library_versions, source_sha256
 
-    return {"woundview": __version__, "source_sha256": source_sha256()}
+    return {"woundview": __version__, "source_sha256": source_sha256(), "libraries": library_versions()}
+
+
+@lru_cache(maxsize=8)
+def _model_sha256(path: str) -> str:
+    from .fingerprint import sha256_of
+
+    return sha256_of(Path(path))
+
+
+def check_worker(job: Job) -> None:
+    """JobFailed unless this worker computes what the job's fingerprint names: the same woundview source, the
+    same libraries, the same model file (by SHA-256, where the job's options point)."""
+    exp = job.expect or {}
+    me = worker_identity()
+    if exp.get("source_sha256") not in (None, me["source_sha256"]):
+        raise JobFailed(f"capture {job.capture_id}: this worker runs another woundview (source "
+                        f"{me['source_sha256'][:12]}, the run's {exp['source_sha256'][:12]}): install the same "
+                        f"release on every worker")
+    libs = exp.get("libraries") or {}
+    other = {k: (v, me["libraries"].get(k)) for k, v in libs.items() if me["libraries"].get(k) != v}
+    if other:
+        what = ", ".join(f"{k} {mine} (the run's {theirs})" for k, (theirs, mine) in sorted(other.items()))
+        raise JobFailed(f"capture {job.capture_id}: this worker's libraries differ: {what}")
+    if exp.get("model_sha256"):
+        from ..pipeline.options import MeasureOptions
+        from .fingerprint import model_file
+
+        try:
+            path = model_file(MeasureOptions.from_json(job.options))
+        except Exception as exc:  # noqa: BLE001 — InputError: no such file here
+            raise JobFailed(f"capture {job.capture_id}: {exc} on this worker") from None
+        if _model_sha256(str(path)) != exp["model_sha256"]:
+            raise JobFailed(f"capture {job.capture_id}: the model {path} on this worker differs from the run's "
+                            f"(SHA-256 {exp['model_sha256'][:12]})")
 
 
 def _job_paths(job: Job, data_dir: str) -> dict[str, Path]:
@@ -83,7 +117,7 @@ def link_job_files(job: Job, data_dir: str, dest: Path) -> None:
     store's files are written once and never replaced (records.files)."""
     for role, p in _job_paths(job, data_dir).items():
         _checked(job, role, p)
-        link = dest / role
+        link = _inside(dest, role)
         link.parent.mkdir(parents=True, exist_ok=True)
         os.symlink(p, link)
 
@@ -101,9 +135,16 @@ def warm_worker() -> dict[str, Any]:
     return worker_identity()
 
 
+def _inside(root: Path, role: str) -> Path:
+    dest = (root / role).resolve()
+    if root.resolve() not in dest.parents:
+        raise JobFailed(f"file role {role!r} leaves the job's folder")
+    return root / role
+
+
 def _write_roles(files: dict[str, bytes], root: Path) -> None:
     for role, data in files.items():
-        dest = root / role
+        dest = _inside(root, role)
         dest.parent.mkdir(parents=True, exist_ok=True)
         dest.write_bytes(data)
 
@@ -116,6 +157,7 @@ def run_job(job: Job, data_dir: str | None, payload: dict[str, bytes] | None = N
     ``data_dir`` (the data folder as this worker sees it)."""
     t0 = time.perf_counter()
     try:
+        check_worker(job)
         with tempfile.TemporaryDirectory(prefix="woundview-job-") as tmp:
             tmp = Path(tmp)
             if payload is not None:

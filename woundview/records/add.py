@@ -61,25 +61,31 @@ def capture_files_of(capture: Path) -> dict[str, Path]:
     return out
 
 
-def _patient_and_wound(store: Store, patient: str, wound: str, *, body_site: str | None, existing_only: bool,
-                       actor: Actor) -> tuple[int, int, tuple[str, ...]]:
+def _find(store: Store, patient: str, wound: str, *, existing_only: bool) -> tuple[int | None, int | None]:
+    """(patient id, wound id) where the store holds them (None where not); with ``existing_only`` a missing one
+    is an error naming it."""
     check_identifier("patient", patient)
     if not wound or not wound.strip():
         raise InputError("--wound: expected the wound's label, such as W1")
-    created = []
     pid = store.find_patient(patient)
+    if pid is None and existing_only:
+        raise StoreError(f"patient {patient!r}: not in the store (--existing-only); add it without "
+                         f"--existing-only or check the identifier")
+    wid = None if pid is None else next((w["id"] for w in store.wounds_of(pid) if w["label"] == wound.strip()), None)
+    if pid is not None and wid is None and existing_only:
+        labels = ", ".join(w["label"] for w in store.wounds_of(pid)) or "none"
+        raise StoreError(f"wound {wound!r} of patient {patient!r}: not in the store (--existing-only; its "
+                         f"wounds: {labels})")
+    return pid, wid
+
+
+def _create(store: Store, pid: int | None, wid: int | None, patient: str, wound: str, body_site: str | None,
+            actor: Actor) -> tuple[int, int, tuple[str, ...]]:
+    created = []
     if pid is None:
-        if existing_only:
-            raise StoreError(f"patient {patient!r}: not in the store (--existing-only); add it without "
-                             f"--existing-only or check the identifier")
         pid = store.create_patient(pseudonym=patient, actor=actor)
         created.append("patient")
-    wid = next((w["id"] for w in store.wounds_of(pid) if w["label"] == wound.strip()), None)
     if wid is None:
-        if existing_only:
-            labels = ", ".join(w["label"] for w in store.wounds_of(pid)) or "none"
-            raise StoreError(f"wound {wound!r} of patient {patient!r}: not in the store (--existing-only; its "
-                             f"wounds: {labels})")
         wid = store.add_wound(pid, body_site or UNKNOWN_SITE, label=wound.strip(), actor=actor)
         created.append("wound")
     return int(pid), int(wid), tuple(created)
@@ -108,8 +114,8 @@ def add_capture(store: Store, capture: str | Path, *, patient: str, wound: str,
         folder = read_measure_folder(Path(from_measure))      # readable before anything is stored
         if folder.measurements.get("schema") is None:
             raise CaptureError(f"{from_measure}: not a measure output")
-    pid, wid, created = _patient_and_wound(store, patient, wound, body_site=body_site,
-                                           existing_only=existing_only, actor=actor)
+    # nothing is created before the capture has been read and measured: a bad capture leaves no new patient
+    pid, wid = _find(store, patient, wound, existing_only=existing_only)
     with tempfile.TemporaryDirectory(prefix="woundview-add-", dir=store.data_dir) as tmp:
         tmp = Path(tmp)
         cap = None
@@ -121,10 +127,10 @@ def add_capture(store: Store, capture: str | Path, *, patient: str, wound: str,
             write_capture_folder(cap, tmp / "capture", masks=False)
             shared = capture_files_of(tmp / "capture")
         manifest = manifest_sha256({r: sha256_file(p) for r, p in shared.items()})
-        already = store.visit_with_capture_files(wid, manifest)
+        already = None if wid is None else store.visit_with_capture_files(wid, manifest)
         if already is not None:
             log.info("capture %s already stored for wound %s (visit %s)", capture, wid, already)
-            return Added(pid, wid, None, "", created, already_visit=already)
+            return Added(int(pid), int(wid), None, "", (), already_visit=already)
         if from_measure is None:
             masks = load_masks_dir(Path(masks_dir), cap.frames) if masks_dir is not None else None
             result = run_measure(cap, cfg, masks=masks, progress=progress)
@@ -135,6 +141,7 @@ def add_capture(store: Store, capture: str | Path, *, patient: str, wound: str,
         else:
             measured, extra = Path(from_measure), {}
             reason, params = "measured", {"options": None, "from_measure": True}
+        pid, wid, created = _create(store, pid, wid, patient, wound, body_site, actor)
         saved = store.save_measurement(wid, measured, visited_at=visited_at, source={
             "kind": "woundview store add", "source": capture.name}, extra_files={**shared, **extra},
             parameters=params, reason=reason, actor=actor)

@@ -449,8 +449,10 @@ class Store:
             raise InputError(f"verify {verify!r}: expected 'full' or 'exists'")
         check = self.files.scan(expected, stale_tmp_age_s=stale_age_s, verify_hashes=(verify == "full"))
         report = ReconcileReport("ok", check)
+        import shutil
         import time
         now = time.time()
+        version_folders = {"/".join(r.split("/")[:3]) for r in expected if r.count("/") >= 3}
         kept = []
         for rel in check.orphans:
             top = rel.split("/", 1)[0]
@@ -468,9 +470,23 @@ class Store:
             elif capture_folder not in captured and age >= stale_age_s:
                 p.unlink()
                 report.removed_orphans.append(rel)
+            elif (rel.count("/") >= 3 and "/".join(rel.split("/")[:3]) not in version_folders
+                  and age >= stale_age_s):
+                # a version added to a stored capture (a re-analysis, a later app save) that never committed:
+                # its folder holds no recorded file
+                p.unlink()
+                report.removed_orphans.append(rel)
             else:
                 kept.append(rel)
         check.orphans = kept
+        for tmp in sorted(self.data_dir.glob("woundview-*-*")):
+            # the working folders of saves, adds and re-analyses cut short (their process was killed)
+            try:
+                if tmp.is_dir() and tmp.name.split("-")[1] in ("save", "add", "reanalysis") \
+                        and now - tmp.stat().st_mtime >= stale_age_s:
+                    shutil.rmtree(tmp, ignore_errors=True)
+            except OSError:
+                pass
         for rel in check.missing:
             log.error("capture file missing: %s", rel)
         for rel in check.damaged:
@@ -625,6 +641,7 @@ class Store:
             prepared.append(self._put_version_files(v, sub))
         with self._write() as conn:
             w = self._wound_row(conn, wound_id)   # it may have been deleted meanwhile
+            new_visit = visit_id is None
             if visit_id is None:
                 visit_id = self._insert_visit(conn, w, visited_at, None, None, actor)
             else:
@@ -646,6 +663,14 @@ class Store:
                                                           m.capture_files.c.measurement_id.is_(None))).mappings()}
             out = []
             prior = conn.execute(sa.select(m.visits.c.current_measurement_id).where(m.visits.c.id == visit_id)).scalar()
+            if prior is None and current is None and not new_visit:
+                # a visit saved before current versions were recorded: its newest version is what it showed;
+                # pinned (audited) so that a version added now does not become current by being newest
+                newest = conn.execute(sa.select(m.measurements.c.id).where(m.measurements.c.visit_id == visit_id)
+                                      .order_by(m.measurements.c.version.desc()).limit(1)).scalar()
+                if newest is not None:
+                    self._set_current(conn, visit_id, int(newest), actor, w=w, audit=True)
+                    prior = int(newest)
             cur_index = current if current is not None else (len(versions) - 1 if prior is None else None)
             for i, (v, (doc, rows, params)) in enumerate(zip(versions, prepared)):
                 version_sha = manifest_sha256({**shared_hashes, **{r["role"]: r["sha256"] for r in rows}})
@@ -799,6 +824,7 @@ class Store:
                 for k in MEASUREMENT_KEYS:
                     doc[k] = None
             params = dict(old["parameters"] or {})
+            params.pop("reanalysis", None)   # numbers corrected by hand are no pipeline's output
             params.update(parameters or {})
             saved = self._insert_version(conn, old["visit_id"], old["capture_id"], doc, old["capture_sha256"],
                                          parameters=params, reason=reason.strip(), supersedes=measurement_id,

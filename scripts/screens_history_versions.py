@@ -28,6 +28,8 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tests"))
+from _browser import dismiss_notifications  # noqa: E402 — the browser test's own
 WV = str(ROOT / ".venv" / "bin" / "woundview")
 CHROMIUM = "/usr/bin/chromium"
 SIZES = {"portrait": {"width": 820, "height": 1180}, "landscape": {"width": 1180, "height": 820}}
@@ -116,15 +118,6 @@ def open_tab(page, name: str) -> None:
     tab = page.get_by_role("tab", name=name)
     tab.click(timeout=90000)
     expect(tab).to_have_attribute("aria-selected", "true", timeout=30000)
-
-
-def dismiss_notifications(page) -> None:
-    close = page.locator(".mantine-Notification-closeButton")
-    for _ in range(close.count()):
-        try:
-            close.first.click(timeout=5000)
-        except Exception:  # noqa: BLE001 — one that closed by itself
-            pass
 
 
 #: scroll every scrolled box around the element so that the element's top lies at the top of the panel

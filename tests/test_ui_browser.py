@@ -19,6 +19,8 @@ from pathlib import Path
 
 import pytest
 
+from _browser import dismiss_notifications  # noqa: E402 — shared with scripts/screens_history_versions.py
+
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
 CHROMIUM = Path("/usr/bin/chromium")
@@ -124,16 +126,6 @@ def expect_drawn(page, what: str, timeout_s: float = 90.0, shot_timeout_ms: floa
     print(f"3D view drawn at {what}: {100 * frac:.0f} % of its pixels")
     assert frac >= 0.25, f"the 3D view is blank at {what} ({100 * frac:.1f} % of its pixels drawn)"
     return frac
-
-
-def dismiss_notifications(page) -> None:
-    """Close viser's notices (e.g. "Software WebGL rendering detected") so they cover nothing."""
-    close = page.locator(".mantine-Notification-closeButton")
-    for _ in range(close.count()):
-        try:
-            close.first.click(timeout=5000)
-        except Exception:  # noqa: BLE001 — one that closed by itself
-            pass
 
 
 def field(page, label: str):

@@ -395,6 +395,7 @@ def test_edited_masks_are_re_analysed_as_edited_masks(tmp_path, measured):
         o = next(o for o in report.stored if o.job.version == 2)
         row = st.measurement(o.new_measurement_id)
         assert "with the edited masks of version 2 (removed a region on image 1)" in row["reason"]
+        assert row["parameters"]["options"]["frame_ids"] == order     # the keyframes its masks pinned, as run
         assert numbers(row["document"]) == numbers(json.loads((edited / "measurements.json").read_text()))
         assert st.current_measurement(1)["version"] == 2          # the correction stays current
 

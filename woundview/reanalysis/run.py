@@ -225,7 +225,7 @@ def _store_result(store: Store, job: Job, res: dict, fp: Fingerprint, *, make_cu
                 raise WoundviewError(f"job {job.key}: the worker sent a file outside its folder ({name!r})")
             dest.parent.mkdir(parents=True, exist_ok=True)
             dest.write_bytes(data)
-        params = {"options": job.options, "reanalysis": {
+        params = {"options": res.get("options") or job.options, "reanalysis": {
             "fingerprint": fp.id, "label": fp.label, "of_measurement_id": job.measurement_id,
             "of_version": job.version, "masks": job.kind, "worker": res.get("worker"),
             "seconds": res.get("seconds"), "phases": res.get("phases"), "pipeline": fp.to_json()}}

@@ -177,7 +177,8 @@ def run_job(job: Job, data_dir: str | None, payload: dict[str, bytes] | None = N
 
         what = str(exc) if isinstance(exc, (WoundviewError, OSError)) else f"{type(exc).__name__}: {exc}"
         return {"key": job.key, ERROR: f"capture {job.capture_id}: {what}"}
-    return {"key": job.key, "files": out, "seconds": time.perf_counter() - t0, "phases": phases,
+    options = phases.pop("options", job.options)
+    return {"key": job.key, "files": out, "seconds": time.perf_counter() - t0, "phases": phases, "options": options,
             "worker": f"{socket.gethostname()}:{os.getpid()}", "identity": worker_identity()}
 
 
@@ -203,6 +204,7 @@ def _measure(job: Job, tmp: Path, phases: dict[str, float]) -> dict[str, bytes]:
             if job.reference_frame in masks:
                 ids = [job.reference_frame] + [i for i in ids if i != job.reference_frame]
             opts = opts.with_(frame_ids=tuple(ids))
+    phases["options"] = opts.to_json()     # what was run (the frame ids a job's masks pinned included)
     result = run_measure(cap, opts.config(), masks=masks)
     out_dir = result.write(tmp / "out")
     t1 = time.perf_counter()

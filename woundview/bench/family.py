@@ -218,13 +218,16 @@ def ensure_member(cache: Path, seed: int, frames: int, markers: bool = True) -> 
     return d
 
 
-def _measure(member_dir: Path, out: Path, masks: str, timeout_s: float) -> tuple[dict | None, float, str]:
+def _measure(member_dir: Path, out: Path, masks: str, timeout_s: float,
+             model: str | None = None) -> tuple[dict | None, float, str]:
     import resource
 
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     args = [sys.executable, "-m", "woundview", "measure", str(member_dir), "--out", str(out)]
     if masks == "gt":
         args += ["--masks", str(member_dir / "gt" / "masks")]
+    elif model is not None:
+        args += ["--model", str(model)]
     try:
         r = subprocess.run(args, capture_output=True, text=True, timeout=timeout_s)
     except subprocess.TimeoutExpired:
@@ -298,8 +301,8 @@ def remeasure_stored(member_dir: Path, stored: Path, out: Path, masks: str = "gt
 
 def run_family_bench(seeds: Sequence[int], *, frames: int = 40, masks: str = "gt", cache: str | Path,
                      workdir: str | Path, reuse: bool = False, named: Sequence[str] = (), timeout_s: float = 900,
-                     progress: ProgressFn | None = None, remeasure_from: str | Path | None = None
-                     ) -> tuple[list[MemberScore], dict[str, MemberScore]]:
+                     progress: ProgressFn | None = None, remeasure_from: str | Path | None = None,
+                     model: str | Path | None = None) -> tuple[list[MemberScore], dict[str, MemberScore]]:
     """Measure and score each seed (and each named preset, reported apart) → (scores, named scores).
 
     ``remeasure_from``: a past run's workdir; each member's stored surface there is transferred and
@@ -333,7 +336,7 @@ def run_family_bench(seeds: Sequence[int], *, frames: int = 40, masks: str = "gt
         elif remeasure_from is not None:
             m, cpu, note = remeasure_stored(d, Path(remeasure_from) / out.name, out, masks)
         else:
-            m, cpu, note = _measure(d, out, masks, timeout_s)
+            m, cpu, note = _measure(d, out, masks, timeout_s, None if model is None else str(Path(model).resolve()))
         s = score_member(name, gt, m, note=note)
         s.cpu_s = cpu
         fam = d / "gt" / "family.json"

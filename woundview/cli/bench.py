@@ -153,6 +153,8 @@ def _seeds(ctx, param, value):
 @click.option("--first-seed", type=int, default=2000, show_default=True)
 @click.option("--masks", type=click.Choice(["gt", "model"]), default="gt", show_default=True,
               help="gt: the phantoms' ground-truth masks; model: the shipped segmentation model's.")
+@click.option("--model", "model", type=click.Path(dir_okay=False, exists=True), default=None,
+              help="With --masks model: this ONNX model instead of the shipped one (a candidate's verdicts).")
 @click.option("--frames", type=click.IntRange(min=4), default=40, show_default=True,
               help="Frames rendered per member (the member's own sweep, resampled).")
 @click.option("--named", default="undermined",
@@ -170,7 +172,7 @@ def _seeds(ctx, param, value):
 @click.option("--out", "out_file", type=click.Path(dir_okay=False), default=None,
               help="Also write the tables to this Markdown file.")
 @user_errors
-def bench_family(members, seeds, first_seed, masks, frames, named, cache, workdir, reuse, remeasure_from,
+def bench_family(members, seeds, first_seed, masks, model, frames, named, cache, workdir, reuse, remeasure_from,
                  json_file, out_file) -> None:
     """Verdicts over the phantom family: per number, error, ok, ok-but-outside, within-but-not-ok, 2σ coverage."""
     import json as _json
@@ -186,11 +188,12 @@ def bench_family(members, seeds, first_seed, masks, frames, named, cache, workdi
     with Progress("bench family") as progress:
         scores, named_scores = run_family_bench(seeds, frames=frames, masks=masks, cache=cache_dir, workdir=work,
                                                 reuse=reuse, named=named_list, progress=progress,
-                                                remeasure_from=remeasure_from)
+                                                remeasure_from=remeasure_from, model=model)
     after = machine()
     summary = summarise(scores)
     span = f"{seeds[0]}-{seeds[-1]}" if seeds == list(range(seeds[0], seeds[-1] + 1)) else ",".join(map(str, seeds))
-    cmd = f"woundview bench family --seeds {span} --masks {masks} --frames {frames}"
+    cmd = f"woundview bench family --seeds {span} --masks {masks} --frames {frames}" + (f" --model {model}" if model
+                                                                                      else "")
     if remeasure_from:
         cmd += f" --remeasure-from {remeasure_from}"
     text = format_table(summary, title=f"Family members {span} ({len(seeds)}), {masks} masks, {frames} frames:")

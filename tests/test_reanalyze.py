@@ -262,16 +262,22 @@ def test_an_unreachable_scheduler_is_said_within_10_s_and_nothing_is_stored(tmp_
     assert took < 10 + 3, took     # the command's own start-up (imports) beside the 8 s connect limit
     assert _reanalysed(_engine(data, None)) == []
 
-    # --make-current: the new version becomes current, audited
-    r = wv("reanalyze", "--data", data, "--wound", "1", "--workers", "1", "--make-current", "--summary", tmp_path / "s")
+    # without --make-current the current version stays; with it, the re-analysis (stored before) becomes current
+    current = ("SELECT m.version FROM visits v JOIN measurements m ON m.id = v.current_measurement_id")
+    r = wv("reanalyze", "--data", data, "--wound", "1", "--workers", "1", "--summary", tmp_path / "s")
     assert r.returncode == 0, r.stderr
     eng = _engine(data, None)
     with eng.connect() as c:
-        assert c.execute(sa.text("SELECT m.version FROM visits v JOIN measurements m "
-                                 "ON m.id = v.current_measurement_id")).scalar() == 2
+        assert c.execute(sa.text(current)).scalar() == 1
     actions = [a["action"] for a in _rows(eng, "audit_log")]
-    assert actions.count("set_current_version") == 1
+    assert actions.count("set_current_version") == 0
     assert actions[-1] == "reanalysis_finished" and "reanalysis_started" in actions
+    r = wv("reanalyze", "--data", data, "--wound", "1", "--make-current", "--summary", tmp_path / "s2")
+    assert r.returncode == 0, r.stderr
+    assert "0 version(s) to measure, 1 already re-analysed" in r.stderr
+    with eng.connect() as c:
+        assert c.execute(sa.text(current)).scalar() == 2
+    assert [a["action"] for a in _rows(eng, "audit_log")].count("set_current_version") == 1   # audited, once
 
 
 def test_damaged_and_missing_capture_files_fail_with_their_names_and_the_run_goes_on(tmp_path, measured):

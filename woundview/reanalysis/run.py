@@ -257,6 +257,10 @@ def reanalyze(store: Store, selection: Selection, options: MeasureOptions | None
     emit = progress or (lambda e: None)
     emit({"event": "plan", "todo": len(plan.todo), "done": len(plan.done), "not_sources": len(plan.not_sources),
           "captures": plan.selected_captures, "fingerprint": fp.label})
+    if make_current and not dry_run:   # versions an earlier run stored under this fingerprint become current too
+        for _src, new in plan.done:
+            row = store.measurement(new)
+            store.set_current_version(int(row["visit_id"]), int(row["version"]), actor=actor)   # audited if changed
     if dry_run or not plan.todo:
         report.wall_s = time.perf_counter() - t0
         return report

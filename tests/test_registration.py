@@ -285,3 +285,35 @@ def test_view_score_prefers_the_frontal_view():
     c = K.backproject(np.array([14.5]), np.array([59.5]), np.array([0.45]))[0]  # the region's centroid
     assert s == pytest.approx(0.5 * c[2] / np.linalg.norm(c), abs=2e-3) and "border" in why  # halved: cut
     assert view_score(f, K, {0: np.zeros_like(mask)})[0] == 0.0
+
+
+def test_a_keyframe_bridged_over_by_tracking_is_a_segment_of_its_own_with_its_reason():
+    """Tracking that bridges over a failed step leaves the frames it skipped without a pose; a keyframe among them
+    gets its own segment and the break that says why (before: an internal KeyError in measure)."""
+    import numpy as np
+
+    from woundview.registration import OdometryOptions, _track
+
+    class Odo:  # every step is a small good one, except any step onto frame 4
+        def solve(self, source, target, init):
+            if source == 4:
+                return np.eye(4), 0.0, float("inf")       # no correspondences: fitness 0
+            T = np.eye(4)
+            T[0, 3] = 0.001 * (source - target)
+            return T, 0.9, 1e-4
+
+        def forget(self, frame):
+            pass
+
+    opts = OdometryOptions()
+    assert opts.max_skip >= 1
+    poses, breaks = _track(Odo(), list(range(8)), opts, None, keyframes={0, 4, 7})
+    assert set(poses) == set(range(8))                          # the bridged-over keyframe 4 has one too
+    seg = {k: s for k, (_, s) in poses.items()}
+    assert seg[4] not in {seg[k] for k in range(8) if k != 4}   # its own segment
+    assert seg[0] == seg[3] == seg[5] == seg[7]                  # the chain goes on over it
+    assert [b for b in breaks if b[0] == b[1]] == [(4, 4, breaks[0][2])]
+    assert "its own tracking step failed (fitness 0.00 < 0.3)" in breaks[0][2]
+    # without keyframes to keep, the skipped frame simply has no pose (frames between keyframes need none)
+    poses2, breaks2 = _track(Odo(), list(range(8)), opts, None)
+    assert 4 not in poses2 and breaks2 == []

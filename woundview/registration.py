@@ -424,19 +424,24 @@ def _step_ok(T: np.ndarray, fitness: float, opts: OdometryOptions) -> str | None
     return None
 
 
-def _track(odo: _Odometry, chain: list[int], opts: OdometryOptions,
-           progress: ProgressFn | None) -> tuple[dict[int, tuple[np.ndarray, int]], list[tuple[int, int, str]]]:
+def _track(odo: _Odometry, chain: list[int], opts: OdometryOptions, progress: ProgressFn | None,
+           keyframes: Sequence[int] = ()) -> tuple[dict[int, tuple[np.ndarray, int]], list[tuple[int, int, str]]]:
     """Per chain frame (``T_segmentstart_frame``, segment number), and the breaks between segments.
 
     Each step tracks frame b against the last good frame a (source b, target a)
     from a constant-velocity prediction; a failed step is retried from the
     identity and then bridged over up to ``max_skip`` frames.  Frames that
     cannot be linked start a new segment: the returned poses are per segment
-    (``T_segmentstart_frame``) and ``breaks`` lists (a, b, why).
+    (``T_segmentstart_frame``) and ``breaks`` lists (a, b, why).  A *keyframe*
+    bridged over (its own step failed) is a segment of its own, with the break
+    that left it out: every keyframe has a pose and a segment, and no pair is
+    refined for it from a guess (before, its missing pose ended ``measure`` with
+    an internal error: family member 3103 at 12 frames).
     """
     poses: dict[int, np.ndarray] = {chain[0]: np.eye(4)}
     segment_of: dict[int, int] = {chain[0]: 0}
     breaks: list[tuple[int, int, str]] = []
+    failed: dict[int, str] = {}  # why the step to a frame failed (its last try)
     velocity = np.eye(4)  # T_prev_cur of the last accepted step
     i = 0
     seg = 0
@@ -460,6 +465,13 @@ def _track(odo: _Odometry, chain: list[int], opts: OdometryOptions,
             if not why:
                 if skip:
                     log.warning("tracking: bridged over %d frame(s) after frame %d", skip, a)
+                    for k in chain[i + 1:j]:
+                        if k in keyframes:   # a segment of its own: a number no tracked segment has
+                            poses[k] = np.eye(4)
+                            segment_of[k] = -1 - k
+                            breaks.append((k, k, f"its own tracking step failed ({failed.get(k, '?')}) and "
+                                                 f"tracking bridged over it"))
+                            log.warning("tracking bridged over keyframe %d: it has no tracked pose", k)
                 poses[b] = poses[a] @ T
                 segment_of[b] = seg
                 velocity = T
@@ -468,6 +480,7 @@ def _track(odo: _Odometry, chain: list[int], opts: OdometryOptions,
                 linked = True
                 break
             log.info("tracking step %d -> %d failed: %s", a, b, why)
+            failed[b] = why
         if not linked:
             b = chain[i + 1]
             breaks.append((a, b, why))
@@ -729,15 +742,7 @@ def _register_odometry(capture: Capture, keyframes: Sequence[int], *, options: O
     t0 = time.perf_counter()
     chain = _tracking_chain(keyframes, opts.track_max_pairs)
     tracker = _Odometry(capture, opts.track_scale, opts.track_iterations, opts)
-    poses, breaks = _track(tracker, chain, opts, progress)
-    # a keyframe whose own step failed and that tracking bridged over has no tracked pose: it is a segment of its
-    # own (so no pair is refined from a guess, and it is dropped with the reason below).  Before, the missing pose
-    # ended the run with an internal error (family member 3103 at 12 frames: KeyError on frame 4)
-    n_seg = 1 + max(s for _, s in poses.values())
-    for k, p in enumerate(p for p in keyframes if p not in poses):
-        poses[p] = (np.eye(4), n_seg + k)
-        breaks.append((p, p, "tracking failed at this keyframe and bridged over it"))
-        log.warning("tracking bridged over keyframe %d: it has no tracked pose", p)
+    poses, breaks = _track(tracker, chain, opts, progress, keyframes=set(keyframes))
     t1 = time.perf_counter()
 
     idx_of = {p: capture.frames[p].index for p in keyframes}
@@ -803,10 +808,13 @@ def _register_odometry(capture: Capture, keyframes: Sequence[int], *, options: O
                                           T_reference_keyframe_tracked=np.eye(4)))
             continue
         if seg[idx] != seg[ref_id]:
-            a, b, why = next(((a, b, w) for a, b, w in breaks if min(a, b) >= min(pos, ref) and max(a, b) <= max(pos, ref)),
-                             breaks[0])
+            # its own bridged-over break (a, a), else the first break between it and the reference
+            a, b, why = next(((a, b, w) for a, b, w in breaks if a == b == pos),
+                             next(((a, b, w) for a, b, w in breaks if a != b and min(a, b) >= min(pos, ref)
+                                   and max(a, b) <= max(pos, ref)), breaks[0]))
             kf = KeyframeResult(idx, np.full((4, 4), np.nan), method="odometry")
-            kf.drop(f"tracking lost between frames {capture.frames[a].index} and {capture.frames[b].index} ({why})")
+            kf.drop(why if a == b else
+                    f"tracking lost between frames {capture.frames[a].index} and {capture.frames[b].index} ({why})")
             results.append(kf)
             continue
         T_tracked = tracked(ref_id, idx)
@@ -831,7 +839,8 @@ def _register_odometry(capture: Capture, keyframes: Sequence[int], *, options: O
             else:
                 kf.drop("it is registered only to keyframes that are not linked to the reference")
         results.append(kf)
-    warnings = [f"tracking lost between frames {capture.frames[a].index} and {capture.frames[b].index}: {w}"
+    warnings = [f"frame {capture.frames[a].index}: {w}" if a == b else
+                f"tracking lost between frames {capture.frames[a].index} and {capture.frames[b].index}: {w}"
                 for a, b, w in breaks]
     return RegistrationResult(results, {"tracking": t1 - t0, "refinement": t2 - t1},
                               tracked_frames=[capture.frames[p].index for p in chain], warnings=warnings,

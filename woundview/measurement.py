@@ -1370,6 +1370,7 @@ def measure_wound(mesh: Mesh, labels: WoundLabels | np.ndarray, *,
                                        "tip_loss_mm": round(box_tips[k], 4)} for k in before}
         # the corrected perimeter is the better estimate of the outline's length, so the area's tolerance
         # (0.25 mm × P) and its 1σ terms in P take it; the rim correction above was fitted on the surface's own
+        # perimeter and was computed before this line, so it keeps that one
         surface_p = g.values_mm["perimeter_mm"]
         _correct_perimeter(g.values_mm, box_tips)
         extra["perimeter_correction"] = {"surface_mm": round(surface_p, 4),

@@ -11,8 +11,8 @@ from pathlib import Path
 
 import click
 
-from ._common import cli_actor, Progress, RunFailed, open_cli_store, store_options, user_errors
-from .measure import _check_head, _check_ids
+from ._common import Progress, RunFailed, capture_argument, cli_actor, open_cli_store, store_options, user_errors
+from .measure import measure_options
 
 
 def _actor():
@@ -25,7 +25,7 @@ def store() -> None:
 
 
 @store.command("add")
-@click.argument("capture", metavar="CAPTURE")
+@capture_argument
 @click.option("--patient", required=True, help="The patient's identifier (pseudonym) in the store.")
 @click.option("--wound", required=True, help="The wound's label for that patient (W1, W2 …).")
 @click.option("--visit-date", default=None, metavar="YYYY-MM-DD", help="The visit's date (default: now).")
@@ -34,18 +34,7 @@ def store() -> None:
               help="Refuse (exit 1) instead of creating a patient or wound the store does not hold.")
 @click.option("--from-measure", "from_measure", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Store this `woundview measure` output of CAPTURE instead of measuring again.")
-@click.option("--no-filters", is_flag=True,
-              help="RealSense recordings: do not apply the spatial/temporal/hole-filling filters.")
-@click.option("--masks", "masks_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
-              help="Folder of wound masks named like the capture's frames (as measure's --masks).")
-@click.option("--keyframes", type=int, default=None, help="Number of keyframes (default 4).")
-@click.option("--frame-ids", default=None, callback=_check_ids, help="Explicit keyframes: i,j,k,l.")
-@click.option("--registration", type=click.Choice(["odometry", "markers"]), default="odometry", show_default=True)
-@click.option("--mesher", type=click.Choice(["bspline", "poisson", "ball-pivoting", "alpha-shape", "digs"]),
-              default="bspline", show_default=True)
-@click.option("--model", type=click.Path(dir_okay=False), default=None, help="Segmentation model (ONNX).")
-@click.option("--head-direction", default="image-up", show_default=True, callback=_check_head,
-              help="Head-to-toe direction (as measure's).")
+@measure_options
 @store_options
 def add(capture, patient, wound, visit_date, body_site, existing_only, from_measure, no_filters, masks_dir,
         keyframes, frame_ids, registration, mesher, model, head_direction, data_dir, database_url):

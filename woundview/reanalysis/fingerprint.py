@@ -23,6 +23,7 @@ from typing import Any
 from .. import __version__
 from ..errors import InputError
 from ..pipeline.options import MeasureOptions
+from ..records.files import sha256_file
 
 log = logging.getLogger(__name__)
 
@@ -38,14 +39,6 @@ class Fingerprint:
 
     def to_json(self) -> dict[str, Any]:
         return {"id": self.id, "label": self.label, **self.parts}
-
-
-def sha256_of(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def source_sha256(package_dir: Path = PACKAGE_DIR) -> str:
@@ -124,9 +117,9 @@ def pipeline_fingerprint(options: MeasureOptions, inherit: set[str] | frozenset[
     commit = git_commit()
     parts = {"woundview": __version__, "git_commit": commit, "source_sha256": source_sha256(),
              "options": options.with_(model=None).to_json(), "inherited": sorted(inherit), "config": cfg,
-             "model_sha256": sha256_of(model), "model_file": model.name, "libraries": libs}
+             "model_sha256": sha256_file(model), "model_file": model.name, "libraries": libs}
     sidecar = model.with_name(model.name + ".json")    # the model's thresholds and preprocessing
-    parts["model_spec_sha256"] = sha256_of(sidecar) if sidecar.is_file() else None
+    parts["model_spec_sha256"] = sha256_file(sidecar) if sidecar.is_file() else None
     digest = hashlib.sha256(json.dumps(parts, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
     fid = digest[:16]
     where = f"git {commit[:7]}" if commit else f"src {parts['source_sha256'][:7]}"

@@ -89,6 +89,16 @@ def reanalysis_of(params: Any) -> dict | None:
     return r if isinstance(r, dict) else None
 
 
+def reanalyses_under(rows, fingerprint_id: str) -> dict[int, int]:
+    """source measurement id → the id of its re-analysis under ``fingerprint_id``, among ``rows`` (id, parameters)."""
+    out = {}
+    for r in rows:
+        ra = reanalysis_of(r.parameters)
+        if ra is not None and ra.get("fingerprint") == fingerprint_id and ra.get("of_measurement_id") is not None:
+            out[int(ra["of_measurement_id"])] = int(r.id)
+    return out
+
+
 def _visit_ids(conn, sel: Selection) -> list[int]:
     q = sa.select(m.visits.c.id).join(m.wounds, m.wounds.c.id == m.visits.c.wound_id)
     if sel.wound_id is not None:
@@ -152,11 +162,7 @@ def plan_reanalysis(store: Store, selection: Selection, options: MeasureOptions,
                 files.setdefault(int(f.capture_id), []).append(f)
         conn.rollback()
     plan.selected_captures = len(captures)
-    done = {}
-    for r in rows:
-        ra = reanalysis_of(r.parameters)
-        if ra is not None and ra.get("fingerprint") == fingerprint_id and ra.get("of_measurement_id") is not None:
-            done[int(ra["of_measurement_id"])] = int(r.id)
+    done = reanalyses_under(rows, fingerprint_id)
     first_of_capture: dict[int, int] = {}
     sweep_of_visit: dict[int, int] = {}
     for r in rows:

@@ -30,7 +30,7 @@ from sqlalchemy import exc as sa_exc
 from ..errors import InputError, WoundviewError
 from ..pipeline.options import INHERITED, MeasureOptions
 from ..records.store import Actor, Store
-from .fingerprint import Fingerprint, pipeline_fingerprint, source_sha256
+from .fingerprint import Fingerprint, pipeline_fingerprint
 from .jobs import KIND_MODEL, Job, Plan, Selection, plan_reanalysis
 from .task import ERROR, read_job_files, run_job, warm_worker
 
@@ -197,17 +197,13 @@ class AlreadyStored(WoundviewError):
 def _existing(store: Store, job: Job, fp: Fingerprint) -> int | None:
     """The re-analysis of ``job``'s source under ``fp`` already stored (by a run beside this one), or None."""
     from ..records import models as m
-    from .jobs import reanalysis_of
+    from .jobs import reanalyses_under
 
     with store.engine.connect() as conn:
         rows = conn.execute(sa.select(m.measurements.c.id, m.measurements.c.parameters)
                             .where(m.measurements.c.visit_id == job.visit_id)).all()
         conn.rollback()
-    for r in rows:
-        ra = reanalysis_of(r.parameters)
-        if ra and ra.get("fingerprint") == fp.id and ra.get("of_measurement_id") == job.measurement_id:
-            return int(r.id)
-    return None
+    return reanalyses_under(rows, fp.id).get(job.measurement_id)
 
 
 def _store_result(store: Store, job: Job, res: dict, fp: Fingerprint, *, make_current: bool,
@@ -265,7 +261,7 @@ def reanalyze(store: Store, selection: Selection, options: MeasureOptions | None
         report.wall_s = time.perf_counter() - t0
         return report
     client, close, report.cluster = _cluster(workers, scheduler)
-    here = source_sha256()
+    here = fp.parts["source_sha256"]
     try:
         try:   # imports in every worker now, not in its first capture; and each worker's woundview said up front
             for addr, ident in client.run(warm_worker).items():
@@ -337,12 +333,8 @@ def reanalyze(store: Store, selection: Selection, options: MeasureOptions | None
             finally:
                 fut.release()
             submit_more()                 # the freed worker gets its next job before this result is stored
-            if ERROR in res:
+            if ERROR in res:   # the worker's own checks (task.check_worker) included: another model, release
                 _finish(Outcome(job, "failed", res[ERROR]))
-            elif (res.get("identity") or {}).get("source_sha256") not in (None, here):
-                _finish(Outcome(job, "failed", f"capture {job.capture_id}: worker {res.get('worker')} runs another "
-                                               f"woundview (source {res['identity']['source_sha256'][:12]}, here "
-                                               f"{here[:12]}): install the same release on every worker"))
             else:
                 try:
                     mid, ver = _store_result(store, job, res, fp, make_current=make_current, actor=actor)

@@ -47,9 +47,9 @@ def worker_identity() -> dict[str, Any]:
 
 @lru_cache(maxsize=8)
 def _model_sha256(path: str) -> str:
-    from .fingerprint import sha256_of
+    from ..records.files import sha256_file
 
-    return sha256_of(Path(path))
+    return sha256_file(Path(path))
 
 
 def check_worker(job: Job) -> None:
@@ -150,7 +150,7 @@ def _write_roles(files: dict[str, bytes], root: Path) -> None:
 
 
 def run_job(job: Job, data_dir: str | None, payload: dict[str, bytes] | None = None) -> dict[str, Any]:
-    """Measure ``job`` → {"key", "files": {name: bytes}, "seconds", "worker", "identity"} or, when the job
+    """Measure ``job`` → {"key", "files": {name: bytes}, "seconds", "phases", "options", "worker"} or, when the job
     itself is at fault, {"key", "error": message} (a worker that dies is Dask's to retry, not ours).
 
     ``payload`` (``--transfer send``): the files' bytes, checked again here; else they are read from
@@ -179,7 +179,7 @@ def run_job(job: Job, data_dir: str | None, payload: dict[str, bytes] | None = N
         return {"key": job.key, ERROR: f"capture {job.capture_id}: {what}"}
     options = phases.pop("options", job.options)
     return {"key": job.key, "files": out, "seconds": time.perf_counter() - t0, "phases": phases, "options": options,
-            "worker": f"{socket.gethostname()}:{os.getpid()}", "identity": worker_identity()}
+            "worker": f"{socket.gethostname()}:{os.getpid()}"}
 
 
 def _measure(job: Job, tmp: Path, phases: dict[str, float]) -> dict[str, bytes]:

@@ -4,7 +4,10 @@
 Needs the ``train`` extra (torch CPU 2.13.0, onnx); the app never imports torch.
 
     nice -n 19 python scripts/train_segmenter.py --data ../shared/data/fuseg-train \\
-        --budget-min 90 --out woundview/models/woundview-fuseg-unet.onnx
+        --budget-min 90 --encoder lite0 --out checkpoints/lite0/model.onnx
+
+(the shipped model 2.1 is three such stages, each ``--init`` from the one before: the commands are in its
+``.onnx.json`` under ``training.command`` and docs/segmentation.md, Session 8)
 
 The run is resumable: every epoch writes ``CHECKPOINTS/last.pt`` (model, EMA,
 optimiser, RNG state, the time trained so far); start the same command again
@@ -587,7 +590,9 @@ def export(net: nn.Module, out: Path, meta: dict, size: int) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", type=Path, default=ROOT.parent / "shared" / "data" / "fuseg-train")
-    ap.add_argument("--out", type=Path, default=ROOT / "woundview" / "models" / "woundview-fuseg-unet.onnx")
+    ap.add_argument("--out", type=Path, default=None,
+                    help="the ONNX export (default: woundview/models/woundview-fuseg-ENCODER.onnx; the shipped "
+                         "model is woundview-fuseg-lite0-unet.onnx)")
     ap.add_argument("--checkpoints", type=Path, default=ROOT / "checkpoints" / "segmenter")
     ap.add_argument("--size", type=int, default=256, help="model input size (inference)")
     ap.add_argument("--crop", type=int, default=192, help="training crop size")
@@ -643,6 +648,9 @@ def main() -> None:
     ap.add_argument("--keep-exports", action="store_true",
                     help="also keep a copy of every export in CHECKPOINTS/exports (for a learning curve)")
     args = ap.parse_args()
+    if args.out is None:
+        name = "woundview-fuseg-lite0-unet.onnx" if args.encoder == "lite0" else "woundview-fuseg-unet.onnx"
+        args.out = ROOT / "woundview" / "models" / name
     torch.set_num_threads(args.threads)
     cv2.setNumThreads(1)
 

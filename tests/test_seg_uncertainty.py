@@ -72,3 +72,33 @@ def test_median_edge_picks_the_median_keyframe():
     st = {1: {"relative_band": 0.3}, 2: None, 3: {"relative_band": 0.1}, 4: {"relative_band": 0.2}}
     assert su.median_edge(st)["relative_band"] == 0.2
     assert su.median_edge({1: None}) is None
+
+
+def test_the_mask_edges_sigma_is_judged_with_the_area():
+    """A model mask whose edge could move the area past its tolerance does not leave the area ok; a sharp edge on
+    a wound many pixels across does (issue 12: the rule keeps its purpose, measured per capture)."""
+    from _measure_shapes import facing_pose, flat_ellipse
+
+    from woundview.measurement import measure_wound, number_tolerance
+
+    sh = flat_ellipse(0.015, 0.010, spacing=0.0005, T=facing_pose(np.random.default_rng(3)))
+
+    def run(edge):
+        return measure_wound(sh.mesh, sh.face_labels, head_direction=sh.head_camera, reconstructed=True,
+                             segmentation_edge=edge).measurements
+
+    given = run(None)  # given masks: no edge term
+    assert given.quality.by_measure["area_mm2"].status == "ok"
+    sharp = run({"band_px": 0.0, "radius_px": 400.0})
+    blurred = run({"band_px": 2.0, "radius_px": 30.0})
+    tol = number_tolerance("area_mm2", {"area_mm2": blurred.area_mm2, "perimeter_mm": blurred.perimeter_mm})
+    for m in (sharp, blurred):
+        assert m.area_mm2 == given.area_mm2  # the edge changes the 1σ and the verdict, never the number
+    s_sharp = sharp.extra["uncertainty_terms"]["segmentation"]["area_mm2"]
+    s_blur = blurred.extra["uncertainty_terms"]["segmentation"]["area_mm2"]
+    model = blurred.extra["uncertainty_terms"]["model"]["area_mm2"]
+    assert 2 * math.hypot(model, s_sharp) <= tol < 2 * math.hypot(model, s_blur) and 2 * model <= tol
+    assert sharp.quality.by_measure["area_mm2"].status == "ok"
+    q = blurred.quality.by_measure["area_mm2"]
+    assert q.status == "low_confidence" and q.reasons[0].startswith("area_mm2: the segmentation mask's edge")
+    assert blurred.uncertainty["area_mm2"] > given.uncertainty["area_mm2"]

@@ -70,18 +70,51 @@ def test_phantom_skin_away_from_the_wound(seg, phantom_factory):
     assert 2 * (whole & gt).sum() / (whole.sum() + gt.sum()) > 0.8
 
 
-def test_evidence_test_drops_a_confident_looking_noise_region(seg):
-    """Uniform colour noise on which the bare model marks a "wound" of several % of the frame (the mirrored
-    pass disagrees on it); the default evidence test drops it, and says why."""
-    rng = np.random.default_rng(9)
-    rng.integers(0, 256, (480, 640, 3), dtype=np.uint8)
-    rgb = rng.integers(0, 256, (480, 640, 3), dtype=np.uint8)  # the second draw: 6.8 % of the frame bare
-    bare = Segmenter(reject=None).segment(rgb)
-    if bare.area_px / bare.mask.size <= FP_FRACTION:  # another model may not be fooled by this image
-        pytest.skip("the bare model finds no false wound on this image (model 1.1 marks 6.8 % of it)")
-    r = seg.segment(rgb)
+def _one_sided_model(tmp: Path) -> Path:
+    """A tiny ONNX model that calls the red channel a wound on the left half of its input only: a "wound" the
+    mirrored pass does not see (what a model fooled by texture does), whatever the shipped model makes of it."""
+    import json
+
+    import onnx
+    from onnx import TensorProto, helper
+
+    left = np.zeros((1, 1, 64, 64), np.float32)
+    left[..., :32] = 1.0
+    nodes = [helper.make_node("Slice", ["image", "s0", "s1", "ax"], ["red"]),
+             helper.make_node("Mul", ["red", "left"], ["out"])]
+    inits = [helper.make_tensor("s0", TensorProto.INT64, [1], [0]), helper.make_tensor("s1", TensorProto.INT64, [1], [1]),
+             helper.make_tensor("ax", TensorProto.INT64, [1], [1]),
+             helper.make_tensor("left", TensorProto.FLOAT, list(left.shape), left.ravel().tolist())]
+    graph = helper.make_graph(nodes, "one-sided", [helper.make_tensor_value_info("image", TensorProto.FLOAT, ["N", 3, 64, 64])],
+                              [helper.make_tensor_value_info("out", TensorProto.FLOAT, ["N", 1, 64, 64])], initializer=inits)
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    model.ir_version = 8
+    path = tmp / "one-sided.onnx"
+    onnx.save(model, str(path))
+    path.with_name(path.name + ".json").write_text(json.dumps(
+        {"input_size": [64, 64], "output": "probability", "threshold": 0.3, "flip": True, "mean": [0, 0, 0],
+         "std": [1, 1, 1]}))
+    return path
+
+
+def _red_patch_on_the_left() -> np.ndarray:
+    rgb = np.zeros((480, 640, 3), np.uint8)
+    rgb[...] = (20, 40, 120)
+    rgb[160:320, 80:240] = (250, 30, 40)
+    return rgb
+
+
+def test_evidence_test_drops_a_region_the_mirrored_pass_does_not_see(tmp_path):
+    """A region the bare model marks (its two passes averaged: p ≈ 0.49 over 0.3) but its mirrored pass does not: the default
+    evidence test drops it, and says why."""
+    model = _one_sided_model(tmp_path)
+    rgb = _red_patch_on_the_left()
+    bare = Segmenter(model, reject=None).segment(rgb, crop="none")
+    assert bare.area_px / bare.mask.size > 0.05
+    r = Segmenter(model).segment(rgb, crop="none")
     assert r.area_px / r.mask.size <= FP_FRACTION
-    assert r.rejected and all(e["both_probability"] < 0.85 or e["contrast"] < 4.0 for e in r.rejected)
+    assert r.rejected and all(e["both_probability"] < 0.85 for e in r.rejected)
+    assert all(e["contrast"] >= 4.0 for e in r.rejected)  # the colour alone would have kept it
 
 
 def test_region_evidence_of_a_painted_disc():
@@ -120,18 +153,16 @@ def test_cli_keep_unsure_keeps_what_the_evidence_test_drops(tmp_path):
 
     from woundview.cli import main
 
-    rng = np.random.default_rng(9)
-    rng.integers(0, 256, (480, 640, 3), dtype=np.uint8)
-    rgb = rng.integers(0, 256, (480, 640, 3), dtype=np.uint8)
-    img = tmp_path / "noise.png"
-    cv2.imwrite(str(img), rgb[..., ::-1])
+    model = _one_sided_model(tmp_path)
+    img = tmp_path / "patch.png"
+    cv2.imwrite(str(img), _red_patch_on_the_left()[..., ::-1])
     out = {}
     for flag in ([], ["--keep-unsure"]):
-        r = CliRunner().invoke(main, ["segment", str(img), "--out", str(tmp_path / f"out{len(flag)}"), "--json", *flag])
+        r = CliRunner().invoke(main, ["segment", str(img), "--model", str(model), "--crop", "none",
+                                      "--out", str(tmp_path / f"out{len(flag)}"), "--json", *flag])
         assert r.exit_code == 0, r.output
         out[bool(flag)] = json.loads(r.output)["images"][0]
-    if out[True]["wound_fraction"] <= FP_FRACTION:
-        pytest.skip("the bare model finds no false wound on this image (model 1.1 marks 6.8 % of it)")
+    assert out[True]["wound_fraction"] > 0.05
     assert out[False]["wound_fraction"] <= FP_FRACTION and out[False]["rejected_regions"] >= 1
     assert out[True]["rejected_regions"] == 0
     assert out[False]["regions"] == []  # nothing kept, nothing to describe

@@ -29,6 +29,10 @@ def test_every_known_reason_reads_in_plain_words_without_figures():
         assert not re.search(r"\d", got) and "keyframe" not in got and "0.25" not in got, got
     assert plain_reason("area_mm2: the surface model's 2σ (12.00: steep walls rounded, head axis) exceeds the "
                         "tolerance it is held to (10.00)").startswith("The area may be off")
+    # the mask edge's share of the judged 2σ (session 10: model masks)
+    got = plain_reason("area_mm2: the segmentation mask's edge could move it by more than its tolerance (2σ of the "
+                       "surface model and the mask's edge 95.10, of which the edge 80.00, against 37.40)")
+    assert got.startswith("The area depends on where the wound's edge lies") and not re.search(r"\d", got)
     # the narrow-bed rule's reason, as measurement.py writes it (session 7)
     assert plain_reason("the wound bed is only 4.3 mm across, fewer than 8 mm (four of the surface's 2 mm knot "
                         "spacings): the smooth surface cannot follow its walls, so its area (the walls' surface), "
@@ -105,7 +109,7 @@ def test_about_says_the_training_images_in_words_and_non_commercial_once():
     # the README and the shipped model agree: the set's size, the held-out split, the images trained on
     import json
 
-    spec = json.loads((ROOT / "woundview/models/woundview-fuseg-unet.onnx.json").read_text())
+    spec = json.loads((ROOT / "woundview/models/woundview-fuseg-lite0-unet.onnx.json").read_text())
     n, held = spec["training_data"]["images"], len(spec["validation"]["ids"])
     readme = (ROOT / "README.md").read_text()
     assert f"{n} images" in readme and f"{n - held} trained on" in readme and f"{held} held out" in readme

@@ -1563,11 +1563,19 @@ def measure_wound(mesh: Mesh, labels: WoundLabels | np.ndarray, *,
         t = number_tolerance(k, vals)
         if t is None or k in held_out:
             continue
-        if k not in WHOLE_SIGMA_RULE_KEYS and 2.0 * model.get(k, 0.0) > t:  # (the whole 1σ holds the model's)
+        # the model mask's edge doubt (empty for given masks) is judged with the model terms: an area the
+        # mask's outline could move past its tolerance is not vouched for (issue 12, docs/segmentation.md §16)
+        judged = float(np.hypot(model.get(k, 0.0), seg.get(k, 0.0)))
+        if k not in WHOLE_SIGMA_RULE_KEYS and 2.0 * judged > t:  # (the whole 1σ holds the model's)
             held_out.add(k)
-            q.downgrade("low_confidence", f"{k}: the surface model's 2σ ({2.0 * model[k]:.2f}: steep walls rounded, "
-                        f"the rim, the outline's offset, head axis, the floor's size) exceeds the tolerance it is "
-                        f"held to ({t:.2f})", keys=(k,))
+            if 2.0 * model.get(k, 0.0) > t:
+                q.downgrade("low_confidence", f"{k}: the surface model's 2σ ({2.0 * model[k]:.2f}: steep walls "
+                            f"rounded, the rim, the outline's offset, head axis, the floor's size) exceeds the "
+                            f"tolerance it is held to ({t:.2f})", keys=(k,))
+            else:
+                q.downgrade("low_confidence", f"{k}: the segmentation mask's edge could move it by more than its "
+                            f"tolerance (2σ of the surface model and the mask's edge {2.0 * judged:.2f}, of which the "
+                            f"edge {2.0 * seg[k]:.2f}, against {t:.2f})", keys=(k,))
         elif k in WHOLE_SIGMA_RULE_KEYS and 2.0 * unc[k] > t:
             held_out.add(k)
             q.downgrade("low_confidence", f"{k}: its 2σ ({2.0 * unc[k]:.2f}) exceeds the tolerance it is held to "

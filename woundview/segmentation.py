@@ -63,7 +63,7 @@ __all__ = [
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 #: Smallest image side the segmenter accepts (pixels).
 MIN_IMAGE_SIDE = 32
-DEFAULT_MODEL_NAME = "woundview-fuseg-unet.onnx"
+DEFAULT_MODEL_NAME = "woundview-fuseg-lite0-unet.onnx"
 
 OutputKind = Literal["logits", "probability", "mask"]
 CropArg = "Literal['auto', 'none'] | tuple[float, float]"

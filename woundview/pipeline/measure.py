@@ -67,18 +67,13 @@ class MeasureConfig:
     crop: the segmenter's crop ("auto" or what :func:`woundview.segmentation.segment_capture` accepts).
     transfer, measurement: the stages' parameters.
     bed_rank: which wound region to measure (0 = the largest).
-    edge_band_limit: the model's masks are "unsure of the edge" (low confidence) when, in the median
-        keyframe, the pixels near the wound with a wound probability between 0.25 and 0.75 (or the
-        model's threshold, where higher) are more
-        than this fraction of the mask's area (see :func:`segmentation_confidence`): 0.05 — an area
-        that could move by 5 % with the threshold cannot be vouched for within the ±2 % we hold an ok
-        area to.  Measured: at 0.2 the first model's pis4 (0.14–0.18; area +9 %, length +9 mm) passed
-        as ok; at 0.10, model 1.1's pis3 (area −10 %) and pis4 (area −7.8 %, box length +3 mm) passed
-        as ok (bands 0.10–0.15); at 0.05 every preset measured with the model's masks is low confidence.
-        Re-derived for model 1.1 at threshold 0.6 (issue 12) on the family's tuning seeds 1000–1015 (median
-        frame per member, docs/segmentation.md): 0.075 leaves 6 of 16 members unflagged, their areas within
-        3.2 %; 0.1 leaves 11, up to 4.7 % off.  The mask's edge doubt itself is in the outline numbers' 1σ
-        (woundview.seg_uncertainty).
+    edge_band_limit: the model's masks are "unsure of the edge" (every number but the max depth low
+        confidence) when, in the median keyframe, the pixels near the wound with a wound probability between
+        0.25 and 0.75 (or the model's threshold, where higher) are more than this fraction of the mask's area
+        (see :func:`segmentation_confidence`).  A backstop for masks the edge σ does not describe: the edge's
+        doubt itself is in each outline number's 1σ and judged with the area and volume
+        (woundview.seg_uncertainty, measurement's tolerance rule).  0.15 for the shipped model 2.1: above it
+        the tuning members' masks held 69–288 % of the true area; the table is docs/segmentation.md §16.
     """
 
     reconstruct: Any = field(default_factory=_reconstruct_config_default)
@@ -88,7 +83,7 @@ class MeasureConfig:
     transfer: TransferConfig = field(default_factory=TransferConfig)
     measurement: MeasurementConfig = field(default_factory=MeasurementConfig)
     bed_rank: int = 0
-    edge_band_limit: float = 0.075
+    edge_band_limit: float = 0.15
 
     def __post_init__(self) -> None:
         parse_head_direction(self.head_direction)  # raises InputError on a bad spec

@@ -74,6 +74,10 @@ def plain_reason(reason: str) -> str:
     if m:
         name = _NUMBER_NAMES.get(m.group(1), m.group(1))
         return f"{name} may be off by more than its tolerance (steep walls, head direction)."
+    m = re.match(r"(\w+_mm\d?): the segmentation mask's edge could move it", low)
+    if m:
+        name = _NUMBER_NAMES.get(m.group(1), m.group(1))
+        return f"{name} depends on where the wound's edge lies, and the outline may be off: check the outline."
     m = re.match(r"(\w+_mm\d?): its 2σ", low)
     if m:
         name = _NUMBER_NAMES.get(m.group(1), m.group(1))

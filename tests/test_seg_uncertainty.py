@@ -102,3 +102,38 @@ def test_the_mask_edges_sigma_is_judged_with_the_area():
     q = blurred.quality.by_measure["area_mm2"]
     assert q.status == "low_confidence" and q.reasons[0].startswith("area_mm2: the segmentation mask's edge")
     assert blurred.uncertainty["area_mm2"] > given.uncertainty["area_mm2"]
+
+
+def test_each_number_takes_its_own_scale_from_the_model():
+    """The model description's ``edge_sigma_scale`` scales each number's edge term on its own; a number it leaves
+    out, and a model without one, get EDGE_RAMP_SCALE; a bad one is named at load."""
+    vals = {"area_mm2": math.pi * 100.0, "perimeter_mm": 2 * math.pi * 10.0, "mean_depth_mm": 2.0}
+    edge = {"band_px": 3.0, "radius_px": 40.0}
+    plain = su.outline_sigma(vals, edge)
+    scales = su.edge_scales({"area_mm2": 0.75, "length_mm": 3.0})
+    scaled = su.outline_sigma(vals, {**edge, "scale": scales})
+    for k in su.OUTLINE_KEYS:
+        want = {"area_mm2": 0.75, "length_mm": 3.0}.get(k, su.EDGE_RAMP_SCALE) / su.EDGE_RAMP_SCALE
+        assert scaled[k] == pytest.approx(want * plain[k], rel=1e-12), k
+    assert su.edge_scales(None) is None
+    assert su.edge_scales(2.0) == {k: 2.0 for k in su.OUTLINE_KEYS}
+    m, p = _disk(R=40.0, s=2.0)
+    assert su.edge_statistics(m, p, threshold=0.5, scale=scales)["scale"] == scales
+    assert "scale" not in su.edge_statistics(m, p, threshold=0.5)
+    for bad, words in (({"area": 1.0}, "unknown key"), ({"area_mm2": -1}, "positive"), ({"area_mm2": "x"}, "positive"),
+                       ([1.0], "must be a number or an object"), (True, "must be a number or an object")):
+        with pytest.raises(ValueError, match=words):
+            su.edge_scales(bad, "m.onnx.json")
+
+
+def test_a_bad_edge_sigma_scale_is_refused_when_the_model_loads(tmp_path):
+    import json
+
+    from woundview.errors import SegmentationError
+    from woundview.segmentation import ModelSpec, default_model_path
+
+    d = json.loads(default_model_path().with_name(default_model_path().name + ".json").read_text())
+    assert set(su.edge_scales(d["edge_sigma_scale"])) == set(su.OUTLINE_KEYS)  # the shipped model is calibrated
+    d["edge_sigma_scale"] = {"area_mm2": 0}
+    with pytest.raises(SegmentationError, match=r"x\.json: 'edge_sigma_scale' area_mm2 must be a positive number"):
+        ModelSpec.from_dict(d, "x.json")

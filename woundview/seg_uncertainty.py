@@ -14,9 +14,12 @@ pixel), so
     σ_edge = EDGE_RAMP_SCALE · √((2w)² + 1²) / √12  pixels,
 
 carried to millimetres by the wound's equivalent radius (σ_edge / R_px · R_mm: no camera model
-needed).  ``EDGE_RAMP_SCALE`` is 1 for a model whose ramp is centred on the true edge; the value
-used was fitted on the phantom family's tuning seeds (docs/segmentation.md, "Session 5"): how much
-further than its own ramp the model's edge strays.  A uniform offset δ of the whole outline (all of it
+needed).  The scale is 1 for a model whose ramp is centred on the true edge.  It is the model's own
+calibration, one per number (how far each number strays, in units of the ramp: a thin tip lost moves
+the length more than a uniform offset would, while the area's offsets partly cancel): the model
+description's ``edge_sigma_scale`` (``{"area_mm2": 0.7, …}``, fitted on the phantom family's tuning seeds,
+docs/segmentation.md §16), carried in each keyframe's edge statistics as ``scale``; a model without
+one gets ``EDGE_RAMP_SCALE`` for every number (fitted for model 1.1, docs/segmentation.md §9).  A uniform offset δ of the whole outline (all of it
 moves together: the same model on similar views errs the same way) gives area P·δ, perimeter 2π·δ
 (any simple closed outline), length, width and the box's length and width 2·δ, volume P·δ·mean depth.
 """
@@ -27,21 +30,52 @@ import math
 
 import numpy as np
 
-__all__ = ["edge_statistics", "median_edge", "outline_sigma", "edge_offset_px", "EDGE_RAMP_SCALE"]
+__all__ = ["edge_statistics", "median_edge", "outline_sigma", "edge_offset_px", "edge_scales", "EDGE_RAMP_SCALE",
+           "OUTLINE_KEYS"]
 
 #: the band of probabilities around the threshold counted as "unsure"
 EDGE_LOW = 0.25
 EDGE_HIGH = 0.75
-#: the model's edge error in units of its own ramp's uniform σ (fitted on the tuning seeds, docs/segmentation.md)
+#: the model's edge error in units of its own ramp's uniform σ, for a model whose description has no
+#: ``edge_sigma_scale`` (fitted for model 1.1 on the tuning seeds, docs/segmentation.md §9)
 EDGE_RAMP_SCALE = 1.5
+#: the numbers the edge's offset moves (their 1σ terms, :func:`outline_sigma`)
+OUTLINE_KEYS = ("area_mm2", "perimeter_mm", "length_mm", "width_mm", "box_length_mm", "box_width_mm", "volume_mm3")
 
 
-def edge_statistics(mask: np.ndarray, probability: np.ndarray | None, *, threshold: float | None = None) -> dict | None:
+def edge_scales(value, where: str = "the model description") -> dict[str, float] | None:
+    """The description's ``edge_sigma_scale`` → ``{number: scale}`` (None where absent); a bad one is named.
+
+    A number (one scale for every number) or an object of :data:`OUTLINE_KEYS`, each a positive number;
+    a number the object leaves out gets :data:`EDGE_RAMP_SCALE`.
+    """
+    if value is None:
+        return None
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        value = {k: float(value) for k in OUTLINE_KEYS}
+    if not isinstance(value, dict):
+        raise ValueError(f"{where}: 'edge_sigma_scale' must be a number or an object like {{\"area_mm2\": 0.7}}, "
+                         f"got {value!r}")
+    unknown = sorted(set(value) - set(OUTLINE_KEYS) - {"note"})
+    if unknown:
+        raise ValueError(f"{where}: 'edge_sigma_scale' has unknown key(s) {unknown} (known: {list(OUTLINE_KEYS)})")
+    out = {}
+    for k in OUTLINE_KEYS:
+        v = value.get(k, EDGE_RAMP_SCALE)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+            raise ValueError(f"{where}: 'edge_sigma_scale' {k} must be a positive number, got {v!r}")
+        out[k] = float(v)
+    return out
+
+
+def edge_statistics(mask: np.ndarray, probability: np.ndarray | None, *, threshold: float | None = None,
+                    scale: dict[str, float] | None = None) -> dict | None:
     """The edge band of one model mask → ``{"band_px", "perimeter_px", "radius_px", "relative_band"}``,
     or None without a probability map or a wound.
 
     ``band_px``: the mean width of the unsure band (pixels within a quarter of the equivalent diameter
     of the mask with ``EDGE_LOW`` < p < max(``EDGE_HIGH``, threshold)), i.e. their count / the perimeter.
+    ``scale`` (the model's :func:`edge_scales`) is kept as the statistics' ``scale``.
     """
     if probability is None:
         return None
@@ -60,8 +94,11 @@ def edge_statistics(mask: np.ndarray, probability: np.ndarray | None, *, thresho
     contours, _ = cv2.findContours(m.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
     perim = float(sum(cv2.arcLength(c, True) for c in contours)) or 2 * math.pi * radius
     band_px = band / perim
-    return {"band_px": round(band_px, 4), "perimeter_px": round(perim, 2), "radius_px": round(radius, 3),
-            "relative_band": round(band_px / radius, 6)}
+    out = {"band_px": round(band_px, 4), "perimeter_px": round(perim, 2), "radius_px": round(radius, 3),
+           "relative_band": round(band_px / radius, 6)}
+    if scale:
+        out["scale"] = dict(scale)
+    return out
 
 
 def median_edge(stats: dict) -> dict | None:
@@ -73,10 +110,12 @@ def median_edge(stats: dict) -> dict | None:
     return vals[len(vals) // 2]
 
 
-def edge_offset_px(edge: dict) -> float:
-    """1σ of the outline's mean offset (pixels) from one keyframe's :func:`edge_statistics` (see the module)."""
+def edge_offset_px(edge: dict, key: str | None = None) -> float:
+    """1σ of the outline's mean offset (pixels) as it moves ``key`` (the edge's ``scale`` for that number;
+    :data:`EDGE_RAMP_SCALE` without one) from one keyframe's :func:`edge_statistics` (see the module)."""
     w = max(float(edge["band_px"]), 0.0)
-    return EDGE_RAMP_SCALE * math.sqrt((2.0 * w) ** 2 + 1.0) / math.sqrt(12.0)
+    scale = (edge.get("scale") or {}).get(key, EDGE_RAMP_SCALE) if key is not None else EDGE_RAMP_SCALE
+    return scale * math.sqrt((2.0 * w) ** 2 + 1.0) / math.sqrt(12.0)
 
 
 def outline_sigma(values_mm: dict, edge: dict | None) -> dict[str, float]:
@@ -89,10 +128,11 @@ def outline_sigma(values_mm: dict, edge: dict | None) -> dict[str, float]:
     if A <= 0 or not math.isfinite(A) or r_px <= 0:
         return {}
     R = math.sqrt(A / math.pi)
-    d = edge_offset_px(edge) / r_px * R  # mm
-    out = {"area_mm2": P * d, "perimeter_mm": 2 * math.pi * d, "length_mm": 2 * d, "width_mm": 2 * d,
-           "box_length_mm": 2 * d, "box_width_mm": 2 * d}
+    d = {k: edge_offset_px(edge, k) / r_px * R for k in OUTLINE_KEYS}  # mm, as each number's scale has it
+    out = {"area_mm2": P * d["area_mm2"], "perimeter_mm": 2 * math.pi * d["perimeter_mm"],
+           "length_mm": 2 * d["length_mm"], "width_mm": 2 * d["width_mm"],
+           "box_length_mm": 2 * d["box_length_mm"], "box_width_mm": 2 * d["box_width_mm"]}
     md = values_mm.get("mean_depth_mm")
     if md is not None and math.isfinite(float(md)):
-        out["volume_mm3"] = P * d * max(float(md), 0.0)
+        out["volume_mm3"] = P * d["volume_mm3"] * max(float(md), 0.0)
     return {k: float(v) for k, v in out.items()}

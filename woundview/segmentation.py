@@ -38,6 +38,7 @@ from typing import Any, Callable, Literal, Sequence
 import numpy as np
 
 from .errors import SegmentationError
+from .seg_uncertainty import edge_scales
 
 log = logging.getLogger(__name__)
 
@@ -160,6 +161,10 @@ class ModelSpec:
         if not 0.0 <= thr <= 1.0:
             raise SegmentationError(f"{source}: 'threshold' must be in 0..1, got {thr}")
         extra = {k: v for k, v in d.items() if k not in cls.KEYS}
+        try:  # the model's edge σ calibration (woundview.seg_uncertainty), checked here so a bad one is named at load
+            edge_scales(extra.get("edge_sigma_scale"), source)
+        except ValueError as exc:
+            raise SegmentationError(str(exc)) from exc
         return cls(input_size=(h, w), channel_order=order, mean=out["mean"], std=out["std"], output=kind,
                    wound_class=wc, threshold=thr, licence=str(d.get("licence", "unknown")),
                    training_data=d.get("training_data"), name=str(d.get("name", "model")),

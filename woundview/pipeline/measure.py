@@ -41,7 +41,7 @@ from ..errors import ReconstructionError, SegmentationError
 from ..measurement import MeasureOutcome, MeasurementConfig, measure_wound, parse_head_direction
 from ..transfer import KeyframeView, TransferConfig, TransferResult, transfer_labels, wound_touches_border
 from ..types import MEASUREMENT_KEYS, Capture, CameraIntrinsics, Measurements, Mesh, Quality
-from ..seg_uncertainty import edge_statistics, median_edge
+from ..seg_uncertainty import edge_scales, edge_statistics, median_edge
 
 log = logging.getLogger(__name__)
 
@@ -233,6 +233,8 @@ class _ModelMasks:
         self.segmenter = _segmenter(cfg, segmenter)
         spec = getattr(self.segmenter, "spec", None)
         self.threshold = getattr(spec, "threshold", None) if getattr(spec, "output", None) == "probability" else None
+        # the model's own edge σ calibration (ModelSpec validated it at load)
+        self.edge_scale = edge_scales((getattr(spec, "extra", None) or {}).get("edge_sigma_scale"))
         self.capture, self.crop = capture, cfg.crop
         self.confidence: dict[int, dict] = {}
         self.seconds = 0.0
@@ -246,7 +248,7 @@ class _ModelMasks:
         mask = np.asarray(r.mask, bool)
         prob = getattr(r, "probability", None)
         self.confidence[index] = segmentation_confidence(mask, prob, threshold=self.threshold)
-        self.confidence[index]["edge"] = edge_statistics(mask, prob, threshold=self.threshold)
+        self.confidence[index]["edge"] = edge_statistics(mask, prob, threshold=self.threshold, scale=self.edge_scale)
         self.seconds += time.perf_counter() - t
         return mask
 

@@ -293,19 +293,45 @@ def _model_capture():
 
 
 def test_model_masks_sure_of_the_edge_pass_the_unsure_edge_rule(fake_recon):
-    # masks sure of their edge: no "unsure edge" downgrade; the area is ok, and the clinical length and width
-    # only by their own whole 2σ (the segmentation's edge σ in it, session 7)
+    """Masks sure of their edge: no "unsure edge" downgrade.  The area is judged with its edge term (issue 12,
+    session 10): with model 1.1's scale for every number (a model without ``edge_sigma_scale``) the pixel grid
+    alone moves this 15-px-radius disk's area past 2 %, so the area is held by that rule and no other; with a
+    model calibrated to an area scale of 0.3 it is ok.  The clinical length and width only by their own whole
+    2σ (the segmentation's edge σ in it, session 7)."""
+    from types import SimpleNamespace
+
+    from woundview.measurement import number_tolerance
     from woundview.pipeline.measure import MeasureConfig, run_measure
+    from woundview.seg_uncertainty import EDGE_RAMP_SCALE, edge_scales
 
     cap, true = _model_capture()
     res = run_measure(cap, segmenter=FakeSegmenter(cap, true, soft_px=0.3))
     m = res.measurements
     assert res.mask_source == "model"
-    assert_ok_but_flat(m.quality, clinical_own=True)
-    assert m.quality.by_measure["area_mm2"].status == "ok"
+    assert not any(r.startswith("the segmentation model is unsure") for r in m.quality.reasons)
+    terms = m.extra["uncertainty_terms"]
+    tol = number_tolerance("area_mm2", {"area_mm2": m.area_mm2, "perimeter_mm": m.perimeter_mm})
+    assert 2 * terms["model"]["area_mm2"] <= tol < 2 * np.hypot(terms["model"]["area_mm2"],
+                                                               terms["segmentation"]["area_mm2"])
+    q = m.quality.by_measure["area_mm2"]
+    assert q.status == "low_confidence" and len(q.reasons) == 1
+    assert q.reasons[0].startswith("area_mm2: the segmentation mask's edge could move it")
     bands = [c["edge_band"] for c in m.extra["segmentation"].values()]
     assert len(bands) == 4 and max(bands) < MeasureConfig().edge_band_limit
     assert m.area_mm2 == pytest.approx(np.pi * R_WOUND ** 2 * 1e6, rel=0.04)
+
+    calibrated = FakeSegmenter(cap, true, soft_px=0.3)
+    calibrated.spec = SimpleNamespace(threshold=0.5, output="probability", name="fake", version="1",
+                                      extra={"edge_sigma_scale": {"area_mm2": 0.3, "volume_mm3": 0.3}})
+    m2 = run_measure(cap, segmenter=calibrated).measurements
+    assert m2.area_mm2 == m.area_mm2
+    t2 = m2.extra["uncertainty_terms"]["segmentation"]
+    assert t2["area_mm2"] == pytest.approx(terms["segmentation"]["area_mm2"] * 0.3 / EDGE_RAMP_SCALE, rel=1e-4)
+    assert t2["length_mm"] == pytest.approx(terms["segmentation"]["length_mm"], rel=1e-6)  # left at the default
+    assert next(iter(m2.extra["segmentation"].values()))["edge"]["scale"] == edge_scales(
+        calibrated.spec.extra["edge_sigma_scale"])
+    assert_ok_but_flat(m2.quality, clinical_own=True)
+    assert m2.quality.by_measure["area_mm2"].status == "ok"
 
 
 @pytest.mark.parametrize("grow_px", [0.0, 2.0], ids=["soft-edge", "soft-and-grown"])

@@ -69,6 +69,14 @@ def measured(tmp_path_factory):
     return {s: (caps[s], out[s]) for s in SEEDS}
 
 
+def _registered(measured) -> int:
+    """The first seed whose measurement has a surface (12-frame sweeps sometimes lose registration: rejected)."""
+    for s in SEEDS:
+        if json.loads((measured[s][1] / "measurements.json").read_text()).get("reference_frame") is not None:
+            return s
+    raise AssertionError("no seed of the fixture registered")
+
+
 def _fill(data: Path, url: str | None, measured, seeds=SEEDS) -> None:
     db = ["--database", url] if url else []
     for i, s in enumerate(seeds):
@@ -369,7 +377,7 @@ def test_edited_masks_are_re_analysed_as_edited_masks(tmp_path, measured):
     from woundview.reanalysis.jobs import KIND_EDITED
     from woundview.records import open_store
 
-    seed = SEEDS[0]
+    seed = _registered(measured)
     cap, mout = measured[seed]
     data = tmp_path / "data"
     _fill(data, None, measured, seeds=(seed,))
@@ -431,7 +439,7 @@ def test_edited_masks_are_re_analysed_as_edited_masks(tmp_path, measured):
 
 
 def test_store_add_creates_refuses_and_does_not_store_a_sweep_twice(tmp_path, measured):
-    cap, mout = measured[SEEDS[0]]
+    cap, mout = measured[_registered(measured)]
     data = tmp_path / "data"
     r = wv("store", "add", cap, "--patient", "P-9", "--wound", "W1", "--data", data, "--existing-only")
     assert r.returncode == 1 and "no records store there" in r.stderr

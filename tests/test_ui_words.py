@@ -111,8 +111,13 @@ def test_about_says_the_training_images_in_words_and_non_commercial_once():
 
     spec = json.loads((ROOT / "woundview/models/woundview-fuseg-lite0-unet.onnx.json").read_text())
     n, held = spec["training_data"]["images"], len(spec["validation"]["ids"])
-    readme = (ROOT / "README.md").read_text()
-    assert f"{n} images" in readme and f"{n - held} trained on" in readme and f"{held} held out" in readme
+    tuned = len(spec["training"]["tune_holdout"]["ids"])
+    readme = " ".join((ROOT / "README.md").read_text().split())
+    assert f"{n} images" in readme and f"{n - held - tuned} trained on" in readme and f"{held} held out" in readme
+    assert f"{tuned} more training images left out of training to tune on" in readme
+    text = _describe(spec["training_data"], held, tuned)
+    assert f"{n - held - tuned} images trained on ({n} in the set, {held} held out for testing, {tuned} kept out to " \
+           f"tune on)" in text
 
 
 def test_a_refused_link_says_whether_it_expired_or_was_used():

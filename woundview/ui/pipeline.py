@@ -176,7 +176,7 @@ def default_pipeline() -> Any:
         remeasure.segmenter = seg
         spec = seg.spec
         about = {"model": f"{spec.name} {getattr(spec, 'version', '')}".strip(), "licence": spec.licence,
-                 "training_data": _describe(spec.training_data, _held_out(spec))}
+                 "training_data": _describe(spec.training_data, _held_out(spec), _tuned_on(spec))}
 
         def segment(rgb):
             return seg.segment(rgb, crop=None).mask
@@ -200,6 +200,14 @@ def default_pipeline() -> Any:
 def _held_out(spec: Any) -> int | None:
     ids = (getattr(spec, "extra", {}) or {}).get("validation", {})
     ids = ids.get("ids") if isinstance(ids, dict) else None
+    return len(ids) if isinstance(ids, (list, tuple)) and ids else None
+
+
+def _tuned_on(spec: Any) -> int | None:
+    """Training images kept out of training to tune on (the description's ``training.tune_holdout.ids``)."""
+    tr = (getattr(spec, "extra", {}) or {}).get("training", {})
+    th = tr.get("tune_holdout") if isinstance(tr, dict) else None
+    ids = th.get("ids") if isinstance(th, dict) else None
     return len(ids) if isinstance(ids, (list, tuple)) and ids else None
 
 
@@ -372,12 +380,13 @@ def bed_face_mask(mesh, bed) -> np.ndarray | None:
     return np.isin(keys(mesh.faces), keys(bf))
 
 
-def _describe(training_data: Any, held_out: int | None = None) -> str:
+def _describe(training_data: Any, held_out: int | None = None, tuned_on: int | None = None) -> str:
     """What a model was trained on, in a sentence for the About tab (never a Python list or dict's repr).
 
     ``held_out``: images of the data set kept out of training (the model description's ``validation.ids``);
     with an ``images`` count the sentence says how many were trained on (issue 14: About said "images: 810",
-    the README 710 — both true, of different things)."""
+    the README 710 — both true, of different things).  ``tuned_on``: training images kept out of training to
+    tune on (``training.tune_holdout.ids``)."""
     if training_data is None:
         return "not stated"
     if isinstance(training_data, str):
@@ -391,7 +400,9 @@ def _describe(training_data: Any, held_out: int | None = None) -> str:
     n = d.pop("images", None)
     if isinstance(n, int):
         if held_out:
-            parts.append(f"{n - held_out} images trained on ({n} in the set, {held_out} held out for testing)")
+            tune = f", {tuned_on} kept out to tune on" if tuned_on else ""
+            parts.append(f"{n - held_out - (tuned_on or 0)} images trained on ({n} in the set, {held_out} held out "
+                         f"for testing{tune})")
         else:
             parts.append(f"{n} images")
     d.pop("held_out_validation_ids_file", None)

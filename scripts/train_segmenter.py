@@ -591,8 +591,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", type=Path, default=ROOT.parent / "shared" / "data" / "fuseg-train")
     ap.add_argument("--out", type=Path, default=None,
-                    help="the ONNX export (default: woundview/models/woundview-fuseg-ENCODER.onnx; the shipped "
-                         "model is woundview-fuseg-lite0-unet.onnx)")
+                    help="the ONNX export (default: CHECKPOINTS/model.onnx; the shipped model, "
+                         "woundview/models/woundview-fuseg-lite0-unet.onnx, is replaced only by hand, with its "
+                         "calibration: docs/segmentation.md §16)")
     ap.add_argument("--checkpoints", type=Path, default=ROOT / "checkpoints" / "segmenter")
     ap.add_argument("--size", type=int, default=256, help="model input size (inference)")
     ap.add_argument("--crop", type=int, default=192, help="training crop size")
@@ -648,9 +649,8 @@ def main() -> None:
     ap.add_argument("--keep-exports", action="store_true",
                     help="also keep a copy of every export in CHECKPOINTS/exports (for a learning curve)")
     args = ap.parse_args()
-    if args.out is None:
-        name = "woundview-fuseg-lite0-unet.onnx" if args.encoder == "lite0" else "woundview-fuseg-unet.onnx"
-        args.out = ROOT / "woundview" / "models" / name
+    if args.out is None:  # never over the shipped model: its description holds calibration a fresh export lacks
+        args.out = args.checkpoints / "model.onnx"
     torch.set_num_threads(args.threads)
     cv2.setNumThreads(1)
 

@@ -145,6 +145,11 @@ def test_a_worker_with_another_model_refuses_the_job(store, tmp_path):
     plan = plan_reanalysis(store, Selection(all=True), MeasureOptions(), fp.id,
                            expect={"libraries": dict(fp.parts["libraries"], numpy="0.0")})
     assert "libraries differ: numpy" in run_job(plan.todo[0], str(store.data_dir))["error"]
+    # the same model file with another description (threshold, edge σ calibration) is another computation
+    plan = plan_reanalysis(store, Selection(all=True), MeasureOptions(), fp.id,
+                           expect={"model_sha256": fp.parts["model_sha256"], "model_spec_sha256": "1" * 64})
+    err = run_job(plan.todo[0], str(store.data_dir))["error"]
+    assert "the model description" in err and "differs from the run's (SHA-256 111111111111" in err
 
 
 def test_an_interrupted_version_save_leaves_nothing_after_the_next_open(store, tmp_path):

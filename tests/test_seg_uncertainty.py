@@ -121,7 +121,8 @@ def test_each_number_takes_its_own_scale_from_the_model():
     assert su.edge_statistics(m, p, threshold=0.5, scale=scales)["scale"] == scales
     assert "scale" not in su.edge_statistics(m, p, threshold=0.5)
     for bad, words in (({"area": 1.0}, "unknown key"), ({"area_mm2": -1}, "positive"), ({"area_mm2": "x"}, "positive"),
-                       ([1.0], "must be a number or an object"), (True, "must be a number or an object")):
+                       ([1.0], "must be a number or an object"), (True, "must be a number or an object"),
+                       ({"area_mm2": 10 ** 400}, "positive"), (0, "must be a positive number, got 0")):
         with pytest.raises(ValueError, match=words):
             su.edge_scales(bad, "m.onnx.json")
 

@@ -66,7 +66,8 @@ STRICT_KEYS = ("area_mm2", "length_mm", "width_mm", "max_depth_mm")
 #: session 6 (their ends' corrections and 1σ, box_extent_correction); not its depth (judged with the max depth).
 TOLERANCE_RULE_KEYS = ("area_mm2", "perimeter_mm", "length_mm", "width_mm", "volume_mm3", "max_depth_mm",
                        "box_length_mm", "box_width_mm")
-#: of these, the ones held to their whole 1σ (not only the model terms): the max depth, whose σ is the
+#: of these, the ones held to their whole 1σ (the others to the model terms and a model mask's edge term): the
+#: max depth, whose σ is the
 #: cap's level and the floor's roughness (max_depth_sigma).  And the perimeter: on the tuning seeds it took the
 #: two 45 mm perimeters ok outside 3 % out; a perimeter whose 2σ exceeds 3 % is not vouched for even where it
 #: happens to be right (the pipeline tests' synthetic disk: 2σ 3.2 against 2.9 mm)
@@ -1545,7 +1546,8 @@ def measure_wound(mesh: Mesh, labels: WoundLabels | np.ndarray, *,
                             f"has depth readings nearby)")
         extra["transfer"] = d.to_dict()
     # a number is vouched for only when what the surface model and the head axis may add (2σ of the model
-    # terms) lies within the tolerance it is held to; the noise terms were judged by the rules above
+    # terms, with a model mask's edge term) lies within the tolerance it is held to; the noise terms were
+    # judged by the rules above
     held_out = set()
     t_area = number_tolerance("area_mm2", vals)
     m_area = model.get("area_mm2", 0.0)

@@ -11,7 +11,7 @@ band 0.25 < p < 0.75 is half of the ramp from 0 to 1, so the ramp spans 2w; the 
 anywhere in it (a uniform distribution: σ = 2w/√12), and the mask is cut on a pixel grid (σ = 1/√12
 pixel), so
 
-    σ_edge = EDGE_RAMP_SCALE · √((2w)² + 1²) / √12  pixels,
+    σ_edge = k · √((2w)² + 1²) / √12  pixels  (k: the number's scale, below),
 
 carried to millimetres by the wound's equivalent radius (σ_edge / R_px · R_mm: no camera model
 needed).  The scale is 1 for a model whose ramp is centred on the true edge.  It is the model's own
@@ -19,8 +19,9 @@ calibration, one per number (how far each number strays, in units of the ramp: a
 the length more than a uniform offset would, while the area's offsets partly cancel): the model
 description's ``edge_sigma_scale`` (``{"area_mm2": 0.7, …}``, fitted on the phantom family's tuning seeds,
 docs/segmentation.md §16), carried in each keyframe's edge statistics as ``scale``; a model without
-one gets ``EDGE_RAMP_SCALE`` for every number (fitted for model 1.1, docs/segmentation.md §9).  A uniform offset δ of the whole outline (all of it
-moves together: the same model on similar views errs the same way) gives area P·δ, perimeter 2π·δ
+one gets ``EDGE_RAMP_SCALE`` for every number (fitted for model 1.1, docs/segmentation.md §9).
+A uniform offset δ of the whole outline (all of it moves together: the same model on similar views
+errs the same way) gives area P·δ, perimeter 2π·δ
 (any simple closed outline), length, width and the box's length and width 2·δ, volume P·δ·mean depth.
 """
 
@@ -52,6 +53,8 @@ def edge_scales(value, where: str = "the model description") -> dict[str, float]
     if value is None:
         return None
     if isinstance(value, (int, float)) and not isinstance(value, bool):
+        if not _positive(value):
+            raise ValueError(f"{where}: 'edge_sigma_scale' must be a positive number, got {value!r}")
         value = {k: float(value) for k in OUTLINE_KEYS}
     if not isinstance(value, dict):
         raise ValueError(f"{where}: 'edge_sigma_scale' must be a number or an object like {{\"area_mm2\": 0.7}}, "
@@ -62,10 +65,19 @@ def edge_scales(value, where: str = "the model description") -> dict[str, float]
     out = {}
     for k in OUTLINE_KEYS:
         v = value.get(k, EDGE_RAMP_SCALE)
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+        if not _positive(v):
             raise ValueError(f"{where}: 'edge_sigma_scale' {k} must be a positive number, got {v!r}")
         out[k] = float(v)
     return out
+
+
+def _positive(v) -> bool:
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        return False
+    try:
+        return math.isfinite(float(v)) and float(v) > 0
+    except OverflowError:  # an integer too large for a float
+        return False
 
 
 def edge_statistics(mask: np.ndarray, probability: np.ndarray | None, *, threshold: float | None = None,

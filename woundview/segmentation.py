@@ -748,7 +748,7 @@ class Segmenter:
 
 
 #: the evidence test :class:`Segmenter` applies by default where the model's description has no ``evidence`` key
-#: (chosen for the shipped model 1.1 in docs/segmentation.md, "Session 5")
+#: (chosen for model 1.1 in docs/segmentation.md, "Session 5"; the shipped 2.1 states the same values in its own)
 DEFAULT_REJECT = RejectRule(min_both_probability=0.85, min_contrast=4.0)
 
 

@@ -73,7 +73,7 @@ class MeasureConfig:
         (see :func:`segmentation_confidence`).  A backstop for masks the edge σ does not describe: the edge's
         doubt itself is in each outline number's 1σ and judged with the area and volume
         (woundview.seg_uncertainty, measurement's tolerance rule).  0.15 for the shipped model 2.1: above it
-        the tuning members' masks held 69–288 % of the true area; the table is docs/segmentation.md §16.
+        the tuning members' masks held 58–288 % of the true area; the table is docs/segmentation.md §16.
     """
 
     reconstruct: Any = field(default_factory=_reconstruct_config_default)
@@ -197,17 +197,13 @@ def segmentation_confidence(mask: np.ndarray, probability: np.ndarray | None, *,
 
     ``edge_band`` = the pixels near the wound (within a quarter of the mask's equivalent diameter)
     whose wound probability lies between ``low`` and ``high``, as a fraction of the mask's area: how
-    much the area would move if the threshold did.  On the phantoms with the shipped model (epoch 42;
-    median keyframe): pis4 0.17 (area +9.2 %, length +9.3 mm), pis3 0.29 (+38 %), sd 0.31 (width
-    +12.7 mm); a later export read 0.12 on pis4.  ``MeasureConfig.edge_band_limit`` (0.05) bounds the
-    area's threshold sensitivity to what an ok area is held to (see there for why).  Masks that
-    agree between keyframes can still be consistently wrong; this is the model's own word on each.
+    much the area would move if the threshold did.  ``MeasureConfig.edge_band_limit`` bounds it (see there;
+    the measured tables are docs/measurements.md and docs/segmentation.md).  Masks that agree between
+    keyframes can still be consistently wrong; this is the model's own word on each.
 
     ``threshold``: the model's operating threshold; the band reaches up to it when it is above
     ``high`` — a model cut at 0.8 leaves out every pixel below 0.8, and the area those would add is
-    the area's doubt.  Measured with model 1.1 (threshold 0.8) on phantom frames: 0.25–0.75 read
-    0.09–0.14 on pis3/pis4/heel while their masks held only 86–95 % of the true area; 0.25–0.8 reads
-    0.10–0.15 (``--threshold`` here matters most for models cut well above 0.75).
+    the area's doubt (``--threshold`` here matters most for models cut well above 0.75).
     """
     m = np.asarray(mask, bool)
     area = int(m.sum())
@@ -234,7 +230,11 @@ class _ModelMasks:
         spec = getattr(self.segmenter, "spec", None)
         self.threshold = getattr(spec, "threshold", None) if getattr(spec, "output", None) == "probability" else None
         # the model's own edge σ calibration (ModelSpec validated it at load)
-        self.edge_scale = edge_scales((getattr(spec, "extra", None) or {}).get("edge_sigma_scale"))
+        try:
+            self.edge_scale = edge_scales((getattr(spec, "extra", None) or {}).get("edge_sigma_scale"),
+                                          _model_name(self.segmenter) or "the segmentation model")
+        except ValueError as exc:  # a description not read through ModelSpec (which refuses it at load)
+            raise SegmentationError(str(exc)) from exc
         self.capture, self.crop = capture, cfg.crop
         self.confidence: dict[int, dict] = {}
         self.seconds = 0.0

@@ -248,7 +248,8 @@ def reanalyze(store: Store, selection: Selection, options: MeasureOptions | None
     fp = pipeline_fingerprint(options, inherit)
     plan = plan_reanalysis(store, selection, options, fp.id, inherit=inherit,
                            expect={"model_sha256": fp.parts["model_sha256"], "libraries": fp.parts["libraries"],
-                                   "source_sha256": fp.parts["source_sha256"]})
+                                   "source_sha256": fp.parts["source_sha256"],
+                                   "model_spec_sha256": fp.parts.get("model_spec_sha256")})
     report = RunReport(fp, selection.describe(), plan, dry_run=dry_run)
     emit = progress or (lambda e: None)
     emit({"event": "plan", "todo": len(plan.todo), "done": len(plan.done), "not_sources": len(plan.not_sources),

@@ -77,6 +77,13 @@ def check_worker(job: Job) -> None:
         if _model_sha256(str(path)) != exp["model_sha256"]:
             raise JobFailed(f"capture {job.capture_id}: the model {path} on this worker differs from the run's "
                             f"(SHA-256 {exp['model_sha256'][:12]})")
+        # the description holds the threshold and the edge σ calibration: a different one, different numbers
+        spec = path.with_name(path.name + ".json")
+        want = exp.get("model_spec_sha256")
+        mine = _model_sha256(str(spec)) if spec.is_file() else None
+        if "model_spec_sha256" in exp and mine != want:
+            raise JobFailed(f"capture {job.capture_id}: the model description {spec} on this worker differs from "
+                            f"the run's (SHA-256 {(want or 'none')[:12]}, this worker's {(mine or 'none')[:12]})")
 
 
 def _job_paths(job: Job, data_dir: str) -> dict[str, Path]:

@@ -403,6 +403,8 @@ def _describe(training_data: Any, held_out: int | None = None, tuned_on: int | N
             tune = f", {tuned_on} kept out to tune on" if tuned_on else ""
             parts.append(f"{n - held_out - (tuned_on or 0)} images trained on ({n} in the set, {held_out} held out "
                          f"for testing{tune})")
+        elif tuned_on:
+            parts.append(f"{n - tuned_on} images trained on ({n} in the set, {tuned_on} kept out to tune on)")
         else:
             parts.append(f"{n} images")
     d.pop("held_out_validation_ids_file", None)

@@ -77,7 +77,8 @@ def plain_reason(reason: str) -> str:
     m = re.match(r"(\w+_mm\d?): the segmentation mask's edge could move it", low)
     if m:
         name = _NUMBER_NAMES.get(m.group(1), m.group(1))
-        return f"{name} depends on where the wound's edge lies, and the outline may be off: check the outline."
+        return (f"{name} depends on where the wound's edge lies, and the pictures do not place the edge closely "
+                f"enough for its tolerance.")
     m = re.match(r"(\w+_mm\d?): its 2σ", low)
     if m:
         name = _NUMBER_NAMES.get(m.group(1), m.group(1))

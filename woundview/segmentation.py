@@ -65,6 +65,11 @@ IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 #: Smallest image side the segmenter accepts (pixels).
 MIN_IMAGE_SIDE = 32
 DEFAULT_MODEL_NAME = "woundview-fuseg-lite0-unet.onnx"
+#: the markers a sweep is registered with (woundview.registration.MarkerOptions), never wound
+MARKER_DICTIONARY = "DICT_4X4_50"
+#: a marker's quad scaled about its centre by this covers its black border and a white margin of a module
+#: and a half (a 4×4 marker is 6 modules across with its border: 6 · 1.5 = 9)
+MARKER_MARGIN = 1.5
 
 OutputKind = Literal["logits", "probability", "mask"]
 CropArg = "Literal['auto', 'none'] | tuple[float, float]"
@@ -392,6 +397,8 @@ class SegmentationResult:
     #: :func:`region_evidence` of the kept components (and of those the evidence test dropped)
     evidence: list[dict] = field(default_factory=list)
     rejected: list[dict] = field(default_factory=list)
+    #: ArUco markers found in the image and kept out of the mask (``Segmenter(markers=...)``)
+    markers: int = 0
 
     @property
     def empty(self) -> bool:
@@ -451,6 +458,10 @@ class Segmenter:
     optional ``flip`` key, else off;
     ``reject`` — the evidence test on each region found (:class:`RejectRule`; None: off); default:
     the description's optional ``evidence`` key, else :data:`DEFAULT_REJECT`;
+    ``markers`` — an OpenCV ArUco dictionary (default ``DICT_4X4_50``, the markers a sweep is registered
+    with): the markers found in the image, with their white margin, are never wound (the model marked
+    their black-and-white pattern on 10 of 120 phantom family members: docs/segmentation.md §17); they still
+    place the second pass's crop where the first pass took them for a wound; None: off;
     ``detect_threshold`` — (probability and logit outputs, ``crop="auto"``) the
     first pass *looks for* wounds at this lower wound probability, and the
     second, finer pass over each crop decides at the model's threshold: a small
@@ -463,7 +474,8 @@ class Segmenter:
                  providers: Sequence[str] | None = None, clean: CleanRule = CleanRule(),
                  crop_zoom: float = 1.5, crop_margin: float = 2.0, max_crops: int = 3,
                  flip: bool | None = None, detect_threshold: float | None = None,
-                 reject: RejectRule | None | Literal["default"] = "default") -> None:
+                 reject: RejectRule | None | Literal["default"] = "default",
+                 markers: str | None = MARKER_DICTIONARY) -> None:
         self.path = Path(model_path) if model_path is not None else default_model_path()
         if not self.path.is_file():
             hint = "" if model_path is not None else " (the shipped model is missing from this installation)"
@@ -483,6 +495,8 @@ class Segmenter:
         if isinstance(reject, str) and reject == "default":
             reject = _reject_from_spec(self.spec, self.path)
         self.reject = reject
+        self.markers = markers
+        self._marker_detector = None
         self._check_model()
 
     def __repr__(self) -> str:
@@ -623,6 +637,18 @@ class Segmenter:
 
     def _segment_passes(self, rgb: np.ndarray, crop: str) -> tuple[SegmentationResult, np.ndarray | None]:
         """The one or two passes of :meth:`segment` (no evidence test) → (result, mirror disagreement map)."""
+        result, diff = self._model_passes(rgb, crop)
+        markers = self._marker_region(rgb)
+        if markers is None:
+            return result, diff
+        # after the passes: a marker the first pass took for a wound still places the crop (markers lie beside
+        # the wound, and a small wound the first pass missed is found in that crop), but is never the wound
+        mask, comps = clean_mask(result.mask & ~markers, self.clean)
+        prob = None if result.probability is None else np.where(markers, 0.0, result.probability).astype(np.float32)
+        return SegmentationResult(mask, prob, comps, result.crop, result.passes, result.model, result.crops,
+                                  markers=_count_regions(markers)), diff
+
+    def _model_passes(self, rgb: np.ndarray, crop: str) -> tuple[SegmentationResult, np.ndarray | None]:
         raw, prob, diff = self._predict(rgb)
         mask, comps = clean_mask(raw, self.clean)
         result = SegmentationResult(mask, prob, comps, None, 1, self.spec.name)
@@ -657,6 +683,29 @@ class Segmenter:
             diff = np.where(covered, fine_d, diff).astype(np.float32)
         mask2, comps2 = clean_mask(raw_all, self.clean)
         return SegmentationResult(mask2, prob, comps2, boxes[0], 1 + len(boxes), self.spec.name, boxes), diff
+
+    def _marker_region(self, rgb: np.ndarray) -> np.ndarray | None:
+        """The pixels of the ArUco markers in ``rgb`` and their white margin (None: none found, or off)."""
+        if not self.markers:
+            return None
+        import cv2
+
+        if self._marker_detector is None:
+            name = self.markers if self.markers.startswith("DICT_") else f"DICT_{self.markers}"
+            if not hasattr(cv2.aruco, name):
+                raise SegmentationError(f"markers {self.markers!r}: not an OpenCV ArUco dictionary "
+                                        f"(expected a name like DICT_4X4_50)")
+            self._marker_detector = cv2.aruco.ArucoDetector(
+                cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, name)), cv2.aruco.DetectorParameters())
+        corners, _ids, _ = self._marker_detector.detectMarkers(cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY))
+        if not corners:
+            return None
+        region = np.zeros(rgb.shape[:2], np.uint8)
+        for q in corners:
+            q = np.asarray(q, float).reshape(4, 2)
+            centre = q.mean(axis=0)
+            cv2.fillConvexPoly(region, np.round(centre + MARKER_MARGIN * (q - centre)).astype(np.int32), 1)
+        return region.astype(bool)
 
     def _apply_reject(self, rgb: np.ndarray, result: SegmentationResult, diff: np.ndarray | None) -> None:
         """Drop (in place) the components of ``result`` whose evidence fails :attr:`reject`."""
@@ -750,6 +799,12 @@ class Segmenter:
 #: the evidence test :class:`Segmenter` applies by default where the model's description has no ``evidence`` key
 #: (chosen for model 1.1 in docs/segmentation.md, "Session 5"; the shipped 2.1 states the same values in its own)
 DEFAULT_REJECT = RejectRule(min_both_probability=0.85, min_contrast=4.0)
+
+
+def _count_regions(region: np.ndarray) -> int:
+    import cv2
+
+    return int(cv2.connectedComponents(region.astype(np.uint8))[0] - 1)
 
 
 def _reject_from_spec(spec: ModelSpec, where: Any) -> RejectRule:

@@ -543,3 +543,32 @@ def test_evidence_rule_comes_from_the_description(tmp_path):
     for bad in ({"min_both_probability": 1.5}, {"min_contrast": "high"}, {"min_prob": 0.5}, [0.85]):
         with pytest.raises(SegmentationError, match="evidence"):
             Segmenter(mean_probability_model(tmp_path, "bad.onnx", evidence=bad))
+
+
+def test_aruco_markers_are_never_wound(tmp_path):
+    """A stand-in model that calls every dark pixel a wound marks an ArUco marker's black pattern; the
+    segmenter keeps the marker (and its white margin) out of the mask by default, keeps a dark wound beside it,
+    counts the marker, and ``markers=None`` turns that off."""
+    import cv2
+
+    one = helper.make_tensor("one", TensorProto.FLOAT, [], [1.0])
+    nodes = [helper.make_node("ReduceMean", ["image"], ["m"], axes=[1], keepdims=1),
+             helper.make_node("Sub", ["one", "m"], ["out"])]
+    model = _save(tmp_path / "dark.onnx", nodes, ("N", 1, "H", "W"), initializers=[one],
+                  spec={"input_size": [240, 320], "output": "probability", "threshold": 0.5, **PLAIN})
+    rgb = np.full((480, 640, 3), (205, 160, 130), np.uint8)          # skin
+    marker = cv2.aruco.generateImageMarker(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50), 3, 96)
+    rgb[100:196, 100:196] = marker[..., None]                          # on a white margin of skin-free paper
+    rgb[76:100, 76:220] = rgb[196:220, 76:220] = rgb[76:220, 76:100] = rgb[76:220, 196:220] = 255
+    cv2.circle(rgb, (430, 300), 40, (60, 20, 20), -1)                   # a dark wound
+    wound = np.zeros(rgb.shape[:2], np.uint8)
+    cv2.circle(wound, (430, 300), 40, 1, -1)
+    plain = Segmenter(model, markers=None, reject=None).segment(rgb, crop="none")
+    assert plain.mask[100:196, 100:196].mean() > 0.3 and plain.markers == 0   # the model is fooled by the marker
+    r = Segmenter(model, reject=None).segment(rgb, crop="none")
+    assert r.markers == 1
+    assert not r.mask[76:220, 76:220].any() and float(r.probability[100:196, 100:196].max()) == 0.0
+    inter = (r.mask & (wound > 0)).sum()
+    assert 2 * inter / (r.mask.sum() + wound.sum()) > 0.95                   # the wound is kept whole
+    with pytest.raises(SegmentationError, match="not an OpenCV ArUco dictionary"):
+        Segmenter(model, markers="DICT_NOPE").segment(rgb, crop="none")

@@ -105,6 +105,7 @@ def _segment(src: Path, is_capture: bool, out: Path, model_path: str | None, cro
                          "components": len(r.components), "passes": r.passes,
                          "crop": list(r.crop) if r.crop else None,
                          "rejected_regions": len(getattr(r, "rejected", []) or []),
+                         "markers_excluded": int(getattr(r, "markers", 0) or 0),
                          # how sure the model is of each kept region (core probability of both mirrored
                          # passes, colour contrast to the skin around it): see docs/segmentation.md
                          "regions": list(getattr(r, "evidence", []) or [])})

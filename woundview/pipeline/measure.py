@@ -73,7 +73,7 @@ class MeasureConfig:
         (see :func:`segmentation_confidence`).  A backstop for masks the edge σ does not describe: the edge's
         doubt itself is in each outline number's 1σ and judged with the area and volume
         (woundview.seg_uncertainty, measurement's tolerance rule).  0.15 for the shipped model 2.1: above it
-        the tuning members' masks held 58–288 % of the true area; the table is docs/segmentation.md §16.
+        the tuning members' masks held 58–158 % of the true area; the table is docs/segmentation.md §16.
     """
 
     reconstruct: Any = field(default_factory=_reconstruct_config_default)

@@ -570,5 +570,7 @@ def test_aruco_markers_are_never_wound(tmp_path):
     assert not r.mask[76:220, 76:220].any() and float(r.probability[100:196, 100:196].max()) == 0.0
     inter = (r.mask & (wound > 0)).sum()
     assert 2 * inter / (r.mask.sum() + wound.sum()) > 0.95                   # the wound is kept whole
-    with pytest.raises(SegmentationError, match="not an OpenCV ArUco dictionary"):
+    from woundview.errors import InputError
+
+    with pytest.raises(InputError, match="'DICT_NOPE': not an OpenCV ArUco dictionary"):
         Segmenter(model, markers="DICT_NOPE").segment(rgb, crop="none")

@@ -45,6 +45,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from .errors import InputError, ReconstructionError
+from .markers import MARKER_DICTIONARY, aruco_detector
 from .types import CameraIntrinsics, Capture, RGBDFrame, apply, invert_rigid
 
 log = logging.getLogger(__name__)
@@ -251,7 +252,7 @@ class MarkerOptions:
         leaves the rotation poorly determined: 1–3 mm bed displacement on the pis4 phantom).
     """
 
-    dictionary: str = "DICT_4X4_50"
+    dictionary: str = MARKER_DICTIONARY
     side_m: float = 0.013
     side_tolerance: float = 0.05
     min_shared_corners: int = 3
@@ -1035,18 +1036,6 @@ class MarkerObservation:
     side_m: float | None  # mean of the four sides measured in 3D
 
 
-def _aruco_detector(dictionary: str):
-    import cv2
-
-    name = dictionary if dictionary.startswith("DICT_") else f"DICT_{dictionary}"
-    if not hasattr(cv2.aruco, name):
-        raise InputError(f"marker dictionary {dictionary!r}: not an OpenCV ArUco dictionary "
-                         f"(expected a name like DICT_4X4_50)")
-    params = cv2.aruco.DetectorParameters()
-    params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
-    return cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, name)), params)
-
-
 def _marker_plane_corners(frame: RGBDFrame, intr: CameraIntrinsics, corners: np.ndarray, inlier_m: float,
                           region_scale: float = 1.0) -> np.ndarray:
     """Lift 4 corners to 3D: intersect their rays with a robust surface fitted to the depth around the marker.
@@ -1114,7 +1103,7 @@ def detect_markers(frame: RGBDFrame, intr: CameraIntrinsics, options: MarkerOpti
     import cv2
 
     opts = options or MarkerOptions()
-    det = detector or _aruco_detector(opts.dictionary)
+    det = detector or aruco_detector(opts.dictionary)
     gray = cv2.cvtColor(frame.color, cv2.COLOR_RGB2GRAY)
     corners, ids, _ = det.detectMarkers(gray)
     out: dict[int, MarkerObservation] = {}
@@ -1142,7 +1131,7 @@ def register_markers(capture: Capture, keyframes: Sequence[int], *, options: Mar
     if not keyframes:
         raise InputError("register_markers: no keyframes given")
     t0 = time.perf_counter()
-    det = _aruco_detector(opts.dictionary)
+    det = aruco_detector(opts.dictionary)
     intr = capture.intrinsics
     obs = {}
     for n, pos in enumerate(keyframes):

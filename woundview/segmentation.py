@@ -38,6 +38,7 @@ from typing import Any, Callable, Literal, Sequence
 import numpy as np
 
 from .errors import SegmentationError
+from .markers import MARKER_DICTIONARY, aruco_detector
 from .seg_uncertainty import edge_scales
 
 log = logging.getLogger(__name__)
@@ -65,8 +66,6 @@ IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 #: Smallest image side the segmenter accepts (pixels).
 MIN_IMAGE_SIDE = 32
 DEFAULT_MODEL_NAME = "woundview-fuseg-lite0-unet.onnx"
-#: the markers a sweep is registered with (woundview.registration.MarkerOptions), never wound
-MARKER_DICTIONARY = "DICT_4X4_50"
 #: a marker's quad scaled about its centre by this covers its black border and a white margin of a module
 #: and a half (a 4×4 marker is 6 modules across with its border: 6 · 1.5 = 9)
 MARKER_MARGIN = 1.5
@@ -691,12 +690,7 @@ class Segmenter:
         import cv2
 
         if self._marker_detector is None:
-            name = self.markers if self.markers.startswith("DICT_") else f"DICT_{self.markers}"
-            if not hasattr(cv2.aruco, name):
-                raise SegmentationError(f"markers {self.markers!r}: not an OpenCV ArUco dictionary "
-                                        f"(expected a name like DICT_4X4_50)")
-            self._marker_detector = cv2.aruco.ArucoDetector(
-                cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, name)), cv2.aruco.DetectorParameters())
+            self._marker_detector = aruco_detector(self.markers)
         corners, _ids, _ = self._marker_detector.detectMarkers(cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY))
         if not corners:
             return None

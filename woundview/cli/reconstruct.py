@@ -7,6 +7,7 @@ from pathlib import Path
 
 import click
 
+from ..markers import MARKER_DICTIONARY
 from ._common import Progress, capture_argument, user_errors
 
 
@@ -45,7 +46,7 @@ def parse_frame_ids(ctx, param, value: str | None) -> tuple[int, ...] | None:
 @click.option("--masks", "masks_dir", type=click.Path(), default=None,
               help="Folder of PNG wound masks named like the capture's frames (e.g. a phantom's gt/masks). "
                    "Default: the capture's own masks/, else a centred region.")
-@click.option("--marker-dictionary", default="DICT_4X4_50", show_default=True, help="ArUco dictionary.")
+@click.option("--marker-dictionary", default=MARKER_DICTIONARY, show_default=True, help="ArUco dictionary.")
 @click.option("--marker-side-mm", type=float, default=13.0, show_default=True, help="Printed marker side length.")
 @click.option("--json", "as_json", is_flag=True, help="Print reconstruction.json on stdout.")
 def reconstruct(capture: str, no_filters: bool, out_dir: str, keyframes: int | None, frame_ids: tuple | None,

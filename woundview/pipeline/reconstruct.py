@@ -22,6 +22,7 @@ from ..errors import InputError, ReconstructionError
 from ..fusion import FusedCloud, FusionOptions, fuse_keyframes
 from ..io import write_json, write_poses
 from ..keyframes import select_keyframes
+from ..markers import MARKER_DICTIONARY, aruco_detector
 from ..meshing import (ALL_MESHERS, AlphaShapeOptions, BallPivotingOptions, BSplineOptions, DiGSOptions, PoissonOptions,
                        mesh_points)
 from ..registration import (REGISTRATION_METHODS, KeyframeResult, MarkerOptions, OdometryOptions, register)
@@ -102,7 +103,7 @@ class ReconstructConfig:
     frame_ids: tuple[int, ...] | None = None
     registration: str = "odometry"
     mesher: str = "bspline"
-    marker_dictionary: str = "DICT_4X4_50"
+    marker_dictionary: str = MARKER_DICTIONARY
     marker_side_m: float = 0.013
     min_kept_keyframes: int = 2
     min_valid_depth: float = 0.5
@@ -215,9 +216,9 @@ def _stage(progress: ProgressFn | None, lo: float, hi: float) -> ProgressFn | No
 
 def _usable_markers(capture: Capture, options: MarkerOptions) -> Callable[[int], set[int]]:
     """Frame position → ids of the markers seen there with all four corners lifted to 3D."""
-    from ..registration import _aruco_detector, detect_markers
+    from ..registration import detect_markers
 
-    det = _aruco_detector(options.dictionary)
+    det = aruco_detector(options.dictionary)
 
     def seen(pos: int) -> set[int]:
         obs = detect_markers(capture.frames[pos], capture.intrinsics, options, det)

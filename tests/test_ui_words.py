@@ -101,6 +101,7 @@ def test_about_says_the_training_images_in_words_and_non_commercial_once():
           "licence": "CC BY-NC", "citations": ["A. B., Paper one (2020)", "C. D., Paper two (2024)"]}
     text = _describe(td, 100)
     assert "710 images trained on (810 in the set, 100 held out for testing)" in text
+    assert "750 images trained on (810 in the set, 60 kept out to tune on)" in _describe(td, None, 60)
     assert "[" not in text and "{" not in text and "Paper one (2020); C. D., Paper two" in text
     about = about_html({"model": "m", "licence": "CC BY-NC 4.0 (non-commercial use only): trained on NC data",
                         "training_data": text}, "phantom")

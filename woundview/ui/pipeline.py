@@ -399,12 +399,11 @@ def _describe(training_data: Any, held_out: int | None = None, tuned_on: int | N
     parts = [str(d.pop("name", "")).strip()]
     n = d.pop("images", None)
     if isinstance(n, int):
-        if held_out:
-            tune = f", {tuned_on} kept out to tune on" if tuned_on else ""
-            parts.append(f"{n - held_out - (tuned_on or 0)} images trained on ({n} in the set, {held_out} held out "
-                         f"for testing{tune})")
-        elif tuned_on:
-            parts.append(f"{n - tuned_on} images trained on ({n} in the set, {tuned_on} kept out to tune on)")
+        kept_out = ([f"{held_out} held out for testing"] if held_out else []) + (
+            [f"{tuned_on} kept out to tune on"] if tuned_on else [])
+        if kept_out:
+            parts.append(f"{n - (held_out or 0) - (tuned_on or 0)} images trained on ({n} in the set, "
+                         f"{', '.join(kept_out)})")
         else:
             parts.append(f"{n} images")
     d.pop("held_out_validation_ids_file", None)

@@ -78,10 +78,18 @@ def main() -> int:
     verdicts = []
     for r in range(args.repeats):
         records = AppRecords.open(work / f"data{r}")
-        c = AppController(measure=pipe.measure, view=pipe.view, remeasure=pipe.remeasure, load=pipe.load,
-                          data_dir=work / f"data{r}", intrinsics=capture.intrinsics, replay=False,
-                          capture=CaptureConfig(max_frames=len(capture.frames) + 1),
-                          background=lambda fn: fn(), records=records)
+        c = AppController(
+            measure=pipe.measure,
+            view=pipe.view,
+            remeasure=pipe.remeasure,
+            load=pipe.load,
+            data_dir=work / f"data{r}",
+            intrinsics=capture.intrinsics,
+            replay=False,
+            capture=CaptureConfig(max_frames=len(capture.frames) + 1),
+            background=lambda fn: fn(),
+            records=records,
+        )
         assert c.start_capture("bench").ok
         for f in capture.frames:
             c.on_frame(f)
@@ -93,8 +101,9 @@ def main() -> int:
         if r == 0:
             print(f"sweep end → result {time.perf_counter() - t:.1f} s (the whole pipeline)", file=sys.stderr)
         auto = c.result.view.measurements
-        ref = next((k for k, kf in enumerate(c.result.view.keyframes)
-                    if kf.index == auto.extra.get("reference_frame")), 0)
+        ref = next(
+            (k for k, kf in enumerate(c.result.view.keyframes) if kf.index == auto.extra.get("reference_frame")), 0
+        )
         px = _wound_pixel_outside(c.result.view.keyframes[ref])
         if px is None:
             print("no outline in the reference keyframe to correct", file=sys.stderr)
@@ -110,15 +119,28 @@ def main() -> int:
         figures["correction_s"].append(dt)
         figures["remeasure_s"].append(float(c.result.processing_s or 0.0))
         edited = c.result.view.measurements
-        verdicts.append({"automatic": auto.quality.status, "edited": edited.quality.status,
-                         "area_cm2": [round(auto.area_mm2 / 100, 3), round(edited.area_mm2 / 100, 3)],
-                         "edited_reasons": edited.quality.reasons})
+        verdicts.append(
+            {
+                "automatic": auto.quality.status,
+                "edited": edited.quality.status,
+                "area_cm2": [round(auto.area_mm2 / 100, 3), round(edited.area_mm2 / 100, 3)],
+                "edited_reasons": edited.quality.reasons,
+            }
+        )
         t = time.perf_counter()
         assert c.save("P-BENCH", f"w{r}", actor=nurse).ok, c.message
         figures["save_s"].append(time.perf_counter() - t)
-        c2 = AppController(measure=pipe.measure, view=pipe.view, remeasure=pipe.remeasure, load=pipe.load,
-                           data_dir=work / f"data{r}", intrinsics=capture.intrinsics, replay=False,
-                           background=lambda fn: fn(), records=records)
+        c2 = AppController(
+            measure=pipe.measure,
+            view=pipe.view,
+            remeasure=pipe.remeasure,
+            load=pipe.load,
+            data_dir=work / f"data{r}",
+            intrinsics=capture.intrinsics,
+            replay=False,
+            background=lambda fn: fn(),
+            records=records,
+        )
         t = time.perf_counter()
         reply = c2.reopen_saved(c.saved_visit)
         figures["reopen_s"].append(time.perf_counter() - t)
@@ -126,8 +148,10 @@ def main() -> int:
             print(f"reopen failed or showed other numbers: {reply.message}", file=sys.stderr)
             return 1
         records.close()
-    out = {k: {"median": round(statistics.median(v), 3), "max": round(max(v), 3), "runs": [round(x, 3) for x in v]}
-           for k, v in figures.items()}
+    out = {
+        k: {"median": round(statistics.median(v), 3), "max": round(max(v), 3), "runs": [round(x, 3) for x in v]}
+        for k, v in figures.items()
+    }
     out["targets_s"] = {"correction_s": 2.0, "reopen_s": 2.0}
     out["verdicts"] = verdicts
     out["capture"] = str(cap_dir)

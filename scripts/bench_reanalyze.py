@@ -37,18 +37,19 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def _wv(*args) -> subprocess.CompletedProcess:
     env = dict(os.environ, PYTHONPATH=str(ROOT))
-    return subprocess.run([sys.executable, "-m", "woundview", *map(str, args)], capture_output=True, text=True,
-                          env=env, cwd=ROOT)
+    return subprocess.run(
+        [sys.executable, "-m", "woundview", *map(str, args)], capture_output=True, text=True, env=env, cwd=ROOT
+    )
 
 
 def _baseline(caps: list[Path]) -> list[float]:
     """Seconds to measure each capture in this (warm) process as ``woundview measure`` does: read, measure, write."""
-    from woundview.pipeline.options import MeasureOptions
     from woundview.pipeline.measure import run_measure
+    from woundview.pipeline.options import MeasureOptions
     from woundview.sources import read_capture
 
     cfg = MeasureOptions().config()
-    run_measure(read_capture(str(caps[0])), cfg)       # warm: imports, the model's first session
+    run_measure(read_capture(str(caps[0])), cfg)  # warm: imports, the model's first session
     out = []
     with tempfile.TemporaryDirectory(prefix="bench-baseline-") as tmp:
         for i, c in enumerate(caps):
@@ -79,10 +80,23 @@ def _reanalyze(store: Path, workers: int, transfer: str) -> dict:
     assert not rep.failed, [o.message for o in rep.failed]
     t_plan = next(t for t, e in events if e["event"] == "plan")
     done = {e["key"]: t for t, e in events if e["event"] == "job"}
-    jobs = [{"capture_id": o.job.capture_id, "worker": o.worker, "seconds": o.seconds, "phases": o.phases,
-             "done_s": done[o.job.key] - t_plan} for o in rep.stored]
-    return {"workers": workers, "transfer": transfer, "wall_s": wall, "plan_to_end_s": wall - (t_plan - t0),
-            "jobs": jobs}
+    jobs = [
+        {
+            "capture_id": o.job.capture_id,
+            "worker": o.worker,
+            "seconds": o.seconds,
+            "phases": o.phases,
+            "done_s": done[o.job.key] - t_plan,
+        }
+        for o in rep.stored
+    ]
+    return {
+        "workers": workers,
+        "transfer": transfer,
+        "wall_s": wall,
+        "plan_to_end_s": wall - (t_plan - t0),
+        "jobs": jobs,
+    }
 
 
 def _breakdown(run: dict, base: list[float]) -> dict:
@@ -96,15 +110,19 @@ def _breakdown(run: dict, base: list[float]) -> dict:
         by_worker.setdefault(j["worker"], []).append(j)
     inside, added, gap, first = [], [], [], []
     for js in by_worker.values():
-        first.append(js[0]["done_s"] - js[0]["seconds"])      # cluster start and warm-up, to the first job's start
+        first.append(js[0]["done_s"] - js[0]["seconds"])  # cluster start and warm-up, to the first job's start
         for a, b in zip(js, js[1:]):
             inside.append(b["seconds"] - base[b["capture_id"] - 1])
             ph = b["phases"] or {}
             added.append(ph.get("files_s", 0.0) + ph.get("pack_s", 0.0))
             gap.append((b["done_s"] - a["done_s"]) - b["seconds"])
-    return {"startup_s": statistics.median(first), "inside_vs_baseline_median_s": statistics.median(inside),
-            "added_in_worker_median_s": statistics.median(added), "gap_median_s": statistics.median(gap),
-            "overhead_per_capture_s": statistics.median(added) + statistics.median(gap)}
+    return {
+        "startup_s": statistics.median(first),
+        "inside_vs_baseline_median_s": statistics.median(inside),
+        "added_in_worker_median_s": statistics.median(added),
+        "gap_median_s": statistics.median(gap),
+        "overhead_per_capture_s": statistics.median(added) + statistics.median(gap),
+    }
 
 
 def main() -> None:
@@ -142,19 +160,33 @@ def main() -> None:
             row[f"w{workers}_{transfer}"] = run
         rounds.append(row)
         b, w1, w2, w2s = sum(base), row["w1_shared"], row["w2_shared"], row["w2_send"]
-        print(f"round {k + 1}: baseline {b:.1f} s ({60 * n / b:.1f}/min) · 1 worker {w1['wall_s']:.1f} s "
-              f"({60 * n / w1['wall_s']:.1f}/min) · 2 workers {w2['wall_s']:.1f} s ({60 * n / w2['wall_s']:.1f}/min)"
-              f" · 2 workers, send {w2s['wall_s']:.1f} s ({60 * n / w2s['wall_s']:.1f}/min)", flush=True)
+        print(
+            f"round {k + 1}: baseline {b:.1f} s ({60 * n / b:.1f}/min) · 1 worker {w1['wall_s']:.1f} s "
+            f"({60 * n / w1['wall_s']:.1f}/min) · 2 workers {w2['wall_s']:.1f} s ({60 * n / w2['wall_s']:.1f}/min)"
+            f" · 2 workers, send {w2s['wall_s']:.1f} s ({60 * n / w2s['wall_s']:.1f}/min)",
+            flush=True,
+        )
         for name in ("w1_shared", "w2_shared", "w2_send"):
             d = row[name]["breakdown"]
-            print(f"  {name}: start-up {d['startup_s']:.2f} s; per capture: the job's own steps in the worker "
-                  f"(checks, links or writes, keyframe images, packing) {d['added_in_worker_median_s']:.3f} s, "
-                  f"between results {d['gap_median_s']:+.3f} s → overhead {d['overhead_per_capture_s']:+.3f} s "
-                  f"(worker time − baseline: {d['inside_vs_baseline_median_s']:+.3f} s, noisy)", flush=True)
-        print(f"  ratio 2/1 workers: {w1['wall_s'] / w2['wall_s']:.2f} (from the plan on: "
-              f"{w1['plan_to_end_s'] / w2['plan_to_end_s']:.2f})", flush=True)
-    doc = {"captures": a.captures, "frames": a.frames, "first_seed": a.first_seed, "cpu_count": os.cpu_count(),
-           "rounds": rounds}
+            print(
+                f"  {name}: start-up {d['startup_s']:.2f} s; per capture: the job's own steps in the worker "
+                f"(checks, links or writes, keyframe images, packing) {d['added_in_worker_median_s']:.3f} s, "
+                f"between results {d['gap_median_s']:+.3f} s → overhead {d['overhead_per_capture_s']:+.3f} s "
+                f"(worker time − baseline: {d['inside_vs_baseline_median_s']:+.3f} s, noisy)",
+                flush=True,
+            )
+        print(
+            f"  ratio 2/1 workers: {w1['wall_s'] / w2['wall_s']:.2f} (from the plan on: "
+            f"{w1['plan_to_end_s'] / w2['plan_to_end_s']:.2f})",
+            flush=True,
+        )
+    doc = {
+        "captures": a.captures,
+        "frames": a.frames,
+        "first_seed": a.first_seed,
+        "cpu_count": os.cpu_count(),
+        "rounds": rounds,
+    }
     if a.json:
         a.json.write_text(json.dumps(doc, indent=2))
 

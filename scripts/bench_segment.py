@@ -45,9 +45,11 @@ def main() -> None:
             r = seg.segment(img)
             wall.append(time.perf_counter() - t)
             cpu.append(time.process_time() - c)
-        print(f"{seg.spec.name} {seg.spec.version} on {img.shape[1]}x{img.shape[0]}: wall median "
-              f"{1000 * np.median(wall):.0f} ms (min {1000 * min(wall):.0f}), CPU median {1000 * np.median(cpu):.0f} ms, "
-              f"{r.passes} passes, {r.area_px} wound px")
+        print(
+            f"{seg.spec.name} {seg.spec.version} on {img.shape[1]}x{img.shape[0]}: wall median "
+            f"{1000 * np.median(wall):.0f} ms (min {1000 * min(wall):.0f}), CPU median {1000 * np.median(cpu):.0f} ms, "
+            f"{r.passes} passes, {r.area_px} wound px"
+        )
 
 
 if __name__ == "__main__":

@@ -46,14 +46,18 @@ from pathlib import Path
 
 def _client(name: str, port: int, cookie: str, seconds: float, start_at: float, q) -> None:
     import msgspec
+    import viser
     import zstandard
     from websockets.sync.client import connect
 
-    import viser
-
     dec = zstandard.ZstdDecompressor()
-    ws = connect(f"ws://127.0.0.1:{port}", additional_headers={"Cookie": cookie, "Origin": f"http://127.0.0.1:{port}"},
-                 subprotocols=[f"viser-v{viser.__version__}"], max_size=None, open_timeout=10)
+    ws = connect(
+        f"ws://127.0.0.1:{port}",
+        additional_headers={"Cookie": cookie, "Origin": f"http://127.0.0.1:{port}"},
+        subprotocols=[f"viser-v{viser.__version__}"],
+        max_size=None,
+        open_timeout=10,
+    )
     clouds, nbytes, measured_at, first_numbers_at = [], 0, None, None
     t_end = start_at + seconds
     try:
@@ -67,7 +71,7 @@ def _client(name: str, port: int, cookie: str, seconds: float, start_at: float, 
                 nbytes += len(raw)
             size = int.from_bytes(raw[:8], "little")
             csize = int.from_bytes(raw[8:16], "little")
-            inner = msgspec.msgpack.decode(dec.decompress(raw[16:16 + csize], max_output_size=size))
+            inner = msgspec.msgpack.decode(dec.decompress(raw[16 : 16 + csize], max_output_size=size))
             for m in inner["messages"]:
                 if m.get("type") == "PointCloudMessage" and m.get("name") == "/world/live" and now >= start_at:
                     clouds.append(now)
@@ -79,9 +83,16 @@ def _client(name: str, port: int, cookie: str, seconds: float, start_at: float, 
     finally:
         ws.close()
     span = (clouds[-1] - clouds[0]) if len(clouds) > 1 else float("nan")
-    q.put({"client": name, "updates": len(clouds), "updates_per_s": (len(clouds) - 1) / span if len(clouds) > 1 else 0,
-           "bytes_per_s": nbytes / seconds, "measurements_at": measured_at,
-           "first_numbers_at": first_numbers_at})
+    q.put(
+        {
+            "client": name,
+            "updates": len(clouds),
+            "updates_per_s": (len(clouds) - 1) / span if len(clouds) > 1 else 0,
+            "bytes_per_s": nbytes / seconds,
+            "measurements_at": measured_at,
+            "first_numbers_at": first_numbers_at,
+        }
+    )
 
 
 def _redeem(gate, port: int) -> str:
@@ -120,7 +131,7 @@ def _attacker(port: int, cookie: str, stop_at: float, q) -> None:
             # attackers offer more checks than the sign-in workers can do (the worst case for everyone else)
             c.pump(0.16)
         c.close()
-    except Exception as exc:  # noqa: BLE001 — report, do not hang the benchmark
+    except Exception as exc:
         q.put({"attacker_error": repr(exc)})
     q.put({"attacker_sent": sent})
 
@@ -174,7 +185,7 @@ def _page_load(port: int, cookie: str) -> float | None:
         ok = c.pump(30, until=lambda cl: cl.has("Capture"))
         c.close()
         return round(time.monotonic() - t0, 3) if ok else None
-    except Exception:  # noqa: BLE001 — a failed load is reported as None
+    except Exception:
         return None
 
 
@@ -185,7 +196,7 @@ def _idle_process(port_q, n: int, go, stop, addresses: int, q) -> None:
     port = port_q.get(timeout=10)
     try:
         q.put({"idle": _idle_sockets(port, n, stop, addresses)})
-    except Exception as exc:  # noqa: BLE001 — report it
+    except Exception as exc:
         q.put({"idle": {"error": repr(exc)}})
 
 
@@ -239,16 +250,17 @@ def security(args) -> None:
     from woundview.ui.server import AppOptions, Pipeline, start_app
 
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-    from _ui_standins import SyntheticSource, standin_load, standin_measure, standin_remeasure, standin_view
-
     import shutil
+
+    from _ui_standins import SyntheticSource, standin_load, standin_measure, standin_remeasure, standin_view
 
     shutil.rmtree(args.data, ignore_errors=True)
     ctx = mp.get_context("spawn")
     q = ctx.Queue()
     idle_go, idle_stop, idle_port = ctx.Event(), ctx.Event(), ctx.Queue()
-    idle_proc = ctx.Process(target=_idle_process, args=(idle_port, args.idle, idle_go, idle_stop,
-                                                        args.idle_addresses, q))
+    idle_proc = ctx.Process(
+        target=_idle_process, args=(idle_port, args.idle, idle_go, idle_stop, args.idle_addresses, q)
+    )
     idle_proc.start()
     if args.nofile:  # the server's limit only (the issue's 256): the attackers were started before
         import resource
@@ -256,8 +268,10 @@ def security(args) -> None:
         resource.setrlimit(resource.RLIMIT_NOFILE, (args.nofile, args.nofile))
     opts = AppOptions(port=0, data=args.data, access=AccessConfig(max_sessions=32, max_connections=32))
     if args.standin:
-        pipeline, source = Pipeline(standin_measure, standin_view, standin_remeasure, standin_load), \
-            SyntheticSource(frames=30)
+        pipeline, source = (
+            Pipeline(standin_measure, standin_view, standin_remeasure, standin_load),
+            SyntheticSource(frames=30),
+        )
     else:
         from woundview.ui.pipeline import default_pipeline
 
@@ -289,18 +303,22 @@ def security(args) -> None:
             idle_stats: dict = {}
             stop_at = time.monotonic() + 600
             if scenario == "sign-in flood":
-                extra = [ctx.Process(target=_attacker, args=(port, _redeem(app.operator.gate, port), stop_at, q))
-                         for _ in range(args.attackers)]
+                extra = [
+                    ctx.Process(target=_attacker, args=(port, _redeem(app.operator.gate, port), stop_at, q))
+                    for _ in range(args.attackers)
+                ]
             for p in extra:
                 p.start()
+
             def logins() -> int:
                 return sum(len(c.records.store.audit_entries(action=a)) for a in ("login_failed", "login_refused"))
 
             # the operator's page is open before the attack starts (a new page may have to wait, see below)
             page_cookie = _redeem(app.operator.gate, port)
             connected = ctx.Event()
-            op = ctx.Process(target=_operator, args=(port, _redeem(app.operator.gate, port), args.trials, q, ready,
-                                                     reset, connected))
+            op = ctx.Process(
+                target=_operator, args=(port, _redeem(app.operator.gate, port), args.trials, q, ready, reset, connected)
+            )
             op.start()
             connected.wait(120)
             idle_thread = None
@@ -339,17 +357,32 @@ def security(args) -> None:
                 "sign_in_checks_audited_meanwhile": logins() - n_audit0,
                 "sign_in_checks_per_s": round((logins() - n_audit0) / (time.monotonic() - t_audit0), 1),
                 **({"attackers_ready": sum(1 for a in attack if a.get("attacker_ready"))} if attack else {}),
-                **({"attacker_errors": [a for a in attack if "attacker_error" in a]} if any(
-                    "attacker_error" in a for a in attack) else {}),
+                **(
+                    {"attacker_errors": [a for a in attack if "attacker_error" in a]}
+                    if any("attacker_error" in a for a in attack)
+                    else {}
+                ),
                 "pending_refused": app.operator._pending.limits.refused,
                 **({"idle_sockets": idle_stats} if idle_stats else {}),
             }
             print(scenario, rows[scenario], file=sys.stderr)
             c.go_live()
-        print(json.dumps({"source": "stand-in" if args.standin else args.source, "attackers": args.attackers,
-                          "idle": args.idle, "idle_addresses": args.idle_addresses, "nofile": args.nofile,
-                          "trials": args.trials, "target_s": 2.0, "scenarios": rows},
-                         indent=2), file=sys.__stdout__)
+        print(
+            json.dumps(
+                {
+                    "source": "stand-in" if args.standin else args.source,
+                    "attackers": args.attackers,
+                    "idle": args.idle,
+                    "idle_addresses": args.idle_addresses,
+                    "nofile": args.nofile,
+                    "trials": args.trials,
+                    "target_s": 2.0,
+                    "scenarios": rows,
+                },
+                indent=2,
+            ),
+            file=sys.__stdout__,
+        )
     finally:
         idle_stop.set()
         idle_go.set()
@@ -358,12 +391,14 @@ def security(args) -> None:
 
 
 #: counts the page's frames from its first script on (a blocked page, e.g. one long WebGL frame, shows as a gap)
-_FRAMES_JS = ("window.__frames = []; const loop = () => { if (window.__frames.length < 20000) "
-              "window.__frames.push(performance.now()); requestAnimationFrame(loop); }; requestAnimationFrame(loop);"
-              # viser decodes the websocket in a worker: its first message to the page is the scene's first data
-              "const W = window.Worker; window.Worker = function (...a) { const w = new W(...a); "
-              "w.addEventListener('message', () => { if (window.__data === undefined) window.__data = "
-              "performance.now(); }); return w; }; window.Worker.prototype = W.prototype;")
+_FRAMES_JS = (
+    "window.__frames = []; const loop = () => { if (window.__frames.length < 20000) "
+    "window.__frames.push(performance.now()); requestAnimationFrame(loop); }; requestAnimationFrame(loop);"
+    # viser decodes the websocket in a worker: its first message to the page is the scene's first data
+    "const W = window.Worker; window.Worker = function (...a) { const w = new W(...a); "
+    "w.addEventListener('message', () => { if (window.__data === undefined) window.__data = "
+    "performance.now(); }); return w; }; window.Worker.prototype = W.prototype;"
+)
 
 
 def _drawn_fraction(page) -> float:
@@ -372,8 +407,9 @@ def _drawn_fraction(page) -> float:
 
     box = page.locator("canvas[data-engine]").first.bounding_box(timeout=300000)
     clip = {"x": box["x"], "y": box["y"] + box["height"] * 0.25, "width": box["width"], "height": box["height"] * 0.5}
-    img = cv2.imdecode(np.frombuffer(page.screenshot(clip=clip, timeout=300000, animations="disabled"), np.uint8),
-                       cv2.IMREAD_COLOR)
+    img = cv2.imdecode(
+        np.frombuffer(page.screenshot(clip=clip, timeout=300000, animations="disabled"), np.uint8), cv2.IMREAD_COLOR
+    )
     return float((np.abs(img.astype(np.int16) - 255).max(axis=2) > 40).mean())
 
 
@@ -403,7 +439,7 @@ def _inner(raw: bytes) -> bytes:
 
     size = int.from_bytes(raw[:8], "little")
     csize = int.from_bytes(raw[8:16], "little")
-    return zstandard.ZstdDecompressor().decompress(raw[16:16 + csize], max_output_size=size)
+    return zstandard.ZstdDecompressor().decompress(raw[16 : 16 + csize], max_output_size=size)
 
 
 def new_viewer(args) -> None:
@@ -420,8 +456,11 @@ def new_viewer(args) -> None:
 
     shutil.rmtree(args.data, ignore_errors=True)
     pipeline, source = _pipeline(args)
-    app = start_app(AppOptions(source=args.source, port=0, data=args.data, access=AccessConfig(max_sessions=64)),
-                    pipeline, source=source)
+    app = start_app(
+        AppOptions(source=args.source, port=0, data=args.data, access=AccessConfig(max_sessions=64)),
+        pipeline,
+        source=source,
+    )
     c = app.controller
     width, height = (int(v) for v in args.viewport.lower().split("x"))
     try:
@@ -438,8 +477,10 @@ def new_viewer(args) -> None:
         time.sleep(2.0)
         rows = []
         with sync_playwright() as pw:
-            browser = pw.chromium.launch(executable_path=str(chromium), args=[
-                "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"])
+            browser = pw.chromium.launch(
+                executable_path=str(chromium),
+                args=["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"],
+            )
             try:
                 for i in range(args.pages):
                     ctx = browser.new_context(viewport={"width": width, "height": height})
@@ -459,20 +500,36 @@ def new_viewer(args) -> None:
                     data_ms = page.evaluate("window.__data === undefined ? null : window.__data")
                     origin_ms = page.evaluate("performance.timeOrigin")  # epoch ms: the clock of wall_open
                     gaps = [b - a for a, b in zip(frames, frames[1:])]
-                    rows.append({"page": i + 1, "link → page loaded (s)": round(loaded_s, 2),
-                                 "link → first scene data (s)": None if data_ms is None else
-                                 round((origin_ms + data_ms) / 1000 - wall_open, 2),
-                                 "link → 3D view drawn (s)": round(drawn_s, 2) if frac >= 0.25 else None,
-                                 "longest frame (s)": round(max(gaps) / 1000, 2) if gaps else None,
-                                 "drawn fraction": round(frac, 2)})
+                    rows.append(
+                        {
+                            "page": i + 1,
+                            "link → page loaded (s)": round(loaded_s, 2),
+                            "link → first scene data (s)": None
+                            if data_ms is None
+                            else round((origin_ms + data_ms) / 1000 - wall_open, 2),
+                            "link → 3D view drawn (s)": round(drawn_s, 2) if frac >= 0.25 else None,
+                            "longest frame (s)": round(max(gaps) / 1000, 2) if gaps else None,
+                            "drawn fraction": round(frac, 2),
+                        }
+                    )
                     print(rows[-1], file=sys.stderr)
                     ctx.close()
             finally:
                 browser.close()
         raw = [_raw_first_mesh(app.viewer.port, _redeem(app.viewer.gate, app.viewer.port)) for _ in range(3)]
-        print(json.dumps({"source": "stand-in" if args.standin else args.source, "viewport": args.viewport,
-                          "pages": rows, "raw websocket: connect → mesh message (s)": raw,
-                          "target_s": "≤ 2–3 on a quiet machine"}, indent=2), file=sys.__stdout__)
+        print(
+            json.dumps(
+                {
+                    "source": "stand-in" if args.standin else args.source,
+                    "viewport": args.viewport,
+                    "pages": rows,
+                    "raw websocket: connect → mesh message (s)": raw,
+                    "target_s": "≤ 2–3 on a quiet machine",
+                },
+                indent=2,
+            ),
+            file=sys.__stdout__,
+        )
     finally:
         app.stop()
 
@@ -505,8 +562,11 @@ def main() -> None:
     ap.add_argument("--trials", type=int, default=5)
     ap.add_argument("--idle-addresses", type=int, default=1, help="loopback addresses the idle sockets come from")
     ap.add_argument("--nofile", type=int, default=None, help="open-file limit of the server process (e.g. 256)")
-    ap.add_argument("--new-viewer", action="store_true",
-                    help="after a sweep: new viewer pages in headless Chromium, link → 3D view drawn")
+    ap.add_argument(
+        "--new-viewer",
+        action="store_true",
+        help="after a sweep: new viewer pages in headless Chromium, link → 3D view drawn",
+    )
     ap.add_argument("--pages", type=int, default=3, help="--new-viewer: pages opened one after another")
     ap.add_argument("--viewport", default="820x1180", help="--new-viewer: the pages' size, WIDTHxHEIGHT")
     args = ap.parse_args()
@@ -527,8 +587,7 @@ def main() -> None:
     source = None
     if args.standin:
         sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-        from _ui_standins import (SyntheticSource, standin_load, standin_measure, standin_remeasure,
-                                  standin_view)
+        from _ui_standins import SyntheticSource, standin_load, standin_measure, standin_remeasure, standin_view
 
         from woundview.ui.server import Pipeline
 
@@ -550,8 +609,9 @@ def main() -> None:
                 break
         print(f"warm-up {time.monotonic() - t0:.0f} s", file=sys.stderr)
         cookies = [("operator", app.operator.port, _redeem(app.operator.gate, app.operator.port))]
-        cookies += [(f"viewer {i + 1}", app.viewer.port, _redeem(app.viewer.gate, app.viewer.port))
-                    for i in range(args.viewers)]
+        cookies += [
+            (f"viewer {i + 1}", app.viewer.port, _redeem(app.viewer.gate, app.viewer.port)) for i in range(args.viewers)
+        ]
         ctx = mp.get_context("spawn")
         q = ctx.Queue()
         start_at = time.monotonic() + 3.0  # connect and receive the initial scene first
@@ -566,9 +626,13 @@ def main() -> None:
             p.join(10)
         rows = []
         for r in sorted(results, key=lambda r: r["client"]):
-            row = {"client": r["client"], "live updates/s": round(r["updates_per_s"], 1),
-                   "kB/s": round(r["bytes_per_s"] / 1e3, 1)}
+            row = {
+                "client": r["client"],
+                "live updates/s": round(r["updates_per_s"], 1),
+                "kB/s": round(r["bytes_per_s"] / 1e3, 1),
+            }
             if r["client"] == "operator" and args.capture:
+
                 def after(t):
                     return None if t is None or c.sweep_end_s is None else round(t - c.sweep_end_s, 2)
 
@@ -576,12 +640,17 @@ def main() -> None:
                 row["sweep end → numbers (s)"] = after(r["first_numbers_at"])
                 row["sweep end → measurements (s)"] = after(r["measurements_at"])
             rows.append(row)
-        summary = {"source": args.source if not args.standin else "stand-in", "viewers": args.viewers,
-                   "seconds": args.seconds, "point_budget": opts.live.point_budget, "clients": rows,
-                   "server_sweep_to_preliminary_s": c.sweep_to_preliminary_s,
-                   "server_sweep_to_result_s": c.sweep_to_result_s,
-                   # where the time went (the pipeline's own stages), so a slow run can be told from a slow page
-                   "pipeline_timings_s": dict(getattr(getattr(c.result, "result", None), "timings_s", {}) or {})}
+        summary = {
+            "source": args.source if not args.standin else "stand-in",
+            "viewers": args.viewers,
+            "seconds": args.seconds,
+            "point_budget": opts.live.point_budget,
+            "clients": rows,
+            "server_sweep_to_preliminary_s": c.sweep_to_preliminary_s,
+            "server_sweep_to_result_s": c.sweep_to_result_s,
+            # where the time went (the pipeline's own stages), so a slow run can be told from a slow page
+            "pipeline_timings_s": dict(getattr(getattr(c.result, "result", None), "timings_s", {}) or {}),
+        }
         print(json.dumps(summary, indent=2), file=out)
     finally:
         app.stop()

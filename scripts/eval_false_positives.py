@@ -44,9 +44,18 @@ def synthetic(rng: np.random.Generator) -> list[tuple[str, str, np.ndarray]]:
     for g in (4, 16, 64):
         small = rng.integers(0, 256, (H // g, W // g, 3)).astype(np.uint8)
         out.append(("noise", f"grain-{g}", cv2.resize(small, (W, H), interpolation=cv2.INTER_CUBIC)))
-    colours = {"grey": (128, 128, 130), "skin-light": (224, 186, 160), "skin-medium": (190, 140, 105),
-               "skin-dark": (110, 75, 55), "red": (180, 40, 40), "dark-red": (120, 30, 35), "blue": (40, 60, 170),
-               "black": (8, 8, 10), "white": (245, 245, 240), "green": (60, 150, 70)}
+    colours = {
+        "grey": (128, 128, 130),
+        "skin-light": (224, 186, 160),
+        "skin-medium": (190, 140, 105),
+        "skin-dark": (110, 75, 55),
+        "red": (180, 40, 40),
+        "dark-red": (120, 30, 35),
+        "blue": (40, 60, 170),
+        "black": (8, 8, 10),
+        "white": (245, 245, 240),
+        "green": (60, 150, 70),
+    }
     for name, c in colours.items():
         x = np.broadcast_to(np.array(c, np.float32), (H, W, 3)) + rng.normal(0, 3, (H, W, 3))
         out.append(("flat", name, np.clip(x, 0, 255).astype(np.uint8)))
@@ -61,8 +70,9 @@ def synthetic(rng: np.random.Generator) -> list[tuple[str, str, np.ndarray]]:
     return out
 
 
-def away_crop(img: np.ndarray, mask: np.ndarray, ch: int, cw: int, margin: int,
-              rng: np.random.Generator) -> np.ndarray | None:
+def away_crop(
+    img: np.ndarray, mask: np.ndarray, ch: int, cw: int, margin: int, rng: np.random.Generator
+) -> np.ndarray | None:
     """A ch×cw crop with no (dilated) wound pixel, or None."""
     import cv2
 
@@ -71,12 +81,16 @@ def away_crop(img: np.ndarray, mask: np.ndarray, ch: int, cw: int, margin: int,
     # summed-area table: a crop is free where its box sum is zero
     S = cv2.integral(bad)
     H, W = mask.shape
-    free = [(y, x) for y in range(0, H - ch + 1, 16) for x in range(0, W - cw + 1, 16)
-            if S[y + ch, x + cw] - S[y, x + cw] - S[y + ch, x] + S[y, x] == 0]
+    free = [
+        (y, x)
+        for y in range(0, H - ch + 1, 16)
+        for x in range(0, W - cw + 1, 16)
+        if S[y + ch, x + cw] - S[y, x + cw] - S[y + ch, x] + S[y, x] == 0
+    ]
     if not free:
         return None
     y, x = free[int(rng.integers(len(free)))]
-    return np.ascontiguousarray(img[y:y + ch, x:x + cw])
+    return np.ascontiguousarray(img[y : y + ch, x : x + cw])
 
 
 def real_crops(args, rng: np.random.Generator) -> list[tuple[str, str, np.ndarray]]:
@@ -84,7 +98,9 @@ def real_crops(args, rng: np.random.Generator) -> list[tuple[str, str, np.ndarra
 
     out = []
     held = set((ROOT / "scripts" / "segmenter_val_split.txt").read_text().split())
-    ids = sorted(p.stem for p in (args.data / "images").glob("*.jpg") if p.stem not in held)[args.offset::7][: args.fuseg]
+    ids = sorted(p.stem for p in (args.data / "images").glob("*.jpg") if p.stem not in held)[args.offset :: 7][
+        : args.fuseg
+    ]
     for i in ids:
         img = read_rgb_image(args.data / "images" / f"{i}.jpg")
         m = cv2.imread(str(args.data / "labels" / f"{i}.png"), cv2.IMREAD_GRAYSCALE) > 127
@@ -108,17 +124,33 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--model", type=Path, default=None)
     ap.add_argument("--data", type=Path, default=ROOT.parent / "shared" / "data" / "fuseg-train")
-    ap.add_argument("--family", type=Path, required=True,
-                    help="the family cache of `woundview bench family --cache DIR` (family-SEED-fN folders)")
+    ap.add_argument(
+        "--family",
+        type=Path,
+        required=True,
+        help="the family cache of `woundview bench family --cache DIR` (family-SEED-fN folders)",
+    )
     ap.add_argument("--phantom-seeds", type=int, nargs="*", default=[2000, 2002, 2003, 2005])
     ap.add_argument("--fuseg", type=int, default=30, help="tune-split photographs to crop from")
-    ap.add_argument("--offset", type=int, default=0,
-                    help="which training photographs: every 7th non-held-out id from this one (0: the tune split; "
-                         "another offset gives a disjoint set of training photographs)")
+    ap.add_argument(
+        "--offset",
+        type=int,
+        default=0,
+        help="which training photographs: every 7th non-held-out id from this one (0: the tune split; "
+        "another offset gives a disjoint set of training photographs)",
+    )
     ap.add_argument("--seed", type=int, default=7, help="random seed of the synthetic images and the crops")
-    ap.add_argument("--no-reject", action="store_true", help="segment without the evidence test on the predicted regions (Segmenter(reject=None))")
-    ap.add_argument("--evidence", default=None, metavar="P,DE",
-                    help="the evidence test's cuts instead of the model's: core probability of both passes, contrast")
+    ap.add_argument(
+        "--no-reject",
+        action="store_true",
+        help="segment without the evidence test on the predicted regions (Segmenter(reject=None))",
+    )
+    ap.add_argument(
+        "--evidence",
+        default=None,
+        metavar="P,DE",
+        help="the evidence test's cuts instead of the model's: core probability of both passes, contrast",
+    )
     ap.add_argument("--limit", type=float, default=0.01, help="mask fraction of the frame that counts as a wound")
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args()
@@ -138,17 +170,28 @@ def main() -> None:
         r = seg.segment(rgb, crop="auto", name=name)
         frac = r.area_px / r.mask.size
         pmax = float(r.probability.max()) if r.probability is not None else None
-        rows.append({"kind": kind, "name": name, "mask_fraction": round(frac, 5), "max_probability": pmax,
-                     "false_positive": frac > args.limit})
+        rows.append(
+            {
+                "kind": kind,
+                "name": name,
+                "mask_fraction": round(frac, 5),
+                "max_probability": pmax,
+                "false_positive": frac > args.limit,
+            }
+        )
     kinds = sorted({r["kind"] for r in rows})
-    print(f"model {seg.spec.name} {seg.spec.version}: {len(rows)} no-wound images, false positive = mask > "
-          f"{100 * args.limit:g} % of the frame")
+    print(
+        f"model {seg.spec.name} {seg.spec.version}: {len(rows)} no-wound images, false positive = mask > "
+        f"{100 * args.limit:g} % of the frame"
+    )
     print("| kind | images | false positives | largest mask (% of frame) |")
     print("|---|---|---|---|")
     for k in kinds + ["all"]:
         rs = [r for r in rows if k == "all" or r["kind"] == k]
-        print(f"| {k} | {len(rs)} | {sum(r['false_positive'] for r in rs)} | "
-              f"{100 * max(r['mask_fraction'] for r in rs):.2f} |")
+        print(
+            f"| {k} | {len(rs)} | {sum(r['false_positive'] for r in rs)} | "
+            f"{100 * max(r['mask_fraction'] for r in rs):.2f} |"
+        )
     for r in rows:
         if r["false_positive"]:
             print(f"  false positive: {r['kind']} {r['name']}: {100 * r['mask_fraction']:.1f} % of the frame")

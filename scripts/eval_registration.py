@@ -27,8 +27,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from woundview.phantom.render import look_at  # noqa: E402
-from woundview.types import apply, invert_rigid  # noqa: E402
+from woundview.phantom.render import look_at
+from woundview.types import apply, invert_rigid
 
 SWEEPS = ("lissajous", "arc", "eight", "extreme")
 PRESETS = ("pis4", "pis3", "sd", "heel", "flat")
@@ -131,16 +131,19 @@ class _FolderMember:
         self.capture = read_capture(path)
         g = path / "gt"
         masks = {i: read_mask(f) for i, f in enumerate(sorted((g / "masks").glob("*.png")))}
-        self.gt = SimpleNamespace(masks=masks, T_world_camera=read_gt_poses(g / "poses.txt"),
-                                  wound_bed=Mesh.load_ply(g / "wound_bed.ply"))
+        self.gt = SimpleNamespace(
+            masks=masks, T_world_camera=read_gt_poses(g / "poses.txt"), wound_bed=Mesh.load_ply(g / "wound_bed.ply")
+        )
         fam = g / "family.json"
         self.name = path.name
         if fam.is_file():
             p = json.loads(fam.read_text())
             p = p.get("family", p)
-            self.name = (f"{path.name} {p.get('sweep')} {p.get('wall')} {p.get('skin')}"
-                         f"{' R%.0f' % p['limb_radius_mm'] if p.get('limb_radius_mm') else ''} "
-                         f"{p.get('long_axis_mm', 0):.0f}mm d{p.get('depth_mm', 0):.1f}")
+            self.name = (
+                f"{path.name} {p.get('sweep')} {p.get('wall')} {p.get('skin')}"
+                f"{' R{:.0f}'.format(p['limb_radius_mm']) if p.get('limb_radius_mm') else ''} "
+                f"{p.get('long_axis_mm', 0):.0f}mm d{p.get('depth_mm', 0):.1f}"
+            )
 
 
 def bed_displacement_max_m(T_est, T_true, bed_ref) -> float:
@@ -158,8 +161,9 @@ def evaluate(pc, frame_ids=None, keyframes: int = 4, masks: str = "gt") -> dict:
     cfg = ReconstructConfig(keyframes=keyframes, frame_ids=frame_ids)
     t0 = time.process_time()
     try:
-        sel = select_keyframes(cap, keyframes, frame_ids=frame_ids, masks=m, min_valid_depth=cfg.min_valid_depth,
-                               reference=cfg.reference)
+        sel = select_keyframes(
+            cap, keyframes, frame_ids=frame_ids, masks=m, min_valid_depth=cfg.min_valid_depth, reference=cfg.reference
+        )
         reg = register(cap, sel.positions, "odometry", odometry=cfg.odometry, masks=m)
     except (AttributeError, TypeError):  # a release before the reference choice and the pose graph
         sel = select_keyframes(cap, keyframes, frame_ids=frame_ids, masks=m)
@@ -177,10 +181,16 @@ def evaluate(pc, frame_ids=None, keyframes: int = 4, masks: str = "gt") -> dict:
             d = 1000 * bed_displacement_max_m(k.T_reference_keyframe, T_true, bed)
         rows.append({"index": k.index, "kept": k.kept, "reason": k.reason, "disp_mm": d, "angle_deg": ang})
     kept = [r for r in rows if r["kept"]]
-    return {"reference": ref, "keyframes": rows, "kept": len(kept), "n": len(rows),
-            "worst_kept_mm": max([r["disp_mm"] for r in kept if r["index"] != ref] or [0.0]),
-            "cpu_s": cpu, "warnings": list(reg.warnings),
-            "pairs": [dict(e.to_dict(), true_error_mm=_pair_error_mm(e, gt)) for e in getattr(reg, "edges", [])]}
+    return {
+        "reference": ref,
+        "keyframes": rows,
+        "kept": len(kept),
+        "n": len(rows),
+        "worst_kept_mm": max([r["disp_mm"] for r in kept if r["index"] != ref] or [0.0]),
+        "cpu_s": cpu,
+        "warnings": list(reg.warnings),
+        "pairs": [dict(e.to_dict(), true_error_mm=_pair_error_mm(e, gt)) for e in getattr(reg, "edges", [])],
+    }
 
 
 def _pair_error_mm(e, gt) -> float | None:
@@ -194,10 +204,15 @@ def _pair_error_mm(e, gt) -> float | None:
 
 def _row(lines: list, s, r) -> None:
     kfs = ", ".join(f"{k['index']} ({k['angle_deg']:.0f})" for k in r["keyframes"])
-    drops = "; ".join(f"{k['index']}: {k['reason']}" + (f" [{k['disp_mm']:.1f} mm]" if k["disp_mm"] else "")
-                      for k in r["keyframes"] if not k["kept"])
-    line = (f"| {s} | {r['member']} | {r['reference']} | {kfs} | {r['kept']}/{r['n']} | {r['worst_kept_mm']:.3f} | "
-            f"{drops or '—'} | {r['cpu_s']:.2f} |")
+    drops = "; ".join(
+        f"{k['index']}: {k['reason']}" + (f" [{k['disp_mm']:.1f} mm]" if k["disp_mm"] else "")
+        for k in r["keyframes"]
+        if not k["kept"]
+    )
+    line = (
+        f"| {s} | {r['member']} | {r['reference']} | {kfs} | {r['kept']}/{r['n']} | {r['worst_kept_mm']:.3f} | "
+        f"{drops or '—'} | {r['cpu_s']:.2f} |"
+    )
     lines.append(line)
     print(line, flush=True)
 
@@ -219,21 +234,35 @@ def main(argv=None) -> int:
     ap.add_argument("--frames", type=int, default=40)
     ap.add_argument("--family", action="store_true")
     ap.add_argument("--keyframes", type=int, default=4)
-    ap.add_argument("--shifts", type=int, default=0,
-                    help="instead of the default keyframes, N sets named with --frame-ids semantics (the first is "
-                         "the reference): k + (0, 12, 24, 35) for k = 0..N-1, as a repeatability run shifts them")
-    ap.add_argument("--captures", nargs="*", default=None,
-                    help="written phantom folders (capture + gt/) to evaluate instead of --seeds")
+    ap.add_argument(
+        "--shifts",
+        type=int,
+        default=0,
+        help="instead of the default keyframes, N sets named with --frame-ids semantics (the first is "
+        "the reference): k + (0, 12, 24, 35) for k = 0..N-1, as a repeatability run shifts them",
+    )
+    ap.add_argument(
+        "--captures",
+        nargs="*",
+        default=None,
+        help="written phantom folders (capture + gt/) to evaluate instead of --seeds",
+    )
     ap.add_argument("--cache", default=None, help="keep rendered members here (pickles) and reuse them")
     ap.add_argument("--out", default=None, help="also write the table (markdown) here")
     ap.add_argument("--json", default=None, help="write per-member results (JSON) here")
     a = ap.parse_args(argv)
-    lines = ["| seed | member | reference | keyframes (angle to ref °) | kept | worst kept disp. (mm, max over bed) | "
-             "dropped | reg CPU (s) |", "|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "| seed | member | reference | keyframes (angle to ref °) | kept | worst kept disp. (mm, max over bed) | "
+        "dropped | reg CPU (s) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     print("\n".join(lines), flush=True)
     results = []
-    todo = ([(i, Path(c)) for i, c in enumerate(a.captures)] if a.captures is not None
-            else [(s, None) for s in _seeds(a.seeds)])
+    todo = (
+        [(i, Path(c)) for i, c in enumerate(a.captures)]
+        if a.captures is not None
+        else [(s, None) for s in _seeds(a.seeds)]
+    )
     for s, path in todo:
         if path is not None:
             pc = _FolderMember(path)
@@ -251,10 +280,12 @@ def main(argv=None) -> int:
     ok03 = sum(r["worst_kept_mm"] <= 0.3 for r in results)
     over1 = sum(r["worst_kept_mm"] > 1.0 for r in results)
     ok3 = sum(r["kept"] >= 3 for r in results)
-    summary = (f"\n{n} members: worst kept ≤ 0.3 mm on {ok03}/{n} ({100 * ok03 / n:.0f} %); a kept keyframe > 1 mm "
-               f"off on {over1}; ≥ 3 of 4 kept on {ok3}/{n} ({100 * ok3 / n:.0f} %); "
-               f"median reg CPU {np.median([r['cpu_s'] for r in results]):.2f} s; "
-               f"process max RSS {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss // 1024} MB")
+    summary = (
+        f"\n{n} members: worst kept ≤ 0.3 mm on {ok03}/{n} ({100 * ok03 / n:.0f} %); a kept keyframe > 1 mm "
+        f"off on {over1}; ≥ 3 of 4 kept on {ok3}/{n} ({100 * ok3 / n:.0f} %); "
+        f"median reg CPU {np.median([r['cpu_s'] for r in results]):.2f} s; "
+        f"process max RSS {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss // 1024} MB"
+    )
     print(summary)
     if a.out:
         Path(a.out).write_text("\n".join(lines) + "\n" + summary + "\n")

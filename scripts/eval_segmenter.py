@@ -45,21 +45,40 @@ def main() -> None:
     ap.add_argument("--crop", action="append", default=None, help="auto (default) and/or none; repeatable")
     ap.add_argument("--limit", type=int, default=None, help="first N held-out images only")
     ap.add_argument("--size", default=None, help="override the model's input_size, as H,W (fully convolutional models)")
-    ap.add_argument("--flip", choices=["on", "off"], default=None,
-                    help="mirror averaging on/off (default: as the model's description says, like segment)")
-    ap.add_argument("--phantom", default=None,
-                    help="instead of FUSeg: render phantom preset(s) (a name, comma-separated names, or all) and "
-                         "score every frame against its ground-truth mask")
+    ap.add_argument(
+        "--flip",
+        choices=["on", "off"],
+        default=None,
+        help="mirror averaging on/off (default: as the model's description says, like segment)",
+    )
+    ap.add_argument(
+        "--phantom",
+        default=None,
+        help="instead of FUSeg: render phantom preset(s) (a name, comma-separated names, or all) and "
+        "score every frame against its ground-truth mask",
+    )
     ap.add_argument("--frames", type=int, default=6, help="--phantom: frames rendered per preset")
     ap.add_argument("--skin", default="medium", help="--phantom: skin tone(s), comma-separated (light, medium, dark)")
     ap.add_argument("--threshold", type=float, default=None, help="override the model's probability threshold")
-    ap.add_argument("--detect-threshold", type=float, default=None,
-                    help="override the first pass's detection threshold (see Segmenter)")
-    ap.add_argument("--training-sample", type=int, default=None, metavar="N",
-                    help="score N *training* images (every 7th id not held out) instead of the held-out split: "
-                         "for choosing post-processing settings without looking at the held-out images")
-    ap.add_argument("--no-reject", action="store_true",
-                    help="segment without the evidence test on the predicted regions (Segmenter(reject=None))")
+    ap.add_argument(
+        "--detect-threshold",
+        type=float,
+        default=None,
+        help="override the first pass's detection threshold (see Segmenter)",
+    )
+    ap.add_argument(
+        "--training-sample",
+        type=int,
+        default=None,
+        metavar="N",
+        help="score N *training* images (every 7th id not held out) instead of the held-out split: "
+        "for choosing post-processing settings without looking at the held-out images",
+    )
+    ap.add_argument(
+        "--no-reject",
+        action="store_true",
+        help="segment without the evidence test on the predicted regions (Segmenter(reject=None))",
+    )
     ap.add_argument("--json", action="store_true", help="print the figures as JSON")
     args = ap.parse_args()
     cv2.setNumThreads(2)
@@ -69,8 +88,12 @@ def main() -> None:
         held = set(ids)
         every = sorted(p.stem for p in (args.data / "images").glob("*.jpg") if p.stem not in held)
         ids = every[::7][: args.training_sample]
-    seg = Segmenter(args.model, flip=None if args.flip is None else args.flip == "on",
-                    detect_threshold=args.detect_threshold, **({"reject": None} if args.no_reject else {}))
+    seg = Segmenter(
+        args.model,
+        flip=None if args.flip is None else args.flip == "on",
+        detect_threshold=args.detect_threshold,
+        **({"reject": None} if args.no_reject else {}),
+    )
     if args.threshold is not None:
         import dataclasses
 
@@ -91,12 +114,19 @@ def main() -> None:
             for tone in tones:
                 pc = render_phantom(name, frames=args.frames, seed=0, skin=tone)
                 tag = name if len(tones) == 1 else f"{name}-{tone}"
-                samples += [(f"{tag}/{f.name}", lambda f=f: f.color, lambda m=pc.gt.masks[k]: m)
-                            for k, f in enumerate(pc.capture.frames)]
+                samples += [
+                    (f"{tag}/{f.name}", lambda f=f: f.color, lambda m=pc.gt.masks[k]: m)
+                    for k, f in enumerate(pc.capture.frames)
+                ]
     else:
-        samples = [(i, lambda i=i: read_rgb_image(args.data / "images" / f"{i}.jpg"),
-                    lambda i=i: cv2.imread(str(args.data / "labels" / f"{i}.png"), cv2.IMREAD_GRAYSCALE) > 127)
-                   for i in ids]
+        samples = [
+            (
+                i,
+                lambda i=i: read_rgb_image(args.data / "images" / f"{i}.jpg"),
+                lambda i=i: cv2.imread(str(args.data / "labels" / f"{i}.png"), cv2.IMREAD_GRAYSCALE) > 127,
+            )
+            for i in ids
+        ]
     res: dict[str, dict] = {}
     per_image: dict[str, dict] = {}
     for crop in crops:
@@ -114,13 +144,18 @@ def main() -> None:
             if gt.any():
                 ratio.append(r.mask.sum() / gt.sum())
                 per_image[i][f"{crop}_area_ratio"] = round(float(ratio[-1]), 4)
-        res[crop] = {"images": len(samples), "dice_mean": float(np.mean(d)), "iou_mean": float(np.mean(j)),
-                     "dice_median": float(np.median(d)), "dice_below_0.5": int(np.sum(np.array(d) < 0.5)),
-                     "two_pass_fraction": float(np.mean(np.array(passes) > 1)),
-                     "segment_s_mean": float(np.mean(t)),
-                     "area_ratio_median": float(np.median(ratio)) if ratio else None,
-                     "area_ratio_min": float(np.min(ratio)) if ratio else None,
-                     "area_ratio_max": float(np.max(ratio)) if ratio else None}
+        res[crop] = {
+            "images": len(samples),
+            "dice_mean": float(np.mean(d)),
+            "iou_mean": float(np.mean(j)),
+            "dice_median": float(np.median(d)),
+            "dice_below_0.5": int(np.sum(np.array(d) < 0.5)),
+            "two_pass_fraction": float(np.mean(np.array(passes) > 1)),
+            "segment_s_mean": float(np.mean(t)),
+            "area_ratio_median": float(np.median(ratio)) if ratio else None,
+            "area_ratio_min": float(np.min(ratio)) if ratio else None,
+            "area_ratio_max": float(np.max(ratio)) if ratio else None,
+        }
     h, w = seg.spec.input_size
     x = np.random.default_rng(0).integers(0, 256, (h, w, 3), dtype=np.uint8)
     seg._run(x)
@@ -128,23 +163,35 @@ def main() -> None:
     for _ in range(10):
         seg._run(x)
     run_s = (time.perf_counter() - t0) / 10
-    out = {"model": str(seg.path), "name": seg.spec.name, "version": seg.spec.version, "flip": seg.flip,
-           "threshold": seg.spec.threshold, "detect_threshold": seg.detect_threshold,
-           "images": "training sample" if args.training_sample else "held-out",
-           "input_size": [h, w], "model_run_s": run_s, "results": res}
+    out = {
+        "model": str(seg.path),
+        "name": seg.spec.name,
+        "version": seg.spec.version,
+        "flip": seg.flip,
+        "threshold": seg.spec.threshold,
+        "detect_threshold": seg.detect_threshold,
+        "images": "training sample" if args.training_sample else "held-out",
+        "input_size": [h, w],
+        "model_run_s": run_s,
+        "results": res,
+    }
     out["per_image_dice"] = per_image
     if args.json:
         print(json.dumps(out, indent=2))
         return
-    print(f"model {seg.spec.name} {seg.spec.version} ({seg.path}), input {w}x{h}{', flip' if seg.flip else ''}, "
-          f"threshold {seg.spec.threshold:g}, detect {seg.detect_threshold}: "
-          f"{1000 * run_s:.0f} ms per model run")
+    print(
+        f"model {seg.spec.name} {seg.spec.version} ({seg.path}), input {w}x{h}{', flip' if seg.flip else ''}, "
+        f"threshold {seg.spec.threshold:g}, detect {seg.detect_threshold}: "
+        f"{1000 * run_s:.0f} ms per model run"
+    )
     for crop, r in res.items():
         what = "phantom frames" if args.phantom else ("training images" if args.training_sample else "held-out images")
-        print(f"crop={crop:5s} {r['images']} {what}: Dice {r['dice_mean']:.4f} (median "
-              f"{r['dice_median']:.4f}, {r['dice_below_0.5']} below 0.5)  IoU {r['iou_mean']:.4f}  "
-              f"two-pass {100 * r['two_pass_fraction']:.0f} %  {1000 * r['segment_s_mean']:.0f} ms per image  "
-              f"mask/true area median {r['area_ratio_median']:.3f} ({r['area_ratio_min']:.3f}–{r['area_ratio_max']:.3f})")
+        print(
+            f"crop={crop:5s} {r['images']} {what}: Dice {r['dice_mean']:.4f} (median "
+            f"{r['dice_median']:.4f}, {r['dice_below_0.5']} below 0.5)  IoU {r['iou_mean']:.4f}  "
+            f"two-pass {100 * r['two_pass_fraction']:.0f} %  {1000 * r['segment_s_mean']:.0f} ms per image  "
+            f"mask/true area median {r['area_ratio_median']:.3f} ({r['area_ratio_min']:.3f}–{r['area_ratio_max']:.3f})"
+        )
     if args.phantom:
         for i, v in per_image.items():
             print(f"  {i}: " + "  ".join(f"{c} {x:.3f}" for c, x in v.items()))
@@ -157,8 +204,11 @@ def main() -> None:
         for g, vs in groups.items():
             dd = [v[c0] for v in vs]
             aa = [v[f"{c0}_area_ratio"] for v in vs if f"{c0}_area_ratio" in v]
-            print(f"| {g} | {len(vs)} | {np.mean(dd):.3f} | {np.min(dd):.3f} | "
-                  f"{min(aa):.3f}–{max(aa):.3f} |" if aa else f"| {g} | {len(vs)} | {np.mean(dd):.3f} | — | — |")
+            print(
+                f"| {g} | {len(vs)} | {np.mean(dd):.3f} | {np.min(dd):.3f} | {min(aa):.3f}–{max(aa):.3f} |"
+                if aa
+                else f"| {g} | {len(vs)} | {np.mean(dd):.3f} | — | — |"
+            )
 
 
 if __name__ == "__main__":

@@ -28,8 +28,14 @@ sys.path.insert(0, str(ROOT))
 
 from woundview.segmentation import Segmenter, read_rgb_image  # noqa: E402
 
-CATEGORIES = [("dark", -90.0, -30.0), ("brown", -30.0, 10.0), ("tan", 10.0, 28.0), ("intermediate", 28.0, 41.0),
-              ("light", 41.0, 55.0), ("very light", 55.0, 90.0)]
+CATEGORIES = [
+    ("dark", -90.0, -30.0),
+    ("brown", -30.0, 10.0),
+    ("tan", 10.0, 28.0),
+    ("intermediate", 28.0, 41.0),
+    ("light", 41.0, 55.0),
+    ("very light", 55.0, 90.0),
+]
 
 
 def ita_deg(rgb: np.ndarray, mask: np.ndarray) -> float | None:
@@ -61,7 +67,7 @@ def merge_bands(itas: list[float], min_n: int) -> list[tuple[str, float, float]]
         i = small[0]
         j = i + 1 if i + 1 < len(bands) else i - 1  # merge with the next lighter band (the last: the darker)
         a, b = sorted((i, j))
-        bands[a:b + 1] = [[f"{bands[a][0]} – {bands[b][0]}", bands[a][1], bands[b][2]]]
+        bands[a : b + 1] = [[f"{bands[a][0]} – {bands[b][0]}", bands[a][1], bands[b][2]]]
     return [tuple(b) for b in bands]
 
 
@@ -96,8 +102,10 @@ def main() -> None:
     bands = merge_bands([r["ita_deg"] for r in scored], args.min_band)
     rng = np.random.default_rng(0)
     mean_all = float(np.mean([r["dice"] for r in rows]))
-    print(f"model {seg.spec.name} {seg.spec.version}, {args.split} split: {len(rows)} images ({len(scored)} with a "
-          f"periwound ITA), mean Dice {mean_all:.4f}")
+    print(
+        f"model {seg.spec.name} {seg.spec.version}, {args.split} split: {len(rows)} images ({len(scored)} with a "
+        f"periwound ITA), mean Dice {mean_all:.4f}"
+    )
     print("| ITA band | ITA° range | images | mean Dice | bootstrap 95 % interval | wholly below the mean? |")
     print("|---|---|---|---|---|---|")
     out_bands = []
@@ -108,13 +116,34 @@ def main() -> None:
         bs = rng.choice(d, (args.boot, len(d)), replace=True).mean(axis=1)
         ci = (float(np.percentile(bs, 2.5)), float(np.percentile(bs, 97.5)))
         below = ci[1] < mean_all
-        out_bands.append({"band": name, "ita_range": [lo, hi], "images": len(d), "dice_mean": float(d.mean()),
-                          "ci95": ci, "wholly_below_mean": below})
-        print(f"| {name} | {lo:g} … {hi:g} | {len(d)} | {d.mean():.4f} | {ci[0]:.4f} – {ci[1]:.4f} | "
-              f"{'yes' if below else 'no'} |")
+        out_bands.append(
+            {
+                "band": name,
+                "ita_range": [lo, hi],
+                "images": len(d),
+                "dice_mean": float(d.mean()),
+                "ci95": ci,
+                "wholly_below_mean": below,
+            }
+        )
+        print(
+            f"| {name} | {lo:g} … {hi:g} | {len(d)} | {d.mean():.4f} | {ci[0]:.4f} – {ci[1]:.4f} | "
+            f"{'yes' if below else 'no'} |"
+        )
     if args.json:
-        args.json.write_text(json.dumps({"model": str(seg.path), "version": seg.spec.version, "split": args.split,
-                                         "mean_dice": mean_all, "bands": out_bands, "rows": rows}, indent=1))
+        args.json.write_text(
+            json.dumps(
+                {
+                    "model": str(seg.path),
+                    "version": seg.spec.version,
+                    "split": args.split,
+                    "mean_dice": mean_all,
+                    "bands": out_bands,
+                    "rows": rows,
+                },
+                indent=1,
+            )
+        )
 
 
 if __name__ == "__main__":

@@ -29,7 +29,7 @@ from woundview.seg_uncertainty import EDGE_RAMP_SCALE, OUTLINE_KEYS  # noqa: E40
 def _members(folder: Path) -> dict[str, dict]:
     out = {}
     for p in sorted(folder.glob("*/measurements.json")):
-        out[p.parent.name.rsplit("-", 1)[0]] = json.loads(p.read_text())   # family-2000-f40-model → family-2000-f40
+        out[p.parent.name.rsplit("-", 1)[0]] = json.loads(p.read_text())  # family-2000-f40-model → family-2000-f40
     return out
 
 
@@ -62,15 +62,15 @@ def main() -> int:
         if not rows:
             continue
         need = math.ceil(a.coverage * len(rows))
-        r = sorted(x[0] for x in rows)[need - 1] / 2.0   # the scale whose 2σ just covers `need` members
+        r = sorted(x[0] for x in rows)[need - 1] / 2.0  # the scale whose 2σ just covers `need` members
         k = math.ceil(round(r / a.step, 9)) * a.step
         scales[n] = round(k, 4)
         share = sum(x[0] <= 2 * k for x in rows) / len(rows)
         cov = []
-        for ratio, s, had, name in rows:
+        for _ratio, s, had, name in rows:
             x = truth.get(name.rsplit("-", 1)[0], {}).get(n)
             if x and x.get("sigma") is not None and x.get("error") is not None:
-                other = max(x["sigma"] ** 2 - s ** 2, 0.0)
+                other = max(x["sigma"] ** 2 - s**2, 0.0)
                 cov.append(abs(x["error"]) <= 2 * math.sqrt(other + (s * k / had) ** 2))
         report[n] = (len(rows), 100 * share, 100 * sum(cov) / len(cov) if cov else float("nan"))
     print(json.dumps({"edge_sigma_scale": scales}, indent=2))

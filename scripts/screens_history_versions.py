@@ -16,7 +16,6 @@ Every wait is bounded; the server is always stopped at the end.  Uses Debian's /
 from __future__ import annotations
 
 import argparse
-import os
 import queue
 import re
 import shutil
@@ -30,6 +29,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 from _browser import dismiss_notifications  # noqa: E402 — the browser test's own
+
 WV = str(ROOT / ".venv" / "bin" / "woundview")
 CHROMIUM = "/usr/bin/chromium"
 SIZES = {"portrait": {"width": 820, "height": 1180}, "landscape": {"width": 1180, "height": 820}}
@@ -43,8 +43,7 @@ def say(msg: str) -> None:
 
 def run(args: list[str], timeout: float, stdin: str | None = None) -> str:
     say("$ " + " ".join(str(a) for a in args))
-    r = subprocess.run([str(a) for a in args], input=stdin, capture_output=True, text=True, timeout=timeout,
-                       cwd=ROOT)
+    r = subprocess.run([str(a) for a in args], input=stdin, capture_output=True, text=True, timeout=timeout, cwd=ROOT)
     if r.returncode != 0:
         raise SystemExit(f"failed ({r.returncode}): {' '.join(map(str, args))}\n{r.stdout}\n{r.stderr}")
     return r.stdout
@@ -56,12 +55,13 @@ def build_store(tmp: Path) -> tuple[Path, Path]:
     for seed, date in ((3201, "2026-11-20"), (3202, "2026-12-04")):
         cap = tmp / f"cap{seed}"
         run([WV, "phantom", cap, "--random", seed, "--frames", 16], timeout=600)
-        run([WV, "store", "add", cap, "--patient", "P-0042", "--wound", "W1", "--visit-date", date,
-             "--data", data], timeout=900)
+        run(
+            [WV, "store", "add", cap, "--patient", "P-0042", "--wound", "W1", "--visit-date", date, "--data", data],
+            timeout=900,
+        )
         caps.append(cap)
     print(run([WV, "reanalyze", "--data", data, "--all", "--workers", 2, "--mesher", "poisson"], timeout=1200))
-    run([WV, "users", "add", USER, "--role", "admin", "--pin-stdin", "--data", data], timeout=120,
-        stdin=PIN + "\n")
+    run([WV, "users", "add", USER, "--role", "admin", "--pin-stdin", "--data", data], timeout=120, stdin=PIN + "\n")
     return data, caps[-1]
 
 
@@ -71,9 +71,13 @@ class Server:
     def __init__(self, data: Path, source: Path, log: Path):
         self.data = data
         self.log = open(log, "w")
-        self.proc = subprocess.Popen([WV, "serve", "--source", str(source), "--port", "0", "--viewer-port", "0",
-                                      "--data", str(data)], stdout=subprocess.PIPE, stderr=self.log, text=True,
-                                     cwd=ROOT)
+        self.proc = subprocess.Popen(
+            [WV, "serve", "--source", str(source), "--port", "0", "--viewer-port", "0", "--data", str(data)],
+            stdout=subprocess.PIPE,
+            stderr=self.log,
+            text=True,
+            cwd=ROOT,
+        )
         self.lines: queue.Queue[str] = queue.Queue()
         threading.Thread(target=self._read, daemon=True).start()
 
@@ -157,8 +161,7 @@ def shoot(page, link: str, size: str, out: Path) -> None:
         dialog.get_by_role("button", name=k, exact=True).click(timeout=60000)
     expect(dialog.get_by_text("PIN: " + "•" * len(PIN))).to_be_visible(timeout=30000)
     dialog.get_by_role("button", name="Sign in", exact=True).click(timeout=60000)
-    expect(page.get_by_role("button", name=f"Signed in: {USER} (admin) — switch user")).to_be_visible(
-        timeout=90000)
+    expect(page.get_by_role("button", name=f"Signed in: {USER} (admin) — switch user")).to_be_visible(timeout=90000)
     say(f"{size}: signed in; reopening the most recent visit")
     # "Earlier results" lists the visits newest first, the newest selected: Reopen reopens it
     page.get_by_role("button", name="Reopen").click(timeout=60000)
@@ -188,8 +191,12 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "screenshots")
     ap.add_argument("--keep", action="store_true", help="Keep the temporary data folder (its path is printed).")
-    ap.add_argument("--data", type=Path, default=None,
-                    help="Use this already built data folder (with its account) instead of building one.")
+    ap.add_argument(
+        "--data",
+        type=Path,
+        default=None,
+        help="Use this already built data folder (with its account) instead of building one.",
+    )
     ap.add_argument("--source", type=Path, default=None, help="Frame source of the server (default: a capture).")
     args = ap.parse_args()
     from playwright.sync_api import sync_playwright
@@ -207,8 +214,11 @@ def main() -> None:
         server = Server(data, source, tmp / "server.log")
         link = server.operator_link()
         with sync_playwright() as pw:
-            browser = pw.chromium.launch(executable_path=CHROMIUM, timeout=120000, args=[
-                "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"])
+            browser = pw.chromium.launch(
+                executable_path=CHROMIUM,
+                timeout=120000,
+                args=["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"],
+            )
             try:
                 for i, (size, vp) in enumerate(SIZES.items()):
                     ctx = browser.new_context(viewport=vp, has_touch=True)

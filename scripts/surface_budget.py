@@ -48,22 +48,54 @@ HARM = ((2, 0.05, 0.4), (3, 0.04, 1.9), (5, 0.02, 0.7))
 def custom_cases() -> dict[str, PhantomSpec]:
     out = {}
     # a stage-4 pressure injury on a leg: 6 mm deep, walls meeting the skin vertically
-    bed = RimBed(semi_axes_m=(0.016, 0.011), angle_rad=np.deg2rad(10), depth_m=0.006, harmonics=HARM,
-                 rim_power=0.5, tilt=(0.05, -0.05), slough_fraction=0.3)
-    out["leg4"] = PhantomSpec("leg4", "vertical-rim bed 32x22 mm, 6 mm deep, on a leg (R 60 mm)",
-                              Skin("cylinder", radius_m=0.06, axis="head", half_u_m=0.25, half_v_m=0.25), (bed,),
-                              markers_uv_m=((0.0, 0.032), (0.0, -0.032)))
+    bed = RimBed(
+        semi_axes_m=(0.016, 0.011),
+        angle_rad=np.deg2rad(10),
+        depth_m=0.006,
+        harmonics=HARM,
+        rim_power=0.5,
+        tilt=(0.05, -0.05),
+        slough_fraction=0.3,
+    )
+    out["leg4"] = PhantomSpec(
+        "leg4",
+        "vertical-rim bed 32x22 mm, 6 mm deep, on a leg (R 60 mm)",
+        Skin("cylinder", radius_m=0.06, axis="head", half_u_m=0.25, half_v_m=0.25),
+        (bed,),
+        markers_uv_m=((0.0, 0.032), (0.0, -0.032)),
+    )
     # a 5 mm deep vertical-rim wound on flat skin
-    bed = RimBed(semi_axes_m=(0.013, 0.009), angle_rad=np.deg2rad(-15), depth_m=0.005, harmonics=HARM[:2],
-                 rim_power=0.6, slough_fraction=0.2)
-    out["flat5"] = PhantomSpec("flat5", "vertical-rim bed 26x18 mm, 5 mm deep, flat skin", Skin("flat"), (bed,),
-                               markers_uv_m=((0.0, 0.028), (0.0, -0.028)))
+    bed = RimBed(
+        semi_axes_m=(0.013, 0.009),
+        angle_rad=np.deg2rad(-15),
+        depth_m=0.005,
+        harmonics=HARM[:2],
+        rim_power=0.6,
+        slough_fraction=0.2,
+    )
+    out["flat5"] = PhantomSpec(
+        "flat5",
+        "vertical-rim bed 26x18 mm, 5 mm deep, flat skin",
+        Skin("flat"),
+        (bed,),
+        markers_uv_m=((0.0, 0.028), (0.0, -0.028)),
+    )
     # a bowl-profile bed on a thin limb (R 45 mm), p = 0.8 rim: a steeper but not vertical case
-    bed = RimBed(semi_axes_m=(0.022, 0.012), angle_rad=np.deg2rad(80), depth_m=0.008, harmonics=HARM,
-                 rim_power=0.8, slough_fraction=0.3)
-    out["arm8"] = PhantomSpec("arm8", "rim p=0.8 bed 44x24 mm, 8 mm deep, on a limb (R 45 mm)",
-                              Skin("cylinder", radius_m=0.045, axis="head", half_u_m=0.25, half_v_m=0.25), (bed,),
-                              markers_uv_m=((0.0, 0.034), (0.0, -0.034)))
+    bed = RimBed(
+        semi_axes_m=(0.022, 0.012),
+        angle_rad=np.deg2rad(80),
+        depth_m=0.008,
+        harmonics=HARM,
+        rim_power=0.8,
+        slough_fraction=0.3,
+    )
+    out["arm8"] = PhantomSpec(
+        "arm8",
+        "rim p=0.8 bed 44x24 mm, 8 mm deep, on a limb (R 45 mm)",
+        Skin("cylinder", radius_m=0.045, axis="head", half_u_m=0.25, half_v_m=0.25),
+        (bed,),
+        markers_uv_m=((0.0, 0.034), (0.0, -0.034)),
+    )
     return out
 
 
@@ -106,9 +138,12 @@ def budget(spec: PhantomSpec, *, frames: int, mesher: str, seed: int = 0, frame_
     fn = float(areas[inside & ~bed].sum())
     byq = m.quality.by_measure or {}
     for k in ("area_mm2", "volume_mm3", "max_depth_mm", "perimeter_mm"):
-        out[k] = {"true": round(tm[k], 3), "measured": round(getattr(m, k), 3),
-                  "sigma": round(m.uncertainty.get(k, float("nan")), 3),
-                  "status": byq[k].status if k in byq else m.quality.status}
+        out[k] = {
+            "true": round(tm[k], 3),
+            "measured": round(getattr(m, k), 3),
+            "sigma": round(m.uncertainty.get(k, float("nan")), 3),
+            "status": byq[k].status if k in byq else m.quality.status,
+        }
     out["area_err_pct"] = round(100 * (m.area_mm2 / a_true - 1), 2)
     out["surface_term_pct"] = round(100 * (a_surf / a_true - 1), 2)
     out["label_fp_pct"] = round(100 * fp / a_true, 2)

@@ -53,13 +53,17 @@ def samples(args) -> list[tuple[str, str, Path, Path]]:
         d = Path(args.family) / f"family-{s}-f{args.frames}"
         fam = json.loads((d / "gt" / "family.json").read_text())
         frames = sorted((d / "color").glob("*.png"))[:: args.every]
-        out += [(f"family:{fam.get('skin_tone', '?')}", f"family-{s}/{f.stem}", f, d / "gt" / "masks" / f.name)
-                for f in frames]
+        out += [
+            (f"family:{fam.get('skin_tone', '?')}", f"family-{s}/{f.stem}", f, d / "gt" / "masks" / f.name)
+            for f in frames
+        ]
     if args.fuseg_tune:
         held = set((ROOT / "scripts" / "segmenter_val_split.txt").read_text().split())
         ids = sorted(p.stem for p in (args.data / "images").glob("*.jpg") if p.stem not in held)
-        out += [("fuseg-tune", i, args.data / "images" / f"{i}.jpg", args.data / "labels" / f"{i}.png")
-                for i in ids[::7][: args.fuseg_tune]]
+        out += [
+            ("fuseg-tune", i, args.data / "images" / f"{i}.jpg", args.data / "labels" / f"{i}.png")
+            for i in ids[::7][: args.fuseg_tune]
+        ]
     return out
 
 
@@ -69,8 +73,12 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--model", type=Path, default=None)
     ap.add_argument("--data", type=Path, default=ROOT.parent / "shared" / "data" / "fuseg-train")
-    ap.add_argument("--family", type=Path, required=True,
-                    help="the family cache of `woundview bench family --cache DIR` (family-SEED-fN folders)")
+    ap.add_argument(
+        "--family",
+        type=Path,
+        required=True,
+        help="the family cache of `woundview bench family --cache DIR` (family-SEED-fN folders)",
+    )
     ap.add_argument("--seeds", default=None, help="family seeds, e.g. 1000-1015 (tuning seeds only)")
     ap.add_argument("--frames", type=int, default=40)
     ap.add_argument("--every", type=int, default=8, help="every N-th frame of a member")
@@ -100,11 +108,16 @@ def main() -> None:
         gt = cv2.imread(str(mp), cv2.IMREAD_GRAYSCALE) > 127
         r = seg.segment(rgb, crop="auto", name=name)
         A_t = int(gt.sum())
-        row = {"group": group, "name": name, "true_area_px": A_t, "passes": r.passes,
-               "edge": edge_statistics(r.mask, r.probability, threshold=seg.spec.threshold),
-               # the quality rule's figure (pipeline.measure.segmentation_confidence, MeasureConfig.edge_band_limit)
-               "edge_band": segmentation_confidence(r.mask, r.probability, threshold=seg.spec.threshold)["edge_band"],
-               "cuts": {}}
+        row = {
+            "group": group,
+            "name": name,
+            "true_area_px": A_t,
+            "passes": r.passes,
+            "edge": edge_statistics(r.mask, r.probability, threshold=seg.spec.threshold),
+            # the quality rule's figure (pipeline.measure.segmentation_confidence, MeasureConfig.edge_band_limit)
+            "edge_band": segmentation_confidence(r.mask, r.probability, threshold=seg.spec.threshold)["edge_band"],
+            "cuts": {},
+        }
         if A_t:
             cs, _ = cv2.findContours(gt.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
             P_t = float(sum(cv2.arcLength(c, True) for c in cs))
@@ -136,10 +149,12 @@ def main() -> None:
         for k in keys:
             d = np.array([r["cuts"][k]["dice"] for r in rs])
             a = np.array([r["cuts"][k]["area_ratio"] for r in rs if "area_ratio" in r["cuts"][k]])
-            print(f"| {g} | {k} | {len(rs)} | {d.mean():.4f} | {np.median(d):.4f} | "
-                  f"{np.median(a) if len(a) else float('nan'):.3f} | "
-                  f"{np.percentile(a, 10) if len(a) else float('nan'):.3f}–"
-                  f"{np.percentile(a, 90) if len(a) else float('nan'):.3f} |")
+            print(
+                f"| {g} | {k} | {len(rs)} | {d.mean():.4f} | {np.median(d):.4f} | "
+                f"{np.median(a) if len(a) else float('nan'):.3f} | "
+                f"{np.percentile(a, 10) if len(a) else float('nan'):.3f}–"
+                f"{np.percentile(a, 90) if len(a) else float('nan'):.3f} |"
+            )
     if args.json:
         args.json.write_text(json.dumps({"model": str(seg.path), "version": seg.spec.version, "rows": rows}, indent=1))
 

@@ -9,5 +9,5 @@ def dismiss_notifications(page) -> None:
     for _ in range(close.count()):
         try:
             close.first.click(timeout=5000)
-        except Exception:  # noqa: BLE001 — one that closed by itself
+        except Exception:
             pass

@@ -66,9 +66,13 @@ def random_rotation(rng) -> np.ndarray:
     q = rng.normal(size=4)
     q /= np.linalg.norm(q)
     w, x, y, z = q
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 def facing_pose(rng=None, distance: float = 0.3, max_tilt_deg: float = 60.0) -> np.ndarray:
@@ -86,8 +90,11 @@ def facing_pose(rng=None, distance: float = 0.3, max_tilt_deg: float = 60.0) -> 
         K = np.array([[0, -ax[2], ax[1]], [ax[2], 0, -ax[0]], [-ax[1], ax[0], 0]])
         Rt = np.eye(3) + np.sin(tilt) * K + (1 - np.cos(tilt)) * K @ K
         T[:3, :3] = base @ Rt @ Rz
-    T[:3, 3] = [0.0 if rng is None else rng.uniform(-0.03, 0.03),
-                0.0 if rng is None else rng.uniform(-0.03, 0.03), distance]
+    T[:3, 3] = [
+        0.0 if rng is None else rng.uniform(-0.03, 0.03),
+        0.0 if rng is None else rng.uniform(-0.03, 0.03),
+        distance,
+    ]
     return T
 
 
@@ -96,8 +103,9 @@ def _finish(p3_local, faces, inside, T) -> Shape:
     return Shape(Mesh(V, faces), inside, T[:3, 0].copy(), T)
 
 
-def flat_ellipse(a: float, b: float, *, spacing: float = 0.0008, margin: float = 0.012, T=None,
-                 edge_points: int | None = None) -> Shape:
+def flat_ellipse(
+    a: float, b: float, *, spacing: float = 0.0008, margin: float = 0.012, T=None, edge_points: int | None = None
+) -> Shape:
     """A flat ellipse (semi-axes a along x, b along y) on flat skin."""
     R = 1.0
     s = spacing / max(a, b)
@@ -109,23 +117,24 @@ def flat_ellipse(a: float, b: float, *, spacing: float = 0.0008, margin: float =
 def spherical_cap(R: float, depth: float, *, spacing: float = 0.0006, margin: float = 0.012, T=None) -> Shape:
     """A spherical-cap depression of rim radius R and depth h in flat skin."""
     pts, faces, inside = polar_disk_mesh(R, R + margin, spacing)
-    Rs = (R ** 2 + depth ** 2) / (2 * depth)
-    rho2 = np.sum(pts ** 2, axis=1)
-    z = np.where(rho2 < R ** 2 - 1e-15, -(np.sqrt(np.maximum(Rs ** 2 - rho2, 0)) - np.sqrt(Rs ** 2 - R ** 2)), 0.0)
+    Rs = (R**2 + depth**2) / (2 * depth)
+    rho2 = np.sum(pts**2, axis=1)
+    z = np.where(rho2 < R**2 - 1e-15, -(np.sqrt(np.maximum(Rs**2 - rho2, 0)) - np.sqrt(Rs**2 - R**2)), 0.0)
     p3 = np.column_stack([pts, z])
     return _finish(p3, faces, inside, facing_pose() if T is None else T)
 
 
-def bowl_on_cylinder(R: float, depth: float, Rc: float, *, spacing: float = 0.0006, margin: float = 0.012,
-                     T=None) -> Shape:
+def bowl_on_cylinder(
+    R: float, depth: float, Rc: float, *, spacing: float = 0.0006, margin: float = 0.012, T=None
+) -> Shape:
     """A paraboloid bowl (radial depth h(1 − ρ²/R²)) on a cylinder of radius Rc whose axis is local y.
 
     In the unrolled coordinates (s = Rc·φ around the limb, y along it) the wound is the disk ρ < R.
     """
     pts, faces, inside = polar_disk_mesh(R, R + margin, spacing)
     s, y = pts[:, 0], pts[:, 1]
-    rho2 = s ** 2 + y ** 2
-    d = np.where(rho2 < R ** 2, depth * (1 - rho2 / R ** 2), 0.0)
+    rho2 = s**2 + y**2
+    d = np.where(rho2 < R**2, depth * (1 - rho2 / R**2), 0.0)
     phi = s / Rc
     r = Rc - d
     p3 = np.column_stack([r * np.sin(phi), y, r * np.cos(phi) - Rc])
@@ -191,8 +200,27 @@ def thin_ellipse_view(T, index):
     from woundview.transfer import KeyframeView
 
     K = THIN_K
-    vv, uu = np.mgrid[0:K.height, 0:K.width]
+    vv, uu = np.mgrid[0 : K.height, 0 : K.width]
     rays = np.stack([(uu - K.cx) / K.fx, (vv - K.cy) / K.fy, np.ones_like(uu, float)], -1) @ T[:3, :3].T
     s = (THIN_DIST - T[2, 3]) / rays[..., 2]
     P = T[:3, 3] + s[..., None] * rays
     return KeyframeView(index, s.astype(np.float32), thin_ellipse_inside(P[..., 0], P[..., 1]), T)
+
+
+DEPTH_M = 0.40
+
+
+def bowl_z(x, y):
+    """An 8 mm deep Gaussian bowl (away from the camera) in a plane 0.4 m in front of it."""
+    return DEPTH_M + 0.008 * np.exp(-((np.hypot(x, y) / 0.012) ** 2))
+
+
+def bowl_cloud(n=40_000, noise_m=0.0003, outliers=0.02, seed=0, radius=0.03):
+    rng = np.random.default_rng(seed)
+    xy = rng.uniform(-radius, radius, (int(n * 1.3), 2))
+    xy = xy[np.hypot(*xy.T) < radius][:n]
+    P = np.c_[xy, bowl_z(*xy.T)] + rng.normal(0, noise_m, (len(xy), 3))
+    bad = rng.random(len(P)) < outliers
+    P[bad, 2] += rng.choice([-1, 1], bad.sum()) * rng.uniform(0.004, 0.015, bad.sum())
+    colors = np.clip(rng.normal(150, 20, (len(P), 3)), 0, 255).astype(np.uint8)
+    return P, colors, bad

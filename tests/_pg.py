@@ -33,7 +33,9 @@ def _free_port() -> int:
 def pg_server():
     bindir = _pg_bin()
     if bindir is None:
-        pytest.skip("PostgreSQL is not installed (Debian: apt-get install -y postgresql); PostgreSQL store tests skipped")
+        pytest.skip(
+            "PostgreSQL is not installed (Debian: apt-get install -y postgresql); PostgreSQL store tests skipped"
+        )
     pytest.importorskip("psycopg", reason="psycopg is not installed (pip install 'psycopg[binary]')")
     as_root = os.geteuid() == 0
     prefix: list[str] = []
@@ -50,17 +52,30 @@ def pg_server():
     port = _free_port()
     run = lambda *cmd: subprocess.run([*prefix, *cmd], check=True, capture_output=True, timeout=120)  # noqa: E731
     try:
-        run(str(bindir / "initdb"), "-D", str(root / "db"), "-A", "trust", "-U", "postgres", "--no-sync",
-            "-E", "UTF8")
-        run(str(bindir / "pg_ctl"), "-D", str(root / "db"), "-l", str(root / "log"), "-w", "-t", "60",
-            "-o", f"-k {root} -p {port} -c listen_addresses='' -c fsync=off", "start")
+        run(str(bindir / "initdb"), "-D", str(root / "db"), "-A", "trust", "-U", "postgres", "--no-sync", "-E", "UTF8")
+        run(
+            str(bindir / "pg_ctl"),
+            "-D",
+            str(root / "db"),
+            "-l",
+            str(root / "log"),
+            "-w",
+            "-t",
+            "60",
+            "-o",
+            f"-k {root} -p {port} -c listen_addresses='' -c fsync=off",
+            "start",
+        )
     except subprocess.CalledProcessError as exc:
         shutil.rmtree(root, ignore_errors=True)
         pytest.fail(f"could not start PostgreSQL: {exc.stderr.decode(errors='replace')}")
     base = f"postgresql+psycopg://postgres@/postgres?host={root}&port={port}"
     yield {"base": base, "root": root, "port": port, "n": [0]}
-    subprocess.run([*prefix, str(bindir / "pg_ctl"), "-D", str(root / "db"), "-m", "immediate", "stop"],
-                   capture_output=True, timeout=60)
+    subprocess.run(
+        [*prefix, str(bindir / "pg_ctl"), "-D", str(root / "db"), "-m", "immediate", "stop"],
+        capture_output=True,
+        timeout=60,
+    )
     shutil.rmtree(root, ignore_errors=True)
 
 

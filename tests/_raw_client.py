@@ -46,9 +46,14 @@ class RawClient:
         from websockets.sync.client import connect
 
         self.port = port
-        self.ws = connect(f"ws://127.0.0.1:{port}", additional_headers={"Cookie": cookie,
-                                                                         "Origin": f"http://127.0.0.1:{port}"},
-                          subprotocols=subprotocols(), max_size=None, open_timeout=timeout, close_timeout=0.5)
+        self.ws = connect(
+            f"ws://127.0.0.1:{port}",
+            additional_headers={"Cookie": cookie, "Origin": f"http://127.0.0.1:{port}"},
+            subprotocols=subprotocols(),
+            max_size=None,
+            open_timeout=timeout,
+            close_timeout=0.5,
+        )
         self._dec = zstandard.ZstdDecompressor()
         self.gui: dict[str, dict] = {}  # uuid → {"type", "label", "props", "value", "removed", "container"}
         self.notifications: list[dict] = []
@@ -65,9 +70,19 @@ class RawClient:
     def send_camera(self) -> None:
         import viser._messages as m
 
-        self.send(m.ViewerCameraMessage(wxyz=(1.0, 0.0, 0.0, 0.0), position=(0.0, -0.12, 0.1), fov=0.87,
-                                        near=0.01, far=100.0, image_height=800, image_width=600,
-                                        look_at=(0.0, 0.3, 0.0), up_direction=(0.0, 0.0, 1.0)))
+        self.send(
+            m.ViewerCameraMessage(
+                wxyz=(1.0, 0.0, 0.0, 0.0),
+                position=(0.0, -0.12, 0.1),
+                fov=0.87,
+                near=0.01,
+                far=100.0,
+                image_height=800,
+                image_width=600,
+                look_at=(0.0, 0.3, 0.0),
+                up_direction=(0.0, 0.0, 1.0),
+            )
+        )
 
     def update(self, uuid: str, **updates: Any) -> None:
         import viser._messages as m
@@ -103,15 +118,20 @@ class RawClient:
     def _take(self, raw: bytes) -> None:
         size = int.from_bytes(raw[:8], "little")
         csize = int.from_bytes(raw[8:16], "little")
-        inner = msgspec.msgpack.decode(self._dec.decompress(raw[16:16 + csize], max_output_size=size))
+        inner = msgspec.msgpack.decode(self._dec.decompress(raw[16 : 16 + csize], max_output_size=size))
         for msg in inner["messages"]:
             self.received += 1
             t = msg.get("type")
             if isinstance(t, str) and t.startswith("Gui") and "props" in msg and "uuid" in msg:
                 props = msg.get("props") or {}
-                self.gui[msg["uuid"]] = {"type": t, "label": props.get("label"), "props": props,
-                                         "value": msg.get("value"), "removed": False,
-                                         "container": msg.get("container_uuid")}
+                self.gui[msg["uuid"]] = {
+                    "type": t,
+                    "label": props.get("label"),
+                    "props": props,
+                    "value": msg.get("value"),
+                    "removed": False,
+                    "container": msg.get("container_uuid"),
+                }
             elif t == "GuiUpdateMessage":
                 g = self.gui.get(msg["uuid"])
                 if g is not None:
@@ -167,10 +187,10 @@ class RawClient:
     def close(self) -> None:
         try:
             self.ws.close()
-        except Exception:  # noqa: BLE001 — already gone
+        except Exception:
             pass
 
-    def __enter__(self) -> "RawClient":
+    def __enter__(self) -> RawClient:
         return self
 
     def __exit__(self, *exc) -> None:
@@ -184,10 +204,15 @@ def sign_in(client: RawClient, name: str, pin: str, *, wait_s: float = 20.0) -> 
 
     def dialog_ready(c: RawClient) -> bool:  # the server sends the dialog's parts one message at a time
         live = [g for g in c.gui.values() if not g["removed"]]
-        digits = set().union(*(set(g["props"].get("options", ())) for g in live
-                               if g["type"] == "GuiButtonGroupMessage"))
-        return (c.has("Operator name") and c.has("Sign in") and set("0123456789") <= digits
-                and any(text_of(g).startswith("PIN:") for g in live))
+        digits = set().union(
+            *(set(g["props"].get("options", ())) for g in live if g["type"] == "GuiButtonGroupMessage")
+        )
+        return (
+            c.has("Operator name")
+            and c.has("Sign in")
+            and set("0123456789") <= digits
+            and any(text_of(g).startswith("PIN:") for g in live)
+        )
 
     if not client.has("Operator name"):
         client.press("Sign in…")
@@ -195,14 +220,17 @@ def sign_in(client: RawClient, name: str, pin: str, *, wait_s: float = 20.0) -> 
     name_uuid, ok = client.uuid("Operator name"), client.uuid("Sign in")
     md = next(u for u, g in reversed(list(client.gui.items())) if not g["removed"] and text_of(g).startswith("PIN:"))
     keypad = set("0123456789") | {"⌫", "C"}
-    groups = [u for u, g in client.gui.items() if not g["removed"] and g["type"] == "GuiButtonGroupMessage"
-              and set(g["props"].get("options", ())) <= keypad]
+    groups = [
+        u
+        for u, g in client.gui.items()
+        if not g["removed"] and g["type"] == "GuiButtonGroupMessage" and set(g["props"].get("options", ())) <= keypad
+    ]
     client.update(name_uuid, value=name)
     for i, d in enumerate(pin):
         g = next(u for u in groups if d in client.gui[u]["props"]["options"])
         client.update(g, value=d)
         # one key at a time: the server runs each press on a thread of its own, in any order
-        assert client.pump(wait_s, until=lambda c: text_of(c.gui[md]).count("•") == i + 1), text_of(client.gui[md])
+        assert client.pump(wait_s, until=lambda c, n=i + 1: text_of(c.gui[md]).count("•") == n), text_of(client.gui[md])
     client.update(ok, value=True)
 
     def answered(c: RawClient) -> bool:

@@ -11,21 +11,23 @@ import sys
 import threading
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).parent))
+from _ui_standins import SyntheticSource, standin_load, standin_measure, standin_remeasure, standin_view
 
-from _ui_standins import (SyntheticSource, standin_load, standin_measure, standin_remeasure,  # noqa: E402
-                          standin_view)
-
-from woundview.ui.access import AccessConfig  # noqa: E402
-from woundview.ui.server import AppOptions, Pipeline, start_app  # noqa: E402
+from woundview.ui.access import AccessConfig
+from woundview.ui.server import AppOptions, Pipeline, start_app
 
 
 def main() -> None:
     out, sys.stdout = sys.stdout, sys.stderr
     opts = AppOptions(port=0, data=Path(sys.argv[1]), access=AccessConfig(max_sessions=16))
-    pipeline = Pipeline(standin_measure, standin_view, standin_remeasure, standin_load,
-                        segment=lambda rgb: (rgb[..., 0] > 150) & (rgb[..., 1] < 90),
-                        about={"model": "stand-in threshold", "licence": "CC BY-NC 4.0", "training_data": "none"})
+    pipeline = Pipeline(
+        standin_measure,
+        standin_view,
+        standin_remeasure,
+        standin_load,
+        segment=lambda rgb: (rgb[..., 0] > 150) & (rgb[..., 1] < 90),
+        about={"model": "stand-in threshold", "licence": "CC BY-NC 4.0", "training_data": "none"},
+    )
     app = start_app(opts, pipeline, source=SyntheticSource(frames=30))
     print(f"operator: {app.new_operator_link()}", file=out, flush=True)
     print(f"viewer: {app.new_viewer_link()}", file=out, flush=True)

@@ -23,7 +23,7 @@ K = CameraIntrinsics(160, 120, 150.0, 150.0, 79.5, 59.5)
 
 
 def disk_mask(intr: CameraIntrinsics = K, r_m: float = DISK_R_M, z_m: float = PLANE_Z_M) -> np.ndarray:
-    v, u = np.mgrid[0:intr.height, 0:intr.width]
+    v, u = np.mgrid[0 : intr.height, 0 : intr.width]
     x = (u - intr.cx) / intr.fx * z_m
     y = (v - intr.cy) / intr.fy * z_m
     return x * x + y * y <= r_m * r_m
@@ -91,9 +91,17 @@ def _measure_masks(masks: dict[int, np.ndarray], intr: CameraIntrinsics) -> Meas
     if a == 0:
         q.downgrade("rejected", "no wound pixels in any keyframe")
     r = np.sqrt(a / np.pi)
-    return Measurements(perimeter_mm=2 * np.pi * r * 1e3, area_mm2=a * 1e6, length_mm=2 * r * 1e3,
-                        width_mm=2 * r * 1e3, max_depth_mm=0.0, mean_depth_mm=0.0, volume_mm3=0.0,
-                        uncertainty={"area_mm2": 0.05 * a * 1e6}, quality=q)
+    return Measurements(
+        perimeter_mm=2 * np.pi * r * 1e3,
+        area_mm2=a * 1e6,
+        length_mm=2 * r * 1e3,
+        width_mm=2 * r * 1e3,
+        max_depth_mm=0.0,
+        mean_depth_mm=0.0,
+        volume_mm3=0.0,
+        uncertainty={"area_mm2": 0.05 * a * 1e6},
+        quality=q,
+    )
 
 
 def standin_measure(capture, *, masks=None, progress=None) -> StandinResult:
@@ -109,9 +117,14 @@ def standin_measure(capture, *, masks=None, progress=None) -> StandinResult:
 
 def standin_remeasure(result: StandinResult, *, masks=None, bed=None, head_angle_rad=None) -> StandinResult:
     new_masks = {**result.masks, **masks} if masks is not None else result.masks  # as pipeline.remeasure
-    return StandinResult(_measure_masks(new_masks, result.intrinsics), dict(new_masks), result.frames,
-                         result.intrinsics, result.bed if bed is None else bed,
-                         result.head_angle_rad if head_angle_rad is None else head_angle_rad)
+    return StandinResult(
+        _measure_masks(new_masks, result.intrinsics),
+        dict(new_masks),
+        result.frames,
+        result.intrinsics,
+        result.bed if bed is None else bed,
+        result.head_angle_rad if head_angle_rad is None else head_angle_rad,
+    )
 
 
 def plane_mesh(intr: CameraIntrinsics = K, z: float = PLANE_Z_M) -> Mesh:
@@ -136,17 +149,39 @@ def standin_view(result: StandinResult) -> ResultView:
     kfs = [KeyframeView(f.index, f.color, f.depth_m, result.masks.get(f.index), np.eye(4)) for f in result.frames]
     m = result.measurements
     r = (m.length_mm or 0) / 2e3
-    return ResultView(m, mesh, labels, [loop], np.array([[0, -r, PLANE_Z_M], [0, r, PLANE_Z_M]]),
-                      np.array([[-r, 0, PLANE_Z_M], [r, 0, PLANE_Z_M]]), kfs, result.intrinsics, n_beds=2,
-                      bed=result.bed, head_angle_rad=result.head_angle_rad)
+    return ResultView(
+        m,
+        mesh,
+        labels,
+        [loop],
+        np.array([[0, -r, PLANE_Z_M], [0, r, PLANE_Z_M]]),
+        np.array([[-r, 0, PLANE_Z_M], [r, 0, PLANE_Z_M]]),
+        kfs,
+        result.intrinsics,
+        n_beds=2,
+        bed=result.bed,
+        head_angle_rad=result.head_angle_rad,
+    )
 
 
 def standin_load(folder: Path) -> StandinResult:
     import json
 
     d = json.loads((Path(folder) / "measurements.json").read_text())
-    m = Measurements(**{k: d[k] for k in ("perimeter_mm", "area_mm2", "length_mm", "width_mm", "max_depth_mm",
-                                          "mean_depth_mm", "volume_mm3")},
-                     quality=Quality.from_dict(d["quality"]))
+    m = Measurements(
+        **{
+            k: d[k]
+            for k in (
+                "perimeter_mm",
+                "area_mm2",
+                "length_mm",
+                "width_mm",
+                "max_depth_mm",
+                "mean_depth_mm",
+                "volume_mm3",
+            )
+        },
+        quality=Quality.from_dict(d["quality"]),
+    )
     f = synthetic_frame(0)
     return StandinResult(m, {0: disk_mask()}, [f], K)

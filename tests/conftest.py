@@ -12,6 +12,9 @@ from pathlib import Path
 
 import pytest
 
+# the throwaway PostgreSQL server and the two-backend `backend` fixture, for every test module that asks
+pytest_plugins = ["_pg"]
+
 ROOT = Path(__file__).resolve().parents[1]
 SHARED_DATA = Path(os.environ.get("WOUNDVIEW_SHARED_DATA", ROOT.parent / "shared" / "data"))
 
@@ -79,5 +82,9 @@ def phantom_pis4_loaded(phantom_pis4):
     from woundview.sources.folder import load_masks_dir
 
     cap = read_capture(phantom_pis4)
-    return {"path": phantom_pis4, "capture": cap, "gt": read_ground_truth(phantom_pis4),
-            "masks": load_masks_dir(phantom_pis4 / "gt" / "masks", cap.frames)}
+    return {
+        "path": phantom_pis4,
+        "capture": cap,
+        "gt": read_ground_truth(phantom_pis4),
+        "masks": load_masks_dir(phantom_pis4 / "gt" / "masks", cap.frames),
+    }

@@ -6,22 +6,38 @@ import pytest
 
 from woundview.bench.family import KEYS, score_member, summarise
 
-GT = {"area_mm2": 1000.0, "perimeter_mm": 120.0, "length_mm": 40.0, "width_mm": 30.0, "max_depth_mm": 5.0,
-      "volume_mm3": 2000.0, "box_length_mm": 41.0, "box_width_mm": 31.0, "box_depth_mm": 5.5}
+GT = {
+    "area_mm2": 1000.0,
+    "perimeter_mm": 120.0,
+    "length_mm": 40.0,
+    "width_mm": 30.0,
+    "max_depth_mm": 5.0,
+    "volume_mm3": 2000.0,
+    "box_length_mm": 41.0,
+    "box_width_mm": 31.0,
+    "box_depth_mm": 5.5,
+}
 
 
 def _result(offsets: dict, statuses: dict, sigma: float = 1.0, limit_mm: float = 1.0) -> dict:
     vals = {k: GT[k] + offsets.get(k, 0.0) for k in KEYS}
-    return {**vals, "uncertainty": {k: sigma for k in KEYS}, "depth_detection": {"limit_mm": limit_mm},
-            "quality": {"status": "ok" if all(v == "ok" for v in statuses.values()) else "low_confidence",
-                        "reasons": [], "by_measure": {k: {"status": statuses.get(k, "ok")} for k in KEYS}}}
+    return {
+        **vals,
+        "uncertainty": {k: sigma for k in KEYS},
+        "depth_detection": {"limit_mm": limit_mm},
+        "quality": {
+            "status": "ok" if all(v == "ok" for v in statuses.values()) else "low_confidence",
+            "reasons": [],
+            "by_measure": {k: {"status": statuses.get(k, "ok")} for k in KEYS},
+        },
+    }
 
 
 def test_counts_follow_the_definitions():
     # area tolerance max(2 % of 1000, 0.25 × 120) = 30 mm²: +40 is outside, +10 within
-    a = score_member("a", GT, _result({"area_mm2": 40.0}, {}))                       # ok, outside
+    a = score_member("a", GT, _result({"area_mm2": 40.0}, {}))  # ok, outside
     b = score_member("b", GT, _result({"area_mm2": 10.0}, {"area_mm2": "low_confidence"}))  # within, not ok
-    c = score_member("c", GT, _result({"area_mm2": -10.0}, {}))                      # ok, within
+    c = score_member("c", GT, _result({"area_mm2": -10.0}, {}))  # ok, within
     s = summarise([a, b, c])["keys"]["area_mm2"]
     assert s["n"] == 3
     assert s["ok_outside_count"] == 1 and s["ok_outside"] == pytest.approx(1 / 3)

@@ -43,15 +43,16 @@ def test_add_asks_twice_and_the_app_can_sign_in(tmp_path):
 
 
 def test_pin_from_stdin_role_list_and_disable(tmp_path):
-    r = run(["add", "dr.b", "--role", "viewer", "--display-name", "Dr B", "--pin-stdin"], tmp_path,
-            stdin="97531\n")
+    r = run(["add", "dr.b", "--role", "viewer", "--display-name", "Dr B", "--pin-stdin"], tmp_path, stdin="97531\n")
     assert r.exit_code == 0, r.output
     assert run(["add", "nurse2", "--pin-stdin"], tmp_path, stdin="8642\r\n").exit_code == 0  # CRLF from Windows
     r = run(["list"], tmp_path)
     assert r.exit_code == 0, r.output
     rows = [line.split("\t") for line in r.stdout.splitlines()]
-    assert [(n, role, st, name) for n, role, st, _, name in rows] == [("dr.b", "viewer", "active", "Dr B"),
-                                                                      ("nurse2", "operator", "active", "")]
+    assert [(n, role, st, name) for n, role, st, _, name in rows] == [
+        ("dr.b", "viewer", "active", "Dr B"),
+        ("nurse2", "operator", "active", ""),
+    ]
     assert all(c[3].endswith("Z") for c in rows)
 
     r = run(["disable", "nurse2"], tmp_path)
@@ -74,8 +75,9 @@ def test_a_non_digit_password_is_kept_with_a_note_about_the_keypad(tmp_path):
         assert s.authenticate("admin1", "correct horse").role == "admin"
 
 
-@pytest.mark.parametrize("pin, why", [("12", "at least 4"), ("", "at least 4"), (" 2468", "spaces"),
-                                      ("2468 ", "spaces")])
+@pytest.mark.parametrize(
+    "pin, why", [("12", "at least 4"), ("", "at least 4"), (" 2468", "spaces"), ("2468 ", "spaces")]
+)
 def test_a_pin_the_store_or_the_app_refuses_is_usage_error(tmp_path, pin, why):
     r = run(["add", "nurse1", "--pin-stdin"], tmp_path, stdin=pin + "\n")
     assert r.exit_code == 2
@@ -117,9 +119,18 @@ def test_no_store_or_an_unreadable_one(tmp_path):
 
 def test_the_installed_command(tmp_path):
     """The real entry point: registered, the PIN from a pipe, stdout only the result."""
-    p = subprocess.run([sys.executable, "-m", "woundview", "users", "add", "nurse9", "--pin-stdin", "--data",
-                        str(tmp_path)], input="2468\n", capture_output=True, text=True, timeout=120)
+    p = subprocess.run(
+        [sys.executable, "-m", "woundview", "users", "add", "nurse9", "--pin-stdin", "--data", str(tmp_path)],
+        input="2468\n",
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert p.returncode == 0 and p.stdout == "added nurse9 (operator)\n", p.stderr
-    p = subprocess.run([sys.executable, "-m", "woundview", "users", "disable", "nobody", "--data", str(tmp_path)],
-                       capture_output=True, text=True, timeout=120)
+    p = subprocess.run(
+        [sys.executable, "-m", "woundview", "users", "disable", "nobody", "--data", str(tmp_path)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert p.returncode == 1 and p.stderr.count("\n") == 1 and "Traceback" not in p.stderr, p.stderr

@@ -45,8 +45,17 @@ def _png_with_text(png: bytes, key: str, value: str) -> bytes:
 
 def _clinical_differs_from_box(folder: Path) -> None:
     doc = json.loads((folder / "measurements.json").read_text())
-    doc.update(length_mm=18.2, width_mm=15.1, max_depth_mm=3.3, box_length_mm=25.0, box_width_mm=21.0,
-               box_depth_mm=6.5, area_mm2=231.0, perimeter_mm=57.0, volume_mm3=420.0)
+    doc.update(
+        length_mm=18.2,
+        width_mm=15.1,
+        max_depth_mm=3.3,
+        box_length_mm=25.0,
+        box_width_mm=21.0,
+        box_depth_mm=6.5,
+        area_mm2=231.0,
+        perimeter_mm=57.0,
+        volume_mm3=420.0,
+    )
     doc["uncertainty"].update(length_mm=0.4, width_mm=0.3, max_depth_mm=0.2, area_mm2=4.0)
     doc["area_sdc_mm2"] = 11.0
     doc["device"] = {"name": "Intel RealSense D435", "serial": PLANTED["serial"]}
@@ -61,33 +70,58 @@ def world(tmp_path_factory):
     _clinical_differs_from_box(big)
     img = big / "image.png"
     img.write_bytes(_png_with_text(img.read_bytes(), "Author", PLANTED["meta"]))
-    low = write_example_measure_folder(root / "low", radius_mm=9, quality="low_confidence",
-                                       reasons=["=cmd|' /C calc'!A0 wound touches the border"])
+    low = write_example_measure_folder(
+        root / "low", radius_mm=9, quality="low_confidence", reasons=["=cmd|' /C calc'!A0 wound touches the border"]
+    )
     small = write_example_measure_folder(root / "small", radius_mm=6, depth_mm=2)
     rejected = write_example_measure_folder(root / "rejected", quality="rejected", reasons=["no wound found"])
     data = root / "data"
     actor = Actor(PLANTED["operator"], "operator", "pytest")
     with open_store(data, actor=actor) as s:
-        pid = s.create_patient(pseudonym=PLANTED["pseudonym"], name=PLANTED["name"],
-                               external_ref=PLANTED["external_ref"], birth_date="1941-05-06")
+        pid = s.create_patient(
+            pseudonym=PLANTED["pseudonym"],
+            name=PLANTED["name"],
+            external_ref=PLANTED["external_ref"],
+            birth_date="1941-05-06",
+        )
         wid = s.add_wound(pid, '=HYPERLINK("http://evil.example","left heel")', clock_reference="heel")
         dev = {"name": "Intel RealSense D435", "serial": PLANTED["serial"]}
         v1 = s.save_measurement(wid, big, visited_at=f"{PLANTED['date']}T09:00:00Z", device=dev)
-        s.add_observation(v1.visit_id, undermining=[{"depth_mm": 15, "from_clock": 12, "to_clock": 3}],
-                          tissue={"granulation": 70, "slough": 30}, exudate_amount="moderate",
-                          note=f"{PLANTED['name']} says it {PLANTED['note']}")
+        s.add_observation(
+            v1.visit_id,
+            undermining=[{"depth_mm": 15, "from_clock": 12, "to_clock": 3}],
+            tissue={"granulation": 70, "slough": 30},
+            exudate_amount="moderate",
+            note=f"{PLANTED['name']} says it {PLANTED['note']}",
+        )
         v2 = s.save_measurement(wid, low, visited_at="2024-03-31T09:00:00Z", device=dev)
         v3 = s.save_measurement(wid, small, visited_at="2024-04-14T09:00:00Z", device=dev)
         s.correct_measurement(v3.measurement_id, reason="depth corrected", values={"mean_depth_mm": -0.5})
         v4 = s.save_measurement(wid, rejected, visited_at="2024-04-21T09:00:00Z", device=dev)
     session_folder = root / "session"
     shutil.copytree(big, session_folder / "measure")
-    (session_folder / "session.json").write_text(json.dumps({
-        "schema": "woundview/session/1", "patient": {"pseudonym": PLANTED["pseudonym"], "name": PLANTED["name"]},
-        "wound": {"body_site": "left heel"}, "visited_at": f"{PLANTED['date']}T09:00:00Z",
-        "device": {"name": "D435", "serial": PLANTED["serial"]}, "measure_dir": "measure"}))
-    return {"root": root, "data": data, "wid": wid, "visits": [v1, v2, v3, v4], "big": big, "low": low,
-            "rejected": rejected, "session_measure": session_folder / "measure"}
+    (session_folder / "session.json").write_text(
+        json.dumps(
+            {
+                "schema": "woundview/session/1",
+                "patient": {"pseudonym": PLANTED["pseudonym"], "name": PLANTED["name"]},
+                "wound": {"body_site": "left heel"},
+                "visited_at": f"{PLANTED['date']}T09:00:00Z",
+                "device": {"name": "D435", "serial": PLANTED["serial"]},
+                "measure_dir": "measure",
+            }
+        )
+    )
+    return {
+        "root": root,
+        "data": data,
+        "wid": wid,
+        "visits": [v1, v2, v3, v4],
+        "big": big,
+        "low": low,
+        "rejected": rejected,
+        "session_measure": session_folder / "measure",
+    }
 
 
 def _export(world, source, fmt, name, deidentify=False):
@@ -99,8 +133,9 @@ def _export(world, source, fmt, name, deidentify=False):
 
 
 def _validate_r4(path: Path):
-    bundle_mod = pytest.importorskip("fhir.resources.R4B.bundle",
-                                     reason="fhir.resources is not installed (pip install 'fhir.resources>=8')")
+    bundle_mod = pytest.importorskip(
+        "fhir.resources.R4B.bundle", reason="fhir.resources is not installed (pip install 'fhir.resources>=8')"
+    )
     Bundle = bundle_mod.Bundle
 
     return Bundle.model_validate(json.loads(path.read_text()))
@@ -119,16 +154,24 @@ def test_fhir_wound_size_panel_from_clinical_numbers(world):
     assert obs["status"] == "final" and obs["category"][0]["coding"][0]["code"] == "exam"
     comp = {c["code"]["coding"][0]["code"]: c for c in obs["component"]}
     doc = json.loads((world["big"] / "measurements.json").read_text())
-    for code, key, unit, f in (("39126-8", "length_mm", "cm", 0.1), ("39125-0", "width_mm", "cm", 0.1),
-                               ("39127-6", "max_depth_mm", "cm", 0.1), ("89260-4", "area_mm2", "cm2", 0.01)):
+    for code, key, unit, f in (
+        ("39126-8", "length_mm", "cm", 0.1),
+        ("39125-0", "width_mm", "cm", 0.1),
+        ("39127-6", "max_depth_mm", "cm", 0.1),
+        ("89260-4", "area_mm2", "cm2", 0.01),
+    ):
         q = comp[code]["valueQuantity"]
         assert q["value"] == pytest.approx(doc[key] * f) and q["unit"] == q["code"] == unit
         assert q["system"] == "http://unitsofmeasure.org"
         assert comp[code]["extension"][0]["valueQuantity"]["value"] == pytest.approx(doc["uncertainty"][key] * f)
-    assert comp["39126-8"]["valueQuantity"]["value"] == pytest.approx(1.82)     # not the box's 2.5
+    assert comp["39126-8"]["valueQuantity"]["value"] == pytest.approx(1.82)  # not the box's 2.5
     assert comp["perimeter"]["code"]["coding"][0]["system"].startswith("urn:woundview")
-    assert comp["volume"]["valueQuantity"] == {"value": pytest.approx(0.42), "unit": "cm3",
-                                                "system": "http://unitsofmeasure.org", "code": "cm3"}
+    assert comp["volume"]["valueQuantity"] == {
+        "value": pytest.approx(0.42),
+        "unit": "cm3",
+        "system": "http://unitsofmeasure.org",
+        "code": "cm3",
+    }
     assert any("Uncertainty" in n["text"] for n in obs["note"])
     assert obs["method"]["text"].startswith("woundview 0.1.0") and obs["derivedFrom"] and obs["device"]
 
@@ -138,7 +181,7 @@ def test_fhir_from_store_subject_bodysite_time_and_quality(world):
     _validate_r4(out)
     b = json.loads(out.read_text())
     obs = _obs(b)
-    assert [o["status"] for o in obs] == ["final", "preliminary", "final"]     # the rejected visit is left out
+    assert [o["status"] for o in obs] == ["final", "preliminary", "final"]  # the rejected visit is left out
     assert obs[0]["effectiveDateTime"] == f"{PLANTED['date']}T09:00:00+00:00"
     assert any("Low confidence" in n["text"] and "border" in n["text"] for n in obs[1]["note"])
     patients = [e for e in b["entry"] if e["resource"]["resourceType"] == "Patient"]
@@ -153,8 +196,9 @@ def test_fhir_refuses_rejected(world):
         _export(world, world["rejected"], "fhir", "rej.fhir.json")
     with pytest.raises(ExportError, match="rejected"):
         _export(world, f"visit:{world['visits'][3].visit_id}", "fhir", "rej2.fhir.json")
-    r = CliRunner().invoke(main, ["export", str(world["rejected"]), "--format", "fhir", "--out",
-                                  str(world["root"] / "out" / "rej3.json")])
+    r = CliRunner().invoke(
+        main, ["export", str(world["rejected"]), "--format", "fhir", "--out", str(world["root"] / "out" / "rej3.json")]
+    )
     assert r.exit_code == 1 and "rejected" in r.output
     assert not (world["root"] / "out" / "rej3.json").exists()
 
@@ -168,7 +212,7 @@ def _read_csv(path: Path) -> list[dict]:
 def test_csv_round_trip_and_injection(world):
     out = _export(world, f"wound:{world['wid']}", "csv", "wound.csv")
     rows = _read_csv(out)
-    assert len(rows) == 4                                   # one per visit (latest version), rejected included
+    assert len(rows) == 4  # one per visit (latest version), rejected included
     assert [r["quality_status"] for r in rows] == ["ok", "low_confidence", "ok", "rejected"]
     for col in ("area_mm2", "length_mm", "sigma_area_mm2", "volume_mm3", "area_sdc_mm2"):
         assert col in rows[0]
@@ -181,7 +225,7 @@ def test_csv_round_trip_and_injection(world):
                 else:
                     assert isinstance(r[k], float) and r[k] == pytest.approx(m[k], rel=1e-12)
     text = out.read_text()
-    assert rows[2]["mean_depth_mm"] == -0.5 and ",-0.5," in text           # a negative number stays a number
+    assert rows[2]["mean_depth_mm"] == -0.5 and ",-0.5," in text  # a negative number stays a number
     assert rows[0]["body_site"].startswith("'=HYPERLINK")
     assert rows[1]["quality_reasons"].startswith("'=cmd")
     for cell in re.findall(r'"([^"]*(?:""[^"]*)*)"', text):
@@ -198,7 +242,11 @@ def test_json_round_trip_with_provenance(world):
             m = s.latest_measurement(v.visit_id)
             assert rec["measurements"] == m["document"]
             p = rec["provenance"]
-            assert (p["measurement_id"], p["version"], p["capture_sha256"]) == (m["id"], m["version"], m["capture_sha256"])
+            assert (p["measurement_id"], p["version"], p["capture_sha256"]) == (
+                m["id"],
+                m["version"],
+                m["capture_sha256"],
+            )
             assert p["algorithm_version"] == "0.1.0" and p["files"]
     assert doc["records"][2]["provenance"]["supersedes_id"] is not None
     assert doc["records"][2]["provenance"]["reason"] == "depth corrected"
@@ -253,7 +301,7 @@ def test_report_shows_measurements_quality_trend_and_images(world):
     html = out.read_text()
     assert "<svg" in html and "Healing trend" in html and "Quality: OK" in html
     assert html.count("data:image/png;base64,") == 2
-    assert "1.20 ± 0.02 cm" in html                     # the small wound's length 12 mm, σ 2 %
+    assert "1.20 ± 0.02 cm" in html  # the small wound's length 12 mm, σ 2 %
     assert "@page" in html and "A4" in html
     assert "met" in html or "below" in html
     low = _export(world, f"visit:{world['visits'][1].visit_id}", "report", "v2.html").read_text()
@@ -266,8 +314,8 @@ def test_report_shows_measurements_quality_trend_and_images(world):
 def _png_chunks(png: bytes) -> list[bytes]:
     i, kinds = 8, []
     while i < len(png):
-        n, = struct.unpack(">I", png[i:i + 4])
-        kinds.append(png[i + 4:i + 8])
+        (n,) = struct.unpack(">I", png[i : i + 4])
+        kinds.append(png[i + 4 : i + 8])
         i += 12 + n
     return kinds
 
@@ -290,7 +338,7 @@ def test_deidentified_exports_hold_no_planted_identifier(world, fmt, source):
             if key == "date":
                 assert b"03-17" not in t
     if fmt in ("fhir", "csv", "json"):
-        assert b"2024" in raw                              # the year stays
+        assert b"2024" in raw  # the year stays
     if fmt == "fhir":
         _validate_r4(out)
 
@@ -300,21 +348,23 @@ def test_identified_export_keeps_identifiers_the_deidentified_one_drops(world):
     assert PLANTED["name"].encode() in raw and PLANTED["serial"].encode() in raw
     rep = _export(world, f"visit:{world['visits'][0].visit_id}", "report", "ident.html").read_bytes()
     b64 = re.findall(rb"data:image/png;base64,([A-Za-z0-9+/=]+)", rep)[0]
-    assert PLANTED["meta"].encode() not in base64.b64decode(b64)     # image metadata never reaches a report
+    assert PLANTED["meta"].encode() not in base64.b64decode(b64)  # image metadata never reaches a report
 
 
 # -- the command ---------------------------------------------------------------------------------------
 def test_cli_export_from_store_is_audited(world, tmp_path):
     out = tmp_path / "w.csv"
-    r = CliRunner().invoke(main, ["export", f"wound:{world['wid']}", "--format", "csv", "--out", str(out),
-                                  "--data", str(world["data"])])
+    r = CliRunner().invoke(
+        main, ["export", f"wound:{world['wid']}", "--format", "csv", "--out", str(out), "--data", str(world["data"])]
+    )
     assert r.exit_code == 0, r.output
     assert r.stdout.strip() == str(out) and len(_read_csv(out)) == 4
     with open_store(world["data"]) as s:
         e = s.audit_entries(action="export")[-1]
     assert (e["actor"], e["wound_id"], e["detail"]["format"]) == ("cli", world["wid"], "csv")
-    r = CliRunner().invoke(main, ["export", "wound:999999", "--format", "csv", "--out", str(out),
-                                  "--data", str(world["data"])])
+    r = CliRunner().invoke(
+        main, ["export", "wound:999999", "--format", "csv", "--out", str(out), "--data", str(world["data"])]
+    )
     assert r.exit_code == 1 and "wound 999999" in r.output
     r = CliRunner().invoke(main, ["export", str(world["big"]), "--format", "docx", "--out", str(out)])
     assert r.exit_code == 2  # an unknown format is bad usage (pdf is a format since issue 14)
@@ -325,15 +375,24 @@ def test_report_uses_the_captures_reference_frame_as_wound_photo(tmp_path, world
     from woundview.records import import_sessions
 
     stamp = tmp_path / "sessions" / "PAT-9" / "W1" / "20240301-093000"
-    write_example_measure_folder(stamp / "v1", radius_mm=7, image=False)      # no photo of its own
+    write_example_measure_folder(stamp / "v1", radius_mm=7, image=False)  # no photo of its own
     doc = json.loads((stamp / "v1" / "measurements.json").read_text())
     doc["reference_frame"] = 1
     (stamp / "v1" / "measurements.json").write_text(json.dumps(doc))
-    for i, colour in enumerate([(0, 0, 255), (0, 255, 0)]):       # frame 1 (green) is the reference
+    for i, colour in enumerate([(0, 0, 255), (0, 255, 0)]):  # frame 1 (green) is the reference
         write_color(stamp / "capture" / "color" / f"{i:06d}.png", np.full((30, 40, 3), colour, np.uint8))
-    (stamp / "session.json").write_text(json.dumps({
-        "schema": "woundview/session/1", "patient_id": "PAT-9", "wound_id": "W1", "saved_at": "2024-03-01T09:30:00",
-        "shown_version": 1, "versions": [{"version": 1, "label": "measured", "folder": "v1"}]}))
+    (stamp / "session.json").write_text(
+        json.dumps(
+            {
+                "schema": "woundview/session/1",
+                "patient_id": "PAT-9",
+                "wound_id": "W1",
+                "saved_at": "2024-03-01T09:30:00",
+                "shown_version": 1,
+                "versions": [{"version": 1, "label": "measured", "folder": "v1"}],
+            }
+        )
+    )
     data = tmp_path / "data"
     with open_store(data) as s:
         (r,) = import_sessions(s, tmp_path / "sessions")
@@ -342,6 +401,7 @@ def test_report_uses_the_captures_reference_frame_as_wound_photo(tmp_path, world
         html = s.export(f"visit:{r.visit_id}", "report", tmp_path / "r.html").read_text()
     assert "reference frame of the capture" in html
     import cv2
+
     b64 = re.findall(r"data:image/png;base64,([A-Za-z0-9+/=]+)", html)[0]
     img = cv2.imdecode(np.frombuffer(base64.b64decode(b64), np.uint8), cv2.IMREAD_COLOR)
-    assert img.shape == (30, 40, 3) and tuple(img[0, 0]) == (0, 255, 0)       # BGR of green
+    assert img.shape == (30, 40, 3) and tuple(img[0, 0]) == (0, 255, 0)  # BGR of green

@@ -9,15 +9,17 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from _measure_shapes import ellipse_perimeter, flat_ellipse, grid_mesh
 
-from _measure_shapes import flat_ellipse, ellipse_perimeter, grid_mesh
 from woundview.measurement import measure_wound
 from woundview.transfer import face_labels_from_vertices
 
 R = 0.015
 
 
-@pytest.fixture(scope="module", params=[(0.001, 0.0), (0.001, 0.3), (0.002, 0.3)], ids=["1mm", "1mm-jitter", "2mm-jitter"])
+@pytest.fixture(
+    scope="module", params=[(0.001, 0.0), (0.001, 0.3), (0.002, 0.3)], ids=["1mm", "1mm-jitter", "2mm-jitter"]
+)
 def disk_grid(request):
     h, jitter = request.param
     mesh, P, _ = grid_mesh(0.035, h, jitter=jitter, rng=np.random.default_rng(1))

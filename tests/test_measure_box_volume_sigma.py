@@ -9,13 +9,22 @@
 
 from __future__ import annotations
 
-from dataclasses import replace
-
 import numpy as np
 import pytest
+from _measure_shapes import (
+    THIN_DIST,
+    THIN_K,
+    THIN_THETA,
+    facing_pose,
+    flat_ellipse,
+    grid_mesh,
+    look_at_plane,
+    noisy,
+    spherical_cap,
+    thin_ellipse_inside,
+    thin_ellipse_view,
+)
 
-from _measure_shapes import (THIN_DIST, THIN_K, THIN_THETA, facing_pose, flat_ellipse, grid_mesh, look_at_plane, noisy,
-                             spherical_cap, thin_ellipse_inside, thin_ellipse_view)
 from woundview import measurement as M
 from woundview.measurement import box_extent_correction, measure_wound
 from woundview.transfer import TransferConfig, transfer_labels
@@ -93,9 +102,12 @@ def test_round_wound_box_is_vouched_for_when_its_2sigma_fits():
     for k in ("box_length_mm", "box_width_mm"):
         assert 2 * m.uncertainty[k] <= 1.0, (k, m.uncertainty[k])
         assert m.quality.by_measure[k].status == "ok", m.quality.by_measure[k]
-    assert m.box_length_mm == pytest.approx(m.extra["box_correction"]["box_length_mm"]["surface_mm"]
-                                            - M.BOX_RIPPLE_OFFSET_MM + m.extra["box_correction"]["box_length_mm"]
-                                            ["tip_loss_mm"], abs=2e-4)
+    assert m.box_length_mm == pytest.approx(
+        m.extra["box_correction"]["box_length_mm"]["surface_mm"]
+        - M.BOX_RIPPLE_OFFSET_MM
+        + m.extra["box_correction"]["box_length_mm"]["tip_loss_mm"],
+        abs=2e-4,
+    )
 
 
 def test_volume_model_sigma_is_the_cap_level_times_the_projected_area():
@@ -107,7 +119,7 @@ def test_volume_model_sigma_is_the_cap_level_times_the_projected_area():
         rms = m.extra["skin_cap"]["residual_rms_mm"]
         assert 0.1 < rms < 0.3  # the 0.2 mm noise, seen by the ring
         model = m.extra["uncertainty_terms"]["model"]["volume_mm3"]
-        proj = np.pi * 15.0 ** 2
+        proj = np.pi * 15.0**2
         assert model == pytest.approx(proj * rms, rel=0.05), (model, proj * rms)
     # an exact surface: no level error, no model term
     sh = spherical_cap(0.015, 0.004, spacing=0.0006, T=facing_pose(np.random.default_rng(6)))
@@ -122,8 +134,9 @@ def test_perimeter_correction_is_the_documented_formula():
     vals = {"perimeter_mm": 40.0, "box_length_mm": 20.0, "box_width_mm": 4.0}
     tips = M._correct_box(dict(vals))
     M._correct_perimeter(vals, tips)
-    assert vals["perimeter_mm"] == pytest.approx(40.0 + 2.05 * (tips["box_length_mm"] + tips["box_width_mm"])
-                                                 - 0.0084 * 40.0, rel=1e-12)
+    assert vals["perimeter_mm"] == pytest.approx(
+        40.0 + 2.05 * (tips["box_length_mm"] + tips["box_width_mm"]) - 0.0084 * 40.0, rel=1e-12
+    )
 
 
 def test_thin_ellipse_perimeter_corrected_toward_truth_and_covered_by_its_2sigma():

@@ -16,8 +16,8 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-
 from _measure_shapes import facing_pose, flat_ellipse, noisy, spherical_cap
+
 from woundview import measurement as M
 from woundview.measurement import max_depth_size_bias, measure_wound, rim_area_correction
 from woundview.types import Mesh
@@ -44,8 +44,7 @@ def test_rim_correction_is_the_documented_formula():
 def test_reconstructed_area_takes_the_rim_correction_and_its_sigma():
     sh = _cap()
     exact = measure_wound(sh.mesh, sh.face_labels, head_direction=sh.head_camera).measurements
-    out = measure_wound(sh.mesh, sh.face_labels, head_direction=sh.head_camera, reconstructed=True,
-                        rim_drop_m=0.003)
+    out = measure_wound(sh.mesh, sh.face_labels, head_direction=sh.head_camera, reconstructed=True, rim_drop_m=0.003)
     m = out.measurements
     rc = m.extra["rim_correction"]
     # the rim correction takes the surface's own perimeter (before the perimeter's correction, session 8)
@@ -65,8 +64,9 @@ def test_reconstructed_area_takes_the_rim_correction_and_its_sigma():
 def test_max_depth_size_correction_applies_to_the_bspline_surface_only():
     sh = _cap()
     plain = measure_wound(sh.mesh, sh.face_labels, head_direction=sh.head_camera, reconstructed=True).measurements
-    bs = measure_wound(sh.mesh, sh.face_labels, head_direction=sh.head_camera, reconstructed=True,
-                       bspline_surface=True).measurements
+    bs = measure_wound(
+        sh.mesh, sh.face_labels, head_direction=sh.head_camera, reconstructed=True, bspline_surface=True
+    ).measurements
     b = max_depth_size_bias(bs.area_mm2)
     assert b == pytest.approx(0.1 * np.log(bs.area_mm2 / 300.0), rel=1e-12) and b > 0.05
     assert bs.max_depth_mm == pytest.approx(plain.max_depth_mm - b, abs=1e-9)
@@ -95,8 +95,9 @@ def test_box_depth_takes_the_deepest_vertex_excursion_off_and_shares_the_max_dep
         z = ((sh.mesh.vertices_m - T[:3, 3]) @ T[:3, :3])[:, 2]
         n = np.random.default_rng(seed).normal(0.0, 0.0004, len(z)) * (z < -0.001)
         rough = replace(sh, mesh=Mesh(sh.mesh.vertices_m + n[:, None] * T[:3, 2], sh.mesh.faces))
-        m = measure_wound(rough.mesh, rough.face_labels, head_direction=rough.head_camera, surface_sigma_m=0.0004,
-                          reconstructed=True).measurements
+        m = measure_wound(
+            rough.mesh, rough.face_labels, head_direction=rough.head_camera, surface_sigma_m=0.0004, reconstructed=True
+        ).measurements
         bc = m.extra["box_correction"]["box_depth_mm"]
         smoothed = m.max_depth_mm
         deepest = m.extra["bed"]["deepest_vertex_mm"]
@@ -108,12 +109,14 @@ def test_box_depth_takes_the_deepest_vertex_excursion_off_and_shares_the_max_dep
         # its propagated 1σ: the max depth's (cap level, floor), the outline's placement, the box's own 0.2 mm
         prop = m.extra["uncertainty_terms"]["propagated"]
         sb = m.extra["bed"]["median_edge_mm"] / np.sqrt(12.0)
-        assert prop["box_depth_mm"] == pytest.approx(np.sqrt(prop["max_depth_mm"] ** 2 + sb ** 2
-                                                             + M.BOX_DEPTH_OWN_SIGMA_MM ** 2), abs=2e-4)
+        assert prop["box_depth_mm"] == pytest.approx(
+            np.sqrt(prop["max_depth_mm"] ** 2 + sb**2 + M.BOX_DEPTH_OWN_SIGMA_MM**2), abs=2e-4
+        )
         st = m.quality.by_measure["box_depth_mm"]
         # held to its own 2σ: the rule fires exactly when 2σ exceeds the 1 mm tolerance
-        assert (2 * m.uncertainty["box_depth_mm"] > 1.0) == any(r.startswith("box_depth_mm: its 2σ")
-                                                                for r in st.reasons), (m.uncertainty, st.reasons)
+        assert (2 * m.uncertainty["box_depth_mm"] > 1.0) == any(
+            r.startswith("box_depth_mm: its 2σ") for r in st.reasons
+        ), (m.uncertainty, st.reasons)
         if st.status == "ok":
             assert abs(after[-1]) <= 1.0
         assert not any("deepest point, whose" in r for r in st.reasons)  # the inherited rule is gone here
@@ -128,16 +131,23 @@ def test_box_depth_is_not_vouched_for_when_the_max_depth_is_not_without_smoothin
     # when the max depth is not (the box's thickness reaches down to the same deepest point)
     rough = noisy(_cap(3), 0.0004, 3)
     cfg = replace(M.MeasurementConfig(), max_depth_smoothing_m=0.0)
-    m = measure_wound(rough.mesh, rough.face_labels, head_direction=rough.head_camera, surface_sigma_m=0.0004,
-                      reconstructed=True, config=cfg).measurements
+    m = measure_wound(
+        rough.mesh,
+        rough.face_labels,
+        head_direction=rough.head_camera,
+        surface_sigma_m=0.0004,
+        reconstructed=True,
+        config=cfg,
+    ).measurements
     by = m.quality.by_measure
     assert by["max_depth_mm"].status == "low_confidence"
     assert by["box_depth_mm"].status == "low_confidence"
     assert any("deepest point" in r for r in by["box_depth_mm"].reasons)
     assert "box_depth_mm" not in m.extra.get("box_correction", {})
     smooth = _cap(1)
-    m = measure_wound(smooth.mesh, smooth.face_labels, head_direction=smooth.head_camera, reconstructed=True,
-                      bspline_surface=True).measurements
+    m = measure_wound(
+        smooth.mesh, smooth.face_labels, head_direction=smooth.head_camera, reconstructed=True, bspline_surface=True
+    ).measurements
     by = m.quality.by_measure
     assert by["max_depth_mm"].status == "ok"
     assert by["box_depth_mm"].status == "ok"
@@ -150,8 +160,9 @@ def test_a_bed_narrower_than_the_surface_resolves_has_no_vouched_for_depth():
     wide = _cap(2)
     reason = "mm across, fewer than 8 mm"
     for sh, is_narrow in ((narrow, True), (wide, False)):
-        m = measure_wound(sh.mesh, sh.face_labels, head_direction=sh.head_camera, reconstructed=True,
-                          bspline_surface=True).measurements
+        m = measure_wound(
+            sh.mesh, sh.face_labels, head_direction=sh.head_camera, reconstructed=True, bspline_surface=True
+        ).measurements
         by = m.quality.by_measure
         for k in ("max_depth_mm", "mean_depth_mm", "volume_mm3", "box_depth_mm"):
             assert any(reason in r for r in by[k].reasons) == is_narrow, (k, by[k].reasons)
@@ -173,7 +184,7 @@ def test_a_bed_narrower_than_the_surface_resolves_has_no_vouched_for_depth():
 
 def test_hidden_relief_is_the_documented_formula_and_the_bowls_excess():
     # a 10 × 3 mm box, 26 mm², limit 1.34 mm: ε = ½ · 1.34² · (1/5² + 1/1.5²), 1σ = √(1/5 − 1/9) · ε · 26 mm²
-    eps = 0.5 * 1.34 ** 2 * (1 / 25 + 1 / 2.25)
+    eps = 0.5 * 1.34**2 * (1 / 25 + 1 / 2.25)
     vals = {"box_length_mm": 10.0, "box_width_mm": 3.0, "area_mm2": 26.0}
     assert M.hidden_relief_sigma(vals, 1.34) == pytest.approx(np.sqrt(1 / 5 - 1 / 9) * eps * 26.0, rel=1e-12)
     assert M.hidden_relief_sigma(vals, 0.0) == 0.0
@@ -181,14 +192,14 @@ def test_hidden_relief_is_the_documented_formula_and_the_bowls_excess():
     assert M.hidden_relief_sigma(vals, 50.0) == pytest.approx(M.HIDDEN_RELIEF_SIGMA_FRACTION * 26.0, rel=1e-12)
     # the fraction is the spread of the shortfall ∝ D² when D is uniform on [0, L]
     u = np.linspace(0.0, 1.0, 200001)
-    assert np.std(u ** 2) == pytest.approx(M.HIDDEN_RELIEF_SIGMA_FRACTION, rel=1e-4)
+    assert np.std(u**2) == pytest.approx(M.HIDDEN_RELIEF_SIGMA_FRACTION, rel=1e-4)
     # ε is the surface an elliptic paraboloid bowl z = D (1 − x²/a² − y²/b²) adds to its opening (small slopes)
     a, b, D = 5.0, 1.5, 0.2
     r, t = np.meshgrid(np.linspace(0, 1, 801), np.linspace(0, 2 * np.pi, 801), indexing="ij")
     gx, gy = -2 * D * r * np.cos(t) / a, -2 * D * r * np.sin(t) / b  # the gradient at (a r cos t, b r sin t)
-    f = np.sqrt(1 + gx ** 2 + gy ** 2) * a * b * r  # the surface element over dr dt
+    f = np.sqrt(1 + gx**2 + gy**2) * a * b * r  # the surface element over dr dt
     area = np.trapezoid(np.trapezoid(f, t[0], axis=1), r[:, 0])
-    assert area / (np.pi * a * b) - 1 == pytest.approx(0.5 * D ** 2 * (1 / a ** 2 + 1 / b ** 2), rel=0.03)
+    assert area / (np.pi * a * b) - 1 == pytest.approx(0.5 * D**2 * (1 / a**2 + 1 / b**2), rel=0.03)
 
 
 def test_a_narrow_bed_of_undetected_depth_has_no_vouched_for_area():
@@ -202,8 +213,14 @@ def test_a_narrow_bed_of_undetected_depth_has_no_vouched_for_area():
     narrow = noisy(_flat(0.005, 0.0015, T), 0.0003, 3)
     wide = noisy(_flat(0.015, 0.015, T), 0.0003, 3)
     for sh, is_narrow in ((narrow, True), (wide, False)):
-        m = measure_wound(sh.mesh, sh.face_labels, head_direction=sh.head_camera, reconstructed=True,
-                          bspline_surface=True, surface_sigma_m=0.0003).measurements
+        m = measure_wound(
+            sh.mesh,
+            sh.face_labels,
+            head_direction=sh.head_camera,
+            reconstructed=True,
+            bspline_surface=True,
+            surface_sigma_m=0.0003,
+        ).measurements
         det = m.extra["depth_detection"]
         assert det["detected"] is False
         tol = M.number_tolerance("area_mm2", {"area_mm2": m.area_mm2, "perimeter_mm": m.perimeter_mm})
@@ -216,7 +233,7 @@ def test_a_narrow_bed_of_undetected_depth_has_no_vouched_for_area():
             (r,) = [r for r in by.reasons if r.startswith(reason)]
             assert plain_reason(r).startswith("The wound is too narrow or shallow")
             # its figure is the bowl's added surface ε(L) at the measured box and limit, in per cent
-            eps = 0.5 * det["limit_mm"] ** 2 * (4 / m.box_length_mm ** 2 + 4 / m.box_width_mm ** 2)
+            eps = 0.5 * det["limit_mm"] ** 2 * (4 / m.box_length_mm**2 + 4 / m.box_width_mm**2)
             assert int(re.search(r"up to (\d+) % more surface", r).group(1)) == pytest.approx(100 * min(eps, 1), abs=1)
             assert not any(r.startswith(reason) for r in m.quality.by_measure["perimeter_mm"].reasons)
         # the box depth: a bed this wide reads it from its smoothed floor and holds it to its own 2σ; the narrow
@@ -224,8 +241,14 @@ def test_a_narrow_bed_of_undetected_depth_has_no_vouched_for_area():
         depth_rule = [r for r in m.quality.by_measure["box_depth_mm"].reasons if r.startswith("no measurable depth")]
         assert bool(depth_rule) == is_narrow, m.quality.by_measure["box_depth_mm"].reasons
         assert ("box_depth_mm" in det["applies_to"]) == is_narrow
-    other = measure_wound(wide.mesh, wide.face_labels, head_direction=wide.head_camera, reconstructed=True,
-                          bspline_surface=False, surface_sigma_m=0.0003).measurements
+    other = measure_wound(
+        wide.mesh,
+        wide.face_labels,
+        head_direction=wide.head_camera,
+        reconstructed=True,
+        bspline_surface=False,
+        surface_sigma_m=0.0003,
+    ).measurements
     assert any(r.startswith("no measurable depth") for r in other.quality.by_measure["box_depth_mm"].reasons)
     exact = measure_wound(narrow.mesh, narrow.face_labels, head_direction=narrow.head_camera).measurements
     assert not any(r.startswith(reason) for r in exact.quality.reasons)

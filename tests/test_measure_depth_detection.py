@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from _measure_shapes import facing_pose, flat_ellipse, noisy, spherical_cap
+
 from woundview.measurement import measure_wound
 
 
@@ -20,8 +20,9 @@ from woundview.measurement import measure_wound
 def test_flat_noisy_disk_depth_is_not_reported_as_measured(seed, sigma_given):
     sigma = 0.0002
     sh = noisy(flat_ellipse(0.015, 0.015, spacing=0.0006, T=facing_pose(np.random.default_rng(seed))), sigma, seed)
-    m = measure_wound(sh.mesh, sh.face_labels, head_direction=sh.head_camera,
-                      surface_sigma_m=sigma if sigma_given else None).measurements
+    m = measure_wound(
+        sh.mesh, sh.face_labels, head_direction=sh.head_camera, surface_sigma_m=sigma if sigma_given else None
+    ).measurements
     det = m.extra["depth_detection"]
     # the noise's deepest dip over ~2000 bed vertices is ~3.5 σ: well above a plain 1.96 σ, so the
     # limit must account for the maximum over the bed (the ring term), whether or not σ is given

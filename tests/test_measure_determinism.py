@@ -16,42 +16,27 @@ import sys
 from pathlib import Path
 
 import numpy as np
-
-from test_measure_transfer import K, skin_mesh, sweep
-from woundview.measurement import measure_wound
-from woundview.transfer import transfer_labels
+from _plane_scene import measure_plane_scene
 
 HERE = Path(__file__).resolve().parent
 
 
-def _measure() -> dict:
-    mesh, _, _ = skin_mesh(spacing=0.0015)
-    res = transfer_labels(mesh, sweep(), K)
-    out = measure_wound(mesh, res.labels, transfer=res)
-    d = out.measurements.to_dict()
-    d["boundary"] = out.boundary_json()["points"]
-    d["vertex_votes"] = res.labels.vertex_votes.round(12).tolist()
-    return json.loads(json.dumps(d, default=float))
-
-
 def test_two_runs_in_one_process_are_identical():
-    a, b = _measure(), _measure()
+    a, b = measure_plane_scene(), measure_plane_scene()
     assert a["quality"]["status"] == "ok"
     assert a == b
 
 
 def test_two_processes_with_different_hash_seeds_agree():
-    code = ("import json, sys; sys.path.insert(0, %r); from test_measure_determinism import _measure; "
-            "print(json.dumps(_measure()))" % str(HERE))
+    code = "import json; from _plane_scene import measure_plane_scene; print(json.dumps(measure_plane_scene()))"
     outs = []
     for seed in ("1", "12345"):
-        env = dict(os.environ, PYTHONHASHSEED=seed)
-        r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=HERE,
-                           timeout=300)
+        env = dict(os.environ, PYTHONHASHSEED=seed, PYTHONPATH=str(HERE))
+        r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=HERE, timeout=300)
         assert r.returncode == 0, r.stderr[-2000:]
         outs.append(json.loads(r.stdout.strip().splitlines()[-1]))
     assert outs[0] == outs[1]
-    here = _measure()
+    here = measure_plane_scene()
     assert here["area_mm2"] == outs[0]["area_mm2"] and np.array_equal(here["boundary"], outs[0]["boundary"])
 
 
@@ -66,16 +51,26 @@ def test_measure_is_bit_identical_across_processes_thread_counts_and_a_busy_neig
     """The whole chain (odometry, fusion, meshing, the segmentation model, transfer, measurement):
     two fresh ``measure`` processes, one with OMP_NUM_THREADS=1 and one with 2, run side by side with a
     CPU-burning neighbour, give the same measurements.json at full precision."""
-    burn = subprocess.Popen([sys.executable, "-c", "import os, time\nos.nice(5)\nt=time.time()\n"
-                             "while time.time()-t<30: pass"])  # a neighbour burning a core for the first 30 s
+    burn = subprocess.Popen(
+        [sys.executable, "-c", "import os, time\nos.nice(5)\nt=time.time()\nwhile time.time()-t<30: pass"]
+    )  # a neighbour burning a core for the first 30 s
     try:
         procs = []
         for threads in ("1", "2"):
             env = dict(os.environ, OMP_NUM_THREADS=threads, PYTHONHASHSEED=threads)
             out = tmp_path / f"m{threads}"
-            procs.append((out, subprocess.Popen([sys.executable, "-m", "woundview", "measure", str(phantom_pis4),
-                                                 "--out", str(out)], env=env, stdout=subprocess.DEVNULL,
-                                                stderr=subprocess.PIPE, text=True)))
+            procs.append(
+                (
+                    out,
+                    subprocess.Popen(
+                        [sys.executable, "-m", "woundview", "measure", str(phantom_pis4), "--out", str(out)],
+                        env=env,
+                        stdout=subprocess.DEVNULL,
+                        stderr=subprocess.PIPE,
+                        text=True,
+                    ),
+                )
+            )
         results = []
         for out, p in procs:
             _, err = p.communicate(timeout=600)

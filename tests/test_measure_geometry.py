@@ -9,12 +9,19 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import example, given, settings, strategies as st, HealthCheck
+from _measure_shapes import bowl_on_cylinder, ellipse_perimeter, facing_pose, flat_ellipse, spherical_cap
+from hypothesis import HealthCheck, example, given, settings
+from hypothesis import strategies as st
 
-from _measure_shapes import (bowl_on_cylinder, ellipse_perimeter, facing_pose, flat_ellipse, spherical_cap)
 from woundview.errors import InputError
-from woundview.measurement import (box_extents, measure_wound, parse_head_direction, savgol_wrap,
-                                   periodic_spline, spline_length)
+from woundview.measurement import (
+    box_extents,
+    measure_wound,
+    parse_head_direction,
+    periodic_spline,
+    savgol_wrap,
+    spline_length,
+)
 from woundview.types import MEASUREMENT_KEYS, Mesh
 
 
@@ -29,8 +36,7 @@ def head_at(shape, theta):
 
 
 @settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(seed=st.integers(0, 2 ** 31 - 1), a=st.floats(0.006, 0.03), ratio=st.floats(0.35, 1.0),
-       theta=st.floats(0, np.pi))
+@given(seed=st.integers(0, 2**31 - 1), a=st.floats(0.006, 0.03), ratio=st.floats(0.35, 1.0), theta=st.floats(0, np.pi))
 # elongated tips, the smoothing's worst case: a 1 mm tip radius (it read −0.067 mm long before the extents
 # came from the twiced curve) and the widest window (30 mm meshed at 1.5 mm: a 12 mm window, tip 3.7 mm)
 @example(seed=1, a=0.0078125, ratio=0.352, theta=0.0)
@@ -55,8 +61,8 @@ def test_flat_ellipse_at_random_pose(seed, a, ratio, theta):
         assert m.box_width_mm == pytest.approx(2e3 * b, abs=tol)
     assert m.box_depth_mm < 1e-6
     # clinical extents of an ellipse along a direction at theta from its major axis
-    L = 2e3 * np.sqrt(a ** 2 * np.cos(theta) ** 2 + b ** 2 * np.sin(theta) ** 2)
-    W = 2e3 * np.sqrt(a ** 2 * np.sin(theta) ** 2 + b ** 2 * np.cos(theta) ** 2)
+    L = 2e3 * np.sqrt(a**2 * np.cos(theta) ** 2 + b**2 * np.sin(theta) ** 2)
+    W = 2e3 * np.sqrt(a**2 * np.sin(theta) ** 2 + b**2 * np.cos(theta) ** 2)
     assert m.length_mm == pytest.approx(L, abs=0.02 + 3e-3 * L)
     assert m.width_mm == pytest.approx(W, abs=0.02 + 3e-3 * W)
     assert m.max_depth_mm < 1e-4 and m.mean_depth_mm < 1e-4 and m.volume_mm3 < 1e-3
@@ -105,8 +111,8 @@ def _cylinder_bowl_area(R, h, Rc, n=200, weight_depth=False):
     th = np.linspace(0, 2 * np.pi, 4 * n, endpoint=False)
     P, T = np.meshgrid(rho, th, indexing="ij")
     s, y = P * np.cos(T), P * np.sin(T)
-    d = h * (1 - (s * s + y * y) / R ** 2)
-    ds, dy = -2 * h * s / R ** 2, -2 * h * y / R ** 2
+    d = h * (1 - (s * s + y * y) / R**2)
+    ds, dy = -2 * h * s / R**2, -2 * h * y / R**2
     r, phi = Rc - d, s / Rc
     # S = (r sin φ, y, r cos φ); S_s = (−d_s sin φ + r cos φ / Rc, 0, −d_s cos φ − r sin φ / Rc)
     Ss = np.stack([-ds * np.sin(phi) + r * np.cos(phi) / Rc, 0 * s, -ds * np.cos(phi) - r * np.sin(phi) / Rc])
@@ -173,9 +179,11 @@ def _perturb(sh, T_new=None, perm_seed=None):
     return Mesh(V, F), labels, head
 
 
-@pytest.mark.parametrize("make", [lambda: spherical_cap(0.012, 0.003, spacing=0.0008),
-                                  lambda: bowl_on_cylinder(0.012, 0.003, 0.05, spacing=0.0008)],
-                         ids=["cap", "cylinder"])
+@pytest.mark.parametrize(
+    "make",
+    [lambda: spherical_cap(0.012, 0.003, spacing=0.0008), lambda: bowl_on_cylinder(0.012, 0.003, 0.05, spacing=0.0008)],
+    ids=["cap", "cylinder"],
+)
 def test_invariant_under_rigid_motion_and_reordering(make):
     sh = make()
     base = measure_wound(sh.mesh, sh.face_labels, head_direction=sh.head_camera).measurements.values()
@@ -195,10 +203,11 @@ def test_scaling():
     sh = spherical_cap(0.012, 0.003, spacing=0.0008)
     base = measure_wound(sh.mesh, sh.face_labels, head_direction=sh.head_camera).measurements
     s = 1.7
-    big = measure_wound(Mesh(sh.mesh.vertices_m * s, sh.mesh.faces), sh.face_labels,
-                        head_direction=sh.head_camera).measurements
+    big = measure_wound(
+        Mesh(sh.mesh.vertices_m * s, sh.mesh.faces), sh.face_labels, head_direction=sh.head_camera
+    ).measurements
     assert big.area_mm2 == pytest.approx(base.area_mm2 * s * s, rel=1e-9)
-    assert big.volume_mm3 == pytest.approx(base.volume_mm3 * s ** 3, rel=2e-3)
+    assert big.volume_mm3 == pytest.approx(base.volume_mm3 * s**3, rel=2e-3)
     # the smoothing window and resampling step are physical lengths, so not exactly ×s
     for k in ("perimeter_mm", "length_mm", "width_mm", "box_length_mm", "max_depth_mm"):
         assert getattr(big, k) == pytest.approx(getattr(base, k) * s, rel=2e-3), k
@@ -263,8 +272,9 @@ def test_savgol_matches_scipy():
     rng = np.random.default_rng(0)
     p = rng.normal(size=(101, 3))
     for win, order in ((5, 2), (11, 3), (21, 2)):
-        np.testing.assert_allclose(savgol_wrap(p, win, order), savgol_filter(p, win, order, axis=0, mode="wrap"),
-                                   atol=1e-12)
+        np.testing.assert_allclose(
+            savgol_wrap(p, win, order), savgol_filter(p, win, order, axis=0, mode="wrap"), atol=1e-12
+        )
 
 
 def test_spline_length_of_a_circle():
@@ -279,8 +289,8 @@ def test_box_extents_against_trimesh():
     rng = np.random.default_rng(2)
     for _ in range(3):
         ext = rng.uniform(0.005, 0.04, 3)
-        pts = (rng.uniform(-0.5, 0.5, (400, 3)) * ext)
-        pts = np.vstack([pts, np.array(np.meshgrid([-.5, .5], [-.5, .5], [-.5, .5])).reshape(3, -1).T * ext])
+        pts = rng.uniform(-0.5, 0.5, (400, 3)) * ext
+        pts = np.vstack([pts, np.array(np.meshgrid([-0.5, 0.5], [-0.5, 0.5], [-0.5, 0.5])).reshape(3, -1).T * ext])
         R = np.linalg.qr(rng.normal(size=(3, 3)))[0]
         pts = pts @ R.T
         ours = box_extents(pts)
@@ -296,7 +306,7 @@ def test_steep_walls_are_flagged_and_their_fraction_is_analytic():
     ``ok``; a shallow cap (max slope 30°) has no steep wall and is not flagged.
     """
     R, h = 0.015, 0.9 * 0.015
-    Rs = (R ** 2 + h ** 2) / (2 * h)
+    Rs = (R**2 + h**2) / (2 * h)
     cos_rim = np.sqrt(1 - (R / Rs) ** 2)
     expected = (0.5 - cos_rim) / (1 - cos_rim)
     sh = spherical_cap(R, h, spacing=0.0005)
@@ -316,8 +326,9 @@ def test_a_wound_wrapped_round_a_limb_says_how_far_the_skin_turns(Rc, wraps):
     # on the skin cap; over 90° (a wound wider than a quarter of the limb's circumference) the extent along that
     # turn is not vouched for on a reconstructed surface (session 7), and the other extent keeps its verdict
     R, h = 0.015, 0.003
-    sh = bowl_on_cylinder(R, h, Rc, spacing=0.0006, margin=0.006,
-                          T=facing_pose(np.random.default_rng(5), max_tilt_deg=20))
+    sh = bowl_on_cylinder(
+        R, h, Rc, spacing=0.0006, margin=0.006, T=facing_pose(np.random.default_rng(5), max_tilt_deg=20)
+    )
     head = sh.T_camera_local[:3, 1]  # along the limb: the width goes round it
     m = measure_wound(sh.mesh, sh.face_labels, head_direction=head, reconstructed=True).measurements
     turn = m.extra["skin_cap"]["turn_deg"]

@@ -4,6 +4,7 @@
 tests each edge against its own band only; ``SkinCap.depth_below`` solves the closest-point normal
 equations in closed form.  Both must give what the definitions give.
 """
+
 import numpy as np
 import pytest
 
@@ -60,7 +61,7 @@ def test_depth_below_a_tilted_plane_is_the_perpendicular_distance():
     q = np.c_[rng.uniform(-0.03, 0.03, (500, 2)), rng.uniform(-0.01, 0.01, 500)]
     d, foot = cap.depth_below(q)
     n = np.array([-0.3, 0.2, 1.0]) / np.linalg.norm([-0.3, 0.2, 1.0])
-    expect = ((np.array([0, 0, 0.001]) - q) @ n)  # positive below the plane
+    expect = (np.array([0, 0, 0.001]) - q) @ n  # positive below the plane
     assert np.allclose(d, expect, atol=1e-12)
     assert np.allclose(foot[:, 2], 0.001 + 0.3 * foot[:, 0] - 0.2 * foot[:, 1], atol=1e-12)
 
@@ -71,15 +72,15 @@ def test_depth_below_a_cylinder_limb_is_the_radial_distance():
     R = 0.06
     mons = _monomials(2)
     coef = np.zeros(len(mons))
-    coef[mons.index((0, 2))] = -(0.03 ** 2) / (2 * R)
+    coef[mons.index((0, 2))] = -(0.03**2) / (2 * R)
     cap = _cap(coef)
     ys = np.linspace(-0.04, 0.04, 400001)
-    zs = -ys ** 2 / (2 * R)
+    zs = -(ys**2) / (2 * R)
     rng = np.random.default_rng(5)
     for y0, z0 in zip(rng.uniform(-0.025, 0.025, 20), rng.uniform(-0.012, 0.002, 20)):
         d, _ = cap.depth_below(np.array([[0.01, y0, z0]]))
         dist = np.sqrt((ys - y0) ** 2 + (zs - z0) ** 2).min()
-        sign = 1.0 if -y0 ** 2 / (2 * R) >= z0 else -1.0
+        sign = 1.0 if -(y0**2) / (2 * R) >= z0 else -1.0
         assert d[0] == pytest.approx(sign * dist, abs=2e-7)
 
 

@@ -30,7 +30,7 @@ def _view(index, seen_m, depth_m=0.006, *, through_opening=True):
     """A square-on view of skin at 0.45 m over a flat bed ``depth_m`` deeper with a vertical wall.
     ``through_opening``: the view looks through an opening of radius ``seen_m`` in the skin (rays past its
     floor's reach meet the wall); else it sees the floor out to ``seen_m`` (looking in under a lip)."""
-    v, u = np.mgrid[0:K.height, 0:K.width]
+    v, u = np.mgrid[0 : K.height, 0 : K.width]
     r = np.maximum(np.hypot(u - K.cx, v - K.cy), 1e-6)
     z_bed = Z_SKIN + depth_m
     if through_opening:
@@ -49,7 +49,7 @@ def test_bed_under_seen_skin_is_an_overhang():
     r = detect_overhang([a, b], K, PlaneCap())
     assert r["detected"] and r["worst_pair"] == [1, 0]
     # B's floor beyond the opening and the margin (1.5 px, 1.1 mm) is hidden
-    v, u = np.mgrid[0:K.height, 0:K.width]
+    v, u = np.mgrid[0 : K.height, 0 : K.width]
     radius = np.hypot(u - K.cx, v - K.cy) * b.depth_m / K.fx
     ring = np.count_nonzero(b.mask & (radius > 0.060 + 1.5 * Z_SKIN / K.fx))
     assert r["hidden_points"] == pytest.approx(ring, rel=0.05)

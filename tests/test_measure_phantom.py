@@ -27,8 +27,14 @@ def pis4_result(phantom_pis4):
 
 #: the issue's targets: relative for these keys, absolute (mm) for the others
 TARGETS_REL = {"area_mm2": 0.02, "perimeter_mm": 0.03, "volume_mm3": 0.05}
-TARGETS_MM = {"box_length_mm": 1.0, "box_width_mm": 1.0, "box_depth_mm": 1.0, "length_mm": 1.5, "width_mm": 1.5,
-              "max_depth_mm": 0.5}
+TARGETS_MM = {
+    "box_length_mm": 1.0,
+    "box_width_mm": 1.0,
+    "box_depth_mm": 1.0,
+    "length_mm": 1.5,
+    "width_mm": 1.5,
+    "max_depth_mm": 0.5,
+}
 
 
 def test_pis4_against_ground_truth(pis4_result, tmp_path):
@@ -37,10 +43,16 @@ def test_pis4_against_ground_truth(pis4_result, tmp_path):
     assert m.quality.status in ("ok", "low_confidence"), m.quality.reasons
     v = m.values()
     # every miss at once (the area depends on the reconstructed surface as much as on the labels)
-    misses = [f"{k} {v[k]:.3f} vs {gt[k]:.3f} ({100 * (v[k] - gt[k]) / gt[k]:+.2f} %, target {100 * t:g} %)"
-              for k, t in TARGETS_REL.items() if abs(v[k] - gt[k]) > t * abs(gt[k])]
-    misses += [f"{k} {v[k]:.3f} vs {gt[k]:.3f} ({v[k] - gt[k]:+.3f} mm, target {t:g} mm)"
-               for k, t in TARGETS_MM.items() if abs(v[k] - gt[k]) > t]
+    misses = [
+        f"{k} {v[k]:.3f} vs {gt[k]:.3f} ({100 * (v[k] - gt[k]) / gt[k]:+.2f} %, target {100 * t:g} %)"
+        for k, t in TARGETS_REL.items()
+        if abs(v[k] - gt[k]) > t * abs(gt[k])
+    ]
+    misses += [
+        f"{k} {v[k]:.3f} vs {gt[k]:.3f} ({v[k] - gt[k]:+.3f} mm, target {t:g} mm)"
+        for k, t in TARGETS_MM.items()
+        if abs(v[k] - gt[k]) > t
+    ]
     assert not misses, "; ".join(misses)
     # the head direction: image-up of the reference camera is the phantom's head direction here
     assert np.dot(m.extra["head_direction"]["on_skin_plane_camera"], gt["head_direction"]) > 0.99

@@ -12,9 +12,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import pytest
+from _plane_scene import DIST, R_WOUND, K, look_at, render_plane_view, skin_mesh
 from click.testing import CliRunner
 
-from test_measure_transfer import DIST, K, R_WOUND, _look_at, render_plane_view, skin_mesh
 from woundview.errors import ReconstructionError
 from woundview.io import write_json, write_poses
 from woundview.types import MEASUREMENT_KEYS, Capture, RGBDFrame
@@ -64,9 +64,10 @@ def assert_ok_but_flat(quality: dict | object, *, clinical_own: bool = False) ->
 
     q = quality if isinstance(quality, dict) else quality.to_dict()
     depth = [r for r in q["reasons"] if r.startswith("no measurable depth")]
-    own = {k: [r for r in q["reasons"] if r.startswith(f"{k}: its 2σ")]
-           for k in ("perimeter_mm", "box_length_mm", "box_width_mm")
-           + (("length_mm", "width_mm") if clinical_own else ())}
+    own = {
+        k: [r for r in q["reasons"] if r.startswith(f"{k}: its 2σ")]
+        for k in ("perimeter_mm", "box_length_mm", "box_width_mm") + (("length_mm", "width_mm") if clinical_own else ())
+    }
     assert depth and all(len(v) <= 1 for v in own.values()), q["reasons"]
     assert len(depth) + sum(len(v) for v in own.values()) == len(q["reasons"]), q["reasons"]
     assert q["status"] == "low_confidence"
@@ -84,9 +85,10 @@ N_FRAMES = 8
 
 
 def make_capture(mask_fn=None):
-    eyes = [np.array([0.06 * np.cos(a), 0.06 * np.sin(a), 0.0]) for a in np.linspace(0, 2 * np.pi, N_FRAMES,
-                                                                                        endpoint=False)]
-    poses = [_look_at(e, np.array([0.0, 0.0, DIST])) for e in eyes]
+    eyes = [
+        np.array([0.06 * np.cos(a), 0.06 * np.sin(a), 0.0]) for a in np.linspace(0, 2 * np.pi, N_FRAMES, endpoint=False)
+    ]
+    poses = [look_at(e, np.array([0.0, 0.0, DIST])) for e in eyes]
     frames, masks = [], {}
     rng = np.random.default_rng(0)
     for i, T in enumerate(poses):
@@ -106,8 +108,15 @@ def fake_recon(monkeypatch):
         _, poses = make_capture()
         ids = list(config.frame_ids) if config.frame_ids else [0, 2, 4, 6]
         T_ref = np.linalg.inv(poses[ids[0]])
-        kfs = [FakeKeyframe(i, T_ref @ poses[i], kept=i not in state["drop"],
-                            reason="odometry diverged" if i in state["drop"] else None) for i in ids]
+        kfs = [
+            FakeKeyframe(
+                i,
+                T_ref @ poses[i],
+                kept=i not in state["drop"],
+                reason="odometry diverged" if i in state["drop"] else None,
+            )
+            for i in ids
+        ]
         mesh, _, _ = skin_mesh(spacing=0.0015)
         from woundview.types import Mesh, apply
 
@@ -126,18 +135,25 @@ def test_run_measure_and_write(fake_recon, tmp_path):
     res = run_measure(cap, MeasureConfig())
     m = res.measurements
     assert_ok_but_flat(m.quality)
-    assert m.area_mm2 == pytest.approx(np.pi * R_WOUND ** 2 * 1e6, rel=0.04)
+    assert m.area_mm2 == pytest.approx(np.pi * R_WOUND**2 * 1e6, rel=0.04)
     res.write(tmp_path)
-    for name in ("measurements.json", "mesh.ply", "wound_bed.ply", "poses.txt", "reconstruction.json",
-                 "boundary.json"):
+    for name in ("measurements.json", "mesh.ply", "wound_bed.ply", "poses.txt", "reconstruction.json", "boundary.json"):
         assert (tmp_path / name).is_file(), name
     assert sorted(p.name for p in (tmp_path / "masks").iterdir()) == [f"{i:06d}.png" for i in (0, 2, 4, 6)]
     d = json.loads((tmp_path / "measurements.json").read_text())
     assert d["schema"] == "woundview/measurements/1"
     for k in MEASUREMENT_KEYS:
         assert isinstance(d[k], float) and isinstance(d["uncertainty"][k], float), k
-    for k in ("area_sdc_mm2", "other_beds", "head_direction", "reference_frame", "keyframes", "quality",
-              "timings_s", "versions"):
+    for k in (
+        "area_sdc_mm2",
+        "other_beds",
+        "head_direction",
+        "reference_frame",
+        "keyframes",
+        "quality",
+        "timings_s",
+        "versions",
+    ):
         assert k in d, k
     assert d["reference_frame"] == 0 and d["keyframes"]["kept"] == [0, 2, 4, 6]
     assert d["head_direction"]["spec"] == "image-up"
@@ -164,21 +180,26 @@ def test_dropped_keyframe_lowers_confidence(fake_recon):
     assert res.to_json()["keyframes"]["dropped"] == [{"index": 4, "reason": "odometry diverged"}]
 
 
-@pytest.mark.parametrize("case, reason", [
-    ("empty", "no wound in any mask"),
-    ("border", "cut by the image border in every keyframe"),
-    ("registration", "reconstruction rejected"),
-])
+@pytest.mark.parametrize(
+    "case, reason",
+    [
+        ("empty", "no wound in any mask"),
+        ("border", "cut by the image border in every keyframe"),
+        ("registration", "reconstruction rejected"),
+    ],
+)
 def test_rejections(fake_recon, tmp_path, case, reason):
     from woundview.pipeline.measure import run_measure
 
     if case == "empty":
         cap, _ = make_capture(lambda i, m: np.zeros_like(m))
     elif case == "border":
+
         def cut(i, m):
             m = m.copy()
             m[:, :3] = True
             return m
+
         cap, _ = make_capture(cut)
     else:
         cap, _ = make_capture()
@@ -251,8 +272,13 @@ def test_cli_repeatability(fake_recon, tmp_path):
     from woundview.cli.measure import repeat_frame_ids
 
     assert repeat_frame_ids(8, 4, 2) == [(0, 2, 4, 6), (1, 3, 5, 7)]
-    assert repeat_frame_ids(40, 4, 5) == [(0, 12, 23, 35), (1, 13, 24, 36), (2, 14, 25, 37), (3, 15, 26, 38),
-                                          (4, 16, 27, 39)]
+    assert repeat_frame_ids(40, 4, 5) == [
+        (0, 12, 23, 35),
+        (1, 13, 24, 36),
+        (2, 14, 25, 37),
+        (3, 15, 26, 38),
+        (4, 16, 27, 39),
+    ]
     capdir = _write_capture(tmp_path)
     r = CliRunner().invoke(main, ["repeatability", str(capdir), "--runs", "2", "--out", str(tmp_path / "rep")])
     assert r.exit_code == 0, r.output
@@ -273,8 +299,9 @@ class FakeSegmenter:
         self.soft, self.grow, self.with_p = soft_px, grow_px, with_probability
 
     def segment(self, rgb, *, crop="auto", name=""):
-        import cv2
         from types import SimpleNamespace
+
+        import cv2
 
         i = next(f.index for f in self.capture.frames if f.color is rgb)
         m = self.true[i].astype(np.uint8)
@@ -311,25 +338,34 @@ def test_model_masks_sure_of_the_edge_pass_the_unsure_edge_rule(fake_recon):
     assert not any(r.startswith("the segmentation model is unsure") for r in m.quality.reasons)
     terms = m.extra["uncertainty_terms"]
     tol = number_tolerance("area_mm2", {"area_mm2": m.area_mm2, "perimeter_mm": m.perimeter_mm})
-    assert 2 * terms["model"]["area_mm2"] <= tol < 2 * np.hypot(terms["model"]["area_mm2"],
-                                                               terms["segmentation"]["area_mm2"])
+    assert (
+        2 * terms["model"]["area_mm2"]
+        <= tol
+        < 2 * np.hypot(terms["model"]["area_mm2"], terms["segmentation"]["area_mm2"])
+    )
     q = m.quality.by_measure["area_mm2"]
     assert q.status == "low_confidence" and len(q.reasons) == 1
     assert q.reasons[0].startswith("area_mm2: the segmentation mask's edge could move it")
     bands = [c["edge_band"] for c in m.extra["segmentation"].values()]
     assert len(bands) == 4 and max(bands) < MeasureConfig().edge_band_limit
-    assert m.area_mm2 == pytest.approx(np.pi * R_WOUND ** 2 * 1e6, rel=0.04)
+    assert m.area_mm2 == pytest.approx(np.pi * R_WOUND**2 * 1e6, rel=0.04)
 
     calibrated = FakeSegmenter(cap, true, soft_px=0.3)
-    calibrated.spec = SimpleNamespace(threshold=0.5, output="probability", name="fake", version="1",
-                                      extra={"edge_sigma_scale": {"area_mm2": 0.3, "volume_mm3": 0.3}})
+    calibrated.spec = SimpleNamespace(
+        threshold=0.5,
+        output="probability",
+        name="fake",
+        version="1",
+        extra={"edge_sigma_scale": {"area_mm2": 0.3, "volume_mm3": 0.3}},
+    )
     m2 = run_measure(cap, segmenter=calibrated).measurements
     assert m2.area_mm2 == m.area_mm2
     t2 = m2.extra["uncertainty_terms"]["segmentation"]
     assert t2["area_mm2"] == pytest.approx(terms["segmentation"]["area_mm2"] * 0.3 / EDGE_RAMP_SCALE, rel=1e-4)
     assert t2["length_mm"] == pytest.approx(terms["segmentation"]["length_mm"], rel=1e-6)  # left at the default
     assert next(iter(m2.extra["segmentation"].values()))["edge"]["scale"] == edge_scales(
-        calibrated.spec.extra["edge_sigma_scale"])
+        calibrated.spec.extra["edge_sigma_scale"]
+    )
     assert_ok_but_flat(m2.quality, clinical_own=True)
     assert m2.quality.by_measure["area_mm2"].status == "ok"
 
@@ -374,10 +410,10 @@ def test_segmentation_confidence_band():
     p = 1 / (1 + np.exp(np.clip(-(40 - r) / soft, -50, 50)))
     c = segmentation_confidence(p > 0.8, p, threshold=0.8)
     r_mask = 40 - soft * np.log(4)
-    want = 2 * 40 * soft * (np.log(3) + np.log(4)) / r_mask ** 2
+    want = 2 * 40 * soft * (np.log(3) + np.log(4)) / r_mask**2
     assert c["edge_band"] == pytest.approx(want, abs=0.02), (c, want)
     without = segmentation_confidence(p > 0.8, p)["edge_band"]  # 0.25–0.75: misses the ring 0.75–0.8
-    assert without == pytest.approx(2 * 40 * soft * 2 * np.log(3) / r_mask ** 2, abs=0.02)
+    assert without == pytest.approx(2 * 40 * soft * 2 * np.log(3) / r_mask**2, abs=0.02)
     assert c["edge_band"] > without
 
 
@@ -403,8 +439,9 @@ def test_partial_results_come_in_order_with_the_final_numbers(monkeypatch):
         from woundview.types import Mesh, apply
 
         mesh, _, _ = skin_mesh(spacing=0.0015)
-        return FakeReconstruction(Mesh(apply(T_ref, mesh.vertices_m), mesh.faces), 0,
-                                  [FakeKeyframe(i, T_ref @ poses[i]) for i in ids])
+        return FakeReconstruction(
+            Mesh(apply(T_ref, mesh.vertices_m), mesh.faces), 0, [FakeKeyframe(i, T_ref @ poses[i]) for i in ids]
+        )
 
     import woundview.pipeline.reconstruct as rec
 
@@ -419,6 +456,6 @@ def test_partial_results_come_in_order_with_the_final_numbers(monkeypatch):
     assert events[1][1]["mesh"] is res.reconstruction.mesh
     outline = events[2][1]
     assert outline["values"] == {k: getattr(res.measurements, k) for k in MEASUREMENT_KEYS}
-    assert outline["values"]["area_mm2"] == pytest.approx(np.pi * R_WOUND ** 2 * 1e6, rel=0.04)
+    assert outline["values"]["area_mm2"] == pytest.approx(np.pi * R_WOUND**2 * 1e6, rel=0.04)
     assert outline["boundary_m"].shape[1] == 3 and len(outline["boundary_m"]) > 20
     assert events[2][2] == 0 < len(jack)  # the outline came before any leave-one-out re-measure

@@ -12,10 +12,10 @@ import json
 
 import numpy as np
 import pytest
+from _measure_shapes import Shape, facing_pose, flat_ellipse, noisy
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from _measure_shapes import Shape, facing_pose, flat_ellipse, noisy
 from woundview.errors import InputError
 from woundview.measurement import DEPTH_KEYS, measure_wound
 from woundview.pipeline.measure import EDGE_KEYS, _segmentation_quality
@@ -23,10 +23,14 @@ from woundview.types import MEASUREMENT_KEYS, Measurements, Quality
 
 ORDER = ("ok", "low_confidence", "rejected")
 
-downgrades = st.lists(st.tuples(st.sampled_from(ORDER),
-                                st.integers(0, 4),  # reason index (repeats are the same reason)
-                                st.one_of(st.none(), st.sets(st.sampled_from(MEASUREMENT_KEYS), min_size=1))),
-                      max_size=8)
+downgrades = st.lists(
+    st.tuples(
+        st.sampled_from(ORDER),
+        st.integers(0, 4),  # reason index (repeats are the same reason)
+        st.one_of(st.none(), st.sets(st.sampled_from(MEASUREMENT_KEYS), min_size=1)),
+    ),
+    max_size=8,
+)
 
 
 @settings(max_examples=200, deadline=None)
@@ -66,7 +70,7 @@ def test_a_depth_only_downgrade_leaves_the_area_ok():
     q.downgrade("low_confidence", "wound cut by the image border")  # keys=None: every number
     assert q.reasons_of("area_mm2") == ["wound cut by the image border"]
     assert q.reasons_of("max_depth_mm") == ["no measurable depth", "wound cut by the image border"]
-    q.downgrade("rejected", "no wound faces", keys=["area_mm2"])   # a rejection is never partial
+    q.downgrade("rejected", "no wound faces", keys=["area_mm2"])  # a rejection is never partial
     assert all(q.status_of(k) == "rejected" for k in MEASUREMENT_KEYS)
 
 
@@ -82,29 +86,35 @@ def test_downgrade_refuses_what_is_not_a_list_of_numbers(keys):
 
 def test_older_files_without_by_measure_mean_the_overall_status_on_every_number():
     q = Quality.from_dict({"status": "low_confidence", "reasons": ["keyframe 3 dropped"]})
-    assert all(q.status_of(k) == "low_confidence" and q.reasons_of(k) == ["keyframe 3 dropped"]
-               for k in MEASUREMENT_KEYS)
+    assert all(
+        q.status_of(k) == "low_confidence" and q.reasons_of(k) == ["keyframe 3 dropped"] for k in MEASUREMENT_KEYS
+    )
     assert Quality.from_dict({"status": "ok", "reasons": []}) == Quality()
     # the constructor the UI and older code use means the same
     assert Quality("low_confidence", ["keyframe 3 dropped"]) == q
     # a partial by_measure: the numbers left out take the overall status
-    p = Quality.from_dict({"status": "low_confidence", "reasons": ["d"],
-                           "by_measure": {"area_mm2": {"status": "ok", "reasons": []}}})
+    p = Quality.from_dict(
+        {"status": "low_confidence", "reasons": ["d"], "by_measure": {"area_mm2": {"status": "ok", "reasons": []}}}
+    )
     assert p.status_of("area_mm2") == "ok" and p.status_of("length_mm") == "low_confidence"
     # a rejected file: every number rejected whatever its by_measure says
-    r = Quality.from_dict({"status": "rejected", "reasons": ["no wound"],
-                           "by_measure": {"area_mm2": {"status": "ok", "reasons": []}}})
+    r = Quality.from_dict(
+        {"status": "rejected", "reasons": ["no wound"], "by_measure": {"area_mm2": {"status": "ok", "reasons": []}}}
+    )
     assert all(r.status_of(k) == "rejected" for k in MEASUREMENT_KEYS)
 
 
-@pytest.mark.parametrize("bad", [
-    {"status": "ok", "reasons": [], "by_measure": {"area_mm2": {"status": "low_confidence", "reasons": ["x"]}}},
-    {"status": "ok", "reasons": [], "by_measure": {"depth_mm": {"status": "ok", "reasons": []}}},
-    {"status": "ok", "reasons": [], "by_measure": {"area_mm2": {"status": "fine", "reasons": []}}},
-    {"status": "ok", "reasons": [], "by_measure": {"area_mm2": {"status": "ok", "reasons": "none"}}},
-    {"status": "ok", "reasons": [], "by_measure": ["area_mm2"]},
-    {"status": "ok", "reasons": "none"},
-])
+@pytest.mark.parametrize(
+    "bad",
+    [
+        {"status": "ok", "reasons": [], "by_measure": {"area_mm2": {"status": "low_confidence", "reasons": ["x"]}}},
+        {"status": "ok", "reasons": [], "by_measure": {"depth_mm": {"status": "ok", "reasons": []}}},
+        {"status": "ok", "reasons": [], "by_measure": {"area_mm2": {"status": "fine", "reasons": []}}},
+        {"status": "ok", "reasons": [], "by_measure": {"area_mm2": {"status": "ok", "reasons": "none"}}},
+        {"status": "ok", "reasons": [], "by_measure": ["area_mm2"]},
+        {"status": "ok", "reasons": "none"},
+    ],
+)
 def test_damaged_by_measure_is_an_input_error(bad):
     with pytest.raises(InputError):
         Quality.from_dict(bad)
@@ -119,7 +129,7 @@ def test_measurements_json_carries_by_measure_and_reads_back():
     assert set(d["quality"]["by_measure"]) == set(MEASUREMENT_KEYS)
     assert {k for k, v in d["quality"]["by_measure"].items() if v["status"] != "ok"} == {"length_mm", "width_mm"}
     assert Quality.from_dict(d["quality"]) == q
-    assert Quality(**d["quality"]) == q   # the keyword form (dicts for by_measure) is accepted too
+    assert Quality(**d["quality"]) == q  # the keyword form (dicts for by_measure) is accepted too
 
 
 def _noisy_flat(seed: int, sigma: float = 0.0002) -> Shape:
@@ -133,7 +143,7 @@ def test_flat_noisy_disk_area_ok_depth_low_confidence(seed):
     m = measure_wound(sh.mesh, sh.face_labels, head_direction=sh.head_camera, surface_sigma_m=0.0002).measurements
     q = m.quality
     assert m.extra["depth_detection"]["detected"] is False
-    assert q.status == "low_confidence"                        # the overall verdict is the worst number's
+    assert q.status == "low_confidence"  # the overall verdict is the worst number's
     assert set(m.extra["depth_detection"]["applies_to"]) == set(DEPTH_KEYS)
     for k in MEASUREMENT_KEYS:
         if k in DEPTH_KEYS:
@@ -151,7 +161,7 @@ def test_earlier_stages_per_number_verdicts_pass_through_measure_wound_unchanged
     before.downgrade("low_confidence", "an earlier stage doubts the length", keys=["length_mm"])
     snapshot = before.copy()
     m = measure_wound(sh.mesh, sh.face_labels, head_direction=sh.head_camera, quality=before).measurements
-    assert before == snapshot                                  # copied, not mutated
+    assert before == snapshot  # copied, not mutated
     assert m.quality.status_of("length_mm") == "low_confidence"
     assert [k for k in MEASUREMENT_KEYS if m.quality.status_of(k) != "ok"] == ["length_mm"], m.quality.to_dict()
 
@@ -164,5 +174,5 @@ def test_an_unsure_model_edge_lowers_every_number_but_the_deepest_point():
     assert {k for k in MEASUREMENT_KEYS if q.status_of(k) == "low_confidence"} == set(EDGE_KEYS)
     assert q.status_of("max_depth_mm") == "ok"
     q2 = Quality()
-    _segmentation_quality(q2, {i: {"edge_band": 0.05} for i in range(3)}, masks, 0.1)   # below the limit
+    _segmentation_quality(q2, {i: {"edge_band": 0.05} for i in range(3)}, masks, 0.1)  # below the limit
     assert q2 == Quality()

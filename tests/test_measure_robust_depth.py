@@ -10,14 +10,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from _measure_shapes import bowl_on_cylinder, facing_pose, noisy, spherical_cap
+
 from woundview.measurement import MeasurementConfig, measure_wound
 
 R_M, DEPTH_M = 0.015, 0.005
 SIGMA_M = 0.00015
 # the Gaussian mean (σ = r) of a spherical floor of curvature κ sits κ·E[ρ²]/2 = κ r² below its deepest point
-SPHERE_RADIUS_M = (R_M ** 2 + DEPTH_M ** 2) / (2 * DEPTH_M)
+SPHERE_RADIUS_M = (R_M**2 + DEPTH_M**2) / (2 * DEPTH_M)
 SMOOTHING_BIAS_M = MeasurementConfig().max_depth_smoothing_m ** 2 / SPHERE_RADIUS_M
 
 
@@ -33,10 +33,12 @@ def test_smoothed_max_depth_of_a_noisy_cap_is_unbiased_and_its_sigma_covers():
     errs, raw, covered = [], [], 0
     seeds = range(4)
     for seed in seeds:
-        sh = noisy(spherical_cap(R_M, DEPTH_M, spacing=0.0005, T=facing_pose(np.random.default_rng(seed))),
-                   SIGMA_M, seed)
-        out = measure_wound(sh.mesh, sh.face_labels, head_direction=sh.head_camera, surface_sigma_m=SIGMA_M,
-                            reconstructed=True)
+        sh = noisy(
+            spherical_cap(R_M, DEPTH_M, spacing=0.0005, T=facing_pose(np.random.default_rng(seed))), SIGMA_M, seed
+        )
+        out = measure_wound(
+            sh.mesh, sh.face_labels, head_direction=sh.head_camera, surface_sigma_m=SIGMA_M, reconstructed=True
+        )
         m = out.measurements
         e = m.max_depth_mm - DEPTH_M * 1e3
         errs.append(e)
@@ -55,8 +57,9 @@ def test_smoothed_max_depth_of_a_noisy_cap_is_unbiased_and_its_sigma_covers():
 def test_max_depth_is_held_to_its_own_two_sigma():
     # a rough floor (σ 0.3 mm): its 2σ exceeds the 0.5 mm tolerance, so the max depth is not vouched for
     sh = noisy(spherical_cap(R_M, DEPTH_M, spacing=0.0005, T=facing_pose(np.random.default_rng(3))), 0.0003, 3)
-    m = measure_wound(sh.mesh, sh.face_labels, head_direction=sh.head_camera, surface_sigma_m=0.0003,
-                      reconstructed=True).measurements
+    m = measure_wound(
+        sh.mesh, sh.face_labels, head_direction=sh.head_camera, surface_sigma_m=0.0003, reconstructed=True
+    ).measurements
     assert 2 * m.uncertainty["max_depth_mm"] > 0.5
     assert m.quality.status_of("max_depth_mm") == "low_confidence"
     assert any(r.startswith("max_depth_mm: its 2σ") for r in m.quality.by_measure["max_depth_mm"].reasons)
@@ -71,8 +74,9 @@ def test_curvature_quartic_puts_a_quadratic_cap_at_the_limbs_level():
     errs = {}
     for quartic in (False, True):
         cfg = MeasurementConfig(cap_degree=2, curvature_quartic=quartic, max_depth_smoothing_m=0.0)
-        m = measure_wound(sh.mesh, sh.face_labels, head_direction=sh.head_camera, config=cfg,
-                          reconstructed=True).measurements
+        m = measure_wound(
+            sh.mesh, sh.face_labels, head_direction=sh.head_camera, config=cfg, reconstructed=True
+        ).measurements
         errs[quartic] = m.max_depth_mm - 4.0
     assert errs[False] > 0.1  # the plain quadratic's level error (analytic ≈ +0.1 … +0.5 mm)
     assert abs(errs[True]) < 0.25 * errs[False] and abs(errs[True]) < 0.05

@@ -4,56 +4,18 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from _plane_scene import DIST, R_WOUND, K, look_at, render_plane_view, skin_mesh, sweep
 
-from _measure_shapes import grid_mesh
 from woundview.errors import InputError
 from woundview.measurement import measure_wound
-from woundview.transfer import (KeyframeView, TransferConfig, face_labels_from_vertices, transfer_labels,
-                                wound_touches_border)
+from woundview.transfer import (
+    KeyframeView,
+    TransferConfig,
+    face_labels_from_vertices,
+    transfer_labels,
+    wound_touches_border,
+)
 from woundview.types import CameraIntrinsics, invert_rigid
-
-K = CameraIntrinsics(320, 240, 300.0, 300.0, 159.5, 119.5)
-DIST = 0.3  # the skin plane z = DIST in the reference camera frame, facing it
-R_WOUND = 0.015
-
-
-def _look_at(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
-    """T_reference_camera of a camera at ``eye`` looking at ``target`` (image up ≈ reference −Y)."""
-    z = target - eye
-    z /= np.linalg.norm(z)
-    x = np.cross([0.0, -1.0, 0.0], z)
-    x = -x / np.linalg.norm(x)
-    y = np.cross(z, x)
-    T = np.eye(4)
-    T[:3, :3] = np.stack([x, y, z], 1)
-    T[:3, 3] = eye
-    return T
-
-
-def render_plane_view(T_ref_cam: np.ndarray, index: int, *, radius=R_WOUND, centre=(0.0, 0.0),
-                      mask_dilate_m: float = 0.0, intr=K) -> KeyframeView:
-    """Depth of the plane z = DIST and the mask of the disk (centre, radius) on it, as seen from a pose."""
-    vv, uu = np.mgrid[0:intr.height, 0:intr.width]
-    rays_cam = np.stack([(uu - intr.cx) / intr.fx, (vv - intr.cy) / intr.fy, np.ones_like(uu, float)], -1)
-    R, t = T_ref_cam[:3, :3], T_ref_cam[:3, 3]
-    rays = rays_cam @ R.T
-    s = (DIST - t[2]) / rays[..., 2]  # ray parameter to the plane
-    P = t + s[..., None] * rays
-    depth = (s * 1.0).astype(np.float32)  # z in the camera frame equals s for rays with z-component 1
-    inside = np.hypot(P[..., 0] - centre[0], P[..., 1] - centre[1]) < radius + mask_dilate_m
-    return KeyframeView(index, depth, inside, T_ref_cam, name=f"{index:06d}")
-
-
-def sweep(n=4, **kw):
-    eyes = [np.array([0.0, 0.0, 0.0])] + [np.array([0.08 * np.cos(a), 0.08 * np.sin(a), 0.02])
-                                          for a in np.linspace(0, 2 * np.pi, n - 1, endpoint=False)]
-    return [render_plane_view(_look_at(e, np.array([0.0, 0.0, DIST])), i, **kw) for i, e in enumerate(eyes)]
-
-
-def skin_mesh(spacing=0.001, jitter=0.0, seed=0):
-    T = np.eye(4)
-    T[:3, 3] = [0, 0, DIST]  # local z = camera z: +z away from the camera; the measurement orients by itself
-    return grid_mesh(0.035, spacing, T=T, jitter=jitter, rng=np.random.default_rng(seed))
 
 
 def test_render_helper_is_consistent():
@@ -72,7 +34,7 @@ def test_transfer_recovers_a_disk():
     d_edge = np.abs(np.hypot(P[:, 0], P[:, 1]) - R_WOUND)
     assert d_edge[wrong].max(initial=0) < 0.0015
     m = measure_wound(mesh, res.labels, transfer=res).measurements
-    assert m.area_mm2 == pytest.approx(np.pi * R_WOUND ** 2 * 1e6, rel=0.03)
+    assert m.area_mm2 == pytest.approx(np.pi * R_WOUND**2 * 1e6, rel=0.03)
     assert m.quality.status == "ok", m.quality.reasons
     # four consistent keyframes: the leave-one-out spread is small, and it is part of the uncertainty
     assert m.extra["uncertainty_terms"]["jackknife"]["area_mm2"] is not None
@@ -116,7 +78,7 @@ def test_border_cut_keyframe_is_flagged_and_down_weighted():
     mesh, _, _ = skin_mesh(spacing=0.0015)
     views = sweep()
     # a camera close enough that the 30 mm wound overflows its image
-    near = render_plane_view(_look_at(np.array([0.01, 0.0, 0.27]), np.array([0.01, 0.0, DIST])), 9)
+    near = render_plane_view(look_at(np.array([0.01, 0.0, 0.27]), np.array([0.01, 0.0, DIST])), 9)
     assert wound_touches_border(near.mask)
     res = transfer_labels(mesh, views + [near], K)
     d = {k.index: k for k in res.diagnostics.keyframes}
@@ -181,8 +143,17 @@ def test_projection_vote_reads_the_mask_only_where_the_keyframe_sees_the_vertex(
     view = KeyframeView(0, depth, mask, np.eye(4))
     x_left, x_right = (10 - 31.5) / 60 * 0.4, (40 - 31.5) / 60 * 0.4
     x_edge = (62 - 31.5) / 60 * 0.4
-    pts = np.array([[x_left, 0, 0.40], [x_right, 0, 0.40], [x_left, 0, 0.41], [x_edge, 0, 0.40],
-                    [x_left, 0, 0.402], [5.0, 0, 0.40], [0, 0, -0.1]])
+    pts = np.array(
+        [
+            [x_left, 0, 0.40],
+            [x_right, 0, 0.40],
+            [x_left, 0, 0.41],
+            [x_edge, 0, 0.40],
+            [x_left, 0, 0.402],
+            [5.0, 0, 0.40],
+            [0, 0, -0.1],
+        ]
+    )
     got = _projected_mask(pts, view, K, tolerance_m=0.003)
     # wound, skin, hidden 10 mm behind the surface read there, no depth reading, within the tolerance,
     # outside the image, behind the camera

@@ -4,28 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from _measure_shapes import DEPTH_M, bowl_cloud, bowl_z
 
 from woundview.errors import InputError, ReconstructionError
 from woundview.meshing import MESHERS, BSplineOptions, fit_bspline_height_field, mesh_points
 from woundview.types import Mesh
-
-DEPTH_M = 0.40
-
-
-def bowl_z(x, y):
-    """An 8 mm deep Gaussian bowl (away from the camera) in a plane 0.4 m in front of it."""
-    return DEPTH_M + 0.008 * np.exp(-(np.hypot(x, y) / 0.012) ** 2)
-
-
-def bowl_cloud(n=40_000, noise_m=0.0003, outliers=0.02, seed=0, radius=0.03):
-    rng = np.random.default_rng(seed)
-    xy = rng.uniform(-radius, radius, (int(n * 1.3), 2))
-    xy = xy[np.hypot(*xy.T) < radius][:n]
-    P = np.c_[xy, bowl_z(*xy.T)] + rng.normal(0, noise_m, (len(xy), 3))
-    bad = rng.random(len(P)) < outliers
-    P[bad, 2] += rng.choice([-1, 1], bad.sum()) * rng.uniform(0.004, 0.015, bad.sum())
-    colors = np.clip(rng.normal(150, 20, (len(P), 3)), 0, 255).astype(np.uint8)
-    return P, colors, bad
 
 
 def test_bspline_recovers_the_analytic_surface_despite_noise_and_outliers():
@@ -34,7 +17,7 @@ def test_bspline_recovers_the_analytic_surface_despite_noise_and_outliers():
     V = res.mesh.vertices_m
     err = V[:, 2] - bowl_z(V[:, 0], V[:, 1])
     # 0.3 mm noise and 2 % gross outliers: the fitted surface is within a tenth of the noise, RMS
-    assert np.sqrt(np.mean(err ** 2)) < 0.00005
+    assert np.sqrt(np.mean(err**2)) < 0.00005
     assert np.abs(err).max() < 0.0004
     # the residual reported is the noise (not inflated by the outliers)
     assert 0.00025 < res.fit_residual_m < 0.00036
@@ -53,7 +36,7 @@ def test_bspline_adaptive_smoothness_follows_a_sharp_rim():
     xy = rng.uniform(-0.025, 0.025, (104_000, 2))
     xy = xy[np.hypot(*xy.T) < 0.025][:80_000]
     P = np.c_[xy, pit_z(*xy.T)] + rng.normal(0, 0.0006, (len(xy), 3))
-    true_area = np.pi * 0.005 ** 2 + np.pi * 0.015 * np.hypot(0.005, 0.005)  # floor + the cone's side
+    true_area = np.pi * 0.005**2 + np.pi * 0.015 * np.hypot(0.005, 0.005)  # floor + the cone's side
 
     def score(options):
         m = mesh_points(P, None, "bspline", options=options).mesh
@@ -62,7 +45,7 @@ def test_bspline_adaptive_smoothness_follows_a_sharp_rim():
         area = m.face_areas_m2()[np.hypot(centres[:, 0], centres[:, 1]) < 0.010].sum()
         err = V[:, 2] - pit_z(V[:, 0], V[:, 1])
         rim = np.abs(np.hypot(V[:, 0], V[:, 1]) - 0.010) < 0.002
-        return area / true_area - 1, np.sqrt(np.mean(err ** 2)), np.sqrt(np.mean(err[rim] ** 2))
+        return area / true_area - 1, np.sqrt(np.mean(err**2)), np.sqrt(np.mean(err[rim] ** 2))
 
     adaptive = score(BSplineOptions())
     # the earlier default, same knots (and no rim level: this compares the base level's smoothness alone)
@@ -71,13 +54,15 @@ def test_bspline_adaptive_smoothness_follows_a_sharp_rim():
     # with the rim level (the default since) -2.6 %, 0.052, 0.098
     assert -0.06 < adaptive[0] < 0.02, adaptive
     assert adaptive[1] < 0.00007 and adaptive[2] < 0.00015, adaptive
-    assert abs(adaptive[0]) < abs(uniform[0]) and adaptive[1] < uniform[1] and adaptive[2] < uniform[2], (adaptive,
-                                                                                                          uniform)
+    assert abs(adaptive[0]) < abs(uniform[0]) and adaptive[1] < uniform[1] and adaptive[2] < uniform[2], (
+        adaptive,
+        uniform,
+    )
 
 
 def vertical_rim_z(x, y, radius=0.012, depth=0.006, power=0.5):
     """A 6 mm deep pit whose wall meets the skin vertically: depth · (1 − ρ²)^p (the phantom family's rim)."""
-    rho2 = np.minimum((x * x + y * y) / radius ** 2, 1.0)
+    rho2 = np.minimum((x * x + y * y) / radius**2, 1.0)
     return DEPTH_M + depth * (1.0 - rho2) ** power
 
 
@@ -133,7 +118,7 @@ def test_bspline_is_trimmed_to_the_data_footprint():
     assert np.hypot(V[:, 0], V[:, 1]).max() < 0.03 + 0.0015  # within one 1 mm footprint cell (and noise)
     assert not np.any((V[:, 0] > 0.012) & (V[:, 1] > 0.012))
     area = res.mesh.face_areas_m2().sum()
-    assert 0.9 * (np.pi * 0.03 ** 2 - 0.02 ** 2) < area < 1.1 * np.pi * 0.03 ** 2
+    assert 0.9 * (np.pi * 0.03**2 - 0.02**2) < area < 1.1 * np.pi * 0.03**2
 
 
 @pytest.mark.parametrize("method", MESHERS + ("digs",))
@@ -144,8 +129,14 @@ def test_every_mesher_meets_the_same_contract(method):
         pytest.importorskip("skimage", reason="digs needs the neural extra (scikit-image)")
         from woundview.meshing import DiGSOptions
 
-        options = DiGSOptions(iterations=200, hidden_layers=2, hidden_width=32, manifold_batch=1024,
-                              nonmanifold_batch=1024, grid_spacing_m=0.001)
+        options = DiGSOptions(
+            iterations=200,
+            hidden_layers=2,
+            hidden_width=32,
+            manifold_batch=1024,
+            nonmanifold_batch=1024,
+            grid_spacing_m=0.001,
+        )
     P, C, _ = bowl_cloud(n=20_000, noise_m=0.0002, outliers=0.0)
     res = mesh_points(P, C, method, options=options)
     m = res.mesh
@@ -182,7 +173,7 @@ def test_mesher_bad_inputs():
 
 def test_cellwise_normal_equations_are_the_sparse_product():
     """meshing._NormalEquations (the B-spline fit's AᵀWA summed per knot cell) is A.T @ diag(w) @ A."""
-    from woundview.meshing import _NormalEquations, _add_band, _design, _knots, _rowwise_kron, _second_difference
+    from woundview.meshing import _add_band, _design, _knots, _NormalEquations, _rowwise_kron, _second_difference
 
     rng = np.random.default_rng(3)
     u, v = rng.uniform(-0.02, 0.03, 5000), rng.uniform(-0.01, 0.015, 5000)

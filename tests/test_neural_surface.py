@@ -19,13 +19,20 @@ ROOT = __import__("pathlib").Path(__file__).resolve().parents[1]
 
 #: the test budget: a fit of the bowl in a few seconds that still reaches it (measured: RMS height error
 #: 0.05 mm against the analytic bowl, 0.2 mm noise)
-TINY = dict(iterations=200, hidden_layers=2, hidden_width=32, manifold_batch=1024, nonmanifold_batch=1024,
-            grid_spacing_m=0.001)
+TINY = dict(
+    iterations=200, hidden_layers=2, hidden_width=32, manifold_batch=1024, nonmanifold_batch=1024, grid_spacing_m=0.001
+)
 
 
 def _run_python(code: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-c", textwrap.dedent(code)], capture_output=True, text=True,
-                          cwd=ROOT, timeout=300, env={**__import__("os").environ, "PYTHONPATH": str(ROOT)})
+    return subprocess.run(
+        [sys.executable, "-c", textwrap.dedent(code)],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=300,
+        env={**__import__("os").environ, "PYTHONPATH": str(ROOT)},
+    )
 
 
 def test_default_paths_never_import_torch():
@@ -53,11 +60,14 @@ def test_default_paths_never_import_torch():
     assert r.stdout.split()[-2:] == ["False", "False"], r.stdout
 
 
-@pytest.mark.parametrize("args", [
-    ["reconstruct", "no-such-capture", "--out", "OUT", "--mesher", "digs"],
-    ["measure", "no-such-capture", "--out", "OUT", "--mesher", "digs"],
-    ["bench", "reconstruct", "--presets", "pis4", "--meshers", "digs", "--out", "OUT"],
-])
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["reconstruct", "no-such-capture", "--out", "OUT", "--mesher", "digs"],
+        ["measure", "no-such-capture", "--out", "OUT", "--mesher", "digs"],
+        ["bench", "reconstruct", "--presets", "pis4", "--meshers", "digs", "--out", "OUT"],
+    ],
+)
 def test_without_the_extra_digs_fails_with_one_line(args, tmp_path, monkeypatch):
     """torch blocked (sys.modules["torch"] = None, as when it is not installed): one line naming the extra."""
     from click.testing import CliRunner
@@ -90,7 +100,7 @@ def test_without_the_extra_the_api_says_so(monkeypatch):
 
 
 def _bowl(n=20_000):
-    from test_meshing import bowl_cloud
+    from _measure_shapes import bowl_cloud
 
     P, C, _ = bowl_cloud(n=n, noise_m=0.0002, outliers=0.0)
     return P, C
@@ -101,9 +111,13 @@ def test_closed_form_gradient_and_laplacian_match_autograd():
     from woundview.neural_surface import DiGSOptions, _field, _init_params
 
     layers, w, b, lin, _ = _init_params(torch, DiGSOptions(init_scale=1.0))
-    net = ([(W.detach().double(), c.detach().double()) for W, c in layers], w.detach().double(),
-           b.detach().double(), lin.detach().double())
-    x = (torch.rand(16, 3, dtype=torch.float64, generator=torch.Generator().manual_seed(3)) * 2 - 1)
+    net = (
+        [(W.detach().double(), c.detach().double()) for W, c in layers],
+        w.detach().double(),
+        b.detach().double(),
+        lin.detach().double(),
+    )
+    x = torch.rand(16, 3, dtype=torch.float64, generator=torch.Generator().manual_seed(3)) * 2 - 1
     x.requires_grad_(True)
     f, grad, lap = _field(torch, net, x, 30.0, True)
     g = torch.autograd.grad(f.sum(), x, create_graph=True)[0]
@@ -137,8 +151,12 @@ def test_a_diverging_fit_is_an_error_not_a_mesh():
 
     P, C = _bowl(5000)
     with pytest.raises(ReconstructionError, match="diverged"):
-        mesh_points(P, C, "digs", options=DiGSOptions(**{**TINY, "iterations": 60, "learning_rate": 5.0,
-                                                          "final_learning_rate": 5.0}))
+        mesh_points(
+            P,
+            C,
+            "digs",
+            options=DiGSOptions(**{**TINY, "iterations": 60, "learning_rate": 5.0, "final_learning_rate": 5.0}),
+        )
 
 
 def test_ctrl_c_during_the_fit_stops_it_with_where():
@@ -226,8 +244,10 @@ def test_measurements_from_a_digs_mesh_go_through_the_same_quality_rules():
         m = res.mesh
         c = m.vertices_m[m.faces].mean(axis=1)
         labels = np.hypot(c[:, 0], c[:, 1]) < 0.015
-        outs[method] = (res, measure_wound(m, labels, fit_residual_m=res.fit_residual_m,
-                                           surface_sigma_m=res.fit_residual_m))
+        outs[method] = (
+            res,
+            measure_wound(m, labels, fit_residual_m=res.fit_residual_m, surface_sigma_m=res.fit_residual_m),
+        )
     qb, qd = (outs[k][1].measurements.quality for k in ("bspline", "digs"))
     assert set(qd.to_dict()) == set(qb.to_dict()) and set(qd.by_measure) == set(qb.by_measure)
     assert qd.status == qb.status == "ok", (qd.reasons, qb.reasons)

@@ -64,8 +64,9 @@ def test_volume_on_curved_skin_matches_closed_mesh_volume(preset):
     verts, faces, uv = bed_mesh(spec.skin, spec.main_bed, n_phi=720, n_s=150)
     cap = spec.skin.point(uv[:, 0], uv[:, 1], 0.0)
     n = len(verts)
-    closed = trimesh.Trimesh(np.concatenate([verts, cap]), np.concatenate([faces, faces[:, ::-1] + n]),
-                             process=True)  # process merges the shared outline vertices
+    closed = trimesh.Trimesh(
+        np.concatenate([verts, cap]), np.concatenate([faces, faces[:, ::-1] + n]), process=True
+    )  # process merges the shared outline vertices
     assert closed.is_watertight
     assert abs(closed.volume) * 1e9 == pytest.approx(m["volume_mm3"], rel=2e-3)
     # the bed lies below the intact skin everywhere, by at most max_depth
@@ -215,8 +216,11 @@ def test_markers_detected_when_on_and_sized_13mm(phantom_pis4):
     f = cap.frames[0]
     for c in corners:
         c = c.reshape(4, 2)
-        z = np.median(f.depth_m[int(c[:, 1].mean()) - 3:int(c[:, 1].mean()) + 4,
-                                int(c[:, 0].mean()) - 3:int(c[:, 0].mean()) + 4])
+        z = np.median(
+            f.depth_m[
+                int(c[:, 1].mean()) - 3 : int(c[:, 1].mean()) + 4, int(c[:, 0].mean()) - 3 : int(c[:, 0].mean()) + 4
+            ]
+        )
         p = cap.intrinsics.backproject(c[:, 0], c[:, 1], np.full(4, z))
         side = np.linalg.norm(p - np.roll(p, 1, axis=0), axis=1).mean()
         assert side == pytest.approx(0.013, rel=0.05)
@@ -277,8 +281,9 @@ def test_cli_writes_the_layout_and_info_reads_it(tmp_path):
     from woundview.cli import main
 
     out = tmp_path / "demo"
-    r = CliRunner().invoke(main, ["phantom", str(out), "--wound", "pis3", "--frames", "3", "--skin", "dark",
-                                  "--seed", "5"])
+    r = CliRunner().invoke(
+        main, ["phantom", str(out), "--wound", "pis3", "--frames", "3", "--skin", "dark", "--seed", "5"]
+    )
     assert r.exit_code == 0, r.output
     assert "area:" in r.output
     names = sorted(p.stem for p in (out / "color").glob("*.png"))

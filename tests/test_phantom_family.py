@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from woundview.phantom import PRESETS, read_ground_truth
-from woundview.phantom.family import RANGES, SWEEPS, draw_member, render_member, spec_of, write_member
+from woundview.phantom.family import RANGES, SWEEPS, draw_member, render_member, spec_of
 from woundview.phantom.groundtruth import phantom_measurements
 
 SEEDS = range(100)

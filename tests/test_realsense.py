@@ -18,9 +18,14 @@ from woundview.errors import CaptureError, DeviceError, InputError
 from woundview.io import write_mask
 from woundview.sources import open_source, read_capture
 from woundview.sources._fake_rs import FakeRealSense
-from woundview.sources.realsense import (LiveRealSenseSource, RecordingSource, StreamInterrupted, _write_db3,
-                                         write_recording)
-from woundview.types import Capture, CameraIntrinsics, RGBDFrame
+from woundview.sources.realsense import (
+    LiveRealSenseSource,
+    RecordingSource,
+    StreamInterrupted,
+    _write_db3,
+    write_recording,
+)
+from woundview.types import CameraIntrinsics, Capture, RGBDFrame
 
 W, H = 320, 240
 K = CameraIntrinsics(W, H, 300.0, 302.0, 159.5, 119.5)
@@ -29,7 +34,7 @@ HOLE = (slice(100, 110), slice(150, 162))  # no depth reading here in the input
 
 def plane_depth_m(K: CameraIntrinsics, z0: float = 0.45, a: float = 0.25, b: float = 0.1) -> np.ndarray:
     """Depth of the plane z = z0 + a·x + b·y (camera frame, metres) seen by the pinhole K."""
-    v, u = np.mgrid[0:K.height, 0:K.width]
+    v, u = np.mgrid[0 : K.height, 0 : K.width]
     return (z0 / (1.0 - a * (u - K.cx) / K.fx - b * (v - K.cy) / K.fy)).astype(np.float32)
 
 
@@ -62,6 +67,7 @@ def played(recording):
 
 
 # ------------------------------------------------------------------------------------------ recordings
+
 
 def test_written_recording_is_complete_and_leaves_no_partial_file(recording):
     assert recording.is_file() and recording.stat().st_size > 0
@@ -137,8 +143,17 @@ def test_depth_from_a_separate_depth_camera_is_aligned_to_colour(tmp_path):
     zd = plane_depth_m(Kd, z0 + a * t[0], a, 0.0)
     units = [np.round(zd * 1000).astype(np.uint16)] * 3
     colors = [np.full((H, W, 3), 90 + 10 * i, np.uint8) for i in range(3)]
-    path = _write_db3(tmp_path / "aligned.db3", colors, units, [0.0, 1 / 30, 2 / 30], K, 0.001,
-                      {"name": "two-camera test"}, depth_K=Kd, T_color_depth=T)
+    path = _write_db3(
+        tmp_path / "aligned.db3",
+        colors,
+        units,
+        [0.0, 1 / 30, 2 / 30],
+        K,
+        0.001,
+        {"name": "two-camera test"},
+        depth_K=Kd,
+        T_color_depth=T,
+    )
     src = RecordingSource(path, filters=False)
     assert src.intrinsics == K  # the colour stream's intrinsics
     cap = src.read_capture()
@@ -176,6 +191,7 @@ def test_write_recording_rejects_bad_requests(tmp_path, capture):
 
 
 # ------------------------------------------------------------------------------------------ bad recordings
+
 
 def test_missing_recording(tmp_path):
     p = tmp_path / "nothere.db3"
@@ -218,21 +234,31 @@ def test_recording_of_a_folder(tmp_path):
 @pytest.mark.parametrize("streams,missing", [(("depth",), "colour"), (("color",), "depth")])
 def test_recording_without_a_stream(tmp_path, capture, streams, missing):
     f = capture.frames[0]
-    path = _write_db3(tmp_path / "one.db3", [f.color], [np.round(f.depth_m * 1000).astype(np.uint16)], [0.0], K,
-                      0.001, {"name": "one stream"}, streams=streams)
+    path = _write_db3(
+        tmp_path / "one.db3",
+        [f.color],
+        [np.round(f.depth_m * 1000).astype(np.uint16)],
+        [0.0],
+        K,
+        0.001,
+        {"name": "one stream"},
+        streams=streams,
+    )
     with pytest.raises(CaptureError, match=rf"one\.db3.*no {missing}"):
         RecordingSource(path)
 
 
 def test_all_zero_depth(tmp_path, capture):
-    zero = Capture([RGBDFrame(f.color, np.zeros_like(f.depth_m), f.index, f.timestamp_s) for f in capture.frames[:2]],
-                   K)
+    zero = Capture(
+        [RGBDFrame(f.color, np.zeros_like(f.depth_m), f.index, f.timestamp_s) for f in capture.frames[:2]], K
+    )
     path = write_recording(zero, tmp_path / "zero.db3")
     with pytest.raises(CaptureError, match=r"zero\.db3.*all zeros"):
         RecordingSource(path).read_capture()
 
 
 # ------------------------------------------------------------------------------------------ CLI
+
 
 def test_cli_info_on_a_recording(recording):
     from woundview.cli import main
@@ -249,8 +275,9 @@ def test_cli_info_on_a_recording(recording):
 def test_cli_info_on_a_bad_recording_is_one_line(tmp_path, recording):
     bad = tmp_path / "bad.db3"
     bad.write_bytes(recording.read_bytes()[:100_000])
-    r = subprocess.run([sys.executable, "-m", "woundview", "info", str(bad)], capture_output=True, text=True,
-                       timeout=120)
+    r = subprocess.run(
+        [sys.executable, "-m", "woundview", "info", str(bad)], capture_output=True, text=True, timeout=120
+    )
     assert r.returncode == 1
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error:") and "bad.db3" in lines[0], r.stderr
@@ -259,10 +286,12 @@ def test_cli_info_on_a_bad_recording_is_one_line(tmp_path, recording):
 
 # ------------------------------------------------------------------------------------------ live camera
 
+
 def live(capture, *, filters=False, warmup_frames=0, **script):
     fake = FakeRealSense(capture, **script)
-    return fake, LiveRealSenseSource(pipeline_factory=fake, filters=filters, warmup_frames=warmup_frames,
-                                     width=W, height=H)
+    return fake, LiveRealSenseSource(
+        pipeline_factory=fake, filters=filters, warmup_frames=warmup_frames, width=W, height=H
+    )
 
 
 def test_live_capture_through_the_substitute(capture):
@@ -346,8 +375,7 @@ def test_unplugged_before_the_first_frame(capture):
 def test_recording_a_live_capture(tmp_path, capture):
     out = tmp_path / "live.db3"
     fake = FakeRealSense(capture)
-    src = LiveRealSenseSource(pipeline_factory=fake, width=W, height=H, warmup_frames=0, filters=False,
-                              record_to=out)
+    src = LiveRealSenseSource(pipeline_factory=fake, width=W, height=H, warmup_frames=0, filters=False, record_to=out)
     cap = src.read_capture(max_frames=4)
     assert cap.complete and out.is_file()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["live.db3"]

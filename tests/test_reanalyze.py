@@ -20,16 +20,24 @@ from pathlib import Path
 import pytest
 import sqlalchemy as sa
 
-from _pg import backend, pg_server  # noqa: F401 — a store on SQLite and on a throwaway PostgreSQL server
-
 pytestmark = pytest.mark.slow
 
 ROOT = Path(__file__).resolve().parents[1]
 WV = [sys.executable, "-m", "woundview"]
 SEEDS = (3101, 3102, 3103, 3104, 3105, 3106)
 FRAMES = 12
-NUMBER_KEYS = ("perimeter_mm", "area_mm2", "box_length_mm", "box_width_mm", "box_depth_mm", "length_mm",
-               "width_mm", "max_depth_mm", "mean_depth_mm", "volume_mm3")
+NUMBER_KEYS = (
+    "perimeter_mm",
+    "area_mm2",
+    "box_length_mm",
+    "box_width_mm",
+    "box_depth_mm",
+    "length_mm",
+    "width_mm",
+    "max_depth_mm",
+    "mean_depth_mm",
+    "volume_mm3",
+)
 
 
 def _env(**extra):
@@ -37,16 +45,22 @@ def _env(**extra):
 
 
 def wv(*args, timeout=600, **kw):
-    return subprocess.run([*WV, *map(str, args)], capture_output=True, text=True, timeout=timeout, env=_env(),
-                          cwd=ROOT, **kw)
+    return subprocess.run(
+        [*WV, *map(str, args)], capture_output=True, text=True, timeout=timeout, env=_env(), cwd=ROOT, **kw
+    )
 
 
 def numbers(doc: dict) -> dict:
     """What a measurement says: its values, 1σ, SDC, statuses and reasons (not its timings)."""
     q = doc["quality"]
-    return {"values": {k: doc.get(k) for k in NUMBER_KEYS}, "uncertainty": doc.get("uncertainty"),
-            "sdc": doc.get("area_sdc_mm2"), "status": q["status"], "reasons": q.get("reasons"),
-            "by_measure": q.get("by_measure")}
+    return {
+        "values": {k: doc.get(k) for k in NUMBER_KEYS},
+        "uncertainty": doc.get("uncertainty"),
+        "sdc": doc.get("area_sdc_mm2"),
+        "status": q["status"],
+        "reasons": q.get("reasons"),
+        "by_measure": q.get("by_measure"),
+    }
 
 
 @pytest.fixture(scope="module")
@@ -60,11 +74,20 @@ def measured(tmp_path_factory):
     todo = list(SEEDS)
     while todo:
         batch, todo = todo[:2], todo[2:]
-        procs = [subprocess.Popen([*WV, "measure", str(caps[s]), "--out", str(out[s])], env=_env(), cwd=ROOT,
-                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for s in batch]
+        procs = [
+            subprocess.Popen(
+                [*WV, "measure", str(caps[s]), "--out", str(out[s])],
+                env=_env(),
+                cwd=ROOT,
+                stdout=subprocess.PIPE,
+                stderr=subprocess.PIPE,
+                text=True,
+            )
+            for s in batch
+        ]
         for s, p in zip(batch, procs):
             _, err = p.communicate(timeout=600)
-            assert p.returncode in (0, 1), err      # 1: rejected (still a result to compare)
+            assert p.returncode in (0, 1), err  # 1: rejected (still a result to compare)
             assert (out[s] / "measurements.json").is_file(), err
     return {s: (caps[s], out[s]) for s in SEEDS}
 
@@ -81,11 +104,25 @@ def _fill(data: Path, url: str | None, measured, seeds=SEEDS) -> None:
     db = ["--database", url] if url else []
     for i, s in enumerate(seeds):
         cap, mout = measured[s]
-        r = wv("store", "add", cap, "--patient", f"P-{i % 3:03d}", "--wound", f"W{i // 3 + 1}", "--data", data,
-               *db, "--from-measure", mout, "--visit-date", f"2026-11-{10 + i:02d}")
+        r = wv(
+            "store",
+            "add",
+            cap,
+            "--patient",
+            f"P-{i % 3:03d}",
+            "--wound",
+            f"W{i // 3 + 1}",
+            "--data",
+            data,
+            *db,
+            "--from-measure",
+            mout,
+            "--visit-date",
+            f"2026-11-{10 + i:02d}",
+        )
         assert "stored:" in r.stdout, r.stderr
         rejected = "status rejected" in r.stdout
-        assert r.returncode == (1 if rejected else 0), r.stderr    # a rejected result is stored, exit 1 as measure
+        assert r.returncode == (1 if rejected else 0), r.stderr  # a rejected result is stored, exit 1 as measure
 
 
 def _engine(data: Path, url: str | None):
@@ -94,8 +131,10 @@ def _engine(data: Path, url: str | None):
 
 def _rows(eng, table: str) -> list[dict]:
     with eng.connect() as c:
-        return [json.loads(json.dumps(dict(r), default=str, sort_keys=True))
-                for r in c.execute(sa.text(f"SELECT * FROM {table} ORDER BY id")).mappings()]
+        return [
+            json.loads(json.dumps(dict(r), default=str, sort_keys=True))
+            for r in c.execute(sa.text(f"SELECT * FROM {table} ORDER BY id")).mappings()
+        ]
 
 
 def _reanalysed(eng) -> list[dict]:
@@ -128,8 +167,7 @@ def _wait_gone(pids: list[int], timeout: float) -> list[int]:
     return alive
 
 
-def test_sigkilled_run_resumes_to_exactly_one_new_version_each_bit_identical_and_old_rows_untouched(
-        backend, measured):
+def test_sigkilled_run_resumes_to_exactly_one_new_version_each_bit_identical_and_old_rows_untouched(backend, measured):
     data, url = backend
     db = ["--database", url] if url else []
     _fill(data, url, measured)
@@ -138,8 +176,14 @@ def test_sigkilled_run_resumes_to_exactly_one_new_version_each_bit_identical_and
     assert len(before_m) == 6
 
     # a run SIGKILLed once 3 results are stored
-    proc = subprocess.Popen([*WV, "reanalyze", "--data", str(data), *db, "--all", "--workers", "2"], env=_env(),
-                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [*WV, "reanalyze", "--data", str(data), *db, "--all", "--workers", "2"],
+        env=_env(),
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     kids: set[int] = set()
     t0 = time.monotonic()
     try:
@@ -154,7 +198,7 @@ def test_sigkilled_run_resumes_to_exactly_one_new_version_each_bit_identical_and
     finally:
         if proc.poll() is None:
             proc.kill()
-    left = _wait_gone(sorted(kids), 30)            # its worker processes go with it
+    left = _wait_gone(sorted(kids), 30)  # its worker processes go with it
     for p in left:
         os.kill(p, signal.SIGKILL)
     assert not left, f"worker processes outlived the killed client: {left}"
@@ -179,7 +223,7 @@ def test_sigkilled_run_resumes_to_exactly_one_new_version_each_bit_identical_and
     # old versions and their audit entries byte-identical; no version became current
     after_m, after_a = _rows(eng, "measurements"), _rows(eng, "audit_log")
     assert after_m[:6] == before_m
-    assert after_a[:len(before_a)] == before_a
+    assert after_a[: len(before_a)] == before_a
     with eng.connect() as c:
         cur = sorted(r[0] for r in c.execute(sa.text("SELECT current_measurement_id FROM visits")))
     assert cur == sorted(m["id"] for m in before_m)
@@ -200,7 +244,7 @@ def test_sigkilled_run_resumes_to_exactly_one_new_version_each_bit_identical_and
     assert summary["pairs"] == 6 and summary["skipped"] == 6 and summary["stored"] == 0
     rel = summary["numbers"]["area_mm2"]["relative_change"]
     with_area = sum(r["area_mm2_old"] is not None for r in summary["rows"])
-    assert rel["n"] == with_area and rel["identical"] == with_area and with_area >= 3   # rejected ones have none
+    assert rel["n"] == with_area and rel["identical"] == with_area and with_area >= 3  # rejected ones have none
     assert summary["numbers"]["area_mm2"]["status_changed"] == 0
     assert summary["area_moved_beyond_sdc"] == []
     assert (data.parent / "s2" / "summary.csv").read_text().count("\n") == 7
@@ -222,12 +266,22 @@ def test_a_cluster_started_with_dask_scheduler_and_dask_worker(tmp_path, measure
     port = _free_port()
     addr = f"tcp://127.0.0.1:{port}"
     env = _env()
-    sched = subprocess.Popen([str(dask_cli), "scheduler", "--host", "127.0.0.1", "--port", str(port),
-                              "--no-dashboard"], env=env, cwd=tmp_path, stdout=subprocess.DEVNULL,
-                             stderr=subprocess.DEVNULL, start_new_session=True)
-    workers = subprocess.Popen([str(dask_cli), "worker", addr, "--nworkers", "2", "--nthreads", "1",
-                                "--no-dashboard", "--host", "127.0.0.1"], env=env, cwd=tmp_path,
-                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    sched = subprocess.Popen(
+        [str(dask_cli), "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
+        env=env,
+        cwd=tmp_path,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
+    workers = subprocess.Popen(
+        [str(dask_cli), "worker", addr, "--nworkers", "2", "--nthreads", "1", "--no-dashboard", "--host", "127.0.0.1"],
+        env=env,
+        cwd=tmp_path,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
     try:
         from distributed import Client
 
@@ -240,7 +294,7 @@ def test_a_cluster_started_with_dask_scheduler_and_dask_worker(tmp_path, measure
         new = _reanalysed(eng)
         assert len(new) == 2
         used = {int(n["parameters"]["reanalysis"]["worker"].rsplit(":", 1)[1]) for n in new}
-        assert used <= worker_pids          # measured by the `dask worker` processes, not by the client
+        assert used <= worker_pids  # measured by the `dask worker` processes, not by the client
         for n in new:
             seed = SEEDS[n["visit_id"] - 1]
             want = numbers(json.loads((measured[seed][1] / "measurements.json").read_text()))
@@ -267,11 +321,11 @@ def test_an_unreachable_scheduler_is_said_within_10_s_and_nothing_is_stored(tmp_
     assert r.returncode == 1
     assert f"scheduler tcp://127.0.0.1:{port}: not reachable" in r.stderr
     assert "Traceback" not in r.stderr
-    assert took < 10 + 3, took     # the command's own start-up (imports) beside the 8 s connect limit
+    assert took < 10 + 3, took  # the command's own start-up (imports) beside the 8 s connect limit
     assert _reanalysed(_engine(data, None)) == []
 
     # without --make-current the current version stays; with it, the re-analysis (stored before) becomes current
-    current = ("SELECT m.version FROM visits v JOIN measurements m ON m.id = v.current_measurement_id")
+    current = "SELECT m.version FROM visits v JOIN measurements m ON m.id = v.current_measurement_id"
     r = wv("reanalyze", "--data", data, "--wound", "1", "--workers", "1", "--summary", tmp_path / "s")
     assert r.returncode == 0, r.stderr
     eng = _engine(data, None)
@@ -285,7 +339,7 @@ def test_an_unreachable_scheduler_is_said_within_10_s_and_nothing_is_stored(tmp_
     assert "0 version(s) to measure, 1 already re-analysed" in r.stderr
     with eng.connect() as c:
         assert c.execute(sa.text(current)).scalar() == 2
-    assert [a["action"] for a in _rows(eng, "audit_log")].count("set_current_version") == 1   # audited, once
+    assert [a["action"] for a in _rows(eng, "audit_log")].count("set_current_version") == 1  # audited, once
 
 
 def test_damaged_and_missing_capture_files_fail_with_their_names_and_the_run_goes_on(tmp_path, measured):
@@ -294,8 +348,7 @@ def test_damaged_and_missing_capture_files_fail_with_their_names_and_the_run_goe
     data = tmp_path / "data"
     _fill(data, None, measured, seeds=SEEDS[:3])
     # the selections (dry runs: nothing measured): visits on 2026-11-10, -11, -12 of patients P-000, P-001, P-002
-    for sel, n in ((["--since", "2026-11-11"], 2), (["--patient", "P-001"], 1), (["--wound", "3"], 1),
-                   (["--all"], 3)):
+    for sel, n in ((["--since", "2026-11-11"], 2), (["--patient", "P-001"], 1), (["--wound", "3"], 1), (["--all"], 3)):
         r = wv("reanalyze", "--data", data, *sel, "--dry-run")
         assert r.returncode == 0, r.stderr
         assert r.stdout.count("would measure:") == n, (sel, r.stdout)
@@ -306,8 +359,11 @@ def test_damaged_and_missing_capture_files_fail_with_their_names_and_the_run_goe
     with open_store(data) as st:
         f1 = st.capture_files(1)
         f2 = st.capture_files(2)
-    damaged = f1["capture/depth/000003.png"][0] if "capture/depth/000003.png" in f1 else \
-        next(p for r, (p, _) in sorted(f1.items()) if r.startswith("capture/depth/"))
+    damaged = (
+        f1["capture/depth/000003.png"][0]
+        if "capture/depth/000003.png" in f1
+        else next(p for r, (p, _) in sorted(f1.items()) if r.startswith("capture/depth/"))
+    )
     missing = next(p for r, (p, _) in sorted(f2.items()) if r.startswith("capture/color/"))
     b = bytearray(damaged.read_bytes())
     b[len(b) // 2] ^= 0xFF
@@ -354,18 +410,18 @@ def test_a_worker_that_dies_mid_capture_is_retried_once_then_reported(tmp_path, 
     monkeypatch.setenv("WV_TEST_MARKS", str(marks))
     monkeypatch.setenv("WV_TEST_DIE_ONCE", "m1")
     monkeypatch.setenv("WV_TEST_DIE_ALWAYS", "m2")
-    cloudpickle.register_pickle_by_value(sys.modules[__name__])   # the workers need not import this test module
+    cloudpickle.register_pickle_by_value(sys.modules[__name__])  # the workers need not import this test module
     try:
         with open_store(data) as st:
             report = reanalyze(st, Selection(all=True), workers=2, task=dying_task)
     finally:
         cloudpickle.unregister_pickle_by_value(sys.modules[__name__])
     by_key = {o.job.key: o for o in report.outcomes}
-    assert by_key["m1"].status == "stored"                    # died once, retried, measured
+    assert by_key["m1"].status == "stored"  # died once, retried, measured
     assert by_key["m3"].status == "stored"
     assert by_key["m2"].status == "failed"
     assert "died 2 times (retried 1x)" in by_key["m2"].message
-    assert len([p for p in marks.iterdir() if p.name.startswith("m2-")]) == 2   # two tries, two workers' pids
+    assert len([p for p in marks.iterdir() if p.name.startswith("m2-")]) == 2  # two tries, two workers' pids
     assert len(_reanalysed(_engine(data, None))) == 2
 
 
@@ -373,7 +429,7 @@ def test_edited_masks_are_re_analysed_as_edited_masks(tmp_path, measured):
     """A version measured with given masks (an operator's correction in the app) is run again with those masks,
     on the keyframes they cover, and labelled so; its numbers equal `measure --masks` of the same masks."""
     from woundview.pipeline.options import MeasureOptions
-    from woundview.reanalysis import Selection, plan_reanalysis, pipeline_fingerprint, reanalyze
+    from woundview.reanalysis import Selection, pipeline_fingerprint, plan_reanalysis, reanalyze
     from woundview.reanalysis.jobs import KIND_EDITED
     from woundview.records import open_store
 
@@ -384,7 +440,7 @@ def test_edited_masks_are_re_analysed_as_edited_masks(tmp_path, measured):
     edited = tmp_path / "edited"
     masks = tmp_path / "masks"
     masks.mkdir()
-    for p in sorted((mout / "masks").glob("*.png")):   # the automatic version's keyframe masks, one of them cut
+    for p in sorted((mout / "masks").glob("*.png")):  # the automatic version's keyframe masks, one of them cut
         shutil.copy(p, masks / p.name)
     import cv2
 
@@ -399,8 +455,9 @@ def test_edited_masks_are_re_analysed_as_edited_masks(tmp_path, measured):
     r = wv("measure", cap, "--out", edited, "--masks", masks, "--frame-ids", ",".join(map(str, order)))
     assert r.returncode in (0, 1), r.stderr
     with open_store(data) as st:
-        st.save_measurement(1, edited, visit_id=1, capture_id=1, reason="removed a region on image 1",
-                            make_current=True)
+        st.save_measurement(
+            1, edited, visit_id=1, capture_id=1, reason="removed a region on image 1", make_current=True
+        )
         plan = plan_reanalysis(st, Selection(all=True), MeasureOptions(), pipeline_fingerprint(MeasureOptions()).id)
         kinds = {j.version: j.kind for j in plan.todo}
         assert kinds[2] == KIND_EDITED and kinds[1] != KIND_EDITED
@@ -409,9 +466,9 @@ def test_edited_masks_are_re_analysed_as_edited_masks(tmp_path, measured):
         o = next(o for o in report.stored if o.job.version == 2)
         row = st.measurement(o.new_measurement_id)
         assert "with the edited masks of version 2 (removed a region on image 1)" in row["reason"]
-        assert row["parameters"]["options"]["frame_ids"] == order     # the keyframes its masks pinned, as run
+        assert row["parameters"]["options"]["frame_ids"] == order  # the keyframes its masks pinned, as run
         assert numbers(row["document"]) == numbers(json.loads((edited / "measurements.json").read_text()))
-        assert st.current_measurement(1)["version"] == 2          # the correction stays current
+        assert st.current_measurement(1)["version"] == 2  # the correction stays current
 
         # side by side: the History tab's table and `export --versions all`
         from woundview.ui.app import versions_markdown
@@ -419,8 +476,12 @@ def test_edited_masks_are_re_analysed_as_edited_masks(tmp_path, measured):
 
         vrows = AppRecords(st).version_rows(1)
         # one worker, one job at a time: the re-analyses are stored in the order of the versions they re-run
-        assert [(v.version, v.current, v.of_version) for v in vrows] == [(1, False, None), (2, True, None),
-                                                                          (3, False, 1), (4, False, 2)]
+        assert [(v.version, v.current, v.of_version) for v in vrows] == [
+            (1, False, None),
+            (2, True, None),
+            (3, False, 1),
+            (4, False, 2),
+        ]
         md = versions_markdown(vrows)
         assert "re-analysis of 1" in md and "re-analysis of 2" in md and "(current)" in md
     r = wv("export", "wound:1", "--format", "csv", "--versions", "all", "--out", tmp_path / "all.csv", "--data", data)
@@ -450,11 +511,35 @@ def test_store_add_creates_refuses_and_does_not_store_a_sweep_twice(tmp_path, me
     assert "created patient: P-9" in r.stderr and "created wound: W1" in r.stderr
     r = wv("store", "add", cap, "--patient", "P-9", "--wound", "W1", "--data", data, "--from-measure", mout)
     assert r.returncode == 0 and "already stored" in r.stderr
-    r = wv("store", "add", cap, "--patient", "P-10", "--wound", "W1", "--data", data, "--existing-only",
-           "--from-measure", mout)
+    r = wv(
+        "store",
+        "add",
+        cap,
+        "--patient",
+        "P-10",
+        "--wound",
+        "W1",
+        "--data",
+        data,
+        "--existing-only",
+        "--from-measure",
+        mout,
+    )
     assert r.returncode == 1 and "patient 'P-10': not in the store (--existing-only" in r.stderr
-    r = wv("store", "add", cap, "--patient", "P-9", "--wound", "W7", "--data", data, "--existing-only",
-           "--from-measure", mout)
+    r = wv(
+        "store",
+        "add",
+        cap,
+        "--patient",
+        "P-9",
+        "--wound",
+        "W7",
+        "--data",
+        data,
+        "--existing-only",
+        "--from-measure",
+        mout,
+    )
     assert r.returncode == 1 and "wound 'W7' of patient 'P-9': not in the store" in r.stderr
     r = wv("store", "add", tmp_path / "nothing", "--patient", "P-9", "--wound", "W1", "--data", data)
     assert r.returncode == 1 and "nothing: no such capture folder or recording" in r.stderr
@@ -491,11 +576,19 @@ def test_store_add_measures_as_measure_does(tmp_path, measured):
 
 def test_help_and_measure_do_not_import_dask(tmp_path, measured):
     cap, _ = measured[SEEDS[0]]
-    probe = ("import sys\nfrom woundview.cli import main\n"
-             "for args in (['--help'], ['reanalyze', '--help'], ['measure', sys.argv[1], '--out', sys.argv[2]]):\n"
-             "    try:\n        main(args, standalone_mode=False)\n    except SystemExit:\n        pass\n"
-             "print(sorted(m for m in sys.modules if m.split('.')[0] in ('dask', 'distributed')))\n")
-    r = subprocess.run([sys.executable, "-c", probe, str(cap), str(tmp_path / "o")], capture_output=True, text=True,
-                       env=_env(), cwd=ROOT, timeout=300)
+    probe = (
+        "import sys\nfrom woundview.cli import main\n"
+        "for args in (['--help'], ['reanalyze', '--help'], ['measure', sys.argv[1], '--out', sys.argv[2]]):\n"
+        "    try:\n        main(args, standalone_mode=False)\n    except SystemExit:\n        pass\n"
+        "print(sorted(m for m in sys.modules if m.split('.')[0] in ('dask', 'distributed')))\n"
+    )
+    r = subprocess.run(
+        [sys.executable, "-c", probe, str(cap), str(tmp_path / "o")],
+        capture_output=True,
+        text=True,
+        env=_env(),
+        cwd=ROOT,
+        timeout=300,
+    )
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip().splitlines()[-1] == "[]"

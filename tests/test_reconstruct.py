@@ -64,7 +64,7 @@ def test_reconstruction_files(odometry_run, tmp_path):
     poses = read_poses(out / "poses.txt")
     assert [i for i, _ in poses] == [k.index for k in rec.kept]
     np.testing.assert_array_equal(poses[0][1], np.eye(4))
-    for (i, T), k in zip(poses, rec.kept):
+    for (_i, T), k in zip(poses, rec.kept):
         np.testing.assert_allclose(T, k.T_reference_keyframe, atol=1e-8)
     d = json.loads((out / "reconstruction.json").read_text())
     assert d["reference_frame"] == 0
@@ -156,8 +156,22 @@ def test_cli_reconstruct_on_the_phantom(phantom_pis4_loaded, tmp_path):
 
     path = phantom_pis4_loaded["path"]
     out = tmp_path / "cli"
-    r = CliRunner().invoke(main, ["reconstruct", str(path), "--out", str(out), "--frame-ids", "0,20,39",
-                                  "--mesher", "poisson", "--masks", str(path / "gt" / "masks"), "--json"])
+    r = CliRunner().invoke(
+        main,
+        [
+            "reconstruct",
+            str(path),
+            "--out",
+            str(out),
+            "--frame-ids",
+            "0,20,39",
+            "--mesher",
+            "poisson",
+            "--masks",
+            str(path / "gt" / "masks"),
+            "--json",
+        ],
+    )
     assert r.exit_code == 0, r.output
     d = json.loads(r.stdout)
     assert d["reference_frame"] == 0 and d["mesher"] == "poisson"
@@ -165,16 +179,19 @@ def test_cli_reconstruct_on_the_phantom(phantom_pis4_loaded, tmp_path):
     assert (out / "mesh.ply").is_file() and (out / "reconstruction.json").is_file()
 
 
-@pytest.mark.parametrize("args, code, text", [
-    (["--keyframes", "3", "--frame-ids", "0,1"], 2, "either --keyframes or --frame-ids"),
-    (["--frame-ids", "0,a"], 2, "comma-separated frame indices"),
-    (["--frame-ids", "0,0"], 2, "each frame may be named once"),
-    (["--mesher", "marching-cubes"], 2, "Invalid value for '--mesher'"),
-    (["--keyframes", "9"], 1, "but 9 keyframes were asked for"),
-    (["--frame-ids", "0,7"], 1, "not in this capture"),
-    (["--registration", "markers"], 1, "no DICT_4X4_50 ArUco marker found"),
-    (["--masks", "/nonexistent-masks"], 2, "not a folder"),
-])
+@pytest.mark.parametrize(
+    "args, code, text",
+    [
+        (["--keyframes", "3", "--frame-ids", "0,1"], 2, "either --keyframes or --frame-ids"),
+        (["--frame-ids", "0,a"], 2, "comma-separated frame indices"),
+        (["--frame-ids", "0,0"], 2, "each frame may be named once"),
+        (["--mesher", "marching-cubes"], 2, "Invalid value for '--mesher'"),
+        (["--keyframes", "9"], 1, "but 9 keyframes were asked for"),
+        (["--frame-ids", "0,7"], 1, "not in this capture"),
+        (["--registration", "markers"], 1, "no DICT_4X4_50 ArUco marker found"),
+        (["--masks", "/nonexistent-masks"], 2, "not a folder"),
+    ],
+)
 def test_cli_bad_inputs(open3d_rgbd, tmp_path, args, code, text):
     from woundview.cli import main
 
@@ -189,8 +206,12 @@ def _tiny_capture(depth_value: float, n: int = 3) -> Capture:
 
     K = CameraIntrinsics(64, 48, 60.0, 60.0, 31.5, 23.5)
     rng = np.random.default_rng(0)
-    frames = [RGBDFrame(rng.integers(0, 255, (48, 64, 3), dtype=np.uint8), np.full((48, 64), depth_value, np.float32),
-                        index=i) for i in range(n)]
+    frames = [
+        RGBDFrame(
+            rng.integers(0, 255, (48, 64, 3), dtype=np.uint8), np.full((48, 64), depth_value, np.float32), index=i
+        )
+        for i in range(n)
+    ]
     return Capture(frames, K)
 
 
@@ -235,8 +256,9 @@ def extreme_start():
     for t in np.linspace(0.0, 1.0, 24):
         h, w = np.radians(-28 + 56 * t), np.radians(-20 + 40 * t + 8 * np.sin(np.pi * t))
         view = np.array([np.tan(h), np.tan(w), 1.0])
-        poses.append(look_at(0.45 * view / np.linalg.norm(view), np.zeros(3), np.array([0.0, 1.0, 0.0]),
-                             0.03 * np.sin(5 * t)))
+        poses.append(
+            look_at(0.45 * view / np.linalg.norm(view), np.zeros(3), np.array([0.0, 1.0, 0.0]), 0.03 * np.sin(5 * t))
+        )
     return render_phantom("pis4", poses=poses, seed=3)
 
 

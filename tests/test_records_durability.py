@@ -21,8 +21,7 @@ import time
 import pytest
 import sqlalchemy as sa
 
-from woundview.records import open_store
-from woundview.records import models
+from woundview.records import models, open_store
 from woundview.records.example import write_example_measure_folder
 from woundview.records.files import sha256_file
 
@@ -68,6 +67,7 @@ def setup(tmp_path_factory):
     src = write_example_measure_folder(root / "measure", n=25)
     global N_FILES
     from woundview.records.measure_folder import read_measure_folder
+
     N_FILES = len(read_measure_folder(src).files)
     assert N_FILES == 8
     return root, src
@@ -86,8 +86,11 @@ def _check_consistent(data, saved_reported: int, before: int) -> int:
             n_meas = c.execute(sa.select(sa.func.count()).select_from(models.measurements)).scalar()
             n_visits = c.execute(sa.select(sa.func.count()).select_from(models.visits)).scalar()
             n_caps = c.execute(sa.select(sa.func.count()).select_from(models.captures)).scalar()
-            n_saves = c.execute(sa.select(sa.func.count()).select_from(models.audit_log)
-                                .where(models.audit_log.c.action == "save_measurement")).scalar()
+            n_saves = c.execute(
+                sa.select(sa.func.count())
+                .select_from(models.audit_log)
+                .where(models.audit_log.c.action == "save_measurement")
+            ).scalar()
             caps = c.execute(sa.select(models.captures.c.id, models.captures.c.folder)).all()
         # one save = one visit + one capture + one version + one audit row, all or nothing
         assert n_meas == n_visits == n_caps == n_saves
@@ -95,8 +98,9 @@ def _check_consistent(data, saved_reported: int, before: int) -> int:
         for cid, folder in caps:
             files = store.capture_files(cid)
             assert len(files) == N_FILES and all(sha256_file(p) == h for p, h in files.values())
-            assert {p.parent.relative_to(store.files.root).as_posix().split("/masks")[0]
-                    for p, _ in files.values()} == {folder}
+            assert {
+                p.parent.relative_to(store.files.root).as_posix().split("/masks")[0] for p, _ in files.values()
+            } == {folder}
         return n_meas
     finally:
         store.close()
@@ -104,8 +108,13 @@ def _check_consistent(data, saved_reported: int, before: int) -> int:
 
 def _run_child(data, src, wid, mode, delay=None):
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    p = subprocess.Popen([sys.executable, "-c", CHILD, str(data), str(src), str(wid), mode],
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    p = subprocess.Popen(
+        [sys.executable, "-c", CHILD, str(data), str(src), str(wid), mode],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+    )
     if delay is not None:
         assert p.stdout.readline().strip() == "ready"
         time.sleep(delay)
@@ -128,7 +137,7 @@ def test_kill_at_chosen_moments_of_a_save(setup):
     for mode in MOMENTS:
         saved = _run_child(data, src, wid, mode)
         total = _check_consistent(data, saved, total)
-    assert total >= 1          # the later moments let earlier saves finish
+    assert total >= 1  # the later moments let earlier saves finish
 
 
 def test_kill_at_random_moments(setup):

@@ -15,8 +15,21 @@ T0 = datetime(2024, 1, 1, 9, 0)
 
 
 def pt(day, area, sdc=None, u=None, status="ok", vid=None):
-    return HistoryPoint(vid if vid is not None else day, T0 + timedelta(days=day), day, 1, status, [],
-                        area, u, sdc, 3.0, None, 400.0, None)
+    return HistoryPoint(
+        vid if vid is not None else day,
+        T0 + timedelta(days=day),
+        day,
+        1,
+        status,
+        [],
+        area,
+        u,
+        sdc,
+        3.0,
+        None,
+        400.0,
+        None,
+    )
 
 
 def test_par_and_rules_met():
@@ -54,10 +67,16 @@ def test_rule_near_the_threshold_is_indeterminate_within_the_sdc():
 
 
 def test_window_and_unusable_points():
-    h = compute_history([pt(0, 1000, 10), pt(40, 100, 10)])      # day 40 is outside 21–35 and 49–63
+    h = compute_history([pt(0, 1000, 10), pt(40, 100, 10)])  # day 40 is outside 21–35 and 49–63
     assert [r.status for r in h.rules] == ["not_assessed", "not_assessed"]
-    h = compute_history([pt(0, None, status="rejected"), pt(3, 1000, 10), pt(31, 900, 10, status="rejected"),
-                         pt(30, 480, 10, status="low_confidence")])
+    h = compute_history(
+        [
+            pt(0, None, status="rejected"),
+            pt(3, 1000, 10),
+            pt(31, 900, 10, status="rejected"),
+            pt(30, 480, 10, status="low_confidence"),
+        ]
+    )
     assert h.baseline_visit_id == 3
     assert h.rules[0].visit_id == 30 and h.rules[0].status == "met"
     assert "low-confidence" in h.rules[0].message
@@ -76,10 +95,15 @@ def test_threshold_formula():
 def test_par_is_scale_free_and_flags_agree_with_interval(a0, frac, sdc_frac, scale):
     pts = [pt(0, a0, sdc_frac * a0), pt(28, frac * a0, sdc_frac * a0)]
     h = compute_history(pts)
-    scaled = compute_history([pt(0, a0 * scale, sdc_frac * a0 * scale), pt(28, frac * a0 * scale, sdc_frac * a0 * scale)])
+    scaled = compute_history(
+        [pt(0, a0 * scale, sdc_frac * a0 * scale), pt(28, frac * a0 * scale, sdc_frac * a0 * scale)]
+    )
     assert scaled.points[1].par_pct == pytest.approx(h.points[1].par_pct, abs=1e-6)
-    assert scaled.rules[0].status == h.rules[0].status or abs(h.points[1].par_high_pct - 50) < 1e-6 \
+    assert (
+        scaled.rules[0].status == h.rules[0].status
+        or abs(h.points[1].par_high_pct - 50) < 1e-6
         or abs(h.points[1].par_low_pct - 50) < 1e-6
+    )
     p = h.points[1]
     r = h.rules[0]
     assert (r.status == "not_met") == (p.par_high_pct < 50)

@@ -8,8 +8,7 @@ from pathlib import Path
 import pytest
 import sqlalchemy as sa
 
-from woundview.records import open_store
-from woundview.records import models
+from woundview.records import models, open_store
 from woundview.records.migrations import LATEST, MIGRATIONS, get_version, migrate
 
 FIXTURE = Path(__file__).parent / "data" / "records_schema1.sql"
@@ -67,7 +66,7 @@ def test_migrate_first_schema_keeps_data_and_backs_up(tmp_path):
         # a new patient does not get a deleted or reused id
         pid = s.create_patient()
         assert pid == 2
-    with open_store(data) as s:            # reopening does not migrate (or back up) again
+    with open_store(data) as s:  # reopening does not migrate (or back up) again
         assert len(list((data / "backups").glob("*.sqlite"))) == 1
 
 
@@ -80,8 +79,7 @@ def test_failed_step_rolls_back_whole_step(tmp_path, monkeypatch):
         conn.exec_driver_sql("CREATE TABLE half_done (x INTEGER)")
         raise RuntimeError("power cut in the middle of a migration")
 
-    monkeypatch.setattr("woundview.records.migrations.MIGRATIONS",
-                        [MIGRATIONS[0], (2, "broken", broken)])
+    monkeypatch.setattr("woundview.records.migrations.MIGRATIONS", [MIGRATIONS[0], (2, "broken", broken)])
     with pytest.raises(RuntimeError):
         migrate(engine, target=2)
     engine.dispose()
@@ -95,9 +93,12 @@ def test_fresh_store_equals_migrated_store(tmp_path):
     data = tmp_path / "old"
     _load_fixture(data)
     with open_store(data) as a, open_store(tmp_path / "new") as b:
+
         def schema(s):
             with s.engine.connect() as c:
-                rows = c.exec_driver_sql("SELECT type, name, tbl_name FROM sqlite_master "
-                                         "WHERE name NOT LIKE 'sqlite_%' ORDER BY name").all()
+                rows = c.exec_driver_sql(
+                    "SELECT type, name, tbl_name FROM sqlite_master WHERE name NOT LIKE 'sqlite_%' ORDER BY name"
+                ).all()
                 return rows, get_version(c)
+
         assert schema(a) == schema(b)

@@ -18,19 +18,35 @@ from woundview.types import MEASUREMENT_KEYS, Quality
 
 DEPTH_REASON = "no measurable depth: the deepest point (0.9 mm) is below the detection limit (1.5 mm)"
 #: a superficial wound: its depths are not measurable, its outline is
-SUPERFICIAL = {k: {"status": "low_confidence" if k in DEPTH_KEYS else "ok",
-                   "reasons": [DEPTH_REASON] if k in DEPTH_KEYS else []} for k in MEASUREMENT_KEYS}
+SUPERFICIAL = {
+    k: {"status": "low_confidence" if k in DEPTH_KEYS else "ok", "reasons": [DEPTH_REASON] if k in DEPTH_KEYS else []}
+    for k in MEASUREMENT_KEYS
+}
 
 
 @pytest.fixture
 def folders(tmp_path):
     return {
         "base": write_example_measure_folder(tmp_path / "base", radius_mm=12, depth_mm=3, image=False, n=21),
-        "superficial": write_example_measure_folder(tmp_path / "sup", radius_mm=8, depth_mm=1, image=False, n=21,
-                                                    quality="low_confidence", reasons=[DEPTH_REASON],
-                                                    by_measure=SUPERFICIAL),
-        "old_low": write_example_measure_folder(tmp_path / "old", radius_mm=8, depth_mm=1, image=False, n=21,
-                                                quality="low_confidence", reasons=["keyframe 2 dropped"]),
+        "superficial": write_example_measure_folder(
+            tmp_path / "sup",
+            radius_mm=8,
+            depth_mm=1,
+            image=False,
+            n=21,
+            quality="low_confidence",
+            reasons=[DEPTH_REASON],
+            by_measure=SUPERFICIAL,
+        ),
+        "old_low": write_example_measure_folder(
+            tmp_path / "old",
+            radius_mm=8,
+            depth_mm=1,
+            image=False,
+            n=21,
+            quality="low_confidence",
+            reasons=["keyframe 2 dropped"],
+        ),
     }
 
 
@@ -45,11 +61,14 @@ def test_old_and_new_measure_folders_load(folders):
     assert all(q.status_of(k) == "low_confidence" for k in MEASUREMENT_KEYS)
 
 
-@pytest.mark.parametrize("damage", [
-    {"area_mm2": {"status": "rejected", "reasons": []}},   # worse than the overall low_confidence
-    {"area": {"status": "ok", "reasons": []}},              # not a measurement
-    {"area_mm2": {"status": "good", "reasons": []}},
-])
+@pytest.mark.parametrize(
+    "damage",
+    [
+        {"area_mm2": {"status": "rejected", "reasons": []}},  # worse than the overall low_confidence
+        {"area": {"status": "ok", "reasons": []}},  # not a measurement
+        {"area_mm2": {"status": "good", "reasons": []}},
+    ],
+)
 def test_damaged_by_measure_is_refused_naming_the_file(folders, damage):
     mj = folders["superficial"] / "measurements.json"
     doc = json.loads(mj.read_text())
@@ -66,7 +85,7 @@ def test_store_keeps_by_measure_and_the_trend_uses_the_areas_status(tmp_path, fo
         v1 = s.save_measurement(wid, folders["superficial"], visited_at="2024-01-29T10:00:00Z")
         h = s.wound_history(wid)
         doc = s.latest_measurement(v1.visit_id)["document"]
-        assert doc["quality"]["by_measure"] == SUPERFICIAL                  # kept as measured
+        assert doc["quality"]["by_measure"] == SUPERFICIAL  # kept as measured
         p = h.points[1]
         assert p.quality_status == "low_confidence" and p.area_status == "ok" and p.area_quality == "ok"
         assert h.rules[0].visit_id == p.visit_id and "low-confidence" not in h.rules[0].message
@@ -77,14 +96,19 @@ def test_store_keeps_by_measure_and_the_trend_uses_the_areas_status(tmp_path, fo
         h2 = s.wound_history(wid2)
         assert h2.points[1].area_quality == "low_confidence" and "low-confidence area" in h2.rules[0].message
         # a correction of the overall quality without by_measure: every number takes the corrected status
-        c = s.correct_measurement(s.latest_measurement(v1.visit_id)["id"], reason="depth checked by probe",
-                                  quality={"status": "ok", "reasons": []})
+        c = s.correct_measurement(
+            s.latest_measurement(v1.visit_id)["id"],
+            reason="depth checked by probe",
+            quality={"status": "ok", "reasons": []},
+        )
         q = Quality.from_dict(s.measurement(c.measurement_id)["document"]["quality"])
         assert all(q.status_of(k) == "ok" for k in MEASUREMENT_KEYS)
         # and one that gives by_measure keeps it
-        c2 = s.correct_measurement(c.measurement_id, reason="depth not measurable after all",
-                                   quality={"status": "low_confidence", "reasons": [DEPTH_REASON],
-                                            "by_measure": SUPERFICIAL})
+        c2 = s.correct_measurement(
+            c.measurement_id,
+            reason="depth not measurable after all",
+            quality={"status": "low_confidence", "reasons": [DEPTH_REASON], "by_measure": SUPERFICIAL},
+        )
         assert s.measurement(c2.measurement_id)["document"]["quality"]["by_measure"] == SUPERFICIAL
 
 
@@ -92,8 +116,22 @@ def test_history_marks_and_counts_on_the_area_status():
     t0 = datetime(2024, 1, 1, 9)
 
     def pt(day, area, status, area_status=None):
-        return HistoryPoint(day, t0 + timedelta(days=day), day, 1, status, [], area, 5.0, 20.0, 3.0, 0.2, 500.0,
-                            20.0, area_status=area_status)
+        return HistoryPoint(
+            day,
+            t0 + timedelta(days=day),
+            day,
+            1,
+            status,
+            [],
+            area,
+            5.0,
+            20.0,
+            3.0,
+            0.2,
+            500.0,
+            20.0,
+            area_status=area_status,
+        )
 
     depth_only = compute_history([pt(0, 1000, "ok"), pt(28, 400, "low_confidence", "ok")])
     area_too = compute_history([pt(0, 1000, "ok"), pt(28, 400, "low_confidence", "low_confidence")])

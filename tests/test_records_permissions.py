@@ -11,17 +11,14 @@ import shutil
 import sqlite3
 import stat
 import subprocess
-import sys
 import tempfile
 from pathlib import Path
 
 import pytest
+from test_security_behind_gate import PATIENT, WOUND, _saved_visit
 
-sys.path.insert(0, str(Path(__file__).parent))
-from test_security_behind_gate import PATIENT, WOUND, _saved_visit  # noqa: E402
-
-from woundview.records import open_store  # noqa: E402
-from woundview.records.store import DB_NAME, StoreError, patient_folder  # noqa: E402
+from woundview.records import open_store
+from woundview.records.store import DB_NAME, StoreError, patient_folder
 
 pytestmark = pytest.mark.skipif(os.name != "posix", reason="POSIX permissions")
 ROOT = os.name == "posix" and os.geteuid() == 0
@@ -63,7 +60,9 @@ def test_a_store_is_private_whatever_the_umask(template):
     dirs = {k: v for k, v in m.items() if (k == "." or (template / k).is_dir()) and not k.startswith("work/")}
     # the store's files; the app's work files (a capture being measured) lie in a private folder
     files = {k: v for k, v in m.items() if k not in dirs and not k.startswith("work/")}
-    assert "work" in dirs and files and all(v & 0o077 == 0 for v in dirs.values()), {k: oct(v) for k, v in dirs.items() if v & 0o077}
+    assert "work" in dirs and files and all(v & 0o077 == 0 for v in dirs.values()), {
+        k: oct(v) for k, v in dirs.items() if v & 0o077
+    }
     assert all(v & 0o077 == 0 for v in files.values()), {k: oct(v) for k, v in files.items() if v & 0o077}
     assert DB_NAME in files and any(k.endswith(".jpg") for k in files)
     # no identifier in any folder or file name
@@ -76,8 +75,12 @@ def test_another_user_reads_nothing(template):
     targets = [template / DB_NAME] + sorted(p for p in (template / "files").rglob("*.jpg"))[:1]
     assert os.access(template.parent, os.R_OK | os.X_OK) and stat.S_IMODE(os.stat(template.parent).st_mode) == 0o755
     for p in targets:
-        r = subprocess.run(["cat", str(p)], capture_output=True, timeout=10,
-                           preexec_fn=lambda: (os.setgroups([]), os.setgid(NOBODY), os.setuid(NOBODY)))
+        r = subprocess.run(
+            ["cat", str(p)],
+            capture_output=True,
+            timeout=10,
+            preexec_fn=lambda: (os.setgroups([]), os.setgid(NOBODY), os.setuid(NOBODY)),
+        )
         assert r.returncode != 0 and b"Permission denied" in r.stderr, (p, r.stderr[-200:])
 
 

@@ -7,27 +7,18 @@ refuses root); the PostgreSQL cases skip with the reason when it is not installe
 
 from __future__ import annotations
 
-import glob
 import json
-import os
-import pwd
 import shutil
-import socket
-import subprocess
-import tempfile
 from pathlib import Path
 
 import pytest
 import sqlalchemy as sa
+from _pg import _new_pg_database
 
 from woundview.errors import InputError
-from woundview.records import Actor, StoreError, import_sessions, open_store
-from woundview.records import models
+from woundview.records import Actor, StoreError, import_sessions, models, open_store
 from woundview.records.example import write_example_measure_folder
 from woundview.records.migrations import LATEST
-
-
-from _pg import _free_port, _new_pg_database, _pg_bin, backend, pg_server  # noqa: E402,F401 — the throwaway PostgreSQL server
 
 
 @pytest.fixture
@@ -43,8 +34,9 @@ def folders(tmp_path_factory):
     return {
         "big": write_example_measure_folder(root / "big", radius_mm=10, depth_mm=3),
         "small": write_example_measure_folder(root / "small", radius_mm=6, depth_mm=2),
-        "low": write_example_measure_folder(root / "low", radius_mm=9, quality="low_confidence",
-                                            reasons=["wound touches the image border"]),
+        "low": write_example_measure_folder(
+            root / "low", radius_mm=9, quality="low_confidence", reasons=["wound touches the image border"]
+        ),
         "rejected": write_example_measure_folder(root / "rejected", quality="rejected", reasons=["no wound found"]),
     }
 
@@ -62,7 +54,7 @@ def test_fresh_store_has_latest_schema_matching_models(store):
 def test_sqlite_pragmas(tmp_path):
     with open_store(tmp_path) as s, s.engine.connect() as c:
         assert c.exec_driver_sql("PRAGMA journal_mode").scalar() == "wal"
-        assert c.exec_driver_sql("PRAGMA synchronous").scalar() == 2      # FULL
+        assert c.exec_driver_sql("PRAGMA synchronous").scalar() == 2  # FULL
         assert c.exec_driver_sql("PRAGMA foreign_keys").scalar() == 1
         assert c.exec_driver_sql("PRAGMA busy_timeout").scalar() >= 1000
 
@@ -78,21 +70,29 @@ def test_save_and_read_back(store, folders):
     assert row["algorithm_version"] == "0.1.0" and row["model_version"] == "example-1"
     assert row["version"] == 1 and row["supersedes_id"] is None
     visit = store.visit(saved.visit_id)
-    assert visit["visited_at"].isoformat() == "2024-03-01T08:30:00"       # stored as UTC
+    assert visit["visited_at"].isoformat() == "2024-03-01T08:30:00"  # stored as UTC
     files = store.capture_files(saved.capture_id)
     assert {"measurements", "mesh", "wound_bed", "image", "masks/000000.png"} <= set(files)
     from woundview.records.files import sha256_file
+
     for role, (path, digest) in files.items():
-        assert sha256_file(path) == digest == sha256_file(folders["big"] / path.name if "/" not in role
-                                                           else folders["big"] / role)
+        assert (
+            sha256_file(path)
+            == digest
+            == sha256_file(folders["big"] / path.name if "/" not in role else folders["big"] / role)
+        )
     assert row["capture_sha256"] == store.capture(saved.capture_id)["manifest_sha256"]
 
 
 def test_correction_makes_a_new_version_and_rows_are_frozen(store, folders):
     wid = store.add_wound(store.create_patient(), "sacrum")
     s1 = store.save_measurement(wid, folders["big"])
-    s2 = store.correct_measurement(s1.measurement_id, reason="boundary corrected by clinician",
-                                   values={"area_mm2": 250.0}, parameters={"boundary": "edited"})
+    s2 = store.correct_measurement(
+        s1.measurement_id,
+        reason="boundary corrected by clinician",
+        values={"area_mm2": 250.0},
+        parameters={"boundary": "edited"},
+    )
     assert (s2.visit_id, s2.version) == (s1.visit_id, 2)
     old, new = store.measurement(s1.measurement_id), store.measurement(s2.measurement_id)
     assert old["area_mm2"] != 250.0 and new["area_mm2"] == 250.0
@@ -101,8 +101,9 @@ def test_correction_makes_a_new_version_and_rows_are_frozen(store, folders):
     assert store.wound_history(wid).points[-1].area_mm2 == 250.0
     with pytest.raises(sa.exc.DBAPIError, match="never changed"):
         with store.engine.begin() as c:
-            c.execute(models.measurements.update().where(models.measurements.c.id == s1.measurement_id)
-                      .values(area_mm2=1.0))
+            c.execute(
+                models.measurements.update().where(models.measurements.c.id == s1.measurement_id).values(area_mm2=1.0)
+            )
     assert store.measurement(s1.measurement_id)["area_mm2"] == old["area_mm2"]
     with pytest.raises(InputError):
         store.correct_measurement(s1.measurement_id, reason=" ", values={"area_mm2": 1.0})
@@ -119,36 +120,50 @@ def test_versions_of_one_sweep_are_one_capture_with_an_explicit_current_version(
     wid = store.add_wound(store.create_patient(pseudonym="P-CUR"), "left heel", label="left-heel", actor=a)
     raw = tmp_path / "raw.png"
     raw.write_bytes((folders["big"] / "image.png").read_bytes())
-    vs = [NewVersion(folders["big"], "automatic"), NewVersion(folders["small"], "removed a region on image 1"),
-          NewVersion(folders["low"], "added a region on image 2")]
+    vs = [
+        NewVersion(folders["big"], "automatic"),
+        NewVersion(folders["small"], "removed a region on image 1"),
+        NewVersion(folders["low"], "added a region on image 2"),
+    ]
     saved = store.save_visit(wid, vs, current=1, capture_files={"capture/color/000000.png": raw}, actor=a)
     assert [s.version for s in saved] == [1, 2, 3] and len({s.capture_id for s in saved}) == 1
     visit = saved[0].visit_id
     rows = store.measurement_versions(visit)
-    assert [(r["version"], r["reason"]) for r in rows] == [(1, "automatic"), (2, "removed a region on image 1"),
-                                                         (3, "added a region on image 2")]
+    assert [(r["version"], r["reason"]) for r in rows] == [
+        (1, "automatic"),
+        (2, "removed a region on image 1"),
+        (3, "added a region on image 2"),
+    ]
     small = json.loads((folders["small"] / "measurements.json").read_text())
     cur = store.current_measurement(visit)
     assert cur["id"] == saved[1].measurement_id and cur["area_mm2"] == pytest.approx(small["area_mm2"])
-    assert store.latest_measurement(visit)["id"] == cur["id"]          # the older name reads the current one
+    assert store.latest_measurement(visit)["id"] == cur["id"]  # the older name reads the current one
     assert store.wound_history(wid).points[-1].area_mm2 == pytest.approx(small["area_mm2"])
     # each version sees the sweep's raw frame and its own measurements.json
     for s_, folder in zip(saved, ("big", "small", "low")):
         files = store.measurement_files(s_.measurement_id)
         assert "capture/color/000000.png" in files
         assert json.loads(files["measurements"][0].read_text()) == json.loads(
-            (folders[folder] / "measurements.json").read_text())
-    doc = json.loads(write_export(export_source(f"visit:{visit}", store=store), "json", tmp_path / "v.json")
-                     .read_text())
+            (folders[folder] / "measurements.json").read_text()
+        )
+    doc = json.loads(
+        write_export(export_source(f"visit:{visit}", store=store), "json", tmp_path / "v.json").read_text()
+    )
     (rec,) = doc["records"]
-    assert (rec["provenance"]["version"], rec["provenance"]["label"], rec["provenance"]["versions"]) == \
-        (2, "removed a region on image 1", 3)
+    assert (rec["provenance"]["version"], rec["provenance"]["label"], rec["provenance"]["versions"]) == (
+        2,
+        "removed a region on image 1",
+        3,
+    )
     assert rec["measurements"]["area_mm2"] == pytest.approx(small["area_mm2"])
     # no audit row for the first current version of a new visit beyond its save rows; a change has one
     acts = [r["action"] for r in store.audit_entries(wound_id=wid)]
     assert acts == ["add_wound", "add_visit"] + ["save_measurement"] * 3
-    assert [r["detail"]["current"] for r in store.audit_entries(action="save_measurement")
-            if r["wound_id"] == wid] == [False, True, False]
+    assert [r["detail"]["current"] for r in store.audit_entries(action="save_measurement") if r["wound_id"] == wid] == [
+        False,
+        True,
+        False,
+    ]
     assert store.set_current_version(visit, 3, actor=a) == saved[2].measurement_id
     (change,) = store.audit_entries(action="set_current_version")
     assert (change["actor"], change["detail"]["version"], change["detail"]["previous_version"]) == ("nurse3", 3, 2)
@@ -156,15 +171,17 @@ def test_versions_of_one_sweep_are_one_capture_with_an_explicit_current_version(
     with pytest.raises(StoreError, match="no version 4"):
         store.set_current_version(visit, 4, actor=a)
     # a later version added to the same capture (a correction after the save) becomes current
-    more = store.save_visit(wid, [NewVersion(folders["big"], "bed 2")], current=0, visit_id=visit,
-                            capture_id=saved[0].capture_id, actor=a)
+    more = store.save_visit(
+        wid, [NewVersion(folders["big"], "bed 2")], current=0, visit_id=visit, capture_id=saved[0].capture_id, actor=a
+    )
     assert more[0].version == 4 and store.current_measurement(visit)["version"] == 4
     assert "capture/color/000000.png" in store.measurement_files(more[0].measurement_id)
     # a correction made in the store shows the files of the version it supersedes, and becomes current
     c = store.correct_measurement(saved[0].measurement_id, reason="area checked", values={"area_mm2": 300.0})
     assert store.current_measurement(visit)["id"] == c.measurement_id
-    assert json.loads(store.measurement_files(c.measurement_id)["measurements"][0].read_text())["area_mm2"] == \
-        pytest.approx(json.loads((folders["big"] / "measurements.json").read_text())["area_mm2"])
+    assert json.loads(store.measurement_files(c.measurement_id)["measurements"][0].read_text())[
+        "area_mm2"
+    ] == pytest.approx(json.loads((folders["big"] / "measurements.json").read_text())["area_mm2"])
     # deleting the patient removes what points at its versions too
     counts = store.delete_patient(store.find_patient("P-CUR"), actor=a)
     assert counts["measurements"] == 5
@@ -211,17 +228,24 @@ def test_operator_accounts(store):
 def test_observations_checked(store, folders):
     wid = store.add_wound(store.create_patient(), "right heel", clock_reference="heel")
     vid = store.save_measurement(wid, folders["small"]).visit_id
-    store.add_observation(vid, undermining=[{"depth_mm": 15, "from_clock": 12, "to_clock": 3}],
-                          tunnelling=[{"depth_mm": 20, "clock": 6}], tissue={"granulation": 70, "slough": 30},
-                          exudate_amount="moderate", exudate_type="serous")
+    store.add_observation(
+        vid,
+        undermining=[{"depth_mm": 15, "from_clock": 12, "to_clock": 3}],
+        tunnelling=[{"depth_mm": 20, "clock": 6}],
+        tissue={"granulation": 70, "slough": 30},
+        exudate_amount="moderate",
+        exudate_type="serous",
+    )
     (o,) = store.observations(vid)
     assert o["undermining"] == [{"depth_mm": 15.0, "from_clock": 12, "to_clock": 3}]
     assert o["tunnelling"] == [{"depth_mm": 20.0, "clock": 6}] and o["exudate_amount"] == "moderate"
-    for bad in ({"undermining": [{"depth_mm": 5, "from_clock": 13, "to_clock": 2}]},
-                {"tunnelling": [{"depth_mm": 5, "clock": 0}]},
-                {"tissue": {"granulation": 80, "slough": 40}},
-                {"tissue": {"bone": 10}},
-                {"exudate_amount": "lots"}):
+    for bad in (
+        {"undermining": [{"depth_mm": 5, "from_clock": 13, "to_clock": 2}]},
+        {"tunnelling": [{"depth_mm": 5, "clock": 0}]},
+        {"tissue": {"granulation": 80, "slough": 40}},
+        {"tissue": {"bone": 10}},
+        {"exudate_amount": "lots"},
+    ):
         with pytest.raises(InputError):
             store.add_observation(vid, **bad)
 
@@ -246,8 +270,9 @@ def test_delete_patient_is_complete_and_audited(store, folders, backend):
     keep = store.create_patient(name="Keep Person")
     kw = store.add_wound(keep, "left heel")
     store.save_measurement(kw, folders["small"])
-    gone = store.create_patient(pseudonym="P-PLANTED77", name="Zebediah Plantedname", external_ref="MRN-PLANT-4711",
-                                birth_date="1941-02-03")
+    gone = store.create_patient(
+        pseudonym="P-PLANTED77", name="Zebediah Plantedname", external_ref="MRN-PLANT-4711", birth_date="1941-02-03"
+    )
     gw = store.add_wound(gone, "right hip")
     s = store.save_measurement(gw, folders["big"], device={"name": "D435", "serial": "SN-PLANT-0042"})
     store.add_observation(s.visit_id, note="Zebediah says it itches")
@@ -261,7 +286,7 @@ def test_delete_patient_is_complete_and_audited(store, folders, backend):
             dump = json.dumps([list(map(str, r)) for r in c.execute(sa.select(table)).all()])
             for p in planted:
                 assert p not in dump, (table.name, p)
-    if backend[1] is None:      # the SQLite files themselves hold no trace (secure_delete + WAL truncated)
+    if backend[1] is None:  # the SQLite files themselves hold no trace (secure_delete + WAL truncated)
         for f in backend[0].glob("woundview.sqlite*"):
             raw = f.read_bytes()
             for p in planted:
@@ -298,13 +323,21 @@ def test_import_session_folders(store, folders, tmp_path):
     for i, (name, when) in enumerate((("big", "2024-02-01T10:00:00Z"), ("small", "2024-02-29T10:00:00Z"))):
         d = sessions / f"s{i}"
         shutil.copytree(folders[name], d / "measure")
-        (d / "session.json").write_text(json.dumps({
-            "schema": "woundview/session/1", "id": f"sess-{i}",
-            "patient": {"pseudonym": "P-UI0001"}, "wound": {"label": "W1", "body_site": "left heel",
-                                                            "clock_reference": "heel"},
-            "visited_at": when, "operator": "nurse1", "device": {"name": "Intel RealSense D435", "serial": "123"},
-            "measure_dir": "measure",
-            "observations": [{"exudate_amount": "small"}] if i == 0 else []}))
+        (d / "session.json").write_text(
+            json.dumps(
+                {
+                    "schema": "woundview/session/1",
+                    "id": f"sess-{i}",
+                    "patient": {"pseudonym": "P-UI0001"},
+                    "wound": {"label": "W1", "body_site": "left heel", "clock_reference": "heel"},
+                    "visited_at": when,
+                    "operator": "nurse1",
+                    "device": {"name": "Intel RealSense D435", "serial": "123"},
+                    "measure_dir": "measure",
+                    "observations": [{"exudate_amount": "small"}] if i == 0 else [],
+                }
+            )
+        )
     bad = sessions / "broken"
     bad.mkdir(parents=True)
     (bad / "session.json").write_text("{not json")
@@ -329,11 +362,29 @@ def test_import_session_as_the_app_saves_it(store, folders, tmp_path):
     (stamp / "capture" / "color").mkdir(parents=True)
     (stamp / "capture" / "color" / "000000.jpg").write_bytes(b"jpeg bytes")
     (stamp / "capture" / "intrinsics.json").write_text("{}")
-    (stamp / "session.json").write_text(json.dumps({
-        "schema": "woundview/session/1", "patient_id": "PAT-01", "wound_id": "heel.left",
-        "saved_at": "2024-03-01T09:30:00", "source": "replay", "shown_version": 2, "software": "0.1.0",
-        "versions": [{"version": n, "label": lab, "created": "2024-03-01T09:2%d:00" % n, "processing_s": 1.0,
-                      "folder": f"v{n}"} for n, lab in ((1, "measured"), (2, "boundary edited"), (3, "bed 2"))]}))
+    (stamp / "session.json").write_text(
+        json.dumps(
+            {
+                "schema": "woundview/session/1",
+                "patient_id": "PAT-01",
+                "wound_id": "heel.left",
+                "saved_at": "2024-03-01T09:30:00",
+                "source": "replay",
+                "shown_version": 2,
+                "software": "0.1.0",
+                "versions": [
+                    {
+                        "version": n,
+                        "label": lab,
+                        "created": f"2024-03-01T09:2{n}:00",
+                        "processing_s": 1.0,
+                        "folder": f"v{n}",
+                    }
+                    for n, lab in ((1, "measured"), (2, "boundary edited"), (3, "bed 2"))
+                ],
+            }
+        )
+    )
     unfinished = tmp_path / "sessions" / "PAT-01" / "heel.left" / "20240302-093000.tmp"
     shutil.copytree(stamp, unfinished)
     (r,) = import_sessions(store, tmp_path / "sessions")
@@ -368,6 +419,7 @@ def test_unknown_references_are_clear_errors(store, folders):
     with pytest.raises(StoreError, match="patient 4242"):
         store.add_wound(4242, "heel")
     from woundview.errors import CaptureError
+
     with pytest.raises(CaptureError, match="measurements.json"):
         store.save_measurement(store.add_wound(store.create_patient(), "heel"), folders["big"].parent)
 
@@ -383,7 +435,7 @@ def test_concurrent_saves_from_threads_and_two_stores(store, backend, folders):
         try:
             for _ in range(3):
                 s.save_measurement(wid, folders["small"])
-        except Exception as exc:  # noqa: BLE001
+        except Exception as exc:
             errors.append(repr(exc))
 
     threads = [threading.Thread(target=work, args=(s,)) for s in (store, store, other, other)]
@@ -402,23 +454,29 @@ def test_postgresql_migrates_from_schema_one_with_a_backup(request, tmp_path):
     """The first schema on PostgreSQL (built by step 1 alone), with rows, migrated by opening the store."""
     pg = request.getfixturevalue("pg_server")
     from woundview.records.migrations import migrate
+
     url = _new_pg_database(pg)
     eng = sa.create_engine(url)
     migrate(eng, target=1)
     with eng.begin() as c:
         c.exec_driver_sql("INSERT INTO patients (pseudonym, created_at) VALUES ('P-OLD1', now())")
-        c.exec_driver_sql("INSERT INTO wounds (patient_id, label, body_site, clock_reference, created_at) "
-                          "SELECT id, 'W1', 'sacrum', 'head', now() FROM patients")
-        c.exec_driver_sql("INSERT INTO audit_log (at, actor, role, action, origin, detail) "
-                          "VALUES (now(), 'old', 'system', 'create_patient', 'here', '{}')")
+        c.exec_driver_sql(
+            "INSERT INTO wounds (patient_id, label, body_site, clock_reference, created_at) "
+            "SELECT id, 'W1', 'sacrum', 'head', now() FROM patients"
+        )
+        c.exec_driver_sql(
+            "INSERT INTO audit_log (at, actor, role, action, origin, detail) "
+            "VALUES (now(), 'old', 'system', 'create_patient', 'here', '{}')"
+        )
     eng.dispose()
     with open_store(tmp_path / "data", url) as s:
         assert s.schema_version() == LATEST
         assert s.find_patient("P-OLD1") is not None
-        pid = s.create_patient(pseudonym="P-" + "x" * 62)             # 64 characters since schema 2
+        pid = s.create_patient(pseudonym="P-" + "x" * 62)  # 64 characters since schema 2
         assert s.add_wound(pid, "heel", label="L" * 64)
         dumps = list((tmp_path / "data" / "backups").glob("*-schema1-*.sql"))
         from woundview.records.migrations import _pg_dump
+
         if _pg_dump() is not None:
             assert len(dumps) == 1 and "P-OLD1" in dumps[0].read_text()
         with pytest.raises(sa.exc.DBAPIError, match="append-only"):

@@ -2,21 +2,24 @@
 
 from __future__ import annotations
 
-
 import numpy as np
 import pytest
+from _measure_shapes import random_rotation
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from woundview.errors import InputError, ReconstructionError
-from woundview.registration import (REGISTRATION_METHODS, MarkerOptions, OdometryOptions, kabsch, register,
-                                    register_markers, register_odometry)
+from woundview.registration import (
+    REGISTRATION_METHODS,
+    MarkerOptions,
+    OdometryOptions,
+    kabsch,
+    register,
+    register_markers,
+    register_odometry,
+)
 from woundview.sources import read_capture
 from woundview.types import Pose, apply
-
-from _measure_shapes import random_rotation
-
-
 
 
 def slow_best_rotation_cost(P, Q, R_candidates):
@@ -84,14 +87,16 @@ def phantom_reg(phantom_pis4_loaded):
     both = [i for i, s in seen.items() if len(s) >= 2]
     assert 0 in both, "the phantom's first frame should show both markers"
     picks = [0] + [both[int(round(x))] for x in np.linspace(0, len(both) - 1, 4)[1:]]
-    return {**phantom_pis4_loaded, "marker_frames": picks,
-            "frames_without_markers": [i for i, s in seen.items() if not s]}
+    return {
+        **phantom_pis4_loaded,
+        "marker_frames": picks,
+        "frames_without_markers": [i for i, s in seen.items() if not s],
+    }
 
 
 def _read_redwood_log(path):
-    lines = [l for l in path.read_text().splitlines() if l.strip()]
-    return [np.array([[float(v) for v in lines[i + k].split()] for k in range(1, 5)])
-            for i in range(0, len(lines), 5)]
+    lines = [s for s in path.read_text().splitlines() if s.strip()]
+    return [np.array([[float(v) for v in lines[i + k].split()] for k in range(1, 5)]) for i in range(0, len(lines), 5)]
 
 
 def test_odometry_on_open3d_rgbd_matches_its_reference_poses(open3d_rgbd):
@@ -131,8 +136,9 @@ def test_a_tracking_jump_is_bridged_or_drops_the_keyframes_beyond_it(open3d_rgbd
 
     base = read_capture(open3d_rgbd)
     other = read_capture(livingroom60, max_frames=1).frames[0]
-    far = RGBDFrame(np.ascontiguousarray(other.color[::-1, ::-1]), np.ascontiguousarray(other.depth_m[::-1, ::-1]),
-                    index=0)
+    far = RGBDFrame(
+        np.ascontiguousarray(other.color[::-1, ::-1]), np.ascontiguousarray(other.depth_m[::-1, ::-1]), index=0
+    )
 
     def with_foreign(positions):
         frames = []
@@ -153,7 +159,7 @@ def test_a_tracking_jump_is_bridged_or_drops_the_keyframes_beyond_it(open3d_rgbd
 
 @pytest.mark.parametrize("method", REGISTRATION_METHODS)
 def test_every_registration_method_meets_the_same_contract(method, phantom_reg):
-    cap, gt, positions = phantom_reg["capture"], phantom_reg["gt"], phantom_reg["marker_frames"]
+    cap, positions = phantom_reg["capture"], phantom_reg["marker_frames"]
     res = register(cap, positions, method)
     assert [k.index for k in res.keyframes] == [cap.frames[p].index for p in positions]
     ref = res.keyframes[0]
@@ -191,7 +197,7 @@ def test_markers_seen_in_one_frame_only_drop_that_keyframe(phantom_reg):
 
 def _rigid(rng, angle_deg, shift_m):
     T = np.eye(4)
-    axis = rng.normal(size=3)
+    rng.normal(size=3)  # drawn and unused: keeps the poses of the seeds the tests were written on
     T[:3, :3] = _small_rotation(rng, np.radians(angle_deg)) if angle_deg else np.eye(3)
     T[:3, 3] = rng.normal(size=3) / np.sqrt(3) * shift_m
     return T
@@ -227,8 +233,8 @@ def _edge(T_true, s, t, error=None):
 
 
 def test_the_graph_prunes_the_pair_that_disagrees_and_keeps_every_keyframe_right():
-    from woundview.registration import _prune_and_optimise
     from woundview.evaluation import pose_displacement_m
+    from woundview.registration import _prune_and_optimise
 
     rng = np.random.default_rng(3)
     T_true, regions = _graph_case(rng)
@@ -297,7 +303,7 @@ def test_a_keyframe_bridged_over_by_tracking_is_a_segment_of_its_own_with_its_re
     class Odo:  # every step is a small good one, except any step onto frame 4
         def solve(self, source, target, init):
             if source == 4:
-                return np.eye(4), 0.0, float("inf")       # no correspondences: fitness 0
+                return np.eye(4), 0.0, float("inf")  # no correspondences: fitness 0
             T = np.eye(4)
             T[0, 3] = 0.001 * (source - target)
             return T, 0.9, 1e-4
@@ -308,10 +314,10 @@ def test_a_keyframe_bridged_over_by_tracking_is_a_segment_of_its_own_with_its_re
     opts = OdometryOptions()
     assert opts.max_skip >= 1
     poses, breaks = _track(Odo(), list(range(8)), opts, None, keyframes={0, 4, 7})
-    assert set(poses) == set(range(8))                          # the bridged-over keyframe 4 has one too
+    assert set(poses) == set(range(8))  # the bridged-over keyframe 4 has one too
     seg = {k: s for k, (_, s) in poses.items()}
-    assert seg[4] not in {seg[k] for k in range(8) if k != 4}   # its own segment
-    assert seg[0] == seg[3] == seg[5] == seg[7]                  # the chain goes on over it
+    assert seg[4] not in {seg[k] for k in range(8) if k != 4}  # its own segment
+    assert seg[0] == seg[3] == seg[5] == seg[7]  # the chain goes on over it
     assert [b for b in breaks if b[0] == b[1]] == [(4, 4, breaks[0][2])]
     assert "its own tracking step failed (fitness 0.00 < 0.3)" in breaks[0][2]
     # without keyframes to keep, the skipped frame simply has no pose (frames between keyframes need none)

@@ -8,20 +8,24 @@ from __future__ import annotations
 import io
 import logging
 import socket
-import sys
 import time
 from datetime import timedelta
 from pathlib import Path
 
 import pytest
+from _raw_client import RawClient, http_get, redeem, sign_in
+from _ui_standins import (
+    K,
+    SyntheticSource,
+    standin_load,
+    standin_measure,
+    standin_remeasure,
+    standin_view,
+    synthetic_frame,
+)
 
-sys.path.insert(0, str(Path(__file__).parent))
-from _raw_client import RawClient, http_get, redeem, sign_in  # noqa: E402
-from _ui_standins import (K, SyntheticSource, standin_load, standin_measure, standin_remeasure,  # noqa: E402
-                          standin_view, synthetic_frame)
-
-from woundview.ui.access import AccessConfig, AccessGate  # noqa: E402
-from woundview.ui.server import AppOptions, Pipeline, start_app  # noqa: E402
+from woundview.ui.access import AccessConfig, AccessGate
+from woundview.ui.server import AppOptions, Pipeline, start_app
 
 PATIENT = "P-7731"
 WOUND = "sacrum-9"
@@ -34,9 +38,18 @@ def _saved_visit(data: Path) -> None:
 
     records = AppRecords.open(data)
     try:
-        c = AppController(measure=standin_measure, view=standin_view, remeasure=standin_remeasure, load=standin_load,
-                          data_dir=data, intrinsics=K, replay=True, capture=CaptureConfig(max_frames=12),
-                          background=lambda fn: fn(), records=records)
+        c = AppController(
+            measure=standin_measure,
+            view=standin_view,
+            remeasure=standin_remeasure,
+            load=standin_load,
+            data_dir=data,
+            intrinsics=K,
+            replay=True,
+            capture=CaptureConfig(max_frames=12),
+            background=lambda fn: fn(),
+            records=records,
+        )
         assert c.start_capture("tablet").ok
         for i in list(range(12)) + [0]:
             c.on_frame(synthetic_frame(i))
@@ -52,8 +65,13 @@ def app(tmp_path_factory):
     data = tmp_path_factory.mktemp("behind-gate")
     _saved_visit(data)
     opts = AppOptions(port=0, data=data, access=AccessConfig(max_sessions=50, max_connections=50))
-    pipeline = Pipeline(standin_measure, standin_view, standin_remeasure, standin_load,
-                        segment=lambda rgb: (rgb[..., 0] > 150) & (rgb[..., 1] < 90))
+    pipeline = Pipeline(
+        standin_measure,
+        standin_view,
+        standin_remeasure,
+        standin_load,
+        segment=lambda rgb: (rgb[..., 0] > 150) & (rgb[..., 1] < 90),
+    )
     a = start_app(opts, pipeline, source=SyntheticSource(frames=12))
     yield a
     a.stop()
@@ -143,8 +161,9 @@ def test_a_sign_in_flood_is_bounded_and_others_still_act(app):
         assert attacker.pump(10, until=lambda cl: cl.has("Operator name"))
         ok = attacker.uuid("Sign in")
         attacker.update(attacker.uuid("Operator name"), value="flood-name")
-        keys = next(u for u, g in attacker.gui.items() if g["type"] == "GuiButtonGroupMessage"
-                    and "5" in g["props"]["options"])
+        keys = next(
+            u for u, g in attacker.gui.items() if g["type"] == "GuiButtonGroupMessage" and "5" in g["props"]["options"]
+        )
         for _ in range(50):  # a key and Sign in, 50 times: 50 guesses queued in a few milliseconds
             attacker.update(keys, value="5")
             attacker.update(ok, value=True)
@@ -171,8 +190,11 @@ def _back_to_live(app) -> None:
 # -- 2. nothing patient-related before sign-in ------------------------------------------------------------------
 def test_an_operator_link_without_a_pin_sees_nothing_patient_related(app):
     gate = app.viewer.gate
-    with operator(app) as nurse, operator(app) as outsider, \
-            RawClient(app.viewer.port, redeem(gate, app.viewer.port)) as viewer:
+    with (
+        operator(app) as nurse,
+        operator(app) as outsider,
+        RawClient(app.viewer.port, redeem(gate, app.viewer.port)) as viewer,
+    ):
         assert "Signed in as nurse1" in sign_in(nurse, "nurse1", "2468")
         assert nurse.pump(10, until=lambda cl: PATIENT in cl.texts())  # earlier results, for the signed-in
         outsider.pump(1.0)
@@ -220,18 +242,25 @@ def test_forged_handle_fields_and_presses_of_disabled_controls_are_ignored(app):
     _back_to_live(app)
     # back in the live view the last result's surface is hidden: a forged tap on it corrects nothing
     import viser._messages as m
-    from woundview.ui.app import R_WORLD_CAMERA
-
     from _ui_standins import PLANE_Z_M
+
+    from woundview.ui.app import R_WORLD_CAMERA
 
     assert c.result is not None and c.stage == "live"
     n = len(c.versions)
     with operator(app) as attacker:
         attacker.press("Tap the surface to", value="Remove region")
         assert attacker.pump(5.0, until=lambda _: op_view.tap_mode == "remove")
-        attacker.send(m.SceneNodeClickMessage(name="/world/result/mesh", instance_index=None, ray_origin=(0, 0, 0),
-                                              ray_direction=tuple(R_WORLD_CAMERA @ [0, 0, PLANE_Z_M]),
-                                              screen_pos=(0.5, 0.5), modifier=None))
+        attacker.send(
+            m.SceneNodeClickMessage(
+                name="/world/result/mesh",
+                instance_index=None,
+                ray_origin=(0, 0, 0),
+                ray_direction=tuple(R_WORLD_CAMERA @ [0, 0, PLANE_Z_M]),
+                screen_pos=(0.5, 0.5),
+                modifier=None,
+            )
+        )
         attacker.pump(1.5)
         attacker.press("Tap the surface to", value="Look")
         attacker.pump(0.5)
@@ -245,13 +274,21 @@ def test_uploads_to_inputs_are_refused_and_nothing_is_held(app):
     op = app.operator.server
     with operator(app) as attacker:
         target = attacker.uuid("Capture")
-        attacker.send(m.FileTransferStartUpload(source_component_uuid=target, transfer_uuid="t1", filename="x.bin",
-                                                mime_type="application/octet-stream", part_count=300,
-                                                size_bytes=300 * 65536))
+        attacker.send(
+            m.FileTransferStartUpload(
+                source_component_uuid=target,
+                transfer_uuid="t1",
+                filename="x.bin",
+                mime_type="application/octet-stream",
+                part_count=300,
+                size_bytes=300 * 65536,
+            )
+        )
         part = b"\0" * 65536
         for i in range(299):  # one part short: an upload held open
-            attacker.send(m.FileTransferPart(source_component_uuid=target, transfer_uuid="t1", part_index=i,
-                                             content=part))
+            attacker.send(
+                m.FileTransferPart(source_component_uuid=target, transfer_uuid="t1", part_index=i, content=part)
+            )
         attacker.pump(2.0)
         held = dict(op.gui._current_file_upload_states)
         for cl in op.get_clients().values():
@@ -295,15 +332,17 @@ def bare(monkeypatch):
 
 
 def _ws_status(port: int, cookie: str, source: str | None = None) -> int:
+    from _raw_client import subprotocols
     from websockets.exceptions import InvalidStatus
     from websockets.sync.client import connect
 
-    from _raw_client import subprotocols
-
     try:
-        ws = connect(f"ws://127.0.0.1:{port}", additional_headers={"Cookie": cookie,
-                                                                  "Origin": f"http://127.0.0.1:{port}"},
-                     subprotocols=subprotocols(), open_timeout=5)
+        ws = connect(
+            f"ws://127.0.0.1:{port}",
+            additional_headers={"Cookie": cookie, "Origin": f"http://127.0.0.1:{port}"},
+            subprotocols=subprotocols(),
+            open_timeout=5,
+        )
     except InvalidStatus as exc:
         return exc.response.status_code
     ws.close()
@@ -376,10 +415,19 @@ def test_a_repeated_header_is_a_400(bare, name):
     gs = bare()
     cookie = redeem(gs.gate, gs.port)
     values = {"Host": f"127.0.0.1:{gs.port}", "Cookie": cookie, "Origin": f"http://127.0.0.1:{gs.port}"}
-    lines = [f"GET / HTTP/1.1", f"Host: 127.0.0.1:{gs.port}", f"Cookie: {cookie}",
-             f"Origin: http://127.0.0.1:{gs.port}", f"{name}: {values[name]}", "Upgrade: websocket",
-             "Connection: Upgrade", "Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==", "Sec-WebSocket-Version: 13",
-             "", ""]
+    lines = [
+        "GET / HTTP/1.1",
+        f"Host: 127.0.0.1:{gs.port}",
+        f"Cookie: {cookie}",
+        f"Origin: http://127.0.0.1:{gs.port}",
+        f"{name}: {values[name]}",
+        "Upgrade: websocket",
+        "Connection: Upgrade",
+        "Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==",
+        "Sec-WebSocket-Version: 13",
+        "",
+        "",
+    ]
     with socket.create_connection(("127.0.0.1", gs.port), timeout=5) as s:
         s.sendall("\r\n".join(lines).encode())
         head = s.recv(200).decode(errors="replace")
@@ -392,8 +440,13 @@ def test_debug_logging_writes_no_code_cookie_or_pin(app):
     handler = logging.StreamHandler(buf)
     handler.setLevel(logging.DEBUG)
     root = logging.getLogger()
-    loggers = [root, logging.getLogger("websockets"), logging.getLogger("websockets.server"),
-               logging.getLogger("viser"), logging.getLogger("woundview")]
+    loggers = [
+        root,
+        logging.getLogger("websockets"),
+        logging.getLogger("websockets.server"),
+        logging.getLogger("viser"),
+        logging.getLogger("woundview"),
+    ]
     levels = [lg.level for lg in loggers]
     root.addHandler(handler)
     for lg in loggers:
@@ -419,9 +472,9 @@ def test_debug_logging_writes_no_code_cookie_or_pin(app):
 
 # -- minor: what decides what a save makes current is audited ---------------------------------------------------
 def test_finish_sweep_back_to_live_and_the_shown_version_are_audited(tmp_path):
-    import viser
-
     from types import SimpleNamespace
+
+    import viser
 
     from woundview.ui.app import View
     from woundview.ui.controller import AppController, CaptureConfig
@@ -430,9 +483,18 @@ def test_finish_sweep_back_to_live_and_the_shown_version_are_audited(tmp_path):
     records = AppRecords.open(tmp_path / "data")
     server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
     try:
-        c = AppController(measure=standin_measure, view=standin_view, remeasure=standin_remeasure,
-                          load=standin_load, data_dir=tmp_path / "data", intrinsics=K, replay=False,
-                          capture=CaptureConfig(max_frames=50), background=lambda fn: fn(), records=records)
+        c = AppController(
+            measure=standin_measure,
+            view=standin_view,
+            remeasure=standin_remeasure,
+            load=standin_load,
+            data_dir=tmp_path / "data",
+            intrinsics=K,
+            replay=False,
+            capture=CaptureConfig(max_frames=50),
+            background=lambda fn: fn(),
+            records=records,
+        )
         v = View(server, c, operator=True, about_html="")
         ev = SimpleNamespace(client=None, client_id=7)
         assert c.start_capture("t").ok
@@ -441,8 +503,10 @@ def test_finish_sweep_back_to_live_and_the_shown_version_are_audited(tmp_path):
         v._on_finish(ev)
         assert c.stage == "result", c.message
         from woundview.records import Actor
-        assert c.correct_at_pixel(0, int(K.cx), int(K.cy), "remove", actor=Actor("nurse1", "operator", "t"),
-                                  confirm=True).ok  # a second version
+
+        assert c.correct_at_pixel(
+            0, int(K.cx), int(K.cy), "remove", actor=Actor("nurse1", "operator", "t"), confirm=True
+        ).ok  # a second version
         v.version_dd.value = v.version_dd.options[0]  # the operator picks version 1
         v._on_version(SimpleNamespace(client=object(), client_id=7))
         v._on_live(ev)

@@ -10,21 +10,17 @@ from __future__ import annotations
 import http.client
 import socket
 import ssl
-import sys
 import time
 from pathlib import Path
 
 import msgspec
 import numpy as np
 import pytest
+from _ui_standins import SyntheticSource, standin_load, standin_measure, standin_remeasure, standin_view
 
-sys.path.insert(0, str(Path(__file__).parent))
-from _ui_standins import (SyntheticSource, standin_load, standin_measure, standin_remeasure,  # noqa: E402
-                          standin_view)
-
-from woundview.ui.access import AccessConfig, AccessGate  # noqa: E402
-from woundview.ui.gated import ServeError, start_gated_server  # noqa: E402
-from woundview.ui.server import AppOptions, Pipeline, start_app  # noqa: E402
+from woundview.ui.access import AccessConfig, AccessGate
+from woundview.ui.gated import ServeError, start_gated_server
+from woundview.ui.server import AppOptions, Pipeline, start_app
 
 VISER_PROTO = None
 
@@ -37,11 +33,17 @@ def _subprotocol() -> list[str]:
 
 @pytest.fixture(scope="module")
 def app(tmp_path_factory):
-    opts = AppOptions(port=0, data=tmp_path_factory.mktemp("serve-data"),
-                      access=AccessConfig(max_sessions=50, max_connections=50))
-    pipeline = Pipeline(standin_measure, standin_view, standin_remeasure, standin_load,
-                        segment=lambda rgb: (rgb[..., 0] > 150) & (rgb[..., 1] < 90),
-                        about={"model": "stand-in", "licence": "CC BY-NC 4.0", "training_data": "none"})
+    opts = AppOptions(
+        port=0, data=tmp_path_factory.mktemp("serve-data"), access=AccessConfig(max_sessions=50, max_connections=50)
+    )
+    pipeline = Pipeline(
+        standin_measure,
+        standin_view,
+        standin_remeasure,
+        standin_load,
+        segment=lambda rgb: (rgb[..., 0] > 150) & (rgb[..., 1] < 90),
+        about={"model": "stand-in", "licence": "CC BY-NC 4.0", "training_data": "none"},
+    )
     a = start_app(opts, pipeline, source=SyntheticSource(frames=12))
     yield a
     a.stop()
@@ -66,8 +68,7 @@ def redeem(gate: AccessGate, port: int) -> str:
 def ws_connect(port: int, headers: dict):
     from websockets.sync.client import connect
 
-    return connect(f"ws://127.0.0.1:{port}", additional_headers=headers, subprotocols=_subprotocol(),
-                   open_timeout=5)
+    return connect(f"ws://127.0.0.1:{port}", additional_headers=headers, subprotocols=_subprotocol(), open_timeout=5)
 
 
 def ws_status(port: int, headers: dict) -> int:
@@ -102,20 +103,36 @@ def test_busy_port_is_an_error_not_a_move():
     port = s.getsockname()[1]
     try:
         with pytest.raises(ServeError, match=f"port {port} .*already in use"):
-            start_gated_server(AccessGate("operator", secure_transport=False), host="127.0.0.1", port=port,
-                               ssl_context=None, static_root=None)
+            start_gated_server(
+                AccessGate("operator", secure_transport=False),
+                host="127.0.0.1",
+                port=port,
+                ssl_context=None,
+                static_root=None,
+            )
     finally:
         s.close()
 
 
 # -- P2: every request and websocket needs a valid session -------------------------------------------
-@pytest.mark.parametrize("path", ["/", "/index.html", "/woundview/style.css", "/../../../../etc/passwd",
-                                  "/%2e%2e/%2e%2e/etc/passwd", "/assets/index.js", "/?k=", "/?k=guess"])
+@pytest.mark.parametrize(
+    "path",
+    [
+        "/",
+        "/index.html",
+        "/woundview/style.css",
+        "/../../../../etc/passwd",
+        "/%2e%2e/%2e%2e/etc/passwd",
+        "/assets/index.js",
+        "/?k=",
+        "/?k=guess",
+    ],
+)
 def test_no_cookie_is_401(app, path):
     for gs in (app.operator, app.viewer):
         status, _, body = get(gs.port, path)
         assert status == 401, (gs.gate.role, path)
-        assert b"<div id=\"root\">" not in body
+        assert b'<div id="root">' not in body
 
 
 def test_link_gives_a_strict_cookie_once(app):
@@ -202,8 +219,9 @@ def test_idle_and_max_age_expiry_and_session_cap():
 
 
 def test_reverse_proxy_origin_setting():
-    gate = AccessGate("operator", secure_transport=True,
-                      config=AccessConfig(allowed_origins=("https://wounds.example",)))
+    gate = AccessGate(
+        "operator", secure_transport=True, config=AccessConfig(allowed_origins=("https://wounds.example",))
+    )
     d = gate.decide("GET", f"/?k={gate.issue_code()}", {}, "1.1.1.1")
     cookie = d.headers["Set-Cookie"].split(";")[0]
     ws = {"Upgrade": "websocket", "Cookie": cookie, "Host": "10.0.0.5:8080"}
@@ -234,19 +252,32 @@ def test_viewer_cannot_capture_even_with_forged_messages(app):
     op_view, vw_view = app.views
     viewer_server = app.viewer.server
     # Structural: nothing on the viewer's server reacts to input.
-    for uuid, handle in viewer_server.gui._gui_input_handle_from_uuid.items():
+    for handle in viewer_server.gui._gui_input_handle_from_uuid.values():
         assert not handle._impl.update_cb, f"viewer GUI element {handle.label!r} has a callback"
     port = app.viewer.port
     cookie = redeem(app.viewer.gate, port)
     ws = ws_connect(port, {"Cookie": cookie, "Origin": f"http://127.0.0.1:{port}"})
     try:
         ws.recv(timeout=5)
-        targets = [op_view.btn_capture._impl.uuid, op_view.btn_finish._impl.uuid, op_view.btn_save._impl.uuid,
-                   op_view.btn_viewer_link._impl.uuid] + list(viewer_server.gui._gui_input_handle_from_uuid)
+        targets = [
+            op_view.btn_capture._impl.uuid,
+            op_view.btn_finish._impl.uuid,
+            op_view.btn_save._impl.uuid,
+            op_view.btn_viewer_link._impl.uuid,
+        ] + list(viewer_server.gui._gui_input_handle_from_uuid)
         for uuid in targets:
             send(ws, m.GuiUpdateMessage(uuid=uuid, updates={"value": True}))
-        send(ws, m.SceneNodeClickMessage(name="/world/result/mesh", instance_index=None, ray_origin=(0, 0, 0),
-                                         ray_direction=(0, 1, 0), screen_pos=(0.5, 0.5), modifier=None))
+        send(
+            ws,
+            m.SceneNodeClickMessage(
+                name="/world/result/mesh",
+                instance_index=None,
+                ray_origin=(0, 0, 0),
+                ray_direction=(0, 1, 0),
+                screen_pos=(0.5, 0.5),
+                modifier=None,
+            ),
+        )
         time.sleep(1.0)
     finally:
         ws.close()
@@ -284,8 +315,7 @@ def test_tls_port_refuses_plain_http(tmp_path):
     assert created and (key.stat().st_mode & 0o777) == 0o600
     assert len(fingerprint_sha256(cert).split(":")) == 32
     gate = AccessGate("operator", secure_transport=True)
-    gs = start_gated_server(gate, host="127.0.0.1", port=0, ssl_context=server_context(cert, key),
-                            static_root=None)
+    gs = start_gated_server(gate, host="127.0.0.1", port=0, ssl_context=server_context(cert, key), static_root=None)
     try:
         assert gs.url.startswith("https://")
         with pytest.raises((http.client.HTTPException, ConnectionError, OSError)):
@@ -311,8 +341,9 @@ def test_unpinned_versions_refuse_to_serve(monkeypatch):
 
     monkeypatch.setattr(viser, "__version__", "1.2.0")
     with pytest.raises(ServeError, match="refusing to serve"):
-        start_gated_server(AccessGate("operator", secure_transport=False), host="127.0.0.1", port=0,
-                           ssl_context=None, static_root=None)
+        start_gated_server(
+            AccessGate("operator", secure_transport=False), host="127.0.0.1", port=0, ssl_context=None, static_root=None
+        )
 
 
 def test_gate_fails_closed_when_the_hook_is_not_reached(monkeypatch):
@@ -324,8 +355,9 @@ def test_gate_fails_closed_when_the_hook_is_not_reached(monkeypatch):
     monkeypatch.setattr(infra, "websockets", websockets)  # as if viser stopped calling serve() as we expect
     monkeypatch.setattr(gated, "_install_hook", lambda: None)
     with pytest.raises(ServeError, match="ungated"):
-        start_gated_server(AccessGate("operator", secure_transport=False), host="127.0.0.1", port=0,
-                           ssl_context=None, static_root=None)
+        start_gated_server(
+            AccessGate("operator", secure_transport=False), host="127.0.0.1", port=0, ssl_context=None, static_root=None
+        )
 
 
 def test_incoming_message_size_is_capped(app):

@@ -37,7 +37,7 @@ def test_outline_sigma_is_a_uniform_offset_of_a_circle():
     # a circle of radius 10 mm seen 40 px wide in radius, band 3 px: the edge's 1σ is
     # scale·√((2·3)² + 1)/√12 px, i.e. that / 40 px · 10 mm
     R = 10.0
-    vals = {"area_mm2": math.pi * R ** 2, "perimeter_mm": 2 * math.pi * R, "mean_depth_mm": 2.0}
+    vals = {"area_mm2": math.pi * R**2, "perimeter_mm": 2 * math.pi * R, "mean_depth_mm": 2.0}
     s = su.outline_sigma(vals, {"band_px": 3.0, "radius_px": 40.0})
     d = su.EDGE_RAMP_SCALE * math.sqrt(37.0) / math.sqrt(12.0) / 40.0 * R
     # area of a circle grown by δ: d(πR²) = 2πR·δ; perimeter 2π·δ; diameters 2δ; volume P·δ·mean depth
@@ -55,11 +55,11 @@ def test_edge_sigma_of_a_logistic_disc_is_its_ramp():
     R_px, s_ = 40.0, 2.0
     e = su.edge_statistics(*_disk(R=R_px, s=s_), threshold=0.5)
     ramp = 2 * (2 * s_ * math.log(3))
-    want_px = su.EDGE_RAMP_SCALE * math.sqrt(ramp ** 2 + 1) / math.sqrt(12)
+    want_px = su.EDGE_RAMP_SCALE * math.sqrt(ramp**2 + 1) / math.sqrt(12)
     assert su.edge_offset_px(e) == pytest.approx(want_px, rel=0.06)
     mm_per_px = 0.25
     Rm = R_px * mm_per_px
-    vals = {"area_mm2": math.pi * Rm ** 2, "perimeter_mm": 2 * math.pi * Rm}
+    vals = {"area_mm2": math.pi * Rm**2, "perimeter_mm": 2 * math.pi * Rm}
     sig = su.outline_sigma(vals, e)
     grown = 2 * math.pi * Rm * want_px * mm_per_px
     assert sig["area_mm2"] == pytest.approx(grown, rel=0.08)
@@ -84,8 +84,9 @@ def test_the_mask_edges_sigma_is_judged_with_the_area():
     sh = flat_ellipse(0.015, 0.010, spacing=0.0005, T=facing_pose(np.random.default_rng(3)))
 
     def run(edge):
-        return measure_wound(sh.mesh, sh.face_labels, head_direction=sh.head_camera, reconstructed=True,
-                             segmentation_edge=edge).measurements
+        return measure_wound(
+            sh.mesh, sh.face_labels, head_direction=sh.head_camera, reconstructed=True, segmentation_edge=edge
+        ).measurements
 
     given = run(None)  # given masks: no edge term
     assert given.quality.by_measure["area_mm2"].status == "ok"
@@ -120,9 +121,15 @@ def test_each_number_takes_its_own_scale_from_the_model():
     m, p = _disk(R=40.0, s=2.0)
     assert su.edge_statistics(m, p, threshold=0.5, scale=scales)["scale"] == scales
     assert "scale" not in su.edge_statistics(m, p, threshold=0.5)
-    for bad, words in (({"area": 1.0}, "unknown key"), ({"area_mm2": -1}, "positive"), ({"area_mm2": "x"}, "positive"),
-                       ([1.0], "must be a number or an object"), (True, "must be a number or an object"),
-                       ({"area_mm2": 10 ** 400}, "positive"), (0, "must be a positive number, got 0")):
+    for bad, words in (
+        ({"area": 1.0}, "unknown key"),
+        ({"area_mm2": -1}, "positive"),
+        ({"area_mm2": "x"}, "positive"),
+        ([1.0], "must be a number or an object"),
+        (True, "must be a number or an object"),
+        ({"area_mm2": 10**400}, "positive"),
+        (0, "must be a positive number, got 0"),
+    ):
         with pytest.raises(ValueError, match=words):
             su.edge_scales(bad, "m.onnx.json")
 

@@ -24,8 +24,9 @@ def _no_wound_images():
     H, W = 480, 640
     yy, xx = np.mgrid[:H, :W].astype(np.float32)
     wall = np.array([236, 232, 222], np.float32) * (1.0 - 0.3 * xx / W)[..., None] + rng.normal(0, 2.5, (H, W, 3))
-    grain = cv2.resize(rng.integers(0, 256, (H // 16, W // 16, 3)).astype(np.uint8), (W, H),
-                       interpolation=cv2.INTER_CUBIC)
+    grain = cv2.resize(
+        rng.integers(0, 256, (H // 16, W // 16, 3)).astype(np.uint8), (W, H), interpolation=cv2.INTER_CUBIC
+    )
     flat = lambda c: np.clip(np.array(c, np.float32) + rng.normal(0, 3, (H, W, 3)), 0, 255)  # noqa: E731
     return {
         "uniform noise": rng.integers(0, 256, (H, W, 3), dtype=np.uint8),
@@ -60,11 +61,15 @@ def test_phantom_skin_away_from_the_wound(seg, phantom_factory):
     gt = read_mask(Path(folder) / "gt" / "masks" / f"{f.name}.png", f.shape)
     bad = cv2.dilate(gt.astype(np.uint8), np.ones((49, 49), np.uint8)) > 0
     H, W = gt.shape
-    crops = [(y, x) for y in range(0, H - 192 + 1, 16) for x in range(0, W - 256 + 1, 16)
-             if not bad[y:y + 192, x:x + 256].any()]
+    crops = [
+        (y, x)
+        for y in range(0, H - 192 + 1, 16)
+        for x in range(0, W - 256 + 1, 16)
+        if not bad[y : y + 192, x : x + 256].any()
+    ]
     assert crops, "no wound-free 256x192 crop in the frame"
     y, x = crops[len(crops) // 2]
-    r = seg.segment(np.ascontiguousarray(f.color[y:y + 192, x:x + 256]))
+    r = seg.segment(np.ascontiguousarray(f.color[y : y + 192, x : x + 256]))
     assert r.area_px / r.mask.size <= FP_FRACTION
     whole = seg.segment(f.color).mask
     assert 2 * (whole & gt).sum() / (whole.sum() + gt.sum()) > 0.8
@@ -80,20 +85,39 @@ def _one_sided_model(tmp: Path) -> Path:
 
     left = np.zeros((1, 1, 64, 64), np.float32)
     left[..., :32] = 1.0
-    nodes = [helper.make_node("Slice", ["image", "s0", "s1", "ax"], ["red"]),
-             helper.make_node("Mul", ["red", "left"], ["out"])]
-    inits = [helper.make_tensor("s0", TensorProto.INT64, [1], [0]), helper.make_tensor("s1", TensorProto.INT64, [1], [1]),
-             helper.make_tensor("ax", TensorProto.INT64, [1], [1]),
-             helper.make_tensor("left", TensorProto.FLOAT, list(left.shape), left.ravel().tolist())]
-    graph = helper.make_graph(nodes, "one-sided", [helper.make_tensor_value_info("image", TensorProto.FLOAT, ["N", 3, 64, 64])],
-                              [helper.make_tensor_value_info("out", TensorProto.FLOAT, ["N", 1, 64, 64])], initializer=inits)
+    nodes = [
+        helper.make_node("Slice", ["image", "s0", "s1", "ax"], ["red"]),
+        helper.make_node("Mul", ["red", "left"], ["out"]),
+    ]
+    inits = [
+        helper.make_tensor("s0", TensorProto.INT64, [1], [0]),
+        helper.make_tensor("s1", TensorProto.INT64, [1], [1]),
+        helper.make_tensor("ax", TensorProto.INT64, [1], [1]),
+        helper.make_tensor("left", TensorProto.FLOAT, list(left.shape), left.ravel().tolist()),
+    ]
+    graph = helper.make_graph(
+        nodes,
+        "one-sided",
+        [helper.make_tensor_value_info("image", TensorProto.FLOAT, ["N", 3, 64, 64])],
+        [helper.make_tensor_value_info("out", TensorProto.FLOAT, ["N", 1, 64, 64])],
+        initializer=inits,
+    )
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
     model.ir_version = 8
     path = tmp / "one-sided.onnx"
     onnx.save(model, str(path))
-    path.with_name(path.name + ".json").write_text(json.dumps(
-        {"input_size": [64, 64], "output": "probability", "threshold": 0.3, "flip": True, "mean": [0, 0, 0],
-         "std": [1, 1, 1]}))
+    path.with_name(path.name + ".json").write_text(
+        json.dumps(
+            {
+                "input_size": [64, 64],
+                "output": "probability",
+                "threshold": 0.3,
+                "flip": True,
+                "mean": [0, 0, 0],
+                "std": [1, 1, 1],
+            }
+        )
+    )
     return path
 
 
@@ -146,9 +170,9 @@ def test_region_evidence_of_a_painted_disc():
 
 
 def test_cli_keep_unsure_keeps_what_the_evidence_test_drops(tmp_path):
-    import cv2
     import json
 
+    import cv2
     from click.testing import CliRunner
 
     from woundview.cli import main
@@ -158,8 +182,21 @@ def test_cli_keep_unsure_keeps_what_the_evidence_test_drops(tmp_path):
     cv2.imwrite(str(img), _red_patch_on_the_left()[..., ::-1])
     out = {}
     for flag in ([], ["--keep-unsure"]):
-        r = CliRunner().invoke(main, ["segment", str(img), "--model", str(model), "--crop", "none",
-                                      "--out", str(tmp_path / f"out{len(flag)}"), "--json", *flag])
+        r = CliRunner().invoke(
+            main,
+            [
+                "segment",
+                str(img),
+                "--model",
+                str(model),
+                "--crop",
+                "none",
+                "--out",
+                str(tmp_path / f"out{len(flag)}"),
+                "--json",
+                *flag,
+            ],
+        )
         assert r.exit_code == 0, r.output
         out[bool(flag)] = json.loads(r.output)["images"][0]
     assert out[True]["wound_fraction"] > 0.05

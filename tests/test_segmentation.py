@@ -24,24 +24,36 @@ from woundview.segmentation import (  # noqa: E402
     capture_masks,
     clean_mask,
     default_model_path,
-    fill_holes as fill_holes_fn,
     parse_crop,
     read_rgb_image,
     segment_capture,
 )
+from woundview.segmentation import fill_holes as fill_holes_fn  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 # ----------------------------------------------------------------------------- tiny models
 
-def _save(path: Path, nodes, out_shape, *, in_shape=("N", 3, "H", "W"), out_type=TensorProto.FLOAT,
-          spec: dict | None = None, metadata: dict | None = None, initializers=()) -> Path:
+
+def _save(
+    path: Path,
+    nodes,
+    out_shape,
+    *,
+    in_shape=("N", 3, "H", "W"),
+    out_type=TensorProto.FLOAT,
+    spec: dict | None = None,
+    metadata: dict | None = None,
+    initializers=(),
+) -> Path:
     graph = helper.make_graph(
-        nodes, "tiny",
+        nodes,
+        "tiny",
         [helper.make_tensor_value_info("image", TensorProto.FLOAT, list(in_shape))],
         [helper.make_tensor_value_info("out", out_type, list(out_shape))],
-        initializer=list(initializers))
+        initializer=list(initializers),
+    )
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
     model.ir_version = 8  # onnxruntime 1.18+ reads IR 8; the helper's default may be newer
     for k, v in (metadata or {}).items():
@@ -58,32 +70,52 @@ PLAIN = {"mean": [0, 0, 0], "std": [1, 1, 1]}  # the network sees v/255
 
 def identity_model(tmp: Path, **spec) -> Path:
     """Output = the normalised input, read as 3-class logits."""
-    return _save(tmp / "identity.onnx", [helper.make_node("Identity", ["image"], ["out"])], ("N", 3, "H", "W"),
-                 spec={"input_size": [24, 32], "output": "logits", "wound_class": 0, **spec})
+    return _save(
+        tmp / "identity.onnx",
+        [helper.make_node("Identity", ["image"], ["out"])],
+        ("N", 3, "H", "W"),
+        spec={"input_size": [24, 32], "output": "logits", "wound_class": 0, **spec},
+    )
 
 
 def pooled_logits_model(tmp: Path, *, factor: int = 4, **spec) -> Path:
     """Output = the input averaged over factor×factor blocks: 3-class logits at 1/factor resolution."""
     node = helper.make_node("AveragePool", ["image"], ["out"], kernel_shape=[factor, factor], strides=[factor, factor])
-    return _save(tmp / f"pool{factor}.onnx", [node], ("N", 3, "h", "w"),
-                 spec={"input_size": [64, 64], "output": "logits", **PLAIN, **spec})
+    return _save(
+        tmp / f"pool{factor}.onnx",
+        [node],
+        ("N", 3, "h", "w"),
+        spec={"input_size": [64, 64], "output": "logits", **PLAIN, **spec},
+    )
 
 
 def mean_probability_model(tmp: Path, name: str = "meanprob.onnx", *, size=(64, 64), **spec) -> Path:
     """Output = the mean of the three (0..1) channels as a wound probability, N×1×H×W."""
     node = helper.make_node("ReduceMean", ["image"], ["out"], axes=[1], keepdims=1)
-    return _save(tmp / name, [node], ("N", 1, "H", "W"),
-                 spec={"input_size": list(size), "output": "probability", "threshold": 0.5, **PLAIN, **spec})
+    return _save(
+        tmp / name,
+        [node],
+        ("N", 1, "H", "W"),
+        spec={"input_size": list(size), "output": "probability", "threshold": 0.5, **PLAIN, **spec},
+    )
 
 
 def mask_model(tmp: Path, **spec) -> Path:
     """Output = int64 (channel mean > 0.5), N×1×H×W: a model that outputs its mask directly."""
     half = helper.make_tensor("half", TensorProto.FLOAT, [], [0.5])
-    nodes = [helper.make_node("ReduceMean", ["image"], ["m"], axes=[1], keepdims=1),
-             helper.make_node("Greater", ["m", "half"], ["g"]),
-             helper.make_node("Cast", ["g"], ["out"], to=TensorProto.INT64)]
-    return _save(tmp / "mask.onnx", nodes, ("N", 1, "H", "W"), out_type=TensorProto.INT64, initializers=[half],
-                 spec={"input_size": [64, 64], "output": "mask", "wound_class": 1, **PLAIN, **spec})
+    nodes = [
+        helper.make_node("ReduceMean", ["image"], ["m"], axes=[1], keepdims=1),
+        helper.make_node("Greater", ["m", "half"], ["g"]),
+        helper.make_node("Cast", ["g"], ["out"], to=TensorProto.INT64),
+    ]
+    return _save(
+        tmp / "mask.onnx",
+        nodes,
+        ("N", 1, "H", "W"),
+        out_type=TensorProto.INT64,
+        initializers=[half],
+        spec={"input_size": [64, 64], "output": "mask", "wound_class": 1, **PLAIN, **spec},
+    )
 
 
 def colour_noise(h: int, w: int, seed: int = 0) -> np.ndarray:
@@ -91,6 +123,7 @@ def colour_noise(h: int, w: int, seed: int = 0) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------- preprocessing
+
 
 def test_preprocessing_resizes_and_normalises_in_channel_order(tmp_path):
     mean, std = [0.5, 0.4, 0.3], [0.2, 0.25, 0.5]
@@ -122,6 +155,7 @@ def test_preprocessing_resizes_any_image_to_input_size(tmp_path):
 
 # ----------------------------------------------------------------------------- postprocessing
 
+
 def two_colour_image(h: int, w: int, split: int, left=(200, 0, 55), right=(55, 0, 200)) -> np.ndarray:
     img = np.empty((h, w, 3), np.uint8)
     img[:, :split] = left
@@ -139,8 +173,8 @@ def test_logits_upsampling_puts_the_edge_between_pixel_centres(tmp_path, split_b
     img = two_colour_image(256, 256, 16 * split_blocks)
     mask, prob = seg.predict(img)
     assert mask.shape == (256, 256) and prob.shape == (256, 256)
-    assert mask[:, :16 * split_blocks].all()
-    assert not mask[:, 16 * split_blocks:].any()
+    assert mask[:, : 16 * split_blocks].all()
+    assert not mask[:, 16 * split_blocks :].any()
     # softmax probability of class 0 is exact at block centres far from the edge
     e = np.exp(np.array([200, 0, 55]) / 255.0)
     assert prob[8, 8] == pytest.approx(e[0] / e.sum(), abs=1e-5)
@@ -200,6 +234,7 @@ def test_mask_output_is_upsampled_nearest(tmp_path):
 
 # ----------------------------------------------------------------------------- crop passes
 
+
 def small_wound_frame(H=768, W=1024, box=(600, 300, 620, 322)):
     img = np.zeros((H, W, 3), np.uint8)
     img[...] = (10, 40, 20)
@@ -223,7 +258,7 @@ def test_crop_auto_segments_a_small_wound_again_and_pastes_it_back(tmp_path):
     assert x0 <= 600 and y0 <= 300 and x1 >= 620 and y1 >= 322
     np.testing.assert_array_equal(two.mask, want)  # native resolution inside the crop: exact
     # the probability map is pasted back too
-    p = (np.array([255, 200, 255]).mean() / 255)
+    p = np.array([255, 200, 255]).mean() / 255
     assert two.probability[310, 610] == pytest.approx(p, abs=1e-6)
     assert len(two.components) == 1 and two.components[0].area_px == 20 * 22
 
@@ -292,13 +327,14 @@ def test_parse_crop():
 
 # ----------------------------------------------------------------------------- mask cleaning
 
+
 def test_clean_mask_fills_holes_drops_specks_and_small_satellites():
     m = np.zeros((200, 200), bool)
-    m[20:80, 20:80] = True            # largest: 3600 px
-    m[40:50, 40:50] = False           # a hole: filled
-    m[120:150, 120:150] = True        # 900 px >= 10 % of 3600: a second wound, kept
-    m[20:35, 150:165] = True          # 225 px < 10 %: dropped
-    m[190, 190] = True                # a speck: dropped
+    m[20:80, 20:80] = True  # largest: 3600 px
+    m[40:50, 40:50] = False  # a hole: filled
+    m[120:150, 120:150] = True  # 900 px >= 10 % of 3600: a second wound, kept
+    m[20:35, 150:165] = True  # 225 px < 10 %: dropped
+    m[190, 190] = True  # a speck: dropped
     out, comps = clean_mask(m)
     want = np.zeros_like(m)
     want[20:80, 20:80] = True
@@ -326,6 +362,7 @@ def test_clean_mask_empty():
 
 # ----------------------------------------------------------------------------- bad inputs
 
+
 def test_missing_and_unreadable_model(tmp_path):
     with pytest.raises(SegmentationError, match="not found"):
         Segmenter(tmp_path / "nope.onnx")
@@ -337,17 +374,31 @@ def test_missing_and_unreadable_model(tmp_path):
 
 
 def test_model_with_wrong_input(tmp_path):
-    one_channel = _save(tmp_path / "c1.onnx", [helper.make_node("Identity", ["image"], ["out"])],
-                        ("N", 1, "H", "W"), in_shape=("N", 1, "H", "W"),
-                        spec={"input_size": [64, 64], "output": "probability"})
+    one_channel = _save(
+        tmp_path / "c1.onnx",
+        [helper.make_node("Identity", ["image"], ["out"])],
+        ("N", 1, "H", "W"),
+        in_shape=("N", 1, "H", "W"),
+        spec={"input_size": [64, 64], "output": "probability"},
+    )
     with pytest.raises(SegmentationError, match="1 channels; expected 3"):
         Segmenter(one_channel)
-    fixed = _save(tmp_path / "fixed.onnx", [helper.make_node("Identity", ["image"], ["out"])],
-                  (1, 3, 32, 32), in_shape=(1, 3, 32, 32), spec={"input_size": [64, 64], "wound_class": 0})
+    fixed = _save(
+        tmp_path / "fixed.onnx",
+        [helper.make_node("Identity", ["image"], ["out"])],
+        (1, 3, 32, 32),
+        in_shape=(1, 3, 32, 32),
+        spec={"input_size": [64, 64], "wound_class": 0},
+    )
     with pytest.raises(SegmentationError, match="fixed at 32"):
         Segmenter(fixed)
-    rank3 = _save(tmp_path / "r3.onnx", [helper.make_node("Identity", ["image"], ["out"])],
-                  ("C", "H", "W"), in_shape=("C", "H", "W"), spec={"input_size": [64, 64]})
+    rank3 = _save(
+        tmp_path / "r3.onnx",
+        [helper.make_node("Identity", ["image"], ["out"])],
+        ("C", "H", "W"),
+        in_shape=("C", "H", "W"),
+        spec={"input_size": [64, 64]},
+    )
     with pytest.raises(SegmentationError, match="expected N x 3 x H x W"):
         Segmenter(rank3)
 
@@ -355,8 +406,12 @@ def test_model_with_wrong_input(tmp_path):
 def test_model_with_wrong_output(tmp_path):
     with pytest.raises(SegmentationError, match="3 classes but wound_class is 5"):
         Segmenter(pooled_logits_model(tmp_path, wound_class=5))
-    flat = _save(tmp_path / "flat.onnx", [helper.make_node("Flatten", ["image"], ["out"], axis=1)],
-                 ("N", "F"), spec={"input_size": [64, 64], "output": "probability"})
+    flat = _save(
+        tmp_path / "flat.onnx",
+        [helper.make_node("Flatten", ["image"], ["out"], axis=1)],
+        ("N", "F"),
+        spec={"input_size": [64, 64], "output": "probability"},
+    )
     with pytest.raises(SegmentationError, match="does not fit output 'probability'"):
         Segmenter(flat)
     with pytest.raises(SegmentationError, match="'mask' output must be"):
@@ -366,13 +421,15 @@ def test_model_with_wrong_output(tmp_path):
 def test_bad_model_description(tmp_path):
     p = mean_probability_model(tmp_path)
     js = Path(str(p) + ".json")
-    for d, msg in (({"output": "probability"}, "missing 'input_size'"),
-                   ({"input_size": [64, 64], "channel_order": "RGBA"}, "channel_order"),
-                   ({"input_size": [64, 64], "output": "scores"}, "'output' must be"),
-                   ({"input_size": [64, 64], "std": [1, 0, 1]}, "'std' must be positive"),
-                   ({"input_size": "big"}, "input_size"),
-                   ({"input_size": [64, 64], "detect_threshold": "low"}, "'detect_threshold' must be a number"),
-                   ({"input_size": [64, 64], "detect_threshold": 0}, "'detect_threshold' must be in")):
+    for d, msg in (
+        ({"output": "probability"}, "missing 'input_size'"),
+        ({"input_size": [64, 64], "channel_order": "RGBA"}, "channel_order"),
+        ({"input_size": [64, 64], "output": "scores"}, "'output' must be"),
+        ({"input_size": [64, 64], "std": [1, 0, 1]}, "'std' must be positive"),
+        ({"input_size": "big"}, "input_size"),
+        ({"input_size": [64, 64], "detect_threshold": "low"}, "'detect_threshold' must be a number"),
+        ({"input_size": [64, 64], "detect_threshold": 0}, "'detect_threshold' must be in"),
+    ):
         js.write_text(json.dumps(d))
         with pytest.raises(SegmentationError, match=msg) as info:
             Segmenter(p)
@@ -384,8 +441,16 @@ def test_bad_model_description(tmp_path):
 
 def test_description_from_onnx_metadata(tmp_path):
     node = helper.make_node("ReduceMean", ["image"], ["out"], axes=[1], keepdims=1)
-    meta = {"input_size": "[48, 40]", "output": "probability", "threshold": "0.25", "mean": "[0, 0, 0]",
-            "std": "[1, 1, 1]", "channel_order": "RGB", "licence": "test only", "name": "meta-model"}
+    meta = {
+        "input_size": "[48, 40]",
+        "output": "probability",
+        "threshold": "0.25",
+        "mean": "[0, 0, 0]",
+        "std": "[1, 1, 1]",
+        "channel_order": "RGB",
+        "licence": "test only",
+        "name": "meta-model",
+    }
     p = _save(tmp_path / "meta.onnx", [node], ("N", 1, "H", "W"), metadata=meta)
     seg = Segmenter(p)
     assert seg.spec.input_size == (48, 40) and seg.spec.threshold == 0.25 and seg.spec.name == "meta-model"
@@ -422,8 +487,9 @@ def test_bad_images(tmp_path):
 
 # ----------------------------------------------------------------------------- captures and CLI
 
+
 def _capture(n=2, with_masks=False):
-    from woundview.types import Capture, CameraIntrinsics, RGBDFrame
+    from woundview.types import CameraIntrinsics, Capture, RGBDFrame
 
     img, want = small_wound_frame(240, 320, (100, 80, 120, 104))
     frames = [RGBDFrame(img.copy(), np.zeros((240, 320), np.float32), i) for i in range(n)]
@@ -475,8 +541,9 @@ def test_cli_writes_one_mask_per_image(tmp_path):
     np.testing.assert_array_equal(a > 0, want)
     np.testing.assert_array_equal(b > 0, want[:, ::-1])
     assert "2 image(s), wound found in 2" in r.output
-    r = CliRunner().invoke(main, ["segment", str(src / "a.png"), "--out", str(out), "--model", str(model),
-                                  "--crop", "1,2,3"])
+    r = CliRunner().invoke(
+        main, ["segment", str(src / "a.png"), "--out", str(out), "--model", str(model), "--crop", "1,2,3"]
+    )
     assert r.exit_code == 1 and "crop" in r.output
     r = CliRunner().invoke(main, ["segment", str(src / "a.png"), "--out", str(out), "--frames", "1"])
     assert r.exit_code == 2
@@ -552,24 +619,31 @@ def test_aruco_markers_are_never_wound(tmp_path):
     import cv2
 
     one = helper.make_tensor("one", TensorProto.FLOAT, [], [1.0])
-    nodes = [helper.make_node("ReduceMean", ["image"], ["m"], axes=[1], keepdims=1),
-             helper.make_node("Sub", ["one", "m"], ["out"])]
-    model = _save(tmp_path / "dark.onnx", nodes, ("N", 1, "H", "W"), initializers=[one],
-                  spec={"input_size": [240, 320], "output": "probability", "threshold": 0.5, **PLAIN})
-    rgb = np.full((480, 640, 3), (205, 160, 130), np.uint8)          # skin
+    nodes = [
+        helper.make_node("ReduceMean", ["image"], ["m"], axes=[1], keepdims=1),
+        helper.make_node("Sub", ["one", "m"], ["out"]),
+    ]
+    model = _save(
+        tmp_path / "dark.onnx",
+        nodes,
+        ("N", 1, "H", "W"),
+        initializers=[one],
+        spec={"input_size": [240, 320], "output": "probability", "threshold": 0.5, **PLAIN},
+    )
+    rgb = np.full((480, 640, 3), (205, 160, 130), np.uint8)  # skin
     marker = cv2.aruco.generateImageMarker(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50), 3, 96)
-    rgb[100:196, 100:196] = marker[..., None]                          # on a white margin of skin-free paper
+    rgb[100:196, 100:196] = marker[..., None]  # on a white margin of skin-free paper
     rgb[76:100, 76:220] = rgb[196:220, 76:220] = rgb[76:220, 76:100] = rgb[76:220, 196:220] = 255
-    cv2.circle(rgb, (430, 300), 40, (60, 20, 20), -1)                   # a dark wound
+    cv2.circle(rgb, (430, 300), 40, (60, 20, 20), -1)  # a dark wound
     wound = np.zeros(rgb.shape[:2], np.uint8)
     cv2.circle(wound, (430, 300), 40, 1, -1)
     plain = Segmenter(model, markers=None, reject=None).segment(rgb, crop="none")
-    assert plain.mask[100:196, 100:196].mean() > 0.3 and plain.markers == 0   # the model is fooled by the marker
+    assert plain.mask[100:196, 100:196].mean() > 0.3 and plain.markers == 0  # the model is fooled by the marker
     r = Segmenter(model, reject=None).segment(rgb, crop="none")
     assert r.markers == 1
     assert not r.mask[76:220, 76:220].any() and float(r.probability[100:196, 100:196].max()) == 0.0
     inter = (r.mask & (wound > 0)).sum()
-    assert 2 * inter / (r.mask.sum() + wound.sum()) > 0.95                   # the wound is kept whole
+    assert 2 * inter / (r.mask.sum() + wound.sum()) > 0.95  # the wound is kept whole
     from woundview.errors import InputError
 
     with pytest.raises(InputError, match="'DICT_NOPE': not an OpenCV ArUco dictionary"):

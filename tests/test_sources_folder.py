@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -83,21 +82,24 @@ def test_depth_scale_key(folder):
     np.testing.assert_allclose(cap.frames[1].depth_m, ref.frames[1].depth_m * 1000 / 5000, rtol=1e-6)
 
 
-@pytest.mark.parametrize("breakage, message", [
-    ("missing", "no such capture"),
-    ("empty", "missing the 'color/' folder"),
-    ("no_color_files", "no colour images"),
-    ("count", "3 colour images but 2 depth images"),
-    ("size", "depth is 16x24"),
-    ("unreadable", "not a readable image"),
-    ("depth_8bit", "16-bit depth"),
-    ("no_intrinsics", "missing camera intrinsics"),
-    ("bad_json", "not valid JSON"),
-    ("bad_matrix", "has 4 numbers, expected 9"),
-    ("bad_scale", "depth_scale"),
-    ("zero_depth", "all zeros"),
-    ("bad_mask_size", "mask is"),
-])
+@pytest.mark.parametrize(
+    "breakage, message",
+    [
+        ("missing", "no such capture"),
+        ("empty", "missing the 'color/' folder"),
+        ("no_color_files", "no colour images"),
+        ("count", "3 colour images but 2 depth images"),
+        ("size", "depth is 16x24"),
+        ("unreadable", "not a readable image"),
+        ("depth_8bit", "16-bit depth"),
+        ("no_intrinsics", "missing camera intrinsics"),
+        ("bad_json", "not valid JSON"),
+        ("bad_matrix", "has 4 numbers, expected 9"),
+        ("bad_scale", "depth_scale"),
+        ("zero_depth", "all zeros"),
+        ("bad_mask_size", "mask is"),
+    ],
+)
 def test_bad_folders(tmp_path, folder, breakage, message):
     target = folder
     if breakage == "missing":
@@ -121,8 +123,9 @@ def test_bad_folders(tmp_path, folder, breakage, message):
     elif breakage == "bad_json":
         (folder / "camera_intrinsic.json").write_text("{width: 3")
     elif breakage == "bad_matrix":
-        (folder / "camera_intrinsic.json").write_text(json.dumps(
-            {"width": 32, "height": 24, "intrinsic_matrix": [1, 0, 0, 1]}))
+        (folder / "camera_intrinsic.json").write_text(
+            json.dumps({"width": 32, "height": 24, "intrinsic_matrix": [1, 0, 0, 1]})
+        )
     elif breakage == "bad_scale":
         d = json.loads((folder / "camera_intrinsic.json").read_text())
         d["depth_scale"] = -3
@@ -137,8 +140,9 @@ def test_bad_folders(tmp_path, folder, breakage, message):
 
 
 def _cli(*args, cwd=None):
-    return subprocess.run([sys.executable, "-m", "woundview", *args], capture_output=True, text=True, cwd=cwd,
-                          timeout=120)
+    return subprocess.run(
+        [sys.executable, "-m", "woundview", *args], capture_output=True, text=True, cwd=cwd, timeout=120
+    )
 
 
 def test_cli_info_real_data(open3d_rgbd):
@@ -184,4 +188,4 @@ def test_frames_are_read_when_first_used(folder, monkeypatch):
     (folder / "color" / "00001.png").write_bytes(png[:40])  # the header intact, the image data cut off
     cap = read_capture(folder)
     with pytest.raises(CaptureError, match="00001.png: not a readable image"):
-        cap.frames[1].color
+        _ = cap.frames[1].color

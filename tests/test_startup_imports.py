@@ -36,8 +36,18 @@ def _run(env_extra):
 
 def test_a_library_import_leaves_scipy_as_it_is():
     env = dict(os.environ, PYTHONPATH=str(ROOT))
-    r = subprocess.run([sys.executable, "-c", "import woundview, woundview.pipeline.measure, scipy._lib._array_api as a; "
-                        "print(a.FunctionDoc.__name__)"], env=env, cwd=ROOT, capture_output=True, text=True, timeout=120)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-c",
+            "import woundview, woundview.pipeline.measure, scipy._lib._array_api as a; print(a.FunctionDoc.__name__)",
+        ],
+        env=env,
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert r.returncode == 0, r.stderr
     assert r.stdout.split() == ["FunctionDoc"]  # SciPy's own: only the command's processes spare the docstrings
 
@@ -53,11 +63,13 @@ def test_scipy_without_docstring_formatting_gives_scipys_answers():
 
 
 def test_cli_progress_imports_tqdm_only_for_a_bar_it_draws():
-    probe = ("import sys; from woundview.cli._common import Progress\n"
-             "with Progress('x', enabled=False) as p: p('step', 0.5)\n"
-             "print('tqdm' in sys.modules)\n"
-             "with Progress('x', enabled=True) as p: p('step', 0.5)\n"
-             "print('tqdm' in sys.modules)\n")
+    probe = (
+        "import sys; from woundview.cli._common import Progress\n"
+        "with Progress('x', enabled=False) as p: p('step', 0.5)\n"
+        "print('tqdm' in sys.modules)\n"
+        "with Progress('x', enabled=True) as p: p('step', 0.5)\n"
+        "print('tqdm' in sys.modules)\n"
+    )
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     r = subprocess.run([sys.executable, "-c", probe], env=env, cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr

@@ -10,9 +10,16 @@ from __future__ import annotations
 from dataclasses import replace
 
 import numpy as np
+from _measure_shapes import (
+    THIN_DIST,
+    THIN_K,
+    THIN_THETA,
+    grid_mesh,
+    look_at_plane,
+    thin_ellipse_inside,
+    thin_ellipse_view,
+)
 
-from _measure_shapes import (THIN_DIST, THIN_K, THIN_THETA, grid_mesh, look_at_plane, thin_ellipse_inside,
-                             thin_ellipse_view)
 from woundview.transfer import TransferConfig, transfer_labels
 
 K, DIST, THETA = THIN_K, THIN_DIST, THIN_THETA
@@ -36,8 +43,12 @@ def test_twiced_projection_vote_keeps_a_thin_tip():
             mesh = grid_mesh(0.015, 0.0005, T=T, jitter=0.3, rng=np.random.default_rng(seed))[0]
             V = mesh.vertices_m
             truth = _long_extent(V, _inside(V[:, 0], V[:, 1]))
-            cfg = replace(TransferConfig(), projection="replace", projection_twicing=twice is True,
-                          projection_smoothing=0 if twice == "unsmoothed" else 2)
+            cfg = replace(
+                TransferConfig(),
+                projection="replace",
+                projection_twicing=twice is True,
+                projection_smoothing=0 if twice == "unsmoothed" else 2,
+            )
             lab = transfer_labels(mesh, views, K, config=cfg).labels.vertex_labels
             out.append(_long_extent(V, lab) - truth)
         errs[twice] = float(np.mean(out))

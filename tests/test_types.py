@@ -11,8 +11,17 @@ from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from woundview.errors import InputError
-from woundview.types import (CameraIntrinsics, Capture, Measurements, MEASUREMENT_KEYS, Mesh, Pose, Quality,
-                             RGBDFrame, apply)
+from woundview.types import (
+    MEASUREMENT_KEYS,
+    CameraIntrinsics,
+    Capture,
+    Measurements,
+    Mesh,
+    Pose,
+    Quality,
+    RGBDFrame,
+    apply,
+)
 
 
 def _frame(i=0, h=4, w=5):
@@ -110,16 +119,21 @@ def test_mesh_checks_indices():
 
 
 def test_rejected_measurements_carry_no_numbers():
-    m = Measurements(area_mm2=123.0, perimeter_mm=40.0, uncertainty={"area_mm2": 1.0},
-                     quality=Quality("rejected", ["no wound found"]))
+    m = Measurements(
+        area_mm2=123.0,
+        perimeter_mm=40.0,
+        uncertainty={"area_mm2": 1.0},
+        quality=Quality("rejected", ["no wound found"]),
+    )
     d = json.loads(m.to_json())
     assert d["schema"] == "woundview/measurements/1"
     assert all(d[k] is None for k in MEASUREMENT_KEYS)
     assert all(v is None for v in d["uncertainty"].values())
     assert d["quality"]["status"] == "rejected" and d["quality"]["reasons"] == ["no wound found"]
     # a rejection is never partial: every number is rejected with it, for the same reason
-    assert d["quality"]["by_measure"] == {k: {"status": "rejected", "reasons": ["no wound found"]}
-                                          for k in MEASUREMENT_KEYS}
+    assert d["quality"]["by_measure"] == {
+        k: {"status": "rejected", "reasons": ["no wound found"]} for k in MEASUREMENT_KEYS
+    }
 
 
 def test_quality_only_downgrades():

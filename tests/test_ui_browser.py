@@ -18,8 +18,7 @@ import time
 from pathlib import Path
 
 import pytest
-
-from _browser import dismiss_notifications  # noqa: E402 — shared with scripts/screens_history_versions.py
+from _browser import dismiss_notifications
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
@@ -31,9 +30,11 @@ LANDSCAPE = {"width": 1180, "height": 820}
 
 def real_pipeline() -> bool:
     try:
-        return (importlib.util.find_spec("woundview.pipeline.measure") is not None
-                and importlib.util.find_spec("woundview.phantom") is not None
-                and hasattr(__import__("woundview.phantom", fromlist=["PhantomSource"]), "PhantomSource"))
+        return (
+            importlib.util.find_spec("woundview.pipeline.measure") is not None
+            and importlib.util.find_spec("woundview.phantom") is not None
+            and hasattr(__import__("woundview.phantom", fromlist=["PhantomSource"]), "PhantomSource")
+        )
     except ImportError:
         return False
 
@@ -46,8 +47,20 @@ def served(tmp_path_factory):
     data = tmp_path_factory.mktemp("serve-browser")
     real = real_pipeline() and not os.environ.get("WOUNDVIEW_UI_STANDIN")  # =1: the quick stand-in path
     if real:
-        cmd = [sys.executable, "-m", "woundview", "serve", "--source", "phantom:pis4", "--port", "0",
-               "--viewer-port", "0", "--data", str(data)]
+        cmd = [
+            sys.executable,
+            "-m",
+            "woundview",
+            "serve",
+            "--source",
+            "phantom:pis4",
+            "--port",
+            "0",
+            "--viewer-port",
+            "0",
+            "--data",
+            str(data),
+        ]
     else:
         cmd = [sys.executable, str(ROOT / "tests" / "_ui_standin_server.py"), str(data)]
     log = open(data / "server.log", "w")
@@ -56,8 +69,14 @@ def served(tmp_path_factory):
         lines = [proc.stdout.readline().strip() for _ in range(2)]
         assert re.fullmatch(r"operator: https?://127\.0\.0\.1:\d+/\?k=[\w-]+", lines[0]), lines
         assert re.fullmatch(r"viewer: https?://127\.0\.0\.1:\d+/\?k=[\w-]+", lines[1]), lines
-        yield {"operator": lines[0].split(" ", 1)[1], "viewer": lines[1].split(" ", 1)[1], "data": data,
-               "real": real, "proc": proc, "cmd": cmd}
+        yield {
+            "operator": lines[0].split(" ", 1)[1],
+            "viewer": lines[1].split(" ", 1)[1],
+            "data": data,
+            "real": real,
+            "proc": proc,
+            "cmd": cmd,
+        }
     finally:
         proc.terminate()
         try:
@@ -73,15 +92,17 @@ _T0 = time.monotonic()
 
 
 #: counts WebGL context losses on the page (a lost context leaves the 3D view blank until the page reloads)
-WATCH_WEBGL = ("window.__woundviewGlLost = 0; document.addEventListener('webglcontextlost', "
-               "() => { window.__woundviewGlLost += 1; }, true);")
+WATCH_WEBGL = (
+    "window.__woundviewGlLost = 0; document.addEventListener('webglcontextlost', "
+    "() => { window.__woundviewGlLost += 1; }, true);"
+)
 
 
 def shot(page, name: str) -> None:
     """A screenshot into $WOUNDVIEW_SCREENSHOTS (documentation, not a check: a slow frame never fails the test)."""
     try:
         lost = page.evaluate("window.__woundviewGlLost")
-    except Exception:  # noqa: BLE001 — informative only
+    except Exception:
         lost = "?"
     print(f"{time.monotonic() - _T0:7.1f} s  {name}  (WebGL contexts lost: {lost})")
     folder = os.environ.get("WOUNDVIEW_SCREENSHOTS")
@@ -92,7 +113,7 @@ def shot(page, name: str) -> None:
             print(f"screenshot {name}: load average {load:.1f} on {cores} cores — its times are a loaded machine's")
         try:
             page.screenshot(path=str(Path(folder) / f"{name}.png"), timeout=60000, animations="disabled")
-        except Exception as exc:  # noqa: BLE001 — screenshots document, they do not test
+        except Exception as exc:
             print(f"screenshot {name} skipped: {exc}")
 
 
@@ -130,8 +151,11 @@ def expect_drawn(page, what: str, timeout_s: float = 90.0, shot_timeout_ms: floa
 
 def field(page, label: str):
     """viser's text input labelled ``label`` (its <label for> names no input id, so get_by_label finds nothing)."""
-    return (page.locator("label", has_text=label).first
-            .locator("xpath=ancestor::div[contains(@class,'mantine-Flex-root')][1]").locator("input"))
+    return (
+        page.locator("label", has_text=label)
+        .first.locator("xpath=ancestor::div[contains(@class,'mantine-Flex-root')][1]")
+        .locator("input")
+    )
 
 
 def open_tab(page, name: str) -> None:
@@ -195,8 +219,9 @@ def measurements_on(page) -> dict[str, str]:
 def statuses_on(page) -> dict[str, str]:
     """Each number row's own status as the page shows it (data-status), by the numbers (data-keys) it shows."""
     table = page.locator("[data-testid=measurements]").first
-    return {tr.get_attribute("data-keys"): tr.get_attribute("data-status")
-            for tr in table.locator("tr:not(.why)").all()}
+    return {
+        tr.get_attribute("data-keys"): tr.get_attribute("data-status") for tr in table.locator("tr:not(.why)").all()
+    }
 
 
 def number(text: str) -> float:
@@ -231,7 +256,8 @@ def boxes(page) -> tuple[dict, dict]:
     canvas = page.locator("canvas[data-engine]").first.bounding_box(timeout=180000)
     panel = page.get_by_text(re.compile(r"^woundview — (operator|viewer \(read only\))$")).first
     return canvas, panel.locator("xpath=ancestor::div[contains(@class,'mantine-Paper-root')][1]").bounding_box(
-        timeout=180000)
+        timeout=180000
+    )
 
 
 #: where an element lies and the box it can be seen in: the viewport narrowed by every scrolling box around it
@@ -269,7 +295,8 @@ def expect_result_top_in_view(page, what: str, timeout_s: float = 30.0) -> None:
 def scroll_panel_to_top(page) -> None:
     """Scroll every scrolled box around the result back to its top (as the app leaves it at a sweep's end)."""
     page.locator("[data-testid=quality]").first.evaluate(
-        "(el) => { for (let p = el.parentElement; p; p = p.parentElement) if (p.scrollTop > 0) p.scrollTop = 0; }")
+        "(el) => { for (let p = el.parentElement; p; p = p.parentElement) if (p.scrollTop > 0) p.scrollTop = 0; }"
+    )
 
 
 def check_layout(page, timeout_s: float = 60.0) -> None:
@@ -281,8 +308,11 @@ def check_layout(page, timeout_s: float = 60.0) -> None:
     while True:
         canvas, panel = boxes(page)
         portrait = vp["height"] > vp["width"]
-        laid_out = (canvas["width"] >= 0.98 * vp["width"] and canvas["y"] + canvas["height"] <= panel["y"] + 2
-                    if portrait else canvas["x"] + canvas["width"] <= panel["x"] + 2)
+        laid_out = (
+            canvas["width"] >= 0.98 * vp["width"] and canvas["y"] + canvas["height"] <= panel["y"] + 2
+            if portrait
+            else canvas["x"] + canvas["width"] <= panel["x"] + 2
+        )
         if laid_out or time.monotonic() > deadline:
             break
         time.sleep(0.5)
@@ -314,8 +344,10 @@ def test_operator_and_viewer_in_chromium(served):
     from playwright.sync_api import expect, sync_playwright
 
     with sync_playwright() as pw:
-        browser = pw.chromium.launch(executable_path=str(CHROMIUM), args=[
-            "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"])
+        browser = pw.chromium.launch(
+            executable_path=str(CHROMIUM),
+            args=["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"],
+        )
         cli = None
         try:
             op_ctx = browser.new_context(viewport=PORTRAIT, has_touch=True, accept_downloads=True)
@@ -366,16 +398,18 @@ def test_operator_and_viewer_in_chromium(served):
             # Capture: the press shows at once, without a "Done — Capture started." notice
             feedback_s = op.evaluate(WATCH_CAPTURE)
             print(f"Capture press → the status line changed: {feedback_s:.2f} s (target ≤ 0.3 s)")
-            expect(status).to_have_attribute("data-stage", re.compile("waiting|capturing|processing|result"),
-                                             timeout=30000)
+            expect(status).to_have_attribute(
+                "data-stage", re.compile("waiting|capturing|processing|result"), timeout=30000
+            )
             assert op.locator(".mantine-Notification-root", has_text="Capture started").count() == 0
             if status.get_attribute("data-stage") in ("waiting", "capturing"):
                 shot(op, "03-capturing")
             t_wait = time.monotonic()
             # the phantom renders its first pass slowly, then the pipeline runs (tens of seconds on 2 cores); the
             # outline's numbers come first, marked preliminary (a picture of them when the page still shows them)
-            op.wait_for_selector("[data-testid=measurements-preliminary], [data-testid=measurements]",
-                                 state="attached", timeout=400000)
+            op.wait_for_selector(
+                "[data-testid=measurements-preliminary], [data-testid=measurements]", state="attached", timeout=400000
+            )
             if op.locator("[data-testid=measurements-preliminary]").count():
                 shot(op, "04a-preliminary")
             expect(status).to_have_attribute("data-stage", "result", timeout=400000)
@@ -394,9 +428,11 @@ def test_operator_and_viewer_in_chromium(served):
             # progressive: the outline's numbers were on screen, marked preliminary, before the checked ones
             assert times.get("preliminary") is not None and times["preliminary"] <= times["numbers"], times
             if times.get("processing") is not None and times.get("numbers") is not None:
-                print(f"sweep end (status 'Measuring') → the outline's numbers on the operator's screen: "
-                      f"{(times['preliminary'] - times['processing']) / 1000:.1f} s (target ≤ 5 s on a quiet "
-                      f"machine); → the checked numbers: {(times['numbers'] - times['processing']) / 1000:.1f} s")
+                print(
+                    f"sweep end (status 'Measuring') → the outline's numbers on the operator's screen: "
+                    f"{(times['preliminary'] - times['processing']) / 1000:.1f} s (target ≤ 5 s on a quiet "
+                    f"machine); → the checked numbers: {(times['numbers'] - times['processing']) / 1000:.1f} s"
+                )
             expect(op.get_by_text("Keyframe 1 (frame", exact=False).first).to_be_visible(timeout=30000)
             shown = measurements_on(op)
             shown_status = statuses_on(op)
@@ -442,7 +478,8 @@ def test_operator_and_viewer_in_chromium(served):
             type_pin("2468")
             dialog.get_by_role("button", name="Confirm PIN", exact=True).click(timeout=120000)
             expect(op.get_by_role("button", name="Signed in: nurse1 (admin) — switch user")).to_be_visible(
-                timeout=60000)
+                timeout=60000
+            )
             open_tab(op, "Result")
             # "Add region" tapped on the skin beside the outline adds nothing and says why (issue 14: it added
             # skin, +44 %, and called the result OK): no preview, no new version. The result view frames the
@@ -452,19 +489,28 @@ def test_operator_and_viewer_in_chromium(served):
             expect(op.get_by_text("Tap mode: add region")).to_be_visible(timeout=30000)
             canvas = op.locator("canvas[data-engine]").first.bounding_box()
             for attempt in range(3):  # a tap dropped by a busy software renderer is tapped again (see above)
-                op.mouse.click(canvas["x"] + canvas["width"] / 2 + 0.36 * min(canvas["width"], canvas["height"]),
-                               canvas["y"] + canvas["height"] / 2)
-                skin_note = op.get_by_text(re.compile(r"Correction not applied: (that looks like the skin|"
-                                                      r"nothing changes there)"))
+                op.mouse.click(
+                    canvas["x"] + canvas["width"] / 2 + 0.36 * min(canvas["width"], canvas["height"]),
+                    canvas["y"] + canvas["height"] / 2,
+                )
+                skin_note = op.get_by_text(
+                    re.compile(
+                        r"Correction not applied: (that looks like the skin|"
+                        r"nothing changes there)"
+                    )
+                )
                 try:
                     expect(skin_note.or_(op.get_by_role("button", name="Apply correction")).first).to_be_visible(
-                        timeout=40000)
+                        timeout=40000
+                    )
                     break
                 except AssertionError:
                     if attempt == 2:
                         raise
-            assert op.get_by_role("button", name="Apply correction").count() == 0 or \
-                not op.get_by_role("button", name="Apply correction").is_visible(), "a tap on skin previewed an add"
+            assert (
+                op.get_by_role("button", name="Apply correction").count() == 0
+                or not op.get_by_role("button", name="Apply correction").is_visible()
+            ), "a tap on skin previewed an add"
             expect(skin_note.first).to_be_visible()
             expect(op.get_by_text("Version: 1 — automatic").first).to_be_visible()
             op.get_by_role("button", name="Look").click()
@@ -485,8 +531,9 @@ def test_operator_and_viewer_in_chromium(served):
             apply_previewed(op)
             expect_version(op, "Version: 2 — removed a region on image 1", 120000)
             # back on the surface, the tap line says so (it said "tapping keyframe 1's image" before)
-            expect(op.get_by_text("Tap mode: remove region — tap a wrongly included area on the 3D surface"))\
-                .to_be_visible(timeout=30000)
+            expect(
+                op.get_by_text("Tap mode: remove region — tap a wrongly included area on the 3D surface")
+            ).to_be_visible(timeout=30000)
             # a correction on the surface: remove the wound under the view's centre in every keyframe (a little
             # off the centre, where the length and width axes cross)
             expect(op.get_by_role("button", name="Back to the 3D surface")).to_be_hidden(timeout=30000)
@@ -544,7 +591,8 @@ def test_operator_and_viewer_in_chromium(served):
             # the sign-in button says who is signed in; the History tab's hint to sign in is gone for this device
             open_tab(op, "Session")
             expect(op.get_by_role("button", name="Signed in: nurse1 (admin) — switch user")).to_be_visible(
-                timeout=30000)
+                timeout=30000
+            )
             expect(op.get_by_text("Saved: visit").first).to_be_visible(timeout=30000)
             # the Session tab's identifier fields say what is wrong as it is typed
             field(op, "Wound identifier").fill("left heel")
@@ -577,8 +625,10 @@ def test_operator_and_viewer_in_chromium(served):
             open_tab(op, "History")
             expect(op.get_by_text("Wound sacrum-1 of patient P-0042")).to_be_visible(timeout=30000)
             expect(op.get_by_text("Area over visits (cm²)")).to_be_visible(timeout=30000)
-            assert op.get_by_text("Sign in (Session tab)").count() == 0 or \
-                not op.get_by_text("Sign in (Session tab)").first.is_visible()
+            assert (
+                op.get_by_text("Sign in (Session tab)").count() == 0
+                or not op.get_by_text("Sign in (Session tab)").first.is_visible()
+            )
             expect_drawn(op, "the History tab")
             shot(op, "12-history-portrait")
             with op.expect_download(timeout=120000) as dl:
@@ -598,8 +648,9 @@ def test_operator_and_viewer_in_chromium(served):
             with op.expect_download(timeout=120000) as dl:
                 op.get_by_role("button", name="Download export").click()
             pdf = Path(dl.value.path()).read_bytes()
-            assert dl.value.suggested_filename.startswith("P-0042_sacrum-1") and \
-                dl.value.suggested_filename.endswith(".pdf"), dl.value.suggested_filename
+            assert dl.value.suggested_filename.startswith("P-0042_sacrum-1") and dl.value.suggested_filename.endswith(
+                ".pdf"
+            ), dl.value.suggested_filename
             assert pdf.startswith(b"%PDF-")
             if importlib.util.find_spec("pypdfium2") is not None:
                 import pypdfium2
@@ -649,8 +700,7 @@ def test_operator_and_viewer_in_chromium(served):
             op.get_by_role("button", name="Back to live view").click()
             expect(status).to_have_attribute("data-stage", "live", timeout=30000)
             op.get_by_role("button", name="Capture").click()
-            expect(status).to_have_attribute("data-stage", re.compile("waiting|capturing|processing"),
-                                             timeout=30000)
+            expect(status).to_have_attribute("data-stage", re.compile("waiting|capturing|processing"), timeout=30000)
             open_tab(op, "Result")
             expect(op.locator("[data-testid=no-result]").first).to_be_visible(timeout=30000)
             assert op.locator("[data-testid=measurements]").count() == 0
@@ -669,10 +719,12 @@ def check_store(data: Path, versions: int) -> None:
 
     db = sqlite3.connect(f"file:{data / 'woundview.sqlite'}?mode=ro", uri=True)
     try:
-        rows = db.execute("SELECT m.version, m.reason, m.id, v.current_measurement_id FROM measurements m "
-                          "JOIN visits v ON v.id = m.visit_id JOIN wounds w ON w.id = v.wound_id "
-                          "JOIN patients p ON p.id = w.patient_id WHERE p.pseudonym = 'P-0042' AND "
-                          "w.label = 'sacrum-1' ORDER BY m.version").fetchall()
+        rows = db.execute(
+            "SELECT m.version, m.reason, m.id, v.current_measurement_id FROM measurements m "
+            "JOIN visits v ON v.id = m.visit_id JOIN wounds w ON w.id = v.wound_id "
+            "JOIN patients p ON p.id = w.patient_id WHERE p.pseudonym = 'P-0042' AND "
+            "w.label = 'sacrum-1' ORDER BY m.version"
+        ).fetchall()
         # every version kept, numbered and labelled as the app showed them; the shown one (the automatic, 1)
         # is the visit's current one
         from woundview.records.store import version_label
@@ -700,8 +752,13 @@ def start_cli_measure(served: dict):
         work = sorted((served["data"] / "work").glob("*/capture"))
     assert work, "the app did not save the captured frames"
     out = served["data"] / "cli-measure"
-    proc = subprocess.Popen([sys.executable, "-m", "woundview", "measure", str(work[-1]), "--out", str(out)],
-                            cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "woundview", "measure", str(work[-1]), "--out", str(out)],
+        cwd=ROOT,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     return proc, out
 
 
@@ -715,8 +772,11 @@ def check_equal_to_cli(cli, shown: dict[str, str], shown_status: dict[str, str])
     from woundview.types import MEASUREMENT_KEYS, Measurements, Quality
     from woundview.ui.app import measurement_html
 
-    m = Measurements(**{k: doc[k] for k in MEASUREMENT_KEYS}, uncertainty=doc.get("uncertainty", {}),
-                     quality=Quality.from_dict(doc["quality"]))
+    m = Measurements(
+        **{k: doc[k] for k in MEASUREMENT_KEYS},
+        uncertainty=doc.get("uncertainty", {}),
+        quality=Quality.from_dict(doc["quality"]),
+    )
 
     class _RV:
         measurements = m

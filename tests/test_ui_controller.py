@@ -2,32 +2,46 @@
 
 from __future__ import annotations
 
-import sys
 import threading
-from pathlib import Path
 
 import numpy as np
 import pytest
+from _ui_standins import (
+    DISK_R_M,
+    PLANE_Z_M,
+    K,
+    disk_mask,
+    plane_mesh,
+    standin_load,
+    standin_measure,
+    standin_remeasure,
+    standin_view,
+    synthetic_frame,
+)
 
-sys.path.insert(0, str(Path(__file__).parent))
-from _ui_standins import (DISK_R_M, K, PLANE_Z_M, disk_mask, plane_mesh, standin_load,  # noqa: E402
-                          standin_measure, standin_remeasure, standin_view, synthetic_frame)
-
-from woundview.errors import InputError  # noqa: E402
-from woundview.sources.folder import FolderSource, write_capture_folder  # noqa: E402
-from woundview.types import Capture, Measurements, Quality, RGBDFrame  # noqa: E402
-from woundview.ui.controller import AppController, CaptureConfig, quantize_like_folder  # noqa: E402
-from woundview.ui.edits import edit_mask, pixel_from_ray_on_plane, project_to_keyframes, ray_mesh_hit  # noqa: E402
-from woundview.ui.live import HintLimits, capture_hints, decimate_cloud  # noqa: E402
+from woundview.errors import InputError
+from woundview.sources.folder import FolderSource, write_capture_folder
+from woundview.types import Capture, Measurements, Quality, RGBDFrame
+from woundview.ui.controller import AppController, CaptureConfig, quantize_like_folder
+from woundview.ui.edits import edit_mask, pixel_from_ray_on_plane, project_to_keyframes, ray_mesh_hit
+from woundview.ui.live import HintLimits, capture_hints, decimate_cloud
 
 PX_AREA_MM2 = (PLANE_Z_M / K.fx) * (PLANE_Z_M / K.fy) * 1e6
 
 
 def make_controller(tmp_path, *, replay=True, frames=12, measure=standin_measure) -> AppController:
-    return AppController(measure=measure, view=standin_view, remeasure=standin_remeasure, load=standin_load,
-                         segment=lambda rgb: (rgb[..., 0] > 150) & (rgb[..., 1] < 90), data_dir=tmp_path,
-                         intrinsics=K, replay=replay, capture=CaptureConfig(max_frames=frames),
-                         background=lambda fn: fn())
+    return AppController(
+        measure=measure,
+        view=standin_view,
+        remeasure=standin_remeasure,
+        load=standin_load,
+        segment=lambda rgb: (rgb[..., 0] > 150) & (rgb[..., 1] < 90),
+        data_dir=tmp_path,
+        intrinsics=K,
+        replay=replay,
+        capture=CaptureConfig(max_frames=frames),
+        background=lambda fn: fn(),
+    )
 
 
 def sweep(c: AppController, indices) -> None:
@@ -159,7 +173,7 @@ def test_tap_on_image_removes_a_region_as_a_new_version(tmp_path):
 
 
 def _pixel_grid():
-    v, u = np.mgrid[0:K.height, 0:K.width]
+    v, u = np.mgrid[0 : K.height, 0 : K.width]
     return u, v
 
 
@@ -172,9 +186,18 @@ def notched_controller(tmp_path, **kw) -> AppController:
         r = standin_measure(capture, progress=progress)
         return standin_remeasure(r, masks={i: m & (u < K.cx + 4) for i, m in r.masks.items()})
 
-    c = AppController(measure=notched_measure, view=standin_view, remeasure=standin_remeasure, load=standin_load,
-                      data_dir=tmp_path, intrinsics=K, replay=True, capture=CaptureConfig(max_frames=12),
-                      background=lambda fn: fn(), **kw)
+    c = AppController(
+        measure=notched_measure,
+        view=standin_view,
+        remeasure=standin_remeasure,
+        load=standin_load,
+        data_dir=tmp_path,
+        intrinsics=K,
+        replay=True,
+        capture=CaptureConfig(max_frames=12),
+        background=lambda fn: fn(),
+        **kw,
+    )
     assert c.start_capture("tablet").ok
     sweep(c, list(range(12)) + [0])
     assert c.stage == "result", c.message
@@ -246,7 +269,7 @@ def test_a_grown_region_stops_at_a_depth_step():
 def test_a_large_change_asks_for_confirmation_and_undo_takes_it_back(tmp_path):
     c = captured(tmp_path)
     before = c.result.view.measurements.area_mm2
-    assert c.preview_at_pixel(0, int(K.cx), int(K.cy), "remove").ok   # one of three keyframes loses its wound
+    assert c.preview_at_pixel(0, int(K.cx), int(K.cy), "remove").ok  # one of three keyframes loses its wound
     assert c.pending.needs_confirmation and c.pending.area_change == pytest.approx(-1 / 3)
     r = c.apply_correction()
     assert not r.ok and "more than 25 %" in r.message and len(c.versions) == 1
@@ -291,9 +314,18 @@ def test_an_edit_never_upgrades_the_verdict_by_itself(tmp_path):
         r.measurements.quality.downgrade("low_confidence", band, keys=("area_mm2", "perimeter_mm"))
         return r
 
-    c = AppController(measure=unsure_measure, view=standin_view, remeasure=standin_remeasure, load=standin_load,
-                      data_dir=tmp_path, intrinsics=K, replay=True, capture=CaptureConfig(max_frames=12),
-                      background=lambda fn: fn(), records=object())
+    c = AppController(
+        measure=unsure_measure,
+        view=standin_view,
+        remeasure=standin_remeasure,
+        load=standin_load,
+        data_dir=tmp_path,
+        intrinsics=K,
+        replay=True,
+        capture=CaptureConfig(max_frames=12),
+        background=lambda fn: fn(),
+        records=object(),
+    )
     c.start_capture("t")
     sweep(c, list(range(12)) + [0])
     assert c.result.view.measurements.quality.status == "low_confidence"
@@ -304,6 +336,7 @@ def test_an_edit_never_upgrades_the_verdict_by_itself(tmp_path):
     assert q.status_of("max_depth_mm") == "ok" and q.status_of("length_mm") == "ok"  # nothing made worse either
     # the rule itself, on Quality objects: worse stays worse, better does not become better
     from woundview.types import Quality
+
     parent, new = Quality(), Quality()
     parent.downgrade("low_confidence", "keyframe(s) dropped by registration")
     edited_verdict(new, parent, "nurse2")
@@ -460,14 +493,36 @@ def test_measurement_panel_shows_every_number_with_uncertainty_and_status():
 
     q = Quality()
     q.downgrade("low_confidence", "registration RMSE 3.1 mm")
-    m = Measurements(perimeter_mm=123.4, area_mm2=987.6, length_mm=45.6, width_mm=23.4, max_depth_mm=5.6,
-                     mean_depth_mm=2.1, volume_mm3=2345.0, box_length_mm=46.0, box_width_mm=24.0,
-                     box_depth_mm=6.0, uncertainty={"area_mm2": 12.3, "perimeter_mm": 1.2}, quality=q)
+    m = Measurements(
+        perimeter_mm=123.4,
+        area_mm2=987.6,
+        length_mm=45.6,
+        width_mm=23.4,
+        max_depth_mm=5.6,
+        mean_depth_mm=2.1,
+        volume_mm3=2345.0,
+        box_length_mm=46.0,
+        box_width_mm=24.0,
+        box_depth_mm=6.0,
+        uncertainty={"area_mm2": 12.3, "perimeter_mm": 1.2},
+        quality=q,
+    )
     rv = standin_view(standin_measure(Capture([synthetic_frame(0), synthetic_frame(1)], K)))
     rv.measurements = m
     h = measurement_html(rv, "1 — automatic", 2.34)
-    for s in ("9.88 ± 0.12", "988 ± 12", "123.4 ± 1.2", "45.6", "23.4", "5.6", "2.35", "4.6 × 2.3 × 0.6 cm",
-              "Low confidence", "registration RMSE 3.1 mm", "processing 2.3 s"):
+    for s in (
+        "9.88 ± 0.12",
+        "988 ± 12",
+        "123.4 ± 1.2",
+        "45.6",
+        "23.4",
+        "5.6",
+        "2.35",
+        "4.6 × 2.3 × 0.6 cm",
+        "Low confidence",
+        "registration RMSE 3.1 mm",
+        "processing 2.3 s",
+    ):
         assert s in h, s
     rejected = Measurements(area_mm2=1.0, quality=Quality("rejected", ["no wound"]))
     rv.measurements = rejected
@@ -488,7 +543,7 @@ def test_one_identifier_rule_for_the_field_save_and_the_store(tmp_path):
 
     assert "no spaces" in identifier_problem("left heel") and "'left-heel'" in identifier_problem("left heel")
     assert AppController.identifier_hint("left heel") == identifier_problem("left heel")
-    assert AppController.identifier_hint("") == ""           # an empty field is not shouted at while typing
+    assert AppController.identifier_hint("") == ""  # an empty field is not shouted at while typing
     assert AppController.identifier_hint("left-heel") == ""
     for good in ("left-heel", "P-001", "W1", "a.b_c", "x" * 64, "  padded  "):
         assert identifier_problem(good) is None and check_identifier("id", good) == good.strip()

@@ -4,21 +4,18 @@ history text, the decimated browser mesh."""
 from __future__ import annotations
 
 import json
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
+from _ui_standins import K, standin_load, standin_measure, standin_remeasure, standin_view, synthetic_frame
 
-sys.path.insert(0, str(Path(__file__).parent))
-from _ui_standins import K, standin_load, standin_measure, standin_remeasure, standin_view, synthetic_frame  # noqa: E402
-
-from woundview.records.history import HistoryPoint, compute_history  # noqa: E402
-from woundview.types import Mesh  # noqa: E402
-from woundview.ui.app import BROWSER_MAX_FACES, WOUND_TINT, browser_mesh, history_markdown, version_text  # noqa: E402
-from woundview.ui.controller import AppController, app_order, CaptureConfig, KeyframeView, ResultView  # noqa: E402
-from woundview.ui.pipeline import bed_face_mask, saved_keyframes  # noqa: E402
-from woundview.ui.records import AppRecords, write_keyframe_images  # noqa: E402
+from woundview.errors import InputError
+from woundview.records.history import HistoryPoint, compute_history
+from woundview.types import Mesh
+from woundview.ui.app import BROWSER_MAX_FACES, WOUND_TINT, browser_mesh, history_markdown, version_text
+from woundview.ui.controller import AppController, CaptureConfig, KeyframeView, ResultView, app_order
+from woundview.ui.pipeline import bed_face_mask, saved_keyframes
+from woundview.ui.records import AppRecords, write_keyframe_images
 
 
 @pytest.fixture
@@ -29,9 +26,18 @@ def records(tmp_path):
 
 
 def captured(tmp_path, records) -> AppController:
-    c = AppController(measure=standin_measure, view=standin_view, remeasure=standin_remeasure, load=standin_load,
-                      data_dir=tmp_path / "data", intrinsics=K, replay=True, capture=CaptureConfig(max_frames=12),
-                      background=lambda fn: fn(), records=records)
+    c = AppController(
+        measure=standin_measure,
+        view=standin_view,
+        remeasure=standin_remeasure,
+        load=standin_load,
+        data_dir=tmp_path / "data",
+        intrinsics=K,
+        replay=True,
+        capture=CaptureConfig(max_frames=12),
+        background=lambda fn: fn(),
+        records=records,
+    )
     assert c.start_capture("tablet").ok
     for i in list(range(12)) + [0]:
         c.on_frame(synthetic_frame(i))
@@ -49,7 +55,7 @@ def test_sign_in_creates_the_first_admin_then_checks_pins(records):
     records.add_operator("viewer1", "1357", "viewer", actor)
     v, _ = records.sign_in("viewer1", "1357", "10.0.0.7")
     assert v.role == "viewer"
-    with pytest.raises(Exception):
+    with pytest.raises(InputError, match="only an admin"):
         records.add_operator("x", "9999", "operator", v)  # only an admin adds accounts
     acts = [(a["action"], a["actor"], a["origin"]) for a in records.store.audit_entries()]
     assert ("login", "nurse1", "10.0.0.5") in acts and ("login_failed", "nurse1", "10.0.0.6") in acts
@@ -145,7 +151,7 @@ def test_app_order_falls_back_to_the_stores_order():
 def test_keyframe_images_round_trip(tmp_path):
     rng = np.random.default_rng(3)
     kfs = []
-    for i, idx in enumerate((0, 13, 26)):
+    for _i, idx in enumerate((0, 13, 26)):
         color = np.full((K.height, K.width, 3), (200, 150, 120), np.uint8)
         color[20:60, 30:90] = (120, 30, 30)
         mask = np.zeros((K.height, K.width), bool)
@@ -217,8 +223,10 @@ def test_history_text_shows_par_and_a_failed_rule():
     import datetime as dt
 
     t0 = dt.datetime(2026, 1, 5, tzinfo=dt.timezone.utc)
-    pts = [HistoryPoint(i + 1, t0 + dt.timedelta(days=d), i + 1, 1, "ok", [], a, 5.0, 20.0, 3.0, 0.2, 500.0, 20.0)
-           for i, (d, a) in enumerate(((0, 1000.0), (14, 900.0), (28, 850.0)))]
+    pts = [
+        HistoryPoint(i + 1, t0 + dt.timedelta(days=d), i + 1, 1, "ok", [], a, 5.0, 20.0, 3.0, 0.2, 500.0, 20.0)
+        for i, (d, a) in enumerate(((0, 1000.0), (14, 900.0), (28, 850.0)))
+    ]
     hist = compute_history(pts, 1)
     text = history_markdown(hist, "P-1", "heel")
     assert "Area reduction since the first visit: **15 %** at day 28" in text
@@ -241,8 +249,9 @@ def test_a_reopened_version_draws_its_frustums_with_the_stored_camera(tmp_path):
     assert rv.intrinsics == K6
     assert [k.index for k in rv.keyframes] == [7]
     # a store saved by the first release holds the flat {width, height, fx, fy, cx, cy} layout: still read
-    (tmp_path / "keyframes" / "camera.json").write_text(json.dumps(
-        {"width": 848, "height": 480, "fx": 612.5, "fy": 611.25, "cx": 421.75, "cy": 238.5}))
+    (tmp_path / "keyframes" / "camera.json").write_text(
+        json.dumps({"width": 848, "height": 480, "fx": 612.5, "fy": 611.25, "cx": 421.75, "cy": 238.5})
+    )
     assert saved_view(load_saved(tmp_path)).intrinsics == K6
 
 
@@ -279,14 +288,25 @@ def test_a_visit_saved_before_schema_3_keeps_its_numbers_and_its_current_version
     wid = store.add_wound(store.create_patient(pseudonym="P-OLD"), "not recorded", label="heel")
     a = write_example_measure_folder(tmp_path / "a", radius_mm=10)
     b = write_example_measure_folder(tmp_path / "b", radius_mm=7)
-    s2 = store.save_measurement(wid, b, reason="app version 2: removed a region on image 1",
-                                source={"kind": "woundview serve", "app_version": 2})
-    store.save_measurement(wid, a, visit_id=s2.visit_id, reason="app version 1: automatic",
-                           source={"kind": "woundview serve", "app_version": 1})
+    s2 = store.save_measurement(
+        wid,
+        b,
+        reason="app version 2: removed a region on image 1",
+        source={"kind": "woundview serve", "app_version": 2},
+    )
+    store.save_measurement(
+        wid,
+        a,
+        visit_id=s2.visit_id,
+        reason="app version 1: automatic",
+        source={"kind": "woundview serve", "app_version": 1},
+    )
     c = captured(tmp_path, records)
     assert c.reopen_saved(s2.visit_id).ok, c.message
     assert [(v.number, v.label, v.store_version) for v in c.versions] == [
-        (1, "automatic", 2), (2, "removed a region on image 1", 1)]
+        (1, "automatic", 2),
+        (2, "removed a region on image 1", 1),
+    ]
     assert c.result.number == 1  # the store's current (its version 2) is the app's 1
     assert c.select_version(2).ok and c.save("P-OLD", "heel", actor=actor).ok, c.message
     cur = store.current_measurement(s2.visit_id)
@@ -298,18 +318,44 @@ def test_versions_markdown_sets_a_re_analysis_beside_its_source_with_its_change_
     from woundview.ui.records import VersionRow
 
     vals = {"area_mm2": 500.0, "length_mm": 30.0, "width_mm": 20.0, "max_depth_mm": 3.0}
-    rows = [VersionRow(7, "2026-11-20", 1, "automatic", True, None, None, "ok", dict(vals), {}),
-            VersionRow(7, "2026-11-20", 2, "re-analysed", False, "abcdef0123456789", 1, "low_confidence",
-                       dict(vals, area_mm2=520.0), {}, base_area_mm2=500.0, base_sdc_mm2=30.0),
-            VersionRow(7, "2026-11-20", 3, "re-analysed", False, "0123456789abcdef", 1, "ok",
-                       dict(vals, area_mm2=540.0), {}, base_area_mm2=500.0, base_sdc_mm2=30.0),
-            VersionRow(8, "2026-12-04", 1, "outline | edited", True, None, None, "ok", dict(vals), {})]
+    rows = [
+        VersionRow(7, "2026-11-20", 1, "automatic", True, None, None, "ok", dict(vals), {}),
+        VersionRow(
+            7,
+            "2026-11-20",
+            2,
+            "re-analysed",
+            False,
+            "abcdef0123456789",
+            1,
+            "low_confidence",
+            dict(vals, area_mm2=520.0),
+            {},
+            base_area_mm2=500.0,
+            base_sdc_mm2=30.0,
+        ),
+        VersionRow(
+            7,
+            "2026-11-20",
+            3,
+            "re-analysed",
+            False,
+            "0123456789abcdef",
+            1,
+            "ok",
+            dict(vals, area_mm2=540.0),
+            {},
+            base_area_mm2=500.0,
+            base_sdc_mm2=30.0,
+        ),
+        VersionRow(8, "2026-12-04", 1, "outline | edited", True, None, None, "ok", dict(vals), {}),
+    ]
     md = versions_markdown(rows)
     assert md.count("**Visit of") == 2
     assert "**1 (current)**: automatic" in md
     assert "re-analysis of 1 · pipeline abcdef01" in md
-    assert "5.20 (+4.0\u00a0%, within its SDC)" in md      # 20 mm² < SDC 30 mm²
-    assert "5.40 (+8.0\u00a0%, beyond its SDC)" in md      # 40 mm² > SDC 30 mm²
+    assert "5.20 (+4.0\u00a0%, within its SDC)" in md  # 20 mm² < SDC 30 mm²
+    assert "5.40 (+8.0\u00a0%, beyond its SDC)" in md  # 40 mm² > SDC 30 mm²
     assert "low confidence" in md
-    assert "outline &#124; edited" in md                    # a "|" in a label does not end its cell
+    assert "outline &#124; edited" in md  # a "|" in a label does not end its cell
     assert versions_markdown([]) == ""

@@ -3,7 +3,6 @@ after taps — the "Tap mode" line, and a correction refused because it would re
 
 from __future__ import annotations
 
-import sys
 from contextlib import contextmanager
 from html import escape as html_escape
 from pathlib import Path
@@ -11,19 +10,25 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from _ui_standins import PLANE_Z_M, K, standin_load, standin_measure, standin_remeasure, standin_view, synthetic_frame
 
-sys.path.insert(0, str(Path(__file__).parent))
-from _ui_standins import K, PLANE_Z_M, standin_load, standin_measure, standin_remeasure, standin_view, synthetic_frame  # noqa: E402
-
-from woundview.ui.app import R_WORLD_CAMERA, View, tap_mode_text  # noqa: E402
-from woundview.ui.controller import AppController, CaptureConfig  # noqa: E402
+from woundview.ui.app import R_WORLD_CAMERA, View, tap_mode_text
+from woundview.ui.controller import AppController, CaptureConfig
 
 
 def stand_in_controller(tmp_path, *, measure=standin_measure, remeasure=standin_remeasure) -> AppController:
     """The app's controller on the stand-in pipeline, replaying 12 synthetic frames, work done inline."""
-    return AppController(measure=measure, view=standin_view, remeasure=remeasure, load=standin_load,
-                         data_dir=tmp_path, intrinsics=K, replay=True, capture=CaptureConfig(max_frames=12),
-                         background=lambda fn: fn())
+    return AppController(
+        measure=measure,
+        view=standin_view,
+        remeasure=remeasure,
+        load=standin_load,
+        data_dir=tmp_path,
+        intrinsics=K,
+        replay=True,
+        capture=CaptureConfig(max_frames=12),
+        background=lambda fn: fn(),
+    )
 
 
 def sweep(c: AppController) -> None:
@@ -92,8 +97,11 @@ def test_tap_mode_line_follows_the_mode_and_the_tapped_image(view):
     v.kf_dd.value = v.kf_dd.options[1]
     v._on_keyframe_tap_view(event())
     # the image opens in "look" (a mode chosen for the surface never acts on it unseen), and the line asks
-    assert v.tap_mode == "off" and v.tap_md.content == tap_mode_text("off", 1) and "Choose Add or Remove" in \
-        v.tap_md.content
+    assert (
+        v.tap_mode == "off"
+        and v.tap_md.content == tap_mode_text("off", 1)
+        and "Choose Add or Remove" in v.tap_md.content
+    )
     tap_keyframe_pixel(v, 1, K.cx, K.cy)
     assert v.c.result.number == 1  # a tap in "look" changes nothing
     mode(v, "Remove region")
@@ -144,8 +152,9 @@ def test_a_correction_the_pipeline_rejects_is_not_a_version(tmp_path):
 
     def rejecting(result, **changes):
         out = standin_remeasure(result, **changes)
-        out.measurements = Measurements(quality=Quality("rejected", ["the wound is cut by the image border in "
-                                                                     "every keyframe"]))
+        out.measurements = Measurements(
+            quality=Quality("rejected", ["the wound is cut by the image border in every keyframe"])
+        )
         return out
 
     c = stand_in_controller(tmp_path, remeasure=rejecting)
@@ -257,8 +266,14 @@ def panel_rows(content: str) -> list[dict]:
         def handle_starttag(self, tag, attrs):
             a = dict(attrs)
             if tag == "tr":
-                self.cur = {"keys": a.get("data-keys", "").split(), "status": a.get("data-status"),
-                            "why_row": "why" in a.get("class", "").split(), "th": "", "cells": [], "refs": []}
+                self.cur = {
+                    "keys": a.get("data-keys", "").split(),
+                    "status": a.get("data-status"),
+                    "why_row": "why" in a.get("class", "").split(),
+                    "th": "",
+                    "cells": [],
+                    "refs": [],
+                }
                 rows.append(self.cur)
             elif tag in ("th", "td"):
                 self.cell = tag
@@ -318,13 +333,17 @@ def test_a_flat_wounds_panel_marks_only_its_depth_numbers_with_the_reason(tmp_pa
 
     head = content.split("<table", 1)[0]
     assert "Quality: Low confidence" in head
-    assert (f"<ol><li>{html_escape(plain_reason(NO_DEPTH))} <span class='scope'>— max depth, mean depth, volume, "
-            f"box D</span></li></ol>") in head
+    assert (
+        f"<ol><li>{html_escape(plain_reason(NO_DEPTH))} <span class='scope'>— max depth, mean depth, volume, "
+        f"box D</span></li></ol>"
+    ) in head
     assert f"<li>{NO_DEPTH}</li>" in content.split("<summary>Details</summary>", 1)[1]
 
 
-EDGE = ("the segmentation model is unsure of the wound's edge: 16 % of the mask's area has a wound probability "
-        "between 0.25 and 0.75 (median keyframe; keyframe 0: 17 %; limit 10 %)")
+EDGE = (
+    "the segmentation model is unsure of the wound's edge: 16 % of the mask's area has a wound probability "
+    "between 0.25 and 0.75 (median keyframe; keyframe 0: 17 %; limit 10 %)"
+)
 FIT = "surface-fit residual high (0.80 mm)"
 
 
@@ -357,8 +376,11 @@ def test_reasons_of_most_numbers_are_said_once_and_their_rows_refer_to_them(tmp_
     assert EDGE not in q.reasons_of("max_depth_mm")  # the edge spares the max depth
     head = content.split("<table", 1)[0]
     # each reason once, in the list above the table, with the numbers it lowered
-    for reason, scope in ((NO_DEPTH, "max depth, mean depth, volume, box D"),
-                          (EDGE, "every number but max depth"), (FIT, "every number")):
+    for reason, scope in (
+        (NO_DEPTH, "max depth, mean depth, volume, box D"),
+        (EDGE, "every number but max depth"),
+        (FIT, "every number"),
+    ):
         if reason != NO_DEPTH:  # no row repeats a broad reason's rule (said once, in full, behind "Details")
             assert content.count(html_escape(reason.split(":")[0].split(" (")[0])) == 1, reason
         assert f"<li>{html_escape(plain_reason(reason))} <span class='scope'>— {scope}</span></li>" in head, reason
@@ -396,8 +418,16 @@ def test_reopened_results_keep_each_numbers_status(tmp_path):
     from woundview.types import Measurements, Quality
     from woundview.ui.pipeline import SavedResult
 
-    m = Measurements(perimeter_mm=120.0, area_mm2=900.0, length_mm=40.0, width_mm=30.0, max_depth_mm=0.3,
-                     mean_depth_mm=0.1, volume_mm3=20.0, quality=flat_quality())
+    m = Measurements(
+        perimeter_mm=120.0,
+        area_mm2=900.0,
+        length_mm=40.0,
+        width_mm=30.0,
+        max_depth_mm=0.3,
+        mean_depth_mm=0.1,
+        volume_mm3=20.0,
+        quality=flat_quality(),
+    )
     (tmp_path / "measurements.json").write_text(m.to_json())
     for q in (SavedResult(tmp_path).measurements.quality, standin_load(tmp_path).measurements.quality):
         assert q.status == "low_confidence" and q.reasons == [NO_DEPTH]

@@ -5,20 +5,19 @@ working distance that the live hint, Help, the README and the phantom share."""
 from __future__ import annotations
 
 import re
-import sys
 from pathlib import Path
 
 import pytest
 
-sys.path.insert(0, str(Path(__file__).parent))
-
-from woundview.protocol import WORKING_DISTANCE_M, working_distance_text  # noqa: E402
-from woundview.types import Measurements, Quality  # noqa: E402
-from woundview.ui.words import PLAIN_REASONS, plain_reason, viewer_message  # noqa: E402
+from woundview.protocol import WORKING_DISTANCE_M, working_distance_text
+from woundview.types import Measurements, Quality
+from woundview.ui.words import PLAIN_REASONS, plain_reason, viewer_message
 
 ROOT = Path(__file__).resolve().parents[1]
-EDGE = ("the segmentation model is unsure of the wound's edge: 7 % of the mask's area has a wound probability "
-        "between 0.25 and the model's cut (median keyframe; keyframe 26: 7 %; limit 5 %)")
+EDGE = (
+    "the segmentation model is unsure of the wound's edge: 7 % of the mask's area has a wound probability "
+    "between 0.25 and the model's cut (median keyframe; keyframe 26: 7 %; limit 5 %)"
+)
 
 
 def test_every_known_reason_reads_in_plain_words_without_figures():
@@ -27,24 +26,33 @@ def test_every_known_reason_reads_in_plain_words_without_figures():
         got = plain_reason(start + " (3.2 mm; keyframe 4: 12 %)")
         assert got == words
         assert not re.search(r"\d", got) and "keyframe" not in got and "0.25" not in got, got
-    assert plain_reason("area_mm2: the surface model's 2σ (12.00: steep walls rounded, head axis) exceeds the "
-                        "tolerance it is held to (10.00)").startswith("The area may be off")
+    assert plain_reason(
+        "area_mm2: the surface model's 2σ (12.00: steep walls rounded, head axis) exceeds the "
+        "tolerance it is held to (10.00)"
+    ).startswith("The area may be off")
     # the mask edge's share of the judged 2σ (session 10: model masks)
-    got = plain_reason("area_mm2: the segmentation mask's edge could move it by more than its tolerance (2σ of the "
-                       "surface model and the mask's edge 95.10, of which the edge 80.00, against 37.40)")
+    got = plain_reason(
+        "area_mm2: the segmentation mask's edge could move it by more than its tolerance (2σ of the "
+        "surface model and the mask's edge 95.10, of which the edge 80.00, against 37.40)"
+    )
     assert got.startswith("The area depends on where the wound's edge lies") and not re.search(r"\d", got)
     assert "check the outline" not in got  # a corrected outline keeps the parent's verdict (ui/edits.py)
     # the narrow-bed rule's reason, as measurement.py writes it (session 7)
-    assert plain_reason("the wound bed is only 4.3 mm across, fewer than 8 mm (four of the surface's 2 mm knot "
-                        "spacings): the smooth surface cannot follow its walls, so its area (the walls' surface), "
-                        "depths and volume are uncertain").startswith("The wound is too narrow for its walls")
+    assert plain_reason(
+        "the wound bed is only 4.3 mm across, fewer than 8 mm (four of the surface's 2 mm knot "
+        "spacings): the smooth surface cannot follow its walls, so its area (the walls' surface), "
+        "depths and volume are uncertain"
+    ).startswith("The wound is too narrow for its walls")
     # the hidden relief's reason (session 8)
-    assert plain_reason("area_mm2: the bed's depth is below the detection limit (1.34 mm), and a bed 10.5 × 3.0 mm "
-                        "that deep has up to 43 % more surface than a flat one: its area is uncertain (the surface "
-                        "model's 2σ 11.00, 10.10 of it this, against the tolerance 6.07)"
-                        ).startswith("The wound is too narrow or shallow")
-    assert plain_reason("the skin curves by 109° across the wound's width (more than 90°: a wound wrapped round a "
-                        "limb): its extent along the skin is uncertain").startswith("The wound wraps round")
+    assert plain_reason(
+        "area_mm2: the bed's depth is below the detection limit (1.34 mm), and a bed 10.5 × 3.0 mm "
+        "that deep has up to 43 % more surface than a flat one: its area is uncertain (the surface "
+        "model's 2σ 11.00, 10.10 of it this, against the tolerance 6.07)"
+    ).startswith("The wound is too narrow or shallow")
+    assert plain_reason(
+        "the skin curves by 109° across the wound's width (more than 90°: a wound wrapped round a "
+        "limb): its extent along the skin is uncertain"
+    ).startswith("The wound wraps round")
     # an unknown rule is shown by its rule, never hidden
     assert plain_reason("no wound found in any keyframe (0 of 8)") == "No wound found in any keyframe."
 
@@ -52,9 +60,22 @@ def test_every_known_reason_reads_in_plain_words_without_figures():
 def panel(q: Quality, **numbers):
     from woundview.ui.app import measurement_html
 
-    m = Measurements(**{"perimeter_mm": 180.0, "area_mm2": 1674.0, "length_mm": 55.3, "width_mm": 41.2,
-                        "max_depth_mm": 8.1, "mean_depth_mm": 3.0, "volume_mm3": 5000.0, "box_length_mm": 57.0,
-                        "box_width_mm": 42.0, "box_depth_mm": 9.0, **numbers}, quality=q)
+    m = Measurements(
+        **{
+            "perimeter_mm": 180.0,
+            "area_mm2": 1674.0,
+            "length_mm": 55.3,
+            "width_mm": 41.2,
+            "max_depth_mm": 8.1,
+            "mean_depth_mm": 3.0,
+            "volume_mm3": 5000.0,
+            "box_length_mm": 57.0,
+            "box_width_mm": 42.0,
+            "box_depth_mm": 9.0,
+            **numbers,
+        },
+        quality=q,
+    )
 
     class RV:
         measurements = m
@@ -81,8 +102,11 @@ def test_viewer_status_line_asks_for_nothing_a_viewer_cannot_do():
     assert "tap" not in viewer_message(ready).lower() and viewer_message(ready).startswith("Result ready.")
     assert "press Capture" not in viewer_message("Point the camera at the wound, then press Capture.")
     assert viewer_message("Measuring…") == "Measuring…"
-    for msg in ("Hold the camera still at the start of the sweep.", "Sweep in an arc around the wound, keeping it "
-                "in view.", "The sweep was too short — press Capture and sweep again."):
+    for msg in (
+        "Hold the camera still at the start of the sweep.",
+        "Sweep in an arc around the wound, keeping it in view.",
+        "The sweep was too short — press Capture and sweep again.",
+    ):
         assert viewer_message(msg).startswith("The ") and "press" not in viewer_message(msg), viewer_message(msg)
 
     from woundview.ui.app import status_html
@@ -97,14 +121,21 @@ def test_about_says_the_training_images_in_words_and_non_commercial_once():
     from woundview.ui.pipeline import _describe
     from woundview.ui.server import about_html
 
-    td = {"name": "FUSeg 2021 training split", "images": 810, "held_out_validation_ids_file": "x.txt",
-          "licence": "CC BY-NC", "citations": ["A. B., Paper one (2020)", "C. D., Paper two (2024)"]}
+    td = {
+        "name": "FUSeg 2021 training split",
+        "images": 810,
+        "held_out_validation_ids_file": "x.txt",
+        "licence": "CC BY-NC",
+        "citations": ["A. B., Paper one (2020)", "C. D., Paper two (2024)"],
+    }
     text = _describe(td, 100)
     assert "710 images trained on (810 in the set, 100 held out for testing)" in text
     assert "750 images trained on (810 in the set, 60 kept out to tune on)" in _describe(td, None, 60)
     assert "[" not in text and "{" not in text and "Paper one (2020); C. D., Paper two" in text
-    about = about_html({"model": "m", "licence": "CC BY-NC 4.0 (non-commercial use only): trained on NC data",
-                        "training_data": text}, "phantom")
+    about = about_html(
+        {"model": "m", "licence": "CC BY-NC 4.0 (non-commercial use only): trained on NC data", "training_data": text},
+        "phantom",
+    )
     assert about.count("non-commercial use only") == 1 and "[" not in about and ".." not in about
     assert about_html({"licence": "CC BY-NC 4.0"}, "phantom").count("(non-commercial use only)") == 1
     assert ".." not in about_html({"licence": "CC BY-NC 4.0: yours for that."}, "phantom")
@@ -118,8 +149,10 @@ def test_about_says_the_training_images_in_words_and_non_commercial_once():
     assert f"{n} images" in readme and f"{n - held - tuned} trained on" in readme and f"{held} held out" in readme
     assert f"{tuned} more training images left out of training to tune on" in readme
     text = _describe(spec["training_data"], held, tuned)
-    assert f"{n - held - tuned} images trained on ({n} in the set, {held} held out for testing, {tuned} kept out to " \
-           f"tune on)" in text
+    assert (
+        f"{n - held - tuned} images trained on ({n} in the set, {held} held out for testing, {tuned} kept out to "
+        f"tune on)" in text
+    )
 
 
 def test_a_refused_link_says_whether_it_expired_or_was_used():
@@ -246,8 +279,10 @@ def test_the_first_browser_mesh_is_coarse_and_quick_to_make():
 def test_a_row_note_never_shows_a_programme_key():
     from woundview.ui.app import reason_head
 
-    r = ("volume_mm3: the surface model's 2σ (4870.33: steep walls rounded, head axis) exceeds the tolerance it is "
-         "held to (376.71)")
+    r = (
+        "volume_mm3: the surface model's 2σ (4870.33: steep walls rounded, head axis) exceeds the tolerance it is "
+        "held to (376.71)"
+    )
     assert reason_head(r) == "may be off by more than its tolerance"
     assert reason_head("no measurable depth: the deepest point (0.4 mm)") == "no measurable depth"
 
@@ -257,6 +292,8 @@ def test_a_number_held_to_its_whole_2sigma_reads_in_words():
 
     text = plain_reason("perimeter_mm: its 2σ (3.17) exceeds the tolerance it is held to (2.86)")
     assert text.startswith("The perimeter may be off by more than its tolerance") and "_mm" not in text
-    text = plain_reason("max_depth_mm: its 2σ (0.62) exceeds the tolerance it is held to (0.50) (the skin's level "
-                        "over the wound or the floor's roughness)")
+    text = plain_reason(
+        "max_depth_mm: its 2σ (0.62) exceeds the tolerance it is held to (0.50) (the skin's level "
+        "over the wound or the floor's roughness)"
+    )
     assert "maximum depth" in text.lower() and "_mm" not in text and "0.62" not in text

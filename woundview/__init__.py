@@ -3,6 +3,6 @@
 __version__ = "0.1.0"
 
 # before any frame or Open3D buffer is allocated: the same input must give the same bits (see determinism.py)
-from .determinism import pin_allocation as _pin_allocation  # noqa: E402
+from .determinism import pin_allocation as _pin_allocation
 
 _pin_allocation()

@@ -24,7 +24,7 @@ def preload_libusb() -> None:
         import libusb_package
 
         path = libusb_package.get_library_path()
-    except Exception:  # noqa: BLE001 — optional helper; open3d's own error is clearer
+    except Exception:
         log.debug("libusb_package not available")
         return
     if path:

@@ -53,14 +53,14 @@ class _Finder(importlib.abc.MetaPathFinder):
                 continue
             spec = finder.find_spec(name, path, target)
             if spec is not None and spec.loader is not None and hasattr(spec.loader, "exec_module"):
-                loader = spec.loader
+                loader = spec.loader  # bound once: the class below is made and returned in this iteration
 
                 class _Loader(importlib.abc.Loader):
                     def create_module(self, s):
-                        return loader.create_module(s)
+                        return loader.create_module(s)  # noqa: B023 — returned in the same iteration
 
                     def exec_module(self, module):
-                        loader.exec_module(module)
+                        loader.exec_module(module)  # noqa: B023 — returned in the same iteration
                         _patch(module)
 
                 spec.loader = _Loader()

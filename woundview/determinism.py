@@ -28,8 +28,15 @@ import threading
 
 log = logging.getLogger(__name__)
 
-__all__ = ["pin_allocation", "pinned_allocation", "relaxed_allocation", "MMAP_THRESHOLD_BYTES",
-           "RELAXED_THRESHOLD_BYTES", "run_pinned", "blind_left_border"]
+__all__ = [
+    "pin_allocation",
+    "pinned_allocation",
+    "relaxed_allocation",
+    "MMAP_THRESHOLD_BYTES",
+    "RELAXED_THRESHOLD_BYTES",
+    "run_pinned",
+    "blind_left_border",
+]
 
 #: inside :func:`pinned_allocation`, buffers at least this large are mmapped (page-aligned).  At 64 kB the
 #: quarter-resolution tracking's pyramid levels (80x60 float: 19 kB) still came from the heap:

@@ -26,8 +26,14 @@ import numpy as np
 from .errors import InputError
 from .types import Mesh, apply
 
-__all__ = ["SurfaceMetrics", "evaluation_sphere", "sample_mesh", "surface_metrics", "evaluate_surface",
-           "pose_displacement_m"]
+__all__ = [
+    "SurfaceMetrics",
+    "evaluation_sphere",
+    "sample_mesh",
+    "surface_metrics",
+    "evaluate_surface",
+    "pose_displacement_m",
+]
 
 
 @dataclass
@@ -61,8 +67,9 @@ def evaluation_sphere(wound_bed: Mesh) -> tuple[np.ndarray, float]:
     return c, 1.25 * r + 0.005
 
 
-def sample_mesh(mesh: Mesh, spacing_m: float, *, centre: np.ndarray | None = None, radius: float | None = None,
-                seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+def sample_mesh(
+    mesh: Mesh, spacing_m: float, *, centre: np.ndarray | None = None, radius: float | None = None, seed: int = 0
+) -> tuple[np.ndarray, np.ndarray]:
     """Points uniformly on the mesh (about one per spacing² of area) and their face normals.
 
     With ``centre``/``radius`` only faces that reach into that sphere are sampled (points are not cropped here).
@@ -80,7 +87,7 @@ def sample_mesh(mesh: Mesh, spacing_m: float, *, centre: np.ndarray | None = Non
     area = 0.5 * np.linalg.norm(cr, axis=1)
     ok = area > 0
     tri, cr, area = tri[ok], cr[ok], area[ok]
-    n = max(1, int(round(area.sum() / spacing_m ** 2)))
+    n = max(1, int(round(area.sum() / spacing_m**2)))
     rng = np.random.default_rng(seed)
     face = rng.choice(len(tri), size=n, p=area / area.sum())
     r1, r2 = rng.random(n), rng.random(n)
@@ -102,8 +109,9 @@ def _cloud_samples(points: np.ndarray, spacing_m: float) -> tuple[np.ndarray, np
     return np.asarray(pc.points), np.asarray(pc.normals)
 
 
-def surface_metrics(rec_points: np.ndarray, rec_normals: np.ndarray, gt_points: np.ndarray,
-                    gt_normals: np.ndarray) -> SurfaceMetrics:
+def surface_metrics(
+    rec_points: np.ndarray, rec_normals: np.ndarray, gt_points: np.ndarray, gt_normals: np.ndarray
+) -> SurfaceMetrics:
     """AD, HD, HD90 (mm) and NC of two already sampled and cropped point sets with unit normals."""
     from scipy.spatial import cKDTree
 
@@ -119,13 +127,22 @@ def surface_metrics(rec_points: np.ndarray, rec_normals: np.ndarray, gt_points: 
         hd_mm=1000 * max(d_rg.max(), d_gr.max()),
         hd90_mm=1000 * max(np.percentile(d_rg, 90), np.percentile(d_gr, 90)),
         nc=float(0.5 * (nc_rg + nc_gr)),
-        n_reconstruction=len(rec_points), n_ground_truth=len(gt_points),
-        accuracy_mean_mm=1000 * float(d_rg.mean()), completeness_mean_mm=1000 * float(d_gr.mean()))
+        n_reconstruction=len(rec_points),
+        n_ground_truth=len(gt_points),
+        accuracy_mean_mm=1000 * float(d_rg.mean()),
+        completeness_mean_mm=1000 * float(d_gr.mean()),
+    )
 
 
-def evaluate_surface(reconstruction: Mesh | np.ndarray, gt_surface: Mesh, wound_bed: Mesh, *,
-                     spacing_m: float = 0.25e-3, icp: bool = True,
-                     icp_max_distance_m: float = 0.003) -> dict[str, SurfaceMetrics | np.ndarray]:
+def evaluate_surface(
+    reconstruction: Mesh | np.ndarray,
+    gt_surface: Mesh,
+    wound_bed: Mesh,
+    *,
+    spacing_m: float = 0.25e-3,
+    icp: bool = True,
+    icp_max_distance_m: float = 0.003,
+) -> dict[str, SurfaceMetrics | np.ndarray]:
     """Metrics of ``reconstruction`` (a mesh, or points (N, 3)) against ``gt_surface``, in the same frame.
 
     Returns ``{"raw": SurfaceMetrics, "icp": SurfaceMetrics, "T_icp": 4×4}`` (the ICP entries only with ``icp``).
@@ -156,9 +173,13 @@ def evaluate_surface(reconstruction: Mesh | np.ndarray, gt_surface: Mesh, wound_
         src = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(rp))
         dst = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(gp))
         reg = o3d.pipelines.registration.registration_icp(
-            src, dst, icp_max_distance_m, np.eye(4),
+            src,
+            dst,
+            icp_max_distance_m,
+            np.eye(4),
             o3d.pipelines.registration.TransformationEstimationPointToPoint(),
-            o3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=50))
+            o3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=50),
+        )
         T = np.asarray(reg.transformation)
         out["icp"] = surface_metrics(*cropped(apply(T, rp), rn @ T[:3, :3].T), gp, gn)
         out["T_icp"] = T

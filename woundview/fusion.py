@@ -11,8 +11,8 @@ start, and the evaluation sphere of the issue is 1.25 × radius + 5 mm).
 from __future__ import annotations
 
 import logging
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Sequence
 
 import numpy as np
 
@@ -67,8 +67,14 @@ class FusedCloud:
         return len(self.points_m)
 
 
-def frame_points(frame: RGBDFrame, intr, *, region: np.ndarray | None = None, depth_max_m: float = 3.0,
-                 edge_jump_m: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def frame_points(
+    frame: RGBDFrame,
+    intr,
+    *,
+    region: np.ndarray | None = None,
+    depth_max_m: float = 3.0,
+    edge_jump_m: float | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Back-project a frame's valid depth → (points (N, 3) camera frame, colours (N, 3), flat pixel ids)."""
     d = frame.depth_m
     valid = (d > 0) & (d < depth_max_m)
@@ -87,8 +93,12 @@ def frame_points(frame: RGBDFrame, intr, *, region: np.ndarray | None = None, de
     return intr.backproject(u, v, d[v, u].astype(float)), frame.color[v, u], v * d.shape[1] + u
 
 
-def _region_sphere(capture: Capture, keyframes: Sequence[tuple[int, KeyframeResult]],
-                   masks: dict[int, np.ndarray] | None, opts: FusionOptions) -> tuple[np.ndarray, float]:
+def _region_sphere(
+    capture: Capture,
+    keyframes: Sequence[tuple[int, KeyframeResult]],
+    masks: dict[int, np.ndarray] | None,
+    opts: FusionOptions,
+) -> tuple[np.ndarray, float]:
     intr = capture.intrinsics
     have_masks = bool(masks)
     for pos, kf in keyframes:
@@ -104,12 +114,19 @@ def _region_sphere(capture: Capture, keyframes: Sequence[tuple[int, KeyframeResu
         radius = float(np.percentile(np.linalg.norm(pts - centre, axis=1), 99))
         return centre, radius
     what = "wound masks" if have_masks else "centred region"
-    raise ReconstructionError(f"no valid depth in the wound region ({what}) of the keyframes "
-                              f"{[capture.frames[p].index for p, _ in keyframes]}: nothing to reconstruct")
+    raise ReconstructionError(
+        f"no valid depth in the wound region ({what}) of the keyframes "
+        f"{[capture.frames[p].index for p, _ in keyframes]}: nothing to reconstruct"
+    )
 
 
-def fuse_keyframes(capture: Capture, keyframes: Sequence[tuple[int, KeyframeResult]], *,
-                   masks: dict[int, np.ndarray] | None = None, options: FusionOptions | None = None) -> FusedCloud:
+def fuse_keyframes(
+    capture: Capture,
+    keyframes: Sequence[tuple[int, KeyframeResult]],
+    *,
+    masks: dict[int, np.ndarray] | None = None,
+    options: FusionOptions | None = None,
+) -> FusedCloud:
     """Fuse the kept keyframes ((position, result) pairs, the reference first) into one cropped cloud."""
     from ._o3d import open3d
 
@@ -157,25 +174,36 @@ def fuse_keyframes(capture: Capture, keyframes: Sequence[tuple[int, KeyframeResu
 
         def inliers(points):  # Open3D's routine as under the process-wide pin (determinism.run_pinned)
             pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
-            return np.array(pc.remove_statistical_outlier(opts.outlier_neighbours, opts.outlier_std_ratio)[1],
-                            dtype=np.int64)
+            return np.array(
+                pc.remove_statistical_outlier(opts.outlier_neighbours, opts.outlier_std_ratio)[1], dtype=np.int64
+            )
 
         idx = run_pinned(inliers, points)
         removed = len(points) - len(idx)
         points, colors, src = points[idx], colors[idx], src[idx]
     if len(points) < opts.min_points:
-        raise ReconstructionError(f"only {len(points)} valid depth points in the wound region "
-                                  f"(need {opts.min_points}): too little depth to reconstruct")
+        raise ReconstructionError(
+            f"only {len(points)} valid depth points in the wound region "
+            f"(need {opts.min_points}): too little depth to reconstruct"
+        )
     log.info("fused %d points from %d keyframes (%d outliers removed)", len(points), len(kept), removed)
     rim = None
     if masks:
-        rim = rim_steepness([(capture.frames[p], k.T_reference_keyframe, masks.get(capture.frames[p].index))
-                             for p, k in kept], intr)
+        rim = rim_steepness(
+            [(capture.frames[p], k.T_reference_keyframe, masks.get(capture.frames[p].index)) for p, k in kept], intr
+        )
     return FusedCloud(points, colors.astype(np.uint8), src, centre, radius, crop, per, removed, rim)
 
 
-def rim_steepness(views, intr, *, neighbourhood_m: float = 0.004, inside_m: tuple[float, float] = (0.0005, 0.002),
-                  steep_deg: float = 60.0, max_samples: int = 300) -> dict | None:
+def rim_steepness(
+    views,
+    intr,
+    *,
+    neighbourhood_m: float = 0.004,
+    inside_m: tuple[float, float] = (0.0005, 0.002),
+    steep_deg: float = 60.0,
+    max_samples: int = 300,
+) -> dict | None:
     """How steeply the wound's wall falls at its rim, from the keyframes' raw depth and masks (no surface fit).
 
     ``views``: (frame, T_reference_keyframe, mask or None) per keyframe.  Along each mask's outline
@@ -212,17 +240,22 @@ def rim_steepness(views, intr, *, neighbourhood_m: float = 0.004, inside_m: tupl
             continue
         step = max(1, len(rv) // max_samples)
         samples = apply(T, intr.backproject(ru[::step], rv[::step], d[rv[::step], ru[::step]].astype(float)))
-        a, dr = _rim_samples(pts, inside, samples, T[:3, 3], cKDTree(pts).query_ball_point(samples, neighbourhood_m),
-                             inside_m)
+        a, dr = _rim_samples(
+            pts, inside, samples, T[:3, 3], cKDTree(pts).query_ball_point(samples, neighbourhood_m), inside_m
+        )
         angles += a
         drops += dr
     if not angles:
         return None
     a = np.asarray(angles)
-    return {"samples": int(len(a)), "drop_mm_median": round(1e3 * float(np.median(drops)), 4),
-            "steepness_deg_median": round(float(np.median(a)), 3),
-            "steepness_deg_p90": round(float(np.percentile(a, 90)), 3),
-            "steep_fraction": round(float(np.mean(a > steep_deg)), 4), "steep_deg": float(steep_deg)}
+    return {
+        "samples": int(len(a)),
+        "drop_mm_median": round(1e3 * float(np.median(drops)), 4),
+        "steepness_deg_median": round(float(np.median(a)), 3),
+        "steepness_deg_p90": round(float(np.percentile(a, 90)), 3),
+        "steep_fraction": round(float(np.mean(a > steep_deg)), 4),
+        "steep_deg": float(steep_deg),
+    }
 
 
 def _dilate(mask: np.ndarray, iterations: int) -> np.ndarray:
@@ -240,12 +273,14 @@ def _erode(mask: np.ndarray, iterations: int) -> np.ndarray:
     import cv2
 
     cross = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
-    return cv2.erode(np.asarray(mask, np.uint8), cross, iterations=int(iterations), borderType=cv2.BORDER_CONSTANT,
-                     borderValue=0).astype(bool)
+    return cv2.erode(
+        np.asarray(mask, np.uint8), cross, iterations=int(iterations), borderType=cv2.BORDER_CONSTANT, borderValue=0
+    ).astype(bool)
 
 
-def _rim_samples(pts: np.ndarray, inside: np.ndarray, samples: np.ndarray, cam: np.ndarray, neighbours,
-                 inside_m: tuple[float, float]) -> tuple[list[float], list[float]]:
+def _rim_samples(
+    pts: np.ndarray, inside: np.ndarray, samples: np.ndarray, cam: np.ndarray, neighbours, inside_m: tuple[float, float]
+) -> tuple[list[float], list[float]]:
     """Each rim sample's (steepness °, drop m) from its ball of raw points (:func:`rim_steepness`), all at once.
 
     Per sample: the skin plane through the mean of the ball's points outside the mask, its normal the least-

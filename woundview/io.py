@@ -70,8 +70,9 @@ def read_depth_u16(path: Path) -> np.ndarray:
     if img is None:
         raise CaptureError(f"{path}: not a readable depth image")
     if img.ndim != 2 or img.dtype != np.uint16:
-        raise CaptureError(f"{path}: expected a single-channel 16-bit depth PNG, got "
-                           f"{img.dtype} with shape {img.shape}")
+        raise CaptureError(
+            f"{path}: expected a single-channel 16-bit depth PNG, got {img.dtype} with shape {img.shape}"
+        )
     return img
 
 
@@ -94,8 +95,9 @@ def read_mask(path: Path, shape: tuple[int, int] | None = None) -> np.ndarray:
     if img.ndim == 3:
         img = img.max(axis=2)
     if shape is not None and img.shape != tuple(shape):
-        raise CaptureError(f"{path}: mask is {img.shape[1]}x{img.shape[0]}, expected {shape[1]}x{shape[0]} "
-                           f"like its frame")
+        raise CaptureError(
+            f"{path}: mask is {img.shape[1]}x{img.shape[0]}, expected {shape[1]}x{shape[0]} like its frame"
+        )
     return img > 0
 
 
@@ -142,8 +144,9 @@ def write_keyframe_images(keyframes, intrinsics, out_dir: Path) -> dict[str, Pat
         if kf.color is None:
             continue
         p = folder / f"{int(kf.index):06d}.jpg"
-        if not cv2.imwrite(str(p), cv2.cvtColor(np.ascontiguousarray(kf.color), cv2.COLOR_RGB2BGR),
-                           [cv2.IMWRITE_JPEG_QUALITY, 90]):
+        if not cv2.imwrite(
+            str(p), cv2.cvtColor(np.ascontiguousarray(kf.color), cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, 90]
+        ):
             raise CaptureError(f"{p}: could not write the keyframe image")
         out[f"keyframes/{p.name}"] = p
     return out

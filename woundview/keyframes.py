@@ -18,8 +18,8 @@ every keyframe is registered to and what the mesh is expressed in.
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Callable, Sequence
 
 import numpy as np
 
@@ -43,7 +43,9 @@ def wound_region(frame: RGBDFrame, masks: dict[int, np.ndarray] | None, centre_f
         return masks[frame.index]
     H, W = frame.shape
     v, u = np.ogrid[:H, :W]
-    return ((u - (W - 1) / 2) / (centre_fraction * W / 2)) ** 2 + ((v - (H - 1) / 2) / (centre_fraction * H / 2)) ** 2 <= 1
+    return ((u - (W - 1) / 2) / (centre_fraction * W / 2)) ** 2 + (
+        (v - (H - 1) / 2) / (centre_fraction * H / 2)
+    ) ** 2 <= 1
 
 
 def sharpness(frame: RGBDFrame, region: np.ndarray) -> float:
@@ -94,11 +96,18 @@ def _valid_fraction(frame: RGBDFrame, region: np.ndarray) -> float:
     return float(np.count_nonzero(frame.depth_m[region] > 0)) / n if n else 0.0
 
 
-def select_keyframes(capture: Capture, n: int = 4, *, frame_ids: Sequence[int] | None = None,
-                     masks: dict[int, np.ndarray] | None = None, min_valid_depth: float = 0.5,
-                     min_relative_sharpness: float = 0.5,
-                     markers_seen: Callable[[int], set[int]] | None = None,
-                     min_shared_markers: int = 2, reference: str = "first") -> KeyframeSelection:
+def select_keyframes(
+    capture: Capture,
+    n: int = 4,
+    *,
+    frame_ids: Sequence[int] | None = None,
+    masks: dict[int, np.ndarray] | None = None,
+    min_valid_depth: float = 0.5,
+    min_relative_sharpness: float = 0.5,
+    markers_seen: Callable[[int], set[int]] | None = None,
+    min_shared_markers: int = 2,
+    reference: str = "first",
+) -> KeyframeSelection:
     """Choose the keyframes' positions in ``capture.frames`` (the reference first).
 
     ``frame_ids`` (frame indices, the first = reference) overrides the even
@@ -133,8 +142,10 @@ def select_keyframes(capture: Capture, n: int = 4, *, frame_ids: Sequence[int] |
     if not isinstance(n, (int, np.integer)) or n < 1:
         raise InputError(f"keyframes: expected a positive number, got {n!r}")
     if len(capture) < n:
-        raise InputError(f"the capture has {len(capture)} frame(s) but {n} keyframes were asked for; "
-                         f"record a longer sweep or ask for fewer keyframes")
+        raise InputError(
+            f"the capture has {len(capture)} frame(s) but {n} keyframes were asked for; "
+            f"record a longer sweep or ask for fewer keyframes"
+        )
     targets = [int(round(x)) for x in np.linspace(0, len(capture) - 1, n)]
     half = max(0, (len(capture) - 1) // max(1, 2 * (n - 1))) if n > 1 else len(capture) - 1
 
@@ -170,8 +181,7 @@ def select_keyframes(capture: Capture, n: int = 4, *, frame_ids: Sequence[int] |
             else:
                 shared = mine & markers_of(chosen[0])
                 if len(shared) < min_shared_markers:
-                    return (f"shares marker(s) {sorted(shared)} with the reference "
-                            f"(need {min_shared_markers})")
+                    return f"shares marker(s) {sorted(shared)} with the reference (need {min_shared_markers})"
         return None
 
     chosen: list[int] = []
@@ -190,8 +200,12 @@ def select_keyframes(capture: Capture, n: int = 4, *, frame_ids: Sequence[int] |
             if pick is not None:
                 break
         if pick is None:
-            log.warning("keyframe candidate %d: %s, and no better neighbour within %d frames; kept",
-                        capture.frames[t].index, why, half)
+            log.warning(
+                "keyframe candidate %d: %s, and no better neighbour within %d frames; kept",
+                capture.frames[t].index,
+                why,
+                half,
+            )
             chosen.append(t)
             continue
         msg = f"frame {capture.frames[t].index} -> {capture.frames[pick].index}: {why}"
@@ -199,15 +213,22 @@ def select_keyframes(capture: Capture, n: int = 4, *, frame_ids: Sequence[int] |
         subs.append(msg)
         chosen.append(pick)
     if stats(chosen[0])[0] == 0.0 and all(stats(p)[0] == 0.0 for p in chosen):
-        raise ReconstructionError("no valid depth in the wound region of any keyframe "
-                                  f"(frames {[capture.frames[p].index for p in chosen]}): nothing to reconstruct")
+        raise ReconstructionError(
+            "no valid depth in the wound region of any keyframe "
+            f"(frames {[capture.frames[p].index for p in chosen]}): nothing to reconstruct"
+        )
     if reference == "best" and len(chosen) > 1:
         scores = [view_score(capture.frames[p], capture.intrinsics, masks)[0] for p in chosen]
         # the earliest keyframe within 2 % of the best score: near-frontal views differ by less than the noise
         # of the score (cos 11° = 0.98), and the sweep's first frame stays the reference when it is one of them
         best = next(i for i, sc in enumerate(scores) if sc >= 0.98 * max(scores))
         if best:
-            log.info("reference: frame %d (view score %.3f) rather than frame %d (%.3f)",
-                     capture.frames[chosen[best]].index, scores[best], capture.frames[chosen[0]].index, scores[0])
-            chosen = [chosen[best]] + chosen[:best] + chosen[best + 1:]
+            log.info(
+                "reference: frame %d (view score %.3f) rather than frame %d (%.3f)",
+                capture.frames[chosen[best]].index,
+                scores[best],
+                capture.frames[chosen[0]].index,
+                scores[0],
+            )
+            chosen = [chosen[best]] + chosen[:best] + chosen[best + 1 :]
     return KeyframeSelection(chosen, subs)

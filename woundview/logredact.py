@@ -51,7 +51,7 @@ def install() -> None:
             record = previous(*args, **kwargs)
             try:
                 message = record.getMessage()
-            except Exception:  # noqa: BLE001 — a bad format string: leave it to the handler to report
+            except Exception:
                 return record
             clean = redact(message)
             if clean != message or record.args:

@@ -20,8 +20,9 @@ def aruco_detector(dictionary: str = MARKER_DICTIONARY):
 
     name = dictionary if dictionary.startswith("DICT_") else f"DICT_{dictionary}"
     if not hasattr(cv2.aruco, name):
-        raise InputError(f"marker dictionary {dictionary!r}: not an OpenCV ArUco dictionary "
-                         f"(expected a name like DICT_4X4_50)")
+        raise InputError(
+            f"marker dictionary {dictionary!r}: not an OpenCV ArUco dictionary (expected a name like DICT_4X4_50)"
+        )
     params = cv2.aruco.DetectorParameters()
     params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
     return cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, name)), params)

@@ -36,8 +36,9 @@ from __future__ import annotations
 
 import itertools
 import logging
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -64,8 +65,16 @@ STRICT_KEYS = ("area_mm2", "length_mm", "width_mm", "max_depth_mm")
 #: the numbers held to "2σ within tolerance".  The max depth since its σ is its own (max_depth_sigma, the
 #: smoothed max depth: family tuning seeds 1000-1015, docs/measurements.md).  The box's length and width since
 #: session 6 (their ends' corrections and 1σ, box_extent_correction); not its depth (judged with the max depth).
-TOLERANCE_RULE_KEYS = ("area_mm2", "perimeter_mm", "length_mm", "width_mm", "volume_mm3", "max_depth_mm",
-                       "box_length_mm", "box_width_mm")
+TOLERANCE_RULE_KEYS = (
+    "area_mm2",
+    "perimeter_mm",
+    "length_mm",
+    "width_mm",
+    "volume_mm3",
+    "max_depth_mm",
+    "box_length_mm",
+    "box_width_mm",
+)
 #: of these, the ones held to their whole 1σ (the others to the model terms and a model mask's edge term): the
 #: max depth, whose σ is the
 #: cap's level and the floor's roughness (max_depth_sigma).  And the perimeter: on the tuning seeds it took the
@@ -77,8 +86,15 @@ TOLERANCE_RULE_KEYS = ("area_mm2", "perimeter_mm", "length_mm", "width_mm", "vol
 #: on the 120 tuning members the change vouches for 8 fewer right widths and 1 fewer right length, and lets no
 #: wrong one through either way
 #: And the box depth, where it is taken from the smoothed floor (session 6: then it enters the rule at all)
-WHOLE_SIGMA_RULE_KEYS = ("max_depth_mm", "perimeter_mm", "box_length_mm", "box_width_mm", "length_mm", "width_mm",
-                         "box_depth_mm")
+WHOLE_SIGMA_RULE_KEYS = (
+    "max_depth_mm",
+    "perimeter_mm",
+    "box_length_mm",
+    "box_width_mm",
+    "length_mm",
+    "width_mm",
+    "box_depth_mm",
+)
 #: steep walls: every number but the perimeter (sd, 59 % steep: area −10 %, length −1.6 mm, box width
 #: +1.7 mm, max depth +0.9 mm, mean depth +12 % — out of target; its perimeter read +0.2 %)
 STEEP_WALL_KEYS = tuple(k for k in MEASUREMENT_KEYS if k != "perimeter_mm")
@@ -197,6 +213,7 @@ class MeasurementConfig:
 
 # --------------------------------------------------------------------------- head direction
 
+
 @dataclass(frozen=True)
 class HeadDirection:
     spec: str
@@ -220,8 +237,9 @@ def parse_head_direction(spec: str | Sequence[float] | HeadDirection) -> HeadDir
         try:
             v = np.array([float(p) for p in s.split(",")])
         except ValueError:
-            raise InputError(f"head direction {spec!r}: expected one of {', '.join(HEAD_DIRECTIONS)} "
-                             f"or three numbers X,Y,Z") from None
+            raise InputError(
+                f"head direction {spec!r}: expected one of {', '.join(HEAD_DIRECTIONS)} or three numbers X,Y,Z"
+            ) from None
         name = spec.strip()
     else:
         v = np.asarray(spec, float).reshape(-1)
@@ -233,6 +251,7 @@ def parse_head_direction(spec: str | Sequence[float] | HeadDirection) -> HeadDir
 
 
 # --------------------------------------------------------------------------- mesh topology
+
 
 class MeshTopology:
     """Edge and face-adjacency tables of a triangle mesh, built once and reused by every subset."""
@@ -286,6 +305,7 @@ class MeshTopology:
 
 # --------------------------------------------------------------------------- bed and boundary
 
+
 @dataclass
 class BedSelection:
     faces: np.ndarray  # bool (F,) — the chosen bed, holes filled
@@ -296,9 +316,16 @@ class BedSelection:
     open_holes: int  # holes left open (too large to be label noise)
 
 
-def select_bed(mesh: Mesh, face_labels: np.ndarray, *, topology: MeshTopology | None = None,
-               rank: int = 0, face: int | None = None,
-               hole_fill_fraction: float = 0.05, face_areas: np.ndarray | None = None) -> BedSelection | None:
+def select_bed(
+    mesh: Mesh,
+    face_labels: np.ndarray,
+    *,
+    topology: MeshTopology | None = None,
+    rank: int = 0,
+    face: int | None = None,
+    hole_fill_fraction: float = 0.05,
+    face_areas: np.ndarray | None = None,
+) -> BedSelection | None:
     """Choose the wound bed among the connected wound regions (None when there is no wound face).
 
     ``rank`` picks the n-th largest region; ``face`` (a face index) picks the region containing it.
@@ -343,8 +370,9 @@ def select_bed(mesh: Mesh, face_labels: np.ndarray, *, topology: MeshTopology | 
             else:
                 open_holes += 1
     others = [float(comp_area[c]) for c in order if c != chosen]
-    return BedSelection(bed, float(areas[bed].sum()), others, int(np.flatnonzero(order == chosen)[0]),
-                        filled, open_holes)
+    return BedSelection(
+        bed, float(areas[bed].sum()), others, int(np.flatnonzero(order == chosen)[0]), filled, open_holes
+    )
 
 
 @dataclass
@@ -401,8 +429,9 @@ def _order_loop(edges: np.ndarray) -> np.ndarray:
     return verts[np.asarray(circuit)]
 
 
-def boundary_loop(mesh: Mesh, bed_faces: np.ndarray, *, topology: MeshTopology | None = None
-                  ) -> tuple[np.ndarray, int, bool]:
+def boundary_loop(
+    mesh: Mesh, bed_faces: np.ndarray, *, topology: MeshTopology | None = None
+) -> tuple[np.ndarray, int, bool]:
     """The bed's outer boundary as ordered vertex indices → (loop, number of loops, touches the mesh border)."""
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
@@ -430,8 +459,9 @@ def _closed_arclength(p: np.ndarray) -> np.ndarray:
     return np.concatenate([[0.0], np.cumsum(seg)])
 
 
-def resample_closed(p: np.ndarray, spacing_m: float, *, min_points: int = 64, max_points: int = 4096
-                    ) -> tuple[np.ndarray, float]:
+def resample_closed(
+    p: np.ndarray, spacing_m: float, *, min_points: int = 64, max_points: int = 4096
+) -> tuple[np.ndarray, float]:
     """Resample a closed polyline at even arc-length steps → (points, actual spacing)."""
     s = _closed_arclength(p)
     L = s[-1]
@@ -465,7 +495,7 @@ def spline_eval(tck, u: np.ndarray, der: int = 0) -> np.ndarray:
 def spline_length(tck, nodes: int = 5) -> float:
     """Arc length of a B-spline curve: Gauss–Legendre quadrature of |c'(u)| on every knot span."""
     t, k = tck[0], tck[2]
-    knots = np.unique(t[k:len(t) - k])
+    knots = np.unique(t[k : len(t) - k])
     x, w = np.polynomial.legendre.leggauss(nodes)
     a, b = knots[:-1], knots[1:]
     mid, half = (a + b) / 2, (b - a) / 2
@@ -515,8 +545,9 @@ def _presmooth(loop_m: np.ndarray, passes: int) -> np.ndarray:
     return b + _binomial(loop_m - b, passes)
 
 
-def smooth_boundary(raw_m: np.ndarray, *, config: MeasurementConfig = MeasurementConfig()
-                    ) -> tuple[np.ndarray, Any, int, float]:
+def smooth_boundary(
+    raw_m: np.ndarray, *, config: MeasurementConfig = MeasurementConfig()
+) -> tuple[np.ndarray, Any, int, float]:
     """Resample, Savitzky–Golay smooth (wrap) and spline a closed boundary → (smoothed, tck, window, spacing)."""
     smoothed, tck, win, spacing, _ = _smooth_boundary(raw_m, config)
     return smoothed, tck, win, spacing
@@ -545,17 +576,35 @@ def _smooth_boundary(raw_m: np.ndarray, config: MeasurementConfig):
     return p, periodic_spline(p), int(win), float(spacing), twiced
 
 
-def measure_boundary(mesh: Mesh, bed_faces: np.ndarray, *, topology: MeshTopology | None = None,
-                     config: MeasurementConfig = MeasurementConfig(), open_loops: int | None = None) -> Boundary:
+def measure_boundary(
+    mesh: Mesh,
+    bed_faces: np.ndarray,
+    *,
+    topology: MeshTopology | None = None,
+    config: MeasurementConfig = MeasurementConfig(),
+    open_loops: int | None = None,
+) -> Boundary:
     loop, n_loops, touches = boundary_loop(mesh, bed_faces, topology=topology)
     raw = mesh.vertices_m[loop]
     smoothed, spl, win, spacing, twiced = _smooth_boundary(raw, config)
-    return Boundary(loop, raw, smoothed, spl, spline_length(spl), float(_closed_arclength(raw)[-1]),
-                    n_loops, touches, win, spacing, config.smoothing_polyorder,
-                    spl if twiced is smoothed else periodic_spline(twiced))
+    return Boundary(
+        loop,
+        raw,
+        smoothed,
+        spl,
+        spline_length(spl),
+        float(_closed_arclength(raw)[-1]),
+        n_loops,
+        touches,
+        win,
+        spacing,
+        config.smoothing_polyorder,
+        spl if twiced is smoothed else periodic_spline(twiced),
+    )
 
 
 # --------------------------------------------------------------------------- skin cap
+
 
 def _monomials(degree: int) -> list[tuple[int, int]]:
     return [(i, d - i) for d in range(degree + 1) for i in range(d, -1, -1)]
@@ -673,8 +722,14 @@ def _plane_frame(points: np.ndarray, head: np.ndarray) -> tuple[np.ndarray, np.n
     return c, np.stack([x, y, n]), norm
 
 
-def fit_skin_cap(mesh: Mesh, bed_faces: np.ndarray, boundary_m: np.ndarray, head: np.ndarray, *,
-                 config: MeasurementConfig = MeasurementConfig()) -> tuple[SkinCap, float]:
+def fit_skin_cap(
+    mesh: Mesh,
+    bed_faces: np.ndarray,
+    boundary_m: np.ndarray,
+    head: np.ndarray,
+    *,
+    config: MeasurementConfig = MeasurementConfig(),
+) -> tuple[SkinCap, float]:
     """Fit the skin cap to the ring of mesh vertices just outside the boundary → (cap, |head on plane|).
 
     The ring is ``ring_gap_m`` … ``ring_gap_m + width`` outside the boundary, unless the skin just
@@ -730,8 +785,9 @@ def fit_skin_cap(mesh: Mesh, bed_faces: np.ndarray, boundary_m: np.ndarray, head
     return cap, head_norm
 
 
-def _fit_cap_ring(ring: np.ndarray, origin, axes, scale: float, centre: np.ndarray,
-                  config: MeasurementConfig) -> SkinCap:
+def _fit_cap_ring(
+    ring: np.ndarray, origin, axes, scale: float, centre: np.ndarray, config: MeasurementConfig
+) -> SkinCap:
     """The robust polynomial height field through ring points (local coordinates)."""
     ang = np.arctan2(ring[:, 1] - centre[1], ring[:, 0] - centre[0])
     sectors = np.unique(np.floor((ang + np.pi) / (2 * np.pi) * 24).astype(int) % 24).size if len(ring) else 0
@@ -750,15 +806,17 @@ def _fit_cap_ring(ring: np.ndarray, origin, axes, scale: float, centre: np.ndarr
     # must halve *its* residual: against the plain quadratic a free quartic won on family seed 1013 (a 68 mm
     # limb) and swung the cap 0.8 mm high over the wound; the curvature's quartic stood 0.27 mm high there
     for degree in sorted({min(2, max_degree), max_degree}):
-        cap = _fit_cap_poly(ring, origin, axes, scale, coverage, degree,
-                            quartic=config.curvature_quartic and degree == 2)
+        cap = _fit_cap_poly(
+            ring, origin, axes, scale, coverage, degree, quartic=config.curvature_quartic and degree == 2
+        )
         if not np.isfinite(best.residual_rms_m) or cap.residual_rms_m < config.cap_degree_gain * best.residual_rms_m:
             best = cap
     return best
 
 
-def _fit_cap_poly(ring: np.ndarray, origin, axes, scale: float, coverage: float, degree: int, *,
-                  quartic: bool) -> SkinCap:
+def _fit_cap_poly(
+    ring: np.ndarray, origin, axes, scale: float, coverage: float, degree: int, *, quartic: bool
+) -> SkinCap:
     """Tukey-reweighted least squares of one polynomial degree (``quartic``: a quadratic plus its curvature's
     4th-order term, refitted together as a fixed point)."""
     cap = SkinCap(origin, axes, np.zeros(len(_monomials(degree))), degree, scale, np.inf, len(ring), coverage)
@@ -779,8 +837,17 @@ def _fit_cap_poly(ring: np.ndarray, origin, axes, scale: float, coverage: float,
     inl = w > 0
     cap.coef = coef
     if quartic:  # as a degree-4 polynomial: the quadratic plus its curvature's 4th-order term
-        cap = SkinCap(origin, axes, _with_curvature_quartic(coef, scale), 4, scale, np.inf, len(ring), coverage,
-                      curvature_quartic=True)
+        cap = SkinCap(
+            origin,
+            axes,
+            _with_curvature_quartic(coef, scale),
+            4,
+            scale,
+            np.inf,
+            len(ring),
+            coverage,
+            curvature_quartic=True,
+        )
     cap.residual_rms_m = float(np.sqrt(np.mean(r[inl] ** 2))) if inl.any() else float("inf")
     return cap
 
@@ -792,11 +859,11 @@ def _quartic_terms(coef2: np.ndarray, scale: float) -> np.ndarray:
     s, κ = −h), which is what a limb, a heel or a torso is locally."""
     # degree-2 monomials in _monomials order: 1, x, y, x², xy, y² (scaled by ``scale``)
     a20, a11, a02 = coef2[3], coef2[4], coef2[5]
-    H = np.array([[2 * a20, a11], [a11, 2 * a02]]) / scale ** 2
+    H = np.array([[2 * a20, a11], [a11, 2 * a02]]) / scale**2
     H2 = H @ H
     A, B, C = H[0, 0], 2 * H[0, 1], H[1, 1]
     D, E, F = H2[0, 0], 2 * H2[0, 1], H2[1, 1]
-    return np.array([A * D, A * E + B * D, A * F + B * E + C * D, B * F + C * E, C * F]) / 8.0 * scale ** 4
+    return np.array([A * D, A * E + B * D, A * F + B * E + C * D, B * F + C * E, C * F]) / 8.0 * scale**4
 
 
 def _curvature_quartic(coef2: np.ndarray, scale: float, x: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -816,6 +883,7 @@ def _with_curvature_quartic(coef2: np.ndarray, scale: float) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------- the measurements
+
 
 @dataclass
 class Geometry:
@@ -839,7 +907,6 @@ class Geometry:
     skin_turn_rad: tuple[float, float] = (0.0, 0.0)  # the cap's turn across the length's and the width's extent
 
 
-
 def _min_area_rectangle(p2: np.ndarray) -> tuple[float, float]:
     """Sides of the minimum-area rectangle of 2D points (one side is flush with a hull edge)."""
     from scipy.spatial import ConvexHull, QhullError
@@ -852,9 +919,9 @@ def _min_area_rectangle(p2: np.ndarray) -> tuple[float, float]:
     d = e / np.maximum(np.linalg.norm(e, axis=1, keepdims=True), 1e-300)
     a = h @ d.T  # (m, edges): coordinate along each edge direction
     b = h @ np.stack([-d[:, 1], d[:, 0]], 1).T
-    w, l = np.ptp(a, axis=0), np.ptp(b, axis=0)
-    i = int(np.argmin(w * l))
-    return float(w[i]), float(l[i])
+    w, h_ = np.ptp(a, axis=0), np.ptp(b, axis=0)
+    i = int(np.argmin(w * h_))
+    return float(w[i]), float(h_[i])
 
 
 def _principal_axis(p: np.ndarray) -> np.ndarray:
@@ -870,8 +937,8 @@ def _box_for_normal(pts: np.ndarray, n: np.ndarray) -> tuple[float, np.ndarray]:
     u /= np.linalg.norm(u)
     v = np.cross(n, u)
     h = float(np.ptp(pts @ n))
-    w, l = _min_area_rectangle(pts @ np.stack([u, v], 1))
-    return w * l * h, np.array([w, l, h])
+    w, w2 = _min_area_rectangle(pts @ np.stack([u, v], 1))
+    return w * w2 * h, np.array([w, w2, h])
 
 
 def _approx_box_volumes(pts: np.ndarray, normals: np.ndarray, n_angles: int = 45) -> np.ndarray:
@@ -884,11 +951,11 @@ def _approx_box_volumes(pts: np.ndarray, normals: np.ndarray, n_angles: int = 45
     c, s_ = np.cos(th), np.sin(th)
     out = np.empty(len(normals))
     for i in range(0, len(normals), 64):
-        a, b = pts @ u[i:i + 64].T, pts @ v[i:i + 64].T  # (m, B)
-        h = np.ptp(pts @ normals[i:i + 64].T, axis=0)
+        a, b = pts @ u[i : i + 64].T, pts @ v[i : i + 64].T  # (m, B)
+        h = np.ptp(pts @ normals[i : i + 64].T, axis=0)
         x = a[:, :, None] * c + b[:, :, None] * s_  # (m, B, K)
         y = -a[:, :, None] * s_ + b[:, :, None] * c
-        out[i:i + 64] = (np.ptp(x, axis=0) * np.ptp(y, axis=0)).min(axis=1) * h
+        out[i : i + 64] = (np.ptp(x, axis=0) * np.ptp(y, axis=0)).min(axis=1) * h
     return out
 
 
@@ -950,8 +1017,8 @@ def _box_search(points: np.ndarray, normals: np.ndarray | None = None) -> tuple[
             i = min(range(len(scored)), key=lambda j: scored[j][0])
             return np.sort(scored[i][1])[::-1], np.asarray(normals)
     q = (p - c) @ vt.T  # flat (or degenerate): rectangle in the principal plane
-    w, l = _min_area_rectangle(q[:, :2])
-    return np.sort(np.array([w, l, float(np.ptp(q[:, 2])) if q.shape[1] > 2 else 0.0]))[::-1], None
+    w, w2 = _min_area_rectangle(q[:, :2])
+    return np.sort(np.array([w, w2, float(np.ptp(q[:, 2])) if q.shape[1] > 2 else 0.0]))[::-1], None
 
 
 def points_inside(p2: np.ndarray, poly: np.ndarray) -> np.ndarray:
@@ -976,15 +1043,16 @@ def points_inside(p2: np.ndarray, poly: np.ndarray) -> np.ndarray:
     start = np.searchsorted(ys, lo, side="left")  # first point with y ≥ lo
     stop = np.searchsorted(ys, hi, side="left")  # first point with y ≥ hi
     for i in np.flatnonzero(stop > start):
-        idx = order[start[i]:stop[i]]
+        idx = order[start[i] : stop[i]]
         ax, ay, bx, by = a[i, 0], a[i, 1], b[i, 0], b[i, 1]
         xi = ax + (p2[idx, 1] - ay) * (bx - ax) / (by - ay)
         inside[idx[p2[idx, 0] < xi]] ^= True
     return inside
 
 
-def box_points(cap: SkinCap, q: np.ndarray, boundary: Boundary, config: MeasurementConfig = MeasurementConfig()
-               ) -> np.ndarray:
+def box_points(
+    cap: SkinCap, q: np.ndarray, boundary: Boundary, config: MeasurementConfig = MeasurementConfig()
+) -> np.ndarray:
     """The points the minimum-volume box is taken of (reference camera frame): the bed's vertices inside its
     outline and the outline itself on the skin cap.
 
@@ -1016,8 +1084,9 @@ def _surface_extent(cap: SkinCap, pts_local: np.ndarray, axis: int) -> tuple[flo
         g = cap.gradient(s, np.full_like(s, c))[0]
     else:
         g = cap.gradient(np.full_like(s, c), s)[1]
-    arc = float(np.trapezoid(np.sqrt(1 + g ** 2), s)) if hasattr(np, "trapezoid") else float(
-        np.trapz(np.sqrt(1 + g ** 2), s))
+    arc = (
+        float(np.trapezoid(np.sqrt(1 + g**2), s)) if hasattr(np, "trapezoid") else float(np.trapz(np.sqrt(1 + g**2), s))
+    )
     return arc, float(abs(np.arctan(g[-1]) - np.arctan(g[0])))
 
 
@@ -1045,10 +1114,18 @@ def _head_on_skin(h: np.ndarray, boundary_m: np.ndarray, spec: str) -> np.ndarra
     return d if np.dot(d, h) >= 0 else -d
 
 
-def measure_geometry(mesh: Mesh, face_labels: np.ndarray, head: HeadDirection, *,
-                     topology: MeshTopology | None = None, config: MeasurementConfig = MeasurementConfig(),
-                     bed_rank: int = 0, bed_face: int | None = None, face_areas: np.ndarray | None = None,
-                     box_normals: np.ndarray | None = None) -> Geometry | str:
+def measure_geometry(
+    mesh: Mesh,
+    face_labels: np.ndarray,
+    head: HeadDirection,
+    *,
+    topology: MeshTopology | None = None,
+    config: MeasurementConfig = MeasurementConfig(),
+    bed_rank: int = 0,
+    bed_face: int | None = None,
+    face_areas: np.ndarray | None = None,
+    box_normals: np.ndarray | None = None,
+) -> Geometry | str:
     """The measurements of one labelling; a string says why there are none.
 
     ``box_normals``: score the box only with a face normal to these directions (the candidates of an
@@ -1056,8 +1133,15 @@ def measure_geometry(mesh: Mesh, face_labels: np.ndarray, head: HeadDirection, *
     """
     topo = topology or MeshTopology(mesh.faces)
     areas = mesh.face_areas_m2() if face_areas is None else face_areas
-    bed = select_bed(mesh, face_labels, topology=topo, rank=bed_rank, face=bed_face,
-                     hole_fill_fraction=config.hole_fill_fraction, face_areas=areas)
+    bed = select_bed(
+        mesh,
+        face_labels,
+        topology=topo,
+        rank=bed_rank,
+        face=bed_face,
+        hole_fill_fraction=config.hole_fill_fraction,
+        face_areas=areas,
+    )
     if bed is None:
         return "no wound faces on the mesh"
     if np.count_nonzero(bed.faces) < config.min_bed_faces:
@@ -1082,8 +1166,10 @@ def measure_geometry(mesh: Mesh, face_labels: np.ndarray, head: HeadDirection, *
         depth_v = np.zeros(len(vids))
         hdiff = np.zeros(len(vids))
     tri = q[bf]
-    proj = 0.5 * np.abs((tri[:, 1, 0] - tri[:, 0, 0]) * (tri[:, 2, 1] - tri[:, 0, 1])
-                        - (tri[:, 2, 0] - tri[:, 0, 0]) * (tri[:, 1, 1] - tri[:, 0, 1]))
+    proj = 0.5 * np.abs(
+        (tri[:, 1, 0] - tri[:, 0, 0]) * (tri[:, 2, 1] - tri[:, 0, 1])
+        - (tri[:, 2, 0] - tri[:, 0, 0]) * (tri[:, 1, 1] - tri[:, 0, 1])
+    )
     # mean depth: the depth averaged over the bed's surface area (as the phantom's ground truth);
     # volume / opening area would be larger on a bowl (the bed's area exceeds the opening's)
     bed_area = areas[bed.faces]
@@ -1101,8 +1187,9 @@ def measure_geometry(mesh: Mesh, face_labels: np.ndarray, head: HeadDirection, *
     turn = (turn_l, turn_w)
     e = np.linalg.norm(V[bf[:, [1, 2, 0]]] - V[bf], axis=2)
     deepest = max(float(depth_v.max()), 0.0)
-    max_depth, rough = robust_max_depth(q[:, :2], depth_v, bf, bed_area, config.max_depth_smoothing_m,
-                                        config.max_depth_floor_band_m)
+    max_depth, rough = robust_max_depth(
+        q[:, :2], depth_v, bf, bed_area, config.max_depth_smoothing_m, config.max_depth_floor_band_m
+    )
     vals = {
         "perimeter_mm": perimeter * 1e3,
         "area_mm2": float(areas[bed.faces].sum()) * 1e6,
@@ -1122,13 +1209,29 @@ def measure_geometry(mesh: Mesh, face_labels: np.ndarray, head: HeadDirection, *
     # a face's area projected on the cap's plane over its area is |cos| of its tilt to the cap's normal
     steep = proj < np.cos(np.deg2rad(config.steep_wall_deg)) * bed_area
     steep_fraction = float(bed_area[steep].sum() / max(bed_area.sum(), 1e-300))
-    return Geometry(vals, bed, boundary, cap, head_norm, cap.axes[0].copy(), vids, float(e.min()),
-                    float(np.median(e)), float(proj.sum()), float(-signed_vol[signed_vol < 0].sum()) * 1e9,
-                    box_cands, steep_fraction, deepest, rough, turn)
+    return Geometry(
+        vals,
+        bed,
+        boundary,
+        cap,
+        head_norm,
+        cap.axes[0].copy(),
+        vids,
+        float(e.min()),
+        float(np.median(e)),
+        float(proj.sum()),
+        float(-signed_vol[signed_vol < 0].sum()) * 1e9,
+        box_cands,
+        steep_fraction,
+        deepest,
+        rough,
+        turn,
+    )
 
 
-def robust_max_depth(xy: np.ndarray, depth: np.ndarray, faces: np.ndarray, face_area: np.ndarray, radius_m: float,
-                     band_m: float) -> tuple[float, float]:
+def robust_max_depth(
+    xy: np.ndarray, depth: np.ndarray, faces: np.ndarray, face_area: np.ndarray, radius_m: float, band_m: float
+) -> tuple[float, float]:
     """(max depth, floor roughness) of a bed: the deepest point of its depth field smoothed over ``radius_m``.
 
     The deepest *vertex* is the extreme of the reconstructed surface's error over the whole floor: on the
@@ -1156,7 +1259,7 @@ def robust_max_depth(xy: np.ndarray, depth: np.ndarray, faces: np.ndarray, face_
     nb = np.fromiter(itertools.chain.from_iterable(nbrs), dtype=np.int64, count=int(lens.sum()))
     row = np.repeat(np.arange(len(cand)), lens)
     starts = np.concatenate([[0], np.cumsum(lens)[:-1]])  # each candidate is its own neighbour: no empty run
-    r2 = np.sum((xy[nb] - xy[cand][row]) ** 2, axis=1) / radius_m ** 2
+    r2 = np.sum((xy[nb] - xy[cand][row]) ** 2, axis=1) / radius_m**2
     w = np.where(r2 <= 4.0, np.exp(-0.5 * r2), 0.0) * va[nb]
     w2 = np.exp(-0.125 * r2) * va[nb]
     dn = depth[nb]
@@ -1187,14 +1290,14 @@ def propagated_uncertainty(g: Geometry, *, surface_sigma_m: float = 0.0) -> dict
     s_cap = rms / np.sqrt(max(g.cap.ring_points / 10.0, 1.0))
     P = g.boundary.perimeter_m
     w = g.boundary.window * g.boundary.spacing_m
-    s_mean = np.sqrt(s_cap ** 2 + ss ** 2 / max(len(g.bed_vertices), 1))
+    s_mean = np.sqrt(s_cap**2 + ss**2 / max(len(g.bed_vertices), 1))
     mean_depth = g.values_mm["mean_depth_mm"] / 1e3
     out = {
         "perimeter_mm": 2 * np.pi * sb * np.sqrt(w / P) * 1e3,
         "area_mm2": sb * np.sqrt(P * w) * 1e6,
         "box_length_mm": np.sqrt(2) * sb * 1e3,
         "box_width_mm": np.sqrt(2) * sb * 1e3,
-        "box_depth_mm": np.sqrt(2 * ss ** 2 + sb ** 2) * 1e3,
+        "box_depth_mm": np.sqrt(2 * ss**2 + sb**2) * 1e3,
         "length_mm": np.sqrt(2) * sb * 1e3,
         "width_mm": np.sqrt(2) * sb * 1e3,
         "max_depth_mm": max_depth_sigma(g) * 1e3,
@@ -1204,14 +1307,14 @@ def propagated_uncertainty(g: Geometry, *, surface_sigma_m: float = 0.0) -> dict
     return {k: float(v) for k, v in out.items()}
 
 
-def max_depth_sigma0(g: "Geometry", surface_sigma_m: float) -> float:
+def max_depth_sigma0(g: Geometry, surface_sigma_m: float) -> float:
     """The deepest vertex's noise at zero depth, √(σ_s² + σ_cap²) (metres): the detection limit's σ₀."""
     rms = g.cap.residual_rms_m if np.isfinite(g.cap.residual_rms_m) else 0.0
     s_cap = rms / np.sqrt(max(g.cap.ring_points / 10.0, 1.0))
-    return float(np.sqrt(float(surface_sigma_m or 0.0) ** 2 + s_cap ** 2))
+    return float(np.sqrt(float(surface_sigma_m or 0.0) ** 2 + s_cap**2))
 
 
-def max_depth_sigma(g: "Geometry") -> float:
+def max_depth_sigma(g: Geometry) -> float:
     """1σ of the (smoothed) max depth, metres: √(σ_level² + σ_floor²).
 
     * σ_level, the skin cap's level over the deepest point: the skin ring's residual RMS.  The cap is
@@ -1230,8 +1333,9 @@ def max_depth_sigma(g: "Geometry") -> float:
     return float(np.hypot(rms, MAX_DEPTH_FLOOR_SIGMA_FACTOR * g.floor_roughness_m))
 
 
-def depth_detection_limit(g: Geometry, max_depth_sigma0_m: float, *, config: MeasurementConfig = MeasurementConfig()
-                          ) -> dict[str, float]:
+def depth_detection_limit(
+    g: Geometry, max_depth_sigma0_m: float, *, config: MeasurementConfig = MeasurementConfig()
+) -> dict[str, float]:
     """The smallest maximum depth distinguishable from a flat bed in this capture's surface noise (metres).
 
     A flat bed does not read 0: its deepest vertex is the largest dip of the reconstructed surface's
@@ -1293,22 +1397,38 @@ class MeasureOutcome:
         if self.geometry is None:
             return {"frame": "reference_camera", "units": "m", "closed": True, "points": []}
         b = self.geometry.boundary
-        return {"frame": "reference_camera", "units": "m", "closed": True,
-                "points": np.round(b.smoothed_m, 7).tolist(),
-                "raw_vertex_indices": b.vertex_loop.tolist(),
-                "savgol_window": b.window, "savgol_polyorder": b.polyorder, "spacing_m": b.spacing_m,
-                "perimeter_m": b.perimeter_m}
+        return {
+            "frame": "reference_camera",
+            "units": "m",
+            "closed": True,
+            "points": np.round(b.smoothed_m, 7).tolist(),
+            "raw_vertex_indices": b.vertex_loop.tolist(),
+            "savgol_window": b.window,
+            "savgol_polyorder": b.polyorder,
+            "spacing_m": b.spacing_m,
+            "perimeter_m": b.perimeter_m,
+        }
 
 
-def measure_wound(mesh: Mesh, labels: WoundLabels | np.ndarray, *,
-                  head_direction: str | Sequence[float] | HeadDirection = "image-up",
-                  config: MeasurementConfig = MeasurementConfig(), transfer=None,
-                  bed_rank: int = 0, bed_face: int | None = None,
-                  surface_sigma_m: float | None = None, fit_residual_m: float | None = None,
-                  quality: Quality | None = None, topology: MeshTopology | None = None,
-                  reconstructed: bool = False, segmentation_edge: dict | None = None,
-                  on_geometry=None, rim_drop_m: float | None = None, bspline_surface: bool = False
-                  ) -> MeasureOutcome:
+def measure_wound(
+    mesh: Mesh,
+    labels: WoundLabels | np.ndarray,
+    *,
+    head_direction: str | Sequence[float] | HeadDirection = "image-up",
+    config: MeasurementConfig = MeasurementConfig(),
+    transfer=None,
+    bed_rank: int = 0,
+    bed_face: int | None = None,
+    surface_sigma_m: float | None = None,
+    fit_residual_m: float | None = None,
+    quality: Quality | None = None,
+    topology: MeshTopology | None = None,
+    reconstructed: bool = False,
+    segmentation_edge: dict | None = None,
+    on_geometry=None,
+    rim_drop_m: float | None = None,
+    bspline_surface: bool = False,
+) -> MeasureOutcome:
     """Measure the wound bed of a labelled mesh, with a 1σ uncertainty per number and a quality status.
 
     ``labels`` are :class:`WoundLabels` or a per-face bool array.  With ``transfer`` (a
@@ -1344,44 +1464,59 @@ def measure_wound(mesh: Mesh, labels: WoundLabels | np.ndarray, *,
     if not reconstructed:  # an exact mesh: its outline vertices are on the edge, its deepest vertex is exact and
         # a free polynomial degree follows its skin exactly (no noise to swing it)
         config = replace(config, box_on_outline=False, max_depth_smoothing_m=0.0, curvature_quartic=False)
-    g = measure_geometry(mesh, face_labels, head, topology=topo, config=config, bed_rank=bed_rank,
-                         bed_face=bed_face, face_areas=areas)
+    g = measure_geometry(
+        mesh, face_labels, head, topology=topo, config=config, bed_rank=bed_rank, bed_face=bed_face, face_areas=areas
+    )
     if isinstance(g, str):
         q.downgrade("rejected", g)
         return MeasureOutcome(Measurements(quality=q, extra=extra), None, face_labels)
     rim_sigma = 0.0
     if reconstructed:  # the steep rim's lost wall (an exact mesh has none to lose)
         corr, rim_sigma = rim_area_correction(g.values_mm["perimeter_mm"], g.values_mm["max_depth_mm"], rim_drop_m)
-        extra["rim_correction"] = {"surface_area_mm2": round(g.values_mm["area_mm2"], 4),
-                                   "added_mm2": round(corr, 4), "sigma_mm2": round(rim_sigma, 4),
-                                   "rim_drop_mm": None if rim_drop_m is None else round(float(rim_drop_m) * 1e3, 4)}
+        extra["rim_correction"] = {
+            "surface_area_mm2": round(g.values_mm["area_mm2"], 4),
+            "added_mm2": round(corr, 4),
+            "sigma_mm2": round(rim_sigma, 4),
+            "rim_drop_mm": None if rim_drop_m is None else round(float(rim_drop_m) * 1e3, 4),
+        }
         g.values_mm["area_mm2"] += corr
     depth_bias = 0.0
     if reconstructed and bspline_surface and config.max_depth_smoothing_m > 0:  # a large floor's deepest point
         depth_bias = min(max_depth_size_bias(g.values_mm["area_mm2"]), g.values_mm["max_depth_mm"])
-        extra["max_depth_correction"] = {"smoothed_max_depth_mm": round(g.values_mm["max_depth_mm"], 4),
-                                         "subtracted_mm": round(depth_bias, 4)}
+        extra["max_depth_correction"] = {
+            "smoothed_max_depth_mm": round(g.values_mm["max_depth_mm"], 4),
+            "subtracted_mm": round(depth_bias, 4),
+        }
         g.values_mm["max_depth_mm"] -= depth_bias
     box_tips = None
     if reconstructed and config.box_on_outline:  # the box's ends: the tips' loss and the ripple's reach
         before = {k: g.values_mm[k] for k in ("box_length_mm", "box_width_mm")}
         box_tips = _correct_box(g.values_mm)
-        extra["box_correction"] = {k: {"surface_mm": round(before[k], 4),
-                                       "added_mm": round(g.values_mm[k] - before[k], 4),
-                                       "tip_loss_mm": round(box_tips[k], 4)} for k in before}
+        extra["box_correction"] = {
+            k: {
+                "surface_mm": round(before[k], 4),
+                "added_mm": round(g.values_mm[k] - before[k], 4),
+                "tip_loss_mm": round(box_tips[k], 4),
+            }
+            for k in before
+        }
         # the corrected perimeter is the better estimate of the outline's length, so the area's tolerance
         # (0.25 mm × P) and its 1σ terms in P take it; the rim correction above was fitted on the surface's own
         # perimeter and was computed before this line, so it keeps that one
         surface_p = g.values_mm["perimeter_mm"]
         _correct_perimeter(g.values_mm, box_tips)
-        extra["perimeter_correction"] = {"surface_mm": round(surface_p, 4),
-                                         "added_mm": round(g.values_mm["perimeter_mm"] - surface_p, 4)}
+        extra["perimeter_correction"] = {
+            "surface_mm": round(surface_p, 4),
+            "added_mm": round(g.values_mm["perimeter_mm"] - surface_p, 4),
+        }
     box_depth_off = None
     if reconstructed and config.max_depth_smoothing_m > 0:  # the box's bottom is the deepest vertex: its excursion
         surface_bd = g.values_mm["box_depth_mm"]
         box_depth_off = _correct_box_depth(g.values_mm, g.deepest_vertex_m, depth_bias)
-        extra["box_correction"] = dict(extra.get("box_correction") or {}, box_depth_mm={
-            "surface_mm": round(surface_bd, 4), "added_mm": round(-box_depth_off, 4)})
+        extra["box_correction"] = dict(
+            extra.get("box_correction") or {},
+            box_depth_mm={"surface_mm": round(surface_bd, 4), "added_mm": round(-box_depth_off, 4)},
+        )
     vals = g.values_mm
     if on_geometry is not None:
         on_geometry(g)
@@ -1390,8 +1525,9 @@ def measure_wound(mesh: Mesh, labels: WoundLabels | np.ndarray, *,
     if box_depth_off is not None:  # the corrected box depth's bottom is the smoothed floor's: the max depth's 1σ
         # (the cap's level and the floor's roughness) and the outline's placement, not the raw vertices' noise
         # and the box's own top and tilt, which the max depth does not share (BOX_DEPTH_OWN_SIGMA_MM)
-        prop["box_depth_mm"] = float(np.sqrt(max_depth_sigma(g) ** 2 + g.median_edge_m ** 2 / 12.0
-                                             + (BOX_DEPTH_OWN_SIGMA_MM * 1e-3) ** 2) * 1e3)
+        prop["box_depth_mm"] = float(
+            np.sqrt(max_depth_sigma(g) ** 2 + g.median_edge_m**2 / 12.0 + (BOX_DEPTH_OWN_SIGMA_MM * 1e-3) ** 2) * 1e3
+        )
     subsets: list[dict[str, float] | None] = []
     jack = {k: float("nan") for k in MEASUREMENT_KEYS}
     if transfer is not None and len(transfer.votes.keyframe_indices) >= 3:
@@ -1405,8 +1541,9 @@ def measure_wound(mesh: Mesh, labels: WoundLabels | np.ndarray, *,
                 continue
             sg = _subset_geometry(mesh, sub_labels, head, topo, config, g, areas)
             if reconstructed and not isinstance(sg, str):  # the same correction as the full bed's
-                sg.values_mm["area_mm2"] += rim_area_correction(sg.values_mm["perimeter_mm"],
-                                                                sg.values_mm["max_depth_mm"], rim_drop_m)[0]
+                sg.values_mm["area_mm2"] += rim_area_correction(
+                    sg.values_mm["perimeter_mm"], sg.values_mm["max_depth_mm"], rim_drop_m
+                )[0]
                 sub_bias = 0.0
                 if bspline_surface and config.max_depth_smoothing_m > 0:
                     sub_bias = min(max_depth_size_bias(sg.values_mm["area_mm2"]), sg.values_mm["max_depth_mm"])
@@ -1421,27 +1558,41 @@ def measure_wound(mesh: Mesh, labels: WoundLabels | np.ndarray, *,
         if len(ok_subsets) == J:
             jack = jackknife_sigma(vals, ok_subsets)
         else:  # every number: the bed itself hangs on one keyframe
-            q.downgrade("low_confidence", f"leaving out one keyframe loses the wound bed in "
-                        f"{J - len(ok_subsets)} of {J} cases")
+            q.downgrade(
+                "low_confidence", f"leaving out one keyframe loses the wound bed in {J - len(ok_subsets)} of {J} cases"
+            )
     # depth detection: a max depth within the surface noise's reach is no depth (the flat phantom read 1.09 mm)
     lim = depth_detection_limit(g, max_depth_sigma0(g, sigma_s), config=config)
     md = g.deepest_vertex_m  # the limit bounds the deepest vertex's noise (the smoothed max depth is lower)
     detected = not (lim["limit_m"] >= 1e-6 and md <= lim["limit_m"])  # a sub-micrometre limit: an exact surface
-    hidden = (hidden_relief_sigma(vals, lim["limit_m"] * 1e3) if reconstructed and not detected else 0.0)
+    hidden = hidden_relief_sigma(vals, lim["limit_m"] * 1e3) if reconstructed and not detected else 0.0
     # too few of the B-spline's knot spacings across to follow the walls (MeasurementConfig.narrow_bed_m)
     narrow = vals["box_width_mm"] < config.narrow_bed_m * 1e3
     # the model terms and the tolerance rule are for reconstructed surfaces (a surface noise is known); an
     # exact mesh (an analytic test surface) keeps the propagated quantisation alone
-    model = (model_error_sigma(g, config=config, rim_sigma_mm2=rim_sigma, depth_bias_mm=depth_bias,
-                               box_tips=box_tips, hidden_relief_mm2=hidden) if reconstructed else {})
+    model = (
+        model_error_sigma(
+            g,
+            config=config,
+            rim_sigma_mm2=rim_sigma,
+            depth_bias_mm=depth_bias,
+            box_tips=box_tips,
+            hidden_relief_mm2=hidden,
+        )
+        if reconstructed
+        else {}
+    )
     if box_depth_off is not None and "max_depth_mm" in model:  # the size correction's own 1σ, as the max depth's
         model["box_depth_mm"] = model["max_depth_mm"]
     seg = outline_sigma(vals, segmentation_edge)  # the model mask's unsure edge (empty for given masks)
     unc = {}
     for k in MEASUREMENT_KEYS:
         j = jack[k]
-        unc[k] = float(np.sqrt(prop[k] ** 2 + (0.0 if not np.isfinite(j) else j ** 2) + model.get(k, 0.0) ** 2
-                               + seg.get(k, 0.0) ** 2))
+        unc[k] = float(
+            np.sqrt(
+                prop[k] ** 2 + (0.0 if not np.isfinite(j) else j**2) + model.get(k, 0.0) ** 2 + seg.get(k, 0.0) ** 2
+            )
+        )
     extra["uncertainty_terms"] = {
         "jackknife": {k: (None if not np.isfinite(v) else round(v, 6)) for k, v in jack.items()},
         "propagated": {k: round(v, 6) for k, v in prop.items()},
@@ -1452,23 +1603,32 @@ def measure_wound(mesh: Mesh, labels: WoundLabels | np.ndarray, *,
     # ------------------------------------------------ quality from the geometry
     others = g.bed.others_m2
     extra["other_beds"] = {"count": len(others), "areas_mm2": [round(a * 1e6, 3) for a in others]}
-    extra["bed"] = {"rank": g.bed.rank, "faces": int(np.count_nonzero(g.bed.faces)),
-                    "filled_holes": g.bed.filled_holes, "open_holes": g.bed.open_holes,
-                    "boundary_loops": g.boundary.loops, "median_edge_mm": round(g.median_edge_m * 1e3, 4),
-                    "deepest_vertex_mm": round(g.deepest_vertex_m * 1e3, 4)}
-    deg = ("2 with its curvature's own 4th-order term" if g.cap.curvature_quartic else str(g.cap.degree))
-    extra["skin_cap"] = {"method": f"robust (Tukey) polynomial height field, degree {deg}, over the "
-                         f"boundary's plane, fitted to the skin ring from {g.cap.ring_gap_m * 1e3:g} mm outside",
-                         "degree": 2 if g.cap.curvature_quartic else g.cap.degree,
-                         "curvature_quartic": bool(g.cap.curvature_quartic), "ring_gap_mm": round(g.cap.ring_gap_m * 1e3, 3),
-                         "rim_band_offset_mm": None if g.cap.rim_offset_m is None
-                         else round(g.cap.rim_offset_m * 1e3, 4), "ring_points": g.cap.ring_points,
-                         "ring_coverage": round(g.cap.ring_coverage, 3),
-                         "residual_rms_mm": round(g.cap.residual_rms_m * 1e3, 4)
-                         if np.isfinite(g.cap.residual_rms_m) else None,
-                         "normal_camera": np.round(g.cap.axes[2], 6).tolist(),
-                         "turn_deg": {"length": round(float(np.degrees(g.skin_turn_rad[0])), 3),
-                                      "width": round(float(np.degrees(g.skin_turn_rad[1])), 3)}}
+    extra["bed"] = {
+        "rank": g.bed.rank,
+        "faces": int(np.count_nonzero(g.bed.faces)),
+        "filled_holes": g.bed.filled_holes,
+        "open_holes": g.bed.open_holes,
+        "boundary_loops": g.boundary.loops,
+        "median_edge_mm": round(g.median_edge_m * 1e3, 4),
+        "deepest_vertex_mm": round(g.deepest_vertex_m * 1e3, 4),
+    }
+    deg = "2 with its curvature's own 4th-order term" if g.cap.curvature_quartic else str(g.cap.degree)
+    extra["skin_cap"] = {
+        "method": f"robust (Tukey) polynomial height field, degree {deg}, over the "
+        f"boundary's plane, fitted to the skin ring from {g.cap.ring_gap_m * 1e3:g} mm outside",
+        "degree": 2 if g.cap.curvature_quartic else g.cap.degree,
+        "curvature_quartic": bool(g.cap.curvature_quartic),
+        "ring_gap_mm": round(g.cap.ring_gap_m * 1e3, 3),
+        "rim_band_offset_mm": None if g.cap.rim_offset_m is None else round(g.cap.rim_offset_m * 1e3, 4),
+        "ring_points": g.cap.ring_points,
+        "ring_coverage": round(g.cap.ring_coverage, 3),
+        "residual_rms_mm": round(g.cap.residual_rms_m * 1e3, 4) if np.isfinite(g.cap.residual_rms_m) else None,
+        "normal_camera": np.round(g.cap.axes[2], 6).tolist(),
+        "turn_deg": {
+            "length": round(float(np.degrees(g.skin_turn_rad[0])), 3),
+            "width": round(float(np.degrees(g.skin_turn_rad[1])), 3),
+        },
+    }
     # the box's thickness from the smoothed floor of a bed the surface follows (≥ narrow_bed_m across) is the
     # floor's depth to its own 1σ, held to its 1 mm by its own 2σ below, whether or not that depth is
     # distinguishable from none (session 8: on the family's 28 such undetected beds it read −0.56 … +0.50 mm,
@@ -1476,55 +1636,94 @@ def measure_wound(mesh: Mesh, labels: WoundLabels | np.ndarray, *,
     undetectable = DEPTH_KEYS
     if box_depth_off is not None and bspline_surface and not narrow:
         undetectable = tuple(k for k in DEPTH_KEYS if k != "box_depth_mm")
-    extra["depth_detection"] = {"detected": detected, "limit_mm": round(lim["limit_m"] * 1e3, 4),
-                                "sigma_term_mm": round(lim["sigma_term_m"] * 1e3, 4),
-                                "ring_term_mm": round(lim["ring_term_m"] * 1e3, 4),
-                                "applies_to": list(undetectable),
-                                "hidden_relief_area_sigma_mm2": round(hidden, 4)}
+    extra["depth_detection"] = {
+        "detected": detected,
+        "limit_mm": round(lim["limit_m"] * 1e3, 4),
+        "sigma_term_mm": round(lim["sigma_term_m"] * 1e3, 4),
+        "ring_term_mm": round(lim["ring_term_m"] * 1e3, 4),
+        "applies_to": list(undetectable),
+        "hidden_relief_area_sigma_mm2": round(hidden, 4),
+    }
     if not detected:  # the depths, the volume and the box's thickness: noise alone reads them; the outline is fine
-        named = ("max depth, mean depth, volume and box depth" if "box_depth_mm" in undetectable
-                 else "max depth, mean depth and volume")
-        q.downgrade("low_confidence", f"no measurable depth: the deepest point ({md * 1e3:.2f} mm) is below the "
-                    f"detection limit ({lim['limit_m'] * 1e3:.2f} mm, the surface noise's reach); {named} cannot "
-                    f"be told from a flat bed's", keys=undetectable)
+        named = (
+            "max depth, mean depth, volume and box depth"
+            if "box_depth_mm" in undetectable
+            else "max depth, mean depth and volume"
+        )
+        q.downgrade(
+            "low_confidence",
+            f"no measurable depth: the deepest point ({md * 1e3:.2f} mm) is below the "
+            f"detection limit ({lim['limit_m'] * 1e3:.2f} mm, the surface noise's reach); {named} cannot "
+            f"be told from a flat bed's",
+            keys=undetectable,
+        )
     for k, turn in zip(CLINICAL_EXTENT_KEYS, g.skin_turn_rad):
         if reconstructed and turn > config.max_skin_turn_rad:
-            q.downgrade("low_confidence", f"the skin curves by {np.degrees(turn):.0f}° across the wound's "
-                        f"{k.removesuffix('_mm')} (more than {np.degrees(config.max_skin_turn_rad):.0f}°: a wound "
-                        f"wrapped round a limb): its extent along the skin is uncertain", keys=(k,))
+            q.downgrade(
+                "low_confidence",
+                f"the skin curves by {np.degrees(turn):.0f}° across the wound's "
+                f"{k.removesuffix('_mm')} (more than {np.degrees(config.max_skin_turn_rad):.0f}°: a wound "
+                f"wrapped round a limb): its extent along the skin is uncertain",
+                keys=(k,),
+            )
     if reconstructed and bspline_surface and detected and narrow:
-        q.downgrade("low_confidence", f"the wound bed is only {vals['box_width_mm']:.1f} mm across, fewer than "
-                    f"{config.narrow_bed_m * 1e3:g} mm (four of the surface's 2 mm knot spacings): the smooth "
-                    f"surface cannot follow its walls, so its area (the walls' surface), depths and volume are "
-                    f"uncertain", keys=("area_mm2",) + DEPTH_KEYS)
+        q.downgrade(
+            "low_confidence",
+            f"the wound bed is only {vals['box_width_mm']:.1f} mm across, fewer than "
+            f"{config.narrow_bed_m * 1e3:g} mm (four of the surface's 2 mm knot spacings): the smooth "
+            f"surface cannot follow its walls, so its area (the walls' surface), depths and volume are "
+            f"uncertain",
+            keys=("area_mm2",) + DEPTH_KEYS,
+        )
     extra["head_direction"]["on_skin_plane_camera"] = np.round(g.length_axis_m, 6).tolist()
     extra["raw_boundary_length_mm"] = round(g.boundary.raw_length_m * 1e3, 4)
     if g.negative_volume_mm3 > 0.05 * max(vals["volume_mm3"], 1e-9) and g.negative_volume_mm3 > 1.0:
         extra["raised_volume_mm3"] = round(g.negative_volume_mm3, 3)
     if others and others[0] >= config.similar_bed_ratio * g.bed.area_m2:  # every number: which bed is the wound?
-        q.downgrade("low_confidence", f"several wound beds of similar size ({len(others) + 1} regions; the next "
-                    f"is {100 * others[0] / g.bed.area_m2:.0f} % of the measured one)")
+        q.downgrade(
+            "low_confidence",
+            f"several wound beds of similar size ({len(others) + 1} regions; the next "
+            f"is {100 * others[0] / g.bed.area_m2:.0f} % of the measured one)",
+        )
     extra["bed"]["steep_wall_fraction"] = round(g.steep_fraction, 4)
     if g.steep_fraction > config.steep_wall_limit:  # rounded walls move all but the rim's length (STEEP_WALL_KEYS)
-        q.downgrade("low_confidence", f"steep wound walls ({100 * g.steep_fraction:.0f} % of the bed is steeper "
-                    f"than {config.steep_wall_deg:g}°): the surface model rounds them off, so area, depth and "
-                    f"volume read low", keys=STEEP_WALL_KEYS)
+        q.downgrade(
+            "low_confidence",
+            f"steep wound walls ({100 * g.steep_fraction:.0f} % of the bed is steeper "
+            f"than {config.steep_wall_deg:g}°): the surface model rounds them off, so area, depth and "
+            f"volume read low",
+            keys=STEEP_WALL_KEYS,
+        )
     if g.boundary.touches_mesh_border:  # every number: the wound may go on past the surface
         q.downgrade("low_confidence", "the wound reaches the edge of the reconstructed surface")
     if g.bed.open_holes:  # the inside's numbers (skin or missed wound in the hole); the outer outline's are whole
-        q.downgrade("low_confidence", f"the wound bed has {g.bed.open_holes} large hole(s) of skin inside it",
-                    keys=BED_INSIDE_KEYS)
+        q.downgrade(
+            "low_confidence",
+            f"the wound bed has {g.bed.open_holes} large hole(s) of skin inside it",
+            keys=BED_INSIDE_KEYS,
+        )
     if g.head_on_plane < 0.3:  # only length and width use the head direction
-        q.downgrade("low_confidence", "the head direction is nearly perpendicular to the skin; length and "
-                    "width follow the boundary's principal axis instead", keys=CLINICAL_EXTENT_KEYS)
+        q.downgrade(
+            "low_confidence",
+            "the head direction is nearly perpendicular to the skin; length and "
+            "width follow the boundary's principal axis instead",
+            keys=CLINICAL_EXTENT_KEYS,
+        )
     # the skin cap: the depths below it and the volume under it (area, perimeter and box are taken on the
     # mesh; length and width follow the cap's slope only to second order)
     if not np.isfinite(g.cap.residual_rms_m) or g.cap.ring_coverage < config.ring_coverage_limit:
-        q.downgrade("low_confidence", f"little skin visible around the wound ({100 * g.cap.ring_coverage:.0f} % of "
-                    f"the directions): depth and volume are uncertain", keys=CAP_KEYS)
+        q.downgrade(
+            "low_confidence",
+            f"little skin visible around the wound ({100 * g.cap.ring_coverage:.0f} % of "
+            f"the directions): depth and volume are uncertain",
+            keys=CAP_KEYS,
+        )
     elif g.cap.residual_rms_m > config.cap_residual_limit_m:
-        q.downgrade("low_confidence", f"the skin around the wound is irregular (cap fit residual "
-                    f"{g.cap.residual_rms_m * 1e3:.2f} mm)", keys=CAP_KEYS)
+        q.downgrade(
+            "low_confidence",
+            f"the skin around the wound is irregular (cap fit residual {g.cap.residual_rms_m * 1e3:.2f} mm)",
+            keys=CAP_KEYS,
+        )
     if fit_residual_m is not None and fit_residual_m > config.fit_residual_limit_m:  # every number: a noisy surface
         q.downgrade("low_confidence", f"surface-fit residual high ({fit_residual_m * 1e3:.2f} mm)")
     if transfer is not None:
@@ -1535,15 +1734,19 @@ def measure_wound(mesh: Mesh, labels: WoundLabels | np.ndarray, *,
         ma = d.min_agreement
         if ma is not None and ma < config.agreement_limit:  # every number: the outline itself is in doubt
             worst = min((x for x in d.keyframes if x.agreement_iou is not None), key=lambda x: x.agreement_iou)
-            q.downgrade("low_confidence", f"masks disagree between keyframes (keyframe {worst.index} overlaps the "
-                        f"consensus by {100 * ma:.0f} %)")
+            q.downgrade(
+                "low_confidence",
+                f"masks disagree between keyframes (keyframe {worst.index} overlaps the consensus by {100 * ma:.0f} %)",
+            )
         if transfer.votes is not None:
             _, covered = transfer.votes.vertex_votes()
             cov = float(covered[g.bed_vertices].mean())
             extra["bed_depth_coverage"] = round(cov, 4)
             if cov < config.coverage_limit:  # every number: the bed's surface is partly interpolated
-                q.downgrade("low_confidence", f"little depth coverage on the wound bed ({100 * cov:.0f} % of it "
-                            f"has depth readings nearby)")
+                q.downgrade(
+                    "low_confidence",
+                    f"little depth coverage on the wound bed ({100 * cov:.0f} % of it has depth readings nearby)",
+                )
         extra["transfer"] = d.to_dict()
     # a number is vouched for only when what the surface model and the head axis may add (2σ of the model
     # terms, with a model mask's edge term) lies within the tolerance it is held to; the noise terms were
@@ -1551,17 +1754,24 @@ def measure_wound(mesh: Mesh, labels: WoundLabels | np.ndarray, *,
     held_out = set()
     t_area = number_tolerance("area_mm2", vals)
     m_area = model.get("area_mm2", 0.0)
-    if (hidden > 0 and 2.0 * m_area > t_area  # the depth the surface cannot see would add surface (HIDDEN_RELIEF_*),
-            and hidden >= np.sqrt(max(m_area ** 2 - hidden ** 2, 0.0))):  # and it is the model's largest share
+    if (
+        hidden > 0
+        and 2.0 * m_area > t_area  # the depth the surface cannot see would add surface (HIDDEN_RELIEF_*),
+        and hidden >= np.sqrt(max(m_area**2 - hidden**2, 0.0))
+    ):  # and it is the model's largest share
         held_out.add("area_mm2")
-        q.downgrade("low_confidence", f"area_mm2: the bed's depth is below the detection limit "
-                    f"({lim['limit_m'] * 1e3:.2f} mm), and a bed {vals['box_length_mm']:.1f} × "
-                    f"{vals['box_width_mm']:.1f} mm that deep has up to "
-                    f"{100 * hidden / max(HIDDEN_RELIEF_SIGMA_FRACTION * vals['area_mm2'], 1e-12):.0f} % more "
-                    f"surface than a flat one: its area is uncertain (the surface model's 2σ {2.0 * m_area:.2f}, "
-                    f"{2.0 * hidden:.2f} of it this, against the tolerance {t_area:.2f})", keys=("area_mm2",))
+        q.downgrade(
+            "low_confidence",
+            f"area_mm2: the bed's depth is below the detection limit "
+            f"({lim['limit_m'] * 1e3:.2f} mm), and a bed {vals['box_length_mm']:.1f} × "
+            f"{vals['box_width_mm']:.1f} mm that deep has up to "
+            f"{100 * hidden / max(HIDDEN_RELIEF_SIGMA_FRACTION * vals['area_mm2'], 1e-12):.0f} % more "
+            f"surface than a flat one: its area is uncertain (the surface model's 2σ {2.0 * m_area:.2f}, "
+            f"{2.0 * hidden:.2f} of it this, against the tolerance {t_area:.2f})",
+            keys=("area_mm2",),
+        )
     rule_keys = TOLERANCE_RULE_KEYS + (("box_depth_mm",) if box_depth_off is not None else ())
-    for k in (rule_keys if reconstructed else ()):
+    for k in rule_keys if reconstructed else ():
         t = number_tolerance(k, vals)
         if t is None or k in held_out:
             continue
@@ -1571,24 +1781,50 @@ def measure_wound(mesh: Mesh, labels: WoundLabels | np.ndarray, *,
         if k not in WHOLE_SIGMA_RULE_KEYS and 2.0 * judged > t:  # (the whole 1σ holds the model's)
             held_out.add(k)
             if 2.0 * model.get(k, 0.0) > t:
-                q.downgrade("low_confidence", f"{k}: the surface model's 2σ ({2.0 * model[k]:.2f}: steep walls "
-                            f"rounded, the rim, the outline's offset, head axis, the floor's size) exceeds the "
-                            f"tolerance it is held to ({t:.2f})", keys=(k,))
+                q.downgrade(
+                    "low_confidence",
+                    f"{k}: the surface model's 2σ ({2.0 * model[k]:.2f}: steep walls "
+                    f"rounded, the rim, the outline's offset, head axis, the floor's size) exceeds the "
+                    f"tolerance it is held to ({t:.2f})",
+                    keys=(k,),
+                )
             else:
-                q.downgrade("low_confidence", f"{k}: the segmentation mask's edge could move it by more than its "
-                            f"tolerance (2σ of the surface model and the mask's edge {2.0 * judged:.2f}, of which the "
-                            f"edge {2.0 * seg[k]:.2f}, against {t:.2f})", keys=(k,))
+                q.downgrade(
+                    "low_confidence",
+                    f"{k}: the segmentation mask's edge could move it by more than its "
+                    f"tolerance (2σ of the surface model and the mask's edge {2.0 * judged:.2f}, of which the "
+                    f"edge {2.0 * seg[k]:.2f}, against {t:.2f})",
+                    keys=(k,),
+                )
         elif k in WHOLE_SIGMA_RULE_KEYS and 2.0 * unc[k] > t:
             held_out.add(k)
-            q.downgrade("low_confidence", f"{k}: its 2σ ({2.0 * unc[k]:.2f}) exceeds the tolerance it is held to "
-                        f"({t:.2f})" + (" (the skin's level over the wound or the floor's roughness)"
-                                         if k in ("max_depth_mm", "box_depth_mm") else ""), keys=(k,))
-    if "max_depth_mm" in held_out and box_depth_off is None:  # the box's thickness reaches down to the same deepest point: the family's box
+            q.downgrade(
+                "low_confidence",
+                f"{k}: its 2σ ({2.0 * unc[k]:.2f}) exceeds the tolerance it is held to "
+                f"({t:.2f})"
+                + (
+                    " (the skin's level over the wound or the floor's roughness)"
+                    if k in ("max_depth_mm", "box_depth_mm")
+                    else ""
+                ),
+                keys=(k,),
+            )
+    if (
+        "max_depth_mm" in held_out and box_depth_off is None
+    ):  # the box's thickness reaches down to the same deepest point: the family's box
         # depths outside 1 mm (+1.2 … +1.4 mm) all came with a max depth whose 2σ exceeded 0.5 mm
-        q.downgrade("low_confidence", "the box's depth reaches down to the deepest point, whose maximum depth is "
-                    "not vouched for", keys=("box_depth_mm",))
-    m = Measurements(**{k: float(vals[k]) for k in MEASUREMENT_KEYS}, uncertainty=unc,
-                     area_sdc_mm2=SDC_FACTOR * unc["area_mm2"], quality=q, extra=extra)
+        q.downgrade(
+            "low_confidence",
+            "the box's depth reaches down to the deepest point, whose maximum depth is not vouched for",
+            keys=("box_depth_mm",),
+        )
+    m = Measurements(
+        **{k: float(vals[k]) for k in MEASUREMENT_KEYS},
+        uncertainty=unc,
+        area_sdc_mm2=SDC_FACTOR * unc["area_mm2"],
+        quality=q,
+        extra=extra,
+    )
     return MeasureOutcome(m, g, face_labels, subsets)
 
 
@@ -1711,7 +1947,7 @@ def hidden_relief_sigma(values_mm: dict, depth_limit_mm: float) -> float:
     a = max(float(values_mm["box_length_mm"]), 1e-6) / 2.0
     b = max(float(values_mm["box_width_mm"]), 1e-6) / 2.0
     L = max(float(depth_limit_mm), 0.0)
-    excess = min(0.5 * L * L * (1.0 / a ** 2 + 1.0 / b ** 2), HIDDEN_RELIEF_MAX_EXCESS)
+    excess = min(0.5 * L * L * (1.0 / a**2 + 1.0 / b**2), HIDDEN_RELIEF_MAX_EXCESS)
     return float(HIDDEN_RELIEF_SIGMA_FRACTION * excess * max(float(values_mm["area_mm2"]), 0.0))
 
 
@@ -1745,7 +1981,7 @@ def max_depth_size_bias(area_mm2: float) -> float:
     return float(MAX_DEPTH_SIZE_BIAS_M * 1e3 * np.log(a / MAX_DEPTH_SIZE_BIAS_AREA_MM2))
 
 
-def _level_sigma_mm(g: "Geometry") -> float:
+def _level_sigma_mm(g: Geometry) -> float:
     """The skin cap's level over the bed, 1σ (mm): the skin ring's residual RMS (0 when there is no ring)."""
     rms = g.cap.residual_rms_m
     return float(rms * 1e3) if np.isfinite(rms) else 0.0
@@ -1762,7 +1998,7 @@ def box_extent_correction(extent_mm: float, across_mm: float) -> tuple[float, fl
     """
     E, F = max(float(extent_mm), 0.0), max(float(across_mm), 0.0)
     s2 = BOX_TIP_SCALE_MM2
-    tip = np.sqrt(s2) if F <= 0 else min(s2 * 2.0 * E / F ** 2, np.sqrt(s2))
+    tip = np.sqrt(s2) if F <= 0 else min(s2 * 2.0 * E / F**2, np.sqrt(s2))
     return float(tip - BOX_RIPPLE_OFFSET_MM), float(tip)
 
 
@@ -1785,15 +2021,17 @@ def _correct_box_depth(values_mm: dict, deepest_vertex_m: float, depth_bias_mm: 
 
 def perimeter_correction(perimeter_mm: float, tip_loss_mm: float) -> float:
     """The perimeter to add (mm) for the outline's ripple and its tips' loss (see PERIMETER_TIP_FACTOR)."""
-    return float(PERIMETER_TIP_FACTOR * max(float(tip_loss_mm), 0.0)
-                 - PERIMETER_RIPPLE_FRACTION * max(float(perimeter_mm), 0.0))
+    return float(
+        PERIMETER_TIP_FACTOR * max(float(tip_loss_mm), 0.0) - PERIMETER_RIPPLE_FRACTION * max(float(perimeter_mm), 0.0)
+    )
 
 
 def _correct_perimeter(values_mm: dict, box_tips: dict[str, float]) -> None:
     """Add the perimeter's correction to ``values_mm`` in place, from the box's tip losses (both extents)."""
     tip = box_tips["box_length_mm"] + box_tips["box_width_mm"]
-    values_mm["perimeter_mm"] = max(values_mm["perimeter_mm"]
-                                    + perimeter_correction(values_mm["perimeter_mm"], tip), 0.0)
+    values_mm["perimeter_mm"] = max(
+        values_mm["perimeter_mm"] + perimeter_correction(values_mm["perimeter_mm"], tip), 0.0
+    )
 
 
 def _correct_box(values_mm: dict) -> dict[str, float]:
@@ -1805,9 +2043,15 @@ def _correct_box(values_mm: dict) -> dict[str, float]:
     return {"box_length_mm": tl, "box_width_mm": tw}
 
 
-def model_error_sigma(g: "Geometry", *, config: MeasurementConfig = MeasurementConfig(),
-                      rim_sigma_mm2: float = 0.0, depth_bias_mm: float = 0.0,
-                      box_tips: dict[str, float] | None = None, hidden_relief_mm2: float = 0.0) -> dict[str, float]:
+def model_error_sigma(
+    g: Geometry,
+    *,
+    config: MeasurementConfig = MeasurementConfig(),
+    rim_sigma_mm2: float = 0.0,
+    depth_bias_mm: float = 0.0,
+    box_tips: dict[str, float] | None = None,
+    hidden_relief_mm2: float = 0.0,
+) -> dict[str, float]:
     """1σ terms (mm units) for what the propagated noise does not see: the surface model and the head axis.
 
     Area: the wall's rounding left after the rim correction (c·P·D), 0.5 % of the area, the outline's
@@ -1820,12 +2064,24 @@ def model_error_sigma(g: "Geometry", *, config: MeasurementConfig = MeasurementC
     v = g.values_mm
     P, D = v["perimeter_mm"], max(v["max_depth_mm"], 0.0)
     c = wall_factor(v)
-    out = {"area_mm2": float(np.sqrt((c * P * D) ** 2 + (AREA_SIGMA_FRACTION * v["area_mm2"]) ** 2
-                                     + (OUTLINE_OFFSET_SIGMA_M * 1e3 * P) ** 2 + rim_sigma_mm2 ** 2
-                                     + hidden_relief_mm2 ** 2)),
-           "volume_mm3": float(g.projected_area_m2 * 1e6 * _level_sigma_mm(g)),  # the cap's level (see above)
-           "perimeter_mm": float(np.hypot((PERIMETER_SIGMA_FRACTION if box_tips is not None
-                                           else PERIMETER_SIGMA_FRACTION_UNCORRECTED) * P, PERIMETER_TIP_SIGMA_MM))}
+    out = {
+        "area_mm2": float(
+            np.sqrt(
+                (c * P * D) ** 2
+                + (AREA_SIGMA_FRACTION * v["area_mm2"]) ** 2
+                + (OUTLINE_OFFSET_SIGMA_M * 1e3 * P) ** 2
+                + rim_sigma_mm2**2
+                + hidden_relief_mm2**2
+            )
+        ),
+        "volume_mm3": float(g.projected_area_m2 * 1e6 * _level_sigma_mm(g)),  # the cap's level (see above)
+        "perimeter_mm": float(
+            np.hypot(
+                (PERIMETER_SIGMA_FRACTION if box_tips is not None else PERIMETER_SIGMA_FRACTION_UNCORRECTED) * P,
+                PERIMETER_TIP_SIGMA_MM,
+            )
+        ),
+    }
     if depth_bias_mm > 0:
         out["max_depth_mm"] = MAX_DEPTH_SIZE_SIGMA_FRACTION * depth_bias_mm
     # length and width along a head axis turned by ±δ (the extents of the boundary on the skin plane)
@@ -1839,7 +2095,7 @@ def model_error_sigma(g: "Geometry", *, config: MeasurementConfig = MeasurementC
             ext.append(np.ptp(r, axis=0))
         dl = 0.5 * np.abs(ext[1] - ext[0]) * 1e3
         out["length_mm"], out["width_mm"] = float(dl[0]), float(dl[1])
-    except Exception:  # noqa: BLE001 — a degenerate boundary: no head-angle term
+    except Exception:
         pass
     for k, tip in (box_tips or {}).items():  # the box's corrections' own 1σ (BOX_TIP_SCALE_MM2)
         out[k] = float(np.hypot(BOX_TIP_SIGMA_FRACTION * tip, BOX_RIPPLE_SIGMA_MM))
@@ -1860,5 +2116,13 @@ def _subset_geometry(mesh, face_labels, head, topo, config, full: Geometry, area
     from dataclasses import replace
 
     sub_config = replace(config, ring_gap_m=full.cap.ring_gap_m or config.ring_gap_m, rim_band_m=0.0)
-    return measure_geometry(mesh, face_labels, head, topology=topo, config=sub_config, bed_face=face,
-                            face_areas=areas, box_normals=full.box_normals)
+    return measure_geometry(
+        mesh,
+        face_labels,
+        head,
+        topology=topo,
+        config=sub_config,
+        bed_face=face,
+        face_areas=areas,
+        box_normals=full.box_normals,
+    )

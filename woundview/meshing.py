@@ -343,8 +343,11 @@ class _NormalEquations:
         head = cs[self.starts]
         ia, ib = np.triu_indices(16)
         # every row of a cell on its cell's 16 columns, ascending, within the band: else the sparse product
-        if not (np.array_equal(cs, head[cell]) and np.all(np.diff(head, axis=1) > 0)
-                and np.all(head[:, ib] - head[:, ia] <= self.bw)):
+        if not (
+            np.array_equal(cs, head[cell])
+            and np.all(np.diff(head, axis=1) > 0)
+            and np.all(head[:, ib] - head[:, ia] <= self.bw)
+        ):
             self.ok = False
             return
         self.vals = vals[self.order]
@@ -370,10 +373,10 @@ class _NormalEquations:
         for lo, hi in self.blocks:
             r0, r1 = bounds[lo], bounds[hi]
             V = self.vals[r0:r1]
-            S[lo:hi] = np.add.reduceat(V[:, self.ia] * (V[:, self.ib] * ws[r0:r1, None]), self.starts[lo:hi] - r0,
-                                       axis=0)
-        return np.bincount(self.flat, weights=S.ravel(), minlength=(self.bw + 1) * self.n).reshape(self.bw + 1,
-                                                                                                    self.n)
+            S[lo:hi] = np.add.reduceat(
+                V[:, self.ia] * (V[:, self.ib] * ws[r0:r1, None]), self.starts[lo:hi] - r0, axis=0
+            )
+        return np.bincount(self.flat, weights=S.ravel(), minlength=(self.bw + 1) * self.n).reshape(self.bw + 1, self.n)
 
 
 def _add_band(ab: np.ndarray, M) -> np.ndarray:
@@ -475,15 +478,28 @@ def _greville(t: np.ndarray) -> np.ndarray:
     return (t[1:-3] + t[2:-2] + t[3:-1]) / 3.0
 
 
-def _fit_level(u, v, h, tu, tv, *, smoothness: float, rounds: int, opts: BSplineOptions, spacing: float,
-               w0: np.ndarray | None = None, g0: np.ndarray | None = None, adapt: bool = True):
+def _fit_level(
+    u,
+    v,
+    h,
+    tu,
+    tv,
+    *,
+    smoothness: float,
+    rounds: int,
+    opts: BSplineOptions,
+    spacing: float,
+    w0: np.ndarray | None = None,
+    g0: np.ndarray | None = None,
+    adapt: bool = True,
+):
     """One penalised, Tukey-reweighted least-squares fit on the knots (tu, tv).
 
     ``g0`` (n_u, n_v): a fixed relative penalty per control point (1 = the base ``smoothness``);
     ``adapt``: after each round the penalty is also scaled by the crease measure of this fit
     (``opts.edge_scale_m``).  Returns (coefficients (n_u·n_v,), robust weights, residuals, g map, crease map).
     """
-    from scipy import sparse, ndimage
+    from scipy import ndimage, sparse
 
     nu, nv = len(tu) - 4, len(tv) - 4
     N = len(h)
@@ -532,12 +548,13 @@ def _fit_level(u, v, h, tu, tv, *, smoothness: float, rounds: int, opts: BSpline
         inl = w > 0
         scale = max(1.4826 * float(np.median(np.abs(r[inl] - np.median(r[inl])))), 1e-5)
         z = r / (opts.tukey_c * scale)
-        w = np.where(np.abs(z) < 1, (1 - z ** 2) ** 2, 0.0)
+        w = np.where(np.abs(z) < 1, (1 - z**2) ** 2, 0.0)
     return coef, w, r, g, (mag, lap)
 
 
-def fit_bspline_height_field(points: np.ndarray, *, options: BSplineOptions | None = None,
-                             camera_m: np.ndarray | None = None) -> BSplineSurface:
+def fit_bspline_height_field(
+    points: np.ndarray, *, options: BSplineOptions | None = None, camera_m: np.ndarray | None = None
+) -> BSplineSurface:
     """Fit a robust penalised cubic B-spline height field to points (N, 3) (metres).
 
     With ``options.rim_knot_spacing_m`` a rim level follows (see :class:`BSplineOptions`): a finer
@@ -558,8 +575,9 @@ def fit_bspline_height_field(points: np.ndarray, *, options: BSplineOptions | No
     spacing = max(opts.knot_spacing_m, extent / opts.max_control_per_axis)
     tu = _knots(u.min(), u.max(), spacing)
     tv = _knots(v.min(), v.max(), spacing)
-    coef, w, r, g, mag = _fit_level(u, v, h, tu, tv, smoothness=opts.smoothness, rounds=opts.robust_iterations,
-                                    opts=opts, spacing=spacing)
+    coef, w, r, g, mag = _fit_level(
+        u, v, h, tu, tv, smoothness=opts.smoothness, rounds=opts.robust_iterations, opts=opts, spacing=spacing
+    )
     info: dict = {}
     rim_level = None
     if opts.rim_knot_spacing_m and opts.rim_knot_spacing_m < spacing:
@@ -616,7 +634,7 @@ def _fit_rim_level(u, v, h, r, w, tu, tv, mag, spacing, extent, opts: BSplineOpt
     A = _rowwise_kron(_design(u, fu), _design(v, fv), mv).tocsc()[:, act].tocsr()
     rows = np.flatnonzero(np.diff(A.indptr) > 0)  # points on the rim band
     A = A[rows]
-    g = 1.0 / (1.0 + opts.rim_relax * rim_f ** 2)
+    g = 1.0 / (1.0 + opts.rim_relax * rim_f**2)
     N = len(h)
     lam = opts.rim_smoothness * N / (mu * mv)
     R = sparse.kron(_second_difference(mu), sparse.identity(mv, format="csr")).tocsr()
@@ -644,13 +662,12 @@ def _fit_rim_level(u, v, h, r, w, tu, tv, mag, spacing, extent, opts: BSplineOpt
         inl = wr > 0
         scale = max(1.4826 * float(np.median(np.abs(rr[inl] - np.median(rr[inl])))), 1e-5)
         z = rr / (opts.tukey_c * scale)
-        wr = np.where(np.abs(z) < 1, (1 - z ** 2) ** 2, 0.0)
+        wr = np.where(np.abs(z) < 1, (1 - z**2) ** 2, 0.0)
     cf = np.zeros(mu * mv)
     cf[act] = x
     w_out, r_out = w.copy(), r.copy()
     w_out[rows], r_out[rows] = wr, rr
-    info = {"rim_knot_spacing_m": float(fs), "rim_control_points": int(len(act)),
-            "rim_points": int(len(rows))}
+    info = {"rim_knot_spacing_m": float(fs), "rim_control_points": int(len(act)), "rim_points": int(len(rows))}
     return fu, fv, cf.reshape(mu, mv), w_out, r_out, info
 
 
@@ -708,9 +725,13 @@ def _mesh_bspline(P, C, camera_m, opts: BSplineOptions) -> MeshResult:
     V = surf.to_world(local)
     faces = _orient_towards(V, faces, camera_m)
     mesh = Mesh(V, faces, _colours_from_nearest(V, P[inl], C[inl]))
-    info = {"control_points": list(surf.coefficients.shape), "inlier_fraction": float(inl.mean()),
-            "knot_spacing_m": float(surf.knots_u[1] - surf.knots_u[0]), "wall_cells_refined": int(n_wall),
-            **surf.info}
+    info = {
+        "control_points": list(surf.coefficients.shape),
+        "inlier_fraction": float(inl.mean()),
+        "knot_spacing_m": float(surf.knots_u[1] - surf.knots_u[0]),
+        "wall_cells_refined": int(n_wall),
+        **surf.info,
+    }
     return MeshResult(mesh, "bspline", surf.residual_rms_m, info)
 
 
@@ -766,8 +787,18 @@ def _refine_steep_cells(ids, gu, gv, H, local, faces, surf: BSplineSurface, s: f
     fan = []
     for k, (i, j) in enumerate(zip(si, sj)):
         a, b, c, d = ids[i, j], ids[i + 1, j], ids[i + 1, j + 1], ids[i, j + 1]
-        loop = np.concatenate([[a], eu.get((i, j), empty), [b], ev.get((i + 1, j), empty), [c],
-                               eu.get((i, j + 1), empty)[::-1], [d], ev.get((i, j), empty)[::-1]])
+        loop = np.concatenate(
+            [
+                [a],
+                eu.get((i, j), empty),
+                [b],
+                ev.get((i + 1, j), empty),
+                [c],
+                eu.get((i, j + 1), empty)[::-1],
+                [d],
+                ev.get((i, j), empty)[::-1],
+            ]
+        )
         nxt = np.roll(loop, -1)
         fan.append(np.stack([np.full(len(loop), c_idx[k]), loop, nxt], axis=1))
     # the grid's two triangles per quad, in _grid_faces' order: drop those of the refined quads
@@ -811,8 +842,12 @@ def _mesh_poisson(P, C, camera_m, opts: PoissonOptions) -> MeshResult:
         tm.remove_unreferenced_vertices()
         info["vertices_trimmed"] = int((far | low).sum())
     mesh = _from_o3d(tm, P, C)
-    return MeshResult(Mesh(mesh.vertices_m, _orient_towards(mesh.vertices_m, mesh.faces, camera_m),
-                           mesh.vertex_colors), "poisson", None, info)
+    return MeshResult(
+        Mesh(mesh.vertices_m, _orient_towards(mesh.vertices_m, mesh.faces, camera_m), mesh.vertex_colors),
+        "poisson",
+        None,
+        info,
+    )
 
 
 def _mesh_ball_pivoting(P, C, camera_m, opts: BallPivotingOptions) -> MeshResult:
@@ -824,8 +859,12 @@ def _mesh_ball_pivoting(P, C, camera_m, opts: BallPivotingOptions) -> MeshResult
     radii = [f * sp for f in opts.radius_factors]
     tm = o3d.geometry.TriangleMesh.create_from_point_cloud_ball_pivoting(pc, o3d.utility.DoubleVector(radii))
     mesh = _from_o3d(tm, P, C)
-    return MeshResult(Mesh(mesh.vertices_m, _orient_towards(mesh.vertices_m, mesh.faces, camera_m),
-                           mesh.vertex_colors), "ball-pivoting", None, {"radii_m": radii})
+    return MeshResult(
+        Mesh(mesh.vertices_m, _orient_towards(mesh.vertices_m, mesh.faces, camera_m), mesh.vertex_colors),
+        "ball-pivoting",
+        None,
+        {"radii_m": radii},
+    )
 
 
 def _mesh_alpha_shape(P, C, camera_m, opts: AlphaShapeOptions) -> MeshResult:
@@ -836,12 +875,23 @@ def _mesh_alpha_shape(P, C, camera_m, opts: AlphaShapeOptions) -> MeshResult:
     alpha = opts.alpha_factor * _spacing(P)
     tm = o3d.geometry.TriangleMesh.create_from_point_cloud_alpha_shape(pc, alpha)
     mesh = _from_o3d(tm, P, C)
-    return MeshResult(Mesh(mesh.vertices_m, _orient_towards(mesh.vertices_m, mesh.faces, camera_m),
-                           mesh.vertex_colors), "alpha-shape", None, {"alpha_m": alpha})
+    return MeshResult(
+        Mesh(mesh.vertices_m, _orient_towards(mesh.vertices_m, mesh.faces, camera_m), mesh.vertex_colors),
+        "alpha-shape",
+        None,
+        {"alpha_m": alpha},
+    )
 
 
-def mesh_points(points_m: np.ndarray, colors: np.ndarray | None = None, method: str = "bspline", *,
-                options=None, camera_m: np.ndarray | None = None, progress=None) -> MeshResult:
+def mesh_points(
+    points_m: np.ndarray,
+    colors: np.ndarray | None = None,
+    method: str = "bspline",
+    *,
+    options=None,
+    camera_m: np.ndarray | None = None,
+    progress=None,
+) -> MeshResult:
     """Mesh points (N, 3) in metres; ``method`` ∈ :data:`ALL_MESHERS`; ``options`` the method's options dataclass.
 
     ``camera_m`` is the viewpoint the faces are oriented towards (default: the
@@ -849,8 +899,13 @@ def mesh_points(points_m: np.ndarray, colors: np.ndarray | None = None, method: 
     """
     P, C = _check_points(points_m, colors)
     cam = np.zeros(3) if camera_m is None else np.asarray(camera_m, float)
-    defaults = {"bspline": BSplineOptions, "poisson": PoissonOptions, "ball-pivoting": BallPivotingOptions,
-                "alpha-shape": AlphaShapeOptions, "digs": DiGSOptions}
+    defaults = {
+        "bspline": BSplineOptions,
+        "poisson": PoissonOptions,
+        "ball-pivoting": BallPivotingOptions,
+        "alpha-shape": AlphaShapeOptions,
+        "digs": DiGSOptions,
+    }
     if method not in defaults:
         raise InputError(f"mesher {method!r}: expected one of {', '.join(ALL_MESHERS)}")
     opts = options if options is not None else defaults[method]()

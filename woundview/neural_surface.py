@@ -30,8 +30,8 @@ import importlib.util
 import logging
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 
@@ -99,8 +99,9 @@ class DiGSOptions:
 
     def __post_init__(self) -> None:
         if self.hidden_layers < 1 or self.hidden_width < 4:
-            raise InputError(f"DiGS options: need >= 1 hidden layer of >= 4 units, got {self.hidden_layers} x "
-                             f"{self.hidden_width}")
+            raise InputError(
+                f"DiGS options: need >= 1 hidden layer of >= 4 units, got {self.hidden_layers} x {self.hidden_width}"
+            )
         if self.iterations < 10:
             raise InputError(f"DiGS options: iterations must be >= 10, got {self.iterations}")
         if not (self.grid_spacing_m > 0 and self.band_m > 0 and self.footprint_cell_m > 0):
@@ -138,8 +139,7 @@ def require_neural(what: str = "mesher 'digs'") -> None:
     missing = _missing()
     if missing:
         names = {"torch": "PyTorch", "skimage": "scikit-image"}
-        raise InputError(f"{what} needs {' and '.join(names[m] for m in missing)}, not installed: "
-                         f"{EXTRA_HINT}")
+        raise InputError(f"{what} needs {' and '.join(names[m] for m in missing)}, not installed: {EXTRA_HINT}")
 
 
 # --------------------------------------------------------------------------- the network
@@ -183,7 +183,7 @@ def _field(torch, net, x, omega_0: float, derivatives: bool):
     c = torch.cos(z)
     Jz = omega_0 * W0.T  # (3, H): ∂z/∂x_k, the same for every point
     J = c[None] * Jz[:, None, :]  # (3, B, H): ∂h/∂x_k
-    L = -s * (Jz ** 2).sum(dim=0)  # (B, H); the input layer is linear: no second term
+    L = -s * (Jz**2).sum(dim=0)  # (B, H); the input layer is linear: no second term
     h = s
     for W, b in layers[1:]:
         z = h @ W.T + b
@@ -191,7 +191,7 @@ def _field(torch, net, x, omega_0: float, derivatives: bool):
         Lz = L @ W.T
         s, c = torch.sin(z), torch.cos(z)
         J = c[None] * Jz
-        L = c * Lz - s * (Jz ** 2).sum(dim=0)
+        L = c * Lz - s * (Jz**2).sum(dim=0)
         h = s
     f = h @ w_out + b_out + x @ lin
     grad = (J @ w_out).T + lin
@@ -226,8 +226,10 @@ def _local_frame(P: np.ndarray, camera_m: np.ndarray, opts: DiGSOptions) -> _Fra
     lo, hi = np.percentile(L, 0.5, axis=0), np.percentile(L, 99.5, axis=0)
     ext = hi - lo
     if ext[1] < opts.min_width_m:
-        raise ReconstructionError(f"DiGS: the points span {1000 * ext[0]:.1f} x {1000 * ext[1]:.1f} mm across "
-                                  f"(need >= {1000 * opts.min_width_m:.0f} mm both ways): a line, not a surface")
+        raise ReconstructionError(
+            f"DiGS: the points span {1000 * ext[0]:.1f} x {1000 * ext[1]:.1f} mm across "
+            f"(need >= {1000 * opts.min_width_m:.0f} mm both ways): a line, not a surface"
+        )
     lo, hi = L.min(axis=0), L.max(axis=0)
     centre = 0.5 * (lo + hi)
     return _Frame(origin, axes, centre, float(np.max(hi - lo)) / 1.8)
@@ -266,7 +268,9 @@ def _fit(torch, U: np.ndarray, frame: _Frame, opts: DiGSOptions, progress: Progr
     try:
         for it in range(n_it):
             t = it / max(1, n_it - 1)
-            lr = opts.final_learning_rate + 0.5 * (opts.learning_rate - opts.final_learning_rate) * (1 + math.cos(math.pi * t))
+            lr = opts.final_learning_rate + 0.5 * (opts.learning_rate - opts.final_learning_rate) * (
+                1 + math.cos(math.pi * t)
+            )
             for grp in optim.param_groups:
                 grp["lr"] = lr
             idx = torch.randint(len(X), (bm,), generator=g)
@@ -278,8 +282,11 @@ def _fit(torch, U: np.ndarray, frame: _Frame, opts: DiGSOptions, progress: Progr
             # eikonal term is left to the near-surface samples (their cost is 5x a plain forward pass)
             fm = _field(torch, net, xm, opts.omega_0, False)[0]
             fn, grad, lap = _field(torch, net, xn, opts.omega_0, True)
-            loss = (w_m * fm.abs().mean() + w_nm * torch.exp(-opts.alpha * fn.abs()).mean()
-                    + w_e * (grad.norm(dim=1) - 1).abs().mean())
+            loss = (
+                w_m * fm.abs().mean()
+                + w_nm * torch.exp(-opts.alpha * fn.abs()).mean()
+                + w_e * (grad.norm(dim=1) - 1).abs().mean()
+            )
             w_d = _divergence_weight(opts, it)
             if w_d > 0:
                 loss = loss + w_d * lap.abs().mean()
@@ -288,8 +295,10 @@ def _fit(torch, U: np.ndarray, frame: _Frame, opts: DiGSOptions, progress: Progr
             optim.step()
             losses[it] = float(loss.detach())
             if not math.isfinite(losses[it]):
-                raise ReconstructionError(f"DiGS fit diverged: the loss became {losses[it]} at iteration {it + 1} of "
-                                          f"{n_it} (lower the learning rate {opts.learning_rate:g})")
+                raise ReconstructionError(
+                    f"DiGS fit diverged: the loss became {losses[it]} at iteration {it + 1} of "
+                    f"{n_it} (lower the learning rate {opts.learning_rate:g})"
+                )
             if progress and (it % every == 0 or it == n_it - 1):
                 progress(f"DiGS fit {it + 1}/{n_it}, loss {losses[it]:.4g}", 0.9 * (it + 1) / n_it)
     except KeyboardInterrupt:
@@ -298,9 +307,11 @@ def _fit(torch, U: np.ndarray, frame: _Frame, opts: DiGSOptions, progress: Progr
     first, last = float(np.mean(losses[:k])), float(np.mean(losses[-k:]))
     # the loss without the divergence term is what must fall: compare the fit's first and last tenth
     if not last < opts.diverge_ratio * first:
-        raise ReconstructionError(f"DiGS fit diverged: the loss did not fall ({first:.4g} in the first tenth of "
-                                  f"{n_it} iterations, {last:.4g} in the last; lower the learning rate "
-                                  f"{opts.learning_rate:g} or add iterations)")
+        raise ReconstructionError(
+            f"DiGS fit diverged: the loss did not fall ({first:.4g} in the first tenth of "
+            f"{n_it} iterations, {last:.4g} in the last; lower the learning rate "
+            f"{opts.learning_rate:g} or add iterations)"
+        )
     return net, first, last
 
 
@@ -308,8 +319,8 @@ def _evaluate(torch, net, U: np.ndarray, omega_0: float, chunk: int = 65536) -> 
     out = np.empty(len(U), np.float32)
     with torch.no_grad():
         for i in range(0, len(U), chunk):
-            x = torch.as_tensor(U[i:i + chunk], dtype=torch.float32)
-            out[i:i + chunk] = _field(torch, net, x, omega_0, False)[0].numpy()
+            x = torch.as_tensor(U[i : i + chunk], dtype=torch.float32)
+            out[i : i + chunk] = _field(torch, net, x, omega_0, False)[0].numpy()
     return out
 
 
@@ -328,7 +339,7 @@ def _extract(torch, net, P: np.ndarray, frame: _Frame, opts: DiGSOptions) -> tup
     occ = np.zeros(shape, bool)
     occ[tuple(np.clip(cells, 0, np.array(shape) - 1).T)] = True
     r = int(math.ceil(opts.band_m / s))
-    ball = np.linalg.norm(np.mgrid[-r:r + 1, -r:r + 1, -r:r + 1], axis=0) <= r + 0.5
+    ball = np.linalg.norm(np.mgrid[-r : r + 1, -r : r + 1, -r : r + 1], axis=0) <= r + 0.5
     band = ndimage.binary_dilation(occ, structure=ball)
     evalset = ndimage.binary_dilation(band, structure=np.ones((3, 3, 3), bool))  # every corner of a band cube
     nodes = np.argwhere(evalset)
@@ -379,8 +390,9 @@ def _trim(V: np.ndarray, F: np.ndarray, P: np.ndarray, frame: _Frame, opts: DiGS
     return V[used], remap[F]
 
 
-def mesh_digs(P: np.ndarray, C: np.ndarray, camera_m: np.ndarray, opts: DiGSOptions,
-              progress: ProgressFn | None = None):
+def mesh_digs(
+    P: np.ndarray, C: np.ndarray, camera_m: np.ndarray, opts: DiGSOptions, progress: ProgressFn | None = None
+):
     """Fit and mesh (the ``digs`` branch of :func:`woundview.meshing.mesh_points`); returns a MeshResult."""
     require_neural()
     import torch
@@ -410,8 +422,10 @@ def mesh_digs(P: np.ndarray, C: np.ndarray, camera_m: np.ndarray, opts: DiGSOpti
         inl = np.abs(f_data) <= max(4.685 * mad, 1e-5)
         rms = float(np.sqrt(np.mean(f_data[inl] ** 2)))
         if not rms <= opts.max_residual_m:
-            raise ReconstructionError(f"DiGS fit diverged: the data lie {1000 * rms:.2f} mm RMS from the fitted "
-                                      f"surface (limit {1000 * opts.max_residual_m:.1f} mm)")
+            raise ReconstructionError(
+                f"DiGS fit diverged: the data lie {1000 * rms:.2f} mm RMS from the fitted "
+                f"surface (limit {1000 * opts.max_residual_m:.1f} mm)"
+            )
         V, F = _extract(torch, net, P, frame, opts)
     finally:
         held.close()
@@ -422,9 +436,23 @@ def mesh_digs(P: np.ndarray, C: np.ndarray, camera_m: np.ndarray, opts: DiGSOpti
         raise ReconstructionError("DiGS meshing: no surface over the data's footprint")
     F = _orient_towards(V, F, camera_m)
     mesh = Mesh(V, F, _colours_from_nearest(V, P, C))
-    info = {"iterations": opts.iterations, "network": f"{opts.hidden_layers}x{opts.hidden_width}",
-            "loss_first": first, "loss_last": last, "fit_s": round(t_fit, 3),
-            "grid_spacing_m": opts.grid_spacing_m, "inlier_fraction": float(inl.mean())}
-    log.info("DiGS: %d points, %d iterations in %.1f s, loss %.4g -> %.4g, residual %.3f mm, %d faces",
-             len(P), opts.iterations, t_fit, first, last, 1000 * rms, len(F))
+    info = {
+        "iterations": opts.iterations,
+        "network": f"{opts.hidden_layers}x{opts.hidden_width}",
+        "loss_first": first,
+        "loss_last": last,
+        "fit_s": round(t_fit, 3),
+        "grid_spacing_m": opts.grid_spacing_m,
+        "inlier_fraction": float(inl.mean()),
+    }
+    log.info(
+        "DiGS: %d points, %d iterations in %.1f s, loss %.4g -> %.4g, residual %.3f mm, %d faces",
+        len(P),
+        opts.iterations,
+        t_fit,
+        first,
+        last,
+        1000 * rms,
+        len(F),
+    )
     return MeshResult(mesh, "digs", rms, info)

@@ -39,8 +39,8 @@ import contextlib
 import logging
 import math
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Callable, Sequence
 
 import numpy as np
 
@@ -344,8 +344,14 @@ def _one_thread(o3d):
 class _Odometry:
     """Open3D tensor images of frames at one scale, built once per frame, and the pair solver."""
 
-    def __init__(self, capture: Capture, scale: float, iterations: Sequence[int], opts: OdometryOptions,
-                 loss: tuple[float, float] | None = None) -> None:
+    def __init__(
+        self,
+        capture: Capture,
+        scale: float,
+        iterations: Sequence[int],
+        opts: OdometryOptions,
+        loss: tuple[float, float] | None = None,
+    ) -> None:
         from ._o3d import open3d
 
         self.o3d = open3d()
@@ -378,8 +384,9 @@ class _Odometry:
 
             depth = blind_left_border(depth, self._levels)  # bit-identical poses (see determinism.py)
             Image = self.o3d.t.geometry.Image
-            img = self.o3d.t.geometry.RGBDImage(Image(np.ascontiguousarray(color)),
-                                                 Image(np.ascontiguousarray(depth, dtype=np.float32)))
+            img = self.o3d.t.geometry.RGBDImage(
+                Image(np.ascontiguousarray(color)), Image(np.ascontiguousarray(depth, dtype=np.float32))
+            )
             self._cache[pos] = img
         return img
 
@@ -395,9 +402,17 @@ class _Odometry:
         # 1.16 s CPU for four pair solves).  The setting is process-wide, so the caller's value is restored.
         with _one_thread(self.o3d):
             try:
-                r = od.rgbd_odometry_multi_scale(source_img, target_img, self.K,
-                                                 self.o3d.core.Tensor(np.asarray(init_T_target_source, float)),
-                                                 1.0, self.depth_max, self.criteria, od.Method.Hybrid, self.params)
+                r = od.rgbd_odometry_multi_scale(
+                    source_img,
+                    target_img,
+                    self.K,
+                    self.o3d.core.Tensor(np.asarray(init_T_target_source, float)),
+                    1.0,
+                    self.depth_max,
+                    self.criteria,
+                    od.Method.Hybrid,
+                    self.params,
+                )
             except RuntimeError as exc:  # "Singular 6x6 linear system detected": too few correspondences
                 log.info("odometry %d -> %d failed: %s", source, target, str(exc).strip().splitlines()[-1][:200])
                 return np.eye(4), 0.0, float("inf")
@@ -425,8 +440,9 @@ def _step_ok(T: np.ndarray, fitness: float, opts: OdometryOptions) -> str | None
     return None
 
 
-def _track(odo: _Odometry, chain: list[int], opts: OdometryOptions, progress: ProgressFn | None,
-           keyframes: Sequence[int] = ()) -> tuple[dict[int, tuple[np.ndarray, int]], list[tuple[int, int, str]]]:
+def _track(
+    odo: _Odometry, chain: list[int], opts: OdometryOptions, progress: ProgressFn | None, keyframes: Sequence[int] = ()
+) -> tuple[dict[int, tuple[np.ndarray, int]], list[tuple[int, int, str]]]:
     """Per chain frame (``T_segmentstart_frame``, segment number), and the breaks between segments.
 
     Each step tracks frame b against the last good frame a (source b, target a)
@@ -466,12 +482,17 @@ def _track(odo: _Odometry, chain: list[int], opts: OdometryOptions, progress: Pr
             if not why:
                 if skip:
                     log.warning("tracking: bridged over %d frame(s) after frame %d", skip, a)
-                    for k in chain[i + 1:j]:
-                        if k in keyframes:   # a segment of its own: a number no tracked segment has
+                    for k in chain[i + 1 : j]:
+                        if k in keyframes:  # a segment of its own: a number no tracked segment has
                             poses[k] = np.eye(4)
                             segment_of[k] = -1 - k
-                            breaks.append((k, k, f"its own tracking step failed ({failed.get(k, '?')}) and "
-                                                 f"tracking bridged over it"))
+                            breaks.append(
+                                (
+                                    k,
+                                    k,
+                                    f"its own tracking step failed ({failed.get(k, '?')}) and tracking bridged over it",
+                                )
+                            )
                             log.warning("tracking bridged over keyframe %d: it has no tracked pose", k)
                 poses[b] = poses[a] @ T
                 segment_of[b] = seg
@@ -516,20 +537,34 @@ class GraphEdge:
     graph_error_m: float | None = None  # after optimisation: max displacement of the region's points
 
     def to_dict(self) -> dict:
-        return {"source": int(self.source), "target": int(self.target), "angle_deg": round(float(self.angle_deg), 3),
-                "init": self.init, "fitness": float(self.fitness), "rmse_m": float(self.rmse_m),
-                "shift_m": float(self.shift_m), "rotation_deg": float(self.rotation_deg),
-                "residual_m": None if self.residual_m is None else float(self.residual_m),
-                "residual_init_m": None if self.residual_init_m is None else float(self.residual_init_m),
-                "accepted": bool(self.accepted), "reason": self.reason,
-                "graph_error_m": None if self.graph_error_m is None else float(self.graph_error_m)}
+        return {
+            "source": int(self.source),
+            "target": int(self.target),
+            "angle_deg": round(float(self.angle_deg), 3),
+            "init": self.init,
+            "fitness": float(self.fitness),
+            "rmse_m": float(self.rmse_m),
+            "shift_m": float(self.shift_m),
+            "rotation_deg": float(self.rotation_deg),
+            "residual_m": None if self.residual_m is None else float(self.residual_m),
+            "residual_init_m": None if self.residual_init_m is None else float(self.residual_init_m),
+            "accepted": bool(self.accepted),
+            "reason": self.reason,
+            "graph_error_m": None if self.graph_error_m is None else float(self.graph_error_m),
+        }
 
 
 class _Region:
     """A keyframe's wound region as sample points: camera-frame points, their grey values, and the frame's images."""
 
-    def __init__(self, frame: RGBDFrame, intr: CameraIntrinsics, region: np.ndarray, max_points: int = 1500,
-                 depth_max_m: float = 3.0) -> None:
+    def __init__(
+        self,
+        frame: RGBDFrame,
+        intr: CameraIntrinsics,
+        region: np.ndarray,
+        max_points: int = 1500,
+        depth_max_m: float = 3.0,
+    ) -> None:
         import cv2
 
         self.frame = frame
@@ -543,8 +578,9 @@ class _Region:
         self.values = self.grey[v, u]
 
 
-def _region_residual(src: _Region, tgt: _Region, T_target_source: np.ndarray, intr: CameraIntrinsics,
-                     gate_m: float = 0.01) -> tuple[float, float, float]:
+def _region_residual(
+    src: _Region, tgt: _Region, T_target_source: np.ndarray, intr: CameraIntrinsics, gate_m: float = 0.01
+) -> tuple[float, float, float]:
     """Median |depth difference| (m), median |grey difference| and overlap of ``src``'s region seen from ``tgt``.
 
     The source's wound-region points are moved into the target camera and projected; the target's depth and
@@ -580,8 +616,14 @@ def _max_displacement_m(T_a: np.ndarray, T_b: np.ndarray, points: np.ndarray) ->
 def _skew(v: np.ndarray) -> np.ndarray:
     """(N, 3) → (N, 3, 3) cross-product matrices."""
     z = np.zeros(len(v))
-    return np.stack([np.stack([z, -v[:, 2], v[:, 1]], -1), np.stack([v[:, 2], z, -v[:, 0]], -1),
-                     np.stack([-v[:, 1], v[:, 0], z], -1)], 1)
+    return np.stack(
+        [
+            np.stack([z, -v[:, 2], v[:, 1]], -1),
+            np.stack([v[:, 2], z, -v[:, 0]], -1),
+            np.stack([-v[:, 1], v[:, 0], z], -1),
+        ],
+        1,
+    )
 
 
 def _exp_se3(xi: np.ndarray) -> np.ndarray:
@@ -592,14 +634,21 @@ def _exp_se3(xi: np.ndarray) -> np.ndarray:
     if th < 1e-12:
         R = np.eye(3) + K
     else:
-        R = np.eye(3) + math.sin(th) / th * K + (1 - math.cos(th)) / th ** 2 * K @ K
+        R = np.eye(3) + math.sin(th) / th * K + (1 - math.cos(th)) / th**2 * K @ K
     T = np.eye(4)
     T[:3, :3], T[:3, 3] = R, v
     return T
 
 
-def _optimise(nodes: list[int], poses: dict[int, np.ndarray], edges: list[GraphEdge], ref: int,
-              regions: dict, opts: "OdometryOptions", points_per_edge: int = 100) -> dict[int, np.ndarray]:
+def _optimise(
+    nodes: list[int],
+    poses: dict[int, np.ndarray],
+    edges: list[GraphEdge],
+    ref: int,
+    regions: dict,
+    opts: OdometryOptions,
+    points_per_edge: int = 100,
+) -> dict[int, np.ndarray]:
     """Least squares over the pose graph, the reference fixed: ``T_reference_node`` of every node.
 
     Each pair's residual is the displacement of its source's wound-region points between the pair's
@@ -621,8 +670,9 @@ def _optimise(nodes: list[int], poses: dict[int, np.ndarray], edges: list[GraphE
         pts[id(e)] = (P, apply(e.T_target_source, P))
 
     def residuals(X):
-        return np.concatenate([(apply(invert_rigid(X[e.target]) @ X[e.source], pts[id(e)][0])
-                                - pts[id(e)][1]).ravel() for e in edges])
+        return np.concatenate(
+            [(apply(invert_rigid(X[e.target]) @ X[e.source], pts[id(e)][0]) - pts[id(e)][1]).ravel() for e in edges]
+        )
 
     r = residuals(X)
     cost = float(r @ r)
@@ -638,12 +688,12 @@ def _optimise(nodes: list[int], poses: dict[int, np.ndarray], edges: list[GraphE
             J = np.zeros((len(P), 3, 6 * len(free)))
             if e.source in col:
                 c = col[e.source]
-                J[:, :, c:c + 3] = -A[:3, :3] @ _skew(P)
-                J[:, :, c + 3:c + 6] = A[:3, :3]
+                J[:, :, c : c + 3] = -A[:3, :3] @ _skew(P)
+                J[:, :, c + 3 : c + 6] = A[:3, :3]
             if e.target in col:
                 c = col[e.target]
-                J[:, :, c:c + 3] = _skew(q)
-                J[:, :, c + 3:c + 6] = -np.eye(3)
+                J[:, :, c : c + 3] = _skew(q)
+                J[:, :, c + 3 : c + 6] = -np.eye(3)
             rows.append(J.reshape(-1, 6 * len(free)))
         J = np.concatenate(rows)
         H, g = J.T @ J, J.T @ r
@@ -651,7 +701,7 @@ def _optimise(nodes: list[int], poses: dict[int, np.ndarray], edges: list[GraphE
             step = -np.linalg.solve(H + lam * np.diag(np.diag(H) + 1e-12), g)
             Xn = dict(X)
             for n in free:
-                Xn[n] = X[n] @ _exp_se3(step[col[n]:col[n] + 6])
+                Xn[n] = X[n] @ _exp_se3(step[col[n] : col[n] + 6])
                 U, _, Vt = np.linalg.svd(Xn[n][:3, :3])  # keep the rotation orthonormal
                 Xn[n][:3, :3] = U @ Vt
             rn = residuals(Xn)
@@ -702,9 +752,14 @@ def _chain_poses(root: int, nodes: Sequence[int], edges: Sequence[GraphEdge]) ->
     return out
 
 
-def register_odometry(capture: Capture, keyframes: Sequence[int], *, options: OdometryOptions | None = None,
-                      masks: dict[int, np.ndarray] | None = None,
-                      progress: ProgressFn | None = None) -> RegistrationResult:
+def register_odometry(
+    capture: Capture,
+    keyframes: Sequence[int],
+    *,
+    options: OdometryOptions | None = None,
+    masks: dict[int, np.ndarray] | None = None,
+    progress: ProgressFn | None = None,
+) -> RegistrationResult:
     """Place ``keyframes`` (frame positions, the reference first) by tracked odometry and a pose graph (below)."""
     from ._o3d import open3d
     from .determinism import run_pinned
@@ -716,9 +771,14 @@ def register_odometry(capture: Capture, keyframes: Sequence[int], *, options: Od
     return run_pinned(pinned)
 
 
-def _register_odometry(capture: Capture, keyframes: Sequence[int], *, options: OdometryOptions | None = None,
-                       masks: dict[int, np.ndarray] | None = None,
-                       progress: ProgressFn | None = None) -> RegistrationResult:
+def _register_odometry(
+    capture: Capture,
+    keyframes: Sequence[int],
+    *,
+    options: OdometryOptions | None = None,
+    masks: dict[int, np.ndarray] | None = None,
+    progress: ProgressFn | None = None,
+) -> RegistrationResult:
     """Place ``keyframes`` (frame positions, the reference first) by tracked odometry and a pose graph.
 
     1. Track every frame between the first and the last keyframe at reduced resolution (``_track``).
@@ -750,8 +810,15 @@ def _register_odometry(capture: Capture, keyframes: Sequence[int], *, options: O
     pos_of = {i: p for p, i in idx_of.items()}
     kf_ids = [idx_of[p] for p in keyframes]
     ref_id = idx_of[ref]
-    regions = {idx_of[p]: _Region(capture.frames[p], intr, _dilated(wound_region(capture.frames[p], masks), opts),
-                                  depth_max_m=opts.depth_max_m) for p in keyframes}
+    regions = {
+        idx_of[p]: _Region(
+            capture.frames[p],
+            intr,
+            _dilated(wound_region(capture.frames[p], masks), opts),
+            depth_max_m=opts.depth_max_m,
+        )
+        for p in keyframes
+    }
     seg = {idx_of[p]: poses[p][1] for p in keyframes}
     T_track = {idx_of[p]: poses[p][0] for p in keyframes}  # T_segmentstart_keyframe
 
@@ -760,7 +827,7 @@ def _register_odometry(capture: Capture, keyframes: Sequence[int], *, options: O
 
     pairs = []
     for i, a in enumerate(kf_ids):
-        for b in kf_ids[i + 1:]:  # a comes first in the keyframe list: it is the target
+        for b in kf_ids[i + 1 :]:  # a comes first in the keyframe list: it is the target
             if seg[a] != seg[b]:
                 continue
             ang = math.degrees(rotation_angle_rad(tracked(a, b)))
@@ -768,9 +835,11 @@ def _register_odometry(capture: Capture, keyframes: Sequence[int], *, options: O
                 pairs.append((ang, a, b))
     pairs.sort()
     tight = (opts.polish_depth_outlier_trunc_m, opts.polish_depth_huber_delta_m)
-    refiner = (_Odometry(capture, opts.refine_scale, opts.refine_iterations, opts),
-               _Odometry(capture, 1.0, opts.polish_iterations, opts, loss=tight),
-               _Odometry(capture, 1.0, opts.polish_graph_iterations, opts, loss=tight))
+    refiner = (
+        _Odometry(capture, opts.refine_scale, opts.refine_iterations, opts),
+        _Odometry(capture, 1.0, opts.polish_iterations, opts, loss=tight),
+        _Odometry(capture, 1.0, opts.polish_graph_iterations, opts, loss=tight),
+    )
     if refiner[2]._levels == refiner[1]._levels:  # the same full-resolution images (and blinded border)
         refiner[2]._cache = refiner[1]._cache
     edges: list[GraphEdge] = []
@@ -805,23 +874,38 @@ def _register_odometry(capture: Capture, keyframes: Sequence[int], *, options: O
         idx = idx_of[pos]
         mine = [e for e in edges if idx in (e.source, e.target)]
         if pos == ref:
-            results.append(KeyframeResult(idx, np.eye(4), fitness=1.0, rmse_m=0.0, method="odometry",
-                                          T_reference_keyframe_tracked=np.eye(4)))
+            results.append(
+                KeyframeResult(
+                    idx, np.eye(4), fitness=1.0, rmse_m=0.0, method="odometry", T_reference_keyframe_tracked=np.eye(4)
+                )
+            )
             continue
         if seg[idx] != seg[ref_id]:
             # its own bridged-over break (a, a), else the first break between it and the reference
-            a, b, why = next(((a, b, w) for a, b, w in breaks if a == b == pos),
-                             next(((a, b, w) for a, b, w in breaks if a != b and min(a, b) >= min(pos, ref)
-                                   and max(a, b) <= max(pos, ref)), breaks[0]))
+            a, b, why = next(
+                ((a, b, w) for a, b, w in breaks if a == b == pos),
+                next(
+                    (
+                        (a, b, w)
+                        for a, b, w in breaks
+                        if a != b and min(a, b) >= min(pos, ref) and max(a, b) <= max(pos, ref)
+                    ),
+                    breaks[0],
+                ),
+            )
             kf = KeyframeResult(idx, np.full((4, 4), np.nan), method="odometry")
-            kf.drop(why if a == b else
-                    f"tracking lost between frames {capture.frames[a].index} and {capture.frames[b].index} ({why})")
+            kf.drop(
+                why
+                if a == b
+                else f"tracking lost between frames {capture.frames[a].index} and {capture.frames[b].index} ({why})"
+            )
             results.append(kf)
             continue
         T_tracked = tracked(ref_id, idx)
         kept = idx in optimised
-        kf = KeyframeResult(idx, optimised[idx] if kept else T_tracked, method="odometry",
-                            T_reference_keyframe_tracked=T_tracked)
+        kf = KeyframeResult(
+            idx, optimised[idx] if kept else T_tracked, method="odometry", T_reference_keyframe_tracked=T_tracked
+        )
         pool = [e for e in mine if e.accepted] if kept else mine
         if pool:
             best = max(pool, key=lambda e: e.fitness)
@@ -835,22 +919,40 @@ def _register_odometry(capture: Capture, keyframes: Sequence[int], *, options: O
             if not mine:
                 kf.drop(f"no other keyframe within {opts.max_pair_deg:.0f}° of its view to register it to")
             elif failed:
-                kf.drop("its registration to the other keyframes did not hold: " + "; ".join(
-                    f"with frame {e.target if e.source == idx else e.source}: {e.reason}" for e in failed))
+                kf.drop(
+                    "its registration to the other keyframes did not hold: "
+                    + "; ".join(f"with frame {e.target if e.source == idx else e.source}: {e.reason}" for e in failed)
+                )
             else:
                 kf.drop("it is registered only to keyframes that are not linked to the reference")
         results.append(kf)
-    warnings = [f"frame {capture.frames[a].index}: {w}" if a == b else
-                f"tracking lost between frames {capture.frames[a].index} and {capture.frames[b].index}: {w}"
-                for a, b, w in breaks]
-    return RegistrationResult(results, {"tracking": t1 - t0, "refinement": t2 - t1},
-                              tracked_frames=[capture.frames[p].index for p in chain], warnings=warnings,
-                              edges=edges)
+    warnings = [
+        f"frame {capture.frames[a].index}: {w}"
+        if a == b
+        else f"tracking lost between frames {capture.frames[a].index} and {capture.frames[b].index}: {w}"
+        for a, b, w in breaks
+    ]
+    return RegistrationResult(
+        results,
+        {"tracking": t1 - t0, "refinement": t2 - t1},
+        tracked_frames=[capture.frames[p].index for p in chain],
+        warnings=warnings,
+        edges=edges,
+    )
 
 
-def _refine_pair(refiner: tuple[_Odometry, _Odometry, _Odometry], regions: dict[int, _Region], intr: CameraIntrinsics, pos_of: dict[int, int],
-                 src: int, tgt: int, angle_deg: float, init: np.ndarray, how: str,
-                 opts: OdometryOptions) -> GraphEdge:
+def _refine_pair(
+    refiner: tuple[_Odometry, _Odometry, _Odometry],
+    regions: dict[int, _Region],
+    intr: CameraIntrinsics,
+    pos_of: dict[int, int],
+    src: int,
+    tgt: int,
+    angle_deg: float,
+    init: np.ndarray,
+    how: str,
+    opts: OdometryOptions,
+) -> GraphEdge:
     """Refine ``src`` against ``tgt`` (frame indices) from ``init`` and judge the result.
 
     From a tracked prediction (millimetres off) a first pass with a wide loss brings the pair into the basin,
@@ -882,14 +984,20 @@ def _refine_pair(refiner: tuple[_Odometry, _Odometry, _Odometry], regions: dict[
     if not np.all(np.isfinite(T)) or fit < opts.min_refine_fitness:
         e.reason = f"refinement did not converge (fitness {fit:.2f} < {opts.min_refine_fitness})"
     elif e.shift_m > shift_limit or e.rotation_deg > rot_limit:
-        e.reason = (f"refinement jumped {1000 * e.shift_m:.1f} mm / {e.rotation_deg:.1f}° from its {how} prediction "
-                    f"(limits {1000 * shift_limit:.0f} mm / {rot_limit:.1f}°)")
+        e.reason = (
+            f"refinement jumped {1000 * e.shift_m:.1f} mm / {e.rotation_deg:.1f}° from its {how} prediction "
+            f"(limits {1000 * shift_limit:.0f} mm / {rot_limit:.1f}°)"
+        )
     elif after[2] < opts.min_region_overlap:
-        e.reason = (f"the wound region overlaps the other view by {100 * after[2]:.0f} % "
-                    f"(< {100 * opts.min_region_overlap:.0f} %)")
+        e.reason = (
+            f"the wound region overlaps the other view by {100 * after[2]:.0f} % "
+            f"(< {100 * opts.min_region_overlap:.0f} %)"
+        )
     elif after[0] > before[0] + opts.residual_slack_m or after[1] > before[1] + opts.grey_slack:
-        e.reason = (f"refinement made the wound region's residual worse than its {how} prediction (depth "
-                    f"{1000 * before[0]:.2f} -> {1000 * after[0]:.2f} mm, grey {before[1]:.3f} -> {after[1]:.3f})")
+        e.reason = (
+            f"refinement made the wound region's residual worse than its {how} prediction (depth "
+            f"{1000 * before[0]:.2f} -> {1000 * after[0]:.2f} mm, grey {before[1]:.3f} -> {after[1]:.3f})"
+        )
     else:
         e.accepted = True
     return e
@@ -901,8 +1009,9 @@ def _is_bridge(edge: GraphEdge, edges: Sequence[GraphEdge], nodes: Sequence[int]
     return comp[edge.source] != comp[edge.target]
 
 
-def _consensus(kf_ids: list[int], ref: int, edges: list[GraphEdge], regions: dict,
-               opts: OdometryOptions, max_trees: int = 5000) -> list[GraphEdge]:
+def _consensus(
+    kf_ids: list[int], ref: int, edges: list[GraphEdge], regions: dict, opts: OdometryOptions, max_trees: int = 5000
+) -> list[GraphEdge]:
     """The largest set of pairs that agree with one placement of the keyframes; the others are marked pruned.
 
     Least squares spreads one wrong pair over its neighbours, and two wrong pairs that close a cycle of their
@@ -921,10 +1030,12 @@ def _consensus(kf_ids: list[int], ref: int, edges: list[GraphEdge], regions: dic
         return list(edges)
 
     def errors(X):
-        return [_max_displacement_m(e.T_target_source, invert_rigid(X[e.target]) @ X[e.source],
-                                    regions[e.source].points) for e in sub]
+        return [
+            _max_displacement_m(e.T_target_source, invert_rigid(X[e.target]) @ X[e.source], regions[e.source].points)
+            for e in sub
+        ]
 
-    best, best_key, best_err = None, None, None
+    best_key, best_err = None, None
     k = len(nodes) - 1
     if math.comb(len(sub), k) <= max_trees:
         for tree in combinations(sub, k):
@@ -935,7 +1046,7 @@ def _consensus(kf_ids: list[int], ref: int, edges: list[GraphEdge], regions: dic
             inl = [x <= opts.consensus_error_m for x in err]
             key = (sum(inl), -sum(x for x, i in zip(err, inl) if i))
             if best_key is None or key > best_key:
-                best, best_key, best_err = tree, key, err
+                best_key, best_err = key, err
     else:
         chosen: list[GraphEdge] = []
         for e in sorted(sub, key=lambda e: (e.shift_m, e.source, e.target)):
@@ -943,11 +1054,14 @@ def _consensus(kf_ids: list[int], ref: int, edges: list[GraphEdge], regions: dic
             c = _components(nodes, chosen)
             if c[e.source] == c[e.target]:
                 X = _chain_poses(ref, nodes, chosen)
-                if _max_displacement_m(e.T_target_source, invert_rigid(X[e.target]) @ X[e.source],
-                                       regions[e.source].points) > opts.consensus_error_m:
+                if (
+                    _max_displacement_m(
+                        e.T_target_source, invert_rigid(X[e.target]) @ X[e.source], regions[e.source].points
+                    )
+                    > opts.consensus_error_m
+                ):
                     continue
             chosen = trial
-        best = chosen
         comp_b = _components(nodes, chosen)
         linked = [n for n in nodes if comp_b[n] == comp_b[ref]]
         best_err = errors({**{n: np.eye(4) for n in nodes}, **_chain_poses(ref, linked, chosen)})
@@ -958,14 +1072,17 @@ def _consensus(kf_ids: list[int], ref: int, edges: list[GraphEdge], regions: dic
         else:
             e.accepted = False
             e.graph_error_m = err
-            e.reason = (f"disagrees with the other pairs by {1000 * err:.1f} mm over the wound region "
-                        f"(limit {1000 * opts.consensus_error_m:.1f} mm)")
+            e.reason = (
+                f"disagrees with the other pairs by {1000 * err:.1f} mm over the wound region "
+                f"(limit {1000 * opts.consensus_error_m:.1f} mm)"
+            )
             log.info("pair %d -> %d voted out: %s", e.source, e.target, e.reason)
     return keep + [e for e in edges if e not in sub]
 
 
-def _prune_and_optimise(kf_ids: list[int], ref: int, accepted: list[GraphEdge], regions: dict,
-                        opts: OdometryOptions) -> tuple[dict[int, np.ndarray], dict[int, str]]:
+def _prune_and_optimise(
+    kf_ids: list[int], ref: int, accepted: list[GraphEdge], regions: dict, opts: OdometryOptions
+) -> tuple[dict[int, np.ndarray], dict[int, str]]:
     """``T_reference_keyframe`` of the keyframes the graph places, and why each other linked keyframe is not.
 
     Least squares over the pairs linked to the reference; while a pair disagrees with the optimised poses by
@@ -991,8 +1108,10 @@ def _prune_and_optimise(kf_ids: list[int], ref: int, accepted: list[GraphEdge], 
                 worst, worst_err = e, e.graph_error_m
         if worst is not None and worst_err > opts.graph_max_error_m:
             worst.accepted = False
-            worst.reason = (f"disagrees with the other pairs by {1000 * worst_err:.2f} mm over the wound region "
-                            f"(limit {1000 * opts.graph_max_error_m:.2f} mm)")
+            worst.reason = (
+                f"disagrees with the other pairs by {1000 * worst_err:.2f} mm over the wound region "
+                f"(limit {1000 * opts.graph_max_error_m:.2f} mm)"
+            )
             log.info("pair %d -> %d pruned: %s", worst.source, worst.target, worst.reason)
             live.remove(worst)
             continue
@@ -1005,9 +1124,11 @@ def _prune_and_optimise(kf_ids: list[int], ref: int, accepted: list[GraphEdge], 
             if e.shift_m > limit or e.rotation_deg > opts.max_bridge_rotation_deg:
                 untrusted.append(e)
                 e.accepted = False
-                e.reason = (f"the only link between its keyframes, and its refinement moved {1000 * e.shift_m:.1f} mm "
-                            f"/ {e.rotation_deg:.1f}° from the {e.init} prediction (an unchecked link must stay "
-                            f"within {1000 * limit:.1f} mm / {opts.max_bridge_rotation_deg:.1f}°)")
+                e.reason = (
+                    f"the only link between its keyframes, and its refinement moved {1000 * e.shift_m:.1f} mm "
+                    f"/ {e.rotation_deg:.1f}° from the {e.init} prediction (an unchecked link must stay "
+                    f"within {1000 * limit:.1f} mm / {opts.max_bridge_rotation_deg:.1f}°)"
+                )
         if not untrusted:
             return optimised, unplaced
         for e in untrusted:
@@ -1015,7 +1136,7 @@ def _prune_and_optimise(kf_ids: list[int], ref: int, accepted: list[GraphEdge], 
             live.remove(e)
 
 
-def _dilated(region: np.ndarray, opts: "OdometryOptions") -> np.ndarray:
+def _dilated(region: np.ndarray, opts: OdometryOptions) -> np.ndarray:
     """The wound region grown by ``region_margin_px`` (the skin just around the wound constrains it too)."""
     import cv2
 
@@ -1036,8 +1157,9 @@ class MarkerObservation:
     side_m: float | None  # mean of the four sides measured in 3D
 
 
-def _marker_plane_corners(frame: RGBDFrame, intr: CameraIntrinsics, corners: np.ndarray, inlier_m: float,
-                          region_scale: float = 1.0) -> np.ndarray:
+def _marker_plane_corners(
+    frame: RGBDFrame, intr: CameraIntrinsics, corners: np.ndarray, inlier_m: float, region_scale: float = 1.0
+) -> np.ndarray:
     """Lift 4 corners to 3D: intersect their rays with a robust surface fitted to the depth around the marker.
 
     The depth pixels of the marker's quad scaled by ``region_scale`` about its centre are fitted with a
@@ -1094,8 +1216,9 @@ def _marker_plane_corners(frame: RGBDFrame, intr: CameraIntrinsics, corners: np.
     return rays * s[:, None]
 
 
-def detect_markers(frame: RGBDFrame, intr: CameraIntrinsics, options: MarkerOptions | None = None,
-                   detector=None) -> dict[int, MarkerObservation]:
+def detect_markers(
+    frame: RGBDFrame, intr: CameraIntrinsics, options: MarkerOptions | None = None, detector=None
+) -> dict[int, MarkerObservation]:
     """ArUco markers in one frame with their corners lifted to 3D, keyed by marker id.
 
     A marker seen twice in one frame is ambiguous and left out.
@@ -1123,8 +1246,13 @@ def detect_markers(frame: RGBDFrame, intr: CameraIntrinsics, options: MarkerOpti
     return out
 
 
-def register_markers(capture: Capture, keyframes: Sequence[int], *, options: MarkerOptions | None = None,
-                     progress: ProgressFn | None = None) -> RegistrationResult:
+def register_markers(
+    capture: Capture,
+    keyframes: Sequence[int],
+    *,
+    options: MarkerOptions | None = None,
+    progress: ProgressFn | None = None,
+) -> RegistrationResult:
     """Place ``keyframes`` (frame positions, the reference first) from ArUco marker corners."""
     opts = options or MarkerOptions()
     keyframes = list(keyframes)
@@ -1141,19 +1269,24 @@ def register_markers(capture: Capture, keyframes: Sequence[int], *, options: Mar
     ref = keyframes[0]
     ref_idx = capture.frames[ref].index
     if not obs[ref]:
-        raise ReconstructionError(f"no {opts.dictionary} ArUco marker found in the reference frame {ref_idx}: "
-                                  f"use --registration odometry or put the markers in view")
+        raise ReconstructionError(
+            f"no {opts.dictionary} ArUco marker found in the reference frame {ref_idx}: "
+            f"use --registration odometry or put the markers in view"
+        )
     results: list[KeyframeResult] = []
     n_ref_corners = sum(int(np.isfinite(o.corners_m).all(axis=1).sum()) for o in obs[ref].values())
     for pos in keyframes:
         idx = capture.frames[pos].index
         sides = {m: o.side_m for m, o in obs[pos].items() if o.side_m is not None}
-        kf = KeyframeResult(idx, np.eye(4) if pos == ref else np.full((4, 4), np.nan), method="markers",
-                            marker_sides_m=sides)
+        kf = KeyframeResult(
+            idx, np.eye(4) if pos == ref else np.full((4, 4), np.nan), method="markers", marker_sides_m=sides
+        )
         for m, s in sides.items():
             if abs(s - opts.side_m) > opts.side_tolerance * opts.side_m:
-                kf.warn(f"marker {m} measures {1000 * s:.1f} mm in 3D, expected {1000 * opts.side_m:.1f} mm "
-                        f"(off by more than {100 * opts.side_tolerance:.0f} %: bad depth or intrinsics)")
+                kf.warn(
+                    f"marker {m} measures {1000 * s:.1f} mm in 3D, expected {1000 * opts.side_m:.1f} mm "
+                    f"(off by more than {100 * opts.side_tolerance:.0f} %: bad depth or intrinsics)"
+                )
         if pos == ref:
             kf.fitness, kf.rmse_m, kf.shared_corners = 1.0, 0.0, n_ref_corners
             results.append(kf)
@@ -1171,14 +1304,18 @@ def register_markers(capture: Capture, keyframes: Sequence[int], *, options: Mar
         kf.shared_corners = len(P)
         shared_markers = sum(1 for m in obs[pos] if m in obs[ref])
         if len(P) >= opts.min_shared_corners and shared_markers < opts.min_shared_markers:
-            kf.drop(f"only {shared_markers} marker shared with the reference (need {opts.min_shared_markers}: "
-                    f"one marker leaves the rotation poorly determined)")
+            kf.drop(
+                f"only {shared_markers} marker shared with the reference (need {opts.min_shared_markers}: "
+                f"one marker leaves the rotation poorly determined)"
+            )
             results.append(kf)
             continue
         if len(P) < opts.min_shared_corners:
             seen = sorted(obs[pos]) or "none"
-            kf.drop(f"only {len(P)} marker corner(s) shared with the reference (need {opts.min_shared_corners}; "
-                    f"markers seen here: {seen}, in the reference: {sorted(obs[ref])})")
+            kf.drop(
+                f"only {len(P)} marker corner(s) shared with the reference (need {opts.min_shared_corners}; "
+                f"markers seen here: {seen}, in the reference: {sorted(obs[ref])})"
+            )
             results.append(kf)
             continue
         try:
@@ -1194,9 +1331,16 @@ def register_markers(capture: Capture, keyframes: Sequence[int], *, options: Mar
     return RegistrationResult(results, {"markers": time.perf_counter() - t0})
 
 
-def register(capture: Capture, keyframes: Sequence[int], method: str, *, odometry: OdometryOptions | None = None,
-             markers: MarkerOptions | None = None, masks: dict[int, np.ndarray] | None = None,
-             progress: ProgressFn | None = None) -> RegistrationResult:
+def register(
+    capture: Capture,
+    keyframes: Sequence[int],
+    method: str,
+    *,
+    odometry: OdometryOptions | None = None,
+    markers: MarkerOptions | None = None,
+    masks: dict[int, np.ndarray] | None = None,
+    progress: ProgressFn | None = None,
+) -> RegistrationResult:
     """Dispatch on ``method`` ∈ :data:`REGISTRATION_METHODS`."""
     from .determinism import run_pinned
 

@@ -31,8 +31,15 @@ import math
 
 import numpy as np
 
-__all__ = ["edge_statistics", "median_edge", "outline_sigma", "edge_offset_px", "edge_scales", "EDGE_RAMP_SCALE",
-           "OUTLINE_KEYS"]
+__all__ = [
+    "edge_statistics",
+    "median_edge",
+    "outline_sigma",
+    "edge_offset_px",
+    "edge_scales",
+    "EDGE_RAMP_SCALE",
+    "OUTLINE_KEYS",
+]
 
 #: the band of probabilities around the threshold counted as "unsure"
 EDGE_LOW = 0.25
@@ -57,8 +64,9 @@ def edge_scales(value, where: str = "the model description") -> dict[str, float]
             raise ValueError(f"{where}: 'edge_sigma_scale' must be a positive number, got {value!r}")
         value = {k: float(value) for k in OUTLINE_KEYS}
     if not isinstance(value, dict):
-        raise ValueError(f"{where}: 'edge_sigma_scale' must be a number or an object like {{\"area_mm2\": 0.7}}, "
-                         f"got {value!r}")
+        raise ValueError(
+            f"{where}: 'edge_sigma_scale' must be a number or an object like {{\"area_mm2\": 0.7}}, got {value!r}"
+        )
     unknown = sorted(set(value) - set(OUTLINE_KEYS) - {"note"})
     if unknown:
         raise ValueError(f"{where}: 'edge_sigma_scale' has unknown key(s) {unknown} (known: {list(OUTLINE_KEYS)})")
@@ -80,8 +88,13 @@ def _positive(v) -> bool:
         return False
 
 
-def edge_statistics(mask: np.ndarray, probability: np.ndarray | None, *, threshold: float | None = None,
-                    scale: dict[str, float] | None = None) -> dict | None:
+def edge_statistics(
+    mask: np.ndarray,
+    probability: np.ndarray | None,
+    *,
+    threshold: float | None = None,
+    scale: dict[str, float] | None = None,
+) -> dict | None:
     """The edge band of one model mask → ``{"band_px", "perimeter_px", "radius_px", "relative_band"}``,
     or None without a probability map or a wound.
 
@@ -106,8 +119,12 @@ def edge_statistics(mask: np.ndarray, probability: np.ndarray | None, *, thresho
     contours, _ = cv2.findContours(m.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
     perim = float(sum(cv2.arcLength(c, True) for c in contours)) or 2 * math.pi * radius
     band_px = band / perim
-    out = {"band_px": round(band_px, 4), "perimeter_px": round(perim, 2), "radius_px": round(radius, 3),
-           "relative_band": round(band_px / radius, 6)}
+    out = {
+        "band_px": round(band_px, 4),
+        "perimeter_px": round(perim, 2),
+        "radius_px": round(radius, 3),
+        "relative_band": round(band_px / radius, 6),
+    }
     if scale:
         out["scale"] = dict(scale)
     return out
@@ -141,9 +158,14 @@ def outline_sigma(values_mm: dict, edge: dict | None) -> dict[str, float]:
         return {}
     R = math.sqrt(A / math.pi)
     d = {k: edge_offset_px(edge, k) / r_px * R for k in OUTLINE_KEYS}  # mm, as each number's scale has it
-    out = {"area_mm2": P * d["area_mm2"], "perimeter_mm": 2 * math.pi * d["perimeter_mm"],
-           "length_mm": 2 * d["length_mm"], "width_mm": 2 * d["width_mm"],
-           "box_length_mm": 2 * d["box_length_mm"], "box_width_mm": 2 * d["box_width_mm"]}
+    out = {
+        "area_mm2": P * d["area_mm2"],
+        "perimeter_mm": 2 * math.pi * d["perimeter_mm"],
+        "length_mm": 2 * d["length_mm"],
+        "width_mm": 2 * d["width_mm"],
+        "box_length_mm": 2 * d["box_length_mm"],
+        "box_width_mm": 2 * d["box_width_mm"],
+    }
     md = values_mm.get("mean_depth_mm")
     if md is not None and math.isfinite(float(md)):
         out["volume_mm3"] = P * d["volume_mm3"] * max(float(md), 0.0)

@@ -31,9 +31,10 @@ from __future__ import annotations
 import json
 import logging
 import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Literal, Sequence
+from typing import Any, Literal
 
 import numpy as np
 
@@ -77,6 +78,7 @@ ProgressFn = Callable[[str, float], None]
 
 # ----------------------------------------------------------------------------- model description
 
+
 @dataclass(frozen=True)
 class ModelSpec:
     """How to feed a segmentation model and read its output (the ``MODEL.onnx.json`` keys).
@@ -109,11 +111,22 @@ class ModelSpec:
     version: str = ""
     extra: dict = field(default_factory=dict, compare=False, repr=False)
 
-    KEYS = ("input_size", "channel_order", "mean", "std", "output", "wound_class", "threshold",
-            "licence", "training_data", "name", "version")
+    KEYS = (
+        "input_size",
+        "channel_order",
+        "mean",
+        "std",
+        "output",
+        "wound_class",
+        "threshold",
+        "licence",
+        "training_data",
+        "name",
+        "version",
+    )
 
     @classmethod
-    def from_dict(cls, d: dict, source: str = "model description") -> "ModelSpec":
+    def from_dict(cls, d: dict, source: str = "model description") -> ModelSpec:
         """Validate a description; ``source`` names the file in error messages."""
         if not isinstance(d, dict):
             raise SegmentationError(f"{source}: expected a JSON object, got {type(d).__name__}")
@@ -150,16 +163,18 @@ class ModelSpec:
             wc = int(d.get("wound_class", 1))
             thr = float(d.get("threshold", 0.5))
         except (TypeError, ValueError) as exc:
-            raise SegmentationError(f"{source}: 'wound_class' must be an integer and 'threshold' a number "
-                                    f"({exc})") from exc
+            raise SegmentationError(
+                f"{source}: 'wound_class' must be an integer and 'threshold' a number ({exc})"
+            ) from exc
         if wc < 0:
             raise SegmentationError(f"{source}: 'wound_class' must be >= 0, got {wc}")
         if "detect_threshold" in d:
             try:
                 det = float(d["detect_threshold"])
             except (TypeError, ValueError) as exc:
-                raise SegmentationError(f"{source}: 'detect_threshold' must be a number, got "
-                                        f"{d['detect_threshold']!r}") from exc
+                raise SegmentationError(
+                    f"{source}: 'detect_threshold' must be a number, got {d['detect_threshold']!r}"
+                ) from exc
             if not 0.0 < det <= 1.0:
                 raise SegmentationError(f"{source}: 'detect_threshold' must be in (0, 1], got {det}")
         if not 0.0 <= thr <= 1.0:
@@ -169,13 +184,23 @@ class ModelSpec:
             edge_scales(extra.get("edge_sigma_scale"), source)
         except ValueError as exc:
             raise SegmentationError(str(exc)) from exc
-        return cls(input_size=(h, w), channel_order=order, mean=out["mean"], std=out["std"], output=kind,
-                   wound_class=wc, threshold=thr, licence=str(d.get("licence", "unknown")),
-                   training_data=d.get("training_data"), name=str(d.get("name", "model")),
-                   version=str(d.get("version", "")), extra=extra)
+        return cls(
+            input_size=(h, w),
+            channel_order=order,
+            mean=out["mean"],
+            std=out["std"],
+            output=kind,
+            wound_class=wc,
+            threshold=thr,
+            licence=str(d.get("licence", "unknown")),
+            training_data=d.get("training_data"),
+            name=str(d.get("name", "model")),
+            version=str(d.get("version", "")),
+            extra=extra,
+        )
 
     @classmethod
-    def load(cls, model_path: str | Path) -> "ModelSpec":
+    def load(cls, model_path: str | Path) -> ModelSpec:
         """``MODEL.onnx.json`` beside the model, else the ONNX metadata (values plain or JSON-encoded)."""
         p = Path(model_path)
         side = p.with_name(p.name + ".json")
@@ -187,8 +212,10 @@ class ModelSpec:
             return cls.from_dict(d, str(side))
         meta = _onnx_metadata(p)
         if "input_size" not in meta:
-            raise SegmentationError(f"{p}: no model description: expected {side.name} beside it or "
-                                    f"'input_size' (and the other keys) in the ONNX metadata")
+            raise SegmentationError(
+                f"{p}: no model description: expected {side.name} beside it or "
+                f"'input_size' (and the other keys) in the ONNX metadata"
+            )
         d = {}
         for k, v in meta.items():
             try:
@@ -205,7 +232,6 @@ class ModelSpec:
 
 
 def _onnx_metadata(path: Path) -> dict[str, str]:
-    import onnxruntime as ort
 
     sess = _open_session(path, ["CPUExecutionProvider"])
     return dict(sess.get_modelmeta().custom_metadata_map)
@@ -236,6 +262,7 @@ def default_model_path() -> Path:
 
 # ----------------------------------------------------------------------------- mask cleaning
 
+
 @dataclass(frozen=True)
 class CleanRule:
     """Which parts of a raw mask are kept (see the module docstring)."""
@@ -259,10 +286,14 @@ def _components(mask: np.ndarray) -> tuple[np.ndarray, list[Component]]:
     import cv2
 
     n, labels, stats, cents = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
-    comps = [Component(int(stats[i, cv2.CC_STAT_AREA]),
-                       (int(stats[i, 0]), int(stats[i, 1]), int(stats[i, 0] + stats[i, 2]),
-                        int(stats[i, 1] + stats[i, 3])),
-                       (float(cents[i, 0]), float(cents[i, 1]))) for i in range(1, n)]
+    comps = [
+        Component(
+            int(stats[i, cv2.CC_STAT_AREA]),
+            (int(stats[i, 0]), int(stats[i, 1]), int(stats[i, 0] + stats[i, 2]), int(stats[i, 1] + stats[i, 3])),
+            (float(cents[i, 0]), float(cents[i, 1])),
+        )
+        for i in range(1, n)
+    ]
     return labels, comps
 
 
@@ -300,6 +331,7 @@ def clean_mask(mask: np.ndarray, rule: CleanRule = CleanRule()) -> tuple[np.ndar
 
 # ----------------------------------------------------------------------------- evidence of a wound
 
+
 @dataclass(frozen=True)
 class RejectRule:
     """The evidence a predicted region needs to be kept as a wound (see :func:`region_evidence`).
@@ -323,8 +355,13 @@ class RejectRule:
         return True
 
 
-def region_evidence(rgb: np.ndarray, labels: np.ndarray, comps: list[Component], probability: np.ndarray,
-                    disagreement: np.ndarray | None) -> list[dict]:
+def region_evidence(
+    rgb: np.ndarray,
+    labels: np.ndarray,
+    comps: list[Component],
+    probability: np.ndarray,
+    disagreement: np.ndarray | None,
+) -> list[dict]:
     """Per component (``labels`` == k + 1 for ``comps[k]``): how much it looks like a wound.
 
     ``area_fraction`` of the image; ``mean_probability`` and ``peak_probability`` (95th percentile) of the
@@ -364,16 +401,22 @@ def region_evidence(rgb: np.ndarray, labels: np.ndarray, comps: list[Component],
             dis = float(d_c[inside].mean())
             p_core = p_core - 0.5 * d_c[core]  # min(p1, p2) = their mean − |p1 − p2| / 2
         both = float(p_core.mean())
-        out.append({"area_fraction": round(c.area_px / (H * W), 6), "mean_probability": round(float(p.mean()), 4),
-                    "peak_probability": round(float(np.percentile(p, 95)), 4),
-                    "mirror_disagreement": None if dis is None else round(dis, 4),
-                    "both_probability": round(both, 4),
-                    "contrast": None if contrast is None else round(contrast, 2),
-                    "centroid": [round(c.centroid[0], 1), round(c.centroid[1], 1)]})
+        out.append(
+            {
+                "area_fraction": round(c.area_px / (H * W), 6),
+                "mean_probability": round(float(p.mean()), 4),
+                "peak_probability": round(float(np.percentile(p, 95)), 4),
+                "mirror_disagreement": None if dis is None else round(dis, 4),
+                "both_probability": round(both, 4),
+                "contrast": None if contrast is None else round(contrast, 2),
+                "centroid": [round(c.centroid[0], 1), round(c.centroid[1], 1)],
+            }
+        )
     return out
 
 
 # ----------------------------------------------------------------------------- results
+
 
 @dataclass
 class SegmentationResult:
@@ -410,6 +453,7 @@ class SegmentationResult:
 
 
 # ----------------------------------------------------------------------------- segmenter
+
 
 def _providers() -> list[str]:
     import onnxruntime as ort
@@ -469,12 +513,21 @@ class Segmenter:
     the description's optional ``detect_threshold`` key, else the threshold.
     """
 
-    def __init__(self, model_path: str | Path | None = None, *, spec: ModelSpec | None = None,
-                 providers: Sequence[str] | None = None, clean: CleanRule = CleanRule(),
-                 crop_zoom: float = 1.5, crop_margin: float = 2.0, max_crops: int = 3,
-                 flip: bool | None = None, detect_threshold: float | None = None,
-                 reject: RejectRule | None | Literal["default"] = "default",
-                 markers: str | None = MARKER_DICTIONARY) -> None:
+    def __init__(
+        self,
+        model_path: str | Path | None = None,
+        *,
+        spec: ModelSpec | None = None,
+        providers: Sequence[str] | None = None,
+        clean: CleanRule = CleanRule(),
+        crop_zoom: float = 1.5,
+        crop_margin: float = 2.0,
+        max_crops: int = 3,
+        flip: bool | None = None,
+        detect_threshold: float | None = None,
+        reject: RejectRule | None | Literal["default"] = "default",
+        markers: str | None = MARKER_DICTIONARY,
+    ) -> None:
         self.path = Path(model_path) if model_path is not None else default_model_path()
         if not self.path.is_file():
             hint = "" if model_path is not None else " (the shipped model is missing from this installation)"
@@ -507,8 +560,9 @@ class Segmenter:
         s, p = self.spec, self.path
         ins = self._session.get_inputs()
         if len(ins) != 1:
-            raise SegmentationError(f"{p}: expected a model with one image input, it has {len(ins)}: "
-                                    f"{[i.name for i in ins]}")
+            raise SegmentationError(
+                f"{p}: expected a model with one image input, it has {len(ins)}: {[i.name for i in ins]}"
+            )
         shape = ins[0].shape
         if len(shape) != 4:
             raise SegmentationError(f"{p}: input {ins[0].name!r} has shape {shape}; expected N x 3 x H x W")
@@ -516,8 +570,9 @@ class Segmenter:
             raise SegmentationError(f"{p}: input {ins[0].name!r} takes {shape[1]} channels; expected 3 (N x 3 x H x W)")
         for dim, want, nm in ((shape[2], s.input_size[0], "height"), (shape[3], s.input_size[1], "width")):
             if isinstance(dim, int) and dim != want:
-                raise SegmentationError(f"{p}: input {nm} is fixed at {dim} but the description's input_size is "
-                                        f"{list(s.input_size)}")
+                raise SegmentationError(
+                    f"{p}: input {nm} is fixed at {dim} but the description's input_size is {list(s.input_size)}"
+                )
         if "float" not in ins[0].type:
             raise SegmentationError(f"{p}: input type is {ins[0].type}; expected a float tensor")
         self._input_name = ins[0].name
@@ -542,8 +597,9 @@ class Segmenter:
         try:
             return np.asarray(self._session.run(None, {self._input_name: x})[0])
         except Exception as exc:
-            raise SegmentationError(f"{self.path}: the model failed on a {w}x{h} input "
-                                    f"({str(exc).splitlines()[0][:200]})") from exc
+            raise SegmentationError(
+                f"{self.path}: the model failed on a {w}x{h} input ({str(exc).splitlines()[0][:200]})"
+            ) from exc
 
     def _output_map(self, out: np.ndarray, where: Any = "model") -> np.ndarray:
         """The raw output → N-less C×h×w (logits) or h×w (probability, mask) array; checks the shape."""
@@ -554,8 +610,10 @@ class Segmenter:
             c = out.shape[1]
             if s.output == "logits":
                 if c < 2 and s.wound_class != 0:
-                    raise SegmentationError(f"{where}: 'logits' output has {c} channel(s); expected one per class "
-                                            f"(wound_class {s.wound_class})")
+                    raise SegmentationError(
+                        f"{where}: 'logits' output has {c} channel(s); expected one per class "
+                        f"(wound_class {s.wound_class})"
+                    )
                 if s.wound_class >= c:
                     raise SegmentationError(f"{where}: output has {c} classes but wound_class is {s.wound_class}")
                 return out[0].astype(np.float32)
@@ -572,7 +630,9 @@ class Segmenter:
                 raise SegmentationError(f"{where}: output has batch size {out.shape[0]} for one image")
             return out[0].astype(np.float32) if s.output == "probability" else out[0]
         expect = "N x C x h x w" if s.output == "logits" else "N x h x w or N x 1 x h x w"
-        raise SegmentationError(f"{where}: output shape {out.shape} does not fit output '{s.output}'; expected {expect}")
+        raise SegmentationError(
+            f"{where}: output shape {out.shape} does not fit output '{s.output}'; expected {expect}"
+        )
 
     def predict(self, rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
         """One model pass over the whole of ``rgb`` → (raw mask, wound probability or None), both at ``rgb``'s size.
@@ -644,8 +704,9 @@ class Segmenter:
         # the wound, and a small wound the first pass missed is found in that crop), but is never the wound
         mask, comps = clean_mask(result.mask & ~markers, self.clean)
         prob = None if result.probability is None else np.where(markers, 0.0, result.probability).astype(np.float32)
-        return SegmentationResult(mask, prob, comps, result.crop, result.passes, result.model, result.crops,
-                                  markers=_count_regions(markers)), diff
+        return SegmentationResult(
+            mask, prob, comps, result.crop, result.passes, result.model, result.crops, markers=_count_regions(markers)
+        ), diff
 
     def _model_passes(self, rgb: np.ndarray, crop: str) -> tuple[SegmentationResult, np.ndarray | None]:
         raw, prob, diff = self._predict(rgb)
@@ -759,10 +820,17 @@ class Segmenter:
             cw, ch = min(W, int(math.ceil(w * f))), min(H, int(math.ceil(h * f)))
             bx = int(round(min(max(px - cw / 2, 0), W - cw)))
             by = int(round(min(max(py - ch / 2, 0), H - ch)))
-            raw, prob_c = self.predict(np.ascontiguousarray(rgb[by:by + ch, bx:bx + cw]))
+            raw, prob_c = self.predict(np.ascontiguousarray(rgb[by : by + ch, bx : bx + cw]))
             passes += 1
-            m, _ = clean_mask(raw, CleanRule(self.clean.fill_holes, self.clean.min_area_fraction * (H * W) / raw.size,
-                                             self.clean.min_area_px, keep_fraction=0.0))
+            m, _ = clean_mask(
+                raw,
+                CleanRule(
+                    self.clean.fill_holes,
+                    self.clean.min_area_fraction * (H * W) / raw.size,
+                    self.clean.min_area_px,
+                    keep_fraction=0.0,
+                ),
+            )
             labels, comps = _components(m)
             if not comps:
                 sel = np.zeros_like(m)
@@ -780,11 +848,11 @@ class Segmenter:
                 break
             f *= 2.0
         mask = np.zeros((H, W), bool)
-        mask[by:by + ch, bx:bx + cw] = sel
+        mask[by : by + ch, bx : bx + cw] = sel
         prob = None
         if prob_c is not None:
             prob = np.zeros((H, W), np.float32)
-            prob[by:by + ch, bx:bx + cw] = prob_c
+            prob[by : by + ch, bx : bx + cw] = prob_c
         _, comps = _components(mask)
         box = (bx, by, bx + cw, by + ch)
         return SegmentationResult(mask, prob, comps, box, passes, self.spec.name, [box])
@@ -808,8 +876,10 @@ def _reject_from_spec(spec: ModelSpec, where: Any) -> RejectRule:
     if ev is None:
         return DEFAULT_REJECT
     if not isinstance(ev, dict):
-        raise SegmentationError(f"{where}: 'evidence' must be an object like {{\"min_both_probability\": 0.85, "
-                                f"\"min_contrast\": 4}}, got {ev!r}")
+        raise SegmentationError(
+            f"{where}: 'evidence' must be an object like {{\"min_both_probability\": 0.85, "
+            f'"min_contrast": 4}}, got {ev!r}'
+        )
     unknown = set(ev) - {"min_both_probability", "min_contrast", "note"}
     if unknown:
         raise SegmentationError(f"{where}: 'evidence' has unknown key(s) {sorted(unknown)}")
@@ -819,29 +889,37 @@ def _reject_from_spec(spec: ModelSpec, where: Any) -> RejectRule:
     except (TypeError, ValueError) as exc:
         raise SegmentationError(f"{where}: 'evidence' values must be numbers ({exc})") from exc
     if not (0.0 <= bp <= 1.0) or not (ct >= 0.0 and math.isfinite(ct)):
-        raise SegmentationError(f"{where}: 'evidence' needs 0 <= min_both_probability <= 1 and min_contrast >= 0, "
-                                f"got {bp}, {ct}")
+        raise SegmentationError(
+            f"{where}: 'evidence' needs 0 <= min_both_probability <= 1 and min_contrast >= 0, got {bp}, {ct}"
+        )
     return RejectRule(bp, ct)
 
 
 def _union_box(comps: list[Component]) -> tuple[int, int, int, int]:
-    return (min(c.bbox[0] for c in comps), min(c.bbox[1] for c in comps),
-            max(c.bbox[2] for c in comps), max(c.bbox[3] for c in comps))
+    return (
+        min(c.bbox[0] for c in comps),
+        min(c.bbox[1] for c in comps),
+        max(c.bbox[2] for c in comps),
+        max(c.bbox[3] for c in comps),
+    )
 
 
 def _check_image(rgb: Any, name: str) -> None:
     if not isinstance(rgb, np.ndarray):
         raise SegmentationError(f"{name}: expected a numpy image array, got {type(rgb).__name__}")
     if rgb.ndim == 2 or (rgb.ndim == 3 and rgb.shape[2] == 1):
-        raise SegmentationError(f"{name}: a grey (single-channel) image of shape {rgb.shape}; "
-                                f"the segmenter needs a colour RGB image")
+        raise SegmentationError(
+            f"{name}: a grey (single-channel) image of shape {rgb.shape}; the segmenter needs a colour RGB image"
+        )
     if rgb.ndim != 3 or rgb.shape[2] != 3:
         raise SegmentationError(f"{name}: expected an H x W x 3 RGB image, got shape {rgb.shape}")
     if rgb.dtype != np.uint8:
         raise SegmentationError(f"{name}: expected 8-bit (uint8) colour, got {rgb.dtype}")
     if min(rgb.shape[:2]) < MIN_IMAGE_SIDE:
-        raise SegmentationError(f"{name}: image is {rgb.shape[1]}x{rgb.shape[0]} pixels; too small to segment "
-                                f"(at least {MIN_IMAGE_SIDE} on each side)")
+        raise SegmentationError(
+            f"{name}: image is {rgb.shape[1]}x{rgb.shape[0]} pixels; too small to segment "
+            f"(at least {MIN_IMAGE_SIDE} on each side)"
+        )
     # a colour image whose channels are all equal is a grey photograph: colour is what the model reads
     step = max(1, min(rgb.shape[:2]) // 64)
     sub = rgb[::step, ::step].astype(np.int16)
@@ -874,8 +952,15 @@ def read_rgb_image(path: str | Path) -> np.ndarray:
 
 # ----------------------------------------------------------------------------- captures
 
-def segment_capture(capture, frame_indices: Sequence[int] | None = None, *, segmenter: Segmenter | None = None,
-                    crop: Any = "auto", progress: ProgressFn | None = None) -> dict[int, np.ndarray]:
+
+def segment_capture(
+    capture,
+    frame_indices: Sequence[int] | None = None,
+    *,
+    segmenter: Segmenter | None = None,
+    crop: Any = "auto",
+    progress: ProgressFn | None = None,
+) -> dict[int, np.ndarray]:
     """Segment frames of a :class:`~woundview.types.Capture` → {frame index: bool H×W mask}.
 
     Every frame (or those in ``frame_indices``) is run through the model; user-supplied masks
@@ -893,8 +978,14 @@ def segment_capture(capture, frame_indices: Sequence[int] | None = None, *, segm
     return out
 
 
-def capture_masks(capture, frame_indices: Sequence[int] | None = None, *, segmenter: Segmenter | None = None,
-                  crop: Any = "auto", progress: ProgressFn | None = None) -> tuple[dict[int, np.ndarray], str]:
+def capture_masks(
+    capture,
+    frame_indices: Sequence[int] | None = None,
+    *,
+    segmenter: Segmenter | None = None,
+    crop: Any = "auto",
+    progress: ProgressFn | None = None,
+) -> tuple[dict[int, np.ndarray], str]:
     """The wound masks the pipeline should use → (masks, origin).
 
     Masks supplied with the capture (``capture.masks``, a ``masks/`` folder) bypass the model

@@ -35,13 +35,14 @@ Implementation choices (measured on the analytic meshes in
 from __future__ import annotations
 
 import logging
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Literal, Sequence
+from typing import Literal
 
 import numpy as np
 
 from .errors import InputError
-from .types import CameraIntrinsics, Mesh, WoundLabels, apply
+from .types import CameraIntrinsics, Mesh, WoundLabels
 
 log = logging.getLogger(__name__)
 
@@ -107,8 +108,9 @@ class TransferConfig:
         if self.max_distance_m <= 0:
             raise InputError(f"transfer max_distance_m: expected > 0, got {self.max_distance_m}")
         if self.roi_margin_m < self.max_distance_m:
-            raise InputError(f"transfer roi_margin_m: expected >= max_distance_m ({self.max_distance_m}), "
-                             f"got {self.roi_margin_m}")
+            raise InputError(
+                f"transfer roi_margin_m: expected >= max_distance_m ({self.max_distance_m}), got {self.roi_margin_m}"
+            )
 
 
 @dataclass
@@ -123,8 +125,9 @@ class KeyframeView:
 
     def __post_init__(self) -> None:
         if self.depth_m.ndim != 2 or self.mask.shape != self.depth_m.shape:
-            raise InputError(f"keyframe {self.index}: mask {self.mask.shape} and depth {self.depth_m.shape} "
-                             f"must be the same H×W")
+            raise InputError(
+                f"keyframe {self.index}: mask {self.mask.shape} and depth {self.depth_m.shape} must be the same H×W"
+            )
         if self.mask.dtype != bool:
             raise InputError(f"keyframe {self.index}: mask must be bool, got {self.mask.dtype}")
         T = np.asarray(self.T_reference_keyframe, float)
@@ -150,10 +153,15 @@ class KeyframeDiagnostics:
     agreement_iou: float | None  # IoU of this keyframe's own labels with the consensus, on the vertices it covers
 
     def to_dict(self) -> dict:
-        return {"index": self.index, "points": self.points, "wound_points": self.wound_points,
-                "border_cut": self.border_cut, "weight": self.weight,
-                "covered_vertices": self.covered_vertices,
-                "agreement_iou": None if self.agreement_iou is None else round(float(self.agreement_iou), 4)}
+        return {
+            "index": self.index,
+            "points": self.points,
+            "wound_points": self.wound_points,
+            "border_cut": self.border_cut,
+            "weight": self.weight,
+            "covered_vertices": self.covered_vertices,
+            "agreement_iou": None if self.agreement_iou is None else round(float(self.agreement_iou), 4),
+        }
 
 
 @dataclass
@@ -172,8 +180,12 @@ class TransferDiagnostics:
         return min(vals) if vals else None
 
     def to_dict(self) -> dict:
-        return {"keyframes": [d.to_dict() for d in self.keyframes], "coverage": round(float(self.coverage), 4),
-                "mean_vote_margin": round(float(self.mean_vote_margin), 4), "border_cut": self.border_cut}
+        return {
+            "keyframes": [d.to_dict() for d in self.keyframes],
+            "coverage": round(float(self.coverage), 4),
+            "mean_vote_margin": round(float(self.mean_vote_margin), 4),
+            "border_cut": self.border_cut,
+        }
 
 
 @dataclass
@@ -308,9 +320,15 @@ class TransferResult:
     votes: TransferVotes
 
 
-def lift_keyframe(view: KeyframeView, intrinsics: CameraIntrinsics, *, stride: int = 2,
-                  bounds_m: np.ndarray | None = None, window_px: tuple[int, int, int, int] | None = None,
-                  only_wound: bool = False) -> tuple[np.ndarray, np.ndarray]:
+def lift_keyframe(
+    view: KeyframeView,
+    intrinsics: CameraIntrinsics,
+    *,
+    stride: int = 2,
+    bounds_m: np.ndarray | None = None,
+    window_px: tuple[int, int, int, int] | None = None,
+    only_wound: bool = False,
+) -> tuple[np.ndarray, np.ndarray]:
     """A keyframe's valid depth pixels → (points (N, 3) in the reference frame, wound label (N,)).
 
     ``window_px`` = (u0, v0, u1, v1), end-exclusive: lift only that part of the image;
@@ -318,8 +336,9 @@ def lift_keyframe(view: KeyframeView, intrinsics: CameraIntrinsics, *, stride: i
     """
     H, W = view.depth_m.shape
     if (H, W) != (intrinsics.height, intrinsics.width):
-        raise InputError(f"keyframe {view.index}: depth is {W}x{H}, intrinsics say "
-                         f"{intrinsics.width}x{intrinsics.height}")
+        raise InputError(
+            f"keyframe {view.index}: depth is {W}x{H}, intrinsics say {intrinsics.width}x{intrinsics.height}"
+        )
     u0, v0, u1, v1 = window_px if window_px is not None else (0, 0, W, H)
     u0, v0 = u0 - u0 % stride, v0 - v0 % stride  # on the full image's pixel grid of that stride
     z = view.depth_m[v0:v1:stride, u0:u1:stride]
@@ -341,8 +360,9 @@ def lift_keyframe(view: KeyframeView, intrinsics: CameraIntrinsics, *, stride: i
     return pts, lab
 
 
-def _window_of_box(box_m: np.ndarray, view: KeyframeView, intrinsics: CameraIntrinsics
-                   ) -> tuple[int, int, int, int] | None:
+def _window_of_box(
+    box_m: np.ndarray, view: KeyframeView, intrinsics: CameraIntrinsics
+) -> tuple[int, int, int, int] | None:
     """The pixel window (u0, v0, u1, v1) of a keyframe that sees the reference-frame box (2, 3); None = empty."""
     corners = np.array([[box_m[i, 0], box_m[j, 1], box_m[k, 2]] for i in (0, 1) for j in (0, 1) for k in (0, 1)])
     T = np.linalg.inv(view.T_reference_keyframe)
@@ -357,8 +377,9 @@ def _window_of_box(box_m: np.ndarray, view: KeyframeView, intrinsics: CameraIntr
     return None if u0 >= u1 or v0 >= v1 else (int(u0), int(v0), int(u1), int(v1))
 
 
-def _projected_mask(points_m: np.ndarray, view: KeyframeView, intrinsics: CameraIntrinsics,
-                    tolerance_m: float) -> np.ndarray:
+def _projected_mask(
+    points_m: np.ndarray, view: KeyframeView, intrinsics: CameraIntrinsics, tolerance_m: float
+) -> np.ndarray:
     """The keyframe's mask at each reference-frame point's pixel (1/0), NaN where the keyframe does not see it.
 
     Not seen: outside the image, behind the camera, no depth reading there, or farther than the
@@ -384,8 +405,13 @@ def _projected_mask(points_m: np.ndarray, view: KeyframeView, intrinsics: Camera
     return out
 
 
-def transfer_labels(mesh: Mesh, views: Sequence[KeyframeView], intrinsics: CameraIntrinsics, *,
-                    config: TransferConfig = TransferConfig()) -> TransferResult:
+def transfer_labels(
+    mesh: Mesh,
+    views: Sequence[KeyframeView],
+    intrinsics: CameraIntrinsics,
+    *,
+    config: TransferConfig = TransferConfig(),
+) -> TransferResult:
     """Label the mesh's vertices and faces from the keyframes' masks (the reference K-NN method).
 
     Only the mesh around the wound votes: the vertices within ``roi_margin_m`` of the box of all
@@ -406,8 +432,9 @@ def transfer_labels(mesh: Mesh, views: Sequence[KeyframeView], intrinsics: Camer
     if not views:
         raise InputError("label transfer: no keyframes given")
     V, k = mesh.n_vertices, config.k
-    mesh_box = np.stack([mesh.vertices_m.min(axis=0) - config.crop_margin_m,
-                         mesh.vertices_m.max(axis=0) + config.crop_margin_m])
+    mesh_box = np.stack(
+        [mesh.vertices_m.min(axis=0) - config.crop_margin_m, mesh.vertices_m.max(axis=0) + config.crop_margin_m]
+    )
     wound = [lift_keyframe(v, intrinsics, stride=1, bounds_m=mesh_box, only_wound=True)[0] for v in views]
     wound_all = np.concatenate(wound) if any(len(w) for w in wound) else np.zeros((0, 3))
     J = len(views)
@@ -416,8 +443,12 @@ def transfer_labels(mesh: Mesh, views: Sequence[KeyframeView], intrinsics: Camer
         vids = np.flatnonzero(np.all((mesh.vertices_m >= roi[0]) & (mesh.vertices_m <= roi[1]), axis=1))
         if len(vids):
             roi = np.stack([mesh.vertices_m[vids].min(axis=0), mesh.vertices_m[vids].max(axis=0)])
-        pts_box = np.stack([np.maximum(roi[0] - config.crop_margin_m, mesh_box[0]),
-                            np.minimum(roi[1] + config.crop_margin_m, mesh_box[1])])
+        pts_box = np.stack(
+            [
+                np.maximum(roi[0] - config.crop_margin_m, mesh_box[0]),
+                np.minimum(roi[1] + config.crop_margin_m, mesh_box[1]),
+            ]
+        )
     else:  # no wound anywhere: nothing to vote on
         vids, pts_box = np.zeros(0, int), None
     R = len(vids)
@@ -442,8 +473,11 @@ def transfer_labels(mesh: Mesh, views: Sequence[KeyframeView], intrinsics: Camer
             dist[j, :, :kk] = d
             label[j, :, :kk] = lab[idx]
             covered_by[j] = d[:, 0] <= config.max_distance_m
-        diags.append(KeyframeDiagnostics(view.index, int(len(pts)), int(lab.sum()), cut, float(weights[j]),
-                                         int(covered_by[j].sum()), None))
+        diags.append(
+            KeyframeDiagnostics(
+                view.index, int(len(pts)), int(lab.sum()), cut, float(weights[j]), int(covered_by[j].sum()), None
+            )
+        )
     projected = None
     if config.projection != "off" and R:
         projected = np.full((J, R), np.nan)
@@ -464,7 +498,14 @@ def transfer_labels(mesh: Mesh, views: Sequence[KeyframeView], intrinsics: Camer
     coverage = float(np.count_nonzero(covered & consensus)) / nw if consensus.any() else 0.0
     margin = float(np.abs(frac[consensus] - 0.5).mean() * 2) if consensus.any() else 0.0
     diag = TransferDiagnostics(diags, coverage, margin)
-    log.info("label transfer: %d of %d vertices wound (%d voting), %d of %d faces; coverage %.2f; "
-             "border-cut keyframes %s", int(consensus.sum()), V, R, int(labels.face_labels.sum()), mesh.n_faces,
-             coverage, diag.border_cut)
+    log.info(
+        "label transfer: %d of %d vertices wound (%d voting), %d of %d faces; coverage %.2f; border-cut keyframes %s",
+        int(consensus.sum()),
+        V,
+        R,
+        int(labels.face_labels.sum()),
+        mesh.n_faces,
+        coverage,
+        diag.border_cut,
+    )
     return TransferResult(labels, diag, votes)

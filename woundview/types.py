@@ -12,9 +12,10 @@ Every class validates its arrays at construction and raises
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal, Sequence
+from typing import Any, Literal
 
 import numpy as np
 
@@ -34,14 +35,15 @@ __all__ = [
 ]
 
 
-def _check_array(name: str, a: Any, *, ndim: int | None = None, shape: tuple | None = None,
-                 dtype: Any = None) -> np.ndarray:
+def _check_array(
+    name: str, a: Any, *, ndim: int | None = None, shape: tuple | None = None, dtype: Any = None
+) -> np.ndarray:
     if not isinstance(a, np.ndarray):
         raise InputError(f"{name}: expected a numpy array, got {type(a).__name__}")
     if ndim is not None and a.ndim != ndim:
         raise InputError(f"{name}: expected {ndim} dimensions, got shape {a.shape}")
     if shape is not None:
-        for i, (want, got) in enumerate(zip(shape, a.shape)):
+        for _i, (want, got) in enumerate(zip(shape, a.shape)):
             if want is not None and want != got:
                 raise InputError(f"{name}: expected shape {shape} (None = any), got {a.shape}")
     if dtype is not None and a.dtype != np.dtype(dtype):
@@ -78,23 +80,27 @@ class CameraIntrinsics:
         return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
 
     @classmethod
-    def from_K(cls, K: np.ndarray, width: int, height: int) -> "CameraIntrinsics":
+    def from_K(cls, K: np.ndarray, width: int, height: int) -> CameraIntrinsics:
         K = np.asarray(K, dtype=float)
         if K.shape != (3, 3):
             raise InputError(f"intrinsic matrix: expected 3x3, got {K.shape}")
         return cls(int(width), int(height), float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]))
 
-    def scaled(self, factor: float) -> "CameraIntrinsics":
+    def scaled(self, factor: float) -> CameraIntrinsics:
         """Intrinsics of the image resized by ``factor`` (pixel centres kept consistent)."""
         w, h = int(round(self.width * factor)), int(round(self.height * factor))
         sx, sy = w / self.width, h / self.height
-        return CameraIntrinsics(w, h, self.fx * sx, self.fy * sy,
-                                (self.cx + 0.5) * sx - 0.5, (self.cy + 0.5) * sy - 0.5)
+        return CameraIntrinsics(
+            w, h, self.fx * sx, self.fy * sy, (self.cx + 0.5) * sx - 0.5, (self.cy + 0.5) * sy - 0.5
+        )
 
     def to_open3d_json(self) -> dict:
         """Open3D's PinholeCameraIntrinsic JSON (column-major ``intrinsic_matrix``)."""
-        return {"width": self.width, "height": self.height,
-                "intrinsic_matrix": [float(v) for v in self.K.T.reshape(-1)]}
+        return {
+            "width": self.width,
+            "height": self.height,
+            "intrinsic_matrix": [float(v) for v in self.K.T.reshape(-1)],
+        }
 
     def backproject(self, u: np.ndarray, v: np.ndarray, z: np.ndarray) -> np.ndarray:
         """Pixel coordinates (centres) and depth in metres → points (N, 3) in the camera frame."""
@@ -129,8 +135,10 @@ class RGBDFrame:
         _check_array("frame color", self.color, ndim=3, shape=(None, None, 3), dtype=np.uint8)
         _check_array("frame depth_m", self.depth_m, ndim=2, dtype=np.float32)
         if self.color.shape[:2] != self.depth_m.shape:
-            raise InputError(f"frame {self.index}: colour is {self.color.shape[1]}x{self.color.shape[0]} "
-                             f"but depth is {self.depth_m.shape[1]}x{self.depth_m.shape[0]}; expected the same size")
+            raise InputError(
+                f"frame {self.index}: colour is {self.color.shape[1]}x{self.color.shape[0]} "
+                f"but depth is {self.depth_m.shape[1]}x{self.depth_m.shape[0]}; expected the same size"
+            )
         if self.index < 0:
             raise InputError(f"frame index: expected >= 0, got {self.index}")
         if not self.name:
@@ -168,8 +176,10 @@ class Capture:
         size = (self.intrinsics.height, self.intrinsics.width)
         for i, f in enumerate(self.frames):
             if f.shape != size:
-                raise InputError(f"capture frame {i} ({f.name}): expected {size[1]}x{size[0]} like the intrinsics, "
-                                 f"got {f.shape[1]}x{f.shape[0]}")
+                raise InputError(
+                    f"capture frame {i} ({f.name}): expected {size[1]}x{size[0]} like the intrinsics, "
+                    f"got {f.shape[1]}x{f.shape[0]}"
+                )
         for k, m in self.masks.items():
             _check_array(f"mask of frame {k}", m, ndim=2, shape=size)
             if m.dtype != bool:
@@ -202,8 +212,10 @@ class Pose:
         R = m[:3, :3]
         err = np.abs(R @ R.T - np.eye(3)).max()
         if err > 1e-5 or abs(np.linalg.det(R) - 1) > 1e-5 or np.abs(m[3] - [0, 0, 0, 1]).max() > 1e-9:
-            raise InputError(f"pose {self.name}: expected a rigid transform (orthonormal rotation, det 1, "
-                             f"last row 0 0 0 1); orthonormality error {err:.2e}")
+            raise InputError(
+                f"pose {self.name}: expected a rigid transform (orthonormal rotation, det 1, "
+                f"last row 0 0 0 1); orthonormality error {err:.2e}"
+            )
         object.__setattr__(self, "matrix", m)
 
     @property
@@ -218,10 +230,10 @@ class Pose:
     def t(self) -> np.ndarray:
         return self.matrix[:3, 3]
 
-    def inverse(self) -> "Pose":
+    def inverse(self) -> Pose:
         return Pose(invert_rigid(self.matrix), target=self.source, source=self.target)
 
-    def __matmul__(self, other: "Pose") -> "Pose":
+    def __matmul__(self, other: Pose) -> Pose:
         if self.source != other.target:
             raise InputError(f"cannot compose {self.name} with {other.name}: frames do not chain")
         return Pose(self.matrix @ other.matrix, target=self.target, source=other.source)
@@ -253,8 +265,9 @@ class Mesh:
     frame: str = "reference_camera"
 
     def __post_init__(self) -> None:
-        self.vertices_m = np.ascontiguousarray(_check_array("mesh vertices", np.asarray(self.vertices_m, dtype=float),
-                                                            ndim=2, shape=(None, 3)))
+        self.vertices_m = np.ascontiguousarray(
+            _check_array("mesh vertices", np.asarray(self.vertices_m, dtype=float), ndim=2, shape=(None, 3))
+        )
         faces = np.asarray(self.faces)
         if faces.size == 0:
             faces = faces.reshape(0, 3)
@@ -263,12 +276,14 @@ class Mesh:
             raise InputError(f"mesh faces: expected integer indices, got {faces.dtype}")
         faces = faces.astype(np.int64)
         if faces.size and (faces.min() < 0 or faces.max() >= len(self.vertices_m)):
-            raise InputError(f"mesh faces: indices must be in [0, {len(self.vertices_m)}), "
-                             f"got [{faces.min()}, {faces.max()}]")
+            raise InputError(
+                f"mesh faces: indices must be in [0, {len(self.vertices_m)}), got [{faces.min()}, {faces.max()}]"
+            )
         self.faces = faces
         if self.vertex_colors is not None:
-            _check_array("mesh vertex colours", self.vertex_colors, ndim=2, shape=(len(self.vertices_m), 3),
-                         dtype=np.uint8)
+            _check_array(
+                "mesh vertex colours", self.vertex_colors, ndim=2, shape=(len(self.vertices_m), 3), dtype=np.uint8
+            )
 
     @property
     def n_vertices(self) -> int:
@@ -282,9 +297,13 @@ class Mesh:
         tri = self.vertices_m[self.faces]
         return 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
 
-    def transformed(self, T_target_source: np.ndarray, frame: str) -> "Mesh":
-        return Mesh(apply(T_target_source, self.vertices_m), self.faces.copy(),
-                    None if self.vertex_colors is None else self.vertex_colors.copy(), frame)
+    def transformed(self, T_target_source: np.ndarray, frame: str) -> Mesh:
+        return Mesh(
+            apply(T_target_source, self.vertices_m),
+            self.faces.copy(),
+            None if self.vertex_colors is None else self.vertex_colors.copy(),
+            frame,
+        )
 
     def to_trimesh(self):
         import trimesh
@@ -295,7 +314,7 @@ class Mesh:
         return trimesh.Trimesh(self.vertices_m, self.faces, vertex_colors=colors, process=False)
 
     @classmethod
-    def from_trimesh(cls, tm, frame: str = "reference_camera") -> "Mesh":
+    def from_trimesh(cls, tm, frame: str = "reference_camera") -> Mesh:
         colors = None
         vc = getattr(tm.visual, "vertex_colors", None)
         if vc is not None and len(vc) == len(tm.vertices):
@@ -326,13 +345,25 @@ class Mesh:
             vert["red"], vert["green"], vert["blue"], vert["alpha"] = C[:, 0], C[:, 1], C[:, 2], 255
         face = np.empty(len(F), dtype=[("n", "u1"), ("i", "<i4", (3,))])
         face["n"], face["i"] = 3, F
-        header = "\n".join(["ply", "format binary_little_endian 1.0", "comment woundview",
-                             f"element vertex {len(V)}", *props, f"element face {len(F)}",
-                             "property list uchar int vertex_indices", "end_header"]) + "\n"
+        header = (
+            "\n".join(
+                [
+                    "ply",
+                    "format binary_little_endian 1.0",
+                    "comment woundview",
+                    f"element vertex {len(V)}",
+                    *props,
+                    f"element face {len(F)}",
+                    "property list uchar int vertex_indices",
+                    "end_header",
+                ]
+            )
+            + "\n"
+        )
         return header.encode("ascii") + vert.tobytes() + face.tobytes()
 
     @classmethod
-    def load_ply(cls, path: str | Path, frame: str = "reference_camera") -> "Mesh":
+    def load_ply(cls, path: str | Path, frame: str = "reference_camera") -> Mesh:
         import trimesh
 
         from .errors import CaptureError
@@ -368,8 +399,16 @@ class WoundLabels:
 
 #: The measurement keys of ``measurements.json`` (all millimetre-based, each a number or null).
 MEASUREMENT_KEYS = (
-    "perimeter_mm", "area_mm2", "box_length_mm", "box_width_mm", "box_depth_mm",
-    "length_mm", "width_mm", "max_depth_mm", "mean_depth_mm", "volume_mm3",
+    "perimeter_mm",
+    "area_mm2",
+    "box_length_mm",
+    "box_width_mm",
+    "box_depth_mm",
+    "length_mm",
+    "width_mm",
+    "max_depth_mm",
+    "mean_depth_mm",
+    "volume_mm3",
 )
 
 
@@ -428,8 +467,10 @@ class Quality:
             raise InputError(f"quality by_measure: expected an object keyed by measurement, got {bm!r}")
         unknown = sorted(set(bm) - set(MEASUREMENT_KEYS))
         if unknown:
-            raise InputError(f"quality by_measure: {', '.join(map(repr, unknown))} not a measurement "
-                             f"(expected keys among {', '.join(MEASUREMENT_KEYS)})")
+            raise InputError(
+                f"quality by_measure: {', '.join(map(repr, unknown))} not a measurement "
+                f"(expected keys among {', '.join(MEASUREMENT_KEYS)})"
+            )
         out: dict[str, MeasureQuality] = {}
         for k in MEASUREMENT_KEYS:
             v = bm.get(k)
@@ -443,8 +484,10 @@ class Quality:
             elif not isinstance(v, MeasureQuality):
                 raise InputError(f"quality by_measure {k}: expected an object with status and reasons, got {v!r}")
             if _STATUS_ORDER[v.status] > _STATUS_ORDER[self.status]:
-                raise InputError(f"quality by_measure {k}: status {v.status!r} is worse than the overall "
-                                 f"{self.status!r} (the overall status is the worst of the numbers')")
+                raise InputError(
+                    f"quality by_measure {k}: status {v.status!r} is worse than the overall "
+                    f"{self.status!r} (the overall status is the worst of the numbers')"
+                )
             if self.status == "rejected" and v.status != "rejected":
                 v = MeasureQuality("rejected", list(dict.fromkeys([*self.reasons, *v.reasons])))
             out[k] = v
@@ -461,8 +504,9 @@ class Quality:
         keys = tuple(keys)
         bad = [k for k in keys if k not in MEASUREMENT_KEYS]
         if bad or not keys:
-            raise InputError(f"quality downgrade keys: expected one or more of {', '.join(MEASUREMENT_KEYS)}, "
-                             f"got {list(keys)!r}")
+            raise InputError(
+                f"quality downgrade keys: expected one or more of {', '.join(MEASUREMENT_KEYS)}, got {list(keys)!r}"
+            )
         self.status = worse_status(self.status, status)
         if reason not in self.reasons:
             self.reasons.append(reason)
@@ -485,16 +529,22 @@ class Quality:
             raise InputError(f"quality of {key!r}: not a measurement (expected one of {', '.join(MEASUREMENT_KEYS)})")
         return self.by_measure[key]
 
-    def copy(self) -> "Quality":
-        return Quality(self.status, list(self.reasons),
-                       {k: MeasureQuality(v.status, list(v.reasons)) for k, v in self.by_measure.items()})
+    def copy(self) -> Quality:
+        return Quality(
+            self.status,
+            list(self.reasons),
+            {k: MeasureQuality(v.status, list(v.reasons)) for k, v in self.by_measure.items()},
+        )
 
     def to_dict(self) -> dict:
-        return {"status": self.status, "reasons": list(self.reasons),
-                "by_measure": {k: self.by_measure[k].to_dict() for k in MEASUREMENT_KEYS}}
+        return {
+            "status": self.status,
+            "reasons": list(self.reasons),
+            "by_measure": {k: self.by_measure[k].to_dict() for k in MEASUREMENT_KEYS},
+        }
 
     @classmethod
-    def from_dict(cls, d: Any) -> "Quality":
+    def from_dict(cls, d: Any) -> Quality:
         """The ``quality`` object of a ``measurements.json``; one without ``by_measure`` (written before
         it existed) means every number has the overall status and reasons."""
         if not isinstance(d, dict):
@@ -549,8 +599,9 @@ class Measurements:
         self.enforce_quality()
         d: dict[str, Any] = {"schema": "woundview/measurements/1"}
         d.update(self.values())
-        d["uncertainty"] = {k: (None if self.uncertainty.get(k) is None else float(self.uncertainty[k]))
-                            for k in MEASUREMENT_KEYS}
+        d["uncertainty"] = {
+            k: (None if self.uncertainty.get(k) is None else float(self.uncertainty[k])) for k in MEASUREMENT_KEYS
+        }
         d["area_sdc_mm2"] = None if self.area_sdc_mm2 is None else float(self.area_sdc_mm2)
         d["quality"] = self.quality.to_dict()
         d.update(self.extra)

@@ -13,8 +13,12 @@ import platform
 
 def machine() -> dict[str, str]:
     """The machine a benchmark ran on, and how busy it was (timings on shared cores need this)."""
-    info = {"cpu": platform.processor() or platform.machine(), "cores": str(os.cpu_count()),
-            "python": platform.python_version(), "system": f"{platform.system()} {platform.release()}"}
+    info = {
+        "cpu": platform.processor() or platform.machine(),
+        "cores": str(os.cpu_count()),
+        "python": platform.python_version(),
+        "system": f"{platform.system()} {platform.release()}",
+    }
     try:
         for line in open("/proc/cpuinfo"):
             if line.startswith("model name"):

@@ -22,9 +22,9 @@ import os
 import subprocess
 import sys
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Sequence
 
 import numpy as np
 
@@ -35,8 +35,17 @@ ProgressFn = Callable[[str, float], None]
 __all__ = ["KEYS", "tolerance", "score_member", "summarise", "format_table", "run_family_bench", "MemberScore"]
 
 #: the numbers judged, in table order
-KEYS = ("area_mm2", "perimeter_mm", "length_mm", "width_mm", "max_depth_mm", "volume_mm3", "box_length_mm",
-        "box_width_mm", "box_depth_mm")
+KEYS = (
+    "area_mm2",
+    "perimeter_mm",
+    "length_mm",
+    "width_mm",
+    "max_depth_mm",
+    "volume_mm3",
+    "box_length_mm",
+    "box_width_mm",
+    "box_depth_mm",
+)
 RELATIVE = ("area_mm2", "perimeter_mm", "volume_mm3")
 DEPTH_JUDGED = ("max_depth_mm", "volume_mm3")
 #: the numbers that must never be ok but outside tolerance
@@ -61,8 +70,15 @@ class MemberScore:
     params: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict:
-        return {"member": self.member, "status": self.status, "numbers": self.numbers, "keyframes": self.keyframes,
-                "note": self.note, "cpu_s": self.cpu_s, "params": self.params}
+        return {
+            "member": self.member,
+            "status": self.status,
+            "numbers": self.numbers,
+            "keyframes": self.keyframes,
+            "note": self.note,
+            "cpu_s": self.cpu_s,
+            "params": self.params,
+        }
 
 
 def _read_poses_kf(path: Path) -> dict[int, np.ndarray]:
@@ -104,8 +120,14 @@ def score_member(member: str, gt: dict, m: dict | None, *, note: str = "") -> Me
     if m is None:
         s = MemberScore(member, "failed", note=note)
         for k in KEYS:
-            s.numbers[k] = {"error": None, "tol": tolerance(k, gt), "within": False, "ok": False, "covered": False,
-                            "judged": True}
+            s.numbers[k] = {
+                "error": None,
+                "tol": tolerance(k, gt),
+                "within": False,
+                "ok": False,
+                "covered": False,
+                "judged": True,
+            }
         return s
     q = m.get("quality") or {}
     status = q.get("status", "?")
@@ -119,13 +141,27 @@ def score_member(member: str, gt: dict, m: dict | None, *, note: str = "") -> Me
         sig = (m.get("uncertainty") or {}).get(k)
         ok = status != "rejected" and (by.get(k, {}).get("status", status) == "ok")
         if v is None:
-            s.numbers[k] = {"error": None, "tol": tol, "within": False, "ok": False, "covered": False,
-                            "judged": judged, "sigma": sig}
+            s.numbers[k] = {
+                "error": None,
+                "tol": tol,
+                "within": False,
+                "ok": False,
+                "covered": False,
+                "judged": judged,
+                "sigma": sig,
+            }
             continue
         err = float(v) - float(g)
-        s.numbers[k] = {"error": err, "rel_error": None if not g else 100.0 * err / g, "tol": tol,
-                        "within": bool(abs(err) <= tol), "ok": bool(ok), "sigma": sig,
-                        "covered": bool(sig is not None and abs(err) <= 2.0 * float(sig)), "judged": judged}
+        s.numbers[k] = {
+            "error": err,
+            "rel_error": None if not g else 100.0 * err / g,
+            "tol": tol,
+            "within": bool(abs(err) <= tol),
+            "ok": bool(ok),
+            "sigma": sig,
+            "covered": bool(sig is not None and abs(err) <= 2.0 * float(sig)),
+            "judged": judged,
+        }
     return s
 
 
@@ -136,22 +172,30 @@ def summarise(scores: Sequence[MemberScore]) -> dict:
     for k in KEYS:
         cells = [s.numbers[k] for s in scores if s.numbers[k].get("judged", True)]
         n = len(cells)
-        errs = [abs(c["rel_error"] if k in RELATIVE and c.get("rel_error") is not None else c["error"])
-                for c in cells if c.get("error") is not None]
+        errs = [
+            abs(c["rel_error"] if k in RELATIVE and c.get("rel_error") is not None else c["error"])
+            for c in cells
+            if c.get("error") is not None
+        ]
         ok = sum(c["ok"] for c in cells)
         ok_out = sum(c["ok"] and not c["within"] for c in cells)
         within = sum(c["within"] for c in cells)
         within_not_ok = sum(c["within"] and not c["ok"] for c in cells)
         measured = [c for c in cells if c.get("error") is not None]
         covered = sum(c["covered"] for c in measured)
-        rows[k] = {"n": n, "unit": "%" if k in RELATIVE else "mm",
-                   "median_abs_error": float(np.median(errs)) if errs else None,
-                   "p95_abs_error": float(np.percentile(errs, 95)) if errs else None,
-                   "within": within / n if n else None, "ok": ok / n if n else None,
-                   "ok_outside": ok_out / n if n else None, "ok_outside_count": ok_out,
-                   "within_not_ok": within_not_ok / n if n else None,
-                   "ok_of_within": (within - within_not_ok) / within if within else None,
-                   "coverage_2sigma": covered / len(measured) if measured else None}
+        rows[k] = {
+            "n": n,
+            "unit": "%" if k in RELATIVE else "mm",
+            "median_abs_error": float(np.median(errs)) if errs else None,
+            "p95_abs_error": float(np.percentile(errs, 95)) if errs else None,
+            "within": within / n if n else None,
+            "ok": ok / n if n else None,
+            "ok_outside": ok_out / n if n else None,
+            "ok_outside_count": ok_out,
+            "within_not_ok": within_not_ok / n if n else None,
+            "ok_of_within": (within - within_not_ok) / within if within else None,
+            "coverage_2sigma": covered / len(measured) if measured else None,
+        }
         tot["numbers"] += n
         tot["ok_outside"] += ok_out
         tot["within"] += within
@@ -160,17 +204,25 @@ def summarise(scores: Sequence[MemberScore]) -> dict:
         tot["measured"] += len(measured)
     kf = [s.keyframes for s in scores if s.keyframes]
     worst = [k["worst_mm"] for k in kf]
-    overall = {"members": len(scores), "numbers": tot["numbers"],
-               "ok_outside": tot["ok_outside"] / tot["numbers"] if tot["numbers"] else None,
-               "ok_outside_count": tot["ok_outside"],
-               "ok_of_within": tot["within_ok"] / tot["within"] if tot["within"] else None,
-               "coverage_2sigma": tot["covered"] / tot["measured"] if tot["measured"] else None,
-               "status": {st: sum(1 for s in scores if s.status == st) for st in sorted({s.status for s in scores})},
-               "keyframes": None if not kf else {
-                   "members": len(kf), "worst_median_mm": float(np.median(worst)),
-                   "worst_p95_mm": float(np.percentile(worst, 95)), "worst_max_mm": float(np.max(worst)),
-                   "share_worst_le_0.3mm": float(np.mean(np.array(worst) <= 0.3)),
-                   "kept_ge_3": float(np.mean([k["kept"] >= 3 for k in kf]))}}
+    overall = {
+        "members": len(scores),
+        "numbers": tot["numbers"],
+        "ok_outside": tot["ok_outside"] / tot["numbers"] if tot["numbers"] else None,
+        "ok_outside_count": tot["ok_outside"],
+        "ok_of_within": tot["within_ok"] / tot["within"] if tot["within"] else None,
+        "coverage_2sigma": tot["covered"] / tot["measured"] if tot["measured"] else None,
+        "status": {st: sum(1 for s in scores if s.status == st) for st in sorted({s.status for s in scores})},
+        "keyframes": None
+        if not kf
+        else {
+            "members": len(kf),
+            "worst_median_mm": float(np.median(worst)),
+            "worst_p95_mm": float(np.percentile(worst, 95)),
+            "worst_max_mm": float(np.max(worst)),
+            "share_worst_le_0.3mm": float(np.mean(np.array(worst) <= 0.3)),
+            "kept_ge_3": float(np.mean([k["kept"] >= 3 for k in kf])),
+        },
+    }
     return {"keys": rows, "overall": overall}
 
 
@@ -184,24 +236,33 @@ def _num(x, unit) -> str:
 
 def format_table(summary: dict, *, title: str = "") -> str:
     lines = [title] if title else []
-    lines += ["| number | n | median \\|err\\| | p95 \\|err\\| | within tol | ok | ok but outside | within but not ok "
-              "| ok of within | 2σ coverage |", "|---|---|---|---|---|---|---|---|---|---|"]
+    lines += [
+        "| number | n | median \\|err\\| | p95 \\|err\\| | within tol | ok | ok but outside | within but not ok "
+        "| ok of within | 2σ coverage |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for k, r in summary["keys"].items():
-        lines.append(f"| {k} | {r['n']} | {_num(r['median_abs_error'], r['unit'])} | "
-                     f"{_num(r['p95_abs_error'], r['unit'])} | {_pct(r['within'])} | {_pct(r['ok'])} | "
-                     f"{_pct(r['ok_outside'])} ({r['ok_outside_count']}) | {_pct(r['within_not_ok'])} | "
-                     f"{_pct(r['ok_of_within'])} | {_pct(r['coverage_2sigma'])} |")
+        lines.append(
+            f"| {k} | {r['n']} | {_num(r['median_abs_error'], r['unit'])} | "
+            f"{_num(r['p95_abs_error'], r['unit'])} | {_pct(r['within'])} | {_pct(r['ok'])} | "
+            f"{_pct(r['ok_outside'])} ({r['ok_outside_count']}) | {_pct(r['within_not_ok'])} | "
+            f"{_pct(r['ok_of_within'])} | {_pct(r['coverage_2sigma'])} |"
+        )
     o = summary["overall"]
     lines.append("")
-    lines.append(f"overall: {o['members']} members, {o['numbers']} numbers judged; ok but outside tolerance "
-                 f"{o['ok_outside_count']} ({_pct(o['ok_outside'])}); ok of the numbers within tolerance "
-                 f"{_pct(o['ok_of_within'])}; 2σ coverage {_pct(o['coverage_2sigma'])}; status "
-                 + ", ".join(f"{k} {v}" for k, v in o["status"].items()))
+    lines.append(
+        f"overall: {o['members']} members, {o['numbers']} numbers judged; ok but outside tolerance "
+        f"{o['ok_outside_count']} ({_pct(o['ok_outside'])}); ok of the numbers within tolerance "
+        f"{_pct(o['ok_of_within'])}; 2σ coverage {_pct(o['coverage_2sigma'])}; status "
+        + ", ".join(f"{k} {v}" for k, v in o["status"].items())
+    )
     kf = o.get("keyframes")
     if kf:
-        lines.append(f"kept keyframes: worst per member median {kf['worst_median_mm']:.2f} mm, p95 "
-                     f"{kf['worst_p95_mm']:.2f} mm, max {kf['worst_max_mm']:.2f} mm; worst ≤ 0.3 mm on "
-                     f"{_pct(kf['share_worst_le_0.3mm'])}; ≥ 3 keyframes kept on {_pct(kf['kept_ge_3'])}")
+        lines.append(
+            f"kept keyframes: worst per member median {kf['worst_median_mm']:.2f} mm, p95 "
+            f"{kf['worst_p95_mm']:.2f} mm, max {kf['worst_max_mm']:.2f} mm; worst ≤ 0.3 mm on "
+            f"{_pct(kf['share_worst_le_0.3mm'])}; ≥ 3 keyframes kept on {_pct(kf['kept_ge_3'])}"
+        )
     return "\n".join(lines)
 
 
@@ -218,8 +279,9 @@ def ensure_member(cache: Path, seed: int, frames: int, markers: bool = True) -> 
     return d
 
 
-def _measure(member_dir: Path, out: Path, masks: str, timeout_s: float,
-             model: str | None = None) -> tuple[dict | None, float, str]:
+def _measure(
+    member_dir: Path, out: Path, masks: str, timeout_s: float, model: str | None = None
+) -> tuple[dict | None, float, str]:
     import resource
 
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -273,20 +335,34 @@ def remeasure_stored(member_dir: Path, stored: Path, out: Path, masks: str = "gt
     r = json.loads(rj.read_text())
     cap = read_capture(member_dir)
     given = load_masks_dir(member_dir / "gt" / "masks", cap.frames)
-    kfs = [KeyframeResult(int(k["index"]), np.asarray(k["T_reference_keyframe"], float), kept=bool(k["kept"]),
-                          reason=k.get("reason"), fitness=k.get("fitness"), rmse_m=k.get("rmse_m"),
-                          method=k.get("method", "")) for k in r["keyframes"]]
+    kfs = [
+        KeyframeResult(
+            int(k["index"]),
+            np.asarray(k["T_reference_keyframe"], float),
+            kept=bool(k["kept"]),
+            reason=k.get("reason"),
+            fitness=k.get("fitness"),
+            rmse_m=k.get("rmse_m"),
+            method=k.get("method", ""),
+        )
+        for k in r["keyframes"]
+    ]
     mesh = Mesh.load_ply(stored / "mesh.ply")
     from types import SimpleNamespace
 
-    recon = Reconstruction(mesh, int(r["reference_frame"]), kfs, dict(r.get("timings_s") or {}),
-                           r.get("fit_residual_m"), cloud=SimpleNamespace(rim_steepness=r.get("rim_steepness")),
-                           config=SimpleNamespace(mesher=r.get("mesher"), registration=r.get("registration")))
+    recon = Reconstruction(
+        mesh,
+        int(r["reference_frame"]),
+        kfs,
+        dict(r.get("timings_s") or {}),
+        r.get("fit_residual_m"),
+        cloud=SimpleNamespace(rim_steepness=r.get("rim_steepness")),
+        config=SimpleNamespace(mesher=r.get("mesher"), registration=r.get("registration")),
+    )
     cfg = MeasureConfig()
     used = {k.index: np.asarray(given[k.index], bool) for k in recon.kept if k.index in given}
     names = {f.index: f.name for f in cap.frames}
-    result = MeasureResult(Measurements(), cfg, recon, used, names, "given", _views(cap, recon, used),
-                           cap.intrinsics)
+    result = MeasureResult(Measurements(), cfg, recon, used, names, "given", _views(cap, recon, used), cap.intrinsics)
     result = _finish(_measure_into(result), t0)
     m = result.to_json()
     out.mkdir(parents=True, exist_ok=True)
@@ -299,10 +375,20 @@ def remeasure_stored(member_dir: Path, stored: Path, out: Path, masks: str = "gt
     return json.loads((out / "measurements.json").read_text()), cpu, ""
 
 
-def run_family_bench(seeds: Sequence[int], *, frames: int = 40, masks: str = "gt", cache: str | Path,
-                     workdir: str | Path, reuse: bool = False, named: Sequence[str] = (), timeout_s: float = 900,
-                     progress: ProgressFn | None = None, remeasure_from: str | Path | None = None,
-                     model: str | Path | None = None) -> tuple[list[MemberScore], dict[str, MemberScore]]:
+def run_family_bench(
+    seeds: Sequence[int],
+    *,
+    frames: int = 40,
+    masks: str = "gt",
+    cache: str | Path,
+    workdir: str | Path,
+    reuse: bool = False,
+    named: Sequence[str] = (),
+    timeout_s: float = 900,
+    progress: ProgressFn | None = None,
+    remeasure_from: str | Path | None = None,
+    model: str | Path | None = None,
+) -> tuple[list[MemberScore], dict[str, MemberScore]]:
     """Measure and score each seed (and each named preset, reported apart) → (scores, named scores).
 
     ``remeasure_from``: a past run's workdir; each member's stored surface there is transferred and
@@ -342,13 +428,25 @@ def run_family_bench(seeds: Sequence[int], *, frames: int = 40, masks: str = "gt
         fam = d / "gt" / "family.json"
         if fam.is_file():
             p = json.loads(fam.read_text())
-            s.params = {k: p.get(k) for k in ("wall", "long_axis_mm", "aspect", "depth_mm", "skin", "limb_radius_mm",
-                                              "sweep", "jitter", "skin_tone")}
+            s.params = {
+                k: p.get(k)
+                for k in (
+                    "wall",
+                    "long_axis_mm",
+                    "aspect",
+                    "depth_mm",
+                    "skin",
+                    "limb_radius_mm",
+                    "sweep",
+                    "jitter",
+                    "skin_tone",
+                )
+            }
             s.params["second_bed"] = p.get("second_bed") is not None
         if m is not None:
             try:
                 s.keyframes = keyframe_displacements(d, out, m.get("reference_frame"))
-            except Exception as exc:  # noqa: BLE001 — a missing file must not lose the member's numbers
+            except Exception as exc:
                 log.warning("%s: keyframe displacement not scored (%s)", name, exc)
         if kind == "seed":
             scores.append(s)
@@ -371,8 +469,10 @@ def member_lines(scores: Sequence[MemberScore]) -> str:
         bad = [k for k, c in s.numbers.items() if c.get("judged", True) and c["ok"] and not c["within"]]
         wno = [k for k, c in s.numbers.items() if c.get("judged", True) and c["within"] and not c["ok"]]
         kf = s.keyframes.get("worst_mm") if s.keyframes else None
-        out.append(f"| {s.member} | {s.status} | {', '.join(bad) or '—'} | {len(wno)} | "
-                   f"{'—' if kf is None else f'{kf:.2f} mm'} |")
+        out.append(
+            f"| {s.member} | {s.status} | {', '.join(bad) or '—'} | {len(wno)} | "
+            f"{'—' if kf is None else f'{kf:.2f} mm'} |"
+        )
     return "\n".join(out)
 
 

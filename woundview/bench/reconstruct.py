@@ -17,8 +17,8 @@ meshes the same fused cloud.  To extend: add a function producing
 from __future__ import annotations
 
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Callable, Sequence
 
 import numpy as np
 
@@ -58,8 +58,9 @@ def _metrics(row: BenchRow, mesh, surf, bed) -> BenchRow:
 def _displacements(keyframes, gt, ref_index: int, bed_points) -> tuple[float, str]:
     T_ref_world = invert_rigid(gt.T_world_camera[ref_index])
     kept = [k for k in keyframes if k.kept]
-    d = [pose_displacement_m(k.T_reference_keyframe, T_ref_world @ gt.T_world_camera[k.index], bed_points)
-         for k in kept]
+    d = [
+        pose_displacement_m(k.T_reference_keyframe, T_ref_world @ gt.T_world_camera[k.index], bed_points) for k in kept
+    ]
     return 1000 * max(d), f"{len(kept)}/{len(keyframes)}"
 
 
@@ -73,12 +74,21 @@ def _legacy_odometry(capture, src_pos: int, dst_pos: int, depth_max_m: float = 3
 
     def rgbd(f):
         return o3d.geometry.RGBDImage.create_from_color_and_depth(
-            o3d.geometry.Image(np.ascontiguousarray(f.color)), o3d.geometry.Image(np.ascontiguousarray(f.depth_m)),
-            depth_scale=1.0, depth_trunc=depth_max_m, convert_rgb_to_intensity=True)
+            o3d.geometry.Image(np.ascontiguousarray(f.color)),
+            o3d.geometry.Image(np.ascontiguousarray(f.depth_m)),
+            depth_scale=1.0,
+            depth_trunc=depth_max_m,
+            convert_rgb_to_intensity=True,
+        )
 
     ok, T, _ = o3d.pipelines.odometry.compute_rgbd_odometry(
-        rgbd(capture.frames[src_pos]), rgbd(capture.frames[dst_pos]), pin, np.eye(4),
-        o3d.pipelines.odometry.RGBDOdometryJacobianFromHybridTerm(), o3d.pipelines.odometry.OdometryOption())
+        rgbd(capture.frames[src_pos]),
+        rgbd(capture.frames[dst_pos]),
+        pin,
+        np.eye(4),
+        o3d.pipelines.odometry.RGBDOdometryJacobianFromHybridTerm(),
+        o3d.pipelines.odometry.OdometryOption(),
+    )
     return bool(ok), np.asarray(T)
 
 
@@ -96,9 +106,16 @@ def legacy_keyframes(capture, positions) -> list:
     return kfs
 
 
-def bench_preset(preset: str, *, frames: int = 40, seed: int = 0, registrations: Sequence[str] = ("odometry", "markers"),
-                 meshers: Sequence[str] = MESHERS, yardsticks: bool = True,
-                 progress: ProgressFn | None = None) -> list[BenchRow]:
+def bench_preset(
+    preset: str,
+    *,
+    frames: int = 40,
+    seed: int = 0,
+    registrations: Sequence[str] = ("odometry", "markers"),
+    meshers: Sequence[str] = MESHERS,
+    yardsticks: bool = True,
+    progress: ProgressFn | None = None,
+) -> list[BenchRow]:
     from ..fusion import fuse_keyframes
     from ..phantom import render_phantom
     from ..pipeline.reconstruct import ReconstructConfig, run_reconstruction
@@ -110,8 +127,10 @@ def bench_preset(preset: str, *, frames: int = 40, seed: int = 0, registrations:
     def gt_in(reference: int):
         """The ground-truth surface and bed in the camera frame of frame ``reference``."""
         T_ref_world = invert_rigid(gt.T_world_camera[reference])
-        return (gt.surface.transformed(T_ref_world, "reference_camera"),
-                gt.wound_bed.transformed(T_ref_world, "reference_camera"))
+        return (
+            gt.surface.transformed(T_ref_world, "reference_camera"),
+            gt.wound_bed.transformed(T_ref_world, "reference_camera"),
+        )
 
     surf, bed = gt_in(0)
     rows: list[BenchRow] = []
@@ -121,15 +140,16 @@ def bench_preset(preset: str, *, frames: int = 40, seed: int = 0, registrations:
             progress(f"{preset}: {reg}", 0.0)
         try:
             rec = run_reconstruction(cap, ReconstructConfig(registration=reg), masks=masks)
-        except Exception as exc:  # noqa: BLE001 — a benchmark reports a failed method and goes on
+        except Exception as exc:
             rows.append(BenchRow(preset, f"{reg} (all meshers)", note=f"failed: {exc}"))
             continue
         # marker keyframe selection may move the reference off frame 0: score in the run's own frame
         r_surf, r_bed = gt_in(rec.reference_frame)
         disp, kept = _displacements(rec.keyframes, gt, rec.reference_frame, r_bed.vertices_m)
         for m in meshers:
-            row = BenchRow(preset, f"{reg} + {m}", max_disp_mm=disp, kept=kept,
-                           registration_s=rec.timings_s["registration"])
+            row = BenchRow(
+                preset, f"{reg} + {m}", max_disp_mm=disp, kept=kept, registration_s=rec.timings_s["registration"]
+            )
             if m == "bspline":
                 mesh, row.meshing_s = rec.mesh, rec.timings_s["meshing"]
             else:
@@ -140,8 +160,21 @@ def bench_preset(preset: str, *, frames: int = 40, seed: int = 0, registrations:
 
     if yardsticks:
         rec = run_reconstruction(cap, ReconstructConfig(frame_ids=(0,)), masks=masks)
-        rows.append(_metrics(BenchRow(preset, "single frame (bspline)", max_disp_mm=0.0, kept="1/1",
-                                      registration_s=0.0, meshing_s=rec.timings_s["meshing"]), rec.mesh, surf, bed))
+        rows.append(
+            _metrics(
+                BenchRow(
+                    preset,
+                    "single frame (bspline)",
+                    max_disp_mm=0.0,
+                    kept="1/1",
+                    registration_s=0.0,
+                    meshing_s=rec.timings_s["meshing"],
+                ),
+                rec.mesh,
+                surf,
+                bed,
+            )
+        )
         from ..keyframes import select_keyframes
 
         pos = select_keyframes(cap, 4, masks=masks).positions
@@ -170,14 +203,18 @@ def run_reconstruction_benchmark(presets: Sequence[str] = PRESETS, **options) ->
 
 def format_table(rows: Sequence[BenchRow]) -> str:
     """A Markdown table (mm, seconds)."""
-    head = ("| preset | method | AD | HD | HD90 | NC | AD after ICP | max bed disp. | kept | t reg (s) | t mesh (s) |\n"
-            "|---|---|---|---|---|---|---|---|---|---|---|")
+    head = (
+        "| preset | method | AD | HD | HD90 | NC | AD after ICP | max bed disp. | kept | t reg (s) | t mesh (s) |\n"
+        "|---|---|---|---|---|---|---|---|---|---|---|"
+    )
     lines = [head]
     for r in rows:
         if r.note:
             lines.append(f"| {r.preset} | {r.method} | {r.note} |||||||||")
             continue
-        lines.append(f"| {r.preset} | {r.method} | {r.ad_mm:.3f} | {r.hd_mm:.2f} | {r.hd90_mm:.3f} | {r.nc:.3f} | "
-                     f"{r.ad_icp_mm:.3f} | {r.max_disp_mm:.3f} | {r.kept} | {r.registration_s:.2f} | "
-                     f"{r.meshing_s:.2f} |")
+        lines.append(
+            f"| {r.preset} | {r.method} | {r.ad_mm:.3f} | {r.hd_mm:.2f} | {r.hd90_mm:.3f} | {r.nc:.3f} | "
+            f"{r.ad_icp_mm:.3f} | {r.max_disp_mm:.3f} | {r.kept} | {r.registration_s:.2f} | "
+            f"{r.meshing_s:.2f} |"
+        )
     return "\n".join(lines)

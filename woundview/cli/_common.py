@@ -5,8 +5,8 @@ from __future__ import annotations
 import functools
 import logging
 import sys
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 import click
 
@@ -39,7 +39,7 @@ def user_errors(fn: Callable) -> Callable:
         except MemoryError:
             click.echo("error: out of memory", err=True)
             sys.exit(1)
-        except Exception as exc:  # noqa: BLE001 — a bug of ours: still one line, with a pointer to -vv
+        except Exception as exc:
             log.debug("unexpected error", exc_info=True)
             click.echo(f"error: internal error ({type(exc).__name__}: {exc}); run with -vv for details", err=True)
             sys.exit(1)
@@ -56,8 +56,13 @@ class Progress:
         if self.enabled:  # tqdm only for a bar that is drawn: importing it costs ≈ 0.08 s CPU (importlib.metadata)
             from tqdm import tqdm
 
-            self._bar = tqdm(total=1000, desc=desc, file=sys.stderr, leave=False,
-                             bar_format="{desc}: {percentage:3.0f}%|{bar}| {postfix}")
+            self._bar = tqdm(
+                total=1000,
+                desc=desc,
+                file=sys.stderr,
+                leave=False,
+                bar_format="{desc}: {percentage:3.0f}%|{bar}| {postfix}",
+            )
 
     def __call__(self, message: str, fraction: float) -> None:
         if not self.enabled:
@@ -70,7 +75,7 @@ class Progress:
         if self._bar is not None:
             self._bar.close()
 
-    def __enter__(self) -> "Progress":
+    def __enter__(self) -> Progress:
         return self
 
     def __exit__(self, *exc) -> None:
@@ -79,30 +84,44 @@ class Progress:
 
 def capture_argument(fn: Callable) -> Callable:
     fn = click.argument("capture", metavar="CAPTURE")(fn)
-    fn = click.option("--no-filters", is_flag=True,
-                      help="RealSense recordings: do not apply the spatial/temporal/hole-filling filters.")(fn)
+    fn = click.option(
+        "--no-filters",
+        is_flag=True,
+        help="RealSense recordings: do not apply the spatial/temporal/hole-filling filters.",
+    )(fn)
     return fn
 
 
 def store_options(fn: Callable) -> Callable:
     """``--data`` and ``--database``, as every command that opens the records store takes them."""
-    fn = click.option("--database", "database_url", metavar="URL", default=None,
-                      help="PostgreSQL URL of a shared store (default: SQLite in the data folder).")(fn)
-    fn = click.option("--data", "data_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
-                      help="Data folder of the store [default: $WOUNDVIEW_DATA, else the user's data folder].")(fn)
+    fn = click.option(
+        "--database",
+        "database_url",
+        metavar="URL",
+        default=None,
+        help="PostgreSQL URL of a shared store (default: SQLite in the data folder).",
+    )(fn)
+    fn = click.option(
+        "--data",
+        "data_dir",
+        type=click.Path(file_okay=False, path_type=Path),
+        default=None,
+        help="Data folder of the store [default: $WOUNDVIEW_DATA, else the user's data folder].",
+    )(fn)
     return fn
 
 
-def open_cli_store(data_dir: Path | None, database_url: str | None, *, actor, create: bool,
-                   verify: str = "exists"):
+def open_cli_store(data_dir: Path | None, database_url: str | None, *, actor, create: bool, verify: str = "exists"):
     """The store; without ``create``, a missing SQLite store is an error instead of a new empty one."""
     from ..records import open_store
     from ..records.store import DB_NAME, StoreError, default_data_dir
 
     data_dir = Path(data_dir) if data_dir is not None else default_data_dir()
     if database_url is None and not create and not (data_dir / DB_NAME).is_file():
-        raise StoreError(f"{data_dir / DB_NAME}: no records store there (check --data; `woundview store add`, "
-                         f"`woundview users add` or `woundview serve --data {data_dir}` creates one)")
+        raise StoreError(
+            f"{data_dir / DB_NAME}: no records store there (check --data; `woundview store add`, "
+            f"`woundview users add` or `woundview serve --data {data_dir}` creates one)"
+        )
     if data_dir.exists() and not data_dir.is_dir():
         raise StoreError(f"{data_dir}: not a folder")
     return open_store(data_dir, database_url, actor=actor, verify=verify)

@@ -44,7 +44,9 @@ def info(capture: str, no_filters: bool, as_json: bool) -> None:
     click.echo(f"resolution:    {K.width} x {K.height}")
     click.echo(f"intrinsics:    fx={K.fx:.2f} fy={K.fy:.2f} cx={K.cx:.2f} cy={K.cy:.2f} (pixels)")
     click.echo(f"depth scale:   {cap.depth_scale:g} units per metre ({1000.0 / cap.depth_scale:g} mm per unit)")
-    click.echo(f"valid depth:   {100 * valid.mean():.1f} % of pixels on average (lowest frame {100 * valid.min():.1f} %)")
+    click.echo(
+        f"valid depth:   {100 * valid.mean():.1f} % of pixels on average (lowest frame {100 * valid.min():.1f} %)"
+    )
     if d["depth_range_m"]:
         click.echo(f"depth range:   {d['depth_range_m'][0]:.3f} - {d['depth_range_m'][1]:.3f} m (1st-99th percentile)")
     click.echo(f"masks:         {len(cap.masks)} frame(s)")

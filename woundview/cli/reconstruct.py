@@ -18,8 +18,9 @@ def parse_frame_ids(ctx, param, value: str | None) -> tuple[int, ...] | None:
     try:
         ids = tuple(int(v) for v in value.split(",") if v.strip())
     except ValueError:
-        raise click.BadParameter(f"expected comma-separated frame indices like 0,13,26,39, got {value!r}",
-                                 param_hint="--frame-ids") from None
+        raise click.BadParameter(
+            f"expected comma-separated frame indices like 0,13,26,39, got {value!r}", param_hint="--frame-ids"
+        ) from None
     if not ids:
         raise click.BadParameter("expected at least one frame index", param_hint="--frame-ids")
     if min(ids) < 0:
@@ -31,27 +32,64 @@ def parse_frame_ids(ctx, param, value: str | None) -> tuple[int, ...] | None:
 
 @click.command()
 @capture_argument
-@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False),
-              help="Folder for mesh.ply, poses.txt and reconstruction.json (created if needed).")
-@click.option("--keyframes", type=click.IntRange(min=1), default=None,
-              help="Number of evenly spaced keyframes (default 4; the first is the reference).")
-@click.option("--frame-ids", default=None, callback=parse_frame_ids, help="Comma-separated 0-based frame indices to use instead; "
-                                                "the first is the reference.")
-@click.option("--registration", type=click.Choice(["odometry", "markers"]), default="odometry", show_default=True,
-              help="RGB-D odometry tracked through the sweep, or two ArUco markers beside the wound.")
-@click.option("--mesher", type=click.Choice(["bspline", "poisson", "ball-pivoting", "alpha-shape", "digs"]),
-              default="bspline", show_default=True,
-              help="digs: a neural implicit surface, about 2 minutes of CPU (more on a busy machine); needs "
-                   "pip install -e \".[neural]\" (torch).")
-@click.option("--masks", "masks_dir", type=click.Path(), default=None,
-              help="Folder of PNG wound masks named like the capture's frames (e.g. a phantom's gt/masks). "
-                   "Default: the capture's own masks/, else a centred region.")
+@click.option(
+    "--out",
+    "out_dir",
+    required=True,
+    type=click.Path(file_okay=False),
+    help="Folder for mesh.ply, poses.txt and reconstruction.json (created if needed).",
+)
+@click.option(
+    "--keyframes",
+    type=click.IntRange(min=1),
+    default=None,
+    help="Number of evenly spaced keyframes (default 4; the first is the reference).",
+)
+@click.option(
+    "--frame-ids",
+    default=None,
+    callback=parse_frame_ids,
+    help="Comma-separated 0-based frame indices to use instead; the first is the reference.",
+)
+@click.option(
+    "--registration",
+    type=click.Choice(["odometry", "markers"]),
+    default="odometry",
+    show_default=True,
+    help="RGB-D odometry tracked through the sweep, or two ArUco markers beside the wound.",
+)
+@click.option(
+    "--mesher",
+    type=click.Choice(["bspline", "poisson", "ball-pivoting", "alpha-shape", "digs"]),
+    default="bspline",
+    show_default=True,
+    help="digs: a neural implicit surface, about 2 minutes of CPU (more on a busy machine); needs "
+    'pip install -e ".[neural]" (torch).',
+)
+@click.option(
+    "--masks",
+    "masks_dir",
+    type=click.Path(),
+    default=None,
+    help="Folder of PNG wound masks named like the capture's frames (e.g. a phantom's gt/masks). "
+    "Default: the capture's own masks/, else a centred region.",
+)
 @click.option("--marker-dictionary", default=MARKER_DICTIONARY, show_default=True, help="ArUco dictionary.")
 @click.option("--marker-side-mm", type=float, default=13.0, show_default=True, help="Printed marker side length.")
 @click.option("--json", "as_json", is_flag=True, help="Print reconstruction.json on stdout.")
-def reconstruct(capture: str, no_filters: bool, out_dir: str, keyframes: int | None, frame_ids: tuple | None,
-                registration: str, mesher: str, masks_dir: str | None, marker_dictionary: str,
-                marker_side_mm: float, as_json: bool) -> None:
+def reconstruct(
+    capture: str,
+    no_filters: bool,
+    out_dir: str,
+    keyframes: int | None,
+    frame_ids: tuple | None,
+    registration: str,
+    mesher: str,
+    masks_dir: str | None,
+    marker_dictionary: str,
+    marker_side_mm: float,
+    as_json: bool,
+) -> None:
     """Reconstruct the wound surface of CAPTURE as a mesh.
 
     Writes DIR/mesh.ply (metres, camera frame of the reference keyframe, OpenCV
@@ -62,25 +100,53 @@ def reconstruct(capture: str, no_filters: bool, out_dir: str, keyframes: int | N
     if keyframes is not None and frame_ids is not None:
         raise click.UsageError("give either --keyframes or --frame-ids, not both")
     if marker_side_mm <= 0:
-        raise click.BadParameter(f"expected a positive length in mm, got {marker_side_mm}",
-                                 param_hint="--marker-side-mm")
+        raise click.BadParameter(
+            f"expected a positive length in mm, got {marker_side_mm}", param_hint="--marker-side-mm"
+        )
     masks_path = Path(masks_dir) if masks_dir is not None else None
     if masks_path is not None and not masks_path.is_dir():
         raise click.BadParameter(f"{masks_path}: not a folder", param_hint="--masks")
-    _run(capture, no_filters, Path(out_dir), keyframes, frame_ids, registration, mesher, masks_path,
-         marker_dictionary, marker_side_mm, as_json)
+    _run(
+        capture,
+        no_filters,
+        Path(out_dir),
+        keyframes,
+        frame_ids,
+        registration,
+        mesher,
+        masks_path,
+        marker_dictionary,
+        marker_side_mm,
+        as_json,
+    )
 
 
 @user_errors
-def _run(capture: str, no_filters: bool, out_dir: Path, keyframes: int | None, ids: tuple | None,
-         registration: str, mesher: str, masks_path: Path | None, marker_dictionary: str,
-         marker_side_mm: float, as_json: bool) -> None:
+def _run(
+    capture: str,
+    no_filters: bool,
+    out_dir: Path,
+    keyframes: int | None,
+    ids: tuple | None,
+    registration: str,
+    mesher: str,
+    masks_path: Path | None,
+    marker_dictionary: str,
+    marker_side_mm: float,
+    as_json: bool,
+) -> None:
     from ..pipeline.reconstruct import ReconstructConfig, run_reconstruction
     from ..sources import read_capture
     from ..sources.folder import load_masks_dir
 
-    cfg = ReconstructConfig(keyframes=keyframes or 4, frame_ids=ids, registration=registration, mesher=mesher,
-                            marker_dictionary=marker_dictionary, marker_side_m=marker_side_mm / 1000.0)
+    cfg = ReconstructConfig(
+        keyframes=keyframes or 4,
+        frame_ids=ids,
+        registration=registration,
+        mesher=mesher,
+        marker_dictionary=marker_dictionary,
+        marker_side_m=marker_side_mm / 1000.0,
+    )
     with Progress("reading") as progress:
         cap = read_capture(capture, filters=not no_filters, progress=progress)
     masks = load_masks_dir(masks_path, cap.frames) if masks_path is not None else None
@@ -102,6 +168,8 @@ def _run(capture: str, no_filters: bool, out_dir: Path, keyframes: int | None, i
     click.echo(f"mesh:            {rec.mesh.n_vertices} vertices, {rec.mesh.n_faces} faces ({mesher})")
     if rec.fit_residual_m is not None:
         click.echo(f"fit residual:    {1000 * rec.fit_residual_m:.3f} mm RMS")
-    click.echo("seconds:         " + ", ".join(f"{k} {v:.2f}" for k, v in rec.timings_s.items()
-                                               if not k.startswith("registration_")))
+    click.echo(
+        "seconds:         "
+        + ", ".join(f"{k} {v:.2f}" for k, v in rec.timings_s.items() if not k.startswith("registration_"))
+    )
     click.echo(f"written:         {out / 'mesh.ply'}, {out / 'poses.txt'}, {out / 'reconstruction.json'}")

@@ -32,21 +32,45 @@ def _parse_frames(value: str | None) -> list[int] | None:
 
 @click.command()
 @click.argument("input_path", metavar="INPUT")
-@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False),
-              help="Folder for the mask PNGs (0 background, 255 wound bed; same size and stem as each image).")
-@click.option("--model", "model_path", type=click.Path(dir_okay=False), default=None,
-              help="Your own ONNX model (described by MODEL.onnx.json beside it or its metadata). "
-                   "Default: the shipped model (CC BY-NC, non-commercial use only).")
-@click.option("--crop", default="auto", show_default=True,
-              help="auto: a second, full-resolution pass where the wound is small in the frame; "
-                   "none: one pass on the whole image; X,Y: around that pixel, keeping the wound there.")
+@click.option(
+    "--out",
+    "out_dir",
+    required=True,
+    type=click.Path(file_okay=False),
+    help="Folder for the mask PNGs (0 background, 255 wound bed; same size and stem as each image).",
+)
+@click.option(
+    "--model",
+    "model_path",
+    type=click.Path(dir_okay=False),
+    default=None,
+    help="Your own ONNX model (described by MODEL.onnx.json beside it or its metadata). "
+    "Default: the shipped model (CC BY-NC, non-commercial use only).",
+)
+@click.option(
+    "--crop",
+    default="auto",
+    show_default=True,
+    help="auto: a second, full-resolution pass where the wound is small in the frame; "
+    "none: one pass on the whole image; X,Y: around that pixel, keeping the wound there.",
+)
 @click.option("--frames", default=None, help="Captures only: comma-separated frame indices (default: all).")
-@click.option("--keep-unsure", is_flag=True,
-              help="Keep predicted regions that fail the evidence test (both mirrored passes sure of the region's "
-                   "core, colour contrast to the skin around it); by default they are dropped as not a wound.")
+@click.option(
+    "--keep-unsure",
+    is_flag=True,
+    help="Keep predicted regions that fail the evidence test (both mirrored passes sure of the region's "
+    "core, colour contrast to the skin around it); by default they are dropped as not a wound.",
+)
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON on stdout.")
-def segment(input_path: str, out_dir: str, model_path: str | None, crop: str, frames: str | None,
-            keep_unsure: bool, as_json: bool) -> None:
+def segment(
+    input_path: str,
+    out_dir: str,
+    model_path: str | None,
+    crop: str,
+    frames: str | None,
+    keep_unsure: bool,
+    as_json: bool,
+) -> None:
     """Segment the wound bed in images: one 8-bit mask PNG per image into --out.
 
     INPUT is an image file (png/jpg), a folder of images, or a capture (a capture
@@ -63,8 +87,16 @@ def segment(input_path: str, out_dir: str, model_path: str | None, crop: str, fr
 
 
 @user_errors
-def _segment(src: Path, is_capture: bool, out: Path, model_path: str | None, crop: str, frames: str | None,
-             as_json: bool, keep_unsure: bool = False) -> None:
+def _segment(
+    src: Path,
+    is_capture: bool,
+    out: Path,
+    model_path: str | None,
+    crop: str,
+    frames: str | None,
+    as_json: bool,
+    keep_unsure: bool = False,
+) -> None:
     from ..errors import CaptureError
     from ..io import write_mask
     from ..segmentation import IMAGE_SUFFIXES, Segmenter, parse_crop, read_rgb_image
@@ -100,23 +132,44 @@ def _segment(src: Path, is_capture: bool, out: Path, model_path: str | None, cro
             rgb = load()
             r = seg.segment(rgb, crop=crop_arg, name=name)
             write_mask(out / f"{name}.png", r.mask)
-            rows.append({"name": name, "width": int(rgb.shape[1]), "height": int(rgb.shape[0]),
-                         "wound_px": r.area_px, "wound_fraction": r.area_px / r.mask.size,
-                         "components": len(r.components), "passes": r.passes,
-                         "crop": list(r.crop) if r.crop else None,
-                         "rejected_regions": len(getattr(r, "rejected", []) or []),
-                         "markers_excluded": int(getattr(r, "markers", 0) or 0),
-                         # how sure the model is of each kept region (core probability of both mirrored
-                         # passes, colour contrast to the skin around it): see docs/segmentation.md
-                         "regions": list(getattr(r, "evidence", []) or [])})
+            rows.append(
+                {
+                    "name": name,
+                    "width": int(rgb.shape[1]),
+                    "height": int(rgb.shape[0]),
+                    "wound_px": r.area_px,
+                    "wound_fraction": r.area_px / r.mask.size,
+                    "components": len(r.components),
+                    "passes": r.passes,
+                    "crop": list(r.crop) if r.crop else None,
+                    "rejected_regions": len(getattr(r, "rejected", []) or []),
+                    "markers_excluded": int(getattr(r, "markers", 0) or 0),
+                    # how sure the model is of each kept region (core probability of both mirrored
+                    # passes, colour contrast to the skin around it): see docs/segmentation.md
+                    "regions": list(getattr(r, "evidence", []) or []),
+                }
+            )
     found = sum(1 for r in rows if r["wound_px"] > 0)
     if as_json:
-        click.echo(json.dumps({"model": str(seg.path), "model_name": seg.spec.name,
-                               "licence": seg.spec.licence, "out": str(out), "images": rows}, indent=2))
+        click.echo(
+            json.dumps(
+                {
+                    "model": str(seg.path),
+                    "model_name": seg.spec.name,
+                    "licence": seg.spec.licence,
+                    "out": str(out),
+                    "images": rows,
+                },
+                indent=2,
+            )
+        )
         return
     for r in rows:
-        what = (f"{r['wound_px']:8d} px ({100 * r['wound_fraction']:5.2f} %), {r['components']} region(s)"
-                if r["wound_px"] else "      no wound found")
+        what = (
+            f"{r['wound_px']:8d} px ({100 * r['wound_fraction']:5.2f} %), {r['components']} region(s)"
+            if r["wound_px"]
+            else "      no wound found"
+        )
         crop_s = f", crop {r['crop'][0]},{r['crop'][1]}-{r['crop'][2]},{r['crop'][3]}" if r["crop"] else ""
         click.echo(f"{r['name']}: {what}, {r['passes']} pass(es){crop_s}")
     click.echo(f"{len(rows)} image(s), wound found in {found}; masks in {out}")

@@ -18,31 +18,62 @@ from ._common import user_errors
 
 
 @click.command("serve")
-@click.option("--source", default="phantom", show_default=True, metavar="phantom[:PRESET]|realsense|PATH",
-              help="Frame source: the synthetic phantom (replays a rendered sweep at camera speed), a live "
-                   "RealSense, or a capture folder / recording.")
-@click.option("--host", default="127.0.0.1", show_default=True,
-              help="Interface to listen on. Anything but loopback turns TLS on.")
-@click.option("--port", default=8080, show_default=True, type=click.IntRange(0, 65535),
-              help="Operator port (0: any free port).")
-@click.option("--viewer-port", type=click.IntRange(0, 65535), default=None,
-              help="Viewer (read-only) port [default: --port + 1].")
-@click.option("--cert", type=click.Path(dir_okay=False, path_type=Path), default=None,
-              help="TLS certificate (PEM), e.g. the clinic's. Without it, beyond loopback, a self-signed one is made.")
+@click.option(
+    "--source",
+    default="phantom",
+    show_default=True,
+    metavar="phantom[:PRESET]|realsense|PATH",
+    help="Frame source: the synthetic phantom (replays a rendered sweep at camera speed), a live "
+    "RealSense, or a capture folder / recording.",
+)
+@click.option(
+    "--host", default="127.0.0.1", show_default=True, help="Interface to listen on. Anything but loopback turns TLS on."
+)
+@click.option(
+    "--port", default=8080, show_default=True, type=click.IntRange(0, 65535), help="Operator port (0: any free port)."
+)
+@click.option(
+    "--viewer-port", type=click.IntRange(0, 65535), default=None, help="Viewer (read-only) port [default: --port + 1]."
+)
+@click.option(
+    "--cert",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="TLS certificate (PEM), e.g. the clinic's. Without it, beyond loopback, a self-signed one is made.",
+)
 @click.option("--key", type=click.Path(dir_okay=False, path_type=Path), default=None, help="TLS private key (PEM).")
-@click.option("--data", type=click.Path(file_okay=False, path_type=Path), default=None,
-              help="Data folder: the records store (woundview.sqlite and files/), work files, the self-signed "
-                   "certificate [default: $WOUNDVIEW_DATA, else the user's data folder]. Session folders of "
-                   "earlier versions found in DIR/sessions are imported on start.")
-@click.option("--database", metavar="URL", default=None,
-              help="PostgreSQL URL for a clinic with several stations (default: SQLite in the data folder).")
-@click.option("--allowed-origin", multiple=True, metavar="URL",
-              help="Extra Origin accepted on websocket upgrades, e.g. a TLS reverse proxy's https://wounds.example.")
-@click.option("--shared-group", metavar="GROUP", default=None,
-              help="Make the records store readable by GROUP (several stations on one shared folder): folders "
-                   "2750, files 0640. Default: this user only (0700/0600), whatever the umask.")
-@click.option("--new-link", is_flag=True,
-              help="Ask the server already running on --data for a new operator link, print it and exit.")
+@click.option(
+    "--data",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=None,
+    help="Data folder: the records store (woundview.sqlite and files/), work files, the self-signed "
+    "certificate [default: $WOUNDVIEW_DATA, else the user's data folder]. Session folders of "
+    "earlier versions found in DIR/sessions are imported on start.",
+)
+@click.option(
+    "--database",
+    metavar="URL",
+    default=None,
+    help="PostgreSQL URL for a clinic with several stations (default: SQLite in the data folder).",
+)
+@click.option(
+    "--allowed-origin",
+    multiple=True,
+    metavar="URL",
+    help="Extra Origin accepted on websocket upgrades, e.g. a TLS reverse proxy's https://wounds.example.",
+)
+@click.option(
+    "--shared-group",
+    metavar="GROUP",
+    default=None,
+    help="Make the records store readable by GROUP (several stations on one shared folder): folders "
+    "2750, files 0640. Default: this user only (0700/0600), whatever the umask.",
+)
+@click.option(
+    "--new-link",
+    is_flag=True,
+    help="Ask the server already running on --data for a new operator link, print it and exit.",
+)
 def serve(source, host, port, viewer_port, cert, key, data, database, allowed_origin, shared_group, new_link) -> None:
     """Serve the app: live view, guided capture, 3D result, corrections, sessions.
 
@@ -54,8 +85,9 @@ def serve(source, host, port, viewer_port, cert, key, data, database, allowed_or
 
 
 @user_errors
-def _serve(source, host, port, viewer_port, cert, key, data, database, allowed_origin, new_link,
-           shared_group=None) -> None:
+def _serve(
+    source, host, port, viewer_port, cert, key, data, database, allowed_origin, new_link, shared_group=None
+) -> None:
     from ..records.store import default_data_dir
 
     data = Path(data) if data is not None else default_data_dir()
@@ -72,8 +104,17 @@ def _serve(source, host, port, viewer_port, cert, key, data, database, allowed_o
     from ..ui.pipeline import default_pipeline
     from ..ui.server import AppOptions, start_app
 
-    opts = AppOptions(source=source, host=host, port=port, viewer_port=viewer_port, cert=cert, key=key, data=data,
-                      database=database, shared_group=shared_group)
+    opts = AppOptions(
+        source=source,
+        host=host,
+        port=port,
+        viewer_port=viewer_port,
+        cert=cert,
+        key=key,
+        data=data,
+        database=database,
+        shared_group=shared_group,
+    )
     opts.access = replace(opts.access, allowed_origins=tuple(allowed_origin))
     click.echo("loading the pipeline…", err=True)
     pipeline = default_pipeline()
@@ -97,6 +138,7 @@ def _serve(source, host, port, viewer_port, cert, key, data, database, allowed_o
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: done.set())
     if sys.stdin is not None and sys.stdin.isatty():
+
         def keys() -> None:
             for _line in sys.stdin:
                 click.echo(f"operator: {app.new_operator_link()}", err=True)

@@ -16,9 +16,9 @@ from pathlib import Path
 
 import click
 
-from ._common import cli_actor, open_cli_store, store_options as _store_options, user_errors
-
 from ..records.accounts import ROLES
+from ._common import cli_actor, open_cli_store, user_errors
+from ._common import store_options as _store_options
 
 #: what the app's sign-in keypad can type (digits, at most 12): a longer or non-digit secret signs in only elsewhere
 KEYPAD_DIGITS = 12
@@ -69,12 +69,20 @@ def users() -> None:
 
 @users.command("add")
 @click.argument("name")
-@click.option("--role", type=click.Choice(ROLES), default="operator", show_default=True,
-              help="admin: also adds accounts in the app; clinician/operator: capture, correct, save, export; "
-                   "viewer: looks only.")
+@click.option(
+    "--role",
+    type=click.Choice(ROLES),
+    default="operator",
+    show_default=True,
+    help="admin: also adds accounts in the app; clinician/operator: capture, correct, save, export; "
+    "viewer: looks only.",
+)
 @click.option("--display-name", default=None, metavar="TEXT", help="Full name shown beside the user name.")
-@click.option("--pin-stdin", is_flag=True,
-              help="Read the PIN or password from the first line of stdin instead of a prompt (for scripts).")
+@click.option(
+    "--pin-stdin",
+    is_flag=True,
+    help="Read the PIN or password from the first line of stdin instead of a prompt (for scripts).",
+)
 @_store_options
 def add(name, role, display_name, pin_stdin, data_dir, database_url) -> None:
     """Add the account NAME; its PIN or password is asked twice (hidden)."""
@@ -95,8 +103,7 @@ def _add(name, role, display_name, pin_stdin, data_dir, database_url) -> None:
         if pin_stdin:
             secret = sys.stdin.readline().removesuffix("\n").removesuffix("\r")  # LF or CRLF
         else:
-            secret = click.prompt(f"PIN or password for {name}", hide_input=True, confirmation_prompt=True,
-                                  err=True)
+            secret = click.prompt(f"PIN or password for {name}", hide_input=True, confirmation_prompt=True, err=True)
         why = check_secret(secret)
         if why:
             _usage(why)
@@ -105,8 +112,11 @@ def _add(name, role, display_name, pin_stdin, data_dir, database_url) -> None:
         except InputError as exc:  # a rule of the store's that the checks above do not know
             _usage(str(exc))
     if not (secret.isdigit() and len(secret) <= KEYPAD_DIGITS):
-        click.echo(f"note: the app's sign-in keypad types digits only, at most {KEYPAD_DIGITS}: {name} cannot "
-                   f"sign in on the tablet with this secret", err=True)
+        click.echo(
+            f"note: the app's sign-in keypad types digits only, at most {KEYPAD_DIGITS}: {name} cannot "
+            f"sign in on the tablet with this secret",
+            err=True,
+        )
     click.echo(f"added {name} ({role})")
 
 
@@ -121,8 +131,11 @@ def list_(data_dir, database_url) -> None:
         click.echo("no accounts yet (the first sign-in in the app creates an admin)", err=True)
     for r in rows:
         created = r["created_at"].strftime("%Y-%m-%dT%H:%MZ") if r["created_at"] else ""
-        click.echo("\t".join((r["username"], r["role"], "disabled" if r["disabled"] else "active", created,
-                              r["display_name"] or "")))
+        click.echo(
+            "\t".join(
+                (r["username"], r["role"], "disabled" if r["disabled"] else "active", created, r["display_name"] or "")
+            )
+        )
 
 
 @users.command("disable")
@@ -149,7 +162,8 @@ def unlock(name, data_dir, database_url) -> None:
         st = store.login_state(name)
         changed = store.unlock_operator(name, actor=_actor())
     if changed:
-        click.echo(f"unlocked {name} ({st.failures} failed attempt(s) since its last sign-in"
-                   f"{', locked' if st.locked else ''})")
+        click.echo(
+            f"unlocked {name} ({st.failures} failed attempt(s) since its last sign-in{', locked' if st.locked else ''})"
+        )
     else:
         click.echo(f"{name} was not locked", err=True)

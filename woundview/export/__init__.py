@@ -13,8 +13,17 @@ from .source import ExportError, ExportRecord, ExportSource, deidentify, from_me
 
 FORMATS = ("fhir", "csv", "json", "ply", "glb", "report", "pdf")
 
-__all__ = ["FORMATS", "ExportError", "ExportRecord", "ExportSource", "deidentify", "export_source",
-           "write_export", "from_measure_folder", "from_store"]
+__all__ = [
+    "FORMATS",
+    "ExportError",
+    "ExportRecord",
+    "ExportSource",
+    "deidentify",
+    "export_source",
+    "write_export",
+    "from_measure_folder",
+    "from_store",
+]
 
 
 def export_source(source: str | Path, *, store=None, versions: str = "current") -> ExportSource:

@@ -17,7 +17,7 @@ from .source import ExportRecord
 
 log = logging.getLogger(__name__)
 
-OUTLINE_RGB = (255, 230, 0)   # the app draws the wound's outline in the same yellow on the 3D view's preview
+OUTLINE_RGB = (255, 230, 0)  # the app draws the wound's outline in the same yellow on the 3D view's preview
 #: the close-up is the outline's box grown by this fraction of its size on each side
 MARGIN = 0.6
 #: the close-up is enlarged (nearest pixels kept sharp by area interpolation) to at least this width
@@ -48,7 +48,7 @@ def mask_role(rec: ExportRecord, photo: str, shape: tuple[int, int]) -> str | No
     masks = sorted(r for r in rec.files if r.startswith("masks/"))
     stem = Path(photo).stem
     ref = rec.measurements.get("reference_frame")
-    for cand in (f"masks/{stem}.png", *( [f"masks/{ref:06d}.png"] if isinstance(ref, int) else [])):
+    for cand in (f"masks/{stem}.png", *([f"masks/{ref:06d}.png"] if isinstance(ref, int) else [])):
         if cand in rec.files:
             return cand
     sized = []
@@ -56,13 +56,14 @@ def mask_role(rec: ExportRecord, photo: str, shape: tuple[int, int]) -> str | No
         try:
             if read_mask(rec.checked_file(r)).shape == shape:
                 sized.append(r)
-        except Exception:  # noqa: BLE001 - a mask that cannot be read is not drawn
+        except Exception:
             continue
     return sized[0] if len(sized) == 1 else None
 
 
-def crop_box(mask: np.ndarray, aspect: float = 4 / 3, margin: float = MARGIN,
-             min_px: int = 96) -> tuple[int, int, int, int] | None:
+def crop_box(
+    mask: np.ndarray, aspect: float = 4 / 3, margin: float = MARGIN, min_px: int = 96
+) -> tuple[int, int, int, int] | None:
     """(u0, v0, u1, v1), end-exclusive, around the mask's wound: its box grown by ``margin`` on each side, of
     ``aspect`` (width / height), at least ``min_px`` wide, inside the image.  None without a wound."""
     m = np.asarray(mask, bool)
@@ -110,11 +111,11 @@ def wound_closeup(rec: ExportRecord) -> tuple[np.ndarray, str] | None:
     if mrole is not None:
         try:
             mask = read_mask(rec.checked_file(mrole))
-        except Exception as exc:  # noqa: BLE001 - a damaged mask: the photo without an outline
+        except Exception as exc:
             log.warning("report: the mask %s is not drawn (%s)", mrole, exc)
     if mask is None or mask.shape != rgb.shape[:2] or not mask.any():
         return rgb, f"{what}; no outline stored for it"
-    scale = max(1, int(round(max(rgb.shape[:2]) / 320)))   # the outline as thick on a 1280 px frame as on 320
+    scale = max(1, int(round(max(rgb.shape[:2]) / 320)))  # the outline as thick on a 1280 px frame as on 320
     u0, v0, u1, v1 = crop_box(mask)
     img = draw_outline(rgb, mask, thickness=max(1, scale))[v0:v1, u0:u1]
     if img.shape[1] < MIN_WIDTH_PX:
@@ -152,9 +153,10 @@ def surface_closeup(rec: ExportRecord, *, oblique: bool = True) -> tuple[np.ndar
     if role == "mesh" and "wound_bed" in rec.files:
         try:
             bed = Mesh.load_ply(rec.checked_file("wound_bed"))
-        except Exception as exc:  # noqa: BLE001 - the whole surface then
+        except Exception as exc:
             log.warning("report: the wound bed is not read (%s)", exc)
     near = mesh_around_bed(mesh, bed)
     tilt = (-35.0, 25.0) if oblique else (0.0, 0.0)
-    return render_mesh(near, tilt_deg=tilt), ("3D surface around the wound, oblique view" if oblique
-                                              else "Wound (rendered from the 3D surface)")
+    return render_mesh(near, tilt_deg=tilt), (
+        "3D surface around the wound, oblique view" if oblique else "Wound (rendered from the 3D surface)"
+    )

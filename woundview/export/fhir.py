@@ -42,8 +42,7 @@ SDC_URL = "urn:woundview:fhir:StructureDefinition:smallest-detectable-change"
 IDENT_SYSTEM = "urn:woundview:fhir:identifier"
 MEASURE_QUALITY_SYSTEM = "urn:woundview:fhir:CodeSystem:measure-quality"
 #: a number's status → (code, display) of its component's interpretation (``ok`` gets none)
-MEASURE_QUALITY_CODES = {"low_confidence": ("low-confidence", "Low confidence"),
-                         "rejected": ("rejected", "Rejected")}
+MEASURE_QUALITY_CODES = {"low_confidence": ("low-confidence", "Low confidence"), "rejected": ("rejected", "Rejected")}
 PANEL = ("72287-6", "Wound size panel")
 
 #: (measurement key, system, code, display, unit, factor from the key's unit)
@@ -81,23 +80,36 @@ def _fhir_time(rec: ExportRecord) -> str | None:
     return t.isoformat(timespec="seconds")
 
 
-def observation(rec: ExportRecord, *, patient_ref: str | None, device_ref: str | None,
-                capture_ref: str | None) -> dict[str, Any]:
+def observation(
+    rec: ExportRecord, *, patient_ref: str | None, device_ref: str | None, capture_ref: str | None
+) -> dict[str, Any]:
     status = rec.quality_status
     if status == "rejected":
-        raise ExportError("a rejected measurement is not exported as a measurement"
-                          + (f" ({'; '.join(rec.quality_reasons)})" if rec.quality_reasons else ""))
+        raise ExportError(
+            "a rejected measurement is not exported as a measurement"
+            + (f" ({'; '.join(rec.quality_reasons)})" if rec.quality_reasons else "")
+        )
     obs: dict[str, Any] = {
         "resourceType": "Observation",
         "status": "final" if status == "ok" else "preliminary",
-        "category": [{"coding": [{"system": "http://terminology.hl7.org/CodeSystem/observation-category",
-                                  "code": "exam", "display": "Exam"}]}],
+        "category": [
+            {
+                "coding": [
+                    {
+                        "system": "http://terminology.hl7.org/CodeSystem/observation-category",
+                        "code": "exam",
+                        "display": "Exam",
+                    }
+                ]
+            }
+        ],
         "code": {"coding": [{"system": LOINC, "code": PANEL[0], "display": PANEL[1]}], "text": PANEL[1]},
     }
     mid = rec.provenance.get("measurement_id")
     if mid is not None:
-        obs["identifier"] = [{"system": f"{IDENT_SYSTEM}:measurement",
-                              "value": f"{mid}/v{rec.provenance.get('version', 1)}"}]
+        obs["identifier"] = [
+            {"system": f"{IDENT_SYSTEM}:measurement", "value": f"{mid}/v{rec.provenance.get('version', 1)}"}
+        ]
     if patient_ref:
         obs["subject"] = {"reference": patient_ref}
     t = _fhir_time(rec)
@@ -112,10 +124,16 @@ def observation(rec: ExportRecord, *, patient_ref: str | None, device_ref: str |
     if device_ref:
         obs["device"] = {"reference": device_ref}
     alg, model = rec.provenance.get("algorithm_version"), rec.provenance.get("model_version")
-    obs["method"] = {"coding": [{"system": PROJECT_SYSTEM, "code": "rgbd-3d-reconstruction",
-                                 "display": "Non-contact 3D measurement from an RGB-D sweep"}],
-                     "text": f"woundview {alg or 'unknown version'}"
-                             + (f", segmentation model {model}" if model else "")}
+    obs["method"] = {
+        "coding": [
+            {
+                "system": PROJECT_SYSTEM,
+                "code": "rgbd-3d-reconstruction",
+                "display": "Non-contact 3D measurement from an RGB-D sweep",
+            }
+        ],
+        "text": f"woundview {alg or 'unknown version'}" + (f", segmentation model {model}" if model else ""),
+    }
     if capture_ref:
         obs["derivedFrom"] = [{"reference": capture_ref}]
     notes = []
@@ -124,18 +142,24 @@ def observation(rec: ExportRecord, *, patient_ref: str | None, device_ref: str |
     comps, unc_text = [], []
     quality = rec.quality
     for key, system, code, display, unit, factor in COMPONENTS:
-        c: dict[str, Any] = {"code": {"coding": [{"system": system, "code": code, "display": display}],
-                                      "text": display}}
+        c: dict[str, Any] = {
+            "code": {"coding": [{"system": system, "code": code, "display": display}], "text": display}
+        }
         own = quality.status_of(key)
         if own != "ok":
             qcode, qdisplay = MEASURE_QUALITY_CODES[own]
             why = quality.reasons_of(key)
-            c["interpretation"] = [{"coding": [{"system": MEASURE_QUALITY_SYSTEM, "code": qcode, "display": qdisplay}],
-                                    "text": f"{qdisplay}: " + ("; ".join(why) or "no reason given")}]
+            c["interpretation"] = [
+                {
+                    "coding": [{"system": MEASURE_QUALITY_SYSTEM, "code": qcode, "display": qdisplay}],
+                    "text": f"{qdisplay}: " + ("; ".join(why) or "no reason given"),
+                }
+            ]
         v = rec.value(key)
         if v is None:
-            c["dataAbsentReason"] = {"coding": [{
-                "system": "http://terminology.hl7.org/CodeSystem/data-absent-reason", "code": "unknown"}]}
+            c["dataAbsentReason"] = {
+                "coding": [{"system": "http://terminology.hl7.org/CodeSystem/data-absent-reason", "code": "unknown"}]
+            }
         else:
             c["valueQuantity"] = _qty(v * factor, unit)
             s = rec.sigma(key)
@@ -161,8 +185,11 @@ def bundle(source: ExportSource, *, deidentify_: bool = False) -> dict[str, Any]
     usable = [r for r in records if r.quality_status != "rejected"]
     if not usable:
         reasons = "; ".join(sorted({x for r in records for x in r.quality_reasons}))
-        raise ExportError("the measurement is rejected and is not exported as a measurement"
-                          + (f" ({reasons})" if reasons else "") + "; export csv or json to keep the record")
+        raise ExportError(
+            "the measurement is rejected and is not exported as a measurement"
+            + (f" ({reasons})" if reasons else "")
+            + "; export csv or json to keep the record"
+        )
     entries = []
 
     def add(res: dict) -> str:
@@ -173,44 +200,56 @@ def bundle(source: ExportSource, *, deidentify_: bool = False) -> dict[str, Any]
     first = usable[0]
     patient_ref = None
     if first.patient.get("pseudonym"):
-        p: dict[str, Any] = {"resourceType": "Patient",
-                             "identifier": [{"system": f"{IDENT_SYSTEM}:patient-pseudonym",
-                                             "value": first.patient["pseudonym"]}]}
+        p: dict[str, Any] = {
+            "resourceType": "Patient",
+            "identifier": [{"system": f"{IDENT_SYSTEM}:patient-pseudonym", "value": first.patient["pseudonym"]}],
+        }
         if not deidentify_:
             if first.patient.get("name"):
                 p["name"] = [{"text": first.patient["name"]}]
             if first.patient.get("external_ref"):
-                p["identifier"].append({"system": f"{IDENT_SYSTEM}:external-ref",
-                                        "value": first.patient["external_ref"]})
+                p["identifier"].append(
+                    {"system": f"{IDENT_SYSTEM}:external-ref", "value": first.patient["external_ref"]}
+                )
         if first.patient.get("birth_date"):
             p["birthDate"] = str(first.patient["birth_date"])[:4] if deidentify_ else str(first.patient["birth_date"])
         patient_ref = add(p)
     for rec in usable:
         device_ref = None
         if rec.device:
-            d: dict[str, Any] = {"resourceType": "Device",
-                                 "deviceName": [{"name": str(rec.device.get("name") or rec.device.get("model")
-                                                             or "RGB-D camera"), "type": "model-name"}]}
+            d: dict[str, Any] = {
+                "resourceType": "Device",
+                "deviceName": [
+                    {
+                        "name": str(rec.device.get("name") or rec.device.get("model") or "RGB-D camera"),
+                        "type": "model-name",
+                    }
+                ],
+            }
             if not deidentify_ and rec.device.get("serial"):
                 d["serialNumber"] = str(rec.device["serial"])
             device_ref = add(d)
         capture_ref = None
         if rec.provenance.get("capture_sha256"):
             doc: dict[str, Any] = {
-                "resourceType": "DocumentReference", "status": "current",
-                "identifier": [{"system": f"{IDENT_SYSTEM}:capture-sha256",
-                                "value": rec.provenance["capture_sha256"]}],
+                "resourceType": "DocumentReference",
+                "status": "current",
+                "identifier": [{"system": f"{IDENT_SYSTEM}:capture-sha256", "value": rec.provenance["capture_sha256"]}],
                 "description": "RGB-D capture and its reconstruction (SHA-256 over the stored files)",
-                "content": [{"attachment": {"contentType": "application/octet-stream",
-                                            "title": "woundview capture"}}]}
+                "content": [{"attachment": {"contentType": "application/octet-stream", "title": "woundview capture"}}],
+            }
             if patient_ref:
                 doc["subject"] = {"reference": patient_ref}
             capture_ref = add(doc)
         add(observation(rec, patient_ref=patient_ref, device_ref=device_ref, capture_ref=capture_ref))
-    b: dict[str, Any] = {"resourceType": "Bundle", "type": "collection",
-                         "meta": {"tag": [{"system": PROJECT_SYSTEM, "code": "woundview-export",
-                                           "display": f"woundview {__version__}"}]},
-                         "entry": entries}
+    b: dict[str, Any] = {
+        "resourceType": "Bundle",
+        "type": "collection",
+        "meta": {
+            "tag": [{"system": PROJECT_SYSTEM, "code": "woundview-export", "display": f"woundview {__version__}"}]
+        },
+        "entry": entries,
+    }
     if not deidentify_:
         b["timestamp"] = datetime.now(timezone.utc).isoformat(timespec="seconds")
     return b

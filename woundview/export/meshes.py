@@ -19,14 +19,15 @@ from .source import ExportRecord, ExportSource
 
 OPENCV_TO_GLTF = np.diag([1.0, -1.0, -1.0])
 FRAME_OPENCV = "reference camera, OpenCV axes (+X right, +Y down, +Z forward), metres"
-FRAME_GLTF = ("reference camera in glTF axes (+X right, +Y up, +Z toward the viewer), metres; "
-              "p_gltf = diag(1, -1, -1) p_opencv")
+FRAME_GLTF = (
+    "reference camera in glTF axes (+X right, +Y up, +Z toward the viewer), metres; p_gltf = diag(1, -1, -1) p_opencv"
+)
 
 
 def _mesh_of(source: ExportSource, role: str) -> tuple[ExportRecord, Mesh]:
     from .source import ExportError
 
-    for rec in reversed(source.records):      # the latest visit that has one
+    for rec in reversed(source.records):  # the latest visit that has one
         if role in rec.files:
             return rec, Mesh.load_ply(rec.checked_file(role))
     raise ExportError(f"no {role}.ply in this source")
@@ -64,8 +65,9 @@ def write_ply(source: ExportSource, out: Path, *, deidentify_: bool = False, rol
 def glb_bytes(mesh: Mesh, extras: dict) -> bytes:
     import trimesh
 
-    tm = mesh.transformed(np.block([[OPENCV_TO_GLTF, np.zeros((3, 1))], [np.zeros((1, 3)), np.ones((1, 1))]]),
-                          frame="gltf").to_trimesh()
+    tm = mesh.transformed(
+        np.block([[OPENCV_TO_GLTF, np.zeros((3, 1))], [np.zeros((1, 3)), np.ones((1, 1))]]), frame="gltf"
+    ).to_trimesh()
     scene = trimesh.Scene(tm)
     scene.metadata.update({"woundview": extras})
     return trimesh.exchange.gltf.export_glb(scene, include_normals=False)
@@ -73,8 +75,12 @@ def glb_bytes(mesh: Mesh, extras: dict) -> bytes:
 
 def write_glb(source: ExportSource, out: Path, *, deidentify_: bool = False, role: str = "mesh") -> None:
     rec, mesh = _mesh_of(source, role)
-    extras = {"frame": FRAME_GLTF, "units": "metres", "generator": f"woundview {__version__}",
-              "source_frame": FRAME_OPENCV}
+    extras = {
+        "frame": FRAME_GLTF,
+        "units": "metres",
+        "generator": f"woundview {__version__}",
+        "source_frame": FRAME_OPENCV,
+    }
     if rec.provenance.get("capture_sha256"):
         extras["capture_sha256"] = rec.provenance["capture_sha256"]
     atomic_write_bytes(out, glb_bytes(mesh, extras))
@@ -91,5 +97,4 @@ def read_glb_json(data: bytes) -> dict:
     clen, ctype = struct.unpack_from("<I4s", data, 12)
     if ctype != b"JSON":
         raise ValueError("GLB: first chunk is not JSON")
-    return json.loads(data[20:20 + clen])
-
+    return json.loads(data[20 : 20 + clen])

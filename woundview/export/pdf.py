@@ -16,18 +16,37 @@ import numpy as np
 from .. import __version__
 from ..io import atomic_write_bytes
 from .closeup import surface_closeup, wound_closeup
-from .report import CHART_ROWS, _STATUS_WORDS, _fmt, _when, version_text, wound_text
+from .report import _STATUS_WORDS, CHART_ROWS, _fmt, _when, version_text, wound_text
 from .source import ExportError, ExportSource, deidentify
 
-INTENDED_USE = ("Intended use: woundview is a measurement aid for research and evaluation. It is not a validated "
-                "medical device; treatment decisions must not rest on it alone.")
+INTENDED_USE = (
+    "Intended use: woundview is a measurement aid for research and evaluation. It is not a validated "
+    "medical device; treatment decisions must not rest on it alone."
+)
 #: the clinical numbers, as the HTML report lists them (each label goes through latin1() when drawn)
 ROWS = CHART_ROWS
-_QUALITY = {"ok": ("Quality: OK", (227, 244, 230)),
-            "low_confidence": ("Quality: LOW CONFIDENCE - check before use", (255, 243, 205)),
-            "rejected": ("Quality: REJECTED - no measurement", (248, 215, 218))}
-_LATIN1 = {"—": "-", "–": "-", "→": "->", "≥": ">=", "≤": "<=", "σ": "SD", "…": "...", "’": "'", "‘": "'",
-           "“": '"', "”": '"', "−": "-", "⚠": "!", "°": " deg", "×": "x"}
+_QUALITY = {
+    "ok": ("Quality: OK", (227, 244, 230)),
+    "low_confidence": ("Quality: LOW CONFIDENCE - check before use", (255, 243, 205)),
+    "rejected": ("Quality: REJECTED - no measurement", (248, 215, 218)),
+}
+_LATIN1 = {
+    "—": "-",
+    "–": "-",
+    "→": "->",
+    "≥": ">=",
+    "≤": "<=",
+    "σ": "SD",
+    "…": "...",
+    "’": "'",
+    "‘": "'",
+    "“": '"',
+    "”": '"',
+    "−": "-",
+    "⚠": "!",
+    "°": " deg",
+    "×": "x",
+}
 
 
 def latin1(text: str) -> str:
@@ -63,8 +82,9 @@ def report_pdf(source: ExportSource, *, deidentify_: bool = False) -> bytes:
     W = pdf.w - 28
     x0 = 14
 
-    def text(s: str, size: float = 9, style: str = "", h: float = 4.6, w: float = 0, align: str = "L",
-             ln: bool = True) -> None:
+    def text(
+        s: str, size: float = 9, style: str = "", h: float = 4.6, w: float = 0, align: str = "L", ln: bool = True
+    ) -> None:
         pdf.set_font("Helvetica", style, size)
         pdf.cell(w or W, h, latin1(s), align=align, new_x="LMARGIN" if ln else "RIGHT", new_y="NEXT" if ln else "TOP")
 
@@ -86,9 +106,13 @@ def report_pdf(source: ExportSource, *, deidentify_: bool = False) -> bytes:
         pdf.set_font("Helvetica", "B", 9)
         pdf.cell(24, 4.6, latin1(k + ":"))
         pdf.set_font("Helvetica", "", 9)
-        pdf.cell(W / 2 - 24 if i % 2 == 0 and len(str(v)) < 40 else W - 24, 4.6, latin1(str(v))[:90],
-                 new_x="RIGHT" if (i % 2 == 0 and len(str(v)) < 40) else "LMARGIN",
-                 new_y="TOP" if (i % 2 == 0 and len(str(v)) < 40) else "NEXT")
+        pdf.cell(
+            W / 2 - 24 if i % 2 == 0 and len(str(v)) < 40 else W - 24,
+            4.6,
+            latin1(str(v))[:90],
+            new_x="RIGHT" if (i % 2 == 0 and len(str(v)) < 40) else "LMARGIN",
+            new_y="TOP" if (i % 2 == 0 and len(str(v)) < 40) else "NEXT",
+        )
     if pdf.get_x() > x0 + 1:
         pdf.ln(4.6)
     # the verdict
@@ -150,14 +174,26 @@ def report_pdf(source: ExportSource, *, deidentify_: bool = False) -> bytes:
         refs = [str(rec.quality_reasons.index(r) + 1) for r in quality.reasons_of(key) if r in rec.quality_reasons]
         pdf.set_font("Helvetica", "B" if st != "ok" else "", 9)
         pdf.set_text_color(*{"ok": (17, 102, 34), "low_confidence": (138, 90, 0), "rejected": (163, 0, 0)}[st])
-        pdf.cell(widths[2], 5, latin1("   " + _STATUS_WORDS[st] + (f" ({', '.join(refs)})" if refs and st != "ok"
-                                                                    else "")), border="B")
+        pdf.cell(
+            widths[2],
+            5,
+            latin1("   " + _STATUS_WORDS[st] + (f" ({', '.join(refs)})" if refs and st != "ok" else "")),
+            border="B",
+        )
         pdf.set_text_color(0, 0, 0)
         pdf.ln(5)
     sdc = rec.value("area_sdc_mm2")
     pdf.set_font("Helvetica", "", 8)
-    pdf.cell(W, 4.5, latin1(f"Smallest detectable area change: {_fmt(sdc, None, 0.01, 'cm²')}. "
-                            f"A change smaller than it is not called a change."), new_x="LMARGIN", new_y="NEXT")
+    pdf.cell(
+        W,
+        4.5,
+        latin1(
+            f"Smallest detectable area change: {_fmt(sdc, None, 0.01, 'cm²')}. "
+            f"A change smaller than it is not called a change."
+        ),
+        new_x="LMARGIN",
+        new_y="NEXT",
+    )
     # the trend
     pdf.ln(1)
     text("Healing trend", 11, "B", 6)
@@ -171,11 +207,18 @@ def report_pdf(source: ExportSource, *, deidentify_: bool = False) -> bytes:
     pdf.set_font("Helvetica", "B", 8)
     pdf.multi_cell(W, 3.8, latin1(INTENDED_USE), new_x="LMARGIN", new_y="NEXT")
     pdf.set_font("Helvetica", "", 6.5)
-    pdf.multi_cell(W, 3.2, latin1(
-        f"{version_text(rec)}; measurement {prov.get('measurement_id') or '-'}; woundview "
-        f"{prov.get('algorithm_version') or '?'}, model {prov.get('model_version') or 'none'}; capture SHA-256 "
-        f"{str(prov.get('capture_sha256') or '-')[:16]}...; report by woundview {__version__}. Uncertainties are "
-        f"1 SD."), new_x="LMARGIN", new_y="NEXT")
+    pdf.multi_cell(
+        W,
+        3.2,
+        latin1(
+            f"{version_text(rec)}; measurement {prov.get('measurement_id') or '-'}; woundview "
+            f"{prov.get('algorithm_version') or '?'}, model {prov.get('model_version') or 'none'}; capture SHA-256 "
+            f"{str(prov.get('capture_sha256') or '-')[:16]}...; report by woundview {__version__}. Uncertainties are "
+            f"1 SD."
+        ),
+        new_x="LMARGIN",
+        new_y="NEXT",
+    )
     if pdf.pages_count != 1:  # pragma: no cover - the layout above is sized for one page
         raise ExportError(f"the PDF report took {pdf.pages_count} pages, not one")
     return bytes(pdf.output())
@@ -238,10 +281,13 @@ def _trend(pdf, history, x0: float, y0: float, W: float, deidentify_: bool) -> N
     for p in shown:
         pdf.set_x(tx)
         when = (str(p.visited_at.year) if deidentify_ else p.visited_at.strftime("%Y-%m-%d")) if p.visited_at else "-"
-        cells = (when, "" if p.days is None else f"{p.days:.0f}",
-                 "-" if p.area_mm2 is None else f"{p.area_mm2 / 100:.2f}",
-                 "-" if p.par_pct is None else f"{p.par_pct:.0f} %",
-                 p.change or ("baseline" if p.visit_id == history.baseline_visit_id else p.area_quality))
+        cells = (
+            when,
+            "" if p.days is None else f"{p.days:.0f}",
+            "-" if p.area_mm2 is None else f"{p.area_mm2 / 100:.2f}",
+            "-" if p.par_pct is None else f"{p.par_pct:.0f} %",
+            p.change or ("baseline" if p.visit_id == history.baseline_visit_id else p.area_quality),
+        )
         pdf.set_font("Helvetica", "", 7.5)
         for w_, c in zip(widths, cells):
             pdf.cell(w_, 4, latin1(str(c))[:28])
@@ -254,9 +300,12 @@ def _trend(pdf, history, x0: float, y0: float, W: float, deidentify_: bool) -> N
     for r in history.rules:
         pdf.set_x(tx)
         pdf.set_font("Helvetica", "B" if r.status == "not_met" else "", 7)
-        pdf.set_text_color(*((163, 0, 0) if r.status == "not_met" else (17, 102, 34) if r.status == "met" else (60, 60, 60)))
-        pdf.multi_cell(tw, 3.4, latin1(("! " if r.status == "not_met" else "") + r.message), new_x="LMARGIN",
-                       new_y="NEXT")
+        pdf.set_text_color(
+            *((163, 0, 0) if r.status == "not_met" else (17, 102, 34) if r.status == "met" else (60, 60, 60))
+        )
+        pdf.multi_cell(
+            tw, 3.4, latin1(("! " if r.status == "not_met" else "") + r.message), new_x="LMARGIN", new_y="NEXT"
+        )
     pdf.set_text_color(0, 0, 0)
     pdf.set_y(max(pdf.get_y(), y0 + ch + 1))
 

@@ -23,8 +23,15 @@ def _rot(ax: float, ay: float) -> np.ndarray:
     return Rx @ Ry
 
 
-def render_mesh(mesh: Mesh, *, width: int = 480, height: int = 360, tilt_deg: tuple[float, float] = (0.0, 0.0),
-                fill: float = 0.9, background: tuple[int, int, int] = (255, 255, 255)) -> np.ndarray:
+def render_mesh(
+    mesh: Mesh,
+    *,
+    width: int = 480,
+    height: int = 360,
+    tilt_deg: tuple[float, float] = (0.0, 0.0),
+    fill: float = 0.9,
+    background: tuple[int, int, int] = (255, 255, 255),
+) -> np.ndarray:
     """An RGB uint8 (height, width, 3) picture of ``mesh`` seen from the reference camera, optionally tilted."""
     from .._o3d import open3d
 
@@ -33,13 +40,18 @@ def render_mesh(mesh: Mesh, *, width: int = 480, height: int = 360, tilt_deg: tu
     c = V.mean(axis=0)
     if any(tilt_deg):
         V = (V - c) @ _rot(np.radians(tilt_deg[0]), np.radians(tilt_deg[1])).T + c
-    if np.any(V[:, 2] <= 1e-6):          # keep everything in front of the camera
+    if np.any(V[:, 2] <= 1e-6):  # keep everything in front of the camera
         V = V + np.array([0.0, 0.0, 1e-3 - V[:, 2].min() + np.ptp(V[:, 2])])
     u, v = V[:, 0] / V[:, 2], V[:, 1] / V[:, 2]
     su, sv = max(np.ptp(u), 1e-9), max(np.ptp(v), 1e-9)
     f = fill * min(width / su, height / sv)
-    K = np.array([[f, 0, width / 2 - f * (u.min() + u.max()) / 2 - 0.5],
-                  [0, f, height / 2 - f * (v.min() + v.max()) / 2 - 0.5], [0, 0, 1]])
+    K = np.array(
+        [
+            [f, 0, width / 2 - f * (u.min() + u.max()) / 2 - 0.5],
+            [0, f, height / 2 - f * (v.min() + v.max()) / 2 - 0.5],
+            [0, 0, 1],
+        ]
+    )
     scene = o3d.t.geometry.RaycastingScene()
     scene.add_triangles(o3d.core.Tensor(V.astype(np.float32)), o3d.core.Tensor(mesh.faces.astype(np.uint32)))
     rays = scene.create_rays_pinhole(o3d.core.Tensor(K), o3d.core.Tensor(np.eye(4)), width, height)

@@ -86,10 +86,12 @@ def _status_cell(quality, keys: tuple[str, ...], overall_reasons: list[str]) -> 
     """A table cell with the status of the numbers ``keys`` and the numbers of its reasons in the list
     above the table (the overall reasons, numbered); for several numbers with different statuses each
     is named (the box: "L, W: OK; D: Low confidence (1)")."""
+
     def one(k: str) -> str:
         refs = [str(overall_reasons.index(r) + 1) if r in overall_reasons else r for r in quality.reasons_of(k)]
         status = quality.status_of(k)
         return _STATUS_WORDS[status] + (f" ({', '.join(refs)})" if refs and status != "ok" else "")
+
     texts = [one(k) for k in keys]
     worst = max((quality.status_of(k) for k in keys), key=("ok", "low_confidence", "rejected").index)
     if len(set(texts)) == 1:
@@ -116,32 +118,41 @@ def trend_svg(history, *, width: int = 330, height: int = 150) -> str:
     xs = np.array([p.days for p in pts])
     ys = np.array([p.area_mm2 / 100 for p in pts])
     es = np.array([(p.area_sdc_mm2 or 0) / 100 for p in pts])
-    x1 = max(63.0, float(xs.max()) * 1.08)   # room for the week-8 label
+    x1 = max(63.0, float(xs.max()) * 1.08)  # room for the week-8 label
     y1 = float((ys + es).max()) * 1.15 or 1.0
     L, R, T, B = 38, 8, 8, 26
     X = lambda x: L + (width - L - R) * x / x1  # noqa: E731
     Y = lambda y: T + (height - T - B) * (1 - y / y1)  # noqa: E731
-    parts = [f'<svg xmlns="http://www.w3.org/2000/svg" width="{width}" height="{height}" '
-             f'viewBox="0 0 {width} {height}" font-size="8">']
+    parts = [
+        f'<svg xmlns="http://www.w3.org/2000/svg" width="{width}" height="{height}" '
+        f'viewBox="0 0 {width} {height}" font-size="8">'
+    ]
     parts.append(f'<line x1="{L}" y1="{Y(0)}" x2="{width - R}" y2="{Y(0)}" stroke="#888"/>')
     parts.append(f'<line x1="{L}" y1="{T}" x2="{L}" y2="{Y(0)}" stroke="#888"/>')
     a0 = ys[0]
     for frac, label in ((0.5, "−50 %"), (0.1, "−90 %")):
-        parts.append(f'<line x1="{L}" y1="{Y(a0 * frac):.1f}" x2="{width - R}" y2="{Y(a0 * frac):.1f}" '
-                     f'stroke="#c99" stroke-dasharray="3,3"/><text x="{width - R - 2}" y="{Y(a0 * frac) - 2:.1f}" '
-                     f'text-anchor="end" fill="#a66">{label}</text>')
+        parts.append(
+            f'<line x1="{L}" y1="{Y(a0 * frac):.1f}" x2="{width - R}" y2="{Y(a0 * frac):.1f}" '
+            f'stroke="#c99" stroke-dasharray="3,3"/><text x="{width - R - 2}" y="{Y(a0 * frac) - 2:.1f}" '
+            f'text-anchor="end" fill="#a66">{label}</text>'
+        )
     for wk in (4, 8):
-        parts.append(f'<line x1="{X(7 * wk):.1f}" y1="{T}" x2="{X(7 * wk):.1f}" y2="{Y(0)}" stroke="#ddd"/>'
-                     f'<text x="{X(7 * wk):.1f}" y="{height - 14}" text-anchor="middle">week {wk}</text>')
+        parts.append(
+            f'<line x1="{X(7 * wk):.1f}" y1="{T}" x2="{X(7 * wk):.1f}" y2="{Y(0)}" stroke="#ddd"/>'
+            f'<text x="{X(7 * wk):.1f}" y="{height - 14}" text-anchor="middle">week {wk}</text>'
+        )
     parts.append(f'<text x="{L}" y="{height - 3}">days since first visit</text>')
-    parts.append(f'<text x="3" y="{T + 6}">cm²</text><text x="{L - 3}" y="{Y(y1 / 1.15):.1f}" '
-                 f'text-anchor="end">{y1 / 1.15:.2f}</text><text x="{L - 3}" y="{Y(0):.1f}" text-anchor="end">0</text>')
+    parts.append(
+        f'<text x="3" y="{T + 6}">cm²</text><text x="{L - 3}" y="{Y(y1 / 1.15):.1f}" '
+        f'text-anchor="end">{y1 / 1.15:.2f}</text><text x="{L - 3}" y="{Y(0):.1f}" text-anchor="end">0</text>'
+    )
     path = " ".join(f"{'M' if i == 0 else 'L'}{X(x):.1f},{Y(y):.1f}" for i, (x, y) in enumerate(zip(xs, ys)))
     parts.append(f'<path d="{path}" fill="none" stroke="#1f5fa8" stroke-width="1.5"/>')
     for x, y, e, p in zip(xs, ys, es, pts):
         if e > 0:
-            parts.append(f'<line x1="{X(x):.1f}" y1="{Y(y - e):.1f}" x2="{X(x):.1f}" y2="{Y(y + e):.1f}" '
-                         f'stroke="#1f5fa8"/>')
+            parts.append(
+                f'<line x1="{X(x):.1f}" y1="{Y(y - e):.1f}" x2="{X(x):.1f}" y2="{Y(y + e):.1f}" stroke="#1f5fa8"/>'
+            )
         fill = "#fff" if p.area_quality == "low_confidence" else "#1f5fa8"  # the area's own status
         parts.append(f'<circle cx="{X(x):.1f}" cy="{Y(y):.1f}" r="2.5" fill="{fill}" stroke="#1f5fa8"/>')
     parts.append("</svg>")
@@ -173,7 +184,7 @@ def report_html(source: ExportSource, *, deidentify_: bool = False) -> str:
     images = []
     try:
         close = wound_closeup(rec)
-    except Exception:  # noqa: BLE001 - a broken image must not stop the report; it says so instead
+    except Exception:
         close = ("", "Wound image unreadable")
     if close is not None:
         images.append((_png_data_uri(close[0]) if len(close[0]) else "", close[1]))
@@ -185,21 +196,31 @@ def report_html(source: ExportSource, *, deidentify_: bool = False) -> str:
     if oblique is not None:
         images.append((_png_data_uri(oblique[0]), oblique[1]))
     q = rec.quality_status
-    qtext = {"ok": "Quality: OK", "low_confidence": "Quality: LOW CONFIDENCE — check before use",
-             "rejected": "Quality: REJECTED — no measurement"}[q]
+    qtext = {
+        "ok": "Quality: OK",
+        "low_confidence": "Quality: LOW CONFIDENCE — check before use",
+        "rejected": "Quality: REJECTED — no measurement",
+    }[q]
     reasons = "".join(f"<li>{e(r)}</li>" for r in rec.quality_reasons)
     quality = rec.quality
     rows = [*CHART_ROWS, ("Mean depth", "mean_depth_mm", 0.1, "cm")]
-    table = "".join(f"<tr><td>{e(n)}</td><td class='n'>{e(_fmt(rec.value(k), rec.sigma(k), f, u))}</td>"
-                    f"{_status_cell(quality, (k,), rec.quality_reasons)}</tr>" for n, k, f, u in rows)
+    table = "".join(
+        f"<tr><td>{e(n)}</td><td class='n'>{e(_fmt(rec.value(k), rec.sigma(k), f, u))}</td>"
+        f"{_status_cell(quality, (k,), rec.quality_reasons)}</tr>"
+        for n, k, f, u in rows
+    )
     box_keys = ("box_length_mm", "box_width_mm", "box_depth_mm")
     box = [rec.value(k) for k in box_keys]
-    table += ("<tr><td>Box extents (reference method)</td><td class='n'>"
-              + (" × ".join(f"{b / 10:.2f}" for b in box) + " cm" if all(b is not None for b in box) else "—")
-              + f"</td>{_status_cell(quality, box_keys, rec.quality_reasons)}</tr>")
+    table += (
+        "<tr><td>Box extents (reference method)</td><td class='n'>"
+        + (" × ".join(f"{b / 10:.2f}" for b in box) + " cm" if all(b is not None for b in box) else "—")
+        + f"</td>{_status_cell(quality, box_keys, rec.quality_reasons)}</tr>"
+    )
     sdc = rec.value("area_sdc_mm2")
-    table += (f"<tr><td>Smallest detectable area change</td><td class='n'>{_fmt(sdc, None, 0.01, 'cm²')}</td>"
-              f"{_status_cell(quality, ('area_mm2',), rec.quality_reasons)}</tr>")
+    table += (
+        f"<tr><td>Smallest detectable area change</td><td class='n'>{_fmt(sdc, None, 0.01, 'cm²')}</td>"
+        f"{_status_cell(quality, ('area_mm2',), rec.quality_reasons)}</tr>"
+    )
     obs_html = ""
     for o in rec.observations:
         items = []
@@ -210,7 +231,9 @@ def report_html(source: ExportSource, *, deidentify_: bool = False) -> str:
         if o.get("tissue"):
             items.append("tissue " + ", ".join(f"{k} {v:.0f} %" for k, v in o["tissue"].items()))
         if o.get("exudate_amount"):
-            items.append(f"exudate {o['exudate_amount']}" + (f" ({o['exudate_type']})" if o.get("exudate_type") else ""))
+            items.append(
+                f"exudate {o['exudate_amount']}" + (f" ({o['exudate_type']})" if o.get("exudate_type") else "")
+            )
         if o.get("note"):
             items.append(o["note"])
         obs_html += "<li>" + e("; ".join(items)) + "</li>"
@@ -219,47 +242,68 @@ def report_html(source: ExportSource, *, deidentify_: bool = False) -> str:
         h = source.history
         trows = ""
         for p in h.points:
-            when = (str(p.visited_at.year) if deidentify_ else p.visited_at.strftime("%Y-%m-%d")) if p.visited_at else "—"
+            when = (
+                (str(p.visited_at.year) if deidentify_ else p.visited_at.strftime("%Y-%m-%d")) if p.visited_at else "—"
+            )
             area = f"{p.area_mm2 / 100:.2f}" if p.area_mm2 is not None else "—"
             par = f"{p.par_pct:.0f} %" if p.par_pct is not None else "—"
-            trows += (f"<tr><td>{e(when)}</td><td class='n'>{'' if p.days is None else f'{p.days:.0f}'}</td>"
-                      f"<td class='n'>{area}</td><td class='n'>{par}</td><td>{e(p.change or ('baseline' if p.visit_id == h.baseline_visit_id else p.area_quality))}</td></tr>")
+            trows += (
+                f"<tr><td>{e(when)}</td><td class='n'>{'' if p.days is None else f'{p.days:.0f}'}</td>"
+                f"<td class='n'>{area}</td><td class='n'>{par}</td><td>{e(p.change or ('baseline' if p.visit_id == h.baseline_visit_id else p.area_quality))}</td></tr>"
+            )
         rules = "".join(
             f"<li class='{'flag' if r.status == 'not_met' else 'met' if r.status == 'met' else ''}'>"
-            f"{'⚠ ' if r.status == 'not_met' else ''}{e(r.message)}</li>" for r in h.rules)
-        trend = (f"<h2>Healing trend</h2><div class='cols'><div>{trend_svg(h)}</div><div><table><tr><th>Visit</th>"
-                 f"<th>Day</th><th>Area cm²</th><th>Reduction</th><th>Change</th></tr>{trows}</table></div></div>"
-                 f"<ul>{rules}</ul>")
+            f"{'⚠ ' if r.status == 'not_met' else ''}{e(r.message)}</li>"
+            for r in h.rules
+        )
+        trend = (
+            f"<h2>Healing trend</h2><div class='cols'><div>{trend_svg(h)}</div><div><table><tr><th>Visit</th>"
+            f"<th>Day</th><th>Area cm²</th><th>Reduction</th><th>Change</th></tr>{trows}</table></div></div>"
+            f"<ul>{rules}</ul>"
+        )
     pat = rec.patient
     meta = [("Patient", pat.get("pseudonym") or "—")]
     if not deidentify_ and pat.get("name"):
         meta.append(("Name", pat["name"]))
     if not deidentify_ and pat.get("external_ref"):
         meta.append(("Record no.", pat["external_ref"]))
-    meta += [("Wound", wound_text(rec)),
-             ("Visit", _when(rec)),
-             ("Clock convention", {"heel": "heel at 12, toes at 6", "head": "head at 12, feet at 6"}.get(
-                 rec.wound.get("clock_reference") or "head"))]
+    meta += [
+        ("Wound", wound_text(rec)),
+        ("Visit", _when(rec)),
+        (
+            "Clock convention",
+            {"heel": "heel at 12, toes at 6", "head": "head at 12, feet at 6"}.get(
+                rec.wound.get("clock_reference") or "head"
+            ),
+        ),
+    ]
     if rec.device:
         dev = rec.device.get("name") or rec.device.get("model") or ""
         if not deidentify_ and rec.device.get("serial"):
             dev += f" (s/n {rec.device['serial']})"
         meta.append(("Camera", dev))
     meta_html = "".join(f"<div><b>{e(k)}:</b> {e(str(v))}</div>" for k, v in meta)
-    imgs = "".join(f"<figure>{f'<img src={chr(34)}{u}{chr(34)} alt={chr(34)}{e(c)}{chr(34)}>' if u else ''}"
-                   f"<figcaption>{e(c)}</figcaption></figure>" for u, c in images)
+    imgs = "".join(
+        f"<figure>{f'<img src={chr(34)}{u}{chr(34)} alt={chr(34)}{e(c)}{chr(34)}>' if u else ''}"
+        f"<figcaption>{e(c)}</figcaption></figure>"
+        for u, c in images
+    )
     prov = rec.provenance
-    foot = (f"{e(version_text(rec))}. Measurement {e(str(prov.get('measurement_id') or '—'))}; "
-            f"woundview {e(str(prov.get('algorithm_version') or '?'))}, model {e(str(prov.get('model_version') or 'none'))}; "
-            f"capture SHA-256 {e(str(prov.get('capture_sha256') or '—')[:16])}…; report by woundview {__version__}. "
-            f"Uncertainties are 1σ. A change smaller than the smallest detectable change is not called a change.")
-    return (f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><title>Wound report</title>"
-            f"<style>{_CSS}</style></head><body><div class='page'><h1>Wound measurement report</h1>"
-            f"<div class='meta'>{meta_html}</div><div class='q {q}'>{qtext}"
-            f"{f'<ol>{reasons}</ol>' if reasons else ''}</div><div class='imgs'>{imgs}</div>"
-            f"<h2>Measurements</h2><table><tr><th>Measure</th><th>Value ± 1σ</th><th>Quality</th></tr>{table}</table>"
-            f"{f'<h2>Clinician observations</h2><ul>{obs_html}</ul>' if obs_html else ''}{trend}"
-            f"<div class='foot'>{foot}</div></div></body></html>")
+    foot = (
+        f"{e(version_text(rec))}. Measurement {e(str(prov.get('measurement_id') or '—'))}; "
+        f"woundview {e(str(prov.get('algorithm_version') or '?'))}, model {e(str(prov.get('model_version') or 'none'))}; "
+        f"capture SHA-256 {e(str(prov.get('capture_sha256') or '—')[:16])}…; report by woundview {__version__}. "
+        f"Uncertainties are 1σ. A change smaller than the smallest detectable change is not called a change."
+    )
+    return (
+        f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><title>Wound report</title>"
+        f"<style>{_CSS}</style></head><body><div class='page'><h1>Wound measurement report</h1>"
+        f"<div class='meta'>{meta_html}</div><div class='q {q}'>{qtext}"
+        f"{f'<ol>{reasons}</ol>' if reasons else ''}</div><div class='imgs'>{imgs}</div>"
+        f"<h2>Measurements</h2><table><tr><th>Measure</th><th>Value ± 1σ</th><th>Quality</th></tr>{table}</table>"
+        f"{f'<h2>Clinician observations</h2><ul>{obs_html}</ul>' if obs_html else ''}{trend}"
+        f"<div class='foot'>{foot}</div></div></body></html>"
+    )
 
 
 def write_report(source: ExportSource, out: Path, *, deidentify_: bool = False) -> None:

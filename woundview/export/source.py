@@ -25,13 +25,13 @@ class ExportError(WoundviewError):
 class ExportRecord:
     """One measurement version with everything an export may show about it."""
 
-    measurements: dict[str, Any]                        # the measurements.json document
-    patient: dict[str, Any] = field(default_factory=dict)   # pseudonym, name, external_ref, birth_date
-    wound: dict[str, Any] = field(default_factory=dict)     # id, label, body_site, body_site_code, clock_reference
-    visit: dict[str, Any] = field(default_factory=dict)     # id, visited_at (aware UTC datetime)
+    measurements: dict[str, Any]  # the measurements.json document
+    patient: dict[str, Any] = field(default_factory=dict)  # pseudonym, name, external_ref, birth_date
+    wound: dict[str, Any] = field(default_factory=dict)  # id, label, body_site, body_site_code, clock_reference
+    visit: dict[str, Any] = field(default_factory=dict)  # id, visited_at (aware UTC datetime)
     provenance: dict[str, Any] = field(default_factory=dict)
-    device: dict[str, Any] = field(default_factory=dict)    # name, serial, ...
-    files: dict[str, Path] = field(default_factory=dict)    # role → path (mesh, wound_bed, image)
+    device: dict[str, Any] = field(default_factory=dict)  # name, serial, ...
+    files: dict[str, Path] = field(default_factory=dict)  # role → path (mesh, wound_bed, image)
     file_hashes: dict[str, str] = field(default_factory=dict)  # role → recorded SHA-256 (store records)
     observations: list[dict[str, Any]] = field(default_factory=list)
     deidentified: bool = False
@@ -74,8 +74,8 @@ class ExportRecord:
 @dataclass
 class ExportSource:
     records: list[ExportRecord]
-    history: Any = None              # woundview.records.WoundHistory for store sources
-    kind: str = "folder"             # folder | wound | visit
+    history: Any = None  # woundview.records.WoundHistory for store sources
+    kind: str = "folder"  # folder | wound | visit
     patient_id: int | None = None
     wound_id: int | None = None
 
@@ -107,6 +107,7 @@ def from_measure_folder(path: str | Path) -> ExportSource:
         rec.wound = dict(session.get("wound") or {})
         if session.get("visited_at"):
             from ..records.store import to_utc_naive
+
             rec.visit = {"visited_at": _iso_utc(to_utc_naive(session["visited_at"]))}
         rec.device = dict(session.get("device") or {})
     if "visited_at" not in rec.visit:
@@ -117,6 +118,7 @@ def from_measure_folder(path: str | Path) -> ExportSource:
     versions = mf.measurements.get("versions") or {}
     hashes = {role: sha256_file(p) for role, p in mf.files.items()}
     from ..records.measure_folder import manifest_sha256
+
     rec.provenance = {
         "source": "measure folder",
         "algorithm_version": versions.get("woundview") or versions.get("algorithm"),
@@ -183,17 +185,31 @@ def _record_from_row(store, patient, wound, visit, row, *, current: bool = True)
         patient={k: patient[k] for k in ("pseudonym", "name", "external_ref", "birth_date")},
         wound={k: wound[k] for k in ("id", "label", "body_site", "body_site_code", "clock_reference")},
         visit={"id": visit["id"], "visited_at": _iso_utc(visit["visited_at"])},
-        provenance={"source": "store", "measurement_id": row["id"], "version": row["version"],
-                    "label": version_label(row["reason"]), "current": current,
-                    "reanalysis": _reanalysis_of(row["parameters"]),
-                    "versions": len(store.measurement_versions(visit["id"])),
-                    "supersedes_id": row["supersedes_id"], "created_at": _iso_utc(row["created_at"]).isoformat(),
-                    "created_by": row["created_by"], "reason": row["reason"],
-                    "algorithm_version": row["algorithm_version"], "model_version": row["model_version"],
-                    "parameters": row["parameters"], "capture_sha256": row["capture_sha256"], "files": hashes},
-        device=dict(device), files=files, file_hashes=hashes,
-        observations=[{k: o[k] for k in ("undermining", "tunnelling", "tissue", "exudate_amount", "exudate_type",
-                                          "note")} for o in store.observations(visit["id"])],
+        provenance={
+            "source": "store",
+            "measurement_id": row["id"],
+            "version": row["version"],
+            "label": version_label(row["reason"]),
+            "current": current,
+            "reanalysis": _reanalysis_of(row["parameters"]),
+            "versions": len(store.measurement_versions(visit["id"])),
+            "supersedes_id": row["supersedes_id"],
+            "created_at": _iso_utc(row["created_at"]).isoformat(),
+            "created_by": row["created_by"],
+            "reason": row["reason"],
+            "algorithm_version": row["algorithm_version"],
+            "model_version": row["model_version"],
+            "parameters": row["parameters"],
+            "capture_sha256": row["capture_sha256"],
+            "files": hashes,
+        },
+        device=dict(device),
+        files=files,
+        file_hashes=hashes,
+        observations=[
+            {k: o[k] for k in ("undermining", "tunnelling", "tissue", "exudate_amount", "exudate_type", "note")}
+            for o in store.observations(visit["id"])
+        ],
     )
 
 
@@ -221,16 +237,37 @@ def _reanalysis_of(params) -> dict | None:
     r = params.get("reanalysis") if isinstance(params, dict) else None
     if not isinstance(r, dict):
         return None
-    return {"of_version": r.get("of_version"), "fingerprint": r.get("fingerprint"), "label": r.get("label"),
-            "masks": r.get("masks")}
+    return {
+        "of_version": r.get("of_version"),
+        "fingerprint": r.get("fingerprint"),
+        "label": r.get("label"),
+        "masks": r.get("masks"),
+    }
 
 
 # -- de-identification ------------------------------------------------------------------------------
 #: the keys of measurements.json a de-identified export keeps (everything else is dropped)
 DEID_MEASUREMENT_KEYS = (
-    "schema", "perimeter_mm", "area_mm2", "box_length_mm", "box_width_mm", "box_depth_mm", "length_mm",
-    "width_mm", "max_depth_mm", "mean_depth_mm", "volume_mm3", "uncertainty", "area_sdc_mm2", "other_beds",
-    "head_direction", "reference_frame", "keyframes", "quality", "versions", "units",
+    "schema",
+    "perimeter_mm",
+    "area_mm2",
+    "box_length_mm",
+    "box_width_mm",
+    "box_depth_mm",
+    "length_mm",
+    "width_mm",
+    "max_depth_mm",
+    "mean_depth_mm",
+    "volume_mm3",
+    "uncertainty",
+    "area_sdc_mm2",
+    "other_beds",
+    "head_direction",
+    "reference_frame",
+    "keyframes",
+    "quality",
+    "versions",
+    "units",
     "uncertainty_terms",
 )
 _DATE = re.compile(r"\b(\d{4})-\d{2}-\d{2}(?:[T ][0-9:.]+(?:Z|[+-]\d{2}:?\d{2})?)?")
@@ -258,14 +295,18 @@ def deidentify(rec: ExportRecord) -> ExportRecord:
     doc = {k: copy.deepcopy(rec.measurements[k]) for k in DEID_MEASUREMENT_KEYS if k in rec.measurements}
     doc = _year_only(doc)
     birth = rec.patient.get("birth_date")
-    patient = {"pseudonym": pseudonym_code(rec.patient.get("pseudonym")),
-               "birth_date": str(birth)[:4] if birth else None}
+    patient = {
+        "pseudonym": pseudonym_code(rec.patient.get("pseudonym")),
+        "birth_date": str(birth)[:4] if birth else None,
+    }
     wound = {k: rec.wound.get(k) for k in ("label", "body_site", "body_site_code", "clock_reference")}
     t = rec.visit.get("visited_at")
     visit = {"year": t.year if t else None}
     device = {k: v for k, v in rec.device.items() if k in ("name", "model", "product_line", "firmware")}
-    prov = {k: rec.provenance.get(k) for k in ("source", "version", "algorithm_version", "model_version",
-                                               "parameters", "capture_sha256", "current")}
+    prov = {
+        k: rec.provenance.get(k)
+        for k in ("source", "version", "algorithm_version", "model_version", "parameters", "capture_sha256", "current")
+    }
     ra = rec.provenance.get("reanalysis")
     prov["reanalysis"] = None if ra is None else {k: ra.get(k) for k in ("of_version", "fingerprint", "masks")}
     prov["parameters"] = _deidentified_parameters(prov.get("parameters"))
@@ -273,12 +314,28 @@ def deidentify(rec: ExportRecord) -> ExportRecord:
     created = rec.provenance.get("created_at")
     if created:
         prov["created_year"] = int(str(created)[:4])
-    obs = [{k: o.get(k) for k in ("undermining", "tunnelling", "tissue", "exudate_amount", "exudate_type")}
-           for o in rec.observations]
+    obs = [
+        {k: o.get(k) for k in ("undermining", "tunnelling", "tissue", "exudate_amount", "exudate_type")}
+        for o in rec.observations
+    ]
     # the masks and keyframe images too: the report's close-up is cropped around the outline (images are
     # re-encoded before they are embedded, so no metadata of theirs reaches an export)
-    files = {k: v for k, v in rec.files.items()
-             if k in ("mesh", "wound_bed", "image") or k.startswith(("capture/color/", "masks/", "keyframes/"))
-             and not k.endswith(".json")}
-    return replace(rec, measurements=doc, patient=patient, wound=wound, visit=visit, provenance=prov,
-                   device=device, files=files, observations=obs, deidentified=True)
+    files = {
+        k: v
+        for k, v in rec.files.items()
+        if k in ("mesh", "wound_bed", "image")
+        or k.startswith(("capture/color/", "masks/", "keyframes/"))
+        and not k.endswith(".json")
+    }
+    return replace(
+        rec,
+        measurements=doc,
+        patient=patient,
+        wound=wound,
+        visit=visit,
+        provenance=prov,
+        device=device,
+        files=files,
+        observations=obs,
+        deidentified=True,
+    )

@@ -26,13 +26,28 @@ def neutralise(cell: Any) -> Any:
 
 
 def csv_columns(deidentified: bool) -> list[str]:
-    cols = ["measurement_id", "version", "patient", *([] if deidentified else ["patient_name", "external_ref"]),
-            "wound_label", "body_site", "visit_id", "visited_at" if not deidentified else "visit_year",
-            "quality_status", "quality_reasons"]
+    cols = [
+        "measurement_id",
+        "version",
+        "patient",
+        *([] if deidentified else ["patient_name", "external_ref"]),
+        "wound_label",
+        "body_site",
+        "visit_id",
+        "visited_at" if not deidentified else "visit_year",
+        "quality_status",
+        "quality_reasons",
+    ]
     cols += list(MEASUREMENT_KEYS)
     cols += [f"sigma_{k}" for k in MEASUREMENT_KEYS]
-    cols += ["area_sdc_mm2", "algorithm_version", "model_version", "capture_sha256", "device",
-             *([] if deidentified else ["device_serial"])]
+    cols += [
+        "area_sdc_mm2",
+        "algorithm_version",
+        "model_version",
+        "capture_sha256",
+        "device",
+        *([] if deidentified else ["device_serial"]),
+    ]
     cols += [f"{k}_status" for k in MEASUREMENT_KEYS]  # each number's own status (appended: older columns keep place)
     # which version this is (issue 15: an old pipeline's numbers beside a re-analysis's; appended, as above)
     cols += ["current", *([] if deidentified else ["label"]), "reanalysis_of_version", "pipeline_fingerprint"]
@@ -42,10 +57,14 @@ def csv_columns(deidentified: bool) -> list[str]:
 def csv_row(rec: ExportRecord) -> dict[str, Any]:
     d = rec.deidentified
     row: dict[str, Any] = {
-        "measurement_id": rec.provenance.get("measurement_id"), "version": rec.provenance.get("version"),
-        "patient": rec.patient.get("pseudonym"), "wound_label": rec.wound.get("label"),
-        "body_site": rec.wound.get("body_site"), "visit_id": rec.visit.get("id"),
-        "quality_status": rec.quality_status, "quality_reasons": "; ".join(rec.quality_reasons),
+        "measurement_id": rec.provenance.get("measurement_id"),
+        "version": rec.provenance.get("version"),
+        "patient": rec.patient.get("pseudonym"),
+        "wound_label": rec.wound.get("label"),
+        "body_site": rec.wound.get("body_site"),
+        "visit_id": rec.visit.get("id"),
+        "quality_status": rec.quality_status,
+        "quality_reasons": "; ".join(rec.quality_reasons),
         "area_sdc_mm2": rec.value("area_sdc_mm2"),
         "algorithm_version": rec.provenance.get("algorithm_version"),
         "model_version": rec.provenance.get("model_version"),
@@ -56,14 +75,19 @@ def csv_row(rec: ExportRecord) -> dict[str, Any]:
         row["visit_year"] = rec.visit.get("year")
     else:
         t = rec.visit.get("visited_at")
-        row.update(patient_name=rec.patient.get("name"), external_ref=rec.patient.get("external_ref"),
-                   visited_at=t.isoformat(timespec="seconds") if isinstance(t, datetime) else t,
-                   device_serial=rec.device.get("serial"))
+        row.update(
+            patient_name=rec.patient.get("name"),
+            external_ref=rec.patient.get("external_ref"),
+            visited_at=t.isoformat(timespec="seconds") if isinstance(t, datetime) else t,
+            device_serial=rec.device.get("serial"),
+        )
     ra = rec.provenance.get("reanalysis") or {}
     # text, not a bool: the CSV quotes every non-number (QUOTE_NONNUMERIC) and a bool would be written as one
-    row.update(current="true" if rec.provenance.get("current", True) else "false",
-               reanalysis_of_version=ra.get("of_version"),
-               pipeline_fingerprint=ra.get("fingerprint"))
+    row.update(
+        current="true" if rec.provenance.get("current", True) else "false",
+        reanalysis_of_version=ra.get("of_version"),
+        pipeline_fingerprint=ra.get("fingerprint"),
+    )
     if not d:
         row["label"] = rec.provenance.get("label")
     q = rec.quality
@@ -98,18 +122,24 @@ def json_document(source: ExportSource, *, deidentify_: bool = False) -> dict[st
         visit = dict(rec.visit)
         if isinstance(visit.get("visited_at"), datetime):
             visit["visited_at"] = visit["visited_at"].isoformat()
-        out_records.append({
-            "patient": {k: v for k, v in rec.patient.items() if v is not None},
-            "wound": {k: v for k, v in rec.wound.items() if v is not None},
-            "visit": visit,
-            "device": rec.device,
-            "measurements": rec.measurements,
-            "observations": rec.observations,
-            "provenance": rec.provenance,
-        })
-    doc: dict[str, Any] = {"schema": JSON_SCHEMA, "generator": {"name": "woundview", "version": __version__},
-                           "deidentified": deidentify_, "units": {"length": "mm", "area": "mm2", "volume": "mm3"},
-                           "records": out_records}
+        out_records.append(
+            {
+                "patient": {k: v for k, v in rec.patient.items() if v is not None},
+                "wound": {k: v for k, v in rec.wound.items() if v is not None},
+                "visit": visit,
+                "device": rec.device,
+                "measurements": rec.measurements,
+                "observations": rec.observations,
+                "provenance": rec.provenance,
+            }
+        )
+    doc: dict[str, Any] = {
+        "schema": JSON_SCHEMA,
+        "generator": {"name": "woundview", "version": __version__},
+        "deidentified": deidentify_,
+        "units": {"length": "mm", "area": "mm2", "volume": "mm3"},
+        "records": out_records,
+    }
     if source.history is not None:
         h = source.history.to_dict()
         if deidentify_:

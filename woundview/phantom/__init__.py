@@ -26,5 +26,16 @@ from .output import read_ground_truth, write_phantom
 from .shapes import PRESETS, PhantomSpec, Skin, WoundBed, get_preset
 from .source import PhantomCapture, PhantomSource, render_phantom
 
-__all__ = ["PRESETS", "PhantomSpec", "Skin", "WoundBed", "get_preset", "PhantomGroundTruth", "PhantomCapture",
-           "PhantomSource", "render_phantom", "write_phantom", "read_ground_truth"]
+__all__ = [
+    "PRESETS",
+    "PhantomSpec",
+    "Skin",
+    "WoundBed",
+    "get_preset",
+    "PhantomGroundTruth",
+    "PhantomCapture",
+    "PhantomSource",
+    "render_phantom",
+    "write_phantom",
+    "read_ground_truth",
+]

@@ -50,16 +50,34 @@ from .shapes import PRESETS, PhantomSpec, Skin, WoundBed, _markers_along_v
 
 log = logging.getLogger(__name__)
 
-__all__ = ["FamilyMember", "draw_member", "sweep_poses", "render_member", "write_member", "SWEEPS", "RANGES",
-           "member_name", "spec_of"]
+__all__ = [
+    "FamilyMember",
+    "draw_member",
+    "sweep_poses",
+    "render_member",
+    "write_member",
+    "SWEEPS",
+    "RANGES",
+    "member_name",
+    "spec_of",
+]
 
 #: sweep kinds, drawn a quarter each
 SWEEPS = ("lissajous", "arc", "figure8", "extreme")
 #: the ranges every drawn parameter stays in (what the tests check; mm, degrees, cm)
 RANGES = {
-    "long_axis_mm": (10.0, 120.0), "aspect": (1.0, 4.0), "depth_mm": (0.0, 15.0), "depth_over_short_axis": (0.0, 0.4),
-    "wall_p": (0.35, 1.0), "bowl_q": (2.0, 4.0), "limb_radius_mm": (40.0, 160.0), "distance_cm": (35.0, 55.0),
-    "sweep_deg": (30.0, 30.0), "jitter": (0.0, 1.0), "frames": (40, 300), "harmonics_sum": (0.0, 0.25),
+    "long_axis_mm": (10.0, 120.0),
+    "aspect": (1.0, 4.0),
+    "depth_mm": (0.0, 15.0),
+    "depth_over_short_axis": (0.0, 0.4),
+    "wall_p": (0.35, 1.0),
+    "bowl_q": (2.0, 4.0),
+    "limb_radius_mm": (40.0, 160.0),
+    "distance_cm": (35.0, 55.0),
+    "sweep_deg": (30.0, 30.0),
+    "jitter": (0.0, 1.0),
+    "frames": (40, 300),
+    "harmonics_sum": (0.0, 0.25),
 }
 FAMILY_PREFIX = "family-"
 
@@ -103,8 +121,9 @@ def _draw_floor(rng: np.random.Generator):
     bumps = []
     for _ in range(int(rng.integers(0, 3))):
         r, t = 0.5 * np.sqrt(rng.random()), rng.uniform(0, 2 * np.pi)
-        bumps.append((float(r * np.cos(t)), float(r * np.sin(t)), float(rng.uniform(0.2, 0.4)),
-                      float(rng.uniform(-0.15, 0.15))))
+        bumps.append(
+            (float(r * np.cos(t)), float(r * np.sin(t)), float(rng.uniform(0.2, 0.4)), float(rng.uniform(-0.15, 0.15)))
+        )
     return tilt, tuple(bumps)
 
 
@@ -119,20 +138,39 @@ def _profile_max(bed: WoundBed) -> float:
     unit = replace(bed, depth_m=1.0)
     d = unit.depth(u, v)
     k = int(np.argmax(d))
-    res = minimize(lambda x: -float(unit.depth(x[0], x[1])), [u[k], v[k]], method="Nelder-Mead",
-                   options={"xatol": 1e-9, "fatol": 1e-13})
+    res = minimize(
+        lambda x: -float(unit.depth(x[0], x[1])),
+        [u[k], v[k]],
+        method="Nelder-Mead",
+        options={"xatol": 1e-9, "fatol": 1e-13},
+    )
     return max(float(d[k]), float(-res.fun))
 
 
-def _bed(rng: np.random.Generator, center_uv, long_mm: float, aspect: float, depth_mm: float,
-         angle: float, wall: str, exponent: float) -> WoundBed:
+def _bed(
+    rng: np.random.Generator,
+    center_uv,
+    long_mm: float,
+    aspect: float,
+    depth_mm: float,
+    angle: float,
+    wall: str,
+    exponent: float,
+) -> WoundBed:
     harm, _ = _draw_outline(rng)
     tilt, bumps = _draw_floor(rng)
     a = long_mm / 2e3
     b = a / aspect
-    kw = dict(center_uv_m=(float(center_uv[0]), float(center_uv[1])), semi_axes_m=(float(a), float(b)),
-              angle_rad=float(angle), depth_m=1.0, harmonics=harm, tilt=tilt, bumps=bumps,
-              slough_fraction=float(rng.uniform(0.1, 0.4)))
+    kw = dict(
+        center_uv_m=(float(center_uv[0]), float(center_uv[1])),
+        semi_axes_m=(float(a), float(b)),
+        angle_rad=float(angle),
+        depth_m=1.0,
+        harmonics=harm,
+        tilt=tilt,
+        bumps=bumps,
+        slough_fraction=float(rng.uniform(0.1, 0.4)),
+    )
     if wall == "rim":
         kw.update(wall="rim", wall_exponent=float(exponent))
     else:
@@ -181,8 +219,14 @@ def _draw_wound(rng: np.random.Generator, seed: int) -> tuple[PhantomSpec, dict]
                 break
             sb = replace(sb, center_uv_m=(sb.center_uv_m[0] + side * 0.001, sb.center_uv_m[1]))
         beds.append(sb)
-        second = {"long_axis_mm": s_long, "aspect": s_aspect, "depth_mm": s_depth, "wall": s_wall,
-                  "exponent": s_exp, "center_uv_mm": [sb.center_uv_m[0] * 1e3, sb.center_uv_m[1] * 1e3]}
+        second = {
+            "long_axis_mm": s_long,
+            "aspect": s_aspect,
+            "depth_mm": s_depth,
+            "wall": s_wall,
+            "exponent": s_exp,
+            "center_uv_mm": [sb.center_uv_m[0] * 1e3, sb.center_uv_m[1] * 1e3],
+        }
     limb_r = None
     turned = False
     if rng.random() < 0.25:
@@ -199,25 +243,38 @@ def _draw_wound(rng: np.random.Generator, seed: int) -> tuple[PhantomSpec, dict]
                 limb_r = float(rng.uniform(min(need, 160.0), 160.0))
         skin = Skin("cylinder", radius_m=limb_r / 1e3, axis="head", half_u_m=0.25, half_v_m=0.25)
     name = member_name(seed)
-    desc = (f"family member {seed}: {long_mm:.0f}x{short_mm:.0f} mm, {depth_mm:.1f} mm deep, "
-            f"{'vertical-rim wall p=%.2f' % exponent if wall == 'rim' else 'bowl q=%.2f' % exponent}, "
-            f"{'flat skin' if limb_r is None else 'limb R %.0f mm' % limb_r}"
-            f"{', a second bed' if second else ''}")
+    desc = (
+        f"family member {seed}: {long_mm:.0f}x{short_mm:.0f} mm, {depth_mm:.1f} mm deep, "
+        f"{f'vertical-rim wall p={exponent:.2f}' if wall == 'rim' else f'bowl q={exponent:.2f}'}, "
+        f"{'flat skin' if limb_r is None else f'limb R {limb_r:.0f} mm'}"
+        f"{', a second bed' if second else ''}"
+    )
     spec = PhantomSpec(name, desc, skin, tuple(beds), markers_uv_m=_markers_along_v(main))
-    params = {"wall": wall, "wall_p" if wall == "rim" else "bowl_q": exponent, "long_axis_mm": long_mm,
-              "aspect": aspect, "short_axis_mm": short_mm, "depth_mm": depth_mm,
-              "depth_over_short_axis": depth_mm / short_mm, "angle_deg": float(np.degrees(main.angle_rad)),
-              "harmonics": [list(h) for h in main.harmonics],
-              "harmonics_sum": float(sum(h[1] for h in main.harmonics)),
-              "tilt": list(main.tilt), "bumps": [list(b) for b in main.bumps], "second_bed": second,
-              "skin": "flat" if limb_r is None else "limb", "limb_radius_mm": limb_r,
-              "turned_along_limb": turned}
+    params = {
+        "wall": wall,
+        "wall_p" if wall == "rim" else "bowl_q": exponent,
+        "long_axis_mm": long_mm,
+        "aspect": aspect,
+        "short_axis_mm": short_mm,
+        "depth_mm": depth_mm,
+        "depth_over_short_axis": depth_mm / short_mm,
+        "angle_deg": float(np.degrees(main.angle_rad)),
+        "harmonics": [list(h) for h in main.harmonics],
+        "harmonics_sum": float(sum(h[1] for h in main.harmonics)),
+        "tilt": list(main.tilt),
+        "bumps": [list(b) for b in main.bumps],
+        "second_bed": second,
+        "skin": "flat" if limb_r is None else "limb",
+        "limb_radius_mm": limb_r,
+        "turned_along_limb": turned,
+    }
     return spec, params
 
 
 # ----------------------------------------------------------------------------------------------------- the sweep
-def _path(kind: str, t: np.ndarray, phase: float, flip: tuple[float, float], swap: bool) -> tuple[np.ndarray,
-                                                                                                 np.ndarray]:
+def _path(
+    kind: str, t: np.ndarray, phase: float, flip: tuple[float, float], swap: bool
+) -> tuple[np.ndarray, np.ndarray]:
     """Unit-amplitude horizontal/vertical tilt of a sweep kind along t in [0, 1]."""
     if kind == "lissajous":
         tt = t + phase
@@ -235,8 +292,18 @@ def _path(kind: str, t: np.ndarray, phase: float, flip: tuple[float, float], swa
     return (w, h) if swap else (h, w)
 
 
-def sweep_poses(n: int, *, kind: str, seed: int, phase: float = 0.0, flip=(1.0, 1.0), swap: bool = False,
-                jitter: float = 0.5, distance_cm: float = 45.0, max_angle_deg: float = 30.0) -> list[np.ndarray]:
+def sweep_poses(
+    n: int,
+    *,
+    kind: str,
+    seed: int,
+    phase: float = 0.0,
+    flip=(1.0, 1.0),
+    swap: bool = False,
+    jitter: float = 0.5,
+    distance_cm: float = 45.0,
+    max_angle_deg: float = 30.0,
+) -> list[np.ndarray]:
     """``T_world_camera`` of ``n`` frames of a family sweep over the wound at the world origin.
 
     The view's horizontal and vertical tilt follow the sweep kind's path
@@ -259,8 +326,7 @@ def sweep_poses(n: int, *, kind: str, seed: int, phase: float = 0.0, flip=(1.0, 
     h = np.clip((amp - drift) * h0 + _smooth_jitter(rng, t, drift), -amp, amp)
     w = np.clip((amp - drift) * w0 + _smooth_jitter(rng, t, drift), -amp, amp)
     mid = distance_cm / 100.0
-    dist = np.clip(mid + 0.02 * np.sin(2 * np.pi * (t + rng.uniform())) + _smooth_jitter(rng, t, 0.01),
-                   0.35, 0.55)
+    dist = np.clip(mid + 0.02 * np.sin(2 * np.pi * (t + rng.uniform())) + _smooth_jitter(rng, t, 0.01), 0.35, 0.55)
     roll = _smooth_jitter(rng, t, np.deg2rad(1.0 + 4.0 * j))
     aim_m = 0.001 + 0.004 * j
     aim = np.stack([_smooth_jitter(rng, t, aim_m), _smooth_jitter(rng, t, aim_m), np.zeros_like(t)], axis=1)
@@ -278,11 +344,16 @@ def sweep_poses(n: int, *, kind: str, seed: int, phase: float = 0.0, flip=(1.0, 
 
 
 def _draw_sweep(rng: np.random.Generator) -> dict:
-    return {"sweep": str(SWEEPS[int(rng.integers(0, len(SWEEPS)))]), "phase": float(rng.uniform(0.0, 1.0)),
-            "flip": [float(rng.choice([-1.0, 1.0])), float(rng.choice([-1.0, 1.0]))],
-            "swap": bool(rng.random() < 0.5), "jitter": float(rng.uniform(0.0, 1.0)),
-            "distance_cm": float(rng.uniform(38.0, 52.0)), "frames": int(rng.integers(40, 301)),
-            "sweep_deg": 30.0}
+    return {
+        "sweep": str(SWEEPS[int(rng.integers(0, len(SWEEPS)))]),
+        "phase": float(rng.uniform(0.0, 1.0)),
+        "flip": [float(rng.choice([-1.0, 1.0])), float(rng.choice([-1.0, 1.0]))],
+        "swap": bool(rng.random() < 0.5),
+        "jitter": float(rng.uniform(0.0, 1.0)),
+        "distance_cm": float(rng.uniform(38.0, 52.0)),
+        "frames": int(rng.integers(40, 301)),
+        "sweep_deg": 30.0,
+    }
 
 
 # ----------------------------------------------------------------------------------------------------- members
@@ -301,10 +372,26 @@ def draw_member(seed: int, *, frames: int | None = None) -> FamilyMember:
     tone = str(("light", "medium", "dark")[int(rng.integers(0, 3))])
     sw = _draw_sweep(rng)
     n = sw["frames"] if frames is None else int(frames)
-    poses = sweep_poses(n, kind=sw["sweep"], seed=seed, phase=sw["phase"], flip=tuple(sw["flip"]), swap=sw["swap"],
-                        jitter=sw["jitter"], distance_cm=sw["distance_cm"], max_angle_deg=sw["sweep_deg"])
-    params = {"seed": seed, "name": spec.name, **params, "skin_tone": tone, **sw, "frames_drawn": sw["frames"],
-              "frames": n}
+    poses = sweep_poses(
+        n,
+        kind=sw["sweep"],
+        seed=seed,
+        phase=sw["phase"],
+        flip=tuple(sw["flip"]),
+        swap=sw["swap"],
+        jitter=sw["jitter"],
+        distance_cm=sw["distance_cm"],
+        max_angle_deg=sw["sweep_deg"],
+    )
+    params = {
+        "seed": seed,
+        "name": spec.name,
+        **params,
+        "skin_tone": tone,
+        **sw,
+        "frames_drawn": sw["frames"],
+        "frames": n,
+    }
     return FamilyMember(seed, spec, tone, poses, params)
 
 
@@ -315,7 +402,7 @@ def spec_of(name_or_seed) -> PhantomSpec:
     name = str(name_or_seed)
     if name.startswith(FAMILY_PREFIX):
         try:
-            return draw_member(int(name[len(FAMILY_PREFIX):]), frames=1).spec
+            return draw_member(int(name[len(FAMILY_PREFIX) :]), frames=1).spec
         except ValueError:
             pass
     if name in PRESETS:
@@ -323,8 +410,16 @@ def spec_of(name_or_seed) -> PhantomSpec:
     raise InputError(f"phantom member {name!r}: expected a preset ({', '.join(PRESETS)}) or {FAMILY_PREFIX}SEED")
 
 
-def render_member(seed: int, *, frames: int | None = None, markers: bool = True, skin: str | None = None,
-                  width: int = 640, height: int = 480, progress=None):
+def render_member(
+    seed: int,
+    *,
+    frames: int | None = None,
+    markers: bool = True,
+    skin: str | None = None,
+    width: int = 640,
+    height: int = 480,
+    progress=None,
+):
     """Render family member ``seed`` → :class:`~woundview.phantom.source.PhantomCapture` (ground truth included).
 
     ``skin`` overrides the drawn skin tone.  The ground truth's
@@ -334,8 +429,9 @@ def render_member(seed: int, *, frames: int | None = None, markers: bool = True,
 
     m = draw_member(seed, frames=frames)
     tone = m.skin_tone if skin is None else skin
-    pc = render_phantom(m.spec, seed=m.seed, skin=tone, markers=markers, width=width, height=height,
-                        progress=progress, poses=m.poses)
+    pc = render_phantom(
+        m.spec, seed=m.seed, skin=tone, markers=markers, width=width, height=height, progress=progress, poses=m.poses
+    )
     pc.gt.measurements["phantom"].update({"family_seed": m.seed, "family": _params_json(m, tone)})
     return pc
 
@@ -344,8 +440,16 @@ def _params_json(m: FamilyMember, tone: str) -> dict:
     return {**m.params, "skin_tone": tone}
 
 
-def write_member(out: str | Path, seed: int, *, frames: int | None = None, markers: bool = True,
-                 skin: str | None = None, format: str = "folder", progress=None) -> Path:
+def write_member(
+    out: str | Path,
+    seed: int,
+    *,
+    frames: int | None = None,
+    markers: bool = True,
+    skin: str | None = None,
+    format: str = "folder",
+    progress=None,
+) -> Path:
     """Render family member ``seed`` and write it like ``write_phantom`` plus ``gt/family.json``."""
     from ..io import write_json
     from .output import write_phantom
@@ -353,8 +457,17 @@ def write_member(out: str | Path, seed: int, *, frames: int | None = None, marke
     m = draw_member(seed, frames=frames)
     tone = m.skin_tone if skin is None else skin
     fam = _params_json(m, tone)
-    path = write_phantom(out, preset=m.spec, frames=m.frames, seed=m.seed, skin=tone, markers=markers,
-                         format=format, progress=progress, poses=m.poses,
-                         phantom_extra={"family_seed": m.seed, "family": fam})
+    path = write_phantom(
+        out,
+        preset=m.spec,
+        frames=m.frames,
+        seed=m.seed,
+        skin=tone,
+        markers=markers,
+        format=format,
+        progress=progress,
+        poses=m.poses,
+        phantom_extra={"family_seed": m.seed, "family": fam},
+    )
     write_json(Path(out) / "gt" / "family.json", fam)
     return path

@@ -40,12 +40,12 @@ HEAD_AXIS_WORLD = np.array([0.0, 1.0, 0.0])
 NOTES = {
     "perimeter_mm": "length of the analytic outline on the intact skin, 20000 samples",
     "area_mm2": "surface area of the bed: sum of triangle areas of a fine polar mesh of the analytic bed "
-                "(no sub-millimetre relief)",
+    "(no sub-millimetre relief)",
     "box_length_mm": "largest extent of the minimum-volume oriented box of the bed mesh (trimesh oriented_bounds)",
     "box_width_mm": "middle extent of that box",
     "box_depth_mm": "smallest extent of that box (not the wound's depth)",
     "length_mm": "extent of the outline along the head-to-toe direction (world +Y), along the skin "
-                 "(unrolled skin coordinate)",
+    "(unrolled skin coordinate)",
     "width_mm": "extent of the outline perpendicular to the head-to-toe direction, along the skin",
     "max_depth_mm": "deepest point of the bed below the intact skin along the skin normal",
     "mean_depth_mm": "depth below the intact skin along its normal, averaged over the bed's surface area",
@@ -54,8 +54,9 @@ NOTES = {
 }
 
 
-def bed_mesh(skin: Skin, bed: WoundBed, *, n_phi: int = 1440, n_s: int = 200) -> tuple[np.ndarray, np.ndarray,
-                                                                                       np.ndarray]:
+def bed_mesh(
+    skin: Skin, bed: WoundBed, *, n_phi: int = 1440, n_s: int = 200
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Fine mesh of a bed in polar coordinates: (vertices world (N, 3), faces (M, 3), skin uv (N, 2)).
 
     Vertex 0 is the centre; then ``n_s`` rings of ``n_phi`` vertices, the last
@@ -96,8 +97,9 @@ def _max_depth(bed: WoundBed, uv: np.ndarray, d: np.ndarray) -> float:
     if bed.depth_m <= 0:
         return 0.0
     k = int(np.argmax(d))
-    res = minimize(lambda x: -float(bed.depth(x[0], x[1])), uv[k], method="Nelder-Mead",
-                   options={"xatol": 1e-8, "fatol": 1e-12})
+    res = minimize(
+        lambda x: -float(bed.depth(x[0], x[1])), uv[k], method="Nelder-Mead", options={"xatol": 1e-8, "fatol": 1e-12}
+    )
     return max(float(d[k]), float(-res.fun))
 
 
@@ -125,7 +127,6 @@ def _min_box_extents(points: np.ndarray, normal: np.ndarray) -> np.ndarray:
 
 def bed_measurements(skin: Skin, bed: WoundBed) -> tuple[dict, np.ndarray, np.ndarray, np.ndarray]:
     """Measurements (mm units) of one bed, its fine mesh (vertices, faces) and its outline on the skin (world)."""
-    import trimesh
 
     n_phi = 1440
     verts, faces, uv = bed_mesh(skin, bed, n_phi=n_phi)
@@ -205,11 +206,13 @@ def undermining(spec: PhantomSpec) -> dict:
     phi0 = np.array([oh.angle_rad])
     edge = np.array(bed.polar_uv(oh.lip_start_s(phi0), phi0)).ravel()
     rim = np.array(bed.polar_uv(np.ones(1), phi0)).ravel()
-    return {"covered_area_mm2": float(areas[covered].sum()) * 1e6,
-            "opening_area_mm2": float(areas[~covered].sum()) * 1e6,
-            "max_undermining_mm": float(np.linalg.norm(rim - edge)) * 1e3,
-            "lip_thickness_mm": oh.thickness_m * 1e3,
-            "note": "the ground truth is the whole bed; the lip hides covered_area_mm2 of it from every view"}
+    return {
+        "covered_area_mm2": float(areas[covered].sum()) * 1e6,
+        "opening_area_mm2": float(areas[~covered].sum()) * 1e6,
+        "max_undermining_mm": float(np.linalg.norm(rim - edge)) * 1e3,
+        "lip_thickness_mm": oh.thickness_m * 1e3,
+        "note": "the ground truth is the whole bed; the lip hides covered_area_mm2 of it from every view",
+    }
 
 
 @dataclass

@@ -60,12 +60,14 @@ def prepare_output(out: Path) -> None:
     if not entries:
         return
     if not _is_phantom_output(out):
-        raise CaptureError(f"{out}: the folder is not empty and is not a previous phantom output; "
-                           f"choose a new or empty folder")
+        raise CaptureError(
+            f"{out}: the folder is not empty and is not a previous phantom output; choose a new or empty folder"
+        )
     foreign = sorted(entries - _OWN_ENTRIES)
     if foreign:
-        raise CaptureError(f"{out}: a previous phantom output, but it also holds {', '.join(foreign[:3])}; "
-                           f"refusing to replace it")
+        raise CaptureError(
+            f"{out}: a previous phantom output, but it also holds {', '.join(foreign[:3])}; refusing to replace it"
+        )
     for name in entries:
         p = out / name
         if p.is_dir():
@@ -108,9 +110,19 @@ def write_ground_truth(gt_dir: Path, gt: PhantomGroundTruth, frame_names: list[s
     write_json(gt_dir / "measurements.json", gt.measurements)
 
 
-def write_phantom(out: str | Path, *, preset: str | PhantomSpec = "pis4", frames: int = 40, seed: int = 0,
-                  skin: str = "medium", markers: bool = True, format: str = "folder", progress=None,
-                  poses: "list[np.ndarray] | None" = None, phantom_extra: dict | None = None) -> Path:
+def write_phantom(
+    out: str | Path,
+    *,
+    preset: str | PhantomSpec = "pis4",
+    frames: int = 40,
+    seed: int = 0,
+    skin: str = "medium",
+    markers: bool = True,
+    format: str = "folder",
+    progress=None,
+    poses: list[np.ndarray] | None = None,
+    phantom_extra: dict | None = None,
+) -> Path:
     """Render a phantom and write it with its ground truth; returns the capture's path.
 
     ``format="folder"``: ``OUT`` becomes a capture folder (PNG colour, 16-bit
@@ -133,8 +145,7 @@ def write_phantom(out: str | Path, *, preset: str | PhantomSpec = "pis4", frames
     def sub(lo: float, hi: float):
         return None if progress is None else (lambda msg, f: progress(msg, lo + (hi - lo) * f))
 
-    pc = render_phantom(spec, frames=frames, seed=seed, skin=skin, markers=markers, progress=sub(0.0, 0.8),
-                        poses=poses)
+    pc = render_phantom(spec, frames=frames, seed=seed, skin=skin, markers=markers, progress=sub(0.0, 0.8), poses=poses)
     if phantom_extra:
         pc.gt.measurements["phantom"].update(phantom_extra)
     cap = pc.capture
@@ -181,7 +192,11 @@ def read_ground_truth(path: str | Path) -> PhantomGroundTruth:
         spec = spec_of(int(meas["phantom"]["family_seed"]))
     else:
         spec = get_preset(preset)
-    return PhantomGroundTruth(spec=spec, masks=masks, T_world_camera=poses,
-                              surface=Mesh.load_ply(gt_dir / "surface.ply", frame="world"),
-                              wound_bed=Mesh.load_ply(gt_dir / "wound_bed.ply", frame="world"),
-                              measurements=meas)
+    return PhantomGroundTruth(
+        spec=spec,
+        masks=masks,
+        T_world_camera=poses,
+        surface=Mesh.load_ply(gt_dir / "surface.ply", frame="world"),
+        wound_bed=Mesh.load_ply(gt_dir / "wound_bed.ply", frame="world"),
+        measurements=meas,
+    )

@@ -23,8 +23,17 @@ from .shapes import PhantomSpec
 
 log = logging.getLogger(__name__)
 
-__all__ = ["d435_intrinsics", "hand_held_arc", "SurfaceMesh", "build_surface", "PhantomRenderer",
-           "D435_DEPTH_FOCAL_PX", "D435_BASELINE_M", "D435_SUBPIXEL", "depth_sigma_m"]
+__all__ = [
+    "d435_intrinsics",
+    "hand_held_arc",
+    "SurfaceMesh",
+    "build_surface",
+    "PhantomRenderer",
+    "D435_DEPTH_FOCAL_PX",
+    "D435_BASELINE_M",
+    "D435_SUBPIXEL",
+    "depth_sigma_m",
+]
 
 # D435 depth noise (Intel's RMS-error model): σ_z = z² · subpixel / (f · b)
 D435_DEPTH_FOCAL_PX = 383.0
@@ -49,8 +58,9 @@ def d435_intrinsics(width: int = 640, height: int = 480) -> CameraIntrinsics:
     if width < 16 or height < 16:
         raise InputError(f"phantom image size: expected at least 16x16, got {width}x{height}")
     sx, sy = width / 640.0, height / 480.0
-    return CameraIntrinsics(int(width), int(height), 615.9 * sx, 615.7 * sy,
-                            (318.6 + 0.5) * sx - 0.5, (242.3 + 0.5) * sy - 0.5)
+    return CameraIntrinsics(
+        int(width), int(height), 615.9 * sx, 615.7 * sy, (318.6 + 0.5) * sx - 0.5, (242.3 + 0.5) * sy - 0.5
+    )
 
 
 # ---------------------------------------------------------------------------------------------------------- camera
@@ -77,8 +87,9 @@ def look_at(position: np.ndarray, target: np.ndarray, up_world: np.ndarray, roll
     return T
 
 
-def hand_held_arc(n: int, seed: int = 0, *, max_angle_deg: float = 30.0,
-                  distance_m: tuple[float, float] = WORKING_DISTANCE_M) -> list[np.ndarray]:
+def hand_held_arc(
+    n: int, seed: int = 0, *, max_angle_deg: float = 30.0, distance_m: tuple[float, float] = WORKING_DISTANCE_M
+) -> list[np.ndarray]:
     """``T_world_camera`` of ``n`` frames of a hand-held sweep over the wound at the world origin.
 
     The view direction follows a Lissajous figure (horizontal 1 cycle,
@@ -117,8 +128,9 @@ def hand_held_arc(n: int, seed: int = 0, *, max_angle_deg: float = 30.0,
 
 
 # --------------------------------------------------------------------------------------------------------- surface
-def _axis_coords(lo: float, hi: float, flo: float, fhi: float, h_fine: float, h_max: float = 0.002,
-                 growth: float = 1.15) -> np.ndarray:
+def _axis_coords(
+    lo: float, hi: float, flo: float, fhi: float, h_fine: float, h_max: float = 0.002, growth: float = 1.15
+) -> np.ndarray:
     """1-D grid: spacing ``h_fine`` on [flo, fhi], growing geometrically to ``h_max`` out to [lo, hi]."""
     n = max(2, int(np.ceil((fhi - flo) / h_fine)) + 1)
     fine = np.linspace(flo, fhi, n)
@@ -149,7 +161,7 @@ class SurfaceMesh:
     normals: np.ndarray  # (N, 3)
     relief: np.ndarray  # (N,) the sub-millimetre relief (m) included in the vertices
     lip_s: np.ndarray | None = None  # (N,) for an overhang's lip vertices: normalised radius past its free edge
-                                     # (0 at the edge; NaN for every other vertex); None without an overhang
+    # (0 at the edge; NaN for every other vertex); None without an overhang
     n_height_faces: int | None = None  # faces [0, n) are the height field; the rest are the lip
 
     @property
@@ -157,16 +169,17 @@ class SurfaceMesh:
         """True for the faces of an overhang's lip (never part of the wound bed's mask)."""
         out = np.zeros(len(self.faces), bool)
         if self.n_height_faces is not None:
-            out[self.n_height_faces:] = True
+            out[self.n_height_faces :] = True
         return out
 
-    def to_mesh(self, colors: np.ndarray | None = None, box_uv: tuple[float, float, float, float] | None = None
-                ) -> Mesh:
+    def to_mesh(
+        self, colors: np.ndarray | None = None, box_uv: tuple[float, float, float, float] | None = None
+    ) -> Mesh:
         """The mesh in the world frame; with ``box_uv`` only the faces inside that skin-coordinate box."""
         faces = self.faces
         if box_uv is not None:
             u0, u1, v0, v1 = box_uv
-            inside = ((self.uv[:, 0] >= u0) & (self.uv[:, 0] <= u1) & (self.uv[:, 1] >= v0) & (self.uv[:, 1] <= v1))
+            inside = (self.uv[:, 0] >= u0) & (self.uv[:, 0] <= u1) & (self.uv[:, 1] >= v0) & (self.uv[:, 1] <= v1)
             faces = faces[inside[faces].all(axis=1)]
         used = np.unique(faces)
         remap = np.full(len(self.vertices), -1, np.int64)
@@ -183,8 +196,9 @@ def marker_square(spec: PhantomSpec, u, v) -> np.ndarray:
     return out
 
 
-def build_surface(spec: PhantomSpec, noise: tx.Noise, *, markers: bool = True,
-                  h_fine: float = FINE_SPACING_M) -> SurfaceMesh:
+def build_surface(
+    spec: PhantomSpec, noise: tx.Noise, *, markers: bool = True, h_fine: float = FINE_SPACING_M
+) -> SurfaceMesh:
     """Mesh the skin patch with its beds as a height field over skin coordinates."""
     skin = spec.skin
     hu, hv = skin.extent()
@@ -200,8 +214,9 @@ def build_surface(spec: PhantomSpec, noise: tx.Noise, *, markers: bool = True,
         w_bed = np.maximum(w_bed, np.clip((1.0 - bed.radius_s(u, v)) / 0.05, 0.0, 1.0))
     fine = (u >= fu0) & (u <= fu1) & (v >= fv0) & (v <= fv1)
     relief = np.zeros_like(u)
-    relief[fine] = (w_bed[fine] * tx.bed_relief(noise, u[fine], v[fine])
-                    + (1.0 - w_bed[fine]) * tx.skin_relief(noise, u[fine], v[fine]))
+    relief[fine] = w_bed[fine] * tx.bed_relief(noise, u[fine], v[fine]) + (1.0 - w_bed[fine]) * tx.skin_relief(
+        noise, u[fine], v[fine]
+    )
     if markers:
         relief[marker_square(spec, u, v)] = 0.0  # paper is smooth
     P = skin.point(u, v, relief - depth).reshape(len(vs), len(us), 3)
@@ -245,8 +260,9 @@ def _add_lip(surf: SurfaceMesh, spec: PhantomSpec, noise: tx.Noise, h_fine: floa
     edge = np.stack([skin.point(ue, ve, he - r * (he + oh.thickness_m)) for r in rows])  # (3, n_phi, 3)
     grid = np.concatenate([edge[::-1], top])  # row 0 the bottom of the free edge
     nr = len(grid)
-    uvs = np.concatenate([np.broadcast_to(np.stack([ue, ve], -1), (len(rows), n_phi, 2)).reshape(-1, 2),
-                          np.stack([u, v], -1)])
+    uvs = np.concatenate(
+        [np.broadcast_to(np.stack([ue, ve], -1), (len(rows), n_phi, 2)).reshape(-1, 2), np.stack([u, v], -1)]
+    )
     lip_s = np.concatenate([np.zeros(len(rows) * n_phi), (S - s0[None, :]).ravel()])
     idx = np.arange(nr * n_phi).reshape(nr, n_phi) + len(surf.vertices)
     i0, i1, i2, i3 = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, 1:].ravel(), idx[1:, :-1].ravel()
@@ -257,20 +273,33 @@ def _add_lip(surf: SurfaceMesh, spec: PhantomSpec, noise: tx.Noise, h_fine: floa
     nrm = nrm.reshape(-1, 3)
     nrm *= np.sign(np.sum(nrm * skin.normal(uvs[:, 0], uvs[:, 1]), axis=1) + 1e-9)[:, None]
     n_old = len(surf.vertices)
-    return SurfaceMesh(np.concatenate([surf.vertices, G.reshape(-1, 3)]),
-                       np.concatenate([surf.faces, faces.astype(np.int64)]),
-                       np.concatenate([surf.uv, uvs]), np.concatenate([surf.normals, nrm]),
-                       np.concatenate([surf.relief, np.zeros(nr * n_phi)]),
-                       lip_s=np.concatenate([np.full(n_old, np.nan), lip_s]), n_height_faces=len(surf.faces))
+    return SurfaceMesh(
+        np.concatenate([surf.vertices, G.reshape(-1, 3)]),
+        np.concatenate([surf.faces, faces.astype(np.int64)]),
+        np.concatenate([surf.uv, uvs]),
+        np.concatenate([surf.normals, nrm]),
+        np.concatenate([surf.relief, np.zeros(nr * n_phi)]),
+        lip_s=np.concatenate([np.full(n_old, np.nan), lip_s]),
+        n_height_faces=len(surf.faces),
+    )
 
 
 # -------------------------------------------------------------------------------------------------------- renderer
 class PhantomRenderer:
     """Renders frames of one phantom sweep on demand (see :func:`woundview.phantom.render_phantom`)."""
 
-    def __init__(self, spec: PhantomSpec, *, frames: int = 40, seed: int = 0, skin: str = "medium",
-                 markers: bool = True, width: int = 640, height: int = 480,
-                 poses: "list[np.ndarray] | None" = None) -> None:
+    def __init__(
+        self,
+        spec: PhantomSpec,
+        *,
+        frames: int = 40,
+        seed: int = 0,
+        skin: str = "medium",
+        markers: bool = True,
+        width: int = 640,
+        height: int = 480,
+        poses: list[np.ndarray] | None = None,
+    ) -> None:
         if skin not in tx.SKIN_TONES:
             raise InputError(f"phantom skin tone {skin!r}: expected one of {', '.join(tx.SKIN_TONES)}")
         if int(frames) < 1:
@@ -288,36 +317,49 @@ class PhantomRenderer:
         self.surface = build_surface(spec, self.noise, markers=self.markers)
         self._lip_faces = self.surface.lip_faces if self.surface.n_height_faces is not None else None
         # ``poses`` (T_world_camera, wound at the world origin) replaces the default arc: other sweeps.
-        self.poses = (hand_held_arc(self.n_frames, self.seed) if poses is None
-                      else [np.asarray(p, dtype=float).copy() for p in poses])
+        self.poses = (
+            hand_held_arc(self.n_frames, self.seed)
+            if poses is None
+            else [np.asarray(p, dtype=float).copy() for p in poses]
+        )
         self.z_background = spec.skin.lowest_z() - 0.02
         self.scene = o3d.t.geometry.RaycastingScene()
         self.skin_id = self.scene.add_triangles(
             o3d.core.Tensor(self.surface.vertices.astype(np.float32)),
-            o3d.core.Tensor(self.surface.faces.astype(np.uint32)))
+            o3d.core.Tensor(self.surface.faces.astype(np.uint32)),
+        )
         B = 1.5
-        bg = np.array([[-B, -B, self.z_background], [B, -B, self.z_background], [B, B, self.z_background],
-                       [-B, B, self.z_background]], np.float32)
-        self.bg_id = self.scene.add_triangles(o3d.core.Tensor(bg),
-                                              o3d.core.Tensor(np.array([[0, 1, 2], [0, 2, 3]], np.uint32)))
+        bg = np.array(
+            [
+                [-B, -B, self.z_background],
+                [B, -B, self.z_background],
+                [B, B, self.z_background],
+                [-B, B, self.z_background],
+            ],
+            np.float32,
+        )
+        self.bg_id = self.scene.add_triangles(
+            o3d.core.Tensor(bg), o3d.core.Tensor(np.array([[0, 1, 2], [0, 2, 3]], np.uint32))
+        )
         self._o3d = o3d
         self._marker_cells = [tx.marker_pattern(0), tx.marker_pattern(1)]
         self._bed_boxes = [b.bounds_uv(0.001) for b in spec.beds]
         self._vertex_rgb, wet = self._vertex_albedo()
         # interpolated per pixel: skin coordinates, albedo, wetness (shading uses the hit triangle's own normal:
         # 0.3 mm facets are finer than a pixel, and gathering vertex normals too cost a third of the frame time)
-        self._vertex_attr = np.concatenate([self.surface.uv, self._vertex_rgb, wet[:, None]],
-                                           axis=1).astype(np.float32)
+        self._vertex_attr = np.concatenate([self.surface.uv, self._vertex_rgb, wet[:, None]], axis=1).astype(np.float32)
         # the sheet's texture, 2 mm texels over ±1 m, looked up with cv2.remap (evaluating noise per pixel cost 70 ms)
         self._bg_extent, self._bg_texel = 1.0, 0.002
         g = (np.arange(int(2 * self._bg_extent / self._bg_texel)) + 0.5) * self._bg_texel - self._bg_extent
         gx, gy = np.meshgrid(g, g)
-        self._bg_tex = tx.background_albedo(self.noise, gx.ravel(), gy.ravel()).reshape(len(g), len(g), 3).astype(
-            np.float32)
+        self._bg_tex = (
+            tx.background_albedo(self.noise, gx.ravel(), gy.ravel()).reshape(len(g), len(g), 3).astype(np.float32)
+        )
         K = self.intrinsics
         uu, vv = np.meshgrid(np.arange(K.width, dtype=float), np.arange(K.height, dtype=float))
-        self._dirs_camera = np.stack([(uu - K.cx) / K.fx, (vv - K.cy) / K.fy, np.ones_like(uu)],
-                                     -1).reshape(-1, 3).astype(np.float32)
+        self._dirs_camera = (
+            np.stack([(uu - K.cx) / K.fx, (vv - K.cy) / K.fy, np.ones_like(uu)], -1).reshape(-1, 3).astype(np.float32)
+        )
 
     # -- rays --------------------------------------------------------------------------------------------------
     def _cast(self, i: int) -> dict:
@@ -330,9 +372,14 @@ class PhantomRenderer:
         rays[:, :3] = T[:3, 3]
         rays[:, 3:] = dirs
         ans = self.scene.cast_rays(self._o3d.core.Tensor(rays))
-        return {"t": ans["t_hit"].numpy(), "gid": ans["geometry_ids"].numpy(),
-                "pid": ans["primitive_ids"].numpy(), "buv": ans["primitive_uvs"].numpy(),
-                "n": ans["primitive_normals"].numpy(), "dirs": dirs}
+        return {
+            "t": ans["t_hit"].numpy(),
+            "gid": ans["geometry_ids"].numpy(),
+            "pid": ans["primitive_ids"].numpy(),
+            "buv": ans["primitive_uvs"].numpy(),
+            "n": ans["primitive_normals"].numpy(),
+            "dirs": dirs,
+        }
 
     def _interp(self, hit: dict, sel: np.ndarray, attr: np.ndarray) -> np.ndarray:
         f = self.surface.faces[hit["pid"][sel]]
@@ -427,8 +474,13 @@ class PhantomRenderer:
         my = np.zeros(rows * 1024, np.float32)
         mx[:n] = (x + B) / px - 0.5
         my[:n] = (y + B) / px - 0.5
-        out = cv2.remap(self._bg_tex, mx.reshape(rows, 1024), my.reshape(rows, 1024), cv2.INTER_LINEAR,
-                        borderMode=cv2.BORDER_REFLECT)
+        out = cv2.remap(
+            self._bg_tex,
+            mx.reshape(rows, 1024),
+            my.reshape(rows, 1024),
+            cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_REFLECT,
+        )
         return out.reshape(-1, 3)[:n]
 
     def _paint_markers(self, col: np.ndarray, uv: np.ndarray, skin: np.ndarray) -> np.ndarray:
@@ -472,8 +524,7 @@ class PhantomRenderer:
             col[paper] = (0.07 + 0.85 * val)[:, None] * np.array([1.0, 0.99, 0.96])[None, :]
         return col
 
-    def _d435_depth(self, t: np.ndarray, n_geom: np.ndarray, dnorm: np.ndarray,
-                    rng: np.random.Generator) -> np.ndarray:
+    def _d435_depth(self, t: np.ndarray, n_geom: np.ndarray, dnorm: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """Noisy, quantised D435-like depth (m, float32) from the exact depth ``t`` (inf = no hit).
 
         σ_z(z) = z²·0.08/(383·0.050) (Intel's RMS model: 0.85 mm at 45 cm), half
@@ -489,11 +540,14 @@ class PhantomRenderer:
         z = np.where(valid, t, np.float32(0.0)).astype(np.float32)
         cos_inc = np.abs(np.sum(n_geom * dnorm, axis=1))
         white = rng.standard_normal(H * W, dtype=np.float32)
-        corr = cv2.GaussianBlur(rng.standard_normal((H, W), dtype=np.float32), (0, 0), DEPTH_CORRELATION_PX,
-                                borderType=cv2.BORDER_REFLECT).ravel()
+        corr = cv2.GaussianBlur(
+            rng.standard_normal((H, W), dtype=np.float32), (0, 0), DEPTH_CORRELATION_PX, borderType=cv2.BORDER_REFLECT
+        ).ravel()
         corr /= corr.std()
-        noise = np.float32(np.sqrt(1.0 - DEPTH_CORRELATED_FRACTION)) * white + np.float32(
-            np.sqrt(DEPTH_CORRELATED_FRACTION)) * corr
+        noise = (
+            np.float32(np.sqrt(1.0 - DEPTH_CORRELATED_FRACTION)) * white
+            + np.float32(np.sqrt(DEPTH_CORRELATED_FRACTION)) * corr
+        )
         z = z + depth_sigma_m(z).astype(np.float32) * noise
         c60, cmax = np.cos(np.deg2rad(60.0)), np.cos(np.deg2rad(MAX_INCIDENCE_DEG))
         ramp = np.clip((c60 - cos_inc) / (c60 - cmax), 0.0, 1.0)
@@ -515,7 +569,7 @@ class PhantomRenderer:
         s_min, ibed = s.min(axis=0), np.argmin(s, axis=0)
         rim = tx.rim_blend(s_min)[:, None] * 0.7
         tone = tx.SKIN_TONES[self.tone].mean() / tx.SKIN_TONES["medium"].mean()
-        col = col * (1 - rim) + tx.RIM_COLOR[None, :] * min(1.0, tone ** 0.4) * rim
+        col = col * (1 - rim) + tx.RIM_COLOR[None, :] * min(1.0, tone**0.4) * rim
         wet = np.zeros(len(u))
         lip = np.zeros(len(u), bool) if self.surface.lip_s is None else np.isfinite(self.surface.lip_s)
         for k, bed in enumerate(self.spec.beds):
@@ -524,8 +578,10 @@ class PhantomRenderer:
                 col[sel], wet[sel] = tx.bed_albedo(self.noise, u[sel], v[sel], s_min[sel], bed.slough_fraction)
         if lip.any():  # the lip is skin with the pink rim at its free edge
             rim = tx.rim_blend(1.0 + self.surface.lip_s[lip])[:, None] * 0.7
-            col[lip] = (tx.skin_albedo(self.noise, u[lip], v[lip], self.tone) * (1 - rim)
-                        + tx.RIM_COLOR[None, :] * min(1.0, tone ** 0.4) * rim)
+            col[lip] = (
+                tx.skin_albedo(self.noise, u[lip], v[lip], self.tone) * (1 - rim)
+                + tx.RIM_COLOR[None, :] * min(1.0, tone**0.4) * rim
+            )
         return col, wet
 
     def vertex_colors(self) -> np.ndarray:

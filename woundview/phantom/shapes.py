@@ -185,13 +185,12 @@ class WoundBed:
         s = np.minimum(np.asarray(s, float), 1.0)
         if self.wall == "rim":
             return (1.0 - s * s) ** self.wall_exponent
-        return 1.0 - s ** self.profile_exponent
+        return 1.0 - s**self.profile_exponent
 
     def bounds_uv(self, margin_m: float = 0.0) -> tuple[float, float, float, float]:
         """(u_min, u_max, v_min, v_max) of the outline plus a margin."""
         o = self.outline_uv(720)
-        return (o[:, 0].min() - margin_m, o[:, 0].max() + margin_m,
-                o[:, 1].min() - margin_m, o[:, 1].max() + margin_m)
+        return (o[:, 0].min() - margin_m, o[:, 0].max() + margin_m, o[:, 1].min() - margin_m, o[:, 1].max() + margin_m)
 
 
 @dataclass(frozen=True)
@@ -272,63 +271,136 @@ def _build_presets() -> dict[str, PhantomSpec]:
     out: dict[str, PhantomSpec] = {}
 
     # pis3: a stage-3 pressure injury over the sacrum — gently curved skin, a main bed and a small second bed.
-    main = WoundBed(semi_axes_m=(0.019, 0.014), angle_rad=np.deg2rad(12), depth_m=0.004, profile_exponent=2.5,
-                    harmonics=((2, 0.05, 0.3), (3, 0.06, 1.1), (5, 0.03, 2.0), (7, 0.015, 0.4)),
-                    tilt=(0.12, -0.08), bumps=((0.3, -0.2, 0.35, 0.15),), slough_fraction=0.3)
-    second = WoundBed(center_uv_m=(0.031, -0.012), semi_axes_m=(0.005, 0.0038), angle_rad=np.deg2rad(-30),
-                      depth_m=0.0015, profile_exponent=2.0, harmonics=((3, 0.06, 0.5), (4, 0.04, 1.5)),
-                      slough_fraction=0.1)
+    main = WoundBed(
+        semi_axes_m=(0.019, 0.014),
+        angle_rad=np.deg2rad(12),
+        depth_m=0.004,
+        profile_exponent=2.5,
+        harmonics=((2, 0.05, 0.3), (3, 0.06, 1.1), (5, 0.03, 2.0), (7, 0.015, 0.4)),
+        tilt=(0.12, -0.08),
+        bumps=((0.3, -0.2, 0.35, 0.15),),
+        slough_fraction=0.3,
+    )
+    second = WoundBed(
+        center_uv_m=(0.031, -0.012),
+        semi_axes_m=(0.005, 0.0038),
+        angle_rad=np.deg2rad(-30),
+        depth_m=0.0015,
+        profile_exponent=2.0,
+        harmonics=((3, 0.06, 0.5), (4, 0.04, 1.5)),
+        slough_fraction=0.1,
+    )
     skin = Skin("cylinder", radius_m=0.25, axis="head", half_u_m=0.25, half_v_m=0.25)
-    out["pis3"] = PhantomSpec("pis3", "stage-3 pressure injury on a gently curved sacrum (R 250 mm): "
-                              "a 40x27 mm main bed 4.6 mm deep and a small 10x8 mm second bed",
-                              skin, (main, second), markers_uv_m=_markers_along_v(main))
+    out["pis3"] = PhantomSpec(
+        "pis3",
+        "stage-3 pressure injury on a gently curved sacrum (R 250 mm): "
+        "a 40x27 mm main bed 4.6 mm deep and a small 10x8 mm second bed",
+        skin,
+        (main, second),
+        markers_uv_m=_markers_along_v(main),
+    )
 
     # pis4: a deeper, larger stage-4 pressure injury over the hip.
-    main = WoundBed(semi_axes_m=(0.025, 0.019), angle_rad=np.deg2rad(-8), depth_m=0.009, profile_exponent=3.0,
-                    harmonics=((2, 0.06, 0.9), (3, 0.05, 2.4), (4, 0.035, 0.2), (6, 0.02, 1.7)),
-                    tilt=(-0.10, 0.10), bumps=((-0.25, 0.3, 0.3, 0.18), (0.35, -0.1, 0.25, -0.12)),
-                    slough_fraction=0.3)
+    main = WoundBed(
+        semi_axes_m=(0.025, 0.019),
+        angle_rad=np.deg2rad(-8),
+        depth_m=0.009,
+        profile_exponent=3.0,
+        harmonics=((2, 0.06, 0.9), (3, 0.05, 2.4), (4, 0.035, 0.2), (6, 0.02, 1.7)),
+        tilt=(-0.10, 0.10),
+        bumps=((-0.25, 0.3, 0.3, 0.18), (0.35, -0.1, 0.25, -0.12)),
+        slough_fraction=0.3,
+    )
     skin = Skin("cylinder", radius_m=0.18, axis="head", half_u_m=0.25, half_v_m=0.25)
-    out["pis4"] = PhantomSpec("pis4", "stage-4 pressure injury on the hip (R 180 mm): a 53x39 mm bed 10.5 mm deep",
-                              skin, (main,), markers_uv_m=_markers_along_v(main))
+    out["pis4"] = PhantomSpec(
+        "pis4",
+        "stage-4 pressure injury on the hip (R 180 mm): a 53x39 mm bed 10.5 mm deep",
+        skin,
+        (main,),
+        markers_uv_m=_markers_along_v(main),
+    )
 
     # sd: a long, deep surgical dehiscence along an abdominal midline (head to toe).
-    main = WoundBed(semi_axes_m=(0.0085, 0.042), angle_rad=np.deg2rad(4), depth_m=0.014, profile_exponent=4.0,
-                    harmonics=((2, 0.03, 0.0), (3, 0.04, 0.7), (5, 0.025, 2.2), (8, 0.012, 1.0)),
-                    tilt=(0.05, 0.15), bumps=((0.0, -0.4, 0.25, 0.12),), slough_fraction=0.35)
+    main = WoundBed(
+        semi_axes_m=(0.0085, 0.042),
+        angle_rad=np.deg2rad(4),
+        depth_m=0.014,
+        profile_exponent=4.0,
+        harmonics=((2, 0.03, 0.0), (3, 0.04, 0.7), (5, 0.025, 2.2), (8, 0.012, 1.0)),
+        tilt=(0.05, 0.15),
+        bumps=((0.0, -0.4, 0.25, 0.12),),
+        slough_fraction=0.35,
+    )
     skin = Skin("cylinder", radius_m=0.16, axis="head", half_u_m=0.25, half_v_m=0.25)
-    out["sd"] = PhantomSpec("sd", "surgical dehiscence on the abdomen (R 160 mm): an 83x19 mm bed 15 mm deep "
-                            "with steep walls, along the head-to-toe direction",
-                            skin, (main,), markers_uv_m=_markers_along_u(main, gap_m=0.010))
+    out["sd"] = PhantomSpec(
+        "sd",
+        "surgical dehiscence on the abdomen (R 160 mm): an 83x19 mm bed 15 mm deep "
+        "with steep walls, along the head-to-toe direction",
+        skin,
+        (main,),
+        markers_uv_m=_markers_along_u(main, gap_m=0.010),
+    )
 
     # heel: a strongly curved skin (R 35 mm, curving head to toe), a shallow ulcer.
-    main = WoundBed(semi_axes_m=(0.013, 0.011), angle_rad=np.deg2rad(20), depth_m=0.003, profile_exponent=2.0,
-                    harmonics=((2, 0.05, 1.3), (3, 0.05, 0.2), (5, 0.02, 2.9)), tilt=(0.1, 0.0),
-                    slough_fraction=0.2)
+    main = WoundBed(
+        semi_axes_m=(0.013, 0.011),
+        angle_rad=np.deg2rad(20),
+        depth_m=0.003,
+        profile_exponent=2.0,
+        harmonics=((2, 0.05, 1.3), (3, 0.05, 0.2), (5, 0.02, 2.9)),
+        tilt=(0.1, 0.0),
+        slough_fraction=0.2,
+    )
     skin = Skin("cylinder", radius_m=0.035, axis="across", half_u_m=0.06, half_v_m=0.25)
-    out["heel"] = PhantomSpec("heel", "heel ulcer on strongly curved skin (R 35 mm, curving head to toe): "
-                              "a 27x22 mm bed 3 mm deep", skin, (main,), markers_uv_m=_markers_along_u(main))
+    out["heel"] = PhantomSpec(
+        "heel",
+        "heel ulcer on strongly curved skin (R 35 mm, curving head to toe): a 27x22 mm bed 3 mm deep",
+        skin,
+        (main,),
+        markers_uv_m=_markers_along_u(main),
+    )
 
     # flat: an exactly elliptical, planar (superficial) bed on flat skin — area πab, perimeter of an ellipse.
     main = WoundBed(semi_axes_m=(0.025, 0.015), angle_rad=0.0, depth_m=0.0, slough_fraction=0.2)
-    out["flat"] = PhantomSpec("flat", "superficial elliptical wound on flat skin: semi-axes 25 x 15 mm, depth 0 "
-                              "(area = pi*a*b exactly)", Skin("flat"), (main,), markers_uv_m=_markers_along_v(main))
+    out["flat"] = PhantomSpec(
+        "flat",
+        "superficial elliptical wound on flat skin: semi-axes 25 x 15 mm, depth 0 (area = pi*a*b exactly)",
+        Skin("flat"),
+        (main,),
+        markers_uv_m=_markers_along_v(main),
+    )
 
     # bowl: a circular paraboloid bowl on flat skin — every measurement has a closed form.
     main = WoundBed(semi_axes_m=(0.02, 0.02), depth_m=0.006, profile_exponent=2.0, slough_fraction=0.2)
-    out["bowl"] = PhantomSpec("bowl", "circular paraboloid bowl on flat skin: radius 20 mm, 6 mm deep "
-                              "(closed-form area, volume pi*r^2*D/2)", Skin("flat"), (main,),
-                              markers_uv_m=_markers_along_v(main))
+    out["bowl"] = PhantomSpec(
+        "bowl",
+        "circular paraboloid bowl on flat skin: radius 20 mm, 6 mm deep (closed-form area, volume pi*r^2*D/2)",
+        Skin("flat"),
+        (main,),
+        markers_uv_m=_markers_along_v(main),
+    )
 
     # undermined: a vertical-walled bed on flat skin with a lip of skin overhanging one side (+u, the patient's
     # left in an image held head-up: the side a sweep's horizontal tilt looks under).
-    main = WoundBed(semi_axes_m=(0.02, 0.015), angle_rad=0.0, depth_m=0.010, wall="rim", wall_exponent=0.5,
-                    harmonics=((2, 0.04, 0.6), (3, 0.04, 1.9)), slough_fraction=0.25)
-    out["undermined"] = PhantomSpec("undermined", "undermined wound on flat skin: a 40x30 mm bed 10 mm deep with "
-                                    "vertical walls and a 1.5 mm lip of skin overhanging one side by up to "
-                                    "35 % of its radius (measuring under it is out of scope)",
-                                    Skin("flat"), (main,), markers_uv_m=_markers_along_v(main),
-                                    overhang=Overhang(angle_rad=0.0))
+    main = WoundBed(
+        semi_axes_m=(0.02, 0.015),
+        angle_rad=0.0,
+        depth_m=0.010,
+        wall="rim",
+        wall_exponent=0.5,
+        harmonics=((2, 0.04, 0.6), (3, 0.04, 1.9)),
+        slough_fraction=0.25,
+    )
+    out["undermined"] = PhantomSpec(
+        "undermined",
+        "undermined wound on flat skin: a 40x30 mm bed 10 mm deep with "
+        "vertical walls and a 1.5 mm lip of skin overhanging one side by up to "
+        "35 % of its radius (measuring under it is out of scope)",
+        Skin("flat"),
+        (main,),
+        markers_uv_m=_markers_along_v(main),
+        overhang=Overhang(angle_rad=0.0),
+    )
     return out
 
 
@@ -336,7 +408,7 @@ def _build_presets() -> dict[str, PhantomSpec]:
 PRESETS: dict[str, PhantomSpec] = _build_presets()
 
 
-def get_preset(preset: "str | PhantomSpec") -> PhantomSpec:
+def get_preset(preset: str | PhantomSpec) -> PhantomSpec:
     from ..errors import InputError
 
     if isinstance(preset, PhantomSpec):

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import logging
 import time
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
-from typing import Callable, Iterator
 
 import numpy as np
 
@@ -37,8 +37,10 @@ def _device_info(spec: PhantomSpec, r: PhantomRenderer) -> dict[str, str]:
         "seed": str(r.seed),
         "skin_tone": r.tone,
         "markers": "ArUco DICT_4X4_50 ids 0,1, 13 mm" if r.markers else "none",
-        "depth_noise": (f"sigma_z = z^2*{D435_SUBPIXEL}/({D435_DEPTH_FOCAL_PX:g}*{D435_BASELINE_M:g}) m, half of "
-                        f"the variance correlated (1.5 px), 1 mm units, 1 % dropouts, none beyond 75 deg incidence"),
+        "depth_noise": (
+            f"sigma_z = z^2*{D435_SUBPIXEL}/({D435_DEPTH_FOCAL_PX:g}*{D435_BASELINE_M:g}) m, half of "
+            f"the variance correlated (1.5 px), 1 mm units, 1 % dropouts, none beyond 75 deg incidence"
+        ),
     }
 
 
@@ -51,17 +53,35 @@ def _surface_box(spec: PhantomSpec, margin_m: float = 0.02) -> tuple[float, floa
 def _ground_truth(r: PhantomRenderer, masks: dict[int, np.ndarray]) -> PhantomGroundTruth:
     spec = r.spec
     _, beds, outline = phantom_measurements(spec)
-    meas = measurements_json(spec, r.poses, phantom={
-        "preset": spec.name, "seed": r.seed, "skin": r.tone, "markers": r.markers, "frames": r.n_frames})
-    return PhantomGroundTruth(spec=spec, masks=masks, T_world_camera=[p.copy() for p in r.poses],
-                              surface=r.surface.to_mesh(r.vertex_colors(), _surface_box(spec)), wound_bed=beds[0],
-                              measurements=meas,
-                              other_beds=list(beds[1:]), outline_world=outline)
+    meas = measurements_json(
+        spec,
+        r.poses,
+        phantom={"preset": spec.name, "seed": r.seed, "skin": r.tone, "markers": r.markers, "frames": r.n_frames},
+    )
+    return PhantomGroundTruth(
+        spec=spec,
+        masks=masks,
+        T_world_camera=[p.copy() for p in r.poses],
+        surface=r.surface.to_mesh(r.vertex_colors(), _surface_box(spec)),
+        wound_bed=beds[0],
+        measurements=meas,
+        other_beds=list(beds[1:]),
+        outline_world=outline,
+    )
 
 
-def render_phantom(preset: str | PhantomSpec = "pis4", *, frames: int = 40, seed: int = 0, skin: str = "medium",
-                   markers: bool = True, width: int = 640, height: int = 480,
-                   progress: ProgressFn | None = None, poses: "list[np.ndarray] | None" = None) -> PhantomCapture:
+def render_phantom(
+    preset: str | PhantomSpec = "pis4",
+    *,
+    frames: int = 40,
+    seed: int = 0,
+    skin: str = "medium",
+    markers: bool = True,
+    width: int = 640,
+    height: int = 480,
+    progress: ProgressFn | None = None,
+    poses: list[np.ndarray] | None = None,
+) -> PhantomCapture:
     """Render a phantom sweep of ``frames`` frames with its ground truth.
 
     ``preset`` names a :data:`~woundview.phantom.PRESETS` entry (or is a
@@ -75,8 +95,9 @@ def render_phantom(preset: str | PhantomSpec = "pis4", *, frames: int = 40, seed
     t0 = time.perf_counter()
     if progress:
         progress("building the phantom", 0.0)
-    r = PhantomRenderer(spec, frames=frames, seed=seed, skin=skin, markers=markers, width=width, height=height,
-                        poses=poses)
+    r = PhantomRenderer(
+        spec, frames=frames, seed=seed, skin=skin, markers=markers, width=width, height=height, poses=poses
+    )
     out, masks = [], {}
     for i in range(r.n_frames):
         f, m = r.render(i)
@@ -85,8 +106,14 @@ def render_phantom(preset: str | PhantomSpec = "pis4", *, frames: int = 40, seed
         if progress:
             progress("rendering frames", (i + 1) / r.n_frames)
     log.info("phantom %s: %d frames rendered in %.1f s", spec.name, r.n_frames, time.perf_counter() - t0)
-    cap = Capture(out, r.intrinsics, source_kind="phantom", source_path=f"phantom:{spec.name}", depth_scale=1000.0,
-                  device=_device_info(spec, r))
+    cap = Capture(
+        out,
+        r.intrinsics,
+        source_kind="phantom",
+        source_path=f"phantom:{spec.name}",
+        depth_scale=1000.0,
+        device=_device_info(spec, r),
+    )
     return PhantomCapture(cap, _ground_truth(r, masks))
 
 
@@ -104,12 +131,25 @@ class PhantomSource:
     fps = 30.0
     _cache_limit_bytes = 600 * 2**20
 
-    def __init__(self, preset: str | PhantomSpec = "pis4", *, frames: int = 40, seed: int = 0, skin: str = "medium",
-                 markers: bool = True, realtime: bool = False, loop: bool = False, width: int = 640,
-                 height: int = 480, poses: "list[np.ndarray] | None" = None, **_ignored) -> None:
+    def __init__(
+        self,
+        preset: str | PhantomSpec = "pis4",
+        *,
+        frames: int = 40,
+        seed: int = 0,
+        skin: str = "medium",
+        markers: bool = True,
+        realtime: bool = False,
+        loop: bool = False,
+        width: int = 640,
+        height: int = 480,
+        poses: list[np.ndarray] | None = None,
+        **_ignored,
+    ) -> None:
         self.spec = get_preset(preset)
-        self._r = PhantomRenderer(self.spec, frames=frames, seed=seed, skin=skin, markers=markers, width=width,
-                                  height=height, poses=poses)
+        self._r = PhantomRenderer(
+            self.spec, frames=frames, seed=seed, skin=skin, markers=markers, width=width, height=height, poses=poses
+        )
         self.intrinsics = self._r.intrinsics
         self.metadata = _device_info(self.spec, self._r)
         self.realtime, self.loop = bool(realtime), bool(loop)
@@ -159,8 +199,14 @@ class PhantomSource:
             frames.append(self._frame(i))
             if progress:
                 progress("rendering frames", (i + 1) / n)
-        return Capture(frames, self.intrinsics, source_kind=self.kind, source_path=self.path, depth_scale=1000.0,
-                       device=dict(self.metadata))
+        return Capture(
+            frames,
+            self.intrinsics,
+            source_kind=self.kind,
+            source_path=self.path,
+            depth_scale=1000.0,
+            device=dict(self.metadata),
+        )
 
     @property
     def gt(self) -> PhantomGroundTruth:

@@ -14,8 +14,16 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["Noise", "SKIN_TONES", "skin_albedo", "bed_albedo", "background_albedo", "marker_pattern",
-           "skin_relief", "bed_relief"]
+__all__ = [
+    "Noise",
+    "SKIN_TONES",
+    "skin_albedo",
+    "bed_albedo",
+    "background_albedo",
+    "marker_pattern",
+    "skin_relief",
+    "bed_relief",
+]
 
 #: base skin albedo (RGB 0..1) by tone
 SKIN_TONES = {

@@ -31,17 +31,18 @@ from __future__ import annotations
 
 import logging
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
 from ..errors import ReconstructionError, SegmentationError
-from ..measurement import MeasureOutcome, MeasurementConfig, measure_wound, parse_head_direction
-from ..transfer import KeyframeView, TransferConfig, TransferResult, transfer_labels, wound_touches_border
-from ..types import MEASUREMENT_KEYS, Capture, CameraIntrinsics, Measurements, Mesh, Quality
+from ..measurement import MeasurementConfig, MeasureOutcome, measure_wound, parse_head_direction
 from ..seg_uncertainty import edge_scales, edge_statistics, median_edge
+from ..transfer import KeyframeView, TransferConfig, TransferResult, transfer_labels, wound_touches_border
+from ..types import MEASUREMENT_KEYS, CameraIntrinsics, Capture, Measurements, Mesh, Quality
 
 log = logging.getLogger(__name__)
 
@@ -167,31 +168,49 @@ def _keyframes_json(recon, transfer: TransferResult | None) -> dict:
     rows = []
     for k in recon.keyframes:
         d = diag.get(k.index)
-        rows.append({"index": int(k.index), "kept": bool(k.kept), "reason": k.reason,
-                     "fitness": None if k.fitness is None else float(k.fitness),
-                     "rmse_m": None if k.rmse_m is None else float(k.rmse_m),
-                     "border_cut": None if d is None else d.border_cut,
-                     "agreement_iou": None if d is None or d.agreement_iou is None else round(d.agreement_iou, 4)})
-    return {"kept": [r["index"] for r in rows if r["kept"]],
-            "dropped": [{"index": r["index"], "reason": r["reason"]} for r in rows if not r["kept"]],
-            "frames": rows}
+        rows.append(
+            {
+                "index": int(k.index),
+                "kept": bool(k.kept),
+                "reason": k.reason,
+                "fitness": None if k.fitness is None else float(k.fitness),
+                "rmse_m": None if k.rmse_m is None else float(k.rmse_m),
+                "border_cut": None if d is None else d.border_cut,
+                "agreement_iou": None if d is None or d.agreement_iou is None else round(d.agreement_iou, 4),
+            }
+        )
+    return {
+        "kept": [r["index"] for r in rows if r["kept"]],
+        "dropped": [{"index": r["index"], "reason": r["reason"]} for r in rows if not r["kept"]],
+        "frames": rows,
+    }
 
 
-def _rejected(config: MeasureConfig, reason: str, *, recon=None, masks=None, names=None, source="",
-              timings=None, transfer=None) -> Measurements:
+def _rejected(
+    config: MeasureConfig, reason: str, *, recon=None, masks=None, names=None, source="", timings=None, transfer=None
+) -> Measurements:
     q = Quality()
     q.downgrade("rejected", reason)
-    extra = {"head_direction": parse_head_direction(config.head_direction).to_dict(),
-             "other_beds": {"count": 0, "areas_mm2": []},
-             "reference_frame": None if recon is None else int(recon.reference_frame),
-             "keyframes": None if recon is None else _keyframes_json(recon, transfer),
-             "masks": {"source": source, "frames": sorted(int(i) for i in (masks or {}))},
-             "timings_s": dict(timings or {}), "versions": _versions(config.model)}
+    extra = {
+        "head_direction": parse_head_direction(config.head_direction).to_dict(),
+        "other_beds": {"count": 0, "areas_mm2": []},
+        "reference_frame": None if recon is None else int(recon.reference_frame),
+        "keyframes": None if recon is None else _keyframes_json(recon, transfer),
+        "masks": {"source": source, "frames": sorted(int(i) for i in (masks or {}))},
+        "timings_s": dict(timings or {}),
+        "versions": _versions(config.model),
+    }
     return Measurements(quality=q, extra=extra)
 
 
-def segmentation_confidence(mask: np.ndarray, probability: np.ndarray | None, *, low: float = 0.25,
-                            high: float = 0.75, threshold: float | None = None) -> dict:
+def segmentation_confidence(
+    mask: np.ndarray,
+    probability: np.ndarray | None,
+    *,
+    low: float = 0.25,
+    high: float = 0.75,
+    threshold: float | None = None,
+) -> dict:
     """How sure the model is of one mask's edge → ``{"edge_band", "mean_probability"}`` (None without
     probabilities or without a wound).
 
@@ -223,7 +242,7 @@ def segmentation_confidence(mask: np.ndarray, probability: np.ndarray | None, *,
 class _ModelMasks:
     """The segmentation model's mask of any frame, made when first asked for, with its confidence (per frame)."""
 
-    def __init__(self, capture: Capture, cfg: "MeasureConfig", segmenter=None) -> None:
+    def __init__(self, capture: Capture, cfg: MeasureConfig, segmenter=None) -> None:
         from .reconstruct import LazyMasks
 
         self.segmenter = _segmenter(cfg, segmenter)
@@ -231,8 +250,10 @@ class _ModelMasks:
         self.threshold = getattr(spec, "threshold", None) if getattr(spec, "output", None) == "probability" else None
         # the model's own edge σ calibration (ModelSpec validated it at load)
         try:
-            self.edge_scale = edge_scales((getattr(spec, "extra", None) or {}).get("edge_sigma_scale"),
-                                          _model_name(self.segmenter) or "the segmentation model")
+            self.edge_scale = edge_scales(
+                (getattr(spec, "extra", None) or {}).get("edge_sigma_scale"),
+                _model_name(self.segmenter) or "the segmentation model",
+            )
         except ValueError as exc:  # a description not read through ModelSpec (which refuses it at load)
             raise SegmentationError(str(exc)) from exc
         self.capture, self.crop = capture, cfg.crop
@@ -256,13 +277,15 @@ class _ModelMasks:
         return _model_name(self.segmenter)
 
 
-def _segmenter(cfg: "MeasureConfig", segmenter=None):
+def _segmenter(cfg: MeasureConfig, segmenter=None):
     if segmenter is None:
         try:
             from ..segmentation import Segmenter
         except ImportError as exc:  # the segmentation module is not installed
-            raise SegmentationError("no masks: the capture has no masks/ folder, no --masks was given and the "
-                                    f"segmentation model is unavailable ({exc})") from exc
+            raise SegmentationError(
+                "no masks: the capture has no masks/ folder, no --masks was given and the "
+                f"segmentation model is unavailable ({exc})"
+            ) from exc
         segmenter = Segmenter(cfg.model)
     return segmenter
 
@@ -282,8 +305,11 @@ EDGE_KEYS = tuple(k for k in MEASUREMENT_KEYS if k != "max_depth_mm")
 
 def _segmentation_quality(q: Quality, conf: dict[int, dict], masks: dict[int, np.ndarray], limit: float) -> None:
     """Downgrade ``q`` when the model is unsure of the wound's edge (see :func:`segmentation_confidence`)."""
-    bands = {i: c["edge_band"] for i, c in conf.items() if c.get("edge_band") is not None and masks.get(i) is not None
-             and np.asarray(masks[i]).any()}
+    bands = {
+        i: c["edge_band"]
+        for i, c in conf.items()
+        if c.get("edge_band") is not None and masks.get(i) is not None and np.asarray(masks[i]).any()
+    }
     if not bands:
         return
     med = float(np.median(list(bands.values())))
@@ -291,9 +317,13 @@ def _segmentation_quality(q: Quality, conf: dict[int, dict], masks: dict[int, np
         worst = max(bands, key=bands.get)
         # every number but the max depth: the outline moves (pis4: area +9 %, length +9 mm), the deepest point
         # lies inside the bed and the cap's level moves only ≈ 0.1 mm with the ring (docs/measurements.md)
-        q.downgrade("low_confidence", f"the segmentation model is unsure of the wound's edge: {100 * med:.0f} % of "
-                    f"the mask's area has a wound probability between 0.25 and the model's cut (median keyframe; keyframe "
-                    f"{worst}: {100 * bands[worst]:.0f} %; limit {100 * limit:.0f} %)", keys=EDGE_KEYS)
+        q.downgrade(
+            "low_confidence",
+            f"the segmentation model is unsure of the wound's edge: {100 * med:.0f} % of "
+            f"the mask's area has a wound probability between 0.25 and the model's cut (median keyframe; keyframe "
+            f"{worst}: {100 * bands[worst]:.0f} %; limit {100 * limit:.0f} %)",
+            keys=EDGE_KEYS,
+        )
 
 
 def _rim_drop(recon) -> float | None:
@@ -303,10 +333,20 @@ def _rim_drop(recon) -> float | None:
     return None if d is None else float(d) * 1e-3
 
 
-def _measure_stage(recon, views: list[KeyframeView], intrinsics: CameraIntrinsics, config: MeasureConfig, *,
-                   head_direction=None, bed_rank=None, bed_face=None, transfer: TransferResult | None = None,
-                   timings: dict, segmentation: dict[int, dict] | None = None,
-                   partial: PartialFn | None = None) -> tuple[TransferResult | None, MeasureOutcome | None, Measurements | None]:
+def _measure_stage(
+    recon,
+    views: list[KeyframeView],
+    intrinsics: CameraIntrinsics,
+    config: MeasureConfig,
+    *,
+    head_direction=None,
+    bed_rank=None,
+    bed_face=None,
+    transfer: TransferResult | None = None,
+    timings: dict,
+    segmentation: dict[int, dict] | None = None,
+    partial: PartialFn | None = None,
+) -> tuple[TransferResult | None, MeasureOutcome | None, Measurements | None]:
     """Transfer (unless given) and measure; a non-None Measurements is an early rejection."""
     kept = [v for v in views if v.mask.any()]
     if not kept:
@@ -318,25 +358,44 @@ def _measure_stage(recon, views: list[KeyframeView], intrinsics: CameraIntrinsic
     q = Quality()
     dropped = [k for k in recon.keyframes if not k.kept]
     if dropped:  # every number: the surface lost views
-        q.downgrade("low_confidence", "keyframe(s) dropped by registration: " + "; ".join(
-            f"{k.index} ({k.reason})" for k in dropped))
+        q.downgrade(
+            "low_confidence",
+            "keyframe(s) dropped by registration: " + "; ".join(f"{k.index} ({k.reason})" for k in dropped),
+        )
     if segmentation:
         _segmentation_quality(q, segmentation, {v.index: v.mask for v in views}, config.edge_band_limit)
     rmses = [k.rmse_m for k in recon.kept if k.rmse_m]
-    surface_sigma = recon.fit_residual_m if recon.fit_residual_m is not None else (
-        float(np.median(rmses)) if rmses else 0.0)
+    surface_sigma = (
+        recon.fit_residual_m if recon.fit_residual_m is not None else (float(np.median(rmses)) if rmses else 0.0)
+    )
     t = time.perf_counter()
-    outcome = measure_wound(recon.mesh, transfer.labels, head_direction=head_direction or config.head_direction,
-                            config=config.measurement, transfer=transfer,
-                            bed_rank=config.bed_rank if bed_rank is None else bed_rank, bed_face=bed_face,
-                            surface_sigma_m=surface_sigma, fit_residual_m=recon.fit_residual_m, quality=q,
-                            rim_drop_m=_rim_drop(recon),
-                            bspline_surface=getattr(getattr(recon, "config", None), "mesher", None) == "bspline",
-                            reconstructed=True, segmentation_edge=median_edge(
-                                {i: c.get("edge") for i, c in (segmentation or {}).items()}),
-                            on_geometry=None if partial is None else (lambda g: partial("outline", {
-                                "values": {k: float(g.values_mm[k]) for k in MEASUREMENT_KEYS},
-                                "boundary_m": np.asarray(g.boundary.smoothed_m, float)})))
+    outcome = measure_wound(
+        recon.mesh,
+        transfer.labels,
+        head_direction=head_direction or config.head_direction,
+        config=config.measurement,
+        transfer=transfer,
+        bed_rank=config.bed_rank if bed_rank is None else bed_rank,
+        bed_face=bed_face,
+        surface_sigma_m=surface_sigma,
+        fit_residual_m=recon.fit_residual_m,
+        quality=q,
+        rim_drop_m=_rim_drop(recon),
+        bspline_surface=getattr(getattr(recon, "config", None), "mesher", None) == "bspline",
+        reconstructed=True,
+        segmentation_edge=median_edge({i: c.get("edge") for i, c in (segmentation or {}).items()}),
+        on_geometry=None
+        if partial is None
+        else (
+            lambda g: partial(
+                "outline",
+                {
+                    "values": {k: float(g.values_mm[k]) for k in MEASUREMENT_KEYS},
+                    "boundary_m": np.asarray(g.boundary.smoothed_m, float),
+                },
+            )
+        ),
+    )
     timings["measurement"] = time.perf_counter() - t
     if outcome.geometry is not None and outcome.measurements.quality.status != "rejected":
         t = time.perf_counter()
@@ -345,10 +404,12 @@ def _measure_stage(recon, views: list[KeyframeView], intrinsics: CameraIntrinsic
         outcome.measurements.extra["overhang"] = oh
         if oh["detected"]:  # every number: part of the bed is hidden under skin, its outline is not the cavity's
             outcome.measurements.quality.downgrade(
-                "low_confidence", f"undermined wall: {100 * oh['fraction']:.1f} % of the bed seen deeper than "
+                "low_confidence",
+                f"undermined wall: {100 * oh['fraction']:.1f} % of the bed seen deeper than "
                 f"{oh['min_depth_mm']:g} mm lies under skin that another keyframe sees at the skin's level "
                 f"(keyframe {oh['worst_pair'][0]} under keyframe {oh['worst_pair'][1]}); measuring under an "
-                f"overhang is out of scope")
+                f"overhang is out of scope",
+            )
     return transfer, outcome, None
 
 
@@ -410,8 +471,12 @@ def detect_overhang(views: list[KeyframeView], intrinsics: CameraIntrinsics, cap
             idx = np.flatnonzero(ok)
             za = va.depth_m[v[idx], u[idx]]
             px_m = z[idx] / K.fx
-            seen_skin = ((za > 0) & (np.abs(za - z[idx]) < OVERHANG_SKIN_TOL_M) & ~va.mask[v[idx], u[idx]]
-                         & (dist[v[idx], u[idx]] >= np.maximum(OVERHANG_MARGIN_PX, OVERHANG_MARGIN_M / px_m)))
+            seen_skin = (
+                (za > 0)
+                & (np.abs(za - z[idx]) < OVERHANG_SKIN_TOL_M)
+                & ~va.mask[v[idx], u[idx]]
+                & (dist[v[idx], u[idx]] >= np.maximum(OVERHANG_MARGIN_PX, OVERHANG_MARGIN_M / px_m))
+            )
             new = idx[seen_skin & ~hit[idx]]
             if len(new):
                 pairs[(vb.index, va.index)] = pairs.get((vb.index, va.index), 0) + len(new)
@@ -419,10 +484,15 @@ def detect_overhang(views: list[KeyframeView], intrinsics: CameraIntrinsics, cap
         hidden += int(hit.sum())
     frac = hidden / total if total else 0.0
     worst = max(pairs, key=pairs.get) if pairs else None
-    return {"detected": bool(total and hidden >= OVERHANG_MIN_POINTS and frac > OVERHANG_LIMIT),
-            "fraction": round(frac, 5), "hidden_points": hidden, "deep_points": total,
-            "min_depth_mm": OVERHANG_MIN_DEPTH_M * 1e3, "limit": OVERHANG_LIMIT,
-            "worst_pair": list(worst) if worst else None}
+    return {
+        "detected": bool(total and hidden >= OVERHANG_MIN_POINTS and frac > OVERHANG_LIMIT),
+        "fraction": round(frac, 5),
+        "hidden_points": hidden,
+        "deep_points": total,
+        "min_depth_mm": OVERHANG_MIN_DEPTH_M * 1e3,
+        "limit": OVERHANG_LIMIT,
+        "worst_pair": list(worst) if worst else None,
+    }
 
 
 def _finish(result: MeasureResult, t0: float) -> MeasureResult:
@@ -434,15 +504,17 @@ def _finish(result: MeasureResult, t0: float) -> MeasureResult:
         timings.update(result.timings_s)
     else:
         timings = dict(result.timings_s)
-    m.extra.update({
-        "reference_frame": None if recon is None else int(recon.reference_frame),
-        "keyframes": None if recon is None else _keyframes_json(recon, result.transfer),
-        "masks": {"source": result.mask_source, "frames": sorted(int(i) for i in result.masks)},
-        "timings_s": {k: round(float(v), 4) for k, v in timings.items()},
-        "versions": _versions(result.model_name or result.config.model),
-        "segmentation": {str(i): c for i, c in sorted(result.segmentation.items())} or None,
-        "units": {"lengths": "mm", "area": "mm2", "volume": "mm3", "meshes": "m, reference camera frame"},
-    })
+    m.extra.update(
+        {
+            "reference_frame": None if recon is None else int(recon.reference_frame),
+            "keyframes": None if recon is None else _keyframes_json(recon, result.transfer),
+            "masks": {"source": result.mask_source, "frames": sorted(int(i) for i in result.masks)},
+            "timings_s": {k: round(float(v), 4) for k, v in timings.items()},
+            "versions": _versions(result.model_name or result.config.model),
+            "segmentation": {str(i): c for i, c in sorted(result.segmentation.items())} or None,
+            "units": {"lengths": "mm", "area": "mm2", "volume": "mm3", "meshes": "m, reference camera frame"},
+        }
+    )
     return result
 
 
@@ -456,9 +528,15 @@ def _views(capture_or_frames, recon, masks: dict[int, np.ndarray]) -> list[Keyfr
     return out
 
 
-def run_measure(capture: Capture, config: MeasureConfig | None = None, *,
-                masks: dict[int, np.ndarray] | None = None, progress: ProgressFn | None = None,
-                segmenter=None, partial: PartialFn | None = None) -> MeasureResult:
+def run_measure(
+    capture: Capture,
+    config: MeasureConfig | None = None,
+    *,
+    masks: dict[int, np.ndarray] | None = None,
+    progress: ProgressFn | None = None,
+    segmenter=None,
+    partial: PartialFn | None = None,
+) -> MeasureResult:
     """Measure the wound of ``capture``: reconstruction → masks → label transfer → measurements.
 
     Masks: ``masks`` (e.g. from ``--masks``) or else the capture's own ``masks/`` replace the model;
@@ -477,8 +555,9 @@ def run_measure(capture: Capture, config: MeasureConfig | None = None, *,
         return _run_measure(capture, config, masks=masks, progress=progress, segmenter=segmenter, partial=partial)
 
 
-def _run_measure(capture: Capture, config: MeasureConfig | None, *, masks, progress, segmenter,
-                 partial) -> MeasureResult:
+def _run_measure(
+    capture: Capture, config: MeasureConfig | None, *, masks, progress, segmenter, partial
+) -> MeasureResult:
     from .reconstruct import run_reconstruction
 
     cfg = config or MeasureConfig()
@@ -489,8 +568,9 @@ def _run_measure(capture: Capture, config: MeasureConfig | None, *, masks, progr
     names = {f.index: f.name for f in capture.frames}
     if given is not None and not any(np.asarray(m).any() for m in given.values()):
         m = _rejected(cfg, "no wound in any mask", masks=given, source=source)
-        return _finish(MeasureResult(m, cfg, masks=dict(given), mask_names=names, mask_source=source,
-                                     timings_s=timings), t0)
+        return _finish(
+            MeasureResult(m, cfg, masks=dict(given), mask_names=names, mask_source=source, timings_s=timings), t0
+        )
     model = _ModelMasks(capture, cfg, segmenter) if given is None else None
     if progress and model is not None:
         progress("segmenting keyframes", 0.0)
@@ -498,23 +578,45 @@ def _run_measure(capture: Capture, config: MeasureConfig | None, *, masks, progr
 
     def chosen(frames: list[int]) -> None:  # run_reconstruction's keyframes, the reference first
         if partial is not None:
-            partial("masks", {"masks": {i: np.asarray(mask_source[i], bool) for i in frames if i in mask_source},
-                              "reference_frame": int(frames[0])})
+            partial(
+                "masks",
+                {
+                    "masks": {i: np.asarray(mask_source[i], bool) for i in frames if i in mask_source},
+                    "reference_frame": int(frames[0]),
+                },
+            )
 
     hooks = {} if partial is None else {"on_keyframes": chosen}
     try:
-        recon = run_reconstruction(capture, cfg.reconstruct, masks=mask_source,
-                                   progress=None if progress is None else
-                                   (lambda msg, f: progress(msg, 0.85 * f)), **hooks)
+        recon = run_reconstruction(
+            capture,
+            cfg.reconstruct,
+            masks=mask_source,
+            progress=None if progress is None else (lambda msg, f: progress(msg, 0.85 * f)),
+            **hooks,
+        )
     except ReconstructionError as exc:
-        m = _rejected(cfg, f"reconstruction rejected: {exc}", masks=given if model is None else model.masks.computed,
-                      source=source)
+        m = _rejected(
+            cfg,
+            f"reconstruction rejected: {exc}",
+            masks=given if model is None else model.masks.computed,
+            source=source,
+        )
         if model is not None:
             timings["segmentation"] = model.seconds
-        return _finish(MeasureResult(m, cfg, masks=dict(given or {}) if model is None else dict(model.masks.computed),
-                                     mask_names=names, mask_source=source, timings_s=timings,
-                                     segmentation=dict(model.confidence) if model is not None else {},
-                                     model_name=None if model is None else model.model_name()), t0)
+        return _finish(
+            MeasureResult(
+                m,
+                cfg,
+                masks=dict(given or {}) if model is None else dict(model.masks.computed),
+                mask_names=names,
+                mask_source=source,
+                timings_s=timings,
+                segmentation=dict(model.confidence) if model is not None else {},
+                model_name=None if model is None else model.model_name(),
+            ),
+            t0,
+        )
     kept_ids = [k.index for k in recon.kept]
     seg_conf: dict[int, dict] = {}
     model_name = None
@@ -530,13 +632,31 @@ def _run_measure(capture: Capture, config: MeasureConfig | None, *, masks, progr
     if partial is not None:
         partial("surface", {"mesh": recon.mesh, "reference_frame": int(recon.reference_frame)})
     views = _views(capture, recon, used)
-    result = MeasureResult(Measurements(), cfg, recon, used, names, source, views, capture.intrinsics,
-                           timings_s=timings, segmentation=seg_conf, model_name=model_name)
+    result = MeasureResult(
+        Measurements(),
+        cfg,
+        recon,
+        used,
+        names,
+        source,
+        views,
+        capture.intrinsics,
+        timings_s=timings,
+        segmentation=seg_conf,
+        model_name=model_name,
+    )
     return _finish(_measure_into(result, partial=partial), t0)
 
 
-def _measure_into(result: MeasureResult, *, head_direction=None, bed_rank=None, bed_face=None,
-                  transfer: TransferResult | None = None, partial: PartialFn | None = None) -> MeasureResult:
+def _measure_into(
+    result: MeasureResult,
+    *,
+    head_direction=None,
+    bed_rank=None,
+    bed_face=None,
+    transfer: TransferResult | None = None,
+    partial: PartialFn | None = None,
+) -> MeasureResult:
     cfg, recon = result.config, result.reconstruction
     views = result.views
     hd = head_direction or cfg.head_direction
@@ -548,21 +668,37 @@ def _measure_into(result: MeasureResult, *, head_direction=None, bed_rank=None, 
     elif all(wound_touches_border(v.mask, cfg.transfer.border_margin_px) for v in views if v.mask.any()):
         reject = "the wound is cut by the image border in every keyframe"
     if reject is None:
-        transfer, outcome, _ = _measure_stage(recon, views, result.intrinsics, cfg, head_direction=hd,
-                                              bed_rank=bed_rank, bed_face=bed_face, transfer=transfer,
-                                              timings=result.timings_s, segmentation=result.segmentation,
-                                              partial=partial)
+        transfer, outcome, _ = _measure_stage(
+            recon,
+            views,
+            result.intrinsics,
+            cfg,
+            head_direction=hd,
+            bed_rank=bed_rank,
+            bed_face=bed_face,
+            transfer=transfer,
+            timings=result.timings_s,
+            segmentation=result.segmentation,
+            partial=partial,
+        )
         result.transfer, result.outcome = transfer, outcome
         result.measurements = outcome.measurements
     else:
         result.transfer, result.outcome = None, None
-        result.measurements = _rejected(replace(cfg, head_direction=hd) if head_direction else cfg, reject,
-                                        recon=recon, source=result.mask_source)
+        result.measurements = _rejected(
+            replace(cfg, head_direction=hd) if head_direction else cfg, reject, recon=recon, source=result.mask_source
+        )
     return result
 
 
-def remeasure(result: MeasureResult, *, masks: dict[int, np.ndarray] | None = None, bed_rank: int | None = None,
-              bed_face: int | None = None, head_direction: str | None = None) -> MeasureResult:
+def remeasure(
+    result: MeasureResult,
+    *,
+    masks: dict[int, np.ndarray] | None = None,
+    bed_rank: int | None = None,
+    bed_face: int | None = None,
+    head_direction: str | None = None,
+) -> MeasureResult:
     """Rerun transfer + measurement of an existing result (no reconstruction, no segmentation).
 
     ``masks`` replace the masks of the keyframes they name (edited in the UI); ``bed_rank`` /
@@ -575,14 +711,25 @@ def remeasure(result: MeasureResult, *, masks: dict[int, np.ndarray] | None = No
     new_masks = dict(result.masks)
     if masks:
         new_masks.update({int(k): np.asarray(v, bool) for k, v in masks.items()})
-    views = [KeyframeView(v.index, v.depth_m, new_masks.get(v.index, v.mask), v.T_reference_keyframe, v.name)
-             for v in result.views]
+    views = [
+        KeyframeView(v.index, v.depth_m, new_masks.get(v.index, v.mask), v.T_reference_keyframe, v.name)
+        for v in result.views
+    ]
     cfg = result.config if head_direction is None else replace(result.config, head_direction=head_direction)
-    out = MeasureResult(Measurements(), cfg, result.reconstruction, new_masks, result.mask_names,
-                        "edited" if masks else result.mask_source, views, result.intrinsics,
-                        timings_s={k: v for k, v in result.timings_s.items() if k == "segmentation"},
-                        segmentation={i: c for i, c in result.segmentation.items() if not masks or i not in masks},
-                        model_name=result.model_name)
+    out = MeasureResult(
+        Measurements(),
+        cfg,
+        result.reconstruction,
+        new_masks,
+        result.mask_names,
+        "edited" if masks else result.mask_source,
+        views,
+        result.intrinsics,
+        timings_s={k: v for k, v in result.timings_s.items() if k == "segmentation"},
+        segmentation={i: c for i, c in result.segmentation.items() if not masks or i not in masks},
+        model_name=result.model_name,
+    )
     reuse = result.transfer if not masks else None
-    return _finish(_measure_into(out, head_direction=head_direction, bed_rank=bed_rank, bed_face=bed_face,
-                                 transfer=reuse), t0)
+    return _finish(
+        _measure_into(out, head_direction=head_direction, bed_rank=bed_rank, bed_face=bed_face, transfer=reuse), t0
+    )

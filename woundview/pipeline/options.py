@@ -37,8 +37,12 @@ class MeasureOptions:
         from .reconstruct import ReconstructConfig
 
         try:
-            rc = ReconstructConfig(keyframes=self.keyframes or 4, frame_ids=self.frame_ids,
-                                   registration=self.registration, mesher=self.mesher)
+            rc = ReconstructConfig(
+                keyframes=self.keyframes or 4,
+                frame_ids=self.frame_ids,
+                registration=self.registration,
+                mesher=self.mesher,
+            )
             return MeasureConfig(reconstruct=rc, head_direction=self.head_direction, model=self.model)
         except InputError as exc:
             raise InputError(f"options: {exc}") from exc
@@ -49,7 +53,7 @@ class MeasureOptions:
         return d
 
     @classmethod
-    def from_json(cls, d: dict | None) -> "MeasureOptions":
+    def from_json(cls, d: dict | None) -> MeasureOptions:
         """Options stored with a version; unknown keys are ignored (a later release may add some)."""
         if not isinstance(d, dict):
             return cls()
@@ -59,5 +63,5 @@ class MeasureOptions:
             kw["frame_ids"] = tuple(int(i) for i in kw["frame_ids"])
         return cls(**kw)
 
-    def with_(self, **changes) -> "MeasureOptions":
+    def with_(self, **changes) -> MeasureOptions:
         return replace(self, **changes)

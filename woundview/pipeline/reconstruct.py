@@ -11,10 +11,9 @@ from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Iterable
 
 import numpy as np
 
@@ -23,9 +22,16 @@ from ..fusion import FusedCloud, FusionOptions, fuse_keyframes
 from ..io import write_json, write_poses
 from ..keyframes import select_keyframes
 from ..markers import MARKER_DICTIONARY, aruco_detector
-from ..meshing import (ALL_MESHERS, AlphaShapeOptions, BallPivotingOptions, BSplineOptions, DiGSOptions, PoissonOptions,
-                       mesh_points)
-from ..registration import (REGISTRATION_METHODS, KeyframeResult, MarkerOptions, OdometryOptions, register)
+from ..meshing import (
+    ALL_MESHERS,
+    AlphaShapeOptions,
+    BallPivotingOptions,
+    BSplineOptions,
+    DiGSOptions,
+    PoissonOptions,
+    mesh_points,
+)
+from ..registration import REGISTRATION_METHODS, KeyframeResult, MarkerOptions, OdometryOptions, register
 from ..types import Capture, Mesh
 
 log = logging.getLogger(__name__)
@@ -58,8 +64,10 @@ class LazyMasks(Mapping):
         if m is None:
             m = np.asarray(self._compute(index), bool)
             if m.shape != self._shape:
-                raise InputError(f"mask of frame {index}: expected {self._shape[1]}x{self._shape[0]} like the frames, "
-                                 f"got shape {m.shape}")
+                raise InputError(
+                    f"mask of frame {index}: expected {self._shape[1]}x{self._shape[0]} like the frames, "
+                    f"got shape {m.shape}"
+                )
             self.computed[index] = m
         return m
 
@@ -138,12 +146,18 @@ class ReconstructConfig:
             raise InputError(f"min_kept_keyframes: expected >= 1, got {self.min_kept_keyframes}")
 
     def mesher_options(self):
-        return {"bspline": self.bspline, "poisson": self.poisson, "ball-pivoting": self.ball_pivoting,
-                "alpha-shape": self.alpha_shape, "digs": self.digs}[self.mesher]
+        return {
+            "bspline": self.bspline,
+            "poisson": self.poisson,
+            "ball-pivoting": self.ball_pivoting,
+            "alpha-shape": self.alpha_shape,
+            "digs": self.digs,
+        }[self.mesher]
 
     def marker_options(self) -> MarkerOptions:
-        return MarkerOptions(dictionary=self.marker_dictionary, side_m=self.marker_side_m,
-                             side_tolerance=self.markers_side_tolerance)
+        return MarkerOptions(
+            dictionary=self.marker_dictionary, side_m=self.marker_side_m, side_tolerance=self.markers_side_tolerance
+        )
 
 
 @dataclass
@@ -189,11 +203,17 @@ class Reconstruction:
             "points": int(len(self.cloud)),
             "points_per_keyframe": {str(k): int(v) for k, v in self.cloud.points_per_keyframe.items()},
             "rim_steepness": self.cloud.rim_steepness,
-            "region": {"centre_m": [float(x) for x in self.cloud.region_centre_m],
-                       "wound_radius_m": float(self.cloud.region_radius_m),
-                       "crop_radius_m": float(self.cloud.crop_radius_m)},
-            "mesh": {"vertices": int(self.mesh.n_vertices), "faces": int(self.mesh.n_faces),
-                     "frame": self.mesh.frame, **self.mesher_info},
+            "region": {
+                "centre_m": [float(x) for x in self.cloud.region_centre_m],
+                "wound_radius_m": float(self.cloud.region_radius_m),
+                "crop_radius_m": float(self.cloud.crop_radius_m),
+            },
+            "mesh": {
+                "vertices": int(self.mesh.n_vertices),
+                "faces": int(self.mesh.n_faces),
+                "frame": self.mesh.frame,
+                **self.mesher_info,
+            },
             "warnings": list(self.warnings),
             "registration_pairs": [e.to_dict() for e in self.registration_pairs],
         }
@@ -227,10 +247,14 @@ def _usable_markers(capture: Capture, options: MarkerOptions) -> Callable[[int],
     return seen
 
 
-def run_reconstruction(capture: Capture, config: ReconstructConfig | None = None, *,
-                       masks: dict[int, np.ndarray] | None = None,
-                       progress: ProgressFn | None = None,
-                       on_keyframes: Callable[[list[int]], None] | None = None) -> Reconstruction:
+def run_reconstruction(
+    capture: Capture,
+    config: ReconstructConfig | None = None,
+    *,
+    masks: dict[int, np.ndarray] | None = None,
+    progress: ProgressFn | None = None,
+    on_keyframes: Callable[[list[int]], None] | None = None,
+) -> Reconstruction:
     """Reconstruct the wound surface of ``capture``.
 
     ``masks`` (frame index → bool H×W wound mask) crop the surface to the
@@ -249,8 +273,9 @@ def run_reconstruction(capture: Capture, config: ReconstructConfig | None = None
         return _run_reconstruction(capture, config, masks=masks, progress=progress, on_keyframes=on_keyframes)
 
 
-def _run_reconstruction(capture: Capture, config: ReconstructConfig | None, *, masks, progress,
-                        on_keyframes) -> Reconstruction:
+def _run_reconstruction(
+    capture: Capture, config: ReconstructConfig | None, *, masks, progress, on_keyframes
+) -> Reconstruction:
     cfg = config or ReconstructConfig()
     if not isinstance(capture, Capture):
         raise InputError(f"run_reconstruction: expected a Capture, got {type(capture).__name__}")
@@ -262,8 +287,9 @@ def _run_reconstruction(capture: Capture, config: ReconstructConfig | None, *, m
         size = (capture.intrinsics.height, capture.intrinsics.width)
         for k, m in masks.items():
             if np.asarray(m).shape != size:
-                raise InputError(f"mask of frame {k}: expected {size[1]}x{size[0]} like the frames, "
-                                 f"got shape {np.asarray(m).shape}")
+                raise InputError(
+                    f"mask of frame {k}: expected {size[1]}x{size[0]} like the frames, got shape {np.asarray(m).shape}"
+                )
         masks = {int(k): np.asarray(m, bool) for k, m in masks.items()}
     timings: dict[str, float] = {}
     warnings: list[str] = []
@@ -273,9 +299,15 @@ def _run_reconstruction(capture: Capture, config: ReconstructConfig | None, *, m
     markers_seen = None
     if cfg.registration == "markers" and cfg.frame_ids is None:
         markers_seen = _usable_markers(capture, cfg.marker_options())
-    sel = select_keyframes(capture, cfg.keyframes, frame_ids=cfg.frame_ids, masks=masks,
-                           min_valid_depth=cfg.min_valid_depth, markers_seen=markers_seen,
-                           reference=cfg.reference if cfg.registration == "odometry" else "first")
+    sel = select_keyframes(
+        capture,
+        cfg.keyframes,
+        frame_ids=cfg.frame_ids,
+        masks=masks,
+        min_valid_depth=cfg.min_valid_depth,
+        markers_seen=markers_seen,
+        reference=cfg.reference if cfg.registration == "odometry" else "first",
+    )
     warnings += [f"keyframe substituted: {s}" for s in sel.substitutions]
     if isinstance(masks, LazyMasks):  # made here, not inside the registration's own thread (run_pinned)
         for p in sel.positions:
@@ -287,8 +319,15 @@ def _run_reconstruction(capture: Capture, config: ReconstructConfig | None, *, m
         on_keyframes([int(capture.frames[p].index) for p in sel.positions])
 
     t = time.perf_counter()
-    reg = register(capture, sel.positions, cfg.registration, odometry=cfg.odometry, markers=cfg.marker_options(),
-                   masks=masks, progress=_stage(progress, 0.02, 0.7))
+    reg = register(
+        capture,
+        sel.positions,
+        cfg.registration,
+        odometry=cfg.odometry,
+        markers=cfg.marker_options(),
+        masks=masks,
+        progress=_stage(progress, 0.02, 0.7),
+    )
     timings["registration"] = time.perf_counter() - t
     timings.update({f"registration_{k}": v for k, v in reg.timings_s.items()})
     warnings += reg.warnings
@@ -299,8 +338,10 @@ def _run_reconstruction(capture: Capture, config: ReconstructConfig | None, *, m
     n_kept = len(reg.kept)
     if n_kept < min(cfg.min_kept_keyframes, len(sel.positions)):
         reasons = "; ".join(f"frame {k.index}: {k.reason}" for k in reg.keyframes if not k.kept)
-        raise ReconstructionError(f"only {n_kept} of {len(sel.positions)} keyframes could be registered "
-                                  f"(need {cfg.min_kept_keyframes}): {reasons}")
+        raise ReconstructionError(
+            f"only {n_kept} of {len(sel.positions)} keyframes could be registered "
+            f"(need {cfg.min_kept_keyframes}): {reasons}"
+        )
 
     if masks:
         # the surface is measured where the masks put the wound: registered keyframes that do not see it add
@@ -309,9 +350,11 @@ def _run_reconstruction(capture: Capture, config: ReconstructConfig | None, *, m
         seen = [k.index for k in masked if masks[k.index].any()]
         need = min(cfg.min_kept_keyframes, len(sel.positions))
         if len(masked) >= need and len(seen) < need:
-            raise ReconstructionError(f"the wound is in the masks of only {len(seen)} of the {len(masked)} "
-                                      f"registered keyframes (frames {[k.index for k in masked]}; need {need}): "
-                                      f"keep the wound in view through the sweep")
+            raise ReconstructionError(
+                f"the wound is in the masks of only {len(seen)} of the {len(masked)} "
+                f"registered keyframes (frames {[k.index for k in masked]}; need {need}): "
+                f"keep the wound in view through the sweep"
+            )
 
     t = time.perf_counter()
     cloud = fuse_keyframes(capture, list(zip(sel.positions, reg.keyframes)), masks=masks, options=cfg.fusion)
@@ -320,14 +363,31 @@ def _run_reconstruction(capture: Capture, config: ReconstructConfig | None, *, m
         progress("fused", 0.75)
 
     t = time.perf_counter()
-    res = mesh_points(cloud.points_m, cloud.colors, cfg.mesher, options=cfg.mesher_options(),
-                      progress=_stage(progress, 0.75, 0.99))
+    res = mesh_points(
+        cloud.points_m, cloud.colors, cfg.mesher, options=cfg.mesher_options(), progress=_stage(progress, 0.75, 0.99)
+    )
     timings["meshing"] = time.perf_counter() - t
     timings["total"] = time.perf_counter() - t_all
     if progress:
         progress("meshed", 1.0)
     ref_index = capture.frames[sel.positions[0]].index
-    log.info("reconstruction: %d/%d keyframes kept, %d points, %d faces, %.2f s",
-             n_kept, len(sel.positions), len(cloud), res.mesh.n_faces, timings["total"])
-    return Reconstruction(res.mesh, ref_index, reg.keyframes, timings, res.fit_residual_m, cloud, cfg,
-                          warnings, dict(res.info), list(reg.edges))
+    log.info(
+        "reconstruction: %d/%d keyframes kept, %d points, %d faces, %.2f s",
+        n_kept,
+        len(sel.positions),
+        len(cloud),
+        res.mesh.n_faces,
+        timings["total"],
+    )
+    return Reconstruction(
+        res.mesh,
+        ref_index,
+        reg.keyframes,
+        timings,
+        res.fit_residual_m,
+        cloud,
+        cfg,
+        warnings,
+        dict(res.info),
+        list(reg.edges),
+    )

@@ -15,9 +15,24 @@ from .jobs import Job, Plan, Selection, parse_since, plan_reanalysis
 from .run import ClusterError, Outcome, RunReport, reanalyze
 from .summary import pair_row, summarize, write_summary
 
-__all__ = ["Fingerprint", "pipeline_fingerprint", "Job", "Plan", "Selection", "parse_since", "plan_reanalysis",
-           "ClusterError", "Outcome", "RunReport", "reanalyze", "pair_row", "summarize", "write_summary",
-           "run_rows", "write_run_summary"]
+__all__ = [
+    "Fingerprint",
+    "pipeline_fingerprint",
+    "Job",
+    "Plan",
+    "Selection",
+    "parse_since",
+    "plan_reanalysis",
+    "ClusterError",
+    "Outcome",
+    "RunReport",
+    "reanalyze",
+    "pair_row",
+    "summarize",
+    "write_summary",
+    "run_rows",
+    "write_run_summary",
+]
 
 
 def run_rows(store, report: RunReport) -> list[dict[str, Any]]:
@@ -28,12 +43,26 @@ def run_rows(store, report: RunReport) -> list[dict[str, Any]]:
 
 def write_run_summary(store, report: RunReport, out_dir: str | Path) -> tuple[dict, tuple[Path, Path]]:
     rows = run_rows(store, report)
-    header = {"fingerprint": report.fingerprint.to_json(), "selection": report.selection,
-              "cluster": report.cluster, "wall_s": round(report.wall_s, 3), "stored": len(report.stored),
-              "skipped": len(report.plan.done), "failed": len(report.failed), "interrupted": report.interrupted,
-              "failures": [{"capture_id": o.job.capture_id, "visit_id": o.job.visit_id,
-                            "measurement_id": o.job.measurement_id, "reason": o.message} for o in report.failed],
-              "not_reanalysable": [{"measurement_id": mid, "reason": why} for mid, why in report.plan.not_sources]}
+    header = {
+        "fingerprint": report.fingerprint.to_json(),
+        "selection": report.selection,
+        "cluster": report.cluster,
+        "wall_s": round(report.wall_s, 3),
+        "stored": len(report.stored),
+        "skipped": len(report.plan.done),
+        "failed": len(report.failed),
+        "interrupted": report.interrupted,
+        "failures": [
+            {
+                "capture_id": o.job.capture_id,
+                "visit_id": o.job.visit_id,
+                "measurement_id": o.job.measurement_id,
+                "reason": o.message,
+            }
+            for o in report.failed
+        ],
+        "not_reanalysable": [{"measurement_id": mid, "reason": why} for mid, why in report.plan.not_sources],
+    }
     out_dir = Path(out_dir)
     paths = write_summary(out_dir, header, rows)
     _private_if_inside(store.data_dir, out_dir, paths)

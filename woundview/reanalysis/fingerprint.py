@@ -33,9 +33,9 @@ LIBRARIES = ("numpy", "scipy", "open3d", "trimesh", "onnxruntime", "opencv-pytho
 
 @dataclass(frozen=True)
 class Fingerprint:
-    id: str                  # 16 hex digits of the SHA-256 of ``parts``
-    label: str               # "woundview 0.1.0 (git 2c7a735) fp 1a2b…": the stored versions' algorithm_version
-    parts: dict[str, Any]    # what was hashed
+    id: str  # 16 hex digits of the SHA-256 of ``parts``
+    label: str  # "woundview 0.1.0 (git 2c7a735) fp 1a2b…": the stored versions' algorithm_version
+    parts: dict[str, Any]  # what was hashed
 
     def to_json(self) -> dict[str, Any]:
         return {"id": self.id, "label": self.label, **self.parts}
@@ -57,8 +57,9 @@ def git_commit(package_dir: Path = PACKAGE_DIR) -> str | None:
     if not (package_dir.parent / ".git").exists():
         return None
     try:
-        out = subprocess.run(["git", "-C", str(package_dir.parent), "rev-parse", "HEAD"], capture_output=True,
-                             text=True, timeout=5)
+        out = subprocess.run(
+            ["git", "-C", str(package_dir.parent), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5
+        )
     except (OSError, subprocess.SubprocessError):
         return None
     commit = out.stdout.strip()
@@ -93,7 +94,7 @@ def library_versions() -> dict[str, str | None]:
             out[pkg] = metadata.version(pkg)
         except metadata.PackageNotFoundError:
             out[pkg] = None
-    try:   # whichever OpenCV wheel provides cv2
+    try:  # whichever OpenCV wheel provides cv2
         import cv2
 
         out["cv2"] = cv2.__version__
@@ -111,14 +112,22 @@ def pipeline_fingerprint(options: MeasureOptions, inherit: set[str] | frozenset[
 
     inherit = set(INHERITED if inherit is None else inherit)
     model = model_file(options)
-    options = options.with_(keyframes=options.keyframes or 4)     # None means 4: one computation, one name
+    options = options.with_(keyframes=options.keyframes or 4)  # None means 4: one computation, one name
     cfg = _plain(options.with_(model=None).config())
     libs = library_versions()
     commit = git_commit()
-    parts = {"woundview": __version__, "git_commit": commit, "source_sha256": source_sha256(),
-             "options": options.with_(model=None).to_json(), "inherited": sorted(inherit), "config": cfg,
-             "model_sha256": sha256_file(model), "model_file": model.name, "libraries": libs}
-    sidecar = model.with_name(model.name + ".json")    # the model's thresholds and preprocessing
+    parts = {
+        "woundview": __version__,
+        "git_commit": commit,
+        "source_sha256": source_sha256(),
+        "options": options.with_(model=None).to_json(),
+        "inherited": sorted(inherit),
+        "config": cfg,
+        "model_sha256": sha256_file(model),
+        "model_file": model.name,
+        "libraries": libs,
+    }
+    sidecar = model.with_name(model.name + ".json")  # the model's thresholds and preprocessing
     parts["model_spec_sha256"] = sha256_file(sidecar) if sidecar.is_file() else None
     digest = hashlib.sha256(json.dumps(parts, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
     fid = digest[:16]

@@ -60,26 +60,26 @@ class Selection:
 class Job:
     """One source version to run again: everything a worker needs, and nothing of the store's."""
 
-    key: str                                       # "m<source measurement id>"
+    key: str  # "m<source measurement id>"
     measurement_id: int
     version: int
     visit_id: int
     wound_id: int
     capture_id: int
-    kind: str                                      # KIND_MODEL | KIND_EDITED | KIND_GIVEN
-    label: str                                     # the source version's label
-    capture_files: dict[str, tuple[str, str]]      # role "capture/…" → (path in the file store, SHA-256)
-    mask_files: dict[str, tuple[str, str]]         # role "masks/<frame>.png" → (path, SHA-256); given masks only
-    options: dict[str, Any]                        # the effective MeasureOptions (to_json)
-    reference_frame: int | None = None             # the source's reference keyframe (pinning given masks)
-    expect: dict[str, Any] = field(default_factory=dict)   # what the worker must compute with: the model file's
+    kind: str  # KIND_MODEL | KIND_EDITED | KIND_GIVEN
+    label: str  # the source version's label
+    capture_files: dict[str, tuple[str, str]]  # role "capture/…" → (path in the file store, SHA-256)
+    mask_files: dict[str, tuple[str, str]]  # role "masks/<frame>.png" → (path, SHA-256); given masks only
+    options: dict[str, Any]  # the effective MeasureOptions (to_json)
+    reference_frame: int | None = None  # the source's reference keyframe (pinning given masks)
+    expect: dict[str, Any] = field(default_factory=dict)  # what the worker must compute with: the model file's
     #   SHA-256, the libraries' versions, woundview's source SHA-256 (the fingerprint's parts); else it refuses
 
 
 @dataclass
 class Plan:
     todo: list[Job] = field(default_factory=list)
-    done: list[tuple[int, int]] = field(default_factory=list)        # (source id, its re-analysis id) already stored
+    done: list[tuple[int, int]] = field(default_factory=list)  # (source id, its re-analysis id) already stored
     not_sources: list[tuple[int, str]] = field(default_factory=list)  # (measurement id, why it is not run)
     selected_captures: int = 0
 
@@ -111,7 +111,7 @@ def _visit_ids(conn, sel: Selection) -> list[int]:
             raise StoreError(f"--patient {sel.patient!r}: no such patient in the store")
         q = q.where(m.wounds.c.patient_id == pid)
     elif sel.since is not None:
-        start = datetime(sel.since.year, sel.since.month, sel.since.day)   # visited_at is naive UTC
+        start = datetime(sel.since.year, sel.since.month, sel.since.day)  # visited_at is naive UTC
         q = q.where(m.visits.c.visited_at >= start)
     elif not sel.all:
         raise InputError("choose the captures: --wound ID, --patient ID, --since DATE or --all")
@@ -123,7 +123,7 @@ def _effective_options(base: MeasureOptions, inherit: set[str], params: dict, do
     src = {}
     if stored is not None:
         src = {k: stored.get(k) for k in INHERITED if stored.get(k) is not None}
-    else:   # measured before options were kept (the app, an import): what its files say
+    else:  # measured before options were kept (the app, an import): what its files say
         recon = params.get("reconstruction") if isinstance(params.get("reconstruction"), dict) else {}
         for k in ("registration", "mesher"):
             if recon.get(k):
@@ -134,9 +134,15 @@ def _effective_options(base: MeasureOptions, inherit: set[str], params: dict, do
     return base.with_(**{k: v for k, v in src.items() if k in inherit})
 
 
-def plan_reanalysis(store: Store, selection: Selection, options: MeasureOptions, fingerprint_id: str, *,
-                    inherit: set[str] | frozenset[str] = frozenset(INHERITED),
-                    expect: dict[str, Any] | None = None) -> Plan:
+def plan_reanalysis(
+    store: Store,
+    selection: Selection,
+    options: MeasureOptions,
+    fingerprint_id: str,
+    *,
+    inherit: set[str] | frozenset[str] = frozenset(INHERITED),
+    expect: dict[str, Any] | None = None,
+) -> Plan:
     """The jobs of ``selection`` still to run under ``fingerprint_id`` (and those already run)."""
     plan = Plan()
     cf = m.capture_files.c
@@ -145,20 +151,31 @@ def plan_reanalysis(store: Store, selection: Selection, options: MeasureOptions,
         if not visits:
             return plan
         rows = []
-        for i in range(0, len(visits), 500):   # bounded IN lists
-            chunk = visits[i:i + 500]
-            rows += conn.execute(sa.select(m.measurements.c.id, m.measurements.c.visit_id,
-                                           m.measurements.c.capture_id, m.measurements.c.version,
-                                           m.measurements.c.reason, m.measurements.c.parameters,
-                                           m.measurements.c.document, m.visits.c.wound_id)
-                                 .join(m.visits, m.visits.c.id == m.measurements.c.visit_id)
-                                 .where(m.measurements.c.visit_id.in_(chunk))
-                                 .order_by(m.measurements.c.visit_id, m.measurements.c.version)).all()
+        for i in range(0, len(visits), 500):  # bounded IN lists
+            chunk = visits[i : i + 500]
+            rows += conn.execute(
+                sa.select(
+                    m.measurements.c.id,
+                    m.measurements.c.visit_id,
+                    m.measurements.c.capture_id,
+                    m.measurements.c.version,
+                    m.measurements.c.reason,
+                    m.measurements.c.parameters,
+                    m.measurements.c.document,
+                    m.visits.c.wound_id,
+                )
+                .join(m.visits, m.visits.c.id == m.measurements.c.visit_id)
+                .where(m.measurements.c.visit_id.in_(chunk))
+                .order_by(m.measurements.c.visit_id, m.measurements.c.version)
+            ).all()
         captures = sorted({int(r.capture_id) for r in rows if r.capture_id is not None})
         files: dict[int, list] = {}
         for i in range(0, len(captures), 500):
-            for f in conn.execute(sa.select(cf.capture_id, cf.role, cf.relpath, cf.sha256, cf.measurement_id)
-                                  .where(cf.capture_id.in_(captures[i:i + 500]))):
+            for f in conn.execute(
+                sa.select(cf.capture_id, cf.role, cf.relpath, cf.sha256, cf.measurement_id).where(
+                    cf.capture_id.in_(captures[i : i + 500])
+                )
+            ):
                 files.setdefault(int(f.capture_id), []).append(f)
         conn.rollback()
     plan.selected_captures = len(captures)
@@ -176,7 +193,7 @@ def plan_reanalysis(store: Store, selection: Selection, options: MeasureOptions,
         params = r.parameters if isinstance(r.parameters, dict) else {}
         doc = r.document if isinstance(r.document, dict) else {}
         if reanalysis_of(params) is not None:
-            continue                                  # a re-analysis: not a source (and not a "not source" either)
+            continue  # a re-analysis: not a source (and not a "not source" either)
         if r.capture_id is None:
             plan.not_sources.append((mid, "no capture stored with this version"))
             continue
@@ -188,14 +205,20 @@ def plan_reanalysis(store: Store, selection: Selection, options: MeasureOptions,
         # the sweep: this capture's, else the visit's (an imported session stored its later versions in captures
         # of their own, the raw frames only with the first)
         sweep_capture = int(r.capture_id)
-        sweep = {f.role: (f.relpath, f.sha256) for f in fl if f.measurement_id is None and f.role.startswith("capture/")}
+        sweep = {
+            f.role: (f.relpath, f.sha256) for f in fl if f.measurement_id is None and f.role.startswith("capture/")
+        }
         if not sweep and int(r.visit_id) in sweep_of_visit:
             sweep_capture = sweep_of_visit[int(r.visit_id)]
-            sweep = {f.role: (f.relpath, f.sha256) for f in files.get(sweep_capture, [])
-                     if f.measurement_id is None and f.role.startswith("capture/")}
+            sweep = {
+                f.role: (f.relpath, f.sha256)
+                for f in files.get(sweep_capture, [])
+                if f.measurement_id is None and f.role.startswith("capture/")
+            }
         if not own:
-            plan.not_sources.append((mid, "a correction of numbers made in the store (its source version is "
-                                          "re-analysed)"))
+            plan.not_sources.append(
+                (mid, "a correction of numbers made in the store (its source version is re-analysed)")
+            )
             continue
         if not sweep:
             plan.not_sources.append((mid, "the sweep was not stored with this visit (nothing to measure again)"))
@@ -213,9 +236,23 @@ def plan_reanalysis(store: Store, selection: Selection, options: MeasureOptions,
             masks = {f.role: (f.relpath, f.sha256) for f in own if f.role.startswith("masks/")}
         opts = _effective_options(options, set(inherit), params, doc)
         ref = doc.get("reference_frame")
-        plan.todo.append(Job(f"m{mid}", mid, int(r.version), int(r.visit_id), int(r.wound_id), sweep_capture,
-                             kind, label, sweep, masks, opts.to_json(),
-                             int(ref) if isinstance(ref, int) else None, dict(expect or {})))
+        plan.todo.append(
+            Job(
+                f"m{mid}",
+                mid,
+                int(r.version),
+                int(r.visit_id),
+                int(r.wound_id),
+                sweep_capture,
+                kind,
+                label,
+                sweep,
+                masks,
+                opts.to_json(),
+                int(ref) if isinstance(ref, int) else None,
+                dict(expect or {}),
+            )
+        )
     return plan
 
 
@@ -226,4 +263,3 @@ def parse_since(value: str | None) -> date | None:
         return date.fromisoformat(value)
     except ValueError:
         raise InputError(f"--since {value!r}: expected YYYY-MM-DD") from None
-

@@ -20,9 +20,10 @@ import tempfile
 import time
 import warnings
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import sqlalchemy as sa
 from sqlalchemy import exc as sa_exc
@@ -63,13 +64,13 @@ class ClusterError(WoundviewError):
 @dataclass
 class Outcome:
     job: Job
-    status: str                         # stored | failed
+    status: str  # stored | failed
     message: str = ""
     new_measurement_id: int | None = None
     new_version: int | None = None
     seconds: float | None = None
     worker: str | None = None
-    phases: dict | None = None     # inside the worker: files_s (checks), measure_s (measure's own), pack_s
+    phases: dict | None = None  # inside the worker: files_s (checks), measure_s (measure's own), pack_s
 
 
 @dataclass
@@ -111,8 +112,9 @@ def check_scheduler_address(address: str) -> tuple[str, str, int]:
     except ValueError as exc:
         raise InputError(f"--scheduler {address!r}: {exc}; expected tcp://HOST:8786") from None
     if u.scheme not in SCHEMES or not u.hostname or port is None or u.path not in ("", "/"):
-        raise InputError(f"--scheduler {address!r}: expected tcp://HOST:PORT or tls://HOST:PORT, such as "
-                         f"tcp://10.0.0.5:8786")
+        raise InputError(
+            f"--scheduler {address!r}: expected tcp://HOST:PORT or tls://HOST:PORT, such as tcp://10.0.0.5:8786"
+        )
     return u.scheme, u.hostname, port
 
 
@@ -126,8 +128,10 @@ def probe_scheduler(address: str, timeout_s: float = CONNECT_TIMEOUT_S) -> None:
         with socket.create_connection((host, port), timeout=timeout_s):
             pass
     except OSError as exc:
-        raise ClusterError(f"scheduler {address}: not reachable within {timeout_s:.0f} s ({exc}); is `dask "
-                           f"scheduler` running there, and the port open?") from None
+        raise ClusterError(
+            f"scheduler {address}: not reachable within {timeout_s:.0f} s ({exc}); is `dask "
+            f"scheduler` running there, and the port open?"
+        ) from None
 
 
 def _cluster(workers: int | None, scheduler: str | None):
@@ -146,36 +150,52 @@ def _cluster(workers: int | None, scheduler: str | None):
         try:
             client = Client(scheduler, timeout=CONNECT_TIMEOUT_S, set_as_default=False)
         except (OSError, TimeoutError) as exc:
-            raise ClusterError(f"scheduler {scheduler}: not reachable within {CONNECT_TIMEOUT_S:.0f} s ({exc}); "
-                               f"is `dask scheduler` running there, and the port open?") from None
+            raise ClusterError(
+                f"scheduler {scheduler}: not reachable within {CONNECT_TIMEOUT_S:.0f} s ({exc}); "
+                f"is `dask scheduler` running there, and the port open?"
+            ) from None
         except ValueError as exc:
             raise InputError(f"--scheduler {scheduler!r}: {exc}") from None
         try:
             client.wait_for_workers(1, timeout=WORKERS_TIMEOUT_S)
-        except Exception:  # noqa: BLE001 — TimeoutError: a scheduler without workers would wait for ever
+        except Exception:
             client.close()
-            raise ClusterError(f"scheduler {scheduler}: no worker joined within {WORKERS_TIMEOUT_S:.0f} s; start "
-                               f"`dask worker {scheduler} --nthreads 1` on the machines that compute") from None
+            raise ClusterError(
+                f"scheduler {scheduler}: no worker joined within {WORKERS_TIMEOUT_S:.0f} s; start "
+                f"`dask worker {scheduler} --nthreads 1` on the machines that compute"
+            ) from None
         return client, client.close, f"scheduler {scheduler}"
     n = workers or os.cpu_count() or 1
     if n < 1:
         raise InputError(f"--workers {n}: expected at least 1")
     env = {k: os.environ[k] for k in THREAD_ENV if k in os.environ}
-    with dask.config.set({"distributed.scheduler.allowed-failures": 0,   # a death is ours to retry (see RETRIES)
-                          "distributed.scheduler.worker-saturation": 1.0,   # one job at a time per worker
-                          "distributed.nanny.pre-spawn-environ": env,
-                          "distributed.worker.daemon": False,
-                          "distributed.admin.tick.limit": "30s",
-                          # no HTTP server (dashboard, metrics) on the scheduler or the workers: nothing listens
-                          # but the loopback TCP ports the cluster itself needs
-                          "distributed.scheduler.http.routes": [], "distributed.worker.http.routes": []}):
+    with dask.config.set(
+        {
+            "distributed.scheduler.allowed-failures": 0,  # a death is ours to retry (see RETRIES)
+            "distributed.scheduler.worker-saturation": 1.0,  # one job at a time per worker
+            "distributed.nanny.pre-spawn-environ": env,
+            "distributed.worker.daemon": False,
+            "distributed.admin.tick.limit": "30s",
+            # no HTTP server (dashboard, metrics) on the scheduler or the workers: nothing listens
+            # but the loopback TCP ports the cluster itself needs
+            "distributed.scheduler.http.routes": [],
+            "distributed.worker.http.routes": [],
+        }
+    ):
         try:
             # security=True: mutual TLS with credentials made for this run, so that another user of the computer
             # cannot join the loopback cluster and run code as the store's owner
-            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-                                   dashboard_address=None, silence_logs=logging.ERROR, memory_limit=0,
-                                   security=True)
-        except Exception as exc:  # noqa: BLE001 — no cluster: one line
+            cluster = LocalCluster(
+                n_workers=n,
+                threads_per_worker=1,
+                processes=True,
+                host="127.0.0.1",
+                dashboard_address=None,
+                silence_logs=logging.ERROR,
+                memory_limit=0,
+                security=True,
+            )
+        except Exception as exc:
             raise ClusterError(f"could not start {n} local worker process(es): {exc}") from None
         client = Client(cluster, set_as_default=False)
 
@@ -200,14 +220,16 @@ def _existing(store: Store, job: Job, fp: Fingerprint) -> int | None:
     from .jobs import reanalyses_under
 
     with store.engine.connect() as conn:
-        rows = conn.execute(sa.select(m.measurements.c.id, m.measurements.c.parameters)
-                            .where(m.measurements.c.visit_id == job.visit_id)).all()
+        rows = conn.execute(
+            sa.select(m.measurements.c.id, m.measurements.c.parameters).where(m.measurements.c.visit_id == job.visit_id)
+        ).all()
         conn.rollback()
     return reanalyses_under(rows, fp.id).get(job.measurement_id)
 
 
-def _store_result(store: Store, job: Job, res: dict, fp: Fingerprint, *, make_current: bool,
-                  actor: Actor) -> tuple[int, int]:
+def _store_result(
+    store: Store, job: Job, res: dict, fp: Fingerprint, *, make_current: bool, actor: Actor
+) -> tuple[int, int]:
     # checked again just before the save: a second run started beside this one may have stored it (the window
     # left is the save itself; both would then be kept, each a whole version — never a changed one)
     done = _existing(store, job, fp)
@@ -221,62 +243,120 @@ def _store_result(store: Store, job: Job, res: dict, fp: Fingerprint, *, make_cu
                 raise WoundviewError(f"job {job.key}: the worker sent a file outside its folder ({name!r})")
             dest.parent.mkdir(parents=True, exist_ok=True)
             dest.write_bytes(data)
-        params = {"options": res.get("options") or job.options, "reanalysis": {
-            "fingerprint": fp.id, "label": fp.label, "of_measurement_id": job.measurement_id,
-            "of_version": job.version, "masks": job.kind, "worker": res.get("worker"),
-            "seconds": res.get("seconds"), "phases": res.get("phases"), "pipeline": fp.to_json()}}
+        params = {
+            "options": res.get("options") or job.options,
+            "reanalysis": {
+                "fingerprint": fp.id,
+                "label": fp.label,
+                "of_measurement_id": job.measurement_id,
+                "of_version": job.version,
+                "masks": job.kind,
+                "worker": res.get("worker"),
+                "seconds": res.get("seconds"),
+                "phases": res.get("phases"),
+                "pipeline": fp.to_json(),
+            },
+        }
         extra = {name: folder / name for name in res["files"] if name.startswith("keyframes/")}
-        saved = store.save_measurement(job.wound_id, folder, visit_id=job.visit_id, capture_id=job.capture_id,
-                                       extra_files=extra, parameters=params, reason=_new_reason(job, fp),
-                                       make_current=make_current, algorithm_version=fp.label, actor=actor)
+        saved = store.save_measurement(
+            job.wound_id,
+            folder,
+            visit_id=job.visit_id,
+            capture_id=job.capture_id,
+            extra_files=extra,
+            parameters=params,
+            reason=_new_reason(job, fp),
+            make_current=make_current,
+            algorithm_version=fp.label,
+            actor=actor,
+        )
     return saved.measurement_id, saved.version
 
 
-def reanalyze(store: Store, selection: Selection, options: MeasureOptions | None = None, *,
-              inherit: set[str] | frozenset[str] = frozenset(INHERITED), workers: int | None = None,
-              scheduler: str | None = None, transfer: str = "shared", worker_data_dir: str | None = None,
-              dry_run: bool = False, make_current: bool = False, progress: ProgressFn | None = None,
-              actor: Actor | None = None, task: Callable = run_job) -> RunReport:
+def reanalyze(
+    store: Store,
+    selection: Selection,
+    options: MeasureOptions | None = None,
+    *,
+    inherit: set[str] | frozenset[str] = frozenset(INHERITED),
+    workers: int | None = None,
+    scheduler: str | None = None,
+    transfer: str = "shared",
+    worker_data_dir: str | None = None,
+    dry_run: bool = False,
+    make_current: bool = False,
+    progress: ProgressFn | None = None,
+    actor: Actor | None = None,
+    task: Callable = run_job,
+) -> RunReport:
     """Re-analyse ``selection`` (see the module docstring); ``task`` is what workers run (tests inject faults)."""
     if transfer not in ("shared", "send"):
         raise InputError(f"--transfer {transfer!r}: expected shared or send")
     options = options or MeasureOptions()
     actor = actor or Actor("reanalyze", "system", "command line")
     t0 = time.perf_counter()
-    if options.model:   # the same file for every worker, wherever it was started from
+    if options.model:  # the same file for every worker, wherever it was started from
         options = options.with_(model=str(Path(options.model).resolve()))
     fp = pipeline_fingerprint(options, inherit)
-    plan = plan_reanalysis(store, selection, options, fp.id, inherit=inherit,
-                           expect={"model_sha256": fp.parts["model_sha256"], "libraries": fp.parts["libraries"],
-                                   "source_sha256": fp.parts["source_sha256"],
-                                   "model_spec_sha256": fp.parts.get("model_spec_sha256")})
+    plan = plan_reanalysis(
+        store,
+        selection,
+        options,
+        fp.id,
+        inherit=inherit,
+        expect={
+            "model_sha256": fp.parts["model_sha256"],
+            "libraries": fp.parts["libraries"],
+            "source_sha256": fp.parts["source_sha256"],
+            "model_spec_sha256": fp.parts.get("model_spec_sha256"),
+        },
+    )
     report = RunReport(fp, selection.describe(), plan, dry_run=dry_run)
     emit = progress or (lambda e: None)
-    emit({"event": "plan", "todo": len(plan.todo), "done": len(plan.done), "not_sources": len(plan.not_sources),
-          "captures": plan.selected_captures, "fingerprint": fp.label})
-    if make_current and not dry_run:   # versions an earlier run stored under this fingerprint become current too
+    emit(
+        {
+            "event": "plan",
+            "todo": len(plan.todo),
+            "done": len(plan.done),
+            "not_sources": len(plan.not_sources),
+            "captures": plan.selected_captures,
+            "fingerprint": fp.label,
+        }
+    )
+    if make_current and not dry_run:  # versions an earlier run stored under this fingerprint become current too
         for _src, new in plan.done:
             row = store.measurement(new)
-            store.set_current_version(int(row["visit_id"]), int(row["version"]), actor=actor)   # audited if changed
+            store.set_current_version(int(row["visit_id"]), int(row["version"]), actor=actor)  # audited if changed
     if dry_run or not plan.todo:
         report.wall_s = time.perf_counter() - t0
         return report
     client, close, report.cluster = _cluster(workers, scheduler)
     here = fp.parts["source_sha256"]
     try:
-        try:   # imports in every worker now, not in its first capture; and each worker's woundview said up front
+        try:  # imports in every worker now, not in its first capture; and each worker's woundview said up front
             for addr, ident in client.run(warm_worker).items():
                 if ident.get("source_sha256") != here:
-                    log.warning("worker %s runs another woundview (source %s, here %s): its captures will fail",
-                                addr, str(ident.get("source_sha256"))[:12], here[:12])
-        except Exception:  # noqa: BLE001 — a worker that cannot warm up fails its jobs with the reason instead
+                    log.warning(
+                        "worker %s runs another woundview (source %s, here %s): its captures will fail",
+                        addr,
+                        str(ident.get("source_sha256"))[:12],
+                        here[:12],
+                    )
+        except Exception:
             log.debug("warming the workers", exc_info=True)
-    except BaseException:   # Ctrl-C while the cluster starts: it is closed, not left running
+    except BaseException:  # Ctrl-C while the cluster starts: it is closed, not left running
         close()
         raise
-    store.log_action("reanalysis_started", actor=actor, fingerprint=fp.id, label=fp.label,
-                     selection=selection.describe(), jobs=len(plan.todo), cluster=report.cluster)
-    data_dir = worker_data_dir or str(Path(store.data_dir).resolve())   # a worker's working folder is its own
+    store.log_action(
+        "reanalysis_started",
+        actor=actor,
+        fingerprint=fp.id,
+        label=fp.label,
+        selection=selection.describe(),
+        jobs=len(plan.todo),
+        cluster=report.cluster,
+    )
+    data_dir = worker_data_dir or str(Path(store.data_dir).resolve())  # a worker's working folder is its own
     pending = deque(plan.todo)
     tries: dict[str, int] = {}
     running: dict[Any, Job] = {}
@@ -294,32 +374,49 @@ def reanalyze(store: Store, selection: Selection, options: MeasureOptions | None
                 if transfer == "send":
                     try:
                         payload = read_job_files(job, str(store.data_dir))
-                    except Exception as exc:  # noqa: BLE001 — JobFailed: the capture's fault, reported
+                    except Exception as exc:
                         _finish(Outcome(job, "failed", str(exc)))
                         continue
                 with warnings.catch_warnings():
                     # a sent sweep (~35 MB) travels inside its job: scattering it first would tie the job to the
                     # worker that holds it, busy or not
                     warnings.filterwarnings("ignore", message="Sending large graph")
-                    fut = client.submit(task, job, None if payload is not None else data_dir, payload,
-                                        key=f"woundview-reanalyze-{fp.id}-{job.key}-{os.getpid()}-{time.time_ns()}",
-                                        pure=False, retries=0)
+                    fut = client.submit(
+                        task,
+                        job,
+                        None if payload is not None else data_dir,
+                        payload,
+                        key=f"woundview-reanalyze-{fp.id}-{job.key}-{os.getpid()}-{time.time_ns()}",
+                        pure=False,
+                        retries=0,
+                    )
                 running[fut] = job
                 ac.add(fut)
 
         def _finish(o: Outcome) -> None:
             report.outcomes.append(o)
-            emit({"event": "job", "status": o.status, "key": o.job.key, "capture_id": o.job.capture_id,
-                  "message": o.message, "new_version": o.new_version, "stored": len(report.stored),
-                  "failed": len(report.failed), "skipped": len(plan.done), "todo": len(plan.todo),
-                  "elapsed_s": time.perf_counter() - t0})
+            emit(
+                {
+                    "event": "job",
+                    "status": o.status,
+                    "key": o.job.key,
+                    "capture_id": o.job.capture_id,
+                    "message": o.message,
+                    "new_version": o.new_version,
+                    "stored": len(report.stored),
+                    "failed": len(report.failed),
+                    "skipped": len(plan.done),
+                    "todo": len(plan.todo),
+                    "elapsed_s": time.perf_counter() - t0,
+                }
+            )
 
         submit_more()
         for fut in ac:
             job = running.pop(fut)
             try:
                 res = fut.result()
-            except Exception as exc:  # noqa: BLE001 — KilledWorker, a lost connection: this job failed
+            except Exception as exc:
                 name = type(exc).__name__
                 if name == "KilledWorker" and tries.get(job.key, 0) < RETRIES:
                     tries[job.key] = tries.get(job.key, 0) + 1
@@ -328,26 +425,32 @@ def reanalyze(store: Store, selection: Selection, options: MeasureOptions | None
                     pending.appendleft(job)
                     submit_more()
                     continue
-                res = {ERROR: (f"capture {job.capture_id}: the worker measuring it died {RETRIES + 1} times "
-                               f"(retried {RETRIES}x)" if name == "KilledWorker"
-                               else f"capture {job.capture_id}: {name}: {exc}")}
+                res = {
+                    ERROR: (
+                        f"capture {job.capture_id}: the worker measuring it died {RETRIES + 1} times "
+                        f"(retried {RETRIES}x)"
+                        if name == "KilledWorker"
+                        else f"capture {job.capture_id}: {name}: {exc}"
+                    )
+                }
             finally:
                 fut.release()
-            submit_more()                 # the freed worker gets its next job before this result is stored
-            if ERROR in res:   # the worker's own checks (task.check_worker) included: another model, release
+            submit_more()  # the freed worker gets its next job before this result is stored
+            if ERROR in res:  # the worker's own checks (task.check_worker) included: another model, release
                 _finish(Outcome(job, "failed", res[ERROR]))
             else:
                 try:
                     mid, ver = _store_result(store, job, res, fp, make_current=make_current, actor=actor)
-                except AlreadyStored as exc:   # another run stored it meanwhile: nothing to add
+                except AlreadyStored as exc:  # another run stored it meanwhile: nothing to add
                     plan.done.append((job.measurement_id, exc.measurement_id))
                     emit({"event": "skipped", "key": job.key, "capture_id": job.capture_id})
                 except (WoundviewError, OSError, sa_exc.SQLAlchemyError) as exc:
                     # a full disk, a locked or lost database: said for this capture, the run goes on
                     _finish(Outcome(job, "failed", f"capture {job.capture_id}: not stored ({exc})"))
                 else:
-                    _finish(Outcome(job, "stored", "", mid, ver, res.get("seconds"), res.get("worker"),
-                                    res.get("phases")))
+                    _finish(
+                        Outcome(job, "stored", "", mid, ver, res.get("seconds"), res.get("worker"), res.get("phases"))
+                    )
     except KeyboardInterrupt:
         report.interrupted = True
         for fut in list(running):
@@ -355,10 +458,16 @@ def reanalyze(store: Store, selection: Selection, options: MeasureOptions | None
     finally:
         try:
             close()
-        except Exception:  # noqa: BLE001 — closing a cluster that lost its workers: nothing to keep
+        except Exception:
             log.debug("closing the cluster", exc_info=True)
     report.wall_s = time.perf_counter() - t0
-    store.log_action("reanalysis_finished", actor=actor, fingerprint=fp.id, stored=len(report.stored),
-                     failed=len(report.failed), skipped=len(plan.done), interrupted=report.interrupted)
+    store.log_action(
+        "reanalysis_finished",
+        actor=actor,
+        fingerprint=fp.id,
+        stored=len(report.stored),
+        failed=len(report.failed),
+        skipped=len(plan.done),
+        interrupted=report.interrupted,
+    )
     return report
-

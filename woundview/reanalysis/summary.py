@@ -12,8 +12,9 @@ from __future__ import annotations
 import csv
 import io
 import math
+from collections.abc import Iterable
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any
 
 import numpy as np
 
@@ -33,19 +34,25 @@ def status_of(doc: dict, key: str) -> str:
 def pair_row(old: dict, new: dict) -> dict[str, Any]:
     """One CSV row: ids, each number old/new/relative change/statuses, the area's move against its SDC."""
     od, nd = old["document"], new["document"]
-    row: dict[str, Any] = {"visit_id": old["visit_id"], "capture_id": old["capture_id"],
-                           "old_measurement_id": old["id"], "old_version": old["version"],
-                           "new_measurement_id": new["id"], "new_version": new["version"],
-                           "old_status": od["quality"]["status"], "new_status": nd["quality"]["status"]}
+    row: dict[str, Any] = {
+        "visit_id": old["visit_id"],
+        "capture_id": old["capture_id"],
+        "old_measurement_id": old["id"],
+        "old_version": old["version"],
+        "new_measurement_id": new["id"],
+        "new_version": new["version"],
+        "old_status": od["quality"]["status"],
+        "new_status": nd["quality"]["status"],
+    }
     for k in MEASUREMENT_KEYS:
         a, b = od.get(k), nd.get(k)
         row[f"{k}_old"], row[f"{k}_new"] = a, b
-        row[f"{k}_rel_change"] = (None if a is None or b is None or a == 0 else (b - a) / abs(a))
+        row[f"{k}_rel_change"] = None if a is None or b is None or a == 0 else (b - a) / abs(a)
         row[f"{k}_status_old"], row[f"{k}_status_new"] = status_of(od, k), status_of(nd, k)
     sdc = od.get("area_sdc_mm2")
     a, b = od.get("area_mm2"), nd.get("area_mm2")
     row["area_sdc_mm2"] = sdc
-    row["area_moved_beyond_sdc"] = (None if a is None or b is None or sdc is None else bool(abs(b - a) > sdc))
+    row["area_moved_beyond_sdc"] = None if a is None or b is None or sdc is None else bool(abs(b - a) > sdc)
     return row
 
 
@@ -54,10 +61,21 @@ def _dist(x: list[float]) -> dict[str, Any]:
         return {"n": 0}
     v = np.asarray(x, float)
     q = np.percentile(v, [5, 25, 50, 75, 95])
-    return {"n": int(v.size), "mean": float(v.mean()), "mean_abs": float(np.abs(v).mean()), "min": float(v.min()),
-            "p5": float(q[0]), "p25": float(q[1]), "median": float(q[2]), "p75": float(q[3]), "p95": float(q[4]),
-            "max": float(v.max()), "p95_abs": float(np.percentile(np.abs(v), 95)),
-            "max_abs": float(np.abs(v).max()), "identical": int(np.count_nonzero(v == 0.0))}
+    return {
+        "n": int(v.size),
+        "mean": float(v.mean()),
+        "mean_abs": float(np.abs(v).mean()),
+        "min": float(v.min()),
+        "p5": float(q[0]),
+        "p25": float(q[1]),
+        "median": float(q[2]),
+        "p75": float(q[3]),
+        "p95": float(q[4]),
+        "max": float(v.max()),
+        "p95_abs": float(np.percentile(np.abs(v), 95)),
+        "max_abs": float(np.abs(v).max()),
+        "identical": int(np.count_nonzero(v == 0.0)),
+    }
 
 
 def summarize(rows: list[dict[str, Any]]) -> dict[str, Any]:
@@ -72,23 +90,38 @@ def summarize(rows: list[dict[str, Any]]) -> dict[str, Any]:
             a, b = r[f"{k}_old"], r[f"{k}_new"]
             gained += a is None and b is not None
             lost += a is not None and b is None
-            from_zero += a == 0 and b is not None      # no relative change from 0: counted apart
+            from_zero += a == 0 and b is not None  # no relative change from 0: counted apart
             if r[f"{k}_rel_change"] is not None and math.isfinite(r[f"{k}_rel_change"]):
                 rel.append(r[f"{k}_rel_change"])
-        numbers[k] = {"compared": len(rows), "status_changed": sum(changes.values()), "status_changes": changes,
-                      "value_gained": gained, "value_lost": lost, "from_zero": from_zero,
-                      "relative_change": _dist(rel)}
-    moved = [{"capture_id": r["capture_id"], "visit_id": r["visit_id"], "old_version": r["old_version"],
-              "new_version": r["new_version"], "area_old_mm2": r["area_mm2_old"], "area_new_mm2": r["area_mm2_new"],
-              "change_mm2": r["area_mm2_new"] - r["area_mm2_old"], "area_sdc_mm2": r["area_sdc_mm2"]}
-             for r in rows if r["area_moved_beyond_sdc"]]
+        numbers[k] = {
+            "compared": len(rows),
+            "status_changed": sum(changes.values()),
+            "status_changes": changes,
+            "value_gained": gained,
+            "value_lost": lost,
+            "from_zero": from_zero,
+            "relative_change": _dist(rel),
+        }
+    moved = [
+        {
+            "capture_id": r["capture_id"],
+            "visit_id": r["visit_id"],
+            "old_version": r["old_version"],
+            "new_version": r["new_version"],
+            "area_old_mm2": r["area_mm2_old"],
+            "area_new_mm2": r["area_mm2_new"],
+            "change_mm2": r["area_mm2_new"] - r["area_mm2_old"],
+            "area_sdc_mm2": r["area_sdc_mm2"],
+        }
+        for r in rows
+        if r["area_moved_beyond_sdc"]
+    ]
     overall: dict[str, int] = {}
     for r in rows:
         if r["old_status"] != r["new_status"]:
             key = f"{r['old_status']}->{r['new_status']}"
             overall[key] = overall.get(key, 0) + 1
-    return {"pairs": len(rows), "overall_status_changes": overall, "numbers": numbers,
-            "area_moved_beyond_sdc": moved}
+    return {"pairs": len(rows), "overall_status_changes": overall, "numbers": numbers, "area_moved_beyond_sdc": moved}
 
 
 def csv_text(rows: Iterable[dict[str, Any]]) -> str:

@@ -58,9 +58,11 @@ def check_worker(job: Job) -> None:
     exp = job.expect or {}
     me = worker_identity()
     if exp.get("source_sha256") not in (None, me["source_sha256"]):
-        raise JobFailed(f"capture {job.capture_id}: this worker runs another woundview (source "
-                        f"{me['source_sha256'][:12]}, the run's {exp['source_sha256'][:12]}): install the same "
-                        f"release on every worker")
+        raise JobFailed(
+            f"capture {job.capture_id}: this worker runs another woundview (source "
+            f"{me['source_sha256'][:12]}, the run's {exp['source_sha256'][:12]}): install the same "
+            f"release on every worker"
+        )
     libs = exp.get("libraries") or {}
     other = {k: (v, me["libraries"].get(k)) for k, v in libs.items() if me["libraries"].get(k) != v}
     if other:
@@ -72,18 +74,22 @@ def check_worker(job: Job) -> None:
 
         try:
             path = model_file(MeasureOptions.from_json(job.options))
-        except Exception as exc:  # noqa: BLE001 — InputError: no such file here
+        except Exception as exc:
             raise JobFailed(f"capture {job.capture_id}: {exc} on this worker") from None
         if _model_sha256(str(path)) != exp["model_sha256"]:
-            raise JobFailed(f"capture {job.capture_id}: the model {path} on this worker differs from the run's "
-                            f"(SHA-256 {exp['model_sha256'][:12]})")
+            raise JobFailed(
+                f"capture {job.capture_id}: the model {path} on this worker differs from the run's "
+                f"(SHA-256 {exp['model_sha256'][:12]})"
+            )
         # the description holds the threshold and the edge σ calibration: a different one, different numbers
         spec = path.with_name(path.name + ".json")
         want = exp.get("model_spec_sha256")
         mine = _model_sha256(str(spec)) if spec.is_file() else None
         if "model_spec_sha256" in exp and mine != want:
-            raise JobFailed(f"capture {job.capture_id}: the model description {spec} on this worker differs from "
-                            f"the run's (SHA-256 {(want or 'none')[:12]}, this worker's {(mine or 'none')[:12]})")
+            raise JobFailed(
+                f"capture {job.capture_id}: the model description {spec} on this worker differs from "
+                f"the run's (SHA-256 {(want or 'none')[:12]}, this worker's {(mine or 'none')[:12]})"
+            )
 
 
 def _job_paths(job: Job, data_dir: str) -> dict[str, Path]:
@@ -135,8 +141,8 @@ def warm_worker() -> dict[str, Any]:
     from .._scipy import install as quiet_scipy_docs
 
     quiet_scipy_docs()
-    import woundview.pipeline.measure  # noqa: F401
-    import woundview.segmentation  # noqa: F401
+    import woundview.pipeline.measure
+    import woundview.segmentation
     import woundview.sources  # noqa: F401
 
     return worker_identity()
@@ -179,14 +185,20 @@ def run_job(job: Job, data_dir: str | None, payload: dict[str, bytes] | None = N
             out = _measure(job, tmp, phases)
     except JobFailed as exc:
         return {"key": job.key, ERROR: str(exc)}
-    except Exception as exc:  # noqa: BLE001 — the capture's fault as far as this job can tell: reported, run goes on
+    except Exception as exc:
         from ..errors import WoundviewError
 
         what = str(exc) if isinstance(exc, (WoundviewError, OSError)) else f"{type(exc).__name__}: {exc}"
         return {"key": job.key, ERROR: f"capture {job.capture_id}: {what}"}
     options = phases.pop("options", job.options)
-    return {"key": job.key, "files": out, "seconds": time.perf_counter() - t0, "phases": phases, "options": options,
-            "worker": f"{socket.gethostname()}:{os.getpid()}"}
+    return {
+        "key": job.key,
+        "files": out,
+        "seconds": time.perf_counter() - t0,
+        "phases": phases,
+        "options": options,
+        "worker": f"{socket.gethostname()}:{os.getpid()}",
+    }
 
 
 def _measure(job: Job, tmp: Path, phases: dict[str, float]) -> dict[str, bytes]:
@@ -199,7 +211,7 @@ def _measure(job: Job, tmp: Path, phases: dict[str, float]) -> dict[str, bytes]:
     from ..sources import read_capture
     from ..sources.folder import load_masks_dir
 
-    quiet_scipy_docs()   # as the command does (speed only)
+    quiet_scipy_docs()  # as the command does (speed only)
     t0 = time.perf_counter()
     opts = MeasureOptions.from_json(job.options)
     cap = read_capture(str(tmp / "capture"), filters=opts.filters)
@@ -211,7 +223,7 @@ def _measure(job: Job, tmp: Path, phases: dict[str, float]) -> dict[str, bytes]:
             if job.reference_frame in masks:
                 ids = [job.reference_frame] + [i for i in ids if i != job.reference_frame]
             opts = opts.with_(frame_ids=tuple(ids))
-    phases["options"] = opts.to_json()     # what was run (the frame ids a job's masks pinned included)
+    phases["options"] = opts.to_json()  # what was run (the frame ids a job's masks pinned included)
     result = run_measure(cap, opts.config(), masks=masks)
     out_dir = result.write(tmp / "out")
     t1 = time.perf_counter()

@@ -18,7 +18,18 @@ from .importer import SESSION_SCHEMA, import_session, import_sessions
 from .store import Actor, ReconcileReport, Saved, Store, StoreError, default_data_dir, open_store
 
 __all__ = [
-    "open_store", "Store", "StoreError", "Actor", "Saved", "ReconcileReport", "default_data_dir",
-    "WoundHistory", "HistoryPoint", "RuleResult", "compute_history",
-    "import_session", "import_sessions", "SESSION_SCHEMA",
+    "open_store",
+    "Store",
+    "StoreError",
+    "Actor",
+    "Saved",
+    "ReconcileReport",
+    "default_data_dir",
+    "WoundHistory",
+    "HistoryPoint",
+    "RuleResult",
+    "compute_history",
+    "import_session",
+    "import_sessions",
+    "SESSION_SCHEMA",
 ]

@@ -24,8 +24,7 @@ def hash_secret(secret: str, *, log2_n: int = _LOG2_N) -> str:
     if not isinstance(secret, str) or len(secret) < 4:
         raise InputError("operator secret: expected a password or PIN of at least 4 characters")
     salt = secrets.token_bytes(16)
-    dk = hashlib.scrypt(secret.encode(), salt=salt, n=1 << log2_n, r=_R, p=_P, dklen=_DKLEN,
-                        maxmem=256 * 1024 * 1024)
+    dk = hashlib.scrypt(secret.encode(), salt=salt, n=1 << log2_n, r=_R, p=_P, dklen=_DKLEN, maxmem=256 * 1024 * 1024)
     b64 = lambda b: base64.b64encode(b).decode()  # noqa: E731
     return f"scrypt${log2_n}${_R}${_P}${b64(salt)}${b64(dk)}"
 
@@ -36,8 +35,15 @@ def verify_secret(secret: str, stored: str) -> bool:
         if kind != "scrypt":
             return False
         salt_b, dk_b = base64.b64decode(salt), base64.b64decode(dk)
-        got = hashlib.scrypt(secret.encode(), salt=salt_b, n=1 << int(log2_n), r=int(r), p=int(p),
-                             dklen=len(dk_b), maxmem=256 * 1024 * 1024)
+        got = hashlib.scrypt(
+            secret.encode(),
+            salt=salt_b,
+            n=1 << int(log2_n),
+            r=int(r),
+            p=int(p),
+            dklen=len(dk_b),
+            maxmem=256 * 1024 * 1024,
+        )
     except (ValueError, TypeError):
         return False
     return hmac.compare_digest(got, dk_b)

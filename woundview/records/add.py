@@ -11,10 +11,10 @@ from __future__ import annotations
 
 import logging
 import tempfile
+from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import date, datetime, timezone
 from pathlib import Path
-from typing import Callable
 
 from ..errors import CaptureError, InputError
 from ..pipeline.options import MeasureOptions
@@ -36,8 +36,8 @@ class Added:
     patient_id: int
     wound_id: int
     saved: Saved | None
-    status: str                     # the version's overall quality status
-    created: tuple[str, ...] = ()   # "patient", "wound": what was new
+    status: str  # the version's overall quality status
+    created: tuple[str, ...] = ()  # "patient", "wound": what was new
     already_visit: int | None = None
 
 
@@ -54,8 +54,11 @@ def parse_visit_date(value: str | None) -> datetime | None:
 
 def capture_files_of(capture: Path) -> dict[str, Path]:
     """role ``capture/<relative path>`` → file, of a capture folder (``*.tmp`` left out)."""
-    out = {f"capture/{p.relative_to(capture).as_posix()}": p for p in sorted(capture.rglob("*"))
-           if p.is_file() and not p.name.endswith(".tmp")}
+    out = {
+        f"capture/{p.relative_to(capture).as_posix()}": p
+        for p in sorted(capture.rglob("*"))
+        if p.is_file() and not p.name.endswith(".tmp")
+    }
     if not out:
         raise CaptureError(f"{capture}: the capture folder holds no files")
     return out
@@ -69,18 +72,22 @@ def _find(store: Store, patient: str, wound: str, *, existing_only: bool) -> tup
         raise InputError("--wound: expected the wound's label, such as W1")
     pid = store.find_patient(patient)
     if pid is None and existing_only:
-        raise StoreError(f"patient {patient!r}: not in the store (--existing-only); add it without "
-                         f"--existing-only or check the identifier")
+        raise StoreError(
+            f"patient {patient!r}: not in the store (--existing-only); add it without "
+            f"--existing-only or check the identifier"
+        )
     wid = None if pid is None else next((w["id"] for w in store.wounds_of(pid) if w["label"] == wound.strip()), None)
     if pid is not None and wid is None and existing_only:
         labels = ", ".join(w["label"] for w in store.wounds_of(pid)) or "none"
-        raise StoreError(f"wound {wound!r} of patient {patient!r}: not in the store (--existing-only; its "
-                         f"wounds: {labels})")
+        raise StoreError(
+            f"wound {wound!r} of patient {patient!r}: not in the store (--existing-only; its wounds: {labels})"
+        )
     return pid, wid
 
 
-def _create(store: Store, pid: int | None, wid: int | None, patient: str, wound: str, body_site: str | None,
-            actor: Actor) -> tuple[int, int, tuple[str, ...]]:
+def _create(
+    store: Store, pid: int | None, wid: int | None, patient: str, wound: str, body_site: str | None, actor: Actor
+) -> tuple[int, int, tuple[str, ...]]:
     created = []
     if pid is None:
         pid = store.create_patient(pseudonym=patient, actor=actor)
@@ -91,11 +98,21 @@ def _create(store: Store, pid: int | None, wid: int | None, patient: str, wound:
     return int(pid), int(wid), tuple(created)
 
 
-def add_capture(store: Store, capture: str | Path, *, patient: str, wound: str,
-                options: MeasureOptions | None = None, masks_dir: str | Path | None = None,
-                from_measure: str | Path | None = None, visited_at: datetime | None = None,
-                body_site: str | None = None, existing_only: bool = False, actor: Actor | None = None,
-                progress: ProgressFn | None = None) -> Added:
+def add_capture(
+    store: Store,
+    capture: str | Path,
+    *,
+    patient: str,
+    wound: str,
+    options: MeasureOptions | None = None,
+    masks_dir: str | Path | None = None,
+    from_measure: str | Path | None = None,
+    visited_at: datetime | None = None,
+    body_site: str | None = None,
+    existing_only: bool = False,
+    actor: Actor | None = None,
+    progress: ProgressFn | None = None,
+) -> Added:
     """Measure ``capture`` (or take ``from_measure``, a ``measure`` output of it) and store it for ``wound`` of
     ``patient`` (both created, audited, unless ``existing_only``).  A capture whose files are already stored for
     that wound is not stored again (``Added.saved`` None, ``already_visit`` its visit)."""
@@ -106,12 +123,12 @@ def add_capture(store: Store, capture: str | Path, *, patient: str, wound: str,
 
     actor = actor or Actor("cli", "system", "command line")
     options = options or MeasureOptions()
-    cfg = options.config()              # bad options refused before anything is read or stored
+    cfg = options.config()  # bad options refused before anything is read or stored
     capture = Path(capture)
     if not capture.exists():
         raise CaptureError(f"{capture}: no such capture folder or recording")
     if from_measure is not None:
-        folder = read_measure_folder(Path(from_measure))      # readable before anything is stored
+        folder = read_measure_folder(Path(from_measure))  # readable before anything is stored
         if folder.measurements.get("schema") is None:
             raise CaptureError(f"{from_measure}: not a measure output")
     # nothing is created before the capture has been read and measured: a bad capture leaves no new patient
@@ -123,7 +140,7 @@ def add_capture(store: Store, capture: str | Path, *, patient: str, wound: str,
             shared = capture_files_of(capture)
         if from_measure is None or not capture.is_dir():
             cap = read_capture(str(capture), filters=options.filters, progress=progress)
-        if not capture.is_dir():   # a recording: its frames as the app writes them
+        if not capture.is_dir():  # a recording: its frames as the app writes them
             write_capture_folder(cap, tmp / "capture", masks=False)
             shared = capture_files_of(tmp / "capture")
         manifest = manifest_sha256({r: sha256_file(p) for r, p in shared.items()})
@@ -142,8 +159,15 @@ def add_capture(store: Store, capture: str | Path, *, patient: str, wound: str,
             measured, extra = Path(from_measure), {}
             reason, params = "measured", {"options": None, "from_measure": True}
         pid, wid, created = _create(store, pid, wid, patient, wound, body_site, actor)
-        saved = store.save_measurement(wid, measured, visited_at=visited_at, source={
-            "kind": "woundview store add", "source": capture.name}, extra_files={**shared, **extra},
-            parameters=params, reason=reason, actor=actor)
+        saved = store.save_measurement(
+            wid,
+            measured,
+            visited_at=visited_at,
+            source={"kind": "woundview store add", "source": capture.name},
+            extra_files={**shared, **extra},
+            parameters=params,
+            reason=reason,
+            actor=actor,
+        )
     doc = store.measurement(saved.measurement_id)
     return Added(pid, wid, saved, str(doc["quality_status"]), created)

@@ -18,17 +18,18 @@ from ..io import atomic_write_bytes, write_color, write_mask
 from ..types import MEASUREMENT_KEYS, Mesh
 
 
-def bowl_mesh(radius_m: float, depth_m: float, *, half_size_m: float = 0.03, n: int = 41,
-              distance_m: float = 0.3) -> tuple[Mesh, np.ndarray]:
+def bowl_mesh(
+    radius_m: float, depth_m: float, *, half_size_m: float = 0.03, n: int = 41, distance_m: float = 0.3
+) -> tuple[Mesh, np.ndarray]:
     """A skin patch with a spherical-cap bowl; returns the mesh and the per-face wound label."""
     xs = np.linspace(-half_size_m, half_size_m, n)
     X, Y = np.meshgrid(xs, xs)
-    r2 = X ** 2 + Y ** 2
-    R = (radius_m ** 2 + depth_m ** 2) / (2 * depth_m)          # sphere radius of the cap
-    inside = r2 < radius_m ** 2
+    r2 = X**2 + Y**2
+    R = (radius_m**2 + depth_m**2) / (2 * depth_m)  # sphere radius of the cap
+    inside = r2 < radius_m**2
     Z = np.full_like(X, distance_m)
     # deeper = further from the camera (+Z forward)
-    Z[inside] += np.sqrt(np.maximum(R ** 2 - r2[inside], 0.0)) - (R - depth_m)
+    Z[inside] += np.sqrt(np.maximum(R**2 - r2[inside], 0.0)) - (R - depth_m)
     V = np.stack([X.ravel(), Y.ravel(), Z.ravel()], axis=1)
     idx = np.arange(n * n).reshape(n, n)
     a, b, c, d = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel()
@@ -39,30 +40,47 @@ def bowl_mesh(radius_m: float, depth_m: float, *, half_size_m: float = 0.03, n: 
     return Mesh(V, F, colors), labels
 
 
-def example_measurements(radius_mm: float, depth_mm: float, *, quality: str = "ok",
-                         reasons: list[str] | None = None, rel_sigma: float = 0.02,
-                         by_measure: dict | None = None) -> dict:
+def example_measurements(
+    radius_mm: float,
+    depth_mm: float,
+    *,
+    quality: str = "ok",
+    reasons: list[str] | None = None,
+    rel_sigma: float = 0.02,
+    by_measure: dict | None = None,
+) -> dict:
     """The closed-form numbers of the bowl as a measurements.json document; ``by_measure`` (key →
     ``{"status", "reasons"}``) sets numbers' own statuses, left out: the file has none (as before it existed)."""
     a, d = radius_mm, depth_mm
     values = {
         "perimeter_mm": 2 * math.pi * a,
         "area_mm2": math.pi * (a * a + d * d),
-        "box_length_mm": 2 * a, "box_width_mm": 2 * a, "box_depth_mm": d,
-        "length_mm": 2 * a, "width_mm": 2 * a,
-        "max_depth_mm": d, "mean_depth_mm": d / 2,
+        "box_length_mm": 2 * a,
+        "box_width_mm": 2 * a,
+        "box_depth_mm": d,
+        "length_mm": 2 * a,
+        "width_mm": 2 * a,
+        "max_depth_mm": d,
+        "mean_depth_mm": d / 2,
         "volume_mm3": math.pi * d * (3 * a * a + d * d) / 6,
     }
-    doc = {"schema": "woundview/measurements/1", **values,
-           "uncertainty": {k: rel_sigma * v for k, v in values.items()},
-           "area_sdc_mm2": 1.96 * math.sqrt(2) * rel_sigma * values["area_mm2"],
-           "other_beds": [], "head_direction": [0.0, -1.0, 0.0], "reference_frame": "reference_camera",
-           "keyframes": [0, 10, 20, 30],
-           "quality": {"status": quality, "reasons": list(reasons or [])},
-           "timings_s": {"total": 1.0}, "versions": {"woundview": "0.1.0", "segmentation_model": "example-1"}}
+    doc = {
+        "schema": "woundview/measurements/1",
+        **values,
+        "uncertainty": {k: rel_sigma * v for k, v in values.items()},
+        "area_sdc_mm2": 1.96 * math.sqrt(2) * rel_sigma * values["area_mm2"],
+        "other_beds": [],
+        "head_direction": [0.0, -1.0, 0.0],
+        "reference_frame": "reference_camera",
+        "keyframes": [0, 10, 20, 30],
+        "quality": {"status": quality, "reasons": list(reasons or [])},
+        "timings_s": {"total": 1.0},
+        "versions": {"woundview": "0.1.0", "segmentation_model": "example-1"},
+    }
     if by_measure is not None:
-        doc["quality"]["by_measure"] = {k: {"status": v["status"], "reasons": list(v.get("reasons", []))}
-                                        for k, v in by_measure.items()}
+        doc["quality"]["by_measure"] = {
+            k: {"status": v["status"], "reasons": list(v.get("reasons", []))} for k, v in by_measure.items()
+        }
     if quality == "rejected":
         for k in MEASUREMENT_KEYS:
             doc[k] = None
@@ -71,10 +89,17 @@ def example_measurements(radius_mm: float, depth_mm: float, *, quality: str = "o
     return doc
 
 
-def write_example_measure_folder(out: str | Path, *, radius_mm: float = 10.0, depth_mm: float = 3.0,
-                                 quality: str = "ok", reasons: list[str] | None = None,
-                                 by_measure: dict | None = None,
-                                 image: bool = True, n: int = 41) -> Path:
+def write_example_measure_folder(
+    out: str | Path,
+    *,
+    radius_mm: float = 10.0,
+    depth_mm: float = 3.0,
+    quality: str = "ok",
+    reasons: list[str] | None = None,
+    by_measure: dict | None = None,
+    image: bool = True,
+    n: int = 41,
+) -> Path:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     mesh, labels = bowl_mesh(radius_mm / 1000, depth_mm / 1000, n=n)

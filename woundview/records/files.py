@@ -117,9 +117,9 @@ def write_durable(dest: Path, data: bytes) -> tuple[str, int]:
 class FileCheck:
     """What :meth:`FileStore.scan` found: rows without a good file, files without a row."""
 
-    missing: list[str] = field(default_factory=list)   # relpaths with a row but no file
-    damaged: list[str] = field(default_factory=list)   # relpaths whose SHA-256 differs from the row
-    orphans: list[str] = field(default_factory=list)   # files no row points to (a save cut short)
+    missing: list[str] = field(default_factory=list)  # relpaths with a row but no file
+    damaged: list[str] = field(default_factory=list)  # relpaths whose SHA-256 differs from the row
+    orphans: list[str] = field(default_factory=list)  # files no row points to (a save cut short)
     removed_tmp: list[str] = field(default_factory=list)
 
     @property
@@ -152,8 +152,7 @@ class FileStore:
             shutil.rmtree(p)
             fsync_dir(p.parent)
 
-    def scan(self, expected: dict[str, str], *, stale_tmp_age_s: float = 0.0,
-             verify_hashes: bool = True) -> FileCheck:
+    def scan(self, expected: dict[str, str], *, stale_tmp_age_s: float = 0.0, verify_hashes: bool = True) -> FileCheck:
         """Compare the files on disk with ``expected`` (relpath → sha256).
 
         Stray ``*.tmp`` files older than ``stale_tmp_age_s`` are deleted (with

@@ -29,9 +29,10 @@ superficial wound's "no measurable depth" does not mark its area.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import asdict, dataclass, field
 from datetime import datetime
-from typing import Any, Iterable
+from typing import Any
 
 #: (name, week, target PAR %) of the published rules
 RULES = (
@@ -59,12 +60,12 @@ class HistoryPoint:
     volume_u_mm3: float | None
     length_mm: float | None = None
     width_mm: float | None = None
-    days: float | None = None            # since the baseline visit
+    days: float | None = None  # since the baseline visit
     par_pct: float | None = None
     par_low_pct: float | None = None
     par_high_pct: float | None = None
-    change: str | None = None            # "reduced" | "increased" | "no detectable change" | None (baseline/unusable)
-    area_status: str | None = None       # area_mm2's own status (quality.by_measure); None: the overall one
+    change: str | None = None  # "reduced" | "increased" | "no detectable change" | None (baseline/unusable)
+    area_status: str | None = None  # area_mm2's own status (quality.by_measure); None: the overall one
 
     @property
     def area_quality(self) -> str:
@@ -82,7 +83,7 @@ class RuleResult:
     name: str
     week: int
     target_pct: float
-    status: str                          # met | not_met | indeterminate | not_assessed
+    status: str  # met | not_met | indeterminate | not_assessed
     visit_id: int | None = None
     days: float | None = None
     par_pct: float | None = None
@@ -110,20 +111,25 @@ class WoundHistory:
                 if isinstance(v, datetime):
                     d[k] = v.isoformat()
             return d
-        return {"wound_id": self.wound_id, "baseline_visit_id": self.baseline_visit_id,
-                "points": [conv(p) for p in self.points], "rules": [conv(r) for r in self.rules],
-                "flags": self.flags}
+
+        return {
+            "wound_id": self.wound_id,
+            "baseline_visit_id": self.baseline_visit_id,
+            "points": [conv(p) for p in self.points],
+            "rules": [conv(r) for r in self.rules],
+            "flags": self.flags,
+        }
 
 
 def change_threshold_mm2(sdc0: float | None, sdc1: float | None, u0: float | None, u1: float | None) -> float:
     """The smallest detectable change between two area measurements (see the module docstring)."""
     if sdc0 is not None and sdc1 is not None:
-        return math.sqrt((sdc0 ** 2 + sdc1 ** 2) / 2.0)
+        return math.sqrt((sdc0**2 + sdc1**2) / 2.0)
     if sdc0 is not None or sdc1 is not None:
         s = sdc0 if sdc0 is not None else sdc1
         return float(s)
     if u0 is not None and u1 is not None:
-        return Z95 * math.sqrt(u0 ** 2 + u1 ** 2)
+        return Z95 * math.sqrt(u0**2 + u1**2)
     return 0.0  # nothing known about the error: the number alone decides
 
 
@@ -133,8 +139,9 @@ def compute_history(points: Iterable[HistoryPoint], wound_id: int | None = None)
     hist = WoundHistory(wound_id, pts)
     base = next((p for p in pts if p.usable and p.area_mm2 > 0), None)
     if base is None:
-        hist.rules = [RuleResult(n, w, t, "not_assessed", message="no usable baseline measurement")
-                      for n, w, t in RULES]
+        hist.rules = [
+            RuleResult(n, w, t, "not_assessed", message="no usable baseline measurement") for n, w, t in RULES
+        ]
         return hist
     hist.baseline_visit_id = base.visit_id
     a0 = base.area_mm2
@@ -161,26 +168,31 @@ def compute_history(points: Iterable[HistoryPoint], wound_id: int | None = None)
 
 def _judge(pts: list[HistoryPoint], base: HistoryPoint, name: str, week: int, target: float) -> RuleResult:
     day = 7.0 * week
-    candidates = [p for p in pts if p is not base and p.usable and p.days is not None
-                  and abs(p.days - day) <= WINDOW_DAYS]
+    candidates = [
+        p for p in pts if p is not base and p.usable and p.days is not None and abs(p.days - day) <= WINDOW_DAYS
+    ]
     if not candidates:
-        return RuleResult(name, week, target, "not_assessed",
-                          message=f"no usable visit {day - WINDOW_DAYS:.0f}–{day + WINDOW_DAYS:.0f} days "
-                                  f"after the first")
+        return RuleResult(
+            name,
+            week,
+            target,
+            "not_assessed",
+            message=f"no usable visit {day - WINDOW_DAYS:.0f}–{day + WINDOW_DAYS:.0f} days after the first",
+        )
     p = min(candidates, key=lambda c: (abs(c.days - day), c.days))
     r = RuleResult(name, week, target, "", p.visit_id, p.days, p.par_pct, p.par_low_pct, p.par_high_pct)
     span = f"{p.par_pct:.0f} % (detectable range {p.par_low_pct:.0f} to {p.par_high_pct:.0f} %)"
     if p.par_high_pct < target:
         r.status = "not_met"
-        r.message = (f"area reduction {span} at day {p.days:.0f}: below the {target:.0f} % expected by "
-                     f"week {week}")
+        r.message = f"area reduction {span} at day {p.days:.0f}: below the {target:.0f} % expected by week {week}"
     elif p.par_low_pct >= target:
         r.status = "met"
         r.message = f"area reduction {span} at day {p.days:.0f}: at least {target:.0f} % by week {week}"
     else:
         r.status = "indeterminate"
-        r.message = (f"area reduction {span} at day {p.days:.0f}: {target:.0f} % is within the "
-                     f"smallest detectable change")
+        r.message = (
+            f"area reduction {span} at day {p.days:.0f}: {target:.0f} % is within the smallest detectable change"
+        )
     if p.area_quality == "low_confidence":
         r.message += " (low-confidence area)"
     return r

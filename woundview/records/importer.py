@@ -52,7 +52,7 @@ UNKNOWN_SITE = "not recorded"
 @dataclass
 class ImportResult:
     folder: Path
-    status: str                 # imported | skipped | failed
+    status: str  # imported | skipped | failed
     message: str = ""
     wound_id: int | None = None
     visit_id: int | None = None
@@ -68,7 +68,7 @@ class _Session:
     clock_reference: str
     head_direction: Any
     visited_at: datetime | None
-    versions: list[tuple[Path, str]]          # (measure folder, label) in import order
+    versions: list[tuple[Path, str]]  # (measure folder, label) in import order
     capture_dir: Path | None
     device: dict | None
     image: Path | None
@@ -92,7 +92,7 @@ def _time(value: Any, where: Path) -> datetime | None:
     except ValueError as exc:
         raise CaptureError(f"{where}: time {value!r} is not ISO 8601") from exc
     if t.tzinfo is None:
-        t = t.astimezone()      # the app writes the station's local time without a zone
+        t = t.astimezone()  # the app writes the station's local time without a zone
     return t.astimezone(timezone.utc)
 
 
@@ -105,15 +105,20 @@ def read_session(folder: Path) -> _Session:
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise CaptureError(f"{sj}: not readable JSON ({exc})") from exc
     if not isinstance(doc, dict) or doc.get("schema") != SESSION_SCHEMA:
-        raise CaptureError(f"{sj}: schema is {doc.get('schema') if isinstance(doc, dict) else None!r}, "
-                           f"expected {SESSION_SCHEMA!r}")
+        raise CaptureError(
+            f"{sj}: schema is {doc.get('schema') if isinstance(doc, dict) else None!r}, expected {SESSION_SCHEMA!r}"
+        )
     image = _inside(folder, doc["image"], "image") if doc.get("image") else None
     if image is not None and not image.is_file():
         raise CaptureError(f"{sj}: image {doc['image']!r} is not a file")
-    common = dict(device=doc.get("device") if isinstance(doc.get("device"), dict) else None, image=image,
-                  observations=list(doc.get("observations") or []), session_id=doc.get("id"),
-                  operator=doc.get("operator"))
-    if "patient_id" in doc:                                   # as the app saves it
+    common = dict(
+        device=doc.get("device") if isinstance(doc.get("device"), dict) else None,
+        image=image,
+        observations=list(doc.get("observations") or []),
+        session_id=doc.get("id"),
+        operator=doc.get("operator"),
+    )
+    if "patient_id" in doc:  # as the app saves it
         if not doc.get("wound_id"):
             raise CaptureError(f"{sj}: wound_id is required")
         rows = doc.get("versions") or []
@@ -121,47 +126,78 @@ def read_session(folder: Path) -> _Session:
             raise CaptureError(f"{sj}: no versions listed")
         shown = doc.get("shown_version")
         rows = sorted(rows, key=lambda r: (r.get("version") == shown, r.get("version", 0)))
-        versions = [(_inside(folder, r["folder"], "version folder"), str(r.get("label") or f"version {r.get('version')}"))
-                    for r in rows]
+        versions = [
+            (_inside(folder, r["folder"], "version folder"), str(r.get("label") or f"version {r.get('version')}"))
+            for r in rows
+        ]
         cap = folder / "capture"
-        return _Session(str(doc["patient_id"]), {}, str(doc["wound_id"]), doc.get("body_site") or UNKNOWN_SITE,
-                        doc.get("clock_reference", "head"), doc.get("head_direction"),
-                        _time(doc.get("visited_at") or doc.get("saved_at"), sj), versions,
-                        cap if cap.is_dir() else None, **common)
+        return _Session(
+            str(doc["patient_id"]),
+            {},
+            str(doc["wound_id"]),
+            doc.get("body_site") or UNKNOWN_SITE,
+            doc.get("clock_reference", "head"),
+            doc.get("head_direction"),
+            _time(doc.get("visited_at") or doc.get("saved_at"), sj),
+            versions,
+            cap if cap.is_dir() else None,
+            **common,
+        )
     patient, wound = doc.get("patient"), doc.get("wound")
     if not isinstance(patient, dict) or not patient.get("pseudonym"):
         raise CaptureError(f"{sj}: patient.pseudonym (or patient_id) is required")
     if not isinstance(wound, dict):
         raise CaptureError(f"{sj}: wound (or wound_id) is required")
     mdir = _inside(folder, doc["measure_dir"], "measure_dir") if doc.get("measure_dir") else folder
-    return _Session(str(patient["pseudonym"]), patient, str(wound.get("label") or "W1"),
-                    wound.get("body_site") or UNKNOWN_SITE, wound.get("clock_reference", "head"),
-                    wound.get("head_direction"), _time(doc.get("visited_at"), sj), [(mdir, "measured")], None,
-                    **common)
+    return _Session(
+        str(patient["pseudonym"]),
+        patient,
+        str(wound.get("label") or "W1"),
+        wound.get("body_site") or UNKNOWN_SITE,
+        wound.get("clock_reference", "head"),
+        wound.get("head_direction"),
+        _time(doc.get("visited_at"), sj),
+        [(mdir, "measured")],
+        None,
+        **common,
+    )
 
 
 def _capture_files(capture_dir: Path | None) -> dict[str, Path]:
     if capture_dir is None:
         return {}
-    return {f"capture/{p.relative_to(capture_dir).as_posix()}": p
-            for p in sorted(capture_dir.rglob("*")) if p.is_file() and not p.name.endswith(".tmp")}
+    return {
+        f"capture/{p.relative_to(capture_dir).as_posix()}": p
+        for p in sorted(capture_dir.rglob("*"))
+        if p.is_file() and not p.name.endswith(".tmp")
+    }
 
 
 def import_session(store: Store, folder: str | Path, *, actor: Actor | None = None) -> ImportResult:
     folder = Path(folder)
     try:
         s = read_session(folder)
-        folders = [read_measure_folder(p) for p, _ in s.versions]     # all readable before anything is stored
+        folders = [read_measure_folder(p) for p, _ in s.versions]  # all readable before anything is stored
         pid = store.find_patient(s.pseudonym)
         if pid is None:
-            pid = store.create_patient(pseudonym=s.pseudonym, name=s.patient.get("name"),
-                                       external_ref=s.patient.get("external_ref"),
-                                       birth_date=s.patient.get("birth_date"), actor=actor)
+            pid = store.create_patient(
+                pseudonym=s.pseudonym,
+                name=s.patient.get("name"),
+                external_ref=s.patient.get("external_ref"),
+                birth_date=s.patient.get("birth_date"),
+                actor=actor,
+            )
         wid = next((w["id"] for w in store.wounds_of(pid) if w["label"] == s.wound_label), None)
         if wid is None:
             head = s.head_direction if isinstance(s.head_direction, (list, tuple)) else None
-            wid = store.add_wound(pid, s.body_site, label=s.wound_label, clock_reference=s.clock_reference,
-                                  head_direction=head, actor=actor)
+            wid = store.add_wound(
+                pid,
+                s.body_site,
+                label=s.wound_label,
+                clock_reference=s.clock_reference,
+                head_direction=head,
+                actor=actor,
+            )
         first_extra = _capture_files(s.capture_dir)
         if s.image is not None:
             first_extra["image"] = s.image
@@ -171,9 +207,17 @@ def import_session(store: Store, folder: str | Path, *, actor: Actor | None = No
         source = {"kind": "session", "session_id": s.session_id, "operator": s.operator}
         visit_id, ids = None, []
         for i, (path, label) in enumerate(s.versions):
-            saved = store.save_measurement(wid, path, visit_id=visit_id, visited_at=s.visited_at, device=s.device,
-                                           source=source, extra_files=first_extra if i == 0 else None, actor=actor,
-                                           reason=f"imported from a session folder: {label}")
+            saved = store.save_measurement(
+                wid,
+                path,
+                visit_id=visit_id,
+                visited_at=s.visited_at,
+                device=s.device,
+                source=source,
+                extra_files=first_extra if i == 0 else None,
+                actor=actor,
+                reason=f"imported from a session folder: {label}",
+            )
             visit_id = saved.visit_id
             ids.append(saved.measurement_id)
         for obs in s.observations:
@@ -187,6 +231,11 @@ def import_session(store: Store, folder: str | Path, *, actor: Actor | None = No
 def import_sessions(store: Store, root: str | Path, *, actor: Actor | None = None) -> list[ImportResult]:
     """Import every folder under ``root`` (itself included) holding a ``session.json``, oldest path first."""
     root = Path(root)
-    folders = sorted({p.parent for p in root.rglob("session.json")
-                      if not any(part.endswith(".tmp") for part in p.relative_to(root).parts)})
+    folders = sorted(
+        {
+            p.parent
+            for p in root.rglob("session.json")
+            if not any(part.endswith(".tmp") for part in p.relative_to(root).parts)
+        }
+    )
     return [import_session(store, f, actor=actor) for f in folders]

@@ -24,15 +24,23 @@ KNOWN_FILES = {
     "reconstruction.json": "reconstruction",
     "boundary.json": "boundary",
 }
-IMAGE_NAMES = ("image.png", "image.jpg", "wound.png", "wound.jpg", "color.png", "color.jpg",
-               "reference.png", "reference.jpg")
+IMAGE_NAMES = (
+    "image.png",
+    "image.jpg",
+    "wound.png",
+    "wound.jpg",
+    "color.png",
+    "color.jpg",
+    "reference.png",
+    "reference.jpg",
+)
 
 
 @dataclass
 class MeasureFolder:
     path: Path
     measurements: dict[str, Any]
-    files: dict[str, Path] = field(default_factory=dict)   # role → path
+    files: dict[str, Path] = field(default_factory=dict)  # role → path
 
     @property
     def quality_status(self) -> str:
@@ -60,8 +68,10 @@ def validate_measurements(doc: Any, where: str) -> dict[str, Any]:
             raise CaptureError(f"{where}: {k} is {v!r}, expected a finite number or null")
     q = doc.get("quality")
     if not isinstance(q, dict) or q.get("status") not in ("ok", "low_confidence", "rejected"):
-        raise CaptureError(f"{where}: quality.status must be ok, low_confidence or rejected, got "
-                           f"{(q or {}).get('status') if isinstance(q, dict) else q!r}")
+        raise CaptureError(
+            f"{where}: quality.status must be ok, low_confidence or rejected, got "
+            f"{(q or {}).get('status') if isinstance(q, dict) else q!r}"
+        )
     if not isinstance(q.get("reasons", []), list):
         raise CaptureError(f"{where}: quality.reasons must be a list")
     if q.get("by_measure") is not None:  # absent in files written before per-number statuses: all the overall one

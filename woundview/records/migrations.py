@@ -20,9 +20,9 @@ import logging
 import shutil
 import sqlite3
 import subprocess
+from collections.abc import Callable
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Callable
 
 import sqlalchemy as sa
 
@@ -32,21 +32,27 @@ log = logging.getLogger(__name__)
 def _triggers_append_only(conn: sa.Connection, table: str, *, deletes: bool, message: str) -> None:
     """Triggers that refuse UPDATE (and DELETE when ``deletes``) on ``table``, in SQLite and PostgreSQL."""
     if conn.dialect.name == "sqlite":
-        conn.exec_driver_sql(f"CREATE TRIGGER {table}_no_update BEFORE UPDATE ON {table} "
-                             f"BEGIN SELECT RAISE(ABORT, '{message}'); END")
+        conn.exec_driver_sql(
+            f"CREATE TRIGGER {table}_no_update BEFORE UPDATE ON {table} BEGIN SELECT RAISE(ABORT, '{message}'); END"
+        )
         if deletes:
-            conn.exec_driver_sql(f"CREATE TRIGGER {table}_no_delete BEFORE DELETE ON {table} "
-                                 f"BEGIN SELECT RAISE(ABORT, '{message}'); END")
+            conn.exec_driver_sql(
+                f"CREATE TRIGGER {table}_no_delete BEFORE DELETE ON {table} BEGIN SELECT RAISE(ABORT, '{message}'); END"
+            )
     elif conn.dialect.name == "postgresql":
         fn = f"woundview_refuse_{table}"
-        conn.exec_driver_sql(f"CREATE FUNCTION {fn}() RETURNS trigger LANGUAGE plpgsql AS "
-                             f"$$ BEGIN RAISE EXCEPTION '{message}'; END $$")
+        conn.exec_driver_sql(
+            f"CREATE FUNCTION {fn}() RETURNS trigger LANGUAGE plpgsql AS $$ BEGIN RAISE EXCEPTION '{message}'; END $$"
+        )
         ops = "UPDATE OR DELETE" if deletes else "UPDATE"
-        conn.exec_driver_sql(f"CREATE TRIGGER {table}_append_only BEFORE {ops} ON {table} "
-                             f"FOR EACH ROW EXECUTE FUNCTION {fn}()")
+        conn.exec_driver_sql(
+            f"CREATE TRIGGER {table}_append_only BEFORE {ops} ON {table} FOR EACH ROW EXECUTE FUNCTION {fn}()"
+        )
         if deletes:
-            conn.exec_driver_sql(f"CREATE TRIGGER {table}_no_truncate BEFORE TRUNCATE ON {table} "
-                                 f"FOR EACH STATEMENT EXECUTE FUNCTION {fn}()")
+            conn.exec_driver_sql(
+                f"CREATE TRIGGER {table}_no_truncate BEFORE TRUNCATE ON {table} "
+                f"FOR EACH STATEMENT EXECUTE FUNCTION {fn}()"
+            )
     else:  # pragma: no cover - only the two dialects are supported
         raise NotImplementedError(conn.dialect.name)
 
@@ -59,82 +65,124 @@ _AUTOINC = {"sqlite_autoincrement": True}
 def _m1_first_schema(conn: sa.Connection) -> None:
     """Patients, wounds, operators, visits, captures and their files, measurement versions, the audit log."""
     md = sa.MetaData()
-    sa.Table("patients", md,
-             sa.Column("id", sa.Integer, primary_key=True),
-             sa.Column("pseudonym", sa.String(40), nullable=False, unique=True),
-             sa.Column("name", sa.String(200)),
-             sa.Column("external_ref", sa.String(100)),
-             sa.Column("birth_date", sa.String(10)),
-             sa.Column("created_at", sa.DateTime, nullable=False), **_AUTOINC)
-    sa.Table("wounds", md,
-             sa.Column("id", sa.Integer, primary_key=True),
-             sa.Column("patient_id", sa.Integer, sa.ForeignKey("patients.id"), nullable=False, index=True),
-             sa.Column("label", sa.String(40), nullable=False),
-             sa.Column("body_site", sa.String(200), nullable=False),
-             sa.Column("body_site_code", sa.String(40)),
-             sa.Column("clock_reference", sa.String(10), nullable=False),
-             sa.Column("created_at", sa.DateTime, nullable=False), **_AUTOINC)
-    sa.Table("operators", md,
-             sa.Column("id", sa.Integer, primary_key=True),
-             sa.Column("username", sa.String(80), nullable=False, unique=True),
-             sa.Column("display_name", sa.String(200)),
-             sa.Column("role", sa.String(20), nullable=False),
-             sa.Column("secret_hash", sa.String(300), nullable=False),
-             sa.Column("created_at", sa.DateTime, nullable=False),
-             sa.Column("disabled", sa.Boolean, nullable=False), **_AUTOINC)
-    sa.Table("visits", md,
-             sa.Column("id", sa.Integer, primary_key=True),
-             sa.Column("wound_id", sa.Integer, sa.ForeignKey("wounds.id"), nullable=False),
-             sa.Column("visited_at", sa.DateTime, nullable=False),
-             sa.Column("operator_id", sa.Integer, sa.ForeignKey("operators.id")),
-             sa.Column("note", sa.Text), **_AUTOINC)
-    sa.Table("captures", md,
-             sa.Column("id", sa.Integer, primary_key=True),
-             sa.Column("visit_id", sa.Integer, sa.ForeignKey("visits.id"), nullable=False, index=True),
-             sa.Column("folder", sa.String(300), nullable=False),
-             sa.Column("manifest_sha256", sa.String(64), nullable=False, index=True),
-             sa.Column("device", sa.JSON),
-             sa.Column("source", sa.JSON),
-             sa.Column("created_at", sa.DateTime, nullable=False), **_AUTOINC)
-    sa.Table("capture_files", md,
-             sa.Column("id", sa.Integer, primary_key=True),
-             sa.Column("capture_id", sa.Integer, sa.ForeignKey("captures.id"), nullable=False, index=True),
-             sa.Column("role", sa.String(80), nullable=False),
-             sa.Column("relpath", sa.String(400), nullable=False, unique=True),
-             sa.Column("sha256", sa.String(64), nullable=False),
-             sa.Column("size_bytes", sa.BigInteger, nullable=False), **_AUTOINC)
-    values = ("perimeter_mm", "area_mm2", "box_length_mm", "box_width_mm", "box_depth_mm",
-              "length_mm", "width_mm", "max_depth_mm", "mean_depth_mm", "volume_mm3")
-    sa.Table("measurements", md,
-             sa.Column("id", sa.Integer, primary_key=True),
-             sa.Column("visit_id", sa.Integer, sa.ForeignKey("visits.id"), nullable=False),
-             sa.Column("capture_id", sa.Integer, sa.ForeignKey("captures.id")),
-             sa.Column("version", sa.Integer, nullable=False),
-             sa.Column("supersedes_id", sa.Integer, sa.ForeignKey("measurements.id")),
-             sa.Column("created_at", sa.DateTime, nullable=False),
-             sa.Column("created_by", sa.String(80), nullable=False),
-             sa.Column("reason", sa.Text),
-             sa.Column("quality_status", sa.String(20), nullable=False),
-             sa.Column("quality_reasons", sa.JSON, nullable=False),
-             *[sa.Column(c, sa.Float) for c in values],
-             sa.Column("uncertainty", sa.JSON, nullable=False),
-             sa.Column("area_sdc_mm2", sa.Float),
-             sa.Column("algorithm_version", sa.String(80)),
-             sa.Column("model_version", sa.String(200)),
-             sa.Column("parameters", sa.JSON, nullable=False),
-             sa.Column("capture_sha256", sa.String(64)),
-             sa.Column("document", sa.JSON, nullable=False),
-             sa.UniqueConstraint("visit_id", "version", name="uq_measurements_visit_version"), **_AUTOINC)
-    sa.Table("audit_log", md,
-             sa.Column("id", sa.Integer, primary_key=True),
-             sa.Column("at", sa.DateTime, nullable=False),
-             sa.Column("actor", sa.String(80), nullable=False),
-             sa.Column("role", sa.String(20), nullable=False),
-             sa.Column("action", sa.String(60), nullable=False),
-             sa.Column("patient_id", sa.Integer),
-             sa.Column("wound_id", sa.Integer),
-             sa.Column("origin", sa.String(200), nullable=False),
-             sa.Column("detail", sa.JSON, nullable=False), **_AUTOINC)
+    sa.Table(
+        "patients",
+        md,
+        sa.Column("id", sa.Integer, primary_key=True),
+        sa.Column("pseudonym", sa.String(40), nullable=False, unique=True),
+        sa.Column("name", sa.String(200)),
+        sa.Column("external_ref", sa.String(100)),
+        sa.Column("birth_date", sa.String(10)),
+        sa.Column("created_at", sa.DateTime, nullable=False),
+        **_AUTOINC,
+    )
+    sa.Table(
+        "wounds",
+        md,
+        sa.Column("id", sa.Integer, primary_key=True),
+        sa.Column("patient_id", sa.Integer, sa.ForeignKey("patients.id"), nullable=False, index=True),
+        sa.Column("label", sa.String(40), nullable=False),
+        sa.Column("body_site", sa.String(200), nullable=False),
+        sa.Column("body_site_code", sa.String(40)),
+        sa.Column("clock_reference", sa.String(10), nullable=False),
+        sa.Column("created_at", sa.DateTime, nullable=False),
+        **_AUTOINC,
+    )
+    sa.Table(
+        "operators",
+        md,
+        sa.Column("id", sa.Integer, primary_key=True),
+        sa.Column("username", sa.String(80), nullable=False, unique=True),
+        sa.Column("display_name", sa.String(200)),
+        sa.Column("role", sa.String(20), nullable=False),
+        sa.Column("secret_hash", sa.String(300), nullable=False),
+        sa.Column("created_at", sa.DateTime, nullable=False),
+        sa.Column("disabled", sa.Boolean, nullable=False),
+        **_AUTOINC,
+    )
+    sa.Table(
+        "visits",
+        md,
+        sa.Column("id", sa.Integer, primary_key=True),
+        sa.Column("wound_id", sa.Integer, sa.ForeignKey("wounds.id"), nullable=False),
+        sa.Column("visited_at", sa.DateTime, nullable=False),
+        sa.Column("operator_id", sa.Integer, sa.ForeignKey("operators.id")),
+        sa.Column("note", sa.Text),
+        **_AUTOINC,
+    )
+    sa.Table(
+        "captures",
+        md,
+        sa.Column("id", sa.Integer, primary_key=True),
+        sa.Column("visit_id", sa.Integer, sa.ForeignKey("visits.id"), nullable=False, index=True),
+        sa.Column("folder", sa.String(300), nullable=False),
+        sa.Column("manifest_sha256", sa.String(64), nullable=False, index=True),
+        sa.Column("device", sa.JSON),
+        sa.Column("source", sa.JSON),
+        sa.Column("created_at", sa.DateTime, nullable=False),
+        **_AUTOINC,
+    )
+    sa.Table(
+        "capture_files",
+        md,
+        sa.Column("id", sa.Integer, primary_key=True),
+        sa.Column("capture_id", sa.Integer, sa.ForeignKey("captures.id"), nullable=False, index=True),
+        sa.Column("role", sa.String(80), nullable=False),
+        sa.Column("relpath", sa.String(400), nullable=False, unique=True),
+        sa.Column("sha256", sa.String(64), nullable=False),
+        sa.Column("size_bytes", sa.BigInteger, nullable=False),
+        **_AUTOINC,
+    )
+    values = (
+        "perimeter_mm",
+        "area_mm2",
+        "box_length_mm",
+        "box_width_mm",
+        "box_depth_mm",
+        "length_mm",
+        "width_mm",
+        "max_depth_mm",
+        "mean_depth_mm",
+        "volume_mm3",
+    )
+    sa.Table(
+        "measurements",
+        md,
+        sa.Column("id", sa.Integer, primary_key=True),
+        sa.Column("visit_id", sa.Integer, sa.ForeignKey("visits.id"), nullable=False),
+        sa.Column("capture_id", sa.Integer, sa.ForeignKey("captures.id")),
+        sa.Column("version", sa.Integer, nullable=False),
+        sa.Column("supersedes_id", sa.Integer, sa.ForeignKey("measurements.id")),
+        sa.Column("created_at", sa.DateTime, nullable=False),
+        sa.Column("created_by", sa.String(80), nullable=False),
+        sa.Column("reason", sa.Text),
+        sa.Column("quality_status", sa.String(20), nullable=False),
+        sa.Column("quality_reasons", sa.JSON, nullable=False),
+        *[sa.Column(c, sa.Float) for c in values],
+        sa.Column("uncertainty", sa.JSON, nullable=False),
+        sa.Column("area_sdc_mm2", sa.Float),
+        sa.Column("algorithm_version", sa.String(80)),
+        sa.Column("model_version", sa.String(200)),
+        sa.Column("parameters", sa.JSON, nullable=False),
+        sa.Column("capture_sha256", sa.String(64)),
+        sa.Column("document", sa.JSON, nullable=False),
+        sa.UniqueConstraint("visit_id", "version", name="uq_measurements_visit_version"),
+        **_AUTOINC,
+    )
+    sa.Table(
+        "audit_log",
+        md,
+        sa.Column("id", sa.Integer, primary_key=True),
+        sa.Column("at", sa.DateTime, nullable=False),
+        sa.Column("actor", sa.String(80), nullable=False),
+        sa.Column("role", sa.String(20), nullable=False),
+        sa.Column("action", sa.String(60), nullable=False),
+        sa.Column("patient_id", sa.Integer),
+        sa.Column("wound_id", sa.Integer),
+        sa.Column("origin", sa.String(200), nullable=False),
+        sa.Column("detail", sa.JSON, nullable=False),
+        **_AUTOINC,
+    )
     md.create_all(conn)
     _triggers_append_only(conn, "audit_log", deletes=True, message="audit_log is append-only")
 
@@ -144,27 +192,32 @@ def _m2_observations_and_history_index(conn: sa.Connection) -> None:
     measurement rows frozen."""
     md = sa.MetaData()
     sa.Table("visits", md, sa.Column("id", sa.Integer, primary_key=True))
-    sa.Table("observations", md,
-             sa.Column("id", sa.Integer, primary_key=True),
-             sa.Column("visit_id", sa.Integer, sa.ForeignKey("visits.id"), nullable=False, index=True),
-             sa.Column("created_at", sa.DateTime, nullable=False),
-             sa.Column("created_by", sa.String(80), nullable=False),
-             sa.Column("undermining", sa.JSON, nullable=False),
-             sa.Column("tunnelling", sa.JSON, nullable=False),
-             sa.Column("tissue", sa.JSON, nullable=False),
-             sa.Column("exudate_amount", sa.String(20)),
-             sa.Column("exudate_type", sa.String(20)),
-             sa.Column("note", sa.Text), **_AUTOINC)
+    sa.Table(
+        "observations",
+        md,
+        sa.Column("id", sa.Integer, primary_key=True),
+        sa.Column("visit_id", sa.Integer, sa.ForeignKey("visits.id"), nullable=False, index=True),
+        sa.Column("created_at", sa.DateTime, nullable=False),
+        sa.Column("created_by", sa.String(80), nullable=False),
+        sa.Column("undermining", sa.JSON, nullable=False),
+        sa.Column("tunnelling", sa.JSON, nullable=False),
+        sa.Column("tissue", sa.JSON, nullable=False),
+        sa.Column("exudate_amount", sa.String(20)),
+        sa.Column("exudate_type", sa.String(20)),
+        sa.Column("note", sa.Text),
+        **_AUTOINC,
+    )
     md.tables["observations"].create(conn)
     json_type = sa.JSON().compile(dialect=conn.dialect)
     conn.exec_driver_sql(f"ALTER TABLE wounds ADD COLUMN head_direction {json_type}")
     conn.exec_driver_sql("CREATE INDEX ix_visits_wound_time ON visits (wound_id, visited_at)")
     conn.exec_driver_sql("CREATE INDEX ix_measurements_visit_version ON measurements (visit_id, version)")
-    if conn.dialect.name == "postgresql":   # the app's identifiers are up to 64 characters (SQLite ignores lengths)
+    if conn.dialect.name == "postgresql":  # the app's identifiers are up to 64 characters (SQLite ignores lengths)
         conn.exec_driver_sql("ALTER TABLE patients ALTER COLUMN pseudonym TYPE VARCHAR(64)")
         conn.exec_driver_sql("ALTER TABLE wounds ALTER COLUMN label TYPE VARCHAR(64)")
-    _triggers_append_only(conn, "measurements", deletes=False,
-                          message="a measurement version is never changed: save a new version")
+    _triggers_append_only(
+        conn, "measurements", deletes=False, message="a measurement version is never changed: save a new version"
+    )
 
 
 def _m3_current_version(conn: sa.Connection) -> None:
@@ -174,14 +227,15 @@ def _m3_current_version(conn: sa.Connection) -> None:
 
     Existing visits get their highest-numbered version as the current one: what "current" meant before."""
     int_type = sa.Integer().compile(dialect=conn.dialect)
-    conn.exec_driver_sql(f"ALTER TABLE visits ADD COLUMN current_measurement_id {int_type} "
-                         f"REFERENCES measurements (id)")
-    conn.exec_driver_sql(f"ALTER TABLE capture_files ADD COLUMN measurement_id {int_type} "
-                         f"REFERENCES measurements (id)")
+    conn.exec_driver_sql(
+        f"ALTER TABLE visits ADD COLUMN current_measurement_id {int_type} REFERENCES measurements (id)"
+    )
+    conn.exec_driver_sql(f"ALTER TABLE capture_files ADD COLUMN measurement_id {int_type} REFERENCES measurements (id)")
     conn.exec_driver_sql("CREATE INDEX ix_capture_files_measurement ON capture_files (measurement_id)")
     conn.exec_driver_sql(
         "UPDATE visits SET current_measurement_id = (SELECT m.id FROM measurements m WHERE m.visit_id = visits.id "
-        "ORDER BY m.version DESC LIMIT 1)")
+        "ORDER BY m.version DESC LIMIT 1)"
+    )
 
 
 #: (version reached, description, step)
@@ -231,7 +285,7 @@ def backup_sqlite(db_path: Path, backup_dir: Path, version: int) -> Path:
 
 def _pg_dump() -> str | None:
     exe = shutil.which("pg_dump")
-    if exe is None:   # Debian keeps the client tools of each version out of the PATH
+    if exe is None:  # Debian keeps the client tools of each version out of the PATH
         found = sorted(glob.glob("/usr/lib/postgresql/*/bin/pg_dump"))
         exe = found[-1] if found else None
     return exe
@@ -253,8 +307,10 @@ def backup_postgresql(url: sa.URL, backup_dir: Path, version: int) -> Path | Non
         subprocess.run([exe, "--no-owner", "-f", str(dest), libpq], check=True, capture_output=True, timeout=3600)
     except (subprocess.CalledProcessError, subprocess.TimeoutExpired, OSError) as exc:
         detail = getattr(exc, "stderr", b"") or b""
-        raise StoreError(f"backup before migrating failed ({exe}: {detail.decode(errors='replace').strip() or exc}); "
-                         f"the database was not migrated") from exc
+        raise StoreError(
+            f"backup before migrating failed ({exe}: {detail.decode(errors='replace').strip() or exc}); "
+            f"the database was not migrated"
+        ) from exc
     log.info("backed up %s to %s before migrating", url.render_as_string(), dest)
     return dest
 
@@ -271,8 +327,10 @@ def migrate(engine: sa.Engine, *, target: int = LATEST, backup: Callable[[int], 
         current = get_version(conn)
         conn.rollback()
     if current > LATEST:
-        raise StoreError(f"the database has schema version {current}, newer than this woundview knows "
-                         f"({LATEST}); update woundview instead of opening it with an old one")
+        raise StoreError(
+            f"the database has schema version {current}, newer than this woundview knows "
+            f"({LATEST}); update woundview instead of opening it with an old one"
+        )
     reached: list[int] = []
     if current >= target:
         return reached
@@ -285,7 +343,7 @@ def migrate(engine: sa.Engine, *, target: int = LATEST, backup: Callable[[int], 
             with conn.begin():
                 if conn.dialect.name == "postgresql":
                     conn.exec_driver_sql("SELECT pg_advisory_xact_lock(7201)")  # one migrating station at a time
-                if get_version(conn) >= version:      # another station did it meanwhile
+                if get_version(conn) >= version:  # another station did it meanwhile
                     continue
                 log.info("migrating the database to schema %d: %s", version, description)
                 step(conn)

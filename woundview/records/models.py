@@ -16,35 +16,46 @@ metadata = sa.MetaData()
 
 #: the measurement columns, named as in ``measurements.json``
 VALUE_COLUMNS = (
-    "perimeter_mm", "area_mm2", "box_length_mm", "box_width_mm", "box_depth_mm",
-    "length_mm", "width_mm", "max_depth_mm", "mean_depth_mm", "volume_mm3",
+    "perimeter_mm",
+    "area_mm2",
+    "box_length_mm",
+    "box_width_mm",
+    "box_depth_mm",
+    "length_mm",
+    "width_mm",
+    "max_depth_mm",
+    "mean_depth_mm",
+    "volume_mm3",
 )
 
 patients = sa.Table(
-    "patients", metadata,
+    "patients",
+    metadata,
     sa.Column("id", sa.Integer, primary_key=True),
     sa.Column("pseudonym", sa.String(64), nullable=False, unique=True),
-    sa.Column("name", sa.String(200)),            # optional and identifying: never in a de-identified export
-    sa.Column("external_ref", sa.String(100)),    # e.g. the clinic's record number; identifying
-    sa.Column("birth_date", sa.String(10)),       # ISO date or year
+    sa.Column("name", sa.String(200)),  # optional and identifying: never in a de-identified export
+    sa.Column("external_ref", sa.String(100)),  # e.g. the clinic's record number; identifying
+    sa.Column("birth_date", sa.String(10)),  # ISO date or year
     sa.Column("created_at", sa.DateTime, nullable=False),
 )
 
 wounds = sa.Table(
-    "wounds", metadata,
+    "wounds",
+    metadata,
     sa.Column("id", sa.Integer, primary_key=True),
     sa.Column("patient_id", sa.Integer, sa.ForeignKey("patients.id"), nullable=False, index=True),
     sa.Column("label", sa.String(64), nullable=False),
     sa.Column("body_site", sa.String(200), nullable=False),
-    sa.Column("body_site_code", sa.String(40)),   # SNOMED CT body structure code, when known
+    sa.Column("body_site_code", sa.String(40)),  # SNOMED CT body structure code, when known
     # clock convention: "head" = head at 12 o'clock, "heel" = on a foot, heel at 12 and toes at 6
     sa.Column("clock_reference", sa.String(10), nullable=False),
     sa.Column("created_at", sa.DateTime, nullable=False),
-    sa.Column("head_direction", sa.JSON),         # added in schema 2: the head-to-toe direction set once per wound
+    sa.Column("head_direction", sa.JSON),  # added in schema 2: the head-to-toe direction set once per wound
 )
 
 operators = sa.Table(
-    "operators", metadata,
+    "operators",
+    metadata,
     sa.Column("id", sa.Integer, primary_key=True),
     sa.Column("username", sa.String(80), nullable=False, unique=True),
     sa.Column("display_name", sa.String(200)),
@@ -55,22 +66,24 @@ operators = sa.Table(
 )
 
 visits = sa.Table(
-    "visits", metadata,
+    "visits",
+    metadata,
     sa.Column("id", sa.Integer, primary_key=True),
     sa.Column("wound_id", sa.Integer, sa.ForeignKey("wounds.id"), nullable=False),
     sa.Column("visited_at", sa.DateTime, nullable=False),
     sa.Column("operator_id", sa.Integer, sa.ForeignKey("operators.id")),
     sa.Column("note", sa.Text),
-    sa.Index("ix_visits_wound_time", "wound_id", "visited_at"),   # schema 2: the history query
+    sa.Index("ix_visits_wound_time", "wound_id", "visited_at"),  # schema 2: the history query
     # schema 3: the version history, reopening and every export show; changed only with an audit row
     sa.Column("current_measurement_id", sa.Integer, sa.ForeignKey("measurements.id", use_alter=True)),
 )
 
 captures = sa.Table(
-    "captures", metadata,
+    "captures",
+    metadata,
     sa.Column("id", sa.Integer, primary_key=True),
     sa.Column("visit_id", sa.Integer, sa.ForeignKey("visits.id"), nullable=False, index=True),
-    sa.Column("folder", sa.String(300), nullable=False),          # relative to the file store
+    sa.Column("folder", sa.String(300), nullable=False),  # relative to the file store
     sa.Column("manifest_sha256", sa.String(64), nullable=False, index=True),
     sa.Column("device", sa.JSON),
     sa.Column("source", sa.JSON),
@@ -78,7 +91,8 @@ captures = sa.Table(
 )
 
 capture_files = sa.Table(
-    "capture_files", metadata,
+    "capture_files",
+    metadata,
     sa.Column("id", sa.Integer, primary_key=True),
     sa.Column("capture_id", sa.Integer, sa.ForeignKey("captures.id"), nullable=False, index=True),
     sa.Column("role", sa.String(80), nullable=False),
@@ -90,7 +104,8 @@ capture_files = sa.Table(
 )
 
 measurements = sa.Table(
-    "measurements", metadata,
+    "measurements",
+    metadata,
     sa.Column("id", sa.Integer, primary_key=True),
     sa.Column("visit_id", sa.Integer, sa.ForeignKey("visits.id"), nullable=False),
     sa.Column("capture_id", sa.Integer, sa.ForeignKey("captures.id")),
@@ -108,27 +123,29 @@ measurements = sa.Table(
     sa.Column("model_version", sa.String(200)),
     sa.Column("parameters", sa.JSON, nullable=False),
     sa.Column("capture_sha256", sa.String(64)),
-    sa.Column("document", sa.JSON, nullable=False),               # the full measurements.json as saved
+    sa.Column("document", sa.JSON, nullable=False),  # the full measurements.json as saved
     sa.UniqueConstraint("visit_id", "version", name="uq_measurements_visit_version"),
     sa.Index("ix_measurements_visit_version", "visit_id", "version"),  # schema 2
 )
 
-observations = sa.Table(   # schema 2
-    "observations", metadata,
+observations = sa.Table(  # schema 2
+    "observations",
+    metadata,
     sa.Column("id", sa.Integer, primary_key=True),
     sa.Column("visit_id", sa.Integer, sa.ForeignKey("visits.id"), nullable=False, index=True),
     sa.Column("created_at", sa.DateTime, nullable=False),
     sa.Column("created_by", sa.String(80), nullable=False),
-    sa.Column("undermining", sa.JSON, nullable=False),   # [{"depth_mm", "from_clock", "to_clock"}]
-    sa.Column("tunnelling", sa.JSON, nullable=False),    # [{"depth_mm", "clock"}]
-    sa.Column("tissue", sa.JSON, nullable=False),        # {"granulation": %, "slough": %, ...}
+    sa.Column("undermining", sa.JSON, nullable=False),  # [{"depth_mm", "from_clock", "to_clock"}]
+    sa.Column("tunnelling", sa.JSON, nullable=False),  # [{"depth_mm", "clock"}]
+    sa.Column("tissue", sa.JSON, nullable=False),  # {"granulation": %, "slough": %, ...}
     sa.Column("exudate_amount", sa.String(20)),
     sa.Column("exudate_type", sa.String(20)),
     sa.Column("note", sa.Text),
 )
 
 audit_log = sa.Table(
-    "audit_log", metadata,
+    "audit_log",
+    metadata,
     sa.Column("id", sa.Integer, primary_key=True),
     sa.Column("at", sa.DateTime, nullable=False),
     sa.Column("actor", sa.String(80), nullable=False),

@@ -143,10 +143,13 @@ def secure_tree(data_dir: Path, shared_group: str | None = None) -> PermissionRe
                 continue  # the control socket is made user-only by its owner
             fix(p, False)
     if cannot:
-        raise StoreError(f"{data_dir}: {len(cannot)} path(s) other users may read and this user cannot make "
-                         f"private: {', '.join(cannot[:5])}{' …' if len(cannot) > 5 else ''}; have their owner "
-                         f"run `chmod -R go-rwx {data_dir}` (or start with --shared-group GROUP)")
+        raise StoreError(
+            f"{data_dir}: {len(cannot)} path(s) other users may read and this user cannot make "
+            f"private: {', '.join(cannot[:5])}{' …' if len(cannot) > 5 else ''}; have their owner "
+            f"run `chmod -R go-rwx {data_dir}` (or start with --shared-group GROUP)"
+        )
     if report.fixed:
-        log.warning("records store %s: %s (they were readable by other users of this computer)", data_dir,
-                    report.summary())
+        log.warning(
+            "records store %s: %s (they were readable by other users of this computer)", data_dir, report.summary()
+        )
     return report

@@ -23,10 +23,11 @@ import re
 import secrets
 import sys
 import threading
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import sqlalchemy as sa
 from sqlalchemy import event
@@ -36,8 +37,8 @@ from ..types import MEASUREMENT_KEYS
 from . import accounts
 from . import models as m
 from .files import FileCheck, FileStore
-from .identifiers import check_identifier
 from .history import HistoryPoint, WoundHistory, compute_history
+from .identifiers import check_identifier
 from .measure_folder import manifest_sha256, read_measure_folder, validate_measurements
 from .migrations import backup_postgresql, backup_sqlite, get_version, migrate
 
@@ -77,11 +78,14 @@ class ReconcileReport:
 
     def summary(self) -> str:
         f = self.files
-        parts = [f"database check: {self.quick_check}",
-                 f"{len(f.missing)} missing file(s)", f"{len(f.damaged)} damaged file(s)",
-                 f"{len(f.removed_tmp)} stray temporary file(s) removed",
-                 f"{len(self.removed_orphans)} orphan file(s) of interrupted saves removed",
-                 f"{len(f.orphans)} orphan file(s) kept"]
+        parts = [
+            f"database check: {self.quick_check}",
+            f"{len(f.missing)} missing file(s)",
+            f"{len(f.damaged)} damaged file(s)",
+            f"{len(f.removed_tmp)} stray temporary file(s) removed",
+            f"{len(self.removed_orphans)} orphan file(s) of interrupted saves removed",
+            f"{len(f.orphans)} orphan file(s) kept",
+        ]
         return "; ".join(parts)
 
 
@@ -93,7 +97,7 @@ class NewVersion:
     reason: str = "measured"
     extra_files: dict[str, Path] | None = None
     parameters: dict | None = None
-    algorithm_version: str | None = None   # None: the document's own (``versions.woundview``)
+    algorithm_version: str | None = None  # None: the document's own (``versions.woundview``)
 
 
 @dataclass(frozen=True)
@@ -118,7 +122,7 @@ class LoginPolicy:
     max_in_window: int = 10
     lock_after: int = 30
 
-    def state(self, failures_newest_first: list[datetime], now: datetime) -> "LoginState":
+    def state(self, failures_newest_first: list[datetime], now: datetime) -> LoginState:
         n = len(failures_newest_first)
         if n >= self.lock_after:
             return LoginState(n, True, 0.0)
@@ -213,8 +217,11 @@ def _make_engine(data_dir: Path, database_url: str | None) -> sa.Engine:
             cur = dbapi_conn.cursor()
             mode = cur.execute("PRAGMA journal_mode=WAL").fetchone()[0]
             if mode.lower() != "wal":
-                log.warning("SQLite refused WAL mode (got %s): is the data folder on a network share? "
-                            "Use PostgreSQL for several stations.", mode)
+                log.warning(
+                    "SQLite refused WAL mode (got %s): is the data folder on a network share? "
+                    "Use PostgreSQL for several stations.",
+                    mode,
+                )
             cur.execute("PRAGMA synchronous=FULL")
             cur.execute("PRAGMA foreign_keys=ON")
             cur.execute("PRAGMA busy_timeout=10000")
@@ -229,8 +236,10 @@ def _make_engine(data_dir: Path, database_url: str | None) -> sa.Engine:
         return engine
     url = sa.make_url(database_url)
     if url.get_backend_name() != "postgresql":
-        raise StoreError(f"database URL {url.render_as_string()}: only postgresql:// URLs are supported "
-                         f"(or none, for the SQLite file in the data folder)")
+        raise StoreError(
+            f"database URL {url.render_as_string()}: only postgresql:// URLs are supported "
+            f"(or none, for the SQLite file in the data folder)"
+        )
     if url.drivername == "postgresql":
         url = url.set(drivername="postgresql+psycopg")
     try:
@@ -244,9 +253,15 @@ def patient_folder(patient_id: int) -> str:
     return f"+p{int(patient_id)}"
 
 
-def open_store(data_dir: str | Path | None = None, database_url: str | None = None, *,
-               actor: Actor | None = None, verify: str = "full", stale_age_s: float = 300.0,
-               shared_group: str | None = None) -> "Store":
+def open_store(
+    data_dir: str | Path | None = None,
+    database_url: str | None = None,
+    *,
+    actor: Actor | None = None,
+    verify: str = "full",
+    stale_age_s: float = 300.0,
+    shared_group: str | None = None,
+) -> Store:
     """Open (creating or migrating as needed) the store in ``data_dir`` and reconcile files and rows.
 
     ``verify``: ``"full"`` re-hashes every capture file, ``"exists"`` checks only
@@ -305,7 +320,7 @@ class Store:
     def close(self) -> None:
         self.engine.dispose()
 
-    def __enter__(self) -> "Store":
+    def __enter__(self) -> Store:
         return self
 
     def __exit__(self, *exc) -> None:
@@ -326,11 +341,14 @@ class Store:
                     check = "ok" if rows == ["ok"] else "; ".join(rows[:5])
                 conn.rollback()
         except sa.exc.DatabaseError as exc:
-            raise StoreError(f"{self._where()}: cannot open the database ({exc.orig}); restore it from "
-                             f"{self.data_dir / BACKUP_DIR} or a copy") from exc
+            raise StoreError(
+                f"{self._where()}: cannot open the database ({exc.orig}); restore it from "
+                f"{self.data_dir / BACKUP_DIR} or a copy"
+            ) from exc
         if check != "ok":
-            raise StoreError(f"{self._where()}: the database is damaged (quick_check: {check}); restore it from "
-                             f"a backup")
+            raise StoreError(
+                f"{self._where()}: the database is damaged (quick_check: {check}); restore it from a backup"
+            )
         migrate(self.engine, backup=self._backup)
         self.migrate_identifier_folders()
         self.last_reconcile = self.reconcile(verify=verify, stale_age_s=stale_age_s)
@@ -363,17 +381,23 @@ class Store:
         the two leaves the old folder gone and the new one there; the next start sees that and updates the
         rows only, so the files are never orphaned (nor removed as orphans)."""
         with self._read() as conn:
-            rows = conn.execute(sa.select(m.patients.c.id, m.patients.c.pseudonym, m.captures.c.folder)
-                                .join(m.wounds, m.wounds.c.patient_id == m.patients.c.id)
-                                .join(m.visits, m.visits.c.wound_id == m.wounds.c.id)
-                                .join(m.captures, m.captures.c.visit_id == m.visits.c.id)).all()
+            rows = conn.execute(
+                sa.select(m.patients.c.id, m.patients.c.pseudonym, m.captures.c.folder)
+                .join(m.wounds, m.wounds.c.patient_id == m.patients.c.id)
+                .join(m.visits, m.visits.c.wound_id == m.wounds.c.id)
+                .join(m.captures, m.captures.c.visit_id == m.visits.c.id)
+            ).all()
         legacy = sorted({(int(pid), ps) for pid, ps, folder in rows if folder.split("/", 1)[0] == ps})
         legacy += [(pid, ps) for pid, ps in self._legacy_only_on_disk() if (pid, ps) not in legacy]
         if not legacy:
             return []
         backup = self._backup(self.schema_version()) if self.dialect == "sqlite" else None
-        log.warning("records store: moving %d patient folder(s) named by an identifier to folders named by row "
-                    "id (database backed up first%s)", len(legacy), f" to {backup}" if backup else "")
+        log.warning(
+            "records store: moving %d patient folder(s) named by an identifier to folders named by row "
+            "id (database backed up first%s)",
+            len(legacy),
+            f" to {backup}" if backup else "",
+        )
         moved = []
         for pid, pseudonym in legacy:
             new = patient_folder(pid)
@@ -392,18 +416,26 @@ class Store:
                 self.files.remove_tree(pseudonym)
             prefix, n = pseudonym + "/", len(pseudonym) + 1
             with self._write() as conn:
-                caps = conn.execute(sa.select(m.captures.c.id, m.captures.c.folder)
-                                    .where(m.captures.c.folder.like(prefix + "%"))).all()
+                caps = conn.execute(
+                    sa.select(m.captures.c.id, m.captures.c.folder).where(m.captures.c.folder.like(prefix + "%"))
+                ).all()
                 for cid, folder in caps:
                     if not folder.startswith(prefix):
                         continue
-                    conn.execute(m.captures.update().where(m.captures.c.id == cid)
-                                 .values(folder=new + "/" + folder[n:]))
-                    for fid, rel in conn.execute(sa.select(m.capture_files.c.id, m.capture_files.c.relpath)
-                                                 .where(m.capture_files.c.capture_id == cid)).all():
+                    conn.execute(
+                        m.captures.update().where(m.captures.c.id == cid).values(folder=new + "/" + folder[n:])
+                    )
+                    for fid, rel in conn.execute(
+                        sa.select(m.capture_files.c.id, m.capture_files.c.relpath).where(
+                            m.capture_files.c.capture_id == cid
+                        )
+                    ).all():
                         if rel.startswith(prefix):
-                            conn.execute(m.capture_files.update().where(m.capture_files.c.id == fid)
-                                         .values(relpath=new + "/" + rel[n:]))
+                            conn.execute(
+                                m.capture_files.update()
+                                .where(m.capture_files.c.id == fid)
+                                .values(relpath=new + "/" + rel[n:])
+                            )
                 self._audit(conn, "migrate_patient_folder", None, patient_id=pid, captures=len(caps))
             moved.append(str(pid))
         return moved
@@ -416,22 +448,50 @@ class Store:
         if not names:
             return []
         with self._read() as conn:
-            return [(int(r[0]), r[1]) for r in conn.execute(
-                sa.select(m.patients.c.id, m.patients.c.pseudonym).where(m.patients.c.pseudonym.in_(names))).all()]
+            return [
+                (int(r[0]), r[1])
+                for r in conn.execute(
+                    sa.select(m.patients.c.id, m.patients.c.pseudonym).where(m.patients.c.pseudonym.in_(names))
+                ).all()
+            ]
 
     def schema_version(self) -> int:
         with self._read() as conn:
             return get_version(conn)
 
-    def _audit(self, conn: sa.Connection, action: str, actor: Actor | None, *, patient_id: int | None = None,
-               wound_id: int | None = None, **detail: Any) -> None:
+    def _audit(
+        self,
+        conn: sa.Connection,
+        action: str,
+        actor: Actor | None,
+        *,
+        patient_id: int | None = None,
+        wound_id: int | None = None,
+        **detail: Any,
+    ) -> None:
         a = actor or self.actor
-        conn.execute(m.audit_log.insert().values(
-            at=self._now(), actor=a.username[:80], role=a.role, action=action, patient_id=patient_id,
-            wound_id=wound_id, origin=a.origin, detail=detail))
+        conn.execute(
+            m.audit_log.insert().values(
+                at=self._now(),
+                actor=a.username[:80],
+                role=a.role,
+                action=action,
+                patient_id=patient_id,
+                wound_id=wound_id,
+                origin=a.origin,
+                detail=detail,
+            )
+        )
 
-    def log_action(self, action: str, *, actor: Actor | None = None, patient_id: int | None = None,
-                   wound_id: int | None = None, **detail: Any) -> None:
+    def log_action(
+        self,
+        action: str,
+        *,
+        actor: Actor | None = None,
+        patient_id: int | None = None,
+        wound_id: int | None = None,
+        **detail: Any,
+    ) -> None:
         """Audit an action done outside the store (viewing a wound, a download, a login from the app)."""
         with self._write() as conn:
             self._audit(conn, action, actor, patient_id=patient_id, wound_id=wound_id, **detail)
@@ -451,6 +511,7 @@ class Store:
         report = ReconcileReport("ok", check)
         import shutil
         import time
+
         now = time.time()
         version_folders = {"/".join(r.split("/")[:3]) for r in expected if r.count("/") >= 3}
         kept = []
@@ -470,8 +531,7 @@ class Store:
             elif capture_folder not in captured and age >= stale_age_s:
                 p.unlink()
                 report.removed_orphans.append(rel)
-            elif (rel.count("/") >= 3 and "/".join(rel.split("/")[:3]) not in version_folders
-                  and age >= stale_age_s):
+            elif rel.count("/") >= 3 and "/".join(rel.split("/")[:3]) not in version_folders and age >= stale_age_s:
                 # a version added to a stored capture (a re-analysis, a later app save) that never committed:
                 # its folder holds no recorded file
                 p.unlink()
@@ -482,8 +542,11 @@ class Store:
         for tmp in sorted(self.data_dir.glob("woundview-*-*")):
             # the working folders of saves, adds and re-analyses cut short (their process was killed)
             try:
-                if tmp.is_dir() and tmp.name.split("-")[1] in ("save", "add", "reanalysis") \
-                        and now - tmp.stat().st_mtime >= stale_age_s:
+                if (
+                    tmp.is_dir()
+                    and tmp.name.split("-")[1] in ("save", "add", "reanalysis")
+                    and now - tmp.stat().st_mtime >= stale_age_s
+                ):
                     shutil.rmtree(tmp, ignore_errors=True)
             except OSError:
                 pass
@@ -494,17 +557,29 @@ class Store:
         return report
 
     # -- patients, wounds, visits ---------------------------------------------------------------
-    def create_patient(self, *, pseudonym: str | None = None, name: str | None = None,
-                       external_ref: str | None = None, birth_date: str | None = None,
-                       actor: Actor | None = None) -> int:
+    def create_patient(
+        self,
+        *,
+        pseudonym: str | None = None,
+        name: str | None = None,
+        external_ref: str | None = None,
+        birth_date: str | None = None,
+        actor: Actor | None = None,
+    ) -> int:
         """A patient known by a pseudonym (random unless given); name and record number are optional."""
         pseudonym = check_identifier("pseudonym", pseudonym or "P-" + secrets.token_hex(5).upper())
         with self._write() as conn:
             if conn.execute(sa.select(m.patients.c.id).where(m.patients.c.pseudonym == pseudonym)).first():
                 raise StoreError(f"patient {pseudonym}: already in the store")
-            pid = conn.execute(m.patients.insert().values(
-                pseudonym=pseudonym, name=name, external_ref=external_ref, birth_date=birth_date,
-                created_at=_utcnow())).inserted_primary_key[0]
+            pid = conn.execute(
+                m.patients.insert().values(
+                    pseudonym=pseudonym,
+                    name=name,
+                    external_ref=external_ref,
+                    birth_date=birth_date,
+                    created_at=_utcnow(),
+                )
+            ).inserted_primary_key[0]
             self._audit(conn, "create_patient", actor, patient_id=pid)
         return int(pid)
 
@@ -520,9 +595,17 @@ class Store:
             raise StoreError(f"patient {patient_id}: not in the store")
         return dict(r)
 
-    def add_wound(self, patient_id: int, body_site: str, *, label: str | None = None,
-                  clock_reference: str = "head", body_site_code: str | None = None,
-                  head_direction: Sequence[float] | None = None, actor: Actor | None = None) -> int:
+    def add_wound(
+        self,
+        patient_id: int,
+        body_site: str,
+        *,
+        label: str | None = None,
+        clock_reference: str = "head",
+        body_site_code: str | None = None,
+        head_direction: Sequence[float] | None = None,
+        actor: Actor | None = None,
+    ) -> int:
         """A wound at ``body_site``; ``clock_reference`` "head" (head at 12) or "heel" (on a foot, heel at 12)."""
         if clock_reference not in CLOCK_REFERENCES:
             raise InputError(f"clock reference {clock_reference!r}: expected one of {CLOCK_REFERENCES}")
@@ -531,13 +614,20 @@ class Store:
         with self._write() as conn:
             if not conn.execute(sa.select(m.patients.c.id).where(m.patients.c.id == patient_id)).first():
                 raise StoreError(f"patient {patient_id}: not in the store")
-            n = conn.execute(sa.select(sa.func.count()).select_from(m.wounds)
-                             .where(m.wounds.c.patient_id == patient_id)).scalar()
-            wid = conn.execute(m.wounds.insert().values(
-                patient_id=patient_id, label=label or f"W{n + 1}", body_site=body_site.strip(),
-                body_site_code=body_site_code, clock_reference=clock_reference, created_at=_utcnow(),
-                head_direction=None if head_direction is None else [float(v) for v in head_direction],
-            )).inserted_primary_key[0]
+            n = conn.execute(
+                sa.select(sa.func.count()).select_from(m.wounds).where(m.wounds.c.patient_id == patient_id)
+            ).scalar()
+            wid = conn.execute(
+                m.wounds.insert().values(
+                    patient_id=patient_id,
+                    label=label or f"W{n + 1}",
+                    body_site=body_site.strip(),
+                    body_site_code=body_site_code,
+                    clock_reference=clock_reference,
+                    created_at=_utcnow(),
+                    head_direction=None if head_direction is None else [float(v) for v in head_direction],
+                )
+            ).inserted_primary_key[0]
             self._audit(conn, "add_wound", actor, patient_id=patient_id, wound_id=wid)
         return int(wid)
 
@@ -550,28 +640,43 @@ class Store:
 
     def wounds_of(self, patient_id: int) -> list[dict[str, Any]]:
         with self._read() as conn:
-            return [dict(r) for r in conn.execute(sa.select(m.wounds).where(m.wounds.c.patient_id == patient_id)
-                                                  .order_by(m.wounds.c.id)).mappings()]
+            return [
+                dict(r)
+                for r in conn.execute(
+                    sa.select(m.wounds).where(m.wounds.c.patient_id == patient_id).order_by(m.wounds.c.id)
+                ).mappings()
+            ]
 
-    def add_visit(self, wound_id: int, visited_at: datetime | str | None = None, *, operator_id: int | None = None,
-                  note: str | None = None, actor: Actor | None = None) -> int:
+    def add_visit(
+        self,
+        wound_id: int,
+        visited_at: datetime | str | None = None,
+        *,
+        operator_id: int | None = None,
+        note: str | None = None,
+        actor: Actor | None = None,
+    ) -> int:
         with self._write() as conn:
             w = self._wound_row(conn, wound_id)
             vid = self._insert_visit(conn, w, visited_at, operator_id, note, actor)
         return vid
 
     def _wound_row(self, conn, wound_id: int):
-        w = conn.execute(sa.select(m.wounds.c.id, m.wounds.c.patient_id, m.patients.c.pseudonym)
-                         .join(m.patients, m.patients.c.id == m.wounds.c.patient_id)
-                         .where(m.wounds.c.id == wound_id)).first()
+        w = conn.execute(
+            sa.select(m.wounds.c.id, m.wounds.c.patient_id, m.patients.c.pseudonym)
+            .join(m.patients, m.patients.c.id == m.wounds.c.patient_id)
+            .where(m.wounds.c.id == wound_id)
+        ).first()
         if w is None:
             raise StoreError(f"wound {wound_id}: not in the store")
         return w
 
     def _insert_visit(self, conn, w, visited_at, operator_id, note, actor) -> int:
-        vid = conn.execute(m.visits.insert().values(
-            wound_id=w.id, visited_at=to_utc_naive(visited_at) or _utcnow(), operator_id=operator_id,
-            note=note)).inserted_primary_key[0]
+        vid = conn.execute(
+            m.visits.insert().values(
+                wound_id=w.id, visited_at=to_utc_naive(visited_at) or _utcnow(), operator_id=operator_id, note=note
+            )
+        ).inserted_primary_key[0]
         self._audit(conn, "add_visit", actor, patient_id=w.patient_id, wound_id=w.id, visit_id=int(vid))
         return int(vid)
 
@@ -583,12 +688,23 @@ class Store:
         return dict(r)
 
     # -- measurements ---------------------------------------------------------------------------
-    def save_measurement(self, wound_id: int, measure_dir: str | Path, *, visit_id: int | None = None,
-                         visited_at: datetime | str | None = None, device: dict | None = None,
-                         source: dict | None = None, extra_files: dict[str, Path] | None = None,
-                         parameters: dict | None = None, reason: str | None = None,
-                         capture_id: int | None = None, make_current: bool = True,
-                         algorithm_version: str | None = None, actor: Actor | None = None) -> Saved:
+    def save_measurement(
+        self,
+        wound_id: int,
+        measure_dir: str | Path,
+        *,
+        visit_id: int | None = None,
+        visited_at: datetime | str | None = None,
+        device: dict | None = None,
+        source: dict | None = None,
+        extra_files: dict[str, Path] | None = None,
+        parameters: dict | None = None,
+        reason: str | None = None,
+        capture_id: int | None = None,
+        make_current: bool = True,
+        algorithm_version: str | None = None,
+        actor: Actor | None = None,
+    ) -> Saved:
         """Store a ``woundview measure`` output folder as a new visit (or a new version in ``visit_id``).
 
         Files first (each atomically, SHA-256 recorded), then one transaction
@@ -599,17 +715,34 @@ class Store:
         extra = dict(extra_files or {})
         shared = {r: p for r, p in extra.items() if r.startswith("capture/")}
         own = {r: p for r, p in extra.items() if not r.startswith("capture/")}
-        saved = self.save_visit(wound_id, [NewVersion(Path(measure_dir), reason or "measured", own, parameters,
-                                                      algorithm_version)],
-                                current=0 if make_current else None, visit_id=visit_id, capture_id=capture_id,
-                                visited_at=visited_at, device=device, source=source, capture_files=shared,
-                                actor=actor)
+        saved = self.save_visit(
+            wound_id,
+            [NewVersion(Path(measure_dir), reason or "measured", own, parameters, algorithm_version)],
+            current=0 if make_current else None,
+            visit_id=visit_id,
+            capture_id=capture_id,
+            visited_at=visited_at,
+            device=device,
+            source=source,
+            capture_files=shared,
+            actor=actor,
+        )
         return saved[0]
 
-    def save_visit(self, wound_id: int, versions: Sequence["NewVersion"], *, current: int | None,
-                   visit_id: int | None = None, capture_id: int | None = None,
-                   visited_at: datetime | str | None = None, device: dict | None = None, source: dict | None = None,
-                   capture_files: dict[str, Path] | None = None, actor: Actor | None = None) -> list[Saved]:
+    def save_visit(
+        self,
+        wound_id: int,
+        versions: Sequence[NewVersion],
+        *,
+        current: int | None,
+        visit_id: int | None = None,
+        capture_id: int | None = None,
+        visited_at: datetime | str | None = None,
+        device: dict | None = None,
+        source: dict | None = None,
+        capture_files: dict[str, Path] | None = None,
+        actor: Actor | None = None,
+    ) -> list[Saved]:
         """Several versions of one sweep (the app's automatic result and its corrections) as one capture of one
         visit, numbered in the order given, with ``versions[current]`` the visit's current version — all in one
         transaction (files first), so the store holds exactly what the app showed or nothing.
@@ -624,23 +757,25 @@ class Store:
         with self._read() as conn:
             w = self._wound_row(conn, wound_id)
             if capture_id is not None:
-                cap = conn.execute(sa.select(m.captures.c.folder, m.captures.c.visit_id)
-                                   .where(m.captures.c.id == capture_id)).first()
+                cap = conn.execute(
+                    sa.select(m.captures.c.folder, m.captures.c.visit_id).where(m.captures.c.id == capture_id)
+                ).first()
                 if cap is None:
                     raise StoreError(f"capture {capture_id}: not in the store")
                 if visit_id is not None and cap.visit_id != visit_id:
                     raise StoreError(f"capture {capture_id} belongs to visit {cap.visit_id}, not visit {visit_id}")
                 visit_id = int(cap.visit_id)
         cap_folder = cap.folder if capture_id is not None else f"{patient_folder(w.patient_id)}/{secrets.token_hex(8)}"
-        shared_rows = [self._put_file(role, Path(p), f"{cap_folder}/{role}") for role, p in
-                       sorted((capture_files or {}).items())]
+        shared_rows = [
+            self._put_file(role, Path(p), f"{cap_folder}/{role}") for role, p in sorted((capture_files or {}).items())
+        ]
         prepared = []
         for i, v in enumerate(versions):
             # the first version of a new capture keeps the layout of a one-version capture (its files at the top)
             sub = cap_folder if (capture_id is None and i == 0) else f"{cap_folder}/{secrets.token_hex(4)}"
             prepared.append(self._put_version_files(v, sub))
         with self._write() as conn:
-            w = self._wound_row(conn, wound_id)   # it may have been deleted meanwhile
+            w = self._wound_row(conn, wound_id)  # it may have been deleted meanwhile
             new_visit = visit_id is None
             if visit_id is None:
                 visit_id = self._insert_visit(conn, w, visited_at, None, None, actor)
@@ -652,38 +787,75 @@ class Store:
                 if dev is None:
                     dev = first_doc.get("device") if isinstance(first_doc.get("device"), dict) else None
                 manifest = manifest_sha256({r["role"]: r["sha256"] for r in shared_rows + first_rows})
-                capture_id = int(conn.execute(m.captures.insert().values(
-                    visit_id=visit_id, folder=cap_folder, manifest_sha256=manifest, device=dev, source=source,
-                    created_at=_utcnow())).inserted_primary_key[0])
+                capture_id = int(
+                    conn.execute(
+                        m.captures.insert().values(
+                            visit_id=visit_id,
+                            folder=cap_folder,
+                            manifest_sha256=manifest,
+                            device=dev,
+                            source=source,
+                            created_at=_utcnow(),
+                        )
+                    ).inserted_primary_key[0]
+                )
                 if shared_rows:
                     conn.execute(m.capture_files.insert(), [dict(r, capture_id=capture_id) for r in shared_rows])
-            shared_hashes = {r["role"]: r["sha256"]
-                             for r in conn.execute(sa.select(m.capture_files.c.role, m.capture_files.c.sha256)
-                                                   .where(m.capture_files.c.capture_id == capture_id,
-                                                          m.capture_files.c.measurement_id.is_(None))).mappings()}
+            shared_hashes = {
+                r["role"]: r["sha256"]
+                for r in conn.execute(
+                    sa.select(m.capture_files.c.role, m.capture_files.c.sha256).where(
+                        m.capture_files.c.capture_id == capture_id, m.capture_files.c.measurement_id.is_(None)
+                    )
+                ).mappings()
+            }
             out = []
             prior = conn.execute(sa.select(m.visits.c.current_measurement_id).where(m.visits.c.id == visit_id)).scalar()
             if prior is None and current is None and not new_visit:
                 # a visit saved before current versions were recorded: its newest version is what it showed;
                 # pinned (audited) so that a version added now does not become current by being newest
-                newest = conn.execute(sa.select(m.measurements.c.id).where(m.measurements.c.visit_id == visit_id)
-                                      .order_by(m.measurements.c.version.desc()).limit(1)).scalar()
+                newest = conn.execute(
+                    sa.select(m.measurements.c.id)
+                    .where(m.measurements.c.visit_id == visit_id)
+                    .order_by(m.measurements.c.version.desc())
+                    .limit(1)
+                ).scalar()
                 if newest is not None:
                     self._set_current(conn, visit_id, int(newest), actor, w=w, audit=True)
                     prior = int(newest)
             cur_index = current if current is not None else (len(versions) - 1 if prior is None else None)
             for i, (v, (doc, rows, params)) in enumerate(zip(versions, prepared)):
                 version_sha = manifest_sha256({**shared_hashes, **{r["role"]: r["sha256"] for r in rows}})
-                saved = self._insert_version(conn, visit_id, capture_id, doc, version_sha, parameters=params,
-                                             reason=v.reason or "measured", supersedes=None, actor=actor,
-                                             algorithm_version=v.algorithm_version)
-                conn.execute(m.capture_files.insert(), [dict(r, capture_id=capture_id,
-                                                             measurement_id=saved.measurement_id) for r in rows])
-                self._audit(conn, "save_measurement", actor, patient_id=w.patient_id, wound_id=w.id,
-                            visit_id=visit_id, measurement_id=saved.measurement_id, version=saved.version,
-                            capture_sha256=version_sha, current=(i == cur_index))
+                saved = self._insert_version(
+                    conn,
+                    visit_id,
+                    capture_id,
+                    doc,
+                    version_sha,
+                    parameters=params,
+                    reason=v.reason or "measured",
+                    supersedes=None,
+                    actor=actor,
+                    algorithm_version=v.algorithm_version,
+                )
+                conn.execute(
+                    m.capture_files.insert(),
+                    [dict(r, capture_id=capture_id, measurement_id=saved.measurement_id) for r in rows],
+                )
+                self._audit(
+                    conn,
+                    "save_measurement",
+                    actor,
+                    patient_id=w.patient_id,
+                    wound_id=w.id,
+                    visit_id=visit_id,
+                    measurement_id=saved.measurement_id,
+                    version=saved.version,
+                    capture_sha256=version_sha,
+                    current=(i == cur_index),
+                )
                 out.append(saved)
-            if cur_index is not None:   # a new visit's first current version is audited in its save row
+            if cur_index is not None:  # a new visit's first current version is audited in its save row
                 self._set_current(conn, visit_id, out[cur_index].measurement_id, actor, w=w, audit=prior is not None)
         return out
 
@@ -691,7 +863,7 @@ class Store:
         digest, size = self.files.put(src, rel)
         return {"role": role, "relpath": rel, "sha256": digest, "size_bytes": size}
 
-    def _put_version_files(self, v: "NewVersion", sub: str) -> tuple[dict, list[dict], dict]:
+    def _put_version_files(self, v: NewVersion, sub: str) -> tuple[dict, list[dict], dict]:
         """One version's files into ``sub`` → (its measurements document as stored, file rows, parameters)."""
         folder = read_measure_folder(v.folder)
         files = dict(folder.files)
@@ -712,40 +884,61 @@ class Store:
         if recon is not None and "reconstruction" not in parameters:
             try:
                 rj = json.loads(self.files.path(recon["relpath"]).read_text())
-                parameters["reconstruction"] = {k: rj.get(k) for k in ("registration", "mesher", "reference_frame")
-                                                if isinstance(rj, dict) and k in rj}
+                parameters["reconstruction"] = {
+                    k: rj.get(k)
+                    for k in ("registration", "mesher", "reference_frame")
+                    if isinstance(rj, dict) and k in rj
+                }
             except (OSError, ValueError):
                 pass
         return doc, rows, parameters
 
     # -- the current version --------------------------------------------------------------------
-    def _set_current(self, conn, visit_id: int, measurement_id: int, actor: Actor | None, *, w=None,
-                     audit: bool = True) -> None:
-        row = conn.execute(sa.select(m.measurements.c.visit_id, m.measurements.c.version)
-                           .where(m.measurements.c.id == measurement_id)).first()
+    def _set_current(
+        self, conn, visit_id: int, measurement_id: int, actor: Actor | None, *, w=None, audit: bool = True
+    ) -> None:
+        row = conn.execute(
+            sa.select(m.measurements.c.visit_id, m.measurements.c.version).where(m.measurements.c.id == measurement_id)
+        ).first()
         if row is None or row.visit_id != visit_id:
             raise StoreError(f"measurement {measurement_id}: not a version of visit {visit_id}")
         before = conn.execute(sa.select(m.visits.c.current_measurement_id).where(m.visits.c.id == visit_id)).scalar()
         if before == measurement_id:
             return
         if w is None:
-            w = conn.execute(sa.select(m.wounds.c.id, m.wounds.c.patient_id)
-                             .join(m.visits, m.visits.c.wound_id == m.wounds.c.id)
-                             .where(m.visits.c.id == visit_id)).first()
-        old_version = None if before is None else conn.execute(
-            sa.select(m.measurements.c.version).where(m.measurements.c.id == before)).scalar()
+            w = conn.execute(
+                sa.select(m.wounds.c.id, m.wounds.c.patient_id)
+                .join(m.visits, m.visits.c.wound_id == m.wounds.c.id)
+                .where(m.visits.c.id == visit_id)
+            ).first()
+        old_version = (
+            None
+            if before is None
+            else conn.execute(sa.select(m.measurements.c.version).where(m.measurements.c.id == before)).scalar()
+        )
         conn.execute(m.visits.update().where(m.visits.c.id == visit_id).values(current_measurement_id=measurement_id))
         if audit:
-                self._audit(conn, "set_current_version", actor, patient_id=w.patient_id, wound_id=w.id,
-                        visit_id=visit_id, measurement_id=measurement_id, version=int(row.version),
-                        previous_version=old_version)
+            self._audit(
+                conn,
+                "set_current_version",
+                actor,
+                patient_id=w.patient_id,
+                wound_id=w.id,
+                visit_id=visit_id,
+                measurement_id=measurement_id,
+                version=int(row.version),
+                previous_version=old_version,
+            )
 
     def set_current_version(self, visit_id: int, version: int, *, actor: Actor | None = None) -> int:
         """Make ``version`` the visit's current version (what history, reopening and exports show); audited.
         → its measurement id."""
         with self._write() as conn:
-            mid = conn.execute(sa.select(m.measurements.c.id).where(m.measurements.c.visit_id == visit_id,
-                                                                    m.measurements.c.version == version)).scalar()
+            mid = conn.execute(
+                sa.select(m.measurements.c.id).where(
+                    m.measurements.c.visit_id == visit_id, m.measurements.c.version == version
+                )
+            ).scalar()
             if mid is None:
                 if conn.execute(sa.select(m.visits.c.id).where(m.visits.c.id == visit_id)).first() is None:
                     raise StoreError(f"visit {visit_id}: not in the store")
@@ -756,11 +949,26 @@ class Store:
     def current_measurement(self, visit_id: int) -> dict[str, Any] | None:
         """The visit's current version (``visits.current_measurement_id``), None when it holds none."""
         with self._read() as conn:
-            r = conn.execute(sa.select(m.measurements).join(m.visits, m.visits.c.current_measurement_id == m.measurements.c.id)
-                             .where(m.visits.c.id == visit_id)).mappings().first()
-            if r is None:   # a visit saved by code that does not set it (none of ours): its newest version
-                r = conn.execute(sa.select(m.measurements).where(m.measurements.c.visit_id == visit_id)
-                                 .order_by(m.measurements.c.version.desc()).limit(1)).mappings().first()
+            r = (
+                conn.execute(
+                    sa.select(m.measurements)
+                    .join(m.visits, m.visits.c.current_measurement_id == m.measurements.c.id)
+                    .where(m.visits.c.id == visit_id)
+                )
+                .mappings()
+                .first()
+            )
+            if r is None:  # a visit saved by code that does not set it (none of ours): its newest version
+                r = (
+                    conn.execute(
+                        sa.select(m.measurements)
+                        .where(m.measurements.c.visit_id == visit_id)
+                        .order_by(m.measurements.c.version.desc())
+                        .limit(1)
+                    )
+                    .mappings()
+                    .first()
+                )
         return None if r is None else dict(r)
 
     def _check_visit(self, conn, visit_id: int, wound_id: int) -> None:
@@ -770,40 +978,73 @@ class Store:
         if v[0] != wound_id:
             raise StoreError(f"visit {visit_id} belongs to wound {v[0]}, not wound {wound_id}")
 
-    def _insert_version(self, conn, visit_id: int, capture_id: int | None, doc: dict, capture_sha: str | None, *,
-                        parameters: dict | None, reason: str, supersedes: int | None, actor: Actor | None,
-                        algorithm_version: str | None = None) -> Saved:
+    def _insert_version(
+        self,
+        conn,
+        visit_id: int,
+        capture_id: int | None,
+        doc: dict,
+        capture_sha: str | None,
+        *,
+        parameters: dict | None,
+        reason: str,
+        supersedes: int | None,
+        actor: Actor | None,
+        algorithm_version: str | None = None,
+    ) -> Saved:
         a = actor or self.actor
-        n = conn.execute(sa.select(sa.func.max(m.measurements.c.version))
-                         .where(m.measurements.c.visit_id == visit_id)).scalar()
+        n = conn.execute(
+            sa.select(sa.func.max(m.measurements.c.version)).where(m.measurements.c.visit_id == visit_id)
+        ).scalar()
         version = int(n or 0) + 1
         versions = doc.get("versions") if isinstance(doc.get("versions"), dict) else {}
         params = dict(doc.get("parameters") or {}) if isinstance(doc.get("parameters"), dict) else {}
         params.update(parameters or {})
         unc = doc.get("uncertainty") or {}
         q = doc["quality"]
-        mid = conn.execute(m.measurements.insert().values(
-            visit_id=visit_id, capture_id=capture_id, version=version, supersedes_id=supersedes,
-            created_at=_utcnow(), created_by=a.username, reason=reason,
-            quality_status=q["status"], quality_reasons=list(q.get("reasons", [])),
-            **{k: (None if doc.get(k) is None else float(doc[k])) for k in MEASUREMENT_KEYS},
-            uncertainty={k: unc.get(k) for k in MEASUREMENT_KEYS},
-            area_sdc_mm2=doc.get("area_sdc_mm2"),
-            algorithm_version=algorithm_version or _first(versions, "woundview", "algorithm", "measure"),
-            model_version=_first(versions, "segmentation_model", "model", "segmentation"),
-            parameters=params, capture_sha256=capture_sha, document=doc,
-        )).inserted_primary_key[0]
+        mid = conn.execute(
+            m.measurements.insert().values(
+                visit_id=visit_id,
+                capture_id=capture_id,
+                version=version,
+                supersedes_id=supersedes,
+                created_at=_utcnow(),
+                created_by=a.username,
+                reason=reason,
+                quality_status=q["status"],
+                quality_reasons=list(q.get("reasons", [])),
+                **{k: (None if doc.get(k) is None else float(doc[k])) for k in MEASUREMENT_KEYS},
+                uncertainty={k: unc.get(k) for k in MEASUREMENT_KEYS},
+                area_sdc_mm2=doc.get("area_sdc_mm2"),
+                algorithm_version=algorithm_version or _first(versions, "woundview", "algorithm", "measure"),
+                model_version=_first(versions, "segmentation_model", "model", "segmentation"),
+                parameters=params,
+                capture_sha256=capture_sha,
+                document=doc,
+            )
+        ).inserted_primary_key[0]
         return Saved(visit_id, capture_id, int(mid), version)
 
-    def correct_measurement(self, measurement_id: int, *, reason: str, values: dict[str, float | None] | None = None,
-                            uncertainty: dict[str, float | None] | None = None, area_sdc_mm2: float | None = None,
-                            quality: dict | None = None, parameters: dict | None = None,
-                            algorithm_version: str | None = None, actor: Actor | None = None) -> Saved:
+    def correct_measurement(
+        self,
+        measurement_id: int,
+        *,
+        reason: str,
+        values: dict[str, float | None] | None = None,
+        uncertainty: dict[str, float | None] | None = None,
+        area_sdc_mm2: float | None = None,
+        quality: dict | None = None,
+        parameters: dict | None = None,
+        algorithm_version: str | None = None,
+        actor: Actor | None = None,
+    ) -> Saved:
         """A correction: a new version of the measurement carrying why, by whom and with which parameters."""
         if not reason or not reason.strip():
             raise InputError("correction: a reason is required")
         with self._write() as conn:
-            old = conn.execute(sa.select(m.measurements).where(m.measurements.c.id == measurement_id)).mappings().first()
+            old = (
+                conn.execute(sa.select(m.measurements).where(m.measurements.c.id == measurement_id)).mappings().first()
+            )
             if old is None:
                 raise StoreError(f"measurement {measurement_id}: not in the store")
             doc = json.loads(json.dumps(old["document"]))
@@ -824,17 +1065,37 @@ class Store:
                 for k in MEASUREMENT_KEYS:
                     doc[k] = None
             params = dict(old["parameters"] or {})
-            params.pop("reanalysis", None)   # numbers corrected by hand are no pipeline's output
+            params.pop("reanalysis", None)  # numbers corrected by hand are no pipeline's output
             params.update(parameters or {})
-            saved = self._insert_version(conn, old["visit_id"], old["capture_id"], doc, old["capture_sha256"],
-                                         parameters=params, reason=reason.strip(), supersedes=measurement_id,
-                                         actor=actor, algorithm_version=algorithm_version or old["algorithm_version"])
-            w = conn.execute(sa.select(m.wounds.c.id, m.wounds.c.patient_id)
-                             .join(m.visits, m.visits.c.wound_id == m.wounds.c.id)
-                             .where(m.visits.c.id == old["visit_id"])).first()
-            self._audit(conn, "correct_measurement", actor, patient_id=w.patient_id, wound_id=w.id,
-                        visit_id=old["visit_id"], measurement_id=saved.measurement_id, version=saved.version,
-                        supersedes=measurement_id, reason=reason.strip())
+            saved = self._insert_version(
+                conn,
+                old["visit_id"],
+                old["capture_id"],
+                doc,
+                old["capture_sha256"],
+                parameters=params,
+                reason=reason.strip(),
+                supersedes=measurement_id,
+                actor=actor,
+                algorithm_version=algorithm_version or old["algorithm_version"],
+            )
+            w = conn.execute(
+                sa.select(m.wounds.c.id, m.wounds.c.patient_id)
+                .join(m.visits, m.visits.c.wound_id == m.wounds.c.id)
+                .where(m.visits.c.id == old["visit_id"])
+            ).first()
+            self._audit(
+                conn,
+                "correct_measurement",
+                actor,
+                patient_id=w.patient_id,
+                wound_id=w.id,
+                visit_id=old["visit_id"],
+                measurement_id=saved.measurement_id,
+                version=saved.version,
+                supersedes=measurement_id,
+                reason=reason.strip(),
+            )
             self._set_current(conn, old["visit_id"], saved.measurement_id, actor, w=w)
         return saved
 
@@ -847,15 +1108,22 @@ class Store:
 
     def measurement_versions(self, visit_id: int) -> list[dict[str, Any]]:
         with self._read() as conn:
-            return [dict(r) for r in conn.execute(sa.select(m.measurements).where(m.measurements.c.visit_id == visit_id)
-                                                  .order_by(m.measurements.c.version)).mappings()]
+            return [
+                dict(r)
+                for r in conn.execute(
+                    sa.select(m.measurements)
+                    .where(m.measurements.c.visit_id == visit_id)
+                    .order_by(m.measurements.c.version)
+                ).mappings()
+            ]
 
     def capture_files(self, capture_id: int) -> dict[str, tuple[Path, str]]:
         """role → (path in the file store, recorded SHA-256) of the capture and of the version it was first
         saved with (a capture holding several versions: :meth:`measurement_files` for each)."""
         with self._read() as conn:
-            first = conn.execute(sa.select(sa.func.min(m.measurements.c.id))
-                                 .where(m.measurements.c.capture_id == capture_id)).scalar()
+            first = conn.execute(
+                sa.select(sa.func.min(m.measurements.c.id)).where(m.measurements.c.capture_id == capture_id)
+            ).scalar()
         return self._files(capture_id, first)
 
     def measurement_files(self, measurement_id: int) -> dict[str, tuple[Path, str]]:
@@ -863,19 +1131,22 @@ class Store:
         (measurements.json, meshes, masks); a correction made in the store has none of its own and shows the
         files of the version it supersedes."""
         with self._read() as conn:
-            r = conn.execute(sa.select(m.measurements.c.capture_id, m.measurements.c.supersedes_id)
-                             .where(m.measurements.c.id == measurement_id)).first()
+            r = conn.execute(
+                sa.select(m.measurements.c.capture_id, m.measurements.c.supersedes_id).where(
+                    m.measurements.c.id == measurement_id
+                )
+            ).first()
             if r is None:
                 raise StoreError(f"measurement {measurement_id}: not in the store")
             own, seen = measurement_id, set()
-            while own is not None and own not in seen:   # the version whose files these numbers were made on
+            while own is not None and own not in seen:  # the version whose files these numbers were made on
                 seen.add(own)
-                has = conn.execute(sa.select(m.capture_files.c.id).where(m.capture_files.c.measurement_id == own)
-                                   .limit(1)).first()
+                has = conn.execute(
+                    sa.select(m.capture_files.c.id).where(m.capture_files.c.measurement_id == own).limit(1)
+                ).first()
                 if has is not None:
                     break
-                own = conn.execute(sa.select(m.measurements.c.supersedes_id)
-                                   .where(m.measurements.c.id == own)).scalar()
+                own = conn.execute(sa.select(m.measurements.c.supersedes_id).where(m.measurements.c.id == own)).scalar()
         if r.capture_id is None:
             return {}
         return self._files(int(r.capture_id), own)
@@ -886,8 +1157,9 @@ class Store:
         if measurement_id is not None:
             cond = sa.or_(cond, c.measurement_id == measurement_id)
         with self._read() as conn:
-            rows = conn.execute(sa.select(c.role, c.relpath, c.sha256, c.measurement_id)
-                                .where(c.capture_id == capture_id, cond)).all()
+            rows = conn.execute(
+                sa.select(c.role, c.relpath, c.sha256, c.measurement_id).where(c.capture_id == capture_id, cond)
+            ).all()
         out = {r.role: (self.files.path(r.relpath), r.sha256) for r in rows if r.measurement_id is None}
         out.update({r.role: (self.files.path(r.relpath), r.sha256) for r in rows if r.measurement_id is not None})
         return out
@@ -919,19 +1191,26 @@ class Store:
 
     def has_capture(self, wound_id: int, manifest_sha256: str) -> bool:
         with self._read() as conn:
-            return conn.execute(sa.select(m.captures.c.id).join(m.visits, m.visits.c.id == m.captures.c.visit_id)
-                                .where(m.visits.c.wound_id == wound_id,
-                                       m.captures.c.manifest_sha256 == manifest_sha256)).first() is not None
+            return (
+                conn.execute(
+                    sa.select(m.captures.c.id)
+                    .join(m.visits, m.visits.c.id == m.captures.c.visit_id)
+                    .where(m.visits.c.wound_id == wound_id, m.captures.c.manifest_sha256 == manifest_sha256)
+                ).first()
+                is not None
+            )
 
     def visit_with_capture_files(self, wound_id: int, manifest: str) -> int | None:
         """The visit of ``wound_id`` whose capture holds exactly these sweep files (``capture/…`` roles; the
         :func:`manifest_sha256` of role → SHA-256), or None."""
         c = m.capture_files.c
         with self._read() as conn:
-            rows = conn.execute(sa.select(m.captures.c.id, m.captures.c.visit_id, c.role, c.sha256)
-                                .join(m.visits, m.visits.c.id == m.captures.c.visit_id)
-                                .join(m.capture_files, c.capture_id == m.captures.c.id)
-                                .where(m.visits.c.wound_id == wound_id, c.measurement_id.is_(None))).all()
+            rows = conn.execute(
+                sa.select(m.captures.c.id, m.captures.c.visit_id, c.role, c.sha256)
+                .join(m.visits, m.visits.c.id == m.captures.c.visit_id)
+                .join(m.capture_files, c.capture_id == m.captures.c.id)
+                .where(m.visits.c.wound_id == wound_id, c.measurement_id.is_(None))
+            ).all()
         by_capture: dict[int, tuple[int, dict[str, str]]] = {}
         for r in rows:
             by_capture.setdefault(int(r.id), (int(r.visit_id), {}))[1][r.role] = r.sha256
@@ -941,10 +1220,18 @@ class Store:
         return None
 
     # -- observations ---------------------------------------------------------------------------
-    def add_observation(self, visit_id: int, *, undermining: Sequence[dict] = (), tunnelling: Sequence[dict] = (),
-                        tissue: dict[str, float] | None = None, exudate_amount: str | None = None,
-                        exudate_type: str | None = None, note: str | None = None,
-                        actor: Actor | None = None) -> int:
+    def add_observation(
+        self,
+        visit_id: int,
+        *,
+        undermining: Sequence[dict] = (),
+        tunnelling: Sequence[dict] = (),
+        tissue: dict[str, float] | None = None,
+        exudate_amount: str | None = None,
+        exudate_type: str | None = None,
+        note: str | None = None,
+        actor: Actor | None = None,
+    ) -> int:
         """What the clinician saw that the camera cannot.
 
         ``undermining``: ``[{"depth_mm": 15, "from_clock": 12, "to_clock": 3}]``;
@@ -967,60 +1254,119 @@ class Store:
             raise InputError(f"exudate type {exudate_type!r}: expected one of {EXUDATE_TYPES}")
         a = actor or self.actor
         with self._write() as conn:
-            v = conn.execute(sa.select(m.visits.c.wound_id, m.wounds.c.patient_id)
-                             .join(m.wounds, m.wounds.c.id == m.visits.c.wound_id)
-                             .where(m.visits.c.id == visit_id)).first()
+            v = conn.execute(
+                sa.select(m.visits.c.wound_id, m.wounds.c.patient_id)
+                .join(m.wounds, m.wounds.c.id == m.visits.c.wound_id)
+                .where(m.visits.c.id == visit_id)
+            ).first()
             if v is None:
                 raise StoreError(f"visit {visit_id}: not in the store")
-            oid = conn.execute(m.observations.insert().values(
-                visit_id=visit_id, created_at=_utcnow(), created_by=a.username, undermining=und, tunnelling=tun,
-                tissue={k: float(v_) for k, v_ in tissue.items()}, exudate_amount=exudate_amount,
-                exudate_type=exudate_type, note=note)).inserted_primary_key[0]
-            self._audit(conn, "add_observation", actor, patient_id=v.patient_id, wound_id=v.wound_id,
-                        visit_id=visit_id, observation_id=int(oid))
+            oid = conn.execute(
+                m.observations.insert().values(
+                    visit_id=visit_id,
+                    created_at=_utcnow(),
+                    created_by=a.username,
+                    undermining=und,
+                    tunnelling=tun,
+                    tissue={k: float(v_) for k, v_ in tissue.items()},
+                    exudate_amount=exudate_amount,
+                    exudate_type=exudate_type,
+                    note=note,
+                )
+            ).inserted_primary_key[0]
+            self._audit(
+                conn,
+                "add_observation",
+                actor,
+                patient_id=v.patient_id,
+                wound_id=v.wound_id,
+                visit_id=visit_id,
+                observation_id=int(oid),
+            )
         return int(oid)
 
     def observations(self, visit_id: int) -> list[dict[str, Any]]:
         with self._read() as conn:
-            return [dict(r) for r in conn.execute(sa.select(m.observations).where(m.observations.c.visit_id == visit_id)
-                                                  .order_by(m.observations.c.id)).mappings()]
+            return [
+                dict(r)
+                for r in conn.execute(
+                    sa.select(m.observations).where(m.observations.c.visit_id == visit_id).order_by(m.observations.c.id)
+                ).mappings()
+            ]
 
     # -- history --------------------------------------------------------------------------------
     def wound_history(self, wound_id: int) -> WoundHistory:
         """Area, depth and volume over the wound's visits (the current version of each), PAR and the rules."""
         mv = m.measurements.c
-        q = (sa.select(m.visits.c.id.label("visit_id"), m.visits.c.visited_at, mv.id, mv.version,
-                       mv.quality_status, mv.quality_reasons, mv.area_mm2, mv.max_depth_mm, mv.volume_mm3,
-                       mv.length_mm, mv.width_mm, mv.uncertainty, mv.area_sdc_mm2, mv.document)
-             .join(m.measurements, mv.id == m.visits.c.current_measurement_id)
-             .where(m.visits.c.wound_id == wound_id)
-             .order_by(m.visits.c.visited_at, m.visits.c.id, mv.version))
+        q = (
+            sa.select(
+                m.visits.c.id.label("visit_id"),
+                m.visits.c.visited_at,
+                mv.id,
+                mv.version,
+                mv.quality_status,
+                mv.quality_reasons,
+                mv.area_mm2,
+                mv.max_depth_mm,
+                mv.volume_mm3,
+                mv.length_mm,
+                mv.width_mm,
+                mv.uncertainty,
+                mv.area_sdc_mm2,
+                mv.document,
+            )
+            .join(m.measurements, mv.id == m.visits.c.current_measurement_id)
+            .where(m.visits.c.wound_id == wound_id)
+            .order_by(m.visits.c.visited_at, m.visits.c.id, mv.version)
+        )
         with self._read() as conn:
             rows = conn.execute(q).all()
             if not rows and conn.execute(sa.select(m.wounds.c.id).where(m.wounds.c.id == wound_id)).first() is None:
                 raise StoreError(f"wound {wound_id}: not in the store")
         points = []
-        for r in rows:                   # one row a visit: its current version
+        for r in rows:  # one row a visit: its current version
             u = r.uncertainty or {}
-            points.append(HistoryPoint(
-                r.visit_id, as_utc(r.visited_at), r.id, r.version, r.quality_status, list(r.quality_reasons or []),
-                r.area_mm2, u.get("area_mm2"), r.area_sdc_mm2, r.max_depth_mm, u.get("max_depth_mm"),
-                r.volume_mm3, u.get("volume_mm3"), r.length_mm, r.width_mm,
-                area_status=_area_status(r.document, r.quality_status)))
+            points.append(
+                HistoryPoint(
+                    r.visit_id,
+                    as_utc(r.visited_at),
+                    r.id,
+                    r.version,
+                    r.quality_status,
+                    list(r.quality_reasons or []),
+                    r.area_mm2,
+                    u.get("area_mm2"),
+                    r.area_sdc_mm2,
+                    r.max_depth_mm,
+                    u.get("max_depth_mm"),
+                    r.volume_mm3,
+                    u.get("volume_mm3"),
+                    r.length_mm,
+                    r.width_mm,
+                    area_status=_area_status(r.document, r.quality_status),
+                )
+            )
         return compute_history(points, wound_id)
 
     def visits_of(self, wound_id: int) -> list[dict[str, Any]]:
         with self._read() as conn:
-            return [dict(r) for r in conn.execute(sa.select(m.visits).where(m.visits.c.wound_id == wound_id)
-                                                  .order_by(m.visits.c.visited_at, m.visits.c.id)).mappings()]
+            return [
+                dict(r)
+                for r in conn.execute(
+                    sa.select(m.visits)
+                    .where(m.visits.c.wound_id == wound_id)
+                    .order_by(m.visits.c.visited_at, m.visits.c.id)
+                ).mappings()
+            ]
 
     def latest_measurement(self, visit_id: int) -> dict[str, Any] | None:
         """The visit's current version (:meth:`current_measurement`; the name is older than the explicit one)."""
         return self.current_measurement(visit_id)
 
     # -- accounts -------------------------------------------------------------------------------
-    def create_operator(self, username: str, secret: str, role: str, *, display_name: str | None = None,
-                        actor: Actor | None = None) -> int:
+    def create_operator(
+        self, username: str, secret: str, role: str, *, display_name: str | None = None, actor: Actor | None = None
+    ) -> int:
         if role not in accounts.ROLES:
             raise InputError(f"role {role!r}: expected one of {accounts.ROLES}")
         if not username or len(username) > 80:
@@ -1029,9 +1375,16 @@ class Store:
         with self._write() as conn:
             if conn.execute(sa.select(m.operators.c.id).where(m.operators.c.username == username)).first():
                 raise StoreError(f"operator {username!r}: already exists")
-            oid = conn.execute(m.operators.insert().values(
-                username=username, display_name=display_name, role=role, secret_hash=h, created_at=_utcnow(),
-                disabled=False)).inserted_primary_key[0]
+            oid = conn.execute(
+                m.operators.insert().values(
+                    username=username,
+                    display_name=display_name,
+                    role=role,
+                    secret_hash=h,
+                    created_at=_utcnow(),
+                    disabled=False,
+                )
+            ).inserted_primary_key[0]
             self._audit(conn, "create_operator", actor, operator=username, operator_role=role)
         return int(oid)
 
@@ -1048,8 +1401,9 @@ class Store:
         → True when it was disabled now, False when it already was.
         """
         with self._write() as conn:
-            r = conn.execute(sa.select(m.operators.c.id, m.operators.c.disabled)
-                             .where(m.operators.c.username == username)).first()
+            r = conn.execute(
+                sa.select(m.operators.c.id, m.operators.c.disabled).where(m.operators.c.username == username)
+            ).first()
             if r is None:
                 raise StoreError(f"operator {username!r}: not in the store")
             if r.disabled:
@@ -1065,25 +1419,31 @@ class Store:
         see :meth:`sign_in` for the reason and the time to wait."""
         return self.sign_in(username, secret, origin=origin).actor
 
-    def login_state(self, username: str) -> "LoginState":
+    def login_state(self, username: str) -> LoginState:
         """How ``username``'s sign-in stands: failures since its last success or unlock, locked, seconds to wait.
 
         Kept in the audit log (``login_failed`` rows since the last ``login`` or ``unlock_operator``), so
         it holds for every connection, every station on a shared database, and across restarts; names
         that are not accounts are counted the same way (an unknown name is answered like a known one)."""
         a = m.audit_log.c
-        reset = sa.or_(sa.and_(a.action == "login", a.actor == username),
-                       sa.and_(a.action == "unlock_operator", a.detail["operator"].as_string() == username))
+        reset = sa.or_(
+            sa.and_(a.action == "login", a.actor == username),
+            sa.and_(a.action == "unlock_operator", a.detail["operator"].as_string() == username),
+        )
         with self._read() as conn:
             last = conn.execute(sa.select(sa.func.max(a.id)).where(reset)).scalar()
-            q = (sa.select(a.at).where(a.action == "login_failed", a.actor == username)
-                 .order_by(a.id.desc()).limit(LOGIN_POLICY.lock_after))
+            q = (
+                sa.select(a.at)
+                .where(a.action == "login_failed", a.actor == username)
+                .order_by(a.id.desc())
+                .limit(LOGIN_POLICY.lock_after)
+            )
             if last is not None:
                 q = q.where(a.id > last)
             times = [r[0] for r in conn.execute(q).all()]
         return LOGIN_POLICY.state(times, self._now())
 
-    def sign_in(self, username: str, secret: str, *, origin: str = "local") -> "SignInResult":
+    def sign_in(self, username: str, secret: str, *, origin: str = "local") -> SignInResult:
         """Check ``secret`` for ``username`` under the login policy (``LOGIN_POLICY``); audited either way.
 
         Attempts for one account are taken one at a time in this process, so any number of connections
@@ -1092,8 +1452,13 @@ class Store:
         with _account_lock(username):
             st = self.login_state(username)
             if st.locked or st.wait_s > 0:
-                self.log_action("login_refused", actor=Actor(username, "none", origin),
-                                locked=st.locked, failures=st.failures, wait_s=round(st.wait_s))
+                self.log_action(
+                    "login_refused",
+                    actor=Actor(username, "none", origin),
+                    locked=st.locked,
+                    failures=st.failures,
+                    wait_s=round(st.wait_s),
+                )
                 return SignInResult(None, st)
             with self._read() as conn:
                 r = conn.execute(sa.select(m.operators).where(m.operators.c.username == username)).mappings().first()
@@ -1104,14 +1469,19 @@ class Store:
             with self._write() as conn:
                 self._audit(conn, "login" if ok else "login_failed", actor)
                 if not ok and st.failures + 1 == LOGIN_POLICY.lock_after:
-                    self._audit(conn, "account_locked", Actor(username, "none", origin),
-                                failures=LOGIN_POLICY.lock_after)
+                    self._audit(
+                        conn, "account_locked", Actor(username, "none", origin), failures=LOGIN_POLICY.lock_after
+                    )
             if ok:
                 return SignInResult(actor, LoginState(0, False, 0.0))
             after = self.login_state(username)
             if after.locked:
-                log.warning("sign-in: account %r locked after %d failed attempts (last from %s)", username,
-                            after.failures, origin)
+                log.warning(
+                    "sign-in: account %r locked after %d failed attempts (last from %s)",
+                    username,
+                    after.failures,
+                    origin,
+                )
             return SignInResult(None, after)
 
     def unlock_operator(self, username: str, *, actor: Actor | None = None) -> bool:
@@ -1127,8 +1497,9 @@ class Store:
         return st.failures > 0
 
     # -- audit ----------------------------------------------------------------------------------
-    def audit_entries(self, *, wound_id: int | None = None, action: str | None = None,
-                      limit: int | None = None) -> list[dict[str, Any]]:
+    def audit_entries(
+        self, *, wound_id: int | None = None, action: str | None = None, limit: int | None = None
+    ) -> list[dict[str, Any]]:
         q = sa.select(m.audit_log).order_by(m.audit_log.c.id)
         if wound_id is not None:
             q = q.where(m.audit_log.c.wound_id == wound_id)
@@ -1162,11 +1533,17 @@ class Store:
                 "visits": conn.execute(sa.select(sa.func.count()).select_from(vids.subquery())).scalar(),
                 "captures": conn.execute(sa.select(sa.func.count()).select_from(cids.subquery())).scalar(),
             }
-            counts["observations"] = conn.execute(m.observations.delete().where(m.observations.c.visit_id.in_(vids))).rowcount
+            counts["observations"] = conn.execute(
+                m.observations.delete().where(m.observations.c.visit_id.in_(vids))
+            ).rowcount
             # rows that point at measurements go first (the visit's current version, a version's files)
             conn.execute(m.visits.update().where(m.visits.c.id.in_(vids)).values(current_measurement_id=None))
-            counts["files"] = conn.execute(m.capture_files.delete().where(m.capture_files.c.capture_id.in_(cids))).rowcount
-            counts["measurements"] = conn.execute(m.measurements.delete().where(m.measurements.c.visit_id.in_(vids))).rowcount
+            counts["files"] = conn.execute(
+                m.capture_files.delete().where(m.capture_files.c.capture_id.in_(cids))
+            ).rowcount
+            counts["measurements"] = conn.execute(
+                m.measurements.delete().where(m.measurements.c.visit_id.in_(vids))
+            ).rowcount
             conn.execute(m.captures.delete().where(m.captures.c.visit_id.in_(vids)))
             conn.execute(m.visits.delete().where(m.visits.c.wound_id.in_(wids)))
             conn.execute(m.wounds.delete().where(m.wounds.c.patient_id == patient_id))
@@ -1181,8 +1558,16 @@ class Store:
         return {k: int(v) for k, v in counts.items()}
 
     # -- export ---------------------------------------------------------------------------------
-    def export(self, source: str, fmt: str, out: str | Path, *, deidentify: bool = False,
-               actor: Actor | None = None, versions: str = "current") -> Path:
+    def export(
+        self,
+        source: str,
+        fmt: str,
+        out: str | Path,
+        *,
+        deidentify: bool = False,
+        actor: Actor | None = None,
+        versions: str = "current",
+    ) -> Path:
         """Write ``source`` (``wound:ID``, ``visit:ID`` or a measure folder) as ``fmt`` to ``out``; audited.
         ``versions="all"`` (CSV and JSON): every version of each visit, not only its current one."""
         from ..export import ExportError, export_source, write_export
@@ -1192,9 +1577,17 @@ class Store:
         src = export_source(source, store=self, versions=versions)
         path = write_export(src, fmt, out, deidentify=deidentify)
         with self._write() as conn:
-            self._audit(conn, "export", actor, patient_id=src.patient_id, wound_id=src.wound_id,
-                        source=source if ":" in source else "measure folder", format=fmt, deidentified=deidentify,
-                        **({"versions": versions} if versions != "current" else {}))
+            self._audit(
+                conn,
+                "export",
+                actor,
+                patient_id=src.patient_id,
+                wound_id=src.wound_id,
+                source=source if ":" in source else "measure folder",
+                format=fmt,
+                deidentified=deidentify,
+                **({"versions": versions} if versions != "current" else {}),
+            )
         return path
 
 
@@ -1230,7 +1623,7 @@ def version_label(reason: str | None) -> str:
     "automatic"; saves before schema 3 wrote "app version N: <label>"."""
     reason = (reason or "measured").strip()
     mt = _APP_VERSION.match(reason)
-    label = reason[mt.end():].strip() if mt else reason
+    label = reason[mt.end() :].strip() if mt else reason
     return "automatic" if label == "measured" else label
 
 
@@ -1264,7 +1657,8 @@ def _check_clock_item(item: dict, clock_keys: tuple[str, ...], what: str) -> dic
     for k in clock_keys:
         v = item.get(k)
         if not isinstance(v, (int, float)) or isinstance(v, bool) or not (1 <= v <= 12) or v != int(v):
-            raise InputError(f"{what}: {k} must be a clock position 1–12 (12 = toward the head, or the heel "
-                             f"on a foot), got {v!r}")
+            raise InputError(
+                f"{what}: {k} must be a clock position 1–12 (12 = toward the head, or the heel on a foot), got {v!r}"
+            )
         out[k] = int(v)
     return out

@@ -13,11 +13,12 @@ Every source has ``intrinsics``, ``metadata`` (a dict of strings),
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Callable, Iterator, Protocol, runtime_checkable
+from typing import Protocol, runtime_checkable
 
 from ..errors import CaptureError
-from ..types import Capture, CameraIntrinsics, RGBDFrame
+from ..types import CameraIntrinsics, Capture, RGBDFrame
 
 ProgressFn = Callable[[str, float], None]  # (stage message, fraction 0..1)
 
@@ -62,8 +63,9 @@ def open_source(spec: str | Path, *, filters: bool = True, **options) -> FrameSo
     raise CaptureError(f"{p}: not a capture folder, nor a .db3/.bag recording")
 
 
-def read_capture(source: FrameSource | str | Path, *, progress: ProgressFn | None = None,
-                 max_frames: int | None = None, **options) -> Capture:
+def read_capture(
+    source: FrameSource | str | Path, *, progress: ProgressFn | None = None, max_frames: int | None = None, **options
+) -> Capture:
     """Read every frame of a source into memory."""
     own = not isinstance(source, FrameSource)
     src: FrameSource = open_source(source, **options) if own else source  # type: ignore[arg-type]
@@ -81,8 +83,13 @@ def read_capture(source: FrameSource | str | Path, *, progress: ProgressFn | Non
                 break
         if not frames:
             raise CaptureError(f"{getattr(src, 'path', src.kind)}: the source gave no frames")
-        return Capture(frames, src.intrinsics, source_kind=src.kind,
-                       source_path=str(getattr(src, "path", "")), device=dict(src.metadata))
+        return Capture(
+            frames,
+            src.intrinsics,
+            source_kind=src.kind,
+            source_path=str(getattr(src, "path", "")),
+            device=dict(src.metadata),
+        )
     finally:
         if own:
             src.close()

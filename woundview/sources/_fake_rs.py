@@ -66,7 +66,7 @@ class FakeProfile:
 
 
 class FakePipeline:
-    def __init__(self, script: "FakeRealSense") -> None:
+    def __init__(self, script: FakeRealSense) -> None:
         self.script = script
         self.started = False
         self.stopped = False
@@ -83,11 +83,16 @@ class FakePipeline:
         if s.resolve_fails:
             raise RuntimeError("Couldn't resolve requests")
         K = s.capture.intrinsics
-        for stream, w, h, fmt, fps in config.streams:
+        for _stream, w, h, _fmt, _fps in config.streams:
             if (w, h) != (K.width, K.height):
                 raise RuntimeError("Couldn't resolve requests")
-        info = {"name": "Intel RealSense D435 (substitute)", "serial_number": s.serial,
-                "firmware_version": "5.16.0.1", "usb_type_descriptor": s.usb_type, "product_line": "D400"}
+        info = {
+            "name": "Intel RealSense D435 (substitute)",
+            "serial_number": s.serial,
+            "firmware_version": "5.16.0.1",
+            "usb_type_descriptor": s.usb_type,
+            "product_line": "D400",
+        }
         self._device, parts = _software_camera(rs, K, K, 1.0 / s.capture.depth_scale, info, fps=s.fps)
         self._parts = parts
         self._sync = rs.syncer(4)
@@ -95,8 +100,8 @@ class FakePipeline:
             sensor.open(profile)
             sensor.start(self._sync)
         self._keep: list[np.ndarray] = []
-        self._stale_sent = 0    # stale repeats handed out
-        self._next = 0          # next capture frame to inject
+        self._stale_sent = 0  # stale repeats handed out
+        self._next = 0  # next capture frame to inject
         self._last = None
         self.started = True
         return FakeProfile(self._device, {k: p for k, (_, p) in parts.items()})
@@ -117,8 +122,12 @@ class FakePipeline:
         # what the syncer still holds of frames already sent (at the start it splits the first pair)
         ok, fs = self._sync.try_wait_for_frames(0) if self._next else (False, None)
         if not ok:
-            if s.stale_after is not None and self._last is not None and self._next >= s.stale_after and \
-                    self._stale_sent < s.stale_repeats:
+            if (
+                s.stale_after is not None
+                and self._last is not None
+                and self._next >= s.stale_after
+                and self._stale_sent < s.stale_repeats
+            ):
                 self._stale_sent += 1
                 return True, self._last  # the very same frames again, as a camera going away can send
             if s.timeout_after is not None and self._next >= s.timeout_after:
@@ -144,8 +153,15 @@ class FakePipeline:
             sensor.close()
         if self.config.record_path and self._delivered:
             c = self.script.capture
-            write_recording(Capture(list(self._delivered), c.intrinsics, depth_scale=c.depth_scale,
-                                    device={"name": "Intel RealSense D435 (substitute)"}), self.config.record_path)
+            write_recording(
+                Capture(
+                    list(self._delivered),
+                    c.intrinsics,
+                    depth_scale=c.depth_scale,
+                    device={"name": "Intel RealSense D435 (substitute)"},
+                ),
+                self.config.record_path,
+            )
 
     # -- frames
 
@@ -164,18 +180,35 @@ class FakePipeline:
         csensor, cprof = self._parts["color"]
         dsensor.on_video_frame(_software_frame(rs, dprof, d, ts_ms, number, 1.0 / s.capture.depth_scale))
         csensor.on_video_frame(_software_frame(rs, cprof, c, ts_ms, number))
-        self._delivered.append(RGBDFrame(f.color, (d.astype(np.float32) / np.float32(s.capture.depth_scale)),
-                                         index=self._next, timestamp_s=ts_ms / 1000.0))
+        self._delivered.append(
+            RGBDFrame(
+                f.color,
+                (d.astype(np.float32) / np.float32(s.capture.depth_scale)),
+                index=self._next,
+                timestamp_s=ts_ms / 1000.0,
+            )
+        )
         self._next += 1
 
 
 class FakeRealSense:
     """A scripted camera; call it for ``(pipeline, config)``.  ``pipelines`` lists every pipeline it made."""
 
-    def __init__(self, capture: Capture, *, no_device: bool = False, resolve_fails: bool = False,
-                 usb_type: str = "3.2", timeout_after: int | None = None, stale_after: int | None = None,
-                 stale_repeats: int = 0, loop: bool = True, fps: int = 30, serial: str = "000000000001",
-                 first_frame_number: int = 1) -> None:
+    def __init__(
+        self,
+        capture: Capture,
+        *,
+        no_device: bool = False,
+        resolve_fails: bool = False,
+        usb_type: str = "3.2",
+        timeout_after: int | None = None,
+        stale_after: int | None = None,
+        stale_repeats: int = 0,
+        loop: bool = True,
+        fps: int = 30,
+        serial: str = "000000000001",
+        first_frame_number: int = 1,
+    ) -> None:
         self.capture = capture
         self.no_device, self.resolve_fails, self.usb_type = no_device, resolve_fails, usb_type
         self.timeout_after, self.stale_after, self.stale_repeats = timeout_after, stale_after, stale_repeats

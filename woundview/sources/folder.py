@@ -18,14 +18,14 @@ from __future__ import annotations
 import json
 import logging
 import threading
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Iterator
 
 import numpy as np
 
 from ..errors import CaptureError
 from ..io import read_color, read_depth_u16, read_mask, write_color, write_depth_u16, write_json, write_mask
-from ..types import Capture, CameraIntrinsics, RGBDFrame
+from ..types import CameraIntrinsics, Capture, RGBDFrame
 
 log = logging.getLogger(__name__)
 
@@ -53,7 +53,7 @@ def read_intrinsics_json(path: Path) -> tuple[CameraIntrinsics, float]:
     try:
         scale = float(scale)
     except (TypeError, ValueError):
-        raise CaptureError(f"{path}: 'depth_scale' must be a number of depth units per metre, got {scale!r}")
+        raise CaptureError(f"{path}: 'depth_scale' must be a number of depth units per metre, got {scale!r}") from None
     if not np.isfinite(scale) or scale <= 0:
         raise CaptureError(f"{path}: 'depth_scale' must be positive (units per metre), got {scale}")
     try:
@@ -87,7 +87,7 @@ class _LazyFrame(RGBDFrame):
     naming the file) when the frame is first used.
     """
 
-    def __init__(self, source: "FolderSource", i: int) -> None:  # noqa: D107 — no dataclass __init__: nothing read
+    def __init__(self, source: FolderSource, i: int) -> None:
         self._source, self._images, self._lock = source, None, threading.Lock()
         self.index, self.timestamp_s, self.name = i, i / 30.0, source.color_files[i].stem
         self._shape = (source.intrinsics.height, source.intrinsics.width)
@@ -130,8 +130,10 @@ class FolderSource:
         if not self.depth_files:
             raise CaptureError(f"{ddir}: no depth images (.png)")
         if len(self.color_files) != len(self.depth_files):
-            raise CaptureError(f"{self.path}: {len(self.color_files)} colour images but {len(self.depth_files)} "
-                               f"depth images; expected one depth image per colour image")
+            raise CaptureError(
+                f"{self.path}: {len(self.color_files)} colour images but {len(self.depth_files)} "
+                f"depth images; expected one depth image per colour image"
+            )
         self.intrinsics, self.depth_scale = read_intrinsics_json(self.path / "camera_intrinsic.json")
         self.use_masks = masks
         self.metadata = {"source": "capture folder", "path": str(self.path)}
@@ -155,8 +157,13 @@ class FolderSource:
             raise CaptureError(f"{cf}: colour is {color.shape[1]}x{color.shape[0]}, but the intrinsics say {W}x{H}")
         if depth.shape != (H, W):
             raise CaptureError(f"{df}: depth is {depth.shape[1]}x{depth.shape[0]}, but the intrinsics say {W}x{H}")
-        return RGBDFrame(color, (depth.astype(np.float32) / np.float32(self.depth_scale)), index=i,
-                         timestamp_s=i / 30.0, name=cf.stem)
+        return RGBDFrame(
+            color,
+            (depth.astype(np.float32) / np.float32(self.depth_scale)),
+            index=i,
+            timestamp_s=i / 30.0,
+            name=cf.stem,
+        )
 
     def _check_headers(self, i: int) -> None:
         """What :meth:`_frame` would refuse, from the PNG headers alone (26 bytes a file, nothing decoded): an
@@ -174,8 +181,10 @@ class FolderSource:
         if h is None:
             raise CaptureError(f"{df}: not a readable depth image")
         if h[2] != 16 or h[3] != 0:
-            raise CaptureError(f"{df}: expected a single-channel 16-bit depth PNG, got a {h[2]}-bit "
-                               f"{_PNG_COLOUR_TYPES.get(h[3], f'type-{h[3]}')} PNG")
+            raise CaptureError(
+                f"{df}: expected a single-channel 16-bit depth PNG, got a {h[2]}-bit "
+                f"{_PNG_COLOUR_TYPES.get(h[3], f'type-{h[3]}')} PNG"
+            )
         if (h[0], h[1]) != (W, H):
             raise CaptureError(f"{df}: depth is {h[0]}x{h[1]}, but the intrinsics say {W}x{H}")
 
@@ -199,8 +208,15 @@ class FolderSource:
             progress("reading frames", 1.0)
         if all(f.valid_depth_fraction() == 0 for f in frames):  # stops at the first frame with depth
             raise CaptureError(f"{self.path / 'depth'}: every depth image is all zeros (no depth readings)")
-        return Capture(frames, self.intrinsics, source_kind=self.kind, source_path=str(self.path),
-                       depth_scale=self.depth_scale, device=dict(self.metadata), masks=self.read_masks(frames))
+        return Capture(
+            frames,
+            self.intrinsics,
+            source_kind=self.kind,
+            source_path=str(self.path),
+            depth_scale=self.depth_scale,
+            device=dict(self.metadata),
+            masks=self.read_masks(frames),
+        )
 
     def close(self) -> None:
         pass

@@ -39,24 +39,32 @@ import shutil
 import sqlite3
 import tempfile
 import time
+from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import Any
 
 import numpy as np
 
 from ..errors import CaptureError, DeviceError, InputError
-from ..types import Capture, CameraIntrinsics, RGBDFrame
+from ..types import CameraIntrinsics, Capture, RGBDFrame
 
 log = logging.getLogger(__name__)
 
-__all__ = ["write_recording", "RecordingSource", "LiveRealSenseSource", "StreamInterrupted",
-           "D435_WIDTH", "D435_HEIGHT", "D435_FPS"]
+__all__ = [
+    "write_recording",
+    "RecordingSource",
+    "LiveRealSenseSource",
+    "StreamInterrupted",
+    "D435_WIDTH",
+    "D435_HEIGHT",
+    "D435_FPS",
+]
 
 D435_WIDTH, D435_HEIGHT, D435_FPS = 640, 480, 30
-D435_BASELINE_MM = 50.0         # the D435's stereo baseline (the "Stereo Baseline" option is in mm)
-WAIT_TIMEOUT_MS = 5000          # librealsense's own default for wait_for_frames
-MAX_STALE_IN_A_ROW = 30         # one second at 30 fps of the same frame number → the camera is gone
-PLAYBACK_STALL_S = 10.0         # no frame and not at the end for this long → the recording is damaged
+D435_BASELINE_MM = 50.0  # the D435's stereo baseline (the "Stereo Baseline" option is in mm)
+WAIT_TIMEOUT_MS = 5000  # librealsense's own default for wait_for_frames
+MAX_STALE_IN_A_ROW = 30  # one second at 30 fps of the same frame number → the camera is gone
+PLAYBACK_STALL_S = 10.0  # no frame and not at the end for this long → the recording is damaged
 
 
 class StreamInterrupted(DeviceError):
@@ -81,8 +89,10 @@ def _rs():
 
 # --------------------------------------------------------------------------------------------- writing
 
-def write_recording(capture: Capture, path: str | Path, *, progress: Callable[[str, float], None] | None = None
-                    ) -> Path:
+
+def write_recording(
+    capture: Capture, path: str | Path, *, progress: Callable[[str, float], None] | None = None
+) -> Path:
     """Write ``capture`` as a RealSense ``.db3`` recording made with ``rs.software_device`` + ``rs.recorder``.
 
     Depth is stored as z16 in the capture's depth units (``1 / capture.depth_scale``
@@ -102,15 +112,26 @@ def write_recording(capture: Capture, path: str | Path, *, progress: Callable[[s
         d = np.round(f.depth_m.astype(np.float64) * capture.depth_scale)
         over = d > 65535
         if over.any():
-            log.warning("frame %d: %d depth readings beyond %.1f m cannot be stored as z16; written as 0",
-                        f.index, int(over.sum()), 65535 * units)
+            log.warning(
+                "frame %d: %d depth readings beyond %.1f m cannot be stored as z16; written as 0",
+                f.index,
+                int(over.sum()),
+                65535 * units,
+            )
             d[over] = 0
         depth_units.append(d.astype(np.uint16))
     device = {k: v for k, v in capture.device.items() if k in _INFO_KEYS}
     device.setdefault("name", "woundview software camera")
-    return _write_db3(path, [f.color for f in capture.frames], depth_units,
-                      [f.timestamp_s for f in capture.frames], capture.intrinsics, units, device,
-                      progress=progress)
+    return _write_db3(
+        path,
+        [f.color for f in capture.frames],
+        depth_units,
+        [f.timestamp_s for f in capture.frames],
+        capture.intrinsics,
+        units,
+        device,
+        progress=progress,
+    )
 
 
 _INFO_KEYS = ("name", "serial_number", "firmware_version", "usb_type_descriptor", "product_line")
@@ -125,9 +146,17 @@ def _rs_intrinsics(rs, K: CameraIntrinsics):
     return i
 
 
-def _software_camera(rs, color_K: CameraIntrinsics, depth_K: CameraIntrinsics, depth_units_m: float,
-                     device: dict[str, str], *, fps: int = D435_FPS, T_color_depth: np.ndarray | None = None,
-                     streams: tuple[str, ...] = ("depth", "color")):
+def _software_camera(
+    rs,
+    color_K: CameraIntrinsics,
+    depth_K: CameraIntrinsics,
+    depth_units_m: float,
+    device: dict[str, str],
+    *,
+    fps: int = D435_FPS,
+    T_color_depth: np.ndarray | None = None,
+    streams: tuple[str, ...] = ("depth", "color"),
+):
     """An ``rs.software_device`` with a "Stereo Module" (z16) and an "RGB Camera" (rgb8) → (dev, {stream: (sensor, profile)})."""
     dev = rs.software_device()
     for key, value in device.items():
@@ -163,8 +192,9 @@ def _software_camera(rs, color_K: CameraIntrinsics, depth_K: CameraIntrinsics, d
     return dev, out
 
 
-def _software_frame(rs, profile, pixels: np.ndarray, timestamp_ms: float, number: int,
-                    depth_units_m: float | None = None):
+def _software_frame(
+    rs, profile, pixels: np.ndarray, timestamp_ms: float, number: int, depth_units_m: float | None = None
+):
     f = rs.software_video_frame()
     f.pixels = pixels
     f.bpp = pixels.itemsize * (pixels.shape[2] if pixels.ndim == 3 else 1)
@@ -178,10 +208,20 @@ def _software_frame(rs, profile, pixels: np.ndarray, timestamp_ms: float, number
     return f
 
 
-def _write_db3(path: Path, colors: list[np.ndarray], depths: list[np.ndarray], timestamps_s: list[float],
-               color_K: CameraIntrinsics, depth_units_m: float, device: dict[str, str], *,
-               depth_K: CameraIntrinsics | None = None, T_color_depth: np.ndarray | None = None,
-               streams: tuple[str, ...] = ("depth", "color"), progress=None) -> Path:
+def _write_db3(
+    path: Path,
+    colors: list[np.ndarray],
+    depths: list[np.ndarray],
+    timestamps_s: list[float],
+    color_K: CameraIntrinsics,
+    depth_units_m: float,
+    device: dict[str, str],
+    *,
+    depth_K: CameraIntrinsics | None = None,
+    T_color_depth: np.ndarray | None = None,
+    streams: tuple[str, ...] = ("depth", "color"),
+    progress=None,
+) -> Path:
     """The recorder itself (also used by the tests for recordings a Capture cannot describe)."""
     rs = _rs()
     path = Path(path)
@@ -190,8 +230,9 @@ def _write_db3(path: Path, colors: list[np.ndarray], depths: list[np.ndarray], t
     tmp = tmpdir / path.name
     t0 = time.perf_counter()
     try:
-        dev, parts = _software_camera(rs, color_K, depth_K or color_K, depth_units_m, device,
-                                      T_color_depth=T_color_depth, streams=streams)
+        dev, parts = _software_camera(
+            rs, color_K, depth_K or color_K, depth_units_m, device, T_color_depth=T_color_depth, streams=streams
+        )
         recorder = rs.recorder(str(tmp), dev)  # must exist before sensor.open to record the streams
         for sensor, profile in parts.values():
             sensor.open(profile)
@@ -232,11 +273,16 @@ def _write_db3(path: Path, colors: list[np.ndarray], depths: list[np.ndarray], t
 
 # --------------------------------------------------------------------------------------------- frames
 
+
 def _intrinsics(video_profile) -> CameraIntrinsics:
     i = video_profile.as_video_stream_profile().get_intrinsics()
     if any(abs(c) > 1e-9 for c in i.coeffs):
-        log.warning("stream %s has lens distortion %s (%s) that woundview ignores",
-                    video_profile.stream_name(), i.model, list(i.coeffs))
+        log.warning(
+            "stream %s has lens distortion %s (%s) that woundview ignores",
+            video_profile.stream_name(),
+            i.model,
+            list(i.coeffs),
+        )
     return CameraIntrinsics(int(i.width), int(i.height), float(i.fx), float(i.fy), float(i.ppx), float(i.ppy))
 
 
@@ -245,18 +291,25 @@ def _same_camera(rs, depth_profile, color_profile) -> bool:
     a = depth_profile.as_video_stream_profile().get_intrinsics()
     b = color_profile.as_video_stream_profile().get_intrinsics()
     same_K = (a.width, a.height) == (b.width, b.height) and all(
-        abs(x - y) < 1e-6 for x, y in ((a.fx, b.fx), (a.fy, b.fy), (a.ppx, b.ppx), (a.ppy, b.ppy)))
+        abs(x - y) < 1e-6 for x, y in ((a.fx, b.fx), (a.fy, b.fy), (a.ppx, b.ppx), (a.ppy, b.ppy))
+    )
     try:
         e = depth_profile.get_extrinsics_to(color_profile)
     except RuntimeError:
         return False
-    identity = np.allclose(np.asarray(e.rotation), np.eye(3).reshape(-1), atol=1e-9) and \
-        np.allclose(np.asarray(e.translation), 0.0, atol=1e-9)
+    identity = np.allclose(np.asarray(e.rotation), np.eye(3).reshape(-1), atol=1e-9) and np.allclose(
+        np.asarray(e.translation), 0.0, atol=1e-9
+    )
     return same_K and identity
 
 
-_COLOR_CONVERSIONS = {"rgb8": None, "bgr8": "COLOR_BGR2RGB", "rgba8": "COLOR_RGBA2RGB",
-                      "bgra8": "COLOR_BGRA2RGB", "yuyv": "COLOR_YUV2RGB_YUYV"}
+_COLOR_CONVERSIONS = {
+    "rgb8": None,
+    "bgr8": "COLOR_BGR2RGB",
+    "rgba8": "COLOR_RGBA2RGB",
+    "bgra8": "COLOR_BGRA2RGB",
+    "yuyv": "COLOR_YUV2RGB_YUYV",
+}
 
 
 class _FrameMaker:
@@ -268,14 +321,21 @@ class _FrameMaker:
         self.depth_scale = np.float32(depth_scale_m)
         self.filters = []
         if filters:
-            self.filters = [rs.disparity_transform(True), rs.spatial_filter(), rs.temporal_filter(),
-                            rs.disparity_transform(False), rs.hole_filling_filter()]
+            self.filters = [
+                rs.disparity_transform(True),
+                rs.spatial_filter(),
+                rs.temporal_filter(),
+                rs.disparity_transform(False),
+                rs.hole_filling_filter(),
+            ]
         self._checked = False
         self.align = None if _same_camera(rs, depth_profile, color_profile) else rs.align(rs.stream.color)
         fmt = color_profile.format().name
         if fmt not in _COLOR_CONVERSIONS:
-            raise CaptureError(f"{where}: colour stream format {fmt} is not supported "
-                               f"(expected one of {', '.join(_COLOR_CONVERSIONS)})")
+            raise CaptureError(
+                f"{where}: colour stream format {fmt} is not supported "
+                f"(expected one of {', '.join(_COLOR_CONVERSIONS)})"
+            )
         self.color_conversion = _COLOR_CONVERSIONS[fmt]
 
     def _check_disparity(self, depth_frame) -> None:
@@ -283,8 +343,11 @@ class _FrameMaker:
         rs = self.rs
         if self.filters[0].process(depth_frame).get_profile().format() == rs.format.disparity32:
             return
-        log.warning("%s: the depth stream has no stereo baseline, so depth cannot be turned into disparity; "
-                    "the spatial filter is skipped (on raw z16 depth it biases slopes by millimetres)", self.where)
+        log.warning(
+            "%s: the depth stream has no stereo baseline, so depth cannot be turned into disparity; "
+            "the spatial filter is skipped (on raw z16 depth it biases slopes by millimetres)",
+            self.where,
+        )
         self.filters = [f for f in self.filters if not isinstance(f, (rs.disparity_transform, rs.spatial_filter))]
 
     def _color_array(self, color) -> np.ndarray:
@@ -298,7 +361,7 @@ class _FrameMaker:
     def _depth_array(self, depth) -> np.ndarray:
         return np.asanyarray(depth.get_data()).astype(np.float32) * self.depth_scale
 
-    def half(self, frame) -> "_Half | None":
+    def half(self, frame) -> _Half | None:
         """A lone frame → its numpy data now (holding the rs frame itself until its partner came crashed
         the process when playback ended); None when it cannot be used without a frameset (alignment)."""
         rs = self.rs
@@ -331,8 +394,10 @@ class _FrameMaker:
             d, c = fs.get_depth_frame(), fs.get_color_frame()
             depth_m, rgb, ts_ms = self._depth_array(d), self._color_array(c), c.get_timestamp()
         if rgb.shape[:2] != depth_m.shape:  # rs.align always gives depth the colour size; a bug if not
-            raise CaptureError(f"{self.where}: frame {index}: colour {rgb.shape[1]}x{rgb.shape[0]} and aligned "
-                               f"depth {depth_m.shape[1]}x{depth_m.shape[0]} differ")
+            raise CaptureError(
+                f"{self.where}: frame {index}: colour {rgb.shape[1]}x{rgb.shape[0]} and aligned "
+                f"depth {depth_m.shape[1]}x{depth_m.shape[0]} differ"
+            )
         return RGBDFrame(rgb, depth_m, index=index, timestamp_s=ts_ms / 1000.0, name=f"{index:06d}")
 
 
@@ -385,8 +450,11 @@ class _Pairer:
         if lone is None:
             return None
         held, self.held = self.held, None
-        if held is not None and held.is_depth != lone.is_depth and \
-                abs(held.timestamp_ms - lone.timestamp_ms) <= self.tolerance_ms:
+        if (
+            held is not None
+            and held.is_depth != lone.is_depth
+            and abs(held.timestamp_ms - lone.timestamp_ms) <= self.tolerance_ms
+        ):
             return (held, lone) if held.is_depth else (lone, held)
         if held is not None:
             log.debug("dropped an unpaired frame %d", held.number)
@@ -397,9 +465,13 @@ class _Pairer:
 
 def _device_info(rs, device) -> dict[str, str]:
     out = {}
-    for key, field in (("name", "name"), ("serial_number", "serial_number"),
-                       ("firmware_version", "firmware_version"), ("usb_type", "usb_type_descriptor"),
-                       ("product_line", "product_line")):
+    for key, field in (
+        ("name", "name"),
+        ("serial_number", "serial_number"),
+        ("firmware_version", "firmware_version"),
+        ("usb_type", "usb_type_descriptor"),
+        ("product_line", "product_line"),
+    ):
         info = getattr(rs.camera_info, field)
         try:
             if device.supports(info):
@@ -425,6 +497,7 @@ def _masks_beside(path: Path, frames: list[RGBDFrame]) -> dict[int, np.ndarray]:
 
 # --------------------------------------------------------------------------------------------- recordings
 
+
 def _db3_check(path: Path) -> int:
     """Check a ``.db3`` file with SQLite before librealsense sees it → number of colour frames.
 
@@ -440,8 +513,9 @@ def _db3_check(path: Path) -> int:
         ok = con.execute("PRAGMA quick_check").fetchone()[0]
         if ok != "ok":
             raise CaptureError(f"{path}: the recording is damaged or truncated (SQLite: {ok})")
-        rows = con.execute("SELECT t.name, COUNT(*) FROM messages m JOIN topics t ON m.topic_id = t.id "
-                           "GROUP BY t.name").fetchall()
+        rows = con.execute(
+            "SELECT t.name, COUNT(*) FROM messages m JOIN topics t ON m.topic_id = t.id GROUP BY t.name"
+        ).fetchall()
     except sqlite3.DatabaseError as exc:
         raise CaptureError(f"{path}: the recording is damaged or truncated ({exc})") from exc
     finally:
@@ -490,8 +564,11 @@ class RecordingSource:
             dev = rs.context().load_device(str(self.path))
         except RuntimeError as exc:
             msg = str(exc)
-            hint = " (truncated or not closed when it was recorded)" if \
-                ("ros reader" in msg or "unindexed" in msg.lower() or "malformed" in msg) else ""
+            hint = (
+                " (truncated or not closed when it was recorded)"
+                if ("ros reader" in msg or "unindexed" in msg.lower() or "malformed" in msg)
+                else ""
+            )
             raise CaptureError(f"{self.path}: not a readable RealSense recording{hint}: {msg}") from exc
         found = {}
         for sensor in dev.query_sensors():
@@ -547,8 +624,9 @@ class RecordingSource:
                         if not ok:
                             break
                     elif time.monotonic() - idle_since > PLAYBACK_STALL_S:
-                        raise CaptureError(f"{self.path}: playback stalled after {index} frames "
-                                           f"(the recording may be damaged)")
+                        raise CaptureError(
+                            f"{self.path}: playback stalled after {index} frames (the recording may be damaged)"
+                        )
                     else:
                         continue
                 idle_since = time.monotonic()
@@ -556,8 +634,7 @@ class RecordingSource:
                 if fs is None:
                     continue
                 if index == 0 and pair.dropped:
-                    log.warning("%s: %d frame(s) without a partner at the start were dropped", self.path,
-                                pair.dropped)
+                    log.warning("%s: %d frame(s) without a partner at the start were dropped", self.path, pair.dropped)
                 yield make(fs, index)
                 index += 1
                 if progress:
@@ -574,13 +651,24 @@ class RecordingSource:
         t0 = time.perf_counter()
         frames = list(self._frames(progress, max_frames))
         _check_depth(frames, str(self.path))
-        log.info("read %s: %d frames in %.2f s (filters %s)", self.path, len(frames), time.perf_counter() - t0,
-                 "on" if self.filters else "off")
+        log.info(
+            "read %s: %d frames in %.2f s (filters %s)",
+            self.path,
+            len(frames),
+            time.perf_counter() - t0,
+            "on" if self.filters else "off",
+        )
         if self.frame_count and max_frames is None and len(frames) < self.frame_count:
             log.warning("%s: %d of %d frames had both depth and colour", self.path, len(frames), self.frame_count)
-        return Capture(frames, self.intrinsics, source_kind=self.kind, source_path=str(self.path),
-                       depth_scale=_units_per_metre(self.depth_scale_m), device=dict(self.metadata),
-                       masks=_masks_beside(self.path, frames))
+        return Capture(
+            frames,
+            self.intrinsics,
+            source_kind=self.kind,
+            source_path=str(self.path),
+            depth_scale=_units_per_metre(self.depth_scale_m),
+            device=dict(self.metadata),
+            masks=_masks_beside(self.path, frames),
+        )
 
     def close(self) -> None:
         pass
@@ -615,6 +703,7 @@ def _units_per_metre(scale_m: float) -> float:
 
 # --------------------------------------------------------------------------------------------- live camera
 
+
 def _default_pipeline_factory():
     rs = _rs()
     return rs.pipeline(), rs.config()
@@ -634,10 +723,20 @@ class LiveRealSenseSource:
 
     kind = "realsense"
 
-    def __init__(self, *, filters: bool = True, width: int = D435_WIDTH, height: int = D435_HEIGHT,
-                 fps: int = D435_FPS, record_to: str | Path | None = None,
-                 pipeline_factory: Callable[[], tuple[Any, Any]] | None = None, warmup_frames: int = 15,
-                 allow_usb2: bool = False, max_stale: int = MAX_STALE_IN_A_ROW, **_ignored) -> None:
+    def __init__(
+        self,
+        *,
+        filters: bool = True,
+        width: int = D435_WIDTH,
+        height: int = D435_HEIGHT,
+        fps: int = D435_FPS,
+        record_to: str | Path | None = None,
+        pipeline_factory: Callable[[], tuple[Any, Any]] | None = None,
+        warmup_frames: int = 15,
+        allow_usb2: bool = False,
+        max_stale: int = MAX_STALE_IN_A_ROW,
+        **_ignored,
+    ) -> None:
         self.filters, self.width, self.height, self.fps = filters, int(width), int(height), int(fps)
         self.record_to = None if record_to is None else Path(record_to)
         if self.record_to is not None:
@@ -675,17 +774,20 @@ class LiveRealSenseSource:
             self.metadata = _device_info(rs, device)
             usb = self.metadata.get("usb_type", "")
             if usb.startswith("2"):
-                msg = (f"RealSense camera {self.metadata.get('serial_number', '')} is on a USB {usb} link: "
-                       f"the D435 cannot stream {self.width}x{self.height} depth and colour at {self.fps} fps "
-                       f"reliably over USB 2 — plug it into a USB 3 port with a USB 3 cable")
+                msg = (
+                    f"RealSense camera {self.metadata.get('serial_number', '')} is on a USB {usb} link: "
+                    f"the D435 cannot stream {self.width}x{self.height} depth and colour at {self.fps} fps "
+                    f"reliably over USB 2 — plug it into a USB 3 port with a USB 3 cable"
+                )
                 if not self.allow_usb2:
                     raise DeviceError(msg)
                 log.warning("%s (continuing: allow_usb2 is set)", msg)
             self.depth_scale_m = float(device.first_depth_sensor().get_depth_scale())
             dprof, cprof = profile.get_stream(rs.stream.depth), profile.get_stream(rs.stream.color)
             self.intrinsics = _intrinsics(cprof)
-            self._make = _FrameMaker(rs, dprof, cprof, self.depth_scale_m, filters=self.filters,
-                                     where="RealSense camera")
+            self._make = _FrameMaker(
+                rs, dprof, cprof, self.depth_scale_m, filters=self.filters, where="RealSense camera"
+            )
             self._pair = _Pairer(rs, self.fps, self._make)
         except Exception:
             self._stop(pipe, complete=False)
@@ -701,8 +803,10 @@ class LiveRealSenseSource:
         if "No device connected" in msg:
             return "no RealSense camera found (No device connected): plug in the camera and try again"
         if "resolve" in msg.lower():
-            return (f"the camera cannot stream {self.width}x{self.height} depth and colour at {self.fps} fps "
-                    f"({msg}); this usually means a USB 2 port or cable — use a USB 3 port and cable")
+            return (
+                f"the camera cannot stream {self.width}x{self.height} depth and colour at {self.fps} fps "
+                f"({msg}); this usually means a USB 2 port or cable — use a USB 3 port and cable"
+            )
         return f"the RealSense camera could not start: {msg}"
 
     def _next_frameset(self):
@@ -711,8 +815,10 @@ class LiveRealSenseSource:
             try:
                 fs = self._pipe.wait_for_frames(WAIT_TIMEOUT_MS)
             except RuntimeError as exc:
-                raise DeviceError(f"the RealSense camera stopped sending frames ({exc}); "
-                                  f"it was probably unplugged or its USB link failed") from exc
+                raise DeviceError(
+                    f"the RealSense camera stopped sending frames ({exc}); "
+                    f"it was probably unplugged or its USB link failed"
+                ) from exc
             fs = self._pair(fs)
             if fs is None:
                 continue
@@ -721,8 +827,10 @@ class LiveRealSenseSource:
             if numbers == self._last_numbers:
                 self._stale += 1
                 if self._stale >= self.max_stale:
-                    raise DeviceError(f"the RealSense camera sent frame {numbers[1]} {self._stale + 1} times "
-                                      f"in a row (stale frames: unplugged or a stalled USB link)")
+                    raise DeviceError(
+                        f"the RealSense camera sent frame {numbers[1]} {self._stale + 1} times "
+                        f"in a row (stale frames: unplugged or a stalled USB link)"
+                    )
                 continue
             self._stale = 0
             self._last_numbers = numbers
@@ -777,15 +885,28 @@ class LiveRealSenseSource:
             where = f"; the partial recording is {kept}" if kept else ""
             partial = None
             if frames:
-                partial = Capture(frames, self.intrinsics, source_kind=self.kind, source_path="realsense",
-                                  depth_scale=_units_per_metre(self.depth_scale_m), device=dict(self.metadata),
-                                  complete=False)
-            raise StreamInterrupted(f"{exc} — capture aborted after {len(frames)} of {n} frames, "
-                                    f"not kept as complete{where}", partial) from exc
+                partial = Capture(
+                    frames,
+                    self.intrinsics,
+                    source_kind=self.kind,
+                    source_path="realsense",
+                    depth_scale=_units_per_metre(self.depth_scale_m),
+                    device=dict(self.metadata),
+                    complete=False,
+                )
+            raise StreamInterrupted(
+                f"{exc} — capture aborted after {len(frames)} of {n} frames, not kept as complete{where}", partial
+            ) from exc
         self.close()
         _check_depth(frames, "RealSense camera")
-        return Capture(frames, self.intrinsics, source_kind=self.kind, source_path=str(self.record_to or "realsense"),
-                       depth_scale=_units_per_metre(self.depth_scale_m), device=dict(self.metadata))
+        return Capture(
+            frames,
+            self.intrinsics,
+            source_kind=self.kind,
+            source_path=str(self.record_to or "realsense"),
+            depth_scale=_units_per_metre(self.depth_scale_m),
+            device=dict(self.metadata),
+        )
 
     def close(self) -> None:
         pipe, self._pipe = self._pipe, None

@@ -30,9 +30,10 @@ import logging
 import secrets
 import threading
 import time
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from http.cookies import CookieError, SimpleCookie
-from typing import Callable, Literal, Mapping
+from typing import Literal
 from urllib.parse import parse_qs, urlsplit
 
 log = logging.getLogger(__name__)
@@ -119,8 +120,14 @@ class AccessGate:
     event loop decides requests.  ``clock`` is injectable for tests.
     """
 
-    def __init__(self, role: Role, *, secure_transport: bool, config: AccessConfig = AccessConfig(),
-                 clock: Callable[[], float] = time.monotonic) -> None:
+    def __init__(
+        self,
+        role: Role,
+        *,
+        secure_transport: bool,
+        config: AccessConfig = AccessConfig(),
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
         if role not in ("operator", "viewer"):
             raise ValueError(f"role: expected 'operator' or 'viewer', got {role!r}")
         self.role: Role = role
@@ -194,8 +201,10 @@ class AccessGate:
         """What a refused link's page says: which of expired, already used or unknown it was."""
         minutes = self.config.link_ttl_s / 60
         if why == "expired":
-            return (f"This link has expired: a link is valid for {minutes:.0f} minutes after it is made. "
-                    "Ask for a new link.")
+            return (
+                f"This link has expired: a link is valid for {minutes:.0f} minutes after it is made. "
+                "Ask for a new link."
+            )
         if why == "used":
             return "This link was already used: each link works once, on one device. Ask for a new link."
         return "This link is not valid (it may have been ended, or mistyped). Ask for a new link."
@@ -251,8 +260,13 @@ class AccessGate:
             if len(recent) >= self.config.max_failures:
                 self._locked_until[remote] = now + self.config.lockout_s
                 self._failures[remote] = []
-                log.warning("%s: %s presented %d bad links or cookies; refused for %.0f s", self.role, remote,
-                            len(recent), self.config.lockout_s)
+                log.warning(
+                    "%s: %s presented %d bad links or cookies; refused for %.0f s",
+                    self.role,
+                    remote,
+                    len(recent),
+                    self.config.lockout_s,
+                )
 
     def _is_locked(self, remote: str) -> bool:
         with self._lock:
@@ -268,8 +282,10 @@ class AccessGate:
     def cookie_header(self, session_id: str) -> str:
         # Secure even on loopback http: browsers accept it there (a secure context), and it can
         # never leak over plain http to another host.
-        return (f"{self.cookie_name}={session_id}; HttpOnly; Secure; SameSite=Strict; Path=/; "
-                f"Max-Age={int(self.config.max_age_s)}")
+        return (
+            f"{self.cookie_name}={session_id}; HttpOnly; Secure; SameSite=Strict; Path=/; "
+            f"Max-Age={int(self.config.max_age_s)}"
+        )
 
     def own_origins(self, host_header: str) -> set[str]:
         scheme = "https" if self.secure_transport else "http"
@@ -279,9 +295,12 @@ class AccessGate:
         return out
 
     def _too_many(self) -> Decision:
-        return Decision(429, "Too Many Requests", {"Retry-After": str(int(self.config.lockout_s))},
-                        _page("Too many attempts", "Too many invalid links from this device. "
-                              "Wait a minute, then use a new link."))
+        return Decision(
+            429,
+            "Too Many Requests",
+            {"Retry-After": str(int(self.config.lockout_s))},
+            _page("Too many attempts", "Too many invalid links from this device. Wait a minute, then use a new link."),
+        )
 
     def decide(self, method: str, target: str, headers: Mapping[str, str], remote: str) -> Decision:
         """Decide one HTTP request or websocket upgrade.  ``headers`` is case-insensitive (websockets' Headers).
@@ -302,22 +321,35 @@ class AccessGate:
                 return Decision(401, "Unauthorized", body=_page("Link not valid", self.refusal_text(why)))
             with self._lock:
                 if len(self.live_sessions()) >= self.config.max_sessions:
-                    return Decision(503, "Service Unavailable", body=_page(
-                        "Too many sessions", f"At most {self.config.max_sessions} {self.role} sessions "
-                        "can be open at once. Close one, then use a new link."))
+                    return Decision(
+                        503,
+                        "Service Unavailable",
+                        body=_page(
+                            "Too many sessions",
+                            f"At most {self.config.max_sessions} {self.role} sessions "
+                            "can be open at once. Close one, then use a new link.",
+                        ),
+                    )
                 sid = secrets.token_urlsafe(32)
                 now = self._clock()
                 s = Session(_h(sid), self.role, now, now, remote)
                 self._sessions[s.id_hash] = s
             log.info("%s session %s opened from %s", self.role, s.label, remote)
-            return Decision(302, "Found", {"Location": parts.path or "/", "Set-Cookie": self.cookie_header(sid),
-                                           "Cache-Control": "no-store"}, session=s)
+            return Decision(
+                302,
+                "Found",
+                {"Location": parts.path or "/", "Set-Cookie": self.cookie_header(sid), "Cache-Control": "no-store"},
+                session=s,
+            )
         s = self._session_from_cookie(headers.get("Cookie", ""))
         if s is None:
             if self._is_locked(remote):
                 return self._too_many()
-            return Decision(401, "Unauthorized", body=_page(
-                "Sign-in needed", "Open this app with the link (or QR code) shown by woundview."))
+            return Decision(
+                401,
+                "Unauthorized",
+                body=_page("Sign-in needed", "Open this app with the link (or QR code) shown by woundview."),
+            )
         if is_ws:
             # Cross-site websocket hijacking: a page elsewhere cannot open a socket with our cookie.
             origin = headers.get("Origin", "").rstrip("/").lower()

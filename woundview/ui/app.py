@@ -18,9 +18,10 @@ import math
 import re
 import threading
 import time
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from types import SimpleNamespace
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -73,7 +74,7 @@ def fmt(v: float | None, u: float | None, scale: float, digits: int) -> str:
         return "—"
     s = f"{v * scale:.{digits}f}"
     if u is not None:
-        step = 10.0 ** -digits
+        step = 10.0**-digits
         # "± 0.0" would read as a number known exactly; below the display step, say so
         s += f" ± <{step:.{digits}f}" if u * scale < step / 2 else f" ± {u * scale:.{digits}f}"
     return s
@@ -91,13 +92,22 @@ def reason_head(reason: str, limit: int = 60) -> str:
     head = re.split(r":|;| \(", reason, maxsplit=1)[0].strip()
     if head in KEY_NAMES:  # a rule named by the number it holds (the tolerance rule): say what it means
         head = "may be off by more than its tolerance"
-    return head if len(head) <= limit else head[:limit - 1].rstrip() + "…"
+    return head if len(head) <= limit else head[: limit - 1].rstrip() + "…"
 
 
 #: each number's short name, for a reason's scope in the list above the table
-KEY_NAMES = {"area_mm2": "area", "perimeter_mm": "perimeter", "length_mm": "length", "width_mm": "width",
-             "max_depth_mm": "max depth", "mean_depth_mm": "mean depth", "volume_mm3": "volume",
-             "box_length_mm": "box L", "box_width_mm": "box W", "box_depth_mm": "box D"}
+KEY_NAMES = {
+    "area_mm2": "area",
+    "perimeter_mm": "perimeter",
+    "length_mm": "length",
+    "width_mm": "width",
+    "max_depth_mm": "max depth",
+    "mean_depth_mm": "mean depth",
+    "volume_mm3": "volume",
+    "box_length_mm": "box L",
+    "box_width_mm": "box W",
+    "box_depth_mm": "box D",
+}
 
 
 def reason_scopes(q) -> dict[str, tuple[str, ...]]:
@@ -122,8 +132,9 @@ def scope_text(keys: tuple[str, ...]) -> str:
     return ", ".join(n for k, n in KEY_NAMES.items() if k in keys) if keys else "no number on its own"
 
 
-def row_quality(q, keys: tuple[tuple[str, str], ...], overall: list[str],
-                general: tuple[str, ...] | list[str] = ()) -> tuple[str, str, list[int]]:
+def row_quality(
+    q, keys: tuple[tuple[str, str], ...], overall: list[str], general: tuple[str, ...] | list[str] = ()
+) -> tuple[str, str, list[int]]:
     """(worst status, note, general references) of one table row showing the numbers ``keys`` ((letter, key)
     pairs; one pair for a plain row).
 
@@ -132,6 +143,7 @@ def row_quality(q, keys: tuple[tuple[str, str], ...], overall: list[str],
     third item).  Otherwise it says the status, the rule of each other reason and its number in the list
     above the table, and — when the row's numbers differ — which of them (the L × W × D row of a flat
     wound: "D: Low confidence — no measurable depth [1]")."""
+
     def one(k: str) -> str:
         st = q.status_of(k)
         rs = [r for r in q.reasons_of(k) if r not in general]
@@ -173,9 +185,12 @@ def measurement_html(rv: ResultView, version_label: str, processing_s: float | N
     rejected = q.status == "rejected"
     general = [] if rejected else general_reasons(q)
     scopes = reason_scopes(q)
-    reasons = "".join(f"<li>{html.escape(plain_reason(r))}" + ("" if rejected else
-                      f" <span class='scope'>— {html.escape(scope_text(scopes[r]))}</span>") + "</li>"
-                      for r in q.reasons)
+    reasons = "".join(
+        f"<li>{html.escape(plain_reason(r))}"
+        + ("" if rejected else f" <span class='scope'>— {html.escape(scope_text(scopes[r]))}</span>")
+        + "</li>"
+        for r in q.reasons
+    )
     details = "".join(f"<li>{html.escape(r)}</li>" for r in q.reasons)
     status_word = "Rejected — retake" if rejected else STATUS_WORDS[q.status]
     unc = m.uncertainty or {}
@@ -186,11 +201,15 @@ def measurement_html(rv: ResultView, version_label: str, processing_s: float | N
         st, note, refs = row_quality(q, keys, q.reasons, general) if not rejected else ("rejected", "", [])
         names = " ".join(k for _, k in keys)
         ref = f" data-refs='{','.join(map(str, refs))}'" if refs else ""
-        into.append(f"<tr class='q-{st}' data-keys='{names}' data-status='{st}'><th{ref}>{label}</th>"
-                    f"<td class='num'>{value}</td></tr>")
+        into.append(
+            f"<tr class='q-{st}' data-keys='{names}' data-status='{st}'><th{ref}>{label}</th>"
+            f"<td class='num'>{value}</td></tr>"
+        )
         if note:
-            into.append(f"<tr class='why q-{st}' data-keys='{names}' data-status='{st}'>"
-                        f"<td colspan='2'>⚠ {html.escape(note)}</td></tr>")
+            into.append(
+                f"<tr class='why q-{st}' data-keys='{names}' data-status='{st}'>"
+                f"<td colspan='2'>⚠ {html.escape(note)}</td></tr>"
+            )
 
     lwd = "—"
     if m.length_mm is not None and m.width_mm is not None:
@@ -202,21 +221,29 @@ def measurement_html(rv: ResultView, version_label: str, processing_s: float | N
         digits = 2 if unit in ("cm²", "cm³") else (0 if unit == "mm²" else 1)
         row(f"{label} ({unit})", fmt(getattr(m, key), unc.get(key), scale, digits), (("", key),), rows)
     if m.box_length_mm is not None:  # the reference paper's "dimensions": for comparison, not for the chart
-        row("Smallest box around the bed (mm)", f"{m.box_length_mm:.1f} × {(m.box_width_mm or 0):.1f} × "
-            f"{(m.box_depth_mm or 0):.1f}", _BOX_KEYS, box_rows)
+        row(
+            "Smallest box around the bed (mm)",
+            f"{m.box_length_mm:.1f} × {(m.box_width_mm or 0):.1f} × {(m.box_depth_mm or 0):.1f}",
+            _BOX_KEYS,
+            box_rows,
+        )
     extra = f"<p>Version: {html.escape(version_label)}"
     if processing_s is not None:
         extra += f" · processing {processing_s:.1f} s"
     extra += "</p>"
     more = ""
     if details or box_rows:
-        more = ("<details class='woundview-details' data-testid='details'><summary>Details</summary>"
-                + (f"<p>The rules behind the verdict:</p><ol>{details}</ol>" if details else "")
-                + (f"<table data-testid='measurements-box'>{''.join(box_rows)}</table>" if box_rows else "")
-                + "</details>")
-    return (f"<div class='woundview-measure'><div class='woundview-status {q.status}' data-testid='quality'>"
-            f"<b>Quality: {status_word}</b>{'<ol>' + reasons + '</ol>' if reasons else ''}</div>"
-            f"<table data-testid='measurements'>{''.join(rows)}</table>{extra}{more}</div>")
+        more = (
+            "<details class='woundview-details' data-testid='details'><summary>Details</summary>"
+            + (f"<p>The rules behind the verdict:</p><ol>{details}</ol>" if details else "")
+            + (f"<table data-testid='measurements-box'>{''.join(box_rows)}</table>" if box_rows else "")
+            + "</details>"
+        )
+    return (
+        f"<div class='woundview-measure'><div class='woundview-status {q.status}' data-testid='quality'>"
+        f"<b>Quality: {status_word}</b>{'<ol>' + reasons + '</ol>' if reasons else ''}</div>"
+        f"<table data-testid='measurements'>{''.join(rows)}</table>{extra}{more}</div>"
+    )
 
 
 def preliminary_html(pre: Any) -> str:
@@ -227,8 +254,10 @@ def preliminary_html(pre: Any) -> str:
     rows: list[str] = []
 
     def row(label: str, value: str, keys: tuple[str, ...]) -> None:
-        rows.append(f"<tr class='q-preliminary' data-keys='{' '.join(keys)}' data-status='preliminary'>"
-                    f"<th>{label}</th><td class='num'>{value}</td></tr>")
+        rows.append(
+            f"<tr class='q-preliminary' data-keys='{' '.join(keys)}' data-status='preliminary'>"
+            f"<th>{label}</th><td class='num'>{value}</td></tr>"
+        )
 
     lwd = "—"
     if v.get("length_mm") is not None and v.get("width_mm") is not None:
@@ -237,11 +266,13 @@ def preliminary_html(pre: Any) -> str:
     for label, key, unit, scale in ROWS:
         digits = 2 if unit in ("cm²", "cm³") else (0 if unit == "mm²" else 1)
         row(f"{label} ({unit})", fmt(v.get(key), None, scale, digits), (key,))
-    return ("<div class='woundview-measure'><div class='woundview-status busy' data-testid='quality' "
-            "data-status='preliminary'><b>Quality: being checked…</b><br>These are the outline's numbers. Their "
-            "uncertainty and the quality checks follow in a moment — do not chart them yet.</div>"
-            f"<table data-testid='measurements-preliminary'>{''.join(rows)}</table>"
-            f"<p>Outline measured {pre.after_sweep_s:.1f} s after the sweep</p></div>")
+    return (
+        "<div class='woundview-measure'><div class='woundview-status busy' data-testid='quality' "
+        "data-status='preliminary'><b>Quality: being checked…</b><br>These are the outline's numbers. Their "
+        "uncertainty and the quality checks follow in a moment — do not chart them yet.</div>"
+        f"<table data-testid='measurements-preliminary'>{''.join(rows)}</table>"
+        f"<p>Outline measured {pre.after_sweep_s:.1f} s after the sweep</p></div>"
+    )
 
 
 def hints_html(controller: AppController) -> str:
@@ -261,12 +292,18 @@ def status_html(controller: AppController, operator: bool = True) -> str:
     detail = html.escape(controller.message if operator else viewer_message(controller.message))
     if controller.stage in ("capturing", "processing") and msg:
         detail += f"<br><small>{html.escape(msg)} ({frac * 100:.0f} %)</small>"
-    return (f"<div class='woundview-status {cls}' data-testid='status' data-stage='{controller.stage}'>"
-            f"<b>{word}.</b> {detail}</div>")
+    return (
+        f"<div class='woundview-status {cls}' data-testid='status' data-stage='{controller.stage}'>"
+        f"<b>{word}.</b> {detail}</div>"
+    )
 
 
-RULE_TEXT = {"met": "met", "not_met": "NOT MET", "indeterminate": "not decidable (change within the measurement's "
-             "uncertainty)", "not_assessed": "not assessed (no visit within ±7 days)"}
+RULE_TEXT = {
+    "met": "met",
+    "not_met": "NOT MET",
+    "indeterminate": "not decidable (change within the measurement's uncertainty)",
+    "not_assessed": "not assessed (no visit within ±7 days)",
+}
 
 
 def history_markdown(hist, patient: str = "", wound: str = "") -> str:
@@ -278,20 +315,24 @@ def history_markdown(hist, patient: str = "", wound: str = "") -> str:
         rng = ""
         if p.par_low_pct is not None and p.par_high_pct is not None:
             rng = f" (detectable range {p.par_low_pct:.0f} to {p.par_high_pct:.0f} %)"
-        lines.append(f"Area reduction since the first visit: **{p.par_pct:.0f} %** at day {p.days:.0f}{rng} — "
-                     f"{p.change or '—'}.")
+        lines.append(
+            f"Area reduction since the first visit: **{p.par_pct:.0f} %** at day {p.days:.0f}{rng} — {p.change or '—'}."
+        )
     rules = []
     for r in hist.rules:
         word = RULE_TEXT.get(r.status, r.status)
         flag = "⚠ " if r.status == "not_met" else ""
-        rules.append(f"- {flag}≥ {r.target_pct:.0f} % reduction at {r.week} weeks: **{word}**"
-                     + (f" ({r.par_pct:.0f} % at day {r.days:.0f})" if r.par_pct is not None and r.days is not None
-                        else ""))
+        rules.append(
+            f"- {flag}≥ {r.target_pct:.0f} % reduction at {r.week} weeks: **{word}**"
+            + (f" ({r.par_pct:.0f} % at day {r.days:.0f})" if r.par_pct is not None and r.days is not None else "")
+        )
     if rules:
         lines.append("\n".join(rules))
     if hist.flags:
-        lines.append("**⚠ Not healing as expected** (a reduction below the published target, beyond the "
-                     "measurement's uncertainty): review the treatment.")
+        lines.append(
+            "**⚠ Not healing as expected** (a reduction below the published target, beyond the "
+            "measurement's uncertainty): review the treatment."
+        )
     return "\n\n".join(lines)
 
 
@@ -307,8 +348,10 @@ def versions_markdown(rows) -> str:
     if not rows:
         return ""
     nb = "\u00a0"  # a no-break space
-    out = ["Visits with more than one version — the **current** one is what the trend and exports use; a "
-           "re-analysis is kept beside it for comparison."]
+    out = [
+        "Visits with more than one version — the **current** one is what the trend and exports use; a "
+        "re-analysis is kept beside it for comparison."
+    ]
     visit = None
 
     def num(v, fmt):
@@ -323,8 +366,10 @@ def versions_markdown(rows) -> str:
     for r in rows:
         if r.visit_id != visit:
             visit = r.visit_id
-            out.append(f"\n**Visit of {r.visited_at}**\n\n| version | {gap('area (cm²)')} | "
-                       f"{gap(f'L{nb}×{nb}W{nb}×{nb}D (mm)')} |\n|:---|---:|---:|")
+            out.append(
+                f"\n**Visit of {r.visited_at}**\n\n| version | {gap('area (cm²)')} | "
+                f"{gap(f'L{nb}×{nb}W{nb}×{nb}D (mm)')} |\n|:---|---:|---:|"
+            )
         who = f"**{r.version} (current)**: " if r.current else f"{r.version}: "
         if r.pipeline:
             who += f"re-analysis of {r.of_version} · pipeline {r.pipeline[:8]}"
@@ -355,8 +400,11 @@ def qr_image(text: str, scale: int = 6) -> np.ndarray:
 
 def tinted_vertex_colors(rv: ResultView) -> np.ndarray:
     mesh = rv.mesh
-    base = (mesh.vertex_colors.astype(np.float32) if mesh.vertex_colors is not None
-            else np.full((mesh.n_vertices, 3), 200, np.float32))
+    base = (
+        mesh.vertex_colors.astype(np.float32)
+        if mesh.vertex_colors is not None
+        else np.full((mesh.n_vertices, 3), 200, np.float32)
+    )
     if rv.face_labels is not None and rv.face_labels.any():
         wound_v = np.zeros(mesh.n_vertices, bool)
         wound_v[mesh.faces[rv.face_labels].reshape(-1)] = True
@@ -403,15 +451,21 @@ def browser_mesh(rv: ResultView, max_faces: int = BROWSER_MAX_FACES) -> tuple[np
         from .._o3d import open3d
 
         o3d = open3d()
-        tm = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(mesh.vertices_m.astype(np.float64)),
-                                       o3d.utility.Vector3iVector(mesh.faces.astype(np.int32)))
+        tm = o3d.geometry.TriangleMesh(
+            o3d.utility.Vector3dVector(mesh.vertices_m.astype(np.float64)),
+            o3d.utility.Vector3iVector(mesh.faces.astype(np.int32)),
+        )
         tm.vertex_colors = o3d.utility.Vector3dVector(colors.astype(np.float64) / 255.0)
         tm = tm.simplify_quadric_decimation(int(max_faces))
         tm.remove_unreferenced_vertices()
         from ..types import Mesh
 
-        small = Mesh(np.asarray(tm.vertices), np.asarray(tm.triangles, np.int64),
-                     (np.asarray(tm.vertex_colors) * 255.0).round().clip(0, 255).astype(np.uint8), mesh.frame)
+        small = Mesh(
+            np.asarray(tm.vertices),
+            np.asarray(tm.triangles, np.int64),
+            (np.asarray(tm.vertex_colors) * 255.0).round().clip(0, 255).astype(np.uint8),
+            mesh.frame,
+        )
         log.info("mesh for browsers: %d → %d faces", mesh.n_faces, small.n_faces)
         mesh, colors = small, small.vertex_colors
     return mesh.vertices_m.astype(np.float32), facing_camera(mesh), colors
@@ -431,14 +485,20 @@ def coarse_browser_mesh(rv: ResultView, faces: int = COARSE_FACES) -> tuple[np.n
     o3d = open3d()
     mesh = rv.mesh
     colors = tinted_vertex_colors(rv)
-    tm = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(mesh.vertices_m.astype(np.float64)),
-                                   o3d.utility.Vector3iVector(mesh.faces.astype(np.int32)))
+    tm = o3d.geometry.TriangleMesh(
+        o3d.utility.Vector3dVector(mesh.vertices_m.astype(np.float64)),
+        o3d.utility.Vector3iVector(mesh.faces.astype(np.int32)),
+    )
     tm.vertex_colors = o3d.utility.Vector3dVector(colors.astype(np.float64) / 255.0)
     area = float(mesh.face_areas_m2().sum())
     cell = math.sqrt(2.0 * area / max(faces, 1))  # a grid cell holds about two triangles of the result
     small = tm.simplify_vertex_clustering(voxel_size=cell)
-    out = Mesh(np.asarray(small.vertices), np.asarray(small.triangles, np.int64),
-               (np.asarray(small.vertex_colors) * 255.0).round().clip(0, 255).astype(np.uint8), mesh.frame)
+    out = Mesh(
+        np.asarray(small.vertices),
+        np.asarray(small.triangles, np.int64),
+        (np.asarray(small.vertex_colors) * 255.0).round().clip(0, 255).astype(np.uint8),
+        mesh.frame,
+    )
     log.info("coarse mesh for browsers: %d → %d faces (%.1f mm cells)", mesh.n_faces, out.n_faces, cell * 1e3)
     return out.vertices_m.astype(np.float32), facing_camera(out), out.vertex_colors
 
@@ -446,8 +506,9 @@ def coarse_browser_mesh(rv: ResultView, faces: int = COARSE_FACES) -> tuple[np.n
 def _trimesh_of(verts: np.ndarray, faces: np.ndarray, colors: np.ndarray):
     import trimesh
 
-    return trimesh.Trimesh(verts, faces, process=False,
-                           vertex_colors=np.concatenate([colors, np.full((len(verts), 1), 255, np.uint8)], 1))
+    return trimesh.Trimesh(
+        verts, faces, process=False, vertex_colors=np.concatenate([colors, np.full((len(verts), 1), 255, np.uint8)], 1)
+    )
 
 
 def label_anchor(axis_m: np.ndarray) -> np.ndarray:
@@ -462,8 +523,11 @@ def label_anchor(axis_m: np.ndarray) -> np.ndarray:
 
 
 _BROWSER_MESH_LOCK = threading.Lock()
-TAP_WORDS = {"off": "**look** (taps do nothing)", "add": "**add region** — tap missed wound bed",
-             "remove": "**remove region** — tap a wrongly included area"}
+TAP_WORDS = {
+    "off": "**look** (taps do nothing)",
+    "add": "**add region** — tap missed wound bed",
+    "remove": "**remove region** — tap a wrongly included area",
+}
 TAP_NAMES = {"off": "look", "add": "add region", "remove": "remove region"}
 
 
@@ -472,25 +536,29 @@ def tap_mode_text(mode: str, keyframe: int | None = None, zoomed: bool = False) 
     0-based, while it is shown for tapping, ``zoomed`` in on the wound or whole)."""
     if keyframe is None:
         return f"Tap mode: {TAP_WORDS[mode]} on the 3D surface." if mode != "off" else f"Tap mode: {TAP_WORDS[mode]}."
-    return (f"Tap mode: **{TAP_NAMES[mode]}** — tapping keyframe {keyframe + 1}'s image"
-            + (", zoomed in on the wound." if zoomed else ".")
-            + (" Choose Add or Remove region first." if mode == "off" else ""))
+    return (
+        f"Tap mode: **{TAP_NAMES[mode]}** — tapping keyframe {keyframe + 1}'s image"
+        + (", zoomed in on the wound." if zoomed else ".")
+        + (" Choose Add or Remove region first." if mode == "off" else "")
+    )
 
 
 def version_text(controller: AppController) -> str:
     """Below the numbers: how many versions there are, and why the last correction was not applied."""
     n = len(controller.versions)
     auto = next((v.number for v in controller.versions if v.label == "automatic"), None)
-    parts = [f"**{n} version(s)**" + (f"; the automatic one ({auto}) is kept." if auto is not None else ".")
-             ] if n > 1 else []
+    parts = (
+        [f"**{n} version(s)**" + (f"; the automatic one ({auto}) is kept." if auto is not None else ".")]
+        if n > 1
+        else []
+    )
     if controller.correction_note:
         parts.append(f"⚠ **{controller.correction_note}**")
     return "\n\n".join(parts)
 
 
 NO_RESULT_HTML = "<p data-testid='no-result'>No result yet: capture first.</p>"
-CAPTURING_HTML = ("<p data-testid='no-result'>Capturing: the numbers appear here as soon as the sweep is "
-                  "measured.</p>")
+CAPTURING_HTML = "<p data-testid='no-result'>Capturing: the numbers appear here as soon as the sweep is measured.</p>"
 #: where every camera looks in the live view (world axes; the camera looks along +Y): from just behind the
 #: camera at the protocol's working distance, so the live cloud fills the view centred (it sat in the upper half)
 LIVE_CAMERA = ((0.0, -0.08, 0.0), (0.0, 0.45, 0.0))
@@ -540,9 +608,11 @@ def field_hint(value: str) -> str:
 
 
 #: what the first sign-in's PIN line says at each step of typing the PIN twice
-PIN_STEP_TEXT = {"again": "Type the same PIN again to confirm it.",
-                 "mismatch": "The two PINs differ: type the PIN again, then confirm it.",
-                 "empty": "Type a PIN first."}
+PIN_STEP_TEXT = {
+    "again": "Type the same PIN again to confirm it.",
+    "mismatch": "The two PINs differ: type the PIN again, then confirm it.",
+    "empty": "Type a PIN first.",
+}
 
 
 def pin_confirmation_step(first_pin: list[str], typed: str) -> str:
@@ -567,8 +637,16 @@ def _log_failure(future) -> None:
 class View:
     """One server's scene and panel.  ``operator=False`` builds the viewer's, with no data-changing callbacks."""
 
-    def __init__(self, server: Any, controller: AppController, *, operator: bool, about_html: str,
-                 viewer_gate: AccessGate | None = None, on_revoke_viewers: Callable[[], None] | None = None) -> None:
+    def __init__(
+        self,
+        server: Any,
+        controller: AppController,
+        *,
+        operator: bool,
+        about_html: str,
+        viewer_gate: AccessGate | None = None,
+        on_revoke_viewers: Callable[[], None] | None = None,
+    ) -> None:
         import viser
 
         self.server = server
@@ -596,9 +674,15 @@ class View:
         server.gui.configure_theme(
             titlebar_content=viser.theme.TitlebarConfig(
                 buttons=(viser.theme.TitlebarButton(text="Help", icon="Description", href="/woundview/help.html"),),
-                image=viser.theme.TitlebarImage(image_url_light="/woundview/logo.svg", image_url_dark=None,
-                                                image_alt="woundview", href=None)),
-            control_width="large", show_logo=False, show_share_button=False, brand_color=(11, 110, 138))
+                image=viser.theme.TitlebarImage(
+                    image_url_light="/woundview/logo.svg", image_url_dark=None, image_alt="woundview", href=None
+                ),
+            ),
+            control_width="large",
+            show_logo=False,
+            show_share_button=False,
+            brand_color=(11, 110, 138),
+        )
         server.gui.main_panel.dock_right()  # beside the 3D view, never over it (portrait tablets)
         server.gui.main_panel.set_width(PANEL_WIDTH_PX)
         server.gui.set_panel_label("woundview — operator" if operator else "woundview — viewer (read only)")
@@ -625,8 +709,9 @@ class View:
             self.status = gui.add_html(status_html(controller, operator))
             if operator:
                 self.btn_capture = gui.add_button("Capture", color="teal", icon=viser.Icon.PLAYER_RECORD)
-                self.btn_finish = gui.add_button("Finish sweep", color="orange", icon=viser.Icon.PLAYER_STOP,
-                                                 visible=False)
+                self.btn_finish = gui.add_button(
+                    "Finish sweep", color="orange", icon=viser.Icon.PLAYER_STOP, visible=False
+                )
                 self.btn_live = gui.add_button("Back to live view", icon=viser.Icon.VIDEO, visible=False)
                 self.btn_capture.on_click(self._on_capture)
                 self.btn_finish.on_click(self._on_finish)
@@ -646,8 +731,9 @@ class View:
             if operator:
                 # Save beside the numbers it saves (issue 14: it was on the Session tab); signing in is asked
                 # for there when needed
-                self.btn_save_result = gui.add_button("Save result…", color="teal", icon=viser.Icon.DEVICE_FLOPPY,
-                                                      disabled=True)
+                self.btn_save_result = gui.add_button(
+                    "Save result…", color="teal", icon=viser.Icon.DEVICE_FLOPPY, disabled=True
+                )
                 self.btn_save_result.on_click(self._on_save)
                 self.version_dd = gui.add_dropdown("Version shown", ("—",), initial_value="—", disabled=True)
                 self.version_dd.on_update(self._on_version)
@@ -660,22 +746,19 @@ class View:
                 self.btn_apply.on_click(self._on_apply)
                 self.btn_discard = gui.add_button("Discard", icon=viser.Icon.X, visible=False)
                 self.btn_discard.on_click(self._on_discard)
-                self.btn_undo = gui.add_button("Undo last correction", icon=viser.Icon.ARROW_BACK_UP,
-                                               disabled=True)
+                self.btn_undo = gui.add_button("Undo last correction", icon=viser.Icon.ARROW_BACK_UP, disabled=True)
                 self.btn_undo.on_click(self._on_undo)
-                self.bed_dd = gui.add_dropdown("Wound bed measured", ("bed 1",), initial_value="bed 1",
-                                               disabled=True)
+                self.bed_dd = gui.add_dropdown("Wound bed measured", ("bed 1",), initial_value="bed 1", disabled=True)
                 self.bed_dd.on_update(self._on_bed)
-                self.head = gui.add_slider("Head direction (° clockwise from up)", min=0, max=345, step=15,
-                                           initial_value=0, disabled=True)
-                self.btn_head = gui.add_button("Apply head direction", icon=viser.Icon.ROTATE_CLOCKWISE,
-                                               disabled=True)
+                self.head = gui.add_slider(
+                    "Head direction (° clockwise from up)", min=0, max=345, step=15, initial_value=0, disabled=True
+                )
+                self.btn_head = gui.add_button("Apply head direction", icon=viser.Icon.ROTATE_CLOCKWISE, disabled=True)
                 self.btn_head.on_click(self._on_head)
                 # viser's panel images take no taps: a keyframe is shown in the 3D view instead, where a tap
                 # on it is a ray that lands on one of its pixels
                 self.kf_dd = gui.add_dropdown("Keyframe to tap", ("—",), initial_value="—", disabled=True)
-                self.btn_kf_tap = gui.add_button("Tap on this keyframe's image", icon=viser.Icon.PHOTO,
-                                                 disabled=True)
+                self.btn_kf_tap = gui.add_button("Tap on this keyframe's image", icon=viser.Icon.PHOTO, disabled=True)
                 self.btn_kf_tap.on_click(self._on_keyframe_tap_view)
                 # a small wound in a 640x480 frame is hard to hit with a finger: the image around it, enlarged
                 self.btn_kf_zoom = gui.add_button("Zoom in on the wound", icon=viser.Icon.ZOOM_IN, visible=False)
@@ -699,8 +782,9 @@ class View:
                     self.btn_sign_in.on_click(self._on_sign_in)
                 # the buttons are everyone's (they refuse until this client signed in); what they act on —
                 # identifiers, earlier results — is each signed-in client's own, placed between them
-                self.btn_save = gui.add_button("Save result…", color="teal", icon=viser.Icon.DEVICE_FLOPPY,
-                                               disabled=True)
+                self.btn_save = gui.add_button(
+                    "Save result…", color="teal", icon=viser.Icon.DEVICE_FLOPPY, disabled=True
+                )
                 self.btn_save.on_click(self._on_save)
                 self.btn_viewer_link = gui.add_button("New viewer link", icon=viser.Icon.LINK)
                 self.btn_viewer_link.on_click(self._on_viewer_link)
@@ -730,8 +814,8 @@ class View:
             if c.stage in ("live", "waiting", "capturing") and c.cloud is not None:
                 pts, cols = c.cloud
                 self.live_handle = self.server.scene.add_point_cloud(
-                    "/world/live", points=pts, colors=cols, point_size=0.003, precision="float32",
-                    point_shape="circle")
+                    "/world/live", points=pts, colors=cols, point_size=0.003, precision="float32", point_shape="circle"
+                )
         elif event == "image":
             if c.image is not None:
                 self.live_image.image = c.image
@@ -804,8 +888,11 @@ class View:
                 n.remove()
             self._result_nodes = []
             if len(pre.boundary_m) >= 3:
-                self._result_nodes.append(self.server.scene.add_spline_catmull_rom(
-                    "/world/result/boundary0", pre.boundary_m, closed=True, line_width=4.0, color=BOUNDARY_COLOR))
+                self._result_nodes.append(
+                    self.server.scene.add_spline_catmull_rom(
+                        "/world/result/boundary0", pre.boundary_m, closed=True, line_width=4.0, color=BOUNDARY_COLOR
+                    )
+                )
                 self._frame_wound(SimpleNamespace(boundary_m=[pre.boundary_m]))
         self._show_result_tab()
 
@@ -817,7 +904,6 @@ class View:
         if cur is None:
             return
         rv = cur.view
-        import trimesh
 
         # the numbers first (issue 14: a nurse waits for the area, not for the mesh), then the mesh: a coarse one
         # made in a fraction of a second, swapped for the finer one when it is ready (_send_fine_mesh) — while
@@ -844,28 +930,48 @@ class View:
                 mesh_h.on_click(self._on_mesh_click)
             for i, loop in enumerate(rv.boundary_m):
                 if len(loop) >= 3:
-                    self._result_nodes.append(sc.add_spline_catmull_rom(
-                        f"/world/result/boundary{i}", np.asarray(loop, float), closed=True, line_width=4.0,
-                        color=BOUNDARY_COLOR))
+                    self._result_nodes.append(
+                        sc.add_spline_catmull_rom(
+                            f"/world/result/boundary{i}",
+                            np.asarray(loop, float),
+                            closed=True,
+                            line_width=4.0,
+                            color=BOUNDARY_COLOR,
+                        )
+                    )
             m = rv.measurements
-            for name, axis, color, value in (("length", rv.length_axis_m, LENGTH_COLOR, m.length_mm),
-                                             ("width", rv.width_axis_m, WIDTH_COLOR, m.width_mm)):
+            for name, axis, color, value in (
+                ("length", rv.length_axis_m, LENGTH_COLOR, m.length_mm),
+                ("width", rv.width_axis_m, WIDTH_COLOR, m.width_mm),
+            ):
                 if axis is None:
                     continue
                 a = np.asarray(axis, np.float32).reshape(1, 2, 3)
-                self._result_nodes.append(sc.add_line_segments(f"/world/result/{name}", a, colors=color,
-                                                               line_width=4.0))
+                self._result_nodes.append(
+                    sc.add_line_segments(f"/world/result/{name}", a, colors=color, line_width=4.0)
+                )
                 text = f"{name.capitalize()} {value:.1f} mm" if value is not None else name.capitalize()
-                self._result_nodes.append(sc.add_label(f"/world/result/{name}_label", text,
-                                                       position=tuple(label_anchor(a[0]).tolist())))
+                self._result_nodes.append(
+                    sc.add_label(f"/world/result/{name}_label", text, position=tuple(label_anchor(a[0]).tolist()))
+                )
             K = rv.intrinsics
             fov = 2 * math.atan2(K.height / 2, K.fy)
             for i, (kf, img) in enumerate(zip(rv.keyframes, frustum_images)):
                 T = np.asarray(kf.T_reference_keyframe, float)
-                self._result_nodes.append(sc.add_camera_frustum(
-                    f"/world/result/kf{i}", fov=fov, aspect=K.width / K.height, scale=0.02, image=img,
-                    format="jpeg", wxyz=tf.SO3.from_matrix(T[:3, :3]).wxyz, position=T[:3, 3],
-                    color=(11, 110, 138), thickness=0.0008))
+                self._result_nodes.append(
+                    sc.add_camera_frustum(
+                        f"/world/result/kf{i}",
+                        fov=fov,
+                        aspect=K.width / K.height,
+                        scale=0.02,
+                        image=img,
+                        format="jpeg",
+                        wxyz=tf.SO3.from_matrix(T[:3, :3]).wxyz,
+                        position=T[:3, 3],
+                        color=(11, 110, 138),
+                        thickness=0.0008,
+                    )
+                )
             showing_live = c.stage in ("live", "waiting", "capturing")
             for n in self._result_nodes:
                 n.visible = not showing_live
@@ -891,8 +997,7 @@ class View:
                 self.head.value = int(round(math.degrees(rv.head_angle_rad))) % 360
             self._draw_stage("stage")
         if getattr(cur, "_browser_mesh_fine", None) is not True:
-            threading.Thread(target=self._send_fine_mesh, args=(cur,), name="woundview-fine-mesh",
-                             daemon=True).start()
+            threading.Thread(target=self._send_fine_mesh, args=(cur,), name="woundview-fine-mesh", daemon=True).start()
 
     def _send_fine_mesh(self, cur) -> None:
         """Replace the coarse mesh of the shown version ``cur`` by the finer one (made once for both servers)."""
@@ -910,7 +1015,7 @@ class View:
                 if self.operator:
                     mesh_h.on_click(self._on_mesh_click)
                 self._result_nodes = [mesh_h if n in old else n for n in self._result_nodes]
-        except Exception:  # noqa: BLE001 — the coarse mesh stays; nothing is lost but detail
+        except Exception:
             log.warning("the finer browser mesh failed", exc_info=True)
 
     def _fine_mesh(self, cur) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
@@ -938,7 +1043,7 @@ class View:
         for client in targets:
             try:
                 client._websock_connection.queue_message(RunJavascriptMessage(source=RESULT_TAB_JS))
-            except Exception:  # noqa: BLE001 — a client that just left
+            except Exception:
                 log.debug("could not open the Result tab", exc_info=True)
 
     def _on_client_join(self, client) -> None:
@@ -958,8 +1063,9 @@ class View:
             self._result_nodes = []
             self._drawn_result = None
             self._preliminary_shown = False
-            self.measure_html.content = NO_RESULT_HTML if self.c.stage not in ("waiting", "capturing") else \
-                CAPTURING_HTML
+            self.measure_html.content = (
+                NO_RESULT_HTML if self.c.stage not in ("waiting", "capturing") else CAPTURING_HTML
+            )
             self.version_md.content = ""
             for h in self.kf_images:
                 h.remove()
@@ -972,7 +1078,7 @@ class View:
                     client.camera.fov = VIEW_FOV_RAD
                 client.camera.up_direction = (0.0, 0.0, 1.0)
                 client.camera.position, client.camera.look_at = LIVE_CAMERA
-            except Exception:  # noqa: BLE001 — a client that just left
+            except Exception:
                 log.debug("camera move failed", exc_info=True)
 
     def _browser_mesh(self, cur) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -1020,7 +1126,7 @@ class View:
                 cam.up_direction = (0.0, 0.0, 1.0)
                 cam.position = eye(aspect, VIEW_FOV_RAD)
                 cam.look_at = look
-            except Exception:  # noqa: BLE001 — a client that just left
+            except Exception:
                 log.warning("camera move failed", exc_info=True)
 
     def _draw_keyframe_images(self, rv: ResultView) -> None:
@@ -1030,15 +1136,22 @@ class View:
         with self.kf_folder:
             for i, kf in enumerate(rv.keyframes):
                 img = resize_width(overlay_mask(kf.color, kf.mask), 320)
-                self.kf_images.append(self.server.gui.add_image(img, label=f"Keyframe {i + 1} (frame {kf.index})",
-                                                                format="jpeg", jpeg_quality=80))
+                self.kf_images.append(
+                    self.server.gui.add_image(
+                        img, label=f"Keyframe {i + 1} (frame {kf.index})", format="jpeg", jpeg_quality=80
+                    )
+                )
 
     # -- operator callbacks (never registered on the viewer's server) ----------------------------
     def _say(self, client: Any, reply: Reply) -> None:
         if client is None:
             return
-        client.add_notification("Done" if reply.ok else "Not possible", reply.message, auto_close_seconds=6.0,
-                                color="teal" if reply.ok else "orange")
+        client.add_notification(
+            "Done" if reply.ok else "Not possible",
+            reply.message,
+            auto_close_seconds=6.0,
+            color="teal" if reply.ok else "orange",
+        )
 
     def _on_capture(self, event) -> None:
         # the press shows at once (issue 14: ~10 s before anything changed on a loaded machine); the status line
@@ -1130,8 +1243,9 @@ class View:
         self._show_tap_image(k)
         if self._tap_zoom and self._tap_box is None:
             self._tap_zoom = False
-            self._say(event.client, Reply(False, "No wound outlined on this image to zoom in on: the whole image "
-                                                 "is shown."))
+            self._say(
+                event.client, Reply(False, "No wound outlined on this image to zoom in on: the whole image is shown.")
+            )
 
     def _show_tap_image(self, k: int) -> None:
         """Keyframe ``k``'s image, whole or (``_tap_zoom``) cropped around the wound, drawn where those pixels
@@ -1156,9 +1270,15 @@ class View:
         img = overlay_mask(kf.color, kf.mask, alpha=0.0)[v0:v1, u0:u1]
         img = resize_width(img, 960) if box is None else img
         h = self.server.scene.add_image(
-            "/world/tap_image", img, render_width=w_m, render_height=h_m,
-            format="jpeg", jpeg_quality=85, wxyz=tf.SO3.from_matrix(T[:3, :3]).wxyz,
-            position=tuple((T[:3, :3] @ centre + T[:3, 3]).tolist()))
+            "/world/tap_image",
+            img,
+            render_width=w_m,
+            render_height=h_m,
+            format="jpeg",
+            jpeg_quality=85,
+            wxyz=tf.SO3.from_matrix(T[:3, :3]).wxyz,
+            position=tuple((T[:3, :3] @ centre + T[:3, 3]).tolist()),
+        )
         h.on_click(self._on_image_click)
         self._extra_nodes.append(h)
         self._tap_frame = k
@@ -1174,7 +1294,7 @@ class View:
                 cam.up_direction = tuple(up.tolist())
                 cam.position = tuple(eye.tolist())
                 cam.look_at = tuple(look.tolist())
-            except Exception:  # noqa: BLE001 — a client that just left
+            except Exception:
                 log.debug("camera move failed", exc_info=True)
         self.btn_kf_back.visible = True
         self.btn_kf_zoom.visible = True
@@ -1182,8 +1302,8 @@ class View:
         self._show_tap_mode()
 
     def _on_image_click(self, event) -> None:
-        from .edits import pixel_from_ray_on_plane
         from ..types import apply, invert_rigid
+        from .edits import pixel_from_ray_on_plane
 
         cur, k = self.c.result, getattr(self, "_tap_frame", None)
         if cur is None or k is None or self.tap_mode == "off":
@@ -1218,9 +1338,15 @@ class View:
         if p is not None:  # the outline it would give, beside the shown one
             for i, loop in enumerate(p.view.boundary_m):
                 if len(loop) >= 3:
-                    self._preview_nodes.append(self.server.scene.add_spline_catmull_rom(
-                        f"/world/preview/boundary{i}", np.asarray(loop, float), closed=True, line_width=5.0,
-                        color=(255, 210, 0)))
+                    self._preview_nodes.append(
+                        self.server.scene.add_spline_catmull_rom(
+                            f"/world/preview/boundary{i}",
+                            np.asarray(loop, float),
+                            closed=True,
+                            line_width=5.0,
+                            color=(255, 210, 0),
+                        )
+                    )
 
     def _on_apply(self, event) -> None:
         reply = self.c.apply_correction(self.actors.get(event.client_id))
@@ -1283,8 +1409,10 @@ class View:
         """The shared line above "Sign in…": never who is signed in (every operator connection sees it)."""
         if self.c.records is None:
             return "No records store: results are saved as session folders."
-        return ("Signing in unlocks saving results, earlier results, a wound's history and exports, and viewer "
-                "links. Each device signs in for itself.")
+        return (
+            "Signing in unlocks saving results, earlier results, a wound's history and exports, and viewer "
+            "links. Each device signs in for itself."
+        )
 
     # -- each signed-in client's own controls ----------------------------------------------------------
     def _build_panel(self, gui: Any, client: Any = None, actor: Any = None) -> SimpleNamespace:
@@ -1297,8 +1425,10 @@ class View:
         before = iter(a + (b - a) * k / 5 for k in (1, 2, 3, 4))
         after = iter(b + (c - b) * k / 6 for k in (1, 2, 3, 4, 5))
         with self.session_tab:
-            p.signed_md = gui.add_markdown(f"Signed in: **{html.escape(actor.username)}** ({actor.role})."
-                                           if actor is not None else "", order=next(before))
+            p.signed_md = gui.add_markdown(
+                f"Signed in: **{html.escape(actor.username)}** ({actor.role})." if actor is not None else "",
+                order=next(before),
+            )
             p.patient = gui.add_text("Patient identifier", initial_value="", order=next(before))
             p.wound = gui.add_text("Wound identifier", initial_value="", order=next(before))
             # the hint right below the fields, as they are typed (issue 14: "left heel" was refused only at Save)
@@ -1312,8 +1442,7 @@ class View:
         with self.history_tab:
             p.history_md = gui.add_markdown("Save or reopen a result to see its wound's history.")
             p.history_folder = gui.add_folder("Trend", expand_by_default=True)
-            p.versions_folder = gui.add_folder("Versions (old pipeline vs new)", expand_by_default=True,
-                                               visible=False)
+            p.versions_folder = gui.add_folder("Versions (old pipeline vs new)", expand_by_default=True, visible=False)
             with p.versions_folder:
                 p.versions_md = gui.add_markdown("")
             p.cmp_a = gui.add_dropdown("Compare visit", ("—",), initial_value="—", disabled=True)
@@ -1329,8 +1458,11 @@ class View:
             p.btn_export.on_click(self._on_export)
 
         def hint(_e=None) -> None:
-            texts = [f"{what}: {h[2:]}" for what, f in (("Patient", p.patient), ("Wound", p.wound))
-                     if str(f.value).strip() and (h := field_hint(str(f.value)))]
+            texts = [
+                f"{what}: {h[2:]}"
+                for what, f in (("Patient", p.patient), ("Wound", p.wound))
+                if str(f.value).strip() and (h := field_hint(str(f.value)))
+            ]
             p.id_hint.content = "  \n".join(texts)
 
         p.patient.on_update(hint)
@@ -1354,7 +1486,8 @@ class View:
         with self.history_tab:
             note = client.gui.add_markdown(
                 "Sign in (Session tab) to see a wound's history, compare visits and export.",
-                order=self.history_note.order + 1e-3)
+                order=self.history_note.order + 1e-3,
+            )
         self.who[client.client_id] = SimpleNamespace(btn=btn, note=note)
 
     def _show_signed_in(self, cid: int, actor: Any) -> None:
@@ -1389,12 +1522,16 @@ class View:
         first_pin: list[str] = []
         with client.gui.add_modal("Sign in") as modal:
             if first:
-                client.gui.add_markdown("No operator account exists yet: this creates the **first account (admin)** "
-                                        "with the name and PIN you enter. You type the PIN twice.")
+                client.gui.add_markdown(
+                    "No operator account exists yet: this creates the **first account (admin)** "
+                    "with the name and PIN you enter. You type the PIN twice."
+                )
             name = client.gui.add_text("Operator name", initial_value="")
             shown = client.gui.add_markdown("PIN: _(tap the digits)_")
-            rows = [client.gui.add_button_group("PIN" if i == 0 else "", keys)
-                    for i, keys in enumerate((("1", "2", "3"), ("4", "5", "6"), ("7", "8", "9"), ("⌫", "0", "C")))]
+            rows = [
+                client.gui.add_button_group("PIN" if i == 0 else "", keys)
+                for i, keys in enumerate((("1", "2", "3"), ("4", "5", "6"), ("7", "8", "9"), ("⌫", "0", "C")))
+            ]
             ok = client.gui.add_button("Sign in", color="teal")
             cancel = client.gui.add_button("Cancel")
 
@@ -1421,7 +1558,7 @@ class View:
                         return
                 try:
                     actor, msg = self.c.records.sign_in(typed_name, typed_pin, origin)
-                except Exception as exc:  # noqa: BLE001 — InputError/StoreError: say it
+                except Exception as exc:
                     actor, msg = None, str(exc)
                 finally:
                     self._signin_busy.discard(cid)
@@ -1456,7 +1593,8 @@ class View:
                     return
                 self._signin_busy.add(cid)
                 self._signin_pool.submit(check, str(name.value), typed_pin, self._origin(cid)).add_done_callback(
-                    _log_failure)
+                    _log_failure
+                )
 
             @cancel.on_click
             def _(_e) -> None:
@@ -1464,13 +1602,16 @@ class View:
                 self._signin_open.discard(cid)
 
     def _remove_panel(self, p: SimpleNamespace) -> None:
-        handles = [h for k, h in vars(p).items() if k not in ("client", "gui") and hasattr(h, "remove")
-                   and not isinstance(h, (dict, list))] + list(p.history_plots)
+        handles = [
+            h
+            for k, h in vars(p).items()
+            if k not in ("client", "gui") and hasattr(h, "remove") and not isinstance(h, (dict, list))
+        ] + list(p.history_plots)
         for h in handles:
             if True:
                 try:
                     h.remove()
-                except Exception:  # noqa: BLE001 — already gone with its client
+                except Exception:
                     pass
 
     def _need_actor(self, event, what: str, *, write: bool = True) -> Any | None:
@@ -1509,8 +1650,10 @@ class View:
         if client is None or cur is None or p is None:
             return
         with client.gui.add_modal("Save the result") as modal:
-            client.gui.add_markdown(f"Saves **{len(self.c.versions)} version(s)**; the one shown (**{cur.number} — "
-                                    f"{html.escape(cur.label)}**) becomes the visit's current one.")
+            client.gui.add_markdown(
+                f"Saves **{len(self.c.versions)} version(s)**; the one shown (**{cur.number} — "
+                f"{html.escape(cur.label)}**) becomes the visit's current one."
+            )
             patient = client.gui.add_text("Patient identifier", initial_value=str(p.patient.value))
             patient_hint = client.gui.add_markdown("")
             wound = client.gui.add_text("Wound identifier", initial_value=str(p.wound.value))
@@ -1537,7 +1680,7 @@ class View:
                 try:
                     pid = self.c.check_identifier("patient identifier", str(patient.value))
                     wid = self.c.check_identifier("wound identifier", str(wound.value))
-                except Exception as exc:  # noqa: BLE001 — InputError: show it on the field
+                except Exception as exc:
                     wound_hint.content = f"⚠ {html.escape(str(exc))}"
                     return
                 modal.close()
@@ -1583,7 +1726,7 @@ class View:
         for p in list(self.panels.values()):
             try:
                 self._refresh_history_of(p)
-            except Exception:  # noqa: BLE001 — a client that just left
+            except Exception:
                 log.debug("history refresh failed", exc_info=True)
 
     def _refresh_history_of(self, p: SimpleNamespace) -> None:
@@ -1604,13 +1747,13 @@ class View:
             return
         try:
             hist = r.history(wid)
-        except Exception as exc:  # noqa: BLE001 — StoreError: say it
+        except Exception as exc:
             p.history_md.content = f"History not available: {html.escape(str(exc))}"
             return
         p.history_md.content = history_markdown(hist, *self.c.session_ids)
         try:
             vmd = versions_markdown(r.version_rows(wid))
-        except Exception:  # noqa: BLE001 — the trend stays; the table is logged
+        except Exception:
             log.exception("versions of wound %s", wid)
             vmd = ""
         p.versions_md.content = vmd
@@ -1623,18 +1766,31 @@ class View:
             vol = np.array([np.nan if pt.volume_mm3 is None else pt.volume_mm3 / 1000.0 for pt in pts], float)
             pts_style = {"show": True, "size": 9}
             with p.history_folder:
-                p.history_plots.append(p.gui.add_uplot(
-                    (days, area), ({"label": "day"}, {"label": "area (cm²)", "stroke": "#c8463c", "width": 2,
-                                                       "points": pts_style}),
-                    title="Area over visits (cm²)", aspect=1.6,
-                    scales={"x": {"time": False}}))
-                p.history_plots.append(p.gui.add_uplot(
-                    (days, depth, vol), ({"label": "day"},
-                                         {"label": "max depth (mm)", "stroke": "#0b6e8a", "width": 2,
-                                          "points": pts_style},
-                                         {"label": "volume (cm³)", "stroke": "#50a050", "width": 2,
-                                          "points": pts_style}),
-                    title="Depth (mm) and volume (cm³)", aspect=1.6, scales={"x": {"time": False}}))
+                p.history_plots.append(
+                    p.gui.add_uplot(
+                        (days, area),
+                        (
+                            {"label": "day"},
+                            {"label": "area (cm²)", "stroke": "#c8463c", "width": 2, "points": pts_style},
+                        ),
+                        title="Area over visits (cm²)",
+                        aspect=1.6,
+                        scales={"x": {"time": False}},
+                    )
+                )
+                p.history_plots.append(
+                    p.gui.add_uplot(
+                        (days, depth, vol),
+                        (
+                            {"label": "day"},
+                            {"label": "max depth (mm)", "stroke": "#0b6e8a", "width": 2, "points": pts_style},
+                            {"label": "volume (cm³)", "stroke": "#50a050", "width": 2, "points": pts_style},
+                        ),
+                        title="Depth (mm) and volume (cm³)",
+                        aspect=1.6,
+                        scales={"x": {"time": False}},
+                    )
+                )
         visits = [f"{i + 1}: day {pt.days:.0f} — {pt.area_mm2 / 100:.2f} cm²" for i, pt in enumerate(pts)]
         p.visit_keys = {label: pt.visit_id for label, pt in zip(visits, pts)}
         opts = tuple(visits) or ("—",)
@@ -1664,9 +1820,9 @@ class View:
             for v in (a, b):
                 try:
                     beds.append(Mesh.load_ply(self.c.records.store.mesh_file(v, "wound_bed")))
-                except Exception:  # noqa: BLE001 — older visits may have no bed mesh
+                except Exception:
                     beds.append(None)
-        except Exception as exc:  # noqa: BLE001 — StoreError: say it
+        except Exception as exc:
             self._say(event.client, Reply(False, f"Cannot show the visits: {exc}"))
             return
         self._clear_extra()
@@ -1681,12 +1837,17 @@ class View:
             verts, faces, colors = browser_mesh(rv, BROWSER_MAX_FACES // 2)
             import trimesh
 
-            tm = trimesh.Trimesh(verts + shift.astype(np.float32), faces, process=False,
-                                 vertex_colors=np.concatenate([colors, np.full((len(verts), 1), 255, np.uint8)], 1))
+            tm = trimesh.Trimesh(
+                verts + shift.astype(np.float32),
+                faces,
+                process=False,
+                vertex_colors=np.concatenate([colors, np.full((len(verts), 1), 255, np.uint8)], 1),
+            )
             self._extra_nodes.append(scene.add_mesh_trimesh(f"/world/compare/m{i}", tm))
             top = np.array([(i - 0.5) * gap, -0.045, c[2]])
-            self._extra_nodes.append(scene.add_label(f"/world/compare/l{i}", f"Visit {label}",
-                                                     position=tuple(top.tolist())))
+            self._extra_nodes.append(
+                scene.add_label(f"/world/compare/l{i}", f"Visit {label}", position=tuple(top.tolist()))
+            )
         z = float(np.mean([c[2] for c in centres]))
         look = tuple((R_WORLD_CAMERA @ np.array([0.0, 0.0, z])).tolist())
         pos = tuple((R_WORLD_CAMERA @ np.array([0.0, 0.0, z - 0.22])).tolist())
@@ -1735,9 +1896,14 @@ class View:
         fmt = str(p.export_dd.value)
         try:
             # the PDF is for the chart of the visit shown (its current version); the other formats: the wound
-            name, content = self.c.records.export(self.c.wound_id, fmt, actor, deidentify=bool(p.deidentify.value),
-                                                  visit_id=self.c.saved_visit if fmt == "pdf" else None)
-        except Exception as exc:  # noqa: BLE001 — ExportError etc.: say it
+            name, content = self.c.records.export(
+                self.c.wound_id,
+                fmt,
+                actor,
+                deidentify=bool(p.deidentify.value),
+                visit_id=self.c.saved_visit if fmt == "pdf" else None,
+            )
+        except Exception as exc:
             self._say(event.client, Reply(False, f"Export failed: {exc}"))
             return
         event.client.send_file_download(name, content, save_immediately=True)
@@ -1780,8 +1946,10 @@ class LiveFeed:
         self.source = source
         self.c = controller
         self._stop = threading.Event()
-        self._threads = [threading.Thread(target=self._frames, name="woundview-feed", daemon=True),
-                         threading.Thread(target=self._overlay, name="woundview-overlay", daemon=True)]
+        self._threads = [
+            threading.Thread(target=self._frames, name="woundview-feed", daemon=True),
+            threading.Thread(target=self._overlay, name="woundview-overlay", daemon=True),
+        ]
         self.error: str | None = None
 
     def start(self) -> None:
@@ -1803,7 +1971,7 @@ class LiveFeed:
             self.error = str(exc)
             log.error("the camera stopped: %s", exc)
             self.c.source_failed(str(exc))
-        except Exception as exc:  # noqa: BLE001 — keep the server up and say why on screen
+        except Exception as exc:
             log.exception("the frame source failed")
             self.error = str(exc)
             self.c.source_failed(f"{type(exc).__name__}: {exc}")
@@ -1815,7 +1983,7 @@ class LiveFeed:
             if self.c.stage in ("live", "waiting", "capturing"):
                 try:
                     self.c.refresh_overlay()
-                except Exception:  # noqa: BLE001
+                except Exception:
                     log.exception("overlay failed")
             self._stop.wait(max(0.05, period - (time.monotonic() - t0)))
 

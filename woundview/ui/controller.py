@@ -24,24 +24,25 @@ import logging
 import shutil
 import threading
 import time
-from dataclasses import dataclass, field
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Literal
+from typing import Any, Literal
 
 import numpy as np
 
 from ..errors import InputError, WoundviewError
 from ..records.identifiers import check_identifier, identifier_problem
-from ..types import Capture, CameraIntrinsics, Measurements, Mesh, RGBDFrame
+from ..types import CameraIntrinsics, Capture, Measurements, Mesh, RGBDFrame
 from .edits import CONFIRM_AREA_CHANGE, EditMode, edited_verdict, grow_region, project_to_keyframes
 from .live import Hints, LiveConfig, capture_hints, decimate_cloud, overlay_mask, resize_width
 
 log = logging.getLogger(__name__)
 
 Stage = Literal["live", "waiting", "capturing", "processing", "result", "failed"]
-Event = Literal["stage", "progress", "hints", "cloud", "image", "result", "sessions", "notice", "preview",
-                "preliminary"]
-
+Event = Literal[
+    "stage", "progress", "hints", "cloud", "image", "result", "sessions", "notice", "preview", "preliminary"
+]
 
 
 @dataclass
@@ -140,8 +141,13 @@ def quantize_like_folder(frame: RGBDFrame, position: int, depth_scale: float) ->
     here makes the app's numbers identical to ``woundview measure`` on the saved folder.
     """
     units = np.clip(np.round(frame.depth_m.astype(np.float64) * depth_scale), 0, 65535).astype(np.uint16)
-    return RGBDFrame(frame.color.copy(), units.astype(np.float32) / np.float32(depth_scale), index=position,
-                     timestamp_s=position / 30.0, name=f"{position:06d}")
+    return RGBDFrame(
+        frame.color.copy(),
+        units.astype(np.float32) / np.float32(depth_scale),
+        index=position,
+        timestamp_s=position / 30.0,
+        name=f"{position:06d}",
+    )
 
 
 def _private_dir(path: Path) -> None:
@@ -176,14 +182,27 @@ def _accepts(fn: Callable[..., Any], name: str) -> bool:
 
 
 class AppController:
-    def __init__(self, *, measure: Callable[..., Any], view: Callable[[Any], ResultView],
-                 remeasure: Callable[..., Any] | None = None, load: Callable[[Path], Any] | None = None,
-                 segment: Callable[[np.ndarray], np.ndarray] | None = None,
-                 data_dir: Path, intrinsics: CameraIntrinsics, replay: bool, source_label: str = "",
-                 device: dict[str, str] | None = None, live: LiveConfig = LiveConfig(),
-                 capture: CaptureConfig = CaptureConfig(), sweep_length: int | None = None, about: dict[str, str] | None = None,
-                 background: Callable[[Callable[[], None]], None] | None = None,
-                 clock: Callable[[], float] = time.monotonic, records: Any | None = None) -> None:
+    def __init__(
+        self,
+        *,
+        measure: Callable[..., Any],
+        view: Callable[[Any], ResultView],
+        remeasure: Callable[..., Any] | None = None,
+        load: Callable[[Path], Any] | None = None,
+        segment: Callable[[np.ndarray], np.ndarray] | None = None,
+        data_dir: Path,
+        intrinsics: CameraIntrinsics,
+        replay: bool,
+        source_label: str = "",
+        device: dict[str, str] | None = None,
+        live: LiveConfig = LiveConfig(),  # noqa: B008 — frozen
+        capture: CaptureConfig = CaptureConfig(),
+        sweep_length: int | None = None,
+        about: dict[str, str] | None = None,
+        background: Callable[[Callable[[], None]], None] | None = None,
+        clock: Callable[[], float] = time.monotonic,
+        records: Any | None = None,
+    ) -> None:
         self.measure_fn = measure
         self.view_fn = view
         self.remeasure_fn = remeasure
@@ -249,7 +268,7 @@ class AppController:
         for fn in list(self._listeners):
             try:
                 fn(event)
-            except Exception:  # noqa: BLE001 — a broken view must not stop the capture
+            except Exception:
                 log.exception("a view failed on event %s", event)
 
     # -- live -------------------------------------------------------------------------------------
@@ -260,8 +279,13 @@ class AppController:
         streaming = self.stage in ("live", "waiting", "capturing")  # no live cloud while a result is shown
         if streaming and now - self._last_cloud_s >= 0.9 / self.live_config.cloud_hz:  # 10 % slack for jitter
             self._last_cloud_s = now
-            self.cloud = decimate_cloud(frame.depth_m, frame.color, self.intrinsics, self.live_config.point_budget,
-                                        max_depth_m=self.live_config.max_depth_m)
+            self.cloud = decimate_cloud(
+                frame.depth_m,
+                frame.color,
+                self.intrinsics,
+                self.live_config.point_budget,
+                max_depth_m=self.live_config.max_depth_m,
+            )
             self.cloud_updates += 1
             self._emit("cloud")
         finish = False
@@ -332,14 +356,20 @@ class AppController:
         with self._lock:
             if self.busy:
                 what = "being processed" if self.stage == "processing" else "in progress"
-                return Reply(False, f"A capture is already {what} (started by {self.capture_owner}). "
-                                    "One capture at a time — please wait for it to finish.")
+                return Reply(
+                    False,
+                    f"A capture is already {what} (started by {self.capture_owner}). "
+                    "One capture at a time — please wait for it to finish.",
+                )
             self.frames = []
             self.capture_owner = who
             self.stage = "waiting" if self.replay else "capturing"
             self.progress = ("starting", 0.0)
-            self.message = "Hold the camera still at the start of the sweep." if self.replay else \
-                "Sweep in an arc around the wound, keeping it in view."
+            self.message = (
+                "Hold the camera still at the start of the sweep."
+                if self.replay
+                else "Sweep in an arc around the wound, keeping it in view."
+            )
             self.saved_dir = None
         log.info("capture started by %s", who)
         self._emit("stage")
@@ -357,8 +387,9 @@ class AppController:
             self.sweep_end_s = self._clock()
             frames = [quantize_like_folder(f, i, 1000.0) for i, f in enumerate(self.frames)]
             self.frames = []
-            self.capture = Capture(frames, self.intrinsics, source_kind="folder", depth_scale=1000.0,
-                                   device=self.device)
+            self.capture = Capture(
+                frames, self.intrinsics, source_kind="folder", depth_scale=1000.0, device=self.device
+            )
             self.stage = "processing"
             self.progress = ("measuring", 0.0)
             self.message = "Measuring…"
@@ -388,7 +419,7 @@ class AppController:
                 self.message = f"Could not measure: {exc}"
             self._emit("stage")
             return
-        except Exception as exc:  # noqa: BLE001 — a bug of ours: say so on screen, keep the app alive
+        except Exception as exc:
             log.exception("measurement failed")
             with self._lock:
                 self.preliminary = None
@@ -414,8 +445,10 @@ class AppController:
         once as preliminary (issue 14: a nurse waits for the area, not for its 1σ and the quality checks)."""
         if kind != "outline":
             return
-        values = {k: (None if v is None or not np.isfinite(v) else float(v))
-                  for k, v in dict(payload.get("values") or {}).items()}
+        values = {
+            k: (None if v is None or not np.isfinite(v) else float(v))
+            for k, v in dict(payload.get("values") or {}).items()
+        }
         boundary = np.asarray(payload.get("boundary_m", np.zeros((0, 3))), float).reshape(-1, 3)
         with self._lock:
             if self.stage != "processing":
@@ -439,11 +472,20 @@ class AppController:
         except OSError as exc:
             log.error("could not write the capture to %s: %s", work, exc)
 
-    def _add_version(self, label: str, result: Any, view: ResultView, seconds: float,
-                     masks: dict[int, np.ndarray] | None) -> ResultVersion:
+    def _add_version(
+        self, label: str, result: Any, view: ResultView, seconds: float, masks: dict[int, np.ndarray] | None
+    ) -> ResultVersion:
         parent = self.result.number if self.result is not None and self.versions else None
-        v = ResultVersion(len(self.versions) + 1, label, result, view,
-                          datetime.datetime.now().isoformat(timespec="seconds"), seconds, masks, parent)
+        v = ResultVersion(
+            len(self.versions) + 1,
+            label,
+            result,
+            view,
+            datetime.datetime.now().isoformat(timespec="seconds"),
+            seconds,
+            masks,
+            parent,
+        )
         self.versions.append(v)
         self.current = len(self.versions) - 1
         self.correction_note = ""
@@ -494,8 +536,10 @@ class AppController:
             if masks is not None:
                 after = {**self.current_masks(), **masks}
                 if not any(np.asarray(m).any() for m in after.values()):
-                    return self._refuse_correction("it would remove the whole wound (no wound left in any "
-                                                   "keyframe); tap only the part that is not wound")
+                    return self._refuse_correction(
+                        "it would remove the whole wound (no wound left in any "
+                        "keyframe); tap only the part that is not wound"
+                    )
             self.pending = None
             self.stage = "processing"
             self.progress = ("re-measuring", 0.0)
@@ -518,15 +562,26 @@ class AppController:
             with self._lock:
                 self.stage = "result"
             self._emit("stage")
-            return self._refuse_correction("the result would be rejected ("
-                                           + ("; ".join(m.quality.reasons) or "nothing left to measure") + ")")
+            return self._refuse_correction(
+                "the result would be rejected (" + ("; ".join(m.quality.reasons) or "nothing left to measure") + ")"
+            )
         a0, a1 = cur.view.measurements.area_mm2, m.area_mm2
         change = None if not a0 or a1 is None else (a1 - a0) / a0
         with self._lock:
-            self.pending = PendingCorrection(label, result, view, self._clock() - t0, cur.number,
-                                             {**self.current_masks(), **masks} if masks is not None else None,
-                                             dict(regions or {}), a0, a1, change,
-                                             change is not None and abs(change) > CONFIRM_AREA_CHANGE, who)
+            self.pending = PendingCorrection(
+                label,
+                result,
+                view,
+                self._clock() - t0,
+                cur.number,
+                {**self.current_masks(), **masks} if masks is not None else None,
+                dict(regions or {}),
+                a0,
+                a1,
+                change,
+                change is not None and abs(change) > CONFIRM_AREA_CHANGE,
+                who,
+            )
             self.stage = "result"
             self.correction_note = ""
         self._emit("stage")
@@ -543,9 +598,15 @@ class AppController:
             what = f"area {p.area_before_mm2 / 100:.2f} → {p.area_after_mm2 / 100:.2f} cm²{pct}"
         else:
             what = "the numbers change"
-        ask = "" if not p.needs_confirmation else (
-            " It changes the area by more than 25 %: press Apply again to confirm." if p.armed else
-            " It changes the area by more than 25 %: Apply asks you to confirm.")
+        ask = (
+            ""
+            if not p.needs_confirmation
+            else (
+                " It changes the area by more than 25 %: press Apply again to confirm."
+                if p.armed
+                else " It changes the area by more than 25 %: Apply asks you to confirm."
+            )
+        )
         return f"Preview — {p.label}: {what}. Apply to make it version {len(self.versions) + 1}, or Discard.{ask}"
 
     def apply_correction(self, actor: Any = None, *, confirm: bool = False) -> Reply:
@@ -595,12 +656,14 @@ class AppController:
                 return Reply(False, "There is no correction to undo.")
             last = self.versions[-1]
             parent = last.parent or len(self.versions) - 1
-            if len(self.versions) > self.stored_versions:   # not saved yet: it is dropped
+            if len(self.versions) > self.stored_versions:  # not saved yet: it is dropped
                 self.versions.pop()
                 what = f"Version {last.number} ({last.label}) undone"
             else:
-                what = (f"Version {last.number} stays saved in the visit (Save again to make the shown one the "
-                        f"visit's current version)")
+                what = (
+                    f"Version {last.number} stays saved in the visit (Save again to make the shown one the "
+                    f"visit's current version)"
+                )
             self.current = max(0, min(parent, len(self.versions)) - 1)
             self.correction_note = ""
         self._emit("result")
@@ -636,8 +699,9 @@ class AppController:
         if self._operator(actor) is None:
             return Reply(False, "Sign in to correct the outline (corrections are saved under your name).")
         kfs = cur.view.keyframes
-        hits = project_to_keyframes(point_ref, [k.T_reference_keyframe for k in kfs], cur.view.intrinsics,
-                                    [k.depth_m for k in kfs])
+        hits = project_to_keyframes(
+            point_ref, [k.T_reference_keyframe for k in kfs], cur.view.intrinsics, [k.depth_m for k in kfs]
+        )
         if not hits:
             return Reply(False, "That point is not seen in any keyframe; tap closer to the wound.")
         masks, regions, why = self._edit_keyframes([(h.keyframe, h.u, h.v) for h in hits], mode)
@@ -666,13 +730,15 @@ class AppController:
             return reply
         return self.apply_correction(actor, confirm=confirm)
 
-    def correct_at_point(self, point_ref: np.ndarray, mode: EditMode, actor: Any = None, *,
-                         confirm: bool = False) -> Reply:
+    def correct_at_point(
+        self, point_ref: np.ndarray, mode: EditMode, actor: Any = None, *, confirm: bool = False
+    ) -> Reply:
         """Preview and apply in one call (a large area change still needs ``confirm``)."""
         return self._then_apply(self.preview_at_point(point_ref, mode, actor), actor, confirm)
 
-    def correct_at_pixel(self, keyframe: int, u: int, v: int, mode: EditMode, actor: Any = None, *,
-                         confirm: bool = False) -> Reply:
+    def correct_at_pixel(
+        self, keyframe: int, u: int, v: int, mode: EditMode, actor: Any = None, *, confirm: bool = False
+    ) -> Reply:
         """Preview and apply in one call (a large area change still needs ``confirm``)."""
         return self._then_apply(self.preview_at_pixel(keyframe, u, v, mode, actor), actor, confirm)
 
@@ -694,8 +760,9 @@ class AppController:
         a = float(np.mod(angle_rad, 2 * np.pi))
         if abs(a - cur.view.head_angle_rad) < 1e-6:
             return Reply(False, "The head direction is already set so.")
-        return self._then_apply(self._prepare(f"head direction {np.degrees(a):.0f}°", actor, head_angle_rad=a),
-                                actor, confirm)
+        return self._then_apply(
+            self._prepare(f"head direction {np.degrees(a):.0f}°", actor, head_angle_rad=a), actor, confirm
+        )
 
     def select_version(self, number: int) -> Reply:
         with self._lock:
@@ -739,9 +806,18 @@ class AppController:
             again = self.saved_visit is not None and self.session_ids == (patient, wound)
             stored = self.stored_versions if again else 0
             try:
-                wid, visit = self.records.save(versions, current, patient, wound, self.capture, actor,
-                                               device=self.device, source=self.source_label,
-                                               visit_id=self.saved_visit if again else None, stored=stored)
+                wid, visit = self.records.save(
+                    versions,
+                    current,
+                    patient,
+                    wound,
+                    self.capture,
+                    actor,
+                    device=self.device,
+                    source=self.source_label,
+                    visit_id=self.saved_visit if again else None,
+                    stored=stored,
+                )
             except (OSError, WoundviewError) as exc:
                 log.exception("save into the records store failed")
                 return Reply(False, f"Could not save: {exc}")
@@ -752,10 +828,18 @@ class AppController:
             log.info("saved visit %d of wound %d", visit, wid)
             self._emit("sessions")
             shown = versions[current]
-            what = (f"Saved {len(versions) - stored} new version(s)" if stored and len(versions) > stored
-                    else "Saved" if not stored else "Saved the shown version as the current one")
-            return Reply(True, f"{what} for patient {patient}, wound {wound} (visit {visit}); current: version "
-                               f"{shown.number} — {shown.label}.")
+            what = (
+                f"Saved {len(versions) - stored} new version(s)"
+                if stored and len(versions) > stored
+                else "Saved"
+                if not stored
+                else "Saved the shown version as the current one"
+            )
+            return Reply(
+                True,
+                f"{what} for patient {patient}, wound {wound} (visit {visit}); current: version "
+                f"{shown.number} — {shown.label}.",
+            )
         stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
         final = self.data_dir / "sessions" / patient / wound / stamp
         tmp = final.with_name(final.name + ".tmp")
@@ -767,17 +851,29 @@ class AppController:
             for v in versions:
                 folder = f"v{v.number}"
                 v.result.write(tmp / folder)
-                rows.append({"version": v.number, "label": v.label, "created": v.created,
-                             "processing_s": None if v.processing_s is None else round(v.processing_s, 3),
-                             "folder": folder})
+                rows.append(
+                    {
+                        "version": v.number,
+                        "label": v.label,
+                        "created": v.created,
+                        "processing_s": None if v.processing_s is None else round(v.processing_s, 3),
+                        "folder": folder,
+                    }
+                )
             if self.capture is not None:
                 from ..sources.folder import write_capture_folder
 
                 write_capture_folder(self.capture, tmp / "capture", masks=False)
-            meta = {"schema": "woundview/session/1", "patient_id": patient, "wound_id": wound,
-                    "saved_at": datetime.datetime.now().isoformat(timespec="seconds"),
-                    "source": self.source_label, "shown_version": current + 1, "versions": rows,
-                    "software": self.about.get("version", "")}
+            meta = {
+                "schema": "woundview/session/1",
+                "patient_id": patient,
+                "wound_id": wound,
+                "saved_at": datetime.datetime.now().isoformat(timespec="seconds"),
+                "source": self.source_label,
+                "shown_version": current + 1,
+                "versions": rows,
+                "software": self.about.get("version", ""),
+            }
             from ..io import write_json
 
             write_json(tmp / "session.json", meta)
@@ -794,8 +890,7 @@ class AppController:
         """Earlier results, newest first: ``{"label", "key", …}`` (key: a visit id, or a session folder)."""
         if self.records is not None:
             try:
-                return [{"label": r.label, "key": r.visit_id, "wound_id": r.wound_id}
-                        for r in self.records.visits()]
+                return [{"label": r.label, "key": r.visit_id, "wound_id": r.wound_id} for r in self.records.visits()]
             except WoundviewError as exc:
                 log.error("could not list the stored visits: %s", exc)
                 return []
@@ -845,9 +940,12 @@ class AppController:
                 return Reply(False, "A capture is running; reopen when it has finished.")
             order = app_order(loaded)
             self.pending = None
-            self.versions = [ResultVersion(i + 1, label, res, view, str(row.get("created_at", "")), None,
-                                           store_version=row.get("version"))
-                             for i, (row, label, res, view) in enumerate(loaded[j] for j in order)]
+            self.versions = [
+                ResultVersion(
+                    i + 1, label, res, view, str(row.get("created_at", "")), None, store_version=row.get("version")
+                )
+                for i, (row, label, res, view) in enumerate(loaded[j] for j in order)
+            ]
             # the visit's current version, as the store records it (explicitly, since schema 3)
             cur = next((j for j, (row, *_rest) in enumerate(loaded) if row.get("id") == current_id), len(loaded) - 1)
             self.current = order.index(cur)
@@ -881,8 +979,10 @@ class AppController:
             if self.busy:
                 return Reply(False, "A capture is running; reopen when it has finished.")
             self.pending = None
-            self.versions = [ResultVersion(r["version"], r["label"], res, view, r["created"], r["processing_s"])
-                             for r, res, view in loaded]
+            self.versions = [
+                ResultVersion(r["version"], r["label"], res, view, r["created"], r["processing_s"])
+                for r, res, view in loaded
+            ]
             self.current = min(max(int(meta.get("shown_version", 1)) - 1, 0), len(self.versions) - 1)
             self.correction_note = ""
             self.stage = "result"

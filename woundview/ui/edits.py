@@ -46,9 +46,14 @@ class KeyframePixel:
     v: int
 
 
-def project_to_keyframes(point_ref: np.ndarray, poses_T_reference_keyframe: list[np.ndarray],
-                         intrinsics: CameraIntrinsics, depths_m: list[np.ndarray | None], *,
-                         visibility_tol_m: float = 0.01) -> list[KeyframePixel]:
+def project_to_keyframes(
+    point_ref: np.ndarray,
+    poses_T_reference_keyframe: list[np.ndarray],
+    intrinsics: CameraIntrinsics,
+    depths_m: list[np.ndarray | None],
+    *,
+    visibility_tol_m: float = 0.01,
+) -> list[KeyframePixel]:
     """Pixels (centres) where ``point_ref`` appears in each keyframe it is visible in.
 
     A keyframe sees the point when it projects inside the image, in front of
@@ -73,8 +78,9 @@ def project_to_keyframes(point_ref: np.ndarray, poses_T_reference_keyframe: list
     return out
 
 
-def pixel_from_ray_on_plane(origin_cam: np.ndarray, direction_cam: np.ndarray, plane_z_m: float,
-                            intrinsics: CameraIntrinsics) -> tuple[int, int] | None:
+def pixel_from_ray_on_plane(
+    origin_cam: np.ndarray, direction_cam: np.ndarray, plane_z_m: float, intrinsics: CameraIntrinsics
+) -> tuple[int, int] | None:
     """Where a ray (camera frame) crosses the image plane drawn at depth ``plane_z_m``, as a pixel."""
     o, d = np.asarray(origin_cam, float), np.asarray(direction_cam, float)
     if abs(d[2]) < 1e-12:
@@ -119,7 +125,7 @@ def _lab(rgb: np.ndarray) -> np.ndarray:
 def _gaussian(samples: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     mu = samples.mean(axis=0)
     cov = np.cov(samples.T) if len(samples) > 3 else np.zeros((3, 3))
-    cov = cov + np.eye(3) * 4.0   # a floor of 2 Lab units a channel: flat synthetic colours and JPEG noise
+    cov = cov + np.eye(3) * 4.0  # a floor of 2 Lab units a channel: flat synthetic colours and JPEG noise
     return mu, np.linalg.inv(cov)
 
 
@@ -155,7 +161,6 @@ def _component(candidate: np.ndarray, u: int, v: int) -> np.ndarray:
     return lab == lab[v, u]
 
 
-
 def _check_tap(fn: str, mask: np.ndarray, rgb: np.ndarray, u: int, v: int, mode: str) -> tuple[int, int]:
     """The checks every tap edit makes of its inputs; the mask's (height, width)."""
     if mask.dtype != bool or mask.ndim != 2:
@@ -169,8 +174,17 @@ def _check_tap(fn: str, mask: np.ndarray, rgb: np.ndarray, u: int, v: int, mode:
         raise InputError(f"{fn}: mode must be 'add' or 'remove', got {mode!r}")
     return h, w
 
-def grow_region(mask: np.ndarray, rgb: np.ndarray, u: int, v: int, mode: EditMode, *,
-                depth_m: np.ndarray | None = None, radius_px: int | None = None) -> RegionEdit:
+
+def grow_region(
+    mask: np.ndarray,
+    rgb: np.ndarray,
+    u: int,
+    v: int,
+    mode: EditMode,
+    *,
+    depth_m: np.ndarray | None = None,
+    radius_px: int | None = None,
+) -> RegionEdit:
     """Add or remove the region grown from a tap at pixel (u, v), stopping at the wound's colour and geometry
     edge.
 
@@ -204,8 +218,12 @@ def grow_region(mask: np.ndarray, rgb: np.ndarray, u: int, v: int, mode: EditMod
     cv2.circle(disk, (u, v), r, 1, -1)
     near = disk.astype(bool)
     ring_r = max(3, int(round(0.25 * eq_d)))
-    ring = cv2.dilate(mask.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE,
-                                                                       (2 * ring_r + 1, 2 * ring_r + 1))) > 0
+    ring = (
+        cv2.dilate(
+            mask.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * ring_r + 1, 2 * ring_r + 1))
+        )
+        > 0
+    )
     ring &= ~mask
     lab = _lab(rgb)
     wound_model = _gaussian(lab[mask])
@@ -217,21 +235,35 @@ def grow_region(mask: np.ndarray, rgb: np.ndarray, u: int, v: int, mode: EditMod
     free = near if edges is None else near & ~edges
     if mode == "add":
         if not wound_like[v, u]:
-            return RegionEdit(mask.copy(), none, "that looks like the skin around the wound, not wound bed "
-                                                 "(tap inside the missed part of the wound)")
+            return RegionEdit(
+                mask.copy(),
+                none,
+                "that looks like the skin around the wound, not wound bed (tap inside the missed part of the wound)",
+            )
         region = _component(wound_like & ~mask & free, u, v)
         touch = cv2.dilate(region.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
         if not (touch & mask).any():
-            return RegionEdit(mask.copy(), none, "that part is not next to the outline (an added region must "
-                                                 "join the wound, not make a second piece)")
+            return RegionEdit(
+                mask.copy(),
+                none,
+                "that part is not next to the outline (an added region must join the wound, not make a second piece)",
+            )
         return RegionEdit(mask | region, region)
     same = wound_like if wound_like[v, u] else ~wound_like
     region = _component(mask & same & free, u, v)
     return RegionEdit(mask & ~region, region)
 
 
-def edit_mask(mask: np.ndarray, rgb: np.ndarray, u: int, v: int, mode: EditMode, *, radius_px: int = 25,
-              colour_tolerance: int = 18) -> np.ndarray:
+def edit_mask(
+    mask: np.ndarray,
+    rgb: np.ndarray,
+    u: int,
+    v: int,
+    mode: EditMode,
+    *,
+    radius_px: int = 25,
+    colour_tolerance: int = 18,
+) -> np.ndarray:
     """A copy of ``mask`` with a region added or removed at pixel (u, v).
 
     ``remove``: the connected part of the mask under the tap is removed; a tap
@@ -289,8 +321,9 @@ def wound_crop(mask: np.ndarray | None, *, margin: float = 0.6, min_px: int = 96
     return u0, v0, u0 + w, v0 + h
 
 
-def crop_on_plane(box: tuple[int, int, int, int], intrinsics: CameraIntrinsics,
-                  plane_z_m: float) -> tuple[np.ndarray, float, float]:
+def crop_on_plane(
+    box: tuple[int, int, int, int], intrinsics: CameraIntrinsics, plane_z_m: float
+) -> tuple[np.ndarray, float, float]:
     """(centre (3,) in the camera frame, width m, height m) of the pixels ``box`` on the image drawn at depth
     ``plane_z_m``: pixel centres u0 … u1−1 cover u0−½ … u1−½, so a ray through the drawn crop meets the
     plane at the full-frame pixel it shows (:func:`pixel_from_ray_on_plane` needs no change for a zoom)."""
@@ -331,9 +364,15 @@ def edited_verdict(new, parent, operator: str, *, keys: tuple[str, ...] | None =
 _ORDER = {"ok": 0, "low_confidence": 1, "rejected": 2}
 
 
-def rescore_edge_band(quality, segmentation: dict[int, dict], masks: dict[int, np.ndarray],
-                      probability: dict[int, np.ndarray | None], *, limit: float,
-                      threshold: float | None = None) -> dict[int, dict]:
+def rescore_edge_band(
+    quality,
+    segmentation: dict[int, dict],
+    masks: dict[int, np.ndarray],
+    probability: dict[int, np.ndarray | None],
+    *,
+    limit: float,
+    threshold: float | None = None,
+) -> dict[int, dict]:
     """The model's edge-band rule evaluated again on edited masks, in place on ``quality``.
 
     ``segmentation``: the model's confidence of the keyframes not edited (as the pipeline kept it);

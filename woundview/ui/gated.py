@@ -73,9 +73,11 @@ def check_versions() -> None:
 
     found = {"viser": viser.__version__, "websockets": websockets.__version__}
     if found != PINNED:
-        raise ServeError(f"the access gate is written for viser {PINNED['viser']} and websockets "
-                         f"{PINNED['websockets']}, found viser {found['viser']} and websockets "
-                         f"{found['websockets']}; refusing to serve without it (reinstall the pinned versions)")
+        raise ServeError(
+            f"the access gate is written for viser {PINNED['viser']} and websockets "
+            f"{PINNED['websockets']}, found viser {found['viser']} and websockets "
+            f"{found['websockets']}; refusing to serve without it (reinstall the pinned versions)"
+        )
 
 
 class _Bucket:
@@ -189,8 +191,10 @@ def bind_socket(host: str, port: int, what: str, limits: PendingLimits | None = 
         return guarded
     except OSError as exc:
         if exc.errno in (98, 48, 10048):  # EADDRINUSE on Linux / macOS / Windows
-            raise ServeError(f"port {port} on {host} is already in use (is another `woundview serve` running?); "
-                             f"choose another {what}") from None
+            raise ServeError(
+                f"port {port} on {host} is already in use (is another `woundview serve` running?); "
+                f"choose another {what}"
+            ) from None
         raise ServeError(f"cannot listen on {host}:{port} ({exc.strerror or exc})") from None
 
 
@@ -218,8 +222,14 @@ _SECURITY_HEADERS = {
     "Referrer-Policy": "no-referrer",
     "X-Content-Type-Options": "nosniff",
 }
-_MIME = {".css": "text/css; charset=utf-8", ".html": "text/html; charset=utf-8", ".svg": "image/svg+xml",
-         ".png": "image/png", ".js": "application/javascript", ".txt": "text/plain; charset=utf-8"}
+_MIME = {
+    ".css": "text/css; charset=utf-8",
+    ".html": "text/html; charset=utf-8",
+    ".svg": "image/svg+xml",
+    ".png": "image/png",
+    ".js": "application/javascript",
+    ".txt": "text/plain; charset=utf-8",
+}
 
 
 def _response(status: int, reason: str, headers: dict[str, str], body: bytes):
@@ -261,8 +271,13 @@ def _make_process_request(p: _Pending, viser_pr):
         remote = str((connection.remote_address or ("?",))[0])
         for name in SINGLE_HEADERS:
             if len(request.headers.get_all(name)) > 1:
-                log.warning("%s: request from %s with %d %s headers refused", p.gate.role, remote,
-                            len(request.headers.get_all(name)), name)
+                log.warning(
+                    "%s: request from %s with %d %s headers refused",
+                    p.gate.role,
+                    remote,
+                    len(request.headers.get_all(name)),
+                    name,
+                )
                 return _response(400, "Bad Request", {}, b"bad request: repeated " + name.encode() + b" header")
         d = p.gate.decide("GET", request.path, request.headers, remote)
         if not d.allowed:
@@ -277,15 +292,20 @@ def _make_process_request(p: _Pending, viser_pr):
         if path in ("/", "/index.html"):
             raw = _index_html(p, viser_root)
             if "gzip" in request.headers.get("Accept-Encoding", ""):
-                return _response(200, "OK", {"Content-Encoding": "gzip", "Cache-Control": "no-store"},
-                                 p.index_cache["gz"])
+                return _response(
+                    200, "OK", {"Content-Encoding": "gzip", "Cache-Control": "no-store"}, p.index_cache["gz"]
+                )
             return _response(200, "OK", {"Cache-Control": "no-store"}, raw)
         if path.startswith("/woundview/") and p.static_root is not None:
-            f = _own_file(p.static_root, path[len("/woundview/"):])
+            f = _own_file(p.static_root, path[len("/woundview/") :])
             if f is None:
                 return _response(404, "Not Found", {}, b"not found")
-            return _response(200, "OK", {"Content-Type": _MIME.get(f.suffix.lower(), "application/octet-stream"),
-                                         "Cache-Control": "no-cache"}, f.read_bytes())
+            return _response(
+                200,
+                "OK",
+                {"Content-Type": _MIME.get(f.suffix.lower(), "application/octet-stream"), "Cache-Control": "no-cache"},
+                f.read_bytes(),
+            )
         r = viser_pr(connection, request) if viser_pr is not None else None
         if r is not None:
             for k, v in _SECURITY_HEADERS.items():
@@ -436,8 +456,9 @@ def _guard_gui_api() -> None:
         label = getattr(st.props, "label", "")
         extra = sorted(k for k in message.updates if k != "value")
         if extra:
-            log.warning("client %s sent fields %s for GUI element %r: ignored (only values are taken)",
-                        client_id, extra, label)
+            log.warning(
+                "client %s sent fields %s for GUI element %r: ignored (only values are taken)", client_id, extra, label
+            )
         if "value" not in message.updates:
             return
         if _inactive(st):
@@ -446,7 +467,7 @@ def _guard_gui_api() -> None:
         value = message.updates["value"]
         try:
             ok = _allowed_value(handle, value)
-        except Exception:  # noqa: BLE001 — a value we cannot even compare: not one the control sends
+        except Exception:
             ok = False
         if not ok:
             log.warning("client %s sent a value the GUI element %r cannot have: ignored", client_id, label)
@@ -572,8 +593,16 @@ def lan_address() -> str:
         s.close()
 
 
-def start_gated_server(gate: AccessGate, *, host: str, port: int, ssl_context: ssl.SSLContext | None,
-                       static_root: Path | None, title: str = "woundview", what: str = "--port") -> GatedServer:
+def start_gated_server(
+    gate: AccessGate,
+    *,
+    host: str,
+    port: int,
+    ssl_context: ssl.SSLContext | None,
+    static_root: Path | None,
+    title: str = "woundview",
+    what: str = "--port",
+) -> GatedServer:
     """Start a viser server behind ``gate`` on ``host:port`` (0 = any free port)."""
     import viser
     import viser._messages as messages
@@ -588,8 +617,10 @@ def start_gated_server(gate: AccessGate, *, host: str, port: int, ssl_context: s
     _install_hook()
     soft = _raise_open_file_limit()
     # pending connections may use at most a quarter of the descriptors (two servers, the store, the rest)
-    limits = PendingLimits(gate.config.max_pending_per_address,
-                           max(16, min(gate.config.max_pending, soft // 4)) if soft else gate.config.max_pending)
+    limits = PendingLimits(
+        gate.config.max_pending_per_address,
+        max(16, min(gate.config.max_pending, soft // 4)) if soft else gate.config.max_pending,
+    )
     sock = bind_socket(host, port, what, limits)
     with _BUILD_LOCK:
         p = _Pending(gate, sock, ssl_context, static_root, title, limits=limits)
@@ -603,8 +634,10 @@ def start_gated_server(gate: AccessGate, *, host: str, port: int, ssl_context: s
     if not p.used:
         server.stop()
         sock.close()
-        raise ServeError(f"viser {viser.__version__} did not start its server through the access gate's hook; "
-                         "refusing to serve ungated")
+        raise ServeError(
+            f"viser {viser.__version__} did not start its server through the access gate's hook; "
+            "refusing to serve ungated"
+        )
     bound = sock.getsockname()[1]
     server._websock_server._port = bound
     # No public tunnels: the share-URL handlers open one for any client that asks.
@@ -636,8 +669,9 @@ class _QuietHandshakeFailures(logging.Filter):
         now = time.monotonic()
         if now - self._last >= 60.0:
             self._last = now
-            log.warning("%d websocket/HTTP handshake(s) not completed by their client (timed out or closed)",
-                        self.dropped)
+            log.warning(
+                "%d websocket/HTTP handshake(s) not completed by their client (timed out or closed)", self.dropped
+            )
         return False
 
 

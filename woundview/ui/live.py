@@ -68,8 +68,9 @@ class Hints:
         return all(h.ok for h in self.items)
 
 
-def decimate_cloud(depth_m: np.ndarray, color: np.ndarray, intrinsics: CameraIntrinsics, budget: int, *,
-                   max_depth_m: float = 1.5) -> tuple[np.ndarray, np.ndarray]:
+def decimate_cloud(
+    depth_m: np.ndarray, color: np.ndarray, intrinsics: CameraIntrinsics, budget: int, *, max_depth_m: float = 1.5
+) -> tuple[np.ndarray, np.ndarray]:
     """At most ``budget`` points (float32 (N, 3) in the camera frame, metres) and their RGB colours (uint8).
 
     A regular pixel stride keeps the cloud even; the stride is chosen from the
@@ -77,8 +78,7 @@ def decimate_cloud(depth_m: np.ndarray, color: np.ndarray, intrinsics: CameraInt
     subsample trims any excess.  Integer pixel coordinates are pixel centres.
     """
     if depth_m.ndim != 2 or color.shape[:2] != depth_m.shape:
-        raise InputError(f"decimate_cloud: expected depth H×W and colour H×W×3, got {depth_m.shape} and "
-                         f"{color.shape}")
+        raise InputError(f"decimate_cloud: expected depth H×W and colour H×W×3, got {depth_m.shape} and {color.shape}")
     if budget <= 0:
         raise InputError(f"decimate_cloud: point budget must be positive, got {budget}")
     valid = (depth_m > 0) & (depth_m < max_depth_m)
@@ -105,8 +105,9 @@ def resize_width(rgb: np.ndarray, width: int) -> np.ndarray:
     return cv2.resize(rgb, (width, int(round(h * width / w))), interpolation=cv2.INTER_AREA)
 
 
-def overlay_mask(rgb: np.ndarray, mask: np.ndarray | None, *, color=(0, 200, 255), alpha: float = 0.45,
-                 outline: bool = True) -> np.ndarray:
+def overlay_mask(
+    rgb: np.ndarray, mask: np.ndarray | None, *, color=(0, 200, 255), alpha: float = 0.45, outline: bool = True
+) -> np.ndarray:
     """The image with the wound mask tinted and outlined (RGB uint8, same size)."""
     import cv2
 
@@ -131,8 +132,9 @@ def sharpness(rgb: np.ndarray) -> float:
     return float(cv2.Laplacian(grey, cv2.CV_32F).var())
 
 
-def capture_hints(depth_m: np.ndarray, rgb: np.ndarray, mask: np.ndarray | None,
-                  limits: HintLimits = HintLimits()) -> Hints:
+def capture_hints(
+    depth_m: np.ndarray, rgb: np.ndarray, mask: np.ndarray | None, limits: HintLimits = HintLimits()
+) -> Hints:
     """Distance to the wound, valid depth, blur and wound-in-view, each with a short instruction."""
     h, w = depth_m.shape
     if mask is not None and mask.shape != (h, w):
@@ -140,7 +142,7 @@ def capture_hints(depth_m: np.ndarray, rgb: np.ndarray, mask: np.ndarray | None,
 
         mask = cv2.resize(mask.astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST) > 0
     centre = np.zeros((h, w), bool)
-    centre[h // 4: 3 * h // 4, w // 4: 3 * w // 4] = True
+    centre[h // 4 : 3 * h // 4, w // 4 : 3 * w // 4] = True
     wound_px = int(np.count_nonzero(mask)) if mask is not None else 0
     region = mask if wound_px >= limits.min_wound_pixels else centre
     d = depth_m[region]
@@ -151,21 +153,42 @@ def capture_hints(depth_m: np.ndarray, rgb: np.ndarray, mask: np.ndarray | None,
     if dist is None:
         items.append(Hint("distance", False, "No depth: point the camera at the wound"))
     elif dist < limits.near_m:
-        items.append(Hint("distance", False, f"{dist * 100:.0f} cm — move back (aim for "
-                                             f"{limits.near_m * 100:.0f}–{limits.far_m * 100:.0f} cm)"))
+        items.append(
+            Hint(
+                "distance",
+                False,
+                f"{dist * 100:.0f} cm — move back (aim for {limits.near_m * 100:.0f}–{limits.far_m * 100:.0f} cm)",
+            )
+        )
     elif dist > limits.far_m:
-        items.append(Hint("distance", False, f"{dist * 100:.0f} cm — move closer (aim for "
-                                             f"{limits.near_m * 100:.0f}–{limits.far_m * 100:.0f} cm)"))
+        items.append(
+            Hint(
+                "distance",
+                False,
+                f"{dist * 100:.0f} cm — move closer (aim for {limits.near_m * 100:.0f}–{limits.far_m * 100:.0f} cm)",
+            )
+        )
     else:
         items.append(Hint("distance", True, f"{dist * 100:.0f} cm — good distance"))
-    items.append(Hint("depth", valid >= limits.min_valid_depth,
-                      f"Depth {valid * 100:.0f} % valid" + ("" if valid >= limits.min_valid_depth
-                                                            else " — avoid glare, check the lens")))
-    items.append(Hint("blur", sharp >= limits.min_sharpness,
-                      "Sharp" if sharp >= limits.min_sharpness else "Blurred — move more slowly"))
+    items.append(
+        Hint(
+            "depth",
+            valid >= limits.min_valid_depth,
+            f"Depth {valid * 100:.0f} % valid"
+            + ("" if valid >= limits.min_valid_depth else " — avoid glare, check the lens"),
+        )
+    )
+    items.append(
+        Hint(
+            "blur",
+            sharp >= limits.min_sharpness,
+            "Sharp" if sharp >= limits.min_sharpness else "Blurred — move more slowly",
+        )
+    )
     in_view = wound_px >= limits.min_wound_pixels
-    touches = bool(mask is not None and in_view and (mask[0].any() or mask[-1].any() or mask[:, 0].any()
-                                                      or mask[:, -1].any()))
+    touches = bool(
+        mask is not None and in_view and (mask[0].any() or mask[-1].any() or mask[:, 0].any() or mask[:, -1].any())
+    )
     if not in_view:
         items.append(Hint("wound", False, "No wound found — centre it in the view"))
     elif touches:

@@ -89,8 +89,9 @@ class ViewBuilder:
                 bf = fl
             face_labels = bf
             loops = [np.asarray(geo.boundary.smoothed_m, float)]
-            length_axis, width_axis = _axes(loops[0], np.asarray(geo.length_axis_m, float),
-                                            np.asarray(geo.cap.axes[2], float))
+            length_axis, width_axis = _axes(
+                loops[0], np.asarray(geo.length_axis_m, float), np.asarray(geo.cap.axes[2], float)
+            )
         elif outcome is not None:
             face_labels = np.asarray(outcome.face_labels, bool)
         blank = None
@@ -100,15 +101,32 @@ class ViewBuilder:
             if color is None:
                 blank = blank if blank is not None else np.full(v.depth_m.shape + (3,), 128, np.uint8)
                 color = blank
-            kfs.append(KeyframeView(v.index, color, v.depth_m, result.masks.get(v.index, v.mask),
-                                    np.asarray(v.T_reference_keyframe, float)))
+            kfs.append(
+                KeyframeView(
+                    v.index,
+                    color,
+                    v.depth_m,
+                    result.masks.get(v.index, v.mask),
+                    np.asarray(v.T_reference_keyframe, float),
+                )
+            )
         extra = m.extra or {}
         other = extra.get("other_beds") or {}
         bed = extra.get("bed") or {}
         head = extra.get("head_direction") or {}
-        return ResultView(m, mesh, face_labels, loops or [], length_axis, width_axis, kfs, result.intrinsics,
-                          n_beds=1 + int(other.get("count", 0) or 0), bed=int(bed.get("rank", 0) or 0),
-                          head_angle_rad=_head_angle(str(head.get("spec", "image-up"))))
+        return ResultView(
+            m,
+            mesh,
+            face_labels,
+            loops or [],
+            length_axis,
+            width_axis,
+            kfs,
+            result.intrinsics,
+            n_beds=1 + int(other.get("count", 0) or 0),
+            bed=int(bed.get("rank", 0) or 0),
+            head_angle_rad=_head_angle(str(head.get("spec", "image-up"))),
+        )
 
 
 def default_pipeline() -> Any:
@@ -118,7 +136,7 @@ def default_pipeline() -> Any:
     try:
         from ..pipeline import measure as pm
     except ImportError as exc:
-        raise PipelineMissing(f"the measurement pipeline (woundview.pipeline.measure) is not available: {exc}")
+        raise PipelineMissing(f"the measurement pipeline (woundview.pipeline.measure) is not available: {exc}") from exc
     config = pm.MeasureConfig()
     view = ViewBuilder()
 
@@ -150,17 +168,26 @@ def default_pipeline() -> Any:
     measure.meshers = mesher_choices()
 
     def remeasure(result, *, masks=None, bed=None, head_angle_rad=None):
-        out = pm.remeasure(result, masks=masks, bed_rank=bed,
-                           head_direction=None if head_angle_rad is None else head_spec(head_angle_rad))
+        out = pm.remeasure(
+            result,
+            masks=masks,
+            bed_rank=bed,
+            head_direction=None if head_angle_rad is None else head_spec(head_angle_rad),
+        )
         if masks and result.model_name and out.measurements.quality.status != "rejected":
             # the model's edge band evaluated again on the edited edge (pm.remeasure drops it for edited masks)
             from .edits import rescore_edge_band
 
             spec = getattr(remeasure.segmenter, "spec", None)
             thr = getattr(spec, "threshold", None) if getattr(spec, "output", None) == "probability" else None
-            conf = rescore_edge_band(out.measurements.quality, out.segmentation, out.masks,
-                                     {int(i): probability(int(i)) for i in masks}, limit=config.edge_band_limit,
-                                     threshold=thr)
+            conf = rescore_edge_band(
+                out.measurements.quality,
+                out.segmentation,
+                out.masks,
+                {int(i): probability(int(i)) for i in masks},
+                limit=config.edge_band_limit,
+                threshold=thr,
+            )
             out.segmentation = conf
             out.measurements.extra["segmentation"] = {str(i): c for i, c in sorted(conf.items())} or None
         return out
@@ -175,8 +202,11 @@ def default_pipeline() -> Any:
         seg = Segmenter()
         remeasure.segmenter = seg
         spec = seg.spec
-        about = {"model": f"{spec.name} {getattr(spec, 'version', '')}".strip(), "licence": spec.licence,
-                 "training_data": _describe(spec.training_data, _held_out(spec), _tuned_on(spec))}
+        about = {
+            "model": f"{spec.name} {getattr(spec, 'version', '')}".strip(),
+            "licence": spec.licence,
+            "training_data": _describe(spec.training_data, _held_out(spec), _tuned_on(spec)),
+        }
 
         def segment(rgb):
             return seg.segment(rgb, crop=None).mask
@@ -187,12 +217,12 @@ def default_pipeline() -> Any:
         from .._o3d import open3d
 
         about["version open3d"] = open3d().__version__
-    except Exception:  # noqa: BLE001 — informative only
+    except Exception:
         pass
     for mod in ("trimesh", "onnxruntime"):
         try:
             about[f"version {mod}"] = __import__(mod).__version__
-        except Exception:  # noqa: BLE001 — informative only
+        except Exception:
             pass
     return Pipeline(measure=measure, view=view, remeasure=remeasure, load=load_saved, segment=segment, about=about)
 
@@ -232,12 +262,18 @@ class SavedResult:
         d = json.loads((self.folder / "measurements.json").read_text())
         from ..types import MEASUREMENT_KEYS, Measurements
 
-        extra = {k: v for k, v in d.items() if k not in MEASUREMENT_KEYS and k not in
-                 ("schema", "uncertainty", "quality", "area_sdc_mm2")}
-        self.measurements = Measurements(**{k: d.get(k) for k in MEASUREMENT_KEYS},
-                                         uncertainty=d.get("uncertainty") or {}, area_sdc_mm2=d.get("area_sdc_mm2"),
-                                         quality=Quality.from_dict(d.get("quality") or {}),
-                                         extra=extra)
+        extra = {
+            k: v
+            for k, v in d.items()
+            if k not in MEASUREMENT_KEYS and k not in ("schema", "uncertainty", "quality", "area_sdc_mm2")
+        }
+        self.measurements = Measurements(
+            **{k: d.get(k) for k in MEASUREMENT_KEYS},
+            uncertainty=d.get("uncertainty") or {},
+            area_sdc_mm2=d.get("area_sdc_mm2"),
+            quality=Quality.from_dict(d.get("quality") or {}),
+            extra=extra,
+        )
         self.mesh = Mesh.load_ply(self.folder / "mesh.ply") if (self.folder / "mesh.ply").is_file() else None
         b = self.folder / "boundary.json"
         self.boundary = np.asarray(json.loads(b.read_text()).get("points", []), float) if b.is_file() else None
@@ -299,8 +335,9 @@ def _saved_camera(path: Path):
         raise WoundviewError(f"not valid JSON ({exc})") from exc
     if isinstance(d, dict) and "intrinsic_matrix" not in d and {"width", "fx"} <= d.keys():
         try:
-            return CameraIntrinsics(int(d["width"]), int(d["height"]), float(d["fx"]), float(d["fy"]),
-                                    float(d["cx"]), float(d["cy"]))
+            return CameraIntrinsics(
+                int(d["width"]), int(d["height"]), float(d["fx"]), float(d["fy"]), float(d["cx"]), float(d["cy"])
+            )
         except (KeyError, TypeError, ValueError) as exc:
             raise WoundviewError(f"camera description incomplete ({exc})") from exc
     return read_intrinsics_json(path)[0]
@@ -320,8 +357,16 @@ def saved_view(result: SavedResult) -> ResultView:
     except (OSError, WoundviewError) as exc:
         log.warning("%s: %s", cj, exc)
     length_axis, width_axis = saved_axes(result.measurements.extra or {}, loops)
-    return ResultView(result.measurements, result.mesh, bed_faces(result), loops, length_axis, width_axis,
-                      list(result.keyframes), intr)
+    return ResultView(
+        result.measurements,
+        result.mesh,
+        bed_faces(result),
+        loops,
+        length_axis,
+        width_axis,
+        list(result.keyframes),
+        intr,
+    )
 
 
 def saved_axes(extra: dict, loops: list[np.ndarray]) -> tuple[np.ndarray | None, np.ndarray | None]:
@@ -400,10 +445,12 @@ def _describe(training_data: Any, held_out: int | None = None, tuned_on: int | N
     n = d.pop("images", None)
     if isinstance(n, int):
         kept_out = ([f"{held_out} held out for testing"] if held_out else []) + (
-            [f"{tuned_on} kept out to tune on"] if tuned_on else [])
+            [f"{tuned_on} kept out to tune on"] if tuned_on else []
+        )
         if kept_out:
-            parts.append(f"{n - (held_out or 0) - (tuned_on or 0)} images trained on ({n} in the set, "
-                         f"{', '.join(kept_out)})")
+            parts.append(
+                f"{n - (held_out or 0) - (tuned_on or 0)} images trained on ({n} in the set, {', '.join(kept_out)})"
+            )
         else:
             parts.append(f"{n} images")
     d.pop("held_out_validation_ids_file", None)

@@ -17,12 +17,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from ..errors import InputError, WoundviewError
-from ..types import MEASUREMENT_KEYS
-from ..io import write_keyframe_images  # noqa: F401 — where the app's save and the tests find it
+from ..io import write_keyframe_images
 from ..records.importer import UNKNOWN_SITE
+from ..types import MEASUREMENT_KEYS
 
 log = logging.getLogger(__name__)
 
@@ -50,8 +48,8 @@ class VersionRow:
     version: int
     label: str
     current: bool
-    pipeline: str | None          # the re-analysis fingerprint; None: the version as first measured or corrected
-    of_version: int | None        # the version a re-analysis re-ran
+    pipeline: str | None  # the re-analysis fingerprint; None: the version as first measured or corrected
+    of_version: int | None  # the version a re-analysis re-ran
     status: str
     values: dict
     statuses: dict
@@ -76,8 +74,10 @@ class VisitRow:
 def refusal_text(username: str, st) -> str:
     """What the sign-in says after a wrong PIN or a refused attempt (the same for names that are not accounts)."""
     if st.locked:
-        return (f"Too many wrong PINs: {username} is locked. An admin unlocks it on the server computer with "
-                f"`woundview users unlock {username}`.")
+        return (
+            f"Too many wrong PINs: {username} is locked. An admin unlocks it on the server computer with "
+            f"`woundview users unlock {username}`."
+        )
     if st.wait_s > 0:
         return f"Wrong operator name or PIN. Too many tries: wait {math.ceil(st.wait_s)} s before the next one."
     return "Wrong operator name or PIN."
@@ -94,12 +94,17 @@ class AppRecords:
         self.store = store
 
     @classmethod
-    def open(cls, data_dir: Path, database_url: str | None = None, shared_group: str | None = None) -> "AppRecords":
+    def open(cls, data_dir: Path, database_url: str | None = None, shared_group: str | None = None) -> AppRecords:
         """Open the store in ``data_dir`` and import the app's session folders from before it (idempotent)."""
         from ..records import Actor, import_sessions, open_store
 
-        store = open_store(data_dir, database_url, actor=Actor("woundview serve", "system", "local"),
-                           verify="exists", shared_group=shared_group)
+        store = open_store(
+            data_dir,
+            database_url,
+            actor=Actor("woundview serve", "system", "local"),
+            verify="exists",
+            shared_group=shared_group,
+        )
         rep = store.last_reconcile
         if rep is not None and not rep.ok:
             log.error("records store: %s", rep.summary())
@@ -109,8 +114,12 @@ class AppRecords:
             done = sum(r.status == "imported" for r in results)
             failed = [r for r in results if r.status == "failed"]
             if done or failed:
-                log.warning("imported %d session folder(s) into the records store; %d failed%s", done, len(failed),
-                            "".join(f"\n  {r.folder}: {r.message}" for r in failed))
+                log.warning(
+                    "imported %d session folder(s) into the records store; %d failed%s",
+                    done,
+                    len(failed),
+                    "".join(f"\n  {r.folder}: {r.message}" for r in failed),
+                )
         return cls(store)
 
     def close(self) -> None:
@@ -161,13 +170,24 @@ class AppRecords:
     def log(self, action: str, actor: Any, *, wound_id: int | None = None, **detail) -> None:
         try:
             self.store.log_action(action, actor=actor, wound_id=wound_id, **detail)
-        except Exception:  # noqa: BLE001 — an audit failure is logged loudly, the screen goes on
+        except Exception:
             log.exception("could not write the audit row for %s", action)
 
     # -- saving -----------------------------------------------------------------------------------
-    def save(self, versions: list, shown: int, patient: str, wound: str, capture, actor: Any, *,
-             device: dict | None = None, source: str = "", visit_id: int | None = None,
-             stored: int = 0) -> tuple[int, int]:
+    def save(
+        self,
+        versions: list,
+        shown: int,
+        patient: str,
+        wound: str,
+        capture,
+        actor: Any,
+        *,
+        device: dict | None = None,
+        source: str = "",
+        visit_id: int | None = None,
+        stored: int = 0,
+    ) -> tuple[int, int]:
         """Every version as one visit and one capture, numbered as the app numbers them (version N of the app is
         version N in the store), with the shown one the visit's current version (audited); → (wound id, visit id).
 
@@ -208,9 +228,17 @@ class AppRecords:
                 write_capture_folder(capture, tmp / "capture", masks=False)
                 shared = {p.relative_to(tmp).as_posix(): p for p in sorted((tmp / "capture").rglob("*")) if p.is_file()}
             cur = shown - stored if shown >= stored else None
-            saved = store.save_visit(wid, todo, current=cur, visit_id=visit_id, capture_id=capture_id,
-                                     device=device, source={"kind": "woundview serve", "source": source},
-                                     capture_files=shared, actor=actor)
+            saved = store.save_visit(
+                wid,
+                todo,
+                current=cur,
+                visit_id=visit_id,
+                capture_id=capture_id,
+                device=device,
+                source={"kind": "woundview serve", "source": source},
+                capture_files=shared,
+                actor=actor,
+            )
             visit_id = saved[0].visit_id
             for v, sv in zip(new, saved):
                 v.store_version = sv.version
@@ -224,16 +252,37 @@ class AppRecords:
 
         from ..records import models as m
 
-        q = (sa.select(m.visits.c.id, m.visits.c.wound_id, m.visits.c.visited_at, m.wounds.c.label,
-                       m.patients.c.pseudonym,
-                       sa.select(sa.func.count()).where(m.measurements.c.visit_id == m.visits.c.id)
-                       .scalar_subquery().label("n"))
-             .join(m.wounds, m.wounds.c.id == m.visits.c.wound_id).join(m.patients, m.patients.c.id == m.wounds.c.patient_id)
-             .order_by(m.visits.c.visited_at.desc(), m.visits.c.id.desc()).limit(limit))
+        q = (
+            sa.select(
+                m.visits.c.id,
+                m.visits.c.wound_id,
+                m.visits.c.visited_at,
+                m.wounds.c.label,
+                m.patients.c.pseudonym,
+                sa.select(sa.func.count())
+                .where(m.measurements.c.visit_id == m.visits.c.id)
+                .scalar_subquery()
+                .label("n"),
+            )
+            .join(m.wounds, m.wounds.c.id == m.visits.c.wound_id)
+            .join(m.patients, m.patients.c.id == m.wounds.c.patient_id)
+            .order_by(m.visits.c.visited_at.desc(), m.visits.c.id.desc())
+            .limit(limit)
+        )
         with self.store.engine.connect() as conn:
             rows = conn.execute(q).all()
-        return [VisitRow(int(r.id), int(r.wound_id), r.pseudonym, r.label or f"wound {r.wound_id}",
-                         r.visited_at.strftime("%Y-%m-%d %H:%M"), int(r.n)) for r in rows if r.n]
+        return [
+            VisitRow(
+                int(r.id),
+                int(r.wound_id),
+                r.pseudonym,
+                r.label or f"wound {r.wound_id}",
+                r.visited_at.strftime("%Y-%m-%d %H:%M"),
+                int(r.n),
+            )
+            for r in rows
+            if r.n
+        ]
 
     def version_folders(self, visit_id: int, work: Path) -> list[tuple[dict, Path]]:
         """Each stored version of a visit copied into ``work/v<version>`` (checked against its SHA-256)."""
@@ -297,11 +346,11 @@ class AppRecords:
     def history(self, wound_id: int):
         return self.store.wound_history(wound_id)
 
-    def version_rows(self, wound_id: int) -> list["VersionRow"]:
+    def version_rows(self, wound_id: int) -> list[VersionRow]:
         """Every version of every visit of the wound that holds more than one (oldest visit first, each visit's
         versions in order): the History tab's old-pipeline-against-new table."""
-        from ..records.store import version_label
         from ..reanalysis.summary import status_of
+        from ..records.store import version_label
 
         out = []
         for visit in self.store.visits_of(wound_id):
@@ -316,21 +365,27 @@ class AppRecords:
                 if isinstance(ra, dict) and ra.get("of_measurement_id") in by_id:
                     base = by_id[ra["of_measurement_id"]]
                 doc = r["document"] if isinstance(r["document"], dict) else {}
-                out.append(VersionRow(
-                    visit_id=int(visit["id"]), visited_at=visit["visited_at"].strftime("%Y-%m-%d"),
-                    version=int(r["version"]), label=version_label(r["reason"]),
-                    current=cur is not None and cur["id"] == r["id"],
-                    pipeline=(ra.get("fingerprint") if isinstance(ra, dict) else None),
-                    of_version=None if base is None else int(base["version"]),
-                    status=str(r["quality_status"]),
-                    values={k: r.get(k) for k in MEASUREMENT_KEYS},
-                    statuses={k: status_of(doc, k) for k in MEASUREMENT_KEYS},
-                    base_area_mm2=None if base is None else base.get("area_mm2"),
-                    base_sdc_mm2=None if base is None else base.get("area_sdc_mm2")))
+                out.append(
+                    VersionRow(
+                        visit_id=int(visit["id"]),
+                        visited_at=visit["visited_at"].strftime("%Y-%m-%d"),
+                        version=int(r["version"]),
+                        label=version_label(r["reason"]),
+                        current=cur is not None and cur["id"] == r["id"],
+                        pipeline=(ra.get("fingerprint") if isinstance(ra, dict) else None),
+                        of_version=None if base is None else int(base["version"]),
+                        status=str(r["quality_status"]),
+                        values={k: r.get(k) for k in MEASUREMENT_KEYS},
+                        statuses={k: status_of(doc, k) for k in MEASUREMENT_KEYS},
+                        base_area_mm2=None if base is None else base.get("area_mm2"),
+                        base_sdc_mm2=None if base is None else base.get("area_sdc_mm2"),
+                    )
+                )
         return out
 
-    def export(self, wound_id: int, fmt: str, actor: Any, *, deidentify: bool = False,
-               visit_id: int | None = None) -> tuple[str, bytes]:
+    def export(
+        self, wound_id: int, fmt: str, actor: Any, *, deidentify: bool = False, visit_id: int | None = None
+    ) -> tuple[str, bytes]:
         """(file name, content) of ``wound:ID`` in ``fmt`` (audited by the store); ``visit_id``: of that visit
         (its current version, the trend up to it) — the PDF for the chart of the visit shown.
 

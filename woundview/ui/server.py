@@ -14,9 +14,10 @@ import logging
 import os
 import socket
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from .. import __version__
 from ..errors import InputError
@@ -77,7 +78,9 @@ def tls_context(opts: AppOptions) -> tuple[Any, str | None]:
     if (opts.cert is None) != (opts.key is None):
         raise InputError("--cert and --key go together: give both or neither")
     if opts.cert is not None:
-        return server_context(opts.cert, opts.key), f"TLS certificate {opts.cert} (SHA-256 {fingerprint_sha256(opts.cert)})"
+        return server_context(
+            opts.cert, opts.key
+        ), f"TLS certificate {opts.cert} (SHA-256 {fingerprint_sha256(opts.cert)})"
     if is_loopback(opts.host):
         return None, None
     names = ["localhost", "127.0.0.1", socket.gethostname(), lan_address()]
@@ -86,15 +89,19 @@ def tls_context(opts: AppOptions) -> tuple[Any, str | None]:
     cert, key, created = ensure_self_signed(opts.data / "tls", names)
     fp = fingerprint_sha256(cert)
     what = "made a self-signed" if created else "using the self-signed"
-    return server_context(cert, key), (f"TLS: {what} certificate {cert}; check its SHA-256 fingerprint in the "
-                                       f"browser: {fp}")
+    return server_context(cert, key), (
+        f"TLS: {what} certificate {cert}; check its SHA-256 fingerprint in the browser: {fp}"
+    )
 
 
 def about_html(about: dict[str, str], source: str) -> str:
     import viser
 
-    rows = {"woundview": __version__, "viser": viser.__version__, **{k: v for k, v in about.items()
-                                                                        if k.startswith("version ")}}
+    rows = {
+        "woundview": __version__,
+        "viser": viser.__version__,
+        **{k: v for k, v in about.items() if k.startswith("version ")},
+    }
     vers = "".join(f"<li>{html.escape(k.replace('version ', ''))}: {html.escape(str(v))}</li>" for k, v in rows.items())
     model = html.escape(about.get("model", "segmentation model"))
     lic = html.escape(about.get("licence", "unknown licence")).rstrip(".")  # the sentence's own full stop follows
@@ -107,15 +114,23 @@ def about_html(about: dict[str, str], source: str) -> str:
 It is <b>not a validated medical device</b>: a clinician checks every outline and number, and the quality
 status says when a result should not be used.</p>
 <p><b>Segmentation model.</b> {model} — licence <b>{lic}</b>{nc}.
-Trained on: {data.rstrip('.')}.</p>
+Trained on: {data.rstrip(".")}.</p>
 <p><b>Source.</b> {html.escape(source)}</p>
 <p><b>Versions.</b></p><ul>{vers}</ul>
 <p><a href='/woundview/help.html' target='_blank'>Help: how to measure</a></p></div>"""
 
 
 class RunningApp:
-    def __init__(self, opts: AppOptions, controller: AppController, operator: GatedServer,
-                 viewer: GatedServer, feed: Any, source: Any, tls_note: str | None) -> None:
+    def __init__(
+        self,
+        opts: AppOptions,
+        controller: AppController,
+        operator: GatedServer,
+        viewer: GatedServer,
+        feed: Any,
+        source: Any,
+        tls_note: str | None,
+    ) -> None:
         self.opts = opts
         self.controller = controller
         self.operator = operator
@@ -182,7 +197,7 @@ class RunningApp:
         for s in (self.viewer, self.operator):
             try:
                 s.stop()
-            except Exception:  # noqa: BLE001 — best effort at shutdown
+            except Exception:
                 log.debug("stop failed", exc_info=True)
         close = getattr(self.source, "close", None)
         if close:
@@ -232,11 +247,25 @@ def start_app(opts: AppOptions, pipeline: Pipeline, *, source: Any | None = None
     op_gate = AccessGate("operator", secure_transport=secure, config=opts.access)
     vw_gate = AccessGate("viewer", secure_transport=secure, config=opts.access)
     static = static_dir()
-    op = start_gated_server(op_gate, host=opts.host, port=opts.port, ssl_context=ssl_ctx, static_root=static,
-                            title="woundview", what="--port")
+    op = start_gated_server(
+        op_gate,
+        host=opts.host,
+        port=opts.port,
+        ssl_context=ssl_ctx,
+        static_root=static,
+        title="woundview",
+        what="--port",
+    )
     try:
-        vw = start_gated_server(vw_gate, host=opts.host, port=vport, ssl_context=ssl_ctx, static_root=static,
-                                title="woundview viewer", what="--viewer-port")
+        vw = start_gated_server(
+            vw_gate,
+            host=opts.host,
+            port=vport,
+            ssl_context=ssl_ctx,
+            static_root=static,
+            title="woundview viewer",
+            what="--viewer-port",
+        )
     except BaseException:
         op.stop()
         raise
@@ -256,17 +285,35 @@ def start_app(opts: AppOptions, pipeline: Pipeline, *, source: Any | None = None
         if replay and getattr(source, "frame_count", None):
             max_frames = int(source.frame_count)
         controller = AppController(
-            measure=pipeline.measure, view=pipeline.view, remeasure=pipeline.remeasure, load=pipeline.load,
-            segment=pipeline.segment, data_dir=opts.data, intrinsics=source.intrinsics, replay=replay,
-            source_label=opts.source, device=dict(getattr(source, "metadata", {}) or {}), live=opts.live,
+            measure=pipeline.measure,
+            view=pipeline.view,
+            remeasure=pipeline.remeasure,
+            load=pipeline.load,
+            segment=pipeline.segment,
+            data_dir=opts.data,
+            intrinsics=source.intrinsics,
+            replay=replay,
+            source_label=opts.source,
+            device=dict(getattr(source, "metadata", {}) or {}),
+            live=opts.live,
             capture=CaptureConfig(max_frames=max_frames),
             sweep_length=int(source.frame_count) if replay and getattr(source, "frame_count", None) else None,
-            about={"version": __version__, **pipeline.about}, records=records)
+            about={"version": __version__, **pipeline.about},
+            records=records,
+        )
         about = about_html(pipeline.about, opts.source)
         app = RunningApp(opts, controller, op, vw, None, source, tls_note)
-        app.views = (View(op.server, controller, operator=True, about_html=about, viewer_gate=vw_gate,
-                          on_revoke_viewers=app.revoke_viewers),
-                     View(vw.server, controller, operator=False, about_html=about))
+        app.views = (
+            View(
+                op.server,
+                controller,
+                operator=True,
+                about_html=about,
+                viewer_gate=vw_gate,
+                on_revoke_viewers=app.revoke_viewers,
+            ),
+            View(vw.server, controller, operator=False, about_html=about),
+        )
         feed = LiveFeed(source, controller)
         app.feed = feed
         feed.start()

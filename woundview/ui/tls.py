@@ -34,7 +34,7 @@ def fingerprint_sha256(cert_pem: Path) -> str:
     """The certificate's SHA-256 fingerprint as browsers show it (AA:BB:…)."""
     der = ssl.PEM_cert_to_DER_cert(Path(cert_pem).read_text())
     d = hashlib.sha256(der).hexdigest().upper()
-    return ":".join(d[i:i + 2] for i in range(0, len(d), 2))
+    return ":".join(d[i : i + 2] for i in range(0, len(d), 2))
 
 
 def ensure_self_signed(folder: Path, names: list[str]) -> tuple[Path, Path, bool]:
@@ -60,17 +60,28 @@ def ensure_self_signed(folder: Path, names: list[str]) -> tuple[Path, Path, bool
             sans.append(x509.IPAddress(ipaddress.ip_address(n)))
         except ValueError:
             sans.append(x509.DNSName(n))
-    subject = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, f"woundview on {socket.gethostname()}"),
-                         x509.NameAttribute(NameOID.ORGANIZATION_NAME, "woundview (self-signed)")])
+    subject = x509.Name(
+        [
+            x509.NameAttribute(NameOID.COMMON_NAME, f"woundview on {socket.gethostname()}"),
+            x509.NameAttribute(NameOID.ORGANIZATION_NAME, "woundview (self-signed)"),
+        ]
+    )
     now = datetime.datetime.now(datetime.timezone.utc)
-    cert = (x509.CertificateBuilder().subject_name(subject).issuer_name(subject).public_key(key.public_key())
-            .serial_number(x509.random_serial_number()).not_valid_before(now - datetime.timedelta(minutes=5))
-            .not_valid_after(now + datetime.timedelta(days=730))
-            .add_extension(x509.SubjectAlternativeName(sans), critical=False)
-            .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
-            .sign(key, hashes.SHA256()))
-    key_bytes = key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
-                                  serialization.NoEncryption())
+    cert = (
+        x509.CertificateBuilder()
+        .subject_name(subject)
+        .issuer_name(subject)
+        .public_key(key.public_key())
+        .serial_number(x509.random_serial_number())
+        .not_valid_before(now - datetime.timedelta(minutes=5))
+        .not_valid_after(now + datetime.timedelta(days=730))
+        .add_extension(x509.SubjectAlternativeName(sans), critical=False)
+        .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
+        .sign(key, hashes.SHA256())
+    )
+    key_bytes = key.private_bytes(
+        serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8, serialization.NoEncryption()
+    )
     fd = os.open(key_p, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
     with os.fdopen(fd, "wb") as fh:
         fh.write(key_bytes)

@@ -30,18 +30,17 @@ import importlib.util
 import logging
 import math
 import time
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
 from .errors import InputError, ReconstructionError
+from .progress import ProgressFn
 
 log = logging.getLogger(__name__)
 
 __all__ = ["DiGSOptions", "DiGSInterrupted", "EXTRA_HINT", "neural_available", "require_neural", "mesh_digs"]
 
-ProgressFn = Callable[[str, float], None]
 
 #: the one line a user without the extra is told
 EXTRA_HINT = 'pip install -e ".[neural]"'

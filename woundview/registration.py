@@ -39,18 +39,18 @@ import contextlib
 import logging
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from .errors import InputError, ReconstructionError
 from .markers import MARKER_DICTIONARY, aruco_detector
+from .progress import ProgressFn
 from .types import CameraIntrinsics, Capture, RGBDFrame, apply, invert_rigid
 
 log = logging.getLogger(__name__)
 
-ProgressFn = Callable[[str, float], None]
 
 __all__ = [
     "KeyframeResult",

@@ -31,7 +31,7 @@ from __future__ import annotations
 import json
 import logging
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -40,6 +40,7 @@ import numpy as np
 
 from .errors import SegmentationError
 from .markers import MARKER_DICTIONARY, aruco_detector
+from .progress import ProgressFn
 from .seg_uncertainty import edge_scales
 
 log = logging.getLogger(__name__)
@@ -73,7 +74,6 @@ MARKER_MARGIN = 1.5
 
 OutputKind = Literal["logits", "probability", "mask"]
 CropArg = "Literal['auto', 'none'] | tuple[float, float]"
-ProgressFn = Callable[[str, float], None]
 
 
 # ----------------------------------------------------------------------------- model description

@@ -12,6 +12,7 @@ Every class validates its arrays at construction and raises
 from __future__ import annotations
 
 import json
+import typing
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -413,7 +414,11 @@ MEASUREMENT_KEYS = (
 
 
 QualityStatus = Literal["ok", "low_confidence", "rejected"]
-_STATUS_ORDER = {"ok": 0, "low_confidence": 1, "rejected": 2}
+#: the quality words, least to most severe (the order a worst-of takes)
+QUALITY_STATUSES: tuple[QualityStatus, ...] = typing.get_args(QualityStatus)
+#: how each status reads to a person (the app, the report, the PDF)
+STATUS_WORDS = {"ok": "OK", "low_confidence": "Low confidence", "rejected": "Rejected"}
+_STATUS_ORDER = {s: i for i, s in enumerate(QUALITY_STATUSES)}
 
 
 def _check_status(status: Any, where: str) -> None:

@@ -22,15 +22,15 @@ import os
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-log = logging.getLogger(__name__)
+from ..progress import ProgressFn
 
-ProgressFn = Callable[[str, float], None]
+log = logging.getLogger(__name__)
 
 __all__ = ["KEYS", "tolerance", "score_member", "summarise", "format_table", "run_family_bench", "MemberScore"]
 

@@ -25,15 +25,14 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from ..progress import ProgressFn
 from ..types import MEASUREMENT_KEYS
-
-ProgressFn = Callable[[str, float], None]
 
 PRESETS = ("pis3", "pis4", "sd", "heel", "flat")
 RELATIVE = ("perimeter_mm", "area_mm2", "mean_depth_mm", "volume_mm3")

@@ -17,16 +17,15 @@ meshes the same fused cloud.  To extend: add a function producing
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from ..evaluation import evaluate_surface, pose_displacement_m
 from ..meshing import MESHERS, PoissonOptions, mesh_points
+from ..progress import ProgressFn
 from ..types import invert_rigid
-
-ProgressFn = Callable[[str, float], None]
 
 PRESETS = ("pis3", "pis4", "sd", "heel", "flat")
 

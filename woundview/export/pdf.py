@@ -15,8 +15,9 @@ import numpy as np
 
 from .. import __version__
 from ..io import atomic_write_bytes
+from ..types import STATUS_WORDS
 from .closeup import surface_closeup, wound_closeup
-from .report import _STATUS_WORDS, CHART_ROWS, _fmt, _when, version_text, wound_text
+from .report import CHART_ROWS, _fmt, _when, version_text, wound_text
 from .source import ExportError, ExportSource, deidentify
 
 INTENDED_USE = (
@@ -177,7 +178,7 @@ def report_pdf(source: ExportSource, *, deidentify_: bool = False) -> bytes:
         pdf.cell(
             widths[2],
             5,
-            latin1("   " + _STATUS_WORDS[st] + (f" ({', '.join(refs)})" if refs and st != "ok" else "")),
+            latin1("   " + STATUS_WORDS[st] + (f" ({', '.join(refs)})" if refs and st != "ok" else "")),
             border="B",
         )
         pdf.set_text_color(0, 0, 0)

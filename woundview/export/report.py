@@ -17,6 +17,7 @@ import numpy as np
 
 from .. import __version__
 from ..io import atomic_write_bytes
+from ..types import QUALITY_STATUSES, STATUS_WORDS
 from .closeup import surface_closeup, wound_closeup
 from .source import ExportRecord, ExportSource, deidentify
 
@@ -78,7 +79,6 @@ def _fmt(v: float | None, s: float | None, factor: float, unit: str) -> str:
     return f"{t} {unit}"
 
 
-_STATUS_WORDS = {"ok": "OK", "low_confidence": "Low confidence", "rejected": "Rejected"}
 _BOX_NAMES = {"box_length_mm": "L", "box_width_mm": "W", "box_depth_mm": "D"}
 
 
@@ -90,10 +90,10 @@ def _status_cell(quality, keys: tuple[str, ...], overall_reasons: list[str]) -> 
     def one(k: str) -> str:
         refs = [str(overall_reasons.index(r) + 1) if r in overall_reasons else r for r in quality.reasons_of(k)]
         status = quality.status_of(k)
-        return _STATUS_WORDS[status] + (f" ({', '.join(refs)})" if refs and status != "ok" else "")
+        return STATUS_WORDS[status] + (f" ({', '.join(refs)})" if refs and status != "ok" else "")
 
     texts = [one(k) for k in keys]
-    worst = max((quality.status_of(k) for k in keys), key=("ok", "low_confidence", "rejected").index)
+    worst = max((quality.status_of(k) for k in keys), key=QUALITY_STATUSES.index)
     if len(set(texts)) == 1:
         text = texts[0]
     else:

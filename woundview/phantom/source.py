@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
 
+from ..progress import ProgressFn
 from ..types import Capture, RGBDFrame
 from .groundtruth import PhantomGroundTruth, measurements_json, phantom_measurements
 from .render import D435_BASELINE_M, D435_DEPTH_FOCAL_PX, D435_SUBPIXEL, PhantomRenderer
@@ -16,7 +17,6 @@ from .shapes import PhantomSpec, get_preset
 
 log = logging.getLogger(__name__)
 
-ProgressFn = Callable[[str, float], None]
 
 __all__ = ["PhantomCapture", "PhantomSource", "render_phantom"]
 

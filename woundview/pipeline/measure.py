@@ -40,13 +40,13 @@ import numpy as np
 
 from ..errors import ReconstructionError, SegmentationError
 from ..measurement import MeasurementConfig, MeasureOutcome, measure_wound, parse_head_direction
+from ..progress import ProgressFn
 from ..seg_uncertainty import edge_scales, edge_statistics, median_edge
 from ..transfer import KeyframeView, TransferConfig, TransferResult, transfer_labels, wound_touches_border
 from ..types import MEASUREMENT_KEYS, CameraIntrinsics, Capture, Measurements, Mesh, Quality
 
 log = logging.getLogger(__name__)
 
-ProgressFn = Callable[[str, float], None]
 PartialFn = Callable[[str, dict], None]  # (kind, payload): see the module docstring
 
 __all__ = ["MeasureConfig", "MeasureResult", "run_measure", "remeasure"]

@@ -31,12 +31,12 @@ from ..meshing import (
     PoissonOptions,
     mesh_points,
 )
+from ..progress import ProgressFn
 from ..registration import REGISTRATION_METHODS, KeyframeResult, MarkerOptions, OdometryOptions, register
 from ..types import Capture, Mesh
 
 log = logging.getLogger(__name__)
 
-ProgressFn = Callable[[str, float], None]
 
 __all__ = ["ReconstructConfig", "Reconstruction", "KeyframeResult", "LazyMasks", "run_reconstruction"]
 

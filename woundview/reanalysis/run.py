@@ -54,7 +54,7 @@ IN_FLIGHT_PER_WORKER = 1
 THREAD_ENV = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MALLOC_TRIM_THRESHOLD_")
 
 Event = dict[str, Any]
-ProgressFn = Callable[[Event], None]
+EventFn = Callable[[Event], None]
 
 
 class ClusterError(WoundviewError):
@@ -285,7 +285,7 @@ def reanalyze(
     worker_data_dir: str | None = None,
     dry_run: bool = False,
     make_current: bool = False,
-    progress: ProgressFn | None = None,
+    progress: EventFn | None = None,
     actor: Actor | None = None,
     task: Callable = run_job,
 ) -> RunReport:

@@ -11,13 +11,13 @@ from __future__ import annotations
 
 import logging
 import tempfile
-from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import date, datetime, timezone
 from pathlib import Path
 
 from ..errors import CaptureError, InputError
 from ..pipeline.options import MeasureOptions
+from ..progress import ProgressFn
 from .files import sha256_file
 from .identifiers import check_identifier
 from .importer import UNKNOWN_SITE
@@ -25,8 +25,6 @@ from .measure_folder import manifest_sha256, read_measure_folder
 from .store import Actor, Saved, Store, StoreError
 
 log = logging.getLogger(__name__)
-
-ProgressFn = Callable[[str, float], None]
 
 
 @dataclass(frozen=True)

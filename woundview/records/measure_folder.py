@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import CaptureError, InputError
-from ..types import MEASUREMENT_KEYS, Quality
+from ..types import MEASUREMENT_KEYS, QUALITY_STATUSES, Quality
 from .files import sha256_file
 
 MEASUREMENTS_SCHEMA = "woundview/measurements/1"
@@ -67,7 +67,7 @@ def validate_measurements(doc: Any, where: str) -> dict[str, Any]:
         if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v)):
             raise CaptureError(f"{where}: {k} is {v!r}, expected a finite number or null")
     q = doc.get("quality")
-    if not isinstance(q, dict) or q.get("status") not in ("ok", "low_confidence", "rejected"):
+    if not isinstance(q, dict) or q.get("status") not in QUALITY_STATUSES:
         raise CaptureError(
             f"{where}: quality.status must be ok, low_confidence or rejected, got "
             f"{(q or {}).get('status') if isinstance(q, dict) else q!r}"

@@ -33,7 +33,7 @@ import sqlalchemy as sa
 from sqlalchemy import event
 
 from ..errors import InputError, WoundviewError
-from ..types import MEASUREMENT_KEYS
+from ..types import MEASUREMENT_KEYS, QUALITY_STATUSES
 from . import accounts
 from . import models as m
 from .files import FileCheck, FileStore
@@ -1633,7 +1633,7 @@ def _area_status(doc: Any, overall: str) -> str:
     bm = q.get("by_measure") if isinstance(q, dict) else None
     a = bm.get("area_mm2") if isinstance(bm, dict) else None
     s = a.get("status") if isinstance(a, dict) else None
-    return s if s in ("ok", "low_confidence", "rejected") else overall
+    return s if s in QUALITY_STATUSES else overall
 
 
 def _first(d: dict, *keys: str) -> str | None:

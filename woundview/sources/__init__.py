@@ -13,14 +13,13 @@ Every source has ``intrinsics``, ``metadata`` (a dict of strings),
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Protocol, runtime_checkable
 
 from ..errors import CaptureError
+from ..progress import ProgressFn
 from ..types import CameraIntrinsics, Capture, RGBDFrame
-
-ProgressFn = Callable[[str, float], None]  # (stage message, fraction 0..1)
 
 
 @runtime_checkable

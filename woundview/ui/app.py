@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from ..types import MEASUREMENT_KEYS, worse_status
+from ..types import MEASUREMENT_KEYS, STATUS_WORDS, worse_status
 from .access import AccessGate
 from .controller import AppController, Reply, ResultView
 from .live import overlay_mask, resize_width
@@ -80,7 +80,6 @@ def fmt(v: float | None, u: float | None, scale: float, digits: int) -> str:
     return s
 
 
-STATUS_WORDS = {"ok": "OK", "low_confidence": "Low confidence", "rejected": "Rejected"}
 #: the numbers of the two combined rows, as their letters
 _LWD_KEYS = (("L", "length_mm"), ("W", "width_mm"), ("D", "max_depth_mm"))
 _BOX_KEYS = (("L", "box_length_mm"), ("W", "box_width_mm"), ("D", "box_depth_mm"))

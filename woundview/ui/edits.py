@@ -17,7 +17,7 @@ from typing import Literal
 import numpy as np
 
 from ..errors import InputError
-from ..types import CameraIntrinsics, Mesh, apply, invert_rigid
+from ..types import QUALITY_STATUSES, CameraIntrinsics, Mesh, apply, invert_rigid
 
 EditMode = Literal["add", "remove"]
 
@@ -361,7 +361,7 @@ def edited_verdict(new, parent, operator: str, *, keys: tuple[str, ...] | None =
     new.downgrade("ok", f"outline edited by {operator}", keys=outline)
 
 
-_ORDER = {"ok": 0, "low_confidence": 1, "rejected": 2}
+_ORDER = {s: i for i, s in enumerate(QUALITY_STATUSES)}
 
 
 def rescore_edge_band(

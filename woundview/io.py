@@ -49,18 +49,17 @@ def read_color(path: Path) -> np.ndarray:
     img = cv2.imread(str(path), cv2.IMREAD_COLOR)
     if img is None:
         raise CaptureError(f"{path}: not a readable image")
-    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+    return rgb_from_bgr(img)
 
 
 def write_color(path: Path, rgb: np.ndarray) -> None:
     import cv2
 
     ext = Path(path).suffix.lower() or ".png"
-    params = [cv2.IMWRITE_JPEG_QUALITY, 95] if ext in (".jpg", ".jpeg") else []
-    ok, buf = cv2.imencode(ext, cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), params)
-    if not ok:
+    data = encode_color(rgb, ext, [cv2.IMWRITE_JPEG_QUALITY, 95] if ext in (".jpg", ".jpeg") else [])
+    if data is None:
         raise CaptureError(f"{path}: could not encode image")
-    atomic_write_bytes(Path(path), buf.tobytes())
+    atomic_write_bytes(Path(path), data)
 
 
 def read_depth_u16(path: Path) -> np.ndarray:
@@ -150,3 +149,43 @@ def write_keyframe_images(keyframes, intrinsics, out_dir: Path) -> dict[str, Pat
             raise CaptureError(f"{p}: could not write the keyframe image")
         out[f"keyframes/{p.name}"] = p
     return out
+
+
+# ----------------------------------------------------------------------------- colour (docs/conventions.md)
+# Images are RGB inside woundview; OpenCV's BGR exists only here, where files are read and written.
+
+
+def rgb_from_bgr(bgr: np.ndarray) -> np.ndarray:
+    """An OpenCV-decoded H×W×3 BGR image as RGB (uint8 stays uint8)."""
+    import cv2
+
+    return cv2.cvtColor(np.ascontiguousarray(bgr), cv2.COLOR_BGR2RGB)
+
+
+def encode_color(rgb: np.ndarray, ext: str = ".png", params: list[int] | None = None) -> bytes | None:
+    """An RGB image encoded as ``ext`` (".png", ".jpg"); None if OpenCV cannot encode it."""
+    import cv2
+
+    ok, buf = cv2.imencode(ext, cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2BGR), params or [])
+    return buf.tobytes() if ok else None
+
+
+def grey(rgb: np.ndarray) -> np.ndarray:
+    """Luma (OpenCV's RGB → grey weights) of an RGB image, same dtype."""
+    import cv2
+
+    return cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
+
+
+def lab8(rgb: np.ndarray) -> np.ndarray:
+    """OpenCV's 8-bit CIELAB of a uint8 RGB image (L·255/100, a+128, b+128), as float64."""
+    import cv2
+
+    return cv2.cvtColor(np.ascontiguousarray(rgb, np.uint8), cv2.COLOR_RGB2LAB).astype(np.float64)
+
+
+def lab(rgb01: np.ndarray) -> np.ndarray:
+    """CIELAB (L 0–100) of float RGB in 0..1 (D65), float32: colour differences in ΔE."""
+    import cv2
+
+    return cv2.cvtColor(np.asarray(rgb01, np.float32), cv2.COLOR_RGB2LAB)

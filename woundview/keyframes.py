@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import InputError, ReconstructionError
+from .io import grey
 from .types import Capture, RGBDFrame
 
 log = logging.getLogger(__name__)
@@ -48,14 +49,18 @@ def wound_region(frame: RGBDFrame, masks: dict[int, np.ndarray] | None, centre_f
     ) ** 2 <= 1
 
 
-def sharpness(frame: RGBDFrame, region: np.ndarray) -> float:
-    """Variance of the Laplacian of the grey image inside ``region`` (higher = sharper)."""
+def laplacian_variance(rgb: np.ndarray, region: np.ndarray | None = None) -> float:
+    """Variance of the Laplacian of the grey image, inside ``region`` if given (low = blurred or out of focus)."""
     import cv2
 
-    gray = cv2.cvtColor(frame.color, cv2.COLOR_RGB2GRAY)
-    lap = cv2.Laplacian(gray, cv2.CV_32F)
-    vals = lap[region]
+    lap = cv2.Laplacian(grey(rgb), cv2.CV_32F)
+    vals = lap if region is None else lap[region]
     return float(vals.var()) if vals.size else 0.0
+
+
+def sharpness(frame: RGBDFrame, region: np.ndarray) -> float:
+    """:func:`laplacian_variance` of a frame inside ``region`` (higher = sharper)."""
+    return laplacian_variance(frame.color, region)
 
 
 def view_score(frame: RGBDFrame, intr, masks: dict[int, np.ndarray] | None) -> tuple[float, str]:

@@ -45,6 +45,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import InputError, ReconstructionError
+from .io import grey
 from .markers import MARKER_DICTIONARY, aruco_detector
 from .progress import ProgressFn
 from .types import CameraIntrinsics, Capture, RGBDFrame, apply, invert_rigid
@@ -565,10 +566,9 @@ class _Region:
         max_points: int = 1500,
         depth_max_m: float = 3.0,
     ) -> None:
-        import cv2
 
         self.frame = frame
-        self.grey = cv2.cvtColor(frame.color, cv2.COLOR_RGB2GRAY).astype(np.float32) / 255.0
+        self.grey = grey(frame.color).astype(np.float32) / 255.0
         ok = region & (frame.depth_m > 0) & (frame.depth_m < depth_max_m)
         v, u = np.nonzero(ok)
         if len(u) > max_points:  # an even, deterministic thinning
@@ -1223,11 +1223,10 @@ def detect_markers(
 
     A marker seen twice in one frame is ambiguous and left out.
     """
-    import cv2
 
     opts = options or MarkerOptions()
     det = detector or aruco_detector(opts.dictionary)
-    gray = cv2.cvtColor(frame.color, cv2.COLOR_RGB2GRAY)
+    gray = grey(frame.color)
     corners, ids, _ = det.detectMarkers(gray)
     out: dict[int, MarkerObservation] = {}
     if ids is None:

@@ -39,6 +39,7 @@ from typing import Any, Literal
 import numpy as np
 
 from .errors import SegmentationError
+from .io import grey, lab, rgb_from_bgr
 from .markers import MARKER_DICTIONARY, aruco_detector
 from .progress import ProgressFn
 from .seg_uncertainty import edge_scales
@@ -388,8 +389,8 @@ def region_evidence(
             crop_rgb = rgb[y0:y1, x0:x1]
             # the two median colours (per channel), converted: a float conversion of two pixels, not of the crop
             med = np.stack([np.median(crop_rgb[inside], axis=0), np.median(crop_rgb[ring], axis=0)])
-            lab = cv2.cvtColor((med[None] / 255.0).astype(np.float32), cv2.COLOR_RGB2LAB)[0]
-            contrast = float(np.linalg.norm(lab[0] - lab[1]))
+            lab_ = lab((med[None] / 255.0).astype(np.float32))[0]
+            contrast = float(np.linalg.norm(lab_[0] - lab_[1]))
         # the region's core (≥ 2 px inside its edge, or its inner half where it is thinner): free of the
         # edge's probability ramp, which would make a small wound look unsure
         dist = cv2.distanceTransform(np.pad(inside, 1).astype(np.uint8), cv2.DIST_L2, 3)[1:-1, 1:-1]
@@ -672,10 +673,10 @@ class Segmenter:
         if s.output == "probability":
             prob = m if m.shape == (H, W) else cv2.resize(m, (W, H), interpolation=cv2.INTER_LINEAR)
             return prob > s.threshold, prob.astype(np.float32), None if diff is None else diff.astype(np.float32)
-        lab = m
-        if lab.shape != (H, W):
-            lab = cv2.resize(lab.astype(np.float32), (W, H), interpolation=cv2.INTER_NEAREST)
-        return np.rint(lab).astype(np.int64) == s.wound_class, None, None
+        lbl = m
+        if lbl.shape != (H, W):
+            lbl = cv2.resize(lbl.astype(np.float32), (W, H), interpolation=cv2.INTER_NEAREST)
+        return np.rint(lbl).astype(np.int64) == s.wound_class, None, None
 
     # -- the public call -----------------------------------------------------
 
@@ -752,7 +753,7 @@ class Segmenter:
 
         if self._marker_detector is None:
             self._marker_detector = aruco_detector(self.markers)
-        corners, _ids, _ = self._marker_detector.detectMarkers(cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY))
+        corners, _ids, _ = self._marker_detector.detectMarkers(grey(rgb))
         if not corners:
             return None
         region = np.zeros(rgb.shape[:2], np.uint8)
@@ -947,7 +948,7 @@ def read_rgb_image(path: str | Path) -> np.ndarray:
             raise SegmentationError(f"{p}: unsupported pixel type {img.dtype}; expected 8-bit colour")
     if img.shape[2] == 4:
         img = img[..., :3]
-    return np.ascontiguousarray(img[..., ::-1])
+    return rgb_from_bgr(img)
 
 
 # ----------------------------------------------------------------------------- captures

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import __version__
-from ..io import atomic_write_bytes
+from ..io import atomic_write_bytes, encode_color
 from ..types import QUALITY_STATUSES, STATUS_WORDS
 from .closeup import surface_closeup, wound_closeup
 from .source import ExportRecord, ExportSource, deidentify
@@ -57,12 +57,11 @@ td.st.rejected { color: #a30000; font-weight: 600; }
 
 
 def _png_data_uri(rgb: np.ndarray) -> str:
-    import cv2
 
-    ok, buf = cv2.imencode(".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
-    if not ok:
+    data = encode_color(rgb, ".png")
+    if data is None:
         raise ValueError("could not encode the report image")
-    return "data:image/png;base64," + base64.b64encode(buf.tobytes()).decode()
+    return "data:image/png;base64," + base64.b64encode(data).decode()
 
 
 def _fmt(v: float | None, s: float | None, factor: float, unit: str) -> str:

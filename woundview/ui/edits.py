@@ -17,6 +17,7 @@ from typing import Literal
 import numpy as np
 
 from ..errors import InputError
+from ..io import lab8
 from ..types import QUALITY_STATUSES, CameraIntrinsics, Mesh, apply, invert_rigid
 
 EditMode = Literal["add", "remove"]
@@ -114,12 +115,6 @@ class RegionEdit:
     @property
     def changed(self) -> bool:
         return bool(self.region.any())
-
-
-def _lab(rgb: np.ndarray) -> np.ndarray:
-    import cv2
-
-    return cv2.cvtColor(np.ascontiguousarray(rgb, np.uint8), cv2.COLOR_RGB2LAB).astype(np.float64)
 
 
 def _gaussian(samples: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -225,7 +220,7 @@ def grow_region(
         > 0
     )
     ring &= ~mask
-    lab = _lab(rgb)
+    lab = lab8(rgb)
     wound_model = _gaussian(lab[mask])
     if ring.sum() < 20:
         return RegionEdit(mask.copy(), none, "there is no skin around the outline to tell the wound's edge by")

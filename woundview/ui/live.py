@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import InputError
+from ..keyframes import laplacian_variance
 from ..protocol import WORKING_DISTANCE_M
 from ..types import CameraIntrinsics
 
@@ -125,11 +126,8 @@ def overlay_mask(
 
 
 def sharpness(rgb: np.ndarray) -> float:
-    """Variance of the Laplacian of the grey image at 320 px width (low = motion blur or out of focus)."""
-    import cv2
-
-    grey = cv2.cvtColor(resize_width(rgb, 320), cv2.COLOR_RGB2GRAY)
-    return float(cv2.Laplacian(grey, cv2.CV_32F).var())
+    """:func:`~woundview.keyframes.laplacian_variance` at 320 px width (low = motion blur or out of focus)."""
+    return laplacian_variance(resize_width(rgb, 320))
 
 
 def capture_hints(

@@ -289,9 +289,8 @@ class SavedResult:
 def saved_keyframes(folder: Path) -> list[KeyframeView]:
     """The keyframes a saved version shows: ``keyframes/<frame>.jpg`` (written by the app) with ``masks/`` and
     ``poses.txt``; frames without a stored image are left out (older saves hold none)."""
-    import cv2
-
-    from ..io import read_mask, read_poses
+    from ..errors import CaptureError
+    from ..io import read_color, read_mask, read_poses
 
     folder = Path(folder)
     poses = {}
@@ -306,11 +305,11 @@ def saved_keyframes(folder: Path) -> list[KeyframeView]:
             index = int(img.stem)
         except ValueError:
             continue
-        bgr = cv2.imread(str(img), cv2.IMREAD_COLOR)
-        if bgr is None:
-            log.warning("%s: not a readable image", img)
+        try:
+            color = read_color(img)
+        except CaptureError as exc:
+            log.warning("%s", exc)
             continue
-        color = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
         mask_p = folder / "masks" / f"{img.stem}.png"
         mask = read_mask(mask_p, color.shape[:2]) if mask_p.is_file() else None
         out.append(KeyframeView(index, color, None, mask, np.asarray(poses.get(index, np.eye(4)), float)))

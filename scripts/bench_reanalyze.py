@@ -134,7 +134,7 @@ def main() -> None:
     ap.add_argument("--work", type=Path, default=None, help="Keep the captures and store here (default: temporary).")
     ap.add_argument("--json", type=Path, default=None)
     a = ap.parse_args()
-    from woundview.phantom.family import write_member
+    from woundview.phantom.output import write_member
 
     work = a.work or Path(tempfile.mkdtemp(prefix="bench-reanalyze-"))
     caps = []

@@ -16,7 +16,7 @@ import pytest
 from click.testing import CliRunner
 
 from woundview.cli import main
-from woundview.export import ExportError, export_source, write_export
+from woundview.export import ExportError, export_from_store, export_source, write_export
 from woundview.export.meshes import OPENCV_TO_GLTF, read_glb_json
 from woundview.export.tables import read_json_export
 from woundview.records import Actor, open_store
@@ -128,7 +128,7 @@ def _export(world, source, fmt, name, deidentify=False):
     out = world["root"] / "out" / name
     if str(source).startswith(("wound:", "visit:")):
         with open_store(world["data"]) as s:
-            return s.export(source, fmt, out, deidentify=deidentify)
+            return export_from_store(s, source, fmt, out, deidentify=deidentify)
     return write_export(export_source(source), fmt, out, deidentify=deidentify)
 
 
@@ -292,7 +292,7 @@ def test_mesh_export_refuses_damaged_file(world, tmp_path):
         files = s.capture_files(s.latest_measurement(world["visits"][0].visit_id)["capture_id"])
         files["mesh"][0].write_bytes(files["mesh"][0].read_bytes()[:-10])
         with pytest.raises(ExportError, match="damaged"):
-            s.export(f"visit:{world['visits'][0].visit_id}", "ply", tmp_path / "x.ply")
+            export_from_store(s, f"visit:{world['visits'][0].visit_id}", "ply", tmp_path / "x.ply")
 
 
 # -- report --------------------------------------------------------------------------------------------
@@ -398,7 +398,7 @@ def test_report_uses_the_captures_reference_frame_as_wound_photo(tmp_path, world
         (r,) = import_sessions(s, tmp_path / "sessions")
         assert r.status == "imported", r.message
         assert s.mesh_file(r.visit_id).name == "mesh.ply"
-        html = s.export(f"visit:{r.visit_id}", "report", tmp_path / "r.html").read_text()
+        html = export_from_store(s, f"visit:{r.visit_id}", "report", tmp_path / "r.html").read_text()
     assert "reference frame of the capture" in html
     import cv2
 

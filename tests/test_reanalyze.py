@@ -66,7 +66,7 @@ def numbers(doc: dict) -> dict:
 @pytest.fixture(scope="module")
 def measured(tmp_path_factory):
     """{seed: (capture folder, its `woundview measure` output)}, two measures at a time."""
-    from woundview.phantom.family import write_member
+    from woundview.phantom.output import write_member
 
     root = tmp_path_factory.mktemp("reanalyze")
     caps = {s: write_member(root / f"cap{s}", s, frames=FRAMES) for s in SEEDS}

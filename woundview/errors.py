@@ -34,3 +34,7 @@ class SegmentationError(WoundviewError):
 
 class MeasurementError(WoundviewError):
     """No measurement can be made (for instance no wound faces on the mesh)."""
+
+
+class StoreError(WoundviewError):
+    """The records store cannot be opened, is damaged, or was asked for something it does not hold."""

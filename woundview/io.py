@@ -8,38 +8,70 @@ from __future__ import annotations
 
 import json
 import os
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 import numpy as np
 
 from .errors import CaptureError
 
 
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write ``path`` so that a crash leaves either the old file or the new one, never half of it."""
+def fsync_dir(path: Path) -> None:
+    """``fsync`` a folder, so a new or renamed entry in it survives power loss (skipped where it cannot be done)."""
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:  # some file systems (and Windows) cannot open a directory
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def atomic_write(path: Path, write: Callable[[BinaryIO], object], *, open_new=None) -> None:
+    """Write ``path`` so that a crash leaves either the old file or the new one, never half of it.
+
+    ``write(fh)`` writes the content into ``name.tmp`` beside it, which is flushed, ``fsync``-ed and renamed over
+    ``path`` with ``os.replace``; then the folder is ``fsync``-ed.  ``open_new(tmp)`` opens the temporary file
+    (default ``open(tmp, "wb")``; the records store passes one that sets its file mode from the start).
+    """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as fh:
-        fh.write(data)
+    with (open_new or _open_wb)(tmp) as fh:
+        write(fh)
         fh.flush()
         os.fsync(fh.fileno())
     os.replace(tmp, path)
-    try:
-        dfd = os.open(path.parent, os.O_RDONLY)
-        try:
-            os.fsync(dfd)
-        finally:
-            os.close(dfd)
-    except OSError:  # some file systems cannot fsync a directory
-        pass
+    fsync_dir(path.parent)
+
+
+def _open_wb(path: Path) -> BinaryIO:
+    return open(path, "wb")
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """:func:`atomic_write` of ``data``, creating the folder if needed."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write(path, lambda fh: fh.write(data))
+
+
+def json_default(o: Any) -> Any:
+    """``json.dumps(default=...)`` for NumPy scalars and arrays and paths (everything else is an error)."""
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, Path):
+        return str(o)
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
 
 
 def write_json(path: Path, obj: Any) -> None:
-    from .types import _json_default
-
-    atomic_write_bytes(Path(path), (json.dumps(obj, indent=2, default=_json_default) + "\n").encode())
+    atomic_write_bytes(Path(path), (json.dumps(obj, indent=2, default=json_default) + "\n").encode())
 
 
 def read_color(path: Path) -> np.ndarray:

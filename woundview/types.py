@@ -21,6 +21,7 @@ from typing import Any, Literal
 import numpy as np
 
 from .errors import InputError
+from .io import atomic_write_bytes, json_default
 
 __all__ = [
     "CameraIntrinsics",
@@ -324,8 +325,6 @@ class Mesh:
 
     def save_ply(self, path: str | Path) -> None:
         """Binary PLY, metres, vertex colours when present."""
-        from .io import atomic_write_bytes
-
         atomic_write_bytes(Path(path), self.ply_bytes())
 
     def ply_bytes(self) -> bytes:
@@ -613,14 +612,4 @@ class Measurements:
         return d
 
     def to_json(self) -> str:
-        return json.dumps(self.to_dict(), indent=2, default=_json_default)
-
-
-def _json_default(o: Any) -> Any:
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, Path):
-        return str(o)
-    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+        return json.dumps(self.to_dict(), indent=2, default=json_default)

@@ -268,7 +268,7 @@ def format_table(summary: dict, *, title: str = "") -> str:
 
 def ensure_member(cache: Path, seed: int, frames: int, markers: bool = True) -> Path:
     """The member's phantom folder in ``cache`` (rendered on first use)."""
-    from ..phantom.family import write_member
+    from ..phantom.output import write_member
 
     d = Path(cache) / f"family-{int(seed)}-f{int(frames)}"
     if (d / "gt" / "family.json").is_file():

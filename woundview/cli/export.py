@@ -51,14 +51,14 @@ def export(
     A rejected measurement is not exported as FHIR (exit 1 with the reasons);
     CSV and JSON keep it with its status.
     """
-    from ..export import export_source, write_export
+    from ..export import export_from_store, export_source, write_export
 
     if source.startswith(("wound:", "visit:")):
         from ..records import Actor, open_store
 
         # the files this export uses are re-hashed by the export itself: no need to hash the whole store
         with open_store(data_dir, database_url, actor=Actor("cli", "system", "command line"), verify="exists") as store:
-            path = store.export(source, fmt, out, deidentify=deidentify, versions=versions)
+            path = export_from_store(store, source, fmt, out, deidentify=deidentify, versions=versions)
     else:
         if data_dir or database_url:
             click.echo("note: --data/--database are not used for a measure output folder", err=True)

@@ -102,7 +102,8 @@ def phantom(
     if family_seed is not None:
         if preset is not None or seed is not None:
             raise click.UsageError("--random draws the wound and the sweep: not with --wound or --seed")
-        from ..phantom.family import member_name, write_member
+        from ..phantom.family import member_name
+        from ..phantom.output import write_member
 
         preset = member_name(family_seed)
         with Progress(f"phantom {preset}") as progress:

@@ -2,7 +2,8 @@
 
 ``export_source(SOURCE, store=...)`` reads a measure output folder or a store
 reference (``wound:ID``, ``visit:ID``); ``write_export(source, fmt, out,
-deidentify=...)`` writes one format.  See ``docs/records.md``.
+deidentify=...)`` writes one format; ``export_from_store(store, ...)`` does both
+and writes the audit entry.  See ``docs/records.md``.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ __all__ = [
     "ExportSource",
     "deidentify",
     "export_source",
+    "export_from_store",
     "write_export",
     "from_measure_folder",
     "from_store",
@@ -55,3 +57,35 @@ def write_export(source: ExportSource, fmt: str, out: str | Path, *, deidentify:
         raise ExportError(f"format {fmt!r}: expected one of {', '.join(FORMATS)}")
     w(source, out, deidentify_=deidentify)
     return out
+
+
+def export_from_store(
+    store,
+    source: str,
+    fmt: str,
+    out: str | Path,
+    *,
+    deidentify: bool = False,
+    actor=None,
+    versions: str = "current",
+) -> Path:
+    """Write ``source`` (``wound:ID``, ``visit:ID`` or a measure folder) as ``fmt`` to ``out``, audited in ``store``.
+
+    ``versions="all"`` (CSV and JSON): every version of each visit, not only its current one.  ``actor``: the
+    :class:`woundview.records.Actor` the audit names (default: the store's).
+    """
+    if versions == "all" and fmt not in ("csv", "json"):
+        raise ExportError(f"--versions all: a {fmt} export shows one version per visit; use csv or json")
+    src = export_source(source, store=store, versions=versions)
+    path = write_export(src, fmt, out, deidentify=deidentify)
+    store.log_action(
+        "export",
+        actor=actor,
+        patient_id=src.patient_id,
+        wound_id=src.wound_id,
+        source=source if ":" in source else "measure folder",
+        format=fmt,
+        deidentified=deidentify,
+        **({"versions": versions} if versions != "current" else {}),
+    )
+    return path

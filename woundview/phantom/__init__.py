@@ -13,7 +13,7 @@ description, never from the frames.
 * :func:`render_phantom` → :class:`PhantomCapture` (a ``Capture`` and a :class:`PhantomGroundTruth`);
 * :func:`write_phantom` writes a capture folder (or ``capture.db3``) plus ``gt/``;
 * :func:`read_ground_truth` reads ``gt/`` back;
-* :class:`PhantomSource` — the frame source behind ``open_source("phantom:PRESET")``.
+* :class:`PhantomSource` — the frame source behind ``open_phantom("phantom:PRESET")``.
 
 World frame: origin at the main wound's centre on the intact skin, ``+Z`` the
 outward skin normal there, ``+Y`` toward the patient's head; metres.
@@ -24,7 +24,7 @@ from __future__ import annotations
 from .groundtruth import PhantomGroundTruth
 from .output import read_ground_truth, write_phantom
 from .shapes import PRESETS, PhantomSpec, Skin, WoundBed, get_preset
-from .source import PhantomCapture, PhantomSource, render_phantom
+from .source import PhantomCapture, PhantomSource, is_phantom_spec, open_phantom, render_phantom
 
 __all__ = [
     "PRESETS",
@@ -36,6 +36,8 @@ __all__ = [
     "PhantomCapture",
     "PhantomSource",
     "render_phantom",
+    "is_phantom_spec",
+    "open_phantom",
     "write_phantom",
     "read_ground_truth",
 ]

@@ -40,7 +40,6 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass, field, replace
-from pathlib import Path
 
 import numpy as np
 
@@ -55,7 +54,6 @@ __all__ = [
     "draw_member",
     "sweep_poses",
     "render_member",
-    "write_member",
     "SWEEPS",
     "RANGES",
     "member_name",
@@ -432,42 +430,9 @@ def render_member(
     pc = render_phantom(
         m.spec, seed=m.seed, skin=tone, markers=markers, width=width, height=height, progress=progress, poses=m.poses
     )
-    pc.gt.measurements["phantom"].update({"family_seed": m.seed, "family": _params_json(m, tone)})
+    pc.gt.measurements["phantom"].update({"family_seed": m.seed, "family": params_json(m, tone)})
     return pc
 
 
-def _params_json(m: FamilyMember, tone: str) -> dict:
+def params_json(m: FamilyMember, tone: str) -> dict:
     return {**m.params, "skin_tone": tone}
-
-
-def write_member(
-    out: str | Path,
-    seed: int,
-    *,
-    frames: int | None = None,
-    markers: bool = True,
-    skin: str | None = None,
-    format: str = "folder",
-    progress=None,
-) -> Path:
-    """Render family member ``seed`` and write it like ``write_phantom`` plus ``gt/family.json``."""
-    from ..io import write_json
-    from .output import write_phantom
-
-    m = draw_member(seed, frames=frames)
-    tone = m.skin_tone if skin is None else skin
-    fam = _params_json(m, tone)
-    path = write_phantom(
-        out,
-        preset=m.spec,
-        frames=m.frames,
-        seed=m.seed,
-        skin=tone,
-        markers=markers,
-        format=format,
-        progress=progress,
-        poses=m.poses,
-        phantom_extra={"family_seed": m.seed, "family": fam},
-    )
-    write_json(Path(out) / "gt" / "family.json", fam)
-    return path

@@ -28,12 +28,13 @@ import numpy as np
 from ..errors import CaptureError, InputError
 from ..io import atomic_write_bytes, read_mask, write_json, write_mask
 from ..types import Mesh
+from .family import draw_member, params_json, spec_of
 from .groundtruth import PhantomGroundTruth
 from .shapes import PhantomSpec, get_preset
 
 log = logging.getLogger(__name__)
 
-__all__ = ["write_phantom", "write_ground_truth", "read_ground_truth", "read_gt_poses"]
+__all__ = ["write_phantom", "write_member", "write_ground_truth", "read_ground_truth", "read_gt_poses"]
 
 #: what a phantom output holds; an existing OUT with only these is a previous phantom output and is replaced
 _OWN_ENTRIES = {"color", "depth", "gt", "camera_intrinsic.json", "device.json", "capture.db3"}
@@ -187,8 +188,6 @@ def read_ground_truth(path: str | Path) -> PhantomGroundTruth:
     for i, f in enumerate(sorted(mdir.glob("*.png"))):
         masks[i] = read_mask(f)
     if "family_seed" in meas["phantom"]:
-        from .family import spec_of
-
         spec = spec_of(int(meas["phantom"]["family_seed"]))
     else:
         spec = get_preset(preset)
@@ -200,3 +199,33 @@ def read_ground_truth(path: str | Path) -> PhantomGroundTruth:
         wound_bed=Mesh.load_ply(gt_dir / "wound_bed.ply", frame="world"),
         measurements=meas,
     )
+
+
+def write_member(
+    out: str | Path,
+    seed: int,
+    *,
+    frames: int | None = None,
+    markers: bool = True,
+    skin: str | None = None,
+    format: str = "folder",
+    progress=None,
+) -> Path:
+    """Render family member ``seed`` and write it like ``write_phantom`` plus ``gt/family.json``."""
+    m = draw_member(seed, frames=frames)
+    tone = m.skin_tone if skin is None else skin
+    fam = params_json(m, tone)
+    path = write_phantom(
+        out,
+        preset=m.spec,
+        frames=m.frames,
+        seed=m.seed,
+        skin=tone,
+        markers=markers,
+        format=format,
+        progress=progress,
+        poses=m.poses,
+        phantom_extra={"family_seed": m.seed, "family": fam},
+    )
+    write_json(Path(out) / "gt" / "family.json", fam)
+    return path

@@ -18,7 +18,7 @@ from .shapes import PhantomSpec, get_preset
 log = logging.getLogger(__name__)
 
 
-__all__ = ["PhantomCapture", "PhantomSource", "render_phantom"]
+__all__ = ["PhantomCapture", "PhantomSource", "render_phantom", "is_phantom_spec", "open_phantom"]
 
 
 @dataclass
@@ -118,7 +118,7 @@ def render_phantom(
 
 
 class PhantomSource:
-    """Frame source of a rendered phantom sweep (``open_source("phantom:pis4")``).
+    """Frame source of a rendered phantom sweep (``open_phantom("phantom:pis4")``).
 
     Frames are rendered as they are iterated.  ``realtime=True`` paces the
     iteration at 30 frames a second (a live demo); ``loop=True`` repeats the
@@ -220,3 +220,15 @@ class PhantomSource:
     def close(self) -> None:
         self._closed = True
         self._cache.clear()
+
+
+def is_phantom_spec(spec: str) -> bool:
+    """Whether a source string (``serve --source``) names the phantom: ``phantom`` or ``phantom:PRESET``."""
+    return spec == "phantom" or spec.startswith("phantom:")
+
+
+def open_phantom(spec: str, **options) -> PhantomSource:
+    """The phantom source a ``phantom`` / ``phantom:PRESET`` string names (pis4 when no preset is given)."""
+    if not is_phantom_spec(spec):
+        raise ValueError(f"{spec!r}: not a phantom source string (phantom or phantom:PRESET)")
+    return PhantomSource(spec.split(":", 1)[1] if ":" in spec else "pis4", **options)

@@ -8,7 +8,7 @@ The small API the app and the CLI call::
     wid = store.add_wound(pid, "left heel", clock_reference="heel")
     saved = store.save_measurement(wid, "out/measure")  # a `woundview measure` output folder
     hist = store.wound_history(wid)                   # area/depth/volume over visits, PAR, rule flags
-    store.export(f"wound:{wid}", "fhir", "wound.json")
+    export_from_store(store, f"wound:{wid}", "fhir", "wound.json")  # woundview.export: audited
 
 See ``docs/records.md`` for the data folder, the session-folder import and the schema.
 """

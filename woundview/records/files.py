@@ -30,6 +30,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from ..io import atomic_write, fsync_dir
 from . import perms
 
 log = logging.getLogger(__name__)
@@ -44,19 +45,6 @@ def sha256_file(path: Path) -> str:
         while chunk := fh.read(_CHUNK):
             h.update(chunk)
     return h.hexdigest()
-
-
-def fsync_dir(path: Path) -> None:
-    try:
-        fd = os.open(path, os.O_RDONLY)
-    except OSError:  # some file systems (and Windows) cannot open a directory
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
 
 
 def _mkdirs_durable(path: Path) -> None:
@@ -85,31 +73,25 @@ def _open_new(path: Path):
 def copy_durable(src: Path, dest: Path) -> tuple[str, int]:
     """Copy ``src`` to ``dest`` (tmp → fsync → replace → fsync folder); return (sha256, size) of what was written."""
     _mkdirs_durable(dest.parent)
-    tmp = dest.with_name(dest.name + ".tmp")
     h = hashlib.sha256()
     size = 0
-    with open(src, "rb") as fin, _open_new(tmp) as fout:
-        while chunk := fin.read(_CHUNK):
-            h.update(chunk)
-            size += len(chunk)
-            fout.write(chunk)
-        fout.flush()
-        os.fsync(fout.fileno())
-    os.replace(tmp, dest)
-    fsync_dir(dest.parent)
+
+    def copy(fout) -> None:
+        nonlocal size
+        with open(src, "rb") as fin:
+            while chunk := fin.read(_CHUNK):
+                h.update(chunk)
+                size += len(chunk)
+                fout.write(chunk)
+
+    atomic_write(dest, copy, open_new=_open_new)
     return h.hexdigest(), size
 
 
 def write_durable(dest: Path, data: bytes) -> tuple[str, int]:
     """Write ``data`` to ``dest`` the same way as :func:`copy_durable`."""
     _mkdirs_durable(dest.parent)
-    tmp = dest.with_name(dest.name + ".tmp")
-    with _open_new(tmp) as fh:
-        fh.write(data)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, dest)
-    fsync_dir(dest.parent)
+    atomic_write(dest, lambda fh: fh.write(data), open_new=_open_new)
     return hashlib.sha256(data).hexdigest(), len(data)
 
 

@@ -293,7 +293,7 @@ def _pg_dump() -> str | None:
 
 def backup_postgresql(url: sa.URL, backup_dir: Path, version: int) -> Path | None:
     """``pg_dump`` of the database into ``backup_dir``; None (with a warning) when pg_dump is not installed."""
-    from .store import StoreError
+    from ..errors import StoreError
 
     exe = _pg_dump()
     if exe is None:
@@ -321,7 +321,7 @@ def migrate(engine: sa.Engine, *, target: int = LATEST, backup: Callable[[int], 
     ``backup(current_version)`` is called once before the first step on a
     database that already holds a schema.
     """
-    from .store import StoreError
+    from ..errors import StoreError
 
     with engine.connect() as conn:
         current = get_version(conn)

@@ -66,7 +66,7 @@ def apply_to_new(path: Path, *, is_dir: bool) -> None:
 def _gid_of(group: str) -> int:
     import grp
 
-    from .store import StoreError
+    from ..errors import StoreError
 
     try:
         return grp.getgrnam(group).gr_gid
@@ -82,7 +82,7 @@ def secure_tree(data_dir: Path, shared_group: str | None = None) -> PermissionRe
 
     Raises :class:`~woundview.records.store.StoreError` for a path others may read that this user cannot
     change (owned by someone else), naming it and what to do."""
-    from .store import StoreError
+    from ..errors import StoreError
 
     report = PermissionReport()
     if os.name != "posix":  # Windows: the per-user data folder's ACLs apply

@@ -32,7 +32,7 @@ from typing import Any
 import sqlalchemy as sa
 from sqlalchemy import event
 
-from ..errors import InputError, WoundviewError
+from ..errors import InputError, StoreError
 from ..types import MEASUREMENT_KEYS, QUALITY_STATUSES
 from . import accounts
 from . import models as m
@@ -50,10 +50,6 @@ CLOCK_REFERENCES = ("head", "heel")
 EXUDATE_AMOUNTS = ("none", "scant", "small", "moderate", "large")
 EXUDATE_TYPES = ("serous", "serosanguineous", "sanguineous", "purulent", "seropurulent")
 TISSUE_TYPES = ("epithelial", "granulation", "slough", "necrotic", "eschar", "hypergranulation", "other")
-
-
-class StoreError(WoundviewError):
-    """The store cannot be opened, is damaged, or was asked for something it does not hold."""
 
 
 @dataclass(frozen=True)
@@ -1556,39 +1552,6 @@ class Store:
             with self.engine.connect() as conn:
                 conn.exec_driver_sql("PRAGMA wal_checkpoint(TRUNCATE)")
         return {k: int(v) for k, v in counts.items()}
-
-    # -- export ---------------------------------------------------------------------------------
-    def export(
-        self,
-        source: str,
-        fmt: str,
-        out: str | Path,
-        *,
-        deidentify: bool = False,
-        actor: Actor | None = None,
-        versions: str = "current",
-    ) -> Path:
-        """Write ``source`` (``wound:ID``, ``visit:ID`` or a measure folder) as ``fmt`` to ``out``; audited.
-        ``versions="all"`` (CSV and JSON): every version of each visit, not only its current one."""
-        from ..export import ExportError, export_source, write_export
-
-        if versions == "all" and fmt not in ("csv", "json"):
-            raise ExportError(f"--versions all: a {fmt} export shows one version per visit; use csv or json")
-        src = export_source(source, store=self, versions=versions)
-        path = write_export(src, fmt, out, deidentify=deidentify)
-        with self._write() as conn:
-            self._audit(
-                conn,
-                "export",
-                actor,
-                patient_id=src.patient_id,
-                wound_id=src.wound_id,
-                source=source if ":" in source else "measure folder",
-                format=fmt,
-                deidentified=deidentify,
-                **({"versions": versions} if versions != "current" else {}),
-            )
-        return path
 
 
 class _Tx:

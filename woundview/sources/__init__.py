@@ -2,13 +2,14 @@
 
 ``open_source(spec)`` understands:
 
-* ``phantom`` or ``phantom:PRESET`` — a rendered synthetic sweep (see :mod:`woundview.phantom`);
 * ``realsense`` — a live D4xx camera;
 * a path to a capture folder (Open3D layout) or a ``.db3`` / ``.bag`` recording.
 
 Every source has ``intrinsics``, ``metadata`` (a dict of strings),
 ``__iter__`` over :class:`~woundview.types.RGBDFrame` and ``close()``;
 :func:`read_capture` collects one into a :class:`~woundview.types.Capture`.
+The rendered phantom is a frame source too, but a layer above this one (it writes capture folders and
+recordings): :func:`woundview.phantom.open_phantom` opens ``phantom`` / ``phantom:PRESET``.
 """
 
 from __future__ import annotations
@@ -39,11 +40,6 @@ RECORDING_SUFFIXES = (".db3", ".bag")
 def open_source(spec: str | Path, *, filters: bool = True, **options) -> FrameSource:
     """Open a frame source from its CLI/UI string (see the module docstring)."""
     s = str(spec)
-    if s == "phantom" or s.startswith("phantom:"):
-        from ..phantom import PhantomSource
-
-        preset = s.split(":", 1)[1] if ":" in s else "pis4"
-        return PhantomSource(preset, **options)
     if s == "realsense":
         from .realsense import LiveRealSenseSource
 

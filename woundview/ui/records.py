@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import InputError, WoundviewError
+from ..export import export_from_store
 from ..io import write_keyframe_images
 from ..records.importer import UNKNOWN_SITE
 from ..types import MEASUREMENT_KEYS
@@ -406,5 +407,5 @@ class AppRecords:
             if visit_id is not None and self.wound_of_visit(visit_id) != wound_id:
                 raise InputError(f"visit {visit_id} is not a visit of wound {wound_id}")
             ref = f"visit:{visit_id}" if visit_id is not None else f"wound:{wound_id}"
-            path = self.store.export(ref, fmt, Path(tmp) / name, deidentify=deidentify, actor=actor)
+            path = export_from_store(self.store, ref, fmt, Path(tmp) / name, deidentify=deidentify, actor=actor)
             return name, Path(path).read_bytes()

@@ -228,6 +228,7 @@ def request_new_link(data: Path) -> str:
 
 def start_app(opts: AppOptions, pipeline: Pipeline, *, source: Any | None = None) -> RunningApp:
     """Open the source, start both gated servers and the live feed.  Raises ServeError/InputError/DeviceError."""
+    from ..phantom import is_phantom_spec, open_phantom
     from ..resources import static_dir
     from ..sources import open_source
     from .app import LiveFeed, View
@@ -273,8 +274,10 @@ def start_app(opts: AppOptions, pipeline: Pipeline, *, source: Any | None = None
         own_source = source is None
         if own_source:
             spec = opts.source
-            kwargs = {"realtime": True, "loop": True} if spec.startswith("phantom") else {}
-            source = open_source(spec, **kwargs)
+            if is_phantom_spec(spec):
+                source = open_phantom(spec, realtime=True, loop=True)
+            else:
+                source = open_source(spec)
         records = None
         if opts.records:
             from .records import AppRecords

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from woundview.export import export_from_store
 from woundview.io import write_color, write_mask
 from woundview.records import Actor, open_store
 from woundview.records.example import write_example_measure_folder
@@ -133,7 +134,7 @@ def test_html_report_pictures_are_a_closeup_too(stored, tmp_path):
     """The HTML report (a contract: same command, same format) shows the close-up instead of the whole frame."""
     import cv2
 
-    path = stored["store"].export(f"visit:{stored['visit']}", "report", tmp_path / "r.html")
+    path = export_from_store(stored["store"], f"visit:{stored['visit']}", "report", tmp_path / "r.html")
     html = Path(path).read_text()
     uris = re.findall(r'src="data:image/png;base64,([^"]+)"', html)
     assert len(uris) >= 2 and "close-up with the measured outline" in html

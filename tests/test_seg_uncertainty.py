@@ -4,6 +4,7 @@ import math
 
 import numpy as np
 import pytest
+from scipy.special import expit
 
 from woundview import seg_uncertainty as su
 
@@ -11,7 +12,7 @@ from woundview import seg_uncertainty as su
 def _disk(R=40.0, s=2.0, size=160):
     y, x = np.mgrid[:size, :size]
     r = np.hypot(x - size / 2 + 0.5, y - size / 2 + 0.5)
-    p = 1.0 / (1.0 + np.exp(-(R - r) / s))
+    p = expit((R - r) / s)  # the logistic, without exp's overflow far outside
     return p > 0.5, p.astype(np.float32)
 
 

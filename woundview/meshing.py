@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import InputError, ReconstructionError
+from .methods import ALL_MESHERS, MESHERS, NEURAL_MESHERS
 from .neural_surface import DiGSOptions  # torch-free: torch is imported only when a DiGS fit runs
 from .types import Mesh
 
@@ -49,10 +50,6 @@ __all__ = [
     "fit_bspline_height_field",
     "BSplineSurface",
 ]
-
-MESHERS = ("bspline", "poisson", "ball-pivoting", "alpha-shape")  # the default install's (benchmarked by default)
-NEURAL_MESHERS = ("digs",)  # need the optional extra: pip install -e ".[neural]"
-ALL_MESHERS = MESHERS + NEURAL_MESHERS
 
 
 @dataclass(frozen=True)

@@ -47,6 +47,7 @@ import numpy as np
 from .errors import InputError, ReconstructionError
 from .io import grey
 from .markers import MARKER_DICTIONARY, aruco_detector
+from .methods import REGISTRATION_METHODS
 from .progress import ProgressFn
 from .types import CameraIntrinsics, Capture, RGBDFrame, apply, invert_rigid
 
@@ -67,8 +68,6 @@ __all__ = [
     "detect_markers",
     "MarkerObservation",
 ]
-
-REGISTRATION_METHODS = ("odometry", "markers")
 
 
 # --------------------------------------------------------------------------- results

@@ -187,6 +187,20 @@ class Capture:
             if m.dtype != bool:
                 raise InputError(f"mask of frame {k}: expected dtype bool, got {m.dtype}")
 
+    @classmethod
+    def read_from(cls, source: Any, frames: list[RGBDFrame], *, path: str | None = None, **fields: Any) -> Capture:
+        """The capture a frame source read: its intrinsics, kind, path (``source.path`` unless given) and metadata
+        (as ``device``); ``fields`` sets the rest (depth_scale, masks, complete)."""
+        where = str(getattr(source, "path", "")) if path is None else path
+        return cls(
+            frames,
+            source.intrinsics,
+            source_kind=source.kind,
+            source_path=where,
+            device=dict(source.metadata),
+            **fields,
+        )
+
     def __len__(self) -> int:
         return len(self.frames)
 

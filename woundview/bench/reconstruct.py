@@ -24,6 +24,7 @@ import numpy as np
 
 from ..evaluation import evaluate_surface, pose_displacement_m
 from ..meshing import MESHERS, PoissonOptions, mesh_points
+from ..methods import REGISTRATION_METHODS
 from ..progress import ProgressFn
 from ..types import invert_rigid
 
@@ -110,7 +111,7 @@ def bench_preset(
     *,
     frames: int = 40,
     seed: int = 0,
-    registrations: Sequence[str] = ("odometry", "markers"),
+    registrations: Sequence[str] = REGISTRATION_METHODS,
     meshers: Sequence[str] = MESHERS,
     yardsticks: bool = True,
     progress: ProgressFn | None = None,

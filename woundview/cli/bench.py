@@ -6,6 +6,7 @@ from pathlib import Path
 
 import click
 
+from ..methods import ALL_MESHERS, REGISTRATION_METHODS
 from ._common import Progress, user_errors
 
 
@@ -36,13 +37,11 @@ def bench() -> None:
 )
 @click.option("--frames", type=click.IntRange(min=4), default=40, show_default=True)
 @click.option("--seed", type=int, default=0, show_default=True)
-@click.option(
-    "--registrations", default=None, callback=_csv(("odometry", "markers")), help="Default: odometry,markers."
-)
+@click.option("--registrations", default=None, callback=_csv(REGISTRATION_METHODS), help="Default: odometry,markers.")
 @click.option(
     "--meshers",
     default=None,
-    callback=_csv(("bspline", "poisson", "ball-pivoting", "alpha-shape", "digs")),
+    callback=_csv(ALL_MESHERS),
     help="Default: the four of the default install (digs needs the neural extra; minutes a cloud).",
 )
 @click.option("--no-yardsticks", is_flag=True, help="Leave out the single-frame and Open3D-out-of-the-box rows.")
@@ -74,7 +73,7 @@ def _run(presets, frames, seed, registrations, meshers, no_yardsticks, out_file)
             presets or PRESETS,
             frames=frames,
             seed=seed,
-            registrations=registrations or ("odometry", "markers"),
+            registrations=registrations or REGISTRATION_METHODS,
             meshers=meshers or MESHERS,
             yardsticks=not no_yardsticks,
             progress=progress,

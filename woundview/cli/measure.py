@@ -5,26 +5,15 @@ Imports are lazy (inside the commands) so that ``--help`` and the whole run stay
 
 from __future__ import annotations
 
+import functools
 import json
 import sys
 from pathlib import Path
 
 import click
 
+from ..methods import ALL_MESHERS, REGISTRATION_METHODS
 from ._common import Progress, RunFailed, capture_argument, user_errors
-
-KEYS = (
-    "perimeter_mm",
-    "area_mm2",
-    "box_length_mm",
-    "box_width_mm",
-    "box_depth_mm",
-    "length_mm",
-    "width_mm",
-    "max_depth_mm",
-    "mean_depth_mm",
-    "volume_mm3",
-)
 
 
 def _check_head(ctx, param, value):
@@ -51,7 +40,8 @@ def _check_ids(ctx, param, value):
 
 
 def measure_options(fn):
-    """The options ``measure`` and ``repeatability`` share."""
+    """The options ``measure``, ``repeatability`` and ``store add`` share, handed to the command as one
+    ``options`` (:class:`~woundview.pipeline.options.MeasureOptions`; its ``filters`` left on)."""
     opts = [
         click.option(
             "--masks",
@@ -64,12 +54,10 @@ def measure_options(fn):
         click.option(
             "--frame-ids", default=None, callback=_check_ids, help="Explicit keyframes, 0-based frame indices: i,j,k,l."
         ),
-        click.option(
-            "--registration", type=click.Choice(["odometry", "markers"]), default="odometry", show_default=True
-        ),
+        click.option("--registration", type=click.Choice(REGISTRATION_METHODS), default="odometry", show_default=True),
         click.option(
             "--mesher",
-            type=click.Choice(["bspline", "poisson", "ball-pivoting", "alpha-shape", "digs"]),
+            type=click.Choice(ALL_MESHERS),
             default="bspline",
             show_default=True,
             help="digs: a neural implicit surface, about 2 minutes of CPU (more on a busy machine); needs "
@@ -90,23 +78,26 @@ def measure_options(fn):
             "or X,Y,Z in the reference camera frame (OpenCV axes). Keep it the same at every visit.",
         ),
     ]
+
+    @functools.wraps(fn)
+    def with_options(*args, keyframes, frame_ids, registration, mesher, model, head_direction, **kwargs):
+        from ..pipeline.options import MeasureOptions
+
+        if keyframes is not None and frame_ids is not None:
+            raise click.UsageError("give --keyframes or --frame-ids, not both")
+        options = MeasureOptions(
+            keyframes=keyframes,
+            frame_ids=frame_ids,
+            registration=registration,
+            mesher=mesher,
+            head_direction=head_direction,
+            model=model,
+        )
+        return fn(*args, options=options, **kwargs)
+
     for o in reversed(opts):
-        fn = o(fn)
-    return fn
-
-
-def _config(keyframes, frame_ids, registration, mesher, model, head_direction):
-    """The MeasureConfig of these options: the same function ``store add`` and ``reanalyze`` use."""
-    from ..pipeline.options import MeasureOptions
-
-    return MeasureOptions(
-        keyframes=keyframes,
-        frame_ids=frame_ids,
-        registration=registration,
-        mesher=mesher,
-        head_direction=head_direction,
-        model=model,
-    ).config()
+        with_options = o(with_options)
+    return with_options
 
 
 def _load(capture: str, no_filters: bool, masks_dir: Path | None, progress):
@@ -142,12 +133,7 @@ def measure(
     no_filters,
     out_dir,
     masks_dir,
-    keyframes,
-    frame_ids,
-    registration,
-    mesher,
-    model,
-    head_direction,
+    options,
     as_json,
 ):
     """Measure the wound in CAPTURE (a capture folder or a .db3/.bag recording).
@@ -161,30 +147,14 @@ def measure(
     Masks: --masks, else the capture's own masks/, else the segmentation model.
     Exit code 0 for ok and low_confidence, 1 for rejected (the reason on stderr).
     """
-    if keyframes is not None and frame_ids is not None:
-        raise click.UsageError("give --keyframes or --frame-ids, not both")
-    _measure(
-        capture,
-        no_filters,
-        out_dir,
-        masks_dir,
-        keyframes,
-        frame_ids,
-        registration,
-        mesher,
-        model,
-        head_direction,
-        as_json,
-    )
+    _measure(capture, no_filters, out_dir, masks_dir, options, as_json)
 
 
 @user_errors
-def _measure(
-    capture, no_filters, out_dir, masks_dir, keyframes, frame_ids, registration, mesher, model, head_direction, as_json
-):
+def _measure(capture, no_filters, out_dir, masks_dir, options, as_json):
     from ..pipeline.measure import run_measure
 
-    cfg = _config(keyframes, frame_ids, registration, mesher, model, head_direction)
+    cfg = options.config()
     with Progress("measure") as progress:
         cap, masks = _load(capture, no_filters, masks_dir, progress)
         result = run_measure(cap, cfg, masks=masks, progress=progress)
@@ -207,7 +177,7 @@ def _measure(
         click.echo(f"perimeter:  {_fmt(m.perimeter_mm, 'mm')} ± {u['perimeter_mm']:.2f}" + _flag(q, "perimeter_mm"))
         click.echo(
             f"L × W × D:  {m.length_mm:.1f} × {m.width_mm:.1f} × {m.max_depth_mm:.1f} mm "
-            f"(head direction {head_direction})" + _flag(q, "length_mm", "width_mm", "max_depth_mm")
+            f"(head direction {options.head_direction})" + _flag(q, "length_mm", "width_mm", "max_depth_mm")
         )
         click.echo(f"volume:     {_fmt(m.volume_mm3, 'mm³')} ± {u['volume_mm3']:.1f}" + _flag(q, "volume_mm3"))
         click.echo(
@@ -257,27 +227,18 @@ def repeatability(
     runs,
     out_dir,
     masks_dir,
-    keyframes,
-    frame_ids,
-    registration,
-    mesher,
-    model,
-    head_direction,
+    options,
     as_json,
 ):
-    if frame_ids is not None:
+    if options.frame_ids is not None:
         raise click.UsageError("repeatability chooses the keyframes itself; --frame-ids is not accepted")
     if runs < 1:
         raise click.UsageError("--runs must be at least 1")
-    _repeatability(
-        capture, no_filters, runs, out_dir, masks_dir, keyframes, registration, mesher, model, head_direction, as_json
-    )
+    _repeatability(capture, no_filters, runs, out_dir, masks_dir, options, as_json)
 
 
 @user_errors
-def _repeatability(
-    capture, no_filters, runs, out_dir, masks_dir, keyframes, registration, mesher, model, head_direction, as_json
-):
+def _repeatability(capture, no_filters, runs, out_dir, masks_dir, options, as_json):
     """The reference paper's repeatability protocol on one sweep.
 
     Run r = 0 … RUNS−1 reconstructs and measures from its own keyframe set: KEYFRAMES (default 4)
@@ -289,21 +250,23 @@ def _repeatability(
     Repeats from one sweep do NOT include repositioning the camera or the patient, nor re-segmenting
     another day's images: they understate the variation between clinical visits.
     """
+    import dataclasses
     import itertools
 
     import numpy as np
 
     from ..io import write_json
     from ..pipeline.measure import run_measure
+    from ..types import MEASUREMENT_KEYS
 
-    k = keyframes or 4
+    k = options.keyframes or 4
     with Progress("repeatability") as progress:
         cap, masks = _load(capture, no_filters, masks_dir, progress)
         sets = repeat_frame_ids(len(cap), k, runs)
         rows = []
         for r, ids in enumerate(sets):
             click.echo(f"run {r}: frames {', '.join(map(str, ids))}", err=True)
-            cfg = _config(None, ids, registration, mesher, model, head_direction)
+            cfg = dataclasses.replace(options, keyframes=None, frame_ids=ids).config()
             res = run_measure(cap, cfg, masks=masks)
             if out_dir is not None:
                 res.write(Path(out_dir) / f"run_{r}")
@@ -318,7 +281,7 @@ def _repeatability(
                 }
             )
     summary = {}
-    for key in KEYS:
+    for key in MEASUREMENT_KEYS:
         vals = np.array([row[key] for row in rows if row[key] is not None], float)
         if len(vals) < 2:
             summary[key] = {

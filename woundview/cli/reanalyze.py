@@ -15,6 +15,7 @@ from pathlib import Path
 
 import click
 
+from ..methods import ALL_MESHERS, REGISTRATION_METHODS
 from ._common import RunFailed, cli_actor, open_cli_store, store_options, user_errors
 from .measure import _check_head
 
@@ -73,11 +74,11 @@ class _Progress:
 )
 @click.option("--keyframes", type=int, default=None, help="Number of keyframes (default 4).")
 @click.option(
-    "--registration", type=click.Choice(["odometry", "markers"]), default=None, help="Default: each version's own."
+    "--registration", type=click.Choice(REGISTRATION_METHODS), default=None, help="Default: each version's own."
 )
 @click.option(
     "--mesher",
-    type=click.Choice(["bspline", "poisson", "ball-pivoting", "alpha-shape", "digs"]),
+    type=click.Choice(ALL_MESHERS),
     default=None,
     help="Default: each version's own.",
 )

@@ -8,6 +8,7 @@ from pathlib import Path
 import click
 
 from ..markers import MARKER_DICTIONARY
+from ..methods import ALL_MESHERS, REGISTRATION_METHODS
 from ._common import Progress, capture_argument, user_errors
 
 
@@ -53,14 +54,14 @@ def parse_frame_ids(ctx, param, value: str | None) -> tuple[int, ...] | None:
 )
 @click.option(
     "--registration",
-    type=click.Choice(["odometry", "markers"]),
+    type=click.Choice(REGISTRATION_METHODS),
     default="odometry",
     show_default=True,
     help="RGB-D odometry tracked through the sweep, or two ArUco markers beside the wound.",
 )
 @click.option(
     "--mesher",
-    type=click.Choice(["bspline", "poisson", "ball-pivoting", "alpha-shape", "digs"]),
+    type=click.Choice(ALL_MESHERS),
     default="bspline",
     show_default=True,
     help="digs: a neural implicit surface, about 2 minutes of CPU (more on a busy machine); needs "

@@ -7,6 +7,7 @@ exit 1 as ``measure``), 2 bad usage.
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import click
@@ -54,20 +55,13 @@ def add(
     from_measure,
     no_filters,
     masks_dir,
-    keyframes,
-    frame_ids,
-    registration,
-    mesher,
-    model,
-    head_direction,
+    options,
     data_dir,
     database_url,
 ):
     """Measure CAPTURE (a capture folder or a .db3/.bag recording) and store the sweep, the result and an audit
     entry, as the app's save does: one visit of wound WOUND of patient PATIENT (both created, audited, unless
     --existing-only).  A sweep already stored for that wound is not stored again."""
-    if keyframes is not None and frame_ids is not None:
-        raise click.UsageError("give --keyframes or --frame-ids, not both")
     if from_measure is not None and masks_dir is not None:
         raise click.UsageError("--masks measures again: not with --from-measure")
     _add(
@@ -80,12 +74,7 @@ def add(
         from_measure,
         no_filters,
         masks_dir,
-        keyframes,
-        frame_ids,
-        registration,
-        mesher,
-        model,
-        head_direction,
+        options,
         data_dir,
         database_url,
     )
@@ -102,27 +91,13 @@ def _add(
     from_measure,
     no_filters,
     masks_dir,
-    keyframes,
-    frame_ids,
-    registration,
-    mesher,
-    model,
-    head_direction,
+    options,
     data_dir,
     database_url,
 ):
-    from ..pipeline.options import MeasureOptions
     from ..records.add import add_capture, parse_visit_date
 
-    options = MeasureOptions(
-        keyframes=keyframes,
-        frame_ids=frame_ids,
-        registration=registration,
-        mesher=mesher,
-        head_direction=head_direction,
-        model=model,
-        filters=not no_filters,
-    )
+    options = dataclasses.replace(options, filters=not no_filters)
     options.config()  # bad options: before the store is opened
     visited_at = parse_visit_date(visit_date)
     with open_cli_store(data_dir, database_url, actor=_actor(), create=not existing_only) as st:

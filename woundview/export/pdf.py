@@ -17,7 +17,7 @@ from .. import __version__
 from ..io import atomic_write_bytes
 from ..types import STATUS_WORDS
 from .closeup import surface_closeup, wound_closeup
-from .report import CHART_ROWS, _fmt, _when, version_text, wound_text
+from .report import CHART_ROWS, _fmt, _when, camera_text, version_text, wound_text
 from .source import ExportError, ExportSource, deidentify
 
 INTENDED_USE = (
@@ -99,10 +99,7 @@ def report_pdf(source: ExportSource, *, deidentify_: bool = False) -> bytes:
         meta.append(("Record no.", pat["external_ref"]))
     meta += [("Wound", wound_text(rec)), ("Visit", _when(rec)), ("Measurement", version_text(rec))]
     if rec.device:
-        dev = rec.device.get("name") or rec.device.get("model") or ""
-        if not deidentify_ and rec.device.get("serial"):
-            dev += f" (s/n {rec.device['serial']})"
-        meta.append(("Camera", dev))
+        meta.append(("Camera", camera_text(rec, deidentify_)))
     for i, (k, v) in enumerate(meta):
         pdf.set_font("Helvetica", "B", 9)
         pdf.cell(24, 4.6, latin1(k + ":"))

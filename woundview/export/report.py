@@ -56,6 +56,14 @@ td.st.rejected { color: #a30000; font-weight: 600; }
 """
 
 
+def camera_text(rec, deidentify_: bool) -> str:
+    """The camera a record was taken with: its name or model, and its serial number unless de-identified."""
+    dev = rec.device.get("name") or rec.device.get("model") or ""
+    if not deidentify_ and rec.device.get("serial"):
+        dev += f" (s/n {rec.device['serial']})"
+    return dev
+
+
 def _png_data_uri(rgb: np.ndarray) -> str:
 
     data = encode_color(rgb, ".png")
@@ -277,10 +285,7 @@ def report_html(source: ExportSource, *, deidentify_: bool = False) -> str:
         ),
     ]
     if rec.device:
-        dev = rec.device.get("name") or rec.device.get("model") or ""
-        if not deidentify_ and rec.device.get("serial"):
-            dev += f" (s/n {rec.device['serial']})"
-        meta.append(("Camera", dev))
+        meta.append(("Camera", camera_text(rec, deidentify_)))
     meta_html = "".join(f"<div><b>{e(k)}:</b> {e(str(v))}</div>" for k, v in meta)
     imgs = "".join(
         f"<figure>{f'<img src={chr(34)}{u}{chr(34)} alt={chr(34)}{e(c)}{chr(34)}>' if u else ''}"

@@ -199,14 +199,7 @@ class PhantomSource:
             frames.append(self._frame(i))
             if progress:
                 progress("rendering frames", (i + 1) / n)
-        return Capture(
-            frames,
-            self.intrinsics,
-            source_kind=self.kind,
-            source_path=self.path,
-            depth_scale=1000.0,
-            device=dict(self.metadata),
-        )
+        return Capture.read_from(self, frames, path=self.path, depth_scale=1000.0)
 
     @property
     def gt(self) -> PhantomGroundTruth:

@@ -10,8 +10,12 @@ the PATH.
 
 Each step defines the tables it creates with its *own* ``MetaData``: a step,
 once released, never changes, so that every database goes through the same
-steps whatever version it started from.
+steps whatever version it started from.  That is why the tables here repeat
+:mod:`woundview.records.models` column for column (pylint's duplicate-code check
+is off for this module): the models follow the current schema, a step never does.
 """
+
+# pylint: disable=duplicate-code
 
 from __future__ import annotations
 

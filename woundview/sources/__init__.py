@@ -78,13 +78,7 @@ def read_capture(
                 break
         if not frames:
             raise CaptureError(f"{getattr(src, 'path', src.kind)}: the source gave no frames")
-        return Capture(
-            frames,
-            src.intrinsics,
-            source_kind=src.kind,
-            source_path=str(getattr(src, "path", "")),
-            device=dict(src.metadata),
-        )
+        return Capture.read_from(src, frames)
     finally:
         if own:
             src.close()

@@ -208,15 +208,7 @@ class FolderSource:
             progress("reading frames", 1.0)
         if all(f.valid_depth_fraction() == 0 for f in frames):  # stops at the first frame with depth
             raise CaptureError(f"{self.path / 'depth'}: every depth image is all zeros (no depth readings)")
-        return Capture(
-            frames,
-            self.intrinsics,
-            source_kind=self.kind,
-            source_path=str(self.path),
-            depth_scale=self.depth_scale,
-            device=dict(self.metadata),
-            masks=self.read_masks(frames),
-        )
+        return Capture.read_from(self, frames, depth_scale=self.depth_scale, masks=self.read_masks(frames))
 
     def close(self) -> None:
         pass

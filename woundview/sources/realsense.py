@@ -660,14 +660,8 @@ class RecordingSource:
         )
         if self.frame_count and max_frames is None and len(frames) < self.frame_count:
             log.warning("%s: %d of %d frames had both depth and colour", self.path, len(frames), self.frame_count)
-        return Capture(
-            frames,
-            self.intrinsics,
-            source_kind=self.kind,
-            source_path=str(self.path),
-            depth_scale=_units_per_metre(self.depth_scale_m),
-            device=dict(self.metadata),
-            masks=_masks_beside(self.path, frames),
+        return Capture.read_from(
+            self, frames, depth_scale=_units_per_metre(self.depth_scale_m), masks=_masks_beside(self.path, frames)
         )
 
     def close(self) -> None:
@@ -899,13 +893,8 @@ class LiveRealSenseSource:
             ) from exc
         self.close()
         _check_depth(frames, "RealSense camera")
-        return Capture(
-            frames,
-            self.intrinsics,
-            source_kind=self.kind,
-            source_path=str(self.record_to or "realsense"),
-            depth_scale=_units_per_metre(self.depth_scale_m),
-            device=dict(self.metadata),
+        return Capture.read_from(
+            self, frames, path=str(self.record_to or "realsense"), depth_scale=_units_per_metre(self.depth_scale_m)
         )
 
     def close(self) -> None:

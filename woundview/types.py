@@ -33,6 +33,8 @@ __all__ = [
     "MeasureQuality",
     "Measurements",
     "MEASUREMENT_KEYS",
+    "MEASUREMENTS_SCHEMA",
+    "MEASUREMENTS_CORE_KEYS",
 ]
 
 
@@ -398,6 +400,10 @@ class WoundLabels:
         _check_array("vertex labels", self.vertex_labels, ndim=1, dtype=bool)
 
 
+#: The schema id of ``measurements.json`` (its ``"schema"`` key); the published JSON Schema is
+#: ``woundview/schemas/measurements.schema.json``.
+MEASUREMENTS_SCHEMA = "woundview/measurements/1"
+
 #: The measurement keys of ``measurements.json`` (all millimetre-based, each a number or null).
 MEASUREMENT_KEYS = (
     "perimeter_mm",
@@ -411,6 +417,11 @@ MEASUREMENT_KEYS = (
     "mean_depth_mm",
     "volume_mm3",
 )
+
+
+#: The keys every ``measurements.json`` begins with, in this order (what :class:`Measurements` types);
+#: the keys after them are its ``extra`` (head_direction, other_beds, keyframes, masks, timings_s, versions…).
+MEASUREMENTS_CORE_KEYS = ("schema", *MEASUREMENT_KEYS, "uncertainty", "area_sdc_mm2", "quality")
 
 
 QualityStatus = Literal["ok", "low_confidence", "rejected"]
@@ -601,8 +612,9 @@ class Measurements:
         return {k: (None if getattr(self, k) is None else float(getattr(self, k))) for k in MEASUREMENT_KEYS}
 
     def to_dict(self) -> dict:
+        """The ``measurements.json`` document: :data:`MEASUREMENTS_CORE_KEYS` in order, then ``extra``."""
         self.enforce_quality()
-        d: dict[str, Any] = {"schema": "woundview/measurements/1"}
+        d: dict[str, Any] = {"schema": MEASUREMENTS_SCHEMA}
         d.update(self.values())
         d["uncertainty"] = {
             k: (None if self.uncertainty.get(k) is None else float(self.uncertainty[k])) for k in MEASUREMENT_KEYS
@@ -614,6 +626,55 @@ class Measurements:
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), indent=2, default=_json_default)
+
+    @classmethod
+    def from_dict(cls, doc: Any, where: str = "measurements.json") -> Measurements:
+        """A ``measurements.json`` document read back (``to_dict``'s inverse on what ``measure`` writes).
+
+        Raises :class:`~woundview.errors.InputError` naming ``where`` (the file) and the field for a document
+        that does not fit: not an object, another schema id, a number that is not a finite number or null,
+        an uncertainty that is not an object of numbers or nulls, a quality without a known status.  A
+        measurement key left out reads as null; a quality without ``by_measure`` (written before it existed)
+        gives every number the overall status.  Keys after the core ones are kept, in order, in ``extra``.
+        """
+        if not isinstance(doc, dict):
+            raise InputError(f"{where}: expected a JSON object (a measurements.json document), got {_kind(doc)}")
+        if doc.get("schema") != MEASUREMENTS_SCHEMA:
+            raise InputError(f"{where}: schema is {doc.get('schema')!r}, expected {MEASUREMENTS_SCHEMA!r}")
+        for k in (*MEASUREMENT_KEYS, "area_sdc_mm2"):
+            _check_number(doc.get(k), f"{where}: {k}")
+        u = doc.get("uncertainty")
+        if u is not None and not isinstance(u, dict):
+            raise InputError(f"{where}: uncertainty is {_kind(u)}, expected an object keyed by measurement")
+        for k, v in (u or {}).items():
+            _check_number(v, f"{where}: uncertainty.{k}")
+        q = doc.get("quality")
+        if not isinstance(q, dict) or q.get("status") not in _STATUS_ORDER:
+            got = q.get("status") if isinstance(q, dict) else q
+            raise InputError(f"{where}: quality.status must be ok, low_confidence or rejected, got {got!r}")
+        if not isinstance(q.get("reasons", []), list):
+            raise InputError(f"{where}: quality.reasons must be a list, got {_kind(q.get('reasons'))}")
+        try:
+            quality = Quality.from_dict(q)
+        except InputError as exc:
+            raise InputError(f"{where}: {exc}") from None
+        return cls(
+            **{k: doc.get(k) for k in MEASUREMENT_KEYS},
+            uncertainty=dict(u or {}),
+            area_sdc_mm2=doc.get("area_sdc_mm2"),
+            quality=quality,
+            extra={k: v for k, v in doc.items() if k not in MEASUREMENTS_CORE_KEYS},
+        )
+
+
+def _kind(v: Any) -> str:
+    return "null" if v is None else f"{type(v).__name__} {v!r}"[:80]
+
+
+def _check_number(v: Any, where: str) -> None:
+    """A measurement's value in a document: a finite number (not a bool) or null."""
+    if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v)):
+        raise InputError(f"{where} is {v!r}, expected a finite number or null")
 
 
 def _json_default(o: Any) -> Any:

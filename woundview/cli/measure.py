@@ -13,19 +13,6 @@ import click
 
 from ._common import Progress, RunFailed, capture_argument, user_errors
 
-KEYS = (
-    "perimeter_mm",
-    "area_mm2",
-    "box_length_mm",
-    "box_width_mm",
-    "box_depth_mm",
-    "length_mm",
-    "width_mm",
-    "max_depth_mm",
-    "mean_depth_mm",
-    "volume_mm3",
-)
-
 
 def _check_head(ctx, param, value):
     from ..errors import InputError
@@ -295,6 +282,7 @@ def _repeatability(
 
     from ..io import write_json
     from ..pipeline.measure import run_measure
+    from ..types import MEASUREMENT_KEYS
 
     k = keyframes or 4
     with Progress("repeatability") as progress:
@@ -318,7 +306,7 @@ def _repeatability(
                 }
             )
     summary = {}
-    for key in KEYS:
+    for key in MEASUREMENT_KEYS:
         vals = np.array([row[key] for row in rows if row[key] is not None], float)
         if len(vals) < 2:
             summary[key] = {

@@ -98,6 +98,7 @@ def phantom(
     from pathlib import Path
 
     from ..phantom import write_phantom
+    from ..types import MEASUREMENT_KEYS
 
     if family_seed is not None:
         if preset is not None or seed is not None:
@@ -122,25 +123,13 @@ def phantom(
             )
 
     gt = json.loads((Path(out) / "gt" / "measurements.json").read_text())
-    keys = (
-        "perimeter_mm",
-        "area_mm2",
-        "box_length_mm",
-        "box_width_mm",
-        "box_depth_mm",
-        "length_mm",
-        "width_mm",
-        "max_depth_mm",
-        "mean_depth_mm",
-        "volume_mm3",
-    )
     if as_json:
         click.echo(
             json.dumps(
                 {
                     "capture": str(path),
                     "ground_truth": str(Path(out) / "gt"),
-                    **{k: gt[k] for k in keys},
+                    **{k: gt[k] for k in MEASUREMENT_KEYS},
                     "other_beds": gt["other_beds"],
                     **({"family": gt["phantom"]["family"]} if "family" in gt["phantom"] else {}),
                     **({"undermining": gt["undermining"]} if "undermining" in gt else {}),

@@ -99,6 +99,7 @@ def _segment(
 ) -> None:
     from ..errors import CaptureError
     from ..io import write_mask
+    from ..results import SegmentationSummary, SegmentedImage
     from ..segmentation import IMAGE_SUFFIXES, Segmenter, parse_crop, read_rgb_image
 
     crop_arg = parse_crop(crop)
@@ -133,43 +134,33 @@ def _segment(
             r = seg.segment(rgb, crop=crop_arg, name=name)
             write_mask(out / f"{name}.png", r.mask)
             rows.append(
-                {
-                    "name": name,
-                    "width": int(rgb.shape[1]),
-                    "height": int(rgb.shape[0]),
-                    "wound_px": r.area_px,
-                    "wound_fraction": r.area_px / r.mask.size,
-                    "components": len(r.components),
-                    "passes": r.passes,
-                    "crop": list(r.crop) if r.crop else None,
-                    "rejected_regions": len(getattr(r, "rejected", []) or []),
-                    "markers_excluded": int(getattr(r, "markers", 0) or 0),
+                SegmentedImage(
+                    name=name,
+                    width=int(rgb.shape[1]),
+                    height=int(rgb.shape[0]),
+                    wound_px=r.area_px,
+                    wound_fraction=r.area_px / r.mask.size,
+                    components=len(r.components),
+                    passes=r.passes,
+                    crop=list(r.crop) if r.crop else None,
+                    rejected_regions=len(getattr(r, "rejected", []) or []),
+                    markers_excluded=int(getattr(r, "markers", 0) or 0),
                     # how sure the model is of each kept region (core probability of both mirrored
                     # passes, colour contrast to the skin around it): see docs/segmentation.md
-                    "regions": list(getattr(r, "evidence", []) or []),
-                }
+                    regions=list(getattr(r, "evidence", []) or []),
+                )
             )
-    found = sum(1 for r in rows if r["wound_px"] > 0)
+    found = sum(1 for r in rows if r.wound_px > 0)
     if as_json:
-        click.echo(
-            json.dumps(
-                {
-                    "model": str(seg.path),
-                    "model_name": seg.spec.name,
-                    "licence": seg.spec.licence,
-                    "out": str(out),
-                    "images": rows,
-                },
-                indent=2,
-            )
-        )
+        summary = SegmentationSummary(str(seg.path), seg.spec.name, seg.spec.licence, str(out), rows)
+        click.echo(json.dumps(summary.to_dict(), indent=2))
         return
     for r in rows:
         what = (
-            f"{r['wound_px']:8d} px ({100 * r['wound_fraction']:5.2f} %), {r['components']} region(s)"
-            if r["wound_px"]
+            f"{r.wound_px:8d} px ({100 * r.wound_fraction:5.2f} %), {r.components} region(s)"
+            if r.wound_px
             else "      no wound found"
         )
-        crop_s = f", crop {r['crop'][0]},{r['crop'][1]}-{r['crop'][2]},{r['crop'][3]}" if r["crop"] else ""
-        click.echo(f"{r['name']}: {what}, {r['passes']} pass(es){crop_s}")
+        crop_s = f", crop {r.crop[0]},{r.crop[1]}-{r.crop[2]},{r.crop[3]}" if r.crop else ""
+        click.echo(f"{r.name}: {what}, {r.passes} pass(es){crop_s}")
     click.echo(f"{len(rows)} image(s), wound found in {found}; masks in {out}")

@@ -14,7 +14,7 @@ from typing import Any
 from ..errors import InputError, WoundviewError
 from ..records.files import sha256_file
 from ..records.measure_folder import read_measure_folder
-from ..types import Quality
+from ..types import MEASUREMENT_KEYS, Quality
 
 
 class ExportError(WoundviewError):
@@ -249,16 +249,7 @@ def _reanalysis_of(params) -> dict | None:
 #: the keys of measurements.json a de-identified export keeps (everything else is dropped)
 DEID_MEASUREMENT_KEYS = (
     "schema",
-    "perimeter_mm",
-    "area_mm2",
-    "box_length_mm",
-    "box_width_mm",
-    "box_depth_mm",
-    "length_mm",
-    "width_mm",
-    "max_depth_mm",
-    "mean_depth_mm",
-    "volume_mm3",
+    *MEASUREMENT_KEYS,
     "uncertainty",
     "area_sdc_mm2",
     "other_beds",

@@ -29,12 +29,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..types import Mesh, invert_rigid
+from ..types import MEASUREMENTS_SCHEMA, Mesh, invert_rigid
 from .shapes import PhantomSpec, Skin, WoundBed
 
 __all__ = ["PhantomGroundTruth", "bed_mesh", "bed_measurements", "phantom_measurements", "SCHEMA"]
 
-SCHEMA = "woundview/measurements/1"
+SCHEMA = MEASUREMENTS_SCHEMA  # the ground truth is a measurements.json document
 HEAD_AXIS_WORLD = np.array([0.0, 1.0, 0.0])
 
 NOTES = {

@@ -33,6 +33,7 @@ from ..meshing import (
 )
 from ..progress import ProgressFn
 from ..registration import REGISTRATION_METHODS, KeyframeResult, MarkerOptions, OdometryOptions, register
+from ..results import ReconstructionRecord
 from ..types import Capture, Mesh
 
 log = logging.getLogger(__name__)
@@ -188,35 +189,38 @@ class Reconstruction:
         return [k for k in self.keyframes if k.kept]
 
     def to_json(self) -> dict:
-        """The content of ``reconstruction.json``."""
+        """The content of ``reconstruction.json`` (:class:`~woundview.results.ReconstructionRecord`)."""
+        return self.record().to_dict()
+
+    def record(self) -> ReconstructionRecord:
+        """What ``reconstruction.json`` holds, typed (schema ``woundview/reconstruction/1``)."""
         cfg = self.config
-        return {
-            "schema": "woundview/reconstruction/1",
-            "reference_frame": int(self.reference_frame),
-            "registration": None if cfg is None else cfg.registration,
-            "mesher": None if cfg is None else cfg.mesher,
-            "keyframes": [k.to_dict() for k in self.keyframes],
-            "kept_frames": [int(k.index) for k in self.kept],
-            "dropped": [{"index": int(k.index), "reason": k.reason} for k in self.keyframes if not k.kept],
-            "timings_s": {k: float(v) for k, v in self.timings_s.items()},
-            "fit_residual_m": None if self.fit_residual_m is None else float(self.fit_residual_m),
-            "points": int(len(self.cloud)),
-            "points_per_keyframe": {str(k): int(v) for k, v in self.cloud.points_per_keyframe.items()},
-            "rim_steepness": self.cloud.rim_steepness,
-            "region": {
+        return ReconstructionRecord(
+            reference_frame=int(self.reference_frame),
+            registration=None if cfg is None else cfg.registration,
+            mesher=None if cfg is None else cfg.mesher,
+            keyframes=[k.to_dict() for k in self.keyframes],
+            kept_frames=[int(k.index) for k in self.kept],
+            dropped=[{"index": int(k.index), "reason": k.reason} for k in self.keyframes if not k.kept],
+            timings_s={k: float(v) for k, v in self.timings_s.items()},
+            fit_residual_m=None if self.fit_residual_m is None else float(self.fit_residual_m),
+            points=int(len(self.cloud)),
+            points_per_keyframe={str(k): int(v) for k, v in self.cloud.points_per_keyframe.items()},
+            rim_steepness=self.cloud.rim_steepness,
+            region={
                 "centre_m": [float(x) for x in self.cloud.region_centre_m],
                 "wound_radius_m": float(self.cloud.region_radius_m),
                 "crop_radius_m": float(self.cloud.crop_radius_m),
             },
-            "mesh": {
+            mesh={
                 "vertices": int(self.mesh.n_vertices),
                 "faces": int(self.mesh.n_faces),
                 "frame": self.mesh.frame,
                 **self.mesher_info,
             },
-            "warnings": list(self.warnings),
-            "registration_pairs": [e.to_dict() for e in self.registration_pairs],
-        }
+            warnings=list(self.warnings),
+            registration_pairs=[e.to_dict() for e in self.registration_pairs],
+        )
 
     def write(self, out_dir: str | Path) -> Path:
         """Write ``mesh.ply``, ``poses.txt`` (kept keyframes, reference = identity) and ``reconstruction.json``."""

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from ..io import atomic_write_bytes, write_color, write_mask
-from ..types import MEASUREMENT_KEYS, Mesh
+from ..types import MEASUREMENT_KEYS, MEASUREMENTS_SCHEMA, Mesh
 
 
 def bowl_mesh(
@@ -65,7 +65,7 @@ def example_measurements(
         "volume_mm3": math.pi * d * (3 * a * a + d * d) / 6,
     }
     doc = {
-        "schema": "woundview/measurements/1",
+        "schema": MEASUREMENTS_SCHEMA,
         **values,
         "uncertainty": {k: rel_sigma * v for k, v in values.items()},
         "area_sdc_mm2": 1.96 * math.sqrt(2) * rel_sigma * values["area_mm2"],

@@ -4,16 +4,13 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from ..errors import CaptureError, InputError
-from ..types import MEASUREMENT_KEYS, QUALITY_STATUSES, Quality
+from ..types import Measurements
 from .files import sha256_file
-
-MEASUREMENTS_SCHEMA = "woundview/measurements/1"
 
 #: file name in the folder → role in the store (masks/ and images are added by pattern)
 KNOWN_FILES = {
@@ -57,31 +54,13 @@ def manifest_sha256(role_hashes: dict[str, str]) -> str:
 
 
 def validate_measurements(doc: Any, where: str) -> dict[str, Any]:
-    """Check a ``measurements.json`` document; raise :class:`CaptureError` naming the field."""
-    if not isinstance(doc, dict):
-        raise CaptureError(f"{where}: expected a JSON object")
-    if doc.get("schema") != MEASUREMENTS_SCHEMA:
-        raise CaptureError(f"{where}: schema is {doc.get('schema')!r}, expected {MEASUREMENTS_SCHEMA!r}")
-    for k in MEASUREMENT_KEYS:
-        v = doc.get(k)
-        if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v)):
-            raise CaptureError(f"{where}: {k} is {v!r}, expected a finite number or null")
-    q = doc.get("quality")
-    if not isinstance(q, dict) or q.get("status") not in QUALITY_STATUSES:
-        raise CaptureError(
-            f"{where}: quality.status must be ok, low_confidence or rejected, got "
-            f"{(q or {}).get('status') if isinstance(q, dict) else q!r}"
-        )
-    if not isinstance(q.get("reasons", []), list):
-        raise CaptureError(f"{where}: quality.reasons must be a list")
-    if q.get("by_measure") is not None:  # absent in files written before per-number statuses: all the overall one
-        try:
-            Quality.from_dict(q)
-        except InputError as exc:
-            raise CaptureError(f"{where}: {exc}") from None
-    u = doc.get("uncertainty", {})
-    if u is not None and not isinstance(u, dict):
-        raise CaptureError(f"{where}: uncertainty must be an object")
+    """Check a ``measurements.json`` document against its model (:meth:`Measurements.from_dict
+    <woundview.types.Measurements.from_dict>`); raise :class:`CaptureError` naming ``where`` and the field.
+    The document is returned as it came (a file without ``by_measure`` keeps having none)."""
+    try:
+        Measurements.from_dict(doc, where)
+    except InputError as exc:
+        raise CaptureError(str(exc)) from None
     return doc
 
 

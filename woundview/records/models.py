@@ -12,21 +12,12 @@ from __future__ import annotations
 
 import sqlalchemy as sa
 
+from ..types import MEASUREMENT_KEYS
+
 metadata = sa.MetaData()
 
 #: the measurement columns, named as in ``measurements.json``
-VALUE_COLUMNS = (
-    "perimeter_mm",
-    "area_mm2",
-    "box_length_mm",
-    "box_width_mm",
-    "box_depth_mm",
-    "length_mm",
-    "width_mm",
-    "max_depth_mm",
-    "mean_depth_mm",
-    "volume_mm3",
-)
+VALUE_COLUMNS = MEASUREMENT_KEYS
 
 patients = sa.Table(
     "patients",

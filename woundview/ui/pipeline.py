@@ -256,24 +256,11 @@ class SavedResult:
     app stored beside it, if any)."""
 
     def __init__(self, folder: Path) -> None:
-        from ..types import Mesh, Quality
+        from ..types import Measurements, Mesh
 
         self.folder = Path(folder)
-        d = json.loads((self.folder / "measurements.json").read_text())
-        from ..types import MEASUREMENT_KEYS, Measurements
-
-        extra = {
-            k: v
-            for k, v in d.items()
-            if k not in MEASUREMENT_KEYS and k not in ("schema", "uncertainty", "quality", "area_sdc_mm2")
-        }
-        self.measurements = Measurements(
-            **{k: d.get(k) for k in MEASUREMENT_KEYS},
-            uncertainty=d.get("uncertainty") or {},
-            area_sdc_mm2=d.get("area_sdc_mm2"),
-            quality=Quality.from_dict(d.get("quality") or {}),
-            extra=extra,
-        )
+        mj = self.folder / "measurements.json"
+        self.measurements = Measurements.from_dict(json.loads(mj.read_text()), str(mj))
         self.mesh = Mesh.load_ply(self.folder / "mesh.ply") if (self.folder / "mesh.ply").is_file() else None
         b = self.folder / "boundary.json"
         self.boundary = np.asarray(json.loads(b.read_text()).get("points", []), float) if b.is_file() else None

@@ -35,6 +35,7 @@ __all__ = [
     "MEASUREMENT_KEYS",
     "MEASUREMENTS_SCHEMA",
     "MEASUREMENTS_CORE_KEYS",
+    "MEASUREMENTS_REQUIRED_KEYS",
 ]
 
 
@@ -422,6 +423,8 @@ MEASUREMENT_KEYS = (
 #: The keys every ``measurements.json`` begins with, in this order (what :class:`Measurements` types);
 #: the keys after them are its ``extra`` (head_direction, other_beds, keyframes, masks, timings_s, versions…).
 MEASUREMENTS_CORE_KEYS = ("schema", *MEASUREMENT_KEYS, "uncertainty", "area_sdc_mm2", "quality")
+#: the keys every writer of ``measurements.json`` writes (``area_sdc_mm2`` is left out by the phantom's ground truth)
+MEASUREMENTS_REQUIRED_KEYS = ("schema", *MEASUREMENT_KEYS, "uncertainty", "quality")
 
 
 QualityStatus = Literal["ok", "low_confidence", "rejected"]
@@ -632,15 +635,18 @@ class Measurements:
         """A ``measurements.json`` document read back (``to_dict``'s inverse on what ``measure`` writes).
 
         Raises :class:`~woundview.errors.InputError` naming ``where`` (the file) and the field for a document
-        that does not fit: not an object, another schema id, a number that is not a finite number or null,
-        an uncertainty that is not an object of numbers or nulls, a quality without a known status.  A
-        measurement key left out reads as null; a quality without ``by_measure`` (written before it existed)
-        gives every number the overall status.  Keys after the core ones are kept, in order, in ``extra``.
+        that does not fit: not an object, another schema id, a key of :data:`MEASUREMENTS_REQUIRED_KEYS`
+        missing, a number that is not a finite number or null, an uncertainty that is not an object of numbers
+        or nulls, a quality without a known status.  A quality without ``by_measure`` (written before it
+        existed) gives every number the overall status.  Keys after the core ones are kept, in order, in ``extra``.
         """
         if not isinstance(doc, dict):
             raise InputError(f"{where}: expected a JSON object (a measurements.json document), got {_kind(doc)}")
         if doc.get("schema") != MEASUREMENTS_SCHEMA:
             raise InputError(f"{where}: schema is {doc.get('schema')!r}, expected {MEASUREMENTS_SCHEMA!r}")
+        missing = [k for k in MEASUREMENTS_REQUIRED_KEYS if k not in doc]
+        if missing:
+            raise InputError(f"{where}: missing {', '.join(missing)} (a measurement that was not made is null)")
         for k in (*MEASUREMENT_KEYS, "area_sdc_mm2"):
             _check_number(doc.get(k), f"{where}: {k}")
         u = doc.get("uncertainty")

@@ -638,7 +638,8 @@ class Measurements:
         that does not fit: not an object, another schema id, a key of :data:`MEASUREMENTS_REQUIRED_KEYS`
         missing, a number that is not a finite number or null, an uncertainty that is not an object of numbers
         or nulls, a quality without a known status.  A quality without ``by_measure`` (written before it
-        existed) gives every number the overall status.  Keys after the core ones are kept, in order, in ``extra``.
+        existed) gives every number the overall status; a rejected result's numbers read as None (as
+        :meth:`enforce_quality` makes them; the published schema requires them null).  Keys after the core ones are kept, in order, in ``extra``.
         """
         if not isinstance(doc, dict):
             raise InputError(f"{where}: expected a JSON object (a measurements.json document), got {_kind(doc)}")

@@ -31,6 +31,7 @@ import numpy as np
 
 from .errors import InputError, ReconstructionError
 from .neural_surface import DiGSOptions  # torch-free: torch is imported only when a DiGS fit runs
+from .planefit import fitted_plane
 from .types import Mesh
 
 log = logging.getLogger(__name__)
@@ -463,12 +464,9 @@ def one_blas_thread():
     return _one_blas_thread()
 
 
-def _plane_frame(P: np.ndarray, camera_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    c = P.mean(axis=0)
-    _, _, Vt = np.linalg.svd(P[:: max(1, len(P) // 20000)] - c, full_matrices=False)
-    e1, e2, e3 = Vt
-    if e3 @ (camera_m - c) < 0:
-        e3 = -e3
+def principal_frame(P: np.ndarray, camera_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(origin, axes rows e1, e2, e3) of the plane through P: e1 its principal axis, e3 its normal toward the camera."""
+    c, (e1, _, e3) = fitted_plane(P, camera_m, stride=max(1, len(P) // 20000))
     e2 = np.cross(e3, e1)
     return c, np.stack([e1, e2, e3])
 
@@ -565,7 +563,7 @@ def fit_bspline_height_field(
     opts = options or BSplineOptions()
     P = np.asarray(points, float)
     cam = np.zeros(3) if camera_m is None else np.asarray(camera_m, float)
-    origin, axes = _plane_frame(P, cam)
+    origin, axes = principal_frame(P, cam)
     L = (P - origin) @ axes.T
     if np.ptp(L[:, 1]) > np.ptp(L[:, 0]):  # make v the shorter axis: the normal matrix's bandwidth is 3·n_v + 3
         axes = np.stack([axes[1], -axes[0], axes[2]])

@@ -216,11 +216,11 @@ class _Frame:
 
 
 def _local_frame(P: np.ndarray, camera_m: np.ndarray, opts: DiGSOptions) -> _Frame:
-    from .meshing import _plane_frame
+    from .meshing import principal_frame
 
     if len(P) < opts.min_points:
         raise ReconstructionError(f"DiGS: {len(P)} points, need at least {opts.min_points} to fit a surface")
-    origin, axes = _plane_frame(P, camera_m)
+    origin, axes = principal_frame(P, camera_m)
     L = (P - origin) @ axes.T
     lo, hi = np.percentile(L, 0.5, axis=0), np.percentile(L, 99.5, axis=0)
     ext = hi - lo

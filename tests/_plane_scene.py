@@ -61,7 +61,7 @@ def skin_mesh(spacing=0.001, jitter=0.0, seed=0):
 
 def measure_plane_scene() -> dict:
     """The plane scene through transfer and measurement, as plain JSON (what the determinism tests compare)."""
-    from woundview.measurement import measure_wound
+    from woundview.measure import measure_wound
     from woundview.transfer import transfer_labels
 
     mesh, _, _ = skin_mesh(spacing=0.0015)

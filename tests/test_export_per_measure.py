@@ -15,7 +15,7 @@ from woundview.export.fhir import COMPONENTS, MEASURE_QUALITY_SYSTEM, bundle
 from woundview.export.report import report_html
 from woundview.export.source import ExportSource, from_measure_folder
 from woundview.export.tables import csv_columns, csv_text, json_document
-from woundview.measurement import DEPTH_KEYS
+from woundview.measure import DEPTH_KEYS
 from woundview.records.example import write_example_measure_folder
 from woundview.types import MEASUREMENT_KEYS
 

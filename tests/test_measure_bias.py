@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from _measure_shapes import ellipse_perimeter, flat_ellipse, grid_mesh
 
-from woundview.measurement import measure_wound
+from woundview.measure import measure_wound
 from woundview.transfer import face_labels_from_vertices
 
 R = 0.015

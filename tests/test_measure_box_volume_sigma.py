@@ -25,17 +25,24 @@ from _measure_shapes import (
     thin_ellipse_view,
 )
 
-from woundview import measurement as M
-from woundview.measurement import box_extent_correction, measure_wound
+from woundview.measure import box_extent_correction, measure_wound
+from woundview.measure.corrections import (
+    BOX_RIPPLE_OFFSET_MM,
+    BOX_TIP_SCALE_MM2,
+    correct_box,
+    correct_perimeter,
+    perimeter_correction,
+)
+from woundview.measure.uncertainty import BOX_RIPPLE_SIGMA_MM, BOX_TIP_SIGMA_FRACTION
 from woundview.transfer import TransferConfig, transfer_labels
 
 
 def test_box_correction_is_the_documented_formula():
-    s2 = M.BOX_TIP_SCALE_MM2
+    s2 = BOX_TIP_SCALE_MM2
     # a 20 × 8 mm box: both tips lose s² · 2 · 20 / 64 (ρ = 1.6 mm, blunter than s), the ripple's 0.3 mm comes off
     corr, tip = box_extent_correction(20.0, 8.0)
     assert tip == pytest.approx(s2 * 40.0 / 64.0, rel=1e-12)
-    assert corr == pytest.approx(tip - M.BOX_RIPPLE_OFFSET_MM, rel=1e-12)
+    assert corr == pytest.approx(tip - BOX_RIPPLE_OFFSET_MM, rel=1e-12)
     # a 30 mm disk: its ends are blunt (ρ = 15 mm), the ripple's reach dominates: the box reads long, comes down
     corr, tip = box_extent_correction(30.0, 30.0)
     assert tip == pytest.approx(s2 * 2.0 / 30.0, rel=1e-12) and corr < 0
@@ -61,7 +68,7 @@ def test_box_correction_and_its_sigma_enter_a_reconstructed_measurement():
         assert getattr(rec, k) == pytest.approx(surface + corr, abs=1e-3)  # stored to 4 decimals
         assert bc[k]["tip_loss_mm"] == pytest.approx(tip, abs=1e-4)
         model = rec.extra["uncertainty_terms"]["model"][k]
-        assert model == pytest.approx(np.hypot(M.BOX_TIP_SIGMA_FRACTION * tip, M.BOX_RIPPLE_SIGMA_MM), abs=1e-4)
+        assert model == pytest.approx(np.hypot(BOX_TIP_SIGMA_FRACTION * tip, BOX_RIPPLE_SIGMA_MM), abs=1e-4)
     # a conforming mesh's own box is exact (24 × 8 mm): the reconstructed one moved by the correction only
     assert exact.box_length_mm == pytest.approx(24.0, abs=0.05) and "box_correction" not in exact.extra
 
@@ -84,7 +91,7 @@ def test_thin_ellipse_box_length_corrected_toward_truth_and_covered_by_its_2sigm
         before.append(bc["surface_mm"] - 16.0)
         after.append(m.box_length_mm - 16.0)
         # the tip is sharper than the averages (ρ = 0.5 mm): the loss is put back at its cap, s
-        assert bc["tip_loss_mm"] == pytest.approx(np.sqrt(M.BOX_TIP_SCALE_MM2), rel=1e-3)
+        assert bc["tip_loss_mm"] == pytest.approx(np.sqrt(BOX_TIP_SCALE_MM2), rel=1e-3)
         sig = m.uncertainty["box_length_mm"]
         assert abs(after[-1]) <= 2 * sig  # the 1σ covers what is left
         if m.quality.by_measure["box_length_mm"].status == "ok":  # vouched for only within its tolerance
@@ -104,7 +111,7 @@ def test_round_wound_box_is_vouched_for_when_its_2sigma_fits():
         assert m.quality.by_measure[k].status == "ok", m.quality.by_measure[k]
     assert m.box_length_mm == pytest.approx(
         m.extra["box_correction"]["box_length_mm"]["surface_mm"]
-        - M.BOX_RIPPLE_OFFSET_MM
+        - BOX_RIPPLE_OFFSET_MM
         + m.extra["box_correction"]["box_length_mm"]["tip_loss_mm"],
         abs=2e-4,
     )
@@ -129,11 +136,11 @@ def test_volume_model_sigma_is_the_cap_level_times_the_projected_area():
 
 def test_perimeter_correction_is_the_documented_formula():
     # 2.05 × the tips' losses of both extents − 0.0084 × P (session 8)
-    assert M.perimeter_correction(100.0, 1.0) == pytest.approx(2.05 - 0.84, rel=1e-12)
-    assert M.perimeter_correction(50.0, 0.0) == pytest.approx(-0.42, rel=1e-12)
+    assert perimeter_correction(100.0, 1.0) == pytest.approx(2.05 - 0.84, rel=1e-12)
+    assert perimeter_correction(50.0, 0.0) == pytest.approx(-0.42, rel=1e-12)
     vals = {"perimeter_mm": 40.0, "box_length_mm": 20.0, "box_width_mm": 4.0}
-    tips = M._correct_box(dict(vals))
-    M._correct_perimeter(vals, tips)
+    tips = correct_box(dict(vals))
+    correct_perimeter(vals, tips)
     assert vals["perimeter_mm"] == pytest.approx(
         40.0 + 2.05 * (tips["box_length_mm"] + tips["box_width_mm"]) - 0.0084 * 40.0, rel=1e-12
     )

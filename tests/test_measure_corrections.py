@@ -18,8 +18,15 @@ import numpy as np
 import pytest
 from _measure_shapes import facing_pose, flat_ellipse, noisy, spherical_cap
 
-from woundview import measurement as M
-from woundview.measurement import max_depth_size_bias, measure_wound, rim_area_correction
+from woundview.measure import max_depth_size_bias, measure_wound, rim_area_correction
+from woundview.measure.config import MeasurementConfig
+from woundview.measure.quality import number_tolerance
+from woundview.measure.uncertainty import (
+    BOX_DEPTH_OWN_SIGMA_MM,
+    HIDDEN_RELIEF_SIGMA_FRACTION,
+    OUTLINE_OFFSET_SIGMA_M,
+    hidden_relief_sigma,
+)
 from woundview.types import Mesh
 
 R_M, DEPTH_M = 0.015, 0.005
@@ -55,7 +62,7 @@ def test_reconstructed_area_takes_the_rim_correction_and_its_sigma():
     assert rc["surface_area_mm2"] == pytest.approx(exact.area_mm2, abs=1e-3)  # the mesh's own area (4 decimals)
     model = m.extra["uncertainty_terms"]["model"]["area_mm2"]
     # the model term holds the correction's σ and the outline's offset (0.075 mm × P), in quadrature with more
-    assert model >= np.hypot(sig, M.OUTLINE_OFFSET_SIGMA_M * 1e3 * m.perimeter_mm) - 1e-6
+    assert model >= np.hypot(sig, OUTLINE_OFFSET_SIGMA_M * 1e3 * m.perimeter_mm) - 1e-6
     assert m.uncertainty["area_mm2"] >= model
     # an exact mesh (not reconstructed) is never corrected
     assert "rim_correction" not in exact.extra
@@ -110,7 +117,7 @@ def test_box_depth_takes_the_deepest_vertex_excursion_off_and_shares_the_max_dep
         prop = m.extra["uncertainty_terms"]["propagated"]
         sb = m.extra["bed"]["median_edge_mm"] / np.sqrt(12.0)
         assert prop["box_depth_mm"] == pytest.approx(
-            np.sqrt(prop["max_depth_mm"] ** 2 + sb**2 + M.BOX_DEPTH_OWN_SIGMA_MM**2), abs=2e-4
+            np.sqrt(prop["max_depth_mm"] ** 2 + sb**2 + BOX_DEPTH_OWN_SIGMA_MM**2), abs=2e-4
         )
         st = m.quality.by_measure["box_depth_mm"]
         # held to its own 2σ: the rule fires exactly when 2σ exceeds the 1 mm tolerance
@@ -130,7 +137,7 @@ def test_box_depth_is_not_vouched_for_when_the_max_depth_is_not_without_smoothin
     # without the max depth's smoothing (no excursion measured) the box depth keeps the old rule: not vouched for
     # when the max depth is not (the box's thickness reaches down to the same deepest point)
     rough = noisy(_cap(3), 0.0004, 3)
-    cfg = replace(M.MeasurementConfig(), max_depth_smoothing_m=0.0)
+    cfg = replace(MeasurementConfig(), max_depth_smoothing_m=0.0)
     m = measure_wound(
         rough.mesh,
         rough.face_labels,
@@ -186,13 +193,13 @@ def test_hidden_relief_is_the_documented_formula_and_the_bowls_excess():
     # a 10 × 3 mm box, 26 mm², limit 1.34 mm: ε = ½ · 1.34² · (1/5² + 1/1.5²), 1σ = √(1/5 − 1/9) · ε · 26 mm²
     eps = 0.5 * 1.34**2 * (1 / 25 + 1 / 2.25)
     vals = {"box_length_mm": 10.0, "box_width_mm": 3.0, "area_mm2": 26.0}
-    assert M.hidden_relief_sigma(vals, 1.34) == pytest.approx(np.sqrt(1 / 5 - 1 / 9) * eps * 26.0, rel=1e-12)
-    assert M.hidden_relief_sigma(vals, 0.0) == 0.0
+    assert hidden_relief_sigma(vals, 1.34) == pytest.approx(np.sqrt(1 / 5 - 1 / 9) * eps * 26.0, rel=1e-12)
+    assert hidden_relief_sigma(vals, 0.0) == 0.0
     # capped: a depth far beyond the bed's size cannot more than double the surface in this term
-    assert M.hidden_relief_sigma(vals, 50.0) == pytest.approx(M.HIDDEN_RELIEF_SIGMA_FRACTION * 26.0, rel=1e-12)
+    assert hidden_relief_sigma(vals, 50.0) == pytest.approx(HIDDEN_RELIEF_SIGMA_FRACTION * 26.0, rel=1e-12)
     # the fraction is the spread of the shortfall ∝ D² when D is uniform on [0, L]
     u = np.linspace(0.0, 1.0, 200001)
-    assert np.std(u**2) == pytest.approx(M.HIDDEN_RELIEF_SIGMA_FRACTION, rel=1e-4)
+    assert np.std(u**2) == pytest.approx(HIDDEN_RELIEF_SIGMA_FRACTION, rel=1e-4)
     # ε is the surface an elliptic paraboloid bowl z = D (1 − x²/a² − y²/b²) adds to its opening (small slopes)
     a, b, D = 5.0, 1.5, 0.2
     r, t = np.meshgrid(np.linspace(0, 1, 801), np.linspace(0, 2 * np.pi, 801), indexing="ij")
@@ -223,7 +230,7 @@ def test_a_narrow_bed_of_undetected_depth_has_no_vouched_for_area():
         ).measurements
         det = m.extra["depth_detection"]
         assert det["detected"] is False
-        tol = M.number_tolerance("area_mm2", {"area_mm2": m.area_mm2, "perimeter_mm": m.perimeter_mm})
+        tol = number_tolerance("area_mm2", {"area_mm2": m.area_mm2, "perimeter_mm": m.perimeter_mm})
         by = m.quality.by_measure["area_mm2"]
         assert any(r.startswith(reason) for r in by.reasons) == is_narrow, by.reasons
         assert (2 * det["hidden_relief_area_sigma_mm2"] > tol) == is_narrow

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from _measure_shapes import facing_pose, flat_ellipse, noisy, spherical_cap
 
-from woundview.measurement import measure_wound
+from woundview.measure import measure_wound
 
 
 @pytest.mark.parametrize("seed", range(4))

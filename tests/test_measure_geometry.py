@@ -14,7 +14,7 @@ from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from woundview.errors import InputError
-from woundview.measurement import (
+from woundview.measure import (
     box_extents,
     measure_wound,
     parse_head_direction,

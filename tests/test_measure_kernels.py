@@ -8,7 +8,8 @@ equations in closed form.  Both must give what the definitions give.
 import numpy as np
 import pytest
 
-from woundview.measurement import SkinCap, _monomials, points_inside
+from woundview.measure import points_inside
+from woundview.measure.skin_cap import SkinCap, _monomials
 
 
 def _brute_inside(p2, poly):

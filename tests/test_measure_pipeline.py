@@ -59,7 +59,7 @@ def assert_ok_but_flat(quality: dict | object, *, clinical_own: bool = False) ->
     whatever its value — session 6's rule) — the other outline numbers stay ``ok``.  ``clinical_own``: the
     clinical length's and width's own 2σ rule may fire too (model masks: the segmentation's edge σ adds to
     their whole 2σ, held to 1.5 mm since session 7)."""
-    from woundview.measurement import DEPTH_KEYS
+    from woundview.measure import DEPTH_KEYS
     from woundview.types import MEASUREMENT_KEYS
 
     q = quality if isinstance(quality, dict) else quality.to_dict()
@@ -327,7 +327,7 @@ def test_model_masks_sure_of_the_edge_pass_the_unsure_edge_rule(fake_recon):
     2σ (the segmentation's edge σ in it, session 7)."""
     from types import SimpleNamespace
 
-    from woundview.measurement import number_tolerance
+    from woundview.measure import number_tolerance
     from woundview.pipeline.measure import MeasureConfig, run_measure
     from woundview.seg_uncertainty import EDGE_RAMP_SCALE, edge_scales
 
@@ -420,12 +420,12 @@ def test_segmentation_confidence_band():
 def test_partial_results_come_in_order_with_the_final_numbers(monkeypatch):
     """``run_measure(partial=…)``: masks once the keyframes are chosen, the surface before measurement, then
     the outline with every number equal to the final result's — before the jackknife has run."""
-    import woundview.measurement as measurement
+    import woundview.measure.wound as wound
     from woundview.pipeline.measure import run_measure
 
     jack = []
-    real_subset = measurement._subset_geometry
-    monkeypatch.setattr(measurement, "_subset_geometry", lambda *a, **k: jack.append(1) or real_subset(*a, **k))
+    real_subset = wound.subset_geometry
+    monkeypatch.setattr(wound, "subset_geometry", lambda *a, **k: jack.append(1) or real_subset(*a, **k))
     events = []
 
     def partial(kind, payload):

@@ -17,7 +17,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from woundview.errors import InputError
-from woundview.measurement import DEPTH_KEYS, measure_wound
+from woundview.measure import DEPTH_KEYS, measure_wound
 from woundview.pipeline.measure import EDGE_KEYS, _segmentation_quality
 from woundview.types import MEASUREMENT_KEYS, Measurements, Quality
 

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from _measure_shapes import bowl_on_cylinder, facing_pose, noisy, spherical_cap
 
-from woundview.measurement import MeasurementConfig, measure_wound
+from woundview.measure import MeasurementConfig, measure_wound
 
 R_M, DEPTH_M = 0.015, 0.005
 SIGMA_M = 0.00015

@@ -7,7 +7,7 @@ import pytest
 from _plane_scene import DIST, R_WOUND, K, look_at, render_plane_view, skin_mesh, sweep
 
 from woundview.errors import InputError
-from woundview.measurement import measure_wound
+from woundview.measure import measure_wound
 from woundview.transfer import (
     KeyframeView,
     TransferConfig,

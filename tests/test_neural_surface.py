@@ -233,7 +233,7 @@ def test_tiny_fit_is_deterministic_and_reports_its_residual():
 def test_measurements_from_a_digs_mesh_go_through_the_same_quality_rules():
     pytest.importorskip("torch")
     pytest.importorskip("skimage")
-    from woundview.measurement import MeasurementConfig, measure_wound
+    from woundview.measure import MeasurementConfig, measure_wound
     from woundview.meshing import mesh_points
     from woundview.neural_surface import DiGSOptions
 

@@ -9,7 +9,7 @@ from datetime import datetime, timedelta
 import pytest
 
 from woundview.errors import CaptureError
-from woundview.measurement import DEPTH_KEYS
+from woundview.measure import DEPTH_KEYS
 from woundview.records import Actor, open_store
 from woundview.records.example import write_example_measure_folder
 from woundview.records.history import HistoryPoint, compute_history

@@ -79,7 +79,7 @@ def test_the_mask_edges_sigma_is_judged_with_the_area():
     a wound many pixels across does (issue 12: the rule keeps its purpose, measured per capture)."""
     from _measure_shapes import facing_pose, flat_ellipse
 
-    from woundview.measurement import measure_wound, number_tolerance
+    from woundview.measure import measure_wound, number_tolerance
 
     sh = flat_ellipse(0.015, 0.010, spacing=0.0005, T=facing_pose(np.random.default_rng(3)))
 

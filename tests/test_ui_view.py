@@ -238,7 +238,7 @@ NO_DEPTH = "no measurable depth: the deepest point (0.00 mm) is below the detect
 
 def flat_quality():
     """A flat wound's verdict: only the depths, the volume and the box depth low_confidence."""
-    from woundview.measurement import DEPTH_KEYS
+    from woundview.measure import DEPTH_KEYS
     from woundview.types import Quality
 
     q = Quality()
@@ -304,7 +304,7 @@ def panel_rows(content: str) -> list[dict]:
 
 
 def test_a_flat_wounds_panel_marks_only_its_depth_numbers_with_the_reason(tmp_path):
-    from woundview.measurement import DEPTH_KEYS
+    from woundview.measure import DEPTH_KEYS
 
     with operator_view(tmp_path, measure=flat_measure) as v:
         content = v.measure_html.content

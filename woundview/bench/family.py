@@ -54,7 +54,7 @@ STRICT = ("area_mm2", "length_mm", "width_mm", "max_depth_mm")
 
 def tolerance(key: str, gt: dict) -> float | None:
     """The issue's tolerance of ``key`` in its own unit (mm, mm², mm³), from the ground truth."""
-    from ..measurement import number_tolerance  # the same rule the verdicts hold a number to
+    from ..measure import number_tolerance  # the same rule the verdicts hold a number to
 
     return number_tolerance(key, gt)
 

@@ -107,7 +107,7 @@ def _out_of_the_box(capture_dir: Path) -> tuple[dict | None, float, float, str]:
     """The Open3D-out-of-the-box reconstruction, then our transfer + measurements → (values, wall, CPU, note)."""
     from ..fusion import fuse_keyframes
     from ..keyframes import select_keyframes
-    from ..measurement import measure_wound
+    from ..measure import measure_wound
     from ..meshing import PoissonOptions, mesh_points
     from ..sources import read_capture
     from ..sources.folder import load_masks_dir

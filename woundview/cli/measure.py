@@ -29,7 +29,7 @@ KEYS = (
 
 def _check_head(ctx, param, value):
     from ..errors import InputError
-    from ..measurement import parse_head_direction
+    from ..measure import parse_head_direction
 
     try:
         parse_head_direction(value)

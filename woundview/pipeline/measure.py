@@ -39,7 +39,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import ReconstructionError, SegmentationError
-from ..measurement import MeasurementConfig, MeasureOutcome, measure_wound, parse_head_direction
+from ..measure import MeasurementConfig, MeasureOutcome, measure_wound, parse_head_direction
 from ..progress import ProgressFn
 from ..seg_uncertainty import edge_scales, edge_statistics, median_edge
 from ..transfer import KeyframeView, TransferConfig, TransferResult, transfer_labels, wound_touches_border

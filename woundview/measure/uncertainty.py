@@ -1,0 +1,255 @@
+"""The 1σ of each number: the propagated noise terms, the surface model's terms, the jackknife over
+leave-one-keyframe-out re-measures, and the depth's detection limit (metres inside, mm in the returned dicts)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..types import MEASUREMENT_KEYS
+from .config import MeasurementConfig
+from .geometry import Geometry
+
+#: the smallest detectable change is 2.77 σ (√2 · 1.96: the difference of two measurements, 95 %)
+SDC_FACTOR = 2.77
+
+
+def propagated_uncertainty(g: Geometry, *, surface_sigma_m: float = 0.0) -> dict[str, float]:
+    """1σ terms propagated from the boundary's quantisation and the surface noise (mm units).
+
+    * The boundary is located to about one mesh edge: σ_b = median bed edge / √12 (uniform over one
+      edge), correlated over the smoothing window w and independent beyond, so its mean offset over
+      the perimeter P is σ_b·√(w/P): area σ = σ_b·√(P·w); perimeter σ = 2π σ_b·√(w/P); each extent
+      (two ends, each local) σ = √2 σ_b.
+    * The surface: σ_s (the reconstruction's fit residual or registration RMSE) on the deepest
+      point and on the box's smallest extent; the cap's level is known to
+      σ_cap = cap RMS / √(ring points / 10) (ring residuals correlated over ~10 neighbours).
+      max depth σ = √(σ_s² + σ_cap²); mean depth σ = √(σ_cap² + σ_s² / bed vertices);
+      volume σ = √((projected area · σ_mean)² + (perimeter · σ_b · mean depth)²).
+    """
+    sb = g.median_edge_m / np.sqrt(12.0)
+    ss = float(surface_sigma_m or 0.0)
+    rms = g.cap.residual_rms_m if np.isfinite(g.cap.residual_rms_m) else 0.0
+    s_cap = rms / np.sqrt(max(g.cap.ring_points / 10.0, 1.0))
+    P = g.boundary.perimeter_m
+    w = g.boundary.window * g.boundary.spacing_m
+    s_mean = np.sqrt(s_cap**2 + ss**2 / max(len(g.bed_vertices), 1))
+    mean_depth = g.values_mm["mean_depth_mm"] / 1e3
+    out = {
+        "perimeter_mm": 2 * np.pi * sb * np.sqrt(w / P) * 1e3,
+        "area_mm2": sb * np.sqrt(P * w) * 1e6,
+        "box_length_mm": np.sqrt(2) * sb * 1e3,
+        "box_width_mm": np.sqrt(2) * sb * 1e3,
+        "box_depth_mm": np.sqrt(2 * ss**2 + sb**2) * 1e3,
+        "length_mm": np.sqrt(2) * sb * 1e3,
+        "width_mm": np.sqrt(2) * sb * 1e3,
+        "max_depth_mm": max_depth_sigma(g) * 1e3,
+        "mean_depth_mm": s_mean * 1e3,
+        "volume_mm3": np.sqrt((g.projected_area_m2 * s_mean) ** 2 + (sb * np.sqrt(P * w) * mean_depth) ** 2) * 1e9,
+    }
+    return {k: float(v) for k, v in out.items()}
+
+
+def max_depth_sigma0(g: Geometry, surface_sigma_m: float) -> float:
+    """The deepest vertex's noise at zero depth, √(σ_s² + σ_cap²) (metres): the detection limit's σ₀."""
+    rms = g.cap.residual_rms_m if np.isfinite(g.cap.residual_rms_m) else 0.0
+    s_cap = rms / np.sqrt(max(g.cap.ring_points / 10.0, 1.0))
+    return float(np.sqrt(float(surface_sigma_m or 0.0) ** 2 + s_cap**2))
+
+
+def max_depth_sigma(g: Geometry) -> float:
+    """1σ of the (smoothed) max depth, metres: √(σ_level² + σ_floor²).
+
+    * σ_level, the skin cap's level over the deepest point: the skin ring's residual RMS.  The cap is
+      extrapolated across the hole from the ring, so its level there is off by about the ring's own
+      roughness, not that over √(ring points) (the ring's errors are correlated over its whole width: the
+      mesh stands +0.04 … +0.14 mm high 2–6 mm outside the rim on the family's tuning seeds, and the cap's
+      level over the bed scattered −0.10 … +0.27 mm, RMS 0.14 mm, against a ring RMS of 0.06–0.25 mm);
+    * σ_floor, what the smoothing cannot tell from the floor's shape: the floor's roughness about the
+      smoothed depth measured at twice the smoothing radius (``robust_max_depth``): on the tuning seeds
+      the floors rougher than 0.15 mm were the small wounds whose deepest vertex read +0.4 … +0.7 mm.
+      Taken at 0.6 of it (MAX_DEPTH_FLOOR_SIGMA_FACTOR): on a small curved floor that RMS is partly the
+      floor's own curvature, not noise; on the family's 38 members with a depth the smoothed max depth's
+      errors stayed within 0.8 of the roughness, and the whole 1σ still covered 95 % of them at 2σ.
+    """
+    rms = g.cap.residual_rms_m if np.isfinite(g.cap.residual_rms_m) else 0.0
+    return float(np.hypot(rms, MAX_DEPTH_FLOOR_SIGMA_FACTOR * g.floor_roughness_m))
+
+
+def depth_detection_limit(
+    g: Geometry, max_depth_sigma0_m: float, *, config: MeasurementConfig = MeasurementConfig()
+) -> dict[str, float]:
+    """The smallest maximum depth distinguishable from a flat bed in this capture's surface noise (metres).
+
+    A flat bed does not read 0: its deepest vertex is the largest dip of the reconstructed surface's
+    noise over the whole bed.  The limit is the larger of two bounds on that dip, both measured on the
+    capture:
+
+    * ``z`` · σ₀ — σ₀ the max depth's own propagated 1σ at zero depth, √(σ_s² + σ_cap²) (σ_s the
+      surface-fit residual, see :func:`propagated_uncertainty`): a value within 1.96 σ of zero is not
+      significantly non-zero;
+    * σ_ring · Φ⁻¹(1 − α / N) — σ_ring the skin ring's residual RMS about the cap (the reconstructed
+      surface's own noise where there is no wound), N the bed's vertices, α = 5 %: the level noise alone
+      exceeds at one of N independent vertices with probability α (Šidák); the vertices' noise is
+      correlated, so fewer are independent and this bound is conservative.
+
+    Measured (ground-truth masks, 4 keyframes, 40 frames, seed 0): the flat phantom (depth 0) reads a
+    max depth of 1.09 mm with σ₀ = 0.77 mm (σ_s 0.77, cap RMS 0.17 mm), so limit = max(1.51, 0.73) =
+    1.51 mm; its bed's depths have σ 0.24 mm (the skin ring's 0.17 mm plus the bed's granulation relief),
+    correlated over 2–3 mm (the mesher's 2 mm knots), and the 1.09 mm is a 4.2 σ dip — the ring's
+    bound alone (0.73 mm) would pass it.  The shallowest real bed of the presets (heel, 3.0 mm) is 2 ×
+    the limit.  Without a surface-fit residual (another mesher) σ_s is the registration RMSE (≈ 0.08 mm)
+    and the ring's bound carries the limit.
+    """
+    from scipy.special import ndtri
+
+    n = max(len(g.bed_vertices), 1)
+    rms = g.cap.residual_rms_m if np.isfinite(g.cap.residual_rms_m) else 0.0
+    ring = rms * float(ndtri(1.0 - config.depth_false_detection / n))
+    sig = config.depth_detection_z * max_depth_sigma0_m
+    return {"limit_m": max(sig, ring), "sigma_term_m": sig, "ring_term_m": ring}
+
+
+def jackknife_sigma(full: dict[str, float], subsets: list[dict[str, float]]) -> dict[str, float]:
+    """Jackknife standard error from leave-one-out values: √((n−1)/n · Σ (θ_i − θ̄)²)."""
+    n = len(subsets)
+    out = {}
+    for k in MEASUREMENT_KEYS:
+        vals = np.array([s[k] for s in subsets if s.get(k) is not None], float)
+        if n < 2 or len(vals) < n:
+            out[k] = float("nan")
+            continue
+        out[k] = float(np.sqrt((n - 1) / n * np.sum((vals - vals.mean()) ** 2)))
+    return out
+
+
+#: model-error terms of the 1σ, fitted on phantom-family seeds 1000-1015 (session 4) and refitted with the rim
+#: correction below on 1000-1015 + 2000-2029 (session 5; ground-truth masks, docs/measurements.md)
+WALL_FACTOR_BASE = 0.01  # what the rim correction leaves of the wall's rounding: σ = c · perimeter · max depth, with
+WALL_FACTOR_SLOPE = 0.2  # c = 0.01 + 0.2 · max(0, r − 0.5), r = perimeter · max depth / area ("deep for its size"):
+WALL_FACTOR_MAX = 0.15  # deep bowls for their size scatter ±5 % about the corrected area (their surface is rough)
+
+
+MAX_DEPTH_FLOOR_SIGMA_FACTOR = 0.6  # the floor roughness's share in the max depth's 1σ (max_depth_sigma)
+
+
+MAX_DEPTH_SIZE_SIGMA_FRACTION = 0.5
+#: the outline's coherent offset against the true edge (its mean over the whole loop): RMS 0.074 mm over the
+#: 46 tuning members (the labelled edge runs 0.04 mm outside on average) → area σ = this × perimeter
+OUTLINE_OFFSET_SIGMA_M = 0.000075
+HEAD_ANGLE_SIGMA_RAD = np.deg2rad(1.5)  # the image's up is the head to ±1.5° (hand roll)
+
+
+PERIMETER_SIGMA_FRACTION = 0.008  # the corrected perimeter's residual share
+PERIMETER_SIGMA_FRACTION_UNCORRECTED = 0.012  # session 5's share, for a perimeter left uncorrected (no box_on_outline)
+#: the outline's tips and short wiggles that the labelled mesh rounds off (session 5, tuning members): 6 of 8
+#: outlines under 60 mm long read 1.3-3.5 mm short (−3 … −9 %) whatever the smoothing window (5 or 10 edges
+#: differ by +1 %), the long ones ±1 %: a fixed 0.5 mm in the perimeter's 1σ (it takes out the one perimeter ok
+#: outside 3 %; 1 mm would cover 93 % at 2σ instead of 89 % but vouch for 58 % of the right ones instead of 83 %)
+PERIMETER_TIP_SIGMA_MM = 0.5
+
+
+#: the box depth from the smoothed floor (:func:`correct_box_depth`) shares the max depth's error but for the box's own
+#: top and tilt: its error less the max depth's was 0.20 mm RMS on the 61 tuning members with a depth (+0.5 … +0.8 mm
+#: on the deepest, 8-12 mm), a 1σ term of its own
+BOX_DEPTH_OWN_SIGMA_MM = 0.2
+BOX_TIP_SIGMA_FRACTION = 0.3
+BOX_RIPPLE_SIGMA_MM = 0.1
+AREA_SIGMA_FRACTION = 0.005
+
+
+#: The hidden relief (session 8).  A bed whose depth is below the detection limit L may still be up to L deep:
+#: the surface cannot tell, and on a narrow bed it cannot even follow what depth there is (a 3 mm wide, 1 mm deep
+#: bowl read 0.27 mm on the B-spline surface, its raw depth 0.29 mm).  Depth adds surface: an elliptic paraboloid
+#: bowl of depth D and half-axes a, b has ≈ ε = ½ D² (1/a² + 1/b²) more area than its opening (small slopes), so
+#: the area of an undetected bed is short by anything from 0 to ε(L)·A.  With the depth uniform on [0, L] the
+#: shortfall ∝ D² has the 1σ √(1/5 − 1/9) ε(L)·A = 0.30 ε(L)·A (not fitted: the prior's own spread).  On the
+#: family's 210 members of sessions 5–7 the beds under 4 mm across with an undetected depth of 1–1.5 mm read their
+#: area −9 … −19 % `ok` (all but one within the generous 0.25 mm × perimeter of a small wound, by luck), while
+#: the flat ones of the same width read +2 … +8 %: the two cannot be told apart from the surface, so neither is
+#: vouched for.  a, b are half the box's length and width; ε is capped at 1, where the small-slope form no
+#: longer holds (a mean squared slope of 2) and the term alone exceeds any area tolerance.  An undetected bed
+#: 4–8 mm wide is left to this term rather than to the narrow-bed rule: its depth is known to be below L, which
+#: bounds what the surface can have missed, where a detected narrow bed's depth has no such bound.
+HIDDEN_RELIEF_SIGMA_FRACTION = float(np.sqrt(1.0 / 5.0 - 1.0 / 9.0))
+HIDDEN_RELIEF_MAX_EXCESS = 1.0
+
+
+def hidden_relief_sigma(values_mm: dict, depth_limit_mm: float) -> float:
+    """1σ (mm²) of the area a bed's undetected depth, up to ``depth_limit_mm``, may hide (HIDDEN_RELIEF_*)."""
+    a = max(float(values_mm["box_length_mm"]), 1e-6) / 2.0
+    b = max(float(values_mm["box_width_mm"]), 1e-6) / 2.0
+    L = max(float(depth_limit_mm), 0.0)
+    excess = min(0.5 * L * L * (1.0 / a**2 + 1.0 / b**2), HIDDEN_RELIEF_MAX_EXCESS)
+    return float(HIDDEN_RELIEF_SIGMA_FRACTION * excess * max(float(values_mm["area_mm2"]), 0.0))
+
+
+def wall_factor(values_mm: dict) -> float:
+    """c of the wall-rounding term (see WALL_FACTOR_*) from the measured perimeter, max depth and area."""
+    P, D, A = values_mm["perimeter_mm"], max(values_mm["max_depth_mm"], 0.0), max(values_mm["area_mm2"], 1e-9)
+    r = P * D / A
+    return float(min(WALL_FACTOR_MAX, WALL_FACTOR_BASE + WALL_FACTOR_SLOPE * max(0.0, r - 0.5)))
+
+
+def _level_sigma_mm(g: Geometry) -> float:
+    """The skin cap's level over the bed, 1σ (mm): the skin ring's residual RMS (0 when there is no ring)."""
+    rms = g.cap.residual_rms_m
+    return float(rms * 1e3) if np.isfinite(rms) else 0.0
+
+
+def model_error_sigma(
+    g: Geometry,
+    *,
+    config: MeasurementConfig = MeasurementConfig(),
+    rim_sigma_mm2: float = 0.0,
+    depth_bias_mm: float = 0.0,
+    box_tips: dict[str, float] | None = None,
+    hidden_relief_mm2: float = 0.0,
+) -> dict[str, float]:
+    """1σ terms (mm units) for what the propagated noise does not see: the surface model and the head axis.
+
+    Area: the wall's rounding left after the rim correction (c·P·D), 0.5 % of the area, the outline's
+    coherent offset (OUTLINE_OFFSET_SIGMA_M × P), the rim correction's own 1σ (``rim_sigma_mm2``) and the
+    surface a depth below the detection limit may hide (``hidden_relief_mm2``, :func:`hidden_relief_sigma`).
+    Max depth: half its size correction (``depth_bias_mm``).  Volume: the skin cap's level over the bed, known to
+    the skin ring's residual RMS (the max depth's σ_level, :func:`max_depth_sigma`), times the projected area
+    (the VOLUME note above).  Box length and width: their corrections' own 1σ (``box_tips``, :func:`box_extent_correction`).
+    """
+    v = g.values_mm
+    P, D = v["perimeter_mm"], max(v["max_depth_mm"], 0.0)
+    c = wall_factor(v)
+    out = {
+        "area_mm2": float(
+            np.sqrt(
+                (c * P * D) ** 2
+                + (AREA_SIGMA_FRACTION * v["area_mm2"]) ** 2
+                + (OUTLINE_OFFSET_SIGMA_M * 1e3 * P) ** 2
+                + rim_sigma_mm2**2
+                + hidden_relief_mm2**2
+            )
+        ),
+        "volume_mm3": float(g.projected_area_m2 * 1e6 * _level_sigma_mm(g)),  # the cap's level (see above)
+        "perimeter_mm": float(
+            np.hypot(
+                (PERIMETER_SIGMA_FRACTION if box_tips is not None else PERIMETER_SIGMA_FRACTION_UNCORRECTED) * P,
+                PERIMETER_TIP_SIGMA_MM,
+            )
+        ),
+    }
+    if depth_bias_mm > 0:
+        out["max_depth_mm"] = MAX_DEPTH_SIZE_SIGMA_FRACTION * depth_bias_mm
+    # length and width along a head axis turned by ±δ (the extents of the boundary on the skin plane)
+    try:
+        q = g.cap.to_local(g.boundary.smoothed_m)[:, :2]
+        d = HEAD_ANGLE_SIGMA_RAD
+        ext = []
+        for a in (-d, d):
+            c, s_ = np.cos(a), np.sin(a)
+            r = q @ np.array([[c, -s_], [s_, c]])
+            ext.append(np.ptp(r, axis=0))
+        dl = 0.5 * np.abs(ext[1] - ext[0]) * 1e3
+        out["length_mm"], out["width_mm"] = float(dl[0]), float(dl[1])
+    except Exception:
+        pass
+    for k, tip in (box_tips or {}).items():  # the box's corrections' own 1σ (BOX_TIP_SCALE_MM2)
+        out[k] = float(np.hypot(BOX_TIP_SIGMA_FRACTION * tip, BOX_RIPPLE_SIGMA_MM))
+    return out

@@ -34,7 +34,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
@@ -45,6 +45,10 @@ from ..seg_uncertainty import edge_scales, edge_statistics, median_edge
 from ..transfer import KeyframeView, TransferConfig, TransferResult, transfer_labels, wound_touches_border
 from ..types import MEASUREMENT_KEYS, CameraIntrinsics, Capture, Measurements, Mesh, Quality
 
+if TYPE_CHECKING:
+    from ..segmentation import ModelSpec
+    from .reconstruct import ReconstructConfig, Reconstruction
+
 log = logging.getLogger(__name__)
 
 PartialFn = Callable[[str, dict], None]  # (kind, payload): see the module docstring
@@ -52,7 +56,29 @@ PartialFn = Callable[[str, dict], None]  # (kind, payload): see the module docst
 __all__ = ["MeasureConfig", "MeasureResult", "run_measure", "remeasure"]
 
 
-def _reconstruct_config_default():
+class SegmentOutput(Protocol):
+    """One image's segmentation, as :class:`woundview.segmentation.SegmentationResult` gives it."""
+
+    mask: np.ndarray  # bool H×W
+    probability: np.ndarray | None  # float H×W wound probability (None: a mask-only model)
+
+
+class WoundSegmenter(Protocol):
+    """What :func:`run_measure` needs of a segmenter: :meth:`woundview.segmentation.Segmenter.segment`.
+
+    Its ``spec`` (a :class:`~woundview.segmentation.ModelSpec`: the threshold, the edge σ calibration, the name)
+    and ``path`` (the model file) are read where it has them (:func:`_model_spec`, :func:`_model_name`).
+    """
+
+    def segment(self, rgb: np.ndarray, *, crop: Any = "auto", name: str = "image") -> SegmentOutput: ...
+
+
+def _model_spec(segmenter: WoundSegmenter) -> ModelSpec | None:
+    """The segmenter's model description (None for one that has none, e.g. a stand-in)."""
+    return getattr(segmenter, "spec", None)
+
+
+def _reconstruct_config_default() -> ReconstructConfig:
     from .reconstruct import ReconstructConfig
 
     return ReconstructConfig()
@@ -77,10 +103,10 @@ class MeasureConfig:
         the tuning members' masks held 58–158 % of the true area; the table is docs/segmentation.md §16.
     """
 
-    reconstruct: Any = field(default_factory=_reconstruct_config_default)
+    reconstruct: ReconstructConfig = field(default_factory=_reconstruct_config_default)
     head_direction: str = "image-up"
     model: str | None = None
-    crop: Any = "auto"
+    crop: str | tuple[float, float] = "auto"
     transfer: TransferConfig = field(default_factory=TransferConfig)
     measurement: MeasurementConfig = field(default_factory=MeasurementConfig)
     bed_rank: int = 0
@@ -96,7 +122,7 @@ class MeasureResult:
 
     measurements: Measurements
     config: MeasureConfig
-    reconstruction: Any = None  # pipeline.reconstruct.Reconstruction, None when it failed
+    reconstruction: Reconstruction | None = None  # None when it failed
     masks: dict[int, np.ndarray] = field(default_factory=dict)  # the masks used (keyframes)
     mask_names: dict[int, str] = field(default_factory=dict)
     mask_source: str = ""
@@ -163,7 +189,7 @@ def _versions(model: str | None) -> dict:
     return v
 
 
-def _keyframes_json(recon, transfer: TransferResult | None) -> dict:
+def _keyframes_json(recon: Reconstruction, transfer: TransferResult | None) -> dict:
     diag = {} if transfer is None else {d.index: d for d in transfer.diagnostics.keyframes}
     rows = []
     for k in recon.keyframes:
@@ -186,19 +212,13 @@ def _keyframes_json(recon, transfer: TransferResult | None) -> dict:
     }
 
 
-def _rejected(
-    config: MeasureConfig, reason: str, *, recon=None, masks=None, names=None, source="", timings=None, transfer=None
-) -> Measurements:
+def _rejected(head_direction: str, reason: str) -> Measurements:
+    """A rejected run's numbers (none) and the extras a measurement would have; :func:`_finish` adds the run's."""
     q = Quality()
     q.downgrade("rejected", reason)
     extra = {
-        "head_direction": parse_head_direction(config.head_direction).to_dict(),
+        "head_direction": parse_head_direction(head_direction).to_dict(),
         "other_beds": {"count": 0, "areas_mm2": []},
-        "reference_frame": None if recon is None else int(recon.reference_frame),
-        "keyframes": None if recon is None else _keyframes_json(recon, transfer),
-        "masks": {"source": source, "frames": sorted(int(i) for i in (masks or {}))},
-        "timings_s": dict(timings or {}),
-        "versions": _versions(config.model),
     }
     return Measurements(quality=q, extra=extra)
 
@@ -242,16 +262,16 @@ def segmentation_confidence(
 class _ModelMasks:
     """The segmentation model's mask of any frame, made when first asked for, with its confidence (per frame)."""
 
-    def __init__(self, capture: Capture, cfg: MeasureConfig, segmenter=None) -> None:
+    def __init__(self, capture: Capture, cfg: MeasureConfig, segmenter: WoundSegmenter | None = None) -> None:
         from .reconstruct import LazyMasks
 
         self.segmenter = _segmenter(cfg, segmenter)
-        spec = getattr(self.segmenter, "spec", None)
-        self.threshold = getattr(spec, "threshold", None) if getattr(spec, "output", None) == "probability" else None
+        spec = _model_spec(self.segmenter)
+        self.threshold = spec.threshold if spec is not None and spec.output == "probability" else None
         # the model's own edge σ calibration (ModelSpec validated it at load)
         try:
             self.edge_scale = edge_scales(
-                (getattr(spec, "extra", None) or {}).get("edge_sigma_scale"),
+                ((spec.extra if spec is not None else None) or {}).get("edge_sigma_scale"),
                 _model_name(self.segmenter) or "the segmentation model",
             )
         except ValueError as exc:  # a description not read through ModelSpec (which refuses it at load)
@@ -267,7 +287,7 @@ class _ModelMasks:
         f = self.capture.frame_by_index(index)
         r = self.segmenter.segment(f.color, crop=self.crop, name=f"frame {f.index} ({f.name})")
         mask = np.asarray(r.mask, bool)
-        prob = getattr(r, "probability", None)
+        prob = r.probability
         self.confidence[index] = segmentation_confidence(mask, prob, threshold=self.threshold)
         self.confidence[index]["edge"] = edge_statistics(mask, prob, threshold=self.threshold, scale=self.edge_scale)
         self.seconds += time.perf_counter() - t
@@ -277,7 +297,7 @@ class _ModelMasks:
         return _model_name(self.segmenter)
 
 
-def _segmenter(cfg: MeasureConfig, segmenter=None):
+def _segmenter(cfg: MeasureConfig, segmenter: WoundSegmenter | None = None) -> WoundSegmenter:
     if segmenter is None:
         try:
             from ..segmentation import Segmenter
@@ -290,10 +310,10 @@ def _segmenter(cfg: MeasureConfig, segmenter=None):
     return segmenter
 
 
-def _model_name(segmenter) -> str | None:
-    spec = getattr(segmenter, "spec", None)
-    model = None if spec is None else f"{getattr(spec, 'name', '')} {getattr(spec, 'version', '')}".strip()
-    path = getattr(segmenter, "path", None)
+def _model_name(segmenter: WoundSegmenter) -> str | None:
+    spec = _model_spec(segmenter)
+    model = None if spec is None else f"{spec.name} {spec.version}".strip()
+    path: Path | None = getattr(segmenter, "path", None)  # the model file, where the segmenter has one
     if path is not None:
         model = f"{model} ({Path(path).name})" if model else Path(path).name
     return model
@@ -326,7 +346,7 @@ def _segmentation_quality(q: Quality, conf: dict[int, dict], masks: dict[int, np
         )
 
 
-def _rim_drop(recon) -> float | None:
+def _rim_drop(recon: Reconstruction) -> float | None:
     """The raw depth's drop just inside the rim (metres, ``fusion.rim_steepness``), None when not measured."""
     rs = getattr(getattr(recon, "cloud", None), "rim_steepness", None) or {}
     d = rs.get("drop_mm_median")
@@ -334,23 +354,21 @@ def _rim_drop(recon) -> float | None:
 
 
 def _measure_stage(
-    recon,
+    recon: Reconstruction,
     views: list[KeyframeView],
     intrinsics: CameraIntrinsics,
     config: MeasureConfig,
     *,
-    head_direction=None,
-    bed_rank=None,
-    bed_face=None,
+    head_direction: str | None = None,
+    bed_rank: int | None = None,
+    bed_face: int | None = None,
     transfer: TransferResult | None = None,
-    timings: dict,
+    timings: dict[str, float],
     segmentation: dict[int, dict] | None = None,
     partial: PartialFn | None = None,
-) -> tuple[TransferResult | None, MeasureOutcome | None, Measurements | None]:
-    """Transfer (unless given) and measure; a non-None Measurements is an early rejection."""
+) -> tuple[TransferResult, MeasureOutcome]:
+    """Transfer (unless given) and measure (``views``: at least one with a wound in its mask)."""
     kept = [v for v in views if v.mask.any()]
-    if not kept:
-        return None, None, None
     if transfer is None:
         t = time.perf_counter()
         transfer = transfer_labels(recon.mesh, views, intrinsics, config=config.transfer)
@@ -410,7 +428,7 @@ def _measure_stage(
                 f"(keyframe {oh['worst_pair'][0]} under keyframe {oh['worst_pair'][1]}); measuring under an "
                 f"overhang is out of scope",
             )
-    return transfer, outcome, None
+    return transfer, outcome
 
 
 #: the overhang rule (measured on the undermined member and the family, docs/measurements.md)
@@ -518,7 +536,7 @@ def _finish(result: MeasureResult, t0: float) -> MeasureResult:
     return result
 
 
-def _views(capture_or_frames, recon, masks: dict[int, np.ndarray]) -> list[KeyframeView]:
+def _views(capture_or_frames: Capture, recon: Reconstruction, masks: dict[int, np.ndarray]) -> list[KeyframeView]:
     out = []
     for k in recon.kept:
         if k.index not in masks:
@@ -534,7 +552,7 @@ def run_measure(
     *,
     masks: dict[int, np.ndarray] | None = None,
     progress: ProgressFn | None = None,
-    segmenter=None,
+    segmenter: WoundSegmenter | None = None,
     partial: PartialFn | None = None,
 ) -> MeasureResult:
     """Measure the wound of ``capture``: reconstruction → masks → label transfer → measurements.
@@ -567,7 +585,7 @@ def _run_measure(
     source = ("given" if masks else "capture") if given else "model"
     names = {f.index: f.name for f in capture.frames}
     if given is not None and not any(np.asarray(m).any() for m in given.values()):
-        m = _rejected(cfg, "no wound in any mask", masks=given, source=source)
+        m = _rejected(cfg.head_direction, "no wound in any mask")
         return _finish(
             MeasureResult(m, cfg, masks=dict(given), mask_names=names, mask_source=source, timings_s=timings), t0
         )
@@ -596,12 +614,7 @@ def _run_measure(
             **hooks,
         )
     except ReconstructionError as exc:
-        m = _rejected(
-            cfg,
-            f"reconstruction rejected: {exc}",
-            masks=given if model is None else model.masks.computed,
-            source=source,
-        )
+        m = _rejected(cfg.head_direction, f"reconstruction rejected: {exc}")
         if model is not None:
             timings["segmentation"] = model.seconds
         return _finish(
@@ -651,9 +664,9 @@ def _run_measure(
 def _measure_into(
     result: MeasureResult,
     *,
-    head_direction=None,
-    bed_rank=None,
-    bed_face=None,
+    head_direction: str | None = None,
+    bed_rank: int | None = None,
+    bed_face: int | None = None,
     transfer: TransferResult | None = None,
     partial: PartialFn | None = None,
 ) -> MeasureResult:
@@ -668,7 +681,7 @@ def _measure_into(
     elif all(wound_touches_border(v.mask, cfg.transfer.border_margin_px) for v in views if v.mask.any()):
         reject = "the wound is cut by the image border in every keyframe"
     if reject is None:
-        transfer, outcome, _ = _measure_stage(
+        transfer, outcome = _measure_stage(
             recon,
             views,
             result.intrinsics,
@@ -685,9 +698,7 @@ def _measure_into(
         result.measurements = outcome.measurements
     else:
         result.transfer, result.outcome = None, None
-        result.measurements = _rejected(
-            replace(cfg, head_direction=hd) if head_direction else cfg, reject, recon=recon, source=result.mask_source
-        )
+        result.measurements = _rejected(hd, reject)
     return result
 
 

@@ -37,7 +37,7 @@ def test_every_known_reason_reads_in_plain_words_without_figures():
     )
     assert got.startswith("The area depends on where the wound's edge lies") and not re.search(r"\d", got)
     assert "check the outline" not in got  # a corrected outline keeps the parent's verdict (ui/edits.py)
-    # the narrow-bed rule's reason, as measurement.py writes it (session 7)
+    # the narrow-bed rule's reason, as woundview/measure/quality.py writes it
     assert plain_reason(
         "the wound bed is only 4.3 mm across, fewer than 8 mm (four of the surface's 2 mm knot "
         "spacings): the smooth surface cannot follow its walls, so its area (the walls' surface), "

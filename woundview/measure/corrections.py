@@ -5,63 +5,27 @@ from __future__ import annotations
 
 import numpy as np
 
-#: The rim correction of the area (:func:`rim_area_correction`): the surface is a smooth fit, so the first
-#: fraction of a millimetre of a wall that falls steeply from the skin is lost — the area read low by up to 20 %
-#: on small wounds with steep rims, while the outline itself was placed within 0.07 mm RMS.  The keyframes' raw
-#: depth sees that drop (``fusion.rim_steepness``: the median depth below the local skin 0.5-2 mm inside the rim).
-#: A wall that meets the skin steeply reaches a large share of the depth there (0.3-0.45 of it on the members
-#: that lost 7-20 %), a sloped bowl's wall a small one (0.13-0.28: the surface follows it): the lost area was
-#: 0.4 × perimeter × (drop − 0.15 × max depth − 0.1 mm) (the drop reads 0.13-0.38 mm on flat beds: its floor).
+# The fitted constants' measurements: docs/measurements.md, "Measurement parameters and constants".
+
+#: the rim correction (rim_area_correction): the smooth surface loses the first fraction of a millimetre of a
+#: wall that falls steeply from the skin; lost area = RIM_LOSS_FACTOR × perimeter × (rim drop −
+#: RIM_DROP_DEPTH_FRACTION × max depth − RIM_DROP_FLOOR_M), its own 1σ RIM_LOSS_SIGMA_FRACTION of it
 RIM_LOSS_FACTOR = 0.4
 RIM_DROP_DEPTH_FRACTION = 0.15
 RIM_DROP_FLOOR_M = 0.0001
-RIM_LOSS_SIGMA_FRACTION = 0.3  # the correction's own 1σ: its residuals on the tuning seeds
-#: The max depth's size correction (:func:`max_depth_size_bias`): on the family's 38 members with a depth, the
-#: (smoothed) max depth read deeper the larger the bed — all 15 beds over 1500 mm² +0.11 … +0.66 mm, those under
-#: 500 mm² scattered about +0.05 mm — as the deepest point of a larger floor is the extreme of more independent surface errors (and the
-#: skin cap's level over a larger hole is extrapolated further): b = 0.1 mm · ln(A / 300 mm²) for A > 300 mm².
-#: Its own 1σ is half of it, and the volume's 1σ takes the projected area × b (if b is the cap's level, the
-#: whole volume moves by that).
-
-
+RIM_LOSS_SIGMA_FRACTION = 0.3
+#: the max depth's size bias (max_depth_size_bias): the deepest point of a larger floor is the extreme of more
+#: independent surface errors, b = MAX_DEPTH_SIZE_BIAS_M · ln(A / MAX_DEPTH_SIZE_BIAS_AREA_MM2) above that area
 MAX_DEPTH_SIZE_BIAS_M = 0.0001
 MAX_DEPTH_SIZE_BIAS_AREA_MM2 = 300.0
-
-
-#: The perimeter's correction (session 8).  The chain's averages cut at one half move a convex edge inwards by
-#: ≈ κ s²/2 (the box's tips above), and an inward offset δ shortens a closed curve by ∮ κ δ ds = (s²/2) ∮ κ² ds,
-#: dominated by the tips: ≈ π s²/ρ per pair of tips, i.e. ≈ π × the box's tip loss along each extent.  The
-#: outline's ripple (≈ 0.1–0.2 mm) lengthens it by a fixed share.  On the family's 210 members 2000–2209 (stored
-#: surfaces, ground-truth masks) the perimeter's error (mm) fitted against both gave −2.05 × (the box length's
-#: and width's tip losses) + 0.0084 × P (residual SD 1.05 mm, against 1.18 with the tips alone, slope −3.3 ≈ −π;
-#: the two regressors are correlated, as small wounds have both the short outline and the sharp tips); fitted on
-#: 2000–2119 alone (0.0086, −1.93) it put 81 of the other 90 within 3 % against 74.  Its 1σ is refitted with it
-#: (PERIMETER_SIGMA_FRACTION 0.012 → 0.008, the tip's 0.5 mm kept): 2σ then covers 200 of the 210 (95 %).
+#: the perimeter's correction (perimeter_correction): the chain's averages cut at one half pull a convex edge in
+#: by ≈ κ s²/2, which shortens the outline mostly at its tips (≈ π × the box's tip loss along each extent); the
+#: outline's ripple lengthens it by a fixed share
 PERIMETER_TIP_FACTOR = 2.05
 PERIMETER_RIPPLE_FRACTION = 0.0084
-
-
-#: The box's length and width (session 6): each end is an extreme of the outline, and two things move an extreme
-#: that do not depend on the box:
-#: * the tip's loss.  Each average of the chain (the transfer's vote over its K nearest points, the vote's 1-ring
-#:   smoothing, the outline's smoothing window) is cut at one half, and an average cut at one half moves a convex
-#:   edge of curvature κ inwards by ≈ κ s²/2 (s the average's scale: the curvature flow of a smoothed indicator).
-#:   The tip of an extent E across an extent F has the radius ρ = F²/(2E) of an ellipse's tip, so both ends lose
-#:   ≈ s²/ρ = s² · 2E/F² together.  On the 76 tuning members (1000-1015, 2000-2059; stored surfaces, ground-truth
-#:   masks) the box length's error against 2E/F² has the slope −1.19 mm² (s ≈ 1.1 mm, the K-NN neighbourhood's
-#:   and the smoothing's scale) and the offset +0.30 mm; the residual scatters ±0.4 mm whatever 2E/F².
-#: * the outline's ripple: a box takes the outline's extremes, and the ripple the transfer leaves (≈ 0.1-0.2 mm)
-#:   reaches out at both ends: round wounds' box lengths and widths read +0.3 mm (the box width's mean +0.33 mm).
-#: Both are put back (:func:`box_extent_correction`, reconstructed surfaces with ``box_on_outline``), and their
-#: own 1σ (BOX_TIP_SIGMA_FRACTION of the tip's loss, BOX_RIPPLE_SIGMA_MM) enters the box's 1σ, which now holds the
-#: box to its tolerance (2σ within 1 mm) like the other numbers.  Replaces a fixed 0.4 mm 1σ that no rule used.
-#: The volume's model term (session 6) is the skin cap's level: the volume is the bed's projected area times its
-#: mean depth below the cap, so a level off by δ moves it by A·δ.  The level over the hole is extrapolated from the
-#: skin ring and is off by about the ring's own residual RMS (the max depth's σ_level): on the 76 tuning members the
-#: volume's error over the area (the level it amounts to, RMS 0.15 mm) was within 2 × the ring RMS on 92 %.  It
-#: replaces c·P·D² (the wall's area term times the depth: the rounded rim loses a sliver, not a column of the
-#: wound's whole depth — deep wounds read their volume within 1.5 % against a 15 % term) and the projected area ×
-#: the max depth's size correction (the cap's level counted a second time).
+#: the box's length and width (box_extent_correction): both tips of an extent E across F lose ≈ s² · 2E/F² (s the
+#: chain's averaging scale, s² = BOX_TIP_SCALE_MM2), and the outline's ripple reaches out at both ends
+#: (BOX_RIPPLE_OFFSET_MM)
 BOX_TIP_SCALE_MM2 = 1.19
 BOX_RIPPLE_OFFSET_MM = 0.3
 

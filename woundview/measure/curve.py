@@ -74,6 +74,7 @@ def savgol_coefficients(window: int, polyorder: int) -> np.ndarray:
     return np.linalg.pinv(A)[0]
 
 
+# kept over scipy.signal.savgol_filter(mode="wrap"): 1.9 vs 9.3 ms (+2.6 s import), 1.8e-14 relative off (not bit-identical)
 def savgol_wrap(p: np.ndarray, window: int, polyorder: int) -> np.ndarray:
     """Savitzky–Golay smoothing of a closed sequence (rows), wrapping around its ends."""
     c = savgol_coefficients(window, polyorder)

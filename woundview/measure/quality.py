@@ -36,9 +36,8 @@ BED_INSIDE_KEYS = ("area_mm2", "max_depth_mm", "mean_depth_mm", "volume_mm3", "b
 CLINICAL_EXTENT_KEYS = ("length_mm", "width_mm")
 #: the numbers that must never be reported ok when wrong (issue 11): held to 2σ within tolerance
 STRICT_KEYS = ("area_mm2", "length_mm", "width_mm", "max_depth_mm")
-#: the numbers held to "2σ within tolerance".  The max depth since its σ is its own (max_depth_sigma, the
-#: smoothed max depth: family tuning seeds 1000-1015, docs/measurements.md).  The box's length and width since
-#: session 6 (their ends' corrections and 1σ, box_extent_correction); not its depth (judged with the max depth).
+#: the numbers held to "2σ within tolerance" (and the box depth, where it is taken from the smoothed floor);
+#: why each: docs/measurements.md, "Measurement parameters and constants"
 TOLERANCE_RULE_KEYS = (
     "area_mm2",
     "perimeter_mm",
@@ -49,17 +48,8 @@ TOLERANCE_RULE_KEYS = (
     "box_length_mm",
     "box_width_mm",
 )
-#: of these, the ones held to their whole 1σ (the others to the model terms and a model mask's edge term): the
-#: max depth, whose σ is the
-#: cap's level and the floor's roughness (max_depth_sigma).  And the perimeter: on the tuning seeds it took the
-#: two 45 mm perimeters ok outside 3 % out; a perimeter whose 2σ exceeds 3 % is not vouched for even where it
-#: happens to be right (the pipeline tests' synthetic disk: 2σ 3.2 against 2.9 mm)
-#: and the box's length and width: their jackknife is most of their spread (a keyframe that moves a tip).
-#: And the clinical length and width (session 7), for the same reason: family-2123 (a 94 mm wound wrapped round
-#: a 55 mm limb) read its width +1.89 mm `ok` with a jackknife of 0.84 mm that the model terms' rule did not see;
-#: on the 120 tuning members the change vouches for 8 fewer right widths and 1 fewer right length, and lets no
-#: wrong one through either way
-#: And the box depth, where it is taken from the smoothed floor (session 6: then it enters the rule at all)
+#: of these, the ones held to their whole 1σ (the others to the surface model's terms and a model mask's edge
+#: term): those whose own σ, or whose jackknife, is most of their spread
 WHOLE_SIGMA_RULE_KEYS = (
     "max_depth_mm",
     "perimeter_mm",
@@ -69,8 +59,7 @@ WHOLE_SIGMA_RULE_KEYS = (
     "width_mm",
     "box_depth_mm",
 )
-#: steep walls: every number but the perimeter (sd, 59 % steep: area −10 %, length −1.6 mm, box width
-#: +1.7 mm, max depth +0.9 mm, mean depth +12 % — out of target; its perimeter read +0.2 %)
+#: steep walls: the surface rounds them off, which moves every number but the rim's length
 STEEP_WALL_KEYS = tuple(k for k in MEASUREMENT_KEYS if k != "perimeter_mm")
 
 

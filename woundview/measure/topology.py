@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 
+# kept over trimesh's edges_unique / face_adjacency: 89 vs 110 ms on a 72k-face mesh, +1.6 s import, another edge order
 class MeshTopology:
     """Edge and face-adjacency tables of a triangle mesh, built once and reused by every subset."""
 

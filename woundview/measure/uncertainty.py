@@ -122,54 +122,32 @@ def jackknife_sigma(full: dict[str, float], subsets: list[dict[str, float]]) -> 
     return out
 
 
-#: model-error terms of the 1σ, fitted on phantom-family seeds 1000-1015 (session 4) and refitted with the rim
-#: correction below on 1000-1015 + 2000-2029 (session 5; ground-truth masks, docs/measurements.md)
-WALL_FACTOR_BASE = 0.01  # what the rim correction leaves of the wall's rounding: σ = c · perimeter · max depth, with
-WALL_FACTOR_SLOPE = 0.2  # c = 0.01 + 0.2 · max(0, r − 0.5), r = perimeter · max depth / area ("deep for its size"):
-WALL_FACTOR_MAX = 0.15  # deep bowls for their size scatter ±5 % about the corrected area (their surface is rough)
+# The surface model's 1σ terms (model_error_sigma), fitted on the phantom family with ground-truth masks; what
+# was measured: docs/measurements.md, "Measurement parameters and constants".
 
-
+#: the wall's rounding the rim correction leaves: σ = c · perimeter · max depth, c = WALL_FACTOR_BASE +
+#: WALL_FACTOR_SLOPE · max(0, r − 0.5) up to WALL_FACTOR_MAX, r = perimeter · max depth / area ("deep for its size")
+WALL_FACTOR_BASE = 0.01
+WALL_FACTOR_SLOPE = 0.2
+WALL_FACTOR_MAX = 0.15
 MAX_DEPTH_FLOOR_SIGMA_FACTOR = 0.6  # the floor roughness's share in the max depth's 1σ (max_depth_sigma)
-
-
-MAX_DEPTH_SIZE_SIGMA_FRACTION = 0.5
-#: the outline's coherent offset against the true edge (its mean over the whole loop): RMS 0.074 mm over the
-#: 46 tuning members (the labelled edge runs 0.04 mm outside on average) → area σ = this × perimeter
+MAX_DEPTH_SIZE_SIGMA_FRACTION = 0.5  # the max depth's size correction's own 1σ, a share of it
+#: the outline's coherent offset against the true edge (its mean over the whole loop) → area σ = this × perimeter
 OUTLINE_OFFSET_SIGMA_M = 0.000075
 HEAD_ANGLE_SIGMA_RAD = np.deg2rad(1.5)  # the image's up is the head to ±1.5° (hand roll)
-
-
 PERIMETER_SIGMA_FRACTION = 0.008  # the corrected perimeter's residual share
-PERIMETER_SIGMA_FRACTION_UNCORRECTED = 0.012  # session 5's share, for a perimeter left uncorrected (no box_on_outline)
-#: the outline's tips and short wiggles that the labelled mesh rounds off (session 5, tuning members): 6 of 8
-#: outlines under 60 mm long read 1.3-3.5 mm short (−3 … −9 %) whatever the smoothing window (5 or 10 edges
-#: differ by +1 %), the long ones ±1 %: a fixed 0.5 mm in the perimeter's 1σ (it takes out the one perimeter ok
-#: outside 3 %; 1 mm would cover 93 % at 2σ instead of 89 % but vouch for 58 % of the right ones instead of 83 %)
-PERIMETER_TIP_SIGMA_MM = 0.5
-
-
-#: the box depth from the smoothed floor (:func:`correct_box_depth`) shares the max depth's error but for the box's own
-#: top and tilt: its error less the max depth's was 0.20 mm RMS on the 61 tuning members with a depth (+0.5 … +0.8 mm
-#: on the deepest, 8-12 mm), a 1σ term of its own
+PERIMETER_SIGMA_FRACTION_UNCORRECTED = 0.012  # the share of a perimeter left uncorrected (no box_on_outline)
+PERIMETER_TIP_SIGMA_MM = 0.5  # the outline's tips and short wiggles that the labelled mesh rounds off
+#: the box depth from the smoothed floor (correct_box_depth) shares the max depth's error but for the box's own
+#: top and tilt: a 1σ term of its own
 BOX_DEPTH_OWN_SIGMA_MM = 0.2
-BOX_TIP_SIGMA_FRACTION = 0.3
-BOX_RIPPLE_SIGMA_MM = 0.1
+BOX_TIP_SIGMA_FRACTION = 0.3  # the box's tip correction's own 1σ, a share of the tip's loss
+BOX_RIPPLE_SIGMA_MM = 0.1  # the box's ripple correction's own 1σ
 AREA_SIGMA_FRACTION = 0.005
-
-
-#: The hidden relief (session 8).  A bed whose depth is below the detection limit L may still be up to L deep:
-#: the surface cannot tell, and on a narrow bed it cannot even follow what depth there is (a 3 mm wide, 1 mm deep
-#: bowl read 0.27 mm on the B-spline surface, its raw depth 0.29 mm).  Depth adds surface: an elliptic paraboloid
-#: bowl of depth D and half-axes a, b has ≈ ε = ½ D² (1/a² + 1/b²) more area than its opening (small slopes), so
-#: the area of an undetected bed is short by anything from 0 to ε(L)·A.  With the depth uniform on [0, L] the
-#: shortfall ∝ D² has the 1σ √(1/5 − 1/9) ε(L)·A = 0.30 ε(L)·A (not fitted: the prior's own spread).  On the
-#: family's 210 members of sessions 5–7 the beds under 4 mm across with an undetected depth of 1–1.5 mm read their
-#: area −9 … −19 % `ok` (all but one within the generous 0.25 mm × perimeter of a small wound, by luck), while
-#: the flat ones of the same width read +2 … +8 %: the two cannot be told apart from the surface, so neither is
-#: vouched for.  a, b are half the box's length and width; ε is capped at 1, where the small-slope form no
-#: longer holds (a mean squared slope of 2) and the term alone exceeds any area tolerance.  An undetected bed
-#: 4–8 mm wide is left to this term rather than to the narrow-bed rule: its depth is known to be below L, which
-#: bounds what the surface can have missed, where a detected narrow bed's depth has no such bound.
+#: the hidden relief: a bed whose depth is below the detection limit L may still be up to L deep, and depth adds
+#: surface, ε = ½ D² (1/a² + 1/b²) of an elliptic paraboloid bowl's opening (a, b half the box's length and width;
+#: small slopes, so ε is capped at HIDDEN_RELIEF_MAX_EXCESS).  With the depth uniform on [0, L] the shortfall
+#: ∝ D² has the 1σ √(1/5 − 1/9) ε(L)·A (the prior's own spread, not fitted)
 HIDDEN_RELIEF_SIGMA_FRACTION = float(np.sqrt(1.0 / 5.0 - 1.0 / 9.0))
 HIDDEN_RELIEF_MAX_EXCESS = 1.0
 

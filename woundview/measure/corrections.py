@@ -57,9 +57,8 @@ def box_extent_correction(extent_mm: float, across_mm: float) -> tuple[float, fl
     """(to add, the tips' loss) in mm for a box extent ``extent_mm`` across ``across_mm`` (see BOX_TIP_SCALE_MM2).
 
     The loss of both tips, s²/ρ = s² · 2E/F², holds for a tip blunter than the averages (ρ ≥ s); a sharper one
-    has no length scale but s, and each end loses ≈ s/2 (the two forms meet at ρ = s), so the loss is at most s:
-    on the family's thinnest tips (2E/F² > 1 mm⁻¹) the uncapped form over-corrected by +0.2 … +0.6 mm, and on an
-    analytic 16 × 4 mm ellipse (ρ = 0.5 mm) by +1 mm.  The ripple's reach (BOX_RIPPLE_OFFSET_MM) is taken off.
+    has no length scale but s, and each end loses ≈ s/2 (the two forms meet at ρ = s), so the loss is at most s
+    (uncapped, the thinnest tips are over-corrected).  The ripple's reach (BOX_RIPPLE_OFFSET_MM) is taken off.
     The sum is the correction.
     """
     E, F = max(float(extent_mm), 0.0), max(float(across_mm), 0.0)
@@ -72,11 +71,9 @@ def correct_box_depth(values_mm: dict, deepest_vertex_m: float, depth_bias_mm: f
     """Take the deepest vertex's excursion below the smoothed floor, and the max depth's size correction, off the
     box depth in place → what was taken off (mm).
 
-    The box's thickness ends at the bed's deepest *vertex*, the extreme of the surface's noise over the floor
-    (+0.15 … +0.7 mm on the family before the max depth was smoothed); the robust max depth measured that
-    excursion (deepest vertex − smoothed max depth) and the floor's size bias (:func:`max_depth_size_bias`).
-    On the 30 members 2030-2059 the box depth's errors went from +0.1 … +1.6 mm (median +0.46) to within
-    ±0.45 mm of the max depth's own error but two (2033 +0.72 on a 12 mm deep bed, 2058 +0.89).
+    The box's thickness ends at the bed's deepest *vertex*, the extreme of the surface's noise over the floor;
+    the robust max depth measured that excursion (deepest vertex − smoothed max depth) and the floor's size bias
+    (:func:`max_depth_size_bias`).
     """
     smoothed = values_mm["max_depth_mm"] + depth_bias_mm
     off = max(float(deepest_vertex_m) * 1e3 - smoothed, 0.0) + depth_bias_mm

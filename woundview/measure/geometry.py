@@ -73,9 +73,8 @@ def _head_on_skin(h: np.ndarray, boundary_m: np.ndarray, spec: str) -> np.ndarra
     ``image-*`` specs name a direction *in the image* ("the top of the image toward the head"): on the
     skin it is the direction that the camera sees along that image axis — the skin plane cut by the plane
     through the camera centre, the wound's centre and ``h`` — not ``h`` projected along the skin's normal.
-    The two agree for a view square onto the skin and part when the reference view is oblique: on the
-    phantom family (reference views up to 30° off in both directions) the normal projection turned the
-    axis by 10–12°, and diagonal wounds read their length and width 10–18 mm off.  An explicit X,Y,Z
+    The two agree for a view square onto the skin and part when the reference view is oblique (then the
+    normal projection turns the axis, and a diagonal wound's length and width with it).  An explicit X,Y,Z
     spec is a direction in space and is projected along the normal.
     """
     if not str(spec).startswith("image-") or len(boundary_m) < 3:
@@ -185,9 +184,7 @@ def measure_geometry(
         "volume_mm3": max(volume, 0.0) * 1e9,
     }
     # steep walls: the surface is a height field over the skin plane, which cannot follow walls near
-    # vertical and rounds them off.  Measured on the phantoms with ground-truth masks: sd (15 mm deep,
-    # 18 mm wide) has 59 % of its bed steeper than 60° and reads area −10 %, max depth +0.9 mm, while
-    # pis3/pis4/heel/flat have 0 % and read area within 2 %.
+    # vertical and rounds them off (docs/measurements.md, "Steep walls")
     # a face's area projected on the cap's plane over its area is |cos| of its tilt to the cap's normal
     steep = proj < np.cos(np.deg2rad(config.steep_wall_deg)) * bed_area
     steep_fraction = float(bed_area[steep].sum() / max(bed_area.sum(), 1e-300))

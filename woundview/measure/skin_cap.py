@@ -146,10 +146,9 @@ def fit_skin_cap(
     outside the rim is out of line with the skin beyond it: the cap is first fitted
     ``rim_band_m`` further out, and when the band between (``ring_gap_m`` … ``ring_gap_m +
     rim_band_m``) sits more than ``rim_offset_limit_m`` off that cap (robust median) the farther
-    ring is used.  On all five phantom presets the reconstructed surface dips at the rim (rounded
-    by the mesher: −0.2 … −1.7 mm within 1 mm) and overshoots by +0.05 … +0.16 mm 2–5 mm out
-    (the surface fit ringing across the step), which lifted a cap fitted from 2 mm out by up to
-    0.2 mm (mean depth +5…+16 %); a raised (rolled, callused) wound edge is excluded the same way.
+    ring is used: a reconstructed surface dips at the rim (rounded by the mesher) and overshoots a few
+    millimetres out (the fit ringing across the step), which lifts a cap fitted from just outside; a raised
+    (rolled, callused) wound edge is excluded the same way (docs/measurements.md, "Measurement parameters").
     """
     from scipy.spatial import cKDTree
 
@@ -213,8 +212,7 @@ def _fit_cap_ring(
     # degree 2, then 4 only where it explains the ring much better (a strongly curved limb): on noisy
     # skin a higher degree gains little on the ring and swings across the hole (see cap_degree)
     # with config.curvature_quartic the quadratic carries its curvature's 4th-order term, and a free degree 4
-    # must halve *its* residual: against the plain quadratic a free quartic won on family seed 1013 (a 68 mm
-    # limb) and swung the cap 0.8 mm high over the wound; the curvature's quartic stood 0.27 mm high there
+    # must halve *its* residual (against the plain quadratic a free quartic wins on a curved limb and swings)
     for degree in sorted({min(2, max_degree), max_degree}):
         cap = _fit_cap_poly(
             ring, origin, axes, scale, coverage, degree, quartic=config.curvature_quartic and degree == 2

@@ -61,15 +61,13 @@ def max_depth_sigma(g: Geometry) -> float:
 
     * σ_level, the skin cap's level over the deepest point: the skin ring's residual RMS.  The cap is
       extrapolated across the hole from the ring, so its level there is off by about the ring's own
-      roughness, not that over √(ring points) (the ring's errors are correlated over its whole width: the
-      mesh stands +0.04 … +0.14 mm high 2–6 mm outside the rim on the family's tuning seeds, and the cap's
-      level over the bed scattered −0.10 … +0.27 mm, RMS 0.14 mm, against a ring RMS of 0.06–0.25 mm);
+      roughness, not that over √(ring points): the ring's errors are correlated over its whole width;
     * σ_floor, what the smoothing cannot tell from the floor's shape: the floor's roughness about the
-      smoothed depth measured at twice the smoothing radius (``robust_max_depth``): on the tuning seeds
-      the floors rougher than 0.15 mm were the small wounds whose deepest vertex read +0.4 … +0.7 mm.
-      Taken at 0.6 of it (MAX_DEPTH_FLOOR_SIGMA_FACTOR): on a small curved floor that RMS is partly the
-      floor's own curvature, not noise; on the family's 38 members with a depth the smoothed max depth's
-      errors stayed within 0.8 of the roughness, and the whole 1σ still covered 95 % of them at 2σ.
+      smoothed depth measured at twice the smoothing radius (``robust_max_depth``), taken at
+      MAX_DEPTH_FLOOR_SIGMA_FACTOR of it: on a small curved floor that RMS is partly the floor's own
+      curvature, not noise.
+
+    What was measured: docs/measurements.md, "Measurement parameters and constants".
     """
     rms = g.cap.residual_rms_m if np.isfinite(g.cap.residual_rms_m) else 0.0
     return float(np.hypot(rms, MAX_DEPTH_FLOOR_SIGMA_FACTOR * g.floor_roughness_m))
@@ -92,13 +90,9 @@ def depth_detection_limit(
       exceeds at one of N independent vertices with probability α (Šidák); the vertices' noise is
       correlated, so fewer are independent and this bound is conservative.
 
-    Measured (ground-truth masks, 4 keyframes, 40 frames, seed 0): the flat phantom (depth 0) reads a
-    max depth of 1.09 mm with σ₀ = 0.77 mm (σ_s 0.77, cap RMS 0.17 mm), so limit = max(1.51, 0.73) =
-    1.51 mm; its bed's depths have σ 0.24 mm (the skin ring's 0.17 mm plus the bed's granulation relief),
-    correlated over 2–3 mm (the mesher's 2 mm knots), and the 1.09 mm is a 4.2 σ dip — the ring's
-    bound alone (0.73 mm) would pass it.  The shallowest real bed of the presets (heel, 3.0 mm) is 2 ×
-    the limit.  Without a surface-fit residual (another mesher) σ_s is the registration RMSE (≈ 0.08 mm)
-    and the ring's bound carries the limit.
+    The ring's bound alone passes a flat bed's correlated dips, hence the first.  Without a surface-fit residual
+    (another mesher) σ_s is the registration RMSE and the ring's bound carries the limit.  What was measured:
+    docs/measurements.md, "Depth detection limit".
     """
     from scipy.special import ndtri
 

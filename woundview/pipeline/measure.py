@@ -99,8 +99,8 @@ class MeasureConfig:
         0.25 and 0.75 (or the model's threshold, where higher) are more than this fraction of the mask's area
         (see :func:`segmentation_confidence`).  A backstop for masks the edge σ does not describe: the edge's
         doubt itself is in each outline number's 1σ and judged with the area and volume
-        (woundview.seg_uncertainty, measurement's tolerance rule).  0.15 for the shipped model 2.1: above it
-        the tuning members' masks held 58–158 % of the true area; the table is docs/segmentation.md §16.
+        (woundview.seg_uncertainty, woundview.measure.quality's tolerance rule).  The measured choice of the
+        default: docs/segmentation.md §16.
     """
 
     reconstruct: ReconstructConfig = field(default_factory=_reconstruct_config_default)
@@ -335,8 +335,8 @@ def _segmentation_quality(q: Quality, conf: dict[int, dict], masks: dict[int, np
     med = float(np.median(list(bands.values())))
     if med > limit:
         worst = max(bands, key=bands.get)
-        # every number but the max depth: the outline moves (pis4: area +9 %, length +9 mm), the deepest point
-        # lies inside the bed and the cap's level moves only ≈ 0.1 mm with the ring (docs/measurements.md)
+        # every number but the max depth: the outline moves, while the deepest point lies inside the bed and the
+        # cap's level moves only a little with the ring (docs/measurements.md)
         q.downgrade(
             "low_confidence",
             f"the segmentation model is unsure of the wound's edge: {100 * med:.0f} % of "
@@ -564,8 +564,8 @@ def run_measure(
     hears the early results listed in the module docstring.  The model's masks are
     made first, for the frames keyframe selection looks at (:class:`~woundview.pipeline.reconstruct.LazyMasks`),
     and bound the reconstruction as given masks do: the surface is fitted over the wound and its
-    surroundings, not over the centred half of the frame — on the 40-frame pis4 phantom 46k points on 2 mm
-    knots (the rim level active) instead of 146k on 3.8 mm knots (docs/reconstruction.md, "Speed").
+    surroundings, not over the centred half of the frame (fewer points on finer knots: docs/reconstruction.md,
+    "Speed").
     """
     from ..meshing import one_blas_thread
 

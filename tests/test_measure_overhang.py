@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from woundview.pipeline.measure import detect_overhang
+from woundview.pipeline.overhang import detect_overhang
 from woundview.transfer import KeyframeView
 from woundview.types import CameraIntrinsics
 

@@ -18,7 +18,7 @@ from hypothesis import strategies as st
 
 from woundview.errors import InputError
 from woundview.measure import DEPTH_KEYS, measure_wound
-from woundview.pipeline.measure import EDGE_KEYS, _segmentation_quality
+from woundview.pipeline.model_masks import EDGE_KEYS, _segmentation_quality
 from woundview.types import MEASUREMENT_KEYS, Measurements, Quality
 
 ORDER = ("ok", "low_confidence", "rejected")

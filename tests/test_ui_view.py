@@ -350,7 +350,7 @@ FIT = "surface-fit residual high (0.80 mm)"
 def broad_quality():
     """The flat wound's verdict (reason 1, the depths), then the model's unsure edge (reason 2: every number
     but the max depth) and a poor surface fit (reason 3: every number)."""
-    from woundview.pipeline.measure import EDGE_KEYS
+    from woundview.pipeline.model_masks import EDGE_KEYS
 
     q = flat_quality()
     q.downgrade("low_confidence", EDGE, EDGE_KEYS)

@@ -34,48 +34,27 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ..errors import ReconstructionError, SegmentationError
+from ..errors import ReconstructionError
 from ..measure import MeasurementConfig, MeasureOutcome, measure_wound, parse_head_direction
 from ..progress import ProgressFn
-from ..seg_uncertainty import edge_scales, edge_statistics, median_edge
+from ..seg_uncertainty import median_edge
 from ..transfer import KeyframeView, TransferConfig, TransferResult, transfer_labels, wound_touches_border
 from ..types import MEASUREMENT_KEYS, CameraIntrinsics, Capture, Measurements, Mesh, Quality
+from .model_masks import WoundSegmenter, _ModelMasks, _segmentation_quality, segmentation_confidence
+from .overhang import detect_overhang
 
 if TYPE_CHECKING:
-    from ..segmentation import ModelSpec
     from .reconstruct import ReconstructConfig, Reconstruction
 
 log = logging.getLogger(__name__)
 
 PartialFn = Callable[[str, dict], None]  # (kind, payload): see the module docstring
 
-__all__ = ["MeasureConfig", "MeasureResult", "run_measure", "remeasure"]
-
-
-class SegmentOutput(Protocol):
-    """One image's segmentation, as :class:`woundview.segmentation.SegmentationResult` gives it."""
-
-    mask: np.ndarray  # bool H×W
-    probability: np.ndarray | None  # float H×W wound probability (None: a mask-only model)
-
-
-class WoundSegmenter(Protocol):
-    """What :func:`run_measure` needs of a segmenter: :meth:`woundview.segmentation.Segmenter.segment`.
-
-    Its ``spec`` (a :class:`~woundview.segmentation.ModelSpec`: the threshold, the edge σ calibration, the name)
-    and ``path`` (the model file) are read where it has them (:func:`_model_spec`, :func:`_model_name`).
-    """
-
-    def segment(self, rgb: np.ndarray, *, crop: Any = "auto", name: str = "image") -> SegmentOutput: ...
-
-
-def _model_spec(segmenter: WoundSegmenter) -> ModelSpec | None:
-    """The segmenter's model description (None for one that has none, e.g. a stand-in)."""
-    return getattr(segmenter, "spec", None)
+__all__ = ["MeasureConfig", "MeasureResult", "run_measure", "remeasure", "segmentation_confidence"]
 
 
 def _reconstruct_config_default() -> ReconstructConfig:
@@ -223,129 +202,6 @@ def _rejected(head_direction: str, reason: str) -> Measurements:
     return Measurements(quality=q, extra=extra)
 
 
-def segmentation_confidence(
-    mask: np.ndarray,
-    probability: np.ndarray | None,
-    *,
-    low: float = 0.25,
-    high: float = 0.75,
-    threshold: float | None = None,
-) -> dict:
-    """How sure the model is of one mask's edge → ``{"edge_band", "mean_probability"}`` (None without
-    probabilities or without a wound).
-
-    ``edge_band`` = the pixels near the wound (within a quarter of the mask's equivalent diameter)
-    whose wound probability lies between ``low`` and ``high``, as a fraction of the mask's area: how
-    much the area would move if the threshold did.  ``MeasureConfig.edge_band_limit`` bounds it (see there;
-    the measured tables are docs/measurements.md and docs/segmentation.md).  Masks that agree between
-    keyframes can still be consistently wrong; this is the model's own word on each.
-
-    ``threshold``: the model's operating threshold; the band reaches up to it when it is above
-    ``high`` — a model cut at 0.8 leaves out every pixel below 0.8, and the area those would add is
-    the area's doubt (``--threshold`` here matters most for models cut well above 0.75).
-    """
-    m = np.asarray(mask, bool)
-    area = int(m.sum())
-    if probability is None or area == 0:
-        return {"edge_band": None, "mean_probability": None}
-    import cv2
-
-    p = np.asarray(probability, np.float32)
-    if threshold is not None:
-        high = max(high, float(threshold))
-    r = max(1, int(round(0.25 * 2 * np.sqrt(area / np.pi))))
-    near = cv2.dilate(m.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))) > 0
-    band = int(np.count_nonzero(near & (p > low) & (p < high)))
-    return {"edge_band": round(band / area, 4), "mean_probability": round(float(p[m].mean()), 4)}
-
-
-class _ModelMasks:
-    """The segmentation model's mask of any frame, made when first asked for, with its confidence (per frame)."""
-
-    def __init__(self, capture: Capture, cfg: MeasureConfig, segmenter: WoundSegmenter | None = None) -> None:
-        from .reconstruct import LazyMasks
-
-        self.segmenter = _segmenter(cfg, segmenter)
-        spec = _model_spec(self.segmenter)
-        self.threshold = spec.threshold if spec is not None and spec.output == "probability" else None
-        # the model's own edge σ calibration (ModelSpec validated it at load)
-        try:
-            self.edge_scale = edge_scales(
-                ((spec.extra if spec is not None else None) or {}).get("edge_sigma_scale"),
-                _model_name(self.segmenter) or "the segmentation model",
-            )
-        except ValueError as exc:  # a description not read through ModelSpec (which refuses it at load)
-            raise SegmentationError(str(exc)) from exc
-        self.capture, self.crop = capture, cfg.crop
-        self.confidence: dict[int, dict] = {}
-        self.seconds = 0.0
-        size = (capture.intrinsics.height, capture.intrinsics.width)
-        self.masks = LazyMasks(self._segment, [f.index for f in capture.frames], size)
-
-    def _segment(self, index: int) -> np.ndarray:
-        t = time.perf_counter()
-        f = self.capture.frame_by_index(index)
-        r = self.segmenter.segment(f.color, crop=self.crop, name=f"frame {f.index} ({f.name})")
-        mask = np.asarray(r.mask, bool)
-        prob = r.probability
-        self.confidence[index] = segmentation_confidence(mask, prob, threshold=self.threshold)
-        self.confidence[index]["edge"] = edge_statistics(mask, prob, threshold=self.threshold, scale=self.edge_scale)
-        self.seconds += time.perf_counter() - t
-        return mask
-
-    def model_name(self) -> str | None:
-        return _model_name(self.segmenter)
-
-
-def _segmenter(cfg: MeasureConfig, segmenter: WoundSegmenter | None = None) -> WoundSegmenter:
-    if segmenter is None:
-        try:
-            from ..segmentation import Segmenter
-        except ImportError as exc:  # the segmentation module is not installed
-            raise SegmentationError(
-                "no masks: the capture has no masks/ folder, no --masks was given and the "
-                f"segmentation model is unavailable ({exc})"
-            ) from exc
-        segmenter = Segmenter(cfg.model)
-    return segmenter
-
-
-def _model_name(segmenter: WoundSegmenter) -> str | None:
-    spec = _model_spec(segmenter)
-    model = None if spec is None else f"{spec.name} {spec.version}".strip()
-    path: Path | None = getattr(segmenter, "path", None)  # the model file, where the segmenter has one
-    if path is not None:
-        model = f"{model} ({Path(path).name})" if model else Path(path).name
-    return model
-
-
-#: the numbers the mask's edge decides (all but the deepest point, see :func:`_segmentation_quality`)
-EDGE_KEYS = tuple(k for k in MEASUREMENT_KEYS if k != "max_depth_mm")
-
-
-def _segmentation_quality(q: Quality, conf: dict[int, dict], masks: dict[int, np.ndarray], limit: float) -> None:
-    """Downgrade ``q`` when the model is unsure of the wound's edge (see :func:`segmentation_confidence`)."""
-    bands = {
-        i: c["edge_band"]
-        for i, c in conf.items()
-        if c.get("edge_band") is not None and masks.get(i) is not None and np.asarray(masks[i]).any()
-    }
-    if not bands:
-        return
-    med = float(np.median(list(bands.values())))
-    if med > limit:
-        worst = max(bands, key=bands.get)
-        # every number but the max depth: the outline moves, while the deepest point lies inside the bed and the
-        # cap's level moves only a little with the ring (docs/measurements.md)
-        q.downgrade(
-            "low_confidence",
-            f"the segmentation model is unsure of the wound's edge: {100 * med:.0f} % of "
-            f"the mask's area has a wound probability between 0.25 and the model's cut (median keyframe; keyframe "
-            f"{worst}: {100 * bands[worst]:.0f} %; limit {100 * limit:.0f} %)",
-            keys=EDGE_KEYS,
-        )
-
-
 def _rim_drop(recon: Reconstruction) -> float | None:
     """The raw depth's drop just inside the rim (metres, ``fusion.rim_steepness``), None when not measured."""
     rs = getattr(getattr(recon, "cloud", None), "rim_steepness", None) or {}
@@ -431,88 +287,6 @@ def _measure_stage(
     return transfer, outcome
 
 
-#: the overhang rule (measured on the undermined member and the family, docs/measurements.md)
-OVERHANG_MIN_DEPTH_M = 0.002  # only bed points this far below the skin cap count (the rim's own noise is ±1 mm)
-OVERHANG_SKIN_TOL_M = 0.0015  # "skin seen there": the other keyframe's depth within this of the cap's foot point
-OVERHANG_MARGIN_M = 0.001  # and the foot point this far outside that keyframe's mask (its edge may be off)
-OVERHANG_LIMIT = 0.005  # more than this fraction of the deep bed points under seen skin → undermined
-OVERHANG_MIN_POINTS = 30
-OVERHANG_MARGIN_PX = 1.5  # and never less than this: a foot point on the rim rounds to a pixel just outside
-
-
-def detect_overhang(views: list[KeyframeView], intrinsics: CameraIntrinsics, cap, *, step: int = 1) -> dict:
-    """Is part of the wound bed hidden under skin (an undermined, overhanging wall)?
-
-    A height-field wound has nothing above its bed but air: the point of the skin cap straight
-    above any bed point (its foot point along the cap's normal) lies inside the wound's opening, so
-    every other keyframe either sees down into the wound there or sees the bed.  Under an
-    overhanging lip, a keyframe looking in at an angle sees bed whose foot point lies under the lip —
-    and the other keyframes see *skin* there, at the skin's level, outside their masks.  Counted:
-    bed pixels (every ``step``-th) deeper than ``OVERHANG_MIN_DEPTH_M`` below the cap whose foot
-    point another keyframe sees as skin (depth within ``OVERHANG_SKIN_TOL_M``, at least
-    ``OVERHANG_MARGIN_M`` outside its mask).
-    """
-    import cv2
-
-    from ..types import invert_rigid
-
-    K = intrinsics
-    prep = []
-    for v in views:
-        dist = cv2.distanceTransform((~v.mask).astype(np.uint8), cv2.DIST_L2, 3)
-        prep.append((v, invert_rigid(v.T_reference_keyframe), dist))
-    total, hidden = 0, 0
-    pairs: dict[tuple[int, int], int] = {}
-    for b, (vb, _, _) in enumerate(prep):
-        rows, cols = np.nonzero(vb.mask & (vb.depth_m > 0))
-        rows, cols = rows[::step], cols[::step]
-        if not len(rows):
-            continue
-        P = K.backproject(cols.astype(float), rows.astype(float), vb.depth_m[rows, cols].astype(float))
-        T = vb.T_reference_keyframe
-        P = P @ T[:3, :3].T + T[:3, 3]
-        d, foot = cap.depth_below(cap.to_local(P))
-        deep = d > OVERHANG_MIN_DEPTH_M
-        if not deep.any():
-            continue
-        Q = cap.to_world(foot[deep])
-        total += int(deep.sum())
-        hit = np.zeros(len(Q), bool)
-        for a, (va, T_a_ref, dist) in enumerate(prep):
-            if a == b:
-                continue
-            Qa = Q @ T_a_ref[:3, :3].T + T_a_ref[:3, 3]
-            z = Qa[:, 2]
-            uv = K.project(Qa)
-            u, v = np.round(uv[:, 0]).astype(int), np.round(uv[:, 1]).astype(int)
-            ok = (z > 0) & (u >= 0) & (u < K.width) & (v >= 0) & (v < K.height)
-            idx = np.flatnonzero(ok)
-            za = va.depth_m[v[idx], u[idx]]
-            px_m = z[idx] / K.fx
-            seen_skin = (
-                (za > 0)
-                & (np.abs(za - z[idx]) < OVERHANG_SKIN_TOL_M)
-                & ~va.mask[v[idx], u[idx]]
-                & (dist[v[idx], u[idx]] >= np.maximum(OVERHANG_MARGIN_PX, OVERHANG_MARGIN_M / px_m))
-            )
-            new = idx[seen_skin & ~hit[idx]]
-            if len(new):
-                pairs[(vb.index, va.index)] = pairs.get((vb.index, va.index), 0) + len(new)
-            hit[idx[seen_skin]] = True
-        hidden += int(hit.sum())
-    frac = hidden / total if total else 0.0
-    worst = max(pairs, key=pairs.get) if pairs else None
-    return {
-        "detected": bool(total and hidden >= OVERHANG_MIN_POINTS and frac > OVERHANG_LIMIT),
-        "fraction": round(frac, 5),
-        "hidden_points": hidden,
-        "deep_points": total,
-        "min_depth_mm": OVERHANG_MIN_DEPTH_M * 1e3,
-        "limit": OVERHANG_LIMIT,
-        "worst_pair": list(worst) if worst else None,
-    }
-
-
 def _finish(result: MeasureResult, t0: float) -> MeasureResult:
     m = result.measurements
     result.timings_s["total"] = time.perf_counter() - t0
@@ -589,7 +363,7 @@ def _run_measure(
         return _finish(
             MeasureResult(m, cfg, masks=dict(given), mask_names=names, mask_source=source, timings_s=timings), t0
         )
-    model = _ModelMasks(capture, cfg, segmenter) if given is None else None
+    model = _ModelMasks(capture, cfg.model, cfg.crop, segmenter) if given is None else None
     if progress and model is not None:
         progress("segmenting keyframes", 0.0)
     mask_source = given if model is None else model.masks

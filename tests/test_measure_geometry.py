@@ -13,9 +13,10 @@ from _measure_shapes import bowl_on_cylinder, ellipse_perimeter, facing_pose, fl
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
-from woundview.errors import InputError
+from woundview.errors import InputError, MeasurementError
 from woundview.measure import (
     box_extents,
+    measure_geometry,
     measure_wound,
     parse_head_direction,
     periodic_spline,
@@ -229,6 +230,21 @@ def test_tiny_bed_is_rejected():
     labels[0] = True
     m = measure_wound(sh.mesh, labels).measurements
     assert m.quality.status == "rejected" and "face" in m.quality.reasons[0]
+
+
+def test_measure_geometry_raises_why_there_is_no_measurement():
+    """measure_geometry raises MeasurementError with the reason (measure_wound turns it into a rejection); a bad
+    bed choice stays the caller's InputError."""
+    sh = flat_ellipse(0.01, 0.01, spacing=0.001)
+    head = parse_head_direction("image-up")
+    with pytest.raises(MeasurementError, match="no wound faces"):
+        measure_geometry(sh.mesh, np.zeros(sh.mesh.n_faces, bool), head)
+    labels = np.zeros(sh.mesh.n_faces, bool)
+    labels[0] = True
+    with pytest.raises(MeasurementError, match="face"):
+        measure_geometry(sh.mesh, labels, head)
+    with pytest.raises(InputError, match="bed rank"):
+        measure_geometry(sh.mesh, labels, head, bed_rank=3)
 
 
 def test_label_shape_is_checked():

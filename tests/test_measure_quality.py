@@ -176,3 +176,13 @@ def test_an_unsure_model_edge_lowers_every_number_but_the_deepest_point():
     q2 = Quality()
     _segmentation_quality(q2, {i: {"edge_band": 0.05} for i in range(3)}, masks, 0.1)  # below the limit
     assert q2 == Quality()
+
+
+def test_the_quality_rules_are_one_table_of_known_statuses():
+    """measure_wound's rules are records evaluated in order by one loop (woundview.measure.quality)."""
+    from woundview.measure import QUALITY_RULES
+    from woundview.types import QUALITY_STATUSES
+
+    names = [r.name for r in QUALITY_RULES]
+    assert len(set(names)) == len(names) >= 12
+    assert all(r.status in QUALITY_STATUSES and r.status != "ok" for r in QUALITY_RULES)

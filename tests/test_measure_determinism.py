@@ -31,7 +31,7 @@ def test_two_processes_with_different_hash_seeds_agree():
     code = "import json; from _plane_scene import measure_plane_scene; print(json.dumps(measure_plane_scene()))"
     outs = []
     for seed in ("1", "12345"):
-        env = dict(os.environ, PYTHONHASHSEED=seed, PYTHONPATH=str(HERE))
+        env = dict(os.environ, PYTHONHASHSEED=seed, PYTHONPATH=os.pathsep.join([str(HERE), str(HERE.parent)]))
         r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=HERE, timeout=300)
         assert r.returncode == 0, r.stderr[-2000:]
         outs.append(json.loads(r.stdout.strip().splitlines()[-1]))

@@ -18,7 +18,7 @@ from ._common import Progress, RunFailed, capture_argument, user_errors
 
 def _check_head(ctx, param, value):
     from ..errors import InputError
-    from ..measurement import parse_head_direction
+    from ..measure import parse_head_direction
 
     try:
         parse_head_direction(value)

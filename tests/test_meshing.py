@@ -172,8 +172,15 @@ def test_mesher_bad_inputs():
 
 
 def test_cellwise_normal_equations_are_the_sparse_product():
-    """meshing._NormalEquations (the B-spline fit's AᵀWA summed per knot cell) is A.T @ diag(w) @ A."""
-    from woundview.meshing import _add_band, _design, _knots, _NormalEquations, _rowwise_kron, _second_difference
+    """meshing.bspline._NormalEquations (the B-spline fit's AᵀWA summed per knot cell) is A.T @ diag(w) @ A."""
+    from woundview.meshing.bspline import (
+        _add_band,
+        _design,
+        _knots,
+        _NormalEquations,
+        _rowwise_kron,
+        _second_difference,
+    )
 
     rng = np.random.default_rng(3)
     u, v = rng.uniform(-0.02, 0.03, 5000), rng.uniform(-0.01, 0.015, 5000)

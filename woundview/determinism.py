@@ -14,7 +14,7 @@ the pair gave one pose in every call, in every process.
 
 Thread counts matter separately: the odometry runs on one thread
 (``registration._Odometry.solve``) and the mesher's banded solve on one BLAS
-thread (``meshing._one_blas_thread``).
+thread (``meshing.bspline.one_blas_thread``).
 """
 
 from __future__ import annotations

@@ -18,7 +18,7 @@ neural representation for unoriented point clouds" (CVPR 2022), the reference pa
   autograd's nested backward passes (checked against autograd to 1e-13);
 * the zero level set by marching cubes (scikit-image) on a grid of ``grid_spacing_m`` (0.5 mm), evaluated
   only in a band around the data, then trimmed like the B-spline mesher (the data's footprint in the PCA
-  plane, :func:`woundview.meshing._footprint`), the largest connected piece kept.
+  plane, :func:`woundview.meshing.common.footprint`), the largest connected piece kept.
 
 torch is imported only when a fit runs: ``import woundview`` and every other mesher stay torch-free.
 """
@@ -216,7 +216,7 @@ class _Frame:
 
 
 def _local_frame(P: np.ndarray, camera_m: np.ndarray, opts: DiGSOptions) -> _Frame:
-    from .meshing import principal_frame
+    from .meshing.common import principal_frame
 
     if len(P) < opts.min_points:
         raise ReconstructionError(f"DiGS: {len(P)} points, need at least {opts.min_points} to fit a surface")
@@ -373,10 +373,10 @@ def _largest_piece(V: np.ndarray, F: np.ndarray) -> np.ndarray:
 
 def _trim(V: np.ndarray, F: np.ndarray, P: np.ndarray, frame: _Frame, opts: DiGSOptions):
     """Keep faces over the data's footprint in the PCA plane (the B-spline mesher's trimming), one piece."""
-    from .meshing import _footprint
+    from .meshing.common import footprint
 
     L = (P - frame.origin) @ frame.axes.T
-    occ, u0, v0 = _footprint(L[:, 0], L[:, 1], opts.footprint_cell_m)
+    occ, u0, v0 = footprint(L[:, 0], L[:, 1], opts.footprint_cell_m)
     c = ((V[F].mean(axis=1)) - frame.origin) @ frame.axes.T
     iu = np.floor((c[:, 0] - u0) / opts.footprint_cell_m).astype(int)
     iv = np.floor((c[:, 1] - v0) / opts.footprint_cell_m).astype(int)
@@ -397,7 +397,7 @@ def mesh_digs(
     import torch
 
     from .determinism import relaxed_allocation
-    from .meshing import MeshResult, _colours_from_nearest, _orient_towards
+    from .meshing.common import MeshResult, colours_from_nearest, orient_towards
     from .types import Mesh
 
     t0 = time.perf_counter()
@@ -433,8 +433,8 @@ def mesh_digs(
     V, F = _trim(V, F, P, frame, opts)
     if len(F) == 0:
         raise ReconstructionError("DiGS meshing: no surface over the data's footprint")
-    F = _orient_towards(V, F, camera_m)
-    mesh = Mesh(V, F, _colours_from_nearest(V, P, C))
+    F = orient_towards(V, F, camera_m)
+    mesh = Mesh(V, F, colours_from_nearest(V, P, C))
     info = {
         "iterations": opts.iterations,
         "network": f"{opts.hidden_layers}x{opts.hidden_width}",

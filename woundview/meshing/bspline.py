@@ -1,24 +1,5 @@
-"""Meshing of a fused cloud: one interface, four methods.
-
-:func:`mesh_points` takes points (N, 3) in metres in the reference camera
-frame with RGB colours and returns a :class:`MeshResult` whose mesh is in the
-same frame, with per-vertex colour, faces oriented towards the camera.
-
-* ``bspline`` (default) — a tensor-product cubic B-spline height field over the
-  points' PCA plane, fitted by sparse penalised least squares (a
-  second-difference smoothness penalty, relaxed where the surface creases) with
-  Tukey reweighting on a MAD scale, evaluated on a grid and trimmed to the data's
-  footprint.  PCL's ``on_nurbs``
-  (Mörwald et al., the paper's method) is not reachable from Python here;
-  this is the route ``shared/docs/libraries.md`` verified (100k points, 0.8 s,
-  residual = noise).
-* ``poisson`` — Open3D screened Poisson, trimmed by vertex density and by the
-  distance to the data (untrimmed it closes the open surface into a balloon).
-* ``ball-pivoting`` — Open3D BPA with radii that follow the point spacing.
-* ``alpha-shape`` — Open3D alpha shape with alpha a multiple of the spacing.
-* ``digs`` — a neural implicit surface (DiGS), in :mod:`woundview.neural_surface`; needs the optional
-  ``neural`` extra (torch), so it is in :data:`ALL_MESHERS`, not :data:`MESHERS`.
-"""
+"""The default mesher: a tensor-product cubic B-spline height field over the points' principal plane (see
+:mod:`woundview.meshing`), and the one-BLAS-thread context the small solves run in."""
 
 from __future__ import annotations
 
@@ -29,199 +10,19 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .errors import InputError, ReconstructionError
-from .methods import ALL_MESHERS, MESHERS, NEURAL_MESHERS
-from .neural_surface import DiGSOptions  # torch-free: torch is imported only when a DiGS fit runs
-from .planefit import fitted_plane
-from .types import Mesh
+from ..errors import ReconstructionError
+from ..types import Mesh
+from .common import (
+    MeshResult,
+    colours_from_nearest,
+    footprint,
+    grid_faces,
+    orient_towards,
+    principal_frame,
+)
+from .options import BSplineOptions
 
 log = logging.getLogger(__name__)
-
-__all__ = [
-    "MESHERS",
-    "NEURAL_MESHERS",
-    "ALL_MESHERS",
-    "DiGSOptions",
-    "BSplineOptions",
-    "PoissonOptions",
-    "BallPivotingOptions",
-    "AlphaShapeOptions",
-    "MeshResult",
-    "mesh_points",
-    "fit_bspline_height_field",
-    "BSplineSurface",
-]
-
-
-@dataclass(frozen=True)
-class BSplineOptions:
-    """knot_spacing_m: control-point spacing of the cubic B-spline (finer follows sharper edges, fits more noise).
-    smoothness: weight of the second-difference penalty, relative to the data term per control point.
-    robust_iterations: rounds of Tukey reweighting after the first plain fit.
-    tukey_c: Tukey's constant on the MAD scale (4.685: 95 % efficiency on Gaussian noise).
-    footprint_cell_m: the data footprint is the set of cells of this size holding inlier points
-        (closed by one cell, holes filled, largest component kept).
-    mesh_spacing_m: spacing of the output grid of vertices.
-
-    edge_scale_m: spatially adaptive smoothness (None: a uniform weight).  After each fit the penalty at a
-        control point is scaled by 1 / (1 + (κ / edge_scale_m)²), κ = the magnitude of the control grid's
-        second differences there (metres; a curvature × knot spacing²), Gaussian-blurred over
-        ``edge_blur_cells`` cells so that only a coherent crease (the wound's rim, a steep wall's foot),
-        not a noise spike, relaxes it.  The bowl of a shallow bed is κ ≈ 0.1–0.2 mm at 2 mm knots, a rim
-        crease ≈ 1 mm: with 0.2 mm the bed keeps most of the smoothing while the rim is fitted nearly free.
-
-    Defaults tuned on the phantom presets (40 frames, 4 keyframes, D435-like noise σ ≈ 0.9 mm at 46 cm).
-    With one uniform weight accuracy and the rim trade off along one axis: on pis4 (2 mm, 0.1) gives AD
-    0.217 mm but a wound-bed surface area −2.1 % (rim rounded by up to 0.26 mm 1 mm inside, overshoot
-    +0.1 mm 2 mm outside); less smoothing (1 mm knots, 0.1) −> area +0.7 % but AD 0.256 (noise).  The adaptive
-    weight (2 mm, 0.5, edge 0.2 mm) takes both: AD 0.213–0.223 mm on all five presets (sd 0.257 → 0.223)
-    and bed area pis4 −2.1 → −1.1 %, sd −16.3 → −7.4 % (a height field still cannot follow its 15 mm
-    walls), pis3 −0.9 → −0.5 %, heel and flat unchanged (−0.4, +0.9 %: noise roughness).
-    max_control_per_axis, max_grid_per_axis: on a large region the spacings grow so that neither the
-        control grid nor the output grid exceeds these counts per axis (bounded memory and time).
-
-    rim_knot_spacing_m: the rim level (None: off).  A height field on 2 mm knots cannot turn as sharply as
-        a wall that meets the skin steeply or vertically: it rounds the wall off and the bed's area reads
-        low (a 6 mm deep vertical-rim bed on a leg: −9.4 % from the surface alone).  The rim level is a
-        second cubic B-spline on these finer knots, fitted to the base fit's residual, whose unknowns are
-        only the control points where the base fit's crease measure exceeds ``rim_crease_m`` (from the
-        lower value, where noise and skin curvature stay, to full at the upper one) and two around them;
-        elsewhere it is zero.  Its second-difference penalty is ``rim_smoothness`` (relative per control
-        point, as ``smoothness``), divided by 1 + ``rim_relax`` × rim² on the rim.  ``rim_robust_iterations``
-        Tukey rounds, from fresh weights (the rounded wall rejected some of the wall's own points).
-        ``max_rim_control_per_axis`` bounds its grid as ``max_control_per_axis`` does the base one's.
-        ``rim_convex_dilation``: the rim is only where the base fit's blurred Laplacian is convex (the
-        wall's top) dilated by this many base cells (None: every crease, the wall's foot too).
-    wall_edge_factor: grid edges longer than this × the mesh spacing are split and their cells
-        re-triangulated as conforming fans (None: off) so that a steep wall has vertices down its height.
-        Tuned on leg4, flat5, pis4, flat (scripts/surface_budget.py; docs/reconstruction.md): surface-only
-        area error leg4 −9.4 → −1.8 %, flat5 −8.8 → −1.4 %, pis4 −1.4 → +1.3 %, flat +0.9 → +0.1 %, with
-        the base smoothness raised 0.5 → 2 (the rim no longer needs a weak one): AD lower on every preset.
-    """
-
-    knot_spacing_m: float = 0.002
-    smoothness: float = 2.0
-    robust_iterations: int = 4
-    tukey_c: float = 4.685
-    footprint_cell_m: float = 0.001
-    mesh_spacing_m: float = 0.0005
-    max_control_per_axis: int = 100
-    max_grid_per_axis: int = 500
-    edge_scale_m: float | None = 0.0002
-    edge_blur_cells: float = 1.0
-    rim_knot_spacing_m: float | None = 0.0007
-    rim_smoothness: float = 300.0
-    rim_relax: float = 1e4
-    rim_crease_m: tuple[float, float] = (0.0003, 0.0006)
-    rim_robust_iterations: int = 2
-    max_rim_control_per_axis: int = 400
-    wall_edge_factor: float | None = 2.0
-    rim_convex_dilation: int | None = 3
-
-
-@dataclass(frozen=True)
-class PoissonOptions:
-    """depth: octree depth; trim: drop the invented surface (low density or far from the data);
-    density_quantile: with trim, vertices below this density quantile go;
-    max_distance_factor: with trim, vertices further than this × point spacing from a data point go."""
-
-    depth: int = 8
-    trim: bool = True
-    density_quantile: float = 0.02
-    max_distance_factor: float = 2.0
-
-
-@dataclass(frozen=True)
-class BallPivotingOptions:
-    """radius_factors: ball radii as multiples of the mean nearest-neighbour spacing."""
-
-    radius_factors: tuple[float, ...] = (1.0, 2.0, 4.0)
-
-
-@dataclass(frozen=True)
-class AlphaShapeOptions:
-    """alpha_factor: alpha as a multiple of the mean nearest-neighbour spacing."""
-
-    alpha_factor: float = 4.0
-
-
-@dataclass
-class MeshResult:
-    mesh: Mesh
-    method: str
-    fit_residual_m: float | None = None  # B-spline: RMS residual of the inlier points
-    info: dict = field(default_factory=dict)
-
-
-# --------------------------------------------------------------------------- helpers
-
-
-def _check_points(points: np.ndarray, colors: np.ndarray | None, min_points: int = 20) -> tuple[np.ndarray, np.ndarray]:
-    P = np.asarray(points, float)
-    if P.ndim != 2 or P.shape[1] != 3:
-        raise InputError(f"mesh_points: expected points of shape (N, 3), got {P.shape}")
-    if len(P) < min_points:
-        raise ReconstructionError(f"meshing: {len(P)} points, need at least {min_points}")
-    if not np.all(np.isfinite(P)):
-        raise InputError("mesh_points: points contain NaN or infinity")
-    if colors is None:
-        C = np.full((len(P), 3), 200, np.uint8)
-    else:
-        C = np.asarray(colors)
-        if C.shape != P.shape:
-            raise InputError(f"mesh_points: colours must be (N, 3) like the points {P.shape}, got {C.shape}")
-        C = C.astype(np.uint8)
-    return P, C
-
-
-def _spacing(P: np.ndarray) -> float:
-    from scipy.spatial import cKDTree
-
-    sample = P[:: max(1, len(P) // 5000)]
-    d, _ = cKDTree(P).query(sample, k=2)
-    return float(np.median(d[:, 1]))
-
-
-def _colours_from_nearest(vertices: np.ndarray, P: np.ndarray, C: np.ndarray, k: int = 1) -> np.ndarray:
-    from scipy.spatial import cKDTree
-
-    if len(vertices) == 0:
-        return np.zeros((0, 3), np.uint8)
-    k = min(k, len(P))
-    _, idx = cKDTree(P).query(vertices, k=k, workers=-1)
-    idx = idx.reshape(len(vertices), -1)
-    return np.clip(C[idx].astype(float).mean(axis=1).round(), 0, 255).astype(np.uint8)
-
-
-def _orient_towards(vertices: np.ndarray, faces: np.ndarray, camera_m: np.ndarray) -> np.ndarray:
-    """Flip faces whose normal points away from the camera (per face; the camera sees an open surface)."""
-    if len(faces) == 0:
-        return faces
-    tri = vertices[faces]
-    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    away = np.einsum("ij,ij->i", n, camera_m - tri.mean(axis=1)) < 0
-    out = faces.copy()
-    out[away] = out[away][:, [0, 2, 1]]
-    return out
-
-
-def _o3d_cloud(P: np.ndarray, C: np.ndarray, camera_m: np.ndarray, knn: int = 30):
-    from ._o3d import open3d
-
-    o3d = open3d()
-    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(P))
-    pc.colors = o3d.utility.Vector3dVector(C.astype(float) / 255.0)
-    pc.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(knn))
-    pc.orient_normals_towards_camera_location(np.asarray(camera_m, float))
-    return pc
-
-
-def _from_o3d(tm, P: np.ndarray, C: np.ndarray) -> Mesh:
-    V = np.asarray(tm.vertices, float)
-    F = np.asarray(tm.triangles, np.int64).reshape(-1, 3)
-    if len(V) == 0 or len(F) == 0:
-        raise ReconstructionError("meshing produced an empty mesh")
-    return Mesh(V, F, _colours_from_nearest(V, P, C))
 
 
 # --------------------------------------------------------------------------- B-spline
@@ -461,13 +262,6 @@ def one_blas_thread():
     return _one_blas_thread()
 
 
-def principal_frame(P: np.ndarray, camera_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(origin, axes rows e1, e2, e3) of the plane through P: e1 its principal axis, e3 its normal toward the camera."""
-    c, (e1, _, e3) = fitted_plane(P, camera_m, stride=max(1, len(P) // 20000))
-    e2 = np.cross(e3, e1)
-    return c, np.stack([e1, e2, e3])
-
-
 def _greville(t: np.ndarray) -> np.ndarray:
     """The abscissae of a cubic B-spline's control points (where each one acts most)."""
     return (t[1:-3] + t[2:-2] + t[3:-1]) / 3.0
@@ -666,50 +460,21 @@ def _fit_rim_level(u, v, h, r, w, tu, tv, mag, spacing, extent, opts: BSplineOpt
     return fu, fv, cf.reshape(mu, mv), w_out, r_out, info
 
 
-def _footprint(u: np.ndarray, v: np.ndarray, cell: float):
-    from scipy import ndimage
-
-    u0, v0 = u.min(), v.min()
-    iu = ((u - u0) / cell).astype(int)
-    iv = ((v - v0) / cell).astype(int)
-    occ = np.zeros((iu.max() + 1, iv.max() + 1), bool)
-    occ[iu, iv] = True
-    occ = ndimage.binary_closing(np.pad(occ, 1), structure=np.ones((3, 3)))[1:-1, 1:-1] | occ
-    occ = ndimage.binary_fill_holes(occ)
-    lab, n = ndimage.label(occ)
-    if n > 1:
-        sizes = ndimage.sum(occ, lab, range(1, n + 1))
-        occ = lab == (1 + int(np.argmax(sizes)))
-    return occ, u0, v0
-
-
-def _grid_faces(inside: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Vertex ids (−1 outside) and two triangles per grid quad whose four nodes are inside."""
-    ids = -np.ones(inside.shape, np.int64)
-    ids[inside] = np.arange(int(inside.sum()))
-    a, b = ids[:-1, :-1], ids[1:, :-1]
-    c, d = ids[1:, 1:], ids[:-1, 1:]
-    q = (a >= 0) & (b >= 0) & (c >= 0) & (d >= 0)
-    f1 = np.stack([a[q], b[q], c[q]], axis=1)
-    f2 = np.stack([a[q], c[q], d[q]], axis=1)
-    return ids, np.concatenate([f1, f2])
-
-
-def _mesh_bspline(P, C, camera_m, opts: BSplineOptions) -> MeshResult:
+def mesh_bspline(P, C, camera_m, opts: BSplineOptions) -> MeshResult:
     surf = fit_bspline_height_field(P, options=opts, camera_m=camera_m)
     L = surf.to_local(P)
     inl = surf.weights > 0
     extent = float(max(np.ptp(L[inl, 0]), np.ptp(L[inl, 1])))
     cell = max(opts.footprint_cell_m, extent / (opts.max_grid_per_axis / 2))
     s = max(opts.mesh_spacing_m, extent / opts.max_grid_per_axis)
-    occ, u0, v0 = _footprint(L[inl, 0], L[inl, 1], cell)
+    occ, u0, v0 = footprint(L[inl, 0], L[inl, 1], cell)
     gu = np.arange(u0, u0 + occ.shape[0] * cell + 1e-12, s)
     gv = np.arange(v0, v0 + occ.shape[1] * cell + 1e-12, s)
     cu = np.minimum(((gu - u0) / cell).astype(int), occ.shape[0] - 1)
     cv = np.minimum(((gv - v0) / cell).astype(int), occ.shape[1] - 1)
     inside = occ[cu[:, None], cv[None, :]]
     H = surf.height_grid(gu, gv)
-    ids, faces = _grid_faces(inside)
+    ids, faces = grid_faces(inside)
     UU, VV = np.meshgrid(gu, gv, indexing="ij")
     local = np.stack([UU[inside], VV[inside], H[inside]], axis=1)
     if len(faces) == 0:
@@ -718,8 +483,8 @@ def _mesh_bspline(P, C, camera_m, opts: BSplineOptions) -> MeshResult:
     if opts.wall_edge_factor:
         local, faces, n_wall = _refine_steep_cells(ids, gu, gv, H, local, faces, surf, s, opts.wall_edge_factor)
     V = surf.to_world(local)
-    faces = _orient_towards(V, faces, camera_m)
-    mesh = Mesh(V, faces, _colours_from_nearest(V, P[inl], C[inl]))
+    faces = orient_towards(V, faces, camera_m)
+    mesh = Mesh(V, faces, colours_from_nearest(V, P[inl], C[inl]))
     info = {
         "control_points": list(surf.coefficients.shape),
         "inlier_fraction": float(inl.mean()),
@@ -796,7 +561,7 @@ def _refine_steep_cells(ids, gu, gv, H, local, faces, surf: BSplineSurface, s: f
         )
         nxt = np.roll(loop, -1)
         fan.append(np.stack([np.full(len(loop), c_idx[k]), loop, nxt], axis=1))
-    # the grid's two triangles per quad, in _grid_faces' order: drop those of the refined quads
+    # the grid's two triangles per quad, in grid_faces' order: drop those of the refined quads
     qid = -np.ones(quad.shape, np.int64)
     qid[quad] = np.arange(int(quad.sum()))
     drop = np.zeros(len(faces), bool)
@@ -811,108 +576,3 @@ def _refine_steep_cells(ids, gu, gv, H, local, faces, surf: BSplineSurface, s: f
         remap = np.cumsum(used) - 1
         local, faces = local[used], remap[faces]
     return local, faces, int(len(si))
-
-
-# --------------------------------------------------------------------------- Open3D meshers
-
-
-def _mesh_poisson(P, C, camera_m, opts: PoissonOptions) -> MeshResult:
-    from ._o3d import open3d
-
-    o3d = open3d()
-    pc = _o3d_cloud(P, C, camera_m)
-    # one thread: with more, the vertices differ between identical runs by up to 0.1 mm (measured on pis4);
-    # one thread also costs less CPU time (3.3 vs 3.7 s)
-    tm, dens = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(pc, depth=opts.depth, n_threads=1)
-    dens = np.asarray(dens)
-    info = {"depth": opts.depth, "trimmed": opts.trim}
-    if opts.trim and len(dens):
-        from scipy.spatial import cKDTree
-
-        V = np.asarray(tm.vertices)
-        dist, _ = cKDTree(P).query(V, k=1)
-        far = dist > opts.max_distance_factor * _spacing(P)
-        low = dens < np.quantile(dens, opts.density_quantile)
-        tm.remove_vertices_by_mask(far | low)
-        tm.remove_unreferenced_vertices()
-        info["vertices_trimmed"] = int((far | low).sum())
-    mesh = _from_o3d(tm, P, C)
-    return MeshResult(
-        Mesh(mesh.vertices_m, _orient_towards(mesh.vertices_m, mesh.faces, camera_m), mesh.vertex_colors),
-        "poisson",
-        None,
-        info,
-    )
-
-
-def _mesh_ball_pivoting(P, C, camera_m, opts: BallPivotingOptions) -> MeshResult:
-    from ._o3d import open3d
-
-    o3d = open3d()
-    pc = _o3d_cloud(P, C, camera_m)
-    sp = _spacing(P)
-    radii = [f * sp for f in opts.radius_factors]
-    tm = o3d.geometry.TriangleMesh.create_from_point_cloud_ball_pivoting(pc, o3d.utility.DoubleVector(radii))
-    mesh = _from_o3d(tm, P, C)
-    return MeshResult(
-        Mesh(mesh.vertices_m, _orient_towards(mesh.vertices_m, mesh.faces, camera_m), mesh.vertex_colors),
-        "ball-pivoting",
-        None,
-        {"radii_m": radii},
-    )
-
-
-def _mesh_alpha_shape(P, C, camera_m, opts: AlphaShapeOptions) -> MeshResult:
-    from ._o3d import open3d
-
-    o3d = open3d()
-    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(P))
-    alpha = opts.alpha_factor * _spacing(P)
-    tm = o3d.geometry.TriangleMesh.create_from_point_cloud_alpha_shape(pc, alpha)
-    mesh = _from_o3d(tm, P, C)
-    return MeshResult(
-        Mesh(mesh.vertices_m, _orient_towards(mesh.vertices_m, mesh.faces, camera_m), mesh.vertex_colors),
-        "alpha-shape",
-        None,
-        {"alpha_m": alpha},
-    )
-
-
-def mesh_points(
-    points_m: np.ndarray,
-    colors: np.ndarray | None = None,
-    method: str = "bspline",
-    *,
-    options=None,
-    camera_m: np.ndarray | None = None,
-    progress=None,
-) -> MeshResult:
-    """Mesh points (N, 3) in metres; ``method`` ∈ :data:`ALL_MESHERS`; ``options`` the method's options dataclass.
-
-    ``camera_m`` is the viewpoint the faces are oriented towards (default: the
-    origin, the reference camera).  ``progress(message, fraction)`` hears from the slow ``digs`` fit.
-    """
-    P, C = _check_points(points_m, colors)
-    cam = np.zeros(3) if camera_m is None else np.asarray(camera_m, float)
-    defaults = {
-        "bspline": BSplineOptions,
-        "poisson": PoissonOptions,
-        "ball-pivoting": BallPivotingOptions,
-        "alpha-shape": AlphaShapeOptions,
-        "digs": DiGSOptions,
-    }
-    if method not in defaults:
-        raise InputError(f"mesher {method!r}: expected one of {', '.join(ALL_MESHERS)}")
-    opts = options if options is not None else defaults[method]()
-    if not isinstance(opts, defaults[method]):
-        raise InputError(f"mesher {method!r}: options must be {defaults[method].__name__}, got {type(opts).__name__}")
-    if method == "digs":
-        from .neural_surface import mesh_digs
-
-        return mesh_digs(P, C, cam, opts, progress)
-    if method == "bspline":  # numpy and scipy only: nothing in it depends on buffer alignment
-        return _mesh_bspline(P, C, cam, opts)
-    from .determinism import run_pinned
-
-    fn = {"poisson": _mesh_poisson, "ball-pivoting": _mesh_ball_pivoting, "alpha-shape": _mesh_alpha_shape}[method]
-    return run_pinned(fn, P, C, cam, opts)  # Open3D's meshers, as under the process-wide pin (determinism.py)

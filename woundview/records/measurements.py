@@ -3,7 +3,7 @@
 its visits (the current version of each).
 
 :class:`MeasurementsMixin` is one part of :class:`woundview.records.store.Store`; it relies on these members
-of the store: ``_read()``, ``files``, and ``current_measurement()``
+of the store: ``_read()``, ``_dicts()``, ``files``, and ``current_measurement()``
 (:class:`woundview.records.versions.VersionsMixin`).
 """
 
@@ -33,15 +33,9 @@ class MeasurementsMixin:
         return dict(r)
 
     def measurement_versions(self, visit_id: int) -> list[dict[str, Any]]:
-        with self._read() as conn:
-            return [
-                dict(r)
-                for r in conn.execute(
-                    sa.select(m.measurements)
-                    .where(m.measurements.c.visit_id == visit_id)
-                    .order_by(m.measurements.c.version)
-                ).mappings()
-            ]
+        return self._dicts(
+            sa.select(m.measurements).where(m.measurements.c.visit_id == visit_id).order_by(m.measurements.c.version)
+        )
 
     def capture_files(self, capture_id: int) -> dict[str, tuple[Path, str]]:
         """role → (path in the file store, recorded SHA-256) of the capture and of the version it was first

@@ -2,7 +2,7 @@
 policy (back-off, a cap per window, lock-out), kept in the audit log so that it holds for every connection.
 
 :class:`OperatorsMixin` is one part of :class:`woundview.records.store.Store`; it relies on these members of
-the store: ``_read()``, ``_write()``, ``_audit()``, ``log_action()``, ``_now()``.
+the store: ``_read()``, ``_write()``, ``_dicts()``, ``_audit()``, ``log_action()``, ``_now()``.
 """
 
 from __future__ import annotations
@@ -120,8 +120,7 @@ class OperatorsMixin:
         """Every account, by user name: ``username, display_name, role, created_at, disabled`` (never the hash)."""
         c = m.operators.c
         q = sa.select(c.username, c.display_name, c.role, c.created_at, c.disabled).order_by(c.username)
-        with self._read() as conn:
-            return [dict(r) for r in conn.execute(q).mappings()]
+        return self._dicts(q)
 
     def disable_operator(self, username: str, *, actor: Actor | None = None) -> bool:
         """Stop ``username`` signing in (the row and its audit trail stay); audited.

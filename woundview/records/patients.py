@@ -2,7 +2,7 @@
 at a visit (undermining, tunnelling, tissue, exudate), and erasing a patient.
 
 :class:`PatientsMixin` is one part of :class:`woundview.records.store.Store`; it relies on these members of
-the store: ``_read()``, ``_write()``, ``_audit()``, ``actor``, ``files``, ``engine``, ``dialect``.
+the store: ``_read()``, ``_write()``, ``_dicts()``, ``_audit()``, ``actor``, ``files``, ``engine``, ``dialect``.
 """
 
 from __future__ import annotations
@@ -111,13 +111,7 @@ class PatientsMixin:
         return dict(r)
 
     def wounds_of(self, patient_id: int) -> list[dict[str, Any]]:
-        with self._read() as conn:
-            return [
-                dict(r)
-                for r in conn.execute(
-                    sa.select(m.wounds).where(m.wounds.c.patient_id == patient_id).order_by(m.wounds.c.id)
-                ).mappings()
-            ]
+        return self._dicts(sa.select(m.wounds).where(m.wounds.c.patient_id == patient_id).order_by(m.wounds.c.id))
 
     def add_visit(
         self,
@@ -160,15 +154,9 @@ class PatientsMixin:
         return dict(r)
 
     def visits_of(self, wound_id: int) -> list[dict[str, Any]]:
-        with self._read() as conn:
-            return [
-                dict(r)
-                for r in conn.execute(
-                    sa.select(m.visits)
-                    .where(m.visits.c.wound_id == wound_id)
-                    .order_by(m.visits.c.visited_at, m.visits.c.id)
-                ).mappings()
-            ]
+        return self._dicts(
+            sa.select(m.visits).where(m.visits.c.wound_id == wound_id).order_by(m.visits.c.visited_at, m.visits.c.id)
+        )
 
     # -- observations ---------------------------------------------------------------------------
     def add_observation(
@@ -237,13 +225,9 @@ class PatientsMixin:
         return int(oid)
 
     def observations(self, visit_id: int) -> list[dict[str, Any]]:
-        with self._read() as conn:
-            return [
-                dict(r)
-                for r in conn.execute(
-                    sa.select(m.observations).where(m.observations.c.visit_id == visit_id).order_by(m.observations.c.id)
-                ).mappings()
-            ]
+        return self._dicts(
+            sa.select(m.observations).where(m.observations.c.visit_id == visit_id).order_by(m.observations.c.id)
+        )
 
     # -- deletion -------------------------------------------------------------------------------
     def delete_patient(self, patient_id: int, *, actor: Actor | None = None) -> dict[str, int]:

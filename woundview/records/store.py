@@ -207,6 +207,11 @@ class Store(PatientsMixin, VersionsMixin, MeasurementsMixin, OperatorsMixin, Rec
     def _read(self):
         return _Tx(self.engine, write=False)
 
+    def _dicts(self, query) -> list[dict[str, Any]]:
+        """Every row of ``query`` as a dict, read in one transaction (the topic modules' lists)."""
+        with self._read() as conn:
+            return [dict(r) for r in conn.execute(query).mappings()]
+
     def _start(self, *, verify: str, stale_age_s: float) -> None:
         try:
             with self.engine.connect() as conn:
@@ -300,5 +305,4 @@ class Store(PatientsMixin, VersionsMixin, MeasurementsMixin, OperatorsMixin, Rec
             q = q.where(m.audit_log.c.action == action)
         if limit is not None:
             q = q.limit(limit)
-        with self._read() as conn:
-            return [dict(r) for r in conn.execute(q).mappings()]
+        return self._dicts(q)

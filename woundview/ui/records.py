@@ -330,7 +330,7 @@ class AppRecords:
 
     @staticmethod
     def app_label(row: dict) -> str:
-        """The label a stored version is shown with (:func:`woundview.records.store.version_label`)."""
+        """The label a stored version is shown with (:func:`woundview.records.versions.version_label`)."""
         from ..records.store import version_label
 
         return version_label(row.get("reason"))

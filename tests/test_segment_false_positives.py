@@ -146,7 +146,8 @@ def test_region_evidence_of_a_painted_disc():
     ΔE, the core probability is that of both passes (p − |Δp|/2), and the rule keeps or drops it."""
     import cv2
 
-    from woundview.segmentation import RejectRule, _components, region_evidence
+    from woundview.segmentation import RejectRule, region_evidence
+    from woundview.segmentation.masks import _components
 
     H, W = 200, 240
     yy, xx = np.mgrid[:H, :W]

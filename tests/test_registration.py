@@ -234,7 +234,7 @@ def _edge(T_true, s, t, error=None):
 
 def test_the_graph_prunes_the_pair_that_disagrees_and_keeps_every_keyframe_right():
     from woundview.evaluation import pose_displacement_m
-    from woundview.registration import _prune_and_optimise
+    from woundview.registration.graph import _prune_and_optimise
 
     rng = np.random.default_rng(3)
     T_true, regions = _graph_case(rng)
@@ -251,7 +251,7 @@ def test_the_graph_prunes_the_pair_that_disagrees_and_keeps_every_keyframe_right
 
 
 def test_a_keyframe_whose_pairs_all_disagree_is_dropped_not_kept():
-    from woundview.registration import _prune_and_optimise
+    from woundview.registration.graph import _prune_and_optimise
 
     rng = np.random.default_rng(5)
     T_true, regions = _graph_case(rng)
@@ -298,7 +298,8 @@ def test_a_keyframe_bridged_over_by_tracking_is_a_segment_of_its_own_with_its_re
     gets its own segment and the break that says why (before: an internal KeyError in measure)."""
     import numpy as np
 
-    from woundview.registration import OdometryOptions, _track
+    from woundview.registration import OdometryOptions
+    from woundview.registration.tracking import _track
 
     class Odo:  # every step is a small good one, except any step onto frame 4
         def solve(self, source, target, init):

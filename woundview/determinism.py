@@ -13,7 +13,7 @@ every buffer above it is then mmapped, at the same alignment each time, and
 the pair gave one pose in every call, in every process.
 
 Thread counts matter separately: the odometry runs on one thread
-(``registration._Odometry.solve``) and the mesher's banded solve on one BLAS
+(``registration.tracking._Odometry.solve``) and the mesher's banded solve on one BLAS
 thread (``meshing._one_blas_thread``).
 """
 

@@ -22,9 +22,9 @@ from woundview.sources.realsense import (
     LiveRealSenseSource,
     RecordingSource,
     StreamInterrupted,
-    _write_db3,
     write_recording,
 )
+from woundview.sources.realsense.recorder import _write_db3
 from woundview.types import CameraIntrinsics, Capture, RGBDFrame
 
 W, H = 320, 240

@@ -32,7 +32,8 @@ import threading
 import numpy as np
 
 from ..types import Capture, RGBDFrame
-from .realsense import _rs, _software_camera, _software_frame, write_recording
+from .realsense.common import _rs
+from .realsense.recorder import _software_camera, _software_frame, write_recording
 
 __all__ = ["FakeRealSense", "FakePipeline", "FakeConfig"]
 

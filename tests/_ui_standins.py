@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from woundview.types import CameraIntrinsics, Measurements, Mesh, Quality, RGBDFrame
-from woundview.ui.controller import KeyframeView, ResultView
+from woundview.ui.controller import KeyframeImage, ResultView
 
 PLANE_Z_M = 0.3
 DISK_R_M = 0.02
@@ -146,7 +146,7 @@ def standin_view(result: StandinResult) -> ResultView:
     labels = np.hypot(centres[:, 0], centres[:, 1]) <= DISK_R_M
     t = np.linspace(0, 2 * np.pi, 48, endpoint=False)
     loop = np.stack([DISK_R_M * np.cos(t), DISK_R_M * np.sin(t), np.full_like(t, PLANE_Z_M - 1e-4)], 1)
-    kfs = [KeyframeView(f.index, f.color, f.depth_m, result.masks.get(f.index), np.eye(4)) for f in result.frames]
+    kfs = [KeyframeImage(f.index, f.color, f.depth_m, result.masks.get(f.index), np.eye(4)) for f in result.frames]
     m = result.measurements
     r = (m.length_mm or 0) / 2e3
     return ResultView(

@@ -13,7 +13,7 @@ from woundview.errors import InputError
 from woundview.records.history import HistoryPoint, compute_history
 from woundview.types import Mesh
 from woundview.ui.app import BROWSER_MAX_FACES, WOUND_TINT, browser_mesh, history_markdown, version_text
-from woundview.ui.controller import AppController, CaptureConfig, KeyframeView, ResultView, app_order
+from woundview.ui.controller import AppController, CaptureConfig, KeyframeImage, ResultView, app_order
 from woundview.ui.pipeline import bed_face_mask, saved_keyframes
 from woundview.ui.records import AppRecords, write_keyframe_images
 
@@ -158,7 +158,7 @@ def test_keyframe_images_round_trip(tmp_path):
         mask[20:60, 30:90] = True
         T = np.eye(4)
         T[:3, 3] = rng.normal(size=3) * 0.01
-        kfs.append(KeyframeView(idx, color, None, mask, T))
+        kfs.append(KeyframeImage(idx, color, None, mask, T))
     out = tmp_path / "v1"
     files = write_keyframe_images(kfs, K, out)
     from woundview.io import write_mask, write_poses
@@ -241,7 +241,7 @@ def test_a_reopened_version_draws_its_frustums_with_the_stored_camera(tmp_path):
 
     K6 = CameraIntrinsics(848, 480, 612.5, 611.25, 421.75, 238.5)
     color = np.full((K6.height, K6.width, 3), 180, np.uint8)
-    kf = KeyframeView(7, color, None, np.zeros((K6.height, K6.width), bool), np.eye(4))
+    kf = KeyframeImage(7, color, None, np.zeros((K6.height, K6.width), bool), np.eye(4))
     (tmp_path / "measurements.json").write_text(Measurements(area_mm2=100.0).to_json())
     grid_mesh(5).save_ply(tmp_path / "mesh.ply")
     write_keyframe_images([kf], K6, tmp_path)

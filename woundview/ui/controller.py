@@ -52,8 +52,9 @@ class Reply:
 
 
 @dataclass
-class KeyframeView:
-    """One keyframe as the UI shows it."""
+class KeyframeImage:
+    """One keyframe's image as the UI shows it (its colour, mask and pose; the measurement's own keyframe, with
+    its depth for transferring labels, is :class:`woundview.transfer.KeyframeView`)."""
 
     index: int  # frame index in the capture
     color: np.ndarray  # RGB uint8
@@ -72,7 +73,7 @@ class ResultView:
     boundary_m: list[np.ndarray]  # closed polylines (N, 3)
     length_axis_m: np.ndarray | None  # (2, 3) end points
     width_axis_m: np.ndarray | None
-    keyframes: list[KeyframeView]
+    keyframes: list[KeyframeImage]
     intrinsics: CameraIntrinsics
     n_beds: int = 1
     bed: int = 0

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import WoundviewError
-from .controller import KeyframeView, ResultView
+from .controller import KeyframeImage, ResultView
 
 log = logging.getLogger(__name__)
 
@@ -102,7 +102,7 @@ class ViewBuilder:
                 blank = blank if blank is not None else np.full(v.depth_m.shape + (3,), 128, np.uint8)
                 color = blank
             kfs.append(
-                KeyframeView(
+                KeyframeImage(
                     v.index,
                     color,
                     v.depth_m,
@@ -286,7 +286,7 @@ class SavedResult:
         return Path(out_dir)
 
 
-def saved_keyframes(folder: Path) -> list[KeyframeView]:
+def saved_keyframes(folder: Path) -> list[KeyframeImage]:
     """The keyframes a saved version shows: ``keyframes/<frame>.jpg`` (written by the app) with ``masks/`` and
     ``poses.txt``; frames without a stored image are left out (older saves hold none)."""
     from ..errors import CaptureError
@@ -312,7 +312,7 @@ def saved_keyframes(folder: Path) -> list[KeyframeView]:
             continue
         mask_p = folder / "masks" / f"{img.stem}.png"
         mask = read_mask(mask_p, color.shape[:2]) if mask_p.is_file() else None
-        out.append(KeyframeView(index, color, None, mask, np.asarray(poses.get(index, np.eye(4)), float)))
+        out.append(KeyframeImage(index, color, None, mask, np.asarray(poses.get(index, np.eye(4)), float)))
     return out
 
 

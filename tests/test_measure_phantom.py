@@ -61,7 +61,7 @@ def test_pis4_against_ground_truth(pis4_result, tmp_path):
     assert d["reference_frame"] == gt["reference_frame"]
 
 
-def test_pis4_corrections_are_fast_enough_to_rerun(pis4_result):
+def test_pis4_head_direction_correction_swaps_length_and_width(pis4_result):
     from woundview.pipeline.measure import remeasure
 
     res, _ = pis4_result

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import logging
 import math
-import re
 import shutil
 import tempfile
 from dataclasses import dataclass
@@ -23,8 +22,6 @@ from ..records.importer import UNKNOWN_SITE
 from ..types import MEASUREMENT_KEYS
 
 log = logging.getLogger(__name__)
-
-_APP_VERSION = re.compile(r"app version (\d+):")
 
 EXPORT_FORMATS = {  # format → (file suffix, MIME type)
     "report": (".html", "text/html"),
@@ -320,6 +317,8 @@ class AppRecords:
                 source = None
         n = source.get("app_version") if isinstance(source, dict) else None
         if n is None:
+            from ..records.store import _APP_VERSION  # the store's one pattern of an old save's reason
+
             m = _APP_VERSION.match(row.get("reason") or "")
             n = m.group(1) if m else None
         try:

@@ -247,7 +247,8 @@ def security(args) -> None:
     import threading
 
     from woundview.ui.access import AccessConfig
-    from woundview.ui.server import AppOptions, Pipeline, start_app
+    from woundview.ui.pipeline import Pipeline
+    from woundview.ui.server import AppOptions, start_app
 
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
     import shutil
@@ -540,7 +541,7 @@ def _pipeline(args):
         sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
         from _ui_standins import SyntheticSource, standin_load, standin_measure, standin_remeasure, standin_view
 
-        from woundview.ui.server import Pipeline
+        from woundview.ui.pipeline import Pipeline
 
         return Pipeline(standin_measure, standin_view, standin_remeasure, standin_load), SyntheticSource(frames=30)
     from woundview.ui.pipeline import default_pipeline
@@ -589,7 +590,7 @@ def main() -> None:
         sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
         from _ui_standins import SyntheticSource, standin_load, standin_measure, standin_remeasure, standin_view
 
-        from woundview.ui.server import Pipeline
+        from woundview.ui.pipeline import Pipeline
 
         pipeline = Pipeline(standin_measure, standin_view, standin_remeasure, standin_load)
         source = SyntheticSource(frames=30)

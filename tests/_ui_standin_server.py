@@ -14,7 +14,8 @@ from pathlib import Path
 from _ui_standins import SyntheticSource, standin_load, standin_measure, standin_remeasure, standin_view
 
 from woundview.ui.access import AccessConfig
-from woundview.ui.server import AppOptions, Pipeline, start_app
+from woundview.ui.pipeline import Pipeline
+from woundview.ui.server import AppOptions, start_app
 
 
 def main() -> None:

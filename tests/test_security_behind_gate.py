@@ -25,7 +25,8 @@ from _ui_standins import (
 )
 
 from woundview.ui.access import AccessConfig, AccessGate
-from woundview.ui.server import AppOptions, Pipeline, start_app
+from woundview.ui.pipeline import Pipeline
+from woundview.ui.server import AppOptions, start_app
 
 PATIENT = "P-7731"
 WOUND = "sacrum-9"

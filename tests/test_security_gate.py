@@ -20,7 +20,8 @@ from _ui_standins import SyntheticSource, standin_load, standin_measure, standin
 
 from woundview.ui.access import AccessConfig, AccessGate
 from woundview.ui.gated import ServeError, start_gated_server
-from woundview.ui.server import AppOptions, Pipeline, start_app
+from woundview.ui.pipeline import Pipeline
+from woundview.ui.server import AppOptions, start_app
 
 VISER_PROTO = None
 

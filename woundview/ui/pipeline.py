@@ -1,6 +1,6 @@
 """The real computation handed to the controller: the same ``run_measure`` as ``woundview measure``.
 
-``default_pipeline()`` builds a :class:`~woundview.ui.server.Pipeline` from
+``default_pipeline()`` builds a :class:`Pipeline` from
 ``woundview.pipeline.measure`` with the default :class:`MeasureConfig` (the
 CLI's defaults, so the app's numbers equal ``woundview measure CAPTURE``),
 the shipped segmenter for the live overlay, and :func:`result_view`, which
@@ -12,6 +12,8 @@ from __future__ import annotations
 import json
 import logging
 import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -21,6 +23,19 @@ from ..errors import WoundviewError
 from .controller import KeyframeImage, ResultView
 
 log = logging.getLogger(__name__)
+
+
+@dataclass
+class Pipeline:
+    """The computation handed to the controller (see :mod:`woundview.ui.controller`); here, where both the
+    server that starts the app and :func:`default_pipeline` import it."""
+
+    measure: Callable[..., Any]
+    view: Callable[[Any], Any]
+    remeasure: Callable[..., Any] | None = None
+    load: Callable[[Path], Any] | None = None
+    segment: Callable[[Any], Any] | None = None
+    about: dict[str, str] = field(default_factory=dict)
 
 
 class PipelineMissing(WoundviewError):
@@ -129,10 +144,8 @@ class ViewBuilder:
         )
 
 
-def default_pipeline() -> Any:
+def default_pipeline() -> Pipeline:
     """The app's computation: ``run_measure`` with the default ``MeasureConfig`` — what ``woundview measure`` runs."""
-    from .server import Pipeline
-
     try:
         from ..pipeline import measure as pm
     except ImportError as exc:

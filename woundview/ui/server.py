@@ -14,7 +14,6 @@ import logging
 import os
 import socket
 import threading
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -25,6 +24,7 @@ from .access import AccessConfig, AccessGate
 from .controller import AppController, CaptureConfig
 from .gated import GatedServer, ServeError, lan_address, start_gated_server
 from .live import LiveConfig
+from .pipeline import Pipeline
 
 log = logging.getLogger(__name__)
 
@@ -48,18 +48,6 @@ class AppOptions:
     database: str | None = None
     #: the records store readable by this group (several stations on a shared folder); None: this user only
     shared_group: str | None = None
-
-
-@dataclass
-class Pipeline:
-    """The computation handed to the controller (see :mod:`woundview.ui.controller`)."""
-
-    measure: Callable[..., Any]
-    view: Callable[[Any], Any]
-    remeasure: Callable[..., Any] | None = None
-    load: Callable[[Path], Any] | None = None
-    segment: Callable[[Any], Any] | None = None
-    about: dict[str, str] = field(default_factory=dict)
 
 
 def is_loopback(host: str) -> bool:

@@ -471,7 +471,7 @@ def test_edited_masks_are_re_analysed_as_edited_masks(tmp_path, measured):
         assert st.current_measurement(1)["version"] == 2  # the correction stays current
 
         # side by side: the History tab's table and `export --versions all`
-        from woundview.ui.app import versions_markdown
+        from woundview.ui.presentation import versions_markdown
         from woundview.ui.records import AppRecords
 
         vrows = AppRecords(st).version_rows(1)

@@ -770,7 +770,7 @@ def check_equal_to_cli(cli, shown: dict[str, str], shown_status: dict[str, str])
     assert proc.returncode in (0, 1), err[-2000:]
     doc = json.loads((out / "measurements.json").read_text())
     from woundview.types import MEASUREMENT_KEYS, Measurements, Quality
-    from woundview.ui.app import measurement_html
+    from woundview.ui.presentation import measurement_html
 
     m = Measurements(
         **{k: doc[k] for k in MEASUREMENT_KEYS},

@@ -489,7 +489,7 @@ def test_projection_into_keyframes_and_image_taps():
 
 # -- panel text ---------------------------------------------------------------------------------------
 def test_measurement_panel_shows_every_number_with_uncertainty_and_status():
-    from woundview.ui.app import measurement_html, qr_image
+    from woundview.ui.presentation import measurement_html, qr_image
 
     q = Quality()
     q.downgrade("low_confidence", "registration RMSE 3.1 mm")

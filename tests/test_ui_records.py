@@ -12,9 +12,10 @@ from _ui_standins import K, standin_load, standin_measure, standin_remeasure, st
 from woundview.errors import InputError
 from woundview.records.history import HistoryPoint, compute_history
 from woundview.types import Mesh
-from woundview.ui.app import BROWSER_MAX_FACES, WOUND_TINT, browser_mesh, history_markdown, version_text
+from woundview.ui.browser_mesh import BROWSER_MAX_FACES, WOUND_TINT, browser_mesh
 from woundview.ui.controller import AppController, CaptureConfig, KeyframeImage, ResultView, app_order
 from woundview.ui.pipeline import bed_face_mask, saved_keyframes
+from woundview.ui.presentation import history_markdown, version_text
 from woundview.ui.records import AppRecords, write_keyframe_images
 
 
@@ -314,7 +315,7 @@ def test_a_visit_saved_before_schema_3_keeps_its_numbers_and_its_current_version
 
 
 def test_versions_markdown_sets_a_re_analysis_beside_its_source_with_its_change_against_the_sdc():
-    from woundview.ui.app import versions_markdown
+    from woundview.ui.presentation import versions_markdown
     from woundview.ui.records import VersionRow
 
     vals = {"area_mm2": 500.0, "length_mm": 30.0, "width_mm": 20.0, "max_depth_mm": 3.0}

@@ -12,8 +12,9 @@ import numpy as np
 import pytest
 from _ui_standins import PLANE_Z_M, K, standin_load, standin_measure, standin_remeasure, standin_view, synthetic_frame
 
-from woundview.ui.app import R_WORLD_CAMERA, View, tap_mode_text
+from woundview.ui.app import R_WORLD_CAMERA, View
 from woundview.ui.controller import AppController, CaptureConfig
+from woundview.ui.presentation import tap_mode_text
 
 
 def stand_in_controller(tmp_path, *, measure=standin_measure, remeasure=standin_remeasure) -> AppController:
@@ -463,7 +464,7 @@ def test_the_shown_mesh_stays_until_the_next_one_is_ready(view):
 
 
 def test_an_uncertainty_below_the_display_step_is_not_shown_as_zero():
-    from woundview.ui.app import fmt
+    from woundview.ui.presentation import fmt
 
     assert fmt(5.6, 0.04, 1.0, 1) == "5.6 ± <0.1"
     assert fmt(5.6, 0.06, 1.0, 1) == "5.6 ± 0.1"

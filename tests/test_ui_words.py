@@ -58,7 +58,7 @@ def test_every_known_reason_reads_in_plain_words_without_figures():
 
 
 def panel(q: Quality, **numbers):
-    from woundview.ui.app import measurement_html
+    from woundview.ui.presentation import measurement_html
 
     m = Measurements(
         **{
@@ -109,7 +109,7 @@ def test_viewer_status_line_asks_for_nothing_a_viewer_cannot_do():
     ):
         assert viewer_message(msg).startswith("The ") and "press" not in viewer_message(msg), viewer_message(msg)
 
-    from woundview.ui.app import status_html
+    from woundview.ui.presentation import status_html
 
     class C:
         stage, progress, message = "result", ("", 1.0), ready
@@ -207,7 +207,7 @@ def test_live_hint_holds_the_protocol_distance(dist_m, ok):
 
 
 def test_first_pin_is_typed_twice():
-    from woundview.ui.app import pin_confirmation_step
+    from woundview.ui.session import pin_confirmation_step
 
     first: list[str] = []
     assert pin_confirmation_step(first, "") == "empty" and first == []
@@ -218,7 +218,7 @@ def test_first_pin_is_typed_twice():
 
 
 def test_identifier_hint_says_what_is_wrong_as_it_is_typed():
-    from woundview.ui.app import field_hint, signed_in_label
+    from woundview.ui.presentation import field_hint, signed_in_label
 
     assert field_hint("left-heel") == "" and field_hint("P-0042") == ""
     hint = field_hint("left heel")
@@ -230,7 +230,7 @@ def test_identifier_hint_says_what_is_wrong_as_it_is_typed():
 def test_length_and_width_labels_sit_at_the_left_and_upper_ends():
     import numpy as np
 
-    from woundview.ui.app import label_anchor
+    from woundview.ui.browser_mesh import label_anchor
 
     width = np.array([[0.03, 0.0, 0.45], [-0.02, 0.001, 0.45]])
     assert label_anchor(width)[0] == -0.02  # the left end: the text runs rightwards over the wound
@@ -256,7 +256,7 @@ def test_the_first_browser_mesh_is_coarse_and_quick_to_make():
     import numpy as np
 
     from woundview.types import Mesh
-    from woundview.ui.app import COARSE_FACES, coarse_browser_mesh
+    from woundview.ui.browser_mesh import COARSE_FACES, coarse_browser_mesh
 
     n = 301  # a 6 × 6 cm sheet, 0.2 mm apart: 180,000 faces
     y, x = np.mgrid[0:n, 0:n] * 0.0002
@@ -277,7 +277,7 @@ def test_the_first_browser_mesh_is_coarse_and_quick_to_make():
 
 
 def test_a_row_note_never_shows_a_programme_key():
-    from woundview.ui.app import reason_head
+    from woundview.ui.presentation import reason_head
 
     r = (
         "volume_mm3: the surface model's 2σ (4870.33: steep walls rounded, head axis) exceeds the tolerance it is "

@@ -15,7 +15,6 @@ from __future__ import annotations
 import html
 import logging
 import math
-import re
 import threading
 import time
 from collections.abc import Callable
@@ -25,390 +24,40 @@ from typing import Any
 
 import numpy as np
 
-from ..types import MEASUREMENT_KEYS, STATUS_WORDS, worse_status
 from .access import AccessGate
+from .browser_mesh import BROWSER_MAX_FACES, browser_mesh, fine_mesh, label_anchor, shown_mesh, trimesh_of
 from .controller import AppController, Reply, ResultView
 from .live import overlay_mask, resize_width
 from .pipeline import bed_face_mask
+from .presentation import (
+    CAPTURING_HTML,
+    NO_RESULT_HTML,
+    field_hint,
+    hints_html,
+    history_markdown,
+    measurement_html,
+    preliminary_html,
+    qr_image,
+    signed_in_label,
+    status_html,
+    tap_mode_text,
+    version_text,
+    versions_markdown,
+)
 from .records import EXPORT_FORMATS, WRITE_ROLES
+from .session import PIN_STEP_TEXT, SIGNIN_QUEUE, SIGNIN_WORKERS, log_failure, pin_confirmation_step
 
 log = logging.getLogger(__name__)
 
-#: sign-ins checked at once (each a deliberately slow key derivation) and queued at most, server-wide; one per
-#: client at a time (issue 13: a flood of sign-ins stalled every button)
-SIGNIN_WORKERS = 2
-SIGNIN_QUEUE = 6
 
 # OpenCV camera frame (+X right, +Y down, +Z forward) → a z-up world for viser:
 # world = (x, z, −y): the camera looks along +Y_world with +Z_world up.
 R_WORLD_CAMERA = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
 WXYZ_WORLD_CAMERA = (math.sqrt(0.5), -math.sqrt(0.5), 0.0, 0.0)  # rotation of −90° about X
 
-WOUND_TINT = np.array([230, 70, 60], np.float32)
 BOUNDARY_COLOR = (20, 200, 255)
 LENGTH_COLOR = (250, 200, 30)
 WIDTH_COLOR = (80, 220, 120)
-
-STAGE_TEXT = {
-    "live": ("ok", "Live"),
-    "waiting": ("busy", "Capture starting"),
-    "capturing": ("busy", "Capturing"),
-    "processing": ("busy", "Measuring"),
-    "result": ("ok", "Result"),
-    "failed": ("failed", "Not measured"),
-}
-ROWS = [  # (label, key, unit, scale from the mm-based value)
-    ("Area", "area_mm2", "cm²", 0.01),
-    ("Area", "area_mm2", "mm²", 1.0),
-    ("Perimeter", "perimeter_mm", "mm", 1.0),
-    ("Length", "length_mm", "mm", 1.0),
-    ("Width", "width_mm", "mm", 1.0),
-    ("Depth (max)", "max_depth_mm", "mm", 1.0),
-    ("Depth (mean)", "mean_depth_mm", "mm", 1.0),
-    ("Volume", "volume_mm3", "cm³", 0.001),
-]
-
-
-def fmt(v: float | None, u: float | None, scale: float, digits: int) -> str:
-    if v is None:
-        return "—"
-    s = f"{v * scale:.{digits}f}"
-    if u is not None:
-        step = 10.0**-digits
-        # "± 0.0" would read as a number known exactly; below the display step, say so
-        s += f" ± <{step:.{digits}f}" if u * scale < step / 2 else f" ± {u * scale:.{digits}f}"
-    return s
-
-
-#: the numbers of the two combined rows, as their letters
-_LWD_KEYS = (("L", "length_mm"), ("W", "width_mm"), ("D", "max_depth_mm"))
-_BOX_KEYS = (("L", "box_length_mm"), ("W", "box_width_mm"), ("D", "box_depth_mm"))
-
-
-def reason_head(reason: str, limit: int = 60) -> str:
-    """A reason's rule, without its figures: the text before the first ':', ';' or ' (' (e.g. "no measurable
-    depth"), at most ``limit`` characters."""
-    head = re.split(r":|;| \(", reason, maxsplit=1)[0].strip()
-    if head in KEY_NAMES:  # a rule named by the number it holds (the tolerance rule): say what it means
-        head = "may be off by more than its tolerance"
-    return head if len(head) <= limit else head[: limit - 1].rstrip() + "…"
-
-
-#: each number's short name, for a reason's scope in the list above the table
-KEY_NAMES = {
-    "area_mm2": "area",
-    "perimeter_mm": "perimeter",
-    "length_mm": "length",
-    "width_mm": "width",
-    "max_depth_mm": "max depth",
-    "mean_depth_mm": "mean depth",
-    "volume_mm3": "volume",
-    "box_length_mm": "box L",
-    "box_width_mm": "box W",
-    "box_depth_mm": "box D",
-}
-
-
-def reason_scopes(q) -> dict[str, tuple[str, ...]]:
-    """Each reason of the overall list → the numbers it lowered (keys of :data:`MEASUREMENT_KEYS`)."""
-    return {r: tuple(k for k in MEASUREMENT_KEYS if r in q.reasons_of(k)) for r in q.reasons}
-
-
-def general_reasons(q) -> list[str]:
-    """The reasons said once, above the table, and not on each row: those that lower more numbers than they
-    spare (every number, or all but a few: "the segmentation model is unsure of the wound's edge" lowers all
-    but the max depth).  A reason of a few numbers (a flat wound's "no measurable depth") is noted on their rows."""
-    return [r for r, keys in reason_scopes(q).items() if 2 * len(keys) > len(MEASUREMENT_KEYS)]
-
-
-def scope_text(keys: tuple[str, ...]) -> str:
-    """Which numbers a reason lowered, in words: "every number", "every number but max depth", "max depth, …"."""
-    spared = [n for k, n in KEY_NAMES.items() if k not in keys]  # in the table's order
-    if not spared:
-        return "every number"
-    if 2 * len(keys) > len(MEASUREMENT_KEYS):
-        return "every number but " + ", ".join(spared)
-    return ", ".join(n for k, n in KEY_NAMES.items() if k in keys) if keys else "no number on its own"
-
-
-def row_quality(
-    q, keys: tuple[tuple[str, str], ...], overall: list[str], general: tuple[str, ...] | list[str] = ()
-) -> tuple[str, str, list[int]]:
-    """(worst status, note, general references) of one table row showing the numbers ``keys`` ((letter, key)
-    pairs; one pair for a plain row).
-
-    The note is empty for a row whose numbers are all ok, and for one lowered only by ``general`` reasons
-    (said once above the table; the row is tinted and refers to them by their numbers in the list, the
-    third item).  Otherwise it says the status, the rule of each other reason and its number in the list
-    above the table, and — when the row's numbers differ — which of them (the L × W × D row of a flat
-    wound: "D: Low confidence — no measurable depth [1]")."""
-
-    def one(k: str) -> str:
-        st = q.status_of(k)
-        rs = [r for r in q.reasons_of(k) if r not in general]
-        if st == "ok" or (not rs and q.reasons_of(k)):  # ok, or lowered only by reasons said once above
-            return ""
-        parts = [f"{reason_head(r)} [{overall.index(r) + 1}]" if r in overall else reason_head(r) for r in rs]
-        return STATUS_WORDS[st] + (" — " + "; ".join(parts) if parts else "")
-
-    worst = "ok"
-    for _, k in keys:
-        worst = worse_status(worst, q.status_of(k))
-    if worst == "ok":
-        return "ok", "", []
-    refs = sorted({overall.index(r) + 1 for _, k in keys for r in q.reasons_of(k) if r in general})
-    texts = [one(k) for _, k in keys]
-    if not any(texts):
-        return worst, "", refs
-    if len(set(texts)) == 1:
-        return worst, texts[0], refs
-    groups: dict[str, list[str]] = {}
-    for (letter, _), t in zip(keys, texts):
-        groups.setdefault(t, []).append(letter)
-    return worst, " · ".join(f"{', '.join(letters)}: {t}" for t, letters in groups.items() if t), refs
-
-
-def measurement_html(rv: ResultView, version_label: str, processing_s: float | None) -> str:
-    """The result panel: the overall verdict with its reasons in plain words (numbered, each with the numbers
-    it lowered), one row per number — the clinical L × W × D first — then a "Details" toggle holding the
-    pipeline's own reasons (figures, thresholds, keyframes) and the reference method's box.
-
-    A row whose own status is not ok (``quality.by_measure``) is tinted; a reason that lowers most numbers
-    (:func:`general_reasons`) is said once, in the list, and its rows refer to it by number (the label's
-    ``data-refs``, drawn by the style sheet); any other reason is noted below each row it lowered, by its rule.
-    An ok row carries no mark.  A rejected result has no numbers and no notes."""
-    from .words import plain_reason
-
-    m = rv.measurements
-    q = m.quality
-    rejected = q.status == "rejected"
-    general = [] if rejected else general_reasons(q)
-    scopes = reason_scopes(q)
-    reasons = "".join(
-        f"<li>{html.escape(plain_reason(r))}"
-        + ("" if rejected else f" <span class='scope'>— {html.escape(scope_text(scopes[r]))}</span>")
-        + "</li>"
-        for r in q.reasons
-    )
-    details = "".join(f"<li>{html.escape(r)}</li>" for r in q.reasons)
-    status_word = "Rejected — retake" if rejected else STATUS_WORDS[q.status]
-    unc = m.uncertainty or {}
-    rows: list[str] = []
-    box_rows: list[str] = []
-
-    def row(label: str, value: str, keys: tuple[tuple[str, str], ...], into: list[str]) -> None:
-        st, note, refs = row_quality(q, keys, q.reasons, general) if not rejected else ("rejected", "", [])
-        names = " ".join(k for _, k in keys)
-        ref = f" data-refs='{','.join(map(str, refs))}'" if refs else ""
-        into.append(
-            f"<tr class='q-{st}' data-keys='{names}' data-status='{st}'><th{ref}>{label}</th>"
-            f"<td class='num'>{value}</td></tr>"
-        )
-        if note:
-            into.append(
-                f"<tr class='why q-{st}' data-keys='{names}' data-status='{st}'>"
-                f"<td colspan='2'>⚠ {html.escape(note)}</td></tr>"
-            )
-
-    lwd = "—"
-    if m.length_mm is not None and m.width_mm is not None:
-        depth = m.max_depth_mm if m.max_depth_mm is not None else 0.0
-        lwd = f"{m.length_mm / 10:.1f} × {m.width_mm / 10:.1f} × {depth / 10:.1f} cm"
-    # the one L × W × D a nurse charts: length along head-to-toe, width across it, the deepest point
-    row("L × W × D", lwd, _LWD_KEYS, rows)
-    for label, key, unit, scale in ROWS:
-        digits = 2 if unit in ("cm²", "cm³") else (0 if unit == "mm²" else 1)
-        row(f"{label} ({unit})", fmt(getattr(m, key), unc.get(key), scale, digits), (("", key),), rows)
-    if m.box_length_mm is not None:  # the reference paper's "dimensions": for comparison, not for the chart
-        row(
-            "Smallest box around the bed (mm)",
-            f"{m.box_length_mm:.1f} × {(m.box_width_mm or 0):.1f} × {(m.box_depth_mm or 0):.1f}",
-            _BOX_KEYS,
-            box_rows,
-        )
-    extra = f"<p>Version: {html.escape(version_label)}"
-    if processing_s is not None:
-        extra += f" · processing {processing_s:.1f} s"
-    extra += "</p>"
-    more = ""
-    if details or box_rows:
-        more = (
-            "<details class='woundview-details' data-testid='details'><summary>Details</summary>"
-            + (f"<p>The rules behind the verdict:</p><ol>{details}</ol>" if details else "")
-            + (f"<table data-testid='measurements-box'>{''.join(box_rows)}</table>" if box_rows else "")
-            + "</details>"
-        )
-    return (
-        f"<div class='woundview-measure'><div class='woundview-status {q.status}' data-testid='quality'>"
-        f"<b>Quality: {status_word}</b>{'<ol>' + reasons + '</ol>' if reasons else ''}</div>"
-        f"<table data-testid='measurements'>{''.join(rows)}</table>{extra}{more}</div>"
-    )
-
-
-def preliminary_html(pre: Any) -> str:
-    """The numbers of a sweep whose outline is measured, before their 1σ and verdicts (the controller's
-    :class:`Preliminary`): every row marked *being checked*, no ± and no ok — a nurse sees the size at once and
-    is told not to chart it yet.  Its table is ``measurements-preliminary``; the result's replaces it."""
-    v = pre.values
-    rows: list[str] = []
-
-    def row(label: str, value: str, keys: tuple[str, ...]) -> None:
-        rows.append(
-            f"<tr class='q-preliminary' data-keys='{' '.join(keys)}' data-status='preliminary'>"
-            f"<th>{label}</th><td class='num'>{value}</td></tr>"
-        )
-
-    lwd = "—"
-    if v.get("length_mm") is not None and v.get("width_mm") is not None:
-        lwd = f"{v['length_mm'] / 10:.1f} × {v['width_mm'] / 10:.1f} × {(v.get('max_depth_mm') or 0.0) / 10:.1f} cm"
-    row("L × W × D", lwd, tuple(k for _, k in _LWD_KEYS))
-    for label, key, unit, scale in ROWS:
-        digits = 2 if unit in ("cm²", "cm³") else (0 if unit == "mm²" else 1)
-        row(f"{label} ({unit})", fmt(v.get(key), None, scale, digits), (key,))
-    return (
-        "<div class='woundview-measure'><div class='woundview-status busy' data-testid='quality' "
-        "data-status='preliminary'><b>Quality: being checked…</b><br>These are the outline's numbers. Their "
-        "uncertainty and the quality checks follow in a moment — do not chart them yet.</div>"
-        f"<table data-testid='measurements-preliminary'>{''.join(rows)}</table>"
-        f"<p>Outline measured {pre.after_sweep_s:.1f} s after the sweep</p></div>"
-    )
-
-
-def hints_html(controller: AppController) -> str:
-    h = controller.hints
-    if h is None:
-        return "<ul class='woundview-hints'><li>Waiting for the camera…</li></ul>"
-    items = "".join(f"<li class='{'good' if i.ok else 'bad'}'>{html.escape(i.text)}</li>" for i in h.items)
-    return f"<ul class='woundview-hints' data-testid='hints'>{items}</ul>"
-
-
-def status_html(controller: AppController, operator: bool = True) -> str:
-    """The status line; a viewer's (``operator=False``) never asks for a tap or a press it cannot make."""
-    from .words import viewer_message
-
-    cls, word = STAGE_TEXT[controller.stage]
-    msg, frac = controller.progress
-    detail = html.escape(controller.message if operator else viewer_message(controller.message))
-    if controller.stage in ("capturing", "processing") and msg:
-        detail += f"<br><small>{html.escape(msg)} ({frac * 100:.0f} %)</small>"
-    return (
-        f"<div class='woundview-status {cls}' data-testid='status' data-stage='{controller.stage}'>"
-        f"<b>{word}.</b> {detail}</div>"
-    )
-
-
-RULE_TEXT = {
-    "met": "met",
-    "not_met": "NOT MET",
-    "indeterminate": "not decidable (change within the measurement's uncertainty)",
-    "not_assessed": "not assessed (no visit within ±7 days)",
-}
-
-
-def history_markdown(hist, patient: str = "", wound: str = "") -> str:
-    """PAR from the first visit and the 4- and 8-week rules (``wound_history`` already allows for the SDC)."""
-    pts = [p for p in hist.points if p.usable]
-    lines = [f"**Wound {wound} of patient {patient}** — {len(pts)} usable visit(s)."]
-    if len(pts) >= 2 and pts[-1].par_pct is not None:
-        p = pts[-1]
-        rng = ""
-        if p.par_low_pct is not None and p.par_high_pct is not None:
-            rng = f" (detectable range {p.par_low_pct:.0f} to {p.par_high_pct:.0f} %)"
-        lines.append(
-            f"Area reduction since the first visit: **{p.par_pct:.0f} %** at day {p.days:.0f}{rng} — {p.change or '—'}."
-        )
-    rules = []
-    for r in hist.rules:
-        word = RULE_TEXT.get(r.status, r.status)
-        flag = "⚠ " if r.status == "not_met" else ""
-        rules.append(
-            f"- {flag}≥ {r.target_pct:.0f} % reduction at {r.week} weeks: **{word}**"
-            + (f" ({r.par_pct:.0f} % at day {r.days:.0f})" if r.par_pct is not None and r.days is not None else "")
-        )
-    if rules:
-        lines.append("\n".join(rules))
-    if hist.flags:
-        lines.append(
-            "**⚠ Not healing as expected** (a reduction below the published target, beyond the "
-            "measurement's uncertainty): review the treatment."
-        )
-    return "\n\n".join(lines)
-
-
-def versions_markdown(rows) -> str:
-    """The versions of each visit that holds several, side by side (``AppRecords.version_rows``): a re-analysis
-    beside the version it re-ran, its area's change against that version's smallest detectable change.
-
-    Laid out for the landscape panel (about 300 px wide) as well as the portrait one: three columns, the
-    version's status on its own line under the version; the numbers held together by no-break spaces
-    (L × W × D on one line, a change in % on one line), so that a narrow panel wraps the version's words
-    instead; the number columns right-aligned, each with a gap on its left (viser's table cells have next to no
-    padding: "12.72" ran into "71.5 × 33.4")."""
-    if not rows:
-        return ""
-    nb = "\u00a0"  # a no-break space
-    out = [
-        "Visits with more than one version — the **current** one is what the trend and exports use; a "
-        "re-analysis is kept beside it for comparison."
-    ]
-    visit = None
-
-    def num(v, fmt):
-        return "—" if v is None else format(v, fmt)
-
-    def cell(text: str) -> str:  # raw HTML renders in viser's markdown; "|" would end the cell
-        return html.escape(text).replace("|", "&#124;")
-
-    def gap(text: str) -> str:
-        return f"<span style='padding-left:0.5em'>{text}</span>"
-
-    for r in rows:
-        if r.visit_id != visit:
-            visit = r.visit_id
-            out.append(
-                f"\n**Visit of {r.visited_at}**\n\n| version | {gap('area (cm²)')} | "
-                f"{gap(f'L{nb}×{nb}W{nb}×{nb}D (mm)')} |\n|:---|---:|---:|"
-            )
-        who = f"**{r.version} (current)**: " if r.current else f"{r.version}: "
-        if r.pipeline:
-            who += f"re-analysis of {r.of_version} · pipeline {r.pipeline[:8]}"
-        else:
-            who += cell(r.label)
-        who += f"<br>_{cell(r.status.replace('_', ' '))}_"
-        a = r.values.get("area_mm2")
-        area = num(None if a is None else a / 100.0, ".2f")
-        if r.pipeline and a is not None and r.base_area_mm2:
-            d = a - r.base_area_mm2
-            beyond = r.base_sdc_mm2 is not None and abs(d) > r.base_sdc_mm2
-            sdc = "" if r.base_sdc_mm2 is None else (", beyond its SDC" if beyond else ", within its SDC")
-            area += f" ({100 * d / r.base_area_mm2:+.1f}{nb}%{sdc})"
-        lwd = f"{nb}×{nb}".join(num(r.values.get(k), ".1f") for k in ("length_mm", "width_mm", "max_depth_mm"))
-        out.append(f"| {who} | {gap(area)} | {gap(lwd)} |")
-    return "\n".join(out)
-
-
-def qr_image(text: str, scale: int = 6) -> np.ndarray:
-    """A QR code of ``text`` as an RGB image (black on white, 4-module quiet zone)."""
-    import segno
-
-    m = np.array([[bool(c) for c in row] for row in segno.make(text, error="m").matrix], bool)
-    m = np.pad(m, 4)
-    img = np.where(np.kron(m, np.ones((scale, scale), bool)), 0, 255).astype(np.uint8)
-    return np.repeat(img[:, :, None], 3, axis=2)
-
-
-def tinted_vertex_colors(rv: ResultView) -> np.ndarray:
-    mesh = rv.mesh
-    base = (
-        mesh.vertex_colors.astype(np.float32)
-        if mesh.vertex_colors is not None
-        else np.full((mesh.n_vertices, 3), 200, np.float32)
-    )
-    if rv.face_labels is not None and rv.face_labels.any():
-        wound_v = np.zeros(mesh.n_vertices, bool)
-        wound_v[mesh.faces[rv.face_labels].reshape(-1)] = True
-        base[wound_v] = base[wound_v] * 0.45 + WOUND_TINT * 0.55
-    return base.clip(0, 255).astype(np.uint8)
 
 
 #: the script that brings a page to the Result tab with the panel scrolled to its top.  viser's dock tabs
@@ -432,132 +81,6 @@ RESULT_TAB_JS = """(() => { const t0 = Date.now();
 })();"""
 
 
-#: faces sent to browsers: a tablet's (or a CI runner's software) WebGL draws this many smoothly; the server
-#: keeps the full mesh for measuring and for resolving taps
-BROWSER_MAX_FACES = 40_000
-
-
-def browser_mesh(rv: ResultView, max_faces: int = BROWSER_MAX_FACES) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(vertices (N, 3) float32, faces (M, 3) facing the reference camera, RGB uint8 colours) for the browser.
-
-    The wound bed is tinted on the full mesh first; a larger mesh is then
-    reduced by quadric decimation (Open3D), which carries the vertex colours,
-    so the tinted bed survives.  The boundary is drawn as its own curve.
-    """
-    mesh = rv.mesh
-    colors = tinted_vertex_colors(rv)
-    if mesh.n_faces > max_faces:
-        from .._o3d import open3d
-
-        o3d = open3d()
-        tm = o3d.geometry.TriangleMesh(
-            o3d.utility.Vector3dVector(mesh.vertices_m.astype(np.float64)),
-            o3d.utility.Vector3iVector(mesh.faces.astype(np.int32)),
-        )
-        tm.vertex_colors = o3d.utility.Vector3dVector(colors.astype(np.float64) / 255.0)
-        tm = tm.simplify_quadric_decimation(int(max_faces))
-        tm.remove_unreferenced_vertices()
-        from ..types import Mesh
-
-        small = Mesh(
-            np.asarray(tm.vertices),
-            np.asarray(tm.triangles, np.int64),
-            (np.asarray(tm.vertex_colors) * 255.0).round().clip(0, 255).astype(np.uint8),
-            mesh.frame,
-        )
-        log.info("mesh for browsers: %d → %d faces", mesh.n_faces, small.n_faces)
-        mesh, colors = small, small.vertex_colors
-    return mesh.vertices_m.astype(np.float32), facing_camera(mesh), colors
-
-
-#: faces of the first, coarse mesh sent while the finer one is made (vertex clustering: 0.2 s for a 360k-face
-#: pis4 mesh on the loaded 2-core machine; 0.6 s to 40k faces, against 9.9 s for the quadric decimation to 40k)
-COARSE_FACES = 20_000
-
-
-def coarse_browser_mesh(rv: ResultView, faces: int = COARSE_FACES) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Like :func:`browser_mesh`, fast and coarse: vertex clustering on a grid whose cell gives about ``faces``
-    faces over the mesh's area (the tinted bed's colours are averaged per cell)."""
-    from .._o3d import open3d
-    from ..types import Mesh
-
-    o3d = open3d()
-    mesh = rv.mesh
-    colors = tinted_vertex_colors(rv)
-    tm = o3d.geometry.TriangleMesh(
-        o3d.utility.Vector3dVector(mesh.vertices_m.astype(np.float64)),
-        o3d.utility.Vector3iVector(mesh.faces.astype(np.int32)),
-    )
-    tm.vertex_colors = o3d.utility.Vector3dVector(colors.astype(np.float64) / 255.0)
-    area = float(mesh.face_areas_m2().sum())
-    cell = math.sqrt(2.0 * area / max(faces, 1))  # a grid cell holds about two triangles of the result
-    small = tm.simplify_vertex_clustering(voxel_size=cell)
-    out = Mesh(
-        np.asarray(small.vertices),
-        np.asarray(small.triangles, np.int64),
-        (np.asarray(small.vertex_colors) * 255.0).round().clip(0, 255).astype(np.uint8),
-        mesh.frame,
-    )
-    log.info("coarse mesh for browsers: %d → %d faces (%.1f mm cells)", mesh.n_faces, out.n_faces, cell * 1e3)
-    return out.vertices_m.astype(np.float32), facing_camera(out), out.vertex_colors
-
-
-def _trimesh_of(verts: np.ndarray, faces: np.ndarray, colors: np.ndarray):
-    import trimesh
-
-    return trimesh.Trimesh(
-        verts, faces, process=False, vertex_colors=np.concatenate([colors, np.full((len(verts), 1), 255, np.uint8)], 1)
-    )
-
-
-def label_anchor(axis_m: np.ndarray) -> np.ndarray:
-    """Where a length or width label goes: the axis end to the left (smaller camera x; for a vertical axis the
-    upper end, smaller y), so its text, which runs rightwards from there, lies over the wound and stays whole
-    (issue 14: at the right-hand end in portrait the width label read ".7 mm")."""
-    a = np.asarray(axis_m, float).reshape(2, 3)
-    d = a[1] - a[0]
-    if abs(d[0]) >= abs(d[1]):
-        return a[int(np.argmin(a[:, 0]))]
-    return a[int(np.argmin(a[:, 1]))]
-
-
-_BROWSER_MESH_LOCK = threading.Lock()
-TAP_WORDS = {
-    "off": "**look** (taps do nothing)",
-    "add": "**add region** — tap missed wound bed",
-    "remove": "**remove region** — tap a wrongly included area",
-}
-TAP_NAMES = {"off": "look", "add": "add region", "remove": "remove region"}
-
-
-def tap_mode_text(mode: str, keyframe: int | None = None, zoomed: bool = False) -> str:
-    """The "Tap mode" line: what a tap does now, and where (the 3D surface, or keyframe ``keyframe``'s image,
-    0-based, while it is shown for tapping, ``zoomed`` in on the wound or whole)."""
-    if keyframe is None:
-        return f"Tap mode: {TAP_WORDS[mode]} on the 3D surface." if mode != "off" else f"Tap mode: {TAP_WORDS[mode]}."
-    return (
-        f"Tap mode: **{TAP_NAMES[mode]}** — tapping keyframe {keyframe + 1}'s image"
-        + (", zoomed in on the wound." if zoomed else ".")
-        + (" Choose Add or Remove region first." if mode == "off" else "")
-    )
-
-
-def version_text(controller: AppController) -> str:
-    """Below the numbers: how many versions there are, and why the last correction was not applied."""
-    n = len(controller.versions)
-    auto = next((v.number for v in controller.versions if v.label == "automatic"), None)
-    parts = (
-        [f"**{n} version(s)**" + (f"; the automatic one ({auto}) is kept." if auto is not None else ".")]
-        if n > 1
-        else []
-    )
-    if controller.correction_note:
-        parts.append(f"⚠ **{controller.correction_note}**")
-    return "\n\n".join(parts)
-
-
-NO_RESULT_HTML = "<p data-testid='no-result'>No result yet: capture first.</p>"
-CAPTURING_HTML = "<p data-testid='no-result'>Capturing: the numbers appear here as soon as the sweep is measured.</p>"
 #: where every camera looks in the live view (world axes; the camera looks along +Y): from just behind the
 #: camera at the protocol's working distance, so the live cloud fills the view centred (it sat in the upper half)
 LIVE_CAMERA = ((0.0, -0.08, 0.0), (0.0, 0.45, 0.0))
@@ -570,67 +93,6 @@ FRAME_FILL = 0.5
 #: width of the control panel docked at the right edge (CSS pixels): a portrait 10" tablet (800 px) keeps a
 #: 3D view about 440 px wide beside it, nothing of the view is covered
 PANEL_WIDTH_PX = 360
-
-
-def facing_camera(mesh) -> np.ndarray:
-    """Faces wound so that each faces the reference camera at the origin (viser draws front faces only)."""
-    tri = mesh.vertices_m[mesh.faces]
-    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    away = np.einsum("ij,ij->i", n, tri.mean(axis=1)) > 0
-    faces = mesh.faces.copy()
-    faces[away] = faces[away][:, ::-1]
-    return faces
-
-
-def signed_in_label(username: str, role: str) -> str:
-    """The sign-in button's label once signed in: who, and that a press switches the user."""
-    return f"Signed in: {username} ({role}) — switch user"
-
-
-def field_hint(value: str) -> str:
-    """The inline hint under an identifier field: "" when ``value`` is accepted, else "⚠ " and the problem in
-    words (the records store's own rule when it has one, else the controller's)."""
-    try:
-        from ..records.identifiers import identifier_problem  # the records store's one rule (issue 14)
-    except ImportError:  # an older store: the controller's check says it
-        from ..errors import InputError
-
-        if value.strip() and any(ch.isspace() for ch in value.strip()):
-            return "⚠ no spaces: use '-' instead, e.g. " + repr("-".join(value.split()))
-        try:
-            AppController.check_identifier("identifier", value)
-            return ""
-        except InputError as exc:
-            return f"⚠ {exc}"
-    problem = identifier_problem(value)
-    return "" if problem is None else f"⚠ {problem}"
-
-
-#: what the first sign-in's PIN line says at each step of typing the PIN twice
-PIN_STEP_TEXT = {
-    "again": "Type the same PIN again to confirm it.",
-    "mismatch": "The two PINs differ: type the PIN again, then confirm it.",
-    "empty": "Type a PIN first.",
-}
-
-
-def pin_confirmation_step(first_pin: list[str], typed: str) -> str:
-    """One press of Sign in while the first account's PIN is confirmed: "again" (the first typing, kept in
-    ``first_pin``), "confirmed" (the second equals the first) or "mismatch" (it does not; start over)."""
-    if not typed:
-        return "empty"
-    if not first_pin:
-        first_pin.append(typed)
-        return "again"
-    same = first_pin[0] == typed
-    first_pin.clear()
-    return "confirmed" if same else "mismatch"
-
-
-def _log_failure(future) -> None:
-    exc = future.exception()
-    if exc is not None:
-        log.error("sign-in failed", exc_info=exc)
 
 
 class View:
@@ -914,7 +376,7 @@ class View:
         if new_sweep and c.stage == "result":
             self._show_result_tab()
         verts, faces, colors = self._browser_mesh(cur)
-        tm = _trimesh_of(verts, faces, colors)
+        tm = trimesh_of(verts, faces, colors)
         frustum_images = [resize_width(overlay_mask(kf.color, kf.mask), 160) for kf in rv.keyframes]
         with self._lock:
             self._drawn_result = id(cur)
@@ -1001,10 +463,10 @@ class View:
     def _send_fine_mesh(self, cur) -> None:
         """Replace the coarse mesh of the shown version ``cur`` by the finer one (made once for both servers)."""
         try:
-            fine = self._fine_mesh(cur)
+            fine = fine_mesh(cur)
             if fine is None:
                 return
-            tm = _trimesh_of(*fine)
+            tm = trimesh_of(*fine)
             with self._lock:
                 if self.c.result is not cur or self._drawn_result != id(cur):
                     return  # another version (or a new capture) is shown meanwhile
@@ -1016,20 +478,6 @@ class View:
                 self._result_nodes = [mesh_h if n in old else n for n in self._result_nodes]
         except Exception:
             log.warning("the finer browser mesh failed", exc_info=True)
-
-    def _fine_mesh(self, cur) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-        """The finer decimated mesh of a version (None when the coarse one is already the whole mesh)."""
-        with _BROWSER_MESH_LOCK:
-            if getattr(cur, "_browser_mesh_fine", None) is True:
-                return None
-            fine = getattr(cur, "_browser_mesh_fine", None)
-            if fine is None:
-                # vertex clustering again, on a finer grid: 0.6 s where quadric decimation took 9.9 s, and its
-                # per-cell colour average draws an ArUco sticker as a grey-patterned square — the quadric's
-                # large flat triangles drew it as black shards that read as a deep pit beside the wound (issue 14)
-                fine = coarse_browser_mesh(cur.view, BROWSER_MAX_FACES)
-                cur._browser_mesh_fine = fine
-        return fine
 
     def _show_result_tab(self, clients: list[Any] | None = None) -> None:
         """Every client of this server (or ``clients``) to the Result tab, scrolled to its top (a sweep's numbers
@@ -1081,17 +529,8 @@ class View:
                 log.debug("camera move failed", exc_info=True)
 
     def _browser_mesh(self, cur) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The decimated mesh of a version, made once and shared by the operator's and the viewer's server."""
-        with _BROWSER_MESH_LOCK:
-            cached = getattr(cur, "_browser_mesh", None)
-            if cached is None:
-                if cur.view.mesh.n_faces > BROWSER_MAX_FACES:
-                    cached = coarse_browser_mesh(cur.view)
-                else:  # small enough as it is: no finer mesh follows
-                    cached = browser_mesh(cur.view)
-                    cur._browser_mesh_fine = True
-                cur._browser_mesh = cached
-        return cached
+        """The version's mesh for browsers (:func:`woundview.ui.browser_mesh.shown_mesh`; a seam for the tests)."""
+        return shown_mesh(cur)
 
     def _frame_wound(self, rv: ResultView) -> None:
         """Bring every client's camera to the wound, on its line of sight from the reference camera.
@@ -1592,7 +1031,7 @@ class View:
                     return
                 self._signin_busy.add(cid)
                 self._signin_pool.submit(check, str(name.value), typed_pin, self._origin(cid)).add_done_callback(
-                    _log_failure
+                    log_failure
                 )
 
             @cancel.on_click
@@ -1987,4 +1426,4 @@ class LiveFeed:
             self._stop.wait(max(0.05, period - (time.monotonic() - t0)))
 
 
-__all__ = ["View", "LiveFeed", "measurement_html", "qr_image", "R_WORLD_CAMERA", "MEASUREMENT_KEYS"]
+__all__ = ["View", "LiveFeed", "R_WORLD_CAMERA"]

@@ -18,7 +18,6 @@ import math
 import threading
 import time
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
 from types import SimpleNamespace
 from typing import Any
 
@@ -44,8 +43,8 @@ from .presentation import (
     version_text,
     versions_markdown,
 )
-from .records import EXPORT_FORMATS, WRITE_ROLES
-from .session import PIN_STEP_TEXT, SIGNIN_QUEUE, SIGNIN_WORKERS, log_failure, pin_confirmation_step
+from .records import EXPORT_FORMATS
+from .session import ClientSessions
 
 log = logging.getLogger(__name__)
 
@@ -124,13 +123,11 @@ class View:
         self._preliminary_shown = False  # the panel and the 3D view hold a run's preliminary numbers
         self._result_nodes: list[Any] = []
         self._extra_nodes: list[Any] = []  # a keyframe shown for tapping, or two visits side by side
-        self.actors: dict[int, Any] = {}  # client id → signed-in records Actor
+        #: who is signed in on each client, their sign-ins being checked, the audit rows (viser-free: session.py)
+        self.sessions = ClientSessions(controller, self._origin)
         #: client id → that client's own Session/History controls (drawn only after it signed in; key None:
         #: the shared ones when there is no records store and so nothing to sign in to)
         self.panels: dict[int | None, SimpleNamespace] = {}
-        self._signin_pool = ThreadPoolExecutor(max_workers=SIGNIN_WORKERS, thread_name_prefix="woundview-signin")
-        self._signin_busy: set[int] = set()  # clients whose sign-in is queued or being checked
-        self._signin_open: set[int] = set()  # clients with the sign-in dialog open
 
         server.gui.configure_theme(
             titlebar_content=viser.theme.TitlebarConfig(
@@ -594,25 +591,25 @@ class View:
     def _on_capture(self, event) -> None:
         # the press shows at once (issue 14: ~10 s before anything changed on a loaded machine); the status line
         # and the cleared 3D view follow from the controller's "stage" event, the audit row last
-        a = self.actor(event)
+        a = self.sessions.acting(event.client_id)
         reply = self.c.start_capture(who=f"{a.username} ({a.role})")
         if not reply.ok:  # a refusal is said; a capture that started shows itself (no "Done — Capture started.")
             self._say(event.client, reply)
             return
-        self._audit(event, "capture_start")
+        self.sessions.audit(event.client_id, "capture_start")
 
     def _on_finish(self, event) -> None:
         reply = self.c.finish_sweep(by=f"operator {event.client_id}")
         if not reply.ok:
             self._say(event.client, reply)
         else:
-            self._audit(event, "capture_finish")
+            self.sessions.audit(event.client_id, "capture_finish")
 
     def _on_live(self, event) -> None:
         reply = self.c.go_live()
         self._say(event.client, reply)
         if reply.ok:
-            self._audit(event, "back_to_live")
+            self.sessions.audit(event.client_id, "back_to_live")
 
     def _on_version(self, event) -> None:
         if event.client is None or getattr(self, "_programmatic", False):  # our own update, not a pick
@@ -624,7 +621,7 @@ class View:
         if self.c.result is not None and number != self.c.result.number:
             reply = self.c.select_version(number)
             if reply.ok:  # which version is shown decides which one a save makes current
-                self._audit(event, "show_version", version=number)
+                self.sessions.audit(event.client_id, "show_version", version=number)
 
     def _on_tap_mode(self, event) -> None:
         self.tap_mode = {"Look": "off", "Add region": "add", "Remove region": "remove"}[event.target.value]
@@ -647,7 +644,7 @@ class View:
         if hit is None:
             self._say(event.client, Reply(False, "The tap missed the surface."))
             return
-        reply = self.c.preview_at_point(hit, self.tap_mode, actor=self.actors.get(event.client_id))
+        reply = self.c.preview_at_point(hit, self.tap_mode, actor=self.sessions.actor_of(event.client_id))
         self._say(event.client, reply)
         self._pending_how = {"how": "surface tap", "mode": self.tap_mode}
 
@@ -756,7 +753,7 @@ class View:
         if px is None:
             self._say(event.client, Reply(False, "The tap missed the image."))
             return
-        reply = self.c.preview_at_pixel(k, px[0], px[1], self.tap_mode, actor=self.actors.get(event.client_id))
+        reply = self.c.preview_at_pixel(k, px[0], px[1], self.tap_mode, actor=self.sessions.actor_of(event.client_id))
         self._say(event.client, reply)
         self._pending_how = {"how": "keyframe tap", "keyframe": k + 1, "mode": self.tap_mode}
 
@@ -787,10 +784,10 @@ class View:
                     )
 
     def _on_apply(self, event) -> None:
-        reply = self.c.apply_correction(self.actors.get(event.client_id))
+        reply = self.c.apply_correction(self.sessions.actor_of(event.client_id))
         self._say(event.client, reply)
         if reply.ok:
-            self._audit(event, "correct_segmentation", **getattr(self, "_pending_how", {}))
+            self.sessions.audit(event.client_id, "correct_segmentation", **getattr(self, "_pending_how", {}))
         else:
             self._draw_preview()
 
@@ -798,10 +795,12 @@ class View:
         self._say(event.client, self.c.discard_correction())
 
     def _on_undo(self, event) -> None:
-        reply = self.c.undo_correction(self.actors.get(event.client_id))
+        reply = self.c.undo_correction(self.sessions.actor_of(event.client_id))
         self._say(event.client, reply)
         if reply.ok:
-            self._audit(event, "undo_correction", version=self.c.result.number if self.c.result else None)
+            self.sessions.audit(
+                event.client_id, "undo_correction", version=self.c.result.number if self.c.result else None
+            )
 
     def _on_bed(self, event) -> None:
         if event.client is None or getattr(self, "_programmatic", False):  # our own update, not a pick
@@ -812,36 +811,23 @@ class View:
             return
         if self.c.result is not None and bed != self.c.result.view.bed:
             self._pending_how = {"how": "bed", "bed": bed + 1}  # audited when a confirmed Apply makes it
-            reply = self.c.choose_bed(bed, self.actors.get(event.client_id))
+            reply = self.c.choose_bed(bed, self.sessions.actor_of(event.client_id))
             self._say(event.client, reply)
             if reply.ok:
-                self._audit(event, "choose_bed", bed=bed + 1)
+                self.sessions.audit(event.client_id, "choose_bed", bed=bed + 1)
 
     def _on_head(self, event) -> None:
         self._pending_how = {"how": "head direction", "degrees": int(self.head.value)}
-        reply = self.c.turn_head(math.radians(float(self.head.value)), self.actors.get(event.client_id))
+        reply = self.c.turn_head(math.radians(float(self.head.value)), self.sessions.actor_of(event.client_id))
         self._say(event.client, reply)
         if reply.ok:
-            self._audit(event, "set_head_direction", degrees=int(self.head.value))
+            self.sessions.audit(event.client_id, "set_head_direction", degrees=int(self.head.value))
 
     # -- who: sign-in and the audit log ------------------------------------------------------------
     def _origin(self, client_id: int) -> str:
         from .gated import client_address
 
         return client_address(self.server, client_id)
-
-    def actor(self, event) -> Any:
-        """The signed-in operator of the event's client, else the link's role (audited as such)."""
-        a = self.actors.get(event.client_id)
-        if a is not None:
-            return a
-        from ..records import Actor
-
-        return Actor(f"operator link (client {event.client_id})", "operator", self._origin(event.client_id))
-
-    def _audit(self, event, action: str, **detail) -> None:
-        if self.c.records is not None:
-            self.c.records.log(action, self.actor(event), wound_id=self.c.wound_id, **detail)
 
     def _signed_text(self) -> str:
         """The shared line above "Sign in…": never who is signed in (every operator connection sees it)."""
@@ -939,22 +925,20 @@ class View:
     def _on_client_gone(self, client) -> None:
         cid = client.client_id
         self.who.pop(cid, None)
-        self.actors.pop(cid, None)
+        self.sessions.forget(cid)
         self.panels.pop(cid, None)  # its client.gui elements went with it
-        self._signin_open.discard(cid)
 
     # -- who: sign-in and the audit log ------------------------------------------------------------
     def _on_sign_in(self, event, then: Callable[[Any], None] | None = None) -> None:
         """The sign-in dialog; ``then(actor)`` runs once signed in (Save asks for a sign-in first)."""
         client = event.client
-        if self.c.records is None:
-            self._say(client, Reply(False, "There is no records store to sign in to."))
-            return
         cid = event.client_id
-        if cid in self._signin_open:  # one dialog per client (a flood of presses builds nothing)
+        why = self.sessions.open_dialog(cid)  # one dialog per client (a flood of presses builds nothing)
+        if why is not None:
+            if why:
+                self._say(client, Reply(False, why))
             return
-        self._signin_open.add(cid)
-        first = not self.c.records.has_operators()
+        first = self.sessions.first_account()
         pin: list[str] = []
         #: the first account's PIN as typed the first time (it is typed twice: issue 14, once was unconfirmed)
         first_pin: list[str] = []
@@ -987,57 +971,42 @@ class View:
                 r.on_click(key)
 
             def check(typed_name: str, typed_pin: str, origin: str) -> None:
-                if first and not self.c.records.has_operators():
-                    step = pin_confirmation_step(first_pin, typed_pin)
-                    if step != "confirmed":
-                        self._signin_busy.discard(cid)
-                        shown.content = "PIN: _(tap the digits)_ — **" + PIN_STEP_TEXT[step] + "**"
-                        ok.label = "Confirm PIN" if step == "again" else "Sign in"
-                        return
-                try:
-                    actor, msg = self.c.records.sign_in(typed_name, typed_pin, origin)
-                except Exception as exc:
-                    actor, msg = None, str(exc)
-                finally:
-                    self._signin_busy.discard(cid)
-                if actor is None:
-                    shown.content = f"PIN: _(tap the digits)_ — **{html.escape(msg)}**"
+                out = self.sessions.check(cid, typed_name, typed_pin, origin, first=first, first_pin=first_pin)
+                if out.kind == "step":
+                    shown.content = "PIN: _(tap the digits)_ — **" + out.message + "**"
+                    ok.label = "Confirm PIN" if out.confirm else "Sign in"
                     return
-                if cid not in self._signin_open:  # the client left meanwhile
+                if out.kind == "refused":
+                    shown.content = f"PIN: _(tap the digits)_ — **{html.escape(out.message)}**"
+                    return
+                if out.kind == "gone":
                     return
                 modal.close()
-                self._signin_open.discard(cid)
-                self.actors[cid] = actor
-                self._say(client, Reply(True, msg))
-                self._show_signed_in(cid, actor)
+                self._say(client, Reply(True, out.message))
+                self._show_signed_in(cid, out.actor)
                 old = self.panels.pop(cid, None)
                 if old is not None:
                     self._remove_panel(old)
-                self.panels[cid] = self._build_panel(client.gui, client, actor)
+                self.panels[cid] = self._build_panel(client.gui, client, out.actor)
                 if then is not None:
-                    then(actor)
+                    then(out.actor)
 
             @ok.on_click
             def _(_e) -> None:
-                # A bounded queue: one sign-in per client at a time, a few for the whole server, checked on
-                # their own threads (the key derivation is slow on purpose), so a flood of presses neither
-                # queues work nor holds up other clients' buttons.
                 typed_pin = "".join(pin)
                 pin.clear()
-                if cid in self._signin_busy:
-                    return
-                if len(self._signin_busy) >= SIGNIN_QUEUE:
+                typed_name = str(name.value)
+
+                def job() -> None:
+                    check(typed_name, typed_pin, self._origin(cid))
+
+                if self.sessions.submit(cid, job) == "full":
                     shown.content = "PIN: _(tap the digits)_ — **Busy: try again in a moment.**"
-                    return
-                self._signin_busy.add(cid)
-                self._signin_pool.submit(check, str(name.value), typed_pin, self._origin(cid)).add_done_callback(
-                    log_failure
-                )
 
             @cancel.on_click
             def _(_e) -> None:
                 modal.close()
-                self._signin_open.discard(cid)
+                self.sessions.close_dialog(cid)
 
     def _remove_panel(self, p: SimpleNamespace) -> None:
         handles = [
@@ -1046,44 +1015,35 @@ class View:
             if k not in ("client", "gui") and hasattr(h, "remove") and not isinstance(h, (dict, list))
         ] + list(p.history_plots)
         for h in handles:
-            if True:
-                try:
-                    h.remove()
-                except Exception:
-                    pass
+            try:
+                h.remove()
+            except Exception:
+                pass
 
     def _need_actor(self, event, what: str, *, write: bool = True) -> Any | None:
         """The client's signed-in operator (None, said on screen, when a store needs one and there is none, or
         when ``write`` and the account's role only looks)."""
-        a = self.actors.get(event.client_id)
-        if self.c.records is not None and a is None:
-            self._say(event.client, Reply(False, f"Sign in (Session tab) to {what}."))
-            return None
-        if write and a is not None and a.role not in WRITE_ROLES:
-            self._say(event.client, Reply(False, f"The account {a.username} ({a.role}) may not {what}."))
-            return None
-        return a
+        g = self.sessions.gate(event.client_id, what, write=write)
+        if g.next == "refuse":
+            self._say(event.client, Reply(False, g.message))
+        return g.actor
 
     # -- sessions -----------------------------------------------------------------------------------
     def _on_save(self, event) -> None:
         """Save (on the Result tab, and the Session tab): sign in first where a store needs it, then a dialog with
         both identifiers, each checked as it is typed, and what will be saved."""
         client = event.client
-        if self.c.result is None or self.c.capture is None:
-            self._say(client, Reply(False, "Nothing to save: capture first."))
-            return
-        a = self.actors.get(event.client_id)
-        if self.c.records is not None and a is None:
+        g = self.sessions.save_gate(event.client_id)
+        if g.next == "refuse":
+            self._say(client, Reply(False, g.message))
+        elif g.next == "sign_in":
             self._on_sign_in(event, then=lambda actor: self._save_dialog(client, event.client_id))
-            return
-        if a is not None and a.role not in WRITE_ROLES:
-            self._say(client, Reply(False, f"The account {a.username} ({a.role}) may not save results."))
-            return
-        self._save_dialog(client, event.client_id)
+        else:
+            self._save_dialog(client, event.client_id)
 
     def _save_dialog(self, client: Any, cid: int) -> None:
         p = self.panels.get(cid, self.panels.get(None))
-        actor = self.actors.get(cid)
+        actor = self.sessions.actor_of(cid)
         cur = self.c.result
         if client is None or cur is None or p is None:
             return
@@ -1155,7 +1115,7 @@ class View:
         reply = self.c.reopen_saved(key)
         self._say(event.client, reply)
         if reply.ok:
-            self._audit(event, "reopen_visit", visit_id=key if isinstance(key, int) else None)
+            self.sessions.audit(event.client_id, "reopen_visit", visit_id=key if isinstance(key, int) else None)
             self.refresh_history()
 
     # -- history, side by side, exports -------------------------------------------------------------
@@ -1293,7 +1253,7 @@ class View:
             event.client.camera.position = pos
             event.client.camera.look_at = look
         p.btn_cmp_back.visible = True
-        self._audit(event, "compare_visits", visits=[a, b])
+        self.sessions.audit(event.client_id, "compare_visits", visits=[a, b])
 
     def _clear_extra(self) -> None:
         """Remove a keyframe image shown for tapping, or two visits side by side (taps go to the surface again)."""
@@ -1354,7 +1314,7 @@ class View:
             self._say(event.client, Reply(False, "No viewer server is running."))
             return
         link = self.viewer_gate.issue_link()
-        self._audit(event, "issue_viewer_link")
+        self.sessions.audit(event.client_id, "issue_viewer_link")
         client = event.client
         minutes = self.viewer_gate.config.link_ttl_s / 60
         with client.gui.add_modal("Viewer link") as modal:
@@ -1373,7 +1333,7 @@ class View:
         if self.c.records is not None and self._need_actor(event, "end viewer access", write=False) is None:
             return
         self.on_revoke_viewers()
-        self._audit(event, "revoke_viewers")
+        self.sessions.audit(event.client_id, "revoke_viewers")
         self._say(event.client, Reply(True, "Every viewer session and pending viewer link has ended."))
 
 

@@ -27,13 +27,11 @@ from .access import AccessGate
 from .browser_mesh import BROWSER_MAX_FACES, browser_mesh, fine_mesh, label_anchor, shown_mesh, trimesh_of
 from .controller import AppController, Reply, ResultView
 from .live import overlay_mask, resize_width
-from .pipeline import bed_face_mask
 from .presentation import (
     CAPTURING_HTML,
     NO_RESULT_HTML,
     field_hint,
     hints_html,
-    history_markdown,
     measurement_html,
     preliminary_html,
     qr_image,
@@ -41,9 +39,9 @@ from .presentation import (
     status_html,
     tap_mode_text,
     version_text,
-    versions_markdown,
 )
 from .records import EXPORT_FORMATS
+from .records_actions import RecordsActions
 from .session import ClientSessions
 
 log = logging.getLogger(__name__)
@@ -125,6 +123,8 @@ class View:
         self._extra_nodes: list[Any] = []  # a keyframe shown for tapping, or two visits side by side
         #: who is signed in on each client, their sign-ins being checked, the audit rows (viser-free: session.py)
         self.sessions = ClientSessions(controller, self._origin)
+        #: what the Session and History tabs do with the records store (viser-free: records_actions.py)
+        self.actions = RecordsActions(controller, self.sessions)
         #: client id → that client's own Session/History controls (drawn only after it signed in; key None:
         #: the shared ones when there is no records store and so nothing to sign in to)
         self.panels: dict[int | None, SimpleNamespace] = {}
@@ -1020,14 +1020,6 @@ class View:
             except Exception:
                 pass
 
-    def _need_actor(self, event, what: str, *, write: bool = True) -> Any | None:
-        """The client's signed-in operator (None, said on screen, when a store needs one and there is none, or
-        when ``write`` and the account's role only looks)."""
-        g = self.sessions.gate(event.client_id, what, write=write)
-        if g.next == "refuse":
-            self._say(event.client, Reply(False, g.message))
-        return g.actor
-
     # -- sessions -----------------------------------------------------------------------------------
     def _on_save(self, event) -> None:
         """Save (on the Result tab, and the Session tab): sign in first where a store needs it, then a dialog with
@@ -1106,16 +1098,9 @@ class View:
         p = self._panel(event)
         if p is None:
             return
-        key = p.sessions.get(p.sessions_dd.value)
-        if key is None:
-            self._say(event.client, Reply(False, "No saved result to reopen."))
-            return
-        if self.c.records is not None and self._need_actor(event, "reopen results") is None:
-            return
-        reply = self.c.reopen_saved(key)
+        reply = self.actions.reopen(event.client_id, p.sessions.get(p.sessions_dd.value))
         self._say(event.client, reply)
         if reply.ok:
-            self.sessions.audit(event.client_id, "reopen_visit", visit_id=key if isinstance(key, int) else None)
             self.refresh_history()
 
     # -- history, side by side, exports -------------------------------------------------------------
@@ -1131,37 +1116,23 @@ class View:
         """Plots, PAR, the 4- and 8-week rules and the visits to compare, on one panel."""
         import viser.uplot as up  # noqa: F401 — the plots need it installed
 
-        r = self.c.records
-        wid = self.c.wound_id
         for h in p.history_plots:
             h.remove()
         p.history_plots = []
-        has = r is not None and wid is not None
+        panel = self.actions.history_panel()
         for h in (p.cmp_a, p.cmp_b, p.btn_cmp, p.btn_export):
-            h.disabled = not has
-        if not has:
-            p.history_md.content = "Save or reopen a result to see its wound's history."
+            h.disabled = not panel.enabled
+        p.history_md.content = panel.text
+        if not panel.enabled:
             p.versions_folder.visible = False
             return
-        try:
-            hist = r.history(wid)
-        except Exception as exc:
-            p.history_md.content = f"History not available: {html.escape(str(exc))}"
+        if not panel.complete:
             return
-        p.history_md.content = history_markdown(hist, *self.c.session_ids)
-        try:
-            vmd = versions_markdown(r.version_rows(wid))
-        except Exception:
-            log.exception("versions of wound %s", wid)
-            vmd = ""
-        p.versions_md.content = vmd
-        p.versions_folder.visible = bool(vmd)
-        pts = [pt for pt in hist.points if pt.usable and pt.days is not None]
-        if len(pts) >= 1:
-            days = np.array([pt.days for pt in pts], float)
-            area = np.array([pt.area_mm2 / 100.0 for pt in pts], float)
-            depth = np.array([np.nan if pt.max_depth_mm is None else pt.max_depth_mm for pt in pts], float)
-            vol = np.array([np.nan if pt.volume_mm3 is None else pt.volume_mm3 / 1000.0 for pt in pts], float)
+        p.versions_md.content = panel.versions_md
+        p.versions_folder.visible = bool(panel.versions_md)
+        t = panel.trend
+        if t is not None:
+            days, area, depth, vol = t.days, t.area_cm2, t.max_depth_mm, t.volume_cm3
             pts_style = {"show": True, "size": 9}
             with p.history_folder:
                 p.history_plots.append(
@@ -1189,58 +1160,37 @@ class View:
                         scales={"x": {"time": False}},
                     )
                 )
-        visits = [f"{i + 1}: day {pt.days:.0f} — {pt.area_mm2 / 100:.2f} cm²" for i, pt in enumerate(pts)]
-        p.visit_keys = {label: pt.visit_id for label, pt in zip(visits, pts)}
-        opts = tuple(visits) or ("—",)
+        p.visit_keys = dict(panel.visits)
+        opts = tuple(panel.visits) or ("—",)
         p.cmp_a.options = opts
         p.cmp_b.options = opts
         p.cmp_a.value = opts[0]
         p.cmp_b.value = opts[-1]
-        p.btn_cmp.disabled = len(visits) < 2
+        p.btn_cmp.disabled = len(panel.visits) < 2
 
     def _on_compare(self, event) -> None:
         """Two visits' meshes side by side (the earlier on the left), each in its own reference frame, drawn for
         the client that asked only (earlier visits are not the current result)."""
-        from ..types import Mesh
-
         p = self._panel(event)
         if p is None:
             return
-        if self._need_actor(event, "see a wound's history", write=False) is None and self.c.records is not None:
-            return
-        a, b = p.visit_keys.get(p.cmp_a.value), p.visit_keys.get(p.cmp_b.value)
-        if a is None or b is None or a == b:
-            self._say(event.client, Reply(False, "Pick two different visits."))
-            return
-        try:
-            meshes = [Mesh.load_ply(self.c.records.store.mesh_file(v)) for v in (a, b)]
-            beds = []
-            for v in (a, b):
-                try:
-                    beds.append(Mesh.load_ply(self.c.records.store.mesh_file(v, "wound_bed")))
-                except Exception:
-                    beds.append(None)
-        except Exception as exc:
-            self._say(event.client, Reply(False, f"Cannot show the visits: {exc}"))
+        pair = self.actions.compare(event.client_id, p.visit_keys.get(p.cmp_a.value), p.visit_keys.get(p.cmp_b.value))
+        if isinstance(pair, Reply):
+            self._say(event.client, pair)
             return
         self._clear_extra()
         for n in self._result_nodes:
             n.visible = False
         scene = event.client.scene if event.client is not None else self.server.scene
-        centres = [np.median(b.vertices_m if b is not None else m.vertices_m, axis=0) for m, b in zip(meshes, beds)]
+        centres = [
+            np.median(b.vertices_m if b is not None else rv.mesh.vertices_m, axis=0)
+            for rv, b in zip(pair.views, pair.beds)
+        ]
         gap = 0.09
-        for i, (mesh, bed, c, label) in enumerate(zip(meshes, beds, centres, (p.cmp_a.value, p.cmp_b.value))):
+        for i, (rv, c, label) in enumerate(zip(pair.views, centres, (p.cmp_a.value, p.cmp_b.value))):
             shift = np.array([(i - 0.5) * gap, 0.0, 0.0]) - c * np.array([1.0, 1.0, 0.0])
-            rv = ResultView(None, mesh, bed_face_mask(mesh, bed), [], None, None, [], None)  # type: ignore[arg-type]
             verts, faces, colors = browser_mesh(rv, BROWSER_MAX_FACES // 2)
-            import trimesh
-
-            tm = trimesh.Trimesh(
-                verts + shift.astype(np.float32),
-                faces,
-                process=False,
-                vertex_colors=np.concatenate([colors, np.full((len(verts), 1), 255, np.uint8)], 1),
-            )
+            tm = trimesh_of(verts + shift.astype(np.float32), faces, colors)
             self._extra_nodes.append(scene.add_mesh_trimesh(f"/world/compare/m{i}", tm))
             top = np.array([(i - 0.5) * gap, -0.045, c[2]])
             self._extra_nodes.append(
@@ -1253,7 +1203,7 @@ class View:
             event.client.camera.position = pos
             event.client.camera.look_at = look
         p.btn_cmp_back.visible = True
-        self.sessions.audit(event.client_id, "compare_visits", visits=[a, b])
+        self.sessions.audit(event.client_id, "compare_visits", visits=list(pair.visits))
 
     def _clear_extra(self) -> None:
         """Remove a keyframe image shown for tapping, or two visits side by side (taps go to the surface again)."""
@@ -1282,39 +1232,23 @@ class View:
     _on_keyframe_back = _on_compare_back = _on_back_to_result
 
     def _on_export(self, event) -> None:
-        actor = self._need_actor(event, "export")
-        if actor is None:
-            return
-        if self.c.wound_id is None:
-            self._say(event.client, Reply(False, "Save or reopen a result first."))
-            return
         p = self._panel(event)
         if p is None:
             return
-        fmt = str(p.export_dd.value)
-        try:
-            # the PDF is for the chart of the visit shown (its current version); the other formats: the wound
-            name, content = self.c.records.export(
-                self.c.wound_id,
-                fmt,
-                actor,
-                deidentify=bool(p.deidentify.value),
-                visit_id=self.c.saved_visit if fmt == "pdf" else None,
-            )
-        except Exception as exc:
-            self._say(event.client, Reply(False, f"Export failed: {exc}"))
+        out = self.actions.export(event.client_id, str(p.export_dd.value), bool(p.deidentify.value))
+        if out is None:
             return
-        event.client.send_file_download(name, content, save_immediately=True)
-        self._say(event.client, Reply(True, f"{name} ({len(content) / 1024:.0f} kB) sent to this device."))
+        if isinstance(out, Reply):
+            self._say(event.client, out)
+            return
+        event.client.send_file_download(out.name, out.content, save_immediately=True)
+        self._say(event.client, out.reply)
 
     def _on_viewer_link(self, event) -> None:
-        if self.c.records is not None and self._need_actor(event, "issue viewer links") is None:
+        link = self.actions.viewer_link(event.client_id, self.viewer_gate)
+        if isinstance(link, Reply):
+            self._say(event.client, link)
             return
-        if self.viewer_gate is None:
-            self._say(event.client, Reply(False, "No viewer server is running."))
-            return
-        link = self.viewer_gate.issue_link()
-        self.sessions.audit(event.client_id, "issue_viewer_link")
         client = event.client
         minutes = self.viewer_gate.config.link_ttl_s / 60
         with client.gui.add_modal("Viewer link") as modal:
@@ -1330,11 +1264,7 @@ class View:
     def _on_revoke(self, event) -> None:
         if self.on_revoke_viewers is None:
             return
-        if self.c.records is not None and self._need_actor(event, "end viewer access", write=False) is None:
-            return
-        self.on_revoke_viewers()
-        self.sessions.audit(event.client_id, "revoke_viewers")
-        self._say(event.client, Reply(True, "Every viewer session and pending viewer link has ended."))
+        self._say(event.client, self.actions.revoke_viewers(event.client_id, self.on_revoke_viewers))
 
 
 class LiveFeed:

@@ -341,6 +341,18 @@ class AppRecords:
     def wound_of_visit(self, visit_id: int) -> int:
         return int(self.store.visit(visit_id)["wound_id"])
 
+    def visit_mesh(self, visit_id: int) -> tuple[Any, Any]:
+        """(surface, wound bed or None) of a visit's current version, each checked against its SHA-256 (the
+        side-by-side view of two visits); a visit saved without a wound-bed mesh has None for it."""
+        from ..types import Mesh
+
+        mesh = Mesh.load_ply(self.store.mesh_file(visit_id))
+        try:
+            bed = Mesh.load_ply(self.store.mesh_file(visit_id, "wound_bed"))
+        except Exception:
+            bed = None
+        return mesh, bed
+
     # -- history and exports ------------------------------------------------------------------------
     def history(self, wound_id: int):
         return self.store.wound_history(wound_id)

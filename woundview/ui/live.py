@@ -1,4 +1,5 @@
-"""What the live view shows, as plain functions on arrays: a decimated point cloud, the overlay, capture hints.
+"""What the live view shows, as plain functions on arrays: a decimated point cloud, the overlay, capture hints;
+and :class:`LiveFeed`, the threads that hand the camera's frames to the controller.
 
 Nothing here imports viser: the controller calls these on each frame and
 the viser layer only draws what they return.
@@ -6,8 +7,12 @@ the viser layer only draws what they return.
 
 from __future__ import annotations
 
+import logging
 import math
+import threading
+import time
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -15,6 +20,8 @@ from ..errors import InputError
 from ..keyframes import laplacian_variance
 from ..protocol import WORKING_DISTANCE_M
 from ..types import CameraIntrinsics
+
+log = logging.getLogger(__name__)
 
 #: Each point costs 12 bytes (float32 x, y, z) + 3 bytes (RGB) on the wire.
 BYTES_PER_POINT = 15
@@ -194,3 +201,53 @@ def capture_hints(
     else:
         items.append(Hint("wound", True, "Wound in view"))
     return Hints(dist, valid, sharp, wound_px, items)
+
+
+class LiveFeed:
+    """Runs the source in a thread (frames → ``controller``, an :class:`~woundview.ui.controller.AppController`)
+    and the overlay at its own slower rate."""
+
+    def __init__(self, source: Any, controller: Any) -> None:
+        self.source = source
+        self.c = controller
+        self._stop = threading.Event()
+        self._threads = [
+            threading.Thread(target=self._frames, name="woundview-feed", daemon=True),
+            threading.Thread(target=self._overlay, name="woundview-overlay", daemon=True),
+        ]
+        self.error: str | None = None
+
+    def start(self) -> None:
+        for t in self._threads:
+            t.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    def _frames(self) -> None:
+        from ..errors import WoundviewError
+
+        try:
+            for frame in self.source:
+                if self._stop.is_set():
+                    break
+                self.c.on_frame(frame)
+        except WoundviewError as exc:
+            self.error = str(exc)
+            log.error("the camera stopped: %s", exc)
+            self.c.source_failed(str(exc))
+        except Exception as exc:
+            log.exception("the frame source failed")
+            self.error = str(exc)
+            self.c.source_failed(f"{type(exc).__name__}: {exc}")
+
+    def _overlay(self) -> None:
+        period = 1.0 / self.c.live_config.image_hz
+        while not self._stop.is_set():
+            t0 = time.monotonic()
+            if self.c.stage in ("live", "waiting", "capturing"):
+                try:
+                    self.c.refresh_overlay()
+                except Exception:
+                    log.exception("overlay failed")
+            self._stop.wait(max(0.05, period - (time.monotonic() - t0)))

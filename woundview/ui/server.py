@@ -218,7 +218,8 @@ def start_app(opts: AppOptions, pipeline: Pipeline, *, source: Any | None = None
     """Open the source, start both gated servers and the live feed.  Raises ServeError/InputError/DeviceError."""
     from ..resources import static_dir
     from ..sources import open_source
-    from .app import LiveFeed, View
+    from .app import View
+    from .live import LiveFeed
 
     if os.name == "posix":
         # everything this process writes (work files with wound photos, the certificate, exports) is the

@@ -47,6 +47,19 @@ def fmt(v: float | None, u: float | None, scale: float, digits: int) -> str:
     return s
 
 
+def row_digits(unit: str) -> int:
+    """The decimals a table row shows its number with: 2 in cm² and cm³, none in mm², else 1."""
+    return 2 if unit in ("cm²", "cm³") else (0 if unit == "mm²" else 1)
+
+
+def lwd_text(length_mm: float | None, width_mm: float | None, depth_mm: float | None) -> str:
+    """The L × W × D row's value in cm ("—" without a length and a width; a missing depth reads 0.0)."""
+    if length_mm is None or width_mm is None:
+        return "—"
+    depth = depth_mm if depth_mm is not None else 0.0
+    return f"{length_mm / 10:.1f} × {width_mm / 10:.1f} × {depth / 10:.1f} cm"
+
+
 #: the numbers of the two combined rows, as their letters
 _LWD_KEYS = (("L", "length_mm"), ("W", "width_mm"), ("D", "max_depth_mm"))
 
@@ -176,15 +189,10 @@ def measurement_html(rv: ResultView, version_label: str, processing_s: float | N
                 f"<td colspan='2'>⚠ {html.escape(note)}</td></tr>"
             )
 
-    lwd = "—"
-    if m.length_mm is not None and m.width_mm is not None:
-        depth = m.max_depth_mm if m.max_depth_mm is not None else 0.0
-        lwd = f"{m.length_mm / 10:.1f} × {m.width_mm / 10:.1f} × {depth / 10:.1f} cm"
     # the one L × W × D a nurse charts: length along head-to-toe, width across it, the deepest point
-    row("L × W × D", lwd, _LWD_KEYS, rows)
+    row("L × W × D", lwd_text(m.length_mm, m.width_mm, m.max_depth_mm), _LWD_KEYS, rows)
     for label, key, unit, scale in ROWS:
-        digits = 2 if unit in ("cm²", "cm³") else (0 if unit == "mm²" else 1)
-        row(f"{label} ({unit})", fmt(getattr(m, key), unc.get(key), scale, digits), (("", key),), rows)
+        row(f"{label} ({unit})", fmt(getattr(m, key), unc.get(key), scale, row_digits(unit)), (("", key),), rows)
     if m.box_length_mm is not None:  # the reference paper's "dimensions": for comparison, not for the chart
         row(
             "Smallest box around the bed (mm)",
@@ -224,13 +232,13 @@ def preliminary_html(pre: Any) -> str:
             f"<th>{label}</th><td class='num'>{value}</td></tr>"
         )
 
-    lwd = "—"
-    if v.get("length_mm") is not None and v.get("width_mm") is not None:
-        lwd = f"{v['length_mm'] / 10:.1f} × {v['width_mm'] / 10:.1f} × {(v.get('max_depth_mm') or 0.0) / 10:.1f} cm"
-    row("L × W × D", lwd, tuple(k for _, k in _LWD_KEYS))
+    row(
+        "L × W × D",
+        lwd_text(v.get("length_mm"), v.get("width_mm"), v.get("max_depth_mm")),
+        tuple(k for _, k in _LWD_KEYS),
+    )
     for label, key, unit, scale in ROWS:
-        digits = 2 if unit in ("cm²", "cm³") else (0 if unit == "mm²" else 1)
-        row(f"{label} ({unit})", fmt(v.get(key), None, scale, digits), (key,))
+        row(f"{label} ({unit})", fmt(v.get(key), None, scale, row_digits(unit)), (key,))
     return (
         "<div class='woundview-measure'><div class='woundview-status busy' data-testid='quality' "
         "data-status='preliminary'><b>Quality: being checked…</b><br>These are the outline's numbers. Their "

@@ -13,125 +13,42 @@ presses and taps here; tests drive the controller directly.  Like nerfview's
 
 One capture at a time, for every client: actions take a lock and answer a
 :class:`Reply` (refusals are polite sentences, never exceptions).
+
+Here: the live view, the capture and its measurement; the corrections are :mod:`.corrections`'s, saving and
+reopening :mod:`.saving`'s (parts of :class:`AppController`), its data :mod:`.state`'s.
 """
 
 from __future__ import annotations
 
 import datetime
 import inspect
-import json
 import logging
-import shutil
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 
-from ..errors import InputError, WoundviewError
-from ..records.identifiers import check_identifier, identifier_problem
-from ..types import CameraIntrinsics, Capture, Measurements, Mesh, RGBDFrame
-from .edits import CONFIRM_AREA_CHANGE, EditMode, edited_verdict, grow_region, project_to_keyframes
+from ..errors import WoundviewError
+from ..types import CameraIntrinsics, Capture, RGBDFrame
+from .corrections import Corrections
 from .live import Hints, LiveConfig, capture_hints, decimate_cloud, overlay_mask, resize_width
+from .saving import Saving, app_order, private_dir
+from .state import (
+    CaptureConfig,
+    Event,
+    KeyframeImage,
+    PendingCorrection,
+    Preliminary,
+    Reply,
+    ResultVersion,
+    ResultView,
+    Stage,
+)
 
 log = logging.getLogger(__name__)
-
-Stage = Literal["live", "waiting", "capturing", "processing", "result", "failed"]
-Event = Literal[
-    "stage", "progress", "hints", "cloud", "image", "result", "sessions", "notice", "preview", "preliminary"
-]
-
-
-@dataclass
-class Reply:
-    ok: bool
-    message: str
-
-
-@dataclass
-class KeyframeImage:
-    """One keyframe's image as the UI shows it (its colour, mask and pose; the measurement's own keyframe, with
-    its depth for transferring labels, is :class:`woundview.transfer.KeyframeView`)."""
-
-    index: int  # frame index in the capture
-    color: np.ndarray  # RGB uint8
-    depth_m: np.ndarray | None
-    mask: np.ndarray | None
-    T_reference_keyframe: np.ndarray
-
-
-@dataclass
-class ResultView:
-    """What is drawn of one result, in the reference camera frame (metres)."""
-
-    measurements: Measurements
-    mesh: Mesh
-    face_labels: np.ndarray | None  # bool per face: wound bed
-    boundary_m: list[np.ndarray]  # closed polylines (N, 3)
-    length_axis_m: np.ndarray | None  # (2, 3) end points
-    width_axis_m: np.ndarray | None
-    keyframes: list[KeyframeImage]
-    intrinsics: CameraIntrinsics
-    n_beds: int = 1
-    bed: int = 0
-    head_angle_rad: float = 0.0
-
-
-@dataclass
-class ResultVersion:
-    number: int
-    label: str
-    result: Any
-    view: ResultView
-    created: str
-    processing_s: float | None  # None: reopened from the records store, which keeps no processing time
-    masks: dict[int, np.ndarray] | None = None
-    parent: int | None = None  # the version a correction was made on
-    #: its number in the records store once saved (the same as ``number`` for visits saved since schema 3; a
-    #: visit saved before keeps the store's own order, the app shows the app's)
-    store_version: int | None = None
-
-
-@dataclass
-class PendingCorrection:
-    """A correction previewed, not yet a version (``AppController.pending``)."""
-
-    label: str
-    result: Any
-    view: ResultView
-    seconds: float
-    parent: int  # the number of the version it was made on
-    masks: dict[int, np.ndarray] | None  # every keyframe's mask after the edit (None: not a mask edit)
-    regions: dict[int, np.ndarray]  # frame index → the pixels added or removed (to draw the preview)
-    area_before_mm2: float | None
-    area_after_mm2: float | None
-    area_change: float | None  # (after − before) / before
-    needs_confirmation: bool
-    operator: str
-    armed: bool = False  # the first Apply of a large change was pressed: the next one applies it
-
-
-def app_order(rows: list) -> list[int]:
-    """The indices of a stored visit's versions (``rows[i][0]`` each, in the store's order) in the app's
-    numbering: those the app saved by their ``app_version`` (when these are 1 to k, each once), then any
-    other (a correction made in the records store afterwards) in the store's order; else the store's order.
-
-    The app saves the shown version last (the visit's current), so the store's order differs from the
-    app's whenever a version other than the newest was shown; reopened, each version keeps its number."""
-    nums = [r[0].get("app_version") for r in rows]
-    app = [i for i, n in enumerate(nums) if isinstance(n, int) and not isinstance(n, bool)]
-    if sorted(nums[i] for i in app) != list(range(1, len(app) + 1)):
-        return list(range(len(rows)))
-    return sorted(app, key=lambda i: nums[i]) + [i for i in range(len(rows)) if i not in app]
-
-
-@dataclass(frozen=True)
-class CaptureConfig:
-    #: frames in a guided sweep before it ends by itself (a replay source ends at its own last frame)
-    max_frames: int = 120
 
 
 def quantize_like_folder(frame: RGBDFrame, position: int, depth_scale: float) -> RGBDFrame:
@@ -151,28 +68,6 @@ def quantize_like_folder(frame: RGBDFrame, position: int, depth_scale: float) ->
     )
 
 
-def _private_dir(path: Path) -> None:
-    """``path`` made (if need be) with the records store's folder mode: it holds wound photos."""
-    from ..records import perms
-
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-        perms.apply_to_new(path, is_dir=True)
-    except OSError as exc:
-        log.warning("%s: %s", path, exc)
-
-
-@dataclass(frozen=True)
-class Preliminary:
-    """A sweep's numbers before their 1σ and verdicts: ``values`` in the units of their keys (``area_mm2``,
-    ``perimeter_mm``, …, None where not measured), the outline in the reference camera frame (metres), and
-    when they came (seconds after the sweep's end)."""
-
-    values: dict[str, float | None]
-    boundary_m: np.ndarray
-    after_sweep_s: float
-
-
 def _accepts(fn: Callable[..., Any], name: str) -> bool:
     """Whether ``fn`` takes the keyword ``name`` (a stand-in pipeline may not: it gets no early results)."""
     try:
@@ -182,7 +77,7 @@ def _accepts(fn: Callable[..., Any], name: str) -> bool:
     return name in params  # named: a **kwargs wrapper may forward it to a function that takes none
 
 
-class AppController:
+class AppController(Corrections, Saving):
     def __init__(
         self,
         *,
@@ -197,7 +92,7 @@ class AppController:
         source_label: str = "",
         device: dict[str, str] | None = None,
         live: LiveConfig = LiveConfig(),  # noqa: B008 — frozen
-        capture: CaptureConfig = CaptureConfig(),
+        capture: CaptureConfig = CaptureConfig(),  # noqa: B008 — frozen
         sweep_length: int | None = None,
         about: dict[str, str] | None = None,
         background: Callable[[Callable[[], None]], None] | None = None,
@@ -464,7 +359,7 @@ class AppController:
         from ..sources.folder import write_capture_folder
 
         work = self.data_dir / "work" / datetime.datetime.now().strftime("%Y%m%d-%H%M%S-%f")
-        _private_dir(self.data_dir / "work")
+        private_dir(self.data_dir / "work")
         try:  # written under a temporary name, so a complete folder is all anyone ever sees
             write_capture_folder(self.capture, work / "capture.tmp", masks=False)
             (work / "capture.tmp").rename(work / "capture")
@@ -496,501 +391,19 @@ class AppController:
     def result(self) -> ResultVersion | None:
         return self.versions[self.current] if 0 <= self.current < len(self.versions) else None
 
-    # -- corrections ------------------------------------------------------------------------------
-    # A correction is made in two steps: a *preview* (the tapped region grown to the wound's edge, re-measured,
-    # not yet a version: ``pending``) and ``apply_correction`` (it becomes the next version); one that changes
-    # the area by more than CONFIRM_AREA_CHANGE asks for a second, confirming Apply.  ``undo_correction`` takes
-    # the last one back in one tap.  Every correction needs a signed-in operator (with a records store), and the
-    # verdict of an edited outline names them and is never better than the one it was made on (edits.edited_verdict).
-    # ``correct_at_point`` / ``correct_at_pixel`` / ``choose_bed`` / ``turn_head`` preview and apply in one call
-    # (a confirmation still asked for where the area changes a lot).
-    def _refuse_correction(self, why: str) -> Reply:
-        """A correction not applied: the shown version stays, and the reason stays on screen beside it."""
-        cur = self.result
-        kept = f" Version {cur.number} stays shown." if cur is not None else ""
-        self.correction_note = f"Correction not applied: {why}.{kept}"
-        self._emit("notice")
-        return Reply(False, self.correction_note)
 
-    def _operator(self, actor: Any) -> str | None:
-        """Who corrects: the signed-in operator's name; None when a records store needs a sign-in first."""
-        if self.records is None:
-            return getattr(actor, "username", None) or "the operator"
-        from .records import WRITE_ROLES
-
-        if actor is None or getattr(actor, "role", None) not in WRITE_ROLES:
-            return None
-        return actor.username
-
-    def _prepare(self, label: str, actor: Any, regions: dict[int, np.ndarray] | None = None, **changes) -> Reply:
-        """Re-measure the shown version with ``changes`` into ``pending`` (nothing is a version yet)."""
-        who = self._operator(actor)
-        if who is None:
-            return Reply(False, "Sign in to correct the outline (corrections are saved under your name).")
-        masks = changes.get("masks")
-        with self._lock:
-            cur = self.result
-            if cur is None or self.stage != "result":
-                return Reply(False, "There is no result to correct yet.")
-            if self.remeasure_fn is None:
-                return Reply(False, "Corrections are not available with this pipeline.")
-            if masks is not None:
-                after = {**self.current_masks(), **masks}
-                if not any(np.asarray(m).any() for m in after.values()):
-                    return self._refuse_correction(
-                        "it would remove the whole wound (no wound left in any "
-                        "keyframe); tap only the part that is not wound"
-                    )
-            self.pending = None
-            self.stage = "processing"
-            self.progress = ("re-measuring", 0.0)
-        self._emit("stage")
-        t0 = self._clock()
-        try:
-            result = self.remeasure_fn(cur.result, **changes)
-            m = getattr(result, "measurements", None)
-            if m is not None and masks is not None:
-                edited_verdict(m.quality, cur.view.measurements.quality, who)
-            view = self.view_fn(result)
-        except WoundviewError as exc:
-            with self._lock:
-                self.stage = "result"
-            self._emit("stage")
-            return self._refuse_correction(str(exc))
-        m = view.measurements
-        if m.quality.status == "rejected" and not (m.area_mm2 or 0) > 0:
-            # nothing would be left to measure: keep the version shown (its mesh stays in the 3D view)
-            with self._lock:
-                self.stage = "result"
-            self._emit("stage")
-            return self._refuse_correction(
-                "the result would be rejected (" + ("; ".join(m.quality.reasons) or "nothing left to measure") + ")"
-            )
-        a0, a1 = cur.view.measurements.area_mm2, m.area_mm2
-        change = None if not a0 or a1 is None else (a1 - a0) / a0
-        with self._lock:
-            self.pending = PendingCorrection(
-                label,
-                result,
-                view,
-                self._clock() - t0,
-                cur.number,
-                {**self.current_masks(), **masks} if masks is not None else None,
-                dict(regions or {}),
-                a0,
-                a1,
-                change,
-                change is not None and abs(change) > CONFIRM_AREA_CHANGE,
-                who,
-            )
-            self.stage = "result"
-            self.correction_note = ""
-        self._emit("stage")
-        self._emit("preview")
-        return Reply(True, self.preview_text())
-
-    def preview_text(self) -> str:
-        """What the pending correction would change, in words (empty without one)."""
-        p = self.pending
-        if p is None:
-            return ""
-        if p.area_before_mm2 is not None and p.area_after_mm2 is not None:
-            pct = "" if p.area_change is None else f" ({100 * p.area_change:+.0f} %)"
-            what = f"area {p.area_before_mm2 / 100:.2f} → {p.area_after_mm2 / 100:.2f} cm²{pct}"
-        else:
-            what = "the numbers change"
-        ask = (
-            ""
-            if not p.needs_confirmation
-            else (
-                " It changes the area by more than 25 %: press Apply again to confirm."
-                if p.armed
-                else " It changes the area by more than 25 %: Apply asks you to confirm."
-            )
-        )
-        return f"Preview — {p.label}: {what}. Apply to make it version {len(self.versions) + 1}, or Discard.{ask}"
-
-    def apply_correction(self, actor: Any = None, *, confirm: bool = False) -> Reply:
-        """The pending correction becomes the next version (shown).  A large area change needs ``confirm`` or a
-        second Apply."""
-        if self._operator(actor) is None:
-            return Reply(False, "Sign in to correct the outline (corrections are saved under your name).")
-        with self._lock:
-            p = self.pending
-            if p is None:
-                return Reply(False, "There is no correction to apply: tap the wound first.")
-            if self.stage != "result" or self.result is None or self.result.number != p.parent:
-                self.pending = None
-                return Reply(False, "The shown version changed since the preview: tap again.")
-            ask = p.needs_confirmation and not (confirm or p.armed)
-            if ask:
-                p.armed = True
-            else:
-                v = self._add_version(p.label, p.result, p.view, p.seconds, p.masks)
-                self.pending = None
-                self.saved_dir = None
-        if ask:
-            self._emit("preview")
-            return Reply(False, self.preview_text())
-        self._emit("result")
-        return Reply(True, f"Version {v.number}: {v.label}.")
-
-    def discard_correction(self) -> Reply:
-        with self._lock:
-            if self.pending is None:
-                return Reply(False, "There is no correction to discard.")
-            self.pending = None
-        self._emit("preview")
-        return Reply(True, "Correction discarded.")
-
-    def undo_correction(self, actor: Any = None) -> Reply:
-        """One tap back: a pending preview is discarded; else the newest correction (not yet saved) is taken
-        back and the version it was made on is shown; a saved one stays in the visit, its parent is shown."""
-        if self.pending is not None:
-            return self.discard_correction()
-        if self._operator(actor) is None:
-            return Reply(False, "Sign in to correct the outline (corrections are saved under your name).")
-        with self._lock:
-            if self.busy:
-                return Reply(False, "A capture is running.")
-            if len(self.versions) < 2 or self.result is None:
-                return Reply(False, "There is no correction to undo.")
-            last = self.versions[-1]
-            parent = last.parent or len(self.versions) - 1
-            if len(self.versions) > self.stored_versions:  # not saved yet: it is dropped
-                self.versions.pop()
-                what = f"Version {last.number} ({last.label}) undone"
-            else:
-                what = (
-                    f"Version {last.number} stays saved in the visit (Save again to make the shown one the "
-                    f"visit's current version)"
-                )
-            self.current = max(0, min(parent, len(self.versions)) - 1)
-            self.correction_note = ""
-        self._emit("result")
-        return Reply(True, f"{what}; version {self.result.number} is shown.")
-
-    def current_masks(self) -> dict[int, np.ndarray]:
-        cur = self.result
-        if cur is None:
-            return {}
-        return {k.index: k.mask for k in cur.view.keyframes if k.mask is not None}
-
-    def _edit_keyframes(self, taps: list[tuple[int, int, int]], mode: EditMode) -> tuple[dict, dict, list[str]]:
-        """``taps``: (position in the keyframe list, u, v) → (edited masks, regions, reasons nothing changed)."""
-        cur = self.result
-        kfs = cur.view.keyframes
-        masks, regions, why = {}, {}, []
-        for k, u, v in taps:
-            kf = kfs[k]
-            old = kf.mask if kf.mask is not None else np.zeros(kf.color.shape[:2], bool)
-            e = grow_region(np.asarray(old, bool), kf.color, u, v, mode, depth_m=kf.depth_m)
-            if e.changed:
-                masks[kf.index], regions[kf.index] = e.mask, e.region
-            elif e.reason:
-                why.append(e.reason)
-        return masks, regions, why
-
-    def preview_at_point(self, point_ref: np.ndarray, mode: EditMode, actor: Any = None) -> Reply:
-        """A tap on the mesh at ``point_ref`` (reference camera frame): the region grown in every keyframe that
-        sees it, previewed."""
-        cur = self.result
-        if cur is None:
-            return Reply(False, "There is no result to correct yet.")
-        if self._operator(actor) is None:
-            return Reply(False, "Sign in to correct the outline (corrections are saved under your name).")
-        kfs = cur.view.keyframes
-        hits = project_to_keyframes(
-            point_ref, [k.T_reference_keyframe for k in kfs], cur.view.intrinsics, [k.depth_m for k in kfs]
-        )
-        if not hits:
-            return Reply(False, "That point is not seen in any keyframe; tap closer to the wound.")
-        masks, regions, why = self._edit_keyframes([(h.keyframe, h.u, h.v) for h in hits], mode)
-        if not masks:
-            return self._refuse_correction(why[0] if why else "nothing changes there")
-        verb = "added" if mode == "add" else "removed"
-        return self._prepare(f"{verb} a region ({len(masks)} keyframes)", actor, regions, masks=masks)
-
-    def preview_at_pixel(self, keyframe: int, u: int, v: int, mode: EditMode, actor: Any = None) -> Reply:
-        """A tap on keyframe image ``keyframe`` (position in the result's list) at pixel (u, v), previewed."""
-        cur = self.result
-        if cur is None:
-            return Reply(False, "There is no result to correct yet.")
-        if not 0 <= keyframe < len(cur.view.keyframes):
-            return Reply(False, f"No keyframe {keyframe + 1}.")
-        if self._operator(actor) is None:
-            return Reply(False, "Sign in to correct the outline (corrections are saved under your name).")
-        masks, regions, why = self._edit_keyframes([(keyframe, u, v)], mode)
-        if not masks:
-            return self._refuse_correction(why[0] if why else "nothing changes there")
-        verb = "added" if mode == "add" else "removed"
-        return self._prepare(f"{verb} a region on image {keyframe + 1}", actor, regions, masks=masks)
-
-    def _then_apply(self, reply: Reply, actor: Any, confirm: bool) -> Reply:
-        if not reply.ok or self.pending is None:
-            return reply
-        return self.apply_correction(actor, confirm=confirm)
-
-    def correct_at_point(
-        self, point_ref: np.ndarray, mode: EditMode, actor: Any = None, *, confirm: bool = False
-    ) -> Reply:
-        """Preview and apply in one call (a large area change still needs ``confirm``)."""
-        return self._then_apply(self.preview_at_point(point_ref, mode, actor), actor, confirm)
-
-    def correct_at_pixel(
-        self, keyframe: int, u: int, v: int, mode: EditMode, actor: Any = None, *, confirm: bool = False
-    ) -> Reply:
-        """Preview and apply in one call (a large area change still needs ``confirm``)."""
-        return self._then_apply(self.preview_at_pixel(keyframe, u, v, mode, actor), actor, confirm)
-
-    def choose_bed(self, bed: int, actor: Any = None, *, confirm: bool = False) -> Reply:
-        cur = self.result
-        if cur is None:
-            return Reply(False, "There is no result yet.")
-        if not 0 <= bed < cur.view.n_beds:
-            return Reply(False, f"There are {cur.view.n_beds} wound beds; no bed {bed + 1}.")
-        if bed == cur.view.bed:
-            return Reply(False, f"Bed {bed + 1} is already measured.")
-        return self._then_apply(self._prepare(f"bed {bed + 1}", actor, bed=bed), actor, confirm)
-
-    def turn_head(self, angle_rad: float, actor: Any = None, *, confirm: bool = False) -> Reply:
-        """Set the head-to-toe direction: ``angle_rad`` clockwise from image-up in the reference view."""
-        cur = self.result
-        if cur is None:
-            return Reply(False, "There is no result yet.")
-        a = float(np.mod(angle_rad, 2 * np.pi))
-        if abs(a - cur.view.head_angle_rad) < 1e-6:
-            return Reply(False, "The head direction is already set so.")
-        return self._then_apply(
-            self._prepare(f"head direction {np.degrees(a):.0f}°", actor, head_angle_rad=a), actor, confirm
-        )
-
-    def select_version(self, number: int) -> Reply:
-        with self._lock:
-            if not 1 <= number <= len(self.versions):
-                return Reply(False, f"No version {number}.")
-            self.current = number - 1
-            self.correction_note = ""
-            self.pending = None
-        self._emit("result")
-        return Reply(True, f"Showing version {number}.")
-
-    # -- sessions ---------------------------------------------------------------------------------
-    @staticmethod
-    def check_identifier(what: str, value: str) -> str:
-        """The identifier rule of the store (:mod:`woundview.records.identifiers`): one rule everywhere."""
-        return check_identifier(what, value)
-
-    @staticmethod
-    def identifier_hint(value: str) -> str:
-        """The inline hint under an identifier field as it is typed: "" when ``value`` will be accepted."""
-        problem = identifier_problem(value)
-        return "" if problem is None or not (value or "").strip() else problem
-
-    def save(self, patient_id: str, wound_id: str, actor: Any = None) -> Reply:
-        """Save every version of the current result (the caller has confirmed): into the records store as one
-        visit, or without a store as a session folder."""
-        try:
-            patient = self.check_identifier("patient identifier", patient_id)
-            wound = self.check_identifier("wound identifier", wound_id)
-        except InputError as exc:
-            return Reply(False, str(exc))
-        with self._lock:
-            if not self.versions or self.stage != "result":
-                return Reply(False, "There is no finished result to save.")
-            versions = list(self.versions)
-            current = self.current
-        if self.records is not None:
-            if actor is None:
-                return Reply(False, "Sign in (Session tab) before saving.")
-            # saved before (or reopened) under the same identifiers: the same visit, only what is new is added
-            again = self.saved_visit is not None and self.session_ids == (patient, wound)
-            stored = self.stored_versions if again else 0
-            try:
-                wid, visit = self.records.save(
-                    versions,
-                    current,
-                    patient,
-                    wound,
-                    self.capture,
-                    actor,
-                    device=self.device,
-                    source=self.source_label,
-                    visit_id=self.saved_visit if again else None,
-                    stored=stored,
-                )
-            except (OSError, WoundviewError) as exc:
-                log.exception("save into the records store failed")
-                return Reply(False, f"Could not save: {exc}")
-            self.saved_visit, self.wound_id = visit, wid
-            self.stored_versions = len(versions)
-            self.saved_dir = Path(f"visit {visit}")
-            self.session_ids = (patient, wound)
-            log.info("saved visit %d of wound %d", visit, wid)
-            self._emit("sessions")
-            shown = versions[current]
-            what = (
-                f"Saved {len(versions) - stored} new version(s)"
-                if stored and len(versions) > stored
-                else "Saved"
-                if not stored
-                else "Saved the shown version as the current one"
-            )
-            return Reply(
-                True,
-                f"{what} for patient {patient}, wound {wound} (visit {visit}); current: version "
-                f"{shown.number} — {shown.label}.",
-            )
-        stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
-        final = self.data_dir / "sessions" / patient / wound / stamp
-        tmp = final.with_name(final.name + ".tmp")
-        try:
-            if tmp.exists():
-                shutil.rmtree(tmp)
-            tmp.mkdir(parents=True)
-            rows = []
-            for v in versions:
-                folder = f"v{v.number}"
-                v.result.write(tmp / folder)
-                rows.append(
-                    {
-                        "version": v.number,
-                        "label": v.label,
-                        "created": v.created,
-                        "processing_s": None if v.processing_s is None else round(v.processing_s, 3),
-                        "folder": folder,
-                    }
-                )
-            if self.capture is not None:
-                from ..sources.folder import write_capture_folder
-
-                write_capture_folder(self.capture, tmp / "capture", masks=False)
-            meta = {
-                "schema": "woundview/session/1",
-                "patient_id": patient,
-                "wound_id": wound,
-                "saved_at": datetime.datetime.now().isoformat(timespec="seconds"),
-                "source": self.source_label,
-                "shown_version": current + 1,
-                "versions": rows,
-                "software": self.about.get("version", ""),
-            }
-            from ..io import write_json
-
-            write_json(tmp / "session.json", meta)
-            tmp.rename(final)
-        except (OSError, WoundviewError) as exc:
-            return Reply(False, f"Could not save: {exc}")
-        self.saved_dir = final
-        self.session_ids = (patient, wound)
-        log.info("session saved to %s", final)
-        self._emit("sessions")
-        return Reply(True, f"Saved {len(versions)} version(s) for patient {patient}, wound {wound}.")
-
-    def saved_sessions(self) -> list[dict]:
-        """Earlier results, newest first: ``{"label", "key", …}`` (key: a visit id, or a session folder)."""
-        if self.records is not None:
-            try:
-                return [{"label": r.label, "key": r.visit_id, "wound_id": r.wound_id} for r in self.records.visits()]
-            except WoundviewError as exc:
-                log.error("could not list the stored visits: %s", exc)
-                return []
-        root = self.data_dir / "sessions"
-        out = []
-        if not root.is_dir():
-            return out
-        for f in sorted(root.glob("*/*/*/session.json"), reverse=True):
-            try:
-                meta = json.loads(f.read_text())
-            except (OSError, json.JSONDecodeError):
-                continue
-            meta["path"] = meta["key"] = str(f.parent)
-            meta["label"] = f"{meta.get('patient_id')} / {meta.get('wound_id')} — {meta.get('saved_at')}"
-            out.append(meta)
-        return out
-
-    def reopen_saved(self, key: str | Path | int) -> Reply:
-        if self.load_fn is None:
-            return Reply(False, "Reopening is not available with this pipeline.")
-        if self.records is not None and isinstance(key, int):
-            return self.reopen_visit(key, self.load_fn)
-        return self.reopen(key, self.load_fn)
-
-    def reopen_visit(self, visit_id: int, loader: Callable[[Path], Any]) -> Reply:
-        """Show a stored visit's versions again (copied out of the store, each file checked)."""
-        work = self.data_dir / "work" / f"visit-{visit_id}"
-        _private_dir(self.data_dir / "work")
-        try:
-            rows = self.records.version_folders(visit_id, work)
-            if not rows:
-                return Reply(False, f"Visit {visit_id} holds no measurement.")
-            loaded = []
-            for row, folder in rows:
-                res = loader(folder)
-                loaded.append((row, self.records.app_label(row), res, self.view_fn(res)))
-            cur_row = self.records.store.current_measurement(visit_id)
-            current_id = None if cur_row is None else cur_row["id"]
-            wid = self.records.wound_of_visit(visit_id)
-            visit = self.records.store.visit(visit_id)
-            w = self.records.store.wound(wid)
-            patient = self.records.store.patient(w["patient_id"])["pseudonym"]
-        except (OSError, KeyError, WoundviewError) as exc:
-            return Reply(False, f"Could not reopen visit {visit_id}: {exc}")
-        with self._lock:
-            if self.busy:
-                return Reply(False, "A capture is running; reopen when it has finished.")
-            order = app_order(loaded)
-            self.pending = None
-            self.versions = [
-                ResultVersion(
-                    i + 1, label, res, view, str(row.get("created_at", "")), None, store_version=row.get("version")
-                )
-                for i, (row, label, res, view) in enumerate(loaded[j] for j in order)
-            ]
-            # the visit's current version, as the store records it (explicitly, since schema 3)
-            cur = next((j for j, (row, *_rest) in enumerate(loaded) if row.get("id") == current_id), len(loaded) - 1)
-            self.current = order.index(cur)
-            self.stored_versions = len(loaded)
-            self.correction_note = ""
-            self.stage = "result"
-            self.capture = None
-            self.saved_dir = Path(f"visit {visit_id}")
-            self.saved_visit, self.wound_id = visit_id, wid
-            self.session_ids = (patient, w["label"])
-            when = visit["visited_at"].strftime("%Y-%m-%d %H:%M") if visit.get("visited_at") else ""
-            # the status line is everyone's (viewers and connections that have not signed in): no identifiers
-            # there; the one who reopened is told which patient and wound in their own reply
-            self.message = f"Reopened: a saved visit of {when}."
-        self._emit("stage")
-        self._emit("result")
-        return Reply(True, f"Reopened: patient {patient}, wound {w['label']}, {when}.")
-
-    def reopen(self, path: str | Path, loader: Callable[[Path], Any]) -> Reply:
-        """Show a saved session's versions again (``loader(version_folder) -> result``)."""
-        p = Path(path)
-        try:
-            meta = json.loads((p / "session.json").read_text())
-            loaded = []
-            for row in meta["versions"]:
-                res = loader(p / row["folder"])
-                loaded.append((row, res, self.view_fn(res)))
-        except (OSError, KeyError, json.JSONDecodeError, WoundviewError) as exc:
-            return Reply(False, f"Could not reopen {p.name}: {exc}")
-        with self._lock:
-            if self.busy:
-                return Reply(False, "A capture is running; reopen when it has finished.")
-            self.pending = None
-            self.versions = [
-                ResultVersion(r["version"], r["label"], res, view, r["created"], r["processing_s"])
-                for r, res, view in loaded
-            ]
-            self.current = min(max(int(meta.get("shown_version", 1)) - 1, 0), len(self.versions) - 1)
-            self.correction_note = ""
-            self.stage = "result"
-            self.capture = None
-            self.saved_dir = p
-            self.session_ids = (meta["patient_id"], meta["wound_id"])
-            self.message = f"Reopened: patient {meta['patient_id']}, wound {meta['wound_id']}, {meta['saved_at']}."
-        self._emit("stage")
-        self._emit("result")
-        return Reply(True, self.message)
+#: the controller is the viser layer's one door: its data (:mod:`.state`) is imported from here
+__all__ = [
+    "AppController",
+    "CaptureConfig",
+    "Event",
+    "KeyframeImage",
+    "PendingCorrection",
+    "Preliminary",
+    "Reply",
+    "ResultVersion",
+    "ResultView",
+    "Stage",
+    "app_order",
+    "quantize_like_folder",
+]

@@ -182,10 +182,10 @@ class ClientPanels:
             def _(_e) -> None:
                 typed_pin = "".join(pin)
                 pin.clear()
-                typed_name = str(name.value)
+                typed_name, origin = str(name.value), self._origin(cid)
 
                 def job() -> None:
-                    check(typed_name, typed_pin, self._origin(cid))
+                    check(typed_name, typed_pin, origin)
 
                 if self.sessions.submit(cid, job) == "full":
                     shown.content = "PIN: _(tap the digits)_ — **Busy: try again in a moment.**"

@@ -1,5 +1,9 @@
 """A viser server whose every request and websocket passes the access gate first.
 
+Longer than the ~600 lines the other modules keep to, as one piece: the hook into viser's ``serve``, the gate on
+each request and the session-bound websocket are one security boundary, pinned to one viser version and tested
+together (tests/test_security_gate.py).
+
 viser 1.1.1 starts its server with ``websockets.asyncio.server.serve(ws_handler,
 host, port, process_request=viser_http_server, ...)`` inside
 ``viser.infra._infra`` and offers no public hook on the handshake.  We give

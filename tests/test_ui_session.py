@@ -146,3 +146,13 @@ def test_audit_rows_name_the_signed_in_operator_or_the_link():
     assert d1 == {"wound_id": 42}
     assert a2 == "show_version" and who2.username == "nurse1" and d2 == {"wound_id": 42, "version": 2}
     sessions(None).audit(7, "capture_start")  # no store: nothing to write, nothing fails
+
+
+def test_the_shared_sign_in_line_never_names_who_is_signed_in():
+    from woundview.ui.presentation import sign_in_text
+
+    assert sign_in_text(False) == "No records store: results are saved as session folders."
+    with_store = sign_in_text(True)
+    assert (
+        with_store.startswith("Signing in unlocks saving results") and "Each device signs in for itself." in with_store
+    )

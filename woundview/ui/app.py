@@ -31,7 +31,7 @@ from .controller import AppController, Reply
 from .draw_panels import ClientPanels
 from .draw_result import ResultDrawing
 from .draw_taps import TapControls
-from .presentation import NO_RESULT_HTML, hints_html, status_html, version_text
+from .presentation import NO_RESULT_HTML, hints_html, sign_in_text, status_html, version_text
 from .records_actions import RecordsActions
 from .scene import LIGHT_POSITION, LIVE_CAMERA, R_WORLD_CAMERA, VIEW_FOV_RAD, WXYZ_WORLD_CAMERA
 from .session import ClientSessions
@@ -182,7 +182,7 @@ class View(ResultDrawing, TapControls, ClientPanels):
             # sign-in and what it unlocks; each signed-in client gets its own controls (_build_panel).
             self.session_tab = tabs.add_tab("Session", icon=viser.Icon.USER)
             with self.session_tab:
-                self.signed_md = gui.add_markdown(self._signed_text())
+                self.signed_md = gui.add_markdown(sign_in_text(controller.records is not None))
                 # each connection gets its own sign-in button, which then says who is signed in on it
                 # (_on_client_new, placed here by order); a shared one only without a records store (it says
                 # there is nothing to sign in to)
@@ -328,20 +328,11 @@ class View(ResultDrawing, TapControls, ClientPanels):
             if reply.ok:  # which version is shown decides which one a save makes current
                 self.sessions.audit(event.client_id, "show_version", version=number)
 
-    # -- who: sign-in and the audit log ------------------------------------------------------------
+    # -- who: a client's address, the origin its audit rows name ---------------------------------------
     def _origin(self, client_id: int) -> str:
         from .gated import client_address
 
         return client_address(self.server, client_id)
-
-    def _signed_text(self) -> str:
-        """The shared line above "Sign in…": never who is signed in (every operator connection sees it)."""
-        if self.c.records is None:
-            return "No records store: results are saved as session folders."
-        return (
-            "Signing in unlocks saving results, earlier results, a wound's history and exports, and viewer "
-            "links. Each device signs in for itself."
-        )
 
 
 __all__ = ["View", "R_WORLD_CAMERA"]

@@ -409,6 +409,16 @@ NO_RESULT_HTML = "<p data-testid='no-result'>No result yet: capture first.</p>"
 CAPTURING_HTML = "<p data-testid='no-result'>Capturing: the numbers appear here as soon as the sweep is measured.</p>"
 
 
+def sign_in_text(has_records: bool) -> str:
+    """The shared line above "Sign in…": never who is signed in (every operator connection sees it)."""
+    if not has_records:
+        return "No records store: results are saved as session folders."
+    return (
+        "Signing in unlocks saving results, earlier results, a wound's history and exports, and viewer "
+        "links. Each device signs in for itself."
+    )
+
+
 def signed_in_label(username: str, role: str) -> str:
     """The sign-in button's label once signed in: who, and that a press switches the user."""
     return f"Signed in: {username} ({role}) — switch user"

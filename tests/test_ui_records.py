@@ -360,3 +360,12 @@ def test_versions_markdown_sets_a_re_analysis_beside_its_source_with_its_change_
     assert "low confidence" in md
     assert "outline &#124; edited" in md  # a "|" in a label does not end its cell
     assert versions_markdown([]) == ""
+
+
+def test_an_old_saves_app_number_is_read_from_its_reason_with_the_stores_pattern():
+    """Saves before the capture kept ``app_version`` wrote "app version N: <label>" as the reason: the app's number
+    is read from it with the records store's own pattern (one definition, woundview.records)."""
+    r = AppRecords(store=None)  # no capture row to read: only the reason
+    assert r._app_version({"capture_id": None, "reason": "app version 3: removed a region on image 1"}) == 3
+    assert r._app_version({"capture_id": None, "reason": "removed a region on image 1"}) is None
+    assert r._app_version({"capture_id": None, "reason": None}) is None

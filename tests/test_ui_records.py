@@ -12,9 +12,10 @@ from _ui_standins import K, standin_load, standin_measure, standin_remeasure, st
 from woundview.errors import InputError
 from woundview.records.history import HistoryPoint, compute_history
 from woundview.types import Mesh
-from woundview.ui.app import BROWSER_MAX_FACES, WOUND_TINT, browser_mesh, history_markdown, version_text
-from woundview.ui.controller import AppController, CaptureConfig, KeyframeView, ResultView, app_order
+from woundview.ui.browser_mesh import BROWSER_MAX_FACES, WOUND_TINT, browser_mesh
+from woundview.ui.controller import AppController, CaptureConfig, KeyframeImage, ResultView, app_order
 from woundview.ui.pipeline import bed_face_mask, saved_keyframes
+from woundview.ui.presentation import history_markdown, version_text
 from woundview.ui.records import AppRecords, write_keyframe_images
 
 
@@ -158,7 +159,7 @@ def test_keyframe_images_round_trip(tmp_path):
         mask[20:60, 30:90] = True
         T = np.eye(4)
         T[:3, 3] = rng.normal(size=3) * 0.01
-        kfs.append(KeyframeView(idx, color, None, mask, T))
+        kfs.append(KeyframeImage(idx, color, None, mask, T))
     out = tmp_path / "v1"
     files = write_keyframe_images(kfs, K, out)
     from woundview.io import write_mask, write_poses
@@ -241,7 +242,7 @@ def test_a_reopened_version_draws_its_frustums_with_the_stored_camera(tmp_path):
 
     K6 = CameraIntrinsics(848, 480, 612.5, 611.25, 421.75, 238.5)
     color = np.full((K6.height, K6.width, 3), 180, np.uint8)
-    kf = KeyframeView(7, color, None, np.zeros((K6.height, K6.width), bool), np.eye(4))
+    kf = KeyframeImage(7, color, None, np.zeros((K6.height, K6.width), bool), np.eye(4))
     (tmp_path / "measurements.json").write_text(Measurements(area_mm2=100.0).to_json())
     grid_mesh(5).save_ply(tmp_path / "mesh.ply")
     write_keyframe_images([kf], K6, tmp_path)
@@ -314,7 +315,7 @@ def test_a_visit_saved_before_schema_3_keeps_its_numbers_and_its_current_version
 
 
 def test_versions_markdown_sets_a_re_analysis_beside_its_source_with_its_change_against_the_sdc():
-    from woundview.ui.app import versions_markdown
+    from woundview.ui.presentation import versions_markdown
     from woundview.ui.records import VersionRow
 
     vals = {"area_mm2": 500.0, "length_mm": 30.0, "width_mm": 20.0, "max_depth_mm": 3.0}
@@ -359,3 +360,12 @@ def test_versions_markdown_sets_a_re_analysis_beside_its_source_with_its_change_
     assert "low confidence" in md
     assert "outline &#124; edited" in md  # a "|" in a label does not end its cell
     assert versions_markdown([]) == ""
+
+
+def test_an_old_saves_app_number_is_read_from_its_reason_with_the_stores_pattern():
+    """Saves before the capture kept ``app_version`` wrote "app version N: <label>" as the reason: the app's number
+    is read from it with the records store's own pattern (one definition, woundview.records)."""
+    r = AppRecords(store=None)  # no capture row to read: only the reason
+    assert r._app_version({"capture_id": None, "reason": "app version 3: removed a region on image 1"}) == 3
+    assert r._app_version({"capture_id": None, "reason": "removed a region on image 1"}) is None
+    assert r._app_version({"capture_id": None, "reason": None}) is None

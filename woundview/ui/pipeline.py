@@ -1,6 +1,6 @@
 """The real computation handed to the controller: the same ``run_measure`` as ``woundview measure``.
 
-``default_pipeline()`` builds a :class:`~woundview.ui.server.Pipeline` from
+``default_pipeline()`` builds a :class:`Pipeline` from
 ``woundview.pipeline.measure`` with the default :class:`MeasureConfig` (the
 CLI's defaults, so the app's numbers equal ``woundview measure CAPTURE``),
 the shipped segmenter for the live overlay, and :func:`result_view`, which
@@ -12,15 +12,30 @@ from __future__ import annotations
 import json
 import logging
 import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from ..errors import WoundviewError
-from .controller import KeyframeView, ResultView
+from .controller import KeyframeImage, ResultView
 
 log = logging.getLogger(__name__)
+
+
+@dataclass
+class Pipeline:
+    """The computation handed to the controller (see :mod:`woundview.ui.controller`); here, where both the
+    server that starts the app and :func:`default_pipeline` import it."""
+
+    measure: Callable[..., Any]
+    view: Callable[[Any], Any]
+    remeasure: Callable[..., Any] | None = None
+    load: Callable[[Path], Any] | None = None
+    segment: Callable[[Any], Any] | None = None
+    about: dict[str, str] = field(default_factory=dict)
 
 
 class PipelineMissing(WoundviewError):
@@ -102,7 +117,7 @@ class ViewBuilder:
                 blank = blank if blank is not None else np.full(v.depth_m.shape + (3,), 128, np.uint8)
                 color = blank
             kfs.append(
-                KeyframeView(
+                KeyframeImage(
                     v.index,
                     color,
                     v.depth_m,
@@ -129,10 +144,8 @@ class ViewBuilder:
         )
 
 
-def default_pipeline() -> Any:
+def default_pipeline() -> Pipeline:
     """The app's computation: ``run_measure`` with the default ``MeasureConfig`` — what ``woundview measure`` runs."""
-    from .server import Pipeline
-
     try:
         from ..pipeline import measure as pm
     except ImportError as exc:
@@ -273,7 +286,7 @@ class SavedResult:
         return Path(out_dir)
 
 
-def saved_keyframes(folder: Path) -> list[KeyframeView]:
+def saved_keyframes(folder: Path) -> list[KeyframeImage]:
     """The keyframes a saved version shows: ``keyframes/<frame>.jpg`` (written by the app) with ``masks/`` and
     ``poses.txt``; frames without a stored image are left out (older saves hold none)."""
     from ..errors import CaptureError
@@ -299,7 +312,7 @@ def saved_keyframes(folder: Path) -> list[KeyframeView]:
             continue
         mask_p = folder / "masks" / f"{img.stem}.png"
         mask = read_mask(mask_p, color.shape[:2]) if mask_p.is_file() else None
-        out.append(KeyframeView(index, color, None, mask, np.asarray(poses.get(index, np.eye(4)), float)))
+        out.append(KeyframeImage(index, color, None, mask, np.asarray(poses.get(index, np.eye(4)), float)))
     return out
 
 

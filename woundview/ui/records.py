@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import logging
 import math
-import re
 import shutil
 import tempfile
 from dataclasses import dataclass
@@ -24,8 +23,6 @@ from ..records.importer import UNKNOWN_SITE
 from ..types import MEASUREMENT_KEYS
 
 log = logging.getLogger(__name__)
-
-_APP_VERSION = re.compile(r"app version (\d+):")
 
 EXPORT_FORMATS = {  # format → (file suffix, MIME type)
     "report": (".html", "text/html"),
@@ -321,6 +318,8 @@ class AppRecords:
                 source = None
         n = source.get("app_version") if isinstance(source, dict) else None
         if n is None:
+            from ..records.store import _APP_VERSION  # the store's one pattern of an old save's reason
+
             m = _APP_VERSION.match(row.get("reason") or "")
             n = m.group(1) if m else None
         try:
@@ -342,6 +341,18 @@ class AppRecords:
 
     def wound_of_visit(self, visit_id: int) -> int:
         return int(self.store.visit(visit_id)["wound_id"])
+
+    def visit_mesh(self, visit_id: int) -> tuple[Any, Any]:
+        """(surface, wound bed or None) of a visit's current version, each checked against its SHA-256 (the
+        side-by-side view of two visits); a visit saved without a wound-bed mesh has None for it."""
+        from ..types import Mesh
+
+        mesh = Mesh.load_ply(self.store.mesh_file(visit_id))
+        try:
+            bed = Mesh.load_ply(self.store.mesh_file(visit_id, "wound_bed"))
+        except Exception:
+            bed = None
+        return mesh, bed
 
     # -- history and exports ------------------------------------------------------------------------
     def history(self, wound_id: int):

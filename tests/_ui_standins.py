@@ -185,3 +185,36 @@ def standin_load(folder: Path) -> StandinResult:
     )
     f = synthetic_frame(0)
     return StandinResult(m, {0: disk_mask()}, [f], K)
+
+
+PATIENT = "P-7731"
+WOUND = "sacrum-9"
+
+
+def saved_visit(data: Path) -> None:
+    """A store in ``data`` holding one saved visit of PATIENT and the accounts nurse1 (2468) and dr.b (1357)."""
+    from woundview.ui.controller import AppController, CaptureConfig
+    from woundview.ui.records import AppRecords
+
+    records = AppRecords.open(data)
+    try:
+        c = AppController(
+            measure=standin_measure,
+            view=standin_view,
+            remeasure=standin_remeasure,
+            load=standin_load,
+            data_dir=data,
+            intrinsics=K,
+            replay=True,
+            capture=CaptureConfig(max_frames=12),
+            background=lambda fn: fn(),
+            records=records,
+        )
+        assert c.start_capture("tablet").ok
+        for i in list(range(12)) + [0]:
+            c.on_frame(synthetic_frame(i))
+        actor, _ = records.sign_in("nurse1", "2468", "127.0.0.1")  # the first account: an admin
+        records.add_operator("dr.b", "1357", "clinician", actor)
+        assert c.save(PATIENT, WOUND, actor=actor).ok
+    finally:
+        records.close()

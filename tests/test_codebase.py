@@ -48,6 +48,35 @@ def test_the_import_graph_reader_sees_function_level_imports(tmp_path):
     assert cycles(g) == [["pkg.a", "pkg.sub.b"]]
 
 
+def test_the_package_has_no_import_cycle():
+    assert cycles(import_graph()) == []
+
+
+#: a module longer than this says at its top why it is one piece
+MODULE_LINES = 600
+
+
+def test_long_modules_say_why_they_are_one_piece():
+    long = []
+    for p in sorted(PACKAGE.rglob("*.py")):
+        n = len(p.read_text().splitlines())
+        doc = ast.get_docstring(ast.parse(p.read_text())) or ""
+        if n > MODULE_LINES and f"Longer than the ~{MODULE_LINES} lines" not in doc:
+            long.append(f"{p.relative_to(ROOT)}: {n} lines")
+    assert not long, long
+
+
+def test_pylint_finds_no_duplicated_code():
+    pytest.importorskip("pylint", reason="pylint is in the test extra: pip install -e '.[test]'")
+    r = subprocess.run(
+        [sys.executable, "-m", "pylint", "--disable=all", "--enable=duplicate-code", "--score=n", "woundview"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+    )
+    assert r.returncode == 0 and "R0801" not in r.stdout, r.stdout[-4000:] + r.stderr[-2000:]
+
+
 def _imports_of(prefix: str, graph: dict[str, set[str]]) -> dict[str, set[str]]:
     return {m: deps for m, deps in graph.items() if m == prefix or m.startswith(prefix + ".")}
 

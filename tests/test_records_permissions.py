@@ -15,7 +15,7 @@ import tempfile
 from pathlib import Path
 
 import pytest
-from test_security_behind_gate import PATIENT, WOUND, _saved_visit
+from _ui_standins import PATIENT, WOUND, saved_visit
 
 from woundview.records import open_store
 from woundview.records.store import DB_NAME, StoreError, patient_folder
@@ -32,7 +32,7 @@ def template():
     base = Path(tempfile.mkdtemp(prefix="woundview-perm-"))
     try:
         os.chmod(base, 0o755)
-        _saved_visit(base / "data")
+        saved_visit(base / "data")
         yield base / "data"
     finally:
         os.umask(old)

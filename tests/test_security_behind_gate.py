@@ -10,13 +10,15 @@ import logging
 import socket
 import time
 from datetime import timedelta
-from pathlib import Path
 
 import pytest
 from _raw_client import RawClient, http_get, redeem, sign_in
 from _ui_standins import (
+    PATIENT,
+    WOUND,
     K,
     SyntheticSource,
+    saved_visit,
     standin_load,
     standin_measure,
     standin_remeasure,
@@ -28,43 +30,11 @@ from woundview.ui.access import AccessConfig, AccessGate
 from woundview.ui.pipeline import Pipeline
 from woundview.ui.server import AppOptions, start_app
 
-PATIENT = "P-7731"
-WOUND = "sacrum-9"
-
-
-def _saved_visit(data: Path) -> None:
-    """A store in ``data`` holding one saved visit of PATIENT and the accounts nurse1 (2468) and dr.b (1357)."""
-    from woundview.ui.controller import AppController, CaptureConfig
-    from woundview.ui.records import AppRecords
-
-    records = AppRecords.open(data)
-    try:
-        c = AppController(
-            measure=standin_measure,
-            view=standin_view,
-            remeasure=standin_remeasure,
-            load=standin_load,
-            data_dir=data,
-            intrinsics=K,
-            replay=True,
-            capture=CaptureConfig(max_frames=12),
-            background=lambda fn: fn(),
-            records=records,
-        )
-        assert c.start_capture("tablet").ok
-        for i in list(range(12)) + [0]:
-            c.on_frame(synthetic_frame(i))
-        actor, _ = records.sign_in("nurse1", "2468", "127.0.0.1")  # the first account: an admin
-        records.add_operator("dr.b", "1357", "clinician", actor)
-        assert c.save(PATIENT, WOUND, actor=actor).ok
-    finally:
-        records.close()
-
 
 @pytest.fixture(scope="module")
 def app(tmp_path_factory):
     data = tmp_path_factory.mktemp("behind-gate")
-    _saved_visit(data)
+    saved_visit(data)
     opts = AppOptions(port=0, data=data, access=AccessConfig(max_sessions=50, max_connections=50))
     pipeline = Pipeline(
         standin_measure,

@@ -462,7 +462,7 @@ class VersionsMixin:
         return saved
 
 
-_APP_VERSION = re.compile(r"app version (\d+):")
+APP_VERSION_RE = re.compile(r"app version (\d+):")
 
 
 def version_label(reason: str | None) -> str:
@@ -470,7 +470,7 @@ def version_label(reason: str | None) -> str:
     app saves it ("automatic", "added a region on image 1 …"); a version measured outside the app reads
     "automatic"; saves before schema 3 wrote "app version N: <label>"."""
     reason = (reason or "measured").strip()
-    mt = _APP_VERSION.match(reason)
+    mt = APP_VERSION_RE.match(reason)
     label = reason[mt.end() :].strip() if mt else reason
     return "automatic" if label == "measured" else label
 

@@ -318,9 +318,9 @@ class AppRecords:
                 source = None
         n = source.get("app_version") if isinstance(source, dict) else None
         if n is None:
-            from ..records.store import _APP_VERSION  # the store's one pattern of an old save's reason
+            from ..records.versions import APP_VERSION_RE  # the store's one pattern of an old save's reason
 
-            m = _APP_VERSION.match(row.get("reason") or "")
+            m = APP_VERSION_RE.match(row.get("reason") or "")
             n = m.group(1) if m else None
         try:
             return int(n) if n is not None else None

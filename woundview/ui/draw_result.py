@@ -63,7 +63,12 @@ class ResultDrawing:
             if len(pre.boundary_m) >= 3:
                 self._result_nodes.append(
                     self.server.scene.add_spline_catmull_rom(
-                        "/world/result/boundary0", pre.boundary_m, closed=True, line_width=4.0, color=BOUNDARY_COLOR
+                        "/world/result/boundary0",
+                        pre.boundary_m,
+                        closed=True,
+                        thickness=4.0,
+                        thickness_units="screen",
+                        color=BOUNDARY_COLOR,
                     )
                 )
                 self._frame_wound(SimpleNamespace(boundary_m=[pre.boundary_m]))
@@ -108,7 +113,8 @@ class ResultDrawing:
                             f"/world/result/boundary{i}",
                             np.asarray(loop, float),
                             closed=True,
-                            line_width=4.0,
+                            thickness=4.0,
+                            thickness_units="screen",
                             color=BOUNDARY_COLOR,
                         )
                     )
@@ -121,7 +127,9 @@ class ResultDrawing:
                     continue
                 a = np.asarray(axis, np.float32).reshape(1, 2, 3)
                 self._result_nodes.append(
-                    sc.add_line_segments(f"/world/result/{name}", a, colors=color, line_width=4.0)
+                    sc.add_line_segments(
+                        f"/world/result/{name}", a, colors=color, thickness=4.0, thickness_units="screen"
+                    )
                 )
                 text = f"{name.capitalize()} {value:.1f} mm" if value is not None else name.capitalize()
                 self._result_nodes.append(

@@ -175,7 +175,8 @@ class TapControls:
                             f"/world/preview/boundary{i}",
                             np.asarray(loop, float),
                             closed=True,
-                            line_width=5.0,
+                            thickness=5.0,
+                            thickness_units="screen",
                             color=(255, 210, 0),
                         )
                     )

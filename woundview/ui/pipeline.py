@@ -321,8 +321,8 @@ def load_saved(folder: Path) -> SavedResult:
 
 
 def _saved_camera(path: Path):
-    """``keyframes/camera.json``: Open3D's intrinsics layout (written since model 1.1's release), or the flat
-    ``{width, height, fx, fy, cx, cy}`` the first release wrote — stores saved then must still reopen with it."""
+    """``keyframes/camera.json``: Open3D's intrinsics layout, or the flat ``{width, height, fx, fy, cx, cy}`` of
+    older saves (every saved version must reopen)."""
     import json
 
     from ..sources.folder import read_intrinsics_json

@@ -193,23 +193,11 @@ WOUND = "sacrum-9"
 
 def saved_visit(data: Path) -> None:
     """A store in ``data`` holding one saved visit of PATIENT and the accounts nurse1 (2468) and dr.b (1357)."""
-    from woundview.ui.controller import AppController, CaptureConfig
     from woundview.ui.records import AppRecords
 
     records = AppRecords.open(data)
     try:
-        c = AppController(
-            measure=standin_measure,
-            view=standin_view,
-            remeasure=standin_remeasure,
-            load=standin_load,
-            data_dir=data,
-            intrinsics=K,
-            replay=True,
-            capture=CaptureConfig(max_frames=12),
-            background=lambda fn: fn(),
-            records=records,
-        )
+        c = standin_controller(data, records)
         assert c.start_capture("tablet").ok
         for i in list(range(12)) + [0]:
             c.on_frame(synthetic_frame(i))
@@ -218,3 +206,21 @@ def saved_visit(data: Path) -> None:
         assert c.save(PATIENT, WOUND, actor=actor).ok
     finally:
         records.close()
+
+
+def standin_controller(data_dir: Path, records=None, *, replay: bool = True, max_frames: int = 12):
+    """An AppController on the stand-in pipeline (camera K), its background work run inline."""
+    from woundview.ui.controller import AppController, CaptureConfig
+
+    return AppController(
+        measure=standin_measure,
+        view=standin_view,
+        remeasure=standin_remeasure,
+        load=standin_load,
+        data_dir=data_dir,
+        intrinsics=K,
+        replay=replay,
+        capture=CaptureConfig(max_frames=max_frames),
+        background=lambda fn: fn(),
+        records=records,
+    )

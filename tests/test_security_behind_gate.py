@@ -19,6 +19,7 @@ from _ui_standins import (
     K,
     SyntheticSource,
     saved_visit,
+    standin_controller,
     standin_load,
     standin_measure,
     standin_remeasure,
@@ -448,24 +449,12 @@ def test_finish_sweep_back_to_live_and_the_shown_version_are_audited(tmp_path):
     import viser
 
     from woundview.ui.app import View
-    from woundview.ui.controller import AppController, CaptureConfig
     from woundview.ui.records import AppRecords
 
     records = AppRecords.open(tmp_path / "data")
     server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
     try:
-        c = AppController(
-            measure=standin_measure,
-            view=standin_view,
-            remeasure=standin_remeasure,
-            load=standin_load,
-            data_dir=tmp_path / "data",
-            intrinsics=K,
-            replay=False,
-            capture=CaptureConfig(max_frames=50),
-            background=lambda fn: fn(),
-            records=records,
-        )
+        c = standin_controller(tmp_path / "data", records, replay=False, max_frames=50)
         v = View(server, c, operator=True, about_html="")
         ev = SimpleNamespace(client=None, client_id=7)
         assert c.start_capture("t").ok

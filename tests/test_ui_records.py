@@ -7,13 +7,17 @@ import json
 
 import numpy as np
 import pytest
-from _ui_standins import K, standin_load, standin_measure, standin_remeasure, standin_view, synthetic_frame
+from _ui_standins import (
+    K,
+    standin_controller,
+    synthetic_frame,
+)
 
 from woundview.errors import InputError
 from woundview.records.history import HistoryPoint, compute_history
 from woundview.types import Mesh
 from woundview.ui.browser_mesh import BROWSER_MAX_FACES, WOUND_TINT, browser_mesh
-from woundview.ui.controller import AppController, CaptureConfig, KeyframeImage, ResultView, app_order
+from woundview.ui.controller import AppController, KeyframeImage, ResultView, app_order
 from woundview.ui.pipeline import bed_face_mask, saved_keyframes
 from woundview.ui.presentation import history_markdown, version_text
 from woundview.ui.records import AppRecords, write_keyframe_images
@@ -27,18 +31,7 @@ def records(tmp_path):
 
 
 def captured(tmp_path, records) -> AppController:
-    c = AppController(
-        measure=standin_measure,
-        view=standin_view,
-        remeasure=standin_remeasure,
-        load=standin_load,
-        data_dir=tmp_path / "data",
-        intrinsics=K,
-        replay=True,
-        capture=CaptureConfig(max_frames=12),
-        background=lambda fn: fn(),
-        records=records,
-    )
+    c = standin_controller(tmp_path / "data", records)
     assert c.start_capture("tablet").ok
     for i in list(range(12)) + [0]:
         c.on_frame(synthetic_frame(i))

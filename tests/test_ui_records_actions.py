@@ -7,10 +7,14 @@ from __future__ import annotations
 from types import SimpleNamespace
 
 import pytest
-from _ui_standins import K, plane_mesh, standin_load, standin_measure, standin_remeasure, standin_view, synthetic_frame
+from _ui_standins import (
+    plane_mesh,
+    standin_controller,
+    synthetic_frame,
+)
 
 from woundview.types import Mesh
-from woundview.ui.controller import AppController, CaptureConfig, Reply
+from woundview.ui.controller import AppController, Reply
 from woundview.ui.records import AppRecords
 from woundview.ui.records_actions import NO_HISTORY_TEXT, ExportFile, RecordsActions, VisitPair
 from woundview.ui.session import ClientSessions
@@ -21,18 +25,7 @@ CID = 4  # the browser connection pressing the buttons
 @pytest.fixture
 def app(tmp_path):
     records = AppRecords.open(tmp_path / "data")
-    c = AppController(
-        measure=standin_measure,
-        view=standin_view,
-        remeasure=standin_remeasure,
-        load=standin_load,
-        data_dir=tmp_path / "data",
-        intrinsics=K,
-        replay=True,
-        capture=CaptureConfig(max_frames=12),
-        background=lambda fn: fn(),
-        records=records,
-    )
+    c = standin_controller(tmp_path / "data", records)
     sessions = ClientSessions(c, origin=lambda cid: f"10.0.0.{cid}")
     yield SimpleNamespace(c=c, records=records, sessions=sessions, actions=RecordsActions(c, sessions))
     records.close()

@@ -6,10 +6,13 @@ from __future__ import annotations
 from types import SimpleNamespace
 
 import pytest
-from _ui_standins import K, plane_mesh, standin_load, standin_measure, standin_remeasure, standin_view, synthetic_frame
+from _ui_standins import (
+    plane_mesh,
+    standin_controller,
+    synthetic_frame,
+)
 
 from woundview.types import Mesh
-from woundview.ui.controller import AppController, CaptureConfig
 from woundview.ui.records import AppRecords
 
 
@@ -20,18 +23,7 @@ def test_two_visits_side_by_side_replace_the_result_until_back(tmp_path, monkeyp
     records = AppRecords.open(tmp_path / "data")
     server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
     try:
-        c = AppController(
-            measure=standin_measure,
-            view=standin_view,
-            remeasure=standin_remeasure,
-            load=standin_load,
-            data_dir=tmp_path / "data",
-            intrinsics=K,
-            replay=True,
-            capture=CaptureConfig(max_frames=12),
-            background=lambda fn: fn(),
-            records=records,
-        )
+        c = standin_controller(tmp_path / "data", records)
         v = View(server, c, operator=True, about_html="")
         assert c.start_capture("tablet").ok
         for i in list(range(12)) + [0]:

@@ -55,9 +55,9 @@ def _register_odometry(
        prediction there is: the graph of pairs already accepted when it links the two, else tracking.  A pair
        is accepted when it converged, did not move the wound region further from its prediction than the
        prediction can be wrong, and left the wound region's depth residual no worse than the prediction's.
-    3. Optimise the graph of accepted pairs (Open3D's robust Levenberg–Marquardt, the reference fixed), then
-       drop the pair that disagrees most with the optimised poses while one disagrees by more than
-       ``graph_max_error_m`` over its wound region, and optimise again.
+    3. Optimise the graph of accepted pairs (Levenberg–Marquardt in numpy, ``graph._optimise``; the reference
+       fixed), then drop the pair that disagrees most with the optimised poses while one disagrees by more
+       than ``graph_max_error_m`` over its wound region, and optimise again.
     4. A keyframe linked to the reference by accepted pairs is kept at its optimised pose; one that is not
        (no pair converged, every pair disagreed, or tracking was lost) is dropped with the reason.
     """

@@ -191,7 +191,12 @@ def _cluster(workers: int | None, scheduler: str | None):
                 processes=True,
                 host="127.0.0.1",
                 dashboard_address=None,
-                silence_logs=logging.ERROR,
+                # the workers' own log: its errors come back to this process as the jobs' exceptions (reported
+                # with the file they name); what is left is the cluster's plumbing, e.g. a heartbeat that missed
+                # the scheduler on a loaded machine, logged with a traceback.  Shown with -v.
+                silence_logs=logging.ERROR
+                if logging.getLogger().getEffectiveLevel() <= logging.INFO
+                else logging.CRITICAL,
                 memory_limit=0,
                 security=True,
             )

@@ -4,7 +4,6 @@
 from __future__ import annotations
 
 import functools
-import logging
 import math
 from dataclasses import dataclass, field
 
@@ -21,9 +20,6 @@ from .common import (
     principal_frame,
 )
 from .options import BSplineOptions
-
-log = logging.getLogger(__name__)
-
 
 # --------------------------------------------------------------------------- B-spline
 

@@ -3,7 +3,6 @@ the points' principal frame and their footprint on it, and the conversion from O
 
 from __future__ import annotations
 
-import logging
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -11,8 +10,6 @@ import numpy as np
 from ..errors import InputError, ReconstructionError
 from ..planefit import fitted_plane
 from ..types import Mesh
-
-log = logging.getLogger(__name__)
 
 
 @dataclass

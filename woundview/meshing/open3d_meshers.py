@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import logging
-
 import numpy as np
 
 from ..types import Mesh
@@ -15,9 +13,6 @@ from .common import (
     spacing,
 )
 from .options import AlphaShapeOptions, BallPivotingOptions, PoissonOptions
-
-log = logging.getLogger(__name__)
-
 
 # --------------------------------------------------------------------------- Open3D meshers
 

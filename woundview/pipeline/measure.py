@@ -29,7 +29,6 @@ by ``progress`` does).
 
 from __future__ import annotations
 
-import logging
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
@@ -50,7 +49,6 @@ from .overhang import detect_overhang
 if TYPE_CHECKING:
     from .reconstruct import ReconstructConfig, Reconstruction
 
-log = logging.getLogger(__name__)
 
 PartialFn = Callable[[str, dict], None]  # (kind, payload): see the module docstring
 

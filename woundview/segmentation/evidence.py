@@ -3,7 +3,6 @@ with the skin around it) and the rule a region must pass to be kept."""
 
 from __future__ import annotations
 
-import logging
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -14,9 +13,6 @@ from ..errors import SegmentationError
 from ..io import lab
 from .masks import Component
 from .model import ModelSpec
-
-log = logging.getLogger(__name__)
-
 
 # ----------------------------------------------------------------------------- evidence of a wound
 

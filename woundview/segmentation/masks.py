@@ -3,13 +3,9 @@ with every component of at least a tenth of its area."""
 
 from __future__ import annotations
 
-import logging
 from dataclasses import dataclass
 
 import numpy as np
-
-log = logging.getLogger(__name__)
-
 
 # ----------------------------------------------------------------------------- mask cleaning
 

@@ -4,7 +4,6 @@ session, and where the default model ships."""
 from __future__ import annotations
 
 import json
-import logging
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -14,8 +13,6 @@ import numpy as np
 
 from ..errors import SegmentationError
 from ..seg_uncertainty import edge_scales
-
-log = logging.getLogger(__name__)
 
 DEFAULT_MODEL_NAME = "woundview-fuseg-lite0-unet.onnx"
 

@@ -17,7 +17,6 @@ records store's actions' (:mod:`.records_actions`); the words are :mod:`.present
 
 from __future__ import annotations
 
-import logging
 import math
 import threading
 from collections.abc import Callable
@@ -35,9 +34,6 @@ from .presentation import NO_RESULT_HTML, hints_html, sign_in_text, status_html,
 from .records_actions import RecordsActions
 from .scene import LIGHT_POSITION, LIVE_CAMERA, R_WORLD_CAMERA, VIEW_FOV_RAD, WXYZ_WORLD_CAMERA
 from .session import ClientSessions
-
-log = logging.getLogger(__name__)
-
 
 #: width of the control panel docked at the right edge (CSS pixels): a portrait 10" tablet (800 px) keeps a
 #: 3D view about 440 px wide beside it, nothing of the view is covered

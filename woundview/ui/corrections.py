@@ -4,7 +4,6 @@ bed and the head direction chosen; another version shown (:class:`Corrections`, 
 
 from __future__ import annotations
 
-import logging
 from typing import Any
 
 import numpy as np
@@ -12,8 +11,6 @@ import numpy as np
 from ..errors import WoundviewError
 from .edits import CONFIRM_AREA_CHANGE, EditMode, edited_verdict, grow_region, project_to_keyframes
 from .state import PendingCorrection, Reply
-
-log = logging.getLogger(__name__)
 
 
 class Corrections:

@@ -20,6 +20,7 @@ from ..errors import InputError, WoundviewError
 from ..export import export_from_store
 from ..io import write_keyframe_images
 from ..records.importer import UNKNOWN_SITE
+from ..records.versions import APP_VERSION_RE  # the store's one pattern of an old save's reason
 from ..types import MEASUREMENT_KEYS
 
 log = logging.getLogger(__name__)
@@ -318,8 +319,6 @@ class AppRecords:
                 source = None
         n = source.get("app_version") if isinstance(source, dict) else None
         if n is None:
-            from ..records.versions import APP_VERSION_RE  # the store's one pattern of an old save's reason
-
             m = APP_VERSION_RE.match(row.get("reason") or "")
             n = m.group(1) if m else None
         try:
